@@ -1,0 +1,42 @@
+"""Where the landmarks are and how the Earth is modelled."""
+
+from __future__ import annotations
+
+import datetime as dt
+from typing import Literal
+
+from pydantic import Field, model_validator
+
+from pbvs_companion.config._base import Section
+
+
+class LandmarkConfig(Section):
+    """One surveyed landmark. ``marker_id`` ties an ArUco id to this survey point."""
+
+    marker_id: int | None = Field(default=None, ge=0, le=4095)
+    lat_deg: float = Field(ge=-90.0, le=90.0)
+    lon_deg: float = Field(ge=-180.0, le=180.0)
+    alt_m: float = Field(ge=-500.0, le=9000.0, description="landmark plane altitude, metres MSL")
+    kind: Literal["aruco", "chessboard", "contour"] = "aruco"
+    size_m: float = Field(default=1.0, gt=0.0, le=50.0, description="marker side or board width")
+
+
+class DeclinationConfig(Section):
+    """Magnetic declination: from the World Magnetic Model, or a surveyed override."""
+
+    source: Literal["wmm", "fixed"] = "wmm"
+    fixed_deg: float = Field(default=0.0, ge=-180.0, le=180.0)
+    date: dt.date | None = Field(default=None, description="WMM epoch date; None = today")
+
+
+class SiteConfig(Section):
+    landmarks: list[LandmarkConfig] = Field(min_length=1, max_length=64)
+    geodesy_model: Literal["wgs84", "spherical"] = "wgs84"
+    declination: DeclinationConfig = DeclinationConfig()
+
+    @model_validator(mode="after")
+    def _unique_marker_ids(self) -> SiteConfig:
+        ids = [lm.marker_id for lm in self.landmarks if lm.marker_id is not None]
+        if len(ids) != len(set(ids)):
+            raise ValueError("two landmarks share a marker_id")
+        return self

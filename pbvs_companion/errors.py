@@ -1,0 +1,40 @@
+"""The one exception tree of pbvs-companion.
+
+A *protocol* error is the peer's garbage (gimbal, flight controller, camera): it is counted and
+dropped, never allowed to kill the daemon. A *config* or *input* error is our own misuse or
+misconfiguration: it is fatal and reported once, at the call site, with exit status 2.
+"""
+
+from __future__ import annotations
+
+
+class PbvsError(Exception):
+    """Base of every error pbvs-companion raises on purpose."""
+
+
+class InputError(PbvsError, ValueError):
+    """A value given by the user (CLI argument, function argument) is out of its domain."""
+
+
+class ConfigError(PbvsError):
+    """The config file is missing, not TOML, or fails validation.
+
+    ``problems`` holds one ``(key_path, reason)`` pair per error so that the CLI can print them
+    all at once as ``key.path: reason``.
+    """
+
+    def __init__(self, problems: list[tuple[str, str]]) -> None:
+        self.problems = list(problems)
+        super().__init__("; ".join(f"{path}: {reason}" for path, reason in self.problems))
+
+
+class GeometryError(InputError):
+    """The line of sight never meets the landmark plane, or the geometry is degenerate."""
+
+
+class ProtocolError(PbvsError):
+    """Bytes from a peer do not form a valid message (bad CRC, bad length, unknown id...)."""
+
+
+class LinkError(PbvsError):
+    """A transport is down or could not be opened."""

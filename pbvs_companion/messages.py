@@ -1,0 +1,144 @@
+"""Typed messages passed between pipeline stages (uORB style).
+
+Every message is a frozen, slotted dataclass. Fields carry their unit in their name, and every
+sample carries ``t_ns``: the time it was *sampled* (or, for a frame, exposed) on the one host
+monotonic clock (``time.monotonic_ns()``), never its time of arrival.
+
+Frames (see docs/conventions.md):
+
+* NED: x north, y east, z down, at the landmark.
+* Body: x forward, y right, z down.
+* Camera (OpenCV): z along the optical axis, x toward image right (+u), y toward image down (+v).
+  The gimbal IMU, magnetometer and barometer are rigidly fixed to the camera and report in the
+  camera frame.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+Vec3 = tuple[float, float, float]
+
+
+@dataclass(frozen=True, slots=True)
+class ImuSample:
+    """One gimbal IMU sample in the camera frame.
+
+    ``accel_m_s2`` is specific force (what an accelerometer measures: +9.81 along the axis that
+    points *up* at rest), ``gyro_rad_s`` is the angular rate of the camera frame, ``mag_ut`` the
+    raw (uncalibrated) magnetic field.
+    """
+
+    t_ns: int
+    accel_m_s2: Vec3
+    gyro_rad_s: Vec3
+    mag_ut: Vec3
+    temperature_c: float
+
+
+@dataclass(frozen=True, slots=True)
+class BaroSample:
+    """One barometer sample from the gimbal (rigid with the camera)."""
+
+    t_ns: int
+    pressure_pa: float
+    temperature_c: float
+
+
+@dataclass(frozen=True, slots=True)
+class JointAngles:
+    """Gimbal encoder angles. Signs: yaw right-positive, pitch up-positive, roll right-down-positive."""
+
+    t_ns: int
+    yaw_rad: float
+    pitch_rad: float
+    roll_rad: float
+
+
+@dataclass(frozen=True, slots=True)
+class GimbalStatus:
+    """The gimbal controller's own view of itself."""
+
+    t_ns: int
+    mode: int
+    error_flags: int
+    command_age_ms: float
+
+
+@dataclass(frozen=True, slots=True)
+class RateCommand:
+    """Axis rate command to the gimbal (same sign conventions as JointAngles)."""
+
+    yaw_rate_rad_s: float
+    pitch_rate_rad_s: float
+    roll_rate_rad_s: float = 0.0
+
+
+@dataclass(frozen=True, slots=True)
+class AngleCommand:
+    """Absolute joint-angle command, for search patterns and initial pointing."""
+
+    yaw_rad: float
+    pitch_rad: float
+    roll_rad: float = 0.0
+
+
+@dataclass(frozen=True, slots=True)
+class Detection:
+    """One landmark seen in one frame.
+
+    ``center_px`` is the sub-pixel landmark centre in the *distorted* (raw) image; consumers
+    undistort it through the camera model. ``t_ns`` is the frame's exposure mid-time.
+    """
+
+    t_ns: int
+    center_px: tuple[float, float]
+    corners_px: tuple[tuple[float, float], ...]
+    marker_id: int | None
+    quality: float
+    detector: str
+
+
+@dataclass(frozen=True, slots=True)
+class CameraAttitude:
+    """Camera attitude in the paper's angles (see pbvs_companion.model.rotation).
+
+    ``tilt_rad`` is theta, the optical axis's angle from nadir (0 = straight down);
+    ``azimuth_rad`` is psi, the direction the camera looks, clockwise from *true* north;
+    ``roll_rad`` is phi, the image rotation about the optical axis.
+    """
+
+    t_ns: int
+    roll_rad: float
+    tilt_rad: float
+    azimuth_rad: float
+    sigma_tilt_rad: float = 0.0
+    sigma_azimuth_rad: float = 0.0
+    sigma_roll_rad: float = 0.0
+
+
+@dataclass(frozen=True, slots=True)
+class HeightEstimate:
+    """Height of the camera above the landmark plane."""
+
+    t_ns: int
+    height_above_landmark_m: float
+    sigma_m: float
+
+
+@dataclass(frozen=True, slots=True)
+class Fix:
+    """One per-frame position fix of the UAV body origin.
+
+    ``north_m``/``east_m`` are the UAV's offset from the landmark; ``cov_ne_m2`` is the 2x2
+    north/east covariance, row-major.
+    """
+
+    t_ns: int
+    landmark_id: int | None
+    lat_deg: float
+    lon_deg: float
+    alt_m: float
+    north_m: float
+    east_m: float
+    cov_ne_m2: tuple[float, float, float, float]

@@ -1,0 +1,29 @@
+"""Suite-wide fixtures: every async test fails if it leaves a task running."""
+
+from __future__ import annotations
+
+import asyncio
+import inspect
+
+import pytest
+
+
+def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+    for item in items:
+        func = getattr(item, "function", None)
+        if func is not None and inspect.iscoroutinefunction(func):
+            item.fixturenames.append("_fail_on_leaked_tasks")  # type: ignore[attr-defined]
+
+
+@pytest.fixture
+async def _fail_on_leaked_tasks():
+    before = set(asyncio.all_tasks())
+    yield
+    # Give just-cancelled tasks a chance to finish unwinding before judging them.
+    for _ in range(3):
+        await asyncio.sleep(0)
+    leaked = [t for t in asyncio.all_tasks() - before if not t.done() and t is not asyncio.current_task()]
+    for task in leaked:
+        task.cancel()
+    if leaked:
+        pytest.fail(f"test leaked {len(leaked)} task(s): {[t.get_name() for t in leaked]}")
