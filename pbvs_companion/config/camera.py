@@ -16,7 +16,9 @@ class CameraConfig(Section):
     the body frame (x forward, y right, z down): the paper's b_p2 (Eq. 11).
     """
 
-    source: str = Field(default="0", min_length=1, description="V4L2 index/device, GStreamer pipeline, RTSP URL or file")
+    source: str = Field(
+        default="0", min_length=1, description="V4L2 index/device, GStreamer pipeline, RTSP URL or file"
+    )
     width_px: int = Field(default=1920, ge=16, le=16384)
     height_px: int = Field(default=1080, ge=16, le=16384)
     fx_px: float = Field(default=2058.9, gt=0.0, description="default: HFOV 50 deg at 1920 px")
