@@ -142,3 +142,48 @@ class Fix:
     north_m: float
     east_m: float
     cov_ne_m2: tuple[float, float, float, float]
+
+
+@dataclass(frozen=True, slots=True)
+class PositionEstimate:
+    """The position filter's output for the flight controller.
+
+    ``t_ns`` is the time the estimate is valid at (the exposure time of the newest fix it has
+    absorbed, or later when propagated). ``reset_counter`` increments on every jump the filter
+    makes (re-initialisation, landmark change), as VISION_POSITION_ESTIMATE expects.
+    """
+
+    t_ns: int
+    lat_deg: float
+    lon_deg: float
+    alt_m: float
+    vel_ned_m_s: Vec3
+    cov_ne_m2: tuple[float, float, float, float]
+    sigma_down_m: float
+    sigma_vel_m_s: float
+    reset_counter: int
+    healthy: bool
+
+
+@dataclass(frozen=True, slots=True)
+class GnssReport:
+    """The flight controller's GNSS state (from GPS_RAW_INT). NaN means unknown."""
+
+    t_ns: int
+    fix_type: int
+    hdop: float
+    h_acc_m: float
+    satellites: int
+    lat_deg: float
+    lon_deg: float
+    alt_m: float
+
+
+@dataclass(frozen=True, slots=True)
+class VehicleAttitude:
+    """The flight controller's body attitude (from ATTITUDE), aerospace ZYX Euler angles."""
+
+    t_ns: int
+    roll_rad: float
+    pitch_rad: float
+    yaw_rad: float

@@ -1,0 +1,58 @@
+"""Magnetic declination and field from the World Magnetic Model (pygeomag's WMM2025).
+
+The paper assumed magnetic north is true north (its assumption 4). At its landmark the WMM2025
+declination is about -4.9 deg, i.e. 1.3 m of lateral error at 15 m, so every magnetic azimuth is
+turned into a true one here.
+"""
+
+from __future__ import annotations
+
+import datetime as dt
+import math
+from functools import lru_cache
+
+from pygeomag import GeoMag
+
+from pbvs_companion.errors import InputError
+
+
+def decimal_year(date: dt.date) -> float:
+    """The date as a decimal year (2025.0 = 1 January 2025), as the WMM takes it."""
+    start = dt.date(date.year, 1, 1)
+    days_in_year = (dt.date(date.year + 1, 1, 1) - start).days
+    return date.year + (date - start).days / days_in_year
+
+
+@lru_cache(maxsize=1)
+def _model() -> GeoMag:
+    return GeoMag()
+
+
+@lru_cache(maxsize=256)
+def _wmm(lat_deg: float, lon_deg: float, alt_km: float, year: float) -> tuple[float, float, float, float]:
+    try:
+        result = _model().calculate(glat=lat_deg, glon=lon_deg, alt=alt_km, time=year)
+    except Exception as exc:  # pygeomag raises bare Exceptions outside the model's validity
+        raise InputError(f"World Magnetic Model: {exc}") from None
+    return result.d, result.x, result.y, result.z
+
+
+def declination_rad(lat_deg: float, lon_deg: float, date: dt.date, alt_m: float = 0.0) -> float:
+    """Declination (east of true north positive) at a place and date, in radians."""
+    d_deg, _, _, _ = _wmm(round(lat_deg, 4), round(lon_deg, 4), round(alt_m / 1000.0, 2), round(decimal_year(date), 3))
+    return math.radians(d_deg)
+
+
+def magnetic_field_ned_ut(
+    lat_deg: float, lon_deg: float, date: dt.date, alt_m: float = 0.0
+) -> tuple[float, float, float]:
+    """The main field vector (north, east, down) in microtesla."""
+    _, x_nt, y_nt, z_nt = _wmm(
+        round(lat_deg, 4), round(lon_deg, 4), round(alt_m / 1000.0, 2), round(decimal_year(date), 3)
+    )
+    return x_nt / 1000.0, y_nt / 1000.0, z_nt / 1000.0
+
+
+def true_azimuth_rad(magnetic_azimuth_rad: float, declination: float) -> float:
+    """A magnetic azimuth turned into a true one: true = magnetic + declination (east positive)."""
+    return magnetic_azimuth_rad + declination
