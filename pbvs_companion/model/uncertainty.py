@@ -1,0 +1,42 @@
+"""Linearised propagation of sensor 1-sigma to the north/east covariance of a fix.
+
+On the optical axis with zero roll this is the guide's error budget:
+``ds = dH sec^2(theta) dtheta + tan(theta) d(dH)`` along the line of sight and ``s dpsi`` across it,
+so the reported accuracy grows as the view gets shallower.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numpy.typing import NDArray
+
+from pbvs_companion.model.camera import Intrinsics
+
+
+def ne_covariance(
+    jacobian_ne: NDArray[np.float64],
+    *,
+    sigma_roll_rad: float = 0.0,
+    sigma_tilt_rad: float = 0.0,
+    sigma_azimuth_rad: float = 0.0,
+    sigma_height_m: float = 0.0,
+    sigma_pixel_px: float = 0.0,
+    intrinsics: Intrinsics | None = None,
+) -> NDArray[np.float64]:
+    """``J diag(sigma^2) J^T`` for the (2, 6) Jacobian of model.los; returns shape (2, 2)."""
+    if sigma_pixel_px and intrinsics is None:
+        raise ValueError("a pixel sigma needs the intrinsics to become an angle")
+    sx = sigma_pixel_px / intrinsics.fx_px if intrinsics is not None else 0.0
+    sy = sigma_pixel_px / intrinsics.fy_px if intrinsics is not None else 0.0
+    variances = np.array(
+        [sigma_roll_rad**2, sigma_tilt_rad**2, sigma_azimuth_rad**2, sigma_height_m**2, sx * sx, sy * sy]
+    )
+    cov = (jacobian_ne * variances) @ jacobian_ne.T
+    return 0.5 * (cov + cov.T)
+
+
+def horizontal_accuracy_m(cov_ne_m2: NDArray[np.float64]) -> float:
+    """sqrt(var_north + var_east): the 1-sigma radius the FC outputs report."""
+    return math.sqrt(max(0.0, float(cov_ne_m2[0, 0] + cov_ne_m2[1, 1])))
