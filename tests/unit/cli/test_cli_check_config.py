@@ -1,0 +1,80 @@
+"""``check-config``: ok, or every ``key.path: reason`` with exit 2 and no traceback."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from pbvs_companion.cli import main
+from pbvs_companion.config import load_config
+
+REPO = Path(__file__).resolve().parents[3]
+
+MINIMAL = """
+version = 1
+[[site.landmarks]]
+lat_deg = 1.0
+lon_deg = 2.0
+alt_m = 3.0
+"""
+
+
+@pytest.mark.parametrize("name", ["pbvs.toml", "sim.toml"])
+def test_shipped_configs_are_valid(name, capsys):
+    assert main(["check-config", str(REPO / "config" / name)]) == 0
+    assert capsys.readouterr().out.strip() == "ok"
+
+
+def test_minimal_config_takes_defaults(tmp_path):
+    path = tmp_path / "c.toml"
+    path.write_text(MINIMAL)
+    cfg = load_config(path)
+    assert cfg.site.geodesy_model == "wgs84"
+    assert cfg.gimbal.baud_rate == 921600
+
+
+@pytest.mark.parametrize(
+    ("text", "expected"),
+    [
+        (MINIMAL.replace("version = 1", "version = 9"), ["version: unsupported config version"]),
+        (MINIMAL + "\n[gimbal]\nbaud_rate = 'fast'\n", ["gimbal.baud_rate: "]),
+        (MINIMAL.replace("lat_deg = 1.0", "lat_deg = 91.0"), ["site.landmarks.0.lat_deg: "]),
+        (MINIMAL + "\n[camera]\nfx_pix = 3.0\n", ["camera.fx_pix: unknown key"]),
+        (
+            MINIMAL.replace("lat_deg = 1.0", "lat_deg = 'north'") + "\n[fc.output]\nrate_hz = -1\n",
+            ["site.landmarks.0.lat_deg: ", "fc.output.rate_hz: "],
+        ),
+        ("version = 1\n", ["site: Field required"]),
+    ],
+)
+def test_every_error_is_printed_as_key_path_and_reason(tmp_path, capsys, text, expected):
+    path = tmp_path / "bad.toml"
+    path.write_text(text)
+    assert main(["check-config", str(path)]) == 2
+    err = capsys.readouterr().err.splitlines()
+    assert len(err) == len(expected)
+    for line, prefix in zip(err, expected, strict=True):
+        assert line.startswith(prefix), line
+
+
+def test_missing_file_and_invalid_toml(tmp_path, capsys):
+    assert main(["check-config", str(tmp_path / "nope.toml")]) == 2
+    assert "no such file" in capsys.readouterr().err
+    bad = tmp_path / "bad.toml"
+    bad.write_text("version = = 1\n")
+    assert main(["check-config", str(bad)]) == 2
+    assert "invalid TOML" in capsys.readouterr().err
+
+
+def test_console_script_prints_no_traceback(tmp_path):
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[[[")
+    proc = subprocess.run(
+        [sys.executable, "-m", "pbvs_companion", "check-config", str(bad)], capture_output=True, text=True, check=False
+    )
+    assert proc.returncode == 2
+    assert "Traceback" not in proc.stderr
+    assert proc.stderr.count("\n") == 1
