@@ -1,0 +1,107 @@
+"""A virtual-time asyncio event loop: real I/O, simulated time that skips idle waits.
+
+The simulator runs the real daemon, the gimbal emulator (over a real pty) and the autopilot test
+peer (over loopback UDP) in one process. Time on this loop is the wall clock plus an offset.
+Whenever the loop has nothing to do but wait for its next timer, it does not wait: it advances
+the offset to the timer's due time. Whenever it has work (callbacks, readable fds, or a job in an
+executor thread such as a frame render or a detection) time runs at the wall rate, so compute
+latency stays honest. With ``realtime=True`` it never skips: a plain loop paced by the wall clock.
+
+Bytes written to a pty or a loopback socket are readable on the other end at once on Linux, but
+that is the kernel's business, not a promise; before skipping, the selector therefore waits
+``grace_s`` of real time for in-flight I/O.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import selectors
+import time
+from collections.abc import Callable
+from concurrent.futures import Future
+from typing import Any
+
+from pbvs_companion import clock
+
+DEFAULT_GRACE_S = 0.0003
+
+
+class _SkippingSelector(selectors.DefaultSelector):
+    """The default selector, except that an idle timed wait becomes a jump of the virtual clock."""
+
+    def __init__(self, loop_clock: VirtualClock) -> None:
+        super().__init__()
+        self._clock = loop_clock
+
+    def select(self, timeout: float | None = None) -> list[tuple[selectors.SelectorKey, int]]:
+        if self._clock.realtime or timeout == 0:
+            return super().select(timeout)
+        events = super().select(0)
+        if events:
+            return events
+        if self._clock.executor_jobs > 0 or timeout is None:
+            # Someone is computing for us, or nothing is scheduled: wait for real.
+            return super().select(timeout)
+        grace = min(timeout, self._clock.grace_s)
+        events = super().select(grace)
+        if events:
+            return events
+        self._clock.advance_s(timeout - grace)
+        self._clock.skipped_waits += 1
+        return []
+
+
+class VirtualClock:
+    """Wall-clock monotonic time plus an offset that grows whenever the loop would idle."""
+
+    def __init__(self, *, realtime: bool = False, grace_s: float = DEFAULT_GRACE_S) -> None:
+        self.realtime = realtime
+        self.grace_s = grace_s
+        self.offset_ns = 0
+        self.executor_jobs = 0
+        self.skipped_waits = 0
+
+    def monotonic_ns(self) -> int:
+        return time.monotonic_ns() + self.offset_ns
+
+    def advance_s(self, seconds: float) -> None:
+        if seconds > 0.0:
+            self.offset_ns += int(seconds * 1e9)
+
+    @property
+    def skipped_s(self) -> float:
+        return self.offset_ns * 1e-9
+
+
+class VirtualTimeEventLoop(asyncio.SelectorEventLoop):
+    """An event loop on a :class:`VirtualClock`; also installs that clock as pbvs_companion.clock."""
+
+    def __init__(self, virtual_clock: VirtualClock | None = None) -> None:
+        self.virtual_clock = virtual_clock or VirtualClock()
+        super().__init__(selector=_SkippingSelector(self.virtual_clock))
+        clock.install(self.virtual_clock.monotonic_ns)
+
+    def time(self) -> float:
+        return self.virtual_clock.monotonic_ns() * 1e-9
+
+    def run_in_executor(self, executor: Any, func: Callable[..., Any], *args: Any) -> asyncio.Future[Any]:
+        # An executor job is work being done for the loop: time must not skip past it.
+        future = super().run_in_executor(executor, func, *args)
+        self.virtual_clock.executor_jobs += 1
+
+        def _done(_: asyncio.Future[Any] | Future[Any]) -> None:
+            self.virtual_clock.executor_jobs -= 1
+
+        future.add_done_callback(_done)
+        return future
+
+    def close(self) -> None:
+        super().close()
+        clock.uninstall()
+
+
+def run(main: Any, *, realtime: bool = False, grace_s: float = DEFAULT_GRACE_S) -> Any:
+    """``asyncio.run`` on a virtual-time loop."""
+    vclock = VirtualClock(realtime=realtime, grace_s=grace_s)
+    with asyncio.Runner(loop_factory=lambda: VirtualTimeEventLoop(vclock)) as runner:
+        return runner.run(main)

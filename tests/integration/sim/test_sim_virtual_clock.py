@@ -1,0 +1,86 @@
+"""The virtual-time loop: idle waits are skipped, real pty I/O still flows, executor work is timed."""
+
+from __future__ import annotations
+
+import asyncio
+import os
+import time
+import tty
+
+from pbvs_companion import clock
+from pbvs_companion.sim.clock import VirtualClock, VirtualTimeEventLoop, run
+
+
+def test_200hz_over_a_real_pty_runs_faster_than_real_time_without_loss():
+    async def main():
+        master, slave = os.openpty()
+        tty.setraw(master)
+        tty.setraw(slave)
+        loop = asyncio.get_running_loop()
+        received: list[tuple[int, int]] = []
+        buffer = bytearray()
+
+        def on_readable():
+            buffer.extend(os.read(slave, 65536))
+            while len(buffer) >= 8:
+                sent_ns = int.from_bytes(buffer[:8], "little")
+                del buffer[:8]
+                received.append((sent_ns, clock.monotonic_ns()))
+
+        loop.add_reader(slave, on_readable)
+        start = loop.time()
+        try:
+            for k in range(2000):  # 10 s at 200 Hz
+                await asyncio.sleep(max(0.0, start + (k + 1) * 0.005 - loop.time()))
+                os.write(master, clock.monotonic_ns().to_bytes(8, "little"))
+            await asyncio.sleep(0.05)
+        finally:
+            loop.remove_reader(slave)
+            os.close(master)
+            os.close(slave)
+        return received, loop.time() - start
+
+    wall0 = time.monotonic()
+    received, sim_elapsed = run(main())
+    wall = time.monotonic() - wall0
+    assert len(received) == 2000
+    assert sim_elapsed >= 10.0
+    assert wall < sim_elapsed / 2  # the idle waits were skipped
+    # The kernel hands pty bytes over on a worker thread; on a loaded machine a few are late by
+    # some milliseconds of simulated time (the grace wait bounds how often), never lost.
+    delays_ns = sorted(arrived - sent for sent, arrived in received)
+    assert delays_ns[len(delays_ns) // 2] < 1_000_000
+    assert delays_ns[int(len(delays_ns) * 0.98)] < 5_000_000
+
+
+def test_executor_work_is_not_skipped():
+    async def main():
+        loop = asyncio.get_running_loop()
+        t0 = loop.time()
+        await loop.run_in_executor(None, time.sleep, 0.05)
+        return loop.time() - t0
+
+    elapsed = run(main())
+    assert 0.04 <= elapsed < 0.5
+
+
+def test_realtime_mode_never_skips():
+    async def main():
+        loop = asyncio.get_running_loop()
+        t0 = loop.time()
+        await asyncio.sleep(0.1)
+        return loop.time() - t0, loop.virtual_clock.offset_ns
+
+    elapsed, offset_ns = run(main(), realtime=True)
+    assert elapsed >= 0.1
+    assert offset_ns == 0
+
+
+def test_clock_is_installed_only_while_the_loop_lives():
+    loop = VirtualTimeEventLoop(VirtualClock())
+    try:
+        loop.run_until_complete(asyncio.sleep(5.0))
+        assert clock.monotonic_ns() - time.monotonic_ns() >= 4_000_000_000
+    finally:
+        loop.close()
+    assert abs(clock.monotonic_ns() - time.monotonic_ns()) < 100_000_000
