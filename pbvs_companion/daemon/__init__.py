@@ -1,0 +1,1 @@
+"""The supervised asyncio daemon: wiring, frame sources, status, recorder, systemd integration."""
