@@ -24,6 +24,8 @@ EXIT_USAGE = 2
 SUBCOMMAND_MODULES: tuple[str, ...] = (
     "locate",
     "check_config",
+    "print_landmark",
+    "mag_calibrate",
 )
 
 
