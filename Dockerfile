@@ -1,20 +1,31 @@
-# pbvs-companion in a container (first draft; the "Run as a real service" issue hardens it).
-# Build:  docker build -t pbvs-companion .
-# Run:    docker run --device /dev/ttyAMA0 --device /dev/video0 -v /etc/pbvs-companion:/etc/pbvs-companion:ro pbvs-companion
+# pbvs-companion in a container, for boards that run their services in Docker (e.g. BlueOS).
+#   docker build -t pbvs-companion .
+#   docker run --rm --device /dev/ttyAMA0 --device /dev/video0 --group-add dialout --group-add video \
+#     -v /etc/pbvs-companion:/etc/pbvs-companion:ro -v pbvs-state:/var/lib/pbvs-companion pbvs-companion
+# Devices are passed in with --device; nothing runs as root. The HEALTHCHECK reads the daemon's
+# status file, which it rewrites every second.
 FROM python:3.11-slim
 
 RUN apt-get update \
-    && apt-get install -y --no-install-recommends libgl1 libglib2.0-0 \
+    && apt-get install -y --no-install-recommends libglib2.0-0 \
     && rm -rf /var/lib/apt/lists/* \
-    && useradd --system --create-home --groups dialout,video pbvs
+    && useradd --system --no-create-home --home-dir /var/lib/pbvs-companion --shell /usr/sbin/nologin pbvs \
+    && usermod -a -G dialout,video pbvs \
+    && install -d -o pbvs -g pbvs -m 0750 /var/lib/pbvs-companion /run/pbvs-companion
 
 WORKDIR /opt/pbvs-companion
 COPY pyproject.toml README.md ./
 COPY pbvs_companion ./pbvs_companion
 COPY config ./config
-RUN python3 -m venv /opt/pbvs-companion/venv && /opt/pbvs-companion/venv/bin/pip install --no-cache-dir .
+# Installed as the README says: a venv and pip install .
+RUN python3 -m venv /opt/pbvs-companion/venv \
+    && /opt/pbvs-companion/venv/bin/pip install --no-cache-dir . \
+    && install -d /etc/pbvs-companion \
+    && cp config/pbvs.toml /etc/pbvs-companion/pbvs.toml
 
 USER pbvs
-ENV PATH=/opt/pbvs-companion/venv/bin:$PATH
+ENV PATH=/opt/pbvs-companion/venv/bin:$PATH PYTHONUNBUFFERED=1
+HEALTHCHECK --interval=10s --timeout=3s --start-period=30s --retries=3 \
+    CMD python3 -c "import json,os,sys,time; p='/run/pbvs-companion/status.json'; s=json.load(open(p)); sys.exit(0 if time.time()-os.stat(p).st_mtime < 5 and s.get('state') is not None else 1)"
 ENTRYPOINT ["pbvs-companion"]
-CMD ["locate", "--landmark", "26.054807,119.198058,10", "--height-above-landmark", "5", "--tilt", "70", "--azimuth", "45"]
+CMD ["run", "--config", "/etc/pbvs-companion/pbvs.toml"]
