@@ -19,8 +19,7 @@ TARGET_FRAMES_S = 50_000
 def _stream(n: int) -> bytes:
     enc = Encoder()
     return b"".join(
-        enc.encode(WireImu(i * 5000, (0.1, -0.2, 9.8), (0.01, 0.02, -0.03), (30.0, -3.0, 29.8), 35.0))
-        for i in range(n)
+        enc.encode(WireImu(i * 5000, (0.1, -0.2, 9.8), (0.01, 0.02, -0.03), (30.0, -3.0, 29.8), 35.0)) for i in range(n)
     )
 
 
@@ -46,8 +45,12 @@ def main() -> int:
     median = statistics.median(rates)
     # p99 of the per-run rate taken from the slow end: 99% of runs were at least this fast.
     p99 = rates[int(0.01 * len(rates))]
-    print(f"machine: {platform.machine()} {platform.processor() or ''} {os.cpu_count()} cpus, Python {platform.python_version()}")
-    print(f"frame: {len(stream) // args.frames} bytes, chunk {args.chunk} bytes, {args.frames} frames x {args.runs} runs")
+    print(
+        f"machine: {platform.machine()} {platform.processor() or ''} {os.cpu_count()} cpus, Python {platform.python_version()}"
+    )
+    print(
+        f"frame: {len(stream) // args.frames} bytes, chunk {args.chunk} bytes, {args.frames} frames x {args.runs} runs"
+    )
     print(f"decode IMU frames/s: median {median:,.0f}, p99 (slowest 1%) {p99:,.0f}; target >= {TARGET_FRAMES_S:,}")
     print("PASS" if p99 >= TARGET_FRAMES_S else "FAIL")
     return 0 if p99 >= TARGET_FRAMES_S else 1

@@ -2,9 +2,42 @@
 
 from __future__ import annotations
 
+import datetime as dt
+
 from pydantic import Field
 
 from pbvs_companion.config._base import Section
+
+Triple = tuple[float, float, float]
+
+
+class GimbalEmulatorConfig(Section):
+    """The gimbal emulator (``pbvs-companion gimbal-emulator``): plant, sensors and MCU clock."""
+
+    imu_rate_hz: float = Field(default=200.0, gt=0.0, le=2000.0)
+    baro_rate_hz: float = Field(default=50.0, gt=0.0, le=200.0)
+    joint_rate_hz: float = Field(default=100.0, gt=0.0, le=2000.0)
+    status_rate_hz: float = Field(default=10.0, gt=0.0, le=100.0)
+    tau_s: float = Field(default=0.040, ge=0.0, le=2.0, description="first-order rate lag of each axis")
+    max_rate_deg_s: float = Field(default=180.0, gt=0.0, le=2000.0)
+    angle_gain_1_s: float = Field(default=8.0, gt=0.0, le=100.0, description="ANGLE mode: rate = gain * error")
+    initial_joints_deg: Triple = (0.0, -45.0, 0.0)
+    accel_noise_m_s2: float = Field(default=0.02, ge=0.0, le=10.0)
+    gyro_noise_deg_s: float = Field(default=0.05, ge=0.0, le=100.0)
+    gyro_bias_deg_s: Triple = (0.0, 0.0, 0.0)
+    mag_noise_ut: float = Field(default=0.3, ge=0.0, le=100.0)
+    hard_iron_ut: Triple = (0.0, 0.0, 0.0)
+    baro_noise_pa: float = Field(default=1.0, ge=0.0, le=1000.0)
+    temperature_c: float = Field(default=35.0, ge=-40.0, le=85.0)
+    mcu_clock_start_us: int = Field(default=0, ge=0, le=2**32 - 1, description="start near 2**32 to test the wrap")
+    mcu_clock_drift_ppm: float = Field(default=0.0, ge=-1000.0, le=1000.0, description="MCU clock rate error")
+    lat_deg: float | None = Field(default=None, ge=-90.0, le=90.0, description="None: the first landmark")
+    lon_deg: float | None = Field(default=None, ge=-180.0, le=180.0)
+    alt_m: float | None = Field(default=None, ge=-500.0, le=9000.0, description="None: landmark alt + height")
+    mount_height_m: float = Field(default=3.5, ge=0.0, le=1000.0, description="above the landmark plane")
+    mount_heading_deg: float = Field(default=0.0, ge=-360.0, le=360.0)
+    date: dt.date | None = Field(default=None, description="WMM date for the field; None = today")
+    seed: int | None = Field(default=None, ge=0)
 
 
 class GimbalConfig(Section):
@@ -13,3 +46,9 @@ class GimbalConfig(Section):
     command_timeout_ms: float = Field(default=200.0, gt=0.0, le=5000.0)
     link_timeout_ms: float = Field(default=300.0, gt=0.0, le=10000.0)
     reconnect_backoff_max_s: float = Field(default=2.0, gt=0.0, le=60.0)
+    reconnect_backoff_min_s: float = Field(default=0.05, gt=0.0, le=60.0)
+    reopen_after_silence_s: float = Field(
+        default=3.0, gt=0.0, le=600.0, description="close and reopen a port that stays silent this long"
+    )
+    queue_size: int = Field(default=2048, ge=16, le=1_000_000, description="messages buffered for a slow reader")
+    emulator: GimbalEmulatorConfig = GimbalEmulatorConfig()

@@ -169,9 +169,7 @@ class DecoderCounters:
         )
 
     def __add__(self, other: DecoderCounters) -> DecoderCounters:
-        return DecoderCounters(
-            *(getattr(self, f) + getattr(other, f) for f in DecoderCounters.__dataclass_fields__)
-        )
+        return DecoderCounters(*(getattr(self, f) + getattr(other, f) for f in DecoderCounters.__dataclass_fields__))
 
 
 _HEADER = struct.Struct("<2sBBBB")
@@ -399,9 +397,7 @@ def encode_payload(message: Message) -> tuple[int, bytes]:
             message.rx_bad_frames & 0xFFFF,
         )
     if isinstance(message, RateCommand):
-        return MsgId.RATE_COMMAND, _VEC3.pack(
-            message.yaw_rate_rad_s, message.pitch_rate_rad_s, message.roll_rate_rad_s
-        )
+        return MsgId.RATE_COMMAND, _VEC3.pack(message.yaw_rate_rad_s, message.pitch_rate_rad_s, message.roll_rate_rad_s)
     if isinstance(message, AngleCommand):
         return MsgId.ANGLE_COMMAND, _VEC3.pack(message.yaw_rad, message.pitch_rad, message.roll_rad)
     if isinstance(message, SetMode):

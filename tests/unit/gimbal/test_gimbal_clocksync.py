@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import random
 
 import pytest
@@ -66,7 +67,7 @@ def test_drift_is_estimated() -> None:
 def test_mapping_survives_the_32_bit_wrap() -> None:
     # The stream starts 3 s before the wrap and runs 12 s: no jump at the wrap.
     results = _run(50.0, 1.0, mcu_start_us=WRAP - 3_000_000)
-    steps = [b[1] - a[1] for a, b in zip(results, results[1:], strict=False)]
+    steps = [b[1] - a[1] for a, b in itertools.pairwise(results)]
     assert min(steps) > 0
     assert max(steps) < 3 * PERIOD_NS
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import math
 import random
 import struct
@@ -82,7 +83,7 @@ def test_many_frames_joined_and_split_anywhere(msgs: list[p.Message], cuts: list
     bounds = sorted({0, len(stream), *(c % (len(stream) + 1) for c in cuts)})
     dec = p.Decoder()
     out: list[p.Event] = []
-    for a, b in zip(bounds, bounds[1:], strict=False):
+    for a, b in itertools.pairwise(bounds):
         out += dec.feed(stream[a:b])
     assert out == msgs
     c = dec.counters

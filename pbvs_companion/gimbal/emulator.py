@@ -1,0 +1,451 @@
+"""An emulated STM32 gimbal: the plant, the sensors, the MCU clock and the wire protocol.
+
+:class:`EmulatorCore` is the whole device with time passed in (no I/O), so tests and the
+simulator can step it directly. :class:`GimbalEmulator` serves it over a pty (``os.openpty``) or
+a TCP port on 127.0.0.1 in real time. The body truth is pluggable (:class:`BodyTruth`); the
+default is a level, static mount.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import datetime as dt
+import logging
+import math
+import os
+import time
+import tty
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from pbvs_companion.config.gimbal import GimbalConfig, GimbalEmulatorConfig
+from pbvs_companion.errors import InputError
+from pbvs_companion.gimbal.dynamics import GimbalDynamics
+from pbvs_companion.gimbal.protocol import (
+    BadFrame,
+    Decoder,
+    Encoder,
+    ErrorFlag,
+    GimbalMode,
+    SetMode,
+    WireBaro,
+    WireImu,
+    WireJoints,
+    WireStatus,
+)
+from pbvs_companion.gimbal.sensors import (
+    BodyTruth,
+    SensorErrors,
+    SensorModel,
+    StaticMount,
+    camera_kinematics,
+    gyro_bias_rad_s,
+)
+from pbvs_companion.messages import AngleCommand, RateCommand
+from pbvs_companion.model.rotation import wrap_pi
+
+_LOG = logging.getLogger(__name__)
+
+# The paper's landmark, used when no site is given.
+DEFAULT_LAT_DEG = 26.054807
+DEFAULT_LON_DEG = 119.198058
+DEFAULT_LANDMARK_ALT_M = 10.0
+
+JitterModel = Callable[[float], tuple[float, float, float]]
+"""Joint-angle offsets (yaw, pitch, roll) in rad at ``t_s``: stabilisation jitter the encoders see too."""
+
+# Catch up on missed samples after a host stall up to this long; beyond it, skip (an overrun).
+_MAX_CATCH_UP_NS = 250_000_000
+_JITTER_DIFF_S = 1e-3
+
+
+@dataclass(frozen=True, slots=True)
+class EmulatorCounters:
+    imu_frames: int
+    baro_frames: int
+    joint_frames: int
+    status_frames: int
+    commands: int
+    rx_bad_frames: int
+    overruns: int
+    tx_dropped_bytes: int
+
+
+class EmulatorCore:
+    """The emulated gimbal with time passed in: ``receive(bytes, now_ns)``, ``advance(now_ns)``, ``take_output()``."""
+
+    def __init__(
+        self,
+        config: GimbalEmulatorConfig,
+        *,
+        command_timeout_ms: float,
+        truth: BodyTruth,
+        start_ns: int,
+        date: dt.date | None = None,
+        jitter: JitterModel | None = None,
+    ) -> None:
+        self.config = config
+        self.truth = truth
+        self.jitter = jitter
+        self._command_timeout_ns = int(command_timeout_ms * 1e6)
+        self._start_ns = start_ns
+        self._drift = config.mcu_clock_drift_ppm * 1e-6
+        self.dynamics = GimbalDynamics(tau_s=config.tau_s, max_rate_rad_s=math.radians(config.max_rate_deg_s))
+        self.dynamics.set_angles(tuple(math.radians(a) for a in config.initial_joints_deg))  # type: ignore[arg-type]
+        rng = np.random.default_rng(config.seed)
+        errors = SensorErrors(
+            accel_noise_m_s2=config.accel_noise_m_s2,
+            gyro_noise_rad_s=math.radians(config.gyro_noise_deg_s),
+            gyro_bias_rad_s=gyro_bias_rad_s(config.gyro_bias_deg_s),
+            mag_noise_ut=config.mag_noise_ut,
+            hard_iron_ut=config.hard_iron_ut,
+            baro_noise_pa=config.baro_noise_pa,
+            temperature_c=config.temperature_c,
+        )
+        self.sensors = SensorModel(errors, date or config.date or dt.date.today(), rng)
+        self.mode = GimbalMode.HOLD
+        self.error_flags = ErrorFlag.CLOCK_RESET
+        self._rate_cmd = np.zeros(3)
+        self._angle_target = self.dynamics.angles_rad.copy()
+        self._last_rate_cmd_ns: int | None = None
+        self._decoder = Decoder()
+        self._encoder = Encoder()
+        self._out = bytearray()
+        self._t_dyn_ns = start_ns
+        self._periods_ns = {
+            "imu": round(1e9 / config.imu_rate_hz),
+            "baro": round(1e9 / config.baro_rate_hz),
+            "joints": round(1e9 / config.joint_rate_hz),
+            "status": round(1e9 / config.status_rate_hz),
+        }
+        self._next_ns = dict.fromkeys(self._periods_ns, start_ns)
+        self._counts = dict.fromkeys(self._periods_ns, 0)
+        self._commands = 0
+        self._overruns = 0
+        self._last_rx_bad = 0
+        self.tx_dropped_bytes = 0
+
+    # --- clock -----------------------------------------------------------------------------
+    def mcu_us(self, host_ns: int) -> int:
+        """The MCU clock (unwrapped µs) at host time ``host_ns``; the wire carries it mod 2**32."""
+        return self.config.mcu_clock_start_us + int((host_ns - self._start_ns) * (1.0 + self._drift)) // 1000
+
+    def host_ns_of_mcu(self, mcu_us_unwrapped: int) -> int:
+        """Inverse of :meth:`mcu_us` (truth for clock-sync tests)."""
+        return self._start_ns + round((mcu_us_unwrapped - self.config.mcu_clock_start_us) * 1000 / (1.0 + self._drift))
+
+    # --- inputs ----------------------------------------------------------------------------
+    def receive(self, data: bytes, now_ns: int) -> None:
+        """Bytes from the host: run the plant up to ``now_ns`` on the old command, then apply."""
+        self.advance(now_ns)
+        for event in self._decoder.feed(data):
+            if isinstance(event, BadFrame):
+                continue
+            if isinstance(event, RateCommand):
+                self._commands += 1
+                self._last_rate_cmd_ns = now_ns
+                self._rate_cmd = np.array([event.yaw_rate_rad_s, event.pitch_rate_rad_s, event.roll_rate_rad_s])
+                if self.mode != GimbalMode.OFF:
+                    self.mode = GimbalMode.RATE
+                    self.error_flags &= ~ErrorFlag.COMMAND_TIMEOUT
+            elif isinstance(event, AngleCommand):
+                self._commands += 1
+                self._angle_target = np.array([event.yaw_rad, event.pitch_rad, event.roll_rad])
+                if self.mode != GimbalMode.OFF:
+                    self.mode = GimbalMode.ANGLE
+            elif isinstance(event, SetMode):
+                self._commands += 1
+                if event.mode in GimbalMode._value2member_map_:
+                    self.mode = GimbalMode(event.mode)
+                    if self.mode == GimbalMode.ANGLE:
+                        self._angle_target = self.dynamics.angles_rad.copy()
+            # Telemetry sent *to* the gimbal is ignored, as firmware would.
+
+    # --- plant -----------------------------------------------------------------------------
+    def _rate_target(self, t_ns: int) -> np.ndarray:
+        if self.mode == GimbalMode.RATE:
+            if self._last_rate_cmd_ns is None or t_ns - self._last_rate_cmd_ns > self._command_timeout_ns:
+                self.mode = GimbalMode.HOLD
+                self.error_flags |= ErrorFlag.COMMAND_TIMEOUT
+                return np.zeros(3)
+            return self._rate_cmd
+        if self.mode == GimbalMode.ANGLE:
+            err = self._angle_target - self.dynamics.angles_rad
+            err[0] = wrap_pi(float(err[0]))
+            return self.config.angle_gain_1_s * err
+        return np.zeros(3)
+
+    def _step_to(self, t_ns: int) -> None:
+        dt_s = (t_ns - self._t_dyn_ns) * 1e-9
+        if dt_s <= 0.0:
+            return
+        if self.mode == GimbalMode.OFF:
+            self.dynamics.rates_rad_s = np.zeros(3)
+        else:
+            self.dynamics.step(self._rate_target(t_ns), dt_s)
+        self._t_dyn_ns = t_ns
+        lo, hi = np.asarray(self.dynamics.angle_min_rad), np.asarray(self.dynamics.angle_max_rad)
+        at_limit = bool(np.any(self.dynamics.angles_rad <= lo) or np.any(self.dynamics.angles_rad >= hi))
+        if at_limit:
+            self.error_flags |= ErrorFlag.AXIS_LIMIT
+        else:
+            self.error_flags &= ~ErrorFlag.AXIS_LIMIT
+
+    def joints_rad(self, t_s: float) -> tuple[np.ndarray, np.ndarray]:
+        """Actual joint angles and rates at the current plant state (jitter included)."""
+        angles = self.dynamics.angles_rad.copy()
+        rates = self.dynamics.rates_rad_s.copy()
+        if self.jitter is not None:
+            h = _JITTER_DIFF_S
+            angles = angles + np.asarray(self.jitter(t_s))
+            rates = rates + (np.asarray(self.jitter(t_s + h)) - np.asarray(self.jitter(t_s - h))) / (2 * h)
+        return angles, rates
+
+    # --- outputs ---------------------------------------------------------------------------
+    def next_due_ns(self) -> int:
+        return min(self._next_ns.values())
+
+    def advance(self, now_ns: int) -> None:
+        """Run the plant and emit every sample due up to ``now_ns`` in time order."""
+        if now_ns - self._t_dyn_ns > _MAX_CATCH_UP_NS:
+            self._overruns += 1
+            self._step_to(now_ns - _MAX_CATCH_UP_NS)
+            for name, period in self._periods_ns.items():
+                behind = max(0, (self._t_dyn_ns - self._next_ns[name]) // period + 1)
+                self._next_ns[name] += behind * period
+        while True:
+            t_ns = self.next_due_ns()
+            if t_ns > now_ns:
+                break
+            self._step_to(t_ns)
+            due = [name for name, t in self._next_ns.items() if t == t_ns]
+            self._emit(t_ns, due)
+            for name in due:
+                self._next_ns[name] += self._periods_ns[name]
+                self._counts[name] += 1
+        self._step_to(now_ns)
+
+    def _emit(self, t_ns: int, due: list[str]) -> None:
+        t_s = (t_ns - self._start_ns) * 1e-9
+        mcu = self.mcu_us(t_ns)
+        body = self.truth.body_state(t_s)
+        angles, rates = self.joints_rad(t_s)
+        enc = self._encoder.encode
+        if "imu" in due:
+            R_nc, omega_c = camera_kinematics(body, angles, rates)
+            accel, gyro, mag = self.sensors.imu(body, R_nc, omega_c)
+            self._out += enc(
+                WireImu(
+                    mcu,
+                    (float(accel[0]), float(accel[1]), float(accel[2])),
+                    (float(gyro[0]), float(gyro[1]), float(gyro[2])),
+                    (float(mag[0]), float(mag[1]), float(mag[2])),
+                    self.sensors.temperature_c(),
+                )
+            )
+        if "joints" in due:
+            self._out += enc(WireJoints(mcu, float(angles[0]), float(angles[1]), float(angles[2])))
+        if "baro" in due:
+            self._out += enc(WireBaro(mcu, self.sensors.baro_pa(body), self.sensors.temperature_c()))
+        if "status" in due:
+            bad = self._decoder.counters.bad_frames
+            flags = self.error_flags | (ErrorFlag.RX_ERRORS if bad > self._last_rx_bad else 0)
+            self._last_rx_bad = bad
+            age_ms = math.inf if self._last_rate_cmd_ns is None else (t_ns - self._last_rate_cmd_ns) * 1e-6
+            self._out += enc(WireStatus(mcu, int(self.mode), int(flags), age_ms, bad))
+            self.error_flags &= ~ErrorFlag.CLOCK_RESET
+
+    def take_output(self) -> bytes:
+        data = bytes(self._out)
+        self._out.clear()
+        return data
+
+    @property
+    def counters(self) -> EmulatorCounters:
+        return EmulatorCounters(
+            imu_frames=self._counts["imu"],
+            baro_frames=self._counts["baro"],
+            joint_frames=self._counts["joints"],
+            status_frames=self._counts["status"],
+            commands=self._commands,
+            rx_bad_frames=self._decoder.counters.bad_frames,
+            overruns=self._overruns,
+            tx_dropped_bytes=self.tx_dropped_bytes,
+        )
+
+
+def default_truth(config: GimbalEmulatorConfig, landmark: tuple[float, float, float] | None = None) -> StaticMount:
+    """A static mount at the configured place, else ``mount_height_m`` above ``landmark`` (lat, lon, alt)."""
+    lat0, lon0, alt0 = landmark or (DEFAULT_LAT_DEG, DEFAULT_LON_DEG, DEFAULT_LANDMARK_ALT_M)
+    return StaticMount(
+        lat_deg=config.lat_deg if config.lat_deg is not None else lat0,
+        lon_deg=config.lon_deg if config.lon_deg is not None else lon0,
+        alt_m=config.alt_m if config.alt_m is not None else alt0 + config.mount_height_m,
+        heading_rad=math.radians(config.mount_heading_deg),
+    )
+
+
+_MAX_PENDING_TX = 16_384  # bytes queued for a slow reader before whole frames are dropped
+
+
+class GimbalEmulator:
+    """Serve an :class:`EmulatorCore` in real time over a pty or ``socket://127.0.0.1:PORT``."""
+
+    def __init__(
+        self,
+        config: GimbalConfig | None = None,
+        *,
+        tcp_port: int | None = None,
+        pty_link: str | Path | None = None,
+        truth: BodyTruth | None = None,
+        landmark: tuple[float, float, float] | None = None,
+        jitter: JitterModel | None = None,
+        clock_ns: Callable[[], int] = time.monotonic_ns,
+    ) -> None:
+        self.config = config or GimbalConfig()
+        self._tcp_port = tcp_port
+        self._pty_link = Path(pty_link) if pty_link is not None else None
+        self._truth = truth or default_truth(self.config.emulator, landmark)
+        self._jitter = jitter
+        self._clock_ns = clock_ns
+        self.core: EmulatorCore | None = None
+        self.endpoint: str | None = None
+        self._task: asyncio.Task[None] | None = None
+        self._master_fd: int | None = None
+        self._slave_fd: int | None = None
+        self._pending = bytearray()
+        self._server: asyncio.Server | None = None
+        self._clients: dict[asyncio.StreamWriter, asyncio.Task[None] | None] = {}
+
+    async def start(self) -> str:
+        """Open the endpoint, start the device loop and return the endpoint (path or URL)."""
+        if self._task is not None:
+            raise RuntimeError("emulator already started")
+        self.core = EmulatorCore(
+            self.config.emulator,
+            command_timeout_ms=self.config.command_timeout_ms,
+            truth=self._truth,
+            start_ns=self._clock_ns(),
+            jitter=self._jitter,
+        )
+        loop = asyncio.get_running_loop()
+        if self._tcp_port is not None:
+            try:
+                self._server = await asyncio.start_server(self._serve_client, "127.0.0.1", self._tcp_port)
+            except OSError as exc:
+                raise InputError(f"cannot listen on 127.0.0.1:{self._tcp_port}: {exc.strerror}") from None
+            port = self._server.sockets[0].getsockname()[1]
+            self.endpoint = f"socket://127.0.0.1:{port}"
+        else:
+            master, slave = os.openpty()
+            # Raw: no echo (the host's commands would come back as telemetry) and no CR/LF mangling.
+            tty.setraw(slave)
+            os.set_blocking(master, False)
+            self._master_fd, self._slave_fd = master, slave
+            # The slave stays open here so writes never hit EIO before the host opens it.
+            path = os.ttyname(slave)
+            if self._pty_link is not None:
+                with contextlib.suppress(FileNotFoundError):
+                    self._pty_link.unlink()
+                self._pty_link.symlink_to(path)
+                path = str(self._pty_link)
+            self.endpoint = path
+            loop.add_reader(master, self._read_pty)
+        self._task = asyncio.create_task(self._run(), name="gimbal-emulator")
+        _LOG.info("gimbal emulator serving on %s", self.endpoint)
+        return self.endpoint
+
+    async def stop(self) -> None:
+        """Stop the device loop and close the endpoint (the host sees a hang-up)."""
+        task, self._task = self._task, None
+        if task is not None:
+            task.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await task
+        if self._master_fd is not None:
+            asyncio.get_running_loop().remove_reader(self._master_fd)
+            os.close(self._master_fd)
+            self._master_fd = None
+        if self._slave_fd is not None:
+            os.close(self._slave_fd)
+            self._slave_fd = None
+        if self._pty_link is not None:
+            with contextlib.suppress(FileNotFoundError):
+                if self._pty_link.is_symlink():
+                    self._pty_link.unlink()
+        if self._server is not None:
+            self._server.close()
+            for writer in list(self._clients):
+                writer.close()
+            tasks = [t for t in self._clients.values() if t is not None]
+            for t in tasks:
+                t.cancel()
+            await asyncio.gather(*tasks, return_exceptions=True)
+            await self._server.wait_closed()
+            self._server = None
+            self._clients.clear()
+
+    async def _run(self) -> None:
+        core = self.core
+        assert core is not None
+        while True:
+            core.advance(self._clock_ns())
+            self._send(core.take_output())
+            delay_ns = core.next_due_ns() - self._clock_ns()
+            await asyncio.sleep(max(0.0, delay_ns * 1e-9))
+
+    def _read_pty(self) -> None:
+        assert self._master_fd is not None
+        assert self.core is not None
+        try:
+            data = os.read(self._master_fd, 4096)
+        except (BlockingIOError, InterruptedError):
+            return
+        except OSError:
+            return
+        if data:
+            self.core.receive(data, self._clock_ns())
+            self._send(self.core.take_output())
+
+    def _send(self, data: bytes) -> None:
+        if not data or self.core is None:
+            return
+        if self._master_fd is not None:
+            if len(self._pending) + len(data) > _MAX_PENDING_TX:
+                # Nobody is reading: drop the backlog rather than feed stale samples later.
+                self.core.tx_dropped_bytes += len(self._pending)
+                self._pending.clear()
+            self._pending += data
+            try:
+                written = os.write(self._master_fd, self._pending)
+            except (BlockingIOError, InterruptedError):
+                written = 0
+            except OSError:
+                self.core.tx_dropped_bytes += len(self._pending)
+                self._pending.clear()
+                return
+            del self._pending[:written]
+        for writer in list(self._clients):
+            if writer.transport.is_closing():
+                continue
+            if writer.transport.get_write_buffer_size() > _MAX_PENDING_TX:
+                self.core.tx_dropped_bytes += len(data)
+                continue
+            writer.write(data)
+
+    async def _serve_client(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
+        self._clients[writer] = asyncio.current_task()
+        try:
+            while data := await reader.read(4096):
+                if self.core is not None:
+                    self.core.receive(data, self._clock_ns())
+                    self._send(self.core.take_output())
+        except (ConnectionError, OSError):
+            pass
+        finally:
+            self._clients.pop(writer, None)
+            writer.close()

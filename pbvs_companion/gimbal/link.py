@@ -1,0 +1,449 @@
+"""The asyncio serial link to the gimbal: open, decode, clock-sync, supervise, reconnect.
+
+One named task (``gimbal-link``) owns the port. It opens ``serial_url`` (a device, a pty path or
+``socket://host:port``) through pyserial-asyncio-fast, feeds every read to the sans-I/O
+:class:`~pbvs_companion.gimbal.protocol.Decoder`, maps MCU stamps onto host time with
+:class:`~pbvs_companion.gimbal.clocksync.ClockSync` and delivers host-time messages
+(:mod:`pbvs_companion.messages`). Health is judged by data timeouts; after an I/O error, hang-up
+or long silence the port is closed and reopened with capped exponential backoff. The peer's
+garbage is counted, logged at most once a second, and never raised.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import enum
+import logging
+import math
+import struct
+import time
+import urllib.parse
+from collections import Counter, deque
+from collections.abc import AsyncIterator, Callable
+from dataclasses import dataclass, field
+
+import serial
+import serial_asyncio_fast
+
+from pbvs_companion.config.gimbal import GimbalConfig
+from pbvs_companion.errors import InputError
+from pbvs_companion.gimbal.clocksync import ClockEstimate, ClockSync
+from pbvs_companion.gimbal.protocol import (
+    BadFrame,
+    Command,
+    Decoder,
+    DecoderCounters,
+    Encoder,
+    WireBaro,
+    WireImu,
+    WireJoints,
+    WireStatus,
+)
+from pbvs_companion.messages import BaroSample, GimbalStatus, ImuSample, JointAngles
+
+_LOG = logging.getLogger(__name__)
+
+GimbalMessage = ImuSample | BaroSample | JointAngles | GimbalStatus
+
+_MONITOR_PERIOD_S = 0.05
+_RATE_WINDOW_NS = 1_000_000_000
+_OPEN_TIMEOUT_S = 5.0
+_CLOSE_TIMEOUT_S = 2.0
+
+
+class LinkState(enum.Enum):
+    STOPPED = "stopped"
+    CONNECTING = "connecting"  # opening the port
+    WAITING = "waiting"  # port open, no valid frame yet
+    UP = "up"  # valid frames within link_timeout
+    STALE = "stale"  # port open but silent for longer than link_timeout
+    DOWN = "down"  # closed after an error; waiting out the backoff
+
+
+@dataclass(frozen=True, slots=True)
+class LinkHealth:
+    """A snapshot of the link; ``last_sample_age_s`` is inf before the first sample."""
+
+    state: LinkState
+    url: str
+    rx_rate_hz: float
+    imu_rate_hz: float
+    last_sample_age_s: float
+    connects: int
+    disconnects: int
+    last_error: str | None
+    counters: DecoderCounters
+    tx_frames: int
+    tx_dropped: int
+    queue_dropped: int
+    clock: ClockEstimate
+    gimbal_mode: int | None
+    gimbal_error_flags: int | None
+    gimbal_rx_bad_frames: int | None
+
+    @property
+    def up(self) -> bool:
+        return self.state is LinkState.UP
+
+
+class _RateLimitedLog:
+    """At most one warning per ``period_s`` summarising the bad frames seen since the last one."""
+
+    def __init__(self, logger: logging.Logger, period_s: float = 1.0) -> None:
+        self._logger = logger
+        self._period_ns = int(period_s * 1e9)
+        self._pending: Counter[str] = Counter()
+        self._last_ns: int | None = None
+        self.total = 0
+
+    def add(self, reason: str, now_ns: int) -> None:
+        self._pending[reason] += 1
+        self.total += 1
+        self.flush(now_ns)
+
+    def flush(self, now_ns: int) -> None:
+        if not self._pending or (self._last_ns is not None and now_ns - self._last_ns < self._period_ns):
+            return
+        detail = ", ".join(f"{reason}={n}" for reason, n in sorted(self._pending.items()))
+        self._logger.warning(
+            "gimbal link: %d bad frame(s) dropped (%s); %d in total",
+            sum(self._pending.values()),
+            detail,
+            self.total,
+        )
+        self._pending.clear()
+        self._last_ns = now_ns
+
+
+class _Protocol(asyncio.Protocol):
+    """asyncio protocol that hands bytes to the link and reports the end of the connection."""
+
+    def __init__(self, on_data: Callable[[bytes], None]) -> None:
+        self._on_data = on_data
+        self.lost: asyncio.Future[Exception | None] = asyncio.get_running_loop().create_future()
+
+    def data_received(self, data: bytes) -> None:
+        self._on_data(data)
+
+    def connection_lost(self, exc: Exception | None) -> None:
+        if not self.lost.done():
+            self.lost.set_result(exc)
+
+
+@dataclass(slots=True)
+class _Stats:
+    connects: int = 0
+    disconnects: int = 0
+    tx_frames: int = 0
+    tx_dropped: int = 0
+    queue_dropped: int = 0
+    last_error: str | None = None
+    closed_counters: DecoderCounters = field(default_factory=DecoderCounters)
+
+
+class GimbalLink:
+    """Supervised gimbal link: ``start()``, ``async for msg in link.messages()``, ``send(cmd)``, ``stop()``.
+
+    ``on_message`` (optional) is called synchronously for every host-time message, in the event
+    loop; it must not block. Messages are also queued for :meth:`messages` (bounded: the oldest
+    are dropped and counted when a consumer falls behind).
+    """
+
+    def __init__(
+        self,
+        config: GimbalConfig,
+        *,
+        on_message: Callable[[GimbalMessage], None] | None = None,
+        clock_ns: Callable[[], int] = time.monotonic_ns,
+    ) -> None:
+        self.config = config
+        self._on_message = on_message
+        self._clock_ns = clock_ns
+        self._state = LinkState.STOPPED
+        self._task: asyncio.Task[None] | None = None
+        self._transport: asyncio.BaseTransport | None = None
+        self._decoder = Decoder()
+        self._encoder = Encoder()
+        self._clock = ClockSync()
+        self._stats = _Stats()
+        self._bad_log = _RateLimitedLog(_LOG)
+        self._queue: deque[GimbalMessage] = deque(maxlen=config.queue_size)
+        self._queue_event = asyncio.Event()
+        self._rx_times: deque[int] = deque()
+        self._imu_times: deque[int] = deque()
+        self._last_rx_ns: int | None = None
+        self._last_sample_ns: int | None = None
+        self._last_t_ns: dict[type, int] = {}
+        self._last_status: WireStatus | None = None
+        self._state_changed = asyncio.Event()
+
+    # --- lifecycle -------------------------------------------------------------------------
+    async def start(self) -> None:
+        """Start the supervisor task; returns at once (the port opens in the background)."""
+        if self._task is not None:
+            raise RuntimeError("gimbal link already started")
+        self._set_state(LinkState.CONNECTING)
+        self._task = asyncio.create_task(self._supervise(), name="gimbal-link")
+
+    async def stop(self) -> None:
+        """Close the port and stop the supervisor; idempotent."""
+        task, self._task = self._task, None
+        if task is not None:
+            task.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await task
+        self._set_state(LinkState.STOPPED)
+        self._queue_event.set()
+
+    @property
+    def state(self) -> LinkState:
+        return self._state
+
+    def _set_state(self, state: LinkState) -> None:
+        if state is not self._state:
+            _LOG.info("gimbal link %s -> %s", self._state.value, state.value)
+            self._state = state
+            self._state_changed.set()
+
+    async def wait_for_state(self, *states: LinkState, timeout_s: float) -> bool:
+        """Wait until the link is in one of ``states``; False on timeout."""
+        try:
+            async with asyncio.timeout(timeout_s):
+                while self._state not in states:
+                    self._state_changed.clear()
+                    await self._state_changed.wait()
+        except TimeoutError:
+            return False
+        return True
+
+    # --- supervisor ------------------------------------------------------------------------
+    async def _supervise(self) -> None:
+        backoff = self.config.reconnect_backoff_min_s
+        while True:
+            self._set_state(LinkState.CONNECTING)
+            protocol: _Protocol | None = None
+            try:
+                protocol = await self._open()
+            except asyncio.CancelledError:
+                raise
+            except Exception as exc:  # any failure to open is one more retry, never fatal
+                self._note_error(f"open {self.config.serial_url}: {exc}")
+            if protocol is not None:
+                self._stats.connects += 1
+                try:
+                    reached_up = await self._monitor(protocol)
+                finally:
+                    await self._close(protocol)
+                self._stats.disconnects += 1
+                if reached_up:
+                    backoff = self.config.reconnect_backoff_min_s
+            self._set_state(LinkState.DOWN)
+            await asyncio.sleep(backoff)
+            backoff = min(backoff * 2.0, self.config.reconnect_backoff_max_s)
+
+    def _note_error(self, message: str) -> None:
+        if message != self._stats.last_error:
+            _LOG.warning("gimbal link: %s", message)
+        self._stats.last_error = message
+
+    async def _open(self) -> _Protocol:
+        loop = asyncio.get_running_loop()
+        url = self.config.serial_url
+        holder: list[_Protocol] = []
+
+        def factory() -> _Protocol:
+            holder.append(_Protocol(self._on_data))
+            return holder[0]
+
+        self._decoder.reset()
+        self._clock.reset()
+        self._last_t_ns.clear()
+        async with asyncio.timeout(_OPEN_TIMEOUT_S):
+            transport, _ = await serial_asyncio_fast.create_serial_connection(
+                loop, factory, url, baudrate=self.config.baud_rate
+            )
+        self._transport = transport
+        if urllib.parse.urlparse(url).scheme != "socket":
+            port = transport.get_extra_info("serial")
+            # Bytes queued while nobody read (a pty's buffer, a UART FIFO) are stale samples.
+            with contextlib.suppress(Exception):
+                port.reset_input_buffer()
+        self._last_rx_ns = None
+        self._set_state(LinkState.WAITING)
+        return holder[0]
+
+    async def _monitor(self, protocol: _Protocol) -> bool:
+        """Watch one connection until it is lost or too silent; True if it ever came up."""
+        timeout_ns = int(self.config.link_timeout_ms * 1e6)
+        reopen_ns = int(self.config.reopen_after_silence_s * 1e9)
+        opened_ns = self._clock_ns()
+        reached_up = False
+        while True:
+            done, _ = await asyncio.wait({protocol.lost}, timeout=_MONITOR_PERIOD_S)
+            if done:
+                exc = protocol.lost.result()
+                self._note_error(f"connection lost: {exc}" if exc else "connection closed by peer")
+                return reached_up
+            now = self._clock_ns()
+            self._bad_log.flush(now)
+            last = self._last_rx_ns
+            if last is not None and now - last <= timeout_ns:
+                self._set_state(LinkState.UP)
+                reached_up = True
+                continue
+            if last is not None:
+                self._set_state(LinkState.STALE)
+            if now - (last if last is not None else opened_ns) > reopen_ns:
+                self._note_error(f"no valid frame for {self.config.reopen_after_silence_s:g} s; reopening")
+                return reached_up
+
+    async def _close(self, protocol: _Protocol) -> None:
+        transport, self._transport = self._transport, None
+        self._stats.closed_counters = self._stats.closed_counters + self._decoder.counters
+        self._decoder = Decoder()
+        if transport is None:
+            return
+        transport.abort()
+        # Wait for connection_lost so pyserial-asyncio's closing task has finished.
+        with contextlib.suppress(TimeoutError):
+            async with asyncio.timeout(_CLOSE_TIMEOUT_S):
+                await asyncio.shield(protocol.lost)
+
+    # --- receive ---------------------------------------------------------------------------
+    def _on_data(self, data: bytes) -> None:
+        now = self._clock_ns()
+        events = self._decoder.feed(data)
+        for event in events:
+            if isinstance(event, BadFrame):
+                self._bad_log.add(event.reason.value, now)
+                continue
+            msg = self._to_host(event, now)
+            if msg is None:
+                continue
+            self._last_rx_ns = now
+            rx = self._rx_times
+            rx.append(now)
+            if now - rx[0] > _RATE_WINDOW_NS:
+                rx.popleft()
+            if isinstance(msg, ImuSample):
+                imu = self._imu_times
+                imu.append(now)
+                if now - imu[0] > _RATE_WINDOW_NS:
+                    imu.popleft()
+                self._last_sample_ns = now
+            self._deliver(msg)
+        if (self._state is LinkState.WAITING or self._state is LinkState.STALE) and self._last_rx_ns == now:
+            self._set_state(LinkState.UP)
+
+    def _host_time(self, kind: type, t_mcu_us: int, arrival_ns: int) -> int:
+        t_ns = self._clock.observe(t_mcu_us, arrival_ns)
+        # Downstream relies on per-stream monotonic time; a re-fit may step the map back a little.
+        last = self._last_t_ns.get(kind)
+        if last is not None and t_ns <= last:
+            t_ns = last + 1
+        self._last_t_ns[kind] = t_ns
+        return t_ns
+
+    def _to_host(self, event: object, now: int) -> GimbalMessage | None:
+        if isinstance(event, WireImu):
+            return ImuSample(
+                self._host_time(ImuSample, event.t_mcu_us, now),
+                event.accel_m_s2,
+                event.gyro_rad_s,
+                event.mag_ut,
+                event.temperature_c,
+            )
+        if isinstance(event, WireJoints):
+            return JointAngles(
+                self._host_time(JointAngles, event.t_mcu_us, now), event.yaw_rad, event.pitch_rad, event.roll_rad
+            )
+        if isinstance(event, WireBaro):
+            return BaroSample(self._host_time(BaroSample, event.t_mcu_us, now), event.pressure_pa, event.temperature_c)
+        if isinstance(event, WireStatus):
+            self._last_status = event
+            return GimbalStatus(
+                self._host_time(GimbalStatus, event.t_mcu_us, now), event.mode, event.error_flags, event.command_age_ms
+            )
+        # A host-to-gimbal command echoed back (a looped-back port) is not telemetry.
+        self._bad_log.add("unexpected_command", now)
+        return None
+
+    def _deliver(self, msg: GimbalMessage) -> None:
+        if self._on_message is not None:
+            try:
+                self._on_message(msg)
+            except Exception:
+                _LOG.exception("gimbal link: on_message callback failed")
+        if len(self._queue) == self._queue.maxlen:
+            self._stats.queue_dropped += 1
+        self._queue.append(msg)
+        self._queue_event.set()
+
+    async def messages(self) -> AsyncIterator[GimbalMessage]:
+        """Host-time messages as they arrive, until the link is stopped."""
+        while True:
+            while self._queue:
+                yield self._queue.popleft()
+            if self._task is None:
+                return
+            self._queue_event.clear()
+            await self._queue_event.wait()
+
+    def get_nowait(self) -> GimbalMessage | None:
+        """The oldest queued message, or None."""
+        return self._queue.popleft() if self._queue else None
+
+    # --- transmit --------------------------------------------------------------------------
+    def send(self, command: Command) -> bool:
+        """Queue one command for the gimbal; False (counted) when the port is not open."""
+        transport = self._transport
+        if transport is None or transport.is_closing():
+            self._stats.tx_dropped += 1
+            return False
+        values = [v for v in getattr(command, "__dataclass_fields__", {}) if isinstance(getattr(command, v), float)]
+        if not all(math.isfinite(getattr(command, v)) for v in values):
+            raise InputError(f"gimbal command with a non-finite value: {command!r}")
+        try:
+            data = self._encoder.encode(command)
+        except struct.error as exc:
+            raise InputError(f"cannot encode {command!r}: {exc}") from None
+        try:
+            transport.write(data)  # type: ignore[attr-defined]
+        except (OSError, serial.SerialException) as exc:
+            self._stats.tx_dropped += 1
+            self._note_error(f"write: {exc}")
+            return False
+        self._stats.tx_frames += 1
+        return True
+
+    # --- health ----------------------------------------------------------------------------
+    def health(self) -> LinkHealth:
+        now = self._clock_ns()
+        rate = self._rate(self._rx_times, now)
+        imu_rate = self._rate(self._imu_times, now)
+        status = self._last_status
+        return LinkHealth(
+            state=self._state,
+            url=self.config.serial_url,
+            rx_rate_hz=rate,
+            imu_rate_hz=imu_rate,
+            last_sample_age_s=math.inf if self._last_sample_ns is None else (now - self._last_sample_ns) * 1e-9,
+            connects=self._stats.connects,
+            disconnects=self._stats.disconnects,
+            last_error=self._stats.last_error,
+            counters=self._stats.closed_counters + self._decoder.counters,
+            tx_frames=self._stats.tx_frames,
+            tx_dropped=self._stats.tx_dropped,
+            queue_dropped=self._stats.queue_dropped,
+            clock=self._clock.estimate,
+            gimbal_mode=None if status is None else status.mode,
+            gimbal_error_flags=None if status is None else status.error_flags,
+            gimbal_rx_bad_frames=None if status is None else status.rx_bad_frames,
+        )
+
+    @staticmethod
+    def _rate(times: deque[int], now: int) -> float:
+        while times and now - times[0] > _RATE_WINDOW_NS:
+            times.popleft()
+        return len(times) / (_RATE_WINDOW_NS * 1e-9)
