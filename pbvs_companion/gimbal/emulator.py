@@ -58,8 +58,10 @@ DEFAULT_LANDMARK_ALT_M = 10.0
 JitterModel = Callable[[float], tuple[float, float, float]]
 """Joint-angle offsets (yaw, pitch, roll) in rad at ``t_s``: stabilisation jitter the encoders see too."""
 
-# Catch up on missed samples after a host stall up to this long; beyond it, skip (an overrun).
-_MAX_CATCH_UP_NS = 250_000_000
+# Real time: catch up on missed samples after a host stall up to this long; beyond it, skip.
+REALTIME_MAX_CATCH_UP_S = 0.25
+# The plant is integrated in steps no longer than this (ANGLE mode is a feedback loop).
+_MAX_PLANT_STEP_NS = 5_000_000
 _JITTER_DIFF_S = 1e-3
 
 
@@ -87,8 +89,10 @@ class EmulatorCore:
         start_ns: int,
         date: dt.date | None = None,
         jitter: JitterModel | None = None,
+        max_catch_up_s: float | None = None,
     ) -> None:
         self.config = config
+        self._max_catch_up_ns = None if max_catch_up_s is None else int(max_catch_up_s * 1e9)
         self.truth = truth
         self.jitter = jitter
         self._command_timeout_ns = int(command_timeout_ms * 1e6)
@@ -180,14 +184,13 @@ class EmulatorCore:
         return np.zeros(3)
 
     def _step_to(self, t_ns: int) -> None:
-        dt_s = (t_ns - self._t_dyn_ns) * 1e-9
-        if dt_s <= 0.0:
-            return
-        if self.mode == GimbalMode.OFF:
-            self.dynamics.rates_rad_s = np.zeros(3)
-        else:
-            self.dynamics.step(self._rate_target(t_ns), dt_s)
-        self._t_dyn_ns = t_ns
+        while self._t_dyn_ns < t_ns:
+            t_next = min(t_ns, self._t_dyn_ns + _MAX_PLANT_STEP_NS)
+            if self.mode == GimbalMode.OFF:
+                self.dynamics.rates_rad_s = np.zeros(3)
+            else:
+                self.dynamics.step(self._rate_target(t_next), (t_next - self._t_dyn_ns) * 1e-9)
+            self._t_dyn_ns = t_next
         lo, hi = np.asarray(self.dynamics.angle_min_rad), np.asarray(self.dynamics.angle_max_rad)
         at_limit = bool(np.any(self.dynamics.angles_rad <= lo) or np.any(self.dynamics.angles_rad >= hi))
         if at_limit:
@@ -211,9 +214,10 @@ class EmulatorCore:
 
     def advance(self, now_ns: int) -> None:
         """Run the plant and emit every sample due up to ``now_ns`` in time order."""
-        if now_ns - self._t_dyn_ns > _MAX_CATCH_UP_NS:
+        limit = self._max_catch_up_ns
+        if limit is not None and now_ns - self._t_dyn_ns > limit:
             self._overruns += 1
-            self._step_to(now_ns - _MAX_CATCH_UP_NS)
+            self._step_to(now_ns - limit)
             for name, period in self._periods_ns.items():
                 behind = max(0, (self._t_dyn_ns - self._next_ns[name]) // period + 1)
                 self._next_ns[name] += behind * period
@@ -331,6 +335,7 @@ class GimbalEmulator:
             truth=self._truth,
             start_ns=self._clock_ns(),
             jitter=self._jitter,
+            max_catch_up_s=REALTIME_MAX_CATCH_UP_S,
         )
         loop = asyncio.get_running_loop()
         if self._tcp_port is not None:

@@ -1,0 +1,84 @@
+"""``pbvs-companion gimbal-emulator [--pty [--link PATH] | --tcp PORT] [--config FILE]``.
+
+Serves an emulated STM32 gimbal and prints its endpoint (a pty path or a ``socket://`` URL) as
+the first stdout line, then runs until SIGINT or SIGTERM.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import signal
+import sys
+from collections.abc import Sequence
+
+from pbvs_companion.config import load_config
+from pbvs_companion.config.gimbal import GimbalConfig
+from pbvs_companion.errors import ConfigError, InputError
+
+
+def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
+    parser = subparsers.add_parser("gimbal-emulator", help="serve an emulated gimbal on a pty or TCP port")
+    where = parser.add_mutually_exclusive_group()
+    where.add_argument("--pty", action="store_true", help="serve on a new pseudo-terminal (the default)")
+    where.add_argument("--tcp", type=int, metavar="PORT", help="serve on 127.0.0.1:PORT (0 picks a free port)")
+    parser.add_argument("--link", metavar="PATH", help="with --pty: also make PATH a symlink to the pty")
+    parser.add_argument("--config", metavar="FILE", help="TOML config ([gimbal], [gimbal.emulator], [site])")
+    parser.set_defaults(func=run)
+    return parser
+
+
+async def _serve(config: GimbalConfig, landmark: tuple[float, float, float] | None, args: argparse.Namespace) -> None:
+    from pbvs_companion.gimbal.emulator import GimbalEmulator
+
+    stop = asyncio.Event()
+    loop = asyncio.get_running_loop()
+    # Handlers go in before the endpoint is printed: a caller may signal as soon as it reads it.
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        loop.add_signal_handler(sig, stop.set)
+    emulator = GimbalEmulator(config, tcp_port=args.tcp, pty_link=args.link, landmark=landmark)
+    endpoint = await emulator.start()
+    try:
+        print(endpoint, flush=True)
+        await stop.wait()
+    finally:
+        await emulator.stop()
+
+
+def run(args: argparse.Namespace) -> int:
+    if args.tcp is not None and not 0 <= args.tcp <= 65535:
+        raise InputError(f"--tcp {args.tcp}: a port is 0..65535")
+    if args.link is not None and args.tcp is not None:
+        raise InputError("--link only applies to --pty")
+    landmark = None
+    config = GimbalConfig()
+    if args.config is not None:
+        full = load_config(args.config)
+        config = full.gimbal
+        first = full.site.landmarks[0]
+        landmark = (first.lat_deg, first.lon_deg, first.alt_m)
+    asyncio.run(_serve(config, landmark, args))
+    return 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run this subcommand alone (``python -m pbvs_companion.cli.gimbal_emulator``)."""
+    from pbvs_companion.cli import EXIT_USAGE, ArgumentParser
+
+    parser = ArgumentParser(prog="pbvs-companion")
+    subparsers = parser.add_subparsers(dest="command", parser_class=ArgumentParser)
+    register(subparsers)
+    args = parser.parse_args(["gimbal-emulator", *(sys.argv[1:] if argv is None else argv)])
+    try:
+        return run(args)
+    except ConfigError as exc:
+        for path, reason in exc.problems:
+            print(f"{path}: {reason}", file=sys.stderr)
+        return EXIT_USAGE
+    except InputError as exc:
+        print(f"pbvs-companion gimbal-emulator: error: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
