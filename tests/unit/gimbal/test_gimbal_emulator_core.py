@@ -45,14 +45,14 @@ class Tumbling:
 
     omega_b: tuple[float, float, float] = (0.3, -0.2, 0.5)
 
-    def R_nb(self, t_s: float) -> np.ndarray:
+    def rotation_nb(self, t_s: float) -> np.ndarray:
         w = np.asarray(self.omega_b)
         angle = np.linalg.norm(w) * t_s
         k = skew(w / np.linalg.norm(w))
         return body_to_ned(0.1, 0.2, 0.3) @ (np.eye(3) + math.sin(angle) * k + (1 - math.cos(angle)) * k @ k)
 
     def body_state(self, t_s: float) -> BodyState:
-        return BodyState(self.R_nb(t_s), np.asarray(self.omega_b), np.zeros(3), 26.0, 119.0, 20.0)
+        return BodyState(self.rotation_nb(t_s), np.asarray(self.omega_b), np.zeros(3), 26.0, 119.0, 20.0)
 
 
 def test_gyro_is_the_camera_rate_from_body_and_joint_motion() -> None:
@@ -61,13 +61,13 @@ def test_gyro_is_the_camera_rate_from_body_and_joint_motion() -> None:
     rates = np.array([0.5, -0.3, 0.7])
     t, h = 1.0, 1e-6
 
-    def R_nc(tt: float) -> np.ndarray:
+    def rotation_nc(tt: float) -> np.ndarray:
         q = joints + rates * (tt - t)
-        return truth.R_nb(tt) @ camera_in_body(*q)
+        return truth.rotation_nb(tt) @ camera_in_body(*q)
 
     _, omega_c = camera_kinematics(truth.body_state(t), joints, rates)
     # d(R_nc)/dt = R_nc [omega_c]x, so omega_c is the vee of R_nc^T dR/dt.
-    W = R_nc(t).T @ (R_nc(t + h) - R_nc(t - h)) / (2 * h)
+    W = rotation_nc(t).T @ (rotation_nc(t + h) - rotation_nc(t - h)) / (2 * h)
     np.testing.assert_allclose(omega_c, [W[2, 1], W[0, 2], W[1, 0]], atol=1e-6)
 
 
