@@ -1,0 +1,65 @@
+"""A peer that sends garbage among good frames: the link stays up, counts it, logs at a rate limit."""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import os
+import random
+import tty
+
+import pytest
+
+from pbvs_companion.config.gimbal import GimbalConfig
+from pbvs_companion.gimbal import protocol as p
+from pbvs_companion.gimbal.link import GimbalLink, LinkState
+from pbvs_companion.messages import ImuSample
+
+pytestmark = pytest.mark.integration
+
+
+async def test_garbage_is_counted_logged_at_rate_limit_and_link_stays_up(caplog: pytest.LogCaptureFixture) -> None:
+    master, slave = os.openpty()
+    tty.setraw(slave)
+    os.set_blocking(master, False)
+    link = GimbalLink(GimbalConfig(serial_url=os.ttyname(slave)))
+    rng = random.Random(5)
+    enc = p.Encoder()
+    states: set[LinkState] = set()
+    sent_good = 0
+    caplog.set_level(logging.WARNING, logger="pbvs_companion.gimbal.link")
+    await link.start()
+    try:
+        assert await link.wait_for_state(LinkState.WAITING, LinkState.UP, timeout_s=5.0)
+        for i in range(500):  # 2.5 s at 200 Hz
+            good = enc.encode(p.WireImu(i * 5000, (0.0, 0.0, 9.8), (0.0, 0.0, 0.0), (30.0, 0.0, 30.0), 30.0))
+            chunk = good
+            if i % 3 == 0:
+                bad = bytearray(enc.encode(p.WireBaro(i * 5000, 1e5, 20.0)))
+                bad[8] ^= 0x10  # CRC failure
+                chunk = bytes(rng.randrange(256) for _ in range(rng.randrange(1, 30))) + bytes(bad) + good
+            if i % 50 == 7:
+                chunk += p.frame(0x7D, b"\x01\x02")  # unknown id
+            os.write(master, chunk)
+            sent_good += 1
+            await asyncio.sleep(0.005)
+            if i > 20:
+                states.add(link.state)
+        await asyncio.sleep(0.1)
+        health = link.health()
+        got = 0
+        while (msg := link.get_nowait()) is not None:
+            got += isinstance(msg, ImuSample)
+    finally:
+        await link.stop()
+        os.close(master)
+        os.close(slave)
+    assert states == {LinkState.UP}
+    assert health.connects == 1
+    assert got == sent_good
+    assert health.counters.crc_errors >= 150
+    assert health.counters.unknown_ids == 10
+    assert health.counters.resyncs > 0
+    warnings = [r for r in caplog.records if "bad frame" in r.getMessage()]
+    # 2.5 s of bad frames: one summary a second (plus the first), never one per frame.
+    assert 1 <= len(warnings) <= 4, [r.getMessage() for r in warnings]
