@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import asyncio
 import logging
+import math
 import os
 import random
 import tty
@@ -11,9 +12,10 @@ import tty
 import pytest
 
 from pbvs_companion.config.gimbal import GimbalConfig
+from pbvs_companion.errors import InputError
 from pbvs_companion.gimbal import protocol as p
 from pbvs_companion.gimbal.link import GimbalLink, LinkState
-from pbvs_companion.messages import ImuSample
+from pbvs_companion.messages import ImuSample, RateCommand
 
 pytestmark = pytest.mark.integration
 
@@ -63,3 +65,36 @@ async def test_garbage_is_counted_logged_at_rate_limit_and_link_stays_up(caplog:
     warnings = [r for r in caplog.records if "bad frame" in r.getMessage()]
     # 2.5 s of bad frames: one summary a second (plus the first), never one per frame.
     assert 1 <= len(warnings) <= 4, [r.getMessage() for r in warnings]
+
+
+async def test_silence_marks_stale_then_up_again_and_bad_commands_raise() -> None:
+    master, slave = os.openpty()
+    tty.setraw(slave)
+    os.set_blocking(master, False)
+    link = GimbalLink(GimbalConfig(serial_url=os.ttyname(slave), link_timeout_ms=200.0))
+    enc = p.Encoder()
+
+    async def burst(n: int, start: int) -> None:
+        for i in range(start, start + n):
+            os.write(master, enc.encode(p.WireJoints(i * 5000, 0.0, 0.0, 0.0)))
+            await asyncio.sleep(0.005)
+
+    await link.start()
+    try:
+        assert await link.wait_for_state(LinkState.WAITING, timeout_s=5.0)
+        await burst(40, 0)
+        assert link.state is LinkState.UP
+        assert await link.wait_for_state(LinkState.STALE, timeout_s=0.5)
+        assert link.health().connects == 1  # silence alone does not reopen before reopen_after_silence_s
+        await burst(5, 40)
+        assert link.state is LinkState.UP
+        with pytest.raises(InputError):
+            link.send(RateCommand(math.nan, 0.0))
+        assert link.send(RateCommand(0.1, 0.0))
+        await asyncio.sleep(0.05)
+        sent = os.read(master, 100)
+        assert p.Decoder().feed(sent) == [RateCommand(0.10000000149011612, 0.0, 0.0)]
+    finally:
+        await link.stop()
+        os.close(master)
+        os.close(slave)
