@@ -304,7 +304,10 @@ class GimbalLink:
         self._decoder = Decoder()
         if transport is None:
             return
-        transport.abort()
+        # A transport that hit an I/O error is already closing; aborting it again would run
+        # pyserial-asyncio's connection_lost a second time (and fail inside the library).
+        if not transport.is_closing():
+            transport.abort()
         # Wait for connection_lost so pyserial-asyncio's closing task has finished.
         with contextlib.suppress(TimeoutError):
             async with asyncio.timeout(_CLOSE_TIMEOUT_S):

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+import gc
 import itertools
 import math
 import time
@@ -104,6 +105,8 @@ async def test_host_time_matches_emulator_truth(tmp_path: Path) -> None:
 async def test_emulator_killed_link_down_then_recovers(tmp_path: Path) -> None:
     link_path = tmp_path / "gimbal0"
     cfg = _config(str(link_path))
+    loop_errors: list[dict[str, object]] = []
+    asyncio.get_running_loop().set_exception_handler(lambda _loop, context: loop_errors.append(context))
     emulator = GimbalEmulator(cfg, pty_link=link_path)
     await emulator.start()
     link = GimbalLink(cfg)
@@ -131,6 +134,10 @@ async def test_emulator_killed_link_down_then_recovers(tmp_path: Path) -> None:
         await link.stop()
         await emulator.stop()
     assert link.state is LinkState.STOPPED
+    # No exception may escape into the loop, not even from the serial library's closing tasks.
+    gc.collect()
+    await asyncio.sleep(0)
+    assert loop_errors == []
 
 
 async def test_link_over_tcp_and_commands_move_the_gimbal() -> None:
