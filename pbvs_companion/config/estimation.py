@@ -8,19 +8,66 @@ from pydantic import Field
 
 from pbvs_companion.config._base import Section
 
+_IDENTITY3 = ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0))
+
 
 class AttitudeConfig(Section):
+    """Camera attitude: ``paper`` (Eq. 8-10, at rest only), ``ahrs`` (imufusion) or ``joints_fc``.
+
+    The magnetometer is calibrated as ``m = mag_soft_iron @ (m_raw - mag_hard_iron_ut)``.
+    """
+
     mode: Literal["paper", "ahrs", "joints_fc"] = "ahrs"
+    gain: float = Field(default=0.5, gt=0.0, le=10.0, description="imufusion complementary gain")
+    acceleration_rejection_deg: float = Field(default=2.0, ge=0.0, le=90.0)
+    magnetic_rejection_deg: float = Field(default=10.0, ge=0.0, le=90.0)
+    recovery_trigger_period_s: float = Field(default=10.0, ge=0.0, le=600.0)
+    accel_lowpass_hz: float = Field(default=5.0, gt=0.0, le=200.0, description="two first-order stages")
+    bias_gain_per_s2: float = Field(default=0.05, ge=0.0, le=10.0, description="gyro-bias integral gain")
+    bias_acquire_s: float = Field(default=20.0, ge=0.0, le=600.0, description="faster bias learning after start")
+    bias_acquire_factor: float = Field(default=4.0, ge=1.0, le=100.0)
+    max_gyro_bias_deg_s: float = Field(default=3.0, gt=0.0, le=50.0)
+    gyroscope_range_deg_s: float = Field(default=2000.0, gt=0.0, le=10000.0)
+    mag_hard_iron_ut: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    mag_soft_iron: tuple[tuple[float, float, float], tuple[float, float, float], tuple[float, float, float]] = (
+        _IDENTITY3
+    )
+    history_s: float = Field(default=2.0, ge=1.0, le=30.0)
+    sigma_tilt_deg: float = Field(default=0.25, gt=0.0, le=30.0, description="while aided")
+    sigma_azimuth_deg: float = Field(default=0.6, gt=0.0, le=30.0, description="while aided")
+    sigma_roll_deg: float = Field(default=0.3, gt=0.0, le=30.0)
+    unaided_growth_deg_s: float = Field(default=0.05, ge=0.0, le=10.0, description="sigma growth without aiding")
+    joints_fc_max_disagreement_deg: float = Field(default=3.0, gt=0.0, le=90.0)
 
 
 class HeightConfig(Section):
+    """Height of the camera above the landmark: ISA baro + GNSS/take-off reference + PnP range."""
+
     reference: Literal["gnss", "takeoff"] = "gnss"
     takeoff_elevation_m: float | None = Field(default=None, ge=-500.0, le=9000.0)
+    takeoff_sigma_m: float = Field(default=0.3, gt=0.0, le=100.0)
+    baro_noise_m: float = Field(default=0.3, gt=0.0, le=100.0)
+    baro_bias_prior_m: float = Field(default=200.0, gt=0.0, le=10000.0, description="QNH unknown")
+    baro_drift_psd_m2_s3: float = Field(
+        default=1e-8, ge=0.0, le=1.0, description="random-walk PSD of the baro drift rate"
+    )
+    baro_bias_psd_m2_s: float = Field(default=1e-5, ge=0.0, le=1.0, description="random-walk PSD of the bias")
+    vertical_accel_psd_m2_s3: float = Field(default=0.5, gt=0.0, le=100.0)
+    gnss_vertical_sigma_m: float = Field(default=1.5, gt=0.0, le=100.0, description="floor for GNSS altitude")
+    gnss_min_fix_type: int = Field(default=3, ge=2, le=6)
+    pnp_gate_sigma: float = Field(default=4.0, gt=0.0, le=100.0)
 
 
 class FilterConfig(Section):
+    """The north/east position filter: constant velocity, chi-square gate, coasting limit."""
+
     gate_probability: float = Field(default=0.999, gt=0.5, lt=1.0)
     coast_limit_s: float = Field(default=1.0, gt=0.0, le=30.0)
+    accel_psd_m2_s3: float = Field(default=0.5, gt=0.0, le=100.0, description="white-acceleration PSD")
+    track_down: bool = False
+    initial_velocity_sigma_m_s: float = Field(default=3.0, gt=0.0, le=100.0)
+    reset_after_rejections: int = Field(default=8, ge=2, le=1000, description="consecutive gate rejections")
+    max_fix_age_s: float = Field(default=0.5, gt=0.0, le=10.0, description="older fixes are dropped")
 
 
 class EstimationConfig(Section):

@@ -1,0 +1,1 @@
+"""Pure gimbal control: the visual-servo rate controller and the SEARCH/ACQUIRE/TRACK/LOST modes."""

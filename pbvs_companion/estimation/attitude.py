@@ -1,0 +1,392 @@
+"""Camera attitude estimators (``paper``, ``ahrs``, ``joints_fc``) and the attitude history.
+
+Every estimator produces ``R_nc`` (camera to true-north NED, see
+:mod:`pbvs_companion.model.rotation`) and the paper's angles, and stores them in an
+:class:`AttitudeHistory` so that a frame's fix can use the attitude at its exposure time.
+
+The ``ahrs`` mode feeds imufusion's NED-convention AHRS with the camera-frame sensors directly:
+imufusion's sensor frame may be any right-handed frame, and its NED output quaternion then *is*
+``R_nc`` relative to magnetic north. The wrapper adds what imufusion lacks for a vibrating,
+manoeuvring gimbal:
+
+* a rotation-compensated low-pass on the accelerometer (vibration at 40-120 Hz is mostly linear
+  acceleration; de-rotating the filter state with the gyro keeps the low-pass from lagging the
+  camera's own turns);
+* a gyro-bias integrator (Mahony PI) on the same gravity/heading errors imufusion uses, run only
+  while imufusion accepts the accelerometer/magnetometer;
+* hard/soft-iron calibration and the declination (true azimuth = magnetic + declination).
+"""
+
+from __future__ import annotations
+
+import bisect
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import imufusion
+import numpy as np
+from numpy.typing import NDArray
+
+from pbvs_companion.config.estimation import AttitudeConfig
+from pbvs_companion.estimation import quaternion as quat
+from pbvs_companion.messages import CameraAttitude, ImuSample, JointAngles, VehicleAttitude
+from pbvs_companion.model.atmosphere import GRAVITY_M_S2
+from pbvs_companion.model.rotation import body_to_ned, camera_angles, camera_in_body, rot_z
+
+_MAX_DT_S = 0.1  # a longer gap is integrated as this much; the history marks nothing in between
+_NEAR_NADIR_RAD = math.radians(2.0)
+
+
+def calibrate_mag(
+    mag_raw_ut: Sequence[float], hard_iron_ut: Sequence[float], soft_iron: Sequence[Sequence[float]]
+) -> NDArray[np.float64]:
+    """Hard/soft-iron corrected field ``W @ (m_raw - b)``, shape (3,)."""
+    return np.asarray(soft_iron, dtype=float) @ (np.asarray(mag_raw_ut, dtype=float) - np.asarray(hard_iron_ut))
+
+
+def attitude_message(t_ns: int, R_nc: NDArray[np.float64], sigmas_rad: Sequence[float]) -> CameraAttitude:
+    """A CameraAttitude from ``R_nc`` and ``(sigma_tilt, sigma_azimuth, sigma_roll)``."""
+    roll, tilt, azimuth = camera_angles(R_nc)
+    return CameraAttitude(
+        t_ns=t_ns,
+        roll_rad=roll,
+        tilt_rad=tilt,
+        azimuth_rad=azimuth,
+        sigma_tilt_rad=float(sigmas_rad[0]),
+        sigma_azimuth_rad=float(sigmas_rad[1]),
+        sigma_roll_rad=float(sigmas_rad[2]),
+    )
+
+
+class AttitudeHistory:
+    """A time-ordered ring of ``(t_ns, q_nc, sigmas)`` covering at least ``span_s`` seconds.
+
+    :meth:`rotation_at` interpolates by slerp between the two samples that bracket ``t_ns``; it
+    never extrapolates beyond ``max_extrapolation_ns`` past the newest sample.
+    """
+
+    def __init__(self, span_s: float = 2.0, max_extrapolation_ns: int = 20_000_000) -> None:
+        if span_s <= 0.0:
+            raise ValueError("span_s must be positive")
+        self.span_ns = int(span_s * 1e9)
+        self.max_extrapolation_ns = max_extrapolation_ns
+        self._t: list[int] = []
+        self._q: list[NDArray[np.float64]] = []
+        self._sigma: list[tuple[float, float, float]] = []
+        self._start = 0  # entries before this index are expired
+
+    def __len__(self) -> int:
+        return len(self._t) - self._start
+
+    def clear(self) -> None:
+        self._t.clear()
+        self._q.clear()
+        self._sigma.clear()
+        self._start = 0
+
+    @property
+    def newest_t_ns(self) -> int | None:
+        return self._t[-1] if len(self) else None
+
+    @property
+    def oldest_t_ns(self) -> int | None:
+        return self._t[self._start] if len(self) else None
+
+    def push(self, t_ns: int, R_nc: NDArray[np.float64], sigmas_rad: Sequence[float]) -> None:
+        """Append a sample; one not newer than the newest is ignored (out of order)."""
+        if self._t and t_ns <= self._t[-1]:
+            return
+        self._t.append(t_ns)
+        self._q.append(quat.from_matrix(R_nc))
+        self._sigma.append((float(sigmas_rad[0]), float(sigmas_rad[1]), float(sigmas_rad[2])))
+        horizon = t_ns - self.span_ns
+        while self._start < len(self._t) - 1 and self._t[self._start + 1] <= horizon:
+            self._start += 1
+        if self._start > 1024 and self._start * 2 > len(self._t):
+            del self._t[: self._start], self._q[: self._start], self._sigma[: self._start]
+            self._start = 0
+
+    def _bracket(self, t_ns: int) -> tuple[int, int, float] | None:
+        if not len(self):
+            return None
+        t_list = self._t
+        if t_ns < t_list[self._start]:
+            return None
+        if t_ns >= t_list[-1]:
+            if t_ns - t_list[-1] > self.max_extrapolation_ns:
+                return None
+            return len(t_list) - 1, len(t_list) - 1, 0.0
+        i = bisect.bisect_right(t_list, t_ns, lo=self._start) - 1
+        t0, t1 = t_list[i], t_list[i + 1]
+        return i, i + 1, (t_ns - t0) / (t1 - t0)
+
+    def quaternion_at(self, t_ns: int) -> NDArray[np.float64] | None:
+        """The slerped ``q_nc`` at ``t_ns``, or None when ``t_ns`` is outside the history."""
+        b = self._bracket(t_ns)
+        if b is None:
+            return None
+        i, j, f = b
+        return self._q[i] if i == j else quat.slerp(self._q[i], self._q[j], f)
+
+    def rotation_at(self, t_ns: int) -> NDArray[np.float64] | None:
+        """``R_nc`` (3x3) at ``t_ns``, or None when ``t_ns`` is outside the history."""
+        q = self.quaternion_at(t_ns)
+        return None if q is None else quat.to_matrix(q)
+
+    def attitude_at(self, t_ns: int) -> CameraAttitude | None:
+        """The CameraAttitude at ``t_ns`` (sigmas: the larger of the two bracketing samples)."""
+        b = self._bracket(t_ns)
+        if b is None:
+            return None
+        i, j, f = b
+        q = self._q[i] if i == j else quat.slerp(self._q[i], self._q[j], f)
+        sigmas = tuple(max(a, c) for a, c in zip(self._sigma[i], self._sigma[j], strict=True))
+        return attitude_message(t_ns, quat.to_matrix(q), sigmas)
+
+
+@dataclass(slots=True)
+class AhrsState:
+    """Diagnostics of the ahrs estimator (for status/logs and the tests)."""
+
+    initialised: bool
+    gyro_bias_rad_s: tuple[float, float, float]
+    accelerometer_ignored: bool
+    magnetometer_ignored: bool
+    acceleration_error_rad: float
+    magnetic_error_rad: float
+    dropped_samples: int
+
+
+class AhrsEstimator:
+    """Gyro + accelerometer + magnetometer attitude through imufusion (config mode ``ahrs``)."""
+
+    def __init__(self, config: AttitudeConfig, declination_rad: float, nominal_rate_hz: float = 200.0) -> None:
+        self.config = config
+        self.declination_rad = declination_rad
+        self.history = AttitudeHistory(config.history_s)
+        self._R_true_mag = rot_z(declination_rad)
+        self._nominal_rate_hz = nominal_rate_hz
+        self._ahrs = imufusion.Ahrs()
+        settings = imufusion.AhrsSettings()
+        settings.convention = imufusion.CONVENTION_NED
+        settings.gain = config.gain
+        settings.gyroscope_range = config.gyroscope_range_deg_s
+        settings.acceleration_rejection = config.acceleration_rejection_deg
+        settings.magnetic_rejection = config.magnetic_rejection_deg
+        settings.rejection_timeout = config.recovery_trigger_period_s
+        settings.sample_rate = nominal_rate_hz
+        self._ahrs.set_settings(settings)
+        self._last_t_ns: int | None = None
+        self._lp1: NDArray[np.float64] | None = None
+        self._lp2: NDArray[np.float64] | None = None
+        self._bias = np.zeros(3)
+        self._since_accel_s = math.inf
+        self._since_mag_s = math.inf
+        self._dropped = 0
+        self._aided_s = 0.0
+        self._latest: CameraAttitude | None = None
+
+    @property
+    def latest(self) -> CameraAttitude | None:
+        return self._latest
+
+    @property
+    def state(self) -> AhrsState:
+        st = self._ahrs.get_internal_states()
+        return AhrsState(
+            initialised=not self._ahrs.get_flags().startup,
+            gyro_bias_rad_s=(float(self._bias[0]), float(self._bias[1]), float(self._bias[2])),
+            accelerometer_ignored=bool(st.accelerometer_ignored),
+            magnetometer_ignored=bool(st.magnetometer_ignored),
+            acceleration_error_rad=math.radians(float(st.acceleration_error)),
+            magnetic_error_rad=math.radians(float(st.magnetic_error)),
+            dropped_samples=self._dropped,
+        )
+
+    def _lowpass(self, accel: NDArray[np.float64], gyro: NDArray[np.float64], dt_s: float) -> NDArray[np.float64]:
+        if self._lp1 is None or self._lp2 is None:
+            self._lp1 = accel.copy()
+            self._lp2 = accel.copy()
+            return accel
+        # A world-fixed vector seen from the camera turns by -omega*dt each step.
+        dR_T = quat.to_matrix(quat.from_rotation_vector(-gyro * dt_s))
+        alpha = 1.0 - math.exp(-2.0 * math.pi * self.config.accel_lowpass_hz * dt_s)
+        self._lp1 = dR_T @ self._lp1
+        self._lp2 = dR_T @ self._lp2
+        self._lp1 += alpha * (accel - self._lp1)
+        self._lp2 += alpha * (self._lp1 - self._lp2)
+        return self._lp2
+
+    def update(self, sample: ImuSample) -> CameraAttitude | None:
+        """Absorb one IMU sample; return the attitude at ``sample.t_ns`` once initialised."""
+        cfg = self.config
+        if self._last_t_ns is None:
+            dt_s = 1.0 / self._nominal_rate_hz
+        else:
+            dt_s = (sample.t_ns - self._last_t_ns) * 1e-9
+            if dt_s <= 0.0:
+                self._dropped += 1
+                return None
+            dt_s = min(dt_s, _MAX_DT_S)
+        self._last_t_ns = sample.t_ns
+        gyro = np.asarray(sample.gyro_rad_s, dtype=float) - self._bias
+        accel = self._lowpass(np.asarray(sample.accel_m_s2, dtype=float), gyro, dt_s)
+        mag = calibrate_mag(sample.mag_ut, cfg.mag_hard_iron_ut, cfg.mag_soft_iron)
+        if not (np.all(np.isfinite(gyro)) and np.all(np.isfinite(accel)) and np.all(np.isfinite(mag))):
+            self._dropped += 1
+            return None
+        self._ahrs.set_sample_period(dt_s)
+        self._ahrs.update(np.degrees(gyro), accel / GRAVITY_M_S2, mag)
+        R_mag = quat.to_matrix(quat.normalize(np.asarray(self._ahrs.get_quaternion(), dtype=float)))
+        states = self._ahrs.get_internal_states()
+        starting = bool(self._ahrs.get_flags().startup)
+        flags = self._ahrs.get_flags()
+        starting = bool(flags.startup)
+        accel_used = not starting and not states.accelerometer_ignored
+        mag_used = not starting and not states.magnetometer_ignored
+        self._since_accel_s = 0.0 if accel_used else self._since_accel_s + dt_s
+        self._since_mag_s = 0.0 if mag_used else self._since_mag_s + dt_s
+        if starting:
+            return None
+        # A recovery forces a reference imufusion itself found wrong: never learn bias from it.
+        self._update_bias(
+            R_mag,
+            accel,
+            mag,
+            accel_used and not flags.acceleration_recovery,
+            mag_used and not flags.magnetic_recovery,
+            dt_s,
+        )
+        self._aided_s += dt_s
+        R_nc = self._R_true_mag @ R_mag
+        sigmas = self._sigmas()
+        self.history.push(sample.t_ns, R_nc, sigmas)
+        self._latest = attitude_message(sample.t_ns, R_nc, sigmas)
+        return self._latest
+
+    def _update_bias(
+        self,
+        R_mag: NDArray[np.float64],
+        accel: NDArray[np.float64],
+        mag: NDArray[np.float64],
+        accel_used: bool,
+        mag_used: bool,
+        dt_s: float,
+    ) -> None:
+        ki = self.config.bias_gain_per_s2
+        if self._aided_s < self.config.bias_acquire_s:
+            ki *= self.config.bias_acquire_factor
+        if ki == 0.0:
+            return
+        error_n = np.zeros(3)
+        if accel_used:
+            up_meas_n = R_mag @ (accel / np.linalg.norm(accel))
+            error_n += np.cross(up_meas_n, np.array([0.0, 0.0, -1.0]))
+        if mag_used:
+            horizontal = R_mag @ mag
+            norm = math.hypot(horizontal[0], horizontal[1])
+            if norm > 0.0:
+                error_n += np.array([0.0, 0.0, -horizontal[1] / norm])
+        if not error_n.any():
+            return
+        # Mahony PI: the integral of the (camera-frame) error is the bias estimate.
+        self._bias -= ki * (R_mag.T @ error_n) * dt_s
+        limit = math.radians(self.config.max_gyro_bias_deg_s)
+        np.clip(self._bias, -limit, limit, out=self._bias)
+
+    def _sigmas(self) -> tuple[float, float, float]:
+        cfg = self.config
+        growth = math.radians(cfg.unaided_growth_deg_s)
+        s_tilt = math.hypot(math.radians(cfg.sigma_tilt_deg), growth * min(self._since_accel_s, 3600.0))
+        s_az = math.hypot(math.radians(cfg.sigma_azimuth_deg), growth * min(self._since_mag_s, 3600.0))
+        s_roll = math.hypot(math.radians(cfg.sigma_roll_deg), growth * min(self._since_accel_s, 3600.0))
+        return s_tilt, s_az, s_roll
+
+
+class PaperEstimator:
+    """The paper's Eq. 8-10: accelerometer + magnetometer only, valid only at rest (mode ``paper``)."""
+
+    def __init__(self, config: AttitudeConfig, declination_rad: float) -> None:
+        self.config = config
+        self.declination_rad = declination_rad
+        self.history = AttitudeHistory(config.history_s)
+        self._latest: CameraAttitude | None = None
+
+    @property
+    def latest(self) -> CameraAttitude | None:
+        return self._latest
+
+    def update(self, sample: ImuSample) -> CameraAttitude | None:
+        """Attitude from this one sample (Eq. 8-10, magnetic azimuth + declination)."""
+        from pbvs_companion.model.attitude_paper import paper_attitude
+
+        cfg = self.config
+        mag = calibrate_mag(sample.mag_ut, cfg.mag_hard_iron_ut, cfg.mag_soft_iron)
+        roll, tilt, azimuth_mag = paper_attitude(np.asarray(sample.accel_m_s2, dtype=float), mag)
+        from pbvs_companion.model.rotation import camera_to_ned
+
+        R_nc = camera_to_ned(roll, tilt, azimuth_mag + self.declination_rad)
+        sigmas = (
+            math.radians(cfg.sigma_tilt_deg),
+            math.radians(cfg.sigma_azimuth_deg),
+            math.radians(cfg.sigma_roll_deg),
+        )
+        self.history.push(sample.t_ns, R_nc, sigmas)
+        self._latest = attitude_message(sample.t_ns, R_nc, sigmas)
+        return self._latest
+
+
+def joints_fc_rotation(joints: JointAngles, vehicle: VehicleAttitude) -> NDArray[np.float64]:
+    """``R_nc = R_nb(FC attitude) @ R_bc(gimbal joints)`` (3x3); the FC's yaw must be true heading."""
+    return body_to_ned(vehicle.roll_rad, vehicle.pitch_rad, vehicle.yaw_rad) @ camera_in_body(
+        joints.yaw_rad, joints.pitch_rad, joints.roll_rad
+    )
+
+
+def rotation_disagreement_rad(R_a: NDArray[np.float64], R_b: NDArray[np.float64]) -> float:
+    """The angle (rad) of the rotation between two attitudes."""
+    return quat.angle_between(quat.from_matrix(R_a), quat.from_matrix(R_b))
+
+
+class JointsFcChecker:
+    """Cross-checks ``ahrs`` against gimbal joints composed with the FC attitude (mode ``joints_fc``).
+
+    In ``joints_fc`` mode the composed attitude is what the fix uses; the AHRS history is the
+    check. A disagreement larger than the configured limit marks the attitude unhealthy.
+    """
+
+    def __init__(self, config: AttitudeConfig) -> None:
+        self.config = config
+        self.history = AttitudeHistory(config.history_s)
+        self.disagreements = 0
+        self.last_disagreement_rad = math.nan
+
+    def update(
+        self, joints: JointAngles, vehicle: VehicleAttitude, reference: AttitudeHistory | None = None
+    ) -> tuple[CameraAttitude, bool]:
+        """The composed attitude at the joints' time and whether it agrees with ``reference``."""
+        cfg = self.config
+        R_nc = joints_fc_rotation(joints, vehicle)
+        sigmas = (
+            math.radians(cfg.sigma_tilt_deg),
+            math.radians(cfg.sigma_azimuth_deg),
+            math.radians(cfg.sigma_roll_deg),
+        )
+        self.history.push(joints.t_ns, R_nc, sigmas)
+        healthy = True
+        if reference is not None:
+            R_ref = reference.rotation_at(joints.t_ns)
+            if R_ref is not None:
+                self.last_disagreement_rad = rotation_disagreement_rad(R_nc, R_ref)
+                if self.last_disagreement_rad > math.radians(cfg.joints_fc_max_disagreement_deg):
+                    self.disagreements += 1
+                    healthy = False
+        return attitude_message(joints.t_ns, R_nc, sigmas), healthy
+
+
+def make_attitude_estimator(config: AttitudeConfig, declination_rad: float) -> AhrsEstimator | PaperEstimator:
+    """The IMU-driven estimator for ``config.mode`` (``joints_fc`` still runs the AHRS as its check)."""
+    if config.mode == "paper":
+        return PaperEstimator(config, declination_rad)
+    return AhrsEstimator(config, declination_rad)

@@ -1,0 +1,326 @@
+"""A pure IMU/magnetometer/barometer simulator for the estimator tests and the simulator issue.
+
+A camera attitude trajectory ``R_nc(t)`` and a vehicle acceleration ``a_n(t)`` become what the
+gimbal's sensors would report in the camera frame: specific force (+g along the up axis at
+rest), gyro rate with bias and noise, and the raw magnetic field through a hard/soft-iron model.
+Everything is deterministic for a given seed.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+
+from pbvs_companion.messages import BaroSample, ImuSample
+from pbvs_companion.model.atmosphere import GRAVITY_M_S2, altitude_pressure_pa
+from pbvs_companion.model.rotation import camera_to_ned
+
+AttitudeFn = Callable[[float], NDArray[np.float64]]
+VectorFn = Callable[[float], NDArray[np.float64]]
+
+# The paper's landmark (Fuzhou), WMM2025 main field there in early 2026, micro-tesla NED.
+PAPER_FIELD_NED_UT = (35.78, -3.08, 29.89)
+
+
+def rotation_log(R: NDArray[np.float64]) -> NDArray[np.float64]:
+    """The rotation vector of ``R`` (angle < pi)."""
+    cos_angle = max(-1.0, min(1.0, (np.trace(R) - 1.0) / 2.0))
+    angle = math.acos(cos_angle)
+    w = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
+    if angle < 1e-9:
+        return 0.5 * w
+    return angle / (2.0 * math.sin(angle)) * w
+
+
+@dataclass(slots=True)
+class BandNoise:
+    """Deterministic band-limited noise: a sum of sinusoids with random frequencies and phases.
+
+    Each of the three axes has RMS ``rms_per_axis`` (the vector RMS is ``sqrt(3)`` times that).
+    """
+
+    rms_per_axis: float
+    low_hz: float
+    high_hz: float
+    seed: int = 0
+    tones: int = 40
+    _freq_hz: NDArray[np.float64] = field(init=False)
+    _phase_rad: NDArray[np.float64] = field(init=False)
+    _amp: float = field(init=False)
+
+    def __post_init__(self) -> None:
+        rng = np.random.default_rng(self.seed)
+        self._freq_hz = rng.uniform(self.low_hz, self.high_hz, size=(3, self.tones))
+        self._phase_rad = rng.uniform(0.0, 2.0 * math.pi, size=(3, self.tones))
+        # Each sinusoid has mean square amp^2/2.
+        self._amp = self.rms_per_axis * math.sqrt(2.0 / self.tones)
+
+    def __call__(self, t_s: float) -> NDArray[np.float64]:
+        return self._amp * np.sin(2.0 * math.pi * self._freq_hz * t_s + self._phase_rad).sum(axis=1)
+
+
+@dataclass(slots=True)
+class ImuSimConfig:
+    """Sensor model of the gimbal IMU (camera frame)."""
+
+    rate_hz: float = 200.0
+    gyro_bias_rad_s: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    gyro_noise_rad_s: float = math.radians(0.1)  # per-sample standard deviation
+    accel_noise_m_s2: float = 0.05
+    vibration_rms_m_s2: float = 0.0  # per axis
+    vibration_band_hz: tuple[float, float] = (40.0, 120.0)
+    mag_field_ned_ut: tuple[float, float, float] = PAPER_FIELD_NED_UT
+    mag_hard_iron_ut: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    mag_soft_iron: tuple[tuple[float, float, float], ...] = ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0))
+    mag_noise_ut: float = 0.3
+    seed: int = 0
+
+
+class ImuSimulator:
+    """Turn a camera attitude trajectory and vehicle acceleration into ImuSamples.
+
+    ``attitude(t_s)`` returns ``R_nc`` (3x3); ``accel_ned(t_s)`` the camera's kinematic
+    acceleration in NED (m/s^2, gravity excluded). The raw magnetometer reading is
+    ``m_raw = W^-1 (R_cn B_n) + b`` so that calibration ``W (m_raw - b)`` recovers the field.
+    """
+
+    def __init__(self, config: ImuSimConfig, attitude: AttitudeFn, accel_ned: VectorFn | None = None) -> None:
+        self.config = config
+        self._attitude = attitude
+        self._accel_ned = accel_ned or (lambda _t: np.zeros(3))
+        self._rng = np.random.default_rng(config.seed)
+        self._vibration = BandNoise(config.vibration_rms_m_s2, *config.vibration_band_hz, seed=config.seed + 1)
+        self._soft_inv = np.linalg.inv(np.asarray(config.mag_soft_iron, dtype=float))
+        self._field_n = np.asarray(config.mag_field_ned_ut, dtype=float)
+
+    def true_rate_rad_s(self, t_s: float, h_s: float = 1e-4) -> NDArray[np.float64]:
+        """Angular rate of the camera frame in the camera frame (central difference of R_nc)."""
+        R0 = self._attitude(t_s - 0.5 * h_s)
+        R1 = self._attitude(t_s + 0.5 * h_s)
+        return rotation_log(R0.T @ R1) / h_s
+
+    def sample(self, t_s: float) -> ImuSample:
+        """The ImuSample at ``t_s`` (its t_ns is ``t_s`` in ns)."""
+        cfg = self.config
+        R_nc = self._attitude(t_s)
+        gravity_n = np.array([0.0, 0.0, GRAVITY_M_S2])
+        specific_force_c = R_nc.T @ (self._accel_ned(t_s) - gravity_n)
+        accel = specific_force_c + self._vibration(t_s) + self._rng.normal(0.0, cfg.accel_noise_m_s2, 3)
+        gyro = (
+            self.true_rate_rad_s(t_s) + np.asarray(cfg.gyro_bias_rad_s) + self._rng.normal(0.0, cfg.gyro_noise_rad_s, 3)
+        )
+        mag_c = R_nc.T @ self._field_n
+        mag = self._soft_inv @ mag_c + np.asarray(cfg.mag_hard_iron_ut) + self._rng.normal(0.0, cfg.mag_noise_ut, 3)
+        return ImuSample(
+            t_ns=round(t_s * 1e9),
+            accel_m_s2=tuple(float(a) for a in accel),
+            gyro_rad_s=tuple(float(g) for g in gyro),
+            mag_ut=tuple(float(m) for m in mag),
+            temperature_c=25.0,
+        )
+
+    def samples(self, t0_s: float, t1_s: float) -> list[ImuSample]:
+        """Every sample from ``t0_s`` (inclusive) to ``t1_s`` (exclusive) at the IMU rate."""
+        n = int(round((t1_s - t0_s) * self.config.rate_hz))
+        return [self.sample(t0_s + i / self.config.rate_hz) for i in range(n)]
+
+
+def manoeuvre_attitude(seed: int = 0, jitter_rad: float = math.radians(1.0)) -> AttitudeFn:
+    """A tracking-like camera trajectory: tilt 55-80 deg, azimuth sweeping +-60 deg, roll +-3 deg.
+
+    Slow components follow a fly-by; ``jitter_rad`` adds 2-6 Hz gimbal jitter (the paper saw 2-3 deg).
+    """
+    rng = np.random.default_rng(seed)
+    phases = rng.uniform(0.0, 2.0 * math.pi, size=8)
+    az0 = rng.uniform(-math.pi, math.pi)
+    jf = rng.uniform(2.0, 6.0, size=3)
+
+    def attitude(t_s: float) -> NDArray[np.float64]:
+        tilt = math.radians(67.5) + math.radians(12.5) * math.sin(2 * math.pi * 0.03 * t_s + phases[0])
+        azimuth = az0 + math.radians(60.0) * math.sin(2 * math.pi * 0.02 * t_s + phases[1])
+        roll = math.radians(3.0) * math.sin(2 * math.pi * 0.11 * t_s + phases[2])
+        tilt += jitter_rad * math.sin(2 * math.pi * jf[0] * t_s + phases[3])
+        azimuth += jitter_rad * math.sin(2 * math.pi * jf[1] * t_s + phases[4])
+        roll += 0.5 * jitter_rad * math.sin(2 * math.pi * jf[2] * t_s + phases[5])
+        return camera_to_ned(roll, tilt, azimuth)
+
+    return attitude
+
+
+def horizontal_acceleration(peak_m_s2: float = 1.0, seed: int = 0, rest_s: float = 0.0) -> VectorFn:
+    """Back-and-forth horizontal manoeuvring with ``peak_m_s2`` acceleration on each of N and E.
+
+    Zero during the first ``rest_s`` seconds; the velocity stays bounded (a few m/s).
+    """
+    rng = np.random.default_rng(seed + 7)
+    f_hz = rng.uniform(0.05, 0.25, size=2)
+    ph = rng.uniform(0.0, 2.0 * math.pi, size=2)
+
+    def accel(t_s: float) -> NDArray[np.float64]:
+        if t_s < rest_s:
+            return np.zeros(3)
+        tt = t_s - rest_s
+        ramp = min(1.0, tt / 2.0)
+        return (
+            ramp
+            * peak_m_s2
+            * np.array(
+                [math.sin(2 * math.pi * f_hz[0] * tt + ph[0]), math.sin(2 * math.pi * f_hz[1] * tt + ph[1]), 0.0]
+            )
+        )
+
+    return accel
+
+
+def stop_and_go_acceleration(
+    peak_m_s2: float = 1.0, seed: int = 0, rest_s: float = 0.0, end_s: float = 3600.0
+) -> VectorFn:
+    """Stop-and-go inspection flying: accelerate at ``peak_m_s2`` for 1-3 s in a random horizontal
+    direction, cruise 2-6 s, brake at ``peak_m_s2`` for as long, hover 2-6 s, repeat.
+
+    Pulses have 0.3 s raised-cosine edges; the velocity returns to zero after every leg.
+    """
+    rng = np.random.default_rng(seed + 11)
+    pulses: list[tuple[float, float, NDArray[np.float64]]] = []
+    t = rest_s + 1.0
+    while t < end_s:
+        heading = rng.uniform(0.0, 2.0 * math.pi)
+        d = np.array([math.cos(heading), math.sin(heading), 0.0])
+        dur = rng.uniform(1.0, 3.0)
+        pulses.append((t, dur, d))
+        t += dur + rng.uniform(2.0, 6.0)
+        pulses.append((t, dur, -d))
+        t += dur + rng.uniform(2.0, 6.0)
+    starts = np.array([p[0] for p in pulses])
+    edge_s = 0.3
+
+    def accel(t_s: float) -> NDArray[np.float64]:
+        i = int(np.searchsorted(starts, t_s, side="right")) - 1
+        if i < 0:
+            return np.zeros(3)
+        t0, dur, d = pulses[i]
+        tau = t_s - t0
+        if tau > dur:
+            return np.zeros(3)
+        # Raised-cosine edges of edge_s on both sides; same area as a rectangle of length dur.
+        if tau < edge_s:
+            shape = 0.5 * (1.0 - math.cos(math.pi * tau / edge_s))
+        elif tau > dur - edge_s:
+            shape = 0.5 * (1.0 - math.cos(math.pi * (dur - tau) / edge_s))
+        else:
+            shape = 1.0
+        return peak_m_s2 * shape * d
+
+    return accel
+
+
+@dataclass(slots=True)
+class BaroSimConfig:
+    """Barometer model: QNH offset, linear drift, white noise."""
+
+    qnh_pa: float = 101_325.0
+    drift_m_per_s: float = 0.5 / 600.0
+    noise_m: float = 0.1
+    seed: int = 0
+
+
+class BaroSimulator:
+    """Pressure for a true altitude: ISA at QNH, plus a drifting altitude error and noise."""
+
+    def __init__(self, config: BaroSimConfig) -> None:
+        self.config = config
+        self._rng = np.random.default_rng(config.seed)
+
+    def sample(self, t_s: float, altitude_msl_m: float) -> BaroSample:
+        cfg = self.config
+        apparent = altitude_msl_m + cfg.drift_m_per_s * t_s + self._rng.normal(0.0, cfg.noise_m)
+        return BaroSample(
+            t_ns=round(t_s * 1e9), pressure_pa=altitude_pressure_pa(apparent, cfg.qnh_pa), temperature_c=20.0
+        )
+
+
+@dataclass(slots=True)
+class AttitudeErrors:
+    """Error statistics of an attitude run (radians)."""
+
+    tilt_rms_rad: float
+    azimuth_rms_rad: float
+    tilt_max_rad: float
+    azimuth_max_rad: float
+    samples: int
+
+
+def attitude_scenario(
+    seed: int = 0,
+    rest_s: float = 10.0,
+    manoeuvre_s: float = 120.0,
+    rate_hz: float = 200.0,
+    gyro_bias_deg_s: float = 0.5,
+    vibration_rms_m_s2: float = 1.5,
+    accel_peak_m_s2: float = 1.0,
+    accel_profile: str = "stop_and_go",
+    hard_iron_ut: tuple[float, float, float] = (12.0, -7.0, 4.0),
+) -> tuple[ImuSimulator, AttitudeFn, float]:
+    """The issue's AHRS scenario: rest, then a manoeuvre; returns (sim, truth, t_end_s).
+
+    ``accel_profile`` is ``"stop_and_go"`` (:func:`stop_and_go_acceleration`) or ``"sinusoid"``
+    (:func:`horizontal_acceleration`, continuous: the accelerometer is never a gravity reference).
+
+    The gyro bias is ``gyro_bias_deg_s`` on every axis with random signs (the worst case of
+    "up to"), vibration is per axis, and the magnetometer carries a hard- and soft-iron error
+    that the estimator must be configured to remove.
+    """
+    rng = np.random.default_rng(seed + 100)
+    signs = rng.choice([-1.0, 1.0], size=3)
+    truth_motion = manoeuvre_attitude(seed)
+
+    def truth(t_s: float) -> NDArray[np.float64]:
+        return truth_motion(max(t_s, rest_s))
+
+    soft = ((1.05, 0.02, 0.0), (0.02, 0.97, -0.01), (0.0, -0.01, 1.01))
+    cfg = ImuSimConfig(
+        rate_hz=rate_hz,
+        gyro_bias_rad_s=tuple(float(s) * math.radians(gyro_bias_deg_s) for s in signs),
+        vibration_rms_m_s2=vibration_rms_m_s2,
+        mag_hard_iron_ut=hard_iron_ut,
+        mag_soft_iron=soft,
+        seed=seed,
+    )
+    if accel_profile == "stop_and_go":
+        accel = stop_and_go_acceleration(accel_peak_m_s2, seed, rest_s=rest_s, end_s=rest_s + manoeuvre_s)
+    else:
+        accel = horizontal_acceleration(accel_peak_m_s2, seed, rest_s=rest_s)
+    sim = ImuSimulator(cfg, truth, accel)
+    return sim, truth, rest_s + manoeuvre_s
+
+
+def soft_iron_calibration(sim: ImuSimulator) -> tuple[tuple[float, float, float], tuple[tuple[float, ...], ...]]:
+    """The exact (hard_iron_ut, soft_iron) calibration for a simulator's magnetometer model."""
+    soft = np.asarray(sim.config.mag_soft_iron, dtype=float)
+    return sim.config.mag_hard_iron_ut, tuple(tuple(float(v) for v in row) for row in soft)
+
+
+def attitude_errors(estimates: list[tuple[float, NDArray[np.float64]]], truth: AttitudeFn) -> AttitudeErrors:
+    """Tilt and azimuth error statistics of ``[(t_s, R_nc_estimate), ...]`` against ``truth``."""
+    from pbvs_companion.model.rotation import camera_angles, wrap_pi
+
+    tilt_err = []
+    az_err = []
+    for t_s, R in estimates:
+        _, tilt_e, az_e = camera_angles(R)
+        _, tilt_t, az_t = camera_angles(truth(t_s))
+        tilt_err.append(tilt_e - tilt_t)
+        az_err.append(wrap_pi(az_e - az_t))
+    tilt = np.asarray(tilt_err)
+    az = np.asarray(az_err)
+    return AttitudeErrors(
+        tilt_rms_rad=float(np.sqrt(np.mean(tilt**2))),
+        azimuth_rms_rad=float(np.sqrt(np.mean(az**2))),
+        tilt_max_rad=float(np.max(np.abs(tilt))),
+        azimuth_max_rad=float(np.max(np.abs(az))),
+        samples=len(tilt),
+    )
