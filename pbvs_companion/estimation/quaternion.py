@@ -104,13 +104,11 @@ def slerp(p: Quaternion, q: Quaternion, fraction: float) -> Quaternion:
     """Spherical linear interpolation from ``p`` (fraction 0) to ``q`` (fraction 1), shortest path."""
     p = np.asarray(p, dtype=float)
     q = np.asarray(q, dtype=float)
-    d = float(np.dot(p, q))
-    if d < 0.0:
+    if float(np.dot(p, q)) < 0.0:
         q = -q
-        d = -d
-    if d > 0.9995:
-        # Nearly parallel: linear interpolation is exact to float precision and avoids 0/0.
-        return normalize(p + fraction * (q - p))
-    theta = math.acos(d)
+    # The half-angle by atan2 keeps full precision for nearly equal quaternions (acos does not).
+    theta = 2.0 * math.atan2(float(np.linalg.norm(q - p)), float(np.linalg.norm(q + p)))
     s = math.sin(theta)
+    if s < 1e-12:
+        return normalize(p + fraction * (q - p))
     return normalize((math.sin((1.0 - fraction) * theta) * p + math.sin(fraction * theta) * q) / s)

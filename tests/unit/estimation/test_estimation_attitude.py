@@ -1,0 +1,176 @@
+"""Camera attitude: ahrs against the issue's manoeuvre, paper mode's drift, history slerp, joints_fc."""
+
+from __future__ import annotations
+
+import datetime as dt
+import math
+
+import numpy as np
+import pytest
+
+from pbvs_companion.config.estimation import AttitudeConfig
+from pbvs_companion.estimation.attitude import (
+    AhrsEstimator,
+    AttitudeHistory,
+    JointsFcChecker,
+    PaperEstimator,
+    joints_fc_rotation,
+    make_attitude_estimator,
+    rotation_disagreement_rad,
+)
+from pbvs_companion.estimation.testing import (
+    ImuSimConfig,
+    ImuSimulator,
+    attitude_errors,
+    attitude_scenario,
+    soft_iron_calibration,
+)
+from pbvs_companion.messages import JointAngles, VehicleAttitude
+from pbvs_companion.model.declination import declination_rad, magnetic_field_ned_ut
+from pbvs_companion.model.rotation import body_to_ned, camera_angles, camera_in_body, camera_to_ned, wrap_pi
+
+LAT, LON = 26.054807, 119.198058
+DATE = dt.date(2026, 1, 1)
+
+
+def _declination() -> float:
+    return declination_rad(LAT, LON, DATE)
+
+
+def _run(estimator, sim: ImuSimulator, t_end_s: float, t_eval_s: float) -> list[tuple[float, np.ndarray]]:
+    out = []
+    rate = sim.config.rate_hz
+    for i in range(round(t_end_s * rate)):
+        t_s = i / rate
+        sample = sim.sample(t_s)
+        if estimator.update(sample) is not None and t_s >= t_eval_s:
+            out.append((t_s, estimator.history.rotation_at(sample.t_ns)))
+    return out
+
+
+@pytest.mark.parametrize(("roll_deg", "tilt_deg", "azimuth_deg"), [(0, 10, 0), (3, 70, 135), (-2, 80, -100)])
+def test_ahrs_at_rest_converges_to_true_attitude(roll_deg: float, tilt_deg: float, azimuth_deg: float) -> None:
+    R_true = camera_to_ned(math.radians(roll_deg), math.radians(tilt_deg), math.radians(azimuth_deg))
+    sim = ImuSimulator(
+        ImuSimConfig(mag_field_ned_ut=magnetic_field_ned_ut(LAT, LON, DATE), gyro_bias_rad_s=(0.005, -0.004, 0.003)),
+        lambda _t: R_true,
+    )
+    est = AhrsEstimator(AttitudeConfig(), _declination())
+    out = _run(est, sim, 20.0, 15.0)
+    errors = attitude_errors(out, lambda _t: R_true)
+    assert math.degrees(errors.tilt_rms_rad) < 0.1
+    assert math.degrees(errors.azimuth_rms_rad) < 0.3  # true azimuth: the declination (-4.9 deg) is applied
+    np.testing.assert_allclose(est.state.gyro_bias_rad_s, (0.005, -0.004, 0.003), atol=math.radians(0.05))
+
+
+def test_ahrs_meets_the_issue_target_during_a_manoeuvre() -> None:
+    """1.5 m/s^2 RMS vibration per axis at 40-120 Hz, 1 m/s^2 stop-and-go, 0.5 deg/s bias on every axis."""
+    sim, truth, t_end = attitude_scenario(seed=4, rest_s=10.0, manoeuvre_s=60.0)
+    hard, soft = soft_iron_calibration(sim)
+    est = AhrsEstimator(AttitudeConfig(mag_hard_iron_ut=hard, mag_soft_iron=soft), 0.0)
+    # The simulator's field has its own declination; the truth is relative to true north.
+    field = sim.config.mag_field_ned_ut
+    est = AhrsEstimator(AttitudeConfig(mag_hard_iron_ut=hard, mag_soft_iron=soft), math.atan2(field[1], field[0]))
+    errors = attitude_errors(_run(est, sim, t_end, 10.0), truth)
+    assert math.degrees(errors.tilt_rms_rad) <= 0.3
+    assert math.degrees(errors.azimuth_rms_rad) <= 0.7
+    bias = np.asarray(sim.config.gyro_bias_rad_s)
+    np.testing.assert_allclose(est.state.gyro_bias_rad_s, bias, atol=math.radians(0.05))
+
+
+def test_paper_mode_drifts_under_the_same_motion() -> None:
+    """Documents how far Eq. 8-10 is off under the issue's motion: degrees, where ahrs holds tenths.
+
+    With vibration every raw sample is off by ~9 deg; without vibration the 1 m/s^2 pulses alone
+    still tilt it by up to atan(1/9.81) = 5.8 deg, while at rest it is exact.
+    """
+    decl = None
+    results = {}
+    for vibration in (1.5, 0.0):
+        sim, truth, t_end = attitude_scenario(seed=4, rest_s=5.0, manoeuvre_s=20.0, vibration_rms_m_s2=vibration)
+        hard, soft = soft_iron_calibration(sim)
+        field = sim.config.mag_field_ned_ut
+        decl = math.atan2(field[1], field[0])
+        paper = PaperEstimator(AttitudeConfig(mode="paper", mag_hard_iron_ut=hard, mag_soft_iron=soft), decl)
+        results[vibration] = (
+            attitude_errors(_run(paper, sim, 5.0, 0.0), truth),
+            attitude_errors(_run(paper, sim, t_end, 5.0), truth),
+        )
+    vib_rest, vib_moving = results[1.5]
+    print({k: [round(math.degrees(e.tilt_rms_rad), 2) for e in v] for k, v in results.items()})
+    calm_rest, calm_moving = results[0.0]
+    assert math.degrees(vib_moving.tilt_rms_rad) > 3.0  # 10x the ahrs target
+    assert math.degrees(calm_rest.tilt_rms_rad) < 0.5  # accelerometer white noise only
+    assert math.degrees(calm_moving.tilt_max_rad) > 4.0
+    assert calm_moving.tilt_rms_rad > 5.0 * calm_rest.tilt_rms_rad
+    assert vib_rest.tilt_rms_rad > 10.0 * calm_rest.tilt_rms_rad
+
+
+def test_paper_mode_is_exact_at_rest_without_noise() -> None:
+    R_true = camera_to_ned(math.radians(2.0), math.radians(60.0), math.radians(40.0))
+    field = (30.0, 2.0, 20.0)
+    sim = ImuSimulator(
+        ImuSimConfig(mag_field_ned_ut=field, gyro_noise_rad_s=0.0, accel_noise_m_s2=0.0, mag_noise_ut=0.0),
+        lambda _t: R_true,
+    )
+    est = make_attitude_estimator(AttitudeConfig(mode="paper"), math.atan2(field[1], field[0]))
+    att = est.update(sim.sample(0.0))
+    assert att is not None
+    roll, tilt, az = camera_angles(R_true)
+    assert att.tilt_rad == pytest.approx(tilt, abs=1e-9)
+    assert wrap_pi(att.azimuth_rad - az) == pytest.approx(0.0, abs=1e-9)
+    assert att.roll_rad == pytest.approx(roll, abs=1e-9)
+
+
+def test_uncalibrated_magnetometer_costs_azimuth() -> None:
+    sim, truth, _ = attitude_scenario(seed=1, rest_s=15.0, manoeuvre_s=0.0)
+    field = sim.config.mag_field_ned_ut
+    decl = math.atan2(field[1], field[0])
+    hard, soft = soft_iron_calibration(sim)
+    good = attitude_errors(
+        _run(AhrsEstimator(AttitudeConfig(mag_hard_iron_ut=hard, mag_soft_iron=soft), decl), sim, 15.0, 10.0), truth
+    )
+    bad = attitude_errors(_run(AhrsEstimator(AttitudeConfig(), decl), sim, 15.0, 10.0), truth)
+    assert bad.azimuth_rms_rad > 5.0 * good.azimuth_rms_rad
+    assert math.degrees(good.azimuth_rms_rad) < 0.5
+
+
+def test_history_slerps_between_samples_and_refuses_outside() -> None:
+    hist = AttitudeHistory(span_s=1.0)
+    rate = math.radians(90.0)  # azimuth turning at 90 deg/s, sampled at 50 Hz
+    for i in range(200):
+        t_ns = i * 20_000_000
+        hist.push(t_ns, camera_to_ned(0.0, 1.0, rate * t_ns * 1e-9), (0.01, 0.02, 0.03))
+    newest = hist.newest_t_ns
+    assert newest is not None
+    # At least one second is kept.
+    assert hist.oldest_t_ns is not None and newest - hist.oldest_t_ns >= 1_000_000_000
+    t_query = newest - 333_333_333  # between samples
+    R = hist.rotation_at(t_query)
+    assert R is not None
+    assert rotation_disagreement_rad(R, camera_to_ned(0.0, 1.0, rate * t_query * 1e-9)) < math.radians(0.01)
+    att = hist.attitude_at(t_query)
+    assert att is not None and att.sigma_azimuth_rad == pytest.approx(0.02)
+    assert hist.rotation_at(newest - 1_100_000_000) is None  # expired
+    assert hist.rotation_at(newest + 100_000_000) is None  # no far extrapolation
+    before = len(hist)
+    hist.push(newest - 5, np.eye(3), (0.0, 0.0, 0.0))  # out of order: ignored
+    assert len(hist) == before
+
+
+def test_joints_fc_rotation_composes_body_and_gimbal() -> None:
+    joints = JointAngles(t_ns=0, yaw_rad=0.3, pitch_rad=-0.9, roll_rad=0.05)
+    vehicle = VehicleAttitude(t_ns=0, roll_rad=0.02, pitch_rad=-0.05, yaw_rad=1.2)
+    R = joints_fc_rotation(joints, vehicle)
+    np.testing.assert_allclose(R, body_to_ned(0.02, -0.05, 1.2) @ camera_in_body(0.3, -0.9, 0.05), atol=1e-12)
+    checker = JointsFcChecker(AttitudeConfig(mode="joints_fc", joints_fc_max_disagreement_deg=2.0))
+    reference = AttitudeHistory(1.0)
+    reference.push(0, R, (0.0, 0.0, 0.0))
+    _, healthy = checker.update(joints, vehicle, reference)
+    assert healthy
+    reference2 = AttitudeHistory(1.0)
+    reference2.push(10, R @ camera_to_ned(0.0, 0.0, math.radians(3.0)).T @ camera_to_ned(0.0, 0.0, 0.0), (0, 0, 0))
+    _, healthy2 = checker.update(JointAngles(10, 0.3, -0.9, 0.05), VehicleAttitude(10, 0.02, -0.05, 1.2), reference2)
+    assert not healthy2
+    assert checker.disagreements == 1
+    assert math.degrees(checker.last_disagreement_rad) == pytest.approx(3.0, abs=1e-6)
