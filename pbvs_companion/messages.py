@@ -15,6 +15,7 @@ Frames (see docs/conventions.md):
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 Vec3 = tuple[float, float, float]
@@ -131,7 +132,7 @@ class Fix:
     """One per-frame position fix of the UAV body origin.
 
     ``north_m``/``east_m`` are the UAV's offset from the landmark; ``cov_ne_m2`` is the 2x2
-    north/east covariance, row-major.
+    north/east covariance, row-major. ``sigma_alt_m`` is the 1-sigma of ``alt_m`` (NaN = unknown).
     """
 
     t_ns: int
@@ -142,6 +143,7 @@ class Fix:
     north_m: float
     east_m: float
     cov_ne_m2: tuple[float, float, float, float]
+    sigma_alt_m: float = math.nan
 
 
 @dataclass(frozen=True, slots=True)

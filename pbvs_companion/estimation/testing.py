@@ -324,3 +324,107 @@ def attitude_errors(estimates: list[tuple[float, NDArray[np.float64]]], truth: A
         azimuth_max_rad=float(np.max(np.abs(az))),
         samples=len(tilt),
     )
+
+
+@dataclass(slots=True)
+class FilterMonteCarlo:
+    """Results of :func:`position_filter_monte_carlo`."""
+
+    mean_nees: NDArray[np.float64]  # (steps,) average NEES over runs
+    nees_bounds: tuple[float, float]  # two-sided 95% bounds of the run-average NEES
+    fraction_in_bounds: float
+    mean_error_ne_m: NDArray[np.float64]  # (2,) error averaged over runs and steps
+    mean_error_sigma_m: NDArray[np.float64]  # (2,) its standard error
+    outliers: int
+    outliers_rejected: int
+    good_rejected: int
+    good: int
+    mean_nis: float
+    resets: int
+
+
+def position_filter_monte_carlo(
+    runs: int = 200,
+    steps: int = 100,
+    rate_hz: float = 10.0,
+    outlier_rate: float = 0.05,
+    seed: int = 0,
+    accel_psd_m2_s3: float = 0.5,
+) -> FilterMonteCarlo:
+    """NEES/NIS consistency of the position filter on truth drawn from its own CV model.
+
+    Fix covariances are anisotropic like real fixes (range sigma 0.3-1.0 m, lateral 0.1-0.4 m,
+    random bearing); outliers are displaced 5-30 m in a random direction, from the fourth fix on.
+    """
+    from pbvs_companion.config.estimation import FilterConfig
+    from pbvs_companion.estimation.chi2 import chi2_ppf
+    from pbvs_companion.estimation.position_filter import Outcome, PositionFilter
+    from pbvs_companion.messages import Fix
+    from pbvs_companion.model.geodesy import offset_ne_to_geodetic
+
+    ref_lat, ref_lon = 26.054807, 119.198058
+    rng = np.random.default_rng(seed)
+    cfg = FilterConfig(accel_psd_m2_s3=accel_psd_m2_s3)
+    dt = 1.0 / rate_hz
+    q = accel_psd_m2_s3
+    Q1 = q * np.array([[dt**3 / 3.0, dt**2 / 2.0], [dt**2 / 2.0, dt]])
+    L = np.linalg.cholesky(Q1)
+    nees = np.zeros((runs, steps))
+    errors = np.zeros((runs, steps, 2))
+    outliers = outliers_rejected = good_rejected = good = resets = 0
+    nis_values = []
+    for run in range(runs):
+        filt = PositionFilter(cfg, ref_lat, ref_lon, 10.0)
+        pos = rng.uniform(-15.0, 15.0, 2)
+        vel = rng.normal(0.0, 1.0, 2)
+        for k in range(steps):
+            if k > 0:
+                for axis in range(2):
+                    w = L @ rng.normal(size=2)
+                    pos[axis] += vel[axis] * dt + w[0]
+                    vel[axis] += w[1]
+            bearing = rng.uniform(0.0, 2.0 * math.pi)
+            rot = np.array([[math.cos(bearing), -math.sin(bearing)], [math.sin(bearing), math.cos(bearing)]])
+            R = rot @ np.diag([rng.uniform(0.3, 1.0) ** 2, rng.uniform(0.1, 0.4) ** 2]) @ rot.T
+            z = pos + np.linalg.cholesky(R) @ rng.normal(size=2)
+            is_outlier = k >= 3 and rng.random() < outlier_rate
+            if is_outlier:
+                direction = rng.uniform(0.0, 2.0 * math.pi)
+                z = z + rng.uniform(5.0, 30.0) * np.array([math.cos(direction), math.sin(direction)])
+            lat, lon = offset_ne_to_geodetic(ref_lat, ref_lon, float(z[0]), float(z[1]))
+            t_ns = round((run * 1000.0 + k * dt) * 1e9)
+            fix = Fix(t_ns, 0, lat, lon, 12.0, float(z[0]), float(z[1]), tuple(float(v) for v in R.ravel()), 0.2)
+            outcome = filt.update(fix)
+            if outcome is Outcome.RESET:
+                resets += 1
+            if is_outlier:
+                outliers += 1
+                outliers_rejected += outcome is Outcome.REJECTED
+            elif k > 0:
+                good += 1
+                good_rejected += outcome is Outcome.REJECTED
+                if outcome in (Outcome.ACCEPTED, Outcome.REJECTED):
+                    nis_values.append(filt.last_nis)
+            truth = np.array([pos[0], pos[1], vel[0], vel[1]])
+            nees[run, k] = filt.nees(truth)
+            errors[run, k] = filt.state[:2] - pos
+    mean_nees = nees.mean(axis=0)
+    dof = 4 * runs
+    bounds = (chi2_ppf(0.025, dof) / runs, chi2_ppf(0.975, dof) / runs)
+    settled = mean_nees[10:]  # the first second starts from an uninformative velocity prior
+    in_bounds = float(np.mean((settled >= bounds[0]) & (settled <= bounds[1])))
+    flat = errors[:, 10:, :].reshape(-1, 2)
+    per_run = errors[:, 10:, :].mean(axis=1)
+    return FilterMonteCarlo(
+        mean_nees=mean_nees,
+        nees_bounds=bounds,
+        fraction_in_bounds=in_bounds,
+        mean_error_ne_m=flat.mean(axis=0),
+        mean_error_sigma_m=per_run.std(axis=0, ddof=1) / math.sqrt(runs),
+        outliers=outliers,
+        outliers_rejected=outliers_rejected,
+        good_rejected=good_rejected,
+        good=good,
+        mean_nis=float(np.mean(nis_values)),
+        resets=resets,
+    )

@@ -1,0 +1,224 @@
+"""The position filter: constant velocity in a local north/east(/down) frame, with integrity.
+
+State ``[n, e, vn, ve]`` (or ``[n, e, d, vn, ve, vd]`` with ``track_down``) in metres about a
+reference point (landmark 0), driven by white acceleration. Each per-frame :class:`Fix` is
+gated by the chi-square test on its normalized innovation squared (NIS) before a Joseph-form
+update (filterpy's ``KalmanFilter.update``). The filter coasts at most ``coast_limit_s`` without
+an accepted fix, re-initialises (and bumps ``reset_counter``) after a run of rejections or a
+coast, and keeps NIS (and NEES against a given truth) for consistency checks.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from filterpy.kalman import KalmanFilter
+from numpy.typing import NDArray
+
+from pbvs_companion.config.estimation import FilterConfig
+from pbvs_companion.estimation.chi2 import chi2_ppf
+from pbvs_companion.messages import Fix, PositionEstimate
+from pbvs_companion.model.geodesy import local_ne_m, offset_ne_to_geodetic
+
+_NO_ALT_SIGMA_M = 10.0  # reported when the fixes carry no altitude uncertainty
+
+
+class Outcome(enum.Enum):
+    """What :meth:`PositionFilter.update` did with a fix."""
+
+    INITIALISED = "initialised"
+    ACCEPTED = "accepted"
+    REJECTED = "rejected"
+    RESET = "reset"
+    STALE = "stale"
+    OUT_OF_ORDER = "out_of_order"
+    INVALID = "invalid"
+
+
+@dataclass(slots=True)
+class FilterCounters:
+    accepted: int = 0
+    rejected: int = 0
+    resets: int = 0
+    stale: int = 0
+    out_of_order: int = 0
+    invalid: int = 0
+
+
+class PositionFilter:
+    """Constant-velocity Kalman filter over per-frame fixes (see the module docstring)."""
+
+    def __init__(self, config: FilterConfig, ref_lat_deg: float, ref_lon_deg: float, ref_alt_m: float) -> None:
+        self.config = config
+        self.ref_lat_deg = ref_lat_deg
+        self.ref_lon_deg = ref_lon_deg
+        self.ref_alt_m = ref_alt_m
+        self.axes = 3 if config.track_down else 2
+        self.dim = 2 * self.axes
+        self.kf = KalmanFilter(dim_x=self.dim, dim_z=self.axes)
+        self.kf.H = np.hstack([np.eye(self.axes), np.zeros((self.axes, self.axes))])
+        self.counters = FilterCounters()
+        self.reset_counter = 0
+        self.last_nis = math.nan
+        self.gate_nis: dict[int, float] = {d: chi2_ppf(config.gate_probability, d) for d in (2, 3)}
+        self.t_ns: int | None = None
+        self._last_accept_t_ns: int | None = None
+        self._consecutive_rejections = 0
+        self._alt_m = ref_alt_m
+        self._sigma_alt_m = _NO_ALT_SIGMA_M
+
+    @property
+    def initialised(self) -> bool:
+        return self.t_ns is not None
+
+    @property
+    def state(self) -> NDArray[np.float64]:
+        """The state vector, shape (4,) or (6,): positions then velocities."""
+        return self.kf.x.ravel().copy()
+
+    @property
+    def covariance(self) -> NDArray[np.float64]:
+        return self.kf.P.copy()
+
+    def nees(self, true_state: NDArray[np.float64]) -> float:
+        """Normalized estimation error squared against a true state of the same layout."""
+        err = self.kf.x.ravel() - np.asarray(true_state, dtype=float)
+        return float(err @ np.linalg.solve(self.kf.P, err))
+
+    def _transition(self, dt_s: float) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        n = self.axes
+        F = np.eye(self.dim)
+        F[:n, n:] = dt_s * np.eye(n)
+        q = self.config.accel_psd_m2_s3
+        Q = np.zeros((self.dim, self.dim))
+        Q[:n, :n] = q * dt_s**3 / 3.0 * np.eye(n)
+        Q[:n, n:] = Q[n:, :n] = q * dt_s**2 / 2.0 * np.eye(n)
+        Q[n:, n:] = q * dt_s * np.eye(n)
+        return F, Q
+
+    def _measurement(self, fix: Fix) -> tuple[NDArray[np.float64], NDArray[np.float64]] | None:
+        north, east = local_ne_m(self.ref_lat_deg, self.ref_lon_deg, fix.lat_deg, fix.lon_deg)
+        R_ne = np.asarray(fix.cov_ne_m2, dtype=float).reshape(2, 2)
+        R_ne = 0.5 * (R_ne + R_ne.T)
+        if not (np.all(np.isfinite(R_ne)) and np.linalg.eigvalsh(R_ne)[0] > 0.0 and math.isfinite(north + east)):
+            return None
+        if self.axes == 2:
+            return np.array([north, east]), R_ne
+        sigma_alt = fix.sigma_alt_m if math.isfinite(fix.sigma_alt_m) and fix.sigma_alt_m > 0.0 else _NO_ALT_SIGMA_M
+        R = np.zeros((3, 3))
+        R[:2, :2] = R_ne
+        R[2, 2] = sigma_alt**2
+        return np.array([north, east, self.ref_alt_m - fix.alt_m]), R
+
+    def _initialise(self, fix: Fix, z: NDArray[np.float64], R: NDArray[np.float64]) -> None:
+        n = self.axes
+        self.kf.x = np.concatenate([z, np.zeros(n)]).reshape(-1, 1)
+        P = np.zeros((self.dim, self.dim))
+        P[:n, :n] = R
+        P[n:, n:] = self.config.initial_velocity_sigma_m_s**2 * np.eye(n)
+        self.kf.P = P
+        self.t_ns = fix.t_ns
+        self._last_accept_t_ns = fix.t_ns
+        self._consecutive_rejections = 0
+
+    def reset(self) -> None:
+        """Forget the state (e.g. on a landmark change); the next fix re-initialises and counts a reset."""
+        if self.t_ns is not None:
+            self.reset_counter += 1
+            self.counters.resets += 1
+        self.t_ns = None
+        self._last_accept_t_ns = None
+
+    def update(self, fix: Fix) -> Outcome:
+        """Absorb one fix (fixes must come in exposure-time order)."""
+        meas = self._measurement(fix)
+        if meas is None:
+            self.counters.invalid += 1
+            return Outcome.INVALID
+        z, R = meas
+        self._alt_m = fix.alt_m
+        if math.isfinite(fix.sigma_alt_m) and fix.sigma_alt_m > 0.0:
+            self._sigma_alt_m = fix.sigma_alt_m
+        if self.t_ns is None:
+            self._initialise(fix, z, R)
+            self.counters.accepted += 1
+            return Outcome.INITIALISED
+        if fix.t_ns < self.t_ns:
+            self.counters.out_of_order += 1
+            return Outcome.OUT_OF_ORDER
+        assert self._last_accept_t_ns is not None
+        if (fix.t_ns - self._last_accept_t_ns) * 1e-9 > self.config.coast_limit_s:
+            # Coasted out: the old state is no longer worth gating against.
+            self.reset_counter += 1
+            self.counters.resets += 1
+            self._initialise(fix, z, R)
+            self.counters.accepted += 1
+            return Outcome.RESET
+        F, Q = self._transition((fix.t_ns - self.t_ns) * 1e-9)
+        self.kf.predict(F=F, Q=Q)
+        self.t_ns = fix.t_ns
+        H = self.kf.H
+        y = z - (H @ self.kf.x).ravel()
+        S = H @ self.kf.P @ H.T + R
+        nis = float(y @ np.linalg.solve(S, y))
+        self.last_nis = nis
+        if nis > self.gate_nis[self.axes]:
+            self.counters.rejected += 1
+            self._consecutive_rejections += 1
+            if self._consecutive_rejections >= self.config.reset_after_rejections:
+                # The filter, not the fixes, is wrong (a jump, or a bad initialisation).
+                self.reset_counter += 1
+                self.counters.resets += 1
+                self._initialise(fix, z, R)
+                return Outcome.RESET
+            return Outcome.REJECTED
+        self.kf.update(z.reshape(-1, 1), R=R)  # filterpy's update is the Joseph form
+        self.counters.accepted += 1
+        self._consecutive_rejections = 0
+        self._last_accept_t_ns = fix.t_ns
+        return Outcome.ACCEPTED
+
+    def predicted(self, t_ns: int) -> tuple[NDArray[np.float64], NDArray[np.float64]] | None:
+        """State and covariance propagated to ``t_ns`` (not stored), or None when uninitialised."""
+        if self.t_ns is None:
+            return None
+        F, Q = self._transition(max(0.0, (t_ns - self.t_ns) * 1e-9))
+        x = F @ self.kf.x
+        P = F @ self.kf.P @ F.T + Q
+        return x.ravel(), P
+
+    def estimate(self, t_ns: int) -> PositionEstimate | None:
+        """The estimate at ``t_ns``; None before the first fix or beyond the coasting limit."""
+        if self.t_ns is None or self._last_accept_t_ns is None:
+            return None
+        age_s = (t_ns - self._last_accept_t_ns) * 1e-9
+        if age_s > self.config.coast_limit_s:
+            return None
+        pred = self.predicted(max(t_ns, self.t_ns))
+        assert pred is not None
+        x, P = pred
+        n = self.axes
+        lat, lon = offset_ne_to_geodetic(self.ref_lat_deg, self.ref_lon_deg, float(x[0]), float(x[1]))
+        if n == 3:
+            alt = self.ref_alt_m - float(x[2])
+            sigma_down = math.sqrt(P[2, 2])
+            vel = (float(x[3]), float(x[4]), float(x[5]))
+        else:
+            alt = self._alt_m
+            sigma_down = self._sigma_alt_m
+            vel = (float(x[2]), float(x[3]), 0.0)
+        return PositionEstimate(
+            t_ns=max(t_ns, self.t_ns),
+            lat_deg=lat,
+            lon_deg=lon,
+            alt_m=alt,
+            vel_ned_m_s=vel,
+            cov_ne_m2=(float(P[0, 0]), float(P[0, 1]), float(P[1, 0]), float(P[1, 1])),
+            sigma_down_m=sigma_down,
+            sigma_vel_m_s=math.sqrt(max(P[n, n], P[n + 1, n + 1])),
+            reset_counter=self.reset_counter,
+            healthy=age_s <= self.config.coast_limit_s,
+        )

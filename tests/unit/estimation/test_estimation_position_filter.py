@@ -1,0 +1,109 @@
+"""Position filter: consistency over 200 Monte-Carlo runs, gating, coasting, resets, chi-square."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from pbvs_companion.config.estimation import FilterConfig
+from pbvs_companion.estimation.chi2 import chi2_cdf, chi2_ppf
+from pbvs_companion.estimation.position_filter import Outcome, PositionFilter
+from pbvs_companion.estimation.testing import position_filter_monte_carlo
+from pbvs_companion.messages import Fix
+from pbvs_companion.model.geodesy import local_ne_m, offset_ne_to_geodetic
+
+REF = (26.054807, 119.198058, 10.0)
+
+
+def _fix(t_s: float, north_m: float, east_m: float, sigma_m: float = 0.3, alt_m: float = 13.5) -> Fix:
+    lat, lon = offset_ne_to_geodetic(REF[0], REF[1], north_m, east_m)
+    return Fix(round(t_s * 1e9), 0, lat, lon, alt_m, north_m, east_m, (sigma_m**2, 0.0, 0.0, sigma_m**2), 0.2)
+
+
+@pytest.mark.parametrize(
+    ("p", "df", "expected"), [(0.999, 2, 13.8155), (0.999, 3, 16.2662), (0.95, 1, 3.8415), (0.975, 800, 880.275)]
+)
+def test_chi2_quantiles(p: float, df: int, expected: float) -> None:
+    assert chi2_ppf(p, df) == pytest.approx(expected, rel=2e-4)
+    assert chi2_cdf(chi2_ppf(p, df), df) == pytest.approx(p, abs=1e-9)
+
+
+def test_nees_consistent_over_200_runs_with_5_percent_outliers() -> None:
+    result = position_filter_monte_carlo(runs=200, steps=40, outlier_rate=0.05, seed=3)
+    lo, hi = result.nees_bounds
+    settled = result.mean_nees[10:]
+    assert lo <= float(settled.mean()) <= hi
+    # 95% bounds: about 95% of the steps inside; 80% leaves room for the steps' correlation.
+    assert result.fraction_in_bounds >= 0.8
+    assert result.outliers > 300
+    assert result.outliers_rejected >= 0.99 * result.outliers
+    assert result.good_rejected <= 0.005 * result.good  # the 99.9% gate
+    # No bias from the outliers: the mean error is within 4 standard errors of zero.
+    assert np.all(np.abs(result.mean_error_ne_m) <= 4.0 * result.mean_error_sigma_m)
+    assert result.mean_nis == pytest.approx(2.0, rel=0.1)
+
+
+def test_velocity_estimate_and_geodetic_output() -> None:
+    filt = PositionFilter(FilterConfig(), *REF)
+    rng = np.random.default_rng(0)
+    for k in range(100):
+        t = k / 10.0
+        filt.update(_fix(t, 5.0 + 2.0 * t + rng.normal(0, 0.3), -3.0 - 1.0 * t + rng.normal(0, 0.3)))
+    est = filt.estimate(round(9.95e9))
+    assert est is not None and est.healthy
+    assert est.vel_ned_m_s[0] == pytest.approx(2.0, abs=0.3)
+    assert est.vel_ned_m_s[1] == pytest.approx(-1.0, abs=0.3)
+    north, east = local_ne_m(REF[0], REF[1], est.lat_deg, est.lon_deg)
+    assert north == pytest.approx(5.0 + 2.0 * 9.95, abs=0.4)
+    assert east == pytest.approx(-3.0 - 9.95, abs=0.4)
+    assert est.sigma_down_m == pytest.approx(0.2)
+    assert 0.0 < est.cov_ne_m2[0] < 0.09
+
+
+def test_coasting_limit_then_reset_on_the_next_fix() -> None:
+    filt = PositionFilter(FilterConfig(coast_limit_s=1.0), *REF)
+    assert filt.estimate(0) is None
+    assert filt.update(_fix(0.0, 1.0, 1.0)) is Outcome.INITIALISED
+    assert filt.update(_fix(0.1, 1.0, 1.0)) is Outcome.ACCEPTED
+    assert filt.estimate(round(1.05e9)) is not None
+    assert filt.estimate(round(1.15e9)) is None  # no output after 1 s without an accepted fix
+    assert filt.update(_fix(3.0, 20.0, 1.0)) is Outcome.RESET
+    est = filt.estimate(round(3.0e9))
+    assert est is not None and est.reset_counter == 1
+
+
+def test_gate_rejects_then_resets_after_a_run_of_rejections() -> None:
+    filt = PositionFilter(FilterConfig(reset_after_rejections=4), *REF)
+    for k in range(20):
+        filt.update(_fix(k * 0.1, 0.0, 0.0))
+    assert filt.update(_fix(2.0, 15.0, 0.0)) is Outcome.REJECTED
+    assert filt.last_nis > filt.gate_nis[2]
+    # The landmark really moved (wrong survey, or a new landmark): after 4 rejections, re-initialise.
+    outcomes = [filt.update(_fix(2.1 + 0.1 * k, 15.0, 0.0)) for k in range(3)]
+    assert outcomes == [Outcome.REJECTED, Outcome.REJECTED, Outcome.RESET]
+    assert filt.counters.rejected == 4 and filt.counters.resets == 1  # the resetting fix failed the gate too
+    est = filt.estimate(round(2.3e9))
+    assert est is not None and est.reset_counter == 1
+    assert local_ne_m(REF[0], REF[1], est.lat_deg, est.lon_deg)[0] == pytest.approx(15.0, abs=0.01)
+
+
+def test_out_of_order_and_invalid_fixes_are_counted_and_dropped() -> None:
+    filt = PositionFilter(FilterConfig(), *REF)
+    filt.update(_fix(1.0, 0.0, 0.0))
+    assert filt.update(_fix(0.5, 0.0, 0.0)) is Outcome.OUT_OF_ORDER
+    bad = Fix(round(1.1e9), 0, REF[0], REF[1], 12.0, 0.0, 0.0, (math.nan, 0.0, 0.0, 1.0))
+    assert filt.update(bad) is Outcome.INVALID
+    assert filt.counters.out_of_order == 1 and filt.counters.invalid == 1
+
+
+def test_track_down_estimates_altitude() -> None:
+    filt = PositionFilter(FilterConfig(track_down=True), *REF)
+    for k in range(50):
+        filt.update(_fix(k * 0.1, 1.0, 2.0, alt_m=13.5 + 0.5 * k * 0.1))
+    est = filt.estimate(round(4.9e9))
+    assert est is not None
+    assert est.alt_m == pytest.approx(13.5 + 0.5 * 4.9, abs=0.2)
+    assert est.vel_ned_m_s[2] == pytest.approx(-0.5, abs=0.2)  # climbing: down velocity negative
+    assert est.sigma_down_m < 0.2
