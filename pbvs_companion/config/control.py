@@ -1,12 +1,57 @@
-"""The visual-servo rate controller (owned by the Estimation/control issue)."""
+"""The visual-servo rate controller and its modes (owned by the Estimation/control issue)."""
 
 from __future__ import annotations
 
-from pydantic import Field
+from pydantic import Field, model_validator
 
 from pbvs_companion.config._base import Section
 
 
+class SearchConfig(Section):
+    """The SEARCH sweep: boustrophedon yaw passes at each pitch level (gimbal joint angles)."""
+
+    yaw_min_deg: float = Field(default=-90.0, ge=-360.0, le=360.0)
+    yaw_max_deg: float = Field(default=90.0, ge=-360.0, le=360.0)
+    pitch_levels_deg: tuple[float, ...] = Field(default=(-30.0, -50.0, -70.0), min_length=1, max_length=16)
+    sweep_rate_deg_s: float = Field(default=30.0, gt=0.0, le=360.0)
+
+    @model_validator(mode="after")
+    def _ordered(self) -> SearchConfig:
+        if self.yaw_max_deg <= self.yaw_min_deg:
+            raise ValueError("yaw_max_deg must be greater than yaw_min_deg")
+        if any(not -135.0 <= p <= 45.0 for p in self.pitch_levels_deg):
+            raise ValueError("pitch levels must be within the gimbal's -135..45 deg")
+        return self
+
+
+class ModesConfig(Section):
+    """SEARCH/ACQUIRE/TRACK/LOST transitions."""
+
+    acquire_frames: int = Field(default=3, ge=1, le=100, description="consecutive detections to confirm")
+    acquire_error_px: float = Field(default=50.0, gt=0.0, le=5000.0, description="confirm only this near the centre")
+    acquire_miss_frames: int = Field(default=3, ge=1, le=1000, description="misses that abort ACQUIRE")
+    lost_miss_frames: int = Field(default=5, ge=1, le=1000, description="misses that turn TRACK into LOST")
+    lost_timeout_s: float = Field(default=2.0, gt=0.0, le=60.0, description="LOST this long goes back to SEARCH")
+
+
 class ServoConfig(Section):
+    """Eq. 18-23: image-Jacobian motion compensation plus PID in pixel space, rate and slew limits.
+
+    The PID acts on the pixel error ``e`` (px) and asks for an error rate
+    ``e_dot_ref = -(kp e + ki int(e) + kd d(e_f)/dt)`` (px/s), which ``J_wc^-1`` turns into joint
+    rates together with the motion compensation ``-J_wc^-1 f_v1`` (Eq. 22).
+    """
+
     max_rate_deg_s: float = Field(default=180.0, gt=0.0, le=1000.0)
     max_accel_deg_s2: float = Field(default=2000.0, gt=0.0, le=100000.0)
+    kp_per_s: float = Field(default=25.0, ge=0.0, le=1000.0)
+    ki_per_s2: float = Field(default=4.0, ge=0.0, le=10000.0)
+    kd: float = Field(default=0.02, ge=0.0, le=10.0, description="seconds (derivative time times kp)")
+    derivative_lowpass_hz: float = Field(default=10.0, gt=0.0, le=500.0)
+    integral_limit_px_s: float = Field(default=200.0, ge=0.0, le=100000.0)
+    jacobian_damping_px: float = Field(default=20.0, ge=0.0, le=10000.0, description="damped inverse near nadir")
+    max_prediction_s: float = Field(default=0.5, gt=0.0, le=5.0, description="oldest detection still predicted")
+    motion_compensation: bool = True
+    latency_compensation: bool = True
+    search: SearchConfig = SearchConfig()
+    modes: ModesConfig = ModesConfig()

@@ -1,0 +1,229 @@
+"""The visual-servo rate controller (paper section 3.3, Eq. 18-23), with latency compensation.
+
+Joint rates ``w = (yaw_rate, pitch_rate)`` move the landmark's pixel error ``e = (u - u0, v - v0)``
+(Eq. 20) as ``e_dot = f_v1 + J_wc w`` (Eq. 21). ``J_wc`` here is the exact image Jacobian of the
+two joints at the current joint angles, ``N_2(e) @ G(joints)``, where ``N_2`` is the paper's
+rotational interaction matrix (Eq. 16) and ``G`` maps joint rates to the camera's angular
+velocity; at pitch 0 it is exactly the paper's Eq. 18 (see the tests). ``f_v1`` is the image
+motion from the UAV's velocity (Eq. 21), with the depth taken along the pixel's own ray
+(``cz3 = dH / cos(theta)`` on the optical axis).
+
+The command is ``w = J_wc^-1 (e_dot_ref - f_v1)`` (Eq. 22) with ``e_dot_ref`` from a PID on the
+error (Eq. 23, written in pixel space so that its gains do not depend on the geometry), rate and
+slew limited. ``J_wc^-1`` is a damped inverse so that the singular yaw axis near nadir never asks
+for unbounded rates.
+
+Latency compensation: a detection describes the image at its exposure time. The landmark's ray
+at exposure is turned by the gimbal's rotation since then (joint angles at both times) and
+moved by the UAV's displacement, giving the pixel *now*.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from pbvs_companion.config.control import ServoConfig
+from pbvs_companion.messages import JointAngles, RateCommand
+from pbvs_companion.model.camera import Intrinsics, normalize_pixel
+from pbvs_companion.model.rotation import camera_in_body, rot_y, rot_z
+
+
+def paper_j_wc(e_u_px: float, e_v_px: float, fx_px: float, fy_px: float) -> NDArray[np.float64]:
+    """Eq. 18: d(e_u, e_v)/d(psi_dot, theta_dot) for a camera panning about its y and tilting about its x axis."""
+    return np.array(
+        [
+            [-(fx_px**2 + e_u_px**2) / fx_px, e_u_px * e_v_px / fy_px],
+            [-e_u_px * e_v_px / fx_px, (fy_px**2 + e_v_px**2) / fy_px],
+        ]
+    )
+
+
+def n1_matrix(e_u_px: float, e_v_px: float, fx_px: float, fy_px: float) -> NDArray[np.float64]:
+    """N_1(e_u, e_v) of Eq. 15: translational interaction (times 1/depth), shape (2, 3)."""
+    return np.array([[-fx_px, 0.0, e_u_px], [0.0, -fy_px, e_v_px]])
+
+
+def n2_matrix(e_u_px: float, e_v_px: float, fx_px: float, fy_px: float) -> NDArray[np.float64]:
+    """N_2(e_u, e_v) of Eq. 16: pixel motion per camera-frame angular velocity, shape (2, 3)."""
+    return np.array(
+        [
+            [e_u_px * e_v_px / fy_px, -(fx_px**2 + e_u_px**2) / fx_px, fx_px * e_v_px / fy_px],
+            [(fy_px**2 + e_v_px**2) / fy_px, -e_u_px * e_v_px / fx_px, -fy_px * e_u_px / fx_px],
+        ]
+    )
+
+
+def joint_rate_to_camera_rate(joints: JointAngles) -> NDArray[np.float64]:
+    """G: camera-frame angular velocity per unit (yaw, pitch, roll) joint rate, shape (3, 3)."""
+    R_bc = camera_in_body(joints.yaw_rad, joints.pitch_rad, joints.roll_rad)
+    Rz = rot_z(joints.yaw_rad)
+    axes_b = np.column_stack([np.array([0.0, 0.0, 1.0]), Rz[:, 1], (Rz @ rot_y(joints.pitch_rad))[:, 0]])
+    return R_bc.T @ axes_b
+
+
+def image_jacobian(e_u_px: float, e_v_px: float, intrinsics: Intrinsics, joints: JointAngles) -> NDArray[np.float64]:
+    """J_wc: d(e_u, e_v)/d(yaw_rate, pitch_rate) at these joint angles, shape (2, 2)."""
+    N2 = n2_matrix(e_u_px, e_v_px, intrinsics.fx_px, intrinsics.fy_px)
+    return N2 @ joint_rate_to_camera_rate(joints)[:, :2]
+
+
+def translational_image_motion(
+    e_u_px: float,
+    e_v_px: float,
+    intrinsics: Intrinsics,
+    R_nc: NDArray[np.float64],
+    velocity_ned_m_s: NDArray[np.float64],
+    height_m: float,
+) -> NDArray[np.float64]:
+    """f_v1 (Eq. 21): px/s of a static landmark's image due to the camera's NED velocity, shape (2,)."""
+    ray_c = np.array([e_u_px / intrinsics.fx_px, e_v_px / intrinsics.fy_px, 1.0])
+    down = float((R_nc @ ray_c)[2])
+    if down <= 1e-3 or height_m <= 0.0:
+        return np.zeros(2)
+    depth_m = height_m / down  # camera-frame z of the landmark; dH / cos(theta) on the axis
+    v_c = R_nc.T @ np.asarray(velocity_ned_m_s, dtype=float)
+    return n1_matrix(e_u_px, e_v_px, intrinsics.fx_px, intrinsics.fy_px) @ v_c / depth_m
+
+
+def damped_inverse(J: NDArray[np.float64], damping: float) -> NDArray[np.float64]:
+    """``J^T (J J^T + damping^2 I)^-1``: the inverse away from singularities, bounded near them."""
+    return J.T @ np.linalg.inv(J @ J.T + damping**2 * np.eye(J.shape[0]))
+
+
+@dataclass(frozen=True, slots=True)
+class Motion:
+    """What the controller may know of the UAV for motion compensation (all optional)."""
+
+    velocity_ned_m_s: tuple[float, float, float] | None = None
+    height_above_landmark_m: float | None = None
+    R_nb: NDArray[np.float64] | None = None
+
+
+@dataclass(slots=True)
+class _Measurement:
+    t_ns: int
+    ray_c: NDArray[np.float64]
+    joints: JointAngles
+
+
+@dataclass(frozen=True, slots=True)
+class ServoOutput:
+    """One controller tick: the command and the quantities behind it (for logs and tests)."""
+
+    command: RateCommand
+    error_px: tuple[float, float]
+    predicted: bool
+    saturated: bool
+
+
+class VisualServo:
+    """Rate controller: call :meth:`on_detection` per frame and :meth:`command` at the control rate."""
+
+    def __init__(self, config: ServoConfig, intrinsics: Intrinsics) -> None:
+        self.config = config
+        self.intrinsics = intrinsics
+        self._meas: _Measurement | None = None
+        self._integral = np.zeros(2)
+        self._e_filtered: NDArray[np.float64] | None = None
+        self._derivative = np.zeros(2)
+        self._last_t_ns: int | None = None
+        self._last_rate = np.zeros(2)
+
+    def reset(self) -> None:
+        """Forget the target and the PID state (mode change)."""
+        self._meas = None
+        self._integral[:] = 0.0
+        self._e_filtered = None
+        self._derivative[:] = 0.0
+
+    def set_last_rate(self, yaw_rate_rad_s: float, pitch_rate_rad_s: float) -> None:
+        """Seed the slew limiter with the rate the gimbal is doing now (bumpless mode changes)."""
+        self._last_rate = np.array([yaw_rate_rad_s, pitch_rate_rad_s])
+
+    def on_detection(self, t_exposure_ns: int, center_px: tuple[float, float], joints_at_exposure: JointAngles) -> None:
+        """Store a landmark detection (raw distorted pixel) and the joint angles at its exposure."""
+        x, y = normalize_pixel(center_px[0], center_px[1], self.intrinsics)
+        self._meas = _Measurement(t_exposure_ns, np.array([x, y, 1.0]), joints_at_exposure)
+
+    @property
+    def has_target(self) -> bool:
+        return self._meas is not None
+
+    def _predicted_error(self, t_ns: int, joints: JointAngles, motion: Motion) -> tuple[NDArray[np.float64], bool]:
+        assert self._meas is not None
+        m = self._meas
+        ray = m.ray_c
+        predicted = False
+        if self.config.latency_compensation:
+            R_b_exp = camera_in_body(m.joints.yaw_rad, m.joints.pitch_rad, m.joints.roll_rad)
+            R_b_now = camera_in_body(joints.yaw_rad, joints.pitch_rad, joints.roll_rad)
+            p_b = R_b_exp @ ray
+            dt_s = (t_ns - m.t_ns) * 1e-9
+            if motion.velocity_ned_m_s is not None and motion.height_above_landmark_m is not None and dt_s > 0.0:
+                R_nb = np.eye(3) if motion.R_nb is None else motion.R_nb
+                down = float((R_nb @ p_b)[2])
+                if down > 1e-3:
+                    # Scale the ray to the landmark's true position, then move the camera.
+                    p_b = p_b * (motion.height_above_landmark_m / down)
+                    p_b = p_b - R_nb.T @ np.asarray(motion.velocity_ned_m_s, dtype=float) * dt_s
+            ray = R_b_now.T @ p_b
+            predicted = True
+        if ray[2] <= 1e-6:
+            return np.zeros(2), predicted
+        fx, fy = self.intrinsics.fx_px, self.intrinsics.fy_px
+        return np.array([fx * ray[0] / ray[2], fy * ray[1] / ray[2]]), predicted
+
+    def command(self, t_ns: int, joints: JointAngles, motion: Motion | None = None) -> ServoOutput | None:
+        """The rate command at ``t_ns`` from the newest detection; None without a usable one."""
+        cfg = self.config
+        motion = motion or Motion()
+        dt_s = 0.0 if self._last_t_ns is None else max(0.0, (t_ns - self._last_t_ns) * 1e-9)
+        self._last_t_ns = t_ns
+        if self._meas is None or (t_ns - self._meas.t_ns) * 1e-9 > cfg.max_prediction_s:
+            return None
+        e, predicted = self._predicted_error(t_ns, joints, motion)
+        # Derivative on the low-passed measurement, never on the (constant) set point.
+        if self._e_filtered is None:
+            self._e_filtered = e.copy()
+        elif dt_s > 0.0:
+            alpha = 1.0 - math.exp(-2.0 * math.pi * cfg.derivative_lowpass_hz * dt_s)
+            previous = self._e_filtered.copy()
+            self._e_filtered += alpha * (e - self._e_filtered)
+            self._derivative = (self._e_filtered - previous) / dt_s
+        e_dot_ref = -(cfg.kp_per_s * e + cfg.ki_per_s2 * self._integral + cfg.kp_per_s * cfg.kd * self._derivative)
+        J = image_jacobian(float(e[0]), float(e[1]), self.intrinsics, joints)
+        J_inv = damped_inverse(J, cfg.jacobian_damping_px)
+        f_v1 = np.zeros(2)
+        if cfg.motion_compensation and motion.velocity_ned_m_s is not None and motion.height_above_landmark_m:
+            R_nb = np.eye(3) if motion.R_nb is None else motion.R_nb
+            R_nc = R_nb @ camera_in_body(joints.yaw_rad, joints.pitch_rad, joints.roll_rad)
+            f_v1 = translational_image_motion(
+                float(e[0]),
+                float(e[1]),
+                self.intrinsics,
+                R_nc,
+                np.asarray(motion.velocity_ned_m_s),
+                motion.height_above_landmark_m,
+            )
+        w = J_inv @ (e_dot_ref - f_v1)  # Eq. 22 with the PID of Eq. 23 inside e_dot_ref
+        max_rate = math.radians(cfg.max_rate_deg_s)
+        max_step = math.radians(cfg.max_accel_deg_s2) * dt_s if dt_s > 0.0 else math.inf
+        w_limited = np.clip(w, self._last_rate - max_step, self._last_rate + max_step)
+        w_limited = np.clip(w_limited, -max_rate, max_rate)
+        saturated = bool(np.any(np.abs(w_limited - w) > 1e-12))
+        # Anti-windup: integrate only while the actuator follows the request (conditional integration).
+        if dt_s > 0.0 and not saturated:
+            self._integral += e * dt_s
+            limit = cfg.integral_limit_px_s
+            np.clip(self._integral, -limit, limit, out=self._integral)
+        self._last_rate = w_limited
+        return ServoOutput(
+            command=RateCommand(yaw_rate_rad_s=float(w_limited[0]), pitch_rate_rad_s=float(w_limited[1])),
+            error_px=(float(e[0]), float(e[1])),
+            predicted=predicted,
+            saturated=saturated,
+        )

@@ -1,0 +1,158 @@
+"""Closed-loop servo simulation against the shared gimbal plant (for tests and tools/).
+
+The gimbal is :class:`pbvs_companion.gimbal.dynamics.GimbalDynamics`; the landmark (at the NED
+origin) is projected with the model's camera geometry; frames are exposed at ``fps`` and reach
+the controller ``latency_s`` later; the controller runs at ``control_hz`` with the joint angles
+of that instant.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from pbvs_companion.config.control import ServoConfig
+from pbvs_companion.control.servo import Motion, VisualServo
+from pbvs_companion.gimbal.dynamics import GimbalDynamics
+from pbvs_companion.messages import JointAngles
+from pbvs_companion.model.camera import Intrinsics, project_point
+from pbvs_companion.model.rotation import camera_in_body
+
+PositionFn = Callable[[float], NDArray[np.float64]]
+DEFAULT_INTRINSICS = Intrinsics(2058.9, 2058.9, 959.5, 539.5)
+
+
+@dataclass(slots=True)
+class ServoRun:
+    t_s: NDArray[np.float64]
+    error_px: NDArray[np.float64]  # (n, 2) true pixel error at each step
+    rate_cmd_rad_s: NDArray[np.float64]  # (n, 2)
+
+
+def pointing_joints(p_uav_ned_m: NDArray[np.float64]) -> tuple[float, float, float]:
+    """Joint angles (level body, yaw 0) that put the landmark at the NED origin on the optical axis."""
+    d = -np.asarray(p_uav_ned_m, dtype=float)
+    return math.atan2(d[1], d[0]), -math.atan2(d[2], math.hypot(d[0], d[1])), 0.0
+
+
+def true_pixel(
+    p_uav_ned_m: NDArray[np.float64], joints_rad: NDArray[np.float64], intrinsics: Intrinsics
+) -> tuple[float, float]:
+    """The landmark's raw pixel for a level, north-facing UAV at ``p_uav_ned_m``."""
+    R_nc = camera_in_body(*joints_rad)
+    return project_point(R_nc.T @ (-np.asarray(p_uav_ned_m, dtype=float)), intrinsics)
+
+
+def simulate_servo(
+    position: PositionFn,
+    duration_s: float,
+    *,
+    config: ServoConfig | None = None,
+    intrinsics: Intrinsics = DEFAULT_INTRINSICS,
+    initial_joints_rad: tuple[float, float, float] | None = None,
+    fps: float = 30.0,
+    latency_s: float = 0.060,
+    control_hz: float = 100.0,
+    sim_hz: float = 1000.0,
+    pixel_noise_px: float = 0.3,
+    velocity_noise_m_s: float = 0.1,
+    height_error_m: float = 0.1,
+    feed_motion: bool = True,
+    seed: int = 0,
+) -> ServoRun:
+    """Run the controller in closed loop with the shared plant; returns the true error trace."""
+    rng = np.random.default_rng(seed)
+    cfg = config or ServoConfig()
+    servo = VisualServo(cfg, intrinsics)
+    plant = GimbalDynamics(max_rate_rad_s=math.radians(cfg.max_rate_deg_s))
+    plant.set_angles(initial_joints_rad or pointing_joints(position(0.0)))
+    dt = 1.0 / sim_hz
+    n = round(duration_s * sim_hz)
+    frame_every = round(sim_hz / fps)
+    control_every = round(sim_hz / control_hz)
+    latency_steps = round(latency_s * sim_hz)
+    pending: list[tuple[int, int, tuple[float, float], JointAngles]] = []  # (deliver_step, t_ns, px, joints)
+    command = np.zeros(3)
+    ts = np.zeros(n)
+    errs = np.zeros((n, 2))
+    cmds = np.zeros((n, 2))
+    for k in range(n):
+        t = k * dt
+        t_ns = round(t * 1e9)
+        p = position(t)
+        joints = JointAngles(t_ns, float(plant.angles_rad[0]), float(plant.angles_rad[1]), float(plant.angles_rad[2]))
+        u, v = true_pixel(p, plant.angles_rad, intrinsics)
+        if k % frame_every == 0:
+            noisy = (u + rng.normal(0.0, pixel_noise_px), v + rng.normal(0.0, pixel_noise_px))
+            pending.append((k + latency_steps, t_ns, noisy, joints))
+        while pending and pending[0][0] <= k:
+            _, t_exp, px, j_exp = pending.pop(0)
+            servo.on_detection(t_exp, px, j_exp)
+        if k % control_every == 0:
+            motion = Motion()
+            if feed_motion:
+                vel = (position(t + 1e-3) - position(t - 1e-3)) / 2e-3 + rng.normal(0.0, velocity_noise_m_s, 3)
+                motion = Motion(velocity_ned_m_s=tuple(vel), height_above_landmark_m=float(-p[2] + height_error_m))
+            out = servo.command(t_ns, joints, motion)
+            command = (
+                np.zeros(3)
+                if out is None
+                else np.array([out.command.yaw_rate_rad_s, out.command.pitch_rate_rad_s, 0.0])
+            )
+        ts[k] = t
+        errs[k] = (u - intrinsics.cx_px, v - intrinsics.cy_px)
+        cmds[k] = command[:2]
+        plant.step(command, dt)
+    return ServoRun(ts, errs, cmds)
+
+
+@dataclass(slots=True)
+class StepMetrics:
+    settle_s: float  # time after the step until |e| stays within the band
+    overshoot_px: float  # largest excursion past zero, along the step's direction
+    overshoot_fraction: float
+
+
+def step_response(
+    step_px: float = 100.0, band_px: float = 5.0, axis: int = 0, **kwargs: object
+) -> tuple[ServoRun, StepMetrics]:
+    """A hovering UAV (3.5 m up, 10 m south of the landmark), the gimbal turned so the landmark sits ``step_px`` off."""
+    p0 = np.array([-10.0, 0.0, -3.5])
+    intr: Intrinsics = kwargs.get("intrinsics", DEFAULT_INTRINSICS)  # type: ignore[assignment]
+    joints = np.array(pointing_joints(p0))
+    # Turn one joint until the landmark sits exactly step_px off along ``axis`` (secant iterations).
+    centre = (intr.cx_px, intr.cy_px)[axis]
+    offset = math.atan(step_px / intr.fx_px)
+    for _ in range(4):
+        trial = joints.copy()
+        trial[axis] -= offset
+        achieved = true_pixel(p0, trial, intr)[axis] - centre
+        offset *= step_px / achieved
+    joints[axis] -= offset
+    yaw, pitch, roll = (float(a) for a in joints)
+    run = simulate_servo(lambda _t: p0, 1.0, initial_joints_rad=(yaw, pitch, roll), **kwargs)  # type: ignore[arg-type]
+    e = run.error_px[:, axis]
+    sign = math.copysign(1.0, e[0])
+    outside = np.nonzero(np.hypot(run.error_px[:, 0], run.error_px[:, 1]) > band_px)[0]
+    settle = float(run.t_s[outside[-1] + 1]) if outside.size else 0.0
+    overshoot = max(0.0, float(np.max(-sign * e)))
+    return run, StepMetrics(settle, overshoot, overshoot / abs(e[0]))
+
+
+def flyby(
+    speed_m_s: float = 2.0,
+    closest_m: float = 10.0,
+    height_m: float = 3.5,
+    half_length_m: float = 20.0,
+    **kwargs: object,
+) -> ServoRun:
+    """A UAV flying east at ``speed_m_s`` past the landmark, ``closest_m`` north of it."""
+
+    def position(t_s: float) -> NDArray[np.float64]:
+        return np.array([closest_m, -half_length_m + speed_m_s * t_s, -height_m])
+
+    return simulate_servo(position, 2.0 * half_length_m / speed_m_s, **kwargs)  # type: ignore[arg-type]

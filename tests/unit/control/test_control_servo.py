@@ -1,0 +1,111 @@
+"""Visual servo: Jacobians against the paper and finite differences, closed-loop targets."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from pbvs_companion.config.control import ServoConfig
+from pbvs_companion.control.servo import (
+    Motion,
+    VisualServo,
+    image_jacobian,
+    paper_j_wc,
+    translational_image_motion,
+)
+from pbvs_companion.control.testing import DEFAULT_INTRINSICS, flyby, pointing_joints, step_response, true_pixel
+from pbvs_companion.messages import JointAngles
+from pbvs_companion.model.rotation import camera_in_body
+
+K = DEFAULT_INTRINSICS
+
+
+def test_jacobian_at_pitch_zero_is_the_papers_eq_18() -> None:
+    e_u, e_v = 150.0, -80.0
+    J = image_jacobian(e_u, e_v, K, JointAngles(0, 0.3, 0.0, 0.0))
+    np.testing.assert_allclose(J, paper_j_wc(e_u, e_v, K.fx_px, K.fy_px), rtol=1e-12)
+
+
+@pytest.mark.parametrize("offset", [(0.02, -0.01, 0.0), (-0.03, 0.02, 0.05), (0.01, 0.03, -0.1)])
+@pytest.mark.parametrize("p_uav", [(-8.0, 3.0, -4.0), (2.0, -1.0, -12.0), (-15.0, -9.0, -3.0)])
+def test_jacobian_matches_finite_differences_of_the_projection(
+    offset: tuple[float, float, float], p_uav: tuple[float, float, float]
+) -> None:
+    p = np.array(p_uav)
+    j = np.array(pointing_joints(p)) + np.array(offset)  # landmark off-centre, in view
+    u, v = true_pixel(p, j, K)
+    h = 1e-6
+    J_num = np.zeros((2, 2))
+    for k in range(2):
+        jp, jm = j.copy(), j.copy()
+        jp[k] += h
+        jm[k] -= h
+        J_num[:, k] = (np.array(true_pixel(p, jp, K)) - np.array(true_pixel(p, jm, K))) / (2 * h)
+    J = image_jacobian(u - K.cx_px, v - K.cy_px, K, JointAngles(0, *j))
+    np.testing.assert_allclose(J, J_num, rtol=1e-4, atol=1e-1)
+
+
+def test_translational_motion_matches_finite_differences() -> None:
+    joints = np.array([0.3, -0.5, 0.0])
+    p = np.array([-6.0, -2.0, -3.5])
+    vel = np.array([1.5, -0.7, 0.2])
+    u, v = true_pixel(p, joints, K)
+    f = translational_image_motion(u - K.cx_px, v - K.cy_px, K, camera_in_body(*joints), vel, -p[2])
+    h = 1e-5
+    num = (np.array(true_pixel(p + vel * h, joints, K)) - np.array(true_pixel(p - vel * h, joints, K))) / (2 * h)
+    np.testing.assert_allclose(f, num, rtol=1e-5)
+
+
+def test_latency_compensation_predicts_the_pixel_after_gimbal_motion() -> None:
+    p = np.array([-10.0, 0.0, -3.5])
+    j0 = np.array([0.05, -0.35, 0.0])
+    j1 = np.array([0.01, -0.30, 0.0])
+    servo = VisualServo(ServoConfig(), K)
+    servo.on_detection(0, true_pixel(p, j0, K), JointAngles(0, *j0))
+    out = servo.command(60_000_000, JointAngles(60_000_000, *j1), Motion())
+    assert out is not None and out.predicted
+    u1, v1 = true_pixel(p, j1, K)
+    assert out.error_px == pytest.approx((u1 - K.cx_px, v1 - K.cy_px), abs=1e-6)
+
+
+def test_rate_and_slew_limits_hold() -> None:
+    cfg = ServoConfig(max_rate_deg_s=90.0, max_accel_deg_s2=1000.0)
+    servo = VisualServo(cfg, K)
+    joints = JointAngles(0, 0.0, -0.3, 0.0)
+    servo.on_detection(0, (1900.0, 1000.0), joints)
+    rates = []
+    for k in range(1, 30):
+        out = servo.command(k * 10_000_000, joints, Motion())
+        assert out is not None
+        rates.append((out.command.yaw_rate_rad_s, out.command.pitch_rate_rad_s))
+    arr = np.degrees(np.asarray(rates))
+    assert np.all(np.abs(arr) <= 90.0 + 1e-9)
+    assert np.all(np.abs(np.diff(arr, axis=0)) <= 1000.0 * 0.01 + 1e-9)
+    assert np.max(np.abs(arr)) == pytest.approx(90.0)
+
+
+def test_no_command_without_a_recent_detection() -> None:
+    servo = VisualServo(ServoConfig(max_prediction_s=0.5), K)
+    joints = JointAngles(0, 0.0, -0.3, 0.0)
+    assert servo.command(0, joints) is None
+    servo.on_detection(0, (1000.0, 500.0), joints)
+    assert servo.command(400_000_000, joints) is not None
+    assert servo.command(600_000_000, joints) is None
+
+
+@pytest.mark.parametrize(("axis", "step_px"), [(0, 100.0), (1, -100.0)])
+def test_step_settles_within_5px_in_quarter_second(axis: int, step_px: float) -> None:
+    """Shared plant (tau 40 ms, 180 deg/s), 30 fps, 60 ms exposure-to-arrival latency."""
+    run, metrics = step_response(step_px=step_px, axis=axis)
+    assert abs(run.error_px[0, axis]) == pytest.approx(100.0, abs=0.5)
+    assert metrics.settle_s <= 0.25
+    assert metrics.overshoot_fraction <= 0.10
+
+
+def test_flyby_at_2m_s_keeps_error_under_30px() -> None:
+    run = flyby(speed_m_s=2.0, closest_m=10.0, height_m=3.5)
+    err = np.hypot(run.error_px[:, 0], run.error_px[:, 1])
+    assert err.max() <= 30.0
+    # Without motion compensation the same pass is several times worse: f_v1 is doing the work.
+    baseline = flyby(speed_m_s=2.0, closest_m=10.0, height_m=3.5, feed_motion=False)
+    assert np.hypot(baseline.error_px[:, 0], baseline.error_px[:, 1]).max() > 2.0 * err.max()
