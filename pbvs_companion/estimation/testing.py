@@ -125,7 +125,7 @@ class ImuSimulator:
 
     def samples(self, t0_s: float, t1_s: float) -> list[ImuSample]:
         """Every sample from ``t0_s`` (inclusive) to ``t1_s`` (exclusive) at the IMU rate."""
-        n = int(round((t1_s - t0_s) * self.config.rate_hz))
+        n = round((t1_s - t0_s) * self.config.rate_hz)
         return [self.sample(t0_s + i / self.config.rate_hz) for i in range(n)]
 
 
@@ -428,3 +428,49 @@ def position_filter_monte_carlo(
         mean_nis=float(np.mean(nis_values)),
         resets=resets,
     )
+
+
+def height_outage_scenario(
+    outage_s: float = 600.0,
+    drift_m: float = 0.5,
+    pnp: bool = True,
+    pnp_sigma_fraction: float = 0.02,
+    seed: int = 0,
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """GNSS good for 60 s, then an ``outage_s`` outage; baro drifting ``drift_m`` per 10 min.
+
+    The UAV hovers and moves 3-8 m above a landmark at 10 m MSL, 10-15 m away; baro at 25 Hz,
+    GNSS altitude at 5 Hz (sigma 1.5 m), PnP range at 10 Hz with ``pnp_sigma_fraction`` of range.
+    Returns ``(t_s, error_m)`` over the outage.
+    """
+    from pbvs_companion.config.estimation import HeightConfig
+    from pbvs_companion.estimation.height import HeightEstimator
+    from pbvs_companion.messages import GnssReport
+
+    rng = np.random.default_rng(seed)
+    landmark_alt = 10.0
+    est = HeightEstimator(HeightConfig(), landmark_alt)
+    baro = BaroSimulator(BaroSimConfig(qnh_pa=101_825.0, drift_m_per_s=drift_m / 600.0, noise_m=0.3, seed=seed))
+    total = 60.0 + outage_s
+    times: list[float] = []
+    errors: list[float] = []
+    for k in range(round(total * 25.0)):
+        t = k / 25.0
+        h_true = 5.5 + 2.5 * math.sin(2 * math.pi * t / 90.0)
+        ground = 12.5 + 2.5 * math.sin(2 * math.pi * t / 140.0)
+        t_ns = round(t * 1e9)
+        est.update_baro(baro.sample(t, landmark_alt + h_true))
+        if t < 60.0 and k % 5 == 0:
+            alt = landmark_alt + h_true + rng.normal(0.0, 1.5)
+            est.update_gnss(GnssReport(t_ns, 3, 0.9, 1.0, 12, 26.0, 119.0, alt))
+        if pnp and k % 25 in (0, 12) and t > 1.0:
+            rng_m = math.hypot(h_true, ground)
+            est.update_pnp_range(
+                t_ns, rng_m * (1.0 + rng.normal(0.0, pnp_sigma_fraction)), pnp_sigma_fraction * rng_m, h_true / rng_m
+            )
+        if t >= 60.0:
+            out = est.estimate(t_ns)
+            assert out is not None
+            times.append(t)
+            errors.append(out.height_above_landmark_m - h_true)
+    return np.asarray(times), np.asarray(errors)

@@ -45,7 +45,8 @@ def test_machine_reaches_each_mode(start: Mode) -> None:
 def test_search_to_acquire_on_detection() -> None:
     m = _machine()
     change = m.on_frame(5, (300.0, 0.0))
-    assert change is not None and (change.old, change.new, change.event) == (Mode.SEARCH, Mode.ACQUIRE, Event.DETECTED)
+    assert change is not None
+    assert (change.old, change.new, change.event) == (Mode.SEARCH, Mode.ACQUIRE, Event.DETECTED)
 
 
 def test_acquire_confirms_only_near_the_centre() -> None:
@@ -57,7 +58,9 @@ def test_acquire_confirms_only_near_the_centre() -> None:
     m.on_frame(0, (10.0, 0.0))
     assert m.mode is Mode.ACQUIRE
     change = m.on_frame(0, (0.0, 10.0))
-    assert change is not None and change.new is Mode.TRACK and change.event is Event.CONFIRMED
+    assert change is not None
+    assert change.new is Mode.TRACK
+    assert change.event is Event.CONFIRMED
 
 
 def test_acquire_back_to_search_on_misses() -> None:
@@ -65,7 +68,9 @@ def test_acquire_back_to_search_on_misses() -> None:
     _to(m, Mode.ACQUIRE)
     assert m.on_frame(0, None) is None
     change = m.on_frame(0, None)
-    assert change is not None and change.new is Mode.SEARCH and change.event is Event.MISSED
+    assert change is not None
+    assert change.new is Mode.SEARCH
+    assert change.event is Event.MISSED
 
 
 def test_track_to_lost_after_consecutive_misses_only() -> None:
@@ -77,28 +82,34 @@ def test_track_to_lost_after_consecutive_misses_only() -> None:
     for _ in range(3):
         assert m.on_frame(0, None) is None
     change = m.on_frame(0, None)
-    assert change is not None and change.new is Mode.LOST
+    assert change is not None
+    assert change.new is Mode.LOST
 
 
 def test_lost_reacquires_or_times_out() -> None:
     m = _machine()
     _to(m, Mode.LOST)
     change = m.on_frame(2 * S, (5.0, 5.0))
-    assert change is not None and change.new is Mode.ACQUIRE
+    assert change is not None
+    assert change.new is Mode.ACQUIRE
     m2 = _machine()
     _to(m2, Mode.LOST)  # entered LOST at t = 1 s
     assert m2.tick(round(2.9 * S)) is None
     change = m2.tick(3 * S)
-    assert change is not None and change.new is Mode.SEARCH and change.event is Event.TIMED_OUT
+    assert change is not None
+    assert change.new is Mode.SEARCH
+    assert change.event is Event.TIMED_OUT
 
 
 def test_table_is_the_only_source_of_transitions() -> None:
     # Pairs not in the table never move the machine.
     m = _machine()
     assert (Mode.SEARCH, Event.MISSED) not in TRANSITIONS
-    assert m.on_frame(0, None) is None and m.mode is Mode.SEARCH
-    assert m.tick(100 * S) is None and m.mode is Mode.SEARCH
-    assert {new for new in TRANSITIONS.values()} == set(Mode)
+    assert m.on_frame(0, None) is None
+    assert m.mode is Mode.SEARCH
+    assert m.tick(100 * S) is None
+    assert m.mode is Mode.SEARCH
+    assert set(TRANSITIONS.values()) == set(Mode)
 
 
 def test_sweep_pattern_covers_its_range_and_loops() -> None:
@@ -114,7 +125,8 @@ def test_sweep_pattern_covers_its_range_and_loops() -> None:
     assert (math.degrees(second.yaw_rad), math.degrees(second.pitch_rad)) == pytest.approx((30.0, -50.0))
     assert sweep.angles_at(12.0).yaw_rad == pytest.approx(sweep.angles_at(2.0).yaw_rad, abs=1e-12)
     yaws = [math.degrees(sweep.angles_at(t / 10).yaw_rad) for t in range(100)]
-    assert min(yaws) == pytest.approx(-60.0) and max(yaws) == pytest.approx(60.0, abs=3.0)
+    assert min(yaws) == pytest.approx(-60.0)
+    assert max(yaws) == pytest.approx(60.0, abs=3.0)
 
 
 def test_search_config_rejects_inverted_range() -> None:

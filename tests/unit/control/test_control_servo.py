@@ -63,7 +63,8 @@ def test_latency_compensation_predicts_the_pixel_after_gimbal_motion() -> None:
     servo = VisualServo(ServoConfig(), K)
     servo.on_detection(0, true_pixel(p, j0, K), JointAngles(0, *j0))
     out = servo.command(60_000_000, JointAngles(60_000_000, *j1), Motion())
-    assert out is not None and out.predicted
+    assert out is not None
+    assert out.predicted
     u1, v1 = true_pixel(p, j1, K)
     assert out.error_px == pytest.approx((u1 - K.cx_px, v1 - K.cy_px), abs=1e-6)
 

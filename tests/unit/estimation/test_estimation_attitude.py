@@ -144,13 +144,15 @@ def test_history_slerps_between_samples_and_refuses_outside() -> None:
     newest = hist.newest_t_ns
     assert newest is not None
     # At least one second is kept.
-    assert hist.oldest_t_ns is not None and newest - hist.oldest_t_ns >= 1_000_000_000
+    assert hist.oldest_t_ns is not None
+    assert newest - hist.oldest_t_ns >= 1_000_000_000
     t_query = newest - 333_333_333  # between samples
     R = hist.rotation_at(t_query)
     assert R is not None
     assert rotation_disagreement_rad(R, camera_to_ned(0.0, 1.0, rate * t_query * 1e-9)) < math.radians(0.01)
     att = hist.attitude_at(t_query)
-    assert att is not None and att.sigma_azimuth_rad == pytest.approx(0.02)
+    assert att is not None
+    assert att.sigma_azimuth_rad == pytest.approx(0.02)
     assert hist.rotation_at(newest - 1_100_000_000) is None  # expired
     assert hist.rotation_at(newest + 100_000_000) is None  # no far extrapolation
     before = len(hist)

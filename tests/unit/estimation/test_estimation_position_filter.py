@@ -52,7 +52,8 @@ def test_velocity_estimate_and_geodetic_output() -> None:
         t = k / 10.0
         filt.update(_fix(t, 5.0 + 2.0 * t + rng.normal(0, 0.3), -3.0 - 1.0 * t + rng.normal(0, 0.3)))
     est = filt.estimate(round(9.95e9))
-    assert est is not None and est.healthy
+    assert est is not None
+    assert est.healthy
     assert est.vel_ned_m_s[0] == pytest.approx(2.0, abs=0.3)
     assert est.vel_ned_m_s[1] == pytest.approx(-1.0, abs=0.3)
     north, east = local_ne_m(REF[0], REF[1], est.lat_deg, est.lon_deg)
@@ -71,7 +72,8 @@ def test_coasting_limit_then_reset_on_the_next_fix() -> None:
     assert filt.estimate(round(1.15e9)) is None  # no output after 1 s without an accepted fix
     assert filt.update(_fix(3.0, 20.0, 1.0)) is Outcome.RESET
     est = filt.estimate(round(3.0e9))
-    assert est is not None and est.reset_counter == 1
+    assert est is not None
+    assert est.reset_counter == 1
 
 
 def test_gate_rejects_then_resets_after_a_run_of_rejections() -> None:
@@ -83,9 +85,11 @@ def test_gate_rejects_then_resets_after_a_run_of_rejections() -> None:
     # The landmark really moved (wrong survey, or a new landmark): after 4 rejections, re-initialise.
     outcomes = [filt.update(_fix(2.1 + 0.1 * k, 15.0, 0.0)) for k in range(3)]
     assert outcomes == [Outcome.REJECTED, Outcome.REJECTED, Outcome.RESET]
-    assert filt.counters.rejected == 4 and filt.counters.resets == 1  # the resetting fix failed the gate too
+    assert filt.counters.rejected == 4
+    assert filt.counters.resets == 1
     est = filt.estimate(round(2.3e9))
-    assert est is not None and est.reset_counter == 1
+    assert est is not None
+    assert est.reset_counter == 1
     assert local_ne_m(REF[0], REF[1], est.lat_deg, est.lon_deg)[0] == pytest.approx(15.0, abs=0.01)
 
 
@@ -95,7 +99,8 @@ def test_out_of_order_and_invalid_fixes_are_counted_and_dropped() -> None:
     assert filt.update(_fix(0.5, 0.0, 0.0)) is Outcome.OUT_OF_ORDER
     bad = Fix(round(1.1e9), 0, REF[0], REF[1], 12.0, 0.0, 0.0, (math.nan, 0.0, 0.0, 1.0))
     assert filt.update(bad) is Outcome.INVALID
-    assert filt.counters.out_of_order == 1 and filt.counters.invalid == 1
+    assert filt.counters.out_of_order == 1
+    assert filt.counters.invalid == 1
 
 
 def test_track_down_estimates_altitude() -> None:

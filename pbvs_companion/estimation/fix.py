@@ -1,0 +1,70 @@
+"""The per-frame fix: detection + attitude at exposure + height -> model.locate -> Fix with covariance."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numpy.typing import NDArray
+
+from pbvs_companion.estimation.attitude import AttitudeHistory
+from pbvs_companion.messages import Detection, Fix, HeightEstimate
+from pbvs_companion.model.camera import Intrinsics
+from pbvs_companion.model.locate import Sigmas, locate
+
+
+def compute_fix(
+    detection: Detection,
+    history: AttitudeHistory,
+    height: HeightEstimate,
+    intrinsics: Intrinsics,
+    landmark: tuple[float, float, float],
+    *,
+    landmark_id: int | None = None,
+    sigma_pixel_px: float = 1.0,
+    lever_arm_body_m: tuple[float, float, float] = (0.0, 0.0, 0.0),
+    R_nb: NDArray[np.float64] | None = None,
+    model: str = "wgs84",
+) -> Fix | None:
+    """The fix for one detection, using the attitude at its exposure time; None if none is in the history.
+
+    ``landmark`` is ``(lat_deg, lon_deg, alt_m)``. Sigmas come from the attitude estimator, the
+    height filter and the detector; GeometryError propagates for a ray that misses the plane.
+    """
+    att = history.attitude_at(detection.t_ns)
+    if att is None:
+        return None
+    sigmas = Sigmas(
+        tilt_rad=att.sigma_tilt_rad,
+        azimuth_rad=att.sigma_azimuth_rad,
+        roll_rad=att.sigma_roll_rad,
+        height_m=height.sigma_m,
+        pixel_px=sigma_pixel_px,
+    )
+    result = locate(
+        landmark[0],
+        landmark[1],
+        landmark[2],
+        height.height_above_landmark_m,
+        att.tilt_rad,
+        att.azimuth_rad,
+        roll_rad=att.roll_rad,
+        pixel_px=detection.center_px,
+        intrinsics=intrinsics,
+        lever_arm_body_m=lever_arm_body_m,
+        R_nb=R_nb,
+        model=model,  # type: ignore[arg-type]
+        sigmas=sigmas,
+    )
+    cov = result.cov_ne_m2 if result.cov_ne_m2 is not None else np.full((2, 2), math.nan)
+    return Fix(
+        t_ns=detection.t_ns,
+        landmark_id=landmark_id,
+        lat_deg=result.lat_deg,
+        lon_deg=result.lon_deg,
+        alt_m=result.alt_m,
+        north_m=result.north_m,
+        east_m=result.east_m,
+        cov_ne_m2=(float(cov[0, 0]), float(cov[0, 1]), float(cov[1, 0]), float(cov[1, 1])),
+        sigma_alt_m=height.sigma_m,
+    )

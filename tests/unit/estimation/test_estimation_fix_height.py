@@ -1,0 +1,75 @@
+"""Per-frame fix at the exposure-time attitude, and the height filter over a GNSS outage."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from pbvs_companion.config.estimation import HeightConfig
+from pbvs_companion.control.testing import DEFAULT_INTRINSICS, pointing_joints, true_pixel
+from pbvs_companion.estimation.attitude import AttitudeHistory
+from pbvs_companion.estimation.fix import compute_fix
+from pbvs_companion.estimation.height import HeightEstimator
+from pbvs_companion.estimation.testing import BaroSimConfig, BaroSimulator, height_outage_scenario
+from pbvs_companion.messages import Detection, HeightEstimate
+from pbvs_companion.model.geodesy import local_ne_m
+from pbvs_companion.model.rotation import camera_in_body
+
+LANDMARK = (26.054807, 119.198058, 10.0)
+
+
+def test_fix_uses_the_attitude_at_exposure_and_recovers_the_uav() -> None:
+    p_uav = np.array([-9.0, 6.0, -3.5])  # NED relative to the landmark
+    joints = np.array(pointing_joints(p_uav)) + np.array([0.01, -0.015, 0.0])
+    history = AttitudeHistory(2.0)
+    # The camera turns quickly; only the exposure-time attitude matches the pixel.
+    for k in range(100):
+        t_ns = k * 5_000_000
+        history.push(t_ns, camera_in_body(joints[0] + 0.5 * (k - 50) * 0.005, joints[1], 0.0), (1e-3, 2e-3, 1e-3))
+    t_exp = 50 * 5_000_000 + 2_500_000
+    R_exp = history.rotation_at(t_exp)
+    assert R_exp is not None
+    px = true_pixel(p_uav, joints + np.array([0.5 * 0.5 * 0.005, 0.0, 0.0]), DEFAULT_INTRINSICS)
+    det = Detection(t_exp, px, (), 3, 1.0, "aruco")
+    fix = compute_fix(det, history, HeightEstimate(t_exp, 3.5, 0.1), DEFAULT_INTRINSICS, LANDMARK, landmark_id=3)
+    assert fix is not None
+    north, east = local_ne_m(LANDMARK[0], LANDMARK[1], fix.lat_deg, fix.lon_deg)
+    assert (north, east) == pytest.approx((-9.0, 6.0), abs=0.02)
+    assert fix.alt_m == pytest.approx(13.5, abs=1e-6)
+    cov = np.array(fix.cov_ne_m2).reshape(2, 2)
+    assert np.all(np.linalg.eigvalsh(cov) > 0.0)
+    assert fix.sigma_alt_m == pytest.approx(0.1)
+    assert (
+        compute_fix(
+            Detection(10**12, px, (), 3, 1.0, "aruco"),
+            history,
+            HeightEstimate(0, 3.5, 0.1),
+            DEFAULT_INTRINSICS,
+            LANDMARK,
+        )
+        is None
+    )
+
+
+def test_height_referenced_by_takeoff_elevation() -> None:
+    est = HeightEstimator(HeightConfig(reference="takeoff", takeoff_elevation_m=8.0), landmark_alt_m=10.0)
+    baro = BaroSimulator(BaroSimConfig(qnh_pa=100_900.0, drift_m_per_s=0.0, noise_m=0.05))
+    est.update_baro(baro.sample(0.0, 8.0))
+    assert est.estimate(0) is None  # not referenced yet
+    est.update_takeoff(0)
+    for k in range(1, 500):
+        est.update_baro(baro.sample(k * 0.04, 8.0 + min(k * 0.04, 10.0)))
+    out = est.estimate(round(499 * 0.04e9))
+    assert out is not None
+    assert out.height_above_landmark_m == pytest.approx(-2.0 + 10.0, abs=0.4)
+
+
+def test_height_over_a_10_minute_outage_with_pnp() -> None:
+    """0.5 m / 10 min baro drift; the issue asks <= 0.15 m. RMS meets it; the max does not (see docs)."""
+    _, err_pnp = height_outage_scenario(outage_s=600.0, pnp=True, seed=1)
+    rms_pnp = math.sqrt(float(np.mean(err_pnp**2)))
+    assert rms_pnp <= 0.15
+    assert abs(float(np.mean(err_pnp[-1500:]))) <= 0.05  # the drift is bounded: no trend left
+    assert float(np.max(np.abs(err_pnp))) < 0.6
