@@ -18,6 +18,7 @@ import gzip
 import io
 import json
 import logging
+import math
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -123,7 +124,11 @@ def to_message(record: dict[str, Any]) -> Any | None:
         return None
     kwargs = {}
     for f in dataclasses.fields(cls):
+        if f.name not in record and f.default is not dataclasses.MISSING:
+            continue
         value = record.get(f.name)
+        if value is None and str(f.type) == "float":
+            value = math.nan  # JSON has no NaN: the recorder wrote it as null
         if isinstance(value, list):
             value = tuple(tuple(v) if isinstance(v, list) else v for v in value)
         kwargs[f.name] = value

@@ -19,7 +19,7 @@ def test_messages_round_trip_through_the_recorder(tmp_path):
     rec = Recorder(path, max_bytes=10_000_000, metadata={"config": "x"})
     imu = ImuSample(1, (0.1, 0.2, -9.8), (0.0, 0.01, 0.0), (30.0, 1.0, 20.0), 25.0)
     det = Detection(2, (960.5, 540.25), ((1.0, 2.0), (3.0, 4.0)), 7, 0.9, "aruco")
-    fix = Fix(3, 7, 26.0, 119.0, 15.0, -3.0, 4.0, (0.1, 0.0, 0.0, 0.1))
+    fix = Fix(3, 7, 26.0, 119.0, 15.0, -3.0, 4.0, (0.1, 0.0, 0.0, 0.1), sigma_alt_m=0.2)
     for message in (imu, det, fix):
         rec.record(message)
     rec.event("transition", t_ns=4, state="TRACK")
@@ -29,6 +29,18 @@ def test_messages_round_trip_through_the_recorder(tmp_path):
     assert records[0]["config"] == "x"
     assert [to_message(r) for r in records[1:4]] == [imu, det, fix]
     assert records[4] == {"kind": "transition", "t_ns": 4, "state": "TRACK"}
+
+
+def test_nan_is_recorded_as_null_and_read_back_as_nan(tmp_path):
+    import math
+
+    path = tmp_path / "r.pbvsrec"
+    rec = Recorder(path, max_bytes=1_000_000)
+    rec.record(Fix(3, None, 26.0, 119.0, 15.0, -3.0, 4.0, (0.1, 0.0, 0.0, 0.1)))
+    rec.close()
+    fix = to_message(list(read_records(path))[1])
+    assert fix.landmark_id is None
+    assert math.isnan(fix.sigma_alt_m)
 
 
 def test_cap_stops_recording_and_says_so(tmp_path):
