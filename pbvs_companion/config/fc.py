@@ -2,30 +2,98 @@
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 from typing import Literal
 
-from pydantic import Field
+from pydantic import Field, field_validator, model_validator
 
 from pbvs_companion.config._base import Section
 
+_ENDPOINT_RE = re.compile(r"^(serial:[^:]+(:\d+)?|(udpin|udpout|tcp):[^:]+:\d{1,5})$")
+
 
 class GnssMonitorConfig(Section):
+    """When PBVS takes over from the FC's GNSS, and when it hands back (hysteresis + dwell)."""
+
     hdop_engage: float = Field(default=10.0, gt=0.0, le=99.0)
     hdop_release: float = Field(default=5.0, gt=0.0, le=99.0)
     hacc_engage_m: float = Field(default=5.0, gt=0.0, le=1000.0)
     hacc_release_m: float = Field(default=2.5, gt=0.0, le=1000.0)
     release_dwell_s: float = Field(default=5.0, ge=0.0, le=600.0)
+    engage_dwell_s: float = Field(default=0.5, ge=0.0, le=60.0, description="bad GNSS must persist this long")
+    min_dwell_s: float = Field(default=3.0, ge=0.0, le=600.0, description="minimum time in either state")
+    gnss_timeout_s: float = Field(default=2.0, gt=0.0, le=60.0, description="no GPS_RAW_INT this long = GNSS lost")
+    shadow_log_interval_s: float = Field(default=30.0, gt=0.0, le=3600.0)
+    shadow_pair_window_ms: float = Field(default=200.0, gt=0.0, le=2000.0)
+
+    @model_validator(mode="after")
+    def _hysteresis(self) -> GnssMonitorConfig:
+        if self.hdop_release >= self.hdop_engage:
+            raise ValueError("hdop_release must be below hdop_engage")
+        if self.hacc_release_m >= self.hacc_engage_m:
+            raise ValueError("hacc_release_m must be below hacc_engage_m")
+        return self
+
+
+class GpsInputConfig(Section):
+    """GPS_INPUT specifics (ArduPilot GPSn_TYPE=14)."""
+
+    gps_id: int = Field(default=1, ge=0, le=1, description="must equal the GPS instance: 0 = GPS1, 1 = GPS2")
+    uere_m: float = Field(default=1.0, gt=0.0, le=100.0, description="hdop = horiz_accuracy / uere_m")
+    satellites_healthy: int = Field(default=10, ge=0, le=99, description="satellites_visible sent with fix_type 3")
+
+
+class HandoverConfig(Section):
+    """How engaging/releasing avoids presenting the EKF with a position step."""
+
+    switch: Literal["auto", "none", "gps_primary", "source_set"] = "auto"
+    blend_s: float = Field(default=8.0, ge=0.0, le=120.0, description="offset decays to zero over this time")
+    engaged_source_set: int = Field(default=2, ge=1, le=3)
+    normal_source_set: int = Field(default=1, ge=1, le=3)
+    primary_gnss_instance: int = Field(default=0, ge=0, le=1)
 
 
 class OutputConfig(Section):
     mode: Literal["gps_input", "vision_position", "global_position_sensor"] = "gps_input"
     rate_hz: float = Field(default=10.0, gt=0.0, le=100.0)
     max_fix_age_ms: float = Field(default=250.0, gt=0.0, le=2000.0)
+    send_while_gnss_good: bool = Field(default=True, description="keep feeding the FC in shadow mode")
+    vision_speed: bool = Field(default=True, description="send VISION_SPEED_ESTIMATE with each VPE")
+    sensor_id: int = Field(default=0, ge=0, le=255, description="GLOBAL_POSITION_SENSOR id")
+    gps_input: GpsInputConfig = GpsInputConfig()
+    handover: HandoverConfig = HandoverConfig()
+
+
+class StreamConfig(Section):
+    """Message rates requested from the FC with MAV_CMD_SET_MESSAGE_INTERVAL."""
+
+    gps_raw_int_hz: float = Field(default=5.0, gt=0.0, le=50.0)
+    system_time_hz: float = Field(default=1.0, gt=0.0, le=50.0)
+    attitude_hz: float = Field(default=10.0, gt=0.0, le=100.0)
+    global_position_int_hz: float = Field(default=5.0, gt=0.0, le=50.0)
+    home_position_hz: float = Field(default=0.5, gt=0.0, le=10.0)
+    gps_global_origin_hz: float = Field(default=0.5, gt=0.0, le=10.0)
+    ekf_status_report_hz: float = Field(default=1.0, gt=0.0, le=10.0)
 
 
 class FcConfig(Section):
     endpoint: str = Field(default="serial:/dev/ttyAMA0:921600", min_length=1)
     signing_key_file: Path | None = None
+    signing_link_id: int = Field(default=0, ge=0, le=255)
+    source_system: int = Field(default=1, ge=1, le=255)
+    source_component: int = Field(default=191, ge=1, le=255)
+    target_system: int = Field(default=0, ge=0, le=255, description="0 = lock onto the first autopilot heard")
+    link_timeout_s: float = Field(default=3.0, gt=0.0, le=60.0)
+    reconnect_backoff_max_s: float = Field(default=5.0, gt=0.0, le=300.0)
+    set_origin_if_missing: bool = True
     gnss: GnssMonitorConfig = GnssMonitorConfig()
     output: OutputConfig = OutputConfig()
+    streams: StreamConfig = StreamConfig()
+
+    @field_validator("endpoint")
+    @classmethod
+    def _endpoint(cls, value: str) -> str:
+        if not _ENDPOINT_RE.match(value):
+            raise ValueError("expected serial:DEVICE[:BAUD], udpin:HOST:PORT, udpout:HOST:PORT or tcp:HOST:PORT")
+        return value

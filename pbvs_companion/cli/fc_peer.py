@@ -1,0 +1,90 @@
+"""``pbvs-companion fc-peer``: run the autopilot test double (ArduPilot or PX4) on loopback."""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import sys
+from pathlib import Path
+
+from pbvs_companion.errors import InputError, LinkError
+
+
+def _geo(text: str) -> tuple[float, float, float]:
+    try:
+        lat, lon, alt = (float(v) for v in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected LAT,LON,ALT_M, got {text!r}") from None
+    if not (-90.0 <= lat <= 90.0 and -180.0 <= lon <= 180.0):
+        raise argparse.ArgumentTypeError(f"latitude/longitude out of range in {text!r}")
+    return lat, lon, alt
+
+
+def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
+    parser = subparsers.add_parser("fc-peer", help="run the autopilot test peer (a MAVLink test double)")
+    parser.add_argument(
+        "--listen", required=True, metavar="udp:HOST:PORT|tcp:HOST:PORT", help="port 0 picks a free one"
+    )
+    parser.add_argument("--autopilot", choices=("ardupilot", "px4"), default="ardupilot")
+    parser.add_argument("--profile", type=Path, metavar="FILE", help="GNSS profile (.toml or .json)")
+    parser.add_argument("--position", type=_geo, default=(-35.363261, 149.165230, 584.0), metavar="LAT,LON,ALT_M")
+    parser.add_argument("--origin", type=_geo, metavar="LAT,LON,ALT_M", help="EKF origin (default: none until set)")
+    parser.add_argument("--home", type=_geo, metavar="LAT,LON,ALT_M")
+    parser.add_argument("--signing-key-file", type=Path, metavar="FILE")
+    parser.add_argument("--record", type=Path, metavar="FILE.jsonl", help="write every received message as a JSON line")
+    parser.add_argument("--duration", type=float, metavar="S", help="exit after S seconds (default: run until killed)")
+    parser.set_defaults(func=run)
+    return parser
+
+
+def run(args: argparse.Namespace) -> int:
+    from pbvs_companion.fc.codec import load_signing_key
+    from pbvs_companion.fc.encoders import GeoOrigin
+    from pbvs_companion.fc.testpeer import GnssProfile, PeerRunOptions, load_profile, run_peer
+
+    if args.duration is not None and args.duration <= 0:
+        raise InputError("--duration must be positive")
+    opts = PeerRunOptions(
+        listen=args.listen,
+        autopilot=args.autopilot,
+        profile=load_profile(args.profile) if args.profile else GnssProfile(),
+        signing_key=load_signing_key(args.signing_key_file) if args.signing_key_file else None,
+        origin=GeoOrigin(*args.origin) if args.origin else None,
+        home=GeoOrigin(*args.home) if args.home else None,
+        lat_deg=args.position[0],
+        lon_deg=args.position[1],
+        alt_m=args.position[2],
+        duration_s=args.duration,
+        record=args.record,
+    )
+
+    def ready(peer: object) -> None:
+        print(f"listening on {peer.address}", flush=True)  # type: ignore[attr-defined]
+
+    try:
+        asyncio.run(run_peer(opts, ready))
+    except KeyboardInterrupt:
+        pass
+    except (OSError, LinkError) as exc:
+        print(f"pbvs-companion fc-peer: error: {exc}", file=sys.stderr)
+        return 1
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run just this subcommand (``python -m pbvs_companion.cli.fc_peer --listen ...``)."""
+    from pbvs_companion.cli import EXIT_USAGE, ArgumentParser
+
+    parser = ArgumentParser(prog="pbvs-companion fc-peer")
+    sub = parser.add_subparsers(dest="command", parser_class=ArgumentParser)
+    register(sub)
+    args = parser.parse_args(["fc-peer", *(sys.argv[1:] if argv is None else argv)])
+    try:
+        return run(args)
+    except InputError as exc:
+        print(f"pbvs-companion fc-peer: error: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,719 @@
+"""The flight-controller link: MAVLink 2 over an asyncio transport, GNSS monitor, outputs, handover.
+
+Two named tasks: ``fc-link`` (heartbeat at 1 Hz, reconnect, link-loss, retries, GNSS timeout,
+shadow log) and ``fc-output`` (the output scheduler at ``output.rate_hz``). Received messages are
+FC-side samples stamped with the host monotonic time of their *arrival* (the FC's own
+time_boot_ms is not mapped onto the host clock); GPS time for GPS_INPUT comes from SYSTEM_TIME.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import enum
+import logging
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+from pbvs_companion.config.fc import FcConfig
+from pbvs_companion.errors import LinkError
+from pbvs_companion.fc import encoders as enc
+from pbvs_companion.fc.codec import MavCodec, load_signing_key, mavlink2, signing_timestamp
+from pbvs_companion.fc.gpstime import FcClock
+from pbvs_companion.fc.handover import HandoverBlend
+from pbvs_companion.fc.monitor import GnssMonitor, GnssTransition, ShadowStats
+from pbvs_companion.fc.transport import ByteTransport, parse_endpoint
+from pbvs_companion.messages import GnssReport, PositionEstimate, VehicleAttitude
+
+log = logging.getLogger("pbvs_companion.fc")
+
+NS_PER_S = 1_000_000_000
+HEARTBEAT_PERIOD_NS = NS_PER_S
+TICK_S = 0.05
+COMMAND_RETRY_NS = NS_PER_S
+COMMAND_ATTEMPTS = 3
+STREAM_CHECK_NS = 5 * NS_PER_S
+EKF_POSITION_MAX_AGE_NS = NS_PER_S
+UINT16_MAX = 0xFFFF
+UINT32_MAX = 0xFFFFFFFF
+
+# Heartbeat types that are never the autopilot we should lock onto.
+_NOT_AUTOPILOT_TYPES = frozenset(
+    {
+        mavlink2.MAV_TYPE_GCS,
+        mavlink2.MAV_TYPE_ONBOARD_CONTROLLER,
+        mavlink2.MAV_TYPE_GIMBAL,
+        mavlink2.MAV_TYPE_ADSB,
+        mavlink2.MAV_TYPE_CAMERA,
+    }
+)
+
+
+class LinkState(enum.Enum):
+    CLOSED = "closed"
+    CONNECTING = "connecting"
+    WAITING_HEARTBEAT = "waiting_heartbeat"
+    CONNECTED = "connected"
+
+
+class Autopilot(enum.Enum):
+    UNKNOWN = "unknown"
+    ARDUPILOT = "ardupilot"
+    PX4 = "px4"
+    OTHER = "other"
+
+
+def autopilot_from_heartbeat(autopilot_field: int) -> Autopilot:
+    if autopilot_field == mavlink2.MAV_AUTOPILOT_ARDUPILOTMEGA:
+        return Autopilot.ARDUPILOT
+    if autopilot_field == mavlink2.MAV_AUTOPILOT_PX4:
+        return Autopilot.PX4
+    return Autopilot.OTHER
+
+
+def gnss_report_from_gps_raw_int(msg: mavlink2.MAVLink_gps_raw_int_message, t_ns: int) -> GnssReport:
+    """GnssReport from GPS_RAW_INT: HDOP = eph/100, h_acc mm -> m; unknown (UINT16_MAX, 0) -> NaN."""
+    eph = msg.eph
+    h_acc = getattr(msg, "h_acc", 0)
+    sats = msg.satellites_visible
+    return GnssReport(
+        t_ns=t_ns,
+        fix_type=msg.fix_type,
+        hdop=math.nan if eph == UINT16_MAX else eph / 100.0,
+        # h_acc is a MAVLink 2 extension; 0 means "not filled", never a perfect fix.
+        h_acc_m=math.nan if h_acc in (0, UINT32_MAX) else h_acc / 1000.0,
+        satellites=-1 if sats == 255 else sats,
+        lat_deg=msg.lat * 1e-7,
+        lon_deg=msg.lon * 1e-7,
+        alt_m=msg.alt / 1000.0,
+    )
+
+
+@dataclass(frozen=True, slots=True)
+class FcHealth:
+    """A snapshot of the link for the status file and logs."""
+
+    state: str
+    autopilot: str
+    target_system: int
+    engaged: bool
+    handover: str
+    heartbeat_age_s: float
+    rx_messages: int
+    rx_bad_events: int
+    rx_bad_bytes: int
+    rx_signature_rejected: int
+    rx_ignored: int
+    tx_messages: int
+    tx_errors: int
+    tx_suppressed_stale: int
+    outputs_sent: int
+    connects: int
+    handler_errors: int
+    origin_known: bool
+    fc_time_valid: bool
+    ekf_flags: int
+
+
+@dataclass(slots=True)
+class _Pending:
+    msg: object
+    attempts: int
+    next_ns: int
+
+
+@dataclass(frozen=True, slots=True)
+class _EkfPosition:
+    t_ns: int
+    lat_deg: float
+    lon_deg: float
+
+
+class FcLink:
+    """The daemon's MAVLink side. ``start()``/``stop()``; ``submit()`` position estimates."""
+
+    def __init__(
+        self,
+        config: FcConfig,
+        *,
+        on_gnss: Callable[[GnssReport], None] | None = None,
+        on_attitude: Callable[[VehicleAttitude], None] | None = None,
+        on_transition: Callable[[GnssTransition], None] | None = None,
+        signing_key: bytes | None = None,
+        clock_ns: Callable[[], int] = time.monotonic_ns,
+        wall_clock_ns: Callable[[], int] = time.time_ns,
+    ) -> None:
+        self.config = config
+        self.endpoint = parse_endpoint(config.endpoint)
+        self._on_gnss = on_gnss
+        self._on_attitude = on_attitude
+        self._on_transition = on_transition
+        self._signing_key = signing_key
+        self._clock = clock_ns
+        self._wall_clock = wall_clock_ns
+        self.codec = MavCodec(config.source_system, config.source_component)
+        self.monitor = GnssMonitor(config.gnss)
+        self.shadow = ShadowStats()
+        self.fc_clock = FcClock()
+        self.blend = HandoverBlend(config.output.handover.blend_s)
+        self.state = LinkState.CLOSED
+        self.autopilot = Autopilot.UNKNOWN
+        self.target_system = config.target_system
+        self.target_component = 1
+        self.gnss: GnssReport | None = None
+        self.attitude: VehicleAttitude | None = None
+        self.home: enc.GeoOrigin | None = None
+        self.origin: enc.GeoOrigin | None = None
+        self.ekf_flags = 0
+        self.transitions: list[GnssTransition] = []
+        self._ekf_pos: _EkfPosition | None = None
+        self._estimate: PositionEstimate | None = None
+        self._last_sent_t_ns: int | None = None
+        self._transport: ByteTransport | None = None
+        self._tasks: list[asyncio.Task[None]] = []
+        self._last_hb_rx_ns: int | None = None
+        self._last_rx_by_type: dict[str, int] = {}
+        self._pending: dict[object, _Pending] = {}
+        self._origin_sent = False
+        self._handover = "normal"  # normal | engaged | releasing
+        self._connects = 0
+        self._rx_ignored = 0
+        self._tx_messages = 0
+        self._tx_errors = 0
+        self._tx_stale = 0
+        self._outputs_sent = 0
+        self._handler_errors = 0
+        self._lost_event = asyncio.Event()
+
+    # ----------------------------------------------------------------- lifecycle
+    async def start(self) -> None:
+        """Load the signing key (ConfigError if unreadable) and start the link and output tasks."""
+        if self._tasks:
+            return
+        if self._signing_key is None and self.config.signing_key_file is not None:
+            self._signing_key = load_signing_key(self.config.signing_key_file)
+        if self._signing_key is not None:
+            self.codec.enable_signing(
+                self._signing_key, self.config.signing_link_id, signing_timestamp(self._wall_clock())
+            )
+        self.state = LinkState.CONNECTING
+        self._tasks = [
+            asyncio.create_task(self._link_loop(), name="fc-link"),
+            asyncio.create_task(self._output_loop(), name="fc-output"),
+        ]
+
+    async def stop(self) -> None:
+        tasks, self._tasks = self._tasks, []
+        for task in tasks:
+            task.cancel()
+        for task in tasks:
+            with contextlib.suppress(asyncio.CancelledError):
+                await task
+        if self._transport is not None:
+            self._transport.close()
+            self._transport = None
+        self.state = LinkState.CLOSED
+
+    # ----------------------------------------------------------------- public API
+    def submit(self, estimate: PositionEstimate) -> None:
+        """Hand the newest position estimate to the output scheduler (never blocks)."""
+        self._estimate = estimate
+
+    @property
+    def engaged(self) -> bool:
+        return self.monitor.engaged
+
+    def health(self) -> FcHealth:
+        now = self._clock()
+        c = self.codec.counters
+        return FcHealth(
+            state=self.state.value,
+            autopilot=self.autopilot.value,
+            target_system=self.target_system,
+            engaged=self.monitor.engaged,
+            handover=self._handover,
+            heartbeat_age_s=math.nan if self._last_hb_rx_ns is None else (now - self._last_hb_rx_ns) / NS_PER_S,
+            rx_messages=c.rx_messages,
+            rx_bad_events=c.rx_bad_events,
+            rx_bad_bytes=c.rx_bad_bytes,
+            rx_signature_rejected=c.rx_signature_rejected,
+            rx_ignored=self._rx_ignored,
+            tx_messages=self._tx_messages,
+            tx_errors=self._tx_errors + (self._transport.tx_errors if self._transport else 0),
+            tx_suppressed_stale=self._tx_stale,
+            outputs_sent=self._outputs_sent,
+            connects=self._connects,
+            handler_errors=self._handler_errors,
+            origin_known=self.origin is not None,
+            fc_time_valid=self.fc_clock.valid,
+            ekf_flags=self.ekf_flags,
+        )
+
+    def send(self, msg: object) -> bool:
+        """Encode and send one message now; False if the transport is down."""
+        transport = self._transport
+        if transport is None:
+            self._tx_errors += 1
+            return False
+        ok = transport.write(self.codec.encode(msg))  # type: ignore[arg-type]
+        if ok:
+            self._tx_messages += 1
+        return ok
+
+    def send_statustext(self, text: str, severity: int = mavlink2.MAV_SEVERITY_NOTICE) -> None:
+        self.send(mavlink2.MAVLink_statustext_message(severity, text.encode("ascii", "replace")[:50], 0, 0))
+
+    def send_command_long(self, command: int, *params: float, retry_key: object | None = None) -> None:
+        """COMMAND_LONG to the FC, resent up to 3 times until its COMMAND_ACK arrives."""
+        p = [*params, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0][:7]
+        msg = mavlink2.MAVLink_command_long_message(self.target_system, self.target_component, command, 0, *p)
+        self._send_tracked(retry_key if retry_key is not None else ("cmd", command), msg)
+
+    def send_external_position_estimate(self) -> bool:
+        """One-shot MAV_CMD_EXTERNAL_POSITION_ESTIMATE from the newest fresh, usable estimate."""
+        est, now = self._estimate, self._clock()
+        if est is None or not enc.is_fresh(est, now, self.config.output.max_fix_age_ms) or not enc.fix_is_usable(est):
+            return False
+        msg = enc.external_position_estimate(
+            est,
+            target_system=self.target_system,
+            target_component=self.target_component,
+            # Wrapped at 1000 s so that the float32 param keeps sub-ms resolution.
+            transmit_time_s=(now // 1000 % 1_000_000_000) / 1e6,
+            processing_time_s=(now - est.t_ns) / NS_PER_S,
+        )
+        self._send_tracked(("cmd", mavlink2.MAV_CMD_EXTERNAL_POSITION_ESTIMATE), msg)
+        return True
+
+    # ----------------------------------------------------------------- internals
+    def _send_tracked(self, key: object, msg: object) -> None:
+        self._pending[key] = _Pending(msg, 1, self._clock() + COMMAND_RETRY_NS)
+        self.send(msg)
+
+    def _retry_pending(self, now: int) -> None:
+        for key, pending in list(self._pending.items()):
+            if now < pending.next_ns:
+                continue
+            if pending.attempts >= COMMAND_ATTEMPTS:
+                log.warning("FC did not acknowledge %s after %d attempts", key, pending.attempts)
+                del self._pending[key]
+                continue
+            pending.attempts += 1
+            pending.next_ns = now + COMMAND_RETRY_NS
+            self.send(pending.msg)
+
+    def _stream_table(self) -> list[tuple[str, int, float]]:
+        s = self.config.streams
+        return [
+            ("GPS_RAW_INT", mavlink2.MAVLINK_MSG_ID_GPS_RAW_INT, s.gps_raw_int_hz),
+            ("SYSTEM_TIME", mavlink2.MAVLINK_MSG_ID_SYSTEM_TIME, s.system_time_hz),
+            ("ATTITUDE", mavlink2.MAVLINK_MSG_ID_ATTITUDE, s.attitude_hz),
+            ("GLOBAL_POSITION_INT", mavlink2.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, s.global_position_int_hz),
+            ("HOME_POSITION", mavlink2.MAVLINK_MSG_ID_HOME_POSITION, s.home_position_hz),
+            ("GPS_GLOBAL_ORIGIN", mavlink2.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN, s.gps_global_origin_hz),
+            ("EKF_STATUS_REPORT", mavlink2.MAVLINK_MSG_ID_EKF_STATUS_REPORT, s.ekf_status_report_hz),
+        ]
+
+    def _request_stream(self, msg_id: int, rate_hz: float) -> None:
+        msg = mavlink2.MAVLink_command_long_message(
+            self.target_system,
+            self.target_component,
+            mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL,
+            0,
+            float(msg_id),
+            1e6 / rate_hz,
+            0.0,
+            0.0,
+            0.0,
+            0.0,
+            0.0,
+        )
+        self.send(msg)
+
+    def _request_streams(self) -> None:
+        for _name, msg_id, rate_hz in self._stream_table():
+            self._request_stream(msg_id, rate_hz)
+
+    def _check_streams(self, now: int) -> None:
+        """Re-request any stream that has gone quiet (the FC may have dropped the request)."""
+        for name, msg_id, rate_hz in self._stream_table():
+            if name == "GPS_GLOBAL_ORIGIN" and self.origin is not None:
+                continue
+            last = self._last_rx_by_type.get(name)
+            if last is None or now - last > max(3.0 / rate_hz, 3.0) * NS_PER_S:
+                self._request_stream(msg_id, rate_hz)
+
+    def _heartbeat(self) -> None:
+        self.send(
+            mavlink2.MAVLink_heartbeat_message(
+                mavlink2.MAV_TYPE_ONBOARD_CONTROLLER,
+                mavlink2.MAV_AUTOPILOT_INVALID,
+                0,
+                0,
+                mavlink2.MAV_STATE_ACTIVE,
+                3,
+            )
+        )
+
+    async def _open(self) -> None:
+        transport = ByteTransport(self.endpoint, self._on_bytes, self._on_transport_lost)
+        await transport.open()
+        self._transport = transport
+        self.state = LinkState.WAITING_HEARTBEAT
+        log.info("FC endpoint %s open, waiting for the autopilot heartbeat", self.endpoint)
+
+    def _on_transport_lost(self, exc: Exception | None) -> None:
+        log.warning("FC link %s lost: %s", self.endpoint, exc or "closed by peer")
+        self._transport = None
+        self.state = LinkState.CONNECTING
+        self._lost_event.set()
+
+    async def _link_loop(self) -> None:
+        backoff_s = 0.25
+        next_hb_ns = self._clock()
+        next_stream_check_ns = self._clock() + STREAM_CHECK_NS
+        next_shadow_log_ns = self._clock() + round(self.config.gnss.shadow_log_interval_s * NS_PER_S)
+        while True:
+            if self._transport is None:
+                self.state = LinkState.CONNECTING
+                try:
+                    await self._open()
+                    backoff_s = 0.25
+                except LinkError as exc:
+                    log.warning("%s; retrying in %.1f s", exc, backoff_s)
+                    await asyncio.sleep(backoff_s)
+                    backoff_s = min(backoff_s * 2.0, self.config.reconnect_backoff_max_s)
+                    continue
+            try:
+                next_hb_ns, next_stream_check_ns, next_shadow_log_ns = self._link_step(
+                    next_hb_ns, next_stream_check_ns, next_shadow_log_ns
+                )
+            except Exception:
+                self._handler_errors += 1
+                log.exception("FC link step failed")
+            self._lost_event.clear()
+            with contextlib.suppress(TimeoutError):
+                await asyncio.wait_for(self._lost_event.wait(), TICK_S)
+
+    def _link_step(self, next_hb_ns: int, next_stream_check_ns: int, next_shadow_log_ns: int) -> tuple[int, int, int]:
+        """One pass of the link loop: heartbeat, link-loss, retries, GNSS timeout, shadow log."""
+        now = self._clock()
+        if now >= next_hb_ns:
+            self._heartbeat()
+            next_hb_ns = max(next_hb_ns + HEARTBEAT_PERIOD_NS, now)
+        if (
+            self.state == LinkState.CONNECTED
+            and self._last_hb_rx_ns is not None
+            and now - self._last_hb_rx_ns > self.config.link_timeout_s * NS_PER_S
+        ):
+            log.warning(
+                "FC heartbeat lost for %.1f s; waiting for it to come back", (now - self._last_hb_rx_ns) / NS_PER_S
+            )
+            self.state = LinkState.WAITING_HEARTBEAT
+            if self.endpoint.kind == "tcp" and self._transport is not None:
+                self._transport.close()
+                self._transport = None
+                return next_hb_ns, next_stream_check_ns, next_shadow_log_ns
+        if self.state == LinkState.CONNECTED:
+            self._retry_pending(now)
+            if now >= next_stream_check_ns:
+                self._check_streams(now)
+                next_stream_check_ns = now + STREAM_CHECK_NS
+            transition = self.monitor.tick(now)
+            if transition is not None:
+                self._transition(transition)
+        if now >= next_shadow_log_ns:
+            summary = self.shadow.summary()
+            if summary.count:
+                log.info("PBVS %s", summary.text())
+            next_shadow_log_ns = now + round(self.config.gnss.shadow_log_interval_s * NS_PER_S)
+        return next_hb_ns, next_stream_check_ns, next_shadow_log_ns
+
+    # ----------------------------------------------------------------- receive
+    def _on_bytes(self, data: bytes) -> None:
+        t_ns = self._clock()
+        for msg in self.codec.feed(data):
+            try:
+                self._handle(msg, t_ns)
+            except Exception:  # a peer's odd message must never kill the link
+                self._handler_errors += 1
+                log.exception("error handling %s from the FC", msg.get_type())
+
+    def _handle(self, msg: mavlink2.MAVLink_message, t_ns: int) -> None:
+        mtype = msg.get_type()
+        sysid = msg.get_srcSystem()
+        if mtype == "HEARTBEAT":
+            self._handle_heartbeat(msg, t_ns)
+            return
+        if sysid != self.target_system or self.target_system == 0:
+            self._rx_ignored += 1
+            return
+        self._last_rx_by_type[mtype] = t_ns
+        if mtype == "GPS_RAW_INT":
+            self._handle_gnss(gnss_report_from_gps_raw_int(msg, t_ns))
+        elif mtype == "ATTITUDE":
+            self.attitude = VehicleAttitude(t_ns=t_ns, roll_rad=msg.roll, pitch_rad=msg.pitch, yaw_rad=msg.yaw)
+            if self._on_attitude is not None:
+                self._on_attitude(self.attitude)
+        elif mtype == "SYSTEM_TIME":
+            self.fc_clock.observe(msg.time_unix_usec, t_ns)
+        elif mtype == "GLOBAL_POSITION_INT":
+            if msg.lat != 0 or msg.lon != 0:
+                self._ekf_pos = _EkfPosition(t_ns, msg.lat * 1e-7, msg.lon * 1e-7)
+        elif mtype == "HOME_POSITION":
+            self.home = enc.GeoOrigin(msg.latitude * 1e-7, msg.longitude * 1e-7, msg.altitude / 1000.0)
+        elif mtype == "GPS_GLOBAL_ORIGIN":
+            origin = enc.GeoOrigin(msg.latitude * 1e-7, msg.longitude * 1e-7, msg.altitude / 1000.0)
+            if origin != self.origin:
+                log.info("EKF origin %.7f %.7f %.2f m", origin.lat_deg, origin.lon_deg, origin.alt_m)
+            self.origin = origin
+        elif mtype == "EKF_STATUS_REPORT":
+            self.ekf_flags = msg.flags
+        elif mtype == "COMMAND_ACK":
+            self._pending.pop(("cmd", msg.command), None)
+            if msg.result != mavlink2.MAV_RESULT_ACCEPTED and msg.command != mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL:
+                log.warning("FC refused command %d: result %d", msg.command, msg.result)
+        elif mtype == "PARAM_VALUE":
+            self._pending.pop(("param", msg.param_id), None)
+        elif mtype == "STATUSTEXT":
+            log.info("FC: %s", msg.text)
+        elif mtype == "TIMESYNC" and msg.tc1 == 0:
+            # PX4 maps our VPE/GPS timestamps onto its clock with TIMESYNC; answer in host ns.
+            self.send(mavlink2.MAVLink_timesync_message(self._clock(), msg.ts1))
+
+    def _handle_heartbeat(self, msg: mavlink2.MAVLink_message, t_ns: int) -> None:
+        sysid, compid = msg.get_srcSystem(), msg.get_srcComponent()
+        is_autopilot = msg.autopilot != mavlink2.MAV_AUTOPILOT_INVALID and msg.type not in _NOT_AUTOPILOT_TYPES
+        if not is_autopilot:
+            return
+        if self.target_system == 0:
+            self.target_system = sysid
+            log.info("locked onto autopilot system %d", sysid)
+        if sysid != self.target_system:
+            self._rx_ignored += 1
+            return
+        self.target_component = compid
+        self._last_hb_rx_ns = t_ns
+        self._last_rx_by_type["HEARTBEAT"] = t_ns
+        autopilot = autopilot_from_heartbeat(msg.autopilot)
+        if autopilot != self.autopilot:
+            log.info("autopilot is %s (system %d component %d)", autopilot.value, sysid, compid)
+            self.autopilot = autopilot
+        if self.state != LinkState.CONNECTED:
+            self.state = LinkState.CONNECTED
+            self._connects += 1
+            if self._connects > 1:
+                # The FC may have rebooted: its origin is gone and stream requests are forgotten.
+                self.origin = None
+                self._origin_sent = False
+                if self._handover == "engaged":
+                    self._send_switch(engaged=True)
+            log.info("FC link up (connect #%d); requesting streams", self._connects)
+            self._request_streams()
+
+    def _handle_gnss(self, report: GnssReport) -> None:
+        self.gnss = report
+        if self._on_gnss is not None:
+            self._on_gnss(report)
+        transition = self.monitor.update(report)
+        if transition is not None:
+            self._transition(transition)
+        est = self._estimate
+        if est is None or self.monitor.engaged or report.fix_type < enc.GPS_FIX_TYPE_3D or not enc.fix_is_usable(est):
+            return
+        dt_ns = report.t_ns - est.t_ns
+        if abs(dt_ns) > self.config.gnss.shadow_pair_window_ms * 1e6:
+            return
+        # Propagate the fix to the GNSS sample time with its own velocity before comparing.
+        vn, ve, _ = est.vel_ned_m_s
+        dt_s = dt_ns / NS_PER_S
+        n, e, _ = enc.ned_from_origin(est.lat_deg, est.lon_deg, 0.0, enc.GeoOrigin(report.lat_deg, report.lon_deg, 0.0))
+        self.shadow.add(n + vn * dt_s, e + ve * dt_s)
+
+    # ----------------------------------------------------------------- engagement / handover
+    def _transition(self, transition: GnssTransition) -> None:
+        self.transitions.append(transition)
+        text = transition.text()
+        if transition.engaged:
+            summary = self.shadow.summary()
+            log.warning("%s (shadow before engagement: %s)", text, summary.text() if summary.count else "no data")
+            self.send_statustext(text, mavlink2.MAV_SEVERITY_WARNING)
+        else:
+            log.warning("%s", text)
+            self.send_statustext(text, mavlink2.MAV_SEVERITY_NOTICE)
+            self.shadow.reset()
+        if self._on_transition is not None:
+            self._on_transition(transition)
+
+    def switch_method(self) -> str:
+        """The handover switch in use: none, gps_primary or source_set (``auto`` resolved)."""
+        ho = self.config.output.handover
+        if ho.switch != "auto":
+            return ho.switch
+        if self.autopilot != Autopilot.ARDUPILOT:
+            return "none"
+        mode = self.config.output.mode
+        if mode == "gps_input":
+            gps_id = self.config.output.gps_input.gps_id
+            return "gps_primary" if gps_id != ho.primary_gnss_instance else "none"
+        if mode == "vision_position":
+            return "source_set"
+        return "none"
+
+    def _send_switch(self, *, engaged: bool) -> None:
+        method = self.switch_method()
+        ho = self.config.output.handover
+        if method == "gps_primary":
+            value = float(self.config.output.gps_input.gps_id if engaged else ho.primary_gnss_instance)
+            msg = mavlink2.MAVLink_param_set_message(
+                self.target_system, self.target_component, b"GPS_PRIMARY", value, mavlink2.MAV_PARAM_TYPE_INT8
+            )
+            self._send_tracked(("param", "GPS_PRIMARY"), msg)
+            log.info("handover: GPS_PRIMARY=%d", int(value))
+        elif method == "source_set":
+            source_set = ho.engaged_source_set if engaged else ho.normal_source_set
+            self.send_command_long(mavlink2.MAV_CMD_SET_EKF_SOURCE_SET, float(source_set))
+            log.info("handover: EKF source set %d", source_set)
+
+    def _offset_to(self, est: PositionEstimate, lat_deg: float, lon_deg: float) -> tuple[float, float]:
+        n, e, _ = enc.ned_from_origin(lat_deg, lon_deg, 0.0, enc.GeoOrigin(est.lat_deg, est.lon_deg, 0.0))
+        return n, e
+
+    def _update_handover(self, est: PositionEstimate, now: int) -> None:
+        if self.switch_method() == "none":
+            self._handover = "engaged" if self.monitor.engaged else "normal"
+            return
+        if self.monitor.engaged and self._handover != "engaged":
+            if not enc.fix_is_usable(est):
+                return  # keep the FC on degraded GNSS until PBVS has something to offer
+            start = self.blend.offset(est.t_ns)
+            start_ne = (start.north_m, start.east_m)
+            ekf = self._ekf_pos
+            if self._handover == "normal":
+                if ekf is not None and now - ekf.t_ns <= EKF_POSITION_MAX_AGE_NS:
+                    start_ne = self._offset_to(est, ekf.lat_deg, ekf.lon_deg)
+                elif self.gnss is not None and self.gnss.fix_type >= enc.GPS_FIX_TYPE_3D:
+                    start_ne = self._offset_to(est, self.gnss.lat_deg, self.gnss.lon_deg)
+            self.blend.begin(est.t_ns, start_ne, (0.0, 0.0))
+            log.info(
+                "handover: blending %.2f m N %.2f m E onto PBVS over %.1f s",
+                *start_ne,
+                self.config.output.handover.blend_s,
+            )
+            self._handover = "engaged"
+            self._send_switch(engaged=True)
+        elif not self.monitor.engaged and self._handover == "engaged":
+            start = self.blend.offset(est.t_ns)
+            end = (0.0, 0.0)
+            if self.gnss is not None and self.gnss.fix_type >= enc.GPS_FIX_TYPE_3D:
+                end = self._offset_to(est, self.gnss.lat_deg, self.gnss.lon_deg)
+            self.blend.begin(est.t_ns, (start.north_m, start.east_m), end)
+            self._handover = "releasing"
+        elif self._handover == "releasing" and self.blend.done(est.t_ns):
+            self._send_switch(engaged=False)
+            self.blend.clear()
+            self._handover = "normal"
+
+    # ----------------------------------------------------------------- output
+    async def _output_loop(self) -> None:
+        period_s = 1.0 / self.config.output.rate_hz
+        loop = asyncio.get_running_loop()
+        next_t = loop.time()
+        while True:
+            next_t += period_s
+            delay = next_t - loop.time()
+            if delay < -period_s:
+                next_t = loop.time()  # fell behind (loaded machine): do not burst to catch up
+                delay = 0.0
+            await asyncio.sleep(max(0.0, delay))
+            try:
+                self._output_tick()
+            except Exception:
+                self._handler_errors += 1
+                log.exception("output tick failed")
+
+    def _output_tick(self) -> None:
+        if self.state != LinkState.CONNECTED:
+            return
+        est = self._estimate
+        if est is None or est.t_ns == self._last_sent_t_ns:
+            return
+        now = self._clock()
+        out_cfg = self.config.output
+        if not enc.is_fresh(est, now, out_cfg.max_fix_age_ms):
+            self._tx_stale += 1
+            self._last_sent_t_ns = est.t_ns
+            return
+        self._update_handover(est, now)
+        if not self.monitor.engaged and not out_cfg.send_while_gnss_good and self._handover == "normal":
+            return
+        off = self.blend.offset(est.t_ns)
+        est_out = enc.shift_estimate(est, off.north_m, off.east_m, off.v_north_m_s, off.v_east_m_s)
+        sent = False
+        if out_cfg.mode == "gps_input":
+            week, week_ms = self.fc_clock.gps_week_ms(est.t_ns)
+            unix_ns = self.fc_clock.to_unix_ns(est.t_ns)
+            gi = out_cfg.gps_input
+            sent = self.send(
+                enc.gps_input(
+                    est_out,
+                    gps_id=gi.gps_id,
+                    time_week=week,
+                    time_week_ms=week_ms,
+                    time_usec=0 if unix_ns is None else unix_ns // 1000,
+                    uere_m=gi.uere_m,
+                    satellites_healthy=gi.satellites_healthy,
+                )
+            )
+        elif out_cfg.mode == "vision_position":
+            origin = self._ensure_origin(est)
+            if origin is None:
+                return
+            sent = self.send(enc.vision_position_estimate(est_out, origin, self.attitude))
+            if out_cfg.vision_speed:
+                self.send(enc.vision_speed_estimate(est_out))
+        else:
+            unix_ns = self.fc_clock.to_unix_ns(now)
+            sent = self.send(
+                enc.global_position_sensor(
+                    est_out,
+                    target_system=self.target_system,
+                    sensor_id=out_cfg.sensor_id,
+                    time_usec=(now if unix_ns is None else unix_ns) // 1000,
+                    processing_time_us=(now - est.t_ns) // 1000,
+                    primary=self.monitor.engaged,
+                )
+            )
+        if sent:
+            self._outputs_sent += 1
+            self._last_sent_t_ns = est.t_ns
+
+    def _ensure_origin(self, est: PositionEstimate) -> enc.GeoOrigin | None:
+        """The EKF origin; if the FC has none, set it (home, else GNSS, else this fix) once."""
+        if self.origin is not None:
+            return self.origin
+        if not self.config.set_origin_if_missing or self._origin_sent:
+            return self.origin
+        if self.home is not None:
+            origin = self.home
+        elif self.gnss is not None and self.gnss.fix_type >= enc.GPS_FIX_TYPE_3D:
+            origin = enc.GeoOrigin(self.gnss.lat_deg, self.gnss.lon_deg, self.gnss.alt_m)
+        elif enc.fix_is_usable(est):
+            origin = enc.GeoOrigin(est.lat_deg, est.lon_deg, est.alt_m)
+        else:
+            return None
+        self.send(
+            mavlink2.MAVLink_set_gps_global_origin_message(
+                self.target_system,
+                enc.deg_e7(origin.lat_deg),
+                enc.deg_e7(origin.lon_deg),
+                round(origin.alt_m * 1000.0),
+                0,
+            )
+        )
+        log.info("FC has no EKF origin: set it to %.7f %.7f %.2f m", origin.lat_deg, origin.lon_deg, origin.alt_m)
+        self._origin_sent = True
+        self.origin = origin
+        return origin

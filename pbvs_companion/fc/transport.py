@@ -1,0 +1,164 @@
+"""asyncio byte transports for the FC endpoint strings: serial, udpin, udpout, tcp (client).
+
+Each transport only moves bytes: ``on_bytes(data)`` for everything received, ``on_lost(exc)``
+when a stream (TCP/serial) closes. UDP has no connection to lose; the link judges it by data.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Literal
+
+from pbvs_companion.errors import InputError, LinkError
+
+log = logging.getLogger(__name__)
+
+Kind = Literal["serial", "udpin", "udpout", "tcp"]
+DEFAULT_BAUD = 57600
+
+
+@dataclass(frozen=True, slots=True)
+class Endpoint:
+    """A parsed endpoint: ``kind`` and host/port, or a serial device and baud rate."""
+
+    kind: Kind
+    host: str = ""
+    port: int = 0
+    device: str = ""
+    baud: int = DEFAULT_BAUD
+
+    def __str__(self) -> str:
+        if self.kind == "serial":
+            return f"serial:{self.device}:{self.baud}"
+        return f"{self.kind}:{self.host}:{self.port}"
+
+
+def parse_endpoint(text: str) -> Endpoint:
+    """``serial:/dev/ttyAMA0:921600``, ``udpin:0.0.0.0:14550``, ``udpout:HOST:PORT``, ``tcp:HOST:PORT``."""
+    kind, _, rest = text.partition(":")
+    if kind == "serial":
+        device, _, baud = rest.rpartition(":")
+        if not device or not baud.isdigit():
+            device, baud = rest, str(DEFAULT_BAUD)
+        if not device:
+            raise InputError(f"bad endpoint {text!r}: no serial device")
+        return Endpoint("serial", device=device, baud=int(baud))
+    if kind in ("udpin", "udpout", "tcp"):
+        host, _, port = rest.rpartition(":")
+        if not host or not port.isdigit() or not 0 < int(port) < 65536:
+            raise InputError(f"bad endpoint {text!r}: expected {kind}:HOST:PORT")
+        return Endpoint(kind, host=host, port=int(port))  # type: ignore[arg-type]
+    raise InputError(f"bad endpoint {text!r}: kind must be serial, udpin, udpout or tcp")
+
+
+class _Datagram(asyncio.DatagramProtocol):
+    def __init__(self, owner: ByteTransport) -> None:
+        self.owner = owner
+
+    def datagram_received(self, data: bytes, addr: tuple[str, int]) -> None:
+        self.owner._datagram(data, addr)
+
+    def error_received(self, exc: Exception) -> None:
+        # ICMP port unreachable while the FC is not up: expected on udpout, not fatal.
+        self.owner.tx_errors += 1
+
+
+class _Stream(asyncio.Protocol):
+    def __init__(self, owner: ByteTransport) -> None:
+        self.owner = owner
+
+    def data_received(self, data: bytes) -> None:
+        self.owner.on_bytes(data)
+
+    def connection_lost(self, exc: Exception | None) -> None:
+        self.owner._lost(exc)
+
+
+class ByteTransport:
+    """One open endpoint. ``open()`` raises LinkError if it cannot be opened."""
+
+    def __init__(
+        self,
+        endpoint: Endpoint,
+        on_bytes: Callable[[bytes], None],
+        on_lost: Callable[[Exception | None], None] | None = None,
+    ) -> None:
+        self.endpoint = endpoint
+        self.on_bytes = on_bytes
+        self.on_lost = on_lost
+        self.tx_errors = 0
+        self.tx_dropped_no_peer = 0
+        self._transport: asyncio.BaseTransport | None = None
+        self._peer_addr: tuple[str, int] | None = None
+        self._closing = False
+
+    @property
+    def is_open(self) -> bool:
+        return self._transport is not None and not self._transport.is_closing()
+
+    async def open(self) -> None:
+        loop = asyncio.get_running_loop()
+        ep = self.endpoint
+        self._closing = False
+        try:
+            if ep.kind == "udpin":
+                self._transport, _ = await loop.create_datagram_endpoint(
+                    lambda: _Datagram(self), local_addr=(ep.host, ep.port)
+                )
+            elif ep.kind == "udpout":
+                self._peer_addr = (ep.host, ep.port)
+                self._transport, _ = await loop.create_datagram_endpoint(
+                    lambda: _Datagram(self), remote_addr=(ep.host, ep.port)
+                )
+            elif ep.kind == "tcp":
+                self._transport, _ = await loop.create_connection(lambda: _Stream(self), ep.host, ep.port)
+            else:
+                import serial_asyncio_fast
+
+                self._transport, _ = await serial_asyncio_fast.create_serial_connection(
+                    loop, lambda: _Stream(self), ep.device, baudrate=ep.baud
+                )
+        except (OSError, ValueError) as exc:
+            self._transport = None
+            raise LinkError(f"cannot open {ep}: {exc}") from exc
+
+    def _datagram(self, data: bytes, addr: tuple[str, int]) -> None:
+        if self.endpoint.kind == "udpin":
+            self._peer_addr = addr  # reply to whoever spoke last, like mavutil's udpin
+        self.on_bytes(data)
+
+    def _lost(self, exc: Exception | None) -> None:
+        self._transport = None
+        if not self._closing and self.on_lost is not None:
+            self.on_lost(exc)
+
+    def write(self, data: bytes) -> bool:
+        """Send bytes; False (counted) if the link is down or has no peer yet. Never blocks."""
+        transport = self._transport
+        if transport is None or transport.is_closing():
+            self.tx_errors += 1
+            return False
+        try:
+            if self.endpoint.kind in ("udpin", "udpout"):
+                if self.endpoint.kind == "udpout":
+                    transport.sendto(data)  # type: ignore[attr-defined]
+                elif self._peer_addr is None:
+                    self.tx_dropped_no_peer += 1
+                    return False
+                else:
+                    transport.sendto(data, self._peer_addr)  # type: ignore[attr-defined]
+            else:
+                transport.write(data)  # type: ignore[attr-defined]
+        except OSError:
+            self.tx_errors += 1
+            return False
+        return True
+
+    def close(self) -> None:
+        self._closing = True
+        if self._transport is not None:
+            self._transport.close()
+            self._transport = None
