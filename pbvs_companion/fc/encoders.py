@@ -72,8 +72,9 @@ def ned_from_origin(lat_deg: float, lon_deg: float, alt_m: float, origin: GeoOri
     lat0 = math.radians(origin.lat_deg)
     m_r, n_r = _radii_m(lat0)
     d_lon = (lon_deg - origin.lon_deg + 540.0) % 360.0 - 180.0
-    north = math.radians(lat_deg - origin.lat_deg) * (m_r + origin.alt_m)
-    east = math.radians(d_lon) * (n_r + origin.alt_m) * math.cos(lat0)
+    # Sea-level radii, as ArduPilot's Location and PX4's map projection use: the EKF's own frame.
+    north = math.radians(lat_deg - origin.lat_deg) * m_r
+    east = math.radians(d_lon) * n_r * math.cos(lat0)
     return north, east, -(alt_m - origin.alt_m)
 
 

@@ -69,7 +69,7 @@ class GnssMonitor:
 
     * engage: :func:`bad_reason` holds for ``engage_dwell_s`` (or no report for ``gnss_timeout_s``);
     * release: :func:`is_good` holds continuously for ``release_dwell_s``;
-    * either transition only after ``min_dwell_s`` in the current state.
+    * either transition only after ``min_dwell_s`` in the current state (none at start-up).
     """
 
     def __init__(self, cfg: GnssMonitorConfig) -> None:
@@ -79,6 +79,7 @@ class GnssMonitor:
         self._bad_since_ns: int | None = None
         self._good_since_ns: int | None = None
         self._last_report: GnssReport | None = None
+        self._started_ns: int | None = None
 
     def _dwell_done(self, t_ns: int) -> bool:
         if self._state_since_ns is None:
@@ -103,8 +104,8 @@ class GnssMonitor:
         """Feed one GNSS report (its ``t_ns`` is the clock); return a transition if one happens."""
         t_ns = report.t_ns
         self._last_report = report
-        if self._state_since_ns is None:
-            self._state_since_ns = t_ns
+        if self._started_ns is None:
+            self._started_ns = t_ns
         if not self.engaged:
             reason = bad_reason(report, self.cfg)
             if reason is None:
@@ -128,9 +129,9 @@ class GnssMonitor:
         """Advance time without a report: engage when GNSS reports stop for ``gnss_timeout_s``."""
         if self.engaged:
             return None
-        last_ns = self._last_report.t_ns if self._last_report else self._state_since_ns
+        last_ns = self._last_report.t_ns if self._last_report else self._started_ns
         if last_ns is None:
-            self._state_since_ns = t_ns
+            self._started_ns = t_ns  # no report yet: the timeout runs from the first tick
             return None
         if t_ns - last_ns >= self.cfg.gnss_timeout_s * NS_PER_S and self._dwell_done(t_ns):
             return self._switch(t_ns, True, "GNSS lost")
