@@ -437,15 +437,15 @@ class AutopilotPeer:
 
 
 def record_line(rec: Received) -> str:
-    """One received message as a JSON line: ``{"t_ns": ..., "type": ..., fields...}``."""
+    """One received message as a JSON line: ``{"t_ns": ..., "msg": "GPS_INPUT", fields...}``."""
     fields = {k: v for k, v in rec.msg.to_dict().items() if k != "mavpackettype"}
     out = {
         "t_ns": rec.t_ns,
-        "type": rec.type,
+        "msg": rec.type,
         "src_system": rec.msg.get_srcSystem(),
         "src_component": rec.msg.get_srcComponent(),
     }
-    out.update(fields)
+    out.update({k: v for k, v in fields.items() if k not in out})
     return json.dumps(out, default=lambda v: None if isinstance(v, float) and not math.isfinite(v) else str(v))
 
 
