@@ -1,0 +1,48 @@
+"""ArduCopter SITL acceptance (marker ``sitl``): skipped unless ARDUPILOT_SITL names a binary."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+pytestmark = pytest.mark.sitl
+
+REPO = Path(__file__).resolve().parents[2]
+BINARY = os.environ.get("ARDUPILOT_SITL", "")
+
+
+def _skip_reason() -> str | None:
+    if not BINARY:
+        return "ARDUPILOT_SITL is not set (point it at your own ArduCopter SITL binary; see docs/sitl.md)"
+    if not (Path(BINARY).is_file() and os.access(BINARY, os.X_OK)):
+        return f"ARDUPILOT_SITL={BINARY} is not an executable file"
+    if shutil.which("unshare") is None:
+        return "unshare(1) not found: SITL must run in its own network namespace"
+    try:
+        import mavsdk  # noqa: F401
+    except ImportError:
+        return "mavsdk not installed (pip install '.[sitl]')"
+    return None
+
+
+@pytest.mark.skipif(_skip_reason() is not None, reason=_skip_reason() or "")
+def test_ekf_accepts_gps_input_and_tracks_truth_while_gnss_degraded():
+    proc = subprocess.run(
+        ["unshare", "-rn", sys.executable, str(REPO / "tools/sitl/sitl_check.py"), "--binary", BINARY],
+        capture_output=True, text=True, timeout=900, check=False,
+    )  # fmt: skip
+    lines = [ln for ln in proc.stdout.splitlines() if ln.startswith("{")]
+    assert lines, f"no result from sitl_check.py: {proc.stderr[-2000:]}"
+    result = json.loads(lines[-1])
+    assert "error" not in result, result
+    assert result["flags_ok"], result
+    assert not result["glitch_text"], result
+    assert result["samples"] > 10, result
+    assert result["max_err_m"] <= 2.0, result
+    assert proc.returncode == 0, result
