@@ -96,4 +96,6 @@ class FcConfig(Section):
     def _endpoint(cls, value: str) -> str:
         if not _ENDPOINT_RE.match(value):
             raise ValueError("expected serial:DEVICE[:BAUD], udpin:HOST:PORT, udpout:HOST:PORT or tcp:HOST:PORT")
+        if not value.startswith("serial:") and not 0 < int(value.rsplit(":", 1)[1]) < 65536:
+            raise ValueError("port must be 1-65535")
         return value

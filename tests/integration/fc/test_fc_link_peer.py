@@ -8,7 +8,7 @@ import sys
 import time
 
 import pytest
-from conftest import TRUTH, estimate, fast_config, feeding, link_and_peer, wait_for
+from fc_link_helpers import TRUTH, estimate, fast_config, feeding, link_and_peer, wait_for
 
 from pbvs_companion.fc import FcLink, LinkState
 from pbvs_companion.fc.codec import MavCodec, mavlink2

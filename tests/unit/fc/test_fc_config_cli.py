@@ -1,0 +1,55 @@
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import pytest
+from pydantic import ValidationError
+
+from pbvs_companion.config.fc import FcConfig
+from pbvs_companion.errors import InputError
+from pbvs_companion.fc.testpeer import GnssPoint, profile_from_dict
+from pbvs_companion.fc.transport import Endpoint, parse_endpoint
+
+
+@pytest.mark.parametrize(
+    ("text", "want"),
+    [
+        ("serial:/dev/ttyAMA0:921600", Endpoint("serial", device="/dev/ttyAMA0", baud=921600)),
+        ("serial:/dev/ttyACM0", Endpoint("serial", device="/dev/ttyACM0", baud=57600)),
+        ("udpin:0.0.0.0:14550", Endpoint("udpin", host="0.0.0.0", port=14550)),
+        ("udpout:10.0.0.2:14555", Endpoint("udpout", host="10.0.0.2", port=14555)),
+        ("tcp:127.0.0.1:5760", Endpoint("tcp", host="127.0.0.1", port=5760)),
+    ],
+)
+def test_parse_endpoint(text, want):
+    assert parse_endpoint(text) == want
+    assert FcConfig(endpoint=text).endpoint == text
+
+
+@pytest.mark.parametrize("text", ["udp:1.2.3.4:5", "tcp:host", "tcp:host:99999", "serial:"])
+def test_bad_endpoint(text):
+    with pytest.raises(InputError):
+        parse_endpoint(text)
+    with pytest.raises(ValidationError):
+        FcConfig(endpoint=text)
+
+
+def test_profile_from_dict_sorts_and_rejects_garbage():
+    p = profile_from_dict({"points": [{"t_s": 5, "hdop": 12}, {"t_s": 0}], "hdop_noise": 0.5})
+    assert p.points[0] == GnssPoint(0)
+    assert p.at(6.0).hdop == 12
+    with pytest.raises(InputError):
+        profile_from_dict({"points": [{"t_s": 0, "bogus": 1}]})
+
+
+def test_fc_peer_cli_bad_input_is_one_line_exit_2(tmp_path):
+    bad = tmp_path / "p.json"
+    bad.write_text("{not json")
+    proc = subprocess.run(
+        [sys.executable, "-m", "pbvs_companion.cli.fc_peer", "--listen", "udp:127.0.0.1:0", "--profile", str(bad)],
+        capture_output=True, text=True, timeout=30, check=False,
+    )  # fmt: skip
+    assert proc.returncode == 2
+    assert proc.stderr.count("\n") == 1
+    assert "cannot read GNSS profile" in proc.stderr
