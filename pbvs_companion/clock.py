@@ -13,6 +13,7 @@ import time
 from collections.abc import Callable
 
 _source: Callable[[], int] = time.monotonic_ns
+_wall_source: Callable[[], int] = time.time_ns
 
 
 def monotonic_ns() -> int:
@@ -25,12 +26,24 @@ def monotonic_s() -> float:
     return _source() * 1e-9
 
 
+def wall_ns() -> int:
+    """UTC nanoseconds since the Unix epoch: only for log stamps and the GPS week/WMM epoch."""
+    return _wall_source()
+
+
 def install(source: Callable[[], int]) -> None:
-    """Make ``source`` the process's monotonic clock (the simulator does this, nothing else)."""
-    global _source  # noqa: PLW0603 - one clock per process is the point
+    """Make ``source`` the process's monotonic clock (the simulator does this, nothing else).
+
+    The wall clock then advances with it, from the wall time at installation.
+    """
+    global _source, _wall_source  # noqa: PLW0603 - one clock per process is the point
+    wall_at_install_ns = time.time_ns() - source()
     _source = source
+    _wall_source = lambda: wall_at_install_ns + source()  # noqa: E731
 
 
 def uninstall() -> None:
-    """Go back to ``time.monotonic_ns``."""
-    install(time.monotonic_ns)
+    """Go back to the system clocks."""
+    global _source, _wall_source  # noqa: PLW0603
+    _source = time.monotonic_ns
+    _wall_source = time.time_ns
