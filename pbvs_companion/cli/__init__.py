@@ -24,6 +24,7 @@ EXIT_USAGE = 2
 SUBCOMMAND_MODULES: tuple[str, ...] = (
     "locate",
     "check_config",
+    "run",
     "fc_peer",
     "gimbal_emulator",
     "print_landmark",

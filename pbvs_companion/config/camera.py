@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Literal
 
 from pydantic import Field
 
@@ -29,4 +30,8 @@ class CameraConfig(Section):
     calibration_file: Path | None = Field(default=None, description="overrides the intrinsics above")
     lever_arm_body_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
     frame_rate_hz: float = Field(default=30.0, gt=0.0, le=240.0)
-    latency_ms: float = Field(default=60.0, ge=0.0, le=1000.0, description="exposure-to-arrival delay")
+    latency_ms: float = Field(default=60.0, ge=0.0, le=1000.0, description="exposure to capture-timestamp delay")
+    timestamp_source: Literal["arrival", "driver"] = Field(
+        default="arrival", description="capture time: arrival in this process, or the driver's (V4L2) buffer stamp"
+    )
+    stall_timeout_s: float = Field(default=1.0, gt=0.0, le=60.0, description="no frame this long: camera down")

@@ -42,6 +42,7 @@ class ServoConfig(Section):
     rates together with the motion compensation ``-J_wc^-1 f_v1`` (Eq. 22).
     """
 
+    control_rate_hz: float = Field(default=100.0, gt=0.0, le=1000.0, description="rate commands to the gimbal")
     max_rate_deg_s: float = Field(default=180.0, gt=0.0, le=1000.0)
     max_accel_deg_s2: float = Field(default=2000.0, gt=0.0, le=100000.0)
     kp_per_s: float = Field(default=25.0, ge=0.0, le=1000.0)

@@ -9,6 +9,7 @@ those into events (DETECTED, CONFIRMED, MISSED, TIMED_OUT) and looks the next mo
 
 from __future__ import annotations
 
+import collections
 import enum
 import math
 from dataclasses import dataclass
@@ -92,7 +93,8 @@ class ModeMachine:
         self._entered_t_ns = t_ns
         self._hits = 0
         self._misses = 0
-        self.changes: list[ModeChange] = []
+        # The newest changes only: a daemon runs for hours.
+        self.changes: collections.deque[ModeChange] = collections.deque(maxlen=256)
 
     def _fire(self, t_ns: int, event: Event) -> ModeChange | None:
         new = TRANSITIONS.get((self.mode, event))

@@ -141,6 +141,7 @@ class FcLink:
         on_gnss: Callable[[GnssReport], None] | None = None,
         on_attitude: Callable[[VehicleAttitude], None] | None = None,
         on_transition: Callable[[GnssTransition], None] | None = None,
+        on_output: Callable[[PositionEstimate, int], None] | None = None,
         signing_key: bytes | None = None,
         clock_ns: Callable[[], int] = clock.monotonic_ns,
         wall_clock_ns: Callable[[], int] = clock.wall_ns,
@@ -150,6 +151,7 @@ class FcLink:
         self._on_gnss = on_gnss
         self._on_attitude = on_attitude
         self._on_transition = on_transition
+        self._on_output = on_output
         self._signing_key = signing_key
         self._clock = clock_ns
         self._wall_clock = wall_clock_ns
@@ -689,6 +691,8 @@ class FcLink:
         if sent:
             self._outputs_sent += 1
             self._last_sent_t_ns = est.t_ns
+            if self._on_output is not None:
+                self._on_output(est, now)
 
     def _ensure_origin(self, est: PositionEstimate) -> enc.GeoOrigin | None:
         """The EKF origin; if the FC has none, set it (home, else GNSS, else this fix) once."""

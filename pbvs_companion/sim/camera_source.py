@@ -1,0 +1,177 @@
+"""The simulator's camera: a :class:`~pbvs_companion.daemon.frames.FrameSource` that renders frames.
+
+At each exposure it asks the world for the camera's true pose (vehicle truth, the gimbal
+emulator's actual joints with their stabilisation jitter, and the lever arm), renders the frame
+with the project's one renderer (:mod:`pbvs_companion.vision.render`) in an executor thread,
+and hands it to the daemon after the exposure-to-arrival latency (with jitter), in order, through
+the same bounded drop-oldest queue as a real camera.
+
+Timestamps: the frame is stamped like a camera with driver timestamps (V4L2 stamps each buffer on
+CLOCK_MONOTONIC): ``t_exposure_ns`` is the true mid-exposure time plus a small stamping jitter.
+Delivery jitter therefore costs latency, not attitude error, exactly as on such hardware.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import collections
+import contextlib
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+from pbvs_companion.vision.camera import PinholeCamera
+from pbvs_companion.vision.render import Scene, project_ned, render_frame
+
+from pbvs_companion import clock
+from pbvs_companion.daemon.frames import Frame, FrameQueue, FrameSourceHealth, SourceState
+
+PoseFn = Callable[[int], tuple[NDArray[np.float64], NDArray[np.float64]]]
+"""``t_ns -> (R_nc (3, 3), camera_pos_ned_m (3,))``: the camera's true pose at a host time."""
+
+
+@dataclass(frozen=True, slots=True)
+class SimCameraTruth:
+    """What was rendered: for the report's vision statistics."""
+
+    seq: int
+    t_exposure_ns: int
+    t_arrival_ns: int
+    center_px: tuple[float, float] | None
+    visible: bool
+
+
+class SimCamera:
+    """Renders ``scene`` from ``pose_at`` at ``frame_rate_hz``; a FrameSource for the daemon."""
+
+    def __init__(
+        self,
+        scene: Scene,
+        camera: PinholeCamera,
+        pose_at: PoseFn,
+        rng: np.random.Generator,
+        *,
+        frame_rate_hz: float,
+        exposure_s: float,
+        latency_mean_s: float,
+        latency_jitter_s: float,
+        noise_sigma: float,
+        stamp_jitter_s: float = 0.0002,
+        queue_length: int = 2,
+        truth_log: collections.deque[SimCameraTruth] | None = None,
+    ) -> None:
+        self.scene = scene
+        self.camera = camera
+        self._pose_at = pose_at
+        self._rng = rng
+        self._period_ns = round(1e9 / frame_rate_hz)
+        self._exposure_ns = round(exposure_s * 1e9)
+        self._latency_mean_ns = round(latency_mean_s * 1e9)
+        self._latency_jitter_ns = round(latency_jitter_s * 1e9)
+        self._noise_sigma = noise_sigma
+        self._stamp_jitter_ns = round(stamp_jitter_s * 1e9)
+        self._queue_length = queue_length
+        self._queue: FrameQueue | None = None
+        self._task: asyncio.Task[None] | None = None
+        self._deliveries: set[asyncio.Task[None]] = set()
+        self._frames = 0
+        self._last_frame_ns: int | None = None
+        self._last_arrival_ns = 0
+        self.truth_log = truth_log if truth_log is not None else collections.deque(maxlen=100_000)
+        self.paused = False  # a stalled camera, for fault tests
+
+    async def start(self) -> None:
+        self._queue = FrameQueue(self._queue_length)
+        self._task = asyncio.create_task(self._run(), name="sim-camera")
+
+    async def stop(self) -> None:
+        tasks = [t for t in (self._task, *self._deliveries) if t is not None]
+        self._task = None
+        for task in tasks:
+            task.cancel()
+        for task in tasks:
+            with contextlib.suppress(asyncio.CancelledError):
+                await task
+        self._deliveries.clear()
+
+    async def next_frame(self) -> Frame:
+        assert self._queue is not None, "start() first"
+        return await self._queue.get()
+
+    def health(self) -> FrameSourceHealth:
+        age = math.inf if self._last_frame_ns is None else (clock.monotonic_ns() - self._last_frame_ns) * 1e-9
+        return FrameSourceHealth(
+            state=SourceState.STREAMING if self._task is not None else SourceState.STOPPED,
+            frames=self._frames,
+            dropped=self._queue.dropped if self._queue is not None else 0,
+            errors=0,
+            reopens=0,
+            last_frame_age_s=age,
+        )
+
+    def _blur_px(self, t_ns: int, pose: tuple[NDArray[np.float64], NDArray[np.float64]]) -> tuple[float, float]:
+        """Image motion of the landmark centre during the exposure (for the blur kernel)."""
+        if self._exposure_ns <= 0:
+            return 0.0, 0.0
+        half = self._exposure_ns // 2
+        centre = np.zeros((1, 3))
+        (R0, p0), (R1, p1) = self._pose_at(t_ns - half), self._pose_at(t_ns + half)
+        a, ok_a = project_ned(self.camera, R0, p0, centre)
+        b, ok_b = project_ned(self.camera, R1, p1, centre)
+        if not (bool(np.all(ok_a)) and bool(np.all(ok_b))):
+            return 0.0, 0.0
+        del pose
+        return float(b[0, 0] - a[0, 0]), float(b[0, 1] - a[0, 1])
+
+    async def _run(self) -> None:
+        loop = asyncio.get_running_loop()
+        seq = 0
+        next_exposure_ns = clock.monotonic_ns() + self._period_ns
+        while True:
+            # The exposure ends half an exposure after its middle: only then is the frame "taken".
+            end_ns = next_exposure_ns + self._exposure_ns // 2
+            await asyncio.sleep(max(0.0, (end_ns - clock.monotonic_ns()) * 1e-9))
+            t_exposure_ns = next_exposure_ns
+            next_exposure_ns += self._period_ns
+            if self.paused:
+                continue
+            pose = self._pose_at(t_exposure_ns)
+            blur = self._blur_px(t_exposure_ns, pose)
+            seed = int(self._rng.integers(2**63))
+            render = loop.run_in_executor(
+                None,
+                lambda p=pose, b=blur, s=seed: render_frame(
+                    self.scene,
+                    self.camera,
+                    p[0],
+                    p[1],
+                    np.random.default_rng(s),
+                    blur_motion_px=b,
+                    noise_sigma=self._noise_sigma,
+                ),
+            )
+            latency = self._latency_mean_ns + int(self._rng.uniform(-1.0, 1.0) * self._latency_jitter_ns)
+            # A camera delivers in order: never before the previous frame.
+            arrival_ns = max(t_exposure_ns + latency, self._last_arrival_ns + 1_000_000)
+            self._last_arrival_ns = arrival_ns
+            stamp_ns = t_exposure_ns + int(self._rng.normal(0.0, 1.0) * self._stamp_jitter_ns)
+            task = asyncio.create_task(
+                self._deliver(seq, render, stamp_ns, t_exposure_ns, arrival_ns), name=f"sim-frame-{seq}"
+            )
+            self._deliveries.add(task)
+            task.add_done_callback(self._deliveries.discard)
+            seq += 1
+
+    async def _deliver(
+        self, seq: int, render: asyncio.Future, stamp_ns: int, t_exposure_ns: int, arrival_ns: int
+    ) -> None:
+        frame = await render
+        await asyncio.sleep(max(0.0, (arrival_ns - clock.monotonic_ns()) * 1e-9))
+        now = clock.monotonic_ns()
+        self.truth_log.append(SimCameraTruth(seq, t_exposure_ns, now, frame.center_px, frame.visible))
+        self._frames += 1
+        self._last_frame_ns = now
+        assert self._queue is not None
+        self._queue.put(Frame(seq, stamp_ns, now, frame.gray))
