@@ -1,0 +1,427 @@
+"""Simulator scenarios: a TOML file of world, route, disturbance and sensor knobs.
+
+Every key is unit-suffixed, defaulted and range-checked; unknown keys are errors. The defaults are
+the ``paper-field`` scenario (issue 7), so a user's file only names what it changes. Built-in
+scenarios live in ``pbvs_companion/sim/scenarios/*.toml`` (package data); ``$PBVS_SCENARIO_DIR``
+is searched first.
+
+Positions are metres relative to landmark 0: north, east, and height above landmark 0's plane
+(up positive). Angles are degrees here, at the edge; the simulator converts them to radians.
+"""
+
+from __future__ import annotations
+
+import datetime as dt
+import itertools
+import math
+import os
+import tomllib
+from pathlib import Path
+from typing import Any, Literal
+
+from pydantic import Field, ValidationError, model_validator
+
+from pbvs_companion.config import _problems
+from pbvs_companion.config._base import Section
+from pbvs_companion.errors import ConfigError
+
+SCENARIO_VERSION = 1
+SCENARIO_DIR_ENV = "PBVS_SCENARIO_DIR"
+PACKAGE_SCENARIO_DIR = Path(__file__).resolve().parent / "scenarios"
+
+Band = tuple[float, float]
+
+
+def _check_band(band: Band, what: str) -> Band:
+    lo, hi = band
+    if not (0.0 <= lo <= hi and hi > 0.0):
+        raise ValueError(f"{what} must be [low, high] with 0 <= low <= high and high > 0")
+    return band
+
+
+class LandmarkScenario(Section):
+    """One landmark lying flat on the ground: an ArUco marker or a chessboard."""
+
+    kind: Literal["aruco", "chessboard"] = "chessboard"
+    marker_id: int | None = Field(default=None, ge=0, le=4095, description="ArUco id (aruco only)")
+    lat_deg: float = Field(default=26.054807, ge=-90.0, le=90.0)
+    lon_deg: float = Field(default=119.198058, ge=-180.0, le=180.0)
+    alt_m: float = Field(default=10.0, ge=-500.0, le=9000.0, description="metres MSL of the landmark plane")
+    aruco_side_m: float = Field(default=1.0, gt=0.0, le=50.0, description="outer side, black border included")
+    aruco_dictionary: str = Field(default="4X4_50", min_length=1)
+    chessboard_cols: int = Field(default=9, ge=3, le=40, description="squares across (east at yaw 0)")
+    chessboard_rows: int = Field(default=7, ge=3, le=40, description="squares down (north at yaw 0)")
+    square_m: float = Field(default=0.10, gt=0.0, le=5.0)
+    yaw_deg: float = Field(default=0.0, ge=-180.0, le=180.0, description="turn of the landmark, clockwise from above")
+
+    @model_validator(mode="after")
+    def _kind_fields(self) -> LandmarkScenario:
+        if self.kind == "aruco" and self.marker_id is None:
+            raise ValueError("an aruco landmark needs a marker_id")
+        if self.kind == "chessboard" and self.marker_id is not None:
+            raise ValueError("a chessboard has no marker_id")
+        return self
+
+    @property
+    def size_m(self) -> float:
+        """The daemon config's ``size_m``: the ArUco side or the board's width (cols x square)."""
+        return self.aruco_side_m if self.kind == "aruco" else self.chessboard_cols * self.square_m
+
+    @property
+    def inner_corners(self) -> tuple[int, int]:
+        """The chessboard's inner-corner pattern (cols - 1, rows - 1), as OpenCV takes it."""
+        return self.chessboard_cols - 1, self.chessboard_rows - 1
+
+
+class SiteScenario(Section):
+    landmarks: list[LandmarkScenario] = Field(default_factory=lambda: [LandmarkScenario()], min_length=1, max_length=64)
+    date: dt.date = Field(default=dt.date(2026, 12, 14), description="epoch of the World Magnetic Model")
+
+    @model_validator(mode="after")
+    def _unique_ids(self) -> SiteScenario:
+        ids = [lm.marker_id for lm in self.landmarks if lm.marker_id is not None]
+        if len(ids) != len(set(ids)):
+            raise ValueError("two landmarks share a marker_id")
+        return self
+
+
+class WaypointScenario(Section):
+    """A point to fly to in a straight line, stop at and hover over for ``hover_s``."""
+
+    north_m: float = Field(ge=-2000.0, le=2000.0)
+    east_m: float = Field(ge=-2000.0, le=2000.0)
+    height_m: float = Field(gt=0.0, le=500.0, description="above landmark 0's plane")
+    hover_s: float = Field(default=0.0, ge=0.0, le=3600.0)
+
+
+class OrbitScenario(Section):
+    """A circle flown after the waypoints at constant speed, until the scenario ends."""
+
+    center_north_m: float = Field(default=0.0, ge=-2000.0, le=2000.0)
+    center_east_m: float = Field(default=0.0, ge=-2000.0, le=2000.0)
+    radius_m: float = Field(default=15.0, gt=0.5, le=1000.0)
+    height_m: float = Field(default=8.0, gt=0.0, le=500.0)
+    speed_m_s: float = Field(default=2.0, gt=0.0, le=30.0)
+    direction: Literal["cw", "ccw"] = Field(default="cw", description="seen from above")
+
+
+def _default_waypoints() -> list[WaypointScenario]:
+    return [
+        WaypointScenario(north_m=6.0, east_m=-10.0, height_m=4.0, hover_s=10.0),
+        WaypointScenario(north_m=-8.0, east_m=9.0, height_m=6.0, hover_s=10.0),
+        WaypointScenario(north_m=-5.657, east_m=-5.657, height_m=5.0, hover_s=0.0),
+    ]
+
+
+class RouteScenario(Section):
+    """Start hover, then straight legs with rest-to-rest speed/acceleration limits, then an orbit."""
+
+    start_north_m: float = Field(default=-5.657, ge=-2000.0, le=2000.0)
+    start_east_m: float = Field(default=-5.657, ge=-2000.0, le=2000.0)
+    start_height_m: float = Field(default=5.0, gt=0.0, le=500.0)
+    start_hover_s: float = Field(default=20.0, ge=0.0, le=3600.0)
+    waypoints: list[WaypointScenario] = Field(default_factory=_default_waypoints, max_length=256)
+    orbit: OrbitScenario | None = None
+    max_speed_m_s: float = Field(default=2.0, gt=0.0, le=30.0)
+    max_accel_m_s2: float = Field(default=1.5, gt=0.0, le=20.0)
+    smoothing_s: float = Field(
+        default=0.4, ge=0.0, le=5.0, description="Hann window over the route: bounds the jerk, keeps the limits"
+    )
+    yaw_mode: Literal["face_landmark", "fixed"] = "face_landmark"
+    yaw_deg: float = Field(default=0.0, ge=-180.0, le=180.0, description="fixed yaw, or offset from facing")
+    max_yaw_rate_deg_s: float = Field(default=60.0, gt=0.0, le=720.0)
+
+    @model_validator(mode="after")
+    def _orbit_feasible(self) -> RouteScenario:
+        if self.orbit is not None:
+            if self.orbit.speed_m_s > self.max_speed_m_s:
+                raise ValueError("orbit.speed_m_s exceeds max_speed_m_s")
+            if self.orbit.speed_m_s**2 / self.orbit.radius_m > 0.9 * self.max_accel_m_s2:
+                raise ValueError("orbit centripetal acceleration speed^2/radius exceeds 0.9 * max_accel_m_s2")
+        return self
+
+
+class DisturbanceScenario(Section):
+    """Body shake (attitude oscillation) and gusts (band-limited acceleration) rejected by the position loop."""
+
+    shake_amplitude_deg: float = Field(
+        default=2.0, ge=0.0, le=30.0, description="per axis; the RMS is amplitude / sqrt(2), like a sinusoid's"
+    )
+    shake_band_hz: Band = (0.5, 2.0)
+    gust_accel_rms_m_s2: float = Field(default=0.5, ge=0.0, le=20.0, description="horizontal vector RMS")
+    gust_band_hz: Band = (0.05, 1.0)
+    gust_vertical_ratio: float = Field(default=0.3, ge=0.0, le=2.0, description="vertical RMS / per-axis horizontal")
+    position_loop_hz: float = Field(default=0.3, gt=0.0, le=10.0, description="natural frequency rejecting gusts")
+    position_loop_damping: float = Field(default=0.8, gt=0.0, le=5.0)
+
+    @model_validator(mode="after")
+    def _bands(self) -> DisturbanceScenario:
+        _check_band(self.shake_band_hz, "shake_band_hz")
+        _check_band(self.gust_band_hz, "gust_band_hz")
+        return self
+
+
+class GimbalScenario(Section):
+    """The emulated gimbal plant (pbvs_companion.gimbal.dynamics) and its stabilisation jitter."""
+
+    rate_limit_deg_s: float = Field(default=180.0, gt=0.0, le=2000.0)
+    tau_s: float = Field(default=0.040, ge=0.0, le=2.0)
+    jitter_pitch_rms_deg: float = Field(default=2.1, ge=0.0, le=30.0)
+    jitter_yaw_rms_deg: float = Field(default=3.3, ge=0.0, le=30.0)
+    jitter_roll_rms_deg: float = Field(default=0.0, ge=0.0, le=30.0)
+    jitter_band_hz: Band = (3.0, 10.0)
+    initial_yaw_deg: float = Field(default=0.0, ge=-180.0, le=180.0, description="joint angles at start")
+    initial_pitch_deg: float = Field(default=-45.0, ge=-135.0, le=45.0)
+    initial_roll_deg: float = Field(default=0.0, ge=-45.0, le=45.0)
+
+    @model_validator(mode="after")
+    def _band(self) -> GimbalScenario:
+        _check_band(self.jitter_band_hz, "jitter_band_hz")
+        return self
+
+
+class CameraScenario(Section):
+    """The rendered camera: pinhole from the horizontal field of view, square pixels."""
+
+    width_px: int = Field(default=1920, ge=16, le=16384)
+    height_px: int = Field(default=1080, ge=16, le=16384)
+    frame_rate_hz: float = Field(default=30.0, gt=0.0, le=240.0)
+    hfov_deg: float = Field(default=50.0, gt=1.0, lt=170.0)
+    exposure_ms: float = Field(default=5.0, ge=0.0, le=100.0, description="motion blur integrates over it")
+    motion_blur: bool = True
+    latency_mean_ms: float = Field(default=60.0, ge=0.0, le=1000.0, description="exposure to arrival")
+    latency_jitter_ms: float = Field(default=10.0, ge=0.0, le=500.0, description="1 sigma")
+    noise_sigma_grey: float = Field(default=3.0, ge=0.0, le=128.0, description="per pixel, 8-bit grey levels")
+    distortion: tuple[float, float, float, float, float] = (0.0, 0.0, 0.0, 0.0, 0.0)
+    lever_arm_body_m: tuple[float, float, float] = (0.10, 0.0, 0.08)
+
+    @property
+    def fx_px(self) -> float:
+        """Focal length in pixels from the horizontal field of view."""
+        return (self.width_px / 2.0) / math.tan(math.radians(self.hfov_deg) / 2.0)
+
+    @property
+    def fy_px(self) -> float:
+        return self.fx_px
+
+    @property
+    def cx_px(self) -> float:
+        return (self.width_px - 1) / 2.0
+
+    @property
+    def cy_px(self) -> float:
+        return (self.height_px - 1) / 2.0
+
+
+class ImuScenario(Section):
+    """The gimbal IMU and magnetometer (rigid with the camera)."""
+
+    rate_hz: float = Field(default=200.0, gt=0.0, le=4000.0)
+    gyro_white_deg_s: float = Field(default=0.15, ge=0.0, le=10.0, description="1 sigma per sample")
+    gyro_bias_max_deg_s: float = Field(default=0.5, ge=0.0, le=20.0, description="per-run constant, uniform +-max")
+    accel_white_m_s2: float = Field(default=0.05, ge=0.0, le=10.0)
+    accel_vibration_rms_m_s2: float = Field(default=1.5, ge=0.0, le=50.0, description="per axis")
+    accel_vibration_band_hz: Band = (40.0, 120.0)
+    mag_white_pct: float = Field(default=0.5, ge=0.0, le=50.0, description="1 sigma, % of the field magnitude")
+    mag_hard_iron_pct: float = Field(default=1.0, ge=0.0, le=100.0, description="residual after calibration")
+    temperature_c: float = Field(default=25.0, ge=-40.0, le=85.0)
+
+    @model_validator(mode="after")
+    def _band(self) -> ImuScenario:
+        _check_band(self.accel_vibration_band_hz, "accel_vibration_band_hz")
+        return self
+
+
+class BaroScenario(Section):
+    rate_hz: float = Field(default=50.0, gt=0.0, le=1000.0)
+    white_m: float = Field(default=0.15, ge=0.0, le=10.0, description="1 sigma per sample, as height")
+    random_walk_m: float = Field(
+        default=0.5, ge=0.0, le=100.0, description="1 sigma of the drift after random_walk_period_s"
+    )
+    random_walk_period_s: float = Field(default=600.0, gt=0.0, le=86400.0)
+    sea_level_pressure_pa: float = Field(default=101_325.0, gt=50_000.0, lt=120_000.0)
+    temperature_c: float = Field(default=25.0, ge=-40.0, le=85.0)
+
+
+class McuClockScenario(Section):
+    """The gimbal MCU's microsecond clock: a random offset and a rate error."""
+
+    offset_range_s: Band = (0.0, 4000.0)
+    drift_ppm: float = Field(default=50.0, ge=-1000.0, le=1000.0, description="MCU clock runs fast by this")
+
+    @model_validator(mode="after")
+    def _range(self) -> McuClockScenario:
+        lo, hi = self.offset_range_s
+        if not 0.0 <= lo <= hi <= 4.0e6:
+            raise ValueError("offset_range_s must be [low, high] with 0 <= low <= high <= 4e6")
+        return self
+
+
+class GnssSegment(Section):
+    """From ``start_s`` on (until the next segment) the GNSS reports this quality."""
+
+    start_s: float = Field(ge=0.0, le=86400.0)
+    fix_type: int = Field(default=3, ge=0, le=6, description="GPS_FIX_TYPE: 0-1 none, 2 2D, 3 3D, 4 DGPS, 5-6 RTK")
+    hdop: float = Field(default=0.8, gt=0.0, le=99.99)
+    h_acc_m: float = Field(default=1.0, gt=0.0, le=1000.0, description="1 sigma horizontal radius")
+    v_acc_m: float | None = Field(default=None, gt=0.0, le=1000.0, description="default 1.5 * h_acc_m")
+    satellites: int = Field(default=14, ge=0, le=64)
+
+
+def _default_gnss() -> list[GnssSegment]:
+    return [
+        GnssSegment(start_s=0.0),
+        GnssSegment(start_s=20.0, fix_type=3, hdop=15.0, h_acc_m=12.0, satellites=5),
+        GnssSegment(start_s=80.0),
+    ]
+
+
+class GnssScenario(Section):
+    rate_hz: float = Field(default=5.0, gt=0.0, le=50.0)
+    profile: list[GnssSegment] = Field(default_factory=_default_gnss, min_length=1, max_length=1000)
+    bias_band_hz: Band = Field(default=(0.002, 0.03), description="the slowly wandering part of the error")
+    bias_fraction: float = Field(default=0.7, ge=0.0, le=1.0, description="share of the error variance that wanders")
+
+    @model_validator(mode="after")
+    def _sorted(self) -> GnssScenario:
+        starts = [seg.start_s for seg in self.profile]
+        if any(b <= a for a, b in itertools.pairwise(starts)):
+            raise ValueError("profile segments must have strictly increasing start_s")
+        _check_band(self.bias_band_hz, "bias_band_hz")
+        return self
+
+
+class ServoStepScenario(Section):
+    """A pointing step for the visual servo: at ``at_s`` the gimbal is kicked so the landmark jumps ``step_px``."""
+
+    at_s: float = Field(default=5.0, ge=0.0, le=86400.0)
+    step_px: float = Field(default=100.0, gt=0.0, le=2000.0)
+    direction_deg: float = Field(
+        default=0.0, ge=-180.0, le=180.0, description="in the image: 0 = +u (right), 90 = +v (down)"
+    )
+    settle_tolerance_px: float = Field(default=5.0, gt=0.0, le=200.0)
+
+
+class Scenario(Section):
+    """A whole scenario file."""
+
+    version: Literal[1] = 1
+    name: str = Field(default="paper-field", min_length=1, max_length=64)
+    description: str = ""
+    duration_s: float = Field(default=90.0, gt=0.0, le=3600.0)
+    seed: int = Field(default=1, ge=0, le=2**32 - 1)
+    truth_rate_hz: float = Field(default=500.0, ge=50.0, le=5000.0, description="grid the vehicle truth is kept on")
+    site: SiteScenario = SiteScenario()
+    route: RouteScenario = RouteScenario()
+    disturbance: DisturbanceScenario = DisturbanceScenario()
+    gimbal: GimbalScenario = GimbalScenario()
+    camera: CameraScenario = CameraScenario()
+    imu: ImuScenario = ImuScenario()
+    baro: BaroScenario = BaroScenario()
+    mcu_clock: McuClockScenario = McuClockScenario()
+    gnss: GnssScenario = GnssScenario()
+    servo_step: ServoStepScenario | None = None
+
+    @property
+    def origin(self) -> LandmarkScenario:
+        """Landmark 0: the origin of every scenario position."""
+        return self.site.landmarks[0]
+
+
+def _cross_checks(scenario: Scenario) -> list[tuple[str, str]]:
+    problems = []
+    if scenario.servo_step is not None and scenario.servo_step.at_s >= scenario.duration_s:
+        problems.append(("servo_step.at_s", "must be before duration_s"))
+    return problems
+
+
+def parse_scenario(data: dict[str, Any]) -> Scenario:
+    """Validate an already-parsed scenario document; raise ConfigError listing every problem."""
+    try:
+        scenario = Scenario.model_validate(data)
+    except ValidationError as exc:
+        raise ConfigError(_problems(exc)) from None
+    problems = _cross_checks(scenario)
+    if problems:
+        raise ConfigError(problems)
+    return scenario
+
+
+def with_overrides(scenario: Scenario, *, duration_s: float | None = None, seed: int | None = None) -> Scenario:
+    """The scenario with the CLI's ``--duration``/``--seed`` applied, validated again."""
+    data = scenario.model_dump()
+    if duration_s is not None:
+        data["duration_s"] = duration_s
+    if seed is not None:
+        data["seed"] = seed
+    return parse_scenario(data)
+
+
+def scenario_dirs() -> list[Path]:
+    """Where built-in scenario names are looked up, in order."""
+    dirs = []
+    env = os.environ.get(SCENARIO_DIR_ENV)
+    if env:
+        dirs.append(Path(env))
+    dirs.append(PACKAGE_SCENARIO_DIR)
+    return dirs
+
+
+def builtin_scenarios() -> list[str]:
+    """Names of the scenarios found in :func:`scenario_dirs` (sorted, without duplicates)."""
+    names = {p.stem for d in scenario_dirs() if d.is_dir() for p in d.glob("*.toml")}
+    return sorted(names)
+
+
+def _resolve(name_or_path: str | Path) -> Path:
+    text = str(name_or_path)
+    looks_like_path = isinstance(name_or_path, Path) or text.endswith(".toml") or "/" in text or os.sep in text
+    if looks_like_path:
+        return Path(text)
+    for directory in scenario_dirs():
+        candidate = directory / f"{text}.toml"
+        if candidate.is_file():
+            return candidate
+    known = ", ".join(builtin_scenarios()) or "none"
+    raise ConfigError([(text, f"no such scenario (built in: {known})")])
+
+
+def load_scenario(name_or_path: str | Path) -> Scenario:
+    """A built-in scenario by name (``paper-field``) or a TOML file by path; ConfigError on any problem."""
+    path = _resolve(name_or_path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise ConfigError([(str(path), "no such file")]) from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ConfigError([(str(path), f"cannot read: {exc}")]) from None
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError([(str(path), f"invalid TOML: {exc}")]) from None
+    return parse_scenario(data)
+
+
+__all__ = [
+    "SCENARIO_VERSION",
+    "BaroScenario",
+    "CameraScenario",
+    "DisturbanceScenario",
+    "GimbalScenario",
+    "GnssScenario",
+    "GnssSegment",
+    "ImuScenario",
+    "LandmarkScenario",
+    "McuClockScenario",
+    "OrbitScenario",
+    "RouteScenario",
+    "Scenario",
+    "ServoStepScenario",
+    "SiteScenario",
+    "WaypointScenario",
+    "builtin_scenarios",
+    "load_scenario",
+    "parse_scenario",
+    "scenario_dirs",
+    "with_overrides",
+]
