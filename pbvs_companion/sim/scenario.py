@@ -171,7 +171,7 @@ class GimbalScenario(Section):
     jitter_roll_rms_deg: float = Field(default=0.0, ge=0.0, le=30.0)
     jitter_band_hz: Band = (3.0, 10.0)
     initial_yaw_deg: float = Field(default=0.0, ge=-180.0, le=180.0, description="joint angles at start")
-    initial_pitch_deg: float = Field(default=-45.0, ge=-135.0, le=45.0)
+    initial_pitch_deg: float = Field(default=-32.0, ge=-135.0, le=45.0)
     initial_roll_deg: float = Field(default=0.0, ge=-45.0, le=45.0)
 
     @model_validator(mode="after")
@@ -301,13 +301,30 @@ class ServoStepScenario(Section):
     )
     settle_tolerance_px: float = Field(default=5.0, gt=0.0, le=200.0)
 
+    @property
+    def step_uv_px(self) -> tuple[float, float]:
+        """The jump of the landmark in the image, (du, dv) pixels."""
+        a = math.radians(self.direction_deg)
+        return self.step_px * math.cos(a), self.step_px * math.sin(a)
+
+    def joint_kick_rad(self, fx_px: float, fy_px: float, joint_pitch_rad: float) -> tuple[float, float]:
+        """(d_yaw, d_pitch) joint increments that move an on-axis landmark by :attr:`step_uv_px`.
+
+        A joint-yaw turn is about body z, which the camera sees tilted by the joint pitch: it
+        moves the image by ``-fx * d_yaw * cos(pitch)`` in u; joint pitch up moves it ``+fy *
+        d_pitch`` in v (conventions of :mod:`pbvs_companion.model.rotation`, roll joint at 0).
+        """
+        du, dv = self.step_uv_px
+        cos_pitch = max(math.cos(joint_pitch_rad), 0.05)
+        return -math.atan(du / fx_px) / cos_pitch, math.atan(dv / fy_px)
+
 
 class Scenario(Section):
     """A whole scenario file."""
 
     version: Literal[1] = 1
     name: str = Field(default="paper-field", min_length=1, max_length=64)
-    description: str = ""
+    description: str = "Chessboard field test: hover, P1, P2, return; GNSS degraded (HDOP 15) from 20 s to 80 s"
     duration_s: float = Field(default=90.0, gt=0.0, le=3600.0)
     seed: int = Field(default=1, ge=0, le=2**32 - 1)
     truth_rate_hz: float = Field(default=500.0, ge=50.0, le=5000.0, description="grid the vehicle truth is kept on")
