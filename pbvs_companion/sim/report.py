@@ -1,0 +1,297 @@
+"""The accuracy report of a run: the paper's Table 2 statistics, lock, rate, latency and servo.
+
+A run's records go in as a :class:`RunTrace` (arrays, times in scenario seconds); out come the
+JSON report (:func:`build_report`) and its text (:func:`format_report`). Statistics are over all
+fixes after the first lock. As in the paper's Table 2 (whose minima are all positive), the north
+and east offset statistics are of the *absolute* offsets; their RMSE is the signed offsets' RMSE.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+FloatArray = NDArray[np.float64]
+STAT_KEYS: tuple[str, ...] = ("mean", "median", "p75", "p25", "max", "min", "rmse")
+_ROW_LABELS = {
+    "mean": "mean",
+    "median": "median",
+    "p75": "75th pct",
+    "p25": "25th pct",
+    "max": "max",
+    "min": "min",
+    "rmse": "RMSE",
+}
+
+# The paper's Table 2 error radius (m): field test ("Actual") and AirSim ("Simulate").
+PAPER_FIELD_ERROR_RADIUS_M = {
+    "mean": 0.8744,
+    "median": 0.8282,
+    "p75": 1.427,
+    "p25": 0.2428,
+    "max": 2.3541,
+    "min": 0.0149,
+    "rmse": 1.0786,
+}
+PAPER_SIM_ERROR_RADIUS_M = {
+    "mean": 0.1103,
+    "median": 0.1268,
+    "p75": 0.1502,
+    "p25": 0.0729,
+    "max": 0.1789,
+    "min": 0.0011,
+    "rmse": 0.1211,
+}
+_SERVO_REFERENCE_WINDOW_S = 0.3  # the step's size is the largest error this soon after the kick
+
+
+def _empty() -> FloatArray:
+    return np.empty(0)
+
+
+@dataclass(frozen=True, slots=True)
+class RunTrace:
+    """What a run recorded. Times are scenario seconds; positions metres north/east of landmark 0.
+
+    * ``fix_*`` (n,): the position estimates the daemon sent, at their exposure times, with the
+      truth at those times and the filter's covariance ``fix_cov_ne_m2`` (n, 2, 2);
+    * ``frame_t_s``/``frame_locked`` (m,): every frame processed and whether the target was
+      tracked in it (state TRACK);
+    * ``latency_ms`` (k,): exposure to FC message sent, one per message;
+    * ``engaged_t_s``/``engaged`` (j,): samples of the daemon's engaged flag;
+    * ``truth_*``: dense truth for the plot; ``gnss_*``: the GNSS positions the FC saw;
+    * ``servo_t_s``/``servo_error_px`` (p,)/(p, 2): the tracker's pixel error, for servo-step.
+    """
+
+    scenario: str
+    seed: int
+    duration_s: float
+    ref_lat_deg: float = 0.0
+    ref_lon_deg: float = 0.0
+    fix_t_s: FloatArray = field(default_factory=_empty)
+    fix_north_m: FloatArray = field(default_factory=_empty)
+    fix_east_m: FloatArray = field(default_factory=_empty)
+    fix_cov_ne_m2: FloatArray = field(default_factory=lambda: np.empty((0, 2, 2)))
+    truth_fix_north_m: FloatArray = field(default_factory=_empty)
+    truth_fix_east_m: FloatArray = field(default_factory=_empty)
+    frame_t_s: FloatArray = field(default_factory=_empty)
+    frame_locked: NDArray[np.bool_] = field(default_factory=lambda: np.empty(0, dtype=bool))
+    latency_ms: FloatArray = field(default_factory=_empty)
+    engaged_t_s: FloatArray = field(default_factory=_empty)
+    engaged: NDArray[np.bool_] = field(default_factory=lambda: np.empty(0, dtype=bool))
+    truth_t_s: FloatArray = field(default_factory=_empty)
+    truth_north_m: FloatArray = field(default_factory=_empty)
+    truth_east_m: FloatArray = field(default_factory=_empty)
+    gnss_t_s: FloatArray = field(default_factory=_empty)
+    gnss_north_m: FloatArray = field(default_factory=_empty)
+    gnss_east_m: FloatArray = field(default_factory=_empty)
+    servo_t_s: FloatArray = field(default_factory=_empty)
+    servo_error_px: FloatArray = field(default_factory=lambda: np.empty((0, 2)))
+    servo_step_t_s: float | None = None
+    servo_tolerance_px: float = 5.0
+
+
+@dataclass(frozen=True, slots=True)
+class ServoStepResult:
+    """Step response of the visual servo: seconds to settle (None if it never did) and overshoot."""
+
+    settle_s: float | None
+    overshoot: float
+    step_px: float
+
+
+def _num(x: float) -> float | None:
+    """A JSON-safe float: NaN and infinities become None."""
+    x = float(x)
+    return x if math.isfinite(x) else None
+
+
+def summary_stats(values: ArrayLike) -> dict[str, float | None]:
+    """mean, median, p75, p25, max, min and RMSE of ``values`` (all None when empty)."""
+    x = np.asarray(values, dtype=float).reshape(-1)
+    x = x[np.isfinite(x)]
+    if x.size == 0:
+        return dict.fromkeys(STAT_KEYS)
+    return {
+        "mean": _num(np.mean(x)),
+        "median": _num(np.median(x)),
+        "p75": _num(np.percentile(x, 75.0)),
+        "p25": _num(np.percentile(x, 25.0)),
+        "max": _num(np.max(x)),
+        "min": _num(np.min(x)),
+        "rmse": _num(math.sqrt(float(np.mean(x**2)))),
+    }
+
+
+def engaged_intervals(t_s: ArrayLike, engaged: ArrayLike, end_s: float) -> list[list[float]]:
+    """[[start, end], ...] of the runs where ``engaged`` is true; one still open ends at ``end_s``."""
+    t = np.asarray(t_s, dtype=float)
+    on = np.asarray(engaged, dtype=bool)
+    intervals: list[list[float]] = []
+    start: float | None = None
+    for ti, flag in zip(t.tolist(), on.tolist(), strict=True):
+        if flag and start is None:
+            start = ti
+        elif not flag and start is not None:
+            intervals.append([round(start, 3), round(ti, 3)])
+            start = None
+    if start is not None:
+        intervals.append([round(start, 3), round(max(end_s, start), 3)])
+    return intervals
+
+
+def servo_step_metrics(
+    t_s: ArrayLike, error_px: ArrayLike, step_t_s: float | None = None, tolerance_px: float = 5.0
+) -> ServoStepResult:
+    """Settle time (within ``tolerance_px`` for good) and overshoot fraction of a pixel-error step.
+
+    ``error_px`` is (n,) signed or (n, 2) image vectors (detected minus aim point). The step's size
+    and direction are those of the largest error in the first 0.3 s after ``step_t_s`` (default:
+    the first sample). Overshoot is how far the error goes past zero, against the step's
+    direction, as a fraction of the step (0 for a monotonic approach).
+    """
+    t = np.asarray(t_s, dtype=float)
+    e = np.asarray(error_px, dtype=float)
+    if e.ndim == 1:
+        e = np.column_stack([e, np.zeros_like(e)])
+    t0 = float(t[0]) if step_t_s is None else float(step_t_s)
+    after = t >= t0
+    t, e = t[after], e[after]
+    if t.size == 0:
+        return ServoStepResult(None, 0.0, 0.0)
+    mag = np.hypot(e[:, 0], e[:, 1])
+    early = t <= t[0] + _SERVO_REFERENCE_WINDOW_S
+    ref = int(np.argmax(np.where(early, mag, -1.0)))
+    step = float(mag[ref])
+    if step == 0.0:
+        return ServoStepResult(0.0, 0.0, 0.0)
+    direction = e[ref] / step
+    along = (e @ direction) / step
+    overshoot = max(0.0, -float(np.min(along[ref:])))
+    outside = np.nonzero(mag > tolerance_px)[0]
+    if outside.size == 0:
+        settle: float | None = 0.0
+    elif outside[-1] == mag.size - 1:
+        settle = None
+    else:
+        settle = float(t[outside[-1] + 1] - t0)
+    return ServoStepResult(settle, overshoot, step)
+
+
+def build_report(trace: RunTrace) -> dict[str, Any]:
+    """The ``--report`` JSON object of issue 7 (JSON-safe: missing figures are None)."""
+    frame_t = np.asarray(trace.frame_t_s, dtype=float)
+    locked = np.asarray(trace.frame_locked, dtype=bool)
+    first_lock = float(frame_t[np.argmax(locked)]) if locked.any() else math.inf
+    after_lock = frame_t >= first_lock
+    lock_fraction = float(np.mean(locked[after_lock])) if after_lock.any() else 0.0
+    if frame_t.size >= 2 and frame_t[-1] > frame_t[0]:
+        frame_rate = (frame_t.size - 1) / float(frame_t[-1] - frame_t[0])
+    else:
+        frame_rate = 0.0
+
+    use = np.asarray(trace.fix_t_s, dtype=float) >= first_lock
+    err_n = (np.asarray(trace.fix_north_m) - np.asarray(trace.truth_fix_north_m))[use]
+    err_e = (np.asarray(trace.fix_east_m) - np.asarray(trace.truth_fix_east_m))[use]
+    radius = np.hypot(err_n, err_e)
+    cov = np.asarray(trace.fix_cov_ne_m2, dtype=float).reshape(-1, 2, 2)[use]
+    sigma = np.sqrt(np.clip(cov[:, 0, 0] + cov[:, 1, 1], 0.0, None))
+    nees = _nees(np.column_stack([err_n, err_e]), cov)
+
+    latency = np.asarray(trace.latency_ms, dtype=float)
+    latency = latency[np.isfinite(latency)]
+    north = summary_stats(np.abs(err_n))
+    east = summary_stats(np.abs(err_e))
+    # The absolute offsets' RMSE equals the signed offsets' RMSE: nothing to correct.
+    report: dict[str, Any] = {
+        "scenario": trace.scenario,
+        "seed": int(trace.seed),
+        "duration_s": _num(trace.duration_s),
+        "fixes": int(radius.size),
+        "lock_fraction": _num(lock_fraction),
+        "frame_rate_hz": _num(frame_rate),
+        "latency_ms": {
+            "p50": _num(np.percentile(latency, 50.0)) if latency.size else None,
+            "p99": _num(np.percentile(latency, 99.0)) if latency.size else None,
+        },
+        "offset_north_m": north,
+        "offset_east_m": east,
+        "error_radius_m": summary_stats(radius),
+        "predicted_sigma_m": _num(np.mean(sigma)) if sigma.size else None,
+        "nees_mean": _num(np.mean(nees)) if nees.size else None,
+        "engaged_intervals_s": engaged_intervals(trace.engaged_t_s, trace.engaged, trace.duration_s),
+    }
+    if trace.servo_step_t_s is not None:
+        result = servo_step_metrics(
+            trace.servo_t_s, trace.servo_error_px, trace.servo_step_t_s, trace.servo_tolerance_px
+        )
+        report["servo"] = {"settle_s": result.settle_s, "overshoot": _num(result.overshoot)}
+    return report
+
+
+def _nees(err: FloatArray, cov: FloatArray) -> FloatArray:
+    """Normalised estimation error squared e^T P^-1 e per fix; fixes with a singular P are left out."""
+    if err.shape[0] == 0:
+        return np.empty(0)
+    det = cov[:, 0, 0] * cov[:, 1, 1] - cov[:, 0, 1] * cov[:, 1, 0]
+    ok = np.isfinite(det) & (det > 0.0) & np.all(np.isfinite(err), axis=1)
+    e, p, d = err[ok], cov[ok], det[ok]
+    # 2x2 inverse written out: [[d, -b], [-c, a]] / det.
+    return (p[:, 1, 1] * e[:, 0] ** 2 - (p[:, 0, 1] + p[:, 1, 0]) * e[:, 0] * e[:, 1] + p[:, 0, 0] * e[:, 1] ** 2) / d
+
+
+def _fmt_m(x: float | None) -> str:
+    return "    n/a" if x is None else f"{x:7.3f}"
+
+
+def format_report(report: dict[str, Any]) -> str:
+    """The report as text, laid out like the paper's Table 2, the paper's figures beside it."""
+    lines = [
+        f"pbvs-companion sim: {report['scenario']}, seed {report['seed']}, "
+        f"{report['duration_s']:.1f} s, {report['fixes']} fixes after first lock",
+        "",
+        f"{'':10s} {'north':>9s} {'east':>9s} {'error':>9s} | {'paper:':>7s} {'field':>7s} {'sim':>7s}",
+        f"{'(m)':10s} {'offset':>9s} {'offset':>9s} {'radius':>9s} | {'':7s} {'radius':>7s} {'radius':>7s}",
+    ]
+    for key in STAT_KEYS:
+        lines.append(
+            f"{_ROW_LABELS[key]:10s} {_fmt_m(report['offset_north_m'][key]):>9s} "
+            f"{_fmt_m(report['offset_east_m'][key]):>9s} {_fmt_m(report['error_radius_m'][key]):>9s} | "
+            f"{'':7s} {PAPER_FIELD_ERROR_RADIUS_M[key]:7.3f} {PAPER_SIM_ERROR_RADIUS_M[key]:7.3f}"
+        )
+    lat = report["latency_ms"]
+    lat_text = "n/a" if lat["p50"] is None else f"p50 {lat['p50']:.1f} ms, p99 {lat['p99']:.1f} ms (exposure to FC)"
+    sigma = report["predicted_sigma_m"]
+    nees = report["nees_mean"]
+    lines += [
+        "",
+        f"lock fraction   {report['lock_fraction']:.4f}",
+        f"frame rate      {report['frame_rate_hz']:.1f} Hz   (paper: 15.4 fps)",
+        f"latency         {lat_text}   (paper: 300 ms link)",
+        f"predicted 1σ    {'n/a' if sigma is None else f'{sigma:.3f} m'} (filter's mean radius; "
+        f"NEES mean {'n/a' if nees is None else f'{nees:.2f}'}, ideal 2)",
+        "engaged         " + (", ".join(f"{a:.1f}-{b:.1f} s" for a, b in report["engaged_intervals_s"]) or "never"),
+    ]
+    if "servo" in report:
+        servo = report["servo"]
+        settle = "never" if servo["settle_s"] is None else f"{servo['settle_s']:.3f} s"
+        lines.append(f"servo step      settles in {settle}, overshoot {servo['overshoot']:.1%}   (paper: 0.5 s)")
+    return "\n".join(lines)
+
+
+__all__ = [
+    "PAPER_FIELD_ERROR_RADIUS_M",
+    "PAPER_SIM_ERROR_RADIUS_M",
+    "STAT_KEYS",
+    "RunTrace",
+    "ServoStepResult",
+    "build_report",
+    "engaged_intervals",
+    "format_report",
+    "servo_step_metrics",
+    "summary_stats",
+]
