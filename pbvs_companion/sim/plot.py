@@ -85,7 +85,8 @@ def plot_run(trace: RunTrace, path: str | Path, *, title: str | None = None, dpi
         ax.set_title(label)
         ax.ticklabel_format(axis="y", useOffset=False, style="plain")
         ax.grid(alpha=0.3)
-    ax_lat.legend(loc="best", fontsize=8)
+    if ax_lat.get_legend_handles_labels()[0]:
+        ax_lat.legend(loc="best", fontsize=8)
 
     if tt.size >= 2:
         speed = np.hypot(np.gradient(tn, tt), np.gradient(te, tt))
@@ -100,7 +101,8 @@ def plot_run(trace: RunTrace, path: str | Path, *, title: str | None = None, dpi
         ax_err.plot(gt, g_err, ".", color=_GNSS, ms=2.0, label="GNSS")
         ax_err.set_yscale("symlog", linthresh=1.0)
     ax_err.set(title="(e) error radius (m)", xlabel="time (s)")
-    ax_err.legend(loc="best", fontsize=8)
+    if ax_err.get_legend_handles_labels()[0]:
+        ax_err.legend(loc="best", fontsize=8)
     ax_err.grid(alpha=0.3)
 
     for start, end in engaged_intervals(trace.engaged_t_s, trace.engaged, trace.duration_s):

@@ -62,7 +62,7 @@ def test_filtered_applies_the_transfer_function():
     # A pure integrator 1/s maps the derivative back onto the process.
     integrated = noise.filtered(lambda s: 1.0 / s)
     np.testing.assert_allclose(integrated.derivative(t, 1), noise(t), atol=1e-9)
-    np.testing.assert_allclose(noise.filtered(lambda s: np.ones_like(s))(t), noise(t), atol=1e-12)
+    np.testing.assert_allclose(noise.filtered(np.ones_like)(t), noise(t), atol=1e-12)
     np.testing.assert_allclose(noise.scaled(3.0)(t), 3.0 * noise(t), atol=1e-12)
 
 

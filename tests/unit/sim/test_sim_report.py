@@ -1,0 +1,194 @@
+"""The report: Table 2 statistics, lock, rate, latency, NEES and servo figures against hand values."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from pbvs_companion.sim.report import (
+    STAT_KEYS,
+    RunTrace,
+    build_report,
+    engaged_intervals,
+    format_report,
+    servo_step_metrics,
+    summary_stats,
+)
+
+TOP_KEYS = {
+    "scenario",
+    "seed",
+    "duration_s",
+    "fixes",
+    "lock_fraction",
+    "frame_rate_hz",
+    "latency_ms",
+    "offset_north_m",
+    "offset_east_m",
+    "error_radius_m",
+    "predicted_sigma_m",
+    "nees_mean",
+    "engaged_intervals_s",
+}
+
+
+def test_summary_stats_by_hand():
+    s = summary_stats([3.0, 4.0, 0.0, 1.0, 2.0])
+    assert s == {
+        "mean": 2.0,
+        "median": 2.0,
+        "p75": 3.0,
+        "p25": 1.0,
+        "max": 4.0,
+        "min": 0.0,
+        "rmse": math.sqrt(30.0 / 5.0),
+    }
+    assert summary_stats([]) == dict.fromkeys(STAT_KEYS)
+    assert summary_stats([np.nan, 2.0])["mean"] == 2.0
+
+
+def test_engaged_intervals():
+    t = [0.0, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0]
+    on = [False, True, True, False, False, True, True]
+    assert engaged_intervals(t, on, end_s=9.0) == [[1.0, 3.0], [5.0, 9.0]]
+    assert engaged_intervals(t, [False] * 7, end_s=9.0) == []
+    assert engaged_intervals([], [], end_s=9.0) == []
+
+
+def _trace(**kw) -> RunTrace:
+    # Frames at 10 Hz from t = 0 to 1.9; locked from t = 0.5 on, except one lost frame at 1.0.
+    frame_t = np.arange(20) / 10.0
+    locked = frame_t >= 0.45
+    locked[10] = False
+    # Four fixes; the first is before the first lock and must be left out.
+    base = {
+        "scenario": "unit",
+        "seed": 3,
+        "duration_s": 2.0,
+        "fix_t_s": np.array([0.2, 0.5, 0.6, 0.7]),
+        "fix_north_m": np.array([9.0, 3.0, 0.0, -1.0]),
+        "fix_east_m": np.array([9.0, 4.0, 1.0, 0.0]),
+        "truth_fix_north_m": np.zeros(4),
+        "truth_fix_east_m": np.zeros(4),
+        "fix_cov_ne_m2": np.array([np.eye(2), np.diag([1.0, 4.0]), np.diag([4.0, 1.0]), np.diag([1.0, 1.0])]),
+        "frame_t_s": frame_t,
+        "frame_locked": locked,
+        "latency_ms": np.arange(1.0, 101.0),
+        "engaged_t_s": np.array([0.0, 0.5, 1.5]),
+        "engaged": np.array([False, True, False]),
+    }
+    base.update(kw)
+    return RunTrace(**base)
+
+
+def test_report_against_hand_values():
+    report = build_report(_trace())
+    assert set(report) == TOP_KEYS
+    assert report["fixes"] == 3
+    assert report["lock_fraction"] == pytest.approx(14.0 / 15.0)  # frames 0.5..1.9, one lost
+    assert report["frame_rate_hz"] == pytest.approx(10.0)
+    assert report["latency_ms"]["p50"] == pytest.approx(50.5)
+    assert report["latency_ms"]["p99"] == pytest.approx(np.percentile(np.arange(1.0, 101.0), 99.0))
+    # Errors (3, 4), (0, 1), (-1, 0): radii 5, 1, 1.
+    radius = report["error_radius_m"]
+    assert radius["mean"] == pytest.approx(7.0 / 3.0)
+    assert radius["median"] == 1.0
+    assert radius["max"] == 5.0
+    assert radius["min"] == 1.0
+    assert radius["rmse"] == pytest.approx(math.sqrt(27.0 / 3.0))
+    # Offsets are absolute, as in the paper's Table 2.
+    assert report["offset_north_m"]["mean"] == pytest.approx(4.0 / 3.0)
+    assert report["offset_north_m"]["min"] == 0.0
+    assert report["offset_east_m"]["rmse"] == pytest.approx(math.sqrt(17.0 / 3.0))
+    # 1-sigma radius sqrt(trace P): sqrt 5, sqrt 5, sqrt 2.
+    assert report["predicted_sigma_m"] == pytest.approx((2.0 * math.sqrt(5.0) + math.sqrt(2.0)) / 3.0)
+    # NEES: 9/1 + 16/4 = 13; 0 + 1/1 = 1; 1/1 + 0 = 1.
+    assert report["nees_mean"] == pytest.approx(5.0)
+    assert report["engaged_intervals_s"] == [[0.5, 1.5]]
+    assert "servo" not in report
+    json.dumps(report, allow_nan=False)
+
+
+def test_report_with_nothing_locked_is_still_json():
+    report = build_report(_trace(frame_locked=np.zeros(20, dtype=bool), latency_ms=np.empty(0)))
+    assert report["fixes"] == 0
+    assert report["lock_fraction"] == 0.0
+    assert report["error_radius_m"]["mean"] is None
+    assert report["latency_ms"] == {"p50": None, "p99": None}
+    assert report["predicted_sigma_m"] is None
+    json.dumps(report, allow_nan=False)
+    assert "n/a" in format_report(report)
+
+
+def test_singular_covariances_are_left_out_of_nees():
+    cov = np.array([np.eye(2), np.diag([1.0, 4.0]), np.zeros((2, 2)), np.eye(2)])
+    report = build_report(_trace(fix_cov_ne_m2=cov))
+    assert report["nees_mean"] == pytest.approx((13.0 + 1.0) / 2.0)
+
+
+def _second_order_step(zeta: float, wn: float, step: float = 100.0) -> tuple[np.ndarray, np.ndarray]:
+    t = np.arange(0.0, 5.0, 1.0 / 30.0)
+    wd = wn * math.sqrt(1.0 - zeta**2)
+    e = step * np.exp(-zeta * wn * t) * (np.cos(wd * t) + zeta / math.sqrt(1.0 - zeta**2) * np.sin(wd * t))
+    return t, e
+
+
+def test_servo_step_overshoot_and_settle_of_a_known_response():
+    zeta, wn = 0.5, 10.0
+    t, e = _second_order_step(zeta, wn)
+    result = servo_step_metrics(t + 8.0, e, step_t_s=8.0, tolerance_px=5.0)
+    # Overshoot of a second-order system: exp(-pi zeta / sqrt(1 - zeta^2)), 16.3 %.
+    assert result.overshoot == pytest.approx(math.exp(-math.pi * zeta / math.sqrt(1.0 - zeta**2)), rel=0.05)
+    assert result.step_px == pytest.approx(100.0)
+    # The last sample outside 5 px, plus one frame.
+    outside = np.nonzero(np.abs(e) > 5.0)[0][-1]
+    assert result.settle_s == pytest.approx(t[outside + 1])
+    assert 0.3 < result.settle_s < 1.0
+
+
+def test_servo_step_in_two_dimensions_and_edge_cases():
+    t = np.arange(0.0, 2.0, 0.1)
+    decay = np.exp(-3.0 * t)
+    e = np.column_stack([60.0 * decay, -80.0 * decay])  # a 100 px step, monotonic
+    result = servo_step_metrics(t, e)
+    assert result.overshoot == 0.0
+    assert result.step_px == pytest.approx(100.0)
+    assert result.settle_s == pytest.approx(1.0)  # 100 exp(-3 t) < 5 first after t = 0.9986
+    never = servo_step_metrics(t, np.full(t.size, 50.0))
+    assert never.settle_s is None
+    samples_before_the_step_are_ignored = servo_step_metrics(
+        np.concatenate([[0.0], t + 1.0]), np.concatenate([[500.0], 100.0 * decay]), step_t_s=1.0
+    )
+    assert samples_before_the_step_are_ignored.step_px == pytest.approx(100.0)
+
+
+def test_servo_object_in_report():
+    t, e = _second_order_step(0.7, 8.0)
+    report = build_report(_trace(servo_t_s=t + 1.0, servo_error_px=e, servo_step_t_s=1.0))
+    assert set(report["servo"]) == {"settle_s", "overshoot"}
+    assert report["servo"]["settle_s"] > 0.0
+    assert "servo step" in format_report(report)
+
+
+def test_text_is_laid_out_like_table_2_with_the_papers_figures():
+    text = format_report(build_report(_trace()))
+    rows = ["mean", "median", "75th pct", "25th pct", "max", "min", "RMSE"]
+    lines = text.splitlines()
+    starts = [next(i for i, line in enumerate(lines) if line.startswith(row)) for row in rows]
+    assert starts == sorted(starts)
+    header = next(line for line in lines if "north" in line)
+    assert "east" in header
+    assert "error" in header
+    mean_line = lines[starts[0]]
+    assert "2.333" in mean_line  # our error radius mean
+    assert "0.874" in mean_line  # the paper's field figure
+    assert "0.110" in mean_line  # and its simulation figure
+    rmse_line = lines[starts[-1]]
+    assert "1.079" in rmse_line
+    assert "0.121" in rmse_line
+    assert "lock fraction" in text
+    assert "frame rate" in text
+    assert "latency" in text
