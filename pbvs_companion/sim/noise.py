@@ -30,7 +30,7 @@ def uniform_symmetric(rng: np.random.Generator, max_abs: float | ArrayLike, size
     return rng.uniform(-1.0, 1.0, size) * np.asarray(max_abs, dtype=float)
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(frozen=True, slots=True, eq=False)  # holds arrays: compare fields, not objects
 class BandNoise:
     """A sum of sinusoids: ``x_c(t) = sum_k a_ck sin(2 pi f_ck t + phi_ck)`` for each channel c.
 
@@ -130,7 +130,7 @@ def band_noise(
     return BandNoise(freqs, amps, phases)
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(frozen=True, slots=True, eq=False)  # holds arrays: compare fields, not objects
 class GridNoise:
     """Samples on a regular grid from ``t=0``; :meth:`__call__` interpolates linearly (clamped at the ends).
 

@@ -53,7 +53,7 @@ def _empty() -> FloatArray:
     return np.empty(0)
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(frozen=True, slots=True, eq=False)  # holds arrays: compare fields, not objects
 class RunTrace:
     """What a run recorded. Times are scenario seconds; positions metres north/east of landmark 0.
 

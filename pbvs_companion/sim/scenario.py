@@ -345,6 +345,49 @@ class Scenario(Section):
         return self.site.landmarks[0]
 
 
+def daemon_sections(scenario: Scenario) -> dict[str, Any]:
+    """The daemon config's ``site``, ``camera`` and ``vision`` tables that describe this world.
+
+    Merge them over ``config/sim.toml`` (or a user's config) so that the daemon is told the truth
+    about the landmarks and the camera, exactly as a surveyed field set-up would tell it.
+    """
+    origin = scenario.origin
+    cam = scenario.camera
+    return {
+        "site": {
+            "landmarks": [
+                {
+                    "marker_id": lm.marker_id,
+                    "lat_deg": lm.lat_deg,
+                    "lon_deg": lm.lon_deg,
+                    "alt_m": lm.alt_m,
+                    "kind": lm.kind,
+                    "size_m": lm.size_m,
+                }
+                for lm in scenario.site.landmarks
+            ],
+            "declination": {"source": "wmm", "date": scenario.site.date},
+        },
+        "camera": {
+            "width_px": cam.width_px,
+            "height_px": cam.height_px,
+            "fx_px": cam.fx_px,
+            "fy_px": cam.fy_px,
+            "cx_px": cam.cx_px,
+            "cy_px": cam.cy_px,
+            "distortion": list(cam.distortion),
+            "lever_arm_body_m": list(cam.lever_arm_body_m),
+            "frame_rate_hz": cam.frame_rate_hz,
+            "latency_ms": cam.latency_mean_ms,
+        },
+        "vision": {
+            "detector": origin.kind,
+            "aruco_dictionary": origin.aruco_dictionary,
+            "chessboard_pattern": list(origin.inner_corners),
+        },
+    }
+
+
 def _cross_checks(scenario: Scenario) -> list[tuple[str, str]]:
     problems = []
     if scenario.servo_step is not None and scenario.servo_step.at_s >= scenario.duration_s:
@@ -437,6 +480,7 @@ __all__ = [
     "SiteScenario",
     "WaypointScenario",
     "builtin_scenarios",
+    "daemon_sections",
     "load_scenario",
     "parse_scenario",
     "scenario_dirs",

@@ -47,7 +47,7 @@ _FACE_MIN_RANGE_M = 0.5  # closer than this to the landmark, facing it holds the
 _POS, _VEL, _ACC, _EUL, _RATE = slice(0, 3), slice(3, 6), slice(6, 9), slice(9, 12), slice(12, 15)
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(frozen=True, slots=True, eq=False)  # holds arrays: compare fields, not objects
 class VehicleState:
     """The vehicle's truth at ``t_s`` (seconds from scenario start).
 
@@ -75,7 +75,7 @@ class VehicleState:
         return -self.position_ned_m[2]
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(frozen=True, slots=True, eq=False)  # holds arrays: compare fields, not objects
 class VehicleSamples:
     """:class:`VehicleState` for n times, as arrays: vectors (n, 3), ``R_nb`` (n, 3, 3), scalars (n,)."""
 

@@ -253,3 +253,22 @@ def test_servo_kick_moves_the_landmark_by_the_step(direction_deg, joint_pitch_de
     expected = step.step_uv_px
     assert du == pytest.approx(expected[0], abs=3.0)
     assert dv == pytest.approx(expected[1], abs=3.0)
+
+
+@pytest.mark.parametrize("name", BUILT_IN)
+def test_daemon_sections_make_a_valid_daemon_config(name):
+    import tomllib
+
+    from pbvs_companion.config import parse_config
+    from pbvs_companion.sim.scenario import daemon_sections
+
+    scenario = load_scenario(name)
+    data = tomllib.loads((REPO / "config" / "sim.toml").read_text())
+    for key, table in daemon_sections(scenario).items():
+        data[key] = {**data.get(key, {}), **table}
+    config = parse_config(data)
+    assert config.camera.fx_px == pytest.approx(scenario.camera.fx_px)
+    assert config.site.landmarks[0].kind == scenario.origin.kind
+    assert config.site.landmarks[0].size_m == pytest.approx(scenario.origin.size_m)
+    assert config.vision.detector == scenario.origin.kind
+    assert config.site.declination.date == scenario.site.date
