@@ -25,6 +25,7 @@ SUBCOMMAND_MODULES: tuple[str, ...] = (
     "locate",
     "check_config",
     "run",
+    "sim",
     "fc_peer",
     "gimbal_emulator",
     "print_landmark",

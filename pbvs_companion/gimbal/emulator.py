@@ -18,8 +18,10 @@ import tty
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Protocol
 
 import numpy as np
+from numpy.typing import NDArray
 
 from pbvs_companion import clock
 from pbvs_companion.config.gimbal import GimbalConfig, GimbalEmulatorConfig
@@ -46,6 +48,7 @@ from pbvs_companion.gimbal.sensors import (
     gyro_bias_rad_s,
 )
 from pbvs_companion.messages import AngleCommand, RateCommand
+from pbvs_companion.model.atmosphere import altitude_pressure_pa
 from pbvs_companion.model.rotation import wrap_pi
 
 _LOG = logging.getLogger(__name__)
@@ -57,6 +60,19 @@ DEFAULT_LANDMARK_ALT_M = 10.0
 
 JitterModel = Callable[[float], tuple[float, float, float]]
 """Joint-angle offsets (yaw, pitch, roll) in rad at ``t_s``: stabilisation jitter the encoders see too."""
+
+
+class SensorDisturbance(Protocol):
+    """Time-correlated sensor errors the simulator adds on top of the white noise of SensorErrors."""
+
+    def accel_m_s2(self, t_s: float) -> NDArray[np.float64]:
+        """Extra specific force in the camera frame (vibration), shape (3,)."""
+        ...
+
+    def baro_height_m(self, t_s: float) -> float:
+        """Extra barometric height error (drift)."""
+        ...
+
 
 # Real time: catch up on missed samples after a host stall up to this long; beyond it, skip.
 REALTIME_MAX_CATCH_UP_S = 0.25
@@ -90,8 +106,10 @@ class EmulatorCore:
         date: dt.date | None = None,
         jitter: JitterModel | None = None,
         max_catch_up_s: float | None = None,
+        disturbance: SensorDisturbance | None = None,
     ) -> None:
         self.config = config
+        self.disturbance = disturbance
         self._max_catch_up_ns = None if max_catch_up_s is None else int(max_catch_up_s * 1e9)
         self.truth = truth
         self.jitter = jitter
@@ -242,6 +260,8 @@ class EmulatorCore:
         if "imu" in due:
             R_nc, omega_c = camera_kinematics(body, angles, rates)
             accel, gyro, mag = self.sensors.imu(body, R_nc, omega_c)
+            if self.disturbance is not None:
+                accel = accel + self.disturbance.accel_m_s2(t_s)
             self._out += enc(
                 WireImu(
                     mcu,
@@ -254,7 +274,12 @@ class EmulatorCore:
         if "joints" in due:
             self._out += enc(WireJoints(mcu, float(angles[0]), float(angles[1]), float(angles[2])))
         if "baro" in due:
-            self._out += enc(WireBaro(mcu, self.sensors.baro_pa(body), self.sensors.temperature_c()))
+            pressure_pa = self.sensors.baro_pa(body)
+            if self.disturbance is not None:
+                # Near the ground 1 m of height is about 12 Pa; the local slope keeps it exact.
+                drift_m = self.disturbance.baro_height_m(t_s)
+                pressure_pa += altitude_pressure_pa(body.alt_m + drift_m) - altitude_pressure_pa(body.alt_m)
+            self._out += enc(WireBaro(mcu, pressure_pa, self.sensors.temperature_c()))
         if "status" in due:
             bad = self._decoder.counters.bad_frames
             flags = self.error_flags | (ErrorFlag.RX_ERRORS if bad > self._last_rx_bad else 0)
@@ -308,8 +333,10 @@ class GimbalEmulator:
         truth: BodyTruth | None = None,
         landmark: tuple[float, float, float] | None = None,
         jitter: JitterModel | None = None,
+        disturbance: SensorDisturbance | None = None,
         clock_ns: Callable[[], int] = clock.monotonic_ns,
     ) -> None:
+        self._disturbance = disturbance
         self.config = config or GimbalConfig()
         self._tcp_port = tcp_port
         self._pty_link = Path(pty_link) if pty_link is not None else None
@@ -336,6 +363,7 @@ class GimbalEmulator:
             start_ns=self._clock_ns(),
             jitter=self._jitter,
             max_catch_up_s=REALTIME_MAX_CATCH_UP_S,
+            disturbance=self._disturbance,
         )
         loop = asyncio.get_running_loop()
         if self._tcp_port is not None:

@@ -22,11 +22,11 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
-from pbvs_companion.vision.camera import PinholeCamera
-from pbvs_companion.vision.render import Scene, project_ned, render_frame
 
 from pbvs_companion import clock
 from pbvs_companion.daemon.frames import Frame, FrameQueue, FrameSourceHealth, SourceState
+from pbvs_companion.vision.camera import PinholeCamera
+from pbvs_companion.vision.render import Scene, project_ned, render_frame
 
 PoseFn = Callable[[int], tuple[NDArray[np.float64], NDArray[np.float64]]]
 """``t_ns -> (R_nc (3, 3), camera_pos_ned_m (3,))``: the camera's true pose at a host time."""
@@ -111,34 +111,34 @@ class SimCamera:
             last_frame_age_s=age,
         )
 
-    def _blur_px(self, t_ns: int, pose: tuple[NDArray[np.float64], NDArray[np.float64]]) -> tuple[float, float]:
-        """Image motion of the landmark centre during the exposure (for the blur kernel)."""
-        if self._exposure_ns <= 0:
-            return 0.0, 0.0
-        half = self._exposure_ns // 2
-        centre = np.zeros((1, 3))
-        (R0, p0), (R1, p1) = self._pose_at(t_ns - half), self._pose_at(t_ns + half)
-        a, ok_a = project_ned(self.camera, R0, p0, centre)
-        b, ok_b = project_ned(self.camera, R1, p1, centre)
-        if not (bool(np.all(ok_a)) and bool(np.all(ok_b))):
-            return 0.0, 0.0
-        del pose
-        return float(b[0, 0] - a[0, 0]), float(b[0, 1] - a[0, 1])
+    def _landmark_px(self, pose: tuple[NDArray[np.float64], NDArray[np.float64]]) -> NDArray[np.float64] | None:
+        uv, ok = project_ned(self.camera, pose[0], pose[1], np.zeros((1, 3)))
+        return uv[0] if bool(np.all(ok)) else None
+
+    async def _sleep_until(self, t_ns: int) -> None:
+        await asyncio.sleep(max(0.0, (t_ns - clock.monotonic_ns()) * 1e-9))
 
     async def _run(self) -> None:
         loop = asyncio.get_running_loop()
         seq = 0
+        half_ns = self._exposure_ns // 2
         next_exposure_ns = clock.monotonic_ns() + self._period_ns
         while True:
-            # The exposure ends half an exposure after its middle: only then is the frame "taken".
-            end_ns = next_exposure_ns + self._exposure_ns // 2
-            await asyncio.sleep(max(0.0, (end_ns - clock.monotonic_ns()) * 1e-9))
             t_exposure_ns = next_exposure_ns
             next_exposure_ns += self._period_ns
+            # The pose is sampled as it happens: at the start, middle and end of the exposure. The
+            # middle is what is rendered; start to end gives the motion blur.
+            await self._sleep_until(t_exposure_ns - half_ns)
+            start_px = self._landmark_px(self._pose_at(clock.monotonic_ns())) if half_ns else None
+            await self._sleep_until(t_exposure_ns)
+            pose = self._pose_at(t_exposure_ns)
+            await self._sleep_until(t_exposure_ns + half_ns)
+            end_px = self._landmark_px(self._pose_at(clock.monotonic_ns())) if half_ns else None
             if self.paused:
                 continue
-            pose = self._pose_at(t_exposure_ns)
-            blur = self._blur_px(t_exposure_ns, pose)
+            blur = (0.0, 0.0)
+            if start_px is not None and end_px is not None:
+                blur = (float(end_px[0] - start_px[0]), float(end_px[1] - start_px[1]))
             seed = int(self._rng.integers(2**63))
             render = loop.run_in_executor(
                 None,
@@ -152,11 +152,11 @@ class SimCamera:
                     noise_sigma=self._noise_sigma,
                 ),
             )
-            latency = self._latency_mean_ns + int(self._rng.uniform(-1.0, 1.0) * self._latency_jitter_ns)
-            # A camera delivers in order: never before the previous frame.
-            arrival_ns = max(t_exposure_ns + latency, self._last_arrival_ns + 1_000_000)
+            latency = self._latency_mean_ns + int(self._rng.normal() * self._latency_jitter_ns)
+            # A camera delivers in order, and never before the exposure has ended.
+            arrival_ns = max(t_exposure_ns + max(latency, half_ns), self._last_arrival_ns + 1_000_000)
             self._last_arrival_ns = arrival_ns
-            stamp_ns = t_exposure_ns + int(self._rng.normal(0.0, 1.0) * self._stamp_jitter_ns)
+            stamp_ns = t_exposure_ns + int(self._rng.normal() * self._stamp_jitter_ns)
             task = asyncio.create_task(
                 self._deliver(seq, render, stamp_ns, t_exposure_ns, arrival_ns), name=f"sim-frame-{seq}"
             )

@@ -1,0 +1,112 @@
+"""``pbvs-companion sim``: the real daemon against the built-in simulator, with the paper's Table 2."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from pbvs_companion.errors import InputError
+
+
+def _positive(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if not value > 0.0:
+        raise argparse.ArgumentTypeError(f"must be positive, got {text!r}")
+    return value
+
+
+def _seed(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a whole number: {text!r}") from None
+    if not 0 <= value < 2**32:
+        raise argparse.ArgumentTypeError("a seed is 0 to 2**32 - 1")
+    return value
+
+
+def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
+    parser = subparsers.add_parser(
+        "sim",
+        help="run the daemon against a simulated aircraft and report its accuracy (the main job)",
+        description="Run the real daemon, through the gimbal emulator on a pty, a rendered camera and an autopilot "
+        "test peer on loopback, and print its accuracy laid out like the paper's Table 2.",
+    )
+    source = parser.add_mutually_exclusive_group()
+    source.add_argument(
+        "--scenario", default="paper-field", metavar="NAME", help="a built-in scenario (default paper-field)"
+    )
+    source.add_argument("--config", type=Path, metavar="FILE", help="your own scenario file (same keys)")
+    parser.add_argument("--duration", type=_positive, metavar="S")
+    parser.add_argument("--seed", type=_seed, metavar="N")
+    parser.add_argument("--report", type=Path, metavar="FILE.json")
+    parser.add_argument("--plot", type=Path, metavar="FILE.png")
+    parser.add_argument("--record", type=Path, metavar="FILE")
+    parser.add_argument("--fc-endpoint", metavar="EP", help="an external flight controller, e.g. tcp:127.0.0.1:5760")
+    parser.add_argument("--realtime", action="store_true", help="pace the simulation to the wall clock")
+    parser.add_argument("--quiet", action="store_true", help="no progress bar")
+    parser.set_defaults(func=run)
+    return parser
+
+
+class _Progress:
+    def __init__(self, enabled: bool) -> None:
+        self.enabled = enabled and sys.stderr.isatty()
+        self._last = -1
+
+    def __call__(self, done_s: float, total_s: float) -> None:
+        if not self.enabled:
+            return
+        width = 40
+        filled = int(width * min(1.0, done_s / total_s))
+        if filled == self._last and done_s < total_s:
+            return
+        self._last = filled
+        sys.stderr.write(f"\r  [{'#' * filled}{'.' * (width - filled)}] {done_s:5.1f} / {total_s:.0f} s simulated")
+        if done_s >= total_s:
+            sys.stderr.write("\n")
+        sys.stderr.flush()
+
+
+def run(args: argparse.Namespace) -> int:
+    import logging
+
+    from pbvs_companion.sim.report import format_report
+    from pbvs_companion.sim.runner import SimOptions, run_simulation
+    from pbvs_companion.sim.scenario import load_scenario, with_overrides
+
+    if args.config is not None and not args.config.is_file():
+        raise InputError(f"argument --config: no such file {str(args.config)!r}")
+    for option, path in (("--report", args.report), ("--plot", args.plot), ("--record", args.record)):
+        if path is not None and path.parent and not path.parent.exists():
+            raise InputError(f"argument {option}: no such directory {str(path.parent)!r}")
+    scenario = load_scenario(args.config if args.config is not None else args.scenario)
+    scenario = with_overrides(scenario, duration_s=args.duration, seed=args.seed)
+    logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s", stream=sys.stderr)
+    print(
+        f"pbvs-companion sim: scenario {scenario.name}, seed {scenario.seed}, {scenario.duration_s:.0f} s",
+        file=sys.stderr,
+    )
+    result = run_simulation(
+        SimOptions(
+            scenario=scenario,
+            record=args.record,
+            fc_endpoint=args.fc_endpoint,
+            realtime=args.realtime,
+            progress=_Progress(not args.quiet),
+        )
+    )
+    print(format_report(result.report))
+    print(f"wall time {result.wall_s:.1f} s for {scenario.duration_s:.0f} s simulated")
+    if args.report is not None:
+        args.report.write_text(json.dumps(result.report, indent=2) + "\n", encoding="utf-8")
+    if args.plot is not None:
+        from pbvs_companion.sim.plot import plot_run
+
+        plot_run(result.trace, args.plot, title=f"{scenario.name} (seed {scenario.seed})")
+    return 0

@@ -1,0 +1,453 @@
+"""``pbvs-companion sim``: the real daemon against a simulated aircraft, through the real interfaces.
+
+The daemon is the one ``pbvs-companion run`` starts. The simulator only supplies what hardware
+would: the gimbal (the gimbal emulator on a real pty, driven by the daemon's rate commands, its
+sensors fed from the vehicle truth), the camera (a FrameSource rendering frames with the
+project's one renderer) and the flight controller (the autopilot test peer on loopback UDP, or an
+external endpoint such as ArduPilot SITL). Everything runs in one process on the virtual-time
+event loop (:mod:`pbvs_companion.sim.clock`), so a run is faster than real time where the
+machine allows; ``realtime=True`` paces it to the wall clock.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+import math
+import os
+import tempfile
+import time
+import tomllib
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from pbvs_companion import clock
+from pbvs_companion.config import PbvsConfig, parse_config
+from pbvs_companion.config.gimbal import GimbalConfig, GimbalEmulatorConfig
+from pbvs_companion.daemon.app import Daemon
+from pbvs_companion.daemon.recorder import Recorder
+from pbvs_companion.estimation.position_filter import Outcome
+from pbvs_companion.fc.testpeer import AutopilotPeer, GnssPoint, GnssProfile
+from pbvs_companion.gimbal.emulator import GimbalEmulator
+from pbvs_companion.gimbal.sensors import BodyState, camera_kinematics
+from pbvs_companion.messages import Detection, Fix, PositionEstimate
+from pbvs_companion.model.atmosphere import altitude_pressure_pa
+from pbvs_companion.model.declination import magnetic_field_ned_ut
+from pbvs_companion.model.geodesy import local_ne_m
+from pbvs_companion.sim import noise
+from pbvs_companion.sim.camera_source import SimCamera
+from pbvs_companion.sim.clock import run as run_virtual
+from pbvs_companion.sim.gnss import GnssModel
+from pbvs_companion.sim.report import RunTrace, build_report
+from pbvs_companion.sim.scenario import Scenario, daemon_sections
+from pbvs_companion.sim.vehicle import VehicleTruth
+from pbvs_companion.vision.camera import PinholeCamera
+from pbvs_companion.vision.render import ArucoLandmark, ChessboardLandmark, Scene
+
+_LOGGER = logging.getLogger(__name__)
+_NS = 1_000_000_000
+_SIM_CONFIG = "sim.toml"
+_TRUTH_PLOT_HZ = 10.0
+# The peer is told the vehicle's state this often: ATTITUDE streams at up to 50 Hz.
+_PEER_UPDATE_HZ = 50.0
+
+
+@dataclass(slots=True)
+class SimOptions:
+    """One run. ``fc_endpoint`` replaces the test peer with an external FC (then real time)."""
+
+    scenario: Scenario
+    record: Path | None = None
+    fc_endpoint: str | None = None
+    truth_from_fc: bool = False
+    realtime: bool = False
+    work_dir: Path | None = None
+    base_config: dict[str, Any] | None = None
+    progress: Callable[[float, float], None] | None = None
+    hooks: dict[str, Callable[..., Any]] = field(default_factory=dict)
+
+
+@dataclass(slots=True)
+class SimResult:
+    report: dict[str, Any]
+    trace: RunTrace
+    wall_s: float
+    status: dict[str, Any]
+
+
+def _repo_config_dir() -> Path | None:
+    here = Path(__file__).resolve().parents[2] / "config"
+    return here if (here / _SIM_CONFIG).is_file() else None
+
+
+def base_sim_config() -> dict[str, Any]:
+    """``config/sim.toml`` (the repo's, else the copy shipped in the package)."""
+    for directory in (_repo_config_dir(), Path(__file__).resolve().parent / "scenarios"):
+        if directory is not None and (directory / _SIM_CONFIG).is_file():
+            return tomllib.loads((directory / _SIM_CONFIG).read_text(encoding="utf-8"))
+    return {"version": 1}
+
+
+def _merge(base: dict[str, Any], top: dict[str, Any]) -> dict[str, Any]:
+    out = dict(base)
+    for key, value in top.items():
+        out[key] = _merge(out[key], value) if isinstance(value, dict) and isinstance(out.get(key), dict) else value
+    return out
+
+
+class _World:
+    """The simulated aircraft: vehicle truth, sensor disturbances, stabilisation jitter, GNSS."""
+
+    def __init__(self, scenario: Scenario) -> None:
+        self.scenario = scenario
+        seed = scenario.seed
+        self.vehicle = VehicleTruth(scenario, seed)
+        origin = scenario.origin
+        self.origin = origin
+        self.lever_arm_b = np.asarray(scenario.camera.lever_arm_body_m, dtype=float)
+        g = scenario.gimbal
+        self._jitter = noise.band_noise(
+            noise.stream(seed, "gimbal.jitter"),
+            [
+                math.radians(g.jitter_yaw_rms_deg),
+                math.radians(g.jitter_pitch_rms_deg),
+                math.radians(g.jitter_roll_rms_deg),
+            ],
+            g.jitter_band_hz,
+        )
+        imu = scenario.imu
+        self._vibration = noise.band_noise(
+            noise.stream(seed, "imu.vibration"), imu.accel_vibration_rms_m_s2, imu.accel_vibration_band_hz, n_channels=3
+        )
+        baro = scenario.baro
+        self._baro_drift = noise.random_walk(
+            noise.stream(seed, "baro.drift"),
+            baro.random_walk_m,
+            baro.random_walk_period_s,
+            scenario.duration_s + 5.0,
+        )
+        self.gnss = GnssModel.from_scenario(scenario, self.vehicle, seed)
+
+    # --- gimbal emulator hooks ------------------------------------------------------------------
+    def body_state(self, t_s: float) -> BodyState:
+        """The gimbal emulator's BodyTruth: the body, with the baro/field at the camera's altitude."""
+        v = self.vehicle.state(t_s)
+        camera_down = v.position_ned_m[2] + float((v.R_nb @ self.lever_arm_b)[2])
+        return BodyState(
+            R_nb=v.R_nb,
+            omega_b_rad_s=np.asarray(v.body_rate_rad_s),
+            accel_ned_m_s2=np.asarray(v.accel_ned_m_s2),
+            lat_deg=v.lat_deg,
+            lon_deg=v.lon_deg,
+            alt_m=self.origin.alt_m - camera_down,
+        )
+
+    def jitter(self, t_s: float) -> tuple[float, float, float]:
+        j = self._jitter(t_s)
+        return float(j[0]), float(j[1]), float(j[2])
+
+    def accel_m_s2(self, t_s: float) -> NDArray[np.float64]:
+        return self._vibration(t_s)
+
+    def baro_height_m(self, t_s: float) -> float:
+        return float(self._baro_drift(t_s)[0])
+
+
+def _emulator_config(scenario: Scenario, world: _World) -> GimbalEmulatorConfig:
+    imu, baro, g, mcu = scenario.imu, scenario.baro, scenario.gimbal, scenario.mcu_clock
+    rng = noise.stream(scenario.seed, "imu.constants")
+    bias = noise.uniform_symmetric(rng, imu.gyro_bias_max_deg_s, 3)
+    field_ut = float(
+        np.linalg.norm(magnetic_field_ned_ut(world.origin.lat_deg, world.origin.lon_deg, scenario.site.date))
+    )
+    direction = rng.normal(size=3)
+    hard_iron = direction / np.linalg.norm(direction) * field_ut * imu.mag_hard_iron_pct / 100.0
+    # 1 m of height near the landmark is this many pascals.
+    pa_per_m = altitude_pressure_pa(world.origin.alt_m) - altitude_pressure_pa(world.origin.alt_m + 1.0)
+    offset_s = float(rng.uniform(*mcu.offset_range_s))
+    return GimbalEmulatorConfig(
+        imu_rate_hz=imu.rate_hz,
+        baro_rate_hz=baro.rate_hz,
+        tau_s=g.tau_s,
+        max_rate_deg_s=g.rate_limit_deg_s,
+        initial_joints_deg=(g.initial_yaw_deg, g.initial_pitch_deg, g.initial_roll_deg),
+        accel_noise_m_s2=imu.accel_white_m_s2,
+        gyro_noise_deg_s=imu.gyro_white_deg_s,
+        gyro_bias_deg_s=(float(bias[0]), float(bias[1]), float(bias[2])),
+        mag_noise_ut=field_ut * imu.mag_white_pct / 100.0,
+        hard_iron_ut=(float(hard_iron[0]), float(hard_iron[1]), float(hard_iron[2])),
+        baro_noise_pa=baro.white_m * pa_per_m,
+        temperature_c=imu.temperature_c,
+        mcu_clock_start_us=int(offset_s * 1e6) % 2**32,
+        mcu_clock_drift_ppm=mcu.drift_ppm,
+        lat_deg=world.origin.lat_deg,
+        lon_deg=world.origin.lon_deg,
+        date=scenario.site.date,
+        seed=int(rng.integers(2**31)),
+    )
+
+
+def _scene(scenario: Scenario) -> Scene:
+    origin = scenario.origin
+    landmarks = []
+    for lm in scenario.site.landmarks:
+        north, east = local_ne_m(origin.lat_deg, origin.lon_deg, lm.lat_deg, lm.lon_deg)
+        yaw = math.radians(lm.yaw_deg)
+        if lm.kind == "aruco":
+            landmarks.append(ArucoLandmark(lm.marker_id or 0, lm.aruco_side_m, lm.aruco_dictionary, north, east, yaw))
+        else:
+            landmarks.append(ChessboardLandmark(lm.chessboard_cols, lm.chessboard_rows, lm.square_m, north, east, yaw))
+    return Scene(landmarks=tuple(landmarks), ground_seed=scenario.seed)
+
+
+class _Collector:
+    """The daemon's observer: what the report is built from."""
+
+    def __init__(self, t0_ns: int) -> None:
+        self.t0_ns = t0_ns
+        self.estimates: list[tuple[float, PositionEstimate]] = []
+        self.fixes: list[tuple[Fix, Outcome]] = []
+        self.latencies_ms: list[float] = []
+        self.detections: list[Detection] = []
+        self.engaged: list[tuple[float, bool]] = []
+
+    def __call__(self, kind: str, payload: Any) -> None:
+        if kind == "estimate":
+            self.estimates.append(((payload.t_ns - self.t0_ns) / _NS, payload))
+        elif kind == "fix":
+            self.fixes.append(payload)
+        elif kind == "fc_output":
+            estimate, sent_ns = payload
+            self.latencies_ms.append((sent_ns - estimate.t_ns) / 1e6)
+        elif kind == "detection":
+            self.detections.append(payload)
+        elif kind == "transition":
+            self.engaged.append(((payload["t_ns"] - self.t0_ns) / _NS, bool(payload["engaged"])))
+
+
+def build_daemon_config(
+    scenario: Scenario, base: dict[str, Any] | None, *, gimbal_url: str, fc_endpoint: str, status_file: Path
+) -> PbvsConfig:
+    data = _merge(base if base is not None else base_sim_config(), daemon_sections(scenario))
+    data = _merge(
+        data,
+        {
+            "gimbal": {"serial_url": gimbal_url},
+            "fc": {"endpoint": fc_endpoint},
+            "daemon": {"status_file": str(status_file)},
+        },
+    )
+    return parse_config(data)
+
+
+async def simulate(options: SimOptions) -> SimResult:
+    """Run one scenario through the real daemon; returns the report and the trace."""
+    scenario = options.scenario
+    wall0 = time.monotonic()
+    world = _World(scenario)
+    work_dir = options.work_dir or Path(tempfile.mkdtemp(prefix="pbvs-sim-"))
+    work_dir.mkdir(parents=True, exist_ok=True)
+
+    emulator = GimbalEmulator(
+        GimbalConfig(emulator=_emulator_config(scenario, world)),
+        truth=world,
+        jitter=world.jitter,
+        disturbance=world,
+    )
+    gimbal_url = await emulator.start()
+    assert emulator.core is not None
+    t0_ns = emulator.core.host_ns_of_mcu(emulator.core.config.mcu_clock_start_us)
+
+    peer: AutopilotPeer | None = None
+    if options.fc_endpoint is None:
+        profile = GnssProfile(
+            tuple(GnssPoint(s.start_s, s.fix_type, s.hdop, s.h_acc_m, s.satellites) for s in scenario.gnss.profile)
+        )
+        origin = world.origin
+        peer = AutopilotPeer(listen="udp:127.0.0.1:0", autopilot="ardupilot", profile=profile)
+        first = world.gnss.fix(0.0)
+        peer.set_truth(first.lat_deg, first.lon_deg, first.alt_m)
+        await peer.start()
+        fc_endpoint = f"udpout:127.0.0.1:{peer.port}"
+        del origin
+    else:
+        fc_endpoint = options.fc_endpoint
+
+    config = build_daemon_config(
+        scenario,
+        options.base_config,
+        gimbal_url=gimbal_url,
+        fc_endpoint=fc_endpoint,
+        status_file=work_dir / "status.json",
+    )
+    cam_s = scenario.camera
+    camera = PinholeCamera(
+        cam_s.width_px, cam_s.height_px, cam_s.fx_px, cam_s.fy_px, cam_s.cx_px, cam_s.cy_px, tuple(cam_s.distortion)
+    )
+
+    def camera_pose(t_ns: int) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        t_s = (t_ns - t0_ns) / _NS
+        core = emulator.core
+        assert core is not None
+        core.advance(t_ns)  # the plant exactly at this instant
+        v = world.vehicle.state(t_s, geodetic=False)
+        angles, rates = core.joints_rad(t_s)
+        body = BodyState(v.R_nb, np.asarray(v.body_rate_rad_s), np.asarray(v.accel_ned_m_s2), 0.0, 0.0, 0.0)
+        R_nc, _ = camera_kinematics(body, angles, rates)
+        return R_nc, np.asarray(v.position_ned_m) + v.R_nb @ world.lever_arm_b
+
+    sim_camera = SimCamera(
+        _scene(scenario),
+        camera,
+        camera_pose,
+        noise.stream(scenario.seed, "camera"),
+        frame_rate_hz=cam_s.frame_rate_hz,
+        exposure_s=cam_s.exposure_ms / 1000.0 if cam_s.motion_blur else 0.0,
+        latency_mean_s=cam_s.latency_mean_ms / 1000.0,
+        latency_jitter_s=cam_s.latency_jitter_ms / 1000.0,
+        noise_sigma=cam_s.noise_sigma_grey,
+    )
+    collector = _Collector(t0_ns)
+    recorder = None
+    if options.record is not None:
+        recorder = Recorder(
+            options.record,
+            max_bytes=int(config.daemon.record_max_mb * 1e6),
+            metadata={"scenario": scenario.model_dump(mode="json")},
+        )
+    daemon = Daemon(
+        config, frame_source=sim_camera, observers=(collector,), recorder=recorder, status_path=work_dir / "status.json"
+    )
+
+    async def feed_peer() -> None:
+        # The FC's view of the world: GNSS at its own rate, attitude at the stream rate.
+        period = 1.0 / _PEER_UPDATE_HZ
+        gnss_period = 1.0 / scenario.gnss.rate_hz
+        next_gnss = 0.0
+        while True:
+            t_s = (clock.monotonic_ns() - t0_ns) / _NS
+            v = world.vehicle.state(t_s, geodetic=False)
+            assert peer is not None
+            peer.set_attitude(v.roll_rad, v.pitch_rad, v.yaw_rad)
+            if t_s >= next_gnss:
+                fix = world.gnss.fix(t_s)
+                peer.set_truth(fix.lat_deg, fix.lon_deg, fix.alt_m, fix.velocity_ned_m_s)
+                gnss_log.append((t_s, fix.north_m, fix.east_m))
+                next_gnss += gnss_period
+            await asyncio.sleep(period)
+
+    gnss_log: list[tuple[float, float, float]] = []
+    feeder = asyncio.create_task(feed_peer(), name="sim-fc-truth") if peer is not None else None
+    hooks = options.hooks
+    status: dict[str, Any] = {}
+    try:
+        await daemon.start()
+        if "started" in hooks:
+            await hooks["started"](daemon=daemon, emulator=emulator, peer=peer, camera=sim_camera, t0_ns=t0_ns)
+        end_ns = t0_ns + int(scenario.duration_s * _NS)
+        while (now := clock.monotonic_ns()) < end_ns:
+            if options.progress is not None:
+                options.progress((now - t0_ns) / _NS, scenario.duration_s)
+            await asyncio.sleep(min(0.5, (end_ns - now) / _NS))
+        if options.progress is not None:
+            options.progress(scenario.duration_s, scenario.duration_s)
+        status = daemon.status()
+    finally:
+        if feeder is not None:
+            feeder.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await feeder
+        await daemon.stop()
+        await emulator.stop()
+        if peer is not None:
+            await peer.stop()
+        if recorder is not None:
+            recorder.close()
+
+    trace = _trace(scenario, world, collector, sim_camera, gnss_log, daemon, t0_ns)
+    report = build_report(trace)
+    report["wall_s"] = time.monotonic() - wall0
+    report["machine"] = f"{os.cpu_count()} cores"
+    return SimResult(report=report, trace=trace, wall_s=report["wall_s"], status=status)
+
+
+def _trace(
+    scenario: Scenario,
+    world: _World,
+    collector: _Collector,
+    sim_camera: SimCamera,
+    gnss_log: list,
+    daemon: Daemon,
+    t0_ns: int,
+) -> RunTrace:
+    estimates = collector.estimates
+    t = np.array([e[0] for e in estimates])
+    ref = world.origin
+    if len(t):
+        # The filter's frame is landmark 0 as well; its estimate is lat/lon: back to metres.
+        ne = np.array([local_ne_m(ref.lat_deg, ref.lon_deg, e.lat_deg, e.lon_deg) for _, e in estimates])
+        cov = np.array([np.array(e.cov_ne_m2).reshape(2, 2) for _, e in estimates])
+        truth = world.vehicle.sample(t)
+        truth_n, truth_e = truth.position_ned_m[:, 0], truth.position_ned_m[:, 1]
+    else:
+        ne = np.empty((0, 2))
+        cov = np.empty((0, 2, 2))
+        truth_n = truth_e = np.empty(0)
+    frames = list(sim_camera.truth_log)
+    frame_t = np.array([(f.t_exposure_ns - t0_ns) / _NS for f in frames])
+    locked_times = np.array(sorted((d.t_ns - t0_ns) / _NS for d in collector.detections))
+    frame_locked = np.isin(np.round(frame_t, 4), np.round(locked_times, 4)) if len(frame_t) else np.empty(0, bool)
+    dense_t = np.arange(0.0, scenario.duration_s, 1.0 / _TRUTH_PLOT_HZ)
+    dense = world.vehicle.sample(dense_t)
+    engaged_t = np.array([0.0] + [e[0] for e in collector.engaged])
+    engaged = np.array([False] + [e[1] for e in collector.engaged])
+    servo_t = np.array([(d.t_ns - t0_ns) / _NS for d in collector.detections])
+    servo_err = np.array(
+        [
+            (d.center_px[0] - daemon.intrinsics.cx_px, d.center_px[1] - daemon.intrinsics.cy_px)
+            for d in collector.detections
+        ]
+    ).reshape(-1, 2)
+    gnss = np.array(gnss_log).reshape(-1, 3)
+    return RunTrace(
+        scenario=scenario.name,
+        seed=scenario.seed,
+        duration_s=scenario.duration_s,
+        ref_lat_deg=ref.lat_deg,
+        ref_lon_deg=ref.lon_deg,
+        fix_t_s=t,
+        fix_north_m=ne[:, 0],
+        fix_east_m=ne[:, 1],
+        fix_cov_ne_m2=cov,
+        truth_fix_north_m=truth_n,
+        truth_fix_east_m=truth_e,
+        frame_t_s=frame_t,
+        frame_locked=frame_locked,
+        latency_ms=np.array(collector.latencies_ms),
+        engaged_t_s=engaged_t,
+        engaged=engaged,
+        truth_t_s=dense_t,
+        truth_north_m=dense.position_ned_m[:, 0],
+        truth_east_m=dense.position_ned_m[:, 1],
+        gnss_t_s=gnss[:, 0],
+        gnss_north_m=gnss[:, 1],
+        gnss_east_m=gnss[:, 2],
+        servo_t_s=servo_t,
+        servo_error_px=servo_err,
+        servo_step_t_s=scenario.servo_step.at_s if scenario.servo_step is not None else None,
+    )
+
+
+def run_simulation(options: SimOptions) -> SimResult:
+    """Run on the virtual-time loop (or in real time with an external FC or ``realtime``)."""
+    realtime = options.realtime or options.fc_endpoint is not None
+    return run_virtual(simulate(options), realtime=realtime)
+
+
+__all__ = ["SimOptions", "SimResult", "build_daemon_config", "run_simulation", "simulate"]
