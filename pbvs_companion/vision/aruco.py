@@ -1,0 +1,118 @@
+"""ArUco marker detector (cv2.aruco.ArucoDetector), tuned for speed, with full-resolution refinement."""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+
+import cv2
+import numpy as np
+
+from pbvs_companion.messages import Detection
+from pbvs_companion.vision.detector import Gray, Roi, cut, diagonal_center, refine_corners
+from pbvs_companion.vision.render import aruco_dictionary
+
+# Cost model, measured by tools/vision_bench.py on a 2-core x86 (one thread), p99 with margin:
+# fixed overhead + per working megapixel, ArUco3 mode over large regions, classic in small ROIs.
+_COST_FIXED_MS = 0.4
+_COST_MS_PER_MPX_ARUCO3 = 4.5
+_COST_MS_PER_MPX_ROI = 12.0
+_COST_MS_PER_MPX_RESIZE = 1.5
+_ARUCO3_ABOVE_PX = 400_000
+
+
+def _params(aruco3: bool) -> cv2.aruco.DetectorParameters:
+    p = cv2.aruco.DetectorParameters()
+    # Line fits to the marker's edges: under motion blur cornerSubPix slides along the smear
+    # (p99 3 px at 10 px of blur); the edge-line intersection stays within 0.5 px.
+    p.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_CONTOUR
+    p.adaptiveThreshWinSizeMin = 5
+    p.adaptiveThreshWinSizeMax = 23
+    p.adaptiveThreshWinSizeStep = 9  # 5, 14, 23: three passes rather than the default's four
+    if aruco3:
+        # ArUco3 (Romero-Ramirez 2018): threshold a reduced image sized for the smallest marker
+        # wanted, then refine at full resolution. 0.02 of the image's larger side is ~38 px at 1080p.
+        p.useAruco3Detection = True
+        p.minMarkerLengthRatioOriginalImg = 0.02
+        p.minSideLengthCanonicalImg = 16
+    return p
+
+
+class ArucoDetector:
+    """Finds markers of one dictionary; ``ids`` (if given) keeps only the surveyed ones.
+
+    Regions larger than ``max_work_px`` (e.g. 24 MP photos) are reduced with INTER_AREA, detected,
+    and their corners refined by cv2.cornerSubPix at full resolution.
+    """
+
+    def __init__(
+        self,
+        dictionary: str = "4X4_50",
+        ids: Iterable[int] | None = None,
+        *,
+        max_work_px: int = 2_100_000,
+        cpu_factor: float = 1.0,
+    ) -> None:
+        self.name = "aruco"
+        self.dictionary = dictionary
+        self._dict = aruco_dictionary(dictionary)
+        self.ids = None if ids is None else frozenset(int(i) for i in ids)
+        self.max_work_px = int(max_work_px)
+        self.cpu_factor = float(cpu_factor)
+        self._bits = int(self._dict.markerSize)
+        self._det_aruco3 = cv2.aruco.ArucoDetector(self._dict, _params(True))
+        self._det_roi = cv2.aruco.ArucoDetector(self._dict, _params(False))
+
+    def cost_ms(self, width_px: int, height_px: int) -> float:
+        area = width_px * height_px
+        work = min(area, self.max_work_px)
+        per_mpx = _COST_MS_PER_MPX_ARUCO3 if work > _ARUCO3_ABOVE_PX else _COST_MS_PER_MPX_ROI
+        resize = _COST_MS_PER_MPX_RESIZE * area / 1e6 if area > self.max_work_px else 0.0
+        est = _COST_FIXED_MS + per_mpx * work / 1e6 + resize
+        return self.cpu_factor * est
+
+    def _refine_full(self, gray: Gray, quad: np.ndarray, marker_id: int, side_px: float) -> np.ndarray:
+        """Re-detect one marker found at reduced scale in a full-resolution ROI around it."""
+        roi = Roi.bounding(quad)
+        pad = 0.35 * side_px + 8
+        roi = Roi(round(roi.x - pad), round(roi.y - pad), round(roi.w + 2 * pad), round(roi.h + 2 * pad))
+        work = cut(gray, roi, self.max_work_px)
+        if work is not None:
+            corners, ids, _ = self._det_roi.detectMarkers(work.image)
+            if ids is not None:
+                for q, i in zip(corners, ids.ravel(), strict=True):
+                    cand = work.to_full(q.reshape(4, 2))
+                    if int(i) == marker_id and np.max(np.linalg.norm(cand - quad, axis=1)) < 0.2 * side_px + 3:
+                        return cand
+        module_px = side_px / (self._bits + 2)
+        return refine_corners(gray, quad, int(np.clip(0.3 * module_px, 2, 15)))
+
+    def detect(self, gray: Gray, roi: Roi | None, t_ns: int) -> list[Detection]:
+        work = cut(gray, roi, self.max_work_px)
+        if work is None:
+            return []
+        img = work.image
+        detector = self._det_aruco3 if img.size > _ARUCO3_ABOVE_PX else self._det_roi
+        corners, ids, _ = detector.detectMarkers(img)
+        if ids is None or len(ids) == 0:
+            return []
+        out: list[Detection] = []
+        for quad, marker_id in zip(corners, ids.ravel(), strict=True):
+            mid = int(marker_id)
+            if self.ids is not None and mid not in self.ids:
+                continue
+            full = work.to_full(quad.reshape(4, 2))
+            side_px = float(np.mean(np.linalg.norm(np.roll(full, -1, 0) - full, axis=1)))
+            if work.scale < 1.0:
+                full = self._refine_full(gray, full, mid, side_px)
+            quality = float(np.clip(min(np.linalg.norm(np.roll(full, -1, 0) - full, axis=1)) / 40.0, 0.0, 1.0))
+            out.append(
+                Detection(
+                    t_ns=t_ns,
+                    center_px=diagonal_center(full),
+                    corners_px=tuple((float(u), float(v)) for u, v in full),
+                    marker_id=mid,
+                    quality=quality,
+                    detector=self.name,
+                )
+            )
+        return out

@@ -1,0 +1,206 @@
+"""ROI tracker with a bounded time per frame: SEARCHING -> TRACKING <-> LOST -> SEARCHING.
+
+SEARCHING: the detector runs over the whole frame (each detector works at reduced scale there).
+If even that is estimated to exceed the frame budget, the frame is scanned in tiles, one tile per
+frame. TRACKING: the last frame had a detection; the next search is an ROI around it, moved by
+the landmark's pixel velocity and by the shift predicted from the gimbal rates. LOST: recent
+misses; the ROI grows with every miss and after ``max_misses`` the tracker goes back to
+SEARCHING. No detector call is made whose estimated cost exceeds the budget: the ROI is shrunk
+until it fits.
+
+The tracker is pure: it never reads the clock; ``t_ns`` comes with the frame.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from pbvs_companion.messages import Detection
+from pbvs_companion.vision.camera import PinholeCamera
+from pbvs_companion.vision.detector import Detector, Gray, Roi
+
+
+class TrackState(enum.Enum):
+    SEARCHING = "searching"
+    TRACKING = "tracking"
+    LOST = "lost"
+
+
+@dataclass(frozen=True, slots=True)
+class TrackResult:
+    """What one frame gave. ``roi`` is the region searched (None = whole frame, none searched if skipped)."""
+
+    t_ns: int
+    state: TrackState
+    detections: tuple[Detection, ...]
+    roi: Roi | None
+    acquiring: bool
+    skipped: bool
+    est_cost_ms: float
+    misses: int
+
+    @property
+    def primary(self) -> Detection | None:
+        return self.detections[0] if self.detections else None
+
+
+def rotation_pixel_shift(
+    camera: PinholeCamera, center_px: tuple[float, float], gyro_cam_rad_s: tuple[float, float, float], dt_s: float
+) -> tuple[float, float]:
+    """Image motion of a static far point at ``center_px`` over ``dt_s`` while the camera turns.
+
+    Rotational part of the interaction matrix (Chaumette & Hutchinson 2006) for a point fixed in
+    the world, camera angular rate ``w`` in the camera frame: with normalised ``(x, y)``,
+    ``x' = x y wx - (1 + x^2) wy + y wz``, ``y' = (1 + y^2) wx - x y wy - x wz``.
+    """
+    x = (center_px[0] - camera.cx_px) / camera.fx_px
+    y = (center_px[1] - camera.cy_px) / camera.fy_px
+    wx, wy, wz = gyro_cam_rad_s
+    xd = x * y * wx - (1 + x * x) * wy + y * wz
+    yd = (1 + y * y) * wx - x * y * wy - x * wz
+    return xd * camera.fx_px * dt_s, yd * camera.fy_px * dt_s
+
+
+class Tracker:
+    """Runs one detector on a frame sequence inside a per-frame time budget.
+
+    ``target_id`` (ArUco) makes the ROI follow that marker when several are seen; otherwise the
+    ROI covers every detection of the last hit.
+    """
+
+    def __init__(
+        self,
+        detector: Detector,
+        width_px: int,
+        height_px: int,
+        *,
+        budget_ms: float = 20.0,
+        max_misses: int = 5,
+        roi_margin: float = 0.6,
+        roi_growth: float = 0.6,
+        min_roi_px: int = 96,
+        target_id: int | None = None,
+    ) -> None:
+        self.detector = detector
+        self.width_px = int(width_px)
+        self.height_px = int(height_px)
+        self.budget_ms = float(budget_ms)
+        self.max_misses = int(max_misses)
+        self.roi_margin = float(roi_margin)
+        self.roi_growth = float(roi_growth)
+        self.min_roi_px = int(min_roi_px)
+        self.target_id = target_id
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the track and search again."""
+        self._state = TrackState.SEARCHING
+        self._misses = 0
+        self._last: tuple[Detection, ...] = ()
+        self._last_center: tuple[float, float] | None = None
+        self._last_size: tuple[float, float] = (0.0, 0.0)
+        self._last_t_ns = 0
+        self._velocity_px_ns = (0.0, 0.0)
+        self._tile = 0
+
+    @property
+    def state(self) -> TrackState:
+        return self._state
+
+    def _fit(self, roi: Roi) -> Roi | None:
+        """Shrink ``roi`` about its centre until the detector's cost estimate fits the budget."""
+        r = roi.clip(self.width_px, self.height_px)
+        for _ in range(12):
+            if r is None:
+                return None
+            cost = self.detector.cost_ms(r.w, r.h)
+            if cost <= self.budget_ms:
+                return r
+            k = max(0.5, math.sqrt(self.budget_ms / cost) * 0.95)
+            r = Roi.around(r.center_px, r.w * k, r.h * k).clip(self.width_px, self.height_px)
+        return None
+
+    def _acquire_region(self) -> Roi | None:
+        """The whole frame if it fits the budget, else the next tile of a scan that does."""
+        full = Roi(0, 0, self.width_px, self.height_px)
+        if self.detector.cost_ms(full.w, full.h) <= self.budget_ms:
+            return full
+        for n in range(2, 9):
+            tw, th = self.width_px / n * 1.25, self.height_px / n * 1.25
+            if self.detector.cost_ms(math.ceil(tw), math.ceil(th)) <= self.budget_ms:
+                k = self._tile % (n * n)
+                self._tile += 1
+                cx = (k % n + 0.5) * self.width_px / n
+                cy = (k // n + 0.5) * self.height_px / n
+                return Roi.around((cx, cy), tw, th).clip(self.width_px, self.height_px)
+        return None
+
+    def _track_region(self, t_ns: int, shift_px: tuple[float, float]) -> Roi:
+        assert self._last_center is not None
+        dt_ns = max(0, t_ns - self._last_t_ns)
+        cx = self._last_center[0] + self._velocity_px_ns[0] * dt_ns + shift_px[0]
+        cy = self._last_center[1] + self._velocity_px_ns[1] * dt_ns + shift_px[1]
+        grow = (1.0 + 2.0 * self.roi_margin) * (1.0 + self.roi_growth * self._misses)
+        w = max(self.min_roi_px, self._last_size[0] * grow)
+        h = max(self.min_roi_px, self._last_size[1] * grow)
+        return Roi.around((cx, cy), w, h)
+
+    def update(self, gray: Gray, t_ns: int, shift_px: tuple[float, float] = (0.0, 0.0)) -> TrackResult:
+        """Process one frame. ``shift_px`` is the landmark's predicted image motion since the last
+        frame from the gimbal rates (see :func:`rotation_pixel_shift`)."""
+        acquiring = self._state is TrackState.SEARCHING
+        region = self._acquire_region() if acquiring else self._fit(self._track_region(t_ns, shift_px))
+        if region is None:
+            return self._miss(t_ns, None, acquiring, skipped=True, cost=0.0)
+        cost = self.detector.cost_ms(region.w, region.h)
+        whole = region.w == self.width_px and region.h == self.height_px
+        dets = self.detector.detect(gray, None if whole else region, t_ns)
+        if not dets:
+            return self._miss(t_ns, None if whole else region, acquiring, skipped=False, cost=cost)
+        dets = self._order(dets)
+        self._hit(dets, t_ns)
+        return TrackResult(t_ns, self._state, tuple(dets), None if whole else region, acquiring, False, cost, 0)
+
+    def _order(self, dets: list[Detection]) -> list[Detection]:
+        """Primary first: the target id, else the detection nearest the last centre, else best quality."""
+        if self.target_id is not None:
+            dets.sort(key=lambda d: (d.marker_id != self.target_id, -d.quality))
+        elif self._last_center is not None:
+            c = self._last_center
+            dets.sort(key=lambda d: math.hypot(d.center_px[0] - c[0], d.center_px[1] - c[1]))
+        else:
+            dets.sort(key=lambda d: -d.quality)
+        return dets
+
+    def _hit(self, dets: list[Detection], t_ns: int) -> None:
+        followed = [d for d in dets if self.target_id is None or d.marker_id == self.target_id] or dets
+        pts = np.array([p for d in followed for p in d.corners_px], dtype=np.float64)
+        lo, hi = pts.min(0), pts.max(0)
+        center = ((lo[0] + hi[0]) / 2.0, (lo[1] + hi[1]) / 2.0)
+        if self._last_center is not None and self._state is TrackState.TRACKING and t_ns > self._last_t_ns:
+            dt = t_ns - self._last_t_ns
+            vx = (center[0] - self._last_center[0]) / dt
+            vy = (center[1] - self._last_center[1]) / dt
+            # Half-weight the new velocity: single-frame jitter should not throw the ROI away.
+            self._velocity_px_ns = (0.5 * (vx + self._velocity_px_ns[0]), 0.5 * (vy + self._velocity_px_ns[1]))
+        else:
+            self._velocity_px_ns = (0.0, 0.0)
+        self._last_center = center
+        self._last_size = (float(hi[0] - lo[0]), float(hi[1] - lo[1]))
+        self._last_t_ns = t_ns
+        self._last = tuple(dets)
+        self._misses = 0
+        self._state = TrackState.TRACKING
+
+    def _miss(self, t_ns: int, roi: Roi | None, acquiring: bool, *, skipped: bool, cost: float) -> TrackResult:
+        if self._state is not TrackState.SEARCHING:
+            self._misses += 1
+            if self._misses > self.max_misses:
+                self.reset()
+            else:
+                self._state = TrackState.LOST
+        return TrackResult(t_ns, self._state, (), roi, acquiring, skipped, cost, self._misses)
