@@ -1,0 +1,153 @@
+"""Chessboard detector: acquisition at reduced scale, sub-pixel inner corners, centre through the homography.
+
+The board is located by the threshold-contour lattice finder (:mod:`pbvs_companion.vision.lattice`)
+on a reduced image, which costs a few ms on any frame, board or not; the classic
+``cv2.findChessboardCorners`` is never used (it can stall for seconds on cluttered frames). The inner
+corners are then refined at full resolution, either by ``cv2.cornerSubPix`` started from the
+lattice homography (``refine="subpix"``, the default) or by ``cv2.findChessboardCornersSB`` inside a
+tight ROI around the board (``refine="sb"``; 13 ms p50 but >100 ms worst case on a 2-core x86 even
+on a 30 kpx ROI, so it cannot hold a 25 ms p99). The centre is the board centre mapped through
+the homography fitted to every refined inner corner.
+"""
+
+from __future__ import annotations
+
+from typing import Literal
+
+import cv2
+import numpy as np
+
+from pbvs_companion.messages import Detection
+from pbvs_companion.vision.detector import Gray, Roi, WorkImage, cut
+from pbvs_companion.vision.lattice import (
+    board_points,
+    find_squares,
+    fit_board,
+    inner_corners,
+    order_image_corners,
+    outer_corners,
+)
+
+# Cost model (tools/vision_bench.py, 2-core x86, one thread, p99 with margin).
+_COST_FIXED_MS = 0.8
+_COST_MS_PER_MPX = 9.0
+_COST_MS_PER_MPX_RESIZE = 1.5
+_COST_SB_MS = 60.0
+_SB_SQUARE_PX = 12.0  # SB works on the ROI reduced to about this many pixels per square
+
+
+class ChessboardDetector:
+    """Finds a chessboard of ``pattern`` inner corners (OpenCV's patternSize, e.g. (8, 6))."""
+
+    def __init__(
+        self,
+        pattern: tuple[int, int] = (8, 6),
+        *,
+        refine: Literal["subpix", "sb"] = "subpix",
+        max_work_px: int = 1_200_000,
+        max_roi_work_px: int = 400_000,
+        cpu_factor: float = 1.0,
+    ) -> None:
+        self.name = "chessboard" if refine == "subpix" else "chessboard_sb"
+        self.pattern = (int(pattern[0]), int(pattern[1]))
+        self.cols, self.rows = self.pattern[0] + 1, self.pattern[1] + 1
+        self.refine = refine
+        self.max_work_px = int(max_work_px)
+        self.max_roi_work_px = int(max_roi_work_px)
+        self.cpu_factor = float(cpu_factor)
+
+    def _cap(self, width_px: int, height_px: int) -> int:
+        return self.max_work_px if width_px * height_px > 4 * self.max_roi_work_px else self.max_roi_work_px
+
+    def cost_ms(self, width_px: int, height_px: int) -> float:
+        area = width_px * height_px
+        cap = self._cap(width_px, height_px)
+        work = min(area, cap)
+        resize = _COST_MS_PER_MPX_RESIZE * area / 1e6 if area > cap else 0.0
+        sb = _COST_SB_MS if self.refine == "sb" else 0.0
+        return self.cpu_factor * (_COST_FIXED_MS + _COST_MS_PER_MPX * work / 1e6 + resize + sb)
+
+    def detect(self, gray: Gray, roi: Roi | None, t_ns: int) -> list[Detection]:
+        r = roi or Roi(0, 0, gray.shape[1], gray.shape[0])
+        work = cut(gray, roi, self._cap(r.w, r.h))
+        if work is None:
+            return []
+        centers, sides = find_squares(work.image)
+        fit = fit_board(centers, sides, self.cols, self.rows)
+        if fit is None:
+            return []
+        guess = work.to_full(board_points(fit, inner_corners(self.cols, self.rows)))
+        square_px = fit.square_px / work.scale
+        corners = self._sb(gray, guess, square_px) if self.refine == "sb" else self._subpix(gray, guess, square_px)
+        if corners is None:
+            return []
+        board = inner_corners(self.cols, self.rows)
+        H, _ = cv2.findHomography(board, corners, 0)
+        if H is None:
+            return []
+        proj = cv2.perspectiveTransform(board.reshape(-1, 1, 2), H).reshape(-1, 2)
+        rms = float(np.sqrt(np.mean(np.sum((proj - corners) ** 2, axis=1))))
+        if rms > 0.1 * square_px + 0.5:
+            return []  # the corners do not form one plane grid: a false lattice or a bad refinement
+        pts = cv2.perspectiveTransform(
+            np.vstack([[[self.cols / 2.0, self.rows / 2.0]], outer_corners(self.cols, self.rows)]).reshape(-1, 1, 2), H
+        ).reshape(-1, 2)
+        return [
+            Detection(
+                t_ns=t_ns,
+                center_px=(float(pts[0, 0]), float(pts[0, 1])),
+                corners_px=tuple((float(u), float(v)) for u, v in order_image_corners(pts[1:])),
+                marker_id=None,
+                quality=float(np.clip(1.0 - rms / (0.1 * square_px + 0.5), 0.0, 1.0)),
+                detector=self.name,
+            )
+        ]
+
+    def _subpix(self, gray: Gray, guess: np.ndarray, square_px: float) -> np.ndarray | None:
+        # The window must stay inside one square: a third of the (foreshortened) square at most.
+        local = _local_square_px(guess, self.pattern)
+        win = int(np.clip(0.3 * min(square_px, local), 2, 12))
+        h, w = gray.shape
+        if np.any(guess < win + 1) or np.any(guess[:, 0] > w - win - 2) or np.any(guess[:, 1] > h - win - 2):
+            return None
+        pts = guess.astype(np.float32).reshape(-1, 1, 2)
+        cv2.cornerSubPix(gray, pts, (win, win), (-1, -1), (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 30, 0.01))
+        out = pts.reshape(-1, 2).astype(np.float64)
+        if np.max(np.linalg.norm(out - guess, axis=1)) > max(2.0, 0.5 * win):
+            return None
+        return out
+
+    def _sb(self, gray: Gray, guess: np.ndarray, square_px: float) -> np.ndarray | None:
+        roi = Roi.bounding(guess)
+        pad = 1.6 * square_px
+        roi = Roi(round(roi.x - pad), round(roi.y - pad), round(roi.w + 2 * pad), round(roi.h + 2 * pad))
+        scale = min(1.0, _SB_SQUARE_PX / max(square_px, 1e-6))
+        work = cut(gray, roi, max(64, int(roi.area_px * scale * scale)))
+        if work is None:
+            return None
+        ok, corners = cv2.findChessboardCornersSB(work.image, self.pattern, flags=cv2.CALIB_CB_NORMALIZE_IMAGE)
+        if not ok:
+            return None
+        full = WorkImage.to_full(work, corners.reshape(-1, 2))
+        if work.scale < 1.0:
+            full = self._subpix(gray, full, square_px)
+        if full is None:
+            return None
+        # SB may start from any corner: put its points in the lattice's order for the homography.
+        return _match_order(full, guess)
+
+
+def _local_square_px(guess: np.ndarray, pattern: tuple[int, int]) -> float:
+    g = guess.reshape(pattern[1], pattern[0], 2)
+    dx = np.linalg.norm(np.diff(g, axis=1), axis=2).min()
+    dy = np.linalg.norm(np.diff(g, axis=0), axis=2).min()
+    return float(min(dx, dy))
+
+
+def _match_order(pts: np.ndarray, ref: np.ndarray) -> np.ndarray | None:
+    """Reorder ``pts`` to the order of ``ref`` by nearest neighbour (both shape (n, 2))."""
+    d = np.linalg.norm(ref[:, None, :] - pts[None, :, :], axis=2)
+    j = np.argmin(d, axis=1)
+    if len(set(j.tolist())) != len(ref):
+        return None
+    return pts[j]

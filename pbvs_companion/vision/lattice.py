@@ -1,0 +1,255 @@
+"""The paper's threshold-contour chessboard finder (Chen et al. 2020, section 3.2), indexed into a grid.
+
+Steps (paper section 3.2, steps 2-5): histogram equalisation and local-mean adaptive threshold
+(dark squares become foreground) -> dilate the bright part, which separates the dark squares that
+touch at their corners -> contours filtered on polygon shape, aspect ratio, perimeter and area ->
+the dark squares are grouped and indexed on the board's diagonal lattice -> a homography from
+board coordinates (in squares) to the image gives the centre. Only a group with exactly the
+board's number of dark squares, spanning exactly ``cols`` x ``rows`` squares, is accepted: that is
+what keeps clutter (roofs, slabs, boxes) from being taken for a board.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+
+Array = NDArray[np.float64]
+
+
+@dataclass(frozen=True, slots=True)
+class BoardFit:
+    """A board found in one image. ``H`` maps board coordinates in squares to that image's pixels.
+
+    Board coordinates: ``(0, 0)`` is one outer corner, ``(cols, rows)`` the opposite one; the
+    board's centre is ``(cols / 2, rows / 2)``. ``square_px`` is the median dark-square side.
+    """
+
+    H: Array
+    cols: int
+    rows: int
+    square_px: float
+    rms_px: float
+
+
+def _odd(n: float) -> int:
+    k = max(3, round(n))
+    return k if k % 2 == 1 else k + 1
+
+
+def find_squares(
+    gray: NDArray[np.uint8], *, block_px: int | None = None, c: float = 25.0, min_side_px: float = 3.0
+) -> tuple[Array, Array]:
+    """Dark quadrilateral blobs: their centroids, shape (n, 2), and sides sqrt(area), shape (n,)."""
+    h, w = gray.shape
+    img = cv2.equalizeHist(gray)
+    block = _odd(block_px if block_px is not None else min(h, w) / 8.0)
+    binary = cv2.adaptiveThreshold(img, 255, cv2.ADAPTIVE_THRESH_MEAN_C, cv2.THRESH_BINARY_INV, min(block, 255), c)
+    # Dilating the bright part = eroding the dark squares: they then no longer touch at corners.
+    binary = cv2.erode(binary, np.ones((3, 3), np.uint8))
+    contours, hierarchy = cv2.findContours(binary, cv2.RETR_CCOMP, cv2.CHAIN_APPROX_SIMPLE)
+    if hierarchy is None:
+        return np.zeros((0, 2)), np.zeros(0)
+    centers, sides = [], []
+    max_area = 0.05 * h * w
+    min_area = min_side_px * min_side_px
+    for cnt, hier in zip(contours, hierarchy[0], strict=True):
+        if hier[3] != -1 or len(cnt) < 4:
+            continue  # holes, and blobs too small to be a square
+        area = cv2.contourArea(cnt)
+        if not (min_area <= area <= max_area):
+            continue
+        perimeter = cv2.arcLength(cnt, True)
+        # A square has perimeter^2 / area = 16; at 60 deg of tilt a 2:1 rectangle is 18.
+        if not (12.0 <= perimeter * perimeter / area <= 26.0):
+            continue
+        poly = cv2.approxPolyDP(cnt, 0.1 * perimeter, True)
+        if len(poly) != 4 or not cv2.isContourConvex(poly):
+            continue
+        quad = poly.reshape(4, 2).astype(np.float64)
+        edges = np.linalg.norm(np.roll(quad, -1, 0) - quad, axis=1)
+        # A tilted, turned square is a convex quadrilateral (a rhombus at worst), not a rectangle.
+        if edges.min() <= 0 or edges.max() / edges.min() > 3.5:
+            continue
+        if not 0.8 <= area / max(cv2.contourArea(poly), 1e-9) <= 1.25:
+            continue
+        m = cv2.moments(cnt)
+        if m["m00"] <= 0:
+            continue
+        centers.append((m["m10"] / m["m00"], m["m01"] / m["m00"]))
+        sides.append(math.sqrt(area))
+    return np.asarray(centers, dtype=np.float64).reshape(-1, 2), np.asarray(sides, dtype=np.float64)
+
+
+def _components(centers: Array, sides: Array) -> list[list[int]]:
+    """Groups of squares of like size whose centres are within two sides of each other."""
+    n = len(centers)
+    if n == 0:
+        return []
+    d = np.linalg.norm(centers[:, None, :] - centers[None, :, :], axis=2)
+    s = np.maximum(sides[:, None], sides[None, :])
+    ratio = np.maximum(sides[:, None], sides[None, :]) / np.minimum(sides[:, None], sides[None, :])
+    adj = (d < 2.6 * s) & (ratio < 2.2)
+    np.fill_diagonal(adj, False)
+    seen = np.zeros(n, bool)
+    groups = []
+    for i in range(n):
+        if seen[i]:
+            continue
+        stack, comp = [i], []
+        seen[i] = True
+        while stack:
+            k = stack.pop()
+            comp.append(k)
+            for j in np.flatnonzero(adj[k] & ~seen):
+                seen[j] = True
+                stack.append(int(j))
+        groups.append(comp)
+    return groups
+
+
+def _index(centers: Array) -> dict[int, tuple[int, int]] | None:
+    """Lattice indices (a, b) for each square: neighbours on a chessboard's dark squares are diagonal."""
+    n = len(centers)
+    mean = centers.mean(0)
+    seed = int(np.argmin(np.linalg.norm(centers - mean, axis=1)))
+    d = np.linalg.norm(centers - centers[seed], axis=1)
+    order = np.argsort(d)[1:5]
+    if len(order) < 2:
+        return None
+    u = centers[order[0]] - centers[seed]
+    best, v = -1.0, None
+    for k in order[1:]:
+        cand = centers[k] - centers[seed]
+        sin = abs(u[0] * cand[1] - u[1] * cand[0]) / (np.linalg.norm(u) * np.linalg.norm(cand))
+        if sin > best:
+            best, v = sin, cand
+    if v is None or best < 0.5:
+        return None
+    idx: dict[int, tuple[int, int]] = {seed: (0, 0)}
+    basis = {seed: (u, v)}
+    taken = {(0, 0): seed}
+    queue = deque([seed])
+    while queue:
+        p = queue.popleft()
+        a, b = idx[p]
+        bu, bv = basis[p]
+        # Second-order steps too, so that a lost square does not cut off its neighbours.
+        steps = ((1, 0, bu), (-1, 0, -bu), (0, 1, bv), (0, -1, -bv), (1, 1, bu + bv), (-1, -1, -bu - bv), (1, -1, bu - bv), (-1, 1, bv - bu))
+        for da, db, step in steps:
+            key = (a + da, b + db)
+            if key in taken:
+                continue
+            pred = centers[p] + step
+            dist = np.linalg.norm(centers - pred, axis=1)
+            j = int(np.argmin(dist))
+            if dist[j] > 0.35 * np.linalg.norm(step) or j in idx:
+                continue
+            idx[j] = key
+            taken[key] = j
+            actual = centers[j] - centers[p]
+            # Carry the local lattice vectors along: perspective changes them across the board.
+            if db == 0:
+                basis[j] = (actual * da, bv)
+            elif da == 0:
+                basis[j] = (bu, actual * db)
+            else:
+                basis[j] = (bu, bv)
+            queue.append(j)
+    return idx if len(idx) == n else None
+
+
+# The lattice vectors found from nearest neighbours, in board squares: diagonal neighbours, or two
+# squares along a row when a 60 deg tilt makes that closer. Any two spanning the dark squares' lattice.
+_STEPS = ((1, 1), (1, -1), (2, 0), (0, 2))
+_BASES = [
+    (su, sv)
+    for a in _STEPS
+    for b in _STEPS
+    for su in (a, (-a[0], -a[1]))
+    for sv in (b, (-b[0], -b[1]))
+    if abs(su[0] * sv[1] - su[1] * sv[0]) == 2
+]
+
+
+def _to_board(ab: NDArray[np.int64], cols: int, rows: int) -> tuple[NDArray[np.int64], NDArray[np.int64]] | None:
+    """Board square coordinates for lattice indices, if some basis makes them span the board exactly."""
+    for su, sv in _BASES:
+        x = ab[:, 0] * su[0] + ab[:, 1] * sv[0]
+        y = ab[:, 0] * su[1] + ab[:, 1] * sv[1]
+        x = x - x.min()
+        y = y - y.min()
+        if int(x.max()) + 1 == cols and int(y.max()) + 1 == rows:
+            if len({(int(i), int(j)) for i, j in zip(x, y, strict=True)}) == len(ab):
+                return x, y
+    return None
+
+
+def expected_dark_squares(cols: int, rows: int) -> int:
+    """Dark squares on a cols x rows board whose corner square is dark."""
+    return (cols * rows + 1) // 2
+
+
+def fit_board(centers: Array, sides: Array, cols: int, rows: int, max_missing: int = 2) -> BoardFit | None:
+    """The board among the squares, or None. ``cols`` x ``rows`` counts squares, not inner corners.
+
+    Up to ``max_missing`` dark squares may be lost (merged with dark ground at the board's edge,
+    a shadow, a foot on the board) as long as the rest spans exactly the board.
+    """
+    want = expected_dark_squares(cols, rows)
+    for comp in sorted(_components(centers, sides), key=len, reverse=True):
+        if len(comp) < want - max_missing:
+            break
+        if len(comp) > want:
+            continue
+        c = centers[comp]
+        idx = _index(c)
+        if idx is None:
+            continue
+        ab = np.array([idx[k] for k in range(len(comp))], dtype=np.int64)
+        xy = _to_board(ab, cols, rows)
+        if xy is None:
+            continue
+        x, y = xy
+        board = np.stack([x + 0.5, y + 0.5], 1).astype(np.float64)
+        H, _ = cv2.findHomography(board, c, 0)
+        if H is None:
+            continue
+        proj = cv2.perspectiveTransform(board.reshape(-1, 1, 2), H).reshape(-1, 2)
+        rms = float(np.sqrt(np.mean(np.sum((proj - c) ** 2, axis=1))))
+        square = float(np.median(sides[comp]))
+        if rms > 0.2 * square + 0.5:
+            continue
+        return BoardFit(H=H, cols=cols, rows=rows, square_px=square, rms_px=rms)
+    return None
+
+
+def board_points(fit: BoardFit, pts_board: Array) -> Array:
+    """Board coordinates (squares), shape (n, 2), to the fit's image pixels, shape (n, 2)."""
+    p = np.asarray(pts_board, dtype=np.float64).reshape(-1, 1, 2)
+    return cv2.perspectiveTransform(p, fit.H).reshape(-1, 2)
+
+
+def outer_corners(cols: int, rows: int) -> Array:
+    return np.array([[0.0, 0.0], [cols, 0.0], [cols, rows], [0.0, rows]])
+
+
+def inner_corners(cols: int, rows: int) -> Array:
+    """Inner corners in board coordinates, row-major, shape ((cols-1)*(rows-1), 2)."""
+    jj, ii = np.mgrid[1:rows, 1:cols]
+    return np.stack([ii.ravel(), jj.ravel()], 1).astype(np.float64)
+
+
+def order_image_corners(corners_px: Array) -> Array:
+    """Four corners reordered clockwise in the image, starting with the one nearest the top-left."""
+    c = np.asarray(corners_px, dtype=np.float64).reshape(4, 2)
+    m = c.mean(0)
+    ang = np.arctan2(c[:, 1] - m[1], c[:, 0] - m[0])
+    c = c[np.argsort(ang)]  # increasing angle with v down = clockwise on screen
+    start = int(np.argmin(c[:, 0] + c[:, 1]))
+    return np.roll(c, -start, axis=0)
