@@ -24,6 +24,9 @@ EXIT_USAGE = 2
 SUBCOMMAND_MODULES: tuple[str, ...] = (
     "locate",
     "check_config",
+    "detect",
+    "bench",
+    "calibrate",
 )
 
 

@@ -10,7 +10,19 @@ from pbvs_companion.config._base import Section
 
 
 class VisionConfig(Section):
+    """Detector choice and the tracker's time budget.
+
+    ``chessboard_pattern`` counts *inner corners* per row and column (OpenCV's patternSize): a board
+    of 9 x 7 squares is (8, 6). ``cpu_factor`` scales the detectors' cost estimates, which are
+    measured on a 2-core x86 (one thread): set it to about 4 on a board four times slower.
+    """
+
     detector: Literal["aruco", "chessboard", "contour"] = "aruco"
     aruco_dictionary: str = Field(default="4X4_50", min_length=1)
     chessboard_pattern: tuple[int, int] = (8, 6)
+    chessboard_refine: Literal["subpix", "sb"] = "subpix"
     frame_budget_ms: float = Field(default=20.0, gt=0.0, le=1000.0)
+    max_misses: int = Field(default=5, ge=0, le=1000, description="misses before the tracker searches again")
+    roi_margin: float = Field(default=0.6, ge=0.0, le=10.0, description="ROI border, in landmark sizes per side")
+    roi_growth: float = Field(default=0.6, ge=0.0, le=10.0, description="ROI growth per missed frame")
+    cpu_factor: float = Field(default=1.0, gt=0.0, le=50.0)

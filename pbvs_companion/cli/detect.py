@@ -1,0 +1,65 @@
+"""``pbvs-companion detect IMAGE...``: check that the camera sees the landmark in photos or video frames."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+
+# Photos (e.g. 5664x4248) are detected at reduced scale, then refined at full resolution.
+_PHOTO_WORK_PX = 4_000_000
+
+
+def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
+    parser = subparsers.add_parser("detect", help="find landmarks in image files (field check)")
+    parser.add_argument("images", metavar="IMAGE", nargs="+")
+    parser.add_argument("--detector", choices=("aruco", "chessboard", "contour"), default="aruco")
+    parser.add_argument("--dictionary", default="4X4_50", help="ArUco dictionary (default 4X4_50)")
+    parser.add_argument("--pattern", default="8x6", help="chessboard inner corners COLSxROWS (default 8x6)")
+    parser.add_argument("--json", action="store_true", help="one JSON line per image")
+    parser.set_defaults(func=run)
+    return parser
+
+
+def run(args: argparse.Namespace) -> int:
+    import cv2
+
+    from pbvs_companion.vision import make_detector, parse_pattern
+
+    detector = make_detector(
+        args.detector, dictionary=args.dictionary, pattern=parse_pattern(args.pattern), max_work_px=_PHOTO_WORK_PX
+    )
+    status = 0
+    for path in args.images:
+        gray = cv2.imread(path, cv2.IMREAD_GRAYSCALE)  # applies the EXIF orientation, as viewers do
+        if gray is None or gray.size == 0:
+            print(f"pbvs-companion detect: error: cannot read image {path!r}", file=sys.stderr)
+            status = 2
+            continue
+        h, w = gray.shape
+        dets = detector.detect(gray, None, 0)
+        if args.json:
+            doc = {
+                "image": path,
+                "width": w,
+                "height": h,
+                "detections": [
+                    {
+                        "id": d.marker_id,
+                        "center_px": [round(d.center_px[0], 3), round(d.center_px[1], 3)],
+                        "corners_px": [[round(u, 3), round(v, 3)] for u, v in d.corners_px],
+                        "quality": round(d.quality, 3),
+                    }
+                    for d in dets
+                ],
+            }
+            print(json.dumps(doc), flush=True)
+        else:
+            print(f"{path}: {w}x{h}, {len(dets)} {args.detector} detection{'s' if len(dets) != 1 else ''}")
+            for d in dets:
+                ident = f"id {d.marker_id}" if d.marker_id is not None else "board"
+                print(f"  {ident}: centre ({d.center_px[0]:.2f}, {d.center_px[1]:.2f}) px, quality {d.quality:.2f}")
+    return status
+
+
