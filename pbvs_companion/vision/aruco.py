@@ -33,7 +33,7 @@ def _params(aruco3: bool) -> cv2.aruco.DetectorParameters:
         # wanted, then refine at full resolution. 0.02 of the image's larger side is ~38 px at 1080p.
         p.useAruco3Detection = True
         p.minMarkerLengthRatioOriginalImg = 0.02
-        p.minSideLengthCanonicalImg = 16
+        p.minSideLengthCanonicalImg = 32
     return p
 
 

@@ -42,6 +42,21 @@ def _odd(n: float) -> int:
     return k if k % 2 == 1 else k + 1
 
 
+def _quad(cnt: NDArray[np.int32], perimeter: float) -> NDArray[np.int32] | None:
+    """The contour as a convex quadrilateral, if some polygon tolerance makes it one.
+
+    Small eroded squares under perspective are thin rhombi with rounded tips: one tolerance
+    either keeps a tip's extra vertices or folds the rhombus into a triangle.
+    """
+    for eps in (0.04, 0.07, 0.1):
+        poly = cv2.approxPolyDP(cnt, eps * perimeter, True)
+        if len(poly) == 4:
+            return poly if cv2.isContourConvex(poly) else None
+        if len(poly) < 4:
+            return None
+    return None
+
+
 def find_squares(
     gray: NDArray[np.uint8], *, block_px: int | None = None, c: float = 25.0, min_side_px: float = 3.0
 ) -> tuple[Array, Array]:
@@ -68,8 +83,8 @@ def find_squares(
         # A square has perimeter^2 / area = 16; at 60 deg of tilt a 2:1 rectangle is 18.
         if not (12.0 <= perimeter * perimeter / area <= 26.0):
             continue
-        poly = cv2.approxPolyDP(cnt, 0.1 * perimeter, True)
-        if len(poly) != 4 or not cv2.isContourConvex(poly):
+        poly = _quad(cnt, perimeter)
+        if poly is None:
             continue
         quad = poly.reshape(4, 2).astype(np.float64)
         edges = np.linalg.norm(np.roll(quad, -1, 0) - quad, axis=1)
@@ -161,7 +176,7 @@ def _index(centers: Array) -> dict[int, tuple[int, int]] | None:
             else:
                 basis[j] = (bu, bv)
             queue.append(j)
-    return idx if len(idx) == n else None
+    return idx
 
 
 # The lattice vectors found from nearest neighbours, in board squares: diagonal neighbours, or two
@@ -177,17 +192,29 @@ _BASES = [
 ]
 
 
-def _to_board(ab: NDArray[np.int64], cols: int, rows: int) -> tuple[NDArray[np.int64], NDArray[np.int64]] | None:
-    """Board square coordinates for lattice indices, if some basis makes them span the board exactly."""
+def _to_board(
+    ab: NDArray[np.int64], cols: int, rows: int, min_count: int
+) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.bool_]] | None:
+    """Board square coordinates for lattice indices: the basis and the cols x rows window holding
+    the most squares (at least ``min_count``). Returns x, y and the mask of squares inside."""
+    best: tuple[int, NDArray[np.int64], NDArray[np.int64], NDArray[np.bool_]] | None = None
     for su, sv in _BASES:
         x = ab[:, 0] * su[0] + ab[:, 1] * sv[0]
         y = ab[:, 0] * su[1] + ab[:, 1] * sv[1]
-        x = x - x.min()
-        y = y - y.min()
-        if int(x.max()) + 1 == cols and int(y.max()) + 1 == rows:
-            if len({(int(i), int(j)) for i, j in zip(x, y, strict=True)}) == len(ab):
-                return x, y
-    return None
+        if int(x.max() - x.min()) + 1 < cols - 1 or int(y.max() - y.min()) + 1 < rows - 1:
+            continue
+        for x0 in range(int(x.min()), max(int(x.min()), int(x.max()) - cols + 1) + 1):
+            for y0 in range(int(y.min()), max(int(y.min()), int(y.max()) - rows + 1) + 1):
+                inside = (x >= x0) & (x < x0 + cols) & (y >= y0) & (y < y0 + rows)
+                count = int(inside.sum())
+                if count >= min_count and (best is None or count > best[0]):
+                    best = (count, x - x0, y - y0, inside)
+    if best is None:
+        return None
+    _, x, y, inside = best
+    if len({(int(i), int(j)) for i, j in zip(x[inside], y[inside], strict=True)}) != int(inside.sum()):
+        return None
+    return x, y, inside
 
 
 def expected_dark_squares(cols: int, rows: int) -> int:
@@ -205,17 +232,26 @@ def fit_board(centers: Array, sides: Array, cols: int, rows: int, max_missing: i
     for comp in sorted(_components(centers, sides), key=len, reverse=True):
         if len(comp) < want - max_missing:
             break
-        if len(comp) > want:
+        if len(comp) > 3 * want:
             continue
+        idx = _index(centers[comp])
+        if idx is None or len(idx) < want - max_missing:
+            continue
+        # Blobs the lattice walk did not reach (a dark patch touching the board) are not squares.
+        keep = sorted(idx)
+        comp = [comp[k] for k in keep]
         c = centers[comp]
-        idx = _index(c)
-        if idx is None:
-            continue
-        ab = np.array([idx[k] for k in range(len(comp))], dtype=np.int64)
-        xy = _to_board(ab, cols, rows)
+        ab = np.array([idx[k] for k in keep], dtype=np.int64)
+        xy = _to_board(ab, cols, rows, want - max_missing)
         if xy is None:
             continue
-        x, y = xy
+        x, y, inside = xy
+        x, y, c = x[inside], y[inside], c[inside]
+        comp = [k for k, keep_k in zip(comp, inside, strict=True) if keep_k]
+        if int(x.max()) + 1 != cols or int(y.max()) + 1 != rows or int(x.min()) != 0 or int(y.min()) != 0:
+            continue  # the squares found do not reach every edge of the board
+        if len(set(((x + y) % 2).tolist())) != 1 or (cols % 2 == 1 and rows % 2 == 1 and int((x[0] + y[0]) % 2) != 0):
+            continue  # dark squares sit on one colour of the board; an odd board has dark corners
         board = np.stack([x + 0.5, y + 0.5], 1).astype(np.float64)
         H, _ = cv2.findHomography(board, c, 0)
         if H is None:

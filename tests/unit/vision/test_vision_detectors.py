@@ -1,0 +1,147 @@
+"""Every detector on rendered frames with known truth: accuracy, rotation, tilt, blur, noise, occlusion."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import pytest
+from conftest import center_error_px, look_at
+
+from pbvs_companion.vision import make_detector
+from pbvs_companion.vision.camera import PinholeCamera
+from pbvs_companion.vision.render import ArucoLandmark, ChessboardLandmark, Scene
+
+ARUCO = Scene(landmarks=(ArucoLandmark(7, 0.8, yaw_rad=0.4),), ground_seed=21)
+BOARD = Scene(landmarks=(ChessboardLandmark(9, 7, 0.2, yaw_rad=-0.3),), ground_seed=22)
+EMPTY = Scene(landmarks=(), ground_seed=23)
+
+# (tilt, azimuth, roll, distance, offset) poses: nadir to 60 deg of tilt, turned image, off-centre.
+POSES = [
+    (0.0, 0.0, 0.0, 8.0, (0, 0)),
+    (20.0, 135.0, 30.0, 9.0, (250, -120)),
+    (40.0, 250.0, -60.0, 10.0, (-300, 150)),
+    (50.0, 45.0, 90.0, 11.0, (100, 200)),
+    (60.0, 300.0, 15.0, 12.0, (-150, -180)),
+]
+KINDS = {"aruco": (ARUCO, 0.3), "chessboard": (BOARD, 0.3), "contour": (BOARD, 1.0)}
+
+
+def _detector(kind: str):
+    return make_detector(kind, dictionary="4X4_50", pattern=(8, 6), ids=[7] if kind == "aruco" else None)
+
+
+@pytest.mark.parametrize("kind", list(KINDS))
+def test_centre_accuracy_over_rotation_and_tilt(kind):
+    scene, limit = KINDS[kind]
+    det = _detector(kind)
+    errors = []
+    for tilt, az, roll, dist, off in POSES:
+        frame = look_at(scene, tilt_deg=tilt, azimuth_deg=az, roll_deg=roll, distance_m=dist, offset_px=off)
+        found = det.detect(frame.gray, None, 123)
+        assert len(found) == 1, (tilt, az, roll)
+        d = found[0]
+        assert d.t_ns == 123 and d.detector == det.name and len(d.corners_px) == 4
+        if kind == "aruco":
+            assert d.marker_id == 7
+            # ArUco reports the marker's own corner order, as the renderer's truth does.
+            assert np.max(np.linalg.norm(np.array(d.corners_px) - np.array(frame.corners_px), axis=1)) < 1.0
+        errors.append(center_error_px(d.center_px, frame.center_px))
+    assert max(errors) < 2.5 * limit
+    assert float(np.median(errors)) <= limit
+
+
+@pytest.mark.parametrize("kind", list(KINDS))
+def test_blur_and_noise(kind):
+    scene, limit = KINDS[kind]
+    det = _detector(kind)
+    errors = []
+    for k, (blur, sigma) in enumerate([((6.0, 2.0), 3.0), ((-3.0, 5.0), 4.0), ((0.0, 0.0), 6.0)]):
+        frame = look_at(scene, tilt_deg=35.0, azimuth_deg=60.0 * k, distance_m=10.0, blur_motion_px=blur, noise_sigma=sigma, seed=k)
+        found = det.detect(frame.gray, None, 0)
+        assert len(found) == 1
+        errors.append(center_error_px(found[0].center_px, frame.center_px))
+    assert float(np.median(errors)) <= 1.5 * limit
+
+
+@pytest.mark.parametrize("kind", list(KINDS))
+def test_no_landmark_gives_no_detection(kind):
+    det = _detector(kind)
+    for k, (tilt, az, roll, dist, off) in enumerate(POSES):
+        frame = look_at(EMPTY, tilt_deg=tilt, azimuth_deg=az, roll_deg=roll, distance_m=dist, offset_px=off, noise_sigma=3.0, seed=k)
+        assert det.detect(frame.gray, None, 0) == []
+
+
+@pytest.mark.parametrize("kind", list(KINDS))
+def test_roi_restricts_the_search_and_reports_full_frame_pixels(kind):
+    scene, limit = KINDS[kind]
+    det = _detector(kind)
+    frame = look_at(scene, tilt_deg=30.0, distance_m=10.0, offset_px=(400, 200))
+    from pbvs_companion.vision.detector import Roi
+
+    u, v = frame.center_px
+    found = det.detect(frame.gray, Roi.around((u, v), 500, 400), 0)
+    assert len(found) == 1 and center_error_px(found[0].center_px, frame.center_px) < 2.5 * limit
+    assert det.detect(frame.gray, Roi(0, 0, 300, 300), 0) == []
+
+
+def _occlude(gray: np.ndarray, center, radius_px: float, value: int) -> np.ndarray:
+    out = gray.copy()
+    cv2.circle(out, (round(center[0]), round(center[1])), round(radius_px), value, -1, cv2.LINE_AA)
+    return out
+
+
+def test_aruco_light_occlusion_is_corrected_and_heavy_occlusion_is_never_wrong():
+    det = _detector("aruco")
+    frame = look_at(ARUCO, tilt_deg=30.0, distance_m=8.0)
+    corners = np.array(frame.corners_px)
+    side = np.linalg.norm(corners[1] - corners[0])
+    # A small object over one inner module: the dictionary's error correction absorbs it.
+    spot = corners[0] + (corners[2] - corners[0]) * 0.3
+    light = _occlude(frame.gray, spot, side / 14, 200)
+    found = det.detect(light, None, 0)
+    assert len(found) == 1 and center_error_px(found[0].center_px, frame.center_px) < 0.5
+    # A third of the marker hidden: it may be lost, but never reported in the wrong place.
+    heavy = _occlude(frame.gray, corners[1], side * 0.5, 90)
+    for d in det.detect(heavy, None, 0):
+        assert center_error_px(d.center_px, frame.center_px) < 1.0
+
+
+@pytest.mark.parametrize("kind", ["chessboard", "contour"])
+def test_board_partial_occlusion(kind):
+    det = _detector(kind)
+    frame = look_at(BOARD, tilt_deg=30.0, distance_m=9.0)
+    tl, tr, br, _ = (np.array(c) for c in frame.corners_px)
+    square = np.linalg.norm(tr - tl) / 9
+    # A leaf on one edge square: the board is still found, within the accuracy target.
+    near_edge = tl + (br - tl) * 0.06
+    light = _occlude(frame.gray, near_edge, square * 0.35, 200)
+    found = det.detect(light, None, 0)
+    if kind == "contour":
+        assert len(found) == 1 and center_error_px(found[0].center_px, frame.center_px) < 1.0
+    # Half the board hidden: no detection, or a correct one.
+    heavy = _occlude(frame.gray, (tl + br) / 2, square * 3.0, 120)
+    for d in det.detect(heavy, None, 0):
+        assert center_error_px(d.center_px, frame.center_px) < 1.0
+
+
+def test_aruco_several_markers_each_with_its_id():
+    scene = Scene(landmarks=(ArucoLandmark(3, 0.6, east_m=-1.0), ArucoLandmark(9, 0.6, east_m=1.0, yaw_rad=1.0)), ground_seed=21)
+    frame = look_at(scene, tilt_deg=25.0, azimuth_deg=10.0, distance_m=9.0)
+    found = {d.marker_id: d for d in make_detector("aruco").detect(frame.gray, None, 0)}
+    assert set(found) == {3, 9}
+    for truth in frame.truths:
+        assert center_error_px(found[truth.marker_id].center_px, truth.center_px) < 0.5
+    only = make_detector("aruco", ids=[9]).detect(frame.gray, None, 0)
+    assert [d.marker_id for d in only] == [9]
+
+
+@pytest.mark.parametrize("kind", ["aruco", "contour", "chessboard"])
+def test_large_photo_is_detected_at_reduced_scale_and_refined_at_full_resolution(kind):
+    # A 24 MP phone picture (5664x4248), 50 deg horizontal field of view.
+    cam = PinholeCamera.from_fov(5664, 4248, np.radians(65.0))
+    scene = ARUCO if kind == "aruco" else BOARD
+    frame = look_at(scene, tilt_deg=40.0, azimuth_deg=30.0, distance_m=12.0, offset_px=(900, -500), camera=cam, noise_sigma=2.0)
+    det = make_detector(kind, ids=[7] if kind == "aruco" else None, max_work_px=4_000_000)
+    found = det.detect(frame.gray, None, 0)
+    assert len(found) == 1
+    assert center_error_px(found[0].center_px, frame.center_px) < 0.6
