@@ -31,7 +31,9 @@ def run(args: argparse.Namespace) -> int:
     cam = result.camera
     save_calibration(cam, args.output)
     print(f"board found in {result.views_used} of {result.views_total} views")
-    print(f"fx {cam.fx_px:.2f}  fy {cam.fy_px:.2f}  cx {cam.cx_px:.2f}  cy {cam.cy_px:.2f}  ({cam.width_px}x{cam.height_px})")
+    print(
+        f"fx {cam.fx_px:.2f}  fy {cam.fy_px:.2f}  cx {cam.cx_px:.2f}  cy {cam.cy_px:.2f}  ({cam.width_px}x{cam.height_px})"
+    )
     print("dist " + " ".join(f"{k:.5f}" for k in cam.dist))
     print(f"reprojection error: {cam.rms_px:.3f} px rms (worst view {max(result.per_view_rms_px):.3f} px)")
     print(f"wrote {args.output}")

@@ -6,7 +6,6 @@ import argparse
 import json
 import sys
 
-
 # Photos (e.g. 5664x4248) are detected at reduced scale, then refined at full resolution.
 _PHOTO_WORK_PX = 4_000_000
 
@@ -61,5 +60,3 @@ def run(args: argparse.Namespace) -> int:
                 ident = f"id {d.marker_id}" if d.marker_id is not None else "board"
                 print(f"  {ident}: centre ({d.center_px[0]:.2f}, {d.center_px[1]:.2f}) px, quality {d.quality:.2f}")
     return status
-
-

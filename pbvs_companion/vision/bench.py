@@ -28,7 +28,9 @@ MATCH_TOL_PX = 3.0  # a detection farther than this from the truth is a wrong de
 ACQUIRE_SAMPLE_EVERY = 5
 EXPOSURE_FRACTION = 0.4  # exposure time / frame interval: sets the motion blur
 
-ARUCO_SCENE = Scene(landmarks=(ArucoLandmark(marker_id=7, side_m=0.8, dictionary="4X4_50", yaw_rad=0.3),), ground_seed=1)
+ARUCO_SCENE = Scene(
+    landmarks=(ArucoLandmark(marker_id=7, side_m=0.8, dictionary="4X4_50", yaw_rad=0.3),), ground_seed=1
+)
 CHESSBOARD_SCENE = Scene(landmarks=(ChessboardLandmark(cols=9, rows=7, square_m=0.2, yaw_rad=-0.4),), ground_seed=2)
 
 
@@ -76,7 +78,9 @@ def flight_path(n_frames: int, camera: PinholeCamera, seed: int = 0) -> Iterator
         )
 
 
-def render_path(scene: Scene, camera: PinholeCamera, n_frames: int, seed: int) -> Iterator[tuple[PathPose, RenderedFrame]]:
+def render_path(
+    scene: Scene, camera: PinholeCamera, n_frames: int, seed: int
+) -> Iterator[tuple[PathPose, RenderedFrame]]:
     rng = np.random.default_rng(seed + 1000)
     for pose in flight_path(n_frames, camera, seed):
         frame = render_frame(
@@ -126,12 +130,6 @@ class _Stats:
         }
 
 
-def _timed(fn: Callable[[], object]) -> tuple[object, float]:
-    t0 = time.perf_counter_ns()
-    out = fn()
-    return out, (time.perf_counter_ns() - t0) / 1e6
-
-
 def default_detectors(budget_ms: float) -> dict[str, tuple[Detector, Scene]]:
     """Each detector with the scene it is benchmarked on."""
     from pbvs_companion.vision.aruco import ArucoDetector
@@ -179,7 +177,9 @@ def run_bench(
             for n in names:
                 st = stats[n]
                 tr = trackers[n]
-                result, ms = _timed(lambda tr=tr: tr.update(frame.gray, pose.t_ns))
+                t0 = time.perf_counter_ns()
+                result = tr.update(frame.gray, pose.t_ns)
+                ms = (time.perf_counter_ns() - t0) / 1e6
                 st.frame_ms.append(ms)
                 (st.acquire_ms if result.acquiring else st.track_ms).append(ms)
                 st.skipped += int(result.skipped)
@@ -187,7 +187,10 @@ def run_bench(
                     continue
                 st.landmark_frames += 1
                 if result.primary is not None:
-                    err = math.hypot(result.primary.center_px[0] - truth.center_px[0], result.primary.center_px[1] - truth.center_px[1])
+                    err = math.hypot(
+                        result.primary.center_px[0] - truth.center_px[0],
+                        result.primary.center_px[1] - truth.center_px[1],
+                    )
                     id_ok = truth.marker_id is None or result.primary.marker_id == truth.marker_id
                     if err <= MATCH_TOL_PX and id_ok:
                         st.hits += 1
@@ -196,7 +199,9 @@ def run_bench(
                         st.wrong += 1
                 if i % ACQUIRE_SAMPLE_EVERY == 0:
                     cold[n].reset()
-                    _, ms = _timed(lambda c=cold[n]: c.update(frame.gray, pose.t_ns))
+                    t0 = time.perf_counter_ns()
+                    cold[n].update(frame.gray, pose.t_ns)
+                    ms = (time.perf_counter_ns() - t0) / 1e6
                     st.acquire_ms.append(ms)
         free_scene = Scene(landmarks=(), ground_seed=scene.ground_seed + 100)
         trackers = {n: tracker_for(detectors[n][0]) for n in names}
@@ -206,7 +211,9 @@ def run_bench(
             for n in names:
                 st = stats[n]
                 tr = trackers[n]
-                result, ms = _timed(lambda tr=tr: tr.update(frame.gray, pose.t_ns))
+                t0 = time.perf_counter_ns()
+                result = tr.update(frame.gray, pose.t_ns)
+                ms = (time.perf_counter_ns() - t0) / 1e6
                 (st.acquire_ms if result.acquiring else st.track_ms).append(ms)
                 st.free_frames += 1
                 st.false_frames += int(bool(result.detections))

@@ -88,7 +88,9 @@ def calibrate(
         if size is None:
             size = (gray.shape[1], gray.shape[0])
         elif (gray.shape[1], gray.shape[0]) != size:
-            raise InputError(f"{name}: size {gray.shape[1]}x{gray.shape[0]} differs from the first view's {size[0]}x{size[1]}")
+            raise InputError(
+                f"{name}: size {gray.shape[1]}x{gray.shape[0]} differs from the first view's {size[0]}x{size[1]}"
+            )
         pts = find_board_corners(gray, pattern)
         if pts is not None:
             obj_pts.append(obj)
@@ -96,7 +98,9 @@ def calibrate(
     if size is None:
         raise InputError("no views given")
     if len(img_pts) < 3:
-        raise InputError(f"the {pattern[0]}x{pattern[1]} board was found in {len(img_pts)} of {total} views; need at least 3")
+        raise InputError(
+            f"the {pattern[0]}x{pattern[1]} board was found in {len(img_pts)} of {total} views; need at least 3"
+        )
     flags = cv2.CALIB_FIX_K3 if fix_k3 else 0
     rms, K, dist, rvecs, tvecs = cv2.calibrateCamera(obj_pts, img_pts, size, None, None, flags=flags)
     per_view = []

@@ -60,7 +60,7 @@ class PinholeCamera:
         object.__setattr__(self, "_K", K)
 
     @property
-    def K(self) -> NDArray[np.float64]:
+    def K(self) -> NDArray[np.float64]:  # noqa: N802 (the textbook symbol)
         """The 3x3 intrinsic matrix (read-only)."""
         return self._K
 
@@ -89,9 +89,7 @@ class PinholeCamera:
         """From the ``[camera]`` section; its ``calibration_file`` wins over the typed intrinsics."""
         if cfg.calibration_file is not None:
             return load_calibration(cfg.calibration_file)
-        return cls(
-            cfg.width_px, cfg.height_px, cfg.fx_px, cfg.fy_px, cfg.cx_px, cfg.cy_px, tuple(cfg.distortion), 0.0
-        )
+        return cls(cfg.width_px, cfg.height_px, cfg.fx_px, cfg.fy_px, cfg.cx_px, cfg.cy_px, tuple(cfg.distortion), 0.0)
 
     def scaled(self, width_px: int, height_px: int) -> PinholeCamera:
         """The same camera at another resolution (same field of view)."""

@@ -140,7 +140,12 @@ def refine_corners(gray: Gray, pts_px: Points, win_px: int) -> Points:
     pts = np.asarray(pts_px, dtype=np.float32).reshape(-1, 1, 2).copy()
     win = max(2, int(win_px))
     h, w = gray.shape
-    ok = (pts[:, 0, 0] > win + 1) & (pts[:, 0, 0] < w - win - 2) & (pts[:, 0, 1] > win + 1) & (pts[:, 0, 1] < h - win - 2)
+    ok = (
+        (pts[:, 0, 0] > win + 1)
+        & (pts[:, 0, 0] < w - win - 2)
+        & (pts[:, 0, 1] > win + 1)
+        & (pts[:, 0, 1] < h - win - 2)
+    )
     if np.any(ok):
         sub = pts[ok].copy()
         cv2.cornerSubPix(gray, sub, (win, win), (-1, -1), (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 30, 0.01))

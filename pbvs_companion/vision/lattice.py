@@ -130,7 +130,7 @@ def _components(centers: Array, sides: Array) -> list[list[int]]:
 
 def _index(centers: Array) -> dict[int, tuple[int, int]] | None:
     """Lattice indices (a, b) for each square: neighbours on a chessboard's dark squares are diagonal."""
-    n = len(centers)
+    len(centers)
     mean = centers.mean(0)
     seed = int(np.argmin(np.linalg.norm(centers - mean, axis=1)))
     d = np.linalg.norm(centers - centers[seed], axis=1)
@@ -155,7 +155,16 @@ def _index(centers: Array) -> dict[int, tuple[int, int]] | None:
         a, b = idx[p]
         bu, bv = basis[p]
         # Second-order steps too, so that a lost square does not cut off its neighbours.
-        steps = ((1, 0, bu), (-1, 0, -bu), (0, 1, bv), (0, -1, -bv), (1, 1, bu + bv), (-1, -1, -bu - bv), (1, -1, bu - bv), (-1, 1, bv - bu))
+        steps = (
+            (1, 0, bu),
+            (-1, 0, -bu),
+            (0, 1, bv),
+            (0, -1, -bv),
+            (1, 1, bu + bv),
+            (-1, -1, -bu - bv),
+            (1, -1, bu - bv),
+            (-1, 1, bv - bu),
+        )
         for da, db, step in steps:
             key = (a + da, b + db)
             if key in taken:
@@ -239,15 +248,15 @@ def fit_board(centers: Array, sides: Array, cols: int, rows: int, max_missing: i
             continue
         # Blobs the lattice walk did not reach (a dark patch touching the board) are not squares.
         keep = sorted(idx)
-        comp = [comp[k] for k in keep]
-        c = centers[comp]
+        members = [comp[k] for k in keep]
+        c = centers[members]
         ab = np.array([idx[k] for k in keep], dtype=np.int64)
         xy = _to_board(ab, cols, rows, want - max_missing)
         if xy is None:
             continue
         x, y, inside = xy
         x, y, c = x[inside], y[inside], c[inside]
-        comp = [k for k, keep_k in zip(comp, inside, strict=True) if keep_k]
+        members = [k for k, keep_k in zip(members, inside, strict=True) if keep_k]
         if int(x.max()) + 1 != cols or int(y.max()) + 1 != rows or int(x.min()) != 0 or int(y.min()) != 0:
             continue  # the squares found do not reach every edge of the board
         if len(set(((x + y) % 2).tolist())) != 1 or (cols % 2 == 1 and rows % 2 == 1 and int((x[0] + y[0]) % 2) != 0):
@@ -258,7 +267,7 @@ def fit_board(centers: Array, sides: Array, cols: int, rows: int, max_missing: i
             continue
         proj = cv2.perspectiveTransform(board.reshape(-1, 1, 2), H).reshape(-1, 2)
         rms = float(np.sqrt(np.mean(np.sum((proj - c) ** 2, axis=1))))
-        square = float(np.median(sides[comp]))
+        square = float(np.median(sides[members]))
         if rms > 0.2 * square + 0.5:
             continue
         return BoardFit(H=H, cols=cols, rows=rows, square_px=square, rms_px=rms)

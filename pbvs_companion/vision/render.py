@@ -151,7 +151,7 @@ def plane_to_image_homography(camera: PinholeCamera, R_nc: Array, camera_pos_ned
 
 
 def _texture_to_plane(
-    width_px: int, height_px: int, px_per_m: float, north_m: float, east_m: float, yaw_rad: float
+    width_px: int, height_px: int, px_per_m: float, *, north_m: float, east_m: float, yaw_rad: float
 ) -> Array:
     """Texture pixel ``(col, row, 1)`` (pixel centres at integers) to plane ``(north_m, east_m, 1)``."""
     A = np.array(
@@ -202,7 +202,7 @@ def project_ned(camera: PinholeCamera, R_nc: Array, camera_pos_ned_m: Array, pts
 
 
 @functools.lru_cache(maxsize=4)
-def _ground_pyramid(
+def _ground_pyramid(  # noqa: PLR0917 (positional: an lru_cache key)
     seed: int, extent_m: float, res_m: float, mean: float, contrast: float, clutter: bool
 ) -> tuple[NDArray[np.uint8], ...]:
     size = max(64, round(extent_m / res_m))
@@ -226,7 +226,11 @@ def _ground_pyramid(
             kind = rng.integers(0, 4)
             scale_px = rng.uniform(0.15, 1.5) / res_m
             if kind == 0:  # rectangles (roofs, slabs, boxes): the hard case for square detectors
-                rect = ((float(x), float(y)), (float(scale_px), float(scale_px * rng.uniform(0.3, 1.0))), float(rng.uniform(0, 180)))
+                rect = (
+                    (float(x), float(y)),
+                    (float(scale_px), float(scale_px * rng.uniform(0.3, 1.0))),
+                    float(rng.uniform(0, 180)),
+                )
                 pts = cv2.boxPoints(rect)
                 cv2.fillConvexPoly(acc, np.round(pts * 16).astype(np.int32), gray, cv2.LINE_AA, 4)
             elif kind == 1:  # rocks, bushes
@@ -329,16 +333,20 @@ def motion_blur_kernel(motion_px: tuple[float, float]) -> NDArray[np.float32] | 
 
 
 def _warp_landmark(
-    out: NDArray[np.uint8], lm: Landmark, scene: Scene, H_pi: Array, width_px: int, height_px: int
+    out: NDArray[np.uint8], lm: Landmark, scene: Scene, H_pi: Array, *, width_px: int, height_px: int
 ) -> None:
     """Composite one landmark (with its margin) into ``out`` over its bounding box only."""
     hx, hy = _landmark_outline_m(lm)
-    margin_m = (lm.margin_modules / _units_per_m(lm)) if isinstance(lm, ArucoLandmark) else lm.margin_squares * lm.square_m
+    margin_m = (
+        (lm.margin_modules / _units_per_m(lm)) if isinstance(lm, ArucoLandmark) else lm.margin_squares * lm.square_m
+    )
     # Outline incl. margin, projected, to pick the texture resolution and the bounding box.
     s, c = math.sin(lm.yaw_rad), math.cos(lm.yaw_rad)
     right, up = np.array([-s, c]), np.array([c, s])
     ex, ey = hx + margin_m, hy + margin_m
-    pts = [np.array([lm.north_m, lm.east_m]) + x * right + y * up for x, y in ((-ex, ey), (ex, ey), (ex, -ey), (-ex, -ey))]
+    pts = [
+        np.array([lm.north_m, lm.east_m]) + x * right + y * up for x, y in ((-ex, ey), (ex, ey), (ex, -ey), (-ex, -ey))
+    ]
     ph = np.array([[p[0], p[1], 1.0] for p in pts]) @ H_pi.T
     if np.any(ph[:, 2] <= 1e-9):
         return  # part of the landmark is behind the camera: skip rather than fold it
@@ -358,7 +366,7 @@ def _warp_landmark(
     while max(tex.shape) > _MAX_LANDMARK_TEXTURE_PX and px_per_unit > 4:
         px_per_unit //= 2
         tex, ppm = _landmark_texture(lm, px_per_unit, scene.black_level, scene.white_level)
-    T = _texture_to_plane(tex.shape[1], tex.shape[0], ppm, lm.north_m, lm.east_m, lm.yaw_rad)
+    T = _texture_to_plane(tex.shape[1], tex.shape[0], ppm, north_m=lm.north_m, east_m=lm.east_m, yaw_rad=lm.yaw_rad)
     shift = np.array([[1.0, 0.0, -x0], [0.0, 1.0, -y0], [0.0, 0.0, 1.0]])
     H = shift @ H_pi @ T
     rgba = np.dstack([tex, np.full_like(tex, 255)])
@@ -394,7 +402,12 @@ def render_frame(
 
     # Ground: one warp of the cached texture, at the pyramid level matching the centre footprint.
     levels = _ground_pyramid(
-        scene.ground_seed, scene.ground_extent_m, scene.ground_res_m, scene.ground_mean, scene.ground_contrast, scene.clutter
+        scene.ground_seed,
+        scene.ground_extent_m,
+        scene.ground_res_m,
+        scene.ground_mean,
+        scene.ground_contrast,
+        scene.clutter,
     )
     Kinv = np.linalg.inv(camera.K)
     ray_c = Kinv @ np.array([camera.cx_px, camera.cy_px, 1.0])
@@ -407,7 +420,9 @@ def render_frame(
     while level + 1 < len(levels) and scene.ground_res_m * 2 ** (level + 1) <= footprint_m * 1.5:
         level += 1
     tex = levels[level]
-    T = _texture_to_plane(tex.shape[1], tex.shape[0], 1.0 / (scene.ground_res_m * 2**level), 0.0, 0.0, 0.0)
+    T = _texture_to_plane(
+        tex.shape[1], tex.shape[0], 1.0 / (scene.ground_res_m * 2**level), north_m=0.0, east_m=0.0, yaw_rad=0.0
+    )
     gray = cv2.warpPerspective(tex, H_pi @ T, (w, h), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT_101)
 
     # Sky: pixels whose ray does not go down (the homography folds them onto the ground).
@@ -418,7 +433,7 @@ def render_frame(
         gray[(a * uu + b * vv + c0) <= 1e-3] = SKY_GRAY
 
     for lm in scene.landmarks:
-        _warp_landmark(gray, lm, scene, H_pi, w, h)
+        _warp_landmark(gray, lm, scene, H_pi, width_px=w, height_px=h)
 
     if camera.has_distortion:
         m1, m2 = _distortion_maps(camera)

@@ -18,7 +18,9 @@ def test_calibration_file_round_trip(tmp_path):
     path = tmp_path / "camera.json"
     save_calibration(DISTORTED, path)
     data = json.loads(path.read_text())
-    assert data["fx"] == 1000.0 and data["dist"][0] == -0.12 and data["rms"] == 0.31
+    assert data["fx"] == 1000.0
+    assert data["dist"][0] == -0.12
+    assert data["rms"] == 0.31
     assert load_calibration(path) == DISTORTED
 
 
@@ -49,7 +51,8 @@ def test_from_config_prefers_the_calibration_file(tmp_path):
     save_calibration(DISTORTED, path)
     assert PinholeCamera.from_config(CameraConfig(calibration_file=path)) == DISTORTED
     cam = PinholeCamera.from_config(CameraConfig())
-    assert cam.fx_px == pytest.approx(2058.9) and not cam.has_distortion
+    assert cam.fx_px == pytest.approx(2058.9)
+    assert not cam.has_distortion
 
 
 @settings(max_examples=60, deadline=None)

@@ -40,7 +40,9 @@ def test_centre_accuracy_over_rotation_and_tilt(kind):
         found = det.detect(frame.gray, None, 123)
         assert len(found) == 1, (tilt, az, roll)
         d = found[0]
-        assert d.t_ns == 123 and d.detector == det.name and len(d.corners_px) == 4
+        assert d.t_ns == 123
+        assert d.detector == det.name
+        assert len(d.corners_px) == 4
         if kind == "aruco":
             assert d.marker_id == 7
             # ArUco reports the marker's own corner order, as the renderer's truth does.
@@ -56,7 +58,9 @@ def test_blur_and_noise(kind):
     det = _detector(kind)
     errors = []
     for k, (blur, sigma) in enumerate([((6.0, 2.0), 3.0), ((-3.0, 5.0), 4.0), ((0.0, 0.0), 6.0)]):
-        frame = look_at(scene, tilt_deg=35.0, azimuth_deg=60.0 * k, distance_m=10.0, blur_motion_px=blur, noise_sigma=sigma, seed=k)
+        frame = look_at(
+            scene, tilt_deg=35.0, azimuth_deg=60.0 * k, distance_m=10.0, blur_motion_px=blur, noise_sigma=sigma, seed=k
+        )
         found = det.detect(frame.gray, None, 0)
         assert len(found) == 1
         errors.append(center_error_px(found[0].center_px, frame.center_px))
@@ -67,7 +71,9 @@ def test_blur_and_noise(kind):
 def test_no_landmark_gives_no_detection(kind):
     det = _detector(kind)
     for k, (tilt, az, roll, dist, off) in enumerate(POSES):
-        frame = look_at(EMPTY, tilt_deg=tilt, azimuth_deg=az, roll_deg=roll, distance_m=dist, offset_px=off, noise_sigma=3.0, seed=k)
+        frame = look_at(
+            EMPTY, tilt_deg=tilt, azimuth_deg=az, roll_deg=roll, distance_m=dist, offset_px=off, noise_sigma=3.0, seed=k
+        )
         assert det.detect(frame.gray, None, 0) == []
 
 
@@ -80,7 +86,8 @@ def test_roi_restricts_the_search_and_reports_full_frame_pixels(kind):
 
     u, v = frame.center_px
     found = det.detect(frame.gray, Roi.around((u, v), 500, 400), 0)
-    assert len(found) == 1 and center_error_px(found[0].center_px, frame.center_px) < 2.5 * limit
+    assert len(found) == 1
+    assert center_error_px(found[0].center_px, frame.center_px) < 2.5 * limit
     assert det.detect(frame.gray, Roi(0, 0, 300, 300), 0) == []
 
 
@@ -99,7 +106,8 @@ def test_aruco_light_occlusion_is_corrected_and_heavy_occlusion_is_never_wrong()
     spot = corners[0] + (corners[2] - corners[0]) * 0.3
     light = _occlude(frame.gray, spot, side / 14, 200)
     found = det.detect(light, None, 0)
-    assert len(found) == 1 and center_error_px(found[0].center_px, frame.center_px) < 0.5
+    assert len(found) == 1
+    assert center_error_px(found[0].center_px, frame.center_px) < 0.5
     # A third of the marker hidden: it may be lost, but never reported in the wrong place.
     heavy = _occlude(frame.gray, corners[1], side * 0.5, 90)
     for d in det.detect(heavy, None, 0):
@@ -117,7 +125,8 @@ def test_board_partial_occlusion(kind):
     light = _occlude(frame.gray, near_edge, square * 0.35, 200)
     found = det.detect(light, None, 0)
     if kind == "contour":
-        assert len(found) == 1 and center_error_px(found[0].center_px, frame.center_px) < 1.0
+        assert len(found) == 1
+        assert center_error_px(found[0].center_px, frame.center_px) < 1.0
     # Half the board hidden: no detection, or a correct one.
     heavy = _occlude(frame.gray, (tl + br) / 2, square * 3.0, 120)
     for d in det.detect(heavy, None, 0):
@@ -125,7 +134,9 @@ def test_board_partial_occlusion(kind):
 
 
 def test_aruco_several_markers_each_with_its_id():
-    scene = Scene(landmarks=(ArucoLandmark(3, 0.6, east_m=-1.0), ArucoLandmark(9, 0.6, east_m=1.0, yaw_rad=1.0)), ground_seed=21)
+    scene = Scene(
+        landmarks=(ArucoLandmark(3, 0.6, east_m=-1.0), ArucoLandmark(9, 0.6, east_m=1.0, yaw_rad=1.0)), ground_seed=21
+    )
     frame = look_at(scene, tilt_deg=25.0, azimuth_deg=10.0, distance_m=9.0)
     found = {d.marker_id: d for d in make_detector("aruco").detect(frame.gray, None, 0)}
     assert set(found) == {3, 9}
@@ -140,7 +151,9 @@ def test_large_photo_is_detected_at_reduced_scale_and_refined_at_full_resolution
     # A 24 MP phone picture (5664x4248), 50 deg horizontal field of view.
     cam = PinholeCamera.from_fov(5664, 4248, np.radians(65.0))
     scene = ARUCO if kind == "aruco" else BOARD
-    frame = look_at(scene, tilt_deg=40.0, azimuth_deg=30.0, distance_m=12.0, offset_px=(900, -500), camera=cam, noise_sigma=2.0)
+    frame = look_at(
+        scene, tilt_deg=40.0, azimuth_deg=30.0, distance_m=12.0, offset_px=(900, -500), camera=cam, noise_sigma=2.0
+    )
     det = make_detector(kind, ids=[7] if kind == "aruco" else None, max_work_px=4_000_000)
     found = det.detect(frame.gray, None, 0)
     assert len(found) == 1

@@ -25,12 +25,14 @@ SCENE = Scene(landmarks=(ArucoLandmark(3, 1.0),), ground_seed=11)
 def test_nadir_view_puts_the_landmark_on_the_principal_point():
     frame = look_at(SCENE, distance_m=12.0)
     assert frame.center_px == pytest.approx((CAMERA.cx_px, CAMERA.cy_px), abs=1e-6)
-    assert frame.gray.shape == (1080, 1920) and frame.gray.dtype == np.uint8
+    assert frame.gray.shape == (1080, 1920)
+    assert frame.gray.dtype == np.uint8
     side_px = 1.0 * CAMERA.fx_px / 12.0
-    tl, tr, br, bl = (np.array(c) for c in frame.corners_px)
+    tl, tr, _br, bl = (np.array(c) for c in frame.corners_px)
     assert np.linalg.norm(tr - tl) == pytest.approx(side_px, rel=1e-6)
     # Top of the image is north, right is east: the marker's top-left corner is up-left.
-    assert tl[0] < tr[0] and tl[1] < bl[1]
+    assert tl[0] < tr[0]
+    assert tl[1] < bl[1]
     # The marker is dark inside its white margin, at the right place.
     c = (round(frame.center_px[0]), round(frame.center_px[1]))
     ring = frame.gray[c[1] - int(side_px * 0.55), c[0]]

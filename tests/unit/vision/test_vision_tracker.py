@@ -1,0 +1,128 @@
+from __future__ import annotations
+
+import pytest
+from conftest import CAMERA, look_at
+
+from pbvs_companion.messages import Detection
+from pbvs_companion.vision import make_detector
+from pbvs_companion.vision.detector import Roi
+from pbvs_companion.vision.render import ArucoLandmark, Scene
+from pbvs_companion.vision.tracker import Tracker, TrackState, rotation_pixel_shift
+
+W, H = 1920, 1080
+
+
+class FakeDetector:
+    """Reports a 40 px square at ``where`` when it lies inside the searched region."""
+
+    name = "fake"
+
+    def __init__(self, ms_per_mpx: float = 5.0) -> None:
+        self.where: tuple[float, float] | None = (500.0, 400.0)
+        self.calls: list[Roi | None] = []
+        self.ms_per_mpx = ms_per_mpx
+
+    def cost_ms(self, width_px: int, height_px: int) -> float:
+        return self.ms_per_mpx * width_px * height_px / 1e6
+
+    def detect(self, gray, roi, t_ns):
+        self.calls.append(roi)
+        if self.where is None:
+            return []
+        u, v = self.where
+        r = roi or Roi(0, 0, W, H)
+        if not (r.x <= u < r.x + r.w and r.y <= v < r.y + r.h):
+            return []
+        corners = ((u - 20, v - 20), (u + 20, v - 20), (u + 20, v + 20), (u - 20, v + 20))
+        return [Detection(t_ns, (u, v), corners, None, 1.0, self.name)]
+
+
+def test_states_search_track_lose_and_reacquire():
+    det = FakeDetector()
+    tr = Tracker(det, W, H, max_misses=2)
+    assert tr.state is TrackState.SEARCHING
+    r = tr.update(None, 0)
+    assert r.acquiring
+    assert r.roi is None
+    assert r.state is TrackState.TRACKING
+    r = tr.update(None, 33_000_000)
+    assert not r.acquiring
+    assert r.roi is not None
+    assert r.roi.w < W / 4
+    det.where = None
+    sizes = []
+    for k in range(2):
+        r = tr.update(None, (2 + k) * 33_000_000)
+        assert r.state is TrackState.LOST
+        assert r.misses == k + 1
+        sizes.append(r.roi.area_px)
+    assert sizes[1] > sizes[0]  # the ROI grows on every miss
+    r = tr.update(None, 4 * 33_000_000)
+    assert r.state is TrackState.SEARCHING
+    det.where = (1500.0, 900.0)
+    r = tr.update(None, 5 * 33_000_000)
+    assert r.acquiring
+    assert r.state is TrackState.TRACKING
+    assert r.primary.center_px == (1500.0, 900.0)
+
+
+def test_roi_follows_velocity_and_gimbal_shift():
+    det = FakeDetector()
+    tr = Tracker(det, W, H)
+    for k in range(4):
+        det.where = (500.0 + 30 * k, 400.0)
+        tr.update(None, k * 33_000_000)
+    r = tr.update(None, 4 * 33_000_000, shift_px=(0.0, 150.0))
+    # Constant velocity predicts u = 620; the gimbal shift moves v by 150 px.
+    assert r.roi.center_px[0] == pytest.approx(620.0, abs=8.0)
+    assert r.roi.center_px[1] == pytest.approx(550.0, abs=3.0)
+
+
+def test_budget_shrinks_the_roi_and_tiles_acquisition():
+    det = FakeDetector(ms_per_mpx=40.0)  # the full frame would cost 83 ms
+    det.where = None
+    tr = Tracker(det, W, H, budget_ms=20.0)
+    tiles = [tr.update(None, k).roi for k in range(12)]
+    assert all(t is not None and det.cost_ms(t.w, t.h) <= 20.0 for t in tiles)
+    assert len(set(tiles)) >= 4  # the search moves over the frame, tile by tile
+    covered = {
+        (x, y)
+        for t in tiles
+        for x in range(0, W, 40)
+        for y in range(0, H, 40)
+        if t.x <= x < t.x + t.w and t.y <= y < t.y + t.h
+    }
+    assert len(covered) == len(range(0, W, 40)) * len(range(0, H, 40))
+    det.where = (1700.0, 950.0)
+    found = [tr.update(None, 100 + k) for k in range(12)]
+    assert any(r.primary is not None for r in found)
+    assert tr.state is TrackState.TRACKING
+    for roi in det.calls:
+        assert roi is None or det.cost_ms(roi.w, roi.h) <= 20.0
+
+
+def test_no_call_when_nothing_fits_the_budget():
+    det = FakeDetector(ms_per_mpx=1e6)
+    tr = Tracker(det, W, H, budget_ms=1.0)
+    r = tr.update(None, 0)
+    assert r.skipped
+    assert det.calls == []
+
+
+def test_rotation_shift_at_the_principal_point():
+    du, dv = rotation_pixel_shift(CAMERA, (CAMERA.cx_px, CAMERA.cy_px), (0.1, 0.2, 0.0), 0.05)
+    # Turning right (+wy) moves the world left in the image; tilting down (+wx) moves it down.
+    assert du == pytest.approx(-CAMERA.fx_px * 0.2 * 0.05)
+    assert dv == pytest.approx(CAMERA.fy_px * 0.1 * 0.05)
+
+
+def test_tracker_with_aruco_on_a_moving_rendered_marker():
+    scene = Scene(landmarks=(ArucoLandmark(7, 0.8),), ground_seed=21)
+    tr = Tracker(make_detector("aruco", ids=[7]), W, H)
+    for k in range(6):
+        frame = look_at(scene, tilt_deg=30.0, distance_m=10.0, offset_px=(-200 + 60 * k, 100 - 25 * k))
+        r = tr.update(frame.gray, k * 33_000_000)
+        assert r.state is TrackState.TRACKING
+        assert r.primary is not None
+        assert r.acquiring == (k == 0)
+        assert abs(r.primary.center_px[0] - frame.center_px[0]) < 0.5
