@@ -30,6 +30,9 @@ SUBCOMMAND_MODULES: tuple[str, ...] = (
     "gimbal_emulator",
     "print_landmark",
     "mag_calibrate",
+    "detect",
+    "bench",
+    "calibrate",
 )
 
 

@@ -32,7 +32,7 @@ from pbvs_companion.daemon.frames import Frame, FrameSource, VideoCaptureSource
 from pbvs_companion.daemon.recorder import Recorder
 from pbvs_companion.daemon.sdnotify import SystemdNotifier
 from pbvs_companion.daemon.status import write_status_atomically
-from pbvs_companion.errors import GeometryError
+from pbvs_companion.errors import GeometryError, InputError
 from pbvs_companion.estimation.attitude import make_attitude_estimator
 from pbvs_companion.estimation.fix import compute_fix
 from pbvs_companion.estimation.height import HeightEstimator
@@ -84,12 +84,14 @@ class DaemonCounters:
 
 def intrinsics_from_config(config: PbvsConfig) -> Intrinsics:
     """The camera intrinsics: the calibration file when one is named, else the config's values."""
-    cam = config.camera
-    if cam.calibration_file is not None:
-        from pbvs_companion.vision.camera import load_calibration
+    from pbvs_companion.vision.camera import PinholeCamera
 
-        return load_calibration(cam.calibration_file).intrinsics()
-    return Intrinsics(cam.fx_px, cam.fy_px, cam.cx_px, cam.cy_px, tuple(cam.distortion))  # type: ignore[arg-type]
+    camera = PinholeCamera.from_config(config.camera)
+    dist = tuple(camera.dist)
+    if len(dist) > 5 and any(dist[5:]):
+        raise InputError("camera: the fix model takes the 5-coefficient OpenCV distortion (k1, k2, p1, p2, k3)")
+    dist5 = (dist + (0.0,) * 5)[:5]
+    return Intrinsics(camera.fx_px, camera.fy_px, camera.cx_px, camera.cy_px, dist5)  # type: ignore[arg-type]
 
 
 def site_declination_rad(config: PbvsConfig) -> float:
@@ -538,9 +540,11 @@ class Daemon:
 
 
 def _make_tracker(config: PbvsConfig, intrinsics: Intrinsics) -> Any:
-    from pbvs_companion.vision import make_tracker
+    from pbvs_companion.vision import tracker_from_config
 
-    return make_tracker(config.vision, config.camera, config.site.landmarks)
+    ids = [lm.marker_id for lm in config.site.landmarks if lm.marker_id is not None]
+    del intrinsics
+    return tracker_from_config(config.vision, config.camera.width_px, config.camera.height_px, ids or None)
 
 
 def _signing_key(config: PbvsConfig) -> bytes | None:
