@@ -202,7 +202,7 @@ def project_ned(camera: PinholeCamera, R_nc: Array, camera_pos_ned_m: Array, pts
 
 
 @functools.lru_cache(maxsize=4)
-def _ground_pyramid(  # noqa: PLR0917 (positional: an lru_cache key)
+def _ground_pyramid(
     seed: int, extent_m: float, res_m: float, mean: float, contrast: float, clutter: bool
 ) -> tuple[NDArray[np.uint8], ...]:
     size = max(64, round(extent_m / res_m))
