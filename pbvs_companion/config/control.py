@@ -28,7 +28,9 @@ class ModesConfig(Section):
     """SEARCH/ACQUIRE/TRACK/LOST transitions."""
 
     acquire_frames: int = Field(default=3, ge=1, le=100, description="consecutive detections to confirm")
-    acquire_error_px: float = Field(default=50.0, gt=0.0, le=5000.0, description="confirm only this near the centre")
+    # Gimbal stabilisation jitter alone moves the landmark by about 120 px RMS at 50 deg HFOV
+    # (the paper's 3.3 deg yaw): confirming only inside 50 px would never confirm in the field.
+    acquire_error_px: float = Field(default=300.0, gt=0.0, le=5000.0, description="confirm only this near the centre")
     acquire_miss_frames: int = Field(default=3, ge=1, le=1000, description="misses that abort ACQUIRE")
     lost_miss_frames: int = Field(default=5, ge=1, le=1000, description="misses that turn TRACK into LOST")
     lost_timeout_s: float = Field(default=2.0, gt=0.0, le=60.0, description="LOST this long goes back to SEARCH")

@@ -23,6 +23,8 @@ from collections.abc import Awaitable, Callable
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from pbvs_companion import clock
 from pbvs_companion.config import PbvsConfig
 from pbvs_companion.config.site import LandmarkConfig
@@ -41,6 +43,7 @@ from pbvs_companion.fc.link import FcLink
 from pbvs_companion.fc.monitor import GnssTransition
 from pbvs_companion.gimbal.link import GimbalLink
 from pbvs_companion.messages import (
+    AngleCommand,
     BaroSample,
     Detection,
     Fix,
@@ -53,8 +56,9 @@ from pbvs_companion.messages import (
     RateCommand,
     VehicleAttitude,
 )
-from pbvs_companion.model.camera import Intrinsics
+from pbvs_companion.model.camera import Intrinsics, normalize_pixel, project_point
 from pbvs_companion.model.declination import declination_rad
+from pbvs_companion.model.geodesy import local_ne_m
 from pbvs_companion.model.rotation import body_to_ned
 
 _LOGGER = logging.getLogger(__name__)
@@ -63,6 +67,8 @@ _SUPERVISOR_BACKOFF_MAX_S = 5.0
 # Joint angles are kept this long to interpolate them at a frame's exposure time.
 _JOINT_HISTORY_S = 2.0
 _LATENCY_WINDOW = 2048
+# A PBVS estimate older than this is no longer trusted to point the gimbal at the landmark.
+_POINTING_ESTIMATE_MAX_AGE_S = 5.0
 
 Observer = Callable[[str, Any], None]
 
@@ -80,6 +86,7 @@ class DaemonCounters:
     geometry_errors: int = 0
     task_restarts: int = 0
     vision_errors: int = 0
+    range_fused: int = 0
 
 
 def intrinsics_from_config(config: PbvsConfig) -> Intrinsics:
@@ -123,6 +130,9 @@ class Daemon:
         self._notifier = notifier or SystemdNotifier()
         self._status_path = status_path if status_path is not None else config.daemon.status_file
         self.intrinsics = intrinsics_from_config(config)
+        i = self.intrinsics
+        self._camera_matrix = np.array([[i.fx_px, 0.0, i.cx_px], [0.0, i.fy_px, i.cy_px], [0.0, 0.0, 1.0]])
+        self._distortion = np.asarray(i.distortion, dtype=float)
         self._landmarks = config.site.landmarks
         self._landmark_by_id = {lm.marker_id: lm for lm in self._landmarks if lm.marker_id is not None}
         ref = self._landmarks[0]
@@ -155,6 +165,7 @@ class Daemon:
         self._joints: collections.deque[JointAngles] = collections.deque()
         self._vehicle: VehicleAttitude | None = None
         self._last_fix: Fix | None = None
+        self._last_detection: Detection | None = None
         self._last_estimate: PositionEstimate | None = None
         self._frame_times: collections.deque[int] = collections.deque(maxlen=64)
         self._latencies_ns: collections.deque[int] = collections.deque(maxlen=_LATENCY_WINDOW)
@@ -299,6 +310,7 @@ class Daemon:
             self._after_mode_change(change)
             return
         detection = usable[0][0]
+        self._last_detection = detection
         self.counters.detections += 1
         if self._recorder is not None:
             self._recorder.record(detection)
@@ -311,6 +323,28 @@ class Daemon:
         for det, lm in usable:
             self._fix_from(det, lm)
 
+    def _predicted_shift_px(self, t_exposure_ns: int) -> tuple[float, float] | None:
+        """Where the camera's own rotation since the last detection moved the landmark in the image.
+
+        Gimbal stabilisation jitter moves the landmark by a hundred pixels between frames (3.3 deg
+        of yaw is 120 px at 50 deg HFOV); the attitude history knows that motion, so the tracker's
+        search region follows it instead of the landmark's past image velocity.
+        """
+        last = self._last_detection
+        if last is None:
+            return None
+        history = self.attitude.history
+        R_then = history.rotation_at(last.t_ns)
+        R_now = history.rotation_at(t_exposure_ns)
+        if R_then is None or R_now is None:
+            return None
+        x, y = normalize_pixel(last.center_px[0], last.center_px[1], self.intrinsics)
+        ray_now = R_now.T @ (R_then @ np.array([x, y, 1.0]))
+        if ray_now[2] <= 1e-3:
+            return None
+        u, v = project_point(ray_now, self.intrinsics)
+        return u - last.center_px[0], v - last.center_px[1]
+
     def _landmark_for(self, detection: Detection) -> LandmarkConfig | None:
         if detection.marker_id is None:
             return self._landmarks[0] if self._landmarks[0].marker_id is None else None
@@ -319,8 +353,43 @@ class Daemon:
             self.counters.unknown_marker += 1
         return landmark
 
+    def _landmark_size_m(self, landmark: LandmarkConfig) -> tuple[float, float]:
+        """Width and height of the landmark's outer corners as the detector reports them."""
+        if landmark.kind == "aruco":
+            return landmark.size_m, landmark.size_m
+        cols, rows = self.config.vision.chessboard_pattern  # inner corners: one fewer than squares
+        return landmark.size_m, landmark.size_m * (rows + 1) / (cols + 1)
+
+    def _fuse_range(self, detection: Detection, landmark: LandmarkConfig) -> None:
+        """The landmark's apparent size gives its range: an independent measurement of dH."""
+        from pbvs_companion.vision.pose import landmark_range
+
+        R_nc = self.attitude.history.rotation_at(detection.t_ns)
+        if R_nc is None:
+            return
+        width_m, height_m = self._landmark_size_m(landmark)
+        measured = landmark_range(detection, width_m, height_m, self._camera_matrix, self._distortion)
+        if measured is None:
+            return
+        down_cosine = float((R_nc @ measured.position_cam_m)[2] / measured.range_m)
+        if down_cosine <= 0.05:
+            return
+        # The ray's direction comes from the attitude: its tilt error moves the height too.
+        att = self.attitude.history.attitude_at(detection.t_ns)
+        sigma_tilt = att.sigma_tilt_rad if att is not None else 0.0
+        tan_phi = math.sqrt(max(0.0, 1.0 - down_cosine**2)) / down_cosine
+        sigma = math.hypot(measured.sigma_range_m, measured.range_m * tan_phi * sigma_tilt)
+        alt_offset = landmark.alt_m - self._landmarks[0].alt_m
+        # The height filter is about landmark 0's plane: convert the range to that plane.
+        range_ref = measured.range_m + alt_offset / down_cosine
+        t_ns = max(detection.t_ns, self.height.t_ns or detection.t_ns)
+        if self.height.update_pnp_range(t_ns, range_ref, sigma, down_cosine):
+            self.counters.range_fused += 1
+        self._notify("range", measured)
+
     def _fix_from(self, detection: Detection, landmark: LandmarkConfig) -> None:
         att_history = self.attitude.history
+        self._fuse_range(detection, landmark)
         height = self.height.estimate(detection.t_ns)
         if height is None:
             self.counters.no_height += 1
@@ -409,6 +478,33 @@ class Daemon:
         if change.new is Mode.SEARCH:
             self.servo.reset()
 
+    def _pointing_command(self, now_ns: int) -> AngleCommand | None:
+        """Joint angles that put landmark 0 on the optical axis, from wherever we think we are.
+
+        Searching by sweep is the fallback: while GNSS is good (or PBVS had a fix moments ago) and
+        the FC reports its attitude, the landmark's direction is known to a few degrees, which the
+        field of view covers.
+        """
+        if self._vehicle is None:
+            return None
+        ref = self._landmarks[0]
+        gnss = self.fc.gnss
+        position: tuple[float, float, float] | None = None
+        estimate = self._last_estimate
+        if estimate is not None and now_ns - estimate.t_ns < _POINTING_ESTIMATE_MAX_AGE_S * _NS:
+            position = (estimate.lat_deg, estimate.lon_deg, estimate.alt_m)
+        elif gnss is not None and gnss.fix_type >= 3 and math.isfinite(gnss.lat_deg):
+            position = (gnss.lat_deg, gnss.lon_deg, gnss.alt_m)
+        if position is None:
+            return None
+        north, east = local_ne_m(ref.lat_deg, ref.lon_deg, position[0], position[1])
+        to_landmark_n = np.array([-north, -east, position[2] - ref.alt_m])
+        R_nb = body_to_ned(self._vehicle.roll_rad, self._vehicle.pitch_rad, self._vehicle.yaw_rad)
+        v_b = R_nb.T @ to_landmark_n
+        yaw = math.atan2(v_b[1], v_b[0])
+        pitch = -math.atan2(v_b[2], math.hypot(v_b[0], v_b[1]))
+        return AngleCommand(yaw, pitch, 0.0)
+
     def _motion(self) -> Motion:
         est = self._last_estimate
         height = self.height.estimate(clock.monotonic_ns())
@@ -436,7 +532,7 @@ class Daemon:
             if joints is None:
                 continue
             if self.modes.mode is Mode.SEARCH:
-                self.gimbal.send(self.modes.search_command(now))
+                self.gimbal.send(self._pointing_command(now) or self.modes.search_command(now))
                 continue
             output = self.servo.command(now, joints, self._motion())
             self.gimbal.send(output.command if output is not None else RateCommand(0.0, 0.0))

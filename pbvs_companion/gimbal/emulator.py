@@ -335,7 +335,10 @@ class GimbalEmulator:
         jitter: JitterModel | None = None,
         disturbance: SensorDisturbance | None = None,
         clock_ns: Callable[[], int] = clock.monotonic_ns,
+        work_guard: Callable[[], contextlib.AbstractContextManager[None]] = contextlib.nullcontext,
     ) -> None:
+        # The simulator passes its clock freeze: the device's own computing is not the host's time.
+        self._work_guard = work_guard
         self._disturbance = disturbance
         self.config = config or GimbalConfig()
         self._tcp_port = tcp_port
@@ -426,8 +429,9 @@ class GimbalEmulator:
         core = self.core
         assert core is not None
         while True:
-            core.advance(self._clock_ns())
-            self._send(core.take_output())
+            with self._work_guard():
+                core.advance(self._clock_ns())
+                self._send(core.take_output())
             delay_ns = core.next_due_ns() - self._clock_ns()
             await asyncio.sleep(max(0.0, delay_ns * 1e-9))
 
@@ -441,8 +445,9 @@ class GimbalEmulator:
         except OSError:
             return
         if data:
-            self.core.receive(data, self._clock_ns())
-            self._send(self.core.take_output())
+            with self._work_guard():
+                self.core.receive(data, self._clock_ns())
+                self._send(self.core.take_output())
 
     def _send(self, data: bytes) -> None:
         if not data or self.core is None:

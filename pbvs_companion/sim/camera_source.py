@@ -61,7 +61,10 @@ class SimCamera:
         stamp_jitter_s: float = 0.0002,
         queue_length: int = 2,
         truth_log: collections.deque[SimCameraTruth] | None = None,
+        work_guard: Callable[[], contextlib.AbstractContextManager[None]] = contextlib.nullcontext,
     ) -> None:
+        # Rendering is the world's cost, not the daemon's: the simulator freezes its clock for it.
+        self._work_guard = work_guard
         self.scene = scene
         self.camera = camera
         self._pose_at = pose_at
@@ -81,6 +84,7 @@ class SimCamera:
         self._last_arrival_ns = 0
         self.truth_log = truth_log if truth_log is not None else collections.deque(maxlen=100_000)
         self.paused = False  # a stalled camera, for fault tests
+        self.missed = 0
 
     async def start(self) -> None:
         self._queue = FrameQueue(self._queue_length)
@@ -124,6 +128,13 @@ class SimCamera:
         half_ns = self._exposure_ns // 2
         next_exposure_ns = clock.monotonic_ns() + self._period_ns
         while True:
+            now_ns = clock.monotonic_ns()
+            if next_exposure_ns - half_ns < now_ns:
+                # The host was busy past an exposure: a camera does not wait for its reader, so
+                # the exposures in between happened and were lost in the driver.
+                missed = (now_ns - next_exposure_ns + half_ns) // self._period_ns + 1
+                self.missed += int(missed)
+                next_exposure_ns += int(missed) * self._period_ns
             t_exposure_ns = next_exposure_ns
             next_exposure_ns += self._period_ns
             # The pose is sampled as it happens: at the start, middle and end of the exposure. The

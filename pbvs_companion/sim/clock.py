@@ -15,9 +15,10 @@ that is the kernel's business, not a promise; before skipping, the selector ther
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import selectors
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from concurrent.futures import Future
 from typing import Any
 
@@ -52,7 +53,12 @@ class _SkippingSelector(selectors.DefaultSelector):
 
 
 class VirtualClock:
-    """Wall-clock monotonic time plus an offset that grows whenever the loop would idle."""
+    """Wall-clock monotonic time plus an offset that grows whenever the loop would idle.
+
+    :meth:`frozen` stops it while the *simulated world* computes (rendering a frame, generating
+    sensor samples): the world's cost is the simulator's, not the daemon's, and must not show up
+    as latency or dropped frames. The daemon's own work is never frozen.
+    """
 
     def __init__(self, *, realtime: bool = False, grace_s: float = DEFAULT_GRACE_S) -> None:
         self.realtime = realtime
@@ -60,9 +66,35 @@ class VirtualClock:
         self.offset_ns = 0
         self.executor_jobs = 0
         self.skipped_waits = 0
+        self.frozen_ns = 0
+        self._frozen_at: int | None = None
+        self._freeze_depth = 0
 
     def monotonic_ns(self) -> int:
+        frozen_at = self._frozen_at
+        if frozen_at is not None:
+            return frozen_at
         return time.monotonic_ns() + self.offset_ns
+
+    @contextlib.contextmanager
+    def frozen(self) -> Iterator[None]:
+        """Hold simulated time still for the duration of the block (no-op in real time)."""
+        if self.realtime:
+            yield
+            return
+        if self._freeze_depth == 0:
+            start_real = time.monotonic_ns()
+            self._frozen_at = start_real + self.offset_ns
+        self._freeze_depth += 1
+        try:
+            yield
+        finally:
+            self._freeze_depth -= 1
+            if self._freeze_depth == 0:
+                spent = time.monotonic_ns() - start_real
+                self.offset_ns -= spent
+                self.frozen_ns += spent
+                self._frozen_at = None
 
     def advance_s(self, seconds: float) -> None:
         if seconds > 0.0:

@@ -60,6 +60,11 @@ class BandNoise:
 
     def derivative(self, t_s: float | ArrayLike, order: int = 1) -> FloatArray:
         """The ``order``-th time derivative at ``t_s`` (same shapes as :meth:`__call__`)."""
+        if isinstance(t_s, float | int):
+            # The simulator asks for one instant hundreds of times a second: skip the batching.
+            omega = 2.0 * math.pi * self.freqs_hz
+            arg = omega * float(t_s) + self.phases_rad + order * (math.pi / 2.0)
+            return np.sum(self.amps * omega**order * np.sin(arg), axis=1)
         return evaluate_together(t_s, [(self, order)])[0]
 
     def filtered(self, response: Callable[[NDArray[np.complex128]], NDArray[np.complex128]]) -> BandNoise:

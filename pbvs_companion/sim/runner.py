@@ -137,14 +137,16 @@ class _World:
     # --- gimbal emulator hooks ------------------------------------------------------------------
     def body_state(self, t_s: float) -> BodyState:
         """The gimbal emulator's BodyTruth: the body, with the baro/field at the camera's altitude."""
-        v = self.vehicle.state(t_s)
+        v = self.vehicle.state(t_s, geodetic=False)
         camera_down = v.position_ned_m[2] + float((v.R_nb @ self.lever_arm_b)[2])
+        # The field is looked up at the landmark: it changes by nanotesla over the few hundred metres
+        # a run covers, and a geodesic per IMU sample would cost more than the rest of the sample.
         return BodyState(
             R_nb=v.R_nb,
             omega_b_rad_s=np.asarray(v.body_rate_rad_s),
             accel_ned_m_s2=np.asarray(v.accel_ned_m_s2),
-            lat_deg=v.lat_deg,
-            lon_deg=v.lon_deg,
+            lat_deg=self.origin.lat_deg,
+            lon_deg=self.origin.lon_deg,
             alt_m=self.origin.alt_m - camera_down,
         )
 
@@ -254,11 +256,15 @@ async def simulate(options: SimOptions) -> SimResult:
     work_dir = options.work_dir or Path(tempfile.mkdtemp(prefix="pbvs-sim-"))
     work_dir.mkdir(parents=True, exist_ok=True)
 
+    loop = asyncio.get_running_loop()
+    vclock = getattr(loop, "virtual_clock", None)
+    work_guard = vclock.frozen if vclock is not None else contextlib.nullcontext
     emulator = GimbalEmulator(
         GimbalConfig(emulator=_emulator_config(scenario, world)),
         truth=world,
         jitter=world.jitter,
         disturbance=world,
+        work_guard=work_guard,
     )
     gimbal_url = await emulator.start()
     assert emulator.core is not None
@@ -312,6 +318,7 @@ async def simulate(options: SimOptions) -> SimResult:
         latency_mean_s=cam_s.latency_mean_ms / 1000.0,
         latency_jitter_s=cam_s.latency_jitter_ms / 1000.0,
         noise_sigma=cam_s.noise_sigma_grey,
+        work_guard=work_guard,
     )
     collector = _Collector(t0_ns)
     recorder = None
@@ -349,7 +356,9 @@ async def simulate(options: SimOptions) -> SimResult:
     try:
         await daemon.start()
         if "started" in hooks:
-            await hooks["started"](daemon=daemon, emulator=emulator, peer=peer, camera=sim_camera, t0_ns=t0_ns)
+            await hooks["started"](
+                daemon=daemon, emulator=emulator, peer=peer, camera=sim_camera, t0_ns=t0_ns, world=world
+            )
         end_ns = t0_ns + int(scenario.duration_s * _NS)
         while (now := clock.monotonic_ns()) < end_ns:
             if options.progress is not None:

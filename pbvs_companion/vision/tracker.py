@@ -139,19 +139,23 @@ class Tracker:
                 return Roi.around((cx, cy), tw, th).clip(self.width_px, self.height_px)
         return None
 
-    def _track_region(self, t_ns: int, shift_px: tuple[float, float]) -> Roi:
+    def _track_region(self, t_ns: int, shift_px: tuple[float, float] | None) -> Roi:
         assert self._last_center is not None
-        dt_ns = max(0, t_ns - self._last_t_ns)
-        cx = self._last_center[0] + self._velocity_px_ns[0] * dt_ns + shift_px[0]
-        cy = self._last_center[1] + self._velocity_px_ns[1] * dt_ns + shift_px[1]
+        if shift_px is None:
+            # No motion prediction from the caller: extrapolate the landmark's image velocity.
+            dt_ns = max(0, t_ns - self._last_t_ns)
+            shift_px = (self._velocity_px_ns[0] * dt_ns, self._velocity_px_ns[1] * dt_ns)
+        cx = self._last_center[0] + shift_px[0]
+        cy = self._last_center[1] + shift_px[1]
         grow = (1.0 + 2.0 * self.roi_margin) * (1.0 + self.roi_growth * self._misses)
         w = max(self.min_roi_px, self._last_size[0] * grow)
         h = max(self.min_roi_px, self._last_size[1] * grow)
         return Roi.around((cx, cy), w, h)
 
-    def update(self, gray: Gray, t_ns: int, shift_px: tuple[float, float] = (0.0, 0.0)) -> TrackResult:
+    def update(self, gray: Gray, t_ns: int, shift_px: tuple[float, float] | None = None) -> TrackResult:
         """Process one frame. ``shift_px`` is the landmark's predicted image motion since the last
-        frame from the gimbal rates (see :func:`rotation_pixel_shift`)."""
+        detection (from the camera's attitude history, or :func:`rotation_pixel_shift`); without it
+        the tracker extrapolates the landmark's own image velocity."""
         acquiring = self._state is TrackState.SEARCHING
         region = self._acquire_region() if acquiring else self._fit(self._track_region(t_ns, shift_px))
         if region is None:

@@ -72,9 +72,14 @@ def test_roi_follows_velocity_and_gimbal_shift():
     for k in range(4):
         det.where = (500.0 + 30 * k, 400.0)
         tr.update(None, k * 33_000_000)
-    r = tr.update(None, 4 * 33_000_000, shift_px=(0.0, 150.0))
-    # Constant velocity predicts u = 620; the gimbal shift moves v by 150 px.
+    r = tr.update(None, 4 * 33_000_000)
+    # Without a shift, constant image velocity predicts u = 620.
     assert r.roi.center_px[0] == pytest.approx(620.0, abs=8.0)
+    assert r.roi.center_px[1] == pytest.approx(400.0, abs=3.0)
+    det.where = (590.0, 550.0)  # the last detection was at u = 590
+    r = tr.update(None, 5 * 33_000_000, shift_px=(0.0, 150.0))
+    # A shift from the attitude history replaces the velocity guess: it already holds the motion.
+    assert r.roi.center_px[0] == pytest.approx(590.0, abs=3.0)
     assert r.roi.center_px[1] == pytest.approx(550.0, abs=3.0)
 
 

@@ -1,0 +1,74 @@
+"""The landmark's range from its apparent size: solvePnP on the four outer corners of a detection.
+
+The range is what bounds the barometer's drift (it enters the height filter as a measurement of
+dH); it needs only the landmark's physical size, not its heading. A chessboard's corners come in
+image order (clockwise from the top-left), so the correspondence to the board is found by trying
+the four turns and keeping the best fit; a rectangle's two symmetric fits give the same range.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+
+from pbvs_companion.messages import Detection
+
+# Corner noise assumed for the range's 1-sigma when the fit itself is better than this.
+_MIN_CORNER_SIGMA_PX = 0.3
+# Fits whose corners miss by more than this are not a planar rectangle of the given size.
+_MAX_REPROJECTION_PX = 3.0
+
+
+@dataclass(frozen=True, slots=True)
+class LandmarkRange:
+    """The landmark centre in the camera frame (m, shape (3,)) and its distance with 1-sigma."""
+
+    t_ns: int
+    position_cam_m: NDArray[np.float64]
+    range_m: float
+    sigma_range_m: float
+    reprojection_px: float
+
+
+def landmark_range(
+    detection: Detection,
+    width_m: float,
+    height_m: float,
+    camera_matrix: NDArray[np.float64],
+    distortion: NDArray[np.float64],
+) -> LandmarkRange | None:
+    """Range to a flat ``width_m`` x ``height_m`` landmark from its four image corners, or None."""
+    if len(detection.corners_px) != 4:
+        return None
+    image = np.asarray(detection.corners_px, dtype=np.float64).reshape(4, 2)
+    w2, h2 = width_m / 2.0, height_m / 2.0
+    best: tuple[float, NDArray[np.float64]] | None = None
+    for obj in (
+        np.array([[-w2, -h2, 0.0], [w2, -h2, 0.0], [w2, h2, 0.0], [-w2, h2, 0.0]]),
+        np.array([[-h2, -w2, 0.0], [h2, -w2, 0.0], [h2, w2, 0.0], [-h2, w2, 0.0]]),
+    ):
+        for shift in range(4 if width_m != height_m else 1):
+            pts = np.roll(obj, shift, axis=0)
+            ok, rvec, tvec = cv2.solvePnP(pts, image, camera_matrix, distortion, flags=cv2.SOLVEPNP_IPPE)
+            if not ok:
+                continue
+            proj, _ = cv2.projectPoints(pts, rvec, tvec, camera_matrix, distortion)
+            err = float(np.sqrt(np.mean(np.sum((proj.reshape(4, 2) - image) ** 2, axis=1))))
+            if tvec[2, 0] > 0.0 and (best is None or err < best[0]):
+                best = (err, tvec.reshape(3))
+        if width_m == height_m:
+            break
+    if best is None or best[0] > _MAX_REPROJECTION_PX:
+        return None
+    err, t_cam = best
+    range_m = float(np.linalg.norm(t_cam))
+    sides_px = np.linalg.norm(image - np.roll(image, 1, axis=0), axis=1)
+    size_px = float(np.mean(sides_px))
+    # Range ~ f * size / size_px: its relative error is the corners' relative error over the
+    # landmark's apparent size, averaged over the four corners.
+    sigma = range_m * max(err, _MIN_CORNER_SIGMA_PX) / (size_px * math.sqrt(2.0))
+    return LandmarkRange(detection.t_ns, t_cam, range_m, sigma, err)

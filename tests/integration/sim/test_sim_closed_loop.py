@@ -1,0 +1,98 @@
+"""Short closed-loop runs through the real daemon, pty gimbal emulator and MAVLink test peer."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import pytest
+
+from pbvs_companion.cli import main
+from pbvs_companion.sim.runner import SimOptions, run_simulation
+from pbvs_companion.sim.scenario import load_scenario, with_overrides
+
+STAT_KEYS = {"mean", "median", "p75", "p25", "max", "min", "rmse"}
+
+
+def _check_report_shape(report: dict, scenario: str, seed: int, duration_s: float) -> None:
+    for key in (
+        "scenario",
+        "seed",
+        "duration_s",
+        "fixes",
+        "lock_fraction",
+        "frame_rate_hz",
+        "latency_ms",
+        "offset_north_m",
+        "offset_east_m",
+        "error_radius_m",
+        "predicted_sigma_m",
+        "nees_mean",
+        "engaged_intervals_s",
+    ):
+        assert key in report, key
+    assert report["scenario"] == scenario
+    assert report["seed"] == seed
+    assert report["duration_s"] == pytest.approx(duration_s)
+    for key in ("offset_north_m", "offset_east_m", "error_radius_m"):
+        assert set(report[key]) == STAT_KEYS
+    assert set(report["latency_ms"]) == {"p50", "p99"}
+    assert 0.0 <= report["lock_fraction"] <= 1.0
+    assert report["frame_rate_hz"] > 0.0
+
+
+def test_gnss_dropout_engages_and_fixes_through_the_real_daemon(tmp_path):
+    scenario = with_overrides(load_scenario("gnss-dropout"), duration_s=16.0, seed=3)
+    result = run_simulation(SimOptions(scenario=scenario, work_dir=tmp_path, record=tmp_path / "run.pbvsrec"))
+    report = result.report
+    _check_report_shape(report, "gnss-dropout", 3, 16.0)
+    assert report["fixes"] > 10
+    radius = report["error_radius_m"]
+    assert math.isfinite(radius["mean"])
+    assert radius["median"] < 10.0  # sane, not a target: the targets are measured by the benchmark
+    assert report["latency_ms"]["p50"] is None or 0.0 < report["latency_ms"]["p50"] < 1000.0
+    # The daemon saw GNSS degrade (HDOP 15 from the profile) and engaged.
+    assert report["engaged_intervals_s"], report["engaged_intervals_s"]
+    status = result.status
+    assert status["gimbal_link"] == "up"
+    assert status["fc_link"] == "up"
+    assert status["camera"] == "up"
+    assert (tmp_path / "status.json").is_file()
+    assert (tmp_path / "run.pbvsrec").stat().st_size > 1000
+
+
+def test_sim_command_writes_report_and_plot(tmp_path, capsys):
+    report_path = tmp_path / "r.json"
+    plot_path = tmp_path / "p.png"
+    code = main(
+        [
+            "sim",
+            "--scenario",
+            "paper-field",
+            "--duration",
+            "6",
+            "--seed",
+            "2",
+            "--report",
+            str(report_path),
+            "--plot",
+            str(plot_path),
+            "--quiet",
+        ]
+    )
+    assert code == 0
+    out = capsys.readouterr().out
+    assert "error" in out
+    assert "radius" in out
+    assert "0.874" in out  # the paper's field figure beside ours
+    report = json.loads(report_path.read_text())
+    _check_report_shape(report, "paper-field", 2, 6.0)
+    assert plot_path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_sim_command_rejects_bad_input(tmp_path, capsys):
+    assert main(["sim", "--scenario", "no-such-scenario", "--quiet"]) == 2
+    assert capsys.readouterr().err.strip()
+    with pytest.raises(SystemExit) as exc:
+        main(["sim", "--duration", "-3"])
+    assert exc.value.code == 2
