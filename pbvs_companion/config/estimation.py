@@ -52,7 +52,17 @@ class HeightConfig(Section):
         default=1e-8, ge=0.0, le=1.0, description="random-walk PSD of the baro drift rate"
     )
     baro_bias_psd_m2_s: float = Field(default=1e-5, ge=0.0, le=1.0, description="random-walk PSD of the bias")
-    vertical_accel_psd_m2_s3: float = Field(default=0.5, gt=0.0, le=100.0)
+    vertical_accel_psd_m2_s3: float = Field(
+        default=0.5, gt=0.0, le=100.0, description="white vertical acceleration PSD without the accelerometer"
+    )
+    accel_noise_psd_m2_s3: float = Field(
+        default=1e-4, gt=0.0, le=100.0, description="white-noise PSD of the vertical accelerometer input"
+    )
+    accel_bias_prior_m_s2: float = Field(default=0.3, gt=0.0, le=10.0, description="vertical accel input bias")
+    accel_bias_psd_m2_s5: float = Field(
+        default=1e-5, ge=0.0, le=1.0, description="random-walk PSD of the accel input bias"
+    )
+    accel_timeout_s: float = Field(default=0.1, gt=0.0, le=10.0, description="hold an accel sample at most this long")
     gnss_vertical_sigma_m: float = Field(default=1.5, gt=0.0, le=100.0, description="floor for GNSS altitude")
     gnss_min_fix_type: int = Field(default=3, ge=2, le=6)
     pnp_gate_sigma: float = Field(default=4.0, gt=0.0, le=100.0)

@@ -1,7 +1,20 @@
-"""Height of the camera above the landmark: ISA barometer + GNSS/take-off reference + PnP range.
+"""Height of the camera above the landmark: ISA barometer + GNSS/take-off reference + PnP range,
+optionally driven by the gimbal IMU's vertical specific force.
 
-State ``[h, v_up, b, b_dot]``: height above the landmark plane (m), its rate (m/s), the baro
-bias (pressure altitude minus true altitude: QNH offset and drift, m) and the drift rate (m/s).
+State ``[h, v_up, b, b_dot, b_a]``: height above the landmark plane (m), its rate (m/s), the baro
+bias (pressure altitude minus true altitude: QNH offset and drift, m), the drift rate (m/s) and
+the bias of the vertical acceleration input (m/s^2: accelerometer bias seen along the vertical,
+local gravity minus standard gravity).
+
+Process model. With the accelerometer (:meth:`HeightEstimator.update_vertical_accel`) the
+measured up-acceleration ``a_m = -(f_down + g)`` is a control input, integrated sample by sample
+(zero-order hold) between filter steps: ``h += v dt + dP - b_a dP1``, ``v += dV - b_a dV1``, where
+``dP, dV`` are the double and single integrals of ``a_m`` and ``dP1, dV1`` those of 1 over the
+aided part of the step. The process noise is then the accelerometer's white noise, not the
+vehicle's manoeuvres, so the baro's white noise is averaged over many seconds instead of passing
+into ``h``. Without accelerometer samples (or after ``accel_timeout_s``) the model falls back to
+white vertical acceleration of PSD ``vertical_accel_psd_m2_s3``.
+
 Measurements (all filterpy ``KalmanFilter.update``, Joseph form):
 
 * baro: ``z = pressure_altitude(p) - landmark_alt = h + b``;
@@ -20,7 +33,55 @@ from filterpy.kalman import KalmanFilter
 
 from pbvs_companion.config.estimation import HeightConfig
 from pbvs_companion.messages import BaroSample, GnssReport, HeightEstimate
-from pbvs_companion.model.atmosphere import pressure_altitude_m
+from pbvs_companion.model.atmosphere import GRAVITY_M_S2, pressure_altitude_m
+
+_NS = 1_000_000_000
+_DIM = 5
+# Furthest an estimate is extrapolated back in time (a frame's exposure precedes its arrival).
+_MAX_BACKWARD_NS = 1_000_000_000
+
+
+def _joseph_update(kf: KalmanFilter, z: float, H: np.ndarray, var: float) -> None:
+    """filterpy's KalmanFilter.update (Joseph form) for one scalar measurement."""
+    kf.update(np.array([[z]]), R=np.array([[var]]), H=H.reshape(1, _DIM))
+
+
+class _AccelIntegral:
+    """Integrals of the up-acceleration input since the last filter step (see the module docstring)."""
+
+    __slots__ = ("aided_s", "cursor_ns", "p1_s2", "p_m", "v1_s", "v_m_s")
+
+    def __init__(self, cursor_ns: int) -> None:
+        self.p_m = 0.0
+        self.v_m_s = 0.0
+        self.p1_s2 = 0.0
+        self.v1_s = 0.0
+        self.aided_s = 0.0
+        self.cursor_ns = cursor_ns
+
+    def copy(self) -> _AccelIntegral:
+        out = _AccelIntegral(self.cursor_ns)
+        out.p_m, out.v_m_s, out.p1_s2, out.v1_s, out.aided_s = self.p_m, self.v_m_s, self.p1_s2, self.v1_s, self.aided_s
+        return out
+
+    def advance(self, t_ns: int, accel_up_m_s2: float | None, held_until_ns: int) -> None:
+        """Integrate ``accel_up_m_s2`` (held) up to ``min(t_ns, held_until_ns)``, then zero to ``t_ns``."""
+        if t_ns <= self.cursor_ns:
+            return
+        aided_end_ns = min(t_ns, held_until_ns) if accel_up_m_s2 is not None else self.cursor_ns
+        tau = max(0.0, (aided_end_ns - self.cursor_ns) / _NS)
+        if tau > 0.0:
+            a = accel_up_m_s2 if accel_up_m_s2 is not None else 0.0
+            self.p_m += self.v_m_s * tau + 0.5 * a * tau * tau
+            self.v_m_s += a * tau
+            self.p1_s2 += self.v1_s * tau + 0.5 * tau * tau
+            self.v1_s += tau
+            self.aided_s += tau
+        rest = (t_ns - self.cursor_ns) / _NS - tau
+        if rest > 0.0:
+            self.p_m += self.v_m_s * rest
+            self.p1_s2 += self.v1_s * rest
+        self.cursor_ns = t_ns
 
 
 class HeightEstimator:
@@ -29,37 +90,82 @@ class HeightEstimator:
     def __init__(self, config: HeightConfig, landmark_alt_m: float) -> None:
         self.config = config
         self.landmark_alt_m = landmark_alt_m
-        self.kf = KalmanFilter(dim_x=4, dim_z=1)
+        self.kf = KalmanFilter(dim_x=_DIM, dim_z=1)
         self.t_ns: int | None = None
         self.referenced = False
         self.rejected_pnp = 0
+        self._accel_up_m_s2: float | None = None
+        self._accel_t_ns = 0
+        self._integral: _AccelIntegral | None = None
+
+    # --- process model --------------------------------------------------------------------------
 
     def _start(self, t_ns: int, baro_height_m: float) -> None:
         cfg = self.config
-        self.kf.x = np.array([[baro_height_m], [0.0], [0.0], [0.0]])
-        self.kf.P = np.diag([cfg.baro_bias_prior_m**2, 1.0, cfg.baro_bias_prior_m**2, (1.0 / 600.0) ** 2])
+        self.kf.x = np.array([[baro_height_m], [0.0], [0.0], [0.0], [0.0]])
+        self.kf.P = np.diag(
+            [cfg.baro_bias_prior_m**2, 1.0, cfg.baro_bias_prior_m**2, (1.0 / 600.0) ** 2, cfg.accel_bias_prior_m_s2**2]
+        )
         # h and b start fully correlated: only their sum is known from the first pressure.
         self.kf.P[0, 2] = self.kf.P[2, 0] = -(cfg.baro_bias_prior_m**2) + cfg.baro_noise_m**2
         self.t_ns = t_ns
+        self._integral = _AccelIntegral(t_ns)
+
+    def _held_until_ns(self) -> int:
+        return self._accel_t_ns + round(self.config.accel_timeout_s * _NS)
+
+    def _transition(self, t_ns: int, integral: _AccelIntegral) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(F, B, Q)`` from the last filter step to ``t_ns`` (``integral`` already advanced there)."""
+        assert self.t_ns is not None
+        cfg = self.config
+        dt = (t_ns - self.t_ns) / _NS
+        F = np.eye(_DIM)
+        F[0, 1] = dt
+        F[2, 3] = dt
+        F[0, 4] = -integral.p1_s2
+        F[1, 4] = -integral.v1_s
+        B = np.array([[integral.p_m], [integral.v_m_s], [0.0], [0.0], [0.0]])
+        aided = min(integral.aided_s, dt)
+        # Velocity random walk: the accelerometer's noise while aided, the manoeuvres otherwise.
+        q_hv = cfg.accel_noise_psd_m2_s3 * aided + cfg.vertical_accel_psd_m2_s3 * (dt - aided)
+        qd, qb = cfg.baro_drift_psd_m2_s3, cfg.baro_bias_psd_m2_s
+        Q = np.zeros((_DIM, _DIM))
+        Q[:2, :2] = q_hv * np.array([[dt**2 / 3.0, dt / 2.0], [dt / 2.0, 1.0]])
+        Q[2:4, 2:4] = qd * np.array([[dt**3 / 3.0, dt**2 / 2.0], [dt**2 / 2.0, dt]]) + np.diag([qb * dt, 0.0])
+        # The input bias wanders (temperature; the camera-frame bias projects differently as the
+        # gimbal turns), but never beyond its prior.
+        Q[4, 4] = min(cfg.accel_bias_psd_m2_s5 * dt, max(0.0, cfg.accel_bias_prior_m_s2**2 - self.kf.P[4, 4]))
+        return F, B, Q
 
     def _predict(self, t_ns: int) -> None:
         assert self.t_ns is not None
-        dt = (t_ns - self.t_ns) * 1e-9
-        if dt <= 0.0:
+        assert self._integral is not None
+        if t_ns <= self.t_ns:
             return
-        cfg = self.config
-        F = np.eye(4)
-        F[0, 1] = dt
-        F[2, 3] = dt
-        qa, qd, qb = cfg.vertical_accel_psd_m2_s3, cfg.baro_drift_psd_m2_s3, cfg.baro_bias_psd_m2_s
-        Q = np.zeros((4, 4))
-        Q[:2, :2] = qa * np.array([[dt**3 / 3.0, dt**2 / 2.0], [dt**2 / 2.0, dt]])
-        Q[2:, 2:] = qd * np.array([[dt**3 / 3.0, dt**2 / 2.0], [dt**2 / 2.0, dt]]) + np.diag([qb * dt, 0.0])
-        self.kf.predict(F=F, Q=Q)
+        self._integral.advance(t_ns, self._accel_up_m_s2, self._held_until_ns())
+        F, B, Q = self._transition(t_ns, self._integral)
+        self.kf.predict(u=np.array([[1.0]]), B=B, F=F, Q=Q)
         self.t_ns = t_ns
+        self._integral = _AccelIntegral(t_ns)
 
     def _update(self, z: float, H: np.ndarray, var: float) -> None:
-        self.kf.update(np.array([[z]]), R=np.array([[var]]), H=H.reshape(1, 4))
+        _joseph_update(self.kf, z, H, var)
+
+    # --- inputs ---------------------------------------------------------------------------------
+
+    def update_vertical_accel(self, t_ns: int, accel_down_m_s2: float) -> None:
+        """One gimbal IMU sample's specific force along NED down (about -9.81 m/s^2 at rest).
+
+        The daemon computes it per IMU sample as ``(R_nc @ accel_m_s2)[2]`` with the camera
+        attitude at that sample's time. It is held until the next sample (at most
+        ``accel_timeout_s``). Samples older than the last filter step only replace the held value.
+        """
+        if not math.isfinite(accel_down_m_s2):
+            return
+        if self._integral is not None:
+            self._integral.advance(t_ns, self._accel_up_m_s2, self._held_until_ns())
+        self._accel_up_m_s2 = -(accel_down_m_s2 + GRAVITY_M_S2)
+        self._accel_t_ns = t_ns if self._integral is None else max(t_ns, self._integral.cursor_ns)
 
     def update_baro(self, sample: BaroSample) -> None:
         """Absorb one barometer sample (ISA, standard sea-level reference: the bias absorbs QNH)."""
@@ -68,7 +174,7 @@ class HeightEstimator:
             self._start(sample.t_ns, baro_height)
             return
         self._predict(sample.t_ns)
-        self._update(baro_height, np.array([1.0, 0.0, 1.0, 0.0]), self.config.baro_noise_m**2)
+        self._update(baro_height, np.array([1.0, 0.0, 1.0, 0.0, 0.0]), self.config.baro_noise_m**2)
 
     def update_gnss(self, report: GnssReport) -> bool:
         """Reference to the FC's GNSS altitude if the fix is good; True when used."""
@@ -79,7 +185,7 @@ class HeightEstimator:
             return False
         sigma = max(cfg.gnss_vertical_sigma_m, 1.5 * report.h_acc_m if math.isfinite(report.h_acc_m) else 0.0)
         self._predict(report.t_ns)
-        self._update(report.alt_m - self.landmark_alt_m, np.array([1.0, 0.0, 0.0, 0.0]), sigma**2)
+        self._update(report.alt_m - self.landmark_alt_m, np.array([1.0, 0.0, 0.0, 0.0, 0.0]), sigma**2)
         self.referenced = True
         return True
 
@@ -90,7 +196,7 @@ class HeightEstimator:
             return False
         self._predict(t_ns)
         h = cfg.takeoff_elevation_m + camera_above_ground_m - self.landmark_alt_m
-        self._update(h, np.array([1.0, 0.0, 0.0, 0.0]), cfg.takeoff_sigma_m**2)
+        self._update(h, np.array([1.0, 0.0, 0.0, 0.0, 0.0]), cfg.takeoff_sigma_m**2)
         self.referenced = True
         return True
 
@@ -99,7 +205,7 @@ class HeightEstimator:
         if self.t_ns is None or not (range_m > 0.0 and sigma_range_m > 0.0 and ray_down_cosine > 0.05):
             return False
         self._predict(t_ns)
-        H = np.array([1.0 / ray_down_cosine, 0.0, 0.0, 0.0])
+        H = np.array([1.0 / ray_down_cosine, 0.0, 0.0, 0.0, 0.0])
         innovation = range_m - float(H @ self.kf.x.ravel())
         S = float(H @ self.kf.P @ H) + sigma_range_m**2
         if innovation**2 > self.config.pnp_gate_sigma**2 * S:
@@ -109,12 +215,34 @@ class HeightEstimator:
         self.referenced = True
         return True
 
+    # --- output ---------------------------------------------------------------------------------
+
+    @property
+    def accel_aided(self) -> bool:
+        """True while vertical-acceleration samples are arriving (within ``accel_timeout_s``)."""
+        return self._accel_up_m_s2 is not None and self.t_ns is not None and self._held_until_ns() >= self.t_ns
+
     def estimate(self, t_ns: int) -> HeightEstimate | None:
-        """Height at ``t_ns`` (propagated, not stored); None until referenced."""
-        if self.t_ns is None or not self.referenced:
+        """Height at ``t_ns`` (propagated, not stored; back to 1 s before the last step); None until referenced."""
+        if self.t_ns is None or self._integral is None or not self.referenced:
             return None
-        dt = max(0.0, (t_ns - self.t_ns) * 1e-9)
-        h = float(self.kf.x[0, 0] + self.kf.x[1, 0] * dt)
-        var = float(self.kf.P[0, 0] + 2 * dt * self.kf.P[0, 1] + dt * dt * self.kf.P[1, 1])
-        var += self.config.vertical_accel_psd_m2_s3 * dt**3 / 3.0
-        return HeightEstimate(t_ns=max(t_ns, self.t_ns), height_above_landmark_m=h, sigma_m=math.sqrt(var))
+        x = self.kf.x.ravel()
+        P = self.kf.P
+        if t_ns < self.t_ns:
+            # Before the last step (an exposure time): step back along the velocity.
+            back_s = min(self.t_ns - t_ns, _MAX_BACKWARD_NS) / _NS
+            h = float(x[0] - x[1] * back_s)
+            var = float(P[0, 0] - 2.0 * back_s * P[0, 1] + back_s**2 * P[1, 1])
+            q = self.config.accel_noise_psd_m2_s3 if self.accel_aided else self.config.vertical_accel_psd_m2_s3
+            var += q * back_s**3 / 3.0
+            return HeightEstimate(
+                t_ns=self.t_ns - round(back_s * _NS), height_above_landmark_m=h, sigma_m=math.sqrt(var)
+            )
+        integral = self._integral.copy()
+        integral.advance(t_ns, self._accel_up_m_s2, self._held_until_ns())
+        if t_ns == self.t_ns:
+            return HeightEstimate(t_ns=t_ns, height_above_landmark_m=float(x[0]), sigma_m=math.sqrt(float(P[0, 0])))
+        F, B, Q = self._transition(t_ns, integral)
+        h = float(F[0] @ x + B[0, 0])
+        var = float(F[0] @ P @ F[0] + Q[0, 0])
+        return HeightEstimate(t_ns=t_ns, height_above_landmark_m=h, sigma_m=math.sqrt(var))

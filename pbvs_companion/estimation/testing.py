@@ -15,6 +15,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
+from pbvs_companion.config.estimation import HeightConfig
 from pbvs_companion.messages import BaroSample, ImuSample
 from pbvs_companion.model.atmosphere import GRAVITY_M_S2, altitude_pressure_pa
 from pbvs_companion.model.rotation import camera_to_ned
@@ -430,47 +431,180 @@ def position_filter_monte_carlo(
     )
 
 
+# Normal gravity at the paper's landmark (26.05 N, Somigliana): the height filter adds the
+# standard 9.80665, so its accelerometer-bias state has to absorb the difference.
+LOCAL_GRAVITY_M_S2 = 9.7893
+
+
+@dataclass(slots=True)
+class HeightRun:
+    """One run of :func:`height_outage_run`: the estimate against truth over the outage."""
+
+    t_s: NDArray[np.float64]
+    error_m: NDArray[np.float64]  # estimate minus truth
+    sigma_m: NDArray[np.float64]  # the estimate's own 1-sigma
+
+    @property
+    def rms_m(self) -> float:
+        return float(np.sqrt(np.mean(self.error_m**2)))
+
+    @property
+    def max_m(self) -> float:
+        return float(np.max(np.abs(self.error_m)))
+
+    @property
+    def mean_nees(self) -> float:
+        """Mean of (error / sigma)^2: 1 for an honest sigma."""
+        return float(np.mean((self.error_m / self.sigma_m) ** 2))
+
+    @property
+    def within_2_sigma(self) -> float:
+        """Share of the samples with |error| <= 2 sigma (0.954 for an honest Gaussian sigma)."""
+        return float(np.mean(np.abs(self.error_m) <= 2.0 * self.sigma_m))
+
+
+def _band(rng: np.random.Generator, t_s: NDArray[np.float64], rms: float, low_hz: float, high_hz: float, tones: int):
+    """Band-limited noise (sum of sinusoids, vectorised) and its second derivative."""
+    f = rng.uniform(low_hz, high_hz, tones)
+    ph = rng.uniform(0.0, 2.0 * math.pi, tones)
+    amp = rms * math.sqrt(2.0 / tones)
+    arg = 2.0 * math.pi * np.outer(t_s, f) + ph
+    s = np.sin(arg)
+    return amp * s.sum(axis=1), -(amp * s * (2.0 * math.pi * f) ** 2).sum(axis=1)
+
+
+def height_outage_run(
+    outage_s: float = 600.0,
+    drift_m: float = 0.5,
+    pnp: bool = True,
+    pnp_sigma_fraction: float = 0.02,
+    seed: int = 0,
+    baro_noise_m: float = 0.3,
+    baro_rate_hz: float = 25.0,
+    drift: str = "linear",
+    accel: bool = True,
+    imu_rate_hz: float = 200.0,
+    accel_bias_m_s2: float = 0.1,
+    tilt_error_rms_deg: float = 0.3,
+    pnp_rate_hz: float = 2.0,
+    config: HeightConfig | None = None,
+) -> HeightRun:
+    """GNSS good for 60 s, then an ``outage_s`` outage; baro drifting ``drift_m`` per 10 min.
+
+    Truth: the camera climbs and descends 3-8 m above a landmark at 10 m MSL (90 s period),
+    10-15 m away, with a gust response on top (5 cm RMS, 0.05-0.5 Hz, about 0.2 m/s^2 RMS).
+    Sensors:
+
+    * baro at ``baro_rate_hz``, white ``baro_noise_m``, QNH 500 Pa off standard; ``drift`` is
+      ``"linear"`` (exactly ``drift_m`` per 600 s) or ``"random_walk"`` (``drift_m`` 1-sigma per
+      600 s, as the simulator's paper-field scenario);
+    * GNSS altitude at 5 Hz (white, sigma 1.5 m) before the outage;
+    * PnP range at ``pnp_rate_hz`` with ``pnp_sigma_fraction`` of range (white);
+    * if ``accel``, the down specific force at ``imu_rate_hz`` as the daemon would form it from the
+      gimbal IMU and the AHRS: local gravity (not the standard value), white noise 0.05 m/s^2 and
+      1.5 m/s^2 RMS 40-120 Hz vibration per axis, a camera-frame bias of ``accel_bias_m_s2`` per
+      axis (random signs) plus a 0.02 m/s^2 / 10 min random walk, projected through the turning
+      gimbal (:func:`manoeuvre_attitude`), and the AHRS tilt error (``tilt_error_rms_deg`` per
+      axis, 0.01-0.2 Hz) acting on 1 m/s^2 stop-and-go horizontal accelerations.
+
+    ``config`` defaults to ``HeightConfig(baro_noise_m=baro_noise_m)``.
+    """
+    from pbvs_companion.estimation.height import HeightEstimator
+    from pbvs_companion.messages import GnssReport
+
+    rng = np.random.default_rng(seed)
+    truth_rng = np.random.default_rng(seed + 1000)
+    landmark_alt = 10.0
+    est = HeightEstimator(config or HeightConfig(baro_noise_m=baro_noise_m), landmark_alt)
+    baro_rng = np.random.default_rng(seed + 2000)
+    qnh_pa = 101_825.0
+    total = 60.0 + outage_s
+    n_baro = round(total * baro_rate_hz)
+    t_baro = np.arange(n_baro) / baro_rate_hz
+
+    def truth(t: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        w = 2.0 * math.pi / 90.0
+        wob, wob_acc = _band(np.random.default_rng(seed + 1000), t, 0.05, 0.05, 0.5, 8)
+        return 5.5 + 2.5 * np.sin(w * t) + wob, -2.5 * w * w * np.sin(w * t) + wob_acc
+
+    h_true, _ = truth(t_baro)
+    if drift == "linear":
+        drift_at = drift_m / 600.0 * t_baro
+    else:
+        drift_at = np.cumsum(baro_rng.normal(0.0, drift_m * math.sqrt(1.0 / (baro_rate_hz * 600.0)), n_baro))
+    apparent = landmark_alt + h_true + drift_at + baro_rng.normal(0.0, baro_noise_m, n_baro)
+    del truth_rng
+
+    # Accelerometer events, merged with the baro ones in time order.
+    events: list[tuple[float, int, float]] = []
+    if accel:
+        n_imu = round(total * imu_rate_hz)
+        t_imu = np.arange(n_imu) / imu_rate_hz
+        _, a_up = truth(t_imu)
+        imu_rng = np.random.default_rng(seed + 3000)
+        # The camera's down axis in the camera frame as the gimbal turns (20 Hz, interpolated).
+        t_att = np.arange(0.0, total + 0.1, 0.05)
+        attitude = manoeuvre_attitude(seed)
+        down_c = np.array([attitude(float(t))[2, :] for t in t_att])
+        down_c = np.stack([np.interp(t_imu, t_att, down_c[:, i]) for i in range(3)], axis=1)
+        bias_c = accel_bias_m_s2 * imu_rng.choice([-1.0, 1.0], 3)
+        bias_walk = np.cumsum(imu_rng.normal(0.0, 0.02 * math.sqrt(1.0 / (imu_rate_hz * 600.0)), (n_imu, 3)), axis=0)
+        bias_down = ((bias_c + bias_walk) * down_c).sum(axis=1)
+        vib, _ = _band(imu_rng, t_imu, 1.5, 40.0, 120.0, 40)
+        tilt_n, _ = _band(imu_rng, t_imu, math.radians(tilt_error_rms_deg), 0.01, 0.2, 12)
+        tilt_e, _ = _band(imu_rng, t_imu, math.radians(tilt_error_rms_deg), 0.01, 0.2, 12)
+        horiz = stop_and_go_acceleration(1.0, seed, rest_s=0.0, end_s=total)
+        t_h = np.arange(0.0, total + 0.1, 0.02)
+        a_h = np.array([horiz(float(t))[:2] for t in t_h])
+        a_n = np.interp(t_imu, t_h, a_h[:, 0])
+        a_e = np.interp(t_imu, t_h, a_h[:, 1])
+        # (I + [d]x) f for a small attitude error d: first order in the horizontal acceleration,
+        # second order in gravity.
+        leak = tilt_n * a_e - tilt_e * a_n + LOCAL_GRAVITY_M_S2 * (tilt_n**2 + tilt_e**2) / 2.0
+        f_down = -a_up - LOCAL_GRAVITY_M_S2 + imu_rng.normal(0.0, 0.05, n_imu) + vib + bias_down + leak
+        events.extend((float(t), 0, float(f)) for t, f in zip(t_imu, f_down, strict=True))
+    events.extend((float(t), 1, float(k)) for k, t in enumerate(t_baro))
+    events.sort(key=lambda e: (e[0], e[1]))
+
+    pnp_every = max(1, round(baro_rate_hz / pnp_rate_hz))
+    gnss_every = max(1, round(baro_rate_hz / 5.0))
+    times: list[float] = []
+    errors: list[float] = []
+    sigmas: list[float] = []
+    for t, kind, value in events:
+        t_ns = round(t * 1e9)
+        if kind == 0:
+            est.update_vertical_accel(t_ns, value)
+            continue
+        k = int(value)
+        est.update_baro(BaroSample(t_ns, altitude_pressure_pa(float(apparent[k]), qnh_pa), 20.0))
+        h = float(h_true[k])
+        if t < 60.0 and k % gnss_every == 0:
+            alt = landmark_alt + h + rng.normal(0.0, 1.5)
+            est.update_gnss(GnssReport(t_ns, 3, 0.9, 1.0, 12, 26.0, 119.0, alt))
+        if pnp and k % pnp_every == 0 and t > 1.0:
+            ground = 12.5 + 2.5 * math.sin(2 * math.pi * t / 140.0)
+            rng_m = math.hypot(h, ground)
+            est.update_pnp_range(
+                t_ns, rng_m * (1.0 + rng.normal(0.0, pnp_sigma_fraction)), pnp_sigma_fraction * rng_m, h / rng_m
+            )
+        if t >= 60.0:
+            out = est.estimate(t_ns)
+            assert out is not None
+            times.append(t)
+            errors.append(out.height_above_landmark_m - h)
+            sigmas.append(out.sigma_m)
+    return HeightRun(np.asarray(times), np.asarray(errors), np.asarray(sigmas))
+
+
 def height_outage_scenario(
     outage_s: float = 600.0,
     drift_m: float = 0.5,
     pnp: bool = True,
     pnp_sigma_fraction: float = 0.02,
     seed: int = 0,
+    **kwargs: object,
 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """GNSS good for 60 s, then an ``outage_s`` outage; baro drifting ``drift_m`` per 10 min.
-
-    The UAV hovers and moves 3-8 m above a landmark at 10 m MSL, 10-15 m away; baro at 25 Hz,
-    GNSS altitude at 5 Hz (sigma 1.5 m), PnP range at 10 Hz with ``pnp_sigma_fraction`` of range.
-    Returns ``(t_s, error_m)`` over the outage.
-    """
-    from pbvs_companion.config.estimation import HeightConfig
-    from pbvs_companion.estimation.height import HeightEstimator
-    from pbvs_companion.messages import GnssReport
-
-    rng = np.random.default_rng(seed)
-    landmark_alt = 10.0
-    est = HeightEstimator(HeightConfig(), landmark_alt)
-    baro = BaroSimulator(BaroSimConfig(qnh_pa=101_825.0, drift_m_per_s=drift_m / 600.0, noise_m=0.3, seed=seed))
-    total = 60.0 + outage_s
-    times: list[float] = []
-    errors: list[float] = []
-    for k in range(round(total * 25.0)):
-        t = k / 25.0
-        h_true = 5.5 + 2.5 * math.sin(2 * math.pi * t / 90.0)
-        ground = 12.5 + 2.5 * math.sin(2 * math.pi * t / 140.0)
-        t_ns = round(t * 1e9)
-        est.update_baro(baro.sample(t, landmark_alt + h_true))
-        if t < 60.0 and k % 5 == 0:
-            alt = landmark_alt + h_true + rng.normal(0.0, 1.5)
-            est.update_gnss(GnssReport(t_ns, 3, 0.9, 1.0, 12, 26.0, 119.0, alt))
-        if pnp and k % 25 in (0, 12) and t > 1.0:
-            rng_m = math.hypot(h_true, ground)
-            est.update_pnp_range(
-                t_ns, rng_m * (1.0 + rng.normal(0.0, pnp_sigma_fraction)), pnp_sigma_fraction * rng_m, h_true / rng_m
-            )
-        if t >= 60.0:
-            out = est.estimate(t_ns)
-            assert out is not None
-            times.append(t)
-            errors.append(out.height_above_landmark_m - h_true)
-    return np.asarray(times), np.asarray(errors)
+    """:func:`height_outage_run` as ``(t_s, error_m)`` over the outage."""
+    run = height_outage_run(outage_s, drift_m, pnp, pnp_sigma_fraction, seed, **kwargs)  # type: ignore[arg-type]
+    return run.t_s, run.error_m
