@@ -46,12 +46,14 @@ class HeightConfig(Section):
     reference: Literal["gnss", "takeoff"] = "gnss"
     takeoff_elevation_m: float | None = Field(default=None, ge=-500.0, le=9000.0)
     takeoff_sigma_m: float = Field(default=0.3, gt=0.0, le=100.0)
-    baro_noise_m: float = Field(default=0.3, gt=0.0, le=100.0)
+    baro_noise_m: float = Field(default=0.15, gt=0.0, le=100.0, description="white, 1 sigma per sample")
     baro_bias_prior_m: float = Field(default=200.0, gt=0.0, le=10000.0, description="QNH unknown")
     baro_drift_psd_m2_s3: float = Field(
         default=1e-8, ge=0.0, le=1.0, description="random-walk PSD of the baro drift rate"
     )
-    baro_bias_psd_m2_s: float = Field(default=1e-5, ge=0.0, le=1.0, description="random-walk PSD of the bias")
+    baro_bias_psd_m2_s: float = Field(
+        default=4.2e-4, ge=0.0, le=1.0, description="random-walk PSD of the bias: 0.5 m 1-sigma per 10 min"
+    )
     vertical_accel_psd_m2_s3: float = Field(
         default=0.5, gt=0.0, le=100.0, description="white vertical acceleration PSD without the accelerometer"
     )
@@ -60,7 +62,7 @@ class HeightConfig(Section):
     )
     accel_bias_prior_m_s2: float = Field(default=0.3, gt=0.0, le=10.0, description="vertical accel input bias")
     accel_bias_psd_m2_s5: float = Field(
-        default=1e-5, ge=0.0, le=1.0, description="random-walk PSD of the accel input bias"
+        default=4e-5, ge=0.0, le=1.0, description="random-walk PSD of the accel input bias"
     )
     accel_timeout_s: float = Field(default=0.1, gt=0.0, le=10.0, description="hold an accel sample at most this long")
     gnss_vertical_sigma_m: float = Field(default=1.5, gt=0.0, le=100.0, description="floor for GNSS altitude")

@@ -479,14 +479,14 @@ def height_outage_run(
     pnp: bool = True,
     pnp_sigma_fraction: float = 0.02,
     seed: int = 0,
-    baro_noise_m: float = 0.3,
-    baro_rate_hz: float = 25.0,
+    baro_noise_m: float = 0.15,
+    baro_rate_hz: float = 50.0,
     drift: str = "linear",
     accel: bool = True,
     imu_rate_hz: float = 200.0,
     accel_bias_m_s2: float = 0.1,
     tilt_error_rms_deg: float = 0.3,
-    pnp_rate_hz: float = 2.0,
+    pnp_rate_hz: float = 10.0,
     config: HeightConfig | None = None,
 ) -> HeightRun:
     """GNSS good for 60 s, then an ``outage_s`` outage; baro drifting ``drift_m`` per 10 min.
@@ -513,7 +513,6 @@ def height_outage_run(
     from pbvs_companion.messages import GnssReport
 
     rng = np.random.default_rng(seed)
-    truth_rng = np.random.default_rng(seed + 1000)
     landmark_alt = 10.0
     est = HeightEstimator(config or HeightConfig(baro_noise_m=baro_noise_m), landmark_alt)
     baro_rng = np.random.default_rng(seed + 2000)
@@ -533,7 +532,6 @@ def height_outage_run(
     else:
         drift_at = np.cumsum(baro_rng.normal(0.0, drift_m * math.sqrt(1.0 / (baro_rate_hz * 600.0)), n_baro))
     apparent = landmark_alt + h_true + drift_at + baro_rng.normal(0.0, baro_noise_m, n_baro)
-    del truth_rng
 
     # Accelerometer events, merged with the baro ones in time order.
     events: list[tuple[float, int, float]] = []

@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 import pytest
 
@@ -12,7 +10,7 @@ from pbvs_companion.control.testing import DEFAULT_INTRINSICS, pointing_joints, 
 from pbvs_companion.estimation.attitude import AttitudeHistory
 from pbvs_companion.estimation.fix import compute_fix
 from pbvs_companion.estimation.height import HeightEstimator
-from pbvs_companion.estimation.testing import BaroSimConfig, BaroSimulator, height_outage_scenario
+from pbvs_companion.estimation.testing import BaroSimConfig, BaroSimulator, height_outage_run
 from pbvs_companion.messages import Detection, HeightEstimate
 from pbvs_companion.model.geodesy import local_ne_m
 from pbvs_companion.model.rotation import camera_in_body
@@ -66,10 +64,18 @@ def test_height_referenced_by_takeoff_elevation() -> None:
     assert out.height_above_landmark_m == pytest.approx(-2.0 + 10.0, abs=0.4)
 
 
-def test_height_over_a_10_minute_outage_with_pnp() -> None:
-    """0.5 m / 10 min baro drift; the issue asks <= 0.15 m. RMS meets it; the max does not (see docs)."""
-    _, err_pnp = height_outage_scenario(outage_s=600.0, pnp=True, seed=1)
-    rms_pnp = math.sqrt(float(np.mean(err_pnp**2)))
-    assert rms_pnp <= 0.15
-    assert abs(float(np.mean(err_pnp[-1500:]))) <= 0.05  # the drift is bounded: no trend left
-    assert float(np.max(np.abs(err_pnp))) < 0.6
+@pytest.mark.parametrize(("seed", "drift"), [(0, "linear"), (1, "random_walk")])
+def test_height_over_a_10_minute_outage_with_pnp(seed: int, drift: str) -> None:
+    """The issue's target: 0.5 m / 10 min baro drift, PnP fused, |error| <= 0.15 m over 10 min.
+
+    The scenario (see height_outage_run) is the paper-field baro (0.15 m white at 50 Hz), PnP at
+    10 Hz (2% of range) and the gimbal IMU's vertical specific force with bias, vibration and
+    AHRS tilt error; tools/estimation_targets.py --height-only measures more seeds and cases.
+    """
+    run = height_outage_run(outage_s=600.0, pnp=True, seed=seed, drift=drift)
+    assert run.t_s[-1] - run.t_s[0] >= 599.9
+    assert run.max_m <= 0.15
+    assert run.rms_m <= 0.05
+    # The reported sigma is honest: mean NEES near 1, and about 95% of errors within 2 sigma.
+    assert 0.5 <= run.mean_nees <= 1.6
+    assert run.within_2_sigma >= 0.9
