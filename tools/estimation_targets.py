@@ -89,6 +89,7 @@ HEIGHT_CASES: tuple[tuple[str, dict[str, object]], ...] = (
         "harsh baro 0.3 m @ 25 Hz, PnP 10 Hz, default config (baro_noise_m 0.15)",
         {"baro_noise_m": 0.3, "baro_rate_hz": 25.0, "config": HeightConfig()},
     ),
+    ("paper-field baro, PnP 10 Hz with a 0.5% scale error (focal length)", {"pnp_scale_error": 0.005}),
     ("paper-field baro, no accelerometer (fallback model)", {"accel": False}),
     (
         "harsh baro, PnP 2 Hz, no accelerometer (the previous scenario)",

@@ -487,6 +487,7 @@ def height_outage_run(
     accel_bias_m_s2: float = 0.1,
     tilt_error_rms_deg: float = 0.3,
     pnp_rate_hz: float = 10.0,
+    pnp_scale_error: float = 0.0,
     config: HeightConfig | None = None,
 ) -> HeightRun:
     """GNSS good for 60 s, then an ``outage_s`` outage; baro drifting ``drift_m`` per 10 min.
@@ -499,7 +500,8 @@ def height_outage_run(
       ``"linear"`` (exactly ``drift_m`` per 600 s) or ``"random_walk"`` (``drift_m`` 1-sigma per
       600 s, as the simulator's paper-field scenario);
     * GNSS altitude at 5 Hz (white, sigma 1.5 m) before the outage;
-    * PnP range at ``pnp_rate_hz`` with ``pnp_sigma_fraction`` of range (white);
+    * PnP range at ``pnp_rate_hz`` with ``pnp_sigma_fraction`` of range (white), times
+      ``1 + pnp_scale_error`` (a focal-length or marker-size error: unobservable, not in sigma);
     * if ``accel``, the down specific force at ``imu_rate_hz`` as the daemon would form it from the
       gimbal IMU and the AHRS: local gravity (not the standard value), white noise 0.05 m/s^2 and
       1.5 m/s^2 RMS 40-120 Hz vibration per axis, a camera-frame bias of ``accel_bias_m_s2`` per
@@ -584,7 +586,10 @@ def height_outage_run(
             ground = 12.5 + 2.5 * math.sin(2 * math.pi * t / 140.0)
             rng_m = math.hypot(h, ground)
             est.update_pnp_range(
-                t_ns, rng_m * (1.0 + rng.normal(0.0, pnp_sigma_fraction)), pnp_sigma_fraction * rng_m, h / rng_m
+                t_ns,
+                rng_m * (1.0 + pnp_scale_error) * (1.0 + rng.normal(0.0, pnp_sigma_fraction)),
+                pnp_sigma_fraction * rng_m,
+                h / rng_m,
             )
         if t >= 60.0:
             out = est.estimate(t_ns)
