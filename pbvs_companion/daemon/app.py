@@ -241,7 +241,11 @@ class Daemon:
 
     def _on_gimbal_message(self, message: Any) -> None:
         if isinstance(message, ImuSample):
-            self.attitude.update(message)
+            if self.attitude.update(message) is not None:
+                # The vertical specific force carries the height between barometer samples.
+                R_nc = self.attitude.history.rotation_at(message.t_ns)
+                if R_nc is not None:
+                    self.height.update_vertical_accel(message.t_ns, float((R_nc @ np.asarray(message.accel_m_s2))[2]))
         elif isinstance(message, BaroSample):
             self.height.update_baro(message)
             if self._takeoff_pending:
@@ -305,6 +309,7 @@ class Daemon:
             if every and frame.seq % every == 0:
                 self._record_frame(frame)
         usable = [(d, lm) for d in detections if (lm := self._landmark_for(d)) is not None]
+        self._notify("frame", (frame.seq, frame.t_exposure_ns, len(usable)))
         if not usable:
             change = self.modes.on_frame(now, None)
             self._after_mode_change(change)

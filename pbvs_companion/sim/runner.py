@@ -218,6 +218,7 @@ class _Collector:
         self.latencies_ms: list[float] = []
         self.detections: list[Detection] = []
         self.engaged: list[tuple[float, bool]] = []
+        self.frames_detected: dict[int, bool] = {}
 
     def __call__(self, kind: str, payload: Any) -> None:
         if kind == "estimate":
@@ -227,6 +228,9 @@ class _Collector:
         elif kind == "fc_output":
             estimate, sent_ns = payload
             self.latencies_ms.append((sent_ns - estimate.t_ns) / 1e6)
+        elif kind == "frame":
+            seq, _, detected = payload
+            self.frames_detected[seq] = detected > 0
         elif kind == "detection":
             self.detections.append(payload)
         elif kind == "transition":
@@ -410,8 +414,9 @@ def _trace(
         truth_n = truth_e = np.empty(0)
     frames = list(sim_camera.truth_log)
     frame_t = np.array([(f.t_exposure_ns - t0_ns) / _NS for f in frames])
-    locked_times = np.array(sorted((d.t_ns - t0_ns) / _NS for d in collector.detections))
-    frame_locked = np.isin(np.round(frame_t, 4), np.round(locked_times, 4)) if len(frame_t) else np.empty(0, bool)
+    # A frame is locked when the daemon processed it and found the landmark; a frame it never got
+    # to (dropped while it was busy) is not.
+    frame_locked = np.array([collector.frames_detected.get(f.seq, False) for f in frames], dtype=bool)
     dense_t = np.arange(0.0, scenario.duration_s, 1.0 / _TRUTH_PLOT_HZ)
     dense = world.vehicle.sample(dense_t)
     engaged_t = np.array([0.0] + [e[0] for e in collector.engaged])
