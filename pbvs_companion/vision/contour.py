@@ -6,11 +6,11 @@ import numpy as np
 
 from pbvs_companion.messages import Detection
 from pbvs_companion.vision.detector import Gray, Roi, cut, diagonal_center
-from pbvs_companion.vision.lattice import board_points, find_squares, fit_board, order_image_corners, outer_corners
+from pbvs_companion.vision.lattice import board_points, locate_board, order_image_corners, outer_corners
 
 # Cost model (tools/vision_bench.py, 2-core x86, one thread, p99 with margin).
 _COST_FIXED_MS = 0.3
-_COST_MS_PER_MPX = 9.0
+_COST_MS_PER_MPX = 12.0  # includes the second pass on a miss
 _COST_MS_PER_MPX_RESIZE = 1.5
 
 
@@ -26,7 +26,7 @@ class ContourDetector:
         pattern: tuple[int, int] = (8, 6),
         *,
         max_work_px: int = 1_200_000,
-        max_roi_work_px: int = 400_000,
+        max_roi_work_px: int = 700_000,
         cpu_factor: float = 1.0,
     ) -> None:
         self.name = "contour"
@@ -37,22 +37,20 @@ class ContourDetector:
 
     def cost_ms(self, width_px: int, height_px: int) -> float:
         area = width_px * height_px
-        cap = self._cap(width_px, height_px)
+        cap = self._cap(area >= 1_500_000)
         work = min(area, cap)
         resize = _COST_MS_PER_MPX_RESIZE * area / 1e6 if area > cap else 0.0
         return self.cpu_factor * (_COST_FIXED_MS + _COST_MS_PER_MPX * work / 1e6 + resize)
 
-    def _cap(self, width_px: int, height_px: int, frame: tuple[int, int] | None = None) -> int:
-        # A region smaller than a frame is a tracking ROI: the board fills a good part of it.
-        return self.max_work_px if width_px * height_px > 4 * self.max_roi_work_px else self.max_roi_work_px
+    def _cap(self, whole_frame: bool) -> int:
+        # The whole frame is an acquisition (reduced scale); a smaller region is a tracking ROI.
+        return self.max_work_px if whole_frame else self.max_roi_work_px
 
     def detect(self, gray: Gray, roi: Roi | None, t_ns: int) -> list[Detection]:
-        r = roi or Roi(0, 0, gray.shape[1], gray.shape[0])
-        work = cut(gray, roi, self._cap(r.w, r.h))
+        work = cut(gray, roi, self._cap(roi is None))
         if work is None:
             return []
-        centers, sides = find_squares(work.image)
-        fit = fit_board(centers, sides, self.cols, self.rows)
+        fit = locate_board(work.image, self.cols, self.rows)
         if fit is None:
             return []
         corners = work.to_full(board_points(fit, outer_corners(self.cols, self.rows)))

@@ -104,7 +104,7 @@ def work_scale(width_px: int, height_px: int, max_work_px: int) -> float:
 
 
 def cut(gray: Gray, roi: Roi | None, max_work_px: int) -> WorkImage | None:
-    """The ROI (clipped; the whole frame if None), reduced with INTER_AREA to at most ``max_work_px``."""
+    """The ROI (clipped; the whole frame if None), reduced to at most ``max_work_px`` pixels."""
     if gray.ndim != 2:
         raise ValueError(f"expected a grayscale image, got shape {gray.shape}")
     h, w = gray.shape
@@ -115,7 +115,9 @@ def cut(gray: Gray, roi: Roi | None, max_work_px: int) -> WorkImage | None:
     s = work_scale(r.w, r.h, max_work_px)
     if s < 1.0:
         size = (max(8, round(r.w * s)), max(8, round(r.h * s)))
-        crop = cv2.resize(crop, size, interpolation=cv2.INTER_AREA)
+        # INTER_AREA averages (no aliasing) but costs ~3 ms/MP at non-integer ratios; above 0.8
+        # bilinear loses little.
+        crop = cv2.resize(crop, size, interpolation=cv2.INTER_AREA if s < 0.8 else cv2.INTER_LINEAR)
         s = size[0] / r.w  # the exact scale actually used
     return WorkImage(crop, r.x, r.y, s)
 

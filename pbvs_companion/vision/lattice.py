@@ -58,7 +58,12 @@ def _quad(cnt: NDArray[np.int32], perimeter: float) -> NDArray[np.int32] | None:
 
 
 def find_squares(
-    gray: NDArray[np.uint8], *, block_px: int | None = None, c: float = 25.0, min_side_px: float = 3.0
+    gray: NDArray[np.uint8],
+    *,
+    block_px: int | None = None,
+    c: float = 25.0,
+    min_side_px: float = 3.0,
+    erode_px: int = 3,
 ) -> tuple[Array, Array]:
     """Dark quadrilateral blobs: their centroids, shape (n, 2), and sides sqrt(area), shape (n,)."""
     h, w = gray.shape
@@ -66,7 +71,7 @@ def find_squares(
     block = _odd(block_px if block_px is not None else min(h, w) / 8.0)
     binary = cv2.adaptiveThreshold(img, 255, cv2.ADAPTIVE_THRESH_MEAN_C, cv2.THRESH_BINARY_INV, min(block, 255), c)
     # Dilating the bright part = eroding the dark squares: they then no longer touch at corners.
-    binary = cv2.erode(binary, np.ones((3, 3), np.uint8))
+    binary = cv2.erode(binary, cv2.getStructuringElement(cv2.MORPH_RECT, (erode_px, erode_px)))
     contours, hierarchy = cv2.findContours(binary, cv2.RETR_CCOMP, cv2.CHAIN_APPROX_SIMPLE)
     if hierarchy is None:
         return np.zeros((0, 2)), np.zeros(0)
@@ -207,22 +212,41 @@ def _to_board(
     """Board square coordinates for lattice indices: the basis and the cols x rows window holding
     the most squares (at least ``min_count``). Returns x, y and the mask of squares inside."""
     best: tuple[int, NDArray[np.int64], NDArray[np.int64], NDArray[np.bool_]] | None = None
+    n = len(ab)
     for su, sv in _BASES:
         x = ab[:, 0] * su[0] + ab[:, 1] * sv[0]
         y = ab[:, 0] * su[1] + ab[:, 1] * sv[1]
-        if int(x.max() - x.min()) + 1 < cols - 1 or int(y.max() - y.min()) + 1 < rows - 1:
+        x = x - x.min()
+        y = y - y.min()
+        xw, yw = int(x.max()) + 1, int(y.max()) + 1
+        if xw < cols - 1 or yw < rows - 1 or xw > 3 * cols or yw > 3 * rows:
             continue
-        for x0 in range(int(x.min()), max(int(x.min()), int(x.max()) - cols + 1) + 1):
-            for y0 in range(int(y.min()), max(int(y.min()), int(y.max()) - rows + 1) + 1):
-                inside = (x >= x0) & (x < x0 + cols) & (y >= y0) & (y < y0 + rows)
-                count = int(inside.sum())
-                if count >= min_count and (best is None or count > best[0]):
-                    best = (count, x - x0, y - y0, inside)
+        # Squares per cols x rows window, for every window position at once (summed-area table).
+        grid = np.zeros((yw + rows, xw + cols), np.int32)
+        np.add.at(grid, (y, x), 1)
+        if grid.max() > 1:
+            continue  # two squares on one board position: not this basis
+        sat = np.zeros((grid.shape[0] + 1, grid.shape[1] + 1), np.int32)
+        sat[1:, 1:] = grid.cumsum(0).cumsum(1)
+        ny, nx = max(1, yw - rows + 1), max(1, xw - cols + 1)
+        counts = (
+            sat[rows : rows + ny, cols : cols + nx]
+            - sat[:ny, cols : cols + nx]
+            - sat[rows : rows + ny, :nx]
+            + sat[:ny, :nx]
+        )
+        k = int(np.argmax(counts))
+        count = int(counts.flat[k])
+        if count < min_count or (best is not None and count <= best[0]):
+            continue
+        y0, x0 = divmod(k, nx)
+        inside = (x >= x0) & (x < x0 + cols) & (y >= y0) & (y < y0 + rows)
+        best = (count, x - x0, y - y0, inside)
+        if count == n:
+            break  # every square fits: no other basis can do better
     if best is None:
         return None
     _, x, y, inside = best
-    if len({(int(i), int(j)) for i, j in zip(x[inside], y[inside], strict=True)}) != int(inside.sum()):
-        return None
     return x, y, inside
 
 
@@ -271,6 +295,17 @@ def fit_board(centers: Array, sides: Array, cols: int, rows: int, max_missing: i
         if rms > 0.2 * square + 0.5:
             continue
         return BoardFit(H=H, cols=cols, rows=rows, square_px=square, rms_px=rms)
+    return None
+
+
+def locate_board(gray: NDArray[np.uint8], cols: int, rows: int) -> BoardFit | None:
+    """find_squares + fit_board; if that fails, once more with a wider dilation of the bright part
+    (motion blur smears the dark squares into each other at their corners)."""
+    for erode_px in (3, 5):
+        centers, sides = find_squares(gray, erode_px=erode_px)
+        fit = fit_board(centers, sides, cols, rows)
+        if fit is not None:
+            return fit
     return None
 
 
