@@ -11,7 +11,6 @@ what keeps clutter (roofs, slabs, boxes) from being taken for a board.
 
 from __future__ import annotations
 
-import math
 from collections import deque
 from dataclasses import dataclass
 
@@ -65,7 +64,7 @@ def find_squares(
     min_side_px: float = 3.0,
     erode_px: int = 3,
 ) -> tuple[Array, Array]:
-    """Dark quadrilateral blobs: their centroids, shape (n, 2), and sides sqrt(area), shape (n,)."""
+    """Dark quadrilateral blobs: their centroids, shape (n, 2), and side lengths, shape (n,)."""
     h, w = gray.shape
     img = cv2.equalizeHist(gray)
     block = _odd(block_px if block_px is not None else min(h, w) / 8.0)
@@ -102,7 +101,9 @@ def find_squares(
         if m["m00"] <= 0:
             continue
         centers.append((m["m10"] / m["m00"], m["m01"] / m["m00"]))
-        sides.append(math.sqrt(area))
+        # The longest edge, plus what the erosion took: about the square's side even when
+        # perspective has made it a thin rhombus (sqrt(area) would then be far too small).
+        sides.append(float(edges.max()) + erode_px - 1)
     return np.asarray(centers, dtype=np.float64).reshape(-1, 2), np.asarray(sides, dtype=np.float64)
 
 
@@ -114,7 +115,7 @@ def _components(centers: Array, sides: Array) -> list[list[int]]:
     d = np.linalg.norm(centers[:, None, :] - centers[None, :, :], axis=2)
     s = np.maximum(sides[:, None], sides[None, :])
     ratio = np.maximum(sides[:, None], sides[None, :]) / np.minimum(sides[:, None], sides[None, :])
-    adj = (d < 2.6 * s) & (ratio < 2.2)
+    adj = (d < 2.0 * s) & (ratio < 2.2)
     np.fill_diagonal(adj, False)
     seen = np.zeros(n, bool)
     groups = []
