@@ -115,7 +115,8 @@ def _components(centers: Array, sides: Array) -> list[list[int]]:
     d = np.linalg.norm(centers[:, None, :] - centers[None, :, :], axis=2)
     s = np.maximum(sides[:, None], sides[None, :])
     ratio = np.maximum(sides[:, None], sides[None, :]) / np.minimum(sides[:, None], sides[None, :])
-    adj = (d < 2.0 * s) & (ratio < 2.2)
+    # A diagonal neighbour is at |e1 + e2| <= 2 x the longest edge; a little slack for blur.
+    adj = (d < 2.3 * s) & (ratio < 2.2)
     np.fill_diagonal(adj, False)
     seen = np.zeros(n, bool)
     groups = []
@@ -280,6 +281,8 @@ def fit_board(centers: Array, sides: Array, cols: int, rows: int, max_missing: i
         if xy is None:
             continue
         x, y, inside = xy
+        if int((~inside).sum()) > max_missing:
+            continue  # a larger board (or a tiled floor): the window is only part of it
         x, y, c = x[inside], y[inside], c[inside]
         members = [k for k, keep_k in zip(members, inside, strict=True) if keep_k]
         if int(x.max()) + 1 != cols or int(y.max()) + 1 != rows or int(x.min()) != 0 or int(y.min()) != 0:
