@@ -32,7 +32,9 @@ def _homography(tilt: float, turn: float, scale: float) -> np.ndarray:
 
 
 @settings(max_examples=40, deadline=None)
-@given(st.floats(-0.08, 0.08), st.floats(0, 2 * np.pi), st.floats(20, 60))
+# Perspective term per square: 0.035 makes the far edge 1.25x smaller than the near one (60 deg
+# tilt at 8 m for a 1.8 m board is about 1.15x).
+@given(st.floats(-0.035, 0.035), st.floats(0, 2 * np.pi), st.floats(20, 60))
 def test_board_centre_is_recovered_through_perspective(tilt, turn, scale):
     H = _homography(tilt, turn, scale)
     c, s = _squares(H)
