@@ -8,6 +8,8 @@ import sys
 
 # Photos (e.g. 5664x4248) are detected at reduced scale, then refined at full resolution.
 _PHOTO_WORK_PX = 4_000_000
+# Not a real-time path: look for markers down to 0.5 % of the working image's side (~12 px).
+_PHOTO_MIN_MARKER_FRAC = 0.005
 
 
 def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
@@ -26,8 +28,13 @@ def run(args: argparse.Namespace) -> int:
 
     from pbvs_companion.vision import make_detector, parse_pattern
 
+    extra = {"min_marker_frac": _PHOTO_MIN_MARKER_FRAC} if args.detector == "aruco" else {}
     detector = make_detector(
-        args.detector, dictionary=args.dictionary, pattern=parse_pattern(args.pattern), max_work_px=_PHOTO_WORK_PX
+        args.detector,
+        dictionary=args.dictionary,
+        pattern=parse_pattern(args.pattern),
+        max_work_px=_PHOTO_WORK_PX,
+        **extra,
     )
     status = 0
     for path in args.images:

@@ -19,10 +19,13 @@ class VisionConfig(Section):
 
     detector: Literal["aruco", "chessboard", "contour"] = "aruco"
     aruco_dictionary: str = Field(default="4X4_50", min_length=1)
+    aruco_min_marker_frac: float = Field(
+        default=0.02, ge=0.0, le=0.5, description="smallest marker acquired over the whole frame, of its width"
+    )
     chessboard_pattern: tuple[int, int] = (8, 6)
     chessboard_refine: Literal["subpix", "sb"] = "subpix"
     frame_budget_ms: float = Field(default=20.0, gt=0.0, le=1000.0)
     max_misses: int = Field(default=5, ge=0, le=1000, description="misses before the tracker searches again")
-    roi_margin: float = Field(default=0.6, ge=0.0, le=10.0, description="ROI border, in landmark sizes per side")
+    roi_margin: float = Field(default=0.45, ge=0.0, le=10.0, description="ROI border, in landmark sizes per side")
     roi_growth: float = Field(default=0.6, ge=0.0, le=10.0, description="ROI growth per missed frame")
     cpu_factor: float = Field(default=1.0, gt=0.0, le=50.0)

@@ -27,12 +27,15 @@ def make_detector(
     chessboard_refine: str = "subpix",
     cpu_factor: float = 1.0,
     max_work_px: int | None = None,
+    min_marker_frac: float | None = None,
 ) -> Detector:
     """A detector by name; ``pattern`` is inner corners (cols, rows); ``ids`` filters ArUco ids."""
-    extra = {} if max_work_px is None else {"max_work_px": max_work_px}
+    extra: dict[str, float] = {} if max_work_px is None else {"max_work_px": max_work_px}
     if kind == "aruco":
         from pbvs_companion.vision.aruco import ArucoDetector
 
+        if min_marker_frac is not None:
+            extra["min_marker_frac"] = min_marker_frac  # type: ignore[assignment]
         return ArucoDetector(dictionary, ids, cpu_factor=cpu_factor, **extra)
     if pattern[0] < 2 or pattern[1] < 2:
         raise InputError(f"chessboard pattern needs at least 2x2 inner corners, got {pattern[0]}x{pattern[1]}")
@@ -58,6 +61,7 @@ def detector_from_config(cfg: VisionConfig, ids: Iterable[int] | None = None) ->
         ids=ids,
         chessboard_refine=cfg.chessboard_refine,
         cpu_factor=cfg.cpu_factor,
+        min_marker_frac=cfg.aruco_min_marker_frac if cfg.detector == "aruco" else None,
     )
 
 

@@ -20,7 +20,7 @@ _COST_MS_PER_MPX_RESIZE = 1.5
 _ARUCO3_ABOVE_PX = 400_000
 
 
-def _params(aruco3: bool) -> cv2.aruco.DetectorParameters:
+def _params(aruco3: bool, min_marker_frac: float = 0.02) -> cv2.aruco.DetectorParameters:
     p = cv2.aruco.DetectorParameters()
     # Line fits to the marker's edges: under motion blur cornerSubPix slides along the smear
     # (p99 3 px at 10 px of blur); the edge-line intersection stays within 0.5 px.
@@ -32,7 +32,7 @@ def _params(aruco3: bool) -> cv2.aruco.DetectorParameters:
         # ArUco3 (Romero-Ramirez 2018): threshold a reduced image sized for the smallest marker
         # wanted, then refine at full resolution. 0.02 of the image's larger side is ~38 px at 1080p.
         p.useAruco3Detection = True
-        p.minMarkerLengthRatioOriginalImg = 0.02
+        p.minMarkerLengthRatioOriginalImg = min_marker_frac
         p.minSideLengthCanonicalImg = 32
     return p
 
@@ -41,7 +41,9 @@ class ArucoDetector:
     """Finds markers of one dictionary; ``ids`` (if given) keeps only the surveyed ones.
 
     Regions larger than ``max_work_px`` (e.g. 24 MP photos) are reduced with INTER_AREA, detected,
-    and their corners refined by cv2.cornerSubPix at full resolution.
+    and each marker re-detected in a full-resolution ROI around it. Over large regions ArUco3 skips
+    markers smaller than ``min_marker_frac`` of the region's larger side (0.02: 38 px at 1080p),
+    which is what makes whole-frame acquisition cheap; tracking ROIs have no such limit.
     """
 
     def __init__(
@@ -50,6 +52,7 @@ class ArucoDetector:
         ids: Iterable[int] | None = None,
         *,
         max_work_px: int = 2_100_000,
+        min_marker_frac: float = 0.02,
         cpu_factor: float = 1.0,
     ) -> None:
         self.name = "aruco"
@@ -59,7 +62,7 @@ class ArucoDetector:
         self.max_work_px = int(max_work_px)
         self.cpu_factor = float(cpu_factor)
         self._bits = int(self._dict.markerSize)
-        self._det_aruco3 = cv2.aruco.ArucoDetector(self._dict, _params(True))
+        self._det_aruco3 = cv2.aruco.ArucoDetector(self._dict, _params(True, min_marker_frac))
         self._det_roi = cv2.aruco.ArucoDetector(self._dict, _params(False))
 
     def cost_ms(self, width_px: int, height_px: int) -> float:

@@ -80,7 +80,7 @@ class Tracker:
         *,
         budget_ms: float = 20.0,
         max_misses: int = 5,
-        roi_margin: float = 0.6,
+        roi_margin: float = 0.45,
         roi_growth: float = 0.6,
         min_roi_px: int = 96,
         target_id: int | None = None,

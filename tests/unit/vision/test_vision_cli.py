@@ -119,3 +119,17 @@ def test_bench_json_has_the_issue_keys(capsys, run_cli):
             assert key in row
         assert row["detect_rate"] > 0.5
         assert row["false_detection_rate"] == 0.0
+
+
+def test_detect_a_24_megapixel_phone_photo(tmp_path, capsys, run_cli):
+    cam = PinholeCamera.from_fov(5664, 4248, math.radians(65.0))
+    scene = Scene(landmarks=(ArucoLandmark(12, 0.5),), ground_seed=33)
+    frame = look_at(scene, tilt_deg=35.0, distance_m=15.0, offset_px=(-1200, 700), camera=cam, noise_sigma=2.0)
+    path = tmp_path / "IMG_0001.jpg"
+    cv2.imwrite(str(path), frame.gray, [cv2.IMWRITE_JPEG_QUALITY, 92])
+    assert run_cli(["detect", str(path), "--json"]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    assert (doc["width"], doc["height"]) == (5664, 4248)
+    (det,) = doc["detections"]
+    assert det["id"] == 12
+    assert math.dist(det["center_px"], frame.center_px) < 0.6

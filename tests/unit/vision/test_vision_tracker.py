@@ -126,3 +126,18 @@ def test_tracker_with_aruco_on_a_moving_rendered_marker():
         assert r.primary is not None
         assert r.acquiring == (k == 0)
         assert abs(r.primary.center_px[0] - frame.center_px[0]) < 0.5
+
+
+def test_tracker_from_config():
+    from pbvs_companion.config.vision import VisionConfig
+    from pbvs_companion.vision import tracker_from_config
+
+    cfg = VisionConfig(
+        detector="contour", chessboard_pattern=(6, 4), frame_budget_ms=15.0, max_misses=3, cpu_factor=4.0
+    )
+    tr = tracker_from_config(cfg, W, H)
+    assert tr.detector.name == "contour" and tr.budget_ms == 15.0 and tr.max_misses == 3
+    # Four times slower hardware: four times the estimate.
+    assert tr.detector.cost_ms(400, 400) == pytest.approx(4.0 * make_detector("contour").cost_ms(400, 400))
+    aruco = tracker_from_config(VisionConfig(aruco_dictionary="5X5_100"), W, H, ids=[42])
+    assert aruco.detector.name == "aruco" and aruco.detector.ids == frozenset({42})
