@@ -136,8 +136,11 @@ def test_tracker_from_config():
         detector="contour", chessboard_pattern=(6, 4), frame_budget_ms=15.0, max_misses=3, cpu_factor=4.0
     )
     tr = tracker_from_config(cfg, W, H)
-    assert tr.detector.name == "contour" and tr.budget_ms == 15.0 and tr.max_misses == 3
+    assert tr.detector.name == "contour"
+    assert tr.budget_ms == 15.0
+    assert tr.max_misses == 3
     # Four times slower hardware: four times the estimate.
     assert tr.detector.cost_ms(400, 400) == pytest.approx(4.0 * make_detector("contour").cost_ms(400, 400))
     aruco = tracker_from_config(VisionConfig(aruco_dictionary="5X5_100"), W, H, ids=[42])
-    assert aruco.detector.name == "aruco" and aruco.detector.ids == frozenset({42})
+    assert aruco.detector.name == "aruco"
+    assert aruco.detector.ids == frozenset({42})
