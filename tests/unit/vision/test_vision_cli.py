@@ -6,7 +6,7 @@ import math
 import cv2
 import numpy as np
 import pytest
-from conftest import look_at
+from vision_helpers import look_at
 
 from pbvs_companion import cli
 from pbvs_companion.model.rotation import camera_to_ned

@@ -5,7 +5,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 import pytest
-from conftest import center_error_px, look_at
+from vision_helpers import center_error_px, look_at
 
 from pbvs_companion.vision import make_detector
 from pbvs_companion.vision.camera import PinholeCamera

@@ -4,7 +4,7 @@ import math
 
 import numpy as np
 import pytest
-from conftest import CAMERA, look_at
+from vision_helpers import CAMERA, look_at
 
 from pbvs_companion.errors import InputError
 from pbvs_companion.model.rotation import camera_to_ned

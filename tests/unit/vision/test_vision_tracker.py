@@ -1,7 +1,7 @@
 from __future__ import annotations
 
 import pytest
-from conftest import CAMERA, look_at
+from vision_helpers import CAMERA, look_at
 
 from pbvs_companion.messages import Detection
 from pbvs_companion.vision import make_detector

@@ -6,7 +6,6 @@ import math
 
 import cv2
 import numpy as np
-import pytest
 
 from pbvs_companion.model.rotation import camera_to_ned
 from pbvs_companion.vision.camera import PinholeCamera
@@ -51,8 +50,3 @@ def look_at(
 
 def center_error_px(det_center: tuple[float, float], truth: tuple[float, float]) -> float:
     return math.hypot(det_center[0] - truth[0], det_center[1] - truth[1])
-
-
-@pytest.fixture
-def camera() -> PinholeCamera:
-    return CAMERA
