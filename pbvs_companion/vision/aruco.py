@@ -15,8 +15,8 @@ from pbvs_companion.vision.render import aruco_dictionary
 # fixed overhead + per working megapixel, ArUco3 mode over large regions, classic in small ROIs.
 _COST_FIXED_MS = 0.4
 _COST_MS_PER_MPX_ARUCO3 = 4.5
-_COST_MS_PER_MPX_ROI = 12.0
-_COST_MS_PER_MPX_RESIZE = 1.5
+_COST_MS_PER_MPX_ROI = 20.0
+_COST_MS_PER_MPX_RESIZE = 3.0
 _ARUCO3_ABOVE_PX = 400_000
 
 

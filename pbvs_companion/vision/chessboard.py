@@ -30,7 +30,7 @@ from pbvs_companion.vision.lattice import (
 # Cost model (tools/vision_bench.py, 2-core x86, one thread, p99 with margin).
 _COST_FIXED_MS = 0.8
 _COST_MS_PER_MPX = 12.0  # includes the second pass on a miss
-_COST_MS_PER_MPX_RESIZE = 1.5
+_COST_MS_PER_MPX_RESIZE = 3.0  # INTER_AREA at a non-integer ratio
 _COST_SB_MS = 60.0
 _SB_SQUARE_PX = 12.0  # SB works on the ROI reduced to about this many pixels per square
 
@@ -43,7 +43,7 @@ class ChessboardDetector:
         pattern: tuple[int, int] = (8, 6),
         *,
         refine: Literal["subpix", "sb"] = "subpix",
-        max_work_px: int = 1_200_000,
+        max_work_px: int = 1_000_000,
         max_roi_work_px: int = 700_000,
         cpu_factor: float = 1.0,
     ) -> None:

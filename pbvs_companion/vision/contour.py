@@ -11,7 +11,7 @@ from pbvs_companion.vision.lattice import board_points, locate_board, order_imag
 # Cost model (tools/vision_bench.py, 2-core x86, one thread, p99 with margin).
 _COST_FIXED_MS = 0.3
 _COST_MS_PER_MPX = 12.0  # includes the second pass on a miss
-_COST_MS_PER_MPX_RESIZE = 1.5
+_COST_MS_PER_MPX_RESIZE = 3.0  # INTER_AREA at a non-integer ratio
 
 
 class ContourDetector:
@@ -25,7 +25,7 @@ class ContourDetector:
         self,
         pattern: tuple[int, int] = (8, 6),
         *,
-        max_work_px: int = 1_200_000,
+        max_work_px: int = 1_000_000,
         max_roi_work_px: int = 700_000,
         cpu_factor: float = 1.0,
     ) -> None:
