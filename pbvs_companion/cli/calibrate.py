@@ -19,10 +19,13 @@ def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
 
 
 def run(args: argparse.Namespace) -> int:
+    import cv2
+
     from pbvs_companion.vision import parse_pattern
     from pbvs_companion.vision.calibration import calibrate, iter_views
     from pbvs_companion.vision.camera import save_calibration
 
+    cv2.utils.logging.setLogLevel(cv2.utils.logging.LOG_LEVEL_ERROR)  # our one-line message is enough
     if not args.square_m > 0.0:
         raise InputError("--square-m must be positive")
     if args.every < 1:

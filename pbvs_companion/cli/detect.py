@@ -28,6 +28,8 @@ def run(args: argparse.Namespace) -> int:
 
     from pbvs_companion.vision import make_detector, parse_pattern
 
+    cv2.utils.logging.setLogLevel(cv2.utils.logging.LOG_LEVEL_ERROR)  # our one-line message is enough
+
     extra = {"min_marker_frac": _PHOTO_MIN_MARKER_FRAC} if args.detector == "aruco" else {}
     detector = make_detector(
         args.detector,
