@@ -15,12 +15,12 @@ from pbvs_companion.vision.render import aruco_dictionary
 # fixed overhead + per working megapixel, ArUco3 mode over large regions, classic in small ROIs.
 _COST_FIXED_MS = 0.4
 _COST_MS_PER_MPX_ARUCO3 = 4.5
-_COST_MS_PER_MPX_ROI = 20.0
+_COST_MS_PER_MPX_ROI = 12.0
 _COST_MS_PER_MPX_RESIZE = 3.0
 _ARUCO3_ABOVE_PX = 400_000
 
 
-def _params(aruco3: bool, min_marker_frac: float = 0.02) -> cv2.aruco.DetectorParameters:
+def _params(aruco3: bool, min_marker_frac: float = 0.02, window_px: int | None = None) -> cv2.aruco.DetectorParameters:
     p = cv2.aruco.DetectorParameters()
     # Line fits to the marker's edges: under motion blur cornerSubPix slides along the smear
     # (p99 3 px at 10 px of blur); the edge-line intersection stays within 0.5 px.
@@ -28,6 +28,9 @@ def _params(aruco3: bool, min_marker_frac: float = 0.02) -> cv2.aruco.DetectorPa
     p.adaptiveThreshWinSizeMin = 5
     p.adaptiveThreshWinSizeMax = 23
     p.adaptiveThreshWinSizeStep = 9  # 5, 14, 23: three passes rather than the default's four
+    if window_px is not None:
+        # One pass: in a tracking ROI the marker's size, hence its module size, is known.
+        p.adaptiveThreshWinSizeMin = p.adaptiveThreshWinSizeMax = window_px
     if aruco3:
         # ArUco3 (Romero-Ramirez 2018): threshold a reduced image sized for the smallest marker
         # wanted, then refine at full resolution. 0.02 of the image's larger side is ~38 px at 1080p.
@@ -64,6 +67,7 @@ class ArucoDetector:
         self._bits = int(self._dict.markerSize)
         self._det_aruco3 = cv2.aruco.ArucoDetector(self._dict, _params(True, min_marker_frac))
         self._det_roi = cv2.aruco.ArucoDetector(self._dict, _params(False))
+        self._det_window: dict[int, cv2.aruco.ArucoDetector] = {}
 
     def cost_ms(self, width_px: int, height_px: int) -> float:
         area = width_px * height_px
@@ -72,6 +76,15 @@ class ArucoDetector:
         resize = _COST_MS_PER_MPX_RESIZE * area / 1e6 if area > self.max_work_px else 0.0
         est = _COST_FIXED_MS + per_mpx * work / 1e6 + resize
         return self.cpu_factor * est
+
+    def _roi_detector(self, roi_min_px: int) -> cv2.aruco.ArucoDetector:
+        """A one-pass detector for a tracking ROI: the tracker keeps the marker at about half the
+        ROI, so a module is ~1/12 of its smaller side; the threshold window is about one module."""
+        win = int(np.clip(roi_min_px / 12.0, 5, 45)) | 1
+        det = self._det_window.get(win)
+        if det is None:
+            det = self._det_window[win] = cv2.aruco.ArucoDetector(self._dict, _params(False, window_px=win))
+        return det
 
     def _refine_full(self, gray: Gray, quad: np.ndarray, marker_id: int, side_px: float) -> np.ndarray:
         """Re-detect one marker found at reduced scale in a full-resolution ROI around it."""
@@ -94,7 +107,12 @@ class ArucoDetector:
         if work is None:
             return []
         img = work.image
-        detector = self._det_aruco3 if img.size > _ARUCO3_ABOVE_PX else self._det_roi
+        if img.size > _ARUCO3_ABOVE_PX:
+            detector = self._det_aruco3
+        elif roi is not None:
+            detector = self._roi_detector(min(img.shape))
+        else:
+            detector = self._det_roi
         corners, ids, _ = detector.detectMarkers(img)
         if ids is None or len(ids) == 0:
             return []

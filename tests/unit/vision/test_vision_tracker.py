@@ -144,3 +144,16 @@ def test_tracker_from_config():
     aruco = tracker_from_config(VisionConfig(aruco_dictionary="5X5_100"), W, H, ids=[42])
     assert aruco.detector.name == "aruco"
     assert aruco.detector.ids == frozenset({42})
+
+
+@pytest.mark.parametrize("distance_m", [3.0, 30.0])
+def test_aruco_tracking_roi_works_close_up_and_far(distance_m):
+    # The ROI detector's one threshold window follows the ROI size: a 550 px and a 55 px marker.
+    scene = Scene(landmarks=(ArucoLandmark(7, 0.8),), ground_seed=21)
+    tr = Tracker(make_detector("aruco", ids=[7]), W, H)
+    for k in range(3):
+        frame = look_at(scene, tilt_deg=20.0, distance_m=distance_m, offset_px=(10.0 * k, -5.0 * k), noise_sigma=2.0)
+        r = tr.update(frame.gray, k * 33_000_000)
+        assert r.primary is not None
+        assert r.acquiring == (k == 0)
+        assert abs(r.primary.center_px[0] - frame.center_px[0]) < 0.5
