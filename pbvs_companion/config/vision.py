@@ -20,7 +20,7 @@ class VisionConfig(Section):
     detector: Literal["aruco", "chessboard", "contour"] = "aruco"
     aruco_dictionary: str = Field(default="4X4_50", min_length=1)
     aruco_min_marker_frac: float = Field(
-        default=0.02, ge=0.0, le=0.5, description="smallest marker acquired over the whole frame, of its width"
+        default=0.01, ge=0.0, le=0.5, description="smallest marker acquired over the whole frame, of its width"
     )
     chessboard_pattern: tuple[int, int] = (8, 6)
     chessboard_refine: Literal["subpix", "sb"] = "subpix"

@@ -20,7 +20,7 @@ _COST_MS_PER_MPX_RESIZE = 3.0
 _ARUCO3_ABOVE_PX = 400_000
 
 
-def _params(aruco3: bool, min_marker_frac: float = 0.02, window_px: int | None = None) -> cv2.aruco.DetectorParameters:
+def _params(aruco3: bool, min_marker_frac: float = 0.01, window_px: int | None = None) -> cv2.aruco.DetectorParameters:
     p = cv2.aruco.DetectorParameters()
     # Line fits to the marker's edges: under motion blur cornerSubPix slides along the smear
     # (p99 3 px at 10 px of blur); the edge-line intersection stays within 0.5 px.
@@ -33,7 +33,7 @@ def _params(aruco3: bool, min_marker_frac: float = 0.02, window_px: int | None =
         p.adaptiveThreshWinSizeMin = p.adaptiveThreshWinSizeMax = window_px
     if aruco3:
         # ArUco3 (Romero-Ramirez 2018): threshold a reduced image sized for the smallest marker
-        # wanted, then refine at full resolution. 0.02 of the image's larger side is ~38 px at 1080p.
+        # wanted, then refine at full resolution.
         p.useAruco3Detection = True
         p.minMarkerLengthRatioOriginalImg = min_marker_frac
         p.minSideLengthCanonicalImg = 32
@@ -45,7 +45,7 @@ class ArucoDetector:
 
     Regions larger than ``max_work_px`` (e.g. 24 MP photos) are reduced with INTER_AREA, detected,
     and each marker re-detected in a full-resolution ROI around it. Over large regions ArUco3 skips
-    markers smaller than ``min_marker_frac`` of the region's larger side (0.02: 38 px at 1080p),
+    markers smaller than about ``min_marker_frac`` of the region (0.01 acquires a 55 px marker at 1080p, 0.02 only 82 px),
     which is what makes whole-frame acquisition cheap; tracking ROIs have no such limit.
     """
 
@@ -55,7 +55,7 @@ class ArucoDetector:
         ids: Iterable[int] | None = None,
         *,
         max_work_px: int = 2_100_000,
-        min_marker_frac: float = 0.02,
+        min_marker_frac: float = 0.01,
         cpu_factor: float = 1.0,
     ) -> None:
         self.name = "aruco"
@@ -72,7 +72,7 @@ class ArucoDetector:
     def cost_ms(self, width_px: int, height_px: int) -> float:
         area = width_px * height_px
         work = min(area, self.max_work_px)
-        per_mpx = _COST_MS_PER_MPX_ARUCO3 if work > _ARUCO3_ABOVE_PX else _COST_MS_PER_MPX_ROI
+        per_mpx = _COST_MS_PER_MPX_ARUCO3 if area >= 1_500_000 else _COST_MS_PER_MPX_ROI
         resize = _COST_MS_PER_MPX_RESIZE * area / 1e6 if area > self.max_work_px else 0.0
         est = _COST_FIXED_MS + per_mpx * work / 1e6 + resize
         return self.cpu_factor * est
@@ -80,7 +80,7 @@ class ArucoDetector:
     def _roi_detector(self, roi_min_px: int) -> cv2.aruco.ArucoDetector:
         """A one-pass detector for a tracking ROI: the tracker keeps the marker at about half the
         ROI, so a module is ~1/12 of its smaller side; the threshold window is about one module."""
-        win = int(np.clip(roi_min_px / 12.0, 5, 45)) | 1
+        win = int(np.clip(roi_min_px / 12.0, 5, 99)) | 1
         det = self._det_window.get(win)
         if det is None:
             det = self._det_window[win] = cv2.aruco.ArucoDetector(self._dict, _params(False, window_px=win))
@@ -107,10 +107,10 @@ class ArucoDetector:
         if work is None:
             return []
         img = work.image
-        if img.size > _ARUCO3_ABOVE_PX:
-            detector = self._det_aruco3
-        elif roi is not None:
+        if roi is not None and work.scale == 1.0:
             detector = self._roi_detector(min(img.shape))
+        elif img.size > _ARUCO3_ABOVE_PX:
+            detector = self._det_aruco3
         else:
             detector = self._det_roi
         corners, ids, _ = detector.detectMarkers(img)
