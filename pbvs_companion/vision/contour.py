@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from pbvs_companion.messages import Detection
-from pbvs_companion.vision.detector import Gray, Roi, cut, diagonal_center
+from pbvs_companion.vision.detector import Gray, Roi, cut
 from pbvs_companion.vision.lattice import board_points, locate_board, order_image_corners, outer_corners
 
 # Cost model (tools/vision_bench.py, 2-core x86, one thread, p99 with margin).
@@ -68,4 +68,4 @@ class ContourDetector:
         ]
 
 
-__all__ = ["ContourDetector", "diagonal_center"]
+__all__ = ["ContourDetector"]
