@@ -1,7 +1,7 @@
 from __future__ import annotations
 
 import pytest
-from conftest import CAMERA, look_at
+from vision_helpers import CAMERA, look_at
 
 from pbvs_companion.messages import Detection
 from pbvs_companion.vision import make_detector
@@ -128,6 +128,37 @@ def test_tracker_with_aruco_on_a_moving_rendered_marker():
         frame = look_at(scene, tilt_deg=30.0, distance_m=10.0, offset_px=(-200 + 60 * k, 100 - 25 * k))
         r = tr.update(frame.gray, k * 33_000_000)
         assert r.state is TrackState.TRACKING
+        assert r.primary is not None
+        assert r.acquiring == (k == 0)
+        assert abs(r.primary.center_px[0] - frame.center_px[0]) < 0.5
+
+
+def test_tracker_from_config():
+    from pbvs_companion.config.vision import VisionConfig
+    from pbvs_companion.vision import tracker_from_config
+
+    cfg = VisionConfig(
+        detector="contour", chessboard_pattern=(6, 4), frame_budget_ms=15.0, max_misses=3, cpu_factor=4.0
+    )
+    tr = tracker_from_config(cfg, W, H)
+    assert tr.detector.name == "contour"
+    assert tr.budget_ms == 15.0
+    assert tr.max_misses == 3
+    # Four times slower hardware: four times the estimate.
+    assert tr.detector.cost_ms(400, 400) == pytest.approx(4.0 * make_detector("contour").cost_ms(400, 400))
+    aruco = tracker_from_config(VisionConfig(aruco_dictionary="5X5_100"), W, H, ids=[42])
+    assert aruco.detector.name == "aruco"
+    assert aruco.detector.ids == frozenset({42})
+
+
+@pytest.mark.parametrize("distance_m", [3.0, 30.0])
+def test_aruco_tracking_roi_works_close_up_and_far(distance_m):
+    # The ROI detector's one threshold window follows the ROI size: a 550 px and a 55 px marker.
+    scene = Scene(landmarks=(ArucoLandmark(7, 0.8),), ground_seed=21)
+    tr = Tracker(make_detector("aruco", ids=[7]), W, H)
+    for k in range(3):
+        frame = look_at(scene, tilt_deg=20.0, distance_m=distance_m, offset_px=(10.0 * k, -5.0 * k), noise_sigma=2.0)
+        r = tr.update(frame.gray, k * 33_000_000)
         assert r.primary is not None
         assert r.acquiring == (k == 0)
         assert abs(r.primary.center_px[0] - frame.center_px[0]) < 0.5
