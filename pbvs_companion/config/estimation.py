@@ -66,6 +66,9 @@ class HeightConfig(Section):
     )
     accel_timeout_s: float = Field(default=0.1, gt=0.0, le=10.0, description="hold an accel sample at most this long")
     gnss_vertical_sigma_m: float = Field(default=1.5, gt=0.0, le=100.0, description="floor for GNSS altitude")
+    gnss_min_interval_s: float = Field(
+        default=10.0, ge=0.0, le=600.0, description="GNSS altitude errors' correlation time: one update per interval"
+    )
     gnss_min_fix_type: int = Field(default=3, ge=2, le=6)
     pnp_gate_sigma: float = Field(default=4.0, gt=0.0, le=100.0)
 

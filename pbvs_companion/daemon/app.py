@@ -373,7 +373,8 @@ class Daemon:
         if R_nc is None:
             return
         width_m, height_m = self._landmark_size_m(landmark)
-        measured = landmark_range(detection, width_m, height_m, self._camera_matrix, self._distortion)
+        down_cam = R_nc.T @ np.array([0.0, 0.0, 1.0])
+        measured = landmark_range(detection, width_m, height_m, self._camera_matrix, self._distortion, down_cam)
         if measured is None:
             return
         down_cosine = float((R_nc @ measured.position_cam_m)[2] / measured.range_m)

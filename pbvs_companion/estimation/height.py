@@ -92,6 +92,7 @@ class HeightEstimator:
         self.landmark_alt_m = landmark_alt_m
         self.kf = KalmanFilter(dim_x=_DIM, dim_z=1)
         self.t_ns: int | None = None
+        self._last_gnss_t_ns: int | None = None
         self.referenced = False
         self.rejected_pnp = 0
         self._accel_up_m_s2: float | None = None
@@ -183,7 +184,13 @@ class HeightEstimator:
             return False
         if report.fix_type < cfg.gnss_min_fix_type or not math.isfinite(report.alt_m):
             return False
+        # GNSS altitude errors are correlated for tens of seconds (multipath, geometry): fed at 5 Hz
+        # as if independent, their average would look decimetre-accurate and the filter would then
+        # refuse the centimetre-accurate landmark ranges. One update per interval keeps it honest.
+        if self._last_gnss_t_ns is not None and report.t_ns - self._last_gnss_t_ns < cfg.gnss_min_interval_s * 1e9:
+            return False
         sigma = max(cfg.gnss_vertical_sigma_m, 1.5 * report.h_acc_m if math.isfinite(report.h_acc_m) else 0.0)
+        self._last_gnss_t_ns = report.t_ns
         self._predict(report.t_ns)
         self._update(report.alt_m - self.landmark_alt_m, np.array([1.0, 0.0, 0.0, 0.0, 0.0]), sigma**2)
         self.referenced = True
