@@ -28,6 +28,9 @@ from pbvs_companion.daemon.frames import Frame, FrameQueue, FrameSourceHealth, S
 from pbvs_companion.vision.camera import PinholeCamera
 from pbvs_companion.vision.render import Scene, project_ned, render_frame
 
+# Longer smears than this only happen when the landmark's projection runs off to infinity.
+_MAX_BLUR_PX = 400.0
+
 PoseFn = Callable[[int], tuple[NDArray[np.float64], NDArray[np.float64]]]
 """``t_ns -> (R_nc (3, 3), camera_pos_ned_m (3,))``: the camera's true pose at a host time."""
 
@@ -140,29 +143,35 @@ class SimCamera:
             # The pose is sampled as it happens: at the start, middle and end of the exposure. The
             # middle is what is rendered; start to end gives the motion blur.
             await self._sleep_until(t_exposure_ns - half_ns)
-            start_px = self._landmark_px(self._pose_at(clock.monotonic_ns())) if half_ns else None
+            with self._work_guard():
+                start_px = self._landmark_px(self._pose_at(clock.monotonic_ns())) if half_ns else None
             await self._sleep_until(t_exposure_ns)
-            pose = self._pose_at(t_exposure_ns)
+            with self._work_guard():
+                pose = self._pose_at(t_exposure_ns)
             await self._sleep_until(t_exposure_ns + half_ns)
-            end_px = self._landmark_px(self._pose_at(clock.monotonic_ns())) if half_ns else None
             if self.paused:
                 continue
-            blur = (0.0, 0.0)
-            if start_px is not None and end_px is not None:
-                blur = (float(end_px[0] - start_px[0]), float(end_px[1] - start_px[1]))
-            seed = int(self._rng.integers(2**63))
-            render = loop.run_in_executor(
-                None,
-                lambda p=pose, b=blur, s=seed: render_frame(
+            with self._work_guard():
+                end_px = self._landmark_px(self._pose_at(clock.monotonic_ns())) if half_ns else None
+                blur = (0.0, 0.0)
+                if start_px is not None and end_px is not None:
+                    blur = (float(end_px[0] - start_px[0]), float(end_px[1] - start_px[1]))
+                    length = math.hypot(*blur)
+                    if length > _MAX_BLUR_PX:
+                        # The landmark crossed the edge of the view (its projection runs away):
+                        # the smear of the frame is bounded by the image itself.
+                        blur = (blur[0] * _MAX_BLUR_PX / length, blur[1] * _MAX_BLUR_PX / length)
+                rendered = render_frame(
                     self.scene,
                     self.camera,
-                    p[0],
-                    p[1],
-                    np.random.default_rng(s),
-                    blur_motion_px=b,
+                    pose[0],
+                    pose[1],
+                    np.random.default_rng(int(self._rng.integers(2**63))),
+                    blur_motion_px=blur,
                     noise_sigma=self._noise_sigma,
-                ),
-            )
+                )
+            render: asyncio.Future = loop.create_future()
+            render.set_result(rendered)
             latency = self._latency_mean_ns + int(self._rng.normal() * self._latency_jitter_ns)
             # A camera delivers in order, and never before the exposure has ended.
             arrival_ns = max(t_exposure_ns + max(latency, half_ns), self._last_arrival_ns + 1_000_000)
