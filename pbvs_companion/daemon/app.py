@@ -68,7 +68,8 @@ _SUPERVISOR_BACKOFF_MAX_S = 5.0
 _JOINT_HISTORY_S = 2.0
 _LATENCY_WINDOW = 2048
 # A PBVS estimate older than this is no longer trusted to point the gimbal at the landmark.
-_POINTING_ESTIMATE_MAX_AGE_S = 5.0
+_POINTING_ESTIMATE_MAX_AGE_S = 2.0
+_POINTING_MAX_GNSS_HACC_M = 3.0
 
 Observer = Callable[[str, Any], None]
 
@@ -499,7 +500,15 @@ class Daemon:
         estimate = self._last_estimate
         if estimate is not None and now_ns - estimate.t_ns < _POINTING_ESTIMATE_MAX_AGE_S * _NS:
             position = (estimate.lat_deg, estimate.lon_deg, estimate.alt_m)
-        elif gnss is not None and gnss.fix_type >= 3 and math.isfinite(gnss.lat_deg):
+        elif (
+            gnss is not None
+            and gnss.fix_type >= 3
+            and math.isfinite(gnss.lat_deg)
+            and math.isfinite(gnss.h_acc_m)
+            and gnss.h_acc_m <= _POINTING_MAX_GNSS_HACC_M
+        ):
+            # Degraded GNSS points the camera metres off: at 10 m that is out of view, and the
+            # sweep finds the landmark sooner.
             position = (gnss.lat_deg, gnss.lon_deg, gnss.alt_m)
         if position is None:
             return None

@@ -1,0 +1,48 @@
+"""The AHRS in the simulator's world (tools/ahrs_closed_loop.py): emulator + vehicle truth, offline."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import pytest
+
+from pbvs_companion.config.estimation import AttitudeConfig
+from pbvs_companion.sim.scenario import load_scenario, with_overrides
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[3] / "tools"))
+import ahrs_closed_loop as harness
+
+# 30 s of paper-field: the hover with gusts, shake and jitter, then the first leg's acceleration.
+_DURATION_S = 30.0
+
+
+@pytest.fixture(scope="module")
+def scenario():
+    return with_overrides(load_scenario("paper-field"), seed=2)
+
+
+def test_default_ahrs_holds_tilt_and_azimuth_in_the_paper_field_world(scenario) -> None:
+    r = harness.run(scenario, AttitudeConfig(), duration_s=_DURATION_S)
+    assert r.samples > 3000
+    assert r.tilt.rms_deg <= 0.4
+    assert r.azimuth.rms_deg <= 0.7
+    assert r.roll.rms_deg <= 0.5
+    # Honest sigmas: the error in units of the reported sigma is about 1, not 5.
+    assert 0.3 < r.tilt.nees_rms < 2.0
+
+
+def test_the_old_defaults_were_worse_in_this_world(scenario) -> None:
+    """Rejection 2 deg rejects the gusts' 3 deg of apparent tilt almost always: the regression guard."""
+    old = AttitudeConfig(gain=0.5, acceleration_rejection_deg=2.0, bias_gain_per_s2=0.05, gyro_trapezoid=False)
+    r_old = harness.run(scenario, old, duration_s=_DURATION_S)
+    r_new = harness.run(scenario, AttitudeConfig(), duration_s=_DURATION_S)
+    assert r_new.tilt.rms_deg < 0.5 * r_old.tilt.rms_deg
+
+
+def test_external_acceleration_removes_the_kinematic_tilt_error(scenario) -> None:
+    r = harness.run(scenario, AttitudeConfig(), duration_s=_DURATION_S, external_accel=harness.truth_accel)
+    plain = harness.run(scenario, AttitudeConfig(), duration_s=_DURATION_S)
+    assert r.tilt.rms_deg <= 0.15
+    assert r.tilt.rms_deg < 0.6 * plain.tilt.rms_deg
+    assert r.roll.rms_deg <= 0.3
