@@ -186,10 +186,36 @@ class AhrsEstimator:
         self._dropped = 0
         self._aided_s = 0.0
         self._latest: CameraAttitude | None = None
+        self._prev_gyro: NDArray[np.float64] | None = None
+        self._ext_accel_ned: NDArray[np.float64] | None = None
+        self._ext_accel_t_ns: int | None = None
+        self._R_nc: NDArray[np.float64] | None = None
 
     @property
     def latest(self) -> CameraAttitude | None:
         return self._latest
+
+    def set_external_acceleration(self, t_ns: int, accel_ned_m_s2: Sequence[float]) -> None:
+        """The vehicle's kinematic acceleration (NED, gravity excluded) at ``t_ns``, from the FC or a filter.
+
+        It is held until a newer one arrives, for at most ``external_accel_timeout_s``; while it is
+        fresh the accelerometer's reference is ``f - R_cn a`` (gravity alone) instead of ``f``.
+        """
+        a = np.asarray(accel_ned_m_s2, dtype=float)
+        if a.shape != (3,) or not np.all(np.isfinite(a)):
+            self._dropped += 1
+            return
+        if self._ext_accel_t_ns is not None and t_ns < self._ext_accel_t_ns:
+            return
+        self._ext_accel_ned = a
+        self._ext_accel_t_ns = t_ns
+
+    def _external_accel_c(self, t_ns: int) -> NDArray[np.float64] | None:
+        if self._ext_accel_ned is None or self._ext_accel_t_ns is None or self._R_nc is None:
+            return None
+        if abs(t_ns - self._ext_accel_t_ns) > self.config.external_accel_timeout_s * 1e9:
+            return None
+        return self._R_nc.T @ self._ext_accel_ned
 
     @property
     def state(self) -> AhrsState:
@@ -230,8 +256,20 @@ class AhrsEstimator:
                 return None
             dt_s = min(dt_s, _MAX_DT_S)
         self._last_t_ns = sample.t_ns
-        gyro = np.asarray(sample.gyro_rad_s, dtype=float) - self._bias
-        accel = self._lowpass(np.asarray(sample.accel_m_s2, dtype=float), gyro, dt_s)
+        gyro_now = np.asarray(sample.gyro_rad_s, dtype=float)
+        # Trapezoid: the mean of the two samples bounding the step integrates the step to second
+        # order; the sample alone would put the attitude dt/2 ahead of the camera, which the
+        # stabilisation jitter's ~2.5 rad/s turns into tenths of a degree.
+        if cfg.gyro_trapezoid and self._prev_gyro is not None and dt_s < _MAX_DT_S:
+            gyro = 0.5 * (gyro_now + self._prev_gyro) - self._bias
+        else:
+            gyro = gyro_now - self._bias
+        self._prev_gyro = gyro_now
+        accel_raw = np.asarray(sample.accel_m_s2, dtype=float)
+        ext = self._external_accel_c(sample.t_ns)
+        if ext is not None:
+            accel_raw = accel_raw - ext
+        accel = self._lowpass(accel_raw, gyro, dt_s)
         mag = calibrate_mag(sample.mag_ut, cfg.mag_hard_iron_ut, cfg.mag_soft_iron)
         if not (np.all(np.isfinite(gyro)) and np.all(np.isfinite(accel)) and np.all(np.isfinite(mag))):
             self._dropped += 1
@@ -260,6 +298,7 @@ class AhrsEstimator:
         )
         self._aided_s += dt_s
         R_nc = self._R_true_mag @ R_mag
+        self._R_nc = R_nc
         sigmas = self._sigmas()
         self.history.push(sample.t_ns, R_nc, sigmas)
         self._latest = attitude_message(sample.t_ns, R_nc, sigmas)

@@ -1,0 +1,214 @@
+"""Offline AHRS accuracy in the simulator's world: EmulatorCore + _World, no asyncio, no pty.
+
+The gimbal emulator is stepped sample by sample with the scenario's vehicle truth, stabilisation
+jitter and IMU vibration; its wire output is decoded and fed to the AHRS at the exact sample time.
+The gimbal is pointed at landmark 0 by joint-angle commands at the camera frame rate (what the
+daemon's servo achieves: the landmark on the optical axis, the jitter left in). The error is
+against the true camera attitude at each IMU sample, after a warm-up.
+
+    python tools/ahrs_closed_loop.py --scenario paper-field --seeds 1-5
+    python tools/ahrs_closed_loop.py --scenario gnss-dropout --seeds 1-5 --external-accel
+    python tools/ahrs_closed_loop.py --set acceleration_rejection_deg=5 --set gain=0.5
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from pbvs_companion.config.estimation import AttitudeConfig
+from pbvs_companion.estimation.attitude import AhrsEstimator
+from pbvs_companion.gimbal.emulator import EmulatorCore
+from pbvs_companion.gimbal.protocol import Decoder, Encoder, WireImu
+from pbvs_companion.gimbal.sensors import camera_kinematics
+from pbvs_companion.messages import AngleCommand, ImuSample
+from pbvs_companion.model.declination import declination_rad
+from pbvs_companion.model.rotation import camera_angles, wrap_pi
+from pbvs_companion.sim.runner import _emulator_config, _World
+from pbvs_companion.sim.scenario import Scenario, load_scenario, with_overrides
+
+_NS = 1_000_000_000
+_COMMAND_HZ = 30.0
+
+
+@dataclass(frozen=True, slots=True)
+class AxisStats:
+    rms_deg: float
+    max_deg: float
+    nees_rms: float  # RMS of error / reported sigma (1.0 is honest)
+
+
+@dataclass(frozen=True, slots=True)
+class RunResult:
+    scenario: str
+    seed: int
+    samples: int
+    tilt: AxisStats
+    azimuth: AxisStats
+    roll: AxisStats
+
+
+ExternalAccel = Callable[[float, np.ndarray, np.random.Generator], np.ndarray]
+
+
+def _stats(err_rad: np.ndarray, sigma_rad: np.ndarray) -> AxisStats:
+    return AxisStats(
+        rms_deg=math.degrees(float(np.sqrt(np.mean(err_rad**2)))),
+        max_deg=math.degrees(float(np.max(np.abs(err_rad)))),
+        nees_rms=float(np.sqrt(np.mean((err_rad / sigma_rad) ** 2))),
+    )
+
+
+def _pointing_joints(world: _World, t_s: float) -> AngleCommand:
+    """Joint angles that put landmark 0 (the origin) on the optical axis, roll 0."""
+    v = world.vehicle.state(t_s, geodetic=False)
+    camera_n = np.asarray(v.position_ned_m) + v.R_nb @ world.lever_arm_b
+    d_b = v.R_nb.T @ (-camera_n)
+    yaw = math.atan2(d_b[1], d_b[0])
+    pitch = math.atan2(-d_b[2], math.hypot(d_b[0], d_b[1]))  # pitch up +
+    return AngleCommand(yaw_rad=yaw, pitch_rad=pitch, roll_rad=0.0)
+
+
+def run(
+    scenario: Scenario,
+    config: AttitudeConfig,
+    *,
+    warmup_s: float = 10.0,
+    duration_s: float | None = None,
+    external_accel: ExternalAccel | None = None,
+    external_accel_hz: float = 50.0,
+) -> RunResult:
+    """One scenario/seed: the AHRS against the true camera attitude after ``warmup_s``.
+
+    ``external_accel(t_s, truth_accel_ned, rng)`` supplies the vehicle acceleration the daemon
+    would pass to ``set_external_acceleration`` (None: not supplied), at ``external_accel_hz``.
+    """
+    world = _World(scenario)
+    emu_cfg = _emulator_config(scenario, world)
+    start_ns = 1_000 * _NS
+    core = EmulatorCore(
+        emu_cfg,
+        command_timeout_ms=200.0,
+        truth=world,
+        start_ns=start_ns,
+        date=scenario.site.date,
+        jitter=world.jitter,
+        disturbance=world,
+    )
+    origin = world.origin
+    est = AhrsEstimator(config, declination_rad(origin.lat_deg, origin.lon_deg, scenario.site.date, origin.alt_m))
+    decoder, encoder = Decoder(), Encoder()
+    rng = np.random.default_rng(scenario.seed + 1000)
+    end_s = duration_s if duration_s is not None else scenario.duration_s
+    cmd_period_ns = round(_NS / _COMMAND_HZ)
+    ext_period_ns = round(_NS / external_accel_hz)
+    next_cmd_ns = start_ns
+    next_ext_ns = start_ns
+    errors: list[tuple[float, float, float]] = []
+    sigmas: list[tuple[float, float, float]] = []
+    set_ext = getattr(est, "set_external_acceleration", None)
+    while True:
+        t_ns = core.next_due_ns()
+        t_s = (t_ns - start_ns) / _NS
+        if t_s > end_s:
+            break
+        if t_ns >= next_cmd_ns:
+            core.receive(encoder.encode(_pointing_joints(world, t_s)), t_ns)
+            next_cmd_ns += cmd_period_ns
+        if external_accel is not None and set_ext is not None and t_ns >= next_ext_ns:
+            a_true = np.asarray(world.vehicle.state(t_s, geodetic=False).accel_ned_m_s2, dtype=float)
+            set_ext(t_ns, external_accel(t_s, a_true, rng))
+            next_ext_ns += ext_period_ns
+        core.advance(t_ns)
+        for event in decoder.feed(core.take_output()):
+            if not isinstance(event, WireImu):
+                continue
+            sample = ImuSample(t_ns, event.accel_m_s2, event.gyro_rad_s, event.mag_ut, event.temperature_c)
+            att = est.update(sample)
+            if att is None or t_s < warmup_s:
+                continue
+            angles, rates = core.joints_rad(t_s)
+            R_true, _ = camera_kinematics(world.body_state(t_s), angles, rates)
+            roll, tilt, az = camera_angles(R_true)
+            errors.append((att.tilt_rad - tilt, wrap_pi(att.azimuth_rad - az), wrap_pi(att.roll_rad - roll)))
+            sigmas.append((att.sigma_tilt_rad, att.sigma_azimuth_rad, att.sigma_roll_rad))
+    e = np.asarray(errors)
+    s = np.asarray(sigmas)
+    return RunResult(
+        scenario.name,
+        scenario.seed,
+        len(e),
+        _stats(e[:, 0], s[:, 0]),
+        _stats(e[:, 1], s[:, 1]),
+        _stats(e[:, 2], s[:, 2]),
+    )
+
+
+def truth_accel(t_s: float, a_true: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """The vehicle's true kinematic acceleration (best case)."""
+    return a_true
+
+
+def noisy_accel(sigma_m_s2: float) -> ExternalAccel:
+    """The truth plus white noise of ``sigma_m_s2`` per axis (an FC EKF / position filter)."""
+
+    def supply(t_s: float, a_true: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        return a_true + sigma_m_s2 * rng.standard_normal(3)
+
+    return supply
+
+
+def _parse_seeds(text: str) -> list[int]:
+    if "-" in text:
+        lo, hi = text.split("-", 1)
+        return list(range(int(lo), int(hi) + 1))
+    return [int(s) for s in text.split(",")]
+
+
+def _parse_set(items: Sequence[str]) -> dict[str, object]:
+    out: dict[str, object] = {}
+    for item in items:
+        key, _, value = item.partition("=")
+        out[key] = value.lower() == "true" if value.lower() in ("true", "false") else float(value)
+    return out
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--scenario", action="append", help="built-in name or file (repeatable); default both")
+    p.add_argument("--seeds", default="1-5")
+    p.add_argument("--duration", type=float, default=None, help="simulated seconds (default: the scenario's)")
+    p.add_argument("--warmup", type=float, default=10.0)
+    p.add_argument("--set", action="append", default=[], help="AttitudeConfig override KEY=VALUE")
+    p.add_argument("--external-accel", choices=("none", "truth", "noisy"), default="none")
+    p.add_argument("--external-accel-sigma", type=float, default=0.3, help="m/s^2 per axis for 'noisy'")
+    args = p.parse_args(argv)
+    config = AttitudeConfig(**_parse_set(args.set))
+    supply = {"none": None, "truth": truth_accel, "noisy": noisy_accel(args.external_accel_sigma)}[args.external_accel]
+    names = args.scenario or ["paper-field", "gnss-dropout"]
+    print(f"config overrides: {_parse_set(args.set) or 'none'}; external accel: {args.external_accel}")
+    print(f"{'scenario':14s} seed | tilt rms/max  nis | az rms/max  nis | roll rms/max  nis   (deg; nis = rms err/sigma)")
+    for name in names:
+        rows = []
+        for seed in _parse_seeds(args.seeds):
+            scenario = with_overrides(load_scenario(name), seed=seed)
+            r = run(scenario, config, warmup_s=args.warmup, duration_s=args.duration, external_accel=supply)
+            rows.append(r)
+            print(
+                f"{r.scenario:14s} {r.seed:4d} | {r.tilt.rms_deg:5.2f} {r.tilt.max_deg:5.2f} {r.tilt.nees_rms:4.2f} |"
+                f" {r.azimuth.rms_deg:5.2f} {r.azimuth.max_deg:5.2f} {r.azimuth.nees_rms:4.2f} |"
+                f" {r.roll.rms_deg:5.2f} {r.roll.max_deg:5.2f} {r.roll.nees_rms:4.2f}"
+            )
+        worst = {k: max(getattr(r, k).rms_deg for r in rows) for k in ("tilt", "azimuth", "roll")}
+        print(f"{name:14s} worst RMS: tilt {worst['tilt']:.2f}, azimuth {worst['azimuth']:.2f}, roll {worst['roll']:.2f}")
+    sys.stdout.flush()
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
