@@ -18,14 +18,15 @@ class AttitudeConfig(Section):
     """
 
     mode: Literal["paper", "ahrs", "joints_fc"] = "ahrs"
-    gain: float = Field(default=0.5, gt=0.0, le=10.0, description="imufusion complementary gain")
-    acceleration_rejection_deg: float = Field(default=2.0, ge=0.0, le=90.0)
+    gain: float = Field(default=0.3, gt=0.0, le=10.0, description="imufusion complementary gain")
+    acquire_gain: float = Field(default=0.5, gt=0.0, le=10.0, description="gain for the first bias_acquire_s")
+    acceleration_rejection_deg: float = Field(default=4.0, ge=0.0, le=90.0)
     magnetic_rejection_deg: float = Field(default=10.0, ge=0.0, le=90.0)
     recovery_trigger_period_s: float = Field(default=10.0, ge=0.0, le=600.0)
     accel_lowpass_hz: float = Field(default=5.0, gt=0.0, le=200.0, description="two first-order stages")
-    bias_gain_per_s2: float = Field(default=0.05, ge=0.0, le=10.0, description="gyro-bias integral gain")
-    bias_acquire_s: float = Field(default=20.0, ge=0.0, le=600.0, description="faster bias learning after start")
-    bias_acquire_factor: float = Field(default=4.0, ge=1.0, le=100.0)
+    bias_gain_per_s2: float = Field(default=0.02, ge=0.0, le=10.0, description="gyro-bias integral gain")
+    bias_acquire_s: float = Field(default=10.0, ge=0.0, le=600.0, description="faster bias learning after start")
+    bias_acquire_factor: float = Field(default=10.0, ge=1.0, le=100.0)
     max_gyro_bias_deg_s: float = Field(default=3.0, gt=0.0, le=50.0)
     gyroscope_range_deg_s: float = Field(default=2000.0, gt=0.0, le=10000.0)
     mag_hard_iron_ut: tuple[float, float, float] = (0.0, 0.0, 0.0)

@@ -170,13 +170,15 @@ class AhrsEstimator:
         self._ahrs = imufusion.Ahrs()
         settings = imufusion.AhrsSettings()
         settings.convention = imufusion.CONVENTION_NED
-        settings.gain = config.gain
+        settings.gain = config.acquire_gain if config.bias_acquire_s > 0.0 else config.gain
         settings.gyroscope_range = config.gyroscope_range_deg_s
         settings.acceleration_rejection = config.acceleration_rejection_deg
         settings.magnetic_rejection = config.magnetic_rejection_deg
         settings.rejection_timeout = config.recovery_trigger_period_s
         settings.sample_rate = nominal_rate_hz
         self._ahrs.set_settings(settings)
+        self._settings = settings
+        self._acquiring = config.bias_acquire_s > 0.0
         self._last_t_ns: int | None = None
         self._lp1: NDArray[np.float64] | None = None
         self._lp2: NDArray[np.float64] | None = None
@@ -297,6 +299,12 @@ class AhrsEstimator:
             dt_s,
         )
         self._aided_s += dt_s
+        if self._acquiring and self._aided_s >= cfg.bias_acquire_s:
+            # Acquisition over: the steady gain averages the airframe's accelerations longer.
+            # set_settings keeps the quaternion (it only re-arms the recovery timers).
+            self._acquiring = False
+            self._settings.gain = cfg.gain
+            self._ahrs.set_settings(self._settings)
         R_nc = self._R_true_mag @ R_mag
         self._R_nc = R_nc
         sigmas = self._sigmas()
