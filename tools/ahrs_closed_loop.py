@@ -192,7 +192,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     supply = {"none": None, "truth": truth_accel, "noisy": noisy_accel(args.external_accel_sigma)}[args.external_accel]
     names = args.scenario or ["paper-field", "gnss-dropout"]
     print(f"config overrides: {_parse_set(args.set) or 'none'}; external accel: {args.external_accel}")
-    print(f"{'scenario':14s} seed | tilt rms/max  nis | az rms/max  nis | roll rms/max  nis   (deg; nis = rms err/sigma)")
+    print(
+        f"{'scenario':14s} seed | tilt rms/max  nis | az rms/max  nis | roll rms/max  nis   (deg; nis = rms err/sigma)"
+    )
     for name in names:
         rows = []
         for seed in _parse_seeds(args.seeds):
@@ -205,7 +207,9 @@ def main(argv: Sequence[str] | None = None) -> int:
                 f" {r.roll.rms_deg:5.2f} {r.roll.max_deg:5.2f} {r.roll.nees_rms:4.2f}"
             )
         worst = {k: max(getattr(r, k).rms_deg for r in rows) for k in ("tilt", "azimuth", "roll")}
-        print(f"{name:14s} worst RMS: tilt {worst['tilt']:.2f}, azimuth {worst['azimuth']:.2f}, roll {worst['roll']:.2f}")
+        print(
+            f"{name:14s} worst RMS: tilt {worst['tilt']:.2f}, azimuth {worst['azimuth']:.2f}, roll {worst['roll']:.2f}"
+        )
     sys.stdout.flush()
     return 0
 
