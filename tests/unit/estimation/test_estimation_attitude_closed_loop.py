@@ -11,7 +11,7 @@ from pbvs_companion.config.estimation import AttitudeConfig
 from pbvs_companion.sim.scenario import load_scenario, with_overrides
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[3] / "tools"))
-import ahrs_closed_loop as harness  # noqa: E402
+import ahrs_closed_loop as harness
 
 # 30 s of paper-field: the hover with gusts, shake and jitter, then the first leg's acceleration.
 _DURATION_S = 30.0
