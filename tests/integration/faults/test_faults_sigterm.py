@@ -1,0 +1,159 @@
+"""SIGTERM: ``pbvs-companion run`` against emulator and peer subprocesses exits cleanly within 2 s."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from pbvs_companion.daemon.recorder import read_records
+
+pytestmark = pytest.mark.integration
+
+# A loaded 2-core machine: generous start-up, an exact budget for the stop.
+_START_TIMEOUT_S = 30.0
+_STOP_BUDGET_S = 2.0
+
+
+def _write_video(path: Path) -> None:
+    import cv2
+
+    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), 10.0, (320, 240))
+    assert writer.isOpened()
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        writer.write(rng.integers(0, 255, (240, 320, 3), dtype=np.uint8))
+    writer.release()
+
+
+def _spawn(*args: str) -> subprocess.Popen[str]:
+    return subprocess.Popen(
+        [sys.executable, "-m", "pbvs_companion", *args],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+
+
+def _wait_for_status(path: Path, deadline_s: float, *, camera: bool) -> dict:
+    status: dict = {}
+    while time.monotonic() < deadline_s:
+        try:
+            status = json.loads(path.read_text(encoding="utf-8"))
+        except (FileNotFoundError, json.JSONDecodeError):
+            status = {}
+        up = status.get("gimbal_link") == "up" and status.get("fc_link") == "up"
+        if up and (status.get("camera") == "up" or not camera):
+            return status
+        time.sleep(0.1)
+    return status
+
+
+def _stop(proc: subprocess.Popen[str]) -> None:
+    if proc.poll() is None:
+        proc.terminate()
+        try:
+            proc.wait(5)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait(5)
+
+
+@pytest.mark.parametrize("camera", ["video", "missing"])
+def test_sigterm_exits_cleanly_within_2_s_with_the_recorder_flushed(tmp_path, camera):
+    video = tmp_path / "camera.avi"
+    if camera == "video":
+        _write_video(video)
+    link = tmp_path / "gimbal-tty"
+    emulator = _spawn("gimbal-emulator", "--pty", "--link", str(link))
+    peer = _spawn("fc-peer", "--listen", "udp:127.0.0.1:0", "--position", "26.05475,119.19800,16.0")
+    daemon: subprocess.Popen[str] | None = None
+    try:
+        assert emulator.stdout is not None
+        assert peer.stdout is not None
+        assert emulator.stdout.readline().strip()
+        listening = peer.stdout.readline().strip()
+        assert listening.startswith("listening on udp:127.0.0.1:"), listening
+        port = int(listening.rsplit(":", 1)[1])
+        status_path = tmp_path / "status.json"
+        record = tmp_path / "flight.pbvsrec"
+        config = tmp_path / "pbvs.toml"
+        config.write_text(
+            textwrap.dedent(
+                f"""
+                version = 1
+                [[site.landmarks]]
+                marker_id = 0
+                lat_deg = 26.054807
+                lon_deg = 119.198058
+                alt_m = 10.0
+                kind = "aruco"
+                size_m = 1.0
+                [camera]
+                source = "{video}"
+                width_px = 320
+                height_px = 240
+                fx_px = 343.0
+                fy_px = 343.0
+                cx_px = 159.5
+                cy_px = 119.5
+                [gimbal]
+                serial_url = "{link}"
+                [vision]
+                detector = "aruco"
+                [fc]
+                endpoint = "udpout:127.0.0.1:{port}"
+                [daemon]
+                status_file = "{status_path}"
+                status_interval_s = 0.2
+                log_level = "INFO"
+                """
+            ),
+            encoding="utf-8",
+        )
+        daemon = _spawn("run", "--config", str(config), "--record", str(record))
+        status = _wait_for_status(status_path, time.monotonic() + _START_TIMEOUT_S, camera=camera == "video")
+        assert daemon.poll() is None, daemon.communicate()[1]
+        assert status.get("gimbal_link") == "up", status
+        assert status.get("fc_link") == "up", status
+        assert status.get("camera") == ("up" if camera == "video" else "down"), status
+        t_sent = time.monotonic()
+        daemon.send_signal(signal.SIGTERM)
+        try:
+            code = daemon.wait(_STOP_BUDGET_S + 5.0)
+        except subprocess.TimeoutExpired:
+            pytest.fail("the daemon did not exit within 7 s of SIGTERM")
+        stop_s = time.monotonic() - t_sent
+        _, stderr = daemon.communicate()
+        assert code == 0, stderr
+        assert "Traceback" not in stderr, stderr
+        assert stop_s <= _STOP_BUDGET_S, f"exit took {stop_s:.2f} s"
+        records = list(read_records(record))
+        assert records[0]["kind"] == "header"
+        assert "config" in records[0]
+        kinds = {r["kind"] for r in records}
+        assert {"ImuSample", "BaroSample", "JointAngles"} <= kinds, kinds
+        # The last record is the daemon's own "stopped" event: everything before it was flushed.
+        assert records[-1]["kind"] == "daemon"
+        assert records[-1]["state"] == "stopped"
+        # Closed, not just flushed: the gzip trailer is there (gzip -t would pass).
+        import gzip
+
+        with gzip.open(record, "rb") as handle:
+            handle.read()
+        final = json.loads(status_path.read_text(encoding="utf-8"))
+        assert final["gimbal_link"] == "down"  # the last status is written after the links stop
+        assert not [p for p in os.listdir(tmp_path) if p.startswith(".status.json.")]
+    finally:
+        if daemon is not None:
+            _stop(daemon)
+        _stop(peer)
+        _stop(emulator)
