@@ -34,7 +34,7 @@ from pbvs_companion.daemon.frames import Frame, FrameSource, VideoCaptureSource
 from pbvs_companion.daemon.recorder import Recorder
 from pbvs_companion.daemon.sdnotify import SystemdNotifier
 from pbvs_companion.daemon.status import write_status_atomically
-from pbvs_companion.errors import GeometryError, InputError
+from pbvs_companion.errors import InputError
 from pbvs_companion.estimation.attitude import make_attitude_estimator
 from pbvs_companion.estimation.fix import compute_fix
 from pbvs_companion.estimation.height import HeightEstimator
@@ -64,6 +64,9 @@ from pbvs_companion.model.rotation import body_to_ned
 _LOGGER = logging.getLogger(__name__)
 _NS = 1_000_000_000
 _SUPERVISOR_BACKOFF_MAX_S = 5.0
+_SUPERVISOR_HEALTHY_S = 10.0
+# Between periodic writes, a change of a link's state reaches the status file within this.
+_STATUS_CHANGE_POLL_S = 0.1
 # Joint angles are kept this long to interpolate them at a frame's exposure time.
 _JOINT_HISTORY_S = 2.0
 _LATENCY_WINDOW = 2048
@@ -225,12 +228,15 @@ class Daemon:
     async def _supervise(self, name: str, body: Callable[[], Awaitable[None]]) -> None:
         backoff_s = 0.1
         while True:
+            started_ns = clock.monotonic_ns()
             try:
                 await body()
                 return
             except asyncio.CancelledError:
                 raise
             except Exception:
+                if clock.monotonic_ns() - started_ns > _SUPERVISOR_HEALTHY_S * _NS:
+                    backoff_s = 0.1  # it ran fine for a while: a new fault, not a crash loop
                 self.counters.task_restarts += 1
                 self._errors[f"task_{name}"] += 1
                 _LOGGER.exception("task %s died; restarting in %.1f s", name, backoff_s)
@@ -420,7 +426,9 @@ class Daemon:
                 R_nb=R_nb,
                 model=self.config.site.geodesy_model,
             )
-        except GeometryError:
+        except InputError:
+            # GeometryError, or locate()'s domain check (a line of sight at or above the horizon,
+            # e.g. while the attitude re-converges after a gimbal reboot): one bad fix, not a bug.
             self.counters.geometry_errors += 1
             return
         if fix is None:
@@ -623,7 +631,18 @@ class Daemon:
                     f"{' ENGAGED' if status['engaged'] else ''}"
                 )
             self._notifier.watchdog()
-            await asyncio.sleep(self.config.daemon.status_interval_s)
+            key = self._status_key()
+            loop = asyncio.get_running_loop()
+            deadline = loop.time() + self.config.daemon.status_interval_s
+            while (remaining := deadline - loop.time()) > 0.0:
+                await asyncio.sleep(min(_STATUS_CHANGE_POLL_S, remaining))
+                if self._status_key() != key:
+                    break
+
+    def _status_key(self) -> tuple[Any, ...]:
+        """The status fields an operator acts on, cheaply: a change is written at once."""
+        camera_up = self.frames.health().last_frame_age_s < self.config.camera.stall_timeout_s
+        return (self.modes.mode, self.gimbal.health().up, self.fc.state, camera_up, self.fc.engaged)
 
     # --- observers ------------------------------------------------------------------------------
 

@@ -1,0 +1,141 @@
+"""Shared pieces of the fault tests: a short, cheap scenario and a watcher on the virtual clock."""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import json
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from pbvs_companion import clock
+from pbvs_companion.daemon.recorder import read_records
+from pbvs_companion.model.geodesy import local_ne_m
+from pbvs_companion.sim.scenario import Scenario, load_scenario, parse_scenario
+
+NS = 1_000_000_000
+# What a fix-3 GPS_INPUT may lag its fix by, beyond max_fix_age_ms: loopback UDP on the virtual
+# clock arrives within the same loop pass; this covers a loaded machine's scheduling.
+TRANSPORT_SLACK_NS = 50_000_000
+
+
+def fast_scenario(
+    duration_s: float, *, seed: int = 3, gnss_bad_from_s: float | None = None, jitter: bool = True
+) -> Scenario:
+    """gnss-dropout (1 m ArUco, hover 10 m away) at 640x360, 15 fps, no blur: cheap to render.
+
+    The runner computes the end of the run after the ``started`` hook returns: a hook that runs
+    the whole fault script passes a short ``duration_s`` and the run ends with the script.
+    """
+    data = load_scenario("gnss-dropout").model_dump()
+    data["duration_s"] = duration_s
+    data["seed"] = seed
+    data["camera"].update(width_px=640, height_px=360, frame_rate_hz=15.0, motion_blur=False)
+    good = {"start_s": 0.0, "fix_type": 3, "hdop": 0.8, "h_acc_m": 1.0, "satellites": 14}
+    profile = [good]
+    if gnss_bad_from_s is not None:
+        profile.append({"start_s": gnss_bad_from_s, "fix_type": 3, "hdop": 15.0, "h_acc_m": 12.0, "satellites": 5})
+    data["gnss"]["profile"] = profile
+    if not jitter:
+        data["gimbal"].update(jitter_yaw_rms_deg=0.0, jitter_pitch_rms_deg=0.0, jitter_roll_rms_deg=0.0)
+    return parse_scenario(data)
+
+
+@dataclass(slots=True)
+class Sample:
+    t_s: float
+    status: dict[str, Any]
+    status_file: dict[str, Any]
+
+
+@dataclass(slots=True)
+class Watcher:
+    """Polls ``daemon.status()`` and the status file every ``period_s`` of simulated time."""
+
+    daemon: Any
+    t0_ns: int
+    status_path: Path
+    period_s: float = 0.05
+    samples: list[Sample] = field(default_factory=list)
+    _task: asyncio.Task[None] | None = None
+
+    def now_s(self) -> float:
+        return (clock.monotonic_ns() - self.t0_ns) / NS
+
+    def start(self) -> None:
+        self._task = asyncio.create_task(self._run(), name="fault-watcher")
+
+    async def stop(self) -> None:
+        if self._task is not None:
+            self._task.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await self._task
+
+    async def _run(self) -> None:
+        while True:
+            try:
+                on_disk = json.loads(self.status_path.read_text(encoding="utf-8"))
+            except (FileNotFoundError, json.JSONDecodeError):
+                on_disk = {}
+            self.samples.append(Sample(self.now_s(), self.daemon.status(), on_disk))
+            await asyncio.sleep(self.period_s)
+
+    async def sleep_until(self, t_s: float) -> None:
+        await asyncio.sleep(max(0.0, t_s - self.now_s()))
+
+    async def wait_for_tracking(self, fixes: int = 10, timeout_s: float = 15.0) -> None:
+        """Until the daemon has made ``fixes`` fixes (acquisition time varies with the machine's load)."""
+        deadline = self.now_s() + timeout_s
+        while self.daemon.counters.fixes < fixes and self.now_s() < deadline:
+            await asyncio.sleep(0.1)
+
+    def first(self, after_s: float, predicate: Any) -> Sample | None:
+        return next((s for s in self.samples if s.t_s >= after_s and predicate(s)), None)
+
+
+def recorded(path: Path, kind: str) -> list[dict[str, Any]]:
+    return [r for r in read_records(path) if r["kind"] == kind]
+
+
+def fix_times_ns(record: Path) -> list[int]:
+    return sorted(r["t_ns"] for r in recorded(record, "Fix"))
+
+
+def unbacked_gps_inputs(peer: Any, fix_times: list[int], max_fix_age_ms: float) -> list[Any]:
+    """GPS_INPUTs with fix_type >= 3 that no fix younger than max_fix_age_ms (+ slack) backs."""
+    import bisect
+
+    bad = []
+    for rec in peer.messages("GPS_INPUT"):
+        if rec.msg.fix_type < 3:
+            continue
+        i = bisect.bisect_right(fix_times, rec.t_ns)
+        newest = fix_times[i - 1] if i else None
+        if newest is None or rec.t_ns - newest > max_fix_age_ms * 1e6 + TRANSPORT_SLACK_NS:
+            bad.append(rec)
+    return bad
+
+
+def gps_input_errors_m(peer: Any, world: Any, t0_ns: int) -> list[tuple[float, float, float]]:
+    """(t_s, horizontal distance from the truth, claimed horiz_accuracy) of each fix-3 GPS_INPUT."""
+    origin = world.origin
+    out = []
+    for rec in peer.messages("GPS_INPUT"):
+        if rec.msg.fix_type < 3:
+            continue
+        t_s = (rec.t_ns - t0_ns) / NS
+        truth = world.vehicle.state(t_s, geodetic=False).position_ned_m
+        n, e = local_ne_m(origin.lat_deg, origin.lon_deg, rec.msg.lat * 1e-7, rec.msg.lon * 1e-7)
+        out.append((t_s, math.hypot(n - truth[0], e - truth[1]), float(rec.msg.horiz_accuracy)))
+    return out
+
+
+def daemon_alive(daemon: Any) -> list[str]:
+    """Names of the daemon's and its links' tasks that are no longer running (should be none)."""
+    tasks = dict(daemon._tasks)
+    tasks["gimbal-link"] = daemon.gimbal._task
+    for task in daemon.fc._tasks:
+        tasks[task.get_name()] = task
+    return [name for name, task in tasks.items() if task is None or task.done()]
