@@ -84,6 +84,8 @@ class SimCamera:
         self._last_arrival_ns = 0
         self.truth_log = truth_log if truth_log is not None else collections.deque(maxlen=100_000)
         self.paused = False  # a stalled camera, for fault tests
+        self.failing = False  # a camera whose reads fail (counted in health().errors), for fault tests
+        self.errors = 0
         self.missed = 0
 
     async def start(self) -> None:
@@ -110,7 +112,7 @@ class SimCamera:
             state=SourceState.STREAMING if self._task is not None else SourceState.STOPPED,
             frames=self._frames,
             dropped=self._queue.dropped if self._queue is not None else 0,
-            errors=0,
+            errors=self.errors,
             reopens=0,
             last_frame_age_s=age,
         )
@@ -146,6 +148,9 @@ class SimCamera:
             await self._sleep_until(t_exposure_ns + half_ns)
             end_px = self._landmark_px(self._pose_at(clock.monotonic_ns())) if half_ns else None
             if self.paused:
+                continue
+            if self.failing:
+                self.errors += 1
                 continue
             blur = (0.0, 0.0)
             if start_px is not None and end_px is not None:

@@ -1,0 +1,79 @@
+"""The FC link drops (the autopilot goes silent) and returns."""
+
+from __future__ import annotations
+
+import pytest
+from faults_support import NS, Watcher, daemon_alive, fast_scenario
+
+from pbvs_companion.fc.codec import mavlink2
+from pbvs_companion.fc.testpeer import GnssPoint, GnssProfile
+from pbvs_companion.sim.runner import SimOptions, run_simulation
+
+pytestmark = pytest.mark.integration
+
+OUTAGE_S = 4.5  # past fc.link_timeout_s (3 s)
+
+
+def test_fc_link_drops_and_returns(tmp_path):
+    events: dict = {}
+
+    async def started(*, daemon, emulator, peer, camera, t0_ns, world):
+        del emulator, camera, world
+        events["peer"] = peer
+        w = Watcher(daemon, t0_ns, tmp_path / "status.json")
+        events["w"] = w
+        w.start()
+        try:
+            await w.wait_for_tracking(fixes=5)
+            events["engaged_before"] = daemon.fc.engaged
+            events["drop"] = w.now_s()
+            peer.pause()
+            # While the FC is away its GNSS degrades (HDOP 15): only fresh GPS_RAW_INT may tell.
+            peer.set_profile(GnssProfile((GnssPoint(0.0, 3, 15.0, 12.0, 5),)))
+            await w.sleep_until(events["drop"] + OUTAGE_S)
+            events["engaged_during"] = daemon.fc.engaged
+            peer.clear()
+            peer.pause(False)
+            events["return"] = w.now_s()
+            await w.sleep_until(events["return"] + 3.0)
+            events["dead_tasks"] = daemon_alive(daemon)
+            events["connects"] = daemon.fc.health().connects
+        finally:
+            await w.stop()
+
+    result = run_simulation(SimOptions(scenario=fast_scenario(0.5), work_dir=tmp_path, hooks={"started": started}))
+    w: Watcher = events["w"]
+    peer = events["peer"]
+    drop, ret = events["drop"], events["return"]
+    assert events["engaged_before"] is False
+    down = w.first(drop, lambda s: s.status_file.get("fc_link") == "down")
+    assert down is not None
+    assert 1.5 < down.t_s - drop <= 3.0 + 0.5  # link_timeout_s after the last (1 Hz) heartbeat
+    up = w.first(ret, lambda s: s.status_file.get("fc_link") == "up")
+    assert up is not None
+    assert up.t_s - ret <= 1.5  # the next heartbeat (1 Hz) plus the status poll
+    assert events["connects"] == 2
+    # Streams re-requested after the return.
+    intervals = peer.commands(mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL)
+    requested = {int(r.msg.param1) for r in intervals}
+    assert mavlink2.MAVLINK_MSG_ID_GPS_RAW_INT in requested
+    assert mavlink2.MAVLINK_MSG_ID_ATTITUDE in requested
+    # Engagement re-derived from fresh GPS_RAW_INT: engaged after the first bad report came in.
+    first_raw = min(t for t, _ in peer.gps_raw_sent if (t - w.t0_ns) / NS >= ret)
+    engaged = w.first(ret, lambda s: s.status["engaged"])
+    assert engaged is not None
+    if not events["engaged_during"]:
+        assert engaged.t_s >= (first_raw - w.t0_ns) / NS
+    assert engaged.t_s - ret <= 2.0  # engage_dwell_s 0.5 s after fresh reports
+    # The FC was told, and PBVS fixes flow to it again.
+    if not events["engaged_during"]:
+        texts = [r.msg.text for r in peer.messages("STATUSTEXT")]
+        assert any("engag" in t.lower() for t in texts), texts
+    assert [r for r in peer.messages("GPS_INPUT") if r.msg.fix_type >= 3]
+    assert events["dead_tasks"] == []
+    assert result.status["counters"]["task_restarts"] == 0
+    if events["engaged_during"]:
+        # Known: fc.gnss.gnss_timeout_s (2 s) < fc.link_timeout_s (3 s), so a silent FC reads as
+        # "GNSS lost" and PBVS engages on stale inference. Needs a change in fc/link.py (run the
+        # GNSS timeout only while heartbeats are fresh); reported, not fixed here.
+        pytest.xfail("engaged by the GNSS timeout while the whole FC link was silent (fc/link.py)")
