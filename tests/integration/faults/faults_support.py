@@ -88,7 +88,7 @@ class Watcher:
     async def wait_for_tracking(self, fixes: int = 10, timeout_s: float = 15.0) -> None:
         """Until the daemon has made ``fixes`` fixes (acquisition time varies with the machine's load)."""
         deadline = self.now_s() + timeout_s
-        while self.daemon.counters.fixes < fixes and self.now_s() < deadline:
+        while self.daemon.counters.fixes < fixes and self.now_s() < deadline:  # noqa: ASYNC110
             await asyncio.sleep(0.1)
 
     def first(self, after_s: float, predicate: Any) -> Sample | None:

@@ -80,9 +80,11 @@ def test_gimbal_killed_and_restarted(tmp_path):
 
     # Down in the status (the daemon's and the file's) within 0.5 s.
     down = w.first(kill, lambda s: s.status["gimbal_link"] == "down")
-    assert down is not None and down.t_s - kill <= DOWN_DEADLINE_S, down
+    assert down is not None
+    assert down.t_s - kill <= DOWN_DEADLINE_S, down
     down_file = w.first(kill, lambda s: s.status_file.get("gimbal_link") == "down")
-    assert down_file is not None and down_file.t_s - kill <= DOWN_DEADLINE_S, down_file
+    assert down_file is not None
+    assert down_file.t_s - kill <= DOWN_DEADLINE_S, down_file
     assert all(s.status["gimbal_link"] == "down" for s in w.samples if kill + DOWN_DEADLINE_S <= s.t_s < ret)
 
     # No fix while the gimbal is away, and no fix-3 GPS_INPUT that a fresh fix does not back.
