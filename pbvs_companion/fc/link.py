@@ -31,6 +31,7 @@ log = logging.getLogger("pbvs_companion.fc")
 
 NS_PER_S = 1_000_000_000
 HEARTBEAT_PERIOD_NS = NS_PER_S
+_GNSS_TIMEOUT_NEEDS_HEARTBEAT_WITHIN_NS = 1_500_000_000
 TICK_S = 0.05
 COMMAND_RETRY_NS = NS_PER_S
 COMMAND_ATTEMPTS = 3
@@ -423,9 +424,13 @@ class FcLink:
             if now >= next_stream_check_ns:
                 self._check_streams(now)
                 next_stream_check_ns = now + STREAM_CHECK_NS
-            transition = self.monitor.tick(now)
-            if transition is not None:
-                self._transition(transition)
+            # Silence from GPS_RAW_INT means "GNSS lost" only while the FC itself is heard: a
+            # silent FC is a lost link, and engaging on it would hand a gone FC stale data.
+            hb_age_ns = now - self._last_hb_rx_ns if self._last_hb_rx_ns is not None else None
+            if hb_age_ns is not None and hb_age_ns <= _GNSS_TIMEOUT_NEEDS_HEARTBEAT_WITHIN_NS:
+                transition = self.monitor.tick(now)
+                if transition is not None:
+                    self._transition(transition)
         if now >= next_shadow_log_ns:
             summary = self.shadow.summary()
             if summary.count:

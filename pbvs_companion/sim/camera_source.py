@@ -87,6 +87,8 @@ class SimCamera:
         self._last_arrival_ns = 0
         self.truth_log = truth_log if truth_log is not None else collections.deque(maxlen=100_000)
         self.paused = False  # a stalled camera, for fault tests
+        self.failing = False  # a camera whose reads fail (counted in health().errors), for fault tests
+        self.errors = 0
         self.missed = 0
 
     async def start(self) -> None:
@@ -113,7 +115,7 @@ class SimCamera:
             state=SourceState.STREAMING if self._task is not None else SourceState.STOPPED,
             frames=self._frames,
             dropped=self._queue.dropped if self._queue is not None else 0,
-            errors=0,
+            errors=self.errors,
             reopens=0,
             last_frame_age_s=age,
         )
@@ -150,6 +152,9 @@ class SimCamera:
                 pose = self._pose_at(t_exposure_ns)
             await self._sleep_until(t_exposure_ns + half_ns)
             if self.paused:
+                continue
+            if self.failing:
+                self.errors += 1
                 continue
             with self._work_guard():
                 end_px = self._landmark_px(self._pose_at(clock.monotonic_ns())) if half_ns else None
