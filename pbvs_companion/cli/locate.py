@@ -7,6 +7,7 @@ import datetime as dt
 import json
 import math
 
+from pbvs_companion.cli._args import finite_float, non_negative_float, positive_float
 from pbvs_companion.errors import InputError
 from pbvs_companion.model.camera import Intrinsics
 from pbvs_companion.model.declination import declination_rad
@@ -36,32 +37,8 @@ def _landmark(text: str) -> tuple[float, ...]:
     return lat, lon, alt
 
 
-def _number(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
-    if not math.isfinite(value):
-        raise argparse.ArgumentTypeError(f"not a finite number: {text!r}")
-    return value
-
-
-def _positive(text: str) -> float:
-    value = _number(text)
-    if value <= 0.0:
-        raise argparse.ArgumentTypeError(f"must be positive, got {text!r}")
-    return value
-
-
-def _non_negative(text: str) -> float:
-    value = _number(text)
-    if value < 0.0:
-        raise argparse.ArgumentTypeError(f"must not be negative, got {text!r}")
-    return value
-
-
 def _tilt(text: str) -> float:
-    value = _number(text)
+    value = finite_float(text)
     if not 0.0 <= value < 90.0:
         raise argparse.ArgumentTypeError(f"tilt must be in [0, 90) degrees from nadir, got {text!r}")
     return value
@@ -81,19 +58,19 @@ def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
         description="Solve the UAV's latitude/longitude from the camera's tilt and azimuth on a surveyed landmark.",
     )
     parser.add_argument("--landmark", required=True, type=_landmark, metavar="LAT,LON,ALT_M")
-    parser.add_argument("--height-above-landmark", required=True, type=_positive, metavar="M")
+    parser.add_argument("--height-above-landmark", required=True, type=positive_float, metavar="M")
     parser.add_argument("--tilt", required=True, type=_tilt, metavar="DEG", help="optical axis from nadir")
-    parser.add_argument("--azimuth", required=True, type=_number, metavar="DEG", help="where the camera looks")
+    parser.add_argument("--azimuth", required=True, type=finite_float, metavar="DEG", help="where the camera looks")
     parser.add_argument("--azimuth-ref", choices=("true", "magnetic"), default="true")
     parser.add_argument("--date", type=_date, metavar="YYYY-MM-DD", help="for the declination (default today)")
-    parser.add_argument("--roll", type=_number, default=0.0, metavar="DEG")
+    parser.add_argument("--roll", type=finite_float, default=0.0, metavar="DEG")
     parser.add_argument("--pixel", type=lambda t: _floats(t, 2, "U,V"), metavar="U,V")
     parser.add_argument("--intrinsics", type=lambda t: _floats(t, 4, "FX,FY,CX,CY"), metavar="FX,FY,CX,CY")
     parser.add_argument("--model", choices=("wgs84", "spherical"), default="wgs84")
-    parser.add_argument("--sigma-tilt-deg", type=_non_negative, metavar="D")
-    parser.add_argument("--sigma-azimuth-deg", type=_non_negative, metavar="D")
-    parser.add_argument("--sigma-height-m", type=_non_negative, metavar="M")
-    parser.add_argument("--sigma-pixel-px", type=_non_negative, metavar="PX")
+    parser.add_argument("--sigma-tilt-deg", type=non_negative_float, metavar="D")
+    parser.add_argument("--sigma-azimuth-deg", type=non_negative_float, metavar="D")
+    parser.add_argument("--sigma-height-m", type=non_negative_float, metavar="M")
+    parser.add_argument("--sigma-pixel-px", type=non_negative_float, metavar="PX")
     parser.add_argument("--json", action="store_true", help="print one JSON object")
     parser.set_defaults(func=run)
     return parser

@@ -12,6 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
+from pbvs_companion.cli._args import positive_float
 from pbvs_companion.errors import InputError
 
 _INCH_M = 0.0254
@@ -27,27 +28,17 @@ def _pattern(text: str) -> tuple[int, int]:
     return cols, rows
 
 
-def _positive(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
-    if not value > 0.0:
-        raise argparse.ArgumentTypeError(f"must be positive, got {text!r}")
-    return value
-
-
 def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
     parser = subparsers.add_parser("print-landmark", help="write an ArUco marker or chessboard to print at true size")
     parser.add_argument("kind", choices=("aruco", "chessboard"))
     parser.add_argument("--out", required=True, type=Path, help="FILE.pdf (true size) or FILE.png")
     parser.add_argument("--id", type=int, default=0, help="ArUco marker id")
     parser.add_argument("--dictionary", default="4X4_50", help="ArUco dictionary, e.g. 4X4_50")
-    parser.add_argument("--size-m", type=_positive, default=1.0, help="ArUco outer side, black border included")
+    parser.add_argument("--size-m", type=positive_float, default=1.0, help="ArUco outer side, black border included")
     parser.add_argument("--pattern", type=_pattern, default=(9, 7), metavar="COLSxROWS", help="chessboard squares")
-    parser.add_argument("--square-m", type=_positive, default=0.10, help="chessboard square side")
-    parser.add_argument("--margin-m", type=_positive, default=0.05)
-    parser.add_argument("--dpi", type=_positive, default=300.0, help="PNG resolution")
+    parser.add_argument("--square-m", type=positive_float, default=0.10, help="chessboard square side")
+    parser.add_argument("--margin-m", type=positive_float, default=0.05)
+    parser.add_argument("--dpi", type=positive_float, default=300.0, help="PNG resolution")
     parser.set_defaults(func=run)
     return parser
 

@@ -7,17 +7,8 @@ import json
 import sys
 from pathlib import Path
 
+from pbvs_companion.cli._args import positive_float
 from pbvs_companion.errors import InputError
-
-
-def _positive(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
-    if not value > 0.0:
-        raise argparse.ArgumentTypeError(f"must be positive, got {text!r}")
-    return value
 
 
 def _seed(text: str) -> int:
@@ -42,7 +33,7 @@ def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
         "--scenario", default="paper-field", metavar="NAME", help="a built-in scenario (default paper-field)"
     )
     source.add_argument("--config", type=Path, metavar="FILE", help="your own scenario file (same keys)")
-    parser.add_argument("--duration", type=_positive, metavar="S")
+    parser.add_argument("--duration", type=positive_float, metavar="S")
     parser.add_argument("--seed", type=_seed, metavar="N")
     parser.add_argument("--report", type=Path, metavar="FILE.json")
     parser.add_argument("--plot", type=Path, metavar="FILE.png")

@@ -42,7 +42,7 @@ class PbvsConfig(Section):
     daemon: DaemonConfig = DaemonConfig()
 
 
-def _problems(exc: ValidationError) -> list[tuple[str, str]]:
+def validation_problems(exc: ValidationError) -> list[tuple[str, str]]:
     problems = []
     for err in exc.errors(include_url=False):
         path = ".".join(str(part) for part in err["loc"]) or "(top level)"
@@ -60,11 +60,11 @@ def parse_config(data: dict[str, Any]) -> PbvsConfig:
     try:
         return PbvsConfig.model_validate(data)
     except ValidationError as exc:
-        raise ConfigError(_problems(exc)) from None
+        raise ConfigError(validation_problems(exc)) from None
 
 
-def load_config(path: str | Path) -> PbvsConfig:
-    """Read and validate a TOML config file; raise ConfigError with every problem."""
+def read_toml(path: str | Path) -> dict[str, Any]:
+    """Parse a TOML file; raise ConfigError naming the file for a missing, unreadable or invalid one."""
     path = Path(path)
     try:
         text = path.read_text(encoding="utf-8")
@@ -73,10 +73,14 @@ def load_config(path: str | Path) -> PbvsConfig:
     except (OSError, UnicodeDecodeError) as exc:
         raise ConfigError([(str(path), f"cannot read: {exc}")]) from None
     try:
-        data = tomllib.loads(text)
+        return tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError([(str(path), f"invalid TOML: {exc}")]) from None
-    return parse_config(data)
 
 
-__all__ = ["CONFIG_VERSION", "PbvsConfig", "load_config", "parse_config"]
+def load_config(path: str | Path) -> PbvsConfig:
+    """Read and validate a TOML config file; raise ConfigError with every problem."""
+    return parse_config(read_toml(path))
+
+
+__all__ = ["CONFIG_VERSION", "PbvsConfig", "load_config", "parse_config", "read_toml", "validation_problems"]

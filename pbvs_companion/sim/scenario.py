@@ -15,13 +15,12 @@ import datetime as dt
 import itertools
 import math
 import os
-import tomllib
 from pathlib import Path
 from typing import Any, Literal
 
 from pydantic import Field, ValidationError, model_validator
 
-from pbvs_companion.config import _problems
+from pbvs_companion.config import read_toml, validation_problems
 from pbvs_companion.config._base import Section
 from pbvs_companion.errors import ConfigError
 
@@ -400,7 +399,7 @@ def parse_scenario(data: dict[str, Any]) -> Scenario:
     try:
         scenario = Scenario.model_validate(data)
     except ValidationError as exc:
-        raise ConfigError(_problems(exc)) from None
+        raise ConfigError(validation_problems(exc)) from None
     problems = _cross_checks(scenario)
     if problems:
         raise ConfigError(problems)
@@ -449,16 +448,7 @@ def _resolve(name_or_path: str | Path) -> Path:
 def load_scenario(name_or_path: str | Path) -> Scenario:
     """A built-in scenario by name (``paper-field``) or a TOML file by path; ConfigError on any problem."""
     path = _resolve(name_or_path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise ConfigError([(str(path), "no such file")]) from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise ConfigError([(str(path), f"cannot read: {exc}")]) from None
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError([(str(path), f"invalid TOML: {exc}")]) from None
+    data = read_toml(path)
     return parse_scenario(data)
 
 
