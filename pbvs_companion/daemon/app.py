@@ -145,7 +145,7 @@ class Daemon:
         self.filter = PositionFilter(config.estimation.filter, ref.lat_deg, ref.lon_deg, ref.alt_m)
         self.servo = VisualServo(config.servo, self.intrinsics)
         self.modes = ModeMachine(config.servo.modes, config.servo.search, clock.monotonic_ns())
-        self.tracker = _make_tracker(config, self.intrinsics)
+        self.tracker = _make_tracker(config)
         self.gimbal = GimbalLink(config.gimbal, on_message=self._on_gimbal_message)
         self.fc = FcLink(
             config.fc,
@@ -669,11 +669,10 @@ class Daemon:
         self._notify(kind, fields)
 
 
-def _make_tracker(config: PbvsConfig, intrinsics: Intrinsics) -> Any:
+def _make_tracker(config: PbvsConfig) -> Any:
     from pbvs_companion.vision import tracker_from_config
 
     ids = [lm.marker_id for lm in config.site.landmarks if lm.marker_id is not None]
-    del intrinsics
     return tracker_from_config(config.vision, config.camera.width_px, config.camera.height_px, ids or None)
 
 

@@ -18,7 +18,6 @@ import math
 import os
 import tempfile
 import time
-import tomllib
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -52,7 +51,6 @@ from pbvs_companion.vision.render import ArucoLandmark, ChessboardLandmark, Scen
 
 _LOGGER = logging.getLogger(__name__)
 _NS = 1_000_000_000
-_SIM_CONFIG = "sim.toml"
 _TRUTH_PLOT_HZ = 10.0
 # The peer is told the vehicle's state this often: ATTITUDE streams at up to 50 Hz.
 _PEER_UPDATE_HZ = 50.0
@@ -81,16 +79,12 @@ class SimResult:
     status: dict[str, Any]
 
 
-def _repo_config_dir() -> Path | None:
-    here = Path(__file__).resolve().parents[2] / "config"
-    return here if (here / _SIM_CONFIG).is_file() else None
-
-
 def base_sim_config() -> dict[str, Any]:
-    """``config/sim.toml`` (the repo's, else the copy shipped in the package)."""
-    for directory in (_repo_config_dir(), Path(__file__).resolve().parent / "scenarios"):
-        if directory is not None and (directory / _SIM_CONFIG).is_file():
-            return tomllib.loads((directory / _SIM_CONFIG).read_text(encoding="utf-8"))
+    """The daemon config the simulator starts from: the defaults; the scenario fills in the world.
+
+    ``config/sim.toml`` is the same thing written out, for running the daemon by hand against
+    ``pbvs-companion gimbal-emulator`` and ``pbvs-companion fc-peer``.
+    """
     return {"version": 1}
 
 
@@ -279,13 +273,11 @@ async def simulate(options: SimOptions) -> SimResult:
         profile = GnssProfile(
             tuple(GnssPoint(s.start_s, s.fix_type, s.hdop, s.h_acc_m, s.satellites) for s in scenario.gnss.profile)
         )
-        origin = world.origin
         peer = AutopilotPeer(listen="udp:127.0.0.1:0", autopilot="ardupilot", profile=profile)
         first = world.gnss.fix(0.0)
         peer.set_truth(first.lat_deg, first.lon_deg, first.alt_m)
         await peer.start()
         fc_endpoint = f"udpout:127.0.0.1:{peer.port}"
-        del origin
     else:
         fc_endpoint = options.fc_endpoint
 
