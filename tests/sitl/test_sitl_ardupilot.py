@@ -25,9 +25,9 @@ def _skip_reason() -> str | None:
     if shutil.which("unshare") is None:
         return "unshare(1) not found: SITL must run in its own network namespace"
     try:
-        import mavsdk  # noqa: F401
+        import mavsdk.asyncio  # noqa: F401  (mavsdk>=4, the native binding)
     except ImportError:
-        return "mavsdk not installed (pip install '.[sitl]')"
+        return "mavsdk>=4 not installed (pip install '.[sitl]')"
     return None
 
 
@@ -41,8 +41,14 @@ def test_ekf_accepts_gps_input_and_tracks_truth_while_gnss_degraded():
     assert lines, f"no result from sitl_check.py: {proc.stderr[-2000:]}"
     result = json.loads(lines[-1])
     assert "error" not in result, result
+    assert not result["params_missing"], result  # every name in our parm files exists on this firmware
+    # While GNSS is disabled: EKF_STATUS_REPORT keeps an absolute position, no glitch / const-pos mode,
+    # the position innovation test ratio stays below its gate, and no EKF/GPS complaint is printed.
+    assert result["ekf_reports"] > 10, result
     assert result["flags_ok"], result
+    assert result["max_pos_test_ratio"] < 1.0, result
     assert not result["glitch_text"], result
+    assert not result["bad_texts"], result
     assert result["samples"] > 10, result
-    assert result["max_err_m"] <= 2.0, result
+    assert result["max_err_m"] <= 2.0, result  # GLOBAL_POSITION_INT vs SIMSTATE
     assert proc.returncode == 0, result

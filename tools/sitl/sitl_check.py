@@ -4,16 +4,19 @@ Usage (what tests/sitl does): ``unshare -rn python tools/sitl/sitl_check.py --bi
 
 Inside a fresh network namespace (only ``lo``, brought up here) and a fresh working directory it:
 
-1. starts SITL with ``-w`` and ``config/ardupilot.parm`` + ``tools/sitl/sitl-overrides.parm``;
-2. runs FcLink (gps_input, GPS2 + GPS_PRIMARY handover) on tcp:5760, fed with SIMSTATE truth plus
-   0.5 m Gaussian noise, 100 ms old (the estimator itself is tested elsewhere: this run tests that
-   the EKF *accepts* what the link sends);
-3. waits for "EKF3 IMU0 is using GPS", flies a square mission with mavsdk (tcp:5762);
-4. degrades GNSS with SIM_GPS1_ACC (h_acc) and then SIM_GPS1_ENABLE=0, restores it;
-5. checks EKF_STATUS_REPORT flags and STATUSTEXT on a monitor link (tcp:5763): the EKF must keep
-   an absolute horizontal position, report no GPS glitch, and GLOBAL_POSITION_INT must stay within
-   2 m of SIMSTATE while GNSS is degraded (GLOBAL_POSITION_INT alone is no proof: it echoes
-   GPS_INPUT even when rejected, hence the flags).
+1. starts SITL with ``-w`` and, as defaults, ArduPilot's own ``copter.parm`` (from the user's
+   ArduPilot tree), ``config/ardupilot.parm`` and ``tools/sitl/sitl-overrides.parm``;
+2. checks that every parameter named in the two project parm files exists on this firmware;
+3. runs FcLink (gps_input, GPS2 + GPS_PRIMARY handover) on tcp:5760, fed with SITL's truth
+   (SIM_STATE position and velocity) plus 0.5 m Gaussian position noise (the estimator itself is
+   tested elsewhere: this run tests that the EKF *accepts* what the link sends);
+4. waits for "EKF3 IMU0 is using GPS", flies a square mission with mavsdk (tcp:5762);
+5. degrades GNSS with SIM_GPS1_ACC (h_acc) and then SIM_GPS1_ENABLE=0, restores it;
+6. checks EKF_STATUS_REPORT flags and test ratios and STATUSTEXT on a monitor link (tcp:5763):
+   the EKF must keep an absolute horizontal position (not constant-position mode), report no GPS
+   glitch, and GLOBAL_POSITION_INT must stay within 2 m of SIMSTATE while GNSS is degraded
+   (GLOBAL_POSITION_INT alone is no proof: it echoes GPS_INPUT even when rejected, hence the
+   flags).
 
 Prints one JSON line with the figures; exit status 0 only if every check passed.
 """
@@ -26,6 +29,7 @@ import contextlib
 import fcntl
 import json
 import math
+import os
 import random
 import shutil
 import socket
@@ -47,12 +51,19 @@ from pbvs_companion.fc.transport import ByteTransport, parse_endpoint  # noqa: E
 from pbvs_companion.messages import PositionEstimate  # noqa: E402
 
 HOME = (-35.363261, 149.165230, 584.0, 353.0)
+PARM_FILES = (REPO / "config/ardupilot.parm", REPO / "tools/sitl/sitl-overrides.parm")
+# EKF_STATUS_REPORT flags (ESTIMATOR_STATUS_FLAGS)
 EKF_POS_HORIZ_ABS = 16
-EKF_GPS_GLITCHING = 32768
+EKF_CONST_POS_MODE = 128
 EKF_UNINITIALIZED = 1024
+EKF_GPS_GLITCHING = 32768
+BAD_TEXTS = ("Glitch", "EKF variance", "EKF failsafe", "stopped aiding", "GPS lost", "Position estimate")
 MAX_ERR_M = 2.0
 NOISE_M = 0.5
-LATENCY_NS = 100_000_000
+SQUARE_M = 50.0
+ALT_M = 15.0
+SPEED_M_S = 3.0
+NS = 1_000_000_000
 
 
 def bring_up_loopback() -> None:
@@ -64,17 +75,38 @@ def bring_up_loopback() -> None:
         fcntl.ioctl(s.fileno(), siocsifflags, struct.pack("16sH14s", b"lo", flags | iff_up, b"\x00" * 14))
 
 
+def parm_names(path: Path) -> list[str]:
+    """Parameter names in a MAVProxy-style parm file (``NAME VALUE  # comment``)."""
+    names = []
+    for raw in path.read_text().splitlines():
+        line = raw.split("#", 1)[0].strip()
+        if line:
+            names.append(line.split()[0].replace(",", ""))
+    return names
+
+
+def ardupilot_defaults(binary: str) -> Path | None:
+    """ArduPilot's own copter.parm (what sim_vehicle.py loads): $ARDUPILOT_SITL_DEFAULTS or the tree."""
+    env = os.environ.get("ARDUPILOT_SITL_DEFAULTS")
+    if env:
+        return Path(env)
+    # <tree>/build/sitl/bin/arducopter -> <tree>/Tools/autotest/default_params/copter.parm
+    candidate = Path(binary).resolve().parents[3] / "Tools/autotest/default_params/copter.parm"
+    return candidate if candidate.is_file() else None
+
+
 class Monitor:
-    """A plain MAVLink connection that records SIMSTATE, GLOBAL_POSITION_INT, EKF flags, STATUSTEXT."""
+    """A plain MAVLink connection recording SITL truth, the EKF's output, its flags and STATUSTEXT."""
 
     def __init__(self, endpoint: str) -> None:
         self.codec = MavCodec(254, 190)
         self.transport = ByteTransport(parse_endpoint(endpoint), self._on_bytes)
-        self.truth: tuple[int, float, float] | None = None
-        self.gpi: tuple[int, float, float] | None = None
-        self.ekf_flags: list[tuple[int, int]] = []
-        self.texts: list[tuple[int, str]] = []
+        self.truth: tuple[int, float, float] | None = None  # SIMSTATE: t_ns, lat, lon
+        self.sim_state: tuple[int, float, float, float, float, float, float] | None = None
         self.errors_m: list[tuple[int, float]] = []
+        self.ekf: list[tuple[int, int, float]] = []  # t_ns, flags, pos_horiz test ratio
+        self.texts: list[tuple[int, str]] = []
+        self.params: dict[str, float] = {}
 
     def _on_bytes(self, data: bytes) -> None:
         now = time.monotonic_ns()
@@ -82,24 +114,29 @@ class Monitor:
             t = m.get_type()
             if t == "SIMSTATE":
                 self.truth = (now, m.lat * 1e-7, m.lng * 1e-7)
+            elif t == "SIM_STATE":
+                self.sim_state = (now, m.lat_int * 1e-7, m.lon_int * 1e-7, m.alt, m.vn, m.ve, m.vd)
             elif t == "GLOBAL_POSITION_INT":
-                self.gpi = (now, m.lat * 1e-7, m.lon * 1e-7)
-                if self.truth is not None and now - self.truth[0] < 300_000_000:
-                    n, e, _ = ned_from_origin(
-                        self.gpi[1], self.gpi[2], 0.0, GeoOrigin(self.truth[1], self.truth[2], 0.0)
-                    )
+                if self.truth is not None and now - self.truth[0] < 150_000_000 and (m.lat or m.lon):
+                    n, e, _ = ned_from_origin(m.lat * 1e-7, m.lon * 1e-7, 0.0, GeoOrigin(*self.truth[1:], 0.0))
                     self.errors_m.append((now, math.hypot(n, e)))
             elif t == "EKF_STATUS_REPORT":
-                self.ekf_flags.append((now, m.flags))
+                self.ekf.append((now, m.flags, m.pos_horiz_variance))
             elif t == "STATUSTEXT":
                 self.texts.append((now, m.text))
-                print(f"SITL: {m.text}", file=sys.stderr)
+                print(f"{time.strftime('%H:%M:%S')} SITL: {m.text}", file=sys.stderr)
+            elif t == "PARAM_VALUE":
+                self.params[m.param_id] = m.param_value
 
     def send(self, msg: object) -> None:
         self.transport.write(self.codec.encode(msg))  # type: ignore[arg-type]
 
     def set_param(self, name: str, value: float) -> None:
+        print(f"{time.strftime('%H:%M:%S')} harness: {name}={value:g}", file=sys.stderr)
         self.send(mavlink2.MAVLink_param_set_message(1, 1, name.encode(), value, mavlink2.MAV_PARAM_TYPE_REAL32))
+
+    def request_param(self, name: str) -> None:
+        self.send(mavlink2.MAVLink_param_request_read_message(1, 1, name.encode(), -1))
 
     def request(self, msg_id: int, hz: float) -> None:
         self.send(
@@ -111,6 +148,9 @@ class Monitor:
     def saw(self, fragment: str, since_ns: int = 0) -> bool:
         return any(fragment in text and t >= since_ns for t, text in self.texts)
 
+    def bad_texts(self, since_ns: int) -> list[str]:
+        return [text for t, text in self.texts if t >= since_ns and any(b in text for b in BAD_TEXTS)]
+
 
 async def wait_until(cond, timeout_s: float, what: str) -> None:
     deadline = time.monotonic() + timeout_s
@@ -120,44 +160,81 @@ async def wait_until(cond, timeout_s: float, what: str) -> None:
         await asyncio.sleep(0.2)
 
 
-async def fly_mission(port: int) -> None:
-    """Arm, take off and fly a 40 m square at 15 m with mavsdk (imported here: the sitl extra)."""
-    from mavsdk import System
-    from mavsdk.mission import MissionItem, MissionPlan
+async def check_params(monitor: Monitor, names: list[str]) -> list[str]:
+    """Names (from our parm files) that this firmware does not have."""
+    for _ in range(3):
+        for name in names:
+            if name not in monitor.params:
+                monitor.request_param(name)
+                await asyncio.sleep(0.02)
+        await asyncio.sleep(1.0)
+    return [n for n in names if n not in monitor.params]
 
-    drone = System()
-    await drone.connect(system_address=f"tcpout://127.0.0.1:{port}")
-    async for state in drone.core.connection_state():
-        if state.is_connected:
-            break
-    async for health in drone.telemetry.health():
-        if health.is_global_position_ok and health.is_home_position_ok:
-            break
-    items = []
-    for dn, de in ((40, 0), (40, 40), (0, 40), (0, 0)):
+
+def mission_items(mission_raw) -> list:
+    """Home placeholder, take-off to ALT_M, speed, a SQUARE_M square, return to launch."""
+    frame = mavlink2.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT
+
+    def item(seq, command, x=0, y=0, z=0.0, p1=0.0, p2=0.0):
+        return mission_raw.MissionItem(seq, frame, command, int(seq == 0), 1, p1, p2, 0.0, 0.0, x, y, z, 0)
+
+    items = [
+        item(0, mavlink2.MAV_CMD_NAV_WAYPOINT, round(HOME[0] * 1e7), round(HOME[1] * 1e7), 0.0),  # = home
+        item(1, mavlink2.MAV_CMD_NAV_TAKEOFF, z=ALT_M),
+        item(2, mavlink2.MAV_CMD_DO_CHANGE_SPEED, p1=1.0, p2=SPEED_M_S),
+    ]
+    for dn, de in ((SQUARE_M, 0), (SQUARE_M, SQUARE_M), (0, SQUARE_M), (0, 0)):
         lat, lon = offset_position(HOME[0], HOME[1], dn, de)
-        items.append(
-            MissionItem(
-                lat, lon, 15.0, 3.0, True, math.nan, math.nan, MissionItem.CameraAction.NONE, math.nan,
-                math.nan, 2.0, math.nan, math.nan, MissionItem.VehicleAction.NONE,
-            )
-        )  # fmt: skip
-    await drone.mission.set_return_to_launch_after_mission(True)
-    await drone.mission.upload_mission(MissionPlan(items))
-    await drone.action.arm()
-    await drone.mission.start_mission()
-    async for progress in drone.mission.mission_progress():
-        if progress.current == progress.total:
-            break
+        items.append(item(len(items), mavlink2.MAV_CMD_NAV_WAYPOINT, round(lat * 1e7), round(lon * 1e7), ALT_M))
+    items.append(item(len(items), mavlink2.MAV_CMD_NAV_RETURN_TO_LAUNCH))
+    return items
 
 
-def start_sitl(binary: str, workdir: Path) -> subprocess.Popen:
-    """SITL in ``workdir`` with wiped parameters (-w) and our parm files as defaults."""
-    defaults = f"{REPO / 'config/ardupilot.parm'},{REPO / 'tools/sitl/sitl-overrides.parm'}"
+async def fly_mission(port: int, armed_event: asyncio.Event) -> None:
+    """Upload and start the mission, arm in AUTO (AUTO_OPTIONS=3), wait for the last item (mavsdk>=4)."""
+    from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
+    from mavsdk.asyncio.plugins import mission_raw
+    from mavsdk.asyncio.plugins.action import ActionAsync
+
+    async with Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION)) as sdk:
+        await sdk.add_any_connection(f"tcpout://127.0.0.1:{port}")
+        system = await sdk.first_autopilot(timeout_s=30.0)
+        if system is None:
+            raise TimeoutError(f"mavsdk: no autopilot on tcp:{port}")
+        mission = mission_raw.MissionRawAsync(system)
+        action = ActionAsync(system)
+        items = mission_items(mission_raw)
+        await mission.upload_mission(items)
+        await mission.start_mission()
+        deadline = time.monotonic() + 90.0
+        while True:
+            try:
+                await action.arm()
+                break
+            except Exception as exc:  # pre-arm checks still failing: retry
+                if time.monotonic() > deadline:
+                    raise TimeoutError(f"arming ({exc})") from exc
+                await asyncio.sleep(2.0)
+        print(f"{time.strftime('%H:%M:%S')} harness: armed", file=sys.stderr)
+        armed_event.set()
+        while True:
+            progress = await mission.mission_progress()
+            if progress.current >= len(items) - 1:
+                break
+            await asyncio.sleep(1.0)
+
+
+def start_sitl(binary: str, workdir: Path, defaults: list[Path]) -> subprocess.Popen:
+    """SITL in ``workdir`` with wiped parameters (-w) and the parm files as defaults."""
     home = ",".join(str(v) for v in HOME)
-    cmd = [binary, "--model", "quad", "--speedup", "1", "-w", "-I0", "--defaults", defaults, "--home", home]
+    cmd = [binary, "--model", "quad", "--speedup", "1", "-w", "-I0"]
+    cmd += ["--defaults", ",".join(str(p) for p in defaults), "--home", home]
     with (workdir / "sitl.log").open("w") as log_file:
         return subprocess.Popen(cmd, cwd=workdir, stdout=log_file, stderr=subprocess.STDOUT)
+
+
+def _window(samples: list, t0: int, t1: int) -> list:
+    return [s for s in samples if t0 <= s[0] <= t1]
 
 
 async def run() -> dict:
@@ -165,6 +242,7 @@ async def run() -> dict:
     link = None
     monitor = Monitor("tcp:127.0.0.1:5763")
     rng = random.Random(1)
+    tasks: list[asyncio.Task] = []
     try:
         await asyncio.sleep(2.0)
         cfg = FcConfig.model_validate(
@@ -177,38 +255,39 @@ async def run() -> dict:
         await link.start()
         await wait_until(lambda: link.health().state == "connected", 30, "FC link up")
         await monitor.transport.open()
-        for msg_id, hz in ((164, 10.0), (33, 10.0), (193, 2.0)):  # SIMSTATE, GLOBAL_POSITION_INT, EKF_STATUS_REPORT
+        # SIMSTATE, SIM_STATE, GLOBAL_POSITION_INT, EKF_STATUS_REPORT
+        for msg_id, hz in ((164, 10.0), (108, 20.0), (33, 10.0), (193, 5.0)):
             monitor.request(msg_id, hz)
+        names = sorted({n for p in PARM_FILES for n in parm_names(p)})
+        result["params_missing"] = await check_params(monitor, names)
+        result["params_checked"] = len(names)
 
         async def feed() -> None:
             while True:
-                if monitor.truth is not None:
-                    t_ns, lat, lon = monitor.truth
+                if monitor.sim_state is not None:
+                    t_ns, lat, lon, alt, vn, ve, vd = monitor.sim_state
                     lat, lon = offset_position(lat, lon, rng.gauss(0, NOISE_M), rng.gauss(0, NOISE_M))
-                    gpi_alt = HOME[2] + 15.0
                     link.submit(
                         PositionEstimate(
-                            t_ns - LATENCY_NS,
-                            lat,
-                            lon,
-                            gpi_alt,
-                            (0.0, 0.0, 0.0),
-                            (NOISE_M**2, 0, 0, NOISE_M**2),
-                            1.0,
-                            0.5,
-                            0,
-                            True,
+                            t_ns, lat, lon, alt, (vn, ve, vd), (NOISE_M**2, 0, 0, NOISE_M**2), 1.0, 0.3, 0, True
                         )
                     )
-                await asyncio.sleep(0.1)
+                await asyncio.sleep(0.05)
 
-        feeder = asyncio.create_task(feed(), name="sitl-feeder")
+        tasks.append(asyncio.create_task(feed(), name="sitl-feeder"))
         await wait_until(lambda: monitor.saw("is using GPS"), 120, "EKF using GPS")
-        mission = asyncio.create_task(fly_mission(5762), name="sitl-mission")
+        t_gps = time.monotonic_ns()
+        armed = asyncio.Event()
+        mission = asyncio.create_task(fly_mission(5762, armed), name="sitl-mission")
+        tasks.append(mission)
+        await wait_until(lambda: armed.is_set() or mission.done(), 120, "armed")
+        if mission.done():
+            mission.result()  # raises the mission's error
         await asyncio.sleep(25.0)  # airborne, on the first legs
         t_degrade = time.monotonic_ns()
         monitor.set_param("SIM_GPS1_ACC", 20.0)  # h_acc 20 m > hacc_engage_m
         await wait_until(lambda: link.engaged, 20, "PBVS engaged")
+        t_engaged = time.monotonic_ns()
         await asyncio.sleep(cfg.output.handover.blend_s + 2.0)
         monitor.set_param("SIM_GPS1_ENABLE", 0)  # GNSS gone entirely
         t_judge = time.monotonic_ns()
@@ -217,34 +296,64 @@ async def run() -> dict:
         monitor.set_param("SIM_GPS1_ENABLE", 1)
         monitor.set_param("SIM_GPS1_ACC", 0.3)
         await wait_until(lambda: not link.engaged, 60, "PBVS released")
+        t_released = time.monotonic_ns()
+        await wait_until(lambda: link.health().handover == "normal", 30, "handover back to GPS1")
+        await asyncio.sleep(5.0)
+        t_end = time.monotonic_ns()
         await asyncio.wait_for(mission, 180)
-        feeder.cancel()
-        degraded_err = [e for t, e in monitor.errors_m if t_judge <= t <= t_restore]
-        degraded_flags = [f for t, f in monitor.ekf_flags if t_judge <= t <= t_restore]
+
+        def errs(t0: int, t1: int) -> list[float]:
+            return [e for _, e in _window(monitor.errors_m, t0, t1)]
+
+        def flags_ok(t0: int, t1: int) -> bool:
+            bad = EKF_CONST_POS_MODE | EKF_GPS_GLITCHING | EKF_UNINITIALIZED
+            window = _window(monitor.ekf, t0, t1)
+            return bool(window) and all(f & EKF_POS_HORIZ_ABS and not f & bad for _, f, _ in window)
+
+        degraded_err = errs(t_judge, t_restore)
+        engaged_err = errs(t_engaged, t_released)
         result.update(
             samples=len(degraded_err),
             max_err_m=max(degraded_err, default=math.nan),
             rms_err_m=math.sqrt(sum(e * e for e in degraded_err) / len(degraded_err)) if degraded_err else math.nan,
-            flags_ok=bool(degraded_flags)
-            and all(f & EKF_POS_HORIZ_ABS and not f & (EKF_GPS_GLITCHING | EKF_UNINITIALIZED) for f in degraded_flags),
+            engaged_samples=len(engaged_err),
+            engaged_max_err_m=max(engaged_err, default=math.nan),
+            whole_run_max_err_m=max(errs(t_gps, t_end), default=math.nan),
+            ekf_reports=len(_window(monitor.ekf, t_judge, t_restore)),
+            flags_ok=flags_ok(t_judge, t_restore),
+            flags_ok_whole_run=flags_ok(t_degrade, t_end),
+            max_pos_test_ratio=max((r for _, _, r in _window(monitor.ekf, t_judge, t_restore)), default=math.nan),
+            bad_texts=monitor.bad_texts(t_degrade),
             glitch_text=monitor.saw("Glitch", t_degrade),
-            engaged_text=monitor.saw("PBVS engaged") or any(t.engaged for t in link.transitions),
-            health=link.health().__repr__(),
+            engaged_text=monitor.saw("PBVS engaged", t_degrade),
+            released_text=monitor.saw("PBVS released", t_degrade) or monitor.saw("PBVS disengaged", t_degrade),
+            engage_after_s=(t_engaged - t_degrade) / NS,
+            release_after_s=(t_released - t_restore) / NS,
+            transitions=[t.text() for t in link.transitions],
+            health=repr(link.health()),
         )
         result["ok"] = bool(
-            result["samples"] > 10
+            not result["params_missing"]
+            and result["samples"] > 10
             and result["max_err_m"] <= MAX_ERR_M
             and result["flags_ok"]
-            and not result["glitch_text"]
+            and result["max_pos_test_ratio"] < 1.0
+            and not result["bad_texts"]
         )
     except TimeoutError as exc:
         result["error"] = f"timed out waiting for {exc}"
+    except Exception as exc:  # report, never a bare traceback in place of the JSON line
+        result["error"] = f"{type(exc).__name__}: {exc}"
     finally:
+        result.setdefault("texts", [t for _, t in monitor.texts][-40:])
         if link is not None:
             await link.stop()
         monitor.transport.close()
-        for task in asyncio.all_tasks() - {asyncio.current_task()}:
+        for task in tasks:
             task.cancel()
+        for task in tasks:
+            with contextlib.suppress(BaseException):
+                await task
     return result
 
 
@@ -253,9 +362,15 @@ def main() -> int:
     parser.add_argument("--binary", required=True, help="ArduCopter SITL binary (e.g. build/sitl/bin/arducopter)")
     parser.add_argument("--keep", action="store_true", help="keep the working directory (logs, eeprom.bin)")
     args = parser.parse_args()
+    base = ardupilot_defaults(args.binary)
+    if base is None:
+        print(
+            json.dumps({"ok": False, "error": "ArduPilot's copter.parm not found: set ARDUPILOT_SITL_DEFAULTS"}),
+        )
+        return 2
     bring_up_loopback()
     workdir = Path(tempfile.mkdtemp(prefix="pbvs-sitl-"))  # eeprom.bin and logs/ land here
-    proc = start_sitl(args.binary, workdir)
+    proc = start_sitl(args.binary, workdir, [base, *PARM_FILES])
     try:
         result = asyncio.run(run())
     finally:
