@@ -191,7 +191,7 @@ def mission_items(mission_raw) -> list:
 
 
 async def fly_mission(port: int, armed_event: asyncio.Event) -> None:
-    """Upload and start the mission, arm in AUTO (AUTO_OPTIONS=3), wait for the last item (mavsdk>=4)."""
+    """Upload the mission, arm, start it (AUTO_OPTIONS=3), wait for the last item (mavsdk>=4)."""
     from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
     from mavsdk.asyncio.plugins import mission_raw
     from mavsdk.asyncio.plugins.action import ActionAsync
@@ -205,7 +205,8 @@ async def fly_mission(port: int, armed_event: asyncio.Event) -> None:
         action = ActionAsync(system)
         items = mission_items(mission_raw)
         await mission.upload_mission(items)
-        await mission.start_mission()
+        # Arm first (in the boot mode), then AUTO: mavsdk switches an ArduCopter in AUTO to BRAKE
+        # before arming, and BRAKE is not armable. AUTO_OPTIONS bit 1 lets AUTO take off at once.
         deadline = time.monotonic() + 90.0
         while True:
             try:
@@ -215,7 +216,8 @@ async def fly_mission(port: int, armed_event: asyncio.Event) -> None:
                 if time.monotonic() > deadline:
                     raise TimeoutError(f"arming ({exc})") from exc
                 await asyncio.sleep(2.0)
-        print(f"{time.strftime('%H:%M:%S')} harness: armed", file=sys.stderr)
+        await mission.start_mission()
+        print(f"{time.strftime('%H:%M:%S')} harness: armed, mission started", file=sys.stderr)
         armed_event.set()
         while True:
             progress = await mission.mission_progress()
@@ -237,8 +239,9 @@ def _window(samples: list, t0: int, t1: int) -> list:
     return [s for s in samples if t0 <= s[0] <= t1]
 
 
-async def run() -> dict:
-    result: dict = {"ok": False}
+async def run(control: bool = False) -> dict:
+    """The acceptance run; ``control`` keeps GPS_PRIMARY on GPS1 (switch "none"), so the checks must fail."""
+    result: dict = {"ok": False, "control": control}
     link = None
     monitor = Monitor("tcp:127.0.0.1:5763")
     rng = random.Random(1)
@@ -248,7 +251,11 @@ async def run() -> dict:
         cfg = FcConfig.model_validate(
             {
                 "endpoint": "tcp:127.0.0.1:5760",
-                "output": {"mode": "gps_input", "rate_hz": 10.0, "handover": {"blend_s": 5.0}},
+                "output": {
+                    "mode": "gps_input",
+                    "rate_hz": 10.0,
+                    "handover": {"blend_s": 5.0, "switch": "none" if control else "auto"},
+                },
             }
         )
         link = FcLink(cfg)
@@ -291,7 +298,10 @@ async def run() -> dict:
         await asyncio.sleep(cfg.output.handover.blend_s + 2.0)
         monitor.set_param("SIM_GPS1_ENABLE", 0)  # GNSS gone entirely
         t_judge = time.monotonic_ns()
-        await asyncio.sleep(20.0)
+        await asyncio.sleep(10.0)
+        monitor.params.pop("GPS_PRIMARY", None)
+        monitor.request_param("GPS_PRIMARY")  # which GPS the EKF is on while GNSS is gone
+        await asyncio.sleep(10.0)
         t_restore = time.monotonic_ns()
         monitor.set_param("SIM_GPS1_ENABLE", 1)
         monitor.set_param("SIM_GPS1_ACC", 0.3)
@@ -329,6 +339,7 @@ async def run() -> dict:
             released_text=monitor.saw("PBVS released", t_degrade) or monitor.saw("PBVS disengaged", t_degrade),
             engage_after_s=(t_engaged - t_degrade) / NS,
             release_after_s=(t_released - t_restore) / NS,
+            gps_primary_degraded=monitor.params.get("GPS_PRIMARY"),
             transitions=[t.text() for t in link.transitions],
             health=repr(link.health()),
         )
@@ -361,6 +372,7 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--binary", required=True, help="ArduCopter SITL binary (e.g. build/sitl/bin/arducopter)")
     parser.add_argument("--keep", action="store_true", help="keep the working directory (logs, eeprom.bin)")
+    parser.add_argument("--control", action="store_true", help="negative control: never switch GPS_PRIMARY")
     args = parser.parse_args()
     base = ardupilot_defaults(args.binary)
     if base is None:
@@ -372,7 +384,7 @@ def main() -> int:
     workdir = Path(tempfile.mkdtemp(prefix="pbvs-sitl-"))  # eeprom.bin and logs/ land here
     proc = start_sitl(args.binary, workdir, [base, *PARM_FILES])
     try:
-        result = asyncio.run(run())
+        result = asyncio.run(run(args.control))
     finally:
         proc.terminate()
         with contextlib.suppress(subprocess.TimeoutExpired):
