@@ -31,17 +31,26 @@ def _skip_reason() -> str | None:
     return None
 
 
-@pytest.mark.skipif(_skip_reason() is not None, reason=_skip_reason() or "")
-def test_ekf_accepts_gps_input_and_tracks_truth_while_gnss_degraded():
+def _run(*extra: str) -> tuple[dict, int]:
+    """One sitl_check.py run in its own network namespace: its JSON result and exit status."""
     proc = subprocess.run(
-        ["unshare", "-rn", sys.executable, str(REPO / "tools/sitl/sitl_check.py"), "--binary", BINARY],
+        ["unshare", "-rn", sys.executable, str(REPO / "tools/sitl/sitl_check.py"), "--binary", BINARY, *extra],
         capture_output=True, text=True, timeout=900, check=False,
     )  # fmt: skip
     lines = [ln for ln in proc.stdout.splitlines() if ln.startswith("{")]
     assert lines, f"no result from sitl_check.py: {proc.stderr[-2000:]}"
-    result = json.loads(lines[-1])
+    return json.loads(lines[-1]), proc.returncode
+
+
+skip_without_sitl = pytest.mark.skipif(_skip_reason() is not None, reason=_skip_reason() or "")
+
+
+@skip_without_sitl
+def test_ekf_accepts_gps_input_and_tracks_truth_while_gnss_degraded():
+    result, returncode = _run()
     assert "error" not in result, result
     assert not result["params_missing"], result  # every name in our parm files exists on this firmware
+    assert result["gps_primary_degraded"] == 1, result  # the handover put the EKF on GPS2 (GPS_INPUT)
     # While GNSS is disabled: EKF_STATUS_REPORT keeps an absolute position, no glitch / const-pos mode,
     # the position innovation test ratio stays below its gate, and no EKF/GPS complaint is printed.
     assert result["ekf_reports"] > 10, result
@@ -51,4 +60,16 @@ def test_ekf_accepts_gps_input_and_tracks_truth_while_gnss_degraded():
     assert not result["bad_texts"], result
     assert result["samples"] > 10, result
     assert result["max_err_m"] <= 2.0, result  # GLOBAL_POSITION_INT vs SIMSTATE
-    assert proc.returncode == 0, result
+    assert result["mission_done"], result
+    assert returncode == 0, result
+
+
+@skip_without_sitl
+def test_control_run_without_the_handover_fails_the_same_checks():
+    """Negative control: GPS_PRIMARY stays on the disabled GPS1, and the checks above must catch it."""
+    result, returncode = _run("--control")
+    assert "error" not in result, result
+    assert result["gps_primary_degraded"] == 0, result
+    assert not result["flags_ok"] or result["bad_texts"] or result["max_pos_test_ratio"] >= 1.0, result
+    assert not result["ok"], result
+    assert returncode == 1, result

@@ -57,7 +57,7 @@ EKF_POS_HORIZ_ABS = 16
 EKF_CONST_POS_MODE = 128
 EKF_UNINITIALIZED = 1024
 EKF_GPS_GLITCHING = 32768
-BAD_TEXTS = ("Glitch", "EKF variance", "EKF failsafe", "stopped aiding", "GPS lost", "Position estimate")
+BAD_TEXTS = ("Glitch", "EKF variance", "EKF failsafe", "stopped aiding", "lane switch", "GPS lost", "Position estimate")
 MAX_ERR_M = 2.0
 NOISE_M = 0.5
 SQUARE_M = 50.0
@@ -310,7 +310,6 @@ async def run(control: bool = False) -> dict:
         await wait_until(lambda: link.health().handover == "normal", 30, "handover back to GPS1")
         await asyncio.sleep(5.0)
         t_end = time.monotonic_ns()
-        await asyncio.wait_for(mission, 180)
 
         def errs(t0: int, t1: int) -> list[float]:
             return [e for _, e in _window(monitor.errors_m, t0, t1)]
@@ -351,6 +350,12 @@ async def run(control: bool = False) -> dict:
             and result["max_pos_test_ratio"] < 1.0
             and not result["bad_texts"]
         )
+        if not control:  # the control run lands in an EKF failsafe: its mission never ends
+            try:
+                await asyncio.wait_for(mission, 180)
+                result["mission_done"] = True
+            except TimeoutError:
+                result.update(ok=False, mission_done=False)
     except TimeoutError as exc:
         result["error"] = f"timed out waiting for {exc}"
     except Exception as exc:  # report, never a bare traceback in place of the JSON line
