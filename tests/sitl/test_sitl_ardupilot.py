@@ -48,28 +48,28 @@ skip_without_sitl = pytest.mark.skipif(_skip_reason() is not None, reason=_skip_
 @skip_without_sitl
 def test_ekf_accepts_gps_input_and_tracks_truth_while_gnss_degraded():
     result, returncode = _run()
-    assert "error" not in result, result
-    assert not result["params_missing"], result  # every name in our parm files exists on this firmware
-    assert result["gps_primary_degraded"] == 1, result  # the handover put the EKF on GPS2 (GPS_INPUT)
+    assert "error" not in result, json.dumps(result)
+    assert not result["params_missing"], json.dumps(result)  # every name in our parm files exists on this firmware
+    assert result["gps_primary_degraded"] == 1, json.dumps(result)  # the handover put the EKF on GPS2 (GPS_INPUT)
     # While GNSS is disabled: EKF_STATUS_REPORT keeps an absolute position, no glitch / const-pos mode,
     # the position innovation test ratio stays below its gate, and no EKF/GPS complaint is printed.
-    assert result["ekf_reports"] > 10, result
-    assert result["flags_ok"], result
-    assert result["max_pos_test_ratio"] < 1.0, result
-    assert not result["glitch_text"], result
-    assert not result["bad_texts"], result
-    assert result["samples"] > 10, result
-    assert result["max_err_m"] <= 2.0, result  # GLOBAL_POSITION_INT vs SIMSTATE
-    assert result["mission_done"], result
-    assert returncode == 0, result
+    assert result["ekf_reports"] > 10, json.dumps(result)
+    assert result["flags_ok"], json.dumps(result)
+    assert result["max_pos_test_ratio"] < 1.0, json.dumps(result)
+    assert not result["glitch_text"], json.dumps(result)
+    assert not result["bad_texts"], json.dumps(result)
+    assert result["samples"] > 10, json.dumps(result)
+    assert result["max_err_m"] <= 2.0, json.dumps(result)  # GLOBAL_POSITION_INT vs SIMSTATE
+    assert result["mission_done"], json.dumps(result)
+    assert returncode == 0, json.dumps(result)
 
 
 @skip_without_sitl
 def test_control_run_without_the_handover_fails_the_same_checks():
     """Negative control: GPS_PRIMARY stays on the disabled GPS1, and the checks above must catch it."""
     result, returncode = _run("--control")
-    assert "error" not in result, result
-    assert result["gps_primary_degraded"] == 0, result
-    assert not result["flags_ok"] or result["bad_texts"] or result["max_pos_test_ratio"] >= 1.0, result
-    assert not result["ok"], result
-    assert returncode == 1, result
+    assert "error" not in result, json.dumps(result)
+    assert result["gps_primary_degraded"] == 0, json.dumps(result)
+    assert not result["flags_ok"] or result["bad_texts"] or result["max_pos_test_ratio"] >= 1.0, json.dumps(result)
+    assert not result["ok"], json.dumps(result)
+    assert returncode == 1, json.dumps(result)

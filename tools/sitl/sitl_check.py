@@ -149,7 +149,8 @@ class Monitor:
         return any(fragment in text and t >= since_ns for t, text in self.texts)
 
     def bad_texts(self, since_ns: int) -> list[str]:
-        return [text for t, text in self.texts if t >= since_ns and any(b in text for b in BAD_TEXTS)]
+        low = [b.lower() for b in BAD_TEXTS]
+        return [text for t_ns, text in self.texts if t_ns >= since_ns and any(b in text.lower() for b in low)]
 
 
 async def wait_until(cond, timeout_s: float, what: str) -> None:
@@ -216,7 +217,15 @@ async def fly_mission(port: int, armed_event: asyncio.Event) -> None:
                 if time.monotonic() > deadline:
                     raise TimeoutError(f"arming ({exc})") from exc
                 await asyncio.sleep(2.0)
-        await mission.start_mission()
+        deadline = time.monotonic() + 30.0
+        while True:  # AUTO "requires position" until the AHRS's primary core has one
+            try:
+                await mission.start_mission()
+                break
+            except Exception as exc:
+                if time.monotonic() > deadline:
+                    raise TimeoutError(f"starting the mission ({exc})") from exc
+                await asyncio.sleep(1.0)
         print(f"{time.strftime('%H:%M:%S')} harness: armed, mission started", file=sys.stderr)
         armed_event.set()
         while True:
@@ -282,7 +291,8 @@ async def run(control: bool = False) -> dict:
                 await asyncio.sleep(0.05)
 
         tasks.append(asyncio.create_task(feed(), name="sitl-feeder"))
-        await wait_until(lambda: monitor.saw("is using GPS"), 120, "EKF using GPS")
+        await wait_until(lambda: monitor.saw("EKF3 IMU0 is using GPS"), 120, "EKF using GPS")
+        await wait_until(lambda: bool(monitor.ekf) and monitor.ekf[-1][1] & EKF_POS_HORIZ_ABS, 30, "EKF position")
         t_gps = time.monotonic_ns()
         armed = asyncio.Event()
         mission = asyncio.create_task(fly_mission(5762, armed), name="sitl-mission")
@@ -302,6 +312,8 @@ async def run(control: bool = False) -> dict:
         monitor.params.pop("GPS_PRIMARY", None)
         monitor.request_param("GPS_PRIMARY")  # which GPS the EKF is on while GNSS is gone
         await asyncio.sleep(10.0)
+        # Read now: the release later broadcasts GPS_PRIMARY=0 into the same dict.
+        result["gps_primary_degraded"] = monitor.params.get("GPS_PRIMARY")
         t_restore = time.monotonic_ns()
         monitor.set_param("SIM_GPS1_ENABLE", 1)
         monitor.set_param("SIM_GPS1_ACC", 0.3)
@@ -338,9 +350,9 @@ async def run(control: bool = False) -> dict:
             released_text=monitor.saw("PBVS released", t_degrade) or monitor.saw("PBVS disengaged", t_degrade),
             engage_after_s=(t_engaged - t_degrade) / NS,
             release_after_s=(t_released - t_restore) / NS,
-            gps_primary_degraded=monitor.params.get("GPS_PRIMARY"),
             transitions=[t.text() for t in link.transitions],
             health=repr(link.health()),
+            link_last_bad_reason=link.codec.last_bad_reason,
         )
         result["ok"] = bool(
             not result["params_missing"]
