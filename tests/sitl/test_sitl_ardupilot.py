@@ -39,6 +39,7 @@ def _run(*extra: str) -> tuple[dict, int]:
     )  # fmt: skip
     lines = [ln for ln in proc.stdout.splitlines() if ln.startswith("{")]
     assert lines, f"no result from sitl_check.py: {proc.stderr[-2000:]}"
+    print(lines[-1])  # the measured figures: shown with pytest -rP
     return json.loads(lines[-1]), proc.returncode
 
 
