@@ -356,6 +356,7 @@ async def run(control: bool = False) -> dict:
         )
         result["ok"] = bool(
             not result["params_missing"]
+            and (control or result["gps_primary_degraded"] == 1)
             and result["samples"] > 10
             and result["max_err_m"] <= MAX_ERR_M
             and result["flags_ok"]
