@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import asyncio
 import sys
+from collections.abc import Sequence
 from pathlib import Path
 
 from pbvs_companion.errors import InputError, LinkError
@@ -71,19 +72,11 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-def main(argv: list[str] | None = None) -> int:
-    """Run just this subcommand (``python -m pbvs_companion.cli.fc_peer --listen ...``)."""
-    from pbvs_companion.cli import EXIT_USAGE, ArgumentParser
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run this subcommand alone (``python -m pbvs_companion.cli.fc_peer``): the CLI's own entry point."""
+    from pbvs_companion.cli import main as cli_main
 
-    parser = ArgumentParser(prog="pbvs-companion fc-peer")
-    sub = parser.add_subparsers(dest="command", parser_class=ArgumentParser)
-    register(sub)
-    args = parser.parse_args(["fc-peer", *(sys.argv[1:] if argv is None else argv)])
-    try:
-        return run(args)
-    except InputError as exc:
-        print(f"pbvs-companion fc-peer: error: {exc}", file=sys.stderr)
-        return EXIT_USAGE
+    return cli_main(["fc-peer", *(sys.argv[1:] if argv is None else argv)])
 
 
 if __name__ == "__main__":

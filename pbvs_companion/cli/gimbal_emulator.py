@@ -14,7 +14,7 @@ from collections.abc import Sequence
 
 from pbvs_companion.config import load_config
 from pbvs_companion.config.gimbal import GimbalConfig
-from pbvs_companion.errors import ConfigError, InputError
+from pbvs_companion.errors import InputError
 
 
 def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
@@ -62,22 +62,10 @@ def run(args: argparse.Namespace) -> int:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Run this subcommand alone (``python -m pbvs_companion.cli.gimbal_emulator``)."""
-    from pbvs_companion.cli import EXIT_USAGE, ArgumentParser
+    """Run this subcommand alone (``python -m pbvs_companion.cli.gimbal_emulator``): the CLI's own entry point."""
+    from pbvs_companion.cli import main as cli_main
 
-    parser = ArgumentParser(prog="pbvs-companion")
-    subparsers = parser.add_subparsers(dest="command", parser_class=ArgumentParser)
-    register(subparsers)
-    args = parser.parse_args(["gimbal-emulator", *(sys.argv[1:] if argv is None else argv)])
-    try:
-        return run(args)
-    except ConfigError as exc:
-        for path, reason in exc.problems:
-            print(f"{path}: {reason}", file=sys.stderr)
-        return EXIT_USAGE
-    except InputError as exc:
-        print(f"pbvs-companion gimbal-emulator: error: {exc}", file=sys.stderr)
-        return EXIT_USAGE
+    return cli_main(["gimbal-emulator", *(sys.argv[1:] if argv is None else argv)])
 
 
 if __name__ == "__main__":
