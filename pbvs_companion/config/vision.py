@@ -30,3 +30,15 @@ class VisionConfig(Section):
     roi_growth: float = Field(default=0.6, ge=0.0, le=10.0, description="ROI growth per missed frame")
     cpu_factor: float = Field(default=1.0, gt=0.0, le=50.0)
     center_sigma_px: float = Field(default=0.3, gt=0.0, le=50.0, description="1-sigma of a detected centre, per axis")
+    # Motion-compensated template matching through blurred frames (vision/template.py).
+    template_enabled: bool = True
+    detect_max_blur_px: float = Field(
+        default=10.0, ge=0.0, le=1000.0, description="predicted smear above which the detector is not run"
+    )
+    template_max_blur_px: float = Field(
+        default=5.0, ge=0.0, le=1000.0, description="a detection this sharp (or sharper) becomes the template"
+    )
+    template_max_age_s: float = Field(default=2.0, gt=0.0, le=60.0)
+    template_min_score: float = Field(default=0.6, ge=0.0, le=1.0, description="normalised cross-correlation")
+    template_search_px: float = Field(default=40.0, ge=4.0, le=500.0, description="search beyond the prediction")
+    template_sigma_px: float = Field(default=1.0, gt=0.0, le=50.0, description="1-sigma of a matched centre, per axis")

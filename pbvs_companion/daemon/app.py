@@ -58,8 +58,9 @@ from pbvs_companion.messages import (
 )
 from pbvs_companion.model.camera import Intrinsics, normalize_pixel, project_point
 from pbvs_companion.model.declination import declination_rad
-from pbvs_companion.model.geodesy import local_ne_m
+from pbvs_companion.model.geodesy import local_ne_m, offset_ne_to_geodetic
 from pbvs_companion.model.rotation import body_to_ned
+from pbvs_companion.vision.template import TEMPLATE_SUFFIX, FrameMotion, rotation_homography
 
 _LOGGER = logging.getLogger(__name__)
 _NS = 1_000_000_000
@@ -297,8 +298,10 @@ class Daemon:
             self._frame_times.append(frame.t_arrival_ns)
             self.counters.frames += 1
             try:
+                shift_px = self._predicted_shift_px(frame.t_exposure_ns)
+                motion = self._frame_motion(frame.t_exposure_ns)
                 result = await loop.run_in_executor(
-                    self._vision_pool, self.tracker.update, frame.gray, frame.t_exposure_ns
+                    self._vision_pool, self.tracker.update, frame.gray, frame.t_exposure_ns, shift_px, motion
                 )
             except Exception:
                 # A detector bug on one frame must not stop the camera: count it and go on.
@@ -356,6 +359,31 @@ class Daemon:
             return None
         u, v = project_point(ray_now, self.intrinsics)
         return u - last.center_px[0], v - last.center_px[1]
+
+    def _frame_motion(self, t_exposure_ns: int) -> FrameMotion | None:
+        """The camera's rotation since the tracker's template and over this exposure, in pixels."""
+        history = self.attitude.history
+        R_now = history.rotation_at(t_exposure_ns)
+        if R_now is None:
+            return None
+        K = self._camera_matrix
+        template_t_ns = self.tracker.template_t_ns
+        R_then = history.rotation_at(template_t_ns) if template_t_ns is not None else None
+        # Without the template's attitude (none yet, or older than the history) only the blur is known.
+        H = rotation_homography(K, R_then, R_now) if R_then is not None else None
+        half_ns = round(self.config.camera.exposure_ms * 5e5)
+        last = self._last_detection
+        center = last.center_px if last is not None else (self.intrinsics.cx_px, self.intrinsics.cy_px)
+        blur = (0.0, 0.0)
+        if half_ns > 0:
+            R_start = history.rotation_at(t_exposure_ns - half_ns)
+            R_end = history.rotation_at(t_exposure_ns + half_ns)
+            if R_start is None or R_end is None:
+                return None  # the smear is unknown: let the detector try
+            p0 = _map_px(rotation_homography(K, R_now, R_start), center)
+            p1 = _map_px(rotation_homography(K, R_now, R_end), center)
+            blur = (p1[0] - p0[0], p1[1] - p0[1])
+        return FrameMotion(H, blur)
 
     def _landmark_for(self, detection: Detection) -> LandmarkConfig | None:
         if detection.marker_id is None:
@@ -423,7 +451,7 @@ class Daemon:
                 self.intrinsics,
                 (landmark.lat_deg, landmark.lon_deg, landmark.alt_m),
                 landmark_id=landmark.marker_id,
-                sigma_pixel_px=self.config.vision.center_sigma_px,
+                sigma_pixel_px=self._center_sigma_px(detection),
                 lever_arm_body_m=tuple(self.config.camera.lever_arm_body_m),  # type: ignore[arg-type]
                 R_nb=R_nb,
                 model=self.config.site.geodesy_model,
@@ -456,6 +484,11 @@ class Daemon:
                 self._notify("estimate", estimate)
                 if self._recorder is not None:
                     self._recorder.record(estimate)
+
+    def _center_sigma_px(self, detection: Detection) -> float:
+        if detection.detector.endswith(TEMPLATE_SUFFIX):
+            return self.config.vision.template_sigma_px
+        return self.config.vision.center_sigma_px
 
     def _joints_at(self, t_ns: int) -> JointAngles | None:
         joints = self._joints
@@ -506,8 +539,11 @@ class Daemon:
         gnss = self.fc.gnss
         position: tuple[float, float, float] | None = None
         estimate = self._last_estimate
+        coasting = self._coasting_position(now_ns)
         if estimate is not None and now_ns - estimate.t_ns < _POINTING_ESTIMATE_MAX_AGE_S * _NS:
             position = (estimate.lat_deg, estimate.lon_deg, estimate.alt_m)
+        elif coasting is not None:
+            position = coasting
         elif (
             gnss is not None
             and gnss.fix_type >= 3
@@ -527,6 +563,27 @@ class Daemon:
         yaw = math.atan2(v_b[1], v_b[0])
         pitch = -math.atan2(v_b[2], math.hypot(v_b[0], v_b[1]))
         return AngleCommand(yaw, pitch, 0.0)
+
+    def _coasting_position(self, now_ns: int) -> tuple[float, float, float] | None:
+        """The filter's prediction, for pointing only, while its 1-sigma is a few metres.
+
+        Past the coasting limit nothing is sent to the FC, but the last fixes carried on with
+        their velocity still say where the landmark is to within the field of view; a sweep
+        from scratch would take far longer to find it.
+        """
+        f = self.filter
+        if f.t_ns is None or self._last_estimate is None:
+            return None
+        predicted = f.predicted(max(now_ns, f.t_ns))
+        if predicted is None:
+            return None
+        x, P = predicted
+        if math.sqrt(float(P[0, 0] + P[1, 1])) > _POINTING_MAX_GNSS_HACC_M:
+            return None
+        lat, lon = offset_ne_to_geodetic(f.ref_lat_deg, f.ref_lon_deg, float(x[0]), float(x[1]))
+        height = self.height.estimate(now_ns)
+        alt = height.height_above_landmark_m + self._landmarks[0].alt_m if height is not None else self._last_estimate.alt_m
+        return lat, lon, alt
 
     def _motion(self) -> Motion:
         est = self._last_estimate
@@ -685,3 +742,8 @@ def _signing_key(config: PbvsConfig) -> bytes | None:
 
 
 __all__ = ["Daemon", "DaemonCounters", "intrinsics_from_config", "site_declination_rad"]
+
+
+def _map_px(H: np.ndarray, pixel: tuple[float, float]) -> tuple[float, float]:
+    q = H @ np.array([pixel[0], pixel[1], 1.0])
+    return float(q[0] / q[2]), float(q[1] / q[2])

@@ -44,6 +44,7 @@ class SimCameraTruth:
     t_arrival_ns: int
     center_px: tuple[float, float] | None
     visible: bool
+    blur_px: float = 0.0
 
 
 class SimCamera:
@@ -143,10 +144,12 @@ class SimCamera:
             t_exposure_ns = next_exposure_ns
             next_exposure_ns += self._period_ns
             # The pose is sampled as it happens: at the start, middle and end of the exposure. The
-            # middle is what is rendered; start to end gives the motion blur.
+            # middle is what is rendered; start to end gives the motion blur. Each is taken at its
+            # own instant, not at the (possibly later) wake-up: the jitter is fast enough that a
+            # few ms late would change the smear.
             await self._sleep_until(t_exposure_ns - half_ns)
             with self._work_guard():
-                start_px = self._landmark_px(self._pose_at(clock.monotonic_ns())) if half_ns else None
+                start_px = self._landmark_px(self._pose_at(t_exposure_ns - half_ns)) if half_ns else None
             await self._sleep_until(t_exposure_ns)
             with self._work_guard():
                 pose = self._pose_at(t_exposure_ns)
@@ -157,7 +160,7 @@ class SimCamera:
                 self.errors += 1
                 continue
             with self._work_guard():
-                end_px = self._landmark_px(self._pose_at(clock.monotonic_ns())) if half_ns else None
+                end_px = self._landmark_px(self._pose_at(t_exposure_ns + half_ns)) if half_ns else None
                 blur = (0.0, 0.0)
                 if start_px is not None and end_px is not None:
                     blur = (float(end_px[0] - start_px[0]), float(end_px[1] - start_px[1]))
@@ -183,19 +186,19 @@ class SimCamera:
             self._last_arrival_ns = arrival_ns
             stamp_ns = t_exposure_ns + int(self._rng.normal() * self._stamp_jitter_ns)
             task = asyncio.create_task(
-                self._deliver(seq, render, stamp_ns, t_exposure_ns, arrival_ns), name=f"sim-frame-{seq}"
+                self._deliver(seq, render, stamp_ns, t_exposure_ns, arrival_ns, math.hypot(*blur)), name=f"sim-frame-{seq}"
             )
             self._deliveries.add(task)
             task.add_done_callback(self._deliveries.discard)
             seq += 1
 
     async def _deliver(
-        self, seq: int, render: asyncio.Future, stamp_ns: int, t_exposure_ns: int, arrival_ns: int
+        self, seq: int, render: asyncio.Future, stamp_ns: int, t_exposure_ns: int, arrival_ns: int, blur_px: float
     ) -> None:
         frame = await render
         await asyncio.sleep(max(0.0, (arrival_ns - clock.monotonic_ns()) * 1e-9))
         now = clock.monotonic_ns()
-        self.truth_log.append(SimCameraTruth(seq, t_exposure_ns, now, frame.center_px, frame.visible))
+        self.truth_log.append(SimCameraTruth(seq, t_exposure_ns, now, frame.center_px, frame.visible, blur_px))
         self._frames += 1
         self._last_frame_ns = now
         assert self._queue is not None

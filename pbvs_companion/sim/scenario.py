@@ -377,6 +377,7 @@ def daemon_sections(scenario: Scenario) -> dict[str, Any]:
             "distortion": list(cam.distortion),
             "lever_arm_body_m": list(cam.lever_arm_body_m),
             "frame_rate_hz": cam.frame_rate_hz,
+            "exposure_ms": cam.exposure_ms,
             "latency_ms": cam.latency_mean_ms,
         },
         "vision": {

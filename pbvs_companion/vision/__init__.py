@@ -13,6 +13,7 @@ from pbvs_companion.errors import InputError
 if TYPE_CHECKING:
     from pbvs_companion.config.vision import VisionConfig
     from pbvs_companion.vision.detector import Detector
+    from pbvs_companion.vision.template import TemplateMatcher
     from pbvs_companion.vision.tracker import Tracker
 
 DETECTOR_NAMES = ("aruco", "chessboard", "contour")
@@ -77,6 +78,21 @@ def tracker_from_config(cfg: VisionConfig, width_px: int, height_px: int, ids: I
         max_misses=cfg.max_misses,
         roi_margin=cfg.roi_margin,
         roi_growth=cfg.roi_growth,
+        matcher=_matcher_from_config(cfg),
+        detect_max_blur_px=cfg.detect_max_blur_px,
+        template_max_blur_px=cfg.template_max_blur_px,
+    )
+
+
+def _matcher_from_config(cfg: VisionConfig) -> TemplateMatcher | None:
+    if not cfg.template_enabled:
+        return None
+    from pbvs_companion.vision.template import TemplateMatcher
+
+    return TemplateMatcher(
+        search_px=cfg.template_search_px,
+        min_score=cfg.template_min_score,
+        max_age_ns=round(cfg.template_max_age_s * 1e9),
     )
 
 

@@ -8,6 +8,12 @@ misses; the ROI grows with every miss and after ``max_misses`` the tracker goes 
 SEARCHING. No detector call is made whose estimated cost exceeds the budget: the ROI is shrunk
 until it fits.
 
+With the camera's rotation (a :class:`~pbvs_companion.vision.template.FrameMotion` from the
+attitude history) the tracker also knows each frame's motion blur: where the smear is longer than
+``detect_max_blur_px`` the detector cannot find corners and is not run; instead, and wherever the
+detector misses, the template matcher looks for the last sharp view of the landmark, warped by the
+rotation and smeared like this frame.
+
 The tracker is pure: it never reads the clock; ``t_ns`` comes with the frame.
 """
 
@@ -22,6 +28,12 @@ import numpy as np
 from pbvs_companion.messages import Detection
 from pbvs_companion.vision.camera import PinholeCamera
 from pbvs_companion.vision.detector import Detector, Gray, Roi
+from pbvs_companion.vision.template import FrameMotion, TemplateMatcher
+
+
+# A detection renews a template older than this even when its frame is a little smeared: the
+# perspective changes as the aircraft moves, and a fresh view matches better than a sharp old one.
+_TEMPLATE_RENEW_NS = 300_000_000
 
 
 class TrackState(enum.Enum):
@@ -84,6 +96,9 @@ class Tracker:
         roi_growth: float = 0.6,
         min_roi_px: int = 96,
         target_id: int | None = None,
+        matcher: TemplateMatcher | None = None,
+        detect_max_blur_px: float = 10.0,
+        template_max_blur_px: float = 5.0,
     ) -> None:
         self.detector = detector
         self.width_px = int(width_px)
@@ -94,6 +109,9 @@ class Tracker:
         self.roi_growth = float(roi_growth)
         self.min_roi_px = int(min_roi_px)
         self.target_id = target_id
+        self.matcher = matcher
+        self.detect_max_blur_px = float(detect_max_blur_px)
+        self.template_max_blur_px = float(template_max_blur_px)
         self.reset()
 
     def reset(self) -> None:
@@ -106,10 +124,16 @@ class Tracker:
         self._last_t_ns = 0
         self._velocity_px_ns = (0.0, 0.0)
         self._tile = 0
+        self._last_match_cost = 0.0
 
     @property
     def state(self) -> TrackState:
         return self._state
+
+    @property
+    def template_t_ns(self) -> int | None:
+        """The exposure time of the template's frame: ``FrameMotion`` is the rotation since then."""
+        return None if self.matcher is None else self.matcher.template_t_ns
 
     def _fit(self, roi: Roi) -> Roi | None:
         """Shrink ``roi`` about its centre until the detector's cost estimate fits the budget."""
@@ -152,22 +176,68 @@ class Tracker:
         h = max(self.min_roi_px, self._last_size[1] * grow)
         return Roi.around((cx, cy), w, h)
 
-    def update(self, gray: Gray, t_ns: int, shift_px: tuple[float, float] | None = None) -> TrackResult:
+    def update(
+        self,
+        gray: Gray,
+        t_ns: int,
+        shift_px: tuple[float, float] | None = None,
+        motion: FrameMotion | None = None,
+    ) -> TrackResult:
         """Process one frame. ``shift_px`` is the landmark's predicted image motion since the last
         detection (from the camera's attitude history, or :func:`rotation_pixel_shift`); without it
-        the tracker extrapolates the landmark's own image velocity."""
+        the tracker extrapolates the landmark's own image velocity. ``motion`` is the rotation since
+        the template's frame and this frame's blur; without it there is no template matching."""
         acquiring = self._state is TrackState.SEARCHING
-        region = self._acquire_region() if acquiring else self._fit(self._track_region(t_ns, shift_px))
-        if region is None:
-            return self._miss(t_ns, None, acquiring, skipped=True, cost=0.0)
-        cost = self.detector.cost_ms(region.w, region.h)
-        whole = region.w == self.width_px and region.h == self.height_px
-        dets = self.detector.detect(gray, None if whole else region, t_ns)
-        if not dets:
-            return self._miss(t_ns, None if whole else region, acquiring, skipped=False, cost=cost)
-        dets = self._order(dets)
-        self._hit(dets, t_ns)
-        return TrackResult(t_ns, self._state, tuple(dets), None if whole else region, acquiring, False, cost, 0)
+        blur_px = motion.blur_length_px if motion is not None else 0.0
+        region: Roi | None = None
+        cost = 0.0
+        whole = False
+        skipped = True
+        if blur_px <= self.detect_max_blur_px:
+            region = self._acquire_region() if acquiring else self._fit(self._track_region(t_ns, shift_px))
+        if region is not None:
+            skipped = False
+            cost = self.detector.cost_ms(region.w, region.h)
+            whole = region.w == self.width_px and region.h == self.height_px
+            dets = self.detector.detect(gray, None if whole else region, t_ns)
+            if dets:
+                dets = self._order(dets)
+                self._hit(dets, t_ns)
+                self._maybe_remember(gray, dets[0], t_ns, motion)
+                return TrackResult(t_ns, self._state, tuple(dets), None if whole else region, acquiring, False, cost, 0)
+        matched = self._match_template(gray, t_ns, motion, cost)
+        if matched is not None:
+            self._hit([matched], t_ns)
+            self._maybe_remember(gray, matched, t_ns, motion)
+            return TrackResult(t_ns, self._state, (matched,), None, acquiring, False, cost + self._last_match_cost, 0)
+        return self._miss(t_ns, None if whole else region, acquiring, skipped=skipped, cost=cost)
+
+    def _maybe_remember(self, gray: Gray, detection: Detection, t_ns: int, motion: FrameMotion | None) -> None:
+        """A sharp frame renews the template, so that it keeps up with the changing perspective.
+
+        A matched frame serves as well as a detected one: its pixels are this frame's. A frame
+        smeared by up to ``detect_max_blur_px`` renews a template older than 0.3 s (a sharper one
+        would be better, but a fresh slightly smeared view beats a sharp one from another angle).
+        """
+        if self.matcher is None or motion is None:
+            return
+        sharp = motion.blur_length_px <= self.template_max_blur_px
+        template_t_ns = self.matcher.template_t_ns
+        aged = template_t_ns is None or t_ns - template_t_ns > _TEMPLATE_RENEW_NS or not self.matcher.usable(t_ns)
+        if sharp or (aged and motion.blur_length_px <= self.detect_max_blur_px):
+            self.matcher.remember(gray, detection)
+
+    def _match_template(
+        self, gray: Gray, t_ns: int, motion: FrameMotion | None, spent_ms: float
+    ) -> Detection | None:
+        self._last_match_cost = 0.0
+        if self.matcher is None or motion is None or not self.matcher.usable(t_ns):
+            return None
+        cost = self.matcher.cost_ms()
+        if spent_ms + cost > self.budget_ms:
+            return None
+        self._last_match_cost = cost
+        return self.matcher.match(gray, t_ns, motion)
 
     def _order(self, dets: list[Detection]) -> list[Detection]:
         """Primary first: the target id, else the detection nearest the last centre, else best quality."""
@@ -201,6 +271,13 @@ class Tracker:
         self._state = TrackState.TRACKING
 
     def _miss(self, t_ns: int, roi: Roi | None, acquiring: bool, *, skipped: bool, cost: float) -> TrackResult:
+        if skipped and self._state is not TrackState.SEARCHING and self.matcher is not None:
+            # Too smeared to try: not evidence that the landmark has gone. Only time is.
+            if t_ns - self._last_t_ns > self.matcher.max_age_ns:
+                self.reset()
+            else:
+                self._state = TrackState.LOST
+            return TrackResult(t_ns, self._state, (), roi, acquiring, skipped, cost, self._misses)
         if self._state is not TrackState.SEARCHING:
             self._misses += 1
             if self._misses > self.max_misses:

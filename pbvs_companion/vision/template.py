@@ -1,0 +1,276 @@
+"""Motion-compensated template matching: the landmark through frames too blurred to detect.
+
+A stabilised gimbal still jitters (the paper measured 2.1 deg pitch and 3.3 deg yaw RMS at
+3-10 Hz): that is over 100 deg/s, so a 5 ms exposure smears the landmark by 20-40 px and most
+frames carry no detectable chessboard corners. The camera's attitude history knows the rotation
+between a sharp frame and a blurred one, and the rotation over the exposure. The matcher keeps a
+patch around the last sharp detection, warps it by the rotation-only homography
+``H = K R_now^T R_then K^-1`` (a far scene seen from a turning camera), smears it with the
+predicted motion blur, and finds it in the new frame by normalised cross-correlation at reduced
+scale. What the rotation does not explain (the vehicle's translation) is the match offset; its
+rate is carried from frame to frame as a hint.
+
+A match is a measurement of where the landmark's centre is, not an estimate from a model: its
+position comes from this frame's pixels. It is accepted only when the correlation peak is high,
+inside the search window (not on its edge) and clearly above the next-best peak away from it
+(a chessboard is periodic; one square off is the failure to guard against).
+
+Pure: numpy and OpenCV on arrays; it never reads the clock.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+
+from pbvs_companion.messages import Detection
+from pbvs_companion.vision.detector import Gray, Roi
+from pbvs_companion.vision.render import motion_blur_kernel
+
+Array = NDArray[np.float64]
+TEMPLATE_SUFFIX = "+template"
+_MAX_OFFSET_RATE_PX_NS = 1000.0 / 1e9
+
+
+@dataclass(frozen=True, slots=True)
+class FrameMotion:
+    """The camera's rotation since the template's frame, in pixels.
+
+    ``H_template_to_frame_px``: 3x3 homography from pixels of the template's frame to pixels of
+    this frame (rotation only), None when that rotation is not known. ``blur_px``: the image motion ``(du, dv)`` of the landmark over
+    this frame's exposure.
+    """
+
+    H_template_to_frame_px: Array | None
+    blur_px: tuple[float, float]
+
+    @property
+    def blur_length_px(self) -> float:
+        return math.hypot(*self.blur_px)
+
+
+def rotation_homography(K: Array, R_then_nc: Array, R_now_nc: Array) -> Array:
+    """``K R_now^T R_then K^-1``: pixel in the earlier frame -> pixel now, for a far scene."""
+    return K @ R_now_nc.T @ R_then_nc @ np.linalg.inv(K)
+
+
+def _apply(H: Array, pts: Array) -> Array:
+    p = np.asarray(pts, dtype=np.float64).reshape(-1, 2)
+    q = np.hstack([p, np.ones((len(p), 1))]) @ H.T
+    return q[:, :2] / q[:, 2:3]
+
+
+def _subpixel(res: NDArray[np.float32], x: int, y: int) -> tuple[float, float]:
+    """Parabolic peak interpolation along each axis."""
+
+    def vertex(a: float, b: float, c: float) -> float:
+        d = a - 2.0 * b + c
+        return 0.0 if d >= 0 else float(np.clip(0.5 * (a - c) / d, -0.5, 0.5))
+
+    dx = vertex(res[y, x - 1], res[y, x], res[y, x + 1])
+    dy = vertex(res[y - 1, x], res[y, x], res[y + 1, x])
+    return x + dx, y + dy
+
+
+@dataclass(frozen=True, slots=True)
+class _Template:
+    t_ns: int
+    patch: Gray  # full-resolution pixels of the template's frame
+    origin_px: tuple[int, int]  # the patch's top-left in that frame
+    center_px: tuple[float, float]
+    corners_px: Array  # (n, 2)
+    marker_id: int | None
+    detector: str
+
+
+class TemplateMatcher:
+    """Keeps the last sharp view of the landmark and finds it again in blurred frames."""
+
+    def __init__(
+        self,
+        *,
+        scale: float = 0.5,
+        search_px: float = 40.0,
+        margin: float = 0.3,
+        min_score: float = 0.6,
+        min_peak_gap: float = 0.1,
+        max_age_ns: int = 1_500_000_000,
+    ) -> None:
+        self.scale = float(scale)
+        self.search_px = float(search_px)
+        self.margin = float(margin)
+        self.min_score = float(min_score)
+        self.min_peak_gap = float(min_peak_gap)
+        self.max_age_ns = int(max_age_ns)
+        self._template: _Template | None = None
+        self._offset_px = (0.0, 0.0)  # match offset at the last hit (translation the rotation misses)
+        self._offset_rate_px_ns = (0.0, 0.0)
+        self._last_hit_ns = 0
+        self._misses = 0
+        self.last_score = math.nan
+
+    @property
+    def template_t_ns(self) -> int | None:
+        return None if self._template is None else self._template.t_ns
+
+    def forget(self) -> None:
+        self._template = None
+        self._offset_px = (0.0, 0.0)
+        self._offset_rate_px_ns = (0.0, 0.0)
+
+    def usable(self, t_ns: int) -> bool:
+        return self._template is not None and 0 <= t_ns - self._template.t_ns <= self.max_age_ns
+
+    def remember(self, gray: Gray, detection: Detection) -> None:
+        """Take a sharp detection's surroundings as the new template."""
+        corners = np.asarray(detection.corners_px, dtype=np.float64).reshape(-1, 2)
+        box = Roi.bounding(corners)
+        pad_x, pad_y = self.margin * box.w + 8, self.margin * box.h + 8
+        roi = Roi(round(box.x - pad_x), round(box.y - pad_y), round(box.w + 2 * pad_x), round(box.h + 2 * pad_y))
+        h, w = gray.shape[:2]
+        clipped = roi.clip(w, h)
+        if clipped is None or clipped.w < 8 or clipped.h < 8:
+            return
+        patch = gray[clipped.y : clipped.y + clipped.h, clipped.x : clipped.x + clipped.w].copy()
+        # The offset is relative to the template's own frame: a fresh template starts at 0, the
+        # translation's image rate carries on.
+        self._offset_px = (0.0, 0.0)
+        self._misses = 0
+        self._template = _Template(
+            detection.t_ns,
+            patch,
+            (clipped.x, clipped.y),
+            detection.center_px,
+            corners,
+            detection.marker_id,
+            detection.detector.removesuffix(TEMPLATE_SUFFIX),
+        )
+        self._last_hit_ns = detection.t_ns
+
+    def observe_offset(self, t_ns: int, offset_px: tuple[float, float]) -> None:
+        """A hit's offset from the rotation-only prediction; its rate predicts the next one."""
+        dt = t_ns - self._last_hit_ns
+        if 0 < dt <= 500_000_000:
+            rx = (offset_px[0] - self._offset_px[0]) / dt
+            ry = (offset_px[1] - self._offset_px[1]) / dt
+            rx, ry = 0.5 * (rx + self._offset_rate_px_ns[0]), 0.5 * (ry + self._offset_rate_px_ns[1])
+            # One poor match must not throw the next search window away: bound the rate to what
+            # flight can cause (2 m/s at 4 m range is 0.5 rad/s: about 1000 px/s at 50 deg HFOV).
+            norm = math.hypot(rx, ry)
+            if norm > _MAX_OFFSET_RATE_PX_NS:
+                rx, ry = rx * _MAX_OFFSET_RATE_PX_NS / norm, ry * _MAX_OFFSET_RATE_PX_NS / norm
+            self._offset_rate_px_ns = (rx, ry)
+        self._offset_px = offset_px
+        self._last_hit_ns = t_ns
+
+    def cost_ms(self) -> float:
+        """Estimated cost of one match (2-core x86, one thread; FFT correlation at ``scale``)."""
+        if self._template is None:
+            return 0.0
+        ph, pw = self._template.patch.shape[:2]
+        s2 = self.scale * self.scale
+        search = self.search_px * min(3.0, 1.0 + 0.5 * self._misses)
+        window = (pw + 2 * search) * (ph + 2 * search) * s2
+        return 0.5 + 6.0 * window / 1e5
+
+    def match(self, gray: Gray, t_ns: int, motion: FrameMotion) -> Detection | None:
+        """The landmark in ``gray`` (exposure mid-time ``t_ns``), or None if not found surely."""
+        tpl = self._template
+        if tpl is None or not self.usable(t_ns) or motion.H_template_to_frame_px is None:
+            return None
+        H = np.asarray(motion.H_template_to_frame_px, dtype=np.float64)
+        dt = max(0, t_ns - self._last_hit_ns)
+        hint = (
+            self._offset_px[0] + self._offset_rate_px_ns[0] * dt,
+            self._offset_px[1] + self._offset_rate_px_ns[1] * dt,
+        )
+        # Where the template patch lands in this frame, at working scale.
+        ph, pw = tpl.patch.shape[:2]
+        ox, oy = tpl.origin_px
+        patch_quad = np.array([[ox, oy], [ox + pw - 1, oy], [ox + pw - 1, oy + ph - 1], [ox, oy + ph - 1]], float)
+        quad_now = _apply(H, patch_quad) + hint
+        if not np.all(np.isfinite(quad_now)):
+            return None
+        # The template is the part of the warped patch that is surely inside it: the landmark's box
+        # plus part of the margin, minus the smear.
+        box_now = _apply(H, tpl.corners_px) + hint
+        lo, hi = box_now.min(0), box_now.max(0)
+        grow = 0.6 * self.margin
+        blur_half = 0.5 * np.abs(np.asarray(motion.blur_px, dtype=np.float64))
+        tlo = lo - grow * (hi - lo) - 4
+        thi = hi + grow * (hi - lo) + 4
+        qlo, qhi = quad_now.min(0), quad_now.max(0)
+        tlo = np.maximum(tlo, qlo + blur_half + 2)
+        thi = np.minimum(thi, qhi - blur_half - 2)
+        if np.any(thi - tlo < 16):
+            return None
+        s = self.scale
+        tw, th = int(thi[0] - tlo[0]), int(thi[1] - tlo[1])
+        self._misses += 1  # until it is found
+        # Patch pixels -> template pixels: shift(-tlo) @ shift(hint) @ H @ shift(origin). Warped at
+        # full resolution, then reduced exactly as the search window is (INTER_AREA), so both
+        # images sample the scene the same way.
+        A = np.array([[1, 0, hint[0] - tlo[0]], [0, 1, hint[1] - tlo[1]], [0, 0, 1]], float) @ H
+        A = A @ np.array([[1, 0, ox], [0, 1, oy], [0, 0, 1]], float)
+        full = cv2.warpPerspective(tpl.patch, A, (tw, th), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+        template = cv2.resize(full, None, fx=s, fy=s, interpolation=cv2.INTER_AREA)
+        kernel = motion_blur_kernel((motion.blur_px[0] * s, motion.blur_px[1] * s))
+        if kernel is not None:
+            template = cv2.filter2D(template, -1, kernel, borderType=cv2.BORDER_REPLICATE)
+        th, tw = template.shape[:2]
+        if tw < 8 or th < 8:
+            return None
+        # The search window in this frame, at working scale.
+        h, w = gray.shape[:2]
+        # After a miss the prediction is less sure: search wider (up to three times).
+        search = self.search_px * min(3.0, 1.0 + 0.5 * (self._misses - 1))
+        x0, y0 = math.floor(tlo[0] - search), math.floor(tlo[1] - search)
+        x1, y1 = math.ceil(thi[0] + search), math.ceil(thi[1] + search)
+        if tlo[0] < 0 or tlo[1] < 0 or thi[0] > w or thi[1] > h:
+            return None  # the landmark is partly out of view: a detection must bring it back
+        x0, y0, x1, y1 = max(0, x0), max(0, y0), min(w, x1), min(h, y1)
+        window = cv2.resize(gray[y0:y1, x0:x1], None, fx=s, fy=s, interpolation=cv2.INTER_AREA)
+        if window.shape[0] <= th + 2 or window.shape[1] <= tw + 2:
+            return None
+        if float(template.std()) < 4.0:
+            return None  # nothing to correlate on
+        res = cv2.matchTemplate(window, template, cv2.TM_CCOEFF_NORMED)
+        _, best, _, (bx, by) = cv2.minMaxLoc(res)
+        self.last_score = float(best)
+        if best < self.min_score or not (0 < bx < res.shape[1] - 1 and 0 < by < res.shape[0] - 1):
+            return None
+        if not self._peak_is_unique(res, bx, by, best, motion.blur_length_px):
+            return None
+        self._misses = 0
+        px, py = _subpixel(res, bx, by)
+        # Template top-left sits at window (px, py): back to full-resolution frame pixels.
+        # Both reduced images start at their own top-left pixel, so the half-pixel terms cancel.
+        shift = (x0 + px / s - tlo[0], y0 + py / s - tlo[1])
+        center = _apply(H, np.array([tpl.center_px]))[0] + hint + shift
+        corners = _apply(H, tpl.corners_px) + hint + shift
+        self.observe_offset(t_ns, (hint[0] + shift[0], hint[1] + shift[1]))
+        return Detection(
+            t_ns=t_ns,
+            center_px=(float(center[0]), float(center[1])),
+            corners_px=tuple((float(u), float(v)) for u, v in corners),
+            marker_id=tpl.marker_id,
+            quality=float(best),
+            detector=tpl.detector + TEMPLATE_SUFFIX,
+        )
+
+    def _peak_is_unique(self, res: NDArray[np.float32], bx: int, by: int, best: float, blur_px: float) -> bool:
+        """No second peak nearly as high away from the main one (a chessboard shifted one square).
+
+        The main peak is as wide as about half a square plus the smear, so that much around it is
+        not a second peak.
+        """
+        corners = self._template.corners_px if self._template is not None else np.zeros((1, 2))
+        side_px = max(float(np.ptp(corners[:, 0])), float(np.ptp(corners[:, 1])), 1.0)
+        exclude = max(2, round((0.5 * side_px / 10.0 + 0.5 * blur_px) * self.scale))
+        masked = res.copy()
+        masked[max(0, by - exclude) : by + exclude + 1, max(0, bx - exclude) : bx + exclude + 1] = -1.0
+        return best - float(masked.max()) >= self.min_peak_gap
