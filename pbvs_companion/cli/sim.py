@@ -39,6 +39,12 @@ def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
     parser.add_argument("--plot", type=Path, metavar="FILE.png")
     parser.add_argument("--record", type=Path, metavar="FILE")
     parser.add_argument("--fc-endpoint", metavar="EP", help="an external flight controller, e.g. tcp:127.0.0.1:5760")
+    parser.add_argument(
+        "--truth-from-fc",
+        action="store_true",
+        help="take the vehicle truth from the FC's SIMSTATE (SITL) instead of the scenario's route; "
+        "needs --fc-endpoint",
+    )
     parser.add_argument("--realtime", action="store_true", help="pace the simulation to the wall clock")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
     parser.set_defaults(func=run)
@@ -71,6 +77,8 @@ def run(args: argparse.Namespace) -> int:
     from pbvs_companion.sim.runner import SimOptions, run_simulation
     from pbvs_companion.sim.scenario import load_scenario, with_overrides
 
+    if args.truth_from_fc and args.fc_endpoint is None:
+        raise InputError("--truth-from-fc needs --fc-endpoint (the simulated FC whose SIMSTATE is the truth)")
     if args.config is not None and not args.config.is_file():
         raise InputError(f"argument --config: no such file {str(args.config)!r}")
     for option, path in (("--report", args.report), ("--plot", args.plot), ("--record", args.record)):
@@ -88,6 +96,7 @@ def run(args: argparse.Namespace) -> int:
             scenario=scenario,
             record=args.record,
             fc_endpoint=args.fc_endpoint,
+            truth_from_fc=args.truth_from_fc,
             realtime=args.realtime,
             progress=_Progress(not args.quiet),
         )

@@ -2,6 +2,7 @@
 
 It sends HEARTBEAT, GPS_RAW_INT (from a scripted fix/HDOP/h_acc profile against time), SYSTEM_TIME,
 ATTITUDE, GLOBAL_POSITION_INT, HOME_POSITION, EKF_STATUS_REPORT and (optionally) GPS_GLOBAL_ORIGIN;
+on request (SET_MESSAGE_INTERVAL) also SITL's truth, SIMSTATE and SIM_STATE, from its truth;
 honours SET_MESSAGE_INTERVAL; answers COMMAND_LONG/COMMAND_INT with COMMAND_ACK, PARAM_SET with
 PARAM_VALUE and SET_GPS_GLOBAL_ORIGIN by adopting the origin; records everything it receives,
 decoded, with host monotonic receive times. It is a test double, not a replacement for SITL.
@@ -41,6 +42,12 @@ DEFAULT_RATES_HZ: dict[int, float] = {
     mavlink2.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN: 0.5,
     mavlink2.MAVLINK_MSG_ID_EKF_STATUS_REPORT: 1.0,
 }
+# Streamed only when asked for (as SITL's truth is), at this rate for an interval of 0.
+ON_REQUEST_RATES_HZ: dict[int, float] = {
+    mavlink2.MAVLINK_MSG_ID_SIMSTATE: 10.0,
+    mavlink2.MAVLINK_MSG_ID_SIM_STATE: 10.0,
+}
+_GRAVITY_M_S2 = 9.80665
 
 
 @dataclass(frozen=True, slots=True)
@@ -118,6 +125,8 @@ class _Truth:
     roll_rad: float = 0.0
     pitch_rad: float = 0.0
     yaw_rad: float = 0.0
+    body_rate_rad_s: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    specific_force_b_m_s2: tuple[float, float, float] = (0.0, 0.0, -_GRAVITY_M_S2)
 
 
 class _UdpProto(asyncio.DatagramProtocol):
@@ -264,6 +273,13 @@ class AutopilotPeer:
         """The vehicle's true attitude (ATTITUDE reports it)."""
         self._truth.roll_rad, self._truth.pitch_rad, self._truth.yaw_rad = roll_rad, pitch_rad, yaw_rad
 
+    def set_body_motion(
+        self, body_rate_rad_s: tuple[float, float, float], specific_force_b_m_s2: tuple[float, float, float]
+    ) -> None:
+        """Body rates and accelerometer reading (body axes; (0, 0, -g) at rest) for SIMSTATE/SIM_STATE."""
+        self._truth.body_rate_rad_s = body_rate_rad_s
+        self._truth.specific_force_b_m_s2 = specific_force_b_m_s2
+
     def set_ekf_offset(self, north_m: float, east_m: float) -> None:
         """Make GLOBAL_POSITION_INT (the 'EKF') differ from the truth by an N/E offset."""
         self._ekf_offset_ne_m = (north_m, east_m)
@@ -323,7 +339,7 @@ class AutopilotPeer:
                 if interval < 0:
                     self._rates_hz[msg_id] = 0.0
                 elif interval == 0:
-                    self._rates_hz[msg_id] = DEFAULT_RATES_HZ.get(msg_id, 1.0)
+                    self._rates_hz[msg_id] = DEFAULT_RATES_HZ.get(msg_id, ON_REQUEST_RATES_HZ.get(msg_id, 1.0))
                 else:
                     self._rates_hz[msg_id] = 1e6 / interval
                 self._next_due.pop(msg_id, None)
@@ -434,6 +450,34 @@ class AutopilotPeer:
             self._send_origin()
         elif msg_id == mavlink2.MAVLINK_MSG_ID_EKF_STATUS_REPORT:
             self.send(mavlink2.MAVLink_ekf_status_report_message(self.ekf_flags, 0.1, 0.1, 0.1, 0.1, 0.0, 0.0))
+        elif msg_id == mavlink2.MAVLINK_MSG_ID_SIMSTATE:
+            self.send(
+                mavlink2.MAVLink_simstate_message(
+                    t.roll_rad, t.pitch_rad, t.yaw_rad, *t.specific_force_b_m_s2, *t.body_rate_rad_s,
+                    deg_e7(t.lat_deg), deg_e7(t.lon_deg),
+                )
+            )  # fmt: skip
+        elif msg_id == mavlink2.MAVLINK_MSG_ID_SIM_STATE:
+            q = _quaternion(t.roll_rad, t.pitch_rad, t.yaw_rad)
+            self.send(
+                mavlink2.MAVLink_sim_state_message(
+                    *q, t.roll_rad, t.pitch_rad, t.yaw_rad, *t.specific_force_b_m_s2, *t.body_rate_rad_s,
+                    t.lat_deg, t.lon_deg, t.alt_m, 0.0, 0.0, *t.vel_ned_m_s, deg_e7(t.lat_deg), deg_e7(t.lon_deg),
+                )
+            )  # fmt: skip
+
+
+def _quaternion(roll_rad: float, pitch_rad: float, yaw_rad: float) -> tuple[float, float, float, float]:
+    """ZYX Euler angles as the (w, x, y, z) quaternion SIM_STATE carries."""
+    cr, sr = math.cos(roll_rad / 2), math.sin(roll_rad / 2)
+    cp, sp = math.cos(pitch_rad / 2), math.sin(pitch_rad / 2)
+    cy, sy = math.cos(yaw_rad / 2), math.sin(yaw_rad / 2)
+    return (
+        cr * cp * cy + sr * sp * sy,
+        sr * cp * cy - cr * sp * sy,
+        cr * sp * cy + sr * cp * sy,
+        cr * cp * sy - sr * sp * cy,
+    )
 
 
 def record_line(rec: Received) -> str:

@@ -31,6 +31,7 @@ from pbvs_companion.config import PbvsConfig, parse_config
 from pbvs_companion.config.gimbal import GimbalConfig, GimbalEmulatorConfig
 from pbvs_companion.daemon.app import Daemon
 from pbvs_companion.daemon.recorder import Recorder
+from pbvs_companion.errors import InputError
 from pbvs_companion.estimation.position_filter import Outcome
 from pbvs_companion.fc.testpeer import AutopilotPeer, GnssPoint, GnssProfile
 from pbvs_companion.gimbal.emulator import GimbalEmulator
@@ -42,6 +43,7 @@ from pbvs_companion.model.geodesy import local_ne_m
 from pbvs_companion.sim import noise
 from pbvs_companion.sim.camera_source import SimCamera
 from pbvs_companion.sim.clock import run as run_virtual
+from pbvs_companion.sim.fc_truth import FcTruthFeed, FcTruthSource
 from pbvs_companion.sim.gnss import GnssModel
 from pbvs_companion.sim.report import RunTrace, build_report
 from pbvs_companion.sim.scenario import Scenario, daemon_sections
@@ -54,11 +56,17 @@ _NS = 1_000_000_000
 _TRUTH_PLOT_HZ = 10.0
 # The peer is told the vehicle's state this often: ATTITUDE streams at up to 50 Hz.
 _PEER_UPDATE_HZ = 50.0
+# --truth-from-fc: the FC's first SIMSTATE must arrive within this long of the sim starting.
+_FC_TRUTH_WAIT_S = 60.0
 
 
 @dataclass(slots=True)
 class SimOptions:
-    """One run. ``fc_endpoint`` replaces the test peer with an external FC (then real time)."""
+    """One run. ``fc_endpoint`` replaces the test peer with an external FC (then real time).
+
+    ``truth_from_fc`` (needs ``fc_endpoint``): the vehicle truth comes from the FC's SIMSTATE
+    (:mod:`pbvs_companion.sim.fc_truth`) instead of the scenario's route.
+    """
 
     scenario: Scenario
     record: Path | None = None
@@ -249,8 +257,14 @@ def build_daemon_config(
 async def simulate(options: SimOptions) -> SimResult:
     """Run one scenario through the real daemon; returns the report and the trace."""
     scenario = options.scenario
+    if options.truth_from_fc and options.fc_endpoint is None:
+        raise InputError("--truth-from-fc needs --fc-endpoint (the simulated FC whose SIMSTATE is the truth)")
     wall0 = time.monotonic()
     world = _World(scenario)
+    fc_truth: FcTruthSource | None = None
+    if options.truth_from_fc:
+        fc_truth = FcTruthSource(scenario)
+        world.vehicle = fc_truth  # type: ignore[assignment]  (same interface as VehicleTruth)
     work_dir = options.work_dir or Path(tempfile.mkdtemp(prefix="pbvs-sim-"))
     work_dir.mkdir(parents=True, exist_ok=True)
 
@@ -267,6 +281,8 @@ async def simulate(options: SimOptions) -> SimResult:
     gimbal_url = await emulator.start()
     assert emulator.core is not None
     t0_ns = emulator.core.host_ns_of_mcu(emulator.core.config.mcu_clock_start_us)
+    if fc_truth is not None:
+        fc_truth.t0_ns = t0_ns
 
     peer: AutopilotPeer | None = None
     if options.fc_endpoint is None:
@@ -328,6 +344,10 @@ async def simulate(options: SimOptions) -> SimResult:
         config, frame_source=sim_camera, observers=(collector,), recorder=recorder, status_path=work_dir / "status.json"
     )
 
+    truth_feed = FcTruthFeed(fc_truth, daemon.fc) if fc_truth is not None else None
+    if truth_feed is not None:
+        truth_feed.attach()
+
     async def feed_peer() -> None:
         # The FC's view of the world: GNSS at its own rate, attitude at the stream rate.
         period = 1.0 / _PEER_UPDATE_HZ
@@ -350,6 +370,12 @@ async def simulate(options: SimOptions) -> SimResult:
     hooks = options.hooks
     status: dict[str, Any] = {}
     try:
+        if truth_feed is not None:
+            # The FC link first, and the first truth sample before the daemon reads any sensor:
+            # its height reference must not pair the FC's GNSS with a body that is not the FC's.
+            await daemon.fc.start()
+            await truth_feed.start()
+            await truth_feed.wait_first_sample(options.fc_endpoint or "", _FC_TRUTH_WAIT_S)
         await daemon.start()
         if "started" in hooks:
             await hooks["started"](
@@ -368,7 +394,10 @@ async def simulate(options: SimOptions) -> SimResult:
             feeder.cancel()
             with contextlib.suppress(asyncio.CancelledError):
                 await feeder
+        if truth_feed is not None:
+            await truth_feed.stop()
         await daemon.stop()
+        await daemon.fc.stop()  # started early for --truth-from-fc; stopping twice is harmless
         await emulator.stop()
         if peer is not None:
             await peer.stop()
@@ -379,6 +408,8 @@ async def simulate(options: SimOptions) -> SimResult:
     report = build_report(trace)
     report["wall_s"] = time.monotonic() - wall0
     report["machine"] = f"{os.cpu_count()} cores"
+    if fc_truth is not None:
+        report["fc_truth"] = fc_truth.report()
     return SimResult(report=report, trace=trace, wall_s=report["wall_s"], status=status)
 
 

@@ -1,0 +1,443 @@
+"""The vehicle truth taken from a flight controller's simulator state (``sim --truth-from-fc``).
+
+With ArduPilot SITL (or the autopilot test peer) the aircraft is flown by the FC's own physics,
+and the world must render the camera, move the gimbal emulator's body and score the fixes from
+*that* vehicle, not from the scenario's route. :class:`FcTruthSource` is a drop-in for
+:class:`~pbvs_companion.sim.vehicle.VehicleTruth` (``state``, ``sample``, ``geodetic``) built from:
+
+* **SIMSTATE (#164)**, ArduPilot's SITL truth: lat/lng degE7, roll/pitch/yaw rad, body rates
+  rad/s and the body-frame specific force (what an accelerometer reads; (0, 0, -g) at rest);
+* **SIM_STATE (#108)**, the alternative (ArduPilot and some PX4 setups): the same, with lat/lon
+  and an altitude. It is used for the pose only while no SIMSTATE has arrived for 1 s;
+* the altitude, which SIMSTATE lacks: its ``alt`` field if a dialect has one, else SIM_STATE's
+  ``alt`` (fresh within 1 s), else GLOBAL_POSITION_INT's (the EKF's, MSL).
+
+Every sample is stamped with the host monotonic time of its *arrival* (the FC's clock is not
+mapped). Reads interpolate linearly between samples, extrapolate linearly for at most 0.1 s past
+the newest one (the IMU reads "now", a sample is a few ms old) and hold beyond. Before the first
+sample the vehicle stands level on the ground at the scenario's start point. The vehicle is never
+lower than its camera's lever arm plus 0.1 m above landmark 0's plane (``min_height_m``): on the
+ground an FC reports its altitude within centimetres of home, and the airframe's legs hold the
+camera above the ground, which the renderer needs.
+
+The parts: :class:`FcTruthSource` is pure (messages and times in, states out);
+:class:`FcTruthFeed` taps an :class:`~pbvs_companion.fc.link.FcLink` for the messages and asks
+the FC for the streams with MAV_CMD_SET_MESSAGE_INTERVAL, re-asking while they are quiet.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import bisect
+import contextlib
+import logging
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from pbvs_companion import clock
+from pbvs_companion.errors import InputError
+from pbvs_companion.fc.codec import mavlink2
+from pbvs_companion.fc.link import LinkState
+from pbvs_companion.model.atmosphere import GRAVITY_M_S2
+from pbvs_companion.model.geodesy import local_ne_m, offset_ne_to_geodetic
+from pbvs_companion.model.rotation import body_to_ned
+from pbvs_companion.sim.scenario import Scenario
+from pbvs_companion.sim.vehicle import VehicleSamples, VehicleState
+
+_LOGGER = logging.getLogger(__name__)
+_NS = 1_000_000_000
+EXTRAPOLATE_MAX_S = 0.1
+GROUND_CLEARANCE_M = 0.1
+# A source (SIMSTATE for the pose, SIM_STATE for the altitude) counts as present this long.
+SOURCE_FRESH_NS = _NS
+STREAM_RATE_HZ = 25.0
+REQUEST_PERIOD_S = 2.0
+POLL_S = 0.2
+SIMSTATE_ID = mavlink2.MAVLINK_MSG_ID_SIMSTATE
+SIM_STATE_ID = mavlink2.MAVLINK_MSG_ID_SIM_STATE
+
+# Columns of a pose row: north, east (m from landmark 0), roll, pitch, yaw (unwrapped), p, q, r,
+# specific force x, y, z (body).
+_N, _E, _ROLL, _PITCH, _YAW, _RATES, _FORCE = 0, 1, 2, 3, 4, slice(5, 8), slice(8, 11)
+
+
+@dataclass(frozen=True, slots=True)
+class FcTruthStats:
+    """What the source received: counts per message type and the pose stream's span and rate."""
+
+    simstate: int
+    sim_state: int
+    altitude_samples: int
+    first_t_s: float | None
+    last_t_s: float | None
+    rate_hz: float | None
+    altitude_source: str
+
+
+def _lerp_series(t: list[int], rows: list[list[float]], t_ns: int) -> list[float] | None:
+    """Row at ``t_ns``: linear between neighbours, linear extrapolation capped, held beyond."""
+    n = len(t)
+    if n == 0:
+        return None
+    if n == 1 or t_ns <= t[0]:
+        return list(rows[0])
+    i = bisect.bisect_right(t, t_ns)
+    if i >= n:
+        horizon = min(t_ns - t[-1], round(EXTRAPOLATE_MAX_S * _NS))
+        i = n - 1
+        t_query = t[-1] + horizon
+    else:
+        t_query = t_ns
+    t0, t1 = t[i - 1], t[i]
+    a, b = rows[i - 1], rows[i]
+    w = (t_query - t0) / (t1 - t0) if t1 > t0 else 1.0
+    return [x + (y - x) * w for x, y in zip(a, b, strict=True)]
+
+
+def _slope(t: list[int], rows: list[list[float]], t_ns: int, cols: tuple[int, ...]) -> tuple[float, ...]:
+    """d/dt of ``cols`` over the sample pair around ``t_ns`` (the newest pair past the end)."""
+    n = len(t)
+    if n < 2:
+        return tuple(0.0 for _ in cols)
+    i = min(max(bisect.bisect_right(t, t_ns), 1), n - 1)
+    dt_s = (t[i] - t[i - 1]) / _NS
+    if dt_s <= 0.0:
+        return tuple(0.0 for _ in cols)
+    return tuple((rows[i][c] - rows[i - 1][c]) / dt_s for c in cols)
+
+
+class FcTruthSource:
+    """The vehicle truth from SIMSTATE/SIM_STATE (see the module docstring); ``t0_ns`` is t_s = 0."""
+
+    def __init__(self, scenario: Scenario, t0_ns: int = 0) -> None:
+        self.scenario = scenario
+        origin = scenario.origin
+        self._ref = (origin.lat_deg, origin.lon_deg, origin.alt_m)
+        self.t0_ns = t0_ns
+        self.duration_s = scenario.duration_s
+        route = scenario.route
+        # Before the first sample: level, on the ground at the route's start, facing landmark 0.
+        self._fallback_ne = (route.start_north_m, route.start_east_m)
+        self._fallback_yaw = math.atan2(-route.start_east_m, -route.start_north_m)
+        self.min_height_m = float(np.linalg.norm(scenario.camera.lever_arm_body_m)) + GROUND_CLEARANCE_M
+        self._pose_t: list[int] = []
+        self._pose: list[list[float]] = []
+        self._alt_t: dict[str, list[int]] = {"simstate": [], "sim_state": [], "global_position_int": []}
+        self._alt: dict[str, list[list[float]]] = {k: [] for k in self._alt_t}
+        self._last_simstate_ns: int | None = None
+        self._last_sim_state_ns: int | None = None
+        self.counts = {"SIMSTATE": 0, "SIM_STATE": 0, "GLOBAL_POSITION_INT": 0}
+        self.rejected = 0
+
+    # --- input ----------------------------------------------------------------------------------
+    def observe(self, msg: Any, t_ns: int) -> bool:
+        """Take one MAVLink message received at host ``t_ns``; True if it was a truth sample."""
+        mtype = msg.get_type()
+        if mtype == "SIMSTATE":
+            self.counts["SIMSTATE"] += 1
+            self._last_simstate_ns = t_ns
+            alt = getattr(msg, "alt", None)  # not in today's dialect; used if a dialect adds it
+            if alt is not None and math.isfinite(alt):
+                self._add_alt("simstate", t_ns, float(alt))
+            return self._add_pose(
+                t_ns,
+                msg.lat * 1e-7,
+                msg.lng * 1e-7,
+                (msg.roll, msg.pitch, msg.yaw),
+                (msg.xgyro, msg.ygyro, msg.zgyro),
+                (msg.xacc, msg.yacc, msg.zacc),
+            )
+        if mtype == "SIM_STATE":
+            self.counts["SIM_STATE"] += 1
+            self._last_sim_state_ns = t_ns
+            lat = msg.lat_int * 1e-7 if getattr(msg, "lat_int", 0) else float(msg.lat)
+            lon = msg.lon_int * 1e-7 if getattr(msg, "lon_int", 0) else float(msg.lon)
+            if math.isfinite(msg.alt):
+                self._add_alt("sim_state", t_ns, float(msg.alt))
+            if self._last_simstate_ns is not None and t_ns - self._last_simstate_ns < SOURCE_FRESH_NS:
+                return True  # SIMSTATE is the pose stream; this one gave the altitude
+            return self._add_pose(
+                t_ns,
+                lat,
+                lon,
+                (msg.roll, msg.pitch, msg.yaw),
+                (msg.xgyro, msg.ygyro, msg.zgyro),
+                (msg.xacc, msg.yacc, msg.zacc),
+            )
+        if mtype == "GLOBAL_POSITION_INT":
+            if msg.lat == 0 and msg.lon == 0:
+                return False
+            self.counts["GLOBAL_POSITION_INT"] += 1
+            self._add_alt("global_position_int", t_ns, msg.alt / 1000.0)
+        return False
+
+    def _add_alt(self, source: str, t_ns: int, alt_m: float) -> None:
+        times = self._alt_t[source]
+        if times and t_ns < times[-1]:
+            return
+        times.append(t_ns)
+        self._alt[source].append([alt_m])
+
+    def _add_pose(
+        self,
+        t_ns: int,
+        lat_deg: float,
+        lon_deg: float,
+        euler_rad: tuple[float, float, float],
+        rates_rad_s: tuple[float, float, float],
+        force_b_m_s2: tuple[float, float, float],
+    ) -> bool:
+        values = (lat_deg, lon_deg, *euler_rad, *rates_rad_s, *force_b_m_s2)
+        if not all(math.isfinite(v) for v in values) or (lat_deg == 0.0 and lon_deg == 0.0):
+            self.rejected += 1  # an FC without a position yet, or garbage: counted, dropped
+            return False
+        if self._pose_t and t_ns < self._pose_t[-1]:
+            self.rejected += 1
+            return False
+        north, east = local_ne_m(self._ref[0], self._ref[1], lat_deg, lon_deg)
+        yaw = float(euler_rad[2])
+        if self._pose:
+            last = self._pose[-1][_YAW]
+            yaw = last + math.remainder(yaw - last, 2.0 * math.pi)  # unwrapped: interpolation stays short
+        self._pose_t.append(t_ns)
+        self._pose.append(
+            [
+                north,
+                east,
+                float(euler_rad[0]),
+                float(euler_rad[1]),
+                yaw,
+                *map(float, rates_rad_s),
+                *map(float, force_b_m_s2),
+            ]
+        )
+        return True
+
+    # --- queries --------------------------------------------------------------------------------
+    @property
+    def has_samples(self) -> bool:
+        return bool(self._pose_t)
+
+    def altitude_source(self, t_ns: int | None = None) -> str:
+        """Which altitude series is used at ``t_ns`` (the newest sample time if None)."""
+        if t_ns is None:
+            t_ns = self._pose_t[-1] if self._pose_t else 0
+        for source in ("simstate", "sim_state"):
+            times = self._alt_t[source]
+            if times and times[0] - SOURCE_FRESH_NS <= t_ns <= times[-1] + SOURCE_FRESH_NS:
+                return source
+        if self._alt_t["global_position_int"]:
+            return "global_position_int"
+        return "none"
+
+    def _alt_at(self, t_ns: int) -> tuple[float, float]:
+        """Altitude (m MSL) and its rate (m/s, up) at ``t_ns``; the landmark plane if none is known."""
+        source = self.altitude_source(t_ns)
+        if source == "none":
+            return self._ref[2], 0.0
+        times, rows = self._alt_t[source], self._alt[source]
+        row = _lerp_series(times, rows, t_ns)
+        assert row is not None
+        return row[0], _slope(times, rows, t_ns, (0,))[0]
+
+    def _row(self, t_s: float) -> tuple[list[float], float, tuple[float, float, float]]:
+        """Pose row, altitude and NED velocity at ``t_s``."""
+        t_ns = self.t0_ns + round(t_s * _NS)
+        row = _lerp_series(self._pose_t, self._pose, t_ns)
+        if row is None:
+            north, east = self._fallback_ne
+            row = [north, east, 0.0, 0.0, self._fallback_yaw, 0.0, 0.0, 0.0, 0.0, 0.0, -GRAVITY_M_S2]
+            return row, self._ref[2] + self.min_height_m, (0.0, 0.0, 0.0)
+        alt_m, climb_m_s = self._alt_at(t_ns)
+        if alt_m < self._ref[2] + self.min_height_m:
+            alt_m, climb_m_s = self._ref[2] + self.min_height_m, 0.0
+        vn, ve = _slope(self._pose_t, self._pose, t_ns, (_N, _E))
+        return row, alt_m, (vn, ve, -climb_m_s)
+
+    def state(self, t_s: float, *, geodetic: bool = True) -> VehicleState:
+        """The truth at ``t_s`` seconds after ``t0_ns`` (as :meth:`VehicleTruth.state`)."""
+        row, alt_m, vel = self._row(t_s)
+        north, east = row[_N], row[_E]
+        down = self._ref[2] - alt_m
+        roll, pitch, yaw = row[_ROLL], row[_PITCH], row[_YAW]
+        R_nb = body_to_ned(roll, pitch, yaw)
+        # Kinematic acceleration from the specific force: a = R f + g (NED, g down).
+        accel = R_nb @ np.asarray(row[_FORCE]) + np.array([0.0, 0.0, GRAVITY_M_S2])
+        if geodetic:
+            lat, lon = offset_ne_to_geodetic(self._ref[0], self._ref[1], north, east)
+        else:
+            lat = lon = math.nan
+        return VehicleState(
+            t_s=float(t_s),
+            position_ned_m=(north, east, down),
+            velocity_ned_m_s=vel,
+            accel_ned_m_s2=(float(accel[0]), float(accel[1]), float(accel[2])),
+            roll_rad=roll,
+            pitch_rad=pitch,
+            yaw_rad=math.remainder(yaw, 2.0 * math.pi),
+            R_nb=R_nb,
+            body_rate_rad_s=(row[5], row[6], row[7]),
+            lat_deg=lat,
+            lon_deg=lon,
+            alt_m=alt_m,
+        )
+
+    def sample(self, t_s: ArrayLike) -> VehicleSamples:
+        """The truth at n times (shape (n,)), as arrays; yaw is unwrapped (continuous)."""
+        t = np.atleast_1d(np.asarray(t_s, dtype=float))
+        states = [self.state(float(x), geodetic=False) for x in t]
+
+        def stack(get: Callable[[VehicleState], Any], width: int) -> NDArray[np.float64]:
+            return np.array([get(s) for s in states], dtype=float).reshape(-1, width)
+
+        euler = stack(lambda s: (s.roll_rad, s.pitch_rad, s.yaw_rad), 3)
+        if len(euler):
+            euler[:, 2] = np.unwrap(euler[:, 2])
+        return VehicleSamples(
+            t_s=t,
+            position_ned_m=stack(lambda s: s.position_ned_m, 3),
+            velocity_ned_m_s=stack(lambda s: s.velocity_ned_m_s, 3),
+            accel_ned_m_s2=stack(lambda s: s.accel_ned_m_s2, 3),
+            euler_rad=euler,
+            R_nb=np.stack([s.R_nb for s in states]) if states else np.empty((0, 3, 3)),
+            body_rate_rad_s=stack(lambda s: s.body_rate_rad_s, 3),
+        )
+
+    def geodetic(self, north_m: ArrayLike, east_m: ArrayLike) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """Latitude and longitude (deg) of north/east offsets from landmark 0, arrays of one shape."""
+        n = np.atleast_1d(np.asarray(north_m, dtype=float))
+        e = np.atleast_1d(np.asarray(east_m, dtype=float))
+        out = np.array([offset_ne_to_geodetic(self._ref[0], self._ref[1], a, b) for a, b in zip(n, e, strict=True)])
+        if out.size == 0:
+            return np.empty(0), np.empty(0)
+        return out[:, 0], out[:, 1]
+
+    def stats(self) -> FcTruthStats:
+        times = self._pose_t
+        first = (times[0] - self.t0_ns) / _NS if times else None
+        last = (times[-1] - self.t0_ns) / _NS if times else None
+        rate = (len(times) - 1) / ((times[-1] - times[0]) / _NS) if len(times) > 1 and times[-1] > times[0] else None
+        return FcTruthStats(
+            simstate=self.counts["SIMSTATE"],
+            sim_state=self.counts["SIM_STATE"],
+            altitude_samples=sum(len(v) for v in self._alt_t.values()),
+            first_t_s=first,
+            last_t_s=last,
+            rate_hz=rate,
+            altitude_source=self.altitude_source(),
+        )
+
+    def report(self) -> dict[str, Any]:
+        """The ``fc_truth`` object of the sim report."""
+        s = self.stats()
+        return {
+            "simstate": s.simstate,
+            "sim_state": s.sim_state,
+            "rejected": self.rejected,
+            "first_sample_s": s.first_t_s,
+            "last_sample_s": s.last_t_s,
+            "rate_hz": s.rate_hz,
+            "altitude_source": s.altitude_source,
+        }
+
+
+class FcTruthFeed:
+    """Feeds an :class:`FcTruthSource` from the daemon's FC link and keeps the streams requested.
+
+    It observes every message the link decodes (from the autopilot the link locked onto) and
+    asks for SIMSTATE and SIM_STATE at ``rate_hz``, again every 2 s while the pose stream is quiet
+    (an FC may drop a request sent before it was ready).
+    """
+
+    def __init__(self, source: FcTruthSource, link: Any, rate_hz: float = STREAM_RATE_HZ) -> None:
+        self.source = source
+        self.link = link
+        self.rate_hz = rate_hz
+        self.requests_sent = 0
+        self._task: asyncio.Task[None] | None = None
+        self._tapped = False
+
+    def attach(self) -> None:
+        """Tap the link's message handler: call before the link starts (nothing is missed)."""
+        if self._tapped:
+            return
+        # FcLink has no public per-message hook; its decoded-message handler is wrapped instead.
+        handle: Callable[[Any, int], None] = self.link._handle
+
+        def tapped(msg: Any, t_ns: int) -> None:
+            target = self.link.target_system
+            if target and msg.get_srcSystem() == target:
+                try:
+                    self.source.observe(msg, t_ns)
+                except Exception:  # a peer's odd message is dropped, never raised into the link
+                    self.source.rejected += 1
+            handle(msg, t_ns)
+
+        self.link._handle = tapped
+        self._tapped = True
+
+    async def start(self) -> None:
+        self.attach()
+        if self._task is None:
+            self._task = asyncio.create_task(self._run(), name="sim-fc-truth-feed")
+
+    async def stop(self) -> None:
+        task, self._task = self._task, None
+        if task is not None:
+            task.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await task
+
+    async def wait_first_sample(self, endpoint: str, timeout_s: float) -> None:
+        """Until the first pose sample; InputError (a usage problem: not a simulator) on timeout."""
+        deadline_ns = clock.monotonic_ns() + round(timeout_s * _NS)
+        while not self.source.has_samples:
+            if clock.monotonic_ns() > deadline_ns:
+                raise InputError(
+                    f"--truth-from-fc: no SIMSTATE or SIM_STATE from {endpoint} within {timeout_s:.0f} s "
+                    "(it needs a simulated FC such as ArduPilot SITL)"
+                )
+            await asyncio.sleep(0.05)
+
+    def _request(self, msg_id: int) -> None:
+        msg = mavlink2.MAVLink_command_long_message(
+            self.link.target_system,
+            self.link.target_component,
+            mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL,
+            0,
+            float(msg_id),
+            1e6 / self.rate_hz,
+            0.0,
+            0.0,
+            0.0,
+            0.0,
+            0.0,
+        )
+        if self.link.send(msg):
+            self.requests_sent += 1
+
+    async def _run(self) -> None:
+        warned = False
+        started_ns = clock.monotonic_ns()
+        last_request_ns: int | None = None
+        while True:
+            now = clock.monotonic_ns()
+            src = self.source
+            quiet = not src._pose_t or now - src._pose_t[-1] > SOURCE_FRESH_NS
+            due = last_request_ns is None or now - last_request_ns >= REQUEST_PERIOD_S * _NS
+            if quiet and due and self.link.target_system and self.link.state == LinkState.CONNECTED:
+                self._request(SIMSTATE_ID)
+                self._request(SIM_STATE_ID)
+                last_request_ns = now
+            if not warned and not src._pose_t and now - started_ns > 10 * _NS:
+                _LOGGER.warning("--truth-from-fc: no SIMSTATE or SIM_STATE from the FC yet (is it a simulator?)")
+                warned = True
+            await asyncio.sleep(POLL_S)
+
+
+__all__ = ["EXTRAPOLATE_MAX_S", "FcTruthFeed", "FcTruthSource", "FcTruthStats"]
