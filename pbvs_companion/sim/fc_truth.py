@@ -333,9 +333,13 @@ class FcTruthSource:
         )
 
     def report(self) -> dict[str, Any]:
-        """The ``fc_truth`` object of the sim report."""
+        """The ``fc_truth`` object of the sim report (medians: where the FC's vehicle was)."""
         s = self.stats()
+        ranges = [math.hypot(r[_N], r[_E]) for r in self._pose]
+        heights = [self._alt_at(t)[0] - self._ref[2] for t in self._pose_t]
         return {
+            "median_range_m": float(np.median(ranges)) if ranges else None,
+            "median_height_m": float(np.median(heights)) if heights else None,
             "simstate": s.simstate,
             "sim_state": s.sim_state,
             "rejected": self.rejected,

@@ -1,0 +1,139 @@
+"""FcTruthSource: SIMSTATE/SIM_STATE in, interpolated vehicle truth out (pure; no sockets)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from pbvs_companion.fc.codec import mavlink2
+from pbvs_companion.model.atmosphere import GRAVITY_M_S2
+from pbvs_companion.model.geodesy import offset_ne_to_geodetic
+from pbvs_companion.model.rotation import body_to_ned
+from pbvs_companion.sim.fc_truth import EXTRAPOLATE_MAX_S, FcTruthSource
+from pbvs_companion.sim.scenario import load_scenario
+
+NS = 1_000_000_000
+SCENARIO = load_scenario("paper-field")
+REF = SCENARIO.origin
+T0 = 5 * NS
+
+
+def _simstate(north_m, east_m, roll=0.0, pitch=0.0, yaw=0.0, gyro=(0.0, 0.0, 0.0), force=(0.0, 0.0, -GRAVITY_M_S2)):
+    lat, lon = offset_ne_to_geodetic(REF.lat_deg, REF.lon_deg, north_m, east_m)
+    return mavlink2.MAVLink_simstate_message(
+        roll, pitch, yaw, *force, *gyro, round(lat * 1e7), round(lon * 1e7)
+    )  # fmt: skip
+
+
+def _sim_state(north_m, east_m, alt_m, yaw=0.0, vel=(0.0, 0.0, 0.0)):
+    lat, lon = offset_ne_to_geodetic(REF.lat_deg, REF.lon_deg, north_m, east_m)
+    return mavlink2.MAVLink_sim_state_message(
+        1.0, 0.0, 0.0, 0.0, 0.0, 0.0, yaw, 0.0, 0.0, -GRAVITY_M_S2, 0.0, 0.0, 0.0,
+        lat, lon, alt_m, 0.0, 0.0, *vel, round(lat * 1e7), round(lon * 1e7),
+    )  # fmt: skip
+
+
+def _gpi(alt_m):
+    return mavlink2.MAVLink_global_position_int_message(0, 1, 1, round(alt_m * 1000), 0, 0, 0, 0, 0)
+
+
+def test_before_any_sample_the_vehicle_stands_at_the_route_start_above_the_ground():
+    src = FcTruthSource(SCENARIO, T0)
+    s = src.state(1.0)
+    assert s.position_ned_m[0] == pytest.approx(SCENARIO.route.start_north_m)
+    assert s.position_ned_m[1] == pytest.approx(SCENARIO.route.start_east_m)
+    assert -s.position_ned_m[2] == pytest.approx(src.min_height_m)  # camera kept above the ground plane
+    assert s.accel_ned_m_s2 == pytest.approx((0.0, 0.0, 0.0))
+
+
+def test_interpolates_between_samples_and_uses_the_global_position_altitude():
+    src = FcTruthSource(SCENARIO, T0)
+    src.observe(_gpi(REF.alt_m + 5.0), T0)
+    src.observe(_gpi(REF.alt_m + 7.0), T0 + NS)
+    assert src.observe(_simstate(-4.0, 2.0, yaw=0.2), T0)
+    assert src.observe(_simstate(-2.0, 4.0, yaw=0.4), T0 + NS)
+    s = src.state(0.25)
+    assert s.position_ned_m[0] == pytest.approx(-3.5, abs=0.02)
+    assert s.position_ned_m[1] == pytest.approx(2.5, abs=0.02)
+    assert s.height_m == pytest.approx(5.5, abs=0.02)
+    assert s.yaw_rad == pytest.approx(0.25)
+    assert s.velocity_ned_m_s == pytest.approx((2.0, 2.0, -2.0), abs=0.02)
+    assert src.altitude_source() == "global_position_int"
+    assert s.lat_deg == pytest.approx(offset_ne_to_geodetic(REF.lat_deg, REF.lon_deg, -3.5, 2.5)[0], abs=1e-7)
+
+
+def test_extrapolation_is_capped_then_held():
+    src = FcTruthSource(SCENARIO, T0)
+    src.observe(_simstate(0.0, 0.0), T0)
+    src.observe(_simstate(1.0, 0.0), T0 + NS)  # 1 m/s north
+    near = src.state(1.05).position_ned_m[0]
+    far = src.state(5.0).position_ned_m[0]
+    assert near == pytest.approx(1.05, abs=0.02)
+    assert far == pytest.approx(1.0 + EXTRAPOLATE_MAX_S, abs=0.02)
+
+
+def test_yaw_is_unwrapped_across_pi():
+    src = FcTruthSource(SCENARIO, T0)
+    src.observe(_simstate(0.0, 0.0, yaw=math.pi - 0.1), T0)
+    src.observe(_simstate(0.0, 0.0, yaw=-math.pi + 0.1), T0 + NS)
+    mid = src.state(0.5).yaw_rad
+    assert abs(abs(mid) - math.pi) < 1e-6  # through pi, not through 0
+
+
+def test_sim_state_gives_the_altitude_and_is_the_pose_only_without_simstate():
+    src = FcTruthSource(SCENARIO, T0)
+    src.observe(_gpi(REF.alt_m + 50.0), T0)  # the EKF's altitude loses to SIM_STATE's
+    src.observe(_sim_state(3.0, 0.0, REF.alt_m + 6.0), T0)
+    src.observe(_sim_state(3.0, 0.0, REF.alt_m + 6.0), T0 + NS)
+    assert src.state(0.5).height_m == pytest.approx(6.0, abs=0.02)
+    assert src.state(0.5).position_ned_m[0] == pytest.approx(3.0, abs=0.02)
+    assert src.altitude_source() == "sim_state"
+    # Once SIMSTATE arrives it is the pose; SIM_STATE then only adds altitude.
+    src.observe(_simstate(8.0, 0.0), T0 + 2 * NS)
+    src.observe(_sim_state(99.0, 0.0, REF.alt_m + 6.0), T0 + 2 * NS + NS // 10)
+    assert src.state(2.1).position_ned_m[0] == pytest.approx(8.0, abs=0.6)
+    assert src.counts == {"SIMSTATE": 1, "SIM_STATE": 3, "GLOBAL_POSITION_INT": 1}
+
+
+def test_garbage_and_positionless_samples_are_counted_and_dropped():
+    src = FcTruthSource(SCENARIO, T0)
+    assert not src.observe(mavlink2.MAVLink_simstate_message(0, 0, 0, 0, 0, -9.8, 0, 0, 0, 0, 0), T0)
+    assert not src.observe(_simstate(0.0, 0.0, roll=math.nan), T0)
+    src.observe(_simstate(1.0, 1.0), T0 + NS)
+    assert not src.observe(_simstate(2.0, 2.0), T0)  # out of order
+    assert src.rejected == 3
+    assert src.has_samples
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    roll=st.floats(-0.5, 0.5),
+    pitch=st.floats(-0.5, 0.5),
+    yaw=st.floats(-3.1, 3.1),
+    accel=st.tuples(st.floats(-3, 3), st.floats(-3, 3), st.floats(-3, 3)),
+)
+def test_kinematic_acceleration_from_the_specific_force(roll, pitch, yaw, accel):
+    """SIMSTATE's accelerometer reading f = R^T (a - g) gives back a = R f + g."""
+    R = body_to_ned(roll, pitch, yaw)
+    force = R.T @ (np.asarray(accel) - np.array([0.0, 0.0, GRAVITY_M_S2]))
+    src = FcTruthSource(SCENARIO, T0)
+    src.observe(_simstate(0.0, 0.0, roll, pitch, yaw, force=tuple(force)), T0)
+    s = src.state(0.0)
+    assert s.accel_ned_m_s2 == pytest.approx(accel, abs=1e-6)
+    assert np.allclose(s.R_nb, R)
+
+
+def test_sample_matches_state():
+    src = FcTruthSource(SCENARIO, T0)
+    src.observe(_gpi(REF.alt_m + 5.0), T0)
+    for k in range(5):
+        src.observe(_simstate(k * 0.5, -k * 0.2, yaw=0.1 * k), T0 + k * NS // 4)
+    t = np.array([0.1, 0.3, 0.7])
+    samples = src.sample(t)
+    for i, ti in enumerate(t):
+        assert samples.position_ned_m[i] == pytest.approx(src.state(float(ti)).position_ned_m)
+    assert samples.R_nb.shape == (3, 3, 3)
