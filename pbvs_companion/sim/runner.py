@@ -351,11 +351,13 @@ async def simulate(options: SimOptions) -> SimResult:
     status: dict[str, Any] = {}
     try:
         await daemon.start()
-        if "started" in hooks:
-            await hooks["started"](
-                daemon=daemon, emulator=emulator, peer=peer, camera=sim_camera, t0_ns=t0_ns, world=world
-            )
         end_ns = t0_ns + int(scenario.duration_s * _NS)
+        # A started hook that returns True has run the whole script: the run ends with it (the
+        # world is defined to duration_s only, which the script must not outlast).
+        if "started" in hooks and await hooks["started"](
+            daemon=daemon, emulator=emulator, peer=peer, camera=sim_camera, t0_ns=t0_ns, world=world
+        ):
+            end_ns = clock.monotonic_ns()
         while (now := clock.monotonic_ns()) < end_ns:
             if options.progress is not None:
                 options.progress((now - t0_ns) / _NS, scenario.duration_s)

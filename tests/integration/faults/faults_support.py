@@ -22,15 +22,18 @@ TRANSPORT_SLACK_NS = 50_000_000
 
 
 def fast_scenario(
-    duration_s: float, *, seed: int = 3, gnss_bad_from_s: float | None = None, jitter: bool = True
+    world_s: float = 60.0, *, seed: int = 3, gnss_bad_from_s: float | None = None, jitter: bool = True
 ) -> Scenario:
     """gnss-dropout (1 m ArUco, hover 10 m away) at 640x360, 15 fps, no blur: cheap to render.
 
-    The runner computes the end of the run after the ``started`` hook returns: a hook that runs
-    the whole fault script passes a short ``duration_s`` and the run ends with the script.
+    ``world_s`` is the scenario's duration: the world (vehicle truth, noise) is defined that long
+    and a fault script must end inside it. Past ``duration_s`` + 2 s the vehicle truth is clamped:
+    a frozen pose with the last body rates, which the gimbal's gyro then reports as a phantom
+    rotation (the AHRS drifts ~10 deg/s and fixes fail). A hook that runs the whole fault script
+    returns True and the run ends with the script (see :func:`script_in_world`).
     """
     data = load_scenario("gnss-dropout").model_dump()
-    data["duration_s"] = duration_s
+    data["duration_s"] = world_s
     data["seed"] = seed
     data["camera"].update(width_px=640, height_px=360, frame_rate_hz=15.0, motion_blur=False)
     good = {"start_s": 0.0, "fix_type": 3, "hdop": 0.8, "h_acc_m": 1.0, "satellites": 14}
@@ -93,6 +96,11 @@ class Watcher:
 
     def first(self, after_s: float, predicate: Any) -> Sample | None:
         return next((s for s in self.samples if s.t_s >= after_s and predicate(s)), None)
+
+
+def script_in_world(watcher: Watcher, scenario: Scenario) -> bool:
+    """Whether the fault script ended while the simulated world was still defined."""
+    return bool(watcher.samples) and watcher.samples[-1].t_s < scenario.duration_s
 
 
 def recorded(path: Path, kind: str) -> list[dict[str, Any]]:

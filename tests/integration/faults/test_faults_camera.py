@@ -7,7 +7,7 @@ import os
 
 import numpy as np
 import pytest
-from faults_support import NS, Watcher, daemon_alive, fast_scenario, fix_times_ns, unbacked_gps_inputs
+from faults_support import NS, Watcher, daemon_alive, fast_scenario, fix_times_ns, script_in_world, unbacked_gps_inputs
 
 from pbvs_companion.daemon.frames import SourceState, VideoCaptureSource
 from pbvs_companion.sim.runner import SimOptions, run_simulation
@@ -17,6 +17,7 @@ pytestmark = pytest.mark.integration
 OUTAGE_S = 3.0
 AFTER_S = 9.0
 MAX_AGE_MS = 250.0
+RESUME_DEADLINE_S = 2.0
 
 
 def test_camera_stall_then_errors(tmp_path):
@@ -43,17 +44,15 @@ def test_camera_stall_then_errors(tmp_path):
             events["dead_tasks"] = daemon_alive(daemon)
         finally:
             await w.stop()
+        return True  # the run ends with the script
 
     record = tmp_path / "run.pbvsrec"
-    result = run_simulation(
-        SimOptions(
-            scenario=fast_scenario(0.5, jitter=False), work_dir=tmp_path, record=record, hooks={"started": started}
-        )
-    )
+    scenario = fast_scenario(jitter=False)
+    result = run_simulation(SimOptions(scenario=scenario, work_dir=tmp_path, record=record, hooks={"started": started}))
     w: Watcher = events["w"]
+    assert script_in_world(w, scenario)
     fix_s = np.array([(t - w.t0_ns) / NS for t in fix_times_ns(record)])
     assert not unbacked_gps_inputs(events["peer"], fix_times_ns(record), MAX_AGE_MS)
-    late_resumption: list[float] = []
     for flag, start, end, before in events["faults"]:
         assert before >= 10, flag
         down = w.first(start, lambda s: s.status_file.get("camera") == "down")
@@ -71,20 +70,14 @@ def test_camera_stall_then_errors(tmp_path):
         resumed = fix_s[fix_s > end]
         assert resumed.size, flag
         delay_s = float(resumed[0] - end)
-        if flag == "failing" and 2.0 < delay_s <= 8.0:
-            # Measured 2.2-3.8 s after a read-error outage (0.1 s after a stall): the target is 2 s.
-            # Open in the Run-as-a-service issue; the other assertions of this test still hold.
-            late_resumption.append(delay_s)
-            continue
-        assert delay_s <= 2.0, (flag, delay_s)
+        # Tracking (a fix) within 2 s of the camera's return.
+        assert delay_s <= RESUME_DEADLINE_S, (flag, delay_s)
         up = w.first(end, lambda s: s.status_file.get("camera") == "up")
         assert up is not None, flag
     assert events["camera_errors"] > 20  # 3 s at 15 fps, counted
     assert result.status["errors"]["camera_errors"] == events["camera_errors"]
     assert events["dead_tasks"] == []
     assert result.status["counters"]["task_restarts"] == 0
-    if late_resumption:
-        pytest.xfail(f"tracking resumed {late_resumption[0]:.2f} s after camera read errors ended (target 2 s)")
 
 
 async def test_capture_device_disappears_and_is_reopened_with_backoff(tmp_path):

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import pytest
-from faults_support import NS, Watcher, daemon_alive, fast_scenario
+from faults_support import NS, Watcher, daemon_alive, fast_scenario, script_in_world
 
 from pbvs_companion.fc.codec import mavlink2
 from pbvs_companion.fc.testpeer import GnssPoint, GnssProfile
@@ -40,11 +40,12 @@ def test_fc_link_drops_and_returns(tmp_path):
             events["connects"] = daemon.fc.health().connects
         finally:
             await w.stop()
+        return True  # the run ends with the script
 
-    result = run_simulation(
-        SimOptions(scenario=fast_scenario(0.5, jitter=False), work_dir=tmp_path, hooks={"started": started})
-    )
+    scenario = fast_scenario(jitter=False)
+    result = run_simulation(SimOptions(scenario=scenario, work_dir=tmp_path, hooks={"started": started}))
     w: Watcher = events["w"]
+    assert script_in_world(w, scenario)
     peer = events["peer"]
     drop, ret = events["drop"], events["return"]
     assert events["engaged_before"] is False

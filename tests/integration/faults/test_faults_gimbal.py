@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from faults_support import NS, Watcher, daemon_alive, fast_scenario, fix_times_ns, unbacked_gps_inputs
+from faults_support import NS, Watcher, daemon_alive, fast_scenario, fix_times_ns, script_in_world, unbacked_gps_inputs
 
 from pbvs_companion.sim.runner import SimOptions, run_simulation
 
@@ -70,11 +70,13 @@ def test_gimbal_killed_and_restarted(tmp_path):
             events["dead_tasks"] = daemon_alive(daemon)
         finally:
             await w.stop()
+        return True  # the run ends with the script
 
     record = tmp_path / "run.pbvsrec"
-    scenario = fast_scenario(0.5, jitter=False)
+    scenario = fast_scenario(jitter=False)
     result = run_simulation(SimOptions(scenario=scenario, work_dir=tmp_path, record=record, hooks={"started": started}))
     w = watch[0]
+    assert script_in_world(w, scenario)
     assert events["fixes_before"] > 5, "no tracking before the fault: the test proves nothing"
     kill, ret = events["kill"], events["return"]
 
