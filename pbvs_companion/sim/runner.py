@@ -281,6 +281,9 @@ async def simulate(options: SimOptions) -> SimResult:
     else:
         fc_endpoint = options.fc_endpoint
 
+    if "endpoints" in options.hooks:
+        # Something between the devices and the daemon (a fault test's corrupting relay).
+        gimbal_url, fc_endpoint = await options.hooks["endpoints"](gimbal_url=gimbal_url, fc_endpoint=fc_endpoint)
     config = build_daemon_config(
         scenario,
         options.base_config,
