@@ -297,6 +297,9 @@ async def simulate(options: SimOptions) -> SimResult:
     else:
         fc_endpoint = options.fc_endpoint
 
+    if "endpoints" in options.hooks:
+        # Something between the devices and the daemon (a fault test's corrupting relay).
+        gimbal_url, fc_endpoint = await options.hooks["endpoints"](gimbal_url=gimbal_url, fc_endpoint=fc_endpoint)
     config = build_daemon_config(
         scenario,
         options.base_config,
@@ -377,11 +380,13 @@ async def simulate(options: SimOptions) -> SimResult:
             await truth_feed.start()
             await truth_feed.wait_first_sample(options.fc_endpoint or "", _FC_TRUTH_WAIT_S)
         await daemon.start()
-        if "started" in hooks:
-            await hooks["started"](
-                daemon=daemon, emulator=emulator, peer=peer, camera=sim_camera, t0_ns=t0_ns, world=world
-            )
         end_ns = t0_ns + int(scenario.duration_s * _NS)
+        # A started hook that returns True has run the whole script: the run ends with it (the
+        # world is defined to duration_s only, which the script must not outlast).
+        if "started" in hooks and await hooks["started"](
+            daemon=daemon, emulator=emulator, peer=peer, camera=sim_camera, t0_ns=t0_ns, world=world
+        ):
+            end_ns = clock.monotonic_ns()
         while (now := clock.monotonic_ns()) < end_ns:
             if options.progress is not None:
                 options.progress((now - t0_ns) / _NS, scenario.duration_s)
