@@ -615,7 +615,13 @@ class Daemon:
                 self.gimbal.send(self._pointing_command(now) or self.modes.search_command(now))
                 continue
             output = self.servo.command(now, joints, self._motion())
-            self.gimbal.send(output.command if output is not None else RateCommand(0.0, 0.0))
+            if output is None:
+                # No detection fresh enough to servo on: turn towards where the landmark should be
+                # rather than hold still while the aircraft carries it out of view.
+                pointing = self._pointing_command(now)
+                self.gimbal.send(pointing if pointing is not None else RateCommand(0.0, 0.0))
+                continue
+            self.gimbal.send(output.command)
 
     # --- status ---------------------------------------------------------------------------------
 

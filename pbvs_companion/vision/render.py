@@ -329,6 +329,47 @@ def motion_blur_kernel(motion_px: tuple[float, float]) -> NDArray[np.float32] | 
     return k / k.sum()
 
 
+# Around each landmark the smear is the exact line kernel; this far beyond its outline (and at
+# least _EXACT_MARGIN_PX) the ground gets a 1-D box of the same extent along the dominant axis.
+_EXACT_MARGIN_FRAC = 0.75
+_EXACT_MARGIN_PX = 160
+
+
+def _smear(
+    gray: NDArray[np.uint8],
+    kernel: NDArray[np.float32],
+    motion_px: tuple[float, float],
+    landmarks_px: list[tuple[Array, Array]],
+) -> NDArray[np.uint8]:
+    """Motion blur: exact near the landmarks, a cheap box far from them.
+
+    The exact kernel over a whole 1920x1080 frame costs ~50 ms (filter2D goes through a DFT for a
+    large kernel), which made rendering the simulator's bottleneck. What the detectors and the
+    template matcher look at is the landmark and its surroundings; the far ground only has to be
+    smeared by about the right amount.
+    """
+    h, w = gray.shape
+    du, dv = abs(float(motion_px[0])), abs(float(motion_px[1]))
+    box = (max(1, round(du) + 1), 1) if du >= dv else (1, max(1, round(dv) + 1))
+    out = cv2.blur(gray, box, borderType=cv2.BORDER_REPLICATE)
+    half = kernel.shape[0] // 2 + 1
+    for px, front in landmarks_px:
+        if not np.all(front):
+            continue
+        pts = px[1:]
+        lo, hi = pts.min(0), pts.max(0)
+        margin = max(_EXACT_MARGIN_PX, _EXACT_MARGIN_FRAC * float(np.max(hi - lo)))
+        x0, y0 = int(max(0, lo[0] - margin)), int(max(0, lo[1] - margin))
+        x1, y1 = int(min(w, hi[0] + margin)), int(min(h, hi[1] + margin))
+        if x1 <= x0 or y1 <= y0:
+            continue
+        # Filter a region padded by the kernel, so the pasted part saw real neighbours.
+        X0, Y0, X1, Y1 = max(0, x0 - half), max(0, y0 - half), min(w, x1 + half), min(h, y1 + half)
+        exact = cv2.filter2D(gray[Y0:Y1, X0:X1], -1, kernel, borderType=cv2.BORDER_REPLICATE)
+        out[y0:y1, x0:x1] = exact[y0 - Y0 : y1 - Y0, x0 - X0 : x1 - X0]
+    return out
+
+
 # ---------------------------------------------------------------- the renderer
 
 
@@ -441,7 +482,7 @@ def render_frame(
 
     kernel = motion_blur_kernel(blur_motion_px)
     if kernel is not None:
-        gray = cv2.filter2D(gray, -1, kernel, borderType=cv2.BORDER_REPLICATE)
+        gray = _smear(gray, kernel, blur_motion_px, [project_ned(camera, R_nc, C, landmark_points_ned(lm)) for lm in scene.landmarks])
 
     if noise_sigma > 0.0:
         field = _scaled_noise(h, w, round(noise_sigma * 1000))

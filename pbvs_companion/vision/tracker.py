@@ -28,12 +28,14 @@ import numpy as np
 from pbvs_companion.messages import Detection
 from pbvs_companion.vision.camera import PinholeCamera
 from pbvs_companion.vision.detector import Detector, Gray, Roi
-from pbvs_companion.vision.template import FrameMotion, TemplateMatcher
+from pbvs_companion.vision.template import TEMPLATE_SUFFIX, FrameMotion, TemplateMatcher
 
 
 # A detection renews a template older than this even when its frame is a little smeared: the
 # perspective changes as the aircraft moves, and a fresh view matches better than a sharp old one.
 _TEMPLATE_RENEW_NS = 300_000_000
+_RENEW_MIN_SCORE = 0.85
+_MAX_CHAINED_RENEWALS = 4
 
 
 class TrackState(enum.Enum):
@@ -112,6 +114,7 @@ class Tracker:
         self.matcher = matcher
         self.detect_max_blur_px = float(detect_max_blur_px)
         self.template_max_blur_px = float(template_max_blur_px)
+        self._chained_renewals = 0
         self.reset()
 
     def reset(self) -> None:
@@ -215,17 +218,28 @@ class Tracker:
     def _maybe_remember(self, gray: Gray, detection: Detection, t_ns: int, motion: FrameMotion | None) -> None:
         """A sharp frame renews the template, so that it keeps up with the changing perspective.
 
-        A matched frame serves as well as a detected one: its pixels are this frame's. A frame
-        smeared by up to ``detect_max_blur_px`` renews a template older than 0.3 s (a sharper one
-        would be better, but a fresh slightly smeared view beats a sharp one from another angle).
+        A matched frame serves as well as a detected one: its pixels are this frame's. A smeared
+        frame renews a template older than 0.3 s, the more smeared the older the template (a
+        sharper one would be better, but a fresh view beats a sharp one from another angle).
         """
         if self.matcher is None or motion is None:
             return
-        sharp = motion.blur_length_px <= self.template_max_blur_px
+        if detection.detector.endswith(TEMPLATE_SUFFIX):
+            # A matched view carries its match error into the template; chained renewals would
+            # let it wander. Only a clear match renews, and only a few times in a row.
+            if detection.quality < _RENEW_MIN_SCORE or self._chained_renewals >= _MAX_CHAINED_RENEWALS:
+                return
+        blur_px = motion.blur_length_px
         template_t_ns = self.matcher.template_t_ns
-        aged = template_t_ns is None or t_ns - template_t_ns > _TEMPLATE_RENEW_NS or not self.matcher.usable(t_ns)
-        if sharp or (aged and motion.blur_length_px <= self.detect_max_blur_px):
+        # The older the template, the more its perspective is off, and the more smear a fresh view
+        # may carry and still be the better template.
+        age_s = math.inf if template_t_ns is None else (t_ns - template_t_ns) * 1e-9
+        renew = blur_px <= self.template_max_blur_px or template_t_ns is None or not self.matcher.usable(t_ns)
+        renew = renew or (age_s * 1e9 > _TEMPLATE_RENEW_NS and blur_px <= self.detect_max_blur_px * (1.0 + 2.0 * age_s))
+        if renew:
             self.matcher.remember(gray, detection)
+            matched = detection.detector.endswith(TEMPLATE_SUFFIX)
+            self._chained_renewals = self._chained_renewals + 1 if matched else 0
 
     def _match_template(
         self, gray: Gray, t_ns: int, motion: FrameMotion | None, spent_ms: float

@@ -1,0 +1,123 @@
+"""Motion-compensated template matching: rendered frames with known truth, rotation and blur."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from vision_helpers import CAMERA
+
+from pbvs_companion.model.rotation import camera_to_ned
+from pbvs_companion.vision.chessboard import ChessboardDetector
+from pbvs_companion.vision.render import ChessboardLandmark, Scene, render_frame
+from pbvs_companion.vision.template import TEMPLATE_SUFFIX, FrameMotion, TemplateMatcher, rotation_homography
+from pbvs_companion.vision.tracker import Tracker, TrackState
+
+SCENE = Scene(landmarks=(ChessboardLandmark(9, 7, 0.1, yaw_rad=0.3),), ground_seed=3)
+K = np.array([[CAMERA.fx_px, 0, CAMERA.cx_px], [0, CAMERA.fy_px, CAMERA.cy_px], [0, 0, 1.0]])
+# 8 m south-west of the board and 5 m above it: the paper-field start (58 deg from nadir).
+POS = np.array([-5.657, -5.657, -5.0])
+AZ0, TILT0 = math.atan2(5.657, 5.657), math.atan2(8.0, 5.0)
+
+
+def _render(d_az: float, d_tilt: float, blur_px: tuple[float, float] = (0.0, 0.0), seed: int = 0, scene=SCENE):
+    R = camera_to_ned(0.0, TILT0 + d_tilt, AZ0 + d_az)
+    frame = render_frame(scene, CAMERA, R, POS, np.random.default_rng(seed), blur_motion_px=blur_px, noise_sigma=3)
+    return R, frame
+
+
+def _matcher_with_template() -> tuple[TemplateMatcher, np.ndarray]:
+    R0, f0 = _render(0.0, 0.0)
+    dets = ChessboardDetector((8, 6)).detect(f0.gray, None, 0)
+    assert dets, "the sharp reference frame must be detected"
+    matcher = TemplateMatcher()
+    matcher.remember(f0.gray, dets[0])
+    return matcher, R0
+
+
+@settings(max_examples=12, deadline=None)
+@given(
+    d_az=st.floats(-0.06, 0.06),
+    d_tilt=st.floats(-0.04, 0.04),
+    blur_u=st.floats(-30.0, 30.0),
+    blur_v=st.floats(-20.0, 20.0),
+)
+def test_finds_the_centre_through_rotation_and_blur(d_az, d_tilt, blur_u, blur_v):
+    matcher, R0 = _matcher_with_template()
+    R, frame = _render(d_az, d_tilt, (blur_u, blur_v), seed=1)
+    found = matcher.match(frame.gray, 33_000_000, FrameMotion(rotation_homography(K, R0, R), (blur_u, blur_v)))
+    assert found is not None, f"score {matcher.last_score:.2f}"
+    err = math.dist(found.center_px, frame.center_px)
+    # Sub-pixel on the frames tried while building this (p50 0.4 px, worst 1.7 px with 30 px smear).
+    assert err < 2.5
+    assert found.detector == "chessboard" + TEMPLATE_SUFFIX
+    assert 0.0 < found.quality <= 1.0
+
+
+def test_no_landmark_no_match():
+    matcher, R0 = _matcher_with_template()
+    empty = Scene(landmarks=(), ground_seed=3)
+    R, frame = _render(0.01, 0.0, (12.0, 3.0), seed=2, scene=empty)
+    assert matcher.match(frame.gray, 33_000_000, FrameMotion(rotation_homography(K, R0, R), (12.0, 3.0))) is None
+
+
+def test_unknown_rotation_or_stale_template_gives_nothing():
+    matcher, R0 = _matcher_with_template()
+    R, frame = _render(0.0, 0.0, seed=4)
+    assert matcher.match(frame.gray, 33_000_000, FrameMotion(None, (0.0, 0.0))) is None
+    too_late = matcher.max_age_ns + 1
+    assert matcher.match(frame.gray, too_late, FrameMotion(rotation_homography(K, R0, R), (0.0, 0.0))) is None
+
+
+def test_prediction_beyond_the_search_window_is_not_taken():
+    # The homography says the camera did not turn, but it turned by 3 deg (about 110 px): the
+    # landmark is outside the search window and no peak inside may be taken for it.
+    matcher, R0 = _matcher_with_template()
+    R, frame = _render(0.055, 0.0, seed=5)
+    found = matcher.match(frame.gray, 33_000_000, FrameMotion(np.eye(3), (0.0, 0.0)))
+    assert found is None or math.dist(found.center_px, frame.center_px) < 2.5
+
+
+def test_tracker_skips_detection_in_smeared_frames_and_matches_instead():
+    class CountingDetector(ChessboardDetector):
+        calls = 0
+
+        def detect(self, gray, roi, t_ns):
+            CountingDetector.calls += 1
+            return super().detect(gray, roi, t_ns)
+
+    detector = CountingDetector((8, 6))
+    tracker = Tracker(detector, 1920, 1080, budget_ms=50.0, matcher=TemplateMatcher(), detect_max_blur_px=10.0)
+    R0, f0 = _render(0.0, 0.0)
+    first = tracker.update(f0.gray, 0, None, FrameMotion(None, (1.0, 0.0)))
+    assert first.primary is not None and tracker.template_t_ns == 0
+    calls = CountingDetector.calls
+    R1, f1 = _render(0.02, -0.01, (25.0, 8.0), seed=6)
+    second = tracker.update(f1.gray, 33_000_000, None, FrameMotion(rotation_homography(K, R0, R1), (25.0, 8.0)))
+    assert CountingDetector.calls == calls, "a 26 px smear is past detect_max_blur_px: no detector call"
+    assert second.state is TrackState.TRACKING
+    assert second.primary is not None and second.primary.detector.endswith(TEMPLATE_SUFFIX)
+    assert math.dist(second.primary.center_px, f1.center_px) < 2.5
+
+
+def test_tracker_without_motion_behaves_as_before():
+    tracker = Tracker(ChessboardDetector((8, 6)), 1920, 1080, budget_ms=50.0, matcher=TemplateMatcher())
+    _, f0 = _render(0.0, 0.0)
+    assert tracker.update(f0.gray, 0).primary is not None
+    assert tracker.template_t_ns is None, "no rotation known: no template is kept"
+    _, f1 = _render(0.0, 0.0, (25.0, 8.0), seed=7)
+    result = tracker.update(f1.gray, 33_000_000)
+    assert result.primary is None or not result.primary.detector.endswith(TEMPLATE_SUFFIX)
+
+
+@pytest.mark.parametrize("blur", [(0.0, 0.0), (20.0, 0.0)])
+def test_rotation_homography_moves_pixels_like_the_camera(blur):
+    R0, f0 = _render(0.0, 0.0)
+    R1, f1 = _render(0.03, 0.02, blur)
+    H = rotation_homography(K, R0, R1)
+    p = H @ np.array([*f0.center_px, 1.0])
+    # The camera did not move, only turn: the homography is exact for the board's centre.
+    assert math.dist((p[0] / p[2], p[1] / p[2]), f1.center_px) < 1e-6
