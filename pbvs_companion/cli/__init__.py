@@ -26,6 +26,7 @@ SUBCOMMAND_MODULES: tuple[str, ...] = (
     "check_config",
     "run",
     "sim",
+    "replay",
     "fc_peer",
     "gimbal_emulator",
     "print_landmark",

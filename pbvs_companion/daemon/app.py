@@ -31,14 +31,11 @@ from pbvs_companion.config.site import LandmarkConfig
 from pbvs_companion.control.modes import Mode, ModeMachine
 from pbvs_companion.control.servo import Motion, VisualServo
 from pbvs_companion.daemon.frames import Frame, FrameSource, VideoCaptureSource
+from pbvs_companion.daemon.pipeline import EstimationPipeline, PipelineCounters
 from pbvs_companion.daemon.recorder import Recorder
 from pbvs_companion.daemon.sdnotify import SystemdNotifier
 from pbvs_companion.daemon.status import write_status_atomically
 from pbvs_companion.errors import InputError
-from pbvs_companion.estimation.attitude import make_attitude_estimator
-from pbvs_companion.estimation.fix import compute_fix
-from pbvs_companion.estimation.height import HeightEstimator
-from pbvs_companion.estimation.position_filter import Outcome, PositionFilter
 from pbvs_companion.fc.link import FcLink
 from pbvs_companion.fc.monitor import GnssTransition
 from pbvs_companion.gimbal.link import GimbalLink
@@ -49,7 +46,6 @@ from pbvs_companion.messages import (
     Fix,
     GimbalStatus,
     GnssReport,
-    HeightEstimate,
     ImuSample,
     JointAngles,
     PositionEstimate,
@@ -78,19 +74,11 @@ Observer = Callable[[str, Any], None]
 
 
 @dataclasses.dataclass(slots=True)
-class DaemonCounters:
+class DaemonCounters(PipelineCounters):
     frames: int = 0
     detections: int = 0
-    unknown_marker: int = 0
-    fixes: int = 0
-    fixes_accepted: int = 0
-    fixes_rejected: int = 0
-    no_attitude: int = 0
-    no_height: int = 0
-    geometry_errors: int = 0
     task_restarts: int = 0
     vision_errors: int = 0
-    range_fused: int = 0
 
 
 def intrinsics_from_config(config: PbvsConfig) -> Intrinsics:
@@ -134,15 +122,18 @@ class Daemon:
         self._notifier = notifier or SystemdNotifier()
         self._status_path = status_path if status_path is not None else config.daemon.status_file
         self.intrinsics = intrinsics_from_config(config)
-        i = self.intrinsics
-        self._camera_matrix = np.array([[i.fx_px, 0.0, i.cx_px], [0.0, i.fy_px, i.cy_px], [0.0, 0.0, 1.0]])
-        self._distortion = np.asarray(i.distortion, dtype=float)
         self._landmarks = config.site.landmarks
-        self._landmark_by_id = {lm.marker_id: lm for lm in self._landmarks if lm.marker_id is not None}
-        ref = self._landmarks[0]
-        self.attitude = make_attitude_estimator(config.estimation.attitude, site_declination_rad(config))
-        self.height = HeightEstimator(config.estimation.height, ref.alt_m)
-        self.filter = PositionFilter(config.estimation.filter, ref.lat_deg, ref.lon_deg, ref.alt_m)
+        # The estimation chain, shared with ``pbvs-companion replay``.
+        self.pipeline = EstimationPipeline(
+            config,
+            self.intrinsics,
+            site_declination_rad(config),
+            counters=self.counters,
+            on_range=lambda measured: self._notify("range", measured),
+        )
+        self.attitude = self.pipeline.attitude
+        self.height = self.pipeline.height
+        self.filter = self.pipeline.filter
         self.servo = VisualServo(config.servo, self.intrinsics)
         self.modes = ModeMachine(config.servo.modes, config.servo.search, clock.monotonic_ns())
         self.tracker = _make_tracker(config)
@@ -175,7 +166,6 @@ class Daemon:
         self._latencies_ns: collections.deque[int] = collections.deque(maxlen=_LATENCY_WINDOW)
         self._started = False
         self._errors: collections.Counter[str] = collections.Counter()
-        self._takeoff_pending = config.estimation.height.reference == "takeoff"
 
     # --- lifecycle ------------------------------------------------------------------------------
 
@@ -248,17 +238,9 @@ class Daemon:
 
     def _on_gimbal_message(self, message: Any) -> None:
         if isinstance(message, ImuSample):
-            if self.attitude.update(message) is not None:
-                # The vertical specific force carries the height between barometer samples.
-                R_nc = self.attitude.history.rotation_at(message.t_ns)
-                if R_nc is not None:
-                    self.height.update_vertical_accel(message.t_ns, float((R_nc @ np.asarray(message.accel_m_s2))[2]))
+            self.pipeline.on_imu(message)
         elif isinstance(message, BaroSample):
-            self.height.update_baro(message)
-            if self._takeoff_pending:
-                # The take-off reference is taken at the first pressure reading: the daemon
-                # starts with the aircraft on the ground.
-                self._takeoff_pending = not self.height.update_takeoff(message.t_ns)
+            self.pipeline.on_baro(message)
         elif isinstance(message, JointAngles):
             self._joints.append(message)
             while self._joints and message.t_ns - self._joints[0].t_ns > _JOINT_HISTORY_S * _NS:
@@ -269,12 +251,14 @@ class Daemon:
             self._recorder.record(message)
 
     def _on_gnss(self, report: GnssReport) -> None:
-        if self.config.estimation.height.reference == "gnss" and not self.fc.engaged:
-            self.height.update_gnss(report)
+        self.pipeline.on_gnss(report, engaged=self.fc.engaged)
+        if self._recorder is not None:
+            self._recorder.record(report)
         self._notify("gnss", report)
 
     def _on_vehicle_attitude(self, attitude: VehicleAttitude) -> None:
         self._vehicle = attitude
+        self.pipeline.on_vehicle_attitude(attitude)
         if self._recorder is not None:
             self._recorder.record(attitude)
 
@@ -315,7 +299,7 @@ class Daemon:
             every = self.config.daemon.record_frame_every_n
             if every and frame.seq % every == 0:
                 self._record_frame(frame)
-        usable = [(d, lm) for d in detections if (lm := self._landmark_for(d)) is not None]
+        usable = [(d, lm) for d in detections if (lm := self.pipeline.landmark_for(d)) is not None]
         self._notify("frame", (frame.seq, frame.t_exposure_ns, len(usable)))
         if not usable:
             change = self.modes.on_frame(now, None)
@@ -325,7 +309,8 @@ class Daemon:
         self._last_detection = detection
         self.counters.detections += 1
         if self._recorder is not None:
-            self._recorder.record(detection)
+            for det, _ in usable:  # replay computes a fix from each
+                self._recorder.record(det)
         self._notify("detection", detection)
         joints = self._joints_at(detection.t_ns)
         if joints is not None:
@@ -357,105 +342,23 @@ class Daemon:
         u, v = project_point(ray_now, self.intrinsics)
         return u - last.center_px[0], v - last.center_px[1]
 
-    def _landmark_for(self, detection: Detection) -> LandmarkConfig | None:
-        if detection.marker_id is None:
-            return self._landmarks[0] if self._landmarks[0].marker_id is None else None
-        landmark = self._landmark_by_id.get(detection.marker_id)
-        if landmark is None:
-            self.counters.unknown_marker += 1
-        return landmark
-
-    def _landmark_size_m(self, landmark: LandmarkConfig) -> tuple[float, float]:
-        """Width and height of the landmark's outer corners as the detector reports them."""
-        if landmark.kind == "aruco":
-            return landmark.size_m, landmark.size_m
-        cols, rows = self.config.vision.chessboard_pattern  # inner corners: one fewer than squares
-        return landmark.size_m, landmark.size_m * (rows + 1) / (cols + 1)
-
-    def _fuse_range(self, detection: Detection, landmark: LandmarkConfig) -> None:
-        """The landmark's apparent size gives its range: an independent measurement of dH."""
-        from pbvs_companion.vision.pose import landmark_range
-
-        R_nc = self.attitude.history.rotation_at(detection.t_ns)
-        if R_nc is None:
-            return
-        width_m, height_m = self._landmark_size_m(landmark)
-        down_cam = R_nc.T @ np.array([0.0, 0.0, 1.0])
-        measured = landmark_range(detection, width_m, height_m, self._camera_matrix, self._distortion, down_cam)
-        if measured is None:
-            return
-        down_cosine = float((R_nc @ measured.position_cam_m)[2] / measured.range_m)
-        if down_cosine <= 0.05:
-            return
-        # The ray's direction comes from the attitude: its tilt error moves the height too.
-        att = self.attitude.history.attitude_at(detection.t_ns)
-        sigma_tilt = att.sigma_tilt_rad if att is not None else 0.0
-        tan_phi = math.sqrt(max(0.0, 1.0 - down_cosine**2)) / down_cosine
-        sigma = math.hypot(measured.sigma_range_m, measured.range_m * tan_phi * sigma_tilt)
-        alt_offset = landmark.alt_m - self._landmarks[0].alt_m
-        # The height filter is about landmark 0's plane: convert the range to that plane.
-        range_ref = measured.range_m + alt_offset / down_cosine
-        t_ns = max(detection.t_ns, self.height.t_ns or detection.t_ns)
-        if self.height.update_pnp_range(t_ns, range_ref, sigma, down_cosine):
-            self.counters.range_fused += 1
-        self._notify("range", measured)
-
     def _fix_from(self, detection: Detection, landmark: LandmarkConfig) -> None:
-        att_history = self.attitude.history
-        self._fuse_range(detection, landmark)
-        height = self.height.estimate(detection.t_ns)
-        if height is None:
-            self.counters.no_height += 1
+        result = self.pipeline.on_detection(detection, landmark)
+        if result is None:
             return
-        ref = self._landmarks[0]
-        if landmark is not ref:
-            height = HeightEstimate(
-                height.t_ns, height.height_above_landmark_m + ref.alt_m - landmark.alt_m, height.sigma_m
-            )
-        R_nb = None
-        if self._vehicle is not None:
-            R_nb = body_to_ned(self._vehicle.roll_rad, self._vehicle.pitch_rad, self._vehicle.yaw_rad)
-        try:
-            fix = compute_fix(
-                detection,
-                att_history,
-                height,
-                self.intrinsics,
-                (landmark.lat_deg, landmark.lon_deg, landmark.alt_m),
-                landmark_id=landmark.marker_id,
-                sigma_pixel_px=self.config.vision.center_sigma_px,
-                lever_arm_body_m=tuple(self.config.camera.lever_arm_body_m),  # type: ignore[arg-type]
-                R_nb=R_nb,
-                model=self.config.site.geodesy_model,
-            )
-        except InputError:
-            # GeometryError, or locate()'s domain check (a line of sight at or above the horizon,
-            # e.g. while the attitude re-converges after a gimbal reboot): one bad fix, not a bug.
-            self.counters.geometry_errors += 1
-            return
-        if fix is None:
-            self.counters.no_attitude += 1
-            return
-        self.counters.fixes += 1
+        fix = result.fix
         self._last_fix = fix
-        outcome = self.filter.update(fix)
-        accepted = outcome in (Outcome.INITIALISED, Outcome.ACCEPTED, Outcome.RESET)
-        if accepted:
-            self.counters.fixes_accepted += 1
-        else:
-            self.counters.fixes_rejected += 1
         if self._recorder is not None:
             self._recorder.record(fix)
-            self._recorder.event("filter", t_ns=fix.t_ns, outcome=outcome.name)
-        self._notify("fix", (fix, outcome))
-        if accepted:
-            estimate = self.filter.estimate(fix.t_ns)
-            if estimate is not None:
-                self._last_estimate = estimate
-                self.fc.submit(estimate)
-                self._notify("estimate", estimate)
-                if self._recorder is not None:
-                    self._recorder.record(estimate)
+            self._recorder.event("filter", t_ns=fix.t_ns, outcome=result.outcome.name)
+        self._notify("fix", (fix, result.outcome))
+        estimate = result.estimate
+        if estimate is not None:
+            self._last_estimate = estimate
+            self.fc.submit(estimate)
+            self._notify("estimate", estimate)
+            if self._recorder is not None:
+                self._recorder.record(estimate)
 
     def _joints_at(self, t_ns: int) -> JointAngles | None:
         joints = self._joints

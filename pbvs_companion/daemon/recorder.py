@@ -1,10 +1,14 @@
 """The flight recorder: every sample, detection, fix, FC message and transition, with timestamps.
 
 Format (docs/recorder.md): a gzip stream of JSON lines. The first line is a header
-``{"kind": "header", "format": "pbvs-record", "version": 1, ...}``; every other line is one record
-``{"kind": KIND, "t_ns": ..., ...fields}`` where KIND names a message class of
-:mod:`pbvs_companion.messages` (``ImuSample``, ``Detection``, ``Fix``...) or an event
-(``status``, ``transition``, ``fc_tx``, ``frame``). Frames are optional, decimated, JPEG, base64.
+``{"kind": "header", "format": "pbvs-record", "version": 1, "wall_ns": ..., ...}`` (``wall_ns``: UTC
+at the start, for the WMM epoch; ``config``: the daemon config, TOML text from ``run`` or a table
+from ``sim``); every other line is one record ``{"kind": KIND, "t_ns": ..., ...fields}`` where
+KIND names a message class of :mod:`pbvs_companion.messages` (``ImuSample``, ``GnssReport``,
+``Detection``, ``Fix``...) or an event (``status``, ``transition``, ``fc_tx``, ``frame``, and
+from the simulator ``truth``: ``north_m``/``east_m``/``down_m`` of the body from landmark 0).
+Records are in the order the daemon handled them, which is what ``pbvs-companion replay``
+re-runs. Frames are optional, decimated, JPEG, base64.
 gzip is flushed at least once a second, so a recording cut by a power loss is readable up to
 its last flush, and closed cleanly on stop. Writing stops (with a ``truncated`` record) at the
 size cap rather than filling the disk.
@@ -54,7 +58,8 @@ class Recorder:
         self._unflushed_bytes = 0
         self.records = 0
         self.truncated = False
-        self._write({"kind": "header", "format": FORMAT_NAME, "version": FORMAT_VERSION, **(metadata or {})})
+        header = {"kind": "header", "format": FORMAT_NAME, "version": FORMAT_VERSION, "wall_ns": clock.wall_ns()}
+        self._write({**header, **(metadata or {})})
 
     def record(self, message: Any) -> None:
         """Record one message dataclass from pbvs_companion.messages."""

@@ -248,10 +248,10 @@ def _fmt_m(x: float | None) -> str:
     return "    n/a" if x is None else f"{x:7.3f}"
 
 
-def format_report(report: dict[str, Any]) -> str:
+def format_report(report: dict[str, Any], *, command: str = "sim") -> str:
     """The report as text, laid out like the paper's Table 2, the paper's figures beside it."""
     lines = [
-        f"pbvs-companion sim: {report['scenario']}, seed {report['seed']}, "
+        f"pbvs-companion {command}: {report['scenario']}, seed {report['seed']}, "
         f"{report['duration_s']:.1f} s, {report['fixes']} fixes after first lock",
         "",
         f"{'':10s} {'north':>9s} {'east':>9s} {'error':>9s} | {'paper:':>7s} {'field':>7s} {'sim':>7s}",

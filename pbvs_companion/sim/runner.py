@@ -52,6 +52,8 @@ from pbvs_companion.vision.render import ArucoLandmark, ChessboardLandmark, Scen
 _LOGGER = logging.getLogger(__name__)
 _NS = 1_000_000_000
 _TRUTH_PLOT_HZ = 10.0
+# ``--record`` writes the vehicle truth this often, for ``pbvs-companion replay`` to score against.
+_TRUTH_RECORD_HZ = 20.0
 # The peer is told the vehicle's state this often: ATTITUDE streams at up to 50 Hz.
 _PEER_UPDATE_HZ = 50.0
 
@@ -322,7 +324,11 @@ async def simulate(options: SimOptions) -> SimResult:
         recorder = Recorder(
             options.record,
             max_bytes=int(config.daemon.record_max_mb * 1e6),
-            metadata={"scenario": scenario.model_dump(mode="json")},
+            metadata={
+                "scenario": scenario.model_dump(mode="json"),
+                "config": config.model_dump(mode="json"),
+                "t0_ns": t0_ns,
+            },
         )
     daemon = Daemon(
         config, frame_source=sim_camera, observers=(collector,), recorder=recorder, status_path=work_dir / "status.json"
@@ -345,8 +351,18 @@ async def simulate(options: SimOptions) -> SimResult:
                 next_gnss += gnss_period
             await asyncio.sleep(period)
 
+    async def record_truth() -> None:
+        assert recorder is not None
+        while True:
+            now_ns = clock.monotonic_ns()
+            with work_guard():
+                n, e, d = world.vehicle.state((now_ns - t0_ns) / _NS, geodetic=False).position_ned_m
+                recorder.event("truth", t_ns=now_ns, north_m=float(n), east_m=float(e), down_m=float(d))
+            await asyncio.sleep(1.0 / _TRUTH_RECORD_HZ)
+
     gnss_log: list[tuple[float, float, float]] = []
     feeder = asyncio.create_task(feed_peer(), name="sim-fc-truth") if peer is not None else None
+    truth_task = asyncio.create_task(record_truth(), name="sim-record-truth") if recorder is not None else None
     hooks = options.hooks
     status: dict[str, Any] = {}
     try:
@@ -364,10 +380,11 @@ async def simulate(options: SimOptions) -> SimResult:
             options.progress(scenario.duration_s, scenario.duration_s)
         status = daemon.status()
     finally:
-        if feeder is not None:
-            feeder.cancel()
-            with contextlib.suppress(asyncio.CancelledError):
-                await feeder
+        for task in (feeder, truth_task):
+            if task is not None:
+                task.cancel()
+                with contextlib.suppress(asyncio.CancelledError):
+                    await task
         await daemon.stop()
         await emulator.stop()
         if peer is not None:

@@ -1,0 +1,69 @@
+"""``pbvs-companion replay FILE``: re-run attitude, height, fix and filter on a flight recording."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from pbvs_companion.errors import ConfigError, InputError
+
+
+def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
+    parser = subparsers.add_parser(
+        "replay",
+        help="re-run the estimators on a flight recording with another config (tuning)",
+        description="Feed a recording from `run` or `sim --record` through the daemon's estimation chain "
+        "(attitude, height, per-frame fix, position filter) with the recorded config, or with the keys of "
+        "--config on top of it, and print the sim report: against the truth when the recording has it, "
+        "otherwise against the flight controller's GNSS while it was good.",
+    )
+    parser.add_argument("file", type=Path, metavar="FILE", help="a .pbvsrec recording")
+    parser.add_argument(
+        "--config", type=Path, metavar="FILE", help="a daemon config (TOML); its keys override the recorded config's"
+    )
+    parser.add_argument("--report", type=Path, metavar="FILE.json")
+    parser.add_argument("--plot", type=Path, metavar="FILE.png")
+    parser.set_defaults(func=run)
+    return parser
+
+
+def run(args: argparse.Namespace) -> int:
+    from pbvs_companion.config import read_toml
+    from pbvs_companion.replay import replay_file
+    from pbvs_companion.sim.report import format_report
+
+    for option, path in (("--report", args.report), ("--plot", args.plot)):
+        if path is not None and path.parent and not path.parent.exists():
+            raise InputError(f"argument {option}: no such directory {str(path.parent)!r}")
+    override = None
+    if args.config is not None:
+        try:
+            override = read_toml(args.config)
+        except ConfigError as exc:
+            raise InputError(f"argument --config: {exc}") from None
+    result = replay_file(args.file, override=override)
+    info = result.report["replay"]
+    print(format_report(result.report, command="replay"))
+    vs = info["vs_recorded_m"]
+    reference = "the recorded truth" if result.reference == "truth" else "the FC's GNSS while it was good"
+    print(f"scored against {reference}: {info['estimates_scored']} of {info['estimates']} estimates")
+    if vs["median"] is not None:
+        print(
+            f"vs recorded    {info['recorded_estimates']} recorded estimates; replayed minus recorded "
+            f"median {vs['median']:.4f} m, max {vs['max']:.4f} m"
+        )
+    speed = info["samples"] / result.wall_s if result.wall_s > 0 else float("inf")
+    print(f"replayed {info['records']} records ({info['samples']} inputs) in {result.wall_s:.1f} s ({speed:.0f}/s)")
+    if result.cut_off:
+        print("warning: the recording is cut off (power loss?); replayed up to its end", file=sys.stderr)
+    if result.bad_records:
+        print(f"warning: {result.bad_records} damaged records skipped", file=sys.stderr)
+    if args.report is not None:
+        args.report.write_text(json.dumps(result.report, indent=2) + "\n", encoding="utf-8")
+    if args.plot is not None:
+        from pbvs_companion.sim.plot import plot_run
+
+        plot_run(result.trace, args.plot, title=f"replay of {args.file.name} ({result.reference})")
+    return 0

@@ -1,0 +1,216 @@
+"""The estimation chain: gimbal IMU/baro, GNSS, vehicle attitude and detections in; fixes and
+filtered estimates out.
+
+This is the part of the daemon that ``pbvs-companion replay`` re-runs on a recording: it holds
+the attitude estimator, the height estimator and the position filter, and turns one detection
+into one per-frame :class:`~pbvs_companion.messages.Fix` and, when the filter accepts it, one
+:class:`~pbvs_companion.messages.PositionEstimate`. It does no I/O and never reads the clock:
+every input carries its own ``t_ns``, so feeding it the same inputs in the same order gives the
+same outputs, live or from a file.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+
+from pbvs_companion.config import PbvsConfig
+from pbvs_companion.config.site import LandmarkConfig
+from pbvs_companion.errors import InputError
+from pbvs_companion.estimation.attitude import make_attitude_estimator
+from pbvs_companion.estimation.fix import compute_fix
+from pbvs_companion.estimation.height import HeightEstimator
+from pbvs_companion.estimation.position_filter import Outcome, PositionFilter
+from pbvs_companion.messages import (
+    BaroSample,
+    Detection,
+    Fix,
+    GnssReport,
+    HeightEstimate,
+    ImuSample,
+    PositionEstimate,
+    VehicleAttitude,
+)
+from pbvs_companion.model.camera import Intrinsics
+from pbvs_companion.model.rotation import body_to_ned
+
+_ACCEPTED = (Outcome.INITIALISED, Outcome.ACCEPTED, Outcome.RESET)
+
+
+@dataclasses.dataclass(slots=True)
+class PipelineCounters:
+    unknown_marker: int = 0
+    fixes: int = 0
+    fixes_accepted: int = 0
+    fixes_rejected: int = 0
+    no_attitude: int = 0
+    no_height: int = 0
+    geometry_errors: int = 0
+    range_fused: int = 0
+
+
+@dataclasses.dataclass(frozen=True, slots=True)
+class FixResult:
+    """One detection's outcome: the fix, the filter's verdict, and its estimate if it accepted."""
+
+    fix: Fix
+    outcome: Outcome
+    estimate: PositionEstimate | None
+
+    @property
+    def accepted(self) -> bool:
+        return self.outcome in _ACCEPTED
+
+
+class EstimationPipeline:
+    """Attitude -> height -> per-frame fix -> position filter, fed message by message."""
+
+    def __init__(
+        self,
+        config: PbvsConfig,
+        intrinsics: Intrinsics,
+        declination_rad: float,
+        *,
+        counters: PipelineCounters | None = None,
+        on_range: Callable[[Any], None] | None = None,
+    ) -> None:
+        self.config = config
+        self.intrinsics = intrinsics
+        self.counters = counters if counters is not None else PipelineCounters()
+        self._on_range = on_range
+        i = intrinsics
+        self._camera_matrix = np.array([[i.fx_px, 0.0, i.cx_px], [0.0, i.fy_px, i.cy_px], [0.0, 0.0, 1.0]])
+        self._distortion = np.asarray(i.distortion, dtype=float)
+        self.landmarks = config.site.landmarks
+        self._landmark_by_id = {lm.marker_id: lm for lm in self.landmarks if lm.marker_id is not None}
+        ref = self.landmarks[0]
+        self.attitude = make_attitude_estimator(config.estimation.attitude, declination_rad)
+        self.height = HeightEstimator(config.estimation.height, ref.alt_m)
+        self.filter = PositionFilter(config.estimation.filter, ref.lat_deg, ref.lon_deg, ref.alt_m)
+        self.vehicle: VehicleAttitude | None = None
+        self._takeoff_pending = config.estimation.height.reference == "takeoff"
+
+    # --- sensor inputs --------------------------------------------------------------------------
+
+    def on_imu(self, sample: ImuSample) -> None:
+        if self.attitude.update(sample) is not None:
+            # The vertical specific force carries the height between barometer samples.
+            R_nc = self.attitude.history.rotation_at(sample.t_ns)
+            if R_nc is not None:
+                self.height.update_vertical_accel(sample.t_ns, float((R_nc @ np.asarray(sample.accel_m_s2))[2]))
+
+    def on_baro(self, sample: BaroSample) -> None:
+        self.height.update_baro(sample)
+        if self._takeoff_pending:
+            # The take-off reference is taken at the first pressure reading: the daemon starts
+            # with the aircraft on the ground.
+            self._takeoff_pending = not self.height.update_takeoff(sample.t_ns)
+
+    def on_gnss(self, report: GnssReport, *, engaged: bool) -> None:
+        """The FC's GNSS state; ``engaged`` is whether PBVS has replaced GNSS (then not trusted)."""
+        if self.config.estimation.height.reference == "gnss" and not engaged:
+            self.height.update_gnss(report)
+
+    def on_vehicle_attitude(self, attitude: VehicleAttitude) -> None:
+        self.vehicle = attitude
+
+    # --- detections -----------------------------------------------------------------------------
+
+    def landmark_for(self, detection: Detection) -> LandmarkConfig | None:
+        """The surveyed landmark a detection is of, or None (counted) for a marker not surveyed."""
+        if detection.marker_id is None:
+            return self.landmarks[0] if self.landmarks[0].marker_id is None else None
+        landmark = self._landmark_by_id.get(detection.marker_id)
+        if landmark is None:
+            self.counters.unknown_marker += 1
+        return landmark
+
+    def on_detection(self, detection: Detection, landmark: LandmarkConfig) -> FixResult | None:
+        """Range-aid the height, compute the fix and filter it; None when no fix could be made."""
+        att_history = self.attitude.history
+        self._fuse_range(detection, landmark)
+        height = self.height.estimate(detection.t_ns)
+        if height is None:
+            self.counters.no_height += 1
+            return None
+        ref = self.landmarks[0]
+        if landmark is not ref:
+            height = HeightEstimate(
+                height.t_ns, height.height_above_landmark_m + ref.alt_m - landmark.alt_m, height.sigma_m
+            )
+        R_nb = None
+        if self.vehicle is not None:
+            R_nb = body_to_ned(self.vehicle.roll_rad, self.vehicle.pitch_rad, self.vehicle.yaw_rad)
+        try:
+            fix = compute_fix(
+                detection,
+                att_history,
+                height,
+                self.intrinsics,
+                (landmark.lat_deg, landmark.lon_deg, landmark.alt_m),
+                landmark_id=landmark.marker_id,
+                sigma_pixel_px=self.config.vision.center_sigma_px,
+                lever_arm_body_m=tuple(self.config.camera.lever_arm_body_m),  # type: ignore[arg-type]
+                R_nb=R_nb,
+                model=self.config.site.geodesy_model,
+            )
+        except InputError:
+            # GeometryError, or locate()'s domain check (a line of sight at or above the horizon,
+            # e.g. while the attitude re-converges after a gimbal reboot): one bad fix, not a bug.
+            self.counters.geometry_errors += 1
+            return None
+        if fix is None:
+            self.counters.no_attitude += 1
+            return None
+        self.counters.fixes += 1
+        outcome = self.filter.update(fix)
+        estimate = None
+        if outcome in _ACCEPTED:
+            self.counters.fixes_accepted += 1
+            estimate = self.filter.estimate(fix.t_ns)
+        else:
+            self.counters.fixes_rejected += 1
+        return FixResult(fix, outcome, estimate)
+
+    def _landmark_size_m(self, landmark: LandmarkConfig) -> tuple[float, float]:
+        """Width and height of the landmark's outer corners as the detector reports them."""
+        if landmark.kind == "aruco":
+            return landmark.size_m, landmark.size_m
+        cols, rows = self.config.vision.chessboard_pattern  # inner corners: one fewer than squares
+        return landmark.size_m, landmark.size_m * (rows + 1) / (cols + 1)
+
+    def _fuse_range(self, detection: Detection, landmark: LandmarkConfig) -> None:
+        """The landmark's apparent size gives its range: an independent measurement of dH."""
+        from pbvs_companion.vision.pose import landmark_range
+
+        R_nc = self.attitude.history.rotation_at(detection.t_ns)
+        if R_nc is None:
+            return
+        width_m, height_m = self._landmark_size_m(landmark)
+        down_cam = R_nc.T @ np.array([0.0, 0.0, 1.0])
+        measured = landmark_range(detection, width_m, height_m, self._camera_matrix, self._distortion, down_cam)
+        if measured is None:
+            return
+        down_cosine = float((R_nc @ measured.position_cam_m)[2] / measured.range_m)
+        if down_cosine <= 0.05:
+            return
+        # The ray's direction comes from the attitude: its tilt error moves the height too.
+        att = self.attitude.history.attitude_at(detection.t_ns)
+        sigma_tilt = att.sigma_tilt_rad if att is not None else 0.0
+        tan_phi = math.sqrt(max(0.0, 1.0 - down_cosine**2)) / down_cosine
+        sigma = math.hypot(measured.sigma_range_m, measured.range_m * tan_phi * sigma_tilt)
+        alt_offset = landmark.alt_m - self.landmarks[0].alt_m
+        # The height filter is about landmark 0's plane: convert the range to that plane.
+        range_ref = measured.range_m + alt_offset / down_cosine
+        t_ns = max(detection.t_ns, self.height.t_ns or detection.t_ns)
+        if self.height.update_pnp_range(t_ns, range_ref, sigma, down_cosine):
+            self.counters.range_fused += 1
+        if self._on_range is not None:
+            self._on_range(measured)
+
+
+__all__ = ["EstimationPipeline", "FixResult", "PipelineCounters"]

@@ -1,0 +1,355 @@
+"""Replay a flight recording through the estimation chain with a (possibly different) config.
+
+The recorder (:mod:`pbvs_companion.daemon.recorder`) writes every record in the order the daemon
+handled it. Replay feeds the gimbal IMU and barometer samples, the FC's GNSS state and attitude
+and the detections, in that order, to a fresh :class:`~pbvs_companion.daemon.pipeline.EstimationPipeline`
+(the very object the daemon runs), so with the recorded config it reproduces the recorded fixes.
+The tracker, the visual servo and the GNSS monitor are not re-run: the detections, the gimbal's
+motion and the engaged/released transitions are the recording's.
+
+The result is scored like ``pbvs-companion sim``: against the vehicle truth when the recording
+has it (``sim --record``), otherwise against the FC's GNSS while that GNSS was good (a
+recording from ``run``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import datetime as dt
+import gzip
+import json
+import math
+import time
+import zlib
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from pbvs_companion.config import PbvsConfig, parse_config
+from pbvs_companion.daemon.pipeline import EstimationPipeline, FixResult
+from pbvs_companion.daemon.recorder import FORMAT_NAME, FORMAT_VERSION, to_message
+from pbvs_companion.errors import ConfigError, InputError
+from pbvs_companion.fc.monitor import is_good
+from pbvs_companion.messages import (
+    BaroSample,
+    Detection,
+    GnssReport,
+    ImuSample,
+    PositionEstimate,
+    VehicleAttitude,
+)
+from pbvs_companion.model.geodesy import local_ne_m
+from pbvs_companion.sim.report import RunTrace, build_report, summary_stats
+
+_NS = 1_000_000_000
+# A reference sample is interpolated between neighbours at most this far apart, and extrapolated
+# at most this far past the ends: GNSS streams at 1-10 Hz, the simulator's truth at 20 Hz.
+_MAX_TRUTH_GAP_S = 0.2
+_MAX_GNSS_GAP_S = 1.5
+_INPUT_KINDS = frozenset({"ImuSample", "BaroSample", "GnssReport", "VehicleAttitude", "Detection"})
+
+FloatArray = NDArray[np.float64]
+
+
+@dataclasses.dataclass(slots=True)
+class ReplayResult:
+    """What a replay produced: the sim-style report and trace, and what it read.
+
+    ``recorded``/``replayed`` are the position estimates of the recording and of the replay
+    (``(t_ns, estimate)``); ``fixes`` every replayed fix with the filter's verdict.
+    """
+
+    report: dict[str, Any]
+    trace: RunTrace
+    config: PbvsConfig
+    reference: str
+    fixes: list[FixResult]
+    recorded: list[tuple[int, PositionEstimate]]
+    replayed: list[tuple[int, PositionEstimate]]
+    records: int
+    samples: int
+    bad_records: int
+    cut_off: bool
+    wall_s: float
+
+
+@dataclasses.dataclass(slots=True)
+class _ReadState:
+    cut_off: bool = False
+    bad_records: int = 0
+
+
+def _read(path: Path, state: _ReadState) -> Iterator[dict[str, Any]]:
+    """The records of a recording; a cut-off or corrupt tail ends it (``state.cut_off``)."""
+    with gzip.open(path, "rt", encoding="utf-8") as handle:
+        try:
+            for line in handle:
+                if not line.endswith("\n"):
+                    state.cut_off = True  # the last line was being written when the power went
+                    return
+                try:
+                    record = json.loads(line)
+                except json.JSONDecodeError:
+                    state.bad_records += 1
+                    continue
+                if isinstance(record, dict):
+                    yield record
+                else:
+                    state.bad_records += 1
+        except (EOFError, OSError, zlib.error, UnicodeDecodeError):
+            state.cut_off = True
+
+
+def _merge(base: dict[str, Any], top: dict[str, Any]) -> dict[str, Any]:
+    out = dict(base)
+    for key, value in top.items():
+        out[key] = _merge(out[key], value) if isinstance(value, dict) and isinstance(out.get(key), dict) else value
+    return out
+
+
+def replay_config(header: dict[str, Any], override: dict[str, Any] | None = None) -> PbvsConfig:
+    """The recording's daemon config with ``override``'s keys on top (TOML tables merge, values replace).
+
+    A WMM declination without a date takes the recording's date, as the daemon did in flight.
+    """
+    recorded = header.get("config")
+    if isinstance(recorded, str):
+        import tomllib
+
+        try:
+            data: dict[str, Any] = tomllib.loads(recorded)
+        except tomllib.TOMLDecodeError as exc:
+            raise InputError(f"the recording's config is not valid TOML: {exc}") from None
+    elif isinstance(recorded, dict):
+        data = recorded
+    elif override is not None:
+        data = {}
+    else:
+        raise InputError("the recording holds no daemon config: pass --config FILE")
+    data = _merge(data, override or {})
+    site = data.get("site")
+    wall_ns = header.get("wall_ns")
+    if isinstance(site, dict) and isinstance(wall_ns, int):
+        decl = site.get("declination") if isinstance(site.get("declination"), dict) else {}
+        if decl.get("source", "wmm") == "wmm" and decl.get("date") is None:
+            date = dt.datetime.fromtimestamp(wall_ns / _NS, dt.UTC).date().isoformat()
+            data = _merge(data, {"site": {"declination": {**decl, "date": date}}})
+    return parse_config(data)
+
+
+def _interp(t: FloatArray, t_ref: FloatArray, x_ref: FloatArray, max_gap_s: float) -> FloatArray:
+    """``x_ref`` at ``t``, linear; NaN across gaps wider than ``max_gap_s`` or that far past the ends."""
+    out = np.full(t.shape, math.nan)
+    if t_ref.size == 0 or t.size == 0:
+        return out
+    if t_ref.size == 1:
+        near = np.abs(t - t_ref[0]) <= max_gap_s
+        out[near] = x_ref[0]
+        return out
+    i = np.clip(np.searchsorted(t_ref, t), 1, t_ref.size - 1)
+    t0, t1 = t_ref[i - 1], t_ref[i]
+    w = (t - t0) / np.where(t1 > t0, t1 - t0, 1.0)
+    value = x_ref[i - 1] + w * (x_ref[i] - x_ref[i - 1])
+    inside = (t >= t_ref[0]) & (t <= t_ref[-1]) & (t1 - t0 <= max_gap_s)
+    before = (t < t_ref[0]) & (t_ref[0] - t <= max_gap_s)
+    after = (t > t_ref[-1]) & (t - t_ref[-1] <= max_gap_s)
+    ok = inside | before | after
+    out[ok] = value[ok]
+    return out
+
+
+def replay_file(path: Path, *, override: dict[str, Any] | None = None) -> ReplayResult:
+    """Re-run attitude, height, fix and filter on the recording at ``path``; score it."""
+    wall0 = time.monotonic()
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(f"no such file {str(path)!r}")
+    try:
+        path.open("rb").close()
+    except OSError as exc:
+        raise InputError(f"cannot read {str(path)!r}: {exc.strerror or exc}") from None
+    state = _ReadState()
+    records = _read(path, state)
+    header = next(records, None)
+    if header is None or header.get("kind") != "header" or header.get("format") != FORMAT_NAME:
+        raise InputError(f"{str(path)!r} is not a pbvs-companion recording (or was cut off before its first flush)")
+    version = header.get("version")
+    if not isinstance(version, int) or version > FORMAT_VERSION:
+        raise InputError(f"{str(path)!r} is recording format version {version}; this build reads {FORMAT_VERSION}")
+    try:
+        config = replay_config(header, override)
+    except ConfigError as exc:
+        # One line: which key of which config is wrong.
+        raise InputError(f"config: {exc}") from None
+    from pbvs_companion.daemon.app import intrinsics_from_config, site_declination_rad
+
+    pipeline = EstimationPipeline(config, intrinsics_from_config(config), site_declination_rad(config))
+    ref = config.site.landmarks[0]
+    monitor_cfg = config.fc.gnss
+
+    t0_ns: int | None = header.get("t0_ns") if isinstance(header.get("t0_ns"), int) else None
+    last_ns = t0_ns
+    engaged = False
+    fixes: list[FixResult] = []
+    replayed: list[tuple[int, PositionEstimate]] = []
+    recorded: list[tuple[int, PositionEstimate]] = []
+    truth: list[tuple[int, float, float]] = []
+    gnss: list[tuple[int, float, float, bool]] = []
+    frames: list[tuple[int, bool]] = []
+    transitions: list[tuple[int, bool]] = []
+    latencies_ms: list[float] = []
+    n_records = n_samples = 0
+    for record in records:
+        n_records += 1
+        kind = record.get("kind")
+        t_ns = record.get("t_ns")
+        if not isinstance(t_ns, int):
+            state.bad_records += 1
+            continue
+        if t0_ns is None:
+            t0_ns = t_ns
+        last_ns = t_ns if last_ns is None else max(last_ns, t_ns)
+        try:
+            if kind in _INPUT_KINDS or kind == "PositionEstimate":
+                message = to_message(record)
+                n_samples += kind in _INPUT_KINDS
+                if isinstance(message, ImuSample):
+                    pipeline.on_imu(message)
+                elif isinstance(message, BaroSample):
+                    pipeline.on_baro(message)
+                elif isinstance(message, GnssReport):
+                    pipeline.on_gnss(message, engaged=engaged)
+                    if message.fix_type >= 3 and math.isfinite(message.lat_deg) and math.isfinite(message.lon_deg):
+                        gnss.append((t_ns, message.lat_deg, message.lon_deg, is_good(message, monitor_cfg)))
+                elif isinstance(message, VehicleAttitude):
+                    pipeline.on_vehicle_attitude(message)
+                elif isinstance(message, Detection):
+                    landmark = pipeline.landmark_for(message)
+                    if landmark is not None:
+                        result = pipeline.on_detection(message, landmark)
+                        if result is not None:
+                            fixes.append(result)
+                            if result.estimate is not None:
+                                replayed.append((result.estimate.t_ns, result.estimate))
+                elif isinstance(message, PositionEstimate):
+                    recorded.append((message.t_ns, message))
+            elif kind == "transition":
+                engaged = bool(record["engaged"])
+                transitions.append((t_ns, engaged))
+            elif kind == "truth":
+                truth.append((t_ns, float(record["north_m"]), float(record["east_m"])))
+            elif kind == "frame_result":
+                frames.append((t_ns, int(record.get("detections", 0)) > 0))
+            elif kind == "fc_tx" and isinstance(record.get("estimate_t_ns"), int):
+                latencies_ms.append((t_ns - record["estimate_t_ns"]) / 1e6)
+        except (TypeError, ValueError, KeyError, ArithmeticError):
+            # A damaged record (a hand-edited or corrupted file): count it, as the links count
+            # a peer's garbage, and go on.
+            state.bad_records += 1
+    if t0_ns is None or last_ns is None:
+        raise InputError(f"{str(path)!r} holds a header and no records")
+
+    def rel_s(t_ns_list: list[int]) -> FloatArray:
+        return (np.asarray(t_ns_list, dtype=np.int64) - t0_ns).astype(float) / _NS
+
+    est_t = rel_s([t for t, _ in replayed])
+    ne = np.array([local_ne_m(ref.lat_deg, ref.lon_deg, e.lat_deg, e.lon_deg) for _, e in replayed]).reshape(-1, 2)
+    cov = np.array([np.array(e.cov_ne_m2).reshape(2, 2) for _, e in replayed]).reshape(-1, 2, 2)
+    gnss_t = rel_s([g[0] for g in gnss])
+    gnss_ne = np.array([local_ne_m(ref.lat_deg, ref.lon_deg, g[1], g[2]) for g in gnss]).reshape(-1, 2)
+    if truth:
+        reference = "truth"
+        ref_t = rel_s([x[0] for x in truth])
+        ref_n, ref_e = np.array([x[1] for x in truth]), np.array([x[2] for x in truth])
+        gap_s = _MAX_TRUTH_GAP_S
+    else:
+        reference = "gnss"
+        good = np.array([g[3] for g in gnss], dtype=bool)
+        ref_t, ref_n, ref_e = gnss_t[good], gnss_ne[good, 0], gnss_ne[good, 1]
+        gap_s = _MAX_GNSS_GAP_S
+    ref_fix_n = _interp(est_t, ref_t, ref_n, gap_s)
+    ref_fix_e = _interp(est_t, ref_t, ref_e, gap_s)
+    scored = np.isfinite(ref_fix_n) & np.isfinite(ref_fix_e)
+
+    scenario = header.get("scenario") if isinstance(header.get("scenario"), dict) else {}
+    frame_t = rel_s([f[0] for f in frames])
+    trace = RunTrace(
+        scenario=str(scenario.get("name", path.name)),
+        seed=int(scenario.get("seed", 0)),
+        duration_s=(last_ns - t0_ns) / _NS,
+        ref_lat_deg=ref.lat_deg,
+        ref_lon_deg=ref.lon_deg,
+        fix_t_s=est_t[scored],
+        fix_north_m=ne[scored, 0],
+        fix_east_m=ne[scored, 1],
+        fix_cov_ne_m2=cov[scored],
+        truth_fix_north_m=ref_fix_n[scored],
+        truth_fix_east_m=ref_fix_e[scored],
+        frame_t_s=frame_t,
+        frame_locked=np.array([f[1] for f in frames], dtype=bool),
+        latency_ms=np.asarray(latencies_ms, dtype=float),
+        engaged_t_s=np.concatenate([[0.0], rel_s([x[0] for x in transitions])]),
+        engaged=np.array([False] + [x[1] for x in transitions], dtype=bool),
+        truth_t_s=ref_t if reference == "truth" else np.empty(0),
+        truth_north_m=ref_n if reference == "truth" else np.empty(0),
+        truth_east_m=ref_e if reference == "truth" else np.empty(0),
+        gnss_t_s=gnss_t,
+        gnss_north_m=gnss_ne[:, 0],
+        gnss_east_m=gnss_ne[:, 1],
+    )
+    report = build_report(trace)
+    report["replay"] = {
+        "file": str(path),
+        "reference": reference,
+        "estimates": len(replayed),
+        "estimates_scored": int(np.count_nonzero(scored)),
+        "fixes": len(fixes),
+        "fixes_accepted": sum(1 for f in fixes if f.accepted),
+        "recorded_estimates": len(recorded),
+        "vs_recorded_m": summary_stats(_vs_recorded(recorded, replayed, ref.lat_deg, ref.lon_deg)),
+        "records": n_records,
+        "samples": n_samples,
+        "bad_records": state.bad_records,
+        "cut_off": state.cut_off,
+    }
+    wall_s = time.monotonic() - wall0
+    report["replay"]["wall_s"] = wall_s
+    return ReplayResult(
+        report=report,
+        trace=trace,
+        config=config,
+        reference=reference,
+        fixes=fixes,
+        recorded=recorded,
+        replayed=replayed,
+        records=n_records,
+        samples=n_samples,
+        bad_records=state.bad_records,
+        cut_off=state.cut_off,
+        wall_s=wall_s,
+    )
+
+
+def _vs_recorded(
+    recorded: list[tuple[int, PositionEstimate]],
+    replayed: list[tuple[int, PositionEstimate]],
+    ref_lat_deg: float,
+    ref_lon_deg: float,
+) -> FloatArray:
+    """Horizontal distance (m) between the replayed and the recorded estimate at each common time."""
+    by_t = dict(recorded)
+    out = []
+    for t_ns, est in replayed:
+        live = by_t.get(t_ns)
+        if live is None:
+            continue
+        n0, e0 = local_ne_m(ref_lat_deg, ref_lon_deg, live.lat_deg, live.lon_deg)
+        n1, e1 = local_ne_m(ref_lat_deg, ref_lon_deg, est.lat_deg, est.lon_deg)
+        out.append(math.hypot(n1 - n0, e1 - e0))
+    return np.asarray(out, dtype=float)
+
+
+__all__ = ["ReplayResult", "replay_config", "replay_file"]
