@@ -1,0 +1,160 @@
+"""Record a short simulated flight through the real daemon, then replay it (issue 7, replay)."""
+
+from __future__ import annotations
+
+import gzip
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from pbvs_companion.cli import main
+from pbvs_companion.daemon.recorder import read_records, to_message
+from pbvs_companion.replay import replay_file
+from pbvs_companion.sim.runner import SimOptions, SimResult, run_simulation
+from pbvs_companion.sim.scenario import load_scenario, with_overrides
+
+# paper-sim's GNSS is good for its first 10 s: a 10 s run has the truth and good GNSS throughout.
+_DURATION_S = 10.0
+# Measured: the replayed estimates equal the live ones bit for bit (0.0 m). The report's figures
+# differ only through the truth, sampled at 20 Hz in the recording and interpolated (< 1e-5 m).
+_SAME_ESTIMATE_M = 1e-9
+_SAME_REPORT_M = 1e-4
+
+
+@pytest.fixture(scope="module")
+def flight(tmp_path_factory: pytest.TempPathFactory) -> tuple[SimResult, Path]:
+    work = tmp_path_factory.mktemp("replay")
+    scenario = with_overrides(load_scenario("paper-sim"), duration_s=_DURATION_S, seed=4)
+    path = work / "flight.pbvsrec"
+    result = run_simulation(SimOptions(scenario=scenario, work_dir=work, record=path))
+    assert result.report["fixes"] > 50, result.report
+    return result, path
+
+
+def _rewrite(src: Path, dst: Path, keep) -> Path:
+    with gzip.open(dst, "wt", encoding="utf-8") as out:
+        for record in read_records(src):
+            kept = keep(record)
+            if kept is not None:
+                out.write(json.dumps(kept) + "\n")
+    return dst
+
+
+def test_replay_with_the_recorded_config_reproduces_the_live_fixes(flight) -> None:
+    live, path = flight
+    replay = replay_file(path)
+    assert replay.reference == "truth"
+    trace = live.trace
+    assert replay.trace.fix_t_s.size == trace.fix_t_s.size
+    np.testing.assert_array_equal(replay.trace.fix_t_s, trace.fix_t_s)
+    gap_m = np.hypot(replay.trace.fix_north_m - trace.fix_north_m, replay.trace.fix_east_m - trace.fix_east_m)
+    assert float(np.max(gap_m)) <= _SAME_ESTIMATE_M
+    recorded_fixes = [to_message(r) for r in read_records(path) if r["kind"] == "Fix"]
+    assert [f.fix for f in replay.fixes] == recorded_fixes
+    assert replay.report["replay"]["vs_recorded_m"]["max"] <= _SAME_ESTIMATE_M
+    for key in ("mean", "rmse", "max", "min", "median"):
+        assert replay.report["error_radius_m"][key] == pytest.approx(
+            live.report["error_radius_m"][key], abs=_SAME_REPORT_M
+        )
+    assert replay.report["fixes"] == live.report["fixes"]
+    assert replay.report["predicted_sigma_m"] == pytest.approx(live.report["predicted_sigma_m"], rel=1e-9)
+    assert replay.report["lock_fraction"] == pytest.approx(live.report["lock_fraction"], abs=0.02)
+
+
+def test_replay_with_a_changed_config_changes_the_report(flight) -> None:
+    _, path = flight
+    baseline = replay_file(path).report
+    # A 3 degree declination error turns the fix about the landmark: ~0.8 m at paper-sim's range.
+    skewed = replay_file(path, override={"site": {"declination": {"source": "fixed", "fixed_deg": -3.0}}}).report
+    assert skewed["error_radius_m"]["mean"] > baseline["error_radius_m"]["mean"] + 0.2
+    assert skewed["replay"]["vs_recorded_m"]["median"] > 0.2
+    # More process noise in the position filter: a wider predicted sigma, the same fixes.
+    loose = replay_file(path, override={"estimation": {"filter": {"accel_psd_m2_s3": 5.0}}}).report
+    assert loose["predicted_sigma_m"] > baseline["predicted_sigma_m"] * 1.1
+    assert loose["replay"]["fixes"] == baseline["replay"]["fixes"]
+
+
+def test_a_recording_without_truth_is_scored_against_gnss(flight, tmp_path: Path) -> None:
+    live, path = flight
+
+    def run_like(record: dict) -> dict | None:
+        if record["kind"] == "truth":
+            return None
+        if record["kind"] == "header":
+            return {k: v for k, v in record.items() if k not in ("scenario", "t0_ns")}
+        return record
+
+    replay = replay_file(_rewrite(path, tmp_path / "run.pbvsrec", run_like))
+    assert replay.reference == "gnss"
+    report = replay.report
+    assert report["fixes"] >= 0.9 * live.report["fixes"]
+    # The simulated receiver reports h_acc 1 m: PBVS vs GNSS is that error, not PBVS's own.
+    radius = report["error_radius_m"]
+    assert 0.2 < radius["mean"] < 3.0, radius
+    assert radius["mean"] > live.report["error_radius_m"]["mean"]
+    assert report["replay"]["vs_recorded_m"]["max"] <= _SAME_ESTIMATE_M
+
+
+def test_a_cut_off_recording_replays_up_to_its_end(flight, tmp_path: Path) -> None:
+    _, path = flight
+    full = replay_file(path)
+    data = path.read_bytes()
+    cut = tmp_path / "cut.pbvsrec"
+    cut.write_bytes(data[: int(len(data) * 0.6)])  # no gzip trailer, a half-written block
+    part = replay_file(cut)
+    assert part.cut_off
+    n = len(part.replayed)
+    assert 0 < n < len(full.replayed)
+    assert [e for _, e in part.replayed] == [e for _, e in full.replayed[:n]]
+    assert main(["replay", str(cut)]) == 0
+
+
+def test_replay_command_writes_report_and_plot(flight, tmp_path: Path, capsys) -> None:
+    _, path = flight
+    override = tmp_path / "tune.toml"
+    override.write_text("version = 1\n[estimation.filter]\naccel_psd_m2_s3 = 1.0\n", encoding="utf-8")
+    report_path, plot_path = tmp_path / "r.json", tmp_path / "p.png"
+    code = main(
+        ["replay", str(path), "--config", str(override), "--report", str(report_path), "--plot", str(plot_path)]
+    )
+    assert code == 0
+    out = capsys.readouterr().out
+    assert "pbvs-companion replay: paper-sim" in out
+    assert "RMSE" in out
+    report = json.loads(report_path.read_text(encoding="utf-8"))
+    assert report["replay"]["reference"] == "truth"
+    assert math.isfinite(report["error_radius_m"]["rmse"])
+    assert plot_path.stat().st_size > 10_000
+
+
+@pytest.mark.parametrize(
+    ("make", "config_text", "expected"),
+    [
+        (None, None, "no such file"),
+        (lambda p: p.write_text("not a recording\n"), None, "not a pbvs-companion recording"),
+        (lambda p: p.write_bytes(gzip.compress(b'{"kind": "x"}\n')), None, "not a pbvs-companion recording"),
+        ("flight", "version = 1\n[estimation.filter]\nbogus = 1\n", "estimation.filter.bogus: unknown key"),
+        ("flight", "version = 1\n[estimation\n", "invalid TOML"),
+        ("flight", "version = 1\n[estimation.filter]\naccel_psd_m2_s3 = -1\n", "accel_psd_m2_s3"),
+    ],
+)
+def test_bad_input_is_one_line_and_exit_2(flight, tmp_path: Path, capsys, make, config_text, expected) -> None:
+    _, recording = flight
+    path = tmp_path / "in.pbvsrec"
+    if make == "flight":
+        path = recording
+    elif make is not None:
+        make(path)
+    argv = ["replay", str(path)]
+    if config_text is not None:
+        cfg = tmp_path / "c.toml"
+        cfg.write_text(config_text, encoding="utf-8")
+        argv += ["--config", str(cfg)]
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1, err
+    assert expected in err
+    assert "Traceback" not in err
