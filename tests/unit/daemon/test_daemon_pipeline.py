@@ -1,0 +1,164 @@
+"""The estimation chain the daemon and replay share, and replay's config and reference handling."""
+
+from __future__ import annotations
+
+import dataclasses
+import datetime as dt
+import math
+
+import numpy as np
+import pytest
+
+from pbvs_companion.config import parse_config
+from pbvs_companion.daemon.app import Daemon, intrinsics_from_config, site_declination_rad
+from pbvs_companion.daemon.pipeline import EstimationPipeline, FixResult
+from pbvs_companion.errors import ConfigError, InputError
+from pbvs_companion.estimation.testing import BaroSimConfig, BaroSimulator, ImuSimConfig, ImuSimulator
+from pbvs_companion.messages import Detection, GnssReport
+from pbvs_companion.model.camera import project_point
+from pbvs_companion.model.declination import magnetic_field_ned_ut
+from pbvs_companion.model.geodesy import offset_ne_to_geodetic
+from pbvs_companion.model.rotation import camera_to_ned
+from pbvs_companion.replay import _interp, replay_config
+
+LAT, LON, ALT = 26.054807, 119.198058, 10.0
+DATE = dt.date(2026, 1, 1)
+CAM_NED = np.array([-8.0, -6.0, -5.0])  # the camera, from the landmark
+RATE_HZ = 200
+
+
+def _config(**estimation) -> dict:
+    return {
+        "version": 1,
+        "site": {
+            "landmarks": [{"lat_deg": LAT, "lon_deg": LON, "alt_m": ALT, "marker_id": 3}],
+            "declination": {"source": "wmm", "date": DATE.isoformat()},
+        },
+        "estimation": estimation,
+    }
+
+
+def _pipeline(data: dict) -> EstimationPipeline:
+    config = parse_config(data)
+    return EstimationPipeline(config, intrinsics_from_config(config), site_declination_rad(config))
+
+
+def _fly(pipeline: EstimationPipeline, *, t_end_s: float = 12.0, engaged: bool = False, marker_id: int = 3):
+    """A camera hovering 5 m above and 10 m from the landmark, looking at it; detections from 8 s."""
+    to_landmark = -CAM_NED
+    tilt = math.atan2(math.hypot(to_landmark[0], to_landmark[1]), to_landmark[2])
+    azimuth = math.atan2(to_landmark[1], to_landmark[0])
+    R_nc = camera_to_ned(0.01, tilt + 0.02, azimuth - 0.03)  # the landmark a little off the axis
+    imu = ImuSimulator(
+        ImuSimConfig(mag_field_ned_ut=magnetic_field_ned_ut(LAT, LON, DATE), gyro_bias_rad_s=(0.002, -0.001, 0.0)),
+        lambda _t: R_nc,
+    )
+    baro = BaroSimulator(BaroSimConfig(qnh_pa=101_325.0, drift_m_per_s=0.0, noise_m=0.05))
+    cam_lat, cam_lon = offset_ne_to_geodetic(LAT, LON, float(CAM_NED[0]), float(CAM_NED[1]))
+    cam_alt = ALT - float(CAM_NED[2])
+    u, v = project_point(R_nc.T @ to_landmark, pipeline.intrinsics)
+    results: list[FixResult | None] = []
+    for i in range(round(t_end_s * RATE_HZ)):
+        t_s = i / RATE_HZ
+        t_ns = round(t_s * 1e9)
+        pipeline.on_imu(imu.sample(t_s))
+        if i % 4 == 0:
+            pipeline.on_baro(baro.sample(t_s, cam_alt))
+        if i % 40 == 0:
+            report = GnssReport(t_ns, 3, 0.8, 1.0, 14, cam_lat, cam_lon, cam_alt)
+            pipeline.on_gnss(report, engaged=engaged)
+        if i % 20 == 0 and t_s >= 8.0:
+            detection = Detection(t_ns, (u, v), (), marker_id, 1.0, "aruco")
+            landmark = pipeline.landmark_for(detection)
+            if landmark is not None:
+                results.append(pipeline.on_detection(detection, landmark))
+    return results
+
+
+def test_the_chain_turns_samples_and_detections_into_accurate_fixes() -> None:
+    pipeline = _pipeline(_config())
+    results = _fly(pipeline)
+    fixes = [r for r in results if r is not None]
+    assert len(fixes) == len(results) == 40
+    assert all(r.accepted for r in fixes)
+    errors = [math.hypot(r.fix.north_m - CAM_NED[0], r.fix.east_m - CAM_NED[1]) for r in fixes]
+    assert max(errors) < 0.15, errors  # measured 0.06 m
+    assert all(r.estimate is not None and r.estimate.t_ns == r.fix.t_ns for r in fixes)
+    assert pipeline.counters.fixes == pipeline.counters.fixes_accepted == 40
+
+
+def test_the_same_inputs_give_the_same_fixes() -> None:
+    """What replay relies on: nothing in the chain depends on anything but its inputs."""
+    first = _fly(_pipeline(_config()), t_end_s=9.0)
+    second = _fly(_pipeline(_config()), t_end_s=9.0)
+    assert first
+    assert first == second
+
+
+def test_a_changed_config_changes_the_fixes() -> None:
+    base = _fly(_pipeline(_config()), t_end_s=9.0)
+    changed = _fly(_pipeline(_config(filter={"accel_psd_m2_s3": 20.0})), t_end_s=9.0)
+    assert [r.fix for r in base] == [r.fix for r in changed]  # the filter comes after the fix
+    assert [r.estimate for r in base] != [r.estimate for r in changed]
+
+
+def test_gnss_while_engaged_does_not_reference_the_height() -> None:
+    pipeline = _pipeline(_config())
+    results = _fly(pipeline, t_end_s=9.0, engaged=True)
+    assert results
+    assert all(r is None for r in results)
+    assert pipeline.counters.no_height == len(results)
+
+
+def test_a_marker_not_surveyed_is_counted_and_not_fixed() -> None:
+    pipeline = _pipeline(_config())
+    assert _fly(pipeline, t_end_s=9.0, marker_id=9) == []
+    assert pipeline.counters.unknown_marker == 10
+
+
+def test_the_daemon_runs_the_pipeline_with_its_counters(tmp_path) -> None:
+    data = _config()
+    data["daemon"] = {"status_file": str(tmp_path / "status.json")}
+    daemon = Daemon(parse_config(data))
+    assert daemon.attitude is daemon.pipeline.attitude
+    assert daemon.height is daemon.pipeline.height
+    assert daemon.filter is daemon.pipeline.filter
+    assert daemon.pipeline.counters is daemon.counters
+    assert {f.name for f in dataclasses.fields(daemon.pipeline.counters)} >= {"fixes", "frames", "range_fused"}
+
+
+# --- replay's config and reference -----------------------------------------------------------
+
+
+def test_replay_config_reads_a_run_recordings_toml_and_merges_the_override() -> None:
+    toml = f"version = 1\n[[site.landmarks]]\nlat_deg = {LAT}\nlon_deg = {LON}\nalt_m = {ALT}\n"
+    wall_ns = round(dt.datetime(2026, 6, 1, 12, tzinfo=dt.UTC).timestamp() * 1e9)
+    header = {"kind": "header", "config": toml, "wall_ns": wall_ns}
+    config = replay_config(header)
+    assert config.site.landmarks[0].alt_m == ALT
+    # The daemon took "today" for the WMM: replay takes the day of the flight.
+    assert config.site.declination.date == dt.date(2026, 6, 1)
+    tuned = replay_config(header, {"estimation": {"filter": {"coast_limit_s": 2.5}}})
+    assert tuned.estimation.filter.coast_limit_s == 2.5
+    assert tuned.site == config.site
+    fixed = replay_config(header, {"site": {"declination": {"source": "fixed", "fixed_deg": -4.0}}})
+    assert fixed.site.declination.source == "fixed"
+    assert fixed.site.declination.date is None
+
+
+def test_replay_config_rejects_what_it_cannot_use() -> None:
+    with pytest.raises(InputError, match="no daemon config"):
+        replay_config({"kind": "header"})
+    with pytest.raises(InputError, match="not valid TOML"):
+        replay_config({"kind": "header", "config": "[site"})
+    with pytest.raises(ConfigError):
+        replay_config({"kind": "header", "config": _config()}, {"estimation": {"filter": {"nope": 1}}})
+
+
+def test_reference_interpolation_leaves_gaps_and_far_ends_unscored() -> None:
+    t_ref = np.array([0.0, 1.0, 2.0, 5.0])
+    x_ref = np.array([0.0, 10.0, 20.0, 50.0])
+    t = np.array([-2.0, -0.5, 0.5, 1.5, 3.0, 5.1, 7.0])
+    out = _interp(t, t_ref, x_ref, max_gap_s=1.5)
+    np.testing.assert_allclose(out[[1, 2, 3, 5]], [-5.0, 5.0, 15.0, 51.0])
+    assert np.isnan(out[[0, 4, 6]]).all()
