@@ -1,6 +1,6 @@
 """The flight recorder: every sample, detection, fix, FC message and transition, with timestamps.
 
-Format (docs/recorder.md): a gzip stream of JSON lines. The first line is a header
+Format (docs/replay.md): a gzip stream of JSON lines. The first line is a header
 ``{"kind": "header", "format": "pbvs-record", "version": 1, "wall_ns": ..., ...}`` (``wall_ns``: UTC
 at the start, for the WMM epoch; ``config``: the daemon config, TOML text from ``run`` or a table
 from ``sim``); every other line is one record ``{"kind": KIND, "t_ns": ..., ...fields}`` where

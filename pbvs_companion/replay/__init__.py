@@ -79,6 +79,7 @@ class ReplayResult:
 @dataclasses.dataclass(slots=True)
 class _ReadState:
     cut_off: bool = False
+    capped: bool = False
     bad_records: int = 0
 
 
@@ -243,6 +244,8 @@ def replay_file(path: Path, *, override: dict[str, Any] | None = None) -> Replay
                 truth.append((t_ns, float(record["north_m"]), float(record["east_m"])))
             elif kind == "frame_result":
                 frames.append((t_ns, int(record.get("detections", 0)) > 0))
+            elif kind == "truncated":
+                state.capped = True  # the recorder reached its size cap and stopped here
             elif kind == "fc_tx" and isinstance(record.get("estimate_t_ns"), int):
                 latencies_ms.append((t_ns - record["estimate_t_ns"]) / 1e6)
         except (TypeError, ValueError, KeyError, ArithmeticError):
@@ -314,6 +317,7 @@ def replay_file(path: Path, *, override: dict[str, Any] | None = None) -> Replay
         "samples": n_samples,
         "bad_records": state.bad_records,
         "cut_off": state.cut_off,
+        "capped": state.capped,
     }
     wall_s = time.monotonic() - wall0
     report["replay"]["wall_s"] = wall_s
