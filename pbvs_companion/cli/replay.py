@@ -58,6 +58,9 @@ def run(args: argparse.Namespace) -> int:
     print(f"replayed {info['records']} records ({info['samples']} inputs) in {result.wall_s:.1f} s ({speed:.0f}/s)")
     if result.cut_off:
         print("warning: the recording is cut off (power loss?); replayed up to its end", file=sys.stderr)
+    if info["ignored_keys"]:
+        keys = ", ".join(info["ignored_keys"])
+        print(f"note: replay does not re-run what these keys act on (the recording's stands): {keys}", file=sys.stderr)
     if info["capped"]:
         print("warning: the recording stopped at its size cap (daemon.record_max_mb)", file=sys.stderr)
     if result.bad_records:

@@ -50,6 +50,17 @@ _NS = 1_000_000_000
 _MAX_TRUTH_GAP_S = 0.2
 _MAX_GNSS_GAP_S = 1.5
 _INPUT_KINDS = frozenset({"ImuSample", "BaroSample", "GnssReport", "VehicleAttitude", "Detection"})
+# Config keys a replay re-runs (by dotted prefix); the others (tracker, servo, FC output, daemon)
+# acted in flight and their effect is the recording's.
+REPLAYED_KEYS: tuple[str, ...] = (
+    "version",
+    "site",
+    "camera",
+    "estimation",
+    "vision.center_sigma_px",
+    "vision.chessboard_pattern",
+    "fc.gnss",
+)
 
 FloatArray = NDArray[np.float64]
 
@@ -139,6 +150,20 @@ def replay_config(header: dict[str, Any], override: dict[str, Any] | None = None
             date = dt.datetime.fromtimestamp(wall_ns / _NS, dt.UTC).date().isoformat()
             data = _merge(data, {"site": {"declination": {**decl, "date": date}}})
     return parse_config(data)
+
+
+def ignored_keys(override: dict[str, Any], prefix: str = "") -> list[str]:
+    """The dotted keys of ``override`` that a replay cannot re-run (see :data:`REPLAYED_KEYS`)."""
+    out: list[str] = []
+    for key, value in override.items():
+        path = f"{prefix}{key}"
+        if any(path == k or path.startswith(k + ".") for k in REPLAYED_KEYS):
+            continue
+        if isinstance(value, dict) and any(k.startswith(path + ".") for k in REPLAYED_KEYS):
+            out += ignored_keys(value, path + ".")
+        else:
+            out.append(path)
+    return out
 
 
 def _interp(t: FloatArray, t_ref: FloatArray, x_ref: FloatArray, max_gap_s: float) -> FloatArray:
@@ -318,6 +343,7 @@ def replay_file(path: Path, *, override: dict[str, Any] | None = None) -> Replay
         "bad_records": state.bad_records,
         "cut_off": state.cut_off,
         "capped": state.capped,
+        "ignored_keys": ignored_keys(override or {}),
     }
     wall_s = time.monotonic() - wall0
     report["replay"]["wall_s"] = wall_s
@@ -356,4 +382,4 @@ def _vs_recorded(
     return np.asarray(out, dtype=float)
 
 
-__all__ = ["ReplayResult", "replay_config", "replay_file"]
+__all__ = ["REPLAYED_KEYS", "ReplayResult", "ignored_keys", "replay_config", "replay_file"]

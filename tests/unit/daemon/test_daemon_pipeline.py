@@ -19,7 +19,7 @@ from pbvs_companion.model.camera import project_point
 from pbvs_companion.model.declination import magnetic_field_ned_ut
 from pbvs_companion.model.geodesy import offset_ne_to_geodetic
 from pbvs_companion.model.rotation import camera_to_ned
-from pbvs_companion.replay import _interp, replay_config
+from pbvs_companion.replay import _interp, ignored_keys, replay_config
 
 LAT, LON, ALT = 26.054807, 119.198058, 10.0
 DATE = dt.date(2026, 1, 1)
@@ -162,3 +162,14 @@ def test_reference_interpolation_leaves_gaps_and_far_ends_unscored() -> None:
     out = _interp(t, t_ref, x_ref, max_gap_s=1.5)
     np.testing.assert_allclose(out[[1, 2, 3, 5]], [-5.0, 5.0, 15.0, 51.0])
     assert np.isnan(out[[0, 4, 6]]).all()
+
+
+def test_keys_replay_cannot_rerun_are_named() -> None:
+    override = {
+        "version": 1,
+        "estimation": {"filter": {"accel_psd_m2_s3": 1.0}},
+        "vision": {"center_sigma_px": 0.5, "detector": "aruco"},
+        "servo": {"gain": 2.0},
+        "fc": {"gnss": {"hdop_release": 2.0}, "endpoint": "udp:1.2.3.4:5"},
+    }
+    assert ignored_keys(override) == ["vision.detector", "servo", "fc.endpoint"]
