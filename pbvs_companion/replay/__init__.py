@@ -145,7 +145,8 @@ def replay_config(header: dict[str, Any], override: dict[str, Any] | None = None
     site = data.get("site")
     wall_ns = header.get("wall_ns")
     if isinstance(site, dict) and isinstance(wall_ns, int):
-        decl = site.get("declination") if isinstance(site.get("declination"), dict) else {}
+        decl = site.get("declination")
+        decl = decl if isinstance(decl, dict) else {}
         if decl.get("source", "wmm") == "wmm" and decl.get("date") is None:
             date = dt.datetime.fromtimestamp(wall_ns / _NS, dt.UTC).date().isoformat()
             data = _merge(data, {"site": {"declination": {**decl, "date": date}}})
@@ -302,7 +303,8 @@ def replay_file(path: Path, *, override: dict[str, Any] | None = None) -> Replay
     ref_fix_e = _interp(est_t, ref_t, ref_e, gap_s)
     scored = np.isfinite(ref_fix_n) & np.isfinite(ref_fix_e)
 
-    scenario = header.get("scenario") if isinstance(header.get("scenario"), dict) else {}
+    scenario = header.get("scenario")
+    scenario = scenario if isinstance(scenario, dict) else {}
     frame_t = rel_s([f[0] for f in frames])
     trace = RunTrace(
         scenario=str(scenario.get("name", path.name)),
