@@ -167,19 +167,34 @@ def ignored_keys(override: dict[str, Any], prefix: str = "") -> list[str]:
     return out
 
 
-def _interp(t: FloatArray, t_ref: FloatArray, x_ref: FloatArray, max_gap_s: float) -> FloatArray:
-    """``x_ref`` at ``t``, linear; NaN across gaps wider than ``max_gap_s`` or that far past the ends."""
+def _interp(
+    t: FloatArray, t_ref: FloatArray, x_ref: FloatArray, max_gap_s: float, v_ref: FloatArray | None = None
+) -> FloatArray:
+    """``x_ref`` at ``t``; NaN across gaps wider than ``max_gap_s`` or that far past the ends.
+
+    Linear, or with the rates ``v_ref`` cubic Hermite (the truth between its 20 Hz samples to
+    a micrometre while the vehicle accelerates, where linear is off by a few tenths of a mm).
+    """
     out = np.full(t.shape, math.nan)
     if t_ref.size == 0 or t.size == 0:
         return out
     if t_ref.size == 1:
         near = np.abs(t - t_ref[0]) <= max_gap_s
-        out[near] = x_ref[0]
+        out[near] = x_ref[0] + (0.0 if v_ref is None else v_ref[0] * (t[near] - t_ref[0]))
         return out
     i = np.clip(np.searchsorted(t_ref, t), 1, t_ref.size - 1)
     t0, t1 = t_ref[i - 1], t_ref[i]
-    w = (t - t0) / np.where(t1 > t0, t1 - t0, 1.0)
-    value = x_ref[i - 1] + w * (x_ref[i] - x_ref[i - 1])
+    h = np.where(t1 > t0, t1 - t0, 1.0)
+    w = (t - t0) / h
+    if v_ref is None:
+        value = x_ref[i - 1] + w * (x_ref[i] - x_ref[i - 1])
+    else:
+        w = np.clip(w, 0.0, 1.0)
+        h00, h10, h01, h11 = 2 * w**3 - 3 * w**2 + 1, w**3 - 2 * w**2 + w, -2 * w**3 + 3 * w**2, w**3 - w**2
+        value = h00 * x_ref[i - 1] + h10 * h * v_ref[i - 1] + h01 * x_ref[i] + h11 * h * v_ref[i]
+        # Past the ends: along the end sample's rate.
+        value = np.where(t < t_ref[0], x_ref[0] + v_ref[0] * (t - t_ref[0]), value)
+        value = np.where(t > t_ref[-1], x_ref[-1] + v_ref[-1] * (t - t_ref[-1]), value)
     inside = (t >= t_ref[0]) & (t <= t_ref[-1]) & (t1 - t0 <= max_gap_s)
     before = (t < t_ref[0]) & (t_ref[0] - t <= max_gap_s)
     after = (t > t_ref[-1]) & (t - t_ref[-1] <= max_gap_s)
@@ -223,7 +238,7 @@ def replay_file(path: Path, *, override: dict[str, Any] | None = None) -> Replay
     fixes: list[FixResult] = []
     replayed: list[tuple[int, PositionEstimate]] = []
     recorded: list[tuple[int, PositionEstimate]] = []
-    truth: list[tuple[int, float, float]] = []
+    truth: list[tuple[int, float, float, float, float]] = []
     gnss: list[tuple[int, float, float, bool]] = []
     frames: list[tuple[int, bool]] = []
     transitions: list[tuple[int, bool]] = []
@@ -267,7 +282,9 @@ def replay_file(path: Path, *, override: dict[str, Any] | None = None) -> Replay
                 engaged = bool(record["engaged"])
                 transitions.append((t_ns, engaged))
             elif kind == "truth":
-                truth.append((t_ns, float(record["north_m"]), float(record["east_m"])))
+                vel = (record.get("vel_north_m_s"), record.get("vel_east_m_s"))
+                vn, ve = (float(vel[0]), float(vel[1])) if None not in vel else (math.nan, math.nan)
+                truth.append((t_ns, float(record["north_m"]), float(record["east_m"]), vn, ve))
             elif kind == "frame_result":
                 frames.append((t_ns, int(record.get("detections", 0)) > 0))
             elif kind == "truncated":
@@ -293,14 +310,21 @@ def replay_file(path: Path, *, override: dict[str, Any] | None = None) -> Replay
         reference = "truth"
         ref_t = rel_s([x[0] for x in truth])
         ref_n, ref_e = np.array([x[1] for x in truth]), np.array([x[2] for x in truth])
+        ref_vel: tuple[FloatArray, FloatArray] | None = (
+            np.array([x[3] for x in truth]),
+            np.array([x[4] for x in truth]),
+        )
+        if not (np.isfinite(ref_vel[0]).all() and np.isfinite(ref_vel[1]).all()):
+            ref_vel = None
         gap_s = _MAX_TRUTH_GAP_S
     else:
         reference = "gnss"
         good = np.array([g[3] for g in gnss], dtype=bool)
         ref_t, ref_n, ref_e = gnss_t[good], gnss_ne[good, 0], gnss_ne[good, 1]
+        ref_vel = None
         gap_s = _MAX_GNSS_GAP_S
-    ref_fix_n = _interp(est_t, ref_t, ref_n, gap_s)
-    ref_fix_e = _interp(est_t, ref_t, ref_e, gap_s)
+    ref_fix_n = _interp(est_t, ref_t, ref_n, gap_s, None if ref_vel is None else ref_vel[0])
+    ref_fix_e = _interp(est_t, ref_t, ref_e, gap_s, None if ref_vel is None else ref_vel[1])
     scored = np.isfinite(ref_fix_n) & np.isfinite(ref_fix_e)
 
     scenario = header.get("scenario")

@@ -356,8 +356,17 @@ async def simulate(options: SimOptions) -> SimResult:
         while True:
             now_ns = clock.monotonic_ns()
             with work_guard():
-                n, e, d = world.vehicle.state((now_ns - t0_ns) / _NS, geodetic=False).position_ned_m
-                recorder.event("truth", t_ns=now_ns, north_m=float(n), east_m=float(e), down_m=float(d))
+                v = world.vehicle.state((now_ns - t0_ns) / _NS, geodetic=False)
+                (n, e, d), (vn, ve, _) = v.position_ned_m, v.velocity_ned_m_s
+                recorder.event(
+                    "truth",
+                    t_ns=now_ns,
+                    north_m=float(n),
+                    east_m=float(e),
+                    down_m=float(d),
+                    vel_north_m_s=float(vn),
+                    vel_east_m_s=float(ve),
+                )
             await asyncio.sleep(1.0 / _TRUTH_RECORD_HZ)
 
     gnss_log: list[tuple[float, float, float]] = []

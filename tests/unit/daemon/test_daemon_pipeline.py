@@ -173,3 +173,13 @@ def test_keys_replay_cannot_rerun_are_named() -> None:
         "fc": {"gnss": {"hdop_release": 2.0}, "endpoint": "udp:1.2.3.4:5"},
     }
     assert ignored_keys(override) == ["vision.detector", "servo", "fc.endpoint"]
+
+
+def test_truth_with_rates_is_interpolated_cubically() -> None:
+    t_ref = np.arange(0.0, 1.0001, 0.05)
+    t = np.array([0.013, 0.4999, 0.77, 1.02])
+    out = _interp(t, t_ref, t_ref**3, 0.2, v_ref=3.0 * t_ref**2)
+    np.testing.assert_allclose(out[:3], t[:3] ** 3, atol=1e-12)  # a cubic is reproduced exactly
+    assert out[3] == pytest.approx(1.0 + 3.0 * 0.02)  # past the end, along the last rate
+    linear = _interp(t, t_ref, t_ref**3, 0.2)
+    assert np.max(np.abs(linear[:3] - t[:3] ** 3)) > 1e-4
