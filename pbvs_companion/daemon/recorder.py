@@ -7,7 +7,7 @@ from ``sim``); every other line is one record ``{"kind": KIND, "t_ns": ..., ...f
 KIND names a message class of :mod:`pbvs_companion.messages` (``ImuSample``, ``GnssReport``,
 ``Detection``, ``Fix``...) or an event (``status``, ``transition``, ``fc_tx``, ``frame``, and
 from the simulator ``truth``: ``north_m``/``east_m``/``down_m`` of the body from landmark 0 and
-``vel_north_m_s``/``vel_east_m_s``).
+``vel_north_m_s``/``vel_east_m_s``, at 20 Hz and at each detection).
 Records are in the order the daemon handled them, which is what ``pbvs-companion replay``
 re-runs. Frames are optional, decimated, JPEG, base64.
 gzip is flushed at least once a second, so a recording cut by a power loss is readable up to

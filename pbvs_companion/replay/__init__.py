@@ -308,6 +308,7 @@ def replay_file(path: Path, *, override: dict[str, Any] | None = None) -> Replay
     gnss_ne = np.array([local_ne_m(ref.lat_deg, ref.lon_deg, g[1], g[2]) for g in gnss]).reshape(-1, 2)
     if truth:
         reference = "truth"
+        truth.sort(key=lambda x: x[0])  # the samples at detections come in exposure order, late
         ref_t = rel_s([x[0] for x in truth])
         ref_n, ref_e = np.array([x[1] for x in truth]), np.array([x[2] for x in truth])
         ref_vel: tuple[FloatArray, FloatArray] | None = (

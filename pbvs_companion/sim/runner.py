@@ -52,7 +52,7 @@ from pbvs_companion.vision.render import ArucoLandmark, ChessboardLandmark, Scen
 _LOGGER = logging.getLogger(__name__)
 _NS = 1_000_000_000
 _TRUTH_PLOT_HZ = 10.0
-# ``--record`` writes the vehicle truth this often, for ``pbvs-companion replay`` to score against.
+# ``--record`` writes the vehicle truth this often (and at each detection) for ``pbvs-companion replay``.
 _TRUTH_RECORD_HZ = 20.0
 # The peer is told the vehicle's state this often: ATTITUDE streams at up to 50 Hz.
 _PEER_UPDATE_HZ = 50.0
@@ -330,8 +330,33 @@ async def simulate(options: SimOptions) -> SimResult:
                 "t0_ns": t0_ns,
             },
         )
+
+    def record_truth_at(t_ns: int) -> None:
+        assert recorder is not None
+        with work_guard():
+            v = world.vehicle.state((t_ns - t0_ns) / _NS, geodetic=False)
+            (n, e, d), (vn, ve, _) = v.position_ned_m, v.velocity_ned_m_s
+            recorder.event(
+                "truth",
+                t_ns=t_ns,
+                north_m=float(n),
+                east_m=float(e),
+                down_m=float(d),
+                vel_north_m_s=float(vn),
+                vel_east_m_s=float(ve),
+            )
+
+    def truth_at_detections(kind: str, payload: Any) -> None:
+        # Every fix is at a detection's exposure time: the truth there scores a replay exactly,
+        # whatever its config.
+        if kind == "detection":
+            record_truth_at(payload.t_ns)
+
+    observers: tuple[Callable[[str, Any], None], ...] = (collector,)
+    if recorder is not None:
+        observers += (truth_at_detections,)
     daemon = Daemon(
-        config, frame_source=sim_camera, observers=(collector,), recorder=recorder, status_path=work_dir / "status.json"
+        config, frame_source=sim_camera, observers=observers, recorder=recorder, status_path=work_dir / "status.json"
     )
 
     async def feed_peer() -> None:
@@ -352,21 +377,8 @@ async def simulate(options: SimOptions) -> SimResult:
             await asyncio.sleep(period)
 
     async def record_truth() -> None:
-        assert recorder is not None
         while True:
-            now_ns = clock.monotonic_ns()
-            with work_guard():
-                v = world.vehicle.state((now_ns - t0_ns) / _NS, geodetic=False)
-                (n, e, d), (vn, ve, _) = v.position_ned_m, v.velocity_ned_m_s
-                recorder.event(
-                    "truth",
-                    t_ns=now_ns,
-                    north_m=float(n),
-                    east_m=float(e),
-                    down_m=float(d),
-                    vel_north_m_s=float(vn),
-                    vel_east_m_s=float(ve),
-                )
+            record_truth_at(clock.monotonic_ns())
             await asyncio.sleep(1.0 / _TRUTH_RECORD_HZ)
 
     gnss_log: list[tuple[float, float, float]] = []

@@ -18,11 +18,10 @@ from pbvs_companion.sim.scenario import load_scenario, with_overrides
 
 # paper-sim's GNSS is good for its first 10 s: a 10 s run has the truth and good GNSS throughout.
 _DURATION_S = 10.0
-# Measured: the replayed estimates equal the live ones bit for bit (0.0 m). The report's figures
-# differ only through the truth, recorded at 20 Hz and interpolated (seeds 4-6: at most 1.9e-7 m
-# on the max, 1e-8 m on the mean; NEES 7e-7).
+# Measured (seeds 4-6): the replayed estimates equal the live ones bit for bit, and so do the
+# report's error statistics and NEES (0.0: the recording holds the truth at every detection).
 _SAME_ESTIMATE_M = 1e-9
-_SAME_REPORT_M = 1e-5
+_SAME_REPORT_M = 1e-9
 
 
 @pytest.fixture(scope="module")
@@ -62,7 +61,7 @@ def test_replay_with_the_recorded_config_reproduces_the_live_fixes(flight) -> No
         )
     assert replay.report["fixes"] == live.report["fixes"]
     assert replay.report["predicted_sigma_m"] == pytest.approx(live.report["predicted_sigma_m"], rel=1e-9)
-    assert replay.report["nees_mean"] == pytest.approx(live.report["nees_mean"], abs=1e-4)
+    assert replay.report["nees_mean"] == pytest.approx(live.report["nees_mean"], rel=1e-9)
     assert replay.report["lock_fraction"] == pytest.approx(live.report["lock_fraction"], abs=0.02)
 
 
