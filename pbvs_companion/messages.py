@@ -84,6 +84,10 @@ class AngleCommand:
     roll_rad: float = 0.0
 
 
+# The detector name of a detection the template matcher made (vision/template.py).
+TEMPLATE_SUFFIX = "+template"
+
+
 @dataclass(frozen=True, slots=True)
 class Detection:
     """One landmark seen in one frame.
@@ -98,6 +102,11 @@ class Detection:
     marker_id: int | None
     quality: float
     detector: str
+
+    @property
+    def matched(self) -> bool:
+        """Found by template matching through a smeared frame, not by the detector itself."""
+        return self.detector.endswith(TEMPLATE_SUFFIX)
 
 
 @dataclass(frozen=True, slots=True)

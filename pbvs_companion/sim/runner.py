@@ -54,6 +54,8 @@ from pbvs_companion.vision.render import ArucoLandmark, ChessboardLandmark, Scen
 _LOGGER = logging.getLogger(__name__)
 _NS = 1_000_000_000
 _TRUTH_PLOT_HZ = 10.0
+# ``--record`` writes the vehicle truth this often (and at each detection) for ``pbvs-companion replay``.
+_TRUTH_RECORD_HZ = 20.0
 # The peer is told the vehicle's state this often: ATTITUDE streams at up to 50 Hz.
 _PEER_UPDATE_HZ = 50.0
 # --truth-from-fc: the FC's first SIMSTATE must arrive within this long of the sim starting.
@@ -341,10 +343,39 @@ async def simulate(options: SimOptions) -> SimResult:
         recorder = Recorder(
             options.record,
             max_bytes=int(config.daemon.record_max_mb * 1e6),
-            metadata={"scenario": scenario.model_dump(mode="json")},
+            metadata={
+                "scenario": scenario.model_dump(mode="json"),
+                "config": config.model_dump(mode="json"),
+                "t0_ns": t0_ns,
+            },
         )
+
+    def record_truth_at(t_ns: int) -> None:
+        assert recorder is not None
+        with work_guard():
+            v = world.vehicle.state((t_ns - t0_ns) / _NS, geodetic=False)
+            (n, e, d), (vn, ve, _) = v.position_ned_m, v.velocity_ned_m_s
+            recorder.event(
+                "truth",
+                t_ns=t_ns,
+                north_m=float(n),
+                east_m=float(e),
+                down_m=float(d),
+                vel_north_m_s=float(vn),
+                vel_east_m_s=float(ve),
+            )
+
+    def truth_at_detections(kind: str, payload: Any) -> None:
+        # Every fix is at a detection's exposure time: the truth there scores a replay exactly,
+        # whatever its config.
+        if kind == "detection":
+            record_truth_at(payload.t_ns)
+
+    observers: tuple[Callable[[str, Any], None], ...] = (collector,)
+    if recorder is not None:
+        observers += (truth_at_detections,)
     daemon = Daemon(
-        config, frame_source=sim_camera, observers=(collector,), recorder=recorder, status_path=work_dir / "status.json"
+        config, frame_source=sim_camera, observers=observers, recorder=recorder, status_path=work_dir / "status.json"
     )
 
     truth_feed = FcTruthFeed(fc_truth, daemon.fc) if fc_truth is not None else None
@@ -368,8 +399,14 @@ async def simulate(options: SimOptions) -> SimResult:
                 next_gnss += gnss_period
             await asyncio.sleep(period)
 
+    async def record_truth() -> None:
+        while True:
+            record_truth_at(clock.monotonic_ns())
+            await asyncio.sleep(1.0 / _TRUTH_RECORD_HZ)
+
     gnss_log: list[tuple[float, float, float]] = []
     feeder = asyncio.create_task(feed_peer(), name="sim-fc-truth") if peer is not None else None
+    truth_task = asyncio.create_task(record_truth(), name="sim-record-truth") if recorder is not None else None
     hooks = options.hooks
     status: dict[str, Any] = {}
     try:
@@ -395,10 +432,11 @@ async def simulate(options: SimOptions) -> SimResult:
             options.progress(scenario.duration_s, scenario.duration_s)
         status = daemon.status()
     finally:
-        if feeder is not None:
-            feeder.cancel()
-            with contextlib.suppress(asyncio.CancelledError):
-                await feeder
+        for task in (feeder, truth_task):
+            if task is not None:
+                task.cancel()
+                with contextlib.suppress(asyncio.CancelledError):
+                    await task
         if truth_feed is not None:
             await truth_feed.stop()
         await daemon.stop()

@@ -482,7 +482,12 @@ def render_frame(
 
     kernel = motion_blur_kernel(blur_motion_px)
     if kernel is not None:
-        gray = _smear(gray, kernel, blur_motion_px, [project_ned(camera, R_nc, C, landmark_points_ned(lm)) for lm in scene.landmarks])
+        gray = _smear(
+            gray,
+            kernel,
+            blur_motion_px,
+            [project_ned(camera, R_nc, C, landmark_points_ned(lm)) for lm in scene.landmarks],
+        )
 
     if noise_sigma > 0.0:
         field = _scaled_noise(h, w, round(noise_sigma * 1000))

@@ -27,12 +27,12 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-from pbvs_companion.messages import Detection
+from pbvs_companion.messages import TEMPLATE_SUFFIX, Detection
 from pbvs_companion.vision.detector import Gray, Roi
 from pbvs_companion.vision.render import motion_blur_kernel
 
 Array = NDArray[np.float64]
-TEMPLATE_SUFFIX = "+template"
+__all__ = ["TEMPLATE_SUFFIX", "FrameMotion", "TemplateMatcher", "rotation_homography"]
 _MAX_OFFSET_RATE_PX_NS = 1000.0 / 1e9
 
 

@@ -28,8 +28,7 @@ import numpy as np
 from pbvs_companion.messages import Detection
 from pbvs_companion.vision.camera import PinholeCamera
 from pbvs_companion.vision.detector import Detector, Gray, Roi
-from pbvs_companion.vision.template import TEMPLATE_SUFFIX, FrameMotion, TemplateMatcher
-
+from pbvs_companion.vision.template import FrameMotion, TemplateMatcher
 
 # A detection renews a template older than this even when its frame is a little smeared: the
 # perspective changes as the aircraft moves, and a fresh view matches better than a sharp old one.
@@ -224,11 +223,12 @@ class Tracker:
         """
         if self.matcher is None or motion is None:
             return
-        if detection.detector.endswith(TEMPLATE_SUFFIX):
-            # A matched view carries its match error into the template; chained renewals would
-            # let it wander. Only a clear match renews, and only a few times in a row.
-            if detection.quality < _RENEW_MIN_SCORE or self._chained_renewals >= _MAX_CHAINED_RENEWALS:
-                return
+        # A matched view carries its match error into the template; chained renewals would let it
+        # wander. Only a clear match renews, and only a few times in a row.
+        if detection.matched and (
+            detection.quality < _RENEW_MIN_SCORE or self._chained_renewals >= _MAX_CHAINED_RENEWALS
+        ):
+            return
         blur_px = motion.blur_length_px
         template_t_ns = self.matcher.template_t_ns
         # The older the template, the more its perspective is off, and the more smear a fresh view
@@ -238,12 +238,9 @@ class Tracker:
         renew = renew or (age_s * 1e9 > _TEMPLATE_RENEW_NS and blur_px <= self.detect_max_blur_px * (1.0 + 2.0 * age_s))
         if renew:
             self.matcher.remember(gray, detection)
-            matched = detection.detector.endswith(TEMPLATE_SUFFIX)
-            self._chained_renewals = self._chained_renewals + 1 if matched else 0
+            self._chained_renewals = self._chained_renewals + 1 if detection.matched else 0
 
-    def _match_template(
-        self, gray: Gray, t_ns: int, motion: FrameMotion | None, spent_ms: float
-    ) -> Detection | None:
+    def _match_template(self, gray: Gray, t_ns: int, motion: FrameMotion | None, spent_ms: float) -> Detection | None:
         self._last_match_cost = 0.0
         if self.matcher is None or motion is None or not self.matcher.usable(t_ns):
             return None

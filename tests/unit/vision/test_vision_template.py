@@ -75,8 +75,8 @@ def test_unknown_rotation_or_stale_template_gives_nothing():
 def test_prediction_beyond_the_search_window_is_not_taken():
     # The homography says the camera did not turn, but it turned by 3 deg (about 110 px): the
     # landmark is outside the search window and no peak inside may be taken for it.
-    matcher, R0 = _matcher_with_template()
-    R, frame = _render(0.055, 0.0, seed=5)
+    matcher, _R0 = _matcher_with_template()
+    _R, frame = _render(0.055, 0.0, seed=5)
     found = matcher.match(frame.gray, 33_000_000, FrameMotion(np.eye(3), (0.0, 0.0)))
     assert found is None or math.dist(found.center_px, frame.center_px) < 2.5
 
@@ -93,13 +93,15 @@ def test_tracker_skips_detection_in_smeared_frames_and_matches_instead():
     tracker = Tracker(detector, 1920, 1080, budget_ms=50.0, matcher=TemplateMatcher(), detect_max_blur_px=10.0)
     R0, f0 = _render(0.0, 0.0)
     first = tracker.update(f0.gray, 0, None, FrameMotion(None, (1.0, 0.0)))
-    assert first.primary is not None and tracker.template_t_ns == 0
+    assert first.primary is not None
+    assert tracker.template_t_ns == 0
     calls = CountingDetector.calls
     R1, f1 = _render(0.02, -0.01, (25.0, 8.0), seed=6)
     second = tracker.update(f1.gray, 33_000_000, None, FrameMotion(rotation_homography(K, R0, R1), (25.0, 8.0)))
     assert CountingDetector.calls == calls, "a 26 px smear is past detect_max_blur_px: no detector call"
     assert second.state is TrackState.TRACKING
-    assert second.primary is not None and second.primary.detector.endswith(TEMPLATE_SUFFIX)
+    assert second.primary is not None
+    assert second.primary.detector.endswith(TEMPLATE_SUFFIX)
     assert math.dist(second.primary.center_px, f1.center_px) < 2.5
 
 
