@@ -57,6 +57,7 @@ from pbvs_companion.model.declination import declination_rad
 from pbvs_companion.model.geodesy import local_ne_m, offset_ne_to_geodetic
 from pbvs_companion.model.rotation import body_to_ned
 from pbvs_companion.vision.template import FrameMotion, rotation_homography
+from pbvs_companion.vision.tracker import TrackState
 
 _LOGGER = logging.getLogger(__name__)
 _NS = 1_000_000_000
@@ -284,8 +285,15 @@ class Daemon:
             try:
                 shift_px = self._predicted_shift_px(frame.t_exposure_ns)
                 motion = self._frame_motion(frame.t_exposure_ns)
+                expected_px = self._expected_landmark_px(frame.t_exposure_ns)
                 result = await loop.run_in_executor(
-                    self._vision_pool, self.tracker.update, frame.gray, frame.t_exposure_ns, shift_px, motion
+                    self._vision_pool,
+                    self.tracker.update,
+                    frame.gray,
+                    frame.t_exposure_ns,
+                    shift_px,
+                    motion,
+                    expected_px,
                 )
             except Exception:
                 # A detector bug on one frame must not stop the camera: count it and go on.
@@ -345,17 +353,56 @@ class Daemon:
         u, v = project_point(ray_now, self.intrinsics)
         return u - last.center_px[0], v - last.center_px[1]
 
+    def _expected_landmark_px(self, t_exposure_ns: int) -> tuple[float, float] | None:
+        """Where landmark 0 should be in this frame, from the filter's prediction and the attitude."""
+        if self.tracker.state is not TrackState.SEARCHING:
+            return None
+        position = self._coasting_position(t_exposure_ns)
+        R_nc = self.attitude.history.rotation_at(t_exposure_ns)
+        if position is None or R_nc is None:
+            return None
+        ref = self._landmarks[0]
+        north, east = local_ne_m(ref.lat_deg, ref.lon_deg, position[0], position[1])
+        to_landmark_ned = np.array([-north, -east, position[2] - ref.alt_m])
+        ray_cam = R_nc.T @ to_landmark_ned
+        if ray_cam[2] <= 0.1 * np.linalg.norm(ray_cam):
+            return None
+        u, v = project_point(ray_cam, self.intrinsics)
+        if not (0 <= u < self.config.camera.width_px and 0 <= v < self.config.camera.height_px):
+            return None
+        return u, v
+
+    def _camera_displacement_ned_m(self, t_from_ns: int, t_to_ns: int) -> tuple[np.ndarray, float] | None:
+        """How far the camera moved between two nearby instants, and its height at the first.
+
+        From the filter's velocity: over the second or so a template lives, constant velocity is
+        what the filter itself assumes. With it the template is warped by the landmark plane's
+        homography, so range and perspective changes in flight are predicted too.
+        """
+        estimate = self._last_estimate
+        height = self.height.estimate(t_to_ns)
+        if estimate is None or height is None or abs(t_to_ns - estimate.t_ns) > _NS:
+            return None
+        displacement = np.asarray(estimate.vel_ned_m_s, dtype=np.float64) * ((t_to_ns - t_from_ns) / _NS)
+        height_then_m = height.height_above_landmark_m + float(displacement[2])
+        if height_then_m <= 0.5:
+            return None
+        return displacement, height_then_m
+
     def _frame_motion(self, t_exposure_ns: int) -> FrameMotion | None:
         """The camera's rotation since the tracker's template and over this exposure, in pixels."""
         history = self.attitude.history
         R_now = history.rotation_at(t_exposure_ns)
         if R_now is None:
             return None
-        K = self._camera_matrix
+        K = self.pipeline.camera_matrix
         template_t_ns = self.tracker.template_t_ns
         R_then = history.rotation_at(template_t_ns) if template_t_ns is not None else None
         # Without the template's attitude (none yet, or older than the history) only the blur is known.
-        H = rotation_homography(K, R_then, R_now) if R_then is not None else None
+        H = None
+        if R_then is not None:
+            assert template_t_ns is not None
+            H = rotation_homography(K, R_then, R_now, self._camera_displacement_ned_m(template_t_ns, t_exposure_ns))
         half_ns = round(self.config.camera.exposure_ms * 5e5)
         last = self._last_detection
         center = last.center_px if last is not None else (self.intrinsics.cx_px, self.intrinsics.cy_px)
@@ -438,10 +485,12 @@ class Daemon:
         position: tuple[float, float, float] | None = None
         estimate = self._last_estimate
         coasting = self._coasting_position(now_ns)
-        if estimate is not None and now_ns - estimate.t_ns < _POINTING_ESTIMATE_MAX_AGE_S * _NS:
-            position = (estimate.lat_deg, estimate.lon_deg, estimate.alt_m)
-        elif coasting is not None:
+        if coasting is not None:
+            # The filter's prediction carries the aircraft's motion on: at 2 m/s the last fix
+            # alone would be metres off after a second or two.
             position = coasting
+        elif estimate is not None and now_ns - estimate.t_ns < _POINTING_ESTIMATE_MAX_AGE_S * _NS:
+            position = (estimate.lat_deg, estimate.lon_deg, estimate.alt_m)
         elif (
             gnss is not None
             and gnss.fix_type >= 3

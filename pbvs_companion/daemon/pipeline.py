@@ -83,7 +83,7 @@ class EstimationPipeline:
         self.counters = counters if counters is not None else PipelineCounters()
         self._on_range = on_range
         i = intrinsics
-        self._camera_matrix = np.array([[i.fx_px, 0.0, i.cx_px], [0.0, i.fy_px, i.cy_px], [0.0, 0.0, 1.0]])
+        self.camera_matrix = np.array([[i.fx_px, 0.0, i.cx_px], [0.0, i.fy_px, i.cy_px], [0.0, 0.0, 1.0]])
         self._distortion = np.asarray(i.distortion, dtype=float)
         self.landmarks = config.site.landmarks
         self._landmark_by_id = {lm.marker_id: lm for lm in self.landmarks if lm.marker_id is not None}
@@ -138,7 +138,10 @@ class EstimationPipeline:
     def on_detection(self, detection: Detection, landmark: LandmarkConfig) -> FixResult | None:
         """Range-aid the height, compute the fix and filter it; None when no fix could be made."""
         att_history = self.attitude.history
-        self._fuse_range(detection, landmark)
+        if not detection.matched:
+            # A matched detection's corners are the template's, moved by the rotation and the
+            # match: its centre is measured, its apparent size is not, so it says nothing of range.
+            self._fuse_range(detection, landmark)
         height = self.height.estimate(detection.t_ns)
         if height is None:
             self.counters.no_height += 1
@@ -198,7 +201,7 @@ class EstimationPipeline:
             return
         width_m, height_m = self._landmark_size_m(landmark)
         down_cam = R_nc.T @ np.array([0.0, 0.0, 1.0])
-        measured = landmark_range(detection, width_m, height_m, self._camera_matrix, self._distortion, down_cam)
+        measured = landmark_range(detection, width_m, height_m, self.camera_matrix, self._distortion, down_cam)
         if measured is None:
             return
         down_cosine = float((R_nc @ measured.position_cam_m)[2] / measured.range_m)

@@ -53,9 +53,22 @@ class FrameMotion:
         return math.hypot(*self.blur_px)
 
 
-def rotation_homography(K: Array, R_then_nc: Array, R_now_nc: Array) -> Array:
-    """``K R_now^T R_then K^-1``: pixel in the earlier frame -> pixel now, for a far scene."""
-    return K @ R_now_nc.T @ R_then_nc @ np.linalg.inv(K)
+def rotation_homography(
+    K: Array, R_then_nc: Array, R_now_nc: Array, displacement: tuple[Array, float] | None = None
+) -> Array:
+    """Pixel in the earlier frame -> pixel now: ``K R_now^T R_then K^-1`` for a far scene.
+
+    With ``displacement = (d_ned_m, height_then_m)`` (the camera's move since then, and its height
+    above the landmark's level plane then) it is the plane-induced homography instead:
+    ``K R_now^T (I - d e_down^T / h) R_then K^-1``. For a ground point X seen along the ray r from
+    C1 (height h), X - C2 = lambda (r - d r_down / h) with d = C2 - C1; so the landmark's range and
+    perspective change in flight is predicted too, not only the camera's turn.
+    """
+    M = np.eye(3)
+    if displacement is not None:
+        d_ned_m, height_then_m = displacement
+        M = M - np.outer(np.asarray(d_ned_m, dtype=np.float64), [0.0, 0.0, 1.0]) / float(height_then_m)
+    return K @ R_now_nc.T @ M @ R_then_nc @ np.linalg.inv(K)
 
 
 def _apply(H: Array, pts: Array) -> Array:
@@ -98,7 +111,7 @@ class TemplateMatcher:
         margin: float = 0.3,
         min_score: float = 0.6,
         min_peak_gap: float = 0.1,
-        max_age_ns: int = 1_500_000_000,
+        max_age_ns: int = 4_000_000_000,
     ) -> None:
         self.scale = float(scale)
         self.search_px = float(search_px)
@@ -173,7 +186,7 @@ class TemplateMatcher:
             return 0.0
         ph, pw = self._template.patch.shape[:2]
         s2 = self.scale * self.scale
-        search = self.search_px * min(3.0, 1.0 + 0.5 * self._misses)
+        search = self.search_px * min(5.0, 1.0 + 0.5 * self._misses)
         window = (pw + 2 * search) * (ph + 2 * search) * s2
         return 0.5 + 6.0 * window / 1e5
 
@@ -211,6 +224,10 @@ class TemplateMatcher:
         s = self.scale
         tw, th = int(thi[0] - tlo[0]), int(thi[1] - tlo[1])
         self._misses += 1  # until it is found
+        if self._misses >= 3:
+            # Misses in a row: the hint may come from a poor match; trust the prediction alone.
+            self._offset_px = (0.0, 0.0)
+            self._offset_rate_px_ns = (0.0, 0.0)
         # Patch pixels -> template pixels: shift(-tlo) @ shift(hint) @ H @ shift(origin). Warped at
         # full resolution, then reduced exactly as the search window is (INTER_AREA), so both
         # images sample the scene the same way.
@@ -226,8 +243,8 @@ class TemplateMatcher:
             return None
         # The search window in this frame, at working scale.
         h, w = gray.shape[:2]
-        # After a miss the prediction is less sure: search wider (up to three times).
-        search = self.search_px * min(3.0, 1.0 + 0.5 * (self._misses - 1))
+        # After a miss the prediction is less sure: search wider (up to five times).
+        search = self.search_px * min(5.0, 1.0 + 0.5 * (self._misses - 1))
         x0, y0 = math.floor(tlo[0] - search), math.floor(tlo[1] - search)
         x1, y1 = math.ceil(thi[0] + search), math.ceil(thi[1] + search)
         if tlo[0] < 0 or tlo[1] < 0 or thi[0] > w or thi[1] > h:

@@ -34,6 +34,8 @@ from pbvs_companion.vision.template import FrameMotion, TemplateMatcher
 # perspective changes as the aircraft moves, and a fresh view matches better than a sharp old one.
 _TEMPLATE_RENEW_NS = 300_000_000
 _RENEW_MIN_SCORE = 0.85
+# The search region around an expected position: about a third of a 1080p frame each way.
+_EXPECTED_ROI_PX = (900, 640)
 _MAX_CHAINED_RENEWALS = 4
 
 
@@ -127,6 +129,7 @@ class Tracker:
         self._velocity_px_ns = (0.0, 0.0)
         self._tile = 0
         self._last_match_cost = 0.0
+        self._searches = 0
 
     @property
     def state(self) -> TrackState:
@@ -184,11 +187,14 @@ class Tracker:
         t_ns: int,
         shift_px: tuple[float, float] | None = None,
         motion: FrameMotion | None = None,
+        expected_px: tuple[float, float] | None = None,
     ) -> TrackResult:
         """Process one frame. ``shift_px`` is the landmark's predicted image motion since the last
         detection (from the camera's attitude history, or :func:`rotation_pixel_shift`); without it
         the tracker extrapolates the landmark's own image velocity. ``motion`` is the rotation since
-        the template's frame and this frame's blur; without it there is no template matching."""
+        the template's frame and this frame's blur; without it there is no template matching.
+        ``expected_px`` is where the landmark should be (from a position estimate): while
+        searching, every other frame looks there at full resolution instead of the whole frame."""
         acquiring = self._state is TrackState.SEARCHING
         blur_px = motion.blur_length_px if motion is not None else 0.0
         region: Roi | None = None
@@ -196,7 +202,16 @@ class Tracker:
         whole = False
         skipped = True
         if blur_px <= self.detect_max_blur_px:
-            region = self._acquire_region() if acquiring else self._fit(self._track_region(t_ns, shift_px))
+            if not acquiring:
+                region = self._fit(self._track_region(t_ns, shift_px))
+            elif expected_px is not None and self._searches % 2 == 0:
+                # Where the caller's position estimate puts the landmark: a full-resolution ROI
+                # finds a steep, foreshortened board that the reduced whole frame does not.
+                region = self._fit(Roi.around(expected_px, _EXPECTED_ROI_PX[0], _EXPECTED_ROI_PX[1]))
+            else:
+                region = self._acquire_region()
+            if acquiring:
+                self._searches += 1
         if region is not None:
             skipped = False
             cost = self.detector.cost_ms(region.w, region.h)

@@ -123,3 +123,20 @@ def test_rotation_homography_moves_pixels_like_the_camera(blur):
     p = H @ np.array([*f0.center_px, 1.0])
     # The camera did not move, only turn: the homography is exact for the board's centre.
     assert math.dist((p[0] / p[2], p[1] / p[2]), f1.center_px) < 1e-6
+
+
+def test_plane_homography_predicts_the_view_from_a_new_position():
+    # The camera flies 1.5 m north-east and 0.4 m down while turning: the plane-induced homography
+    # maps the board's corners where the renderer puts them; rotation alone does not.
+    R0, f0 = _render(0.0, 0.0)
+    d = np.array([1.06, 1.06, 0.4])
+    pos1 = POS + d
+    az1, tilt1 = math.atan2(-pos1[1], -pos1[0]), math.atan2(math.hypot(pos1[0], pos1[1]), -pos1[2])
+    R1 = camera_to_ned(0.0, tilt1 + 0.01, az1 - 0.02)
+    f1 = render_frame(SCENE, CAMERA, R1, pos1, np.random.default_rng(0))
+    H = rotation_homography(K, R0, R1, (d, -POS[2]))
+    q = np.hstack([np.asarray(f0.corners_px), np.ones((4, 1))]) @ H.T
+    predicted = q[:, :2] / q[:, 2:3]
+    assert np.max(np.linalg.norm(predicted - np.asarray(f1.corners_px), axis=1)) < 1e-6
+    q = np.hstack([np.asarray(f0.corners_px), np.ones((4, 1))]) @ rotation_homography(K, R0, R1).T
+    assert np.max(np.linalg.norm(q[:, :2] / q[:, 2:3] - np.asarray(f1.corners_px), axis=1)) > 20.0
