@@ -1,0 +1,310 @@
+"""Error budget of a simulated run: how much of each fix's error each of the daemon's inputs carries.
+
+Usage: python tools/error_budget.py [--scenario NAME | --config FILE] [--seed N] [--duration S]
+                                    [--json FILE]
+
+It runs ``pbvs-companion sim`` (the real daemon, through the real pty/MAVLink paths) and, per fix,
+compares what the daemon used with the world's truth at that frame's exposure:
+
+* ``attitude``: the camera attitude from the daemon's history at the fix time vs the true R_nc
+  (split into tilt, azimuth and roll);
+* ``height``: the height filter's camera height above the landmark plane vs the true one;
+* ``pixel``: the detected landmark centre vs the rendered truth (``SimCamera.truth_log``);
+* ``body``: the FC's body attitude the lever arm is rotated by vs the true one;
+* ``geometry``: the fix computed from *true* inputs vs the true body position (the model, the lever
+  arm and the geodesy, alone);
+* ``fix`` (the daemon's own fix) and ``estimate`` (the position filter's output, which the report
+  scores) vs the truth.
+
+An input's contribution is the fix from true inputs with that one input replaced by the daemon's,
+minus the fix from true inputs: the error that input alone causes. For each it prints the median
+and p99 of the magnitude (m) and the mean signed component along the landmark-to-UAV direction
+(radial, + = too far out) and across it (lateral, + = clockwise seen from above), with the input's
+own error (median, p99) beside it in its natural unit.
+"""
+
+from __future__ import annotations
+
+import argparse
+import bisect
+import json
+import math
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+from pbvs_companion.model.geodesy import local_ne_m  # noqa: E402
+from pbvs_companion.model.locate import locate  # noqa: E402
+from pbvs_companion.model.rotation import body_to_ned, camera_angles, wrap_pi  # noqa: E402
+
+_NS = 1_000_000_000
+INPUTS = ("attitude", "tilt", "azimuth", "roll", "height", "pixel", "body")
+
+
+@dataclass(slots=True)
+class FixRecord:
+    """One fix: the daemon's inputs and the truth at its exposure."""
+
+    t_ns: int
+    t_s: float
+    truth_ne: tuple[float, float]
+    fix_ne: tuple[float, float]
+    estimate_ne: tuple[float, float] | None
+    contributions: dict[str, tuple[float, float]]
+    geometry_ne: tuple[float, float]
+    input_errors: dict[str, float]
+
+
+@dataclass(slots=True)
+class Capture:
+    """What the hooks collect during the run."""
+
+    poses: dict[int, tuple[np.ndarray, np.ndarray]] = field(default_factory=dict)
+    pose_times: list[int] = field(default_factory=list)
+    records: list[FixRecord] = field(default_factory=list)
+    # (t_s, measured - true, its 1-sigma) of each landmark range (PnP) the height filter was offered
+    ranges: list[tuple[float, float, float]] = field(default_factory=list)
+    skipped: int = 0
+
+
+def _nearest(times: list[int], t_ns: int) -> int | None:
+    if not times:
+        return None
+    i = bisect.bisect_left(times, t_ns)
+    best = min((j for j in (i - 1, i) if 0 <= j < len(times)), key=lambda j: abs(times[j] - t_ns))
+    return times[best]
+
+
+def _ne(result: Any) -> tuple[float, float]:
+    return float(result.north_m), float(result.east_m)
+
+
+def run_budget(scenario: Any) -> tuple[Capture, dict[str, Any]]:
+    """Run the scenario with the budget's hooks; returns the capture and the sim report."""
+    from pbvs_companion.sim.runner import SimOptions, run_simulation
+
+    capture = Capture()
+
+    async def started(*, daemon: Any, emulator: Any, peer: Any, camera: Any, t0_ns: int, world: Any) -> bool:
+        pose_at = camera._pose_at  # the world's true camera pose: logged as it is rendered
+
+        def logged_pose(t_ns: int) -> tuple[np.ndarray, np.ndarray]:
+            pose = pose_at(t_ns)
+            if t_ns not in capture.poses:
+                bisect.insort(capture.pose_times, t_ns)
+            capture.poses[t_ns] = (np.array(pose[0]), np.array(pose[1]))
+            return pose
+
+        camera._pose_at = logged_pose
+        config = daemon.config
+        lever = tuple(config.camera.lever_arm_body_m)
+        intr = daemon.intrinsics
+        ref = daemon._landmarks[0]
+        origin = world.origin
+        detections: dict[int, Any] = {}
+
+        def truth_pixel(t_exposure_ns: int) -> tuple[float, float] | None:
+            for frame in reversed(camera.truth_log):
+                if frame.t_exposure_ns == t_exposure_ns:
+                    return frame.center_px
+                if frame.t_exposure_ns < t_exposure_ns:
+                    break
+            return None
+
+        def fix_of(angles: tuple[float, float, float], height_m: float, pixel: Any, R_nb: Any) -> tuple[float, float]:
+            roll, tilt, az = angles
+            result = locate(
+                ref.lat_deg,
+                ref.lon_deg,
+                ref.alt_m,
+                height_m,
+                tilt,
+                az,
+                roll_rad=roll,
+                pixel_px=pixel,
+                intrinsics=intr,
+                lever_arm_body_m=lever,
+                R_nb=R_nb,
+                model=config.site.geodesy_model,
+            )
+            return local_ne_m(origin.lat_deg, origin.lon_deg, result.lat_deg, result.lon_deg)
+
+        def on_fix(fix: Any) -> None:
+            det = detections.get(fix.t_ns)
+            t_exp = _nearest(capture.pose_times, fix.t_ns)
+            att = daemon.attitude.history.attitude_at(fix.t_ns)
+            height = daemon.height.estimate(fix.t_ns)
+            if det is None or t_exp is None or att is None or height is None or abs(t_exp - fix.t_ns) > 5_000_000:
+                capture.skipped += 1
+                return
+            pixel_true = truth_pixel(t_exp)
+            if pixel_true is None:
+                capture.skipped += 1
+                return
+            R_nc_true, cam_pos = capture.poses[t_exp]
+            t_s = (t_exp - t0_ns) / _NS
+            v = world.vehicle.state(t_s, geodetic=False)
+            true_angles = camera_angles(R_nc_true)
+            d_angles = (att.roll_rad, att.tilt_rad, att.azimuth_rad)
+            true_h = -float(cam_pos[2])
+            vehicle = daemon._vehicle
+            R_nb_d = body_to_ned(vehicle.roll_rad, vehicle.pitch_rad, vehicle.yaw_rad) if vehicle is not None else None
+            try:
+                base = fix_of(true_angles, true_h, pixel_true, v.R_nb)
+                variants = {
+                    "attitude": fix_of(d_angles, true_h, pixel_true, v.R_nb),
+                    "tilt": fix_of((true_angles[0], att.tilt_rad, true_angles[2]), true_h, pixel_true, v.R_nb),
+                    "azimuth": fix_of((true_angles[0], true_angles[1], att.azimuth_rad), true_h, pixel_true, v.R_nb),
+                    "roll": fix_of((att.roll_rad, true_angles[1], true_angles[2]), true_h, pixel_true, v.R_nb),
+                    "height": fix_of(true_angles, height.height_above_landmark_m, pixel_true, v.R_nb),
+                    "pixel": fix_of(true_angles, true_h, det.center_px, v.R_nb),
+                    "body": fix_of(true_angles, true_h, pixel_true, R_nb_d),
+                }
+            except Exception:
+                capture.skipped += 1
+                return
+            truth_ne = (float(v.position_ned_m[0]), float(v.position_ned_m[1]))
+            fix_ne = local_ne_m(origin.lat_deg, origin.lon_deg, fix.lat_deg, fix.lon_deg)
+            capture.records.append(
+                FixRecord(
+                    t_ns=fix.t_ns,
+                    t_s=t_s,
+                    truth_ne=truth_ne,
+                    fix_ne=fix_ne,
+                    estimate_ne=None,
+                    contributions={k: (b[0] - base[0], b[1] - base[1]) for k, b in variants.items()},
+                    geometry_ne=(base[0] - truth_ne[0], base[1] - truth_ne[1]),
+                    input_errors={
+                        "tilt_deg": math.degrees(att.tilt_rad - true_angles[1]),
+                        "azimuth_deg": math.degrees(wrap_pi(att.azimuth_rad - true_angles[2])),
+                        "roll_deg": math.degrees(wrap_pi(att.roll_rad - true_angles[0])),
+                        "height_m": height.height_above_landmark_m - true_h,
+                        "pixel_u_px": det.center_px[0] - pixel_true[0],
+                        "pixel_v_px": det.center_px[1] - pixel_true[1],
+                        "stamp_ms": (fix.t_ns - t_exp) / 1e6,
+                    },
+                )
+            )
+
+        def observer(kind: str, payload: Any) -> None:
+            if kind == "detection":
+                detections.clear()
+                detections[payload.t_ns] = payload
+            elif kind == "fix":
+                on_fix(payload[0])
+            elif kind == "range":
+                t_exp = _nearest(capture.pose_times, payload.t_ns)
+                if t_exp is not None:
+                    true_range = float(np.linalg.norm(capture.poses[t_exp][1]))
+                    t_s = (t_exp - t0_ns) / _NS
+                    capture.ranges.append((t_s, payload.range_m - true_range, payload.sigma_range_m))
+            elif kind == "estimate" and capture.records and capture.records[-1].t_ns == payload.t_ns:
+                # The filter's estimate follows its fix within the same call.
+                capture.records[-1].estimate_ne = local_ne_m(
+                    origin.lat_deg, origin.lon_deg, payload.lat_deg, payload.lon_deg
+                )
+
+        daemon._observers = (*daemon._observers, observer)
+        return False
+
+    options = SimOptions(scenario=scenario, hooks={"started": started})
+    result = run_simulation(options)
+    return capture, result.report
+
+
+def _stats(vectors: np.ndarray, radial_units: np.ndarray) -> dict[str, float]:
+    mag = np.hypot(vectors[:, 0], vectors[:, 1])
+    radial = np.einsum("ij,ij->i", vectors, radial_units)
+    lateral = vectors[:, 1] * radial_units[:, 0] - vectors[:, 0] * radial_units[:, 1]
+    return {
+        "median_m": float(np.median(mag)),
+        "p99_m": float(np.percentile(mag, 99)),
+        "mean_radial_m": float(np.mean(radial)),
+        "mean_lateral_m": float(np.mean(lateral)),
+        "rms_m": float(np.sqrt(np.mean(mag**2))),
+    }
+
+
+def summarise(capture: Capture) -> dict[str, Any]:
+    """Per input: median/p99 of the contribution's magnitude, mean radial/lateral component."""
+    recs = capture.records
+    if not recs:
+        return {"fixes": 0, "skipped": capture.skipped}
+    truth = np.array([r.truth_ne for r in recs])
+    units = truth / np.maximum(np.hypot(truth[:, 0], truth[:, 1]), 1e-9)[:, None]
+    rows: dict[str, dict[str, float]] = {}
+    for name in INPUTS:
+        rows[name] = _stats(np.array([r.contributions[name] for r in recs]), units)
+    rows["geometry"] = _stats(np.array([r.geometry_ne for r in recs]), units)
+    rows["fix"] = _stats(np.array([r.fix_ne for r in recs]) - truth, units)
+    with_est = [i for i, r in enumerate(recs) if r.estimate_ne is not None]
+    if with_est:
+        est = np.array([recs[i].estimate_ne for i in with_est]) - truth[with_est]
+        rows["estimate"] = _stats(est, units[with_est])
+    errors = {
+        key: {
+            "median": float(np.median([r.input_errors[key] for r in recs])),
+            "p99_abs": float(np.percentile(np.abs([r.input_errors[key] for r in recs]), 99)),
+        }
+        for key in recs[0].input_errors
+    }
+    if capture.ranges:
+        r = np.array(capture.ranges)
+        errors["pnp_range_m"] = {
+            "median": float(np.median(r[:, 1])),
+            "p99_abs": float(np.percentile(np.abs(r[:, 1]), 99)),
+        }
+        errors["pnp_sigma_m"] = {"median": float(np.median(r[:, 2])), "p99_abs": float(np.percentile(r[:, 2], 99))}
+    return {"fixes": len(recs), "skipped": capture.skipped, "contributions": rows, "input_errors": errors}
+
+
+def format_summary(summary: dict[str, Any]) -> str:
+    lines = [f"fixes analysed: {summary['fixes']} (skipped {summary['skipped']})"]
+    if not summary["fixes"]:
+        return "\n".join(lines)
+    lines.append(f"{'(m)':<10}{'median':>9}{'p99':>9}{'rms':>9}{'radial':>9}{'lateral':>9}")
+    for name, row in summary["contributions"].items():
+        lines.append(
+            f"{name:<10}{row['median_m']:9.4f}{row['p99_m']:9.4f}{row['rms_m']:9.4f}"
+            f"{row['mean_radial_m']:+9.4f}{row['mean_lateral_m']:+9.4f}"
+        )
+    lines.append("input errors (daemon - truth): median, p99 of |error|")
+    for key, row in summary["input_errors"].items():
+        lines.append(f"  {key:<12}{row['median']:+10.4f}{row['p99_abs']:10.4f}")
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    from pbvs_companion.sim.scenario import load_scenario, with_overrides
+
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    source = parser.add_mutually_exclusive_group()
+    source.add_argument("--scenario", default="paper-sim")
+    source.add_argument("--config", type=Path)
+    parser.add_argument("--seed", type=int)
+    parser.add_argument("--duration", type=float)
+    parser.add_argument("--json", type=Path)
+    args = parser.parse_args(argv)
+    scenario = load_scenario(args.config if args.config is not None else args.scenario)
+    scenario = with_overrides(scenario, duration_s=args.duration, seed=args.seed)
+    capture, report = run_budget(scenario)
+    summary = summarise(capture)
+    summary["scenario"], summary["seed"] = scenario.name, scenario.seed
+    summary["report_error_radius_m"] = report.get("error_radius_m")
+    print(f"error budget: {scenario.name}, seed {scenario.seed}, {scenario.duration_s:g} s")
+    print(format_summary(summary))
+    radius = report.get("error_radius_m") or {}
+    print(f"report: error radius mean {radius.get('mean', math.nan):.4f} m, RMSE {radius.get('rmse', math.nan):.4f} m")
+    if args.json is not None:
+        args.json.write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
