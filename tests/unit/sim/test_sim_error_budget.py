@@ -1,0 +1,67 @@
+"""tools/error_budget.py's statistics: magnitudes, and the radial/lateral split of a bias."""
+
+from __future__ import annotations
+
+import importlib.util
+import math
+import sys
+from pathlib import Path
+
+import pytest
+
+_PATH = Path(__file__).resolve().parents[3] / "tools" / "error_budget.py"
+_spec = importlib.util.spec_from_file_location("error_budget", _PATH)
+assert _spec is not None
+assert _spec.loader is not None
+error_budget = importlib.util.module_from_spec(_spec)
+sys.modules.setdefault("error_budget", error_budget)  # its dataclasses look their module up
+_spec.loader.exec_module(error_budget)
+
+
+def _record(t_s: float, truth_ne: tuple[float, float], height_ne: tuple[float, float]) -> object:
+    zero = (0.0, 0.0)
+    contributions = dict.fromkeys(error_budget.INPUTS, zero)
+    contributions["height"] = height_ne
+    fix = (truth_ne[0] + height_ne[0], truth_ne[1] + height_ne[1])
+    return error_budget.FixRecord(
+        t_ns=int(t_s * 1e9),
+        t_s=t_s,
+        truth_ne=truth_ne,
+        fix_ne=fix,
+        estimate_ne=fix,
+        contributions=contributions,
+        geometry_ne=zero,
+        input_errors={"height_m": 0.1},
+    )
+
+
+def test_an_outward_height_bias_is_radial_wherever_the_uav_is():
+    capture = error_budget.Capture()
+    for k in range(8):
+        bearing = 2.0 * math.pi * k / 8
+        unit = (math.cos(bearing), math.sin(bearing))
+        capture.records.append(_record(k, (15.0 * unit[0], 15.0 * unit[1]), (0.13 * unit[0], 0.13 * unit[1])))
+    summary = error_budget.summarise(capture)
+    height = summary["contributions"]["height"]
+    assert height["median_m"] == pytest.approx(0.13)
+    assert height["mean_radial_m"] == pytest.approx(0.13)
+    assert height["mean_lateral_m"] == pytest.approx(0.0, abs=1e-12)
+    assert summary["contributions"]["fix"]["mean_radial_m"] == pytest.approx(0.13)
+    assert summary["contributions"]["attitude"]["p99_m"] == 0.0
+    assert summary["input_errors"]["height_m"]["median"] == pytest.approx(0.1)
+    assert "height" in error_budget.format_summary(summary)
+
+
+def test_a_clockwise_offset_is_positive_lateral():
+    capture = error_budget.Capture()
+    # UAV due south of the landmark: clockwise (seen from above) about the landmark is west.
+    capture.records.append(_record(0.0, (-15.0, 0.0), (0.0, -0.05)))
+    row = error_budget.summarise(capture)["contributions"]["height"]
+    assert row["mean_lateral_m"] == pytest.approx(0.05)
+    assert row["mean_radial_m"] == pytest.approx(0.0, abs=1e-12)
+
+
+def test_no_fixes_is_reported_not_raised():
+    summary = error_budget.summarise(error_budget.Capture())
+    assert summary["fixes"] == 0
+    assert "fixes analysed: 0" in error_budget.format_summary(summary)
