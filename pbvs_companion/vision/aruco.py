@@ -9,6 +9,7 @@ import numpy as np
 
 from pbvs_companion.messages import Detection
 from pbvs_companion.vision.detector import Gray, Roi, cut, diagonal_center, refine_corners
+from pbvs_companion.vision.outline import refine_outline
 from pbvs_companion.vision.render import aruco_dictionary
 
 # Cost model, measured by tools/vision_bench.py on a 2-core x86 (one thread), p99 with margin:
@@ -125,6 +126,8 @@ class ArucoDetector:
             side_px = float(np.mean(np.linalg.norm(np.roll(full, -1, 0) - full, axis=1)))
             if work.scale < 1.0:
                 full = self._refine_full(gray, full, mid, side_px)
+            # The contour fit's edges lie half a pixel inside the marker's (see vision.outline).
+            full = refine_outline(gray, full, side_px / (self._bits + 2))
             quality = float(np.clip(min(np.linalg.norm(np.roll(full, -1, 0) - full, axis=1)) / 40.0, 0.0, 1.0))
             out.append(
                 Detection(
