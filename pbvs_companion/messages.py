@@ -198,3 +198,11 @@ class VehicleAttitude:
     roll_rad: float
     pitch_rad: float
     yaw_rad: float
+
+
+@dataclass(frozen=True, slots=True)
+class VehicleVelocity:
+    """The flight controller's EKF velocity (from GLOBAL_POSITION_INT), NED."""
+
+    t_ns: int
+    vel_ned_m_s: tuple[float, float, float]

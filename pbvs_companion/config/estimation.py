@@ -33,14 +33,20 @@ class AttitudeConfig(Section):
     mag_soft_iron: tuple[tuple[float, float, float], tuple[float, float, float], tuple[float, float, float]] = (
         _IDENTITY3
     )
-    history_s: float = Field(default=2.0, ge=1.0, le=30.0)
+    history_s: float = Field(
+        default=5.0, ge=1.0, le=30.0, description="attitude kept this long: a vision template's rotation since then"
+    )
     sigma_tilt_deg: float = Field(default=0.25, gt=0.0, le=30.0, description="while aided")
     sigma_azimuth_deg: float = Field(default=0.6, gt=0.0, le=30.0, description="while aided")
     sigma_roll_deg: float = Field(default=0.3, gt=0.0, le=30.0)
     unaided_growth_deg_s: float = Field(default=0.05, ge=0.0, le=10.0, description="sigma growth without aiding")
     gyro_trapezoid: bool = Field(default=True, description="integrate the mean of consecutive gyro samples")
+    external_accel: Literal["off", "fc_velocity"] = Field(
+        default="fc_velocity",
+        description="reference the accelerometer to gravity alone, with the FC's velocity differentiated",
+    )
     external_accel_timeout_s: float = Field(
-        default=0.2, gt=0.0, le=10.0, description="hold a set_external_acceleration value at most this long"
+        default=0.5, gt=0.0, le=10.0, description="hold a set_external_acceleration value at most this long"
     )
     joints_fc_max_disagreement_deg: float = Field(default=3.0, gt=0.0, le=90.0)
 

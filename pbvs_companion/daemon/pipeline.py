@@ -24,6 +24,7 @@ from pbvs_companion.errors import InputError
 from pbvs_companion.estimation.attitude import make_attitude_estimator
 from pbvs_companion.estimation.fix import compute_fix
 from pbvs_companion.estimation.height import HeightEstimator
+from pbvs_companion.estimation.kinematic import VelocityDifferentiator
 from pbvs_companion.estimation.position_filter import Outcome, PositionFilter
 from pbvs_companion.messages import (
     BaroSample,
@@ -34,6 +35,7 @@ from pbvs_companion.messages import (
     ImuSample,
     PositionEstimate,
     VehicleAttitude,
+    VehicleVelocity,
 )
 from pbvs_companion.model.camera import Intrinsics
 from pbvs_companion.model.rotation import body_to_ned
@@ -92,6 +94,7 @@ class EstimationPipeline:
         self.height = HeightEstimator(config.estimation.height, ref.alt_m)
         self.filter = PositionFilter(config.estimation.filter, ref.lat_deg, ref.lon_deg, ref.alt_m)
         self.vehicle: VehicleAttitude | None = None
+        self._accel_from_velocity = VelocityDifferentiator()
         self._takeoff_pending = config.estimation.height.reference == "takeoff"
 
     # --- sensor inputs --------------------------------------------------------------------------
@@ -117,6 +120,17 @@ class EstimationPipeline:
 
     def on_vehicle_attitude(self, attitude: VehicleAttitude) -> None:
         self.vehicle = attitude
+
+    def on_vehicle_velocity(self, velocity: VehicleVelocity) -> None:
+        """The FC's velocity: its derivative is the acceleration the accelerometer must not take for tilt."""
+        if self.config.estimation.attitude.external_accel != "fc_velocity":
+            return
+        setter = getattr(self.attitude, "set_external_acceleration", None)
+        if setter is None:
+            return  # the paper's and the joints attitude modes have no accelerometer reference
+        accel = self._accel_from_velocity.update(velocity.t_ns, velocity.vel_ned_m_s)
+        if accel is not None:
+            setter(accel[0], accel[1])
 
     # --- detections -----------------------------------------------------------------------------
 

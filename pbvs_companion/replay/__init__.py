@@ -40,6 +40,7 @@ from pbvs_companion.messages import (
     ImuSample,
     PositionEstimate,
     VehicleAttitude,
+    VehicleVelocity,
 )
 from pbvs_companion.model.geodesy import local_ne_m
 from pbvs_companion.sim.report import RunTrace, build_report, summary_stats
@@ -49,7 +50,7 @@ _NS = 1_000_000_000
 # at most this far past the ends: GNSS streams at 1-10 Hz, the simulator's truth at 20 Hz.
 _MAX_TRUTH_GAP_S = 0.2
 _MAX_GNSS_GAP_S = 1.5
-_INPUT_KINDS = frozenset({"ImuSample", "BaroSample", "GnssReport", "VehicleAttitude", "Detection"})
+_INPUT_KINDS = frozenset({"ImuSample", "BaroSample", "GnssReport", "VehicleAttitude", "VehicleVelocity", "Detection"})
 # Config keys a replay re-runs (by dotted prefix); the others (tracker, servo, FC output, daemon)
 # acted in flight and their effect is the recording's.
 REPLAYED_KEYS: tuple[str, ...] = (
@@ -268,6 +269,8 @@ def replay_file(path: Path, *, override: dict[str, Any] | None = None) -> Replay
                         gnss.append((t_ns, message.lat_deg, message.lon_deg, is_good(message, monitor_cfg)))
                 elif isinstance(message, VehicleAttitude):
                     pipeline.on_vehicle_attitude(message)
+                elif isinstance(message, VehicleVelocity):
+                    pipeline.on_vehicle_velocity(message)
                 elif isinstance(message, Detection):
                     landmark = pipeline.landmark_for(message)
                     if landmark is not None:

@@ -1,0 +1,92 @@
+"""The vehicle's kinematic acceleration from the flight controller's velocity, for the AHRS.
+
+The camera's accelerometer measures ``a - g``: while the aircraft accelerates (1.5 m/s^2 on
+`paper-field`'s legs, gusts on top) the AHRS takes part of ``a`` for gravity and the camera's tilt
+reads wrong by up to ``atan(a / g)`` (GUIDE.md: accelerometer tilt under acceleration). At a
+70 deg tilt every 0.1 deg of tilt is 0.1 m of fix error 5 m up. The FC's EKF velocity (inertial,
+aided by GNSS or by our own fixes) differentiated over a few samples gives ``a``; the AHRS then
+references its accelerometer to ``f - R_cn a`` (``AhrsEstimator.set_external_acceleration``).
+
+Pure: samples in, an estimate out; the caller passes host times.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import numpy as np
+from numpy.typing import NDArray
+
+
+class VelocityDifferentiator:
+    """Acceleration (NED, m/s^2) from velocity samples: a finite difference, low-passed.
+
+    ``min_interval_s``: the difference spans at least this much (a centimetre-per-second quantum
+    over 0.15 s is 0.07 m/s^2 of noise). A gap longer than ``max_interval_s`` restarts it. An
+    acceleration beyond ``max_accel_m_s2`` is not a multirotor's: it is dropped (a velocity
+    reset in the EKF, a glitch) and counted.
+    """
+
+    def __init__(
+        self,
+        *,
+        min_interval_s: float = 0.15,
+        max_interval_s: float = 1.0,
+        lowpass_hz: float = 2.0,
+        max_accel_m_s2: float = 8.0,
+    ) -> None:
+        self.min_interval_ns = round(min_interval_s * 1e9)
+        self.max_interval_ns = round(max_interval_s * 1e9)
+        self.lowpass_hz = float(lowpass_hz)
+        self.max_accel_m_s2 = float(max_accel_m_s2)
+        self._samples: list[tuple[int, NDArray[np.float64]]] = []
+        self._accel: NDArray[np.float64] | None = None
+        self._accel_t_ns: int | None = None
+        self.rejected = 0
+
+    def reset(self) -> None:
+        self._samples.clear()
+        self._accel = None
+        self._accel_t_ns = None
+
+    def update(self, t_ns: int, vel_ned_m_s: Sequence[float]) -> tuple[int, NDArray[np.float64]] | None:
+        """Add one velocity sample; returns ``(t_ns, accel_ned)`` once there is an estimate.
+
+        The estimate's time is the middle of the difference's span: that is the instant a finite
+        difference measures.
+        """
+        v = np.asarray(vel_ned_m_s, dtype=np.float64)
+        if v.shape != (3,) or not np.all(np.isfinite(v)):
+            self.rejected += 1
+            return None
+        if self._samples and (t_ns <= self._samples[-1][0] or t_ns - self._samples[-1][0] > self.max_interval_ns):
+            if t_ns <= self._samples[-1][0]:
+                self.rejected += 1
+                return None
+            self.reset()
+        self._samples.append((t_ns, v))
+        # Keep the newest sample that is at least min_interval_s older than this one, and nothing older.
+        while len(self._samples) > 2 and t_ns - self._samples[1][0] >= self.min_interval_ns:
+            self._samples.pop(0)
+        t0, v0 = self._samples[0]
+        span_ns = t_ns - t0
+        if span_ns < self.min_interval_ns:
+            return None
+        raw = (v - v0) / (span_ns * 1e-9)
+        if not np.linalg.norm(raw) <= self.max_accel_m_s2:
+            # A step in the velocity (an EKF reset): differences across it mean nothing. Start
+            # again from this sample.
+            self.rejected += 1
+            self.reset()
+            self._samples.append((t_ns, v))
+            return None
+        mid_ns = t0 + span_ns // 2
+        if self._accel is None or self._accel_t_ns is None:
+            self._accel = raw
+        else:
+            dt_s = max(0.0, (mid_ns - self._accel_t_ns) * 1e-9)
+            alpha = 1.0 - math.exp(-2.0 * math.pi * self.lowpass_hz * dt_s)
+            self._accel = self._accel + alpha * (raw - self._accel)
+        self._accel_t_ns = mid_ns
+        return mid_ns, self._accel.copy()
