@@ -51,6 +51,7 @@ from pbvs_companion.messages import (
     PositionEstimate,
     RateCommand,
     VehicleAttitude,
+    VehicleVelocity,
 )
 from pbvs_companion.model.camera import Intrinsics, normalize_pixel, project_point
 from pbvs_companion.model.declination import declination_rad
@@ -148,6 +149,7 @@ class Daemon:
             on_output=self._on_output,
             signing_key=_signing_key(config),
         )
+        self.fc.on_message(self._on_fc_message)
         self.frames: FrameSource = frame_source or VideoCaptureSource(
             config.camera.source,
             latency_ms=config.camera.latency_ms,
@@ -257,6 +259,14 @@ class Daemon:
         if self._recorder is not None:
             self._recorder.record(report)
         self._notify("gnss", report)
+
+    def _on_fc_message(self, msg: Any, t_ns: int) -> None:
+        if msg.get_type() != "GLOBAL_POSITION_INT":
+            return
+        velocity = VehicleVelocity(t_ns, (msg.vx / 100.0, msg.vy / 100.0, msg.vz / 100.0))
+        self.pipeline.on_vehicle_velocity(velocity)
+        if self._recorder is not None:
+            self._recorder.record(velocity)
 
     def _on_vehicle_attitude(self, attitude: VehicleAttitude) -> None:
         self._vehicle = attitude
@@ -468,6 +478,7 @@ class Daemon:
             return
         _LOGGER.info("gimbal mode %s -> %s", change.old.name, change.new.name)
         self._event("mode", t_ns=change.t_ns, previous=change.old.name, mode=change.new.name)
+        self._notify("mode", change)
         if change.new is Mode.SEARCH:
             self.servo.reset()
 

@@ -122,6 +122,7 @@ class _Truth:
     lon_deg: float = 149.165230
     alt_m: float = 584.0
     vel_ned_m_s: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    ekf_vel_ned_m_s: tuple[float, float, float] | None = None
     roll_rad: float = 0.0
     pitch_rad: float = 0.0
     yaw_rad: float = 0.0
@@ -268,6 +269,10 @@ class AutopilotPeer:
         """The vehicle's true position (GPS_RAW_INT and GLOBAL_POSITION_INT report it)."""
         self._truth.lat_deg, self._truth.lon_deg, self._truth.alt_m = lat_deg, lon_deg, alt_m
         self._truth.vel_ned_m_s = vel_ned_m_s
+
+    def set_ekf_velocity(self, vel_ned_m_s: tuple[float, float, float] | None) -> None:
+        """The velocity GLOBAL_POSITION_INT reports (an EKF's, inertial); None: the GNSS velocity."""
+        self._truth.ekf_vel_ned_m_s = vel_ned_m_s
 
     def set_attitude(self, roll_rad: float, pitch_rad: float, yaw_rad: float) -> None:
         """The vehicle's true attitude (ATTITUDE reports it)."""
@@ -421,7 +426,7 @@ class AutopilotPeer:
             )
         elif msg_id == mavlink2.MAVLINK_MSG_ID_GLOBAL_POSITION_INT:
             lat, lon = offset_position(t.lat_deg, t.lon_deg, *self._ekf_offset_ne_m)
-            vn, ve, vd = t.vel_ned_m_s
+            vn, ve, vd = t.ekf_vel_ned_m_s if t.ekf_vel_ned_m_s is not None else t.vel_ned_m_s
             rel_mm = round((t.alt_m - (self.home.alt_m if self.home else t.alt_m)) * 1000)
             self.send(
                 mavlink2.MAVLink_global_position_int_message(

@@ -241,6 +241,7 @@ def replay_file(path: Path, *, override: dict[str, Any] | None = None) -> Replay
     recorded: list[tuple[int, PositionEstimate]] = []
     truth: list[tuple[int, float, float, float, float]] = []
     gnss: list[tuple[int, float, float, bool]] = []
+    first_track_ns: int | None = None
     frames: list[tuple[int, bool]] = []
     transitions: list[tuple[int, bool]] = []
     latencies_ms: list[float] = []
@@ -290,6 +291,8 @@ def replay_file(path: Path, *, override: dict[str, Any] | None = None) -> Replay
                 truth.append((t_ns, float(record["north_m"]), float(record["east_m"]), vn, ve))
             elif kind == "frame_result":
                 frames.append((t_ns, int(record.get("detections", 0)) > 0))
+            elif kind == "mode" and record.get("mode") == "TRACK" and first_track_ns is None:
+                first_track_ns = t_ns
             elif kind == "truncated":
                 state.capped = True  # the recorder reached its size cap and stopped here
             elif kind == "fc_tx" and isinstance(record.get("estimate_t_ns"), int):
@@ -357,6 +360,7 @@ def replay_file(path: Path, *, override: dict[str, Any] | None = None) -> Replay
         gnss_t_s=gnss_t,
         gnss_north_m=gnss_ne[:, 0],
         gnss_east_m=gnss_ne[:, 1],
+        first_track_t_s=None if first_track_ns is None else (first_track_ns - t0_ns) / _NS,
     )
     report = build_report(trace)
     report["replay"] = {

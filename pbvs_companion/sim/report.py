@@ -92,6 +92,7 @@ class RunTrace:
     servo_t_s: FloatArray = field(default_factory=_empty)
     servo_error_px: FloatArray = field(default_factory=lambda: np.empty((0, 2)))
     servo_step_t_s: float | None = None
+    first_track_t_s: float | None = None
     servo_tolerance_px: float = 5.0
 
 
@@ -186,7 +187,10 @@ def build_report(trace: RunTrace) -> dict[str, Any]:
     """The ``--report`` JSON object of issue 7 (JSON-safe: missing figures are None)."""
     frame_t = np.asarray(trace.frame_t_s, dtype=float)
     locked = np.asarray(trace.frame_locked, dtype=bool)
-    first_lock = float(frame_t[np.argmax(locked)]) if locked.any() else math.inf
+    # Lock is the visual servo's: the gimbal confirmed on the landmark (TRACK), not a first glimpse
+    # of it while the gimbal still slews. Without mode information, the first detection.
+    first_seen = float(frame_t[np.argmax(locked)]) if locked.any() else math.inf
+    first_lock = trace.first_track_t_s if trace.first_track_t_s is not None else first_seen
     after_lock = frame_t >= first_lock
     lock_fraction = float(np.mean(locked[after_lock])) if after_lock.any() else 0.0
     if frame_t.size >= 2 and frame_t[-1] > frame_t[0]:
@@ -213,6 +217,8 @@ def build_report(trace: RunTrace) -> dict[str, Any]:
         "duration_s": _num(trace.duration_s),
         "fixes": int(radius.size),
         "lock_fraction": _num(lock_fraction),
+        "first_detection_s": _num(first_seen),
+        "first_lock_s": _num(first_lock),
         "frame_rate_hz": _num(frame_rate),
         "latency_ms": {
             "p50": _num(np.percentile(latency, 50.0)) if latency.size else None,
@@ -269,7 +275,8 @@ def format_report(report: dict[str, Any], *, command: str = "sim") -> str:
     nees = report["nees_mean"]
     lines += [
         "",
-        f"lock fraction   {report['lock_fraction']:.4f}",
+        f"lock fraction   {report['lock_fraction']:.4f}   (frames with the landmark found, after the servo "
+        f"first locked at {report['first_lock_s'] if report['first_lock_s'] is not None else float('nan'):.1f} s)",
         f"frame rate      {report['frame_rate_hz']:.1f} Hz   (paper: 15.4 fps)",
         f"latency         {lat_text}   (paper: 300 ms link)",
         f"predicted 1σ    {'n/a' if sigma is None else f'{sigma:.3f} m'} (filter's mean radius; "

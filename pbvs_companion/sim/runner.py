@@ -29,6 +29,7 @@ from numpy.typing import NDArray
 from pbvs_companion import clock
 from pbvs_companion.config import PbvsConfig, parse_config
 from pbvs_companion.config.gimbal import GimbalConfig, GimbalEmulatorConfig
+from pbvs_companion.control.modes import Mode
 from pbvs_companion.daemon.app import Daemon
 from pbvs_companion.daemon.recorder import Recorder
 from pbvs_companion.errors import InputError
@@ -58,6 +59,9 @@ _TRUTH_PLOT_HZ = 10.0
 _TRUTH_RECORD_HZ = 20.0
 # The peer is told the vehicle's state this often: ATTITUDE streams at up to 50 Hz.
 _PEER_UPDATE_HZ = 50.0
+# The simulated FC's EKF velocity error: 1-sigma and correlation time.
+_EKF_VEL_SIGMA_M_S = 0.05
+_EKF_VEL_TAU_S = 2.0
 # --truth-from-fc: the FC's first SIMSTATE must arrive within this long of the sim starting.
 _FC_TRUTH_WAIT_S = 60.0
 
@@ -223,6 +227,7 @@ class _Collector:
         self.detections: list[Detection] = []
         self.engaged: list[tuple[float, bool]] = []
         self.frames_detected: dict[int, bool] = {}
+        self.first_track_t_s: float | None = None
 
     def __call__(self, kind: str, payload: Any) -> None:
         if kind == "estimate":
@@ -239,6 +244,8 @@ class _Collector:
             self.detections.append(payload)
         elif kind == "transition":
             self.engaged.append(((payload["t_ns"] - self.t0_ns) / _NS, bool(payload["engaged"])))
+        elif kind == "mode" and payload.new is Mode.TRACK and self.first_track_t_s is None:
+            self.first_track_t_s = (payload.t_ns - self.t0_ns) / _NS
 
 
 def build_daemon_config(
@@ -387,11 +394,18 @@ async def simulate(options: SimOptions) -> SimResult:
         period = 1.0 / _PEER_UPDATE_HZ
         gnss_period = 1.0 / scenario.gnss.rate_hz
         next_gnss = 0.0
+        # The FC's EKF velocity is inertial: the truth with a slowly wandering error (first-order
+        # Gauss-Markov), not the GNSS receiver's noisy velocity.
+        ekf_rng = noise.stream(scenario.seed, "fc-ekf-velocity")
+        keep = math.exp(-period / _EKF_VEL_TAU_S)
+        ekf_err = np.zeros(3)
         while True:
             t_s = (clock.monotonic_ns() - t0_ns) / _NS
             v = world.vehicle.state(t_s, geodetic=False)
             assert peer is not None
             peer.set_attitude(v.roll_rad, v.pitch_rad, v.yaw_rad)
+            ekf_err = keep * ekf_err + _EKF_VEL_SIGMA_M_S * math.sqrt(1.0 - keep * keep) * ekf_rng.standard_normal(3)
+            peer.set_ekf_velocity(tuple(float(x) for x in np.asarray(v.velocity_ned_m_s) + ekf_err))
             if t_s >= next_gnss:
                 fix = world.gnss.fix(t_s)
                 peer.set_truth(fix.lat_deg, fix.lon_deg, fix.alt_m, fix.velocity_ned_m_s)
@@ -521,6 +535,7 @@ def _trace(
         servo_t_s=servo_t,
         servo_error_px=servo_err,
         servo_step_t_s=scenario.servo_step.at_s if scenario.servo_step is not None else None,
+        first_track_t_s=collector.first_track_t_s,
     )
 
 

@@ -36,7 +36,7 @@ _TEMPLATE_RENEW_NS = 300_000_000
 _RENEW_MIN_SCORE = 0.85
 # The search region around an expected position: about a third of a 1080p frame each way.
 _EXPECTED_ROI_PX = (900, 640)
-_MAX_CHAINED_RENEWALS = 4
+_MAX_CHAINED_RENEWALS = 30
 
 
 class TrackState(enum.Enum):

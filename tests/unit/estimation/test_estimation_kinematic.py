@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import numpy as np
@@ -42,7 +43,7 @@ def test_the_estimate_is_stamped_mid_span_and_follows_a_step():
         if got is not None:
             stamps.append(got[0])
             values.append(got[1][0])
-    assert all(b > a for a, b in zip(stamps, stamps[1:], strict=False))
+    assert all(b > a for a, b in itertools.pairwise(stamps))
     assert stamps[-1] < round(5.9 * _NS)  # mid-span, not the newest sample's time
     assert abs(values[-1] - 1.5) < 0.02, "settled on the step within 4 s"
     assert abs(values[5]) < 1e-9, "no acceleration before the step"
@@ -59,8 +60,10 @@ def test_garbage_gaps_and_glitches_are_dropped():
     assert diff.update(round(0.2 * _NS), (10.0, 0.0, 0.0)) is None  # 50 m/s^2: an EKF reset
     # Differences start again after the step, not across it.
     got = diff.update(round(0.4 * _NS), (10.2, 0.0, 0.0))
-    assert got is not None and abs(got[1][0] - 1.0) < 1e-9
+    assert got is not None
+    assert abs(got[1][0] - 1.0) < 1e-9
     # A 3 s silence restarts the difference: no estimate from across the gap.
     assert diff.update(round(3.2 * _NS), (0.0, 0.0, 0.0)) is None
     got = diff.update(round(3.4 * _NS), (0.2, 0.0, 0.0))
-    assert got is not None and abs(got[1][0] - 1.0) < 1e-9
+    assert got is not None
+    assert abs(got[1][0] - 1.0) < 1e-9

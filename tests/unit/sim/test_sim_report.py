@@ -24,6 +24,8 @@ TOP_KEYS = {
     "duration_s",
     "fixes",
     "lock_fraction",
+    "first_detection_s",
+    "first_lock_s",
     "frame_rate_hz",
     "latency_ms",
     "offset_north_m",
@@ -192,3 +194,17 @@ def test_text_is_laid_out_like_table_2_with_the_papers_figures():
     assert "lock fraction" in text
     assert "frame rate" in text
     assert "latency" in text
+
+
+def test_lock_counts_from_the_servos_first_track_not_a_first_glimpse():
+    # Seen once at t = 0.0 while slewing, then not until 0.5; the servo locked (TRACK) at 0.55.
+    locked = np.arange(20) / 10.0 >= 0.45
+    locked[0] = True
+    glimpse = build_report(_trace(frame_locked=locked))
+    assert glimpse["first_lock_s"] == pytest.approx(0.0)
+    assert glimpse["lock_fraction"] == pytest.approx(16.0 / 20.0)
+    tracked = build_report(_trace(frame_locked=locked, first_track_t_s=0.55))
+    assert tracked["first_detection_s"] == pytest.approx(0.0)
+    assert tracked["first_lock_s"] == pytest.approx(0.55)
+    assert tracked["lock_fraction"] == pytest.approx(1.0)  # frames 0.6..1.9 all locked
+    assert tracked["fixes"] == 2  # the fix at 0.5 is before the lock
