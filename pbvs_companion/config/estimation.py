@@ -94,6 +94,12 @@ class FilterConfig(Section):
     initial_velocity_sigma_m_s: float = Field(default=3.0, gt=0.0, le=100.0)
     reset_after_rejections: int = Field(default=8, ge=2, le=1000, description="consecutive gate rejections")
     max_fix_age_s: float = Field(default=0.5, gt=0.0, le=10.0, description="older fixes are dropped")
+    error_correlation_s: float = Field(
+        default=0.5,
+        ge=0.0,
+        le=60.0,
+        description="fix errors (attitude, height) are this correlated in time: at most one fix's information per interval",
+    )
 
 
 class EstimationConfig(Section):

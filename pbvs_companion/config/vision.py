@@ -41,6 +41,6 @@ class VisionConfig(Section):
     template_max_age_s: float = Field(
         default=4.0, gt=0.0, le=60.0, description="the plane homography keeps a template good for seconds"
     )
-    template_min_score: float = Field(default=0.6, ge=0.0, le=1.0, description="normalised cross-correlation")
+    template_min_score: float = Field(default=0.5, ge=0.0, le=1.0, description="normalised cross-correlation")
     template_search_px: float = Field(default=40.0, ge=4.0, le=500.0, description="search beyond the prediction")
     template_sigma_px: float = Field(default=1.0, gt=0.0, le=50.0, description="1-sigma of a matched centre, per axis")

@@ -175,7 +175,13 @@ class PositionFilter:
                 self._initialise(fix, z, R)
                 return Outcome.RESET
             return Outcome.REJECTED
-        self.kf.update(z.reshape(-1, 1), R=R)  # filterpy's update is the Joseph form
+        # Consecutive fixes share their attitude and height errors (they wander over a fraction of
+        # a second): at 30 fixes/s, taking each as independent would make the filter ten times
+        # too sure of itself. Spread one fix's information over the correlation time instead;
+        # the gate above still judges each fix by its own covariance.
+        dt_s = (fix.t_ns - self._last_accept_t_ns) * 1e-9
+        inflation = max(1.0, self.config.error_correlation_s / dt_s) if dt_s > 0.0 else 1.0
+        self.kf.update(z.reshape(-1, 1), R=R * inflation)  # filterpy's update is the Joseph form
         self.counters.accepted += 1
         self._consecutive_rejections = 0
         self._last_accept_t_ns = fix.t_ns

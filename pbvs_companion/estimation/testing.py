@@ -351,11 +351,16 @@ def position_filter_monte_carlo(
     outlier_rate: float = 0.05,
     seed: int = 0,
     accel_psd_m2_s3: float = 0.5,
+    error_correlation_s: float = 0.0,
+    fix_error_tau_s: float = 0.0,
 ) -> FilterMonteCarlo:
     """NEES/NIS consistency of the position filter on truth drawn from its own CV model.
 
     Fix covariances are anisotropic like real fixes (range sigma 0.3-1.0 m, lateral 0.1-0.4 m,
     random bearing); outliers are displaced 5-30 m in a random direction, from the fourth fix on.
+    ``fix_error_tau_s`` > 0 makes the fix errors first-order Gauss-Markov with that correlation
+    time (as attitude and height errors are) instead of white; ``error_correlation_s`` is the
+    filter's setting.
     """
     from pbvs_companion.config.estimation import FilterConfig
     from pbvs_companion.estimation.chi2 import chi2_ppf
@@ -365,7 +370,7 @@ def position_filter_monte_carlo(
 
     ref_lat, ref_lon = 26.054807, 119.198058
     rng = np.random.default_rng(seed)
-    cfg = FilterConfig(accel_psd_m2_s3=accel_psd_m2_s3)
+    cfg = FilterConfig(accel_psd_m2_s3=accel_psd_m2_s3, error_correlation_s=error_correlation_s)
     dt = 1.0 / rate_hz
     q = accel_psd_m2_s3
     Q1 = q * np.array([[dt**3 / 3.0, dt**2 / 2.0], [dt**2 / 2.0, dt]])
@@ -378,6 +383,8 @@ def position_filter_monte_carlo(
         filt = PositionFilter(cfg, ref_lat, ref_lon, 10.0)
         pos = rng.uniform(-15.0, 15.0, 2)
         vel = rng.normal(0.0, 1.0, 2)
+        keep = math.exp(-dt / fix_error_tau_s) if fix_error_tau_s > 0.0 else 0.0
+        unit_error = rng.normal(size=2)
         for k in range(steps):
             if k > 0:
                 for axis in range(2):
@@ -387,7 +394,15 @@ def position_filter_monte_carlo(
             bearing = rng.uniform(0.0, 2.0 * math.pi)
             rot = np.array([[math.cos(bearing), -math.sin(bearing)], [math.sin(bearing), math.cos(bearing)]])
             R = rot @ np.diag([rng.uniform(0.3, 1.0) ** 2, rng.uniform(0.1, 0.4) ** 2]) @ rot.T
-            z = pos + np.linalg.cholesky(R) @ rng.normal(size=2)
+            if keep > 0.0:
+                # Correlated errors: one covariance per run, a Gauss-Markov unit error through it.
+                if k == 0:
+                    R_run = R
+                R = R_run
+                unit_error = keep * unit_error + math.sqrt(1.0 - keep * keep) * rng.normal(size=2)
+            else:
+                unit_error = rng.normal(size=2)
+            z = pos + np.linalg.cholesky(R) @ unit_error
             is_outlier = k >= 3 and rng.random() < outlier_rate
             if is_outlier:
                 direction = rng.uniform(0.0, 2.0 * math.pi)

@@ -109,7 +109,7 @@ class TemplateMatcher:
         scale: float = 0.5,
         search_px: float = 40.0,
         margin: float = 0.3,
-        min_score: float = 0.6,
+        min_score: float = 0.5,
         min_peak_gap: float = 0.1,
         max_age_ns: int = 4_000_000_000,
     ) -> None:
@@ -290,4 +290,6 @@ class TemplateMatcher:
         exclude = max(2, round((0.5 * side_px / 10.0 + 0.5 * blur_px) * self.scale))
         masked = res.copy()
         masked[max(0, by - exclude) : by + exclude + 1, max(0, bx - exclude) : bx + exclude + 1] = -1.0
-        return best - float(masked.max()) >= self.min_peak_gap
+        gap = best - float(masked.max())
+        # A near-perfect peak only needs to stand clear of the rest; a middling one by a margin.
+        return gap >= (0.03 if best >= 0.9 else self.min_peak_gap)

@@ -33,7 +33,7 @@ from pbvs_companion.vision.template import FrameMotion, TemplateMatcher
 # A detection renews a template older than this even when its frame is a little smeared: the
 # perspective changes as the aircraft moves, and a fresh view matches better than a sharp old one.
 _TEMPLATE_RENEW_NS = 300_000_000
-_RENEW_MIN_SCORE = 0.85
+_RENEW_MIN_SCORE = 0.7
 # The search region around an expected position: about a third of a 1080p frame each way.
 _EXPECTED_ROI_PX = (900, 640)
 _MAX_CHAINED_RENEWALS = 30

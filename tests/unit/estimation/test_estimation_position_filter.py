@@ -46,7 +46,7 @@ def test_nees_consistent_over_200_runs_with_5_percent_outliers() -> None:
 
 
 def test_velocity_estimate_and_geodetic_output() -> None:
-    filt = PositionFilter(FilterConfig(), *REF)
+    filt = PositionFilter(FilterConfig(error_correlation_s=0.0), *REF)
     rng = np.random.default_rng(0)
     for k in range(100):
         t = k / 10.0
@@ -94,7 +94,7 @@ def test_gate_rejects_then_resets_after_a_run_of_rejections() -> None:
 
 
 def test_out_of_order_and_invalid_fixes_are_counted_and_dropped() -> None:
-    filt = PositionFilter(FilterConfig(), *REF)
+    filt = PositionFilter(FilterConfig(error_correlation_s=0.0), *REF)
     filt.update(_fix(1.0, 0.0, 0.0))
     assert filt.update(_fix(0.5, 0.0, 0.0)) is Outcome.OUT_OF_ORDER
     bad = Fix(round(1.1e9), 0, REF[0], REF[1], 12.0, 0.0, 0.0, (math.nan, 0.0, 0.0, 1.0))
@@ -104,7 +104,7 @@ def test_out_of_order_and_invalid_fixes_are_counted_and_dropped() -> None:
 
 
 def test_track_down_estimates_altitude() -> None:
-    filt = PositionFilter(FilterConfig(track_down=True), *REF)
+    filt = PositionFilter(FilterConfig(track_down=True, error_correlation_s=0.0), *REF)
     for k in range(50):
         filt.update(_fix(k * 0.1, 1.0, 2.0, alt_m=13.5 + 0.5 * k * 0.1))
     est = filt.estimate(round(4.9e9))
@@ -112,3 +112,16 @@ def test_track_down_estimates_altitude() -> None:
     assert est.alt_m == pytest.approx(13.5 + 0.5 * 4.9, abs=0.2)
     assert est.vel_ned_m_s[2] == pytest.approx(-0.5, abs=0.2)  # climbing: down velocity negative
     assert est.sigma_down_m < 0.2
+
+
+def test_time_correlated_fix_errors_keep_the_filter_honest_only_with_decorrelation() -> None:
+    # 30 fixes/s whose errors wander with a 0.5 s correlation time (as attitude and height do):
+    # taken as independent the filter is several times too sure of itself (NEES >> 4); with
+    # error_correlation_s it stays near the ideal 4 (two positions and two velocities).
+    kw = {"runs": 60, "steps": 240, "rate_hz": 30.0, "outlier_rate": 0.0, "fix_error_tau_s": 0.5, "seed": 4}
+    naive = position_filter_monte_carlo(error_correlation_s=0.0, **kw)
+    honest = position_filter_monte_carlo(error_correlation_s=0.5, **kw)
+    naive_nees = float(np.mean(naive.mean_nees[30:]))
+    honest_nees = float(np.mean(honest.mean_nees[30:]))
+    assert naive_nees > 10.0, naive_nees
+    assert 1.5 < honest_nees < 8.0, honest_nees
