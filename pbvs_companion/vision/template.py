@@ -91,9 +91,18 @@ def _subpixel(res: NDArray[np.float32], x: int, y: int) -> tuple[float, float]:
 
 @dataclass(frozen=True, slots=True)
 class _Template:
+    """A sharp view of the landmark and where it stands in the reference frame.
+
+    ``patch`` holds pixels of the frame the view was taken from (``origin_px`` is its top-left
+    there); ``H_patch_to_ref_px`` carries them into the reference frame (exposure ``t_ns``),
+    identity when that is the same frame. ``center_px``/``corners_px`` are in the reference frame.
+    A match can move the reference forward (``carry_forward``) without giving up the sharp pixels.
+    """
+
     t_ns: int
-    patch: Gray  # full-resolution pixels of the template's frame
-    origin_px: tuple[int, int]  # the patch's top-left in that frame
+    patch: Gray
+    origin_px: tuple[int, int]
+    H_patch_to_ref_px: Array
     center_px: tuple[float, float]
     corners_px: Array  # (n, 2)
     marker_id: int | None
@@ -124,6 +133,8 @@ class TemplateMatcher:
         self._offset_rate_px_ns = (0.0, 0.0)
         self._last_hit_ns = 0
         self._misses = 0
+        self._last_match_H: Array | None = None  # reference frame -> the last matched frame
+        self._last_match_t_ns = 0
         self.last_score = math.nan
 
     @property
@@ -157,12 +168,38 @@ class TemplateMatcher:
             detection.t_ns,
             patch,
             (clipped.x, clipped.y),
+            np.eye(3),
             detection.center_px,
             corners,
             detection.marker_id,
             detection.detector.removesuffix(TEMPLATE_SUFFIX),
         )
         self._last_hit_ns = detection.t_ns
+
+    def carry_forward(self, detection: Detection) -> bool:
+        """Make the frame of the last match the reference, keeping the template's sharp pixels.
+
+        A template renewed from a smeared frame would carry that smear into every later match
+        (and match a sharp frame badly); this keeps the pixels of the sharp view and chains the
+        geometry: the homography the match used, plus its measured shift.
+        """
+        tpl = self._template
+        if tpl is None or self._last_match_H is None or detection.t_ns != self._last_match_t_ns:
+            return False
+        self._template = _Template(
+            detection.t_ns,
+            tpl.patch,
+            tpl.origin_px,
+            self._last_match_H @ tpl.H_patch_to_ref_px,
+            detection.center_px,
+            np.asarray(detection.corners_px, dtype=np.float64).reshape(-1, 2),
+            tpl.marker_id,
+            tpl.detector,
+        )
+        self._offset_px = (0.0, 0.0)
+        self._misses = 0
+        self._last_match_H = None
+        return True
 
     def observe_offset(self, t_ns: int, offset_px: tuple[float, float]) -> None:
         """A hit's offset from the rotation-only prediction; its rate predicts the next one."""
@@ -195,7 +232,9 @@ class TemplateMatcher:
         tpl = self._template
         if tpl is None or not self.usable(t_ns) or motion.H_template_to_frame_px is None:
             return None
-        H = np.asarray(motion.H_template_to_frame_px, dtype=np.float64)
+        H_ref = np.asarray(motion.H_template_to_frame_px, dtype=np.float64)
+        # The patch's own pixels to this frame: through the reference frame.
+        H = H_ref @ tpl.H_patch_to_ref_px
         dt = max(0, t_ns - self._last_hit_ns)
         hint = (
             self._offset_px[0] + self._offset_rate_px_ns[0] * dt,
@@ -210,7 +249,7 @@ class TemplateMatcher:
             return None
         # The template is the part of the warped patch that is surely inside it: the landmark's box
         # plus part of the margin, minus the smear.
-        box_now = _apply(H, tpl.corners_px) + hint
+        box_now = _apply(H_ref, tpl.corners_px) + hint
         lo, hi = box_now.min(0), box_now.max(0)
         grow = 0.6 * self.margin
         blur_half = 0.5 * np.abs(np.asarray(motion.blur_px, dtype=np.float64))
@@ -267,8 +306,11 @@ class TemplateMatcher:
         # Template top-left sits at window (px, py): back to full-resolution frame pixels.
         # Both reduced images start at their own top-left pixel, so the half-pixel terms cancel.
         shift = (x0 + px / s - tlo[0], y0 + py / s - tlo[1])
-        center = _apply(H, np.array([tpl.center_px]))[0] + hint + shift
-        corners = _apply(H, tpl.corners_px) + hint + shift
+        center = _apply(H_ref, np.array([tpl.center_px]))[0] + hint + shift
+        corners = _apply(H_ref, tpl.corners_px) + hint + shift
+        move = (hint[0] + shift[0], hint[1] + shift[1])
+        self._last_match_H = np.array([[1.0, 0.0, move[0]], [0.0, 1.0, move[1]], [0.0, 0.0, 1.0]]) @ H_ref
+        self._last_match_t_ns = t_ns
         self.observe_offset(t_ns, (hint[0] + shift[0], hint[1] + shift[1]))
         return Detection(
             t_ns=t_ns,

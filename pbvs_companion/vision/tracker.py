@@ -230,30 +230,35 @@ class Tracker:
         return self._miss(t_ns, None if whole else region, acquiring, skipped=skipped, cost=cost)
 
     def _maybe_remember(self, gray: Gray, detection: Detection, t_ns: int, motion: FrameMotion | None) -> None:
-        """A sharp frame renews the template, so that it keeps up with the changing perspective.
+        """Keep the template fresh, so that it keeps up with the changing perspective.
 
-        A matched frame serves as well as a detected one: its pixels are this frame's. A smeared
-        frame renews a template older than 0.3 s, the more smeared the older the template (a
-        sharper one would be better, but a fresh view beats a sharp one from another angle).
+        A sharp frame gives new pixels, detected or matched (a match's pixels are this frame's).
+        A smeared detection renews a template older than 0.3 s, the more smeared the older the
+        template (a fresh view beats a sharp one from another angle). A smeared match keeps the
+        template's sharp pixels and only moves its reference frame forward (``carry_forward``).
+        Renewals from matches carry their match error: only clear matches (score 0.7), at most
+        30 in a row without a detection.
         """
         if self.matcher is None or motion is None:
             return
-        # A matched view carries its match error into the template; chained renewals would let it
-        # wander. Only a clear match renews, and only a few times in a row.
-        if detection.matched and (
-            detection.quality < _RENEW_MIN_SCORE or self._chained_renewals >= _MAX_CHAINED_RENEWALS
-        ):
-            return
         blur_px = motion.blur_length_px
         template_t_ns = self.matcher.template_t_ns
-        # The older the template, the more its perspective is off, and the more smear a fresh view
-        # may carry and still be the better template.
         age_s = math.inf if template_t_ns is None else (t_ns - template_t_ns) * 1e-9
-        renew = blur_px <= self.template_max_blur_px or template_t_ns is None or not self.matcher.usable(t_ns)
-        renew = renew or (age_s * 1e9 > _TEMPLATE_RENEW_NS and blur_px <= self.detect_max_blur_px * (1.0 + 2.0 * age_s))
-        if renew:
+        sharp = blur_px <= self.template_max_blur_px
+        if detection.matched:
+            if detection.quality < _RENEW_MIN_SCORE or self._chained_renewals >= _MAX_CHAINED_RENEWALS:
+                return
+            if sharp:
+                self.matcher.remember(gray, detection)
+            elif age_s * 1e9 <= _TEMPLATE_RENEW_NS or not self.matcher.carry_forward(detection):
+                return
+            self._chained_renewals += 1
+            return
+        stale = template_t_ns is None or not self.matcher.usable(t_ns)
+        aged = age_s * 1e9 > _TEMPLATE_RENEW_NS and blur_px <= self.detect_max_blur_px * (1.0 + 2.0 * age_s)
+        if sharp or stale or aged:
             self.matcher.remember(gray, detection)
-            self._chained_renewals = self._chained_renewals + 1 if detection.matched else 0
+            self._chained_renewals = 0
 
     def _match_template(self, gray: Gray, t_ns: int, motion: FrameMotion | None, spent_ms: float) -> Detection | None:
         self._last_match_cost = 0.0

@@ -140,3 +140,29 @@ def test_plane_homography_predicts_the_view_from_a_new_position():
     assert np.max(np.linalg.norm(predicted - np.asarray(f1.corners_px), axis=1)) < 1e-6
     q = np.hstack([np.asarray(f0.corners_px), np.ones((4, 1))]) @ rotation_homography(K, R0, R1).T
     assert np.max(np.linalg.norm(q[:, :2] / q[:, 2:3] - np.asarray(f1.corners_px), axis=1)) > 20.0
+
+
+def test_carry_forward_keeps_the_sharp_pixels_for_a_later_sharp_frame():
+    matcher, R0 = _matcher_with_template()
+    R1, f1 = _render(0.02, -0.01, (30.0, 10.0), seed=8)
+    hit = matcher.match(f1.gray, 33_000_000, FrameMotion(rotation_homography(K, R0, R1), (30.0, 10.0)))
+    assert hit is not None
+    assert matcher.carry_forward(hit)
+    assert matcher.template_t_ns == 33_000_000
+    R2, f2 = _render(0.035, -0.02, (0.0, 0.0), seed=9)
+    again = matcher.match(f2.gray, 66_000_000, FrameMotion(rotation_homography(K, R1, R2), (0.0, 0.0)))
+    assert again is not None
+    assert math.dist(again.center_px, f2.center_px) < 2.5
+    carried_score = matcher.last_score
+    # The same chain with the smeared frame's own pixels as the template matches the sharp frame worse.
+    smeared = TemplateMatcher()
+    smeared.remember(f1.gray, hit)
+    smeared.match(f2.gray, 66_000_000, FrameMotion(rotation_homography(K, R1, R2), (0.0, 0.0)))
+    assert carried_score > smeared.last_score + 0.05, (carried_score, smeared.last_score)
+
+
+def test_carry_forward_needs_the_match_it_follows():
+    matcher, _ = _matcher_with_template()
+    _, f0 = _render(0.0, 0.0)
+    stranger = ChessboardDetector((8, 6)).detect(f0.gray, None, 5)[0]
+    assert not matcher.carry_forward(stranger)
