@@ -34,6 +34,8 @@ from pbvs_companion.vision.render import motion_blur_kernel
 Array = NDArray[np.float64]
 __all__ = ["TEMPLATE_SUFFIX", "FrameMotion", "TemplateMatcher", "rotation_homography"]
 _MAX_OFFSET_RATE_PX_NS = 1000.0 / 1e9
+# At least this much of the template must be inside the frame.
+_MIN_IN_VIEW = 0.6
 
 
 @dataclass(frozen=True, slots=True)
@@ -260,6 +262,14 @@ class TemplateMatcher:
         thi = np.minimum(thi, qhi - blur_half - 2)
         if np.any(thi - tlo < 16):
             return None
+        # The jitter often pushes the landmark part way out of the frame: match the part in view,
+        # as long as it is most of the template (a sliver would match anything).
+        h, w = gray.shape[:2]
+        full_area = float(np.prod(thi - tlo))
+        tlo = np.maximum(tlo, 2.0)
+        thi = np.minimum(thi, np.array([w - 2.0, h - 2.0]))
+        if np.any(thi - tlo < 16) or float(np.prod(thi - tlo)) < _MIN_IN_VIEW * full_area:
+            return None
         s = self.scale
         tw, th = int(thi[0] - tlo[0]), int(thi[1] - tlo[1])
         self._misses += 1  # until it is found
@@ -281,13 +291,10 @@ class TemplateMatcher:
         if tw < 8 or th < 8:
             return None
         # The search window in this frame, at working scale.
-        h, w = gray.shape[:2]
         # After a miss the prediction is less sure: search wider (up to five times).
         search = self.search_px * min(5.0, 1.0 + 0.5 * (self._misses - 1))
         x0, y0 = math.floor(tlo[0] - search), math.floor(tlo[1] - search)
         x1, y1 = math.ceil(thi[0] + search), math.ceil(thi[1] + search)
-        if tlo[0] < 0 or tlo[1] < 0 or thi[0] > w or thi[1] > h:
-            return None  # the landmark is partly out of view: a detection must bring it back
         x0, y0, x1, y1 = max(0, x0), max(0, y0), min(w, x1), min(h, y1)
         window = cv2.resize(gray[y0:y1, x0:x1], None, fx=s, fy=s, interpolation=cv2.INTER_AREA)
         if window.shape[0] <= th + 2 or window.shape[1] <= tw + 2:

@@ -235,8 +235,9 @@ class Tracker:
         A sharp frame gives new pixels, detected or matched (a match's pixels are this frame's).
         A smeared detection renews a template older than 0.3 s, the more smeared the older the
         template (a fresh view beats a sharp one from another angle). A smeared match keeps the
-        template's sharp pixels and only moves its reference frame forward (``carry_forward``).
-        Renewals from matches carry their match error: only clear matches (score 0.7), at most
+        template's sharp pixels and only moves its reference frame forward (``carry_forward``):
+        pixels and corners move by the same homography, so nothing builds up along that chain.
+        New pixels registered by a match carry its error: only clear matches (score 0.7), at most
         30 in a row without a detection.
         """
         if self.matcher is None or motion is None:
@@ -246,13 +247,15 @@ class Tracker:
         age_s = math.inf if template_t_ns is None else (t_ns - template_t_ns) * 1e-9
         sharp = blur_px <= self.template_max_blur_px
         if detection.matched:
-            if detection.quality < _RENEW_MIN_SCORE or self._chained_renewals >= _MAX_CHAINED_RENEWALS:
+            if detection.quality < _RENEW_MIN_SCORE:
                 return
-            if sharp:
+            if sharp and self._chained_renewals < _MAX_CHAINED_RENEWALS:
+                # New pixels registered by a match: the match's error moves into the template.
                 self.matcher.remember(gray, detection)
-            elif age_s * 1e9 <= _TEMPLATE_RENEW_NS or not self.matcher.carry_forward(detection):
-                return
-            self._chained_renewals += 1
+                self._chained_renewals += 1
+            elif age_s * 1e9 > _TEMPLATE_RENEW_NS:
+                # Pixels and corners move together: no error builds up along the chain.
+                self.matcher.carry_forward(detection)
             return
         stale = template_t_ns is None or not self.matcher.usable(t_ns)
         aged = age_s * 1e9 > _TEMPLATE_RENEW_NS and blur_px <= self.detect_max_blur_px * (1.0 + 2.0 * age_s)

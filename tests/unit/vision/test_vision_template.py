@@ -166,3 +166,14 @@ def test_carry_forward_needs_the_match_it_follows():
     _, f0 = _render(0.0, 0.0)
     stranger = ChessboardDetector((8, 6)).detect(f0.gray, None, 5)[0]
     assert not matcher.carry_forward(stranger)
+
+
+def test_a_landmark_partly_out_of_the_frame_is_still_matched():
+    # The jitter turns the camera so far that the board's edge leaves the image: the part in
+    # view (most of the template) is still matched, and its centre is measured.
+    matcher, R0 = _matcher_with_template()
+    R1, f1 = _render(0.0, -0.24, seed=10)
+    assert not f1.visible, "the board must be partly out of the frame for this test"
+    found = matcher.match(f1.gray, 33_000_000, FrameMotion(rotation_homography(K, R0, R1), (0.0, 0.0)))
+    assert found is not None, matcher.last_score
+    assert math.dist(found.center_px, f1.center_px) < 2.5
