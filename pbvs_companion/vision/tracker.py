@@ -34,6 +34,7 @@ from pbvs_companion.vision.template import FrameMotion, TemplateMatcher
 # perspective changes as the aircraft moves, and a fresh view matches better than a sharp old one.
 _TEMPLATE_RENEW_NS = 300_000_000
 _RENEW_MIN_SCORE = 0.7
+_CARRY_MIN_SCORE = 0.85
 # The search region around an expected position: about a third of a 1080p frame each way.
 _EXPECTED_ROI_PX = (900, 640)
 _MAX_CHAINED_RENEWALS = 30
@@ -253,8 +254,10 @@ class Tracker:
                 # New pixels registered by a match: the match's error moves into the template.
                 self.matcher.remember(gray, detection)
                 self._chained_renewals += 1
-            elif age_s * 1e9 > _TEMPLATE_RENEW_NS:
-                # Pixels and corners move together: no error builds up along the chain.
+            elif age_s * 1e9 > _TEMPLATE_RENEW_NS and detection.quality >= _CARRY_MIN_SCORE:
+                # Pixels and corners move together: no error builds up in the centre along the
+                # chain. The shape can (the match corrects the shift only), so only a clear match
+                # carries the template on; a sagging one keeps the older reference.
                 self.matcher.carry_forward(detection)
             return
         stale = template_t_ns is None or not self.matcher.usable(t_ns)
