@@ -478,7 +478,6 @@ class Daemon:
             return
         _LOGGER.info("gimbal mode %s -> %s", change.old.name, change.new.name)
         self._event("mode", t_ns=change.t_ns, previous=change.old.name, mode=change.new.name)
-        self._notify("mode", change)
         if change.new is Mode.SEARCH:
             self.servo.reset()
 

@@ -244,7 +244,7 @@ class _Collector:
             self.detections.append(payload)
         elif kind == "transition":
             self.engaged.append(((payload["t_ns"] - self.t0_ns) / _NS, bool(payload["engaged"])))
-        elif kind == "mode" and payload.new is Mode.TRACK and self.first_track_t_s is None:
+        elif kind == "mode" and payload["mode"] == Mode.TRACK.name and self.first_track_t_s is None:
             self.first_track_t_s = (payload.t_ns - self.t0_ns) / _NS
 
 
