@@ -32,7 +32,10 @@ class CameraConfig(Section):
     frame_rate_hz: float = Field(default=30.0, gt=0.0, le=240.0)
     latency_ms: float = Field(default=60.0, ge=0.0, le=1000.0, description="exposure to capture-timestamp delay")
     exposure_ms: float = Field(
-        default=5.0, ge=0.0, le=200.0, description="shutter time: the gyro predicts the motion blur over it (0: unknown)"
+        default=5.0,
+        ge=0.0,
+        le=200.0,
+        description="shutter time: the gyro predicts the motion blur over it (0: unknown)",
     )
     timestamp_source: Literal["arrival", "driver"] = Field(
         default="arrival", description="capture time: arrival in this process, or the driver's (V4L2) buffer stamp"

@@ -582,7 +582,11 @@ class Daemon:
             return None
         lat, lon = offset_ne_to_geodetic(f.ref_lat_deg, f.ref_lon_deg, float(x[0]), float(x[1]))
         height = self.height.estimate(now_ns)
-        alt = height.height_above_landmark_m + self._landmarks[0].alt_m if height is not None else self._last_estimate.alt_m
+        alt = (
+            height.height_above_landmark_m + self._landmarks[0].alt_m
+            if height is not None
+            else self._last_estimate.alt_m
+        )
         return lat, lon, alt
 
     def _motion(self) -> Motion:

@@ -4,6 +4,10 @@ Two named tasks: ``fc-link`` (heartbeat at 1 Hz, reconnect, link-loss, retries, 
 shadow log) and ``fc-output`` (the output scheduler at ``output.rate_hz``). Received messages are
 FC-side samples stamped with the host monotonic time of their *arrival* (the FC's own
 time_boot_ms is not mapped onto the host clock); GPS time for GPS_INPUT comes from SYSTEM_TIME.
+
+The autopilot is identified by its HEARTBEAT (system id, component, autopilot type); after that
+any CRC-valid frame from its system id is proof of life. On a noisy link a 1 Hz heartbeat alone
+is lost far more often than the 10-50 Hz stream frames around it together.
 """
 
 from __future__ import annotations
@@ -15,6 +19,7 @@ import logging
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 from pbvs_companion import clock
 from pbvs_companion.config.fc import FcConfig
@@ -31,7 +36,7 @@ log = logging.getLogger("pbvs_companion.fc")
 
 NS_PER_S = 1_000_000_000
 HEARTBEAT_PERIOD_NS = NS_PER_S
-_GNSS_TIMEOUT_NEEDS_HEARTBEAT_WITHIN_NS = 1_500_000_000
+_GNSS_TIMEOUT_NEEDS_FC_HEARD_WITHIN_NS = 1_500_000_000
 TICK_S = 0.05
 COMMAND_RETRY_NS = NS_PER_S
 COMMAND_ATTEMPTS = 3
@@ -39,6 +44,9 @@ STREAM_CHECK_NS = 5 * NS_PER_S
 EKF_POSITION_MAX_AGE_NS = NS_PER_S
 UINT16_MAX = 0xFFFF
 UINT32_MAX = 0xFFFFFFFF
+
+MessageObserver = Callable[[Any, int], None]
+"""Called with ``(msg, t_ns)`` for every decoded message from the locked autopilot system."""
 
 # Heartbeat types that are never the autopilot we should lock onto.
 _NOT_AUTOPILOT_TYPES = frozenset(
@@ -102,6 +110,7 @@ class FcHealth:
     engaged: bool
     handover: str
     heartbeat_age_s: float
+    rx_age_s: float
     rx_messages: int
     rx_bad_events: int
     rx_bad_bytes: int
@@ -177,6 +186,8 @@ class FcLink:
         self._transport: ByteTransport | None = None
         self._tasks: list[asyncio.Task[None]] = []
         self._last_hb_rx_ns: int | None = None
+        self._last_rx_ns: int | None = None  # any valid frame from the locked autopilot: liveness
+        self._observers: list[MessageObserver] = []
         self._last_rx_by_type: dict[str, int] = {}
         self._pending: dict[object, _Pending] = {}
         self._origin_sent = False
@@ -224,6 +235,21 @@ class FcLink:
         """Hand the newest position estimate to the output scheduler (never blocks)."""
         self._estimate = estimate
 
+    def on_message(self, observer: MessageObserver) -> Callable[[], None]:
+        """Call ``observer(msg, t_ns)`` for each decoded message from the locked autopilot; returns its remover.
+
+        Observers run in the event loop after the link has handled the message (a HEARTBEAT that
+        locks the autopilot is seen too); an observer's exception is logged and counted in
+        ``handler_errors``, never raised into the link.
+        """
+        self._observers.append(observer)
+
+        def remove() -> None:
+            with contextlib.suppress(ValueError):
+                self._observers.remove(observer)
+
+        return remove
+
     @property
     def engaged(self) -> bool:
         return self.monitor.engaged
@@ -238,6 +264,7 @@ class FcLink:
             engaged=self.monitor.engaged,
             handover=self._handover,
             heartbeat_age_s=math.nan if self._last_hb_rx_ns is None else (now - self._last_hb_rx_ns) / NS_PER_S,
+            rx_age_s=math.nan if self._last_rx_ns is None else (now - self._last_rx_ns) / NS_PER_S,
             rx_messages=c.rx_messages,
             rx_bad_events=c.rx_bad_events,
             rx_bad_bytes=c.rx_bad_bytes,
@@ -408,12 +435,10 @@ class FcLink:
             next_hb_ns = max(next_hb_ns + HEARTBEAT_PERIOD_NS, now)
         if (
             self.state == LinkState.CONNECTED
-            and self._last_hb_rx_ns is not None
-            and now - self._last_hb_rx_ns > self.config.link_timeout_s * NS_PER_S
+            and self._last_rx_ns is not None
+            and now - self._last_rx_ns > self.config.link_timeout_s * NS_PER_S
         ):
-            log.warning(
-                "FC heartbeat lost for %.1f s; waiting for it to come back", (now - self._last_hb_rx_ns) / NS_PER_S
-            )
+            log.warning("FC silent for %.1f s; waiting for it to come back", (now - self._last_rx_ns) / NS_PER_S)
             self.state = LinkState.WAITING_HEARTBEAT
             if self.endpoint.kind == "tcp" and self._transport is not None:
                 self._transport.close()
@@ -426,8 +451,8 @@ class FcLink:
                 next_stream_check_ns = now + STREAM_CHECK_NS
             # Silence from GPS_RAW_INT means "GNSS lost" only while the FC itself is heard: a
             # silent FC is a lost link, and engaging on it would hand a gone FC stale data.
-            hb_age_ns = now - self._last_hb_rx_ns if self._last_hb_rx_ns is not None else None
-            if hb_age_ns is not None and hb_age_ns <= _GNSS_TIMEOUT_NEEDS_HEARTBEAT_WITHIN_NS:
+            rx_age_ns = now - self._last_rx_ns if self._last_rx_ns is not None else None
+            if rx_age_ns is not None and rx_age_ns <= _GNSS_TIMEOUT_NEEDS_FC_HEARD_WITHIN_NS:
                 transition = self.monitor.tick(now)
                 if transition is not None:
                     self._transition(transition)
@@ -447,6 +472,13 @@ class FcLink:
             except Exception:  # a peer's odd message must never kill the link
                 self._handler_errors += 1
                 log.exception("error handling %s from the FC", msg.get_type())
+            if self._observers and self.target_system and msg.get_srcSystem() == self.target_system:
+                for observer in tuple(self._observers):
+                    try:
+                        observer(msg, t_ns)
+                    except Exception:
+                        self._handler_errors += 1
+                        log.exception("FC message observer failed on %s", msg.get_type())
 
     def _handle(self, msg: mavlink2.MAVLink_message, t_ns: int) -> None:
         mtype = msg.get_type()
@@ -458,6 +490,7 @@ class FcLink:
             self._rx_ignored += 1
             return
         self._last_rx_by_type[mtype] = t_ns
+        self._alive(t_ns)
         if mtype == "GPS_RAW_INT":
             self._handle_gnss(gnss_report_from_gps_raw_int(msg, t_ns))
         elif mtype == "ATTITUDE":
@@ -508,6 +541,13 @@ class FcLink:
         if autopilot != self.autopilot:
             log.info("autopilot is %s (system %d component %d)", autopilot.value, sysid, compid)
             self.autopilot = autopilot
+        self._alive(t_ns)
+
+    def _alive(self, t_ns: int) -> None:
+        """A valid frame from the locked autopilot: the link is up (once a heartbeat identified it)."""
+        self._last_rx_ns = t_ns
+        if self._last_hb_rx_ns is None:
+            return
         if self.state != LinkState.CONNECTED:
             self.state = LinkState.CONNECTED
             self._connects += 1

@@ -186,7 +186,8 @@ class SimCamera:
             self._last_arrival_ns = arrival_ns
             stamp_ns = t_exposure_ns + int(self._rng.normal() * self._stamp_jitter_ns)
             task = asyncio.create_task(
-                self._deliver(seq, render, stamp_ns, t_exposure_ns, arrival_ns, math.hypot(*blur)), name=f"sim-frame-{seq}"
+                self._deliver(seq, render, stamp_ns, t_exposure_ns, arrival_ns, math.hypot(*blur)),
+                name=f"sim-frame-{seq}",
             )
             self._deliveries.add(task)
             task.add_done_callback(self._deliveries.discard)

@@ -365,24 +365,20 @@ class FcTruthFeed:
         self.requests_sent = 0
         self._task: asyncio.Task[None] | None = None
         self._tapped = False
+        self._remove: Callable[[], None] | None = None
 
     def attach(self) -> None:
-        """Tap the link's message handler: call before the link starts (nothing is missed)."""
+        """Observe the link's messages: call before the link starts (nothing is missed)."""
         if self._tapped:
             return
-        # FcLink has no public per-message hook; its decoded-message handler is wrapped instead.
-        handle: Callable[[Any, int], None] = self.link._handle
 
-        def tapped(msg: Any, t_ns: int) -> None:
-            target = self.link.target_system
-            if target and msg.get_srcSystem() == target:
-                try:
-                    self.source.observe(msg, t_ns)
-                except Exception:  # a peer's odd message is dropped, never raised into the link
-                    self.source.rejected += 1
-            handle(msg, t_ns)
+        def observe(msg: Any, t_ns: int) -> None:
+            try:
+                self.source.observe(msg, t_ns)
+            except Exception:  # a peer's odd message is dropped, never raised into the link
+                self.source.rejected += 1
 
-        self.link._handle = tapped
+        self._remove = self.link.on_message(observe)
         self._tapped = True
 
     async def start(self) -> None:
@@ -391,6 +387,11 @@ class FcTruthFeed:
             self._task = asyncio.create_task(self._run(), name="sim-fc-truth-feed")
 
     async def stop(self) -> None:
+        """Stop requesting and observing."""
+        if self._remove is not None:
+            self._remove()
+            self._remove = None
+            self._tapped = False
         task, self._task = self._task, None
         if task is not None:
             task.cancel()

@@ -30,7 +30,6 @@ from pbvs_companion.vision.camera import PinholeCamera
 from pbvs_companion.vision.detector import Detector, Gray, Roi
 from pbvs_companion.vision.template import FrameMotion, TemplateMatcher
 
-
 # A detection renews a template older than this even when its frame is a little smeared: the
 # perspective changes as the aircraft moves, and a fresh view matches better than a sharp old one.
 _TEMPLATE_RENEW_NS = 300_000_000
@@ -227,9 +226,7 @@ class Tracker:
         if sharp or (aged and motion.blur_length_px <= self.detect_max_blur_px):
             self.matcher.remember(gray, detection)
 
-    def _match_template(
-        self, gray: Gray, t_ns: int, motion: FrameMotion | None, spent_ms: float
-    ) -> Detection | None:
+    def _match_template(self, gray: Gray, t_ns: int, motion: FrameMotion | None, spent_ms: float) -> Detection | None:
         self._last_match_cost = 0.0
         if self.matcher is None or motion is None or not self.matcher.usable(t_ns):
             return None
