@@ -6,7 +6,7 @@ FC-side samples stamped with the host monotonic time of their *arrival* (the FC'
 time_boot_ms is not mapped onto the host clock); GPS time for GPS_INPUT comes from SYSTEM_TIME.
 
 The autopilot is identified by its HEARTBEAT (system id, component, autopilot type); after that
-any CRC-valid frame from its system id is proof of life. On a noisy link a 1 Hz heartbeat alone
+any CRC-valid frame of a known message id from its system id is proof of life. On a noisy link a 1 Hz heartbeat alone
 is lost far more often than the 10-50 Hz stream frames around it together.
 """
 
@@ -487,6 +487,12 @@ class FcLink:
             self._handle_heartbeat(msg, t_ns)
             return
         if sysid != self.target_system or self.target_system == 0:
+            self._rx_ignored += 1
+            return
+        if isinstance(msg, mavlink2.MAVLink_unknown):
+            # No CRC_EXTRA for an unknown id: its checksum proves nothing (line noise decodes
+            # as one every few hundred bytes), so it is no proof of life. (pymavlink also leaves
+            # its source system 0, which the check above already ignores.)
             self._rx_ignored += 1
             return
         self._last_rx_by_type[mtype] = t_ns

@@ -1,33 +1,63 @@
-"""10% of the bytes corrupted on the gimbal and FC links: counted, the links stay up, no wrong fix."""
+"""10% of the bytes corrupted on the gimbal and FC links: counted, the links stay up, no wrong fix.
+
+"10% of traffic" is modelled two ways (corrupting_relay.py), both with 10% of the bytes hit:
+
+* ``bursts`` (mean 32 bytes, about one frame: a motor's interference, a fading radio): about
+  20-30% of the frames are lost. Asserted in full: counted, both links up throughout, a fix a
+  second at least and fix-3 GPS_INPUTs reaching the FC, none of them wrong.
+* ``independent`` bytes: a bit error rate of about 1.3%. A MAVLink frame survives with
+  p = 0.9^n (n = 21..73 bytes: 11% .. 0.05%) and a lost length byte takes the next frame with it,
+  so the FC delivers ~0.2 valid frames/s (its heartbeat unseen for 40 s: the link never locks)
+  and the gimbal 0-2 of its 200 IMU samples/s: no liveness rule can call such a link up, and
+  nothing can be tracked. Counted, no task dies and no wrong
+  fix goes out; the links-up/fixes part is an expected failure with the measured figures.
+"""
 
 from __future__ import annotations
 
+import math
 import os
 
 import pytest
 from corrupting_relay import PtyRelay, UdpRelay
 from faults_support import Watcher, daemon_alive, fast_scenario, gps_input_errors_m, script_in_world
 
+from pbvs_companion.model.geodesy import local_ne_m
 from pbvs_companion.sim.runner import SimOptions, run_simulation
 
 pytestmark = pytest.mark.integration
 
 RATE = float(os.environ.get("PBVS_CORRUPT_RATE", "0.1"))
 RUN_S = 20.0
-# Measured max horizontal error of a fix-3 GPS_INPUT on this run without corruption is ~0.5 m
-# (hover 10 m from a 1 m marker); 1 m is the bound a corrupted sample that passed a CRC must not
-# push a fix beyond.
+# Max horizontal error vs truth of the daemon's healthy estimates (and of the fix-3 GPS_INPUTs the
+# FC received) on this run without corruption: 0.47 m (0.49 m), hover 10 m from a 1 m marker;
+# with 10% in 32-byte bursts 0.52 m (0.53 m). 1 m (2x the uncorrupted max) is the bound a
+# corrupted sample that passed a CRC must not push a fix beyond.
 MAX_ERROR_M = 1.0
-# Mean corruption burst in bytes: 1 = independent bytes. Override to measure other figures.
-BURST_BYTES = float(os.environ.get("PBVS_CORRUPT_BURST_BYTES", "1"))
 
 
-def test_corrupted_bytes_on_gimbal_and_fc_links(tmp_path):
+def _estimate_errors_m(estimates, world, from_s: float) -> list[float]:
+    """Horizontal distance from the truth of each healthy estimate from ``from_s`` on."""
+    origin, out = world.origin, []
+    for t_s, est in estimates:
+        if t_s < from_s or not est.healthy:
+            continue
+        truth = world.vehicle.state(t_s, geodetic=False).position_ned_m
+        n, e = local_ne_m(origin.lat_deg, origin.lon_deg, est.lat_deg, est.lon_deg)
+        out.append(math.hypot(n - truth[0], e - truth[1]))
+    return out
+
+
+@pytest.mark.parametrize("burst_bytes", [32.0, 1.0], ids=["bursts", "independent"])
+def test_corrupted_bytes_on_gimbal_and_fc_links(tmp_path, burst_bytes):
     events: dict = {}
+    bursts = burst_bytes > 1.0
+    # Nothing is tracked through independent corruption: a shorter run measures the same.
+    run_s, acquire_s = (RUN_S, 20.0) if bursts else (8.0, 8.0)
 
     async def endpoints(*, gimbal_url, fc_endpoint):
-        gimbal = PtyRelay(gimbal_url, rate=RATE, seed=11, burst_bytes=BURST_BYTES)
-        fc = UdpRelay(int(fc_endpoint.rsplit(":", 1)[1]), rate=RATE, seed=12, burst_bytes=BURST_BYTES)
+        gimbal = PtyRelay(gimbal_url, rate=RATE, seed=11, burst_bytes=burst_bytes)
+        fc = UdpRelay(int(fc_endpoint.rsplit(":", 1)[1]), rate=RATE, seed=12, burst_bytes=burst_bytes)
         events["relays"] = (gimbal, fc)
         return await gimbal.start(), f"udpout:127.0.0.1:{await fc.start()}"
 
@@ -37,14 +67,19 @@ def test_corrupted_bytes_on_gimbal_and_fc_links(tmp_path):
         w = Watcher(daemon, t0_ns, tmp_path / "status.json")
         events["w"] = w
         w.start()
+        fc_frames = []  # arrival of each valid frame from the locked autopilot
+        daemon.fc.on_message(lambda msg, t_ns: fc_frames.append(t_ns))
+        events["fc_frames"] = fc_frames
         try:
-            await w.wait_for_tracking(fixes=5, timeout_s=20.0)
+            await w.wait_for_tracking(fixes=5, timeout_s=acquire_s)
             events["t_tracking"] = w.now_s()
             events["fixes_at_tracking"] = daemon.counters.fixes
-            await w.sleep_until(events["t_tracking"] + RUN_S)
+            await w.sleep_until(events["t_tracking"] + run_s)
             events["fixes_end"] = daemon.counters.fixes
             events["status"] = daemon.status()
             events["dead_tasks"] = daemon_alive(daemon)
+            events["imu_rate_hz"] = daemon.gimbal.health().imu_rate_hz
+            events["estimates"] = list(daemon._observers[0].estimates)  # the simulator's collector
         finally:
             await w.stop()
             for relay in events["relays"]:
@@ -58,9 +93,11 @@ def test_corrupted_bytes_on_gimbal_and_fc_links(tmp_path):
     gimbal, fc = events["relays"]
     for counters in (gimbal.counters.to_host, gimbal.counters.to_device, fc.counters.to_host, fc.counters.to_device):
         print(f"relay: {counters.bytes_in} bytes, {counters.corrupted} corrupted")
-        assert counters.bytes_in > 500
-        # (bursts make the realised fraction of a short stream noisier)
-        assert abs(counters.corrupted / counters.bytes_in - RATE) < (0.03 if BURST_BYTES == 1.0 else 0.07)
+        assert counters.bytes_in > 300
+        # 4 sigma of the realised fraction; bursts of mean b make it (2b - 1)x as variable.
+        n = counters.bytes_in
+        tolerance = 4.0 * math.sqrt(RATE * (1.0 - RATE) * (2.0 * burst_bytes - 1.0) / n) + 0.005
+        assert abs(counters.corrupted / n - RATE) < tolerance, (counters, tolerance)
     status = events["status"]
     errors = status["errors"]
     # Counted: the decoders saw the garbage.
@@ -68,25 +105,34 @@ def test_corrupted_bytes_on_gimbal_and_fc_links(tmp_path):
     assert errors["fc_bad_bytes"] > 0, errors
     assert events["dead_tasks"] == []
     assert status["counters"]["task_restarts"] == 0
-    # No wrong fix reached the FC (every fix-3 GPS_INPUT it received).
+    # No wrong fix: neither a healthy estimate of the daemon nor a fix-3 GPS_INPUT the FC received.
+    est_errs = _estimate_errors_m(events["estimates"], events["world"], events["t_tracking"])
     errs = gps_input_errors_m(events["peer"], events["world"], w.t0_ns)
+    worst_est = max(est_errs, default=0.0)
     worst = max((e[1] for e in errs), default=0.0)
-    print(f"GPS_INPUT fix-3: {len(errs)}, max error {worst:.3f} m")
+    print(
+        f"healthy estimates: {len(est_errs)}, max error {worst_est:.3f} m; GPS_INPUT fix-3: {len(errs)}, max error {worst:.3f} m"
+    )
+    assert worst_est <= MAX_ERROR_M, worst_est
     assert worst <= MAX_ERROR_M, worst
-    # The links stayed up from the first fix on, and fixes continued (a fix a second at least).
+    # The links stayed up from the first fix on, and fixes continued (a fix a second at least,
+    # and a fix-3 GPS_INPUT a second at the FC).
     t0 = events["t_tracking"]
     window = [s for s in w.samples if t0 <= s.t_s]
     down = {key: sum(s.status[key] != "up" for s in window) * w.period_s for key in ("gimbal_link", "fc_link")}
     fixes = events["fixes_end"] - events["fixes_at_tracking"]
-    print(f"errors {errors}; down for {down} s of {RUN_S} s; fixes {fixes}")
+    figures = (
+        f"down for {down} s of {run_s} s; fixes {fixes}; FC valid frames {len(events['fc_frames']) / w.now_s():.2f}/s; "
+        f"gimbal IMU {events['imu_rate_hz']:.0f} Hz"
+    )
+    print(f"errors {errors}; {figures}")
     missed = []
     if any(down.values()):
         missed.append(f"links down for {down} s")
-    if fixes < RUN_S or not errs:
-        missed.append(f"{fixes} fixes in {RUN_S} s, {len(errs)} fix-3 GPS_INPUTs")
-    if missed:
-        # Measured (independent bytes at 10%): tracking never started within 20 s, the FC link
-        # down ~80% of the time (a 1 Hz heartbeat survives 0.9^23 = 9%), the gimbal link flapping.
-        # With 32-byte bursts: the gimbal stays up and ~10 fixes/s continue; the FC link drops
-        # for ~1 s in 20 s. Open: the target needs a heartbeat-independent FC liveness.
-        pytest.xfail("; ".join(missed))
+    if fixes < run_s or len(errs) < run_s:
+        missed.append(f"{fixes} fixes in {run_s} s, {len(errs)} fix-3 GPS_INPUTs")
+    if missed and not bursts:
+        # Measured: no autopilot heartbeat in the run (the link never locks; ~0.2 valid stream
+        # frames/s), the gimbal IMU at 0-2 of 200 Hz; no fix. See the module docstring.
+        pytest.xfail("; ".join(missed) + f" ({figures})")
+    assert not missed, figures

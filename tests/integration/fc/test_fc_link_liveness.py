@@ -50,6 +50,15 @@ class RawPeer(asyncio.DatagramProtocol):
             sysid,
         )
 
+    def unknown(self, sysid: int = 1) -> None:
+        """A MAVLink 2 frame of an id no dialect defines (its CRC cannot be checked), from ``sysid``."""
+        assert self.transport is not None
+        assert self.addr is not None
+        payload = bytes(range(1, 9))
+        msg_id = 0x7ABCDE
+        header = bytes([0xFD, len(payload), 0, 0, 0, sysid, 1]) + msg_id.to_bytes(3, "little")
+        self.transport.sendto(header + payload + b"\x12\x34", self.addr)
+
     def attitude(self, sysid: int = 1) -> None:
         self.send(mavlink2.MAVLink_attitude_message(0, 0.1, 0.0, 0.5, 0.0, 0.0, 0.0), sysid)
 
@@ -69,10 +78,15 @@ async def raw_link() -> AsyncIterator[tuple[FcLink, RawPeer]]:
         transport.close()
 
 
-async def _stream(peer: RawPeer, seconds: float, sysid: int = 1, period_s: float = 0.1) -> None:
+async def _stream(
+    peer: RawPeer, seconds: float, sysid: int = 1, period_s: float = 0.1, *, unknown: bool = False
+) -> None:
     end = time.monotonic() + seconds
     while time.monotonic() < end:
-        peer.attitude(sysid)
+        if unknown:
+            peer.unknown(sysid)
+        else:
+            peer.attitude(sysid)
         await asyncio.sleep(period_s)
 
 
@@ -102,13 +116,14 @@ async def test_stream_frames_keep_the_link_up_without_heartbeats():
         await wait_for(lambda: peer.received.count("COMMAND_LONG") >= n_requests + 7, what="streams re-requested")
 
 
-async def test_frames_from_another_system_are_no_proof_of_life():
+@pytest.mark.parametrize(("sysid", "unknown"), [(7, False), (1, True)], ids=["other-system", "unknown-id"])
+async def test_no_proof_of_life_from_another_system_or_an_unknown_id(sysid, unknown):
     async with raw_link() as (link, peer):
         peer.heartbeat()
         await wait_for(lambda: link.state == LinkState.CONNECTED, what="link up")
         ignored_before = link.health().rx_ignored
         silent_from = time.monotonic()
-        await _stream(peer, LINK_TIMEOUT_S + 1.5, sysid=7)
+        await _stream(peer, LINK_TIMEOUT_S + 1.5, sysid=sysid, unknown=unknown)
         assert link.state != LinkState.CONNECTED
         assert time.monotonic() - silent_from >= LINK_TIMEOUT_S
         assert link.health().rx_ignored > ignored_before
