@@ -21,6 +21,10 @@ How the truth is made:
   :func:`pbvs_companion.model.rotation.body_to_ned`.
 
 Positions are NED metres relative to landmark 0 (down negative above it).
+
+The grid ends ``2 s`` past ``duration_s``; later times read a hover there: the last pose held,
+with zero velocity, kinematic acceleration and body rates (a held pose with live rates would be
+a rotation the gyro reports and the pose never makes).
 """
 
 from __future__ import annotations
@@ -335,6 +339,9 @@ class VehicleTruth:
         grid[:, _RATE] = rates
         self._grid = grid
         self._n = n
+        hover = grid[-1].copy()
+        hover[_VEL] = hover[_ACC] = hover[_RATE] = 0.0
+        self._hover_row = hover
         self.t_grid_s = t
 
     @staticmethod
@@ -359,21 +366,27 @@ class VehicleTruth:
         return _smooth(limited[:, None], kernel)[:, 0]
 
     def _interp(self, t_s: FloatArray) -> FloatArray:
-        x = np.clip(np.asarray(t_s, dtype=float) * self.rate_hz, 0.0, self._n - 1.0)
+        x_raw = np.asarray(t_s, dtype=float) * self.rate_hz
+        x = np.clip(x_raw, 0.0, self._n - 1.0)
         i = np.minimum(np.floor(x).astype(np.int64), self._n - 2)
         w = (x - i)[..., None]
-        return self._grid[i] * (1.0 - w) + self._grid[i + 1] * w
+        rows = self._grid[i] * (1.0 - w) + self._grid[i + 1] * w
+        rows[x_raw > self._n - 1.0] = self._hover_row
+        return rows
 
     def state(self, t_s: float, *, geodetic: bool = True) -> VehicleState:
-        """The truth at ``t_s`` seconds (clamped to [0, duration_s + 2 s]).
+        """The truth at ``t_s`` seconds (clamped below at 0; past duration_s + 2 s, the hover).
 
         ``geodetic=False`` skips the geodesic (about 35 us) and leaves lat/lon NaN: for
         consumers at IMU rate that never read them.
         """
-        x = min(max(float(t_s) * self.rate_hz, 0.0), self._n - 1.0)
-        i = min(int(x), self._n - 2)
-        w = x - i
-        v = (self._grid[i] * (1.0 - w) + self._grid[i + 1] * w).tolist()
+        x = max(float(t_s) * self.rate_hz, 0.0)
+        if x > self._n - 1.0:
+            v = self._hover_row.tolist()
+        else:
+            i = min(int(x), self._n - 2)
+            w = x - i
+            v = (self._grid[i] * (1.0 - w) + self._grid[i + 1] * w).tolist()
         north, east, down = v[0], v[1], v[2]
         roll, pitch, yaw = v[9], v[10], v[11]
         if geodetic:
