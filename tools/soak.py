@@ -1,26 +1,48 @@
 """Soak benchmark: paper-field-like flights on the virtual clock; RSS, tasks, queues, errors.
 
-    python tools/soak.py --minutes 30
+    python tools/soak.py --minutes 30            # 640x360 at 15 fps, no blur
+    python tools/soak.py --minutes 5 --full-size # paper-field's 1920x1080 at 30 fps with blur
 
-Not in CI (tests/integration/faults/test_faults_soak.py runs a short version). Prints the RSS
-growth after warm-up (target <= 5 MB), the task count, queue depths and the error counters.
+Not in CI (tests/integration/faults/test_faults_soak.py runs a 2-minute version). One daemon flies
+paper-field's route (hover, P1, P2, back) over and over, its GNSS degrading and recovering on
+paper-field's 90 s cycle (so PBVS engages and releases every cycle), for the whole simulated
+duration, as fast as the machine renders and processes the frames (the virtual clock stands
+still while they are made). Prints the RSS after warm-up and at the end and their difference
+(target <= 5 MB), the task count, the queue depths, the position error vs truth (median, p99,
+max) and the daemon's error counters, with the machine.
+
+The harness's own records are drained at every sample (the collected estimates are reduced to
+their error and dropped, the test peer's received-message log is cleared, the camera's truth
+log emptied) so that the RSS measures the daemon; what the simulator keeps that a hook cannot
+reach (its 5 Hz GNSS log) is estimated and reported beside it.
 """
 
 from __future__ import annotations
 
 import argparse
+import array
 import asyncio
+import bisect
 import json
+import math
 import os
+import platform
 import sys
 import time
 from typing import Any
 
+import numpy as np
+
 from pbvs_companion import clock
+from pbvs_companion.model.geodesy import local_ne_m
 from pbvs_companion.sim.runner import SimOptions, run_simulation
-from pbvs_companion.sim.scenario import load_scenario, parse_scenario
+from pbvs_companion.sim.scenario import Scenario, load_scenario, parse_scenario
+from pbvs_companion.sim.vehicle import plan_route
 
 _NS = 1_000_000_000
+GNSS_CYCLE_S = 90.0  # paper-field: good, degraded from 20 s, good again from 80 s
+# Bytes per entry of the runner's GNSS log, a list of (t_s, north_m, east_m) tuples.
+_GNSS_LOG_ENTRY_BYTES = sys.getsizeof((0.0, 0.0, 0.0)) + 3 * sys.getsizeof(0.0) + 8
 
 
 def rss_mb() -> float:
@@ -28,63 +50,231 @@ def rss_mb() -> float:
         return int(handle.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 1e6
 
 
-def soak(duration_s: float, *, warmup_s: float = 20.0, sample_s: float = 5.0, small: bool = True) -> dict[str, Any]:
-    """Run ``duration_s`` simulated seconds of paper-field; return the samples and a summary."""
+def machine() -> str:
+    model = platform.processor() or platform.machine()
+    try:
+        with open("/proc/cpuinfo", encoding="ascii", errors="replace") as handle:
+            model = next((line.split(":", 1)[1].strip() for line in handle if line.startswith("model name")), model)
+    except OSError:
+        pass
+    return (
+        f"{os.cpu_count()} cores, {model}, Python {platform.python_version()}, {platform.system()} {platform.release()}"
+    )
+
+
+def soak_scenario(
+    duration_s: float,
+    *,
+    width_px: int = 640,
+    height_px: int = 360,
+    frame_rate_hz: float = 15.0,
+    motion_blur: bool = False,
+    truth_rate_hz: float = 100.0,
+) -> Scenario:
+    """paper-field with its waypoints flown in a loop and its GNSS cycle repeated for ``duration_s``.
+
+    The truth grid is 100 Hz (not 500): 30 minutes at 500 Hz would be a 110 MB array for a
+    route smoothed over 0.4 s and a body shake below 2 Hz.
+    """
     data = load_scenario("paper-field").model_dump()
+    data["name"] = "soak"
     data["duration_s"] = duration_s
-    if small:
-        data["camera"].update(width_px=640, height_px=360, frame_rate_hz=15.0, motion_blur=False)
-    scenario = parse_scenario(data)
+    data["truth_rate_hz"] = truth_rate_hz
+    # (the intrinsics follow from the size and the field of view)
+    data["camera"].update(width_px=width_px, height_px=height_px, frame_rate_hz=frame_rate_hz, motion_blur=motion_blur)
+    cycle = [dict(wp) for wp in data["route"]["waypoints"]]
+    cycle[-1]["hover_s"] = max(cycle[-1]["hover_s"], 10.0)  # hover at the start point too
+    waypoints = list(cycle)
+    probe = dict(data)
+    # Append cycles until the route outlasts the run (its last leg then holds for the margin).
+    while True:
+        probe["route"] = {**data["route"], "waypoints": waypoints}
+        legs = plan_route(parse_scenario(probe).route)
+        if legs[-1].t0_s >= duration_s + 5.0:
+            break
+        waypoints = waypoints + [dict(wp) for wp in cycle]
+    data["route"]["waypoints"] = waypoints
+    profile = data["gnss"]["profile"]
+    data["gnss"]["profile"] = [
+        {**point, "start_s": point["start_s"] + k * GNSS_CYCLE_S}
+        for k in range(math.ceil(duration_s / GNSS_CYCLE_S) + 1)
+        for point in profile
+    ]
+    return parse_scenario(data)
+
+
+def _stats(values: array.array) -> dict[str, float | None]:
+    if not values:
+        return {"n": 0, "median": None, "p99": None, "max": None}
+    a = np.frombuffer(values, dtype=np.float64)
+    return {
+        "n": int(a.size),
+        "median": float(np.median(a)),
+        "p99": float(np.percentile(a, 99)),
+        "max": float(a.max()),
+    }
+
+
+def soak(
+    duration_s: float,
+    *,
+    warmup_s: float = 60.0,
+    sample_s: float = 10.0,
+    scenario: Scenario | None = None,
+    progress: bool = False,
+) -> dict[str, Any]:
+    """Run ``duration_s`` simulated seconds; return the samples and a summary."""
+    scenario = scenario if scenario is not None else soak_scenario(duration_s)
     samples: list[dict[str, Any]] = []
+    err_m = array.array("d")  # horizontal error of each healthy estimate vs truth
+    err_engaged_m = array.array("d")
+    latency_ms = array.array("d")  # estimate to FC output
+    counts = {"gps_input_fix3": 0, "estimates": 0, "estimates_unhealthy": 0, "fixes": 0, "detections": 0}
+    wall0 = time.monotonic()
 
     async def started(*, daemon, emulator, peer, camera, t0_ns, world):
-        del emulator, peer, world
+        del emulator
+        collector = daemon._observers[0]  # the simulator's report collector
+        origin = world.origin
+
+        def engaged_at(t_s: float) -> bool:
+            changes = collector.engaged  # (t_s, engaged) of each transition: a few per GNSS cycle
+            i = bisect.bisect_right([c[0] for c in changes], t_s)
+            return bool(changes[i - 1][1]) if i else False
+
+        def drain() -> None:
+            for t_s, est in collector.estimates:
+                counts["estimates"] += 1
+                if not est.healthy:
+                    counts["estimates_unhealthy"] += 1
+                    continue
+                truth = world.vehicle.state(t_s, geodetic=False).position_ned_m
+                n, e = local_ne_m(origin.lat_deg, origin.lon_deg, est.lat_deg, est.lon_deg)
+                err = math.hypot(n - truth[0], e - truth[1])
+                err_m.append(err)
+                if engaged_at(t_s):
+                    err_engaged_m.append(err)
+            latency_ms.extend(collector.latencies_ms)
+            counts["fixes"] += len(collector.fixes)
+            counts["detections"] += len(collector.detections)
+            for lst in (collector.estimates, collector.latencies_ms, collector.fixes, collector.detections):
+                lst.clear()
+            collector.frames_detected.clear()
+            camera.truth_log.clear()
+            counts["gps_input_fix3"] += sum(
+                1 for r in peer.received if r.msg.get_type() == "GPS_INPUT" and r.msg.fix_type >= 3
+            )
+            peer.received.clear()
+            peer.gps_raw_sent.clear()
 
         async def sampler() -> None:
+            loop = asyncio.get_running_loop()
             while True:
+                drain()
+                t_s = (clock.monotonic_ns() - t0_ns) / _NS
                 status = daemon.status()
+                gimbal = daemon.gimbal.health()
                 samples.append(
                     {
-                        "t_s": (clock.monotonic_ns() - t0_ns) / _NS,
+                        "t_s": t_s,
+                        "wall_s": time.monotonic() - wall0,
                         "rss_mb": rss_mb(),
                         "tasks": len(asyncio.all_tasks()),
                         "daemon_tasks_dead": [n for n, t in daemon._tasks.items() if t.done()],
                         "frame_queue": len(camera._queue) if camera._queue is not None else 0,
                         "camera_deliveries": len(camera._deliveries),
                         "gimbal_queue": len(daemon.gimbal._queue),
+                        "gimbal_queue_dropped": gimbal.queue_dropped,
+                        "joint_history": len(daemon._joints),
+                        "fc_pending": len(daemon.fc._pending),
+                        "loop_scheduled": len(getattr(loop, "_scheduled", ())),
+                        "engaged": daemon.fc.engaged,
+                        "fixes": daemon.counters.fixes,
                         "errors": status["errors"],
                     }
                 )
+                if progress:
+                    s = samples[-1]
+                    print(
+                        f"t={t_s:7.1f} s wall={s['wall_s']:7.1f} s rss={s['rss_mb']:7.2f} MB tasks={s['tasks']} "
+                        f"fixes={s['fixes']} engaged={s['engaged']}",
+                        file=sys.stderr,
+                        flush=True,
+                    )
                 await asyncio.sleep(sample_s)
 
         task = asyncio.create_task(sampler(), name="soak-sampler")
         daemon._soak_sampler = task  # kept referenced for the run's length
 
-    wall0 = time.monotonic()
     result = run_simulation(SimOptions(scenario=scenario, hooks={"started": started}))
+    wall_s = time.monotonic() - wall0
     after = [s for s in samples if s["t_s"] >= warmup_s] or samples
+    first, last = after[0], after[-1]
+    t = np.array([s["t_s"] for s in after])
+    rss = np.array([s["rss_mb"] for s in after])
+    slope = float(np.polyfit(t, rss, 1)[0]) * 3600.0 if len(after) >= 3 else None
+    gnss_entries = round((last["t_s"] - first["t_s"]) * scenario.gnss.rate_hz)
+
+    def span(key: str) -> list[int]:
+        return [min(s[key] for s in after), max(s[key] for s in after)]
+
     summary = {
         "simulated_s": duration_s,
-        "wall_s": time.monotonic() - wall0,
-        "machine": f"{os.cpu_count()} cores",
-        "rss_growth_after_warmup_mb": after[-1]["rss_mb"] - after[0]["rss_mb"] if after else None,
-        "tasks_min_max": (min(s["tasks"] for s in after), max(s["tasks"] for s in after)) if after else None,
-        "max_frame_queue": max(s["frame_queue"] for s in after) if after else None,
-        "max_gimbal_queue": max(s["gimbal_queue"] for s in after) if after else None,
+        "wall_s": round(wall_s, 1),
+        "speed_x_realtime": round(duration_s / wall_s, 2) if wall_s > 0 else None,
+        "machine": machine(),
+        "camera": f"{scenario.camera.width_px}x{scenario.camera.height_px} at {scenario.camera.frame_rate_hz:g} fps, "
+        f"blur {'on' if scenario.camera.motion_blur else 'off'}",
+        "warmup_s": warmup_s,
+        "rss_after_warmup_mb": round(first["rss_mb"], 2),
+        "rss_end_mb": round(last["rss_mb"], 2),
+        "rss_max_mb": round(float(rss.max()), 2),
+        "rss_growth_after_warmup_mb": round(last["rss_mb"] - first["rss_mb"], 2),
+        "rss_slope_mb_per_h": None if slope is None else round(slope, 2),
+        "harness_gnss_log_growth_mb_est": round(gnss_entries * _GNSS_LOG_ENTRY_BYTES / 1e6, 2),
+        "tasks_min_max": span("tasks"),
+        "frame_queue_min_max": span("frame_queue"),
+        "camera_deliveries_min_max": span("camera_deliveries"),
+        "gimbal_queue_min_max": span("gimbal_queue"),
+        "gimbal_queue_dropped": last["gimbal_queue_dropped"],
+        "joint_history_min_max": span("joint_history"),
+        "fc_pending_min_max": span("fc_pending"),
+        "loop_scheduled_min_max": span("loop_scheduled"),
         "dead_tasks": sorted({n for s in samples for n in s["daemon_tasks_dead"]}),
-        "errors": result.status["errors"],
-        "fixes": result.report["fixes"],
+        "errors": result.status.get("errors", last["errors"]),
+        "counters": result.status.get("counters"),
+        "fixes": counts["fixes"],
+        "estimates": counts["estimates"],
+        "estimates_unhealthy": counts["estimates_unhealthy"],
+        "gps_input_fix3_at_fc": counts["gps_input_fix3"],
+        "engage_transitions": len(result.trace.engaged_t_s) - 1,
+        "error_m": _stats(err_m),
+        "error_engaged_m": _stats(err_engaged_m),
+        "output_latency_ms": _stats(latency_ms),
     }
     return {"summary": summary, "samples": samples}
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--minutes", type=float, default=30.0)
-    parser.add_argument("--full-size", action="store_true", help="render 1920x1080 as in paper-field")
+    parser.add_argument("--minutes", type=float, default=30.0, help="simulated minutes (default 30)")
+    parser.add_argument("--warmup-s", type=float, default=60.0, help="simulated seconds before the RSS baseline")
+    parser.add_argument("--sample-s", type=float, default=10.0, help="simulated seconds between samples")
+    parser.add_argument("--full-size", action="store_true", help="1920x1080 at 30 fps with blur, as paper-field")
+    parser.add_argument("--samples", type=argparse.FileType("w"), help="write every sample as JSON here")
+    parser.add_argument("--progress", action="store_true", help="print each sample to stderr")
     args = parser.parse_args(argv)
-    out = soak(args.minutes * 60.0, small=not args.full_size)
+    duration_s = args.minutes * 60.0
+    if duration_s <= args.warmup_s:
+        parser.error("--minutes must be longer than the warm-up")
+    if args.full_size:
+        scenario = soak_scenario(duration_s, width_px=1920, height_px=1080, frame_rate_hz=30.0, motion_blur=True)
+    else:
+        scenario = soak_scenario(duration_s)
+    out = soak(duration_s, warmup_s=args.warmup_s, sample_s=args.sample_s, scenario=scenario, progress=args.progress)
     print(json.dumps(out["summary"], indent=2))
+    if args.samples is not None:
+        json.dump(out["samples"], args.samples)
     return 0
 
 
