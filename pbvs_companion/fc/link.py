@@ -6,8 +6,9 @@ FC-side samples stamped with the host monotonic time of their *arrival* (the FC'
 time_boot_ms is not mapped onto the host clock); GPS time for GPS_INPUT comes from SYSTEM_TIME.
 
 The autopilot is identified by its HEARTBEAT (system id, component, autopilot type); after that
-any CRC-valid frame of a known message id from its system id is proof of life. On a noisy link a 1 Hz heartbeat alone
-is lost far more often than the 10-50 Hz stream frames around it together.
+any CRC-valid frame of a known message id from that system and component is proof of life: on
+a noisy link a 1 Hz heartbeat alone is lost far more often than all the stream frames around it.
+(Another component of the same system, or our own frames echoed back, prove nothing about it.)
 """
 
 from __future__ import annotations
@@ -496,7 +497,8 @@ class FcLink:
             self._rx_ignored += 1
             return
         self._last_rx_by_type[mtype] = t_ns
-        self._alive(t_ns)
+        if msg.get_srcComponent() == self.target_component:
+            self._alive(t_ns)
         if mtype == "GPS_RAW_INT":
             self._handle_gnss(gnss_report_from_gps_raw_int(msg, t_ns))
         elif mtype == "ATTITUDE":

@@ -36,10 +36,11 @@ class RawPeer(asyncio.DatagramProtocol):
         self.addr = addr
         self.received.extend(m.get_type() for m in self.rx_codec.feed(data))
 
-    def send(self, msg: object, sysid: int = 1) -> None:
+    def send(self, msg: object, sysid: int = 1, compid: int = 1) -> None:
         assert self.transport is not None
         assert self.addr is not None
         self.codec.set_source_system(sysid)
+        self.codec.mav.srcComponent = compid
         self.transport.sendto(self.codec.encode(msg), self.addr)  # type: ignore[arg-type]
 
     def heartbeat(self, sysid: int = 1) -> None:
@@ -59,8 +60,8 @@ class RawPeer(asyncio.DatagramProtocol):
         header = bytes([0xFD, len(payload), 0, 0, 0, sysid, 1]) + msg_id.to_bytes(3, "little")
         self.transport.sendto(header + payload + b"\x12\x34", self.addr)
 
-    def attitude(self, sysid: int = 1) -> None:
-        self.send(mavlink2.MAVLink_attitude_message(0, 0.1, 0.0, 0.5, 0.0, 0.0, 0.0), sysid)
+    def attitude(self, sysid: int = 1, compid: int = 1) -> None:
+        self.send(mavlink2.MAVLink_attitude_message(0, 0.1, 0.0, 0.5, 0.0, 0.0, 0.0), sysid, compid)
 
 
 @contextlib.asynccontextmanager
@@ -79,14 +80,14 @@ async def raw_link() -> AsyncIterator[tuple[FcLink, RawPeer]]:
 
 
 async def _stream(
-    peer: RawPeer, seconds: float, sysid: int = 1, period_s: float = 0.1, *, unknown: bool = False
+    peer: RawPeer, seconds: float, sysid: int = 1, compid: int = 1, period_s: float = 0.1, *, unknown: bool = False
 ) -> None:
     end = time.monotonic() + seconds
     while time.monotonic() < end:
         if unknown:
             peer.unknown(sysid)
         else:
-            peer.attitude(sysid)
+            peer.attitude(sysid, compid)
         await asyncio.sleep(period_s)
 
 
@@ -116,17 +117,22 @@ async def test_stream_frames_keep_the_link_up_without_heartbeats():
         await wait_for(lambda: peer.received.count("COMMAND_LONG") >= n_requests + 7, what="streams re-requested")
 
 
-@pytest.mark.parametrize(("sysid", "unknown"), [(7, False), (1, True)], ids=["other-system", "unknown-id"])
-async def test_no_proof_of_life_from_another_system_or_an_unknown_id(sysid, unknown):
+@pytest.mark.parametrize(
+    ("sysid", "compid", "unknown"),
+    [(7, 1, False), (1, 191, False), (1, 1, True)],
+    ids=["other-system", "other-component", "unknown-id"],
+)
+async def test_no_proof_of_life_from_another_system_component_or_an_unknown_id(sysid, compid, unknown):
     async with raw_link() as (link, peer):
         peer.heartbeat()
         await wait_for(lambda: link.state == LinkState.CONNECTED, what="link up")
         ignored_before = link.health().rx_ignored
         silent_from = time.monotonic()
-        await _stream(peer, LINK_TIMEOUT_S + 1.5, sysid=sysid, unknown=unknown)
+        await _stream(peer, LINK_TIMEOUT_S + 1.5, sysid=sysid, compid=compid, unknown=unknown)
         assert link.state != LinkState.CONNECTED
         assert time.monotonic() - silent_from >= LINK_TIMEOUT_S
-        assert link.health().rx_ignored > ignored_before
+        if compid == 1:
+            assert link.health().rx_ignored > ignored_before
 
 
 async def test_on_message_sees_the_autopilot_only_and_survives_a_failing_observer():
