@@ -170,7 +170,9 @@ def soak(
         async def sampler() -> None:
             loop = asyncio.get_running_loop()
             while True:
+                n_before = len(err_m)
                 drain()
+                recent = err_m[n_before:]
                 t_s = (clock.monotonic_ns() - t0_ns) / _NS
                 status = daemon.status()
                 gimbal = daemon.gimbal.health()
@@ -190,6 +192,9 @@ def soak(
                         "loop_scheduled": len(getattr(loop, "_scheduled", ())),
                         "engaged": daemon.fc.engaged,
                         "fixes": daemon.counters.fixes,
+                        # the healthy estimates since the last sample vs truth
+                        "error_median_m": float(np.median(recent)) if recent else None,
+                        "error_max_m": max(recent) if recent else None,
                         "errors": status["errors"],
                     }
                 )
@@ -197,7 +202,7 @@ def soak(
                     s = samples[-1]
                     print(
                         f"t={t_s:7.1f} s wall={s['wall_s']:7.1f} s rss={s['rss_mb']:7.2f} MB tasks={s['tasks']} "
-                        f"fixes={s['fixes']} engaged={s['engaged']}",
+                        f"fixes={s['fixes']} engaged={s['engaged']} err_max={s['error_max_m']}",
                         file=sys.stderr,
                         flush=True,
                     )
