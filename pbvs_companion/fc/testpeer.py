@@ -309,7 +309,9 @@ class AutopilotPeer:
         self.send_raw(self.codec.encode(msg))
 
     def send_raw(self, data: bytes) -> None:
-        """Send bytes as they are (for malformed-input tests)."""
+        """Send bytes as they are (for malformed-input tests); nothing while paused."""
+        if self._paused:
+            return
         if self._udp is not None and self._client_addr is not None:
             self._udp.sendto(data, self._client_addr)
         for writer in self._writers:
