@@ -14,6 +14,7 @@ from collections.abc import Callable
 
 _source: Callable[[], int] = time.monotonic_ns
 _wall_source: Callable[[], int] = time.time_ns
+_io_listener: Callable[[], None] | None = None
 
 
 def monotonic_ns() -> int:
@@ -31,19 +32,32 @@ def wall_ns() -> int:
     return _wall_source()
 
 
-def install(source: Callable[[], int]) -> None:
+def note_pty_write() -> None:
+    """Bytes were just written to a pty (or serial port); a no-op on an aircraft.
+
+    A pty hands written bytes to its other end on a kernel worker, a little later. The
+    simulator's clock, which jumps over idle waits, must give them that moment before jumping.
+    """
+    if _io_listener is not None:
+        _io_listener()
+
+
+def install(source: Callable[[], int], io_listener: Callable[[], None] | None = None) -> None:
     """Make ``source`` the process's monotonic clock (the simulator does this, nothing else).
 
-    The wall clock then advances with it, from the wall time at installation.
+    The wall clock then advances with it, from the wall time at installation. ``io_listener`` is
+    called by :func:`note_pty_write`.
     """
-    global _source, _wall_source  # noqa: PLW0603 - one clock per process is the point
+    global _source, _wall_source, _io_listener  # noqa: PLW0603 - one clock per process is the point
     wall_at_install_ns = time.time_ns() - source()
     _source = source
     _wall_source = lambda: wall_at_install_ns + source()  # noqa: E731
+    _io_listener = io_listener
 
 
 def uninstall() -> None:
     """Go back to the system clocks."""
-    global _source, _wall_source  # noqa: PLW0603
+    global _source, _wall_source, _io_listener  # noqa: PLW0603
     _source = time.monotonic_ns
     _wall_source = time.time_ns
+    _io_listener = None

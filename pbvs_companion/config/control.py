@@ -27,7 +27,9 @@ class SearchConfig(Section):
 class ModesConfig(Section):
     """SEARCH/ACQUIRE/TRACK/LOST transitions."""
 
-    acquire_frames: int = Field(default=3, ge=1, le=100, description="consecutive detections to confirm")
+    acquire_frames: int = Field(
+        default=15, ge=1, le=100, description="consecutive detections to confirm the lock (0.5 s at 30 fps)"
+    )
     # Gimbal stabilisation jitter alone moves the landmark by about 120 px RMS at 50 deg HFOV
     # (the paper's 3.3 deg yaw): confirming only inside 50 px would never confirm in the field.
     acquire_error_px: float = Field(default=300.0, gt=0.0, le=5000.0, description="confirm only this near the centre")

@@ -460,6 +460,7 @@ class GimbalEmulator:
             self._pending += data
             try:
                 written = os.write(self._master_fd, self._pending)
+                clock.note_pty_write()
             except (BlockingIOError, InterruptedError):
                 written = 0
             except OSError:

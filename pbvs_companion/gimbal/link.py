@@ -146,8 +146,9 @@ class GimbalLink:
     """Supervised gimbal link: ``start()``, ``async for msg in link.messages()``, ``send(cmd)``, ``stop()``.
 
     ``on_message`` (optional) is called synchronously for every host-time message, in the event
-    loop; it must not block. Messages are also queued for :meth:`messages` (bounded: the oldest
-    are dropped and counted when a consumer falls behind).
+    loop; it must not block. Without it, messages are queued for :meth:`messages` and
+    :meth:`get_nowait` instead (bounded: the oldest are dropped and counted when the consumer falls
+    behind).
     """
 
     def __init__(
@@ -378,6 +379,8 @@ class GimbalLink:
                 self._on_message(msg)
             except Exception:
                 _LOG.exception("gimbal link: on_message callback failed")
+            # The callback is the consumer: a queue nobody reads would only count drops.
+            return
         if len(self._queue) == self._queue.maxlen:
             self._stats.queue_dropped += 1
         self._queue.append(msg)
@@ -413,6 +416,7 @@ class GimbalLink:
             raise InputError(f"cannot encode {command!r}: {exc}") from None
         try:
             transport.write(data)  # type: ignore[attr-defined]
+            clock.note_pty_write()
         except (OSError, serial.SerialException) as exc:
             self._stats.tx_dropped += 1
             self._note_error(f"write: {exc}")

@@ -39,14 +39,22 @@ class _SkippingSelector(selectors.DefaultSelector):
             return super().select(timeout)
         events = super().select(0)
         if events:
+            self._clock.pty_bytes_in_flight = False
             return events
         if self._clock.executor_jobs > 0 or timeout is None:
             # Someone is computing for us, or nothing is scheduled: wait for real.
             return super().select(timeout)
-        grace = min(timeout, self._clock.grace_s)
-        events = super().select(grace)
-        if events:
-            return events
+        if self._clock.pty_bytes_in_flight:
+            # Bytes written to a pty reach its other end on a kernel worker: give them a moment
+            # before jumping, until something arrives (an idle loop with nothing written since
+            # jumps at once).
+            grace = min(timeout, self._clock.grace_s)
+            events = super().select(grace)
+            if events:
+                self._clock.pty_bytes_in_flight = False
+                return events
+        else:
+            grace = 0.0
         self._clock.advance_s(timeout - grace)
         self._clock.skipped_waits += 1
         return []
@@ -67,6 +75,7 @@ class VirtualClock:
         self.executor_jobs = 0
         self.skipped_waits = 0
         self.frozen_ns = 0
+        self.pty_bytes_in_flight = False
         self._frozen_at: int | None = None
         self._freeze_depth = 0
 
@@ -111,10 +120,13 @@ class VirtualTimeEventLoop(asyncio.SelectorEventLoop):
     def __init__(self, virtual_clock: VirtualClock | None = None) -> None:
         self.virtual_clock = virtual_clock or VirtualClock()
         super().__init__(selector=_SkippingSelector(self.virtual_clock))
-        clock.install(self.virtual_clock.monotonic_ns)
+        clock.install(self.virtual_clock.monotonic_ns, self._note_pty_write)
 
     def time(self) -> float:
         return self.virtual_clock.monotonic_ns() * 1e-9
+
+    def _note_pty_write(self) -> None:
+        self.virtual_clock.pty_bytes_in_flight = True
 
     def run_in_executor(self, executor: Any, func: Callable[..., Any], *args: Any) -> asyncio.Future[Any]:
         # An executor job is work being done for the loop: time must not skip past it.

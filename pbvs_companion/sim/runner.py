@@ -245,7 +245,7 @@ class _Collector:
         elif kind == "transition":
             self.engaged.append(((payload["t_ns"] - self.t0_ns) / _NS, bool(payload["engaged"])))
         elif kind == "mode" and payload["mode"] == Mode.TRACK.name and self.first_track_t_s is None:
-            self.first_track_t_s = (payload.t_ns - self.t0_ns) / _NS
+            self.first_track_t_s = (payload["t_ns"] - self.t0_ns) / _NS
 
 
 def build_daemon_config(

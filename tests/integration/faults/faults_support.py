@@ -27,10 +27,9 @@ def fast_scenario(
     """gnss-dropout (1 m ArUco, hover 10 m away) at 640x360, 15 fps, no blur: cheap to render.
 
     ``world_s`` is the scenario's duration: the world (vehicle truth, noise) is defined that long
-    and a fault script must end inside it. Past ``duration_s`` + 2 s the vehicle truth is clamped:
-    a frozen pose with the last body rates, which the gimbal's gyro then reports as a phantom
-    rotation (the AHRS drifts ~10 deg/s and fixes fail). A hook that runs the whole fault script
-    returns True and the run ends with the script (see :func:`script_in_world`).
+    and a fault script must end inside it: past ``duration_s`` + 2 s the vehicle only hovers at its
+    last pose, which is not the scenario any more. A hook that runs the whole fault script returns
+    True and the run ends with the script (see :func:`script_in_world`).
     """
     data = load_scenario("gnss-dropout").model_dump()
     data["duration_s"] = world_s

@@ -51,10 +51,10 @@ def test_fc_link_drops_and_returns(tmp_path):
     assert events["engaged_before"] is False
     down = w.first(drop, lambda s: s.status_file.get("fc_link") == "down")
     assert down is not None
-    assert 1.5 < down.t_s - drop <= 3.0 + 0.5  # link_timeout_s after the last (1 Hz) heartbeat
+    assert 1.5 < down.t_s - drop <= 3.0 + 0.5  # link_timeout_s after the last frame from the FC
     up = w.first(ret, lambda s: s.status_file.get("fc_link") == "up")
     assert up is not None
-    assert up.t_s - ret <= 1.5  # the next heartbeat (1 Hz) plus the status poll
+    assert up.t_s - ret <= 1.5  # the next frame from the FC plus the status poll
     assert events["connects"] == 2
     # Streams re-requested after the return.
     intervals = peer.commands(mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL)
@@ -76,5 +76,5 @@ def test_fc_link_drops_and_returns(tmp_path):
     assert events["dead_tasks"] == []
     assert result.status["counters"]["task_restarts"] == 0
     # A silent FC is a lost link, not lost GNSS: PBVS must not engage on it (fc/link.py runs the
-    # GNSS timeout only while heartbeats are fresh).
+    # GNSS timeout only while the FC is heard from).
     assert not events["engaged_during"]

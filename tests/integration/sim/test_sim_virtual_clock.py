@@ -33,6 +33,7 @@ def test_200hz_over_a_real_pty_runs_faster_than_real_time_without_loss():
             for k in range(2000):  # 10 s at 200 Hz
                 await asyncio.sleep(max(0.0, start + (k + 1) * 0.005 - loop.time()))
                 os.write(master, clock.monotonic_ns().to_bytes(8, "little"))
+                clock.note_pty_write()  # what the emulator and the gimbal link do after a write
             await asyncio.sleep(0.05)
         finally:
             loop.remove_reader(slave)
