@@ -89,13 +89,15 @@ class FilterConfig(Section):
 
     gate_probability: float = Field(default=0.999, gt=0.5, lt=1.0)
     coast_limit_s: float = Field(default=1.0, gt=0.0, le=30.0)
-    accel_psd_m2_s3: float = Field(default=0.5, gt=0.0, le=100.0, description="white-acceleration PSD")
+    accel_psd_m2_s3: float = Field(
+        default=5.0, gt=0.0, le=100.0, description="white-acceleration PSD: a multirotor's 1.5 m/s^2 manoeuvres"
+    )
     track_down: bool = False
     initial_velocity_sigma_m_s: float = Field(default=3.0, gt=0.0, le=100.0)
     reset_after_rejections: int = Field(default=8, ge=2, le=1000, description="consecutive gate rejections")
     max_fix_age_s: float = Field(default=0.5, gt=0.0, le=10.0, description="older fixes are dropped")
     error_correlation_s: float = Field(
-        default=0.5,
+        default=0.2,
         ge=0.0,
         le=60.0,
         description="fix errors (attitude, height) are this correlated in time: at most one fix's information per interval",

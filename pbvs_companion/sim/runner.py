@@ -59,9 +59,6 @@ _TRUTH_PLOT_HZ = 10.0
 _TRUTH_RECORD_HZ = 20.0
 # The peer is told the vehicle's state this often: ATTITUDE streams at up to 50 Hz.
 _PEER_UPDATE_HZ = 50.0
-# The simulated FC's EKF velocity error: 1-sigma and correlation time.
-_EKF_VEL_SIGMA_M_S = 0.05
-_EKF_VEL_TAU_S = 2.0
 # --truth-from-fc: the FC's first SIMSTATE must arrive within this long of the sim starting.
 _FC_TRUTH_WAIT_S = 60.0
 
@@ -397,14 +394,15 @@ async def simulate(options: SimOptions) -> SimResult:
         # The FC's EKF velocity is inertial: the truth with a slowly wandering error (first-order
         # Gauss-Markov), not the GNSS receiver's noisy velocity.
         ekf_rng = noise.stream(scenario.seed, "fc-ekf-velocity")
-        keep = math.exp(-period / _EKF_VEL_TAU_S)
+        keep = math.exp(-period / scenario.gnss.ekf_velocity_tau_s)
         ekf_err = np.zeros(3)
+        sigma_ekf = scenario.gnss.ekf_velocity_sigma_m_s
         while True:
             t_s = (clock.monotonic_ns() - t0_ns) / _NS
             v = world.vehicle.state(t_s, geodetic=False)
             assert peer is not None
             peer.set_attitude(v.roll_rad, v.pitch_rad, v.yaw_rad)
-            ekf_err = keep * ekf_err + _EKF_VEL_SIGMA_M_S * math.sqrt(1.0 - keep * keep) * ekf_rng.standard_normal(3)
+            ekf_err = keep * ekf_err + sigma_ekf * math.sqrt(1.0 - keep * keep) * ekf_rng.standard_normal(3)
             peer.set_ekf_velocity(tuple(float(x) for x in np.asarray(v.velocity_ned_m_s) + ekf_err))
             if t_s >= next_gnss:
                 fix = world.gnss.fix(t_s)

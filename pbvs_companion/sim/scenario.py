@@ -280,6 +280,10 @@ class GnssScenario(Section):
     profile: list[GnssSegment] = Field(default_factory=_default_gnss, min_length=1, max_length=1000)
     bias_band_hz: Band = Field(default=(0.002, 0.03), description="the slowly wandering part of the error")
     bias_fraction: float = Field(default=0.7, ge=0.0, le=1.0, description="share of the error variance that wanders")
+    ekf_velocity_sigma_m_s: float = Field(
+        default=0.05, ge=0.0, le=5.0, description="the FC's EKF velocity error (GLOBAL_POSITION_INT), 1 sigma"
+    )
+    ekf_velocity_tau_s: float = Field(default=2.0, gt=0.0, le=600.0, description="its correlation time")
 
     @model_validator(mode="after")
     def _sorted(self) -> GnssScenario:
