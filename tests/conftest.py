@@ -1,11 +1,21 @@
-"""Suite-wide fixtures: every async test fails if it leaves a task running."""
+"""Suite-wide fixtures: every async test fails if it leaves a task running.
+
+Under CI (``CI`` set, as `.ci/run` does) hypothesis draws its examples from a fixed seed, so a run
+is repeatable; locally it explores randomly and keeps what it finds in `.hypothesis/`.
+"""
 
 from __future__ import annotations
 
 import asyncio
 import inspect
+import os
 
 import pytest
+from hypothesis import settings
+
+settings.register_profile("ci", derandomize=True, print_blob=True)
+if os.environ.get("CI"):
+    settings.load_profile("ci")
 
 
 def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:

@@ -42,8 +42,15 @@ def refine_outline(
     half = float(np.clip(_HALF_PROFILE_MODULES * module_px, _MIN_HALF_PX, _MAX_HALF_PX))
     steps = np.arange(-half, half + 1e-9, _STEP_PX)
     third = max(1, len(steps) // 3)
-    image = gray.astype(np.float32)
     height, width = gray.shape[:2]
+    # Only the marker's surroundings, as float: converting a whole 1080p frame cost ~3 ms a call.
+    x0 = max(0, int(np.floor(quad[:, 0].min() - half - 2)))
+    y0 = max(0, int(np.floor(quad[:, 1].min() - half - 2)))
+    x1 = min(width, int(np.ceil(quad[:, 0].max() + half + 3)))
+    y1 = min(height, int(np.ceil(quad[:, 1].max() + half + 3)))
+    if x1 - x0 < 2 or y1 - y0 < 2:
+        return quad
+    image = gray[y0:y1, x0:x1].astype(np.float32)
     lines = []
     for k in range(4):
         a, b = quad[k], quad[(k + 1) % 4]
@@ -64,7 +71,9 @@ def refine_outline(
             or pts[..., 1].max() > height - 1
         ):
             return quad
-        profiles = cv2.remap(image, pts[..., 0].astype(np.float32), pts[..., 1].astype(np.float32), cv2.INTER_LINEAR)
+        profiles = cv2.remap(
+            image, (pts[..., 0] - x0).astype(np.float32), (pts[..., 1] - y0).astype(np.float32), cv2.INTER_LINEAR
+        )
         inside = profiles[:, :third].mean(axis=1)
         outside = profiles[:, -third:].mean(axis=1)
         found = []
