@@ -44,13 +44,13 @@ def refine_outline(
     third = max(1, len(steps) // 3)
     height, width = gray.shape[:2]
     # Only the marker's surroundings, as float: converting a whole 1080p frame cost ~3 ms a call.
-    x0 = max(0, int(np.floor(quad[:, 0].min() - half - 2)))
-    y0 = max(0, int(np.floor(quad[:, 1].min() - half - 2)))
-    x1 = min(width, int(np.ceil(quad[:, 0].max() + half + 3)))
-    y1 = min(height, int(np.ceil(quad[:, 1].max() + half + 3)))
-    if x1 - x0 < 2 or y1 - y0 < 2:
+    crop_x0 = max(0, int(np.floor(quad[:, 0].min() - half - 2)))
+    crop_y0 = max(0, int(np.floor(quad[:, 1].min() - half - 2)))
+    crop_x1 = min(width, int(np.ceil(quad[:, 0].max() + half + 3)))
+    crop_y1 = min(height, int(np.ceil(quad[:, 1].max() + half + 3)))
+    if crop_x1 - crop_x0 < 2 or crop_y1 - crop_y0 < 2:
         return quad
-    image = gray[y0:y1, x0:x1].astype(np.float32)
+    image = gray[crop_y0:crop_y1, crop_x0:crop_x1].astype(np.float32)
     lines = []
     for k in range(4):
         a, b = quad[k], quad[(k + 1) % 4]
@@ -72,24 +72,26 @@ def refine_outline(
         ):
             return quad
         profiles = cv2.remap(
-            image, (pts[..., 0] - x0).astype(np.float32), (pts[..., 1] - y0).astype(np.float32), cv2.INTER_LINEAR
+            image,
+            (pts[..., 0] - crop_x0).astype(np.float32),
+            (pts[..., 1] - crop_y0).astype(np.float32),
+            cv2.INTER_LINEAR,
         )
         inside = profiles[:, :third].mean(axis=1)
         outside = profiles[:, -third:].mean(axis=1)
-        found = []
-        for i in range(len(fractions)):
-            if outside[i] - inside[i] < _MIN_CONTRAST:
-                continue
-            mid = 0.5 * (inside[i] + outside[i])
-            above = np.flatnonzero(profiles[i] >= mid)
-            if len(above) == 0 or above[0] == 0:
-                continue
-            j = int(above[0])
-            p0, p1 = float(profiles[i, j - 1]), float(profiles[i, j])
-            t = steps[j - 1] + (mid - p0) / (p1 - p0) * _STEP_PX
-            found.append(base[i] + t * normal)
-        if len(found) < _MIN_SAMPLES:
+        # Every sample at once: the first step at or above the mid grey is the 50 % crossing.
+        mid = 0.5 * (inside + outside)
+        above = profiles >= mid[:, None]
+        j = np.argmax(above, axis=1)
+        ok = ((outside - inside) >= _MIN_CONTRAST) & above.any(axis=1) & (j > 0)
+        if int(ok.sum()) < _MIN_SAMPLES:
             return quad
+        rows_ok = np.flatnonzero(ok)
+        j = j[rows_ok]
+        p0 = profiles[rows_ok, j - 1].astype(np.float64)
+        p1 = profiles[rows_ok, j].astype(np.float64)
+        t = steps[j - 1] + (mid[rows_ok] - p0) / (p1 - p0) * _STEP_PX
+        found = base[rows_ok] + t[:, None] * normal[None, :]
         vx, vy, x0, y0 = cv2.fitLine(np.asarray(found, dtype=np.float32), cv2.DIST_HUBER, 0, 0.01, 0.01).ravel()
         lines.append(np.cross([x0, y0, 1.0], [x0 + vx, y0 + vy, 1.0]))
     out = np.empty((4, 2))

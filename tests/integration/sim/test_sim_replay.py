@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from pbvs_companion.cli import main
+from pbvs_companion.config.estimation import FilterConfig
 from pbvs_companion.daemon.recorder import read_records, to_message
 from pbvs_companion.replay import replay_file
 from pbvs_companion.sim.runner import SimOptions, SimResult, run_simulation
@@ -72,8 +73,9 @@ def test_replay_with_a_changed_config_changes_the_report(flight) -> None:
     skewed = replay_file(path, override={"site": {"declination": {"source": "fixed", "fixed_deg": -3.0}}}).report
     assert skewed["error_radius_m"]["mean"] > baseline["error_radius_m"]["mean"] + 0.2
     assert skewed["replay"]["vs_recorded_m"]["median"] > 0.2
-    # More process noise in the position filter: a wider predicted sigma, the same fixes.
-    loose = replay_file(path, override={"estimation": {"filter": {"accel_psd_m2_s3": 5.0}}}).report
+    # Ten times the position filter's process noise: a wider predicted sigma, the same fixes.
+    psd = FilterConfig().accel_psd_m2_s3 * 10.0
+    loose = replay_file(path, override={"estimation": {"filter": {"accel_psd_m2_s3": psd}}}).report
     assert loose["predicted_sigma_m"] > baseline["predicted_sigma_m"] * 1.1
     assert loose["replay"]["fixes"] == baseline["replay"]["fixes"]
 
