@@ -55,9 +55,9 @@ from pbvs_companion.messages import (
 )
 from pbvs_companion.model.camera import Intrinsics, normalize_pixel, project_point
 from pbvs_companion.model.declination import declination_rad
-from pbvs_companion.model.geodesy import local_ne_m, offset_ne_to_geodetic
+from pbvs_companion.model.geodesy import local_ne_m
 from pbvs_companion.model.rotation import body_to_ned
-from pbvs_companion.vision.template import FrameMotion, rotation_homography
+from pbvs_companion.vision.template import FrameMotion, apply_homography, rotation_homography
 from pbvs_companion.vision.tracker import TrackState
 
 _LOGGER = logging.getLogger(__name__)
@@ -422,9 +422,9 @@ class Daemon:
             R_end = history.rotation_at(t_exposure_ns + half_ns)
             if R_start is None or R_end is None:
                 return None  # the smear is unknown: let the detector try
-            p0 = _map_px(rotation_homography(K, R_now, R_start), center)
-            p1 = _map_px(rotation_homography(K, R_now, R_end), center)
-            blur = (p1[0] - p0[0], p1[1] - p0[1])
+            p0 = apply_homography(rotation_homography(K, R_now, R_start), np.array([center]))[0]
+            p1 = apply_homography(rotation_homography(K, R_now, R_end), np.array([center]))[0]
+            blur = (float(p1[0] - p0[0]), float(p1[1] - p0[1]))
         return FrameMotion(H, blur)
 
     def _fix_from(self, detection: Detection, landmark: LandmarkConfig) -> None:
@@ -528,16 +528,13 @@ class Daemon:
         their velocity still say where the landmark is to within the field of view; a sweep
         from scratch would take far longer to find it.
         """
-        f = self.filter
-        if f.t_ns is None or self._last_estimate is None:
+        predicted = self.filter.estimate(now_ns, beyond_coast_limit=True)
+        if predicted is None or self._last_estimate is None:
             return None
-        predicted = f.predicted(max(now_ns, f.t_ns))
-        if predicted is None:
+        cov = predicted.cov_ne_m2
+        if math.sqrt(cov[0] + cov[3]) > _POINTING_MAX_GNSS_HACC_M:
             return None
-        x, P = predicted
-        if math.sqrt(float(P[0, 0] + P[1, 1])) > _POINTING_MAX_GNSS_HACC_M:
-            return None
-        lat, lon = offset_ne_to_geodetic(f.ref_lat_deg, f.ref_lon_deg, float(x[0]), float(x[1]))
+        lat, lon = predicted.lat_deg, predicted.lon_deg
         height = self.height.estimate(now_ns)
         alt = (
             height.height_above_landmark_m + self._landmarks[0].alt_m
@@ -709,8 +706,3 @@ def _signing_key(config: PbvsConfig) -> bytes | None:
 
 
 __all__ = ["Daemon", "DaemonCounters", "intrinsics_from_config", "site_declination_rad"]
-
-
-def _map_px(H: np.ndarray, pixel: tuple[float, float]) -> tuple[float, float]:
-    q = H @ np.array([pixel[0], pixel[1], 1.0])
-    return float(q[0] / q[2]), float(q[1] / q[2])

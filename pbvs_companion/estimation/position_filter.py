@@ -196,12 +196,16 @@ class PositionFilter:
         P = F @ self.kf.P @ F.T + Q
         return x.ravel(), P
 
-    def estimate(self, t_ns: int) -> PositionEstimate | None:
-        """The estimate at ``t_ns``; None before the first fix or beyond the coasting limit."""
+    def estimate(self, t_ns: int, *, beyond_coast_limit: bool = False) -> PositionEstimate | None:
+        """The estimate at ``t_ns``; None before the first fix or beyond the coasting limit.
+
+        ``beyond_coast_limit`` gives the prediction past the limit too (``healthy`` False): never
+        for the FC, but good enough to point the camera while its covariance is small.
+        """
         if self.t_ns is None or self._last_accept_t_ns is None:
             return None
         age_s = (t_ns - self._last_accept_t_ns) * 1e-9
-        if age_s > self.config.coast_limit_s:
+        if age_s > self.config.coast_limit_s and not beyond_coast_limit:
             return None
         pred = self.predicted(max(t_ns, self.t_ns))
         assert pred is not None

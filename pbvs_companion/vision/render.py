@@ -480,14 +480,10 @@ def render_frame(
         m1, m2 = _distortion_maps(camera)
         gray = cv2.remap(gray, m1, m2, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
 
+    projected = [project_ned(camera, R_nc, C, landmark_points_ned(lm)) for lm in scene.landmarks]
     kernel = motion_blur_kernel(blur_motion_px)
     if kernel is not None:
-        gray = _smear(
-            gray,
-            kernel,
-            blur_motion_px,
-            [project_ned(camera, R_nc, C, landmark_points_ned(lm)) for lm in scene.landmarks],
-        )
+        gray = _smear(gray, kernel, blur_motion_px, projected)
 
     if noise_sigma > 0.0:
         field = _scaled_noise(h, w, round(noise_sigma * 1000))
@@ -496,8 +492,7 @@ def render_frame(
         gray = np.clip(noisy, 0, 255).astype(np.uint8)
 
     truths = []
-    for k, lm in enumerate(scene.landmarks):
-        px, front = project_ned(camera, R_nc, C, landmark_points_ned(lm))
+    for k, (lm, (px, front)) in enumerate(zip(scene.landmarks, projected, strict=True)):
         inside = bool(np.all((px[1:, 0] >= 0) & (px[1:, 0] <= w - 1) & (px[1:, 1] >= 0) & (px[1:, 1] <= h - 1)))
         all_front = bool(np.all(front))
         truths.append(

@@ -32,7 +32,7 @@ from pbvs_companion.vision.detector import Gray, Roi
 from pbvs_companion.vision.render import motion_blur_kernel
 
 Array = NDArray[np.float64]
-__all__ = ["TEMPLATE_SUFFIX", "FrameMotion", "TemplateMatcher", "rotation_homography"]
+__all__ = ["TEMPLATE_SUFFIX", "FrameMotion", "TemplateMatcher", "apply_homography", "rotation_homography"]
 _MAX_OFFSET_RATE_PX_NS = 1000.0 / 1e9
 # At least this much of the template must be inside the frame.
 _MIN_IN_VIEW = 0.6
@@ -73,7 +73,8 @@ def rotation_homography(
     return K @ R_now_nc.T @ M @ R_then_nc @ np.linalg.inv(K)
 
 
-def _apply(H: Array, pts: Array) -> Array:
+def apply_homography(H: Array, pts: Array) -> Array:
+    """Pixels ``pts`` (shape (n, 2)) through the homography ``H``."""
     p = np.asarray(pts, dtype=np.float64).reshape(-1, 2)
     q = np.hstack([p, np.ones((len(p), 1))]) @ H.T
     return q[:, :2] / q[:, 2:3]
@@ -219,13 +220,17 @@ class TemplateMatcher:
         self._offset_px = offset_px
         self._last_hit_ns = t_ns
 
+    def _search_px(self, misses: int) -> float:
+        """After misses the prediction is less sure: search wider (up to five times)."""
+        return self.search_px * min(5.0, 1.0 + 0.5 * misses)
+
     def cost_ms(self) -> float:
         """Estimated cost of one match (2-core x86, one thread; FFT correlation at ``scale``)."""
         if self._template is None:
             return 0.0
         ph, pw = self._template.patch.shape[:2]
         s2 = self.scale * self.scale
-        search = self.search_px * min(5.0, 1.0 + 0.5 * self._misses)
+        search = self._search_px(self._misses)
         window = (pw + 2 * search) * (ph + 2 * search) * s2
         return 0.5 + 6.0 * window / 1e5
 
@@ -246,12 +251,12 @@ class TemplateMatcher:
         ph, pw = tpl.patch.shape[:2]
         ox, oy = tpl.origin_px
         patch_quad = np.array([[ox, oy], [ox + pw - 1, oy], [ox + pw - 1, oy + ph - 1], [ox, oy + ph - 1]], float)
-        quad_now = _apply(H, patch_quad) + hint
+        quad_now = apply_homography(H, patch_quad) + hint
         if not np.all(np.isfinite(quad_now)):
             return None
         # The template is the part of the warped patch that is surely inside it: the landmark's box
         # plus part of the margin, minus the smear.
-        box_now = _apply(H_ref, tpl.corners_px) + hint
+        box_now = apply_homography(H_ref, tpl.corners_px) + hint
         lo, hi = box_now.min(0), box_now.max(0)
         grow = 0.6 * self.margin
         blur_half = 0.5 * np.abs(np.asarray(motion.blur_px, dtype=np.float64))
@@ -291,8 +296,7 @@ class TemplateMatcher:
         if tw < 8 or th < 8:
             return None
         # The search window in this frame, at working scale.
-        # After a miss the prediction is less sure: search wider (up to five times).
-        search = self.search_px * min(5.0, 1.0 + 0.5 * (self._misses - 1))
+        search = self._search_px(self._misses - 1)  # the misses before this attempt
         x0, y0 = math.floor(tlo[0] - search), math.floor(tlo[1] - search)
         x1, y1 = math.ceil(thi[0] + search), math.ceil(thi[1] + search)
         x0, y0, x1, y1 = max(0, x0), max(0, y0), min(w, x1), min(h, y1)
@@ -313,8 +317,8 @@ class TemplateMatcher:
         # Template top-left sits at window (px, py): back to full-resolution frame pixels.
         # Both reduced images start at their own top-left pixel, so the half-pixel terms cancel.
         shift = (x0 + px / s - tlo[0], y0 + py / s - tlo[1])
-        center = _apply(H_ref, np.array([tpl.center_px]))[0] + hint + shift
-        corners = _apply(H_ref, tpl.corners_px) + hint + shift
+        center = apply_homography(H_ref, np.array([tpl.center_px]))[0] + hint + shift
+        corners = apply_homography(H_ref, tpl.corners_px) + hint + shift
         move = (hint[0] + shift[0], hint[1] + shift[1])
         self._last_match_H = np.array([[1.0, 0.0, move[0]], [0.0, 1.0, move[1]], [0.0, 0.0, 1.0]]) @ H_ref
         self._last_match_t_ns = t_ns

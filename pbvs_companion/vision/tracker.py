@@ -129,7 +129,6 @@ class Tracker:
         self._last_t_ns = 0
         self._velocity_px_ns = (0.0, 0.0)
         self._tile = 0
-        self._last_match_cost = 0.0
         self._searches = 0
 
     @property
@@ -223,11 +222,11 @@ class Tracker:
                 self._hit(dets, t_ns)
                 self._maybe_remember(gray, dets[0], t_ns, motion)
                 return TrackResult(t_ns, self._state, tuple(dets), None if whole else region, acquiring, False, cost, 0)
-        matched = self._match_template(gray, t_ns, motion, cost)
+        matched, match_cost = self._match_template(gray, t_ns, motion, cost)
         if matched is not None:
             self._hit([matched], t_ns)
             self._maybe_remember(gray, matched, t_ns, motion)
-            return TrackResult(t_ns, self._state, (matched,), None, acquiring, False, cost + self._last_match_cost, 0)
+            return TrackResult(t_ns, self._state, (matched,), None, acquiring, False, cost + match_cost, 0)
         return self._miss(t_ns, None if whole else region, acquiring, skipped=skipped, cost=cost)
 
     def _maybe_remember(self, gray: Gray, detection: Detection, t_ns: int, motion: FrameMotion | None) -> None:
@@ -266,15 +265,16 @@ class Tracker:
             self.matcher.remember(gray, detection)
             self._chained_renewals = 0
 
-    def _match_template(self, gray: Gray, t_ns: int, motion: FrameMotion | None, spent_ms: float) -> Detection | None:
-        self._last_match_cost = 0.0
+    def _match_template(
+        self, gray: Gray, t_ns: int, motion: FrameMotion | None, spent_ms: float
+    ) -> tuple[Detection | None, float]:
+        """The template match within what is left of the budget, and its estimated cost."""
         if self.matcher is None or motion is None or not self.matcher.usable(t_ns):
-            return None
+            return None, 0.0
         cost = self.matcher.cost_ms()
         if spent_ms + cost > self.budget_ms:
-            return None
-        self._last_match_cost = cost
-        return self.matcher.match(gray, t_ns, motion)
+            return None, 0.0
+        return self.matcher.match(gray, t_ns, motion), cost
 
     def _order(self, dets: list[Detection]) -> list[Detection]:
         """Primary first: the target id, else the detection nearest the last centre, else best quality."""

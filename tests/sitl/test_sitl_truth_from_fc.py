@@ -135,20 +135,9 @@ class _Pilot:
         return any(fragment in t for t in self.texts)
 
 
-async def _until(cond, timeout_s: float, what: str, action=None, every_s: float = 2.0) -> None:
-    deadline = time.monotonic() + timeout_s
-    next_action = 0.0
-    while not cond():
-        now = time.monotonic()
-        if now > deadline:
-            raise TimeoutError(what)
-        if action is not None and now >= next_action:
-            action()
-            next_action = now + every_s
-        await asyncio.sleep(0.2)
-
-
 async def _fly_and_simulate(duration_s: float, workdir: Path) -> dict:
+    from sitl_check import wait_until  # tools/sitl is on sys.path in the driver
+
     from pbvs_companion.fc.codec import mavlink2
 
     pilot = _Pilot()
@@ -164,17 +153,17 @@ async def _fly_and_simulate(duration_s: float, workdir: Path) -> dict:
         t0 = time.monotonic()
         for msg_id, hz in ((33, 5.0), (193, 2.0)):  # GLOBAL_POSITION_INT, EKF_STATUS_REPORT
             pilot.command(mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, 1e6 / hz)
-        await _until(lambda: pilot.saw("EKF3 IMU0 is using GPS"), 180, "EKF3 IMU0 is using GPS")
-        await _until(lambda: pilot.ekf_flags & 16, 60, "EKF absolute position")  # EKF_POS_HORIZ_ABS
+        await wait_until(lambda: pilot.saw("EKF3 IMU0 is using GPS"), 180, "EKF3 IMU0 is using GPS")
+        await wait_until(lambda: pilot.ekf_flags & 16, 60, "EKF absolute position")  # EKF_POS_HORIZ_ABS
         result["ekf_ready_s"] = time.monotonic() - t0
 
         def arm() -> None:
             pilot.command(mavlink2.MAV_CMD_DO_SET_MODE, 1, 4)  # custom mode 4 = GUIDED
             pilot.command(mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, 1)
 
-        await _until(lambda: pilot.armed, 90, "armed in GUIDED", arm, every_s=3.0)
+        await wait_until(lambda: pilot.armed, 90, "armed in GUIDED", arm, every_s=3.0)
         takeoff = lambda: pilot.command(mavlink2.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, TAKEOFF_M)  # noqa: E731
-        await _until(lambda: pilot.relative_alt_m > TAKEOFF_M - 0.3, 60, "take-off", takeoff, every_s=5.0)
+        await wait_until(lambda: pilot.relative_alt_m > TAKEOFF_M - 0.3, 60, "take-off", takeoff, every_s=5.0)
         await asyncio.sleep(3.0)  # settle in the hover
         result["airborne_s"] = time.monotonic() - t0
 
@@ -227,7 +216,7 @@ def _truth_geometry(report_path: Path) -> tuple[float, float]:
 def _driver() -> int:
     sys.path.insert(0, str(REPO))
     sys.path.insert(0, str(REPO / "tools/sitl"))
-    from sitl_check import ardupilot_defaults, bring_up_loopback
+    from sitl_check import ardupilot_defaults, bring_up_loopback, start_sitl, stop_sitl
 
     from pbvs_companion.sim.scenario import load_scenario
 
@@ -246,18 +235,12 @@ def _driver() -> int:
     overrides.write_text(OVERRIDES)
     home = _home(load_scenario(SCENARIO))
     # SERIAL0 without ":wait": SITL boots at once, the sim connects to 5760 once the copter hovers.
-    cmd = [args.binary, "--model", "quad", "--speedup", "1", "-w", "-I0", "--serial0", "tcp:0"]
-    cmd += ["--defaults", f"{base},{overrides}", "--home", ",".join(f"{v:.7f}" for v in home)]
-    with (workdir / "sitl.log").open("w") as log_file:
-        proc = subprocess.Popen(cmd, cwd=workdir, stdout=log_file, stderr=subprocess.STDOUT)
+    home_text = tuple(f"{v:.7f}" for v in home)
+    proc = start_sitl(args.binary, workdir, [base, overrides], home=home_text, extra_args=("--serial0", "tcp:0"))
     try:
         result = asyncio.run(_fly_and_simulate(args.duration, workdir))
     finally:
-        proc.terminate()
-        with contextlib.suppress(subprocess.TimeoutExpired):
-            proc.wait(10)
-        if proc.poll() is None:
-            proc.kill()
+        stop_sitl(proc)
     result["home"] = home
     result["workdir"] = str(workdir)
     if not args.keep and result.get("ok"):

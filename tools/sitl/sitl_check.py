@@ -153,11 +153,17 @@ class Monitor:
         return [text for t_ns, text in self.texts if t_ns >= since_ns and any(b in text.lower() for b in low)]
 
 
-async def wait_until(cond, timeout_s: float, what: str) -> None:
+async def wait_until(cond, timeout_s: float, what: str, action=None, every_s: float = 2.0) -> None:
+    """Poll ``cond`` until true; ``action`` (if any) is repeated every ``every_s`` meanwhile."""
     deadline = time.monotonic() + timeout_s
+    next_action = 0.0
     while not cond():
-        if time.monotonic() > deadline:
+        now = time.monotonic()
+        if now > deadline:
             raise TimeoutError(what)
+        if action is not None and now >= next_action:
+            action()
+            next_action = now + every_s
         await asyncio.sleep(0.2)
 
 
@@ -235,13 +241,22 @@ async def fly_mission(port: int, armed_event: asyncio.Event) -> None:
             await asyncio.sleep(1.0)
 
 
-def start_sitl(binary: str, workdir: Path, defaults: list[Path]) -> subprocess.Popen:
+def start_sitl(
+    binary: str, workdir: Path, defaults: list[Path], home=HOME, extra_args: tuple[str, ...] = ()
+) -> subprocess.Popen:
     """SITL in ``workdir`` with wiped parameters (-w) and the parm files as defaults."""
-    home = ",".join(str(v) for v in HOME)
-    cmd = [binary, "--model", "quad", "--speedup", "1", "-w", "-I0"]
-    cmd += ["--defaults", ",".join(str(p) for p in defaults), "--home", home]
+    cmd = [binary, "--model", "quad", "--speedup", "1", "-w", "-I0", *extra_args]
+    cmd += ["--defaults", ",".join(str(p) for p in defaults), "--home", ",".join(str(v) for v in home)]
     with (workdir / "sitl.log").open("w") as log_file:
         return subprocess.Popen(cmd, cwd=workdir, stdout=log_file, stderr=subprocess.STDOUT)
+
+
+def stop_sitl(proc: subprocess.Popen) -> None:
+    proc.terminate()
+    with contextlib.suppress(subprocess.TimeoutExpired):
+        proc.wait(10)
+    if proc.poll() is None:
+        proc.kill()
 
 
 def _window(samples: list, t0: int, t1: int) -> list:
@@ -404,11 +419,7 @@ def main() -> int:
     try:
         result = asyncio.run(run(args.control))
     finally:
-        proc.terminate()
-        with contextlib.suppress(subprocess.TimeoutExpired):
-            proc.wait(10)
-        if proc.poll() is None:
-            proc.kill()
+        stop_sitl(proc)
     result["workdir"] = str(workdir)
     if not args.keep and result.get("ok"):
         shutil.rmtree(workdir, ignore_errors=True)
