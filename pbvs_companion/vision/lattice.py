@@ -137,21 +137,24 @@ def _components(centers: Array, sides: Array) -> list[list[int]]:
 
 def _index(centers: Array) -> dict[int, tuple[int, int]] | None:
     """Lattice indices (a, b) for each square: neighbours on a chessboard's dark squares are diagonal."""
-    len(centers)
     mean = centers.mean(0)
     seed = int(np.argmin(np.linalg.norm(centers - mean, axis=1)))
     d = np.linalg.norm(centers - centers[seed], axis=1)
-    order = np.argsort(d)[1:5]
+    # The shortest vector and the shortest one not parallel to it are a basis of a 2-D lattice
+    # (Lagrange-Gauss), at 60-120 deg to each other. Seen at a grazing angle the lattice is
+    # elongated and the first few neighbours can all lie along one line (u, 2u, ...): look further.
+    order = np.argsort(d)[1:13]
     if len(order) < 2:
         return None
     u = centers[order[0]] - centers[seed]
-    best, v = -1.0, None
+    v = None
     for k in order[1:]:
         cand = centers[k] - centers[seed]
         sin = abs(u[0] * cand[1] - u[1] * cand[0]) / (np.linalg.norm(u) * np.linalg.norm(cand))
-        if sin > best:
-            best, v = sin, cand
-    if v is None or best < 0.5:
+        if sin >= 0.5:
+            v = cand
+            break
+    if v is None:
         return None
     idx: dict[int, tuple[int, int]] = {seed: (0, 0)}
     basis = {seed: (u, v)}

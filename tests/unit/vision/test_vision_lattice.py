@@ -3,7 +3,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from pbvs_companion.vision.detector import Roi, diagonal_center
@@ -35,6 +35,8 @@ def _homography(tilt: float, turn: float, scale: float) -> np.ndarray:
 # Perspective term per square: 0.035 makes the far edge 1.25x smaller than the near one (60 deg
 # tilt at 8 m for a 1.8 m board is about 1.15x).
 @given(st.floats(-0.035, 0.035), st.floats(0, 2 * np.pi), st.floats(20, 60))
+# Squashed so far that a square's four nearest neighbours all lie along one line.
+@example(-0.033203125, 3.84375, 20.0)
 def test_board_centre_is_recovered_through_perspective(tilt, turn, scale):
     H = _homography(tilt, turn, scale)
     c, s = _squares(H)
