@@ -102,6 +102,17 @@ class FilterConfig(Section):
         le=60.0,
         description="fix errors (attitude, height) are this correlated in time: at most one fix's information per interval",
     )
+    velocity_aiding: Literal["off", "fc_velocity"] = Field(
+        default="fc_velocity",
+        description="fuse the flight controller's EKF velocity (GLOBAL_POSITION_INT) with each fix",
+    )
+    velocity_sigma_m_s: float = Field(default=0.1, gt=0.0, le=10.0, description="1-sigma of the FC's velocity")
+    velocity_correlation_s: float = Field(
+        default=1.0, ge=0.0, le=60.0, description="the FC velocity's error wanders over this time"
+    )
+    velocity_max_gap_s: float = Field(
+        default=0.25, gt=0.0, le=5.0, description="FC velocities further apart are not interpolated to a fix's time"
+    )
 
 
 class EstimationConfig(Section):

@@ -71,7 +71,12 @@ class StreamConfig(Section):
     gps_raw_int_hz: float = Field(default=5.0, gt=0.0, le=50.0)
     system_time_hz: float = Field(default=1.0, gt=0.0, le=50.0)
     attitude_hz: float = Field(default=10.0, gt=0.0, le=100.0)
-    global_position_int_hz: float = Field(default=5.0, gt=0.0, le=50.0)
+    global_position_int_hz: float = Field(
+        default=10.0,
+        gt=0.0,
+        le=50.0,
+        description="the EKF velocity the position filter fuses: a sample must follow a frame's exposure within its latency",
+    )
     home_position_hz: float = Field(default=0.5, gt=0.0, le=10.0)
     gps_global_origin_hz: float = Field(default=0.5, gt=0.0, le=10.0)
     ekf_status_report_hz: float = Field(default=1.0, gt=0.0, le=10.0)

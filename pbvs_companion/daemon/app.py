@@ -514,7 +514,13 @@ class Daemon:
         if position is None:
             return None
         north, east = local_ne_m(ref.lat_deg, ref.lon_deg, position[0], position[1])
-        to_landmark_n = np.array([-north, -east, position[2] - ref.alt_m])
+        alt_m = position[2]
+        height = self.height.estimate(now_ns)
+        if height is not None:
+            # The barometric height, not GNSS's altitude: a GNSS vertical error of 2-3 m, normal
+            # with a good horizontal fix, tilts the camera 15 deg at 10 m, the landmark out of view.
+            alt_m = height.height_above_landmark_m + ref.alt_m
+        to_landmark_n = np.array([-north, -east, alt_m - ref.alt_m])
         R_nb = body_to_ned(self._vehicle.roll_rad, self._vehicle.pitch_rad, self._vehicle.yaw_rad)
         v_b = R_nb.T @ to_landmark_n
         yaw = math.atan2(v_b[1], v_b[0])
@@ -534,14 +540,7 @@ class Daemon:
         cov = predicted.cov_ne_m2
         if math.sqrt(cov[0] + cov[3]) > _POINTING_MAX_GNSS_HACC_M:
             return None
-        lat, lon = predicted.lat_deg, predicted.lon_deg
-        height = self.height.estimate(now_ns)
-        alt = (
-            height.height_above_landmark_m + self._landmarks[0].alt_m
-            if height is not None
-            else self._last_estimate.alt_m
-        )
-        return lat, lon, alt
+        return predicted.lat_deg, predicted.lon_deg, self._last_estimate.alt_m
 
     def _motion(self) -> Motion:
         est = self._last_estimate

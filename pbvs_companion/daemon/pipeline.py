@@ -11,12 +11,15 @@ same outputs, live or from a file.
 
 from __future__ import annotations
 
+import bisect
 import dataclasses
 import math
+from collections import deque
 from collections.abc import Callable
 from typing import Any
 
 import numpy as np
+from numpy.typing import NDArray
 
 from pbvs_companion.config import PbvsConfig
 from pbvs_companion.config.site import LandmarkConfig
@@ -41,6 +44,9 @@ from pbvs_companion.model.camera import Intrinsics
 from pbvs_companion.model.rotation import body_to_ned
 
 _ACCEPTED = (Outcome.INITIALISED, Outcome.ACCEPTED, Outcome.RESET)
+_NS = 1_000_000_000
+_VELOCITY_HISTORY_S = 2.0  # longer than a fix's latency, with margin
+_VELOCITY_HOLD_NS = 20_000_000  # a sample this fresh stands for the velocity now
 
 
 @dataclasses.dataclass(slots=True)
@@ -95,6 +101,7 @@ class EstimationPipeline:
         self.filter = PositionFilter(config.estimation.filter, ref.lat_deg, ref.lon_deg, ref.alt_m)
         self.vehicle: VehicleAttitude | None = None
         self._accel_from_velocity = VelocityDifferentiator()
+        self._velocities: deque[VehicleVelocity] = deque()
         self._takeoff_pending = config.estimation.height.reference == "takeoff"
 
     # --- sensor inputs --------------------------------------------------------------------------
@@ -122,7 +129,15 @@ class EstimationPipeline:
         self.vehicle = attitude
 
     def on_vehicle_velocity(self, velocity: VehicleVelocity) -> None:
-        """The FC's velocity: its derivative is the acceleration the accelerometer must not take for tilt."""
+        """The FC's velocity: fused with the fixes, and its derivative is the acceleration the
+        accelerometer must not take for tilt."""
+        if not all(math.isfinite(v) for v in velocity.vel_ned_m_s):
+            return
+        if self._velocities and velocity.t_ns <= self._velocities[-1].t_ns:
+            return  # out of order (a reconnect): the history stays monotonic
+        self._velocities.append(velocity)
+        while velocity.t_ns - self._velocities[0].t_ns > _VELOCITY_HISTORY_S * _NS:
+            self._velocities.popleft()
         if self.config.estimation.attitude.external_accel != "fc_velocity":
             return
         setter = getattr(self.attitude, "set_external_acceleration", None)
@@ -131,6 +146,22 @@ class EstimationPipeline:
         accel = self._accel_from_velocity.update(velocity.t_ns, velocity.vel_ned_m_s)
         if accel is not None:
             setter(accel[0], accel[1])
+
+    def velocity_at(self, t_ns: int) -> NDArray[np.float64] | None:
+        """The FC's velocity (NED) at ``t_ns``, interpolated; None if no sample is close enough."""
+        samples = self._velocities
+        if not samples or t_ns < samples[0].t_ns:
+            return None
+        if t_ns >= samples[-1].t_ns:
+            # Not extrapolated: at 1.5 m/s^2 a velocity 0.1 s old is 0.15 m/s off.
+            last = samples[-1]
+            return np.asarray(last.vel_ned_m_s) if t_ns - last.t_ns <= _VELOCITY_HOLD_NS else None
+        k = bisect.bisect_right(samples, t_ns, key=lambda s: s.t_ns)
+        before, after = samples[k - 1], samples[k]
+        if after.t_ns - before.t_ns > self.config.estimation.filter.velocity_max_gap_s * _NS:
+            return None
+        w = (t_ns - before.t_ns) / (after.t_ns - before.t_ns)
+        return (1.0 - w) * np.asarray(before.vel_ned_m_s) + w * np.asarray(after.vel_ned_m_s)
 
     # --- detections -----------------------------------------------------------------------------
 
@@ -190,7 +221,10 @@ class EstimationPipeline:
             self.counters.no_attitude += 1
             return None
         self.counters.fixes += 1
-        outcome = self.filter.update(fix)
+        velocity = None
+        if self.config.estimation.filter.velocity_aiding == "fc_velocity":
+            velocity = self.velocity_at(fix.t_ns)
+        outcome = self.filter.update(fix, velocity)
         estimate = None
         if outcome in _ACCEPTED:
             self.counters.fixes_accepted += 1

@@ -6,6 +6,10 @@ gated by the chi-square test on its normalized innovation squared (NIS) before a
 update (filterpy's ``KalmanFilter.update``). The filter coasts at most ``coast_limit_s`` without
 an accepted fix, re-initialises (and bumps ``reset_counter``) after a run of rejections or a
 coast, and keeps NIS (and NEES against a given truth) for consistency checks.
+
+A velocity measured elsewhere (the flight controller's inertial EKF) can come with a fix: it is
+fused with it, gated on its own, so that the manoeuvres the constant-velocity model cannot
+foresee no longer make the estimate lag behind the fixes.
 """
 
 from __future__ import annotations
@@ -46,6 +50,8 @@ class FilterCounters:
     stale: int = 0
     out_of_order: int = 0
     invalid: int = 0
+    velocity_accepted: int = 0
+    velocity_rejected: int = 0
 
 
 class PositionFilter:
@@ -66,6 +72,7 @@ class PositionFilter:
         self.gate_nis: dict[int, float] = {d: chi2_ppf(config.gate_probability, d) for d in (2, 3)}
         self.t_ns: int | None = None
         self._last_accept_t_ns: int | None = None
+        self._last_velocity_t_ns: int | None = None
         self._consecutive_rejections = 0
         self._alt_m = ref_alt_m
         self._sigma_alt_m = _NO_ALT_SIGMA_M
@@ -122,6 +129,7 @@ class PositionFilter:
         self.kf.P = P
         self.t_ns = fix.t_ns
         self._last_accept_t_ns = fix.t_ns
+        self._last_velocity_t_ns = None
         self._consecutive_rejections = 0
 
     def reset(self) -> None:
@@ -132,8 +140,12 @@ class PositionFilter:
         self.t_ns = None
         self._last_accept_t_ns = None
 
-    def update(self, fix: Fix) -> Outcome:
-        """Absorb one fix (fixes must come in exposure-time order)."""
+    def update(self, fix: Fix, velocity_m_s: NDArray[np.float64] | None = None) -> Outcome:
+        """Absorb one fix (fixes must come in exposure-time order).
+
+        ``velocity_m_s`` is an independent velocity at the fix's time, north/east(/down) like the
+        state's, with ``config.velocity_sigma_m_s``; it is fused only if the fix is accepted.
+        """
         meas = self._measurement(fix)
         if meas is None:
             self.counters.invalid += 1
@@ -182,10 +194,37 @@ class PositionFilter:
         dt_s = (fix.t_ns - self._last_accept_t_ns) * 1e-9
         inflation = max(1.0, self.config.error_correlation_s / dt_s) if dt_s > 0.0 else 1.0
         self.kf.update(z.reshape(-1, 1), R=R * inflation)  # filterpy's update is the Joseph form
+        if velocity_m_s is not None:
+            self._update_velocity(fix.t_ns, np.asarray(velocity_m_s, dtype=float)[: self.axes])
         self.counters.accepted += 1
         self._consecutive_rejections = 0
         self._last_accept_t_ns = fix.t_ns
         return Outcome.ACCEPTED
+
+    def _update_velocity(self, t_ns: int, velocity_m_s: NDArray[np.float64]) -> None:
+        n = self.axes
+        if velocity_m_s.shape != (n,) or not np.all(np.isfinite(velocity_m_s)):
+            self.counters.velocity_rejected += 1
+            return
+        H = np.hstack([np.zeros((n, n)), np.eye(n)])
+        R = self.config.velocity_sigma_m_s**2 * np.eye(n)
+        y = velocity_m_s - (H @ self.kf.x).ravel()
+        S = H @ self.kf.P @ H.T + R
+        if float(y @ np.linalg.solve(S, y)) > self.gate_nis[n]:
+            # A velocity that disagrees with the fixes is the source's fault (an EKF that has lost
+            # its own aiding): the fixes alone carry the state.
+            self.counters.velocity_rejected += 1
+            return
+        # An EKF's velocity error wanders slowly (its attitude and bias errors): as for the fixes,
+        # at most one sample's information per correlation time.
+        if self._last_velocity_t_ns is not None and t_ns > self._last_velocity_t_ns:
+            dt_s = (t_ns - self._last_velocity_t_ns) * 1e-9
+            R = R * max(1.0, self.config.velocity_correlation_s / dt_s)
+        elif self._last_velocity_t_ns is not None:
+            return
+        self.kf.update(velocity_m_s.reshape(-1, 1), R=R, H=H)
+        self._last_velocity_t_ns = t_ns
+        self.counters.velocity_accepted += 1
 
     def predicted(self, t_ns: int) -> tuple[NDArray[np.float64], NDArray[np.float64]] | None:
         """State and covariance propagated to ``t_ns`` (not stored), or None when uninitialised."""

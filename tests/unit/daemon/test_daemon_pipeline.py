@@ -8,13 +8,15 @@ import math
 
 import numpy as np
 import pytest
+from hypothesis import given
+from hypothesis import strategies as st
 
 from pbvs_companion.config import parse_config
 from pbvs_companion.daemon.app import Daemon, intrinsics_from_config, site_declination_rad
 from pbvs_companion.daemon.pipeline import EstimationPipeline, FixResult
 from pbvs_companion.errors import ConfigError, InputError
 from pbvs_companion.estimation.testing import BaroSimConfig, BaroSimulator, ImuSimConfig, ImuSimulator
-from pbvs_companion.messages import Detection, GnssReport
+from pbvs_companion.messages import Detection, GnssReport, VehicleVelocity
 from pbvs_companion.model.camera import project_point
 from pbvs_companion.model.declination import magnetic_field_ned_ut
 from pbvs_companion.model.geodesy import offset_ne_to_geodetic
@@ -183,3 +185,39 @@ def test_truth_with_rates_is_interpolated_cubically() -> None:
     assert out[3] == pytest.approx(1.0 + 3.0 * 0.02)  # past the end, along the last rate
     linear = _interp(t, t_ref, t_ref**3, 0.2)
     assert np.max(np.abs(linear[:3] - t[:3] ** 3)) > 1e-4
+
+
+_MS = 1_000_000
+
+
+# The FC velocity the pipeline hands the position filter: interpolated to the fix, never extrapolated.
+@given(st.floats(-3.0, 3.0), st.floats(-2.0, 2.0), st.integers(0, 99))
+def test_a_linear_velocity_is_interpolated_exactly(v0: float, accel: float, at_ms: int) -> None:
+    pipeline = _pipeline(_config())
+    for k in range(5):
+        t_s = 0.1 * k
+        pipeline.on_vehicle_velocity(VehicleVelocity(round(t_s * 1e9), (v0 + accel * t_s, -v0, 0.5)))
+    t_ns = 200 * _MS + at_ms * _MS
+    v = pipeline.velocity_at(t_ns)
+    assert v is not None
+    np.testing.assert_allclose(v, [v0 + accel * t_ns * 1e-9, -v0, 0.5], atol=1e-9)
+
+
+def test_no_velocity_past_the_last_sample_before_it_or_across_a_gap() -> None:
+    pipeline = _pipeline(_config(filter={"velocity_max_gap_s": 0.25}))
+    for t_ms in (0, 100, 200, 600, 700):
+        pipeline.on_vehicle_velocity(VehicleVelocity(t_ms * _MS, (1.0, 0.0, 0.0)))
+    assert pipeline.velocity_at(710 * _MS) is not None  # fresh enough to stand for now
+    assert pipeline.velocity_at(750 * _MS) is None  # would be extrapolated
+    assert pipeline.velocity_at(-10 * _MS) is None
+    assert pipeline.velocity_at(400 * _MS) is None  # 200 -> 600 ms: a gap
+    assert pipeline.velocity_at(650 * _MS) is not None
+
+
+def test_garbage_and_out_of_order_velocities_are_ignored() -> None:
+    pipeline = _pipeline(_config())
+    pipeline.on_vehicle_velocity(VehicleVelocity(100 * _MS, (1.0, 0.0, 0.0)))
+    pipeline.on_vehicle_velocity(VehicleVelocity(200 * _MS, (float("nan"), 0.0, 0.0)))
+    pipeline.on_vehicle_velocity(VehicleVelocity(50 * _MS, (9.0, 9.0, 9.0)))
+    pipeline.on_vehicle_velocity(VehicleVelocity(200 * _MS, (3.0, 0.0, 0.0)))
+    assert pipeline.velocity_at(150 * _MS) == pytest.approx([2.0, 0.0, 0.0])

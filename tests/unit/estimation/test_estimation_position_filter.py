@@ -125,3 +125,48 @@ def test_time_correlated_fix_errors_keep_the_filter_honest_only_with_decorrelati
     honest_nees = float(np.mean(honest.mean_nees[30:]))
     assert naive_nees > 10.0, naive_nees
     assert 1.5 < honest_nees < 8.0, honest_nees
+
+
+def _manoeuvre(t_s: float) -> tuple[np.ndarray, np.ndarray]:
+    """A weave: 1.5 m/s^2 peaks, the manoeuvres a constant-velocity model cannot foresee."""
+    w = 2.0 * math.pi / 6.0
+    pos = np.array([3.0 * math.sin(w * t_s), 2.0 * math.cos(1.3 * w * t_s)])
+    vel = np.array([3.0 * w * math.cos(w * t_s), -2.6 * w * math.sin(1.3 * w * t_s)])
+    return pos, vel
+
+
+def _weave_rms(velocity_sigma_m_s: float | None, velocity_offset_m_s: float = 0.0, seed: int = 0) -> tuple[float, PositionFilter]:
+    config = FilterConfig(velocity_sigma_m_s=velocity_sigma_m_s or 0.1, error_correlation_s=0.0)
+    filt = PositionFilter(config, *REF)
+    rng = np.random.default_rng(seed)
+    errors = []
+    for k in range(600):
+        t = k / 30.0
+        pos, vel = _manoeuvre(t)
+        fix = _fix(t, *(pos + rng.normal(0.0, 0.05, 2)), sigma_m=0.05)
+        velocity = None
+        if velocity_sigma_m_s is not None:
+            velocity = np.append(vel + velocity_offset_m_s + rng.normal(0.0, velocity_sigma_m_s, 2), 0.0)
+        filt.update(fix, velocity)
+        est = filt.estimate(fix.t_ns)
+        assert est is not None
+        if k >= 60:
+            errors.append(np.hypot(*(np.array(local_ne_m(REF[0], REF[1], est.lat_deg, est.lon_deg)) - pos)))
+    return float(np.sqrt(np.mean(np.square(errors)))), filt
+
+
+def test_an_independent_velocity_removes_the_lag_of_a_manoeuvre() -> None:
+    alone, _ = _weave_rms(None)
+    aided, filt = _weave_rms(0.05)
+    assert aided < 0.6 * alone
+    assert filt.counters.velocity_accepted > 500
+    assert filt.counters.velocity_rejected < 10
+
+
+def test_a_velocity_at_odds_with_the_fixes_is_rejected_and_changes_nothing() -> None:
+    alone, _ = _weave_rms(None)
+    wrong, filt = _weave_rms(0.05, velocity_offset_m_s=5.0)
+    assert filt.counters.velocity_rejected > 500
+    assert wrong == pytest.approx(alone, rel=0.05)
+    filt.update(_fix(20.1, 0.0, 0.0), np.array([math.nan, 0.0, 0.0]))
+    assert filt.counters.velocity_rejected > 500
