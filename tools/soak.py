@@ -129,6 +129,8 @@ def soak(
     err_m = array.array("d")  # horizontal error of each healthy estimate vs truth
     err_engaged_m = array.array("d")
     latency_ms = array.array("d")  # estimate to FC output
+    fix_gaps_s = array.array("d")  # the intervals over 2 s between consecutive fixes
+    last_fix_ns = [None]
     counts = {"gps_input_fix3": 0, "estimates": 0, "estimates_unhealthy": 0, "fixes": 0, "detections": 0}
     wall0 = time.monotonic()
 
@@ -156,6 +158,10 @@ def soak(
                     err_engaged_m.append(err)
             latency_ms.extend(collector.latencies_ms)
             counts["fixes"] += len(collector.fixes)
+            for fix, _outcome in collector.fixes:
+                if last_fix_ns[0] is not None and fix.t_ns - last_fix_ns[0] > 2 * _NS:
+                    fix_gaps_s.append((fix.t_ns - last_fix_ns[0]) / _NS)
+                last_fix_ns[0] = fix.t_ns
             counts["detections"] += len(collector.detections)
             for lst in (collector.estimates, collector.latencies_ms, collector.fixes, collector.detections):
                 lst.clear()
@@ -166,6 +172,15 @@ def soak(
             )
             peer.received.clear()
             peer.gps_raw_sent.clear()
+
+        seen_change_ns = [t0_ns]
+
+        def new_mode_changes() -> list[tuple[float, str]]:
+            """The servo's mode changes since the last sample (its deque keeps the newest 256)."""
+            fresh = [c for c in daemon.modes.changes if c.t_ns > seen_change_ns[0]]
+            if fresh:
+                seen_change_ns[0] = fresh[-1].t_ns
+            return [(round((c.t_ns - t0_ns) / _NS, 2), c.new.name) for c in fresh]
 
         async def sampler() -> None:
             loop = asyncio.get_running_loop()
@@ -192,6 +207,8 @@ def soak(
                         "loop_scheduled": len(getattr(loop, "_scheduled", ())),
                         "engaged": daemon.fc.engaged,
                         "fixes": daemon.counters.fixes,
+                        "state": status["state"],
+                        "mode_changes": new_mode_changes(),
                         # the healthy estimates since the last sample vs truth
                         "error_median_m": float(np.median(recent)) if recent else None,
                         "error_max_m": max(recent) if recent else None,
@@ -256,6 +273,8 @@ def soak(
         "error_m": _stats(err_m),
         "error_engaged_m": _stats(err_engaged_m),
         "output_latency_ms": _stats(latency_ms),
+        # Tracking lost for more than 2 s: how often and how long (a fix is one tracked frame).
+        "fix_gaps_over_2s": {"count": len(fix_gaps_s), "total_s": round(sum(fix_gaps_s), 1), **_stats(fix_gaps_s)},
     }
     return {"summary": summary, "samples": samples}
 

@@ -126,6 +126,12 @@ class ModeMachine:
             return self._fire(t_ns, Event.CONFIRMED)
         return None
 
+    def on_no_frames(self, t_ns: int) -> ModeChange | None:
+        """The camera has stopped delivering: whatever was being tracked is not seen any more."""
+        if self.mode in (Mode.ACQUIRE, Mode.TRACK):
+            return self._fire(t_ns, Event.MISSED)
+        return self.tick(t_ns)
+
     def tick(self, t_ns: int) -> ModeChange | None:
         """Time passing without frames (LOST times out)."""
         if self.mode is Mode.LOST and (t_ns - self._entered_t_ns) * 1e-9 >= self.config.lost_timeout_s:

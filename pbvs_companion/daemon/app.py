@@ -564,7 +564,11 @@ class Daemon:
             if next_t < loop.time() - period_s:
                 next_t = loop.time()  # fell behind: skip ticks rather than burst
             now = clock.monotonic_ns()
-            self._after_mode_change(self.modes.tick(now))
+            if self.frames.health().last_frame_age_s >= self.config.camera.stall_timeout_s:
+                # A stalled camera sees nothing: TRACK must not stand in the status meanwhile.
+                self._after_mode_change(self.modes.on_no_frames(now))
+            else:
+                self._after_mode_change(self.modes.tick(now))
             joints = self._joints[-1] if self._joints else None
             if joints is None:
                 continue

@@ -101,6 +101,19 @@ def test_lost_reacquires_or_times_out() -> None:
     assert change.event is Event.TIMED_OUT
 
 
+@pytest.mark.parametrize(("start", "after"), [(Mode.TRACK, Mode.LOST), (Mode.ACQUIRE, Mode.SEARCH), (Mode.SEARCH, Mode.SEARCH)])
+def test_a_stalled_camera_ends_tracking_at_once(start: Mode, after: Mode) -> None:
+    m = _machine()
+    _to(m, start)
+    m.on_no_frames(S)
+    assert m.mode is after
+    if after is Mode.LOST:
+        m.on_no_frames(round(2.5 * S))
+        assert m.mode is Mode.LOST  # LOST still times out on its own clock
+        m.on_no_frames(3 * S)
+        assert m.mode is Mode.SEARCH
+
+
 def test_table_is_the_only_source_of_transitions() -> None:
     # Pairs not in the table never move the machine.
     m = _machine()
