@@ -40,6 +40,7 @@ from pbvs_companion.sim.scenario import Scenario, load_scenario, parse_scenario
 from pbvs_companion.sim.vehicle import plan_route
 
 _NS = 1_000_000_000
+_NEES_99_9 = 13.8155  # chi-square, 2 degrees of freedom, 99.9 %
 GNSS_CYCLE_S = 90.0  # paper-field: good, degraded from 20 s, good again from 80 s
 # Bytes per entry of the runner's GNSS log, a list of (t_s, north_m, east_m) tuples.
 _GNSS_LOG_ENTRY_BYTES = sys.getsizeof((0.0, 0.0, 0.0)) + 3 * sys.getsizeof(0.0) + 8
@@ -131,7 +132,15 @@ def soak(
     latency_ms = array.array("d")  # estimate to FC output
     fix_gaps_s = array.array("d")  # the intervals over 2 s between consecutive fixes
     last_fix_ns = [None]
-    counts = {"gps_input_fix3": 0, "estimates": 0, "estimates_unhealthy": 0, "fixes": 0, "detections": 0}
+    counts = {
+        "gps_input_fix3": 0,
+        "estimates": 0,
+        "estimates_unhealthy": 0,
+        "fixes": 0,
+        "detections": 0,
+        "nees_sum": 0.0,
+        "outside_99_9": 0,
+    }
     wall0 = time.monotonic()
 
     async def started(*, daemon, emulator, peer, camera, t0_ns, world):
@@ -154,6 +163,12 @@ def soak(
                 n, e = local_ne_m(origin.lat_deg, origin.lon_deg, est.lat_deg, est.lon_deg)
                 err = math.hypot(n - truth[0], e - truth[1])
                 err_m.append(err)
+                d = np.array([n - truth[0], e - truth[1]])
+                cov = np.array(est.cov_ne_m2, dtype=float).reshape(2, 2)
+                nees = float(d @ np.linalg.solve(cov, d))
+                counts["nees_sum"] += nees
+                if nees > _NEES_99_9:
+                    counts["outside_99_9"] += 1
                 if engaged_at(t_s):
                     err_engaged_m.append(err)
             latency_ms.extend(collector.latencies_ms)
@@ -272,6 +287,11 @@ def soak(
         "engage_transitions": len(result.trace.engaged_t_s) - 1,
         "error_m": _stats(err_m),
         "error_engaged_m": _stats(err_engaged_m),
+        # Integrity: a healthy estimate whose error is outside its own 99.9 % ellipse is a wrong
+        # position the FC would have believed (expected: 0.1 % of them; mean NEES 2 if honest).
+        "nees_mean": round(counts["nees_sum"] / len(err_m), 2) if err_m else None,
+        "outside_99_9_percent_ellipse": counts["outside_99_9"],
+        "outside_99_9_fraction": round(counts["outside_99_9"] / len(err_m), 5) if err_m else None,
         "output_latency_ms": _stats(latency_ms),
         # Tracking lost for more than 2 s: how often and how long (a fix is one tracked frame).
         "fix_gaps_over_2s": {"count": len(fix_gaps_s), "total_s": round(sum(fix_gaps_s), 1), **_stats(fix_gaps_s)},
