@@ -83,6 +83,12 @@ def soak_scenario(
     data["truth_rate_hz"] = truth_rate_hz
     # (the intrinsics follow from the size and the field of view)
     data["camera"].update(width_px=width_px, height_px=height_px, frame_rate_hz=frame_rate_hz, motion_blur=motion_blur)
+    # A board as many pixels wide as paper-field's at 1920 px: at 640 px its 0.1 m squares are 5 px
+    # at the far waypoints and tracking, not the daemon, would be what the soak measured.
+    scale = float(load_scenario("paper-field").camera.width_px) / width_px
+    for landmark in data["site"]["landmarks"]:
+        landmark["square_m"] *= scale
+        landmark["aruco_side_m"] *= scale
     cycle = [dict(wp) for wp in data["route"]["waypoints"]]
     cycle[-1]["hover_s"] = max(cycle[-1]["hover_s"], 10.0)  # hover at the start point too
     waypoints = list(cycle)
