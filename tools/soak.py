@@ -1,6 +1,6 @@
 """Soak benchmark: paper-field-like flights on the virtual clock; RSS, tasks, queues, errors.
 
-    python tools/soak.py --minutes 30            # 640x360 at 15 fps, no blur
+    python tools/soak.py --minutes 30            # 640x360 at 15 fps, no blur, the board 3x larger
     python tools/soak.py --minutes 5 --full-size # paper-field's 1920x1080 at 30 fps with blur
 
 Not in CI (tests/integration/faults/test_faults_soak.py runs a 2-minute version). One daemon flies
@@ -9,7 +9,9 @@ paper-field's 90 s cycle (so PBVS engages and releases every cycle), for the who
 duration, as fast as the machine renders and processes the frames (the virtual clock stands
 still while they are made). Prints the RSS after warm-up and at the end and their difference
 (target <= 5 MB), the task count, the queue depths, the position error vs truth (median, p99,
-max) and the daemon's error counters, with the machine.
+max), its integrity (mean NEES, estimates outside their own 99.9 % ellipse), the tracking gaps
+over 2 s and the daemon's error counters, with the machine. The landmark is scaled with the
+camera's width, so that it covers as many pixels as paper-field's board does at 1920 px.
 
 The harness's own records are drained at every sample (the collected estimates are reduced to
 their error and dropped, the test peer's received-message log is cleared, the camera's truth
