@@ -61,7 +61,8 @@ def test_camera_stall_then_errors(tmp_path):
         assert down.t_s - start <= 1.0 + 0.5, (flag, down.t_s - start)
         # ... and the servo says it has lost the landmark rather than claim TRACK on no frames.
         lost = w.first(start, lambda s: s.status_file.get("state") in ("LOST", "SEARCH"))
-        assert lost is not None and lost.t_s < end, flag
+        assert lost is not None, flag
+        assert lost.t_s < end, flag
         # Frames in flight at the fault (latency ~60 ms) may still be fixed; nothing after them.
         assert not np.any((fix_s > start + 0.2) & (fix_s < end)), flag
         late = [

@@ -101,7 +101,9 @@ def test_lost_reacquires_or_times_out() -> None:
     assert change.event is Event.TIMED_OUT
 
 
-@pytest.mark.parametrize(("start", "after"), [(Mode.TRACK, Mode.LOST), (Mode.ACQUIRE, Mode.SEARCH), (Mode.SEARCH, Mode.SEARCH)])
+@pytest.mark.parametrize(
+    ("start", "after"), [(Mode.TRACK, Mode.LOST), (Mode.ACQUIRE, Mode.SEARCH), (Mode.SEARCH, Mode.SEARCH)]
+)
 def test_a_stalled_camera_ends_tracking_at_once(start: Mode, after: Mode) -> None:
     m = _machine()
     _to(m, start)

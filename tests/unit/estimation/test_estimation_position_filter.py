@@ -135,7 +135,9 @@ def _manoeuvre(t_s: float) -> tuple[np.ndarray, np.ndarray]:
     return pos, vel
 
 
-def _weave_rms(velocity_sigma_m_s: float | None, velocity_offset_m_s: float = 0.0, seed: int = 0) -> tuple[float, PositionFilter]:
+def _weave_rms(
+    velocity_sigma_m_s: float | None, velocity_offset_m_s: float = 0.0, seed: int = 0
+) -> tuple[float, PositionFilter]:
     config = FilterConfig(velocity_sigma_m_s=velocity_sigma_m_s or 0.1, error_correlation_s=0.0)
     filt = PositionFilter(config, *REF)
     rng = np.random.default_rng(seed)
