@@ -59,6 +59,9 @@ class PipelineCounters:
     no_height: int = 0
     geometry_errors: int = 0
     range_fused: int = 0
+    velocity_fused: int = 0  # FC velocities fused with a fix
+    velocity_rejected: int = 0  # ... that failed their gate (the EKF disagrees with the fixes)
+    no_velocity: int = 0  # fixes with velocity aiding on but no FC velocity close enough in time
 
 
 @dataclasses.dataclass(frozen=True, slots=True)
@@ -224,7 +227,12 @@ class EstimationPipeline:
         velocity = None
         if self.config.estimation.filter.velocity_aiding == "fc_velocity":
             velocity = self.velocity_at(fix.t_ns)
+            if velocity is None:
+                self.counters.no_velocity += 1
+        fused, rejected = self.filter.counters.velocity_accepted, self.filter.counters.velocity_rejected
         outcome = self.filter.update(fix, velocity)
+        self.counters.velocity_fused += self.filter.counters.velocity_accepted - fused
+        self.counters.velocity_rejected += self.filter.counters.velocity_rejected - rejected
         estimate = None
         if outcome in _ACCEPTED:
             self.counters.fixes_accepted += 1

@@ -45,7 +45,14 @@ def _pipeline(data: dict) -> EstimationPipeline:
     return EstimationPipeline(config, intrinsics_from_config(config), site_declination_rad(config))
 
 
-def _fly(pipeline: EstimationPipeline, *, t_end_s: float = 12.0, engaged: bool = False, marker_id: int = 3):
+def _fly(
+    pipeline: EstimationPipeline,
+    *,
+    t_end_s: float = 12.0,
+    engaged: bool = False,
+    marker_id: int = 3,
+    fc_velocity_m_s: tuple[float, float, float] | None = None,
+):
     """A camera hovering 5 m above and 10 m from the landmark, looking at it; detections from 8 s."""
     to_landmark = -CAM_NED
     tilt = math.atan2(math.hypot(to_landmark[0], to_landmark[1]), to_landmark[2])
@@ -66,6 +73,8 @@ def _fly(pipeline: EstimationPipeline, *, t_end_s: float = 12.0, engaged: bool =
         pipeline.on_imu(imu.sample(t_s))
         if i % 4 == 0:
             pipeline.on_baro(baro.sample(t_s, cam_alt))
+        if fc_velocity_m_s is not None and i % 20 == 0:
+            pipeline.on_vehicle_velocity(VehicleVelocity(t_ns, fc_velocity_m_s))
         if i % 40 == 0:
             report = GnssReport(t_ns, 3, 0.8, 1.0, 14, cam_lat, cam_lon, cam_alt)
             pipeline.on_gnss(report, engaged=engaged)
@@ -221,3 +230,37 @@ def test_garbage_and_out_of_order_velocities_are_ignored() -> None:
     pipeline.on_vehicle_velocity(VehicleVelocity(50 * _MS, (9.0, 9.0, 9.0)))
     pipeline.on_vehicle_velocity(VehicleVelocity(200 * _MS, (3.0, 0.0, 0.0)))
     assert pipeline.velocity_at(150 * _MS) == pytest.approx([2.0, 0.0, 0.0])
+
+
+def test_the_fc_velocity_is_fused_with_the_fixes_and_counted() -> None:
+    # These fixes are metres wide (GNSS-referenced height): the filter is started knowing its
+    # velocity to 0.5 m/s, else it would not fuse an outside one before the fixes taught it that.
+    known = {"initial_velocity_sigma_m_s": 0.5}
+    hover = _pipeline(_config(filter=known))
+    _fly(hover, t_end_s=10.0, fc_velocity_m_s=(0.0, 0.0, 0.0))
+    assert hover.counters.fixes_accepted == 20
+    assert hover.counters.velocity_fused == 19  # every fix but the first (it initialises)
+    assert hover.counters.velocity_rejected == hover.counters.no_velocity == 0
+    wrong = _pipeline(_config(filter=known))
+    _fly(wrong, t_end_s=10.0, fc_velocity_m_s=(6.0, 0.0, 0.0))  # the camera hovers: 6 m/s is a lie
+    assert wrong.counters.velocity_rejected >= 1  # then the filter is unsure again and waits
+    assert wrong.counters.velocity_fused == 0
+    assert wrong.counters.fixes_accepted == 20  # the lie cost no fix
+    alone = _pipeline(_config())
+    _fly(alone, t_end_s=10.0)
+    assert alone.counters.no_velocity == alone.counters.fixes > 0
+    off = _pipeline(_config(filter={"velocity_aiding": "off"}))
+    _fly(off, t_end_s=10.0, fc_velocity_m_s=(0.0, 0.0, 0.0))
+    assert off.counters.velocity_fused == off.counters.no_velocity == 0
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="known weakness: right after initialisation the filter's velocity is 3 m/s uncertain, so "
+    "the gate takes a 6 m/s lie, and the filter then rejects 13 of 20 fixes (see docs/estimation.md)",
+)
+def test_a_lying_fc_velocity_right_after_initialisation_costs_no_fix() -> None:
+    pipeline = _pipeline(_config())
+    _fly(pipeline, t_end_s=10.0, fc_velocity_m_s=(6.0, 0.0, 0.0))
+    assert pipeline.counters.velocity_fused == 0
+    assert pipeline.counters.fixes_accepted == 20
