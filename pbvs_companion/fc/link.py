@@ -14,6 +14,7 @@ a noisy link a 1 Hz heartbeat alone is lost far more often than all the stream f
 from __future__ import annotations
 
 import asyncio
+import collections
 import contextlib
 import enum
 import logging
@@ -180,7 +181,8 @@ class FcLink:
         self.home: enc.GeoOrigin | None = None
         self.origin: enc.GeoOrigin | None = None
         self.ekf_flags = 0
-        self.transitions: list[GnssTransition] = []
+        # The newest engage/release transitions only: a daemon runs for months.
+        self.transitions: collections.deque[GnssTransition] = collections.deque(maxlen=256)
         self._ekf_pos: _EkfPosition | None = None
         self._estimate: PositionEstimate | None = None
         self._last_sent_t_ns: int | None = None
