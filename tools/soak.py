@@ -84,10 +84,10 @@ def soak_scenario(
     data["duration_s"] = duration_s
     data["truth_rate_hz"] = truth_rate_hz
     # (the intrinsics follow from the size and the field of view)
-    data["camera"].update(width_px=width_px, height_px=height_px, frame_rate_hz=frame_rate_hz, motion_blur=motion_blur)
     # A board as many pixels wide as paper-field's at 1920 px: at 640 px its 0.1 m squares are 5 px
     # at the far waypoints and tracking, not the daemon, would be what the soak measured.
-    scale = float(load_scenario("paper-field").camera.width_px) / width_px
+    scale = float(data["camera"]["width_px"]) / width_px
+    data["camera"].update(width_px=width_px, height_px=height_px, frame_rate_hz=frame_rate_hz, motion_blur=motion_blur)
     for landmark in data["site"]["landmarks"]:
         landmark["square_m"] *= scale
         landmark["aruco_side_m"] *= scale
