@@ -17,3 +17,7 @@ class DaemonConfig(Section):
     record_jpeg_quality: int = Field(default=70, ge=10, le=100)
     status_interval_s: float = Field(default=1.0, gt=0.0, le=60.0)
     log_level: str = Field(default="INFO", pattern="^(DEBUG|INFO|WARNING|ERROR)$")
+    malloc_mmap_threshold_bytes: int = Field(
+        default=131072, ge=0, le=32 * 1024 * 1024, description="fixed glibc mmap threshold; 0: glibc's sliding default"
+    )
+    malloc_arena_max: int = Field(default=2, ge=0, le=64, description="glibc arenas; 0: glibc's default (8 per core)")

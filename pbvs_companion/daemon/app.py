@@ -30,6 +30,7 @@ from pbvs_companion.config import PbvsConfig
 from pbvs_companion.config.site import LandmarkConfig
 from pbvs_companion.control.modes import Mode, ModeMachine
 from pbvs_companion.control.servo import Motion, VisualServo
+from pbvs_companion.daemon.allocator import tune_allocator
 from pbvs_companion.daemon.frames import Frame, FrameSource, VideoCaptureSource
 from pbvs_companion.daemon.pipeline import EstimationPipeline, PipelineCounters
 from pbvs_companion.daemon.recorder import Recorder
@@ -177,6 +178,8 @@ class Daemon:
         if self._started:
             raise RuntimeError("daemon already started")
         self._started = True
+        # Before the gimbal, FC and camera threads exist: their arenas are created on first use.
+        tune_allocator(self.config.daemon.malloc_mmap_threshold_bytes, self.config.daemon.malloc_arena_max)
         self._event("daemon", state="starting")
         await self.gimbal.start()
         await self.fc.start()

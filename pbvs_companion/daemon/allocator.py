@@ -1,0 +1,78 @@
+"""glibc allocator settings for a process that churns frame-sized buffers for hours.
+
+Every frame allocates a few buffers of 0.2-6 MB (the grey image, the detector's pyramids, the
+renderer's warps in the simulator). glibc serves blocks above ``M_MMAP_THRESHOLD`` with
+``mmap`` and gives them back on free, but by default the threshold *slides*: freeing an
+mmapped block raises it to that block's size (up to 32 MB), after which the same buffers come
+from the heap arenas, whose free space fragments and is rarely returned to the system. With
+one arena per thread that has ever allocated (the camera thread, the vision worker, executor
+threads), the RSS then steps up whenever a new pattern of buffer sizes appears, e.g. the first
+full-frame reacquisition after an hour of ROI tracking. A fixed threshold (setting it stops the
+sliding) and a bounded arena count keep the RSS flat; ``tools/soak.py`` measures it.
+
+An explicit ``MALLOC_MMAP_THRESHOLD_`` / ``MALLOC_ARENA_MAX`` in the environment wins: an
+operator who set one meant it. Outside glibc (musl, macOS) this does nothing.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import ctypes.util
+import logging
+import os
+from dataclasses import dataclass
+
+_LOGGER = logging.getLogger(__name__)
+
+# <malloc.h>
+_M_MMAP_THRESHOLD = -3
+_M_ARENA_MAX = -8
+# glibc refuses thresholds above HEAP_MAX_SIZE / 2 (32 MB on 64-bit).
+MMAP_THRESHOLD_MAX_BYTES = 32 * 1024 * 1024
+
+
+@dataclass(frozen=True, slots=True)
+class AllocatorSettings:
+    """What :func:`tune_allocator` applied; ``None`` where it left glibc's own value."""
+
+    mmap_threshold_bytes: int | None
+    arena_max: int | None
+
+
+def _libc_mallopt() -> ctypes._CFuncPtr | None:  # type: ignore[name-defined]
+    name = ctypes.util.find_library("c")
+    if name is None:
+        return None
+    try:
+        libc = ctypes.CDLL(name)
+        mallopt = libc.mallopt
+        libc.gnu_get_libc_version  # noqa: B018 - only glibc has it; musl's mallopt is a stub
+    except (OSError, AttributeError):
+        return None
+    mallopt.argtypes = (ctypes.c_int, ctypes.c_int)
+    mallopt.restype = ctypes.c_int
+    return mallopt
+
+
+def tune_allocator(mmap_threshold_bytes: int, arena_max: int) -> AllocatorSettings:
+    """Fix glibc's mmap threshold and cap its arenas; 0 leaves either as it is.
+
+    Call it before the worker threads start: an arena already created stays.
+    """
+    if not 0 <= mmap_threshold_bytes <= MMAP_THRESHOLD_MAX_BYTES:
+        raise ValueError(f"mmap_threshold_bytes must be in [0, {MMAP_THRESHOLD_MAX_BYTES}], got {mmap_threshold_bytes}")
+    if arena_max < 0:
+        raise ValueError(f"arena_max must be >= 0, got {arena_max}")
+    mallopt = _libc_mallopt()
+    if mallopt is None:
+        return AllocatorSettings(None, None)
+    applied_threshold: int | None = None
+    applied_arenas: int | None = None
+    # mallopt returns 1 on success.
+    wanted_threshold = mmap_threshold_bytes and "MALLOC_MMAP_THRESHOLD_" not in os.environ
+    if wanted_threshold and mallopt(_M_MMAP_THRESHOLD, mmap_threshold_bytes) == 1:
+        applied_threshold = mmap_threshold_bytes
+    if arena_max and "MALLOC_ARENA_MAX" not in os.environ and mallopt(_M_ARENA_MAX, arena_max) == 1:
+        applied_arenas = arena_max
+    _LOGGER.debug("allocator: mmap threshold %s B, arena max %s", applied_threshold, applied_arenas)
+    return AllocatorSettings(applied_threshold, applied_arenas)
