@@ -17,7 +17,7 @@ from pbvs_companion.vision.render import aruco_dictionary
 _COST_FIXED_MS = 0.4
 _COST_MS_PER_MPX_ARUCO3 = 4.5
 _COST_MS_PER_MPX_ROI = 12.0
-_COST_MS_PER_MPX_RESIZE = 3.0
+_COST_MS_PER_MPX_RESIZE = 0.6  # box average by an integer ratio, then bilinear (detector.cut)
 _ARUCO3_ABOVE_PX = 400_000
 
 
@@ -44,7 +44,7 @@ def _params(aruco3: bool, min_marker_frac: float = 0.01, window_px: int | None =
 class ArucoDetector:
     """Finds markers of one dictionary; ``ids`` (if given) keeps only the surveyed ones.
 
-    Regions larger than ``max_work_px`` (e.g. 24 MP photos) are reduced with INTER_AREA, detected,
+    Regions larger than ``max_work_px`` (e.g. 24 MP photos) are reduced (:func:`detector.cut`), detected,
     and each marker re-detected in a full-resolution ROI around it. Over large regions ArUco3 skips
     markers smaller than about ``min_marker_frac`` of the region (0.01 acquires a 55 px marker at 1080p, 0.02 only 82 px),
     which is what makes whole-frame acquisition cheap; tracking ROIs have no such limit.

@@ -18,7 +18,7 @@ import cv2
 import numpy as np
 
 from pbvs_companion.messages import Detection
-from pbvs_companion.vision.detector import Gray, Roi, WorkImage, cut
+from pbvs_companion.vision.detector import Gray, Roi, WorkImage, cut, upscaled
 from pbvs_companion.vision.lattice import (
     board_points,
     inner_corners,
@@ -30,8 +30,9 @@ from pbvs_companion.vision.lattice import (
 # Cost model (tools/vision_bench.py, 2-core x86, one thread, p99 with margin).
 _COST_FIXED_MS = 0.8
 _COST_MS_PER_MPX = 12.0  # includes the second pass on a miss
-_COST_MS_PER_MPX_RESIZE = 3.0  # INTER_AREA at a non-integer ratio
+_COST_MS_PER_MPX_RESIZE = 0.6  # box average by an integer ratio, then bilinear (detector.cut)
 _COST_SB_MS = 60.0
+_MAX_LOST_CORNERS_FRACTION = 0.25
 _SB_SQUARE_PX = 12.0  # SB works on the ROI reduced to about this many pixels per square
 
 
@@ -45,6 +46,7 @@ class ChessboardDetector:
         refine: Literal["subpix", "sb"] = "subpix",
         max_work_px: int = 1_000_000,
         max_roi_work_px: int = 700_000,
+        max_upscale_work_px: int = 400_000,
         cpu_factor: float = 1.0,
     ) -> None:
         self.name = "chessboard" if refine == "subpix" else "chessboard_sb"
@@ -53,7 +55,12 @@ class ChessboardDetector:
         self.refine = refine
         self.max_work_px = int(max_work_px)
         self.max_roi_work_px = int(max_roi_work_px)
+        self.max_upscale_work_px = int(max_upscale_work_px)
         self.cpu_factor = float(cpu_factor)
+
+    def _may_upscale(self, whole_frame: bool, work_px: int) -> bool:
+        # Only a small tracking ROI (a far board): enlarging a large one costs too much and is not needed.
+        return not whole_frame and 4 * work_px <= self.max_upscale_work_px
 
     def _cap(self, whole_frame: bool) -> int:
         # The whole frame is an acquisition (reduced scale); a smaller region is a tracking ROI.
@@ -64,6 +71,8 @@ class ChessboardDetector:
         cap = self._cap(area >= 1_500_000)
         work = min(area, cap)
         resize = _COST_MS_PER_MPX_RESIZE * area / 1e6 if area > cap else 0.0
+        if self._may_upscale(area >= 1_500_000, work):
+            resize += _COST_MS_PER_MPX * 4 * work / 1e6  # the enlarged retry on a miss
         sb = _COST_SB_MS if self.refine == "sb" else 0.0
         return self.cpu_factor * (_COST_FIXED_MS + _COST_MS_PER_MPX * work / 1e6 + resize + sb)
 
@@ -72,6 +81,9 @@ class ChessboardDetector:
         if work is None:
             return []
         fit = locate_board(work.image, self.cols, self.rows)
+        if fit is None and self._may_upscale(roi is None, work.image.size):
+            work = upscaled(work)
+            fit = locate_board(work.image, self.cols, self.rows)
         if fit is None:
             return []
         guess = work.to_full(board_points(fit, inner_corners(self.cols, self.rows)))
@@ -79,7 +91,10 @@ class ChessboardDetector:
         corners = self._sb(gray, guess, square_px) if self.refine == "sb" else self._subpix(gray, guess, square_px)
         if corners is None:
             return []
-        board = inner_corners(self.cols, self.rows)
+        # A corner the refinement lost (NaN) is left out of the homography; the rest fix it.
+        good = np.all(np.isfinite(corners), axis=1)
+        board = inner_corners(self.cols, self.rows)[good]
+        corners = corners[good]
         H, _ = cv2.findHomography(board, corners, 0)
         if H is None:
             return []
@@ -111,8 +126,13 @@ class ChessboardDetector:
         pts = guess.astype(np.float32).reshape(-1, 1, 2)
         cv2.cornerSubPix(gray, pts, (win, win), (-1, -1), (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 30, 0.01))
         out = pts.reshape(-1, 2).astype(np.float64)
-        if np.max(np.linalg.norm(out - guess, axis=1)) > max(2.0, 0.5 * win):
+        # A corner that ran off (blur smeared its neighbourhood into the next square) is dropped,
+        # not the board: on a far, tilted board one or two of the 48 do, while the rest and the
+        # lattice agree to hundredths of a pixel. Too many gone and the lattice itself is suspect.
+        lost = np.linalg.norm(out - guess, axis=1) > max(2.0, 0.5 * win)
+        if lost.sum() > _MAX_LOST_CORNERS_FRACTION * len(out):
             return None
+        out[lost] = np.nan
         return out
 
     def _sb(self, gray: Gray, guess: np.ndarray, square_px: float) -> np.ndarray | None:
@@ -127,12 +147,11 @@ class ChessboardDetector:
         if not ok:
             return None
         full = WorkImage.to_full(work, corners.reshape(-1, 2))
-        if work.scale < 1.0:
-            full = self._subpix(gray, full, square_px)
-        if full is None:
-            return None
         # SB may start from any corner: put its points in the lattice's order for the homography.
-        return _match_order(full, guess)
+        ordered = _match_order(full, guess)
+        if ordered is None or work.scale >= 1.0:
+            return ordered
+        return self._subpix(gray, ordered, square_px)
 
 
 def _local_square_px(guess: np.ndarray, pattern: tuple[int, int]) -> float:

@@ -5,13 +5,13 @@ from __future__ import annotations
 import numpy as np
 
 from pbvs_companion.messages import Detection
-from pbvs_companion.vision.detector import Gray, Roi, cut
+from pbvs_companion.vision.detector import Gray, Roi, cut, upscaled
 from pbvs_companion.vision.lattice import board_points, locate_board, order_image_corners, outer_corners
 
 # Cost model (tools/vision_bench.py, 2-core x86, one thread, p99 with margin).
 _COST_FIXED_MS = 0.3
 _COST_MS_PER_MPX = 12.0  # includes the second pass on a miss
-_COST_MS_PER_MPX_RESIZE = 3.0  # INTER_AREA at a non-integer ratio
+_COST_MS_PER_MPX_RESIZE = 0.6  # box average by an integer ratio, then bilinear (detector.cut)
 
 
 class ContourDetector:
@@ -27,12 +27,14 @@ class ContourDetector:
         *,
         max_work_px: int = 1_000_000,
         max_roi_work_px: int = 700_000,
+        max_upscale_work_px: int = 400_000,
         cpu_factor: float = 1.0,
     ) -> None:
         self.name = "contour"
         self.cols, self.rows = pattern[0] + 1, pattern[1] + 1  # squares
         self.max_work_px = int(max_work_px)
         self.max_roi_work_px = int(max_roi_work_px)
+        self.max_upscale_work_px = int(max_upscale_work_px)
         self.cpu_factor = float(cpu_factor)
 
     def cost_ms(self, width_px: int, height_px: int) -> float:
@@ -40,7 +42,13 @@ class ContourDetector:
         cap = self._cap(area >= 1_500_000)
         work = min(area, cap)
         resize = _COST_MS_PER_MPX_RESIZE * area / 1e6 if area > cap else 0.0
+        if self._may_upscale(area >= 1_500_000, work):
+            resize += _COST_MS_PER_MPX * 4 * work / 1e6  # the enlarged retry on a miss
         return self.cpu_factor * (_COST_FIXED_MS + _COST_MS_PER_MPX * work / 1e6 + resize)
+
+    def _may_upscale(self, whole_frame: bool, work_px: int) -> bool:
+        # Only a small tracking ROI (a far board): enlarging a large one costs too much and is not needed.
+        return not whole_frame and 4 * work_px <= self.max_upscale_work_px
 
     def _cap(self, whole_frame: bool) -> int:
         # The whole frame is an acquisition (reduced scale); a smaller region is a tracking ROI.
@@ -51,6 +59,9 @@ class ContourDetector:
         if work is None:
             return []
         fit = locate_board(work.image, self.cols, self.rows)
+        if fit is None and self._may_upscale(roi is None, work.image.size):
+            work = upscaled(work)
+            fit = locate_board(work.image, self.cols, self.rows)
         if fit is None:
             return []
         corners = work.to_full(board_points(fit, outer_corners(self.cols, self.rows)))

@@ -74,16 +74,25 @@ class Detector(Protocol):
 
 @dataclass(frozen=True, slots=True)
 class WorkImage:
-    """A region cut out of a frame and possibly reduced: ``full = offset + (work + 0.5) / scale - 0.5``."""
+    """A region cut out of a frame and possibly reduced: ``full = offset + (work + 0.5) / scale - 0.5``.
+
+    ``scale`` is the horizontal one; ``scale_y`` (None: the same) the vertical one. Whole output
+    pixels make the two differ by up to half a pixel over the image's height, which one scale for
+    both would carry into every point far from the top (0.4 px at the bottom of a 236 px region).
+    """
 
     image: Gray
     offset_x: int
     offset_y: int
     scale: float
+    scale_y: float | None = None
+
+    def _scales(self) -> NDArray[np.float64]:
+        return np.array([self.scale, self.scale if self.scale_y is None else self.scale_y])
 
     def to_full(self, pts_work: Points) -> Points:
         p = np.asarray(pts_work, dtype=np.float64).reshape(-1, 2)
-        out = (p + 0.5) / self.scale - 0.5
+        out = (p + 0.5) / self._scales() - 0.5
         out[:, 0] += self.offset_x
         out[:, 1] += self.offset_y
         return out
@@ -92,7 +101,7 @@ class WorkImage:
         p = np.asarray(pts_full, dtype=np.float64).reshape(-1, 2).copy()
         p[:, 0] -= self.offset_x
         p[:, 1] -= self.offset_y
-        return (p + 0.5) * self.scale - 0.5
+        return (p + 0.5) * self._scales() - 0.5
 
 
 def work_scale(width_px: int, height_px: int, max_work_px: int) -> float:
@@ -114,12 +123,40 @@ def cut(gray: Gray, roi: Roi | None, max_work_px: int) -> WorkImage | None:
     crop = gray[r.y : r.y + r.h, r.x : r.x + r.w]
     s = work_scale(r.w, r.h, max_work_px)
     if s < 1.0:
-        size = (max(8, round(r.w * s)), max(8, round(r.h * s)))
-        # INTER_AREA averages (no aliasing) but costs ~3 ms/MP at non-integer ratios; above 0.8
-        # bilinear loses little.
-        crop = cv2.resize(crop, size, interpolation=cv2.INTER_AREA if s < 0.8 else cv2.INTER_LINEAR)
-        s = size[0] / r.w  # the exact scale actually used
+        crop, s, s_y = _reduce(crop, s)
+        return WorkImage(crop, r.x, r.y, s, s_y)
     return WorkImage(crop, r.x, r.y, s)
+
+
+def _reduce(crop: Gray, s: float) -> tuple[Gray, float, float]:
+    """``crop`` reduced by about ``s`` (< 1); returns it and the exact scales used (x, y).
+
+    INTER_AREA at a non-integer ratio costs ~2.5 ms per source megapixel (a 1.7 MP tracking ROI:
+    4 ms, the largest part of a close board's frame); at an integer ratio it is a box average,
+    0.1 ms. So: the integer part of the reduction by box average, the rest (a ratio above 1/2,
+    where every source pixel still reaches the output) bilinear.
+    """
+    h, w = crop.shape
+    k = max(1, int(1.0 / s))
+    if k >= 2:
+        w, h = w // k * k, h // k * k  # the box average needs whole blocks: drop < k edge pixels
+        crop = cv2.resize(crop[:h, :w], (w // k, h // k), interpolation=cv2.INTER_AREA)
+    size = (max(8, round(w * s)), max(8, round(h * s)))
+    if size != (crop.shape[1], crop.shape[0]):
+        crop = cv2.resize(crop, size, interpolation=cv2.INTER_LINEAR)
+    return crop, size[0] / w, size[1] / h
+
+
+def upscaled(work: WorkImage, factor: int = 2) -> WorkImage:
+    """``work`` enlarged ``factor`` times (bilinear), its mapping to the frame kept exact.
+
+    A far, tilted board's squares are 4-5 px across their short side: the 3 px erosion that
+    separates them at their corners then erases them. Enlarging the (small) ROI lets the same
+    finder separate them; on the bench's 3000-frame path it finds 23 of the 42 boards it missed.
+    """
+    image = cv2.resize(work.image, None, fx=factor, fy=factor, interpolation=cv2.INTER_LINEAR)
+    scale_y = None if work.scale_y is None else work.scale_y * factor
+    return WorkImage(image, work.offset_x, work.offset_y, work.scale * factor, scale_y)
 
 
 def diagonal_center(corners_px: Points) -> tuple[float, float]:

@@ -9,6 +9,7 @@ from vision_helpers import center_error_px, look_at
 
 from pbvs_companion.vision import make_detector
 from pbvs_companion.vision.camera import PinholeCamera
+from pbvs_companion.vision.detector import Roi
 from pbvs_companion.vision.render import ArucoLandmark, ChessboardLandmark, Scene
 
 ARUCO = Scene(landmarks=(ArucoLandmark(7, 0.8, yaw_rad=0.4),), ground_seed=21)
@@ -82,7 +83,6 @@ def test_roi_restricts_the_search_and_reports_full_frame_pixels(kind):
     scene, limit = KINDS[kind]
     det = _detector(kind)
     frame = look_at(scene, tilt_deg=30.0, distance_m=10.0, offset_px=(400, 200))
-    from pbvs_companion.vision.detector import Roi
 
     u, v = frame.center_px
     found = det.detect(frame.gray, Roi.around((u, v), 500, 400), 0)
@@ -158,3 +158,47 @@ def test_large_photo_is_detected_at_reduced_scale_and_refined_at_full_resolution
     found = det.detect(frame.gray, None, 0)
     assert len(found) == 1
     assert center_error_px(found[0].center_px, frame.center_px) < 0.6
+
+
+@pytest.mark.parametrize("kind", ["chessboard", "contour"])
+@pytest.mark.parametrize("distance_m", [30.0, 36.0])
+def test_a_far_tilted_blurred_board_is_found_in_an_enlarged_tracking_roi(kind, distance_m):
+    # 0.2 m squares at 30-36 m and 60 deg of tilt: 11-14 px wide, 5-7 px deep, smeared by 3 px.
+    # The 3 px erosion that separates the squares at their corners erases them at this size.
+    frame = look_at(
+        BOARD, tilt_deg=60.0, azimuth_deg=30.0, distance_m=distance_m, blur_motion_px=(3.0, 1.0), noise_sigma=2.0
+    )
+    xs, ys = zip(*frame.corners_px, strict=True)
+    roi = Roi.around(frame.center_px, 1.9 * (max(xs) - min(xs)), 1.9 * (max(ys) - min(ys)))
+    plain = _detector(kind)
+    plain.max_upscale_work_px = 0
+    assert plain.detect(frame.gray, roi, 0) == []
+    found = _detector(kind).detect(frame.gray, roi, 0)
+    assert len(found) == 1
+    assert center_error_px(found[0].center_px, frame.center_px) <= KINDS[kind][1]
+    # Never on a whole frame: that is an acquisition, at reduced scale, within its own budget.
+    assert _detector(kind).detect(frame.gray, None, 0) == []
+
+
+def _run_off(count: int):
+    """cv2.cornerSubPix that sends the first ``count`` corners 10 px away (blur smeared them)."""
+    real = cv2.cornerSubPix
+
+    def refine(image, corners, win, zero, criteria):
+        out = real(image, corners, win, zero, criteria)
+        out[:count, 0, 0] += 10.0
+        return out
+
+    return refine
+
+
+def test_chessboard_drops_corners_the_refinement_lost_but_not_the_board(monkeypatch):
+    frame = look_at(BOARD, tilt_deg=30.0, distance_m=9.0)
+    det = _detector("chessboard")
+    monkeypatch.setattr(cv2, "cornerSubPix", _run_off(3))
+    found = det.detect(frame.gray, None, 0)
+    assert len(found) == 1
+    assert center_error_px(found[0].center_px, frame.center_px) <= 0.3
+    # A quarter of the 48 corners lost or more: the lattice itself is suspect.
+    monkeypatch.setattr(cv2, "cornerSubPix", _run_off(13))
+    assert det.detect(frame.gray, None, 0) == []
