@@ -48,7 +48,8 @@ def test_a_feature_maps_back_to_its_frame_position(w, h, fu, fv, work_fraction):
 def test_an_roi_keeps_its_offset_through_the_reduction():
     gray = _blob(1080, 1920, 1300.3, 610.7, 25.0)
     work = cut(gray, Roi(1000, 400, 700, 500), 50_000)
-    assert work is not None and work.scale < 0.5  # the box-average-then-bilinear path
+    assert work is not None
+    assert work.scale < 0.5  # the box-average-then-bilinear path
     back = work.to_full(np.array([_centroid(work.image)]))[0]
     truth = _centroid(gray)
     assert np.hypot(back[0] - truth[0], back[1] - truth[1]) < 0.1
