@@ -23,6 +23,7 @@ import numpy as np
 
 from pbvs_companion.config.estimation import AttitudeConfig
 from pbvs_companion.estimation.attitude import AhrsEstimator
+from pbvs_companion.estimation.kinematic import VelocityDifferentiator
 from pbvs_companion.gimbal.emulator import EmulatorCore
 from pbvs_companion.gimbal.protocol import Decoder, Encoder, WireImu
 from pbvs_companion.gimbal.sensors import camera_kinematics
@@ -34,6 +35,8 @@ from pbvs_companion.sim.scenario import Scenario, load_scenario, with_overrides
 
 _NS = 1_000_000_000
 _COMMAND_HZ = 30.0
+_FC_VELOCITY_HZ = 10.0  # fc.streams.global_position_int_hz
+_FC_UPDATE_HZ = 50.0  # the simulator's FC updates its state this often (sim.runner._PEER_UPDATE_HZ)
 
 
 @dataclass(frozen=True, slots=True)
@@ -82,11 +85,16 @@ def run(
     duration_s: float | None = None,
     external_accel: ExternalAccel | None = None,
     external_accel_hz: float = 50.0,
+    fc_velocity_hz: float | None = None,
 ) -> RunResult:
     """One scenario/seed: the AHRS against the true camera attitude after ``warmup_s``.
 
     ``external_accel(t_s, truth_accel_ned, rng)`` supplies the vehicle acceleration the daemon
     would pass to ``set_external_acceleration`` (None: not supplied), at ``external_accel_hz``.
+    ``fc_velocity_hz`` instead does what the daemon does with the FC's GLOBAL_POSITION_INT: the
+    simulator's FC velocity (the truth at its last 50 Hz update plus the scenario's wandering EKF
+    error) at that rate, in whole cm/s, differentiated by the pipeline's
+    :class:`VelocityDifferentiator` (its estimate is for the middle of its span, already past).
     """
     world = _World(scenario)
     emu_cfg = _emulator_config(scenario, world)
@@ -112,6 +120,13 @@ def run(
     errors: list[tuple[float, float, float]] = []
     sigmas: list[tuple[float, float, float]] = []
     set_ext = getattr(est, "set_external_acceleration", None)
+    differentiator = VelocityDifferentiator()
+    vel_period_ns = round(_NS / fc_velocity_hz) if fc_velocity_hz else None
+    next_vel_ns = start_ns
+    ekf_rng = np.random.default_rng(scenario.seed + 2000)
+    sigma_ekf = scenario.gnss.ekf_velocity_sigma_m_s
+    keep = math.exp(-(1.0 / fc_velocity_hz if fc_velocity_hz else 1.0) / scenario.gnss.ekf_velocity_tau_s)
+    ekf_err = np.zeros(3)
     while True:
         t_ns = core.next_due_ns()
         t_s = (t_ns - start_ns) / _NS
@@ -124,6 +139,18 @@ def run(
             a_true = np.asarray(world.vehicle.state(t_s, geodetic=False).accel_ned_m_s2, dtype=float)
             set_ext(t_ns, external_accel(t_s, a_true, rng))
             next_ext_ns += ext_period_ns
+        if vel_period_ns is not None and set_ext is not None and t_ns >= next_vel_ns:
+            # As the simulator's FC: the EKF velocity is the truth at its last 50 Hz update plus a
+            # slowly wandering error, stamped on arrival.
+            t_value_s = math.floor(t_s * _FC_UPDATE_HZ) / _FC_UPDATE_HZ
+            v_true = np.asarray(world.vehicle.state(t_value_s, geodetic=False).velocity_ned_m_s, dtype=float)
+            ekf_err = keep * ekf_err + sigma_ekf * math.sqrt(1.0 - keep * keep) * ekf_rng.standard_normal(3)
+            estimate = differentiator.update(t_ns, np.round((v_true + ekf_err) * 100.0) / 100.0)
+            if estimate is not None:
+                set_ext(*estimate)
+                if differentiator.last_span is not None:
+                    est.set_external_acceleration_span(*differentiator.last_span)
+            next_vel_ns += vel_period_ns
         core.advance(t_ns)
         for event in decoder.feed(core.take_output()):
             if not isinstance(event, WireImu):
@@ -185,11 +212,19 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--duration", type=float, default=None, help="simulated seconds (default: the scenario's)")
     p.add_argument("--warmup", type=float, default=10.0)
     p.add_argument("--set", action="append", default=[], help="AttitudeConfig override KEY=VALUE")
-    p.add_argument("--external-accel", choices=("none", "truth", "noisy"), default="none")
+    p.add_argument(
+        "--external-accel",
+        choices=("none", "truth", "noisy", "fc"),
+        default="none",
+        help="fc: the FC's 10 Hz velocity (whole cm/s), differentiated as the daemon does",
+    )
     p.add_argument("--external-accel-sigma", type=float, default=0.3, help="m/s^2 per axis for 'noisy'")
     args = p.parse_args(argv)
     config = AttitudeConfig(**_parse_set(args.set))
-    supply = {"none": None, "truth": truth_accel, "noisy": noisy_accel(args.external_accel_sigma)}[args.external_accel]
+    supply = {"none": None, "fc": None, "truth": truth_accel, "noisy": noisy_accel(args.external_accel_sigma)}[
+        args.external_accel
+    ]
+    fc_velocity_hz = _FC_VELOCITY_HZ if args.external_accel == "fc" else None
     names = args.scenario or ["paper-field", "gnss-dropout"]
     print(f"config overrides: {_parse_set(args.set) or 'none'}; external accel: {args.external_accel}")
     print(
@@ -199,7 +234,14 @@ def main(argv: Sequence[str] | None = None) -> int:
         rows = []
         for seed in _parse_seeds(args.seeds):
             scenario = with_overrides(load_scenario(name), seed=seed)
-            r = run(scenario, config, warmup_s=args.warmup, duration_s=args.duration, external_accel=supply)
+            r = run(
+                scenario,
+                config,
+                warmup_s=args.warmup,
+                duration_s=args.duration,
+                external_accel=supply,
+                fc_velocity_hz=fc_velocity_hz,
+            )
             rows.append(r)
             print(
                 f"{r.scenario:14s} {r.seed:4d} | {r.tilt.rms_deg:5.2f} {r.tilt.max_deg:5.2f} {r.tilt.nees_rms:4.2f} |"

@@ -45,6 +45,10 @@ class AttitudeConfig(Section):
         default="fc_velocity",
         description="reference the accelerometer to gravity alone, with the FC's velocity differentiated",
     )
+    external_accel_align: bool = Field(
+        default=True,
+        description="compare the accelerometer over each velocity difference's own span, not the newest sample",
+    )
     external_accel_timeout_s: float = Field(
         default=0.5, gt=0.0, le=10.0, description="hold a set_external_acceleration value at most this long"
     )

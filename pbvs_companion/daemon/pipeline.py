@@ -149,6 +149,10 @@ class EstimationPipeline:
         accel = self._accel_from_velocity.update(velocity.t_ns, velocity.vel_ned_m_s)
         if accel is not None:
             setter(accel[0], accel[1])
+            span = self._accel_from_velocity.last_span
+            span_setter = getattr(self.attitude, "set_external_acceleration_span", None)
+            if span is not None and span_setter is not None:
+                span_setter(*span)
 
     def velocity_at(self, t_ns: int) -> NDArray[np.float64] | None:
         """The FC's velocity (NED) at ``t_ns``, interpolated; None if no sample is close enough."""

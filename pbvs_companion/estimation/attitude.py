@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import bisect
 import math
+from collections import deque
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -36,6 +37,9 @@ from pbvs_companion.model.rotation import body_to_ned, camera_angles, camera_in_
 
 _MAX_DT_S = 0.1  # a longer gap is integrated as this much; the history marks nothing in between
 _NEAR_NADIR_RAD = math.radians(2.0)
+# The specific-force integral reaches this far back: a velocity span (0.2 s at 10 Hz) that ended
+# up to external_accel_timeout_s ago, and the FC's delay.
+_SPAN_HISTORY_S = 1.5
 
 
 def calibrate_mag(
@@ -145,6 +149,52 @@ class AttitudeHistory:
         return attitude_message(t_ns, quat.to_matrix(q), sigmas)
 
 
+class SpecificForceIntegral:
+    """The running integral of the specific force rotated into NED, ``C(t) = sum R_nc f dt``.
+
+    Its difference over ``[t0, t1]`` divided by the span is the mean specific force over exactly
+    that span, which is what a velocity difference over the same span is compared with.
+    """
+
+    def __init__(self, span_s: float) -> None:
+        self.span_ns = round(span_s * 1e9)
+        self._t: deque[int] = deque()
+        self._c: deque[NDArray[np.float64]] = deque()
+
+    def clear(self) -> None:
+        self._t.clear()
+        self._c.clear()
+
+    def push(self, t_ns: int, f_n_m_s2: NDArray[np.float64], dt_s: float) -> None:
+        if self._t and t_ns <= self._t[-1]:
+            return
+        total = f_n_m_s2 * dt_s if not self._c else self._c[-1] + f_n_m_s2 * dt_s
+        self._t.append(t_ns)
+        self._c.append(total)
+        while len(self._t) > 2 and t_ns - self._t[1] >= self.span_ns:
+            self._t.popleft()
+            self._c.popleft()
+
+    def _at(self, t_ns: int) -> NDArray[np.float64] | None:
+        t = self._t
+        if not t or t_ns < t[0] or t_ns > t[-1]:
+            return None
+        i = bisect.bisect_left(t, t_ns)
+        if t[i] == t_ns:
+            return self._c[i]
+        f = (t_ns - t[i - 1]) / (t[i] - t[i - 1])
+        return self._c[i - 1] + f * (self._c[i] - self._c[i - 1])
+
+    def mean(self, t0_ns: int, t1_ns: int) -> NDArray[np.float64] | None:
+        """The mean over ``[t0, t1]``; None unless the integral covers all of it."""
+        if t1_ns <= t0_ns:
+            return None
+        c0, c1 = self._at(t0_ns), self._at(t1_ns)
+        if c0 is None or c1 is None:
+            return None
+        return (c1 - c0) / ((t1_ns - t0_ns) * 1e-9)
+
+
 @dataclass(slots=True)
 class AhrsState:
     """Diagnostics of the ahrs estimator (for status/logs and the tests)."""
@@ -191,6 +241,8 @@ class AhrsEstimator:
         self._prev_gyro: NDArray[np.float64] | None = None
         self._ext_accel_ned: NDArray[np.float64] | None = None
         self._ext_accel_t_ns: int | None = None
+        self._ext_span: tuple[int, int, NDArray[np.float64]] | None = None
+        self._specific_force = SpecificForceIntegral(_SPAN_HISTORY_S)
         self._R_nc: NDArray[np.float64] | None = None
 
     @property
@@ -211,6 +263,37 @@ class AhrsEstimator:
             return
         self._ext_accel_ned = a
         self._ext_accel_t_ns = t_ns
+
+    def set_external_acceleration_span(self, t0_ns: int, t1_ns: int, mean_accel_ned_m_s2: Sequence[float]) -> None:
+        """The vehicle's mean kinematic acceleration (NED) over ``[t0, t1]``: a velocity difference.
+
+        With ``external_accel_align`` the accelerometer's reference is then its own mean over
+        the same span, rotated by the attitude at each sample, minus this: gravity as seen over
+        that span, exact whatever the vehicle did in it. Compared with the estimate that made
+        it, it corrects the estimate's error without the 0.1-0.25 s lag of an acceleration
+        that is only known once the span is over ("Span-aligned reference" in docs/estimation.md).
+        """
+        a = np.asarray(mean_accel_ned_m_s2, dtype=float)
+        if a.shape != (3,) or not np.all(np.isfinite(a)) or t1_ns <= t0_ns:
+            self._dropped += 1
+            return
+        if self._ext_span is not None and t1_ns <= self._ext_span[1]:
+            return
+        self._ext_span = (t0_ns, t1_ns, a)
+
+    def _aligned_reference_c(self, t_ns: int) -> NDArray[np.float64] | None:
+        """Gravity over the newest velocity span, in the camera frame of the previous estimate
+        (which is what imufusion compares its accelerometer input with); None if unavailable."""
+        span = self._ext_span
+        if not self.config.external_accel_align or span is None or self._R_nc is None:
+            return None
+        t0_ns, t1_ns, a_mean = span
+        if t_ns - t1_ns > self.config.external_accel_timeout_s * 1e9:
+            return None
+        f_mean_n = self._specific_force.mean(t0_ns, t1_ns)
+        if f_mean_n is None:
+            return None
+        return self._R_nc.T @ (f_mean_n - a_mean)
 
     def _external_accel_c(self, t_ns: int) -> NDArray[np.float64] | None:
         if self._ext_accel_ned is None or self._ext_accel_t_ns is None or self._R_nc is None:
@@ -272,6 +355,9 @@ class AhrsEstimator:
         if ext is not None:
             accel_raw = accel_raw - ext
         accel = self._lowpass(accel_raw, gyro, dt_s)
+        aligned = self._aligned_reference_c(sample.t_ns)
+        if aligned is not None:
+            accel = aligned
         mag = calibrate_mag(sample.mag_ut, cfg.mag_hard_iron_ut, cfg.mag_soft_iron)
         if not (np.all(np.isfinite(gyro)) and np.all(np.isfinite(accel)) and np.all(np.isfinite(mag))):
             self._dropped += 1
@@ -307,6 +393,7 @@ class AhrsEstimator:
             self._ahrs.set_settings(self._settings)
         R_nc = self._R_true_mag @ R_mag
         self._R_nc = R_nc
+        self._specific_force.push(sample.t_ns, R_nc @ np.asarray(sample.accel_m_s2, dtype=float), dt_s)
         sigmas = self._sigmas()
         self.history.push(sample.t_ns, R_nc, sigmas)
         self._latest = attitude_message(sample.t_ns, R_nc, sigmas)

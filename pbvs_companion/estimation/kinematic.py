@@ -44,9 +44,11 @@ class VelocityDifferentiator:
         self._accel: NDArray[np.float64] | None = None
         self._accel_t_ns: int | None = None
         self.rejected = 0
+        self.last_span: tuple[int, int, NDArray[np.float64]] | None = None
 
     def reset(self) -> None:
         self._samples.clear()
+        self.last_span = None
         self._accel = None
         self._accel_t_ns = None
 
@@ -81,6 +83,9 @@ class VelocityDifferentiator:
             self.reset()
             self._samples.append((t_ns, v))
             return None
+        # The raw difference is the exact mean acceleration over [t0, t_ns]: kept for a consumer
+        # that can compare like with like (AhrsEstimator.set_external_acceleration_span).
+        self.last_span = (t0, t_ns, raw)
         mid_ns = t0 + span_ns // 2
         if self._accel is None or self._accel_t_ns is None:
             self._accel = raw

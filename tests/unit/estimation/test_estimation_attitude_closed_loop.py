@@ -50,3 +50,24 @@ def test_external_acceleration_removes_the_kinematic_tilt_error(scenario, defaul
     assert r.tilt.rms_deg <= 0.15
     assert r.tilt.rms_deg < 0.6 * default_run.tilt.rms_deg
     assert r.roll.rms_deg <= 0.3
+
+
+@pytest.fixture(scope="module")
+def fc_velocity_runs(scenario):
+    """The daemon's own external acceleration: the FC's 10 Hz velocity in cm/s, differentiated."""
+    aligned = harness.run(scenario, AttitudeConfig(), duration_s=_DURATION_S, fc_velocity_hz=10.0)
+    held = harness.run(
+        scenario, AttitudeConfig(external_accel_align=False), duration_s=_DURATION_S, fc_velocity_hz=10.0
+    )
+    return aligned, held
+
+
+def test_the_fc_velocity_span_aligned_reference_beats_the_held_acceleration(fc_velocity_runs) -> None:
+    # The held acceleration is 0.1-0.25 s old (the middle of its span, then its low-pass): the
+    # gusts' and the first leg's acceleration changes leak into the tilt. Over the span itself
+    # the comparison is exact.
+    aligned, held = fc_velocity_runs
+    assert aligned.tilt.rms_deg <= 0.1
+    assert aligned.tilt.rms_deg < 0.5 * held.tilt.rms_deg
+    assert aligned.roll.rms_deg < 0.7 * held.roll.rms_deg
+    assert aligned.azimuth.max_deg <= held.azimuth.max_deg
