@@ -37,6 +37,9 @@ class AttitudeConfig(Section):
         default=5.0, ge=1.0, le=30.0, description="attitude kept this long: a vision template's rotation since then"
     )
     sigma_tilt_deg: float = Field(default=0.25, gt=0.0, le=30.0, description="while aided")
+    sigma_tilt_aligned_deg: float = Field(
+        default=0.2, gt=0.0, le=30.0, description="while aided by the span-aligned FC-velocity reference"
+    )
     sigma_azimuth_deg: float = Field(default=0.6, gt=0.0, le=30.0, description="while aided")
     sigma_roll_deg: float = Field(default=0.3, gt=0.0, le=30.0)
     unaided_growth_deg_s: float = Field(default=0.05, ge=0.0, le=10.0, description="sigma growth without aiding")
@@ -67,7 +70,7 @@ class HeightConfig(Section):
         default=1e-8, ge=0.0, le=1.0, description="random-walk PSD of the baro drift rate"
     )
     baro_bias_psd_m2_s: float = Field(
-        default=4.2e-4, ge=0.0, le=1.0, description="random-walk PSD of the bias: 0.5 m 1-sigma per 10 min"
+        default=8.4e-4, ge=0.0, le=1.0, description="random-walk PSD of the bias: 0.7 m 1-sigma per 10 min"
     )
     vertical_accel_psd_m2_s3: float = Field(
         default=0.5, gt=0.0, le=100.0, description="white vertical acceleration PSD without the accelerometer"

@@ -243,6 +243,7 @@ class AhrsEstimator:
         self._ext_accel_t_ns: int | None = None
         self._ext_span: tuple[int, int, NDArray[np.float64]] | None = None
         self._specific_force = SpecificForceIntegral(_SPAN_HISTORY_S)
+        self._aligned = False  # the last update's accelerometer reference was span-aligned
         self._R_nc: NDArray[np.float64] | None = None
 
     @property
@@ -339,6 +340,9 @@ class AhrsEstimator:
             if dt_s <= 0.0:
                 self._dropped += 1
                 return None
+            if dt_s > _MAX_DT_S:
+                # The integral knows nothing of the gap: no span across it may be compared.
+                self._specific_force.clear()
             dt_s = min(dt_s, _MAX_DT_S)
         self._last_t_ns = sample.t_ns
         gyro_now = np.asarray(sample.gyro_rad_s, dtype=float)
@@ -356,6 +360,7 @@ class AhrsEstimator:
             accel_raw = accel_raw - ext
         accel = self._lowpass(accel_raw, gyro, dt_s)
         aligned = self._aligned_reference_c(sample.t_ns)
+        self._aligned = aligned is not None
         if aligned is not None:
             accel = aligned
         mag = calibrate_mag(sample.mag_ut, cfg.mag_hard_iron_ut, cfg.mag_soft_iron)
@@ -432,7 +437,8 @@ class AhrsEstimator:
     def _sigmas(self) -> tuple[float, float, float]:
         cfg = self.config
         growth = math.radians(cfg.unaided_growth_deg_s)
-        s_tilt = math.hypot(math.radians(cfg.sigma_tilt_deg), growth * min(self._since_accel_s, 3600.0))
+        base_tilt_deg = cfg.sigma_tilt_aligned_deg if self._aligned else cfg.sigma_tilt_deg
+        s_tilt = math.hypot(math.radians(base_tilt_deg), growth * min(self._since_accel_s, 3600.0))
         s_az = math.hypot(math.radians(cfg.sigma_azimuth_deg), growth * min(self._since_mag_s, 3600.0))
         s_roll = math.hypot(math.radians(cfg.sigma_roll_deg), growth * min(self._since_accel_s, 3600.0))
         return s_tilt, s_az, s_roll
