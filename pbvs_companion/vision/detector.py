@@ -152,7 +152,7 @@ def upscaled(work: WorkImage, factor: int = 2) -> WorkImage:
 
     A far, tilted board's squares are 4-5 px across their short side: the 3 px erosion that
     separates them at their corners then erases them. Enlarging the (small) ROI lets the same
-    finder separate them; on the bench's 3000-frame path it finds 23 of the 42 boards it missed.
+    finder separate them (the detectors do it only for ROIs up to ``max_upscale_work_px / 4``).
     """
     image = cv2.resize(work.image, None, fx=factor, fy=factor, interpolation=cv2.INTER_LINEAR)
     scale_y = None if work.scale_y is None else work.scale_y * factor
