@@ -150,8 +150,8 @@ def _reduce(crop: Gray, s: float) -> tuple[Gray, float, float]:
 def upscaled(work: WorkImage, factor: int = 2) -> WorkImage:
     """``work`` enlarged ``factor`` times (bilinear), its mapping to the frame kept exact.
 
-    A far, tilted board's squares are 4-5 px across their short side: the 3 px erosion that
-    separates them at their corners then erases them. Enlarging the (small) ROI lets the same
+    A far, tilted, blurred board's squares are a few px across their short side: the 3 px erosion
+    that separates them at their corners then erases them. Enlarging the (small) ROI lets the same
     finder separate them (the detectors do it only for ROIs up to ``max_upscale_work_px / 4``).
     """
     image = cv2.resize(work.image, None, fx=factor, fy=factor, interpolation=cv2.INTER_LINEAR)
