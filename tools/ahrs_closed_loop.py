@@ -125,7 +125,7 @@ def run(
     next_vel_ns = start_ns
     ekf_rng = np.random.default_rng(scenario.seed + 2000)
     sigma_ekf = scenario.gnss.ekf_velocity_sigma_m_s
-    keep = math.exp(-(1.0 / fc_velocity_hz if fc_velocity_hz else 1.0) / scenario.gnss.ekf_velocity_tau_s)
+    keep = math.exp(-1.0 / (fc_velocity_hz or 1.0) / scenario.gnss.ekf_velocity_tau_s)
     ekf_err = np.zeros(3)
     while True:
         t_ns = core.next_due_ns()

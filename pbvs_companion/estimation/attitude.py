@@ -354,11 +354,9 @@ class AhrsEstimator:
         else:
             gyro = gyro_now - self._bias
         self._prev_gyro = gyro_now
-        accel_raw = np.asarray(sample.accel_m_s2, dtype=float)
+        specific_force = np.asarray(sample.accel_m_s2, dtype=float)
         ext = self._external_accel_c(sample.t_ns)
-        if ext is not None:
-            accel_raw = accel_raw - ext
-        accel = self._lowpass(accel_raw, gyro, dt_s)
+        accel = self._lowpass(specific_force if ext is None else specific_force - ext, gyro, dt_s)
         aligned = self._aligned_reference_c(sample.t_ns)
         self._aligned = aligned is not None
         if aligned is not None:
@@ -398,7 +396,7 @@ class AhrsEstimator:
             self._ahrs.set_settings(self._settings)
         R_nc = self._R_true_mag @ R_mag
         self._R_nc = R_nc
-        self._specific_force.push(sample.t_ns, R_nc @ np.asarray(sample.accel_m_s2, dtype=float), dt_s)
+        self._specific_force.push(sample.t_ns, R_nc @ specific_force, dt_s)
         sigmas = self._sigmas()
         self.history.push(sample.t_ns, R_nc, sigmas)
         self._latest = attitude_message(sample.t_ns, R_nc, sigmas)

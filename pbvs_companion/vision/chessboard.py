@@ -18,11 +18,11 @@ import cv2
 import numpy as np
 
 from pbvs_companion.messages import Detection
-from pbvs_companion.vision.detector import Gray, Roi, WorkImage, cut, upscaled
+from pbvs_companion.vision.detector import Gray, Roi, WorkImage, cut, may_enlarge
 from pbvs_companion.vision.lattice import (
     board_points,
     inner_corners,
-    locate_board,
+    locate_board_in,
     order_image_corners,
     outer_corners,
 )
@@ -58,10 +58,6 @@ class ChessboardDetector:
         self.max_upscale_work_px = int(max_upscale_work_px)
         self.cpu_factor = float(cpu_factor)
 
-    def _may_upscale(self, whole_frame: bool, work_px: int) -> bool:
-        # Only a small tracking ROI (a far board): enlarging a large one costs too much and is not needed.
-        return not whole_frame and 4 * work_px <= self.max_upscale_work_px
-
     def _cap(self, whole_frame: bool) -> int:
         # The whole frame is an acquisition (reduced scale); a smaller region is a tracking ROI.
         return self.max_work_px if whole_frame else self.max_roi_work_px
@@ -71,7 +67,7 @@ class ChessboardDetector:
         cap = self._cap(area >= 1_500_000)
         work = min(area, cap)
         resize = _COST_MS_PER_MPX_RESIZE * area / 1e6 if area > cap else 0.0
-        if self._may_upscale(area >= 1_500_000, work):
+        if may_enlarge(area >= 1_500_000, work, self.max_upscale_work_px):
             resize += _COST_MS_PER_MPX * 4 * work / 1e6  # the enlarged retry on a miss
         sb = _COST_SB_MS if self.refine == "sb" else 0.0
         return self.cpu_factor * (_COST_FIXED_MS + _COST_MS_PER_MPX * work / 1e6 + resize + sb)
@@ -80,10 +76,8 @@ class ChessboardDetector:
         work = cut(gray, roi, self._cap(roi is None))
         if work is None:
             return []
-        fit = locate_board(work.image, self.cols, self.rows)
-        if fit is None and self._may_upscale(roi is None, work.image.size):
-            work = upscaled(work)
-            fit = locate_board(work.image, self.cols, self.rows)
+        enlarge = may_enlarge(roi is None, work.image.size, self.max_upscale_work_px)
+        fit, work = locate_board_in(work, self.cols, self.rows, enlarge=enlarge)
         if fit is None:
             return []
         guess = work.to_full(board_points(fit, inner_corners(self.cols, self.rows)))

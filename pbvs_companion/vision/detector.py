@@ -147,6 +147,12 @@ def _reduce(crop: Gray, s: float) -> tuple[Gray, float, float]:
     return crop, size[0] / w, size[1] / h
 
 
+def may_enlarge(whole_frame: bool, work_px: int, max_upscale_work_px: int) -> bool:
+    """Whether a board detector retries a miss on the region enlarged 2x: only a small tracking
+    ROI (a far board); a large one would cost too much and does not need it."""
+    return not whole_frame and 4 * work_px <= max_upscale_work_px
+
+
 def upscaled(work: WorkImage, factor: int = 2) -> WorkImage:
     """``work`` enlarged ``factor`` times (bilinear), its mapping to the frame kept exact.
 

@@ -18,6 +18,8 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
+from pbvs_companion.vision.detector import WorkImage, upscaled
+
 Array = NDArray[np.float64]
 
 
@@ -314,6 +316,18 @@ def locate_board(gray: NDArray[np.uint8], cols: int, rows: int) -> BoardFit | No
         if fit is not None:
             return fit
     return None
+
+
+def locate_board_in(work: WorkImage, cols: int, rows: int, *, enlarge: bool) -> tuple[BoardFit | None, WorkImage]:
+    """:func:`locate_board` on a work image; on a miss, once more on it enlarged 2x if ``enlarge``.
+
+    Returns the fit and the work image it is in (the enlarged one when that found it).
+    """
+    fit = locate_board(work.image, cols, rows)
+    if fit is None and enlarge:
+        work = upscaled(work)
+        fit = locate_board(work.image, cols, rows)
+    return fit, work
 
 
 def board_points(fit: BoardFit, pts_board: Array) -> Array:
