@@ -102,6 +102,9 @@ class Detection:
     marker_id: int | None
     quality: float
     detector: str
+    # Relative 1-sigma of the landmark's apparent size when it is known from more than the four
+    # corners' fit (corners refined through a smear); None: the fit's own residual says it.
+    size_sigma_rel: float | None = None
 
     @property
     def matched(self) -> bool:

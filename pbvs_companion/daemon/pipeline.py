@@ -271,7 +271,11 @@ class EstimationPipeline:
         att = self.attitude.history.attitude_at(detection.t_ns)
         sigma_tilt = att.sigma_tilt_rad if att is not None else 0.0
         tan_phi = math.sqrt(max(0.0, 1.0 - down_cosine**2)) / down_cosine
-        sigma = math.hypot(measured.sigma_range_m, measured.range_m * tan_phi * sigma_tilt)
+        sigma_range = measured.sigma_range_m
+        if detection.size_sigma_rel is not None:
+            # Corners refined through a smear are surer together than the fit of four says.
+            sigma_range = max(sigma_range, measured.range_m * detection.size_sigma_rel)
+        sigma = math.hypot(sigma_range, measured.range_m * tan_phi * sigma_tilt)
         alt_offset = landmark.alt_m - self.landmarks[0].alt_m
         # The height filter is about landmark 0's plane: convert the range to that plane.
         range_ref = measured.range_m + alt_offset / down_cosine

@@ -81,6 +81,8 @@ def tracker_from_config(cfg: VisionConfig, width_px: int, height_px: int, ids: I
         matcher=_matcher_from_config(cfg),
         detect_max_blur_px=cfg.detect_max_blur_px,
         template_max_blur_px=cfg.template_max_blur_px,
+        refine_max_blur_px=cfg.refine_max_blur_px,
+        refined_size_sigma_rel=cfg.refined_size_sigma_rel,
     )
 
 

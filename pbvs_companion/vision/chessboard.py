@@ -86,29 +86,70 @@ class ChessboardDetector:
         if corners is None:
             return []
         # A corner the refinement lost (NaN) is left out of the homography; the rest fix it.
-        good = np.all(np.isfinite(corners), axis=1)
-        board = inner_corners(self.cols, self.rows)[good]
-        corners = corners[good]
-        H, _ = cv2.findHomography(board, corners, 0)
-        if H is None:
-            return []
-        proj = cv2.perspectiveTransform(board.reshape(-1, 1, 2), H).reshape(-1, 2)
-        rms = float(np.sqrt(np.mean(np.sum((proj - corners) ** 2, axis=1))))
-        if rms > 0.1 * square_px + 0.5:
-            return []  # the corners do not form one plane grid: a false lattice or a bad refinement
+        fitted = self._fit_grid(corners, square_px)
+        return [] if fitted is None else [self._detection(fitted, t_ns)]
+
+    def _detection(self, fitted: tuple[float, np.ndarray], t_ns: int) -> Detection:
+        """The board's centre and outer corners through the fitted homography."""
+        misfit, H = fitted
         pts = cv2.perspectiveTransform(
             np.vstack([[[self.cols / 2.0, self.rows / 2.0]], outer_corners(self.cols, self.rows)]).reshape(-1, 1, 2), H
         ).reshape(-1, 2)
-        return [
-            Detection(
-                t_ns=t_ns,
-                center_px=(float(pts[0, 0]), float(pts[0, 1])),
-                corners_px=tuple((float(u), float(v)) for u, v in order_image_corners(pts[1:])),
-                marker_id=None,
-                quality=float(np.clip(1.0 - rms / (0.1 * square_px + 0.5), 0.0, 1.0)),
-                detector=self.name,
+        return Detection(
+            t_ns=t_ns,
+            center_px=(float(pts[0, 0]), float(pts[0, 1])),
+            corners_px=tuple((float(u), float(v)) for u, v in order_image_corners(pts[1:])),
+            marker_id=None,
+            quality=float(np.clip(1.0 - misfit, 0.0, 1.0)),
+            detector=self.name,
+        )
+
+    def refine_from(self, gray: Gray, corners_px: np.ndarray, t_ns: int) -> Detection | None:
+        """The board's inner corners refined in ``gray`` from its predicted outer corners, or None.
+
+        Where the lattice finder cannot see the board (a far, tilted board smeared by a few pixels
+        merges its squares' contours), a template match still puts the board within a pixel or
+        so; ``cornerSubPix`` started there measures every inner corner of this frame, and with
+        them the board's apparent size, which a match alone does not. A linear smear centred on
+        the exposure keeps an X-corner's point symmetry, so the corners stay where they are.
+        Which side of the quad is the board's long side is not known from four points: both are
+        tried and the one whose corners fit a plane grid best is kept.
+        """
+        quad = order_image_corners(np.asarray(corners_px, dtype=np.float64).reshape(4, 2))
+        board_quad = outer_corners(self.cols, self.rows)
+        best: tuple[float, np.ndarray] | None = None
+        for turn in (0, 1):
+            H_guess = cv2.getPerspectiveTransform(
+                np.roll(board_quad, turn, axis=0).astype(np.float32), quad.astype(np.float32)
             )
-        ]
+            board = inner_corners(self.cols, self.rows)
+            guess = cv2.perspectiveTransform(board.reshape(-1, 1, 2), H_guess).reshape(-1, 2)
+            if not np.all(np.isfinite(guess)):
+                continue
+            square_px = _local_square_px(guess, self.pattern)
+            corners = self._subpix(gray, guess, square_px)
+            if corners is None:
+                continue
+            fitted = self._fit_grid(corners, square_px)
+            if fitted is not None and (best is None or fitted[0] < best[0]):
+                best = fitted
+        if best is None:
+            return None
+        return self._detection(best, t_ns)
+
+    def _fit_grid(self, corners: np.ndarray, square_px: float) -> tuple[float, np.ndarray] | None:
+        """The refined corners' homography and its misfit (rms over the limit), or None if not one grid."""
+        good = np.all(np.isfinite(corners), axis=1)
+        board = inner_corners(self.cols, self.rows)[good]
+        H, _ = cv2.findHomography(board, corners[good], 0)
+        if H is None:
+            return None
+        proj = cv2.perspectiveTransform(board.reshape(-1, 1, 2), H).reshape(-1, 2)
+        rms = float(np.sqrt(np.mean(np.sum((proj - corners[good]) ** 2, axis=1))))
+        limit = 0.1 * square_px + 0.5
+        if rms > limit:
+            return None  # the corners do not form one plane grid: a false lattice or a bad refinement
+        return rms / limit, H
 
     def _subpix(self, gray: Gray, guess: np.ndarray, square_px: float) -> np.ndarray | None:
         # The window must stay inside one square: a third of the (foreshortened) square at most.

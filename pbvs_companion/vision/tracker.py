@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import enum
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -103,6 +103,8 @@ class Tracker:
         matcher: TemplateMatcher | None = None,
         detect_max_blur_px: float = 10.0,
         template_max_blur_px: float = 5.0,
+        refine_max_blur_px: float = 0.0,
+        refined_size_sigma_rel: float = 0.01,
     ) -> None:
         self.detector = detector
         self.width_px = int(width_px)
@@ -116,6 +118,9 @@ class Tracker:
         self.matcher = matcher
         self.detect_max_blur_px = float(detect_max_blur_px)
         self.template_max_blur_px = float(template_max_blur_px)
+        self.refine_max_blur_px = float(refine_max_blur_px)
+        self.refined_size_sigma_rel = float(refined_size_sigma_rel)
+        self.refined = 0  # matches whose corners were then measured (counter)
         self._chained_renewals = 0
         self.reset()
 
@@ -224,10 +229,32 @@ class Tracker:
                 return TrackResult(t_ns, self._state, tuple(dets), None if whole else region, acquiring, False, cost, 0)
         matched, match_cost = self._match_template(gray, t_ns, motion, cost)
         if matched is not None:
+            refined = self._refine(gray, matched, blur_px)
+            if refined is not None:
+                self._hit([refined], t_ns)
+                self._maybe_remember(gray, refined, t_ns, motion)
+                return TrackResult(t_ns, self._state, (refined,), None, acquiring, False, cost + match_cost, 0)
             self._hit([matched], t_ns)
             self._maybe_remember(gray, matched, t_ns, motion)
             return TrackResult(t_ns, self._state, (matched,), None, acquiring, False, cost + match_cost, 0)
         return self._miss(t_ns, None if whole else region, acquiring, skipped=skipped, cost=cost)
+
+    def _refine(self, gray: Gray, matched: Detection, blur_px: float) -> Detection | None:
+        """The match's board measured in this frame (its corners, hence its range), or None.
+
+        The lattice finder misses a far, tilted board under a few pixels of smear; the match puts
+        its corners within a pixel or so, close enough for the detector to refine them. Their
+        spread is then this frame's, not the template's: a range measurement through the far legs,
+        where the barometer's drift is otherwise bounded by nothing.
+        """
+        refine_from = getattr(self.detector, "refine_from", None)
+        if refine_from is None or blur_px > self.refine_max_blur_px:
+            return None
+        found: Detection | None = refine_from(gray, np.asarray(matched.corners_px), matched.t_ns)
+        if found is None:
+            return None
+        self.refined += 1
+        return replace(found, size_sigma_rel=self.refined_size_sigma_rel)
 
     def _maybe_remember(self, gray: Gray, detection: Detection, t_ns: int, motion: FrameMotion | None) -> None:
         """Keep the template fresh, so that it keeps up with the changing perspective.
