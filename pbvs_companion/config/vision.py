@@ -48,5 +48,5 @@ class VisionConfig(Section):
         default=10.0, ge=0.0, le=1000.0, description="a match this sharp has its board corners refined (0 = never)"
     )
     refined_size_sigma_rel: float = Field(
-        default=0.01, gt=0.0, le=1.0, description="relative 1-sigma of a refined board's apparent size (its range)"
+        default=0.005, gt=0.0, le=1.0, description="relative 1-sigma of a refined board's apparent size (its range)"
     )

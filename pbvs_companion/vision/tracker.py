@@ -104,7 +104,7 @@ class Tracker:
         detect_max_blur_px: float = 10.0,
         template_max_blur_px: float = 5.0,
         refine_max_blur_px: float = 0.0,
-        refined_size_sigma_rel: float = 0.01,
+        refined_size_sigma_rel: float = 0.005,
     ) -> None:
         self.detector = detector
         self.width_px = int(width_px)

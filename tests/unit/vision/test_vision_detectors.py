@@ -2,19 +2,26 @@
 
 from __future__ import annotations
 
+import dataclasses
+import math
+
 import cv2
 import numpy as np
 import pytest
-from vision_helpers import center_error_px, look_at
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from vision_helpers import CAMERA, center_error_px, look_at
 
 from pbvs_companion.vision import make_detector
 from pbvs_companion.vision.camera import PinholeCamera
 from pbvs_companion.vision.detector import Roi
+from pbvs_companion.vision.pose import landmark_range
 from pbvs_companion.vision.render import ArucoLandmark, ChessboardLandmark, Scene
 
 ARUCO = Scene(landmarks=(ArucoLandmark(7, 0.8, yaw_rad=0.4),), ground_seed=21)
 BOARD = Scene(landmarks=(ChessboardLandmark(9, 7, 0.2, yaw_rad=-0.3),), ground_seed=22)
 EMPTY = Scene(landmarks=(), ground_seed=23)
+_K = np.array([[CAMERA.fx_px, 0.0, CAMERA.cx_px], [0.0, CAMERA.fy_px, CAMERA.cy_px], [0.0, 0.0, 1.0]])
 
 # (tilt, azimuth, roll, distance, offset) poses: nadir to 60 deg of tilt, turned image, off-centre.
 POSES = [
@@ -202,3 +209,43 @@ def test_chessboard_drops_corners_the_refinement_lost_but_not_the_board(monkeypa
     # A quarter of the 48 corners lost or more: the lattice itself is suspect.
     monkeypatch.setattr(cv2, "cornerSubPix", _run_off(13))
     assert det.detect(frame.gray, None, 0) == []
+
+
+# paper-field's far leg: 0.1 m squares at 12.7 m and 67 deg from nadir, 5-6 px deep.
+FAR_BOARD = Scene(landmarks=(ChessboardLandmark(9, 7, 0.1, yaw_rad=0.3),), ground_seed=24)
+
+
+@settings(max_examples=12, deadline=None)
+@given(
+    blur_px=st.floats(0.0, 10.0),
+    blur_angle_rad=st.floats(0.0, 3.2),
+    corner_noise_px=st.floats(0.0, 1.2),
+    seed=st.integers(0, 1000),
+)
+def test_chessboard_refines_a_far_smeared_board_from_its_predicted_corners(
+    blur_px, blur_angle_rad, corner_noise_px, seed
+):
+    # Where the lattice finder sees nothing, a template match's corners (within about a pixel)
+    # are enough for the refinement: the board's centre and its range come from this frame.
+    blur = (blur_px * math.cos(blur_angle_rad), blur_px * math.sin(blur_angle_rad))
+    frame = look_at(FAR_BOARD, tilt_deg=67.0, azimuth_deg=121.0, distance_m=12.7, blur_motion_px=blur, noise_sigma=3.0)
+    truth = np.array(frame.corners_px)
+    predicted = truth + np.random.default_rng(seed).normal(0.0, corner_noise_px / math.sqrt(2.0), truth.shape)
+    det = _detector("chessboard")
+    refined = det.refine_from(frame.gray, predicted, 5)
+    assert refined is not None
+    assert refined.t_ns == 5 and not refined.matched
+    # Measured over 20 frames each at 0-10 px of smear: centre p50 0.04-0.8 px, range rms 0.4-0.8 %.
+    assert center_error_px(refined.center_px, frame.center_px) < 2.0
+    found_range = landmark_range(refined, 0.9, 0.7, _K, np.zeros(5))
+    true_range = landmark_range(
+        dataclasses.replace(refined, corners_px=tuple(map(tuple, truth))), 0.9, 0.7, _K, np.zeros(5)
+    )
+    assert found_range is not None and true_range is not None
+    assert abs(found_range.range_m / true_range.range_m - 1.0) < 0.03
+
+
+def test_chessboard_refinement_needs_a_board_where_the_corners_are_predicted():
+    frame = look_at(EMPTY, tilt_deg=67.0, azimuth_deg=121.0, distance_m=12.7, noise_sigma=3.0)
+    board = look_at(FAR_BOARD, tilt_deg=67.0, azimuth_deg=121.0, distance_m=12.7, noise_sigma=3.0)
+    assert _detector("chessboard").refine_from(frame.gray, np.array(board.corners_px), 0) is None
