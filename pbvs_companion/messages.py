@@ -102,8 +102,8 @@ class Detection:
     marker_id: int | None
     quality: float
     detector: str
-    # Relative 1-sigma of the landmark's apparent size when it is known from more than the four
-    # corners' fit (corners refined through a smear); None: the fit's own residual says it.
+    # Relative 1-sigma of the landmark's apparent size where the four corners' fit cannot tell it
+    # (a board refined through a smear: see ChessboardDetector.refine_from); None: the fit can.
     size_sigma_rel: float | None = None
 
     @property
@@ -137,6 +137,11 @@ class HeightEstimate:
     t_ns: int
     height_above_landmark_m: float
     sigma_m: float
+    # The error's split when the height leans on landmark ranges, whose rays come from the camera
+    # attitude: ``tilt_coupling_m_per_rad`` is d(height error)/d(camera tilt error), and
+    # ``sigma_independent_m`` the 1-sigma of the rest. None: no split is known (``sigma_m`` is all).
+    sigma_independent_m: float | None = None
+    tilt_coupling_m_per_rad: float = 0.0
 
 
 @dataclass(frozen=True, slots=True)

@@ -37,10 +37,13 @@ class AttitudeConfig(Section):
         default=5.0, ge=1.0, le=30.0, description="attitude kept this long: a vision template's rotation since then"
     )
     sigma_tilt_deg: float = Field(default=0.25, gt=0.0, le=30.0, description="while aided")
+    # Aided 1-sigmas are the RMS over flights, not the worst flight's: tools/ahrs_closed_loop.py
+    # --external-accel fc, paper-field seeds 1-5: tilt 0.09-0.13 deg RMS (0.11 over all),
+    # azimuth 0.19-0.51 deg (0.42 over all: the magnetometer's residual hard iron differs per run).
     sigma_tilt_aligned_deg: float = Field(
-        default=0.2, gt=0.0, le=30.0, description="while aided by the span-aligned FC-velocity reference"
+        default=0.12, gt=0.0, le=30.0, description="while aided by the span-aligned FC-velocity reference"
     )
-    sigma_azimuth_deg: float = Field(default=0.6, gt=0.0, le=30.0, description="while aided")
+    sigma_azimuth_deg: float = Field(default=0.45, gt=0.0, le=30.0, description="while aided")
     sigma_roll_deg: float = Field(default=0.3, gt=0.0, le=30.0)
     unaided_growth_deg_s: float = Field(default=0.05, ge=0.0, le=10.0, description="sigma growth without aiding")
     gyro_trapezoid: bool = Field(default=True, description="integrate the mean of consecutive gyro samples")

@@ -34,7 +34,6 @@ from pbvs_companion.messages import (
     Detection,
     Fix,
     GnssReport,
-    HeightEstimate,
     ImuSample,
     PositionEstimate,
     VehicleAttitude,
@@ -200,8 +199,8 @@ class EstimationPipeline:
             return None
         ref = self.landmarks[0]
         if landmark is not ref:
-            height = HeightEstimate(
-                height.t_ns, height.height_above_landmark_m + ref.alt_m - landmark.alt_m, height.sigma_m
+            height = dataclasses.replace(
+                height, height_above_landmark_m=height.height_above_landmark_m + ref.alt_m - landmark.alt_m
             )
         R_nb = None
         if self.vehicle is not None:
@@ -267,20 +266,20 @@ class EstimationPipeline:
         down_cosine = float((R_nc @ measured.position_cam_m)[2] / measured.range_m)
         if down_cosine <= 0.05:
             return
-        # The ray's direction comes from the attitude: its tilt error moves the height too.
+        # The ray's direction comes from the attitude: its tilt error moves the height too (the
+        # height filter weighs it, and keeps track of how the height then shares it).
         att = self.attitude.history.attitude_at(detection.t_ns)
         sigma_tilt = att.sigma_tilt_rad if att is not None else 0.0
-        tan_phi = math.sqrt(max(0.0, 1.0 - down_cosine**2)) / down_cosine
         sigma_range = measured.sigma_range_m
         if detection.size_sigma_rel is not None:
-            # Corners refined through a smear are surer together than the fit of four says.
+            # A refined board's four corners come from one homography, so their fit says nothing
+            # of their error; the refinement's measured size uncertainty does.
             sigma_range = max(sigma_range, measured.range_m * detection.size_sigma_rel)
-        sigma = math.hypot(sigma_range, measured.range_m * tan_phi * sigma_tilt)
         alt_offset = landmark.alt_m - self.landmarks[0].alt_m
         # The height filter is about landmark 0's plane: convert the range to that plane.
         range_ref = measured.range_m + alt_offset / down_cosine
         t_ns = max(detection.t_ns, self.height.t_ns or detection.t_ns)
-        if self.height.update_pnp_range(t_ns, range_ref, sigma, down_cosine):
+        if self.height.update_pnp_range(t_ns, range_ref, sigma_range, down_cosine, sigma_tilt_rad=sigma_tilt):
             self.counters.range_fused += 1
         if self._on_range is not None:
             self._on_range(measured)

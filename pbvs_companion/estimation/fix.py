@@ -34,12 +34,16 @@ def compute_fix(
     att = history.attitude_at(detection.t_ns)
     if att is None:
         return None
+    # A height from landmark ranges shares the tilt's error: the rays it was measured along came
+    # from the same attitude. Counted as independent, the two would be counted twice.
+    split = height.sigma_independent_m is not None
     sigmas = Sigmas(
         tilt_rad=att.sigma_tilt_rad,
         azimuth_rad=att.sigma_azimuth_rad,
         roll_rad=att.sigma_roll_rad,
-        height_m=height.sigma_m,
+        height_m=height.sigma_independent_m if split else height.sigma_m,  # type: ignore[arg-type]
         pixel_px=sigma_pixel_px,
+        height_per_tilt_m_rad=height.tilt_coupling_m_per_rad if split else 0.0,
     )
     result = locate(
         landmark[0],

@@ -22,6 +22,16 @@ Measurements (all filterpy ``KalmanFilter.update``, Joseph form):
 * take-off: ``z = takeoff_elevation - landmark_alt = h`` once, on the ground;
 * PnP range along a ray with down-cosine ``c``: ``z = range = h / c`` (it bounds the drift in a
   long GNSS outage, where only ``h + b`` would be observed otherwise).
+
+The ray's ``c`` comes from the camera attitude, so a range also carries the attitude's tilt
+error ``delta``: ``z - H x`` moves by ``g delta`` with ``g = -range tan(phi)``. The filter weighs
+that as noise (its gain and gate see ``sigma_range^2 + (g sigma_tilt)^2``), but the error it
+leaves in the height is not independent of the tilt error the fix then uses: with the height from
+ranges alone, the fix's radial error is ``h delta`` instead of ``h sec^2(phi) delta``. Alongside
+the filter runs a consider analysis (a Schmidt filter's bookkeeping, the gain unchanged): the
+state error's sensitivity to a tilt error held over the filter's memory, ``s += K (g - H s)``,
+and the covariance of the rest, ``P_ind``. The estimate reports both (``tilt_coupling_m_per_rad``,
+``sigma_independent_m``); ``sigma_m`` stays the filter's own.
 """
 
 from __future__ import annotations
@@ -98,6 +108,10 @@ class HeightEstimator:
         self._accel_up_m_s2: float | None = None
         self._accel_t_ns = 0
         self._integral: _AccelIntegral | None = None
+        # Consider analysis (module docstring): the state error per radian of tilt error, and the
+        # covariance of the error independent of it.
+        self._tilt_s = np.zeros(_DIM)
+        self._P_ind = np.zeros((_DIM, _DIM))
 
     # --- process model --------------------------------------------------------------------------
 
@@ -109,6 +123,8 @@ class HeightEstimator:
         )
         # h and b start fully correlated: only their sum is known from the first pressure.
         self.kf.P[0, 2] = self.kf.P[2, 0] = -(cfg.baro_bias_prior_m**2) + cfg.baro_noise_m**2
+        self._P_ind = self.kf.P.copy()
+        self._tilt_s = np.zeros(_DIM)
         self.t_ns = t_ns
         self._integral = _AccelIntegral(t_ns)
 
@@ -146,11 +162,21 @@ class HeightEstimator:
         self._integral.advance(t_ns, self._accel_up_m_s2, self._held_until_ns())
         F, B, Q = self._transition(t_ns, self._integral)
         self.kf.predict(u=np.array([[1.0]]), B=B, F=F, Q=Q)
+        self._P_ind = F @ self._P_ind @ F.T + Q
+        self._tilt_s = F @ self._tilt_s
         self.t_ns = t_ns
         self._integral = _AccelIntegral(t_ns)
 
-    def _update(self, z: float, H: np.ndarray, var: float) -> None:
+    def _update(
+        self, z: float, H: np.ndarray, var: float, tilt_g: float = 0.0, independent_var: float | None = None
+    ) -> None:
+        """One scalar update; ``tilt_g`` and ``independent_var`` split ``var`` for the consider analysis."""
         _joseph_update(self.kf, z, H, var)
+        K = np.asarray(self.kf.K, dtype=np.float64).reshape(_DIM)
+        A = np.eye(_DIM) - np.outer(K, H)
+        r_ind = var if independent_var is None else independent_var
+        self._P_ind = A @ self._P_ind @ A.T + np.outer(K, K) * r_ind
+        self._tilt_s = A @ self._tilt_s + K * tilt_g
 
     # --- inputs ---------------------------------------------------------------------------------
 
@@ -207,18 +233,35 @@ class HeightEstimator:
         self.referenced = True
         return True
 
-    def update_pnp_range(self, t_ns: int, range_m: float, sigma_range_m: float, ray_down_cosine: float) -> bool:
-        """A solvePnP camera-landmark range along a ray whose unit vector has this down component."""
+    def update_pnp_range(
+        self,
+        t_ns: int,
+        range_m: float,
+        sigma_range_m: float,
+        ray_down_cosine: float,
+        *,
+        sigma_tilt_rad: float = 0.0,
+    ) -> bool:
+        """A solvePnP camera-landmark range along a ray whose unit vector has this down component.
+
+        ``sigma_range_m`` is the range's own 1-sigma; ``sigma_tilt_rad`` the attitude's tilt
+        1-sigma, which moves the ray's down-cosine (module docstring).
+        """
         if self.t_ns is None or not (range_m > 0.0 and sigma_range_m > 0.0 and ray_down_cosine > 0.05):
+            return False
+        if not (math.isfinite(sigma_tilt_rad) and sigma_tilt_rad >= 0.0):
             return False
         self._predict(t_ns)
         H = np.array([1.0 / ray_down_cosine, 0.0, 0.0, 0.0, 0.0])
+        tan_phi = math.sqrt(max(0.0, 1.0 - ray_down_cosine**2)) / ray_down_cosine
+        tilt_g = -range_m * tan_phi
+        var = sigma_range_m**2 + (tilt_g * sigma_tilt_rad) ** 2
         innovation = range_m - float(H @ self.kf.x.ravel())
-        S = float(H @ self.kf.P @ H) + sigma_range_m**2
+        S = float(H @ self.kf.P @ H) + var
         if innovation**2 > self.config.pnp_gate_sigma**2 * S:
             self.rejected_pnp += 1
             return False
-        self._update(range_m, H, sigma_range_m**2)
+        self._update(range_m, H, var, tilt_g=tilt_g, independent_var=sigma_range_m**2)
         self.referenced = True
         return True
 
@@ -242,14 +285,25 @@ class HeightEstimator:
             var = float(P[0, 0] - 2.0 * back_s * P[0, 1] + back_s**2 * P[1, 1])
             q = self.config.accel_noise_psd_m2_s3 if self.accel_aided else self.config.vertical_accel_psd_m2_s3
             var += q * back_s**3 / 3.0
-            return HeightEstimate(
-                t_ns=self.t_ns - round(back_s * _NS), height_above_landmark_m=h, sigma_m=math.sqrt(var)
-            )
+            row = np.zeros(_DIM)
+            row[0], row[1] = 1.0, -back_s
+            return self._estimate_at(self.t_ns - round(back_s * _NS), h, var, row, q * back_s**3 / 3.0)
         integral = self._integral.copy()
         integral.advance(t_ns, self._accel_up_m_s2, self._held_until_ns())
         if t_ns == self.t_ns:
-            return HeightEstimate(t_ns=t_ns, height_above_landmark_m=float(x[0]), sigma_m=math.sqrt(float(P[0, 0])))
+            return self._estimate_at(t_ns, float(x[0]), float(P[0, 0]), np.eye(_DIM)[0], 0.0)
         F, B, Q = self._transition(t_ns, integral)
         h = float(F[0] @ x + B[0, 0])
         var = float(F[0] @ P @ F[0] + Q[0, 0])
-        return HeightEstimate(t_ns=t_ns, height_above_landmark_m=h, sigma_m=math.sqrt(var))
+        return self._estimate_at(t_ns, h, var, F[0], float(Q[0, 0]))
+
+    def _estimate_at(self, t_ns: int, h: float, var: float, row: np.ndarray, q_var: float) -> HeightEstimate:
+        """The estimate with its consider split: ``row`` maps the state to the height at ``t_ns``."""
+        independent_var = float(row @ self._P_ind @ row) + q_var
+        return HeightEstimate(
+            t_ns=t_ns,
+            height_above_landmark_m=h,
+            sigma_m=math.sqrt(max(0.0, var)),
+            sigma_independent_m=math.sqrt(max(0.0, independent_var)),
+            tilt_coupling_m_per_rad=float(row @ self._tilt_s),
+        )

@@ -24,6 +24,8 @@ class Sigmas:
     roll_rad: float = 0.0
     height_m: float = 0.0
     pixel_px: float = 0.0
+    # d(height error)/d(tilt error): a height from landmark ranges shares the tilt's error.
+    height_per_tilt_m_rad: float = 0.0
 
 
 @dataclass(frozen=True, slots=True)
@@ -93,6 +95,7 @@ def locate(
             sigma_height_m=sigmas.height_m,
             sigma_pixel_px=sigmas.pixel_px if intrinsics is not None else 0.0,
             intrinsics=intrinsics,
+            height_per_tilt_m_rad=sigmas.height_per_tilt_m_rad,
         )
         # The UAV's north differs from the landmark's by the meridian convergence.
         gamma = bearing - (look_rad + math.pi)

@@ -170,8 +170,8 @@ class ChessboardDetector:
         """How clearly the squares' centres through ``H`` alternate dark and light, or None if not.
 
         The score is the contrast (grey levels) between the two colours' mean; None when it is
-        below ``_MIN_SQUARE_CONTRAST`` or fewer than ``_MIN_SQUARES_RIGHT`` of the squares are on
-        their colour's side of the middle.
+        below ``_MIN_SQUARE_CONTRAST``, when fewer than ``_MIN_SQUARES_RIGHT`` of the squares are
+        on their colour's side of the middle, or when an edge row or column does not alternate.
         """
         jj, ii = np.mgrid[0 : self.rows, 0 : self.cols]
         centres = np.stack([ii.ravel() + 0.5, jj.ravel() + 0.5], 1).astype(np.float64)
@@ -184,8 +184,13 @@ class ChessboardDetector:
         if contrast < _MIN_SQUARE_CONTRAST:
             return None
         mid = 0.5 * (mean_even + mean_odd)
-        on_side = (values > mid) == (odd if mean_odd > mean_even else ~odd)
-        return contrast if float(on_side.mean()) >= _MIN_SQUARES_RIGHT else None
+        on_side = ((values > mid) == (odd if mean_odd > mean_even else ~odd)).reshape(self.rows, self.cols)
+        if float(on_side.mean()) < _MIN_SQUARES_RIGHT:
+            return None
+        # A grid one square off the board still alternates over all but its outer row, which lies
+        # on the margin: every edge row and column must alternate too (one miss allowed in each).
+        edges = (on_side[0], on_side[-1], on_side[:, 0], on_side[:, -1])
+        return contrast if all(int((~edge).sum()) <= 1 for edge in edges) else None
 
     def _fit_grid(self, corners: np.ndarray, square_px: float) -> tuple[float, np.ndarray] | None:
         """The refined corners' homography and its misfit (rms over the limit), or None if not one grid."""

@@ -12,7 +12,9 @@ With the camera's rotation (a :class:`~pbvs_companion.vision.template.FrameMotio
 attitude history) the tracker also knows each frame's motion blur: where the smear is longer than
 ``detect_max_blur_px`` the detector cannot find corners and is not run; instead, and wherever the
 detector misses, the template matcher looks for the last sharp view of the landmark, warped by the
-rotation and smeared like this frame.
+rotation and smeared like this frame. A chessboard match in a frame smeared by at most
+``refine_max_blur_px`` then has its corners refined in the frame (``refine_from``): where they
+converge it is a detection, which measures the board's range too.
 
 The tracker is pure: it never reads the clock; ``t_ns`` comes with the frame.
 """

@@ -264,3 +264,39 @@ def test_a_lying_fc_velocity_right_after_initialisation_costs_no_fix() -> None:
     _fly(pipeline, t_end_s=10.0, fc_velocity_m_s=(6.0, 0.0, 0.0))
     assert pipeline.counters.velocity_fused == 0
     assert pipeline.counters.fixes_accepted == 20
+
+
+def test_a_refined_boards_size_uncertainty_sets_its_range_sigma(monkeypatch) -> None:
+    # A board refined through a smear: its range is as sure as its measured size, not as sure as
+    # the fit of its four (homography-exact) corners says.
+    pipeline = _pipeline(_config())
+    _fly(pipeline, t_end_s=8.5)
+    offered: list[tuple[float, float]] = []
+    real = pipeline.height.update_pnp_range
+
+    def spy(t_ns: int, range_m: float, sigma_range_m: float, ray_down_cosine: float, **kw: float) -> bool:
+        offered.append((range_m, sigma_range_m))
+        return real(t_ns, range_m, sigma_range_m, ray_down_cosine, **kw)
+
+    monkeypatch.setattr(pipeline.height, "update_pnp_range", spy)
+    to_landmark = -CAM_NED
+    tilt = math.atan2(math.hypot(to_landmark[0], to_landmark[1]), to_landmark[2])
+    R_nc = camera_to_ned(0.01, tilt + 0.02, math.atan2(to_landmark[1], to_landmark[0]) - 0.03)
+    half = 0.5  # the 1 m marker
+    corners = [
+        project_point(R_nc.T @ (to_landmark + np.array([dn, de, 0.0])), pipeline.intrinsics)
+        for dn, de in ((half, -half), (half, half), (-half, half), (-half, -half))
+    ]
+    center = project_point(R_nc.T @ to_landmark, pipeline.intrinsics)
+    t_ns = round(8.5 * 1e9)
+    for size_sigma_rel in (None, 0.02):
+        detection = Detection(t_ns, center, tuple(corners), 3, 1.0, "aruco", size_sigma_rel=size_sigma_rel)
+        landmark = pipeline.landmark_for(detection)
+        assert landmark is not None
+        pipeline.on_detection(detection, landmark)
+    assert len(offered) == 2
+    (range_fit, sigma_fit), (range_refined, sigma_refined) = offered
+    assert range_fit == pytest.approx(float(np.linalg.norm(CAM_NED)), rel=0.01)
+    assert range_refined == range_fit
+    assert sigma_refined >= 0.02 * range_refined
+    assert sigma_fit < 0.5 * sigma_refined

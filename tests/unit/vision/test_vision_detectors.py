@@ -15,6 +15,7 @@ from vision_helpers import CAMERA, center_error_px, look_at
 from pbvs_companion.vision import make_detector
 from pbvs_companion.vision.camera import PinholeCamera
 from pbvs_companion.vision.detector import Roi
+from pbvs_companion.vision.lattice import outer_corners
 from pbvs_companion.vision.pose import landmark_range
 from pbvs_companion.vision.render import ArucoLandmark, ChessboardLandmark, Scene
 
@@ -213,39 +214,74 @@ def test_chessboard_drops_corners_the_refinement_lost_but_not_the_board(monkeypa
 
 # paper-field's far leg: 0.1 m squares at 12.7 m and 67 deg from nadir, 5-6 px deep.
 FAR_BOARD = Scene(landmarks=(ChessboardLandmark(9, 7, 0.1, yaw_rad=0.3),), ground_seed=24)
+FAR_POSE = {"tilt_deg": 67.0, "azimuth_deg": 121.0, "distance_m": 12.7, "noise_sigma": 3.0}
 
 
-@settings(max_examples=12, deadline=None)
+def _range_error(found, truth_corners) -> float:
+    """Relative error of the range from ``found``'s corners against the range from the true ones."""
+    measured = landmark_range(found, 0.9, 0.7, _K, np.zeros(5))
+    true = landmark_range(
+        dataclasses.replace(found, corners_px=tuple(map(tuple, truth_corners))), 0.9, 0.7, _K, np.zeros(5)
+    )
+    assert measured is not None
+    assert true is not None
+    return measured.range_m / true.range_m - 1.0
+
+
+@pytest.mark.parametrize("blur", [(0.0, 3.0), (4.0, 2.0), (5.0, 0.0), (4.0, 4.0)])
+def test_chessboard_measures_a_far_smeared_board_the_lattice_finder_misses(blur):
+    # A template match puts the corners within about a pixel; refined from there, the board's
+    # centre and its range (its apparent size) come from this frame.
+    frame = look_at(FAR_BOARD, blur_motion_px=blur, **FAR_POSE)
+    truth = np.array(frame.corners_px)
+    det = _detector("chessboard")
+    roi = Roi.around(frame.center_px, 1.9 * np.ptp(truth[:, 0]), 1.9 * np.ptp(truth[:, 1]))
+    assert det.detect(frame.gray, roi, 0) == []
+    predicted = truth + np.random.default_rng(1).normal(0.0, 0.5, truth.shape)
+    refined = det.refine_from(frame.gray, predicted, 5)
+    assert refined is not None
+    assert refined.t_ns == 5
+    assert not refined.matched
+    assert center_error_px(refined.center_px, frame.center_px) < 0.2  # measured 0.02-0.05 px
+    assert abs(_range_error(refined, truth)) < 0.005
+
+
+@settings(max_examples=15, deadline=None)
 @given(
     blur_px=st.floats(0.0, 10.0),
     blur_angle_rad=st.floats(0.0, 3.2),
     corner_noise_px=st.floats(0.0, 1.2),
     seed=st.integers(0, 1000),
 )
-def test_chessboard_refines_a_far_smeared_board_from_its_predicted_corners(
-    blur_px, blur_angle_rad, corner_noise_px, seed
-):
-    # Where the lattice finder sees nothing, a template match's corners (within about a pixel)
-    # are enough for the refinement: the board's centre and its range come from this frame.
+def test_a_refined_board_is_right_or_not_given(blur_px, blur_angle_rad, corner_noise_px, seed):
+    # Past about 6 px of smear most corners cannot be measured and the board is refused; what is
+    # given is measured (61 far frames of paper-field: range 0.39 % rms, 1.1 % max).
     blur = (blur_px * math.cos(blur_angle_rad), blur_px * math.sin(blur_angle_rad))
-    frame = look_at(FAR_BOARD, tilt_deg=67.0, azimuth_deg=121.0, distance_m=12.7, blur_motion_px=blur, noise_sigma=3.0)
+    frame = look_at(FAR_BOARD, blur_motion_px=blur, **FAR_POSE)
     truth = np.array(frame.corners_px)
     predicted = truth + np.random.default_rng(seed).normal(0.0, corner_noise_px / math.sqrt(2.0), truth.shape)
+    refined = _detector("chessboard").refine_from(frame.gray, predicted, 0)
+    if refined is not None:
+        assert center_error_px(refined.center_px, frame.center_px) < 1.0
+        assert abs(_range_error(refined, truth)) < 0.015
+
+
+@pytest.mark.parametrize("shift_squares", [(1.0, 0.0), (0.0, 1.0), (-1.0, 0.0), (0.0, -1.0), (0.5, 0.0)])
+def test_a_prediction_off_by_a_square_is_not_refined_into_a_board(shift_squares):
+    # Shifted by one square the grid's corners still land on corners, and all but its outer row
+    # of squares alternate: the edge rows and columns must alternate too.
+    frame = look_at(FAR_BOARD, **FAR_POSE)
+    truth = np.array(frame.corners_px, dtype=np.float32)
+    H = cv2.getPerspectiveTransform(outer_corners(9, 7).astype(np.float32), truth)
+    moved = (outer_corners(9, 7) + np.array(shift_squares)).reshape(-1, 1, 2).astype(np.float32)
+    predicted = cv2.perspectiveTransform(moved, H).reshape(-1, 2)
     det = _detector("chessboard")
-    refined = det.refine_from(frame.gray, predicted, 5)
-    assert refined is not None
-    assert refined.t_ns == 5 and not refined.matched
-    # Measured over 20 frames each at 0-10 px of smear: centre p50 0.04-0.8 px, range rms 0.4-0.8 %.
-    assert center_error_px(refined.center_px, frame.center_px) < 2.0
-    found_range = landmark_range(refined, 0.9, 0.7, _K, np.zeros(5))
-    true_range = landmark_range(
-        dataclasses.replace(refined, corners_px=tuple(map(tuple, truth))), 0.9, 0.7, _K, np.zeros(5)
-    )
-    assert found_range is not None and true_range is not None
-    assert abs(found_range.range_m / true_range.range_m - 1.0) < 0.03
+    assert det.refine_from(frame.gray, truth, 0) is not None
+    assert det.refine_from(frame.gray, predicted, 0) is None
 
 
 def test_chessboard_refinement_needs_a_board_where_the_corners_are_predicted():
-    frame = look_at(EMPTY, tilt_deg=67.0, azimuth_deg=121.0, distance_m=12.7, noise_sigma=3.0)
-    board = look_at(FAR_BOARD, tilt_deg=67.0, azimuth_deg=121.0, distance_m=12.7, noise_sigma=3.0)
+    # On a texture with no corners each of the two starts stays where it began.
+    frame = look_at(EMPTY, **FAR_POSE)
+    board = look_at(FAR_BOARD, **FAR_POSE)
     assert _detector("chessboard").refine_from(frame.gray, np.array(board.corners_px), 0) is None

@@ -177,3 +177,39 @@ def test_a_landmark_partly_out_of_the_frame_is_still_matched():
     found = matcher.match(f1.gray, 33_000_000, FrameMotion(rotation_homography(K, R0, R1), (0.0, 0.0)))
     assert found is not None, matcher.last_score
     assert math.dist(found.center_px, f1.center_px) < 2.5
+
+
+def test_tracker_measures_the_matched_board_where_the_detector_is_not_run():
+    # The detector is not run on a smeared frame (here: on any smear); the match puts the board
+    # within a pixel, and its corners are then measured in the frame: a detection, not a match,
+    # with the refined board's size uncertainty for its range.
+    def tracker(refine_max_blur_px: float) -> Tracker:
+        return Tracker(
+            ChessboardDetector((8, 6)),
+            1920,
+            1080,
+            budget_ms=50.0,
+            matcher=TemplateMatcher(),
+            detect_max_blur_px=0.0,
+            refine_max_blur_px=refine_max_blur_px,
+            refined_size_sigma_rel=0.004,
+        )
+
+    R0, f0 = _render(0.0, 0.0)
+    R1, f1 = _render(0.015, -0.01, (4.0, 2.0), seed=8)
+    motion = FrameMotion(rotation_homography(K, R0, R1), (4.0, 2.0))
+    refining, matching = tracker(10.0), tracker(0.0)
+    for t in (refining, matching):
+        assert t.update(f0.gray, 0, None, FrameMotion(None, (0.0, 0.0))).primary is not None
+    refined = refining.update(f1.gray, 33_000_000, None, motion).primary
+    matched = matching.update(f1.gray, 33_000_000, None, motion).primary
+    assert matched is not None
+    assert matched.matched
+    assert matched.size_sigma_rel is None
+    assert refined is not None
+    assert not refined.matched
+    assert refined.size_sigma_rel == 0.004
+    assert refining.refined == 1
+    assert matching.refined == 0
+    assert math.dist(refined.center_px, f1.center_px) < 0.3
+    assert math.dist(refined.center_px, f1.center_px) < math.dist(matched.center_px, f1.center_px)
