@@ -2,8 +2,12 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from pbvs_companion.config.estimation import HeightConfig
 from pbvs_companion.control.testing import DEFAULT_INTRINSICS, pointing_joints, true_pixel
@@ -79,3 +83,75 @@ def test_height_over_a_10_minute_outage_with_pnp(seed: int, drift: str) -> None:
     # The reported sigma is honest: mean NEES near 1, and about 95% of errors within 2 sigma.
     assert 0.5 <= run.mean_nees <= 1.6
     assert run.within_2_sigma >= 0.9
+
+
+def _ranged_height(tilt_error_rad: float, ray_angle_rad: float, sigma_tilt_rad: float):
+    """A hovering camera 5 m above the landmark plane: baro at 25 Hz, ranges at 10 Hz along a ray
+    whose down-cosine the attitude gets wrong by ``tilt_error_rad``. The estimate after 20 s."""
+    height_m = 5.0
+    est = HeightEstimator(HeightConfig(reference="takeoff", takeoff_elevation_m=10.0 + height_m), landmark_alt_m=10.0)
+    sim = BaroSimulator(BaroSimConfig(qnh_pa=101_325.0, drift_m_per_s=0.0, noise_m=0.0))
+    range_m = height_m / math.cos(ray_angle_rad)
+    est.update_baro(sim.sample(0.0, 10.0 + height_m))
+    est.update_takeoff(0)  # referenced once at the start (as if by GNSS), then the baro walks
+    for k in range(1, 500):
+        t_s = k * 0.04
+        est.update_baro(sim.sample(t_s, 10.0 + height_m))
+        if k % 4 == 0:
+            est.update_pnp_range(
+                round(t_s * 1e9),
+                range_m,
+                0.005 * range_m,
+                math.cos(ray_angle_rad + tilt_error_rad),
+                sigma_tilt_rad=sigma_tilt_rad,
+            )
+    out = est.estimate(round(499 * 0.04e9))
+    assert out is not None
+    return out, height_m
+
+
+@settings(max_examples=10, deadline=None)
+@given(ray_deg=st.floats(30.0, 70.0), tilt_error_deg=st.floats(-0.3, 0.3), sigma_tilt_deg=st.floats(0.05, 0.5))
+def test_the_heights_tilt_coupling_is_how_a_tilt_error_moves_it(ray_deg, tilt_error_deg, sigma_tilt_deg):
+    # The consider analysis must predict the height's response to a tilt error held over the
+    # filter's memory: the same inputs with and without the error differ by coupling * error.
+    ray, err, sigma = math.radians(ray_deg), math.radians(tilt_error_deg), math.radians(sigma_tilt_deg)
+    with_error, _ = _ranged_height(err, ray, sigma)
+    without, height_m = _ranged_height(0.0, ray, sigma)
+    assert without.height_above_landmark_m == pytest.approx(height_m, abs=1e-3)
+    moved = with_error.height_above_landmark_m - without.height_above_landmark_m
+    assert moved == pytest.approx(without.tilt_coupling_m_per_rad * err, rel=0.1, abs=2e-4)
+    # Ranges outweigh the barometer's bias walk here: close to -h tan(phi), the fully ranged value.
+    assert -1.02 * height_m * math.tan(ray) <= without.tilt_coupling_m_per_rad < -0.5 * height_m * math.tan(ray)
+    assert without.sigma_independent_m is not None
+    assert without.sigma_independent_m < without.sigma_m
+
+
+def test_without_ranges_the_height_has_no_tilt_coupling() -> None:
+    est = HeightEstimator(HeightConfig(reference="takeoff", takeoff_elevation_m=8.0), landmark_alt_m=10.0)
+    baro = BaroSimulator(BaroSimConfig(qnh_pa=100_900.0, drift_m_per_s=0.0, noise_m=0.05))
+    est.update_baro(baro.sample(0.0, 8.0))
+    est.update_takeoff(0)
+    for k in range(1, 200):
+        est.update_baro(baro.sample(k * 0.04, 8.0))
+    out = est.estimate(round(199 * 0.04e9) + 20_000_000)
+    assert out is not None
+    assert out.tilt_coupling_m_per_rad == 0.0
+    assert out.sigma_independent_m == pytest.approx(out.sigma_m, rel=1e-9)
+
+
+def test_the_fix_counts_a_ranged_heights_tilt_error_once() -> None:
+    p_uav = np.array([-9.0, 6.0, -3.5])
+    joints = pointing_joints(p_uav)
+    history = AttitudeHistory(2.0)
+    for k in range(10):
+        history.push(k * 5_000_000, camera_in_body(joints[0], joints[1], 0.0), (2e-3, 8e-3, 5e-3))
+    det = Detection(20_000_000, true_pixel(p_uav, np.array(joints), DEFAULT_INTRINSICS), (), 3, 1.0, "aruco")
+    tan_tilt = math.hypot(9.0, 6.0) / 3.5
+    plain = compute_fix(det, history, HeightEstimate(20_000_000, 3.5, 0.05), DEFAULT_INTRINSICS, LANDMARK)
+    split = HeightEstimate(20_000_000, 3.5, 0.05, sigma_independent_m=0.01, tilt_coupling_m_per_rad=-3.5 * tan_tilt)
+    coupled = compute_fix(det, history, split, DEFAULT_INTRINSICS, LANDMARK)
+    assert plain is not None
+    assert coupled is not None
+    assert coupled.sigma_alt_m == plain.sigma_alt_m == 0.05
+    assert np.trace(np.reshape(coupled.cov_ne_m2, (2, 2))) < 0.5 * np.trace(np.reshape(plain.cov_ne_m2, (2, 2)))

@@ -78,3 +78,19 @@ def test_accuracy_grows_as_the_view_gets_shallower():
         for t in (10.0, 40.0, 60.0, 75.0, 85.0)
     ]
     assert all(b > a for a, b in itertools.pairwise(acc))
+
+
+@pytest.mark.parametrize("tilt_deg", [30.0, 58.0, 67.0])
+def test_a_height_from_ranges_cancels_most_of_the_tilts_radial_error(tilt_deg):
+    # On the axis: radial ds = h sec^2(theta) dtheta + tan(theta) dh. A height measured along the
+    # ray (range r, h = r cos(theta) with the attitude's theta) moves by dh = -h tan(theta) dtheta,
+    # so together ds = h dtheta: the coupled covariance must say so.
+    tilt, height_m, sigma_tilt = math.radians(tilt_deg), 5.0, math.radians(0.12)
+    coupled = Sigmas(tilt_rad=sigma_tilt, height_per_tilt_m_rad=-height_m * math.tan(tilt))
+    alone = Sigmas(tilt_rad=sigma_tilt)
+    fix = locate(0.0, 0.0, 0.0, height_m, tilt, 0.0, sigmas=coupled)
+    plain = locate(0.0, 0.0, 0.0, height_m, tilt, 0.0, sigmas=alone)
+    assert fix.cov_ne_m2 is not None
+    assert plain.cov_ne_m2 is not None
+    assert math.sqrt(fix.cov_ne_m2[0, 0]) == pytest.approx(height_m * sigma_tilt, rel=1e-6)
+    assert math.sqrt(plain.cov_ne_m2[0, 0]) == pytest.approx(height_m * sigma_tilt / math.cos(tilt) ** 2, rel=1e-6)
