@@ -191,7 +191,8 @@ class EstimationPipeline:
         att_history = self.attitude.history
         if not detection.matched:
             # A matched detection's corners are the template's, moved by the rotation and the
-            # match: its centre is measured, its apparent size is not, so it says nothing of range.
+            # match: its centre is measured, its apparent size is not, so it says nothing of range
+            # (a refined match is a detection: the tracker measured its corners in this frame).
             self._fuse_range(detection, landmark)
         height = self.height.estimate(detection.t_ns)
         if height is None:
