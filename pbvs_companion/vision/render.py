@@ -488,8 +488,9 @@ def render_frame(
     if noise_sigma > 0.0:
         field = _scaled_noise(h, w, round(noise_sigma * 1000))
         dy, dx = rng.integers(0, _NOISE_PAD_PX, 2)
-        noisy = cv2.add(gray.astype(np.int16), field[dy : dy + h, dx : dx + w])
-        gray = np.clip(noisy, 0, 255).astype(np.uint8)
+        # One saturating add into uint8 (= clip(gray + noise, 0, 255)): no frame-sized int16
+        # temporaries, each of which costs page faults when large blocks are mmapped.
+        gray = cv2.add(gray, field[dy : dy + h, dx : dx + w], dtype=cv2.CV_8U)
 
     truths = []
     for k, (lm, (px, front)) in enumerate(zip(scene.landmarks, projected, strict=True)):
