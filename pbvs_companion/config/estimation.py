@@ -30,6 +30,9 @@ class AttitudeConfig(Section):
     max_gyro_bias_deg_s: float = Field(default=3.0, gt=0.0, le=50.0)
     gyroscope_range_deg_s: float = Field(default=2000.0, gt=0.0, le=10000.0)
     mag_hard_iron_ut: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    mag_inflight_hard_iron: bool = Field(
+        default=True, description="fit the residual hard iron in flight as the gimbal turns (attitude.InflightHardIron)"
+    )
     mag_soft_iron: tuple[tuple[float, float, float], tuple[float, float, float], tuple[float, float, float]] = (
         _IDENTITY3
     )
@@ -39,11 +42,15 @@ class AttitudeConfig(Section):
     sigma_tilt_deg: float = Field(default=0.25, gt=0.0, le=30.0, description="while aided")
     # Aided 1-sigmas are the RMS over flights, not the worst flight's: tools/ahrs_closed_loop.py
     # --external-accel fc, paper-field seeds 1-5: tilt 0.09-0.13 deg RMS (0.11 over all),
-    # azimuth 0.19-0.51 deg (0.42 over all: the magnetometer's residual hard iron differs per run).
+    # azimuth 0.13-0.35 deg (0.27 over all) with the in-flight hard-iron fit, 0.19-0.51 (0.42)
+    # without (and gnss-dropout, whose route turns the gimbal too little for the fit: 0.28-0.60).
     sigma_tilt_aligned_deg: float = Field(
         default=0.12, gt=0.0, le=30.0, description="while aided by the span-aligned FC-velocity reference"
     )
     sigma_azimuth_deg: float = Field(default=0.45, gt=0.0, le=30.0, description="while aided")
+    sigma_azimuth_fitted_deg: float = Field(
+        default=0.3, gt=0.0, le=30.0, description="while aided and the in-flight hard-iron fit is in use"
+    )
     sigma_roll_deg: float = Field(default=0.3, gt=0.0, le=30.0)
     unaided_growth_deg_s: float = Field(default=0.05, ge=0.0, le=10.0, description="sigma growth without aiding")
     gyro_trapezoid: bool = Field(default=True, description="integrate the mean of consecutive gyro samples")

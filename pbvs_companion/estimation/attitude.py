@@ -49,6 +49,84 @@ def calibrate_mag(
     return np.asarray(soft_iron, dtype=float) @ (np.asarray(mag_raw_ut, dtype=float) - np.asarray(hard_iron_ut))
 
 
+class InflightHardIron:
+    """The magnetometer's residual hard iron, fitted in flight as the centre of the field's sphere.
+
+    A hard-iron offset ``h`` fixed in the camera frame biases the azimuth by up to
+    ``asin(|h| / B_horizontal)`` (1 % of the field is 0.7 deg at 40 deg inclination), differently on
+    every aircraft and calibration, so no constant sigma covers it well. As the gimbal turns, the
+    calibrated samples ``m`` lie on a sphere ``|m - h| = B``: the linear least-squares fit
+    ``|m|^2 = 2 m.h + k`` (``k = B^2 - |h|^2``, the radius left free so that an error in the
+    field's strength cannot bias ``h``) gives the centre. A turn about one axis leaves the centre
+    along that axis unobserved; the gimbal turns about the vertical, and an offset along the
+    vertical changes the field's inclination, not its heading. A prior (``prior_fraction`` of the
+    field) holds that component near zero. The fit is used once ``min_samples`` are in and the
+    samples' directions spread over at least two axes (``min_spread``: the second-largest
+    eigenvalue's square root of their direction scatter).
+    """
+
+    def __init__(
+        self,
+        *,
+        min_samples: int = 2000,
+        min_spread: float = 0.2,
+        prior_fraction: float = 0.02,
+        noise_fraction: float = 0.005,
+    ) -> None:
+        self.min_samples = int(min_samples)
+        self.min_spread = float(min_spread)
+        self.prior_fraction = float(prior_fraction)
+        self.noise_fraction = float(noise_fraction)
+        self.count = 0
+        self._N = np.zeros((4, 4))
+        self._r = np.zeros(4)
+        self._sum_u = np.zeros(3)
+        self._sum_uu = np.zeros((3, 3))
+        self._field_sq = 0.0
+        self.offset_ut = np.zeros(3)
+        self.ready = False
+
+    def add(self, mag_ut: NDArray[np.float64]) -> None:
+        """One calibrated sample (before this correction)."""
+        norm_sq = float(mag_ut @ mag_ut)
+        if not norm_sq > 0.0:
+            return
+        a = np.array([2.0 * mag_ut[0], 2.0 * mag_ut[1], 2.0 * mag_ut[2], 1.0])
+        self._N += np.outer(a, a)
+        self._r += a * norm_sq
+        u = mag_ut / math.sqrt(norm_sq)
+        self._sum_u += u
+        self._sum_uu += np.outer(u, u)
+        self._field_sq += norm_sq
+        self.count += 1
+        if self.count >= self.min_samples and self.count % 100 == 0:
+            self._solve()
+
+    def _solve(self) -> None:
+        n = self.count
+        mean_u = self._sum_u / n
+        spread = np.linalg.eigvalsh(self._sum_uu / n - np.outer(mean_u, mean_u))
+        if math.sqrt(max(0.0, float(spread[1]))) < self.min_spread:
+            return
+        # The prior as information in the rows' units: a row's noise is about 2 B sigma_m
+        # (sigma_m = noise_fraction B per axis), the prior's sigma prior_fraction B.
+        field_sq = self._field_sq / n
+        prior = np.zeros((4, 4))
+        prior[:3, :3] = np.eye(3) * (4.0 * self.noise_fraction**2 / self.prior_fraction**2) * field_sq
+        try:
+            p = np.linalg.solve(self._N + prior, self._r)
+        except np.linalg.LinAlgError:
+            return
+        offset = p[:3]
+        if not np.all(np.isfinite(offset)) or float(offset @ offset) > 0.04 * field_sq:
+            return  # beyond 20 % of the field: not a residual, something is wrong
+        self.offset_ut = offset
+        self.ready = True
+
+    def correct(self, mag_ut: NDArray[np.float64]) -> NDArray[np.float64]:
+        return mag_ut - self.offset_ut if self.ready else mag_ut
+
+
 def attitude_message(t_ns: int, R_nc: NDArray[np.float64], sigmas_rad: Sequence[float]) -> CameraAttitude:
     """A CameraAttitude from ``R_nc`` and ``(sigma_tilt, sigma_azimuth, sigma_roll)``."""
     roll, tilt, azimuth = camera_angles(R_nc)
@@ -238,6 +316,7 @@ class AhrsEstimator:
         self._dropped = 0
         self._aided_s = 0.0
         self._latest: CameraAttitude | None = None
+        self.hard_iron = InflightHardIron() if config.mag_inflight_hard_iron else None
         self._prev_gyro: NDArray[np.float64] | None = None
         self._ext_accel_ned: NDArray[np.float64] | None = None
         self._ext_accel_t_ns: int | None = None
@@ -365,6 +444,9 @@ class AhrsEstimator:
         if not (np.all(np.isfinite(gyro)) and np.all(np.isfinite(accel)) and np.all(np.isfinite(mag))):
             self._dropped += 1
             return None
+        if self.hard_iron is not None:
+            self.hard_iron.add(mag)
+            mag = self.hard_iron.correct(mag)
         self._ahrs.set_sample_period(dt_s)
         self._ahrs.update(np.degrees(gyro), accel / GRAVITY_M_S2, mag)
         R_mag = quat.to_matrix(quat.normalize(np.asarray(self._ahrs.get_quaternion(), dtype=float)))
@@ -437,7 +519,9 @@ class AhrsEstimator:
         growth = math.radians(cfg.unaided_growth_deg_s)
         base_tilt_deg = cfg.sigma_tilt_aligned_deg if self._aligned else cfg.sigma_tilt_deg
         s_tilt = math.hypot(math.radians(base_tilt_deg), growth * min(self._since_accel_s, 3600.0))
-        s_az = math.hypot(math.radians(cfg.sigma_azimuth_deg), growth * min(self._since_mag_s, 3600.0))
+        fitted = self.hard_iron is not None and self.hard_iron.ready
+        base_az_deg = cfg.sigma_azimuth_fitted_deg if fitted else cfg.sigma_azimuth_deg
+        s_az = math.hypot(math.radians(base_az_deg), growth * min(self._since_mag_s, 3600.0))
         s_roll = math.hypot(math.radians(cfg.sigma_roll_deg), growth * min(self._since_accel_s, 3600.0))
         return s_tilt, s_az, s_roll
 

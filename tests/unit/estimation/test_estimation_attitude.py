@@ -7,11 +7,14 @@ import math
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from pbvs_companion.config.estimation import AttitudeConfig
 from pbvs_companion.estimation.attitude import (
     AhrsEstimator,
     AttitudeHistory,
+    InflightHardIron,
     JointsFcChecker,
     PaperEstimator,
     joints_fc_rotation,
@@ -176,3 +179,39 @@ def test_joints_fc_rotation_composes_body_and_gimbal() -> None:
     assert not healthy2
     assert checker.disagreements == 1
     assert math.degrees(checker.last_disagreement_rad) == pytest.approx(3.0, abs=1e-6)
+
+
+@settings(max_examples=15, deadline=None)
+@given(
+    offset_dir=st.tuples(st.floats(-1, 1), st.floats(-1, 1), st.floats(-1, 1)).filter(
+        lambda v: np.linalg.norm(v) > 0.1
+    ),
+    seed=st.integers(0, 1000),
+)
+def test_the_inflight_hard_iron_fit_finds_the_offset_that_turns_the_heading(offset_dir, seed):
+    # A gimbal turning about the vertical over half a circle at 50-70 deg of tilt, a 45 uT field
+    # at 40 deg inclination, 1 % hard iron in the camera frame, 0.5 % white noise per axis.
+    rng = np.random.default_rng(seed)
+    field_ned = 45.0 * np.array([math.cos(math.radians(40.0)), 0.0, math.sin(math.radians(40.0))])
+    offset = np.asarray(offset_dir) / np.linalg.norm(offset_dir) * 0.45
+    fit = InflightHardIron()
+    for k in range(4000):
+        R_nc = camera_to_ned(0.0, math.radians(60.0 + 10.0 * math.sin(k / 300.0)), math.pi * k / 4000.0)
+        fit.add(R_nc.T @ field_ned + offset + rng.normal(0.0, 0.225, 3))
+    assert fit.ready
+    # What moves the heading is the offset's part across the vertical: that part must be found.
+    R_mid = camera_to_ned(0.0, math.radians(60.0), math.pi / 2.0)
+    err_ned = R_mid @ (fit.offset_ut - offset)
+    # 0.2 % of the field (up to 1 % before the fit); the worst seen is an offset along the optical
+    # axis, which the tilt's small swing leaves partly to the prior: 0.07 uT.
+    assert math.hypot(err_ned[0], err_ned[1]) < 0.1
+
+
+def test_the_inflight_hard_iron_fit_waits_for_the_gimbal_to_turn():
+    rng = np.random.default_rng(3)
+    field = np.array([34.5, 0.0, 28.9])
+    fit = InflightHardIron()
+    for _ in range(5000):
+        fit.add(field + np.array([0.3, -0.2, 0.1]) + rng.normal(0.0, 0.225, 3))
+    assert not fit.ready
+    assert np.array_equal(fit.correct(field), field)
