@@ -130,12 +130,12 @@ class ChessboardDetector:
         """
         quad = order_image_corners(np.asarray(corners_px, dtype=np.float64).reshape(4, 2))
         board_quad = outer_corners(self.cols, self.rows)
+        board = inner_corners(self.cols, self.rows)
         best: tuple[float, tuple[float, np.ndarray]] | None = None
         for turn in (0, 1):
             H_guess = cv2.getPerspectiveTransform(
                 np.roll(board_quad, turn, axis=0).astype(np.float32), quad.astype(np.float32)
             )
-            board = inner_corners(self.cols, self.rows)
             guess = cv2.perspectiveTransform(board.reshape(-1, 1, 2), H_guess).reshape(-1, 2)
             if not np.all(np.isfinite(guess)):
                 continue

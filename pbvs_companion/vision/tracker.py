@@ -231,14 +231,10 @@ class Tracker:
                 return TrackResult(t_ns, self._state, tuple(dets), None if whole else region, acquiring, False, cost, 0)
         matched, match_cost = self._match_template(gray, t_ns, motion, cost)
         if matched is not None:
-            refined = self._refine(gray, matched, blur_px)
-            if refined is not None:
-                self._hit([refined], t_ns)
-                self._maybe_remember(gray, refined, t_ns, motion)
-                return TrackResult(t_ns, self._state, (refined,), None, acquiring, False, cost + match_cost, 0)
-            self._hit([matched], t_ns)
-            self._maybe_remember(gray, matched, t_ns, motion)
-            return TrackResult(t_ns, self._state, (matched,), None, acquiring, False, cost + match_cost, 0)
+            found = self._refine(gray, matched, blur_px) or matched
+            self._hit([found], t_ns)
+            self._maybe_remember(gray, found, t_ns, motion)
+            return TrackResult(t_ns, self._state, (found,), None, acquiring, False, cost + match_cost, 0)
         return self._miss(t_ns, None if whole else region, acquiring, skipped=skipped, cost=cost)
 
     def _refine(self, gray: Gray, matched: Detection, blur_px: float) -> Detection | None:
