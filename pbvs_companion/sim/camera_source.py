@@ -2,9 +2,10 @@
 
 At each exposure it asks the world for the camera's true pose (vehicle truth, the gimbal
 emulator's actual joints with their stabilisation jitter, and the lever arm), renders the frame
-with the project's one renderer (:mod:`pbvs_companion.vision.render`) in an executor thread,
-and hands it to the daemon after the exposure-to-arrival latency (with jitter), in order, through
-the same bounded drop-oldest queue as a real camera.
+with the project's one renderer (:mod:`pbvs_companion.vision.render`) in a worker process
+(:mod:`pbvs_companion.sim.render_process`, which says why), and hands it to the daemon after the
+exposure-to-arrival latency (with jitter), in order, through the same bounded drop-oldest queue as
+a real camera.
 
 Timestamps: the frame is stamped like a camera with driver timestamps (V4L2 stamps each buffer on
 CLOCK_MONOTONIC): ``t_exposure_ns`` is the true mid-exposure time plus a small stamping jitter.
@@ -25,11 +26,14 @@ from numpy.typing import NDArray
 
 from pbvs_companion import clock
 from pbvs_companion.daemon.frames import Frame, FrameQueue, FrameSourceHealth, SourceState
+from pbvs_companion.sim.render_process import RenderProcess
 from pbvs_companion.vision.camera import PinholeCamera
-from pbvs_companion.vision.render import Scene, project_ned, render_frame
+from pbvs_companion.vision.render import Scene, project_ned
 
 # Longer smears than this only happen when the landmark's projection runs off to infinity.
 _MAX_BLUR_PX = 400.0
+# A frame handed over later than this after its arrival time counts in ``late_renders``.
+_LATE_RENDER_NS = 1_000_000
 
 PoseFn = Callable[[int], tuple[NDArray[np.float64], NDArray[np.float64]]]
 """``t_ns -> (R_nc (3, 3), camera_pos_ned_m (3,))``: the camera's true pose at a host time."""
@@ -82,6 +86,7 @@ class SimCamera:
         self._queue_length = queue_length
         self._queue: FrameQueue | None = None
         self._task: asyncio.Task[None] | None = None
+        self._renderer: RenderProcess | None = None
         self._deliveries: set[asyncio.Task[None]] = set()
         self._frames = 0
         self._last_frame_ns: int | None = None
@@ -91,9 +96,16 @@ class SimCamera:
         self.failing = False  # a camera whose reads fail (counted in health().errors), for fault tests
         self.errors = 0
         self.missed = 0
+        self.late_renders = 0
+        self.render_error: BaseException | None = None
 
     async def start(self) -> None:
         self._queue = FrameQueue(self._queue_length)
+        self._renderer = RenderProcess(self.scene, self.camera)
+        # Starting the worker (imports, caches: about a second) is the world's cost: done with
+        # the clock held, so the first exposure is not preceded by a gap the daemon never saw.
+        with self._work_guard():
+            self._renderer.start()
         self._task = asyncio.create_task(self._run(), name="sim-camera")
 
     async def stop(self) -> None:
@@ -105,6 +117,9 @@ class SimCamera:
             with contextlib.suppress(asyncio.CancelledError):
                 await task
         self._deliveries.clear()
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
 
     async def next_frame(self) -> Frame:
         assert self._queue is not None, "start() first"
@@ -129,7 +144,6 @@ class SimCamera:
         await asyncio.sleep(max(0.0, (t_ns - clock.monotonic_ns()) * 1e-9))
 
     async def _run(self) -> None:
-        loop = asyncio.get_running_loop()
         seq = 0
         half_ns = self._exposure_ns // 2
         next_exposure_ns = clock.monotonic_ns() + self._period_ns
@@ -169,22 +183,24 @@ class SimCamera:
                         # The landmark crossed the edge of the view (its projection runs away):
                         # the smear of the frame is bounded by the image itself.
                         blur = (blur[0] * _MAX_BLUR_PX / length, blur[1] * _MAX_BLUR_PX / length)
-                rendered = render_frame(
-                    self.scene,
-                    self.camera,
-                    pose[0],
-                    pose[1],
-                    np.random.default_rng(int(self._rng.integers(2**63))),
-                    blur_motion_px=blur,
-                    noise_sigma=self._noise_sigma,
-                )
-            render: asyncio.Future = loop.create_future()
-            render.set_result(rendered)
+                noise_seed = int(self._rng.integers(2**63))
             latency = self._latency_mean_ns + int(self._rng.normal() * self._latency_jitter_ns)
             # A camera delivers in order, and never before the exposure has ended.
             arrival_ns = max(t_exposure_ns + max(latency, half_ns), self._last_arrival_ns + 1_000_000)
             self._last_arrival_ns = arrival_ns
             stamp_ns = t_exposure_ns + int(self._rng.normal() * self._stamp_jitter_ns)
+            # Rendered in the background while the daemon works: the frame is needed only at its
+            # arrival (60 ms after the exposure in paper-field; a render takes ~6-15 ms), so the
+            # virtual clock may skip idle time up to then, and not past it while the render is out.
+            assert self._renderer is not None
+            render = self._renderer.render(
+                pose[0],
+                pose[1],
+                noise_seed,
+                blur_motion_px=blur,
+                noise_sigma=self._noise_sigma,
+                needed_at_ns=arrival_ns,
+            )
             task = asyncio.create_task(
                 self._deliver(seq, render, stamp_ns, t_exposure_ns, arrival_ns, math.hypot(*blur)),
                 name=f"sim-frame-{seq}",
@@ -196,7 +212,15 @@ class SimCamera:
     async def _deliver(
         self, seq: int, render: asyncio.Future, stamp_ns: int, t_exposure_ns: int, arrival_ns: int, blur_px: float
     ) -> None:
-        frame = await render
+        try:
+            frame = await render
+        except RuntimeError as exc:
+            # The world is gone: the run cannot go on, and must not end as a quiet "no frames".
+            self.render_error = exc
+            raise
+        if clock.monotonic_ns() > arrival_ns + _LATE_RENDER_NS:
+            # The loop worked (at the wall rate) past the arrival while the render was still out.
+            self.late_renders += 1
         await asyncio.sleep(max(0.0, (arrival_ns - clock.monotonic_ns()) * 1e-9))
         now = clock.monotonic_ns()
         self.truth_log.append(SimCameraTruth(seq, t_exposure_ns, now, frame.center_px, frame.visible, blur_px))

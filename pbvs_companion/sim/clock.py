@@ -55,7 +55,20 @@ class _SkippingSelector(selectors.DefaultSelector):
                 return events
         else:
             grace = 0.0
-        self._clock.advance_s(timeout - grace)
+        skip_s = timeout - grace
+        if self._clock.deadlines_ns:
+            room_s = max(0.0, (min(self._clock.deadlines_ns) - self._clock.monotonic_ns()) * 1e-9)
+            if room_s < skip_s:
+                # Up to the instant a pending job's result is due, then wait for it with the
+                # clock held (its completion is readable here and ends the wait): the world
+                # running late is the simulator's cost, not the daemon's.
+                self._clock.advance_s(room_s)
+                self._clock.skipped_waits += 1
+                start_real = time.monotonic_ns()
+                events = super().select(skip_s - room_s)
+                self._clock.hold_ns(time.monotonic_ns() - start_real)
+                return events
+        self._clock.advance_s(skip_s)
         self._clock.skipped_waits += 1
         return []
 
@@ -73,6 +86,8 @@ class VirtualClock:
         self.grace_s = grace_s
         self.offset_ns = 0
         self.executor_jobs = 0
+        # Instants by which jobs done elsewhere (the render process) must be finished.
+        self.deadlines_ns: list[int] = []
         self.skipped_waits = 0
         self.frozen_ns = 0
         self.pty_bytes_in_flight = False
@@ -104,6 +119,11 @@ class VirtualClock:
                 self.offset_ns -= spent
                 self.frozen_ns += spent
                 self._frozen_at = None
+
+    def hold_ns(self, spent_real_ns: int) -> None:
+        """Take back ``spent_real_ns`` of wall time that passed while the world was being waited for."""
+        self.offset_ns -= spent_real_ns
+        self.frozen_ns += spent_real_ns
 
     def advance_s(self, seconds: float) -> None:
         if seconds > 0.0:
@@ -138,6 +158,29 @@ class VirtualTimeEventLoop(asyncio.SelectorEventLoop):
 
         future.add_done_callback(_done)
         return future
+
+    def track_external_job(self, future: asyncio.Future[Any], needed_at_ns: int | None = None) -> None:
+        """Work done for the loop elsewhere (the render process) until ``future`` is done.
+
+        ``needed_at_ns`` None: no skipping meanwhile (like an executor job). Otherwise idle time
+        may be skipped up to ``needed_at_ns`` and not past it: the world computing ahead of
+        when its result is due costs the daemon nothing, as a camera's sensor costs it nothing.
+        """
+        vclock = self.virtual_clock
+        if needed_at_ns is None:
+            vclock.executor_jobs += 1
+
+            def _done(_: asyncio.Future[Any]) -> None:
+                vclock.executor_jobs -= 1
+
+        else:
+            deadline = needed_at_ns
+            vclock.deadlines_ns.append(deadline)
+
+            def _done(_: asyncio.Future[Any]) -> None:
+                vclock.deadlines_ns.remove(deadline)
+
+        future.add_done_callback(_done)
 
     def close(self) -> None:
         super().close()

@@ -437,6 +437,8 @@ async def simulate(options: SimOptions) -> SimResult:
         ):
             end_ns = clock.monotonic_ns()
         while (now := clock.monotonic_ns()) < end_ns:
+            if sim_camera.render_error is not None:
+                raise RuntimeError(f"the simulator's renderer failed: {sim_camera.render_error!r}")
             if options.progress is not None:
                 options.progress((now - t0_ns) / _NS, scenario.duration_s)
             await asyncio.sleep(min(0.5, (end_ns - now) / _NS))
@@ -463,6 +465,9 @@ async def simulate(options: SimOptions) -> SimResult:
     report = build_report(trace)
     report["wall_s"] = time.monotonic() - wall0
     report["machine"] = f"{os.cpu_count()} cores"
+    # The simulator's own shortfalls: exposures lost while the host was busy, and frames whose
+    # render finished after their arrival time (either would make the daemon look worse).
+    report["simulator"] = {"exposures_lost": sim_camera.missed, "renders_late": sim_camera.late_renders}
     if fc_truth is not None:
         report["fc_truth"] = fc_truth.report()
     return SimResult(report=report, trace=trace, wall_s=report["wall_s"], status=status)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import asyncio
 import os
+import threading
 import time
 import tty
 
@@ -85,3 +86,49 @@ def test_clock_is_installed_only_while_the_loop_lives():
     finally:
         loop.close()
     assert abs(clock.monotonic_ns() - time.monotonic_ns()) < 100_000_000
+
+
+def test_a_job_due_later_lets_time_skip_up_to_when_it_is_due_and_holds_it_there():
+    """The render process's contract: the world computing ahead costs no simulated time; at the
+    instant its result is due the clock waits for it, held, and skips again once it is done."""
+
+    async def main():
+        loop = asyncio.get_running_loop()
+        t0 = loop.time()
+        job: asyncio.Future[None] = loop.create_future()
+        due_ns = int((t0 + 0.5) * 1e9)
+        loop.track_external_job(job, due_ns)
+        # A thread finishes the job after 0.3 s of real time.
+        threading.Timer(0.3, lambda: loop.call_soon_threadsafe(job.set_result, None)).start()
+        wall0 = time.monotonic()
+        await asyncio.sleep(0.2)  # before the job is due: skipped
+        before_due = (loop.time() - t0, time.monotonic() - wall0)
+        await job
+        done = (loop.time() - t0, time.monotonic() - wall0)
+        await asyncio.sleep(5.0)  # nothing out any more: skipped
+        after = (loop.time() - t0, time.monotonic() - wall0)
+        return before_due, done, after
+
+    before_due, done, after = run(main())
+    assert before_due[0] >= 0.2
+    assert before_due[1] < 0.15
+    # Done after 0.3 s of real time, at the simulated instant it was due (give or take the
+    # callbacks that ran on the way).
+    assert done[1] >= 0.29
+    assert 0.5 <= done[0] < 0.52
+    assert after[0] >= 5.5
+    assert after[1] < done[1] + 0.5
+
+
+def test_a_job_without_a_due_time_stops_all_skipping():
+    async def main():
+        loop = asyncio.get_running_loop()
+        t0 = loop.time()
+        job: asyncio.Future[None] = loop.create_future()
+        loop.track_external_job(job)
+        loop.call_later(0.1, job.set_result, None)
+        await job
+        return loop.time() - t0
+
+    elapsed = run(main())
+    assert 0.09 <= elapsed < 0.5

@@ -1,0 +1,113 @@
+"""The simulator's render worker: the same frames as the renderer in-process, failures loud."""
+
+from __future__ import annotations
+
+import asyncio
+import math
+import os
+import signal
+
+import numpy as np
+import pytest
+
+from pbvs_companion.sim.render_process import RenderProcess
+from pbvs_companion.sim.runner import SimOptions, run_simulation
+from pbvs_companion.sim.scenario import load_scenario, with_overrides
+from pbvs_companion.vision.camera import PinholeCamera
+from pbvs_companion.vision.render import ChessboardLandmark, Scene, render_frame
+
+CAMERA = PinholeCamera.from_fov(640, 360, math.radians(50.0))
+SCENE = Scene(landmarks=(ChessboardLandmark(9, 7, 0.1, 0.0, 0.0, 0.3),), ground_seed=7)
+
+
+def _looking_at_origin(camera_pos_ned_m: np.ndarray) -> np.ndarray:
+    forward = -camera_pos_ned_m / np.linalg.norm(camera_pos_ned_m)
+    right = np.cross([0.0, 0.0, 1.0], forward)
+    right /= np.linalg.norm(right)
+    return np.column_stack([right, np.cross(forward, right), forward])
+
+
+POSES = [np.array(p) for p in ([-5.0, -5.0, -5.0], [6.0, -10.0, -4.0], [-8.0, 9.0, -6.0], [0.5, 0.2, -8.0])]
+
+
+def test_frames_and_truth_are_the_in_process_renderers():
+    async def main():
+        renderer = RenderProcess(SCENE, CAMERA)
+        renderer.start()
+        try:
+            futures = [
+                renderer.render(_looking_at_origin(p), p, 1000 + k, blur_motion_px=(3.0 * k, -2.0), noise_sigma=3.0)
+                for k, p in enumerate(POSES)  # all in flight at once: replies matched to requests
+            ]
+            return await asyncio.gather(*futures)
+        finally:
+            renderer.close()
+
+    frames = asyncio.run(main())
+    for k, (p, frame) in enumerate(zip(POSES, frames, strict=True)):
+        expected = render_frame(
+            SCENE,
+            CAMERA,
+            _looking_at_origin(p),
+            p,
+            np.random.default_rng(1000 + k),
+            blur_motion_px=(3.0 * k, -2.0),
+            noise_sigma=3.0,
+        )
+        np.testing.assert_array_equal(frame.gray, expected.gray)
+        assert frame.truths == expected.truths
+        assert frame.visible
+
+
+def test_a_failed_render_fails_its_frame_only():
+    async def main():
+        renderer = RenderProcess(SCENE, CAMERA)
+        renderer.start()
+        try:
+            below_ground = np.array([0.0, 0.0, 1.0])
+            bad = renderer.render(np.eye(3), below_ground, 1, blur_motion_px=(0.0, 0.0), noise_sigma=0.0)
+            with pytest.raises(RuntimeError, match="above the ground plane"):
+                await bad
+            return await renderer.render(
+                _looking_at_origin(POSES[0]), POSES[0], 1, blur_motion_px=(0.0, 0.0), noise_sigma=0.0
+            )
+        finally:
+            renderer.close()
+
+    assert asyncio.run(main()).gray.shape == (CAMERA.height_px, CAMERA.width_px)
+
+
+def test_a_dead_worker_fails_what_is_pending_and_what_comes_after():
+    async def main():
+        renderer = RenderProcess(SCENE, CAMERA)
+        renderer.start()
+        try:
+            assert renderer._process is not None
+            os.kill(renderer._process.pid, signal.SIGKILL)
+            pending = renderer.render(
+                _looking_at_origin(POSES[0]), POSES[0], 1, blur_motion_px=(0.0, 0.0), noise_sigma=0.0
+            )
+            with pytest.raises(RuntimeError, match="render worker died"):
+                await asyncio.wait_for(pending, 10.0)
+            later = renderer.render(
+                _looking_at_origin(POSES[0]), POSES[0], 1, blur_motion_px=(0.0, 0.0), noise_sigma=0.0
+            )
+            with pytest.raises(RuntimeError, match="render worker died"):
+                await later
+        finally:
+            renderer.close()
+        return renderer
+
+    renderer = asyncio.run(main())
+    assert renderer._process is None
+    assert not [name for name in os.listdir("/dev/shm") if name.startswith("pbvs-render-")]
+
+
+def test_a_simulation_whose_renderer_dies_stops_with_the_reason():
+    async def kill_the_renderer(*, camera, **_):
+        os.kill(camera._renderer._process.pid, signal.SIGKILL)
+        return False  # the run goes on, and must notice
+
+    scenario = with_overrides(load_scenario("paper-field"), duration_s=6.0, seed=1)
+    with pytest.raises(RuntimeError, match=r"renderer failed.*render worker died"):
+        run_simulation(SimOptions(scenario=scenario, hooks={"started": kill_the_renderer}))
