@@ -114,7 +114,7 @@ class FilterConfig(Section):
     reset_after_rejections: int = Field(default=8, ge=2, le=1000, description="consecutive gate rejections")
     max_fix_age_s: float = Field(default=0.5, gt=0.0, le=10.0, description="older fixes are dropped")
     error_correlation_s: float = Field(
-        default=0.5,
+        default=0.25,
         ge=0.0,
         le=60.0,
         description="fix errors (attitude, height) are this correlated in time: at most one fix's information per interval",
