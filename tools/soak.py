@@ -6,8 +6,8 @@
 Not in CI (tests/integration/faults/test_faults_soak.py runs a 2-minute version). One daemon flies
 paper-field's route (hover, P1, P2, back) over and over, its GNSS degrading and recovering on
 paper-field's 90 s cycle (so PBVS engages and releases every cycle), for the whole simulated
-duration, as fast as the machine renders and processes the frames (the virtual clock stands
-still while they are made). Prints the RSS after warm-up and at the end and their difference
+duration, as fast as the machine renders and processes the frames (rendered in the simulator's
+render process, ahead of their arrival, so its memory is not in the daemon's RSS). Prints the RSS after warm-up and at the end and their difference
 (target <= 5 MB), the task count, the queue depths, the position error vs truth (median, p99,
 max), its integrity (mean NEES, estimates outside their own 99.9 % ellipse), the tracking gaps
 over 2 s and the daemon's error counters, with the machine. The landmark is scaled with the

@@ -106,12 +106,14 @@ class RenderProcess:
         self._ring: NDArray[np.uint8] | None = None
         self._loop: asyncio.AbstractEventLoop | None = None
         self.error: str | None = None
+        self.ring_path: str | None = None  # the shared frame ring's file, unlinked once both ends map it
 
     def start(self) -> None:
         self._loop = asyncio.get_running_loop()
         h, w = self.camera.height_px, self.camera.width_px
         ring_dir = "/dev/shm" if os.path.isdir("/dev/shm") else None
         fd, ring_path = tempfile.mkstemp(prefix="pbvs-render-", dir=ring_dir)
+        self.ring_path = ring_path
         try:
             os.ftruncate(fd, self._slots * h * w)
             self._buffer, self._ring = _frame_ring(fd, self._slots, h, w)

@@ -100,7 +100,8 @@ def test_a_dead_worker_fails_what_is_pending_and_what_comes_after():
 
     renderer = asyncio.run(main())
     assert renderer._process is None
-    assert not [name for name in os.listdir("/dev/shm") if name.startswith("pbvs-render-")]
+    assert renderer.ring_path is not None
+    assert not os.path.exists(renderer.ring_path)
 
 
 def test_a_simulation_whose_renderer_dies_stops_with_the_reason():
