@@ -42,6 +42,7 @@ from pbvs_companion.vision.render import RenderedFrame, Scene, render_frame
 DEFAULT_SLOTS = 8
 _START_TIMEOUT_S = 120.0
 _STOP_TIMEOUT_S = 2.0
+_WORKER_NICE = 10
 
 
 def _frame_ring(fd: int, slots: int, height_px: int, width_px: int) -> tuple[mmap.mmap, NDArray[np.uint8]]:
@@ -52,6 +53,11 @@ def _frame_ring(fd: int, slots: int, height_px: int, width_px: int) -> tuple[mma
 
 def _serve(conn: Connection) -> None:
     """The worker: render each request into its slot, reply with the slot and the truth."""
+    # The world computes in what the daemon leaves of the machine: on an aircraft the camera costs
+    # the companion computer nothing, and a renderer competing at equal priority made the daemon's
+    # own work slower in simulated time than it is on its own.
+    with contextlib.suppress(OSError):
+        os.nice(_WORKER_NICE)
     ring_path, slots, scene, camera = conn.recv()
     fd = os.open(ring_path, os.O_RDWR)
     buffer, ring = _frame_ring(fd, slots, camera.height_px, camera.width_px)

@@ -59,6 +59,19 @@ def test_frames_and_truth_are_the_in_process_renderers():
         assert frame.visible
 
 
+def test_the_worker_runs_below_the_daemons_priority():
+    async def main():
+        renderer = RenderProcess(SCENE, CAMERA)
+        renderer.start()
+        try:
+            assert renderer._process is not None
+            return os.getpriority(os.PRIO_PROCESS, renderer._process.pid)
+        finally:
+            renderer.close()
+
+    assert asyncio.run(main()) == min(os.getpriority(os.PRIO_PROCESS, 0) + 10, 19)  # 19: the floor
+
+
 def test_a_failed_render_fails_its_frame_only():
     async def main():
         renderer = RenderProcess(SCENE, CAMERA)
