@@ -19,7 +19,6 @@ import contextlib
 import selectors
 import time
 from collections.abc import Callable, Iterator
-from concurrent.futures import Future
 from typing import Any
 
 from pbvs_companion import clock
@@ -151,12 +150,7 @@ class VirtualTimeEventLoop(asyncio.SelectorEventLoop):
     def run_in_executor(self, executor: Any, func: Callable[..., Any], *args: Any) -> asyncio.Future[Any]:
         # An executor job is work being done for the loop: time must not skip past it.
         future = super().run_in_executor(executor, func, *args)
-        self.virtual_clock.executor_jobs += 1
-
-        def _done(_: asyncio.Future[Any] | Future[Any]) -> None:
-            self.virtual_clock.executor_jobs -= 1
-
-        future.add_done_callback(_done)
+        self.track_external_job(future)
         return future
 
     def track_external_job(self, future: asyncio.Future[Any], needed_at_ns: int | None = None) -> None:

@@ -3,9 +3,11 @@
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import math
 import os
 import signal
+from collections.abc import Iterator
 
 import numpy as np
 import pytest
@@ -30,18 +32,29 @@ def _looking_at_origin(camera_pos_ned_m: np.ndarray) -> np.ndarray:
 POSES = [np.array(p) for p in ([-5.0, -5.0, -5.0], [6.0, -10.0, -4.0], [-8.0, 9.0, -6.0], [0.5, 0.2, -8.0])]
 
 
+@contextlib.contextmanager
+def _started() -> Iterator[RenderProcess]:
+    renderer = RenderProcess(SCENE, CAMERA)
+    renderer.start()
+    try:
+        yield renderer
+    finally:
+        renderer.close()
+
+
+def _plain_render(renderer: RenderProcess) -> asyncio.Future:
+    """The first pose, no smear, no noise."""
+    return renderer.render(_looking_at_origin(POSES[0]), POSES[0], 1, blur_motion_px=(0.0, 0.0), noise_sigma=0.0)
+
+
 def test_frames_and_truth_are_the_in_process_renderers():
     async def main():
-        renderer = RenderProcess(SCENE, CAMERA)
-        renderer.start()
-        try:
+        with _started() as renderer:
             futures = [
                 renderer.render(_looking_at_origin(p), p, 1000 + k, blur_motion_px=(3.0 * k, -2.0), noise_sigma=3.0)
                 for k, p in enumerate(POSES)  # all in flight at once: replies matched to requests
             ]
             return await asyncio.gather(*futures)
-        finally:
-            renderer.close()
 
     frames = asyncio.run(main())
     for k, (p, frame) in enumerate(zip(POSES, frames, strict=True)):
@@ -61,54 +74,34 @@ def test_frames_and_truth_are_the_in_process_renderers():
 
 def test_the_worker_runs_below_the_daemons_priority():
     async def main():
-        renderer = RenderProcess(SCENE, CAMERA)
-        renderer.start()
-        try:
+        with _started() as renderer:
             assert renderer._process is not None
             return os.getpriority(os.PRIO_PROCESS, renderer._process.pid)
-        finally:
-            renderer.close()
 
     assert asyncio.run(main()) == min(os.getpriority(os.PRIO_PROCESS, 0) + 10, 19)  # 19: the floor
 
 
 def test_a_failed_render_fails_its_frame_only():
     async def main():
-        renderer = RenderProcess(SCENE, CAMERA)
-        renderer.start()
-        try:
+        with _started() as renderer:
             below_ground = np.array([0.0, 0.0, 1.0])
             bad = renderer.render(np.eye(3), below_ground, 1, blur_motion_px=(0.0, 0.0), noise_sigma=0.0)
             with pytest.raises(RuntimeError, match="above the ground plane"):
                 await bad
-            return await renderer.render(
-                _looking_at_origin(POSES[0]), POSES[0], 1, blur_motion_px=(0.0, 0.0), noise_sigma=0.0
-            )
-        finally:
-            renderer.close()
+            return await _plain_render(renderer)
 
     assert asyncio.run(main()).gray.shape == (CAMERA.height_px, CAMERA.width_px)
 
 
 def test_a_dead_worker_fails_what_is_pending_and_what_comes_after():
     async def main():
-        renderer = RenderProcess(SCENE, CAMERA)
-        renderer.start()
-        try:
+        with _started() as renderer:
             assert renderer._process is not None
             os.kill(renderer._process.pid, signal.SIGKILL)
-            pending = renderer.render(
-                _looking_at_origin(POSES[0]), POSES[0], 1, blur_motion_px=(0.0, 0.0), noise_sigma=0.0
-            )
             with pytest.raises(RuntimeError, match="render worker died"):
-                await asyncio.wait_for(pending, 10.0)
-            later = renderer.render(
-                _looking_at_origin(POSES[0]), POSES[0], 1, blur_motion_px=(0.0, 0.0), noise_sigma=0.0
-            )
+                await asyncio.wait_for(_plain_render(renderer), 10.0)
             with pytest.raises(RuntimeError, match="render worker died"):
-                await later
-        finally:
-            renderer.close()
+                await _plain_render(renderer)
         return renderer
 
     renderer = asyncio.run(main())
