@@ -70,7 +70,10 @@ class SimCamera:
         queue_length: int = 2,
         truth_log: collections.deque[SimCameraTruth] | None = None,
         work_guard: Callable[[], contextlib.AbstractContextManager[None]] = contextlib.nullcontext,
+        renderer: RenderProcess | None = None,
     ) -> None:
+        """``renderer``: a worker already started for ``scene`` and ``camera`` (the simulator starts
+        it before its devices, see :meth:`start`); this camera closes it when it stops."""
         # Rendering is the world's cost, not the daemon's: the simulator freezes its clock for it.
         self._work_guard = work_guard
         self.scene = scene
@@ -86,7 +89,7 @@ class SimCamera:
         self._queue_length = queue_length
         self._queue: FrameQueue | None = None
         self._task: asyncio.Task[None] | None = None
-        self._renderer: RenderProcess | None = None
+        self._renderer = renderer
         self._deliveries: set[asyncio.Task[None]] = set()
         self._frames = 0
         self._last_frame_ns: int | None = None
@@ -101,11 +104,13 @@ class SimCamera:
 
     async def start(self) -> None:
         self._queue = FrameQueue(self._queue_length)
-        self._renderer = RenderProcess(self.scene, self.camera)
-        # Starting the worker (imports, caches: about a second) is the world's cost: done with
-        # the clock held, so the first exposure is not preceded by a gap the daemon never saw.
-        with self._work_guard():
-            self._renderer.start()
+        if self._renderer is None:
+            # Starting the worker (imports, caches: a second, several on a loaded host) blocks the
+            # loop; with the clock held that is free in virtual time, but in real time it stalls
+            # every device on this loop, which is why the simulator starts it before them.
+            self._renderer = RenderProcess(self.scene, self.camera)
+            with self._work_guard():
+                self._renderer.start()
         self._task = asyncio.create_task(self._run(), name="sim-camera")
 
     async def stop(self) -> None:

@@ -53,11 +53,6 @@ def _frame_ring(fd: int, slots: int, height_px: int, width_px: int) -> tuple[mma
 
 def _serve(conn: Connection) -> None:
     """The worker: render each request into its slot, reply with the slot and the truth."""
-    # The world computes in what the daemon leaves of the machine: on an aircraft the camera costs
-    # the companion computer nothing, and a renderer competing at equal priority made the daemon's
-    # own work slower in simulated time than it is on its own.
-    with contextlib.suppress(OSError):
-        os.nice(_WORKER_NICE)
     ring_path, slots, scene, camera = conn.recv()
     fd = os.open(ring_path, os.O_RDWR)
     buffer, ring = _frame_ring(fd, slots, camera.height_px, camera.width_px)
@@ -65,6 +60,12 @@ def _serve(conn: Connection) -> None:
     # The caches (ground pyramid, noise field) are built before the first exposure, not in it.
     looking_north = np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
     render_frame(scene, camera, looking_north, np.array([0.0, 0.0, -10.0]), np.random.default_rng(0), noise_sigma=1.0)
+    # The world computes in what the daemon leaves of the machine: on an aircraft the camera costs
+    # the companion computer nothing, and a renderer competing at equal priority made the daemon's
+    # own work slower in simulated time than it is on its own. Only once ready: the parent waits
+    # for the start, which at nice 10 on a loaded host took many seconds.
+    with contextlib.suppress(OSError):
+        os.nice(_WORKER_NICE)
     conn.send(("ready",))
     try:
         while (request := conn.recv()) is not None:
@@ -95,7 +96,7 @@ class RenderProcess:
     """``render_frame`` for one scene and camera, in a spawned worker; results as asyncio futures.
 
     :meth:`start` blocks until the worker is ready (imports and caches: about a second): the
-    simulator calls it with its clock held. While a render is out the virtual clock does not skip
+    simulator calls it before it starts its devices, with its clock held. While a render is out the virtual clock does not skip
     past the instant the frame is needed.
     A worker that dies fails every pending future with :class:`RuntimeError`.
     """

@@ -46,6 +46,7 @@ from pbvs_companion.sim.camera_source import SimCamera
 from pbvs_companion.sim.clock import run as run_virtual
 from pbvs_companion.sim.fc_truth import FcTruthFeed, FcTruthSource
 from pbvs_companion.sim.gnss import GnssModel
+from pbvs_companion.sim.render_process import RenderProcess
 from pbvs_companion.sim.report import RunTrace, build_report
 from pbvs_companion.sim.scenario import Scenario, daemon_sections
 from pbvs_companion.sim.vehicle import VehicleTruth
@@ -277,6 +278,32 @@ async def simulate(options: SimOptions) -> SimResult:
     loop = asyncio.get_running_loop()
     vclock = getattr(loop, "virtual_clock", None)
     work_guard = vclock.frozen if vclock is not None else contextlib.nullcontext
+    cam_s = scenario.camera
+    camera = PinholeCamera(
+        cam_s.width_px, cam_s.height_px, cam_s.fx_px, cam_s.fy_px, cam_s.cx_px, cam_s.cy_px, tuple(cam_s.distortion)
+    )
+    # The render worker before any device: its start blocks the loop for a second or more, which
+    # in real time (an external FC) would stall the gimbal link and the FC link already running.
+    renderer = RenderProcess(_scene(scenario), camera)
+    with work_guard():
+        renderer.start()
+    try:
+        return await _simulate(options, world, fc_truth, work_dir, work_guard, camera, renderer, wall0)
+    finally:
+        renderer.close()  # the camera closes it when it stops; this is for a run that never got there
+
+
+async def _simulate(
+    options: SimOptions,
+    world: _World,
+    fc_truth: FcTruthSource | None,
+    work_dir: Path,
+    work_guard: Callable[[], contextlib.AbstractContextManager[None]],
+    camera: PinholeCamera,
+    renderer: RenderProcess,
+    wall0: float,
+) -> SimResult:
+    scenario = options.scenario
     emulator = GimbalEmulator(
         GimbalConfig(emulator=_emulator_config(scenario, world)),
         truth=world,
@@ -314,9 +341,6 @@ async def simulate(options: SimOptions) -> SimResult:
         status_file=work_dir / "status.json",
     )
     cam_s = scenario.camera
-    camera = PinholeCamera(
-        cam_s.width_px, cam_s.height_px, cam_s.fx_px, cam_s.fy_px, cam_s.cx_px, cam_s.cy_px, tuple(cam_s.distortion)
-    )
 
     def camera_pose(t_ns: int) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         t_s = (t_ns - t0_ns) / _NS
@@ -330,7 +354,7 @@ async def simulate(options: SimOptions) -> SimResult:
         return R_nc, np.asarray(v.position_ned_m) + v.R_nb @ world.lever_arm_b
 
     sim_camera = SimCamera(
-        _scene(scenario),
+        renderer.scene,
         camera,
         camera_pose,
         noise.stream(scenario.seed, "camera"),
@@ -340,6 +364,7 @@ async def simulate(options: SimOptions) -> SimResult:
         latency_jitter_s=cam_s.latency_jitter_ms / 1000.0,
         noise_sigma=cam_s.noise_sigma_grey,
         work_guard=work_guard,
+        renderer=renderer,
     )
     collector = _Collector(t0_ns)
     recorder = None

@@ -118,3 +118,28 @@ def test_a_simulation_whose_renderer_dies_stops_with_the_reason():
     scenario = with_overrides(load_scenario("paper-field"), duration_s=6.0, seed=1)
     with pytest.raises(RuntimeError, match=r"renderer failed.*render worker died"):
         run_simulation(SimOptions(scenario=scenario, hooks={"started": kill_the_renderer}))
+
+
+def test_the_worker_is_started_before_any_device(monkeypatch):
+    # Its start blocks the loop for a second or more: in real time, devices already running on
+    # the loop would stall (the gimbal's IMU stream, the FC link) and the attitude start late.
+    from pbvs_companion.fc.testpeer import AutopilotPeer
+    from pbvs_companion.gimbal.emulator import GimbalEmulator
+
+    order: list[str] = []
+
+    def spy(name, original):
+        def wrapped(self, *args, **kwargs):
+            order.append(name)
+            return original(self, *args, **kwargs)
+
+        return wrapped
+
+    monkeypatch.setattr(RenderProcess, "start", spy("renderer", RenderProcess.start))
+    monkeypatch.setattr(GimbalEmulator, "start", spy("gimbal", GimbalEmulator.start))
+    monkeypatch.setattr(AutopilotPeer, "start", spy("fc", AutopilotPeer.start))
+    scenario = with_overrides(load_scenario("paper-field"), duration_s=1.0, seed=1)
+    run_simulation(SimOptions(scenario=scenario))
+    assert order[0] == "renderer", order
+    assert order.count("renderer") == 1, order  # the camera uses the started worker, not one of its own
+    assert {"gimbal", "fc"} <= set(order), order

@@ -20,7 +20,7 @@ from pbvs_companion.sim.vehicle import VehicleTruth
 # The peer flies the scenario's route shifted by this much: the run must follow the peer.
 SHIFT_NORTH_M = 1.5
 SHIFT_EAST_M = -1.0
-DURATION_S = 8.0
+DURATION_S = 10.0  # real time: the attitude needs ~3 s from the first IMU sample (imufusion start-up)
 # As SITL does, the peer's vehicle stands on the ground at first, then it is at the route's start.
 GROUND_S = 2.0
 
