@@ -33,6 +33,13 @@ class AttitudeConfig(Section):
     mag_inflight_hard_iron: bool = Field(
         default=True, description="fit the residual hard iron in flight as the gimbal turns (attitude.InflightHardIron)"
     )
+    mag_noise_fraction: float = Field(
+        default=0.005,
+        gt=0.0,
+        le=0.1,
+        description="the magnetometer's white noise per axis as a fraction of the field: the in-flight "
+        "fit's noise model (its covariance, and the bias its own noise would cause, taken out)",
+    )
     mag_soft_iron: tuple[tuple[float, float, float], tuple[float, float, float], tuple[float, float, float]] = (
         _IDENTITY3
     )
@@ -48,10 +55,20 @@ class AttitudeConfig(Section):
         default=0.12, gt=0.0, le=30.0, description="while aided by the span-aligned FC-velocity reference"
     )
     sigma_azimuth_deg: float = Field(default=0.45, gt=0.0, le=30.0, description="while aided")
+    # With the fit in use, what remains with the reference exact (the fit's own uncertainty is
+    # added from its covariance): after the fit, paper-field seeds 1-4 flew 0.07-0.22 deg RMS in
+    # 5-s bins, about 0.13 deg over all (tools/error_budget.py; the 0.27 deg above is whole flights).
     sigma_azimuth_fitted_deg: float = Field(
-        default=0.3, gt=0.0, le=30.0, description="while aided and the in-flight hard-iron fit is in use"
+        default=0.15, gt=0.0, le=30.0, description="while aided and the in-flight hard-iron fit is in use"
     )
     sigma_roll_deg: float = Field(default=0.3, gt=0.0, le=30.0)
+    innovation_tau_s: float = Field(
+        default=1.0,
+        ge=0.0,
+        le=60.0,
+        description="smoothing of the magnetometer's disagreement added to the azimuth 1-sigma (the AHRS's "
+        "lag while its gyro bias is learned); 0 = not added",
+    )
     unaided_growth_deg_s: float = Field(default=0.05, ge=0.0, le=10.0, description="sigma growth without aiding")
     gyro_trapezoid: bool = Field(default=True, description="integrate the mean of consecutive gyro samples")
     external_accel: Literal["off", "fc_velocity"] = Field(

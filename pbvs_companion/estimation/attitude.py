@@ -81,9 +81,13 @@ class InflightHardIron:
         self._N = np.zeros((4, 4))
         self._r = np.zeros(4)
         self._sum_u = np.zeros(3)
+        self._sum_m = np.zeros(3)
         self._sum_uu = np.zeros((3, 3))
         self._field_sq = 0.0
         self.offset_ut = np.zeros(3)
+        # The fit's own covariance (uT^2): from the rows' noise, so it knows how well this flight's
+        # turns have pinned the centre down, not how well flights do on average.
+        self.offset_cov_ut2 = np.zeros((3, 3))
         self.ready = False
 
     def add(self, mag_ut: NDArray[np.float64]) -> None:
@@ -94,6 +98,7 @@ class InflightHardIron:
         a = np.array([2.0 * mag_ut[0], 2.0 * mag_ut[1], 2.0 * mag_ut[2], 1.0])
         self._N += np.outer(a, a)
         self._r += a * norm_sq
+        self._sum_m += mag_ut
         u = mag_ut / math.sqrt(norm_sq)
         self._sum_u += u
         self._sum_uu += np.outer(u, u)
@@ -113,15 +118,37 @@ class InflightHardIron:
         field_sq = self._field_sq / n
         prior = np.zeros((4, 4))
         prior[:3, :3] = np.eye(3) * (4.0 * self.noise_fraction**2 / self.prior_fraction**2) * field_sq
+        # The sample's noise dm is in its row twice, in the regressor 2 m and in |m|^2 (as 2 m.dm):
+        # E[2 dm (2 m.dm)] = 4 sigma^2 m and E[2 dm 2 dm^T] = 4 sigma^2 I. Left in, they bias the
+        # centre along the samples' mean direction by sigma^2 over their scatter there (0.3 uT,
+        # 0.7 % of the field, for a half turn at 60 deg of tilt); taken out, the fit is unbiased.
+        noise_var = self.noise_fraction**2 * field_sq
+        N = self._N + prior
+        N[:3, :3] -= 4.0 * noise_var * n * np.eye(3)
+        r = self._r.copy()
+        r[:3] -= 4.0 * noise_var * self._sum_m
         try:
-            p = np.linalg.solve(self._N + prior, self._r)
+            information_inv = np.linalg.inv(N)
         except np.linalg.LinAlgError:
             return
+        p = information_inv @ r
         offset = p[:3]
         if not np.all(np.isfinite(offset)) or float(offset @ offset) > 0.04 * field_sq:
             return  # beyond 20 % of the field: not a residual, something is wrong
         self.offset_ut = offset
+        # A row |m|^2 errs by about 2 m.dm: variance 4 B^2 (noise_fraction B)^2.
+        row_variance = 4.0 * self.noise_fraction**2 * field_sq * field_sq
+        self.offset_cov_ut2 = row_variance * information_inv[:3, :3]
         self.ready = True
+
+    def azimuth_sigma_rad(self, east_mag_c: NDArray[np.float64], horizontal_field_ut: float) -> float:
+        """The azimuth 1-sigma the fit's uncertainty causes at this attitude: an offset error moves
+        the heading by its component along magnetic east (``east_mag_c``, camera frame) over the
+        horizontal field."""
+        if not self.ready or horizontal_field_ut <= 0.0:
+            return 0.0
+        variance = float(east_mag_c @ self.offset_cov_ut2 @ east_mag_c)
+        return math.sqrt(max(0.0, variance)) / horizontal_field_ut
 
     def correct(self, mag_ut: NDArray[np.float64]) -> NDArray[np.float64]:
         return mag_ut - self.offset_ut if self.ready else mag_ut
@@ -316,7 +343,9 @@ class AhrsEstimator:
         self._dropped = 0
         self._aided_s = 0.0
         self._latest: CameraAttitude | None = None
-        self.hard_iron = InflightHardIron() if config.mag_inflight_hard_iron else None
+        self.hard_iron = (
+            InflightHardIron(noise_fraction=config.mag_noise_fraction) if config.mag_inflight_hard_iron else None
+        )
         self._prev_gyro: NDArray[np.float64] | None = None
         self._ext_accel_ned: NDArray[np.float64] | None = None
         self._ext_accel_t_ns: int | None = None
@@ -324,6 +353,14 @@ class AhrsEstimator:
         self._specific_force = SpecificForceIntegral(_SPAN_HISTORY_S)
         self._aligned = False  # the last update's accelerometer reference was span-aligned
         self._R_nc: NDArray[np.float64] | None = None
+        # The magnetometer's disagreement with the output, smoothed (rad): the AHRS's own azimuth
+        # error while a gyro bias is still being learned (it lags the reference by bias / gain),
+        # which no constant sigma knows of. (The accelerometer's is not used for the tilt: its
+        # reference errs with every manoeuvre the FC's velocity does not resolve, and the
+        # smoothed disagreement was 0.2-0.5 deg where the tilt's error was 0.07-0.2 deg.)
+        self._azimuth_innovation_rad = 0.0
+        self._east_mag_c = np.array([0.0, 1.0, 0.0])
+        self._horizontal_field_ut = 0.0
 
     @property
     def latest(self) -> CameraAttitude | None:
@@ -460,6 +497,8 @@ class AhrsEstimator:
         self._since_mag_s = 0.0 if mag_used else self._since_mag_s + dt_s
         if starting:
             return None
+        if mag_used:
+            self._track_azimuth_innovation(R_mag, mag, dt_s)
         # A recovery forces a reference imufusion itself found wrong: never learn bias from it.
         self._update_bias(
             R_mag,
@@ -514,14 +553,32 @@ class AhrsEstimator:
         limit = math.radians(self.config.max_gyro_bias_deg_s)
         np.clip(self._bias, -limit, limit, out=self._bias)
 
+    def _track_azimuth_innovation(self, R_mag: NDArray[np.float64], mag: NDArray[np.float64], dt_s: float) -> None:
+        horizontal = R_mag @ mag
+        norm = math.hypot(horizontal[0], horizontal[1])
+        if norm <= 0.0:
+            return
+        self._horizontal_field_ut = norm
+        self._east_mag_c = R_mag.T @ np.array([0.0, 1.0, 0.0])
+        tau_s = self.config.innovation_tau_s
+        if tau_s > 0.0:
+            heading = math.atan2(horizontal[1], horizontal[0])
+            self._azimuth_innovation_rad += min(1.0, dt_s / tau_s) * (heading - self._azimuth_innovation_rad)
+
     def _sigmas(self) -> tuple[float, float, float]:
         cfg = self.config
         growth = math.radians(cfg.unaided_growth_deg_s)
         base_tilt_deg = cfg.sigma_tilt_aligned_deg if self._aligned else cfg.sigma_tilt_deg
         s_tilt = math.hypot(math.radians(base_tilt_deg), growth * min(self._since_accel_s, 3600.0))
         fitted = self.hard_iron is not None and self.hard_iron.ready
-        base_az_deg = cfg.sigma_azimuth_fitted_deg if fitted else cfg.sigma_azimuth_deg
-        s_az = math.hypot(math.radians(base_az_deg), growth * min(self._since_mag_s, 3600.0))
+        if fitted:
+            assert self.hard_iron is not None
+            # The fit's uncertainty at this heading beside what remains with the reference exact.
+            fit = self.hard_iron.azimuth_sigma_rad(self._east_mag_c, self._horizontal_field_ut)
+            base_az = math.hypot(math.radians(cfg.sigma_azimuth_fitted_deg), fit)
+        else:
+            base_az = math.radians(cfg.sigma_azimuth_deg)
+        s_az = math.hypot(base_az, growth * min(self._since_mag_s, 3600.0), self._azimuth_innovation_rad)
         s_roll = math.hypot(math.radians(cfg.sigma_roll_deg), growth * min(self._since_accel_s, 3600.0))
         return s_tilt, s_az, s_roll
 

@@ -215,3 +215,75 @@ def test_the_inflight_hard_iron_fit_waits_for_the_gimbal_to_turn():
         fit.add(field + np.array([0.3, -0.2, 0.1]) + rng.normal(0.0, 0.225, 3))
     assert not fit.ready
     assert np.array_equal(fit.correct(field), field)
+
+
+def _turning_fit(seed: int, turn_rad: float, samples: int = 4000) -> tuple[InflightHardIron, np.ndarray, np.ndarray]:
+    """The fit after the gimbal turned ``turn_rad`` about the vertical at 50-70 deg of tilt."""
+    rng = np.random.default_rng(seed)
+    field_ned = 45.0 * np.array([math.cos(math.radians(40.0)), 0.0, math.sin(math.radians(40.0))])
+    direction = rng.normal(size=3)
+    offset = direction / np.linalg.norm(direction) * 0.45
+    fit = InflightHardIron()
+    R_nc = np.eye(3)
+    for k in range(samples):
+        R_nc = camera_to_ned(0.0, math.radians(60.0 + 10.0 * math.sin(k / 300.0)), turn_rad * k / samples)
+        fit.add(R_nc.T @ field_ned + offset + rng.normal(0.0, 0.225, 3))
+    return fit, offset, R_nc
+
+
+def _azimuth_error_and_sigma(fit: InflightHardIron, offset: np.ndarray, R_nc: np.ndarray) -> tuple[float, float]:
+    east_c = R_nc.T @ np.array([0.0, 1.0, 0.0])  # declination 0: magnetic east is east
+    horizontal_ut = 45.0 * math.cos(math.radians(40.0))
+    return float(east_c @ (fit.offset_ut - offset)) / horizontal_ut, fit.azimuth_sigma_rad(east_c, horizontal_ut)
+
+
+def test_the_hard_iron_fits_azimuth_sigma_is_its_error_over_flights():
+    # The fit's covariance, seen as the azimuth 1-sigma at the last heading, against the error
+    # the fitted offset actually leaves there, over 40 turning flights.
+    ratios = []
+    for seed in range(40):
+        fit, offset, R_nc = _turning_fit(seed, math.pi)
+        assert fit.ready
+        error, sigma = _azimuth_error_and_sigma(fit, offset, R_nc)
+        assert sigma > 0.0
+        ratios.append(error / sigma)
+    rms = math.sqrt(float(np.mean(np.square(ratios))))
+    assert 0.6 < rms < 1.5, rms
+
+
+def test_the_hard_iron_fits_azimuth_sigma_shrinks_as_the_gimbal_turns_more():
+    half = [_azimuth_error_and_sigma(*_turning_fit(seed, math.pi))[1] for seed in range(5)]
+    full = [_azimuth_error_and_sigma(*_turning_fit(seed, 2.0 * math.pi, samples=8000))[1] for seed in range(5)]
+    assert max(full) < min(half)
+    unfitted = InflightHardIron()
+    assert unfitted.azimuth_sigma_rad(np.array([0.0, 1.0, 0.0]), 34.5) == 0.0
+
+
+def _azimuth_track(bias_rad_s: tuple[float, float, float], t_end_s: float) -> list[tuple[float, float, float]]:
+    """(t_s, |azimuth error|, azimuth 1-sigma) of the ahrs estimator at rest, no hard-iron fit."""
+    R_true = camera_to_ned(0.0, math.radians(60.0), math.radians(30.0))
+    field = magnetic_field_ned_ut(LAT, LON, DATE)
+    sim = ImuSimulator(ImuSimConfig(mag_field_ned_ut=field, gyro_bias_rad_s=bias_rad_s), lambda _t: R_true)
+    est = AhrsEstimator(AttitudeConfig(mag_inflight_hard_iron=False), math.atan2(field[1], field[0]))
+    track = []
+    for i in range(round(t_end_s * 200.0)):
+        att = est.update(sim.sample(i / 200.0))
+        if att is not None:
+            track.append((i / 200.0, abs(wrap_pi(att.azimuth_rad - camera_angles(R_true)[2])), att.sigma_azimuth_rad))
+    return track
+
+
+def test_the_azimuth_sigma_covers_the_lag_while_the_gyro_bias_is_learned():
+    # A 1.5 deg/s bias about the optical axis of a camera looking 60 deg down: the ahrs output
+    # lags the magnetometer by bias / gain until the bias is learned, and a constant sigma does
+    # not know of it.
+    base = math.radians(AttitudeConfig().sigma_azimuth_deg)
+    biased = _azimuth_track((0.0, 0.0, math.radians(1.5)), 60.0)
+    early = [(e, s) for t, e, s in biased if 5.0 <= t < 10.0]
+    late = [(e, s) for t, e, s in biased if t >= 55.0]
+    assert max(e for e, _ in early) > base  # the lag is there, beyond the constant
+    assert all(e < 2.5 * s for e, s in early)  # and the sigma covers it
+    assert min(s for _, s in early) > 1.2 * base
+    assert max(s for _, s in late) < 1.1 * base  # learned: back to about the constant
+    unbiased = _azimuth_track((0.0, 0.0, 0.0), 8.0)
+    assert max(s for t, _, s in unbiased if t >= 4.0) < 1.05 * base
