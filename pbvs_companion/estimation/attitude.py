@@ -478,7 +478,8 @@ class AhrsEstimator:
         if aligned is not None:
             accel = aligned
         mag = calibrate_mag(sample.mag_ut, cfg.mag_hard_iron_ut, cfg.mag_soft_iron)
-        if not (np.all(np.isfinite(gyro)) and np.all(np.isfinite(accel)) and np.all(np.isfinite(mag))):
+        # One sum: a NaN or an infinity in any of them carries through (this runs at 200 Hz).
+        if not math.isfinite(float(gyro.sum() + accel.sum() + mag.sum())):
             self._dropped += 1
             return None
         if self.hard_iron is not None:
@@ -540,7 +541,9 @@ class AhrsEstimator:
         error_n = np.zeros(3)
         if accel_used:
             up_meas_n = R_mag @ (accel / np.linalg.norm(accel))
-            error_n += np.cross(up_meas_n, np.array([0.0, 0.0, -1.0]))
+            # up x (0, 0, -1), written out: np.cross costs more than the rest of this update.
+            error_n[0] -= up_meas_n[1]
+            error_n[1] += up_meas_n[0]
         if mag_used:
             horizontal = R_mag @ mag
             norm = math.hypot(horizontal[0], horizontal[1])
