@@ -34,6 +34,8 @@ from pbvs_companion.vision.render import Scene, project_ned
 _MAX_BLUR_PX = 400.0
 # A frame handed over later than this after its arrival time counts in ``late_renders``.
 _LATE_RENDER_NS = 1_000_000
+# A worker with every slot out for this long has stopped answering: the run ends.
+_RENDERER_SILENT_NS = 10_000_000_000
 
 PoseFn = Callable[[int], tuple[NDArray[np.float64], NDArray[np.float64]]]
 """``t_ns -> (R_nc (3, 3), camera_pos_ned_m (3,))``: the camera's true pose at a host time."""
@@ -90,6 +92,7 @@ class SimCamera:
         self._queue: FrameQueue | None = None
         self._task: asyncio.Task[None] | None = None
         self._renderer = renderer
+        self._busy_since_ns: int | None = None
         self._deliveries: set[asyncio.Task[None]] = set()
         self._frames = 0
         self._last_frame_ns: int | None = None
@@ -198,6 +201,20 @@ class SimCamera:
             # arrival (60 ms after the exposure in paper-field; a render takes ~6-15 ms), so the
             # virtual clock may skip idle time up to then, and not past it while the render is out.
             assert self._renderer is not None
+            if self._renderer.busy and self._renderer.error is None:
+                # In real time (an external FC) a worker starved of CPU falls behind the camera;
+                # a camera whose driver is behind loses exposures, it does not stop. Only a worker
+                # silent for long is taken for dead (a dead one fails its renders at once).
+                if self._busy_since_ns is None:
+                    self._busy_since_ns = now_ns
+                elif now_ns - self._busy_since_ns > _RENDERER_SILENT_NS:
+                    self.render_error = RuntimeError(
+                        f"the render worker has not answered for {_RENDERER_SILENT_NS / 1e9:.0f} s"
+                    )
+                    raise self.render_error
+                self.missed += 1
+                continue
+            self._busy_since_ns = None
             render = self._renderer.render(
                 pose[0],
                 pose[1],

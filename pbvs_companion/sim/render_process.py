@@ -53,7 +53,7 @@ def _frame_ring(fd: int, slots: int, height_px: int, width_px: int) -> tuple[mma
 
 def _serve(conn: Connection) -> None:
     """The worker: render each request into its slot, reply with the slot and the truth."""
-    ring_path, slots, scene, camera = conn.recv()
+    ring_path, slots, scene, camera, nice = conn.recv()
     fd = os.open(ring_path, os.O_RDWR)
     buffer, ring = _frame_ring(fd, slots, camera.height_px, camera.width_px)
     os.close(fd)
@@ -64,8 +64,9 @@ def _serve(conn: Connection) -> None:
     # the companion computer nothing, and a renderer competing at equal priority made the daemon's
     # own work slower in simulated time than it is on its own. Only once ready: the parent waits
     # for the start, which at nice 10 on a loaded host took many seconds.
-    with contextlib.suppress(OSError):
-        os.nice(_WORKER_NICE)
+    if nice:
+        with contextlib.suppress(OSError):
+            os.nice(nice)
     conn.send(("ready",))
     try:
         while (request := conn.recv()) is not None:
@@ -101,10 +102,13 @@ class RenderProcess:
     A worker that dies fails every pending future with :class:`RuntimeError`.
     """
 
-    def __init__(self, scene: Scene, camera: PinholeCamera, *, slots: int = DEFAULT_SLOTS) -> None:
+    def __init__(
+        self, scene: Scene, camera: PinholeCamera, *, slots: int = DEFAULT_SLOTS, nice: int = _WORKER_NICE
+    ) -> None:
         self.scene = scene
         self.camera = camera
         self._slots = slots
+        self._nice = nice
         self._free: collections.deque[int] = collections.deque(range(slots))
         self._pending: dict[int, asyncio.Future[RenderedFrame]] = {}
         self._process: subprocess.Popen[bytes] | None = None
@@ -140,7 +144,7 @@ class RenderProcess:
                     env=env,
                 )
             self._conn = Connection(parent_sock.detach())
-            self._conn.send((ring_path, self._slots, self.scene, self.camera))
+            self._conn.send((ring_path, self._slots, self.scene, self.camera, self._nice))
             if not self._conn.poll(_START_TIMEOUT_S):
                 raise RuntimeError(f"the render worker was not ready within {_START_TIMEOUT_S:.0f} s")
             try:
@@ -156,6 +160,11 @@ class RenderProcess:
             os.close(fd)
             os.unlink(ring_path)  # both ends have it mapped; nothing is left behind in /dev/shm
         self._loop.add_reader(self._conn.fileno(), self._on_readable)
+
+    @property
+    def busy(self) -> bool:
+        """Every slot has a render out: the worker is behind (or has stopped answering)."""
+        return not self._free
 
     def render(
         self,

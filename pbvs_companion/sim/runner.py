@@ -284,7 +284,10 @@ async def simulate(options: SimOptions) -> SimResult:
     )
     # The render worker before any device: its start blocks the loop for a second or more, which
     # in real time (an external FC) would stall the gimbal link and the FC link already running.
-    renderer = RenderProcess(_scene(scenario), camera)
+    # In virtual time the world renders in what the daemon leaves (nice 10: the clock waits for
+    # it); in real time nothing waits, and a starved renderer would lose the camera's frames.
+    realtime = vclock is None or vclock.realtime
+    renderer = RenderProcess(_scene(scenario), camera, nice=0 if realtime else 10)
     with work_guard():
         renderer.start()
     try:

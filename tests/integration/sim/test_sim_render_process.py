@@ -81,6 +81,37 @@ def test_the_worker_runs_below_the_daemons_priority():
     assert asyncio.run(main()) == min(os.getpriority(os.PRIO_PROCESS, 0) + 10, 19)  # 19: the floor
 
 
+def test_a_real_time_worker_keeps_the_callers_priority():
+    # Nothing waits for it in real time: a starved renderer would lose the camera's frames.
+    async def main():
+        renderer = RenderProcess(SCENE, CAMERA, nice=0)
+        renderer.start()
+        try:
+            assert renderer._process is not None
+            return os.getpriority(os.PRIO_PROCESS, renderer._process.pid)
+        finally:
+            renderer.close()
+
+    assert asyncio.run(main()) == os.getpriority(os.PRIO_PROCESS, 0)
+
+
+def test_a_worker_behind_in_real_time_loses_exposures_and_the_camera_goes_on():
+    # Stopped for 1.5 s of a 5-s real-time run: every slot fills, later exposures are lost (as a
+    # camera's driver loses them), and once it runs again frames flow; the run does not fail.
+    async def stall_the_renderer(*, camera, **_):
+        pid = camera._renderer._process.pid
+        os.kill(pid, signal.SIGSTOP)
+        asyncio.get_running_loop().call_later(1.5, os.kill, pid, signal.SIGCONT)
+        return False
+
+    scenario = with_overrides(load_scenario("paper-field"), duration_s=5.0, seed=1)
+    result = run_simulation(SimOptions(scenario=scenario, realtime=True, hooks={"started": stall_the_renderer}))
+    lost = result.report["simulator"]["exposures_lost"]
+    assert lost >= 20, result.report["simulator"]  # 1.5 s at 30 fps, less the 8 slots
+    late = result.trace.frame_t_s > 3.0
+    assert late.sum() >= 30, result.trace.frame_t_s  # frames again after the stall
+
+
 def test_a_failed_render_fails_its_frame_only():
     async def main():
         with _started() as renderer:
