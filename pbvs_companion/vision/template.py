@@ -132,7 +132,6 @@ class TemplateMatcher:
         self.min_peak_gap = float(min_peak_gap)
         self.max_age_ns = int(max_age_ns)
         self._template: _Template | None = None
-        self.retries = 0  # matches looked for again in a wider window
         self._offset_px = (0.0, 0.0)  # match offset at the last hit (translation the rotation misses)
         self._offset_rate_px_ns = (0.0, 0.0)
         self._last_hit_ns = 0
@@ -296,35 +295,19 @@ class TemplateMatcher:
         th, tw = template.shape[:2]
         if tw < 8 or th < 8:
             return None
-        if float(template.std()) < 4.0:
-            return None  # nothing to correlate on
         # The search window in this frame, at working scale.
         search = self._search_px(self._misses - 1)  # the misses before this attempt
-        for attempt in range(2):
-            x0, y0 = math.floor(tlo[0] - search), math.floor(tlo[1] - search)
-            x1, y1 = math.ceil(thi[0] + search), math.ceil(thi[1] + search)
-            x0, y0, x1, y1 = max(0, x0), max(0, y0), min(w, x1), min(h, y1)
-            window = cv2.resize(gray[y0:y1, x0:x1], None, fx=s, fy=s, interpolation=cv2.INTER_AREA)
-            if window.shape[0] <= th + 2 or window.shape[1] <= tw + 2:
-                return None
-            res = cv2.matchTemplate(window, template, cv2.TM_CCOEFF_NORMED)
-            _, best, _, (bx, by) = cv2.minMaxLoc(res)
-            self.last_score = float(best)
-            at_search_edge = (
-                (bx == 0 and x0 > 0)
-                or (by == 0 and y0 > 0)
-                or (bx == res.shape[1] - 1 and x1 < w)
-                or (by == res.shape[0] - 1 and y1 < h)
-            )
-            if attempt == 0 and best >= self.min_score and at_search_edge:
-                # A good peak against the window's edge (not the frame's): the landmark is past
-                # where the prediction put it (the jitter's fastest swings, a misjudged offset);
-                # look once more, twice as far. In paper-field this was most of the template
-                # misses of boards in view (scores 0.95-0.98), about one frame in 300.
-                self.retries += 1
-                search *= 2.0
-                continue
-            break
+        x0, y0 = math.floor(tlo[0] - search), math.floor(tlo[1] - search)
+        x1, y1 = math.ceil(thi[0] + search), math.ceil(thi[1] + search)
+        x0, y0, x1, y1 = max(0, x0), max(0, y0), min(w, x1), min(h, y1)
+        window = cv2.resize(gray[y0:y1, x0:x1], None, fx=s, fy=s, interpolation=cv2.INTER_AREA)
+        if window.shape[0] <= th + 2 or window.shape[1] <= tw + 2:
+            return None
+        if float(template.std()) < 4.0:
+            return None  # nothing to correlate on
+        res = cv2.matchTemplate(window, template, cv2.TM_CCOEFF_NORMED)
+        _, best, _, (bx, by) = cv2.minMaxLoc(res)
+        self.last_score = float(best)
         if best < self.min_score or not (0 < bx < res.shape[1] - 1 and 0 < by < res.shape[0] - 1):
             return None
         if not self._peak_is_unique(res, bx, by, best, motion.blur_length_px):

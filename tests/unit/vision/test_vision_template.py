@@ -213,20 +213,3 @@ def test_tracker_measures_the_matched_board_where_the_detector_is_not_run():
     assert matching.refined == 0
     assert math.dist(refined.center_px, f1.center_px) < 0.3
     assert math.dist(refined.center_px, f1.center_px) < math.dist(matched.center_px, f1.center_px)
-
-
-def test_a_landmark_just_past_the_search_window_is_looked_for_once_more():
-    # The homography says the camera did not turn; it turned by 1.4 deg (about 51 px, past the
-    # 40 px search): the peak lies against the window's edge. One more look, twice as far, finds
-    # it where it is.
-    matcher, _R0 = _matcher_with_template()
-    _R, frame = _render(0.025, 0.0, seed=6)
-    found = matcher.match(frame.gray, 33_000_000, FrameMotion(np.eye(3), (0.0, 0.0)))
-    assert matcher.retries == 1
-    assert found is not None, f"score {matcher.last_score:.2f}"
-    assert math.dist(found.center_px, frame.center_px) < 2.5
-    # Where the prediction is right, one look is enough.
-    matcher2, R0 = _matcher_with_template()
-    R, frame2 = _render(0.0, 0.0, seed=7)
-    assert matcher2.match(frame2.gray, 33_000_000, FrameMotion(rotation_homography(K, R0, R), (0.0, 0.0))) is not None
-    assert matcher2.retries == 0
