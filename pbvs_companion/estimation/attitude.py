@@ -498,13 +498,15 @@ class AhrsEstimator:
         self._since_mag_s = 0.0 if mag_used else self._since_mag_s + dt_s
         if starting:
             return None
-        if mag_used:
-            self._track_azimuth_innovation(R_mag, mag, dt_s)
+        # The measured field in the output's frame: its heading is the magnetometer's innovation.
+        horizontal = R_mag @ mag if mag_used else None
+        if horizontal is not None:
+            self._track_azimuth_innovation(R_mag, horizontal, dt_s)
         # A recovery forces a reference imufusion itself found wrong: never learn bias from it.
         self._update_bias(
             R_mag,
             accel,
-            mag,
+            horizontal,
             accel_used and not flags.acceleration_recovery,
             mag_used and not flags.magnetic_recovery,
             dt_s,
@@ -528,7 +530,7 @@ class AhrsEstimator:
         self,
         R_mag: NDArray[np.float64],
         accel: NDArray[np.float64],
-        mag: NDArray[np.float64],
+        horizontal: NDArray[np.float64] | None,
         accel_used: bool,
         mag_used: bool,
         dt_s: float,
@@ -544,8 +546,7 @@ class AhrsEstimator:
             # up x (0, 0, -1), written out: np.cross costs more than the rest of this update.
             error_n[0] -= up_meas_n[1]
             error_n[1] += up_meas_n[0]
-        if mag_used:
-            horizontal = R_mag @ mag
+        if mag_used and horizontal is not None:
             norm = math.hypot(horizontal[0], horizontal[1])
             if norm > 0.0:
                 error_n += np.array([0.0, 0.0, -horizontal[1] / norm])
@@ -556,8 +557,9 @@ class AhrsEstimator:
         limit = math.radians(self.config.max_gyro_bias_deg_s)
         np.clip(self._bias, -limit, limit, out=self._bias)
 
-    def _track_azimuth_innovation(self, R_mag: NDArray[np.float64], mag: NDArray[np.float64], dt_s: float) -> None:
-        horizontal = R_mag @ mag
+    def _track_azimuth_innovation(
+        self, R_mag: NDArray[np.float64], horizontal: NDArray[np.float64], dt_s: float
+    ) -> None:
         norm = math.hypot(horizontal[0], horizontal[1])
         if norm <= 0.0:
             return
