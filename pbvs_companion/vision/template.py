@@ -7,8 +7,9 @@ between a sharp frame and a blurred one, and the rotation over the exposure. The
 patch around the last sharp detection, warps it by the rotation-only homography
 ``H = K R_now^T R_then K^-1`` (a far scene seen from a turning camera), smears it with the
 predicted motion blur, and finds it in the new frame by normalised cross-correlation at reduced
-scale. What the rotation does not explain (the vehicle's translation) is the match offset; its
-rate is carried from frame to frame as a hint.
+scale. What the rotation and the camera's displacement do not explain is the last match's
+offset, carried to the next frame as a hint (its rate is not: measured over five paper-field
+flights it made the tails of the prediction error worse, not better; see docs/vision.md).
 
 A match is a measurement of where the landmark's centre is, not an estimate from a model: its
 position comes from this frame's pixels. It is accepted only when the correlation peak is high,
@@ -33,9 +34,10 @@ from pbvs_companion.vision.render import motion_blur_kernel
 
 Array = NDArray[np.float64]
 __all__ = ["TEMPLATE_SUFFIX", "FrameMotion", "TemplateMatcher", "apply_homography", "rotation_homography"]
-_MAX_OFFSET_RATE_PX_NS = 1000.0 / 1e9
 # At least this much of the template must be inside the frame.
 _MIN_IN_VIEW = 0.6
+# ... and at least this much where every shift the search tries keeps it in the frame.
+_MIN_SEARCHABLE = 0.4
 
 
 @dataclass(frozen=True, slots=True)
@@ -132,8 +134,7 @@ class TemplateMatcher:
         self.min_peak_gap = float(min_peak_gap)
         self.max_age_ns = int(max_age_ns)
         self._template: _Template | None = None
-        self._offset_px = (0.0, 0.0)  # match offset at the last hit (translation the rotation misses)
-        self._offset_rate_px_ns = (0.0, 0.0)
+        self._offset_px = (0.0, 0.0)  # match offset at the last hit (what the prediction misses)
         self._last_hit_ns = 0
         self._misses = 0
         self._last_match_H: Array | None = None  # reference frame -> the last matched frame
@@ -147,7 +148,6 @@ class TemplateMatcher:
     def forget(self) -> None:
         self._template = None
         self._offset_px = (0.0, 0.0)
-        self._offset_rate_px_ns = (0.0, 0.0)
 
     def usable(self, t_ns: int) -> bool:
         return self._template is not None and 0 <= t_ns - self._template.t_ns <= self.max_age_ns
@@ -163,8 +163,7 @@ class TemplateMatcher:
         if clipped is None or clipped.w < 8 or clipped.h < 8:
             return
         patch = gray[clipped.y : clipped.y + clipped.h, clipped.x : clipped.x + clipped.w].copy()
-        # The offset is relative to the template's own frame: a fresh template starts at 0, the
-        # translation's image rate carries on.
+        # The offset is relative to the template's own frame: a fresh template starts at 0.
         self._offset_px = (0.0, 0.0)
         self._misses = 0
         self._template = _Template(
@@ -205,18 +204,7 @@ class TemplateMatcher:
         return True
 
     def observe_offset(self, t_ns: int, offset_px: tuple[float, float]) -> None:
-        """A hit's offset from the rotation-only prediction; its rate predicts the next one."""
-        dt = t_ns - self._last_hit_ns
-        if 0 < dt <= 500_000_000:
-            rx = (offset_px[0] - self._offset_px[0]) / dt
-            ry = (offset_px[1] - self._offset_px[1]) / dt
-            rx, ry = 0.5 * (rx + self._offset_rate_px_ns[0]), 0.5 * (ry + self._offset_rate_px_ns[1])
-            # One poor match must not throw the next search window away: bound the rate to what
-            # flight can cause (2 m/s at 4 m range is 0.5 rad/s: about 1000 px/s at 50 deg HFOV).
-            norm = math.hypot(rx, ry)
-            if norm > _MAX_OFFSET_RATE_PX_NS:
-                rx, ry = rx * _MAX_OFFSET_RATE_PX_NS / norm, ry * _MAX_OFFSET_RATE_PX_NS / norm
-            self._offset_rate_px_ns = (rx, ry)
+        """A hit's offset from the prediction: the next search starts from it."""
         self._offset_px = offset_px
         self._last_hit_ns = t_ns
 
@@ -242,11 +230,7 @@ class TemplateMatcher:
         H_ref = np.asarray(motion.H_template_to_frame_px, dtype=np.float64)
         # The patch's own pixels to this frame: through the reference frame.
         H = H_ref @ tpl.H_patch_to_ref_px
-        dt = max(0, t_ns - self._last_hit_ns)
-        hint = (
-            self._offset_px[0] + self._offset_rate_px_ns[0] * dt,
-            self._offset_px[1] + self._offset_rate_px_ns[1] * dt,
-        )
+        hint = self._offset_px
         # Where the template patch lands in this frame, at working scale.
         ph, pw = tpl.patch.shape[:2]
         ox, oy = tpl.origin_px
@@ -275,13 +259,22 @@ class TemplateMatcher:
         thi = np.minimum(thi, np.array([w - 2.0, h - 2.0]))
         if np.any(thi - tlo < 16) or float(np.prod(thi - tlo)) < _MIN_IN_VIEW * full_area:
             return None
+        # Where the template reaches the frame's edge the search window cannot go past it: a true
+        # peak a few pixels outward would sit on the window's edge and be refused. So the template
+        # gives up that much on that side, and every shift searched keeps it in the frame (up to
+        # twice the first search's reach: the widest searches, after misses, would leave too little).
+        search = self._search_px(self._misses)
+        reach = min(search, 2.0 * self.search_px)
+        tlo = np.maximum(tlo, 2.0 + reach)
+        thi = np.minimum(thi, np.array([w - 2.0 - reach, h - 2.0 - reach]))
+        if np.any(thi - tlo < 16) or float(np.prod(thi - tlo)) < _MIN_SEARCHABLE * full_area:
+            return None
         s = self.scale
         tw, th = int(thi[0] - tlo[0]), int(thi[1] - tlo[1])
         self._misses += 1  # until it is found
         if self._misses >= 3:
             # Misses in a row: the hint may come from a poor match; trust the prediction alone.
             self._offset_px = (0.0, 0.0)
-            self._offset_rate_px_ns = (0.0, 0.0)
         # Patch pixels -> template pixels: shift(-tlo) @ shift(hint) @ H @ shift(origin). Warped at
         # full resolution, then reduced exactly as the search window is (INTER_AREA), so both
         # images sample the scene the same way.
@@ -296,7 +289,6 @@ class TemplateMatcher:
         if tw < 8 or th < 8:
             return None
         # The search window in this frame, at working scale.
-        search = self._search_px(self._misses - 1)  # the misses before this attempt
         x0, y0 = math.floor(tlo[0] - search), math.floor(tlo[1] - search)
         x1, y1 = math.ceil(thi[0] + search), math.ceil(thi[1] + search)
         x0, y0, x1, y1 = max(0, x0), max(0, y0), min(w, x1), min(h, y1)

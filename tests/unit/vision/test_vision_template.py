@@ -213,3 +213,17 @@ def test_tracker_measures_the_matched_board_where_the_detector_is_not_run():
     assert matching.refined == 0
     assert math.dist(refined.center_px, f1.center_px) < 0.3
     assert math.dist(refined.center_px, f1.center_px) < math.dist(matched.center_px, f1.center_px)
+
+
+@pytest.mark.parametrize("d_tilt", [-0.23, -0.24])
+def test_a_landmark_at_the_frame_edge_is_found_past_a_prediction_short_of_it(d_tilt):
+    # The jitter carries the board over the frame's edge and the prediction falls 10 px short:
+    # the search must still reach past the prediction towards the edge. (A template reaching to
+    # the edge left the window no room there, and the true peak sat on the window's edge.)
+    matcher, R0 = _matcher_with_template()
+    R1, f1 = _render(0.0, d_tilt, seed=11)
+    assert not f1.visible, "the board must be partly out of the frame for this test"
+    short_px = np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 10.0], [0.0, 0.0, 1.0]])  # 10 px down, away from the top edge
+    found = matcher.match(f1.gray, 33_000_000, FrameMotion(short_px @ rotation_homography(K, R0, R1), (0.0, 0.0)))
+    assert found is not None, matcher.last_score
+    assert math.dist(found.center_px, f1.center_px) < 2.5
