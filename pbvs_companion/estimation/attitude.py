@@ -318,6 +318,9 @@ class AhrsEstimator:
 
     def __init__(self, config: AttitudeConfig, declination_rad: float, nominal_rate_hz: float = 200.0) -> None:
         self.config = config
+        # As arrays once: the config holds tuples, and this runs at 200 Hz.
+        self._mag_hard_iron_ut = np.asarray(config.mag_hard_iron_ut, dtype=float)
+        self._mag_soft_iron = np.asarray(config.mag_soft_iron, dtype=float)
         self.declination_rad = declination_rad
         self.history = AttitudeHistory(config.history_s)
         self._R_true_mag = rot_z(declination_rad)
@@ -477,7 +480,7 @@ class AhrsEstimator:
         self._aligned = aligned is not None
         if aligned is not None:
             accel = aligned
-        mag = calibrate_mag(sample.mag_ut, cfg.mag_hard_iron_ut, cfg.mag_soft_iron)
+        mag = calibrate_mag(sample.mag_ut, self._mag_hard_iron_ut, self._mag_soft_iron)
         # One sum: a NaN or an infinity in any of them carries through (this runs at 200 Hz).
         if not math.isfinite(float(gyro.sum() + accel.sum() + mag.sum())):
             self._dropped += 1

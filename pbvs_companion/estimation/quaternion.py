@@ -15,12 +15,15 @@ Quaternion = NDArray[np.float64]
 
 def normalize(q: Quaternion) -> Quaternion:
     """``q`` scaled to unit norm, sign chosen with ``w >= 0``."""
-    q = np.asarray(q, dtype=float)
-    n = float(np.linalg.norm(q))
+    # Python floats: the attitude filter calls this several times per 200-Hz sample, and numpy's
+    # per-call cost on 4-vectors is most of the work.
+    w, x, y, z = np.asarray(q, dtype=float).tolist()
+    n = math.sqrt(w * w + x * x + y * y + z * z)
     if n == 0.0 or not math.isfinite(n):
         raise ValueError("quaternion has no direction")
-    q = q / n
-    return -q if q[0] < 0.0 else q
+    if w < 0.0:
+        n = -n
+    return np.array([w / n, x / n, y / n, z / n])
 
 
 def multiply(p: Quaternion, q: Quaternion) -> Quaternion:
@@ -43,7 +46,7 @@ def conjugate(q: Quaternion) -> Quaternion:
 
 def to_matrix(q: Quaternion) -> NDArray[np.float64]:
     """The 3x3 rotation matrix of unit quaternion ``q``."""
-    w, x, y, z = q
+    w, x, y, z = np.asarray(q, dtype=float).tolist()
     return np.array(
         [
             [1.0 - 2.0 * (y * y + z * z), 2.0 * (x * y - w * z), 2.0 * (x * z + w * y)],
@@ -55,32 +58,31 @@ def to_matrix(q: Quaternion) -> NDArray[np.float64]:
 
 def from_matrix(R: NDArray[np.float64]) -> Quaternion:
     """The unit quaternion (``w >= 0``) of rotation matrix ``R`` (Shepperd's method)."""
-    R = np.asarray(R, dtype=float)
-    trace = R[0, 0] + R[1, 1] + R[2, 2]
+    (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = np.asarray(R, dtype=float).tolist()
+    trace = r00 + r11 + r22
     if trace > 0.0:
         s = 2.0 * math.sqrt(1.0 + trace)
-        q = np.array([0.25 * s, (R[2, 1] - R[1, 2]) / s, (R[0, 2] - R[2, 0]) / s, (R[1, 0] - R[0, 1]) / s])
-    elif R[0, 0] > R[1, 1] and R[0, 0] > R[2, 2]:
-        s = 2.0 * math.sqrt(1.0 + R[0, 0] - R[1, 1] - R[2, 2])
-        q = np.array([(R[2, 1] - R[1, 2]) / s, 0.25 * s, (R[0, 1] + R[1, 0]) / s, (R[0, 2] + R[2, 0]) / s])
-    elif R[1, 1] > R[2, 2]:
-        s = 2.0 * math.sqrt(1.0 + R[1, 1] - R[0, 0] - R[2, 2])
-        q = np.array([(R[0, 2] - R[2, 0]) / s, (R[0, 1] + R[1, 0]) / s, 0.25 * s, (R[1, 2] + R[2, 1]) / s])
+        q = np.array([0.25 * s, (r21 - r12) / s, (r02 - r20) / s, (r10 - r01) / s])
+    elif r00 > r11 and r00 > r22:
+        s = 2.0 * math.sqrt(1.0 + r00 - r11 - r22)
+        q = np.array([(r21 - r12) / s, 0.25 * s, (r01 + r10) / s, (r02 + r20) / s])
+    elif r11 > r22:
+        s = 2.0 * math.sqrt(1.0 + r11 - r00 - r22)
+        q = np.array([(r02 - r20) / s, (r01 + r10) / s, 0.25 * s, (r12 + r21) / s])
     else:
-        s = 2.0 * math.sqrt(1.0 + R[2, 2] - R[0, 0] - R[1, 1])
-        q = np.array([(R[1, 0] - R[0, 1]) / s, (R[0, 2] + R[2, 0]) / s, (R[1, 2] + R[2, 1]) / s, 0.25 * s])
+        s = 2.0 * math.sqrt(1.0 + r22 - r00 - r11)
+        q = np.array([(r10 - r01) / s, (r02 + r20) / s, (r12 + r21) / s, 0.25 * s])
     return normalize(q)
 
 
 def from_rotation_vector(rv: NDArray[np.float64]) -> Quaternion:
     """The quaternion turning by ``|rv|`` radians about ``rv``."""
-    rv = np.asarray(rv, dtype=float)
-    angle = float(np.linalg.norm(rv))
+    x, y, z = np.asarray(rv, dtype=float).tolist()
+    angle = math.sqrt(x * x + y * y + z * z)
     if angle < 1e-12:
-        return normalize(np.array([1.0, 0.5 * rv[0], 0.5 * rv[1], 0.5 * rv[2]]))
-    axis = rv / angle
-    half = 0.5 * angle
-    return np.concatenate(([math.cos(half)], math.sin(half) * axis))
+        return normalize(np.array([1.0, 0.5 * x, 0.5 * y, 0.5 * z]))
+    k = math.sin(0.5 * angle) / angle
+    return np.array([math.cos(0.5 * angle), k * x, k * y, k * z])
 
 
 def to_rotation_vector(q: Quaternion) -> NDArray[np.float64]:

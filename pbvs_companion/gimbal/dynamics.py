@@ -33,22 +33,33 @@ class GimbalDynamics:
         """Advance by ``dt_s`` seconds holding ``commanded_rate_rad_s`` (shape (3,))."""
         if dt_s <= 0.0:
             return
-        target = np.clip(np.asarray(commanded_rate_rad_s, dtype=float), -self.max_rate_rad_s, self.max_rate_rad_s)
-        rate0 = self.rates_rad_s
         if self.tau_s > 0.0:
             decay = math.exp(-dt_s / self.tau_s)
-            rate1 = target + (rate0 - target) * decay
-            # Exact integral of the exponential approach over the step.
-            delta = target * dt_s + (rate0 - target) * self.tau_s * (1.0 - decay)
+            lag_s = self.tau_s * (1.0 - decay)
         else:
-            rate1 = target
-            delta = target * dt_s
-        angles = self.angles_rad + delta
-        lo = np.asarray(self.angle_min_rad)
-        hi = np.asarray(self.angle_max_rad)
-        at_stop = (angles <= lo) | (angles >= hi)
-        self.angles_rad = np.clip(angles, lo, hi)
-        self.rates_rad_s = np.where(at_stop, 0.0, rate1)
+            decay = lag_s = 0.0
+        limit = self.max_rate_rad_s
+        angles, rates = [], []
+        # Per axis in floats: the emulator steps this several hundred times a simulated second,
+        # and numpy's per-call cost on 3-vectors was most of the simulator's plant time.
+        for cmd, angle0, rate0, lo, hi in zip(
+            np.asarray(commanded_rate_rad_s, dtype=float).tolist(),
+            self.angles_rad.tolist(),
+            self.rates_rad_s.tolist(),
+            self.angle_min_rad,
+            self.angle_max_rad,
+            strict=True,
+        ):
+            target = min(max(cmd, -limit), limit)
+            # Exact integral of the exponential approach over the step.
+            angle = angle0 + target * dt_s + (rate0 - target) * lag_s
+            rate = target + (rate0 - target) * decay
+            if angle <= lo or angle >= hi:
+                angle, rate = min(max(angle, lo), hi), 0.0
+            angles.append(angle)
+            rates.append(rate)
+        self.angles_rad = np.array(angles)
+        self.rates_rad_s = np.array(rates)
 
     def set_angles(self, angles_rad: tuple[float, float, float]) -> None:
         """Teleport to ``angles_rad`` at rest (for initial pointing and tests)."""

@@ -105,6 +105,7 @@ class EmulatorCore:
         start_ns: int,
         date: dt.date | None = None,
         jitter: JitterModel | None = None,
+        jitter_rate: JitterModel | None = None,
         max_catch_up_s: float | None = None,
         disturbance: SensorDisturbance | None = None,
     ) -> None:
@@ -113,6 +114,8 @@ class EmulatorCore:
         self._max_catch_up_ns = None if max_catch_up_s is None else int(max_catch_up_s * 1e9)
         self.truth = truth
         self.jitter = jitter
+        # The jitter's exact rate when the model knows it; otherwise a central difference.
+        self.jitter_rate = jitter_rate
         self._command_timeout_ns = int(command_timeout_ms * 1e6)
         self._start_ns = start_ns
         self._drift = config.mcu_clock_drift_ppm * 1e-6
@@ -138,6 +141,7 @@ class EmulatorCore:
         self._encoder = Encoder()
         self._out = bytearray()
         self._t_dyn_ns = start_ns
+        self._at_limit = False
         self._periods_ns = {
             "imu": round(1e9 / config.imu_rate_hz),
             "baro": round(1e9 / config.baro_rate_hz),
@@ -209,21 +213,29 @@ class EmulatorCore:
             else:
                 self.dynamics.step(self._rate_target(t_next), (t_next - self._t_dyn_ns) * 1e-9)
             self._t_dyn_ns = t_next
-        lo, hi = np.asarray(self.dynamics.angle_min_rad), np.asarray(self.dynamics.angle_max_rad)
-        at_limit = bool(np.any(self.dynamics.angles_rad <= lo) or np.any(self.dynamics.angles_rad >= hi))
-        if at_limit:
-            self.error_flags |= ErrorFlag.AXIS_LIMIT
-        else:
-            self.error_flags &= ~ErrorFlag.AXIS_LIMIT
+        dyn = self.dynamics
+        at_limit = any(
+            a <= lo or a >= hi
+            for a, lo, hi in zip(dyn.angles_rad.tolist(), dyn.angle_min_rad, dyn.angle_max_rad, strict=True)
+        )
+        if at_limit != self._at_limit:
+            self._at_limit = at_limit
+            if at_limit:
+                self.error_flags |= ErrorFlag.AXIS_LIMIT
+            else:
+                self.error_flags &= ~ErrorFlag.AXIS_LIMIT
 
     def joints_rad(self, t_s: float) -> tuple[np.ndarray, np.ndarray]:
         """Actual joint angles and rates at the current plant state (jitter included)."""
         angles = self.dynamics.angles_rad.copy()
         rates = self.dynamics.rates_rad_s.copy()
         if self.jitter is not None:
-            h = _JITTER_DIFF_S
             angles = angles + np.asarray(self.jitter(t_s))
-            rates = rates + (np.asarray(self.jitter(t_s + h)) - np.asarray(self.jitter(t_s - h))) / (2 * h)
+            if self.jitter_rate is not None:
+                rates = rates + np.asarray(self.jitter_rate(t_s))
+            else:
+                h = _JITTER_DIFF_S
+                rates = rates + (np.asarray(self.jitter(t_s + h)) - np.asarray(self.jitter(t_s - h))) / (2 * h)
         return angles, rates
 
     # --- outputs ---------------------------------------------------------------------------
@@ -333,6 +345,7 @@ class GimbalEmulator:
         truth: BodyTruth | None = None,
         landmark: tuple[float, float, float] | None = None,
         jitter: JitterModel | None = None,
+        jitter_rate: JitterModel | None = None,
         disturbance: SensorDisturbance | None = None,
         clock_ns: Callable[[], int] = clock.monotonic_ns,
         work_guard: Callable[[], contextlib.AbstractContextManager[None]] = contextlib.nullcontext,
@@ -345,6 +358,7 @@ class GimbalEmulator:
         self._pty_link = Path(pty_link) if pty_link is not None else None
         self._truth = truth or default_truth(self.config.emulator, landmark)
         self._jitter = jitter
+        self._jitter_rate = jitter_rate
         self._clock_ns = clock_ns
         self.core: EmulatorCore | None = None
         self.endpoint: str | None = None
@@ -365,6 +379,7 @@ class GimbalEmulator:
             truth=self._truth,
             start_ns=self._clock_ns(),
             jitter=self._jitter,
+            jitter_rate=self._jitter_rate,
             max_catch_up_s=REALTIME_MAX_CATCH_UP_S,
             disturbance=self._disturbance,
         )

@@ -160,6 +160,10 @@ class _World:
         j = self._jitter(t_s)
         return float(j[0]), float(j[1]), float(j[2])
 
+    def jitter_rate(self, t_s: float) -> tuple[float, float, float]:
+        w = self._jitter.derivative(t_s)
+        return float(w[0]), float(w[1]), float(w[2])
+
     def accel_m_s2(self, t_s: float) -> NDArray[np.float64]:
         return self._vibration(t_s)
 
@@ -311,6 +315,7 @@ async def _simulate(
         GimbalConfig(emulator=_emulator_config(scenario, world)),
         truth=world,
         jitter=world.jitter,
+        jitter_rate=world.jitter_rate,
         disturbance=world,
         work_guard=work_guard,
     )

@@ -5,11 +5,12 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from pbvs_companion.estimation import quaternion as quat
-from pbvs_companion.model.rotation import camera_to_ned, rot_x, rot_z
+from pbvs_companion.model.rotation import camera_to_ned, rot_x, rot_z, skew
 
 angles = st.floats(min_value=-math.pi, max_value=math.pi, allow_nan=False)
 
@@ -55,3 +56,26 @@ def test_slerp_takes_the_short_way_round() -> None:
 def test_rotation_vector_round_trip() -> None:
     rv = np.array([0.4, -1.1, 2.0])
     np.testing.assert_allclose(quat.to_rotation_vector(quat.from_rotation_vector(rv)), rv, atol=1e-12)
+
+
+@settings(max_examples=60)
+@given(st.tuples(*(st.floats(-3.0, 3.0) for _ in range(3))))
+def test_a_rotation_vector_is_rodrigues_rotation(rv: tuple[float, float, float]) -> None:
+    v = np.array(rv)
+    angle = float(np.linalg.norm(v))
+    K = skew(v / angle) if angle > 0 else np.zeros((3, 3))
+    R = np.eye(3) + math.sin(angle) * K + (1.0 - math.cos(angle)) * K @ K
+    np.testing.assert_allclose(quat.to_matrix(quat.from_rotation_vector(v)), R, atol=1e-12)
+
+
+@pytest.mark.parametrize("axis", [0, 1, 2])
+@pytest.mark.parametrize("angle_deg", [179.0, 180.0, -120.0, 30.0])
+def test_from_matrix_takes_every_branch_of_shepperds_method(axis: int, angle_deg: float) -> None:
+    # Near a half turn the trace is negative: the largest diagonal element picks the branch.
+    rv = np.zeros(3)
+    rv[axis] = math.radians(angle_deg)
+    R = quat.to_matrix(quat.from_rotation_vector(rv))
+    q = quat.from_matrix(R)
+    assert q[0] >= 0.0
+    assert float(np.linalg.norm(q)) == pytest.approx(1.0)
+    np.testing.assert_allclose(quat.to_matrix(q), R, atol=1e-12)

@@ -8,9 +8,12 @@ from dataclasses import dataclass
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from pbvs_companion.config.gimbal import GimbalEmulatorConfig
 from pbvs_companion.gimbal import protocol as p
+from pbvs_companion.gimbal.dynamics import GimbalDynamics
 from pbvs_companion.gimbal.emulator import EmulatorCore, default_truth
 from pbvs_companion.gimbal.sensors import BodyState, SensorErrors, SensorModel, StaticMount, camera_kinematics
 from pbvs_companion.messages import AngleCommand, RateCommand
@@ -166,6 +169,59 @@ def test_jitter_hook_moves_encoders_and_gyro() -> None:
     assert math.degrees(joints[-1].pitch_rad) == pytest.approx(-45.0 + 2.0, abs=1e-3)
     imu0 = next(e for e in events if isinstance(e, p.WireImu))  # t = 0: peak pitch rate
     assert np.linalg.norm(imu0.gyro_rad_s) == pytest.approx(amp * 2 * math.pi * freq, rel=1e-3)
+
+
+def test_an_exact_jitter_rate_is_taken_over_the_difference() -> None:
+    # The simulator knows its jitter's derivative: the gyro then carries exactly that rate. A rate
+    # model that disagrees with the angle model on purpose (twice the true rate) shows which is used.
+    amp, freq = math.radians(2.0), 5.0
+
+    def jitter(t_s: float) -> tuple[float, float, float]:
+        return (0.0, amp * math.sin(2 * math.pi * freq * t_s), 0.0)
+
+    def doubled_rate(t_s: float) -> tuple[float, float, float]:
+        return (0.0, 2.0 * amp * 2 * math.pi * freq * math.cos(2 * math.pi * freq * t_s), 0.0)
+
+    core = _core(jitter=jitter, jitter_rate=doubled_rate)
+    core.advance(1_000_000_000)
+    imu0 = next(e for e in _decode(core) if isinstance(e, p.WireImu))  # t = 0: peak pitch rate
+    assert np.linalg.norm(imu0.gyro_rad_s) == pytest.approx(2.0 * amp * 2 * math.pi * freq, rel=1e-6)
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    cmd=st.tuples(*(st.floats(-6.0, 6.0) for _ in range(3))),
+    rate0=st.tuples(*(st.floats(-3.0, 3.0) for _ in range(3))),
+    pieces=st.integers(1, 7),
+)
+def test_the_plant_step_is_the_closed_form_however_time_is_sliced(cmd, rate0, pieces) -> None:
+    # First-order lag towards the clipped command, integrated exactly: one 30 ms step and the same
+    # span in pieces agree, and both are the closed form (no axis reaches a stop here).
+    tau, limit, span = 0.04, math.radians(180.0), 0.03
+    whole, sliced = GimbalDynamics(tau_s=tau), GimbalDynamics(tau_s=tau)
+    for dyn in (whole, sliced):
+        dyn.set_angles((0.0, -0.5, 0.0))
+        dyn.rates_rad_s = np.array(rate0)
+    whole.step(cmd, span)
+    for _ in range(pieces):
+        sliced.step(cmd, span / pieces)
+    target = np.clip(cmd, -limit, limit)
+    decay = math.exp(-span / tau)
+    rate = target + (np.array(rate0) - target) * decay
+    angle = np.array([0.0, -0.5, 0.0]) + target * span + (np.array(rate0) - target) * tau * (1 - decay)
+    for dyn in (whole, sliced):
+        np.testing.assert_allclose(dyn.rates_rad_s, rate, atol=1e-12)
+        np.testing.assert_allclose(dyn.angles_rad, angle, atol=1e-12)
+
+
+def test_the_plant_stops_at_its_joint_limits() -> None:
+    dyn = GimbalDynamics(tau_s=0.0)
+    dyn.set_angles((0.0, math.radians(40.0), 0.0))
+    dyn.step((0.0, math.radians(100.0), 0.0), 0.1)  # would pass the 45 deg stop by 5 deg
+    assert math.degrees(dyn.angles_rad[1]) == pytest.approx(45.0)
+    assert dyn.rates_rad_s[1] == 0.0
+    dyn.step((0.0, math.radians(-100.0), 0.0), 0.01)  # off the stop again
+    assert math.degrees(dyn.angles_rad[1]) == pytest.approx(44.0)
 
 
 def test_garbage_from_host_is_counted_and_flagged() -> None:
