@@ -11,7 +11,7 @@ from __future__ import annotations
 import math
 import zlib
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -44,6 +44,15 @@ class BandNoise:
     freqs_hz: FloatArray
     amps: FloatArray
     phases_rad: FloatArray
+    # For one instant at a time (hundreds of times a simulated second): 2 pi f, and the amplitudes
+    # of the value and of the rate, computed once.
+    _omega: FloatArray = field(init=False, repr=False)
+    _amps_by_order: tuple[FloatArray, FloatArray] = field(init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        omega = 2.0 * math.pi * np.asarray(self.freqs_hz, dtype=float)
+        object.__setattr__(self, "_omega", omega)
+        object.__setattr__(self, "_amps_by_order", (np.asarray(self.amps, dtype=float), self.amps * omega))
 
     @property
     def n_channels(self) -> int:
@@ -62,9 +71,12 @@ class BandNoise:
         """The ``order``-th time derivative at ``t_s`` (same shapes as :meth:`__call__`)."""
         if isinstance(t_s, float | int):
             # The simulator asks for one instant hundreds of times a second: skip the batching.
-            omega = 2.0 * math.pi * self.freqs_hz
-            arg = omega * float(t_s) + self.phases_rad + order * (math.pi / 2.0)
-            return np.sum(self.amps * omega**order * np.sin(arg), axis=1)
+            arg = self._omega * float(t_s) + self.phases_rad
+            if order == 0:
+                return np.einsum("ij,ij->i", self._amps_by_order[0], np.sin(arg))
+            if order == 1:
+                return np.einsum("ij,ij->i", self._amps_by_order[1], np.cos(arg))
+            return np.sum(self.amps * self._omega**order * np.sin(arg + order * (math.pi / 2.0)), axis=1)
         return evaluate_together(t_s, [(self, order)])[0]
 
     def filtered(self, response: Callable[[NDArray[np.complex128]], NDArray[np.complex128]]) -> BandNoise:
