@@ -8,7 +8,7 @@ patch around the last sharp detection, warps it by the rotation-only homography
 ``H = K R_now^T R_then K^-1`` (a far scene seen from a turning camera), smears it with the
 predicted motion blur, and finds it in the new frame by normalised cross-correlation at reduced
 scale. What the rotation and the camera's displacement do not explain is the last match's
-offset, carried to the next frame as a hint (its rate is not: measured over five paper-field
+offset, carried to the next frame as a hint (its rate is not: measured in three paper-field
 flights it made the tails of the prediction error worse, not better; see docs/vision.md).
 
 A match is a measurement of where the landmark's centre is, not an estimate from a model: its
@@ -135,7 +135,6 @@ class TemplateMatcher:
         self.max_age_ns = int(max_age_ns)
         self._template: _Template | None = None
         self._offset_px = (0.0, 0.0)  # match offset at the last hit (what the prediction misses)
-        self._last_hit_ns = 0
         self._misses = 0
         self._last_match_H: Array | None = None  # reference frame -> the last matched frame
         self._last_match_t_ns = 0
@@ -176,7 +175,6 @@ class TemplateMatcher:
             detection.marker_id,
             detection.detector.removesuffix(TEMPLATE_SUFFIX),
         )
-        self._last_hit_ns = detection.t_ns
 
     def carry_forward(self, detection: Detection) -> bool:
         """Make the frame of the last match the reference, keeping the template's sharp pixels.
@@ -202,11 +200,6 @@ class TemplateMatcher:
         self._misses = 0
         self._last_match_H = None
         return True
-
-    def observe_offset(self, t_ns: int, offset_px: tuple[float, float]) -> None:
-        """A hit's offset from the prediction: the next search starts from it."""
-        self._offset_px = offset_px
-        self._last_hit_ns = t_ns
 
     def _search_px(self, misses: int) -> float:
         """After misses the prediction is less sure: search wider (up to five times)."""
@@ -314,7 +307,8 @@ class TemplateMatcher:
         move = (hint[0] + shift[0], hint[1] + shift[1])
         self._last_match_H = np.array([[1.0, 0.0, move[0]], [0.0, 1.0, move[1]], [0.0, 0.0, 1.0]]) @ H_ref
         self._last_match_t_ns = t_ns
-        self.observe_offset(t_ns, (hint[0] + shift[0], hint[1] + shift[1]))
+        # The next search starts from this hit's offset from the prediction.
+        self._offset_px = move
         return Detection(
             t_ns=t_ns,
             center_px=(float(center[0]), float(center[1])),
