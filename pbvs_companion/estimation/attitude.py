@@ -509,9 +509,8 @@ class AhrsEstimator:
         self._update_bias(
             R_mag,
             accel,
-            horizontal,
+            None if flags.magnetic_recovery else horizontal,
             accel_used and not flags.acceleration_recovery,
-            mag_used and not flags.magnetic_recovery,
             dt_s,
         )
         self._aided_s += dt_s
@@ -535,9 +534,9 @@ class AhrsEstimator:
         accel: NDArray[np.float64],
         horizontal: NDArray[np.float64] | None,
         accel_used: bool,
-        mag_used: bool,
         dt_s: float,
     ) -> None:
+        """``horizontal``: the measured field in the output's frame, None where the magnetometer is not to be learned from."""
         ki = self.config.bias_gain_per_s2
         if self._aided_s < self.config.bias_acquire_s:
             ki *= self.config.bias_acquire_factor
@@ -549,7 +548,7 @@ class AhrsEstimator:
             # up x (0, 0, -1), written out: np.cross costs more than the rest of this update.
             error_n[0] -= up_meas_n[1]
             error_n[1] += up_meas_n[0]
-        if mag_used and horizontal is not None:
+        if horizontal is not None:
             norm = math.hypot(horizontal[0], horizontal[1])
             if norm > 0.0:
                 error_n += np.array([0.0, 0.0, -horizontal[1] / norm])

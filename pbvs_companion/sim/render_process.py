@@ -42,7 +42,8 @@ from pbvs_companion.vision.render import RenderedFrame, Scene, render_frame
 DEFAULT_SLOTS = 8
 _START_TIMEOUT_S = 120.0
 _STOP_TIMEOUT_S = 2.0
-_WORKER_NICE = 10
+# In virtual time the clock waits for the renderer, so it runs below the daemon (simulate()).
+WORKER_NICE = 10
 
 
 def _frame_ring(fd: int, slots: int, height_px: int, width_px: int) -> tuple[mmap.mmap, NDArray[np.uint8]]:
@@ -103,7 +104,7 @@ class RenderProcess:
     """
 
     def __init__(
-        self, scene: Scene, camera: PinholeCamera, *, slots: int = DEFAULT_SLOTS, nice: int = _WORKER_NICE
+        self, scene: Scene, camera: PinholeCamera, *, slots: int = DEFAULT_SLOTS, nice: int = WORKER_NICE
     ) -> None:
         self.scene = scene
         self.camera = camera

@@ -46,7 +46,7 @@ from pbvs_companion.sim.camera_source import SimCamera
 from pbvs_companion.sim.clock import run as run_virtual
 from pbvs_companion.sim.fc_truth import FcTruthFeed, FcTruthSource
 from pbvs_companion.sim.gnss import GnssModel
-from pbvs_companion.sim.render_process import RenderProcess
+from pbvs_companion.sim.render_process import WORKER_NICE, RenderProcess
 from pbvs_companion.sim.report import RunTrace, build_report
 from pbvs_companion.sim.scenario import Scenario, daemon_sections
 from pbvs_companion.sim.vehicle import VehicleTruth
@@ -288,10 +288,10 @@ async def simulate(options: SimOptions) -> SimResult:
     )
     # The render worker before any device: its start blocks the loop for a second or more, which
     # in real time (an external FC) would stall the gimbal link and the FC link already running.
-    # In virtual time the world renders in what the daemon leaves (nice 10: the clock waits for
+    # In virtual time the world renders in what the daemon leaves (niced: the clock waits for
     # it); in real time nothing waits, and a starved renderer would lose the camera's frames.
     realtime = vclock is None or vclock.realtime
-    renderer = RenderProcess(_scene(scenario), camera, nice=0 if realtime else 10)
+    renderer = RenderProcess(_scene(scenario), camera, nice=0 if realtime else WORKER_NICE)
     with work_guard():
         renderer.start()
     try:
