@@ -266,6 +266,16 @@ def test_a_refined_board_is_right_or_not_given(blur_px, blur_angle_rad, corner_n
         assert abs(_range_error(refined, truth)) < 0.015
 
 
+@pytest.mark.xfail(
+    strict=True,
+    reason="known weakness: under 8 px of smear at 0.25 rad the refined corners converge wrong in scale "
+    "and the board is taken with its range 20 % off (hypothesis found it; 1 of 357 grid points, 8.5 px at 1.0 rad, "
+    "fails alike); see docs/vision.md",
+)
+def test_a_board_smeared_8_px_at_a_shallow_angle_is_refined_right_or_not_given():
+    test_a_refined_board_is_right_or_not_given.hypothesis.inner_test(8.0, 0.25, 0.0, 0)
+
+
 @pytest.mark.parametrize("shift_squares", [(1.0, 0.0), (0.0, 1.0), (-1.0, 0.0), (0.0, -1.0), (0.5, 0.0)])
 def test_a_prediction_off_by_a_square_is_not_refined_into_a_board(shift_squares):
     # Shifted by one square the grid's corners still land on corners, and all but its outer row
