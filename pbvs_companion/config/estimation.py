@@ -131,10 +131,17 @@ class FilterConfig(Section):
     reset_after_rejections: int = Field(default=8, ge=2, le=1000, description="consecutive gate rejections")
     max_fix_age_s: float = Field(default=0.5, gt=0.0, le=10.0, description="older fixes are dropped")
     error_correlation_s: float = Field(
-        default=0.25,
+        default=0.05,
         ge=0.0,
         le=60.0,
-        description="fix errors (attitude, height) are this correlated in time: at most one fix's information per interval",
+        description="the rest of the fix errors (tilt, pixel) are this correlated in time: at most one fix's "
+        "information per interval",
+    )
+    slow_error_correlation_s: float = Field(
+        default=5.0,
+        ge=0.0,
+        le=600.0,
+        description="the azimuth's and height's errors wander over this time: the reported covariance carries them (0 = off)",
     )
     velocity_aiding: Literal["off", "fc_velocity"] = Field(
         default="fc_velocity",

@@ -43,7 +43,9 @@ class VisionConfig(Section):
     )
     template_min_score: float = Field(default=0.5, ge=0.0, le=1.0, description="normalised cross-correlation")
     template_search_px: float = Field(default=40.0, ge=4.0, le=500.0, description="search beyond the prediction")
-    template_sigma_px: float = Field(default=1.0, gt=0.0, le=50.0, description="1-sigma of a matched centre, per axis")
+    template_sigma_px: float = Field(
+        default=1.0, gt=0.0, le=50.0, description="1-sigma of a matched or refined centre, per axis"
+    )
     refine_max_blur_px: float = Field(
         default=10.0, ge=0.0, le=1000.0, description="a match this sharp has its board corners refined (0 = never)"
     )

@@ -181,8 +181,12 @@ class EstimationPipeline:
         return landmark
 
     def center_sigma_px(self, detection: Detection) -> float:
-        """A matched centre (through a smeared frame) is less sure than a detected one."""
-        if detection.matched:
+        """A centre found through a smeared frame is less sure than a detected one.
+
+        That is a match, or a match whose corners were then refined (``size_sigma_rel`` set): under
+        6-10 px of smear from a prediction a pixel off, refined centres were up to 1.5 px out.
+        """
+        if detection.matched or detection.size_sigma_rel is not None:
             return self.config.vision.template_sigma_px
         return self.config.vision.center_sigma_px
 

@@ -71,4 +71,5 @@ def compute_fix(
         east_m=result.east_m,
         cov_ne_m2=(float(cov[0, 0]), float(cov[0, 1]), float(cov[1, 0]), float(cov[1, 1])),
         sigma_alt_m=height.sigma_m,
+        slow_ne_m=None if result.slow_ne_m is None else tuple(float(v) for v in result.slow_ne_m.ravel()),  # type: ignore[arg-type]
     )

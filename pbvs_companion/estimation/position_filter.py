@@ -10,6 +10,12 @@ coast, and keeps NIS (and NEES against a given truth) for consistency checks.
 A velocity measured elsewhere (the flight controller's inertial EKF) can come with a fix: it is
 fused with it, gated on its own, so that the manoeuvres the constant-velocity model cannot
 foresee no longer make the estimate lag behind the fixes.
+
+Part of a fix's error does not average out over the filter's memory: the azimuth's and the
+height's errors hold for seconds (``Fix.slow_ne_m``). The estimate is the filter's; the covariance
+it reports (and NEES) is a consider analysis of that filter: the joint covariance of its error and
+of those two slow errors, each a first-order Gauss-Markov process of unit variance in its own
+sigmas with ``slow_error_correlation_s``, propagated through the gains the filter really used.
 """
 
 from __future__ import annotations
@@ -76,6 +82,11 @@ class PositionFilter:
         self._consecutive_rejections = 0
         self._alt_m = ref_alt_m
         self._sigma_alt_m = _NO_ALT_SIGMA_M
+        # The consider analysis: the filter error's covariance (reported), its cross-covariance
+        # with the two slow errors (in their sigmas) and theirs.
+        self._P_err = np.zeros((self.dim, self.dim))
+        self._P_err_slow = np.zeros((self.dim, 2))
+        self._P_slow = np.eye(2)
 
     @property
     def initialised(self) -> bool:
@@ -90,10 +101,15 @@ class PositionFilter:
     def covariance(self) -> NDArray[np.float64]:
         return self.kf.P.copy()
 
+    @property
+    def error_covariance(self) -> NDArray[np.float64]:
+        """The covariance the filter reports: its own, with the slow fix errors it cannot average."""
+        return self._P_err.copy()
+
     def nees(self, true_state: NDArray[np.float64]) -> float:
-        """Normalized estimation error squared against a true state of the same layout."""
+        """Normalized estimation error squared (against the reported covariance) of a true state."""
         err = self.kf.x.ravel() - np.asarray(true_state, dtype=float)
-        return float(err @ np.linalg.solve(self.kf.P, err))
+        return float(err @ np.linalg.solve(self._P_err, err))
 
     def _transition(self, dt_s: float) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         n = self.axes
@@ -105,6 +121,36 @@ class PositionFilter:
         Q[:n, n:] = Q[n:, :n] = q * dt_s**2 / 2.0 * np.eye(n)
         Q[n:, n:] = q * dt_s * np.eye(n)
         return F, Q
+
+    def _slow(self, fix: Fix) -> NDArray[np.float64]:
+        """The fix's displacement per sigma of its slow errors, shape (axes, 2); zero when off or unknown."""
+        G = np.zeros((self.axes, 2))
+        if fix.slow_ne_m is not None and self.config.slow_error_correlation_s > 0.0:
+            slow = np.asarray(fix.slow_ne_m, dtype=float).reshape(2, 2)
+            R_ne = np.asarray(fix.cov_ne_m2, dtype=float).reshape(2, 2)
+            # A slow part larger than the whole covariance is garbage: not believed.
+            if np.all(np.isfinite(slow)) and np.linalg.eigvalsh(R_ne - slow @ slow.T)[0] >= -1e-9 * np.trace(R_ne):
+                G[:2] = slow
+        return G
+
+    def _consider_predict(self, F: NDArray[np.float64], Q: NDArray[np.float64], dt_s: float) -> None:
+        keep = (
+            math.exp(-dt_s / self.config.slow_error_correlation_s) if self.config.slow_error_correlation_s > 0 else 0.0
+        )
+        self._P_err = F @ self._P_err @ F.T + Q
+        self._P_err_slow = keep * (F @ self._P_err_slow)
+        self._P_slow = keep * keep * self._P_slow + (1.0 - keep * keep) * np.eye(2)
+
+    def _consider_update(
+        self, K: NDArray[np.float64], H: NDArray[np.float64], R_fast: NDArray[np.float64], G: NDArray[np.float64]
+    ) -> None:
+        # error+ = (I - K H) error + K G slow + K noise, for the measurement z = H x + G slow + noise.
+        A = np.eye(self.dim) - K @ H
+        KG = K @ G
+        cross = A @ self._P_err_slow @ KG.T
+        P = A @ self._P_err @ A.T + cross + cross.T + KG @ self._P_slow @ KG.T + K @ R_fast @ K.T
+        self._P_err = 0.5 * (P + P.T)
+        self._P_err_slow = A @ self._P_err_slow + KG @ self._P_slow
 
     def _measurement(self, fix: Fix) -> tuple[NDArray[np.float64], NDArray[np.float64]] | None:
         north, east = local_ne_m(self.ref_lat_deg, self.ref_lon_deg, fix.lat_deg, fix.lon_deg)
@@ -127,6 +173,11 @@ class PositionFilter:
         P[:n, :n] = R
         P[n:, n:] = self.config.initial_velocity_sigma_m_s**2 * np.eye(n)
         self.kf.P = P
+        # The first estimate is the fix: its error is the fix's, slow part included.
+        G = self._slow(fix)
+        self._P_err = P.copy()
+        self._P_err_slow = np.zeros((self.dim, 2))
+        self._P_err_slow[:n] = G @ self._P_slow
         self.t_ns = fix.t_ns
         self._last_accept_t_ns = fix.t_ns
         self._last_velocity_t_ns = None
@@ -169,8 +220,10 @@ class PositionFilter:
             self._initialise(fix, z, R)
             self.counters.accepted += 1
             return Outcome.RESET
-        F, Q = self._transition((fix.t_ns - self.t_ns) * 1e-9)
+        step_s = (fix.t_ns - self.t_ns) * 1e-9
+        F, Q = self._transition(step_s)
         self.kf.predict(F=F, Q=Q)
+        self._consider_predict(F, Q, step_s)
         self.t_ns = fix.t_ns
         H = self.kf.H
         y = z - (H @ self.kf.x).ravel()
@@ -194,6 +247,8 @@ class PositionFilter:
         dt_s = (fix.t_ns - self._last_accept_t_ns) * 1e-9
         inflation = max(1.0, self.config.error_correlation_s / dt_s) if dt_s > 0.0 else 1.0
         self.kf.update(z.reshape(-1, 1), R=R * inflation)  # filterpy's update is the Joseph form
+        G = self._slow(fix)
+        self._consider_update(self.kf.K, H, (R - G @ G.T) * inflation, G)
         if velocity_m_s is not None:
             self._update_velocity(fix.t_ns, np.asarray(velocity_m_s, dtype=float)[: self.axes])
         self.counters.accepted += 1
@@ -223,16 +278,17 @@ class PositionFilter:
         elif self._last_velocity_t_ns is not None:
             return
         self.kf.update(velocity_m_s.reshape(-1, 1), R=R, H=H)
+        self._consider_update(self.kf.K, H, R, np.zeros((n, 2)))
         self._last_velocity_t_ns = t_ns
         self.counters.velocity_accepted += 1
 
     def predicted(self, t_ns: int) -> tuple[NDArray[np.float64], NDArray[np.float64]] | None:
-        """State and covariance propagated to ``t_ns`` (not stored), or None when uninitialised."""
+        """State and (reported) covariance propagated to ``t_ns`` (not stored), or None when uninitialised."""
         if self.t_ns is None:
             return None
         F, Q = self._transition(max(0.0, (t_ns - self.t_ns) * 1e-9))
         x = F @ self.kf.x
-        P = F @ self.kf.P @ F.T + Q
+        P = F @ self._P_err @ F.T + Q
         return x.ravel(), P
 
     def estimate(self, t_ns: int, *, beyond_coast_limit: bool = False) -> PositionEstimate | None:

@@ -41,6 +41,10 @@ class LocateResult:
     bearing_from_landmark_rad: float
     cov_ne_m2: NDArray[np.float64] | None
     model: GeodesyModel
+    # The fix's north/east displacement (m) per 1-sigma error of the azimuth (column 0) and of the
+    # height's own part (column 1), shape (2, 2): the inputs whose errors wander over seconds and
+    # which averaging fixes cannot remove. Their share of ``cov_ne_m2`` is ``slow @ slow.T``.
+    slow_ne_m: NDArray[np.float64] | None = None
 
 
 def locate(
@@ -85,7 +89,7 @@ def locate(
     look_rad = math.atan2(-los.east_m, -los.north_m)
     lat, lon, bearing = landmark_to_uav(landmark_lat_deg, landmark_lon_deg, range_m, look_rad, model)
 
-    cov = None
+    cov = slow = None
     if sigmas is not None:
         cov_local = ne_covariance(
             los.jacobian_ne,
@@ -102,6 +106,7 @@ def locate(
         c, s = math.cos(gamma), math.sin(gamma)
         rot = np.array([[c, -s], [s, c]])
         cov = rot @ cov_local @ rot.T
+        slow = rot @ (np.asarray(los.jacobian_ne)[:, 2:4] * np.array([sigmas.azimuth_rad, sigmas.height_m]))
     return LocateResult(
         lat_deg=lat,
         lon_deg=lon,
@@ -112,4 +117,5 @@ def locate(
         bearing_from_landmark_rad=bearing,
         cov_ne_m2=cov,
         model=model,
+        slow_ne_m=slow,
     )

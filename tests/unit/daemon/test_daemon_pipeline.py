@@ -300,3 +300,14 @@ def test_a_refined_boards_size_uncertainty_sets_its_range_sigma(monkeypatch) -> 
     assert range_refined == range_fit
     assert sigma_refined >= 0.02 * range_refined
     assert sigma_fit < 0.5 * sigma_refined
+
+
+def test_a_centre_found_through_a_smear_is_less_sure_than_a_detected_one() -> None:
+    pipeline = _pipeline(_config() | {"vision": {"center_sigma_px": 0.3, "template_sigma_px": 1.2}})
+    corners = ((0.0, 0.0), (1.0, 0.0), (1.0, 1.0), (0.0, 1.0))
+    detected = Detection(0, (0.5, 0.5), corners, 3, 1.0, "chessboard")
+    matched = dataclasses.replace(detected, detector="chessboard+template")
+    refined = dataclasses.replace(detected, size_sigma_rel=0.005)  # a match whose corners were refined
+    assert pipeline.center_sigma_px(detected) == 0.3
+    assert pipeline.center_sigma_px(matched) == 1.2
+    assert pipeline.center_sigma_px(refined) == 1.2

@@ -6,6 +6,8 @@ import math
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from pbvs_companion.config.estimation import FilterConfig
 from pbvs_companion.estimation.chi2 import chi2_cdf, chi2_ppf
@@ -172,3 +174,81 @@ def test_a_velocity_at_odds_with_the_fixes_is_rejected_and_changes_nothing() -> 
     assert wrong == pytest.approx(alone, rel=0.05)
     filt.update(_fix(20.1, 0.0, 0.0), np.array([math.nan, 0.0, 0.0]))
     assert filt.counters.velocity_rejected > 500
+
+
+def _slow_fix(t_s: float, z: np.ndarray, R: np.ndarray, slow: np.ndarray | None) -> Fix:
+    lat, lon = offset_ne_to_geodetic(REF[0], REF[1], float(z[0]), float(z[1]))
+    return Fix(
+        round(t_s * 1e9),
+        0,
+        lat,
+        lon,
+        13.5,
+        float(z[0]),
+        float(z[1]),
+        tuple(float(v) for v in R.ravel()),  # type: ignore[arg-type]
+        0.2,
+        None if slow is None else tuple(float(v) for v in slow.ravel()),  # type: ignore[arg-type]
+    )
+
+
+def test_slow_fix_errors_are_carried_by_the_reported_covariance() -> None:
+    # 30 fixes/s whose error is mostly a bias wandering over 5 s (azimuth and height) and a little
+    # white noise. The filter's own covariance averages the bias away (NEES far above the ideal 4);
+    # the reported one, the consider analysis, keeps it. The truth flies straight and level, as
+    # the filter's small process noise says.
+    config = FilterConfig(accel_psd_m2_s3=0.01, error_correlation_s=0.0, slow_error_correlation_s=5.0)
+    rng = np.random.default_rng(7)
+    slow = np.array([[0.3, 0.05], [-0.1, 0.2]])  # m per sigma of each slow error
+    R = slow @ slow.T + 0.1**2 * np.eye(2)
+    rate_hz, runs, steps = 30.0, 60, 300
+    keep = math.exp(-1.0 / (rate_hz * 5.0))
+    reported, own = [], []
+    for _ in range(runs):
+        filt = PositionFilter(config, *REF)
+        pos0, vel = rng.uniform(-10.0, 10.0, 2), rng.normal(0.0, 1.0, 2)
+        bias = rng.normal(size=2)
+        for k in range(steps):
+            t = k / rate_hz
+            bias = keep * bias + math.sqrt(1.0 - keep * keep) * rng.normal(size=2)
+            truth = np.concatenate([pos0 + vel * t, vel])
+            z = truth[:2] + slow @ bias + rng.normal(0.0, 0.1, 2)
+            assert filt.update(_slow_fix(t, z, R, slow)) in (Outcome.INITIALISED, Outcome.ACCEPTED)
+            if k >= steps // 2:
+                err = filt.state - truth
+                reported.append(filt.nees(truth))
+                own.append(float(err @ np.linalg.solve(filt.kf.P, err)))
+    assert 3.0 < float(np.mean(reported)) < 5.5, np.mean(reported)
+    assert float(np.mean(own)) > 15.0, np.mean(own)
+
+
+@settings(max_examples=25, deadline=None)
+@given(seed=st.integers(0, 10_000), slow_share=st.floats(0.0, 1.0))
+def test_the_slow_errors_change_the_reported_covariance_not_the_estimate(seed: int, slow_share: float) -> None:
+    # The estimate is the filter's own; only its reported covariance (and NEES) considers them.
+    rng = np.random.default_rng(seed)
+    plain = PositionFilter(FilterConfig(), *REF)
+    considered = PositionFilter(FilterConfig(), *REF)
+    t = 0.0
+    for _ in range(40):
+        t += rng.uniform(0.01, 0.3)
+        A = rng.normal(0.0, 0.3, (2, 2))
+        slow = math.sqrt(slow_share) * A
+        R = A @ A.T + 0.05**2 * np.eye(2)
+        z = rng.normal(0.0, 0.5, 2)
+        velocity = rng.normal(0.0, 0.2, 3) if rng.random() < 0.5 else None
+        assert plain.update(_slow_fix(t, z, R, None), velocity) == considered.update(_slow_fix(t, z, R, slow), velocity)
+        np.testing.assert_allclose(considered.state, plain.state, rtol=0, atol=1e-12)
+        # Without a slow part the consider analysis is the filter's own (Joseph-form) covariance.
+        np.testing.assert_allclose(plain.error_covariance, plain.kf.P, rtol=1e-9, atol=1e-12)
+
+
+def test_a_slow_part_larger_than_the_fix_covariance_is_not_believed() -> None:
+    plain = PositionFilter(FilterConfig(), *REF)
+    garbage = PositionFilter(FilterConfig(), *REF)
+    R = 0.2**2 * np.eye(2)
+    for k in range(10):
+        z = np.array([0.01 * k, 0.0])
+        plain.update(_slow_fix(0.1 * k, z, R, None))
+        garbage.update(_slow_fix(0.1 * k, z, R, np.diag([0.3, 0.1])))
+    np.testing.assert_allclose(garbage.error_covariance, plain.error_covariance, rtol=1e-12)

@@ -94,3 +94,25 @@ def test_a_height_from_ranges_cancels_most_of_the_tilts_radial_error(tilt_deg):
     assert plain.cov_ne_m2 is not None
     assert math.sqrt(fix.cov_ne_m2[0, 0]) == pytest.approx(height_m * sigma_tilt, rel=1e-6)
     assert math.sqrt(plain.cov_ne_m2[0, 0]) == pytest.approx(height_m * sigma_tilt / math.cos(tilt) ** 2, rel=1e-6)
+
+
+@pytest.mark.parametrize(("tilt_deg", "azimuth_deg"), [(30.0, 10.0), (70.0, 200.0), (77.0, -45.0)])
+def test_the_slow_part_of_a_fix_is_its_azimuth_and_height_share(tilt_deg, azimuth_deg):
+    tilt, az = math.radians(tilt_deg), math.radians(azimuth_deg)
+    slow_only = Sigmas(azimuth_rad=math.radians(0.4), height_m=0.1)
+    fix = locate(26.05, 119.2, 10.0, 5.0, tilt, az, sigmas=slow_only)
+    assert fix.slow_ne_m is not None
+    assert fix.cov_ne_m2 is not None
+    np.testing.assert_allclose(fix.slow_ne_m @ fix.slow_ne_m.T, fix.cov_ne_m2, rtol=1e-9, atol=1e-15)
+    # An azimuth error moves the fix across the line of sight, a height error along it (on axis).
+    across, along = fix.slow_ne_m[:, 0], fix.slow_ne_m[:, 1]
+    assert abs(across @ along) < 1e-9 * np.linalg.norm(across) * np.linalg.norm(along)
+    assert np.linalg.norm(along) == pytest.approx(math.tan(tilt) * 0.1, rel=1e-6)
+    # With every input uncertain the rest of the covariance (tilt, roll, pixel) stays positive.
+    everything = Sigmas(
+        tilt_rad=math.radians(0.3), azimuth_rad=math.radians(0.4), roll_rad=0.01, height_m=0.1, pixel_px=1.0
+    )
+    full = locate(26.05, 119.2, 10.0, 5.0, tilt, az, pixel_px=(1000.0, 600.0), intrinsics=INTRINSICS, sigmas=everything)
+    assert full.slow_ne_m is not None
+    assert full.cov_ne_m2 is not None
+    assert np.linalg.eigvalsh(full.cov_ne_m2 - full.slow_ne_m @ full.slow_ne_m.T)[0] > 0.0
