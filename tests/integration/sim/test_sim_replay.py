@@ -73,11 +73,17 @@ def test_replay_with_a_changed_config_changes_the_report(flight) -> None:
     skewed = replay_file(path, override={"site": {"declination": {"source": "fixed", "fixed_deg": -3.0}}}).report
     assert skewed["error_radius_m"]["mean"] > baseline["error_radius_m"]["mean"] + 0.2
     assert skewed["replay"]["vs_recorded_m"]["median"] > 0.2
-    # Ten times the position filter's process noise: a wider predicted sigma, the same fixes.
+    # Ten times the position filter's process noise: a wider predicted sigma, the same fixes (by
+    # 4 % only: most of the sigma is the fixes' slow errors, which the filter cannot average).
     psd = FilterConfig().accel_psd_m2_s3 * 10.0
     loose = replay_file(path, override={"estimation": {"filter": {"accel_psd_m2_s3": psd}}}).report
-    assert loose["predicted_sigma_m"] > baseline["predicted_sigma_m"] * 1.1
+    assert loose["predicted_sigma_m"] > baseline["predicted_sigma_m"]
     assert loose["replay"]["fixes"] == baseline["replay"]["fixes"]
+    # Without the slow errors' consider term the filter claims more than it knows: a narrower
+    # predicted sigma from the same fixes (measured 0.47x).
+    naive = replay_file(path, override={"estimation": {"filter": {"slow_error_correlation_s": 0.0}}}).report
+    assert naive["predicted_sigma_m"] < baseline["predicted_sigma_m"] * 0.9
+    assert naive["replay"]["fixes"] == baseline["replay"]["fixes"]
 
 
 def test_a_recording_without_truth_is_scored_against_gnss(flight, tmp_path: Path) -> None:
