@@ -131,17 +131,23 @@ class FilterConfig(Section):
     reset_after_rejections: int = Field(default=8, ge=2, le=1000, description="consecutive gate rejections")
     max_fix_age_s: float = Field(default=0.5, gt=0.0, le=10.0, description="older fixes are dropped")
     error_correlation_s: float = Field(
-        default=0.05,
+        default=0.25,
         ge=0.0,
         le=60.0,
-        description="the rest of the fix errors (tilt, pixel) are this correlated in time: at most one fix's "
-        "information per interval",
+        description="the filter's smoothing: at most one fix's information per interval in its gains",
     )
     slow_error_correlation_s: float = Field(
         default=5.0,
         ge=0.0,
         le=600.0,
-        description="the azimuth's and height's errors wander over this time: the reported covariance carries them (0 = off)",
+        description="the azimuth's and height's errors wander over this time: the reported covariance carries them "
+        "(0 = off: the filter's own covariance is reported)",
+    )
+    fast_error_correlation_s: float = Field(
+        default=0.05,
+        ge=0.0,
+        le=60.0,
+        description="the rest of a fix's error (tilt, pixel) decorrelates over this time, as the reported covariance counts it",
     )
     velocity_aiding: Literal["off", "fc_velocity"] = Field(
         default="fc_velocity",

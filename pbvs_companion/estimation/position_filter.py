@@ -248,6 +248,12 @@ class PositionFilter:
         inflation = max(1.0, self.config.error_correlation_s / dt_s) if dt_s > 0.0 else 1.0
         self.kf.update(z.reshape(-1, 1), R=R * inflation)  # filterpy's update is the Joseph form
         G = self._slow(fix)
+        if G.any():
+            # The filter smooths over error_correlation_s; the fix's error without its slow part
+            # decorrelates faster, and that is what the reported covariance counts. (A fix that
+            # does not split its error is counted as the filter's gains count it.)
+            fast_s = self.config.fast_error_correlation_s
+            inflation = max(1.0, fast_s / dt_s) if dt_s > 0.0 else 1.0
         self._consider_update(self.kf.K, H, (R - G @ G.T) * inflation, G)
         if velocity_m_s is not None:
             self._update_velocity(fix.t_ns, np.asarray(velocity_m_s, dtype=float)[: self.axes])

@@ -197,7 +197,9 @@ def test_slow_fix_errors_are_carried_by_the_reported_covariance() -> None:
     # white noise. The filter's own covariance averages the bias away (NEES far above the ideal 4);
     # the reported one, the consider analysis, keeps it. The truth flies straight and level, as
     # the filter's small process noise says.
-    config = FilterConfig(accel_psd_m2_s3=0.01, error_correlation_s=0.0, slow_error_correlation_s=5.0)
+    config = FilterConfig(
+        accel_psd_m2_s3=0.01, error_correlation_s=0.0, slow_error_correlation_s=5.0, fast_error_correlation_s=0.0
+    )
     rng = np.random.default_rng(7)
     slow = np.array([[0.3, 0.05], [-0.1, 0.2]])  # m per sigma of each slow error
     R = slow @ slow.T + 0.1**2 * np.eye(2)
@@ -227,7 +229,7 @@ def test_slow_fix_errors_are_carried_by_the_reported_covariance() -> None:
 def test_the_slow_errors_change_the_reported_covariance_not_the_estimate(seed: int, slow_share: float) -> None:
     # The estimate is the filter's own; only its reported covariance (and NEES) considers them.
     rng = np.random.default_rng(seed)
-    plain = PositionFilter(FilterConfig(), *REF)
+    plain = PositionFilter(FilterConfig(slow_error_correlation_s=0.0), *REF)
     considered = PositionFilter(FilterConfig(), *REF)
     t = 0.0
     for _ in range(40):
@@ -239,12 +241,12 @@ def test_the_slow_errors_change_the_reported_covariance_not_the_estimate(seed: i
         velocity = rng.normal(0.0, 0.2, 3) if rng.random() < 0.5 else None
         assert plain.update(_slow_fix(t, z, R, None), velocity) == considered.update(_slow_fix(t, z, R, slow), velocity)
         np.testing.assert_allclose(considered.state, plain.state, rtol=0, atol=1e-12)
-        # Without a slow part the consider analysis is the filter's own (Joseph-form) covariance.
+        # Switched off, the reported covariance is the filter's own (Joseph-form) one.
         np.testing.assert_allclose(plain.error_covariance, plain.kf.P, rtol=1e-9, atol=1e-12)
 
 
 def test_a_slow_part_larger_than_the_fix_covariance_is_not_believed() -> None:
-    plain = PositionFilter(FilterConfig(), *REF)
+    plain = PositionFilter(FilterConfig(), *REF)  # fixes without a slow part
     garbage = PositionFilter(FilterConfig(), *REF)
     R = 0.2**2 * np.eye(2)
     for k in range(10):
