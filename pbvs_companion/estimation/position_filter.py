@@ -15,7 +15,8 @@ Part of a fix's error does not average out over the filter's memory: the azimuth
 height's errors hold for seconds (``Fix.slow_ne_m``). The estimate is the filter's; the covariance
 it reports (and NEES) is a consider analysis of that filter: the joint covariance of its error and
 of those two slow errors, each a first-order Gauss-Markov process of unit variance in its own
-sigmas with ``slow_error_correlation_s``, propagated through the gains the filter really used.
+sigmas with ``slow_error_correlation_s``, propagated through the gains the filter really used;
+the rest of the fix's error counts as decorrelating over ``fast_error_correlation_s``.
 """
 
 from __future__ import annotations
