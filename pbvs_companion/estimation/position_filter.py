@@ -37,6 +37,11 @@ from pbvs_companion.model.geodesy import local_ne_m, offset_ne_to_geodetic
 _NO_ALT_SIGMA_M = 10.0  # reported when the fixes carry no altitude uncertainty
 
 
+def _inflation(correlation_s: float, dt_s: float) -> float:
+    """How many fixes ``dt_s`` apart share one fix's information over ``correlation_s`` (at least 1)."""
+    return max(1.0, correlation_s / dt_s) if dt_s > 0.0 else 1.0
+
+
 class Outcome(enum.Enum):
     """What :meth:`PositionFilter.update` did with a fix."""
 
@@ -246,16 +251,13 @@ class PositionFilter:
         # too sure of itself. Spread one fix's information over the correlation time instead;
         # the gate above still judges each fix by its own covariance.
         dt_s = (fix.t_ns - self._last_accept_t_ns) * 1e-9
-        inflation = max(1.0, self.config.error_correlation_s / dt_s) if dt_s > 0.0 else 1.0
-        self.kf.update(z.reshape(-1, 1), R=R * inflation)  # filterpy's update is the Joseph form
+        self.kf.update(z.reshape(-1, 1), R=R * _inflation(self.config.error_correlation_s, dt_s))  # Joseph form
         G = self._slow(fix)
-        if G.any():
-            # The filter smooths over error_correlation_s; the fix's error without its slow part
-            # decorrelates faster, and that is what the reported covariance counts. (A fix that
-            # does not split its error is counted as the filter's gains count it.)
-            fast_s = self.config.fast_error_correlation_s
-            inflation = max(1.0, fast_s / dt_s) if dt_s > 0.0 else 1.0
-        self._consider_update(self.kf.K, H, (R - G @ G.T) * inflation, G)
+        # The filter smooths over error_correlation_s; the fix's error without its slow part
+        # decorrelates faster, and that is what the reported covariance counts. (A fix that does
+        # not split its error is counted as the filter's gains count it.)
+        reported_s = self.config.fast_error_correlation_s if G.any() else self.config.error_correlation_s
+        self._consider_update(self.kf.K, H, (R - G @ G.T) * _inflation(reported_s, dt_s), G)
         if velocity_m_s is not None:
             self._update_velocity(fix.t_ns, np.asarray(velocity_m_s, dtype=float)[: self.axes])
         self.counters.accepted += 1
@@ -281,7 +283,7 @@ class PositionFilter:
         # at most one sample's information per correlation time.
         if self._last_velocity_t_ns is not None and t_ns > self._last_velocity_t_ns:
             dt_s = (t_ns - self._last_velocity_t_ns) * 1e-9
-            R = R * max(1.0, self.config.velocity_correlation_s / dt_s)
+            R = R * _inflation(self.config.velocity_correlation_s, dt_s)
         elif self._last_velocity_t_ns is not None:
             return
         self.kf.update(velocity_m_s.reshape(-1, 1), R=R, H=H)
