@@ -54,6 +54,9 @@ class RunResult:
     tilt: AxisStats
     azimuth: AxisStats
     roll: AxisStats
+    # The azimuth while the in-flight hard-iron fit was in use, and from when (None: never).
+    azimuth_fitted: AxisStats | None = None
+    fitted_from_s: float | None = None
 
 
 ExternalAccel = Callable[[float, np.ndarray, np.random.Generator], np.ndarray]
@@ -119,6 +122,8 @@ def run(
     next_ext_ns = start_ns
     errors: list[tuple[float, float, float]] = []
     sigmas: list[tuple[float, float, float]] = []
+    fitted: list[bool] = []
+    fitted_from_s: float | None = None
     set_ext = getattr(est, "set_external_acceleration", None)
     differentiator = VelocityDifferentiator()
     vel_period_ns = round(_NS / fc_velocity_hz) if fc_velocity_hz else None
@@ -164,8 +169,13 @@ def run(
             roll, tilt, az = camera_angles(R_true)
             errors.append((att.tilt_rad - tilt, wrap_pi(att.azimuth_rad - az), wrap_pi(att.roll_rad - roll)))
             sigmas.append((att.sigma_tilt_rad, att.sigma_azimuth_rad, att.sigma_roll_rad))
+            ready = est.hard_iron is not None and est.hard_iron.ready
+            fitted.append(ready)
+            if ready and fitted_from_s is None:
+                fitted_from_s = t_s
     e = np.asarray(errors)
     s = np.asarray(sigmas)
+    f = np.asarray(fitted, dtype=bool)
     return RunResult(
         scenario.name,
         scenario.seed,
@@ -173,6 +183,8 @@ def run(
         _stats(e[:, 0], s[:, 0]),
         _stats(e[:, 1], s[:, 1]),
         _stats(e[:, 2], s[:, 2]),
+        _stats(e[f, 1], s[f, 1]) if f.any() else None,
+        fitted_from_s,
     )
 
 
@@ -228,7 +240,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     names = args.scenario or ["paper-field", "gnss-dropout"]
     print(f"config overrides: {_parse_set(args.set) or 'none'}; external accel: {args.external_accel}")
     print(
-        f"{'scenario':14s} seed | tilt rms/max  nis | az rms/max  nis | roll rms/max  nis   (deg; nis = rms err/sigma)"
+        f"{'scenario':14s} seed | tilt rms/max  nis | az rms/max  nis | roll rms/max  nis | az fitted rms nis from"
+        "   (deg; nis = rms err/sigma; s)"
     )
     for name in names:
         rows = []
@@ -246,7 +259,12 @@ def main(argv: Sequence[str] | None = None) -> int:
             print(
                 f"{r.scenario:14s} {r.seed:4d} | {r.tilt.rms_deg:5.2f} {r.tilt.max_deg:5.2f} {r.tilt.nees_rms:4.2f} |"
                 f" {r.azimuth.rms_deg:5.2f} {r.azimuth.max_deg:5.2f} {r.azimuth.nees_rms:4.2f} |"
-                f" {r.roll.rms_deg:5.2f} {r.roll.max_deg:5.2f} {r.roll.nees_rms:4.2f}"
+                f" {r.roll.rms_deg:5.2f} {r.roll.max_deg:5.2f} {r.roll.nees_rms:4.2f} |"
+                + (
+                    f" {r.azimuth_fitted.rms_deg:5.2f} {r.azimuth_fitted.nees_rms:4.2f} {r.fitted_from_s:5.1f}"
+                    if r.azimuth_fitted is not None and r.fitted_from_s is not None
+                    else "   never fitted"
+                )
             )
         worst = {k: max(getattr(r, k).rms_deg for r in rows) for k in ("tilt", "azimuth", "roll")}
         print(

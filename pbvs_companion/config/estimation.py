@@ -33,6 +33,23 @@ class AttitudeConfig(Section):
     mag_inflight_hard_iron: bool = Field(
         default=True, description="fit the residual hard iron in flight as the gimbal turns (attitude.InflightHardIron)"
     )
+    mag_residual_hard_iron_fraction: float = Field(
+        default=0.006,
+        gt=0.0,
+        le=0.2,
+        description="the hard iron the calibration left, 1-sigma per axis as a fraction of the field: the "
+        "in-flight fit's prior, and so the azimuth sigma before the gimbal has turned (1 % in any direction "
+        "is 0.0058 per axis)",
+    )
+    mag_inflight_min_spread: float = Field(
+        default=0.03,
+        gt=0.0,
+        le=1.0,
+        description="the in-flight fit is used once the field's directions spread this far over two axes "
+        "(the second-largest eigenvalue's square root of their scatter; the stabilisation jitter alone "
+        "reaches 0.03): raise it if the soft-iron calibration is poor, since over a small turn the field on "
+        "an ellipsoid, not a sphere, moves the centre",
+    )
     mag_noise_fraction: float = Field(
         default=0.005,
         gt=0.0,

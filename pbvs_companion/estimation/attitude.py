@@ -59,18 +59,27 @@ class InflightHardIron:
     ``|m|^2 = 2 m.h + k`` (``k = B^2 - |h|^2``, the radius left free so that an error in the
     field's strength cannot bias ``h``) gives the centre. A turn about one axis leaves the centre
     along that axis unobserved; the gimbal turns about the vertical, and an offset along the
-    vertical changes the field's inclination, not its heading. A prior (``prior_fraction`` of the
-    field) holds that component near zero. The fit is used once ``min_samples`` are in and the
-    samples' directions spread over at least two axes (``min_spread``: the second-largest
-    eigenvalue's square root of their direction scatter).
+    vertical changes the field's inclination, not its heading.
+
+    The fit is Bayesian: a prior of ``prior_fraction`` of the field per axis (what the
+    calibration left; the simulator's 1 % in any direction is 0.58 % per axis) is added to the
+    normal equations, and its covariance is the mean squared error about the truth. So the azimuth
+    sigma it gives is this flight's, not a constant over flights: the prior's until the gimbal
+    turns, falling as the turns pin the centre down. The estimate is used once ``min_samples`` are
+    in and the samples' directions spread over two axes (``min_spread``, the second-largest
+    eigenvalue's square root of their direction scatter; 0.03, which the stabilisation jitter
+    reaches in a hover): directions that only the magnetometer's noise spreads carry no
+    information, only a noise that grows with the samples. A centre beyond 4 sigma of the prior is
+    not used: over a small turn a model the samples break (soft iron the calibration left, a
+    disturbance) moves the centre far, as a residual this size does not.
     """
 
     def __init__(
         self,
         *,
-        min_samples: int = 2000,
-        min_spread: float = 0.2,
-        prior_fraction: float = 0.02,
+        min_samples: int = 200,
+        min_spread: float = 0.03,
+        prior_fraction: float = 0.006,
         noise_fraction: float = 0.005,
     ) -> None:
         self.min_samples = int(min_samples)
@@ -80,8 +89,8 @@ class InflightHardIron:
         self.count = 0
         self._N = np.zeros((4, 4))
         self._r = np.zeros(4)
-        self._sum_u = np.zeros(3)
         self._sum_m = np.zeros(3)
+        self._sum_u = np.zeros(3)
         self._sum_uu = np.zeros((3, 3))
         self._field_sq = 0.0
         self.offset_ut = np.zeros(3)
@@ -104,18 +113,25 @@ class InflightHardIron:
         self._sum_uu += np.outer(u, u)
         self._field_sq += norm_sq
         self.count += 1
-        if self.count >= self.min_samples and self.count % 100 == 0:
+        if self.count % 100 == 0:
             self._solve()
 
     def _solve(self) -> None:
         n = self.count
+        field_sq = self._field_sq / n
+        if not self.ready:
+            # Before the fit: the offset is the prior's, zero within prior_fraction of the field.
+            self.offset_cov_ut2 = np.eye(3) * (self.prior_fraction**2 * field_sq)
+        if n < self.min_samples:
+            return
+        # Directions that only the noise spreads give the fit nothing but its own noise: the noise
+        # terms taken out below would leave the prior alone to weigh a random, growing r.
         mean_u = self._sum_u / n
         spread = np.linalg.eigvalsh(self._sum_uu / n - np.outer(mean_u, mean_u))
         if math.sqrt(max(0.0, float(spread[1]))) < self.min_spread:
             return
         # The prior as information in the rows' units: a row's noise is about 2 B sigma_m
         # (sigma_m = noise_fraction B per axis), the prior's sigma prior_fraction B.
-        field_sq = self._field_sq / n
         prior = np.zeros((4, 4))
         prior[:3, :3] = np.eye(3) * (4.0 * self.noise_fraction**2 / self.prior_fraction**2) * field_sq
         # The sample's noise dm is in its row twice, in the regressor 2 m and in |m|^2 (as 2 m.dm):
@@ -133,19 +149,34 @@ class InflightHardIron:
             return
         p = information_inv @ r
         offset = p[:3]
-        if not np.all(np.isfinite(offset)) or float(offset @ offset) > 0.04 * field_sq:
-            return  # beyond 20 % of the field: not a residual, something is wrong
-        self.offset_ut = offset
+        if not np.all(np.isfinite(offset)) or float(offset @ offset) > 16.0 * self.prior_fraction**2 * field_sq:
+            # Beyond 4 sigma of the prior: not this residual but a model the samples break (soft
+            # iron left, a disturbance), which a small turn turns into a large centre.
+            return
         # A row |m|^2 errs by about 2 m.dm: variance 4 B^2 (noise_fraction B)^2.
         row_variance = 4.0 * self.noise_fraction**2 * field_sq * field_sq
-        self.offset_cov_ut2 = row_variance * information_inv[:3, :3]
+        # The mean squared error about the truth, not the solve's nominal inverse: the equations
+        # without the noise terms weigh the rows' noise as (N + prior), hence the sandwich. It also
+        # counts the prior's pull towards zero, which is the whole estimate where nothing is seen.
+        offset_cov = row_variance * (information_inv @ (self._N + prior) @ information_inv)[:3, :3]
+        # With the noise terms taken out the equations are no longer positive by construction; the
+        # prior keeps them so for any real flight, and a fit that is not is not believed.
+        if not float(np.linalg.eigvalsh(offset_cov)[0]) > 0.0:
+            return
+        self.offset_ut = offset
+        self.offset_cov_ut2 = offset_cov
         self.ready = True
+
+    @property
+    def sigma_known(self) -> bool:
+        """The fit's covariance is known (the prior's once the field's strength is): from 100 samples."""
+        return bool(self.offset_cov_ut2.any())
 
     def azimuth_sigma_rad(self, east_mag_c: NDArray[np.float64], horizontal_field_ut: float) -> float:
         """The azimuth 1-sigma the fit's uncertainty causes at this attitude: an offset error moves
         the heading by its component along magnetic east (``east_mag_c``, camera frame) over the
         horizontal field."""
-        if not self.ready or horizontal_field_ut <= 0.0:
+        if not self.sigma_known or horizontal_field_ut <= 0.0:
             return 0.0
         variance = float(east_mag_c @ self.offset_cov_ut2 @ east_mag_c)
         return math.sqrt(max(0.0, variance)) / horizontal_field_ut
@@ -347,7 +378,13 @@ class AhrsEstimator:
         self._aided_s = 0.0
         self._latest: CameraAttitude | None = None
         self.hard_iron = (
-            InflightHardIron(noise_fraction=config.mag_noise_fraction) if config.mag_inflight_hard_iron else None
+            InflightHardIron(
+                min_spread=config.mag_inflight_min_spread,
+                prior_fraction=config.mag_residual_hard_iron_fraction,
+                noise_fraction=config.mag_noise_fraction,
+            )
+            if config.mag_inflight_hard_iron
+            else None
         )
         self._prev_gyro: NDArray[np.float64] | None = None
         self._ext_accel_ned: NDArray[np.float64] | None = None
@@ -577,10 +614,9 @@ class AhrsEstimator:
         growth = math.radians(cfg.unaided_growth_deg_s)
         base_tilt_deg = cfg.sigma_tilt_aligned_deg if self._aligned else cfg.sigma_tilt_deg
         s_tilt = math.hypot(math.radians(base_tilt_deg), growth * min(self._since_accel_s, 3600.0))
-        fitted = self.hard_iron is not None and self.hard_iron.ready
-        if fitted:
-            assert self.hard_iron is not None
-            # The fit's uncertainty at this heading beside what remains with the reference exact.
+        if self.hard_iron is not None and self.hard_iron.sigma_known:
+            # The fit's uncertainty at this heading (the prior's before the gimbal turns) beside
+            # what remains with the reference exact.
             fit = self.hard_iron.azimuth_sigma_rad(self._east_mag_c, self._horizontal_field_ut)
             base_az = math.hypot(math.radians(cfg.sigma_azimuth_fitted_deg), fit)
         else:

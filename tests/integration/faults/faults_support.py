@@ -12,6 +12,7 @@ from typing import Any
 
 from pbvs_companion import clock
 from pbvs_companion.daemon.recorder import read_records
+from pbvs_companion.fc.gpstime import GPS_EPOCH_UNIX_S, GPS_LEAP_SECONDS, WEEK_MS
 from pbvs_companion.model.geodesy import local_ne_m
 from pbvs_companion.sim.scenario import Scenario, load_scenario, parse_scenario
 
@@ -125,14 +126,29 @@ def unbacked_gps_inputs(peer: Any, fix_times: list[int], max_fix_age_ms: float) 
     return bad
 
 
-def gps_input_errors_m(peer: Any, world: Any, t0_ns: int) -> list[tuple[float, float, float]]:
-    """(t_s, horizontal distance from the truth, claimed horiz_accuracy) of each fix-3 GPS_INPUT."""
+def gps_input_errors_m(
+    peer: Any, world: Any, t0_ns: int, wall_minus_monotonic_ns: int | None = None
+) -> list[tuple[float, float, float]]:
+    """(t_s, horizontal distance from the truth, claimed horiz_accuracy) of each fix-3 GPS_INPUT.
+
+    Each is scored against the truth at the instant it is valid for (its GPS week and ms, mapped
+    back through ``wall_minus_monotonic_ns``, the process clock's UTC offset), not at its arrival:
+    a fix the host delivers late is not a wrong fix. Without the offset, or for a GPS_INPUT without
+    GPS time, at its arrival.
+    """
     origin = world.origin
     out = []
     for rec in peer.messages("GPS_INPUT"):
         if rec.msg.fix_type < 3:
             continue
-        t_s = (rec.t_ns - t0_ns) / NS
+        t_ns = rec.t_ns
+        if wall_minus_monotonic_ns is not None and rec.msg.time_week > 0:
+            gps_ms = rec.msg.time_week * WEEK_MS + rec.msg.time_week_ms
+            unix_ms = gps_ms + (GPS_EPOCH_UNIX_S - GPS_LEAP_SECONDS) * 1000
+            t_ns = unix_ms * 1_000_000 - wall_minus_monotonic_ns
+            # A wrong mapping would score every fix at the wrong truth: it must lie just before arrival.
+            assert rec.t_ns - 2 * NS < t_ns <= rec.t_ns + 2_000_000, (t_ns - rec.t_ns) / NS
+        t_s = (t_ns - t0_ns) / NS
         truth = world.vehicle.state(t_s, geodetic=False).position_ned_m
         n, e = local_ne_m(origin.lat_deg, origin.lon_deg, rec.msg.lat * 1e-7, rec.msg.lon * 1e-7)
         out.append((t_s, math.hypot(n - truth[0], e - truth[1]), float(rec.msg.horiz_accuracy)))

@@ -22,6 +22,7 @@ import pytest
 from corrupting_relay import PtyRelay, UdpRelay
 from faults_support import Watcher, daemon_alive, fast_scenario, gps_input_errors_m, script_in_world
 
+from pbvs_companion import clock
 from pbvs_companion.model.geodesy import local_ne_m
 from pbvs_companion.sim.runner import SimOptions, run_simulation
 
@@ -63,7 +64,7 @@ def test_corrupted_bytes_on_gimbal_and_fc_links(tmp_path, burst_bytes):
 
     async def started(*, daemon, emulator, peer, camera, t0_ns, world):
         del emulator, camera
-        events.update(peer=peer, world=world)
+        events.update(peer=peer, world=world, wall_minus_monotonic_ns=clock.wall_ns() - clock.monotonic_ns())
         w = Watcher(daemon, t0_ns, tmp_path / "status.json")
         events["w"] = w
         w.start()
@@ -107,7 +108,7 @@ def test_corrupted_bytes_on_gimbal_and_fc_links(tmp_path, burst_bytes):
     assert status["counters"]["task_restarts"] == 0
     # No wrong fix: neither a healthy estimate of the daemon nor a fix-3 GPS_INPUT the FC received.
     est_errs = _estimate_errors_m(events["estimates"], events["world"], events["t_tracking"])
-    errs = gps_input_errors_m(events["peer"], events["world"], w.t0_ns)
+    errs = gps_input_errors_m(events["peer"], events["world"], w.t0_ns, events["wall_minus_monotonic_ns"])
     worst_est = max(est_errs, default=0.0)
     worst = max((e[1] for e in errs), default=0.0)
     print(

@@ -207,7 +207,9 @@ def test_the_inflight_hard_iron_fit_finds_the_offset_that_turns_the_heading(offs
     assert math.hypot(err_ned[0], err_ned[1]) < 0.1
 
 
-def test_the_inflight_hard_iron_fit_waits_for_the_gimbal_to_turn():
+def test_the_inflight_hard_iron_fit_keeps_its_prior_until_the_gimbal_turns():
+    # A camera that never turns: the sphere's centre is not observed, so the fit must leave the
+    # field as it is and say that its azimuth sigma is still the prior's.
     rng = np.random.default_rng(3)
     field = np.array([34.5, 0.0, 28.9])
     fit = InflightHardIron()
@@ -215,6 +217,10 @@ def test_the_inflight_hard_iron_fit_waits_for_the_gimbal_to_turn():
         fit.add(field + np.array([0.3, -0.2, 0.1]) + rng.normal(0.0, 0.225, 3))
     assert not fit.ready
     assert np.array_equal(fit.correct(field), field)
+    prior_sigma_rad = fit.prior_fraction * float(np.linalg.norm(field)) / 34.5
+    sigma_rad = fit.azimuth_sigma_rad(np.array([0.0, 1.0, 0.0]), 34.5)
+    assert sigma_rad == pytest.approx(prior_sigma_rad, rel=0.02)
+    assert InflightHardIron().azimuth_sigma_rad(np.array([0.0, 1.0, 0.0]), 34.5) == 0.0  # no samples yet
 
 
 def _turning_fit(seed: int, turn_rad: float, samples: int = 4000) -> tuple[InflightHardIron, np.ndarray, np.ndarray]:
@@ -237,12 +243,14 @@ def _azimuth_error_and_sigma(fit: InflightHardIron, offset: np.ndarray, R_nc: np
     return float(east_c @ (fit.offset_ut - offset)) / horizontal_ut, fit.azimuth_sigma_rad(east_c, horizontal_ut)
 
 
-def test_the_hard_iron_fits_azimuth_sigma_is_its_error_over_flights():
+@pytest.mark.parametrize("turn_rad", [math.radians(20.0), math.radians(60.0), math.pi])
+def test_the_hard_iron_fits_azimuth_sigma_is_its_error_over_flights(turn_rad):
     # The fit's covariance, seen as the azimuth 1-sigma at the last heading, against the error
-    # the fitted offset actually leaves there, over 40 turning flights.
+    # the fitted offset actually leaves there, over 40 flights: after a small turn (the fit mostly
+    # its prior) as after a half circle.
     ratios = []
     for seed in range(40):
-        fit, offset, R_nc = _turning_fit(seed, math.pi)
+        fit, offset, R_nc = _turning_fit(seed, turn_rad)
         assert fit.ready
         error, sigma = _azimuth_error_and_sigma(fit, offset, R_nc)
         assert sigma > 0.0
@@ -252,11 +260,15 @@ def test_the_hard_iron_fits_azimuth_sigma_is_its_error_over_flights():
 
 
 def test_the_hard_iron_fits_azimuth_sigma_shrinks_as_the_gimbal_turns_more():
-    half = [_azimuth_error_and_sigma(*_turning_fit(seed, math.pi))[1] for seed in range(5)]
+    sigma = {
+        turn: [_azimuth_error_and_sigma(*_turning_fit(seed, turn))[1] for seed in range(5)]
+        for turn in (math.radians(20.0), math.pi)
+    }
     full = [_azimuth_error_and_sigma(*_turning_fit(seed, 2.0 * math.pi, samples=8000))[1] for seed in range(5)]
-    assert max(full) < min(half)
-    unfitted = InflightHardIron()
-    assert unfitted.azimuth_sigma_rad(np.array([0.0, 1.0, 0.0]), 34.5) == 0.0
+    assert max(full) < min(sigma[math.pi])
+    assert max(sigma[math.pi]) < min(sigma[math.radians(20.0)])
+    horizontal_ut = 45.0 * math.cos(math.radians(40.0))
+    assert max(sigma[math.radians(20.0)]) < InflightHardIron().prior_fraction * 45.0 / horizontal_ut
 
 
 def _azimuth_track(bias_rad_s: tuple[float, float, float], t_end_s: float) -> list[tuple[float, float, float]]:
