@@ -72,7 +72,10 @@ class AttitudeConfig(Section):
         default=0.12, gt=0.0, le=30.0, description="while aided by the span-aligned FC-velocity reference"
     )
     sigma_azimuth_deg: float = Field(
-        default=0.45, gt=0.0, le=30.0, description="while aided, without the in-flight hard-iron fit (or in its first 0.5 s)"
+        default=0.45,
+        gt=0.0,
+        le=30.0,
+        description="while aided, without the in-flight hard-iron fit (or in its first 0.5 s)",
     )
     # With the fit in use, what remains with the reference exact (the fit's own uncertainty is
     # added from its covariance): after the fit, paper-field seeds 1-4 flew 0.07-0.22 deg RMS in
