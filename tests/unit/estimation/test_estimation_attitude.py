@@ -223,6 +223,27 @@ def test_the_inflight_hard_iron_fit_keeps_its_prior_until_the_gimbal_turns():
     assert InflightHardIron().azimuth_sigma_rad(np.array([0.0, 1.0, 0.0]), 34.5) == 0.0  # no samples yet
 
 
+def test_the_inflight_hard_iron_fit_refuses_a_centre_far_beyond_its_prior():
+    # 5 % of the field left after calibration is not the residual the prior describes (0.6 % per
+    # axis) but a calibration gone wrong: the fit must not steer the heading with it.
+    rng = np.random.default_rng(5)
+    field_ned = 45.0 * np.array([math.cos(math.radians(40.0)), 0.0, math.sin(math.radians(40.0))])
+    fit = InflightHardIron()
+    for k in range(4000):
+        R_nc = camera_to_ned(0.0, math.radians(60.0 + 10.0 * math.sin(k / 300.0)), math.pi * k / 4000.0)
+        fit.add(R_nc.T @ field_ned + np.array([1.6, -1.2, 0.9]) + rng.normal(0.0, 0.225, 3))
+    assert not fit.ready
+    assert np.array_equal(fit.correct(field_ned), field_ned)
+    # The same turn with the prior widened to match is fitted.
+    wide = InflightHardIron(prior_fraction=0.03)
+    rng = np.random.default_rng(5)
+    for k in range(4000):
+        R_nc = camera_to_ned(0.0, math.radians(60.0 + 10.0 * math.sin(k / 300.0)), math.pi * k / 4000.0)
+        wide.add(R_nc.T @ field_ned + np.array([1.6, -1.2, 0.9]) + rng.normal(0.0, 0.225, 3))
+    assert wide.ready
+    np.testing.assert_allclose(wide.offset_ut[:2], (1.6, -1.2), atol=0.15)
+
+
 def _turning_fit(seed: int, turn_rad: float, samples: int = 4000) -> tuple[InflightHardIron, np.ndarray, np.ndarray]:
     """The fit after the gimbal turned ``turn_rad`` about the vertical at 50-70 deg of tilt."""
     rng = np.random.default_rng(seed)
