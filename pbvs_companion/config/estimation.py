@@ -25,7 +25,7 @@ class AttitudeConfig(Section):
     recovery_trigger_period_s: float = Field(default=10.0, ge=0.0, le=600.0)
     accel_lowpass_hz: float = Field(default=5.0, gt=0.0, le=200.0, description="two first-order stages")
     bias_gain_per_s2: float = Field(default=0.02, ge=0.0, le=10.0, description="gyro-bias integral gain")
-    bias_acquire_s: float = Field(default=20.0, ge=0.0, le=600.0, description="faster bias learning after start")
+    bias_acquire_s: float = Field(default=10.0, ge=0.0, le=600.0, description="faster bias learning after start")
     bias_acquire_factor: float = Field(default=10.0, ge=1.0, le=100.0)
     max_gyro_bias_deg_s: float = Field(default=3.0, gt=0.0, le=50.0)
     gyroscope_range_deg_s: float = Field(default=2000.0, gt=0.0, le=10000.0)
