@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import datetime as dt
 import math
+from collections.abc import Sequence
 
 import numpy as np
 import pytest
@@ -191,13 +192,8 @@ def test_joints_fc_rotation_composes_body_and_gimbal() -> None:
 def test_the_inflight_hard_iron_fit_finds_the_offset_that_turns_the_heading(offset_dir, seed):
     # A gimbal turning about the vertical over half a circle at 50-70 deg of tilt, a 45 uT field
     # at 40 deg inclination, 1 % hard iron in the camera frame, 0.5 % white noise per axis.
-    rng = np.random.default_rng(seed)
-    field_ned = 45.0 * np.array([math.cos(math.radians(40.0)), 0.0, math.sin(math.radians(40.0))])
     offset = np.asarray(offset_dir) / np.linalg.norm(offset_dir) * 0.45
-    fit = InflightHardIron()
-    for k in range(4000):
-        R_nc = camera_to_ned(0.0, math.radians(60.0 + 10.0 * math.sin(k / 300.0)), math.pi * k / 4000.0)
-        fit.add(R_nc.T @ field_ned + offset + rng.normal(0.0, 0.225, 3))
+    fit = _half_turn(InflightHardIron(), offset, seed)
     assert fit.ready
     # What moves the heading is the offset's part across the vertical: that part must be found.
     R_mid = camera_to_ned(0.0, math.radians(60.0), math.pi / 2.0)
@@ -223,23 +219,25 @@ def test_the_inflight_hard_iron_fit_keeps_its_prior_until_the_gimbal_turns():
     assert InflightHardIron().azimuth_sigma_rad(np.array([0.0, 1.0, 0.0]), 34.5) == 0.0  # no samples yet
 
 
+def _half_turn(fit: InflightHardIron, offset_ut: Sequence[float], seed: int) -> InflightHardIron:
+    """``fit`` fed a half turn about the vertical at 50-70 deg of tilt, with this hard iron."""
+    rng = np.random.default_rng(seed)
+    field_ned = 45.0 * np.array([math.cos(math.radians(40.0)), 0.0, math.sin(math.radians(40.0))])
+    for k in range(4000):
+        R_nc = camera_to_ned(0.0, math.radians(60.0 + 10.0 * math.sin(k / 300.0)), math.pi * k / 4000.0)
+        fit.add(R_nc.T @ field_ned + np.asarray(offset_ut) + rng.normal(0.0, 0.225, 3))
+    return fit
+
+
 def test_the_inflight_hard_iron_fit_refuses_a_centre_far_beyond_its_prior():
     # 5 % of the field left after calibration is not the residual the prior describes (0.6 % per
     # axis) but a calibration gone wrong: the fit must not steer the heading with it.
-    rng = np.random.default_rng(5)
     field_ned = 45.0 * np.array([math.cos(math.radians(40.0)), 0.0, math.sin(math.radians(40.0))])
-    fit = InflightHardIron()
-    for k in range(4000):
-        R_nc = camera_to_ned(0.0, math.radians(60.0 + 10.0 * math.sin(k / 300.0)), math.pi * k / 4000.0)
-        fit.add(R_nc.T @ field_ned + np.array([1.6, -1.2, 0.9]) + rng.normal(0.0, 0.225, 3))
+    fit = _half_turn(InflightHardIron(), (1.6, -1.2, 0.9), seed=5)
     assert not fit.ready
     assert np.array_equal(fit.correct(field_ned), field_ned)
     # The same turn with the prior widened to match is fitted.
-    wide = InflightHardIron(prior_fraction=0.03)
-    rng = np.random.default_rng(5)
-    for k in range(4000):
-        R_nc = camera_to_ned(0.0, math.radians(60.0 + 10.0 * math.sin(k / 300.0)), math.pi * k / 4000.0)
-        wide.add(R_nc.T @ field_ned + np.array([1.6, -1.2, 0.9]) + rng.normal(0.0, 0.225, 3))
+    wide = _half_turn(InflightHardIron(prior_fraction=0.03), (1.6, -1.2, 0.9), seed=5)
     assert wide.ready
     np.testing.assert_allclose(wide.offset_ut[:2], (1.6, -1.2), atol=0.15)
 
