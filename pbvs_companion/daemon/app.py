@@ -613,6 +613,8 @@ class Daemon:
                 "fc_bad_bytes": fc.rx_bad_bytes,
                 "fc_signature_rejected": fc.rx_signature_rejected,
                 "fc_stale_suppressed": fc.tx_suppressed_stale,
+                "fc_refused": sum(n for _, n in fc.rx_refused),
+                "fc_foreign_datagrams": fc.rx_foreign_datagrams,
                 "camera_errors": camera.errors,
                 "vision": self.counters.vision_errors,
                 "fixes_rejected": self.counters.fixes_rejected,
@@ -637,6 +639,8 @@ class Daemon:
             "handover": fc.handover,
             "counters": dataclasses.asdict(self.counters),
             "errors": errors,
+            # What the FC sent that could not be (fc/inbound.py), by reason: never used.
+            "fc_refused": dict(fc.rx_refused),
         }
 
     def _write_status(self) -> dict[str, Any] | None:

@@ -28,6 +28,24 @@ SIGNING_EPOCH_UNIX_S = 1_420_070_400
 SIGNING_KEY_LEN = 32
 # A peer cannot make the parser hold more than one maximal v2 frame (280 bytes) before resyncing.
 MAX_FRAME_LEN = 280
+# A datagram from an address that is not the link's peer is parsed this far, for a heartbeat.
+MAX_ISOLATED_BYTES = 2048
+
+
+class _MAVLink(mavlink2.MAVLink):
+    """pymavlink's parser with the signature checked before the stream's timestamp is recorded.
+
+    pymavlink records a signed frame's timestamp as its stream's newest before it checks the
+    signature: one forged frame with a timestamp far ahead (no key needed) would make every genuine
+    frame of that stream "old", and cut the FC off.
+    """
+
+    def check_signature(self, msgbuf: bytearray, srcSystem: int, srcComponent: int) -> bool:
+        key = self.signing.secret_key
+        assert key is not None
+        if hashlib.sha256(key + bytes(msgbuf[:-6])).digest()[:6] != bytes(msgbuf[-6:]):
+            return False
+        return bool(super().check_signature(msgbuf, srcSystem, srcComponent))
 
 
 @dataclass(slots=True)
@@ -81,8 +99,9 @@ class MavCodec:
     """One MAVLink 2 endpoint's parser/packer state (sequence numbers, signing streams)."""
 
     def __init__(self, source_system: int, source_component: int) -> None:
-        self.mav = mavlink2.MAVLink(None, srcSystem=source_system, srcComponent=source_component)
+        self.mav = _MAVLink(None, srcSystem=source_system, srcComponent=source_component)
         self.mav.robust_parsing = True
+        self._isolated: _MAVLink | None = None
         self.counters = CodecCounters()
         self.last_bad_reason = ""
 
@@ -132,6 +151,27 @@ class MavCodec:
             self.counters.rx_messages += 1
             out.append(msg)
         return out
+
+    def isolated_messages(self, data: bytes) -> list[Any]:
+        """The valid messages of one datagram parsed on its own: this codec's buffer, sequence and
+        signing replay state are untouched (signatures are checked against a copy of them)."""
+        probe = self._isolated
+        if probe is None:
+            probe = self._isolated = _MAVLink(None, srcSystem=self.mav.srcSystem, srcComponent=self.mav.srcComponent)
+            probe.robust_parsing = True
+        probe.buf = bytearray()
+        probe.buf_index = 0
+        probe.expected_length = mavlink2.HEADER_LEN_V1 + 2
+        ours, theirs = self.mav.signing, probe.signing
+        theirs.secret_key = ours.secret_key
+        theirs.allow_unsigned_callback = ours.allow_unsigned_callback
+        theirs.timestamp = ours.timestamp
+        theirs.stream_timestamps = dict(ours.stream_timestamps)
+        try:
+            msgs = probe.parse_buffer(data[:MAX_ISOLATED_BYTES]) or []
+        except Exception:  # exotic garbage: nothing valid in it
+            return []
+        return [m for m in msgs if m.get_type() != "BAD_DATA"]
 
     def encode(self, msg: MAVLinkMessage) -> bytes:
         """Pack one message as MAVLink 2 (signed if enabled), advancing the sequence number."""

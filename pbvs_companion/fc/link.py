@@ -30,9 +30,11 @@ from pbvs_companion.fc import encoders as enc
 from pbvs_companion.fc.codec import MavCodec, load_signing_key, mavlink2, signing_timestamp
 from pbvs_companion.fc.gpstime import FcClock
 from pbvs_companion.fc.handover import HandoverBlend
+from pbvs_companion.fc.inbound import InboundValidator
 from pbvs_companion.fc.monitor import GnssMonitor, GnssTransition, ShadowStats
 from pbvs_companion.fc.transport import ByteTransport, parse_endpoint
 from pbvs_companion.messages import GnssReport, PositionEstimate, VehicleAttitude
+from pbvs_companion.ratelog import ExceptionLog, ReasonLog
 
 log = logging.getLogger("pbvs_companion.fc")
 
@@ -46,6 +48,9 @@ STREAM_CHECK_NS = 5 * NS_PER_S
 EKF_POSITION_MAX_AGE_NS = NS_PER_S
 UINT16_MAX = 0xFFFF
 UINT32_MAX = 0xFFFFFFFF
+# The journal gets the FC's STATUSTEXT at this rate at most; TIMESYNC requests are answered so often.
+STATUSTEXT_PER_S = 10.0
+TIMESYNC_REPLIES_PER_S = 20.0
 
 MessageObserver = Callable[[Any, int], None]
 """Called with ``(msg, t_ns)`` for every decoded message from the locked autopilot system."""
@@ -74,6 +79,10 @@ class Autopilot(enum.Enum):
     ARDUPILOT = "ardupilot"
     PX4 = "px4"
     OTHER = "other"
+
+
+def _is_autopilot(heartbeat: Any) -> bool:
+    return heartbeat.autopilot != mavlink2.MAV_AUTOPILOT_INVALID and heartbeat.type not in _NOT_AUTOPILOT_TYPES
 
 
 def autopilot_from_heartbeat(autopilot_field: int) -> Autopilot:
@@ -127,6 +136,28 @@ class FcHealth:
     origin_known: bool
     fc_time_valid: bool
     ekf_flags: int
+    # Messages from the autopilot refused at the boundary (fc/inbound.py), by reason.
+    rx_refused: tuple[tuple[str, int], ...] = ()
+    rx_foreign_datagrams: int = 0
+
+
+class _Budget:
+    """A token bucket: at most ``per_s`` a second on average, bursts of as many."""
+
+    def __init__(self, per_s: float) -> None:
+        self._per_ns = per_s / NS_PER_S
+        self._cap = per_s
+        self._tokens = per_s
+        self._t_ns: int | None = None
+
+    def take(self, t_ns: int) -> bool:
+        if self._t_ns is not None:
+            self._tokens = min(self._cap, self._tokens + (t_ns - self._t_ns) * self._per_ns)
+        self._t_ns = t_ns
+        if self._tokens < 1.0:
+            return False
+        self._tokens -= 1.0
+        return True
 
 
 @dataclass(slots=True)
@@ -203,6 +234,12 @@ class FcLink:
         self._outputs_sent = 0
         self._handler_errors = 0
         self._lost_event = asyncio.Event()
+        self.inbound = InboundValidator()
+        self._refused: collections.Counter[str] = collections.Counter()
+        self._refused_log = ReasonLog(log, "FC messages refused")
+        self._error_log = ExceptionLog(log)
+        self._statustext_budget = _Budget(STATUSTEXT_PER_S)
+        self._timesync_budget = _Budget(TIMESYNC_REPLIES_PER_S)
 
     # ----------------------------------------------------------------- lifecycle
     async def start(self) -> None:
@@ -282,6 +319,8 @@ class FcLink:
             origin_known=self.origin is not None,
             fc_time_valid=self.fc_clock.valid,
             ekf_flags=self.ekf_flags,
+            rx_refused=tuple(sorted(self._refused.items())),
+            rx_foreign_datagrams=self._transport.rx_foreign if self._transport else 0,
         )
 
     def send(self, msg: object) -> bool:
@@ -391,7 +430,7 @@ class FcLink:
         )
 
     async def _open(self) -> None:
-        transport = ByteTransport(self.endpoint, self._on_bytes, self._on_transport_lost)
+        transport = ByteTransport(self.endpoint, self._on_bytes, self._on_transport_lost, self._accept_peer)
         await transport.open()
         self._transport = transport
         self.state = LinkState.WAITING_HEARTBEAT
@@ -423,9 +462,9 @@ class FcLink:
                 next_hb_ns, next_stream_check_ns, next_shadow_log_ns = self._link_step(
                     next_hb_ns, next_stream_check_ns, next_shadow_log_ns
                 )
-            except Exception:
+            except Exception as exc:
                 self._handler_errors += 1
-                log.exception("FC link step failed")
+                self._error_log.exception("FC link step", exc, self._clock())
             self._lost_event.clear()
             with contextlib.suppress(TimeoutError):
                 await asyncio.wait_for(self._lost_event.wait(), TICK_S)
@@ -470,18 +509,25 @@ class FcLink:
     def _on_bytes(self, data: bytes) -> None:
         t_ns = self._clock()
         for msg in self.codec.feed(data):
+            from_autopilot = bool(self.target_system) and msg.get_srcSystem() == self.target_system
+            if from_autopilot or msg.get_type() == "HEARTBEAT":
+                reason = self.inbound.check(msg)
+                if reason is not None:
+                    self._refused[reason] += 1
+                    self._refused_log.add(reason, t_ns)
+                    continue
             try:
                 self._handle(msg, t_ns)
-            except Exception:  # a peer's odd message must never kill the link
+            except Exception as exc:  # a peer's odd message must never kill the link
                 self._handler_errors += 1
-                log.exception("error handling %s from the FC", msg.get_type())
+                self._error_log.exception(f"handling {msg.get_type()} from the FC", exc, t_ns)
             if self._observers and self.target_system and msg.get_srcSystem() == self.target_system:
                 for observer in tuple(self._observers):
                     try:
                         observer(msg, t_ns)
-                    except Exception:
+                    except Exception as exc:
                         self._handler_errors += 1
-                        log.exception("FC message observer failed on %s", msg.get_type())
+                        self._error_log.exception(f"FC message observer on {msg.get_type()}", exc, t_ns)
 
     def _handle(self, msg: mavlink2.MAVLink_message, t_ns: int) -> None:
         mtype = msg.get_type()
@@ -528,15 +574,33 @@ class FcLink:
         elif mtype == "PARAM_VALUE":
             self._pending.pop(("param", msg.param_id), None)
         elif mtype == "STATUSTEXT":
-            log.info("FC: %s", msg.text)
-        elif mtype == "TIMESYNC" and msg.tc1 == 0:
-            # PX4 maps our VPE/GPS timestamps onto its clock with TIMESYNC; answer in host ns.
+            if self._statustext_budget.take(t_ns):
+                # Printable only: the FC's text must not forge journal lines.
+                log.info("FC: %s", "".join(c if c.isprintable() else "?" for c in str(msg.text)))
+            else:
+                self._refused_log.add("STATUSTEXT: rate", t_ns)
+        elif mtype == "TIMESYNC" and msg.tc1 == 0 and self._timesync_budget.take(t_ns):
+            # PX4 maps our VPE/GPS timestamps onto its clock with TIMESYNC; answer in host ns, but
+            # never faster than PX4 asks (1 Hz, 10 Hz while converging): no flood amplifier.
             self.send(mavlink2.MAVLink_timesync_message(self._clock(), msg.ts1))
+
+    def _accept_peer(self, data: bytes, addr: tuple[str, int]) -> bool:
+        """udpin: may the sender of ``data`` become the peer? Only while the link has no live
+        autopilot (none yet, or silent for ``link_timeout_s``), and only for a datagram that by
+        itself holds a valid (with signing: signed) heartbeat from an autopilot of the locked system."""
+        if self.state == LinkState.CONNECTED:
+            return False
+        for msg in self.codec.isolated_messages(data):
+            if msg.get_type() != "HEARTBEAT" or not _is_autopilot(msg):
+                continue
+            if self.target_system in (0, msg.get_srcSystem()):
+                log.info("FC udpin peer: %s:%d (system %d)", *addr, msg.get_srcSystem())
+                return True
+        return False
 
     def _handle_heartbeat(self, msg: mavlink2.MAVLink_message, t_ns: int) -> None:
         sysid, compid = msg.get_srcSystem(), msg.get_srcComponent()
-        is_autopilot = msg.autopilot != mavlink2.MAV_AUTOPILOT_INVALID and msg.type not in _NOT_AUTOPILOT_TYPES
-        if not is_autopilot:
+        if not _is_autopilot(msg):
             return
         if self.target_system == 0:
             self.target_system = sysid
@@ -544,6 +608,13 @@ class FcLink:
         if sysid != self.target_system:
             self._rx_ignored += 1
             return
+        if self.state == LinkState.CONNECTED and compid != self.target_component:
+            # Another component of the autopilot's system claiming to be it: the link stays on the
+            # one it locked; a new one is taken only after the link was lost.
+            self._rx_ignored += 1
+            return
+        if compid != self.target_component or self.state != LinkState.CONNECTED:
+            self.inbound.reset()
         self.target_component = compid
         self._last_hb_rx_ns = t_ns
         self._last_rx_by_type["HEARTBEAT"] = t_ns
@@ -687,9 +758,9 @@ class FcLink:
             await asyncio.sleep(max(0.0, delay))
             try:
                 self._output_tick()
-            except Exception:
+            except Exception as exc:
                 self._handler_errors += 1
-                log.exception("output tick failed")
+                self._error_log.exception("FC output tick", exc, self._clock())
 
     def _output_tick(self) -> None:
         if self.state != LinkState.CONNECTED:

@@ -193,7 +193,8 @@ class AutopilotPeer:
         self._client_tasks: set[asyncio.Task[None]] = set()
         self._client_addr: tuple[str, int] | None = None
         self._task: asyncio.Task[None] | None = None
-        self._t0_ns = 0
+        self._t0_ns = 0  # the GNSS profile's clock (restarted by set_profile)
+        self._boot_ns = 0  # time_boot_ms counts from here: it never steps back, as an FC's does not
         self._paused = False
 
     # ----------------------------------------------------------------- lifecycle
@@ -220,7 +221,7 @@ class AutopilotPeer:
                 self._port = self._server.sockets[0].getsockname()[1]
         except OSError as exc:
             raise LinkError(f"test peer cannot listen on {self.kind}:{self.host}:{self._port}: {exc}") from exc
-        self._t0_ns = self._clock()
+        self._t0_ns = self._boot_ns = self._clock()
         self._task = asyncio.create_task(self._run(), name=f"fc-peer-{self.autopilot}")
 
     async def stop(self) -> None:
@@ -388,7 +389,7 @@ class AutopilotPeer:
 
     def _send_stream(self, msg_id: int, now: int) -> None:
         t = self._truth
-        boot_ms = (now - self._t0_ns) // 1_000_000
+        boot_ms = (now - self._boot_ns) // 1_000_000
         if msg_id == mavlink2.MAVLINK_MSG_ID_HEARTBEAT:
             ap = mavlink2.MAV_AUTOPILOT_ARDUPILOTMEGA if self.autopilot == "ardupilot" else mavlink2.MAV_AUTOPILOT_PX4
             self.send(

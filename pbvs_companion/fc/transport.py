@@ -1,7 +1,14 @@
 """asyncio byte transports for the FC endpoint strings: serial, udpin, udpout, tcp (client).
 
-Each transport only moves bytes: ``on_bytes(data)`` for everything received, ``on_lost(exc)``
-when a stream (TCP/serial) closes. UDP has no connection to lose; the link judges it by data.
+Each transport only moves bytes: ``on_bytes(data)`` for everything received from its peer,
+``on_lost(exc)`` when a stream (TCP/serial) closes. UDP has no connection to lose; the link judges
+it by data.
+
+A ``udpin`` endpoint is bound to one peer: datagrams from any other address are counted
+(``rx_foreign``) and dropped, never parsed into the link's state. Which sender becomes the peer
+is the link's decision (``accept_peer``: a valid, and with signing a signed, autopilot heartbeat,
+while the link has no live peer); the transport only asks it. A ``udpout`` socket is connected,
+so the kernel already drops what its peer did not send.
 """
 
 from __future__ import annotations
@@ -18,6 +25,10 @@ log = logging.getLogger(__name__)
 
 Kind = Literal["serial", "udpin", "udpout", "tcp"]
 DEFAULT_BAUD = 57600
+# MAVLink stacks send datagrams of at most an Ethernet MTU; a larger one is a flood, and parsing
+# 64 kB of frames would hold the event loop (and the gimbal's IMU) for tens of milliseconds.
+MAX_DATAGRAM_BYTES = 4096
+AcceptPeer = Callable[[bytes, tuple[str, int]], bool]
 
 
 @dataclass(frozen=True, slots=True)
@@ -37,7 +48,7 @@ class Endpoint:
 
 
 def parse_endpoint(text: str) -> Endpoint:
-    """``serial:/dev/ttyAMA0:921600``, ``udpin:0.0.0.0:14550``, ``udpout:HOST:PORT``, ``tcp:HOST:PORT``."""
+    """``serial:/dev/ttyAMA0:921600``, ``udpin:192.168.1.2:14550``, ``udpout:HOST:PORT``, ``tcp:HOST:PORT``."""
     kind, _, rest = text.partition(":")
     if kind == "serial":
         device, _, baud = rest.rpartition(":")
@@ -85,12 +96,19 @@ class ByteTransport:
         endpoint: Endpoint,
         on_bytes: Callable[[bytes], None],
         on_lost: Callable[[Exception | None], None] | None = None,
+        accept_peer: AcceptPeer | None = None,
     ) -> None:
         self.endpoint = endpoint
         self.on_bytes = on_bytes
         self.on_lost = on_lost
+        # udpin: whether a datagram from a new address makes that address the peer. Without it the
+        # first sender is the peer for good.
+        self.accept_peer = accept_peer
         self.tx_errors = 0
         self.tx_dropped_no_peer = 0
+        self.rx_foreign = 0
+        self.rx_oversize = 0
+        self.rebinds = 0
         self._transport: asyncio.BaseTransport | None = None
         self._peer_addr: tuple[str, int] | None = None
         self._closing = False
@@ -125,9 +143,23 @@ class ByteTransport:
             self._transport = None
             raise LinkError(f"cannot open {ep}: {exc}") from exc
 
+    @property
+    def peer_addr(self) -> tuple[str, int] | None:
+        return self._peer_addr
+
     def _datagram(self, data: bytes, addr: tuple[str, int]) -> None:
-        if self.endpoint.kind == "udpin":
-            self._peer_addr = addr  # reply to whoever spoke last, like mavutil's udpin
+        if len(data) > MAX_DATAGRAM_BYTES:
+            self.rx_oversize += 1
+            return
+        if self.endpoint.kind == "udpin" and addr != self._peer_addr:
+            accept = self.accept_peer
+            if (accept is None and self._peer_addr is not None) or (accept is not None and not accept(data, addr)):
+                self.rx_foreign += 1
+                return
+            if self._peer_addr is not None:
+                self.rebinds += 1
+                log.warning("FC udpin peer moved from %s:%d to %s:%d", *self._peer_addr, *addr)
+            self._peer_addr = addr
         self.on_bytes(data)
 
     def _lost(self, exc: Exception | None) -> None:
