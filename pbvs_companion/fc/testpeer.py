@@ -296,6 +296,11 @@ class AutopilotPeer:
         if restart_clock:
             self._t0_ns = self._clock()
 
+    def connect_to(self, host: str, port: int) -> None:
+        """Send to ``host:port`` before anything arrives from there (an FC whose MAVLink port is
+        set to send to a companion's ``udpin`` address)."""
+        self._client_addr = (host, port)
+
     def pause(self, paused: bool = True) -> None:
         """Stop (or resume) sending anything, as if the FC went silent."""
         self._paused = paused
