@@ -24,6 +24,7 @@ EXIT_USAGE = 2
 SUBCOMMAND_MODULES: tuple[str, ...] = (
     "locate",
     "check_config",
+    "fc_check",
     "run",
     "sim",
     "replay",

@@ -60,6 +60,11 @@ class OutputConfig(Section):
     max_fix_age_ms: float = Field(default=250.0, gt=0.0, le=2000.0)
     send_while_gnss_good: bool = Field(default=True, description="keep feeding the FC in shadow mode")
     vision_speed: bool = Field(default=True, description="send VISION_SPEED_ESTIMATE with each VPE")
+    gnss_passthrough: bool = Field(
+        default=True,
+        description="ArduPilot: feed the FC's own GNSS to the PBVS input (GPS2 / VPE) until PBVS has a usable fix, "
+        "so that the arming checks pass on the ground; never while GNSS is judged bad",
+    )
     sensor_id: int = Field(default=0, ge=0, le=255, description="GLOBAL_POSITION_SENSOR id")
     gps_input: GpsInputConfig = GpsInputConfig()
     handover: HandoverConfig = HandoverConfig()

@@ -635,6 +635,8 @@ class Daemon:
             },
             "autopilot": fc.autopilot,
             "handover": fc.handover,
+            # The FC's own GNSS on the PBVS input (arming on the ground), never a PBVS fix.
+            "gnss_passthrough": fc.gnss_passthrough,
             "counters": dataclasses.asdict(self.counters),
             "errors": errors,
         }

@@ -20,7 +20,7 @@ import math
 from dataclasses import dataclass, replace
 
 from pbvs_companion.fc.codec import mavlink2
-from pbvs_companion.messages import PositionEstimate, VehicleAttitude
+from pbvs_companion.messages import GnssReport, PositionEstimate, VehicleAttitude
 
 # WGS84
 WGS84_A_M = 6_378_137.0
@@ -139,11 +139,14 @@ def gps_input(
     time_usec: int,
     uere_m: float = 1.0,
     satellites_healthy: int = 10,
+    receiver: GnssReport | None = None,
 ) -> mavlink2.MAVLink_gps_input_message:
     """GPS_INPUT (232) for ArduPilot's MAVLink GPS driver (GPSn_TYPE=14).
 
     fix_type is 3 only for a usable fix, else NO_FIX (1). time_week/time_week_ms are the fix's
     validity time in GPS time (0/0 when the FC's UTC is unknown); yaw is 0 (= no GPS yaw).
+    ``receiver`` (the GNSS passthrough only): the receiver's own fix type, HDOP and satellite
+    count are sent instead of the PBVS mapping.
     """
     usable = fix_is_usable(est)
     h_acc = _finite_or(horizontal_accuracy_m(est), UNKNOWN_ACCURACY_M)
@@ -168,17 +171,24 @@ def gps_input(
         alt = 0.0
     lat = deg_e7(est.lat_deg) if math.isfinite(est.lat_deg) else 0
     lon = deg_e7(est.lon_deg) if math.isfinite(est.lon_deg) else 0
+    fix_type = GPS_FIX_TYPE_3D if usable else GPS_FIX_TYPE_NO_FIX
+    hdop = h_acc / uere_m
+    satellites = satellites_healthy if usable else 0
+    if receiver is not None and usable:
+        fix_type = receiver.fix_type
+        hdop = receiver.hdop if math.isfinite(receiver.hdop) else hdop
+        satellites = max(0, receiver.satellites)
     return mavlink2.MAVLink_gps_input_message(
         time_usec=max(0, time_usec),
         gps_id=gps_id,
         ignore_flags=flags,
         time_week_ms=time_week_ms,
         time_week=time_week,
-        fix_type=GPS_FIX_TYPE_3D if usable else GPS_FIX_TYPE_NO_FIX,
+        fix_type=fix_type,
         lat=lat,
         lon=lon,
         alt=alt,
-        hdop=min(HDOP_MAX, max(HDOP_MIN, h_acc / uere_m)),
+        hdop=min(HDOP_MAX, max(HDOP_MIN, hdop)),
         vdop=min(HDOP_MAX, max(HDOP_MIN, v_acc / uere_m)),
         vn=vn,
         ve=ve,
@@ -186,8 +196,36 @@ def gps_input(
         speed_accuracy=speed_acc,
         horiz_accuracy=h_acc,
         vert_accuracy=v_acc,
-        satellites_visible=satellites_healthy if usable else 0,
+        satellites_visible=satellites,
         yaw=0,
+    )
+
+
+def gnss_estimate(
+    report: GnssReport,
+    *,
+    vel_ne_m_s: tuple[float, float] = (math.nan, math.nan),
+    v_acc_m: float = math.nan,
+    uere_m: float = 1.0,
+) -> PositionEstimate:
+    """The FC's own GNSS fix as an estimate, for the GNSS passthrough (never a PBVS fix).
+
+    The 1-sigma is the receiver's h_acc, else HDOP x ``uere_m``; healthy only with a 3D fix and
+    a known accuracy. Unknown velocity and vertical accuracy stay NaN (the encoders flag them).
+    """
+    sigma_m = report.h_acc_m if math.isfinite(report.h_acc_m) else report.hdop * uere_m
+    var = sigma_m * sigma_m
+    return PositionEstimate(
+        t_ns=report.t_ns,
+        lat_deg=report.lat_deg,
+        lon_deg=report.lon_deg,
+        alt_m=report.alt_m,
+        vel_ned_m_s=(vel_ne_m_s[0], vel_ne_m_s[1], math.nan),
+        cov_ne_m2=(var, 0.0, 0.0, var),
+        sigma_down_m=v_acc_m,
+        sigma_vel_m_s=math.nan,
+        reset_counter=0,
+        healthy=report.fix_type >= GPS_FIX_TYPE_3D and math.isfinite(sigma_m),
     )
 
 

@@ -20,7 +20,7 @@ import enum
 import logging
 import math
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 from pbvs_companion import clock
@@ -30,7 +30,7 @@ from pbvs_companion.fc import encoders as enc
 from pbvs_companion.fc.codec import MavCodec, load_signing_key, mavlink2, signing_timestamp
 from pbvs_companion.fc.gpstime import FcClock
 from pbvs_companion.fc.handover import HandoverBlend
-from pbvs_companion.fc.monitor import GnssMonitor, GnssTransition, ShadowStats
+from pbvs_companion.fc.monitor import GnssMonitor, GnssTransition, ShadowStats, bad_reason, is_good
 from pbvs_companion.fc.transport import ByteTransport, parse_endpoint
 from pbvs_companion.messages import GnssReport, PositionEstimate, VehicleAttitude
 
@@ -44,6 +44,10 @@ COMMAND_RETRY_NS = NS_PER_S
 COMMAND_ATTEMPTS = 3
 STREAM_CHECK_NS = 5 * NS_PER_S
 EKF_POSITION_MAX_AGE_NS = NS_PER_S
+# GNSS passthrough: the newest new GNSS sample must be this fresh to be passed on, and PBVS must
+# have offered no usable fix for this long before the passthrough may resume.
+PASSTHROUGH_GNSS_MAX_AGE_NS = NS_PER_S
+PASSTHROUGH_RESUME_NS = 2 * NS_PER_S
 UINT16_MAX = 0xFFFF
 UINT32_MAX = 0xFFFFFFFF
 
@@ -127,6 +131,8 @@ class FcHealth:
     origin_known: bool
     fc_time_valid: bool
     ekf_flags: int
+    gnss_passthrough: bool = False
+    passthrough_sent: int = 0
 
 
 @dataclass(slots=True)
@@ -184,6 +190,10 @@ class FcLink:
         # The newest engage/release transitions only: a daemon runs for months.
         self.transitions: collections.deque[GnssTransition] = collections.deque(maxlen=256)
         self._ekf_pos: _EkfPosition | None = None
+        self._gps_raw: Any = None  # the newest GPS_RAW_INT that carried a new sample
+        self._passthrough = False
+        self._passthrough_sent = 0
+        self._pbvs_usable_ns: int | None = None  # last output tick with a fresh, usable PBVS fix
         self._estimate: PositionEstimate | None = None
         self._last_sent_t_ns: int | None = None
         self._transport: ByteTransport | None = None
@@ -282,6 +292,8 @@ class FcLink:
             origin_known=self.origin is not None,
             fc_time_valid=self.fc_clock.valid,
             ekf_flags=self.ekf_flags,
+            gnss_passthrough=self._passthrough,
+            passthrough_sent=self._passthrough_sent,
         )
 
     def send(self, msg: object) -> bool:
@@ -502,6 +514,9 @@ class FcLink:
         if msg.get_srcComponent() == self.target_component:
             self._alive(t_ns)
         if mtype == "GPS_RAW_INT":
+            if self._repeated_fix(msg):
+                return  # no new sample: not fresh GNSS, whatever its fix type says
+            self._gps_raw = msg
             self._handle_gnss(gnss_report_from_gps_raw_int(msg, t_ns))
         elif mtype == "ATTITUDE":
             self.attitude = VehicleAttitude(t_ns=t_ns, roll_rad=msg.roll, pitch_rad=msg.pitch, yaw_rad=msg.yaw)
@@ -570,6 +585,21 @@ class FcLink:
             log.info("FC link up (connect #%d); requesting streams", self._connects)
             self._request_streams()
 
+    def _repeated_fix(self, msg: mavlink2.MAVLink_gps_raw_int_message) -> bool:
+        """A 3D fix whose ``time_usec`` has not advanced: the FC re-sending its last fix.
+
+        ArduPilot streams GPS_RAW_INT at the requested rate whatever its receiver does, and keeps
+        reporting the last 3D fix for 4 s after the receiver goes silent. Such a repeat is no new
+        sample: the monitor then sees no report and engages after ``gnss_timeout_s``.
+        """
+        last = self._gps_raw
+        return (
+            last is not None
+            and msg.fix_type >= enc.GPS_FIX_TYPE_3D
+            and msg.time_usec != 0
+            and msg.time_usec == last.time_usec
+        )
+
     def _handle_gnss(self, report: GnssReport) -> None:
         self.gnss = report
         if self._on_gnss is not None:
@@ -577,6 +607,8 @@ class FcLink:
         transition = self.monitor.update(report)
         if transition is not None:
             self._transition(transition)
+        if self._passthrough:
+            self._refresh_passthrough(report.t_ns)  # stops on the very report judged bad
         est = self._estimate
         if est is None or self.monitor.engaged or report.fix_type < enc.GPS_FIX_TYPE_3D or not enc.fix_is_usable(est):
             return
@@ -673,6 +705,100 @@ class FcLink:
             self.blend.clear()
             self._handover = "normal"
 
+    # ----------------------------------------------------------------- GNSS passthrough
+    def passthrough_applies(self) -> bool:
+        """True where the passthrough is configured and meaningful: ArduPilot, with a switch.
+
+        It exists for ArduPilot's arming checks, which want every configured GPS instance (and a
+        VISO_TYPE source) healthy on the ground, before the camera can see the landmark. With no
+        handover switch the PBVS input would *be* the FC's position source: never pass GNSS there.
+        """
+        out = self.config.output
+        method = self.switch_method()
+        return out.gnss_passthrough and (
+            (out.mode == "gps_input" and method == "gps_primary")
+            or (out.mode == "vision_position" and method == "source_set")
+        )
+
+    def _passthrough_block(self, now: int) -> str | None:
+        """Why the FC's GNSS must not be passed on now (None: it may be)."""
+        if not self.passthrough_applies():
+            return "not applicable"
+        if self.monitor.engaged or self._handover != "normal":
+            return "PBVS engaged"
+        if self._pbvs_usable_ns is not None and now - self._pbvs_usable_ns < PASSTHROUGH_RESUME_NS:
+            return "PBVS fix"
+        g = self.gnss
+        if g is None or now - g.t_ns > PASSTHROUGH_GNSS_MAX_AGE_NS:
+            return "GNSS stale"
+        reason = bad_reason(g, self.config.gnss)
+        if reason is not None:
+            return f"GNSS {reason}"
+        # Hysteresis: switching on takes GNSS the monitor would release on, staying on only
+        # GNSS it would not engage on.
+        if not self._passthrough and not is_good(g, self.config.gnss):
+            return "GNSS not good"
+        return None
+
+    def _refresh_passthrough(self, now: int) -> None:
+        block = self._passthrough_block(now)
+        wanted = block is None
+        if wanted == self._passthrough:
+            return
+        self._passthrough = wanted
+        target = f"GPS{self.config.output.gps_input.gps_id + 1}" if self.config.output.mode == "gps_input" else "VPE"
+        if wanted:
+            text = f"PBVS: GNSS passthrough on {target} (no PBVS fix)"
+            log.warning("%s: the FC's own GNSS, flagged as such, until PBVS has a usable fix", text)
+        else:
+            text = f"PBVS: GNSS passthrough off: {block}"
+            log.warning("%s", text)
+            if self.config.output.mode == "gps_input" and block != "PBVS fix" and self.gnss is not None:
+                # Drop the instance's fix at once: ArduPilot would keep the last one for 4 s.
+                self._send_passthrough_fix(replace(self._gnss_estimate(), healthy=False))
+        self.send_statustext(text[:50], mavlink2.MAV_SEVERITY_NOTICE)
+
+    def _gnss_estimate(self) -> PositionEstimate:
+        """The newest GNSS sample as an estimate, with GPS_RAW_INT's ground speed, course and v_acc."""
+        assert self.gnss is not None
+        raw = self._gps_raw
+        vel_ne = (math.nan, math.nan)
+        v_acc = math.nan
+        if raw is not None:
+            if UINT16_MAX not in (raw.vel, raw.cog):
+                speed, course = raw.vel / 100.0, math.radians(raw.cog / 100.0)
+                vel_ne = (speed * math.cos(course), speed * math.sin(course))
+            v_acc_mm = getattr(raw, "v_acc", 0)
+            if v_acc_mm not in (0, UINT32_MAX):
+                v_acc = v_acc_mm / 1000.0
+        return enc.gnss_estimate(
+            self.gnss, vel_ne_m_s=vel_ne, v_acc_m=v_acc, uere_m=self.config.output.gps_input.uere_m
+        )
+
+    def _send_passthrough_fix(self, est: PositionEstimate) -> bool:
+        """The FC's GNSS to the PBVS input: GPS_INPUT with the receiver's own quality, or a VPE."""
+        if self.config.output.mode == "gps_input":
+            week, week_ms = self.fc_clock.gps_week_ms(est.t_ns)
+            unix_ns = self.fc_clock.to_unix_ns(est.t_ns)
+            gi = self.config.output.gps_input
+            msg: object = enc.gps_input(
+                est,
+                gps_id=gi.gps_id,
+                time_week=week,
+                time_week_ms=week_ms,
+                time_usec=0 if unix_ns is None else unix_ns // 1000,
+                uere_m=gi.uere_m,
+                receiver=self.gnss,
+            )
+        else:
+            if self.origin is None:
+                return False  # the FC sets its origin from its own GNSS; never set it from here
+            msg = enc.vision_position_estimate(est, self.origin, self.attitude)
+        sent = self.send(msg)
+        if sent:
+            self._passthrough_sent += 1
+        return sent
+
     # ----------------------------------------------------------------- output
     async def _output_loop(self) -> None:
         period_s = 1.0 / self.config.output.rate_hz
@@ -694,11 +820,18 @@ class FcLink:
     def _output_tick(self) -> None:
         if self.state != LinkState.CONNECTED:
             return
-        est = self._estimate
-        if est is None or est.t_ns == self._last_sent_t_ns:
-            return
         now = self._clock()
         out_cfg = self.config.output
+        est = self._estimate
+        if est is not None and enc.is_fresh(est, now, out_cfg.max_fix_age_ms) and enc.fix_is_usable(est):
+            self._pbvs_usable_ns = now
+        self._refresh_passthrough(now)
+        if self._passthrough:
+            # Never interleaved with PBVS: until a usable PBVS fix ends it, only the FC's GNSS goes out.
+            self._send_passthrough_fix(self._gnss_estimate())
+            return
+        if est is None or est.t_ns == self._last_sent_t_ns:
+            return
         if not enc.is_fresh(est, now, out_cfg.max_fix_age_ms):
             self._tx_stale += 1
             self._last_sent_t_ns = est.t_ns

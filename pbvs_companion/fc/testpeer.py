@@ -4,7 +4,8 @@ It sends HEARTBEAT, GPS_RAW_INT (from a scripted fix/HDOP/h_acc profile against 
 ATTITUDE, GLOBAL_POSITION_INT, HOME_POSITION, EKF_STATUS_REPORT and (optionally) GPS_GLOBAL_ORIGIN;
 on request (SET_MESSAGE_INTERVAL) also SITL's truth, SIMSTATE and SIM_STATE, from its truth;
 honours SET_MESSAGE_INTERVAL; answers COMMAND_LONG/COMMAND_INT with COMMAND_ACK, PARAM_SET with
-PARAM_VALUE and SET_GPS_GLOBAL_ORIGIN by adopting the origin; records everything it receives,
+PARAM_VALUE, PARAM_REQUEST_READ with PARAM_VALUE for a known name (silence for an unknown one, as
+ArduPilot) and SET_GPS_GLOBAL_ORIGIN by adopting the origin; records everything it receives,
 decoded, with host monotonic receive times. It is a test double, not a replacement for SITL.
 """
 
@@ -16,6 +17,7 @@ import json
 import logging
 import math
 import random
+import struct
 import tomllib
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -182,6 +184,9 @@ class AutopilotPeer:
         self.received: list[Received] = []
         self.intervals_us: dict[int, float] = {}
         self.params: dict[str, float] = {"GPS_PRIMARY": 0.0}
+        # MAV_PARAM_TYPE per name (REAL32 if absent); PX4 sends integer types bytewise.
+        self.param_types: dict[str, int] = {}
+        self._gnss_frozen_usec: int | None = None
         self.ekf_flags = 0x3FF if autopilot == "ardupilot" else 0x1FF
         self.tx_errors = 0
         self.gps_raw_sent: list[tuple[int, GnssPoint]] = []
@@ -295,6 +300,11 @@ class AutopilotPeer:
         if restart_clock:
             self._t0_ns = self._clock()
 
+    def freeze_gnss(self, frozen: bool = True) -> None:
+        """Keep re-sending the last GPS_RAW_INT sample (same time_usec), as ArduPilot does for 4 s
+        after its receiver goes silent."""
+        self._gnss_frozen_usec = self._wall_clock() // 1000 if frozen else None
+
     def pause(self, paused: bool = True) -> None:
         """Stop (or resume) sending anything, as if the FC went silent."""
         self._paused = paused
@@ -359,9 +369,20 @@ class AutopilotPeer:
                     name.encode(), msg.param_value, msg.param_type, len(self.params), 0
                 )
             )
+        elif mtype == "PARAM_REQUEST_READ" and msg.param_id in self.params:
+            self._send_param(msg.param_id)
         elif mtype == "SET_GPS_GLOBAL_ORIGIN":
             self.origin = GeoOrigin(msg.latitude * 1e-7, msg.longitude * 1e-7, msg.altitude / 1000.0)
             self._send_origin()
+
+    def _send_param(self, name: str) -> None:
+        value = self.params[name]
+        ptype = self.param_types.get(name, mavlink2.MAV_PARAM_TYPE_REAL32)
+        if self.autopilot == "px4" and ptype == mavlink2.MAV_PARAM_TYPE_INT32:
+            # PX4's bytewise encoding: the int32's bytes in the float field.
+            value = struct.unpack("<f", struct.pack("<i", round(value)))[0]
+        index = sorted(self.params).index(name)
+        self.send(mavlink2.MAVLink_param_value_message(name.encode(), value, ptype, len(self.params), index))
 
     # ----------------------------------------------------------------- streams
     async def _run(self) -> None:
@@ -400,7 +421,7 @@ class AutopilotPeer:
             vn, ve, _ = t.vel_ned_m_s
             self.send(
                 mavlink2.MAVLink_gps_raw_int_message(
-                    time_usec=self._wall_clock() // 1000,
+                    time_usec=self._gnss_frozen_usec or self._wall_clock() // 1000,
                     fix_type=point.fix_type,
                     lat=deg_e7(t.lat_deg),
                     lon=deg_e7(t.lon_deg),

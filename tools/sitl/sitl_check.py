@@ -5,8 +5,9 @@ Usage (what tests/sitl does): ``unshare -rn python tools/sitl/sitl_check.py --bi
 Inside a fresh network namespace (only ``lo``, brought up here) and a fresh working directory it:
 
 1. starts SITL with ``-w`` and, as defaults, ArduPilot's own ``copter.parm`` (from the user's
-   ArduPilot tree), ``config/ardupilot.parm`` and ``tools/sitl/sitl-overrides.parm``;
-2. checks that every parameter named in the two project parm files exists on this firmware;
+   ArduPilot tree), the shipped ``ardupilot-gps_input.parm`` (whole) and the SITL-only wiring in
+   ``tools/sitl/sitl-overrides.parm``;
+2. checks that every parameter named in the two parm files exists on this firmware;
 3. runs FcLink (gps_input, GPS2 + GPS_PRIMARY handover) on tcp:5760, fed with SITL's truth
    (SIM_STATE position and velocity) plus 0.5 m Gaussian position noise (the estimator itself is
    tested elsewhere: this run tests that the EKF *accepts* what the link sends);
@@ -47,11 +48,13 @@ from pbvs_companion.config.fc import FcConfig  # noqa: E402
 from pbvs_companion.fc import FcLink  # noqa: E402
 from pbvs_companion.fc.codec import MavCodec, mavlink2  # noqa: E402
 from pbvs_companion.fc.encoders import GeoOrigin, ned_from_origin, offset_position  # noqa: E402
+from pbvs_companion.fc.paramfile import load_param_file, shipped_param_path  # noqa: E402
 from pbvs_companion.fc.transport import ByteTransport, parse_endpoint  # noqa: E402
 from pbvs_companion.messages import PositionEstimate  # noqa: E402
 
 HOME = (-35.363261, 149.165230, 584.0, 353.0)
-PARM_FILES = (REPO / "config/ardupilot.parm", REPO / "tools/sitl/sitl-overrides.parm")
+OVERRIDES = REPO / "tools/sitl/sitl-overrides.parm"
+PARM_FILES = (shipped_param_path("ardupilot", "gps_input"), OVERRIDES)
 # EKF_STATUS_REPORT flags (ESTIMATOR_STATUS_FLAGS)
 EKF_POS_HORIZ_ABS = 16
 EKF_CONST_POS_MODE = 128
@@ -77,12 +80,7 @@ def bring_up_loopback() -> None:
 
 def parm_names(path: Path) -> list[str]:
     """Parameter names in a MAVProxy-style parm file (``NAME VALUE  # comment``)."""
-    names = []
-    for raw in path.read_text().splitlines():
-        line = raw.split("#", 1)[0].strip()
-        if line:
-            names.append(line.split()[0].replace(",", ""))
-    return names
+    return [spec.name for spec in load_param_file(path)]
 
 
 def ardupilot_defaults(binary: str) -> Path | None:

@@ -86,7 +86,8 @@ async def test_engage_release_hysteresis_without_flapping():
         texts = [r.msg.text for r in peer.messages("STATUSTEXT")]
         assert any(t.startswith("PBVS engaged: HDOP") for t in texts)
         assert any(t.startswith("PBVS released: HDOP") for t in texts)
-        assert peer.messages("STATUSTEXT")[0].msg.severity == mavlink2.MAV_SEVERITY_WARNING
+        engage_text = next(r.msg for r in peer.messages("STATUSTEXT") if r.msg.text.startswith("PBVS engaged"))
+        assert engage_text.severity == mavlink2.MAV_SEVERITY_WARNING
         # the release came only after the profile's good phase had lasted release_dwell_s
         release = link.transitions[1]
         assert release.hdop < 5.0
@@ -155,7 +156,8 @@ async def test_global_position_sensor_fields():
 
 async def test_stale_fixes_are_never_sent():
     peer = AutopilotPeer("udp:127.0.0.1:0", "ardupilot", GOOD)
-    async with link_and_peer(peer, mode="gps_input", max_fix_age_ms=100.0) as link:
+    # No GNSS passthrough here: every GPS_INPUT is then a PBVS fix (the passthrough has its own tests).
+    async with link_and_peer(peer, mode="gps_input", max_fix_age_ms=100.0, gnss_passthrough=False) as link:
         await wait_for(lambda: link.state == LinkState.CONNECTED, what="link up")
         async with feeding(link, lambda t: estimate(t - 150_000_000)):  # always 150 ms old
             await asyncio.sleep(0.6)

@@ -10,7 +10,7 @@ from hypothesis import strategies as st
 
 from pbvs_companion.fc import encoders as enc
 from pbvs_companion.fc.codec import MavCodec, mavlink2
-from pbvs_companion.messages import PositionEstimate, VehicleAttitude
+from pbvs_companion.messages import GnssReport, PositionEstimate, VehicleAttitude
 
 ORIGIN = enc.GeoOrigin(-35.363261, 149.165230, 584.0)
 
@@ -186,3 +186,48 @@ def test_shift_estimate_moves_and_adds_rate():
     n, e, _ = enc.ned_from_origin(moved.lat_deg, moved.lon_deg, 0.0, enc.GeoOrigin(est().lat_deg, est().lon_deg, 0.0))
     assert (n, e) == pytest.approx((3.0, -4.0), abs=1e-3)
     assert moved.vel_ned_m_s == pytest.approx((2.0, -0.25, 0.2))
+
+
+def _report(**kw) -> GnssReport:
+    base = GnssReport(
+        t_ns=7_000_000_000,
+        fix_type=3,
+        hdop=0.9,
+        h_acc_m=0.7,
+        satellites=12,
+        lat_deg=-35.36,
+        lon_deg=149.16,
+        alt_m=584.2,
+    )
+    return replace(base, **kw)
+
+
+def test_gnss_passthrough_carries_the_receivers_own_quality():
+    report = _report()
+    e = enc.gnss_estimate(report, vel_ne_m_s=(1.0, -2.0), v_acc_m=1.1)
+    assert e.healthy
+    assert e.cov_ne_m2 == pytest.approx((0.49, 0.0, 0.0, 0.49))
+    m = roundtrip(enc.gps_input(e, gps_id=1, time_week=0, time_week_ms=0, time_usec=0, uere_m=1.0, receiver=report))
+    assert (m.fix_type, m.satellites_visible) == (3, 12)
+    assert m.hdop == pytest.approx(0.9)  # the receiver's HDOP, not horiz_accuracy / uere_m
+    assert m.horiz_accuracy == pytest.approx(0.7)
+    assert m.vert_accuracy == pytest.approx(1.1)
+    assert (m.vn, m.ve) == pytest.approx((1.0, -2.0))
+    assert m.ignore_flags & enc.IGNORE_VEL_VERT  # GPS_RAW_INT has no vertical speed
+    assert m.ignore_flags & enc.IGNORE_SPEED_ACC
+    assert m.alt == pytest.approx(584.2)
+    rtk = _report(fix_type=6)
+    m = enc.gps_input(enc.gnss_estimate(rtk), gps_id=1, time_week=0, time_week_ms=0, time_usec=0, receiver=rtk)
+    assert m.fix_type == 6  # passed on as the receiver said
+
+
+def test_gnss_passthrough_without_a_3d_fix_or_accuracy_is_no_fix():
+    for report in (_report(fix_type=2), _report(h_acc_m=math.nan, hdop=math.nan)):
+        e = enc.gnss_estimate(report)
+        assert not e.healthy
+        m = enc.gps_input(e, gps_id=1, time_week=0, time_week_ms=0, time_usec=0, receiver=report)
+        assert (m.fix_type, m.satellites_visible) == (enc.GPS_FIX_TYPE_NO_FIX, 0)
+    # h_acc unknown: HDOP x uere_m stands in for the 1-sigma
+    e = enc.gnss_estimate(_report(h_acc_m=math.nan, hdop=1.5), uere_m=2.0)
+    assert e.healthy
+    assert e.cov_ne_m2[0] == pytest.approx(9.0)

@@ -1,0 +1,99 @@
+"""``pbvs-companion fc-check`` against the autopilot test peer: it names each disagreeing parameter."""
+
+from __future__ import annotations
+
+import asyncio
+import sys
+
+import pytest
+
+from pbvs_companion.fc.codec import mavlink2
+from pbvs_companion.fc.paramfile import shipped_params
+from pbvs_companion.fc.testpeer import AutopilotPeer
+
+pytestmark = pytest.mark.integration
+
+
+async def _fc_check(*args: str) -> tuple[int, str, str]:
+    proc = await asyncio.create_subprocess_exec(
+        sys.executable, "-m", "pbvs_companion", "fc-check", *args,
+        stdout=asyncio.subprocess.PIPE, stderr=asyncio.subprocess.PIPE,
+    )  # fmt: skip
+    out, err = await asyncio.wait_for(proc.communicate(), 60)
+    assert proc.returncode is not None
+    return proc.returncode, out.decode(), err.decode()
+
+
+def _peer_with(autopilot: str, mode: str, **changes: float | None) -> AutopilotPeer:
+    peer = AutopilotPeer("udp:127.0.0.1:0", autopilot)  # type: ignore[arg-type]
+    for spec in shipped_params(autopilot, mode):
+        peer.params[spec.name] = spec.value
+        if autopilot == "px4" and float(spec.value).is_integer():
+            peer.param_types[spec.name] = mavlink2.MAV_PARAM_TYPE_INT32
+    for name, value in changes.items():
+        if value is None:
+            peer.params.pop(name)
+        else:
+            peer.params[name] = value
+    return peer
+
+
+async def test_fc_matching_the_shipped_file_passes():
+    peer = _peer_with("ardupilot", "gps_input", SERIAL2_BAUD=115.0)
+    await peer.start()
+    try:
+        code, out, err = await _fc_check("--endpoint", f"udpout:127.0.0.1:{peer.port}", "--mode", "gps_input")
+    finally:
+        await peer.stop()
+    assert code == 0, out + err
+    assert "ardupilot (system 1)" in out
+    assert "ok       GPS2_TYPE = 14" in out
+    assert "adapt    SERIAL2_BAUD = 115 (the file has 921" in out  # wiring: shown, not failed
+    assert out.rstrip().endswith("PASS")
+
+
+async def test_the_issues_fc_is_named_parameter_by_parameter():
+    """The issue's set-up: the vision lines loaded in gps_input mode, and a parameter this firmware lacks."""
+    peer = _peer_with("ardupilot", "gps_input", VISO_TYPE=1.0, EK3_SRC2_POSXY=6.0, GPS_AUTO_SWITCH=None)
+    await peer.start()
+    try:
+        code, out, _ = await _fc_check("--endpoint", f"udpout:127.0.0.1:{peer.port}", "--mode", "gps_input")
+    finally:
+        await peer.stop()
+    assert code == 1
+    assert "differs  VISO_TYPE = 1, expected 0 for gps_input" in out
+    assert "differs  EK3_SRC2_POSXY = 6, expected 0 for gps_input" in out
+    assert "missing  GPS_AUTO_SWITCH: this firmware has no such parameter (expected 0)" in out
+    assert "2 differ, 1 missing" in out
+    assert "FAIL" in out
+
+
+async def test_px4_bytewise_integers_are_decoded():
+    peer = _peer_with("px4", "vision_position", EKF2_EV_CTRL=15.0)
+    await peer.start()
+    try:
+        code, out, _ = await _fc_check("--endpoint", f"udpout:127.0.0.1:{peer.port}", "--mode", "vision_position")
+    finally:
+        await peer.stop()
+    assert code == 1
+    assert "px4 (system 1)" in out
+    assert "ok       MAV_1_CONFIG = 102" in out  # an INT32 sent bytewise reads as 102, not 1.4e-43
+    assert "differs  EKF2_EV_CTRL = 15, expected 5 for vision_position" in out
+
+
+async def test_no_fc_and_bad_input_exit_codes(tmp_path):
+    code, _, err = await _fc_check("--endpoint", "udpout:127.0.0.1:9", "--timeout", "0.5")
+    assert code == 1
+    assert "no autopilot HEARTBEAT on udpout:127.0.0.1:9 within 0.5 s" in err
+    code, _, err = await _fc_check("--endpoint", "nonsense")
+    assert code == 2
+    assert err.count("\n") == 1
+    assert "Traceback" not in err
+    saved = tmp_path / "saved.parm"
+    saved.write_text("VISO_TYPE,1\nGPS2_TYPE,14\n")
+    code, out, _ = await _fc_check("--saved", str(saved), "--autopilot", "ardupilot", "--mode", "gps_input")
+    assert code == 1
+    assert "differs  VISO_TYPE = 1, expected 0 for gps_input" in out
+    code, _, err = await _fc_check("--saved", str(saved), "--mode", "gps_input")
+    assert code == 2
+    assert "--saved needs --autopilot" in err
