@@ -46,6 +46,11 @@ def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
         "needs --fc-endpoint",
     )
     parser.add_argument("--realtime", action="store_true", help="pace the simulation to the wall clock")
+    parser.add_argument(
+        "--fc-output-mode",
+        choices=("gps_input", "vision_position", "global_position_sensor"),
+        help="the daemon's fc.output.mode (default gps_input), e.g. against SITL loaded with that mode's parameters",
+    )
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
     parser.set_defaults(func=run)
     return parser
@@ -98,6 +103,9 @@ def run(args: argparse.Namespace) -> int:
             fc_endpoint=args.fc_endpoint,
             truth_from_fc=args.truth_from_fc,
             realtime=args.realtime,
+            base_config=None
+            if args.fc_output_mode is None
+            else {"version": 1, "fc": {"output": {"mode": args.fc_output_mode}}},
             progress=_Progress(not args.quiet),
         )
     )

@@ -187,6 +187,7 @@ class FcLink:
         self.home: enc.GeoOrigin | None = None
         self.origin: enc.GeoOrigin | None = None
         self.ekf_flags = 0
+        self.fc_armed = False  # the autopilot HEARTBEAT's MAV_MODE_FLAG_SAFETY_ARMED
         # The newest engage/release transitions only: a daemon runs for months.
         self.transitions: collections.deque[GnssTransition] = collections.deque(maxlen=256)
         self._ekf_pos: _EkfPosition | None = None
@@ -560,6 +561,7 @@ class FcLink:
             self._rx_ignored += 1
             return
         self.target_component = compid
+        self.fc_armed = bool(msg.base_mode & mavlink2.MAV_MODE_FLAG_SAFETY_ARMED)
         self._last_hb_rx_ns = t_ns
         self._last_rx_by_type["HEARTBEAT"] = t_ns
         autopilot = autopilot_from_heartbeat(msg.autopilot)
@@ -734,10 +736,15 @@ class FcLink:
         reason = bad_reason(g, self.config.gnss)
         if reason is not None:
             return f"GNSS {reason}"
-        # Hysteresis: switching on takes GNSS the monitor would release on, staying on only
-        # GNSS it would not engage on.
-        if not self._passthrough and not is_good(g, self.config.gnss):
-            return "GNSS not good"
+        if not self._passthrough:
+            # Hysteresis: switching on takes GNSS the monitor would release on, staying on only
+            # GNSS it would not engage on.
+            if not is_good(g, self.config.gnss):
+                return "GNSS not good"
+            # It is for the arming checks: once PBVS has had a fix, only a disarmed FC gets it back
+            # (a lock lost in flight does not flip the input back and forth).
+            if self.fc_armed and self._pbvs_usable_ns is not None:
+                return "armed"
         return None
 
     def _refresh_passthrough(self, now: int) -> None:

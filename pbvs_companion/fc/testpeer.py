@@ -188,6 +188,7 @@ class AutopilotPeer:
         self.param_types: dict[str, int] = {}
         self._gnss_frozen_usec: int | None = None
         self.ekf_flags = 0x3FF if autopilot == "ardupilot" else 0x1FF
+        self.armed = False  # HEARTBEAT's MAV_MODE_FLAG_SAFETY_ARMED
         self.tx_errors = 0
         self.gps_raw_sent: list[tuple[int, GnssPoint]] = []
         self._rates_hz = dict(DEFAULT_RATES_HZ)
@@ -413,7 +414,14 @@ class AutopilotPeer:
         if msg_id == mavlink2.MAVLINK_MSG_ID_HEARTBEAT:
             ap = mavlink2.MAV_AUTOPILOT_ARDUPILOTMEGA if self.autopilot == "ardupilot" else mavlink2.MAV_AUTOPILOT_PX4
             self.send(
-                mavlink2.MAVLink_heartbeat_message(mavlink2.MAV_TYPE_QUADROTOR, ap, 0, 0, mavlink2.MAV_STATE_STANDBY, 3)
+                mavlink2.MAVLink_heartbeat_message(
+                    mavlink2.MAV_TYPE_QUADROTOR,
+                    ap,
+                    mavlink2.MAV_MODE_FLAG_SAFETY_ARMED if self.armed else 0,
+                    0,
+                    mavlink2.MAV_STATE_ACTIVE if self.armed else mavlink2.MAV_STATE_STANDBY,
+                    3,
+                )
             )
         elif msg_id == mavlink2.MAVLINK_MSG_ID_GPS_RAW_INT:
             point = self.profile.at((now - self._t0_ns) / NS_PER_S, self._rng)

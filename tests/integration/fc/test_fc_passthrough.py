@@ -42,10 +42,10 @@ async def test_gps_input_instance_gets_the_fcs_gnss_until_pbvs_has_a_fix():
         assert pt.satellites_visible == 14
         assert pt.yaw == 0
         async with feeding(link, lambda t: estimate(t, d_north_m=3.0), 0.02):
-            await wait_for(lambda: not link.health().gnss_passthrough, what="passthrough off")
-            t_off = peer.messages("STATUSTEXT")[-1].t_ns
+            off_text = "PBVS: GNSS passthrough off: PBVS fix"
+            await wait_for(lambda: off_text in _texts(peer), what="passthrough off")
+            t_off = next(r.t_ns for r in peer.messages("STATUSTEXT") if r.msg.text == off_text)
             await asyncio.sleep(0.5)
-        assert _texts(peer)[-1] == "PBVS: GNSS passthrough off: PBVS fix"
         after = [r.msg for r in peer.messages("GPS_INPUT") if r.t_ns > t_off]
         assert len(after) >= 5
         # from then on only PBVS fixes (3 m north, alt +2 m): the two are never interleaved
@@ -88,8 +88,12 @@ async def test_passthrough_resumes_after_pbvs_has_been_lost_for_two_seconds():
         async with feeding(link, lambda t: estimate(t, d_north_m=3.0), 0.02):
             await wait_for(lambda: not link.health().gnss_passthrough, what="passthrough off")
         t_lost = peer.received[-1].t_ns
-        await wait_for(lambda: link.health().gnss_passthrough, timeout_s=5.0, what="passthrough back")
-        t_back = next(r.t_ns for r in peer.messages("STATUSTEXT") if r.t_ns > t_lost)
+
+        def back_texts() -> list[int]:
+            return [r.t_ns for r in peer.messages("STATUSTEXT") if r.t_ns > t_lost and "passthrough on" in r.msg.text]
+
+        await wait_for(lambda: bool(back_texts()), timeout_s=5.0, what="passthrough back")
+        t_back = back_texts()[0]
         assert t_back - t_lost >= 1.9e9
         gap = [r for r in peer.messages("GPS_INPUT") if t_lost < r.t_ns < t_back]
         assert gap == []  # neither stale PBVS nor GNSS in between
@@ -156,3 +160,19 @@ async def test_passthrough_off_by_config():
         await asyncio.sleep(1.0)
         assert peer.messages("GPS_INPUT") == []
         assert not link.passthrough_applies()
+
+
+async def test_a_pbvs_lock_lost_in_flight_does_not_bring_the_passthrough_back():
+    """It is for arming: armed, after PBVS has had a fix, GPS2 is not flipped back to GNSS."""
+    peer = AutopilotPeer("udp:127.0.0.1:0", "ardupilot", GOOD)
+    async with link_and_peer(peer, mode="gps_input") as link:
+        await wait_for(lambda: link.health().gnss_passthrough, what="passthrough on")
+        peer.armed = True
+        await wait_for(lambda: link.fc_armed, what="armed")
+        assert link.health().gnss_passthrough  # on across arming: the take-off before PBVS locks
+        async with feeding(link, lambda t: estimate(t, d_north_m=3.0), 0.02):
+            await wait_for(lambda: not link.health().gnss_passthrough, what="passthrough off")
+        await asyncio.sleep(3.0)
+        assert not link.health().gnss_passthrough
+        peer.armed = False  # landed and disarmed: the next arming needs it again
+        await wait_for(lambda: link.health().gnss_passthrough, timeout_s=3.0, what="passthrough back")

@@ -1,0 +1,71 @@
+"""ArduCopter SITL (marker ``sitl``): the user's whole chain, from arming on the ground to GNSS loss and back.
+
+Skipped unless ARDUPILOT_SITL names a binary (docs/sitl.md). Each test runs tools/sitl/fly_e2e.py
+inside ``unshare -rn``: SITL loaded with the shipped parameter file for the mode *whole*, the
+daemon through ``pbvs-companion sim --realtime --fc-endpoint tcp:127.0.0.1:5762 --truth-from-fc``,
+GUIDED, arm on the ground with the arming checks at their defaults, take off, GNSS off in SITL
+(SIM_GPS1_ENABLE 0) for 60 s near the landmark, GNSS back. About 4 min per mode.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+pytestmark = pytest.mark.sitl
+
+REPO = Path(__file__).resolve().parents[2]
+BINARY = os.environ.get("ARDUPILOT_SITL", "")
+
+
+def _skip_reason() -> str | None:
+    if not BINARY:
+        return "ARDUPILOT_SITL is not set (point it at your own ArduCopter SITL binary; see docs/sitl.md)"
+    if not (Path(BINARY).is_file() and os.access(BINARY, os.X_OK)):
+        return f"ARDUPILOT_SITL={BINARY} is not an executable file"
+    if shutil.which("unshare") is None:
+        return "unshare(1) not found: SITL must run in its own network namespace"
+    return None
+
+
+@pytest.mark.skipif(_skip_reason() is not None, reason=_skip_reason() or "")
+@pytest.mark.parametrize("mode", ["gps_input", "vision_position"])
+def test_arm_on_the_ground_lose_gnss_in_flight_and_get_it_back(mode):
+    proc = subprocess.run(
+        ["unshare", "-rn", sys.executable, str(REPO / "tools/sitl/fly_e2e.py"), "--binary", BINARY, "--mode", mode],
+        capture_output=True, text=True, timeout=900, check=False,
+    )  # fmt: skip
+    lines = [ln for ln in proc.stdout.splitlines() if ln.startswith("{")]
+    assert lines, f"no result from fly_e2e.py: {proc.stderr[-3000:]}"
+    print(lines[-1])  # the measured figures: shown with pytest -rP
+    r = json.loads(lines[-1])
+    text = json.dumps(r)
+    assert "error" not in r, text
+    # every line of the shipped file exists in this firmware and reads back as written
+    assert r["params_checked"] >= 15, text
+    assert r["params_missing"] == [], text
+    assert r["params_differ"] == {}, text
+    # arming on the ground, GNSS good, no PBVS lock yet, the arming checks at their default
+    assert r["arming_check"] == 1.0, text
+    assert r["armed_after_s"] < 10.0, text
+    assert not r["prearm_texts"], text
+    # 60 s without GNSS near the landmark: the EKF follows PBVS and keeps its absolute position
+    assert r["outage_samples"] > 500, text
+    assert r["outage_mean_err_m"] <= 1.0, text
+    assert r["outage_max_err_m"] <= 2.0, text
+    assert r["abs_fraction"] >= 0.95, text
+    assert r["stayed_guided_armed"], text
+    assert r["failsafe_texts"] == [], text
+    assert r["engage_step_m"] <= 0.5, text
+    # GNSS back: released within the release dwell, back on GNSS without a jump
+    assert r["release_after_fix_s"] <= 5.0 + 1.5, text
+    assert r["switch_back_after_release_s"] is not None, text
+    assert r["release_step_m"] <= 0.5, text
+    assert r["ok"], text
+    assert proc.returncode == 0, text

@@ -1,0 +1,355 @@
+"""Fly the user's whole chain against ArduCopter SITL: shipped parameters, the daemon, arm, lose GNSS, get it back.
+
+Usage (what tests/sitl/test_sitl_end_to_end.py does), inside its own network namespace:
+``unshare -rn python tools/sitl/fly_e2e.py --binary $ARDUPILOT_SITL --mode gps_input``.
+
+1. SITL starts in a fresh directory with ``-w`` and, as defaults, ArduPilot's ``copter.parm``,
+   the shipped file for the mode *whole* (``pbvs_companion/fc/params/ardupilot-<mode>.parm``)
+   and the SITL-only wiring (``tools/sitl/sitl-overrides.parm``, which sets no shipped name).
+   Its home is paper-field's start point on the ground, nose toward the board.
+2. The daemon runs as the user runs it: ``pbvs-companion sim --scenario paper-field --realtime
+   --fc-endpoint tcp:127.0.0.1:5762 --truth-from-fc`` (plus ``--fc-output-mode``, ``--duration``
+   and ``--report``), from SITL's boot on.
+3. A ground station on tcp:5760 waits for the EKF, switches to GUIDED, arms (the arming checks at
+   their defaults: ARMING_CHECK is read back), takes off to 5 m and hovers at the start point,
+   8 m from the board; a monitor on tcp:5763 (SERIAL2, the shipped file's companion port) reads
+   every shipped parameter back, and records SIM_STATE (truth), GLOBAL_POSITION_INT (the EKF),
+   EKF_STATUS_REPORT, HEARTBEAT and STATUSTEXT.
+4. Once PBVS has a fix, GNSS is switched off in SITL (SIM_GPS1_ENABLE 0) for ``--outage`` s,
+   then back on; the run ends after the daemon has handed back to GNSS.
+
+Prints one JSON line with the figures (docs/sitl.md); exit status 0 only if every target was met.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import contextlib
+import itertools
+import json
+import math
+import shutil
+import statistics
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[2]
+sys.path.insert(0, str(REPO))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from sitl_check import OVERRIDES, ardupilot_defaults, bring_up_loopback, start_sitl, stop_sitl, wait_until  # noqa: E402
+
+from pbvs_companion.fc.codec import MavCodec, mavlink2  # noqa: E402
+from pbvs_companion.fc.encoders import GeoOrigin, ned_from_origin  # noqa: E402
+from pbvs_companion.fc.paramfile import shipped_param_path, shipped_params, values_equal  # noqa: E402
+from pbvs_companion.fc.transport import ByteTransport, parse_endpoint  # noqa: E402
+
+SCENARIO = "paper-field"
+TAKEOFF_M = 5.0
+GUIDED = 4
+EKF_POS_HORIZ_ABS = 16
+EKF_CONST_POS_MODE = 128
+FAILSAFE_TEXTS = ("failsafe", "EKF variance", "stopped aiding", "Glitch", "Position estimate")
+NS = 1_000_000_000
+# Targets (docs/sitl.md)
+MEAN_ERR_MAX_M = 1.0
+MAX_ERR_MAX_M = 2.0
+ABS_FRACTION_MIN = 0.95
+STEP_MAX_M = 0.5
+RELEASE_SLACK_S = 1.5
+
+
+class Station:
+    """A plain MAVLink connection to SITL: a ground station (5760) or the monitor (5763)."""
+
+    def __init__(self, port: int, system: int) -> None:
+        self.codec = MavCodec(system, 190)
+        self.transport = ByteTransport(parse_endpoint(f"tcp:127.0.0.1:{port}"), self._on_bytes)
+        self.texts: list[tuple[int, str]] = []
+        self.params: dict[str, float] = {}
+        self.param_log: list[tuple[int, str, float]] = []
+        self.truth: tuple[int, float, float] | None = None
+        self.samples: list[tuple[int, float, float, float, float]] = []  # t, ekf lat/lon, truth lat/lon
+        self.ekf: list[tuple[int, int]] = []
+        self.modes: list[tuple[int, int, bool]] = []
+        self.gps_raw: list[tuple[int, int]] = []  # t, fix type
+        self.relative_alt_m = math.nan
+        self.armed = False
+        self.mode = -1
+
+    def _on_bytes(self, data: bytes) -> None:
+        now = time.monotonic_ns()
+        for m in self.codec.feed(data):
+            t = m.get_type()
+            if t == "SIM_STATE":
+                self.truth = (now, m.lat_int * 1e-7, m.lon_int * 1e-7)
+            elif t == "GLOBAL_POSITION_INT":
+                self.relative_alt_m = m.relative_alt / 1000.0
+                if self.truth is not None and now - self.truth[0] < 100_000_000 and (m.lat or m.lon):
+                    self.samples.append((now, m.lat * 1e-7, m.lon * 1e-7, self.truth[1], self.truth[2]))
+            elif t == "EKF_STATUS_REPORT":
+                self.ekf.append((now, m.flags))
+            elif t == "HEARTBEAT" and m.get_srcComponent() == 1 and m.type == mavlink2.MAV_TYPE_QUADROTOR:
+                self.armed = bool(m.base_mode & mavlink2.MAV_MODE_FLAG_SAFETY_ARMED)
+                self.mode = m.custom_mode
+                self.modes.append((now, m.custom_mode, self.armed))
+            elif t == "GPS_RAW_INT":
+                self.gps_raw.append((now, m.fix_type))
+            elif t == "STATUSTEXT":
+                self.texts.append((now, m.text))
+                print(f"{time.strftime('%H:%M:%S')} [{m.get_srcComponent()}] {m.text}", file=sys.stderr)
+            elif t == "PARAM_VALUE":
+                self.params[m.param_id] = m.param_value
+                self.param_log.append((now, m.param_id, m.param_value))
+
+    async def open(self) -> None:
+        for _ in range(100):
+            try:
+                await self.transport.open()
+                return
+            except Exception:
+                await asyncio.sleep(0.2)
+        raise TimeoutError(f"SITL port {self.transport.endpoint}")
+
+    def send(self, msg) -> None:
+        self.transport.write(self.codec.encode(msg))
+
+    def command(self, command: int, *params: float) -> None:
+        p = [*params, *([0.0] * (7 - len(params)))]
+        self.send(mavlink2.MAVLink_command_long_message(1, 1, command, 0, *p))
+
+    def stream(self, msg_id: int, hz: float) -> None:
+        self.command(mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, 1e6 / hz)
+
+    def set_param(self, name: str, value: float) -> None:
+        print(f"{time.strftime('%H:%M:%S')} harness: {name}={value:g}", file=sys.stderr)
+        self.send(mavlink2.MAVLink_param_set_message(1, 1, name.encode(), value, mavlink2.MAV_PARAM_TYPE_REAL32))
+
+    async def read_params(self, names: list[str]) -> dict[str, float]:
+        for _ in range(3):
+            for name in names:
+                if name not in self.params:
+                    self.send(mavlink2.MAVLink_param_request_read_message(1, 1, name.encode(), -1))
+                    await asyncio.sleep(0.02)
+            await asyncio.sleep(1.0)
+        return {n: self.params[n] for n in names if n in self.params}
+
+    async def heartbeats(self) -> None:
+        while True:
+            self.send(mavlink2.MAVLink_heartbeat_message(6, 8, 0, 0, 4, 3))  # a GCS
+            await asyncio.sleep(1.0)
+
+    def first_text(self, fragment: str, since_ns: int = 0) -> int | None:
+        return next((t for t, text in self.texts if fragment in text and t >= since_ns), None)
+
+    def texts_since(self, since_ns: int) -> list[str]:
+        return [text for t, text in self.texts if t >= since_ns]
+
+
+def _home() -> tuple[float, float, float, float]:
+    """SITL's --home: the scenario's start point on the ground, nose toward landmark 0 (docs/sitl.md)."""
+    from pbvs_companion.model.geodesy import offset_ne_to_geodetic
+    from pbvs_companion.sim.scenario import load_scenario
+
+    scenario = load_scenario(SCENARIO)
+    o, r = scenario.origin, scenario.route
+    lat, lon = offset_ne_to_geodetic(o.lat_deg, o.lon_deg, r.start_north_m, r.start_east_m)
+    return lat, lon, o.alt_m, math.degrees(math.atan2(-r.start_east_m, -r.start_north_m)) % 360.0
+
+
+def _errors(samples, t0: int, t1: int) -> list[tuple[int, float, float]]:
+    """(t, north, east) error of the EKF's position against SIM_STATE in [t0, t1]."""
+    out = []
+    for t, lat, lon, tlat, tlon in samples:
+        if t0 <= t <= t1:
+            n, e, _ = ned_from_origin(lat, lon, 0.0, GeoOrigin(tlat, tlon, 0.0))
+            out.append((t, n, e))
+    return out
+
+
+def _max_step(samples, t_switch: int | None, half_window_s: float = 3.0) -> float:
+    """Largest change of the EKF's error between consecutive samples around a switch (a jump)."""
+    if t_switch is None:
+        return math.nan
+    w = round(half_window_s * NS)
+    errs = _errors(samples, t_switch - w, t_switch + w)
+    return max((math.hypot(b[1] - a[1], b[2] - a[2]) for a, b in itertools.pairwise(errs)), default=math.nan)
+
+
+async def _fly(args: argparse.Namespace, workdir: Path) -> dict:
+    result: dict = {"mode": args.mode, "ok": False}
+    pilot, monitor = Station(5760, 255), Station(5763, 254)
+    tasks: list[asyncio.Task] = []
+    sim = None
+    try:
+        await pilot.open()
+        await monitor.open()
+        tasks += [asyncio.create_task(s.heartbeats(), name=f"e2e-hb-{i}") for i, s in enumerate((pilot, monitor))]
+        t0 = time.monotonic_ns()
+        report_path = workdir / "sim-report.json"
+        cmd = [sys.executable, "-m", "pbvs_companion", "sim", "--scenario", SCENARIO, "--realtime"]
+        cmd += ["--fc-endpoint", "tcp:127.0.0.1:5762", "--truth-from-fc", "--fc-output-mode", args.mode]
+        cmd += ["--duration", f"{args.duration:g}", "--report", str(report_path), "--quiet"]
+        result["command"] = " ".join(cmd[2:])
+        with (workdir / "sim.log").open("w") as sim_log:
+            sim = await asyncio.create_subprocess_exec(*cmd, stdout=sim_log, stderr=sim_log, cwd=REPO)
+        for msg_id, hz in ((108, 20.0), (33, 20.0), (193, 5.0), (24, 5.0)):  # SIM_STATE, GPI, EKF, GPS_RAW
+            monitor.stream(msg_id, hz)
+        pilot.stream(33, 5.0)
+
+        specs = shipped_params("ardupilot", args.mode)
+        read = await monitor.read_params([s.name for s in specs] + ["ARMING_CHECK"])
+        result["params_checked"] = len(specs)
+        result["params_missing"] = [s.name for s in specs if s.name not in read]
+        result["params_differ"] = {
+            s.name: read[s.name] for s in specs if s.name in read and not values_equal(read[s.name], s.value)
+        }
+        result["arming_check"] = read.get("ARMING_CHECK")
+
+        await wait_until(lambda: pilot.first_text("EKF3 IMU0 is using GPS") is not None, 180, "EKF3 using GPS")
+        await wait_until(lambda: pilot.first_text("PBVS: GNSS passthrough on") is not None, 60, "passthrough")
+        result["passthrough_on_s"] = (pilot.first_text("PBVS: GNSS passthrough on") - t0) / NS
+
+        def arm() -> None:
+            pilot.command(mavlink2.MAV_CMD_DO_SET_MODE, 1, GUIDED)
+            pilot.command(mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+
+        t_arm_try = time.monotonic_ns()
+        await wait_until(lambda: pilot.armed and pilot.mode == GUIDED, 90, "armed in GUIDED", arm, every_s=3.0)
+        result["armed_after_s"] = (time.monotonic_ns() - t_arm_try) / NS
+        result["prearm_texts"] = sorted({t for t in pilot.texts_since(t0) if "PreArm" in t or "Arm:" in t})
+        takeoff = lambda: pilot.command(mavlink2.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, TAKEOFF_M)  # noqa: E731
+        await wait_until(lambda: pilot.relative_alt_m > TAKEOFF_M - 0.3, 60, "take-off", takeoff, every_s=5.0)
+        t_air = time.monotonic_ns()
+        await wait_until(
+            lambda: pilot.first_text("passthrough off: PBVS fix", t_air - 30 * NS) is not None, 60, "a PBVS fix"
+        )
+        await asyncio.sleep(args.settle)
+        t_off = time.monotonic_ns()
+        monitor.set_param("SIM_GPS1_ENABLE", 0)
+        await asyncio.sleep(args.outage)
+        t_on = time.monotonic_ns()
+        monitor.set_param("SIM_GPS1_ENABLE", 1)
+        back = "GPS_PRIMARY" if args.mode == "gps_input" else "PBVS released"
+        await wait_until(lambda: pilot.first_text("PBVS released", t_on) is not None, 60, "PBVS released")
+        t_released = pilot.first_text("PBVS released", t_on)
+        await asyncio.sleep(15.0)  # the release blend, the switch back, and some GNSS flight after it
+        t_end = time.monotonic_ns()
+        result.update(_figures(args, pilot, monitor, (t0, t_off, t_on, t_released, t_end), back))
+    except TimeoutError as exc:
+        result["error"] = f"timed out waiting for {exc}"
+    except Exception as exc:  # report, never a bare traceback in place of the JSON line
+        result["error"] = f"{type(exc).__name__}: {exc}"
+    finally:
+        result["texts"] = [t for _, t in pilot.texts][-60:]
+        for task in tasks:
+            task.cancel()
+        for task in tasks:
+            with contextlib.suppress(BaseException):
+                await task
+        if sim is not None:
+            with contextlib.suppress(Exception):
+                await asyncio.wait_for(sim.wait(), args.duration + 120)
+            if sim.returncode is None:
+                sim.kill()
+            result["sim_returncode"] = sim.returncode
+            report_path = workdir / "sim-report.json"
+            if report_path.is_file():
+                rep = json.loads(report_path.read_text())
+                keys = ("fixes", "lock_fraction", "frame_rate_hz", "latency_ms", "error_radius_m", "fc_truth")
+                result["sim_report"] = {k: rep.get(k) for k in keys}
+        pilot.transport.close()
+        monitor.transport.close()
+    return result
+
+
+def _figures(args, pilot: Station, monitor: Station, times: tuple[int, ...], back: str) -> dict:
+    t0, t_off, t_on, t_released, t_end = times
+    out: dict = {}
+    t_engaged = pilot.first_text("PBVS engaged", t_off)
+    outage = _errors(monitor.samples, t_off, t_on)
+    radial = [math.hypot(n, e) for _, n, e in outage]
+    out["outage_samples"] = len(radial)
+    out["outage_mean_err_m"] = statistics.fmean(radial) if radial else math.nan
+    out["outage_max_err_m"] = max(radial, default=math.nan)
+    flags = [f for t, f in monitor.ekf if t_off <= t <= t_on]
+    out["ekf_reports"] = len(flags)
+    out["abs_fraction"] = sum(bool(f & EKF_POS_HORIZ_ABS) and not f & EKF_CONST_POS_MODE for f in flags) / max(
+        1, len(flags)
+    )
+    modes = [(m, armed) for t, m, armed in monitor.modes if t_off <= t <= t_end]
+    out["modes_seen"] = sorted({m for m, _ in modes})
+    out["stayed_guided_armed"] = bool(modes) and all(m == GUIDED and armed for m, armed in modes)
+    out["failsafe_texts"] = [t for t in pilot.texts_since(t_off) if any(f.lower() in t.lower() for f in FAILSAFE_TEXTS)]
+    out["engage_after_gnss_off_s"] = None if t_engaged is None else (t_engaged - t_off) / NS
+    out["engage_step_m"] = _max_step(monitor.samples, t_engaged)
+    # GNSS good again: the first new 3D fix on GPS1 after SIM_GPS1_ENABLE 1
+    t_fix = next((t for t, fix in monitor.gps_raw if t > t_on and fix >= 3), None)
+    out["gnss_fix_after_on_s"] = None if t_fix is None else (t_fix - t_on) / NS
+    out["release_after_fix_s"] = None if t_fix is None or t_released is None else (t_released - t_fix) / NS
+    if args.mode == "gps_input":
+        t_back = next((t for t, n, v in monitor.param_log if n == "GPS_PRIMARY" and v == 0.0 and t > t_on), None)
+    else:
+        t_back = pilot.first_text("EKF3 IMU0 is using GPS", t_on)
+    out["switch_back_after_release_s"] = None if t_back is None or t_released is None else (t_back - t_released) / NS
+    out["release_step_m"] = _max_step(monitor.samples, t_back)
+    after = [math.hypot(n, e) for _, n, e in _errors(monitor.samples, t_back or t_end, t_end)]
+    out["after_release_max_err_m"] = max(after, default=math.nan)
+    out["daemon_texts"] = [t for t in pilot.texts_since(t0) if t.startswith("PBVS")]
+    dwell = 5.0  # fc.gnss.release_dwell_s default
+    out["ok"] = bool(
+        not out_missing(out)
+        and out["outage_mean_err_m"] <= MEAN_ERR_MAX_M
+        and out["outage_max_err_m"] <= MAX_ERR_MAX_M
+        and out["abs_fraction"] >= ABS_FRACTION_MIN
+        and out["stayed_guided_armed"]
+        and not out["failsafe_texts"]
+        and out["release_after_fix_s"] is not None
+        and out["release_after_fix_s"] <= dwell + RELEASE_SLACK_S
+        and t_back is not None
+        and out["release_step_m"] <= STEP_MAX_M
+        and out["engage_step_m"] <= STEP_MAX_M
+    )
+    return out
+
+
+def out_missing(out: dict) -> bool:
+    return out["outage_samples"] < 100 or out["ekf_reports"] < 50
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--binary", required=True)
+    parser.add_argument("--mode", choices=("gps_input", "vision_position"), default="gps_input")
+    parser.add_argument("--outage", type=float, default=60.0, help="seconds without GNSS (default 60)")
+    parser.add_argument("--settle", type=float, default=10.0, help="seconds of PBVS shadow before GNSS goes")
+    parser.add_argument("--duration", type=float, default=240.0, help="the sim's --duration")
+    parser.add_argument("--keep", action="store_true")
+    args = parser.parse_args()
+    base = ardupilot_defaults(args.binary)
+    if base is None:
+        print(json.dumps({"ok": False, "error": "ArduPilot's copter.parm not found: set ARDUPILOT_SITL_DEFAULTS"}))
+        return 2
+    bring_up_loopback()
+    workdir = Path(tempfile.mkdtemp(prefix=f"pbvs-e2e-{args.mode}-"))
+    defaults = [base, shipped_param_path("ardupilot", args.mode), OVERRIDES]
+    home = tuple(f"{v:.7f}" for v in _home())
+    proc = start_sitl(args.binary, workdir, defaults, home=home, extra_args=("--serial0", "tcp:0"))
+    try:
+        result = asyncio.run(_fly(args, workdir))
+    finally:
+        stop_sitl(proc)
+    result["params_ok"] = not result.get("params_missing") and not result.get("params_differ")
+    result["ok"] = bool(result.get("ok") and result["params_ok"] and "error" not in result)
+    result["workdir"] = str(workdir)
+    if not args.keep and result["ok"]:
+        shutil.rmtree(workdir, ignore_errors=True)
+    print(json.dumps(result))
+    return 0 if result["ok"] else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
