@@ -58,6 +58,7 @@ from pbvs_companion.model.camera import Intrinsics, normalize_pixel, project_poi
 from pbvs_companion.model.declination import declination_rad
 from pbvs_companion.model.geodesy import local_ne_m
 from pbvs_companion.model.rotation import body_to_ned
+from pbvs_companion.ratelog import ExceptionLog
 from pbvs_companion.vision.template import FrameMotion, apply_homography, rotation_homography
 from pbvs_companion.vision.tracker import TrackState
 
@@ -171,6 +172,8 @@ class Daemon:
         self._latencies_ns: collections.deque[int] = collections.deque(maxlen=_LATENCY_WINDOW)
         self._started = False
         self._errors: collections.Counter[str] = collections.Counter()
+        # A cause's traceback once in the journal, not once per sample (ratelog.py).
+        self._error_log = ExceptionLog(_LOGGER)
 
     # --- lifecycle ------------------------------------------------------------------------------
 
@@ -232,14 +235,23 @@ class Daemon:
                 return
             except asyncio.CancelledError:
                 raise
-            except Exception:
-                if clock.monotonic_ns() - started_ns > _SUPERVISOR_HEALTHY_S * _NS:
+            except Exception as exc:
+                now = clock.monotonic_ns()
+                if now - started_ns > _SUPERVISOR_HEALTHY_S * _NS:
                     backoff_s = 0.1  # it ran fine for a while: a new fault, not a crash loop
                 self.counters.task_restarts += 1
                 self._errors[f"task_{name}"] += 1
-                _LOGGER.exception("task %s died; restarting in %.1f s", name, backoff_s)
+                self._error_log.exception(f"task {name} (restarting in {backoff_s:.1f} s)", exc, now)
                 await asyncio.sleep(backoff_s)
                 backoff_s = min(_SUPERVISOR_BACKOFF_MAX_S, backoff_s * 2.0)
+
+    def _isolated(self, what: str, step: Callable[[], None]) -> None:
+        """Run one step of a loop (a frame, a servo tick); a bug in it costs that step, not the task."""
+        try:
+            step()
+        except Exception as exc:
+            self._errors[what] += 1
+            self._error_log.exception(what, exc, clock.monotonic_ns())
 
     # --- inputs ---------------------------------------------------------------------------------
 
@@ -308,13 +320,15 @@ class Daemon:
                     motion,
                     expected_px,
                 )
-            except Exception:
+            except Exception as exc:
                 # A detector bug on one frame must not stop the camera: count it and go on.
                 self.counters.vision_errors += 1
                 self._errors["vision"] += 1
-                _LOGGER.exception("detector failed on frame %d", frame.seq)
+                self._error_log.exception("detector", exc, clock.monotonic_ns())
                 continue
-            self._on_frame_result(frame, result.detections)
+            self._isolated(
+                "frame_errors", lambda frame=frame, result=result: self._on_frame_result(frame, result.detections)
+            )
 
     def _on_frame_result(self, frame: Frame, detections: tuple[Detection, ...]) -> None:
         now = clock.monotonic_ns()
@@ -566,26 +580,29 @@ class Daemon:
             await asyncio.sleep(max(0.0, next_t - loop.time()))
             if next_t < loop.time() - period_s:
                 next_t = loop.time()  # fell behind: skip ticks rather than burst
-            now = clock.monotonic_ns()
-            if self.frames.health().last_frame_age_s >= self.config.camera.stall_timeout_s:
-                # A stalled camera sees nothing: TRACK must not stand in the status meanwhile.
-                self._after_mode_change(self.modes.on_no_frames(now))
-            else:
-                self._after_mode_change(self.modes.tick(now))
-            joints = self._joints[-1] if self._joints else None
-            if joints is None:
-                continue
-            if self.modes.mode is Mode.SEARCH:
-                self.gimbal.send(self._pointing_command(now) or self.modes.search_command(now))
-                continue
-            output = self.servo.command(now, joints, self._motion())
-            if output is None:
-                # No detection fresh enough to servo on: turn towards where the landmark should be
-                # rather than hold still while the aircraft carries it out of view.
-                pointing = self._pointing_command(now)
-                self.gimbal.send(pointing if pointing is not None else RateCommand(0.0, 0.0))
-                continue
-            self.gimbal.send(output.command)
+            self._isolated("servo_errors", self._servo_tick)
+
+    def _servo_tick(self) -> None:
+        now = clock.monotonic_ns()
+        if self.frames.health().last_frame_age_s >= self.config.camera.stall_timeout_s:
+            # A stalled camera sees nothing: TRACK must not stand in the status meanwhile.
+            self._after_mode_change(self.modes.on_no_frames(now))
+        else:
+            self._after_mode_change(self.modes.tick(now))
+        joints = self._joints[-1] if self._joints else None
+        if joints is None:
+            return
+        if self.modes.mode is Mode.SEARCH:
+            self.gimbal.send(self._pointing_command(now) or self.modes.search_command(now))
+            return
+        output = self.servo.command(now, joints, self._motion())
+        if output is None:
+            # No detection fresh enough to servo on: turn towards where the landmark should be
+            # rather than hold still while the aircraft carries it out of view.
+            pointing = self._pointing_command(now)
+            self.gimbal.send(pointing if pointing is not None else RateCommand(0.0, 0.0))
+            return
+        self.gimbal.send(output.command)
 
     # --- status ---------------------------------------------------------------------------------
 

@@ -35,8 +35,13 @@ from pbvs_companion.messages import CameraAttitude, ImuSample, JointAngles, Vehi
 from pbvs_companion.model.atmosphere import GRAVITY_M_S2
 from pbvs_companion.model.rotation import body_to_ned, camera_angles, camera_in_body, rot_z
 
-_MAX_DT_S = 0.1  # a longer gap is integrated as this much; the history marks nothing in between
+_MAX_DT_S = 0.1  # a longer gap in the IMU stream restarts the attitude (AhrsEstimator._reacquire)
 _NEAR_NADIR_RAD = math.radians(2.0)
+# After a re-acquisition imufusion's start-up leaves the attitude within about a degree, which its
+# steady gain then takes seconds to remove: the sigmas carry that much more, decaying with this
+# time constant (measured: 0.2-0.3 m off at 10 m for 2-5 s after a 5-10 s gimbal freeze).
+_REACQUIRED_SIGMA_RAD = math.radians(3.0)
+_REACQUIRED_TAU_S = 5.0
 # The specific-force integral reaches this far back: a velocity span (0.2 s at 10 Hz) that ended
 # up to external_accel_timeout_s ago, and the FC's delay.
 _SPAN_HISTORY_S = 1.5
@@ -401,6 +406,8 @@ class AhrsEstimator:
         self._azimuth_innovation_rad = 0.0
         self._east_mag_c = np.array([0.0, 1.0, 0.0])
         self._horizontal_field_ut = 0.0
+        self.reacquisitions = 0  # IMU gaps after which the attitude was re-acquired from scratch
+        self._reacquired_t_ns: int | None = None
 
     @property
     def latest(self) -> CameraAttitude | None:
@@ -499,6 +506,7 @@ class AhrsEstimator:
             if dt_s > _MAX_DT_S:
                 # The integral knows nothing of the gap: no span across it may be compared.
                 self._specific_force.clear()
+                self._reacquire()
             dt_s = min(dt_s, _MAX_DT_S)
         self._last_t_ns = sample.t_ns
         gyro_now = np.asarray(sample.gyro_rad_s, dtype=float)
@@ -565,6 +573,27 @@ class AhrsEstimator:
         self._latest = attitude_message(sample.t_ns, R_nc, sigmas)
         return self._latest
 
+    def _reacquire(self) -> None:
+        """After a gap in the IMU stream the camera turned by an unknown amount: start over.
+
+        Coasting on the old quaternion gave fixes metres off that claimed decimetres (a 5 s
+        gimbal freeze: 1.2 m off, 0.06 m claimed). imufusion's restart re-runs its start-up
+        (3 s of high gain on the accelerometer and magnetometer) and nothing is reported until
+        it is over (reporting after 0.5 s of it gave fixes 1.9 m off); then the sigmas carry the
+        rest of the convergence (``_REACQUIRED_SIGMA_RAD``, decaying). The history forgets
+        everything before the gap, so that no frame's attitude is interpolated across it. The
+        gyro bias learned so far is kept.
+        """
+        self._ahrs.restart()
+        self._reacquired_t_ns = self._last_t_ns
+        self.history.clear()
+        self._latest = None
+        self._R_nc = None
+        self._lp1 = self._lp2 = None
+        self._prev_gyro = None
+        self._ext_span = None
+        self.reacquisitions += 1
+
     def _update_bias(
         self,
         R_mag: NDArray[np.float64],
@@ -623,6 +652,14 @@ class AhrsEstimator:
             base_az = math.radians(cfg.sigma_azimuth_deg)
         s_az = math.hypot(base_az, growth * min(self._since_mag_s, 3600.0), self._azimuth_innovation_rad)
         s_roll = math.hypot(math.radians(cfg.sigma_roll_deg), growth * min(self._since_accel_s, 3600.0))
+        if self._reacquired_t_ns is not None and self._last_t_ns is not None:
+            since_s = (self._last_t_ns - self._reacquired_t_ns) * 1e-9
+            settling = _REACQUIRED_SIGMA_RAD * math.exp(-since_s / _REACQUIRED_TAU_S)
+            s_tilt, s_az, s_roll = (
+                math.hypot(s_tilt, settling),
+                math.hypot(s_az, settling),
+                math.hypot(s_roll, settling),
+            )
         return s_tilt, s_az, s_roll
 
 

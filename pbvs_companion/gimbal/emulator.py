@@ -18,7 +18,7 @@ import tty
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Protocol
+from typing import Literal, Protocol
 
 import numpy as np
 from numpy.typing import NDArray
@@ -154,14 +154,31 @@ class EmulatorCore:
         self._overruns = 0
         self._last_rx_bad = 0
         self.tx_dropped_bytes = 0
+        # Fault injection (clock_fault): from host time _fault_ns the clock reads
+        # mcu(_fault_ns) + _fault_step_us + _fault_rate * (elapsed MCU time).
+        self._fault_ns: int | None = None
+        self._fault_step_us = 0
+        self._fault_rate = 1.0
 
     # --- clock -----------------------------------------------------------------------------
-    def mcu_us(self, host_ns: int) -> int:
-        """The MCU clock (unwrapped µs) at host time ``host_ns``; the wire carries it mod 2**32."""
+    def _nominal_mcu_us(self, host_ns: int) -> int:
         return self.config.mcu_clock_start_us + int((host_ns - self._start_ns) * (1.0 + self._drift)) // 1000
 
+    def mcu_us(self, host_ns: int) -> int:
+        """The MCU clock (unwrapped µs) at host time ``host_ns``; the wire carries it mod 2**32."""
+        nominal = self._nominal_mcu_us(host_ns)
+        if self._fault_ns is None or host_ns < self._fault_ns:
+            return nominal
+        at_fault = self._nominal_mcu_us(self._fault_ns)
+        return at_fault + self._fault_step_us + round(self._fault_rate * (nominal - at_fault))
+
+    def clock_fault(self, at_ns: int, *, step_us: int = 0, rate: float = 1.0) -> None:
+        """Fault injection: from host time ``at_ns`` the MCU clock steps by ``step_us`` and runs at
+        ``rate`` times its speed (negative: backwards). ``host_ns_of_mcu`` ignores the fault."""
+        self._fault_ns, self._fault_step_us, self._fault_rate = at_ns, step_us, rate
+
     def host_ns_of_mcu(self, mcu_us_unwrapped: int) -> int:
-        """Inverse of :meth:`mcu_us` (truth for clock-sync tests)."""
+        """Inverse of :meth:`mcu_us` without a clock fault (truth for clock-sync tests)."""
         return self._start_ns + round((mcu_us_unwrapped - self.config.mcu_clock_start_us) * 1000 / (1.0 + self._drift))
 
     # --- inputs ----------------------------------------------------------------------------
@@ -331,6 +348,19 @@ def default_truth(config: GimbalEmulatorConfig, landmark: tuple[float, float, fl
 
 
 _MAX_PENDING_TX = 16_384  # bytes queued for a slow reader before whole frames are dropped
+# A stalled USB link holds at most this much before it drops the rest (a CDC-ACM endpoint's
+# buffers are far smaller; this is generous, so that a stall delivers many seconds of stale bytes).
+_MAX_STALLED_TX = 1_000_000
+
+FreezeMode = Literal["stop", "stall", "mute"]
+"""Fault injection (:meth:`GimbalEmulator.freeze`): how the gimbal stream freezes.
+
+* ``stop``: the device stops (as under SIGSTOP, or an MCU hang): no plant, no reads, no writes;
+  on resume it catches up at most ``REALTIME_MAX_CATCH_UP_S`` of samples and skips the rest.
+* ``stall``: the MCU runs but its output is held (a stalled USB link) and delivered all at once
+  on resume: seconds of stale samples in one burst.
+* ``mute``: the MCU runs and its output is lost (a cable glitch): nothing stale, just a gap.
+"""
 
 
 class GimbalEmulator:
@@ -368,6 +398,10 @@ class GimbalEmulator:
         self._pending = bytearray()
         self._server: asyncio.Server | None = None
         self._clients: dict[asyncio.StreamWriter, asyncio.Task[None] | None] = {}
+        self._freeze: FreezeMode | None = None
+        self._stalled = bytearray()
+        self._resume: asyncio.TimerHandle | None = None
+        self._woken = asyncio.Event()
 
     async def start(self) -> str:
         """Open the endpoint, start the device loop and return the endpoint (path or URL)."""
@@ -412,6 +446,11 @@ class GimbalEmulator:
 
     async def stop(self) -> None:
         """Stop the device loop and close the endpoint (the host sees a hang-up)."""
+        if self._resume is not None:
+            self._resume.cancel()
+            self._resume = None
+        self._freeze = None
+        self._stalled.clear()
         task, self._task = self._task, None
         if task is not None:
             task.cancel()
@@ -440,10 +479,40 @@ class GimbalEmulator:
             self._server = None
             self._clients.clear()
 
+    # --- fault injection -------------------------------------------------------------------
+    def freeze(self, duration_s: float, mode: FreezeMode = "stop") -> None:
+        """Freeze the gimbal stream for ``duration_s`` from now (see :data:`FreezeMode`)."""
+        if self._task is None:
+            raise RuntimeError("emulator not started")
+        loop = asyncio.get_running_loop()
+        if self._resume is not None:
+            self._resume.cancel()
+        self._freeze = mode
+        if mode == "stop" and self._master_fd is not None:
+            loop.remove_reader(self._master_fd)
+        self._resume = loop.call_later(duration_s, self._unfreeze)
+
+    @property
+    def frozen(self) -> bool:
+        return self._freeze is not None
+
+    def _unfreeze(self) -> None:
+        mode, self._freeze, self._resume = self._freeze, None, None
+        if mode == "stop" and self._master_fd is not None:
+            asyncio.get_running_loop().add_reader(self._master_fd, self._read_pty)
+        if mode == "stall" and self._stalled:
+            held, self._stalled = bytes(self._stalled), bytearray()
+            self._send(held)
+        self._woken.set()
+
     async def _run(self) -> None:
         core = self.core
         assert core is not None
         while True:
+            if self._freeze == "stop":
+                self._woken.clear()
+                await self._woken.wait()
+                continue
             with self._work_guard():
                 core.advance(self._clock_ns())
                 self._send(core.take_output())
@@ -466,6 +535,14 @@ class GimbalEmulator:
 
     def _send(self, data: bytes) -> None:
         if not data or self.core is None:
+            return
+        if self._freeze == "mute":
+            self.core.tx_dropped_bytes += len(data)
+            return
+        if self._freeze == "stall":
+            room = _MAX_STALLED_TX - len(self._stalled)
+            self._stalled += data[: max(0, room)]
+            self.core.tx_dropped_bytes += max(0, len(data) - room)
             return
         if self._master_fd is not None:
             if len(self._pending) + len(data) > _MAX_PENDING_TX:
@@ -495,7 +572,7 @@ class GimbalEmulator:
         self._clients[writer] = asyncio.current_task()
         try:
             while data := await reader.read(4096):
-                if self.core is not None:
+                if self.core is not None and self._freeze != "stop":
                     self.core.receive(data, self._clock_ns())
                     self._send(self.core.take_output())
         except (ConnectionError, OSError):

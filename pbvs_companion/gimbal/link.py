@@ -18,7 +18,7 @@ import logging
 import math
 import struct
 import urllib.parse
-from collections import Counter, deque
+from collections import deque
 from collections.abc import AsyncIterator, Callable
 from dataclasses import dataclass, field
 
@@ -41,12 +41,18 @@ from pbvs_companion.gimbal.protocol import (
     WireStatus,
 )
 from pbvs_companion.messages import BaroSample, GimbalStatus, ImuSample, JointAngles
+from pbvs_companion.ratelog import ExceptionLog, ReasonLog
 
 _LOG = logging.getLogger(__name__)
 
 GimbalMessage = ImuSample | BaroSample | JointAngles | GimbalStatus
 
 _MONITOR_PERIOD_S = 0.05
+# A stream whose MCU stamps step back is refused (a sample older than one already delivered is
+# no sample of now) until this many consecutive samples advance from the new stamp: then the MCU
+# clock really stepped, and the clock sync starts over.
+_RESYNC_SAMPLES = 20
+_HALF_WRAP_US = 1 << 31
 _RATE_WINDOW_NS = 1_000_000_000
 _OPEN_TIMEOUT_S = 5.0
 _CLOSE_TIMEOUT_S = 2.0
@@ -85,35 +91,6 @@ class LinkHealth:
     @property
     def up(self) -> bool:
         return self.state is LinkState.UP
-
-
-class _RateLimitedLog:
-    """At most one warning per ``period_s`` summarising the bad frames seen since the last one."""
-
-    def __init__(self, logger: logging.Logger, period_s: float = 1.0) -> None:
-        self._logger = logger
-        self._period_ns = int(period_s * 1e9)
-        self._pending: Counter[str] = Counter()
-        self._last_ns: int | None = None
-        self.total = 0
-
-    def add(self, reason: str, now_ns: int) -> None:
-        self._pending[reason] += 1
-        self.total += 1
-        self.flush(now_ns)
-
-    def flush(self, now_ns: int) -> None:
-        if not self._pending or (self._last_ns is not None and now_ns - self._last_ns < self._period_ns):
-            return
-        detail = ", ".join(f"{reason}={n}" for reason, n in sorted(self._pending.items()))
-        self._logger.warning(
-            "gimbal link: %d bad frame(s) dropped (%s); %d in total",
-            sum(self._pending.values()),
-            detail,
-            self.total,
-        )
-        self._pending.clear()
-        self._last_ns = now_ns
 
 
 class _Protocol(asyncio.Protocol):
@@ -168,7 +145,8 @@ class GimbalLink:
         self._encoder = Encoder()
         self._clock = ClockSync()
         self._stats = _Stats()
-        self._bad_log = _RateLimitedLog(_LOG)
+        self._bad_log = ReasonLog(_LOG, "gimbal link: bad frame(s)")
+        self._error_log = ExceptionLog(_LOG)
         self._queue: deque[GimbalMessage] = deque(maxlen=config.queue_size)
         self._queue_event = asyncio.Event()
         self._rx_times: deque[int] = deque()
@@ -176,6 +154,9 @@ class GimbalLink:
         self._last_rx_ns: int | None = None
         self._last_sample_ns: int | None = None
         self._last_t_ns: dict[type, int] = {}
+        self._last_mcu_us: dict[type, int] = {}
+        self._backwards: dict[type, tuple[int, int]] = {}  # kind -> (newest refused stamp, run length)
+        self.clock_backwards = 0
         self._last_status: WireStatus | None = None
         self._state_changed = asyncio.Event()
 
@@ -258,7 +239,9 @@ class GimbalLink:
             return holder[0]
 
         self._decoder.reset()
-        self._clock.reset()
+        # The clock sync is kept across a reopen: after a freeze the first bytes may be seconds
+        # stale, and only the old mapping stamps them with their true (past) time. A restarted
+        # MCU (or another gimbal) shows as a clock step, which resets the sync by itself.
         self._last_t_ns.clear()
         async with asyncio.timeout(_OPEN_TIMEOUT_S):
             transport, _ = await serial_asyncio_fast.create_serial_connection(
@@ -349,7 +332,34 @@ class GimbalLink:
         self._last_t_ns[kind] = t_ns
         return t_ns
 
+    def _advances(self, kind: type, t_mcu_us: int) -> bool:
+        """Whether this stream's MCU stamp is newer than the last one delivered (counted if not)."""
+        last = self._last_mcu_us.get(kind)
+        if last is None or (t_mcu_us - last + _HALF_WRAP_US) % (2 * _HALF_WRAP_US) - _HALF_WRAP_US > 0:
+            self._last_mcu_us[kind] = t_mcu_us
+            self._backwards.pop(kind, None)
+            return True
+        newest, run = self._backwards.get(kind, (t_mcu_us, 0))
+        ahead = (t_mcu_us - newest + _HALF_WRAP_US) % (2 * _HALF_WRAP_US) - _HALF_WRAP_US
+        run = run + 1 if ahead > 0 or run == 0 else 1
+        self._backwards[kind] = (t_mcu_us, run)
+        if run >= _RESYNC_SAMPLES:
+            _LOG.warning("gimbal link: the MCU clock stepped back; clock sync restarted")
+            self._clock.reset()
+            self._last_mcu_us.clear()
+            self._last_t_ns.clear()
+            self._backwards.clear()
+            self._last_mcu_us[kind] = t_mcu_us
+            return True
+        self.clock_backwards += 1
+        return False
+
     def _to_host(self, event: object, now: int) -> GimbalMessage | None:
+        if isinstance(event, WireImu | WireJoints | WireBaro | WireStatus) and not self._advances(
+            type(event), event.t_mcu_us
+        ):
+            self._bad_log.add("time_backwards", now)
+            return None
         if isinstance(event, WireImu):
             return ImuSample(
                 self._host_time(ImuSample, event.t_mcu_us, now),
@@ -377,8 +387,10 @@ class GimbalLink:
         if self._on_message is not None:
             try:
                 self._on_message(msg)
-            except Exception:
-                _LOG.exception("gimbal link: on_message callback failed")
+            except Exception as exc:
+                self._error_log.exception(
+                    f"gimbal link: on_message callback on {type(msg).__name__}", exc, self._clock_ns()
+                )
             # The callback is the consumer: a queue nobody reads would only count drops.
             return
         if len(self._queue) == self._queue.maxlen:

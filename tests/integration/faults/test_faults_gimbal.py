@@ -11,9 +11,12 @@ from pbvs_companion.sim.runner import SimOptions, run_simulation
 pytestmark = pytest.mark.integration
 
 OUTAGE_S = 3.0
-AFTER_S = 3.0
+AFTER_S = 6.0
 DOWN_DEADLINE_S = 0.5
-RESUME_DEADLINE_S = 2.0
+# The rebooted gimbal's attitude is re-acquired from scratch (imufusion's 3 s start-up, see
+# AhrsEstimator._reacquire) before any fix: 2 s was met only by coasting on the attitude from
+# before the outage, which after a 5 s freeze put fixes 3.8 m off (docs/faults.md).
+RESUME_DEADLINE_S = 4.5
 
 
 class _Shifted:
@@ -109,6 +112,7 @@ def test_gimbal_killed_and_restarted(tmp_path):
     assert up is not None, "the gimbal link never came back"
     resumed = [t for t in fix_s if t > ret]
     assert resumed, "no fix after the gimbal came back"
+    print(f"first fix {resumed[0] - ret:.2f} s after the gimbal came back")
     assert resumed[0] - ret <= RESUME_DEADLINE_S, resumed[0] - ret
     assert np.count_nonzero(np.array(resumed) < ret + AFTER_S) > 5
     assert events["dead_tasks"] == []

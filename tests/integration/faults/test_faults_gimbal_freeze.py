@@ -1,0 +1,101 @@
+"""The gimbal stream freezes (1-10 s) and comes back, or its MCU clock runs backwards, through the
+real daemon (docs/faults.md, "MAVLink and gimbal faults").
+
+A freeze: no fix may go out while the gimbal's samples are stale, and after the stream returns no
+fix-3 GPS_INPUT may be off by more than MAX_SIGMA_RATIO times the accuracy it claims (scored
+against the truth at the instant its GPS time names). Before the attitude re-acquired after a
+gap, a 5 s freeze gave fixes 1.2 m off that claimed 0.06 m (ratio 19). The bound is not 3: on
+this scenario without any fault the fix-3 GPS_INPUTs already reach 2.6 (tools/gimbal_freeze.py
+--freeze 0.01), and after a freeze 3.1-3.7 was seen in single fixes 5-10 s after the return,
+where the position filter claims 0.04 m from fixes whose attitude errors are correlated (see
+docs/faults.md). Backwards timestamps: the link is not up, and no fix goes out.
+"""
+
+from __future__ import annotations
+
+import asyncio
+
+import pytest
+from faults_support import NS, Watcher, daemon_alive, fast_scenario, gps_input_errors_m, script_in_world
+
+from pbvs_companion import clock
+from pbvs_companion.sim.runner import SimOptions, run_simulation
+
+pytestmark = pytest.mark.integration
+
+AFTER_S = 8.0
+# Fix-3 GPS_INPUTs later than this after the freeze began would be backed by stale samples: the
+# fix age limit (max_fix_age_ms 250) plus the transport slack of faults_support.
+STALE_AFTER_S = 0.35
+MAX_SIGMA_RATIO = 5.0
+
+
+def _run(tmp_path, script) -> dict:
+    events: dict = {}
+
+    async def started(*, daemon, emulator, peer, camera, t0_ns, world):
+        del camera
+        w = Watcher(daemon, t0_ns, tmp_path / "status.json")
+        events.update(w=w, peer=peer, world=world, t0_ns=t0_ns)
+        events["wall_minus_monotonic_ns"] = clock.wall_ns() - clock.monotonic_ns()
+        w.start()
+        try:
+            await w.wait_for_tracking(fixes=15)
+            events["tracking"] = daemon.counters.fixes >= 15
+            await asyncio.sleep(3.0)  # steady tracking: the AHRS past its first acquisition
+            await script(daemon, emulator, w, events)
+            events["dead_tasks"] = daemon_alive(daemon)
+            events["status"] = daemon.status()
+        finally:
+            await w.stop()
+        return True
+
+    scenario = fast_scenario(world_s=50.0, jitter=False)
+    run_simulation(SimOptions(scenario=scenario, work_dir=tmp_path, hooks={"started": started}))
+    assert script_in_world(events["w"], scenario)
+    assert events["tracking"], "no tracking before the fault: the test proves nothing"
+    assert events["dead_tasks"] == []
+    assert events["status"]["counters"]["task_restarts"] == 0
+    return events
+
+
+@pytest.mark.parametrize("freeze_s", [1.0, 5.0, 10.0])
+def test_gimbal_freeze_and_return(tmp_path, freeze_s):
+    async def script(daemon, emulator, w, events):
+        events["freeze"] = w.now_s()
+        emulator.freeze(freeze_s, "stop")
+        await w.sleep_until(events["freeze"] + freeze_s)
+        events["resume"] = w.now_s()
+        await w.sleep_until(events["resume"] + AFTER_S)
+
+    events = _run(tmp_path, script)
+    w, f0, r0 = events["w"], events["freeze"], events["resume"]
+    gps = [r for r in events["peer"].messages("GPS_INPUT") if r.msg.fix_type >= 3]
+    stale = [(r.t_ns - w.t0_ns) / NS for r in gps if f0 + STALE_AFTER_S < (r.t_ns - w.t0_ns) / NS < r0]
+    assert stale == [], f"fix-3 GPS_INPUTs sent while the gimbal was frozen: {stale[:5]}"
+    scored = gps_input_errors_m(events["peer"], events["world"], events["t0_ns"], events["wall_minus_monotonic_ns"])
+    after = [(t, err, sigma) for t, err, sigma in scored if t >= r0]
+    assert after, "no fix-3 GPS_INPUT after the gimbal came back"
+    worst = max(after, key=lambda f: f[1] / f[2])
+    print(f"freeze {freeze_s:g} s: {len(after)} fixes after, worst {worst[1]:.2f} m claimed {worst[2]:.2f} m")
+    assert worst[1] / worst[2] <= MAX_SIGMA_RATIO, worst
+    # Tracking resumes: fixes reach the FC again within the AHRS's re-acquisition and a few frames.
+    assert after[0][0] - r0 <= 5.0, after[0][0] - r0
+
+
+def test_gimbal_clock_running_backwards_is_not_up(tmp_path):
+    async def script(daemon, emulator, w, events):
+        core = emulator.core
+        events["fault"] = w.now_s()
+        core.clock_fault(clock.monotonic_ns(), rate=-1.0)  # every stamp older than the last
+        await w.sleep_until(events["fault"] + 4.0)
+        events["fixes_during"] = daemon.counters.fixes
+        await asyncio.sleep(0)
+
+    events = _run(tmp_path, script)
+    w, t_fault = events["w"], events["fault"]
+    late = [s for s in w.samples if s.t_s > t_fault + 1.0]
+    assert late
+    assert all(s.status["gimbal_link"] != "up" for s in late), [s.status["gimbal_link"] for s in late][:10]
+    gps = [r for r in events["peer"].messages("GPS_INPUT") if r.msg.fix_type >= 3]
+    assert [r for r in gps if (r.t_ns - w.t0_ns) / NS > t_fault + STALE_AFTER_S + 0.5] == []
