@@ -163,3 +163,20 @@ async def test_on_message_sees_the_autopilot_only_and_survives_a_failing_observe
         await asyncio.sleep(0.2)
         assert len(seen) == 2
         assert link.health().handler_errors == 3
+
+
+async def test_another_component_claiming_to_be_the_autopilot_does_not_take_the_link():
+    async with raw_link() as (link, peer):
+        peer.heartbeat()
+        await wait_for(lambda: link.state == LinkState.CONNECTED, what="link up")
+        impostor = mavlink2.MAVLink_heartbeat_message(
+            mavlink2.MAV_TYPE_QUADROTOR, mavlink2.MAV_AUTOPILOT_ARDUPILOTMEGA, 0, 0, 4, 3
+        )
+        end = time.monotonic() + LINK_TIMEOUT_S + 0.5
+        while time.monotonic() < end:
+            peer.send(impostor, sysid=1, compid=5)
+            peer.attitude()  # the autopilot's own stream, from component 1
+            await asyncio.sleep(0.1)
+        assert link.target_component == 1
+        assert link.state == LinkState.CONNECTED
+        assert link.health().rx_ignored > 0
