@@ -506,7 +506,7 @@ class AhrsEstimator:
             if dt_s > _MAX_DT_S:
                 # The integral knows nothing of the gap: no span across it may be compared.
                 self._specific_force.clear()
-                self._reacquire()
+                self._reacquire(sample.t_ns)
             dt_s = min(dt_s, _MAX_DT_S)
         self._last_t_ns = sample.t_ns
         gyro_now = np.asarray(sample.gyro_rad_s, dtype=float)
@@ -573,7 +573,7 @@ class AhrsEstimator:
         self._latest = attitude_message(sample.t_ns, R_nc, sigmas)
         return self._latest
 
-    def _reacquire(self) -> None:
+    def _reacquire(self, t_ns: int) -> None:
         """After a gap in the IMU stream the camera turned by an unknown amount: start over.
 
         Coasting on the old quaternion gave fixes metres off that claimed decimetres (a 5 s
@@ -585,7 +585,7 @@ class AhrsEstimator:
         gyro bias learned so far is kept.
         """
         self._ahrs.restart()
-        self._reacquired_t_ns = self._last_t_ns
+        self._reacquired_t_ns = t_ns
         self.history.clear()
         self._latest = None
         self._R_nc = None

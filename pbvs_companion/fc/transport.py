@@ -29,6 +29,12 @@ DEFAULT_BAUD = 57600
 # 64 kB of frames would hold the event loop (and the gimbal's IMU) for tens of milliseconds.
 MAX_DATAGRAM_BYTES = 4096
 AcceptPeer = Callable[[bytes, tuple[str, int]], bool]
+# A stream (TCP, serial) read is parsed this much per event-loop pass: TCP hands over up to 256 kB
+# at once, whose frames would hold the loop (and the gimbal's IMU) for a quarter of a second. The
+# rest waits its turn; past MAX_STREAM_BACKLOG the transport stops reading (TCP's window then
+# slows the sender; a UART's flood is dropped by the kernel), counted in ``rx_paused``.
+MAX_READ_CHUNK = 4096
+MAX_STREAM_BACKLOG = 65536
 
 
 @dataclass(frozen=True, slots=True)
@@ -82,7 +88,7 @@ class _Stream(asyncio.Protocol):
         self.owner = owner
 
     def data_received(self, data: bytes) -> None:
-        self.owner.on_bytes(data)
+        self.owner._stream_data(data)
 
     def connection_lost(self, exc: Exception | None) -> None:
         self.owner._lost(exc)
@@ -108,7 +114,11 @@ class ByteTransport:
         self.tx_dropped_no_peer = 0
         self.rx_foreign = 0
         self.rx_oversize = 0
+        self.rx_paused = 0
         self.rebinds = 0
+        self._backlog = bytearray()
+        self._draining = False
+        self._reading_paused = False
         self._transport: asyncio.BaseTransport | None = None
         self._peer_addr: tuple[str, int] | None = None
         self._closing = False
@@ -161,6 +171,45 @@ class ByteTransport:
                 log.warning("FC udpin peer moved from %s:%d to %s:%d", *self._peer_addr, *addr)
             self._peer_addr = addr
         self.on_bytes(data)
+
+    def _stream_data(self, data: bytes) -> None:
+        if not self._backlog and len(data) <= MAX_READ_CHUNK:
+            self.on_bytes(data)
+            return
+        self._backlog += data
+        if not self._draining:
+            self._draining = True
+            asyncio.get_running_loop().call_soon(self._drain)
+        if len(self._backlog) > MAX_STREAM_BACKLOG and not self._reading_paused:
+            self._set_reading(paused=True)
+
+    def _drain(self) -> None:
+        chunk = bytes(self._backlog[:MAX_READ_CHUNK])
+        del self._backlog[:MAX_READ_CHUNK]
+        if self._transport is not None:
+            self.on_bytes(chunk)
+        if self._backlog and self._transport is not None:
+            asyncio.get_running_loop().call_soon(self._drain)
+        else:
+            self._backlog.clear()
+            self._draining = False
+        if self._reading_paused and len(self._backlog) < MAX_STREAM_BACKLOG // 2:
+            self._set_reading(paused=False)
+
+    def _set_reading(self, *, paused: bool) -> None:
+        transport = self._transport
+        self._reading_paused = paused
+        if transport is None:
+            return
+        if paused:
+            self.rx_paused += 1
+        try:
+            if paused:
+                transport.pause_reading()  # type: ignore[attr-defined]
+            else:
+                transport.resume_reading()  # type: ignore[attr-defined]
+        except (AttributeError, NotImplementedError, RuntimeError):
+            pass
 
     def _lost(self, exc: Exception | None) -> None:
         self._transport = None

@@ -318,3 +318,31 @@ def test_the_azimuth_sigma_covers_the_lag_while_the_gyro_bias_is_learned():
     assert max(s for _, s in late) < 1.1 * base  # learned: back to about the constant
     unbiased = _azimuth_track((0.0, 0.0, 0.0), 8.0)
     assert max(s for t, _, s in unbiased if t >= 4.0) < 1.05 * base
+
+
+def test_ahrs_reacquires_after_a_gap_instead_of_coasting() -> None:
+    """The camera turns 20 deg in azimuth while the IMU stream is frozen for 5 s: the estimator must
+    not report the old attitude after the gap, and once it reports again it must be right."""
+
+    def truth(t_s: float) -> np.ndarray:
+        return camera_to_ned(0.0, math.radians(40.0), math.radians(30.0 if t_s < 12.0 else 50.0))
+
+    sim = ImuSimulator(ImuSimConfig(mag_field_ned_ut=magnetic_field_ned_ut(LAT, LON, DATE)), truth)
+    est = AhrsEstimator(AttitudeConfig(), _declination())
+    rate = sim.config.rate_hz
+    reported_after: list[tuple[float, np.ndarray, float]] = []
+    for i in range(round(25.0 * rate)):
+        t_s = i / rate
+        if 10.0 <= t_s < 15.0:
+            continue  # the frozen stream: no samples at all
+        out = est.update(sim.sample(t_s))
+        if out is not None and t_s >= 15.0:
+            reported_after.append((t_s, est.history.rotation_at(out.t_ns), out.sigma_azimuth_rad))
+    assert est.reacquisitions == 1
+    assert reported_after, "never reported again"
+    first_t, first_R, first_sigma = reported_after[0]
+    assert first_t >= 15.0 + 2.5  # imufusion's start-up ran again before anything was reported
+    errors = attitude_errors([(t, R) for t, R, _ in reported_after], truth)
+    assert math.degrees(errors.azimuth_max_rad) < 3.0 * math.degrees(first_sigma)
+    # The settling term: the first sigma after the gap is larger than the steady one at the end.
+    assert first_sigma > reported_after[-1][2] + math.radians(1.0)
