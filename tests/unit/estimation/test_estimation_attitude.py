@@ -340,7 +340,7 @@ def test_ahrs_reacquires_after_a_gap_instead_of_coasting() -> None:
             reported_after.append((t_s, est.history.rotation_at(out.t_ns), out.sigma_azimuth_rad))
     assert est.reacquisitions == 1
     assert reported_after, "never reported again"
-    first_t, first_R, first_sigma = reported_after[0]
+    first_t, _, first_sigma = reported_after[0]
     assert first_t >= 15.0 + 2.5  # imufusion's start-up ran again before anything was reported
     errors = attitude_errors([(t, R) for t, R, _ in reported_after], truth)
     assert math.degrees(errors.azimuth_max_rad) < 3.0 * math.degrees(first_sigma)
