@@ -24,6 +24,8 @@ RUN python3 -m venv /opt/pbvs-companion/venv \
     && cp config/pbvs.toml /etc/pbvs-companion/pbvs.toml
 
 USER pbvs
+# Flight records (daemon.record_dir in config/pbvs.toml): mount a volume here.
+VOLUME ["/var/lib/pbvs-companion"]
 ENV PATH=/opt/pbvs-companion/venv/bin:$PATH PYTHONUNBUFFERED=1
 HEALTHCHECK --interval=10s --timeout=3s --start-period=30s --retries=3 \
     CMD python3 -c "import json,os,sys,time; p='/run/pbvs-companion/status.json'; s=json.load(open(p)); sys.exit(0 if time.time()-os.stat(p).st_mtime < 5 and s.get('state') is not None else 1)"

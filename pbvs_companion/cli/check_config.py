@@ -1,20 +1,25 @@
-"""``pbvs-companion check-config FILE``: validate a config without starting anything."""
+"""``pbvs-companion check-config FILE``: validate a config without starting anything.
+
+It runs what ``run`` runs before it starts (:func:`pbvs_companion.daemon.startup.load_startup`):
+every key, and every file, date and dictionary the config names, so a config that passes here
+is not refused when the service starts.
+"""
 
 from __future__ import annotations
 
 import argparse
 
-from pbvs_companion.config import load_config
-
 
 def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
-    parser = subparsers.add_parser("check-config", help="validate a TOML config file")
+    parser = subparsers.add_parser("check-config", help="validate a TOML config file and everything it names")
     parser.add_argument("file", metavar="FILE")
     parser.set_defaults(func=run)
     return parser
 
 
 def run(args: argparse.Namespace) -> int:
-    load_config(args.file)
+    from pbvs_companion.daemon.startup import load_startup
+
+    load_startup(args.file)
     print("ok")
     return 0

@@ -8,8 +8,12 @@ import logging
 import signal
 import sys
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-from pbvs_companion.config import PbvsConfig, load_config
+from pbvs_companion.config import PbvsConfig
+
+if TYPE_CHECKING:
+    from pbvs_companion.daemon.startup import Startup
 
 
 def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
@@ -43,19 +47,23 @@ def record_path(config: PbvsConfig, explicit: Path | None) -> Path | None:
     return config.daemon.record_dir / f"flight-{stamp}.pbvsrec"
 
 
-async def serve(config: PbvsConfig, record: Path | None, config_text: str) -> int:
+async def serve(startup: Startup, record: Path | None) -> int:
     from pbvs_companion.daemon.app import Daemon
     from pbvs_companion.daemon.recorder import Recorder
 
+    config = startup.config
     stop = asyncio.Event()
     loop = asyncio.get_running_loop()
     for sig in (signal.SIGTERM, signal.SIGINT):
         loop.add_signal_handler(sig, stop.set)
     recorder = None
     if record is not None:
-        recorder = Recorder(record, max_bytes=int(config.daemon.record_max_mb * 1e6), metadata={"config": config_text})
+        # A full disk or an unwritable record_dir is the recorder's to report: it never stops the daemon.
+        recorder = Recorder(
+            record, max_bytes=int(config.daemon.record_max_mb * 1e6), metadata={"config": startup.config_text}
+        )
     try:
-        await Daemon(config, recorder=recorder).run(stop)
+        await Daemon(config, recorder=recorder, startup=startup).run(stop)
     finally:
         if recorder is not None:
             recorder.close()
@@ -63,6 +71,9 @@ async def serve(config: PbvsConfig, record: Path | None, config_text: str) -> in
 
 
 def run(args: argparse.Namespace) -> int:
-    config = load_config(args.config)  # exits 2 with every key.path: reason before anything starts
-    configure_logging(config.daemon.log_level)
-    return asyncio.run(serve(config, record_path(config, args.record), args.config.read_text(encoding="utf-8")))
+    from pbvs_companion.daemon.startup import load_startup
+
+    # Exits 2 with every key.path: reason before anything starts, as check-config does.
+    startup = load_startup(args.config)
+    configure_logging(startup.config.daemon.log_level)
+    return asyncio.run(serve(startup, record_path(startup.config, args.record)))

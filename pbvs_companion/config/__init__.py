@@ -24,6 +24,7 @@ from pbvs_companion.config.gimbal import GimbalConfig
 from pbvs_companion.config.site import SiteConfig
 from pbvs_companion.config.vision import VisionConfig
 from pbvs_companion.errors import ConfigError
+from pbvs_companion.files import MAX_CONFIG_BYTES, FileError, read_text_bounded
 
 CONFIG_VERSION = 1
 
@@ -46,7 +47,7 @@ def validation_problems(exc: ValidationError) -> list[tuple[str, str]]:
     problems = []
     for err in exc.errors(include_url=False):
         path = ".".join(str(part) for part in err["loc"]) or "(top level)"
-        reason = err["msg"]
+        reason = err["msg"].removeprefix("Value error, ")
         if err["type"] == "extra_forbidden":
             reason = "unknown key"
         elif err["type"] == "literal_error" and path == "version":
@@ -55,27 +56,53 @@ def validation_problems(exc: ValidationError) -> list[tuple[str, str]]:
     return problems
 
 
+def cross_section_problems(config: PbvsConfig) -> list[tuple[str, str]]:
+    """What each section allows alone but the sections together cannot do, as ``(key.path, reason)``."""
+    problems = []
+    detector = config.vision.detector
+    landmarks = config.site.landmarks
+    for i, lm in enumerate(landmarks):
+        key = f"site.landmarks.{i}"
+        if lm.kind != detector:
+            problems.append((f"{key}.kind", f'a {lm.kind} landmark is never seen by vision.detector = "{detector}"'))
+        elif lm.kind == "aruco" and lm.marker_id is None:
+            problems.append((f"{key}.marker_id", "an aruco landmark needs the id printed on its marker"))
+        elif lm.kind != "aruco" and lm.marker_id is not None:
+            problems.append((f"{key}.marker_id", f"a {lm.kind} has no marker id"))
+    if detector != "aruco" and len(landmarks) > 1:
+        # A board carries no id: every detection would be taken for landmark 0.
+        problems.append(("site.landmarks", f"the {detector} detector tells no landmark from another: survey one"))
+    return problems
+
+
 def parse_config(data: dict[str, Any]) -> PbvsConfig:
-    """Validate an already-parsed TOML document."""
+    """Validate an already-parsed TOML document: every key, then the sections against each other."""
     try:
-        return PbvsConfig.model_validate(data)
+        config = PbvsConfig.model_validate(data)
     except ValidationError as exc:
         raise ConfigError(validation_problems(exc)) from None
+    problems = cross_section_problems(config)
+    if problems:
+        raise ConfigError(problems)
+    return config
+
+
+def read_toml_text(path: str | Path) -> tuple[dict[str, Any], str]:
+    """Parse a TOML file and keep its text; ConfigError naming the file for a missing, unreadable or invalid one."""
+    path = Path(path)
+    try:
+        text = read_text_bounded(path, MAX_CONFIG_BYTES)
+    except FileError as exc:
+        raise ConfigError([(exc.path, exc.reason)]) from None
+    try:
+        return tomllib.loads(text), text
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError([(str(path), f"invalid TOML: {exc}")]) from None
 
 
 def read_toml(path: str | Path) -> dict[str, Any]:
-    """Parse a TOML file; raise ConfigError naming the file for a missing, unreadable or invalid one."""
-    path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise ConfigError([(str(path), "no such file")]) from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise ConfigError([(str(path), f"cannot read: {exc}")]) from None
-    try:
-        return tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError([(str(path), f"invalid TOML: {exc}")]) from None
+    """Parse a TOML file (at most 1 MiB); ConfigError naming the file for a missing, unreadable or invalid one."""
+    return read_toml_text(path)[0]
 
 
 def load_config(path: str | Path) -> PbvsConfig:
@@ -83,4 +110,13 @@ def load_config(path: str | Path) -> PbvsConfig:
     return parse_config(read_toml(path))
 
 
-__all__ = ["CONFIG_VERSION", "PbvsConfig", "load_config", "parse_config", "read_toml", "validation_problems"]
+__all__ = [
+    "CONFIG_VERSION",
+    "PbvsConfig",
+    "cross_section_problems",
+    "load_config",
+    "parse_config",
+    "read_toml",
+    "read_toml_text",
+    "validation_problems",
+]

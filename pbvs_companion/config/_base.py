@@ -1,4 +1,4 @@
-"""The base every config model derives from: strict, frozen, no unknown keys."""
+"""The base every config model derives from: strict, frozen, no unknown keys, only finite numbers."""
 
 from __future__ import annotations
 
@@ -6,6 +6,11 @@ from pydantic import BaseModel, ConfigDict
 
 
 class Section(BaseModel):
-    """A config section. Unknown keys are errors; values are immutable once loaded."""
+    """A config section. Unknown keys are errors; values are immutable once loaded.
 
-    model_config = ConfigDict(extra="forbid", frozen=True, validate_default=True)
+    Every float, in every section, nested tuple and optional included, must be finite: TOML
+    writes ``inf`` and ``nan``, and an infinite focal length or lever arm would otherwise pass an
+    open range (``gt=0``) and make every fix wrong while it claims to be right.
+    """
+
+    model_config = ConfigDict(extra="forbid", frozen=True, validate_default=True, allow_inf_nan=False)

@@ -2,9 +2,14 @@
 
 from __future__ import annotations
 
+from typing import Annotated
+
 from pydantic import Field, model_validator
 
 from pbvs_companion.config._base import Section
+
+# The gimbal's pitch joint range.
+PitchDeg = Annotated[float, Field(ge=-135.0, le=45.0)]
 
 
 class SearchConfig(Section):
@@ -12,15 +17,13 @@ class SearchConfig(Section):
 
     yaw_min_deg: float = Field(default=-90.0, ge=-360.0, le=360.0)
     yaw_max_deg: float = Field(default=90.0, ge=-360.0, le=360.0)
-    pitch_levels_deg: tuple[float, ...] = Field(default=(-30.0, -50.0, -70.0), min_length=1, max_length=16)
+    pitch_levels_deg: tuple[PitchDeg, ...] = Field(default=(-30.0, -50.0, -70.0), min_length=1, max_length=16)
     sweep_rate_deg_s: float = Field(default=30.0, gt=0.0, le=360.0)
 
     @model_validator(mode="after")
     def _ordered(self) -> SearchConfig:
         if self.yaw_max_deg <= self.yaw_min_deg:
             raise ValueError("yaw_max_deg must be greater than yaw_min_deg")
-        if any(not -135.0 <= p <= 45.0 for p in self.pitch_levels_deg):
-            raise ValueError("pitch levels must be within the gimbal's -135..45 deg")
         return self
 
 

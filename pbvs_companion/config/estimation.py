@@ -2,13 +2,21 @@
 
 from __future__ import annotations
 
-from typing import Literal
+from typing import Annotated, Literal
 
-from pydantic import Field
+import numpy as np
+from pydantic import Field, model_validator
 
 from pbvs_companion.config._base import Section
 
 _IDENTITY3 = ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0))
+# Near motors a magnetometer sees hundreds of uT of hard iron; the Earth's field is 25-65 uT.
+HardIronUt = Annotated[float, Field(ge=-2000.0, le=2000.0)]
+SoftIronElement = Annotated[float, Field(ge=-10.0, le=10.0)]
+SoftIronRow = tuple[SoftIronElement, SoftIronElement, SoftIronElement]
+# A soft-iron correction rescales an axis by a few tens of percent; one that squeezes an axis
+# tenfold flattens the field it is meant to round, and a singular one loses the heading.
+_SOFT_IRON_MAX_CONDITION = 10.0
 
 
 class AttitudeConfig(Section):
@@ -29,7 +37,7 @@ class AttitudeConfig(Section):
     bias_acquire_factor: float = Field(default=10.0, ge=1.0, le=100.0)
     max_gyro_bias_deg_s: float = Field(default=3.0, gt=0.0, le=50.0)
     gyroscope_range_deg_s: float = Field(default=2000.0, gt=0.0, le=10000.0)
-    mag_hard_iron_ut: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    mag_hard_iron_ut: tuple[HardIronUt, HardIronUt, HardIronUt] = (0.0, 0.0, 0.0)
     mag_inflight_hard_iron: bool = Field(
         default=True, description="fit the residual hard iron in flight as the gimbal turns (attitude.InflightHardIron)"
     )
@@ -57,9 +65,7 @@ class AttitudeConfig(Section):
         description="the magnetometer's white noise per axis as a fraction of the field: the in-flight "
         "fit's noise model (its covariance, and the bias its own noise would cause, taken out)",
     )
-    mag_soft_iron: tuple[tuple[float, float, float], tuple[float, float, float], tuple[float, float, float]] = (
-        _IDENTITY3
-    )
+    mag_soft_iron: tuple[SoftIronRow, SoftIronRow, SoftIronRow] = _IDENTITY3
     history_s: float = Field(
         default=5.0, ge=1.0, le=30.0, description="attitude kept this long: a vision template's rotation since then"
     )
@@ -106,6 +112,18 @@ class AttitudeConfig(Section):
     )
     joints_fc_max_disagreement_deg: float = Field(default=3.0, gt=0.0, le=90.0)
 
+    @model_validator(mode="after")
+    def _soft_iron_invertible(self) -> AttitudeConfig:
+        singular = np.linalg.svd(np.asarray(self.mag_soft_iron, dtype=float), compute_uv=False)
+        if np.linalg.det(np.asarray(self.mag_soft_iron, dtype=float)) <= 0.0 or (
+            singular[-1] * _SOFT_IRON_MAX_CONDITION < singular[0]
+        ):
+            raise ValueError(
+                f"mag_soft_iron must be a proper rotation-and-scale (determinant > 0, condition number at most "
+                f"{_SOFT_IRON_MAX_CONDITION:g}): check the mag-calibrate output"
+            )
+        return self
+
 
 class HeightConfig(Section):
     """Height of the camera above the landmark: ISA baro + GNSS/take-off reference + PnP range."""
@@ -138,6 +156,12 @@ class HeightConfig(Section):
     )
     gnss_min_fix_type: int = Field(default=3, ge=2, le=6)
     pnp_gate_sigma: float = Field(default=4.0, gt=0.0, le=100.0)
+
+    @model_validator(mode="after")
+    def _takeoff_reference(self) -> HeightConfig:
+        if self.reference == "takeoff" and self.takeoff_elevation_m is None:
+            raise ValueError('reference = "takeoff" needs takeoff_elevation_m (else the barometer has no reference)')
+        return self
 
 
 class FilterConfig(Section):

@@ -11,6 +11,25 @@ from pydantic import Field, field_validator, model_validator
 from pbvs_companion.config._base import Section
 
 _ENDPOINT_RE = re.compile(r"^(serial:[^:]+(:\d+)?|(udpin|udpout|tcp):[^:]+:\d{1,5})$")
+# What a UART can be set to (Linux termios reaches 4 Mbaud; a few USB adapters 12 Mbaud).
+_MIN_BAUD, _MAX_BAUD = 1200, 12_000_000
+# The autopilots' EKF delay buffers (docs/flight-controller.md): ArduPilot 250 ms, PX4 300 ms.
+_MAX_FIX_AGE_MS = {"gps_input": 250.0, "vision_position": 250.0, "global_position_sensor": 300.0}
+# ArduPilot counts a GPS_INPUT gap over 245 ms as delayed: slower than this, every one is.
+_MIN_GPS_INPUT_RATE_HZ = 5.0
+
+
+def check_endpoint(value: str) -> str:
+    """A MAVLink endpoint string, or ValueError saying what it should look like."""
+    if not _ENDPOINT_RE.match(value):
+        raise ValueError("expected serial:DEVICE[:BAUD], udpin:HOST:PORT, udpout:HOST:PORT or tcp:HOST:PORT")
+    number = int(value.rsplit(":", 1)[1]) if value.count(":") >= 2 else None
+    if value.startswith("serial:"):
+        if number is not None and not _MIN_BAUD <= number <= _MAX_BAUD:
+            raise ValueError(f"baud rate must be {_MIN_BAUD}-{_MAX_BAUD}")
+    elif number is None or not 0 < number < 65536:
+        raise ValueError("port must be 1-65535")
+    return value
 
 
 class GnssMonitorConfig(Section):
@@ -53,6 +72,12 @@ class HandoverConfig(Section):
     normal_source_set: int = Field(default=1, ge=1, le=3)
     primary_gnss_instance: int = Field(default=0, ge=0, le=1)
 
+    @model_validator(mode="after")
+    def _switches(self) -> HandoverConfig:
+        if self.switch == "source_set" and self.engaged_source_set == self.normal_source_set:
+            raise ValueError("engaged_source_set equals normal_source_set: the switch would change nothing")
+        return self
+
 
 class OutputConfig(Section):
     mode: Literal["gps_input", "vision_position", "global_position_sensor"] = "gps_input"
@@ -63,6 +88,30 @@ class OutputConfig(Section):
     sensor_id: int = Field(default=0, ge=0, le=255, description="GLOBAL_POSITION_SENSOR id")
     gps_input: GpsInputConfig = GpsInputConfig()
     handover: HandoverConfig = HandoverConfig()
+
+    @model_validator(mode="after")
+    def _what_the_fc_accepts(self) -> OutputConfig:
+        limit_ms = _MAX_FIX_AGE_MS[self.mode]
+        if self.max_fix_age_ms > limit_ms:
+            raise ValueError(
+                f"max_fix_age_ms {self.max_fix_age_ms:g} is beyond the {limit_ms:g} ms the autopilot's EKF "
+                f"buffers for {self.mode}: an older fix is fused at the wrong time or dropped"
+            )
+        if self.mode == "gps_input" and self.rate_hz < _MIN_GPS_INPUT_RATE_HZ:
+            raise ValueError(f"rate_hz below {_MIN_GPS_INPUT_RATE_HZ:g}: ArduPilot counts every GPS_INPUT as delayed")
+        if (
+            self.mode == "gps_input"
+            and self.handover.switch == "gps_primary"
+            and self.gps_input.gps_id == self.handover.primary_gnss_instance
+        ):
+            raise ValueError("handover.switch = gps_primary needs gps_input.gps_id != handover.primary_gnss_instance")
+        if (
+            self.mode == "vision_position"
+            and self.handover.switch == "auto"
+            and self.handover.engaged_source_set == self.handover.normal_source_set
+        ):
+            raise ValueError("handover.engaged_source_set equals normal_source_set: the switch would change nothing")
+        return self
 
 
 class StreamConfig(Section):
@@ -96,11 +145,4 @@ class FcConfig(Section):
     output: OutputConfig = OutputConfig()
     streams: StreamConfig = StreamConfig()
 
-    @field_validator("endpoint")
-    @classmethod
-    def _endpoint(cls, value: str) -> str:
-        if not _ENDPOINT_RE.match(value):
-            raise ValueError("expected serial:DEVICE[:BAUD], udpin:HOST:PORT, udpout:HOST:PORT or tcp:HOST:PORT")
-        if not value.startswith("serial:") and not 0 < int(value.rsplit(":", 1)[1]) < 65536:
-            raise ValueError("port must be 1-65535")
-        return value
+    _endpoint = field_validator("endpoint")(check_endpoint)

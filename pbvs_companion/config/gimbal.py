@@ -3,12 +3,16 @@
 from __future__ import annotations
 
 import datetime as dt
+from typing import Annotated
 
-from pydantic import Field
+from pydantic import Field, field_validator, model_validator
 
 from pbvs_companion.config._base import Section
+from pbvs_companion.config.site import wmm_date
 
-Triple = tuple[float, float, float]
+JointDeg = Annotated[float, Field(ge=-360.0, le=360.0)]
+GyroBiasDegS = Annotated[float, Field(ge=-50.0, le=50.0)]
+HardIronUt = Annotated[float, Field(ge=-2000.0, le=2000.0)]
 
 
 class GimbalEmulatorConfig(Section):
@@ -21,12 +25,12 @@ class GimbalEmulatorConfig(Section):
     tau_s: float = Field(default=0.040, ge=0.0, le=2.0, description="first-order rate lag of each axis")
     max_rate_deg_s: float = Field(default=180.0, gt=0.0, le=2000.0)
     angle_gain_1_s: float = Field(default=8.0, gt=0.0, le=100.0, description="ANGLE mode: rate = gain * error")
-    initial_joints_deg: Triple = (0.0, -45.0, 0.0)
+    initial_joints_deg: tuple[JointDeg, JointDeg, JointDeg] = (0.0, -45.0, 0.0)
     accel_noise_m_s2: float = Field(default=0.02, ge=0.0, le=10.0)
     gyro_noise_deg_s: float = Field(default=0.05, ge=0.0, le=100.0)
-    gyro_bias_deg_s: Triple = (0.0, 0.0, 0.0)
+    gyro_bias_deg_s: tuple[GyroBiasDegS, GyroBiasDegS, GyroBiasDegS] = (0.0, 0.0, 0.0)
     mag_noise_ut: float = Field(default=0.3, ge=0.0, le=100.0)
-    hard_iron_ut: Triple = (0.0, 0.0, 0.0)
+    hard_iron_ut: tuple[HardIronUt, HardIronUt, HardIronUt] = (0.0, 0.0, 0.0)
     baro_noise_pa: float = Field(default=1.0, ge=0.0, le=1000.0)
     temperature_c: float = Field(default=35.0, ge=-40.0, le=85.0)
     mcu_clock_start_us: int = Field(default=0, ge=0, le=2**32 - 1, description="start near 2**32 to test the wrap")
@@ -37,7 +41,9 @@ class GimbalEmulatorConfig(Section):
     mount_height_m: float = Field(default=3.5, ge=0.0, le=1000.0, description="above the landmark plane")
     mount_heading_deg: float = Field(default=0.0, ge=-360.0, le=360.0)
     date: dt.date | None = Field(default=None, description="WMM date for the field; None = today")
-    seed: int | None = Field(default=None, ge=0)
+    seed: int | None = Field(default=None, ge=0, le=2**32 - 1)
+
+    _wmm_date = field_validator("date")(wmm_date)
 
 
 class GimbalConfig(Section):
@@ -52,3 +58,9 @@ class GimbalConfig(Section):
     )
     queue_size: int = Field(default=2048, ge=16, le=1_000_000, description="messages buffered for a slow reader")
     emulator: GimbalEmulatorConfig = GimbalEmulatorConfig()
+
+    @model_validator(mode="after")
+    def _backoff(self) -> GimbalConfig:
+        if self.reconnect_backoff_min_s > self.reconnect_backoff_max_s:
+            raise ValueError("reconnect_backoff_min_s must not exceed reconnect_backoff_max_s")
+        return self

@@ -5,9 +5,20 @@ from __future__ import annotations
 import datetime as dt
 from typing import Literal
 
-from pydantic import Field, model_validator
+from pydantic import Field, field_validator, model_validator
 
 from pbvs_companion.config._base import Section
+
+
+def wmm_date(value: dt.date | None) -> dt.date | None:
+    """A field validator: a date the World Magnetic Model is valid on (None: today, checked at start)."""
+    if value is not None:
+        from pbvs_companion.model.declination import wmm_date_problem
+
+        problem = wmm_date_problem(value)
+        if problem is not None:
+            raise ValueError(problem)
+    return value
 
 
 class LandmarkConfig(Section):
@@ -27,6 +38,8 @@ class DeclinationConfig(Section):
     source: Literal["wmm", "fixed"] = "wmm"
     fixed_deg: float = Field(default=0.0, ge=-180.0, le=180.0)
     date: dt.date | None = Field(default=None, description="WMM epoch date; None = today")
+
+    _wmm_date = field_validator("date")(wmm_date)
 
 
 class SiteConfig(Section):

@@ -2,11 +2,14 @@
 
 from __future__ import annotations
 
-from typing import Literal
+from typing import Annotated, Literal
 
 from pydantic import Field
 
 from pbvs_companion.config._base import Section
+
+# OpenCV finds boards of 2x2 to about 64x64 inner corners (pbvs_companion.vision.parse_pattern).
+InnerCorners = Annotated[int, Field(ge=2, le=64)]
 
 
 class VisionConfig(Section):
@@ -18,11 +21,13 @@ class VisionConfig(Section):
     """
 
     detector: Literal["aruco", "chessboard", "contour"] = "aruco"
-    aruco_dictionary: str = Field(default="4X4_50", min_length=1)
+    aruco_dictionary: str = Field(
+        default="4X4_50", min_length=1, max_length=32, description="checked against OpenCV's at start-up"
+    )
     aruco_min_marker_frac: float = Field(
         default=0.01, ge=0.0, le=0.5, description="smallest marker acquired over the whole frame, of its width"
     )
-    chessboard_pattern: tuple[int, int] = (8, 6)
+    chessboard_pattern: tuple[InnerCorners, InnerCorners] = (8, 6)
     chessboard_refine: Literal["subpix", "sb"] = "subpix"
     frame_budget_ms: float = Field(default=20.0, gt=0.0, le=1000.0)
     max_misses: int = Field(default=5, ge=0, le=1000, description="misses before the tracker searches again")

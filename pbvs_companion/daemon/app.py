@@ -16,7 +16,6 @@ import collections
 import concurrent.futures
 import contextlib
 import dataclasses
-import datetime as dt
 import logging
 import math
 from collections.abc import Awaitable, Callable
@@ -35,8 +34,8 @@ from pbvs_companion.daemon.frames import Frame, FrameSource, VideoCaptureSource
 from pbvs_companion.daemon.pipeline import EstimationPipeline, PipelineCounters
 from pbvs_companion.daemon.recorder import Recorder
 from pbvs_companion.daemon.sdnotify import SystemdNotifier
+from pbvs_companion.daemon.startup import Startup, intrinsics_from_config, prepare, site_declination_rad
 from pbvs_companion.daemon.status import write_status_atomically
-from pbvs_companion.errors import InputError
 from pbvs_companion.fc.link import FcLink
 from pbvs_companion.fc.monitor import GnssTransition
 from pbvs_companion.gimbal.link import GimbalLink
@@ -54,8 +53,7 @@ from pbvs_companion.messages import (
     VehicleAttitude,
     VehicleVelocity,
 )
-from pbvs_companion.model.camera import Intrinsics, normalize_pixel, project_point
-from pbvs_companion.model.declination import declination_rad
+from pbvs_companion.model.camera import normalize_pixel, project_point
 from pbvs_companion.model.geodesy import local_ne_m
 from pbvs_companion.model.rotation import body_to_ned
 from pbvs_companion.vision.template import FrameMotion, apply_homography, rotation_homography
@@ -85,27 +83,6 @@ class DaemonCounters(PipelineCounters):
     vision_errors: int = 0
 
 
-def intrinsics_from_config(config: PbvsConfig) -> Intrinsics:
-    """The camera intrinsics: the calibration file when one is named, else the config's values."""
-    from pbvs_companion.vision.camera import PinholeCamera
-
-    camera = PinholeCamera.from_config(config.camera)
-    dist = tuple(camera.dist)
-    if len(dist) > 5 and any(dist[5:]):
-        raise InputError("camera: the fix model takes the 5-coefficient OpenCV distortion (k1, k2, p1, p2, k3)")
-    dist5 = (dist + (0.0,) * 5)[:5]
-    return Intrinsics(camera.fx_px, camera.fy_px, camera.cx_px, camera.cy_px, dist5)  # type: ignore[arg-type]
-
-
-def site_declination_rad(config: PbvsConfig) -> float:
-    decl = config.site.declination
-    if decl.source == "fixed":
-        return math.radians(decl.fixed_deg)
-    lm = config.site.landmarks[0]
-    date = decl.date or dt.datetime.fromtimestamp(clock.wall_ns() / _NS, dt.UTC).date()
-    return declination_rad(lm.lat_deg, lm.lon_deg, date, lm.alt_m)
-
-
 class Daemon:
     """The whole companion. ``start()``, then ``stop()``; or ``run(stop_event)``."""
 
@@ -118,20 +95,25 @@ class Daemon:
         observers: tuple[Observer, ...] = (),
         notifier: SystemdNotifier | None = None,
         status_path: Path | None = None,
+        startup: Startup | None = None,
     ) -> None:
+        # Everything that can refuse the config is built here, as check-config builds it.
+        startup = startup if startup is not None else prepare(config)
+        if startup.config != config:
+            raise ValueError("startup was prepared from another config")
         self.config = config
         self.counters = DaemonCounters()
         self._observers = observers
         self._recorder = recorder
         self._notifier = notifier or SystemdNotifier()
         self._status_path = status_path if status_path is not None else config.daemon.status_file
-        self.intrinsics = intrinsics_from_config(config)
+        self.intrinsics = startup.intrinsics
         self._landmarks = config.site.landmarks
         # The estimation chain, shared with ``pbvs-companion replay``.
         self.pipeline = EstimationPipeline(
             config,
             self.intrinsics,
-            site_declination_rad(config),
+            startup.declination_rad,
             counters=self.counters,
             on_range=lambda measured: self._notify("range", measured),
         )
@@ -140,7 +122,7 @@ class Daemon:
         self.filter = self.pipeline.filter
         self.servo = VisualServo(config.servo, self.intrinsics)
         self.modes = ModeMachine(config.servo.modes, config.servo.search, clock.monotonic_ns())
-        self.tracker = _make_tracker(config)
+        self.tracker = startup.tracker
         self.gimbal = GimbalLink(config.gimbal, on_message=self._on_gimbal_message)
         self.fc = FcLink(
             config.fc,
@@ -148,7 +130,7 @@ class Daemon:
             on_attitude=self._on_vehicle_attitude,
             on_transition=self._on_transition,
             on_output=self._on_output,
-            signing_key=_signing_key(config),
+            signing_key=startup.signing_key,
         )
         self.fc.on_message(self._on_fc_message)
         self.frames: FrameSource = frame_source or VideoCaptureSource(
@@ -694,21 +676,6 @@ class Daemon:
         if self._recorder is not None:
             self._recorder.event(kind, **fields)
         self._notify(kind, fields)
-
-
-def _make_tracker(config: PbvsConfig) -> Any:
-    from pbvs_companion.vision import tracker_from_config
-
-    ids = [lm.marker_id for lm in config.site.landmarks if lm.marker_id is not None]
-    return tracker_from_config(config.vision, config.camera.width_px, config.camera.height_px, ids or None)
-
-
-def _signing_key(config: PbvsConfig) -> bytes | None:
-    if config.fc.signing_key_file is None:
-        return None
-    from pbvs_companion.fc.codec import load_signing_key
-
-    return load_signing_key(config.fc.signing_key_file)
 
 
 __all__ = ["Daemon", "DaemonCounters", "intrinsics_from_config", "site_declination_rad"]

@@ -28,6 +28,20 @@ def _model() -> GeoMag:
     return GeoMag()
 
 
+def wmm_valid_dates() -> tuple[dt.date, dt.date]:
+    """The first and last day the World Magnetic Model in use is valid for (its 5-year life span)."""
+    first_year, last_year = _model().life_span
+    return dt.date(int(first_year), 1, 1), dt.date(int(last_year), 1, 1)
+
+
+def wmm_date_problem(date: dt.date) -> str | None:
+    """Why the World Magnetic Model cannot be evaluated on ``date``, or None if it can."""
+    first, last = wmm_valid_dates()
+    if first <= date <= last:
+        return None
+    return f"{date.isoformat()} is outside the World Magnetic Model's {first.isoformat()} to {last.isoformat()}"
+
+
 @lru_cache(maxsize=256)
 def _wmm(lat_deg: float, lon_deg: float, alt_km: float, year: float) -> tuple[float, float, float, float]:
     try:

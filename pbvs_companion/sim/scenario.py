@@ -16,19 +16,22 @@ import itertools
 import math
 import os
 from pathlib import Path
-from typing import Any, Literal
+from typing import Annotated, Any, Literal
 
-from pydantic import Field, ValidationError, model_validator
+from pydantic import Field, ValidationError, field_validator, model_validator
 
 from pbvs_companion.config import read_toml, validation_problems
 from pbvs_companion.config._base import Section
+from pbvs_companion.config.camera import DistortionCoefficient, LeverArmM, pinhole_problems
+from pbvs_companion.config.site import wmm_date
 from pbvs_companion.errors import ConfigError
 
 SCENARIO_VERSION = 1
 SCENARIO_DIR_ENV = "PBVS_SCENARIO_DIR"
 PACKAGE_SCENARIO_DIR = Path(__file__).resolve().parent / "scenarios"
 
-Band = tuple[float, float]
+BandEdge = Annotated[float, Field(ge=0.0, le=1e7)]
+Band = tuple[BandEdge, BandEdge]
 
 
 def _check_band(band: Band, what: str) -> Band:
@@ -75,6 +78,8 @@ class LandmarkScenario(Section):
 class SiteScenario(Section):
     landmarks: list[LandmarkScenario] = Field(default_factory=lambda: [LandmarkScenario()], min_length=1, max_length=64)
     date: dt.date = Field(default=dt.date(2026, 12, 14), description="epoch of the World Magnetic Model")
+
+    _wmm_date = field_validator("date")(wmm_date)
 
     @model_validator(mode="after")
     def _unique_ids(self) -> SiteScenario:
@@ -191,8 +196,23 @@ class CameraScenario(Section):
     latency_mean_ms: float = Field(default=60.0, ge=0.0, le=1000.0, description="exposure to arrival")
     latency_jitter_ms: float = Field(default=10.0, ge=0.0, le=500.0, description="1 sigma")
     noise_sigma_grey: float = Field(default=3.0, ge=0.0, le=128.0, description="per pixel, 8-bit grey levels")
-    distortion: tuple[float, float, float, float, float] = (0.0, 0.0, 0.0, 0.0, 0.0)
-    lever_arm_body_m: tuple[float, float, float] = (0.10, 0.0, 0.08)
+    distortion: tuple[
+        DistortionCoefficient,
+        DistortionCoefficient,
+        DistortionCoefficient,
+        DistortionCoefficient,
+        DistortionCoefficient,
+    ] = (0.0, 0.0, 0.0, 0.0, 0.0)
+    lever_arm_body_m: tuple[LeverArmM, LeverArmM, LeverArmM] = (0.10, 0.0, 0.08)
+
+    @model_validator(mode="after")
+    def _a_real_camera(self) -> CameraScenario:
+        problems = pinhole_problems(
+            self.width_px, self.height_px, self.fx_px, self.fy_px, self.cx_px, self.cy_px, self.distortion
+        )
+        if problems:
+            raise ValueError("; ".join(problems))
+        return self
 
     @property
     def fx_px(self) -> float:

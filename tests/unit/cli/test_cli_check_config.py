@@ -16,6 +16,7 @@ REPO = Path(__file__).resolve().parents[3]
 MINIMAL = """
 version = 1
 [[site.landmarks]]
+marker_id = 0
 lat_deg = 1.0
 lon_deg = 2.0
 alt_m = 3.0

@@ -142,7 +142,7 @@ def test_the_daemon_runs_the_pipeline_with_its_counters(tmp_path) -> None:
 
 
 def test_replay_config_reads_a_run_recordings_toml_and_merges_the_override() -> None:
-    toml = f"version = 1\n[[site.landmarks]]\nlat_deg = {LAT}\nlon_deg = {LON}\nalt_m = {ALT}\n"
+    toml = f"version = 1\n[[site.landmarks]]\nmarker_id = 3\nlat_deg = {LAT}\nlon_deg = {LON}\nalt_m = {ALT}\n"
     wall_ns = round(dt.datetime(2026, 6, 1, 12, tzinfo=dt.UTC).timestamp() * 1e9)
     header = {"kind": "header", "config": toml, "wall_ns": wall_ns}
     config = replay_config(header)

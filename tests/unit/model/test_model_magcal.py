@@ -58,7 +58,7 @@ def test_config_snippet_loads_as_config(tmp_path):
     cfg = parse_config(
         {
             "version": 1,
-            "site": {"landmarks": [{"lat_deg": 0, "lon_deg": 0, "alt_m": 0}]},
+            "site": {"landmarks": [{"marker_id": 0, "lat_deg": 0, "lon_deg": 0, "alt_m": 0}]},
             "estimation": data["estimation"],
         }
     )

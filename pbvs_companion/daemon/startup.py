@@ -1,0 +1,181 @@
+"""What the daemon builds from its config before it starts: ``run`` and ``check-config`` share it.
+
+:func:`prepare` loads every file the config names and builds every object that can refuse it:
+the camera intrinsics (the calibration file), the magnetic declination (the World Magnetic Model
+on the configured date, or today), the MAVLink signing key and the landmark tracker (the ArUco
+dictionary and the surveyed ids in it). :class:`~pbvs_companion.daemon.app.Daemon` is built from
+its result, and ``check-config`` runs it too, so a config that passes the check cannot be
+refused when the service starts. Every problem is reported at once as ``key.path: reason``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import datetime as dt
+import math
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any, TypeVar
+
+from pbvs_companion import clock
+from pbvs_companion.config import PbvsConfig, parse_config, read_toml_text
+from pbvs_companion.config.camera import pinhole_problems
+from pbvs_companion.errors import ConfigError, InputError
+from pbvs_companion.files import MAX_CONFIG_BYTES, MAX_KEY_BYTES, FileError, check_input_file
+from pbvs_companion.model.camera import Intrinsics
+from pbvs_companion.model.declination import declination_rad, wmm_date_problem
+
+_NS = 1_000_000_000
+_T = TypeVar("_T")
+
+
+@dataclasses.dataclass(frozen=True, slots=True)
+class Startup:
+    """The config and what was built from it; ``config_text`` is the file as read (for the recording)."""
+
+    config: PbvsConfig
+    intrinsics: Intrinsics
+    declination_rad: float
+    signing_key: bytes | None
+    tracker: Any
+    config_text: str = ""
+
+
+def intrinsics_from_config(config: PbvsConfig) -> Intrinsics:
+    """The camera intrinsics: the calibration file when one is named, else the config's values."""
+    from pbvs_companion.vision.camera import PinholeCamera, load_calibration
+
+    cam = config.camera
+    if cam.calibration_file is None:
+        camera = PinholeCamera.from_config(cam)
+    else:
+        key = "camera.calibration_file"
+        try:
+            check_input_file(cam.calibration_file, MAX_CONFIG_BYTES)
+            camera = load_calibration(cam.calibration_file)
+        except InputError as exc:
+            raise ConfigError([(key, str(exc))]) from None
+        if (camera.width_px, camera.height_px) != (cam.width_px, cam.height_px):
+            raise ConfigError(
+                [
+                    (
+                        key,
+                        f"{cam.calibration_file} is for {camera.width_px}x{camera.height_px} frames, "
+                        f"camera.width_px x height_px is {cam.width_px}x{cam.height_px}",
+                    )
+                ]
+            )
+        problems = pinhole_problems(*camera.size, camera.fx_px, camera.fy_px, camera.cx_px, camera.cy_px, camera.dist)
+        if problems:
+            raise ConfigError([(key, f"{cam.calibration_file}: {p}") for p in problems])
+    dist = tuple(camera.dist)
+    if len(dist) > 5 and any(dist[5:]):
+        raise ConfigError(
+            [
+                (
+                    "camera.calibration_file",
+                    "the fix model takes the 5-coefficient OpenCV distortion (k1, k2, p1, p2, k3)",
+                )
+            ]
+        )
+    dist5 = (dist + (0.0,) * 5)[:5]
+    return Intrinsics(camera.fx_px, camera.fy_px, camera.cx_px, camera.cy_px, dist5)  # type: ignore[arg-type]
+
+
+def site_declination_rad(config: PbvsConfig) -> float:
+    """The declination at landmark 0: the surveyed value, or the WMM on the configured date or today."""
+    decl = config.site.declination
+    if decl.source == "fixed":
+        return math.radians(decl.fixed_deg)
+    lm = config.site.landmarks[0]
+    date = decl.date or dt.datetime.fromtimestamp(clock.wall_ns() / _NS, dt.UTC).date()
+    problem = wmm_date_problem(date)
+    if problem is not None:
+        what = "" if decl.date is not None else "today: "
+        raise ConfigError(
+            [("site.declination.date", f'{what}{problem}; set a date inside it, or source = "fixed" and fixed_deg')]
+        )
+    try:
+        return declination_rad(lm.lat_deg, lm.lon_deg, date, lm.alt_m)
+    except InputError as exc:
+        raise ConfigError([("site.declination", str(exc))]) from None
+
+
+def signing_key(config: PbvsConfig) -> bytes | None:
+    """The MAVLink 2 signing key from ``fc.signing_key_file``, or None."""
+    path = config.fc.signing_key_file
+    if path is None:
+        return None
+    from pbvs_companion.fc.codec import load_signing_key
+
+    try:
+        check_input_file(path, MAX_KEY_BYTES)
+    except FileError as exc:
+        raise ConfigError([("fc.signing_key_file", str(exc))]) from None
+    return load_signing_key(path)
+
+
+def make_tracker(config: PbvsConfig) -> Any:
+    """The configured detector in its tracker; every surveyed ArUco id must be in the dictionary."""
+    from pbvs_companion.vision import tracker_from_config
+
+    ids = [lm.marker_id for lm in config.site.landmarks if lm.marker_id is not None]
+    try:
+        tracker = tracker_from_config(config.vision, config.camera.width_px, config.camera.height_px, ids or None)
+    except InputError as exc:
+        key = "vision.aruco_dictionary" if "dictionary" in str(exc) else "vision"
+        raise ConfigError([(key, str(exc))]) from None
+    if config.vision.detector == "aruco":
+        from pbvs_companion.vision.render import aruco_dictionary
+
+        count = int(aruco_dictionary(config.vision.aruco_dictionary).bytesList.shape[0])
+        problems = [
+            (
+                f"site.landmarks.{i}.marker_id",
+                f"{lm.marker_id} is not in {config.vision.aruco_dictionary} (ids 0 to {count - 1})",
+            )
+            for i, lm in enumerate(config.site.landmarks)
+            if lm.marker_id is not None and lm.marker_id >= count
+        ]
+        if problems:
+            raise ConfigError(problems)
+    return tracker
+
+
+def prepare(config: PbvsConfig, config_text: str = "") -> Startup:
+    """Build everything the daemon needs from ``config``; ConfigError with every problem otherwise."""
+    problems: list[tuple[str, str]] = []
+
+    def step(build: Callable[[PbvsConfig], _T]) -> _T | None:
+        try:
+            return build(config)
+        except ConfigError as exc:
+            problems.extend(exc.problems)
+            return None
+
+    intrinsics = step(intrinsics_from_config)
+    declination = step(site_declination_rad)
+    key = step(signing_key)
+    tracker = step(make_tracker)
+    if problems:
+        raise ConfigError(problems)
+    assert intrinsics is not None
+    assert declination is not None
+    return Startup(config, intrinsics, declination, key, tracker, config_text)
+
+
+def load_startup(path: str | Path) -> Startup:
+    """Read the config file and :func:`prepare` it: what ``run`` and ``check-config`` both do first."""
+    data, text = read_toml_text(path)
+    return prepare(parse_config(data), text)
+
+
+__all__ = [
+    "Startup",
+    "intrinsics_from_config",
+    "load_startup",
+    "make_tracker",
+    "prepare",
+    "signing_key",
+    "site_declination_rad",
+]
