@@ -7,7 +7,9 @@ import json
 import sys
 from pathlib import Path
 
+from pbvs_companion.cli._args import input_file, output_file
 from pbvs_companion.errors import ConfigError, InputError
+from pbvs_companion.files import MAX_CONFIG_BYTES
 
 
 def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
@@ -19,12 +21,16 @@ def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
         "--config on top of it, and print the sim report: against the truth when the recording has it, "
         "otherwise against the flight controller's GNSS while it was good.",
     )
+    # Checked by replay_file (a regular file), as the library call checks it.
     parser.add_argument("file", type=Path, metavar="FILE", help="a .pbvsrec recording")
     parser.add_argument(
-        "--config", type=Path, metavar="FILE", help="a daemon config (TOML); its keys override the recorded config's"
+        "--config",
+        type=input_file(MAX_CONFIG_BYTES),
+        metavar="FILE",
+        help="a daemon config (TOML); its keys override the recorded config's",
     )
-    parser.add_argument("--report", type=Path, metavar="FILE.json")
-    parser.add_argument("--plot", type=Path, metavar="FILE.png")
+    parser.add_argument("--report", type=output_file, metavar="FILE.json")
+    parser.add_argument("--plot", type=output_file, metavar="FILE.png")
     parser.set_defaults(func=run)
     return parser
 
@@ -34,9 +40,6 @@ def run(args: argparse.Namespace) -> int:
     from pbvs_companion.replay import replay_file
     from pbvs_companion.sim.report import format_report
 
-    for option, path in (("--report", args.report), ("--plot", args.plot)):
-        if path is not None and path.parent and not path.parent.exists():
-            raise InputError(f"argument {option}: no such directory {str(path.parent)!r}")
     override = None
     if args.config is not None:
         try:
@@ -63,8 +66,8 @@ def run(args: argparse.Namespace) -> int:
         print(f"note: replay does not re-run what these keys act on (the recording's stands): {keys}", file=sys.stderr)
     if info["capped"]:
         print("warning: the recording stopped at its size cap (daemon.record_max_mb)", file=sys.stderr)
-    if result.bad_records:
-        print(f"warning: {result.bad_records} damaged records skipped", file=sys.stderr)
+    if result.dropped:
+        print(f"warning: the recorder dropped {result.dropped} records (a full disk?)", file=sys.stderr)
     if args.report is not None:
         args.report.write_text(json.dumps(result.report, indent=2) + "\n", encoding="utf-8")
     if args.plot is not None:

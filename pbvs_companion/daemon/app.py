@@ -31,6 +31,7 @@ from pbvs_companion.control.modes import Mode, ModeMachine
 from pbvs_companion.control.servo import Motion, VisualServo
 from pbvs_companion.daemon.allocator import tune_allocator
 from pbvs_companion.daemon.frames import Frame, FrameSource, VideoCaptureSource
+from pbvs_companion.daemon.loglimit import LogLimiter
 from pbvs_companion.daemon.pipeline import EstimationPipeline, PipelineCounters
 from pbvs_companion.daemon.recorder import Recorder
 from pbvs_companion.daemon.sdnotify import SystemdNotifier
@@ -65,6 +66,7 @@ _SUPERVISOR_BACKOFF_MAX_S = 5.0
 _SUPERVISOR_HEALTHY_S = 10.0
 # Between periodic writes, a change of a link's state reaches the status file within this.
 _STATUS_CHANGE_POLL_S = 0.1
+_STATUS_WARNING_PERIOD_S = 60.0
 # Joint angles are kept this long to interpolate them at a frame's exposure time.
 _JOINT_HISTORY_S = 2.0
 _LATENCY_WINDOW = 2048
@@ -153,6 +155,7 @@ class Daemon:
         self._latencies_ns: collections.deque[int] = collections.deque(maxlen=_LATENCY_WINDOW)
         self._started = False
         self._errors: collections.Counter[str] = collections.Counter()
+        self._status_warning = LogLimiter(_STATUS_WARNING_PERIOD_S)
 
     # --- lifecycle ------------------------------------------------------------------------------
 
@@ -302,9 +305,12 @@ class Daemon:
         now = clock.monotonic_ns()
         if self._recorder is not None:
             self._recorder.event("frame_result", t_ns=frame.t_exposure_ns, seq=frame.seq, detections=len(detections))
-            every = self.config.daemon.record_frame_every_n
-            if every and frame.seq % every == 0:
-                self._record_frame(frame)
+        self._fixes_from_frame(frame, now, detections)
+        every = self.config.daemon.record_frame_every_n
+        if self._recorder is not None and every and frame.seq % every == 0:
+            self._record_frame(frame)  # a JPEG encode: after the frame's fixes have gone to the FC
+
+    def _fixes_from_frame(self, frame: Frame, now: int, detections: tuple[Detection, ...]) -> None:
         usable = [(d, lm) for d in detections if (lm := self.pipeline.landmark_for(d)) is not None]
         self._notify("frame", (frame.seq, frame.t_exposure_ns, len(usable)))
         if not usable:
@@ -418,14 +424,16 @@ class Daemon:
             return
         fix = result.fix
         self._last_fix = fix
+        estimate = result.estimate
+        if estimate is not None:
+            # To the FC first: nothing the recorder or an observer does stands in its way.
+            self._last_estimate = estimate
+            self.fc.submit(estimate)
         if self._recorder is not None:
             self._recorder.record(fix)
             self._recorder.event("filter", t_ns=fix.t_ns, outcome=result.outcome.name)
         self._notify("fix", (fix, result.outcome))
-        estimate = result.estimate
         if estimate is not None:
-            self._last_estimate = estimate
-            self.fc.submit(estimate)
             self._notify("estimate", estimate)
             if self._recorder is not None:
                 self._recorder.record(estimate)
@@ -599,6 +607,7 @@ class Daemon:
                 "vision": self.counters.vision_errors,
                 "fixes_rejected": self.counters.fixes_rejected,
                 "task_restarts": self.counters.task_restarts,
+                "recorder_dropped": self._recorder.dropped if self._recorder is not None else 0,
             }
         )
         return {
@@ -622,13 +631,19 @@ class Daemon:
         }
 
     def _write_status(self) -> dict[str, Any] | None:
+        status = self.status()
         try:
-            status = self.status()
             write_status_atomically(self._status_path, status)
         except OSError as exc:
+            # Nothing waits on the file: the daemon, sd_notify and the watchdog carry on without it.
             self._errors["status_write"] += 1
-            _LOGGER.warning("cannot write the status file %s: %s", self._status_path, exc)
-            return None
+            if self._status_warning.ready():
+                _LOGGER.warning(
+                    "cannot write the status file %s: %s (%d failed writes)",
+                    self._status_path,
+                    exc.strerror or exc,
+                    self._errors["status_write"],
+                )
         return status
 
     async def _status_loop(self) -> None:

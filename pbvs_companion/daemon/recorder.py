@@ -1,109 +1,263 @@
 """The flight recorder: every sample, detection, fix, FC message and transition, with timestamps.
 
-Format (docs/replay.md): a gzip stream of JSON lines. The first line is a header
+Format (docs/replay.md): gzip-compressed JSON lines. The first line is a header
 ``{"kind": "header", "format": "pbvs-record", "version": 1, "wall_ns": ..., ...}`` (``wall_ns``: UTC
 at the start, for the WMM epoch; ``config``: the daemon config, TOML text from ``run`` or a table
 from ``sim``); every other line is one record ``{"kind": KIND, "t_ns": ..., ...fields}`` where
 KIND names a message class of :mod:`pbvs_companion.messages` (``ImuSample``, ``GnssReport``,
-``Detection``, ``Fix``...) or an event (``status``, ``transition``, ``fc_tx``, ``frame``, and
-from the simulator ``truth``: ``north_m``/``east_m``/``down_m`` of the body from landmark 0 and
-``vel_north_m_s``/``vel_east_m_s``, at 20 Hz and at each detection).
+``Detection``, ``Fix``...) or an event (``status``, ``transition``, ``fc_tx``, ``frame``, ``gap``,
+and from the simulator ``truth``: ``north_m``/``east_m``/``down_m`` of the body from landmark 0
+and ``vel_north_m_s``/``vel_east_m_s``, at 20 Hz and at each detection).
 Records are in the order the daemon handled them, which is what ``pbvs-companion replay``
 re-runs. Frames are optional, decimated, JPEG, base64.
-gzip is flushed at least once a second, so a recording cut by a power loss is readable up to
-its last flush, and closed cleanly on stop. Writing stops (with a ``truncated`` record) at the
-size cap rather than filling the disk.
+
+The file is a series of complete gzip members, one per flush (at least once a second, and every
+64 kB of records): ``zcat`` and :mod:`gzip` read it as one stream, a recording cut by a power loss
+is readable up to its last flush, and a member the disk refused is cut off the end again. The
+recorder never raises into the daemon and never stands between a fix and the flight controller:
+what it cannot write (a full disk, an unwritable directory) it drops and counts (``dropped``),
+says so at most once a minute, and writes again when it can, behind a ``gap`` record that says
+how many records were lost. Writing stops (with a ``truncated`` record) at the size cap rather
+than filling the disk.
 """
 
 from __future__ import annotations
 
 import base64
+import contextlib
 import dataclasses
 import gzip
-import io
 import json
 import logging
 import math
-from collections.abc import Iterator
+import types
+import typing
+import zlib
+from collections.abc import Callable, Iterator
 from pathlib import Path
-from typing import Any
+from typing import Any, BinaryIO
 
 from pbvs_companion import clock, messages
+from pbvs_companion.daemon.loglimit import LogLimiter
 from pbvs_companion.daemon.status import json_safe
+from pbvs_companion.errors import InputError
 
 _LOGGER = logging.getLogger(__name__)
 FORMAT_NAME = "pbvs-record"
 FORMAT_VERSION = 1
-_FLUSH_INTERVAL_NS = 1_000_000_000
-# zlib holds compressed output back; flushing after this much input bounds how far the file can
-# overshoot its cap before the recorder sees it.
+_NS = 1_000_000_000
+_FLUSH_INTERVAL_NS = _NS
+# Records are compressed a member at a time: flushing after this much input bounds the memory
+# held and how far the file can overshoot its cap.
 FLUSH_EVERY_BYTES = 64 * 1024
+# A full disk is retried on every flush; an unopenable file this often.
+_REOPEN_INTERVAL_NS = 5 * _NS
+_WARN_PERIOD_S = 60.0
 _MESSAGE_TYPES = {
     cls.__name__: cls
     for cls in vars(messages).values()
     if isinstance(cls, type) and dataclasses.is_dataclass(cls) and cls.__module__ == messages.__name__
 }
 
+Opener = Callable[[Path, str], BinaryIO]
+
+
+def open_record_file(path: Path, mode: str) -> BinaryIO:
+    """The recorder's file, unbuffered (each member is one write); ``mode`` is ``wb`` or ``r+b``."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    return open(path, mode, buffering=0)
+
 
 class Recorder:
-    """Append records to a gzip JSON-lines file, capped at ``max_bytes`` of compressed output."""
+    """Append records to a gzip JSON-lines file, capped at ``max_bytes`` of compressed output.
 
-    def __init__(self, path: Path, *, max_bytes: int, metadata: dict[str, Any] | None = None) -> None:
-        self.path = path
+    ``record``/``event``/``frame`` never raise. ``dropped`` counts the records the disk did not take.
+    """
+
+    def __init__(
+        self, path: Path, *, max_bytes: int, metadata: dict[str, Any] | None = None, opener: Opener | None = None
+    ) -> None:
+        self.path = Path(path)
         self.max_bytes = max_bytes
-        path.parent.mkdir(parents=True, exist_ok=True)
-        self._raw = open(path, "wb")  # noqa: SIM115 - lives as long as the recorder
-        self._gzip = gzip.GzipFile(fileobj=self._raw, mode="wb", compresslevel=6)
-        self._text = io.TextIOWrapper(self._gzip, encoding="utf-8", newline="\n", write_through=True)
-        self._last_flush_ns = clock.monotonic_ns()
-        self._unflushed_bytes = 0
         self.records = 0
+        self.dropped = 0
         self.truncated = False
+        self._opener = opener
+        self._file: BinaryIO | None = None
+        self._end = 0  # bytes of complete members in the file
+        self._started = False  # the file was created (and truncated) once
+        self._closed = False
+        self._pending: list[str] = []
+        self._pending_bytes = 0
+        self._gap = 0  # records dropped since the last member that reached the disk
+        self._failing = False
+        self._next_open_ns = 0
+        self._warn = LogLimiter(_WARN_PERIOD_S)
+        self._warn_resumed = LogLimiter(_WARN_PERIOD_S)
+        self._last_flush_ns = clock.monotonic_ns()
         header = {"kind": "header", "format": FORMAT_NAME, "version": FORMAT_VERSION, "wall_ns": clock.wall_ns()}
-        self._write({**header, **(metadata or {})})
+        self._header = _line({**header, **(metadata or {})})
+        self.flush()  # the header goes out now, or the failure is reported now
+
+    # --- the daemon's side ------------------------------------------------------------------------
 
     def record(self, message: Any) -> None:
         """Record one message dataclass from pbvs_companion.messages."""
-        fields = {f.name: getattr(message, f.name) for f in dataclasses.fields(message)}
+        try:
+            fields = {f.name: getattr(message, f.name) for f in dataclasses.fields(message)}
+        except TypeError:
+            self._lost("record() takes a message dataclass", exc_info=True)
+            return
         self.event(type(message).__name__, **fields)
 
     def event(self, kind: str, **fields: Any) -> None:
         """Record a named event; ``t_ns`` defaults to now."""
-        if self.truncated or self._text.closed:
+        if self.truncated or self._closed:
             return
-        fields.setdefault("t_ns", clock.monotonic_ns())
-        self._write({"kind": kind, **fields})
+        try:
+            fields.setdefault("t_ns", clock.monotonic_ns())
+            line = _line({"kind": kind, **fields})
+        except Exception:  # a record that cannot be serialised is lost, never the caller's task
+            self._lost(f"cannot serialise a {kind} record", exc_info=True)
+            return
+        if self._end >= self.max_bytes:
+            self._stop_at_cap()
+            return
+        self._pending.append(line)
+        self._pending_bytes += len(line)
+        now = clock.monotonic_ns()
+        if now - self._last_flush_ns >= _FLUSH_INTERVAL_NS or self._pending_bytes >= FLUSH_EVERY_BYTES:
+            self.flush()
 
     def frame(self, t_ns: int, jpeg: bytes) -> None:
         self.event("frame", t_ns=t_ns, jpeg_b64=base64.b64encode(jpeg).decode("ascii"))
 
-    def _write(self, record: dict[str, Any]) -> None:
-        if self._raw.tell() >= self.max_bytes:
-            self.truncated = True
-            self._text.write(json.dumps({"kind": "truncated", "t_ns": clock.monotonic_ns()}) + "\n")
-            self.flush()
-            _LOGGER.warning("recorder: %s reached its %d byte cap; recording stopped", self.path, self.max_bytes)
-            return
-        line = json.dumps(json_safe(record), separators=(",", ":"), default=_default) + "\n"
-        self._text.write(line)
-        self.records += 1
-        self._unflushed_bytes += len(line)
-        now = clock.monotonic_ns()
-        if now - self._last_flush_ns >= _FLUSH_INTERVAL_NS or self._unflushed_bytes >= FLUSH_EVERY_BYTES:
-            self.flush()
-            self._last_flush_ns = now
-
     def flush(self) -> None:
-        if not self._text.closed:
-            self._text.flush()
-            self._gzip.flush(gzip.zlib.Z_SYNC_FLUSH)  # type: ignore[attr-defined]
-            self._raw.flush()
-            self._unflushed_bytes = 0
+        """Write what is pending as one gzip member; on failure drop it, count it, try again later."""
+        self._last_flush_ns = clock.monotonic_ns()
+        lines, self._pending, self._pending_bytes = self._pending, [], 0
+        if self._closed or (not lines and self._end > 0 and self._gap == 0):
+            return
+        try:
+            self._flush(lines)
+        except Exception:  # a bug here must not become the caller's: lose the records, say so once
+            self._lost("flush failed", len(lines), exc_info=True)
+
+    def _flush(self, lines: list[str]) -> None:
+        if not self._ready():
+            self._drop(len(lines))
+            return
+        head = []
+        if self._end == 0:
+            head.append(self._header)
+        if self._gap:
+            head.append(_line({"kind": "gap", "t_ns": clock.monotonic_ns(), "dropped": self._gap}))
+        member = gzip.compress("".join(head + lines).encode("utf-8"), compresslevel=6, mtime=0)
+        try:
+            self._write_member(member)
+        except OSError as exc:
+            self._drop(len(lines), exc)
+            return
+        if self._failing:
+            self._failing = False
+            if self._warn_resumed.ready():
+                _LOGGER.warning("recorder: writing %s again; %d records were dropped", self.path, self._gap)
+        self.records += len(lines)
+        self._gap = 0
 
     def close(self) -> None:
-        if not self._text.closed:
-            self._text.close()  # closes the gzip stream (writes its trailer) and the file
-            self._raw.close()
+        if self._closed:
+            return
+        self.flush()
+        self._closed = True
+        if self._file is not None:
+            try:
+                self._file.close()
+            except OSError as exc:
+                _LOGGER.warning("recorder: closing %s: %s", self.path, exc)
+            self._file = None
+        if self._gap:
+            _LOGGER.warning("recorder: %s closed with %d records dropped", self.path, self._gap)
+
+    # --- the disk's side --------------------------------------------------------------------------
+
+    def _ready(self) -> bool:
+        """An open file positioned at the end of its last complete member."""
+        if self._file is None:
+            now = clock.monotonic_ns()
+            if now < self._next_open_ns:
+                return False
+            self._next_open_ns = now + _REOPEN_INTERVAL_NS
+            opener = self._opener or open_record_file
+            try:
+                self._file = opener(self.path, "r+b" if self._started else "wb")
+            except FileNotFoundError as exc:
+                if not self._started:
+                    self._report(exc)
+                    return False
+                self._end, self._started = 0, False  # removed while failing: start it again
+                return self._ready()
+            except OSError as exc:
+                self._report(exc)
+                return False
+            self._started = True
+        try:
+            if self._file.seek(0, 2) != self._end:
+                self._file.truncate(self._end)  # a member the disk refused halfway
+                self._file.seek(self._end)
+        except OSError as exc:
+            self._report(exc)
+            self._reopen_later()
+            return False
+        return True
+
+    def _write_member(self, member: bytes) -> None:
+        assert self._file is not None
+        view = memoryview(member)
+        while view:
+            n = self._file.write(view)
+            if not n:
+                raise OSError("short write")
+            view = view[n:]
+        self._end += len(member)
+
+    def _reopen_later(self) -> None:
+        if self._file is not None:
+            with contextlib.suppress(OSError):
+                self._file.close()
+            self._file = None
+
+    def _drop(self, n_records: int, exc: OSError | None = None) -> None:
+        self.dropped += n_records
+        self._gap += n_records
+        if exc is not None:
+            self._report(exc)
+
+    def _report(self, exc: OSError) -> None:
+        self._failing = True
+        if self._warn.ready():
+            _LOGGER.warning(
+                "recorder: cannot write %s: %s; dropping records until it can (%d dropped so far)",
+                self.path,
+                exc.strerror or exc,
+                self.dropped,
+            )
+
+    def _lost(self, what: str, n_records: int = 1, *, exc_info: bool) -> None:
+        self.dropped += n_records
+        self._gap += n_records
+        if self._warn.ready():
+            _LOGGER.warning("recorder: %s; %d records dropped", what, n_records, exc_info=exc_info)
+
+    def _stop_at_cap(self) -> None:
+        self.truncated = True
+        self._pending.append(_line({"kind": "truncated", "t_ns": clock.monotonic_ns()}))
+        self.flush()
+        _LOGGER.warning("recorder: %s reached its %d byte cap; recording stopped", self.path, self.max_bytes)
+
+
+def _line(record: dict[str, Any]) -> str:
+    return json.dumps(json_safe(record), separators=(",", ":"), default=_default) + "\n"
 
 
 def _default(value: Any) -> Any:
@@ -112,30 +266,264 @@ def _default(value: Any) -> Any:
     return str(value)
 
 
-def read_records(path: Path) -> Iterator[dict[str, Any]]:
-    """Yield the records of a recording, stopping quietly at a cut-off end."""
-    with gzip.open(path, "rt", encoding="utf-8") as handle:
+# --- reading ------------------------------------------------------------------------------------
+
+# A frame's JPEG is a few hundred kB of base64; nothing the recorder writes comes near this.
+MAX_LINE_CHARS = 16 * 1024 * 1024
+# Records are in handling order: a frame's records carry its exposure time, a latency behind.
+# One further back than this means the recording's clock ran backwards.
+MAX_BACKWARDS_S = 10.0
+# A record's t_ns is the host's monotonic clock; a header's wall_ns is UTC between these years.
+_WALL_NS_RANGE = (946_684_800 * _NS, 4_102_444_800 * _NS)  # 2000-01-01 .. 2100-01-01
+_MAX_T_NS = 2**63 - 1
+_RANGES = {"lat_deg": (-90.0, 90.0), "lon_deg": (-180.0, 180.0)}
+# The events replay reads, and the types of their fields (replay asks for the ones it needs).
+_EVENT_FIELDS: dict[str, dict[str, Any]] = {
+    "transition": {"engaged": bool},
+    "truth": {"north_m": float, "east_m": float, "vel_north_m_s": float | None, "vel_east_m_s": float | None},
+    "frame_result": {"detections": int},
+    "fc_tx": {"estimate_t_ns": int},
+    "mode": {"mode": str},
+    "gap": {"dropped": int},
+}
+
+
+class RecordError(InputError):
+    """A recording that is not what the recorder writes; the message names the file and line."""
+
+
+@dataclasses.dataclass(slots=True)
+class ReadState:
+    """What reading found besides the records: a cut-off end, the size cap, dropped records."""
+
+    cut_off: bool = False
+    capped: bool = False
+    dropped: int = 0
+    last_t_ns: int | None = None
+
+
+@dataclasses.dataclass(frozen=True, slots=True)
+class Entry:
+    """One validated record: its line, the JSON object, and the message dataclass it holds (or None)."""
+
+    line: int
+    record: dict[str, Any]
+    message: Any
+
+
+def _reject_constant(name: str) -> None:
+    raise ValueError(f"{name} is not a number the recorder writes")
+
+
+def _lines(path: Path, state: ReadState) -> Iterator[tuple[int, dict[str, Any]]]:
+    """(line number, JSON object) of every complete line; a cut-off tail ends it (``state.cut_off``)."""
+    try:
+        handle = gzip.open(path, "rt", encoding="utf-8")  # noqa: SIM115 - closed by the with below
+    except OSError as exc:
+        raise RecordError(f"{path}: cannot read: {exc.strerror or exc}") from None
+    with handle:
+        number = 0
+        while True:
+            try:
+                line = handle.readline(MAX_LINE_CHARS + 1)
+            except (EOFError, OSError, zlib.error, UnicodeDecodeError):
+                state.cut_off = True  # a half-written member, or corruption the CRC caught
+                return
+            if not line:
+                return
+            number += 1
+            if not line.endswith("\n"):
+                if len(line) > MAX_LINE_CHARS:
+                    raise RecordError(f"{path}:{number}: a line longer than {MAX_LINE_CHARS} characters")
+                state.cut_off = True  # the last line was being written when the power went
+                return
+            try:
+                record = json.loads(line, parse_constant=_reject_constant)
+            except ValueError as exc:
+                raise RecordError(f"{path}:{number}: not a JSON record: {exc}") from None
+            if not isinstance(record, dict):
+                raise RecordError(f"{path}:{number}: not a JSON object")
+            yield number, record
+
+
+def read_header(record: dict[str, Any] | None, path: Path) -> dict[str, Any]:
+    """``record`` if it is a recording's header this build reads; RecordError otherwise."""
+    if record is None or record.get("kind") != "header" or record.get("format") != FORMAT_NAME:
+        raise RecordError(f"{str(path)!r} is not a pbvs-companion recording (or was cut off before its first flush)")
+    version = record.get("version")
+    if not _is_int(version) or not 1 <= version <= FORMAT_VERSION:
+        raise RecordError(f"{str(path)!r} is recording format version {version}; this build reads {FORMAT_VERSION}")
+    checks = (
+        ("wall_ns", lambda v: _is_int(v) and _WALL_NS_RANGE[0] <= v <= _WALL_NS_RANGE[1], "a UTC time in ns"),
+        ("t0_ns", lambda v: _is_int(v) and 0 <= v <= _MAX_T_NS, "a monotonic time in ns"),
+        ("config", lambda v: isinstance(v, str | dict), "TOML text or a table"),
+        ("scenario", lambda v: isinstance(v, dict), "a table"),
+    )
+    for key, ok, what in checks:
+        if key in record and not ok(record[key]):
+            raise RecordError(f"{path}:1: header.{key}: expected {what}, got {record[key]!r:.60}")
+    return record
+
+
+def iter_entries(path: Path, state: ReadState | None = None) -> Iterator[Entry]:
+    """The header (line 1) and then every record, each validated; RecordError names the first bad line."""
+    state = state if state is not None else ReadState()
+    lines = _lines(Path(path), state)
+    first = next(lines, None)
+    yield Entry(1, read_header(first[1] if first else None, Path(path)), None)
+    for number, record in lines:
         try:
-            for line in handle:
-                if line.endswith("\n"):
-                    yield json.loads(line)
-        except (EOFError, gzip.BadGzipFile):
-            return
+            message = check_record(record, state)
+        except ValueError as exc:
+            raise RecordError(f"{path}:{number}: {exc}") from None
+        yield Entry(number, record, message)
+
+
+def read_records(path: Path) -> Iterator[dict[str, Any]]:
+    """Yield the records of a recording (header first), validated, stopping quietly at a cut-off end."""
+    for entry in iter_entries(path):
+        yield entry.record
+
+
+def iter_messages(path: Path, kinds: tuple[type, ...]) -> Iterator[Any]:
+    """The message dataclasses of the given types in a recording, in order."""
+    for entry in iter_entries(path):
+        if isinstance(entry.message, kinds):
+            yield entry.message
+
+
+def check_record(record: dict[str, Any], state: ReadState) -> Any | None:
+    """Validate one record (not the header); return the message dataclass it holds, or None.
+
+    ValueError names the field: a wrong type, a missing field, a non-finite or impossible value,
+    or a time before the newest one seen by more than :data:`MAX_BACKWARDS_S`.
+    """
+    kind = record.get("kind")
+    if not isinstance(kind, str) or not kind:
+        raise ValueError("a record without a kind")
+    if kind == "header":
+        raise ValueError("a second header")
+    t_ns = record.get("t_ns")
+    if not _is_int(t_ns) or not 0 <= t_ns <= _MAX_T_NS:
+        raise ValueError(f"{kind}.t_ns: expected a monotonic time in ns, got {t_ns!r:.40}")
+    if state.last_t_ns is not None and t_ns < state.last_t_ns - MAX_BACKWARDS_S * _NS:
+        raise ValueError(
+            f"{kind}.t_ns runs {(state.last_t_ns - t_ns) / _NS:.3g} s backwards (records are in time order)"
+        )
+    state.last_t_ns = t_ns if state.last_t_ns is None else max(state.last_t_ns, t_ns)
+    if kind == "truncated":
+        state.capped = True
+    fields = _EVENT_FIELDS.get(kind)
+    if fields is not None:
+        for name, tp in fields.items():
+            if name in record:
+                _convert(tp, record[name], f"{kind}.{name}")
+        sent_for = record.get("estimate_t_ns")
+        if kind == "fc_tx" and sent_for is not None and not 0 <= t_ns - sent_for <= MAX_BACKWARDS_S * _NS:
+            raise ValueError("fc_tx.estimate_t_ns: not an estimate sent within seconds of its time")
+        if kind == "gap":
+            state.dropped += record.get("dropped", 0)
+        return None
+    cls = _MESSAGE_TYPES.get(kind)
+    return None if cls is None else to_message(record)
 
 
 def to_message(record: dict[str, Any]) -> Any | None:
-    """The pbvs_companion.messages dataclass a record holds, or None for other events."""
+    """The pbvs_companion.messages dataclass a record holds, or None for other events.
+
+    ValueError names a field that is missing, of the wrong type or out of range; a float the
+    recorder wrote as null (JSON has no NaN) is NaN again.
+    """
     cls = _MESSAGE_TYPES.get(record.get("kind", ""))
     if cls is None:
         return None
+    hints = _hints(cls)
     kwargs = {}
     for f in dataclasses.fields(cls):
-        if f.name not in record and f.default is not dataclasses.MISSING:
-            continue
-        value = record.get(f.name)
-        if value is None and str(f.type) == "float":
-            value = math.nan  # JSON has no NaN: the recorder wrote it as null
-        if isinstance(value, list):
-            value = tuple(tuple(v) if isinstance(v, list) else v for v in value)
-        kwargs[f.name] = value
+        if f.name not in record:
+            if f.default is not dataclasses.MISSING:
+                continue
+            raise ValueError(f"{cls.__name__}.{f.name}: missing")
+        kwargs[f.name] = _convert(hints[f.name], record[f.name], f"{cls.__name__}.{f.name}")
     return cls(**kwargs)
+
+
+@typing.no_type_check
+def _hints(cls: type) -> dict[str, Any]:
+    cached = _HINTS.get(cls)
+    if cached is None:
+        cached = _HINTS[cls] = typing.get_type_hints(cls)
+    return cached
+
+
+_HINTS: dict[type, dict[str, Any]] = {}
+
+
+def _is_int(value: Any) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool)
+
+
+def _optional(tp: Any) -> bool:
+    return typing.get_origin(tp) in (typing.Union, types.UnionType) and type(None) in typing.get_args(tp)
+
+
+def _convert(tp: Any, value: Any, name: str) -> Any:
+    """``value`` as type ``tp`` (int, float, bool, str, tuples of them, optionals); ValueError otherwise."""
+    if _optional(tp):
+        if value is None:
+            return None
+        (inner,) = [a for a in typing.get_args(tp) if a is not type(None)]
+        return _convert(inner, value, name)
+    origin, args = typing.get_origin(tp), typing.get_args(tp)
+    if origin is tuple:
+        variadic = len(args) == 2 and args[1] is Ellipsis
+        if not isinstance(value, list) or (not variadic and len(value) != len(args)) or len(value) > 64:
+            want = "a list" if variadic else f"a list of {len(args)}"
+            raise ValueError(f"{name}: expected {want}, got {value!r:.60}")
+        items = [args[0]] * len(value) if variadic else list(args)
+        return tuple(_convert(t, v, f"{name}.{i}") for i, (t, v) in enumerate(zip(items, value, strict=True)))
+    if tp is float:
+        if value is None:
+            return math.nan  # JSON has no NaN: the recorder wrote it as null
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise ValueError(f"{name}: expected a number, got {value!r:.40}")
+        value = float(value)
+        if not math.isfinite(value):
+            raise ValueError(f"{name}: not finite")
+        lo_hi = _RANGES.get(name.rsplit(".", 1)[-1])
+        if lo_hi is not None and not lo_hi[0] <= value <= lo_hi[1]:
+            raise ValueError(f"{name}: {value:g} is outside [{lo_hi[0]:g}, {lo_hi[1]:g}]")
+        return value
+    if tp is int:
+        if not _is_int(value):
+            raise ValueError(f"{name}: expected a whole number, got {value!r:.40}")
+        return value
+    if tp is bool:
+        if not isinstance(value, bool):
+            raise ValueError(f"{name}: expected true or false, got {value!r:.40}")
+        return value
+    if tp is str:
+        if not isinstance(value, str):
+            raise ValueError(f"{name}: expected a string, got {value!r:.40}")
+        return value
+    raise TypeError(f"{name}: no reader for {tp!r}")  # a message type this reader does not know yet
+
+
+__all__ = [
+    "FLUSH_EVERY_BYTES",
+    "FORMAT_NAME",
+    "FORMAT_VERSION",
+    "MAX_BACKWARDS_S",
+    "MAX_LINE_CHARS",
+    "Entry",
+    "ReadState",
+    "RecordError",
+    "Recorder",
+    "check_record",
+    "iter_entries",
+    "iter_messages",
+    "open_record_file",
+    "read_header",
+    "read_records",
+    "to_message",
+]

@@ -16,12 +16,8 @@ from __future__ import annotations
 
 import dataclasses
 import datetime as dt
-import gzip
-import json
 import math
 import time
-import zlib
-from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -30,9 +26,10 @@ from numpy.typing import NDArray
 
 from pbvs_companion.config import PbvsConfig, parse_config
 from pbvs_companion.daemon.pipeline import EstimationPipeline, FixResult
-from pbvs_companion.daemon.recorder import FORMAT_NAME, FORMAT_VERSION, to_message
+from pbvs_companion.daemon.recorder import Entry, ReadState, iter_entries
 from pbvs_companion.errors import ConfigError, InputError
 from pbvs_companion.fc.monitor import is_good
+from pbvs_companion.files import check_input_file
 from pbvs_companion.messages import (
     BaroSample,
     Detection,
@@ -83,37 +80,9 @@ class ReplayResult:
     replayed: list[tuple[int, PositionEstimate]]
     records: int
     samples: int
-    bad_records: int
+    dropped: int
     cut_off: bool
     wall_s: float
-
-
-@dataclasses.dataclass(slots=True)
-class _ReadState:
-    cut_off: bool = False
-    capped: bool = False
-    bad_records: int = 0
-
-
-def _read(path: Path, state: _ReadState) -> Iterator[dict[str, Any]]:
-    """The records of a recording; a cut-off or corrupt tail ends it (``state.cut_off``)."""
-    with gzip.open(path, "rt", encoding="utf-8") as handle:
-        try:
-            for line in handle:
-                if not line.endswith("\n"):
-                    state.cut_off = True  # the last line was being written when the power went
-                    return
-                try:
-                    record = json.loads(line)
-                except json.JSONDecodeError:
-                    state.bad_records += 1
-                    continue
-                if isinstance(record, dict):
-                    yield record
-                else:
-                    state.bad_records += 1
-        except (EOFError, OSError, zlib.error, UnicodeDecodeError):
-            state.cut_off = True
 
 
 def _merge(base: dict[str, Any], top: dict[str, Any]) -> dict[str, Any]:
@@ -205,104 +174,49 @@ def _interp(
 
 
 def replay_file(path: Path, *, override: dict[str, Any] | None = None) -> ReplayResult:
-    """Re-run attitude, height, fix and filter on the recording at ``path``; score it."""
+    """Re-run attitude, height, fix and filter on the recording at ``path``; score it.
+
+    Every record is validated as it is read (:func:`pbvs_companion.daemon.recorder.iter_entries`):
+    a wrong one is an InputError naming its line; a cut-off end is where the replay stops.
+    """
     wall0 = time.monotonic()
-    path = Path(path)
-    if not path.is_file():
-        raise InputError(f"no such file {str(path)!r}")
-    try:
-        path.open("rb").close()
-    except OSError as exc:
-        raise InputError(f"cannot read {str(path)!r}: {exc.strerror or exc}") from None
-    state = _ReadState()
-    records = _read(path, state)
-    header = next(records, None)
-    if header is None or header.get("kind") != "header" or header.get("format") != FORMAT_NAME:
-        raise InputError(f"{str(path)!r} is not a pbvs-companion recording (or was cut off before its first flush)")
-    version = header.get("version")
-    if not isinstance(version, int) or version > FORMAT_VERSION:
-        raise InputError(f"{str(path)!r} is recording format version {version}; this build reads {FORMAT_VERSION}")
+    path = check_input_file(path)
+    state = ReadState()
+    entries = iter_entries(path, state)
+    header = next(entries).record
     try:
         config = replay_config(header, override)
     except ConfigError as exc:
         # One line: which key of which config is wrong.
         raise InputError(f"config: {exc}") from None
-    from pbvs_companion.daemon.app import intrinsics_from_config, site_declination_rad
+    from pbvs_companion.daemon.startup import intrinsics_from_config, site_declination_rad
 
-    pipeline = EstimationPipeline(config, intrinsics_from_config(config), site_declination_rad(config))
+    try:
+        pipeline = EstimationPipeline(config, intrinsics_from_config(config), site_declination_rad(config))
+    except ConfigError as exc:
+        raise InputError(f"config: {exc}") from None
     ref = config.site.landmarks[0]
-    monitor_cfg = config.fc.gnss
-
-    t0_ns: int | None = header.get("t0_ns") if isinstance(header.get("t0_ns"), int) else None
-    last_ns = t0_ns
-    engaged = False
-    fixes: list[FixResult] = []
-    replayed: list[tuple[int, PositionEstimate]] = []
-    recorded: list[tuple[int, PositionEstimate]] = []
-    truth: list[tuple[int, float, float, float, float]] = []
-    gnss: list[tuple[int, float, float, bool]] = []
-    first_track_ns: int | None = None
-    frames: list[tuple[int, bool]] = []
-    transitions: list[tuple[int, bool]] = []
-    latencies_ms: list[float] = []
-    n_records = n_samples = 0
-    for record in records:
-        n_records += 1
-        kind = record.get("kind")
-        t_ns = record.get("t_ns")
-        if not isinstance(t_ns, int):
-            state.bad_records += 1
-            continue
-        if t0_ns is None:
-            t0_ns = t_ns
-        last_ns = t_ns if last_ns is None else max(last_ns, t_ns)
+    t0_ns: int | None = header.get("t0_ns")
+    run = _Collector(pipeline, config.fc.gnss)
+    for entry in entries:
         try:
-            if kind in _INPUT_KINDS or kind == "PositionEstimate":
-                message = to_message(record)
-                n_samples += kind in _INPUT_KINDS
-                if isinstance(message, ImuSample):
-                    pipeline.on_imu(message)
-                elif isinstance(message, BaroSample):
-                    pipeline.on_baro(message)
-                elif isinstance(message, GnssReport):
-                    pipeline.on_gnss(message, engaged=engaged)
-                    if message.fix_type >= 3 and math.isfinite(message.lat_deg) and math.isfinite(message.lon_deg):
-                        gnss.append((t_ns, message.lat_deg, message.lon_deg, is_good(message, monitor_cfg)))
-                elif isinstance(message, VehicleAttitude):
-                    pipeline.on_vehicle_attitude(message)
-                elif isinstance(message, VehicleVelocity):
-                    pipeline.on_vehicle_velocity(message)
-                elif isinstance(message, Detection):
-                    landmark = pipeline.landmark_for(message)
-                    if landmark is not None:
-                        result = pipeline.on_detection(message, landmark)
-                        if result is not None:
-                            fixes.append(result)
-                            if result.estimate is not None:
-                                replayed.append((result.estimate.t_ns, result.estimate))
-                elif isinstance(message, PositionEstimate):
-                    recorded.append((message.t_ns, message))
-            elif kind == "transition":
-                engaged = bool(record["engaged"])
-                transitions.append((t_ns, engaged))
-            elif kind == "truth":
-                vel = (record.get("vel_north_m_s"), record.get("vel_east_m_s"))
-                vn, ve = (float(vel[0]), float(vel[1])) if None not in vel else (math.nan, math.nan)
-                truth.append((t_ns, float(record["north_m"]), float(record["east_m"]), vn, ve))
-            elif kind == "frame_result":
-                frames.append((t_ns, int(record.get("detections", 0)) > 0))
-            elif kind == "mode" and record.get("mode") == "TRACK" and first_track_ns is None:
-                first_track_ns = t_ns
-            elif kind == "truncated":
-                state.capped = True  # the recorder reached its size cap and stopped here
-            elif kind == "fc_tx" and isinstance(record.get("estimate_t_ns"), int):
-                latencies_ms.append((t_ns - record["estimate_t_ns"]) / 1e6)
-        except (TypeError, ValueError, KeyError, ArithmeticError):
-            # A damaged record (a hand-edited or corrupted file): count it, as the links count
-            # a peer's garbage, and go on.
-            state.bad_records += 1
-    if t0_ns is None or last_ns is None:
+            run.feed(entry)
+        except KeyError as exc:
+            raise InputError(f"{path}:{entry.line}: {entry.record['kind']}.{exc.args[0]}: missing") from None
+        except (ValueError, ArithmeticError) as exc:
+            raise InputError(f"{path}:{entry.line}: {entry.record['kind']}: cannot be replayed: {exc}") from None
+    if not run.n_records:
         raise InputError(f"{str(path)!r} holds a header and no records")
+    t0_ns = run.first_ns if t0_ns is None else t0_ns
+    last_ns = max(run.last_ns, t0_ns)
+    fixes, replayed, recorded, truth, gnss = run.fixes, run.replayed, run.recorded, run.truth, run.gnss
+    frames, transitions, latencies_ms, first_track_ns = (
+        run.frames,
+        run.transitions,
+        run.latencies_ms,
+        run.first_track_ns,
+    )
+    n_records, n_samples = run.n_records, run.n_samples
 
     def rel_s(t_ns_list: list[int]) -> FloatArray:
         return (np.asarray(t_ns_list, dtype=np.int64) - t0_ns).astype(float) / _NS
@@ -374,7 +288,7 @@ def replay_file(path: Path, *, override: dict[str, Any] | None = None) -> Replay
         "vs_recorded_m": summary_stats(_vs_recorded(recorded, replayed, ref.lat_deg, ref.lon_deg)),
         "records": n_records,
         "samples": n_samples,
-        "bad_records": state.bad_records,
+        "dropped": state.dropped,
         "cut_off": state.cut_off,
         "capped": state.capped,
         "ignored_keys": ignored_keys(override or {}),
@@ -391,10 +305,80 @@ def replay_file(path: Path, *, override: dict[str, Any] | None = None) -> Replay
         replayed=replayed,
         records=n_records,
         samples=n_samples,
-        bad_records=state.bad_records,
+        dropped=state.dropped,
         cut_off=state.cut_off,
         wall_s=wall_s,
     )
+
+
+@dataclasses.dataclass(slots=True)
+class _Collector:
+    """Feeds the recording's inputs to the pipeline, in order, and keeps what the report scores."""
+
+    pipeline: EstimationPipeline
+    monitor_cfg: Any
+    engaged: bool = False
+    fixes: list[FixResult] = dataclasses.field(default_factory=list)
+    replayed: list[tuple[int, PositionEstimate]] = dataclasses.field(default_factory=list)
+    recorded: list[tuple[int, PositionEstimate]] = dataclasses.field(default_factory=list)
+    truth: list[tuple[int, float, float, float, float]] = dataclasses.field(default_factory=list)
+    gnss: list[tuple[int, float, float, bool]] = dataclasses.field(default_factory=list)
+    frames: list[tuple[int, bool]] = dataclasses.field(default_factory=list)
+    transitions: list[tuple[int, bool]] = dataclasses.field(default_factory=list)
+    latencies_ms: list[float] = dataclasses.field(default_factory=list)
+    first_track_ns: int | None = None
+    first_ns: int = 0
+    last_ns: int = 0
+    n_records: int = 0
+    n_samples: int = 0
+
+    def feed(self, entry: Entry) -> None:
+        record, message = entry.record, entry.message
+        kind, t_ns = record["kind"], record["t_ns"]
+        if not self.n_records:
+            self.first_ns = t_ns
+        self.n_records += 1
+        self.last_ns = max(self.last_ns, t_ns)
+        if message is not None:
+            self.n_samples += kind in _INPUT_KINDS
+            self._message(message, t_ns)
+        elif kind == "transition":
+            self.engaged = record["engaged"]
+            self.transitions.append((t_ns, self.engaged))
+        elif kind == "truth":
+            vn, ve = record.get("vel_north_m_s"), record.get("vel_east_m_s")
+            vel = (float(vn), float(ve)) if vn is not None and ve is not None else (math.nan, math.nan)
+            self.truth.append((t_ns, float(record["north_m"]), float(record["east_m"]), *vel))
+        elif kind == "frame_result":
+            self.frames.append((t_ns, record.get("detections", 0) > 0))
+        elif kind == "mode" and record.get("mode") == "TRACK" and self.first_track_ns is None:
+            self.first_track_ns = t_ns
+        elif kind == "fc_tx" and "estimate_t_ns" in record:
+            self.latencies_ms.append((t_ns - record["estimate_t_ns"]) / 1e6)
+
+    def _message(self, message: Any, t_ns: int) -> None:
+        pipeline = self.pipeline
+        if isinstance(message, ImuSample):
+            pipeline.on_imu(message)
+        elif isinstance(message, BaroSample):
+            pipeline.on_baro(message)
+        elif isinstance(message, GnssReport):
+            pipeline.on_gnss(message, engaged=self.engaged)
+            if message.fix_type >= 3 and math.isfinite(message.lat_deg) and math.isfinite(message.lon_deg):
+                self.gnss.append((t_ns, message.lat_deg, message.lon_deg, is_good(message, self.monitor_cfg)))
+        elif isinstance(message, VehicleAttitude):
+            pipeline.on_vehicle_attitude(message)
+        elif isinstance(message, VehicleVelocity):
+            pipeline.on_vehicle_velocity(message)
+        elif isinstance(message, Detection):
+            landmark = pipeline.landmark_for(message)
+            result = pipeline.on_detection(message, landmark) if landmark is not None else None
+            if result is not None:
+                self.fixes.append(result)
+                if result.estimate is not None:
+                    self.replayed.append((result.estimate.t_ns, result.estimate))
+        elif isinstance(message, PositionEstimate):
+            self.recorded.append((message.t_ns, message))
 
 
 def _vs_recorded(
