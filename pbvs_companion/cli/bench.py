@@ -6,14 +6,18 @@ import argparse
 import json
 import sys
 
-from pbvs_companion.errors import InputError
+from pbvs_companion.cli._args import float_in, int_in
 
 
 def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
     parser = subparsers.add_parser("bench", help="benchmark the landmark detectors on rendered frames")
-    parser.add_argument("--frames", type=int, default=600, help="frames with the landmark per scene (default 600)")
-    parser.add_argument("--budget-ms", type=float, default=20.0, help="tracker frame budget (default 20)")
-    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument(
+        "--frames", type=int_in(10, 100_000), default=600, help="frames with the landmark per scene (default 600)"
+    )
+    parser.add_argument(
+        "--budget-ms", type=float_in(0.5, 1000.0), default=20.0, help="tracker frame budget (default 20)"
+    )
+    parser.add_argument("--seed", type=int_in(0, 2**32 - 1), default=0)
     parser.add_argument("--json", action="store_true", help="print the JSON document instead of a table")
     parser.set_defaults(func=run)
     return parser
@@ -31,10 +35,6 @@ _COLUMNS = (
 
 
 def run(args: argparse.Namespace) -> int:
-    if args.frames < 10:
-        raise InputError("--frames must be at least 10")
-    if not 0.5 <= args.budget_ms <= 1000.0:
-        raise InputError("--budget-ms must be between 0.5 and 1000")
     from pbvs_companion.vision.bench import run_bench
 
     progress = None if args.json else (lambda msg: print(msg, file=sys.stderr, flush=True))

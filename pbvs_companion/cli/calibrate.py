@@ -4,16 +4,20 @@ from __future__ import annotations
 
 import argparse
 
-from pbvs_companion.errors import InputError
+from pbvs_companion.cli._args import float_in, int_in, output_file
 
 
 def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
     parser = subparsers.add_parser("calibrate", help="calibrate the camera from chessboard images or a video")
     parser.add_argument("inputs", metavar="INPUT", nargs="+", help="image files and/or video files")
     parser.add_argument("--pattern", default="8x6", help="inner corners COLSxROWS (default 8x6)")
-    parser.add_argument("--square-m", type=float, required=True, help="side of one square, metres")
-    parser.add_argument("--output", "-o", default="camera.json", help="calibration file to write (JSON)")
-    parser.add_argument("--every", type=int, default=15, help="use every N-th video frame (default 15)")
+    parser.add_argument(
+        "--square-m", type=float_in(0.0, 5.0, lo_open=True), required=True, help="side of one square, metres"
+    )
+    parser.add_argument(
+        "--output", "-o", type=output_file, default="camera.json", help="calibration file to write (JSON)"
+    )
+    parser.add_argument("--every", type=int_in(1, 100_000), default=15, help="use every N-th video frame (default 15)")
     parser.set_defaults(func=run)
     return parser
 
@@ -26,10 +30,6 @@ def run(args: argparse.Namespace) -> int:
     from pbvs_companion.vision.camera import save_calibration
 
     cv2.utils.logging.setLogLevel(cv2.utils.logging.LOG_LEVEL_ERROR)  # our one-line message is enough
-    if not args.square_m > 0.0:
-        raise InputError("--square-m must be positive")
-    if args.every < 1:
-        raise InputError("--every must be at least 1")
     result = calibrate(iter_views(args.inputs, args.every), parse_pattern(args.pattern), args.square_m)
     cam = result.camera
     save_calibration(cam, args.output)

@@ -26,7 +26,9 @@ def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
 def run(args: argparse.Namespace) -> int:
     import cv2
 
+    from pbvs_companion.errors import InputError
     from pbvs_companion.vision import make_detector, parse_pattern
+    from pbvs_companion.vision.images import read_gray
 
     cv2.utils.logging.setLogLevel(cv2.utils.logging.LOG_LEVEL_ERROR)  # our one-line message is enough
 
@@ -40,9 +42,10 @@ def run(args: argparse.Namespace) -> int:
     )
     status = 0
     for path in args.images:
-        gray = cv2.imread(path, cv2.IMREAD_GRAYSCALE)  # applies the EXIF orientation, as viewers do
-        if gray is None or gray.size == 0:
-            print(f"pbvs-companion detect: error: cannot read image {path!r}", file=sys.stderr)
+        try:
+            gray = read_gray(path)  # applies the EXIF orientation, as viewers do
+        except InputError as exc:
+            print(f"pbvs-companion detect: error: {exc}", file=sys.stderr)
             status = 2
             continue
         h, w = gray.shape

@@ -6,34 +6,48 @@ import argparse
 import asyncio
 import sys
 from collections.abc import Sequence
-from pathlib import Path
 
-from pbvs_companion.errors import InputError, LinkError
+from pbvs_companion.cli._args import float_in, geo_point, input_file, output_file, port
+from pbvs_companion.errors import LinkError
+from pbvs_companion.files import MAX_CONFIG_BYTES, MAX_KEY_BYTES
+
+# A week: longer runs are "until killed" (no --duration).
+_MAX_DURATION_S = 7 * 86400.0
 
 
-def _geo(text: str) -> tuple[float, float, float]:
-    try:
-        lat, lon, alt = (float(v) for v in text.split(","))
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected LAT,LON,ALT_M, got {text!r}") from None
-    if not (-90.0 <= lat <= 90.0 and -180.0 <= lon <= 180.0):
-        raise argparse.ArgumentTypeError(f"latitude/longitude out of range in {text!r}")
-    return lat, lon, alt
+def _listen(text: str) -> str:
+    kind, _, rest = text.partition(":")
+    host, _, number = rest.rpartition(":")
+    if kind not in ("udp", "tcp") or not host:
+        raise argparse.ArgumentTypeError(f"expected udp:HOST:PORT or tcp:HOST:PORT, got {text!r}")
+    port(number)
+    return text
 
 
 def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
     parser = subparsers.add_parser("fc-peer", help="run the autopilot test peer (a MAVLink test double)")
     parser.add_argument(
-        "--listen", required=True, metavar="udp:HOST:PORT|tcp:HOST:PORT", help="port 0 picks a free one"
+        "--listen", required=True, type=_listen, metavar="udp:HOST:PORT|tcp:HOST:PORT", help="port 0 picks a free one"
     )
     parser.add_argument("--autopilot", choices=("ardupilot", "px4"), default="ardupilot")
-    parser.add_argument("--profile", type=Path, metavar="FILE", help="GNSS profile (.toml or .json)")
-    parser.add_argument("--position", type=_geo, default=(-35.363261, 149.165230, 584.0), metavar="LAT,LON,ALT_M")
-    parser.add_argument("--origin", type=_geo, metavar="LAT,LON,ALT_M", help="EKF origin (default: none until set)")
-    parser.add_argument("--home", type=_geo, metavar="LAT,LON,ALT_M")
-    parser.add_argument("--signing-key-file", type=Path, metavar="FILE")
-    parser.add_argument("--record", type=Path, metavar="FILE.jsonl", help="write every received message as a JSON line")
-    parser.add_argument("--duration", type=float, metavar="S", help="exit after S seconds (default: run until killed)")
+    parser.add_argument(
+        "--profile", type=input_file(MAX_CONFIG_BYTES), metavar="FILE", help="GNSS profile (.toml or .json)"
+    )
+    parser.add_argument("--position", type=geo_point, default=(-35.363261, 149.165230, 584.0), metavar="LAT,LON,ALT_M")
+    parser.add_argument(
+        "--origin", type=geo_point, metavar="LAT,LON,ALT_M", help="EKF origin (default: none until set)"
+    )
+    parser.add_argument("--home", type=geo_point, metavar="LAT,LON,ALT_M")
+    parser.add_argument("--signing-key-file", type=input_file(MAX_KEY_BYTES), metavar="FILE")
+    parser.add_argument(
+        "--record", type=output_file, metavar="FILE.jsonl", help="write every received message as a JSON line"
+    )
+    parser.add_argument(
+        "--duration",
+        type=float_in(0.0, _MAX_DURATION_S, lo_open=True, unit="s"),
+        metavar="S",
+        help="exit after S seconds (default: run until killed)",
+    )
     parser.set_defaults(func=run)
     return parser
 
@@ -43,8 +57,6 @@ def run(args: argparse.Namespace) -> int:
     from pbvs_companion.fc.encoders import GeoOrigin
     from pbvs_companion.fc.testpeer import GnssProfile, PeerRunOptions, load_profile, run_peer
 
-    if args.duration is not None and args.duration <= 0:
-        raise InputError("--duration must be positive")
     opts = PeerRunOptions(
         listen=args.listen,
         autopilot=args.autopilot,

@@ -8,21 +8,39 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import os
 import signal
 import sys
 from collections.abc import Sequence
+from pathlib import Path
 
+from pbvs_companion.cli._args import port
 from pbvs_companion.config import load_config
 from pbvs_companion.config.gimbal import GimbalConfig
 from pbvs_companion.errors import InputError
+
+
+def _link(text: str) -> Path:
+    """Where the pty's symlink goes: a new name, or an old symlink (replaced), never a file or directory."""
+    path = Path(text)
+    if path.is_symlink():
+        return path
+    if path.exists():
+        what = "a directory" if path.is_dir() else "a file, not a symlink (it would be replaced)"
+        raise argparse.ArgumentTypeError(f"{text}: is {what}")
+    if not path.parent.is_dir():
+        raise argparse.ArgumentTypeError(f"{text}: no such directory {str(path.parent)!r}")
+    if not os.access(path.parent, os.W_OK):
+        raise argparse.ArgumentTypeError(f"{text}: cannot write in {str(path.parent)!r}")
+    return path
 
 
 def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
     parser = subparsers.add_parser("gimbal-emulator", help="serve an emulated gimbal on a pty or TCP port")
     where = parser.add_mutually_exclusive_group()
     where.add_argument("--pty", action="store_true", help="serve on a new pseudo-terminal (the default)")
-    where.add_argument("--tcp", type=int, metavar="PORT", help="serve on 127.0.0.1:PORT (0 picks a free port)")
-    parser.add_argument("--link", metavar="PATH", help="with --pty: also make PATH a symlink to the pty")
+    where.add_argument("--tcp", type=port, metavar="PORT", help="serve on 127.0.0.1:PORT (0 picks a free port)")
+    parser.add_argument("--link", type=_link, metavar="PATH", help="with --pty: also make PATH a symlink to the pty")
     parser.add_argument("--config", metavar="FILE", help="TOML config ([gimbal], [gimbal.emulator], [site])")
     parser.set_defaults(func=run)
     return parser
@@ -46,8 +64,6 @@ async def _serve(config: GimbalConfig, landmark: tuple[float, float, float] | No
 
 
 def run(args: argparse.Namespace) -> int:
-    if args.tcp is not None and not 0 <= args.tcp <= 65535:
-        raise InputError(f"--tcp {args.tcp}: a port is 0..65535")
     if args.link is not None and args.tcp is not None:
         raise InputError("--link only applies to --pty")
     landmark = None

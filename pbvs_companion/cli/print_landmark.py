@@ -8,14 +8,15 @@ can be matched to its ``[[site.landmarks]]`` entry.
 from __future__ import annotations
 
 import argparse
-from pathlib import Path
 
 import numpy as np
 
-from pbvs_companion.cli._args import positive_float
+from pbvs_companion.cli._args import float_in, int_in, output_file
 from pbvs_companion.errors import InputError
 
 _INCH_M = 0.0254
+# A PNG is drawn in memory whole: 100 Mpx is a 2.5 m marker at 100 dpi, and 300 MB of RGB.
+_MAX_PNG_PIXELS = 100_000_000
 
 
 def _pattern(text: str) -> tuple[int, int]:
@@ -31,14 +32,19 @@ def _pattern(text: str) -> tuple[int, int]:
 def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
     parser = subparsers.add_parser("print-landmark", help="write an ArUco marker or chessboard to print at true size")
     parser.add_argument("kind", choices=("aruco", "chessboard"))
-    parser.add_argument("--out", required=True, type=Path, help="FILE.pdf (true size) or FILE.png")
-    parser.add_argument("--id", type=int, default=0, help="ArUco marker id")
+    parser.add_argument("--out", required=True, type=output_file, help="FILE.pdf (true size) or FILE.png")
+    parser.add_argument("--id", type=int_in(0, 4095), default=0, help="ArUco marker id")
     parser.add_argument("--dictionary", default="4X4_50", help="ArUco dictionary, e.g. 4X4_50")
-    parser.add_argument("--size-m", type=positive_float, default=1.0, help="ArUco outer side, black border included")
+    # The config's size_m range (site.landmarks); a square's side as the scenarios take it.
+    parser.add_argument(
+        "--size-m", type=float_in(0.0, 50.0, lo_open=True), default=1.0, help="ArUco outer side, black border included"
+    )
     parser.add_argument("--pattern", type=_pattern, default=(9, 7), metavar="COLSxROWS", help="chessboard squares")
-    parser.add_argument("--square-m", type=positive_float, default=0.10, help="chessboard square side")
-    parser.add_argument("--margin-m", type=positive_float, default=0.05)
-    parser.add_argument("--dpi", type=positive_float, default=300.0, help="PNG resolution")
+    parser.add_argument(
+        "--square-m", type=float_in(0.0, 5.0, lo_open=True), default=0.10, help="chessboard square side"
+    )
+    parser.add_argument("--margin-m", type=float_in(0.0, 1.0, lo_open=True), default=0.05)
+    parser.add_argument("--dpi", type=float_in(10.0, 2400.0), default=300.0, help="PNG resolution")
     parser.set_defaults(func=run)
     return parser
 
@@ -86,6 +92,13 @@ def run(args: argparse.Namespace) -> int:
         )
     margin = args.margin_m
     page_w, page_h = width_m + 2 * margin, height_m + 2 * margin
+    if suffix == ".png":
+        pixels = (page_w / _INCH_M * args.dpi) * (page_h / _INCH_M * args.dpi)
+        if pixels > _MAX_PNG_PIXELS:
+            raise InputError(
+                f"argument --dpi: a {pixels / 1e6:.0f} Mpx PNG is over the {_MAX_PNG_PIXELS / 1e6:.0f} Mpx limit; "
+                "lower --dpi or write a PDF"
+            )
     fig = plt.figure(figsize=(page_w / _INCH_M, page_h / _INCH_M))
     ax = fig.add_axes((margin / page_w, margin / page_h, width_m / page_w, height_m / page_h))
     ax.imshow(image, cmap="gray", vmin=0, vmax=255, interpolation="nearest", extent=(0, width_m, 0, height_m))
@@ -93,7 +106,6 @@ def run(args: argparse.Namespace) -> int:
     fig.text(
         0.5, margin / (2 * page_h), label, ha="center", va="center", fontsize=max(6.0, 0.3 * margin / _INCH_M * 72 / 2)
     )
-    args.out.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(args.out, dpi=args.dpi if suffix == ".png" else 72)
     plt.close(fig)
     print(f"wrote {args.out}: {label}; page {page_w:.3f} x {page_h:.3f} m")

@@ -10,6 +10,7 @@ import sys
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from pbvs_companion.cli._args import output_file
 from pbvs_companion.config import PbvsConfig
 
 if TYPE_CHECKING:
@@ -19,7 +20,9 @@ if TYPE_CHECKING:
 def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
     parser = subparsers.add_parser("run", help="run the companion daemon")
     parser.add_argument("--config", required=True, type=Path, metavar="FILE")
-    parser.add_argument("--record", type=Path, metavar="FILE", help="flight record file (default: in record_dir)")
+    parser.add_argument(
+        "--record", type=output_file, metavar="FILE", help="flight record file (default: in record_dir)"
+    )
     parser.set_defaults(func=run)
     return parser
 

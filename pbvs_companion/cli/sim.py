@@ -5,20 +5,14 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-from pathlib import Path
 
-from pbvs_companion.cli._args import positive_float
+from pbvs_companion.cli._args import endpoint, float_in, input_file, int_in, output_file
 from pbvs_companion.errors import InputError
+from pbvs_companion.files import MAX_CONFIG_BYTES
 
-
-def _seed(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a whole number: {text!r}") from None
-    if not 0 <= value < 2**32:
-        raise argparse.ArgumentTypeError("a seed is 0 to 2**32 - 1")
-    return value
+# The scenario's own limit (pbvs_companion.sim.scenario.Scenario.duration_s); under a second no
+# fix is made.
+_MIN_DURATION_S, _MAX_DURATION_S = 1.0, 3600.0
 
 
 def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
@@ -32,13 +26,17 @@ def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
     source.add_argument(
         "--scenario", default="paper-field", metavar="NAME", help="a built-in scenario (default paper-field)"
     )
-    source.add_argument("--config", type=Path, metavar="FILE", help="your own scenario file (same keys)")
-    parser.add_argument("--duration", type=positive_float, metavar="S")
-    parser.add_argument("--seed", type=_seed, metavar="N")
-    parser.add_argument("--report", type=Path, metavar="FILE.json")
-    parser.add_argument("--plot", type=Path, metavar="FILE.png")
-    parser.add_argument("--record", type=Path, metavar="FILE")
-    parser.add_argument("--fc-endpoint", metavar="EP", help="an external flight controller, e.g. tcp:127.0.0.1:5760")
+    source.add_argument(
+        "--config", type=input_file(MAX_CONFIG_BYTES), metavar="FILE", help="your own scenario file (same keys)"
+    )
+    parser.add_argument("--duration", type=float_in(_MIN_DURATION_S, _MAX_DURATION_S, unit="s"), metavar="S")
+    parser.add_argument("--seed", type=int_in(0, 2**32 - 1), metavar="N")
+    parser.add_argument("--report", type=output_file, metavar="FILE.json")
+    parser.add_argument("--plot", type=output_file, metavar="FILE.png")
+    parser.add_argument("--record", type=output_file, metavar="FILE")
+    parser.add_argument(
+        "--fc-endpoint", type=endpoint, metavar="EP", help="an external flight controller, e.g. tcp:127.0.0.1:5760"
+    )
     parser.add_argument(
         "--truth-from-fc",
         action="store_true",
@@ -79,11 +77,6 @@ def run(args: argparse.Namespace) -> int:
 
     if args.truth_from_fc and args.fc_endpoint is None:
         raise InputError("--truth-from-fc needs --fc-endpoint (the simulated FC whose SIMSTATE is the truth)")
-    if args.config is not None and not args.config.is_file():
-        raise InputError(f"argument --config: no such file {str(args.config)!r}")
-    for option, path in (("--report", args.report), ("--plot", args.plot), ("--record", args.record)):
-        if path is not None and path.parent and not path.parent.exists():
-            raise InputError(f"argument {option}: no such directory {str(path.parent)!r}")
     scenario = load_scenario(args.config if args.config is not None else args.scenario)
     scenario = with_overrides(scenario, duration_s=args.duration, seed=args.seed)
     logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s", stream=sys.stderr)

@@ -11,8 +11,10 @@ import numpy as np
 from numpy.typing import NDArray
 
 from pbvs_companion.errors import InputError
+from pbvs_companion.files import FileError, check_input_file
 from pbvs_companion.vision.camera import PinholeCamera
 from pbvs_companion.vision.detector import refine_corners
+from pbvs_companion.vision.images import read_gray
 
 _SB_MAX_PX = 2_000_000  # larger views are searched reduced, then refined at full resolution
 _VIDEO_SUFFIXES = {".mp4", ".mov", ".avi", ".mkv", ".webm", ".m4v", ".mpg", ".mpeg", ".h264"}
@@ -47,6 +49,10 @@ def iter_views(paths: Iterable[str], every: int = 15) -> Iterator[tuple[str, NDA
     """Grayscale views from image files, and every ``every``-th frame of video files."""
     for path in paths:
         if Path(path).suffix.lower() in _VIDEO_SUFFIXES:
+            try:
+                check_input_file(path)
+            except FileError as exc:
+                raise InputError(f"cannot open video {path!r}: {exc.reason}") from None
             cap = cv2.VideoCapture(path)
             if not cap.isOpened():
                 raise InputError(f"cannot open video {path!r}")
@@ -64,10 +70,7 @@ def iter_views(paths: Iterable[str], every: int = 15) -> Iterator[tuple[str, NDA
             if k == 0:
                 raise InputError(f"cannot read video {path!r}")
             continue
-        gray = cv2.imread(path, cv2.IMREAD_GRAYSCALE)
-        if gray is None:
-            raise InputError(f"cannot read image {path!r}")
-        yield path, gray
+        yield path, read_gray(path)
 
 
 def calibrate(
