@@ -4,7 +4,13 @@
 #     -v /etc/pbvs-companion:/etc/pbvs-companion:ro -v pbvs-state:/var/lib/pbvs-companion pbvs-companion
 # Devices are passed in with --device; nothing runs as root. The HEALTHCHECK reads the daemon's
 # status file, which it rewrites every second.
-FROM python:3.11-slim
+#
+# Supply chain: the base image by digest, every Python package by hash.
+# PYTHON_IMAGE is the python:3.11-slim manifest list (linux/amd64 and linux/arm64) as resolved on
+# 2026-08-16; refresh it as docs/deploy.md ("Pinning the base image") says, or pass another with
+# --build-arg PYTHON_IMAGE=python:3.11-slim@sha256:...
+ARG PYTHON_IMAGE=python:3.11-slim@sha256:a630a63cdb314e2d138a2fca3e375e319e8568346ffafac5b980f888630ac4f1
+FROM ${PYTHON_IMAGE}
 
 RUN apt-get update \
     && apt-get install -y --no-install-recommends libglib2.0-0 \
@@ -14,14 +20,18 @@ RUN apt-get update \
     && install -d -o pbvs -g pbvs -m 0750 /var/lib/pbvs-companion /run/pbvs-companion
 
 WORKDIR /opt/pbvs-companion
-COPY pyproject.toml README.md ./
+COPY pyproject.toml README.md requirements.lock ./
 COPY pbvs_companion ./pbvs_companion
 COPY config ./config
-# Installed as the README says: a venv and pip install .
+# The dependencies exactly as locked (pip refuses a file whose hash is not in requirements.lock),
+# then this package alone, built with the locked setuptools: nothing unhashed is downloaded.
 RUN python3 -m venv /opt/pbvs-companion/venv \
-    && /opt/pbvs-companion/venv/bin/pip install --no-cache-dir . \
+    && /opt/pbvs-companion/venv/bin/pip install --no-cache-dir --require-hashes -r requirements.lock \
+    && /opt/pbvs-companion/venv/bin/pip install --no-cache-dir --no-deps --no-build-isolation . \
+    && /opt/pbvs-companion/venv/bin/pip check \
     && install -d /etc/pbvs-companion \
-    && cp config/pbvs.toml /etc/pbvs-companion/pbvs.toml
+    && cp config/pbvs.toml /etc/pbvs-companion/pbvs.toml \
+    && /opt/pbvs-companion/venv/bin/pbvs-companion check-config /etc/pbvs-companion/pbvs.toml
 
 USER pbvs
 # Flight records (daemon.record_dir in config/pbvs.toml): mount a volume here.
