@@ -16,7 +16,6 @@ import collections
 import concurrent.futures
 import contextlib
 import dataclasses
-import datetime as dt
 import logging
 import math
 from collections.abc import Awaitable, Callable
@@ -32,11 +31,12 @@ from pbvs_companion.control.modes import Mode, ModeMachine
 from pbvs_companion.control.servo import Motion, VisualServo
 from pbvs_companion.daemon.allocator import tune_allocator
 from pbvs_companion.daemon.frames import Frame, FrameSource, VideoCaptureSource
+from pbvs_companion.daemon.loglimit import LogLimiter
 from pbvs_companion.daemon.pipeline import EstimationPipeline, PipelineCounters
 from pbvs_companion.daemon.recorder import Recorder
 from pbvs_companion.daemon.sdnotify import SystemdNotifier
+from pbvs_companion.daemon.startup import Startup, intrinsics_from_config, prepare, site_declination_rad
 from pbvs_companion.daemon.status import write_status_atomically
-from pbvs_companion.errors import InputError
 from pbvs_companion.fc.link import FcLink
 from pbvs_companion.fc.monitor import GnssTransition
 from pbvs_companion.gimbal.link import GimbalLink
@@ -54,8 +54,7 @@ from pbvs_companion.messages import (
     VehicleAttitude,
     VehicleVelocity,
 )
-from pbvs_companion.model.camera import Intrinsics, normalize_pixel, project_point
-from pbvs_companion.model.declination import declination_rad
+from pbvs_companion.model.camera import normalize_pixel, project_point
 from pbvs_companion.model.geodesy import local_ne_m
 from pbvs_companion.model.rotation import body_to_ned
 from pbvs_companion.ratelog import ExceptionLog
@@ -68,6 +67,7 @@ _SUPERVISOR_BACKOFF_MAX_S = 5.0
 _SUPERVISOR_HEALTHY_S = 10.0
 # Between periodic writes, a change of a link's state reaches the status file within this.
 _STATUS_CHANGE_POLL_S = 0.1
+_STATUS_WARNING_PERIOD_S = 60.0
 # Joint angles are kept this long to interpolate them at a frame's exposure time.
 _JOINT_HISTORY_S = 2.0
 _LATENCY_WINDOW = 2048
@@ -86,27 +86,6 @@ class DaemonCounters(PipelineCounters):
     vision_errors: int = 0
 
 
-def intrinsics_from_config(config: PbvsConfig) -> Intrinsics:
-    """The camera intrinsics: the calibration file when one is named, else the config's values."""
-    from pbvs_companion.vision.camera import PinholeCamera
-
-    camera = PinholeCamera.from_config(config.camera)
-    dist = tuple(camera.dist)
-    if len(dist) > 5 and any(dist[5:]):
-        raise InputError("camera: the fix model takes the 5-coefficient OpenCV distortion (k1, k2, p1, p2, k3)")
-    dist5 = (dist + (0.0,) * 5)[:5]
-    return Intrinsics(camera.fx_px, camera.fy_px, camera.cx_px, camera.cy_px, dist5)  # type: ignore[arg-type]
-
-
-def site_declination_rad(config: PbvsConfig) -> float:
-    decl = config.site.declination
-    if decl.source == "fixed":
-        return math.radians(decl.fixed_deg)
-    lm = config.site.landmarks[0]
-    date = decl.date or dt.datetime.fromtimestamp(clock.wall_ns() / _NS, dt.UTC).date()
-    return declination_rad(lm.lat_deg, lm.lon_deg, date, lm.alt_m)
-
-
 class Daemon:
     """The whole companion. ``start()``, then ``stop()``; or ``run(stop_event)``."""
 
@@ -119,20 +98,25 @@ class Daemon:
         observers: tuple[Observer, ...] = (),
         notifier: SystemdNotifier | None = None,
         status_path: Path | None = None,
+        startup: Startup | None = None,
     ) -> None:
+        # Everything that can refuse the config is built here, as check-config builds it.
+        startup = startup if startup is not None else prepare(config)
+        if startup.config != config:
+            raise ValueError("startup was prepared from another config")
         self.config = config
         self.counters = DaemonCounters()
         self._observers = observers
         self._recorder = recorder
         self._notifier = notifier or SystemdNotifier()
         self._status_path = status_path if status_path is not None else config.daemon.status_file
-        self.intrinsics = intrinsics_from_config(config)
+        self.intrinsics = startup.intrinsics
         self._landmarks = config.site.landmarks
         # The estimation chain, shared with ``pbvs-companion replay``.
         self.pipeline = EstimationPipeline(
             config,
             self.intrinsics,
-            site_declination_rad(config),
+            startup.declination_rad,
             counters=self.counters,
             on_range=lambda measured: self._notify("range", measured),
         )
@@ -141,7 +125,7 @@ class Daemon:
         self.filter = self.pipeline.filter
         self.servo = VisualServo(config.servo, self.intrinsics)
         self.modes = ModeMachine(config.servo.modes, config.servo.search, clock.monotonic_ns())
-        self.tracker = _make_tracker(config)
+        self.tracker = startup.tracker
         self.gimbal = GimbalLink(config.gimbal, on_message=self._on_gimbal_message)
         self.fc = FcLink(
             config.fc,
@@ -149,7 +133,7 @@ class Daemon:
             on_attitude=self._on_vehicle_attitude,
             on_transition=self._on_transition,
             on_output=self._on_output,
-            signing_key=_signing_key(config),
+            signing_key=startup.signing_key,
         )
         self.fc.on_message(self._on_fc_message)
         self.frames: FrameSource = frame_source or VideoCaptureSource(
@@ -174,6 +158,7 @@ class Daemon:
         self._errors: collections.Counter[str] = collections.Counter()
         # A cause's traceback once in the journal, not once per sample (ratelog.py).
         self._error_log = ExceptionLog(_LOGGER)
+        self._status_warning = LogLimiter(_STATUS_WARNING_PERIOD_S)
 
     # --- lifecycle ------------------------------------------------------------------------------
 
@@ -334,9 +319,12 @@ class Daemon:
         now = clock.monotonic_ns()
         if self._recorder is not None:
             self._recorder.event("frame_result", t_ns=frame.t_exposure_ns, seq=frame.seq, detections=len(detections))
-            every = self.config.daemon.record_frame_every_n
-            if every and frame.seq % every == 0:
-                self._record_frame(frame)
+        self._fixes_from_frame(frame, now, detections)
+        every = self.config.daemon.record_frame_every_n
+        if self._recorder is not None and every and frame.seq % every == 0:
+            self._record_frame(frame)  # a JPEG encode: after the frame's fixes have gone to the FC
+
+    def _fixes_from_frame(self, frame: Frame, now: int, detections: tuple[Detection, ...]) -> None:
         usable = [(d, lm) for d in detections if (lm := self.pipeline.landmark_for(d)) is not None]
         self._notify("frame", (frame.seq, frame.t_exposure_ns, len(usable)))
         if not usable:
@@ -450,14 +438,16 @@ class Daemon:
             return
         fix = result.fix
         self._last_fix = fix
+        estimate = result.estimate
+        if estimate is not None:
+            # To the FC first: nothing the recorder or an observer does stands in its way.
+            self._last_estimate = estimate
+            self.fc.submit(estimate)
         if self._recorder is not None:
             self._recorder.record(fix)
             self._recorder.event("filter", t_ns=fix.t_ns, outcome=result.outcome.name)
         self._notify("fix", (fix, result.outcome))
-        estimate = result.estimate
         if estimate is not None:
-            self._last_estimate = estimate
-            self.fc.submit(estimate)
             self._notify("estimate", estimate)
             if self._recorder is not None:
                 self._recorder.record(estimate)
@@ -636,6 +626,7 @@ class Daemon:
                 "vision": self.counters.vision_errors,
                 "fixes_rejected": self.counters.fixes_rejected,
                 "task_restarts": self.counters.task_restarts,
+                "recorder_dropped": self._recorder.dropped if self._recorder is not None else 0,
             }
         )
         return {
@@ -663,13 +654,19 @@ class Daemon:
         }
 
     def _write_status(self) -> dict[str, Any] | None:
+        status = self.status()
         try:
-            status = self.status()
             write_status_atomically(self._status_path, status)
         except OSError as exc:
+            # Nothing waits on the file: the daemon, sd_notify and the watchdog carry on without it.
             self._errors["status_write"] += 1
-            _LOGGER.warning("cannot write the status file %s: %s", self._status_path, exc)
-            return None
+            if self._status_warning.ready():
+                _LOGGER.warning(
+                    "cannot write the status file %s: %s (%d failed writes)",
+                    self._status_path,
+                    exc.strerror or exc,
+                    self._errors["status_write"],
+                )
         return status
 
     async def _status_loop(self) -> None:
@@ -717,21 +714,6 @@ class Daemon:
         if self._recorder is not None:
             self._recorder.event(kind, **fields)
         self._notify(kind, fields)
-
-
-def _make_tracker(config: PbvsConfig) -> Any:
-    from pbvs_companion.vision import tracker_from_config
-
-    ids = [lm.marker_id for lm in config.site.landmarks if lm.marker_id is not None]
-    return tracker_from_config(config.vision, config.camera.width_px, config.camera.height_px, ids or None)
-
-
-def _signing_key(config: PbvsConfig) -> bytes | None:
-    if config.fc.signing_key_file is None:
-        return None
-    from pbvs_companion.fc.codec import load_signing_key
-
-    return load_signing_key(config.fc.signing_key_file)
 
 
 __all__ = ["Daemon", "DaemonCounters", "intrinsics_from_config", "site_declination_rad"]
