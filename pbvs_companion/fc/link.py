@@ -663,10 +663,12 @@ class FcLink:
             )
             self._send_tracked(("param", "GPS_PRIMARY"), msg)
             log.info("handover: GPS_PRIMARY=%d", int(value))
+            self.send_statustext(f"PBVS handover: GPS_PRIMARY={int(value)}")
         elif method == "source_set":
             source_set = ho.engaged_source_set if engaged else ho.normal_source_set
             self.send_command_long(mavlink2.MAV_CMD_SET_EKF_SOURCE_SET, float(source_set))
             log.info("handover: EKF source set %d", source_set)
+            self.send_statustext(f"PBVS handover: EKF source set {source_set}")
 
     def _offset_to(self, est: PositionEstimate, lat_deg: float, lon_deg: float) -> tuple[float, float]:
         n, e, _ = enc.ned_from_origin(lat_deg, lon_deg, 0.0, enc.GeoOrigin(est.lat_deg, est.lon_deg, 0.0))

@@ -233,12 +233,13 @@ async def _fly(args: argparse.Namespace, workdir: Path) -> dict:
         await asyncio.sleep(args.outage)
         t_on = time.monotonic_ns()
         monitor.set_param("SIM_GPS1_ENABLE", 1)
-        back = "GPS_PRIMARY" if args.mode == "gps_input" else "PBVS released"
         await wait_until(lambda: pilot.first_text("PBVS released", t_on) is not None, 60, "PBVS released")
         t_released = pilot.first_text("PBVS released", t_on)
-        await asyncio.sleep(15.0)  # the release blend, the switch back, and some GNSS flight after it
+        back = "GPS_PRIMARY=0" if args.mode == "gps_input" else "EKF source set 1"
+        await wait_until(lambda: pilot.first_text(back, t_on) is not None, 30, "the switch back to GNSS")
+        await asyncio.sleep(6.0)  # some GNSS flight after it
         t_end = time.monotonic_ns()
-        result.update(_figures(args, pilot, monitor, (t0, t_off, t_on, t_released, t_end), back))
+        result.update(_figures(args, pilot, monitor, (t0, t_off, t_on, t_released, t_end)))
     except TimeoutError as exc:
         result["error"] = f"timed out waiting for {exc}"
     except Exception as exc:  # report, never a bare traceback in place of the JSON line
@@ -266,7 +267,7 @@ async def _fly(args: argparse.Namespace, workdir: Path) -> dict:
     return result
 
 
-def _figures(args, pilot: Station, monitor: Station, times: tuple[int, ...], back: str) -> dict:
+def _figures(args, pilot: Station, monitor: Station, times: tuple[int, ...]) -> dict:
     t0, t_off, t_on, t_released, t_end = times
     out: dict = {}
     t_engaged = pilot.first_text("PBVS engaged", t_off)
@@ -290,10 +291,8 @@ def _figures(args, pilot: Station, monitor: Station, times: tuple[int, ...], bac
     t_fix = next((t for t, fix in monitor.gps_raw if t > t_on and fix >= 3), None)
     out["gnss_fix_after_on_s"] = None if t_fix is None else (t_fix - t_on) / NS
     out["release_after_fix_s"] = None if t_fix is None or t_released is None else (t_released - t_fix) / NS
-    if args.mode == "gps_input":
-        t_back = next((t for t, n, v in monitor.param_log if n == "GPS_PRIMARY" and v == 0.0 and t > t_on), None)
-    else:
-        t_back = pilot.first_text("EKF3 IMU0 is using GPS", t_on)
+    # the daemon's STATUSTEXT on the switch back (GPS_PRIMARY=0 / EKF source set 1)
+    t_back = pilot.first_text("GPS_PRIMARY=0" if args.mode == "gps_input" else "EKF source set 1", t_on)
     out["switch_back_after_release_s"] = None if t_back is None or t_released is None else (t_back - t_released) / NS
     out["release_step_m"] = _max_step(monitor.samples, t_back)
     after = [math.hypot(n, e) for _, n, e in _errors(monitor.samples, t_back or t_end, t_end)]

@@ -293,6 +293,9 @@ async def test_gps_input_handover_without_jump():
         last_before_back = [n for t, n, _ in gps if t < t_back][-1]
         assert abs(last_before_back) < 0.6
         assert [p.msg.param_id for p in peer.messages("PARAM_SET")] == ["GPS_PRIMARY", "GPS_PRIMARY"]
+        texts = [r.msg.text for r in peer.messages("STATUSTEXT")]
+        assert "PBVS handover: GPS_PRIMARY=1" in texts  # each switch is announced to the GCS
+        assert "PBVS handover: GPS_PRIMARY=0" in texts
 
 
 async def test_vision_handover_uses_ekf_source_set():
@@ -306,6 +309,10 @@ async def test_vision_handover_uses_ekf_source_set():
             await asyncio.sleep(0.3)
         cmd = peer.commands(mavlink2.MAV_CMD_SET_EKF_SOURCE_SET)[0]
         assert cmd.msg.param1 == 2.0
+        await wait_for(
+            lambda: "PBVS handover: EKF source set 2" in [r.msg.text for r in peer.messages("STATUSTEXT")],
+            what="the switch announced",
+        )
         first = next(r.msg for r in peer.messages("VISION_POSITION_ESTIMATE") if r.t_ns >= cmd.t_ns)
         assert abs(first.y) < 0.6  # starts at the EKF position, not 4 m west
         assert peer.messages("SET_GPS_GLOBAL_ORIGIN") == []  # the FC already had one
