@@ -738,15 +738,14 @@ class FcLink:
         reason = bad_reason(g, self.config.gnss)
         if reason is not None:
             return f"GNSS {reason}"
-        if not self._passthrough:
-            # Hysteresis: switching on takes GNSS the monitor would release on, staying on only
-            # GNSS it would not engage on.
-            if not is_good(g, self.config.gnss):
-                return "GNSS not good"
-            # It is for the arming checks: once PBVS has had a fix, only a disarmed FC gets it back
-            # (a lock lost in flight does not flip the input back and forth).
-            if self.fc_armed and self._pbvs_usable_ns is not None:
-                return "armed"
+        if self.fc_armed:
+            # It is for the arming checks only: an armed FC has passed them, and a lock lost in
+            # flight must not flip the input back and forth.
+            return "armed"
+        # Hysteresis: switching on takes GNSS the monitor would release on, staying on only GNSS
+        # it would not engage on.
+        if not self._passthrough and not is_good(g, self.config.gnss):
+            return "GNSS not good"
         return None
 
     def _refresh_passthrough(self, now: int) -> None:

@@ -331,6 +331,7 @@ async def _simulate(
             tuple(GnssPoint(s.start_s, s.fix_type, s.hdop, s.h_acc_m, s.satellites) for s in scenario.gnss.profile)
         )
         peer = AutopilotPeer(listen="udp:127.0.0.1:0", autopilot="ardupilot", profile=profile)
+        peer.armed = True  # the simulated aircraft is flying its route
         first = world.gnss.fix(0.0)
         peer.set_truth(first.lat_deg, first.lon_deg, first.alt_m)
         await peer.start()

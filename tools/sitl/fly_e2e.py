@@ -77,6 +77,7 @@ class Station:
         self.modes: list[tuple[int, int, bool]] = []
         self.gps_raw: list[tuple[int, int]] = []  # t, fix type
         self.relative_alt_m = math.nan
+        self.gps2_fix = 0
         self.armed = False
         self.mode = -1
 
@@ -98,6 +99,8 @@ class Station:
                 self.modes.append((now, m.custom_mode, self.armed))
             elif t == "GPS_RAW_INT":
                 self.gps_raw.append((now, m.fix_type))
+            elif t == "GPS2_RAW":
+                self.gps2_fix = m.fix_type
             elif t == "STATUSTEXT":
                 self.texts.append((now, m.text))
                 print(f"{time.strftime('%H:%M:%S')} [{m.get_srcComponent()}] {m.text}", file=sys.stderr)
@@ -196,7 +199,7 @@ async def _fly(args: argparse.Namespace, workdir: Path) -> dict:
         result["command"] = " ".join(cmd[2:])
         with (workdir / "sim.log").open("w") as sim_log:
             sim = await asyncio.create_subprocess_exec(*cmd, stdout=sim_log, stderr=sim_log, cwd=REPO)
-        for msg_id, hz in ((108, 20.0), (33, 20.0), (193, 5.0), (24, 5.0)):  # SIM_STATE, GPI, EKF, GPS_RAW
+        for msg_id, hz in ((108, 20.0), (33, 20.0), (193, 5.0), (24, 5.0), (124, 5.0)):  # SIM_STATE, GPI, EKF, GPS*
             monitor.stream(msg_id, hz)
         pilot.stream(33, 5.0)
 
@@ -223,10 +226,10 @@ async def _fly(args: argparse.Namespace, workdir: Path) -> dict:
         result["prearm_texts"] = sorted({t for t in pilot.texts_since(t0) if "PreArm" in t or "Arm:" in t})
         takeoff = lambda: pilot.command(mavlink2.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, TAKEOFF_M)  # noqa: E731
         await wait_until(lambda: pilot.relative_alt_m > TAKEOFF_M - 0.3, 60, "take-off", takeoff, every_s=5.0)
-        t_air = time.monotonic_ns()
-        await wait_until(
-            lambda: pilot.first_text("passthrough off: PBVS fix", t_air - 30 * NS) is not None, 60, "a PBVS fix"
-        )
+        if args.mode == "gps_input":  # PBVS has a fix once GPS2 (its GPS_INPUT instance) has one
+            await wait_until(lambda: monitor.gps2_fix >= 3, 60, "a PBVS fix on GPS2")
+        else:  # nothing on the FC shows a VPE: allow the lock time seen in gps_input runs (6-10 s)
+            await asyncio.sleep(15.0)
         await asyncio.sleep(args.settle)
         t_off = time.monotonic_ns()
         monitor.set_param("SIM_GPS1_ENABLE", 0)

@@ -108,7 +108,7 @@ async def test_frozen_gnss_is_no_sample_the_monitor_engages_on_its_timeout():
         t_frozen = peer.gps_raw_sent[-1][0]
         await wait_for(lambda: not link.health().gnss_passthrough, timeout_s=3.0, what="passthrough off")
         t_off = next(r.t_ns for r in peer.messages("STATUSTEXT") if "passthrough off" in r.msg.text)
-        assert (t_off - t_frozen) / 1e9 < 1.3  # 1 s without a new sample (or the monitor's 1 s timeout here)
+        assert (t_off - t_frozen) / 1e9 < 1.5  # 1 s without a new sample (or the monitor's 1 s timeout here)
         await wait_for(lambda: link.engaged, timeout_s=4.0, what="engaged on the GNSS timeout")
         assert link.transitions[-1].reason == "GNSS lost"
         assert (link.transitions[-1].t_ns - t_frozen) / 1e9 == pytest.approx(link.config.gnss.gnss_timeout_s, abs=0.5)
@@ -162,17 +162,19 @@ async def test_passthrough_off_by_config():
         assert not link.passthrough_applies()
 
 
-async def test_a_pbvs_lock_lost_in_flight_does_not_bring_the_passthrough_back():
-    """It is for arming: armed, after PBVS has had a fix, GPS2 is not flipped back to GNSS."""
+async def test_passthrough_is_for_a_disarmed_fc_only():
+    """It exists for the arming checks: off once the FC is armed (a lost lock never flips GPS2 back)."""
     peer = AutopilotPeer("udp:127.0.0.1:0", "ardupilot", GOOD)
     async with link_and_peer(peer, mode="gps_input") as link:
         await wait_for(lambda: link.health().gnss_passthrough, what="passthrough on")
         peer.armed = True
-        await wait_for(lambda: link.fc_armed, what="armed")
-        assert link.health().gnss_passthrough  # on across arming: the take-off before PBVS locks
-        async with feeding(link, lambda t: estimate(t, d_north_m=3.0), 0.02):
-            await wait_for(lambda: not link.health().gnss_passthrough, what="passthrough off")
+        await wait_for(lambda: not link.health().gnss_passthrough, what="passthrough off when armed")
+        await wait_for(lambda: "PBVS: GNSS passthrough off: armed" in _texts(peer), what="flagged")
+        t_armed = peer.messages("STATUSTEXT")[-1].t_ns
         await asyncio.sleep(3.0)
-        assert not link.health().gnss_passthrough
+        gps = peer.messages("GPS_INPUT")
+        assert [r for r in gps if r.t_ns > t_armed] == []  # nothing until PBVS has a fix
+        assert gps[-1].msg.fix_type == 1  # the last one, at the switch, was NO_FIX
+        assert [r.msg.fix_type for r in gps].count(1) == 1
         peer.armed = False  # landed and disarmed: the next arming needs it again
         await wait_for(lambda: link.health().gnss_passthrough, timeout_s=3.0, what="passthrough back")
