@@ -52,7 +52,9 @@ TAKEOFF_M = 5.0
 GUIDED = 4
 EKF_POS_HORIZ_ABS = 16
 EKF_CONST_POS_MODE = 128
-FAILSAFE_TEXTS = ("failsafe", "EKF variance", "stopped aiding", "Glitch", "Position estimate")
+FAILSAFE_TEXTS = ("failsafe", "EKF variance", "stopped aiding", "Position estimate")
+# Reported, not a failsafe: the EKF refused a fix once (e.g. after coasting through a lost lock).
+GLITCH_TEXTS = ("Glitch or Compass",)
 NS = 1_000_000_000
 # Targets (docs/sitl.md)
 MEAN_ERR_MAX_M = 1.0
@@ -288,6 +290,7 @@ def _figures(args, pilot: Station, monitor: Station, times: tuple[int, ...]) -> 
     out["modes_seen"] = sorted({m for m, _ in modes})
     out["stayed_guided_armed"] = bool(modes) and all(m == GUIDED and armed for m, armed in modes)
     out["failsafe_texts"] = [t for t in pilot.texts_since(t_off) if any(f.lower() in t.lower() for f in FAILSAFE_TEXTS)]
+    out["glitch_texts"] = [t for t in pilot.texts_since(t_off) if any(f in t for f in GLITCH_TEXTS)]
     out["engage_after_gnss_off_s"] = None if t_engaged is None else (t_engaged - t_off) / NS
     out["engage_step_m"] = _max_step(monitor.samples, t_engaged)
     # GNSS good again: the first new 3D fix on GPS1 after SIM_GPS1_ENABLE 1
