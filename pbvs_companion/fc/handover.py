@@ -4,7 +4,8 @@ EKF3 rejects a step of a few metres as a glitch and snaps to it seconds later (G
 engagement the offset is ``EKF position - PBVS fix`` and decays to zero over ``blend_s``, so the
 FC first sees its own position and then a smooth drift (with the matching velocity) onto PBVS.
 At release the offset ramps from its current value to ``GNSS - PBVS`` before the FC is switched
-back, so the GNSS source it returns to is where it already is.
+back, so the GNSS source it returns to is where it already is; the end is re-measured on every
+new GNSS sample (:meth:`HandoverBlend.retarget`), as PBVS's own error moves during the blend.
 """
 
 from __future__ import annotations
@@ -39,6 +40,10 @@ class HandoverBlend:
     def begin(self, t_ns: int, start_ne_m: tuple[float, float], end_ne_m: tuple[float, float]) -> None:
         self._t0_ns = t_ns
         self._start = start_ne_m
+        self._end = end_ne_m
+
+    def retarget(self, end_ne_m: tuple[float, float]) -> None:
+        """Move the end value of the running blend (its start and timing stay)."""
         self._end = end_ne_m
 
     def clear(self) -> None:

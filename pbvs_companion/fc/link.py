@@ -708,6 +708,11 @@ class FcLink:
             self._send_switch(engaged=False)
             self.blend.clear()
             self._handover = "normal"
+        elif self._handover == "releasing":
+            g = self.gnss
+            if g is not None and g.fix_type >= enc.GPS_FIX_TYPE_3D and now - g.t_ns <= PASSTHROUGH_GNSS_MAX_AGE_NS:
+                # PBVS's error moves during the blend: end on where GNSS is now, not at the release.
+                self.blend.retarget(self._offset_to(est, g.lat_deg, g.lon_deg))
 
     # ----------------------------------------------------------------- GNSS passthrough
     def passthrough_applies(self) -> bool:

@@ -36,3 +36,14 @@ def test_zero_length_blend_jumps_to_end():
     b = HandoverBlend(0.0)
     b.begin(0, (4.0, 0.0), (1.0, 2.0))
     assert (b.offset(0).north_m, b.offset(0).east_m) == (1.0, 2.0)
+
+
+def test_retarget_moves_the_end_and_keeps_the_start():
+    b = HandoverBlend(8.0)
+    b.begin(0, (2.0, -1.0), (0.5, 0.5))
+    b.retarget((1.0, 1.0))
+    assert (b.offset(0).north_m, b.offset(0).east_m) == pytest.approx((2.0, -1.0))
+    end = b.offset(8 * S)
+    assert (end.north_m, end.east_m) == pytest.approx((1.0, 1.0))
+    assert not b.done(4 * S)
+    assert b.done(8 * S)
