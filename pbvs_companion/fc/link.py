@@ -734,10 +734,12 @@ class FcLink:
             )
             self._send_tracked(("param", "GPS_PRIMARY"), msg)
             log.info("handover: GPS_PRIMARY=%d", int(value))
+            self.send_statustext(f"PBVS handover: GPS_PRIMARY={int(value)}")
         elif method == "source_set":
             source_set = ho.engaged_source_set if engaged else ho.normal_source_set
             self.send_command_long(mavlink2.MAV_CMD_SET_EKF_SOURCE_SET, float(source_set))
             log.info("handover: EKF source set %d", source_set)
+            self.send_statustext(f"PBVS handover: EKF source set {source_set}")
 
     def _offset_to(self, est: PositionEstimate, lat_deg: float, lon_deg: float) -> tuple[float, float]:
         n, e, _ = enc.ned_from_origin(lat_deg, lon_deg, 0.0, enc.GeoOrigin(est.lat_deg, est.lon_deg, 0.0))
@@ -777,6 +779,11 @@ class FcLink:
             self._send_switch(engaged=False)
             self.blend.clear()
             self._handover = "normal"
+        elif self._handover == "releasing":
+            g = self.gnss
+            if g is not None and g.fix_type >= enc.GPS_FIX_TYPE_3D and now - g.t_ns <= PASSTHROUGH_GNSS_MAX_AGE_NS:
+                # PBVS's error moves during the blend: end on where GNSS is now, not at the release.
+                self.blend.retarget(self._offset_to(est, g.lat_deg, g.lon_deg))
 
     # ----------------------------------------------------------------- GNSS passthrough
     def passthrough_applies(self) -> bool:
@@ -807,15 +814,14 @@ class FcLink:
         reason = bad_reason(g, self.config.gnss)
         if reason is not None:
             return f"GNSS {reason}"
-        if not self._passthrough:
-            # Hysteresis: switching on takes GNSS the monitor would release on, staying on only
-            # GNSS it would not engage on.
-            if not is_good(g, self.config.gnss):
-                return "GNSS not good"
-            # It is for the arming checks: once PBVS has had a fix, only a disarmed FC gets it back
-            # (a lock lost in flight does not flip the input back and forth).
-            if self.fc_armed and self._pbvs_usable_ns is not None:
-                return "armed"
+        if self.fc_armed:
+            # It is for the arming checks only: an armed FC has passed them, and a lock lost in
+            # flight must not flip the input back and forth.
+            return "armed"
+        # Hysteresis: switching on takes GNSS the monitor would release on, staying on only GNSS
+        # it would not engage on.
+        if not self._passthrough and not is_good(g, self.config.gnss):
+            return "GNSS not good"
         return None
 
     def _refresh_passthrough(self, now: int) -> None:

@@ -52,7 +52,9 @@ TAKEOFF_M = 5.0
 GUIDED = 4
 EKF_POS_HORIZ_ABS = 16
 EKF_CONST_POS_MODE = 128
-FAILSAFE_TEXTS = ("failsafe", "EKF variance", "stopped aiding", "Glitch", "Position estimate")
+FAILSAFE_TEXTS = ("failsafe", "EKF variance", "stopped aiding", "Position estimate")
+# Reported, not a failsafe: the EKF refused a fix once (e.g. after coasting through a lost lock).
+GLITCH_TEXTS = ("Glitch or Compass",)
 NS = 1_000_000_000
 # Targets (docs/sitl.md)
 MEAN_ERR_MAX_M = 1.0
@@ -77,6 +79,7 @@ class Station:
         self.modes: list[tuple[int, int, bool]] = []
         self.gps_raw: list[tuple[int, int]] = []  # t, fix type
         self.relative_alt_m = math.nan
+        self.gps2_fix = 0
         self.armed = False
         self.mode = -1
 
@@ -98,6 +101,8 @@ class Station:
                 self.modes.append((now, m.custom_mode, self.armed))
             elif t == "GPS_RAW_INT":
                 self.gps_raw.append((now, m.fix_type))
+            elif t == "GPS2_RAW":
+                self.gps2_fix = m.fix_type
             elif t == "STATUSTEXT":
                 self.texts.append((now, m.text))
                 print(f"{time.strftime('%H:%M:%S')} [{m.get_srcComponent()}] {m.text}", file=sys.stderr)
@@ -196,7 +201,7 @@ async def _fly(args: argparse.Namespace, workdir: Path) -> dict:
         result["command"] = " ".join(cmd[2:])
         with (workdir / "sim.log").open("w") as sim_log:
             sim = await asyncio.create_subprocess_exec(*cmd, stdout=sim_log, stderr=sim_log, cwd=REPO)
-        for msg_id, hz in ((108, 20.0), (33, 20.0), (193, 5.0), (24, 5.0)):  # SIM_STATE, GPI, EKF, GPS_RAW
+        for msg_id, hz in ((108, 20.0), (33, 20.0), (193, 5.0), (24, 5.0), (124, 5.0)):  # SIM_STATE, GPI, EKF, GPS*
             monitor.stream(msg_id, hz)
         pilot.stream(33, 5.0)
 
@@ -223,22 +228,23 @@ async def _fly(args: argparse.Namespace, workdir: Path) -> dict:
         result["prearm_texts"] = sorted({t for t in pilot.texts_since(t0) if "PreArm" in t or "Arm:" in t})
         takeoff = lambda: pilot.command(mavlink2.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, TAKEOFF_M)  # noqa: E731
         await wait_until(lambda: pilot.relative_alt_m > TAKEOFF_M - 0.3, 60, "take-off", takeoff, every_s=5.0)
-        t_air = time.monotonic_ns()
-        await wait_until(
-            lambda: pilot.first_text("passthrough off: PBVS fix", t_air - 30 * NS) is not None, 60, "a PBVS fix"
-        )
+        if args.mode == "gps_input":  # PBVS has a fix once GPS2 (its GPS_INPUT instance) has one
+            await wait_until(lambda: monitor.gps2_fix >= 3, 60, "a PBVS fix on GPS2")
+        else:  # nothing on the FC shows a VPE: allow the lock time seen in gps_input runs (6-10 s)
+            await asyncio.sleep(15.0)
         await asyncio.sleep(args.settle)
         t_off = time.monotonic_ns()
         monitor.set_param("SIM_GPS1_ENABLE", 0)
         await asyncio.sleep(args.outage)
         t_on = time.monotonic_ns()
         monitor.set_param("SIM_GPS1_ENABLE", 1)
-        back = "GPS_PRIMARY" if args.mode == "gps_input" else "PBVS released"
         await wait_until(lambda: pilot.first_text("PBVS released", t_on) is not None, 60, "PBVS released")
         t_released = pilot.first_text("PBVS released", t_on)
-        await asyncio.sleep(15.0)  # the release blend, the switch back, and some GNSS flight after it
+        back = "GPS_PRIMARY=0" if args.mode == "gps_input" else "EKF source set 1"
+        await wait_until(lambda: pilot.first_text(back, t_on) is not None, 30, "the switch back to GNSS")
+        await asyncio.sleep(6.0)  # some GNSS flight after it
         t_end = time.monotonic_ns()
-        result.update(_figures(args, pilot, monitor, (t0, t_off, t_on, t_released, t_end), back))
+        result.update(_figures(args, pilot, monitor, (t0, t_off, t_on, t_released, t_end)))
     except TimeoutError as exc:
         result["error"] = f"timed out waiting for {exc}"
     except Exception as exc:  # report, never a bare traceback in place of the JSON line
@@ -266,7 +272,7 @@ async def _fly(args: argparse.Namespace, workdir: Path) -> dict:
     return result
 
 
-def _figures(args, pilot: Station, monitor: Station, times: tuple[int, ...], back: str) -> dict:
+def _figures(args, pilot: Station, monitor: Station, times: tuple[int, ...]) -> dict:
     t0, t_off, t_on, t_released, t_end = times
     out: dict = {}
     t_engaged = pilot.first_text("PBVS engaged", t_off)
@@ -284,16 +290,15 @@ def _figures(args, pilot: Station, monitor: Station, times: tuple[int, ...], bac
     out["modes_seen"] = sorted({m for m, _ in modes})
     out["stayed_guided_armed"] = bool(modes) and all(m == GUIDED and armed for m, armed in modes)
     out["failsafe_texts"] = [t for t in pilot.texts_since(t_off) if any(f.lower() in t.lower() for f in FAILSAFE_TEXTS)]
+    out["glitch_texts"] = [t for t in pilot.texts_since(t_off) if any(f in t for f in GLITCH_TEXTS)]
     out["engage_after_gnss_off_s"] = None if t_engaged is None else (t_engaged - t_off) / NS
     out["engage_step_m"] = _max_step(monitor.samples, t_engaged)
     # GNSS good again: the first new 3D fix on GPS1 after SIM_GPS1_ENABLE 1
     t_fix = next((t for t, fix in monitor.gps_raw if t > t_on and fix >= 3), None)
     out["gnss_fix_after_on_s"] = None if t_fix is None else (t_fix - t_on) / NS
     out["release_after_fix_s"] = None if t_fix is None or t_released is None else (t_released - t_fix) / NS
-    if args.mode == "gps_input":
-        t_back = next((t for t, n, v in monitor.param_log if n == "GPS_PRIMARY" and v == 0.0 and t > t_on), None)
-    else:
-        t_back = pilot.first_text("EKF3 IMU0 is using GPS", t_on)
+    # the daemon's STATUSTEXT on the switch back (GPS_PRIMARY=0 / EKF source set 1)
+    t_back = pilot.first_text("GPS_PRIMARY=0" if args.mode == "gps_input" else "EKF source set 1", t_on)
     out["switch_back_after_release_s"] = None if t_back is None or t_released is None else (t_back - t_released) / NS
     out["release_step_m"] = _max_step(monitor.samples, t_back)
     after = [math.hypot(n, e) for _, n, e in _errors(monitor.samples, t_back or t_end, t_end)]
