@@ -627,6 +627,7 @@ class Daemon:
             {
                 "gimbal_crc": gimbal.counters.crc_errors,
                 "gimbal_bad_frames": gimbal.counters.bad_frames,
+                "gimbal_refused": sum(n for _, n in gimbal.refused),
                 "fc_bad_bytes": fc.rx_bad_bytes,
                 "fc_signature_rejected": fc.rx_signature_rejected,
                 "fc_stale_suppressed": fc.tx_suppressed_stale,
@@ -658,6 +659,8 @@ class Daemon:
             "errors": errors,
             # What the FC sent that could not be (fc/inbound.py), by reason: never used.
             "fc_refused": dict(fc.rx_refused),
+            # Gimbal samples no sensor can report (gimbal/inbound.py), by reason: never delivered.
+            "gimbal_refused": dict(gimbal.refused),
         }
 
     def _write_status(self) -> dict[str, Any] | None:

@@ -18,7 +18,7 @@ import logging
 import math
 import struct
 import urllib.parse
-from collections import deque
+from collections import Counter, deque
 from collections.abc import AsyncIterator, Callable
 from dataclasses import dataclass, field
 
@@ -28,6 +28,7 @@ import serial_asyncio_fast
 from pbvs_companion import clock
 from pbvs_companion.config.gimbal import GimbalConfig
 from pbvs_companion.errors import InputError
+from pbvs_companion.gimbal import inbound
 from pbvs_companion.gimbal.clocksync import ClockEstimate, ClockSync
 from pbvs_companion.gimbal.protocol import (
     BadFrame,
@@ -87,6 +88,8 @@ class LinkHealth:
     gimbal_mode: int | None
     gimbal_error_flags: int | None
     gimbal_rx_bad_frames: int | None
+    # Samples refused as physically impossible (gimbal/inbound.py), by reason: never delivered.
+    refused: tuple[tuple[str, int], ...] = ()
 
     @property
     def up(self) -> bool:
@@ -157,6 +160,7 @@ class GimbalLink:
         self._last_mcu_us: dict[type, int] = {}
         self._backwards: dict[type, tuple[int, int]] = {}  # kind -> (newest refused stamp, run length)
         self.clock_backwards = 0
+        self._refused: Counter[str] = Counter()
         self._last_status: WireStatus | None = None
         self._state_changed = asyncio.Event()
 
@@ -355,6 +359,11 @@ class GimbalLink:
         return False
 
     def _to_host(self, event: object, now: int) -> GimbalMessage | None:
+        reason = inbound.check(event)
+        if reason is not None:
+            self._refused[reason] += 1
+            self._bad_log.add(reason, now)
+            return None
         if isinstance(event, WireImu | WireJoints | WireBaro | WireStatus) and not self._advances(
             type(event), event.t_mcu_us
         ):
@@ -459,6 +468,7 @@ class GimbalLink:
             gimbal_mode=None if status is None else status.mode,
             gimbal_error_flags=None if status is None else status.error_flags,
             gimbal_rx_bad_frames=None if status is None else status.rx_bad_frames,
+            refused=tuple(sorted(self._refused.items())),
         )
 
     @staticmethod

@@ -98,3 +98,51 @@ async def test_silence_marks_stale_then_up_again_and_bad_commands_raise() -> Non
         await link.stop()
         os.close(master)
         os.close(slave)
+
+
+async def test_impossible_sensor_values_are_refused_counted_and_never_delivered() -> None:
+    master, slave = os.openpty()
+    tty.setraw(slave)
+    os.set_blocking(master, False)
+    link = GimbalLink(GimbalConfig(serial_url=os.ttyname(slave)))
+    enc = p.Encoder()
+    # CRC-valid and finite (the decoder refuses non-finite values itself), but no sensor reads so.
+    impossible = [
+        p.WireImu(0, (0.0, 0.0, 9.8), (50.0, 0.0, 0.0), (30.0, 0.0, 30.0), 30.0),
+        p.WireImu(0, (0.0, 0.0, 20 * 9.81), (0.0, 0.0, 0.0), (30.0, 0.0, 30.0), 30.0),
+        p.WireImu(0, (0.0, 0.0, 9.8), (0.0, 0.0, 0.0), (30.0, 5000.0, 30.0), 30.0),
+        p.WireBaro(0, 0.0, 20.0),
+    ]
+    states: set[LinkState] = set()
+    await link.start()
+    try:
+        assert await link.wait_for_state(LinkState.WAITING, LinkState.UP, timeout_s=5.0)
+        for i in range(400):  # 2 s at 200 Hz, every other sample one that cannot be
+            t_us = i * 5000
+            chunk = enc.encode(p.WireImu(t_us, (0.0, 0.0, 9.8), (0.0, 0.0, 0.01), (30.0, 0.0, 30.0), 30.0))
+            if i % 2:
+                bad = impossible[(i // 2) % len(impossible)]
+                chunk += enc.encode(type(bad)(t_us + 1000, *[getattr(bad, f) for f in bad.__slots__[1:]]))
+            os.write(master, chunk)
+            await asyncio.sleep(0.005)
+            if i > 20:
+                states.add(link.state)
+        await asyncio.sleep(0.1)
+        health = link.health()
+        delivered = []
+        while (msg := link.get_nowait()) is not None:
+            delivered.append(msg)
+    finally:
+        await link.stop()
+        os.close(master)
+        os.close(slave)
+    assert states == {LinkState.UP}
+    assert [type(m) for m in delivered] == [ImuSample] * 400
+    assert all(m.gyro_rad_s == (0.0, 0.0, 0.009999999776482582) and m.accel_m_s2[2] < 10 for m in delivered)
+    assert dict(health.refused) == {
+        "imu.gyro: out of range": 50,
+        "imu.accel: out of range": 50,
+        "imu.mag: out of range": 50,
+        "baro.pressure: out of range": 50,
+    }
+    assert health.connects == 1
