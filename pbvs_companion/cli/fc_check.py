@@ -15,8 +15,10 @@ import asyncio
 import sys
 from pathlib import Path
 
-from pbvs_companion.cli._args import positive_float
+from pbvs_companion.cli._args import endpoint, float_in, input_file
 from pbvs_companion.errors import InputError, LinkError
+from pbvs_companion.fc.paramfile import MAX_PARAM_FILE_BYTES
+from pbvs_companion.files import MAX_CONFIG_BYTES
 
 MODES = ("gps_input", "vision_position", "global_position_sensor")
 
@@ -27,13 +29,30 @@ def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
         help="check the flight controller's parameters against the configured output mode",
         description=__doc__.splitlines()[0].split(": ", 1)[1],
     )
-    parser.add_argument("--config", type=Path, metavar="FILE", help="the daemon's config (endpoint, mode, signing)")
-    parser.add_argument("--endpoint", metavar="EP", help="instead of fc.endpoint, e.g. tcp:127.0.0.1:5762")
-    parser.add_argument("--mode", choices=MODES, help="instead of fc.output.mode")
-    parser.add_argument("--params", type=Path, metavar="FILE", help="check against this file, not the shipped one")
-    parser.add_argument("--timeout", type=positive_float, default=10.0, metavar="S", help="default 10 s")
     parser.add_argument(
-        "--saved", type=Path, metavar="FILE", help="a parameter file saved from the FC, instead of a live FC"
+        "--config",
+        type=input_file(MAX_CONFIG_BYTES),
+        metavar="FILE",
+        help="the daemon's config (endpoint, mode, signing)",
+    )
+    parser.add_argument(
+        "--endpoint", type=endpoint, metavar="EP", help="instead of fc.endpoint, e.g. tcp:127.0.0.1:5762"
+    )
+    parser.add_argument("--mode", choices=MODES, help="instead of fc.output.mode")
+    parser.add_argument(
+        "--params",
+        type=input_file(MAX_PARAM_FILE_BYTES),
+        metavar="FILE",
+        help="check against this file, not the shipped one",
+    )
+    parser.add_argument(
+        "--timeout", type=float_in(0.0, 600.0, lo_open=True, unit="s"), default=10.0, metavar="S", help="default 10 s"
+    )
+    parser.add_argument(
+        "--saved",
+        type=input_file(MAX_PARAM_FILE_BYTES),
+        metavar="FILE",
+        help="a parameter file saved from the FC, instead of a live FC",
     )
     parser.add_argument(
         "--autopilot", choices=("ardupilot", "px4"), help="with --saved or --print-params (a live FC says itself)"
@@ -49,12 +68,7 @@ def _fc_config(args: argparse.Namespace):  # -> FcConfig
     from pbvs_companion.config import load_config, validation_problems
     from pbvs_companion.config.fc import FcConfig
 
-    if args.config is not None:
-        if not args.config.is_file():
-            raise InputError(f"argument --config: no such file {str(args.config)!r}")
-        fc = load_config(args.config).fc
-    else:
-        fc = FcConfig()
+    fc = load_config(args.config).fc if args.config is not None else FcConfig()
     updates: dict[str, object] = {}
     if args.endpoint is not None:
         updates["endpoint"] = args.endpoint

@@ -144,13 +144,16 @@ def _unique(specs: list[ParamSpec], source: str) -> list[ParamSpec]:
     return specs
 
 
+MAX_PARAM_FILE_BYTES = 1 << 20
+
+
 def load_param_file(path: str | Path) -> list[ParamSpec]:
     """Read a ``.parm`` (MAVProxy) or ``.params`` (QGroundControl) file; InputError on any problem."""
+    from pbvs_companion.files import read_text_bounded
+
     path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except (OSError, UnicodeDecodeError) as exc:
-        raise InputError(f"cannot read parameter file {path}: {exc}") from None
+    # A full parameter dump of an autopilot is tens of kB; /dev/zero or a FIFO is refused, not read.
+    text = read_text_bounded(path, MAX_PARAM_FILE_BYTES)
     if path.suffix == ".params":
         return parse_qgc_params(text, str(path))
     return parse_parm(text, str(path))

@@ -152,6 +152,18 @@ CASES: list[tuple[list[str], str]] = [
     ([*PEER, "--position", "0,0,1e308"], "--position"),
     ([*PEER, "--origin", "0,0,inf"], "--origin"),
     ([*PEER, "--home", "91,0,0"], "--home"),
+    # fc-check: every file bounded, the endpoint and timeout checked before anything is opened
+    (["fc-check", "--config", "/dev/zero"], "--config"),
+    (["fc-check", "--config", "{garbage}"], "{garbage}"),
+    (["fc-check", "--params", "/dev/zero"], "--params"),
+    (["fc-check", "--saved", "/dev/zero", "--autopilot", "ardupilot"], "--saved"),
+    (["fc-check", "--saved", "{dir}", "--autopilot", "ardupilot"], "--saved"),
+    (["fc-check", "--saved", "{garbage}", "--autopilot", "ardupilot", "--mode", "gps_input"], "{garbage}:1"),
+    (["fc-check", "--saved", "{garbage}"], "--autopilot"),
+    (["fc-check", "--endpoint", "carrier-pigeon"], "--endpoint"),
+    (["fc-check", "--endpoint", "tcp:127.0.0.1:99999"], "--endpoint"),
+    (["fc-check", "--timeout", "nan"], "--timeout"),
+    (["fc-check", "--timeout", "1e308"], "--timeout"),
     # gimbal-emulator
     (["gimbal-emulator", "--tcp", "99999"], "--tcp"),
     (["gimbal-emulator", "--tcp", "-5"], "--tcp"),
