@@ -24,6 +24,10 @@ _MAX_TANGENTIAL = 0.1
 
 LeverArmM = Annotated[float, Field(ge=-10.0, le=10.0)]
 DistortionCoefficient = Annotated[float, Field(ge=-1000.0, le=1000.0)]
+# OpenCV's (k1, k2, p1, p2, k3), the model the fix takes.
+Distortion5 = tuple[
+    DistortionCoefficient, DistortionCoefficient, DistortionCoefficient, DistortionCoefficient, DistortionCoefficient
+]
 
 
 def pinhole_problems(
@@ -99,13 +103,7 @@ class CameraConfig(Section):
     fy_px: float = Field(default=2058.9, ge=MIN_FOCAL_PX, le=1e6)
     cx_px: float = Field(default=959.5, ge=0.0, le=16384.0)
     cy_px: float = Field(default=539.5, ge=0.0, le=16384.0)
-    distortion: tuple[
-        DistortionCoefficient,
-        DistortionCoefficient,
-        DistortionCoefficient,
-        DistortionCoefficient,
-        DistortionCoefficient,
-    ] = (0.0, 0.0, 0.0, 0.0, 0.0)
+    distortion: Distortion5 = (0.0, 0.0, 0.0, 0.0, 0.0)
     calibration_file: Path | None = Field(default=None, description="overrides the intrinsics above")
     lever_arm_body_m: tuple[LeverArmM, LeverArmM, LeverArmM] = (0.0, 0.0, 0.0)
     frame_rate_hz: float = Field(default=30.0, gt=0.0, le=240.0)

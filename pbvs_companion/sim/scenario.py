@@ -22,7 +22,7 @@ from pydantic import Field, ValidationError, field_validator, model_validator
 
 from pbvs_companion.config import read_toml, validation_problems
 from pbvs_companion.config._base import Section
-from pbvs_companion.config.camera import DistortionCoefficient, LeverArmM, pinhole_problems
+from pbvs_companion.config.camera import Distortion5, LeverArmM, pinhole_problems
 from pbvs_companion.config.site import wmm_date
 from pbvs_companion.errors import ConfigError
 
@@ -196,13 +196,7 @@ class CameraScenario(Section):
     latency_mean_ms: float = Field(default=60.0, ge=0.0, le=1000.0, description="exposure to arrival")
     latency_jitter_ms: float = Field(default=10.0, ge=0.0, le=500.0, description="1 sigma")
     noise_sigma_grey: float = Field(default=3.0, ge=0.0, le=128.0, description="per pixel, 8-bit grey levels")
-    distortion: tuple[
-        DistortionCoefficient,
-        DistortionCoefficient,
-        DistortionCoefficient,
-        DistortionCoefficient,
-        DistortionCoefficient,
-    ] = (0.0, 0.0, 0.0, 0.0, 0.0)
+    distortion: Distortion5 = (0.0, 0.0, 0.0, 0.0, 0.0)
     lever_arm_body_m: tuple[LeverArmM, LeverArmM, LeverArmM] = (0.10, 0.0, 0.08)
 
     @model_validator(mode="after")

@@ -3,27 +3,16 @@
 from __future__ import annotations
 
 import json
-import os
-import shutil
 import subprocess
 import sys
-from pathlib import Path
 
 import pytest
+from sitl_support import BINARY, REPO, skip_without_sitl
 
 pytestmark = pytest.mark.sitl
 
-REPO = Path(__file__).resolve().parents[2]
-BINARY = os.environ.get("ARDUPILOT_SITL", "")
 
-
-def _skip_reason() -> str | None:
-    if not BINARY:
-        return "ARDUPILOT_SITL is not set (point it at your own ArduCopter SITL binary; see docs/sitl.md)"
-    if not (Path(BINARY).is_file() and os.access(BINARY, os.X_OK)):
-        return f"ARDUPILOT_SITL={BINARY} is not an executable file"
-    if shutil.which("unshare") is None:
-        return "unshare(1) not found: SITL must run in its own network namespace"
+def _mavsdk_missing() -> str | None:
     try:
         import mavsdk.asyncio  # noqa: F401  (mavsdk>=4, the native binding)
     except ImportError:
@@ -43,10 +32,10 @@ def _run(*extra: str) -> tuple[dict, int]:
     return json.loads(lines[-1]), proc.returncode
 
 
-skip_without_sitl = pytest.mark.skipif(_skip_reason() is not None, reason=_skip_reason() or "")
+skip_without_sitl_and_mavsdk = skip_without_sitl(_mavsdk_missing())
 
 
-@skip_without_sitl
+@skip_without_sitl_and_mavsdk
 def test_ekf_accepts_gps_input_and_tracks_truth_while_gnss_degraded():
     result, returncode = _run()
     assert "error" not in result, json.dumps(result)
@@ -65,7 +54,7 @@ def test_ekf_accepts_gps_input_and_tracks_truth_while_gnss_degraded():
     assert returncode == 0, json.dumps(result)
 
 
-@skip_without_sitl
+@skip_without_sitl_and_mavsdk
 def test_control_run_without_the_handover_fails_the_same_checks():
     """Negative control: GPS_PRIMARY stays on the disabled GPS1, and the checks above must catch it."""
     result, returncode = _run("--control")

@@ -10,31 +10,16 @@ GUIDED, arm on the ground with the arming checks at their defaults, take off, GN
 from __future__ import annotations
 
 import json
-import os
-import shutil
 import subprocess
 import sys
-from pathlib import Path
 
 import pytest
+from sitl_support import BINARY, REPO, skip_without_sitl
 
 pytestmark = pytest.mark.sitl
 
-REPO = Path(__file__).resolve().parents[2]
-BINARY = os.environ.get("ARDUPILOT_SITL", "")
 
-
-def _skip_reason() -> str | None:
-    if not BINARY:
-        return "ARDUPILOT_SITL is not set (point it at your own ArduCopter SITL binary; see docs/sitl.md)"
-    if not (Path(BINARY).is_file() and os.access(BINARY, os.X_OK)):
-        return f"ARDUPILOT_SITL={BINARY} is not an executable file"
-    if shutil.which("unshare") is None:
-        return "unshare(1) not found: SITL must run in its own network namespace"
-    return None
-
-
-@pytest.mark.skipif(_skip_reason() is not None, reason=_skip_reason() or "")
+@skip_without_sitl()
 @pytest.mark.parametrize("mode", ["gps_input", "vision_position"])
 def test_arm_on_the_ground_lose_gnss_in_flight_and_get_it_back(mode):
     proc = subprocess.run(

@@ -14,7 +14,6 @@ import asyncio
 import contextlib
 import json
 import math
-import os
 import shutil
 import subprocess
 import sys
@@ -23,11 +22,10 @@ import time
 from pathlib import Path
 
 import pytest
+from sitl_support import BINARY, REPO, skip_without_sitl
 
 pytestmark = pytest.mark.sitl
 
-REPO = Path(__file__).resolve().parents[2]
-BINARY = os.environ.get("ARDUPILOT_SITL", "")
 SCENARIO = "paper-field"
 TAKEOFF_M = 5.0
 SIM_DURATION_S = 25.0
@@ -36,17 +34,7 @@ MIN_FIXES = 20
 OVERRIDES = "SERIAL1_PROTOCOL 2\nFS_GCS_ENABLE 0\n"
 
 
-def _skip_reason() -> str | None:
-    if not BINARY:
-        return "ARDUPILOT_SITL is not set (point it at your own ArduCopter SITL binary; see docs/sitl.md)"
-    if not (Path(BINARY).is_file() and os.access(BINARY, os.X_OK)):
-        return f"ARDUPILOT_SITL={BINARY} is not an executable file"
-    if shutil.which("unshare") is None:
-        return "unshare(1) not found: SITL must run in its own network namespace"
-    return None
-
-
-@pytest.mark.skipif(_skip_reason() is not None, reason=_skip_reason() or "")
+@skip_without_sitl()
 def test_sim_with_truth_from_sitl_simstate_produces_sane_fixes():
     proc = subprocess.run(
         ["unshare", "-rn", sys.executable, __file__, "--binary", BINARY, "--duration", str(SIM_DURATION_S)],
