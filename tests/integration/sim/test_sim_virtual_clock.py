@@ -18,7 +18,8 @@ def test_200hz_over_a_real_pty_runs_faster_than_real_time_without_loss():
         tty.setraw(master)
         tty.setraw(slave)
         loop = asyncio.get_running_loop()
-        received: list[tuple[int, int]] = []
+        received: list[tuple[int, int, int, int]] = []
+        sent_real_ns: list[int] = []
         buffer = bytearray()
 
         def on_readable():
@@ -26,13 +27,14 @@ def test_200hz_over_a_real_pty_runs_faster_than_real_time_without_loss():
             while len(buffer) >= 8:
                 sent_ns = int.from_bytes(buffer[:8], "little")
                 del buffer[:8]
-                received.append((sent_ns, clock.monotonic_ns()))
+                received.append((sent_ns, clock.monotonic_ns(), sent_real_ns.pop(0), time.monotonic_ns()))
 
         loop.add_reader(slave, on_readable)
         start = loop.time()
         try:
             for k in range(2000):  # 10 s at 200 Hz
                 await asyncio.sleep(max(0.0, start + (k + 1) * 0.005 - loop.time()))
+                sent_real_ns.append(time.monotonic_ns())
                 os.write(master, clock.monotonic_ns().to_bytes(8, "little"))
                 clock.note_pty_write()  # what the emulator and the gimbal link do after a write
             await asyncio.sleep(0.05)
@@ -48,11 +50,16 @@ def test_200hz_over_a_real_pty_runs_faster_than_real_time_without_loss():
     assert len(received) == 2000
     assert sim_elapsed >= 10.0
     assert wall < sim_elapsed / 2  # the idle waits were skipped
-    # The kernel hands pty bytes over on a worker thread; on a loaded machine a few are late by
-    # some milliseconds of simulated time (the grace wait bounds how often), never lost.
-    delays_ns = sorted(arrived - sent for sent, arrived in received)
+    delays_ns = sorted(arrived - sent for sent, arrived, _, _ in received)
     assert delays_ns[len(delays_ns) // 2] < 1_000_000
-    assert delays_ns[int(len(delays_ns) * 0.98)] < 5_000_000
+    # On a loaded machine some bytes arrive milliseconds late in wall time too (the process or the
+    # kernel's pty worker was not scheduled); that lateness is real and counts as simulated time.
+    # What the clock controls is the part it skipped while the bytes were in flight: the grace
+    # wait keeps that near zero.
+    skipped_ns = sorted(
+        (arrived - sent) - (arrived_real - sent_real) for sent, arrived, sent_real, arrived_real in received
+    )
+    assert skipped_ns[int(len(skipped_ns) * 0.98)] < 1_000_000
 
 
 def test_executor_work_is_not_skipped():
@@ -98,9 +105,10 @@ def test_a_job_due_later_lets_time_skip_up_to_when_it_is_due_and_holds_it_there(
         job: asyncio.Future[None] = loop.create_future()
         due_ns = int((t0 + 0.5) * 1e9)
         loop.track_external_job(job, due_ns)
-        # A thread finishes the job after 0.3 s of real time.
-        threading.Timer(0.3, lambda: loop.call_soon_threadsafe(job.set_result, None)).start()
+        # A thread finishes the job after 0.3 s of real time (counted from before its start, so
+        # that a pause of this thread between the two cannot make the job look early).
         wall0 = time.monotonic()
+        threading.Timer(0.3, lambda: loop.call_soon_threadsafe(job.set_result, None)).start()
         await asyncio.sleep(0.2)  # before the job is due: skipped
         before_due = (loop.time() - t0, time.monotonic() - wall0)
         await job
