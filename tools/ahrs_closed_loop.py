@@ -24,12 +24,12 @@ import numpy as np
 from pbvs_companion.config.estimation import AttitudeConfig
 from pbvs_companion.estimation.attitude import AhrsEstimator
 from pbvs_companion.estimation.kinematic import VelocityDifferentiator
-from pbvs_companion.gimbal.emulator import EmulatorCore
 from pbvs_companion.gimbal.protocol import Decoder, Encoder, WireImu
-from pbvs_companion.gimbal.sensors import camera_kinematics
 from pbvs_companion.messages import AngleCommand, ImuSample
 from pbvs_companion.model.declination import declination_rad
 from pbvs_companion.model.rotation import camera_angles, wrap_pi
+from pbvs_companion.sim.gimbal_emulator import EmulatorCore
+from pbvs_companion.sim.gimbal_sensors import camera_kinematics
 from pbvs_companion.sim.runner import _emulator_config, _World
 from pbvs_companion.sim.scenario import Scenario, load_scenario, with_overrides
 

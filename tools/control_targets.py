@@ -10,7 +10,7 @@ import platform
 
 import numpy as np
 
-from pbvs_companion.control.testing import flyby, step_response
+from pbvs_companion.sim.servo_runs import flyby, step_response
 
 
 def main() -> None:

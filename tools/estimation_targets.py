@@ -13,7 +13,7 @@ import numpy as np
 
 from pbvs_companion.config.estimation import AttitudeConfig, HeightConfig
 from pbvs_companion.estimation.attitude import AhrsEstimator, PaperEstimator
-from pbvs_companion.estimation.testing import (
+from pbvs_companion.sim.fixtures import (
     attitude_errors,
     attitude_scenario,
     height_outage_run,

@@ -3,7 +3,7 @@
     .venv/bin/python tools/gimbal_freeze.py --freeze 1 5 10 --mode stop [--seed 3]
 
 Runs the simulator (fast_scenario of the fault tests: 1 m ArUco, hover 10 m away) through the
-real daemon; once tracking, the emulator's stream freezes (gimbal/emulator.py ``freeze``). For
+real daemon; once tracking, the emulator's stream freezes (sim/gimbal_emulator.py ``freeze``). For
 each fix-3 GPS_INPUT at the test peer (scored against the truth at its GPS time) it prints, per second after the stream returned, the worst
 horizontal error over the claimed ``horiz_accuracy`` (1 sigma), and counts GPS_INPUTs sent while
 the gimbal was silent. A simulator figure: the scenario's world, not a flight.

@@ -18,9 +18,9 @@ import cv2
 import numpy as np
 
 from pbvs_companion.model.rotation import camera_to_ned
-from pbvs_companion.vision.bench import ARUCO_SCENE, cpu_model, run_bench
+from pbvs_companion.sim.render import render_frame
+from pbvs_companion.sim.vision_bench import ARUCO_SCENE, cpu_model, run_bench
 from pbvs_companion.vision.camera import PinholeCamera
-from pbvs_companion.vision.render import render_frame
 
 
 def bench_render(n: int = 60) -> dict[str, float]:

@@ -35,7 +35,7 @@ _COLUMNS = (
 
 
 def run(args: argparse.Namespace) -> int:
-    from pbvs_companion.vision.bench import run_bench
+    from pbvs_companion.sim.vision_bench import run_bench
 
     progress = None if args.json else (lambda msg: print(msg, file=sys.stderr, flush=True))
     result = run_bench(args.frames, budget_ms=args.budget_ms, seed=args.seed, progress=progress)

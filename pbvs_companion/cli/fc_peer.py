@@ -55,7 +55,7 @@ def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
 def run(args: argparse.Namespace) -> int:
     from pbvs_companion.fc.codec import load_signing_key
     from pbvs_companion.fc.encoders import GeoOrigin
-    from pbvs_companion.fc.testpeer import GnssProfile, PeerRunOptions, load_profile, run_peer
+    from pbvs_companion.sim.fc_peer import GnssProfile, PeerRunOptions, load_profile, run_peer
 
     opts = PeerRunOptions(
         listen=args.listen,

@@ -47,7 +47,7 @@ def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
 
 
 async def _serve(config: GimbalConfig, landmark: tuple[float, float, float] | None, args: argparse.Namespace) -> None:
-    from pbvs_companion.gimbal.emulator import GimbalEmulator
+    from pbvs_companion.sim.gimbal_emulator import GimbalEmulator
 
     stop = asyncio.Event()
     loop = asyncio.get_running_loop()

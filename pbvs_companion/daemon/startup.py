@@ -126,7 +126,7 @@ def make_tracker(config: PbvsConfig) -> Any:
         key = "vision.aruco_dictionary" if "dictionary" in str(exc) else "vision"
         raise ConfigError([(key, str(exc))]) from None
     if config.vision.detector == "aruco":
-        from pbvs_companion.vision.render import aruco_dictionary
+        from pbvs_companion.vision.aruco import aruco_dictionary
 
         count = int(aruco_dictionary(config.vision.aruco_dictionary).bytesList.shape[0])
         problems = [

@@ -7,7 +7,7 @@ refused with a reason (``"imu.gyro: out of range"``) that the link counts, and i
 The decoder already refuses non-finite values (``value_errors``); they are checked here again so
 that this contract holds for any source of wire messages.
 
-Limits are the gimbal's sensors' full scales (gimbal/sensors.py: MPU6500, LSM303D, MS5611) with
+Limits are the gimbal's sensors' full scales (sim/gimbal_sensors.py: MPU6500, LSM303D, MS5611) with
 10 % margin, since a saturated axis reads full scale plus its offset, never far past it.
 """
 

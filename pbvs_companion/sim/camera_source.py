@@ -2,7 +2,7 @@
 
 At each exposure it asks the world for the camera's true pose (vehicle truth, the gimbal
 emulator's actual joints with their stabilisation jitter, and the lever arm), renders the frame
-with the project's one renderer (:mod:`pbvs_companion.vision.render`) in a worker process
+with the project's one renderer (:mod:`pbvs_companion.sim.render`) in a worker process
 (:mod:`pbvs_companion.sim.render_process`, which says why), and hands it to the daemon after the
 exposure-to-arrival latency (with jitter), in order, through the same bounded drop-oldest queue as
 a real camera.
@@ -26,9 +26,9 @@ from numpy.typing import NDArray
 
 from pbvs_companion import clock
 from pbvs_companion.daemon.frames import Frame, FrameQueue, FrameSourceHealth, SourceState
+from pbvs_companion.sim.render import Scene, project_ned
 from pbvs_companion.sim.render_process import RenderProcess
 from pbvs_companion.vision.camera import PinholeCamera
-from pbvs_companion.vision.render import Scene, project_ned
 
 # Longer smears than this only happen when the landmark's projection runs off to infinity.
 _MAX_BLUR_PX = 400.0

@@ -35,8 +35,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 import pbvs_companion
+from pbvs_companion.sim.render import RenderedFrame, Scene, render_frame
 from pbvs_companion.vision.camera import PinholeCamera
-from pbvs_companion.vision.render import RenderedFrame, Scene, render_frame
 
 # More than the renders ever in flight (latency / frame period: 2-3 in the scenarios).
 DEFAULT_SLOTS = 8

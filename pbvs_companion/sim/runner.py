@@ -34,9 +34,6 @@ from pbvs_companion.daemon.app import Daemon
 from pbvs_companion.daemon.recorder import Recorder
 from pbvs_companion.errors import InputError
 from pbvs_companion.estimation.position_filter import Outcome
-from pbvs_companion.fc.testpeer import AutopilotPeer, GnssPoint, GnssProfile
-from pbvs_companion.gimbal.emulator import GimbalEmulator
-from pbvs_companion.gimbal.sensors import BodyState, camera_kinematics
 from pbvs_companion.messages import Detection, Fix, PositionEstimate
 from pbvs_companion.model.atmosphere import altitude_pressure_pa
 from pbvs_companion.model.declination import magnetic_field_ned_ut
@@ -44,14 +41,17 @@ from pbvs_companion.model.geodesy import local_ne_m
 from pbvs_companion.sim import noise
 from pbvs_companion.sim.camera_source import SimCamera
 from pbvs_companion.sim.clock import run as run_virtual
+from pbvs_companion.sim.fc_peer import AutopilotPeer, GnssPoint, GnssProfile
 from pbvs_companion.sim.fc_truth import FcTruthFeed, FcTruthSource
+from pbvs_companion.sim.gimbal_emulator import GimbalEmulator
+from pbvs_companion.sim.gimbal_sensors import BodyState, camera_kinematics
 from pbvs_companion.sim.gnss import GnssModel
+from pbvs_companion.sim.render import ArucoLandmark, ChessboardLandmark, Scene
 from pbvs_companion.sim.render_process import WORKER_NICE, RenderProcess
 from pbvs_companion.sim.report import RunTrace, build_report
 from pbvs_companion.sim.scenario import Scenario, daemon_sections
 from pbvs_companion.sim.vehicle import VehicleTruth
 from pbvs_companion.vision.camera import PinholeCamera
-from pbvs_companion.vision.render import ArucoLandmark, ChessboardLandmark, Scene
 
 _LOGGER = logging.getLogger(__name__)
 _NS = 1_000_000_000

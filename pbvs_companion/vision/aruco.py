@@ -2,15 +2,16 @@
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Iterable
 
 import cv2
 import numpy as np
 
+from pbvs_companion.errors import InputError
 from pbvs_companion.messages import Detection
 from pbvs_companion.vision.detector import Gray, Roi, cut, diagonal_center, refine_corners
 from pbvs_companion.vision.outline import refine_outline
-from pbvs_companion.vision.render import aruco_dictionary
 
 # Cost model, measured by tools/vision_bench.py on a 2-core x86 (one thread), p99 with margin:
 # fixed overhead + per working megapixel, ArUco3 mode over large regions, classic in small ROIs.
@@ -19,6 +20,20 @@ _COST_MS_PER_MPX_ARUCO3 = 4.5
 _COST_MS_PER_MPX_ROI = 12.0
 _COST_MS_PER_MPX_RESIZE = 0.6  # box average by an integer ratio, then bilinear (detector.cut)
 _ARUCO3_ABOVE_PX = 400_000
+
+
+def aruco_dictionary(name: str) -> cv2.aruco.Dictionary:
+    """A predefined dictionary by its short name (``4X4_50``, ``APRILTAG_36h11``...)."""
+    key = name.upper().removeprefix("DICT_")
+    attr = getattr(cv2.aruco, f"DICT_{key}", None)
+    if attr is None:
+        raise InputError(f"unknown ArUco dictionary {name!r}")
+    return _dictionary(int(attr))
+
+
+@functools.lru_cache(maxsize=16)
+def _dictionary(code: int) -> cv2.aruco.Dictionary:
+    return cv2.aruco.getPredefinedDictionary(code)
 
 
 def _params(aruco3: bool, min_marker_frac: float = 0.01, window_px: int | None = None) -> cv2.aruco.DetectorParameters:

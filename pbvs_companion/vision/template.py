@@ -29,8 +29,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from pbvs_companion.messages import TEMPLATE_SUFFIX, Detection
+from pbvs_companion.vision.blur import motion_blur_kernel
 from pbvs_companion.vision.detector import Gray, Roi
-from pbvs_companion.vision.render import motion_blur_kernel
 
 Array = NDArray[np.float64]
 __all__ = ["TEMPLATE_SUFFIX", "FrameMotion", "TemplateMatcher", "apply_homography", "rotation_homography"]

@@ -6,7 +6,7 @@ import pytest
 from faults_support import NS, Watcher, daemon_alive, fast_scenario, script_in_world
 
 from pbvs_companion.fc.codec import mavlink2
-from pbvs_companion.fc.testpeer import GnssPoint, GnssProfile
+from pbvs_companion.sim.fc_peer import GnssPoint, GnssProfile
 from pbvs_companion.sim.runner import SimOptions, run_simulation
 
 pytestmark = pytest.mark.integration

@@ -13,8 +13,8 @@ import pytest
 from pbvs_companion.config.fc import FcConfig
 from pbvs_companion.fc import FcLink
 from pbvs_companion.fc.encoders import offset_position
-from pbvs_companion.fc.testpeer import AutopilotPeer
 from pbvs_companion.messages import PositionEstimate
+from pbvs_companion.sim.fc_peer import AutopilotPeer
 
 TRUTH = (-35.363261, 149.165230, 584.0)
 

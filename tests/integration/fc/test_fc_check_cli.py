@@ -9,7 +9,7 @@ import pytest
 
 from pbvs_companion.fc.codec import mavlink2
 from pbvs_companion.fc.paramfile import shipped_params
-from pbvs_companion.fc.testpeer import AutopilotPeer
+from pbvs_companion.sim.fc_peer import AutopilotPeer
 
 pytestmark = pytest.mark.integration
 

@@ -13,7 +13,7 @@ from fc_link_helpers import link_and_peer, wait_for
 from pbvs_companion.fc import LinkState
 from pbvs_companion.fc.codec import mavlink2
 from pbvs_companion.fc.link import STATUSTEXT_PER_S, TIMESYNC_REPLIES_PER_S
-from pbvs_companion.fc.testpeer import AutopilotPeer, GnssProfile
+from pbvs_companion.sim.fc_peer import AutopilotPeer, GnssProfile
 
 pytestmark = pytest.mark.integration
 

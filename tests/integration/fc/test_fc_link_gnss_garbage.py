@@ -9,7 +9,7 @@ import pytest
 from fc_link_helpers import TRUTH, link_and_peer, wait_for
 
 from pbvs_companion.fc import LinkState
-from pbvs_companion.fc.testpeer import AutopilotPeer, GnssPoint, GnssProfile
+from pbvs_companion.sim.fc_peer import AutopilotPeer, GnssPoint, GnssProfile
 
 pytestmark = pytest.mark.integration
 

@@ -14,7 +14,7 @@ from pbvs_companion.fc import FcLink, LinkState
 from pbvs_companion.fc.codec import MavCodec, mavlink2
 from pbvs_companion.fc.encoders import GeoOrigin, ned_from_origin
 from pbvs_companion.fc.gpstime import unix_ns_to_gps_week_ms
-from pbvs_companion.fc.testpeer import AutopilotPeer, GnssPoint, GnssProfile
+from pbvs_companion.sim.fc_peer import AutopilotPeer, GnssPoint, GnssProfile
 
 pytestmark = pytest.mark.integration
 

@@ -19,7 +19,7 @@ from fc_link_helpers import TRUTH, fast_config, wait_for
 
 from pbvs_companion.fc import FcLink, LinkState
 from pbvs_companion.fc.codec import MavCodec, mavlink2
-from pbvs_companion.fc.testpeer import AutopilotPeer, GnssPoint, GnssProfile
+from pbvs_companion.sim.fc_peer import AutopilotPeer, GnssPoint, GnssProfile
 
 pytestmark = pytest.mark.integration
 

@@ -12,10 +12,10 @@ from pathlib import Path
 import pytest
 
 from pbvs_companion.config.gimbal import GimbalConfig, GimbalEmulatorConfig
-from pbvs_companion.gimbal.emulator import GimbalEmulator
 from pbvs_companion.gimbal.link import GimbalLink, LinkState
 from pbvs_companion.gimbal.protocol import GimbalMode, SetMode
 from pbvs_companion.messages import AngleCommand, BaroSample, GimbalStatus, ImuSample, JointAngles, RateCommand
+from pbvs_companion.sim.gimbal_emulator import GimbalEmulator
 
 pytestmark = pytest.mark.integration
 

@@ -12,11 +12,11 @@ from collections.abc import Iterator
 import numpy as np
 import pytest
 
+from pbvs_companion.sim.render import ChessboardLandmark, Scene, render_frame
 from pbvs_companion.sim.render_process import RenderProcess
 from pbvs_companion.sim.runner import SimOptions, run_simulation
 from pbvs_companion.sim.scenario import load_scenario, with_overrides
 from pbvs_companion.vision.camera import PinholeCamera
-from pbvs_companion.vision.render import ChessboardLandmark, Scene, render_frame
 
 CAMERA = PinholeCamera.from_fov(640, 360, math.radians(50.0))
 SCENE = Scene(landmarks=(ChessboardLandmark(9, 7, 0.1, 0.0, 0.0, 0.3),), ground_seed=7)
@@ -154,8 +154,8 @@ def test_a_simulation_whose_renderer_dies_stops_with_the_reason():
 def test_the_worker_is_started_before_any_device(monkeypatch):
     # Its start blocks the loop for a second or more: in real time, devices already running on
     # the loop would stall (the gimbal's IMU stream, the FC link) and the attitude start late.
-    from pbvs_companion.fc.testpeer import AutopilotPeer
-    from pbvs_companion.gimbal.emulator import GimbalEmulator
+    from pbvs_companion.sim.fc_peer import AutopilotPeer
+    from pbvs_companion.sim.gimbal_emulator import GimbalEmulator
 
     order: list[str] = []
 

@@ -11,8 +11,8 @@ import pytest
 
 from pbvs_companion import clock
 from pbvs_companion.cli import main
-from pbvs_companion.fc.testpeer import AutopilotPeer
 from pbvs_companion.model.atmosphere import GRAVITY_M_S2
+from pbvs_companion.sim.fc_peer import AutopilotPeer
 from pbvs_companion.sim.runner import SimOptions, simulate
 from pbvs_companion.sim.scenario import load_scenario, with_overrides
 from pbvs_companion.sim.vehicle import VehicleTruth

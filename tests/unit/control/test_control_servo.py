@@ -13,9 +13,9 @@ from pbvs_companion.control.servo import (
     paper_j_wc,
     translational_image_motion,
 )
-from pbvs_companion.control.testing import DEFAULT_INTRINSICS, flyby, pointing_joints, step_response, true_pixel
 from pbvs_companion.messages import JointAngles
 from pbvs_companion.model.rotation import camera_in_body
+from pbvs_companion.sim.servo_runs import DEFAULT_INTRINSICS, flyby, pointing_joints, step_response, true_pixel
 
 K = DEFAULT_INTRINSICS
 

@@ -15,13 +15,13 @@ from pbvs_companion.config import parse_config
 from pbvs_companion.daemon.app import Daemon, intrinsics_from_config, site_declination_rad
 from pbvs_companion.daemon.pipeline import EstimationPipeline, FixResult
 from pbvs_companion.errors import ConfigError, InputError
-from pbvs_companion.estimation.testing import BaroSimConfig, BaroSimulator, ImuSimConfig, ImuSimulator
 from pbvs_companion.messages import Detection, GnssReport, VehicleVelocity
 from pbvs_companion.model.camera import project_point
 from pbvs_companion.model.declination import magnetic_field_ned_ut
 from pbvs_companion.model.geodesy import offset_ne_to_geodetic
 from pbvs_companion.model.rotation import camera_to_ned
 from pbvs_companion.replay import _interp, ignored_keys, replay_config
+from pbvs_companion.sim.fixtures import BaroSimConfig, BaroSimulator, ImuSimConfig, ImuSimulator
 
 LAT, LON, ALT = 26.054807, 119.198058, 10.0
 DATE = dt.date(2026, 1, 1)

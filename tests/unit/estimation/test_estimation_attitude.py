@@ -22,16 +22,16 @@ from pbvs_companion.estimation.attitude import (
     make_attitude_estimator,
     rotation_disagreement_rad,
 )
-from pbvs_companion.estimation.testing import (
+from pbvs_companion.messages import JointAngles, VehicleAttitude
+from pbvs_companion.model.declination import declination_rad, magnetic_field_ned_ut
+from pbvs_companion.model.rotation import body_to_ned, camera_angles, camera_in_body, camera_to_ned, wrap_pi
+from pbvs_companion.sim.fixtures import (
     ImuSimConfig,
     ImuSimulator,
     attitude_errors,
     attitude_scenario,
     soft_iron_calibration,
 )
-from pbvs_companion.messages import JointAngles, VehicleAttitude
-from pbvs_companion.model.declination import declination_rad, magnetic_field_ned_ut
-from pbvs_companion.model.rotation import body_to_ned, camera_angles, camera_in_body, camera_to_ned, wrap_pi
 
 LAT, LON = 26.054807, 119.198058
 DATE = dt.date(2026, 1, 1)

@@ -10,14 +10,14 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from pbvs_companion.config.estimation import HeightConfig
-from pbvs_companion.control.testing import DEFAULT_INTRINSICS, pointing_joints, true_pixel
 from pbvs_companion.estimation.attitude import AttitudeHistory
 from pbvs_companion.estimation.fix import compute_fix
 from pbvs_companion.estimation.height import HeightEstimator
-from pbvs_companion.estimation.testing import BaroSimConfig, BaroSimulator, height_outage_run
 from pbvs_companion.messages import Detection, HeightEstimate
 from pbvs_companion.model.geodesy import local_ne_m
 from pbvs_companion.model.rotation import camera_in_body
+from pbvs_companion.sim.fixtures import BaroSimConfig, BaroSimulator, height_outage_run
+from pbvs_companion.sim.servo_runs import DEFAULT_INTRINSICS, pointing_joints, true_pixel
 
 LANDMARK = (26.054807, 119.198058, 10.0)
 

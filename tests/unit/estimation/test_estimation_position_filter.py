@@ -12,9 +12,9 @@ from hypothesis import strategies as st
 from pbvs_companion.config.estimation import FilterConfig
 from pbvs_companion.estimation.chi2 import chi2_cdf, chi2_ppf
 from pbvs_companion.estimation.position_filter import Outcome, PositionFilter
-from pbvs_companion.estimation.testing import position_filter_monte_carlo
 from pbvs_companion.messages import Fix
 from pbvs_companion.model.geodesy import local_ne_m, offset_ne_to_geodetic
+from pbvs_companion.sim.fixtures import position_filter_monte_carlo
 
 REF = (26.054807, 119.198058, 10.0)
 

@@ -1,14 +1,10 @@
 from __future__ import annotations
 
-import subprocess
-import sys
-
 import pytest
 from pydantic import ValidationError
 
 from pbvs_companion.config.fc import FcConfig
 from pbvs_companion.errors import InputError
-from pbvs_companion.fc.testpeer import GnssPoint, profile_from_dict
 from pbvs_companion.fc.transport import Endpoint, parse_endpoint
 
 
@@ -33,23 +29,3 @@ def test_bad_endpoint(text):
         parse_endpoint(text)
     with pytest.raises(ValidationError):
         FcConfig(endpoint=text)
-
-
-def test_profile_from_dict_sorts_and_rejects_garbage():
-    p = profile_from_dict({"points": [{"t_s": 5, "hdop": 12}, {"t_s": 0}], "hdop_noise": 0.5})
-    assert p.points[0] == GnssPoint(0)
-    assert p.at(6.0).hdop == 12
-    with pytest.raises(InputError):
-        profile_from_dict({"points": [{"t_s": 0, "bogus": 1}]})
-
-
-def test_fc_peer_cli_bad_input_is_one_line_exit_2(tmp_path):
-    bad = tmp_path / "p.json"
-    bad.write_text("{not json")
-    proc = subprocess.run(
-        [sys.executable, "-m", "pbvs_companion.cli.fc_peer", "--listen", "udp:127.0.0.1:0", "--profile", str(bad)],
-        capture_output=True, text=True, timeout=30, check=False,
-    )  # fmt: skip
-    assert proc.returncode == 2
-    assert proc.stderr.count("\n") == 1
-    assert "cannot read GNSS profile" in proc.stderr

@@ -10,8 +10,8 @@ from vision_helpers import look_at
 
 from pbvs_companion import cli
 from pbvs_companion.model.rotation import camera_to_ned
+from pbvs_companion.sim.render import ArucoLandmark, ChessboardLandmark, Scene, render_frame
 from pbvs_companion.vision.camera import PinholeCamera, load_calibration
-from pbvs_companion.vision.render import ArucoLandmark, ChessboardLandmark, Scene, render_frame
 
 
 @pytest.fixture

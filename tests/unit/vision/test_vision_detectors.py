@@ -13,12 +13,12 @@ from hypothesis import strategies as st
 from vision_helpers import CAMERA, center_error_px, look_at
 
 from pbvs_companion.model.rotation import camera_to_ned
+from pbvs_companion.sim.render import ArucoLandmark, ChessboardLandmark, Scene
 from pbvs_companion.vision import make_detector
 from pbvs_companion.vision.camera import PinholeCamera
 from pbvs_companion.vision.detector import Roi
 from pbvs_companion.vision.lattice import outer_corners
 from pbvs_companion.vision.pose import landmark_range
-from pbvs_companion.vision.render import ArucoLandmark, ChessboardLandmark, Scene
 
 ARUCO = Scene(landmarks=(ArucoLandmark(7, 0.8, yaw_rad=0.4),), ground_seed=21)
 BOARD = Scene(landmarks=(ChessboardLandmark(9, 7, 0.2, yaw_rad=-0.3),), ground_seed=22)

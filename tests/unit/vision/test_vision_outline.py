@@ -6,10 +6,10 @@ import numpy as np
 import pytest
 from vision_helpers import look_at
 
+from pbvs_companion.sim.render import ArucoLandmark, Scene
 from pbvs_companion.vision.aruco import ArucoDetector
 from pbvs_companion.vision.detector import Roi
 from pbvs_companion.vision.outline import refine_outline
-from pbvs_companion.vision.render import ArucoLandmark, Scene
 
 MARKER = Scene(landmarks=(ArucoLandmark(0, 1.0, yaw_rad=0.3),), ground_seed=31)
 # (tilt, azimuth, roll, distance, offset): the paper-sim geometry, 12-20 m at 40-60 deg of tilt.

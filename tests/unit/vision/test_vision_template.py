@@ -11,8 +11,8 @@ from hypothesis import strategies as st
 from vision_helpers import CAMERA
 
 from pbvs_companion.model.rotation import camera_to_ned
+from pbvs_companion.sim.render import ChessboardLandmark, Scene, render_frame
 from pbvs_companion.vision.chessboard import ChessboardDetector
-from pbvs_companion.vision.render import ChessboardLandmark, Scene, render_frame
 from pbvs_companion.vision.template import TEMPLATE_SUFFIX, FrameMotion, TemplateMatcher, rotation_homography
 from pbvs_companion.vision.tracker import Tracker, TrackState
 

@@ -4,9 +4,9 @@ import pytest
 from vision_helpers import CAMERA, look_at
 
 from pbvs_companion.messages import Detection
+from pbvs_companion.sim.render import ArucoLandmark, Scene
 from pbvs_companion.vision import make_detector
 from pbvs_companion.vision.detector import Roi
-from pbvs_companion.vision.render import ArucoLandmark, Scene
 from pbvs_companion.vision.tracker import Tracker, TrackState, rotation_pixel_shift
 
 W, H = 1920, 1080

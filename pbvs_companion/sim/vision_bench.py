@@ -18,9 +18,16 @@ import cv2
 import numpy as np
 
 from pbvs_companion.model.rotation import camera_to_ned, rot_x, rot_y
+from pbvs_companion.sim.render import (
+    PAPER_CAMERA,
+    ArucoLandmark,
+    ChessboardLandmark,
+    RenderedFrame,
+    Scene,
+    render_frame,
+)
 from pbvs_companion.vision.camera import PinholeCamera
 from pbvs_companion.vision.detector import Detector
-from pbvs_companion.vision.render import ArucoLandmark, ChessboardLandmark, RenderedFrame, Scene, render_frame
 from pbvs_companion.vision.tracker import Tracker
 
 FRAME_RATE_HZ = 30.0
@@ -156,7 +163,7 @@ def run_bench(
 ) -> dict[str, object]:
     """Run the benchmark; returns the JSON document (see the issue for its keys)."""
     cv2.setNumThreads(1)
-    camera = camera or PinholeCamera(1920, 1080, 2058.9, 2058.9, 959.5, 539.5)
+    camera = camera or PAPER_CAMERA
     detectors = detectors or default_detectors(budget_ms)
     n_free = max(1, n_frames // 3)
     stats = {name: _Stats([], [], [], []) for name in detectors}

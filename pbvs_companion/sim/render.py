@@ -30,11 +30,16 @@ import numpy as np
 from numpy.typing import NDArray
 
 from pbvs_companion.errors import InputError
+from pbvs_companion.model.rotation import camera_to_ned
+from pbvs_companion.vision.aruco import aruco_dictionary
+from pbvs_companion.vision.blur import motion_blur_kernel
 from pbvs_companion.vision.camera import PinholeCamera
 
 Array = NDArray[np.float64]
 
 SKY_GRAY = 215
+# The paper's camera (1920x1080, HFOV 50 deg, no distortion): the vision tests' and benchmark's default.
+PAPER_CAMERA = PinholeCamera(1920, 1080, 2058.9, 2058.9, 959.5, 539.5)
 _NOISE_PAD_PX = 64
 _MAX_LANDMARK_TEXTURE_PX = 4096
 
@@ -123,20 +128,6 @@ class RenderedFrame:
     @property
     def visible(self) -> bool:
         return bool(self.truths) and self.truths[0].visible
-
-
-def aruco_dictionary(name: str) -> cv2.aruco.Dictionary:
-    """A predefined dictionary by its short name (``4X4_50``, ``APRILTAG_36h11``...)."""
-    key = name.upper().removeprefix("DICT_")
-    attr = getattr(cv2.aruco, f"DICT_{key}", None)
-    if attr is None:
-        raise InputError(f"unknown ArUco dictionary {name!r}")
-    return _dictionary(int(attr))
-
-
-@functools.lru_cache(maxsize=16)
-def _dictionary(code: int) -> cv2.aruco.Dictionary:
-    return cv2.aruco.getPredefinedDictionary(code)
 
 
 def plane_to_image_homography(camera: PinholeCamera, R_nc: Array, camera_pos_ned_m: Array) -> Array:
@@ -306,27 +297,6 @@ def _unit_noise(height_px: int, width_px: int) -> NDArray[np.float32]:
 @functools.lru_cache(maxsize=8)
 def _scaled_noise(height_px: int, width_px: int, sigma_milli: int) -> NDArray[np.int16]:
     return np.round(_unit_noise(height_px, width_px) * (sigma_milli / 1000.0)).astype(np.int16)
-
-
-def motion_blur_kernel(motion_px: tuple[float, float]) -> NDArray[np.float32] | None:
-    """A unit-sum linear kernel along the pixel motion ``(du, dv)`` over the exposure, centred."""
-    du, dv = float(motion_px[0]), float(motion_px[1])
-    length = math.hypot(du, dv)
-    if length < 0.5:
-        return None
-    half = math.ceil(max(abs(du), abs(dv)) / 2.0) + 1
-    size = 2 * half + 1
-    k = np.zeros((size, size), np.float32)
-    n = max(2, math.ceil(length * 4))
-    for t in np.linspace(-0.5, 0.5, n):
-        x, y = half + t * du, half + t * dv
-        x0, y0 = math.floor(x), math.floor(y)
-        fx, fy = x - x0, y - y0
-        k[y0, x0] += (1 - fx) * (1 - fy)
-        k[y0, x0 + 1] += fx * (1 - fy)
-        k[y0 + 1, x0] += (1 - fx) * fy
-        k[y0 + 1, x0 + 1] += fx * fy
-    return k / k.sum()
 
 
 # Around each landmark the smear is the exact line kernel; this far beyond its outline (and at
@@ -507,3 +477,35 @@ def render_frame(
             )
         )
     return RenderedFrame(gray=gray, truths=tuple(truths))
+
+
+def look_at(
+    scene: Scene,
+    *,
+    tilt_deg: float = 0.0,
+    azimuth_deg: float = 0.0,
+    roll_deg: float = 0.0,
+    distance_m: float = 10.0,
+    target_ne: tuple[float, float] = (0.0, 0.0),
+    offset_px: tuple[float, float] = (0.0, 0.0),
+    camera: PinholeCamera = PAPER_CAMERA,
+    blur_motion_px: tuple[float, float] = (0.0, 0.0),
+    noise_sigma: float = 0.0,
+    seed: int = 0,
+) -> RenderedFrame:
+    """Render with the optical axis on ``target_ne`` from ``distance_m``, then turned so the target
+    lands ``offset_px`` from the principal point."""
+    R = camera_to_ned(math.radians(roll_deg), math.radians(tilt_deg), math.radians(azimuth_deg))
+    target = np.array([target_ne[0], target_ne[1], 0.0])
+    pos = target - distance_m * R[:, 2]
+    # Turn the camera about its own axes so that the target moves by offset_px in the image.
+    ax = math.atan2(offset_px[0], camera.fx_px)
+    ay = math.atan2(offset_px[1], camera.fy_px)
+    c, s = math.cos(-ax), math.sin(-ax)
+    Ry = np.array([[c, 0, s], [0, 1, 0], [-s, 0, c]])
+    c, s = math.cos(ay), math.sin(ay)
+    Rx = np.array([[1, 0, 0], [0, c, -s], [0, s, c]])
+    R = R @ Ry @ Rx
+    return render_frame(
+        scene, camera, R, pos, np.random.default_rng(seed), blur_motion_px=blur_motion_px, noise_sigma=noise_sigma
+    )

@@ -29,7 +29,7 @@ from pbvs_companion.errors import InputError, LinkError
 from pbvs_companion.fc.codec import MavCodec, mavlink2, signing_timestamp
 from pbvs_companion.fc.encoders import GeoOrigin, deg_e7, offset_position
 
-log = logging.getLogger("pbvs_companion.fc.testpeer")
+log = logging.getLogger(__name__)
 
 NS_PER_S = 1_000_000_000
 TICK_S = 0.01

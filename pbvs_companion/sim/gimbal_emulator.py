@@ -39,7 +39,10 @@ from pbvs_companion.gimbal.protocol import (
     WireJoints,
     WireStatus,
 )
-from pbvs_companion.gimbal.sensors import (
+from pbvs_companion.messages import AngleCommand, RateCommand
+from pbvs_companion.model.atmosphere import altitude_pressure_pa
+from pbvs_companion.model.rotation import wrap_pi
+from pbvs_companion.sim.gimbal_sensors import (
     BodyTruth,
     SensorErrors,
     SensorModel,
@@ -47,9 +50,6 @@ from pbvs_companion.gimbal.sensors import (
     camera_kinematics,
     gyro_bias_rad_s,
 )
-from pbvs_companion.messages import AngleCommand, RateCommand
-from pbvs_companion.model.atmosphere import altitude_pressure_pa
-from pbvs_companion.model.rotation import wrap_pi
 
 _LOG = logging.getLogger(__name__)
 

@@ -4,20 +4,21 @@ import math
 
 import numpy as np
 import pytest
-from vision_helpers import CAMERA, look_at
 
 from pbvs_companion.errors import InputError
 from pbvs_companion.model.rotation import camera_to_ned
-from pbvs_companion.vision.camera import PinholeCamera
-from pbvs_companion.vision.detector import diagonal_center
-from pbvs_companion.vision.render import (
+from pbvs_companion.sim.render import PAPER_CAMERA as CAMERA
+from pbvs_companion.sim.render import (
     SKY_GRAY,
     ArucoLandmark,
     ChessboardLandmark,
     Scene,
-    motion_blur_kernel,
+    look_at,
     render_frame,
 )
+from pbvs_companion.vision.blur import motion_blur_kernel
+from pbvs_companion.vision.camera import PinholeCamera
+from pbvs_companion.vision.detector import diagonal_center
 
 SCENE = Scene(landmarks=(ArucoLandmark(3, 1.0),), ground_seed=11)
 

@@ -14,12 +14,12 @@ from hypothesis import strategies as st
 from pbvs_companion.config.gimbal import GimbalEmulatorConfig
 from pbvs_companion.gimbal import protocol as p
 from pbvs_companion.gimbal.dynamics import GimbalDynamics
-from pbvs_companion.gimbal.emulator import EmulatorCore, default_truth
-from pbvs_companion.gimbal.sensors import BodyState, SensorErrors, SensorModel, StaticMount, camera_kinematics
 from pbvs_companion.messages import AngleCommand, RateCommand
 from pbvs_companion.model.atmosphere import altitude_pressure_pa
 from pbvs_companion.model.declination import magnetic_field_ned_ut
 from pbvs_companion.model.rotation import body_to_ned, camera_in_body, skew
+from pbvs_companion.sim.gimbal_emulator import EmulatorCore, default_truth
+from pbvs_companion.sim.gimbal_sensors import BodyState, SensorErrors, SensorModel, StaticMount, camera_kinematics
 
 G = 9.80665
 DATE = dt.date(2026, 6, 1)
