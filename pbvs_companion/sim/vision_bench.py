@@ -1,9 +1,6 @@
-"""The vision benchmark: rendered 1920x1080 frames along a flight path, every detector through the tracker.
+"""The vision benchmark (``pbvs-companion bench``): every detector through its tracker on rendered frames.
 
-Frames with the landmark follow a path where the camera orbits the landmark at 5-12 m height
-and 0-60 deg tilt while the gimbal wobbles (up to ~17 px/frame of image motion, ~7 px of blur)
-and sensor noise; frames without a landmark fly the same path over a landmark-free ground with the
-same clutter statistics. Each detector runs through its own :class:`Tracker` on one thread.
+The flight path and the landmark-free frames: docs/vision.md.
 """
 
 from __future__ import annotations
@@ -16,6 +13,7 @@ from dataclasses import dataclass
 
 import cv2
 import numpy as np
+from numpy.typing import NDArray
 
 from pbvs_companion.model.rotation import camera_to_ned, rot_x, rot_y
 from pbvs_companion.sim.render import (
@@ -28,7 +26,7 @@ from pbvs_companion.sim.render import (
 )
 from pbvs_companion.vision.camera import PinholeCamera
 from pbvs_companion.vision.detector import Detector
-from pbvs_companion.vision.tracker import Tracker
+from pbvs_companion.vision.tracker import Tracker, TrackResult
 
 FRAME_RATE_HZ = 30.0
 MATCH_TOL_PX = 3.0  # a detection farther than this from the truth is a wrong detection
@@ -180,50 +178,21 @@ def run_bench(
         if progress:
             progress(f"scene with {type(scene.landmarks[0]).__name__}: {n_frames} frames for {', '.join(names)}")
         for i, (pose, frame) in enumerate(render_path(scene, camera, n_frames, seed)):
-            truth = frame.truths[0]
             for n in names:
-                st = stats[n]
-                tr = trackers[n]
-                t0 = time.perf_counter_ns()
-                result = tr.update(frame.gray, pose.t_ns)
-                ms = (time.perf_counter_ns() - t0) / 1e6
-                st.frame_ms.append(ms)
-                (st.acquire_ms if result.acquiring else st.track_ms).append(ms)
-                st.skipped += int(result.skipped)
-                if not truth.visible:
-                    continue
-                st.landmark_frames += 1
-                if result.primary is not None:
-                    err = math.hypot(
-                        result.primary.center_px[0] - truth.center_px[0],
-                        result.primary.center_px[1] - truth.center_px[1],
-                    )
-                    id_ok = truth.marker_id is None or result.primary.marker_id == truth.marker_id
-                    if err <= MATCH_TOL_PX and id_ok:
-                        st.hits += 1
-                        st.center_err_px.append(err)
-                    else:
-                        st.wrong += 1
-                if i % ACQUIRE_SAMPLE_EVERY == 0:
+                _score_landmark_frame(stats[n], trackers[n], frame, pose.t_ns)
+                if i % ACQUIRE_SAMPLE_EVERY == 0 and frame.truths[0].visible:
                     cold[n].reset()
-                    t0 = time.perf_counter_ns()
-                    cold[n].update(frame.gray, pose.t_ns)
-                    ms = (time.perf_counter_ns() - t0) / 1e6
-                    st.acquire_ms.append(ms)
+                    stats[n].acquire_ms.append(_timed_update(cold[n], frame.gray, pose.t_ns)[1])
         free_scene = Scene(landmarks=(), ground_seed=scene.ground_seed + 100)
         trackers = {n: tracker_for(detectors[n][0]) for n in names}
         if progress:
             progress(f"landmark-free ground: {n_free} frames for {', '.join(names)}")
         for pose, frame in render_path(free_scene, camera, n_free, seed + 1):
             for n in names:
-                st = stats[n]
-                tr = trackers[n]
-                t0 = time.perf_counter_ns()
-                result = tr.update(frame.gray, pose.t_ns)
-                ms = (time.perf_counter_ns() - t0) / 1e6
-                (st.acquire_ms if result.acquiring else st.track_ms).append(ms)
-                st.free_frames += 1
-                st.false_frames += int(bool(result.detections))
+                result, ms = _timed_update(trackers[n], frame.gray, pose.t_ns)
+                (stats[n].acquire_ms if result.acquiring else stats[n].track_ms).append(ms)
+                stats[n].free_frames += 1
+                stats[n].false_frames += int(bool(result.detections))
     return {
         "resolution": [camera.width_px, camera.height_px],
         "threads": 1,
@@ -238,6 +207,33 @@ def run_bench(
         },
         "detectors": {name: st.summary() for name, st in stats.items()},
     }
+
+
+def _timed_update(tracker: Tracker, gray: NDArray[np.uint8], t_ns: int) -> tuple[TrackResult, float]:
+    """The tracker's result for one frame and the milliseconds it took."""
+    t0 = time.perf_counter_ns()
+    result = tracker.update(gray, t_ns)
+    return result, (time.perf_counter_ns() - t0) / 1e6
+
+
+def _score_landmark_frame(st: _Stats, tracker: Tracker, frame: RenderedFrame, t_ns: int) -> None:
+    """Time one frame with the landmark and count a hit (within MATCH_TOL_PX, right id) or a wrong one."""
+    result, ms = _timed_update(tracker, frame.gray, t_ns)
+    st.frame_ms.append(ms)
+    (st.acquire_ms if result.acquiring else st.track_ms).append(ms)
+    st.skipped += int(result.skipped)
+    truth = frame.truths[0]
+    if not truth.visible:
+        return
+    st.landmark_frames += 1
+    if result.primary is None:
+        return
+    err = math.hypot(result.primary.center_px[0] - truth.center_px[0], result.primary.center_px[1] - truth.center_px[1])
+    if err <= MATCH_TOL_PX and (truth.marker_id is None or result.primary.marker_id == truth.marker_id):
+        st.hits += 1
+        st.center_err_px.append(err)
+    else:
+        st.wrong += 1
 
 
 def _cpu_count() -> int:
