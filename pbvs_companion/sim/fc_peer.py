@@ -1,12 +1,6 @@
-"""An autopilot test double: speaks MAVLink 2 as ArduPilot or PX4 over loopback UDP or TCP.
+"""The autopilot test double: MAVLink 2 as ArduPilot or PX4 over loopback UDP or TCP.
 
-It sends HEARTBEAT, GPS_RAW_INT (from a scripted fix/HDOP/h_acc profile against time), SYSTEM_TIME,
-ATTITUDE, GLOBAL_POSITION_INT, HOME_POSITION, EKF_STATUS_REPORT and (optionally) GPS_GLOBAL_ORIGIN;
-on request (SET_MESSAGE_INTERVAL) also SITL's truth, SIMSTATE and SIM_STATE, from its truth;
-honours SET_MESSAGE_INTERVAL; answers COMMAND_LONG/COMMAND_INT with COMMAND_ACK, PARAM_SET with
-PARAM_VALUE, PARAM_REQUEST_READ with PARAM_VALUE for a known name (silence for an unknown one, as
-ArduPilot) and SET_GPS_GLOBAL_ORIGIN by adopting the origin; records everything it receives,
-decoded, with host monotonic receive times. It is a test double, not a replacement for SITL.
+What it sends, answers and records: docs/simulator.md, "Emulators". A test double, not SITL.
 """
 
 from __future__ import annotations

@@ -1,24 +1,25 @@
-"""A pure IMU/magnetometer/barometer simulator for the estimator tests and the simulator issue.
+"""Deterministic sensor and trajectory fixtures for the estimator tests and tools/estimation_targets.py.
 
-A camera attitude trajectory ``R_nc(t)`` and a vehicle acceleration ``a_n(t)`` become what the
-gimbal's sensors would report in the camera frame: specific force (+g along the up axis at
-rest), gyro rate with bias and noise, and the raw magnetic field through a hard/soft-iron model.
-Everything is deterministic for a given seed.
+IMU and barometer samples from a camera trajectory, the AHRS scenario, the position filter's Monte
+Carlo and the height outage run: docs/simulator.md, "Emulators".
 """
 
 from __future__ import annotations
 
+import datetime
 import math
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
 
 from pbvs_companion.config.estimation import HeightConfig
-from pbvs_companion.messages import BaroSample, ImuSample
-from pbvs_companion.model.atmosphere import GRAVITY_M_S2, altitude_pressure_pa
+from pbvs_companion.messages import BaroSample, Fix, ImuSample
+from pbvs_companion.model.atmosphere import altitude_pressure_pa
 from pbvs_companion.model.rotation import camera_to_ned
+from pbvs_companion.sim.gimbal_sensors import SensorErrors, SensorModel
+from pbvs_companion.sim.noise import band_noise, evaluate_together
 
 AttitudeFn = Callable[[float], NDArray[np.float64]]
 VectorFn = Callable[[float], NDArray[np.float64]]
@@ -35,33 +36,6 @@ def rotation_log(R: NDArray[np.float64]) -> NDArray[np.float64]:
     if angle < 1e-9:
         return 0.5 * w
     return angle / (2.0 * math.sin(angle)) * w
-
-
-@dataclass(slots=True)
-class BandNoise:
-    """Deterministic band-limited noise: a sum of sinusoids with random frequencies and phases.
-
-    Each of the three axes has RMS ``rms_per_axis`` (the vector RMS is ``sqrt(3)`` times that).
-    """
-
-    rms_per_axis: float
-    low_hz: float
-    high_hz: float
-    seed: int = 0
-    tones: int = 40
-    _freq_hz: NDArray[np.float64] = field(init=False)
-    _phase_rad: NDArray[np.float64] = field(init=False)
-    _amp: float = field(init=False)
-
-    def __post_init__(self) -> None:
-        rng = np.random.default_rng(self.seed)
-        self._freq_hz = rng.uniform(self.low_hz, self.high_hz, size=(3, self.tones))
-        self._phase_rad = rng.uniform(0.0, 2.0 * math.pi, size=(3, self.tones))
-        # Each sinusoid has mean square amp^2/2.
-        self._amp = self.rms_per_axis * math.sqrt(2.0 / self.tones)
-
-    def __call__(self, t_s: float) -> NDArray[np.float64]:
-        return self._amp * np.sin(2.0 * math.pi * self._freq_hz * t_s + self._phase_rad).sum(axis=1)
 
 
 @dataclass(slots=True)
@@ -93,10 +67,19 @@ class ImuSimulator:
         self.config = config
         self._attitude = attitude
         self._accel_ned = accel_ned or (lambda _t: np.zeros(3))
-        self._rng = np.random.default_rng(config.seed)
-        self._vibration = BandNoise(config.vibration_rms_m_s2, *config.vibration_band_hz, seed=config.seed + 1)
-        self._soft_inv = np.linalg.inv(np.asarray(config.mag_soft_iron, dtype=float))
+        same_names = ("accel_noise_m_s2", "gyro_noise_rad_s", "gyro_bias_rad_s", "mag_noise_ut")
+        errors = SensorErrors(
+            **{name: getattr(config, name) for name in same_names},
+            hard_iron_ut=config.mag_hard_iron_ut,
+            soft_iron=config.mag_soft_iron,
+        )
+        # The field is given, not looked up, so the model's WMM date is never read.
+        self._sensors = SensorModel(errors, datetime.date(2026, 1, 1), np.random.default_rng(config.seed))
         self._field_n = np.asarray(config.mag_field_ned_ut, dtype=float)
+        vibration_rng = np.random.default_rng(config.seed + 1)
+        self._vibration = band_noise(
+            vibration_rng, config.vibration_rms_m_s2, config.vibration_band_hz, 3, 40, stratified=False
+        )
 
     def true_rate_rad_s(self, t_s: float, h_s: float = 1e-4) -> NDArray[np.float64]:
         """Angular rate of the camera frame in the camera frame (central difference of R_nc)."""
@@ -106,16 +89,11 @@ class ImuSimulator:
 
     def sample(self, t_s: float) -> ImuSample:
         """The ImuSample at ``t_s`` (its t_ns is ``t_s`` in ns)."""
-        cfg = self.config
         R_nc = self._attitude(t_s)
-        gravity_n = np.array([0.0, 0.0, GRAVITY_M_S2])
-        specific_force_c = R_nc.T @ (self._accel_ned(t_s) - gravity_n)
-        accel = specific_force_c + self._vibration(t_s) + self._rng.normal(0.0, cfg.accel_noise_m_s2, 3)
-        gyro = (
-            self.true_rate_rad_s(t_s) + np.asarray(cfg.gyro_bias_rad_s) + self._rng.normal(0.0, cfg.gyro_noise_rad_s, 3)
+        accel, gyro, mag = self._sensors.camera_imu(
+            R_nc, self.true_rate_rad_s(t_s), self._accel_ned(t_s), self._field_n
         )
-        mag_c = R_nc.T @ self._field_n
-        mag = self._soft_inv @ mag_c + np.asarray(cfg.mag_hard_iron_ut) + self._rng.normal(0.0, cfg.mag_noise_ut, 3)
+        accel = accel + self._vibration(t_s)
         return ImuSample(
             t_ns=round(t_s * 1e9),
             accel_m_s2=tuple(float(a) for a in accel),
@@ -255,25 +233,28 @@ class AttitudeErrors:
     samples: int
 
 
+# The AHRS scenario's sensor errors: the worst case of "up to 0.5 deg/s" of gyro bias, and a
+# hard- and soft-iron error the estimator must be configured to remove.
+_SCENARIO_GYRO_BIAS_DEG_S = 0.5
+_SCENARIO_HARD_IRON_UT = (12.0, -7.0, 4.0)
+_SCENARIO_SOFT_IRON = ((1.05, 0.02, 0.0), (0.02, 0.97, -0.01), (0.0, -0.01, 1.01))
+_SCENARIO_ACCEL_PEAK_M_S2 = 1.0
+
+
 def attitude_scenario(
+    *,
     seed: int = 0,
     rest_s: float = 10.0,
     manoeuvre_s: float = 120.0,
-    rate_hz: float = 200.0,
-    gyro_bias_deg_s: float = 0.5,
     vibration_rms_m_s2: float = 1.5,
-    accel_peak_m_s2: float = 1.0,
     accel_profile: str = "stop_and_go",
-    hard_iron_ut: tuple[float, float, float] = (12.0, -7.0, 4.0),
 ) -> tuple[ImuSimulator, AttitudeFn, float]:
-    """The issue's AHRS scenario: rest, then a manoeuvre; returns (sim, truth, t_end_s).
+    """The AHRS scenario: rest, then a manoeuvre at 200 Hz; returns (sim, truth, t_end_s).
 
     ``accel_profile`` is ``"stop_and_go"`` (:func:`stop_and_go_acceleration`) or ``"sinusoid"``
-    (:func:`horizontal_acceleration`, continuous: the accelerometer is never a gravity reference).
-
-    The gyro bias is ``gyro_bias_deg_s`` on every axis with random signs (the worst case of
-    "up to"), vibration is per axis, and the magnetometer carries a hard- and soft-iron error
-    that the estimator must be configured to remove.
+    (:func:`horizontal_acceleration`, continuous: the accelerometer is never a gravity reference),
+    both peaking at 1 m/s^2. The gyro bias is 0.5 deg/s on every axis with random signs;
+    vibration is per axis.
     """
     rng = np.random.default_rng(seed + 100)
     signs = rng.choice([-1.0, 1.0], size=3)
@@ -282,19 +263,18 @@ def attitude_scenario(
     def truth(t_s: float) -> NDArray[np.float64]:
         return truth_motion(max(t_s, rest_s))
 
-    soft = ((1.05, 0.02, 0.0), (0.02, 0.97, -0.01), (0.0, -0.01, 1.01))
     cfg = ImuSimConfig(
-        rate_hz=rate_hz,
-        gyro_bias_rad_s=tuple(float(s) * math.radians(gyro_bias_deg_s) for s in signs),
+        gyro_bias_rad_s=tuple(float(s) * math.radians(_SCENARIO_GYRO_BIAS_DEG_S) for s in signs),
         vibration_rms_m_s2=vibration_rms_m_s2,
-        mag_hard_iron_ut=hard_iron_ut,
-        mag_soft_iron=soft,
+        mag_hard_iron_ut=_SCENARIO_HARD_IRON_UT,
+        mag_soft_iron=_SCENARIO_SOFT_IRON,
         seed=seed,
     )
+    peak = _SCENARIO_ACCEL_PEAK_M_S2
     if accel_profile == "stop_and_go":
-        accel = stop_and_go_acceleration(accel_peak_m_s2, seed, rest_s=rest_s, end_s=rest_s + manoeuvre_s)
+        accel = stop_and_go_acceleration(peak, seed, rest_s=rest_s, end_s=rest_s + manoeuvre_s)
     else:
-        accel = horizontal_acceleration(accel_peak_m_s2, seed, rest_s=rest_s)
+        accel = horizontal_acceleration(peak, seed, rest_s=rest_s)
     sim = ImuSimulator(cfg, truth, accel)
     return sim, truth, rest_s + manoeuvre_s
 
@@ -344,13 +324,17 @@ class FilterMonteCarlo:
     resets: int
 
 
+# The truth's white-acceleration PSD, which the filter is given (gentler than the flight default).
+_MONTE_CARLO_ACCEL_PSD_M2_S3 = 0.5
+
+
 def position_filter_monte_carlo(
+    *,
     runs: int = 200,
     steps: int = 100,
     rate_hz: float = 10.0,
     outlier_rate: float = 0.05,
     seed: int = 0,
-    accel_psd_m2_s3: float = 0.5,
     error_correlation_s: float = 0.0,
     fix_error_tau_s: float = 0.0,
 ) -> FilterMonteCarlo:
@@ -365,51 +349,29 @@ def position_filter_monte_carlo(
     from pbvs_companion.config.estimation import FilterConfig
     from pbvs_companion.estimation.chi2 import chi2_ppf
     from pbvs_companion.estimation.position_filter import Outcome, PositionFilter
-    from pbvs_companion.messages import Fix
-    from pbvs_companion.model.geodesy import offset_ne_to_geodetic
 
-    ref_lat, ref_lon = 26.054807, 119.198058
     rng = np.random.default_rng(seed)
-    cfg = FilterConfig(accel_psd_m2_s3=accel_psd_m2_s3, error_correlation_s=error_correlation_s)
+    q = _MONTE_CARLO_ACCEL_PSD_M2_S3
+    cfg = FilterConfig(accel_psd_m2_s3=q, error_correlation_s=error_correlation_s)
     dt = 1.0 / rate_hz
-    q = accel_psd_m2_s3
-    Q1 = q * np.array([[dt**3 / 3.0, dt**2 / 2.0], [dt**2 / 2.0, dt]])
-    L = np.linalg.cholesky(Q1)
+    L = np.linalg.cholesky(q * np.array([[dt**3 / 3.0, dt**2 / 2.0], [dt**2 / 2.0, dt]]))
+    keep = math.exp(-dt / fix_error_tau_s) if fix_error_tau_s > 0.0 else 0.0
     nees = np.zeros((runs, steps))
     errors = np.zeros((runs, steps, 2))
     outliers = outliers_rejected = good_rejected = good = resets = 0
     nis_values = []
     for run in range(runs):
-        filt = PositionFilter(cfg, ref_lat, ref_lon, 10.0)
+        filt = PositionFilter(cfg, _MC_REF_LAT_DEG, _MC_REF_LON_DEG, 10.0)
         pos = rng.uniform(-15.0, 15.0, 2)
         vel = rng.normal(0.0, 1.0, 2)
-        keep = math.exp(-dt / fix_error_tau_s) if fix_error_tau_s > 0.0 else 0.0
-        unit_error = rng.normal(size=2)
+        fixes = _MonteCarloFixes(rng, keep)
         for k in range(steps):
             if k > 0:
                 for axis in range(2):
                     w = L @ rng.normal(size=2)
                     pos[axis] += vel[axis] * dt + w[0]
                     vel[axis] += w[1]
-            bearing = rng.uniform(0.0, 2.0 * math.pi)
-            rot = np.array([[math.cos(bearing), -math.sin(bearing)], [math.sin(bearing), math.cos(bearing)]])
-            R = rot @ np.diag([rng.uniform(0.3, 1.0) ** 2, rng.uniform(0.1, 0.4) ** 2]) @ rot.T
-            if keep > 0.0:
-                # Correlated errors: one covariance per run, a Gauss-Markov unit error through it.
-                if k == 0:
-                    R_run = R
-                R = R_run
-                unit_error = keep * unit_error + math.sqrt(1.0 - keep * keep) * rng.normal(size=2)
-            else:
-                unit_error = rng.normal(size=2)
-            z = pos + np.linalg.cholesky(R) @ unit_error
-            is_outlier = k >= 3 and rng.random() < outlier_rate
-            if is_outlier:
-                direction = rng.uniform(0.0, 2.0 * math.pi)
-                z = z + rng.uniform(5.0, 30.0) * np.array([math.cos(direction), math.sin(direction)])
-            lat, lon = offset_ne_to_geodetic(ref_lat, ref_lon, float(z[0]), float(z[1]))
-            t_ns = round((run * 1000.0 + k * dt) * 1e9)
-            fix = Fix(t_ns, 0, lat, lon, 12.0, float(z[0]), float(z[1]), tuple(float(v) for v in R.ravel()), 0.2)
+            fix, is_outlier = fixes.next(pos, k, outlier_rate, round((run * 1000.0 + k * dt) * 1e9))
             outcome = filt.update(fix)
             if outcome is Outcome.RESET:
                 resets += 1
@@ -421,20 +383,18 @@ def position_filter_monte_carlo(
                 good_rejected += outcome is Outcome.REJECTED
                 if outcome in (Outcome.ACCEPTED, Outcome.REJECTED):
                     nis_values.append(filt.last_nis)
-            truth = np.array([pos[0], pos[1], vel[0], vel[1]])
-            nees[run, k] = filt.nees(truth)
+            nees[run, k] = filt.nees(np.array([pos[0], pos[1], vel[0], vel[1]]))
             errors[run, k] = filt.state[:2] - pos
     mean_nees = nees.mean(axis=0)
     dof = 4 * runs
     bounds = (chi2_ppf(0.025, dof) / runs, chi2_ppf(0.975, dof) / runs)
     settled = mean_nees[10:]  # the first second starts from an uninformative velocity prior
-    in_bounds = float(np.mean((settled >= bounds[0]) & (settled <= bounds[1])))
     flat = errors[:, 10:, :].reshape(-1, 2)
     per_run = errors[:, 10:, :].mean(axis=1)
     return FilterMonteCarlo(
         mean_nees=mean_nees,
         nees_bounds=bounds,
-        fraction_in_bounds=in_bounds,
+        fraction_in_bounds=float(np.mean((settled >= bounds[0]) & (settled <= bounds[1]))),
         mean_error_ne_m=flat.mean(axis=0),
         mean_error_sigma_m=per_run.std(axis=0, ddof=1) / math.sqrt(runs),
         outliers=outliers,
@@ -444,6 +404,44 @@ def position_filter_monte_carlo(
         mean_nis=float(np.mean(nis_values)),
         resets=resets,
     )
+
+
+_MC_REF_LAT_DEG, _MC_REF_LON_DEG = 26.054807, 119.198058
+
+
+class _MonteCarloFixes:
+    """One run's fixes: anisotropic covariances, white or Gauss-Markov errors, occasional outliers."""
+
+    def __init__(self, rng: np.random.Generator, keep: float) -> None:
+        self._rng = rng
+        self._keep = keep  # the Gauss-Markov error's per-step correlation; 0 for white errors
+        self._unit_error = rng.normal(size=2)
+        self._run_cov: NDArray[np.float64] | None = None
+
+    def next(self, pos: NDArray[np.float64], k: int, outlier_rate: float, t_ns: int) -> tuple[Fix, bool]:
+        from pbvs_companion.model.geodesy import offset_ne_to_geodetic
+
+        rng = self._rng
+        bearing = rng.uniform(0.0, 2.0 * math.pi)
+        rot = np.array([[math.cos(bearing), -math.sin(bearing)], [math.sin(bearing), math.cos(bearing)]])
+        R = rot @ np.diag([rng.uniform(0.3, 1.0) ** 2, rng.uniform(0.1, 0.4) ** 2]) @ rot.T
+        if self._keep > 0.0:
+            # Correlated errors: one covariance per run, a Gauss-Markov unit error through it.
+            if self._run_cov is None:
+                self._run_cov = R
+            R = self._run_cov
+            keep = self._keep
+            self._unit_error = keep * self._unit_error + math.sqrt(1.0 - keep * keep) * rng.normal(size=2)
+        else:
+            self._unit_error = rng.normal(size=2)
+        z = pos + np.linalg.cholesky(R) @ self._unit_error
+        is_outlier = k >= 3 and rng.random() < outlier_rate
+        if is_outlier:
+            direction = rng.uniform(0.0, 2.0 * math.pi)
+            z = z + rng.uniform(5.0, 30.0) * np.array([math.cos(direction), math.sin(direction)])
+        lat, lon = offset_ne_to_geodetic(_MC_REF_LAT_DEG, _MC_REF_LON_DEG, float(z[0]), float(z[1]))
+        fix = Fix(t_ns, 0, lat, lon, 12.0, float(z[0]), float(z[1]), tuple(float(v) for v in R.ravel()), 0.2)
+        return fix, is_outlier
 
 
 # Normal gravity at the paper's landmark (26.05 N, Somigliana): the height filter adds the
@@ -478,51 +476,52 @@ class HeightRun:
         return float(np.mean(np.abs(self.error_m) <= 2.0 * self.sigma_m))
 
 
-def _band(rng: np.random.Generator, t_s: NDArray[np.float64], rms: float, low_hz: float, high_hz: float, tones: int):
-    """Band-limited noise (sum of sinusoids, vectorised) and its second derivative."""
-    f = rng.uniform(low_hz, high_hz, tones)
-    ph = rng.uniform(0.0, 2.0 * math.pi, tones)
-    amp = rms * math.sqrt(2.0 / tones)
-    arg = 2.0 * math.pi * np.outer(t_s, f) + ph
-    s = np.sin(arg)
-    return amp * s.sum(axis=1), -(amp * s * (2.0 * math.pi * f) ** 2).sum(axis=1)
+def _band(
+    rng: np.random.Generator, t_s: NDArray[np.float64], rms: float, low_hz: float, high_hz: float, tones: int
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """One channel of band-limited noise at the times ``t_s`` and its second derivative."""
+    noise = band_noise(rng, rms, (low_hz, high_hz), 1, tones, stratified=False)
+    value, accel = evaluate_together(t_s, [(noise, 0), (noise, 2)])
+    return value[:, 0], accel[:, 0]
+
+
+# The height outage's fixed sensor errors (docs/estimation.md, "Height").
+_BARO_DRIFT_M_PER_600_S = 0.5
+_PNP_SIGMA_FRACTION = 0.02
+_IMU_RATE_HZ = 200.0
+_ACCEL_BIAS_M_S2 = 0.1
+_TILT_ERROR_RMS_RAD = math.radians(0.3)
+_LANDMARK_ALT_M = 10.0
+_GNSS_S = 60.0
 
 
 def height_outage_run(
+    *,
     outage_s: float = 600.0,
-    drift_m: float = 0.5,
     pnp: bool = True,
-    pnp_sigma_fraction: float = 0.02,
     seed: int = 0,
     baro_noise_m: float = 0.15,
     baro_rate_hz: float = 50.0,
     drift: str = "linear",
     accel: bool = True,
-    imu_rate_hz: float = 200.0,
-    accel_bias_m_s2: float = 0.1,
-    tilt_error_rms_deg: float = 0.3,
     pnp_rate_hz: float = 10.0,
     pnp_scale_error: float = 0.0,
     config: HeightConfig | None = None,
 ) -> HeightRun:
-    """GNSS good for 60 s, then an ``outage_s`` outage; baro drifting ``drift_m`` per 10 min.
+    """GNSS good for 60 s, then an ``outage_s`` outage; baro drifting 0.5 m per 10 min.
 
     Truth: the camera climbs and descends 3-8 m above a landmark at 10 m MSL (90 s period),
     10-15 m away, with a gust response on top (5 cm RMS, 0.05-0.5 Hz, about 0.2 m/s^2 RMS).
     Sensors:
 
     * baro at ``baro_rate_hz``, white ``baro_noise_m``, QNH 500 Pa off standard; ``drift`` is
-      ``"linear"`` (exactly ``drift_m`` per 600 s) or ``"random_walk"`` (``drift_m`` 1-sigma per
-      600 s, as the simulator's paper-field scenario);
+      ``"linear"`` (exactly 0.5 m per 600 s) or ``"random_walk"`` (0.5 m 1-sigma per 600 s, as
+      the simulator's paper-field scenario);
     * GNSS altitude at 5 Hz (white, sigma 1.5 m) before the outage;
-    * PnP range at ``pnp_rate_hz`` with ``pnp_sigma_fraction`` of range (white), times
-      ``1 + pnp_scale_error`` (a focal-length or marker-size error: unobservable, not in sigma);
-    * if ``accel``, the down specific force at ``imu_rate_hz`` as the daemon would form it from the
-      gimbal IMU and the AHRS: local gravity (not the standard value), white noise 0.05 m/s^2 and
-      1.5 m/s^2 RMS 40-120 Hz vibration per axis, a camera-frame bias of ``accel_bias_m_s2`` per
-      axis (random signs) plus a 0.02 m/s^2 / 10 min random walk, projected through the turning
-      gimbal (:func:`manoeuvre_attitude`), and the AHRS tilt error (``tilt_error_rms_deg`` per
-      axis, 0.01-0.2 Hz) acting on 1 m/s^2 stop-and-go horizontal accelerations.
+    * PnP range at ``pnp_rate_hz`` with 2 % of range (white), times ``1 + pnp_scale_error`` (a
+      focal-length or marker-size error: unobservable, not in sigma);
+    * if ``accel``, the down specific force at 200 Hz as the daemon would form it
+      (:func:`_down_specific_force`).
 
     ``config`` defaults to ``HeightConfig(baro_noise_m=baro_noise_m)``.
     """
@@ -530,53 +529,16 @@ def height_outage_run(
     from pbvs_companion.messages import GnssReport
 
     rng = np.random.default_rng(seed)
-    landmark_alt = 10.0
-    est = HeightEstimator(config or HeightConfig(baro_noise_m=baro_noise_m), landmark_alt)
-    baro_rng = np.random.default_rng(seed + 2000)
-    qnh_pa = 101_825.0
-    total = 60.0 + outage_s
-    n_baro = round(total * baro_rate_hz)
-    t_baro = np.arange(n_baro) / baro_rate_hz
-
-    def truth(t: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-        w = 2.0 * math.pi / 90.0
-        wob, wob_acc = _band(np.random.default_rng(seed + 1000), t, 0.05, 0.05, 0.5, 8)
-        return 5.5 + 2.5 * np.sin(w * t) + wob, -2.5 * w * w * np.sin(w * t) + wob_acc
-
-    h_true, _ = truth(t_baro)
-    if drift == "linear":
-        drift_at = drift_m / 600.0 * t_baro
-    else:
-        drift_at = np.cumsum(baro_rng.normal(0.0, drift_m * math.sqrt(1.0 / (baro_rate_hz * 600.0)), n_baro))
-    apparent = landmark_alt + h_true + drift_at + baro_rng.normal(0.0, baro_noise_m, n_baro)
-
+    est = HeightEstimator(config or HeightConfig(baro_noise_m=baro_noise_m), _LANDMARK_ALT_M)
+    total = _GNSS_S + outage_s
+    t_baro = np.arange(round(total * baro_rate_hz)) / baro_rate_hz
+    h_true, _ = _height_truth(seed, t_baro)
+    pressure_pa = _baro_pressures_pa(seed, t_baro, h_true, baro_noise_m, baro_rate_hz, drift)
     # Accelerometer events, merged with the baro ones in time order.
     events: list[tuple[float, int, float]] = []
     if accel:
-        n_imu = round(total * imu_rate_hz)
-        t_imu = np.arange(n_imu) / imu_rate_hz
-        _, a_up = truth(t_imu)
-        imu_rng = np.random.default_rng(seed + 3000)
-        # The camera's down axis in the camera frame as the gimbal turns (20 Hz, interpolated).
-        t_att = np.arange(0.0, total + 0.1, 0.05)
-        attitude = manoeuvre_attitude(seed)
-        down_c = np.array([attitude(float(t))[2, :] for t in t_att])
-        down_c = np.stack([np.interp(t_imu, t_att, down_c[:, i]) for i in range(3)], axis=1)
-        bias_c = accel_bias_m_s2 * imu_rng.choice([-1.0, 1.0], 3)
-        bias_walk = np.cumsum(imu_rng.normal(0.0, 0.02 * math.sqrt(1.0 / (imu_rate_hz * 600.0)), (n_imu, 3)), axis=0)
-        bias_down = ((bias_c + bias_walk) * down_c).sum(axis=1)
-        vib, _ = _band(imu_rng, t_imu, 1.5, 40.0, 120.0, 40)
-        tilt_n, _ = _band(imu_rng, t_imu, math.radians(tilt_error_rms_deg), 0.01, 0.2, 12)
-        tilt_e, _ = _band(imu_rng, t_imu, math.radians(tilt_error_rms_deg), 0.01, 0.2, 12)
-        horiz = stop_and_go_acceleration(1.0, seed, rest_s=0.0, end_s=total)
-        t_h = np.arange(0.0, total + 0.1, 0.02)
-        a_h = np.array([horiz(float(t))[:2] for t in t_h])
-        a_n = np.interp(t_imu, t_h, a_h[:, 0])
-        a_e = np.interp(t_imu, t_h, a_h[:, 1])
-        # (I + [d]x) f for a small attitude error d: first order in the horizontal acceleration,
-        # second order in gravity.
-        leak = tilt_n * a_e - tilt_e * a_n + LOCAL_GRAVITY_M_S2 * (tilt_n**2 + tilt_e**2) / 2.0
-        f_down = -a_up - LOCAL_GRAVITY_M_S2 + imu_rng.normal(0.0, 0.05, n_imu) + vib + bias_down + leak
+        t_imu = np.arange(round(total * _IMU_RATE_HZ)) / _IMU_RATE_HZ
+        f_down = _down_specific_force(seed, t_imu, total)
         events.extend((float(t), 0, float(f)) for t, f in zip(t_imu, f_down, strict=True))
     events.extend((float(t), 1, float(k)) for k, t in enumerate(t_baro))
     events.sort(key=lambda e: (e[0], e[1]))
@@ -592,21 +554,17 @@ def height_outage_run(
             est.update_vertical_accel(t_ns, value)
             continue
         k = int(value)
-        est.update_baro(BaroSample(t_ns, altitude_pressure_pa(float(apparent[k]), qnh_pa), 20.0))
+        est.update_baro(BaroSample(t_ns, float(pressure_pa[k]), 20.0))
         h = float(h_true[k])
-        if t < 60.0 and k % gnss_every == 0:
-            alt = landmark_alt + h + rng.normal(0.0, 1.5)
+        if t < _GNSS_S and k % gnss_every == 0:
+            alt = _LANDMARK_ALT_M + h + rng.normal(0.0, 1.5)
             est.update_gnss(GnssReport(t_ns, 3, 0.9, 1.0, 12, 26.0, 119.0, alt))
         if pnp and k % pnp_every == 0 and t > 1.0:
             ground = 12.5 + 2.5 * math.sin(2 * math.pi * t / 140.0)
             rng_m = math.hypot(h, ground)
-            est.update_pnp_range(
-                t_ns,
-                rng_m * (1.0 + pnp_scale_error) * (1.0 + rng.normal(0.0, pnp_sigma_fraction)),
-                pnp_sigma_fraction * rng_m,
-                h / rng_m,
-            )
-        if t >= 60.0:
+            noisy_m = rng_m * (1.0 + pnp_scale_error) * (1.0 + rng.normal(0.0, _PNP_SIGMA_FRACTION))
+            est.update_pnp_range(t_ns, noisy_m, _PNP_SIGMA_FRACTION * rng_m, h / rng_m)
+        if t >= _GNSS_S:
             out = est.estimate(t_ns)
             assert out is not None
             times.append(t)
@@ -615,14 +573,58 @@ def height_outage_run(
     return HeightRun(np.asarray(times), np.asarray(errors), np.asarray(sigmas))
 
 
-def height_outage_scenario(
-    outage_s: float = 600.0,
-    drift_m: float = 0.5,
-    pnp: bool = True,
-    pnp_sigma_fraction: float = 0.02,
-    seed: int = 0,
-    **kwargs: object,
-) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """:func:`height_outage_run` as ``(t_s, error_m)`` over the outage."""
-    run = height_outage_run(outage_s, drift_m, pnp, pnp_sigma_fraction, seed, **kwargs)  # type: ignore[arg-type]
-    return run.t_s, run.error_m
+def _height_truth(seed: int, t: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """The camera's true height above the landmark and its vertical acceleration at the times ``t``."""
+    w = 2.0 * math.pi / 90.0
+    wob, wob_acc = _band(np.random.default_rng(seed + 1000), t, 0.05, 0.05, 0.5, 8)
+    return 5.5 + 2.5 * np.sin(w * t) + wob, -2.5 * w * w * np.sin(w * t) + wob_acc
+
+
+def _baro_pressures_pa(
+    seed: int, t_baro: NDArray[np.float64], h_true: NDArray[np.float64], noise_m: float, rate_hz: float, drift: str
+) -> NDArray[np.float64]:
+    """The barometer's readings: the true altitude plus drift and white noise, at a QNH 500 Pa off standard."""
+    baro_rng = np.random.default_rng(seed + 2000)
+    n_baro = t_baro.size
+    if drift == "linear":
+        drift_at = _BARO_DRIFT_M_PER_600_S / 600.0 * t_baro
+    else:
+        step_sigma_m = _BARO_DRIFT_M_PER_600_S * math.sqrt(1.0 / (rate_hz * 600.0))
+        drift_at = np.cumsum(baro_rng.normal(0.0, step_sigma_m, n_baro))
+    apparent = _LANDMARK_ALT_M + h_true + drift_at + baro_rng.normal(0.0, noise_m, n_baro)
+    return np.array([altitude_pressure_pa(float(a), 101_825.0) for a in apparent])
+
+
+def _down_specific_force(seed: int, t_imu: NDArray[np.float64], total_s: float) -> NDArray[np.float64]:
+    """The down specific force the daemon forms from the gimbal IMU and the AHRS, at the times ``t_imu``.
+
+    Local gravity (not the standard value), white noise 0.05 m/s^2 and 1.5 m/s^2 RMS 40-120 Hz
+    vibration per axis, a camera-frame bias of 0.1 m/s^2 per axis (random signs) plus a 0.02 m/s^2
+    / 10 min random walk, projected through the turning gimbal (:func:`manoeuvre_attitude`), and
+    the AHRS tilt error (0.3 deg RMS per axis, 0.01-0.2 Hz) acting on 1 m/s^2 stop-and-go
+    horizontal accelerations.
+    """
+    n_imu = t_imu.size
+    _, a_up = _height_truth(seed, t_imu)
+    imu_rng = np.random.default_rng(seed + 3000)
+    # The camera's down axis in the camera frame as the gimbal turns (20 Hz, interpolated).
+    t_att = np.arange(0.0, total_s + 0.1, 0.05)
+    attitude = manoeuvre_attitude(seed)
+    down_c = np.array([attitude(float(t))[2, :] for t in t_att])
+    down_c = np.stack([np.interp(t_imu, t_att, down_c[:, i]) for i in range(3)], axis=1)
+    bias_c = _ACCEL_BIAS_M_S2 * imu_rng.choice([-1.0, 1.0], 3)
+    walk_step_m_s2 = 0.02 * math.sqrt(1.0 / (_IMU_RATE_HZ * 600.0))
+    bias_walk = np.cumsum(imu_rng.normal(0.0, walk_step_m_s2, (n_imu, 3)), axis=0)
+    bias_down = ((bias_c + bias_walk) * down_c).sum(axis=1)
+    vib, _ = _band(imu_rng, t_imu, 1.5, 40.0, 120.0, 40)
+    tilt_n, _ = _band(imu_rng, t_imu, _TILT_ERROR_RMS_RAD, 0.01, 0.2, 12)
+    tilt_e, _ = _band(imu_rng, t_imu, _TILT_ERROR_RMS_RAD, 0.01, 0.2, 12)
+    horiz = stop_and_go_acceleration(1.0, seed, rest_s=0.0, end_s=total_s)
+    t_h = np.arange(0.0, total_s + 0.1, 0.02)
+    a_h = np.array([horiz(float(t))[:2] for t in t_h])
+    a_n = np.interp(t_imu, t_h, a_h[:, 0])
+    a_e = np.interp(t_imu, t_h, a_h[:, 1])
+    # (I + [d]x) f for a small attitude error d: first order in the horizontal acceleration,
+    # second order in gravity.
+    leak = tilt_n * a_e - tilt_e * a_n + LOCAL_GRAVITY_M_S2 * (tilt_n**2 + tilt_e**2) / 2.0
+    return -a_up - LOCAL_GRAVITY_M_S2 + imu_rng.normal(0.0, 0.05, n_imu) + vib + bias_down + leak

@@ -1,9 +1,7 @@
-"""An emulated STM32 gimbal: the plant, the sensors, the MCU clock and the wire protocol.
+"""The emulated STM32 gimbal: plant, sensors, MCU clock and wire protocol (docs/simulator.md, "Emulators").
 
-:class:`EmulatorCore` is the whole device with time passed in (no I/O), so tests and the
-simulator can step it directly. :class:`GimbalEmulator` serves it over a pty (``os.openpty``) or
-a TCP port on 127.0.0.1 in real time. The body truth is pluggable (:class:`BodyTruth`); the
-default is a level, static mount.
+:class:`EmulatorCore` is the device with time passed in (no I/O); :class:`GimbalEmulator` serves it
+over a pty or a 127.0.0.1 TCP port in real time.
 """
 
 from __future__ import annotations

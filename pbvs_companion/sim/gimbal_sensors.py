@@ -1,7 +1,6 @@
-"""Pure sensor model of the gimbal head: camera attitude and rate, IMU, magnetometer, barometer.
+"""The gimbal head's sensors from truth: camera attitude and rate, IMU, magnetometer, barometer.
 
-The MPU6500, LSM303D and MS5611 are rigid with the camera and report in the camera frame (x image
-right, y image down, z optical axis). Shared by the emulator and the simulator.
+Readings are in the camera frame (docs/conventions.md); used by the emulator and the fixtures.
 """
 
 from __future__ import annotations
@@ -19,6 +18,7 @@ from pbvs_companion.model.declination import magnetic_field_ned_ut
 from pbvs_companion.model.rotation import Matrix3, body_to_ned, camera_in_body, rot_y, rot_z
 
 GRAVITY_NED_M_S2 = np.array([0.0, 0.0, GRAVITY_M_S2])
+IDENTITY_3 = ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0))
 
 
 @dataclass(frozen=True, slots=True)
@@ -100,6 +100,11 @@ class SensorErrors:
     hard_iron_ut: tuple[float, float, float] = (0.0, 0.0, 0.0)
     baro_noise_pa: float = 0.0
     temperature_c: float = 35.0
+    # W in the calibration W (m_raw - b): the raw reading is W^-1 m + b.
+    soft_iron: tuple[tuple[float, float, float], ...] = IDENTITY_3
+
+
+ImuReading = tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]
 
 
 class SensorModel:
@@ -109,20 +114,33 @@ class SensorModel:
         self.errors = errors
         self.date = date
         self._rng = rng
+        soft = np.asarray(errors.soft_iron, dtype=float)
+        self._soft_inv = None if np.array_equal(soft, np.eye(3)) else np.linalg.inv(soft)
 
     def field_ned_ut(self, body: BodyState) -> NDArray[np.float64]:
         return np.asarray(magnetic_field_ned_ut(body.lat_deg, body.lon_deg, self.date, body.alt_m))
 
-    def imu(
-        self, body: BodyState, R_nc: Matrix3, omega_c_rad_s: NDArray[np.float64]
-    ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    def imu(self, body: BodyState, R_nc: Matrix3, omega_c_rad_s: NDArray[np.float64]) -> ImuReading:
         """``(accel_m_s2, gyro_rad_s, mag_ut)`` in the camera frame, each (3,)."""
+        return self.camera_imu(R_nc, omega_c_rad_s, body.accel_ned_m_s2, self.field_ned_ut(body))
+
+    def camera_imu(
+        self,
+        R_nc: Matrix3,
+        omega_c_rad_s: NDArray[np.float64],
+        accel_ned_m_s2: NDArray[np.float64],
+        field_ned_ut: NDArray[np.float64],
+    ) -> ImuReading:
+        """:meth:`imu` for a camera whose kinematic acceleration (NED) and field are given directly."""
         e = self.errors
         n = self._rng.standard_normal(9)
-        specific_force_c = R_nc.T @ (body.accel_ned_m_s2 - GRAVITY_NED_M_S2)
+        specific_force_c = R_nc.T @ (accel_ned_m_s2 - GRAVITY_NED_M_S2)
         accel = specific_force_c + e.accel_noise_m_s2 * n[0:3]
         gyro = omega_c_rad_s + np.asarray(e.gyro_bias_rad_s) + e.gyro_noise_rad_s * n[3:6]
-        mag = R_nc.T @ self.field_ned_ut(body) + np.asarray(e.hard_iron_ut) + e.mag_noise_ut * n[6:9]
+        mag_c = R_nc.T @ field_ned_ut
+        if self._soft_inv is not None:
+            mag_c = self._soft_inv @ mag_c
+        mag = mag_c + np.asarray(e.hard_iron_ut) + e.mag_noise_ut * n[6:9]
         return accel, gyro, mag
 
     def baro_pa(self, body: BodyState) -> float:

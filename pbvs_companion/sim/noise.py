@@ -1,9 +1,6 @@
-"""Deterministic noise processes for the simulator, evaluable at any time.
+"""Deterministic noise processes for the simulator, each a pure function of time once drawn.
 
-Every process is drawn once from a seeded :class:`numpy.random.Generator` and is then a pure
-function of time: asking for ``t`` twice, or in any order, gives the same value. Use
-:func:`stream` to give each consumer its own generator, so that adding a new noise source to the
-simulator does not change the draws of the others.
+:func:`stream` gives each consumer its own generator (docs/simulator.md, "Noise").
 """
 
 from __future__ import annotations
@@ -132,16 +129,25 @@ def band_noise(
     band_hz: tuple[float, float],
     n_channels: int | None = None,
     n_components: int = 48,
+    *,
+    stratified: bool = True,
 ) -> BandNoise:
-    """Band-limited noise with the given RMS per channel (a scalar is used for every channel)."""
+    """Band-limited noise with the given RMS per channel (a scalar is used for every channel).
+
+    Frequencies are stratified over the band unless ``stratified`` is false (then each is uniform
+    over the whole band, as the estimation fixtures draw them).
+    """
     rms_arr = np.atleast_1d(np.asarray(rms, dtype=float))
     channels = n_channels if n_channels is not None else rms_arr.size
     rms_arr = np.broadcast_to(rms_arr, (channels,)).astype(float)
     lo, hi = float(band_hz[0]), float(band_hz[1])
     if not (0.0 <= lo <= hi and hi > 0.0) or n_components < 1 or np.any(rms_arr < 0.0):
         raise ValueError("band noise needs 0 <= low <= high, high > 0, rms >= 0 and at least one component")
-    k = np.arange(n_components)
-    freqs = lo + (k[None, :] + rng.uniform(0.0, 1.0, (channels, n_components))) * (hi - lo) / n_components
+    if stratified:
+        k = np.arange(n_components)
+        freqs = lo + (k[None, :] + rng.uniform(0.0, 1.0, (channels, n_components))) * (hi - lo) / n_components
+    else:
+        freqs = rng.uniform(lo, hi, (channels, n_components))
     phases = rng.uniform(0.0, 2.0 * math.pi, (channels, n_components))
     amps = np.repeat((rms_arr * math.sqrt(2.0 / n_components))[:, None], n_components, axis=1)
     return BandNoise(freqs, amps, phases)

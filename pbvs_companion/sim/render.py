@@ -1,22 +1,6 @@
-"""The project's one frame renderer: flat landmarks on a textured ground plane, seen by a pinhole camera.
+"""The project's one frame renderer: flat landmarks on a textured ground, seen by a pinhole camera.
 
-Used by ``bench``, by the vision tests and by the simulator as its camera. It is a pure function
-of its arguments: no I/O and no global state besides caches of textures and maps, which are
-deterministic functions of their keys.
-
-World: a local NED frame centred on landmark 0's survey point; the ground is the plane
-``down = 0`` and the camera sits at ``camera_pos_ned_m`` (down negative = above the ground).
-Camera attitude ``R_nc`` follows :mod:`pbvs_companion.model.rotation` (camera x image right,
-y image down, z optical axis). A landmark lies flat at ``(north_m, east_m)``, its texture top
-pointing to ``yaw_rad`` (clockwise from north), so at yaw 0 a nadir camera with azimuth 0 and roll
-0 sees it upright.
-
-The image is made by a homography from the plane to the ideal pinhole image (one
-``cv2.warpPerspective`` of a cached ground texture for the whole frame, one per landmark over its
-bounding box only), then optional lens distortion (a cached remap), motion blur (a linear kernel
-along the pixel motion during the exposure, centred so that the truth is the mid-exposure pose) and
-Gaussian sensor noise. The truth centre is the projection of the landmark's centre point, i.e. the
-intersection of the square's diagonals under perspective, not the centroid of its image.
+Pure and deterministic; its world, caches and effects: docs/vision.md, "The renderer".
 """
 
 from __future__ import annotations

@@ -1,9 +1,6 @@
-"""Closed-loop servo simulation against the shared gimbal plant (for tests and tools/).
+"""The visual servo in closed loop with the shared gimbal plant, for tests and tools/control_targets.py.
 
-The gimbal is :class:`pbvs_companion.gimbal.dynamics.GimbalDynamics`; the landmark (at the NED
-origin) is projected with the model's camera geometry; frames are exposed at ``fps`` and reach
-the controller ``latency_s`` later; the controller runs at ``control_hz`` with the joint angles
-of that instant.
+The loop's timing (frames, latency, control rate): docs/simulator.md, "Emulators".
 """
 
 from __future__ import annotations
@@ -51,22 +48,20 @@ def simulate_servo(
     position: PositionFn,
     duration_s: float,
     *,
-    config: ServoConfig | None = None,
     intrinsics: Intrinsics = DEFAULT_INTRINSICS,
     initial_joints_rad: tuple[float, float, float] | None = None,
-    fps: float = 30.0,
-    latency_s: float = 0.060,
-    control_hz: float = 100.0,
-    sim_hz: float = 1000.0,
-    pixel_noise_px: float = 0.3,
-    velocity_noise_m_s: float = 0.1,
-    height_error_m: float = 0.1,
     feed_motion: bool = True,
     seed: int = 0,
 ) -> ServoRun:
-    """Run the controller in closed loop with the shared plant; returns the true error trace."""
+    """Run the controller in closed loop with the shared plant; returns the true error trace.
+
+    Frames at 30 Hz reach the controller 60 ms later with 0.3 px of noise; the controller runs at
+    100 Hz, fed (if ``feed_motion``) the velocity with 0.1 m/s of noise and the height 0.1 m off.
+    """
+    fps, latency_s, control_hz, sim_hz = 30.0, 0.060, 100.0, 1000.0
+    pixel_noise_px, velocity_noise_m_s, height_error_m = 0.3, 0.1, 0.1
     rng = np.random.default_rng(seed)
-    cfg = config or ServoConfig()
+    cfg = ServoConfig()
     servo = VisualServo(cfg, intrinsics)
     plant = GimbalDynamics(max_rate_rad_s=math.radians(cfg.max_rate_deg_s))
     plant.set_angles(initial_joints_rad or pointing_joints(position(0.0)))
