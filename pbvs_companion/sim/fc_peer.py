@@ -409,98 +409,104 @@ class AutopilotPeer:
             )
 
     def _send_stream(self, msg_id: int, now: int) -> None:
-        t = self._truth
-        boot_ms = (now - self._boot_ns) // 1_000_000
-        if msg_id == mavlink2.MAVLINK_MSG_ID_HEARTBEAT:
-            ap = mavlink2.MAV_AUTOPILOT_ARDUPILOTMEGA if self.autopilot == "ardupilot" else mavlink2.MAV_AUTOPILOT_PX4
-            self.send(
-                mavlink2.MAVLink_heartbeat_message(
-                    mavlink2.MAV_TYPE_QUADROTOR,
-                    ap,
-                    mavlink2.MAV_MODE_FLAG_SAFETY_ARMED if self.armed else 0,
-                    0,
-                    mavlink2.MAV_STATE_ACTIVE if self.armed else mavlink2.MAV_STATE_STANDBY,
-                    3,
-                )
-            )
-        elif msg_id == mavlink2.MAVLINK_MSG_ID_GPS_RAW_INT:
-            point = self.profile.at((now - self._t0_ns) / NS_PER_S, self._rng)
-            self.gps_raw_sent.append((now, point))
-            vn, ve, _ = t.vel_ned_m_s
-            self.send(
-                mavlink2.MAVLink_gps_raw_int_message(
-                    time_usec=self._gnss_frozen_usec or self._wall_clock() // 1000,
-                    fix_type=point.fix_type,
-                    lat=deg_e7(t.lat_deg),
-                    lon=deg_e7(t.lon_deg),
-                    alt=round(t.alt_m * 1000),
-                    eph=65535 if not math.isfinite(point.hdop) else min(65534, round(point.hdop * 100)),
-                    epv=65535,
-                    vel=round(math.hypot(vn, ve) * 100),
-                    cog=round(math.degrees(math.atan2(ve, vn)) % 360 * 100),
-                    satellites_visible=point.satellites,
-                    alt_ellipsoid=0,
-                    h_acc=0 if not math.isfinite(point.h_acc_m) else round(point.h_acc_m * 1000),
-                    v_acc=0,
-                    vel_acc=0,
-                    hdg_acc=0,
-                    yaw=0,
-                )
-            )
-        elif msg_id == mavlink2.MAVLINK_MSG_ID_SYSTEM_TIME:
-            self.send(mavlink2.MAVLink_system_time_message(self._wall_clock() // 1000, boot_ms % (1 << 32)))
-        elif msg_id == mavlink2.MAVLINK_MSG_ID_ATTITUDE:
-            self.send(
-                mavlink2.MAVLink_attitude_message(
-                    boot_ms % (1 << 32), t.roll_rad, t.pitch_rad, t.yaw_rad, 0.0, 0.0, 0.0
-                )
-            )
-        elif msg_id == mavlink2.MAVLINK_MSG_ID_GLOBAL_POSITION_INT:
-            lat, lon = offset_position(t.lat_deg, t.lon_deg, *self._ekf_offset_ne_m)
-            vn, ve, vd = t.ekf_vel_ned_m_s if t.ekf_vel_ned_m_s is not None else t.vel_ned_m_s
-            rel_mm = round((t.alt_m - (self.home.alt_m if self.home else t.alt_m)) * 1000)
-            self.send(
-                mavlink2.MAVLink_global_position_int_message(
-                    boot_ms % (1 << 32), deg_e7(lat), deg_e7(lon), round(t.alt_m * 1000), rel_mm,
-                    round(vn * 100), round(ve * 100), round(vd * 100), round(math.degrees(t.yaw_rad) % 360 * 100),
-                )
-            )  # fmt: skip
-        elif msg_id == mavlink2.MAVLINK_MSG_ID_HOME_POSITION and self.home is not None:
-            h = self.home
-            self.send(
-                mavlink2.MAVLink_home_position_message(
-                    deg_e7(h.lat_deg),
-                    deg_e7(h.lon_deg),
-                    round(h.alt_m * 1000),
-                    0.0,
-                    0.0,
-                    0.0,
-                    [1.0, 0.0, 0.0, 0.0],
-                    0.0,
-                    0.0,
-                    0.0,
-                    0,
-                )
-            )
-        elif msg_id == mavlink2.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN:
+        if msg_id == mavlink2.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN:
             self._send_origin()
-        elif msg_id == mavlink2.MAVLINK_MSG_ID_EKF_STATUS_REPORT:
-            self.send(mavlink2.MAVLink_ekf_status_report_message(self.ekf_flags, 0.1, 0.1, 0.1, 0.1, 0.0, 0.0))
-        elif msg_id == mavlink2.MAVLINK_MSG_ID_SIMSTATE:
-            self.send(
-                mavlink2.MAVLink_simstate_message(
-                    t.roll_rad, t.pitch_rad, t.yaw_rad, *t.specific_force_b_m_s2, *t.body_rate_rad_s,
-                    deg_e7(t.lat_deg), deg_e7(t.lon_deg),
-                )
-            )  # fmt: skip
-        elif msg_id == mavlink2.MAVLINK_MSG_ID_SIM_STATE:
-            q = _quaternion(t.roll_rad, t.pitch_rad, t.yaw_rad)
-            self.send(
-                mavlink2.MAVLink_sim_state_message(
-                    *q, t.roll_rad, t.pitch_rad, t.yaw_rad, *t.specific_force_b_m_s2, *t.body_rate_rad_s,
-                    t.lat_deg, t.lon_deg, t.alt_m, 0.0, 0.0, *t.vel_ned_m_s, deg_e7(t.lat_deg), deg_e7(t.lon_deg),
-                )
-            )  # fmt: skip
+            return
+        build = _STREAM_BUILDERS.get(msg_id)
+        msg = None if build is None else build(self, self._truth, now)
+        if msg is not None:
+            self.send(msg)
+
+    def _boot_ms(self, now: int) -> int:
+        return ((now - self._boot_ns) // 1_000_000) % (1 << 32)
+
+    def _heartbeat(self, t: _Truth, now: int) -> mavlink2.MAVLink_message:
+        ap = mavlink2.MAV_AUTOPILOT_ARDUPILOTMEGA if self.autopilot == "ardupilot" else mavlink2.MAV_AUTOPILOT_PX4
+        return mavlink2.MAVLink_heartbeat_message(
+            mavlink2.MAV_TYPE_QUADROTOR,
+            ap,
+            mavlink2.MAV_MODE_FLAG_SAFETY_ARMED if self.armed else 0,
+            0,
+            mavlink2.MAV_STATE_ACTIVE if self.armed else mavlink2.MAV_STATE_STANDBY,
+            3,
+        )
+
+    def _gps_raw_int(self, t: _Truth, now: int) -> mavlink2.MAVLink_message:
+        point = self.profile.at((now - self._t0_ns) / NS_PER_S, self._rng)
+        self.gps_raw_sent.append((now, point))
+        vn, ve, _ = t.vel_ned_m_s
+        return mavlink2.MAVLink_gps_raw_int_message(
+            time_usec=self._gnss_frozen_usec or self._wall_clock() // 1000,
+            fix_type=point.fix_type,
+            lat=deg_e7(t.lat_deg),
+            lon=deg_e7(t.lon_deg),
+            alt=round(t.alt_m * 1000),
+            eph=65535 if not math.isfinite(point.hdop) else min(65534, round(point.hdop * 100)),
+            epv=65535,
+            vel=round(math.hypot(vn, ve) * 100),
+            cog=round(math.degrees(math.atan2(ve, vn)) % 360 * 100),
+            satellites_visible=point.satellites,
+            alt_ellipsoid=0,
+            h_acc=0 if not math.isfinite(point.h_acc_m) else round(point.h_acc_m * 1000),
+            v_acc=0,
+            vel_acc=0,
+            hdg_acc=0,
+            yaw=0,
+        )
+
+    def _system_time(self, t: _Truth, now: int) -> mavlink2.MAVLink_message:
+        return mavlink2.MAVLink_system_time_message(self._wall_clock() // 1000, self._boot_ms(now))
+
+    def _attitude(self, t: _Truth, now: int) -> mavlink2.MAVLink_message:
+        return mavlink2.MAVLink_attitude_message(self._boot_ms(now), t.roll_rad, t.pitch_rad, t.yaw_rad, 0.0, 0.0, 0.0)
+
+    def _global_position_int(self, t: _Truth, now: int) -> mavlink2.MAVLink_message:
+        lat, lon = offset_position(t.lat_deg, t.lon_deg, *self._ekf_offset_ne_m)
+        vn, ve, vd = t.ekf_vel_ned_m_s if t.ekf_vel_ned_m_s is not None else t.vel_ned_m_s
+        rel_mm = round((t.alt_m - (self.home.alt_m if self.home else t.alt_m)) * 1000)
+        return mavlink2.MAVLink_global_position_int_message(
+            self._boot_ms(now), deg_e7(lat), deg_e7(lon), round(t.alt_m * 1000), rel_mm,
+            round(vn * 100), round(ve * 100), round(vd * 100), round(math.degrees(t.yaw_rad) % 360 * 100),
+        )  # fmt: skip
+
+    def _home_position(self, t: _Truth, now: int) -> mavlink2.MAVLink_message | None:
+        h = self.home
+        if h is None:
+            return None
+        no_offset = (0.0, 0.0, 0.0)
+        return mavlink2.MAVLink_home_position_message(
+            deg_e7(h.lat_deg), deg_e7(h.lon_deg), round(h.alt_m * 1000), *no_offset, [1.0, 0.0, 0.0, 0.0], *no_offset, 0
+        )
+
+    def _ekf_status_report(self, t: _Truth, now: int) -> mavlink2.MAVLink_message:
+        return mavlink2.MAVLink_ekf_status_report_message(self.ekf_flags, 0.1, 0.1, 0.1, 0.1, 0.0, 0.0)
+
+    def _simstate(self, t: _Truth, now: int) -> mavlink2.MAVLink_message:
+        return mavlink2.MAVLink_simstate_message(
+            t.roll_rad, t.pitch_rad, t.yaw_rad, *t.specific_force_b_m_s2, *t.body_rate_rad_s,
+            deg_e7(t.lat_deg), deg_e7(t.lon_deg),
+        )  # fmt: skip
+
+    def _sim_state(self, t: _Truth, now: int) -> mavlink2.MAVLink_message:
+        q = _quaternion(t.roll_rad, t.pitch_rad, t.yaw_rad)
+        return mavlink2.MAVLink_sim_state_message(
+            *q, t.roll_rad, t.pitch_rad, t.yaw_rad, *t.specific_force_b_m_s2, *t.body_rate_rad_s,
+            t.lat_deg, t.lon_deg, t.alt_m, 0.0, 0.0, *t.vel_ned_m_s, deg_e7(t.lat_deg), deg_e7(t.lon_deg),
+        )  # fmt: skip
+
+
+# The streamed messages the peer builds, by id (GPS_GLOBAL_ORIGIN goes through _send_origin).
+_STREAM_BUILDERS: dict[int, Callable[[AutopilotPeer, _Truth, int], mavlink2.MAVLink_message | None]] = {
+    mavlink2.MAVLINK_MSG_ID_HEARTBEAT: AutopilotPeer._heartbeat,
+    mavlink2.MAVLINK_MSG_ID_GPS_RAW_INT: AutopilotPeer._gps_raw_int,
+    mavlink2.MAVLINK_MSG_ID_SYSTEM_TIME: AutopilotPeer._system_time,
+    mavlink2.MAVLINK_MSG_ID_ATTITUDE: AutopilotPeer._attitude,
+    mavlink2.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: AutopilotPeer._global_position_int,
+    mavlink2.MAVLINK_MSG_ID_HOME_POSITION: AutopilotPeer._home_position,
+    mavlink2.MAVLINK_MSG_ID_EKF_STATUS_REPORT: AutopilotPeer._ekf_status_report,
+    mavlink2.MAVLINK_MSG_ID_SIMSTATE: AutopilotPeer._simstate,
+    mavlink2.MAVLINK_MSG_ID_SIM_STATE: AutopilotPeer._sim_state,
+}
 
 
 def _quaternion(roll_rad: float, pitch_rad: float, yaw_rad: float) -> tuple[float, float, float, float]:

@@ -329,10 +329,10 @@ _MONTE_CARLO_ACCEL_PSD_M2_S3 = 0.5
 
 
 def position_filter_monte_carlo(
-    *,
     runs: int = 200,
     steps: int = 100,
     rate_hz: float = 10.0,
+    *,
     outlier_rate: float = 0.05,
     seed: int = 0,
     error_correlation_s: float = 0.0,

@@ -372,30 +372,10 @@ def _warp_landmark(
     region[...] = blended.astype(np.uint8)
 
 
-def render_frame(
-    scene: Scene,
-    camera: PinholeCamera,
-    R_nc: Array,
-    camera_pos_ned_m: Array,
-    rng: np.random.Generator,
-    *,
-    blur_motion_px: tuple[float, float] = (0.0, 0.0),
-    noise_sigma: float = 0.0,
-) -> RenderedFrame:
-    """Render what ``camera`` at ``camera_pos_ned_m`` with attitude ``R_nc`` sees of ``scene``.
-
-    ``blur_motion_px`` is the image motion ``(du, dv)`` during the exposure (linear blur, centred on
-    the mid-exposure pose); ``noise_sigma`` is the sensor noise in grey levels; ``rng`` draws the
-    noise. Returns the uint8 image, shape (height, width), and each landmark's truth.
-    """
-    R_nc = np.asarray(R_nc, dtype=np.float64)
-    C = np.asarray(camera_pos_ned_m, dtype=np.float64).reshape(3)
-    if C[2] >= 0.0:
-        raise InputError(f"camera must be above the ground plane (down < 0), got down = {C[2]:.3f} m")
+def _ground_and_sky(scene: Scene, camera: PinholeCamera, R_nc: Array, C: Array, H_pi: Array) -> NDArray[np.uint8]:
+    """The ground seen through ``H_pi`` (plane to image), and the sky where rays do not go down."""
     w, h = camera.width_px, camera.height_px
-    H_pi = plane_to_image_homography(camera, R_nc, C)
-
-    # Ground: one warp of the cached texture, at the pyramid level matching the centre footprint.
+    # One warp of the cached texture, at the pyramid level matching the centre footprint.
     levels = _ground_pyramid(
         scene.ground_seed,
         scene.ground_extent_m,
@@ -427,6 +407,33 @@ def render_frame(
         vv, uu = np.ogrid[0:h, 0:w]
         gray[(a * uu + b * vv + c0) <= 1e-3] = SKY_GRAY
 
+    return gray
+
+
+def render_frame(
+    scene: Scene,
+    camera: PinholeCamera,
+    R_nc: Array,
+    camera_pos_ned_m: Array,
+    rng: np.random.Generator,
+    *,
+    blur_motion_px: tuple[float, float] = (0.0, 0.0),
+    noise_sigma: float = 0.0,
+) -> RenderedFrame:
+    """Render what ``camera`` at ``camera_pos_ned_m`` with attitude ``R_nc`` sees of ``scene``.
+
+    ``blur_motion_px`` is the image motion ``(du, dv)`` during the exposure (linear blur, centred on
+    the mid-exposure pose); ``noise_sigma`` is the sensor noise in grey levels; ``rng`` draws the
+    noise. Returns the uint8 image, shape (height, width), and each landmark's truth.
+    """
+    R_nc = np.asarray(R_nc, dtype=np.float64)
+    C = np.asarray(camera_pos_ned_m, dtype=np.float64).reshape(3)
+    if C[2] >= 0.0:
+        raise InputError(f"camera must be above the ground plane (down < 0), got down = {C[2]:.3f} m")
+    w, h = camera.width_px, camera.height_px
+    H_pi = plane_to_image_homography(camera, R_nc, C)
+
+    gray = _ground_and_sky(scene, camera, R_nc, C, H_pi)
     for lm in scene.landmarks:
         _warp_landmark(gray, lm, scene, H_pi, width_px=w, height_px=h)
 
