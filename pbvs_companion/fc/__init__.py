@@ -1,4 +1,4 @@
-"""Flight-controller link: MAVLink 2 codec, transports, GNSS monitor, output encoders, test peer."""
+"""Flight-controller link: MAVLink 2 codec, transports, GNSS monitor, output encoders."""
 
 from __future__ import annotations
 

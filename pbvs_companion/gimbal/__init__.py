@@ -1,1 +1,1 @@
-"""The STM32 gimbal: wire protocol, serial transport, clock sync, dynamics and emulator."""
+"""The STM32 gimbal: wire protocol, serial transport, clock sync and dynamics."""

@@ -1,6 +1,5 @@
-"""The built-in simulator: scenarios, vehicle truth, noise, GNSS, the report and its plot.
+"""Everything that stands in for hardware or flight: scenarios, vehicle truth, noise, GNSS, the
+gimbal emulator and its sensors, the autopilot test peer, the renderer, test fixtures, the runner.
 
-The modules here are pure and deterministic by seed: they never read a clock and never do I/O
-except :func:`pbvs_companion.sim.scenario.load_scenario` (reads a TOML file) and
-:func:`pbvs_companion.sim.plot.plot_run` (writes a PNG).
+Flight code never imports this package (tests/unit/test_architecture.py); see docs/simulator.md.
 """
