@@ -1,9 +1,7 @@
-"""An emulated STM32 gimbal: the plant, the sensors, the MCU clock and the wire protocol.
+"""The emulated STM32 gimbal: plant, sensors, MCU clock and wire protocol (docs/simulator.md, "Emulators").
 
-:class:`EmulatorCore` is the whole device with time passed in (no I/O), so tests and the
-simulator can step it directly. :class:`GimbalEmulator` serves it over a pty (``os.openpty``) or
-a TCP port on 127.0.0.1 in real time. The body truth is pluggable (:class:`BodyTruth`); the
-default is a level, static mount.
+:class:`EmulatorCore` is the device with time passed in (no I/O); :class:`GimbalEmulator` serves it
+over a pty or a 127.0.0.1 TCP port in real time.
 """
 
 from __future__ import annotations
@@ -39,7 +37,10 @@ from pbvs_companion.gimbal.protocol import (
     WireJoints,
     WireStatus,
 )
-from pbvs_companion.gimbal.sensors import (
+from pbvs_companion.messages import AngleCommand, RateCommand
+from pbvs_companion.model.atmosphere import altitude_pressure_pa
+from pbvs_companion.model.rotation import wrap_pi
+from pbvs_companion.sim.gimbal_sensors import (
     BodyTruth,
     SensorErrors,
     SensorModel,
@@ -47,9 +48,6 @@ from pbvs_companion.gimbal.sensors import (
     camera_kinematics,
     gyro_bias_rad_s,
 )
-from pbvs_companion.messages import AngleCommand, RateCommand
-from pbvs_companion.model.atmosphere import altitude_pressure_pa
-from pbvs_companion.model.rotation import wrap_pi
 
 _LOG = logging.getLogger(__name__)
 
