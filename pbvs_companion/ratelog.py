@@ -1,16 +1,41 @@
-"""Journal logging that a peer's flood cannot flood: summaries of counted reasons, and each distinct
-exception's traceback once.
-
-The journal is for the operator: one line per second that says what was dropped and how often,
-and one traceback per cause, tell more than thousands of identical lines (and cost no CPU the
-IMU path needs).
-"""
+"""Journal logging that a flood cannot flood: a line at most once per period, summaries of counted
+reasons, and each distinct exception's traceback once (docs/faults.md)."""
 
 from __future__ import annotations
 
 import logging
 import traceback
 from collections import Counter
+
+from pbvs_companion import clock
+
+
+class LogLimiter:
+    """``ready()`` is True for the first ``burst`` calls of each ``period_s`` window (the window
+    opens at the first call after the last one closed); it counts the rest in ``suppressed``."""
+
+    def __init__(self, period_s: float = 60.0, *, burst: int = 1) -> None:
+        self._period_ns = round(period_s * 1e9)
+        self._burst = burst
+        self._window_ns: int | None = None
+        self._in_window = 0
+        self.suppressed = 0
+
+    def ready(self, now_ns: int | None = None) -> bool:
+        now_ns = clock.monotonic_ns() if now_ns is None else now_ns
+        if self._window_ns is None or now_ns - self._window_ns >= self._period_ns:
+            self._window_ns = now_ns
+            self._in_window = 0
+        if self._in_window >= self._burst:
+            self.suppressed += 1
+            return False
+        self._in_window += 1
+        return True
+
+    def take_suppressed(self) -> int:
+        """How many were held back since the last line, and start counting again."""
+        n, self.suppressed = self.suppressed, 0
+        return n
 
 
 class ReasonLog:
@@ -19,9 +44,8 @@ class ReasonLog:
     def __init__(self, logger: logging.Logger, what: str, period_s: float = 1.0) -> None:
         self._logger = logger
         self._what = what
-        self._period_ns = int(period_s * 1e9)
+        self._limit = LogLimiter(period_s)
         self._pending: Counter[str] = Counter()
-        self._last_ns: int | None = None
         self.total = 0
 
     def add(self, reason: str, now_ns: int) -> None:
@@ -30,14 +54,13 @@ class ReasonLog:
         self.flush(now_ns)
 
     def flush(self, now_ns: int) -> None:
-        if not self._pending or (self._last_ns is not None and now_ns - self._last_ns < self._period_ns):
+        if not self._pending or not self._limit.ready(now_ns):
             return
         detail = ", ".join(f"{reason}={n}" for reason, n in sorted(self._pending.items()))
         self._logger.warning(
             "%s: %d dropped (%s); %d in total", self._what, sum(self._pending.values()), detail, self.total
         )
         self._pending.clear()
-        self._last_ns = now_ns
 
 
 def _signature(context: str, exc: BaseException) -> tuple[str, ...]:
@@ -52,10 +75,9 @@ class ExceptionLog:
 
     def __init__(self, logger: logging.Logger, period_s: float = 10.0) -> None:
         self._logger = logger
-        self._period_ns = int(period_s * 1e9)
+        self._summary_limit = LogLimiter(period_s)
         self._seen: set[tuple[str, ...]] = set()
         self._repeats: Counter[str] = Counter()
-        self._last_summary_ns: int | None = None
         self.total = 0
 
     def exception(self, context: str, exc: BaseException, now_ns: int) -> None:
@@ -67,8 +89,7 @@ class ExceptionLog:
             self._logger.error("%s failed: %s: %s", context, type(exc).__name__, exc, exc_info=exc)
             return
         self._repeats[f"{context}: {type(exc).__name__}: {exc}"] += 1
-        if self._last_summary_ns is None or now_ns - self._last_summary_ns >= self._period_ns:
+        if self._summary_limit.ready(now_ns):
             detail = "; ".join(f"{what} x{n}" for what, n in sorted(self._repeats.items()))
             self._logger.error("repeated failures (traceback logged once each): %s", detail)
             self._repeats.clear()
-            self._last_summary_ns = now_ns

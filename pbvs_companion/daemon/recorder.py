@@ -38,9 +38,9 @@ from pathlib import Path
 from typing import Any, BinaryIO
 
 from pbvs_companion import clock, messages
-from pbvs_companion.daemon.loglimit import LogLimiter
 from pbvs_companion.daemon.status import json_safe
 from pbvs_companion.errors import InputError
+from pbvs_companion.ratelog import LogLimiter
 
 _LOGGER = logging.getLogger(__name__)
 FORMAT_NAME = "pbvs-record"

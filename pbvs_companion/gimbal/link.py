@@ -1,19 +1,11 @@
-"""The asyncio serial link to the gimbal: open, decode, clock-sync, supervise, reconnect.
-
-One named task (``gimbal-link``) owns the port. It opens ``serial_url`` (a device, a pty path or
-``socket://host:port``) through pyserial-asyncio-fast, feeds every read to the sans-I/O
-:class:`~pbvs_companion.gimbal.protocol.Decoder`, maps MCU stamps onto host time with
-:class:`~pbvs_companion.gimbal.clocksync.ClockSync` and delivers host-time messages
-(:mod:`pbvs_companion.messages`). Health is judged by data timeouts; after an I/O error, hang-up
-or long silence the port is closed and reopened with capped exponential backoff. The peer's
-garbage is counted, logged at most once a second, and never raised.
+"""The asyncio serial link to the gimbal: open, decode, clock-sync, supervise, reconnect
+(docs/gimbal-protocol.md, docs/links.md). A peer's garbage is counted and logged, never raised.
 """
 
 from __future__ import annotations
 
 import asyncio
 import contextlib
-import enum
 import logging
 import math
 import struct
@@ -27,7 +19,7 @@ import serial_asyncio_fast
 
 from pbvs_companion import clock
 from pbvs_companion.config.gimbal import GimbalConfig
-from pbvs_companion.errors import InputError
+from pbvs_companion.errors import InputError, LinkError
 from pbvs_companion.gimbal import inbound
 from pbvs_companion.gimbal.clocksync import ClockEstimate, ClockSync
 from pbvs_companion.gimbal.protocol import (
@@ -43,6 +35,7 @@ from pbvs_companion.gimbal.protocol import (
 )
 from pbvs_companion.messages import BaroSample, GimbalStatus, ImuSample, JointAngles
 from pbvs_companion.ratelog import ExceptionLog, ReasonLog
+from pbvs_companion.reconnect import Backoff, LinkHealth, LinkState, ReconnectLogic
 
 _LOG = logging.getLogger(__name__)
 
@@ -59,27 +52,14 @@ _OPEN_TIMEOUT_S = 5.0
 _CLOSE_TIMEOUT_S = 2.0
 
 
-class LinkState(enum.Enum):
-    STOPPED = "stopped"
-    CONNECTING = "connecting"  # opening the port
-    WAITING = "waiting"  # port open, no valid frame yet
-    UP = "up"  # valid frames within link_timeout
-    STALE = "stale"  # port open but silent for longer than link_timeout
-    DOWN = "down"  # closed after an error; waiting out the backoff
-
-
 @dataclass(frozen=True, slots=True)
-class LinkHealth:
+class GimbalHealth(LinkHealth):
     """A snapshot of the link; ``last_sample_age_s`` is inf before the first sample."""
 
-    state: LinkState
     url: str
     rx_rate_hz: float
     imu_rate_hz: float
     last_sample_age_s: float
-    connects: int
-    disconnects: int
-    last_error: str | None
     counters: DecoderCounters
     tx_frames: int
     tx_dropped: int
@@ -90,10 +70,6 @@ class LinkHealth:
     gimbal_rx_bad_frames: int | None
     # Samples refused as physically impossible (gimbal/inbound.py), by reason: never delivered.
     refused: tuple[tuple[str, int], ...] = ()
-
-    @property
-    def up(self) -> bool:
-        return self.state is LinkState.UP
 
 
 class _Protocol(asyncio.Protocol):
@@ -113,12 +89,9 @@ class _Protocol(asyncio.Protocol):
 
 @dataclass(slots=True)
 class _Stats:
-    connects: int = 0
-    disconnects: int = 0
     tx_frames: int = 0
     tx_dropped: int = 0
     queue_dropped: int = 0
-    last_error: str | None = None
     closed_counters: DecoderCounters = field(default_factory=DecoderCounters)
 
 
@@ -141,8 +114,14 @@ class GimbalLink:
         self.config = config
         self._on_message = on_message
         self._clock_ns = clock_ns
-        self._state = LinkState.STOPPED
-        self._task: asyncio.Task[None] | None = None
+        self._link = ReconnectLogic(
+            "gimbal-link",
+            _LOG,
+            Backoff(config.reconnect_backoff_min_s, config.reconnect_backoff_max_s),
+            self,
+            clock_ns=clock_ns,
+        )
+        self._protocol: _Protocol | None = None
         self._transport: asyncio.BaseTransport | None = None
         self._decoder = Decoder()
         self._encoder = Encoder()
@@ -162,76 +141,46 @@ class GimbalLink:
         self.clock_backwards = 0
         self._refused: Counter[str] = Counter()
         self._last_status: WireStatus | None = None
-        self._state_changed = asyncio.Event()
 
     # --- lifecycle -------------------------------------------------------------------------
     async def start(self) -> None:
-        """Start the supervisor task; returns at once (the port opens in the background)."""
-        if self._task is not None:
-            raise RuntimeError("gimbal link already started")
-        self._set_state(LinkState.CONNECTING)
-        self._task = asyncio.create_task(self._supervise(), name="gimbal-link")
+        """Start the supervisor task; returns at once (the port opens in the background).
+
+        RuntimeError if already started, as for every link (reconnect.py)."""
+        await self._link.start()
 
     async def stop(self) -> None:
         """Close the port and stop the supervisor; idempotent."""
-        task, self._task = self._task, None
-        if task is not None:
-            task.cancel()
-            with contextlib.suppress(asyncio.CancelledError):
-                await task
-        self._set_state(LinkState.STOPPED)
+        await self._link.stop()
         self._queue_event.set()
 
     @property
     def state(self) -> LinkState:
-        return self._state
+        return self._link.state
 
-    def _set_state(self, state: LinkState) -> None:
-        if state is not self._state:
-            _LOG.info("gimbal link %s -> %s", self._state.value, state.value)
-            self._state = state
-            self._state_changed.set()
+    @property
+    def _task(self) -> asyncio.Task[None] | None:
+        return self._link.task
 
     async def wait_for_state(self, *states: LinkState, timeout_s: float) -> bool:
         """Wait until the link is in one of ``states``; False on timeout."""
+        return await self._link.wait_for_state(*states, timeout_s=timeout_s)
+
+    # --- the session ReconnectLogic drives -------------------------------------------------
+    async def open(self) -> None:
         try:
-            async with asyncio.timeout(timeout_s):
-                while self._state not in states:
-                    self._state_changed.clear()
-                    await self._state_changed.wait()
-        except TimeoutError:
-            return False
-        return True
+            self._protocol = await self._open()
+        except Exception as exc:
+            raise LinkError(f"{self.config.serial_url}: {exc}") from exc
 
-    # --- supervisor ------------------------------------------------------------------------
-    async def _supervise(self) -> None:
-        backoff = self.config.reconnect_backoff_min_s
-        while True:
-            self._set_state(LinkState.CONNECTING)
-            protocol: _Protocol | None = None
-            try:
-                protocol = await self._open()
-            except asyncio.CancelledError:
-                raise
-            except Exception as exc:  # any failure to open is one more retry, never fatal
-                self._note_error(f"open {self.config.serial_url}: {exc}")
-            if protocol is not None:
-                self._stats.connects += 1
-                try:
-                    reached_up = await self._monitor(protocol)
-                finally:
-                    await self._close(protocol)
-                self._stats.disconnects += 1
-                if reached_up:
-                    backoff = self.config.reconnect_backoff_min_s
-            self._set_state(LinkState.DOWN)
-            await asyncio.sleep(backoff)
-            backoff = min(backoff * 2.0, self.config.reconnect_backoff_max_s)
+    async def serve(self) -> None:
+        assert self._protocol is not None
+        await self._monitor(self._protocol)
 
-    def _note_error(self, message: str) -> None:
-        if message != self._stats.last_error:
-            _LOG.warning("gimbal link: %s", message)
-        self._stats.last_error = message
+    async def close(self) -> None:
+        protocol, self._protocol = self._protocol, None
+        if protocol is not None:
+            await self._close(protocol)
 
     async def _open(self) -> _Protocol:
         loop = asyncio.get_running_loop()
@@ -258,33 +207,31 @@ class GimbalLink:
             with contextlib.suppress(Exception):
                 port.reset_input_buffer()
         self._last_rx_ns = None
-        self._set_state(LinkState.WAITING)
+        self._link.set_state(LinkState.WAITING)
         return holder[0]
 
-    async def _monitor(self, protocol: _Protocol) -> bool:
-        """Watch one connection until it is lost or too silent; True if it ever came up."""
+    async def _monitor(self, protocol: _Protocol) -> None:
+        """Watch one connection until it is lost or too silent."""
         timeout_ns = int(self.config.link_timeout_ms * 1e6)
         reopen_ns = int(self.config.reopen_after_silence_s * 1e9)
         opened_ns = self._clock_ns()
-        reached_up = False
         while True:
             done, _ = await asyncio.wait({protocol.lost}, timeout=_MONITOR_PERIOD_S)
             if done:
                 exc = protocol.lost.result()
-                self._note_error(f"connection lost: {exc}" if exc else "connection closed by peer")
-                return reached_up
+                self._link.note_error(f"connection lost: {exc}" if exc else "connection closed by peer")
+                return
             now = self._clock_ns()
             self._bad_log.flush(now)
             last = self._last_rx_ns
             if last is not None and now - last <= timeout_ns:
-                self._set_state(LinkState.UP)
-                reached_up = True
+                self._link.set_state(LinkState.UP)
                 continue
             if last is not None:
-                self._set_state(LinkState.STALE)
+                self._link.set_state(LinkState.STALE)
             if now - (last if last is not None else opened_ns) > reopen_ns:
-                self._note_error(f"no valid frame for {self.config.reopen_after_silence_s:g} s; reopening")
-                return reached_up
+                self._link.note_error(f"no valid frame for {self.config.reopen_after_silence_s:g} s; reopening")
+                return
 
     async def _close(self, protocol: _Protocol) -> None:
         transport, self._transport = self._transport, None
@@ -324,8 +271,8 @@ class GimbalLink:
                     imu.popleft()
                 self._last_sample_ns = now
             self._deliver(msg)
-        if (self._state is LinkState.WAITING or self._state is LinkState.STALE) and self._last_rx_ns == now:
-            self._set_state(LinkState.UP)
+        if self._link.state in (LinkState.WAITING, LinkState.STALE) and self._last_rx_ns == now:
+            self._link.set_state(LinkState.UP)
 
     def _host_time(self, kind: type, t_mcu_us: int, arrival_ns: int) -> int:
         t_ns = self._clock.observe(t_mcu_us, arrival_ns)
@@ -412,7 +359,7 @@ class GimbalLink:
         while True:
             while self._queue:
                 yield self._queue.popleft()
-            if self._task is None:
+            if not self._link.started:
                 return
             self._queue_event.clear()
             await self._queue_event.wait()
@@ -440,26 +387,23 @@ class GimbalLink:
             clock.note_pty_write()
         except (OSError, serial.SerialException) as exc:
             self._stats.tx_dropped += 1
-            self._note_error(f"write: {exc}")
+            self._link.note_error(f"write: {exc}")
             return False
         self._stats.tx_frames += 1
         return True
 
     # --- health ----------------------------------------------------------------------------
-    def health(self) -> LinkHealth:
+    def health(self) -> GimbalHealth:
         now = self._clock_ns()
         rate = self._rate(self._rx_times, now)
         imu_rate = self._rate(self._imu_times, now)
         status = self._last_status
-        return LinkHealth(
-            state=self._state,
+        return GimbalHealth(
+            **self._link.link_fields(),
             url=self.config.serial_url,
             rx_rate_hz=rate,
             imu_rate_hz=imu_rate,
             last_sample_age_s=math.inf if self._last_sample_ns is None else (now - self._last_sample_ns) * 1e-9,
-            connects=self._stats.connects,
-            disconnects=self._stats.disconnects,
-            last_error=self._stats.last_error,
             counters=self._stats.closed_counters + self._decoder.counters,
             tx_frames=self._stats.tx_frames,
             tx_dropped=self._stats.tx_dropped,
