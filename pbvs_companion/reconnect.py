@@ -11,9 +11,9 @@ import contextlib
 import enum
 import logging
 import random
-from collections.abc import Callable, Iterable
+from collections.abc import Awaitable, Callable, Iterable
 from dataclasses import dataclass
-from typing import Any, Protocol
+from typing import Any
 
 from pbvs_companion import clock
 from pbvs_companion.ratelog import LogLimiter
@@ -23,6 +23,8 @@ _ERROR_LOG_PERIOD_S = 60.0
 # A link that flaps logs at most this many transitions per period (a connect takes two or three).
 _TRANSITION_LOG_PERIOD_S = 10.0
 _TRANSITION_LOG_BURST = 8
+
+Step = Callable[[], Awaitable[None]]
 
 
 class LinkState(enum.Enum):
@@ -104,21 +106,11 @@ async def cancel_and_await(tasks: asyncio.Task[Any] | Iterable[asyncio.Task[Any]
         raise asyncio.CancelledError
 
 
-class Session(Protocol):
-    """One connection's life, as :class:`ReconnectLogic` drives it."""
-
-    async def open(self) -> None:
-        """Open the transport; raise on failure (retried after the backoff)."""
-
-    async def serve(self) -> None:
-        """Return when the connection is lost or should be reopened."""
-
-    async def close(self) -> None:
-        """Release the transport; called after every successful open."""
-
-
 class ReconnectLogic:
-    """The supervisor of one link: open, serve, close, back off, again, until :meth:`stop`.
+    """The supervisor of one link: ``open()``, ``serve()``, ``close()``, back off, again, until
+    :meth:`stop`. ``open`` raises on failure (retried after the backoff); ``serve`` returns when the
+    connection is lost or should be reopened; ``close`` releases the transport after every open.
+    Without them the link runs its own loop (the camera's worker thread) and reports to this one.
 
     The link reports what it sees with :meth:`set_state` and :meth:`note_error`; those are the one
     place its transitions and errors are logged. Both may be called from a worker thread.
@@ -129,14 +121,21 @@ class ReconnectLogic:
         name: str,
         logger: logging.Logger,
         backoff: Backoff,
-        session: Session | None = None,
         *,
+        open: Step | None = None,
+        serve: Step | None = None,
+        close: Step | None = None,
         clock_ns: Callable[[], int] = clock.monotonic_ns,
     ) -> None:
         self.name = name
         self.backoff = backoff
         self._log = logger
-        self._session = session
+        if open is None or serve is None or close is None:
+            if (open, serve, close) != (None, None, None):
+                raise ValueError("ReconnectLogic needs all of open, serve and close, or none")
+            self._steps: tuple[Step, Step, Step] | None = None
+        else:
+            self._steps = (open, serve, close)
         self._clock_ns = clock_ns
         self.state = LinkState.STOPPED
         self.connects = 0
@@ -153,8 +152,8 @@ class ReconnectLogic:
     async def start(self) -> None:
         """Start the supervisor task; returns at once. RuntimeError if already started."""
         self.claim_start()
-        if self._session is not None:
-            self._task = asyncio.create_task(self._run(self._session), name=self.name)
+        if self._steps is not None:
+            self._task = asyncio.create_task(self._run(*self._steps), name=self.name)
 
     def claim_start(self) -> None:
         """Mark the link started (CONNECTING); RuntimeError if it already is. For links that run
@@ -247,21 +246,21 @@ class ReconnectLogic:
         return True
 
     # --- internals ---------------------------------------------------------------------------------
-    async def _run(self, session: Session) -> None:
+    async def _run(self, open_: Step, serve: Step, close: Step) -> None:
         while True:
             self.set_state(LinkState.CONNECTING)
             try:
-                await session.open()
+                await open_()
             except Exception as exc:  # any failure to open is one more retry, never fatal
                 self.note_error(f"open: {exc}")
                 delay_s = self.failed_attempt()
             else:
                 try:
-                    await session.serve()
+                    await serve()
                 except Exception as exc:  # a bug in one session costs that session, not the link
                     self.note_error(f"{type(exc).__name__}: {exc}")
                 finally:
-                    await session.close()
+                    await close()
                 delay_s = self.session_ended()
             await asyncio.sleep(delay_s)
 

@@ -14,7 +14,6 @@ import asyncio
 import bisect
 import collections
 import concurrent.futures
-import contextlib
 import dataclasses
 import logging
 import math
@@ -31,7 +30,6 @@ from pbvs_companion.control.modes import Mode, ModeMachine
 from pbvs_companion.control.servo import Motion, VisualServo
 from pbvs_companion.daemon.allocator import tune_allocator
 from pbvs_companion.daemon.frames import Frame, FrameSource, VideoCaptureSource
-from pbvs_companion.daemon.loglimit import LogLimiter
 from pbvs_companion.daemon.pipeline import EstimationPipeline, PipelineCounters
 from pbvs_companion.daemon.recorder import Recorder
 from pbvs_companion.daemon.sdnotify import SystemdNotifier
@@ -57,12 +55,14 @@ from pbvs_companion.messages import (
 from pbvs_companion.model.camera import normalize_pixel, project_point
 from pbvs_companion.model.geodesy import local_ne_m
 from pbvs_companion.model.rotation import body_to_ned
-from pbvs_companion.ratelog import ExceptionLog
+from pbvs_companion.ratelog import ExceptionLog, LogLimiter
+from pbvs_companion.reconnect import Backoff, cancel_and_await
 from pbvs_companion.vision.template import FrameMotion, apply_homography, rotation_homography
 from pbvs_companion.vision.tracker import TrackState
 
 _LOGGER = logging.getLogger(__name__)
 _NS = 1_000_000_000
+_SUPERVISOR_BACKOFF_MIN_S = 0.1
 _SUPERVISOR_BACKOFF_MAX_S = 5.0
 _SUPERVISOR_HEALTHY_S = 10.0
 # Between periodic writes, a change of a link's state reaches the status file within this.
@@ -185,11 +185,7 @@ class Daemon:
         self._notifier.stopping()
         tasks = list(self._tasks.values())
         self._tasks.clear()
-        for task in tasks:
-            task.cancel()
-        for task in tasks:
-            with contextlib.suppress(asyncio.CancelledError):
-                await task
+        await cancel_and_await(tasks)
         for name, stop in (("camera", self.frames.stop), ("fc", self.fc.stop), ("gimbal", self.gimbal.stop)):
             try:
                 await stop()
@@ -212,7 +208,7 @@ class Daemon:
         self._tasks[name] = asyncio.create_task(self._supervise(name, body), name=name)
 
     async def _supervise(self, name: str, body: Callable[[], Awaitable[None]]) -> None:
-        backoff_s = 0.1
+        backoff = Backoff(_SUPERVISOR_BACKOFF_MIN_S, _SUPERVISOR_BACKOFF_MAX_S)
         while True:
             started_ns = clock.monotonic_ns()
             try:
@@ -223,12 +219,13 @@ class Daemon:
             except Exception as exc:
                 now = clock.monotonic_ns()
                 if now - started_ns > _SUPERVISOR_HEALTHY_S * _NS:
-                    backoff_s = 0.1  # it ran fine for a while: a new fault, not a crash loop
+                    backoff.reset()  # it ran fine for a while: a new fault, not a crash loop
+                delay_s = backoff.next_s()
                 self.counters.task_restarts += 1
                 self._errors[f"task_{name}"] += 1
-                self._error_log.exception(f"task {name} (restarting in {backoff_s:.1f} s)", exc, now)
-                await asyncio.sleep(backoff_s)
-                backoff_s = min(_SUPERVISOR_BACKOFF_MAX_S, backoff_s * 2.0)
+                # The delay stays out of the context: a jittered delay would make every repeat a new cause.
+                self._error_log.exception(f"task {name} (restarting with backoff)", exc, now)
+                await asyncio.sleep(delay_s)
 
     def _isolated(self, what: str, step: Callable[[], None]) -> None:
         """Run one step of a loop (a frame, a servo tick); a bug in it costs that step, not the task."""
@@ -633,7 +630,7 @@ class Daemon:
         return {
             "state": self.modes.mode.name,
             "gimbal_link": "up" if gimbal.up else "down",
-            "fc_link": "up" if fc.state == "connected" else "down",
+            "fc_link": "up" if fc.up else "down",
             "camera": "up" if camera.last_frame_age_s < self.config.camera.stall_timeout_s else "down",
             "engaged": fc.engaged,
             "fixes_sent": fc.outputs_sent,

@@ -25,7 +25,6 @@ from typing import Any
 
 from pbvs_companion import clock
 from pbvs_companion.config.fc import FcConfig
-from pbvs_companion.errors import LinkError
 from pbvs_companion.fc import encoders as enc
 from pbvs_companion.fc.codec import MavCodec, load_signing_key, mavlink2, signing_timestamp
 from pbvs_companion.fc.gpstime import FcClock
@@ -35,6 +34,7 @@ from pbvs_companion.fc.monitor import GnssMonitor, GnssTransition, ShadowStats, 
 from pbvs_companion.fc.transport import ByteTransport, parse_endpoint
 from pbvs_companion.messages import GnssReport, PositionEstimate, VehicleAttitude
 from pbvs_companion.ratelog import ExceptionLog, ReasonLog
+from pbvs_companion.reconnect import Backoff, LinkHealth, LinkState, ReconnectLogic, cancel_and_await
 
 log = logging.getLogger("pbvs_companion.fc")
 
@@ -42,6 +42,7 @@ NS_PER_S = 1_000_000_000
 HEARTBEAT_PERIOD_NS = NS_PER_S
 _GNSS_TIMEOUT_NEEDS_FC_HEARD_WITHIN_NS = 1_500_000_000
 TICK_S = 0.05
+_RECONNECT_BACKOFF_MIN_S = 0.25
 COMMAND_RETRY_NS = NS_PER_S
 COMMAND_ATTEMPTS = 3
 STREAM_CHECK_NS = 5 * NS_PER_S
@@ -69,13 +70,6 @@ _NOT_AUTOPILOT_TYPES = frozenset(
         mavlink2.MAV_TYPE_CAMERA,
     }
 )
-
-
-class LinkState(enum.Enum):
-    CLOSED = "closed"
-    CONNECTING = "connecting"
-    WAITING_HEARTBEAT = "waiting_heartbeat"
-    CONNECTED = "connected"
 
 
 class Autopilot(enum.Enum):
@@ -116,10 +110,9 @@ def gnss_report_from_gps_raw_int(msg: mavlink2.MAVLink_gps_raw_int_message, t_ns
 
 
 @dataclass(frozen=True, slots=True)
-class FcHealth:
+class FcHealth(LinkHealth):
     """A snapshot of the link for the status file and logs."""
 
-    state: str
     autopilot: str
     target_system: int
     engaged: bool
@@ -135,7 +128,6 @@ class FcHealth:
     tx_errors: int
     tx_suppressed_stale: int
     outputs_sent: int
-    connects: int
     handler_errors: int
     origin_known: bool
     fc_time_valid: bool
@@ -209,7 +201,15 @@ class FcLink:
         self.shadow = ShadowStats()
         self.fc_clock = FcClock()
         self.blend = HandoverBlend(config.output.handover.blend_s)
-        self.state = LinkState.CLOSED
+        self._link = ReconnectLogic(
+            "fc-link",
+            log,
+            Backoff(_RECONNECT_BACKOFF_MIN_S, max(_RECONNECT_BACKOFF_MIN_S, config.reconnect_backoff_max_s)),
+            open=self._open,
+            serve=self._serve,
+            close=self._close,
+            clock_ns=clock_ns,
+        )
         self.autopilot = Autopilot.UNKNOWN
         self.target_system = config.target_system
         self.target_component = 1
@@ -254,32 +254,36 @@ class FcLink:
 
     # ----------------------------------------------------------------- lifecycle
     async def start(self) -> None:
-        """Load the signing key (ConfigError if unreadable) and start the link and output tasks."""
-        if self._tasks:
-            return
+        """Load the signing key (ConfigError if unreadable) and start the link and output tasks.
+
+        RuntimeError if already started, as for every link (reconnect.py)."""
+        if self._link.started:
+            raise RuntimeError("fc-link already started")
         if self._signing_key is None and self.config.signing_key_file is not None:
             self._signing_key = load_signing_key(self.config.signing_key_file)
         if self._signing_key is not None:
             self.codec.enable_signing(
                 self._signing_key, self.config.signing_link_id, signing_timestamp(self._wall_clock())
             )
-        self.state = LinkState.CONNECTING
-        self._tasks = [
-            asyncio.create_task(self._link_loop(), name="fc-link"),
-            asyncio.create_task(self._output_loop(), name="fc-output"),
-        ]
+        await self._link.start()
+        assert self._link.task is not None
+        self._tasks = [self._link.task, asyncio.create_task(self._output_loop(), name="fc-output")]
 
     async def stop(self) -> None:
-        tasks, self._tasks = self._tasks, []
-        for task in tasks:
-            task.cancel()
-        for task in tasks:
-            with contextlib.suppress(asyncio.CancelledError):
-                await task
-        if self._transport is not None:
-            self._transport.close()
-            self._transport = None
-        self.state = LinkState.CLOSED
+        """Stop both tasks and close the transport; idempotent."""
+        output = self._tasks[1:]
+        self._tasks = []
+        await cancel_and_await(output)
+        await self._link.stop()
+
+    @property
+    def state(self) -> LinkState:
+        return self._link.state
+
+    @state.setter
+    def state(self, state: LinkState) -> None:
+        # Every transition goes through the supervisor, which logs it.
+        self._link.set_state(state)
 
     # ----------------------------------------------------------------- public API
     def submit(self, estimate: PositionEstimate) -> None:
@@ -309,7 +313,7 @@ class FcLink:
         now = self._clock()
         c = self.codec.counters
         return FcHealth(
-            state=self.state.value,
+            **self._link.link_fields(),
             autopilot=self.autopilot.value,
             target_system=self.target_system,
             engaged=self.monitor.engaged,
@@ -325,7 +329,6 @@ class FcLink:
             tx_errors=self._tx_errors + (self._transport.tx_errors if self._transport else 0),
             tx_suppressed_stale=self._tx_stale,
             outputs_sent=self._outputs_sent,
-            connects=self._connects,
             handler_errors=self._handler_errors,
             origin_known=self.origin is not None,
             fc_time_valid=self.fc_clock.valid,
@@ -446,31 +449,26 @@ class FcLink:
         transport = ByteTransport(self.endpoint, self._on_bytes, self._on_transport_lost, self._accept_peer)
         await transport.open()
         self._transport = transport
-        self.state = LinkState.WAITING_HEARTBEAT
+        self._link.set_state(LinkState.WAITING)
         log.info("FC endpoint %s open, waiting for the autopilot heartbeat", self.endpoint)
 
     def _on_transport_lost(self, exc: Exception | None) -> None:
-        log.warning("FC link %s lost: %s", self.endpoint, exc or "closed by peer")
+        self._link.note_error(f"{self.endpoint} lost: {exc or 'closed by peer'}")
         self._transport = None
-        self.state = LinkState.CONNECTING
+        self._link.set_state(LinkState.DOWN)
         self._lost_event.set()
 
-    async def _link_loop(self) -> None:
-        backoff_s = 0.25
+    async def _close(self) -> None:
+        transport, self._transport = self._transport, None
+        if transport is not None:
+            transport.close()
+
+    async def _serve(self) -> None:
+        """Heartbeat, link-loss, retries, GNSS timeout and shadow log until the transport is gone."""
         next_hb_ns = self._clock()
         next_stream_check_ns = self._clock() + STREAM_CHECK_NS
         next_shadow_log_ns = self._clock() + round(self.config.gnss.shadow_log_interval_s * NS_PER_S)
-        while True:
-            if self._transport is None:
-                self.state = LinkState.CONNECTING
-                try:
-                    await self._open()
-                    backoff_s = 0.25
-                except LinkError as exc:
-                    log.warning("%s; retrying in %.1f s", exc, backoff_s)
-                    await asyncio.sleep(backoff_s)
-                    backoff_s = min(backoff_s * 2.0, self.config.reconnect_backoff_max_s)
-                    continue
+        while self._transport is not None:
             try:
                 next_hb_ns, next_stream_check_ns, next_shadow_log_ns = self._link_step(
                     next_hb_ns, next_stream_check_ns, next_shadow_log_ns
@@ -493,8 +491,8 @@ class FcLink:
             and self._last_rx_ns is not None
             and now - self._last_rx_ns > self.config.link_timeout_s * NS_PER_S
         ):
-            log.warning("FC silent for %.1f s; waiting for it to come back", (now - self._last_rx_ns) / NS_PER_S)
-            self.state = LinkState.WAITING_HEARTBEAT
+            self._link.note_error(f"FC silent for over {self.config.link_timeout_s:g} s")
+            self._link.set_state(LinkState.WAITING)
             if self.endpoint.kind == "tcp" and self._transport is not None:
                 self._transport.close()
                 self._transport = None

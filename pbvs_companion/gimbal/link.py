@@ -118,7 +118,9 @@ class GimbalLink:
             "gimbal-link",
             _LOG,
             Backoff(config.reconnect_backoff_min_s, config.reconnect_backoff_max_s),
-            self,
+            open=self._open_session,
+            serve=self._serve_session,
+            close=self._close_session,
             clock_ns=clock_ns,
         )
         self._protocol: _Protocol | None = None
@@ -167,17 +169,17 @@ class GimbalLink:
         return await self._link.wait_for_state(*states, timeout_s=timeout_s)
 
     # --- the session ReconnectLogic drives -------------------------------------------------
-    async def open(self) -> None:
+    async def _open_session(self) -> None:
         try:
             self._protocol = await self._open()
         except Exception as exc:
             raise LinkError(f"{self.config.serial_url}: {exc}") from exc
 
-    async def serve(self) -> None:
+    async def _serve_session(self) -> None:
         assert self._protocol is not None
         await self._monitor(self._protocol)
 
-    async def close(self) -> None:
+    async def _close_session(self) -> None:
         protocol, self._protocol = self._protocol, None
         if protocol is not None:
             await self._close(protocol)

@@ -282,7 +282,7 @@ async def run(control: bool = False) -> dict:
         )
         link = FcLink(cfg)
         await link.start()
-        await wait_until(lambda: link.health().state == "connected", 30, "FC link up")
+        await wait_until(lambda: link.health().up, 30, "FC link up")
         await monitor.transport.open()
         # SIMSTATE, SIM_STATE, GLOBAL_POSITION_INT, EKF_STATUS_REPORT
         for msg_id, hz in ((164, 10.0), (108, 20.0), (33, 10.0), (193, 5.0)):
