@@ -1,20 +1,11 @@
-"""Frame sources: the one interface the daemon reads images through.
-
-A real camera is ``cv2.VideoCapture`` (a V4L2 index or device, a GStreamer pipeline, an RTSP URL
-or a file) running in a worker thread, so a hung driver never blocks the event loop. The
-simulator's camera implements the same :class:`FrameSource` protocol.
-
-Each frame is stamped at exposure: ``t_exposure_ns = t_capture_ns - latency``. The capture time
-is the frame's arrival in this process, or with ``timestamp_source="driver"`` the driver's
-buffer timestamp (V4L2 stamps buffers on CLOCK_MONOTONIC, which OpenCV reports as
-CAP_PROP_POS_MSEC) so that delivery jitter does not become attitude error.
+"""Frame sources: the one interface the daemon reads images through (a camera in a worker thread,
+or the simulator's); each frame stamped at exposure (docs/camera.md, docs/links.md).
 """
 
 from __future__ import annotations
 
 import asyncio
 import collections
-import enum
 import logging
 import threading
 from dataclasses import dataclass
@@ -24,6 +15,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from pbvs_companion import clock
+from pbvs_companion.reconnect import Backoff, LinkHealth, LinkState, ReconnectLogic
 
 _LOGGER = logging.getLogger(__name__)
 
@@ -38,16 +30,11 @@ class Frame:
     gray: NDArray[np.uint8]
 
 
-class SourceState(enum.Enum):
-    STOPPED = "stopped"
-    OPENING = "opening"
-    STREAMING = "streaming"
-    FAILED = "failed"
+_BACKOFF_MIN_S = 0.1
 
 
 @dataclass(frozen=True, slots=True)
-class FrameSourceHealth:
-    state: SourceState
+class FrameSourceHealth(LinkHealth):
     frames: int
     dropped: int
     errors: int
@@ -56,7 +43,8 @@ class FrameSourceHealth:
 
 
 class FrameSource(Protocol):
-    """What the daemon needs of a camera."""
+    """What the daemon needs of a camera. ``start()`` raises RuntimeError if already started, as
+    every link does (reconnect.py); ``stop()`` is idempotent."""
 
     async def start(self) -> None: ...
 
@@ -113,19 +101,21 @@ class VideoCaptureSource:
         self._timestamp_source = timestamp_source
         self._queue_length = queue_length
         self._read_timeout_s = read_timeout_s
-        self._backoff_max_s = backoff_max_s
+        self._link = ReconnectLogic(
+            f"camera {source!r}", _LOGGER, Backoff(min(_BACKOFF_MIN_S, backoff_max_s), backoff_max_s)
+        )
         self._size = (width_px, height_px)
         self._queue: FrameQueue | None = None
         self._loop: asyncio.AbstractEventLoop | None = None
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
-        self._state = SourceState.STOPPED
         self._frames = 0
         self._errors = 0
         self._reopens = 0
         self._last_frame_ns: int | None = None
 
     async def start(self) -> None:
+        self._link.claim_start()
         self._loop = asyncio.get_running_loop()
         self._queue = FrameQueue(self._queue_length)
         self._stop.clear()
@@ -139,7 +129,7 @@ class VideoCaptureSource:
             # A driver stuck in read() cannot be interrupted; the thread is a daemon thread and
             # is abandoned after the timeout rather than holding up shutdown.
             await asyncio.get_running_loop().run_in_executor(None, thread.join, self._read_timeout_s)
-        self._state = SourceState.STOPPED
+        await self._link.stop()
 
     async def next_frame(self) -> Frame:
         assert self._queue is not None, "start() first"
@@ -148,7 +138,7 @@ class VideoCaptureSource:
     def health(self) -> FrameSourceHealth:
         age = (clock.monotonic_ns() - self._last_frame_ns) * 1e-9 if self._last_frame_ns is not None else float("inf")
         return FrameSourceHealth(
-            state=self._state,
+            **self._link.link_fields(),
             frames=self._frames,
             dropped=self._queue.dropped if self._queue is not None else 0,
             errors=self._errors,
@@ -172,49 +162,49 @@ class VideoCaptureSource:
         return capture
 
     def _run(self) -> None:
-        import cv2
-
-        backoff_s = 0.1
         seq = 0
         while not self._stop.is_set():
-            self._state = SourceState.OPENING
+            self._link.set_state(LinkState.CONNECTING)
             capture = self._open()
-            if not capture.isOpened():
+            if capture.isOpened():
+                try:
+                    seq = self._stream(capture, seq)
+                finally:
+                    capture.release()
+                if self._stop.is_set():
+                    break
+                self._link.note_error("stopped delivering")
+                delay_s = self._link.session_ended()
+            else:
                 self._errors += 1
-                self._state = SourceState.FAILED
-                _LOGGER.warning("camera %r did not open; retrying in %.1f s", self._source, backoff_s)
-                self._stop.wait(backoff_s)
-                backoff_s = min(self._backoff_max_s, backoff_s * 2.0)
-                self._reopens += 1
-                continue
-            try:
-                while not self._stop.is_set():
-                    ok, image = capture.read()
-                    arrival_ns = clock.monotonic_ns()
-                    if not ok or image is None:
-                        self._errors += 1
-                        break
-                    backoff_s = 0.1
-                    self._state = SourceState.STREAMING
-                    capture_ns = arrival_ns
-                    if self._timestamp_source == "driver":
-                        driver_ms = capture.get(cv2.CAP_PROP_POS_MSEC)
-                        if driver_ms > 0.0:
-                            capture_ns = int(driver_ms * 1e6)
-                    gray = image if image.ndim == 2 else cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
-                    frame = Frame(seq, capture_ns - self._latency_ns, arrival_ns, gray)
-                    seq += 1
-                    self._frames += 1
-                    self._last_frame_ns = arrival_ns
-                    self._deliver(frame)
-            finally:
-                capture.release()
-            if not self._stop.is_set():
-                self._state = SourceState.FAILED
-                _LOGGER.warning("camera %r stopped delivering; reopening in %.1f s", self._source, backoff_s)
-                self._stop.wait(backoff_s)
-                backoff_s = min(self._backoff_max_s, backoff_s * 2.0)
-                self._reopens += 1
+                self._link.note_error("did not open")
+                delay_s = self._link.failed_attempt()
+            self._stop.wait(delay_s)
+            self._reopens += 1
+
+    def _stream(self, capture, seq: int) -> int:
+        """Read frames until a read fails or the source is stopped; the next sequence number."""
+        import cv2
+
+        while not self._stop.is_set():
+            ok, image = capture.read()
+            arrival_ns = clock.monotonic_ns()
+            if not ok or image is None:
+                self._errors += 1
+                break
+            self._link.set_state(LinkState.UP)
+            capture_ns = arrival_ns
+            if self._timestamp_source == "driver":
+                driver_ms = capture.get(cv2.CAP_PROP_POS_MSEC)
+                if driver_ms > 0.0:
+                    capture_ns = int(driver_ms * 1e6)
+            gray = image if image.ndim == 2 else cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
+            frame = Frame(seq, capture_ns - self._latency_ns, arrival_ns, gray)
+            seq += 1
+            self._frames += 1
+            self._last_frame_ns = arrival_ns
+            self._deliver(frame)
+        return seq
 
     def _deliver(self, frame: Frame) -> None:
         loop, queue = self._loop, self._queue

@@ -25,7 +25,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from pbvs_companion import clock
-from pbvs_companion.daemon.frames import Frame, FrameQueue, FrameSourceHealth, SourceState
+from pbvs_companion.daemon.frames import Frame, FrameQueue, FrameSourceHealth
+from pbvs_companion.reconnect import LinkState
 from pbvs_companion.sim.render_process import RenderProcess
 from pbvs_companion.vision.camera import PinholeCamera
 from pbvs_companion.vision.render import Scene, project_ned
@@ -106,6 +107,8 @@ class SimCamera:
         self.render_error: BaseException | None = None
 
     async def start(self) -> None:
+        if self._task is not None:
+            raise RuntimeError("sim-camera already started")
         self._queue = FrameQueue(self._queue_length)
         if self._renderer is None:
             # Starting the worker (imports, caches: a second, several on a loaded host) blocks the
@@ -136,7 +139,10 @@ class SimCamera:
     def health(self) -> FrameSourceHealth:
         age = math.inf if self._last_frame_ns is None else (clock.monotonic_ns() - self._last_frame_ns) * 1e-9
         return FrameSourceHealth(
-            state=SourceState.STREAMING if self._task is not None else SourceState.STOPPED,
+            state=LinkState.UP if self._task is not None else LinkState.STOPPED,
+            connects=1 if self._task is not None else 0,
+            disconnects=0,
+            last_error=None,
             frames=self._frames,
             dropped=self._queue.dropped if self._queue is not None else 0,
             errors=self.errors,

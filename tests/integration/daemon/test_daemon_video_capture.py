@@ -7,7 +7,8 @@ import asyncio
 import cv2
 import numpy as np
 
-from pbvs_companion.daemon.frames import SourceState, VideoCaptureSource
+from pbvs_companion.daemon.frames import VideoCaptureSource
+from pbvs_companion.reconnect import LinkState
 
 
 def _write_video(path, frames=20):
@@ -44,4 +45,4 @@ async def test_missing_device_is_retried_with_backoff_and_never_raises(tmp_path)
         await source.stop()
     assert health.frames == 0
     assert health.reopens >= 2
-    assert health.state in (SourceState.FAILED, SourceState.OPENING)
+    assert health.state in (LinkState.DOWN, LinkState.CONNECTING)

@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 from faults_support import NS, Watcher, daemon_alive, fast_scenario, fix_times_ns, script_in_world, unbacked_gps_inputs
 
-from pbvs_companion.daemon.frames import SourceState, VideoCaptureSource
+from pbvs_companion.daemon.frames import VideoCaptureSource
+from pbvs_companion.reconnect import LinkState
 from pbvs_companion.sim.runner import SimOptions, run_simulation
 
 pytestmark = pytest.mark.integration
@@ -110,7 +111,7 @@ async def test_capture_device_disappears_and_is_reopened_with_backoff(tmp_path):
         health = source.health()
         assert health.reopens >= reopens_gone + 4
         assert health.frames == frames_gone  # nothing delivered while the device is gone
-        assert health.state in (SourceState.FAILED, SourceState.OPENING)
+        assert health.state in (LinkState.DOWN, LinkState.CONNECTING)
         assert health.errors >= 3
         os.rename(hidden, video)  # plugged back in
         t_back = loop.time()
