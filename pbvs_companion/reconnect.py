@@ -248,6 +248,9 @@ class ReconnectLogic:
     # --- internals ---------------------------------------------------------------------------------
     async def _run(self, open_: Step, serve: Step, close: Step) -> None:
         while True:
+            current = asyncio.current_task()
+            if current is not None and current.cancelling():
+                raise asyncio.CancelledError  # a step swallowed the cancel: stop() must still stop it
             self.set_state(LinkState.CONNECTING)
             try:
                 await open_()

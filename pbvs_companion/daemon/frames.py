@@ -1,5 +1,5 @@
 """Frame sources: the one interface the daemon reads images through (a camera in a worker thread,
-or the simulator's); each frame stamped at exposure (docs/camera.md, docs/links.md).
+or the simulator's); each frame stamped at exposure (docs/deploy.md, docs/links.md).
 """
 
 from __future__ import annotations

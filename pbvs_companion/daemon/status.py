@@ -1,4 +1,4 @@
-"""The JSON status file, replaced atomically so a reader never sees half of it."""
+"""The JSON status file (docs/deploy.md), replaced atomically so a reader never sees half of it."""
 
 from __future__ import annotations
 

@@ -477,8 +477,11 @@ class FcLink:
                 self._handler_errors += 1
                 self._error_log.exception("FC link step", exc, self._clock())
             self._lost_event.clear()
+            # asyncio.timeout, not wait_for: 3.11's wait_for loses a stop()'s cancel that arrives
+            # as the transport is lost, and the supervisor would never stop.
             with contextlib.suppress(TimeoutError):
-                await asyncio.wait_for(self._lost_event.wait(), TICK_S)
+                async with asyncio.timeout(TICK_S):
+                    await self._lost_event.wait()
 
     def _link_step(self, next_hb_ns: int, next_stream_check_ns: int, next_shadow_log_ns: int) -> tuple[int, int, int]:
         """One pass of the link loop: heartbeat, link-loss, retries, GNSS timeout, shadow log."""

@@ -257,3 +257,27 @@ async def _ignores_one_cancel() -> None:
         await asyncio.sleep(10)
     except asyncio.CancelledError:
         await asyncio.sleep(10)  # slow to finish: the caller is cancelled meanwhile
+
+
+async def test_stop_stops_even_when_a_step_swallows_the_cancel() -> None:
+    # Python 3.11's asyncio.wait_for can lose a cancel that races a completing wait; the
+    # supervisor must stop all the same rather than reconnect forever.
+    serving = asyncio.Event()
+
+    async def swallowing_serve() -> None:
+        serving.set()
+        try:
+            await asyncio.sleep(10)
+        except asyncio.CancelledError:
+            return  # the cancel is lost here
+
+    async def nothing() -> None:
+        pass
+
+    logic = ReconnectLogic(
+        "test-link", _LOG, Backoff(0.001, 0.001), open=nothing, serve=swallowing_serve, close=nothing
+    )
+    await logic.start()
+    await asyncio.wait_for(serving.wait(), 2.0)
+    await asyncio.wait_for(logic.stop(), 2.0)
+    assert logic.state is LinkState.STOPPED
