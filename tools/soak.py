@@ -226,7 +226,7 @@ def soak(
                         "gimbal_queue": len(daemon.gimbal._queue),
                         "gimbal_queue_dropped": gimbal.queue_dropped,
                         "joint_history": len(daemon._joints),
-                        "fc_pending": len(daemon.fc._pending),
+                        "fc_pending": len(daemon.fc.retries),
                         "loop_scheduled": len(getattr(loop, "_scheduled", ())),
                         "engaged": daemon.fc.engaged,
                         "fixes": daemon.counters.fixes,

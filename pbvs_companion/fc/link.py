@@ -20,7 +20,7 @@ import enum
 import logging
 import math
 from collections.abc import Callable
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from typing import Any
 
 from pbvs_companion import clock
@@ -29,9 +29,9 @@ from pbvs_companion.errors import LinkError
 from pbvs_companion.fc import encoders as enc
 from pbvs_companion.fc.codec import MavCodec, load_signing_key, mavlink2, signing_timestamp
 from pbvs_companion.fc.gpstime import FcClock
-from pbvs_companion.fc.handover import HandoverBlend
 from pbvs_companion.fc.inbound import InboundValidator
-from pbvs_companion.fc.monitor import GnssMonitor, GnssTransition, ShadowStats, bad_reason, is_good
+from pbvs_companion.fc.monitor import GnssMonitor, GnssTransition, ShadowStats
+from pbvs_companion.fc.output import Budget, CommandRetries, FcOutput
 from pbvs_companion.fc.transport import ByteTransport, parse_endpoint
 from pbvs_companion.messages import GnssReport, PositionEstimate, VehicleAttitude
 from pbvs_companion.ratelog import ExceptionLog, ReasonLog
@@ -42,14 +42,7 @@ NS_PER_S = 1_000_000_000
 HEARTBEAT_PERIOD_NS = NS_PER_S
 _GNSS_TIMEOUT_NEEDS_FC_HEARD_WITHIN_NS = 1_500_000_000
 TICK_S = 0.05
-COMMAND_RETRY_NS = NS_PER_S
-COMMAND_ATTEMPTS = 3
 STREAM_CHECK_NS = 5 * NS_PER_S
-EKF_POSITION_MAX_AGE_NS = NS_PER_S
-# GNSS passthrough: the newest new GNSS sample must be this fresh to be passed on, and PBVS must
-# have offered no usable fix for this long before the passthrough may resume.
-PASSTHROUGH_GNSS_MAX_AGE_NS = NS_PER_S
-PASSTHROUGH_RESUME_NS = 2 * NS_PER_S
 UINT16_MAX = 0xFFFF
 UINT32_MAX = 0xFFFFFFFF
 # The journal gets the FC's STATUSTEXT at this rate at most; TIMESYNC requests are answered so often.
@@ -145,32 +138,8 @@ class FcHealth:
     rx_foreign_datagrams: int = 0
     gnss_passthrough: bool = False
     passthrough_sent: int = 0
-
-
-class _Budget:
-    """A token bucket: at most ``per_s`` a second on average, bursts of as many."""
-
-    def __init__(self, per_s: float) -> None:
-        self._per_ns = per_s / NS_PER_S
-        self._cap = per_s
-        self._tokens = per_s
-        self._t_ns: int | None = None
-
-    def take(self, t_ns: int) -> bool:
-        if self._t_ns is not None:
-            self._tokens = min(self._cap, self._tokens + (t_ns - self._t_ns) * self._per_ns)
-        self._t_ns = t_ns
-        if self._tokens < 1.0:
-            return False
-        self._tokens -= 1.0
-        return True
-
-
-@dataclass(slots=True)
-class _Pending:
-    msg: object
-    attempts: int
-    next_ns: int
+    # Why no PBVS fix goes to the FC now ("" while one does), e.g. the newest fix is too old.
+    output_held: str = ""
 
 
 @dataclass(frozen=True, slots=True)
@@ -178,6 +147,11 @@ class _EkfPosition:
     t_ns: int
     lat_deg: float
     lon_deg: float
+
+
+def _geo_origin(msg: Any) -> enc.GeoOrigin:
+    """HOME_POSITION's or GPS_GLOBAL_ORIGIN's position (degE7, mm)."""
+    return enc.GeoOrigin(msg.latitude * 1e-7, msg.longitude * 1e-7, msg.altitude / 1000.0)
 
 
 class FcLink:
@@ -192,15 +166,16 @@ class FcLink:
         on_transition: Callable[[GnssTransition], None] | None = None,
         on_output: Callable[[PositionEstimate, int], None] | None = None,
         signing_key: bytes | None = None,
+        max_fix_age_s: float | None = None,
         clock_ns: Callable[[], int] = clock.monotonic_ns,
         wall_clock_ns: Callable[[], int] = clock.wall_ns,
     ) -> None:
+        """``max_fix_age_s`` (``estimation.filter.max_fix_age_s``): no PBVS fix older than it is sent."""
         self.config = config
         self.endpoint = parse_endpoint(config.endpoint)
         self._on_gnss = on_gnss
         self._on_attitude = on_attitude
         self._on_transition = on_transition
-        self._on_output = on_output
         self._signing_key = signing_key
         self._clock = clock_ns
         self._wall_clock = wall_clock_ns
@@ -208,7 +183,6 @@ class FcLink:
         self.monitor = GnssMonitor(config.gnss)
         self.shadow = ShadowStats()
         self.fc_clock = FcClock()
-        self.blend = HandoverBlend(config.output.handover.blend_s)
         self.state = LinkState.CLOSED
         self.autopilot = Autopilot.UNKNOWN
         self.target_system = config.target_system
@@ -222,35 +196,29 @@ class FcLink:
         # The newest engage/release transitions only: a daemon runs for months.
         self.transitions: collections.deque[GnssTransition] = collections.deque(maxlen=256)
         self._ekf_pos: _EkfPosition | None = None
-        self._gps_raw: Any = None  # the newest GPS_RAW_INT that carried a new sample
-        self._passthrough = False
-        self._passthrough_sent = 0
-        self._pbvs_usable_ns: int | None = None  # last output tick with a fresh, usable PBVS fix
-        self._estimate: PositionEstimate | None = None
-        self._last_sent_t_ns: int | None = None
+        self.gps_raw: Any = None  # the newest GPS_RAW_INT that carried a new sample
         self._transport: ByteTransport | None = None
         self._tasks: list[asyncio.Task[None]] = []
         self._last_hb_rx_ns: int | None = None
         self._last_rx_ns: int | None = None  # any valid frame from the locked autopilot: liveness
         self._observers: list[MessageObserver] = []
         self._last_rx_by_type: dict[str, int] = {}
-        self._pending: dict[object, _Pending] = {}
+        self.retries = CommandRetries(self.send, clock_ns)
         self._origin_sent = False
-        self._handover = "normal"  # normal | engaged | releasing
         self._connects = 0
         self._rx_ignored = 0
         self._tx_messages = 0
         self._tx_errors = 0
-        self._tx_stale = 0
-        self._outputs_sent = 0
         self._handler_errors = 0
         self._lost_event = asyncio.Event()
         self.inbound = InboundValidator()
         self._refused: collections.Counter[str] = collections.Counter()
         self._refused_log = ReasonLog(log, "FC messages refused")
         self._error_log = ExceptionLog(log)
-        self._statustext_budget = _Budget(STATUSTEXT_PER_S)
-        self._timesync_budget = _Budget(TIMESYNC_REPLIES_PER_S)
+        self._statustext_budget = Budget(STATUSTEXT_PER_S)
+        self._timesync_budget = Budget(TIMESYNC_REPLIES_PER_S)
+        self.output = FcOutput(self, on_output=on_output, max_fix_age_s=max_fix_age_s)
+        self._handlers = self._message_handlers()
 
     # ----------------------------------------------------------------- lifecycle
     async def start(self) -> None:
@@ -284,7 +252,7 @@ class FcLink:
     # ----------------------------------------------------------------- public API
     def submit(self, estimate: PositionEstimate) -> None:
         """Hand the newest position estimate to the output scheduler (never blocks)."""
-        self._estimate = estimate
+        self.output.estimate = estimate
 
     def on_message(self, observer: MessageObserver) -> Callable[[], None]:
         """Call ``observer(msg, t_ns)`` for each decoded message from the locked autopilot; returns its remover.
@@ -313,7 +281,7 @@ class FcLink:
             autopilot=self.autopilot.value,
             target_system=self.target_system,
             engaged=self.monitor.engaged,
-            handover=self._handover,
+            handover=self.output.handover.state.value,
             heartbeat_age_s=math.nan if self._last_hb_rx_ns is None else (now - self._last_hb_rx_ns) / NS_PER_S,
             rx_age_s=math.nan if self._last_rx_ns is None else (now - self._last_rx_ns) / NS_PER_S,
             rx_messages=c.rx_messages,
@@ -323,8 +291,8 @@ class FcLink:
             rx_ignored=self._rx_ignored,
             tx_messages=self._tx_messages,
             tx_errors=self._tx_errors + (self._transport.tx_errors if self._transport else 0),
-            tx_suppressed_stale=self._tx_stale,
-            outputs_sent=self._outputs_sent,
+            tx_suppressed_stale=self.output.tx_suppressed_stale,
+            outputs_sent=self.output.outputs_sent,
             connects=self._connects,
             handler_errors=self._handler_errors,
             origin_known=self.origin is not None,
@@ -332,8 +300,9 @@ class FcLink:
             ekf_flags=self.ekf_flags,
             rx_refused=tuple(sorted(self._refused.items())),
             rx_foreign_datagrams=self._transport.rx_foreign if self._transport else 0,
-            gnss_passthrough=self._passthrough,
-            passthrough_sent=self._passthrough_sent,
+            gnss_passthrough=self.output.passthrough,
+            passthrough_sent=self.output.passthrough_sent,
+            output_held=self.output.held,
         )
 
     def send(self, msg: object) -> bool:
@@ -354,12 +323,12 @@ class FcLink:
         """COMMAND_LONG to the FC, resent up to 3 times until its COMMAND_ACK arrives."""
         p = [*params, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0][:7]
         msg = mavlink2.MAVLink_command_long_message(self.target_system, self.target_component, command, 0, *p)
-        self._send_tracked(retry_key if retry_key is not None else ("cmd", command), msg)
+        self.retries.send(retry_key if retry_key is not None else ("cmd", command), msg)
 
     def send_external_position_estimate(self) -> bool:
         """One-shot MAV_CMD_EXTERNAL_POSITION_ESTIMATE from the newest fresh, usable estimate."""
-        est, now = self._estimate, self._clock()
-        if est is None or not enc.is_fresh(est, now, self.config.output.max_fix_age_ms) or not enc.fix_is_usable(est):
+        est, now = self.output.estimate, self._clock()
+        if est is None or not self.output.is_fresh(est, now) or not enc.fix_is_usable(est):
             return False
         msg = enc.external_position_estimate(
             est,
@@ -369,25 +338,12 @@ class FcLink:
             transmit_time_s=(now // 1000 % 1_000_000_000) / 1e6,
             processing_time_s=(now - est.t_ns) / NS_PER_S,
         )
-        self._send_tracked(("cmd", mavlink2.MAV_CMD_EXTERNAL_POSITION_ESTIMATE), msg)
+        self.retries.send(("cmd", mavlink2.MAV_CMD_EXTERNAL_POSITION_ESTIMATE), msg)
         return True
 
     # ----------------------------------------------------------------- internals
-    def _send_tracked(self, key: object, msg: object) -> None:
-        self._pending[key] = _Pending(msg, 1, self._clock() + COMMAND_RETRY_NS)
-        self.send(msg)
-
     def _retry_pending(self, now: int) -> None:
-        for key, pending in list(self._pending.items()):
-            if now < pending.next_ns:
-                continue
-            if pending.attempts >= COMMAND_ATTEMPTS:
-                log.warning("FC did not acknowledge %s after %d attempts", key, pending.attempts)
-                del self._pending[key]
-                continue
-            pending.attempts += 1
-            pending.next_ns = now + COMMAND_RETRY_NS
-            self.send(pending.msg)
+        self.retries.tick(now)
 
     def _stream_table(self) -> list[tuple[str, int, float]]:
         s = self.config.streams
@@ -560,44 +516,69 @@ class FcLink:
         self._last_rx_by_type[mtype] = t_ns
         if msg.get_srcComponent() == self.target_component:
             self._alive(t_ns)
-        if mtype == "GPS_RAW_INT":
-            if self._repeated_fix(msg):
-                return  # no new sample: not fresh GNSS, whatever its fix type says
-            self._gps_raw = msg
-            self._handle_gnss(gnss_report_from_gps_raw_int(msg, t_ns))
-        elif mtype == "ATTITUDE":
-            self.attitude = VehicleAttitude(t_ns=t_ns, roll_rad=msg.roll, pitch_rad=msg.pitch, yaw_rad=msg.yaw)
-            if self._on_attitude is not None:
-                self._on_attitude(self.attitude)
-        elif mtype == "SYSTEM_TIME":
-            self.fc_clock.observe(msg.time_unix_usec, t_ns)
-        elif mtype == "GLOBAL_POSITION_INT":
-            if msg.lat != 0 or msg.lon != 0:
-                self._ekf_pos = _EkfPosition(t_ns, msg.lat * 1e-7, msg.lon * 1e-7)
-        elif mtype == "HOME_POSITION":
-            self.home = enc.GeoOrigin(msg.latitude * 1e-7, msg.longitude * 1e-7, msg.altitude / 1000.0)
-        elif mtype == "GPS_GLOBAL_ORIGIN":
-            origin = enc.GeoOrigin(msg.latitude * 1e-7, msg.longitude * 1e-7, msg.altitude / 1000.0)
-            if origin != self.origin:
-                log.info("EKF origin %.7f %.7f %.2f m", origin.lat_deg, origin.lon_deg, origin.alt_m)
-            self.origin = origin
-        elif mtype == "EKF_STATUS_REPORT":
-            self.ekf_flags = msg.flags
-        elif mtype == "COMMAND_ACK":
-            self._pending.pop(("cmd", msg.command), None)
-            if msg.result != mavlink2.MAV_RESULT_ACCEPTED and msg.command != mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL:
-                log.warning("FC refused command %d: result %d", msg.command, msg.result)
-        elif mtype == "PARAM_VALUE":
-            self._pending.pop(("param", msg.param_id), None)
-        elif mtype == "STATUSTEXT":
-            if self._statustext_budget.take(t_ns):
-                # Printable only: the FC's text must not forge journal lines.
-                log.info("FC: %s", "".join(c if c.isprintable() else "?" for c in str(msg.text)))
-            else:
-                self._refused_log.add("STATUSTEXT: rate", t_ns)
-        elif mtype == "TIMESYNC" and msg.tc1 == 0 and self._timesync_budget.take(t_ns):
-            # PX4 maps our VPE/GPS timestamps onto its clock with TIMESYNC; answer in host ns, but
-            # never faster than PX4 asks (1 Hz, 10 Hz while converging): no flood amplifier.
+        handler = self._handlers.get(mtype)
+        if handler is not None:
+            handler(msg, t_ns)
+
+    def _message_handlers(self) -> dict[str, Callable[[Any, int], None]]:
+        """What each message type from the locked autopilot does (HEARTBEAT is :meth:`_handle_heartbeat`)."""
+        return {
+            "GPS_RAW_INT": self._rx_gps_raw_int,
+            "ATTITUDE": self._rx_attitude,
+            "SYSTEM_TIME": lambda msg, t_ns: self.fc_clock.observe(msg.time_unix_usec, t_ns),
+            "GLOBAL_POSITION_INT": self._rx_global_position_int,
+            "HOME_POSITION": self._rx_home_position,
+            "GPS_GLOBAL_ORIGIN": self._rx_gps_global_origin,
+            "EKF_STATUS_REPORT": self._rx_ekf_status_report,
+            "COMMAND_ACK": self._rx_command_ack,
+            "PARAM_VALUE": lambda msg, _t_ns: self.retries.acknowledge(("param", msg.param_id)),
+            "STATUSTEXT": self._rx_statustext,
+            "TIMESYNC": self._rx_timesync,
+        }
+
+    def _rx_gps_raw_int(self, msg: Any, t_ns: int) -> None:
+        if self._repeated_fix(msg):
+            return  # no new sample: not fresh GNSS, whatever its fix type says
+        self.gps_raw = msg
+        self._handle_gnss(gnss_report_from_gps_raw_int(msg, t_ns))
+
+    def _rx_attitude(self, msg: Any, t_ns: int) -> None:
+        self.attitude = VehicleAttitude(t_ns=t_ns, roll_rad=msg.roll, pitch_rad=msg.pitch, yaw_rad=msg.yaw)
+        if self._on_attitude is not None:
+            self._on_attitude(self.attitude)
+
+    def _rx_global_position_int(self, msg: Any, t_ns: int) -> None:
+        if msg.lat != 0 or msg.lon != 0:
+            self._ekf_pos = _EkfPosition(t_ns, msg.lat * 1e-7, msg.lon * 1e-7)
+
+    def _rx_home_position(self, msg: Any, _t_ns: int) -> None:
+        self.home = _geo_origin(msg)
+
+    def _rx_ekf_status_report(self, msg: Any, _t_ns: int) -> None:
+        self.ekf_flags = msg.flags
+
+    def _rx_gps_global_origin(self, msg: Any, _t_ns: int) -> None:
+        origin = _geo_origin(msg)
+        if origin != self.origin:
+            log.info("EKF origin %.7f %.7f %.2f m", origin.lat_deg, origin.lon_deg, origin.alt_m)
+        self.origin = origin
+
+    def _rx_command_ack(self, msg: Any, _t_ns: int) -> None:
+        self.retries.acknowledge(("cmd", msg.command))
+        if msg.result != mavlink2.MAV_RESULT_ACCEPTED and msg.command != mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL:
+            log.warning("FC refused command %d: result %d", msg.command, msg.result)
+
+    def _rx_statustext(self, msg: Any, t_ns: int) -> None:
+        if self._statustext_budget.take(t_ns):
+            # Printable only: the FC's text must not forge journal lines.
+            log.info("FC: %s", "".join(c if c.isprintable() else "?" for c in str(msg.text)))
+        else:
+            self._refused_log.add("STATUSTEXT: rate", t_ns)
+
+    def _rx_timesync(self, msg: Any, t_ns: int) -> None:
+        # PX4 maps our VPE/GPS timestamps onto its clock with TIMESYNC; answer in host ns, but
+        # never faster than PX4 asks (1 Hz, 10 Hz while converging): no flood amplifier.
+        if msg.tc1 == 0 and self._timesync_budget.take(t_ns):
             self.send(mavlink2.MAVLink_timesync_message(self._clock(), msg.ts1))
 
     def _accept_peer(self, data: bytes, addr: tuple[str, int]) -> bool:
@@ -653,8 +634,7 @@ class FcLink:
                 # The FC may have rebooted: its origin is gone and stream requests are forgotten.
                 self.origin = None
                 self._origin_sent = False
-                if self._handover == "engaged":
-                    self._send_switch(engaged=True)
+                self.output.resend_switch()
             log.info("FC link up (connect #%d); requesting streams", self._connects)
             self._request_streams()
 
@@ -665,7 +645,7 @@ class FcLink:
         reporting the last 3D fix for 4 s after the receiver goes silent. Such a repeat is no new
         sample: the monitor then sees no report and engages after ``gnss_timeout_s``.
         """
-        last = self._gps_raw
+        last = self.gps_raw
         return (
             last is not None
             and msg.fix_type >= enc.GPS_FIX_TYPE_3D
@@ -680,9 +660,9 @@ class FcLink:
         transition = self.monitor.update(report)
         if transition is not None:
             self._transition(transition)
-        if self._passthrough:
-            self._refresh_passthrough(report.t_ns)  # stops on the very report judged bad
-        est = self._estimate
+        if self.output.passthrough:
+            self.output.refresh_passthrough(report.t_ns)  # stops on the very report judged bad
+        est = self.output.estimate
         if est is None or self.monitor.engaged or report.fix_type < enc.GPS_FIX_TYPE_3D or not enc.fix_is_usable(est):
             return
         dt_ns = report.t_ns - est.t_ns
@@ -724,164 +704,10 @@ class FcLink:
             return "source_set"
         return "none"
 
-    def _send_switch(self, *, engaged: bool) -> None:
-        method = self.switch_method()
-        ho = self.config.output.handover
-        if method == "gps_primary":
-            value = float(self.config.output.gps_input.gps_id if engaged else ho.primary_gnss_instance)
-            msg = mavlink2.MAVLink_param_set_message(
-                self.target_system, self.target_component, b"GPS_PRIMARY", value, mavlink2.MAV_PARAM_TYPE_INT8
-            )
-            self._send_tracked(("param", "GPS_PRIMARY"), msg)
-            log.info("handover: GPS_PRIMARY=%d", int(value))
-            self.send_statustext(f"PBVS handover: GPS_PRIMARY={int(value)}")
-        elif method == "source_set":
-            source_set = ho.engaged_source_set if engaged else ho.normal_source_set
-            self.send_command_long(mavlink2.MAV_CMD_SET_EKF_SOURCE_SET, float(source_set))
-            log.info("handover: EKF source set %d", source_set)
-            self.send_statustext(f"PBVS handover: EKF source set {source_set}")
-
-    def _offset_to(self, est: PositionEstimate, lat_deg: float, lon_deg: float) -> tuple[float, float]:
-        n, e, _ = enc.ned_from_origin(lat_deg, lon_deg, 0.0, enc.GeoOrigin(est.lat_deg, est.lon_deg, 0.0))
-        return n, e
-
-    def _update_handover(self, est: PositionEstimate, now: int) -> None:
-        if self.switch_method() == "none":
-            self._handover = "engaged" if self.monitor.engaged else "normal"
-            return
-        if self.monitor.engaged and self._handover != "engaged":
-            if not enc.fix_is_usable(est):
-                return  # keep the FC on degraded GNSS until PBVS has something to offer
-            start = self.blend.offset(est.t_ns)
-            start_ne = (start.north_m, start.east_m)
-            ekf = self._ekf_pos
-            if self._handover == "normal":
-                if ekf is not None and now - ekf.t_ns <= EKF_POSITION_MAX_AGE_NS:
-                    start_ne = self._offset_to(est, ekf.lat_deg, ekf.lon_deg)
-                elif self.gnss is not None and self.gnss.fix_type >= enc.GPS_FIX_TYPE_3D:
-                    start_ne = self._offset_to(est, self.gnss.lat_deg, self.gnss.lon_deg)
-            self.blend.begin(est.t_ns, start_ne, (0.0, 0.0))
-            log.info(
-                "handover: blending %.2f m N %.2f m E onto PBVS over %.1f s",
-                *start_ne,
-                self.config.output.handover.blend_s,
-            )
-            self._handover = "engaged"
-            self._send_switch(engaged=True)
-        elif not self.monitor.engaged and self._handover == "engaged":
-            start = self.blend.offset(est.t_ns)
-            end = (0.0, 0.0)
-            if self.gnss is not None and self.gnss.fix_type >= enc.GPS_FIX_TYPE_3D:
-                end = self._offset_to(est, self.gnss.lat_deg, self.gnss.lon_deg)
-            self.blend.begin(est.t_ns, (start.north_m, start.east_m), end)
-            self._handover = "releasing"
-        elif self._handover == "releasing" and self.blend.done(est.t_ns):
-            self._send_switch(engaged=False)
-            self.blend.clear()
-            self._handover = "normal"
-        elif self._handover == "releasing":
-            g = self.gnss
-            if g is not None and g.fix_type >= enc.GPS_FIX_TYPE_3D and now - g.t_ns <= PASSTHROUGH_GNSS_MAX_AGE_NS:
-                # PBVS's error moves during the blend: end on where GNSS is now, not at the release.
-                self.blend.retarget(self._offset_to(est, g.lat_deg, g.lon_deg))
-
     # ----------------------------------------------------------------- GNSS passthrough
     def passthrough_applies(self) -> bool:
-        """True where the passthrough is configured and meaningful: ArduPilot, with a switch.
-
-        It exists for ArduPilot's arming checks, which want every configured GPS instance (and a
-        VISO_TYPE source) healthy on the ground, before the camera can see the landmark. With no
-        handover switch the PBVS input would *be* the FC's position source: never pass GNSS there.
-        """
-        out = self.config.output
-        method = self.switch_method()
-        return out.gnss_passthrough and (
-            (out.mode == "gps_input" and method == "gps_primary")
-            or (out.mode == "vision_position" and method == "source_set")
-        )
-
-    def _passthrough_block(self, now: int) -> str | None:
-        """Why the FC's GNSS must not be passed on now (None: it may be)."""
-        if not self.passthrough_applies():
-            return "not applicable"
-        if self.monitor.engaged or self._handover != "normal":
-            return "PBVS engaged"
-        if self._pbvs_usable_ns is not None and now - self._pbvs_usable_ns < PASSTHROUGH_RESUME_NS:
-            return "PBVS fix"
-        g = self.gnss
-        if g is None or now - g.t_ns > PASSTHROUGH_GNSS_MAX_AGE_NS:
-            return "GNSS stale"
-        reason = bad_reason(g, self.config.gnss)
-        if reason is not None:
-            return f"GNSS {reason}"
-        if self.fc_armed:
-            # It is for the arming checks only: an armed FC has passed them, and a lock lost in
-            # flight must not flip the input back and forth.
-            return "armed"
-        # Hysteresis: switching on takes GNSS the monitor would release on, staying on only GNSS
-        # it would not engage on.
-        if not self._passthrough and not is_good(g, self.config.gnss):
-            return "GNSS not good"
-        return None
-
-    def _refresh_passthrough(self, now: int) -> None:
-        block = self._passthrough_block(now)
-        wanted = block is None
-        if wanted == self._passthrough:
-            return
-        self._passthrough = wanted
-        target = f"GPS{self.config.output.gps_input.gps_id + 1}" if self.config.output.mode == "gps_input" else "VPE"
-        if wanted:
-            text = f"PBVS: GNSS passthrough on {target} (no PBVS fix)"
-            log.warning("%s: the FC's own GNSS, flagged as such, until PBVS has a usable fix", text)
-        else:
-            text = f"PBVS: GNSS passthrough off: {block}"
-            log.warning("%s", text)
-            if self.config.output.mode == "gps_input" and block != "PBVS fix" and self.gnss is not None:
-                # Drop the instance's fix at once: ArduPilot would keep the last one for 4 s.
-                self._send_passthrough_fix(replace(self._gnss_estimate(), healthy=False))
-        self.send_statustext(text[:50], mavlink2.MAV_SEVERITY_NOTICE)
-
-    def _gnss_estimate(self) -> PositionEstimate:
-        """The newest GNSS sample as an estimate, with GPS_RAW_INT's ground speed, course and v_acc."""
-        assert self.gnss is not None
-        raw = self._gps_raw
-        vel_ne = (math.nan, math.nan)
-        v_acc = math.nan
-        if raw is not None:
-            if UINT16_MAX not in (raw.vel, raw.cog):
-                speed, course = raw.vel / 100.0, math.radians(raw.cog / 100.0)
-                vel_ne = (speed * math.cos(course), speed * math.sin(course))
-            v_acc_mm = getattr(raw, "v_acc", 0)
-            if v_acc_mm not in (0, UINT32_MAX):
-                v_acc = v_acc_mm / 1000.0
-        return enc.gnss_estimate(
-            self.gnss, vel_ne_m_s=vel_ne, v_acc_m=v_acc, uere_m=self.config.output.gps_input.uere_m
-        )
-
-    def _send_passthrough_fix(self, est: PositionEstimate) -> bool:
-        """The FC's GNSS to the PBVS input: GPS_INPUT with the receiver's own quality, or a VPE."""
-        if self.config.output.mode == "gps_input":
-            week, week_ms = self.fc_clock.gps_week_ms(est.t_ns)
-            unix_ns = self.fc_clock.to_unix_ns(est.t_ns)
-            gi = self.config.output.gps_input
-            msg: object = enc.gps_input(
-                est,
-                gps_id=gi.gps_id,
-                time_week=week,
-                time_week_ms=week_ms,
-                time_usec=0 if unix_ns is None else unix_ns // 1000,
-                uere_m=gi.uere_m,
-                receiver=self.gnss,
-            )
-        else:
-            if self.origin is None:
-                return False  # the FC sets its origin from its own GNSS; never set it from here
-            msg = enc.vision_position_estimate(est, self.origin, self.attitude)
-        sent = self.send(msg)
-        if sent:
-            self._passthrough_sent += 1
-        return sent
+        """True where the GNSS passthrough is configured and meaningful (:meth:`FcOutput.passthrough_applies`)."""
+        return self.output.passthrough_applies()
 
     # ----------------------------------------------------------------- output
     async def _output_loop(self) -> None:
@@ -902,71 +728,10 @@ class FcLink:
                 self._error_log.exception("FC output tick", exc, self._clock())
 
     def _output_tick(self) -> None:
-        if self.state != LinkState.CONNECTED:
-            return
-        now = self._clock()
-        out_cfg = self.config.output
-        est = self._estimate
-        if est is not None and enc.is_fresh(est, now, out_cfg.max_fix_age_ms) and enc.fix_is_usable(est):
-            self._pbvs_usable_ns = now
-        self._refresh_passthrough(now)
-        if self._passthrough:
-            # Never interleaved with PBVS: until a usable PBVS fix ends it, only the FC's GNSS goes out.
-            self._send_passthrough_fix(self._gnss_estimate())
-            return
-        if est is None or est.t_ns == self._last_sent_t_ns:
-            return
-        if not enc.is_fresh(est, now, out_cfg.max_fix_age_ms):
-            self._tx_stale += 1
-            self._last_sent_t_ns = est.t_ns
-            return
-        self._update_handover(est, now)
-        if not self.monitor.engaged and not out_cfg.send_while_gnss_good and self._handover == "normal":
-            return
-        off = self.blend.offset(est.t_ns)
-        est_out = enc.shift_estimate(est, off.north_m, off.east_m, off.v_north_m_s, off.v_east_m_s)
-        sent = False
-        if out_cfg.mode == "gps_input":
-            week, week_ms = self.fc_clock.gps_week_ms(est.t_ns)
-            unix_ns = self.fc_clock.to_unix_ns(est.t_ns)
-            gi = out_cfg.gps_input
-            sent = self.send(
-                enc.gps_input(
-                    est_out,
-                    gps_id=gi.gps_id,
-                    time_week=week,
-                    time_week_ms=week_ms,
-                    time_usec=0 if unix_ns is None else unix_ns // 1000,
-                    uere_m=gi.uere_m,
-                    satellites_healthy=gi.satellites_healthy,
-                )
-            )
-        elif out_cfg.mode == "vision_position":
-            origin = self._ensure_origin(est)
-            if origin is None:
-                return
-            sent = self.send(enc.vision_position_estimate(est_out, origin, self.attitude))
-            if out_cfg.vision_speed:
-                self.send(enc.vision_speed_estimate(est_out))
-        else:
-            unix_ns = self.fc_clock.to_unix_ns(now)
-            sent = self.send(
-                enc.global_position_sensor(
-                    est_out,
-                    target_system=self.target_system,
-                    sensor_id=out_cfg.sensor_id,
-                    time_usec=(now if unix_ns is None else unix_ns) // 1000,
-                    processing_time_us=(now - est.t_ns) // 1000,
-                    primary=self.monitor.engaged,
-                )
-            )
-        if sent:
-            self._outputs_sent += 1
-            self._last_sent_t_ns = est.t_ns
-            if self._on_output is not None:
-                self._on_output(est, now)
+        if self.state == LinkState.CONNECTED:
+            self.output.tick(self._clock())
 
-    def _ensure_origin(self, est: PositionEstimate) -> enc.GeoOrigin | None:
+    def ensure_origin(self, est: PositionEstimate) -> enc.GeoOrigin | None:
         """The EKF origin; if the FC has none, set it (home, else GNSS, else this fix) once."""
         if self.origin is not None:
             return self.origin
