@@ -107,6 +107,8 @@ async def test_frozen_gnss_is_no_sample_the_monitor_engages_on_its_timeout():
         peer.freeze_gnss()
         t_frozen = peer.gps_raw_sent[-1][0]
         await wait_for(lambda: not link.health().gnss_passthrough, timeout_s=3.0, what="passthrough off")
+        # The flag flips as the STATUSTEXT is sent: wait for the peer to have read it.
+        await wait_for(lambda: "passthrough off" in " ".join(_texts(peer)), what="passthrough off announced")
         t_off = next(r.t_ns for r in peer.messages("STATUSTEXT") if "passthrough off" in r.msg.text)
         assert (t_off - t_frozen) / 1e9 < 1.5  # 1 s without a new sample (or the monitor's 1 s timeout here)
         await wait_for(lambda: link.engaged, timeout_s=4.0, what="engaged on the GNSS timeout")
