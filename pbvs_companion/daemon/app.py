@@ -134,6 +134,7 @@ class Daemon:
             on_transition=self._on_transition,
             on_output=self._on_output,
             signing_key=startup.signing_key,
+            max_fix_age_s=config.estimation.filter.max_fix_age_s,
         )
         self.fc.on_message(self._on_fc_message)
         self.frames: FrameSource = frame_source or VideoCaptureSource(
@@ -648,6 +649,8 @@ class Daemon:
             "handover": fc.handover,
             # The FC's own GNSS on the PBVS input (arming on the ground), never a PBVS fix.
             "gnss_passthrough": fc.gnss_passthrough,
+            # Why no PBVS fix goes to the FC now ("" while one does), e.g. the newest fix is too old.
+            "fc_output_held": fc.output_held,
             "counters": dataclasses.asdict(self.counters),
             "errors": errors,
             # What the FC sent that could not be (fc/inbound.py), by reason: never used.

@@ -140,6 +140,7 @@ class FcOutput:
             self._send_passthrough_fix(self._gnss_estimate())
             return
         if est is None:
+            self.held = "no PBVS fix yet"
             return
         if not fresh:
             self.held = f"newest PBVS fix older than {self.max_fix_age_ms / 1000.0:g} s"
