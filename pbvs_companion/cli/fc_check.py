@@ -29,30 +29,19 @@ def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
         help="check the flight controller's parameters against the configured output mode",
         description=__doc__.splitlines()[0].split(": ", 1)[1],
     )
-    parser.add_argument(
-        "--config",
-        type=input_file(MAX_CONFIG_BYTES),
-        metavar="FILE",
-        help="the daemon's config (endpoint, mode, signing)",
+    files = (
+        ("--config", MAX_CONFIG_BYTES, "the daemon's config (endpoint, mode, signing)"),
+        ("--params", MAX_PARAM_FILE_BYTES, "check against this file, not the shipped one"),
+        ("--saved", MAX_PARAM_FILE_BYTES, "a parameter file saved from the FC, instead of a live FC"),
     )
+    for flag, max_bytes, help_text in files:
+        parser.add_argument(flag, type=input_file(max_bytes), metavar="FILE", help=help_text)
     parser.add_argument(
         "--endpoint", type=endpoint, metavar="EP", help="instead of fc.endpoint, e.g. tcp:127.0.0.1:5762"
     )
     parser.add_argument("--mode", choices=MODES, help="instead of fc.output.mode")
     parser.add_argument(
-        "--params",
-        type=input_file(MAX_PARAM_FILE_BYTES),
-        metavar="FILE",
-        help="check against this file, not the shipped one",
-    )
-    parser.add_argument(
         "--timeout", type=float_in(0.0, 600.0, lo_open=True, unit="s"), default=10.0, metavar="S", help="default 10 s"
-    )
-    parser.add_argument(
-        "--saved",
-        type=input_file(MAX_PARAM_FILE_BYTES),
-        metavar="FILE",
-        help="a parameter file saved from the FC, instead of a live FC",
     )
     parser.add_argument(
         "--autopilot", choices=("ardupilot", "px4"), help="with --saved or --print-params (a live FC says itself)"
