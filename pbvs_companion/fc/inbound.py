@@ -1,11 +1,9 @@
-"""Validation of every MAVLink message the daemon consumes, at the boundary (pure).
+"""Validation of every MAVLink message the daemon consumes, at the boundary (pure); see docs/flight-controller.md.
 
-A CRC-valid frame proves only that its bytes arrived as sent: a hostile or broken flight
-controller can still send NaN angles, a latitude past the pole or a replayed old sample. Each
-consumed message is checked here before it becomes a typed message: every field the daemon reads
-finite and in its physical range, and each timestamped stream in time order. A message that
-fails is refused with a reason (``"ATTITUDE.roll: non-finite"``) that the link counts and
-reports; it is never used, not even as proof of life.
+Each consumed message from the locked autopilot is checked before it becomes a typed message:
+its fields against :data:`RANGES` (pbvs_companion/inbound.py gives the reasons, as at the gimbal
+boundary), and each timestamped stream in time order. A refused message is never used, not even
+as proof of life.
 """
 
 from __future__ import annotations
@@ -16,6 +14,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from pbvs_companion.fc.gpstime import PLAUSIBLE_UNIX_US
+from pbvs_companion.inbound import OUT_OF_RANGE, range_reason
 
 # Slack on angle ranges: float32 rounding of +-pi, and an FC's own wrap.
 _ANGLE_SLACK_RAD = 1e-3
@@ -80,7 +79,7 @@ STAMPS: dict[str, tuple[str, bool]] = {
 def _system_time(msg: Any) -> str | None:
     t = msg.time_unix_usec
     if t != 0 and not MIN_UNIX_US <= t <= MAX_UNIX_US:
-        return "SYSTEM_TIME.time_unix_usec: out of range"
+        return f"SYSTEM_TIME.time_unix_usec: {OUT_OF_RANGE}"
     return None
 
 
@@ -98,11 +97,9 @@ def field_reason(msg: Any) -> str | None:
     """Why a decoded message's fields cannot be (non-finite, out of range), or None if they can."""
     mtype = msg.get_type()
     for name, lo, hi in RANGES.get(mtype, ()):
-        value = getattr(msg, name)
-        if isinstance(value, float) and not math.isfinite(value):
-            return f"{mtype}.{name}: non-finite"
-        if not lo <= value <= hi:
-            return f"{mtype}.{name}: out of range"
+        reason = range_reason(f"{mtype}.{name}", getattr(msg, name), lo, hi)
+        if reason is not None:
+            return reason
     extra = _EXTRA.get(mtype)
     return extra(msg) if extra is not None else None
 

@@ -1,22 +1,17 @@
-"""Physical-range checks on the gimbal's sensor values, at the link boundary (pure).
+"""Physical-range checks on the gimbal's sensor values, at the link boundary (pure); see docs/gimbal-protocol.md.
 
-A CRC-valid frame proves only that its bytes arrived as sent: a broken MCU or sensor (a NaN from
-a failed division, a byte-swapped float, an unplugged I2C sensor) still sends values no sensor
-can report. Each sample is checked here before it becomes a host-time message; one that fails is
-refused with a reason (``"imu.gyro: out of range"``) that the link counts, and is never delivered.
-The decoder already refuses non-finite values (``value_errors``); they are checked here again so
-that this contract holds for any source of wire messages.
-
-Limits are the gimbal's sensors' full scales (gimbal/sensors.py: MPU6500, LSM303D, MS5611) with
-10 % margin, since a saturated axis reads full scale plus its offset, never far past it.
+Each decoded sample is checked against :data:`RANGES` before it becomes a host-time message
+(pbvs_companion/inbound.py gives the reasons, as at the FC boundary); one that fails is refused
+with its reason and never delivered. Limits are the sensors' full scales with 10 % margin, since a
+saturated axis reads full scale plus its offset, never far past it.
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Iterable
 
 from pbvs_companion.gimbal.protocol import WireBaro, WireImu, WireJoints
+from pbvs_companion.inbound import range_reason
 
 _MARGIN = 1.1
 _G_M_S2 = 9.80665
@@ -33,37 +28,29 @@ MIN_TEMPERATURE_C = -60.0
 MAX_TEMPERATURE_C = 125.0
 
 
-def _vector(name: str, values: Iterable[float], limit: float) -> str | None:
-    values = tuple(values)
-    if not all(math.isfinite(v) for v in values):
-        return f"{name}: non-finite"
-    if any(abs(v) > limit for v in values):
-        return f"{name}: out of range"
-    return None
-
-
-def _scalar(name: str, value: float, low: float, high: float) -> str | None:
-    if not math.isfinite(value):
-        return f"{name}: non-finite"
-    if not low <= value <= high:
-        return f"{name}: out of range"
-    return None
+Range = tuple[str, str | tuple[str, ...], float, float]  # reason label, field(s), low, high
+_TEMPERATURE = (MIN_TEMPERATURE_C, MAX_TEMPERATURE_C)
+RANGES: dict[type, tuple[Range, ...]] = {
+    WireImu: (
+        ("imu.accel", "accel_m_s2", -MAX_ACCEL_M_S2, MAX_ACCEL_M_S2),
+        ("imu.gyro", "gyro_rad_s", -MAX_GYRO_RAD_S, MAX_GYRO_RAD_S),
+        ("imu.mag", "mag_ut", -MAX_MAG_UT, MAX_MAG_UT),
+        ("imu.temperature", "temperature_c", *_TEMPERATURE),
+    ),
+    WireBaro: (
+        ("baro.pressure", "pressure_pa", MIN_PRESSURE_PA, MAX_PRESSURE_PA),
+        ("baro.temperature", "temperature_c", *_TEMPERATURE),
+    ),
+    # Encoders may report a multi-turn yaw: only a non-finite angle is impossible.
+    WireJoints: (("joints", ("yaw_rad", "pitch_rad", "roll_rad"), -math.inf, math.inf),),
+}
 
 
 def check(event: object) -> str | None:
     """Why this decoded sample cannot be (a short reason), or None if every value is physical."""
-    if isinstance(event, WireImu):
-        return (
-            _vector("imu.accel", event.accel_m_s2, MAX_ACCEL_M_S2)
-            or _vector("imu.gyro", event.gyro_rad_s, MAX_GYRO_RAD_S)
-            or _vector("imu.mag", event.mag_ut, MAX_MAG_UT)
-            or _scalar("imu.temperature", event.temperature_c, MIN_TEMPERATURE_C, MAX_TEMPERATURE_C)
-        )
-    if isinstance(event, WireBaro):
-        return _scalar("baro.pressure", event.pressure_pa, MIN_PRESSURE_PA, MAX_PRESSURE_PA) or _scalar(
-            "baro.temperature", event.temperature_c, MIN_TEMPERATURE_C, MAX_TEMPERATURE_C
-        )
-    if isinstance(event, WireJoints):
-        # Encoders may report a multi-turn yaw: only a non-finite angle is impossible.
-        return _vector("joints", (event.yaw_rad, event.pitch_rad, event.roll_rad), math.inf)
+    for label, fields, lo, hi in RANGES.get(type(event), ()):
+        value = tuple(getattr(event, f) for f in fields) if isinstance(fields, tuple) else getattr(event, fields)
+        reason = range_reason(label, value, lo, hi)
+        if reason is not None:
+            return reason
     return None
