@@ -175,7 +175,12 @@ class FilterConfig(Section):
     track_down: bool = False
     initial_velocity_sigma_m_s: float = Field(default=3.0, gt=0.0, le=100.0)
     reset_after_rejections: int = Field(default=8, ge=2, le=1000, description="consecutive gate rejections")
-    max_fix_age_s: float = Field(default=0.5, gt=0.0, le=10.0, description="older fixes are dropped")
+    max_fix_age_s: float = Field(
+        default=0.5,
+        gt=0.0,
+        le=10.0,
+        description="no PBVS fix older than this is sent to the FC (nor older than fc.output.max_fix_age_ms)",
+    )
     error_correlation_s: float = Field(
         default=0.25,
         ge=0.0,

@@ -1,11 +1,7 @@
-"""Jump-free handover between GNSS and PBVS: a time-linear offset blend (pure).
+"""Jump-free handover between GNSS and PBVS: a time-linear N/E offset blend (pure).
 
-EKF3 rejects a step of a few metres as a glitch and snaps to it seconds later (GUIDE §4). At
-engagement the offset is ``EKF position - PBVS fix`` and decays to zero over ``blend_s``, so the
-FC first sees its own position and then a smooth drift (with the matching velocity) onto PBVS.
-At release the offset ramps from its current value to ``GNSS - PBVS`` before the FC is switched
-back, so the GNSS source it returns to is where it already is; the end is re-measured on every
-new GNSS sample (:meth:`HandoverBlend.retarget`), as PBVS's own error moves during the blend.
+The states and transitions it serves are fc/gnss_state.py; why and how, docs/flight-controller.md
+("Handover without a jump").
 """
 
 from __future__ import annotations

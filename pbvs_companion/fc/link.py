@@ -1,14 +1,9 @@
-"""The flight-controller link: MAVLink 2 over an asyncio transport, GNSS monitor, outputs, handover.
+"""The flight-controller link: MAVLink 2 over an asyncio transport, decoding, GNSS monitoring.
 
-Two named tasks: ``fc-link`` (heartbeat at 1 Hz, reconnect, link-loss, retries, GNSS timeout,
-shadow log) and ``fc-output`` (the output scheduler at ``output.rate_hz``). Received messages are
-FC-side samples stamped with the host monotonic time of their *arrival* (the FC's own
-time_boot_ms is not mapped onto the host clock); GPS time for GPS_INPUT comes from SYSTEM_TIME.
-
-The autopilot is identified by its HEARTBEAT (system id, component, autopilot type); after that
-any CRC-valid frame of a known message id from that system and component is proof of life: on
-a noisy link a 1 Hz heartbeat alone is lost far more often than all the stream frames around it.
-(Another component of the same system, or our own frames echoed back, prove nothing about it.)
+Tasks ``fc-link`` (heartbeat, reconnect, retries, GNSS timeout) and ``fc-output``
+(:class:`~pbvs_companion.fc.output.FcOutput` at ``output.rate_hz``). Messages are stamped with
+their host arrival time and dispatched by type (:meth:`FcLink._message_handlers`); see
+docs/flight-controller.md.
 """
 
 from __future__ import annotations
