@@ -2,7 +2,7 @@
 
 The recorder (:mod:`pbvs_companion.daemon.recorder`) writes every record in the order the daemon
 handled it. Replay feeds the gimbal IMU and barometer samples, the FC's GNSS state and attitude
-and the detections, in that order, to a fresh :class:`~pbvs_companion.daemon.pipeline.EstimationPipeline`
+and the detections, in that order, to a fresh :class:`~pbvs_companion.estimation.chain.EstimationPipeline`
 (the very object the daemon runs), so with the recorded config it reproduces the recorded fixes.
 The tracker, the visual servo and the GNSS monitor are not re-run: the detections, the gimbal's
 motion and the engaged/released transitions are the recording's.
@@ -25,9 +25,9 @@ import numpy as np
 from numpy.typing import NDArray
 
 from pbvs_companion.config import PbvsConfig, parse_config
-from pbvs_companion.daemon.pipeline import EstimationPipeline, FixResult
 from pbvs_companion.daemon.recorder import Entry, ReadState, iter_entries
 from pbvs_companion.errors import ConfigError, InputError
+from pbvs_companion.estimation.chain import EstimationPipeline, FixResult
 from pbvs_companion.fc.monitor import is_good
 from pbvs_companion.files import check_input_file
 from pbvs_companion.messages import (

@@ -13,8 +13,8 @@ from hypothesis import strategies as st
 
 from pbvs_companion.config import parse_config
 from pbvs_companion.daemon.app import Daemon, intrinsics_from_config, site_declination_rad
-from pbvs_companion.daemon.pipeline import EstimationPipeline, FixResult
 from pbvs_companion.errors import ConfigError, InputError
+from pbvs_companion.estimation.chain import EstimationPipeline, FixResult
 from pbvs_companion.estimation.testing import BaroSimConfig, BaroSimulator, ImuSimConfig, ImuSimulator
 from pbvs_companion.messages import Detection, GnssReport, VehicleVelocity
 from pbvs_companion.model.camera import project_point

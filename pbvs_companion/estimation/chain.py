@@ -1,12 +1,7 @@
-"""The estimation chain: gimbal IMU/baro, GNSS, vehicle attitude and detections in; fixes and
-filtered estimates out.
+"""The estimation chain: IMU/baro, GNSS, vehicle attitude and detections in; fixes and estimates out.
 
-This is the part of the daemon that ``pbvs-companion replay`` re-runs on a recording: it holds
-the attitude estimator, the height estimator and the position filter, and turns one detection
-into one per-frame :class:`~pbvs_companion.messages.Fix` and, when the filter accepts it, one
-:class:`~pbvs_companion.messages.PositionEstimate`. It does no I/O and never reads the clock:
-every input carries its own ``t_ns``, so feeding it the same inputs in the same order gives the
-same outputs, live or from a file.
+Shared by the daemon and ``pbvs-companion replay``; no I/O, no clock (every input carries its
+``t_ns``), so the same inputs give the same outputs live or from a file (docs/replay.md).
 """
 
 from __future__ import annotations
