@@ -22,7 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from pbvs_companion.config.estimation import AttitudeConfig
-from pbvs_companion.estimation.attitude import AhrsEstimator
+from pbvs_companion.estimation.ahrs import AhrsEstimator
 from pbvs_companion.estimation.kinematic import VelocityDifferentiator
 from pbvs_companion.gimbal.emulator import EmulatorCore
 from pbvs_companion.gimbal.protocol import Decoder, Encoder, WireImu

@@ -12,7 +12,8 @@ import platform
 import numpy as np
 
 from pbvs_companion.config.estimation import AttitudeConfig, HeightConfig
-from pbvs_companion.estimation.attitude import AhrsEstimator, PaperEstimator
+from pbvs_companion.estimation.ahrs import AhrsEstimator
+from pbvs_companion.estimation.attitude import PaperEstimator
 from pbvs_companion.estimation.testing import (
     attitude_errors,
     attitude_scenario,

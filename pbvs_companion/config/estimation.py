@@ -39,7 +39,7 @@ class AttitudeConfig(Section):
     gyroscope_range_deg_s: float = Field(default=2000.0, gt=0.0, le=10000.0)
     mag_hard_iron_ut: tuple[HardIronUt, HardIronUt, HardIronUt] = (0.0, 0.0, 0.0)
     mag_inflight_hard_iron: bool = Field(
-        default=True, description="fit the residual hard iron in flight as the gimbal turns (attitude.InflightHardIron)"
+        default=True, description="fit the residual hard iron in flight as the gimbal turns (hardiron.InflightHardIron)"
     )
     mag_residual_hard_iron_fraction: float = Field(
         default=0.006,

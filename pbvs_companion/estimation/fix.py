@@ -7,7 +7,7 @@ import math
 import numpy as np
 from numpy.typing import NDArray
 
-from pbvs_companion.estimation.attitude import AttitudeHistory
+from pbvs_companion.estimation.attitude_history import AttitudeHistory
 from pbvs_companion.messages import Detection, Fix, HeightEstimate
 from pbvs_companion.model.camera import Intrinsics
 from pbvs_companion.model.locate import Sigmas, locate

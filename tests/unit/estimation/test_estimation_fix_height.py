@@ -11,7 +11,7 @@ from hypothesis import strategies as st
 
 from pbvs_companion.config.estimation import HeightConfig
 from pbvs_companion.control.testing import DEFAULT_INTRINSICS, pointing_joints, true_pixel
-from pbvs_companion.estimation.attitude import AttitudeHistory
+from pbvs_companion.estimation.attitude_history import AttitudeHistory
 from pbvs_companion.estimation.fix import compute_fix
 from pbvs_companion.estimation.height import HeightEstimator
 from pbvs_companion.estimation.testing import BaroSimConfig, BaroSimulator, height_outage_run

@@ -6,7 +6,7 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from pbvs_companion.estimation.attitude import SpecificForceIntegral
+from pbvs_companion.estimation.specific_force import SpecificForceIntegral
 
 _NS = 1_000_000_000
 

@@ -1,0 +1,113 @@
+"""The camera attitude over the last seconds, so that a frame's fix uses the attitude at its exposure."""
+
+from __future__ import annotations
+
+import bisect
+from collections.abc import Sequence
+
+import numpy as np
+from numpy.typing import NDArray
+
+from pbvs_companion.estimation import quaternion as quat
+from pbvs_companion.messages import CameraAttitude
+from pbvs_companion.model.rotation import camera_angles
+
+
+def attitude_message(t_ns: int, R_nc: NDArray[np.float64], sigmas_rad: Sequence[float]) -> CameraAttitude:
+    """A CameraAttitude from ``R_nc`` and ``(sigma_tilt, sigma_azimuth, sigma_roll)``."""
+    roll, tilt, azimuth = camera_angles(R_nc)
+    return CameraAttitude(
+        t_ns=t_ns,
+        roll_rad=roll,
+        tilt_rad=tilt,
+        azimuth_rad=azimuth,
+        sigma_tilt_rad=float(sigmas_rad[0]),
+        sigma_azimuth_rad=float(sigmas_rad[1]),
+        sigma_roll_rad=float(sigmas_rad[2]),
+    )
+
+
+class AttitudeHistory:
+    """A time-ordered ring of ``(t_ns, q_nc, sigmas)`` covering at least ``span_s`` seconds.
+
+    :meth:`rotation_at` interpolates by slerp between the two samples that bracket ``t_ns``; it
+    never extrapolates beyond ``max_extrapolation_ns`` past the newest sample.
+    """
+
+    def __init__(self, span_s: float = 2.0, max_extrapolation_ns: int = 20_000_000) -> None:
+        if span_s <= 0.0:
+            raise ValueError("span_s must be positive")
+        self.span_ns = int(span_s * 1e9)
+        self.max_extrapolation_ns = max_extrapolation_ns
+        self._t: list[int] = []
+        self._q: list[NDArray[np.float64]] = []
+        self._sigma: list[tuple[float, float, float]] = []
+        self._start = 0  # entries before this index are expired
+
+    def __len__(self) -> int:
+        return len(self._t) - self._start
+
+    def clear(self) -> None:
+        self._t.clear()
+        self._q.clear()
+        self._sigma.clear()
+        self._start = 0
+
+    @property
+    def newest_t_ns(self) -> int | None:
+        return self._t[-1] if len(self) else None
+
+    @property
+    def oldest_t_ns(self) -> int | None:
+        return self._t[self._start] if len(self) else None
+
+    def push(self, t_ns: int, R_nc: NDArray[np.float64], sigmas_rad: Sequence[float]) -> None:
+        """Append a sample; one not newer than the newest is ignored (out of order)."""
+        if self._t and t_ns <= self._t[-1]:
+            return
+        self._t.append(t_ns)
+        self._q.append(quat.from_matrix(R_nc))
+        self._sigma.append((float(sigmas_rad[0]), float(sigmas_rad[1]), float(sigmas_rad[2])))
+        horizon = t_ns - self.span_ns
+        while self._start < len(self._t) - 1 and self._t[self._start + 1] <= horizon:
+            self._start += 1
+        if self._start > 1024 and self._start * 2 > len(self._t):
+            del self._t[: self._start], self._q[: self._start], self._sigma[: self._start]
+            self._start = 0
+
+    def _bracket(self, t_ns: int) -> tuple[int, int, float] | None:
+        if not len(self):
+            return None
+        t_list = self._t
+        if t_ns < t_list[self._start]:
+            return None
+        if t_ns >= t_list[-1]:
+            if t_ns - t_list[-1] > self.max_extrapolation_ns:
+                return None
+            return len(t_list) - 1, len(t_list) - 1, 0.0
+        i = bisect.bisect_right(t_list, t_ns, lo=self._start) - 1
+        t0, t1 = t_list[i], t_list[i + 1]
+        return i, i + 1, (t_ns - t0) / (t1 - t0)
+
+    def quaternion_at(self, t_ns: int) -> NDArray[np.float64] | None:
+        """The slerped ``q_nc`` at ``t_ns``, or None when ``t_ns`` is outside the history."""
+        b = self._bracket(t_ns)
+        if b is None:
+            return None
+        i, j, f = b
+        return self._q[i] if i == j else quat.slerp(self._q[i], self._q[j], f)
+
+    def rotation_at(self, t_ns: int) -> NDArray[np.float64] | None:
+        """``R_nc`` (3x3) at ``t_ns``, or None when ``t_ns`` is outside the history."""
+        q = self.quaternion_at(t_ns)
+        return None if q is None else quat.to_matrix(q)
+
+    def attitude_at(self, t_ns: int) -> CameraAttitude | None:
+        """The CameraAttitude at ``t_ns`` (sigmas: the larger of the two bracketing samples)."""
+        b = self._bracket(t_ns)
+        if b is None:
+            return None
+        i, j, f = b
+        q = self._q[i] if i == j else quat.slerp(self._q[i], self._q[j], f)
+        sigmas = tuple(max(a, c) for a, c in zip(self._sigma[i], self._sigma[j], strict=True))
+        return attitude_message(t_ns, quat.to_matrix(q), sigmas)
