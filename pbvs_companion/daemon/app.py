@@ -11,7 +11,6 @@ time through the very same code paths.
 from __future__ import annotations
 
 import asyncio
-import bisect
 import collections
 import concurrent.futures
 import contextlib
@@ -27,6 +26,7 @@ import numpy as np
 from pbvs_companion import clock
 from pbvs_companion.config import PbvsConfig
 from pbvs_companion.config.site import LandmarkConfig
+from pbvs_companion.control import pointing
 from pbvs_companion.control.modes import Mode, ModeMachine
 from pbvs_companion.control.servo import Motion, VisualServo
 from pbvs_companion.daemon.allocator import tune_allocator
@@ -54,8 +54,6 @@ from pbvs_companion.messages import (
     VehicleAttitude,
     VehicleVelocity,
 )
-from pbvs_companion.model.camera import normalize_pixel, project_point
-from pbvs_companion.model.geodesy import local_ne_m
 from pbvs_companion.model.rotation import body_to_ned
 from pbvs_companion.ratelog import ExceptionLog
 from pbvs_companion.vision.template import FrameMotion, apply_homography, rotation_homography
@@ -71,9 +69,6 @@ _STATUS_WARNING_PERIOD_S = 60.0
 # Joint angles are kept this long to interpolate them at a frame's exposure time.
 _JOINT_HISTORY_S = 2.0
 _LATENCY_WINDOW = 2048
-# A PBVS estimate older than this is no longer trusted to point the gimbal at the landmark.
-_POINTING_ESTIMATE_MAX_AGE_S = 2.0
-_POINTING_MAX_GNSS_HACC_M = 3.0
 
 Observer = Callable[[str, Any], None]
 
@@ -111,7 +106,8 @@ class Daemon:
         self._notifier = notifier or SystemdNotifier()
         self._status_path = status_path if status_path is not None else config.daemon.status_file
         self.intrinsics = startup.intrinsics
-        self._landmarks = config.site.landmarks
+        ref = config.site.landmarks[0]
+        self._landmark_0 = (ref.lat_deg, ref.lon_deg, ref.alt_m)
         # The estimation chain, shared with ``pbvs-companion replay``.
         self.pipeline = EstimationPipeline(
             config,
@@ -338,7 +334,7 @@ class Daemon:
             for det, _ in usable:  # replay computes a fix from each
                 self._recorder.record(det)
         self._notify("detection", detection)
-        joints = self._joints_at(detection.t_ns)
+        joints = pointing.joints_at(self._joints, detection.t_ns)
         if joints is not None:
             self.servo.on_detection(detection.t_ns, detection.center_px, joints)
         error_px = (detection.center_px[0] - self.intrinsics.cx_px, detection.center_px[1] - self.intrinsics.cy_px)
@@ -347,26 +343,10 @@ class Daemon:
             self._fix_from(det, lm)
 
     def _predicted_shift_px(self, t_exposure_ns: int) -> tuple[float, float] | None:
-        """Where the camera's own rotation since the last detection moved the landmark in the image.
-
-        Gimbal stabilisation jitter moves the landmark by a hundred pixels between frames (3.3 deg
-        of yaw is 120 px at 50 deg HFOV); the attitude history knows that motion, so the tracker's
-        search region follows it instead of the landmark's past image velocity.
-        """
         last = self._last_detection
         if last is None:
             return None
-        history = self.attitude.history
-        R_then = history.rotation_at(last.t_ns)
-        R_now = history.rotation_at(t_exposure_ns)
-        if R_then is None or R_now is None:
-            return None
-        x, y = normalize_pixel(last.center_px[0], last.center_px[1], self.intrinsics)
-        ray_now = R_now.T @ (R_then @ np.array([x, y, 1.0]))
-        if ray_now[2] <= 1e-3:
-            return None
-        u, v = project_point(ray_now, self.intrinsics)
-        return u - last.center_px[0], v - last.center_px[1]
+        return pointing.predicted_shift_px(self.attitude.history, last, t_exposure_ns, self.intrinsics)
 
     def _expected_landmark_px(self, t_exposure_ns: int) -> tuple[float, float] | None:
         """Where landmark 0 should be in this frame, from the filter's prediction and the attitude."""
@@ -376,33 +356,8 @@ class Daemon:
         R_nc = self.attitude.history.rotation_at(t_exposure_ns)
         if position is None or R_nc is None:
             return None
-        ref = self._landmarks[0]
-        north, east = local_ne_m(ref.lat_deg, ref.lon_deg, position[0], position[1])
-        to_landmark_ned = np.array([-north, -east, position[2] - ref.alt_m])
-        ray_cam = R_nc.T @ to_landmark_ned
-        if ray_cam[2] <= 0.1 * np.linalg.norm(ray_cam):
-            return None
-        u, v = project_point(ray_cam, self.intrinsics)
-        if not (0 <= u < self.config.camera.width_px and 0 <= v < self.config.camera.height_px):
-            return None
-        return u, v
-
-    def _camera_displacement_ned_m(self, t_from_ns: int, t_to_ns: int) -> tuple[np.ndarray, float] | None:
-        """How far the camera moved between two nearby instants, and its height at the first.
-
-        From the filter's velocity: over the second or so a template lives, constant velocity is
-        what the filter itself assumes. With it the template is warped by the landmark plane's
-        homography, so range and perspective changes in flight are predicted too.
-        """
-        estimate = self._last_estimate
-        height = self.height.estimate(t_to_ns)
-        if estimate is None or height is None or abs(t_to_ns - estimate.t_ns) > _NS:
-            return None
-        displacement = np.asarray(estimate.vel_ned_m_s, dtype=np.float64) * ((t_to_ns - t_from_ns) / _NS)
-        height_then_m = height.height_above_landmark_m + float(displacement[2])
-        if height_then_m <= 0.5:
-            return None
-        return displacement, height_then_m
+        size = (self.config.camera.width_px, self.config.camera.height_px)
+        return pointing.expected_landmark_px(position, R_nc, self._landmark_0, self.intrinsics, size)
 
     def _frame_motion(self, t_exposure_ns: int) -> FrameMotion | None:
         """The camera's rotation since the tracker's template and over this exposure, in pixels."""
@@ -417,7 +372,10 @@ class Daemon:
         H = None
         if R_then is not None:
             assert template_t_ns is not None
-            H = rotation_homography(K, R_then, R_now, self._camera_displacement_ned_m(template_t_ns, t_exposure_ns))
+            displacement = pointing.camera_displacement_ned_m(
+                self._last_estimate, self.height.estimate(t_exposure_ns), template_t_ns, t_exposure_ns
+            )
+            H = rotation_homography(K, R_then, R_now, displacement)
         half_ns = round(self.config.camera.exposure_ms * 5e5)
         last = self._last_detection
         center = last.center_px if last is not None else (self.intrinsics.cx_px, self.intrinsics.cy_px)
@@ -452,25 +410,6 @@ class Daemon:
             if self._recorder is not None:
                 self._recorder.record(estimate)
 
-    def _joints_at(self, t_ns: int) -> JointAngles | None:
-        joints = self._joints
-        if not joints:
-            return None
-        times = [j.t_ns for j in joints]
-        i = bisect.bisect_left(times, t_ns)
-        if i == 0:
-            return joints[0]
-        if i == len(joints):
-            return joints[-1]
-        a, b = joints[i - 1], joints[i]
-        w = (t_ns - a.t_ns) / max(1, b.t_ns - a.t_ns)
-        return JointAngles(
-            t_ns,
-            a.yaw_rad + w * (b.yaw_rad - a.yaw_rad),
-            a.pitch_rad + w * (b.pitch_rad - a.pitch_rad),
-            a.roll_rad + w * (b.roll_rad - a.roll_rad),
-        )
-
     def _record_frame(self, frame: Frame) -> None:
         import cv2
 
@@ -497,57 +436,15 @@ class Daemon:
         """
         if self._vehicle is None:
             return None
-        ref = self._landmarks[0]
-        gnss = self.fc.gnss
-        position: tuple[float, float, float] | None = None
-        estimate = self._last_estimate
         coasting = self._coasting_position(now_ns)
-        if coasting is not None:
-            # The filter's prediction carries the aircraft's motion on: at 2 m/s the last fix
-            # alone would be metres off after a second or two.
-            position = coasting
-        elif estimate is not None and now_ns - estimate.t_ns < _POINTING_ESTIMATE_MAX_AGE_S * _NS:
-            position = (estimate.lat_deg, estimate.lon_deg, estimate.alt_m)
-        elif (
-            gnss is not None
-            and gnss.fix_type >= 3
-            and math.isfinite(gnss.lat_deg)
-            and math.isfinite(gnss.h_acc_m)
-            and gnss.h_acc_m <= _POINTING_MAX_GNSS_HACC_M
-        ):
-            # Degraded GNSS points the camera metres off: at 10 m that is out of view, and the
-            # sweep finds the landmark sooner.
-            position = (gnss.lat_deg, gnss.lon_deg, gnss.alt_m)
+        position = pointing.pointing_position(now_ns, coasting, self._last_estimate, self.fc.gnss)
         if position is None:
             return None
-        north, east = local_ne_m(ref.lat_deg, ref.lon_deg, position[0], position[1])
-        alt_m = position[2]
-        height = self.height.estimate(now_ns)
-        if height is not None:
-            # The barometric height, not GNSS's altitude: a GNSS vertical error of 2-3 m, normal
-            # with a good horizontal fix, tilts the camera 15 deg at 10 m, the landmark out of view.
-            alt_m = height.height_above_landmark_m + ref.alt_m
-        to_landmark_n = np.array([-north, -east, alt_m - ref.alt_m])
-        R_nb = body_to_ned(self._vehicle.roll_rad, self._vehicle.pitch_rad, self._vehicle.yaw_rad)
-        v_b = R_nb.T @ to_landmark_n
-        yaw = math.atan2(v_b[1], v_b[0])
-        pitch = -math.atan2(v_b[2], math.hypot(v_b[0], v_b[1]))
-        return AngleCommand(yaw, pitch, 0.0)
+        return pointing.pointing_command(position, self._landmark_0, self._vehicle, self.height.estimate(now_ns))
 
-    def _coasting_position(self, now_ns: int) -> tuple[float, float, float] | None:
-        """The filter's prediction, for pointing only, while its 1-sigma is a few metres.
-
-        Past the coasting limit nothing is sent to the FC, but the last fixes carried on with
-        their velocity still say where the landmark is to within the field of view; a sweep
-        from scratch would take far longer to find it.
-        """
+    def _coasting_position(self, now_ns: int) -> pointing.LatLonAlt | None:
         predicted = self.filter.estimate(now_ns, beyond_coast_limit=True)
-        if predicted is None or self._last_estimate is None:
-            return None
-        cov = predicted.cov_ne_m2
-        if math.sqrt(cov[0] + cov[3]) > _POINTING_MAX_GNSS_HACC_M:
-            return None
-        return predicted.lat_deg, predicted.lon_deg, self._last_estimate.alt_m
+        return pointing.coasting_position(predicted, self._last_estimate)
 
     def _motion(self) -> Motion:
         est = self._last_estimate
