@@ -87,7 +87,10 @@ def _ne(result: Any) -> tuple[float, float]:
 
 def run_budget(scenario: Any) -> tuple[Capture, dict[str, Any]]:
     """Run the scenario with the budget's hooks; returns the capture and the sim report."""
+    from pbvs_companion.events import Event, FixFiltered
+    from pbvs_companion.messages import Detection, PositionEstimate
     from pbvs_companion.sim.runner import SimOptions, run_simulation
+    from pbvs_companion.vision.pose import LandmarkRange
 
     capture = Capture()
 
@@ -192,22 +195,22 @@ def run_budget(scenario: Any) -> tuple[Capture, dict[str, Any]]:
                 )
             )
 
-        def observer(kind: str, payload: Any) -> None:
-            if kind == "detection":
+        def observer(event: Event) -> None:
+            if isinstance(event, Detection):
                 detections.clear()
-                detections[payload.t_ns] = payload
-            elif kind == "fix":
-                on_fix(payload[0])
-            elif kind == "range":
-                t_exp = _nearest(capture.pose_times, payload.t_ns)
+                detections[event.t_ns] = event
+            elif isinstance(event, FixFiltered):
+                on_fix(event.fix)
+            elif isinstance(event, LandmarkRange):
+                t_exp = _nearest(capture.pose_times, event.t_ns)
                 if t_exp is not None:
                     true_range = float(np.linalg.norm(capture.poses[t_exp][1]))
                     t_s = (t_exp - t0_ns) / _NS
-                    capture.ranges.append((t_s, payload.range_m - true_range, payload.sigma_range_m))
-            elif kind == "estimate" and capture.records and capture.records[-1].t_ns == payload.t_ns:
+                    capture.ranges.append((t_s, event.range_m - true_range, event.sigma_range_m))
+            elif isinstance(event, PositionEstimate) and capture.records and capture.records[-1].t_ns == event.t_ns:
                 # The filter's estimate follows its fix within the same call.
                 capture.records[-1].estimate_ne = local_ne_m(
-                    origin.lat_deg, origin.lon_deg, payload.lat_deg, payload.lon_deg
+                    origin.lat_deg, origin.lon_deg, event.lat_deg, event.lon_deg
                 )
 
         daemon._observers = (*daemon._observers, observer)

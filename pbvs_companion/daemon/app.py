@@ -23,7 +23,7 @@ from typing import Any
 
 import numpy as np
 
-from pbvs_companion import clock
+from pbvs_companion import clock, events
 from pbvs_companion.config import PbvsConfig
 from pbvs_companion.config.site import LandmarkConfig
 from pbvs_companion.control import pointing
@@ -32,11 +32,12 @@ from pbvs_companion.control.servo import Motion, VisualServo
 from pbvs_companion.daemon.allocator import tune_allocator
 from pbvs_companion.daemon.frames import Frame, FrameSource, VideoCaptureSource
 from pbvs_companion.daemon.loglimit import LogLimiter
-from pbvs_companion.daemon.recorder import Recorder
+from pbvs_companion.daemon.recorder import NullRecorder, Recorder
 from pbvs_companion.daemon.sdnotify import SystemdNotifier
 from pbvs_companion.daemon.startup import Startup, intrinsics_from_config, prepare, site_declination_rad
 from pbvs_companion.daemon.status import write_status_atomically
 from pbvs_companion.estimation.chain import EstimationPipeline, PipelineCounters
+from pbvs_companion.events import Event, Observer
 from pbvs_companion.fc.link import FcLink
 from pbvs_companion.fc.monitor import GnssTransition
 from pbvs_companion.gimbal.link import GimbalLink
@@ -70,8 +71,6 @@ _STATUS_WARNING_PERIOD_S = 60.0
 _JOINT_HISTORY_S = 2.0
 _LATENCY_WINDOW = 2048
 
-Observer = Callable[[str, Any], None]
-
 
 @dataclasses.dataclass(slots=True)
 class DaemonCounters(PipelineCounters):
@@ -102,7 +101,7 @@ class Daemon:
         self.config = config
         self.counters = DaemonCounters()
         self._observers = observers
-        self._recorder = recorder
+        self._recorder = recorder if recorder is not None else NullRecorder()
         self._notifier = notifier or SystemdNotifier()
         self._status_path = status_path if status_path is not None else config.daemon.status_file
         self.intrinsics = startup.intrinsics
@@ -114,7 +113,7 @@ class Daemon:
             self.intrinsics,
             startup.declination_rad,
             counters=self.counters,
-            on_range=lambda measured: self._notify("range", measured),
+            on_range=self._notify,
         )
         self.attitude = self.pipeline.attitude
         self.height = self.pipeline.height
@@ -164,7 +163,7 @@ class Daemon:
         self._started = True
         # Before the gimbal, FC and camera threads exist: their arenas are created on first use.
         tune_allocator(self.config.daemon.malloc_mmap_threshold_bytes, self.config.daemon.malloc_arena_max)
-        self._event("daemon", state="starting")
+        self._event(events.DaemonState(clock.monotonic_ns(), "starting"))
         await self.gimbal.start()
         await self.fc.start()
         await self.frames.start()
@@ -193,9 +192,8 @@ class Daemon:
                 _LOGGER.exception("stopping %s failed", name)
         self._vision_pool.shutdown(wait=False, cancel_futures=True)
         self._write_status()
-        self._event("daemon", state="stopped")
-        if self._recorder is not None:
-            self._recorder.flush()
+        self._event(events.DaemonState(clock.monotonic_ns(), "stopped"))
+        self._recorder.flush()
 
     async def run(self, stop_event: asyncio.Event) -> None:
         await self.start()
@@ -247,38 +245,34 @@ class Daemon:
                 self._joints.popleft()
         elif not isinstance(message, GimbalStatus):
             return
-        if self._recorder is not None:
-            self._recorder.record(message)
+        self._recorder.record(message)
 
     def _on_gnss(self, report: GnssReport) -> None:
         self.pipeline.on_gnss(report, engaged=self.fc.engaged)
-        if self._recorder is not None:
-            self._recorder.record(report)
-        self._notify("gnss", report)
+        self._recorder.record(report)
+        self._notify(report)
 
     def _on_fc_message(self, msg: Any, t_ns: int) -> None:
         if msg.get_type() != "GLOBAL_POSITION_INT":
             return
         velocity = VehicleVelocity(t_ns, (msg.vx / 100.0, msg.vy / 100.0, msg.vz / 100.0))
         self.pipeline.on_vehicle_velocity(velocity)
-        if self._recorder is not None:
-            self._recorder.record(velocity)
+        self._recorder.record(velocity)
 
     def _on_vehicle_attitude(self, attitude: VehicleAttitude) -> None:
         self._vehicle = attitude
         self.pipeline.on_vehicle_attitude(attitude)
-        if self._recorder is not None:
-            self._recorder.record(attitude)
+        self._recorder.record(attitude)
 
     def _on_transition(self, transition: GnssTransition) -> None:
         _LOGGER.warning("%s", transition.text())
-        self._event("transition", t_ns=transition.t_ns, engaged=transition.engaged, reason=transition.reason)
+        self._event(events.Transition(transition.t_ns, transition.engaged, transition.reason))
 
     def _on_output(self, estimate: PositionEstimate, sent_ns: int) -> None:
         self._latencies_ns.append(sent_ns - estimate.t_ns)
-        self._notify("fc_output", (estimate, sent_ns))
-        if self._recorder is not None:
-            self._recorder.event("fc_tx", t_ns=sent_ns, estimate_t_ns=estimate.t_ns, mode=self.config.fc.output.mode)
+        sent = events.FcSent(sent_ns, estimate, self.config.fc.output.mode)
+        self._notify(sent)
+        self._recorder.record(sent)
 
     # --- the camera pipeline --------------------------------------------------------------------
 
@@ -313,16 +307,14 @@ class Daemon:
 
     def _on_frame_result(self, frame: Frame, detections: tuple[Detection, ...]) -> None:
         now = clock.monotonic_ns()
-        if self._recorder is not None:
-            self._recorder.event("frame_result", t_ns=frame.t_exposure_ns, seq=frame.seq, detections=len(detections))
         self._fixes_from_frame(frame, now, detections)
         every = self.config.daemon.record_frame_every_n
-        if self._recorder is not None and every and frame.seq % every == 0:
+        if self._recorder.recording and every and frame.seq % every == 0:
             self._record_frame(frame)  # a JPEG encode: after the frame's fixes have gone to the FC
 
     def _fixes_from_frame(self, frame: Frame, now: int, detections: tuple[Detection, ...]) -> None:
         usable = [(d, lm) for d in detections if (lm := self.pipeline.landmark_for(d)) is not None]
-        self._notify("frame", (frame.seq, frame.t_exposure_ns, len(usable)))
+        self._event(events.FrameProcessed(frame.t_exposure_ns, frame.seq, len(detections), len(usable)))
         if not usable:
             change = self.modes.on_frame(now, None)
             self._after_mode_change(change)
@@ -330,10 +322,9 @@ class Daemon:
         detection = usable[0][0]
         self._last_detection = detection
         self.counters.detections += 1
-        if self._recorder is not None:
-            for det, _ in usable:  # replay computes a fix from each
-                self._recorder.record(det)
-        self._notify("detection", detection)
+        for det, _ in usable:  # replay computes a fix from each
+            self._recorder.record(det)
+        self._notify(detection)
         joints = pointing.joints_at(self._joints, detection.t_ns)
         if joints is not None:
             self.servo.on_detection(detection.t_ns, detection.center_px, joints)
@@ -401,20 +392,17 @@ class Daemon:
             # To the FC first: nothing the recorder or an observer does stands in its way.
             self._last_estimate = estimate
             self.fc.submit(estimate)
-        if self._recorder is not None:
-            self._recorder.record(fix)
-            self._recorder.event("filter", t_ns=fix.t_ns, outcome=result.outcome.name)
-        self._notify("fix", (fix, result.outcome))
+        self._recorder.record(fix)
+        self._event(events.FixFiltered(fix, result.outcome))
         if estimate is not None:
-            self._notify("estimate", estimate)
-            if self._recorder is not None:
-                self._recorder.record(estimate)
+            self._notify(estimate)
+            self._recorder.record(estimate)
 
     def _record_frame(self, frame: Frame) -> None:
         import cv2
 
         ok, jpeg = cv2.imencode(".jpg", frame.gray, [cv2.IMWRITE_JPEG_QUALITY, self.config.daemon.record_jpeg_quality])
-        if ok and self._recorder is not None:
+        if ok:
             self._recorder.frame(frame.t_exposure_ns, jpeg.tobytes())
 
     # --- the servo ------------------------------------------------------------------------------
@@ -423,7 +411,7 @@ class Daemon:
         if change is None:
             return
         _LOGGER.info("gimbal mode %s -> %s", change.old.name, change.new.name)
-        self._event("mode", t_ns=change.t_ns, previous=change.old.name, mode=change.new.name)
+        self._event(events.ModeSwitch(change.t_ns, change.old.name, change.new.name))
         if change.new is Mode.SEARCH:
             self.servo.reset()
 
@@ -524,7 +512,7 @@ class Daemon:
                 "vision": self.counters.vision_errors,
                 "fixes_rejected": self.counters.fixes_rejected,
                 "task_restarts": self.counters.task_restarts,
-                "recorder_dropped": self._recorder.dropped if self._recorder is not None else 0,
+                "recorder_dropped": self._recorder.dropped,
             }
         )
         return {
@@ -580,7 +568,7 @@ class Daemon:
                     if previous.get(k) != status[k]
                 }
                 if changed:
-                    self._event("status", **changed)
+                    self._event(events.StatusChange(clock.monotonic_ns(), changed))
                     _LOGGER.info("status: %s", ", ".join(f"{k}={v}" for k, v in changed.items()))
                 previous = status
                 self._notifier.status(
@@ -603,17 +591,17 @@ class Daemon:
 
     # --- observers ------------------------------------------------------------------------------
 
-    def _notify(self, kind: str, payload: Any) -> None:
+    def _notify(self, event: Event) -> None:
         for observer in self._observers:
             try:
-                observer(kind, payload)
+                observer(event)
             except Exception:
-                _LOGGER.exception("observer failed on %s", kind)
+                _LOGGER.exception("observer failed on %s", type(event).__name__)
 
-    def _event(self, kind: str, **fields: Any) -> None:
-        if self._recorder is not None:
-            self._recorder.event(kind, **fields)
-        self._notify(kind, fields)
+    def _event(self, event: events.RecordedEvent) -> None:
+        """An event with a record of its own: recorded, then told to the observers."""
+        self._recorder.record(event)
+        self._notify(event)  # type: ignore[arg-type]
 
 
 __all__ = ["Daemon", "DaemonCounters", "intrinsics_from_config", "site_declination_rad"]

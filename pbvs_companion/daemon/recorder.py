@@ -37,7 +37,7 @@ from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any, BinaryIO
 
-from pbvs_companion import clock, messages
+from pbvs_companion import clock, events, messages
 from pbvs_companion.daemon.loglimit import LogLimiter
 from pbvs_companion.daemon.status import json_safe
 from pbvs_companion.errors import InputError
@@ -74,6 +74,8 @@ class Recorder:
     ``record``/``event``/``frame`` never raise. ``dropped`` counts the records the disk did not take.
     """
 
+    recording = True
+
     def __init__(
         self, path: Path, *, max_bytes: int, metadata: dict[str, Any] | None = None, opener: Opener | None = None
     ) -> None:
@@ -102,7 +104,10 @@ class Recorder:
     # --- the daemon's side ------------------------------------------------------------------------
 
     def record(self, message: Any) -> None:
-        """Record one message dataclass from pbvs_companion.messages."""
+        """Record one message dataclass of pbvs_companion.messages or one event of pbvs_companion.events."""
+        if isinstance(message, events.RecordedEvent):
+            self.event(message.KIND, **message.record_fields())
+            return
         try:
             fields = {f.name: getattr(message, f.name) for f in dataclasses.fields(message)}
         except TypeError:
@@ -256,6 +261,28 @@ class Recorder:
         _LOGGER.warning("recorder: %s reached its %d byte cap; recording stopped", self.path, self.max_bytes)
 
 
+class NullRecorder:
+    """The recorder of a daemon that records nothing: it takes every record and writes none."""
+
+    recording = False
+    dropped = 0
+
+    def record(self, message: Any) -> None:
+        pass
+
+    def event(self, kind: str, **fields: Any) -> None:
+        pass
+
+    def frame(self, t_ns: int, jpeg: bytes) -> None:
+        pass
+
+    def flush(self) -> None:
+        pass
+
+    def close(self) -> None:
+        pass
+
+
 def _line(record: dict[str, Any]) -> str:
     return json.dumps(json_safe(record), separators=(",", ":"), default=_default) + "\n"
 
@@ -279,11 +306,16 @@ _MAX_T_NS = 2**63 - 1
 _RANGES = {"lat_deg": (-90.0, 90.0), "lon_deg": (-180.0, 180.0)}
 # The events replay reads, and the types of their fields (replay asks for the ones it needs).
 _EVENT_FIELDS: dict[str, dict[str, Any]] = {
-    "transition": {"engaged": bool},
-    "truth": {"north_m": float, "east_m": float, "vel_north_m_s": float | None, "vel_east_m_s": float | None},
-    "frame_result": {"detections": int},
-    "fc_tx": {"estimate_t_ns": int},
-    "mode": {"mode": str},
+    events.Transition.KIND: {"engaged": bool},
+    events.TruthSample.KIND: {
+        "north_m": float,
+        "east_m": float,
+        "vel_north_m_s": float | None,
+        "vel_east_m_s": float | None,
+    },
+    events.FrameProcessed.KIND: {"detections": int},
+    events.FcSent.KIND: {"estimate_t_ns": int},
+    events.ModeSwitch.KIND: {"mode": str},
     "gap": {"dropped": int},
 }
 
@@ -516,6 +548,7 @@ __all__ = [
     "MAX_BACKWARDS_S",
     "MAX_LINE_CHARS",
     "Entry",
+    "NullRecorder",
     "ReadState",
     "RecordError",
     "Recorder",

@@ -34,6 +34,16 @@ from pbvs_companion.daemon.app import Daemon
 from pbvs_companion.daemon.recorder import Recorder
 from pbvs_companion.errors import InputError
 from pbvs_companion.estimation.position_filter import Outcome
+from pbvs_companion.events import (
+    Event,
+    FcSent,
+    FixFiltered,
+    FrameProcessed,
+    ModeSwitch,
+    Observer,
+    Transition,
+    TruthSample,
+)
 from pbvs_companion.fc.testpeer import AutopilotPeer, GnssPoint, GnssProfile
 from pbvs_companion.gimbal.emulator import GimbalEmulator
 from pbvs_companion.gimbal.sensors import BodyState, camera_kinematics
@@ -231,23 +241,21 @@ class _Collector:
         self.frames_detected: dict[int, bool] = {}
         self.first_track_t_s: float | None = None
 
-    def __call__(self, kind: str, payload: Any) -> None:
-        if kind == "estimate":
-            self.estimates.append(((payload.t_ns - self.t0_ns) / _NS, payload))
-        elif kind == "fix":
-            self.fixes.append(payload)
-        elif kind == "fc_output":
-            estimate, sent_ns = payload
-            self.latencies_ms.append((sent_ns - estimate.t_ns) / 1e6)
-        elif kind == "frame":
-            seq, _, detected = payload
-            self.frames_detected[seq] = detected > 0
-        elif kind == "detection":
-            self.detections.append(payload)
-        elif kind == "transition":
-            self.engaged.append(((payload["t_ns"] - self.t0_ns) / _NS, bool(payload["engaged"])))
-        elif kind == "mode" and payload["mode"] == Mode.TRACK.name and self.first_track_t_s is None:
-            self.first_track_t_s = (payload["t_ns"] - self.t0_ns) / _NS
+    def __call__(self, event: Event) -> None:
+        if isinstance(event, PositionEstimate):
+            self.estimates.append(((event.t_ns - self.t0_ns) / _NS, event))
+        elif isinstance(event, FixFiltered):
+            self.fixes.append((event.fix, event.outcome))
+        elif isinstance(event, FcSent):
+            self.latencies_ms.append((event.t_ns - event.estimate.t_ns) / 1e6)
+        elif isinstance(event, FrameProcessed):
+            self.frames_detected[event.seq] = event.usable > 0
+        elif isinstance(event, Detection):
+            self.detections.append(event)
+        elif isinstance(event, Transition):
+            self.engaged.append(((event.t_ns - self.t0_ns) / _NS, event.engaged))
+        elif isinstance(event, ModeSwitch) and event.mode == Mode.TRACK.name and self.first_track_t_s is None:
+            self.first_track_t_s = (event.t_ns - self.t0_ns) / _NS
 
 
 def build_daemon_config(
@@ -393,23 +401,15 @@ async def _simulate(
         with work_guard():
             v = world.vehicle.state((t_ns - t0_ns) / _NS, geodetic=False)
             (n, e, d), (vn, ve, _) = v.position_ned_m, v.velocity_ned_m_s
-            recorder.event(
-                "truth",
-                t_ns=t_ns,
-                north_m=float(n),
-                east_m=float(e),
-                down_m=float(d),
-                vel_north_m_s=float(vn),
-                vel_east_m_s=float(ve),
-            )
+            recorder.record(TruthSample(t_ns, float(n), float(e), float(d), float(vn), float(ve)))
 
-    def truth_at_detections(kind: str, payload: Any) -> None:
+    def truth_at_detections(event: Event) -> None:
         # Every fix is at a detection's exposure time: the truth there scores a replay exactly,
         # whatever its config.
-        if kind == "detection":
-            record_truth_at(payload.t_ns)
+        if isinstance(event, Detection):
+            record_truth_at(event.t_ns)
 
-    observers: tuple[Callable[[str, Any], None], ...] = (collector,)
+    observers: tuple[Observer, ...] = (collector,)
     if recorder is not None:
         observers += (truth_at_detections,)
     daemon = Daemon(
