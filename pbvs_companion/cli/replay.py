@@ -38,7 +38,7 @@ def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
 def run(args: argparse.Namespace) -> int:
     from pbvs_companion.config import read_toml
     from pbvs_companion.replay import replay_file
-    from pbvs_companion.sim.report import format_report
+    from pbvs_companion.report import format_report
 
     override = None
     if args.config is not None:

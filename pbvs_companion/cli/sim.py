@@ -76,7 +76,7 @@ class _Progress:
 def run(args: argparse.Namespace) -> int:
     import logging
 
-    from pbvs_companion.sim.report import format_report
+    from pbvs_companion.report import format_report
     from pbvs_companion.sim.runner import SimOptions, run_simulation
     from pbvs_companion.sim.scenario import load_scenario, with_overrides
 

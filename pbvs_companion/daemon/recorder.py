@@ -1,24 +1,8 @@
-"""The flight recorder: every sample, detection, fix, FC message and transition, with timestamps.
+"""The flight recorder: every sample, detection, fix and event, in the order the daemon handled them.
 
-Format (docs/replay.md): gzip-compressed JSON lines. The first line is a header
-``{"kind": "header", "format": "pbvs-record", "version": 1, "wall_ns": ..., ...}`` (``wall_ns``: UTC
-at the start, for the WMM epoch; ``config``: the daemon config, TOML text from ``run`` or a table
-from ``sim``); every other line is one record ``{"kind": KIND, "t_ns": ..., ...fields}`` where
-KIND names a message class of :mod:`pbvs_companion.messages` (``ImuSample``, ``GnssReport``,
-``Detection``, ``Fix``...) or an event (``status``, ``transition``, ``fc_tx``, ``frame``, ``gap``,
-and from the simulator ``truth``: ``north_m``/``east_m``/``down_m`` of the body from landmark 0
-and ``vel_north_m_s``/``vel_east_m_s``, at 20 Hz and at each detection).
-Records are in the order the daemon handled them, which is what ``pbvs-companion replay``
-re-runs. Frames are optional, decimated, JPEG, base64.
-
-The file is a series of complete gzip members, one per flush (at least once a second, and every
-64 kB of records): ``zcat`` and :mod:`gzip` read it as one stream, a recording cut by a power loss
-is readable up to its last flush, and a member the disk refused is cut off the end again. The
-recorder never raises into the daemon and never stands between a fix and the flight controller:
-what it cannot write (a full disk, an unwritable directory) it drops and counts (``dropped``),
-says so at most once a minute, and writes again when it can, behind a ``gap`` record that says
-how many records were lost. Writing stops (with a ``truncated`` record) at the size cap rather
-than filling the disk.
+Gzip JSON lines, one complete gzip member per flush, readable up to the last flush after a power
+loss; it never raises into the daemon, drops and counts what the disk refuses, and stops at its
+size cap (format and behaviour: docs/replay.md). The reading side validates every record.
 """
 
 from __future__ import annotations

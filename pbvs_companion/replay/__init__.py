@@ -1,15 +1,7 @@
-"""Replay a flight recording through the estimation chain with a (possibly different) config.
+"""``pbvs-companion replay``: a recording's inputs through a fresh estimation chain, scored like ``sim``.
 
-The recorder (:mod:`pbvs_companion.daemon.recorder`) writes every record in the order the daemon
-handled it. Replay feeds the gimbal IMU and barometer samples, the FC's GNSS state and attitude
-and the detections, in that order, to a fresh :class:`~pbvs_companion.estimation.chain.EstimationPipeline`
-(the very object the daemon runs), so with the recorded config it reproduces the recorded fixes.
-The tracker, the visual servo and the GNSS monitor are not re-run: the detections, the gimbal's
-motion and the engaged/released transitions are the recording's.
-
-The result is scored like ``pbvs-companion sim``: against the vehicle truth when the recording
-has it (``sim --record``), otherwise against the FC's GNSS while that GNSS was good (a
-recording from ``run``).
+The tracker, the servo and the GNSS monitor are not re-run: their effects are the recording's
+(docs/replay.md).
 """
 
 from __future__ import annotations
@@ -18,6 +10,7 @@ import dataclasses
 import datetime as dt
 import math
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -40,7 +33,7 @@ from pbvs_companion.messages import (
     VehicleVelocity,
 )
 from pbvs_companion.model.geodesy import local_ne_m
-from pbvs_companion.sim.report import RunTrace, build_report, summary_stats
+from pbvs_companion.report import RunTrace, build_report, estimates_ne_m, summary_stats
 
 _NS = 1_000_000_000
 # A reference sample is interpolated between neighbours at most this far apart, and extrapolated
@@ -184,19 +177,7 @@ def replay_file(path: Path, *, override: dict[str, Any] | None = None) -> Replay
     state = ReadState()
     entries = iter_entries(path, state)
     header = next(entries).record
-    try:
-        config = replay_config(header, override)
-    except ConfigError as exc:
-        # One line: which key of which config is wrong.
-        raise InputError(f"config: {exc}") from None
-    from pbvs_companion.daemon.startup import intrinsics_from_config, site_declination_rad
-
-    try:
-        pipeline = EstimationPipeline(config, intrinsics_from_config(config), site_declination_rad(config))
-    except ConfigError as exc:
-        raise InputError(f"config: {exc}") from None
-    ref = config.site.landmarks[0]
-    t0_ns: int | None = header.get("t0_ns")
+    config, pipeline = _replay_chain(header, override)
     run = _Collector(pipeline, config.fc.gnss)
     for entry in entries:
         try:
@@ -207,87 +188,22 @@ def replay_file(path: Path, *, override: dict[str, Any] | None = None) -> Replay
             raise InputError(f"{path}:{entry.line}: {entry.record['kind']}: cannot be replayed: {exc}") from None
     if not run.n_records:
         raise InputError(f"{str(path)!r} holds a header and no records")
-    t0_ns = run.first_ns if t0_ns is None else t0_ns
-    last_ns = max(run.last_ns, t0_ns)
-    fixes, replayed, recorded, truth, gnss = run.fixes, run.replayed, run.recorded, run.truth, run.gnss
-    frames, transitions, latencies_ms, first_track_ns = (
-        run.frames,
-        run.transitions,
-        run.latencies_ms,
-        run.first_track_ns,
-    )
-    n_records, n_samples = run.n_records, run.n_samples
-
-    def rel_s(t_ns_list: list[int]) -> FloatArray:
-        return (np.asarray(t_ns_list, dtype=np.int64) - t0_ns).astype(float) / _NS
-
-    est_t = rel_s([t for t, _ in replayed])
-    ne = np.array([local_ne_m(ref.lat_deg, ref.lon_deg, e.lat_deg, e.lon_deg) for _, e in replayed]).reshape(-1, 2)
-    cov = np.array([np.array(e.cov_ne_m2).reshape(2, 2) for _, e in replayed]).reshape(-1, 2, 2)
-    gnss_t = rel_s([g[0] for g in gnss])
-    gnss_ne = np.array([local_ne_m(ref.lat_deg, ref.lon_deg, g[1], g[2]) for g in gnss]).reshape(-1, 2)
-    if truth:
-        reference = "truth"
-        truth.sort(key=lambda x: x[0])  # the samples at detections come in exposure order, late
-        ref_t = rel_s([x[0] for x in truth])
-        ref_n, ref_e = np.array([x[1] for x in truth]), np.array([x[2] for x in truth])
-        ref_vel: tuple[FloatArray, FloatArray] | None = (
-            np.array([x[3] for x in truth]),
-            np.array([x[4] for x in truth]),
-        )
-        if not (np.isfinite(ref_vel[0]).all() and np.isfinite(ref_vel[1]).all()):
-            ref_vel = None
-        gap_s = _MAX_TRUTH_GAP_S
-    else:
-        reference = "gnss"
-        good = np.array([g[3] for g in gnss], dtype=bool)
-        ref_t, ref_n, ref_e = gnss_t[good], gnss_ne[good, 0], gnss_ne[good, 1]
-        ref_vel = None
-        gap_s = _MAX_GNSS_GAP_S
-    ref_fix_n = _interp(est_t, ref_t, ref_n, gap_s, None if ref_vel is None else ref_vel[0])
-    ref_fix_e = _interp(est_t, ref_t, ref_e, gap_s, None if ref_vel is None else ref_vel[1])
-    scored = np.isfinite(ref_fix_n) & np.isfinite(ref_fix_e)
-
-    scenario = header.get("scenario")
-    scenario = scenario if isinstance(scenario, dict) else {}
-    frame_t = rel_s([f[0] for f in frames])
-    trace = RunTrace(
-        scenario=str(scenario.get("name", path.name)),
-        seed=int(scenario.get("seed", 0)),
-        duration_s=(last_ns - t0_ns) / _NS,
-        ref_lat_deg=ref.lat_deg,
-        ref_lon_deg=ref.lon_deg,
-        fix_t_s=est_t[scored],
-        fix_north_m=ne[scored, 0],
-        fix_east_m=ne[scored, 1],
-        fix_cov_ne_m2=cov[scored],
-        truth_fix_north_m=ref_fix_n[scored],
-        truth_fix_east_m=ref_fix_e[scored],
-        frame_t_s=frame_t,
-        frame_locked=np.array([f[1] for f in frames], dtype=bool),
-        latency_ms=np.asarray(latencies_ms, dtype=float),
-        engaged_t_s=np.concatenate([[0.0], rel_s([x[0] for x in transitions])]),
-        engaged=np.array([False] + [x[1] for x in transitions], dtype=bool),
-        truth_t_s=ref_t if reference == "truth" else np.empty(0),
-        truth_north_m=ref_n if reference == "truth" else np.empty(0),
-        truth_east_m=ref_e if reference == "truth" else np.empty(0),
-        gnss_t_s=gnss_t,
-        gnss_north_m=gnss_ne[:, 0],
-        gnss_east_m=gnss_ne[:, 1],
-        first_track_t_s=None if first_track_ns is None else (first_track_ns - t0_ns) / _NS,
-    )
+    recorded_t0_ns: int | None = header.get("t0_ns")
+    t0_ns = run.first_ns if recorded_t0_ns is None else recorded_t0_ns
+    ref = config.site.landmarks[0]
+    trace, reference, scored = _trace(run, header, path.name, t0_ns, (ref.lat_deg, ref.lon_deg))
     report = build_report(trace)
     report["replay"] = {
         "file": str(path),
         "reference": reference,
-        "estimates": len(replayed),
-        "estimates_scored": int(np.count_nonzero(scored)),
-        "fixes": len(fixes),
-        "fixes_accepted": sum(1 for f in fixes if f.accepted),
-        "recorded_estimates": len(recorded),
-        "vs_recorded_m": summary_stats(_vs_recorded(recorded, replayed, ref.lat_deg, ref.lon_deg)),
-        "records": n_records,
-        "samples": n_samples,
+        "estimates": len(run.replayed),
+        "estimates_scored": scored,
+        "fixes": len(run.fixes),
+        "fixes_accepted": sum(1 for f in run.fixes if f.accepted),
+        "recorded_estimates": len(run.recorded),
+        "vs_recorded_m": summary_stats(_vs_recorded(run.recorded, run.replayed, ref.lat_deg, ref.lon_deg)),
+        "records": run.n_records,
+        "samples": run.n_samples,
         "dropped": state.dropped,
         "cut_off": state.cut_off,
         "capped": state.capped,
@@ -300,15 +216,107 @@ def replay_file(path: Path, *, override: dict[str, Any] | None = None) -> Replay
         trace=trace,
         config=config,
         reference=reference,
-        fixes=fixes,
-        recorded=recorded,
-        replayed=replayed,
-        records=n_records,
-        samples=n_samples,
+        fixes=run.fixes,
+        recorded=run.recorded,
+        replayed=run.replayed,
+        records=run.n_records,
+        samples=run.n_samples,
         dropped=state.dropped,
         cut_off=state.cut_off,
         wall_s=wall_s,
     )
+
+
+def _replay_chain(header: dict[str, Any], override: dict[str, Any] | None) -> tuple[PbvsConfig, EstimationPipeline]:
+    """The config to replay with and a fresh estimation chain built from it; InputError in one line."""
+    from pbvs_companion.daemon.startup import intrinsics_from_config, site_declination_rad
+
+    try:
+        config = replay_config(header, override)
+        pipeline = EstimationPipeline(config, intrinsics_from_config(config), site_declination_rad(config))
+    except ConfigError as exc:
+        # One line: which key of which config is wrong.
+        raise InputError(f"config: {exc}") from None
+    return config, pipeline
+
+
+@dataclasses.dataclass(frozen=True, slots=True)
+class _Reference:
+    """What the replayed estimates are scored against: the recorded truth, or the FC's good GNSS."""
+
+    name: str
+    t_s: FloatArray
+    north_m: FloatArray
+    east_m: FloatArray
+    vel: tuple[FloatArray, FloatArray] | None
+    max_gap_s: float
+
+    def at(self, t_s: FloatArray) -> tuple[FloatArray, FloatArray]:
+        vel = self.vel
+        north = _interp(t_s, self.t_s, self.north_m, self.max_gap_s, None if vel is None else vel[0])
+        east = _interp(t_s, self.t_s, self.east_m, self.max_gap_s, None if vel is None else vel[1])
+        return north, east
+
+
+def _reference(
+    run: _Collector, rel_s: Callable[[list[int]], FloatArray], gnss_t: FloatArray, gnss_ne: FloatArray
+) -> _Reference:
+    truth = run.truth
+    if not truth:
+        good = np.array([g[3] for g in run.gnss], dtype=bool)
+        return _Reference("gnss", gnss_t[good], gnss_ne[good, 0], gnss_ne[good, 1], None, _MAX_GNSS_GAP_S)
+    truth.sort(key=lambda x: x[0])  # the samples at detections come in exposure order, late
+    vel = np.array([x[3] for x in truth]), np.array([x[4] for x in truth])
+    known = bool(np.isfinite(vel[0]).all() and np.isfinite(vel[1]).all())
+    north, east = np.array([x[1] for x in truth]), np.array([x[2] for x in truth])
+    return _Reference("truth", rel_s([x[0] for x in truth]), north, east, vel if known else None, _MAX_TRUTH_GAP_S)
+
+
+def _trace(
+    run: _Collector, header: dict[str, Any], name: str, t0_ns: int, ref_lat_lon: tuple[float, float]
+) -> tuple[RunTrace, str, int]:
+    """The run as the sim report reads it, the reference's name, and how many estimates it scored."""
+
+    def rel_s(t_ns_list: list[int]) -> FloatArray:
+        return (np.asarray(t_ns_list, dtype=np.int64) - t0_ns).astype(float) / _NS
+
+    ref_lat, ref_lon = ref_lat_lon
+    est_t = rel_s([t for t, _ in run.replayed])
+    ne, cov = estimates_ne_m((e for _, e in run.replayed), ref_lat, ref_lon)
+    gnss_t = rel_s([g[0] for g in run.gnss])
+    gnss_ne = np.array([local_ne_m(ref_lat, ref_lon, g[1], g[2]) for g in run.gnss]).reshape(-1, 2)
+    reference = _reference(run, rel_s, gnss_t, gnss_ne)
+    ref_fix_n, ref_fix_e = reference.at(est_t)
+    scored = np.isfinite(ref_fix_n) & np.isfinite(ref_fix_e)
+    is_truth = reference.name == "truth"
+    scenario = header.get("scenario")
+    scenario = scenario if isinstance(scenario, dict) else {}
+    trace = RunTrace(
+        scenario=str(scenario.get("name", name)),
+        seed=int(scenario.get("seed", 0)),
+        duration_s=(max(run.last_ns, t0_ns) - t0_ns) / _NS,
+        ref_lat_deg=ref_lat,
+        ref_lon_deg=ref_lon,
+        fix_t_s=est_t[scored],
+        fix_north_m=ne[scored, 0],
+        fix_east_m=ne[scored, 1],
+        fix_cov_ne_m2=cov[scored],
+        truth_fix_north_m=ref_fix_n[scored],
+        truth_fix_east_m=ref_fix_e[scored],
+        frame_t_s=rel_s([f[0] for f in run.frames]),
+        frame_locked=np.array([f[1] for f in run.frames], dtype=bool),
+        latency_ms=np.asarray(run.latencies_ms, dtype=float),
+        engaged_t_s=np.concatenate([[0.0], rel_s([x[0] for x in run.transitions])]),
+        engaged=np.array([False] + [x[1] for x in run.transitions], dtype=bool),
+        truth_t_s=reference.t_s if is_truth else np.empty(0),
+        truth_north_m=reference.north_m if is_truth else np.empty(0),
+        truth_east_m=reference.east_m if is_truth else np.empty(0),
+        gnss_t_s=gnss_t,
+        gnss_north_m=gnss_ne[:, 0],
+        gnss_east_m=gnss_ne[:, 1],
+        first_track_t_s=None if run.first_track_ns is None else (run.first_track_ns - t0_ns) / _NS,
+    )
+    return trace, reference.name, int(np.count_nonzero(scored))
 
 
 @dataclasses.dataclass(slots=True)

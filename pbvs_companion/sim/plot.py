@@ -13,7 +13,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from pbvs_companion.model.geodesy import offset_ne_to_geodetic
-from pbvs_companion.sim.report import RunTrace, engaged_intervals
+from pbvs_companion.report import RunTrace, engaged_intervals
 
 _TRUTH, _PBVS, _GNSS = "tab:blue", "tab:red", "0.55"
 

@@ -51,13 +51,13 @@ from pbvs_companion.messages import Detection, Fix, PositionEstimate
 from pbvs_companion.model.atmosphere import altitude_pressure_pa
 from pbvs_companion.model.declination import magnetic_field_ned_ut
 from pbvs_companion.model.geodesy import local_ne_m
+from pbvs_companion.report import RunTrace, build_report, estimates_ne_m
 from pbvs_companion.sim import noise
 from pbvs_companion.sim.camera_source import SimCamera
 from pbvs_companion.sim.clock import run as run_virtual
 from pbvs_companion.sim.fc_truth import FcTruthFeed, FcTruthSource
 from pbvs_companion.sim.gnss import GnssModel
 from pbvs_companion.sim.render_process import WORKER_NICE, RenderProcess
-from pbvs_companion.sim.report import RunTrace, build_report
 from pbvs_companion.sim.scenario import Scenario, daemon_sections
 from pbvs_companion.sim.vehicle import VehicleTruth
 from pbvs_companion.vision.camera import PinholeCamera
@@ -519,15 +519,12 @@ def _trace(
     estimates = collector.estimates
     t = np.array([e[0] for e in estimates])
     ref = world.origin
+    # The filter's frame is landmark 0 as well; its estimate is lat/lon: back to metres.
+    ne, cov = estimates_ne_m((e for _, e in estimates), ref.lat_deg, ref.lon_deg)
     if len(t):
-        # The filter's frame is landmark 0 as well; its estimate is lat/lon: back to metres.
-        ne = np.array([local_ne_m(ref.lat_deg, ref.lon_deg, e.lat_deg, e.lon_deg) for _, e in estimates])
-        cov = np.array([np.array(e.cov_ne_m2).reshape(2, 2) for _, e in estimates])
         truth = world.vehicle.sample(t)
         truth_n, truth_e = truth.position_ned_m[:, 0], truth.position_ned_m[:, 1]
     else:
-        ne = np.empty((0, 2))
-        cov = np.empty((0, 2, 2))
         truth_n = truth_e = np.empty(0)
     frames = list(sim_camera.truth_log)
     frame_t = np.array([(f.t_exposure_ns - t0_ns) / _NS for f in frames])

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from pbvs_companion.report import RunTrace
 from pbvs_companion.sim.plot import plot_run
-from pbvs_companion.sim.report import RunTrace
 
 
 def test_plot_writes_a_png(tmp_path):

@@ -1,19 +1,19 @@
-"""The accuracy report of a run: the paper's Table 2 statistics, lock, rate, latency and servo.
-
-A run's records go in as a :class:`RunTrace` (arrays, times in scenario seconds); out come the
-JSON report (:func:`build_report`) and its text (:func:`format_report`). Statistics are over all
-fixes after the first lock. As in the paper's Table 2 (whose minima are all positive), the north
-and east offset statistics are of the *absolute* offsets; their RMSE is the signed offsets' RMSE.
+"""The accuracy report of a run, for ``sim`` and ``replay``: the paper's Table 2 statistics, lock,
+rate, latency and servo, from a :class:`RunTrace` (docs/simulator.md, "The report").
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
+
+from pbvs_companion.messages import PositionEstimate
+from pbvs_companion.model.geodesy import local_ne_m
 
 FloatArray = NDArray[np.float64]
 STAT_KEYS: tuple[str, ...] = ("mean", "median", "p75", "p25", "max", "min", "rmse")
@@ -103,6 +103,16 @@ class ServoStepResult:
     settle_s: float | None
     overshoot: float
     step_px: float
+
+
+def estimates_ne_m(
+    estimates: Iterable[PositionEstimate], ref_lat_deg: float, ref_lon_deg: float
+) -> tuple[FloatArray, FloatArray]:
+    """The estimates in metres north/east of the reference, (n, 2), and their covariances, (n, 2, 2)."""
+    items = list(estimates)
+    ne = np.array([local_ne_m(ref_lat_deg, ref_lon_deg, e.lat_deg, e.lon_deg) for e in items], dtype=float)
+    cov = np.array([e.cov_ne_m2 for e in items], dtype=float)
+    return ne.reshape(-1, 2), cov.reshape(-1, 2, 2)
 
 
 def _num(x: float) -> float | None:
@@ -298,6 +308,7 @@ __all__ = [
     "ServoStepResult",
     "build_report",
     "engaged_intervals",
+    "estimates_ne_m",
     "format_report",
     "servo_step_metrics",
     "summary_stats",

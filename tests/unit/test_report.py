@@ -8,7 +8,7 @@ import math
 import numpy as np
 import pytest
 
-from pbvs_companion.sim.report import (
+from pbvs_companion.report import (
     STAT_KEYS,
     RunTrace,
     build_report,
