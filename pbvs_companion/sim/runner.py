@@ -332,21 +332,8 @@ async def _simulate(
     t0_ns = emulator.core.host_ns_of_mcu(emulator.core.config.mcu_clock_start_us)
     if fc_truth is not None:
         fc_truth.t0_ns = t0_ns
-
-    peer: AutopilotPeer | None = None
-    if options.fc_endpoint is None:
-        profile = GnssProfile(
-            tuple(GnssPoint(s.start_s, s.fix_type, s.hdop, s.h_acc_m, s.satellites) for s in scenario.gnss.profile)
-        )
-        peer = AutopilotPeer(listen="udp:127.0.0.1:0", autopilot="ardupilot", profile=profile)
-        peer.armed = True  # the simulated aircraft is flying its route
-        first = world.gnss.fix(0.0)
-        peer.set_truth(first.lat_deg, first.lon_deg, first.alt_m)
-        await peer.start()
-        fc_endpoint = f"udpout:127.0.0.1:{peer.port}"
-    else:
-        fc_endpoint = options.fc_endpoint
-
+    peer = await _start_peer(scenario, world) if options.fc_endpoint is None else None
+    fc_endpoint = options.fc_endpoint if peer is None else f"udpout:127.0.0.1:{peer.port}"
     if "endpoints" in options.hooks:
         # Something between the devices and the daemon (a fault test's corrupting relay).
         gimbal_url, fc_endpoint = await options.hooks["endpoints"](gimbal_url=gimbal_url, fc_endpoint=fc_endpoint)
@@ -357,7 +344,83 @@ async def _simulate(
         fc_endpoint=fc_endpoint,
         status_file=work_dir / "status.json",
     )
-    cam_s = scenario.camera
+    sim_camera = _sim_camera(scenario, world, emulator, camera, renderer, work_guard, t0_ns)
+    collector = _Collector(t0_ns)
+    truth = _TruthRecorder(options, config, world, work_guard, t0_ns) if options.record is not None else None
+    observers: tuple[Observer, ...] = (collector,) if truth is None else (collector, truth.at_detection)
+    daemon = Daemon(
+        config,
+        frame_source=sim_camera,
+        observers=observers,
+        recorder=truth.recorder if truth is not None else None,
+        status_path=work_dir / "status.json",
+    )
+    truth_feed = FcTruthFeed(fc_truth, daemon.fc) if fc_truth is not None else None
+    if truth_feed is not None:
+        truth_feed.attach()
+    gnss_log: list[tuple[float, float, float]] = []
+    tasks = []
+    if peer is not None:
+        tasks.append(asyncio.create_task(_feed_peer(peer, world, t0_ns, gnss_log), name="sim-fc-truth"))
+    if truth is not None:
+        tasks.append(asyncio.create_task(truth.run(), name="sim-record-truth"))
+    status: dict[str, Any] = {}
+    try:
+        status = await _run_daemon(options, daemon, truth_feed, emulator, peer, sim_camera, world, t0_ns)
+    finally:
+        for task in tasks:
+            await _cancel(task)
+        if truth_feed is not None:
+            await truth_feed.stop()
+        await daemon.stop()
+        await daemon.fc.stop()  # started early for --truth-from-fc; stopping twice is harmless
+        await emulator.stop()
+        if peer is not None:
+            await peer.stop()
+        if truth is not None:
+            truth.recorder.close()
+
+    trace = _trace(scenario, world, collector, sim_camera, gnss_log, daemon, t0_ns)
+    report = build_report(trace)
+    report["wall_s"] = time.monotonic() - wall0
+    report["machine"] = f"{os.cpu_count()} cores"
+    # The simulator's own shortfalls: exposures lost while the host was busy, and frames whose
+    # render finished after their arrival time (either would make the daemon look worse).
+    report["simulator"] = {"exposures_lost": sim_camera.missed, "renders_late": sim_camera.late_renders}
+    if fc_truth is not None:
+        report["fc_truth"] = fc_truth.report()
+    return SimResult(report=report, trace=trace, wall_s=report["wall_s"], status=status)
+
+
+async def _cancel(task: asyncio.Task[None]) -> None:
+    task.cancel()
+    with contextlib.suppress(asyncio.CancelledError):
+        await task
+
+
+async def _start_peer(scenario: Scenario, world: _World) -> AutopilotPeer:
+    """The autopilot test peer on loopback, flying the scenario's GNSS profile."""
+    profile = GnssProfile(
+        tuple(GnssPoint(s.start_s, s.fix_type, s.hdop, s.h_acc_m, s.satellites) for s in scenario.gnss.profile)
+    )
+    peer = AutopilotPeer(listen="udp:127.0.0.1:0", autopilot="ardupilot", profile=profile)
+    peer.armed = True  # the simulated aircraft is flying its route
+    first = world.gnss.fix(0.0)
+    peer.set_truth(first.lat_deg, first.lon_deg, first.alt_m)
+    await peer.start()
+    return peer
+
+
+def _sim_camera(
+    scenario: Scenario,
+    world: _World,
+    emulator: GimbalEmulator,
+    camera: PinholeCamera,
+    renderer: RenderProcess,
+    work_guard: Callable[[], contextlib.AbstractContextManager[None]],
+    t0_ns: int,
+) -> SimCamera:
+    """The camera: frames rendered from the camera's true pose, the gimbal's plant at that instant."""
 
     def camera_pose(t_ns: int) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         t_s = (t_ns - t0_ns) / _NS
@@ -370,7 +433,8 @@ async def _simulate(
         R_nc, _ = camera_kinematics(body, angles, rates)
         return R_nc, np.asarray(v.position_ned_m) + v.R_nb @ world.lever_arm_b
 
-    sim_camera = SimCamera(
+    cam_s = scenario.camera
+    return SimCamera(
         renderer.scene,
         camera,
         camera_pose,
@@ -383,128 +447,114 @@ async def _simulate(
         work_guard=work_guard,
         renderer=renderer,
     )
-    collector = _Collector(t0_ns)
-    recorder = None
-    if options.record is not None:
-        recorder = Recorder(
+
+
+class _TruthRecorder:
+    """``--record``: the recorder, and the vehicle truth in it at 20 Hz and at each detection."""
+
+    def __init__(
+        self,
+        options: SimOptions,
+        config: PbvsConfig,
+        world: _World,
+        work_guard: Callable[[], contextlib.AbstractContextManager[None]],
+        t0_ns: int,
+    ) -> None:
+        assert options.record is not None
+        self.recorder = Recorder(
             options.record,
             max_bytes=int(config.daemon.record_max_mb * 1e6),
             metadata={
-                "scenario": scenario.model_dump(mode="json"),
+                "scenario": options.scenario.model_dump(mode="json"),
                 "config": config.model_dump(mode="json"),
                 "t0_ns": t0_ns,
             },
         )
+        self._world = world
+        self._work_guard = work_guard
+        self._t0_ns = t0_ns
 
-    def record_truth_at(t_ns: int) -> None:
-        assert recorder is not None
-        with work_guard():
-            v = world.vehicle.state((t_ns - t0_ns) / _NS, geodetic=False)
+    def record_at(self, t_ns: int) -> None:
+        with self._work_guard():
+            v = self._world.vehicle.state((t_ns - self._t0_ns) / _NS, geodetic=False)
             (n, e, d), (vn, ve, _) = v.position_ned_m, v.velocity_ned_m_s
-            recorder.record(TruthSample(t_ns, float(n), float(e), float(d), float(vn), float(ve)))
+            self.recorder.record(TruthSample(t_ns, float(n), float(e), float(d), float(vn), float(ve)))
 
-    def truth_at_detections(event: Event) -> None:
+    def at_detection(self, event: Event) -> None:
         # Every fix is at a detection's exposure time: the truth there scores a replay exactly,
         # whatever its config.
         if isinstance(event, Detection):
-            record_truth_at(event.t_ns)
+            self.record_at(event.t_ns)
 
-    observers: tuple[Observer, ...] = (collector,)
-    if recorder is not None:
-        observers += (truth_at_detections,)
-    daemon = Daemon(
-        config, frame_source=sim_camera, observers=observers, recorder=recorder, status_path=work_dir / "status.json"
-    )
-
-    truth_feed = FcTruthFeed(fc_truth, daemon.fc) if fc_truth is not None else None
-    if truth_feed is not None:
-        truth_feed.attach()
-
-    async def feed_peer() -> None:
-        # The FC's view of the world: GNSS at its own rate, attitude at the stream rate.
-        period = 1.0 / _PEER_UPDATE_HZ
-        gnss_period = 1.0 / scenario.gnss.rate_hz
-        next_gnss = 0.0
-        # The FC's EKF velocity is inertial: the truth with a slowly wandering error (first-order
-        # Gauss-Markov), not the GNSS receiver's noisy velocity.
-        ekf_rng = noise.stream(scenario.seed, "fc-ekf-velocity")
-        keep = math.exp(-period / scenario.gnss.ekf_velocity_tau_s)
-        ekf_err = np.zeros(3)
-        sigma_ekf = scenario.gnss.ekf_velocity_sigma_m_s
+    async def run(self) -> None:
         while True:
-            t_s = (clock.monotonic_ns() - t0_ns) / _NS
-            v = world.vehicle.state(t_s, geodetic=False)
-            assert peer is not None
-            peer.set_attitude(v.roll_rad, v.pitch_rad, v.yaw_rad)
-            ekf_err = keep * ekf_err + sigma_ekf * math.sqrt(1.0 - keep * keep) * ekf_rng.standard_normal(3)
-            peer.set_ekf_velocity(tuple(float(x) for x in np.asarray(v.velocity_ned_m_s) + ekf_err))
-            if t_s >= next_gnss:
-                fix = world.gnss.fix(t_s)
-                peer.set_truth(fix.lat_deg, fix.lon_deg, fix.alt_m, fix.velocity_ned_m_s)
-                gnss_log.append((t_s, fix.north_m, fix.east_m))
-                next_gnss += gnss_period
-            await asyncio.sleep(period)
-
-    async def record_truth() -> None:
-        while True:
-            record_truth_at(clock.monotonic_ns())
+            self.record_at(clock.monotonic_ns())
             await asyncio.sleep(1.0 / _TRUTH_RECORD_HZ)
 
-    gnss_log: list[tuple[float, float, float]] = []
-    feeder = asyncio.create_task(feed_peer(), name="sim-fc-truth") if peer is not None else None
-    truth_task = asyncio.create_task(record_truth(), name="sim-record-truth") if recorder is not None else None
-    hooks = options.hooks
-    status: dict[str, Any] = {}
-    try:
-        if truth_feed is not None:
-            # The FC link first, and the first truth sample before the daemon reads any sensor:
-            # its height reference must not pair the FC's GNSS with a body that is not the FC's.
-            await daemon.fc.start()
-            await truth_feed.start()
-            await truth_feed.wait_first_sample(options.fc_endpoint or "", _FC_TRUTH_WAIT_S)
-        await daemon.start()
-        end_ns = t0_ns + int(scenario.duration_s * _NS)
-        # A started hook that returns True has run the whole script: the run ends with it (the
-        # world is defined to duration_s only, which the script must not outlast).
-        if "started" in hooks and await hooks["started"](
-            daemon=daemon, emulator=emulator, peer=peer, camera=sim_camera, t0_ns=t0_ns, world=world
-        ):
-            end_ns = clock.monotonic_ns()
-        while (now := clock.monotonic_ns()) < end_ns:
-            if sim_camera.render_error is not None:
-                raise RuntimeError(f"the simulator's renderer failed: {sim_camera.render_error!r}")
-            if options.progress is not None:
-                options.progress((now - t0_ns) / _NS, scenario.duration_s)
-            await asyncio.sleep(min(0.5, (end_ns - now) / _NS))
-        if options.progress is not None:
-            options.progress(scenario.duration_s, scenario.duration_s)
-        status = daemon.status()
-    finally:
-        for task in (feeder, truth_task):
-            if task is not None:
-                task.cancel()
-                with contextlib.suppress(asyncio.CancelledError):
-                    await task
-        if truth_feed is not None:
-            await truth_feed.stop()
-        await daemon.stop()
-        await daemon.fc.stop()  # started early for --truth-from-fc; stopping twice is harmless
-        await emulator.stop()
-        if peer is not None:
-            await peer.stop()
-        if recorder is not None:
-            recorder.close()
 
-    trace = _trace(scenario, world, collector, sim_camera, gnss_log, daemon, t0_ns)
-    report = build_report(trace)
-    report["wall_s"] = time.monotonic() - wall0
-    report["machine"] = f"{os.cpu_count()} cores"
-    # The simulator's own shortfalls: exposures lost while the host was busy, and frames whose
-    # render finished after their arrival time (either would make the daemon look worse).
-    report["simulator"] = {"exposures_lost": sim_camera.missed, "renders_late": sim_camera.late_renders}
-    if fc_truth is not None:
-        report["fc_truth"] = fc_truth.report()
-    return SimResult(report=report, trace=trace, wall_s=report["wall_s"], status=status)
+async def _feed_peer(
+    peer: AutopilotPeer, world: _World, t0_ns: int, gnss_log: list[tuple[float, float, float]]
+) -> None:
+    """The FC's view of the world: GNSS at its own rate (logged in ``gnss_log``), attitude at the stream rate."""
+    scenario = world.scenario
+    period = 1.0 / _PEER_UPDATE_HZ
+    gnss_period = 1.0 / scenario.gnss.rate_hz
+    next_gnss = 0.0
+    # The FC's EKF velocity is inertial: the truth with a slowly wandering error (first-order
+    # Gauss-Markov), not the GNSS receiver's noisy velocity.
+    ekf_rng = noise.stream(scenario.seed, "fc-ekf-velocity")
+    keep = math.exp(-period / scenario.gnss.ekf_velocity_tau_s)
+    ekf_err = np.zeros(3)
+    sigma_ekf = scenario.gnss.ekf_velocity_sigma_m_s
+    while True:
+        t_s = (clock.monotonic_ns() - t0_ns) / _NS
+        v = world.vehicle.state(t_s, geodetic=False)
+        peer.set_attitude(v.roll_rad, v.pitch_rad, v.yaw_rad)
+        ekf_err = keep * ekf_err + sigma_ekf * math.sqrt(1.0 - keep * keep) * ekf_rng.standard_normal(3)
+        peer.set_ekf_velocity(tuple(float(x) for x in np.asarray(v.velocity_ned_m_s) + ekf_err))
+        if t_s >= next_gnss:
+            fix = world.gnss.fix(t_s)
+            peer.set_truth(fix.lat_deg, fix.lon_deg, fix.alt_m, fix.velocity_ned_m_s)
+            gnss_log.append((t_s, fix.north_m, fix.east_m))
+            next_gnss += gnss_period
+        await asyncio.sleep(period)
+
+
+async def _run_daemon(
+    options: SimOptions,
+    daemon: Daemon,
+    truth_feed: FcTruthFeed | None,
+    emulator: GimbalEmulator,
+    peer: AutopilotPeer | None,
+    sim_camera: SimCamera,
+    world: _World,
+    t0_ns: int,
+) -> dict[str, Any]:
+    """Start the daemon, run the scenario (or the ``started`` hook's script) to its end; its status."""
+    scenario, hooks = options.scenario, options.hooks
+    if truth_feed is not None:
+        # The FC link first, and the first truth sample before the daemon reads any sensor: its
+        # height reference must not pair the FC's GNSS with a body that is not the FC's.
+        await daemon.fc.start()
+        await truth_feed.start()
+        await truth_feed.wait_first_sample(options.fc_endpoint or "", _FC_TRUTH_WAIT_S)
+    await daemon.start()
+    end_ns = t0_ns + int(scenario.duration_s * _NS)
+    # A started hook that returns True has run the whole script: the run ends with it (the world
+    # is defined to duration_s only, which the script must not outlast).
+    if "started" in hooks and await hooks["started"](
+        daemon=daemon, emulator=emulator, peer=peer, camera=sim_camera, t0_ns=t0_ns, world=world
+    ):
+        end_ns = clock.monotonic_ns()
+    while (now := clock.monotonic_ns()) < end_ns:
+        if sim_camera.render_error is not None:
+            raise RuntimeError(f"the simulator's renderer failed: {sim_camera.render_error!r}")
+        if options.progress is not None:
+            options.progress((now - t0_ns) / _NS, scenario.duration_s)
+        await asyncio.sleep(min(0.5, (end_ns - now) / _NS))
+    if options.progress is not None:
+        options.progress(scenario.duration_s, scenario.duration_s)
+    return daemon.status()
 
 
 def _trace(
