@@ -1,16 +1,8 @@
-"""Typed messages passed between pipeline stages (uORB style).
+"""The data messages passed between stages: frozen, slotted dataclasses, units in the field names.
 
-Every message is a frozen, slotted dataclass. Fields carry their unit in their name, and every
-sample carries ``t_ns``: the time it was *sampled* (or, for a frame, exposed) on the one host
-monotonic clock (``time.monotonic_ns()``), never its time of arrival.
-
-Frames (see docs/conventions.md):
-
-* NED: x north, y east, z down, at the landmark.
-* Body: x forward, y right, z down.
-* Camera (OpenCV): z along the optical axis, x toward image right (+u), y toward image down (+v).
-  The gimbal IMU, magnetometer and barometer are rigidly fixed to the camera and report in the
-  camera frame.
+Every ``t_ns`` is when the sample was taken (a frame: its exposure mid-time) on the host monotonic
+clock, never its arrival. Frames and signs (NED, body, OpenCV camera): docs/conventions.md. The
+daemon's events are in :mod:`pbvs_companion.events`.
 """
 
 from __future__ import annotations

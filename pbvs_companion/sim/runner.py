@@ -1,12 +1,7 @@
 """``pbvs-companion sim``: the real daemon against a simulated aircraft, through the real interfaces.
 
-The daemon is the one ``pbvs-companion run`` starts. The simulator only supplies what hardware
-would: the gimbal (the gimbal emulator on a real pty, driven by the daemon's rate commands, its
-sensors fed from the vehicle truth), the camera (a FrameSource rendering frames with the
-project's one renderer) and the flight controller (the autopilot test peer on loopback UDP, or an
-external endpoint such as ArduPilot SITL). Everything runs in one process on the virtual-time
-event loop (:mod:`pbvs_companion.sim.clock`), so a run is faster than real time where the
-machine allows; ``realtime=True`` paces it to the wall clock.
+The simulator supplies only what hardware would (gimbal on a pty, rendered camera, autopilot peer
+on loopback or an external FC), on the virtual-time event loop (docs/simulator.md).
 """
 
 from __future__ import annotations
@@ -359,9 +354,9 @@ async def _simulate(
     if truth_feed is not None:
         truth_feed.attach()
     gnss_log: list[tuple[float, float, float]] = []
-    tasks = []
-    if peer is not None:
-        tasks.append(asyncio.create_task(_feed_peer(peer, world, t0_ns, gnss_log), name="sim-fc-truth"))
+    tasks = (
+        [asyncio.create_task(_feed_peer(peer, world, t0_ns, gnss_log), name="sim-fc-truth")] if peer is not None else []
+    )
     if truth is not None:
         tasks.append(asyncio.create_task(truth.run(), name="sim-record-truth"))
     status: dict[str, Any] = {}
