@@ -17,6 +17,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from pbvs_companion import events
 from pbvs_companion.config import PbvsConfig, parse_config
 from pbvs_companion.daemon.recorder import Entry, ReadState, iter_entries
 from pbvs_companion.errors import ConfigError, InputError
@@ -350,18 +351,18 @@ class _Collector:
         if message is not None:
             self.n_samples += kind in _INPUT_KINDS
             self._message(message, t_ns)
-        elif kind == "transition":
+        elif kind == events.Transition.KIND:
             self.engaged = record["engaged"]
             self.transitions.append((t_ns, self.engaged))
-        elif kind == "truth":
+        elif kind == events.TruthSample.KIND:
             vn, ve = record.get("vel_north_m_s"), record.get("vel_east_m_s")
             vel = (float(vn), float(ve)) if vn is not None and ve is not None else (math.nan, math.nan)
             self.truth.append((t_ns, float(record["north_m"]), float(record["east_m"]), *vel))
-        elif kind == "frame_result":
+        elif kind == events.FrameProcessed.KIND:
             self.frames.append((t_ns, record.get("detections", 0) > 0))
-        elif kind == "mode" and record.get("mode") == "TRACK" and self.first_track_ns is None:
+        elif kind == events.ModeSwitch.KIND and record.get("mode") == "TRACK" and self.first_track_ns is None:
             self.first_track_ns = t_ns
-        elif kind == "fc_tx" and "estimate_t_ns" in record:
+        elif kind == events.FcSent.KIND and "estimate_t_ns" in record:
             self.latencies_ms.append((t_ns - record["estimate_t_ns"]) / 1e6)
 
     def _message(self, message: Any, t_ns: int) -> None:
