@@ -11,7 +11,6 @@ time through the very same code paths.
 from __future__ import annotations
 
 import asyncio
-import bisect
 import collections
 import concurrent.futures
 import dataclasses
@@ -23,18 +22,20 @@ from typing import Any
 
 import numpy as np
 
-from pbvs_companion import clock
+from pbvs_companion import clock, events
 from pbvs_companion.config import PbvsConfig
 from pbvs_companion.config.site import LandmarkConfig
+from pbvs_companion.control import pointing
 from pbvs_companion.control.modes import Mode, ModeMachine
 from pbvs_companion.control.servo import Motion, VisualServo
 from pbvs_companion.daemon.allocator import tune_allocator
 from pbvs_companion.daemon.frames import Frame, FrameSource, VideoCaptureSource
-from pbvs_companion.daemon.pipeline import EstimationPipeline, PipelineCounters
-from pbvs_companion.daemon.recorder import Recorder
+from pbvs_companion.daemon.recorder import NullRecorder, Recorder
 from pbvs_companion.daemon.sdnotify import SystemdNotifier
 from pbvs_companion.daemon.startup import Startup, intrinsics_from_config, prepare, site_declination_rad
 from pbvs_companion.daemon.status import write_status_atomically
+from pbvs_companion.estimation.chain import EstimationPipeline, PipelineCounters
+from pbvs_companion.events import Event, Observer
 from pbvs_companion.fc.link import FcLink
 from pbvs_companion.fc.monitor import GnssTransition
 from pbvs_companion.gimbal.link import GimbalLink
@@ -52,8 +53,6 @@ from pbvs_companion.messages import (
     VehicleAttitude,
     VehicleVelocity,
 )
-from pbvs_companion.model.camera import normalize_pixel, project_point
-from pbvs_companion.model.geodesy import local_ne_m
 from pbvs_companion.model.rotation import body_to_ned
 from pbvs_companion.ratelog import ExceptionLog, LogLimiter
 from pbvs_companion.reconnect import Backoff, cancel_and_await
@@ -71,11 +70,6 @@ _STATUS_WARNING_PERIOD_S = 60.0
 # Joint angles are kept this long to interpolate them at a frame's exposure time.
 _JOINT_HISTORY_S = 2.0
 _LATENCY_WINDOW = 2048
-# A PBVS estimate older than this is no longer trusted to point the gimbal at the landmark.
-_POINTING_ESTIMATE_MAX_AGE_S = 2.0
-_POINTING_MAX_GNSS_HACC_M = 3.0
-
-Observer = Callable[[str, Any], None]
 
 
 @dataclasses.dataclass(slots=True)
@@ -107,18 +101,19 @@ class Daemon:
         self.config = config
         self.counters = DaemonCounters()
         self._observers = observers
-        self._recorder = recorder
+        self._recorder = recorder if recorder is not None else NullRecorder()
         self._notifier = notifier or SystemdNotifier()
         self._status_path = status_path if status_path is not None else config.daemon.status_file
         self.intrinsics = startup.intrinsics
-        self._landmarks = config.site.landmarks
+        ref = config.site.landmarks[0]
+        self._landmark_0 = (ref.lat_deg, ref.lon_deg, ref.alt_m)
         # The estimation chain, shared with ``pbvs-companion replay``.
         self.pipeline = EstimationPipeline(
             config,
             self.intrinsics,
             startup.declination_rad,
             counters=self.counters,
-            on_range=lambda measured: self._notify("range", measured),
+            on_range=self._notify,
         )
         self.attitude = self.pipeline.attitude
         self.height = self.pipeline.height
@@ -169,7 +164,7 @@ class Daemon:
         self._started = True
         # Before the gimbal, FC and camera threads exist: their arenas are created on first use.
         tune_allocator(self.config.daemon.malloc_mmap_threshold_bytes, self.config.daemon.malloc_arena_max)
-        self._event("daemon", state="starting")
+        self._event(events.DaemonState(clock.monotonic_ns(), "starting"))
         await self.gimbal.start()
         await self.fc.start()
         await self.frames.start()
@@ -194,9 +189,8 @@ class Daemon:
                 _LOGGER.exception("stopping %s failed", name)
         self._vision_pool.shutdown(wait=False, cancel_futures=True)
         self._write_status()
-        self._event("daemon", state="stopped")
-        if self._recorder is not None:
-            self._recorder.flush()
+        self._event(events.DaemonState(clock.monotonic_ns(), "stopped"))
+        self._recorder.flush()
 
     async def run(self, stop_event: asyncio.Event) -> None:
         await self.start()
@@ -249,38 +243,34 @@ class Daemon:
                 self._joints.popleft()
         elif not isinstance(message, GimbalStatus):
             return
-        if self._recorder is not None:
-            self._recorder.record(message)
+        self._recorder.record(message)
 
     def _on_gnss(self, report: GnssReport) -> None:
         self.pipeline.on_gnss(report, engaged=self.fc.engaged)
-        if self._recorder is not None:
-            self._recorder.record(report)
-        self._notify("gnss", report)
+        self._recorder.record(report)
+        self._notify(report)
 
     def _on_fc_message(self, msg: Any, t_ns: int) -> None:
         if msg.get_type() != "GLOBAL_POSITION_INT":
             return
         velocity = VehicleVelocity(t_ns, (msg.vx / 100.0, msg.vy / 100.0, msg.vz / 100.0))
         self.pipeline.on_vehicle_velocity(velocity)
-        if self._recorder is not None:
-            self._recorder.record(velocity)
+        self._recorder.record(velocity)
 
     def _on_vehicle_attitude(self, attitude: VehicleAttitude) -> None:
         self._vehicle = attitude
         self.pipeline.on_vehicle_attitude(attitude)
-        if self._recorder is not None:
-            self._recorder.record(attitude)
+        self._recorder.record(attitude)
 
     def _on_transition(self, transition: GnssTransition) -> None:
         _LOGGER.warning("%s", transition.text())
-        self._event("transition", t_ns=transition.t_ns, engaged=transition.engaged, reason=transition.reason)
+        self._event(events.Transition(transition.t_ns, transition.engaged, transition.reason))
 
     def _on_output(self, estimate: PositionEstimate, sent_ns: int) -> None:
         self._latencies_ns.append(sent_ns - estimate.t_ns)
-        self._notify("fc_output", (estimate, sent_ns))
-        if self._recorder is not None:
-            self._recorder.event("fc_tx", t_ns=sent_ns, estimate_t_ns=estimate.t_ns, mode=self.config.fc.output.mode)
+        sent = events.FcSent(sent_ns, estimate, self.config.fc.output.mode)
+        self._notify(sent)
+        self._recorder.record(sent)
 
     # --- the camera pipeline --------------------------------------------------------------------
 
@@ -315,16 +305,14 @@ class Daemon:
 
     def _on_frame_result(self, frame: Frame, detections: tuple[Detection, ...]) -> None:
         now = clock.monotonic_ns()
-        if self._recorder is not None:
-            self._recorder.event("frame_result", t_ns=frame.t_exposure_ns, seq=frame.seq, detections=len(detections))
         self._fixes_from_frame(frame, now, detections)
         every = self.config.daemon.record_frame_every_n
-        if self._recorder is not None and every and frame.seq % every == 0:
+        if self._recorder.recording and every and frame.seq % every == 0:
             self._record_frame(frame)  # a JPEG encode: after the frame's fixes have gone to the FC
 
     def _fixes_from_frame(self, frame: Frame, now: int, detections: tuple[Detection, ...]) -> None:
         usable = [(d, lm) for d in detections if (lm := self.pipeline.landmark_for(d)) is not None]
-        self._notify("frame", (frame.seq, frame.t_exposure_ns, len(usable)))
+        self._event(events.FrameProcessed(frame.t_exposure_ns, frame.seq, len(detections), len(usable)))
         if not usable:
             change = self.modes.on_frame(now, None)
             self._after_mode_change(change)
@@ -332,11 +320,10 @@ class Daemon:
         detection = usable[0][0]
         self._last_detection = detection
         self.counters.detections += 1
-        if self._recorder is not None:
-            for det, _ in usable:  # replay computes a fix from each
-                self._recorder.record(det)
-        self._notify("detection", detection)
-        joints = self._joints_at(detection.t_ns)
+        for det, _ in usable:  # replay computes a fix from each
+            self._recorder.record(det)
+        self._notify(detection)
+        joints = pointing.joints_at(self._joints, detection.t_ns)
         if joints is not None:
             self.servo.on_detection(detection.t_ns, detection.center_px, joints)
         error_px = (detection.center_px[0] - self.intrinsics.cx_px, detection.center_px[1] - self.intrinsics.cy_px)
@@ -345,26 +332,10 @@ class Daemon:
             self._fix_from(det, lm)
 
     def _predicted_shift_px(self, t_exposure_ns: int) -> tuple[float, float] | None:
-        """Where the camera's own rotation since the last detection moved the landmark in the image.
-
-        Gimbal stabilisation jitter moves the landmark by a hundred pixels between frames (3.3 deg
-        of yaw is 120 px at 50 deg HFOV); the attitude history knows that motion, so the tracker's
-        search region follows it instead of the landmark's past image velocity.
-        """
         last = self._last_detection
         if last is None:
             return None
-        history = self.attitude.history
-        R_then = history.rotation_at(last.t_ns)
-        R_now = history.rotation_at(t_exposure_ns)
-        if R_then is None or R_now is None:
-            return None
-        x, y = normalize_pixel(last.center_px[0], last.center_px[1], self.intrinsics)
-        ray_now = R_now.T @ (R_then @ np.array([x, y, 1.0]))
-        if ray_now[2] <= 1e-3:
-            return None
-        u, v = project_point(ray_now, self.intrinsics)
-        return u - last.center_px[0], v - last.center_px[1]
+        return pointing.predicted_shift_px(self.attitude.history, last, t_exposure_ns, self.intrinsics)
 
     def _expected_landmark_px(self, t_exposure_ns: int) -> tuple[float, float] | None:
         """Where landmark 0 should be in this frame, from the filter's prediction and the attitude."""
@@ -374,33 +345,8 @@ class Daemon:
         R_nc = self.attitude.history.rotation_at(t_exposure_ns)
         if position is None or R_nc is None:
             return None
-        ref = self._landmarks[0]
-        north, east = local_ne_m(ref.lat_deg, ref.lon_deg, position[0], position[1])
-        to_landmark_ned = np.array([-north, -east, position[2] - ref.alt_m])
-        ray_cam = R_nc.T @ to_landmark_ned
-        if ray_cam[2] <= 0.1 * np.linalg.norm(ray_cam):
-            return None
-        u, v = project_point(ray_cam, self.intrinsics)
-        if not (0 <= u < self.config.camera.width_px and 0 <= v < self.config.camera.height_px):
-            return None
-        return u, v
-
-    def _camera_displacement_ned_m(self, t_from_ns: int, t_to_ns: int) -> tuple[np.ndarray, float] | None:
-        """How far the camera moved between two nearby instants, and its height at the first.
-
-        From the filter's velocity: over the second or so a template lives, constant velocity is
-        what the filter itself assumes. With it the template is warped by the landmark plane's
-        homography, so range and perspective changes in flight are predicted too.
-        """
-        estimate = self._last_estimate
-        height = self.height.estimate(t_to_ns)
-        if estimate is None or height is None or abs(t_to_ns - estimate.t_ns) > _NS:
-            return None
-        displacement = np.asarray(estimate.vel_ned_m_s, dtype=np.float64) * ((t_to_ns - t_from_ns) / _NS)
-        height_then_m = height.height_above_landmark_m + float(displacement[2])
-        if height_then_m <= 0.5:
-            return None
-        return displacement, height_then_m
+        size = (self.config.camera.width_px, self.config.camera.height_px)
+        return pointing.expected_landmark_px(position, R_nc, self._landmark_0, self.intrinsics, size)
 
     def _frame_motion(self, t_exposure_ns: int) -> FrameMotion | None:
         """The camera's rotation since the tracker's template and over this exposure, in pixels."""
@@ -415,7 +361,10 @@ class Daemon:
         H = None
         if R_then is not None:
             assert template_t_ns is not None
-            H = rotation_homography(K, R_then, R_now, self._camera_displacement_ned_m(template_t_ns, t_exposure_ns))
+            displacement = pointing.camera_displacement_ned_m(
+                self._last_estimate, self.height.estimate(t_exposure_ns), template_t_ns, t_exposure_ns
+            )
+            H = rotation_homography(K, R_then, R_now, displacement)
         half_ns = round(self.config.camera.exposure_ms * 5e5)
         last = self._last_detection
         center = last.center_px if last is not None else (self.intrinsics.cx_px, self.intrinsics.cy_px)
@@ -441,39 +390,17 @@ class Daemon:
             # To the FC first: nothing the recorder or an observer does stands in its way.
             self._last_estimate = estimate
             self.fc.submit(estimate)
-        if self._recorder is not None:
-            self._recorder.record(fix)
-            self._recorder.event("filter", t_ns=fix.t_ns, outcome=result.outcome.name)
-        self._notify("fix", (fix, result.outcome))
+        self._recorder.record(fix)
+        self._event(events.FixFiltered(fix, result.outcome))
         if estimate is not None:
-            self._notify("estimate", estimate)
-            if self._recorder is not None:
-                self._recorder.record(estimate)
-
-    def _joints_at(self, t_ns: int) -> JointAngles | None:
-        joints = self._joints
-        if not joints:
-            return None
-        times = [j.t_ns for j in joints]
-        i = bisect.bisect_left(times, t_ns)
-        if i == 0:
-            return joints[0]
-        if i == len(joints):
-            return joints[-1]
-        a, b = joints[i - 1], joints[i]
-        w = (t_ns - a.t_ns) / max(1, b.t_ns - a.t_ns)
-        return JointAngles(
-            t_ns,
-            a.yaw_rad + w * (b.yaw_rad - a.yaw_rad),
-            a.pitch_rad + w * (b.pitch_rad - a.pitch_rad),
-            a.roll_rad + w * (b.roll_rad - a.roll_rad),
-        )
+            self._notify(estimate)
+            self._recorder.record(estimate)
 
     def _record_frame(self, frame: Frame) -> None:
         import cv2
 
         ok, jpeg = cv2.imencode(".jpg", frame.gray, [cv2.IMWRITE_JPEG_QUALITY, self.config.daemon.record_jpeg_quality])
-        if ok and self._recorder is not None:
+        if ok:
             self._recorder.frame(frame.t_exposure_ns, jpeg.tobytes())
 
     # --- the servo ------------------------------------------------------------------------------
@@ -482,7 +409,7 @@ class Daemon:
         if change is None:
             return
         _LOGGER.info("gimbal mode %s -> %s", change.old.name, change.new.name)
-        self._event("mode", t_ns=change.t_ns, previous=change.old.name, mode=change.new.name)
+        self._event(events.ModeSwitch(change.t_ns, change.old.name, change.new.name))
         if change.new is Mode.SEARCH:
             self.servo.reset()
 
@@ -495,57 +422,15 @@ class Daemon:
         """
         if self._vehicle is None:
             return None
-        ref = self._landmarks[0]
-        gnss = self.fc.gnss
-        position: tuple[float, float, float] | None = None
-        estimate = self._last_estimate
         coasting = self._coasting_position(now_ns)
-        if coasting is not None:
-            # The filter's prediction carries the aircraft's motion on: at 2 m/s the last fix
-            # alone would be metres off after a second or two.
-            position = coasting
-        elif estimate is not None and now_ns - estimate.t_ns < _POINTING_ESTIMATE_MAX_AGE_S * _NS:
-            position = (estimate.lat_deg, estimate.lon_deg, estimate.alt_m)
-        elif (
-            gnss is not None
-            and gnss.fix_type >= 3
-            and math.isfinite(gnss.lat_deg)
-            and math.isfinite(gnss.h_acc_m)
-            and gnss.h_acc_m <= _POINTING_MAX_GNSS_HACC_M
-        ):
-            # Degraded GNSS points the camera metres off: at 10 m that is out of view, and the
-            # sweep finds the landmark sooner.
-            position = (gnss.lat_deg, gnss.lon_deg, gnss.alt_m)
+        position = pointing.pointing_position(now_ns, coasting, self._last_estimate, self.fc.gnss)
         if position is None:
             return None
-        north, east = local_ne_m(ref.lat_deg, ref.lon_deg, position[0], position[1])
-        alt_m = position[2]
-        height = self.height.estimate(now_ns)
-        if height is not None:
-            # The barometric height, not GNSS's altitude: a GNSS vertical error of 2-3 m, normal
-            # with a good horizontal fix, tilts the camera 15 deg at 10 m, the landmark out of view.
-            alt_m = height.height_above_landmark_m + ref.alt_m
-        to_landmark_n = np.array([-north, -east, alt_m - ref.alt_m])
-        R_nb = body_to_ned(self._vehicle.roll_rad, self._vehicle.pitch_rad, self._vehicle.yaw_rad)
-        v_b = R_nb.T @ to_landmark_n
-        yaw = math.atan2(v_b[1], v_b[0])
-        pitch = -math.atan2(v_b[2], math.hypot(v_b[0], v_b[1]))
-        return AngleCommand(yaw, pitch, 0.0)
+        return pointing.pointing_command(position, self._landmark_0, self._vehicle, self.height.estimate(now_ns))
 
-    def _coasting_position(self, now_ns: int) -> tuple[float, float, float] | None:
-        """The filter's prediction, for pointing only, while its 1-sigma is a few metres.
-
-        Past the coasting limit nothing is sent to the FC, but the last fixes carried on with
-        their velocity still say where the landmark is to within the field of view; a sweep
-        from scratch would take far longer to find it.
-        """
+    def _coasting_position(self, now_ns: int) -> pointing.LatLonAlt | None:
         predicted = self.filter.estimate(now_ns, beyond_coast_limit=True)
-        if predicted is None or self._last_estimate is None:
-            return None
-        cov = predicted.cov_ne_m2
-        if math.sqrt(cov[0] + cov[3]) > _POINTING_MAX_GNSS_HACC_M:
-            return None
-        return predicted.lat_deg, predicted.lon_deg, self._last_estimate.alt_m
+        return pointing.coasting_position(predicted, self._last_estimate)
 
     def _motion(self) -> Motion:
         est = self._last_estimate
@@ -625,7 +510,7 @@ class Daemon:
                 "vision": self.counters.vision_errors,
                 "fixes_rejected": self.counters.fixes_rejected,
                 "task_restarts": self.counters.task_restarts,
-                "recorder_dropped": self._recorder.dropped if self._recorder is not None else 0,
+                "recorder_dropped": self._recorder.dropped,
             }
         )
         return {
@@ -683,7 +568,7 @@ class Daemon:
                     if previous.get(k) != status[k]
                 }
                 if changed:
-                    self._event("status", **changed)
+                    self._event(events.StatusChange(clock.monotonic_ns(), changed))
                     _LOGGER.info("status: %s", ", ".join(f"{k}={v}" for k, v in changed.items()))
                 previous = status
                 self._notifier.status(
@@ -706,17 +591,17 @@ class Daemon:
 
     # --- observers ------------------------------------------------------------------------------
 
-    def _notify(self, kind: str, payload: Any) -> None:
+    def _notify(self, event: Event) -> None:
         for observer in self._observers:
             try:
-                observer(kind, payload)
+                observer(event)
             except Exception:
-                _LOGGER.exception("observer failed on %s", kind)
+                _LOGGER.exception("observer failed on %s", type(event).__name__)
 
-    def _event(self, kind: str, **fields: Any) -> None:
-        if self._recorder is not None:
-            self._recorder.event(kind, **fields)
-        self._notify(kind, fields)
+    def _event(self, event: events.RecordedEvent) -> None:
+        """An event with a record of its own: recorded, then told to the observers."""
+        self._recorder.record(event)
+        self._notify(event)  # type: ignore[arg-type]
 
 
 __all__ = ["Daemon", "DaemonCounters", "intrinsics_from_config", "site_declination_rad"]

@@ -1,24 +1,8 @@
-"""The flight recorder: every sample, detection, fix, FC message and transition, with timestamps.
+"""The flight recorder: every sample, detection, fix and event, in the order the daemon handled them.
 
-Format (docs/replay.md): gzip-compressed JSON lines. The first line is a header
-``{"kind": "header", "format": "pbvs-record", "version": 1, "wall_ns": ..., ...}`` (``wall_ns``: UTC
-at the start, for the WMM epoch; ``config``: the daemon config, TOML text from ``run`` or a table
-from ``sim``); every other line is one record ``{"kind": KIND, "t_ns": ..., ...fields}`` where
-KIND names a message class of :mod:`pbvs_companion.messages` (``ImuSample``, ``GnssReport``,
-``Detection``, ``Fix``...) or an event (``status``, ``transition``, ``fc_tx``, ``frame``, ``gap``,
-and from the simulator ``truth``: ``north_m``/``east_m``/``down_m`` of the body from landmark 0
-and ``vel_north_m_s``/``vel_east_m_s``, at 20 Hz and at each detection).
-Records are in the order the daemon handled them, which is what ``pbvs-companion replay``
-re-runs. Frames are optional, decimated, JPEG, base64.
-
-The file is a series of complete gzip members, one per flush (at least once a second, and every
-64 kB of records): ``zcat`` and :mod:`gzip` read it as one stream, a recording cut by a power loss
-is readable up to its last flush, and a member the disk refused is cut off the end again. The
-recorder never raises into the daemon and never stands between a fix and the flight controller:
-what it cannot write (a full disk, an unwritable directory) it drops and counts (``dropped``),
-says so at most once a minute, and writes again when it can, behind a ``gap`` record that says
-how many records were lost. Writing stops (with a ``truncated`` record) at the size cap rather
-than filling the disk.
+Gzip JSON lines, one complete gzip member per flush, readable up to the last flush after a power
+loss; it never raises into the daemon, drops and counts what the disk refuses, and stops at its
+size cap (format and behaviour: docs/replay.md). The reading side validates every record.
 """
 
 from __future__ import annotations
@@ -37,7 +21,7 @@ from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any, BinaryIO
 
-from pbvs_companion import clock, messages
+from pbvs_companion import clock, events, messages
 from pbvs_companion.daemon.status import json_safe
 from pbvs_companion.errors import InputError
 from pbvs_companion.ratelog import LogLimiter
@@ -74,6 +58,8 @@ class Recorder:
     ``record``/``event``/``frame`` never raise. ``dropped`` counts the records the disk did not take.
     """
 
+    recording = True
+
     def __init__(
         self, path: Path, *, max_bytes: int, metadata: dict[str, Any] | None = None, opener: Opener | None = None
     ) -> None:
@@ -102,7 +88,10 @@ class Recorder:
     # --- the daemon's side ------------------------------------------------------------------------
 
     def record(self, message: Any) -> None:
-        """Record one message dataclass from pbvs_companion.messages."""
+        """Record one message dataclass of pbvs_companion.messages or one event of pbvs_companion.events."""
+        if isinstance(message, events.RecordedEvent):
+            self.event(message.KIND, **message.record_fields())
+            return
         try:
             fields = {f.name: getattr(message, f.name) for f in dataclasses.fields(message)}
         except TypeError:
@@ -256,6 +245,28 @@ class Recorder:
         _LOGGER.warning("recorder: %s reached its %d byte cap; recording stopped", self.path, self.max_bytes)
 
 
+class NullRecorder:
+    """The recorder of a daemon that records nothing: it takes every record and writes none."""
+
+    recording = False
+    dropped = 0
+
+    def record(self, message: Any) -> None:
+        pass
+
+    def event(self, kind: str, **fields: Any) -> None:
+        pass
+
+    def frame(self, t_ns: int, jpeg: bytes) -> None:
+        pass
+
+    def flush(self) -> None:
+        pass
+
+    def close(self) -> None:
+        pass
+
+
 def _line(record: dict[str, Any]) -> str:
     return json.dumps(json_safe(record), separators=(",", ":"), default=_default) + "\n"
 
@@ -279,11 +290,16 @@ _MAX_T_NS = 2**63 - 1
 _RANGES = {"lat_deg": (-90.0, 90.0), "lon_deg": (-180.0, 180.0)}
 # The events replay reads, and the types of their fields (replay asks for the ones it needs).
 _EVENT_FIELDS: dict[str, dict[str, Any]] = {
-    "transition": {"engaged": bool},
-    "truth": {"north_m": float, "east_m": float, "vel_north_m_s": float | None, "vel_east_m_s": float | None},
-    "frame_result": {"detections": int},
-    "fc_tx": {"estimate_t_ns": int},
-    "mode": {"mode": str},
+    events.Transition.KIND: {"engaged": bool},
+    events.TruthSample.KIND: {
+        "north_m": float,
+        "east_m": float,
+        "vel_north_m_s": float | None,
+        "vel_east_m_s": float | None,
+    },
+    events.FrameProcessed.KIND: {"detections": int},
+    events.FcSent.KIND: {"estimate_t_ns": int},
+    events.ModeSwitch.KIND: {"mode": str},
     "gap": {"dropped": int},
 }
 
@@ -516,6 +532,7 @@ __all__ = [
     "MAX_BACKWARDS_S",
     "MAX_LINE_CHARS",
     "Entry",
+    "NullRecorder",
     "ReadState",
     "RecordError",
     "Recorder",

@@ -1,12 +1,7 @@
 """``pbvs-companion sim``: the real daemon against a simulated aircraft, through the real interfaces.
 
-The daemon is the one ``pbvs-companion run`` starts. The simulator only supplies what hardware
-would: the gimbal (the gimbal emulator on a real pty, driven by the daemon's rate commands, its
-sensors fed from the vehicle truth), the camera (a FrameSource rendering frames with the
-project's one renderer) and the flight controller (the autopilot test peer on loopback UDP, or an
-external endpoint such as ArduPilot SITL). Everything runs in one process on the virtual-time
-event loop (:mod:`pbvs_companion.sim.clock`), so a run is faster than real time where the
-machine allows; ``realtime=True`` paces it to the wall clock.
+The simulator supplies only what hardware would (gimbal on a pty, rendered camera, autopilot peer
+on loopback or an external FC), on the virtual-time event loop (docs/simulator.md).
 """
 
 from __future__ import annotations
@@ -34,10 +29,21 @@ from pbvs_companion.daemon.app import Daemon
 from pbvs_companion.daemon.recorder import Recorder
 from pbvs_companion.errors import InputError
 from pbvs_companion.estimation.position_filter import Outcome
+from pbvs_companion.events import (
+    Event,
+    FcSent,
+    FixFiltered,
+    FrameProcessed,
+    ModeSwitch,
+    Observer,
+    Transition,
+    TruthSample,
+)
 from pbvs_companion.messages import Detection, Fix, PositionEstimate
 from pbvs_companion.model.atmosphere import altitude_pressure_pa
 from pbvs_companion.model.declination import magnetic_field_ned_ut
 from pbvs_companion.model.geodesy import local_ne_m
+from pbvs_companion.report import RunTrace, build_report, estimates_ne_m
 from pbvs_companion.sim import noise
 from pbvs_companion.sim.camera_source import SimCamera
 from pbvs_companion.sim.clock import run as run_virtual
@@ -48,7 +54,6 @@ from pbvs_companion.sim.gimbal_sensors import BodyState, camera_kinematics
 from pbvs_companion.sim.gnss import GnssModel
 from pbvs_companion.sim.render import ArucoLandmark, ChessboardLandmark, Scene
 from pbvs_companion.sim.render_process import WORKER_NICE, RenderProcess
-from pbvs_companion.sim.report import RunTrace, build_report
 from pbvs_companion.sim.scenario import Scenario, daemon_sections
 from pbvs_companion.sim.vehicle import VehicleTruth
 from pbvs_companion.vision.camera import PinholeCamera
@@ -231,23 +236,21 @@ class _Collector:
         self.frames_detected: dict[int, bool] = {}
         self.first_track_t_s: float | None = None
 
-    def __call__(self, kind: str, payload: Any) -> None:
-        if kind == "estimate":
-            self.estimates.append(((payload.t_ns - self.t0_ns) / _NS, payload))
-        elif kind == "fix":
-            self.fixes.append(payload)
-        elif kind == "fc_output":
-            estimate, sent_ns = payload
-            self.latencies_ms.append((sent_ns - estimate.t_ns) / 1e6)
-        elif kind == "frame":
-            seq, _, detected = payload
-            self.frames_detected[seq] = detected > 0
-        elif kind == "detection":
-            self.detections.append(payload)
-        elif kind == "transition":
-            self.engaged.append(((payload["t_ns"] - self.t0_ns) / _NS, bool(payload["engaged"])))
-        elif kind == "mode" and payload["mode"] == Mode.TRACK.name and self.first_track_t_s is None:
-            self.first_track_t_s = (payload["t_ns"] - self.t0_ns) / _NS
+    def __call__(self, event: Event) -> None:
+        if isinstance(event, PositionEstimate):
+            self.estimates.append(((event.t_ns - self.t0_ns) / _NS, event))
+        elif isinstance(event, FixFiltered):
+            self.fixes.append((event.fix, event.outcome))
+        elif isinstance(event, FcSent):
+            self.latencies_ms.append((event.t_ns - event.estimate.t_ns) / 1e6)
+        elif isinstance(event, FrameProcessed):
+            self.frames_detected[event.seq] = event.usable > 0
+        elif isinstance(event, Detection):
+            self.detections.append(event)
+        elif isinstance(event, Transition):
+            self.engaged.append(((event.t_ns - self.t0_ns) / _NS, event.engaged))
+        elif isinstance(event, ModeSwitch) and event.mode == Mode.TRACK.name and self.first_track_t_s is None:
+            self.first_track_t_s = (event.t_ns - self.t0_ns) / _NS
 
 
 def build_daemon_config(
@@ -324,21 +327,8 @@ async def _simulate(
     t0_ns = emulator.core.host_ns_of_mcu(emulator.core.config.mcu_clock_start_us)
     if fc_truth is not None:
         fc_truth.t0_ns = t0_ns
-
-    peer: AutopilotPeer | None = None
-    if options.fc_endpoint is None:
-        profile = GnssProfile(
-            tuple(GnssPoint(s.start_s, s.fix_type, s.hdop, s.h_acc_m, s.satellites) for s in scenario.gnss.profile)
-        )
-        peer = AutopilotPeer(listen="udp:127.0.0.1:0", autopilot="ardupilot", profile=profile)
-        peer.armed = True  # the simulated aircraft is flying its route
-        first = world.gnss.fix(0.0)
-        peer.set_truth(first.lat_deg, first.lon_deg, first.alt_m)
-        await peer.start()
-        fc_endpoint = f"udpout:127.0.0.1:{peer.port}"
-    else:
-        fc_endpoint = options.fc_endpoint
-
+    peer = await _start_peer(scenario, world) if options.fc_endpoint is None else None
+    fc_endpoint = options.fc_endpoint if peer is None else f"udpout:127.0.0.1:{peer.port}"
     if "endpoints" in options.hooks:
         # Something between the devices and the daemon (a fault test's corrupting relay).
         gimbal_url, fc_endpoint = await options.hooks["endpoints"](gimbal_url=gimbal_url, fc_endpoint=fc_endpoint)
@@ -349,7 +339,83 @@ async def _simulate(
         fc_endpoint=fc_endpoint,
         status_file=work_dir / "status.json",
     )
-    cam_s = scenario.camera
+    sim_camera = _sim_camera(scenario, world, emulator, camera, renderer, work_guard, t0_ns)
+    collector = _Collector(t0_ns)
+    truth = _TruthRecorder(options, config, world, work_guard, t0_ns) if options.record is not None else None
+    observers: tuple[Observer, ...] = (collector,) if truth is None else (collector, truth.at_detection)
+    daemon = Daemon(
+        config,
+        frame_source=sim_camera,
+        observers=observers,
+        recorder=truth.recorder if truth is not None else None,
+        status_path=work_dir / "status.json",
+    )
+    truth_feed = FcTruthFeed(fc_truth, daemon.fc) if fc_truth is not None else None
+    if truth_feed is not None:
+        truth_feed.attach()
+    gnss_log: list[tuple[float, float, float]] = []
+    tasks = (
+        [asyncio.create_task(_feed_peer(peer, world, t0_ns, gnss_log), name="sim-fc-truth")] if peer is not None else []
+    )
+    if truth is not None:
+        tasks.append(asyncio.create_task(truth.run(), name="sim-record-truth"))
+    status: dict[str, Any] = {}
+    try:
+        status = await _run_daemon(options, daemon, truth_feed, emulator, peer, sim_camera, world, t0_ns)
+    finally:
+        for task in tasks:
+            await _cancel(task)
+        if truth_feed is not None:
+            await truth_feed.stop()
+        await daemon.stop()
+        await daemon.fc.stop()  # started early for --truth-from-fc; stopping twice is harmless
+        await emulator.stop()
+        if peer is not None:
+            await peer.stop()
+        if truth is not None:
+            truth.recorder.close()
+
+    trace = _trace(scenario, world, collector, sim_camera, gnss_log, daemon, t0_ns)
+    report = build_report(trace)
+    report["wall_s"] = time.monotonic() - wall0
+    report["machine"] = f"{os.cpu_count()} cores"
+    # The simulator's own shortfalls: exposures lost while the host was busy, and frames whose
+    # render finished after their arrival time (either would make the daemon look worse).
+    report["simulator"] = {"exposures_lost": sim_camera.missed, "renders_late": sim_camera.late_renders}
+    if fc_truth is not None:
+        report["fc_truth"] = fc_truth.report()
+    return SimResult(report=report, trace=trace, wall_s=report["wall_s"], status=status)
+
+
+async def _cancel(task: asyncio.Task[None]) -> None:
+    task.cancel()
+    with contextlib.suppress(asyncio.CancelledError):
+        await task
+
+
+async def _start_peer(scenario: Scenario, world: _World) -> AutopilotPeer:
+    """The autopilot test peer on loopback, flying the scenario's GNSS profile."""
+    profile = GnssProfile(
+        tuple(GnssPoint(s.start_s, s.fix_type, s.hdop, s.h_acc_m, s.satellites) for s in scenario.gnss.profile)
+    )
+    peer = AutopilotPeer(listen="udp:127.0.0.1:0", autopilot="ardupilot", profile=profile)
+    peer.armed = True  # the simulated aircraft is flying its route
+    first = world.gnss.fix(0.0)
+    peer.set_truth(first.lat_deg, first.lon_deg, first.alt_m)
+    await peer.start()
+    return peer
+
+
+def _sim_camera(
+    scenario: Scenario,
+    world: _World,
+    emulator: GimbalEmulator,
+    camera: PinholeCamera,
+    renderer: RenderProcess,
+    work_guard: Callable[[], contextlib.AbstractContextManager[None]],
+    t0_ns: int,
+) -> SimCamera:
+    """The camera: frames rendered from the camera's true pose, the gimbal's plant at that instant."""
 
     def camera_pose(t_ns: int) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         t_s = (t_ns - t0_ns) / _NS
@@ -362,7 +428,8 @@ async def _simulate(
         R_nc, _ = camera_kinematics(body, angles, rates)
         return R_nc, np.asarray(v.position_ned_m) + v.R_nb @ world.lever_arm_b
 
-    sim_camera = SimCamera(
+    cam_s = scenario.camera
+    return SimCamera(
         renderer.scene,
         camera,
         camera_pose,
@@ -375,136 +442,114 @@ async def _simulate(
         work_guard=work_guard,
         renderer=renderer,
     )
-    collector = _Collector(t0_ns)
-    recorder = None
-    if options.record is not None:
-        recorder = Recorder(
+
+
+class _TruthRecorder:
+    """``--record``: the recorder, and the vehicle truth in it at 20 Hz and at each detection."""
+
+    def __init__(
+        self,
+        options: SimOptions,
+        config: PbvsConfig,
+        world: _World,
+        work_guard: Callable[[], contextlib.AbstractContextManager[None]],
+        t0_ns: int,
+    ) -> None:
+        assert options.record is not None
+        self.recorder = Recorder(
             options.record,
             max_bytes=int(config.daemon.record_max_mb * 1e6),
             metadata={
-                "scenario": scenario.model_dump(mode="json"),
+                "scenario": options.scenario.model_dump(mode="json"),
                 "config": config.model_dump(mode="json"),
                 "t0_ns": t0_ns,
             },
         )
+        self._world = world
+        self._work_guard = work_guard
+        self._t0_ns = t0_ns
 
-    def record_truth_at(t_ns: int) -> None:
-        assert recorder is not None
-        with work_guard():
-            v = world.vehicle.state((t_ns - t0_ns) / _NS, geodetic=False)
+    def record_at(self, t_ns: int) -> None:
+        with self._work_guard():
+            v = self._world.vehicle.state((t_ns - self._t0_ns) / _NS, geodetic=False)
             (n, e, d), (vn, ve, _) = v.position_ned_m, v.velocity_ned_m_s
-            recorder.event(
-                "truth",
-                t_ns=t_ns,
-                north_m=float(n),
-                east_m=float(e),
-                down_m=float(d),
-                vel_north_m_s=float(vn),
-                vel_east_m_s=float(ve),
-            )
+            self.recorder.record(TruthSample(t_ns, float(n), float(e), float(d), float(vn), float(ve)))
 
-    def truth_at_detections(kind: str, payload: Any) -> None:
+    def at_detection(self, event: Event) -> None:
         # Every fix is at a detection's exposure time: the truth there scores a replay exactly,
         # whatever its config.
-        if kind == "detection":
-            record_truth_at(payload.t_ns)
+        if isinstance(event, Detection):
+            self.record_at(event.t_ns)
 
-    observers: tuple[Callable[[str, Any], None], ...] = (collector,)
-    if recorder is not None:
-        observers += (truth_at_detections,)
-    daemon = Daemon(
-        config, frame_source=sim_camera, observers=observers, recorder=recorder, status_path=work_dir / "status.json"
-    )
-
-    truth_feed = FcTruthFeed(fc_truth, daemon.fc) if fc_truth is not None else None
-    if truth_feed is not None:
-        truth_feed.attach()
-
-    async def feed_peer() -> None:
-        # The FC's view of the world: GNSS at its own rate, attitude at the stream rate.
-        period = 1.0 / _PEER_UPDATE_HZ
-        gnss_period = 1.0 / scenario.gnss.rate_hz
-        next_gnss = 0.0
-        # The FC's EKF velocity is inertial: the truth with a slowly wandering error (first-order
-        # Gauss-Markov), not the GNSS receiver's noisy velocity.
-        ekf_rng = noise.stream(scenario.seed, "fc-ekf-velocity")
-        keep = math.exp(-period / scenario.gnss.ekf_velocity_tau_s)
-        ekf_err = np.zeros(3)
-        sigma_ekf = scenario.gnss.ekf_velocity_sigma_m_s
+    async def run(self) -> None:
         while True:
-            t_s = (clock.monotonic_ns() - t0_ns) / _NS
-            v = world.vehicle.state(t_s, geodetic=False)
-            assert peer is not None
-            peer.set_attitude(v.roll_rad, v.pitch_rad, v.yaw_rad)
-            ekf_err = keep * ekf_err + sigma_ekf * math.sqrt(1.0 - keep * keep) * ekf_rng.standard_normal(3)
-            peer.set_ekf_velocity(tuple(float(x) for x in np.asarray(v.velocity_ned_m_s) + ekf_err))
-            if t_s >= next_gnss:
-                fix = world.gnss.fix(t_s)
-                peer.set_truth(fix.lat_deg, fix.lon_deg, fix.alt_m, fix.velocity_ned_m_s)
-                gnss_log.append((t_s, fix.north_m, fix.east_m))
-                next_gnss += gnss_period
-            await asyncio.sleep(period)
-
-    async def record_truth() -> None:
-        while True:
-            record_truth_at(clock.monotonic_ns())
+            self.record_at(clock.monotonic_ns())
             await asyncio.sleep(1.0 / _TRUTH_RECORD_HZ)
 
-    gnss_log: list[tuple[float, float, float]] = []
-    feeder = asyncio.create_task(feed_peer(), name="sim-fc-truth") if peer is not None else None
-    truth_task = asyncio.create_task(record_truth(), name="sim-record-truth") if recorder is not None else None
-    hooks = options.hooks
-    status: dict[str, Any] = {}
-    try:
-        if truth_feed is not None:
-            # The FC link first, and the first truth sample before the daemon reads any sensor:
-            # its height reference must not pair the FC's GNSS with a body that is not the FC's.
-            await daemon.fc.start()
-            await truth_feed.start()
-            await truth_feed.wait_first_sample(options.fc_endpoint or "", _FC_TRUTH_WAIT_S)
-        await daemon.start()
-        end_ns = t0_ns + int(scenario.duration_s * _NS)
-        # A started hook that returns True has run the whole script: the run ends with it (the
-        # world is defined to duration_s only, which the script must not outlast).
-        if "started" in hooks and await hooks["started"](
-            daemon=daemon, emulator=emulator, peer=peer, camera=sim_camera, t0_ns=t0_ns, world=world
-        ):
-            end_ns = clock.monotonic_ns()
-        while (now := clock.monotonic_ns()) < end_ns:
-            if sim_camera.render_error is not None:
-                raise RuntimeError(f"the simulator's renderer failed: {sim_camera.render_error!r}")
-            if options.progress is not None:
-                options.progress((now - t0_ns) / _NS, scenario.duration_s)
-            await asyncio.sleep(min(0.5, (end_ns - now) / _NS))
-        if options.progress is not None:
-            options.progress(scenario.duration_s, scenario.duration_s)
-        status = daemon.status()
-    finally:
-        for task in (feeder, truth_task):
-            if task is not None:
-                task.cancel()
-                with contextlib.suppress(asyncio.CancelledError):
-                    await task
-        if truth_feed is not None:
-            await truth_feed.stop()
-        await daemon.stop()
-        await daemon.fc.stop()  # started early for --truth-from-fc; stopping twice is harmless
-        await emulator.stop()
-        if peer is not None:
-            await peer.stop()
-        if recorder is not None:
-            recorder.close()
 
-    trace = _trace(scenario, world, collector, sim_camera, gnss_log, daemon, t0_ns)
-    report = build_report(trace)
-    report["wall_s"] = time.monotonic() - wall0
-    report["machine"] = f"{os.cpu_count()} cores"
-    # The simulator's own shortfalls: exposures lost while the host was busy, and frames whose
-    # render finished after their arrival time (either would make the daemon look worse).
-    report["simulator"] = {"exposures_lost": sim_camera.missed, "renders_late": sim_camera.late_renders}
-    if fc_truth is not None:
-        report["fc_truth"] = fc_truth.report()
-    return SimResult(report=report, trace=trace, wall_s=report["wall_s"], status=status)
+async def _feed_peer(
+    peer: AutopilotPeer, world: _World, t0_ns: int, gnss_log: list[tuple[float, float, float]]
+) -> None:
+    """The FC's view of the world: GNSS at its own rate (logged in ``gnss_log``), attitude at the stream rate."""
+    scenario = world.scenario
+    period = 1.0 / _PEER_UPDATE_HZ
+    gnss_period = 1.0 / scenario.gnss.rate_hz
+    next_gnss = 0.0
+    # The FC's EKF velocity is inertial: the truth with a slowly wandering error (first-order
+    # Gauss-Markov), not the GNSS receiver's noisy velocity.
+    ekf_rng = noise.stream(scenario.seed, "fc-ekf-velocity")
+    keep = math.exp(-period / scenario.gnss.ekf_velocity_tau_s)
+    ekf_err = np.zeros(3)
+    sigma_ekf = scenario.gnss.ekf_velocity_sigma_m_s
+    while True:
+        t_s = (clock.monotonic_ns() - t0_ns) / _NS
+        v = world.vehicle.state(t_s, geodetic=False)
+        peer.set_attitude(v.roll_rad, v.pitch_rad, v.yaw_rad)
+        ekf_err = keep * ekf_err + sigma_ekf * math.sqrt(1.0 - keep * keep) * ekf_rng.standard_normal(3)
+        peer.set_ekf_velocity(tuple(float(x) for x in np.asarray(v.velocity_ned_m_s) + ekf_err))
+        if t_s >= next_gnss:
+            fix = world.gnss.fix(t_s)
+            peer.set_truth(fix.lat_deg, fix.lon_deg, fix.alt_m, fix.velocity_ned_m_s)
+            gnss_log.append((t_s, fix.north_m, fix.east_m))
+            next_gnss += gnss_period
+        await asyncio.sleep(period)
+
+
+async def _run_daemon(
+    options: SimOptions,
+    daemon: Daemon,
+    truth_feed: FcTruthFeed | None,
+    emulator: GimbalEmulator,
+    peer: AutopilotPeer | None,
+    sim_camera: SimCamera,
+    world: _World,
+    t0_ns: int,
+) -> dict[str, Any]:
+    """Start the daemon, run the scenario (or the ``started`` hook's script) to its end; its status."""
+    scenario, hooks = options.scenario, options.hooks
+    if truth_feed is not None:
+        # The FC link first, and the first truth sample before the daemon reads any sensor: its
+        # height reference must not pair the FC's GNSS with a body that is not the FC's.
+        await daemon.fc.start()
+        await truth_feed.start()
+        await truth_feed.wait_first_sample(options.fc_endpoint or "", _FC_TRUTH_WAIT_S)
+    await daemon.start()
+    end_ns = t0_ns + int(scenario.duration_s * _NS)
+    # A started hook that returns True has run the whole script: the run ends with it (the world
+    # is defined to duration_s only, which the script must not outlast).
+    if "started" in hooks and await hooks["started"](
+        daemon=daemon, emulator=emulator, peer=peer, camera=sim_camera, t0_ns=t0_ns, world=world
+    ):
+        end_ns = clock.monotonic_ns()
+    while (now := clock.monotonic_ns()) < end_ns:
+        if sim_camera.render_error is not None:
+            raise RuntimeError(f"the simulator's renderer failed: {sim_camera.render_error!r}")
+        if options.progress is not None:
+            options.progress((now - t0_ns) / _NS, scenario.duration_s)
+        await asyncio.sleep(min(0.5, (end_ns - now) / _NS))
+    if options.progress is not None:
+        options.progress(scenario.duration_s, scenario.duration_s)
+    return daemon.status()
 
 
 def _trace(
@@ -519,15 +564,12 @@ def _trace(
     estimates = collector.estimates
     t = np.array([e[0] for e in estimates])
     ref = world.origin
+    # The filter's frame is landmark 0 as well; its estimate is lat/lon: back to metres.
+    ne, cov = estimates_ne_m((e for _, e in estimates), ref.lat_deg, ref.lon_deg)
     if len(t):
-        # The filter's frame is landmark 0 as well; its estimate is lat/lon: back to metres.
-        ne = np.array([local_ne_m(ref.lat_deg, ref.lon_deg, e.lat_deg, e.lon_deg) for _, e in estimates])
-        cov = np.array([np.array(e.cov_ne_m2).reshape(2, 2) for _, e in estimates])
         truth = world.vehicle.sample(t)
         truth_n, truth_e = truth.position_ned_m[:, 0], truth.position_ned_m[:, 1]
     else:
-        ne = np.empty((0, 2))
-        cov = np.empty((0, 2, 2))
         truth_n = truth_e = np.empty(0)
     frames = list(sim_camera.truth_log)
     frame_t = np.array([(f.t_exposure_ns - t0_ns) / _NS for f in frames])

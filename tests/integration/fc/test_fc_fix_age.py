@@ -6,9 +6,9 @@ import asyncio
 import time
 
 from fc_link_helpers import TRUTH, estimate, fast_config, wait_for
+from pbvs_companion.fc.testpeer import AutopilotPeer, GnssPoint, GnssProfile
 
 from pbvs_companion.fc import FcLink, LinkState
-from pbvs_companion.fc.testpeer import AutopilotPeer, GnssPoint, GnssProfile
 
 GOOD = GnssProfile((GnssPoint(0.0, hdop=0.8, h_acc_m=0.6),))
 

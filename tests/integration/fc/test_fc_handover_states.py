@@ -4,10 +4,10 @@ is in the health and announced by one STATUSTEXT (the switched ArduPilot cases: 
 from __future__ import annotations
 
 from fc_link_helpers import estimate, feeding, link_and_peer, wait_for
+from pbvs_companion.fc.testpeer import AutopilotPeer, GnssPoint, GnssProfile
 
 from pbvs_companion.fc import LinkState
 from pbvs_companion.fc.codec import mavlink2
-from pbvs_companion.fc.testpeer import AutopilotPeer, GnssPoint, GnssProfile
 
 GOOD = GnssProfile((GnssPoint(0.0, hdop=0.8, h_acc_m=0.6),))
 

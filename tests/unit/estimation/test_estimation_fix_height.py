@@ -10,7 +10,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from pbvs_companion.config.estimation import HeightConfig
-from pbvs_companion.estimation.attitude import AttitudeHistory
+from pbvs_companion.estimation.attitude_history import AttitudeHistory
 from pbvs_companion.estimation.fix import compute_fix
 from pbvs_companion.estimation.height import HeightEstimator
 from pbvs_companion.messages import Detection, HeightEstimate
