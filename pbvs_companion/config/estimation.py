@@ -20,7 +20,10 @@ _SOFT_IRON_MAX_CONDITION = 10.0
 
 
 class AttitudeConfig(Section):
-    """Camera attitude: ``paper`` (Eq. 8-10, at rest only), ``ahrs`` (imufusion) or ``joints_fc``.
+    """Camera attitude: ``paper`` (Eq. 8-10, at rest only) or ``ahrs`` (imufusion).
+
+    ``joints_fc`` is reserved for the gimbal-joints attitude and refused at start-up until it is
+    built (:func:`pbvs_companion.daemon.startup.check_attitude_mode`).
 
     The magnetometer is calibrated as ``m = mag_soft_iron @ (m_raw - mag_hard_iron_ut)``.
     """

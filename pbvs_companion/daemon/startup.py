@@ -142,6 +142,16 @@ def make_tracker(config: PbvsConfig) -> Any:
     return tracker
 
 
+def check_attitude_mode(config: PbvsConfig) -> None:
+    """Refuse an attitude mode the daemon has not built, rather than run another one in its place."""
+    if config.estimation.attitude.mode == "joints_fc":
+        # The gimbal-joints attitude needs the joint angles of a gimbal backend that reports them
+        # (the gimbals issue); until then the daemon would silently run the AHRS.
+        raise ConfigError(
+            [("estimation.attitude.mode", '"joints_fc" is not built yet: use "ahrs" (the default) or "paper"')]
+        )
+
+
 def prepare(config: PbvsConfig, config_text: str = "") -> Startup:
     """Build everything the daemon needs from ``config``; ConfigError with every problem otherwise."""
     problems: list[tuple[str, str]] = []
@@ -153,6 +163,7 @@ def prepare(config: PbvsConfig, config_text: str = "") -> Startup:
             problems.extend(exc.problems)
             return None
 
+    step(check_attitude_mode)
     intrinsics = step(intrinsics_from_config)
     declination = step(site_declination_rad)
     key = step(signing_key)
@@ -172,6 +183,7 @@ def load_startup(path: str | Path) -> Startup:
 
 __all__ = [
     "Startup",
+    "check_attitude_mode",
     "intrinsics_from_config",
     "load_startup",
     "make_tracker",

@@ -79,3 +79,33 @@ def test_console_script_prints_no_traceback(tmp_path):
     assert proc.returncode == 2
     assert "Traceback" not in proc.stderr
     assert proc.stderr.count("\n") == 1
+
+
+JOINTS_FC = MINIMAL + '\n[site.declination]\ndate = 2026-06-01\n[estimation.attitude]\nmode = "joints_fc"\n'
+
+
+def test_an_attitude_mode_not_built_is_refused(tmp_path, capsys):
+    # The daemon would run the AHRS in its place: a config asking for it must not pass.
+    path = tmp_path / "joints.toml"
+    path.write_text(JOINTS_FC)
+    assert main(["check-config", str(path)]) == 2
+    err = capsys.readouterr().err.splitlines()
+    assert err == ['estimation.attitude.mode: "joints_fc" is not built yet: use "ahrs" (the default) or "paper"']
+    path.write_text(JOINTS_FC.replace('"joints_fc"', '"ahrs"'))
+    assert main(["check-config", str(path)]) == 0
+
+
+def test_run_refuses_an_attitude_mode_not_built_before_it_starts(tmp_path):
+    path = tmp_path / "joints.toml"
+    path.write_text(JOINTS_FC)
+    proc = subprocess.run(
+        [sys.executable, "-m", "pbvs_companion", "run", "--config", str(path)],
+        capture_output=True,
+        text=True,
+        check=False,
+        timeout=60,
+    )
+    assert proc.returncode == 2
+    assert proc.stderr.splitlines() == [
+        'estimation.attitude.mode: "joints_fc" is not built yet: use "ahrs" (the default) or "paper"'
+    ]
