@@ -22,11 +22,6 @@ def monotonic_ns() -> int:
     return _source()
 
 
-def monotonic_s() -> float:
-    """:func:`monotonic_ns` in seconds."""
-    return _source() * 1e-9
-
-
 def wall_ns() -> int:
     """UTC nanoseconds since the Unix epoch: only for log stamps and the GPS week/WMM epoch."""
     return _wall_source()

@@ -1,8 +1,8 @@
-"""The one exception tree of pbvs-companion.
+"""The one exception tree of pbvs-companion (docs/architecture.md).
 
-A *protocol* error is the peer's garbage (gimbal, flight controller, camera): it is counted and
-dropped, never allowed to kill the daemon. A *config* or *input* error is our own misuse or
-misconfiguration: it is fatal and reported once, at the call site, with exit status 2.
+A *config* or *input* error is our own misuse or misconfiguration: fatal, reported once by the CLI
+with exit status 2. A peer's garbage (gimbal, flight controller, camera) is no exception: each
+decoder counts and drops it, so it can never kill the daemon.
 """
 
 from __future__ import annotations
@@ -30,10 +30,6 @@ class ConfigError(PbvsError):
 
 class GeometryError(InputError):
     """The line of sight never meets the landmark plane, or the geometry is degenerate."""
-
-
-class ProtocolError(PbvsError):
-    """Bytes from a peer do not form a valid message (bad CRC, bad length, unknown id...)."""
 
 
 class LinkError(PbvsError):

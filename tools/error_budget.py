@@ -81,10 +81,6 @@ def _nearest(times: list[int], t_ns: int) -> int | None:
     return times[best]
 
 
-def _ne(result: Any) -> tuple[float, float]:
-    return float(result.north_m), float(result.east_m)
-
-
 def run_budget(scenario: Any) -> tuple[Capture, dict[str, Any]]:
     """Run the scenario with the budget's hooks; returns the capture and the sim report."""
     from pbvs_companion.sim.runner import SimOptions, run_simulation

@@ -140,18 +140,10 @@ class VisualServo:
         self._e_filtered = None
         self._derivative[:] = 0.0
 
-    def set_last_rate(self, yaw_rate_rad_s: float, pitch_rate_rad_s: float) -> None:
-        """Seed the slew limiter with the rate the gimbal is doing now (bumpless mode changes)."""
-        self._last_rate = np.array([yaw_rate_rad_s, pitch_rate_rad_s])
-
     def on_detection(self, t_exposure_ns: int, center_px: tuple[float, float], joints_at_exposure: JointAngles) -> None:
         """Store a landmark detection (raw distorted pixel) and the joint angles at its exposure."""
         x, y = normalize_pixel(center_px[0], center_px[1], self.intrinsics)
         self._meas = _Measurement(t_exposure_ns, np.array([x, y, 1.0]), joints_at_exposure)
-
-    @property
-    def has_target(self) -> bool:
-        return self._meas is not None
 
     def _predicted_error(self, t_ns: int, joints: JointAngles, motion: Motion) -> tuple[NDArray[np.float64], bool]:
         assert self._meas is not None

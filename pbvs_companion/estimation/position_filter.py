@@ -95,10 +95,6 @@ class PositionFilter:
         self._P_slow = np.eye(2)
 
     @property
-    def initialised(self) -> bool:
-        return self.t_ns is not None
-
-    @property
     def state(self) -> NDArray[np.float64]:
         """The state vector, shape (4,) or (6,): positions then velocities."""
         return self.kf.x.ravel().copy()

@@ -40,10 +40,6 @@ def multiply(p: Quaternion, q: Quaternion) -> Quaternion:
     )
 
 
-def conjugate(q: Quaternion) -> Quaternion:
-    return np.array([q[0], -q[1], -q[2], -q[3]])
-
-
 def to_matrix(q: Quaternion) -> NDArray[np.float64]:
     """The 3x3 rotation matrix of unit quaternion ``q``."""
     w, x, y, z = np.asarray(q, dtype=float).tolist()

@@ -128,10 +128,6 @@ class VirtualClock:
         if seconds > 0.0:
             self.offset_ns += int(seconds * 1e9)
 
-    @property
-    def skipped_s(self) -> float:
-        return self.offset_ns * 1e-9
-
 
 class VirtualTimeEventLoop(asyncio.SelectorEventLoop):
     """An event loop on a :class:`VirtualClock`; also installs that clock as pbvs_companion.clock."""

@@ -97,12 +97,6 @@ class WorkImage:
         out[:, 1] += self.offset_y
         return out
 
-    def to_work(self, pts_full: Points) -> Points:
-        p = np.asarray(pts_full, dtype=np.float64).reshape(-1, 2).copy()
-        p[:, 0] -= self.offset_x
-        p[:, 1] -= self.offset_y
-        return (p + 0.5) * self._scales() - 0.5
-
 
 def work_scale(width_px: int, height_px: int, max_work_px: int) -> float:
     """The reduction (<= 1) bringing a region down to at most ``max_work_px`` pixels."""
