@@ -18,19 +18,11 @@ import cv2
 import numpy as np
 
 from pbvs_companion.messages import Detection
-from pbvs_companion.vision.detector import Gray, Roi, WorkImage, cut, may_enlarge
-from pbvs_companion.vision.lattice import (
-    board_points,
-    inner_corners,
-    locate_board_in,
-    order_image_corners,
-    outer_corners,
-)
+from pbvs_companion.vision.detector import Gray, Roi, WorkImage, cut
+from pbvs_companion.vision.lattice import BoardLocator, board_points, inner_corners, order_image_corners, outer_corners
 
-# Cost model (tools/vision_bench.py, 2-core x86, one thread, p99 with margin).
+# Beside the lattice search's cost (tools/vision_bench.py, 2-core x86, one thread, p99 with margin).
 _COST_FIXED_MS = 0.8
-_COST_MS_PER_MPX = 12.0  # includes the second pass on a miss
-_COST_MS_PER_MPX_RESIZE = 0.6  # box average by an integer ratio, then bilinear (detector.cut)
 _COST_SB_MS = 60.0
 _MAX_LOST_CORNERS_FRACTION = 0.25
 # A refined board's squares must alternate: this much grey-level contrast, this share on the right side.
@@ -46,7 +38,7 @@ _MAX_UNMEASURED_FRACTION = 0.5
 _SB_SQUARE_PX = 12.0  # SB works on the ROI reduced to about this many pixels per square
 
 
-class ChessboardDetector:
+class ChessboardDetector(BoardLocator):
     """Finds a chessboard of ``pattern`` inner corners (OpenCV's patternSize, e.g. (8, 6))."""
 
     def __init__(
@@ -59,37 +51,25 @@ class ChessboardDetector:
         max_upscale_work_px: int = 400_000,
         cpu_factor: float = 1.0,
     ) -> None:
+        super().__init__(
+            pattern,
+            max_work_px=max_work_px,
+            max_roi_work_px=max_roi_work_px,
+            max_upscale_work_px=max_upscale_work_px,
+            cpu_factor=cpu_factor,
+        )
         self.name = "chessboard" if refine == "subpix" else "chessboard_sb"
-        self.pattern = (int(pattern[0]), int(pattern[1]))
-        self.cols, self.rows = self.pattern[0] + 1, self.pattern[1] + 1
         self.refine = refine
-        self.max_work_px = int(max_work_px)
-        self.max_roi_work_px = int(max_roi_work_px)
-        self.max_upscale_work_px = int(max_upscale_work_px)
-        self.cpu_factor = float(cpu_factor)
-
-    def _cap(self, whole_frame: bool) -> int:
-        # The whole frame is an acquisition (reduced scale); a smaller region is a tracking ROI.
-        return self.max_work_px if whole_frame else self.max_roi_work_px
 
     def cost_ms(self, width_px: int, height_px: int) -> float:
-        area = width_px * height_px
-        cap = self._cap(area >= 1_500_000)
-        work = min(area, cap)
-        resize = _COST_MS_PER_MPX_RESIZE * area / 1e6 if area > cap else 0.0
-        if may_enlarge(area >= 1_500_000, work, self.max_upscale_work_px):
-            resize += _COST_MS_PER_MPX * 4 * work / 1e6  # the enlarged retry on a miss
         sb = _COST_SB_MS if self.refine == "sb" else 0.0
-        return self.cpu_factor * (_COST_FIXED_MS + _COST_MS_PER_MPX * work / 1e6 + resize + sb)
+        return self.cpu_factor * (_COST_FIXED_MS + self.locate_cost_ms(width_px, height_px) + sb)
 
     def detect(self, gray: Gray, roi: Roi | None, t_ns: int) -> list[Detection]:
-        work = cut(gray, roi, self._cap(roi is None))
-        if work is None:
+        located = self.locate(gray, roi)
+        if located is None:
             return []
-        enlarge = may_enlarge(roi is None, work.image.size, self.max_upscale_work_px)
-        fit, work = locate_board_in(work, self.cols, self.rows, enlarge=enlarge)
-        if fit is None:
-            return []
+        fit, work = located
         guess = work.to_full(board_points(fit, inner_corners(self.cols, self.rows)))
         square_px = fit.square_px / work.scale
         corners = self._sb(gray, guess, square_px) if self.refine == "sb" else self._subpix(gray, guess, square_px)

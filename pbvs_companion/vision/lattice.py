@@ -18,9 +18,13 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-from pbvs_companion.vision.detector import WorkImage, upscaled
+from pbvs_companion.vision.detector import Gray, Roi, WorkImage, cut, may_enlarge, upscaled
 
 Array = NDArray[np.float64]
+
+# The lattice search's cost model (tools/vision_bench.py, 2-core x86, one thread, p99 with margin).
+_COST_MS_PER_MPX = 12.0  # includes the second pass on a miss
+_COST_MS_PER_MPX_RESIZE = 0.6  # box average by an integer ratio, then bilinear (detector.cut)
 
 
 @dataclass(frozen=True, slots=True)
@@ -328,6 +332,54 @@ def locate_board_in(work: WorkImage, cols: int, rows: int, *, enlarge: bool) -> 
         work = upscaled(work)
         fit = locate_board(work.image, cols, rows)
     return fit, work
+
+
+class BoardLocator:
+    """What the chessboard and contour detectors share: the lattice search, its work sizes and cost.
+
+    ``pattern`` counts inner corners (OpenCV's patternSize). A whole frame (acquisition) is reduced
+    to ``max_work_px``, a tracking ROI to ``max_roi_work_px``; a small whole frame is searched once
+    more enlarged 2x on a miss (``max_upscale_work_px``).
+    """
+
+    def __init__(
+        self,
+        pattern: tuple[int, int],
+        *,
+        max_work_px: int = 1_000_000,
+        max_roi_work_px: int = 700_000,
+        max_upscale_work_px: int = 400_000,
+        cpu_factor: float = 1.0,
+    ) -> None:
+        self.pattern = (int(pattern[0]), int(pattern[1]))
+        self.cols, self.rows = self.pattern[0] + 1, self.pattern[1] + 1  # squares
+        self.max_work_px = int(max_work_px)
+        self.max_roi_work_px = int(max_roi_work_px)
+        self.max_upscale_work_px = int(max_upscale_work_px)
+        self.cpu_factor = float(cpu_factor)
+
+    def _cap(self, whole_frame: bool) -> int:
+        # The whole frame is an acquisition (reduced scale); a smaller region is a tracking ROI.
+        return self.max_work_px if whole_frame else self.max_roi_work_px
+
+    def locate_cost_ms(self, width_px: int, height_px: int) -> float:
+        """The lattice search's worst case on a region this size, before ``cpu_factor``."""
+        area = width_px * height_px
+        cap = self._cap(area >= 1_500_000)
+        work = min(area, cap)
+        resize = _COST_MS_PER_MPX_RESIZE * area / 1e6 if area > cap else 0.0
+        if may_enlarge(area >= 1_500_000, work, self.max_upscale_work_px):
+            resize += _COST_MS_PER_MPX * 4 * work / 1e6  # the enlarged retry on a miss
+        return _COST_MS_PER_MPX * work / 1e6 + resize
+
+    def locate(self, gray: Gray, roi: Roi | None) -> tuple[BoardFit, WorkImage] | None:
+        """The board in ``roi`` (the whole frame if None) and the work image its fit is in, or None."""
+        work = cut(gray, roi, self._cap(roi is None))
+        if work is None:
+            return None
+        enlarge = may_enlarge(roi is None, work.image.size, self.max_upscale_work_px)
+        fit, work = locate_board_in(work, self.cols, self.rows, enlarge=enlarge)
+        return None if fit is None else (fit, work)
 
 
 def board_points(fit: BoardFit, pts_board: Array) -> Array:
