@@ -47,7 +47,7 @@ from pbvs_companion.model.atmosphere import GRAVITY_M_S2
 from pbvs_companion.model.geodesy import local_ne_m, offset_ne_to_geodetic
 from pbvs_companion.model.rotation import body_to_ned
 from pbvs_companion.sim.scenario import Scenario
-from pbvs_companion.sim.vehicle import VehicleSamples, VehicleState
+from pbvs_companion.sim.vehicle import VehicleSamples, VehicleState, lat_lon_at
 
 _LOGGER = logging.getLogger(__name__)
 _NS = 1_000_000_000
@@ -268,10 +268,7 @@ class FcTruthSource:
         R_nb = body_to_ned(roll, pitch, yaw)
         # Kinematic acceleration from the specific force: a = R f + g (NED, g down).
         accel = R_nb @ np.asarray(row[_FORCE]) + np.array([0.0, 0.0, GRAVITY_M_S2])
-        if geodetic:
-            lat, lon = offset_ne_to_geodetic(self._ref[0], self._ref[1], north, east)
-        else:
-            lat = lon = math.nan
+        lat, lon = lat_lon_at(self._ref, north, east) if geodetic else (math.nan, math.nan)
         return VehicleState(
             t_s=float(t_s),
             position_ned_m=(north, east, down),

@@ -98,6 +98,11 @@ class BodyTruth(Protocol):
     def state(self, t_s: float) -> VehicleState: ...
 
 
+def lat_lon_at(ref: tuple[float, float, float], north_m: float, east_m: float) -> tuple[float, float]:
+    """Latitude and longitude (degrees) of a local north/east offset from ``ref`` (lat, lon, alt)."""
+    return offset_ne_to_geodetic(ref[0], ref[1], north_m, east_m)
+
+
 def trapezoid_duration_s(distance_m: float, max_speed_m_s: float, max_accel_m_s2: float) -> float:
     """Time of a rest-to-rest move over ``distance_m`` with speed and acceleration limits."""
     if distance_m <= 0.0:
@@ -389,10 +394,7 @@ class VehicleTruth:
             v = (self._grid[i] * (1.0 - w) + self._grid[i + 1] * w).tolist()
         north, east, down = v[0], v[1], v[2]
         roll, pitch, yaw = v[9], v[10], v[11]
-        if geodetic:
-            lat, lon = offset_ne_to_geodetic(self._ref[0], self._ref[1], north, east)
-        else:
-            lat = lon = math.nan
+        lat, lon = lat_lon_at(self._ref, north, east) if geodetic else (math.nan, math.nan)
         return VehicleState(
             t_s=float(t_s),
             position_ned_m=(north, east, down),
