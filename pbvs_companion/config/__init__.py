@@ -9,8 +9,9 @@ The daemon never writes its config.
 from __future__ import annotations
 
 import tomllib
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any, Literal, TypeVar
 
 from pydantic import ValidationError
 
@@ -27,6 +28,7 @@ from pbvs_companion.errors import ConfigError
 from pbvs_companion.files import MAX_CONFIG_BYTES, FileError, read_text_bounded
 
 CONFIG_VERSION = 1
+_Doc = TypeVar("_Doc", bound=Section)
 
 
 class PbvsConfig(Section):
@@ -75,16 +77,23 @@ def cross_section_problems(config: PbvsConfig) -> list[tuple[str, str]]:
     return problems
 
 
-def parse_config(data: dict[str, Any]) -> PbvsConfig:
-    """Validate an already-parsed TOML document: every key, then the sections against each other."""
+def validate_document(
+    model: type[_Doc], data: dict[str, Any], cross_checks: Callable[[_Doc], list[tuple[str, str]]]
+) -> _Doc:
+    """``data`` as ``model``: every key, then ``cross_checks``; ConfigError with every problem of the first that fails."""
     try:
-        config = PbvsConfig.model_validate(data)
+        document = model.model_validate(data)
     except ValidationError as exc:
         raise ConfigError(validation_problems(exc)) from None
-    problems = cross_section_problems(config)
+    problems = cross_checks(document)
     if problems:
         raise ConfigError(problems)
-    return config
+    return document
+
+
+def parse_config(data: dict[str, Any]) -> PbvsConfig:
+    """Validate an already-parsed TOML document: every key, then the sections against each other."""
+    return validate_document(PbvsConfig, data, cross_section_problems)
 
 
 def read_toml_text(path: str | Path) -> tuple[dict[str, Any], str]:
@@ -118,5 +127,6 @@ __all__ = [
     "parse_config",
     "read_toml",
     "read_toml_text",
+    "validate_document",
     "validation_problems",
 ]

@@ -3,7 +3,8 @@
 from __future__ import annotations
 
 import datetime as dt
-from typing import Literal
+from collections.abc import Sequence
+from typing import Any, Literal
 
 from pydantic import Field, field_validator, model_validator
 
@@ -19,6 +20,13 @@ def wmm_date(value: dt.date | None) -> dt.date | None:
         if problem is not None:
             raise ValueError(problem)
     return value
+
+
+def check_unique_marker_ids(landmarks: Sequence[Any]) -> None:
+    """ValueError if two of ``landmarks`` (anything with a ``marker_id``) share an id."""
+    ids = [lm.marker_id for lm in landmarks if lm.marker_id is not None]
+    if len(ids) != len(set(ids)):
+        raise ValueError("two landmarks share a marker_id")
 
 
 class LandmarkConfig(Section):
@@ -49,7 +57,5 @@ class SiteConfig(Section):
 
     @model_validator(mode="after")
     def _unique_marker_ids(self) -> SiteConfig:
-        ids = [lm.marker_id for lm in self.landmarks if lm.marker_id is not None]
-        if len(ids) != len(set(ids)):
-            raise ValueError("two landmarks share a marker_id")
+        check_unique_marker_ids(self.landmarks)
         return self

@@ -16,14 +16,14 @@ import itertools
 import math
 import os
 from pathlib import Path
-from typing import Annotated, Any, Literal
+from typing import Annotated, Any, ClassVar, Literal, Self
 
-from pydantic import Field, ValidationError, field_validator, model_validator
+from pydantic import Field, field_validator, model_validator
 
-from pbvs_companion.config import read_toml, validation_problems
+from pbvs_companion.config import read_toml, validate_document
 from pbvs_companion.config._base import Section
 from pbvs_companion.config.camera import Distortion5, LeverArmM, pinhole_problems
-from pbvs_companion.config.site import wmm_date
+from pbvs_companion.config.site import check_unique_marker_ids, wmm_date
 from pbvs_companion.errors import ConfigError
 
 SCENARIO_VERSION = 1
@@ -39,6 +39,18 @@ def _check_band(band: Band, what: str) -> Band:
     if not (0.0 <= lo <= hi and hi > 0.0):
         raise ValueError(f"{what} must be [low, high] with 0 <= low <= high and high > 0")
     return band
+
+
+class _WithBands(Section):
+    """A section whose frequency bands (the fields named in ``_band_fields``) are each [low, high]."""
+
+    _band_fields: ClassVar[tuple[str, ...]] = ()
+
+    @model_validator(mode="after")
+    def _bands(self) -> Self:
+        for name in self._band_fields:
+            _check_band(getattr(self, name), name)
+        return self
 
 
 class LandmarkScenario(Section):
@@ -83,9 +95,7 @@ class SiteScenario(Section):
 
     @model_validator(mode="after")
     def _unique_ids(self) -> SiteScenario:
-        ids = [lm.marker_id for lm in self.landmarks if lm.marker_id is not None]
-        if len(ids) != len(set(ids)):
-            raise ValueError("two landmarks share a marker_id")
+        check_unique_marker_ids(self.landmarks)
         return self
 
 
@@ -145,7 +155,7 @@ class RouteScenario(Section):
         return self
 
 
-class DisturbanceScenario(Section):
+class DisturbanceScenario(_WithBands):
     """Body shake (attitude oscillation) and gusts (band-limited acceleration) rejected by the position loop."""
 
     shake_amplitude_deg: float = Field(
@@ -158,14 +168,10 @@ class DisturbanceScenario(Section):
     position_loop_hz: float = Field(default=0.3, gt=0.0, le=10.0, description="natural frequency rejecting gusts")
     position_loop_damping: float = Field(default=0.8, gt=0.0, le=5.0)
 
-    @model_validator(mode="after")
-    def _bands(self) -> DisturbanceScenario:
-        _check_band(self.shake_band_hz, "shake_band_hz")
-        _check_band(self.gust_band_hz, "gust_band_hz")
-        return self
+    _band_fields = ("shake_band_hz", "gust_band_hz")
 
 
-class GimbalScenario(Section):
+class GimbalScenario(_WithBands):
     """The emulated gimbal plant (pbvs_companion.gimbal.dynamics) and its stabilisation jitter."""
 
     rate_limit_deg_s: float = Field(default=180.0, gt=0.0, le=2000.0)
@@ -178,10 +184,7 @@ class GimbalScenario(Section):
     initial_pitch_deg: float = Field(default=-32.0, ge=-135.0, le=45.0)
     initial_roll_deg: float = Field(default=0.0, ge=-45.0, le=45.0)
 
-    @model_validator(mode="after")
-    def _band(self) -> GimbalScenario:
-        _check_band(self.jitter_band_hz, "jitter_band_hz")
-        return self
+    _band_fields = ("jitter_band_hz",)
 
 
 class CameraScenario(Section):
@@ -226,7 +229,7 @@ class CameraScenario(Section):
         return (self.height_px - 1) / 2.0
 
 
-class ImuScenario(Section):
+class ImuScenario(_WithBands):
     """The gimbal IMU and magnetometer (rigid with the camera)."""
 
     rate_hz: float = Field(default=200.0, gt=0.0, le=4000.0)
@@ -239,10 +242,7 @@ class ImuScenario(Section):
     mag_hard_iron_pct: float = Field(default=1.0, ge=0.0, le=100.0, description="residual after calibration")
     temperature_c: float = Field(default=25.0, ge=-40.0, le=85.0)
 
-    @model_validator(mode="after")
-    def _band(self) -> ImuScenario:
-        _check_band(self.accel_vibration_band_hz, "accel_vibration_band_hz")
-        return self
+    _band_fields = ("accel_vibration_band_hz",)
 
 
 class BaroScenario(Section):
@@ -415,14 +415,7 @@ def _cross_checks(scenario: Scenario) -> list[tuple[str, str]]:
 
 def parse_scenario(data: dict[str, Any]) -> Scenario:
     """Validate an already-parsed scenario document; raise ConfigError listing every problem."""
-    try:
-        scenario = Scenario.model_validate(data)
-    except ValidationError as exc:
-        raise ConfigError(validation_problems(exc)) from None
-    problems = _cross_checks(scenario)
-    if problems:
-        raise ConfigError(problems)
-    return scenario
+    return validate_document(Scenario, data, _cross_checks)
 
 
 def with_overrides(scenario: Scenario, *, duration_s: float | None = None, seed: int | None = None) -> Scenario:
