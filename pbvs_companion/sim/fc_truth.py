@@ -44,10 +44,10 @@ from pbvs_companion.errors import InputError
 from pbvs_companion.fc.codec import mavlink2
 from pbvs_companion.fc.link import LinkState
 from pbvs_companion.model.atmosphere import GRAVITY_M_S2
-from pbvs_companion.model.geodesy import local_ne_m, offset_ne_to_geodetic
+from pbvs_companion.model.geodesy import local_ne_m
 from pbvs_companion.model.rotation import body_to_ned
 from pbvs_companion.sim.scenario import Scenario
-from pbvs_companion.sim.vehicle import VehicleSamples, VehicleState, lat_lon_at
+from pbvs_companion.sim.vehicle import VehicleSamples, VehicleState, lat_lon_arrays, lat_lon_at
 
 _LOGGER = logging.getLogger(__name__)
 _NS = 1_000_000_000
@@ -307,12 +307,7 @@ class FcTruthSource:
 
     def geodetic(self, north_m: ArrayLike, east_m: ArrayLike) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """Latitude and longitude (deg) of north/east offsets from landmark 0, arrays of one shape."""
-        n = np.atleast_1d(np.asarray(north_m, dtype=float))
-        e = np.atleast_1d(np.asarray(east_m, dtype=float))
-        out = np.array([offset_ne_to_geodetic(self._ref[0], self._ref[1], a, b) for a, b in zip(n, e, strict=True)])
-        if out.size == 0:
-            return np.empty(0), np.empty(0)
-        return out[:, 0], out[:, 1]
+        return lat_lon_arrays(self._ref, north_m, east_m)
 
     def stats(self) -> FcTruthStats:
         times = self._pose_t

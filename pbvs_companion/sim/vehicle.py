@@ -103,6 +103,18 @@ def lat_lon_at(ref: tuple[float, float, float], north_m: float, east_m: float) -
     return offset_ne_to_geodetic(ref[0], ref[1], north_m, east_m)
 
 
+def lat_lon_arrays(
+    ref: tuple[float, float, float], north_m: ArrayLike, east_m: ArrayLike
+) -> tuple[FloatArray, FloatArray]:
+    """:func:`lat_lon_at` of north/east offsets given as arrays of one shape."""
+    n = np.atleast_1d(np.asarray(north_m, dtype=float))
+    e = np.atleast_1d(np.asarray(east_m, dtype=float))
+    out = np.array([offset_ne_to_geodetic(ref[0], ref[1], a, b) for a, b in zip(n, e, strict=True)])
+    if out.size == 0:
+        return np.empty(0), np.empty(0)
+    return out[:, 0], out[:, 1]
+
+
 def trapezoid_duration_s(distance_m: float, max_speed_m_s: float, max_accel_m_s2: float) -> float:
     """Time of a rest-to-rest move over ``distance_m`` with speed and acceleration limits."""
     if distance_m <= 0.0:
@@ -428,12 +440,7 @@ class VehicleTruth:
 
     def geodetic(self, north_m: ArrayLike, east_m: ArrayLike) -> tuple[FloatArray, FloatArray]:
         """Latitude and longitude (deg) of north/east offsets from landmark 0, arrays of one shape."""
-        n = np.atleast_1d(np.asarray(north_m, dtype=float))
-        e = np.atleast_1d(np.asarray(east_m, dtype=float))
-        out = np.array([offset_ne_to_geodetic(self._ref[0], self._ref[1], a, b) for a, b in zip(n, e, strict=True)])
-        if out.size == 0:
-            return np.empty(0), np.empty(0)
-        return out[:, 0], out[:, 1]
+        return lat_lon_arrays(self._ref, north_m, east_m)
 
 
 __all__ = [

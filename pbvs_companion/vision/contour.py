@@ -18,23 +18,7 @@ class ContourDetector(BoardLocator):
     bias it. Regions above ``max_work_px`` are reduced first (acquisition at reduced scale).
     """
 
-    def __init__(
-        self,
-        pattern: tuple[int, int] = (8, 6),
-        *,
-        max_work_px: int = 1_000_000,
-        max_roi_work_px: int = 700_000,
-        max_upscale_work_px: int = 400_000,
-        cpu_factor: float = 1.0,
-    ) -> None:
-        super().__init__(
-            pattern,
-            max_work_px=max_work_px,
-            max_roi_work_px=max_roi_work_px,
-            max_upscale_work_px=max_upscale_work_px,
-            cpu_factor=cpu_factor,
-        )
-        self.name = "contour"
+    name = "contour"
 
     def cost_ms(self, width_px: int, height_px: int) -> float:
         return self.cpu_factor * (_COST_FIXED_MS + self.locate_cost_ms(width_px, height_px))

@@ -344,7 +344,7 @@ class BoardLocator:
 
     def __init__(
         self,
-        pattern: tuple[int, int],
+        pattern: tuple[int, int] = (8, 6),
         *,
         max_work_px: int = 1_000_000,
         max_roi_work_px: int = 700_000,
