@@ -20,15 +20,8 @@ import numpy as np
 from pbvs_companion.model.rotation import camera_to_ned, rot_x, rot_y
 from pbvs_companion.vision.camera import PinholeCamera
 from pbvs_companion.vision.detector import Detector
-from pbvs_companion.vision.render import (
-    ArucoLandmark,
-    ChessboardLandmark,
-    LandmarkTruth,
-    RenderedFrame,
-    Scene,
-    render_frame,
-)
-from pbvs_companion.vision.tracker import Tracker, TrackResult
+from pbvs_companion.vision.render import ArucoLandmark, ChessboardLandmark, RenderedFrame, Scene, render_frame
+from pbvs_companion.vision.tracker import Tracker
 
 FRAME_RATE_HZ = 30.0
 MATCH_TOL_PX = 3.0  # a detection farther than this from the truth is a wrong detection
@@ -152,53 +145,6 @@ def default_detectors(budget_ms: float) -> dict[str, tuple[Detector, Scene]]:
     }
 
 
-def _timed_update(tracker: Tracker, st: _Stats, gray: np.ndarray, t_ns: int) -> tuple[TrackResult, float]:
-    """One tracker update, its time (ms) kept as an acquisition's or a track's."""
-    t0 = time.perf_counter_ns()
-    result = tracker.update(gray, t_ns)
-    ms = (time.perf_counter_ns() - t0) / 1e6
-    (st.acquire_ms if result.acquiring else st.track_ms).append(ms)
-    return result, ms
-
-
-def _score(st: _Stats, result: TrackResult, truth: LandmarkTruth) -> None:
-    """Count a frame with the landmark in view: a hit near the truth (with its id), or a wrong one."""
-    st.landmark_frames += 1
-    if result.primary is None:
-        return
-    err = math.hypot(result.primary.center_px[0] - truth.center_px[0], result.primary.center_px[1] - truth.center_px[1])
-    id_ok = truth.marker_id is None or result.primary.marker_id == truth.marker_id
-    if err <= MATCH_TOL_PX and id_ok:
-        st.hits += 1
-        st.center_err_px.append(err)
-    else:
-        st.wrong += 1
-
-
-def _bench_scene(
-    trackers: dict[str, Tracker],
-    cold: dict[str, Tracker],
-    stats: dict[str, _Stats],
-    frames: Iterator[tuple[PathPose, RenderedFrame]],
-) -> None:
-    """Every tracker on the scene's frames; every ``ACQUIRE_SAMPLE_EVERY``-th frame a cold acquisition too."""
-    for i, (pose, frame) in enumerate(frames):
-        truth = frame.truths[0]
-        for n, tr in trackers.items():
-            st = stats[n]
-            result, ms = _timed_update(tr, st, frame.gray, pose.t_ns)
-            st.frame_ms.append(ms)
-            st.skipped += int(result.skipped)
-            if not truth.visible:
-                continue
-            _score(st, result, truth)
-            if i % ACQUIRE_SAMPLE_EVERY == 0:
-                cold[n].reset()
-                t0 = time.perf_counter_ns()
-                cold[n].update(frame.gray, pose.t_ns)
-                st.acquire_ms.append((time.perf_counter_ns() - t0) / 1e6)
-
-
 def run_bench(
     n_frames: int = 600,
     *,
@@ -218,23 +164,59 @@ def run_bench(
     for name, (_, scene) in detectors.items():
         by_scene.setdefault(scene, []).append(name)
 
-    def trackers_for(names: list[str]) -> dict[str, Tracker]:
-        return {n: Tracker(detectors[n][0], camera.width_px, camera.height_px, budget_ms=budget_ms) for n in names}
+    def tracker_for(det: Detector) -> Tracker:
+        return Tracker(det, camera.width_px, camera.height_px, budget_ms=budget_ms)
 
     for scene, names in by_scene.items():
+        trackers = {n: tracker_for(detectors[n][0]) for n in names}
+        cold = {n: tracker_for(detectors[n][0]) for n in names}
         if progress:
             progress(f"scene with {type(scene.landmarks[0]).__name__}: {n_frames} frames for {', '.join(names)}")
-        frames = render_path(scene, camera, n_frames, seed)
-        _bench_scene(trackers_for(names), trackers_for(names), stats, frames)
+        for i, (pose, frame) in enumerate(render_path(scene, camera, n_frames, seed)):
+            truth = frame.truths[0]
+            for n in names:
+                st = stats[n]
+                tr = trackers[n]
+                t0 = time.perf_counter_ns()
+                result = tr.update(frame.gray, pose.t_ns)
+                ms = (time.perf_counter_ns() - t0) / 1e6
+                st.frame_ms.append(ms)
+                (st.acquire_ms if result.acquiring else st.track_ms).append(ms)
+                st.skipped += int(result.skipped)
+                if not truth.visible:
+                    continue
+                st.landmark_frames += 1
+                if result.primary is not None:
+                    err = math.hypot(
+                        result.primary.center_px[0] - truth.center_px[0],
+                        result.primary.center_px[1] - truth.center_px[1],
+                    )
+                    id_ok = truth.marker_id is None or result.primary.marker_id == truth.marker_id
+                    if err <= MATCH_TOL_PX and id_ok:
+                        st.hits += 1
+                        st.center_err_px.append(err)
+                    else:
+                        st.wrong += 1
+                if i % ACQUIRE_SAMPLE_EVERY == 0:
+                    cold[n].reset()
+                    t0 = time.perf_counter_ns()
+                    cold[n].update(frame.gray, pose.t_ns)
+                    ms = (time.perf_counter_ns() - t0) / 1e6
+                    st.acquire_ms.append(ms)
         free_scene = Scene(landmarks=(), ground_seed=scene.ground_seed + 100)
-        trackers = trackers_for(names)
+        trackers = {n: tracker_for(detectors[n][0]) for n in names}
         if progress:
             progress(f"landmark-free ground: {n_free} frames for {', '.join(names)}")
         for pose, frame in render_path(free_scene, camera, n_free, seed + 1):
-            for n, tr in trackers.items():
-                result, _ = _timed_update(tr, stats[n], frame.gray, pose.t_ns)
-                stats[n].free_frames += 1
-                stats[n].false_frames += int(bool(result.detections))
+            for n in names:
+                st = stats[n]
+                tr = trackers[n]
+                t0 = time.perf_counter_ns()
+                result = tr.update(frame.gray, pose.t_ns)
+                ms = (time.perf_counter_ns() - t0) / 1e6
+                (st.acquire_ms if result.acquiring else st.track_ms).append(ms)
+                st.free_frames += 1
+                st.false_frames += int(bool(result.detections))
     return {
         "resolution": [camera.width_px, camera.height_px],
         "threads": 1,
