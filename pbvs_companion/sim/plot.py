@@ -1,13 +1,13 @@
 """The run's figure, laid out like the paper's Figure 14 (matplotlib, Agg: no display needed).
 
-Panels: (a) the trajectory, truth vs PBVS vs GNSS, in metres north/east of landmark 0;
-(b) latitude and (c) longitude against time; (d) the truth's speed; (e) the error radius of PBVS
-and of GNSS against time. Time panels shade the intervals the daemon was engaged.
+The panels: docs/simulator.md, "The plot".
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -32,6 +32,82 @@ def _thin(n: int, most: int) -> slice:
     return slice(None, None, max(1, -(-n // most)))
 
 
+@dataclass(frozen=True, slots=True)
+class _Series:
+    """One track of the figure, thinned: times (s) and metres north/east of landmark 0."""
+
+    t_s: NDArray
+    north_m: NDArray
+    east_m: NDArray
+
+
+def _series(t_s: object, north_m: object, east_m: object, most: int) -> tuple[_Series, slice]:
+    t = np.asarray(t_s, dtype=float)
+    keep = _thin(t.size, most)
+    return _Series(t[keep], np.asarray(north_m, dtype=float)[keep], np.asarray(east_m, dtype=float)[keep]), keep
+
+
+def _trajectory(ax: Any, truth: _Series, fix: _Series, gnss: _Series) -> None:
+    ax.plot(truth.east_m, truth.north_m, color=_TRUTH, lw=1.5, label="truth")
+    ax.plot(fix.east_m, fix.north_m, ".", color=_PBVS, ms=2.0, label="PBVS")
+    if gnss.t_s.size:
+        ax.plot(gnss.east_m, gnss.north_m, ".", color=_GNSS, ms=2.0, label="GNSS")
+    ax.plot([0.0], [0.0], "ks", ms=6, label="landmark 0")
+    ax.set(xlabel="east (m)", ylabel="north (m)", title="(a) trajectory")
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.legend(loc="best", fontsize=8)
+    ax.grid(alpha=0.3)
+
+
+def _lat_lon(ax_lat: Any, ax_lon: Any, trace: RunTrace, truth: _Series, fix: _Series, gnss: _Series) -> None:
+    ref_lat, ref_lon = trace.ref_lat_deg, trace.ref_lon_deg
+    for ax, index, label in ((ax_lat, 0, "(b) latitude (deg)"), (ax_lon, 1, "(c) longitude (deg)")):
+        for series, style, color, name in (
+            (truth, "-", _TRUTH, "truth"),
+            (fix, ".", _PBVS, "PBVS"),
+            (gnss, ".", _GNSS, "GNSS"),
+        ):
+            if series.t_s.size:
+                degrees = _geodetic(ref_lat, ref_lon, series.north_m, series.east_m)[index]
+                ax.plot(series.t_s, degrees, style, color=color, ms=2.0, lw=1.2, label=name)
+        ax.set_title(label)
+        ax.ticklabel_format(axis="y", useOffset=False, style="plain")
+        ax.grid(alpha=0.3)
+    if ax_lat.get_legend_handles_labels()[0]:
+        ax_lat.legend(loc="best", fontsize=8)
+
+
+def _speed(ax: Any, truth: _Series) -> None:
+    if truth.t_s.size >= 2:
+        speed = np.hypot(np.gradient(truth.north_m, truth.t_s), np.gradient(truth.east_m, truth.t_s))
+        ax.plot(truth.t_s, speed, color=_TRUTH, lw=1.2)
+    ax.set(title="(d) horizontal speed (m/s)", xlabel="time (s)")
+    ax.grid(alpha=0.3)
+
+
+def _error(ax: Any, truth: _Series, fix: _Series, fix_truth: _Series, gnss: _Series) -> None:
+    if fix.t_s.size:
+        ax.plot(
+            fix.t_s,
+            np.hypot(fix.north_m - fix_truth.north_m, fix.east_m - fix_truth.east_m),
+            ".",
+            color=_PBVS,
+            ms=2.0,
+            label="PBVS",
+        )
+    if gnss.t_s.size and truth.t_s.size >= 2:
+        g_err = np.hypot(
+            gnss.north_m - np.interp(gnss.t_s, truth.t_s, truth.north_m),
+            gnss.east_m - np.interp(gnss.t_s, truth.t_s, truth.east_m),
+        )
+        ax.plot(gnss.t_s, g_err, ".", color=_GNSS, ms=2.0, label="GNSS")
+        ax.set_yscale("symlog", linthresh=1.0)
+    ax.set(title="(e) error radius (m)", xlabel="time (s)")
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend(loc="best", fontsize=8)
+    ax.grid(alpha=0.3)
+
+
 def plot_run(trace: RunTrace, path: str | Path, *, title: str | None = None, dpi: int = 90) -> Path:
     """Write the Figure-14-like PNG of ``trace`` to ``path`` and return the path."""
     import matplotlib
@@ -40,20 +116,10 @@ def plot_run(trace: RunTrace, path: str | Path, *, title: str | None = None, dpi
     import matplotlib.pyplot as plt
 
     path = Path(path)
-    tt = np.asarray(trace.truth_t_s, dtype=float)
-    tn = np.asarray(trace.truth_north_m, dtype=float)
-    te = np.asarray(trace.truth_east_m, dtype=float)
-    ft = np.asarray(trace.fix_t_s, dtype=float)
-    fn = np.asarray(trace.fix_north_m, dtype=float)
-    fe = np.asarray(trace.fix_east_m, dtype=float)
-    gt = np.asarray(trace.gnss_t_s, dtype=float)
-    gn = np.asarray(trace.gnss_north_m, dtype=float)
-    ge = np.asarray(trace.gnss_east_m, dtype=float)
-    st, sf, sg = _thin(tt.size, 2000), _thin(ft.size, 3000), _thin(gt.size, 2000)
-    tt, tn, te = tt[st], tn[st], te[st]
-    ft, fn, fe = ft[sf], fn[sf], fe[sf]
-    ftn, fte = np.asarray(trace.truth_fix_north_m)[sf], np.asarray(trace.truth_fix_east_m)[sf]
-    gt, gn, ge = gt[sg], gn[sg], ge[sg]
+    truth, _ = _series(trace.truth_t_s, trace.truth_north_m, trace.truth_east_m, 2000)
+    fix, keep = _series(trace.fix_t_s, trace.fix_north_m, trace.fix_east_m, 3000)
+    fix_truth = _Series(fix.t_s, np.asarray(trace.truth_fix_north_m)[keep], np.asarray(trace.truth_fix_east_m)[keep])
+    gnss, _ = _series(trace.gnss_t_s, trace.gnss_north_m, trace.gnss_east_m, 2000)
 
     fig = plt.figure(figsize=(12.0, 10.0))
     grid = fig.add_gridspec(3, 2, hspace=0.45, wspace=0.25)
@@ -62,48 +128,10 @@ def plot_run(trace: RunTrace, path: str | Path, *, title: str | None = None, dpi
     ax_lon = fig.add_subplot(grid[1, 1], sharex=ax_lat)
     ax_speed = fig.add_subplot(grid[2, 0], sharex=ax_lat)
     ax_err = fig.add_subplot(grid[2, 1], sharex=ax_lat)
-
-    ax_traj.plot(te, tn, color=_TRUTH, lw=1.5, label="truth")
-    ax_traj.plot(fe, fn, ".", color=_PBVS, ms=2.0, label="PBVS")
-    if gt.size:
-        ax_traj.plot(ge, gn, ".", color=_GNSS, ms=2.0, label="GNSS")
-    ax_traj.plot([0.0], [0.0], "ks", ms=6, label="landmark 0")
-    ax_traj.set(xlabel="east (m)", ylabel="north (m)", title="(a) trajectory")
-    ax_traj.set_aspect("equal", adjustable="datalim")
-    ax_traj.legend(loc="best", fontsize=8)
-    ax_traj.grid(alpha=0.3)
-
-    ref_lat, ref_lon = trace.ref_lat_deg, trace.ref_lon_deg
-    for ax, index, label in ((ax_lat, 0, "(b) latitude (deg)"), (ax_lon, 1, "(c) longitude (deg)")):
-        for t, n, e, style, color, name in (
-            (tt, tn, te, "-", _TRUTH, "truth"),
-            (ft, fn, fe, ".", _PBVS, "PBVS"),
-            (gt, gn, ge, ".", _GNSS, "GNSS"),
-        ):
-            if t.size:
-                ax.plot(t, _geodetic(ref_lat, ref_lon, n, e)[index], style, color=color, ms=2.0, lw=1.2, label=name)
-        ax.set_title(label)
-        ax.ticklabel_format(axis="y", useOffset=False, style="plain")
-        ax.grid(alpha=0.3)
-    if ax_lat.get_legend_handles_labels()[0]:
-        ax_lat.legend(loc="best", fontsize=8)
-
-    if tt.size >= 2:
-        speed = np.hypot(np.gradient(tn, tt), np.gradient(te, tt))
-        ax_speed.plot(tt, speed, color=_TRUTH, lw=1.2)
-    ax_speed.set(title="(d) horizontal speed (m/s)", xlabel="time (s)")
-    ax_speed.grid(alpha=0.3)
-
-    if ft.size:
-        ax_err.plot(ft, np.hypot(fn - ftn, fe - fte), ".", color=_PBVS, ms=2.0, label="PBVS")
-    if gt.size and tt.size >= 2:
-        g_err = np.hypot(gn - np.interp(gt, tt, tn), ge - np.interp(gt, tt, te))
-        ax_err.plot(gt, g_err, ".", color=_GNSS, ms=2.0, label="GNSS")
-        ax_err.set_yscale("symlog", linthresh=1.0)
-    ax_err.set(title="(e) error radius (m)", xlabel="time (s)")
-    if ax_err.get_legend_handles_labels()[0]:
-        ax_err.legend(loc="best", fontsize=8)
-    ax_err.grid(alpha=0.3)
+    _trajectory(ax_traj, truth, fix, gnss)
+    _lat_lon(ax_lat, ax_lon, trace, truth, fix, gnss)
+    _speed(ax_speed, truth)
+    _error(ax_err, truth, fix, fix_truth, gnss)
 
     for start, end in engaged_intervals(trace.engaged_t_s, trace.engaged, trace.duration_s):
         for ax in (ax_lat, ax_lon, ax_speed, ax_err):
