@@ -1,10 +1,9 @@
-"""The one host monotonic clock every sample is stamped with.
+"""The one host monotonic clock every sample is stamped with (docs/conventions.md, "Time").
 
-On an aircraft this is ``time.monotonic_ns()``. Inside the simulator the virtual-time event loop
-(:mod:`pbvs_companion.sim.clock`) installs its own clock here, so that the daemon, the gimbal
-emulator and the autopilot test peer, all running in one process, see the same simulated time
-as asyncio's timers. Code never reads ``time.monotonic*`` or the wall clock for a sample time;
-it calls :func:`monotonic_ns`.
+On an aircraft it is ``time.monotonic_ns()``; the simulator's virtual-time loop
+(:mod:`pbvs_companion.sim.clock`) installs its own here, so that everything in its process sees
+one simulated time. Code never reads ``time.monotonic*`` for a sample time: it calls
+:func:`monotonic_ns`.
 """
 
 from __future__ import annotations

@@ -1,9 +1,8 @@
 """Files given by the user: read with a size cap, written only where a file can be written.
 
-Every input file a command or the config names is read through :func:`read_bounded` (a regular
-file, at most ``max_bytes``: ``/dev/zero`` or a FIFO is refused, not read until memory runs out),
-and every output path is checked by :func:`check_output_path` before the work that fills it starts.
-Both raise :class:`FileError` (an :class:`~pbvs_companion.errors.InputError`) with a one-line reason naming the path.
+Every input file is read through :func:`read_bounded` (a regular file under ``max_bytes``: not
+``/dev/zero`` or a FIFO), every output path checked by :func:`check_output_path` before the work
+starts; both raise :class:`FileError` naming the path (docs/faults.md).
 """
 
 from __future__ import annotations

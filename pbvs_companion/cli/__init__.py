@@ -1,8 +1,8 @@
 """The ``pbvs-companion`` command line.
 
 Each subcommand lives in its own module exposing ``register(subparsers)``; the module list below
-is the only place they are wired. Exit status: 0 success, 2 bad input or config (never a
-traceback), 1 a runtime failure.
+is the only place they are wired (the commands: README.md). Exit status: 0 success, 2 bad input or
+config (one line, never a traceback), 1 a runtime failure.
 """
 
 from __future__ import annotations

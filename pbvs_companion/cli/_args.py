@@ -1,10 +1,8 @@
 """argparse value types shared by the subcommands: each rejects its input with a one-line reason.
 
-Numbers are finite and inside a physical range (a latitude of -260 deg or a sigma of 1e308 never
-reaches the model); dates are ones the World Magnetic Model covers; ports are 0-65535; an input
-file is a regular file under a size cap; an output path is checked writable, and not a directory,
-when the arguments are parsed, before any work starts. argparse prints ``argument --x: reason``
-and exits 2.
+Numbers are finite and in a physical range, dates inside the World Magnetic Model, input files
+regular and under a size cap, output paths writable, all checked before any work starts; argparse
+prints ``argument --x: reason`` and exits 2 (docs/faults.md, "The command line").
 """
 
 from __future__ import annotations

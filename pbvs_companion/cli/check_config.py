@@ -1,8 +1,7 @@
 """``pbvs-companion check-config FILE``: validate a config without starting anything.
 
-It runs what ``run`` runs before it starts (:func:`pbvs_companion.daemon.startup.load_startup`):
-every key, and every file, date and dictionary the config names, so a config that passes here
-is not refused when the service starts.
+It runs what ``run`` runs before it starts (:func:`pbvs_companion.daemon.startup.load_startup`),
+so a config that passes here is not refused when the service starts.
 """
 
 from __future__ import annotations

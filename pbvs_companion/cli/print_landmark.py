@@ -1,8 +1,7 @@
 """``pbvs-companion print-landmark``: an ArUco marker or chessboard to print at its true size.
 
-The output is a PDF (exact physical size, for a plotter or a print shop) or a PNG at a chosen
-DPI, with the marker's id, dictionary and size printed on the margin so that the printed target
-can be matched to its ``[[site.landmarks]]`` entry.
+A PDF (exact physical size) or a PNG at a chosen DPI, with the id, dictionary and size on the
+margin to match the target to its ``[[site.landmarks]]`` entry (docs/field-guide.md).
 """
 
 from __future__ import annotations

@@ -1,9 +1,8 @@
 """The TOML config: loaded once at start-up into frozen, range-checked pydantic models.
 
-Every section lives in its own module so that each stage owns its keys. ``load_config`` is the
-only entry point; it either returns a valid :class:`PbvsConfig` or raises
-:class:`~pbvs_companion.errors.ConfigError` listing *every* problem as ``key.path: reason``.
-The daemon never writes its config.
+One module per section, so that each stage owns its keys. :func:`load_config` returns a valid
+:class:`PbvsConfig` or raises :class:`~pbvs_companion.errors.ConfigError` listing every problem
+as ``key.path: reason``; the daemon never writes its config (config/pbvs.toml documents each key).
 """
 
 from __future__ import annotations

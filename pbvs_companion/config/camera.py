@@ -1,4 +1,4 @@
-"""The camera: intrinsics, distortion, mounting and frame source."""
+"""The camera: intrinsics, distortion, mounting and frame source (docs/vision.md, docs/deploy.md)."""
 
 from __future__ import annotations
 

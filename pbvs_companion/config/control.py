@@ -1,4 +1,4 @@
-"""The visual-servo rate controller and its modes (owned by the Estimation/control issue)."""
+"""The visual-servo rate controller and its modes (docs/estimation.md, "Servo" and "Modes")."""
 
 from __future__ import annotations
 

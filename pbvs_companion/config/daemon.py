@@ -1,4 +1,4 @@
-"""Daemon-level settings: status file and flight recorder (owned by the Closed-loop issue)."""
+"""Daemon-level settings: status file, flight recorder, allocator (docs/deploy.md)."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Attitude, height and position estimation (owned by the Estimation/control issue)."""
+"""Attitude, height and position estimation (docs/estimation.md)."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""The flight-controller link, GNSS monitor and outputs (owned by the Flight-controller issue)."""
+"""The flight-controller link, GNSS monitor and outputs (docs/flight-controller.md)."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""The STM32 gimbal serial link (owned by the Gimbal-link issue)."""
+"""The STM32 gimbal serial link and its emulator (docs/gimbal-protocol.md)."""
 
 from __future__ import annotations
 

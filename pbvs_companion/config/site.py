@@ -1,4 +1,4 @@
-"""Where the landmarks are and how the Earth is modelled."""
+"""Where the landmarks are and how the Earth is modelled (docs/field-guide.md, docs/model.md)."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Landmark detection and tracking (owned by the Vision issue)."""
+"""Landmark detection and tracking (docs/vision.md, "Config")."""
 
 from __future__ import annotations
 

@@ -1,10 +1,7 @@
 """Gimbal modes: a table-driven SEARCH -> ACQUIRE -> TRACK -> LOST -> SEARCH state machine.
 
-Per frame the caller reports a detection (with its pixel error) or a miss; the machine turns
-those into events (DETECTED, CONFIRMED, MISSED, TIMED_OUT) and looks the next mode up in
-:data:`TRANSITIONS`. SEARCH drives the gimbal with a boustrophedon sweep of joint angles
-(:class:`SweepPattern`); ACQUIRE/TRACK use the visual servo; LOST keeps the servo's prediction
-(latency and motion compensation on the last detection) until it times out.
+Per frame the caller reports a detection or a miss; :data:`TRANSITIONS` is the whole machine, and
+SEARCH sweeps the joints (:class:`SweepPattern`) (docs/estimation.md, "Modes").
 """
 
 from __future__ import annotations

@@ -1,21 +1,8 @@
 """The visual-servo rate controller (paper section 3.3, Eq. 18-23), with latency compensation.
 
-Joint rates ``w = (yaw_rate, pitch_rate)`` move the landmark's pixel error ``e = (u - u0, v - v0)``
-(Eq. 20) as ``e_dot = f_v1 + J_wc w`` (Eq. 21). ``J_wc`` here is the exact image Jacobian of the
-two joints at the current joint angles, ``N_2(e) @ G(joints)``, where ``N_2`` is the paper's
-rotational interaction matrix (Eq. 16) and ``G`` maps joint rates to the camera's angular
-velocity; at pitch 0 it is exactly the paper's Eq. 18 (see the tests). ``f_v1`` is the image
-motion from the UAV's velocity (Eq. 21), with the depth taken along the pixel's own ray
-(``cz3 = dH / cos(theta)`` on the optical axis).
-
-The command is ``w = J_wc^-1 (e_dot_ref - f_v1)`` (Eq. 22) with ``e_dot_ref`` from a PID on the
-error (Eq. 23, written in pixel space so that its gains do not depend on the geometry), rate and
-slew limited. ``J_wc^-1`` is a damped inverse so that the singular yaw axis near nadir never asks
-for unbounded rates.
-
-Latency compensation: a detection describes the image at its exposure time. The landmark's ray
-at exposure is turned by the gimbal's rotation since then (joint angles at both times) and
-moved by the UAV's displacement, giving the pixel *now*.
+``w = J_wc^-1 (e_dot_ref - f_v1)``: the exact image Jacobian of the two joints, a PID on the pixel
+error and the image motion from the UAV's velocity, rate and slew limited; a detection is moved
+from its exposure to now first (docs/estimation.md, "Servo").
 """
 
 from __future__ import annotations

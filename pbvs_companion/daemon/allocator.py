@@ -1,17 +1,8 @@
 """glibc allocator settings for a process that churns frame-sized buffers for hours.
 
-Every frame allocates a few buffers of 0.2-6 MB (the grey image, the detector's pyramids, the
-renderer's warps in the simulator). glibc serves blocks above ``M_MMAP_THRESHOLD`` with
-``mmap`` and gives them back on free, but by default the threshold *slides*: freeing an
-mmapped block raises it to that block's size (up to 32 MB), after which the same buffers come
-from the heap arenas, whose free space fragments and is rarely returned to the system. With
-one arena per thread that has ever allocated (the camera thread, the vision worker, executor
-threads), the RSS then steps up whenever a new pattern of buffer sizes appears, e.g. the first
-full-frame reacquisition after an hour of ROI tracking. A fixed threshold (setting it stops the
-sliding) and a bounded arena count keep the RSS flat; ``tools/soak.py`` measures it.
-
-An explicit ``MALLOC_MMAP_THRESHOLD_`` / ``MALLOC_ARENA_MAX`` in the environment wins: an
-operator who set one meant it. Outside glibc (musl, macOS) this does nothing.
+A fixed ``M_MMAP_THRESHOLD`` (which stops glibc's sliding threshold) and a bounded arena count
+keep the RSS flat; ``MALLOC_MMAP_THRESHOLD_`` / ``MALLOC_ARENA_MAX`` in the environment win, and
+outside glibc this does nothing (docs/deploy.md, "Memory").
 """
 
 from __future__ import annotations

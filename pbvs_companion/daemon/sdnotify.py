@@ -1,4 +1,4 @@
-"""systemd's notify protocol (READY/WATCHDOG/STATUS/STOPPING), without a dependency.
+"""systemd's notify protocol (READY/WATCHDOG/STATUS/STOPPING), without a dependency (docs/deploy.md).
 
 Does nothing when the process is not run by systemd (no ``NOTIFY_SOCKET``).
 """

@@ -1,11 +1,8 @@
 """What the daemon builds from its config before it starts: ``run`` and ``check-config`` share it.
 
-:func:`prepare` loads every file the config names and builds every object that can refuse it:
-the camera intrinsics (the calibration file), the magnetic declination (the World Magnetic Model
-on the configured date, or today), the MAVLink signing key and the landmark tracker (the ArUco
-dictionary and the surveyed ids in it). :class:`~pbvs_companion.daemon.app.Daemon` is built from
-its result, and ``check-config`` runs it too, so a config that passes the check cannot be
-refused when the service starts. Every problem is reported at once as ``key.path: reason``.
+:func:`prepare` loads every file the config names and builds every object that can refuse it, so
+a config that passes ``check-config`` is not refused when the service starts; every problem is
+reported at once as ``key.path: reason`` (docs/architecture.md).
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""The ICAO standard atmosphere (troposphere), for barometric altitude."""
+"""The ICAO standard atmosphere (troposphere), for barometric altitude (docs/estimation.md, height)."""
 
 from __future__ import annotations
 

@@ -1,13 +1,7 @@
-"""The paper's static camera attitude from accelerometer and magnetometer (Eq. 8-10).
+"""The paper's static camera attitude from accelerometer and magnetometer (Eq. 8-10): mode ``paper``.
 
-Valid only at rest: 1 m/s^2 of horizontal acceleration tilts it by 5.8 deg. It is kept as the
-``paper`` attitude mode to reproduce and compare with the paper; the default is a gyro-aided AHRS.
-
-The paper's camera axes are not ours. Its Eq. 4-8 use the *gravity* vector (+g along z at
-nadir), and its tilt turns about its x axis, so its sensor axes are ours turned 180 deg about the
-optical axis: ``G2 = (f_x, f_y, -f_z)`` from our specific force ``f`` and ``M2 = (-m_x, -m_y, m_z)``.
-Its rotation ``Cy(phi) Cx(theta) Cz(psi)`` (world to camera) is then mapped back onto our
-convention by :func:`pbvs_companion.model.rotation.camera_angles`.
+Valid only at rest; kept to reproduce and compare with the paper. How its sensor axes map onto
+ours, and Eq. 9's correction: docs/model.md.
 """
 
 from __future__ import annotations

@@ -1,8 +1,7 @@
 """Pinhole camera with OpenCV's radial-tangential distortion, in pure numpy.
 
-The pixel convention is OpenCV's: u grows to the image right, v grows down, and the pixel centre
-of the top-left pixel is (0, 0). Normalized coordinates are ``x = X/Z``, ``y = Y/Z`` in the
-camera frame (x right, y down, z along the optical axis).
+Pixels follow OpenCV ((0, 0) is the centre of the top-left pixel, v down); normalised coordinates
+are ``x = X/Z``, ``y = Y/Z`` in the camera frame (docs/conventions.md).
 """
 
 from __future__ import annotations

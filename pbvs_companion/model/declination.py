@@ -1,8 +1,6 @@
 """Magnetic declination and field from the World Magnetic Model (pygeomag's WMM2025).
 
-The paper assumed magnetic north is true north (its assumption 4). At its landmark the WMM2025
-declination is about -4.9 deg, i.e. 1.3 m of lateral error at 15 m, so every magnetic azimuth is
-turned into a true one here.
+Every magnetic azimuth is turned into a true one with it: the paper's assumption 4 (docs/model.md).
 """
 
 from __future__ import annotations

@@ -1,17 +1,7 @@
 """From a landmark, a ground range and an azimuth to the UAV's latitude and longitude.
 
-Two models:
-
-* ``wgs84`` (default): the direct geodesic problem on the WGS84 ellipsoid (geographiclib).
-  The camera measures its azimuth at the UAV, while the direct problem starts at the landmark;
-  the two differ by the meridian convergence (0.2 m of lateral error at 500 m and 80 deg of
-  latitude), so the azimuth at the landmark is solved for, not assumed.
-* ``spherical``: the paper's Eq. 1-3 on a sphere of the mean Earth radius, kept to reproduce the
-  paper, with its azimuth fixed: A_AZ is the azimuth *at the landmark toward the UAV*, i.e. the
-  camera azimuth + 180 deg (the paper's ``A_AZ = psi`` points the UAV the wrong way).
-
-The ground range is taken as the geodesic distance. The Earth's curvature between the UAV and
-the landmark (s^2 / 2R: 2 cm at 500 m, 18 um at 15 m) is below the model's error budget.
+``wgs84`` (the default) solves the direct geodesic on the ellipsoid; ``spherical`` is the paper's
+Eq. 1-3 with its azimuth corrected. Both, and what they leave out: docs/model.md.
 """
 
 from __future__ import annotations

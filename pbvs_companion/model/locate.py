@@ -1,4 +1,4 @@
-"""One fix from one set of angles: the whole PBVS model in one call."""
+"""One fix from one set of angles: the whole PBVS model in one call (docs/model.md)."""
 
 from __future__ import annotations
 

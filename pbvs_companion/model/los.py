@@ -1,9 +1,7 @@
-"""The exact line-of-sight solve: camera ray to NED, intersected with the landmark plane.
+"""The exact line-of-sight solve: the ray through the detected pixel, to NED, met with the landmark plane.
 
-The paper's ``s = dH * tan(theta)`` (section 2.2.2) is the special case of zero roll, the landmark
-at the principal point and no lever arm; this module drops assumption 3 (landmark exactly on the
-optical axis) by sending the ray through the detected pixel instead, and applies the lever arm
-``b_p2`` of Eq. 11.
+The paper's ``s = dH tan(theta)`` (section 2.2.2) is its on-axis special case; the lever arm is
+Eq. 11's ``b_p2`` (docs/model.md).
 """
 
 from __future__ import annotations

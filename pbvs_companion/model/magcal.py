@@ -1,10 +1,7 @@
-"""Hard- and soft-iron magnetometer calibration by an ellipsoid fit (pure numpy).
+"""Hard- and soft-iron magnetometer calibration by an ellipsoid fit (``pbvs-companion mag-calibrate``).
 
-Raw readings of a magnetometer turned through many directions lie on an ellipsoid
-``(m - b)^T A (m - b) = 1``: ``b`` is the hard-iron offset, ``A`` the soft-iron distortion. The
-calibration is ``m_cal = S (m_raw - b)`` with ``S = B * sqrtm(A)``, which maps the ellipsoid onto
-a sphere of radius ``B`` (the local field strength from the WMM, or the fitted mean radius). The
-paper ignored this; yaw error dominates its lateral error.
+The calibration is ``m_cal = S (m_raw - b)``: ``b`` is the hard-iron offset, ``S`` maps the fitted
+ellipsoid onto a sphere of the local field strength (docs/field-guide.md).
 """
 
 from __future__ import annotations

@@ -1,23 +1,8 @@
-"""Rotations between the NED, body, gimbal and camera frames.
+"""Rotations between the NED, body, gimbal and camera frames: the one place they are defined.
 
-Conventions (docs/conventions.md):
-
-* NED: x north, y east, z down. Body: x forward, y right, z down. Camera (OpenCV): x image right
-  (+u), y image down (+v), z along the optical axis.
-* ``R_ab`` maps a vector's coordinates in frame b to frame a: ``v_a = R_ab @ v_b``.
-* Camera attitude uses the paper's angles, in this order (camera to NED)::
-
-      R_nc = Rz(azimuth) @ Ry(tilt) @ R_NADIR @ Rz(roll)
-
-  ``tilt`` (theta) is the optical axis's angle from nadir, 0 = straight down, positive toward
-  the azimuth; ``azimuth`` (psi) is the direction the camera looks, clockwise from north seen
-  from above; ``roll`` (phi) turns the image about the optical axis, positive turning image
-  right (+x) toward image down (+y). At tilt 0, azimuth 0, roll 0 the camera looks straight
-  down with the top of the image toward north, so image right is east.
-* Body attitude is aerospace ZYX: ``R_nb = Rz(yaw) @ Ry(pitch) @ Rx(roll)``.
-* Gimbal joints (yaw right-positive, pitch up-positive, roll right-down-positive) give the camera
-  in the body frame: ``R_bc = Rz(yaw) @ Ry(pitch) @ Rx(roll) @ R_FORWARD``; joints at zero look
-  straight ahead along body x, level.
+The frames, the paper's camera angles (``R_nc = Rz(azimuth) @ Ry(tilt) @ R_NADIR @ Rz(roll)``),
+the body's ZYX attitude and the gimbal joints are in docs/conventions.md; ``R_ab`` maps
+coordinates in frame b to frame a.
 """
 
 from __future__ import annotations

@@ -1,8 +1,6 @@
-"""Linearised propagation of sensor 1-sigma to the north/east covariance of a fix.
+"""Linearised propagation of the inputs' 1-sigma to the north/east covariance of a fix.
 
-On the optical axis with zero roll this is the guide's error budget:
-``ds = dH sec^2(theta) dtheta + tan(theta) d(dH)`` along the line of sight and ``s dpsi`` across it,
-so the reported accuracy grows as the view gets shallower.
+``J diag(sigma^2) J^T`` with the analytic Jacobian of the line-of-sight solve (docs/model.md).
 """
 
 from __future__ import annotations

@@ -1,15 +1,8 @@
 """The simulator's camera: a :class:`~pbvs_companion.daemon.frames.FrameSource` that renders frames.
 
-At each exposure it asks the world for the camera's true pose (vehicle truth, the gimbal
-emulator's actual joints with their stabilisation jitter, and the lever arm), renders the frame
-with the project's one renderer (:mod:`pbvs_companion.vision.render`) in a worker process
-(:mod:`pbvs_companion.sim.render_process`, which says why), and hands it to the daemon after the
-exposure-to-arrival latency (with jitter), in order, through the same bounded drop-oldest queue as
-a real camera.
-
-Timestamps: the frame is stamped like a camera with driver timestamps (V4L2 stamps each buffer on
-CLOCK_MONOTONIC): ``t_exposure_ns`` is the true mid-exposure time plus a small stamping jitter.
-Delivery jitter therefore costs latency, not attitude error, exactly as on such hardware.
+Each exposure is rendered from the camera's true pose in the render worker
+(:mod:`pbvs_companion.sim.render_process`), stamped like a driver-timestamped camera and handed
+over after the exposure-to-arrival latency (docs/simulator.md, "Orchestration").
 """
 
 from __future__ import annotations

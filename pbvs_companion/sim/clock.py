@@ -1,15 +1,8 @@
 """A virtual-time asyncio event loop: real I/O, simulated time that skips idle waits.
 
-The simulator runs the real daemon, the gimbal emulator (over a real pty) and the autopilot test
-peer (over loopback UDP) in one process. Time on this loop is the wall clock plus an offset.
-Whenever the loop has nothing to do but wait for its next timer, it does not wait: it advances
-the offset to the timer's due time. Whenever it has work (callbacks, readable fds, or a job in an
-executor thread such as a frame render or a detection) time runs at the wall rate, so compute
-latency stays honest. With ``realtime=True`` it never skips: a plain loop paced by the wall clock.
-
-Bytes written to a pty or a loopback socket are readable on the other end at once on Linux, but
-that is the kernel's business, not a promise; before skipping, the selector therefore waits
-``grace_s`` of real time for in-flight I/O.
+Time is the wall clock plus an offset; when the loop has nothing to do but wait for a timer, the
+offset jumps to it, and while it has work time runs at the wall rate, so compute latency stays
+honest. ``realtime=True`` never skips (docs/simulator.md, "Orchestration", Time).
 """
 
 from __future__ import annotations

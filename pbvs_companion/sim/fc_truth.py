@@ -1,28 +1,9 @@
 """The vehicle truth taken from a flight controller's simulator state (``sim --truth-from-fc``).
 
-With ArduPilot SITL (or the autopilot test peer) the aircraft is flown by the FC's own physics,
-and the world must render the camera, move the gimbal emulator's body and score the fixes from
-*that* vehicle, not from the scenario's route. :class:`FcTruthSource` is a drop-in for
-:class:`~pbvs_companion.sim.vehicle.VehicleTruth` (``state``, ``sample``, ``geodetic``) built from:
-
-* **SIMSTATE (#164)**, ArduPilot's SITL truth: lat/lng degE7, roll/pitch/yaw rad, body rates
-  rad/s and the body-frame specific force (what an accelerometer reads; (0, 0, -g) at rest);
-* **SIM_STATE (#108)**, the alternative (ArduPilot and some PX4 setups): the same, with lat/lon
-  and an altitude. It is used for the pose only while no SIMSTATE has arrived for 1 s;
-* the altitude, which SIMSTATE lacks: its ``alt`` field if a dialect has one, else SIM_STATE's
-  ``alt`` (fresh within 1 s), else GLOBAL_POSITION_INT's (the EKF's, MSL).
-
-Every sample is stamped with the host monotonic time of its *arrival* (the FC's clock is not
-mapped). Reads interpolate linearly between samples, extrapolate linearly for at most 0.1 s past
-the newest one (the IMU reads "now", a sample is a few ms old) and hold beyond. Before the first
-sample the vehicle stands level on the ground at the scenario's start point. The vehicle is never
-lower than its camera's lever arm plus 0.1 m above landmark 0's plane (``min_height_m``): on the
-ground an FC reports its altitude within centimetres of home, and the airframe's legs hold the
-camera above the ground, which the renderer needs.
-
-The parts: :class:`FcTruthSource` is pure (messages and times in, states out);
-:class:`FcTruthFeed` taps an :class:`~pbvs_companion.fc.link.FcLink` for the messages and asks
-the FC for the streams with MAV_CMD_SET_MESSAGE_INTERVAL, re-asking while they are quiet.
+:class:`FcTruthSource` is a drop-in for :class:`~pbvs_companion.sim.vehicle.VehicleTruth` built
+from SIMSTATE / SIM_STATE (pure: messages and times in, states out); :class:`FcTruthFeed` taps an
+FC link for them and asks for the streams. Which message gives what, and how samples are read:
+docs/simulator.md, "Truth from the flight controller".
 """
 
 from __future__ import annotations

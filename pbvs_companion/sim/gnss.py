@@ -1,10 +1,7 @@
 """The simulated GNSS receiver: a scripted quality profile and a position error that follows it.
 
-The quality (fix type, HDOP, horizontal accuracy, satellites) is piecewise constant in time, from
-the scenario's ``[[gnss.profile]]`` segments. The position error is ``h_acc_m(t)`` times a unit
-process: a slowly wandering part (multipath and jamming walk, ``bias_fraction`` of the variance,
-band ``bias_band_hz``) plus white noise, so that the horizontal error's RMS radius is ``h_acc_m``
-and a degraded receiver is off by a bias it holds for tens of seconds, as real ones are.
+The error is ``h_acc_m(t)`` times a unit process, a slowly wandering part plus white noise, so a
+degraded receiver holds a bias for tens of seconds as real ones do (docs/simulator.md, "GNSS").
 """
 
 from __future__ import annotations

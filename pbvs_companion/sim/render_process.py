@@ -1,19 +1,8 @@
 """The simulator's renderer in a process of its own, driven from the event loop without threads.
 
-Why a process: a 1920x1080 render is ~6 ms of OpenCV between bits of Python.
-- On the loop it stopped everything else for that long (the simulated clock was held, the wall
-  clock was not): in ``paper-field`` the loop's thread was busy 93 % of the wall time, half of it
-  rendering.
-- In a thread (or behind ``ProcessPoolExecutor``, whose result thread unpickles in the parent) it
-  waits for the GIL after each OpenCV call while the loop runs Python, up to the 5 ms switch
-  interval each time: 6 ms alone became 93 ms beside a busy thread (measured).
-- The daemon's allocator tuning (blocks over 128 KiB mmapped, :mod:`pbvs_companion.daemon.allocator`)
-  makes every frame-sized temporary a fresh mapping and its page faults: 10.5 ms a render instead
-  of 6.1 ms. The worker keeps glibc's defaults.
-
-The frame comes back through a shared mapping (a ring of frame-sized slots), the reply (slot and
-the landmarks' truth, a few hundred bytes) over a pipe that the loop watches with ``add_reader``:
-the parent's only cost is one copy out of the slot.
+The frame comes back through a ring of frame-sized slots in a shared mapping, the reply over a
+pipe the loop watches with ``add_reader``. Why a process, not the loop or a thread, as measured:
+docs/simulator.md, "The render worker".
 """
 
 from __future__ import annotations

@@ -1,12 +1,9 @@
 """Simulator scenarios: a TOML file of world, route, disturbance and sensor knobs.
 
-Every key is unit-suffixed, defaulted and range-checked; unknown keys are errors. The defaults are
-the ``paper-field`` scenario (issue 7), so a user's file only names what it changes. Built-in
-scenarios live in ``pbvs_companion/sim/scenarios/*.toml`` (package data); ``$PBVS_SCENARIO_DIR``
-is searched first.
-
-Positions are metres relative to landmark 0: north, east, and height above landmark 0's plane
-(up positive). Angles are degrees here, at the edge; the simulator converts them to radians.
+Every key is unit-suffixed, defaulted and range-checked; the defaults are ``paper-field``, so a
+file names only what it changes. Built-in scenarios are ``sim/scenarios/*.toml``, searched after
+``$PBVS_SCENARIO_DIR``. Positions are metres from landmark 0; angles are degrees here, at the edge
+(docs/simulator.md, "Scenarios").
 """
 
 from __future__ import annotations

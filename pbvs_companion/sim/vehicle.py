@@ -1,30 +1,8 @@
 """The simulated multirotor's truth: route, gusts, body shake and attitude, precomputed on a grid.
 
-Built once from a scenario (pure and deterministic by seed), then read at any time by
-:meth:`VehicleTruth.state` (one time) or :meth:`VehicleTruth.sample` (an array of times), with
-linear interpolation on a ``truth_rate_hz`` grid.
-
-How the truth is made:
-
-* **Route**: a start hover, then straight legs flown rest-to-rest with a trapezoidal speed
-  profile (``max_speed_m_s``, ``max_accel_m_s2``), a hover at each waypoint, then an optional
-  orbit, then holding the last point. The whole route is smoothed by a unit-area Hann window
-  (``smoothing_s``): a convex average, so speed and acceleration stay within their limits, while
-  the acceleration becomes continuous (a real airframe cannot tilt in zero time).
-* **Gusts**: band-limited acceleration ``g(t)`` pushing the vehicle, rejected by a position loop
-  ``e'' + 2 zeta w e' + w^2 e = g`` (natural frequency ``position_loop_hz``). The deviation
-  ``e(t)`` is the steady-state response, exact for the sum of sinusoids, and is added to the route.
-* **Attitude**: thrust tilts the body as a multirotor's must: body z is along ``g - (a - gust)``
-  (the vehicle leans into the wind and into its acceleration), yaw per the route's yaw mode
-  (rate-limited, smoothed), then the body shake is added to roll, pitch and yaw.
-* **Body rates** come from the Euler-angle rates by the ZYX kinematics of
-  :func:`pbvs_companion.model.rotation.body_to_ned`.
-
-Positions are NED metres relative to landmark 0 (down negative above it).
-
-The grid ends ``2 s`` past ``duration_s``; later times read a hover there: the last pose held,
-with zero velocity, kinematic acceleration and body rates (a held pose with live rates would be
-a rotation the gyro reports and the pose never makes).
+Built once from a scenario (pure, deterministic by seed), then read at any time by
+:meth:`VehicleTruth.state` or :meth:`VehicleTruth.sample`. How the route, the gusts and the
+attitude are made, and what is read past the grid's end: docs/simulator.md, "The vehicle truth".
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""Landmark vision: camera model, renderer, detectors (ArUco, chessboard, contour) and the ROI tracker.
+"""Landmark vision: camera model, detectors (ArUco, chessboard, contour) and the ROI tracker (docs/vision.md).
 
 This package may import cv2; the pure model (pbvs_companion.model) must not.
 """

@@ -1,4 +1,4 @@
-"""Camera calibration from chessboard views (OpenCV's Zhang method) into a :class:`PinholeCamera`."""
+"""Camera calibration from chessboard views (OpenCV's Zhang method) into a :class:`PinholeCamera` (docs/vision.md)."""
 
 from __future__ import annotations
 

@@ -1,16 +1,7 @@
-"""The pinhole camera model (OpenCV intrinsics and distortion) and its calibration file.
+"""The pinhole camera model (OpenCV intrinsics and distortion) and its JSON calibration file.
 
-Calibration file (JSON, written by ``pbvs-companion calibrate``)::
-
-    {"format": "pbvs-camera-calibration", "version": 1,
-     "width": 1920, "height": 1080,
-     "fx": 2058.9, "fy": 2058.9, "cx": 959.5, "cy": 539.5,
-     "dist": [k1, k2, p1, p2, k3],
-     "rms": 0.21}
-
-Pixel coordinates follow OpenCV: (0, 0) is the *centre* of the top-left pixel, u right, v down.
-``dist`` is OpenCV's distortion vector (4, 5, 8, 12 or 14 coefficients); ``rms`` is the
-reprojection error of the calibration in pixels (0 when the intrinsics were typed in).
+The file's format, written by ``pbvs-companion calibrate``, and the pixel convention (OpenCV's):
+docs/vision.md, "Camera model and calibration file".
 """
 
 from __future__ import annotations

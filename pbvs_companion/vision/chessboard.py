@@ -1,13 +1,8 @@
-"""Chessboard detector: acquisition at reduced scale, sub-pixel inner corners, centre through the homography.
+"""Chessboard detector: the board located at reduced scale, inner corners refined at full resolution.
 
-The board is located by the threshold-contour lattice finder (:mod:`pbvs_companion.vision.lattice`)
-on a reduced image, which costs a few ms on any frame, board or not; the classic
-``cv2.findChessboardCorners`` is never used (it can stall for seconds on cluttered frames). The inner
-corners are then refined at full resolution, either by ``cv2.cornerSubPix`` started from the
-lattice homography (``refine="subpix"``, the default) or by ``cv2.findChessboardCornersSB`` inside a
-tight ROI around the board (``refine="sb"``; 13 ms p50 but >100 ms worst case on a 2-core x86 even
-on a 30 kpx ROI, so it cannot hold a 25 ms p99). The centre is the board centre mapped through
-the homography fitted to every refined inner corner.
+The lattice finder (:mod:`pbvs_companion.vision.lattice`) locates the board; ``cv2.cornerSubPix``
+(``refine="subpix"``) or ``cv2.findChessboardCornersSB`` (``"sb"``) refines the corners, and the
+centre is the board's through their homography. Why never ``cv2.findChessboardCorners``: docs/vision.md.
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""The paper's own detector (section 3.2): adaptive threshold, dilate, contour filter, centre."""
+"""The paper's own detector (section 3.2): adaptive threshold, dilate, contour filter, centre (docs/vision.md)."""
 
 from __future__ import annotations
 

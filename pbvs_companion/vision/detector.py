@@ -1,4 +1,4 @@
-"""The detector interface, regions of interest, and helpers shared by the detectors."""
+"""The detector interface, regions of interest, and the reduction to a working size (docs/vision.md)."""
 
 from __future__ import annotations
 

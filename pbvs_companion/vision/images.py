@@ -1,9 +1,7 @@
 """Image files from the user, decoded only once their header says they fit in memory.
 
-A PNG of 60000 x 60000 one-bit pixels is 440 kB on disk and 3.6 GB decoded. Pillow reads an
-image's size from its header without decoding it (every format OpenCV reads for photos: JPEG,
-PNG, TIFF, WebP, BMP, PNM), so the size is checked before ``cv2.imread`` allocates anything;
-a format Pillow does not know goes to OpenCV, which refuses more than its own 2**30 pixels.
+The size is read from the header (Pillow) before ``cv2.imread`` allocates anything: a PNG of a
+few hundred kB can decode to gigabytes (docs/faults.md).
 """
 
 from __future__ import annotations

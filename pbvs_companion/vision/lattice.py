@@ -1,12 +1,8 @@
-"""The paper's threshold-contour chessboard finder (Chen et al. 2020, section 3.2), indexed into a grid.
+"""The paper's threshold-contour chessboard finder (section 3.2), indexed into the board's lattice.
 
-Steps (paper section 3.2, steps 2-5): histogram equalisation and local-mean adaptive threshold
-(dark squares become foreground) -> dilate the bright part, which separates the dark squares that
-touch at their corners -> contours filtered on polygon shape, aspect ratio, perimeter and area ->
-the dark squares are grouped and indexed on the board's diagonal lattice -> a homography from
-board coordinates (in squares) to the image gives the centre. Only a group with exactly the
-board's number of dark squares, spanning exactly ``cols`` x ``rows`` squares, is accepted: that is
-what keeps clutter (roofs, slabs, boxes) from being taken for a board.
+Dark squares found by threshold and contour are grouped, indexed on the board's diagonal lattice
+and fitted with a homography; only a group that spans exactly the board is accepted, which keeps
+clutter from being taken for a board (docs/vision.md, "Detectors").
 """
 
 from __future__ import annotations

@@ -1,13 +1,7 @@
 """Sub-pixel outline of a dark quadrilateral on a light surround (an ArUco marker's black border).
 
-OpenCV's ArUco corners (CORNER_REFINE_CONTOUR) are line fits to the thresholded contour, whose
-points are the centres of the boundary pixels *inside* the black region: every edge comes out
-about half a pixel (more with a one-module threshold window) inside the true one. The centre is
-unbiased, but the marker looks 1 px smaller, i.e. 1 % further away at 110 px: 0.18 m of range at
-18 m, which the height filter takes from the PnP range. Here each side is found again as the 50 %
-grey crossing along its normal, sampled at sub-pixel steps, and the corners are the intersections
-of the fitted lines. The crossing of a linearly blurred edge is its mid-exposure position, so the
-fit holds under motion blur as the contour fit does.
+Each side is found again as the 50 % grey crossing along its normal and the corners are the
+fitted lines' intersections: OpenCV's contour corners sit half a pixel inside (docs/vision.md).
 """
 
 from __future__ import annotations

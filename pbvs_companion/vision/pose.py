@@ -1,9 +1,6 @@
 """The landmark's range from its apparent size: solvePnP on the four outer corners of a detection.
 
-The range is what bounds the barometer's drift (it enters the height filter as a measurement of
-dH); it needs only the landmark's physical size, not its heading. A chessboard's corners come in
-image order (clockwise from the top-left), so the correspondence to the board is found by trying
-the four turns and keeping the best fit; a rectangle's two symmetric fits give the same range.
+The range bounds the barometer's drift in the height filter (docs/vision.md, docs/estimation.md).
 """
 
 from __future__ import annotations

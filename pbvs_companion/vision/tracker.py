@@ -1,22 +1,8 @@
 """ROI tracker with a bounded time per frame: SEARCHING -> TRACKING <-> LOST -> SEARCHING.
 
-SEARCHING: the detector runs over the whole frame (each detector works at reduced scale there).
-If even that is estimated to exceed the frame budget, the frame is scanned in tiles, one tile per
-frame. TRACKING: the last frame had a detection; the next search is an ROI around it, moved by
-the landmark's pixel velocity and by the shift predicted from the gimbal rates. LOST: recent
-misses; the ROI grows with every miss and after ``max_misses`` the tracker goes back to
-SEARCHING. No detector call is made whose estimated cost exceeds the budget: the ROI is shrunk
-until it fits.
-
-With the camera's rotation (a :class:`~pbvs_companion.vision.template.FrameMotion` from the
-attitude history) the tracker also knows each frame's motion blur: where the smear is longer than
-``detect_max_blur_px`` the detector cannot find corners and is not run; instead, and wherever the
-detector misses, the template matcher looks for the last sharp view of the landmark, warped by the
-rotation and smeared like this frame. A chessboard match in a frame smeared by at most
-``refine_max_blur_px`` then has its corners refined in the frame (``refine_from``): where they
-converge it is a detection, which measures the board's range too.
-
-The tracker is pure: it never reads the clock; ``t_ns`` comes with the frame.
+No detector call is made whose estimated cost exceeds the frame budget; through smeared frames
+the template matcher (:mod:`pbvs_companion.vision.template`) takes over. The tracker is pure: it
+never reads the clock, ``t_ns`` comes with the frame (docs/vision.md, "Tracker").
 """
 
 from __future__ import annotations
