@@ -1,37 +1,9 @@
 """Height of the camera above the landmark: ISA barometer + GNSS/take-off reference + PnP range,
 optionally driven by the gimbal IMU's vertical specific force.
 
-State ``[h, v_up, b, b_dot, b_a]``: height above the landmark plane (m), its rate (m/s), the baro
-bias (pressure altitude minus true altitude: QNH offset and drift, m), the drift rate (m/s) and
-the bias of the vertical acceleration input (m/s^2: accelerometer bias seen along the vertical,
-local gravity minus standard gravity).
-
-Process model. With the accelerometer (:meth:`HeightEstimator.update_vertical_accel`) the
-measured up-acceleration ``a_m = -(f_down + g)`` is a control input, integrated sample by sample
-(zero-order hold) between filter steps: ``h += v dt + dP - b_a dP1``, ``v += dV - b_a dV1``, where
-``dP, dV`` are the double and single integrals of ``a_m`` and ``dP1, dV1`` those of 1 over the
-aided part of the step. The process noise is then the accelerometer's white noise, not the
-vehicle's manoeuvres, so the baro's white noise is averaged over many seconds instead of passing
-into ``h``. Without accelerometer samples (or after ``accel_timeout_s``) the model falls back to
-white vertical acceleration of PSD ``vertical_accel_psd_m2_s3``.
-
-Measurements (all filterpy ``KalmanFilter.update``, Joseph form):
-
-* baro: ``z = pressure_altitude(p) - landmark_alt = h + b``;
-* GNSS altitude while GNSS is good: ``z = alt - landmark_alt = h`` (this observes ``b``);
-* take-off: ``z = takeoff_elevation - landmark_alt = h`` once, on the ground;
-* PnP range along a ray with down-cosine ``c``: ``z = range = h / c`` (it bounds the drift in a
-  long GNSS outage, where only ``h + b`` would be observed otherwise).
-
-The ray's ``c`` comes from the camera attitude, so a range also carries the attitude's tilt
-error ``delta``: ``z - H x`` moves by ``g delta`` with ``g = -range tan(phi)``. The filter weighs
-that as noise (its gain and gate see ``sigma_range^2 + (g sigma_tilt)^2``), but the error it
-leaves in the height is not independent of the tilt error the fix then uses: with the height from
-ranges alone, the fix's radial error is ``h delta`` instead of ``h sec^2(phi) delta``. Alongside
-the filter runs a consider analysis (a Schmidt filter's bookkeeping, the gain unchanged): the
-state error's sensitivity to a tilt error held over the filter's memory, ``s += K (g - H s)``,
-and the covariance of the rest, ``P_ind``. The estimate reports both (``tilt_coupling_m_per_rad``,
-``sigma_independent_m``); ``sigma_m`` stays the filter's own.
+A Kalman filter on ``[h, v_up, b, b_dot, b_a]`` (height, its rate, the baro bias and its drift,
+the vertical acceleration input's bias); each estimate also reports the height's coupling to the
+tilt error a range brings in. The model and its measurements: docs/estimation.md, "Height".
 """
 
 from __future__ import annotations

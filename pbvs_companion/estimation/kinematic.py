@@ -1,13 +1,8 @@
 """The vehicle's kinematic acceleration from the flight controller's velocity, for the AHRS.
 
-The camera's accelerometer measures ``a - g``: while the aircraft accelerates (1.5 m/s^2 on
-`paper-field`'s legs, gusts on top) the AHRS takes part of ``a`` for gravity and the camera's tilt
-reads wrong by up to ``atan(a / g)`` (GUIDE.md: accelerometer tilt under acceleration). At a
-70 deg tilt every 0.1 deg of tilt is 0.1 m of fix error 5 m up. The FC's EKF velocity (inertial,
-aided by GNSS or by our own fixes) differentiated over a few samples gives ``a``; the AHRS then
-references its accelerometer to ``f - R_cn a`` (``AhrsEstimator.set_external_acceleration``).
-
-Pure: samples in, an estimate out; the caller passes host times.
+The camera's accelerometer measures ``a - g``: with ``a`` from the FC's EKF velocity the AHRS
+references its accelerometer to ``f - R_cn a`` instead of taking acceleration for tilt. Pure:
+samples in, an estimate out; the caller passes host times (docs/estimation.md, "Attitude").
 """
 
 from __future__ import annotations

@@ -1,22 +1,8 @@
 """The position filter: constant velocity in a local north/east(/down) frame, with integrity.
 
-State ``[n, e, vn, ve]`` (or ``[n, e, d, vn, ve, vd]`` with ``track_down``) in metres about a
-reference point (landmark 0), driven by white acceleration. Each per-frame :class:`Fix` is
-gated by the chi-square test on its normalized innovation squared (NIS) before a Joseph-form
-update (filterpy's ``KalmanFilter.update``). The filter coasts at most ``coast_limit_s`` without
-an accepted fix, re-initialises (and bumps ``reset_counter``) after a run of rejections or a
-coast, and keeps NIS (and NEES against a given truth) for consistency checks.
-
-A velocity measured elsewhere (the flight controller's inertial EKF) can come with a fix: it is
-fused with it, gated on its own, so that the manoeuvres the constant-velocity model cannot
-foresee no longer make the estimate lag behind the fixes.
-
-Part of a fix's error does not average out over the filter's memory: the azimuth's and the
-height's errors hold for seconds (``Fix.slow_ne_m``). The estimate is the filter's; the covariance
-it reports (and NEES) is a consider analysis of that filter: the joint covariance of its error and
-of those two slow errors, each a first-order Gauss-Markov process of unit variance in its own
-sigmas with ``slow_error_correlation_s``, propagated through the gains the filter really used;
-the rest of the fix's error counts as decorrelating over ``fast_error_correlation_s``.
+Each fix is gated by the chi-square test on its NIS before a Joseph-form update, optionally with
+the FC's EKF velocity; the reported covariance is a consider analysis that counts the fix's slow
+(azimuth, height) errors. The model, the gates and the resets: docs/estimation.md, "Position filter".
 """
 
 from __future__ import annotations

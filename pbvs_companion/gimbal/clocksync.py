@@ -1,11 +1,8 @@
 """Map the gimbal MCU's 32-bit microsecond clock onto the host monotonic nanosecond clock.
 
-Pure: the caller passes every arrival time in. The model is ``host_ns = c + (1 + d) * mcu_ns``
-with offset ``c`` and drift ``d``. A frame arrives at ``sample + latency`` with latency >= 0 and
-jittered, so the *lower envelope* of ``arrival - mcu`` is the clock: each bin of MCU time keeps
-its minimum-latency point, and a least-squares line through the last bins' minima gives offset
-and drift. A single late frame (USB scheduling, a loaded host) therefore never moves the
-estimate, and a sample is never mapped later than it arrived.
+Pure: the caller passes every arrival time in. ``host_ns = c + (1 + d) * mcu_ns`` is fitted to
+the lower envelope of ``arrival - mcu``, so a late frame never moves it and a sample is never
+mapped later than it arrived (docs/gimbal-protocol.md, section 8).
 """
 
 from __future__ import annotations

@@ -1,8 +1,7 @@
 """Pure dynamics of a rate-commanded 3-axis gimbal: a rate limit and a first-order lag per axis.
 
-Shared by the gimbal emulator, the simulator and the servo tests, so that every part of the
-project sees the same plant. Axis order everywhere is (yaw, pitch, roll), joint conventions as in
-:mod:`pbvs_companion.model.rotation`.
+The one plant the emulator, the simulator and the servo tests share; axes (yaw, pitch, roll),
+joint conventions as in docs/conventions.md.
 """
 
 from __future__ import annotations

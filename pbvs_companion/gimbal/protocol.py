@@ -2,15 +2,8 @@
 
 Bytes in, typed events out: :meth:`Decoder.feed` never raises on input bytes and never keeps more
 than :data:`MAX_FRAME_LEN` bytes between calls; :func:`encode` turns a message into one frame.
-Telemetry decodes into wire-level dataclasses stamped with the MCU clock (``t_mcu_us``, 32-bit,
-wrapping); the transport maps them onto host time. Commands are the shared
-:mod:`pbvs_companion.messages` types plus :class:`SetMode`. No asyncio, no serial.
-
-Frame (little-endian)::
-
-    A5 5A | len u8 | version u8 | msg_id u8 | seq u8 | payload[len] | crc16 u16
-
-The CRC is CRC-16/CCITT-FALSE (poly 0x1021, init 0xFFFF) over ``len .. payload``.
+Telemetry is stamped with the MCU clock (``t_mcu_us``, 32-bit, wrapping); the transport maps it
+onto host time. No asyncio, no serial.
 """
 
 from __future__ import annotations

@@ -1,6 +1,6 @@
-"""The built-in simulator: scenarios, vehicle truth, noise, GNSS, the report and its plot.
+"""The simulator: everything that stands in for hardware or flight (docs/simulator.md).
 
-The modules here are pure and deterministic by seed: they never read a clock and never do I/O
-except :func:`pbvs_companion.sim.scenario.load_scenario` (reads a TOML file) and
-:func:`pbvs_companion.sim.plot.plot_run` (writes a PNG).
+Scenarios, vehicle truth, noise, GNSS, the gimbal emulator and its sensors, the autopilot test
+peer, the renderer and the rendered camera, the virtual clock and the test fixtures. Flight code
+never imports this package (docs/architecture.md).
 """
