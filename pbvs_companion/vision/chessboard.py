@@ -36,6 +36,8 @@ _SB_SQUARE_PX = 12.0  # SB works on the ROI reduced to about this many pixels pe
 class ChessboardDetector(BoardLocator):
     """Finds a chessboard of ``pattern`` inner corners (OpenCV's patternSize, e.g. (8, 6))."""
 
+    fixed_cost_ms = _COST_FIXED_MS
+
     def __init__(
         self,
         pattern: tuple[int, int] = (8, 6),
@@ -55,10 +57,7 @@ class ChessboardDetector(BoardLocator):
         )
         self.name = "chessboard" if refine == "subpix" else "chessboard_sb"
         self.refine = refine
-
-    def cost_ms(self, width_px: int, height_px: int) -> float:
-        sb = _COST_SB_MS if self.refine == "sb" else 0.0
-        return self.cpu_factor * (_COST_FIXED_MS + self.locate_cost_ms(width_px, height_px) + sb)
+        self.refine_cost_ms = _COST_SB_MS if refine == "sb" else 0.0
 
     def detect(self, gray: Gray, roi: Roi | None, t_ns: int) -> list[Detection]:
         located = self.locate(gray, roi)

@@ -8,8 +8,6 @@ from pbvs_companion.messages import Detection
 from pbvs_companion.vision.detector import Gray, Roi
 from pbvs_companion.vision.lattice import BoardLocator, board_points, order_image_corners, outer_corners
 
-_COST_FIXED_MS = 0.3  # beside the lattice search's cost (tools/vision_bench.py, p99 with margin)
-
 
 class ContourDetector(BoardLocator):
     """Finds a chessboard of ``pattern`` inner corners (OpenCV's patternSize) by its dark squares.
@@ -19,9 +17,7 @@ class ContourDetector(BoardLocator):
     """
 
     name = "contour"
-
-    def cost_ms(self, width_px: int, height_px: int) -> float:
-        return self.cpu_factor * (_COST_FIXED_MS + self.locate_cost_ms(width_px, height_px))
+    fixed_cost_ms = 0.3  # beside the lattice search's (tools/vision_bench.py, p99 with margin)
 
     def detect(self, gray: Gray, roi: Roi | None, t_ns: int) -> list[Detection]:
         located = self.locate(gray, roi)

@@ -335,8 +335,11 @@ class BoardLocator:
 
     ``pattern`` counts inner corners (OpenCV's patternSize). A whole frame (acquisition) is reduced
     to ``max_work_px``, a tracking ROI to ``max_roi_work_px``; a small whole frame is searched once
-    more enlarged 2x on a miss (``max_upscale_work_px``).
+    more enlarged 2x on a miss (``max_upscale_work_px``). A detector's own costs beside the search:
+    ``fixed_cost_ms`` per call and ``refine_cost_ms`` for its corner refinement.
     """
+
+    fixed_cost_ms = 0.0
 
     def __init__(
         self,
@@ -353,20 +356,26 @@ class BoardLocator:
         self.max_roi_work_px = int(max_roi_work_px)
         self.max_upscale_work_px = int(max_upscale_work_px)
         self.cpu_factor = float(cpu_factor)
+        self.refine_cost_ms = 0.0
+
+    def cost_ms(self, width_px: int, height_px: int) -> float:
+        """The worst case (p99) of a call on a region this size, on this machine."""
+        search_ms, resize_ms = self._search_cost_ms(width_px, height_px)
+        return self.cpu_factor * (self.fixed_cost_ms + search_ms + resize_ms + self.refine_cost_ms)
 
     def _cap(self, whole_frame: bool) -> int:
         # The whole frame is an acquisition (reduced scale); a smaller region is a tracking ROI.
         return self.max_work_px if whole_frame else self.max_roi_work_px
 
-    def locate_cost_ms(self, width_px: int, height_px: int) -> float:
-        """The lattice search's worst case on a region this size, before ``cpu_factor``."""
+    def _search_cost_ms(self, width_px: int, height_px: int) -> tuple[float, float]:
+        """The lattice search's worst case on a region this size and its reduction's, before ``cpu_factor``."""
         area = width_px * height_px
         cap = self._cap(area >= 1_500_000)
         work = min(area, cap)
         resize = _COST_MS_PER_MPX_RESIZE * area / 1e6 if area > cap else 0.0
         if may_enlarge(area >= 1_500_000, work, self.max_upscale_work_px):
             resize += _COST_MS_PER_MPX * 4 * work / 1e6  # the enlarged retry on a miss
-        return _COST_MS_PER_MPX * work / 1e6 + resize
+        return _COST_MS_PER_MPX * work / 1e6, resize
 
     def locate(self, gray: Gray, roi: Roi | None) -> tuple[BoardFit, WorkImage] | None:
         """The board in ``roi`` (the whole frame if None) and the work image its fit is in, or None."""
