@@ -55,13 +55,11 @@ class _SkippingSelector(selectors.DefaultSelector):
                 # clock held (its completion is readable here and ends the wait): the world
                 # running late is the simulator's cost, not the daemon's.
                 self._clock.advance_s(room_s)
-                self._clock.skipped_waits += 1
                 start_real = time.monotonic_ns()
                 events = super().select(skip_s - room_s)
                 self._clock.hold_ns(time.monotonic_ns() - start_real)
                 return events
         self._clock.advance_s(skip_s)
-        self._clock.skipped_waits += 1
         return []
 
 
@@ -80,8 +78,6 @@ class VirtualClock:
         self.executor_jobs = 0
         # Instants by which jobs done elsewhere (the render process) must be finished.
         self.deadlines_ns: list[int] = []
-        self.skipped_waits = 0
-        self.frozen_ns = 0
         self.pty_bytes_in_flight = False
         self._frozen_at: int | None = None
         self._freeze_depth = 0
@@ -109,13 +105,11 @@ class VirtualClock:
             if self._freeze_depth == 0:
                 spent = time.monotonic_ns() - start_real
                 self.offset_ns -= spent
-                self.frozen_ns += spent
                 self._frozen_at = None
 
     def hold_ns(self, spent_real_ns: int) -> None:
         """Take back ``spent_real_ns`` of wall time that passed while the world was being waited for."""
         self.offset_ns -= spent_real_ns
-        self.frozen_ns += spent_real_ns
 
     def advance_s(self, seconds: float) -> None:
         if seconds > 0.0:

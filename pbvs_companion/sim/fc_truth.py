@@ -111,7 +111,6 @@ class FcTruthSource:
         self._alt_t: dict[str, list[int]] = {"simstate": [], "sim_state": [], "global_position_int": []}
         self._alt: dict[str, list[list[float]]] = {k: [] for k in self._alt_t}
         self._last_simstate_ns: int | None = None
-        self._last_sim_state_ns: int | None = None
         self.counts = {"SIMSTATE": 0, "SIM_STATE": 0, "GLOBAL_POSITION_INT": 0}
         self.rejected = 0
 
@@ -135,7 +134,6 @@ class FcTruthSource:
             )
         if mtype == "SIM_STATE":
             self.counts["SIM_STATE"] += 1
-            self._last_sim_state_ns = t_ns
             lat = msg.lat_int * 1e-7 if getattr(msg, "lat_int", 0) else float(msg.lat)
             lon = msg.lon_int * 1e-7 if getattr(msg, "lon_int", 0) else float(msg.lon)
             if math.isfinite(msg.alt):
@@ -335,7 +333,6 @@ class FcTruthFeed:
         self.source = source
         self.link = link
         self.rate_hz = rate_hz
-        self.requests_sent = 0
         self._task: asyncio.Task[None] | None = None
         self._tapped = False
         self._remove: Callable[[], None] | None = None
@@ -396,8 +393,7 @@ class FcTruthFeed:
             0.0,
             0.0,
         )
-        if self.link.send(msg):
-            self.requests_sent += 1
+        self.link.send(msg)
 
     async def _run(self) -> None:
         warned = False
