@@ -113,7 +113,9 @@ class AttitudeConfig(Section):
     external_accel_timeout_s: float = Field(
         default=0.5, gt=0.0, le=10.0, description="hold a set_external_acceleration value at most this long"
     )
-    joints_fc_max_disagreement_deg: float = Field(default=3.0, gt=0.0, le=90.0)
+    joints_fc_max_disagreement_deg: float = Field(
+        default=3.0, gt=0.0, le=90.0, description="joints_fc only: refused at start-up until that mode is built"
+    )
 
     @model_validator(mode="after")
     def _soft_iron_invertible(self) -> AttitudeConfig:

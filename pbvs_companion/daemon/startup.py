@@ -141,12 +141,23 @@ def make_tracker(config: PbvsConfig) -> Any:
 
 def check_attitude_mode(config: PbvsConfig) -> None:
     """Refuse an attitude mode the daemon has not built, rather than run another one in its place."""
-    if config.estimation.attitude.mode == "joints_fc":
-        # The gimbal-joints attitude needs the joint angles of a gimbal backend that reports them
-        # (the gimbals issue); until then the daemon would silently run the AHRS.
-        raise ConfigError(
-            [("estimation.attitude.mode", '"joints_fc" is not built yet: use "ahrs" (the default) or "paper"')]
+    # The gimbal-joints attitude needs the joint angles of a gimbal backend that reports them
+    # (the gimbals issue); until then the daemon would silently run the AHRS, and its key act on nothing.
+    attitude = config.estimation.attitude
+    problems = []
+    if attitude.mode == "joints_fc":
+        problems.append(
+            ("estimation.attitude.mode", '"joints_fc" is not built yet: use "ahrs" (the default) or "paper"')
         )
+    if "joints_fc_max_disagreement_deg" in attitude.model_fields_set:
+        problems.append(
+            (
+                "estimation.attitude.joints_fc_max_disagreement_deg",
+                'only the attitude mode "joints_fc" reads it, and that is not built yet',
+            )
+        )
+    if problems:
+        raise ConfigError(problems)
 
 
 def prepare(config: PbvsConfig, config_text: str = "") -> Startup:

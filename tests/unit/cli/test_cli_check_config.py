@@ -109,3 +109,14 @@ def test_run_refuses_an_attitude_mode_not_built_before_it_starts(tmp_path):
     assert proc.stderr.splitlines() == [
         'estimation.attitude.mode: "joints_fc" is not built yet: use "ahrs" (the default) or "paper"'
     ]
+
+
+def test_the_key_of_an_attitude_mode_not_built_is_refused(tmp_path, capsys):
+    # Only joints_fc reads it: set with any other mode it would act on nothing.
+    path = tmp_path / "joints.toml"
+    path.write_text(JOINTS_FC.replace('mode = "joints_fc"', "joints_fc_max_disagreement_deg = 2.0"))
+    assert main(["check-config", str(path)]) == 2
+    assert capsys.readouterr().err.splitlines() == [
+        'estimation.attitude.joints_fc_max_disagreement_deg: only the attitude mode "joints_fc" reads it, '
+        "and that is not built yet"
+    ]
