@@ -1,16 +1,16 @@
 """The TOML config: loaded once at start-up into frozen, range-checked pydantic models.
 
-Every section lives in its own module so that each stage owns its keys. ``load_config`` is the
-only entry point; it either returns a valid :class:`PbvsConfig` or raises
-:class:`~pbvs_companion.errors.ConfigError` listing *every* problem as ``key.path: reason``.
-The daemon never writes its config.
+One module per section, so that each stage owns its keys. :func:`load_config` returns a valid
+:class:`PbvsConfig` or raises :class:`~pbvs_companion.errors.ConfigError` listing every problem
+as ``key.path: reason``; the daemon never writes its config (config/pbvs.toml documents each key).
 """
 
 from __future__ import annotations
 
 import tomllib
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any, Literal, TypeVar
 
 from pydantic import ValidationError
 
@@ -27,6 +27,7 @@ from pbvs_companion.errors import ConfigError
 from pbvs_companion.files import MAX_CONFIG_BYTES, FileError, read_text_bounded
 
 CONFIG_VERSION = 1
+_Doc = TypeVar("_Doc", bound=Section)
 
 
 class PbvsConfig(Section):
@@ -75,16 +76,23 @@ def cross_section_problems(config: PbvsConfig) -> list[tuple[str, str]]:
     return problems
 
 
-def parse_config(data: dict[str, Any]) -> PbvsConfig:
-    """Validate an already-parsed TOML document: every key, then the sections against each other."""
+def validate_document(
+    model: type[_Doc], data: dict[str, Any], cross_checks: Callable[[_Doc], list[tuple[str, str]]]
+) -> _Doc:
+    """``data`` as ``model``: every key, then ``cross_checks``; ConfigError with every problem of the first that fails."""
     try:
-        config = PbvsConfig.model_validate(data)
+        document = model.model_validate(data)
     except ValidationError as exc:
         raise ConfigError(validation_problems(exc)) from None
-    problems = cross_section_problems(config)
+    problems = cross_checks(document)
     if problems:
         raise ConfigError(problems)
-    return config
+    return document
+
+
+def parse_config(data: dict[str, Any]) -> PbvsConfig:
+    """Validate an already-parsed TOML document: every key, then the sections against each other."""
+    return validate_document(PbvsConfig, data, cross_section_problems)
 
 
 def read_toml_text(path: str | Path) -> tuple[dict[str, Any], str]:
@@ -118,5 +126,6 @@ __all__ = [
     "parse_config",
     "read_toml",
     "read_toml_text",
+    "validate_document",
     "validation_problems",
 ]

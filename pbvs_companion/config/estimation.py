@@ -1,4 +1,4 @@
-"""Attitude, height and position estimation (owned by the Estimation/control issue)."""
+"""Attitude, height and position estimation (docs/estimation.md)."""
 
 from __future__ import annotations
 
@@ -20,7 +20,10 @@ _SOFT_IRON_MAX_CONDITION = 10.0
 
 
 class AttitudeConfig(Section):
-    """Camera attitude: ``paper`` (Eq. 8-10, at rest only), ``ahrs`` (imufusion) or ``joints_fc``.
+    """Camera attitude: ``paper`` (Eq. 8-10, at rest only) or ``ahrs`` (imufusion).
+
+    ``joints_fc`` is reserved for the gimbal-joints attitude and refused at start-up until it is
+    built (:func:`pbvs_companion.daemon.startup.check_attitude_mode`).
 
     The magnetometer is calibrated as ``m = mag_soft_iron @ (m_raw - mag_hard_iron_ut)``.
     """
@@ -110,7 +113,9 @@ class AttitudeConfig(Section):
     external_accel_timeout_s: float = Field(
         default=0.5, gt=0.0, le=10.0, description="hold a set_external_acceleration value at most this long"
     )
-    joints_fc_max_disagreement_deg: float = Field(default=3.0, gt=0.0, le=90.0)
+    joints_fc_max_disagreement_deg: float = Field(
+        default=3.0, gt=0.0, le=90.0, description="joints_fc only: refused at start-up until that mode is built"
+    )
 
     @model_validator(mode="after")
     def _soft_iron_invertible(self) -> AttitudeConfig:

@@ -1,11 +1,8 @@
 """What the daemon builds from its config before it starts: ``run`` and ``check-config`` share it.
 
-:func:`prepare` loads every file the config names and builds every object that can refuse it:
-the camera intrinsics (the calibration file), the magnetic declination (the World Magnetic Model
-on the configured date, or today), the MAVLink signing key and the landmark tracker (the ArUco
-dictionary and the surveyed ids in it). :class:`~pbvs_companion.daemon.app.Daemon` is built from
-its result, and ``check-config`` runs it too, so a config that passes the check cannot be
-refused when the service starts. Every problem is reported at once as ``key.path: reason``.
+:func:`prepare` loads every file the config names and builds every object that can refuse it, so
+a config that passes ``check-config`` is not refused when the service starts; every problem is
+reported at once as ``key.path: reason`` (docs/architecture.md).
 """
 
 from __future__ import annotations
@@ -142,6 +139,27 @@ def make_tracker(config: PbvsConfig) -> Any:
     return tracker
 
 
+def check_attitude_mode(config: PbvsConfig) -> None:
+    """Refuse an attitude mode the daemon has not built, rather than run another one in its place."""
+    # The gimbal-joints attitude needs the joint angles of a gimbal backend that reports them
+    # (the gimbals issue); until then the daemon would silently run the AHRS, and its key act on nothing.
+    attitude = config.estimation.attitude
+    problems = []
+    if attitude.mode == "joints_fc":
+        problems.append(
+            ("estimation.attitude.mode", '"joints_fc" is not built yet: use "ahrs" (the default) or "paper"')
+        )
+    if "joints_fc_max_disagreement_deg" in attitude.model_fields_set:
+        problems.append(
+            (
+                "estimation.attitude.joints_fc_max_disagreement_deg",
+                'only the attitude mode "joints_fc" reads it, and that is not built yet',
+            )
+        )
+    if problems:
+        raise ConfigError(problems)
+
+
 def prepare(config: PbvsConfig, config_text: str = "") -> Startup:
     """Build everything the daemon needs from ``config``; ConfigError with every problem otherwise."""
     problems: list[tuple[str, str]] = []
@@ -153,6 +171,7 @@ def prepare(config: PbvsConfig, config_text: str = "") -> Startup:
             problems.extend(exc.problems)
             return None
 
+    step(check_attitude_mode)
     intrinsics = step(intrinsics_from_config)
     declination = step(site_declination_rad)
     key = step(signing_key)
@@ -172,6 +191,7 @@ def load_startup(path: str | Path) -> Startup:
 
 __all__ = [
     "Startup",
+    "check_attitude_mode",
     "intrinsics_from_config",
     "load_startup",
     "make_tracker",

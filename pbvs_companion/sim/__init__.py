@@ -1,5 +1,6 @@
-"""Everything that stands in for hardware or flight: scenarios, vehicle truth, noise, GNSS, the
-gimbal emulator and its sensors, the autopilot test peer, the renderer, test fixtures, the runner.
+"""The simulator: everything that stands in for hardware or flight (docs/simulator.md).
 
-Flight code never imports this package (tests/unit/test_architecture.py); see docs/simulator.md.
+Scenarios, vehicle truth, noise, GNSS, the gimbal emulator and its sensors, the autopilot test
+peer, the renderer and the rendered camera, the virtual clock and the test fixtures. Flight code
+never imports this package (docs/architecture.md).
 """

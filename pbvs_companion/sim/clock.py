@@ -1,15 +1,8 @@
 """A virtual-time asyncio event loop: real I/O, simulated time that skips idle waits.
 
-The simulator runs the real daemon, the gimbal emulator (over a real pty) and the autopilot test
-peer (over loopback UDP) in one process. Time on this loop is the wall clock plus an offset.
-Whenever the loop has nothing to do but wait for its next timer, it does not wait: it advances
-the offset to the timer's due time. Whenever it has work (callbacks, readable fds, or a job in an
-executor thread such as a frame render or a detection) time runs at the wall rate, so compute
-latency stays honest. With ``realtime=True`` it never skips: a plain loop paced by the wall clock.
-
-Bytes written to a pty or a loopback socket are readable on the other end at once on Linux, but
-that is the kernel's business, not a promise; before skipping, the selector therefore waits
-``grace_s`` of real time for in-flight I/O.
+Time is the wall clock plus an offset; when the loop has nothing to do but wait for a timer, the
+offset jumps to it, and while it has work time runs at the wall rate, so compute latency stays
+honest. ``realtime=True`` never skips (docs/simulator.md, "Orchestration", Time).
 """
 
 from __future__ import annotations
@@ -62,13 +55,11 @@ class _SkippingSelector(selectors.DefaultSelector):
                 # clock held (its completion is readable here and ends the wait): the world
                 # running late is the simulator's cost, not the daemon's.
                 self._clock.advance_s(room_s)
-                self._clock.skipped_waits += 1
                 start_real = time.monotonic_ns()
                 events = super().select(skip_s - room_s)
                 self._clock.hold_ns(time.monotonic_ns() - start_real)
                 return events
         self._clock.advance_s(skip_s)
-        self._clock.skipped_waits += 1
         return []
 
 
@@ -87,8 +78,6 @@ class VirtualClock:
         self.executor_jobs = 0
         # Instants by which jobs done elsewhere (the render process) must be finished.
         self.deadlines_ns: list[int] = []
-        self.skipped_waits = 0
-        self.frozen_ns = 0
         self.pty_bytes_in_flight = False
         self._frozen_at: int | None = None
         self._freeze_depth = 0
@@ -116,21 +105,15 @@ class VirtualClock:
             if self._freeze_depth == 0:
                 spent = time.monotonic_ns() - start_real
                 self.offset_ns -= spent
-                self.frozen_ns += spent
                 self._frozen_at = None
 
     def hold_ns(self, spent_real_ns: int) -> None:
         """Take back ``spent_real_ns`` of wall time that passed while the world was being waited for."""
         self.offset_ns -= spent_real_ns
-        self.frozen_ns += spent_real_ns
 
     def advance_s(self, seconds: float) -> None:
         if seconds > 0.0:
             self.offset_ns += int(seconds * 1e9)
-
-    @property
-    def skipped_s(self) -> float:
-        return self.offset_ns * 1e-9
 
 
 class VirtualTimeEventLoop(asyncio.SelectorEventLoop):

@@ -1,28 +1,9 @@
 """The vehicle truth taken from a flight controller's simulator state (``sim --truth-from-fc``).
 
-With ArduPilot SITL (or the autopilot test peer) the aircraft is flown by the FC's own physics,
-and the world must render the camera, move the gimbal emulator's body and score the fixes from
-*that* vehicle, not from the scenario's route. :class:`FcTruthSource` is a drop-in for
-:class:`~pbvs_companion.sim.vehicle.VehicleTruth` (``state``, ``sample``, ``geodetic``) built from:
-
-* **SIMSTATE (#164)**, ArduPilot's SITL truth: lat/lng degE7, roll/pitch/yaw rad, body rates
-  rad/s and the body-frame specific force (what an accelerometer reads; (0, 0, -g) at rest);
-* **SIM_STATE (#108)**, the alternative (ArduPilot and some PX4 setups): the same, with lat/lon
-  and an altitude. It is used for the pose only while no SIMSTATE has arrived for 1 s;
-* the altitude, which SIMSTATE lacks: its ``alt`` field if a dialect has one, else SIM_STATE's
-  ``alt`` (fresh within 1 s), else GLOBAL_POSITION_INT's (the EKF's, MSL).
-
-Every sample is stamped with the host monotonic time of its *arrival* (the FC's clock is not
-mapped). Reads interpolate linearly between samples, extrapolate linearly for at most 0.1 s past
-the newest one (the IMU reads "now", a sample is a few ms old) and hold beyond. Before the first
-sample the vehicle stands level on the ground at the scenario's start point. The vehicle is never
-lower than its camera's lever arm plus 0.1 m above landmark 0's plane (``min_height_m``): on the
-ground an FC reports its altitude within centimetres of home, and the airframe's legs hold the
-camera above the ground, which the renderer needs.
-
-The parts: :class:`FcTruthSource` is pure (messages and times in, states out);
-:class:`FcTruthFeed` taps an :class:`~pbvs_companion.fc.link.FcLink` for the messages and asks
-the FC for the streams with MAV_CMD_SET_MESSAGE_INTERVAL, re-asking while they are quiet.
+:class:`FcTruthSource` is a drop-in for :class:`~pbvs_companion.sim.vehicle.VehicleTruth` built
+from SIMSTATE / SIM_STATE (pure: messages and times in, states out); :class:`FcTruthFeed` taps an
+FC link for them and asks for the streams. Which message gives what, and how samples are read:
+docs/simulator.md, "Truth from the flight controller".
 """
 
 from __future__ import annotations
@@ -44,10 +25,10 @@ from pbvs_companion.errors import InputError
 from pbvs_companion.fc.codec import mavlink2
 from pbvs_companion.fc.link import LinkState
 from pbvs_companion.model.atmosphere import GRAVITY_M_S2
-from pbvs_companion.model.geodesy import local_ne_m, offset_ne_to_geodetic
+from pbvs_companion.model.geodesy import local_ne_m
 from pbvs_companion.model.rotation import body_to_ned
 from pbvs_companion.sim.scenario import Scenario
-from pbvs_companion.sim.vehicle import VehicleSamples, VehicleState
+from pbvs_companion.sim.vehicle import VehicleSamples, VehicleState, lat_lon_arrays, lat_lon_at
 
 _LOGGER = logging.getLogger(__name__)
 _NS = 1_000_000_000
@@ -130,7 +111,6 @@ class FcTruthSource:
         self._alt_t: dict[str, list[int]] = {"simstate": [], "sim_state": [], "global_position_int": []}
         self._alt: dict[str, list[list[float]]] = {k: [] for k in self._alt_t}
         self._last_simstate_ns: int | None = None
-        self._last_sim_state_ns: int | None = None
         self.counts = {"SIMSTATE": 0, "SIM_STATE": 0, "GLOBAL_POSITION_INT": 0}
         self.rejected = 0
 
@@ -154,7 +134,6 @@ class FcTruthSource:
             )
         if mtype == "SIM_STATE":
             self.counts["SIM_STATE"] += 1
-            self._last_sim_state_ns = t_ns
             lat = msg.lat_int * 1e-7 if getattr(msg, "lat_int", 0) else float(msg.lat)
             lon = msg.lon_int * 1e-7 if getattr(msg, "lon_int", 0) else float(msg.lon)
             if math.isfinite(msg.alt):
@@ -268,10 +247,7 @@ class FcTruthSource:
         R_nb = body_to_ned(roll, pitch, yaw)
         # Kinematic acceleration from the specific force: a = R f + g (NED, g down).
         accel = R_nb @ np.asarray(row[_FORCE]) + np.array([0.0, 0.0, GRAVITY_M_S2])
-        if geodetic:
-            lat, lon = offset_ne_to_geodetic(self._ref[0], self._ref[1], north, east)
-        else:
-            lat = lon = math.nan
+        lat, lon = lat_lon_at(self._ref, north, east) if geodetic else (math.nan, math.nan)
         return VehicleState(
             t_s=float(t_s),
             position_ned_m=(north, east, down),
@@ -310,12 +286,7 @@ class FcTruthSource:
 
     def geodetic(self, north_m: ArrayLike, east_m: ArrayLike) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """Latitude and longitude (deg) of north/east offsets from landmark 0, arrays of one shape."""
-        n = np.atleast_1d(np.asarray(north_m, dtype=float))
-        e = np.atleast_1d(np.asarray(east_m, dtype=float))
-        out = np.array([offset_ne_to_geodetic(self._ref[0], self._ref[1], a, b) for a, b in zip(n, e, strict=True)])
-        if out.size == 0:
-            return np.empty(0), np.empty(0)
-        return out[:, 0], out[:, 1]
+        return lat_lon_arrays(self._ref, north_m, east_m)
 
     def stats(self) -> FcTruthStats:
         times = self._pose_t
@@ -362,7 +333,6 @@ class FcTruthFeed:
         self.source = source
         self.link = link
         self.rate_hz = rate_hz
-        self.requests_sent = 0
         self._task: asyncio.Task[None] | None = None
         self._tapped = False
         self._remove: Callable[[], None] | None = None
@@ -423,8 +393,7 @@ class FcTruthFeed:
             0.0,
             0.0,
         )
-        if self.link.send(msg):
-            self.requests_sent += 1
+        self.link.send(msg)
 
     async def _run(self) -> None:
         warned = False

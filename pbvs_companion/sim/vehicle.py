@@ -1,30 +1,8 @@
 """The simulated multirotor's truth: route, gusts, body shake and attitude, precomputed on a grid.
 
-Built once from a scenario (pure and deterministic by seed), then read at any time by
-:meth:`VehicleTruth.state` (one time) or :meth:`VehicleTruth.sample` (an array of times), with
-linear interpolation on a ``truth_rate_hz`` grid.
-
-How the truth is made:
-
-* **Route**: a start hover, then straight legs flown rest-to-rest with a trapezoidal speed
-  profile (``max_speed_m_s``, ``max_accel_m_s2``), a hover at each waypoint, then an optional
-  orbit, then holding the last point. The whole route is smoothed by a unit-area Hann window
-  (``smoothing_s``): a convex average, so speed and acceleration stay within their limits, while
-  the acceleration becomes continuous (a real airframe cannot tilt in zero time).
-* **Gusts**: band-limited acceleration ``g(t)`` pushing the vehicle, rejected by a position loop
-  ``e'' + 2 zeta w e' + w^2 e = g`` (natural frequency ``position_loop_hz``). The deviation
-  ``e(t)`` is the steady-state response, exact for the sum of sinusoids, and is added to the route.
-* **Attitude**: thrust tilts the body as a multirotor's must: body z is along ``g - (a - gust)``
-  (the vehicle leans into the wind and into its acceleration), yaw per the route's yaw mode
-  (rate-limited, smoothed), then the body shake is added to roll, pitch and yaw.
-* **Body rates** come from the Euler-angle rates by the ZYX kinematics of
-  :func:`pbvs_companion.model.rotation.body_to_ned`.
-
-Positions are NED metres relative to landmark 0 (down negative above it).
-
-The grid ends ``2 s`` past ``duration_s``; later times read a hover there: the last pose held,
-with zero velocity, kinematic acceleration and body rates (a held pose with live rates would be
-a rotation the gyro reports and the pose never makes).
+Built once from a scenario (pure, deterministic by seed), then read at any time by
+:meth:`VehicleTruth.state` or :meth:`VehicleTruth.sample`. How the route, the gusts and the
+attitude are made, and what is read past the grid's end: docs/simulator.md, "The vehicle truth".
 """
 
 from __future__ import annotations
@@ -96,6 +74,23 @@ class BodyTruth(Protocol):
     """What the gimbal emulator, the renderer and the test peer read the vehicle through."""
 
     def state(self, t_s: float) -> VehicleState: ...
+
+
+def lat_lon_at(ref: tuple[float, float, float], north_m: float, east_m: float) -> tuple[float, float]:
+    """Latitude and longitude (degrees) of a local north/east offset from ``ref`` (lat, lon, alt)."""
+    return offset_ne_to_geodetic(ref[0], ref[1], north_m, east_m)
+
+
+def lat_lon_arrays(
+    ref: tuple[float, float, float], north_m: ArrayLike, east_m: ArrayLike
+) -> tuple[FloatArray, FloatArray]:
+    """:func:`lat_lon_at` of north/east offsets given as arrays of one shape."""
+    n = np.atleast_1d(np.asarray(north_m, dtype=float))
+    e = np.atleast_1d(np.asarray(east_m, dtype=float))
+    out = np.array([offset_ne_to_geodetic(ref[0], ref[1], a, b) for a, b in zip(n, e, strict=True)])
+    if out.size == 0:
+        return np.empty(0), np.empty(0)
+    return out[:, 0], out[:, 1]
 
 
 def trapezoid_duration_s(distance_m: float, max_speed_m_s: float, max_accel_m_s2: float) -> float:
@@ -389,10 +384,7 @@ class VehicleTruth:
             v = (self._grid[i] * (1.0 - w) + self._grid[i + 1] * w).tolist()
         north, east, down = v[0], v[1], v[2]
         roll, pitch, yaw = v[9], v[10], v[11]
-        if geodetic:
-            lat, lon = offset_ne_to_geodetic(self._ref[0], self._ref[1], north, east)
-        else:
-            lat = lon = math.nan
+        lat, lon = lat_lon_at(self._ref, north, east) if geodetic else (math.nan, math.nan)
         return VehicleState(
             t_s=float(t_s),
             position_ned_m=(north, east, down),
@@ -426,12 +418,7 @@ class VehicleTruth:
 
     def geodetic(self, north_m: ArrayLike, east_m: ArrayLike) -> tuple[FloatArray, FloatArray]:
         """Latitude and longitude (deg) of north/east offsets from landmark 0, arrays of one shape."""
-        n = np.atleast_1d(np.asarray(north_m, dtype=float))
-        e = np.atleast_1d(np.asarray(east_m, dtype=float))
-        out = np.array([offset_ne_to_geodetic(self._ref[0], self._ref[1], a, b) for a, b in zip(n, e, strict=True)])
-        if out.size == 0:
-            return np.empty(0), np.empty(0)
-        return out[:, 0], out[:, 1]
+        return lat_lon_arrays(self._ref, north_m, east_m)
 
 
 __all__ = [
