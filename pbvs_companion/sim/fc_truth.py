@@ -9,8 +9,13 @@ and the world must render the camera, move the gimbal emulator's body and score 
   rad/s and the body-frame specific force (what an accelerometer reads; (0, 0, -g) at rest);
 * **SIM_STATE (#108)**, the alternative (ArduPilot and some PX4 setups): the same, with lat/lon
   and an altitude. It is used for the pose only while no SIMSTATE has arrived for 1 s;
+* **HIL_STATE_QUATERNION (#115)**, PX4's SITL truth (SIH streams it from its ``*_groundtruth``
+  topics): the attitude quaternion, body rates, lat/lon degE7, ``alt`` mm MSL and the NED
+  velocity cm/s. PX4 fills its ``xacc..zacc`` with the NED acceleration in whole m/s² (not the
+  body mG the message defines), so the specific force is derived from the velocity over the
+  FC's own ``time_usec`` instead. Used for the pose while no SIMSTATE has arrived for 1 s;
 * the altitude, which SIMSTATE lacks: its ``alt`` field if a dialect has one, else SIM_STATE's
-  ``alt`` (fresh within 1 s), else GLOBAL_POSITION_INT's (the EKF's, MSL).
+  or HIL_STATE_QUATERNION's ``alt`` (fresh within 1 s), else GLOBAL_POSITION_INT's (the EKF's, MSL).
 
 Every sample is stamped with the host monotonic time of its *arrival* (the FC's clock is not
 mapped). Reads interpolate linearly between samples, extrapolate linearly for at most 0.1 s past
@@ -41,6 +46,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from pbvs_companion import clock
 from pbvs_companion.errors import InputError
+from pbvs_companion.estimation import quaternion
 from pbvs_companion.fc.codec import mavlink2
 from pbvs_companion.fc.link import LinkState
 from pbvs_companion.model.atmosphere import GRAVITY_M_S2
@@ -60,6 +66,10 @@ REQUEST_PERIOD_S = 2.0
 POLL_S = 0.2
 SIMSTATE_ID = mavlink2.MAVLINK_MSG_ID_SIMSTATE
 SIM_STATE_ID = mavlink2.MAVLINK_MSG_ID_SIM_STATE
+HIL_STATE_QUATERNION_ID = mavlink2.MAVLINK_MSG_ID_HIL_STATE_QUATERNION
+# HIL_STATE_QUATERNION's specific force: the velocity difference over at least this span of FC time
+# (one 25 Hz step of cm/s velocity would give ~0.25 m/s² of quantisation noise).
+ACCEL_SPAN_US = 100_000
 
 # Columns of a pose row: north, east (m from landmark 0), roll, pitch, yaw (unwrapped), p, q, r,
 # specific force x, y, z (body).
@@ -77,6 +87,7 @@ class FcTruthStats:
     last_t_s: float | None
     rate_hz: float | None
     altitude_source: str
+    hil_state_quaternion: int = 0
 
 
 def _lerp_series(t: list[int], rows: list[list[float]], t_ns: int) -> list[float] | None:
@@ -112,7 +123,7 @@ def _slope(t: list[int], rows: list[list[float]], t_ns: int, cols: tuple[int, ..
 
 
 class FcTruthSource:
-    """The vehicle truth from SIMSTATE/SIM_STATE (see the module docstring); ``t0_ns`` is t_s = 0."""
+    """The vehicle truth from SIMSTATE/SIM_STATE/HIL_STATE_QUATERNION (see the module docstring); ``t0_ns`` is t_s = 0."""
 
     def __init__(self, scenario: Scenario, t0_ns: int = 0) -> None:
         self.scenario = scenario
@@ -127,11 +138,18 @@ class FcTruthSource:
         self.min_height_m = float(np.linalg.norm(scenario.camera.lever_arm_body_m)) + GROUND_CLEARANCE_M
         self._pose_t: list[int] = []
         self._pose: list[list[float]] = []
-        self._alt_t: dict[str, list[int]] = {"simstate": [], "sim_state": [], "global_position_int": []}
+        self._alt_t: dict[str, list[int]] = {
+            "simstate": [],
+            "sim_state": [],
+            "hil_state_quaternion": [],
+            "global_position_int": [],
+        }
         self._alt: dict[str, list[list[float]]] = {k: [] for k in self._alt_t}
         self._last_simstate_ns: int | None = None
         self._last_sim_state_ns: int | None = None
-        self.counts = {"SIMSTATE": 0, "SIM_STATE": 0, "GLOBAL_POSITION_INT": 0}
+        # HIL_STATE_QUATERNION's recent (FC time_usec, NED velocity m/s), for its specific force
+        self._hil_velocity: list[tuple[int, tuple[float, float, float]]] = []
+        self.counts = {"SIMSTATE": 0, "SIM_STATE": 0, "HIL_STATE_QUATERNION": 0, "GLOBAL_POSITION_INT": 0}
         self.rejected = 0
 
     # --- input ----------------------------------------------------------------------------------
@@ -169,12 +187,50 @@ class FcTruthSource:
                 (msg.xgyro, msg.ygyro, msg.zgyro),
                 (msg.xacc, msg.yacc, msg.zacc),
             )
+        if mtype == "HIL_STATE_QUATERNION":
+            return self._observe_hil_state(msg, t_ns)
         if mtype == "GLOBAL_POSITION_INT":
             if msg.lat == 0 and msg.lon == 0:
                 return False
             self.counts["GLOBAL_POSITION_INT"] += 1
             self._add_alt("global_position_int", t_ns, msg.alt / 1000.0)
         return False
+
+    def _observe_hil_state(self, msg: Any, t_ns: int) -> bool:
+        """PX4's HIL_STATE_QUATERNION: the pose unless SIMSTATE is present, and an altitude."""
+        self.counts["HIL_STATE_QUATERNION"] += 1
+        q = [float(v) for v in msg.attitude_quaternion]
+        vel = (msg.vx / 100.0, msg.vy / 100.0, msg.vz / 100.0)
+        if not all(math.isfinite(v) for v in q) or math.fsum(v * v for v in q) < 0.5:
+            self.rejected += 1
+            return False
+        R_nb = quaternion.to_matrix(quaternion.normalize(np.asarray(q)))
+        euler = (
+            math.atan2(R_nb[2, 1], R_nb[2, 2]),
+            math.asin(max(-1.0, min(1.0, -R_nb[2, 0]))),
+            math.atan2(R_nb[1, 0], R_nb[0, 0]),
+        )
+        force = R_nb.T @ (np.asarray(self._hil_accel_ned(int(msg.time_usec), vel)) - [0.0, 0.0, GRAVITY_M_S2])
+        if msg.lat or msg.lon:
+            self._add_alt("hil_state_quaternion", t_ns, msg.alt / 1000.0)
+        if self._last_simstate_ns is not None and t_ns - self._last_simstate_ns < SOURCE_FRESH_NS:
+            return True
+        rates = (msg.rollspeed, msg.pitchspeed, msg.yawspeed)
+        return self._add_pose(t_ns, msg.lat * 1e-7, msg.lon * 1e-7, euler, rates, tuple(map(float, force)))
+
+    def _hil_accel_ned(self, time_us: int, vel: tuple[float, float, float]) -> tuple[float, float, float]:
+        """NED acceleration (m/s²): the velocity change since the newest sample >= ACCEL_SPAN_US older."""
+        history = self._hil_velocity
+        if history and time_us <= history[-1][0]:
+            history.clear()  # the FC restarted (or reordered): start over, no acceleration from it
+        history.append((time_us, vel))
+        while len(history) > 2 and time_us - history[1][0] >= ACCEL_SPAN_US:
+            history.pop(0)
+        t_old, v_old = history[0]
+        if time_us - t_old < ACCEL_SPAN_US:
+            return (0.0, 0.0, 0.0)
+        dt_s = (time_us - t_old) * 1e-6
+        return tuple((a - b) / dt_s for a, b in zip(vel, v_old, strict=True))  # type: ignore[return-value]
 
     def _add_alt(self, source: str, t_ns: int, alt_m: float) -> None:
         times = self._alt_t[source]
@@ -227,7 +283,7 @@ class FcTruthSource:
         """Which altitude series is used at ``t_ns`` (the newest sample time if None)."""
         if t_ns is None:
             t_ns = self._pose_t[-1] if self._pose_t else 0
-        for source in ("simstate", "sim_state"):
+        for source in ("simstate", "sim_state", "hil_state_quaternion"):
             times = self._alt_t[source]
             if times and times[0] - SOURCE_FRESH_NS <= t_ns <= times[-1] + SOURCE_FRESH_NS:
                 return source
@@ -330,6 +386,7 @@ class FcTruthSource:
             last_t_s=last,
             rate_hz=rate,
             altitude_source=self.altitude_source(),
+            hil_state_quaternion=self.counts["HIL_STATE_QUATERNION"],
         )
 
     def report(self) -> dict[str, Any]:
@@ -342,6 +399,7 @@ class FcTruthSource:
             "median_height_m": float(np.median(heights)) if heights else None,
             "simstate": s.simstate,
             "sim_state": s.sim_state,
+            "hil_state_quaternion": s.hil_state_quaternion,
             "rejected": self.rejected,
             "first_sample_s": s.first_t_s,
             "last_sample_s": s.last_t_s,
@@ -354,7 +412,7 @@ class FcTruthFeed:
     """Feeds an :class:`FcTruthSource` from the daemon's FC link and keeps the streams requested.
 
     It observes every message the link decodes (from the autopilot the link locked onto) and
-    asks for SIMSTATE and SIM_STATE at ``rate_hz``, again every 2 s while the pose stream is quiet
+    asks for SIMSTATE, SIM_STATE and HIL_STATE_QUATERNION at ``rate_hz``, again every 2 s while the pose stream is quiet
     (an FC may drop a request sent before it was ready).
     """
 
@@ -404,8 +462,8 @@ class FcTruthFeed:
         while not self.source.has_samples:
             if clock.monotonic_ns() > deadline_ns:
                 raise InputError(
-                    f"--truth-from-fc: no SIMSTATE or SIM_STATE from {endpoint} within {timeout_s:.0f} s "
-                    "(it needs a simulated FC such as ArduPilot SITL)"
+                    f"--truth-from-fc: no SIMSTATE, SIM_STATE or HIL_STATE_QUATERNION from {endpoint} within {timeout_s:.0f} s "
+                    "(it needs a simulated FC: ArduPilot SITL, PX4 SIH)"
                 )
             await asyncio.sleep(0.05)
 
@@ -436,11 +494,13 @@ class FcTruthFeed:
             quiet = not src._pose_t or now - src._pose_t[-1] > SOURCE_FRESH_NS
             due = last_request_ns is None or now - last_request_ns >= REQUEST_PERIOD_S * _NS
             if quiet and due and self.link.target_system and self.link.state == LinkState.CONNECTED:
-                self._request(SIMSTATE_ID)
-                self._request(SIM_STATE_ID)
+                for msg_id in (SIMSTATE_ID, SIM_STATE_ID, HIL_STATE_QUATERNION_ID):
+                    self._request(msg_id)
                 last_request_ns = now
             if not warned and not src._pose_t and now - started_ns > 10 * _NS:
-                _LOGGER.warning("--truth-from-fc: no SIMSTATE or SIM_STATE from the FC yet (is it a simulator?)")
+                _LOGGER.warning(
+                    "--truth-from-fc: no SIMSTATE, SIM_STATE or HIL_STATE_QUATERNION from the FC yet (is it a simulator?)"
+                )
                 warned = True
             await asyncio.sleep(POLL_S)
 

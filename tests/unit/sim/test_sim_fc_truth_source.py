@@ -1,4 +1,4 @@
-"""FcTruthSource: SIMSTATE/SIM_STATE in, interpolated vehicle truth out (pure; no sockets)."""
+"""FcTruthSource: SIMSTATE/SIM_STATE/HIL_STATE_QUATERNION in, interpolated vehicle truth out (pure; no sockets)."""
 
 from __future__ import annotations
 
@@ -9,7 +9,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from pbvs_companion.fc.codec import mavlink2
+from pbvs_companion.estimation import quaternion
+from pbvs_companion.fc.codec import MavCodec, mavlink2
 from pbvs_companion.model.atmosphere import GRAVITY_M_S2
 from pbvs_companion.model.geodesy import offset_ne_to_geodetic
 from pbvs_companion.model.rotation import body_to_ned
@@ -34,6 +35,16 @@ def _sim_state(north_m, east_m, alt_m, yaw=0.0, vel=(0.0, 0.0, 0.0)):
     return mavlink2.MAVLink_sim_state_message(
         1.0, 0.0, 0.0, 0.0, 0.0, 0.0, yaw, 0.0, 0.0, -GRAVITY_M_S2, 0.0, 0.0, 0.0,
         lat, lon, alt_m, 0.0, 0.0, *vel, round(lat * 1e7), round(lon * 1e7),
+    )  # fmt: skip
+
+
+def _hil_state(t_us, north_m, east_m, alt_m, euler=(0.0, 0.0, 0.0), vel=(0.0, 0.0, 0.0), rates=(0.0, 0.0, 0.0)):
+    """PX4's HIL_STATE_QUATERNION as SIH fills it; xacc..zacc carry PX4's whole-m/s² NED values (ignored)."""
+    lat, lon = offset_ne_to_geodetic(REF.lat_deg, REF.lon_deg, north_m, east_m)
+    q = quaternion.from_matrix(body_to_ned(*euler))
+    return mavlink2.MAVLink_hil_state_quaternion_message(
+        t_us, [float(v) for v in q], *rates, round(lat * 1e7), round(lon * 1e7), round(alt_m * 1000),
+        *(round(v * 100) for v in vel), 0, 0, 99, -99, 99,
     )  # fmt: skip
 
 
@@ -96,7 +107,7 @@ def test_sim_state_gives_the_altitude_and_is_the_pose_only_without_simstate():
     src.observe(_simstate(8.0, 0.0), T0 + 2 * NS)
     src.observe(_sim_state(99.0, 0.0, REF.alt_m + 6.0), T0 + 2 * NS + NS // 10)
     assert src.state(2.1).position_ned_m[0] == pytest.approx(8.0, abs=0.6)
-    assert src.counts == {"SIMSTATE": 1, "SIM_STATE": 3, "GLOBAL_POSITION_INT": 1}
+    assert src.counts == {"SIMSTATE": 1, "SIM_STATE": 3, "HIL_STATE_QUATERNION": 0, "GLOBAL_POSITION_INT": 1}
 
 
 def test_garbage_and_positionless_samples_are_counted_and_dropped():
@@ -137,3 +148,68 @@ def test_sample_matches_state():
     for i, ti in enumerate(t):
         assert samples.position_ned_m[i] == pytest.approx(src.state(float(ti)).position_ned_m)
     assert samples.R_nb.shape == (3, 3, 3)
+
+
+def test_px4_sih_hil_state_quaternion_as_recorded_gives_a_level_vehicle_at_rest():
+    """A message recorded from PX4 main's SIH at rest (its quaternion is -1: the same rotation as +1)."""
+    raw = mavlink2.MAVLink_hil_state_quaternion_message(
+        3276000, [-1.0, 0.0, 6.402842700481415e-09, 2.7939677238464355e-09], 0.0, 0.0, 0.0,
+        473977432, 85455942, 489399, 0, 0, 0, 0, 0, 0, 0, 0,
+    )  # fmt: skip
+    sender, receiver = MavCodec(1, 1), MavCodec(255, 190)
+    (msg,) = receiver.feed(sender.encode(raw))
+    src = FcTruthSource(SCENARIO, T0)
+    assert src.observe(msg, T0)
+    s = src.state(0.0)
+    assert (s.roll_rad, s.pitch_rad, s.yaw_rad) == pytest.approx((0.0, 0.0, 0.0), abs=1e-7)
+    assert s.alt_m == pytest.approx(489.399)
+    assert s.accel_ned_m_s2 == pytest.approx((0.0, 0.0, 0.0), abs=1e-9)
+    assert src.altitude_source() == "hil_state_quaternion"
+    assert src.counts["HIL_STATE_QUATERNION"] == 1
+    assert src.report()["hil_state_quaternion"] == 1
+
+
+@settings(max_examples=30, deadline=None)
+@given(
+    euler=st.tuples(st.floats(-0.5, 0.5), st.floats(-0.5, 0.5), st.floats(-3.1, 3.1)),
+    accel=st.tuples(st.floats(-3, 3), st.floats(-3, 3), st.floats(-2, 2)),
+)
+def test_px4_hil_state_quaternion_pose_attitude_and_acceleration(euler, accel):
+    """Attitude back from the quaternion; the acceleration from the velocity over FC time, not xacc."""
+    src = FcTruthSource(SCENARIO, T0)
+    a = np.asarray(accel)
+    for k in range(20):  # 25 Hz for 0.8 s, from rest at (-6, 3) 5 m up
+        t_s = k * 0.04
+        ne = np.array([-6.0, 3.0]) + 0.5 * a[:2] * t_s**2
+        assert src.observe(
+            _hil_state(10_000_000 + k * 40_000, ne[0], ne[1], REF.alt_m + 5.0 - 0.5 * a[2] * t_s**2, euler, a * t_s),
+            T0 + k * NS // 25,
+        )
+    s = src.state(0.7)
+    assert (s.roll_rad, s.pitch_rad) == pytest.approx(euler[:2], abs=1e-6)
+    assert math.remainder(s.yaw_rad - euler[2], 2 * math.pi) == pytest.approx(0.0, abs=1e-6)
+    assert s.accel_ned_m_s2 == pytest.approx(accel, abs=0.15)  # cm/s velocity over 0.1-0.14 s
+    assert s.position_ned_m[0] == pytest.approx(-6.0 + 0.5 * a[0] * 0.49, abs=0.02)
+    assert s.height_m == pytest.approx(5.0 - 0.5 * a[2] * 0.49, abs=0.02)
+
+
+def test_simstate_is_the_pose_while_present_and_hil_state_quaternion_only_without_it():
+    src = FcTruthSource(SCENARIO, T0)
+    assert src.observe(_hil_state(1_000_000, 2.0, 0.0, REF.alt_m + 4.0), T0)
+    assert src.observe(_hil_state(2_000_000, 2.0, 0.0, REF.alt_m + 4.0), T0 + NS)
+    assert src.state(0.5).position_ned_m[0] == pytest.approx(2.0, abs=0.01)
+    src.observe(_simstate(8.0, 0.0), T0 + 2 * NS)
+    src.observe(_hil_state(3_000_000, 99.0, 0.0, REF.alt_m + 4.0), T0 + 2 * NS + NS // 10)
+    assert src.state(2.1).position_ned_m[0] == pytest.approx(8.0, abs=0.6)  # SIMSTATE, extrapolated; not 99
+    assert src.state(2.1).height_m == pytest.approx(4.0, abs=0.01)  # its altitude is still used
+
+
+def test_hil_state_quaternion_without_a_valid_quaternion_is_counted_and_dropped():
+    src = FcTruthSource(SCENARIO, T0)
+    bad = _hil_state(1_000_000, 1.0, 1.0, REF.alt_m)
+    bad.attitude_quaternion = [0.0, 0.0, 0.0, 0.0]
+    assert not src.observe(bad, T0)
+    bad.attitude_quaternion = [math.nan, 0.0, 0.0, 1.0]
+    assert not src.observe(bad, T0)
+    assert src.rejected == 2
+    assert not src.has_samples
