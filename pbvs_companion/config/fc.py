@@ -90,7 +90,13 @@ class OutputConfig(Section):
         description="ArduPilot: feed the FC's own GNSS to the PBVS input (GPS2 / VPE) until PBVS has a usable fix, "
         "so that the arming checks pass on the ground; never while GNSS is judged bad",
     )
-    sensor_id: int = Field(default=0, ge=0, le=255, description="GLOBAL_POSITION_SENSOR id")
+    # PX4 main: EKF2_AGP0_ID 0 disables the slot, so 0 would be sent and silently never fused.
+    sensor_id: int = Field(
+        default=1,
+        ge=1,
+        le=255,
+        description="GLOBAL_POSITION_SENSOR id: EKF2_AGP0_ID (px4-global_position_sensor.params)",
+    )
     gps_input: GpsInputConfig = GpsInputConfig()
     handover: HandoverConfig = HandoverConfig()
 

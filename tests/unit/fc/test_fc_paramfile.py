@@ -6,8 +6,8 @@ from pathlib import Path
 
 import pytest
 
-from pbvs_companion.config.fc import FcConfig
-from pbvs_companion.errors import InputError
+from pbvs_companion.config.fc import FcConfig, OutputConfig
+from pbvs_companion.errors import ConfigError, InputError
 from pbvs_companion.fc.paramfile import (
     SHIPPED_FILES,
     ParamSpec,
@@ -132,3 +132,12 @@ def test_check_names_each_disagreement_with_the_expected_value():
     assert format_check(checks[0], "gps_input") == "differs  VISO_TYPE = 1, expected 0 for gps_input"
     assert "this firmware has no such parameter" in format_check(checks[4], "gps_input")
     assert "yours to set" in format_check(checks[2], "gps_input")
+
+
+def test_the_default_sensor_id_is_the_slot_the_shipped_px4_file_configures():
+    """A user who loads px4-global_position_sensor.params and keeps the defaults gets a fused AGP slot."""
+    agp_id = {s.name: s.value for s in shipped_params("px4", "global_position_sensor")}["EKF2_AGP0_ID"]
+    assert agp_id != 0  # PX4 main: ID 0 disables the slot
+    assert OutputConfig(mode="global_position_sensor").sensor_id == agp_id
+    with pytest.raises((ConfigError, ValueError)):
+        OutputConfig(mode="global_position_sensor", sensor_id=0)
