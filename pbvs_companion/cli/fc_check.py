@@ -83,11 +83,20 @@ def _fc_config(args: argparse.Namespace):  # -> FcConfig
     return fc
 
 
-def _expected(args: argparse.Namespace, autopilot: str, mode: str) -> tuple[list, str]:
+def _expected(args: argparse.Namespace, autopilot: str, fc) -> tuple[list, str]:
+    """The lines to check; PX4's AGP slot ID must be the daemon's ``fc.output.sensor_id``."""
+    import dataclasses
+
     from pbvs_companion.fc.paramfile import load_param_file, shipped_param_path
 
+    mode = fc.output.mode
     path = args.params if args.params is not None else shipped_param_path(autopilot, mode)
-    return load_param_file(path), str(path)
+    specs = load_param_file(path)
+    if autopilot == "px4" and mode == "global_position_sensor":
+        specs = [
+            dataclasses.replace(s, value=float(fc.output.sensor_id)) if s.name == "EKF2_AGP0_ID" else s for s in specs
+        ]
+    return specs, str(path)
 
 
 def _report(checks: list, mode: str) -> int:
@@ -116,13 +125,13 @@ def run(args: argparse.Namespace) -> int:
     if args.print_params:
         if args.autopilot is None:
             raise InputError("--print-params needs --autopilot")
-        _, path = _expected(args, args.autopilot, mode)
+        _, path = _expected(args, args.autopilot, fc)
         sys.stdout.write(Path(path).read_text(encoding="utf-8"))
         return 0
     if args.saved is not None:
         if args.autopilot is None:
             raise InputError("--saved needs --autopilot (a saved file does not say which autopilot wrote it)")
-        specs, path = _expected(args, args.autopilot, mode)
+        specs, path = _expected(args, args.autopilot, fc)
         saved = {s.name: s.value for s in load_param_file(args.saved)}
         print(f"pbvs-companion fc-check: {args.saved} ({args.autopilot}), fc.output.mode {mode}, against {path}")
         return _report(check_params(specs, saved), mode)
@@ -147,7 +156,7 @@ async def _check_live(args: argparse.Namespace, fc) -> int:
         return 1
     if found.autopilot not in ("ardupilot", "px4"):
         raise InputError(f"the autopilot on {fc.endpoint} is neither ArduPilot nor PX4: no parameter file for it")
-    specs, path = _expected(args, found.autopilot, mode)
+    specs, path = _expected(args, found.autopilot, fc)
     print(
         f"pbvs-companion fc-check: {found.autopilot} (system {found.system}) on {fc.endpoint}, "
         f"fc.output.mode {mode}, against {path}"

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import asyncio
 import sys
+from pathlib import Path
 
 import pytest
 
@@ -12,6 +13,7 @@ from pbvs_companion.fc.paramfile import shipped_params
 from pbvs_companion.fc.testpeer import AutopilotPeer
 
 pytestmark = pytest.mark.integration
+REPO = Path(__file__).resolve().parents[3]
 
 
 async def _fc_check(*args: str) -> tuple[int, str, str]:
@@ -97,3 +99,19 @@ async def test_no_fc_and_bad_input_exit_codes(tmp_path):
     code, _, err = await _fc_check("--saved", str(saved), "--mode", "gps_input")
     assert code == 2
     assert "--saved needs --autopilot" in err
+
+
+async def test_px4_agp_slot_id_must_be_the_daemons_sensor_id(tmp_path):
+    """EKF2_AGP0_ID is checked against fc.output.sensor_id: a mismatch would never be fused."""
+    saved = tmp_path / "px4.params"
+    lines = [f"1\t1\t{s.name}\t{s.value:g}\t6" for s in shipped_params("px4", "global_position_sensor")]
+    saved.write_text("\n".join(lines) + "\n")
+    args = ("--saved", str(saved), "--autopilot", "px4", "--mode", "global_position_sensor")
+    code, out, _ = await _fc_check(*args)
+    assert code == 0, out  # the shipped file with the default sensor_id (1)
+    config = tmp_path / "pbvs.toml"  # the shipped config with another slot ID
+    shipped = (REPO / "config/pbvs.toml").read_text()
+    config.write_text(shipped.replace("[fc.output]\n", "[fc.output]\nsensor_id = 2\n", 1))
+    code, out, _ = await _fc_check("--config", str(config), *args)
+    assert code == 1, out
+    assert "differs  EKF2_AGP0_ID = 1, expected 2 for global_position_sensor" in out
