@@ -271,6 +271,8 @@ async def _fly(args: argparse.Namespace, workdir: Path, result: dict) -> None:
         cmd = [sys.executable, "-m", "pbvs_companion", "sim", "--scenario", SCENARIO, "--realtime"]
         cmd += ["--fc-endpoint", ONBOARD_ENDPOINT, "--truth-from-fc", "--fc-output-mode", args.mode]
         cmd += ["--duration", f"{args.duration:g}", "--report", str(report_path), "--quiet"]
+        if args.record:
+            cmd += ["--record", str(workdir / "sim.rec")]
         result["command"] = " ".join(cmd[2:])
         with (workdir / "sim.log").open("w") as sim_log:
             sim = await asyncio.create_subprocess_exec(*cmd, stdout=sim_log, stderr=sim_log, cwd=REPO)
@@ -414,6 +416,7 @@ def main() -> int:
         "--duration", type=float, default=180.0, help="the sim's --duration (its report is read at its end)"
     )
     parser.add_argument("--keep", action="store_true")
+    parser.add_argument("--record", action="store_true", help="the daemon's recording too (workdir/sim.rec)")
     args = parser.parse_args()
     bring_up_loopback()
     workdir = Path(tempfile.mkdtemp(prefix=f"pbvs-e2e-px4-{args.mode}-"))
