@@ -40,8 +40,8 @@ def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
     parser.add_argument(
         "--truth-from-fc",
         action="store_true",
-        help="take the vehicle truth from the FC's SIMSTATE (SITL) instead of the scenario's route; "
-        "needs --fc-endpoint",
+        help="take the vehicle truth from the FC's simulator (ArduPilot SIMSTATE, PX4 SIH "
+        "HIL_STATE_QUATERNION) instead of the scenario's route; needs --fc-endpoint",
     )
     parser.add_argument("--realtime", action="store_true", help="pace the simulation to the wall clock")
     parser.add_argument(
