@@ -412,7 +412,8 @@ class FcTruthFeed:
     """Feeds an :class:`FcTruthSource` from the daemon's FC link and keeps the streams requested.
 
     It observes every message the link decodes (from the autopilot the link locked onto) and
-    asks for SIMSTATE, SIM_STATE and HIL_STATE_QUATERNION at ``rate_hz``, again every 2 s while the pose stream is quiet
+    asks for the autopilot's truth streams at ``rate_hz`` (ArduPilot: SIMSTATE and SIM_STATE;
+    PX4: HIL_STATE_QUATERNION; all three for another), again every 2 s while the pose stream is quiet
     (an FC may drop a request sent before it was ready).
     """
 
@@ -484,6 +485,15 @@ class FcTruthFeed:
         if self.link.send(msg):
             self.requests_sent += 1
 
+    def _stream_ids(self) -> tuple[int, ...]:
+        """The truth streams this autopilot has (ArduPilot answers a STATUSTEXT for an unknown one)."""
+        autopilot = getattr(getattr(self.link, "autopilot", None), "value", "unknown")
+        if autopilot == "px4":
+            return (HIL_STATE_QUATERNION_ID,)
+        if autopilot == "ardupilot":
+            return (SIMSTATE_ID, SIM_STATE_ID)
+        return (SIMSTATE_ID, SIM_STATE_ID, HIL_STATE_QUATERNION_ID)
+
     async def _run(self) -> None:
         warned = False
         started_ns = clock.monotonic_ns()
@@ -494,7 +504,7 @@ class FcTruthFeed:
             quiet = not src._pose_t or now - src._pose_t[-1] > SOURCE_FRESH_NS
             due = last_request_ns is None or now - last_request_ns >= REQUEST_PERIOD_S * _NS
             if quiet and due and self.link.target_system and self.link.state == LinkState.CONNECTED:
-                for msg_id in (SIMSTATE_ID, SIM_STATE_ID, HIL_STATE_QUATERNION_ID):
+                for msg_id in self._stream_ids():
                     self._request(msg_id)
                 last_request_ns = now
             if not warned and not src._pose_t and now - started_ns > 10 * _NS:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import types
 
 import numpy as np
 import pytest
@@ -11,10 +12,11 @@ from hypothesis import strategies as st
 
 from pbvs_companion.estimation import quaternion
 from pbvs_companion.fc.codec import MavCodec, mavlink2
+from pbvs_companion.fc.link import Autopilot
 from pbvs_companion.model.atmosphere import GRAVITY_M_S2
 from pbvs_companion.model.geodesy import offset_ne_to_geodetic
 from pbvs_companion.model.rotation import body_to_ned
-from pbvs_companion.sim.fc_truth import EXTRAPOLATE_MAX_S, FcTruthSource
+from pbvs_companion.sim.fc_truth import EXTRAPOLATE_MAX_S, FcTruthFeed, FcTruthSource
 from pbvs_companion.sim.scenario import load_scenario
 
 NS = 1_000_000_000
@@ -213,3 +215,24 @@ def test_hil_state_quaternion_without_a_valid_quaternion_is_counted_and_dropped(
     assert not src.observe(bad, T0)
     assert src.rejected == 2
     assert not src.has_samples
+
+
+@pytest.mark.parametrize(
+    ("autopilot", "expected"),
+    [
+        (Autopilot.PX4, {mavlink2.MAVLINK_MSG_ID_HIL_STATE_QUATERNION}),
+        (Autopilot.ARDUPILOT, {mavlink2.MAVLINK_MSG_ID_SIMSTATE, mavlink2.MAVLINK_MSG_ID_SIM_STATE}),
+        (
+            Autopilot.UNKNOWN,
+            {
+                mavlink2.MAVLINK_MSG_ID_SIMSTATE,
+                mavlink2.MAVLINK_MSG_ID_SIM_STATE,
+                mavlink2.MAVLINK_MSG_ID_HIL_STATE_QUATERNION,
+            },
+        ),
+    ],
+)
+def test_the_feed_asks_each_autopilot_for_its_own_truth_streams(autopilot, expected):
+    """ArduPilot answers a request for a stream it lacks with a STATUSTEXT the pilot sees."""
+    link = types.SimpleNamespace(autopilot=autopilot)
+    assert set(FcTruthFeed(FcTruthSource(SCENARIO, T0), link)._stream_ids()) == expected
