@@ -268,7 +268,8 @@ async def _fly(args: argparse.Namespace, workdir: Path, result: dict) -> None:
         tasks.append(asyncio.create_task(gcs.heartbeats(), name="px4-e2e-hb"))
         await wait_until(lambda: gcs.heard, 60, "PX4 HEARTBEAT")
         t0 = time.monotonic_ns()
-        cmd = [sys.executable, "-m", "pbvs_companion", "sim", "--scenario", SCENARIO, "--realtime"]
+        scenario = ["--config", args.scenario_file] if args.scenario_file else ["--scenario", SCENARIO]
+        cmd = [sys.executable, "-m", "pbvs_companion", "sim", *scenario, "--realtime"]
         cmd += ["--fc-endpoint", ONBOARD_ENDPOINT, "--truth-from-fc", "--fc-output-mode", args.mode]
         cmd += ["--duration", f"{args.duration:g}", "--report", str(report_path), "--quiet"]
         if args.record:
@@ -417,6 +418,9 @@ def main() -> int:
     )
     parser.add_argument("--keep", action="store_true")
     parser.add_argument("--record", action="store_true", help="the daemon's recording too (workdir/sim.rec)")
+    parser.add_argument(
+        "--scenario-file", help="a diagnostic variant of paper-field (same site and start): not the user's chain"
+    )
     args = parser.parse_args()
     bring_up_loopback()
     workdir = Path(tempfile.mkdtemp(prefix=f"pbvs-e2e-px4-{args.mode}-"))
