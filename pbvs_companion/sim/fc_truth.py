@@ -17,8 +17,10 @@ and the world must render the camera, move the gimbal emulator's body and score 
 * the altitude, which SIMSTATE lacks: its ``alt`` field if a dialect has one, else SIM_STATE's
   or HIL_STATE_QUATERNION's ``alt`` (fresh within 1 s), else GLOBAL_POSITION_INT's (the EKF's, MSL).
 
-Every sample is stamped with the host monotonic time of its *arrival* (the FC's clock is not
-mapped). Reads interpolate linearly between samples, extrapolate linearly for at most 0.1 s past
+SIMSTATE/SIM_STATE samples are stamped with the host monotonic time of their *arrival* (they
+carry no FC time); HIL_STATE_QUATERNION samples with their ``time_usec`` mapped to host time by
+the least arrival delay seen, as arrivals bunch up on a busy host. Rates and extrapolation pair
+samples at least 20 ms apart. Reads interpolate linearly between samples, extrapolate linearly for at most 0.1 s past
 the newest one (the IMU reads "now", a sample is a few ms old) and hold beyond. Before the first
 sample the vehicle stands level on the ground at the scenario's start point. The vehicle is never
 lower than its camera's lever arm plus 0.1 m above landmark 0's plane (``min_height_m``): on the
@@ -70,6 +72,8 @@ HIL_STATE_QUATERNION_ID = mavlink2.MAVLINK_MSG_ID_HIL_STATE_QUATERNION
 # HIL_STATE_QUATERNION's specific force: the velocity difference over at least this span of FC time
 # (one 25 Hz step of cm/s velocity would give ~0.25 m/s² of quantisation noise).
 ACCEL_SPAN_US = 100_000
+# Rates and extrapolation use sample pairs at least this far apart (see _base).
+MIN_SPAN_NS = 20_000_000
 
 # Columns of a pose row: north, east (m from landmark 0), roll, pitch, yaw (unwrapped), p, q, r,
 # specific force x, y, z (body).
@@ -90,6 +94,18 @@ class FcTruthStats:
     hil_state_quaternion: int = 0
 
 
+def _base(t: list[int], i: int) -> int:
+    """The sample to pair with ``i`` for a rate: the newest one at least MIN_SPAN_NS older (else 0).
+
+    Two samples that arrived nearly together (a burst after a stall) would otherwise give a rate
+    of centimetres over a millisecond, which the extrapolation turns into metres.
+    """
+    j = i - 1
+    while j > 0 and t[i] - t[j] < MIN_SPAN_NS:
+        j -= 1
+    return j
+
+
 def _lerp_series(t: list[int], rows: list[list[float]], t_ns: int) -> list[float] | None:
     """Row at ``t_ns``: linear between neighbours, linear extrapolation capped, held beyond."""
     n = len(t)
@@ -102,10 +118,12 @@ def _lerp_series(t: list[int], rows: list[list[float]], t_ns: int) -> list[float
         horizon = min(t_ns - t[-1], round(EXTRAPOLATE_MAX_S * _NS))
         i = n - 1
         t_query = t[-1] + horizon
+        j = _base(t, i)
     else:
         t_query = t_ns
-    t0, t1 = t[i - 1], t[i]
-    a, b = rows[i - 1], rows[i]
+        j = i - 1
+    t0, t1 = t[j], t[i]
+    a, b = rows[j], rows[i]
     w = (t_query - t0) / (t1 - t0) if t1 > t0 else 1.0
     return [x + (y - x) * w for x, y in zip(a, b, strict=True)]
 
@@ -116,10 +134,13 @@ def _slope(t: list[int], rows: list[list[float]], t_ns: int, cols: tuple[int, ..
     if n < 2:
         return tuple(0.0 for _ in cols)
     i = min(max(bisect.bisect_right(t, t_ns), 1), n - 1)
-    dt_s = (t[i] - t[i - 1]) / _NS
+    j = _base(t, i)
+    while i < n - 1 and t[i] - t[j] < MIN_SPAN_NS:  # at the start of the series: widen forward
+        i += 1
+    dt_s = (t[i] - t[j]) / _NS
     if dt_s <= 0.0:
         return tuple(0.0 for _ in cols)
-    return tuple((rows[i][c] - rows[i - 1][c]) / dt_s for c in cols)
+    return tuple((rows[i][c] - rows[j][c]) / dt_s for c in cols)
 
 
 class FcTruthSource:
@@ -149,6 +170,8 @@ class FcTruthSource:
         self._last_sim_state_ns: int | None = None
         # HIL_STATE_QUATERNION's recent (FC time_usec, NED velocity m/s), for its specific force
         self._hil_velocity: list[tuple[int, tuple[float, float, float]]] = []
+        self._hil_offset_ns: int | None = None  # host minus FC clock, the least seen (see _hil_time_ns)
+        self._hil_last_fc_ns: int | None = None
         self.counts = {"SIMSTATE": 0, "SIM_STATE": 0, "HIL_STATE_QUATERNION": 0, "GLOBAL_POSITION_INT": 0}
         self.rejected = 0
 
@@ -199,6 +222,7 @@ class FcTruthSource:
     def _observe_hil_state(self, msg: Any, t_ns: int) -> bool:
         """PX4's HIL_STATE_QUATERNION: the pose unless SIMSTATE is present, and an altitude."""
         self.counts["HIL_STATE_QUATERNION"] += 1
+        t_ns = self._hil_time_ns(int(msg.time_usec), t_ns)
         q = [float(v) for v in msg.attitude_quaternion]
         vel = (msg.vx / 100.0, msg.vy / 100.0, msg.vz / 100.0)
         if not all(math.isfinite(v) for v in q) or math.fsum(v * v for v in q) < 0.5:
@@ -217,6 +241,23 @@ class FcTruthSource:
             return True
         rates = (msg.rollspeed, msg.pitchspeed, msg.yawspeed)
         return self._add_pose(t_ns, msg.lat * 1e-7, msg.lon * 1e-7, euler, rates, tuple(map(float, force)))
+
+    def _hil_time_ns(self, time_us: int, arrival_ns: int) -> int:
+        """Host time of a HIL_STATE_QUATERNION sample: its FC ``time_usec`` plus the least delay seen.
+
+        Arrival times bunch up when the host is busy (samples 40 ms apart at the FC arrive 1 ms
+        apart); the FC's own clock keeps their spacing. A clock going back (an FC restart) starts over.
+        """
+        fc_ns = time_us * 1000
+        offset_ns = arrival_ns - fc_ns
+        last = self._hil_last_fc_ns
+        if self._hil_offset_ns is None or offset_ns < self._hil_offset_ns or (last is not None and fc_ns < last):
+            self._hil_offset_ns = offset_ns
+        self._hil_last_fc_ns = fc_ns
+        mapped = fc_ns + self._hil_offset_ns
+        if self._pose_t and mapped <= self._pose_t[-1] and (last is None or fc_ns > last):
+            mapped = self._pose_t[-1] + 1  # a smaller delay was just learnt: keep the series in order
+        return mapped
 
     def _hil_accel_ned(self, time_us: int, vel: tuple[float, float, float]) -> tuple[float, float, float]:
         """NED acceleration (m/s²): the velocity change since the newest sample >= ACCEL_SPAN_US older."""

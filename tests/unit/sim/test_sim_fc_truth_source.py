@@ -236,3 +236,34 @@ def test_the_feed_asks_each_autopilot_for_its_own_truth_streams(autopilot, expec
     """ArduPilot answers a request for a stream it lacks with a STATUSTEXT the pilot sees."""
     link = types.SimpleNamespace(autopilot=autopilot)
     assert set(FcTruthFeed(FcTruthSource(SCENARIO, T0), link)._stream_ids()) == expected
+
+
+def test_hil_state_quaternion_bursts_keep_the_fcs_spacing_and_do_not_jump():
+    """Samples 40 ms apart at the FC that arrive in bursts (a busy host) keep their FC spacing."""
+    src = FcTruthSource(SCENARIO, T0)
+    arrivals = []
+    for k in range(12):  # hovering, drifting 1 cm per sample east; every third arrives 1 ms after the one before
+        arrival = T0 + (k // 3) * 120_000_000 + (k % 3) * 1_000_000 + 80_000_000
+        arrivals.append(arrival)
+        assert src.observe(_hil_state(10_000_000 + k * 40_000, -6.0, 3.0 + 0.01 * k, REF.alt_m + 5.0), arrival)
+    gaps = np.diff(src._pose_t)
+    # the FC's spacing, not the arrivals', once the first burst has shown the least delay
+    assert np.allclose(gaps[2:], 40_000_000)
+    assert (gaps > 0).all()
+    assert src._pose_t[-1] <= arrivals[-1]
+    for t_s in np.linspace(0.0, 0.6, 61):  # on the drift everywhere, also extrapolated (capped)
+        east = src.state(float(t_s), geodetic=False).position_ned_m[1]
+        assert 2.99 <= east <= 3.11 + 0.25 * EXTRAPOLATE_MAX_S + 0.005, (t_s, east)
+        if t_s >= 0.2:  # past the first burst; the drift is 0.25 m/s
+            assert abs(src.state(float(t_s), geodetic=False).velocity_ned_m_s[1]) < 0.5
+
+
+def test_samples_arriving_together_give_no_huge_rate_or_extrapolation():
+    """SIMSTATE carries no FC time: two arriving 1 ms apart must not make a rate of metres a second."""
+    src = FcTruthSource(SCENARIO, T0)
+    src.observe(_simstate(-6.0, 3.00), T0)
+    src.observe(_simstate(-6.0, 3.02), T0 + 100_000_000)
+    src.observe(_simstate(-6.0, 3.04), T0 + 101_000_000)  # a burst
+    s = src.state(0.101 + EXTRAPOLATE_MAX_S, geodetic=False)
+    assert abs(s.velocity_ned_m_s[1]) < 1.0
+    assert s.position_ned_m[1] == pytest.approx(3.04, abs=0.05)
