@@ -22,6 +22,7 @@ from pbvs_companion import clock
 from pbvs_companion.errors import InputError, LinkError
 from pbvs_companion.fc.codec import MavCodec, mavlink2, signing_timestamp
 from pbvs_companion.fc.encoders import GeoOrigin, deg_e7, offset_position
+from pbvs_companion.reconnect import cancel_and_await
 
 log = logging.getLogger(__name__)
 
@@ -223,10 +224,7 @@ class AutopilotPeer:
 
     async def stop(self) -> None:
         task, self._task = self._task, None
-        if task is not None:
-            task.cancel()
-            with contextlib.suppress(asyncio.CancelledError):
-                await task
+        await cancel_and_await(task)
         if self._udp is not None:
             self._udp.close()
             self._udp = None

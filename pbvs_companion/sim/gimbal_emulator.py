@@ -40,6 +40,7 @@ from pbvs_companion.gimbal.protocol import (
 from pbvs_companion.messages import AngleCommand, RateCommand
 from pbvs_companion.model.atmosphere import altitude_pressure_pa
 from pbvs_companion.model.rotation import wrap_pi
+from pbvs_companion.reconnect import cancel_and_await
 from pbvs_companion.sim.gimbal_sensors import (
     BodyTruth,
     SensorErrors,
@@ -450,10 +451,7 @@ class GimbalEmulator:
         self._freeze = None
         self._stalled.clear()
         task, self._task = self._task, None
-        if task is not None:
-            task.cancel()
-            with contextlib.suppress(asyncio.CancelledError):
-                await task
+        await cancel_and_await(task)
         if self._master_fd is not None:
             asyncio.get_running_loop().remove_reader(self._master_fd)
             os.close(self._master_fd)
