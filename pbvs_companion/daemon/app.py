@@ -170,7 +170,8 @@ class Daemon:
         tune_allocator(self.config.daemon.malloc_mmap_threshold_bytes, self.config.daemon.malloc_arena_max)
         self._event("daemon", state="starting")
         await self.gimbal.start()
-        await self.fc.start()
+        if not self.fc.started:  # the simulator's truth feed starts it first
+            await self.fc.start()
         await self.frames.start()
         self._spawn("camera", self._camera_loop)
         self._spawn("servo", self._servo_loop)

@@ -277,6 +277,10 @@ class FcLink:
         await self._link.stop()
 
     @property
+    def started(self) -> bool:
+        return self._link.started
+
+    @property
     def state(self) -> LinkState:
         return self._link.state
 
