@@ -34,8 +34,6 @@ class LinkState(enum.Enum):
     UP = "up"  # the peer heard within the link timeout
     STALE = "stale"  # transport open, the peer silent for longer than the link timeout
     DOWN = "down"  # closed after a failure; waiting out the backoff
-    # MAVLink's word for UP: an alias (the same member), ``LinkState.CONNECTED is LinkState.UP``.
-    CONNECTED = "up"  # noqa: PIE796
 
 
 @dataclass(frozen=True, slots=True)

@@ -445,7 +445,7 @@ class FcLink:
             self._heartbeat()
             next_hb_ns = max(next_hb_ns + HEARTBEAT_PERIOD_NS, now)
         if (
-            self.state == LinkState.CONNECTED
+            self.state == LinkState.UP
             and self._last_rx_ns is not None
             and now - self._last_rx_ns > self.config.link_timeout_s * NS_PER_S
         ):
@@ -455,7 +455,7 @@ class FcLink:
                 self._transport.close()
                 self._transport = None
                 return next_hb_ns, next_stream_check_ns, next_shadow_log_ns
-        if self.state == LinkState.CONNECTED:
+        if self.state == LinkState.UP:
             self._retry_pending(now)
             if now >= next_stream_check_ns:
                 self._check_streams(now)
@@ -585,7 +585,7 @@ class FcLink:
         """udpin: may the sender of ``data`` become the peer? Only while the link has no live
         autopilot (none yet, or silent for ``link_timeout_s``), and only for a datagram that by
         itself holds a valid (with signing: signed) heartbeat from an autopilot of the locked system."""
-        if self.state == LinkState.CONNECTED:
+        if self.state == LinkState.UP:
             return False
         for msg in self.codec.isolated_messages(data):
             if msg.get_type() != "HEARTBEAT" or not _is_autopilot(msg):
@@ -605,12 +605,12 @@ class FcLink:
         if sysid != self.target_system:
             self._rx_ignored += 1
             return
-        if self.state == LinkState.CONNECTED and compid != self.target_component:
+        if self.state == LinkState.UP and compid != self.target_component:
             # Another component of the autopilot's system claiming to be it: the link stays on the
             # one it locked; a new one is taken only after the link was lost.
             self._rx_ignored += 1
             return
-        if compid != self.target_component or self.state != LinkState.CONNECTED:
+        if compid != self.target_component or self.state != LinkState.UP:
             self.inbound.reset()
         self.target_component = compid
         self.fc_armed = bool(msg.base_mode & mavlink2.MAV_MODE_FLAG_SAFETY_ARMED)
@@ -627,8 +627,8 @@ class FcLink:
         self._last_rx_ns = t_ns
         if self._last_hb_rx_ns is None:
             return
-        if self.state != LinkState.CONNECTED:
-            self.state = LinkState.CONNECTED
+        if self.state != LinkState.UP:
+            self.state = LinkState.UP
             self._connects += 1
             if self._connects > 1:
                 # The FC may have rebooted: its origin is gone and stream requests are forgotten.
@@ -728,7 +728,7 @@ class FcLink:
                 self._error_log.exception("FC output tick", exc, self._clock())
 
     def _output_tick(self) -> None:
-        if self.state == LinkState.CONNECTED:
+        if self.state == LinkState.UP:
             self.output.tick(self._clock())
 
     def ensure_origin(self, est: PositionEstimate) -> enc.GeoOrigin | None:

@@ -25,10 +25,10 @@ from pbvs_companion import clock
 from pbvs_companion.errors import InputError
 from pbvs_companion.estimation import quaternion
 from pbvs_companion.fc.codec import mavlink2
-from pbvs_companion.fc.link import LinkState
 from pbvs_companion.model.atmosphere import GRAVITY_M_S2
 from pbvs_companion.model.geodesy import local_ne_m
 from pbvs_companion.model.rotation import body_to_ned
+from pbvs_companion.reconnect import LinkState
 from pbvs_companion.sim.scenario import Scenario
 from pbvs_companion.sim.vehicle import VehicleSamples, VehicleState, lat_lon_arrays, lat_lon_at
 
@@ -508,7 +508,7 @@ class FcTruthFeed:
             src = self.source
             quiet = not src._pose_t or now - src._pose_t[-1] > SOURCE_FRESH_NS
             due = last_request_ns is None or now - last_request_ns >= REQUEST_PERIOD_S * _NS
-            if quiet and due and self.link.target_system and self.link.state == LinkState.CONNECTED:
+            if quiet and due and self.link.target_system and self.link.state == LinkState.UP:
                 for msg_id in self._stream_ids():
                     self._request(msg_id)
                 last_request_ns = now

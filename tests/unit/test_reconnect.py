@@ -175,7 +175,6 @@ async def test_a_stale_link_that_resumes_is_no_new_connect() -> None:
     logic.set_state(LinkState.UP)
     assert logic.connects == 2
     assert logic.health().up
-    assert LinkState.CONNECTED is LinkState.UP
 
 
 def test_transitions_are_logged_from_one_place_and_rate_limited(caplog: pytest.LogCaptureFixture) -> None:

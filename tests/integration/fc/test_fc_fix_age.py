@@ -6,9 +6,9 @@ import asyncio
 import time
 
 from fc_link_helpers import TRUTH, estimate, fast_config, wait_for
-from pbvs_companion.fc.testpeer import AutopilotPeer, GnssPoint, GnssProfile
 
 from pbvs_companion.fc import FcLink, LinkState
+from pbvs_companion.sim.fc_peer import AutopilotPeer, GnssPoint, GnssProfile
 
 GOOD = GnssProfile((GnssPoint(0.0, hdop=0.8, h_acc_m=0.6),))
 
@@ -23,7 +23,7 @@ async def test_fixes_older_than_max_fix_age_s_are_never_sent():
     link = FcLink(config, max_fix_age_s=0.1)
     try:
         await link.start()
-        await wait_for(lambda: link.state == LinkState.CONNECTED, what="link up")
+        await wait_for(lambda: link.state == LinkState.UP, what="link up")
         for _ in range(10):
             link.submit(estimate(time.monotonic_ns() - 150_000_000))
             await asyncio.sleep(0.05)

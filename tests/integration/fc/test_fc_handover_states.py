@@ -4,10 +4,10 @@ is in the health and announced by one STATUSTEXT (the switched ArduPilot cases: 
 from __future__ import annotations
 
 from fc_link_helpers import estimate, feeding, link_and_peer, wait_for
-from pbvs_companion.fc.testpeer import AutopilotPeer, GnssPoint, GnssProfile
 
 from pbvs_companion.fc import LinkState
 from pbvs_companion.fc.codec import mavlink2
+from pbvs_companion.sim.fc_peer import AutopilotPeer, GnssPoint, GnssProfile
 
 GOOD = GnssProfile((GnssPoint(0.0, hdop=0.8, h_acc_m=0.6),))
 
@@ -18,7 +18,7 @@ async def test_without_a_switch_engage_and_release_are_each_announced_once():
     )
     peer = AutopilotPeer("udp:127.0.0.1:0", "px4", GOOD)
     async with link_and_peer(peer, mode="vision_position") as link:
-        await wait_for(lambda: link.state == LinkState.CONNECTED and link.autopilot.value == "px4", what="link up")
+        await wait_for(lambda: link.state == LinkState.UP and link.autopilot.value == "px4", what="link up")
         assert link.switch_method() == "none"
         states = []
         async with feeding(link, estimate, 0.02):

@@ -34,7 +34,7 @@ async def test_statustext_flood_reaches_the_journal_capped_and_printable(caplog:
     peer = AutopilotPeer("udp:127.0.0.1:0", "ardupilot", GnssProfile())
     caplog.set_level(logging.INFO, logger="pbvs_companion.fc")
     async with link_and_peer(peer) as link:
-        await wait_for(lambda: link.state == LinkState.CONNECTED, what="link up")
+        await wait_for(lambda: link.state == LinkState.UP, what="link up")
         caplog.clear()
         # An escape sequence and a newline: a forged journal line if written raw.
         text = b"\x1b[2J\nCRITICAL fake \x07"
@@ -51,7 +51,7 @@ async def test_statustext_flood_reaches_the_journal_capped_and_printable(caplog:
 async def test_timesync_request_flood_is_answered_at_the_capped_rate() -> None:
     peer = AutopilotPeer("udp:127.0.0.1:0", "px4", GnssProfile())
     async with link_and_peer(peer) as link:
-        await wait_for(lambda: link.state == LinkState.CONNECTED, what="link up")
+        await wait_for(lambda: link.state == LinkState.UP, what="link up")
         await asyncio.sleep(0.1)
         peer.clear()
         elapsed_s = await _flood(peer, lambda i: mavlink2.MAVLink_timesync_message(0, 1_000_000 + i))

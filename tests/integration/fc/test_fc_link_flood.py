@@ -57,7 +57,7 @@ async def test_a_tcp_flood_of_valid_frames_keeps_the_loop_responsive():
     ticker = asyncio.create_task(imu_like())
     try:
         await link.start()
-        await wait_for(lambda: link.state == LinkState.CONNECTED, what="link up")
+        await wait_for(lambda: link.state == LinkState.UP, what="link up")
         lateness.clear()
         await asyncio.wait_for(flooded.wait(), 60.0)
         n = link.health().rx_messages

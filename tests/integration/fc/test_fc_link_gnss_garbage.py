@@ -28,7 +28,7 @@ async def test_an_impossible_fix_with_good_hdop_does_not_release_pbvs(lat_deg, a
         # fast_config: release_dwell_s 0.6, min_dwell_s 0.5; GPS_RAW_INT at 20 Hz.
         await asyncio.sleep(2.5)
         assert link.engaged, "an impossible fix counted as good GNSS and released PBVS"
-        assert link.state == LinkState.CONNECTED
+        assert link.state == LinkState.UP
         refused = dict(link.health().rx_refused)
         assert sum(n for reason, n in refused.items() if reason.startswith("GPS_RAW_INT.")) >= 20, refused
         assert link.gnss is None or link.gnss.hdop > 10.0  # the last report used is still the bad one

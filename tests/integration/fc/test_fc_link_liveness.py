@@ -95,24 +95,24 @@ async def test_stream_frames_keep_the_link_up_without_heartbeats():
     async with raw_link() as (link, peer):
         # Stream frames before any heartbeat do not bring the link up: nothing is identified.
         await _stream(peer, 0.5)
-        assert link.state != LinkState.CONNECTED
+        assert link.state != LinkState.UP
         peer.heartbeat()
-        await wait_for(lambda: link.state == LinkState.CONNECTED, what="link up on the heartbeat")
+        await wait_for(lambda: link.state == LinkState.UP, what="link up on the heartbeat")
         assert link.autopilot.value == "ardupilot"
         # Twice the link timeout of ATTITUDE only: still up, heartbeat old, frames fresh.
         await _stream(peer, 2.0 * LINK_TIMEOUT_S)
-        assert link.state == LinkState.CONNECTED
+        assert link.state == LinkState.UP
         health = link.health()
         assert health.heartbeat_age_s > LINK_TIMEOUT_S
         assert health.rx_age_s < 0.5
         # Then silence: down after the link timeout (loaded-machine margin on the upper side).
         silent_from = time.monotonic()
-        await wait_for(lambda: link.state != LinkState.CONNECTED, timeout_s=LINK_TIMEOUT_S + 2.0, what="link down")
+        await wait_for(lambda: link.state != LinkState.UP, timeout_s=LINK_TIMEOUT_S + 2.0, what="link down")
         assert time.monotonic() - silent_from >= LINK_TIMEOUT_S - 0.1
         # A valid frame from the identified autopilot brings it back (and re-requests streams).
         n_requests = peer.received.count("COMMAND_LONG")
         peer.attitude()
-        await wait_for(lambda: link.state == LinkState.CONNECTED, what="link back on a stream frame")
+        await wait_for(lambda: link.state == LinkState.UP, what="link back on a stream frame")
         assert link.health().connects == 2
         await wait_for(lambda: peer.received.count("COMMAND_LONG") >= n_requests + 7, what="streams re-requested")
 
@@ -125,11 +125,11 @@ async def test_stream_frames_keep_the_link_up_without_heartbeats():
 async def test_no_proof_of_life_from_another_system_component_or_an_unknown_id(sysid, compid, unknown):
     async with raw_link() as (link, peer):
         peer.heartbeat()
-        await wait_for(lambda: link.state == LinkState.CONNECTED, what="link up")
+        await wait_for(lambda: link.state == LinkState.UP, what="link up")
         ignored_before = link.health().rx_ignored
         silent_from = time.monotonic()
         await _stream(peer, LINK_TIMEOUT_S + 1.5, sysid=sysid, compid=compid, unknown=unknown)
-        assert link.state != LinkState.CONNECTED
+        assert link.state != LinkState.UP
         assert time.monotonic() - silent_from >= LINK_TIMEOUT_S
         if compid == 1:
             assert link.health().rx_ignored > ignored_before
@@ -149,7 +149,7 @@ async def test_on_message_sees_the_autopilot_only_and_survives_a_failing_observe
         link.on_message(broken)
         peer.attitude()  # before the lock: not the autopilot's yet
         peer.heartbeat()
-        await wait_for(lambda: link.state == LinkState.CONNECTED, what="link up")
+        await wait_for(lambda: link.state == LinkState.UP, what="link up")
         peer.attitude(sysid=7)
         peer.attitude()
         await wait_for(lambda: [s for s in seen if s[0] == "ATTITUDE"], what="ATTITUDE observed")
@@ -168,7 +168,7 @@ async def test_on_message_sees_the_autopilot_only_and_survives_a_failing_observe
 async def test_another_component_claiming_to_be_the_autopilot_does_not_take_the_link():
     async with raw_link() as (link, peer):
         peer.heartbeat()
-        await wait_for(lambda: link.state == LinkState.CONNECTED, what="link up")
+        await wait_for(lambda: link.state == LinkState.UP, what="link up")
         impostor = mavlink2.MAVLink_heartbeat_message(
             mavlink2.MAV_TYPE_QUADROTOR, mavlink2.MAV_AUTOPILOT_ARDUPILOTMEGA, 0, 0, 4, 3
         )
@@ -178,5 +178,5 @@ async def test_another_component_claiming_to_be_the_autopilot_does_not_take_the_
             peer.attitude()  # the autopilot's own stream, from component 1
             await asyncio.sleep(0.1)
         assert link.target_component == 1
-        assert link.state == LinkState.CONNECTED
+        assert link.state == LinkState.UP
         assert link.health().rx_ignored > 0

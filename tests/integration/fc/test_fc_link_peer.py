@@ -30,7 +30,7 @@ def _dist_to_truth_m(lat_e7: int, lon_e7: int) -> tuple[float, float]:
 async def test_heartbeat_fields_and_stream_requests(autopilot, expected):
     peer = AutopilotPeer("udp:127.0.0.1:0", autopilot, GOOD)
     async with link_and_peer(peer) as link:
-        await wait_for(lambda: link.state == LinkState.CONNECTED, what="link up")
+        await wait_for(lambda: link.state == LinkState.UP, what="link up")
         await wait_for(lambda: len(peer.commands(mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL)) >= 7, what="stream requests")
         assert link.autopilot.value == expected
         hb = peer.messages("HEARTBEAT")[0].msg
@@ -78,7 +78,7 @@ async def test_engage_release_hysteresis_without_flapping():
     )
     peer = AutopilotPeer("udp:127.0.0.1:0", "ardupilot", GOOD)
     async with link_and_peer(peer) as link:
-        await wait_for(lambda: link.state == LinkState.CONNECTED, what="link up")
+        await wait_for(lambda: link.state == LinkState.UP, what="link up")
         peer.set_profile(rng_profile)
         await wait_for(lambda: len(link.transitions) >= 2, timeout_s=10.0, what="engage + release")
         await asyncio.sleep(0.5)
@@ -158,7 +158,7 @@ async def test_stale_fixes_are_never_sent():
     peer = AutopilotPeer("udp:127.0.0.1:0", "ardupilot", GOOD)
     # No GNSS passthrough here: every GPS_INPUT is then a PBVS fix (the passthrough has its own tests).
     async with link_and_peer(peer, mode="gps_input", max_fix_age_ms=100.0, gnss_passthrough=False) as link:
-        await wait_for(lambda: link.state == LinkState.CONNECTED, what="link up")
+        await wait_for(lambda: link.state == LinkState.UP, what="link up")
         async with feeding(link, lambda t: estimate(t - 150_000_000)):  # always 150 ms old
             await asyncio.sleep(0.6)
         assert peer.messages("GPS_INPUT") == []
@@ -175,15 +175,15 @@ async def test_reconnect_after_peer_restart(kind):
     peer = AutopilotPeer(f"{kind}:127.0.0.1:0", "ardupilot", GOOD)
     endpoint_kind = "udpout" if kind == "udp" else "tcp"
     async with link_and_peer(peer, endpoint_kind) as link:
-        await wait_for(lambda: link.state == LinkState.CONNECTED, what="link up")
+        await wait_for(lambda: link.state == LinkState.UP, what="link up")
         port = peer.port
         await peer.stop()
-        await wait_for(lambda: link.state != LinkState.CONNECTED, timeout_s=4.0, what="link loss detected")
+        await wait_for(lambda: link.state != LinkState.UP, timeout_s=4.0, what="link loss detected")
         peer2 = AutopilotPeer(f"{kind}:127.0.0.1:{port}", "px4", GOOD)
         await peer2.start()
         try:
             await wait_for(
-                lambda: link.state == LinkState.CONNECTED and link.autopilot.value == "px4",
+                lambda: link.state == LinkState.UP and link.autopilot.value == "px4",
                 timeout_s=6.0,
                 what="reconnect",
             )
@@ -206,7 +206,7 @@ async def test_signing_accepted_and_unsigned_rejected(tmp_path):
     link = FcLink(cfg)
     try:
         await link.start()
-        await wait_for(lambda: link.state == LinkState.CONNECTED, what="signed link up")
+        await wait_for(lambda: link.state == LinkState.UP, what="signed link up")
         assert signed_peer.codec.counters.rx_signature_rejected == 0
         assert all(r.msg.get_msgbuf()[2] & mavlink2.MAVLINK_IFLAG_SIGNED for r in signed_peer.received)
         # an unsigned sender on the same link is rejected and counted
@@ -223,7 +223,7 @@ async def test_signing_accepted_and_unsigned_rejected(tmp_path):
     try:
         await link.start()
         await wait_for(lambda: link.health().rx_signature_rejected >= 3, what="unsigned peer rejected")
-        assert link.state != LinkState.CONNECTED
+        assert link.state != LinkState.UP
         assert link.gnss is None
     finally:
         await link.stop()
@@ -233,7 +233,7 @@ async def test_signing_accepted_and_unsigned_rejected(tmp_path):
 async def test_malformed_bytes_counted_link_survives():
     peer = AutopilotPeer("udp:127.0.0.1:0", "ardupilot", GOOD)
     async with link_and_peer(peer) as link:
-        await wait_for(lambda: link.state == LinkState.CONNECTED, what="link up")
+        await wait_for(lambda: link.state == LinkState.UP, what="link up")
         good = MavCodec(1, 1).encode(mavlink2.MAVLink_system_time_message(0, 1))
         bad_crc = bytearray(good)
         bad_crc[-2] ^= 0x55
@@ -243,7 +243,7 @@ async def test_malformed_bytes_counted_link_survives():
         await wait_for(lambda: link.health().rx_bad_events >= 2, what="bad frames counted")
         n = link.health().rx_messages
         await wait_for(lambda: link.health().rx_messages > n + 5, what="link still decoding")
-        assert link.state == LinkState.CONNECTED
+        assert link.state == LinkState.UP
         assert link.health().handler_errors == 0
 
 
@@ -271,7 +271,7 @@ async def test_gps_input_handover_without_jump():
     )
     peer = AutopilotPeer("udp:127.0.0.1:0", "ardupilot", GOOD)
     async with link_and_peer(peer, mode="gps_input") as link:
-        await wait_for(lambda: link.state == LinkState.CONNECTED and link._ekf_pos is not None, what="EKF position")
+        await wait_for(lambda: link.state == LinkState.UP and link._ekf_pos is not None, what="EKF position")
         assert link.switch_method() == "gps_primary"
         async with feeding(link, lambda t: estimate(t, d_north_m=5.0), 0.02):
             peer.set_profile(profile)

@@ -70,7 +70,7 @@ async def udpin_link(key: bytes | None = None) -> AsyncIterator[tuple[FcLink, Au
         await link.start()
         await peer.start()
         peer.connect_to("127.0.0.1", port)
-        await wait_for(lambda: link.state == LinkState.CONNECTED, what="link up")
+        await wait_for(lambda: link.state == LinkState.UP, what="link up")
         yield link, peer, attacker
     finally:
         transport.close()
@@ -98,7 +98,7 @@ async def _fc_still_hears_the_link(link: FcLink, peer: AutopilotPeer, attacker: 
         with contextlib.suppress(asyncio.CancelledError):
             await task
     assert len(peer.messages("HEARTBEAT")) >= n + 2, "the FC no longer receives the link's heartbeat"
-    assert link.state == LinkState.CONNECTED
+    assert link.state == LinkState.UP
 
 
 async def test_garbage_and_unsigned_frames_from_another_port_change_nothing():
@@ -136,12 +136,12 @@ async def test_the_link_follows_the_fc_to_a_new_port_after_it_went_silent():
         del attacker
         port = link.endpoint.port
         await peer.stop()
-        await wait_for(lambda: link.state != LinkState.CONNECTED, timeout_s=4.0, what="link loss")
+        await wait_for(lambda: link.state != LinkState.UP, timeout_s=4.0, what="link loss")
         rebooted = AutopilotPeer("udp:127.0.0.1:0", "ardupilot", GOOD)  # the FC rebooted: a new source port
         await rebooted.start()
         try:
             rebooted.connect_to("127.0.0.1", port)
-            await wait_for(lambda: link.state == LinkState.CONNECTED, timeout_s=4.0, what="relink on the new port")
+            await wait_for(lambda: link.state == LinkState.UP, timeout_s=4.0, what="relink on the new port")
             await wait_for(lambda: len(rebooted.messages("HEARTBEAT")) >= 1, what="heartbeat to the new port")
         finally:
             await rebooted.stop()

@@ -75,7 +75,7 @@ async def test_passthrough_stops_on_the_first_bad_gnss_report_and_drops_the_fix(
 async def test_no_passthrough_while_gnss_never_was_good():
     peer = AutopilotPeer("udp:127.0.0.1:0", "ardupilot", GnssProfile((GnssPoint(0.0, fix_type=1),)))
     async with link_and_peer(peer, mode="gps_input") as link:
-        await wait_for(lambda: link.state == LinkState.CONNECTED and link.gnss is not None, what="GNSS report")
+        await wait_for(lambda: link.state == LinkState.UP and link.gnss is not None, what="GNSS report")
         await asyncio.sleep(1.5)
         assert peer.messages("GPS_INPUT") == []
         assert not link.health().gnss_passthrough
