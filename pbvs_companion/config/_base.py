@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
-from pydantic import BaseModel, ConfigDict
+from typing import Any
+
+from pydantic import BaseModel, ConfigDict, Field
 
 
 class Section(BaseModel):
@@ -14,3 +16,13 @@ class Section(BaseModel):
     """
 
     model_config = ConfigDict(extra="forbid", frozen=True, validate_default=True, allow_inf_nan=False)
+
+
+def positive(default: Any, *, le: float, description: str | None = None) -> Any:
+    """A field above zero and at most ``le``: the range of most rates, periods, gains and sigmas."""
+    return Field(default=default, gt=0.0, le=le, description=description)
+
+
+def non_negative(default: Any, *, le: float, description: str | None = None) -> Any:
+    """A field from zero (which usually turns the effect off) to ``le``."""
+    return Field(default=default, ge=0.0, le=le, description=description)

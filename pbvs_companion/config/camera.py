@@ -10,7 +10,7 @@ from typing import Annotated, Literal
 import numpy as np
 from pydantic import Field, model_validator
 
-from pbvs_companion.config._base import Section
+from pbvs_companion.config._base import Section, non_negative, positive
 
 # What a pinhole model with OpenCV's 5-coefficient distortion describes: no fisheye (past about
 # 160 deg a rectilinear projection needs an infinite image), and a focal length that resolves a
@@ -101,23 +101,22 @@ class CameraConfig(Section):
     height_px: int = Field(default=1080, ge=16, le=16384)
     fx_px: float = Field(default=2058.9, ge=MIN_FOCAL_PX, le=1e6, description="default: HFOV 50 deg at 1920 px")
     fy_px: float = Field(default=2058.9, ge=MIN_FOCAL_PX, le=1e6)
-    cx_px: float = Field(default=959.5, ge=0.0, le=16384.0)
-    cy_px: float = Field(default=539.5, ge=0.0, le=16384.0)
+    cx_px: float = non_negative(959.5, le=16384.0)
+    cy_px: float = non_negative(539.5, le=16384.0)
     distortion: Distortion5 = (0.0, 0.0, 0.0, 0.0, 0.0)
     calibration_file: Path | None = Field(default=None, description="overrides the intrinsics above")
     lever_arm_body_m: tuple[LeverArmM, LeverArmM, LeverArmM] = (0.0, 0.0, 0.0)
-    frame_rate_hz: float = Field(default=30.0, gt=0.0, le=240.0)
-    latency_ms: float = Field(default=60.0, ge=0.0, le=1000.0, description="exposure to capture-timestamp delay")
-    exposure_ms: float = Field(
-        default=5.0,
-        ge=0.0,
+    frame_rate_hz: float = positive(30.0, le=240.0)
+    latency_ms: float = non_negative(60.0, le=1000.0, description="exposure to capture-timestamp delay")
+    exposure_ms: float = non_negative(
+        5.0,
         le=200.0,
         description="shutter time: the gyro predicts the motion blur over it (0: unknown)",
     )
     timestamp_source: Literal["arrival", "driver"] = Field(
         default="arrival", description="capture time: arrival in this process, or the driver's (V4L2) buffer stamp"
     )
-    stall_timeout_s: float = Field(default=1.0, gt=0.0, le=60.0, description="no frame this long: camera down")
+    stall_timeout_s: float = positive(1.0, le=60.0, description="no frame this long: camera down")
 
     @model_validator(mode="after")
     def _a_real_camera(self) -> CameraConfig:

@@ -6,7 +6,7 @@ from typing import Annotated
 
 from pydantic import Field, model_validator
 
-from pbvs_companion.config._base import Section
+from pbvs_companion.config._base import Section, non_negative, positive
 
 # The gimbal's pitch joint range.
 PitchDeg = Annotated[float, Field(ge=-135.0, le=45.0)]
@@ -18,7 +18,7 @@ class SearchConfig(Section):
     yaw_min_deg: float = Field(default=-90.0, ge=-360.0, le=360.0)
     yaw_max_deg: float = Field(default=90.0, ge=-360.0, le=360.0)
     pitch_levels_deg: tuple[PitchDeg, ...] = Field(default=(-30.0, -50.0, -70.0), min_length=1, max_length=16)
-    sweep_rate_deg_s: float = Field(default=30.0, gt=0.0, le=360.0)
+    sweep_rate_deg_s: float = positive(30.0, le=360.0)
 
     @model_validator(mode="after")
     def _ordered(self) -> SearchConfig:
@@ -35,10 +35,10 @@ class ModesConfig(Section):
     )
     # Gimbal stabilisation jitter alone moves the landmark by about 120 px RMS at 50 deg HFOV
     # (the paper's 3.3 deg yaw): confirming only inside 50 px would never confirm in the field.
-    acquire_error_px: float = Field(default=300.0, gt=0.0, le=5000.0, description="confirm only this near the centre")
+    acquire_error_px: float = positive(300.0, le=5000.0, description="confirm only this near the centre")
     acquire_miss_frames: int = Field(default=3, ge=1, le=1000, description="misses that abort ACQUIRE")
     lost_miss_frames: int = Field(default=5, ge=1, le=1000, description="misses that turn TRACK into LOST")
-    lost_timeout_s: float = Field(default=2.0, gt=0.0, le=60.0, description="LOST this long goes back to SEARCH")
+    lost_timeout_s: float = positive(2.0, le=60.0, description="LOST this long goes back to SEARCH")
 
 
 class ServoConfig(Section):
@@ -49,16 +49,16 @@ class ServoConfig(Section):
     rates together with the motion compensation ``-J_wc^-1 f_v1`` (Eq. 22).
     """
 
-    control_rate_hz: float = Field(default=100.0, gt=0.0, le=1000.0, description="rate commands to the gimbal")
-    max_rate_deg_s: float = Field(default=180.0, gt=0.0, le=1000.0)
-    max_accel_deg_s2: float = Field(default=2000.0, gt=0.0, le=100000.0)
-    kp_per_s: float = Field(default=25.0, ge=0.0, le=1000.0)
-    ki_per_s2: float = Field(default=4.0, ge=0.0, le=10000.0)
-    kd: float = Field(default=0.02, ge=0.0, le=10.0, description="seconds (derivative time times kp)")
-    derivative_lowpass_hz: float = Field(default=10.0, gt=0.0, le=500.0)
-    integral_limit_px_s: float = Field(default=200.0, ge=0.0, le=100000.0)
-    jacobian_damping_px: float = Field(default=20.0, ge=0.0, le=10000.0, description="damped inverse near nadir")
-    max_prediction_s: float = Field(default=0.5, gt=0.0, le=5.0, description="oldest detection still predicted")
+    control_rate_hz: float = positive(100.0, le=1000.0, description="rate commands to the gimbal")
+    max_rate_deg_s: float = positive(180.0, le=1000.0)
+    max_accel_deg_s2: float = positive(2000.0, le=100000.0)
+    kp_per_s: float = non_negative(25.0, le=1000.0)
+    ki_per_s2: float = non_negative(4.0, le=10000.0)
+    kd: float = non_negative(0.02, le=10.0, description="seconds (derivative time times kp)")
+    derivative_lowpass_hz: float = positive(10.0, le=500.0)
+    integral_limit_px_s: float = non_negative(200.0, le=100000.0)
+    jacobian_damping_px: float = non_negative(20.0, le=10000.0, description="damped inverse near nadir")
+    max_prediction_s: float = positive(0.5, le=5.0, description="oldest detection still predicted")
     motion_compensation: bool = True
     latency_compensation: bool = True
     search: SearchConfig = SearchConfig()

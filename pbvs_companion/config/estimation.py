@@ -7,7 +7,7 @@ from typing import Annotated, Literal
 import numpy as np
 from pydantic import Field, model_validator
 
-from pbvs_companion.config._base import Section
+from pbvs_companion.config._base import Section, non_negative, positive
 
 _IDENTITY3 = ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0))
 # Near motors a magnetometer sees hundreds of uT of hard iron; the Earth's field is 25-65 uT.
@@ -29,41 +29,38 @@ class AttitudeConfig(Section):
     """
 
     mode: Literal["paper", "ahrs", "joints_fc"] = "ahrs"
-    gain: float = Field(default=0.3, gt=0.0, le=10.0, description="imufusion complementary gain")
-    acquire_gain: float = Field(default=0.5, gt=0.0, le=10.0, description="gain for the first bias_acquire_s")
-    acceleration_rejection_deg: float = Field(default=4.0, ge=0.0, le=90.0)
-    magnetic_rejection_deg: float = Field(default=10.0, ge=0.0, le=90.0)
-    recovery_trigger_period_s: float = Field(default=10.0, ge=0.0, le=600.0)
-    accel_lowpass_hz: float = Field(default=5.0, gt=0.0, le=200.0, description="two first-order stages")
-    bias_gain_per_s2: float = Field(default=0.02, ge=0.0, le=10.0, description="gyro-bias integral gain")
-    bias_acquire_s: float = Field(default=10.0, ge=0.0, le=600.0, description="faster bias learning after start")
+    gain: float = positive(0.3, le=10.0, description="imufusion complementary gain")
+    acquire_gain: float = positive(0.5, le=10.0, description="gain for the first bias_acquire_s")
+    acceleration_rejection_deg: float = non_negative(4.0, le=90.0)
+    magnetic_rejection_deg: float = non_negative(10.0, le=90.0)
+    recovery_trigger_period_s: float = non_negative(10.0, le=600.0)
+    accel_lowpass_hz: float = positive(5.0, le=200.0, description="two first-order stages")
+    bias_gain_per_s2: float = non_negative(0.02, le=10.0, description="gyro-bias integral gain")
+    bias_acquire_s: float = non_negative(10.0, le=600.0, description="faster bias learning after start")
     bias_acquire_factor: float = Field(default=10.0, ge=1.0, le=100.0)
-    max_gyro_bias_deg_s: float = Field(default=3.0, gt=0.0, le=50.0)
-    gyroscope_range_deg_s: float = Field(default=2000.0, gt=0.0, le=10000.0)
+    max_gyro_bias_deg_s: float = positive(3.0, le=50.0)
+    gyroscope_range_deg_s: float = positive(2000.0, le=10000.0)
     mag_hard_iron_ut: tuple[HardIronUt, HardIronUt, HardIronUt] = (0.0, 0.0, 0.0)
     mag_inflight_hard_iron: bool = Field(
         default=True, description="fit the residual hard iron in flight as the gimbal turns (hardiron.InflightHardIron)"
     )
-    mag_residual_hard_iron_fraction: float = Field(
-        default=0.006,
-        gt=0.0,
+    mag_residual_hard_iron_fraction: float = positive(
+        0.006,
         le=0.2,
         description="the hard iron the calibration left, 1-sigma per axis as a fraction of the field: the "
         "in-flight fit's prior, and so the azimuth sigma before the gimbal has turned (1 % in any direction "
         "is 0.0058 per axis)",
     )
-    mag_inflight_min_spread: float = Field(
-        default=0.03,
-        gt=0.0,
+    mag_inflight_min_spread: float = positive(
+        0.03,
         le=1.0,
         description="the in-flight fit is used once the field's directions spread this far over two axes "
         "(the second-largest eigenvalue's square root of their scatter; the stabilisation jitter alone "
         "reaches 0.03): raise it if the soft-iron calibration is poor, since over a small turn the field on "
         "an ellipsoid, not a sphere, moves the centre",
     )
-    mag_noise_fraction: float = Field(
-        default=0.005,
-        gt=0.0,
+    mag_noise_fraction: float = positive(
+        0.005,
         le=0.1,
         description="the magnetometer's white noise per axis as a fraction of the field: the in-flight "
         "fit's noise model (its covariance, and the bias its own noise would cause, taken out)",
@@ -72,35 +69,33 @@ class AttitudeConfig(Section):
     history_s: float = Field(
         default=5.0, ge=1.0, le=30.0, description="attitude kept this long: a vision template's rotation since then"
     )
-    sigma_tilt_deg: float = Field(default=0.25, gt=0.0, le=30.0, description="while aided")
+    sigma_tilt_deg: float = positive(0.25, le=30.0, description="while aided")
     # Aided 1-sigmas are the RMS over flights, not the worst flight's: tools/ahrs_closed_loop.py
     # --external-accel fc, paper-field seeds 1-5: tilt 0.09-0.13 deg RMS (0.11 over all),
     # azimuth 0.13-0.35 deg (0.27 over all) with the in-flight hard-iron fit, 0.19-0.51 (0.42)
     # without (and gnss-dropout, whose route turns the gimbal too little for the fit: 0.28-0.60).
-    sigma_tilt_aligned_deg: float = Field(
-        default=0.12, gt=0.0, le=30.0, description="while aided by the span-aligned FC-velocity reference"
+    sigma_tilt_aligned_deg: float = positive(
+        0.12, le=30.0, description="while aided by the span-aligned FC-velocity reference"
     )
-    sigma_azimuth_deg: float = Field(
-        default=0.45,
-        gt=0.0,
+    sigma_azimuth_deg: float = positive(
+        0.45,
         le=30.0,
         description="while aided, without the in-flight hard-iron fit (or in its first 0.5 s)",
     )
     # With the fit in use, what remains with the reference exact (the fit's own uncertainty is
     # added from its covariance): after the fit, paper-field seeds 1-4 flew 0.07-0.22 deg RMS in
     # 5-s bins, about 0.13 deg over all (tools/error_budget.py; the 0.27 deg above is whole flights).
-    sigma_azimuth_fitted_deg: float = Field(
-        default=0.15, gt=0.0, le=30.0, description="while aided and the in-flight hard-iron fit is in use"
+    sigma_azimuth_fitted_deg: float = positive(
+        0.15, le=30.0, description="while aided and the in-flight hard-iron fit is in use"
     )
-    sigma_roll_deg: float = Field(default=0.3, gt=0.0, le=30.0)
-    innovation_tau_s: float = Field(
-        default=1.0,
-        ge=0.0,
+    sigma_roll_deg: float = positive(0.3, le=30.0)
+    innovation_tau_s: float = non_negative(
+        1.0,
         le=60.0,
         description="smoothing of the magnetometer's disagreement added to the azimuth 1-sigma (the AHRS's "
         "lag while its gyro bias is learned); 0 = not added",
     )
-    unaided_growth_deg_s: float = Field(default=0.05, ge=0.0, le=10.0, description="sigma growth without aiding")
+    unaided_growth_deg_s: float = non_negative(0.05, le=10.0, description="sigma growth without aiding")
     gyro_trapezoid: bool = Field(default=True, description="integrate the mean of consecutive gyro samples")
     external_accel: Literal["off", "fc_velocity"] = Field(
         default="fc_velocity",
@@ -110,11 +105,11 @@ class AttitudeConfig(Section):
         default=True,
         description="compare the accelerometer over each velocity difference's own span, not the newest sample",
     )
-    external_accel_timeout_s: float = Field(
-        default=0.5, gt=0.0, le=10.0, description="hold a set_external_acceleration value at most this long"
+    external_accel_timeout_s: float = positive(
+        0.5, le=10.0, description="hold a set_external_acceleration value at most this long"
     )
-    joints_fc_max_disagreement_deg: float = Field(
-        default=3.0, gt=0.0, le=90.0, description="joints_fc only: refused at start-up until that mode is built"
+    joints_fc_max_disagreement_deg: float = positive(
+        3.0, le=90.0, description="joints_fc only: refused at start-up until that mode is built"
     )
 
     @model_validator(mode="after")
@@ -135,32 +130,28 @@ class HeightConfig(Section):
 
     reference: Literal["gnss", "takeoff"] = "gnss"
     takeoff_elevation_m: float | None = Field(default=None, ge=-500.0, le=9000.0)
-    takeoff_sigma_m: float = Field(default=0.3, gt=0.0, le=100.0)
-    baro_noise_m: float = Field(default=0.15, gt=0.0, le=100.0, description="white, 1 sigma per sample")
-    baro_bias_prior_m: float = Field(default=200.0, gt=0.0, le=10000.0, description="QNH unknown")
-    baro_drift_psd_m2_s3: float = Field(
-        default=1e-8, ge=0.0, le=1.0, description="random-walk PSD of the baro drift rate"
+    takeoff_sigma_m: float = positive(0.3, le=100.0)
+    baro_noise_m: float = positive(0.15, le=100.0, description="white, 1 sigma per sample")
+    baro_bias_prior_m: float = positive(200.0, le=10000.0, description="QNH unknown")
+    baro_drift_psd_m2_s3: float = non_negative(1e-8, le=1.0, description="random-walk PSD of the baro drift rate")
+    baro_bias_psd_m2_s: float = non_negative(
+        8.4e-4, le=1.0, description="random-walk PSD of the bias: 0.7 m 1-sigma per 10 min"
     )
-    baro_bias_psd_m2_s: float = Field(
-        default=8.4e-4, ge=0.0, le=1.0, description="random-walk PSD of the bias: 0.7 m 1-sigma per 10 min"
+    vertical_accel_psd_m2_s3: float = positive(
+        0.5, le=100.0, description="white vertical acceleration PSD without the accelerometer"
     )
-    vertical_accel_psd_m2_s3: float = Field(
-        default=0.5, gt=0.0, le=100.0, description="white vertical acceleration PSD without the accelerometer"
+    accel_noise_psd_m2_s3: float = positive(
+        1e-4, le=100.0, description="white-noise PSD of the vertical accelerometer input"
     )
-    accel_noise_psd_m2_s3: float = Field(
-        default=1e-4, gt=0.0, le=100.0, description="white-noise PSD of the vertical accelerometer input"
-    )
-    accel_bias_prior_m_s2: float = Field(default=0.3, gt=0.0, le=10.0, description="vertical accel input bias")
-    accel_bias_psd_m2_s5: float = Field(
-        default=4e-5, ge=0.0, le=1.0, description="random-walk PSD of the accel input bias"
-    )
-    accel_timeout_s: float = Field(default=0.1, gt=0.0, le=10.0, description="hold an accel sample at most this long")
-    gnss_vertical_sigma_m: float = Field(default=1.5, gt=0.0, le=100.0, description="floor for GNSS altitude")
-    gnss_min_interval_s: float = Field(
-        default=10.0, ge=0.0, le=600.0, description="GNSS altitude errors' correlation time: one update per interval"
+    accel_bias_prior_m_s2: float = positive(0.3, le=10.0, description="vertical accel input bias")
+    accel_bias_psd_m2_s5: float = non_negative(4e-5, le=1.0, description="random-walk PSD of the accel input bias")
+    accel_timeout_s: float = positive(0.1, le=10.0, description="hold an accel sample at most this long")
+    gnss_vertical_sigma_m: float = positive(1.5, le=100.0, description="floor for GNSS altitude")
+    gnss_min_interval_s: float = non_negative(
+        10.0, le=600.0, description="GNSS altitude errors' correlation time: one update per interval"
     )
     gnss_min_fix_type: int = Field(default=3, ge=2, le=6)
-    pnp_gate_sigma: float = Field(default=4.0, gt=0.0, le=100.0)
+    pnp_gate_sigma: float = positive(4.0, le=100.0)
 
     @model_validator(mode="after")
     def _takeoff_reference(self) -> HeightConfig:
@@ -173,35 +164,31 @@ class FilterConfig(Section):
     """The north/east position filter: constant velocity, chi-square gate, coasting limit."""
 
     gate_probability: float = Field(default=0.999, gt=0.5, lt=1.0)
-    coast_limit_s: float = Field(default=1.0, gt=0.0, le=30.0)
-    accel_psd_m2_s3: float = Field(
-        default=5.0, gt=0.0, le=100.0, description="white-acceleration PSD: a multirotor's 1.5 m/s^2 manoeuvres"
+    coast_limit_s: float = positive(1.0, le=30.0)
+    accel_psd_m2_s3: float = positive(
+        5.0, le=100.0, description="white-acceleration PSD: a multirotor's 1.5 m/s^2 manoeuvres"
     )
     track_down: bool = False
-    initial_velocity_sigma_m_s: float = Field(default=3.0, gt=0.0, le=100.0)
+    initial_velocity_sigma_m_s: float = positive(3.0, le=100.0)
     reset_after_rejections: int = Field(default=8, ge=2, le=1000, description="consecutive gate rejections")
-    max_fix_age_s: float = Field(
-        default=0.5,
-        gt=0.0,
+    max_fix_age_s: float = positive(
+        0.5,
         le=10.0,
         description="no PBVS fix older than this is sent to the FC (nor older than fc.output.max_fix_age_ms)",
     )
-    error_correlation_s: float = Field(
-        default=0.25,
-        ge=0.0,
+    error_correlation_s: float = non_negative(
+        0.25,
         le=60.0,
         description="the filter's smoothing: at most one fix's information per interval in its gains",
     )
-    slow_error_correlation_s: float = Field(
-        default=5.0,
-        ge=0.0,
+    slow_error_correlation_s: float = non_negative(
+        5.0,
         le=600.0,
         description="the azimuth's and height's errors wander over this time: the reported covariance carries them "
         "(0 = off: the filter's own covariance is reported)",
     )
-    fast_error_correlation_s: float = Field(
-        default=0.05,
-        ge=0.0,
+    fast_error_correlation_s: float = non_negative(
+        0.05,
         le=60.0,
         description="the rest of a fix's error (tilt, pixel) decorrelates over this time, as the reported covariance counts it",
     )
@@ -209,12 +196,12 @@ class FilterConfig(Section):
         default="fc_velocity",
         description="fuse the flight controller's EKF velocity (GLOBAL_POSITION_INT) with each fix",
     )
-    velocity_sigma_m_s: float = Field(default=0.1, gt=0.0, le=10.0, description="1-sigma of the FC's velocity")
-    velocity_correlation_s: float = Field(
-        default=1.0, ge=0.0, le=60.0, description="the FC velocity's error wanders over this time"
+    velocity_sigma_m_s: float = positive(0.1, le=10.0, description="1-sigma of the FC's velocity")
+    velocity_correlation_s: float = non_negative(
+        1.0, le=60.0, description="the FC velocity's error wanders over this time"
     )
-    velocity_max_gap_s: float = Field(
-        default=0.25, gt=0.0, le=5.0, description="FC velocities further apart are not interpolated to a fix's time"
+    velocity_max_gap_s: float = positive(
+        0.25, le=5.0, description="FC velocities further apart are not interpolated to a fix's time"
     )
 
 

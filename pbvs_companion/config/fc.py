@@ -8,7 +8,7 @@ from typing import Literal
 
 from pydantic import Field, field_validator, model_validator
 
-from pbvs_companion.config._base import Section
+from pbvs_companion.config._base import Section, non_negative, positive
 
 _ENDPOINT_RE = re.compile(r"^(serial:[^:]+(:\d+)?|(udpin|udpout|tcp):[^:]+:\d{1,5})$")
 # What a UART can be set to (Linux termios reaches 4 Mbaud; a few USB adapters 12 Mbaud).
@@ -35,16 +35,16 @@ def check_endpoint(value: str) -> str:
 class GnssMonitorConfig(Section):
     """When PBVS takes over from the FC's GNSS, and when it hands back (hysteresis + dwell)."""
 
-    hdop_engage: float = Field(default=10.0, gt=0.0, le=99.0)
-    hdop_release: float = Field(default=5.0, gt=0.0, le=99.0)
-    hacc_engage_m: float = Field(default=5.0, gt=0.0, le=1000.0)
-    hacc_release_m: float = Field(default=2.5, gt=0.0, le=1000.0)
-    release_dwell_s: float = Field(default=5.0, ge=0.0, le=600.0)
-    engage_dwell_s: float = Field(default=0.5, ge=0.0, le=60.0, description="bad GNSS must persist this long")
-    min_dwell_s: float = Field(default=3.0, ge=0.0, le=600.0, description="minimum time in either state")
-    gnss_timeout_s: float = Field(default=2.0, gt=0.0, le=60.0, description="no GPS_RAW_INT this long = GNSS lost")
-    shadow_log_interval_s: float = Field(default=30.0, gt=0.0, le=3600.0)
-    shadow_pair_window_ms: float = Field(default=200.0, gt=0.0, le=2000.0)
+    hdop_engage: float = positive(10.0, le=99.0)
+    hdop_release: float = positive(5.0, le=99.0)
+    hacc_engage_m: float = positive(5.0, le=1000.0)
+    hacc_release_m: float = positive(2.5, le=1000.0)
+    release_dwell_s: float = non_negative(5.0, le=600.0)
+    engage_dwell_s: float = non_negative(0.5, le=60.0, description="bad GNSS must persist this long")
+    min_dwell_s: float = non_negative(3.0, le=600.0, description="minimum time in either state")
+    gnss_timeout_s: float = positive(2.0, le=60.0, description="no GPS_RAW_INT this long = GNSS lost")
+    shadow_log_interval_s: float = positive(30.0, le=3600.0)
+    shadow_pair_window_ms: float = positive(200.0, le=2000.0)
 
     @model_validator(mode="after")
     def _hysteresis(self) -> GnssMonitorConfig:
@@ -59,7 +59,7 @@ class GpsInputConfig(Section):
     """GPS_INPUT specifics (ArduPilot GPSn_TYPE=14)."""
 
     gps_id: int = Field(default=1, ge=0, le=1, description="must equal the GPS instance: 0 = GPS1, 1 = GPS2")
-    uere_m: float = Field(default=1.0, gt=0.0, le=100.0, description="hdop = horiz_accuracy / uere_m")
+    uere_m: float = positive(1.0, le=100.0, description="hdop = horiz_accuracy / uere_m")
     satellites_healthy: int = Field(default=10, ge=0, le=99, description="satellites_visible sent with fix_type 3")
 
 
@@ -67,7 +67,7 @@ class HandoverConfig(Section):
     """How engaging/releasing avoids presenting the EKF with a position step."""
 
     switch: Literal["auto", "none", "gps_primary", "source_set"] = "auto"
-    blend_s: float = Field(default=8.0, ge=0.0, le=120.0, description="offset decays to zero over this time")
+    blend_s: float = non_negative(8.0, le=120.0, description="offset decays to zero over this time")
     engaged_source_set: int = Field(default=2, ge=1, le=3)
     normal_source_set: int = Field(default=1, ge=1, le=3)
     primary_gnss_instance: int = Field(default=0, ge=0, le=1)
@@ -81,8 +81,8 @@ class HandoverConfig(Section):
 
 class OutputConfig(Section):
     mode: Literal["gps_input", "vision_position", "global_position_sensor"] = "gps_input"
-    rate_hz: float = Field(default=10.0, gt=0.0, le=100.0)
-    max_fix_age_ms: float = Field(default=250.0, gt=0.0, le=2000.0)
+    rate_hz: float = positive(10.0, le=100.0)
+    max_fix_age_ms: float = positive(250.0, le=2000.0)
     send_while_gnss_good: bool = Field(default=True, description="keep feeding the FC in shadow mode")
     vision_speed: bool = Field(default=True, description="send VISION_SPEED_ESTIMATE with each VPE")
     gnss_passthrough: bool = Field(
@@ -128,18 +128,17 @@ class OutputConfig(Section):
 class StreamConfig(Section):
     """Message rates requested from the FC with MAV_CMD_SET_MESSAGE_INTERVAL."""
 
-    gps_raw_int_hz: float = Field(default=5.0, gt=0.0, le=50.0)
-    system_time_hz: float = Field(default=1.0, gt=0.0, le=50.0)
-    attitude_hz: float = Field(default=10.0, gt=0.0, le=100.0)
-    global_position_int_hz: float = Field(
-        default=10.0,
-        gt=0.0,
+    gps_raw_int_hz: float = positive(5.0, le=50.0)
+    system_time_hz: float = positive(1.0, le=50.0)
+    attitude_hz: float = positive(10.0, le=100.0)
+    global_position_int_hz: float = positive(
+        10.0,
         le=50.0,
         description="the EKF velocity the position filter fuses: a sample must follow a frame's exposure within its latency",
     )
-    home_position_hz: float = Field(default=0.5, gt=0.0, le=10.0)
-    gps_global_origin_hz: float = Field(default=0.5, gt=0.0, le=10.0)
-    ekf_status_report_hz: float = Field(default=1.0, gt=0.0, le=10.0)
+    home_position_hz: float = positive(0.5, le=10.0)
+    gps_global_origin_hz: float = positive(0.5, le=10.0)
+    ekf_status_report_hz: float = positive(1.0, le=10.0)
 
 
 class FcConfig(Section):
@@ -149,8 +148,8 @@ class FcConfig(Section):
     source_system: int = Field(default=1, ge=1, le=255)
     source_component: int = Field(default=191, ge=1, le=255)
     target_system: int = Field(default=0, ge=0, le=255, description="0 = lock onto the first autopilot heard")
-    link_timeout_s: float = Field(default=3.0, gt=0.0, le=60.0)
-    reconnect_backoff_max_s: float = Field(default=5.0, gt=0.0, le=300.0)
+    link_timeout_s: float = positive(3.0, le=60.0)
+    reconnect_backoff_max_s: float = positive(5.0, le=300.0)
     set_origin_if_missing: bool = True
     gnss: GnssMonitorConfig = GnssMonitorConfig()
     output: OutputConfig = OutputConfig()

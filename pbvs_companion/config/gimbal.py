@@ -7,7 +7,7 @@ from typing import Annotated
 
 from pydantic import Field, field_validator, model_validator
 
-from pbvs_companion.config._base import Section
+from pbvs_companion.config._base import Section, non_negative, positive
 from pbvs_companion.config.site import wmm_date
 
 JointDeg = Annotated[float, Field(ge=-360.0, le=360.0)]
@@ -18,27 +18,27 @@ HardIronUt = Annotated[float, Field(ge=-2000.0, le=2000.0)]
 class GimbalEmulatorConfig(Section):
     """The gimbal emulator (``pbvs-companion gimbal-emulator``): plant, sensors and MCU clock."""
 
-    imu_rate_hz: float = Field(default=200.0, gt=0.0, le=2000.0)
-    baro_rate_hz: float = Field(default=50.0, gt=0.0, le=200.0)
-    joint_rate_hz: float = Field(default=100.0, gt=0.0, le=2000.0)
-    status_rate_hz: float = Field(default=10.0, gt=0.0, le=100.0)
-    tau_s: float = Field(default=0.040, ge=0.0, le=2.0, description="first-order rate lag of each axis")
-    max_rate_deg_s: float = Field(default=180.0, gt=0.0, le=2000.0)
-    angle_gain_1_s: float = Field(default=8.0, gt=0.0, le=100.0, description="ANGLE mode: rate = gain * error")
+    imu_rate_hz: float = positive(200.0, le=2000.0)
+    baro_rate_hz: float = positive(50.0, le=200.0)
+    joint_rate_hz: float = positive(100.0, le=2000.0)
+    status_rate_hz: float = positive(10.0, le=100.0)
+    tau_s: float = non_negative(0.040, le=2.0, description="first-order rate lag of each axis")
+    max_rate_deg_s: float = positive(180.0, le=2000.0)
+    angle_gain_1_s: float = positive(8.0, le=100.0, description="ANGLE mode: rate = gain * error")
     initial_joints_deg: tuple[JointDeg, JointDeg, JointDeg] = (0.0, -45.0, 0.0)
-    accel_noise_m_s2: float = Field(default=0.02, ge=0.0, le=10.0)
-    gyro_noise_deg_s: float = Field(default=0.05, ge=0.0, le=100.0)
+    accel_noise_m_s2: float = non_negative(0.02, le=10.0)
+    gyro_noise_deg_s: float = non_negative(0.05, le=100.0)
     gyro_bias_deg_s: tuple[GyroBiasDegS, GyroBiasDegS, GyroBiasDegS] = (0.0, 0.0, 0.0)
-    mag_noise_ut: float = Field(default=0.3, ge=0.0, le=100.0)
+    mag_noise_ut: float = non_negative(0.3, le=100.0)
     hard_iron_ut: tuple[HardIronUt, HardIronUt, HardIronUt] = (0.0, 0.0, 0.0)
-    baro_noise_pa: float = Field(default=1.0, ge=0.0, le=1000.0)
+    baro_noise_pa: float = non_negative(1.0, le=1000.0)
     temperature_c: float = Field(default=35.0, ge=-40.0, le=85.0)
     mcu_clock_start_us: int = Field(default=0, ge=0, le=2**32 - 1, description="start near 2**32 to test the wrap")
     mcu_clock_drift_ppm: float = Field(default=0.0, ge=-1000.0, le=1000.0, description="MCU clock rate error")
     lat_deg: float | None = Field(default=None, ge=-90.0, le=90.0, description="None: the first landmark")
     lon_deg: float | None = Field(default=None, ge=-180.0, le=180.0)
     alt_m: float | None = Field(default=None, ge=-500.0, le=9000.0, description="None: landmark alt + height")
-    mount_height_m: float = Field(default=3.5, ge=0.0, le=1000.0, description="above the landmark plane")
+    mount_height_m: float = non_negative(3.5, le=1000.0, description="above the landmark plane")
     mount_heading_deg: float = Field(default=0.0, ge=-360.0, le=360.0)
     date: dt.date | None = Field(default=None, description="WMM date for the field; None = today")
     seed: int | None = Field(default=None, ge=0, le=2**32 - 1)
@@ -49,12 +49,12 @@ class GimbalEmulatorConfig(Section):
 class GimbalConfig(Section):
     serial_url: str = Field(default="/dev/ttyAMA0", min_length=1, description="device, pty path or socket://host:port")
     baud_rate: int = Field(default=921600, ge=9600, le=4_000_000)
-    command_timeout_ms: float = Field(default=200.0, gt=0.0, le=5000.0)
-    link_timeout_ms: float = Field(default=300.0, gt=0.0, le=10000.0)
-    reconnect_backoff_max_s: float = Field(default=2.0, gt=0.0, le=60.0)
-    reconnect_backoff_min_s: float = Field(default=0.05, gt=0.0, le=60.0)
-    reopen_after_silence_s: float = Field(
-        default=3.0, gt=0.0, le=600.0, description="close and reopen a port that stays silent this long"
+    command_timeout_ms: float = positive(200.0, le=5000.0)
+    link_timeout_ms: float = positive(300.0, le=10000.0)
+    reconnect_backoff_max_s: float = positive(2.0, le=60.0)
+    reconnect_backoff_min_s: float = positive(0.05, le=60.0)
+    reopen_after_silence_s: float = positive(
+        3.0, le=600.0, description="close and reopen a port that stays silent this long"
     )
     queue_size: int = Field(default=2048, ge=16, le=1_000_000, description="messages buffered for a slow reader")
     emulator: GimbalEmulatorConfig = GimbalEmulatorConfig()

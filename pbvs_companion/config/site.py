@@ -8,7 +8,7 @@ from typing import Any, Literal
 
 from pydantic import Field, field_validator, model_validator
 
-from pbvs_companion.config._base import Section
+from pbvs_companion.config._base import Section, positive
 
 
 def wmm_date(value: dt.date | None) -> dt.date | None:
@@ -37,7 +37,7 @@ class LandmarkConfig(Section):
     lon_deg: float = Field(ge=-180.0, le=180.0)
     alt_m: float = Field(ge=-500.0, le=9000.0, description="landmark plane altitude, metres MSL")
     kind: Literal["aruco", "chessboard", "contour"] = "aruco"
-    size_m: float = Field(default=1.0, gt=0.0, le=50.0, description="marker side or board width")
+    size_m: float = positive(1.0, le=50.0, description="marker side or board width")
 
 
 class DeclinationConfig(Section):

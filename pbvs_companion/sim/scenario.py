@@ -18,7 +18,7 @@ from typing import Annotated, Any, ClassVar, Literal, Self
 from pydantic import Field, field_validator, model_validator
 
 from pbvs_companion.config import read_toml, validate_document
-from pbvs_companion.config._base import Section
+from pbvs_companion.config._base import Section, non_negative, positive
 from pbvs_companion.config.camera import Distortion5, LeverArmM, pinhole_problems
 from pbvs_companion.config.site import check_unique_marker_ids, wmm_date
 from pbvs_companion.errors import ConfigError
@@ -58,11 +58,11 @@ class LandmarkScenario(Section):
     lat_deg: float = Field(default=26.054807, ge=-90.0, le=90.0)
     lon_deg: float = Field(default=119.198058, ge=-180.0, le=180.0)
     alt_m: float = Field(default=10.0, ge=-500.0, le=9000.0, description="metres MSL of the landmark plane")
-    aruco_side_m: float = Field(default=1.0, gt=0.0, le=50.0, description="outer side, black border included")
+    aruco_side_m: float = positive(1.0, le=50.0, description="outer side, black border included")
     aruco_dictionary: str = Field(default="4X4_50", min_length=1)
     chessboard_cols: int = Field(default=9, ge=3, le=40, description="squares across (east at yaw 0)")
     chessboard_rows: int = Field(default=7, ge=3, le=40, description="squares down (north at yaw 0)")
-    square_m: float = Field(default=0.10, gt=0.0, le=5.0)
+    square_m: float = positive(0.10, le=5.0)
     yaw_deg: float = Field(default=0.0, ge=-180.0, le=180.0, description="turn of the landmark, clockwise from above")
 
     @model_validator(mode="after")
@@ -102,7 +102,7 @@ class WaypointScenario(Section):
     north_m: float = Field(ge=-2000.0, le=2000.0)
     east_m: float = Field(ge=-2000.0, le=2000.0)
     height_m: float = Field(gt=0.0, le=500.0, description="above landmark 0's plane")
-    hover_s: float = Field(default=0.0, ge=0.0, le=3600.0)
+    hover_s: float = non_negative(0.0, le=3600.0)
 
 
 class OrbitScenario(Section):
@@ -111,8 +111,8 @@ class OrbitScenario(Section):
     center_north_m: float = Field(default=0.0, ge=-2000.0, le=2000.0)
     center_east_m: float = Field(default=0.0, ge=-2000.0, le=2000.0)
     radius_m: float = Field(default=15.0, gt=0.5, le=1000.0)
-    height_m: float = Field(default=8.0, gt=0.0, le=500.0)
-    speed_m_s: float = Field(default=2.0, gt=0.0, le=30.0)
+    height_m: float = positive(8.0, le=500.0)
+    speed_m_s: float = positive(2.0, le=30.0)
     direction: Literal["cw", "ccw"] = Field(default="cw", description="seen from above")
 
 
@@ -129,18 +129,18 @@ class RouteScenario(Section):
 
     start_north_m: float = Field(default=-5.657, ge=-2000.0, le=2000.0)
     start_east_m: float = Field(default=-5.657, ge=-2000.0, le=2000.0)
-    start_height_m: float = Field(default=5.0, gt=0.0, le=500.0)
-    start_hover_s: float = Field(default=20.0, ge=0.0, le=3600.0)
+    start_height_m: float = positive(5.0, le=500.0)
+    start_hover_s: float = non_negative(20.0, le=3600.0)
     waypoints: list[WaypointScenario] = Field(default_factory=_default_waypoints, max_length=256)
     orbit: OrbitScenario | None = None
-    max_speed_m_s: float = Field(default=2.0, gt=0.0, le=30.0)
-    max_accel_m_s2: float = Field(default=1.5, gt=0.0, le=20.0)
-    smoothing_s: float = Field(
-        default=0.4, ge=0.0, le=5.0, description="Hann window over the route: bounds the jerk, keeps the limits"
+    max_speed_m_s: float = positive(2.0, le=30.0)
+    max_accel_m_s2: float = positive(1.5, le=20.0)
+    smoothing_s: float = non_negative(
+        0.4, le=5.0, description="Hann window over the route: bounds the jerk, keeps the limits"
     )
     yaw_mode: Literal["face_landmark", "fixed"] = "face_landmark"
     yaw_deg: float = Field(default=0.0, ge=-180.0, le=180.0, description="fixed yaw, or offset from facing")
-    max_yaw_rate_deg_s: float = Field(default=60.0, gt=0.0, le=720.0)
+    max_yaw_rate_deg_s: float = positive(60.0, le=720.0)
 
     @model_validator(mode="after")
     def _orbit_feasible(self) -> RouteScenario:
@@ -155,15 +155,15 @@ class RouteScenario(Section):
 class DisturbanceScenario(_WithBands):
     """Body shake (attitude oscillation) and gusts (band-limited acceleration) rejected by the position loop."""
 
-    shake_amplitude_deg: float = Field(
-        default=2.0, ge=0.0, le=30.0, description="per axis; the RMS is amplitude / sqrt(2), like a sinusoid's"
+    shake_amplitude_deg: float = non_negative(
+        2.0, le=30.0, description="per axis; the RMS is amplitude / sqrt(2), like a sinusoid's"
     )
     shake_band_hz: Band = (0.5, 2.0)
-    gust_accel_rms_m_s2: float = Field(default=0.5, ge=0.0, le=20.0, description="horizontal vector RMS")
+    gust_accel_rms_m_s2: float = non_negative(0.5, le=20.0, description="horizontal vector RMS")
     gust_band_hz: Band = (0.05, 1.0)
-    gust_vertical_ratio: float = Field(default=0.3, ge=0.0, le=2.0, description="vertical RMS / per-axis horizontal")
-    position_loop_hz: float = Field(default=0.3, gt=0.0, le=10.0, description="natural frequency rejecting gusts")
-    position_loop_damping: float = Field(default=0.8, gt=0.0, le=5.0)
+    gust_vertical_ratio: float = non_negative(0.3, le=2.0, description="vertical RMS / per-axis horizontal")
+    position_loop_hz: float = positive(0.3, le=10.0, description="natural frequency rejecting gusts")
+    position_loop_damping: float = positive(0.8, le=5.0)
 
     _band_fields = ("shake_band_hz", "gust_band_hz")
 
@@ -171,11 +171,11 @@ class DisturbanceScenario(_WithBands):
 class GimbalScenario(_WithBands):
     """The emulated gimbal plant (pbvs_companion.gimbal.dynamics) and its stabilisation jitter."""
 
-    rate_limit_deg_s: float = Field(default=180.0, gt=0.0, le=2000.0)
-    tau_s: float = Field(default=0.040, ge=0.0, le=2.0)
-    jitter_pitch_rms_deg: float = Field(default=2.1, ge=0.0, le=30.0)
-    jitter_yaw_rms_deg: float = Field(default=3.3, ge=0.0, le=30.0)
-    jitter_roll_rms_deg: float = Field(default=0.0, ge=0.0, le=30.0)
+    rate_limit_deg_s: float = positive(180.0, le=2000.0)
+    tau_s: float = non_negative(0.040, le=2.0)
+    jitter_pitch_rms_deg: float = non_negative(2.1, le=30.0)
+    jitter_yaw_rms_deg: float = non_negative(3.3, le=30.0)
+    jitter_roll_rms_deg: float = non_negative(0.0, le=30.0)
     jitter_band_hz: Band = (3.0, 10.0)
     initial_yaw_deg: float = Field(default=0.0, ge=-180.0, le=180.0, description="joint angles at start")
     initial_pitch_deg: float = Field(default=-32.0, ge=-135.0, le=45.0)
@@ -189,13 +189,13 @@ class CameraScenario(Section):
 
     width_px: int = Field(default=1920, ge=16, le=16384)
     height_px: int = Field(default=1080, ge=16, le=16384)
-    frame_rate_hz: float = Field(default=30.0, gt=0.0, le=240.0)
+    frame_rate_hz: float = positive(30.0, le=240.0)
     hfov_deg: float = Field(default=50.0, gt=1.0, lt=170.0)
-    exposure_ms: float = Field(default=5.0, ge=0.0, le=100.0, description="motion blur integrates over it")
+    exposure_ms: float = non_negative(5.0, le=100.0, description="motion blur integrates over it")
     motion_blur: bool = True
-    latency_mean_ms: float = Field(default=60.0, ge=0.0, le=1000.0, description="exposure to arrival")
-    latency_jitter_ms: float = Field(default=10.0, ge=0.0, le=500.0, description="1 sigma")
-    noise_sigma_grey: float = Field(default=3.0, ge=0.0, le=128.0, description="per pixel, 8-bit grey levels")
+    latency_mean_ms: float = non_negative(60.0, le=1000.0, description="exposure to arrival")
+    latency_jitter_ms: float = non_negative(10.0, le=500.0, description="1 sigma")
+    noise_sigma_grey: float = non_negative(3.0, le=128.0, description="per pixel, 8-bit grey levels")
     distortion: Distortion5 = (0.0, 0.0, 0.0, 0.0, 0.0)
     lever_arm_body_m: tuple[LeverArmM, LeverArmM, LeverArmM] = (0.10, 0.0, 0.08)
 
@@ -229,26 +229,24 @@ class CameraScenario(Section):
 class ImuScenario(_WithBands):
     """The gimbal IMU and magnetometer (rigid with the camera)."""
 
-    rate_hz: float = Field(default=200.0, gt=0.0, le=4000.0)
-    gyro_white_deg_s: float = Field(default=0.15, ge=0.0, le=10.0, description="1 sigma per sample")
-    gyro_bias_max_deg_s: float = Field(default=0.5, ge=0.0, le=20.0, description="per-run constant, uniform +-max")
-    accel_white_m_s2: float = Field(default=0.05, ge=0.0, le=10.0)
-    accel_vibration_rms_m_s2: float = Field(default=1.5, ge=0.0, le=50.0, description="per axis")
+    rate_hz: float = positive(200.0, le=4000.0)
+    gyro_white_deg_s: float = non_negative(0.15, le=10.0, description="1 sigma per sample")
+    gyro_bias_max_deg_s: float = non_negative(0.5, le=20.0, description="per-run constant, uniform +-max")
+    accel_white_m_s2: float = non_negative(0.05, le=10.0)
+    accel_vibration_rms_m_s2: float = non_negative(1.5, le=50.0, description="per axis")
     accel_vibration_band_hz: Band = (40.0, 120.0)
-    mag_white_pct: float = Field(default=0.5, ge=0.0, le=50.0, description="1 sigma, % of the field magnitude")
-    mag_hard_iron_pct: float = Field(default=1.0, ge=0.0, le=100.0, description="residual after calibration")
+    mag_white_pct: float = non_negative(0.5, le=50.0, description="1 sigma, % of the field magnitude")
+    mag_hard_iron_pct: float = non_negative(1.0, le=100.0, description="residual after calibration")
     temperature_c: float = Field(default=25.0, ge=-40.0, le=85.0)
 
     _band_fields = ("accel_vibration_band_hz",)
 
 
 class BaroScenario(Section):
-    rate_hz: float = Field(default=50.0, gt=0.0, le=1000.0)
-    white_m: float = Field(default=0.15, ge=0.0, le=10.0, description="1 sigma per sample, as height")
-    random_walk_m: float = Field(
-        default=0.5, ge=0.0, le=100.0, description="1 sigma of the drift after random_walk_period_s"
-    )
-    random_walk_period_s: float = Field(default=600.0, gt=0.0, le=86400.0)
+    rate_hz: float = positive(50.0, le=1000.0)
+    white_m: float = non_negative(0.15, le=10.0, description="1 sigma per sample, as height")
+    random_walk_m: float = non_negative(0.5, le=100.0, description="1 sigma of the drift after random_walk_period_s")
+    random_walk_period_s: float = positive(600.0, le=86400.0)
     sea_level_pressure_pa: float = Field(default=101_325.0, gt=50_000.0, lt=120_000.0)
     temperature_c: float = Field(default=25.0, ge=-40.0, le=85.0)
 
@@ -272,9 +270,9 @@ class GnssSegment(Section):
 
     start_s: float = Field(ge=0.0, le=86400.0)
     fix_type: int = Field(default=3, ge=0, le=6, description="GPS_FIX_TYPE: 0-1 none, 2 2D, 3 3D, 4 DGPS, 5-6 RTK")
-    hdop: float = Field(default=0.8, gt=0.0, le=99.99)
-    h_acc_m: float = Field(default=1.0, gt=0.0, le=1000.0, description="1 sigma horizontal radius")
-    v_acc_m: float | None = Field(default=None, gt=0.0, le=1000.0, description="default 1.5 * h_acc_m")
+    hdop: float = positive(0.8, le=99.99)
+    h_acc_m: float = positive(1.0, le=1000.0, description="1 sigma horizontal radius")
+    v_acc_m: float | None = positive(None, le=1000.0, description="default 1.5 * h_acc_m")
     satellites: int = Field(default=14, ge=0, le=64)
 
 
@@ -287,14 +285,14 @@ def _default_gnss() -> list[GnssSegment]:
 
 
 class GnssScenario(Section):
-    rate_hz: float = Field(default=5.0, gt=0.0, le=50.0)
+    rate_hz: float = positive(5.0, le=50.0)
     profile: list[GnssSegment] = Field(default_factory=_default_gnss, min_length=1, max_length=1000)
     bias_band_hz: Band = Field(default=(0.002, 0.03), description="the slowly wandering part of the error")
-    bias_fraction: float = Field(default=0.7, ge=0.0, le=1.0, description="share of the error variance that wanders")
-    ekf_velocity_sigma_m_s: float = Field(
-        default=0.05, ge=0.0, le=5.0, description="the FC's EKF velocity error (GLOBAL_POSITION_INT), 1 sigma"
+    bias_fraction: float = non_negative(0.7, le=1.0, description="share of the error variance that wanders")
+    ekf_velocity_sigma_m_s: float = non_negative(
+        0.05, le=5.0, description="the FC's EKF velocity error (GLOBAL_POSITION_INT), 1 sigma"
     )
-    ekf_velocity_tau_s: float = Field(default=2.0, gt=0.0, le=600.0, description="its correlation time")
+    ekf_velocity_tau_s: float = positive(2.0, le=600.0, description="its correlation time")
 
     @model_validator(mode="after")
     def _sorted(self) -> GnssScenario:
@@ -308,12 +306,12 @@ class GnssScenario(Section):
 class ServoStepScenario(Section):
     """A pointing step for the visual servo: at ``at_s`` the gimbal is kicked so the landmark jumps ``step_px``."""
 
-    at_s: float = Field(default=5.0, ge=0.0, le=86400.0)
-    step_px: float = Field(default=100.0, gt=0.0, le=2000.0)
+    at_s: float = non_negative(5.0, le=86400.0)
+    step_px: float = positive(100.0, le=2000.0)
     direction_deg: float = Field(
         default=0.0, ge=-180.0, le=180.0, description="in the image: 0 = +u (right), 90 = +v (down)"
     )
-    settle_tolerance_px: float = Field(default=5.0, gt=0.0, le=200.0)
+    settle_tolerance_px: float = positive(5.0, le=200.0)
 
     @property
     def step_uv_px(self) -> tuple[float, float]:
@@ -339,7 +337,7 @@ class Scenario(Section):
     version: Literal[1] = 1
     name: str = Field(default="paper-field", min_length=1, max_length=64)
     description: str = "Chessboard field test: hover, P1, P2, return; GNSS degraded (HDOP 15) from 20 s to 80 s"
-    duration_s: float = Field(default=90.0, gt=0.0, le=3600.0)
+    duration_s: float = positive(90.0, le=3600.0)
     seed: int = Field(default=1, ge=0, le=2**32 - 1)
     truth_rate_hz: float = Field(default=500.0, ge=50.0, le=5000.0, description="grid the vehicle truth is kept on")
     site: SiteScenario = SiteScenario()
