@@ -22,6 +22,8 @@ from pbvs_companion.ratelog import LogLimiter
 _ERROR_LOG_PERIOD_S = 60.0
 # A link that flaps logs at most this many transitions per period (a connect takes two or three).
 _TRANSITION_LOG_PERIOD_S = 10.0
+# How often a backoff wait looks for a device that was absent (cheap: one stat).
+_REAPPEAR_POLL_S = 0.05
 _TRANSITION_LOG_BURST = 8
 
 Step = Callable[[], Awaitable[None]]
@@ -112,6 +114,9 @@ class ReconnectLogic:
 
     The link reports what it sees with :meth:`set_state` and :meth:`note_error`; those are the one
     place its transitions and errors are logged. Both may be called from a worker thread.
+    ``reappeared`` (optional) says whether the device is there now (a serial port's path): a
+    backoff wait ends early when it goes from absent to present, so a re-plugged or restarted
+    device is reopened at once instead of up to ``max_s`` later.
     """
 
     def __init__(
@@ -124,8 +129,10 @@ class ReconnectLogic:
         serve: Step | None = None,
         close: Step | None = None,
         clock_ns: Callable[[], int] = clock.monotonic_ns,
+        reappeared: Callable[[], bool] | None = None,
     ) -> None:
         self.name = name
+        self._reappeared = reappeared
         self.backoff = backoff
         self._log = logger
         if open is None or serve is None or close is None:
@@ -263,7 +270,20 @@ class ReconnectLogic:
                 finally:
                     await close()
                 delay_s = self.session_ended()
+            await self._wait_backoff(delay_s)
+
+    async def _wait_backoff(self, delay_s: float) -> None:
+        present = self._reappeared
+        if present is None or present():
+            # Present all along (or nothing to watch): the wait is the backoff, or a device that
+            # refuses to open would be retried as fast as the poll.
             await asyncio.sleep(delay_s)
+            return
+        deadline_s = asyncio.get_running_loop().time() + delay_s
+        while (left_s := deadline_s - asyncio.get_running_loop().time()) > 0.0:
+            await asyncio.sleep(min(_REAPPEAR_POLL_S, left_s))
+            if present():
+                return
 
     def _wake(self) -> None:
         loop = self._loop

@@ -8,6 +8,7 @@ import asyncio
 import contextlib
 import logging
 import math
+import os
 import struct
 import urllib.parse
 from collections import Counter, deque
@@ -95,6 +96,14 @@ class _Stats:
     closed_counters: DecoderCounters = field(default_factory=DecoderCounters)
 
 
+def _device_present(url: str) -> Callable[[], bool] | None:
+    """For a local port (``/dev/ttyACM0``, a pty's link): whether its path exists now. None for
+    a URL (``socket://``, ``rfc2217://``), whose peer cannot be seen without connecting."""
+    if urllib.parse.urlparse(url).scheme:
+        return None
+    return lambda: os.path.exists(url)
+
+
 class GimbalLink:
     """Supervised gimbal link: ``start()``, ``async for msg in link.messages()``, ``send(cmd)``, ``stop()``.
 
@@ -122,6 +131,7 @@ class GimbalLink:
             serve=self._serve_session,
             close=self._close_session,
             clock_ns=clock_ns,
+            reappeared=_device_present(config.serial_url),
         )
         self._protocol: _Protocol | None = None
         self._transport: asyncio.BaseTransport | None = None

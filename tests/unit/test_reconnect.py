@@ -280,3 +280,55 @@ async def test_stop_stops_even_when_a_step_swallows_the_cancel() -> None:
     await asyncio.wait_for(serving.wait(), 2.0)
     await asyncio.wait_for(logic.stop(), 2.0)
     assert logic.state is LinkState.STOPPED
+
+
+async def test_a_device_that_reappears_ends_the_backoff_wait_at_once() -> None:
+    # A re-plugged gimbal: its port was gone (opens fail), then its path is back: the link opens
+    # it within a poll, not after the rest of a 10 s backoff.
+    holder: list[ReconnectLogic] = []
+    peer = _Peer(holder, fail_opens={1})
+    present = [False]
+    logic = ReconnectLogic(
+        "test-link",
+        _LOG,
+        Backoff(10.0, 10.0, jitter=0.0),
+        open=peer.open,
+        serve=peer.serve,
+        close=peer.close,
+        reappeared=lambda: present[0],
+    )
+    holder.append(logic)
+    loop = asyncio.get_running_loop()
+    await logic.start()
+    try:
+        await asyncio.sleep(0.2)
+        assert peer.attempts == 1  # the first open failed; now waiting out the backoff
+        present[0] = True
+        t0 = loop.time()
+        await asyncio.wait_for(peer.serving.wait(), 2.0)
+        assert loop.time() - t0 < 1.0
+        assert peer.attempts == 2
+    finally:
+        await logic.stop()
+
+
+async def test_a_device_present_all_along_waits_the_whole_backoff() -> None:
+    # Present but refusing to open (permissions, a busy port): no retry faster than the backoff.
+    holder: list[ReconnectLogic] = []
+    peer = _Peer(holder, fail_opens={1, 2, 3})
+    logic = ReconnectLogic(
+        "test-link",
+        _LOG,
+        Backoff(0.5, 0.5, jitter=0.0),
+        open=peer.open,
+        serve=peer.serve,
+        close=peer.close,
+        reappeared=lambda: True,
+    )
+    holder.append(logic)
+    await logic.start()
+    try:
+        await asyncio.sleep(0.3)
+        assert peer.attempts == 1
+    finally:
+        await logic.stop()
