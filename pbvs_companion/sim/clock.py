@@ -16,7 +16,7 @@ from typing import Any
 
 from pbvs_companion import clock
 
-DEFAULT_GRACE_S = 0.0003
+DEFAULT_GRACE_S = 0.003
 
 
 class _SkippingSelector(selectors.DefaultSelector):
