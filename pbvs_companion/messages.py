@@ -49,6 +49,26 @@ class JointAngles:
 
 
 @dataclass(frozen=True, slots=True)
+class GimbalAttitude:
+    """The attitude a gimbal reports of its camera (SIYI, MAVLink Gimbal Protocol v2), in radians.
+
+    Roll and pitch are measured from the horizon (``tilt_frame = "horizon"``, what stabilised
+    gimbals report) or from the vehicle's body (``"vehicle"``, joint angles); yaw from the
+    vehicle's nose (``yaw_frame = "vehicle"``) or from true north (``"earth"``). Signs as in
+    :class:`JointAngles`. Rates are None where the gimbal does not report them.
+    """
+
+    t_ns: int
+    roll_rad: float
+    pitch_rad: float
+    yaw_rad: float
+    tilt_frame: str = "horizon"
+    yaw_frame: str = "vehicle"
+    yaw_rate_rad_s: float | None = None
+    pitch_rate_rad_s: float | None = None
+
+
+@dataclass(frozen=True, slots=True)
 class GimbalStatus:
     """The gimbal controller's own view of itself."""
 
