@@ -64,3 +64,45 @@ class GimbalConfig(Section):
         if self.reconnect_backoff_min_s > self.reconnect_backoff_max_s:
             raise ValueError("reconnect_backoff_min_s must not exceed reconnect_backoff_max_s")
         return self
+
+
+class SiyiConfig(Section):
+    """A SIYI gimbal (A8 mini, ZR10, ZT30, ZT6) over the SIYI SDK protocol (docs/gimbals.md)."""
+
+    url: str = Field(
+        default="udp://192.168.144.25:37260", min_length=1, description="udp://host:port or serial:///dev/ttyX?baud=N"
+    )
+    max_rate_deg_s: float | None = Field(
+        default=None, gt=0.0, le=500.0, description="rate at command 100; None: the model's value from the table"
+    )
+    attitude_rate_hz: float = positive(50.0, le=100.0, description="attitude stream asked for (0x25)")
+    motion_mode: str = Field(
+        default="follow", pattern="^(follow|lock)$", description="yaw follows the vehicle or holds"
+    )
+    send_vehicle_attitude: bool = Field(default=True, description="forward the FC's attitude (0x22) where accepted")
+    link_timeout_s: float = positive(1.0, le=60.0, description="no attitude this long: the link is stale")
+    reconnect_backoff_min_s: float = positive(0.2, le=60.0)
+    reconnect_backoff_max_s: float = positive(5.0, le=60.0)
+
+    @model_validator(mode="after")
+    def _backoff(self) -> SiyiConfig:
+        if self.reconnect_backoff_min_s > self.reconnect_backoff_max_s:
+            raise ValueError("reconnect_backoff_min_s must not exceed reconnect_backoff_max_s")
+        return self
+
+
+class MavlinkGimbalConfig(Section):
+    """A gimbal behind the flight controller's gimbal manager (MAVLink Gimbal Protocol v2)."""
+
+    gimbal_device_id: int = Field(default=0, ge=0, le=255, description="0: the first gimbal the manager reports")
+    attitude_rate_hz: float = positive(50.0, le=200.0, description="GIMBAL_DEVICE_ATTITUDE_STATUS asked for")
+    max_rate_deg_s: float = positive(90.0, le=500.0, description="rate commands are saturated here")
+    link_timeout_s: float = positive(1.0, le=60.0, description="no attitude status this long: the link is stale")
+    reconnect_backoff_min_s: float = positive(0.5, le=60.0)
+    reconnect_backoff_max_s: float = positive(5.0, le=60.0)
+
+    @model_validator(mode="after")
+    def _backoff(self) -> MavlinkGimbalConfig:
+        if self.reconnect_backoff_min_s > self.reconnect_backoff_max_s:
+            raise ValueError("reconnect_backoff_min_s must not exceed reconnect_backoff_max_s")
+        return self
