@@ -1,0 +1,303 @@
+"""An emulated SIYI gimbal: the SIYI SDK protocol over UDP on 127.0.0.1 (or a pty), driving the
+project's gimbal plant (gimbal/dynamics.py) (docs/gimbals-siyi.md, docs/simulator.md).
+
+:class:`SiyiEmulatorCore` is the device with time passed in (no I/O); :class:`SiyiEmulator` serves
+it in real time. It answers firmware version, hardware id, attitude (0x0D), the attitude stream
+(0x25), rotation (0x07), the motion mode (0x0C) and takes the vehicle attitude (0x22). Like the
+real gimbal it keeps turning at the last 0x07 rate until told otherwise. Faults: ``silent``,
+``garbage`` (random bytes instead of frames), ``bad_crc`` (every frame's CRC wrong).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+import math
+import os
+import random
+import tty
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any, Literal
+
+from pbvs_companion import clock
+from pbvs_companion.gimbal import siyi
+from pbvs_companion.gimbal.dynamics import GimbalDynamics
+from pbvs_companion.reconnect import cancel_and_await
+
+_LOG = logging.getLogger(__name__)
+
+Fault = Literal["silent", "garbage", "bad_crc"]
+_MAX_PLANT_STEP_NS = 5_000_000
+_IDLE_S = 0.05
+DEFAULT_FIRMWARE = siyi.FirmwareVersion((0, 3, 1), (0, 2, 8), None)
+
+
+@dataclass(frozen=True, slots=True)
+class SiyiEmulatorCounters:
+    requests: int
+    rotations: int
+    attitude_replies: int
+    stream_frames: int
+    vehicle_attitudes: int
+    rx_bad_frames: int
+
+
+class SiyiEmulatorCore:
+    """The emulated gimbal with time passed in: ``receive(bytes, now_ns) -> reply bytes``,
+    ``advance(now_ns) -> stream bytes``. Angles of the plant are project joints (rad)."""
+
+    def __init__(
+        self,
+        *,
+        start_ns: int,
+        hardware_id: bytes = b"7300000000\x00\x00",
+        firmware: siyi.FirmwareVersion = DEFAULT_FIRMWARE,
+        max_rate_deg_s: float = 90.0,
+        tau_s: float = 0.040,
+        initial_joints_deg: tuple[float, float, float] = (0.0, -45.0, 0.0),
+        accepts_stream: bool = True,
+        seed: int = 0,
+    ) -> None:
+        self.hardware_id = hardware_id
+        self.firmware = firmware
+        self.max_rate_deg_s = max_rate_deg_s
+        self.accepts_stream = accepts_stream
+        self.dynamics = GimbalDynamics(tau_s=tau_s, max_rate_rad_s=math.radians(max_rate_deg_s))
+        self.dynamics.set_angles(tuple(math.radians(a) for a in initial_joints_deg))  # type: ignore[arg-type]
+        self.fault: Fault | None = None
+        self.motion_mode: int | None = None
+        self.last_vehicle_attitude: siyi.VehicleAttitude | None = None
+        self.rotation = (0, 0)
+        self._rng = random.Random(seed)
+        self._decoder = siyi.Decoder()
+        self._encoder = siyi.Encoder()
+        self._t_ns = start_ns
+        self._stream_period_ns: int | None = None
+        self._next_stream_ns = start_ns
+        self._counts = {"requests": 0, "rotations": 0, "attitude": 0, "stream": 0, "vehicle": 0}
+
+    @property
+    def stream_rate_hz(self) -> float:
+        return 0.0 if self._stream_period_ns is None else 1e9 / self._stream_period_ns
+
+    # --- plant -----------------------------------------------------------------------------
+    def _step_to(self, t_ns: int) -> None:
+        scale = math.radians(self.max_rate_deg_s) / siyi.ROTATION_LIMIT
+        command = (self.rotation[0] * scale, self.rotation[1] * scale, 0.0)
+        while self._t_ns < t_ns:
+            t_next = min(t_ns, self._t_ns + _MAX_PLANT_STEP_NS)
+            self.dynamics.step(command, (t_next - self._t_ns) * 1e-9)
+            self._t_ns = t_next
+
+    def attitude(self) -> siyi.Attitude:
+        """The 0x0D reply now, in SIYI's conventions (yaw positive left) on a level, still vehicle."""
+        (yaw, pitch, roll), (yaw_rate, pitch_rate, roll_rate) = (
+            self.dynamics.angles_rad.tolist(),
+            self.dynamics.rates_rad_s.tolist(),
+        )
+        deg = math.degrees
+        return siyi.Attitude(-deg(yaw), deg(pitch), deg(roll), -deg(yaw_rate), deg(pitch_rate), deg(roll_rate))
+
+    # --- I/O -------------------------------------------------------------------------------
+    def receive(self, data: bytes, now_ns: int) -> bytes:
+        """Bytes from the host; returns the replies."""
+        self._step_to(now_ns)
+        out = bytearray()
+        for event in self._decoder.feed(data):
+            if isinstance(event, siyi.BadFrame):
+                continue
+            self._counts["requests"] += 1
+            reply = self._answer(event, now_ns)
+            if reply is not None:
+                out += self._encoder.encode(reply)
+        return self._faulted(bytes(out))
+
+    def _answer(self, event: siyi.Message, now_ns: int) -> siyi.Message | None:
+        if isinstance(event, siyi.RequestAttitude):
+            self._counts["attitude"] += 1
+            return self.attitude()
+        if isinstance(event, siyi.Rotate):
+            self._counts["rotations"] += 1
+            self.rotation = (event.yaw, event.pitch)
+            return siyi.RotateAck(True)
+        if isinstance(event, siyi.RequestHardwareId):
+            return siyi.HardwareId(self.hardware_id)
+        if isinstance(event, siyi.RequestFirmwareVersion):
+            return self.firmware
+        if isinstance(event, siyi.RequestStream):
+            if not self.accepts_stream:
+                return None
+            if event.data_type == siyi.StreamType.ATTITUDE:
+                rate_hz = siyi.STREAM_RATES_HZ[event.freq_code]
+                self._stream_period_ns = None if rate_hz == 0.0 else round(1e9 / rate_hz)
+                self._next_stream_ns = now_ns
+            return siyi.StreamAck(event.data_type)
+        if isinstance(event, siyi.SetPhotoFunction):
+            self.motion_mode = event.func
+        elif isinstance(event, siyi.VehicleAttitude):
+            self._counts["vehicle"] += 1
+            self.last_vehicle_attitude = event
+        return None
+
+    def next_due_ns(self) -> int | None:
+        return None if self._stream_period_ns is None else self._next_stream_ns
+
+    def advance(self, now_ns: int) -> bytes:
+        """Run the plant to ``now_ns``; the stream frames due by then."""
+        out = bytearray()
+        period = self._stream_period_ns
+        while period is not None and self._next_stream_ns <= now_ns:
+            self._step_to(self._next_stream_ns)
+            out += self._encoder.encode(self.attitude())
+            self._counts["stream"] += 1
+            self._next_stream_ns += period
+            if now_ns - self._next_stream_ns > 10 * period:  # a host stall: skip, do not burst
+                self._next_stream_ns = now_ns
+        self._step_to(now_ns)
+        return self._faulted(bytes(out))
+
+    def _faulted(self, data: bytes) -> bytes:
+        if not data or self.fault is None:
+            return data
+        if self.fault == "silent":
+            return b""
+        if self.fault == "garbage":
+            return self._rng.randbytes(len(data)).replace(siyi.STX, b"\x55\x00")
+        # bad_crc: every frame's CRC flipped; frames are whole here, so they are easy to find.
+        frames = bytearray(data)
+        pos = 0
+        while pos + siyi.HEADER_LEN <= len(frames):
+            length = frames[pos + 3] | (frames[pos + 4] << 8)
+            end = pos + siyi.HEADER_LEN + length + siyi.CRC_LEN
+            frames[end - 1] ^= 0xA5
+            pos = end
+        return bytes(frames)
+
+    @property
+    def counters(self) -> SiyiEmulatorCounters:
+        c = self._counts
+        return SiyiEmulatorCounters(
+            c["requests"], c["rotations"], c["attitude"], c["stream"], c["vehicle"], self._decoder.counters.bad_frames
+        )
+
+
+class _Udp(asyncio.DatagramProtocol):
+    def __init__(self, on_datagram: Callable[[bytes, Any], None]) -> None:
+        self._on_datagram = on_datagram
+
+    def datagram_received(self, data: bytes, addr: Any) -> None:
+        self._on_datagram(data, addr)
+
+
+class SiyiEmulator:
+    """Serve a :class:`SiyiEmulatorCore` in real time on ``udp://127.0.0.1:PORT`` (port 0: any
+    free one) or, with ``pty=True``, on a pty (``serial:///dev/pts/N?baud=115200``)."""
+
+    def __init__(
+        self,
+        *,
+        port: int = 0,
+        pty: bool = False,
+        clock_ns: Callable[[], int] = clock.monotonic_ns,
+        **core: Any,
+    ) -> None:
+        self._port = port
+        self._pty = pty
+        self._clock_ns = clock_ns
+        self._core_args = core
+        self.core: SiyiEmulatorCore | None = None
+        self.url: str | None = None
+        self._transport: asyncio.DatagramTransport | None = None
+        self._peer: Any = None
+        self._master_fd: int | None = None
+        self._slave_fd: int | None = None
+        self._task: asyncio.Task[None] | None = None
+        self._wake = asyncio.Event()
+
+    async def start(self) -> str:
+        """Open the endpoint, start the device loop; returns the URL for ``[gimbal.siyi] url``."""
+        if self._task is not None:
+            raise RuntimeError("emulator already started")
+        self.core = SiyiEmulatorCore(start_ns=self._clock_ns(), **self._core_args)
+        loop = asyncio.get_running_loop()
+        if self._pty:
+            master, slave = os.openpty()
+            tty.setraw(slave)
+            os.set_blocking(master, False)
+            self._master_fd, self._slave_fd = master, slave
+            loop.add_reader(master, self._read_pty)
+            self.url = f"serial://{os.ttyname(slave)}?baud=115200"
+        else:
+            transport, _ = await loop.create_datagram_endpoint(
+                lambda: _Udp(self._on_datagram), local_addr=("127.0.0.1", self._port)
+            )
+            self._transport = transport
+            self.url = f"udp://127.0.0.1:{transport.get_extra_info('sockname')[1]}"
+        self._task = asyncio.create_task(self._run(), name="siyi-emulator")
+        _LOG.info("SIYI emulator serving on %s", self.url)
+        return self.url
+
+    @property
+    def port(self) -> int:
+        assert self.url is not None
+        assert self.url.startswith("udp://")
+        return int(self.url.rsplit(":", 1)[1])
+
+    async def stop(self) -> None:
+        task, self._task = self._task, None
+        await cancel_and_await(task)
+        if self._transport is not None:
+            self._transport.close()
+            self._transport = None
+        if self._master_fd is not None:
+            asyncio.get_running_loop().remove_reader(self._master_fd)
+            os.close(self._master_fd)
+            self._master_fd = None
+        if self._slave_fd is not None:
+            os.close(self._slave_fd)
+            self._slave_fd = None
+
+    def set_fault(self, fault: Fault | None) -> None:
+        assert self.core is not None
+        self.core.fault = fault
+
+    # --- I/O -------------------------------------------------------------------------------
+    def _on_datagram(self, data: bytes, addr: Any) -> None:
+        self._peer = addr
+        self._handle(data)
+
+    def _read_pty(self) -> None:
+        assert self._master_fd is not None
+        with contextlib.suppress(BlockingIOError, InterruptedError, OSError):
+            data = os.read(self._master_fd, 4096)
+            if data:
+                self._handle(data)
+
+    def _handle(self, data: bytes) -> None:
+        assert self.core is not None
+        self._send(self.core.receive(data, self._clock_ns()))
+        self._wake.set()  # a stream may have started
+
+    def _send(self, data: bytes) -> None:
+        if not data:
+            return
+        if self._transport is not None and self._peer is not None:
+            self._transport.sendto(data, self._peer)
+        elif self._master_fd is not None:
+            with contextlib.suppress(BlockingIOError, InterruptedError, OSError):
+                os.write(self._master_fd, data)
+                clock.note_pty_write()
+
+    async def _run(self) -> None:
+        core = self.core
+        assert core is not None
+        while True:
+            self._send(core.advance(self._clock_ns()))
+            due = core.next_due_ns()
+            delay_s = _IDLE_S if due is None else min(_IDLE_S, max(0.0, (due - self._clock_ns()) * 1e-9))
+            self._wake.clear()
+            with contextlib.suppress(TimeoutError):
+                async with asyncio.timeout(delay_s):
+                    await self._wake.wait()
