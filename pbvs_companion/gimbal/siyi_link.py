@@ -42,7 +42,7 @@ MIN_POLL_RATE_HZ = 20.0
 # Identification: ask again this often until the gimbal answers; after ID_GIVE_UP_S without a
 # hardware id the link carries on with the conservative defaults of siyi.UNKNOWN_MODEL.
 _ID_RETRY_S = 0.5
-_ID_GIVE_UP_S = 3.0
+_ID_GIVE_UP_S = 2.0
 _STREAM_RETRY_S = 1.0
 _STREAM_ATTEMPTS = 3
 # A SIYI gimbal keeps turning at the last 0x07 rate until told otherwise: without a new rate
