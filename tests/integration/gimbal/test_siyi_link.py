@@ -15,7 +15,7 @@ from pbvs_companion.gimbal import siyi
 from pbvs_companion.gimbal.siyi_link import SiyiGimbal
 from pbvs_companion.messages import GimbalAttitude, RateCommand
 from pbvs_companion.reconnect import LinkState
-from pbvs_companion.sim.siyi_emulator import SiyiEmulator
+from pbvs_companion.sim.siyi_emulator import SiyiEmulator, SiyiEmulatorCore
 
 pytestmark = pytest.mark.integration
 
@@ -25,7 +25,7 @@ UNKNOWN_ID = b"9912345678\x00\x00"
 
 async def _until(predicate: Callable[[], bool], timeout_s: float = 5.0) -> bool:
     async with asyncio.timeout(timeout_s):
-        while not predicate():
+        while not predicate():  # noqa: ASYNC110 - health is polled, it has no event
             await asyncio.sleep(0.01)
     return True
 
@@ -37,7 +37,7 @@ class Rig:
         self.samples = samples
 
     @property
-    def core(self):  # noqa: ANN201 - the emulator's core, for the tests' look into the device
+    def core(self) -> SiyiEmulatorCore:
         assert self.emulator.core is not None
         return self.emulator.core
 

@@ -91,7 +91,8 @@ def test_model_table() -> None:
     assert s.model_for(s.HardwareId(b"7a0000000000")).name == "ZT30"  # type: ignore[union-attr]
     assert s.model_for(s.HardwareId(b"990000000000")) is None
     assert s.model_for(None) is None
-    assert not s.UNKNOWN_MODEL.attitude_stream and not s.UNKNOWN_MODEL.vehicle_attitude
+    assert not s.UNKNOWN_MODEL.attitude_stream
+    assert not s.UNKNOWN_MODEL.vehicle_attitude
 
 
 def test_stream_codes() -> None:
