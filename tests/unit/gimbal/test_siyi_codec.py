@@ -225,9 +225,11 @@ def test_fuzz_every_frame_between_garbage_is_recovered(msgs: list[s.Message], ju
     enc = s.Encoder()
     stream = bytearray()
     for i, msg in enumerate(msgs):
-        # A zero gap after the junk ends whatever half-frame it started (CRC failure or oversize)
-        # before the real frame, as on a wire where garbage is followed by idle line.
-        stream += junk[i % len(junk)] + b"\x00" * s.MAX_FRAME_LEN + enc.encode(msg)
+        # No idle gap: a header forged by the junk that claims the real frame's bytes fails its CRC,
+        # and the decoder drops only that sync, so it finds the real frame inside.
+        stream += junk[i % len(junk)] + enc.encode(msg)
+    # A forged header holds the frames it claims until its length is in; the line then idles.
+    stream += b"\x00" * s.MAX_FRAME_LEN
     dec = s.Decoder()
     out: list[s.Event] = []
     for i in range(0, len(stream), chunk):
@@ -242,13 +244,13 @@ def test_one_mebibyte_of_random_bytes_with_frames_between() -> None:
     stream = bytearray()
     sent: list[s.Message] = []
     while len(stream) < 1 << 20:
+        # Forged headers in the random bytes (0x55 0x66 about every 64 KiB, and junk ending in
+        # half a sync) may claim the real frame's bytes; see the test above.
         stream += rng.randbytes(rng.randrange(0, 400))
-        # Random bytes often hold 0x55 0x66: a forged header may claim the next bytes; the idle gap
-        # (as above) ends it before the real frame.
-        stream += b"\x00" * s.MAX_FRAME_LEN
         msg = s.Attitude(*(rng.randrange(-3600, 3601) / 10 for _ in range(3)), 0.0, 0.0, 0.0)
         stream += enc.encode(msg)
         sent.append(msg)
+    stream += b"\x00" * s.MAX_FRAME_LEN
     dec = s.Decoder()
     out: list[s.Event] = []
     pos = 0
