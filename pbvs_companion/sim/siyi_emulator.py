@@ -31,6 +31,7 @@ _LOG = logging.getLogger(__name__)
 Fault = Literal["silent", "garbage", "bad_crc"]
 _MAX_PLANT_STEP_NS = 5_000_000
 _IDLE_S = 0.05
+REALTIME_MAX_CATCH_UP_S = 0.25
 DEFAULT_FIRMWARE = siyi.FirmwareVersion((0, 3, 1), (0, 2, 8), None)
 
 
@@ -58,8 +59,11 @@ class SiyiEmulatorCore:
         tau_s: float = 0.040,
         initial_joints_deg: tuple[float, float, float] = (0.0, -45.0, 0.0),
         accepts_stream: bool = True,
+        max_catch_up_s: float | None = None,
         seed: int = 0,
     ) -> None:
+        # Real time: after a host stall longer than this the stream skips ahead instead of bursting.
+        self._max_catch_up_ns = None if max_catch_up_s is None else int(max_catch_up_s * 1e9)
         self.hardware_id = hardware_id
         self.firmware = firmware
         self.max_rate_deg_s = max_rate_deg_s
@@ -148,13 +152,14 @@ class SiyiEmulatorCore:
         """Run the plant to ``now_ns``; the stream frames due by then."""
         out = bytearray()
         period = self._stream_period_ns
+        limit = self._max_catch_up_ns
+        if period is not None and limit is not None and now_ns - self._next_stream_ns > limit:
+            self._next_stream_ns += (now_ns - limit - self._next_stream_ns) // period * period
         while period is not None and self._next_stream_ns <= now_ns:
             self._step_to(self._next_stream_ns)
             out += self._encoder.encode(self.attitude())
             self._counts["stream"] += 1
             self._next_stream_ns += period
-            if now_ns - self._next_stream_ns > 10 * period:  # a host stall: skip, do not burst
-                self._next_stream_ns = now_ns
         self._step_to(now_ns)
         return self._faulted(bytes(out))
 
@@ -220,7 +225,9 @@ class SiyiEmulator:
         """Open the endpoint, start the device loop; returns the URL for ``[gimbal.siyi] url``."""
         if self._task is not None:
             raise RuntimeError("emulator already started")
-        self.core = SiyiEmulatorCore(start_ns=self._clock_ns(), **self._core_args)
+        self.core = SiyiEmulatorCore(
+            start_ns=self._clock_ns(), max_catch_up_s=REALTIME_MAX_CATCH_UP_S, **self._core_args
+        )
         loop = asyncio.get_running_loop()
         if self._pty:
             master, slave = os.openpty()
