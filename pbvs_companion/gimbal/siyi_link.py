@@ -259,7 +259,8 @@ class SiyiGimbal:
     async def _serve_session(self) -> None:
         protocol = self._protocol
         assert protocol is not None
-        tick_s = min(0.05, 1.0 / max(self.config.attitude_rate_hz, MIN_POLL_RATE_HZ))
+        # Half the poll period: a late tick delays a poll by less than a period, never drops it.
+        tick_s = min(0.05, 0.5 / max(self.config.attitude_rate_hz, MIN_POLL_RATE_HZ))
         while True:
             done, _ = await asyncio.wait({protocol.lost}, timeout=tick_s)
             if done:

@@ -130,7 +130,7 @@ async def test_polls_at_the_asked_rate_when_the_model_does_not_stream() -> None:
         health = r.gimbal.health()
         assert health.attitude_source == "poll"
         assert "0x25" in (health.last_error or "")
-        assert 22.0 <= health.attitude_rate_hz <= 36.0
+        assert 24.0 <= health.attitude_rate_hz <= 36.0  # asked 30 Hz; the issue asks >= 20
         assert health.state is LinkState.UP
     finally:
         await r.gimbal.stop()
