@@ -47,7 +47,8 @@ class SiyiEmulatorCounters:
 
 class SiyiEmulatorCore:
     """The emulated gimbal with time passed in: ``receive(bytes, now_ns) -> reply bytes``,
-    ``advance(now_ns) -> stream bytes``. Angles of the plant are project joints (rad)."""
+    ``advance(now_ns) -> stream bytes``. The plant's angles (rad, project joint signs) are yaw
+    from the vehicle's nose and pitch and roll from the horizon."""
 
     def __init__(
         self,
@@ -96,7 +97,9 @@ class SiyiEmulatorCore:
             self._t_ns = t_next
 
     def attitude(self) -> siyi.Attitude:
-        """The 0x0D reply now, in SIYI's conventions (yaw positive left) on a level, still vehicle."""
+        """The 0x0D reply now, in SIYI's conventions (yaw positive left). The plant holds what an
+        ideally stabilised gimbal holds (yaw from the nose, pitch and roll from the horizon), so
+        this holds for any vehicle attitude."""
         (yaw, pitch, roll), (yaw_rate, pitch_rate, roll_rate) = (
             self.dynamics.angles_rad.tolist(),
             self.dynamics.rates_rad_s.tolist(),

@@ -1,0 +1,79 @@
+"""The SIYI backend without a peer: its URL forms and errors, the attitude's stamps and signs."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from pbvs_companion.config.gimbal import SiyiConfig
+from pbvs_companion.errors import InputError
+from pbvs_companion.gimbal import siyi
+from pbvs_companion.gimbal.siyi_link import GIMBAL_DELAY_NS, SiyiEndpoint, SiyiGimbal, parse_url
+from pbvs_companion.messages import GimbalAttitude
+
+
+def test_the_shipped_default_is_the_gimbals_factory_address() -> None:
+    assert parse_url(SiyiConfig().url) == SiyiEndpoint("udp", host="192.168.144.25", port=37260)
+
+
+def test_forms() -> None:
+    assert parse_url("udp://10.0.0.7") == SiyiEndpoint("udp", host="10.0.0.7", port=37260)
+    assert parse_url("serial:///dev/ttyUSB0?baud=115200") == SiyiEndpoint("serial", path="/dev/ttyUSB0", baud=115200)
+    assert parse_url("serial:///dev/ttyAMA1") == SiyiEndpoint("serial", path="/dev/ttyAMA1", baud=115200)
+
+
+@pytest.mark.parametrize(
+    ("url", "says"),
+    [
+        ("tcp://192.168.144.25:37260", "expected udp://"),
+        ("udp://:37260", "no host"),
+        ("udp://host:99999", "port"),
+        ("serial://?baud=115200", "no device"),
+        ("serial:///dev/ttyUSB0?baud=fast", "baud is not a number"),
+        ("serial:///dev/ttyUSB0?baud=10", "outside"),
+        ("serial:///dev/ttyUSB0?parity=N", "unknown option"),
+    ],
+)
+def test_bad_urls_say_what_is_wrong(url: str, says: str) -> None:
+    with pytest.raises(InputError, match=says):
+        parse_url(url)
+    with pytest.raises(InputError, match=says):
+        SiyiGimbal(SiyiConfig(url=url))
+
+
+def _stamps(url: str, arrivals_ns: list[int]) -> list[int]:
+    now = [0]
+    got: list[int] = []
+    gimbal = SiyiGimbal(SiyiConfig(url=url), on_message=lambda m: got.append(m.t_ns), clock_ns=lambda: now[0])
+    frame = siyi.Encoder().encode(siyi.Attitude(10.0, -30.0, 1.0, 5.0, -2.0, 0.0))
+    for t in arrivals_ns:
+        now[0] = t
+        gimbal._on_data(frame)  # the transport's callback, without a transport
+    return got
+
+
+def test_attitude_is_stamped_at_arrival_minus_wire_time_and_gimbal_delay() -> None:
+    ms = 1_000_000
+    assert _stamps("udp://127.0.0.1:1", [100 * ms]) == [100 * ms - GIMBAL_DELAY_NS]
+    # 22 bytes of 10 bits at 115200 baud: 1.91 ms on the wire.
+    (t,) = _stamps("serial:///dev/ttyS0?baud=115200", [100 * ms])
+    assert 100 * ms - t == GIMBAL_DELAY_NS + 22 * 10 * 1_000_000_000 // 115200
+
+
+def test_stamps_strictly_increase_even_when_frames_arrive_together() -> None:
+    assert _stamps("udp://127.0.0.1:1", [5_000_000, 5_000_000, 4_999_000]) == [4_000_000, 4_000_001, 4_000_002]
+
+
+def test_attitude_signs_in_the_projects_conventions() -> None:
+    got: list[GimbalAttitude] = []
+    gimbal = SiyiGimbal(SiyiConfig(url="udp://127.0.0.1:1"), on_message=got.append)
+    gimbal._on_data(siyi.Encoder().encode(siyi.Attitude(10.0, -30.0, 1.5, 5.0, -2.0, 0.0)))
+    (att,) = got
+    # SIYI yaw +10 is 10 deg left of the nose: joint yaw -10 (right-positive).
+    assert math.degrees(att.yaw_rad) == pytest.approx(-10.0)
+    assert math.degrees(att.pitch_rad) == pytest.approx(-30.0)
+    assert math.degrees(att.roll_rad) == pytest.approx(1.5)
+    assert math.degrees(att.yaw_rate_rad_s or 0.0) == pytest.approx(-5.0)
+    assert math.degrees(att.pitch_rate_rad_s or 0.0) == pytest.approx(-2.0)
+    assert (att.tilt_frame, att.yaw_frame) == ("horizon", "vehicle")
