@@ -63,13 +63,16 @@ class SimCamera:
         latency_jitter_s: float,
         noise_sigma: float,
         stamp_jitter_s: float = 0.0002,
+        stamp_error_s: float = 0.0,
         queue_length: int = 2,
         truth_log: collections.deque[SimCameraTruth] | None = None,
         work_guard: Callable[[], contextlib.AbstractContextManager[None]] = contextlib.nullcontext,
         renderer: RenderProcess | None = None,
     ) -> None:
         """``renderer``: a worker already started for ``scene`` and ``camera`` (the simulator starts
-        it before its devices, see :meth:`start`); this camera closes it when it stops."""
+        it before its devices, see :meth:`start`); this camera closes it when it stops.
+        ``stamp_error_s``: each frame's time is this much early, as a daemon whose configured
+        latency is too long by as much would stamp it (the scenario's ``latency_error_ms``)."""
         # Rendering is the world's cost, not the daemon's: the simulator freezes its clock for it.
         self._work_guard = work_guard
         self.scene = scene
@@ -82,6 +85,7 @@ class SimCamera:
         self._latency_jitter_ns = round(latency_jitter_s * 1e9)
         self._noise_sigma = noise_sigma
         self._stamp_jitter_ns = round(stamp_jitter_s * 1e9)
+        self._stamp_error_ns = round(stamp_error_s * 1e9)
         self._queue_length = queue_length
         self._queue: FrameQueue | None = None
         self._task: asyncio.Task[None] | None = None
@@ -195,7 +199,7 @@ class SimCamera:
             # A camera delivers in order, and never before the exposure has ended.
             arrival_ns = max(t_exposure_ns + max(latency, half_ns), self._last_arrival_ns + 1_000_000)
             self._last_arrival_ns = arrival_ns
-            stamp_ns = t_exposure_ns + int(self._rng.normal() * self._stamp_jitter_ns)
+            stamp_ns = t_exposure_ns - self._stamp_error_ns + int(self._rng.normal() * self._stamp_jitter_ns)
             # Rendered in the background while the daemon works: the frame is needed only at its
             # arrival (60 ms after the exposure in paper-field; a render takes ~6-15 ms), so the
             # virtual clock may skip idle time up to then, and not past it while the render is out.

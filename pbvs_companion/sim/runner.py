@@ -438,6 +438,7 @@ def _sim_camera(
         exposure_s=cam_s.exposure_ms / 1000.0 if cam_s.motion_blur else 0.0,
         latency_mean_s=cam_s.latency_mean_ms / 1000.0,
         latency_jitter_s=cam_s.latency_jitter_ms / 1000.0,
+        stamp_error_s=cam_s.latency_error_ms / 1000.0,
         noise_sigma=cam_s.noise_sigma_grey,
         work_guard=work_guard,
         renderer=renderer,

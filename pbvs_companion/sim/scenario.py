@@ -195,6 +195,9 @@ class CameraScenario(Section):
     motion_blur: bool = True
     latency_mean_ms: float = non_negative(60.0, le=1000.0, description="exposure to arrival")
     latency_jitter_ms: float = non_negative(10.0, le=500.0, description="1 sigma")
+    latency_error_ms: float = Field(
+        default=0.0, ge=-500.0, le=500.0, description="the daemon is told latency_mean_ms plus this: a timing error"
+    )
     noise_sigma_grey: float = non_negative(3.0, le=128.0, description="per pixel, 8-bit grey levels")
     distortion: Distortion5 = (0.0, 0.0, 0.0, 0.0, 0.0)
     lever_arm_body_m: tuple[LeverArmM, LeverArmM, LeverArmM] = (0.10, 0.0, 0.08)
@@ -206,6 +209,8 @@ class CameraScenario(Section):
         )
         if problems:
             raise ValueError("; ".join(problems))
+        if self.latency_mean_ms + self.latency_error_ms < 0.0:
+            raise ValueError("latency_mean_ms + latency_error_ms (the daemon's camera.latency_ms) must not be negative")
         return self
 
     @property
@@ -391,7 +396,7 @@ def daemon_sections(scenario: Scenario) -> dict[str, Any]:
             "lever_arm_body_m": list(cam.lever_arm_body_m),
             "frame_rate_hz": cam.frame_rate_hz,
             "exposure_ms": cam.exposure_ms,
-            "latency_ms": cam.latency_mean_ms,
+            "latency_ms": cam.latency_mean_ms + cam.latency_error_ms,
         },
         "vision": {
             "detector": origin.kind,

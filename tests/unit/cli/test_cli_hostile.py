@@ -75,6 +75,7 @@ def files(tmp_path_factory: pytest.TempPathFactory) -> dict[str, str]:
     imu = {"kind": "ImuSample", "t_ns": 100, "accel_m_s2": [0, 0, 9.8], "gyro_rad_s": [0, 0, 0], "mag_ut": [1, 2, 3]}
     _recording(d / "types.pbvsrec", {**imu, "t_ns": "abc", "temperature_c": 20})
     _recording(d / "missing.pbvsrec", imu)
+    _recording(d / "header_only.pbvsrec")
     _recording(d / "backwards.pbvsrec", {"kind": "fc_tx", "t_ns": 1_000_000, "estimate_t_ns": 999_999_450_300 * 10**6})
     return {p.name.replace(".png", "_png") if p.suffix == ".png" else p.stem: str(p) for p in d.iterdir()} | {
         "d": str(d)
@@ -205,6 +206,15 @@ CASES: list[tuple[list[str], str]] = [
     (["calibrate", "{notimg_png}", "--square-m", "0.1", "--output", "{dir}"], "--output"),
     (["calibrate", "{notimg_png}", "--square-m", "0.1", "--every", "0"], "--every"),
     (["calibrate", "/dev/zero", "--square-m", "0.1"], "/dev/zero"),
+    # time-offset
+    (["time-offset", "/dev/zero"], "/dev/zero"),
+    (["time-offset", "{mag}"], "mag.csv"),
+    (["time-offset", "{types}"], "types.pbvsrec:2"),
+    (["time-offset", "{missing}"], "missing.pbvsrec:2"),
+    (["time-offset", "{backwards}"], "backwards.pbvsrec:2"),
+    (["time-offset", "{header_only}"], "no gimbal IMU samples"),
+    (["time-offset", "{types}", "--search-ms", "nan"], "--search-ms"),
+    (["time-offset", "{types}", "--window-s", "0"], "--window-s"),
 ]
 
 

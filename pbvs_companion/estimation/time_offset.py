@@ -1,0 +1,242 @@
+"""The camera-to-IMU time offset, from the landmark's image motion against the gyro (docs/time-offset.md).
+
+Between two detections the landmark's image moves by the camera's rotation (the gyro, integrated
+over the interval) plus the slow drift the vehicle's motion adds to the line of sight. Shifting
+the frame times by the right offset makes the first explain the image motion best, the way Kalibr
+finds a camera-IMU time shift; the drift is removed as a constant image velocity per window.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from pbvs_companion.errors import InputError
+from pbvs_companion.model.camera import Intrinsics, normalize_pixel
+
+FloatArray = NDArray[np.float64]
+
+_NS = 1e9
+
+
+@dataclass(frozen=True, slots=True)
+class TimeOffsetSettings:
+    """How the offset is searched: the range and step of the grid, the pairs and windows used."""
+
+    search_s: float = 0.100
+    coarse_step_s: float = 0.002
+    step_s: float = 0.00025
+    max_pair_gap_s: float = 0.2
+    window_s: float = 1.0
+    min_pairs: int = 100
+    bootstrap_draws: int = 300
+    max_sigma_s: float = 0.010
+    seed: int = 0
+
+
+@dataclass(frozen=True, slots=True)
+class TimeOffset:
+    """``offset_s`` is what to add to the frame times (``latency_ms`` less by as much) to match the IMU.
+
+    ``sigma_s`` is the larger of the curvature's and the window bootstrap's 1-sigma;
+    ``residual_px`` the RMS image-motion residual at the offset, ``rate_rms_rad_s`` how much the
+    camera turned (what makes the offset observable).
+    """
+
+    offset_s: float
+    sigma_s: float
+    sigma_curvature_s: float
+    sigma_bootstrap_s: float
+    pairs: int
+    windows: int
+    residual_px: float
+    rate_rms_rad_s: float
+
+
+def _exp_so3(rotation_vectors: FloatArray) -> FloatArray:
+    """Rodrigues' formula for many rotation vectors at once: shape (n, 3) -> (n, 3, 3)."""
+    angle = np.linalg.norm(rotation_vectors, axis=1)
+    small = angle < 1e-9
+    safe = np.where(small, 1.0, angle)
+    k = rotation_vectors / safe[:, None]
+    K = np.zeros((angle.size, 3, 3))
+    K[:, 0, 1], K[:, 0, 2], K[:, 1, 2] = -k[:, 2], k[:, 1], -k[:, 0]
+    K[:, 1, 0], K[:, 2, 0], K[:, 2, 1] = k[:, 2], -k[:, 1], k[:, 0]
+    sin = np.where(small, 0.0, np.sin(angle))[:, None, None]
+    one_minus_cos = np.where(small, 0.0, 1.0 - np.cos(angle))[:, None, None]
+    return np.eye(3) + sin * K + one_minus_cos * (K @ K)
+
+
+class _GyroAttitude:
+    """The camera's attitude relative to the first IMU sample, integrated from the gyro, at any time
+    inside the record. The rate is taken as linear between samples: holding each sample's rate
+    instead would delay the attitude by half a sample period, and that delay would be reported as
+    camera latency."""
+
+    def __init__(self, imu_t_s: FloatArray, gyro_rad_s: FloatArray) -> None:
+        self.t_s = imu_t_s
+        self.gyro = gyro_rad_s
+        self.rate_slope = np.diff(gyro_rad_s, axis=0) / np.diff(imu_t_s)[:, None]
+        steps = _exp_so3(0.5 * (gyro_rad_s[:-1] + gyro_rad_s[1:]) * np.diff(imu_t_s)[:, None])
+        self.R = np.empty((imu_t_s.size, 3, 3))
+        self.R[0] = np.eye(3)
+        for i, step in enumerate(steps):
+            self.R[i + 1] = self.R[i] @ step
+
+    def at(self, t_s: FloatArray) -> FloatArray:
+        i = np.clip(np.searchsorted(self.t_s, t_s, side="right") - 1, 0, self.t_s.size - 2)
+        tau = (t_s - self.t_s[i])[:, None]
+        return self.R[i] @ _exp_so3(self.gyro[i] * tau + 0.5 * self.rate_slope[i] * tau * tau)
+
+
+@dataclass(frozen=True, slots=True)
+class _Pairs:
+    t0_s: FloatArray
+    t1_s: FloatArray
+    bearing0: FloatArray  # (n, 3): the first detection's ray, camera frame
+    moved_px: FloatArray  # (n, 2): measured displacement of the undistorted image point
+    focal_px: FloatArray  # (2,)
+    window: NDArray[np.int64]
+
+
+def _pairs(det_t_s: FloatArray, center_px: FloatArray, intrinsics: Intrinsics, settings: TimeOffsetSettings) -> _Pairs:
+    order = np.argsort(det_t_s, kind="stable")
+    t_s, px = det_t_s[order], center_px[order]
+    norm = np.array([normalize_pixel(float(u), float(v), intrinsics) for u, v in px]).reshape(-1, 2)
+    gap = np.diff(t_s)
+    i0 = np.nonzero((gap > 0.0) & (gap <= settings.max_pair_gap_s))[0]
+    focal_px = np.array([intrinsics.fx_px, intrinsics.fy_px])
+    bearing0 = np.column_stack([norm[i0], np.ones(i0.size)])
+    window = np.floor((t_s[i0] - t_s[0]) / settings.window_s).astype(np.int64)
+    return _Pairs(t_s[i0], t_s[i0 + 1], bearing0, (norm[i0 + 1] - norm[i0]) * focal_px, focal_px, window)
+
+
+def _window_costs(pairs: _Pairs, attitude: _GyroAttitude, offset_s: float) -> FloatArray:
+    """Per window: the squared residual after its constant image velocity is removed.
+
+    A fixed point's ray turns by the inverse of the camera's rotation between the two frames:
+    b1 = (R0^T R1)^T b0, exact for any rotation (the vehicle's own motion is the window's drift).
+    """
+    R0, R1 = attitude.at(pairs.t0_s + offset_s), attitude.at(pairs.t1_s + offset_s)
+    relative = np.einsum("nji,njk->nik", R1, R0)  # R1^T R0
+    b1 = np.einsum("nij,nj->ni", relative, pairs.bearing0)
+    predicted = (b1[:, :2] / b1[:, 2:3] - pairs.bearing0[:, :2]) * pairs.focal_px
+    residual = pairs.moved_px - predicted
+    dt = pairs.t1_s - pairs.t0_s
+    n_windows = int(pairs.window.max()) + 1
+    sum_r = np.zeros((n_windows, 2))
+    np.add.at(sum_r, pairs.window, residual)
+    sum_dt = np.bincount(pairs.window, weights=dt, minlength=n_windows)
+    velocity = sum_r / np.maximum(sum_dt, 1e-12)[:, None]
+    detrended = residual - velocity[pairs.window] * dt[:, None]
+    return np.bincount(pairs.window, weights=np.sum(detrended**2, axis=1), minlength=n_windows)
+
+
+def _parabola_minimum(offsets_s: FloatArray, costs: FloatArray) -> tuple[float, float]:
+    """Vertex and second derivative of the parabola through the grid minimum and its neighbours."""
+    i = int(np.argmin(costs))
+    if i == 0 or i == costs.size - 1:
+        return float(offsets_s[i]), 0.0
+    h = float(offsets_s[1] - offsets_s[0])
+    c_m, c_0, c_p = costs[i - 1], costs[i], costs[i + 1]
+    curvature = (c_p - 2.0 * c_0 + c_m) / (h * h)
+    if curvature <= 0.0:
+        return float(offsets_s[i]), 0.0
+    return float(offsets_s[i] - h * (c_p - c_m) / (2.0 * (c_p - 2.0 * c_0 + c_m))), float(curvature)
+
+
+def estimate_time_offset(
+    det_t_ns: Sequence[int],
+    center_px: Sequence[Sequence[float]],
+    imu_t_ns: Sequence[int],
+    gyro_rad_s: Sequence[Sequence[float]],
+    intrinsics: Intrinsics,
+    settings: TimeOffsetSettings = TimeOffsetSettings(),
+) -> TimeOffset:
+    """The offset to add to the frame times so the gyro explains the landmark's image motion.
+
+    Raises InputError where the data cannot tell it: too few detection pairs inside the IMU's
+    time span, a minimum at the edge of the search, or a 1-sigma over ``settings.max_sigma_s``
+    (the gimbal did not turn enough).
+    """
+    imu_t_s = (np.asarray(imu_t_ns, dtype=np.int64) - int(imu_t_ns[0])) / _NS if len(imu_t_ns) else np.zeros(0)
+    if imu_t_s.size < 2 or np.any(np.diff(imu_t_s) <= 0.0):
+        raise InputError("the gimbal IMU samples are missing or not in time order")
+    det_t_s = (np.asarray(det_t_ns, dtype=np.int64) - int(imu_t_ns[0])) / _NS
+    inside = (det_t_s - settings.search_s >= imu_t_s[0]) & (det_t_s + settings.search_s <= imu_t_s[-1])
+    pairs = _pairs(det_t_s[inside], np.asarray(center_px, dtype=float).reshape(-1, 2)[inside], intrinsics, settings)
+    if pairs.t0_s.size < settings.min_pairs:
+        raise InputError(
+            f"{pairs.t0_s.size} pairs of consecutive detections within the IMU record, "
+            f"need {settings.min_pairs} (record longer, with the landmark tracked)"
+        )
+    gyro = np.asarray(gyro_rad_s, dtype=float).reshape(-1, 3)
+    attitude = _GyroAttitude(imu_t_s, gyro)
+    # A coarse grid over the whole search, then a fine one around its minimum.
+    coarse_s = np.arange(-settings.search_s, settings.search_s + settings.coarse_step_s / 2, settings.coarse_step_s)
+    coarse = np.stack([_window_costs(pairs, attitude, float(d)) for d in coarse_s])  # (grid, windows)
+    best = int(np.argmin(coarse.sum(axis=1)))
+    if best in (0, coarse_s.size - 1):
+        raise InputError(
+            f"the best offset is at the edge of the +-{settings.search_s * 1e3:g} ms search: "
+            "the latency is off by more than the search, or no gimbal motion tells it"
+        )
+    half_width_s = 2.0 * settings.coarse_step_s
+    offsets_s = coarse_s[best] + np.arange(-half_width_s, half_width_s + settings.step_s / 2, settings.step_s)
+    window_costs = np.stack([_window_costs(pairs, attitude, float(d)) for d in offsets_s])  # (grid, windows)
+    return _result(pairs, offsets_s, window_costs, (coarse_s, coarse), imu_t_s, gyro, settings)
+
+
+def _result(
+    pairs: _Pairs,
+    offsets_s: FloatArray,
+    window_costs: FloatArray,
+    coarse: tuple[FloatArray, FloatArray],
+    imu_t_s: FloatArray,
+    gyro: FloatArray,
+    settings: TimeOffsetSettings,
+) -> TimeOffset:
+    costs = window_costs.sum(axis=1)
+    offset_s, curvature = _parabola_minimum(offsets_s, costs)
+    if curvature == 0.0:
+        raise InputError(
+            "the offset is undetermined: the image motion does not depend on it (no gimbal motion to tell it)"
+        )
+    n_residuals = 2 * pairs.t0_s.size
+    n_parameters = 1 + 2 * window_costs.shape[1]
+    variance_px2 = float(costs.min()) / max(1, n_residuals - n_parameters)
+    # J = sum r^2 near its minimum: var(offset) = s^2 / sum (dr/d offset)^2 = 2 s^2 / J''.
+    sigma_curvature = float(np.sqrt(2.0 * variance_px2 / curvature))
+    # Over the whole search: a spread wider than the fine grid must not be clipped to it.
+    sigma_bootstrap = _bootstrap_sigma(*coarse, settings)
+    sigma = max(sigma_curvature, sigma_bootstrap)
+    if not sigma <= settings.max_sigma_s:
+        raise InputError(
+            f"the offset {offset_s * 1e3:.1f} ms is uncertain by {sigma * 1e3:.1f} ms "
+            f"(more than {settings.max_sigma_s * 1e3:g} ms): the gimbal did not turn enough in the record"
+        )
+    span = (imu_t_s >= pairs.t0_s[0]) & (imu_t_s <= pairs.t1_s[-1])
+    return TimeOffset(
+        offset_s=offset_s,
+        sigma_s=sigma,
+        sigma_curvature_s=sigma_curvature,
+        sigma_bootstrap_s=sigma_bootstrap,
+        pairs=int(pairs.t0_s.size),
+        windows=int(np.count_nonzero(window_costs[0] > 0.0)),
+        residual_px=float(np.sqrt(costs.min() / pairs.t0_s.size)),
+        rate_rms_rad_s=float(np.sqrt(np.mean(np.sum(gyro[span] ** 2, axis=1)))) if np.any(span) else 0.0,
+    )
+
+
+def _bootstrap_sigma(offsets_s: FloatArray, window_costs: FloatArray, settings: TimeOffsetSettings) -> float:
+    """1-sigma of the offset over windows drawn with replacement: honest where residuals are
+    correlated within a window (a shared drift, a frame's time error shared by two pairs)."""
+    rng = np.random.default_rng(settings.seed)
+    n_windows = window_costs.shape[1]
+    draws = rng.integers(0, n_windows, size=(settings.bootstrap_draws, n_windows))
+    counts = np.stack([np.bincount(d, minlength=n_windows) for d in draws]).astype(float)
+    estimates = [_parabola_minimum(offsets_s, window_costs @ c)[0] for c in counts]
+    return float(np.std(estimates, ddof=1))

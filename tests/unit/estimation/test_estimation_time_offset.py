@@ -1,0 +1,90 @@
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from pbvs_companion.errors import InputError
+from pbvs_companion.estimation.quaternion import from_rotation_vector, to_matrix
+from pbvs_companion.estimation.time_offset import TimeOffsetSettings, estimate_time_offset
+from pbvs_companion.model.camera import Intrinsics, project_point
+
+INTRINSICS = Intrinsics(2058.7, 2058.7, 959.5, 539.5, (-0.05, 0.01, 0.0, 0.0, 0.0))
+IMU_PERIOD_S = 0.005
+FRAME_PERIOD_S = 1.0 / 30.0
+
+
+def _camera_to_world(t_s: float, amplitude_rad: float) -> np.ndarray:
+    """The camera's attitude: a sum of sinusoids, like a gimbal servoing under vibration."""
+    angle = sum(a * np.sin(2.0 * np.pi * f * t_s + i) for i, (f, a) in enumerate(((0.7, 1.0), (1.9, 0.5), (3.3, 0.25))))
+    return to_matrix(from_rotation_vector(amplitude_rad * angle * np.array([1.0, 0.8, 0.3])))
+
+
+def _gyro(t_s: float, amplitude_rad: float, dt_s: float = 1e-4) -> np.ndarray:
+    dR = _camera_to_world(t_s, amplitude_rad).T @ _camera_to_world(
+        t_s + dt_s, amplitude_rad
+    )  # increment in the camera frame
+    return np.array([dR[2, 1] - dR[1, 2], dR[0, 2] - dR[2, 0], dR[1, 0] - dR[0, 1]]) / (2.0 * dt_s)
+
+
+def _record(
+    offset_s: float, *, seed: int, duration_s: float = 40.0, amplitude_rad: float = 0.08, jitter_s: float = 0.010
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Detections whose stamps are ``offset_s`` early (plus jitter), a biased noisy gyro, and a
+    landmark that drifts across the view as the vehicle moves."""
+    rng = np.random.default_rng(seed)
+    imu_t_s = np.arange(0.0, duration_s, IMU_PERIOD_S)
+    gyro = np.array([_gyro(t, amplitude_rad) for t in imu_t_s])
+    gyro += rng.normal(0.0, 0.002, gyro.shape) + np.array([0.01, -0.005, 0.002])
+    frame_t_s = np.arange(0.3, duration_s - 0.3, FRAME_PERIOD_S)
+    centers = np.array(
+        [
+            project_point(_camera_to_world(t, amplitude_rad).T @ np.array([0.3 + 0.02 * t, 0.1, 10.0]), INTRINSICS)
+            for t in frame_t_s
+        ]
+    )
+    centers += rng.normal(0.0, 0.2, centers.shape)
+    stamps_s = frame_t_s - offset_s + rng.normal(0.0, jitter_s, frame_t_s.size)
+    return np.round(stamps_s * 1e9).astype(np.int64), centers, np.round(imu_t_s * 1e9).astype(np.int64), gyro
+
+
+@settings(max_examples=8, deadline=None)
+@given(offset_ms=st.floats(-60.0, 60.0), seed=st.integers(0, 2**16))
+def test_the_offset_is_recovered_within_its_sigma(offset_ms: float, seed: int) -> None:
+    det_t, centers, imu_t, gyro = _record(offset_ms / 1e3, seed=seed)
+    result = estimate_time_offset(det_t, centers, imu_t, gyro, INTRINSICS)
+    error_s = result.offset_s - offset_ms / 1e3
+    assert abs(error_s) <= max(3.0 * result.sigma_s, 0.0005), result
+    assert result.sigma_s < 0.002
+    assert result.sigma_s >= result.sigma_curvature_s
+
+
+def test_the_sign_is_what_to_add_to_the_frame_times() -> None:
+    det_t, centers, imu_t, gyro = _record(0.030, seed=3)
+    late = estimate_time_offset(det_t, centers, imu_t, gyro, INTRINSICS)
+    early = estimate_time_offset(det_t + 60_000_000, centers, imu_t, gyro, INTRINSICS)
+    assert late.offset_s == pytest.approx(0.030, abs=0.002)
+    assert early.offset_s == pytest.approx(-0.030, abs=0.002)
+
+
+def test_no_gimbal_motion_is_refused_not_guessed() -> None:
+    det_t, centers, imu_t, gyro = _record(0.010, seed=4, amplitude_rad=0.0)
+    with pytest.raises(InputError, match=r"did not turn enough|undetermined"):
+        estimate_time_offset(det_t, centers, imu_t, gyro, INTRINSICS)
+
+
+def test_an_offset_beyond_the_search_is_refused() -> None:
+    det_t, centers, imu_t, gyro = _record(0.150, seed=5)
+    with pytest.raises(InputError, match="edge of the"):
+        estimate_time_offset(det_t, centers, imu_t, gyro, INTRINSICS, TimeOffsetSettings(search_s=0.05))
+
+
+def test_too_few_detections_and_unordered_imu_are_refused() -> None:
+    det_t, centers, imu_t, gyro = _record(0.0, seed=6, duration_s=3.0)
+    with pytest.raises(InputError, match="pairs of consecutive detections"):
+        estimate_time_offset(det_t, centers, imu_t, gyro, INTRINSICS)
+    with pytest.raises(InputError, match="not in time order"):
+        estimate_time_offset(det_t, centers, imu_t[::-1], gyro, INTRINSICS)
+    with pytest.raises(InputError, match="missing"):
+        estimate_time_offset(det_t, centers, [], [], INTRINSICS)

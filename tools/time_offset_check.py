@@ -1,0 +1,88 @@
+"""Issue 23's time-offset target: simulated recordings with a wrong camera latency, recovered by the tool.
+
+Usage: python tools/time_offset_check.py [--errors-ms 5 15 30] [--seeds 1 2 3] [--scenario paper-field]
+                                         [--duration S]
+
+For each latency error and seed: ``pbvs-companion sim --record`` with the scenario's
+``camera.latency_error_ms`` set (the daemon's configured latency is too long by that much), then
+``pbvs-companion time-offset --json`` on the recording, both as a user runs them, one at a time.
+Prints the recovered error, its 1-sigma, how far off it is and whether it is within 2 ms and within
+its 1-sigma. Exit status 0 only if every run is within 2 ms.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import subprocess
+import sys
+import tempfile
+import tomllib
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+_WITHIN_S = 0.002
+
+
+def _scenario_file(scenario: str, error_ms: float, work: Path) -> Path:
+    text = (REPO / "pbvs_companion" / "sim" / "scenarios" / f"{scenario}.toml").read_text(encoding="utf-8")
+    if "latency_error_ms = 0.0" not in text:
+        raise SystemExit(f"{scenario}.toml has no 'latency_error_ms = 0.0' line to change")
+    path = work / f"{scenario}-{error_ms:g}ms.toml"
+    path.write_text(text.replace("latency_error_ms = 0.0", f"latency_error_ms = {error_ms!r}"), encoding="utf-8")
+    tomllib.loads(path.read_text(encoding="utf-8"))
+    return path
+
+
+def _run(scenario_file: Path, seed: int, duration_s: float | None, work: Path) -> dict:
+    record = work / f"{scenario_file.stem}-seed{seed}.pbvsrec"
+    sim = [sys.executable, "-m", "pbvs_companion", "sim", "--config", str(scenario_file), "--seed", str(seed)]
+    sim += ["--record", str(record), "--quiet"] + (["--duration", str(duration_s)] if duration_s else [])
+    subprocess.run(sim, check=True, stdout=subprocess.DEVNULL, cwd=REPO)
+    done = subprocess.run(
+        [sys.executable, "-m", "pbvs_companion", "time-offset", str(record), "--json"],
+        capture_output=True,
+        text=True,
+        cwd=REPO,
+        check=False,
+    )
+    if done.returncode != 0:
+        return {"error": done.stderr.strip()}
+    return json.loads(done.stdout)
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--errors-ms", type=float, nargs="+", default=[5.0, 15.0, 30.0])
+    parser.add_argument("--seeds", type=int, nargs="+", default=[1, 2, 3])
+    parser.add_argument("--scenario", default="paper-field")
+    parser.add_argument("--duration", type=float, default=None, help="seconds simulated (default the scenario's)")
+    args = parser.parse_args()
+    print(f"machine: {platform.machine()}, {platform.python_implementation()} {platform.python_version()}")
+    print(f"{'error ms':>9} {'seed':>4} {'found ms':>9} {'sigma ms':>9} {'off ms':>7} {'pairs':>6}  within")
+    ok = True
+    with tempfile.TemporaryDirectory() as tmp:
+        work = Path(tmp)
+        for error_ms in args.errors_ms:
+            scenario_file = _scenario_file(args.scenario, error_ms, work)
+            for seed in args.seeds:
+                result = _run(scenario_file, seed, args.duration, work)
+                if "error" in result:
+                    ok = False
+                    print(f"{error_ms:9.1f} {seed:4d}  {result['error']}")
+                    continue
+                off_ms = result["offset_ms"] - error_ms
+                within = abs(off_ms) <= _WITHIN_S * 1e3
+                covered = abs(off_ms) <= result["sigma_ms"]
+                ok &= within
+                print(
+                    f"{error_ms:9.1f} {seed:4d} {result['offset_ms']:9.2f} {result['sigma_ms']:9.2f} "
+                    f"{off_ms:7.2f} {result['pairs']:6d}  {'2 ms' if within else 'NO'}"
+                    f"{', 1-sigma' if covered else ''}"
+                )
+    return 0 if ok else 1
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
