@@ -16,7 +16,7 @@ from pathlib import Path
 
 from pbvs_companion.cli._args import port
 from pbvs_companion.config import load_config
-from pbvs_companion.config.gimbal import GimbalConfig
+from pbvs_companion.config.gimbal import Stm32Config
 from pbvs_companion.errors import InputError
 
 
@@ -41,12 +41,14 @@ def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
     where.add_argument("--pty", action="store_true", help="serve on a new pseudo-terminal (the default)")
     where.add_argument("--tcp", type=port, metavar="PORT", help="serve on 127.0.0.1:PORT (0 picks a free port)")
     parser.add_argument("--link", type=_link, metavar="PATH", help="with --pty: also make PATH a symlink to the pty")
-    parser.add_argument("--config", metavar="FILE", help="TOML config ([gimbal], [gimbal.emulator], [site])")
+    parser.add_argument(
+        "--config", metavar="FILE", help="TOML config ([gimbal.stm32], [gimbal.stm32.emulator], [site])"
+    )
     parser.set_defaults(func=run)
     return parser
 
 
-async def _serve(config: GimbalConfig, landmark: tuple[float, float, float] | None, args: argparse.Namespace) -> None:
+async def _serve(config: Stm32Config, landmark: tuple[float, float, float] | None, args: argparse.Namespace) -> None:
     from pbvs_companion.sim.gimbal_emulator import GimbalEmulator
 
     stop = asyncio.Event()
@@ -67,10 +69,10 @@ def run(args: argparse.Namespace) -> int:
     if args.link is not None and args.tcp is not None:
         raise InputError("--link only applies to --pty")
     landmark = None
-    config = GimbalConfig()
+    config = Stm32Config()
     if args.config is not None:
         full = load_config(args.config)
-        config = full.gimbal
+        config = full.gimbal.stm32
         first = full.site.landmarks[0]
         landmark = (first.lat_deg, first.lon_deg, first.alt_m)
     asyncio.run(_serve(config, landmark, args))

@@ -79,4 +79,6 @@ def run(args: argparse.Namespace) -> int:
     # Exits 2 with every key.path: reason before anything starts, as check-config does.
     startup = load_startup(args.config)
     configure_logging(startup.config.daemon.log_level)
+    for path, reason in startup.warnings:
+        logging.getLogger("pbvs_companion.config").warning("%s: %s", path, reason)
     return asyncio.run(serve(startup, record_path(startup.config, args.record)))

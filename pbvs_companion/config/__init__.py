@@ -20,7 +20,7 @@ from pbvs_companion.config.control import ServoConfig
 from pbvs_companion.config.daemon import DaemonConfig
 from pbvs_companion.config.estimation import EstimationConfig
 from pbvs_companion.config.fc import FcConfig
-from pbvs_companion.config.gimbal import GimbalConfig
+from pbvs_companion.config.gimbal import DEPRECATIONS, GimbalConfig, misplaced_key_hint, unused_backend_sections
 from pbvs_companion.config.site import SiteConfig
 from pbvs_companion.config.vision import VisionConfig
 from pbvs_companion.errors import ConfigError
@@ -50,7 +50,7 @@ def validation_problems(exc: ValidationError) -> list[tuple[str, str]]:
         path = ".".join(str(part) for part in err["loc"]) or "(top level)"
         reason = err["msg"].removeprefix("Value error, ")
         if err["type"] == "extra_forbidden":
-            reason = "unknown key"
+            reason = misplaced_key_hint(err["loc"]) or "unknown key"
         elif err["type"] == "literal_error" and path == "version":
             reason = f"unsupported config version (this build reads version {CONFIG_VERSION})"
         problems.append((path, reason))
@@ -77,11 +77,14 @@ def cross_section_problems(config: PbvsConfig) -> list[tuple[str, str]]:
 
 
 def validate_document(
-    model: type[_Doc], data: dict[str, Any], cross_checks: Callable[[_Doc], list[tuple[str, str]]]
+    model: type[_Doc],
+    data: dict[str, Any],
+    cross_checks: Callable[[_Doc], list[tuple[str, str]]],
+    context: dict[str, Any] | None = None,
 ) -> _Doc:
     """``data`` as ``model``: every key, then ``cross_checks``; ConfigError with every problem of the first that fails."""
     try:
-        document = model.model_validate(data)
+        document = model.model_validate(data, context=context)
     except ValidationError as exc:
         raise ConfigError(validation_problems(exc)) from None
     problems = cross_checks(document)
@@ -92,7 +95,15 @@ def validate_document(
 
 def parse_config(data: dict[str, Any]) -> PbvsConfig:
     """Validate an already-parsed TOML document: every key, then the sections against each other."""
-    return validate_document(PbvsConfig, data, cross_section_problems)
+    return parse_config_warnings(data)[0]
+
+
+def parse_config_warnings(data: dict[str, Any]) -> tuple[PbvsConfig, tuple[tuple[str, str], ...]]:
+    """:func:`parse_config`, and what the config may say but should not, as ``(key.path, reason)``:
+    deprecated keys (each with what to write instead) and sections nothing reads."""
+    deprecations: list[tuple[str, str]] = []
+    config = validate_document(PbvsConfig, data, cross_section_problems, context={DEPRECATIONS: deprecations})
+    return config, (*deprecations, *unused_backend_sections(config.gimbal))
 
 
 def read_toml_text(path: str | Path) -> tuple[dict[str, Any], str]:
@@ -124,6 +135,7 @@ __all__ = [
     "cross_section_problems",
     "load_config",
     "parse_config",
+    "parse_config_warnings",
     "read_toml",
     "read_toml_text",
     "validate_document",

@@ -1,11 +1,13 @@
-"""The STM32 gimbal serial link and its emulator (docs/gimbal-protocol.md)."""
+"""``[gimbal]``: the backend choice and each backend's section (docs/gimbals.md)."""
 
 from __future__ import annotations
 
 import datetime as dt
-from typing import Annotated
+import json
+import warnings
+from typing import Annotated, Any, Literal
 
-from pydantic import Field, field_validator, model_validator
+from pydantic import Field, ValidationInfo, field_validator, model_validator
 
 from pbvs_companion.config._base import Section, non_negative, positive
 from pbvs_companion.config.site import wmm_date
@@ -46,7 +48,13 @@ class GimbalEmulatorConfig(Section):
     _wmm_date = field_validator("date")(wmm_date)
 
 
-class GimbalConfig(Section):
+class Stm32Config(Section):
+    """``[gimbal.stm32]``: the paper's STM32 board on a UART, over our protocol (docs/gimbal-protocol.md).
+
+    Its emulator (``[gimbal.stm32.emulator]``) sits here because it emulates this board: its IMU,
+    magnetometer, barometer and MCU clock.
+    """
+
     serial_url: str = Field(default="/dev/ttyAMA0", min_length=1, description="device, pty path or socket://host:port")
     baud_rate: int = Field(default=921600, ge=9600, le=4_000_000)
     command_timeout_ms: float = positive(200.0, le=5000.0)
@@ -60,7 +68,7 @@ class GimbalConfig(Section):
     emulator: GimbalEmulatorConfig = GimbalEmulatorConfig()
 
     @model_validator(mode="after")
-    def _backoff(self) -> GimbalConfig:
+    def _backoff(self) -> Stm32Config:
         if self.reconnect_backoff_min_s > self.reconnect_backoff_max_s:
             raise ValueError("reconnect_backoff_min_s must not exceed reconnect_backoff_max_s")
         return self
@@ -106,3 +114,97 @@ class MavlinkGimbalConfig(Section):
         if self.reconnect_backoff_min_s > self.reconnect_backoff_max_s:
             raise ValueError("reconnect_backoff_min_s must not exceed reconnect_backoff_max_s")
         return self
+
+
+GimbalBackendName = Literal["stm32", "siyi", "mavlink"]
+_BACKEND_SECTIONS: dict[str, type[Section]] = {
+    "stm32": Stm32Config,
+    "siyi": SiyiConfig,
+    "mavlink": MavlinkGimbalConfig,
+}
+
+
+class GimbalConfig(Section):
+    """``[gimbal]``: which gimbal backend the daemon drives, and each backend's own section.
+
+    The STM32 keys written directly under ``[gimbal]`` (before backends had sections) are still
+    read, as ``[gimbal.stm32]``, with a deprecation warning naming what to write instead; the
+    same key in both places is an error (docs/gimbals.md).
+    """
+
+    backend: GimbalBackendName = Field(default="stm32", description="the gimbal the daemon drives")
+    stm32: Stm32Config = Stm32Config()
+    siyi: SiyiConfig = SiyiConfig()
+    mavlink: MavlinkGimbalConfig = MavlinkGimbalConfig()
+
+    @model_validator(mode="before")
+    @classmethod
+    def _flat_stm32_keys(cls, data: Any, info: ValidationInfo) -> Any:
+        if not isinstance(data, dict):
+            return data
+        old = [key for key in data if key in Stm32Config.model_fields]
+        new = data.get("stm32", {})
+        if not old or not isinstance(new, dict):
+            return data
+        both = [key for key in old if key in new]
+        if both:
+            raise ValueError(
+                "; ".join(
+                    f"gimbal.{key} (the old form) and gimbal.stm32.{key} are the same key: keep only gimbal.stm32.{key}"
+                    for key in both
+                )
+            )
+        deprecations = [(f"gimbal.{key}", _deprecation(key, data[key])) for key in old]
+        notes = info.context.get(DEPRECATIONS) if isinstance(info.context, dict) else None
+        if notes is not None:
+            notes.extend(deprecations)
+        else:
+            for path, reason in deprecations:
+                warnings.warn(f"{path}: {reason}", DeprecationWarning, stacklevel=2)
+        moved = {key: value for key, value in data.items() if key not in old}
+        moved["stm32"] = {**new, **{key: data[key] for key in old}}
+        return moved
+
+
+# The validation context key under which GimbalConfig appends its deprecations, as (path, reason).
+DEPRECATIONS = "deprecations"
+
+
+def _deprecation(key: str, value: Any) -> str:
+    if key == "emulator":
+        return "deprecated: rename the table [gimbal.emulator] to [gimbal.stm32.emulator] (same keys)"
+    return f"deprecated: write {key} = {_toml_literal(value)} under [gimbal.stm32] instead"
+
+
+def _toml_literal(value: Any) -> str:
+    """``value`` as the user would write it in TOML (for a message; what tomllib reads back)."""
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, str):
+        return json.dumps(value)
+    if isinstance(value, list | tuple):
+        return "[" + ", ".join(_toml_literal(v) for v in value) + "]"
+    return repr(value)
+
+
+def unused_backend_sections(config: GimbalConfig) -> list[tuple[str, str]]:
+    """The sections written for a backend that ``gimbal.backend`` does not select: allowed (so a
+    spare gimbal's section can stay), but said, as ``(path, reason)``, since nothing reads them."""
+    return [
+        (f"gimbal.{name}", f'not used while gimbal.backend = "{config.backend}"')
+        for name in _BACKEND_SECTIONS
+        if name != config.backend and name in config.model_fields_set
+    ]
+
+
+def misplaced_key_hint(loc: tuple[str | int, ...]) -> str | None:
+    """For an unknown key under ``[gimbal]``: which backend sections do have it, or None."""
+    if len(loc) not in (2, 3) or loc[0] != "gimbal":
+        return None
+    here = str(loc[1]) if len(loc) == 3 else None
+    homes = [
+        f"[gimbal.{name}]"
+        for name, model in _BACKEND_SECTIONS.items()
+        if name != here and str(loc[-1]) in model.model_fields
+    ]
+    return f"unknown key (it belongs under {' or '.join(homes)})" if homes else None

@@ -38,12 +38,14 @@ from pbvs_companion.estimation.chain import EstimationPipeline, PipelineCounters
 from pbvs_companion.events import Event, Observer
 from pbvs_companion.fc.link import FcLink
 from pbvs_companion.fc.monitor import GnssTransition
-from pbvs_companion.gimbal.link import GimbalLink
+from pbvs_companion.gimbal.backend import GimbalBackend
+from pbvs_companion.gimbal.backends import make_gimbal_backend
 from pbvs_companion.messages import (
     AngleCommand,
     BaroSample,
     Detection,
     Fix,
+    GimbalAttitude,
     GimbalStatus,
     GnssReport,
     ImuSample,
@@ -67,7 +69,7 @@ _SUPERVISOR_HEALTHY_S = 10.0
 # Between periodic writes, a change of a link's state reaches the status file within this.
 _STATUS_CHANGE_POLL_S = 0.1
 _STATUS_WARNING_PERIOD_S = 60.0
-# Joint angles are kept this long to interpolate them at a frame's exposure time.
+# Joint angles (and a gimbal's reported attitude) are kept this long to interpolate them at a frame's exposure time.
 _JOINT_HISTORY_S = 2.0
 _LATENCY_WINDOW = 2048
 
@@ -121,7 +123,6 @@ class Daemon:
         self.servo = VisualServo(config.servo, self.intrinsics)
         self.modes = ModeMachine(config.servo.modes, config.servo.search, clock.monotonic_ns())
         self.tracker = startup.tracker
-        self.gimbal = GimbalLink(config.gimbal, on_message=self._on_gimbal_message)
         self.fc = FcLink(
             config.fc,
             on_gnss=self._on_gnss,
@@ -132,6 +133,8 @@ class Daemon:
             max_fix_age_s=config.estimation.filter.max_fix_age_s,
         )
         self.fc.on_message(self._on_fc_message)
+        # Only the interface: the backend is whichever gimbal.backend names (gimbal/backends.py).
+        self.gimbal: GimbalBackend = make_gimbal_backend(config.gimbal, on_message=self._on_gimbal_message, fc=self.fc)
         self.frames: FrameSource = frame_source or VideoCaptureSource(
             config.camera.source,
             latency_ms=config.camera.latency_ms,
@@ -144,6 +147,7 @@ class Daemon:
         self._vision_pool = concurrent.futures.ThreadPoolExecutor(max_workers=1, thread_name_prefix="vision")
         self._tasks: dict[str, asyncio.Task[None]] = {}
         self._joints: collections.deque[JointAngles] = collections.deque()
+        self._gimbal_attitudes: collections.deque[GimbalAttitude] = collections.deque()
         self._vehicle: VehicleAttitude | None = None
         self._last_fix: Fix | None = None
         self._last_detection: Detection | None = None
@@ -173,7 +177,12 @@ class Daemon:
         self._spawn("servo", self._servo_loop)
         self._spawn("status", self._status_loop)
         self._notifier.ready()
-        _LOGGER.info("pbvs-companion running: gimbal %s, FC %s", self.config.gimbal.serial_url, self.config.fc.endpoint)
+        _LOGGER.info(
+            "pbvs-companion running: gimbal %s %s, FC %s",
+            self.config.gimbal.backend,
+            self.gimbal.health().url,
+            self.config.fc.endpoint,
+        )
 
     async def stop(self) -> None:
         if not self._started:
@@ -242,9 +251,22 @@ class Daemon:
             self._joints.append(message)
             while self._joints and message.t_ns - self._joints[0].t_ns > _JOINT_HISTORY_S * _NS:
                 self._joints.popleft()
+        elif isinstance(message, GimbalAttitude):
+            self._on_gimbal_attitude(message)
         elif not isinstance(message, GimbalStatus):
             return
         self._recorder.record(message)
+
+    def _on_gimbal_attitude(self, attitude: GimbalAttitude) -> None:
+        """The angles an off-the-shelf gimbal reports (SIYI, MAVLink): kept for their exposure time.
+
+        The one place the attitude mode ``joints_fc`` plugs in (not built: check-config refuses
+        it): compose them with the FC's attitude into the camera attitude at each exposure, and
+        give the servo and the pointing their joints. Until then nothing estimates from them.
+        """
+        self._gimbal_attitudes.append(attitude)
+        while self._gimbal_attitudes and attitude.t_ns - self._gimbal_attitudes[0].t_ns > _JOINT_HISTORY_S * _NS:
+            self._gimbal_attitudes.popleft()
 
     def _on_gnss(self, report: GnssReport) -> None:
         self.pipeline.on_gnss(report, engaged=self.fc.engaged)
@@ -499,8 +521,8 @@ class Daemon:
         errors = dict(self._errors)
         errors.update(
             {
-                "gimbal_crc": gimbal.counters.crc_errors,
-                "gimbal_bad_frames": gimbal.counters.bad_frames,
+                "gimbal_crc": gimbal.crc_errors,
+                "gimbal_bad_frames": gimbal.bad_frames,
                 "gimbal_refused": sum(n for _, n in gimbal.refused),
                 "fc_bad_bytes": fc.rx_bad_bytes,
                 "fc_signature_rejected": fc.rx_signature_rejected,

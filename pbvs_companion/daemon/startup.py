@@ -15,7 +15,7 @@ from pathlib import Path
 from typing import Any, TypeVar
 
 from pbvs_companion import clock
-from pbvs_companion.config import PbvsConfig, parse_config, read_toml_text
+from pbvs_companion.config import PbvsConfig, parse_config_warnings, read_toml_text
 from pbvs_companion.config.camera import pinhole_problems
 from pbvs_companion.errors import ConfigError, InputError
 from pbvs_companion.files import MAX_CONFIG_BYTES, MAX_KEY_BYTES, FileError, check_input_file
@@ -28,7 +28,8 @@ _T = TypeVar("_T")
 
 @dataclasses.dataclass(frozen=True, slots=True)
 class Startup:
-    """The config and what was built from it; ``config_text`` is the file as read (for the recording)."""
+    """The config and what was built from it; ``config_text`` is the file as read (for the recording),
+    ``warnings`` what it says but should not (deprecated keys, unused sections) as ``(key.path, reason)``."""
 
     config: PbvsConfig
     intrinsics: Intrinsics
@@ -36,6 +37,7 @@ class Startup:
     signing_key: bytes | None
     tracker: Any
     config_text: str = ""
+    warnings: tuple[tuple[str, str], ...] = ()
 
 
 def intrinsics_from_config(config: PbvsConfig) -> Intrinsics:
@@ -160,7 +162,16 @@ def check_attitude_mode(config: PbvsConfig) -> None:
         raise ConfigError(problems)
 
 
-def prepare(config: PbvsConfig, config_text: str = "") -> Startup:
+def check_gimbal_backend(config: PbvsConfig) -> None:
+    """Refuse a gimbal backend this build cannot drive (gimbal/backends.py)."""
+    from pbvs_companion.gimbal.backends import backend_problems
+
+    problems = backend_problems(config.gimbal)
+    if problems:
+        raise ConfigError(problems)
+
+
+def prepare(config: PbvsConfig, config_text: str = "", warnings: tuple[tuple[str, str], ...] = ()) -> Startup:
     """Build everything the daemon needs from ``config``; ConfigError with every problem otherwise."""
     problems: list[tuple[str, str]] = []
 
@@ -171,6 +182,7 @@ def prepare(config: PbvsConfig, config_text: str = "") -> Startup:
             problems.extend(exc.problems)
             return None
 
+    step(check_gimbal_backend)
     step(check_attitude_mode)
     intrinsics = step(intrinsics_from_config)
     declination = step(site_declination_rad)
@@ -180,18 +192,20 @@ def prepare(config: PbvsConfig, config_text: str = "") -> Startup:
         raise ConfigError(problems)
     assert intrinsics is not None
     assert declination is not None
-    return Startup(config, intrinsics, declination, key, tracker, config_text)
+    return Startup(config, intrinsics, declination, key, tracker, config_text, warnings)
 
 
 def load_startup(path: str | Path) -> Startup:
     """Read the config file and :func:`prepare` it: what ``run`` and ``check-config`` both do first."""
     data, text = read_toml_text(path)
-    return prepare(parse_config(data), text)
+    config, warnings = parse_config_warnings(data)
+    return prepare(config, text, warnings)
 
 
 __all__ = [
     "Startup",
     "check_attitude_mode",
+    "check_gimbal_backend",
     "intrinsics_from_config",
     "load_startup",
     "make_tracker",

@@ -7,7 +7,8 @@ samples; off-the-shelf gimbals (SIYI, MAVLink Gimbal Protocol v2) deliver
 
 from __future__ import annotations
 
-from typing import Protocol
+from dataclasses import dataclass
+from typing import Protocol, runtime_checkable
 
 from pbvs_companion.messages import (
     AngleCommand,
@@ -25,10 +26,27 @@ GimbalSample = ImuSample | BaroSample | JointAngles | GimbalStatus | GimbalAttit
 GimbalCommand = RateCommand | AngleCommand
 
 
+@dataclass(frozen=True, slots=True)
+class GimbalBackendHealth(LinkHealth):
+    """What the daemon's status file reads of every backend; each backend's health extends it.
+
+    ``url`` is where the gimbal is (a port, a socket, the FC link); ``crc_errors`` and
+    ``bad_frames`` count the peer's garbage; ``refused`` the samples no gimbal can report
+    (:mod:`pbvs_companion.inbound`), by reason: none of them is delivered.
+    """
+
+    url: str
+    crc_errors: int
+    bad_frames: int
+    refused: tuple[tuple[str, int], ...]
+
+
+@runtime_checkable
 class GimbalBackend(Protocol):
     """A supervised gimbal link. ``start`` returns at once and the link (re)connects in the
     background with :class:`~pbvs_companion.reconnect.ReconnectLogic`; samples go to the
-    ``on_message`` callback given at construction, synchronously in the event loop."""
+    ``on_message`` callback given at construction, synchronously in the event loop.
+    Built from the config by :func:`pbvs_companion.gimbal.backends.make_gimbal_backend`."""
 
     async def start(self) -> None: ...
 
@@ -38,7 +56,9 @@ class GimbalBackend(Protocol):
     def state(self) -> LinkState: ...
 
     def send(self, command: GimbalCommand) -> bool:
-        """Queue a command; False (and counted) when it cannot be sent now. Never raises."""
+        """Queue a command; False (and counted) when it cannot be sent now. Raises only
+        :class:`~pbvs_companion.errors.InputError` for a command with a non-finite value (a
+        caller's bug), never for the gimbal's state."""
         ...
 
-    def health(self) -> LinkHealth: ...
+    def health(self) -> GimbalBackendHealth: ...

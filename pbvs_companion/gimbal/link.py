@@ -19,9 +19,10 @@ import serial
 import serial_asyncio_fast
 
 from pbvs_companion import clock
-from pbvs_companion.config.gimbal import GimbalConfig
+from pbvs_companion.config.gimbal import Stm32Config
 from pbvs_companion.errors import InputError, LinkError
 from pbvs_companion.gimbal import inbound
+from pbvs_companion.gimbal.backend import GimbalBackendHealth
 from pbvs_companion.gimbal.clocksync import ClockEstimate, ClockSync
 from pbvs_companion.gimbal.protocol import (
     BadFrame,
@@ -36,7 +37,7 @@ from pbvs_companion.gimbal.protocol import (
 )
 from pbvs_companion.messages import BaroSample, GimbalStatus, ImuSample, JointAngles
 from pbvs_companion.ratelog import ExceptionLog, ReasonLog
-from pbvs_companion.reconnect import Backoff, LinkHealth, LinkState, ReconnectLogic
+from pbvs_companion.reconnect import Backoff, LinkState, ReconnectLogic
 
 _LOG = logging.getLogger(__name__)
 
@@ -54,10 +55,9 @@ _CLOSE_TIMEOUT_S = 2.0
 
 
 @dataclass(frozen=True, slots=True)
-class GimbalHealth(LinkHealth):
+class GimbalHealth(GimbalBackendHealth):
     """A snapshot of the link; ``last_sample_age_s`` is inf before the first sample."""
 
-    url: str
     rx_rate_hz: float
     imu_rate_hz: float
     last_sample_age_s: float
@@ -69,8 +69,6 @@ class GimbalHealth(LinkHealth):
     gimbal_mode: int | None
     gimbal_error_flags: int | None
     gimbal_rx_bad_frames: int | None
-    # Samples refused as physically impossible (gimbal/inbound.py), by reason: never delivered.
-    refused: tuple[tuple[str, int], ...] = ()
 
 
 class _Protocol(asyncio.Protocol):
@@ -105,7 +103,7 @@ def _device_present(url: str) -> Callable[[], bool] | None:
 
 
 class GimbalLink:
-    """Supervised gimbal link: ``start()``, ``async for msg in link.messages()``, ``send(cmd)``, ``stop()``.
+    """The STM32 gimbal backend (a :class:`~pbvs_companion.gimbal.backend.GimbalBackend`), supervised: ``start()``, ``async for msg in link.messages()``, ``send(cmd)``, ``stop()``.
 
     ``on_message`` (optional) is called synchronously for every host-time message, in the event
     loop; it must not block. Without it, messages are queued for :meth:`messages` and
@@ -115,7 +113,7 @@ class GimbalLink:
 
     def __init__(
         self,
-        config: GimbalConfig,
+        config: Stm32Config,
         *,
         on_message: Callable[[GimbalMessage], None] | None = None,
         clock_ns: Callable[[], int] = clock.monotonic_ns,
@@ -410,13 +408,17 @@ class GimbalLink:
         rate = self._rate(self._rx_times, now)
         imu_rate = self._rate(self._imu_times, now)
         status = self._last_status
+        counters = self._stats.closed_counters + self._decoder.counters
         return GimbalHealth(
             **self._link.link_fields(),
             url=self.config.serial_url,
+            crc_errors=counters.crc_errors,
+            bad_frames=counters.bad_frames,
+            refused=tuple(sorted(self._refused.items())),
             rx_rate_hz=rate,
             imu_rate_hz=imu_rate,
             last_sample_age_s=math.inf if self._last_sample_ns is None else (now - self._last_sample_ns) * 1e-9,
-            counters=self._stats.closed_counters + self._decoder.counters,
+            counters=counters,
             tx_frames=self._stats.tx_frames,
             tx_dropped=self._stats.tx_dropped,
             queue_dropped=self._stats.queue_dropped,
@@ -424,7 +426,6 @@ class GimbalLink:
             gimbal_mode=None if status is None else status.mode,
             gimbal_error_flags=None if status is None else status.error_flags,
             gimbal_rx_bad_frames=None if status is None else status.rx_bad_frames,
-            refused=tuple(sorted(self._refused.items())),
         )
 
     @staticmethod

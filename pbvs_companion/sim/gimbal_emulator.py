@@ -22,7 +22,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from pbvs_companion import clock
-from pbvs_companion.config.gimbal import GimbalConfig, GimbalEmulatorConfig
+from pbvs_companion.config.gimbal import GimbalEmulatorConfig, Stm32Config
 from pbvs_companion.errors import InputError
 from pbvs_companion.gimbal.dynamics import GimbalDynamics
 from pbvs_companion.gimbal.protocol import (
@@ -367,7 +367,7 @@ class GimbalEmulator:
 
     def __init__(
         self,
-        config: GimbalConfig | None = None,
+        config: Stm32Config | None = None,
         *,
         tcp_port: int | None = None,
         pty_link: str | Path | None = None,
@@ -382,7 +382,7 @@ class GimbalEmulator:
         # The simulator passes its clock freeze: the device's own computing is not the host's time.
         self._work_guard = work_guard
         self._disturbance = disturbance
-        self.config = config or GimbalConfig()
+        self.config = config or Stm32Config()
         self._tcp_port = tcp_port
         self._pty_link = Path(pty_link) if pty_link is not None else None
         self._truth = truth or default_truth(self.config.emulator, landmark)

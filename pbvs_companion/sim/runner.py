@@ -23,7 +23,7 @@ from numpy.typing import NDArray
 
 from pbvs_companion import clock
 from pbvs_companion.config import PbvsConfig, parse_config
-from pbvs_companion.config.gimbal import GimbalConfig, GimbalEmulatorConfig
+from pbvs_companion.config.gimbal import GimbalEmulatorConfig, Stm32Config
 from pbvs_companion.control.modes import Mode
 from pbvs_companion.daemon.app import Daemon
 from pbvs_companion.daemon.recorder import Recorder
@@ -260,7 +260,7 @@ def build_daemon_config(
     data = _merge(
         data,
         {
-            "gimbal": {"serial_url": gimbal_url},
+            "gimbal": {"stm32": {"serial_url": gimbal_url}},
             "fc": {"endpoint": fc_endpoint},
             "daemon": {"status_file": str(status_file)},
         },
@@ -315,7 +315,7 @@ async def _simulate(
 ) -> SimResult:
     scenario = options.scenario
     emulator = GimbalEmulator(
-        GimbalConfig(emulator=_emulator_config(scenario, world)),
+        Stm32Config(emulator=_emulator_config(scenario, world)),
         truth=world,
         jitter=world.jitter,
         jitter_rate=world.jitter_rate,

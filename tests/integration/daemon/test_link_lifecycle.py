@@ -9,7 +9,7 @@ from pathlib import Path
 import pytest
 
 from pbvs_companion.config.fc import FcConfig
-from pbvs_companion.config.gimbal import GimbalConfig
+from pbvs_companion.config.gimbal import Stm32Config
 from pbvs_companion.daemon.frames import VideoCaptureSource
 from pbvs_companion.fc.link import FcLink
 from pbvs_companion.gimbal.link import GimbalLink
@@ -20,7 +20,7 @@ pytestmark = pytest.mark.integration
 
 def _links(tmp_path: Path) -> dict[str, GimbalLink | FcLink | VideoCaptureSource]:
     return {
-        "gimbal": GimbalLink(GimbalConfig(serial_url=str(tmp_path / "no-gimbal"))),
+        "gimbal": GimbalLink(Stm32Config(serial_url=str(tmp_path / "no-gimbal"))),
         # Nothing listens on the discard port of loopback: the link keeps reconnecting.
         "fc": FcLink(FcConfig.model_validate({"endpoint": "tcp:127.0.0.1:9"})),
         "camera": VideoCaptureSource(str(tmp_path / "no-camera.avi"), latency_ms=0.0, backoff_max_s=0.2),

@@ -27,7 +27,7 @@ def test_run_with_invalid_config_exits_2_with_every_key_path_and_starts_nothing(
             size_m = 1.0
             [camera]
             width_px = -5
-            [gimbal]
+            [gimbal.stm32]
             serial_url = "{tmp_path / "no-such-tty"}"
             baud_ratee = 9600
             [fc]
@@ -55,7 +55,7 @@ def test_run_with_invalid_config_exits_2_with_every_key_path_and_starts_nothing(
     for key in (
         "site.landmarks.0.lat_deg",
         "camera.width_px",
-        "gimbal.baud_ratee",
+        "gimbal.stm32.baud_ratee",
         "fc.endpoint",
         "fc.output.max_fix_age_ms",
     ):

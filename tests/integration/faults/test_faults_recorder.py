@@ -161,7 +161,7 @@ def test_run_with_an_unwritable_record_dir_and_status_file_keeps_flying(tmp_path
                 alt_m = 10.0
                 [camera]
                 source = "{tmp_path / "no-camera"}"
-                [gimbal]
+                [gimbal.stm32]
                 serial_url = "{tmp_path / "no-gimbal"}"
                 [fc]
                 endpoint = "udpout:127.0.0.1:{port}"

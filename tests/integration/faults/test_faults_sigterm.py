@@ -105,7 +105,7 @@ def test_sigterm_exits_cleanly_within_2_s_with_the_recorder_flushed(tmp_path, ca
                 fy_px = 343.0
                 cx_px = 159.5
                 cy_px = 119.5
-                [gimbal]
+                [gimbal.stm32]
                 serial_url = "{link}"
                 [vision]
                 detector = "aruco"

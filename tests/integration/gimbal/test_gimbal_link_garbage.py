@@ -11,7 +11,7 @@ import tty
 
 import pytest
 
-from pbvs_companion.config.gimbal import GimbalConfig
+from pbvs_companion.config.gimbal import Stm32Config
 from pbvs_companion.errors import InputError
 from pbvs_companion.gimbal import protocol as p
 from pbvs_companion.gimbal.link import GimbalLink, LinkState
@@ -24,7 +24,7 @@ async def test_garbage_is_counted_logged_at_rate_limit_and_link_stays_up(caplog:
     master, slave = os.openpty()
     tty.setraw(slave)
     os.set_blocking(master, False)
-    link = GimbalLink(GimbalConfig(serial_url=os.ttyname(slave)))
+    link = GimbalLink(Stm32Config(serial_url=os.ttyname(slave)))
     rng = random.Random(5)
     enc = p.Encoder()
     states: set[LinkState] = set()
@@ -71,7 +71,7 @@ async def test_silence_marks_stale_then_up_again_and_bad_commands_raise() -> Non
     master, slave = os.openpty()
     tty.setraw(slave)
     os.set_blocking(master, False)
-    link = GimbalLink(GimbalConfig(serial_url=os.ttyname(slave), link_timeout_ms=200.0))
+    link = GimbalLink(Stm32Config(serial_url=os.ttyname(slave), link_timeout_ms=200.0))
     enc = p.Encoder()
 
     async def burst(n: int, start: int) -> None:
@@ -104,7 +104,7 @@ async def test_impossible_sensor_values_are_refused_counted_and_never_delivered(
     master, slave = os.openpty()
     tty.setraw(slave)
     os.set_blocking(master, False)
-    link = GimbalLink(GimbalConfig(serial_url=os.ttyname(slave)))
+    link = GimbalLink(Stm32Config(serial_url=os.ttyname(slave)))
     enc = p.Encoder()
     # CRC-valid and finite (the decoder refuses non-finite values itself), but no sensor reads so.
     impossible = [

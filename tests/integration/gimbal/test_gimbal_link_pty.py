@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-from pbvs_companion.config.gimbal import GimbalConfig, GimbalEmulatorConfig
+from pbvs_companion.config.gimbal import GimbalEmulatorConfig, Stm32Config
 from pbvs_companion.gimbal.link import GimbalLink, LinkState
 from pbvs_companion.gimbal.protocol import GimbalMode, SetMode
 from pbvs_companion.messages import AngleCommand, BaroSample, GimbalStatus, ImuSample, JointAngles, RateCommand
@@ -20,8 +20,8 @@ from pbvs_companion.sim.gimbal_emulator import GimbalEmulator
 pytestmark = pytest.mark.integration
 
 
-def _config(url: str, **emulator: object) -> GimbalConfig:
-    return GimbalConfig(
+def _config(url: str, **emulator: object) -> Stm32Config:
+    return Stm32Config(
         serial_url=url,
         reconnect_backoff_min_s=0.05,
         reconnect_backoff_max_s=0.4,

@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-from pbvs_companion.config.gimbal import GimbalConfig
+from pbvs_companion.config.gimbal import Stm32Config
 from pbvs_companion.gimbal.link import GimbalLink, LinkState
 
 pytestmark = pytest.mark.integration
@@ -29,7 +29,7 @@ async def test_process_killed_link_down_within_half_second_and_recovers(tmp_path
     link_path = tmp_path / "gimbal"
     proc, endpoint = await _spawn("--pty", "--link", str(link_path))
     assert endpoint == str(link_path)
-    link = GimbalLink(GimbalConfig(serial_url=endpoint, reconnect_backoff_max_s=0.5))
+    link = GimbalLink(Stm32Config(serial_url=endpoint, reconnect_backoff_max_s=0.5))
     await link.start()
     try:
         assert await link.wait_for_state(LinkState.UP, timeout_s=10.0)

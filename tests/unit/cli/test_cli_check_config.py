@@ -26,7 +26,10 @@ alt_m = 3.0
 @pytest.mark.parametrize("name", ["pbvs.toml", "sim.toml"])
 def test_shipped_configs_are_valid(name, capsys):
     assert main(["check-config", str(REPO / "config" / name)]) == 0
-    assert capsys.readouterr().out.strip() == "ok"
+    captured = capsys.readouterr()
+    assert captured.out.strip() == "ok"
+    # No deprecated key, no section nothing reads: what we ship is what we tell users to write.
+    assert captured.err == ""
 
 
 def test_minimal_config_takes_defaults(tmp_path):
@@ -34,14 +37,15 @@ def test_minimal_config_takes_defaults(tmp_path):
     path.write_text(MINIMAL)
     cfg = load_config(path)
     assert cfg.site.geodesy_model == "wgs84"
-    assert cfg.gimbal.baud_rate == 921600
+    assert cfg.gimbal.backend == "stm32"
+    assert cfg.gimbal.stm32.baud_rate == 921600
 
 
 @pytest.mark.parametrize(
     ("text", "expected"),
     [
         (MINIMAL.replace("version = 1", "version = 9"), ["version: unsupported config version"]),
-        (MINIMAL + "\n[gimbal]\nbaud_rate = 'fast'\n", ["gimbal.baud_rate: "]),
+        (MINIMAL + "\n[gimbal.stm32]\nbaud_rate = 'fast'\n", ["gimbal.stm32.baud_rate: "]),
         (MINIMAL.replace("lat_deg = 1.0", "lat_deg = 91.0"), ["site.landmarks.0.lat_deg: "]),
         (MINIMAL + "\n[camera]\nfx_pix = 3.0\n", ["camera.fx_pix: unknown key"]),
         (

@@ -188,8 +188,8 @@ HARMFUL = [
     ("a port of 0", _config(fc__endpoint="udpout:127.0.0.1:0"), "fc.endpoint"),
     (
         "gimbal backoff minimum above its maximum",
-        _config(gimbal__reconnect_backoff_min_s=10.0, gimbal__reconnect_backoff_max_s=1.0),
-        "gimbal",
+        _config(gimbal__stm32={"reconnect_backoff_min_s": 10.0, "reconnect_backoff_max_s": 1.0}),
+        "gimbal.stm32",
     ),
     (
         "a take-off reference without an elevation",
@@ -212,8 +212,16 @@ HARMFUL = [
         "estimation.attitude.mag_hard_iron_ut.0",
     ),
     ("a WMM date of 2019", _config(site__declination={"date": "2019-01-01"}), "site.declination.date"),
-    ("an emulator WMM date of 9999", _config(gimbal__emulator={"date": "9999-01-01"}), "gimbal.emulator.date"),
-    ("emulator joints at 1e9 deg", _config(gimbal__emulator={"initial_joints_deg": [1e9, 0, 0]}), "gimbal.emulator"),
+    (
+        "an emulator WMM date of 9999",
+        _config(gimbal__stm32={"emulator": {"date": "9999-01-01"}}),
+        "gimbal.stm32.emulator.date",
+    ),
+    (
+        "emulator joints at 1e9 deg",
+        _config(gimbal__stm32={"emulator": {"initial_joints_deg": [1e9, 0, 0]}}),
+        "gimbal.stm32.emulator",
+    ),
 ]
 
 

@@ -30,7 +30,7 @@ lon_deg = 119.19
 alt_m = 10.0
 [site.declination]
 date = 2026-06-01
-[gimbal]
+[gimbal.stm32]
 serial_url = "{d}/no-such-tty"
 [fc]
 endpoint = "udpin:127.0.0.1:45999"
