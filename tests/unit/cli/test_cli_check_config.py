@@ -124,3 +124,41 @@ def test_the_key_of_an_attitude_mode_not_built_is_refused(tmp_path, capsys):
         'estimation.attitude.joints_fc_max_disagreement_deg: only the attitude mode "joints_fc" reads it, '
         "and that is not built yet"
     ]
+
+
+OLD_GIMBAL = (
+    MINIMAL + '\n[site.declination]\ndate = 2026-06-01\n[gimbal]\nserial_url = "/dev/ttyUSB0"\nbaud_rate = 115200\n'
+)
+OLD_GIMBAL_WARNINGS = [
+    'gimbal.serial_url: deprecated: write serial_url = "/dev/ttyUSB0" under [gimbal.stm32] instead',
+    "gimbal.baud_rate: deprecated: write baud_rate = 115200 under [gimbal.stm32] instead",
+]
+
+
+def test_check_config_passes_an_old_gimbal_section_and_says_what_to_write(tmp_path, capsys):
+    path = tmp_path / "old.toml"
+    path.write_text(OLD_GIMBAL)
+    assert main(["check-config", str(path)]) == 0
+    captured = capsys.readouterr()
+    assert captured.out.strip() == "ok"
+    assert captured.err.splitlines() == [f"warning: {line}" for line in OLD_GIMBAL_WARNINGS]
+
+
+def test_run_logs_each_deprecation_once_before_it_serves(tmp_path, monkeypatch, caplog):
+    from pbvs_companion.cli import run as run_cli
+
+    served = []
+
+    async def serve(startup, record):
+        served.append(startup.config.gimbal.stm32.serial_url)
+        return 0
+
+    monkeypatch.setattr(run_cli, "serve", serve)
+    monkeypatch.setattr(run_cli, "configure_logging", lambda level: None)
+    path = tmp_path / "old.toml"
+    path.write_text(OLD_GIMBAL)
+    with caplog.at_level("WARNING", logger="pbvs_companion.config"):
+        assert main(["run", "--config", str(path)]) == 0
+    assert served == ["/dev/ttyUSB0"]
+    logged = [r.getMessage() for r in caplog.records if r.name == "pbvs_companion.config"]
+    assert logged == OLD_GIMBAL_WARNINGS

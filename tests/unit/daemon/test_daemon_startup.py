@@ -78,6 +78,9 @@ def _refusals(d: Path) -> dict[str, tuple[str, str]]:
         "unknown ArUco dictionary": ("[vision]\naruco_dictionary = 'NOPE'\n", "vision.aruco_dictionary"),
         "marker id beyond the dictionary": ("@marker_id = 60", "site.landmarks.0.marker_id"),
         "date outside the WMM": ("@2019-01-01", "site.declination.date"),
+        # Until their backends land (gimbal/backends.py): one line, before anything starts.
+        "gimbal backend siyi": ("[gimbal]\nbackend = 'siyi'\n", "gimbal.backend"),
+        "gimbal backend mavlink": ("[gimbal]\nbackend = 'mavlink'\n", "gimbal.backend"),
     }
 
 
@@ -89,6 +92,8 @@ def _config_text(d: Path, extra: str) -> str:
         return text.replace("2026-06-01", "2019-01-01")
     if extra.startswith("[fc]"):
         return text.replace("[fc]\n", extra)
+    if extra.startswith("[gimbal]"):
+        return text.replace("[gimbal.stm32]\n", extra + "[gimbal.stm32]\n")
     return text + extra
 
 
@@ -145,6 +150,8 @@ NAMES = [
     "unknown ArUco dictionary",
     "marker id beyond the dictionary",
     "date outside the WMM",
+    "gimbal backend siyi",
+    "gimbal backend mavlink",
 ]
 
 
