@@ -259,6 +259,8 @@ def test_the_shipped_config_loads_whole_and_records_where_the_unit_and_the_image
     from pbvs_companion.daemon.startup import load_startup
 
     startup = load_startup(REPO / "config" / "pbvs.toml")
+    assert startup.warnings == ()  # no deprecated key, no section nothing reads
+    assert startup.config.gimbal.backend == "stm32"
     record_dir = startup.config.daemon.record_dir
     assert record_dir is not None
     unit = configparser.ConfigParser(strict=False, interpolation=None)
