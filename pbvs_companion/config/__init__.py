@@ -102,8 +102,20 @@ def parse_config_warnings(data: dict[str, Any]) -> tuple[PbvsConfig, tuple[tuple
     """:func:`parse_config`, and what the config may say but should not, as ``(key.path, reason)``:
     deprecated keys (each with what to write instead) and sections nothing reads."""
     deprecations: list[tuple[str, str]] = []
-    config = validate_document(PbvsConfig, data, cross_section_problems, context={DEPRECATIONS: deprecations})
+    try:
+        config = validate_document(PbvsConfig, data, cross_section_problems, context={DEPRECATIONS: deprecations})
+    except ConfigError as exc:
+        # A bad value under an old key is named as the user wrote it, not as it was read.
+        moved = {path.removeprefix("gimbal.") for path, _ in deprecations}
+        raise ConfigError([(_as_written(path, moved), reason) for path, reason in exc.problems]) from None
     return config, (*deprecations, *unused_backend_sections(config.gimbal))
+
+
+def _as_written(path: str, moved: set[str]) -> str:
+    parts = path.split(".")
+    if parts[:2] == ["gimbal", "stm32"] and len(parts) > 2 and parts[2] in moved:
+        return ".".join(["gimbal", *parts[2:]])
+    return path
 
 
 def read_toml_text(path: str | Path) -> tuple[dict[str, Any], str]:

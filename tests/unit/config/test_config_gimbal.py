@@ -83,6 +83,15 @@ def test_old_and_new_forms_of_different_keys_merge():
     assert [path for path, _ in found] == ["gimbal.serial_url"]
 
 
+def test_a_bad_value_under_an_old_key_is_named_as_written():
+    problems = _problems(_with_gimbal({"baud_rate": "fast", "emulator": {"tau_s": -1.0}, "stm32": {"queue_size": 1}}))
+    assert sorted(path for path, _ in problems) == [
+        "gimbal.baud_rate",
+        "gimbal.emulator.tau_s",
+        "gimbal.stm32.queue_size",
+    ]
+
+
 def test_an_emulator_table_in_both_places_is_an_error():
     problems = _problems(_with_gimbal({"emulator": {"tau_s": 0.1}, "stm32": {"emulator": {"tau_s": 0.2}}}))
     assert "gimbal.stm32.emulator" in problems[0][1]
