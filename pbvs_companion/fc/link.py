@@ -14,7 +14,7 @@ import contextlib
 import enum
 import logging
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Collection
 from dataclasses import dataclass
 from typing import Any
 
@@ -197,6 +197,7 @@ class FcLink:
         self._last_hb_rx_ns: int | None = None
         self._last_rx_ns: int | None = None  # any valid frame from the locked autopilot: liveness
         self._observers: list[MessageObserver] = []
+        self._delegated_acks: set[int] = set()  # commands whose refusals a handler reports (add_handler)
         self._last_rx_by_type: dict[str, int] = {}
         self.retries = CommandRetries(self.send, clock_ns)
         self._origin_sent = False
@@ -271,6 +272,25 @@ class FcLink:
                 self._observers.remove(observer)
 
         return remove
+
+    def add_handler(
+        self, types: Collection[str], handler: MessageObserver, *, acks_for: Collection[int] = ()
+    ) -> Callable[[], None]:
+        """Call ``handler(msg, t_ns)`` for each message of ``types`` from the locked autopilot's
+        system (any component: a MAVLink gimbal is one) and each COMMAND_ACK of a command in
+        ``acks_for``; returns its remover. The link no longer warns of those commands' refusals:
+        the handler that sent them reports them. For a component sharing this connection (the
+        MAVLink gimbal backend), which sends through :meth:`send`.
+        """
+        wanted, commands = frozenset(types), frozenset(acks_for)
+
+        def observer(msg: Any, t_ns: int) -> None:
+            mtype = msg.get_type()
+            if mtype in wanted or (mtype == "COMMAND_ACK" and msg.command in commands):
+                handler(msg, t_ns)
+
+        self._delegated_acks.update(commands)
+        return self.on_message(observer)
 
     @property
     def engaged(self) -> bool:
@@ -565,7 +585,12 @@ class FcLink:
 
     def _rx_command_ack(self, msg: Any, _t_ns: int) -> None:
         self.retries.acknowledge(("cmd", msg.command))
-        if msg.result != mavlink2.MAV_RESULT_ACCEPTED and msg.command != mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL:
+        delegated = msg.command in self._delegated_acks
+        if (
+            msg.result != mavlink2.MAV_RESULT_ACCEPTED
+            and msg.command != mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL
+            and not delegated
+        ):
             log.warning("FC refused command %d: result %d", msg.command, msg.result)
 
     def _rx_statustext(self, msg: Any, t_ns: int) -> None:
