@@ -194,6 +194,10 @@ class AutopilotPeer:
         self._t0_ns = 0  # the GNSS profile's clock (restarted by set_profile)
         self._boot_ns = 0  # time_boot_ms counts from here: it never steps back, as an FC's does not
         self._paused = False
+        # Plug-ins (sim/gimbal_manager_peer.py): a responder returns True for a message it answered
+        # (the peer then sends no ACK of its own); extra streams are built by id, at the asked rate.
+        self.responders: list[Callable[[Any], bool]] = []
+        self.extra_streams: dict[int, Callable[[int], Any]] = {}
 
     # ----------------------------------------------------------------- lifecycle
     @property
@@ -344,6 +348,8 @@ class AutopilotPeer:
         self.send(mavlink2.MAVLink_command_ack_message(command, result, 0, 0, 0, 0))
 
     def _respond(self, msg: Any) -> None:
+        if any(responder(msg) for responder in self.responders):
+            return
         mtype = msg.get_type()
         if mtype in ("COMMAND_LONG", "COMMAND_INT"):
             if mtype == "COMMAND_LONG" and msg.command == mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL:
@@ -407,8 +413,12 @@ class AutopilotPeer:
         if msg_id == mavlink2.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN:
             self._send_origin()
             return
-        build = _STREAM_BUILDERS.get(msg_id)
-        msg = None if build is None else build(self, self._truth, now)
+        extra = self.extra_streams.get(msg_id)
+        if extra is not None:
+            msg = extra(now)
+        else:
+            build = _STREAM_BUILDERS.get(msg_id)
+            msg = None if build is None else build(self, self._truth, now)
         if msg is not None:
             self.send(msg)
 
