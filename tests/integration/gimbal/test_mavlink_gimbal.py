@@ -93,7 +93,7 @@ async def test_discovers_takes_control_and_streams_attitude_at_the_asked_rate():
         _, att = r.attitudes[-1]
         assert att.yaw_frame == "vehicle"
         assert att.tilt_frame == "horizon"
-        yaw, pitch, roll = r.manager.angles_deg()
+        yaw, pitch, _ = r.manager.angles_deg()
         assert math.degrees(att.pitch_rad) == pytest.approx(pitch, abs=0.5)
         assert math.degrees(att.yaw_rad) == pytest.approx(yaw, abs=0.5)
         # Stamped on the host clock from the FC's boot time: never after its arrival.
