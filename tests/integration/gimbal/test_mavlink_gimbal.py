@@ -148,7 +148,7 @@ async def test_stop_releases_primary_control_after_a_zero_rate():
     assert r.gimbal.state is LinkState.STOPPED
 
 
-async def test_a_manager_that_refuses_control_gets_a_clear_status_and_backed_off_retries():
+async def test_a_manager_that_refuses_control_gets_a_clear_status_and_backed_off_retries(caplog):
     async with rig() as r:
         r.manager.refuse_control = mavlink2.MAV_RESULT_DENIED
         await wait_for(lambda: len(r.manager.configures) >= 4, timeout_s=8.0, what="4 configure attempts")
@@ -161,6 +161,8 @@ async def test_a_manager_that_refuses_control_gets_a_clear_status_and_backed_off
         assert gaps[-1] > gaps[0]  # and it grows
         assert not r.gimbal.send(RateCommand(0.1, 0.1))
         assert r.ours() == []
+        # The backend reports its refusals (rate-limited); the FC link does not repeat each one.
+        assert "FC refused command 1001" not in caplog.text
         r.manager.refuse_control = None
         await r.up()  # taken at the next attempt
 
