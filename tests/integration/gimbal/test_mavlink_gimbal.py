@@ -196,3 +196,36 @@ async def test_another_controller_taking_over_is_reported_and_not_fought_faster_
         assert retaken[0] - t_taken >= 0.8 * 0.2e9
         # Every rate command we sent went while the manager named us as the primary controller.
         assert all(p.primary == OWN for p in r.ours())
+
+
+async def test_garbage_attitudes_are_refused_and_counted_and_the_stream_goes_on():
+    async with rig() as r:
+        await r.up()
+        n0 = len(r.attitudes)
+        nan = math.nan
+        for q in ([nan, 0.0, 0.0, 0.0], [0.0, 0.0, 0.0, 0.0], [1.0, math.inf, 0.0, 0.0]):
+            r.peer.send(
+                mavlink2.MAVLink_gimbal_device_attitude_status_message(
+                    0, 0, r.peer._boot_ms(r.peer._clock()), 44, q, nan, nan, nan, 0, nan, nan, 1
+                )
+            )
+        await wait_for(lambda: sum(dict(r.gimbal.health().counters.attitudes_refused).values()) == 3, what="3 refused")
+        assert dict(r.gimbal.health().counters.attitudes_refused) == {"q: non-finite": 2, "q: not a unit quaternion": 1}
+        await wait_for(lambda: len(r.attitudes) > n0 + 10, what="the stream going on")
+        assert all(math.isfinite(a.yaw_rad) and math.isfinite(a.pitch_rad) for _, a in r.attitudes)
+        assert r.gimbal.state is LinkState.UP
+
+
+async def test_the_fc_link_lost_and_back_rediscovers_and_takes_control_again():
+    async with rig() as r:
+        await r.up()
+        r.peer.pause(True)
+        await wait_for(lambda: r.gimbal.state is LinkState.DOWN, timeout_s=6.0, what="down with the FC link")
+        assert not r.gimbal.health().control_held
+        assert not r.gimbal.send(RateCommand(0.1, 0.0))
+        n_info = len(r.peer.commands(mavlink2.MAV_CMD_REQUEST_MESSAGE))
+        r.manager.primary = (0, 0)  # a rebooted FC has forgotten its controller
+        r.peer.pause(False)
+        await wait_for(lambda: r.gimbal.state is LinkState.UP, timeout_s=8.0, what="up again")
+        assert len(r.peer.commands(mavlink2.MAV_CMD_REQUEST_MESSAGE)) > n_info  # discovered again
+        assert r.manager.primary == OWN
