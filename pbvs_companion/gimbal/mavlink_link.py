@@ -2,9 +2,10 @@
 Gimbal Protocol v2), over the daemon's one FC connection (docs/gimbals-mavlink.md).
 
 :class:`MavlinkGimbal` runs :class:`~pbvs_companion.gimbal.mavlink_gimbal.GimbalManagerClient`
-under :class:`~pbvs_companion.reconnect.ReconnectLogic`: a session lasts while the FC link is up;
-messages arrive through the FC link's handler hook and go out through its ``send``. The FC link
-is passed in (anything with :class:`FcConnection`'s shape): ``gimbal/`` never imports ``fc/``.
+under :class:`~pbvs_companion.reconnect.ReconnectLogic`; its session follows the FC link (DOWN
+while that is not up). Messages arrive through the FC link's handler hook and go out through its
+``send``. The FC link is passed in (anything with :class:`FcConnection`'s shape): ``gimbal/``
+never imports ``fc/``.
 """
 
 from __future__ import annotations
@@ -17,7 +18,6 @@ from typing import Any, Protocol
 
 from pbvs_companion import clock
 from pbvs_companion.config.gimbal import MavlinkGimbalConfig
-from pbvs_companion.errors import LinkError
 from pbvs_companion.gimbal.mavlink_gimbal import (
     ACKED_COMMANDS,
     MESSAGE_TYPES,
@@ -35,9 +35,9 @@ _LOG = logging.getLogger(__name__)
 TICK_S = 0.02
 # stop(): how long the release of primary control may take before the link stops anyway.
 RELEASE_TIMEOUT_S = 1.5
-# While the FC link is not up the session is retried this often (the manager's own retries use
-# the config's backoff).
-_FC_DOWN_BACKOFF_S = (0.1, 1.0)
+# A session ends only on a bug (ReconnectLogic logs it); it is started again this soon (the
+# manager's own retries use the config's backoff).
+_SESSION_BACKOFF_S = (0.1, 1.0)
 
 
 class FcConnection(Protocol):
@@ -94,7 +94,7 @@ class MavlinkGimbal:
         self._link = ReconnectLogic(
             "mavlink-gimbal",
             _LOG,
-            Backoff(*_FC_DOWN_BACKOFF_S),
+            Backoff(*_SESSION_BACKOFF_S),
             open=self._open_session,
             serve=self._serve_session,
             close=self._close_session,
@@ -135,25 +135,27 @@ class MavlinkGimbal:
 
     # --- the session ReconnectLogic drives -------------------------------------------------
     async def _open_session(self) -> None:
-        fc_state = self.fc.state
-        if fc_state is not LinkState.UP:
-            raise LinkError(f"the FC link is {fc_state.value}")
         self._remove_handler = self.fc.add_handler(MESSAGE_TYPES, self._on_fc_message, acks_for=ACKED_COMMANDS)
         self._link.set_state(LinkState.WAITING)
-        now = self._clock_ns()
-        self._emit(self.client.start(now, self.fc.target_system, self.fc.target_component))
 
     async def _serve_session(self) -> None:
+        """Follow the FC link: the manager is discovered each time it comes up, forgotten when it
+        goes; in between, the client's retries, silence watch and rate watchdog."""
         while True:
-            await asyncio.sleep(TICK_S)
-            if self.fc.state is not LinkState.UP:
-                self._link.note_error(f"the FC link is {self.fc.state.value}")
-                return
-            if self.client.state is ManagerState.RELEASED:
-                continue  # stop() gave control back and is about to cancel this session
             now = self._clock_ns()
-            self._emit(self.client.tick(now))
-            self._report(now)
+            client = self.client
+            if self.fc.state is not LinkState.UP:
+                if client.state not in (ManagerState.IDLE, ManagerState.RELEASED):
+                    client.link_down(now)
+                self._link.set_state(LinkState.DOWN)
+                self._link.note_error(f"the FC link is {self.fc.state.value}")
+            elif client.state is ManagerState.IDLE:
+                self._emit(client.start(now, self.fc.target_system, self.fc.target_component))
+                self._report(now)
+            elif client.state is not ManagerState.RELEASED:  # released: stop() is about to cancel us
+                self._emit(client.tick(now))
+                self._report(now)
+            await asyncio.sleep(TICK_S)
 
     async def _close_session(self) -> None:
         remove, self._remove_handler = self._remove_handler, None
@@ -168,7 +170,7 @@ class MavlinkGimbal:
             self._link.set_state(LinkState.UP)
         elif client.state is ManagerState.LOST:
             self._link.set_state(LinkState.STALE)
-        elif client.state is not ManagerState.RELEASING:
+        elif client.state not in (ManagerState.RELEASING, ManagerState.IDLE):
             self._link.set_state(LinkState.WAITING)
         reason = client.last_reason
         if reason is not None and reason != self._reported:
