@@ -103,6 +103,7 @@ class MavlinkGimbal:
         self._remove_handler: Callable[[], None] | None = None
         self._error_log = ExceptionLog(_LOG)
         self._reported: str | None = None
+        self._stopping = False
         self._tx = 0
         self._tx_dropped = 0
 
@@ -110,9 +111,11 @@ class MavlinkGimbal:
     async def start(self) -> None:
         """Start the supervisor; returns at once. RuntimeError if already started."""
         await self._link.start()
+        self._stopping = False
 
     async def stop(self) -> None:
         """Stop the gimbal (zero rate), give primary control back, then stop; idempotent."""
+        self._stopping = True
         if self._link.started and self._remove_handler is not None:
             self._emit(self.client.stop(self._clock_ns()))
             # The session's ticks resend the release; its ACK (or a status) ends it.
@@ -149,10 +152,10 @@ class MavlinkGimbal:
                     client.link_down(now)
                 self._link.set_state(LinkState.DOWN)
                 self._link.note_error(f"the FC link is {self.fc.state.value}")
-            elif client.state is ManagerState.IDLE:
+            elif client.state is ManagerState.IDLE or (client.state is ManagerState.RELEASED and not self._stopping):
                 self._emit(client.start(now, self.fc.target_system, self.fc.target_component))
                 self._report(now)
-            elif client.state is not ManagerState.RELEASED:  # released: stop() is about to cancel us
+            elif client.state is not ManagerState.RELEASED:  # released while stopping: stop() cancels us
                 self._emit(client.tick(now))
                 self._report(now)
             await asyncio.sleep(TICK_S)
