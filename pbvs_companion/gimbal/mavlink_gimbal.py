@@ -415,8 +415,9 @@ class GimbalManagerClient:
         self.last_reason = f"{reason}; retrying with backoff"
 
     def _on_attitude(self, msg: Any, t_ns: int) -> list[Output]:
-        device = msg.gimbal_device_id or msg.get_srcComponent()
-        if self.device_id is None or device != self.device_id:
+        if self.device_id is None:
+            return []  # not discovered yet: whose gimbal this is is unknown
+        if (msg.gimbal_device_id or msg.get_srcComponent()) != self.device_id:
             self._other_devices += 1
             return []
         reason = attitude_reason(msg)
