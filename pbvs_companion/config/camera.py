@@ -3,12 +3,14 @@
 from __future__ import annotations
 
 import math
+import re
 from collections.abc import Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Annotated, Literal
 
 import numpy as np
-from pydantic import Field, model_validator
+from pydantic import Field, field_validator, model_validator
 
 from pbvs_companion.config._base import Section, non_negative, positive
 
@@ -21,6 +23,63 @@ MIN_FOV_DEG = 0.5
 _MAX_ASPECT = 2.0
 # Real lenses' decentring terms are 1e-3; 0.1 already shears the image by a tenth of its size.
 _MAX_TANGENTIAL = 0.1
+
+SourceKind = Literal["v4l2", "rtsp", "http", "picamera2", "gstreamer", "file"]
+SOURCE_FORMS = (
+    'a V4L2 index ("0") or device ("/dev/video0", "/dev/v4l/by-id/..."), "rtsp://HOST[:PORT]/PATH", '
+    '"http://HOST/PATH" (MJPEG), "picamera2" or "picamera2:N", "gst:PIPELINE ! appsink", or a video file'
+)
+_V4L2_DEVICE = re.compile(r"^/dev/(video\d+|v4l/by-(id|path)/.+)$")
+_PICAMERA2 = re.compile(r"^picamera2(:(\d+))?$")
+_MAX_V4L2_INDEX = 63
+
+
+@dataclass(frozen=True, slots=True)
+class CameraSource:
+    """``camera.source`` read: its kind and what to open (a device, URL, pipeline, path or index)."""
+
+    kind: SourceKind
+    target: str
+    index: int | None = None
+
+
+def parse_source(text: str) -> CameraSource:
+    """The kind of ``camera.source``; ValueError naming the forms it takes (docs/cameras.md)."""
+    from urllib.parse import urlsplit
+
+    text = text.strip()
+    if text.isdigit():
+        if int(text) > _MAX_V4L2_INDEX:
+            raise ValueError(f"V4L2 index {text} is above {_MAX_V4L2_INDEX}")
+        return CameraSource("v4l2", text, int(text))
+    if text.startswith("/dev/"):
+        if not _V4L2_DEVICE.match(text):
+            raise ValueError(f"{text!r} is not a V4L2 capture device (/dev/videoN or /dev/v4l/by-id/...)")
+        return CameraSource("v4l2", text)
+    if match := _PICAMERA2.match(text):
+        return CameraSource("picamera2", text, int(match.group(2) or 0))
+    if text.startswith("gst:") or " ! " in text:
+        pipeline = text.removeprefix("gst:").strip()
+        if "appsink" not in pipeline:
+            raise ValueError("a GStreamer pipeline for the daemon ends in appsink (... ! videoconvert ! appsink)")
+        return CameraSource("gstreamer", pipeline)
+    if "://" in text:
+        url = urlsplit(text)
+        scheme = url.scheme.lower()
+        kind: SourceKind | None = {"rtsp": "rtsp", "rtsps": "rtsp", "http": "http", "https": "http"}.get(scheme)
+        if kind is None:
+            raise ValueError(f"{scheme}:// is not a camera source; it takes {SOURCE_FORMS}")
+        try:
+            port = url.port
+        except ValueError:
+            raise ValueError(f"{text!r}: the port is not a number in 1-65535") from None
+        if not url.hostname or port == 0:
+            raise ValueError(f"{text!r} names no host (rtsp://192.168.144.25:8554/main.264)")
+        return CameraSource(kind, text)
+    if text.startswith("picamera"):
+        raise ValueError(f'{text!r}: a Raspberry Pi camera is "picamera2" or "picamera2:N"')
+    return CameraSource("file", text)
+
 
 LeverArmM = Annotated[float, Field(ge=-10.0, le=10.0)]
 DistortionCoefficient = Annotated[float, Field(ge=-1000.0, le=1000.0)]
@@ -94,9 +153,7 @@ class CameraConfig(Section):
     the body frame (x forward, y right, z down): the paper's b_p2 (Eq. 11).
     """
 
-    source: str = Field(
-        default="0", min_length=1, description="V4L2 index/device, GStreamer pipeline, RTSP URL or file"
-    )
+    source: str = Field(default="0", min_length=1, description=SOURCE_FORMS)
     width_px: int = Field(default=1920, ge=16, le=16384)
     height_px: int = Field(default=1080, ge=16, le=16384)
     fx_px: float = Field(default=2058.9, ge=MIN_FOCAL_PX, le=1e6, description="default: HFOV 50 deg at 1920 px")
@@ -113,10 +170,28 @@ class CameraConfig(Section):
         le=200.0,
         description="shutter time: the gyro predicts the motion blur over it (0: unknown)",
     )
-    timestamp_source: Literal["arrival", "driver"] = Field(
-        default="arrival", description="capture time: arrival in this process, or the driver's (V4L2) buffer stamp"
+    timestamp_source: Literal["source", "arrival", "driver"] = Field(
+        default="source",
+        description="source: the best stamp the source has (V4L2 driver, Pi sensor); arrival: this process's; "
+        "driver: the older name of source",
     )
-    stall_timeout_s: float = positive(1.0, le=60.0, description="no frame this long: camera down")
+    stall_timeout_s: float = positive(1.0, le=60.0, description="no frame this long: camera down, reopened")
+    rtsp_transport: Literal["tcp", "udp"] = Field(
+        default="tcp", description="RTP over the RTSP connection (tcp) or over UDP (udp: no head-of-line waits)"
+    )
+    file_pacing: Literal["realtime", "fast"] = Field(
+        default="realtime", description="a video file at its frame rate, or as fast as the daemon takes frames"
+    )
+
+    @field_validator("source")
+    @classmethod
+    def _a_source_form(cls, value: str) -> str:
+        parse_source(value)
+        return value
+
+    @property
+    def parsed_source(self) -> CameraSource:
+        return parse_source(self.source)
 
     @model_validator(mode="after")
     def _a_real_camera(self) -> CameraConfig:

@@ -29,9 +29,10 @@ from pbvs_companion.control import pointing
 from pbvs_companion.control.modes import Mode, ModeMachine
 from pbvs_companion.control.servo import Motion, VisualServo
 from pbvs_companion.daemon.allocator import tune_allocator
-from pbvs_companion.daemon.frames import Frame, FrameSource, VideoCaptureSource
+from pbvs_companion.daemon.frames import Frame, FrameSource
 from pbvs_companion.daemon.recorder import NullRecorder, Recorder
 from pbvs_companion.daemon.sdnotify import SystemdNotifier
+from pbvs_companion.daemon.sources import frame_source_from_config
 from pbvs_companion.daemon.startup import Startup, intrinsics_from_config, prepare, site_declination_rad
 from pbvs_companion.daemon.status import write_status_atomically
 from pbvs_companion.estimation.chain import EstimationPipeline, PipelineCounters
@@ -132,13 +133,7 @@ class Daemon:
             max_fix_age_s=config.estimation.filter.max_fix_age_s,
         )
         self.fc.on_message(self._on_fc_message)
-        self.frames: FrameSource = frame_source or VideoCaptureSource(
-            config.camera.source,
-            latency_ms=config.camera.latency_ms,
-            timestamp_source=config.camera.timestamp_source,
-            width_px=config.camera.width_px,
-            height_px=config.camera.height_px,
-        )
+        self.frames: FrameSource = frame_source or frame_source_from_config(config.camera)
         # One worker for the detector: frames are processed in order, one at a time, and the event
         # loop (IMU at 200 Hz, MAVLink) never waits for OpenCV.
         self._vision_pool = concurrent.futures.ThreadPoolExecutor(max_workers=1, thread_name_prefix="vision")
@@ -519,6 +514,15 @@ class Daemon:
             "gimbal_link": "up" if gimbal.up else "down",
             "fc_link": "up" if fc.up else "down",
             "camera": "up" if camera.last_frame_age_s < self.config.camera.stall_timeout_s else "down",
+            # The source's own view (docs/cameras.md): its link state, outages, reopens, what stamps it.
+            "camera_source": {
+                "state": camera.state.value,
+                "stalls": camera.stalls,
+                "reopens": camera.reopens,
+                "dropped": camera.dropped,
+                "timestamp_kind": camera.timestamp_kind,
+                "last_error": camera.last_error,
+            },
             "engaged": fc.engaged,
             "fixes_sent": fc.outputs_sent,
             "last_fix_age_s": (now - fix.t_ns) / _NS if fix is not None else None,
@@ -569,6 +573,8 @@ class Daemon:
                     if previous.get(k) != status[k]
                 }
                 if changed:
+                    if "camera" in changed and "camera" in previous:
+                        self._announce_camera(status)
                     self._event(events.StatusChange(clock.monotonic_ns(), changed))
                     _LOGGER.info("status: %s", ", ".join(f"{k}={v}" for k, v in changed.items()))
                 previous = status
@@ -584,6 +590,16 @@ class Daemon:
                 await asyncio.sleep(min(_STATUS_CHANGE_POLL_S, remaining))
                 if self._status_key() != key:
                     break
+
+    def _announce_camera(self, status: dict[str, Any]) -> None:
+        """STATUSTEXT to the FC (and so the GCS) when the camera is lost and when it is back."""
+        from pbvs_companion.fc.codec import mavlink2
+
+        if status["camera"] == "up":
+            self.fc.send_statustext(f"PBVS camera up {status['frame_rate_hz']:.0f} fps", mavlink2.MAV_SEVERITY_NOTICE)
+        else:
+            stalls = status["camera_source"]["stalls"]
+            self.fc.send_statustext(f"PBVS camera lost (stalls {stalls})", mavlink2.MAV_SEVERITY_WARNING)
 
     def _status_key(self) -> tuple[Any, ...]:
         """The status fields an operator acts on, cheaply: a change is written at once."""

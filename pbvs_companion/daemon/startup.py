@@ -160,6 +160,16 @@ def check_attitude_mode(config: PbvsConfig) -> None:
         raise ConfigError(problems)
 
 
+def check_camera_source(config: PbvsConfig) -> None:
+    """Refuse a camera this host can never open (no GStreamer in OpenCV, no picamera2, no such
+    file); a device or stream that is merely absent now is retried by the daemon."""
+    from pbvs_companion.daemon.sources import source_problem
+
+    problem = source_problem(config.camera)
+    if problem is not None:
+        raise ConfigError([("camera.source", problem)])
+
+
 def prepare(config: PbvsConfig, config_text: str = "") -> Startup:
     """Build everything the daemon needs from ``config``; ConfigError with every problem otherwise."""
     problems: list[tuple[str, str]] = []
@@ -172,6 +182,7 @@ def prepare(config: PbvsConfig, config_text: str = "") -> Startup:
             return None
 
     step(check_attitude_mode)
+    step(check_camera_source)
     intrinsics = step(intrinsics_from_config)
     declination = step(site_declination_rad)
     key = step(signing_key)
@@ -192,6 +203,7 @@ def load_startup(path: str | Path) -> Startup:
 __all__ = [
     "Startup",
     "check_attitude_mode",
+    "check_camera_source",
     "intrinsics_from_config",
     "load_startup",
     "make_tracker",
