@@ -35,6 +35,7 @@ SUBCOMMAND_MODULES: tuple[str, ...] = (
     "detect",
     "bench",
     "calibrate",
+    "camera_check",
 )
 
 

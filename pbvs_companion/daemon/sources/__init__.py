@@ -29,8 +29,9 @@ def _opener(camera: CameraConfig, spec: CameraSource) -> Callable[[], Reader]:
     return lambda: opencv.open_file(spec.target, pace=camera.file_pacing == "realtime")
 
 
-def frame_source_from_config(camera: CameraConfig) -> CaptureSource:
-    """The source ``[camera]`` names, as the daemon and ``camera-check`` open it."""
+def frame_source_from_config(camera: CameraConfig, *, check_size: bool = True) -> CaptureSource:
+    """The source ``[camera]`` names, as the daemon and ``camera-check`` open it; with
+    ``check_size`` frames of another size than camera.width_px x height_px are refused."""
     spec = camera.parsed_source
     fast_file = spec.kind == "file" and camera.file_pacing == "fast"
     return CaptureSource(
@@ -41,7 +42,7 @@ def frame_source_from_config(camera: CameraConfig) -> CaptureSource:
         arrival_stamps=camera.timestamp_source == "arrival",
         stall_timeout_s=camera.stall_timeout_s,
         lossless=fast_file,
-        expected_size=(camera.width_px, camera.height_px),
+        expected_size=(camera.width_px, camera.height_px) if check_size else None,
     )
 
 
