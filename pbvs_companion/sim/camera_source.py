@@ -141,6 +141,9 @@ class SimCamera:
             errors=self.errors,
             reopens=0,
             last_frame_age_s=age,
+            width_px=self.camera.width_px,
+            height_px=self.camera.height_px,
+            timestamp_kind="driver",  # stamped like a V4L2 buffer: the exposure's middle plus jitter
         )
 
     def _landmark_px(self, pose: tuple[NDArray[np.float64], NDArray[np.float64]]) -> NDArray[np.float64] | None:

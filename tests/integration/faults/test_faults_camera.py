@@ -79,6 +79,11 @@ def test_camera_stall_then_errors(tmp_path):
         assert delay_s <= RESUME_DEADLINE_S, (flag, delay_s)
         up = w.first(end, lambda s: s.status_file.get("camera") == "up")
         assert up is not None, flag
+        # The GCS hears of the loss and of the recovery (STATUSTEXT through the FC).
+        texts = [((r.t_ns - w.t0_ns) / NS, r.msg.text) for r in events["peer"].messages("STATUSTEXT")]
+        assert any(start < t <= down.t_s + 0.5 and text.startswith("PBVS camera lost") for t, text in texts), flag
+        assert any(end < t <= up.t_s + 0.5 and text.startswith("PBVS camera up") for t, text in texts), flag
+        assert "camera_source" in down.status_file, flag
     assert events["camera_errors"] > 20  # 3 s at 15 fps, counted
     assert result.status["errors"]["camera_errors"] == events["camera_errors"]
     assert events["dead_tasks"] == []
