@@ -55,9 +55,10 @@ def ffmpeg_options(transport: Literal["tcp", "udp"] | None) -> str:
 class CvReader:
     """One open ``cv2.VideoCapture``; ``stamp`` says how a frame is timed."""
 
-    def __init__(self, capture: Any, kind: TimestampKind) -> None:
+    def __init__(self, capture: Any, kind: TimestampKind, *, end: str = "stopped delivering") -> None:
         self._capture = capture
         self._kind = kind  # "file": paced at the file's presentation times
+        self._end = end
         self._t0_ns: int | None = None
         self._pos0_ms = 0.0
 
@@ -65,12 +66,12 @@ class CvReader:
         import cv2
 
         if not self._capture.grab():  # waits for the stream, then decodes
-            return None
+            raise SourceError(self._end)
         grabbed_ns = clock.monotonic_ns()
         ok, image = self._capture.retrieve()
         decode_ns = clock.monotonic_ns() - grabbed_ns
         if not ok or image is None:
-            return None
+            raise SourceError(self._end)
         stamp_ns, kind, arrival_ns = grabbed_ns, self._kind, grabbed_ns
         if kind == "driver":
             stamp_ns, kind = self._driver_stamp(cv2, grabbed_ns)
@@ -151,7 +152,7 @@ def open_stream(url: str, transport: Literal["tcp", "udp"] | None, read_timeout_
     if not capture.isOpened():
         capture.release()
         raise SourceError(f"{_redact(url)} did not open (refused, unreachable or no video within {OPEN_TIMEOUT_S:g} s)")
-    return CvReader(capture, "arrival")
+    return CvReader(capture, "arrival", end=f"no frame for {read_timeout_s:g} s, or the stream closed")
 
 
 def _redact(url: str) -> str:
@@ -198,7 +199,7 @@ def open_file(path: str, *, pace: bool) -> CvReader:
     if not capture.isOpened() or capture.get(cv2.CAP_PROP_FRAME_WIDTH) <= 0:
         capture.release()
         raise SourceError(f"{path}: not a video file OpenCV can read")
-    return CvReader(capture, "file" if pace else "arrival")
+    return CvReader(capture, "file" if pace else "arrival", end="end of the file: playing it again")
 
 
 class VideoCaptureSource(CaptureSource):

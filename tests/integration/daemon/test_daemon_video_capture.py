@@ -46,3 +46,72 @@ async def test_missing_device_is_retried_with_backoff_and_never_raises(tmp_path)
     assert health.frames == 0
     assert health.reopens >= 2
     assert health.state in (LinkState.DOWN, LinkState.CONNECTING)
+
+
+def _camera(path, **keys):
+    from pbvs_companion.config.camera import CameraConfig
+
+    return CameraConfig(
+        source=str(path), width_px=320, height_px=240, fx_px=343.0, fy_px=343.0, cx_px=159.5, cy_px=119.5, **keys
+    )
+
+
+async def test_a_file_is_played_at_its_frame_rate_stamped_by_its_presentation_times(tmp_path):
+    from pbvs_companion.daemon.sources import frame_source_from_config
+
+    path = tmp_path / "clip.avi"
+    _write_video(path, frames=20)  # 30 fps
+    source = frame_source_from_config(_camera(path, latency_ms=0.0))
+    await source.start()
+    try:
+        frames = [await asyncio.wait_for(source.next_frame(), 5.0) for _ in range(12)]
+        health = source.health()
+    finally:
+        await source.stop()
+    stamps_ms = np.diff([f.t_exposure_ns for f in frames]) / 1e6
+    arrivals_ms = np.diff([f.t_arrival_ns for f in frames]) / 1e6
+    # The stamps are the file's own times (1/30 s apart exactly); the hand-over keeps to them.
+    assert np.allclose(stamps_ms, 1000.0 / 30.0, atol=0.01)
+    assert np.median(arrivals_ms) > 25.0
+    assert health.timestamp_kind == "file"
+    assert health.dropped == 0
+
+
+async def test_a_file_played_fast_loses_no_frame_and_loops(tmp_path):
+    from pbvs_companion.daemon.sources import frame_source_from_config
+
+    path = tmp_path / "clip.avi"
+    _write_video(path, frames=20)
+    source = frame_source_from_config(_camera(path, file_pacing="fast"))
+    await source.start()
+    loop = asyncio.get_running_loop()
+    t0 = loop.time()
+    try:
+        frames = [await asyncio.wait_for(source.next_frame(), 5.0) for _ in range(30)]
+        health = source.health()
+    finally:
+        await source.stop()
+    assert loop.time() - t0 < 30 / 30.0 + 1.0  # faster than its frame rate, with a reopen at the end
+    means = [round(float(f.gray.mean()) / 10.0) for f in frames]  # frame i is grey 10 i (+- JPEG's rounding)
+    assert means[:20] == list(range(20))  # every frame, in order
+    assert means[20:] == list(range(10))  # then from the start again
+    assert health.dropped == 0
+    assert health.last_error == "end of the file: playing it again"
+    assert health.timestamp_kind == "arrival"
+
+
+async def test_a_file_of_another_size_than_the_config_is_refused(tmp_path):
+    from pbvs_companion.config.camera import CameraConfig
+    from pbvs_companion.daemon.sources import frame_source_from_config
+
+    path = tmp_path / "clip.avi"
+    _write_video(path, frames=5)
+    source = frame_source_from_config(CameraConfig(source=str(path)))  # 1920x1080
+    await source.start()
+    try:
+        await asyncio.sleep(0.5)
+        health = source.health()
+    finally:
+        await source.stop()
+    assert health.frames == 0
+    assert health.last_error == "delivers 320x240 frames, camera.width_px x height_px is 1920x1080"
