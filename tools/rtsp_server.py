@@ -40,6 +40,40 @@ def encode_clip(
     return path
 
 
+class ServerProcess:
+    """This server as a child process (system Python); ``start()`` again after ``kill()`` serves
+    on the same port, as a camera that rebooted."""
+
+    def __init__(self, clip: Path, port: int = 0, python: str = "/usr/bin/python3") -> None:
+        self.clip = clip
+        self.port = port
+        self.url = ""
+        self._python = python
+        self._proc: subprocess.Popen[str] | None = None
+
+    def start(self) -> str:
+        self._proc = subprocess.Popen(
+            [self._python, str(Path(__file__).resolve()), str(self.clip), "--port", str(self.port)],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.DEVNULL,
+            text=True,
+        )
+        assert self._proc.stdout is not None
+        line = self._proc.stdout.readline().strip()
+        if not line.startswith("ready "):
+            self.kill()
+            raise RuntimeError(f"the RTSP server did not start: {line!r}")
+        self.url = line.split(" ", 1)[1]
+        self.port = int(self.url.split(":")[2].split("/")[0])
+        return self.url
+
+    def kill(self) -> None:
+        proc, self._proc = self._proc, None
+        if proc is not None:
+            proc.kill()
+            proc.wait(timeout=10)
+
+
 def serve(clip: Path, port: int, mount: str) -> None:
     import gi
 

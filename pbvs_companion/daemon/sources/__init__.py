@@ -32,10 +32,13 @@ def _opener(camera: CameraConfig, spec: CameraSource) -> Callable[[], Reader]:
 def frame_source_from_config(camera: CameraConfig, *, check_size: bool = True) -> CaptureSource:
     """The source ``[camera]`` names, as the daemon and ``camera-check`` open it; with
     ``check_size`` frames of another size than camera.width_px x height_px are refused."""
+    from pbvs_companion.daemon.sources.opencv import redact
+
     spec = camera.parsed_source
     fast_file = spec.kind == "file" and camera.file_pacing == "fast"
+    name = {"gstreamer": "gstreamer", "rtsp": redact(spec.target), "http": redact(spec.target)}.get(spec.kind)
     return CaptureSource(
-        spec.target if spec.kind != "gstreamer" else "gstreamer",
+        name or spec.target,
         _opener(camera, spec),
         latency_ms=camera.latency_ms,
         exposure_ms=camera.exposure_ms,

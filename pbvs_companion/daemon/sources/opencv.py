@@ -46,9 +46,17 @@ GSTREAMER_MISSING = (
 )
 
 
-def ffmpeg_options(transport: Literal["tcp", "udp"] | None) -> str:
+# The stream's parameters come from the RTSP SDP (sprop-parameter-sets) without probing: the
+# first frame 0.2 s after the open instead of 1.1 s (docs/cameras.md). A stream that needs probing
+# (parameters only in-band) is opened again with FFmpeg's default probe.
+_QUICK_PROBE = ("analyzeduration", "0"), ("probesize", "32")
+
+
+def ffmpeg_options(transport: Literal["tcp", "udp"] | None, *, quick_probe: bool = True) -> str:
     """The OPENCV_FFMPEG_CAPTURE_OPTIONS value for a low-latency stream."""
     pairs = ([("rtsp_transport", transport)] if transport else []) + list(_LOW_LATENCY_OPTIONS)
+    if quick_probe:
+        pairs += _QUICK_PROBE
     return "|".join(f"{key};{value}" for key, value in pairs)
 
 
@@ -139,23 +147,27 @@ def open_stream(url: str, transport: Literal["tcp", "udp"] | None, read_timeout_
         cv2.CAP_PROP_READ_TIMEOUT_MSEC,
         max(100, round(read_timeout_s * 1000)),
     ]
-    with _ENV_LOCK:
-        previous = os.environ.get(_FFMPEG_OPTIONS_ENV)
-        os.environ[_FFMPEG_OPTIONS_ENV] = ffmpeg_options(transport)
-        try:
-            capture = _video_capture(url, cv2.CAP_FFMPEG, params)
-        finally:
-            if previous is None:
-                os.environ.pop(_FFMPEG_OPTIONS_ENV, None)
-            else:
-                os.environ[_FFMPEG_OPTIONS_ENV] = previous
-    if not capture.isOpened():
+    for quick_probe in (True, False):
+        with _ENV_LOCK:
+            previous = os.environ.get(_FFMPEG_OPTIONS_ENV)
+            os.environ[_FFMPEG_OPTIONS_ENV] = ffmpeg_options(transport, quick_probe=quick_probe)
+            t0_ns = clock.monotonic_ns()
+            try:
+                capture = _video_capture(url, cv2.CAP_FFMPEG, params)
+            finally:
+                if previous is None:
+                    os.environ.pop(_FFMPEG_OPTIONS_ENV, None)
+                else:
+                    os.environ[_FFMPEG_OPTIONS_ENV] = previous
+        if capture.isOpened() and capture.get(cv2.CAP_PROP_FRAME_WIDTH) > 0:
+            return CvReader(capture, "arrival", end=f"no frame for {read_timeout_s:g} s, or the stream closed")
         capture.release()
-        raise SourceError(f"{_redact(url)} did not open (refused, unreachable or no video within {OPEN_TIMEOUT_S:g} s)")
-    return CvReader(capture, "arrival", end=f"no frame for {read_timeout_s:g} s, or the stream closed")
+        if clock.monotonic_ns() - t0_ns >= OPEN_TIMEOUT_S * 1e9:
+            break  # unreachable: no second wait
+    raise SourceError(f"{redact(url)} did not open (refused, unreachable or no video within {OPEN_TIMEOUT_S:g} s)")
 
 
-def _redact(url: str) -> str:
+def redact(url: str) -> str:
     """The URL without a password (a camera's rtsp://user:pass@host/...)."""
     from urllib.parse import urlsplit, urlunsplit
 

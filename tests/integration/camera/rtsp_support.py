@@ -9,6 +9,7 @@ import subprocess
 import sys
 import tempfile
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -40,41 +41,18 @@ def clip() -> Path:
     if missing is not None:
         pytest.skip(missing)
     CLIP.parent.mkdir(parents=True, exist_ok=True)
+    return _tool().encode_clip(CLIP, seconds=CLIP_SECONDS)
+
+
+def server(clip_path: Path) -> Any:
+    """tools/rtsp_server.py's ServerProcess serving ``clip_path`` (start it, kill it, start again)."""
+    return _tool().ServerProcess(clip_path, python=SYSTEM_PYTHON)
+
+
+def _tool() -> Any:
     sys.path.insert(0, str(SERVER.parent))
     try:
         import rtsp_server
     finally:
         sys.path.remove(str(SERVER.parent))
-    return rtsp_server.encode_clip(CLIP, seconds=CLIP_SECONDS)
-
-
-class RtspServer:
-    """The server as a child process; ``start()`` again after ``kill()`` serves on the same port."""
-
-    def __init__(self, clip_path: Path, port: int = 0) -> None:
-        self.clip = clip_path
-        self.port = port
-        self.url = ""
-        self._proc: subprocess.Popen[str] | None = None
-
-    def start(self) -> str:
-        self._proc = subprocess.Popen(
-            [SYSTEM_PYTHON, str(SERVER), str(self.clip), "--port", str(self.port)],
-            stdout=subprocess.PIPE,
-            stderr=subprocess.DEVNULL,
-            text=True,
-        )
-        assert self._proc.stdout is not None
-        line = self._proc.stdout.readline().strip()
-        if not line.startswith("ready "):
-            self.kill()
-            raise RuntimeError(f"the RTSP server did not start: {line!r}")
-        self.url = line.split(" ", 1)[1]
-        self.port = int(self.url.split(":")[2].split("/")[0])
-        return self.url
-
-    def kill(self) -> None:
-        proc, self._proc = self._proc, None
-        if proc is not None:
-            proc.kill()
-            proc.wait(timeout=10)
+    return rtsp_server

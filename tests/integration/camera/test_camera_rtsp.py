@@ -8,7 +8,7 @@ import asyncio
 import json
 
 import pytest
-from rtsp_support import RtspServer, clip
+from rtsp_support import clip, server
 
 from pbvs_companion import clock
 from pbvs_companion.cli import main
@@ -26,15 +26,15 @@ LOOP_GAP_BOUND_S = 0.25
 
 
 @pytest.fixture(scope="module")
-def server():
-    srv = RtspServer(clip())
+def rtsp():
+    srv = server(clip())
     srv.start()
     yield srv
     srv.kill()
 
 
-def test_camera_check_reports_the_stream(server, capsys):
-    status = main(["camera-check", server.url, "--seconds", "3", "--json"])
+def test_camera_check_reports_the_stream(rtsp, capsys):
+    status = main(["camera-check", rtsp.url, "--seconds", "3", "--json"])
     assert status == 0
     report = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert (report["width_px"], report["height_px"]) == (1920, 1080)
@@ -70,7 +70,7 @@ async def _loop_gaps(gaps: list[float]) -> None:
 
 
 async def test_server_killed_and_restarted_stalls_reopens_and_resumes():
-    srv = RtspServer(clip())
+    srv = server(clip())
     srv.start()
     camera = CameraConfig(source=srv.url, stall_timeout_s=1.0)
     source = frame_source_from_config(camera)
@@ -83,10 +83,10 @@ async def test_server_killed_and_restarted_stalls_reopens_and_resumes():
         assert source.health().state is LinkState.UP
         frames_before = source.health().frames
         del gaps[:]
-        srv.kill()
+        await asyncio.to_thread(srv.kill)  # off the loop: the gaps measured are the camera's
         await asyncio.sleep(OUTAGE_S)
         during = source.health()
-        srv.start()
+        await asyncio.to_thread(srv.start)
         restarted_ns = clock.monotonic_ns()
         while source.health().frames == during.frames and clock.monotonic_ns() - restarted_ns < 10e9:  # noqa: ASYNC110
             await asyncio.sleep(0.02)

@@ -153,3 +153,28 @@ async def test_arrival_stamps_override_a_better_stamp_when_configured():
         await source.stop()
     assert health.timestamp_kind == "arrival"
     assert frame.t_arrival_ns - frame.t_exposure_ns == 10_000_000
+
+
+def test_the_ffmpeg_options_are_opencvs_key_value_pairs():
+    from pbvs_companion.daemon.sources.opencv import ffmpeg_options
+
+    # OPENCV_FFMPEG_CAPTURE_OPTIONS: "key;value" pairs joined by "|" (av_dict_parse_string(..., ";", "|")).
+    pairs = dict(item.split(";") for item in ffmpeg_options("udp").split("|"))
+    assert pairs["rtsp_transport"] == "udp"
+    assert pairs["fflags"] == "nobuffer"
+    assert pairs["flags"] == "low_delay"
+    assert pairs["max_delay"] == "0"
+    assert "rtsp_transport" not in ffmpeg_options(None)
+    assert "probesize" not in ffmpeg_options("tcp", quick_probe=False)
+
+
+def test_a_camera_password_never_reaches_the_log():
+    from pbvs_companion.daemon.sources.opencv import redact
+
+    assert redact("rtsp://admin:s3cret@10.0.0.9:554/ch1") == "rtsp://admin:***@10.0.0.9:554/ch1"
+    assert redact("rtsp://192.168.144.25:8554/main.264") == "rtsp://192.168.144.25:8554/main.264"
+    from pbvs_companion.config.camera import CameraConfig
+    from pbvs_companion.daemon.sources import frame_source_from_config
+
+    source = frame_source_from_config(CameraConfig(source="rtsp://admin:s3cret@10.0.0.9:554/ch1"))
+    assert "s3cret" not in source.name

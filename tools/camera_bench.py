@@ -1,0 +1,117 @@
+#!/usr/bin/env python3
+"""The RTSP camera measured against a real RTSP server on loopback (docs/cameras.md).
+
+    .venv/bin/python tools/camera_bench.py [--seconds 30] [--outages 3] [--clip PATH]
+
+1. ``camera-check`` (the daemon's own source) on the server's 1920x1080 H.264 30 fps stream, over
+   TCP and over UDP: fps, dropped, the newest frame's age at hand-off, arrival jitter, decode.
+2. The server killed for 5 s and restarted, ``--outages`` times: stalls, reopens, the time from
+   the restart to the first new frame, and the event loop's longest gap meanwhile (the loop the
+   daemon's IMU and FC tasks run on).
+Needs Debian's ffmpeg, python3-gi and gir1.2-gst-rtsp-server-1.0 (tools/rtsp_server.py).
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import contextlib
+import io
+import json
+import os
+import sys
+import tempfile
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import rtsp_server
+
+OUTAGE_S = 5.0
+
+
+def camera_check(url: str, seconds: float, transport: str) -> dict:
+    from pbvs_companion.cli import main
+
+    out = io.StringIO()
+    with contextlib.redirect_stdout(out):
+        status = main(["camera-check", url, "--seconds", str(seconds), "--transport", transport, "--json"])
+    if status != 0:
+        raise SystemExit(f"camera-check exited {status}")
+    return json.loads(out.getvalue().strip().splitlines()[-1])
+
+
+async def _gaps(gaps: list[float]) -> None:
+    loop = asyncio.get_running_loop()
+    last = loop.time()
+    while True:
+        await asyncio.sleep(0.005)
+        now = loop.time()
+        gaps.append(now - last)
+        last = now
+
+
+async def outages(server: rtsp_server.ServerProcess, count: int) -> list[dict]:
+    from pbvs_companion import clock
+    from pbvs_companion.config.camera import CameraConfig
+    from pbvs_companion.daemon.sources import frame_source_from_config
+
+    source = frame_source_from_config(CameraConfig(source=server.url))
+    gaps: list[float] = []
+    monitor = asyncio.create_task(_gaps(gaps))
+    results = []
+    await source.start()
+    try:
+        for _ in range(count):
+            await asyncio.wait_for(source.next_frame(), 15.0)
+            del gaps[:]
+            for _ in range(60):  # 2 s of steady streaming: the host's own loop gaps, for comparison
+                await asyncio.wait_for(source.next_frame(), 15.0)
+            steady_gap_s = max(gaps)
+            del gaps[:]
+            # The server is started and killed off the loop: only the camera's work is measured.
+            await asyncio.to_thread(server.kill)
+            await asyncio.sleep(OUTAGE_S)
+            frames = source.health().frames
+            await asyncio.to_thread(server.start)
+            restarted_ns = clock.monotonic_ns()
+            while source.health().frames == frames and clock.monotonic_ns() - restarted_ns < 20e9:  # noqa: ASYNC110
+                await asyncio.sleep(0.005)
+            health = source.health()
+            results.append(
+                {
+                    "resumed_after_restart_s": round((clock.monotonic_ns() - restarted_ns) / 1e9, 3),
+                    "stalls": health.stalls,
+                    "reopens": health.reopens,
+                    "max_loop_gap_ms": round(max(gaps) * 1e3, 1),
+                    "max_loop_gap_steady_ms": round(steady_gap_s * 1e3, 1),
+                }
+            )
+    finally:
+        await source.stop()
+        monitor.cancel()
+        await asyncio.gather(monitor, return_exceptions=True)
+    return results
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--seconds", type=float, default=30.0)
+    parser.add_argument("--outages", type=int, default=3)
+    parser.add_argument("--clip", type=Path, default=Path(tempfile.gettempdir()) / "pbvs-camera-bench-60s.mp4")
+    args = parser.parse_args()
+    rtsp_server.encode_clip(args.clip, seconds=max(60.0, args.seconds + 10.0))
+    server = rtsp_server.ServerProcess(args.clip)
+    server.start()
+    try:
+        print(f"# {os.cpu_count()} cores, loopback, {server.url}", flush=True)
+        for transport in ("tcp", "udp"):
+            report = camera_check(server.url, args.seconds, transport)
+            print(json.dumps({"transport": transport, **report}), flush=True)
+        for result in asyncio.run(outages(server, args.outages)):
+            print(json.dumps({"outage_s": OUTAGE_S, **result}), flush=True)
+    finally:
+        server.kill()
+
+
+if __name__ == "__main__":
+    main()
