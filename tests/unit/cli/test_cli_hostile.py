@@ -205,6 +205,17 @@ CASES: list[tuple[list[str], str]] = [
     (["calibrate", "{notimg_png}", "--square-m", "0.1", "--output", "{dir}"], "--output"),
     (["calibrate", "{notimg_png}", "--square-m", "0.1", "--every", "0"], "--every"),
     (["calibrate", "/dev/zero", "--square-m", "0.1"], "/dev/zero"),
+    # camera-check
+    (["camera-check", "/dev/zero"], "/dev/zero"),
+    (["camera-check", "/dev/video63"], "/dev/video63: no such device"),
+    (["camera-check", "{notimg_png}", "--seconds", "1"], "notimg.png: not a video file"),
+    (["camera-check", "{dir}"], "dir"),
+    (["camera-check", "udp://0.0.0.0:5600"], "udp://"),
+    (["camera-check", "rtsp://127.0.0.1:9/main.264", "--seconds", "1"], "did not open"),
+    (["camera-check", "0", "--seconds", "nan"], "--seconds"),
+    (["camera-check", "0", "--seconds", "0"], "--seconds"),
+    (["camera-check", "0", "--config", "{garbage}"], "invalid TOML"),
+    (["camera-check", "0", "--detector", "yolo"], "--detector"),
 ]
 
 
