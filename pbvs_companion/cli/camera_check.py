@@ -1,7 +1,8 @@
 """``pbvs-companion camera-check SOURCE``: open a camera exactly as the daemon does and measure it.
 
 Prints, at the end, one JSON object: frames, fps, dropped, reopens, stalls, width_px, height_px,
-timestamp_kind, arrival_jitter_ms and decode_ms {p50, p99}, handoff_age_ms {p50, p99} (the
+timestamp_kind, arrival_jitter_ms, stamp_jitter_ms (of the exposure times the daemon uses) and
+decode_ms {p50, p99}, handoff_age_ms {p50, p99} (the
 newest frame's age when the reader took it), detections (frames with a landmark found, null
 without --detector). A source that cannot be opened exits 2 with one line (docs/cameras.md).
 """
@@ -112,7 +113,7 @@ async def _check(source: Any, seconds: float, detector: Any, *, progress: bool) 
     try:
         frame = await _first_frame(source)
         start = source.health()
-        arrivals, ages, decodes = [], [], []
+        arrivals, stamps, ages, decodes = [], [], [], []
         detections = 0
         loop = asyncio.get_running_loop()
         t_end = loop.time() + seconds
@@ -120,6 +121,7 @@ async def _check(source: Any, seconds: float, detector: Any, *, progress: bool) 
         while True:
             ages.append(clock.monotonic_ns() - frame.t_arrival_ns)
             arrivals.append(frame.t_arrival_ns)
+            stamps.append(frame.t_exposure_ns)
             decodes.append(frame.decode_ns)
             if detector is not None:
                 found = await loop.run_in_executor(None, detector.detect, frame.gray, None, frame.t_exposure_ns)
@@ -138,7 +140,7 @@ async def _check(source: Any, seconds: float, detector: Any, *, progress: bool) 
         end = source.health()
     finally:
         await source.stop()
-    return _report(start, end, arrivals, ages, decodes, detections if detector is not None else None)
+    return _report(start, end, arrivals, stamps, ages, decodes, detections if detector is not None else None)
 
 
 def _percentiles_ms(values_ns: list[int] | list[float]) -> dict[str, float | None]:
@@ -150,13 +152,25 @@ def _percentiles_ms(values_ns: list[int] | list[float]) -> dict[str, float | Non
     return {"p50": round(float(np.percentile(a, 50)), 3), "p99": round(float(np.percentile(a, 99)), 3)}
 
 
-def _report(start: Any, end: Any, arrivals: list[int], ages: list[int], decodes: list[int], detections: int | None):
+def _jitter_ns(times_ns: list[int]) -> list[float]:
+    """Each interval's distance from the median interval."""
     import numpy as np
 
+    gaps = np.diff(np.asarray(times_ns, dtype=float))
+    return np.abs(gaps - np.median(gaps)).tolist() if gaps.size else []
+
+
+def _report(
+    start: Any,
+    end: Any,
+    arrivals: list[int],
+    stamps: list[int],
+    ages: list[int],
+    decodes: list[int],
+    detections: int | None,
+) -> dict[str, Any]:
     frames = end.frames - start.frames + 1  # the first frame was before `start`
     span_s = (arrivals[-1] - arrivals[0]) / 1e9 if len(arrivals) > 1 else 0.0
-    gaps = np.diff(np.asarray(arrivals, dtype=float))
-    jitter = np.abs(gaps - np.median(gaps)).tolist() if gaps.size else []
     return {
         "frames": frames,
         "fps": round((len(arrivals) - 1 + (end.dropped - start.dropped)) / span_s, 2) if span_s > 0 else 0.0,
@@ -166,7 +180,9 @@ def _report(start: Any, end: Any, arrivals: list[int], ages: list[int], decodes:
         "width_px": end.width_px,
         "height_px": end.height_px,
         "timestamp_kind": end.timestamp_kind,
-        "arrival_jitter_ms": _percentiles_ms(jitter),
+        "arrival_jitter_ms": _percentiles_ms(_jitter_ns(arrivals)),
+        # The jitter of the exposure times the daemon uses: what of the arrival jitter is left.
+        "stamp_jitter_ms": _percentiles_ms(_jitter_ns(stamps)),
         "handoff_age_ms": _percentiles_ms(ages),
         "decode_ms": _percentiles_ms(decodes),
         "detections": detections,

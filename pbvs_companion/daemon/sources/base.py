@@ -8,6 +8,7 @@ it reads one frame at a time and says what its timestamp means (docs/cameras.md)
 from __future__ import annotations
 
 import asyncio
+import collections
 import contextlib
 import logging
 import threading
@@ -24,7 +25,7 @@ from pbvs_companion.reconnect import Backoff, LinkState, ReconnectLogic
 
 _LOGGER = logging.getLogger("pbvs_companion.daemon.frames")
 
-TimestampKind = Literal["arrival", "driver", "sensor", "file"]
+TimestampKind = Literal["arrival", "driver", "sensor", "stream", "file"]
 BACKOFF_MIN_S = 0.1
 # Frames flow again within this plus an open after the camera returns, however long it was gone.
 BACKOFF_MAX_S = 2.0
@@ -36,11 +37,45 @@ class SourceError(Exception):
     """A source that cannot be opened or read, with the one-line reason an operator acts on."""
 
 
+class StreamBehindError(SourceError):
+    """The reader has fallen behind the stream (a backlog in the socket, the decoder too slow):
+    counted as a stall, and the stream is opened again to start from its newest frame."""
+
+
+# The window over which a stream's least delay is taken: 10 s at 30 fps (a sender's clock 100 ppm
+# off drifts 1 ms over it).
+_STREAM_CLOCK_WINDOW = 300
+_STREAM_CLOCK_RESTART_NS = 500_000_000
+
+
+class StreamClock:
+    """A stream's presentation times (the sender's clock) mapped onto the host clock by the least
+    delay seen over a window, as a clock sync takes the fastest exchange: a frame that waited in a
+    socket or behind a slow decoder keeps the time it was sent, not the time it was read."""
+
+    def __init__(self, window: int = _STREAM_CLOCK_WINDOW) -> None:
+        self._offsets: collections.deque[int] = collections.deque(maxlen=window)
+        self._last_pts_ns: int | None = None
+
+    def map(self, pts_ns: int, arrival_ns: int) -> tuple[int, int]:
+        """(the frame's time on the host clock, how far behind the stream its arrival was)."""
+        if self._last_pts_ns is not None and pts_ns < self._last_pts_ns - _STREAM_CLOCK_RESTART_NS:
+            # The sender restarted its clock (a new session, a loop). A repeated or slightly earlier
+            # time is not a restart: clearing on it would forget the lag it must measure.
+            self._offsets.clear()
+        self._last_pts_ns = pts_ns
+        offset = arrival_ns - pts_ns
+        self._offsets.append(offset)
+        least = min(self._offsets)
+        return pts_ns + least, offset - least
+
+
 @dataclass(frozen=True, slots=True)
 class RawFrame:
     """What a reader hands the shell. ``stamp_ns`` is on the host monotonic clock and means what
     ``kind`` says: arrival in this process, the driver's buffer time, the sensor's end of
-    exposure (of the first row), or a file's presentation time placed on the host clock."""
+    exposure (of the first row), a stream's presentation time mapped by its least delay
+    (:class:`StreamClock`), or a file's presentation time placed on the host clock."""
 
     image: NDArray[np.uint8]
     stamp_ns: int
@@ -251,6 +286,9 @@ class CaptureSource:
             self._reading_since_ns = clock.monotonic_ns()
             try:
                 raw = reader.read(self._stop)
+            except StreamBehindError as exc:
+                self._stalls += 1
+                raw, problem = None, str(exc)
             except SourceError as exc:
                 raw, problem = None, str(exc)
             else:

@@ -14,6 +14,8 @@ from pbvs_companion.daemon.sources.base import (
     CaptureSource,
     RawFrame,
     SourceError,
+    StreamBehindError,
+    StreamClock,
     TimestampKind,
 )
 
@@ -63,10 +65,14 @@ def ffmpeg_options(transport: Literal["tcp", "udp"] | None, *, quick_probe: bool
 class CvReader:
     """One open ``cv2.VideoCapture``; ``stamp`` says how a frame is timed."""
 
-    def __init__(self, capture: Any, kind: TimestampKind, *, end: str = "stopped delivering") -> None:
+    def __init__(
+        self, capture: Any, kind: TimestampKind, *, end: str = "stopped delivering", behind_s: float | None = None
+    ) -> None:
         self._capture = capture
-        self._kind = kind  # "file": paced at the file's presentation times
+        self._kind = kind  # "file": paced at the file's presentation times; "stream": mapped by StreamClock
         self._end = end
+        self._clock = StreamClock() if kind == "stream" else None
+        self._behind_ns = round(behind_s * 1e9) if behind_s is not None else None
         self._t0_ns: int | None = None
         self._pos0_ms = 0.0
 
@@ -83,6 +89,8 @@ class CvReader:
         stamp_ns, kind, arrival_ns = grabbed_ns, self._kind, grabbed_ns
         if kind == "driver":
             stamp_ns, kind = self._driver_stamp(cv2, grabbed_ns)
+        elif kind == "stream":
+            stamp_ns, kind = self._stream_stamp(cv2, grabbed_ns)
         elif kind == "file":
             stamp_ns = self._paced_stamp(cv2, stop, grabbed_ns)
             arrival_ns = clock.monotonic_ns()  # handed over at its time, not before
@@ -95,6 +103,15 @@ class CvReader:
         if 0 < arrival_ns - driver_ns <= _DRIVER_STAMP_MAX_AGE_NS:
             return driver_ns, "driver"
         return arrival_ns, "arrival"
+
+    def _stream_stamp(self, cv2: Any, arrival_ns: int) -> tuple[int, TimestampKind]:
+        pts_ms = float(self._capture.get(cv2.CAP_PROP_POS_MSEC))
+        if self._clock is None or pts_ms < 0.0:
+            return arrival_ns, "arrival"  # no presentation times: the arrival it is
+        stamp_ns, behind_ns = self._clock.map(round(pts_ms * 1e6), arrival_ns)
+        if self._behind_ns is not None and behind_ns > self._behind_ns:
+            raise StreamBehindError(f"frames {behind_ns / 1e9:.1f} s behind the stream (reader too slow)")
+        return stamp_ns, "stream"
 
     def _paced_stamp(self, cv2: Any, stop: threading.Event, arrival_ns: int) -> int:
         """The frame's presentation time placed on the host clock, once that time has come."""
@@ -160,7 +177,8 @@ def open_stream(url: str, transport: Literal["tcp", "udp"] | None, read_timeout_
                 else:
                     os.environ[_FFMPEG_OPTIONS_ENV] = previous
         if capture.isOpened() and capture.get(cv2.CAP_PROP_FRAME_WIDTH) > 0:
-            return CvReader(capture, "arrival", end=f"no frame for {read_timeout_s:g} s, or the stream closed")
+            end = f"no frame for {read_timeout_s:g} s, or the stream closed"
+            return CvReader(capture, "stream", end=end, behind_s=read_timeout_s)
         capture.release()
         if clock.monotonic_ns() - t0_ns >= OPEN_TIMEOUT_S * 1e9:
             break  # unreachable: no second wait

@@ -38,13 +38,15 @@ def test_camera_check_reports_the_stream(rtsp, capsys):
     assert status == 0
     report = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert (report["width_px"], report["height_px"]) == (1920, 1080)
-    assert report["timestamp_kind"] == "arrival"
+    # Timed by the stream's own presentation times, not by when this host read them.
+    assert report["timestamp_kind"] == "stream"
+    assert report["stamp_jitter_ms"]["p99"] < report["arrival_jitter_ms"]["p99"]
     assert report["frames"] >= 45  # 3 s at 30 fps, with room for a loaded host
     assert report["fps"] >= 20.0
     assert report["dropped"] <= 0.05 * report["frames"]
     assert report["stalls"] == 0
     assert report["reopens"] == 0
-    for key in ("arrival_jitter_ms", "decode_ms", "handoff_age_ms"):
+    for key in ("arrival_jitter_ms", "stamp_jitter_ms", "decode_ms", "handoff_age_ms"):
         assert report[key]["p50"] is not None
         assert 0.0 <= report[key]["p50"] <= report[key]["p99"]
     # The newest frame is handed over, never one queued behind it: a few periods at worst here.

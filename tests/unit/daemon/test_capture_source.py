@@ -178,3 +178,26 @@ def test_a_camera_password_never_reaches_the_log():
 
     source = frame_source_from_config(CameraConfig(source="rtsp://admin:s3cret@10.0.0.9:554/ch1"))
     assert "s3cret" not in source.name
+
+
+def test_a_stream_clock_keeps_the_send_times_of_a_backlog():
+    from pbvs_companion.daemon.sources.base import StreamClock
+
+    period = 33_333_333
+    clock_ = StreamClock()
+    # 30 frames read as they come, 20 ms after they were sent; then the reader stalls for 1 s and
+    # drains the backlog 5 ms apart; one presentation time repeats on the way.
+    arrivals = [i * period + 20_000_000 for i in range(30)]
+    arrivals += [30 * period + 1_000_000_000 + 5_000_000 * k for k in range(30)]
+    pts = [i * period for i in range(60)]
+    pts[45] = pts[44]
+    mapped = [clock_.map(p, a) for p, a in zip(pts, arrivals, strict=True)]
+    stamps = [m[0] for m in mapped]
+    behind = [m[1] for m in mapped]
+    assert stamps[:45] == [p + 20_000_000 for p in pts[:45]]  # the send times plus the least delay
+    assert max(behind[:30]) == 0
+    assert behind[30] > 950_000_000  # the first frame of the backlog: a second behind
+    # Draining: less behind with each frame, and a repeated time does not make it forget.
+    assert behind[50] == arrivals[50] - pts[50] - 20_000_000 > 400_000_000
+    # A sender that restarts its clock starts a new mapping.
+    assert clock_.map(0, 10_000_000_000) == (10_000_000_000, 0)
