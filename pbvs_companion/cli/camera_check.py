@@ -64,7 +64,16 @@ def run(args: argparse.Namespace) -> int:
 
     # The one-line error below says what failed; FFmpeg's and the link's own lines would repeat it.
     os.environ.setdefault("OPENCV_FFMPEG_LOGLEVEL", "-8")
-    logging.getLogger("pbvs_companion").setLevel(logging.ERROR)
+    logger = logging.getLogger("pbvs_companion")
+    level = logger.level
+    logger.setLevel(logging.ERROR)
+    try:
+        return _run(args)
+    finally:
+        logger.setLevel(level)
+
+
+def _run(args: argparse.Namespace) -> int:
     import cv2
 
     from pbvs_companion.daemon.sources import frame_source_from_config, source_problem
@@ -113,13 +122,14 @@ async def _check(source: Any, seconds: float, detector: Any, *, progress: bool) 
     try:
         frame = await _first_frame(source)
         start = source.health()
-        arrivals, stamps, ages, decodes = [], [], [], []
+        seqs, arrivals, stamps, ages, decodes = [], [], [], [], []
         detections = 0
         loop = asyncio.get_running_loop()
         t_end = loop.time() + seconds
         next_progress = loop.time() + 1.0
         while True:
             ages.append(clock.monotonic_ns() - frame.t_arrival_ns)
+            seqs.append(frame.seq)
             arrivals.append(frame.t_arrival_ns)
             stamps.append(frame.t_exposure_ns)
             decodes.append(frame.decode_ns)
@@ -140,7 +150,12 @@ async def _check(source: Any, seconds: float, detector: Any, *, progress: bool) 
         end = source.health()
     finally:
         await source.stop()
-    return _report(start, end, arrivals, stamps, ages, decodes, detections if detector is not None else None)
+    arrival_jitter, stamp_jitter = _jitter_ns(seqs, arrivals), _jitter_ns(seqs, stamps)
+    report = _report(start, end, arrivals, ages, decodes, detections if detector is not None else None)
+    return report | {
+        "arrival_jitter_ms": _percentiles_ms(arrival_jitter),
+        "stamp_jitter_ms": _percentiles_ms(stamp_jitter),
+    }
 
 
 def _percentiles_ms(values_ns: list[int] | list[float]) -> dict[str, float | None]:
@@ -152,19 +167,24 @@ def _percentiles_ms(values_ns: list[int] | list[float]) -> dict[str, float | Non
     return {"p50": round(float(np.percentile(a, 50)), 3), "p99": round(float(np.percentile(a, 99)), 3)}
 
 
-def _jitter_ns(times_ns: list[int]) -> list[float]:
-    """Each interval's distance from the median interval."""
+def _jitter_ns(seqs: list[int], times_ns: list[int]) -> list[float]:
+    """Each frame interval's distance from the median interval (an interval over a frame the
+    slot dropped counts as its share per frame)."""
     import numpy as np
 
+    steps = np.diff(np.asarray(seqs, dtype=float))
     gaps = np.diff(np.asarray(times_ns, dtype=float))
-    return np.abs(gaps - np.median(gaps)).tolist() if gaps.size else []
+    ok = steps > 0
+    if not ok.any():
+        return []
+    per_frame = gaps[ok] / steps[ok]
+    return np.abs(per_frame - np.median(per_frame)).tolist()
 
 
 def _report(
     start: Any,
     end: Any,
     arrivals: list[int],
-    stamps: list[int],
     ages: list[int],
     decodes: list[int],
     detections: int | None,
@@ -180,9 +200,9 @@ def _report(
         "width_px": end.width_px,
         "height_px": end.height_px,
         "timestamp_kind": end.timestamp_kind,
-        "arrival_jitter_ms": _percentiles_ms(_jitter_ns(arrivals)),
-        # The jitter of the exposure times the daemon uses: what of the arrival jitter is left.
-        "stamp_jitter_ms": _percentiles_ms(_jitter_ns(stamps)),
+        # Of the arrivals here, and of the exposure times the daemon uses (what of it is left).
+        "arrival_jitter_ms": None,
+        "stamp_jitter_ms": None,
         "handoff_age_ms": _percentiles_ms(ages),
         "decode_ms": _percentiles_ms(decodes),
         "detections": detections,

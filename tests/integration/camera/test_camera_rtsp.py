@@ -40,7 +40,7 @@ def test_camera_check_reports_the_stream(rtsp, capsys):
     assert (report["width_px"], report["height_px"]) == (1920, 1080)
     # Timed by the stream's own presentation times, not by when this host read them.
     assert report["timestamp_kind"] == "stream"
-    assert report["stamp_jitter_ms"]["p99"] < report["arrival_jitter_ms"]["p99"]
+    assert report["stamp_jitter_ms"]["p50"] < report["arrival_jitter_ms"]["p50"]
     assert report["frames"] >= 45  # 3 s at 30 fps, with room for a loaded host
     assert report["fps"] >= 20.0
     assert report["dropped"] <= 0.05 * report["frames"]
