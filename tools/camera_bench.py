@@ -8,6 +8,9 @@
 2. The server killed for 5 s and restarted, ``--outages`` times: stalls, reopens, the time from
    the restart to the first new frame, and the event loop's longest gap meanwhile (the loop the
    daemon's IMU and FC tasks run on).
+3. The same under the whole daemon (config/sim.toml with the gimbal emulator on a pty and the
+   autopilot test peer): the longest gap between two IMU samples handled, steady and while the
+   camera is reopened.
 Needs Debian's ffmpeg, python3-gi and gir1.2-gst-rtsp-server-1.0 (tools/rtsp_server.py).
 """
 
@@ -27,6 +30,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import rtsp_server
 
 OUTAGE_S = 5.0
+SIM_TOML = Path(__file__).resolve().parents[1] / "config" / "sim.toml"
 
 
 def camera_check(url: str, seconds: float, transport: str) -> dict:
@@ -93,6 +97,62 @@ async def outages(server: rtsp_server.ServerProcess, count: int) -> list[dict]:
     return results
 
 
+async def daemon_outage(server: rtsp_server.ServerProcess, work: Path) -> dict:
+    import itertools
+    import time
+    import tomllib
+
+    from pbvs_companion.config import parse_config
+    from pbvs_companion.config.gimbal import GimbalConfig
+    from pbvs_companion.daemon.app import Daemon
+    from pbvs_companion.sim.fc_peer import AutopilotPeer
+    from pbvs_companion.sim.gimbal_emulator import GimbalEmulator
+
+    gimbal_path = work / "gimbal0"
+    emulator = GimbalEmulator(GimbalConfig(serial_url=str(gimbal_path)), pty_link=gimbal_path)
+    peer = AutopilotPeer("udp:127.0.0.1:0")
+    await emulator.start()
+    await peer.start()
+    data = tomllib.loads(SIM_TOML.read_text())  # once, before the measurement
+    data["camera"]["source"] = server.url
+    data["gimbal"]["serial_url"] = str(gimbal_path)
+    data["fc"]["endpoint"] = f"udpout:127.0.0.1:{peer.port}"
+    data["daemon"]["status_file"] = str(work / "status.json")
+    daemon = Daemon(parse_config(data))
+    times: list[float] = []
+    on_imu = daemon.pipeline.on_imu
+    daemon.pipeline.on_imu = lambda sample: (times.append(time.monotonic()), on_imu(sample))
+    await daemon.start()
+    try:
+        await asyncio.sleep(5.0)
+        steady_from, killed = time.monotonic() - 3.0, time.monotonic()
+        await asyncio.to_thread(server.kill)
+        await asyncio.sleep(OUTAGE_S)
+        frames = daemon.counters.frames
+        await asyncio.to_thread(server.start)
+        restarted = time.monotonic()
+        while daemon.counters.frames == frames and time.monotonic() - restarted < 20.0:  # noqa: ASYNC110
+            await asyncio.sleep(0.005)
+        resumed_s = time.monotonic() - restarted
+        await asyncio.sleep(1.0)
+    finally:
+        await daemon.stop()
+        await peer.stop()
+        await emulator.stop()
+
+    def worst_gap_ms(t0: float, t1: float) -> float:
+        gaps = [b - a for a, b in itertools.pairwise(times) if t0 <= a < t1]
+        return round(max(gaps) * 1e3, 1)
+
+    return {
+        "daemon_resumed_after_restart_s": round(resumed_s, 3),
+        "imu_gap_steady_max_ms": worst_gap_ms(steady_from, killed),
+        "imu_gap_during_outage_max_ms": worst_gap_ms(killed, restarted + resumed_s),
+        "imu_samples": len(times),
+        "camera": {k: v for k, v in daemon.status()["camera_source"].items() if k != "last_error"},
+    }
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seconds", type=float, default=30.0)
@@ -109,6 +169,8 @@ def main() -> None:
             print(json.dumps({"transport": transport, **report}), flush=True)
         for result in asyncio.run(outages(server, args.outages)):
             print(json.dumps({"outage_s": OUTAGE_S, **result}), flush=True)
+        with tempfile.TemporaryDirectory() as work:
+            print(json.dumps({"outage_s": OUTAGE_S, **asyncio.run(daemon_outage(server, Path(work)))}), flush=True)
     finally:
         server.kill()
 
