@@ -31,6 +31,7 @@ BACKOFF_MIN_S = 0.1
 BACKOFF_MAX_S = 2.0
 # The watchdog looks at the newest frame's age this often (at most; a quarter of the stall timeout).
 _WATCHDOG_PERIOD_S = 0.05
+_KIND_WINDOW = 64
 
 
 class SourceError(Exception):
@@ -114,6 +115,10 @@ def gray(image: NDArray[np.uint8]) -> NDArray[np.uint8]:
     return cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
 
 
+def _most_common(kinds: list[TimestampKind]) -> str:
+    return collections.Counter(kinds).most_common(1)[0][0] if kinds else ""
+
+
 class CaptureSource:
     """A :class:`~pbvs_companion.daemon.frames.FrameSource` around ``opener`` (which returns a
     :class:`Reader` or raises :class:`SourceError`), run in a worker thread so an open or a read
@@ -168,7 +173,9 @@ class CaptureSource:
         self._last_frame_ns: int | None = None
         self._reading_since_ns: int | None = None
         self._size: tuple[int, int] | None = None
-        self._kind: TimestampKind | None = None
+        # The stamp kinds of the newest frames: a source whose stamp fails now and then (a
+        # repeated presentation time, timed at arrival instead) is still reported by its kind.
+        self._kinds: collections.deque[TimestampKind] = collections.deque(maxlen=_KIND_WINDOW)
 
     # --- the FrameSource interface ----------------------------------------------------------------
 
@@ -216,7 +223,7 @@ class CaptureSource:
             stalls=self._stalls,
             width_px=width,
             height_px=height,
-            timestamp_kind=self._kind or "",
+            timestamp_kind=_most_common(list(self._kinds)),  # a copy: the worker appends meanwhile
         )
 
     # --- the watchdog (event loop) ----------------------------------------------------------------
@@ -315,7 +322,7 @@ class CaptureSource:
         self._link.set_state(LinkState.UP)
         if self._arrival_stamps:
             raw = RawFrame(raw.image, raw.arrival_ns, "arrival", raw.arrival_ns, raw.exposure_ns, raw.decode_ns)
-        self._kind = raw.kind
+        self._kinds.append(raw.kind)
         frame = Frame(
             self._frames,
             exposure_mid_ns(raw, self._latency_ns, self._exposure_ns),

@@ -29,6 +29,8 @@ OPEN_TIMEOUT_S = 5.0
 # A V4L2 driver stamp further than this from the frame's arrival is not on this host's clock.
 _DRIVER_STAMP_MAX_AGE_NS = 1_000_000_000
 VIDEO_FILE_MAX_BYTES = 1 << 40
+# A presentation time this far back is a sender that restarted its clock (StreamClock starts over).
+_PTS_RESTART_NS = 500_000_000
 
 
 @functools.cache
@@ -72,6 +74,7 @@ class CvReader:
         self._kind = kind  # "file": paced at the file's presentation times; "stream": mapped by StreamClock
         self._end = end
         self._clock = StreamClock() if kind == "stream" else None
+        self._last_pts_ns: int | None = None
         self._behind_ns = round(behind_s * 1e9) if behind_s is not None else None
         self._t0_ns: int | None = None
         self._pos0_ms = 0.0
@@ -105,10 +108,13 @@ class CvReader:
         return arrival_ns, "arrival"
 
     def _stream_stamp(self, cv2: Any, arrival_ns: int) -> tuple[int, TimestampKind]:
-        pts_ms = float(self._capture.get(cv2.CAP_PROP_POS_MSEC))
-        if self._clock is None or pts_ms < 0.0:
-            return arrival_ns, "arrival"  # no presentation times: the arrival it is
-        stamp_ns, behind_ns = self._clock.map(round(pts_ms * 1e6), arrival_ns)
+        pts_ns = round(float(self._capture.get(cv2.CAP_PROP_POS_MSEC)) * 1e6)
+        last, self._last_pts_ns = self._last_pts_ns, pts_ns
+        if self._clock is None or pts_ns < 0 or (last is not None and 0 <= last - pts_ns <= _PTS_RESTART_NS):
+            # No presentation time, or one that did not advance (a stream without them, MJPEG over
+            # HTTP; now and then OpenCV repeats one): the arrival it is, for this frame.
+            return arrival_ns, "arrival"
+        stamp_ns, behind_ns = self._clock.map(pts_ns, arrival_ns)
         if self._behind_ns is not None and behind_ns > self._behind_ns:
             raise StreamBehindError(f"frames {behind_ns / 1e9:.1f} s behind the stream (reader too slow)")
         return stamp_ns, "stream"
