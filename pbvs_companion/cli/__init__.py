@@ -36,6 +36,7 @@ SUBCOMMAND_MODULES: tuple[str, ...] = (
     "bench",
     "calibrate",
     "time_offset",
+    "camera_check",
 )
 
 
