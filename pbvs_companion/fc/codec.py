@@ -105,10 +105,6 @@ class MavCodec:
         self.counters = CodecCounters()
         self.last_bad_reason = ""
 
-    @property
-    def signing_enabled(self) -> bool:
-        return self.mav.signing.secret_key is not None
-
     def enable_signing(
         self, key: bytes, link_id: int, timestamp: int, allow_unsigned_ids: frozenset[int] = frozenset()
     ) -> None:

@@ -123,10 +123,6 @@ class ByteTransport:
         self._peer_addr: tuple[str, int] | None = None
         self._closing = False
 
-    @property
-    def is_open(self) -> bool:
-        return self._transport is not None and not self._transport.is_closing()
-
     async def open(self) -> None:
         loop = asyncio.get_running_loop()
         ep = self.endpoint
@@ -152,10 +148,6 @@ class ByteTransport:
         except (OSError, ValueError) as exc:
             self._transport = None
             raise LinkError(f"cannot open {ep}: {exc}") from exc
-
-    @property
-    def peer_addr(self) -> tuple[str, int] | None:
-        return self._peer_addr
 
     def _datagram(self, data: bytes, addr: tuple[str, int]) -> None:
         if len(data) > MAX_DATAGRAM_BYTES:

@@ -21,7 +21,7 @@ from typing import Any, Literal
 from pbvs_companion import clock
 from pbvs_companion.errors import InputError, LinkError
 from pbvs_companion.fc.codec import MavCodec, mavlink2, signing_timestamp
-from pbvs_companion.fc.encoders import GeoOrigin, deg_e7, offset_position
+from pbvs_companion.fc.encoders import GeoOrigin, deg_e7
 from pbvs_companion.reconnect import cancel_and_await
 
 log = logging.getLogger(__name__)
@@ -171,7 +171,6 @@ class AutopilotPeer:
         self._on_message = on_message
         self._clock, self._wall_clock = clock_ns, wall_clock_ns
         self._truth = _Truth()
-        self._ekf_offset_ne_m = (0.0, 0.0)
         self._rng = random.Random(self.profile.seed)
         self.received: list[Received] = []
         self.intervals_us: dict[int, float] = {}
@@ -280,10 +279,6 @@ class AutopilotPeer:
         """Body rates and accelerometer reading (body axes; (0, 0, -g) at rest) for SIMSTATE/SIM_STATE."""
         self._truth.body_rate_rad_s = body_rate_rad_s
         self._truth.specific_force_b_m_s2 = specific_force_b_m_s2
-
-    def set_ekf_offset(self, north_m: float, east_m: float) -> None:
-        """Make GLOBAL_POSITION_INT (the 'EKF') differ from the truth by an N/E offset."""
-        self._ekf_offset_ne_m = (north_m, east_m)
 
     def set_profile(self, profile: GnssProfile, restart_clock: bool = True) -> None:
         self.profile = profile
@@ -456,11 +451,10 @@ class AutopilotPeer:
         return mavlink2.MAVLink_attitude_message(self._boot_ms(now), t.roll_rad, t.pitch_rad, t.yaw_rad, 0.0, 0.0, 0.0)
 
     def _global_position_int(self, t: _Truth, now: int) -> mavlink2.MAVLink_message:
-        lat, lon = offset_position(t.lat_deg, t.lon_deg, *self._ekf_offset_ne_m)
         vn, ve, vd = t.ekf_vel_ned_m_s if t.ekf_vel_ned_m_s is not None else t.vel_ned_m_s
         rel_mm = round((t.alt_m - (self.home.alt_m if self.home else t.alt_m)) * 1000)
         return mavlink2.MAVLink_global_position_int_message(
-            self._boot_ms(now), deg_e7(lat), deg_e7(lon), round(t.alt_m * 1000), rel_mm,
+            self._boot_ms(now), deg_e7(t.lat_deg), deg_e7(t.lon_deg), round(t.alt_m * 1000), rel_mm,
             round(vn * 100), round(ve * 100), round(vd * 100), round(math.degrees(t.yaw_rad) % 360 * 100),
         )  # fmt: skip
 

@@ -142,7 +142,6 @@ class FcTruthSource:
         }
         self._alt: dict[str, list[list[float]]] = {k: [] for k in self._alt_t}
         self._last_simstate_ns: int | None = None
-        self._last_sim_state_ns: int | None = None
         # HIL_STATE_QUATERNION's recent (FC time_usec, NED velocity m/s), for its specific force
         self._hil_velocity: list[tuple[int, tuple[float, float, float]]] = []
         self._hil_offset_ns: int | None = None  # host minus FC clock, the least seen (see _hil_time_ns)

@@ -247,8 +247,6 @@ class BaroScenario(Section):
     white_m: float = non_negative(0.15, le=10.0, description="1 sigma per sample, as height")
     random_walk_m: float = non_negative(0.5, le=100.0, description="1 sigma of the drift after random_walk_period_s")
     random_walk_period_s: float = positive(600.0, le=86400.0)
-    sea_level_pressure_pa: float = Field(default=101_325.0, gt=50_000.0, lt=120_000.0)
-    temperature_c: float = Field(default=25.0, ge=-40.0, le=85.0)
 
 
 class McuClockScenario(Section):

@@ -280,14 +280,10 @@ class VehicleTruth:
         dt = 1.0 / self.rate_hz
         n = math.ceil((self.duration_s + _PAD_S) * self.rate_hz) + 1
         t = np.arange(n) * dt
-        self._t0_s = 0.0
 
         kernel = _hann(route.smoothing_s, self.rate_hz)
         pos, vel, acc = _route_kinematics(route, t)
         route_pos, route_vel, route_acc = (_smooth(x, kernel) for x in (pos, vel, acc))
-        self.route_position_ned_m = route_pos
-        self.route_velocity_ned_m_s = route_vel
-        self.route_accel_ned_m_s2 = route_acc
 
         # Gusts: per-axis horizontal RMS from the vector RMS, vertical a fraction of it.
         per_axis = dist.gust_accel_rms_m_s2 / math.sqrt(2.0)
