@@ -200,7 +200,6 @@ class FcLink:
         self._last_rx_by_type: dict[str, int] = {}
         self.retries = CommandRetries(self.send, clock_ns)
         self._origin_sent = False
-        self._connects = 0
         self._rx_ignored = 0
         self._tx_messages = 0
         self._tx_errors = 0
@@ -628,14 +627,13 @@ class FcLink:
         if self._last_hb_rx_ns is None:
             return
         if self.state != LinkState.UP:
-            self.state = LinkState.UP
-            self._connects += 1
-            if self._connects > 1:
+            self.state = LinkState.UP  # counts the connect: the FC link never goes STALE
+            if self._link.connects > 1:
                 # The FC may have rebooted: its origin is gone and stream requests are forgotten.
                 self.origin = None
                 self._origin_sent = False
                 self.output.resend_switch()
-            log.info("FC link up (connect #%d); requesting streams", self._connects)
+            log.info("FC link up (connect #%d); requesting streams", self._link.connects)
             self._request_streams()
 
     def _repeated_fix(self, msg: mavlink2.MAVLink_gps_raw_int_message) -> bool:
