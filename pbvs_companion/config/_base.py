@@ -2,9 +2,9 @@
 
 from __future__ import annotations
 
-from typing import Any
+from typing import TYPE_CHECKING, Any, Self
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 
 class Section(BaseModel):
@@ -26,3 +26,18 @@ def positive(default: Any, *, le: float, description: str | None = None) -> Any:
 def non_negative(default: Any, *, le: float, description: str | None = None) -> Any:
     """A field from zero (which usually turns the effect off) to ``le``."""
     return Field(default=default, ge=0.0, le=le, description=description)
+
+
+class ReconnectingSection(Section):
+    """A link's section with a capped reconnect backoff: ``reconnect_backoff_min_s`` must not exceed
+    ``reconnect_backoff_max_s``. Each section declares the two keys, with its own defaults."""
+
+    if TYPE_CHECKING:
+        reconnect_backoff_min_s: float
+        reconnect_backoff_max_s: float
+
+    @model_validator(mode="after")
+    def _backoff_ordered(self) -> Self:
+        if self.reconnect_backoff_min_s > self.reconnect_backoff_max_s:
+            raise ValueError("reconnect_backoff_min_s must not exceed reconnect_backoff_max_s")
+        return self

@@ -5,9 +5,9 @@ from __future__ import annotations
 import datetime as dt
 from typing import Annotated
 
-from pydantic import Field, field_validator, model_validator
+from pydantic import Field, field_validator
 
-from pbvs_companion.config._base import Section, non_negative, positive
+from pbvs_companion.config._base import ReconnectingSection, Section, non_negative, positive
 from pbvs_companion.config.site import wmm_date
 
 JointDeg = Annotated[float, Field(ge=-360.0, le=360.0)]
@@ -46,7 +46,7 @@ class GimbalEmulatorConfig(Section):
     _wmm_date = field_validator("date")(wmm_date)
 
 
-class GimbalConfig(Section):
+class GimbalConfig(ReconnectingSection):
     serial_url: str = Field(default="/dev/ttyAMA0", min_length=1, description="device, pty path or socket://host:port")
     baud_rate: int = Field(default=921600, ge=9600, le=4_000_000)
     command_timeout_ms: float = positive(200.0, le=5000.0)
@@ -59,14 +59,8 @@ class GimbalConfig(Section):
     queue_size: int = Field(default=2048, ge=16, le=1_000_000, description="messages buffered for a slow reader")
     emulator: GimbalEmulatorConfig = GimbalEmulatorConfig()
 
-    @model_validator(mode="after")
-    def _backoff(self) -> GimbalConfig:
-        if self.reconnect_backoff_min_s > self.reconnect_backoff_max_s:
-            raise ValueError("reconnect_backoff_min_s must not exceed reconnect_backoff_max_s")
-        return self
 
-
-class SiyiConfig(Section):
+class SiyiConfig(ReconnectingSection):
     """A SIYI gimbal (A8 mini, ZR10, ZT30, ZT6) over the SIYI SDK protocol (docs/gimbals.md)."""
 
     url: str = Field(
@@ -84,14 +78,8 @@ class SiyiConfig(Section):
     reconnect_backoff_min_s: float = positive(0.2, le=60.0)
     reconnect_backoff_max_s: float = positive(5.0, le=60.0)
 
-    @model_validator(mode="after")
-    def _backoff(self) -> SiyiConfig:
-        if self.reconnect_backoff_min_s > self.reconnect_backoff_max_s:
-            raise ValueError("reconnect_backoff_min_s must not exceed reconnect_backoff_max_s")
-        return self
 
-
-class MavlinkGimbalConfig(Section):
+class MavlinkGimbalConfig(ReconnectingSection):
     """A gimbal behind the flight controller's gimbal manager (MAVLink Gimbal Protocol v2)."""
 
     gimbal_device_id: int = Field(default=0, ge=0, le=255, description="0: the first gimbal the manager reports")
@@ -100,9 +88,3 @@ class MavlinkGimbalConfig(Section):
     link_timeout_s: float = positive(1.0, le=60.0, description="no attitude status this long: the link is stale")
     reconnect_backoff_min_s: float = positive(0.5, le=60.0)
     reconnect_backoff_max_s: float = positive(5.0, le=60.0)
-
-    @model_validator(mode="after")
-    def _backoff(self) -> MavlinkGimbalConfig:
-        if self.reconnect_backoff_min_s > self.reconnect_backoff_max_s:
-            raise ValueError("reconnect_backoff_min_s must not exceed reconnect_backoff_max_s")
-        return self
