@@ -8,6 +8,7 @@ one simulated time. Code never reads ``time.monotonic*`` for a sample time: it c
 
 from __future__ import annotations
 
+import asyncio
 import time
 from collections.abc import Callable
 
@@ -55,3 +56,19 @@ def uninstall() -> None:
     _source = time.monotonic_ns
     _wall_source = time.time_ns
     _io_listener = None
+
+
+async def run_every(period_s: float, tick: Callable[[], None]) -> None:
+    """Call ``tick`` every ``period_s`` on the event loop's clock, until cancelled.
+
+    A loop that falls more than a period behind (a loaded machine) skips the missed ticks
+    rather than bursting to catch up.
+    """
+    loop = asyncio.get_running_loop()
+    next_t = loop.time()
+    while True:
+        next_t += period_s
+        await asyncio.sleep(max(0.0, next_t - loop.time()))
+        if next_t < loop.time() - period_s:
+            next_t = loop.time()
+        tick()

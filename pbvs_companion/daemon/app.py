@@ -446,15 +446,9 @@ class Daemon:
         )
 
     async def _servo_loop(self) -> None:
-        period_s = 1.0 / self.config.servo.control_rate_hz
-        loop = asyncio.get_running_loop()
-        next_t = loop.time()
-        while True:
-            next_t += period_s
-            await asyncio.sleep(max(0.0, next_t - loop.time()))
-            if next_t < loop.time() - period_s:
-                next_t = loop.time()  # fell behind: skip ticks rather than burst
-            self._isolated("servo_errors", self._servo_tick)
+        await clock.run_every(
+            1.0 / self.config.servo.control_rate_hz, lambda: self._isolated("servo_errors", self._servo_tick)
+        )
 
     def _servo_tick(self) -> None:
         now = clock.monotonic_ns()

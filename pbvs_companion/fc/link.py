@@ -709,25 +709,16 @@ class FcLink:
 
     # ----------------------------------------------------------------- output
     async def _output_loop(self) -> None:
-        period_s = 1.0 / self.config.output.rate_hz
-        loop = asyncio.get_running_loop()
-        next_t = loop.time()
-        while True:
-            next_t += period_s
-            delay = next_t - loop.time()
-            if delay < -period_s:
-                next_t = loop.time()  # fell behind (loaded machine): do not burst to catch up
-                delay = 0.0
-            await asyncio.sleep(max(0.0, delay))
-            try:
-                self._output_tick()
-            except Exception as exc:
-                self._handler_errors += 1
-                self._error_log.exception("FC output tick", exc, self._clock())
+        await clock.run_every(1.0 / self.config.output.rate_hz, self._output_tick)
 
     def _output_tick(self) -> None:
-        if self.state == LinkState.UP:
+        if self.state != LinkState.UP:
+            return
+        try:
             self.output.tick(self._clock())
+        except Exception as exc:
+            self._handler_errors += 1
+            self._error_log.exception("FC output tick", exc, self._clock())
 
     def ensure_origin(self, est: PositionEstimate) -> enc.GeoOrigin | None:
         """The EKF origin; if the FC has none, set it (home, else GNSS, else this fix) once."""
