@@ -12,6 +12,8 @@ import asyncio
 import time
 from collections.abc import Callable
 
+NS_PER_S = 1_000_000_000
+
 _source: Callable[[], int] = time.monotonic_ns
 _wall_source: Callable[[], int] = time.time_ns
 _io_listener: Callable[[], None] | None = None

@@ -21,6 +21,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from pbvs_companion.clock import NS_PER_S
 from pbvs_companion.config.estimation import AttitudeConfig
 from pbvs_companion.estimation.ahrs import AhrsEstimator
 from pbvs_companion.estimation.kinematic import VelocityDifferentiator
@@ -33,7 +34,6 @@ from pbvs_companion.sim.gimbal_sensors import camera_kinematics
 from pbvs_companion.sim.runner import _emulator_config, _World
 from pbvs_companion.sim.scenario import Scenario, load_scenario, with_overrides
 
-_NS = 1_000_000_000
 _COMMAND_HZ = 30.0
 _FC_VELOCITY_HZ = 10.0  # fc.streams.global_position_int_hz
 _FC_UPDATE_HZ = 50.0  # the simulator's FC updates its state this often (sim.runner._PEER_UPDATE_HZ)
@@ -101,7 +101,7 @@ def run(
     """
     world = _World(scenario)
     emu_cfg = _emulator_config(scenario, world)
-    start_ns = 1_000 * _NS
+    start_ns = 1_000 * NS_PER_S
     core = EmulatorCore(
         emu_cfg,
         command_timeout_ms=200.0,
@@ -116,8 +116,8 @@ def run(
     decoder, encoder = Decoder(), Encoder()
     rng = np.random.default_rng(scenario.seed + 1000)
     end_s = duration_s if duration_s is not None else scenario.duration_s
-    cmd_period_ns = round(_NS / _COMMAND_HZ)
-    ext_period_ns = round(_NS / external_accel_hz)
+    cmd_period_ns = round(NS_PER_S / _COMMAND_HZ)
+    ext_period_ns = round(NS_PER_S / external_accel_hz)
     next_cmd_ns = start_ns
     next_ext_ns = start_ns
     errors: list[tuple[float, float, float]] = []
@@ -126,7 +126,7 @@ def run(
     fitted_from_s: float | None = None
     set_ext = getattr(est, "set_external_acceleration", None)
     differentiator = VelocityDifferentiator()
-    vel_period_ns = round(_NS / fc_velocity_hz) if fc_velocity_hz else None
+    vel_period_ns = round(NS_PER_S / fc_velocity_hz) if fc_velocity_hz else None
     next_vel_ns = start_ns
     ekf_rng = np.random.default_rng(scenario.seed + 2000)
     sigma_ekf = scenario.gnss.ekf_velocity_sigma_m_s
@@ -134,7 +134,7 @@ def run(
     ekf_err = np.zeros(3)
     while True:
         t_ns = core.next_due_ns()
-        t_s = (t_ns - start_ns) / _NS
+        t_s = (t_ns - start_ns) / NS_PER_S
         if t_s > end_s:
             break
         if t_ns >= next_cmd_ns:

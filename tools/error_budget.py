@@ -39,11 +39,11 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
+from pbvs_companion.clock import NS_PER_S  # noqa: E402
 from pbvs_companion.model.geodesy import local_ne_m  # noqa: E402
 from pbvs_companion.model.locate import locate  # noqa: E402
 from pbvs_companion.model.rotation import body_to_ned, camera_angles, wrap_pi  # noqa: E402
 
-_NS = 1_000_000_000
 INPUTS = ("attitude", "tilt", "azimuth", "roll", "height", "pixel", "body")
 
 
@@ -147,7 +147,7 @@ def run_budget(scenario: Any) -> tuple[Capture, dict[str, Any]]:
                 capture.skipped += 1
                 return
             R_nc_true, cam_pos = capture.poses[t_exp]
-            t_s = (t_exp - t0_ns) / _NS
+            t_s = (t_exp - t0_ns) / NS_PER_S
             v = world.vehicle.state(t_s, geodetic=False)
             true_angles = camera_angles(R_nc_true)
             d_angles = (att.roll_rad, att.tilt_rad, att.azimuth_rad)
@@ -201,7 +201,7 @@ def run_budget(scenario: Any) -> tuple[Capture, dict[str, Any]]:
                 t_exp = _nearest(capture.pose_times, event.t_ns)
                 if t_exp is not None:
                     true_range = float(np.linalg.norm(capture.poses[t_exp][1]))
-                    t_s = (t_exp - t0_ns) / _NS
+                    t_s = (t_exp - t0_ns) / NS_PER_S
                     capture.ranges.append((t_s, event.range_m - true_range, event.sigma_range_m))
             elif isinstance(event, PositionEstimate) and capture.records and capture.records[-1].t_ns == event.t_ns:
                 # The filter's estimate follows its fix within the same call.

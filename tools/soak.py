@@ -36,12 +36,12 @@ from typing import Any
 import numpy as np
 
 from pbvs_companion import clock
+from pbvs_companion.clock import NS_PER_S
 from pbvs_companion.model.geodesy import local_ne_m
 from pbvs_companion.sim.runner import SimOptions, run_simulation
 from pbvs_companion.sim.scenario import Scenario, load_scenario, parse_scenario
 from pbvs_companion.sim.vehicle import plan_route
 
-_NS = 1_000_000_000
 _NEES_99_9 = 13.8155  # chi-square, 2 degrees of freedom, 99.9 %
 GNSS_CYCLE_S = 90.0  # paper-field: good, degraded from 20 s, good again from 80 s
 # Bytes per entry of the runner's GNSS log, a list of (t_s, north_m, east_m) tuples.
@@ -182,8 +182,8 @@ def soak(
             latency_ms.extend(collector.latencies_ms)
             counts["fixes"] += len(collector.fixes)
             for fix, _outcome in collector.fixes:
-                if last_fix_ns[0] is not None and fix.t_ns - last_fix_ns[0] > 2 * _NS:
-                    fix_gaps_s.append((fix.t_ns - last_fix_ns[0]) / _NS)
+                if last_fix_ns[0] is not None and fix.t_ns - last_fix_ns[0] > 2 * NS_PER_S:
+                    fix_gaps_s.append((fix.t_ns - last_fix_ns[0]) / NS_PER_S)
                 last_fix_ns[0] = fix.t_ns
             counts["detections"] += len(collector.detections)
             for lst in (collector.estimates, collector.latencies_ms, collector.fixes, collector.detections):
@@ -203,7 +203,7 @@ def soak(
             fresh = [c for c in daemon.modes.changes if c.t_ns > seen_change_ns[0]]
             if fresh:
                 seen_change_ns[0] = fresh[-1].t_ns
-            return [(round((c.t_ns - t0_ns) / _NS, 2), c.new.name) for c in fresh]
+            return [(round((c.t_ns - t0_ns) / NS_PER_S, 2), c.new.name) for c in fresh]
 
         async def sampler() -> None:
             loop = asyncio.get_running_loop()
@@ -211,7 +211,7 @@ def soak(
                 n_before = len(err_m)
                 drain()
                 recent = err_m[n_before:]
-                t_s = (clock.monotonic_ns() - t0_ns) / _NS
+                t_s = (clock.monotonic_ns() - t0_ns) / NS_PER_S
                 status = daemon.status()
                 gimbal = daemon.gimbal.health()
                 samples.append(

@@ -22,6 +22,7 @@ from pathlib import Path
 from typing import Any, BinaryIO
 
 from pbvs_companion import clock, events, messages
+from pbvs_companion.clock import NS_PER_S
 from pbvs_companion.daemon.status import json_safe
 from pbvs_companion.errors import InputError
 from pbvs_companion.ratelog import LogLimiter
@@ -29,13 +30,12 @@ from pbvs_companion.ratelog import LogLimiter
 _LOGGER = logging.getLogger(__name__)
 FORMAT_NAME = "pbvs-record"
 FORMAT_VERSION = 1
-_NS = 1_000_000_000
-_FLUSH_INTERVAL_NS = _NS
+_FLUSH_INTERVAL_NS = NS_PER_S
 # Records are compressed a member at a time: flushing after this much input bounds the memory
 # held and how far the file can overshoot its cap.
 FLUSH_EVERY_BYTES = 64 * 1024
 # A full disk is retried on every flush; an unopenable file this often.
-_REOPEN_INTERVAL_NS = 5 * _NS
+_REOPEN_INTERVAL_NS = 5 * NS_PER_S
 _WARN_PERIOD_S = 60.0
 _MESSAGE_TYPES = {
     cls.__name__: cls
@@ -285,7 +285,7 @@ MAX_LINE_CHARS = 16 * 1024 * 1024
 # One further back than this means the recording's clock ran backwards.
 MAX_BACKWARDS_S = 10.0
 # A record's t_ns is the host's monotonic clock; a header's wall_ns is UTC between these years.
-_WALL_NS_RANGE = (946_684_800 * _NS, 4_102_444_800 * _NS)  # 2000-01-01 .. 2100-01-01
+_WALL_NS_RANGE = (946_684_800 * NS_PER_S, 4_102_444_800 * NS_PER_S)  # 2000-01-01 .. 2100-01-01
 _MAX_T_NS = 2**63 - 1
 _RANGES = {"lat_deg": (-90.0, 90.0), "lon_deg": (-180.0, 180.0)}
 # The events replay reads, and the types of their fields (replay asks for the ones it needs).
@@ -422,9 +422,9 @@ def check_record(record: dict[str, Any], state: ReadState) -> Any | None:
     t_ns = record.get("t_ns")
     if not _is_int(t_ns) or not 0 <= t_ns <= _MAX_T_NS:
         raise ValueError(f"{kind}.t_ns: expected a monotonic time in ns, got {t_ns!r:.40}")
-    if state.last_t_ns is not None and t_ns < state.last_t_ns - MAX_BACKWARDS_S * _NS:
+    if state.last_t_ns is not None and t_ns < state.last_t_ns - MAX_BACKWARDS_S * NS_PER_S:
         raise ValueError(
-            f"{kind}.t_ns runs {(state.last_t_ns - t_ns) / _NS:.3g} s backwards (records are in time order)"
+            f"{kind}.t_ns runs {(state.last_t_ns - t_ns) / NS_PER_S:.3g} s backwards (records are in time order)"
         )
     state.last_t_ns = t_ns if state.last_t_ns is None else max(state.last_t_ns, t_ns)
     if kind == "truncated":
@@ -435,7 +435,7 @@ def check_record(record: dict[str, Any], state: ReadState) -> Any | None:
             if name in record:
                 _convert(tp, record[name], f"{kind}.{name}")
         sent_for = record.get("estimate_t_ns")
-        if kind == "fc_tx" and sent_for is not None and not 0 <= t_ns - sent_for <= MAX_BACKWARDS_S * _NS:
+        if kind == "fc_tx" and sent_for is not None and not 0 <= t_ns - sent_for <= MAX_BACKWARDS_S * NS_PER_S:
             raise ValueError("fc_tx.estimate_t_ns: not an estimate sent within seconds of its time")
         if kind == "gap":
             state.dropped += record.get("dropped", 0)

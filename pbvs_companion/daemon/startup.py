@@ -15,6 +15,7 @@ from pathlib import Path
 from typing import Any, TypeVar
 
 from pbvs_companion import clock
+from pbvs_companion.clock import NS_PER_S
 from pbvs_companion.config import PbvsConfig, parse_config, read_toml_text
 from pbvs_companion.config.camera import pinhole_problems
 from pbvs_companion.errors import ConfigError, InputError
@@ -22,7 +23,6 @@ from pbvs_companion.files import MAX_CONFIG_BYTES, MAX_KEY_BYTES, FileError, che
 from pbvs_companion.model.camera import Intrinsics
 from pbvs_companion.model.declination import declination_rad, wmm_date_problem
 
-_NS = 1_000_000_000
 _T = TypeVar("_T")
 
 
@@ -85,7 +85,7 @@ def site_declination_rad(config: PbvsConfig) -> float:
     if decl.source == "fixed":
         return math.radians(decl.fixed_deg)
     lm = config.site.landmarks[0]
-    date = decl.date or dt.datetime.fromtimestamp(clock.wall_ns() / _NS, dt.UTC).date()
+    date = decl.date or dt.datetime.fromtimestamp(clock.wall_ns() / NS_PER_S, dt.UTC).date()
     problem = wmm_date_problem(date)
     if problem is not None:
         what = "" if decl.date is not None else "today: "

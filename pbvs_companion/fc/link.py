@@ -19,6 +19,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from pbvs_companion import clock
+from pbvs_companion.clock import NS_PER_S
 from pbvs_companion.config.fc import FcConfig
 from pbvs_companion.fc import encoders as enc
 from pbvs_companion.fc.codec import MavCodec, load_signing_key, mavlink2, signing_timestamp
@@ -33,7 +34,6 @@ from pbvs_companion.reconnect import Backoff, LinkHealth, LinkState, ReconnectLo
 
 log = logging.getLogger("pbvs_companion.fc")
 
-NS_PER_S = 1_000_000_000
 HEARTBEAT_PERIOD_NS = NS_PER_S
 _GNSS_TIMEOUT_NEEDS_FC_HEARD_WITHIN_NS = 1_500_000_000
 TICK_S = 0.05

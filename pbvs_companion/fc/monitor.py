@@ -6,11 +6,11 @@ import math
 from collections import deque
 from dataclasses import dataclass
 
+from pbvs_companion.clock import NS_PER_S
 from pbvs_companion.config.fc import GnssMonitorConfig
 from pbvs_companion.messages import GnssReport
 
 GPS_FIX_TYPE_3D = 3
-NS_PER_S = 1_000_000_000
 SHADOW_WINDOW = 4096  # p95 over the most recent comparisons
 
 

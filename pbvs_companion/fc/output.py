@@ -12,6 +12,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING
 
+from pbvs_companion.clock import NS_PER_S
 from pbvs_companion.fc import encoders as enc
 from pbvs_companion.fc.codec import mavlink2
 from pbvs_companion.fc.gnss_state import HandoverEvent, HandoverState, HandoverStateMachine, HandoverTransition
@@ -24,7 +25,6 @@ if TYPE_CHECKING:
 
 log = logging.getLogger("pbvs_companion.fc")
 
-NS_PER_S = 1_000_000_000
 COMMAND_RETRY_NS = NS_PER_S
 COMMAND_ATTEMPTS = 3
 EKF_POSITION_MAX_AGE_NS = NS_PER_S

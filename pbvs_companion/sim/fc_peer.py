@@ -19,6 +19,7 @@ from pathlib import Path
 from typing import Any, Literal
 
 from pbvs_companion import clock
+from pbvs_companion.clock import NS_PER_S
 from pbvs_companion.errors import InputError, LinkError
 from pbvs_companion.fc.codec import MavCodec, mavlink2, signing_timestamp
 from pbvs_companion.fc.encoders import GeoOrigin, deg_e7
@@ -26,7 +27,6 @@ from pbvs_companion.reconnect import cancel_and_await
 
 log = logging.getLogger(__name__)
 
-NS_PER_S = 1_000_000_000
 TICK_S = 0.01
 # Default stream rates (Hz) before any SET_MESSAGE_INTERVAL.
 DEFAULT_RATES_HZ: dict[int, float] = {

@@ -22,6 +22,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from pbvs_companion import clock
+from pbvs_companion.clock import NS_PER_S
 from pbvs_companion.errors import InputError
 from pbvs_companion.estimation import quaternion
 from pbvs_companion.fc.codec import mavlink2
@@ -33,11 +34,10 @@ from pbvs_companion.sim.scenario import Scenario
 from pbvs_companion.sim.vehicle import VehicleSamples, VehicleState, lat_lon_arrays, lat_lon_at
 
 _LOGGER = logging.getLogger(__name__)
-_NS = 1_000_000_000
 EXTRAPOLATE_MAX_S = 0.1
 GROUND_CLEARANCE_M = 0.1
 # A source (SIMSTATE for the pose, SIM_STATE for the altitude) counts as present this long.
-SOURCE_FRESH_NS = _NS
+SOURCE_FRESH_NS = NS_PER_S
 STREAM_RATE_HZ = 25.0
 REQUEST_PERIOD_S = 2.0
 POLL_S = 0.2
@@ -90,7 +90,7 @@ def _lerp_series(t: list[int], rows: list[list[float]], t_ns: int) -> list[float
         return list(rows[0])
     i = bisect.bisect_right(t, t_ns)
     if i >= n:
-        horizon = min(t_ns - t[-1], round(EXTRAPOLATE_MAX_S * _NS))
+        horizon = min(t_ns - t[-1], round(EXTRAPOLATE_MAX_S * NS_PER_S))
         i = n - 1
         t_query = t[-1] + horizon
         j = _base(t, i)
@@ -112,7 +112,7 @@ def _slope(t: list[int], rows: list[list[float]], t_ns: int, cols: tuple[int, ..
     j = _base(t, i)
     while i < n - 1 and t[i] - t[j] < MIN_SPAN_NS:  # at the start of the series: widen forward
         i += 1
-    dt_s = (t[i] - t[j]) / _NS
+    dt_s = (t[i] - t[j]) / NS_PER_S
     if dt_s <= 0.0:
         return tuple(0.0 for _ in cols)
     return tuple((rows[i][c] - rows[j][c]) / dt_s for c in cols)
@@ -317,7 +317,7 @@ class FcTruthSource:
 
     def _row(self, t_s: float) -> tuple[list[float], float, tuple[float, float, float]]:
         """Pose row, altitude and NED velocity at ``t_s``."""
-        t_ns = self.t0_ns + round(t_s * _NS)
+        t_ns = self.t0_ns + round(t_s * NS_PER_S)
         row = _lerp_series(self._pose_t, self._pose, t_ns)
         if row is None:
             north, east = self._fallback_ne
@@ -381,9 +381,11 @@ class FcTruthSource:
 
     def stats(self) -> FcTruthStats:
         times = self._pose_t
-        first = (times[0] - self.t0_ns) / _NS if times else None
-        last = (times[-1] - self.t0_ns) / _NS if times else None
-        rate = (len(times) - 1) / ((times[-1] - times[0]) / _NS) if len(times) > 1 and times[-1] > times[0] else None
+        first = (times[0] - self.t0_ns) / NS_PER_S if times else None
+        last = (times[-1] - self.t0_ns) / NS_PER_S if times else None
+        rate = (
+            (len(times) - 1) / ((times[-1] - times[0]) / NS_PER_S) if len(times) > 1 and times[-1] > times[0] else None
+        )
         return FcTruthStats(
             simstate=self.counts["SIMSTATE"],
             sim_state=self.counts["SIM_STATE"],
@@ -464,7 +466,7 @@ class FcTruthFeed:
 
     async def wait_first_sample(self, endpoint: str, timeout_s: float) -> None:
         """Until the first pose sample; InputError (a usage problem: not a simulator) on timeout."""
-        deadline_ns = clock.monotonic_ns() + round(timeout_s * _NS)
+        deadline_ns = clock.monotonic_ns() + round(timeout_s * NS_PER_S)
         while not self.source.has_samples:
             if clock.monotonic_ns() > deadline_ns:
                 raise InputError(
@@ -506,12 +508,12 @@ class FcTruthFeed:
             now = clock.monotonic_ns()
             src = self.source
             quiet = not src._pose_t or now - src._pose_t[-1] > SOURCE_FRESH_NS
-            due = last_request_ns is None or now - last_request_ns >= REQUEST_PERIOD_S * _NS
+            due = last_request_ns is None or now - last_request_ns >= REQUEST_PERIOD_S * NS_PER_S
             if quiet and due and self.link.target_system and self.link.state == LinkState.UP:
                 for msg_id in self._stream_ids():
                     self._request(msg_id)
                 last_request_ns = now
-            if not warned and not src._pose_t and now - started_ns > 10 * _NS:
+            if not warned and not src._pose_t and now - started_ns > 10 * NS_PER_S:
                 _LOGGER.warning(
                     "--truth-from-fc: no SIMSTATE, SIM_STATE or HIL_STATE_QUATERNION from the FC yet (is it a simulator?)"
                 )

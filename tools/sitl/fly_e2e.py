@@ -42,6 +42,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from sitl_check import OVERRIDES, ardupilot_defaults, bring_up_loopback, start_sitl, stop_sitl, wait_until  # noqa: E402
 
+from pbvs_companion.clock import NS_PER_S  # noqa: E402
 from pbvs_companion.fc.codec import MavCodec, mavlink2  # noqa: E402
 from pbvs_companion.fc.encoders import GeoOrigin, ned_from_origin  # noqa: E402
 from pbvs_companion.fc.paramfile import shipped_param_path, shipped_params, values_equal  # noqa: E402
@@ -55,7 +56,6 @@ EKF_CONST_POS_MODE = 128
 FAILSAFE_TEXTS = ("failsafe", "EKF variance", "stopped aiding", "Position estimate")
 # Reported, not a failsafe: the EKF refused a fix once (e.g. after coasting through a lost lock).
 GLITCH_TEXTS = ("Glitch or Compass",)
-NS = 1_000_000_000
 # Targets (docs/sitl.md)
 MEAN_ERR_MAX_M = 1.0
 MAX_ERR_MAX_M = 2.0
@@ -179,7 +179,7 @@ def _max_step(samples, t_switch: int | None, half_window_s: float = 3.0) -> floa
     """Largest change of the EKF's error between consecutive samples around a switch (a jump)."""
     if t_switch is None:
         return math.nan
-    w = round(half_window_s * NS)
+    w = round(half_window_s * NS_PER_S)
     errs = _errors(samples, t_switch - w, t_switch + w)
     return max((math.hypot(b[1] - a[1], b[2] - a[2]) for a, b in itertools.pairwise(errs)), default=math.nan)
 
@@ -216,7 +216,7 @@ async def _fly(args: argparse.Namespace, workdir: Path) -> dict:
 
         await wait_until(lambda: pilot.first_text("EKF3 IMU0 is using GPS") is not None, 180, "EKF3 using GPS")
         await wait_until(lambda: pilot.first_text("PBVS: GNSS passthrough on") is not None, 60, "passthrough")
-        result["passthrough_on_s"] = (pilot.first_text("PBVS: GNSS passthrough on") - t0) / NS
+        result["passthrough_on_s"] = (pilot.first_text("PBVS: GNSS passthrough on") - t0) / NS_PER_S
 
         def arm() -> None:
             pilot.command(mavlink2.MAV_CMD_DO_SET_MODE, 1, GUIDED)
@@ -224,7 +224,7 @@ async def _fly(args: argparse.Namespace, workdir: Path) -> dict:
 
         t_arm_try = time.monotonic_ns()
         await wait_until(lambda: pilot.armed and pilot.mode == GUIDED, 90, "armed in GUIDED", arm, every_s=3.0)
-        result["armed_after_s"] = (time.monotonic_ns() - t_arm_try) / NS
+        result["armed_after_s"] = (time.monotonic_ns() - t_arm_try) / NS_PER_S
         result["prearm_texts"] = sorted({t for t in pilot.texts_since(t0) if "PreArm" in t or "Arm:" in t})
         takeoff = lambda: pilot.command(mavlink2.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, TAKEOFF_M)  # noqa: E731
         await wait_until(lambda: pilot.relative_alt_m > TAKEOFF_M - 0.3, 60, "take-off", takeoff, every_s=5.0)
@@ -291,15 +291,17 @@ def _figures(args, pilot: Station, monitor: Station, times: tuple[int, ...]) -> 
     out["stayed_guided_armed"] = bool(modes) and all(m == GUIDED and armed for m, armed in modes)
     out["failsafe_texts"] = [t for t in pilot.texts_since(t_off) if any(f.lower() in t.lower() for f in FAILSAFE_TEXTS)]
     out["glitch_texts"] = [t for t in pilot.texts_since(t_off) if any(f in t for f in GLITCH_TEXTS)]
-    out["engage_after_gnss_off_s"] = None if t_engaged is None else (t_engaged - t_off) / NS
+    out["engage_after_gnss_off_s"] = None if t_engaged is None else (t_engaged - t_off) / NS_PER_S
     out["engage_step_m"] = _max_step(monitor.samples, t_engaged)
     # GNSS good again: the first new 3D fix on GPS1 after SIM_GPS1_ENABLE 1
     t_fix = next((t for t, fix in monitor.gps_raw if t > t_on and fix >= 3), None)
-    out["gnss_fix_after_on_s"] = None if t_fix is None else (t_fix - t_on) / NS
-    out["release_after_fix_s"] = None if t_fix is None or t_released is None else (t_released - t_fix) / NS
+    out["gnss_fix_after_on_s"] = None if t_fix is None else (t_fix - t_on) / NS_PER_S
+    out["release_after_fix_s"] = None if t_fix is None or t_released is None else (t_released - t_fix) / NS_PER_S
     # the daemon's STATUSTEXT on the switch back (GPS_PRIMARY=0 / EKF source set 1)
     t_back = pilot.first_text("GPS_PRIMARY=0" if args.mode == "gps_input" else "EKF source set 1", t_on)
-    out["switch_back_after_release_s"] = None if t_back is None or t_released is None else (t_back - t_released) / NS
+    out["switch_back_after_release_s"] = (
+        None if t_back is None or t_released is None else (t_back - t_released) / NS_PER_S
+    )
     out["release_step_m"] = _max_step(monitor.samples, t_back)
     after = [math.hypot(n, e) for _, n, e in _errors(monitor.samples, t_back or t_end, t_end)]
     out["after_release_max_err_m"] = max(after, default=math.nan)

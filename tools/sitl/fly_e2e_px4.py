@@ -52,6 +52,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from fly_e2e import SCENARIO, _home  # noqa: E402
 from sitl_check import bring_up_loopback, wait_until  # noqa: E402
 
+from pbvs_companion.clock import NS_PER_S  # noqa: E402
 from pbvs_companion.fc.codec import MavCodec, mavlink2  # noqa: E402
 from pbvs_companion.fc.encoders import GeoOrigin, ned_from_origin  # noqa: E402
 from pbvs_companion.fc.paramfile import shipped_param_path, shipped_params, values_equal  # noqa: E402
@@ -67,7 +68,6 @@ EKF_POS_HORIZ_ABS = 16
 EKF_CONST_POS_MODE = 128
 # PX4 STATUSTEXT fragments that mean a failsafe or a lost position (lower case)
 FAILSAFE_TEXTS = ("failsafe", "navigation failure", "position estimate", "landing", "return", "no global position")
-NS = 1_000_000_000
 MEAN_ERR_MAX_M = 1.0
 MAX_ERR_MAX_M = 2.0
 ABS_FRACTION_MIN = 0.95
@@ -330,8 +330,8 @@ async def _arm_and_take_off(gcs: Px4Station, result: dict, t0: int) -> None:
     await asyncio.sleep(2.0)
     t_try = time.monotonic_ns()
     await wait_until(lambda: gcs.armed, 120, "armed", arm, every_s=3.0)
-    result["armed_after_s"] = (time.monotonic_ns() - t_try) / NS
-    result["boot_to_armed_s"] = (time.monotonic_ns() - t0) / NS
+    result["armed_after_s"] = (time.monotonic_ns() - t_try) / NS_PER_S
+    result["boot_to_armed_s"] = (time.monotonic_ns() - t0) / NS_PER_S
     result["prearm_texts_before_ready"] = sorted({t for t in gcs.texts_since(t0) if "Preflight" in t or "denied" in t})
     result["prearm_texts"] = sorted({t for t in gcs.texts_since(t_try) if "Preflight" in t or "denied" in t})
     _, _, alt, _ = _home()
@@ -367,7 +367,7 @@ def _figures(gcs: Px4Station, times: tuple[int, ...]) -> dict:
     out["outage_samples"] = len(radial)
     out["outage_mean_err_m"] = statistics.fmean(radial) if radial else math.nan
     out["outage_max_err_m"] = max(radial, default=math.nan)
-    before = [math.hypot(n, e) for _, n, e in _errors(gcs.samples, t_off - 10 * NS, t_off)]
+    before = [math.hypot(n, e) for _, n, e in _errors(gcs.samples, t_off - 10 * NS_PER_S, t_off)]
     out["before_outage_mean_err_m"] = statistics.fmean(before) if before else math.nan
     flags = [f for t, f in gcs.ekf if t_off <= t <= t_on]
     out["ekf_reports"] = len(flags)
@@ -378,13 +378,13 @@ def _figures(gcs: Px4Station, times: tuple[int, ...]) -> dict:
     out["mode_kept_armed"] = bool(modes) and all(m == gcs.modes[-1][1] and armed for m, armed in modes)
     lowered = [(t, text) for t, text in gcs.texts if t >= t_off]
     out["failsafe_texts"] = [text for _, text in lowered if any(f in text.lower() for f in FAILSAFE_TEXTS)]
-    out["texts_in_outage"] = [text for t, text in lowered if t <= t_on + 20 * NS]
+    out["texts_in_outage"] = [text for t, text in lowered if t <= t_on + 20 * NS_PER_S]
     t_engaged = gcs.first_text("PBVS engaged", t_off)
-    out["engage_after_gnss_off_s"] = None if t_engaged is None else (t_engaged - t_off) / NS
-    out["engage_step_m"] = _max_step(gcs.samples, t_off - 3 * NS, t_off + 15 * NS)
+    out["engage_after_gnss_off_s"] = None if t_engaged is None else (t_engaged - t_off) / NS_PER_S
+    out["engage_step_m"] = _max_step(gcs.samples, t_off - 3 * NS_PER_S, t_off + 15 * NS_PER_S)
     t_fix = next((t for t, fix in gcs.gps_raw if t > t_on and fix >= 3), None)
-    out["gnss_fix_after_on_s"] = None if t_fix is None else (t_fix - t_on) / NS
-    out["release_after_fix_s"] = None if t_fix is None or t_released is None else (t_released - t_fix) / NS
+    out["gnss_fix_after_on_s"] = None if t_fix is None else (t_fix - t_on) / NS_PER_S
+    out["release_after_fix_s"] = None if t_fix is None or t_released is None else (t_released - t_fix) / NS_PER_S
     # EKF2 takes GNSS back by itself (no switch on PX4): the jump is searched from GNSS's return
     # to 8 s after the daemon's release
     out["release_step_m"] = _max_step(gcs.samples, t_on, t_end)

@@ -44,6 +44,7 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(REPO))
 
+from pbvs_companion.clock import NS_PER_S  # noqa: E402
 from pbvs_companion.config.fc import FcConfig  # noqa: E402
 from pbvs_companion.fc import FcLink  # noqa: E402
 from pbvs_companion.fc.codec import MavCodec, mavlink2  # noqa: E402
@@ -66,7 +67,6 @@ NOISE_M = 0.5
 SQUARE_M = 50.0
 ALT_M = 15.0
 SPEED_M_S = 3.0
-NS = 1_000_000_000
 
 
 def bring_up_loopback() -> None:
@@ -361,8 +361,8 @@ async def run(control: bool = False) -> dict:
             glitch_text=monitor.saw("Glitch", t_degrade),
             engaged_text=monitor.saw("PBVS engaged", t_degrade),
             released_text=monitor.saw("PBVS released", t_degrade) or monitor.saw("PBVS disengaged", t_degrade),
-            engage_after_s=(t_engaged - t_degrade) / NS,
-            release_after_s=(t_released - t_restore) / NS,
+            engage_after_s=(t_engaged - t_degrade) / NS_PER_S,
+            release_after_s=(t_released - t_restore) / NS_PER_S,
             transitions=[t.text() for t in link.transitions],
             health=repr(link.health()),
             link_last_bad_reason=link.codec.last_bad_reason,
