@@ -124,6 +124,131 @@ def _stats(values: array.array) -> dict[str, float | None]:
     }
 
 
+class _Soak:
+    """What the soak gathers while the daemon flies: the samples, each estimate's error, the
+    output latencies, the tracking gaps and the counts; the harness's own logs are drained here."""
+
+    def __init__(self, sample_s: float, progress: bool) -> None:
+        self.sample_s = sample_s
+        self.progress = progress
+        self.samples: list[dict[str, Any]] = []
+        self.err_m = array.array("d")  # horizontal error of each healthy estimate vs truth
+        self.err_engaged_m = array.array("d")
+        self.latency_ms = array.array("d")  # estimate to FC output
+        self.fix_gaps_s = array.array("d")  # the intervals over 2 s between consecutive fixes
+        self.counts = {
+            "gps_input_fix3": 0,
+            "estimates": 0,
+            "estimates_unhealthy": 0,
+            "fixes": 0,
+            "detections": 0,
+            "nees_sum": 0.0,
+            "outside_99_9": 0,
+        }
+        self.wall0 = time.monotonic()
+        self._last_fix_ns: int | None = None
+        self._seen_change_ns = 0
+        self._sampler: asyncio.Task[None] | None = None  # kept referenced for the run's length
+
+    async def started(self, *, daemon, emulator, peer, camera, t0_ns, world) -> None:
+        """The simulator's ``started`` hook: sample the daemon every ``sample_s`` from now on."""
+        del emulator
+        self._seen_change_ns = t0_ns
+        self._sampler = asyncio.create_task(self._sample_loop(daemon, peer, camera, t0_ns, world), name="soak-sampler")
+
+    def _drain_estimates(self, collector, world) -> None:
+        origin = world.origin
+        changes = collector.engaged  # (t_s, engaged) of each transition: a few per GNSS cycle
+        change_t_s = [c[0] for c in changes]
+        for t_s, est in collector.estimates:
+            self.counts["estimates"] += 1
+            if not est.healthy:
+                self.counts["estimates_unhealthy"] += 1
+                continue
+            truth = world.vehicle.state(t_s, geodetic=False).position_ned_m
+            n, e = local_ne_m(origin.lat_deg, origin.lon_deg, est.lat_deg, est.lon_deg)
+            err = math.hypot(n - truth[0], e - truth[1])
+            self.err_m.append(err)
+            d = np.array([n - truth[0], e - truth[1]])
+            cov = np.array(est.cov_ne_m2, dtype=float).reshape(2, 2)
+            nees = float(d @ np.linalg.solve(cov, d))
+            self.counts["nees_sum"] += nees
+            if nees > _NEES_99_9:
+                self.counts["outside_99_9"] += 1
+            i = bisect.bisect_right(change_t_s, t_s)
+            if i and changes[i - 1][1]:
+                self.err_engaged_m.append(err)
+
+    def _drain(self, collector, peer, camera, world) -> None:
+        """Reduce what the collector, the camera and the test peer gathered, and empty them."""
+        self._drain_estimates(collector, world)
+        self.latency_ms.extend(collector.latencies_ms)
+        self.counts["fixes"] += len(collector.fixes)
+        for fix, _outcome in collector.fixes:
+            if self._last_fix_ns is not None and fix.t_ns - self._last_fix_ns > 2 * NS_PER_S:
+                self.fix_gaps_s.append((fix.t_ns - self._last_fix_ns) / NS_PER_S)
+            self._last_fix_ns = fix.t_ns
+        self.counts["detections"] += len(collector.detections)
+        for lst in (collector.estimates, collector.latencies_ms, collector.fixes, collector.detections):
+            lst.clear()
+        collector.frames_detected.clear()
+        camera.truth_log.clear()
+        self.counts["gps_input_fix3"] += sum(
+            1 for r in peer.received if r.msg.get_type() == "GPS_INPUT" and r.msg.fix_type >= 3
+        )
+        peer.received.clear()
+        peer.gps_raw_sent.clear()
+
+    def _new_mode_changes(self, daemon, t0_ns: int) -> list[tuple[float, str]]:
+        """The servo's mode changes since the last sample (its deque keeps the newest 256)."""
+        fresh = [c for c in daemon.modes.changes if c.t_ns > self._seen_change_ns]
+        if fresh:
+            self._seen_change_ns = fresh[-1].t_ns
+        return [(round((c.t_ns - t0_ns) / NS_PER_S, 2), c.new.name) for c in fresh]
+
+    def _sample(self, daemon, camera, t0_ns: int, recent: array.array) -> dict[str, Any]:
+        status = daemon.status()
+        gimbal = daemon.gimbal.health()
+        return {
+            "t_s": (clock.monotonic_ns() - t0_ns) / NS_PER_S,
+            "wall_s": time.monotonic() - self.wall0,
+            "rss_mb": rss_mb(),
+            "tasks": len(asyncio.all_tasks()),
+            "daemon_tasks_dead": [n for n, t in daemon._tasks.items() if t.done()],
+            "frame_queue": len(camera._queue) if camera._queue is not None else 0,
+            "camera_deliveries": len(camera._deliveries),
+            "gimbal_queue": len(daemon.gimbal._queue),
+            "gimbal_queue_dropped": gimbal.queue_dropped,
+            "joint_history": len(daemon._joints),
+            "fc_pending": len(daemon.fc.retries),
+            "loop_scheduled": len(getattr(asyncio.get_running_loop(), "_scheduled", ())),
+            "engaged": daemon.fc.engaged,
+            "fixes": daemon.counters.fixes,
+            "state": status["state"],
+            "mode_changes": self._new_mode_changes(daemon, t0_ns),
+            # the healthy estimates since the last sample vs truth
+            "error_median_m": float(np.median(recent)) if recent else None,
+            "error_max_m": max(recent) if recent else None,
+            "errors": status["errors"],
+        }
+
+    async def _sample_loop(self, daemon, peer, camera, t0_ns: int, world) -> None:
+        collector = daemon._observers[0]  # the simulator's report collector
+        while True:
+            n_before = len(self.err_m)
+            self._drain(collector, peer, camera, world)
+            s = self._sample(daemon, camera, t0_ns, self.err_m[n_before:])
+            self.samples.append(s)
+            if self.progress:
+                print(
+                    f"t={s['t_s']:7.1f} s wall={s['wall_s']:7.1f} s rss={s['rss_mb']:7.2f} MB tasks={s['tasks']} "
+                    f"fixes={s['fixes']} engaged={s['engaged']} err_max={s['error_max_m']}",
+                    file=sys.stderr,
+                    flush=True,
+                )
+            await asyncio.sleep(self.sample_s)
+
+
 def soak(
     duration_s: float,
     *,
@@ -134,135 +259,9 @@ def soak(
 ) -> dict[str, Any]:
     """Run ``duration_s`` simulated seconds; return the samples and a summary."""
     scenario = scenario if scenario is not None else soak_scenario(duration_s)
-    samples: list[dict[str, Any]] = []
-    err_m = array.array("d")  # horizontal error of each healthy estimate vs truth
-    err_engaged_m = array.array("d")
-    latency_ms = array.array("d")  # estimate to FC output
-    fix_gaps_s = array.array("d")  # the intervals over 2 s between consecutive fixes
-    last_fix_ns = [None]
-    counts = {
-        "gps_input_fix3": 0,
-        "estimates": 0,
-        "estimates_unhealthy": 0,
-        "fixes": 0,
-        "detections": 0,
-        "nees_sum": 0.0,
-        "outside_99_9": 0,
-    }
-    wall0 = time.monotonic()
-
-    async def started(*, daemon, emulator, peer, camera, t0_ns, world):
-        del emulator
-        collector = daemon._observers[0]  # the simulator's report collector
-        origin = world.origin
-
-        def engaged_at(t_s: float) -> bool:
-            changes = collector.engaged  # (t_s, engaged) of each transition: a few per GNSS cycle
-            i = bisect.bisect_right([c[0] for c in changes], t_s)
-            return bool(changes[i - 1][1]) if i else False
-
-        def drain() -> None:
-            for t_s, est in collector.estimates:
-                counts["estimates"] += 1
-                if not est.healthy:
-                    counts["estimates_unhealthy"] += 1
-                    continue
-                truth = world.vehicle.state(t_s, geodetic=False).position_ned_m
-                n, e = local_ne_m(origin.lat_deg, origin.lon_deg, est.lat_deg, est.lon_deg)
-                err = math.hypot(n - truth[0], e - truth[1])
-                err_m.append(err)
-                d = np.array([n - truth[0], e - truth[1]])
-                cov = np.array(est.cov_ne_m2, dtype=float).reshape(2, 2)
-                nees = float(d @ np.linalg.solve(cov, d))
-                counts["nees_sum"] += nees
-                if nees > _NEES_99_9:
-                    counts["outside_99_9"] += 1
-                if engaged_at(t_s):
-                    err_engaged_m.append(err)
-            latency_ms.extend(collector.latencies_ms)
-            counts["fixes"] += len(collector.fixes)
-            for fix, _outcome in collector.fixes:
-                if last_fix_ns[0] is not None and fix.t_ns - last_fix_ns[0] > 2 * NS_PER_S:
-                    fix_gaps_s.append((fix.t_ns - last_fix_ns[0]) / NS_PER_S)
-                last_fix_ns[0] = fix.t_ns
-            counts["detections"] += len(collector.detections)
-            for lst in (collector.estimates, collector.latencies_ms, collector.fixes, collector.detections):
-                lst.clear()
-            collector.frames_detected.clear()
-            camera.truth_log.clear()
-            counts["gps_input_fix3"] += sum(
-                1 for r in peer.received if r.msg.get_type() == "GPS_INPUT" and r.msg.fix_type >= 3
-            )
-            peer.received.clear()
-            peer.gps_raw_sent.clear()
-
-        seen_change_ns = [t0_ns]
-
-        def new_mode_changes() -> list[tuple[float, str]]:
-            """The servo's mode changes since the last sample (its deque keeps the newest 256)."""
-            fresh = [c for c in daemon.modes.changes if c.t_ns > seen_change_ns[0]]
-            if fresh:
-                seen_change_ns[0] = fresh[-1].t_ns
-            return [(round((c.t_ns - t0_ns) / NS_PER_S, 2), c.new.name) for c in fresh]
-
-        async def sampler() -> None:
-            loop = asyncio.get_running_loop()
-            while True:
-                n_before = len(err_m)
-                drain()
-                recent = err_m[n_before:]
-                t_s = (clock.monotonic_ns() - t0_ns) / NS_PER_S
-                status = daemon.status()
-                gimbal = daemon.gimbal.health()
-                samples.append(
-                    {
-                        "t_s": t_s,
-                        "wall_s": time.monotonic() - wall0,
-                        "rss_mb": rss_mb(),
-                        "tasks": len(asyncio.all_tasks()),
-                        "daemon_tasks_dead": [n for n, t in daemon._tasks.items() if t.done()],
-                        "frame_queue": len(camera._queue) if camera._queue is not None else 0,
-                        "camera_deliveries": len(camera._deliveries),
-                        "gimbal_queue": len(daemon.gimbal._queue),
-                        "gimbal_queue_dropped": gimbal.queue_dropped,
-                        "joint_history": len(daemon._joints),
-                        "fc_pending": len(daemon.fc.retries),
-                        "loop_scheduled": len(getattr(loop, "_scheduled", ())),
-                        "engaged": daemon.fc.engaged,
-                        "fixes": daemon.counters.fixes,
-                        "state": status["state"],
-                        "mode_changes": new_mode_changes(),
-                        # the healthy estimates since the last sample vs truth
-                        "error_median_m": float(np.median(recent)) if recent else None,
-                        "error_max_m": max(recent) if recent else None,
-                        "errors": status["errors"],
-                    }
-                )
-                if progress:
-                    s = samples[-1]
-                    print(
-                        f"t={t_s:7.1f} s wall={s['wall_s']:7.1f} s rss={s['rss_mb']:7.2f} MB tasks={s['tasks']} "
-                        f"fixes={s['fixes']} engaged={s['engaged']} err_max={s['error_max_m']}",
-                        file=sys.stderr,
-                        flush=True,
-                    )
-                await asyncio.sleep(sample_s)
-
-        task = asyncio.create_task(sampler(), name="soak-sampler")
-        daemon._soak_sampler = task  # kept referenced for the run's length
-
-    result = run_simulation(SimOptions(scenario=scenario, hooks={"started": started}))
-    wall_s = time.monotonic() - wall0
-    after = [s for s in samples if s["t_s"] >= warmup_s] or samples
-    first, last = after[0], after[-1]
-    t = np.array([s["t_s"] for s in after])
-    rss = np.array([s["rss_mb"] for s in after])
-    slope = float(np.polyfit(t, rss, 1)[0]) * 3600.0 if len(after) >= 3 else None
-    gnss_entries = round((last["t_s"] - first["t_s"]) * scenario.gnss.rate_hz)
-
-    def span(key: str) -> list[int]:
-        return [min(s[key] for s in after), max(s[key] for s in after)]
-
+    run = _Soak(sample_s, progress)
+    result = run_simulation(SimOptions(scenario=scenario, hooks={"started": run.started}))
+    wall_s = time.monotonic() - run.wall0
     summary = {
         "simulated_s": duration_s,
         "wall_s": round(wall_s, 1),
@@ -270,6 +269,28 @@ def soak(
         "machine": machine(),
         "camera": f"{scenario.camera.width_px}x{scenario.camera.height_px} at {scenario.camera.frame_rate_hz:g} fps, "
         f"blur {'on' if scenario.camera.motion_blur else 'off'}",
+        **_resources(run.samples, warmup_s, scenario.gnss.rate_hz),
+        "errors": result.status.get("errors", run.samples[-1]["errors"]),
+        "counters": result.status.get("counters"),
+        "engage_transitions": len(result.trace.engaged_t_s) - 1,
+        **_accuracy(run),
+    }
+    return {"summary": summary, "samples": run.samples}
+
+
+def _resources(samples: list[dict[str, Any]], warmup_s: float, gnss_rate_hz: float) -> dict[str, Any]:
+    """RSS, tasks and queue depths after the warm-up."""
+    after = [s for s in samples if s["t_s"] >= warmup_s] or samples
+    first, last = after[0], after[-1]
+    t = np.array([s["t_s"] for s in after])
+    rss = np.array([s["rss_mb"] for s in after])
+    slope = float(np.polyfit(t, rss, 1)[0]) * 3600.0 if len(after) >= 3 else None
+    gnss_entries = round((last["t_s"] - first["t_s"]) * gnss_rate_hz)
+
+    def span(key: str) -> list[int]:
+        return [min(s[key] for s in after), max(s[key] for s in after)]
+
+    return {
         "warmup_s": warmup_s,
         "rss_after_warmup_mb": round(first["rss_mb"], 2),
         "rss_end_mb": round(last["rss_mb"], 2),
@@ -286,25 +307,32 @@ def soak(
         "fc_pending_min_max": span("fc_pending"),
         "loop_scheduled_min_max": span("loop_scheduled"),
         "dead_tasks": sorted({n for s in samples for n in s["daemon_tasks_dead"]}),
-        "errors": result.status.get("errors", last["errors"]),
-        "counters": result.status.get("counters"),
+    }
+
+
+def _accuracy(run: _Soak) -> dict[str, Any]:
+    """The estimates' error vs truth, their integrity, the output latency and the tracking gaps."""
+    counts, err_m = run.counts, run.err_m
+    return {
         "fixes": counts["fixes"],
         "estimates": counts["estimates"],
         "estimates_unhealthy": counts["estimates_unhealthy"],
         "gps_input_fix3_at_fc": counts["gps_input_fix3"],
-        "engage_transitions": len(result.trace.engaged_t_s) - 1,
         "error_m": _stats(err_m),
-        "error_engaged_m": _stats(err_engaged_m),
+        "error_engaged_m": _stats(run.err_engaged_m),
         # Integrity: a healthy estimate whose error is outside its own 99.9 % ellipse is a wrong
         # position the FC would have believed (expected: 0.1 % of them; mean NEES 2 if honest).
         "nees_mean": round(counts["nees_sum"] / len(err_m), 2) if err_m else None,
         "outside_99_9_percent_ellipse": counts["outside_99_9"],
         "outside_99_9_fraction": round(counts["outside_99_9"] / len(err_m), 5) if err_m else None,
-        "output_latency_ms": _stats(latency_ms),
+        "output_latency_ms": _stats(run.latency_ms),
         # Tracking lost for more than 2 s: how often and how long (a fix is one tracked frame).
-        "fix_gaps_over_2s": {"count": len(fix_gaps_s), "total_s": round(sum(fix_gaps_s), 1), **_stats(fix_gaps_s)},
+        "fix_gaps_over_2s": {
+            "count": len(run.fix_gaps_s),
+            "total_s": round(sum(run.fix_gaps_s), 1),
+            **_stats(run.fix_gaps_s),
+        },
     }
-    return {"summary": summary, "samples": samples}
 
 
 def main(argv: list[str] | None = None) -> int:
