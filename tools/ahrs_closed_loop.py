@@ -18,6 +18,7 @@ import math
 import sys
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -80,6 +81,75 @@ def _pointing_joints(world: _World, t_s: float) -> AngleCommand:
     return AngleCommand(yaw_rad=yaw, pitch_rad=pitch, roll_rad=0.0)
 
 
+class _FcVelocityFeed:
+    """What the daemon does with the FC's GLOBAL_POSITION_INT, at ``rate_hz``: the simulator's FC
+    velocity (the truth at its last 50 Hz update plus the scenario's wandering EKF error) in whole
+    cm/s, differentiated by the pipeline's :class:`VelocityDifferentiator`."""
+
+    def __init__(self, scenario: Scenario, world: _World, rate_hz: float, start_ns: int) -> None:
+        self.world = world
+        self.period_ns = round(NS_PER_S / rate_hz)
+        self.next_ns = start_ns
+        self.rng = np.random.default_rng(scenario.seed + 2000)
+        self.sigma_m_s = scenario.gnss.ekf_velocity_sigma_m_s
+        self.keep = math.exp(-1.0 / rate_hz / scenario.gnss.ekf_velocity_tau_s)
+        self.error_m_s = np.zeros(3)
+        self.differentiator = VelocityDifferentiator()
+
+    def step(self, t_ns: int, t_s: float, est: AhrsEstimator) -> None:
+        """Hand the AHRS the acceleration once a velocity is due (estimated for its span's middle)."""
+        if t_ns < self.next_ns:
+            return
+        # As the simulator's FC: the EKF velocity is the truth at its last 50 Hz update plus a
+        # slowly wandering error, stamped on arrival.
+        t_value_s = math.floor(t_s * _FC_UPDATE_HZ) / _FC_UPDATE_HZ
+        v_true = np.asarray(self.world.vehicle.state(t_value_s, geodetic=False).velocity_ned_m_s, dtype=float)
+        keep = self.keep
+        self.error_m_s = keep * self.error_m_s + self.sigma_m_s * math.sqrt(
+            1.0 - keep * keep
+        ) * self.rng.standard_normal(3)
+        estimate = self.differentiator.update(t_ns, np.round((v_true + self.error_m_s) * 100.0) / 100.0)
+        if estimate is not None:
+            est.set_external_acceleration(*estimate)
+            if self.differentiator.last_span is not None:
+                est.set_external_acceleration_span(*self.differentiator.last_span)
+        self.next_ns += self.period_ns
+
+
+class _AttitudeErrors:
+    """The AHRS's error against the true camera attitude, sample by sample."""
+
+    def __init__(self) -> None:
+        self.errors: list[tuple[float, float, float]] = []
+        self.sigmas: list[tuple[float, float, float]] = []
+        self.fitted: list[bool] = []
+        self.fitted_from_s: float | None = None
+
+    def add(self, t_s: float, att: Any, R_true: np.ndarray, est: AhrsEstimator) -> None:
+        roll, tilt, az = camera_angles(R_true)
+        self.errors.append((att.tilt_rad - tilt, wrap_pi(att.azimuth_rad - az), wrap_pi(att.roll_rad - roll)))
+        self.sigmas.append((att.sigma_tilt_rad, att.sigma_azimuth_rad, att.sigma_roll_rad))
+        ready = est.hard_iron is not None and est.hard_iron.ready
+        self.fitted.append(ready)
+        if ready and self.fitted_from_s is None:
+            self.fitted_from_s = t_s
+
+    def result(self, scenario: Scenario) -> RunResult:
+        e = np.asarray(self.errors)
+        s = np.asarray(self.sigmas)
+        f = np.asarray(self.fitted, dtype=bool)
+        return RunResult(
+            scenario.name,
+            scenario.seed,
+            len(e),
+            _stats(e[:, 0], s[:, 0]),
+            _stats(e[:, 1], s[:, 1]),
+            _stats(e[:, 2], s[:, 2]),
+            _stats(e[f, 1], s[f, 1]) if f.any() else None,
+            self.fitted_from_s,
+        )
+
+
 def run(
     scenario: Scenario,
     config: AttitudeConfig,
@@ -94,16 +164,13 @@ def run(
 
     ``external_accel(t_s, truth_accel_ned, rng)`` supplies the vehicle acceleration the daemon
     would pass to ``set_external_acceleration`` (None: not supplied), at ``external_accel_hz``.
-    ``fc_velocity_hz`` instead does what the daemon does with the FC's GLOBAL_POSITION_INT: the
-    simulator's FC velocity (the truth at its last 50 Hz update plus the scenario's wandering EKF
-    error) at that rate, in whole cm/s, differentiated by the pipeline's
-    :class:`VelocityDifferentiator` (its estimate is for the middle of its span, already past).
+    ``fc_velocity_hz`` instead does what the daemon does with the FC's GLOBAL_POSITION_INT
+    (:class:`_FcVelocityFeed`).
     """
     world = _World(scenario)
-    emu_cfg = _emulator_config(scenario, world)
     start_ns = 1_000 * NS_PER_S
     core = EmulatorCore(
-        emu_cfg,
+        _emulator_config(scenario, world),
         command_timeout_ms=200.0,
         truth=world,
         start_ns=start_ns,
@@ -118,20 +185,9 @@ def run(
     end_s = duration_s if duration_s is not None else scenario.duration_s
     cmd_period_ns = round(NS_PER_S / _COMMAND_HZ)
     ext_period_ns = round(NS_PER_S / external_accel_hz)
-    next_cmd_ns = start_ns
-    next_ext_ns = start_ns
-    errors: list[tuple[float, float, float]] = []
-    sigmas: list[tuple[float, float, float]] = []
-    fitted: list[bool] = []
-    fitted_from_s: float | None = None
-    set_ext = getattr(est, "set_external_acceleration", None)
-    differentiator = VelocityDifferentiator()
-    vel_period_ns = round(NS_PER_S / fc_velocity_hz) if fc_velocity_hz else None
-    next_vel_ns = start_ns
-    ekf_rng = np.random.default_rng(scenario.seed + 2000)
-    sigma_ekf = scenario.gnss.ekf_velocity_sigma_m_s
-    keep = math.exp(-1.0 / (fc_velocity_hz or 1.0) / scenario.gnss.ekf_velocity_tau_s)
-    ekf_err = np.zeros(3)
+    next_cmd_ns = next_ext_ns = start_ns
+    velocity = _FcVelocityFeed(scenario, world, fc_velocity_hz, start_ns) if fc_velocity_hz else None
+    errors = _AttitudeErrors()
     while True:
         t_ns = core.next_due_ns()
         t_s = (t_ns - start_ns) / NS_PER_S
@@ -140,52 +196,23 @@ def run(
         if t_ns >= next_cmd_ns:
             core.receive(encoder.encode(_pointing_joints(world, t_s)), t_ns)
             next_cmd_ns += cmd_period_ns
-        if external_accel is not None and set_ext is not None and t_ns >= next_ext_ns:
+        if external_accel is not None and t_ns >= next_ext_ns:
             a_true = np.asarray(world.vehicle.state(t_s, geodetic=False).accel_ned_m_s2, dtype=float)
-            set_ext(t_ns, external_accel(t_s, a_true, rng))
+            est.set_external_acceleration(t_ns, external_accel(t_s, a_true, rng))
             next_ext_ns += ext_period_ns
-        if vel_period_ns is not None and set_ext is not None and t_ns >= next_vel_ns:
-            # As the simulator's FC: the EKF velocity is the truth at its last 50 Hz update plus a
-            # slowly wandering error, stamped on arrival.
-            t_value_s = math.floor(t_s * _FC_UPDATE_HZ) / _FC_UPDATE_HZ
-            v_true = np.asarray(world.vehicle.state(t_value_s, geodetic=False).velocity_ned_m_s, dtype=float)
-            ekf_err = keep * ekf_err + sigma_ekf * math.sqrt(1.0 - keep * keep) * ekf_rng.standard_normal(3)
-            estimate = differentiator.update(t_ns, np.round((v_true + ekf_err) * 100.0) / 100.0)
-            if estimate is not None:
-                set_ext(*estimate)
-                if differentiator.last_span is not None:
-                    est.set_external_acceleration_span(*differentiator.last_span)
-            next_vel_ns += vel_period_ns
+        if velocity is not None:
+            velocity.step(t_ns, t_s, est)
         core.advance(t_ns)
         for event in decoder.feed(core.take_output()):
             if not isinstance(event, WireImu):
                 continue
-            sample = ImuSample(t_ns, event.accel_m_s2, event.gyro_rad_s, event.mag_ut, event.temperature_c)
-            att = est.update(sample)
+            att = est.update(ImuSample(t_ns, event.accel_m_s2, event.gyro_rad_s, event.mag_ut, event.temperature_c))
             if att is None or t_s < warmup_s:
                 continue
             angles, rates = core.joints_rad(t_s)
             R_true, _ = camera_kinematics(world.body_state(t_s), angles, rates)
-            roll, tilt, az = camera_angles(R_true)
-            errors.append((att.tilt_rad - tilt, wrap_pi(att.azimuth_rad - az), wrap_pi(att.roll_rad - roll)))
-            sigmas.append((att.sigma_tilt_rad, att.sigma_azimuth_rad, att.sigma_roll_rad))
-            ready = est.hard_iron is not None and est.hard_iron.ready
-            fitted.append(ready)
-            if ready and fitted_from_s is None:
-                fitted_from_s = t_s
-    e = np.asarray(errors)
-    s = np.asarray(sigmas)
-    f = np.asarray(fitted, dtype=bool)
-    return RunResult(
-        scenario.name,
-        scenario.seed,
-        len(e),
-        _stats(e[:, 0], s[:, 0]),
-        _stats(e[:, 1], s[:, 1]),
-        _stats(e[:, 2], s[:, 2]),
-        _stats(e[f, 1], s[f, 1]) if f.any() else None,
-        fitted_from_s,
-    )
+            errors.add(t_s, att, R_true, est)
+    return errors.result(scenario)
 
 
 def truth_accel(t_s: float, a_true: np.ndarray, rng: np.random.Generator) -> np.ndarray:
