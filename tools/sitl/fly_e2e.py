@@ -25,11 +25,9 @@ from __future__ import annotations
 
 import argparse
 import asyncio
-import contextlib
 import itertools
 import json
 import math
-import shutil
 import statistics
 import sys
 import tempfile
@@ -40,13 +38,13 @@ REPO = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(REPO))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
+from harness import SitlStation, ekf_errors, finish_sim, report, start_sim  # noqa: E402
 from sitl_check import OVERRIDES, ardupilot_defaults, bring_up_loopback, start_sitl, stop_sitl, wait_until  # noqa: E402
 
 from pbvs_companion.clock import NS_PER_S  # noqa: E402
-from pbvs_companion.fc.codec import MavCodec, mavlink2  # noqa: E402
-from pbvs_companion.fc.encoders import GeoOrigin, ned_from_origin  # noqa: E402
+from pbvs_companion.fc.codec import mavlink2  # noqa: E402
 from pbvs_companion.fc.paramfile import shipped_param_path, shipped_params, values_equal  # noqa: E402
-from pbvs_companion.fc.transport import ByteTransport, parse_endpoint  # noqa: E402
+from pbvs_companion.reconnect import cancel_and_await  # noqa: E402
 
 SCENARIO = "paper-field"
 TAKEOFF_M = 5.0
@@ -64,51 +62,32 @@ STEP_MAX_M = 0.5
 RELEASE_SLACK_S = 1.5
 
 
-class Station:
-    """A plain MAVLink connection to SITL: a ground station (5760) or the monitor (5763)."""
+class Station(SitlStation):
+    """A plain MAVLink connection to ArduCopter SITL: a ground station (5760) or the monitor (5763)."""
+
+    EKF_STATUS = "EKF_STATUS_REPORT"
 
     def __init__(self, port: int, system: int) -> None:
-        self.codec = MavCodec(system, 190)
-        self.transport = ByteTransport(parse_endpoint(f"tcp:127.0.0.1:{port}"), self._on_bytes)
-        self.texts: list[tuple[int, str]] = []
+        super().__init__(f"tcp:127.0.0.1:{port}", system)
         self.params: dict[str, float] = {}
         self.param_log: list[tuple[int, str, float]] = []
-        self.truth: tuple[int, float, float] | None = None
-        self.samples: list[tuple[int, float, float, float, float]] = []  # t, ekf lat/lon, truth lat/lon
-        self.ekf: list[tuple[int, int]] = []
-        self.modes: list[tuple[int, int, bool]] = []
-        self.gps_raw: list[tuple[int, int]] = []  # t, fix type
-        self.relative_alt_m = math.nan
         self.gps2_fix = 0
-        self.armed = False
-        self.mode = -1
 
-    def _on_bytes(self, data: bytes) -> None:
-        now = time.monotonic_ns()
-        for m in self.codec.feed(data):
-            t = m.get_type()
-            if t == "SIM_STATE":
-                self.truth = (now, m.lat_int * 1e-7, m.lon_int * 1e-7)
-            elif t == "GLOBAL_POSITION_INT":
-                self.relative_alt_m = m.relative_alt / 1000.0
-                if self.truth is not None and now - self.truth[0] < 100_000_000 and (m.lat or m.lon):
-                    self.samples.append((now, m.lat * 1e-7, m.lon * 1e-7, self.truth[1], self.truth[2]))
-            elif t == "EKF_STATUS_REPORT":
-                self.ekf.append((now, m.flags))
-            elif t == "HEARTBEAT" and m.get_srcComponent() == 1 and m.type == mavlink2.MAV_TYPE_QUADROTOR:
-                self.armed = bool(m.base_mode & mavlink2.MAV_MODE_FLAG_SAFETY_ARMED)
-                self.mode = m.custom_mode
-                self.modes.append((now, m.custom_mode, self.armed))
-            elif t == "GPS_RAW_INT":
-                self.gps_raw.append((now, m.fix_type))
-            elif t == "GPS2_RAW":
-                self.gps2_fix = m.fix_type
-            elif t == "STATUSTEXT":
-                self.texts.append((now, m.text))
-                print(f"{time.strftime('%H:%M:%S')} [{m.get_srcComponent()}] {m.text}", file=sys.stderr)
-            elif t == "PARAM_VALUE":
-                self.params[m.param_id] = m.param_value
-                self.param_log.append((now, m.param_id, m.param_value))
+    def _truth(self, now: int, msg_type: str, msg) -> bool:
+        if msg_type != "SIM_STATE":
+            return False
+        self.truth = (now, msg.lat_int * 1e-7, msg.lon_int * 1e-7)
+        return True
+
+    def _from_autopilot(self, heartbeat) -> bool:
+        return heartbeat.get_srcComponent() == 1 and heartbeat.type == mavlink2.MAV_TYPE_QUADROTOR
+
+    def _other(self, now: int, msg_type: str, msg) -> None:
+        if msg_type == "GPS2_RAW":
+            self.gps2_fix = msg.fix_type
+        elif msg_type == "PARAM_VALUE":
+            self.params[msg.param_id] = msg.param_value
+            self.param_log.append((now, msg.param_id, msg.param_value))
 
     async def open(self) -> None:
         for _ in range(100):
@@ -118,16 +97,6 @@ class Station:
             except Exception:
                 await asyncio.sleep(0.2)
         raise TimeoutError(f"SITL port {self.transport.endpoint}")
-
-    def send(self, msg) -> None:
-        self.transport.write(self.codec.encode(msg))
-
-    def command(self, command: int, *params: float) -> None:
-        p = [*params, *([0.0] * (7 - len(params)))]
-        self.send(mavlink2.MAVLink_command_long_message(1, 1, command, 0, *p))
-
-    def stream(self, msg_id: int, hz: float) -> None:
-        self.command(mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, 1e6 / hz)
 
     def set_param(self, name: str, value: float) -> None:
         print(f"{time.strftime('%H:%M:%S')} harness: {name}={value:g}", file=sys.stderr)
@@ -142,17 +111,6 @@ class Station:
             await asyncio.sleep(1.0)
         return {n: self.params[n] for n in names if n in self.params}
 
-    async def heartbeats(self) -> None:
-        while True:
-            self.send(mavlink2.MAVLink_heartbeat_message(6, 8, 0, 0, 4, 3))  # a GCS
-            await asyncio.sleep(1.0)
-
-    def first_text(self, fragment: str, since_ns: int = 0) -> int | None:
-        return next((t for t, text in self.texts if fragment in text and t >= since_ns), None)
-
-    def texts_since(self, since_ns: int) -> list[str]:
-        return [text for t, text in self.texts if t >= since_ns]
-
 
 def _home() -> tuple[float, float, float, float]:
     """SITL's --home: the scenario's start point on the ground, nose toward landmark 0 (docs/sitl.md)."""
@@ -165,23 +123,64 @@ def _home() -> tuple[float, float, float, float]:
     return lat, lon, o.alt_m, math.degrees(math.atan2(-r.start_east_m, -r.start_north_m)) % 360.0
 
 
-def _errors(samples, t0: int, t1: int) -> list[tuple[int, float, float]]:
-    """(t, north, east) error of the EKF's position against SIM_STATE in [t0, t1]."""
-    out = []
-    for t, lat, lon, tlat, tlon in samples:
-        if t0 <= t <= t1:
-            n, e, _ = ned_from_origin(lat, lon, 0.0, GeoOrigin(tlat, tlon, 0.0))
-            out.append((t, n, e))
-    return out
-
-
 def _max_step(samples, t_switch: int | None, half_window_s: float = 3.0) -> float:
     """Largest change of the EKF's error between consecutive samples around a switch (a jump)."""
     if t_switch is None:
         return math.nan
     w = round(half_window_s * NS_PER_S)
-    errs = _errors(samples, t_switch - w, t_switch + w)
+    errs = ekf_errors(samples, t_switch - w, t_switch + w)
     return max((math.hypot(b[1] - a[1], b[2] - a[2]) for a, b in itertools.pairwise(errs)), default=math.nan)
+
+
+async def _check_params(monitor: Station, mode: str, result: dict) -> None:
+    """Every shipped parameter read back: exists in this firmware, as written; and ARMING_CHECK."""
+    specs = shipped_params("ardupilot", mode)
+    read = await monitor.read_params([s.name for s in specs] + ["ARMING_CHECK"])
+    result["params_checked"] = len(specs)
+    result["params_missing"] = [s.name for s in specs if s.name not in read]
+    result["params_differ"] = {
+        s.name: read[s.name] for s in specs if s.name in read and not values_equal(read[s.name], s.value)
+    }
+    result["arming_check"] = read.get("ARMING_CHECK")
+
+
+async def _arm_and_take_off(pilot: Station, result: dict, t0: int) -> None:
+    """GUIDED, arm on the ground (the arming checks at their defaults), take off to TAKEOFF_M."""
+    await wait_until(lambda: pilot.first_text("EKF3 IMU0 is using GPS") is not None, 180, "EKF3 using GPS")
+    await wait_until(lambda: pilot.first_text("PBVS: GNSS passthrough on") is not None, 60, "passthrough")
+    result["passthrough_on_s"] = (pilot.first_text("PBVS: GNSS passthrough on") - t0) / NS_PER_S
+
+    def arm() -> None:
+        pilot.command(mavlink2.MAV_CMD_DO_SET_MODE, 1, GUIDED)
+        pilot.command(mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+
+    t_arm_try = time.monotonic_ns()
+    await wait_until(lambda: pilot.armed and pilot.mode == GUIDED, 90, "armed in GUIDED", arm, every_s=3.0)
+    result["armed_after_s"] = (time.monotonic_ns() - t_arm_try) / NS_PER_S
+    result["prearm_texts"] = sorted({t for t in pilot.texts_since(t0) if "PreArm" in t or "Arm:" in t})
+    takeoff = lambda: pilot.command(mavlink2.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, TAKEOFF_M)  # noqa: E731
+    await wait_until(lambda: pilot.relative_alt_m > TAKEOFF_M - 0.3, 60, "take-off", takeoff, every_s=5.0)
+
+
+async def _lose_gnss_and_get_it_back(args: argparse.Namespace, pilot: Station, monitor: Station) -> tuple[int, ...]:
+    """Once PBVS has a fix: GNSS off for ``--outage`` s, on again, until the daemon has handed back;
+    (t_off, t_on, t_released, t_end)."""
+    if args.mode == "gps_input":  # PBVS has a fix once GPS2 (its GPS_INPUT instance) has one
+        await wait_until(lambda: monitor.gps2_fix >= 3, 60, "a PBVS fix on GPS2")
+    else:  # nothing on the FC shows a VPE: allow the lock time seen in gps_input runs (6-10 s)
+        await asyncio.sleep(15.0)
+    await asyncio.sleep(args.settle)
+    t_off = time.monotonic_ns()
+    monitor.set_param("SIM_GPS1_ENABLE", 0)
+    await asyncio.sleep(args.outage)
+    t_on = time.monotonic_ns()
+    monitor.set_param("SIM_GPS1_ENABLE", 1)
+    await wait_until(lambda: pilot.first_text("PBVS released", t_on) is not None, 60, "PBVS released")
+    t_released = pilot.first_text("PBVS released", t_on)
+    back = "GPS_PRIMARY=0" if args.mode == "gps_input" else "EKF source set 1"
+    await wait_until(lambda: pilot.first_text(back, t_on) is not None, 30, "the switch back to GNSS")
+    await asyncio.sleep(6.0)  # some GNSS flight after it
+    return t_off, t_on, t_released, time.monotonic_ns()
 
 
 async def _fly(args: argparse.Namespace, workdir: Path) -> dict:
@@ -194,79 +193,24 @@ async def _fly(args: argparse.Namespace, workdir: Path) -> dict:
         await monitor.open()
         tasks += [asyncio.create_task(s.heartbeats(), name=f"e2e-hb-{i}") for i, s in enumerate((pilot, monitor))]
         t0 = time.monotonic_ns()
-        report_path = workdir / "sim-report.json"
-        cmd = [sys.executable, "-m", "pbvs_companion", "sim", "--scenario", SCENARIO, "--realtime"]
-        cmd += ["--fc-endpoint", "tcp:127.0.0.1:5762", "--truth-from-fc", "--fc-output-mode", args.mode]
-        cmd += ["--duration", f"{args.duration:g}", "--report", str(report_path), "--quiet"]
-        result["command"] = " ".join(cmd[2:])
-        with (workdir / "sim.log").open("w") as sim_log:
-            sim = await asyncio.create_subprocess_exec(*cmd, stdout=sim_log, stderr=sim_log, cwd=REPO)
+        sim_args = ["--scenario", SCENARIO, "--realtime", "--fc-endpoint", "tcp:127.0.0.1:5762", "--truth-from-fc"]
+        sim = await start_sim([*sim_args, "--fc-output-mode", args.mode], args.duration, workdir, result)
         for msg_id, hz in ((108, 20.0), (33, 20.0), (193, 5.0), (24, 5.0), (124, 5.0)):  # SIM_STATE, GPI, EKF, GPS*
             monitor.stream(msg_id, hz)
         pilot.stream(33, 5.0)
-
-        specs = shipped_params("ardupilot", args.mode)
-        read = await monitor.read_params([s.name for s in specs] + ["ARMING_CHECK"])
-        result["params_checked"] = len(specs)
-        result["params_missing"] = [s.name for s in specs if s.name not in read]
-        result["params_differ"] = {
-            s.name: read[s.name] for s in specs if s.name in read and not values_equal(read[s.name], s.value)
-        }
-        result["arming_check"] = read.get("ARMING_CHECK")
-
-        await wait_until(lambda: pilot.first_text("EKF3 IMU0 is using GPS") is not None, 180, "EKF3 using GPS")
-        await wait_until(lambda: pilot.first_text("PBVS: GNSS passthrough on") is not None, 60, "passthrough")
-        result["passthrough_on_s"] = (pilot.first_text("PBVS: GNSS passthrough on") - t0) / NS_PER_S
-
-        def arm() -> None:
-            pilot.command(mavlink2.MAV_CMD_DO_SET_MODE, 1, GUIDED)
-            pilot.command(mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, 1)
-
-        t_arm_try = time.monotonic_ns()
-        await wait_until(lambda: pilot.armed and pilot.mode == GUIDED, 90, "armed in GUIDED", arm, every_s=3.0)
-        result["armed_after_s"] = (time.monotonic_ns() - t_arm_try) / NS_PER_S
-        result["prearm_texts"] = sorted({t for t in pilot.texts_since(t0) if "PreArm" in t or "Arm:" in t})
-        takeoff = lambda: pilot.command(mavlink2.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, TAKEOFF_M)  # noqa: E731
-        await wait_until(lambda: pilot.relative_alt_m > TAKEOFF_M - 0.3, 60, "take-off", takeoff, every_s=5.0)
-        if args.mode == "gps_input":  # PBVS has a fix once GPS2 (its GPS_INPUT instance) has one
-            await wait_until(lambda: monitor.gps2_fix >= 3, 60, "a PBVS fix on GPS2")
-        else:  # nothing on the FC shows a VPE: allow the lock time seen in gps_input runs (6-10 s)
-            await asyncio.sleep(15.0)
-        await asyncio.sleep(args.settle)
-        t_off = time.monotonic_ns()
-        monitor.set_param("SIM_GPS1_ENABLE", 0)
-        await asyncio.sleep(args.outage)
-        t_on = time.monotonic_ns()
-        monitor.set_param("SIM_GPS1_ENABLE", 1)
-        await wait_until(lambda: pilot.first_text("PBVS released", t_on) is not None, 60, "PBVS released")
-        t_released = pilot.first_text("PBVS released", t_on)
-        back = "GPS_PRIMARY=0" if args.mode == "gps_input" else "EKF source set 1"
-        await wait_until(lambda: pilot.first_text(back, t_on) is not None, 30, "the switch back to GNSS")
-        await asyncio.sleep(6.0)  # some GNSS flight after it
-        t_end = time.monotonic_ns()
-        result.update(_figures(args, pilot, monitor, (t0, t_off, t_on, t_released, t_end)))
+        await _check_params(monitor, args.mode, result)
+        await _arm_and_take_off(pilot, result, t0)
+        times = await _lose_gnss_and_get_it_back(args, pilot, monitor)
+        result.update(_figures(args, pilot, monitor, (t0, *times)))
     except TimeoutError as exc:
         result["error"] = f"timed out waiting for {exc}"
     except Exception as exc:  # report, never a bare traceback in place of the JSON line
         result["error"] = f"{type(exc).__name__}: {exc}"
     finally:
         result["texts"] = [t for _, t in pilot.texts][-60:]
-        for task in tasks:
-            task.cancel()
-        for task in tasks:
-            with contextlib.suppress(BaseException):
-                await task
+        await cancel_and_await(tasks)
         if sim is not None:
-            with contextlib.suppress(Exception):
-                await asyncio.wait_for(sim.wait(), args.duration + 120)
-            if sim.returncode is None:
-                sim.kill()
-            result["sim_returncode"] = sim.returncode
-            report_path = workdir / "sim-report.json"
-            if report_path.is_file():
-                rep = json.loads(report_path.read_text())
-                keys = ("fixes", "lock_fraction", "frame_rate_hz", "latency_ms", "error_radius_m", "fc_truth")
-                result["sim_report"] = {k: rep.get(k) for k in keys}
+            await finish_sim(sim, args.duration + 120, workdir, result)
         pilot.transport.close()
         monitor.transport.close()
     return result
@@ -276,7 +220,7 @@ def _figures(args, pilot: Station, monitor: Station, times: tuple[int, ...]) -> 
     t0, t_off, t_on, t_released, t_end = times
     out: dict = {}
     t_engaged = pilot.first_text("PBVS engaged", t_off)
-    outage = _errors(monitor.samples, t_off, t_on)
+    outage = ekf_errors(monitor.samples, t_off, t_on)
     radial = [math.hypot(n, e) for _, n, e in outage]
     out["outage_samples"] = len(radial)
     out["outage_mean_err_m"] = statistics.fmean(radial) if radial else math.nan
@@ -303,7 +247,7 @@ def _figures(args, pilot: Station, monitor: Station, times: tuple[int, ...]) -> 
         None if t_back is None or t_released is None else (t_back - t_released) / NS_PER_S
     )
     out["release_step_m"] = _max_step(monitor.samples, t_back)
-    after = [math.hypot(n, e) for _, n, e in _errors(monitor.samples, t_back or t_end, t_end)]
+    after = [math.hypot(n, e) for _, n, e in ekf_errors(monitor.samples, t_back or t_end, t_end)]
     out["after_release_max_err_m"] = max(after, default=math.nan)
     out["daemon_texts"] = [t for t in pilot.texts_since(t0) if t.startswith("PBVS")]
     dwell = 5.0  # fc.gnss.release_dwell_s default
@@ -350,12 +294,7 @@ def main() -> int:
     finally:
         stop_sitl(proc)
     result["params_ok"] = not result.get("params_missing") and not result.get("params_differ")
-    result["ok"] = bool(result.get("ok") and result["params_ok"] and "error" not in result)
-    result["workdir"] = str(workdir)
-    if not args.keep and result["ok"]:
-        shutil.rmtree(workdir, ignore_errors=True)
-    print(json.dumps(result))
-    return 0 if result["ok"] else 1
+    return report(result, workdir, args.keep)
 
 
 if __name__ == "__main__":

@@ -33,10 +33,8 @@ import argparse
 import asyncio
 import contextlib
 import itertools
-import json
 import math
 import os
-import shutil
 import statistics
 import struct
 import subprocess
@@ -50,14 +48,14 @@ sys.path.insert(0, str(REPO))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from fly_e2e import SCENARIO, _home  # noqa: E402
-from sitl_check import bring_up_loopback, wait_until  # noqa: E402
+from harness import SitlStation, ekf_errors, finish_sim, report, start_sim  # noqa: E402
+from sitl_check import bring_up_loopback, stop_sitl, wait_until  # noqa: E402
 
 from pbvs_companion.clock import NS_PER_S  # noqa: E402
-from pbvs_companion.fc.codec import MavCodec, mavlink2  # noqa: E402
-from pbvs_companion.fc.encoders import GeoOrigin, ned_from_origin  # noqa: E402
+from pbvs_companion.fc.codec import mavlink2  # noqa: E402
 from pbvs_companion.fc.paramfile import shipped_param_path, shipped_params, values_equal  # noqa: E402
 from pbvs_companion.fc.paramread import param_value  # noqa: E402
-from pbvs_companion.fc.transport import ByteTransport, parse_endpoint  # noqa: E402
+from pbvs_companion.reconnect import cancel_and_await  # noqa: E402
 
 GCS_ENDPOINT = "udpin:127.0.0.1:14550"
 ONBOARD_ENDPOINT = "udpin:127.0.0.1:14540"
@@ -82,69 +80,38 @@ def _px4_mode(custom_mode: int) -> tuple[int, int]:
     return (custom_mode >> 16) & 0xFF, (custom_mode >> 24) & 0xFF
 
 
-class Px4Station:
+class Px4Station(SitlStation):
     """A ground station on PX4's GCS link (udpin 14550): commands, parameters and the records."""
 
+    EKF_STATUS = "ESTIMATOR_STATUS"
+
     def __init__(self) -> None:
-        self.codec = MavCodec(255, 190)
-        self.transport = ByteTransport(parse_endpoint(GCS_ENDPOINT), self._on_bytes)
-        self.texts: list[tuple[int, str]] = []
+        super().__init__(GCS_ENDPOINT, 255)
         self.params: dict[str, tuple[float, int]] = {}
         self.param_errors: dict[str, int] = {}
         self.acks: list[tuple[int, int, int]] = []
-        self.truth: tuple[int, float, float] | None = None
         self.truth_count = 0
-        self.samples: list[tuple[int, float, float, float, float]] = []  # t, ekf lat/lon, truth lat/lon
-        self.ekf: list[tuple[int, int]] = []
-        self.modes: list[tuple[int, int, bool]] = []
-        self.gps_raw: list[tuple[int, int]] = []
-        self.relative_alt_m = math.nan
-        self.armed = False
-        self.mode = -1
-        self.heard = False
 
-    def _on_bytes(self, data: bytes) -> None:
-        now = time.monotonic_ns()
-        for m in self.codec.feed(data):
-            t = m.get_type()
-            if t == "HIL_STATE_QUATERNION" and (m.lat or m.lon):
-                self.truth = (now, m.lat * 1e-7, m.lon * 1e-7)
-                self.truth_count += 1
-            elif t == "GLOBAL_POSITION_INT":
-                self.relative_alt_m = m.relative_alt / 1000.0
-                if self.truth is not None and now - self.truth[0] < 100_000_000 and (m.lat or m.lon):
-                    self.samples.append((now, m.lat * 1e-7, m.lon * 1e-7, self.truth[1], self.truth[2]))
-            elif t == "ESTIMATOR_STATUS":
-                self.ekf.append((now, m.flags))
-            elif t == "HEARTBEAT" and m.autopilot == mavlink2.MAV_AUTOPILOT_PX4:
-                self.heard = True
-                self.armed = bool(m.base_mode & mavlink2.MAV_MODE_FLAG_SAFETY_ARMED)
-                self.mode = m.custom_mode
-                self.modes.append((now, m.custom_mode, self.armed))
-            elif t == "GPS_RAW_INT":
-                self.gps_raw.append((now, m.fix_type))
-            elif t == "STATUSTEXT":
-                self.texts.append((now, m.text))
-                print(f"{time.strftime('%H:%M:%S')} [{m.get_srcComponent()}] {m.text}", file=sys.stderr)
-            elif t == "PARAM_VALUE":
-                self.params[m.param_id] = (param_value(m, "px4"), m.param_type)
-            elif t == "PARAM_ERROR":
-                self.param_errors[m.param_id] = m.error
-            elif t == "COMMAND_ACK":
-                self.acks.append((now, m.command, m.result))
+    def _truth(self, now: int, msg_type: str, msg) -> bool:
+        if msg_type != "HIL_STATE_QUATERNION" or not (msg.lat or msg.lon):
+            return False
+        self.truth = (now, msg.lat * 1e-7, msg.lon * 1e-7)
+        self.truth_count += 1
+        return True
+
+    def _from_autopilot(self, heartbeat) -> bool:
+        return heartbeat.autopilot == mavlink2.MAV_AUTOPILOT_PX4
+
+    def _other(self, now: int, msg_type: str, msg) -> None:
+        if msg_type == "PARAM_VALUE":
+            self.params[msg.param_id] = (param_value(msg, "px4"), msg.param_type)
+        elif msg_type == "PARAM_ERROR":
+            self.param_errors[msg.param_id] = msg.error
+        elif msg_type == "COMMAND_ACK":
+            self.acks.append((now, msg.command, msg.result))
 
     async def open(self) -> None:
         await self.transport.open()
-
-    def send(self, msg) -> None:
-        self.transport.write(self.codec.encode(msg))
-
-    def command(self, command: int, *params: float) -> None:
-        p = [*params, *([0.0] * (7 - len(params)))]
-        self.send(mavlink2.MAVLink_command_long_message(1, 1, command, 0, *p))
-
-    def stream(self, msg_id: int, hz: float) -> None:
-        self.command(mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, 1e6 / hz)
 
     def set_param(self, name: str, value: float, param_type: int) -> None:
         """PARAM_SET as QGC sends it to PX4: an integer's int32 bytes in the float field."""
@@ -162,17 +129,6 @@ class Px4Station:
                 self.send(mavlink2.MAVLink_param_request_read_message(1, 1, name.encode(), -1))
                 await asyncio.sleep(0.02)
             await asyncio.sleep(1.0)
-
-    async def heartbeats(self) -> None:
-        while True:
-            self.send(mavlink2.MAVLink_heartbeat_message(6, 8, 0, 0, 4, 3))  # a GCS
-            await asyncio.sleep(1.0)
-
-    def first_text(self, fragment: str, since_ns: int = 0) -> int | None:
-        return next((t for t, text in self.texts if fragment in text and t >= since_ns), None)
-
-    def texts_since(self, since_ns: int) -> list[str]:
-        return [text for t, text in self.texts if t >= since_ns]
 
 
 def _file_lines(mode: str) -> list[tuple[str, float, int]]:
@@ -200,12 +156,7 @@ def start_px4(binary: str, workdir: Path, log_name: str) -> subprocess.Popen:
 
 
 def stop_px4(proc: subprocess.Popen) -> None:
-    proc.terminate()
-    with contextlib.suppress(subprocess.TimeoutExpired):
-        proc.wait(15)
-    if proc.poll() is None:
-        proc.kill()
-        proc.wait(5)
+    stop_sitl(proc, timeout_s=15.0)
 
 
 async def _load_file(mode: str) -> dict:
@@ -262,21 +213,15 @@ async def _fly(args: argparse.Namespace, workdir: Path, result: dict) -> None:
     gcs = Px4Station()
     tasks: list[asyncio.Task] = []
     sim = None
-    report_path = workdir / "sim-report.json"
     try:
         await gcs.open()
         tasks.append(asyncio.create_task(gcs.heartbeats(), name="px4-e2e-hb"))
         await wait_until(lambda: gcs.heard, 60, "PX4 HEARTBEAT")
         t0 = time.monotonic_ns()
         scenario = ["--config", args.scenario_file] if args.scenario_file else ["--scenario", SCENARIO]
-        cmd = [sys.executable, "-m", "pbvs_companion", "sim", *scenario, "--realtime"]
-        cmd += ["--fc-endpoint", ONBOARD_ENDPOINT, "--truth-from-fc", "--fc-output-mode", args.mode]
-        cmd += ["--duration", f"{args.duration:g}", "--report", str(report_path), "--quiet"]
-        if args.record:
-            cmd += ["--record", str(workdir / "sim.rec")]
-        result["command"] = " ".join(cmd[2:])
-        with (workdir / "sim.log").open("w") as sim_log:
-            sim = await asyncio.create_subprocess_exec(*cmd, stdout=sim_log, stderr=sim_log, cwd=REPO)
+        sim_args = [*scenario, "--realtime", "--fc-endpoint", ONBOARD_ENDPOINT, "--truth-from-fc"]
+        sim_args += ["--fc-output-mode", args.mode, *(["--record", str(workdir / "sim.rec")] if args.record else [])]
+        sim = await start_sim(sim_args, args.duration, workdir, result)
         for msg_id, hz in ((115, 25.0), (33, 25.0), (230, 5.0), (24, 5.0)):  # truth, EKF, its status, GNSS
             gcs.stream(msg_id, hz)
         await gcs.read_params([s.name for s in shipped_params("px4", args.mode)] + list(SITL_ONLY))
@@ -303,21 +248,9 @@ async def _fly(args: argparse.Namespace, workdir: Path, result: dict) -> None:
     finally:
         result["texts"] = [t for _, t in gcs.texts][-60:]
         result["truth_messages"] = gcs.truth_count
-        for task in tasks:
-            task.cancel()
-        for task in tasks:
-            with contextlib.suppress(BaseException):
-                await task
+        await cancel_and_await(tasks)
         if sim is not None:
-            with contextlib.suppress(Exception):  # it writes its report at the end of --duration
-                await asyncio.wait_for(sim.wait(), args.duration + 60)
-            if sim.returncode is None:
-                sim.kill()
-            result["sim_returncode"] = sim.returncode
-            if report_path.is_file():
-                rep = json.loads(report_path.read_text())
-                keys = ("fixes", "lock_fraction", "frame_rate_hz", "latency_ms", "error_radius_m", "fc_truth")
-                result["sim_report"] = {k: rep.get(k) for k in keys}
+            await finish_sim(sim, args.duration + 60, workdir, result)
         gcs.transport.close()
 
 
@@ -344,30 +277,20 @@ async def _arm_and_take_off(gcs: Px4Station, result: dict, t0: int) -> None:
     result["hold_mode"] = gcs.mode
 
 
-def _errors(samples, t0: int, t1: int) -> list[tuple[int, float, float]]:
-    """(t, north, east) error of EKF2's position against SIH's truth in [t0, t1]."""
-    out = []
-    for t, lat, lon, tlat, tlon in samples:
-        if t0 <= t <= t1:
-            n, e, _ = ned_from_origin(lat, lon, 0.0, GeoOrigin(tlat, tlon, 0.0))
-            out.append((t, n, e))
-    return out
-
-
 def _max_step(samples, t0: int, t1: int) -> float:
     """Largest change of the EKF's error between consecutive samples in [t0, t1] (a jump)."""
-    errs = _errors(samples, t0, t1)
+    errs = ekf_errors(samples, t0, t1)
     return max((math.hypot(b[1] - a[1], b[2] - a[2]) for a, b in itertools.pairwise(errs)), default=math.nan)
 
 
 def _figures(gcs: Px4Station, times: tuple[int, ...]) -> dict:
     t0, t_off, t_on, t_released, t_end = times
     out: dict = {}
-    radial = [math.hypot(n, e) for _, n, e in _errors(gcs.samples, t_off, t_on)]
+    radial = [math.hypot(n, e) for _, n, e in ekf_errors(gcs.samples, t_off, t_on)]
     out["outage_samples"] = len(radial)
     out["outage_mean_err_m"] = statistics.fmean(radial) if radial else math.nan
     out["outage_max_err_m"] = max(radial, default=math.nan)
-    before = [math.hypot(n, e) for _, n, e in _errors(gcs.samples, t_off - 10 * NS_PER_S, t_off)]
+    before = [math.hypot(n, e) for _, n, e in ekf_errors(gcs.samples, t_off - 10 * NS_PER_S, t_off)]
     out["before_outage_mean_err_m"] = statistics.fmean(before) if before else math.nan
     flags = [f for t, f in gcs.ekf if t_off <= t <= t_on]
     out["ekf_reports"] = len(flags)
@@ -388,7 +311,7 @@ def _figures(gcs: Px4Station, times: tuple[int, ...]) -> dict:
     # EKF2 takes GNSS back by itself (no switch on PX4): the jump is searched from GNSS's return
     # to 8 s after the daemon's release
     out["release_step_m"] = _max_step(gcs.samples, t_on, t_end)
-    after = [math.hypot(n, e) for _, n, e in _errors(gcs.samples, (t_released or t_end), t_end)]
+    after = [math.hypot(n, e) for _, n, e in ekf_errors(gcs.samples, (t_released or t_end), t_end)]
     out["after_release_max_err_m"] = max(after, default=math.nan)
     out["daemon_texts"] = [t for t in gcs.texts_since(t0) if t.startswith("PBVS")]
     out["ok"] = bool(
@@ -444,12 +367,7 @@ def main() -> int:
         and not result["params_differ"]
         and not result["params_type_differ"]
     )
-    result["ok"] = bool(result.get("ok") and result["params_ok"] and "error" not in result)
-    result["workdir"] = str(workdir)
-    if not args.keep and result["ok"]:
-        shutil.rmtree(workdir, ignore_errors=True)
-    print(json.dumps(result))
-    return 0 if result["ok"] else 1
+    return report(result, workdir, args.keep)
 
 
 if __name__ == "__main__":

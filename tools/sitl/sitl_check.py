@@ -249,16 +249,116 @@ def start_sitl(
         return subprocess.Popen(cmd, cwd=workdir, stdout=log_file, stderr=subprocess.STDOUT)
 
 
-def stop_sitl(proc: subprocess.Popen) -> None:
+def stop_sitl(proc: subprocess.Popen, timeout_s: float = 10.0) -> None:
+    """Terminate the autopilot; kill it if it has not exited after ``timeout_s``."""
     proc.terminate()
     with contextlib.suppress(subprocess.TimeoutExpired):
-        proc.wait(10)
+        proc.wait(timeout_s)
     if proc.poll() is None:
         proc.kill()
+        proc.wait(5)
 
 
 def _window(samples: list, t0: int, t1: int) -> list:
     return [s for s in samples if t0 <= s[0] <= t1]
+
+
+def _fc_config(control: bool) -> FcConfig:
+    return FcConfig.model_validate(
+        {
+            "endpoint": "tcp:127.0.0.1:5760",
+            "output": {
+                "mode": "gps_input",
+                "rate_hz": 10.0,
+                "handover": {"blend_s": 5.0, "switch": "none" if control else "auto"},
+            },
+        }
+    )
+
+
+async def _feed(link: FcLink, monitor: Monitor, rng: random.Random) -> None:
+    """PBVS stand-in: SITL's own position with NOISE_M of noise per axis, every 50 ms."""
+    while True:
+        if monitor.sim_state is not None:
+            t_ns, lat, lon, alt, vn, ve, vd = monitor.sim_state
+            lat, lon = offset_position(lat, lon, rng.gauss(0, NOISE_M), rng.gauss(0, NOISE_M))
+            link.submit(
+                PositionEstimate(t_ns, lat, lon, alt, (vn, ve, vd), (NOISE_M**2, 0, 0, NOISE_M**2), 1.0, 0.3, 0, True)
+            )
+        await asyncio.sleep(0.05)
+
+
+async def _degrade_and_restore(link: FcLink, monitor: Monitor, blend_s: float, result: dict) -> dict[str, int]:
+    """Airborne: degrade GNSS, take it away, give it back; the moments of each step (monotonic ns)."""
+    t: dict[str, int] = {}
+    await asyncio.sleep(25.0)  # airborne, on the first legs
+    t["degrade"] = time.monotonic_ns()
+    monitor.set_param("SIM_GPS1_ACC", 20.0)  # h_acc 20 m > hacc_engage_m
+    await wait_until(lambda: link.engaged, 20, "PBVS engaged")
+    t["engaged"] = time.monotonic_ns()
+    await asyncio.sleep(blend_s + 2.0)
+    monitor.set_param("SIM_GPS1_ENABLE", 0)  # GNSS gone entirely
+    t["judge"] = time.monotonic_ns()
+    await asyncio.sleep(10.0)
+    monitor.params.pop("GPS_PRIMARY", None)
+    monitor.request_param("GPS_PRIMARY")  # which GPS the EKF is on while GNSS is gone
+    await asyncio.sleep(10.0)
+    # Read now: the release later broadcasts GPS_PRIMARY=0 into the same dict.
+    result["gps_primary_degraded"] = monitor.params.get("GPS_PRIMARY")
+    t["restore"] = time.monotonic_ns()
+    monitor.set_param("SIM_GPS1_ENABLE", 1)
+    monitor.set_param("SIM_GPS1_ACC", 0.3)
+    await wait_until(lambda: not link.engaged, 60, "PBVS released")
+    t["released"] = time.monotonic_ns()
+    await wait_until(lambda: link.health().handover == "normal", 30, "handover back to GPS1")
+    await asyncio.sleep(5.0)
+    t["end"] = time.monotonic_ns()
+    return t
+
+
+def _judge(result: dict, link: FcLink, monitor: Monitor, t: dict[str, int], control: bool) -> None:
+    """The run's figures into ``result``, and ``ok`` from the acceptance criteria."""
+
+    def errs(t0: int, t1: int) -> list[float]:
+        return [e for _, e in _window(monitor.errors_m, t0, t1)]
+
+    def flags_ok(t0: int, t1: int) -> bool:
+        bad = EKF_CONST_POS_MODE | EKF_GPS_GLITCHING | EKF_UNINITIALIZED
+        window = _window(monitor.ekf, t0, t1)
+        return bool(window) and all(f & EKF_POS_HORIZ_ABS and not f & bad for _, f, _ in window)
+
+    degraded_err = errs(t["judge"], t["restore"])
+    engaged_err = errs(t["engaged"], t["released"])
+    result.update(
+        samples=len(degraded_err),
+        max_err_m=max(degraded_err, default=math.nan),
+        rms_err_m=math.sqrt(sum(e * e for e in degraded_err) / len(degraded_err)) if degraded_err else math.nan,
+        engaged_samples=len(engaged_err),
+        engaged_max_err_m=max(engaged_err, default=math.nan),
+        whole_run_max_err_m=max(errs(t["gps"], t["end"]), default=math.nan),
+        ekf_reports=len(_window(monitor.ekf, t["judge"], t["restore"])),
+        flags_ok=flags_ok(t["judge"], t["restore"]),
+        flags_ok_whole_run=flags_ok(t["degrade"], t["end"]),
+        max_pos_test_ratio=max((r for _, _, r in _window(monitor.ekf, t["judge"], t["restore"])), default=math.nan),
+        bad_texts=monitor.bad_texts(t["degrade"]),
+        glitch_text=monitor.saw("Glitch", t["degrade"]),
+        engaged_text=monitor.saw("PBVS engaged", t["degrade"]),
+        released_text=monitor.saw("PBVS released", t["degrade"]) or monitor.saw("PBVS disengaged", t["degrade"]),
+        engage_after_s=(t["engaged"] - t["degrade"]) / NS_PER_S,
+        release_after_s=(t["released"] - t["restore"]) / NS_PER_S,
+        transitions=[tr.text() for tr in link.transitions],
+        health=repr(link.health()),
+        link_last_bad_reason=link.codec.last_bad_reason,
+    )
+    result["ok"] = bool(
+        not result["params_missing"]
+        and (control or result["gps_primary_degraded"] == 1)
+        and result["samples"] > 10
+        and result["max_err_m"] <= MAX_ERR_M
+        and result["flags_ok"]
+        and result["max_pos_test_ratio"] < 1.0
+        and not result["bad_texts"]
+    )
 
 
 async def run(control: bool = False) -> dict:
@@ -266,20 +366,10 @@ async def run(control: bool = False) -> dict:
     result: dict = {"ok": False, "control": control}
     link = None
     monitor = Monitor("tcp:127.0.0.1:5763")
-    rng = random.Random(1)
     tasks: list[asyncio.Task] = []
     try:
         await asyncio.sleep(2.0)
-        cfg = FcConfig.model_validate(
-            {
-                "endpoint": "tcp:127.0.0.1:5760",
-                "output": {
-                    "mode": "gps_input",
-                    "rate_hz": 10.0,
-                    "handover": {"blend_s": 5.0, "switch": "none" if control else "auto"},
-                },
-            }
-        )
+        cfg = _fc_config(control)
         link = FcLink(cfg)
         await link.start()
         await wait_until(lambda: link.health().up, 30, "FC link up")
@@ -290,20 +380,7 @@ async def run(control: bool = False) -> dict:
         names = sorted({n for p in PARM_FILES for n in parm_names(p)})
         result["params_missing"] = await check_params(monitor, names)
         result["params_checked"] = len(names)
-
-        async def feed() -> None:
-            while True:
-                if monitor.sim_state is not None:
-                    t_ns, lat, lon, alt, vn, ve, vd = monitor.sim_state
-                    lat, lon = offset_position(lat, lon, rng.gauss(0, NOISE_M), rng.gauss(0, NOISE_M))
-                    link.submit(
-                        PositionEstimate(
-                            t_ns, lat, lon, alt, (vn, ve, vd), (NOISE_M**2, 0, 0, NOISE_M**2), 1.0, 0.3, 0, True
-                        )
-                    )
-                await asyncio.sleep(0.05)
-
-        tasks.append(asyncio.create_task(feed(), name="sitl-feeder"))
+        tasks.append(asyncio.create_task(_feed(link, monitor, random.Random(1)), name="sitl-feeder"))
         await wait_until(lambda: monitor.saw("EKF3 IMU0 is using GPS"), 120, "EKF using GPS")
         await wait_until(lambda: bool(monitor.ekf) and monitor.ekf[-1][1] & EKF_POS_HORIZ_ABS, 30, "EKF position")
         t_gps = time.monotonic_ns()
@@ -313,69 +390,8 @@ async def run(control: bool = False) -> dict:
         await wait_until(lambda: armed.is_set() or mission.done(), 120, "armed")
         if mission.done():
             mission.result()  # raises the mission's error
-        await asyncio.sleep(25.0)  # airborne, on the first legs
-        t_degrade = time.monotonic_ns()
-        monitor.set_param("SIM_GPS1_ACC", 20.0)  # h_acc 20 m > hacc_engage_m
-        await wait_until(lambda: link.engaged, 20, "PBVS engaged")
-        t_engaged = time.monotonic_ns()
-        await asyncio.sleep(cfg.output.handover.blend_s + 2.0)
-        monitor.set_param("SIM_GPS1_ENABLE", 0)  # GNSS gone entirely
-        t_judge = time.monotonic_ns()
-        await asyncio.sleep(10.0)
-        monitor.params.pop("GPS_PRIMARY", None)
-        monitor.request_param("GPS_PRIMARY")  # which GPS the EKF is on while GNSS is gone
-        await asyncio.sleep(10.0)
-        # Read now: the release later broadcasts GPS_PRIMARY=0 into the same dict.
-        result["gps_primary_degraded"] = monitor.params.get("GPS_PRIMARY")
-        t_restore = time.monotonic_ns()
-        monitor.set_param("SIM_GPS1_ENABLE", 1)
-        monitor.set_param("SIM_GPS1_ACC", 0.3)
-        await wait_until(lambda: not link.engaged, 60, "PBVS released")
-        t_released = time.monotonic_ns()
-        await wait_until(lambda: link.health().handover == "normal", 30, "handover back to GPS1")
-        await asyncio.sleep(5.0)
-        t_end = time.monotonic_ns()
-
-        def errs(t0: int, t1: int) -> list[float]:
-            return [e for _, e in _window(monitor.errors_m, t0, t1)]
-
-        def flags_ok(t0: int, t1: int) -> bool:
-            bad = EKF_CONST_POS_MODE | EKF_GPS_GLITCHING | EKF_UNINITIALIZED
-            window = _window(monitor.ekf, t0, t1)
-            return bool(window) and all(f & EKF_POS_HORIZ_ABS and not f & bad for _, f, _ in window)
-
-        degraded_err = errs(t_judge, t_restore)
-        engaged_err = errs(t_engaged, t_released)
-        result.update(
-            samples=len(degraded_err),
-            max_err_m=max(degraded_err, default=math.nan),
-            rms_err_m=math.sqrt(sum(e * e for e in degraded_err) / len(degraded_err)) if degraded_err else math.nan,
-            engaged_samples=len(engaged_err),
-            engaged_max_err_m=max(engaged_err, default=math.nan),
-            whole_run_max_err_m=max(errs(t_gps, t_end), default=math.nan),
-            ekf_reports=len(_window(monitor.ekf, t_judge, t_restore)),
-            flags_ok=flags_ok(t_judge, t_restore),
-            flags_ok_whole_run=flags_ok(t_degrade, t_end),
-            max_pos_test_ratio=max((r for _, _, r in _window(monitor.ekf, t_judge, t_restore)), default=math.nan),
-            bad_texts=monitor.bad_texts(t_degrade),
-            glitch_text=monitor.saw("Glitch", t_degrade),
-            engaged_text=monitor.saw("PBVS engaged", t_degrade),
-            released_text=monitor.saw("PBVS released", t_degrade) or monitor.saw("PBVS disengaged", t_degrade),
-            engage_after_s=(t_engaged - t_degrade) / NS_PER_S,
-            release_after_s=(t_released - t_restore) / NS_PER_S,
-            transitions=[t.text() for t in link.transitions],
-            health=repr(link.health()),
-            link_last_bad_reason=link.codec.last_bad_reason,
-        )
-        result["ok"] = bool(
-            not result["params_missing"]
-            and (control or result["gps_primary_degraded"] == 1)
-            and result["samples"] > 10
-            and result["max_err_m"] <= MAX_ERR_M
-            and result["flags_ok"]
-            and result["max_pos_test_ratio"] < 1.0
-            and not result["bad_texts"]
-        )
+        times = {"gps": t_gps, **await _degrade_and_restore(link, monitor, cfg.output.handover.blend_s, result)}
+        _judge(result, link, monitor, times, control)
         if not control:  # the control run lands in an EKF failsafe: its mission never ends
             try:
                 await asyncio.wait_for(mission, 180)
