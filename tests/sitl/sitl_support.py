@@ -2,8 +2,11 @@
 
 from __future__ import annotations
 
+import json
 import os
 import shutil
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -31,3 +34,21 @@ def skip_without_sitl(extra_reason: str | None = None, *, px4: bool = False) -> 
         sitl_skip_reason("PX4_SITL", "PX4 px4_sitl_sihlocal build's bin/px4") if px4 else sitl_skip_reason()
     ) or extra_reason
     return pytest.mark.skipif(reason is not None, reason=reason or "")
+
+
+def run_in_netns(script: Path | str, *args: str, timeout_s: float = 900.0) -> tuple[dict, str, int]:
+    """Run ``script`` inside ``unshare -rn`` (a network namespace with only ``lo``): the JSON line it
+    printed last (shown with pytest -rP), that line as text for the assertion messages, and its exit
+    status."""
+    proc = subprocess.run(
+        ["unshare", "-rn", sys.executable, str(script), *args],
+        capture_output=True,
+        text=True,
+        timeout=timeout_s,
+        check=False,
+    )
+    lines = [ln for ln in proc.stdout.splitlines() if ln.startswith("{")]
+    assert lines, f"no result from {Path(script).name}: {proc.stderr[-3000:]}"
+    print(lines[-1])  # the measured figures
+    result = json.loads(lines[-1])
+    return result, json.dumps(result), proc.returncode

@@ -3,11 +3,9 @@
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
 
 import pytest
-from sitl_support import BINARY, REPO, skip_without_sitl
+from sitl_support import BINARY, REPO, run_in_netns, skip_without_sitl
 
 pytestmark = pytest.mark.sitl
 
@@ -22,14 +20,8 @@ def _mavsdk_missing() -> str | None:
 
 def _run(*extra: str) -> tuple[dict, int]:
     """One sitl_check.py run in its own network namespace: its JSON result and exit status."""
-    proc = subprocess.run(
-        ["unshare", "-rn", sys.executable, str(REPO / "tools/sitl/sitl_check.py"), "--binary", BINARY, *extra],
-        capture_output=True, text=True, timeout=900, check=False,
-    )  # fmt: skip
-    lines = [ln for ln in proc.stdout.splitlines() if ln.startswith("{")]
-    assert lines, f"no result from sitl_check.py: {proc.stderr[-2000:]}"
-    print(lines[-1])  # the measured figures: shown with pytest -rP
-    return json.loads(lines[-1]), proc.returncode
+    result, _, returncode = run_in_netns(REPO / "tools/sitl/sitl_check.py", "--binary", BINARY, *extra)
+    return result, returncode
 
 
 skip_without_sitl_and_mavsdk = skip_without_sitl(_mavsdk_missing())

@@ -9,12 +9,8 @@ GUIDED, arm on the ground with the arming checks at their defaults, take off, GN
 
 from __future__ import annotations
 
-import json
-import subprocess
-import sys
-
 import pytest
-from sitl_support import BINARY, REPO, skip_without_sitl
+from sitl_support import BINARY, REPO, run_in_netns, skip_without_sitl
 
 pytestmark = pytest.mark.sitl
 
@@ -22,15 +18,7 @@ pytestmark = pytest.mark.sitl
 @skip_without_sitl()
 @pytest.mark.parametrize("mode", ["gps_input", "vision_position"])
 def test_arm_on_the_ground_lose_gnss_in_flight_and_get_it_back(mode):
-    proc = subprocess.run(
-        ["unshare", "-rn", sys.executable, str(REPO / "tools/sitl/fly_e2e.py"), "--binary", BINARY, "--mode", mode],
-        capture_output=True, text=True, timeout=900, check=False,
-    )  # fmt: skip
-    lines = [ln for ln in proc.stdout.splitlines() if ln.startswith("{")]
-    assert lines, f"no result from fly_e2e.py: {proc.stderr[-3000:]}"
-    print(lines[-1])  # the measured figures: shown with pytest -rP
-    r = json.loads(lines[-1])
-    text = json.dumps(r)
+    r, text, returncode = run_in_netns(REPO / "tools/sitl/fly_e2e.py", "--binary", BINARY, "--mode", mode)
     assert "error" not in r, text
     # every line of the shipped file exists in this firmware and reads back as written
     assert r["params_checked"] >= 15, text
@@ -53,4 +41,4 @@ def test_arm_on_the_ground_lose_gnss_in_flight_and_get_it_back(mode):
     assert r["switch_back_after_release_s"] is not None, text
     assert r["release_step_m"] <= 0.5, text
     assert r["ok"], text
-    assert proc.returncode == 0, text
+    assert returncode == 0, text

@@ -10,12 +10,8 @@ HIL_STATE_QUATERNION), arm on the ground with the arming checks at their default
 
 from __future__ import annotations
 
-import json
-import subprocess
-import sys
-
 import pytest
-from sitl_support import PX4_BINARY, REPO, skip_without_sitl
+from sitl_support import PX4_BINARY, REPO, run_in_netns, skip_without_sitl
 
 pytestmark = pytest.mark.sitl
 
@@ -23,13 +19,7 @@ pytestmark = pytest.mark.sitl
 @skip_without_sitl(px4=True)
 @pytest.mark.parametrize("mode", ["vision_position", "global_position_sensor"])
 def test_px4_arm_on_the_ground_lose_gnss_in_flight_and_get_it_back(mode):
-    cmd = [sys.executable, str(REPO / "tools/sitl/fly_e2e_px4.py"), "--binary", PX4_BINARY, "--mode", mode]
-    proc = subprocess.run(["unshare", "-rn", *cmd], capture_output=True, text=True, timeout=900, check=False)
-    lines = [ln for ln in proc.stdout.splitlines() if ln.startswith("{")]
-    assert lines, f"no result from fly_e2e_px4.py: {proc.stderr[-3000:]}"
-    print(lines[-1])  # the measured figures: shown with pytest -rP
-    r = json.loads(lines[-1])
-    text = json.dumps(r)
+    r, text, returncode = run_in_netns(REPO / "tools/sitl/fly_e2e_px4.py", "--binary", PX4_BINARY, "--mode", mode)
     assert "error" not in r, text
     # every line of the shipped file exists in this firmware and reads back as written, with the
     # file's type; only the [wiring] serial-port lines may be absent (a posix SITL has no TELEM2)
@@ -53,4 +43,4 @@ def test_px4_arm_on_the_ground_lose_gnss_in_flight_and_get_it_back(mode):
     assert r["release_after_fix_s"] <= 5.0 + 1.5, text
     assert r["release_step_m"] <= 0.5, text
     assert r["ok"], text
-    assert proc.returncode == 0, text
+    assert returncode == 0, text

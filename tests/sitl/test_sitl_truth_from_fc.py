@@ -15,14 +15,13 @@ import contextlib
 import json
 import math
 import shutil
-import subprocess
 import sys
 import tempfile
 import time
 from pathlib import Path
 
 import pytest
-from sitl_support import BINARY, REPO, skip_without_sitl
+from sitl_support import BINARY, REPO, run_in_netns, skip_without_sitl
 
 pytestmark = pytest.mark.sitl
 
@@ -36,15 +35,7 @@ OVERRIDES = "SERIAL1_PROTOCOL 2\nFS_GCS_ENABLE 0\n"
 
 @skip_without_sitl()
 def test_sim_with_truth_from_sitl_simstate_produces_sane_fixes():
-    proc = subprocess.run(
-        ["unshare", "-rn", sys.executable, __file__, "--binary", BINARY, "--duration", str(SIM_DURATION_S)],
-        capture_output=True, text=True, timeout=900, check=False,
-    )  # fmt: skip
-    lines = [ln for ln in proc.stdout.splitlines() if ln.startswith("{")]
-    assert lines, f"no result: {proc.stderr[-3000:]}"
-    print(lines[-1])  # the measured figures: shown with pytest -rP
-    result = json.loads(lines[-1])
-    text = json.dumps(result)
+    result, text, _ = run_in_netns(__file__, "--binary", BINARY, "--duration", str(SIM_DURATION_S))
     assert "error" not in result, text
     assert result["sim_returncode"] == 0, text
     report = result["report"]
@@ -66,16 +57,6 @@ def test_sim_with_truth_from_sitl_simstate_produces_sane_fixes():
 
 
 # ---------------------------------------------------------------------------- the in-namespace driver
-def _home(scenario) -> tuple[float, float, float, float]:
-    """SITL's --home: the scenario's start point on the ground, nose toward landmark 0."""
-    from pbvs_companion.model.geodesy import offset_ne_to_geodetic
-
-    o, r = scenario.origin, scenario.route
-    lat, lon = offset_ne_to_geodetic(o.lat_deg, o.lon_deg, r.start_north_m, r.start_east_m)
-    yaw_deg = math.degrees(math.atan2(-r.start_east_m, -r.start_north_m)) % 360.0
-    return lat, lon, o.alt_m, yaw_deg
-
-
 class _Pilot:
     """A plain MAVLink ground station on tcp:5762: GUIDED, arm, take off."""
 
@@ -204,9 +185,8 @@ def _truth_geometry(report_path: Path) -> tuple[float, float]:
 def _driver() -> int:
     sys.path.insert(0, str(REPO))
     sys.path.insert(0, str(REPO / "tools/sitl"))
+    from fly_e2e import _home  # the same start point as the end-to-end flight
     from sitl_check import ardupilot_defaults, bring_up_loopback, start_sitl, stop_sitl
-
-    from pbvs_companion.sim.scenario import load_scenario
 
     parser = argparse.ArgumentParser()
     parser.add_argument("--binary", required=True)
@@ -221,7 +201,7 @@ def _driver() -> int:
     workdir = Path(tempfile.mkdtemp(prefix="pbvs-sitl-truth-"))
     overrides = workdir / "truth-overrides.parm"
     overrides.write_text(OVERRIDES)
-    home = _home(load_scenario(SCENARIO))
+    home = _home()
     # SERIAL0 without ":wait": SITL boots at once, the sim connects to 5760 once the copter hovers.
     home_text = tuple(f"{v:.7f}" for v in home)
     proc = start_sitl(args.binary, workdir, [base, overrides], home=home_text, extra_args=("--serial0", "tcp:0"))
