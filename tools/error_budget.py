@@ -40,9 +40,12 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 from pbvs_companion.clock import NS_PER_S  # noqa: E402
+from pbvs_companion.events import Event, FixFiltered  # noqa: E402
+from pbvs_companion.messages import Detection, PositionEstimate  # noqa: E402
 from pbvs_companion.model.geodesy import local_ne_m  # noqa: E402
 from pbvs_companion.model.locate import locate  # noqa: E402
 from pbvs_companion.model.rotation import body_to_ned, camera_angles, wrap_pi  # noqa: E402
+from pbvs_companion.vision.pose import LandmarkRange  # noqa: E402
 
 INPUTS = ("attitude", "tilt", "azimuth", "roll", "height", "pixel", "body")
 
@@ -81,140 +84,149 @@ def _nearest(times: list[int], t_ns: int) -> int | None:
     return times[best]
 
 
-def run_budget(scenario: Any) -> tuple[Capture, dict[str, Any]]:
-    """Run the scenario with the budget's hooks; returns the capture and the sim report."""
-    from pbvs_companion.events import Event, FixFiltered
-    from pbvs_companion.messages import Detection, PositionEstimate
-    from pbvs_companion.sim.runner import SimOptions, run_simulation
-    from pbvs_companion.vision.pose import LandmarkRange
+class _BudgetHooks:
+    """The simulator hooks of a budget run: log the true camera pose as each frame is rendered,
+    and, per fix, compare what the daemon used with the truth at its exposure."""
 
-    capture = Capture()
+    def __init__(self) -> None:
+        self.capture = Capture()
+        self._detections: dict[int, Any] = {}
 
-    async def started(*, daemon: Any, emulator: Any, peer: Any, camera: Any, t0_ns: int, world: Any) -> bool:
-        pose_at = camera._pose_at  # the world's true camera pose: logged as it is rendered
-
-        def logged_pose(t_ns: int) -> tuple[np.ndarray, np.ndarray]:
-            pose = pose_at(t_ns)
-            if t_ns not in capture.poses:
-                bisect.insort(capture.pose_times, t_ns)
-            capture.poses[t_ns] = (np.array(pose[0]), np.array(pose[1]))
-            return pose
-
-        camera._pose_at = logged_pose
-        config = daemon.config
-        lever = tuple(config.camera.lever_arm_body_m)
-        intr = daemon.intrinsics
-        ref = daemon._landmarks[0]
-        origin = world.origin
-        detections: dict[int, Any] = {}
-
-        def truth_pixel(t_exposure_ns: int) -> tuple[float, float] | None:
-            for frame in reversed(camera.truth_log):
-                if frame.t_exposure_ns == t_exposure_ns:
-                    return frame.center_px
-                if frame.t_exposure_ns < t_exposure_ns:
-                    break
-            return None
-
-        def fix_of(angles: tuple[float, float, float], height_m: float, pixel: Any, R_nb: Any) -> tuple[float, float]:
-            roll, tilt, az = angles
-            result = locate(
-                ref.lat_deg,
-                ref.lon_deg,
-                ref.alt_m,
-                height_m,
-                tilt,
-                az,
-                roll_rad=roll,
-                pixel_px=pixel,
-                intrinsics=intr,
-                lever_arm_body_m=lever,
-                R_nb=R_nb,
-                model=config.site.geodesy_model,
-            )
-            return local_ne_m(origin.lat_deg, origin.lon_deg, result.lat_deg, result.lon_deg)
-
-        def on_fix(fix: Any) -> None:
-            det = detections.get(fix.t_ns)
-            t_exp = _nearest(capture.pose_times, fix.t_ns)
-            att = daemon.attitude.history.attitude_at(fix.t_ns)
-            height = daemon.height.estimate(fix.t_ns)
-            if det is None or t_exp is None or att is None or height is None or abs(t_exp - fix.t_ns) > 5_000_000:
-                capture.skipped += 1
-                return
-            pixel_true = truth_pixel(t_exp)
-            if pixel_true is None:
-                capture.skipped += 1
-                return
-            R_nc_true, cam_pos = capture.poses[t_exp]
-            t_s = (t_exp - t0_ns) / NS_PER_S
-            v = world.vehicle.state(t_s, geodetic=False)
-            true_angles = camera_angles(R_nc_true)
-            d_angles = (att.roll_rad, att.tilt_rad, att.azimuth_rad)
-            true_h = -float(cam_pos[2])
-            vehicle = daemon._vehicle
-            R_nb_d = body_to_ned(vehicle.roll_rad, vehicle.pitch_rad, vehicle.yaw_rad) if vehicle is not None else None
-            try:
-                base = fix_of(true_angles, true_h, pixel_true, v.R_nb)
-                variants = {
-                    "attitude": fix_of(d_angles, true_h, pixel_true, v.R_nb),
-                    "tilt": fix_of((true_angles[0], att.tilt_rad, true_angles[2]), true_h, pixel_true, v.R_nb),
-                    "azimuth": fix_of((true_angles[0], true_angles[1], att.azimuth_rad), true_h, pixel_true, v.R_nb),
-                    "roll": fix_of((att.roll_rad, true_angles[1], true_angles[2]), true_h, pixel_true, v.R_nb),
-                    "height": fix_of(true_angles, height.height_above_landmark_m, pixel_true, v.R_nb),
-                    "pixel": fix_of(true_angles, true_h, det.center_px, v.R_nb),
-                    "body": fix_of(true_angles, true_h, pixel_true, R_nb_d),
-                }
-            except Exception:
-                capture.skipped += 1
-                return
-            truth_ne = (float(v.position_ned_m[0]), float(v.position_ned_m[1]))
-            fix_ne = local_ne_m(origin.lat_deg, origin.lon_deg, fix.lat_deg, fix.lon_deg)
-            capture.records.append(
-                FixRecord(
-                    t_ns=fix.t_ns,
-                    t_s=t_s,
-                    truth_ne=truth_ne,
-                    fix_ne=fix_ne,
-                    estimate_ne=None,
-                    contributions={k: (b[0] - base[0], b[1] - base[1]) for k, b in variants.items()},
-                    geometry_ne=(base[0] - truth_ne[0], base[1] - truth_ne[1]),
-                    input_errors={
-                        "tilt_deg": math.degrees(att.tilt_rad - true_angles[1]),
-                        "azimuth_deg": math.degrees(wrap_pi(att.azimuth_rad - true_angles[2])),
-                        "roll_deg": math.degrees(wrap_pi(att.roll_rad - true_angles[0])),
-                        "height_m": height.height_above_landmark_m - true_h,
-                        "pixel_u_px": det.center_px[0] - pixel_true[0],
-                        "pixel_v_px": det.center_px[1] - pixel_true[1],
-                        "stamp_ms": (fix.t_ns - t_exp) / 1e6,
-                    },
-                )
-            )
-
-        def observer(event: Event) -> None:
-            if isinstance(event, Detection):
-                detections.clear()
-                detections[event.t_ns] = event
-            elif isinstance(event, FixFiltered):
-                on_fix(event.fix)
-            elif isinstance(event, LandmarkRange):
-                t_exp = _nearest(capture.pose_times, event.t_ns)
-                if t_exp is not None:
-                    true_range = float(np.linalg.norm(capture.poses[t_exp][1]))
-                    t_s = (t_exp - t0_ns) / NS_PER_S
-                    capture.ranges.append((t_s, event.range_m - true_range, event.sigma_range_m))
-            elif isinstance(event, PositionEstimate) and capture.records and capture.records[-1].t_ns == event.t_ns:
-                # The filter's estimate follows its fix within the same call.
-                capture.records[-1].estimate_ne = local_ne_m(
-                    origin.lat_deg, origin.lon_deg, event.lat_deg, event.lon_deg
-                )
-
-        daemon._observers = (*daemon._observers, observer)
+    async def started(self, *, daemon: Any, emulator: Any, peer: Any, camera: Any, t0_ns: int, world: Any) -> bool:
+        del emulator, peer
+        self.daemon, self.camera, self.world, self.t0_ns = daemon, camera, world, t0_ns
+        self._pose_at = camera._pose_at  # the world's true camera pose: logged as it is rendered
+        camera._pose_at = self._logged_pose
+        daemon._observers = (*daemon._observers, self._observe)
         return False
 
-    options = SimOptions(scenario=scenario, hooks={"started": started})
-    result = run_simulation(options)
-    return capture, result.report
+    def _logged_pose(self, t_ns: int) -> tuple[np.ndarray, np.ndarray]:
+        capture = self.capture
+        pose = self._pose_at(t_ns)
+        if t_ns not in capture.poses:
+            bisect.insort(capture.pose_times, t_ns)
+        capture.poses[t_ns] = (np.array(pose[0]), np.array(pose[1]))
+        return pose
+
+    def _truth_pixel(self, t_exposure_ns: int) -> tuple[float, float] | None:
+        for frame in reversed(self.camera.truth_log):
+            if frame.t_exposure_ns == t_exposure_ns:
+                return frame.center_px
+            if frame.t_exposure_ns < t_exposure_ns:
+                break
+        return None
+
+    def _fix_ne(
+        self, angles: tuple[float, float, float], height_m: float, pixel: Any, R_nb: Any
+    ) -> tuple[float, float]:
+        """The fix from these inputs, N/E metres from the world's origin."""
+        config, origin = self.daemon.config, self.world.origin
+        ref = config.site.landmarks[0]
+        roll, tilt, az = angles
+        result = locate(
+            ref.lat_deg,
+            ref.lon_deg,
+            ref.alt_m,
+            height_m,
+            tilt,
+            az,
+            roll_rad=roll,
+            pixel_px=pixel,
+            intrinsics=self.daemon.intrinsics,
+            lever_arm_body_m=tuple(config.camera.lever_arm_body_m),
+            R_nb=R_nb,
+            model=config.site.geodesy_model,
+        )
+        return local_ne_m(origin.lat_deg, origin.lon_deg, result.lat_deg, result.lon_deg)
+
+    def _variants(self, true_angles, true_h, pixel_true, R_nb_true, att, height, det) -> dict[str, tuple[float, float]]:
+        """The fix from true inputs (``"true"``) and with each input in turn replaced by the daemon's."""
+        fix_ne = self._fix_ne
+        vehicle = self.daemon._vehicle
+        R_nb_d = body_to_ned(vehicle.roll_rad, vehicle.pitch_rad, vehicle.yaw_rad) if vehicle is not None else None
+        roll_t, tilt_t, az_t = true_angles
+        return {
+            "true": fix_ne(true_angles, true_h, pixel_true, R_nb_true),
+            "attitude": fix_ne((att.roll_rad, att.tilt_rad, att.azimuth_rad), true_h, pixel_true, R_nb_true),
+            "tilt": fix_ne((roll_t, att.tilt_rad, az_t), true_h, pixel_true, R_nb_true),
+            "azimuth": fix_ne((roll_t, tilt_t, att.azimuth_rad), true_h, pixel_true, R_nb_true),
+            "roll": fix_ne((att.roll_rad, tilt_t, az_t), true_h, pixel_true, R_nb_true),
+            "height": fix_ne(true_angles, height.height_above_landmark_m, pixel_true, R_nb_true),
+            "pixel": fix_ne(true_angles, true_h, det.center_px, R_nb_true),
+            "body": fix_ne(true_angles, true_h, pixel_true, R_nb_d),
+        }
+
+    def _on_fix(self, fix: Any) -> None:
+        capture, daemon, origin = self.capture, self.daemon, self.world.origin
+        det = self._detections.get(fix.t_ns)
+        t_exp = _nearest(capture.pose_times, fix.t_ns)
+        att = daemon.attitude.history.attitude_at(fix.t_ns)
+        height = daemon.height.estimate(fix.t_ns)
+        if det is None or t_exp is None or att is None or height is None or abs(t_exp - fix.t_ns) > 5_000_000:
+            capture.skipped += 1
+            return
+        pixel_true = self._truth_pixel(t_exp)
+        if pixel_true is None:
+            capture.skipped += 1
+            return
+        R_nc_true, cam_pos = capture.poses[t_exp]
+        t_s = (t_exp - self.t0_ns) / NS_PER_S
+        v = self.world.vehicle.state(t_s, geodetic=False)
+        true_angles = camera_angles(R_nc_true)
+        true_h = -float(cam_pos[2])
+        try:
+            variants = self._variants(true_angles, true_h, pixel_true, v.R_nb, att, height, det)
+        except Exception:
+            capture.skipped += 1
+            return
+        base = variants.pop("true")
+        truth_ne = (float(v.position_ned_m[0]), float(v.position_ned_m[1]))
+        capture.records.append(
+            FixRecord(
+                t_ns=fix.t_ns,
+                t_s=t_s,
+                truth_ne=truth_ne,
+                fix_ne=local_ne_m(origin.lat_deg, origin.lon_deg, fix.lat_deg, fix.lon_deg),
+                estimate_ne=None,
+                contributions={k: (b[0] - base[0], b[1] - base[1]) for k, b in variants.items()},
+                geometry_ne=(base[0] - truth_ne[0], base[1] - truth_ne[1]),
+                input_errors={
+                    "tilt_deg": math.degrees(att.tilt_rad - true_angles[1]),
+                    "azimuth_deg": math.degrees(wrap_pi(att.azimuth_rad - true_angles[2])),
+                    "roll_deg": math.degrees(wrap_pi(att.roll_rad - true_angles[0])),
+                    "height_m": height.height_above_landmark_m - true_h,
+                    "pixel_u_px": det.center_px[0] - pixel_true[0],
+                    "pixel_v_px": det.center_px[1] - pixel_true[1],
+                    "stamp_ms": (fix.t_ns - t_exp) / 1e6,
+                },
+            )
+        )
+
+    def _observe(self, event: Event) -> None:
+        capture, origin = self.capture, self.world.origin
+        if isinstance(event, Detection):
+            self._detections.clear()
+            self._detections[event.t_ns] = event
+        elif isinstance(event, FixFiltered):
+            self._on_fix(event.fix)
+        elif isinstance(event, LandmarkRange):
+            t_exp = _nearest(capture.pose_times, event.t_ns)
+            if t_exp is not None:
+                true_range = float(np.linalg.norm(capture.poses[t_exp][1]))
+                t_s = (t_exp - self.t0_ns) / NS_PER_S
+                capture.ranges.append((t_s, event.range_m - true_range, event.sigma_range_m))
+        elif isinstance(event, PositionEstimate) and capture.records and capture.records[-1].t_ns == event.t_ns:
+            # The filter's estimate follows its fix within the same call.
+            capture.records[-1].estimate_ne = local_ne_m(origin.lat_deg, origin.lon_deg, event.lat_deg, event.lon_deg)
+
+
+def run_budget(scenario: Any) -> tuple[Capture, dict[str, Any]]:
+    """Run the scenario with the budget's hooks; returns the capture and the sim report."""
+    from pbvs_companion.sim.runner import SimOptions, run_simulation
+
+    hooks = _BudgetHooks()
+    result = run_simulation(SimOptions(scenario=scenario, hooks={"started": hooks.started}))
+    return hooks.capture, result.report
 
 
 def _stats(vectors: np.ndarray, radial_units: np.ndarray) -> dict[str, float]:
