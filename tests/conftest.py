@@ -13,6 +13,9 @@ import os
 import pytest
 from hypothesis import settings
 
+# The shared helpers assert too: show their failing values as a test's own asserts would.
+pytest.register_assert_rewrite("faults_support", "sitl_support")
+
 settings.register_profile("ci", derandomize=True, print_blob=True)
 if os.environ.get("CI"):
     settings.load_profile("ci")

@@ -52,3 +52,17 @@ def run_in_netns(script: Path | str, *args: str, timeout_s: float = 900.0) -> tu
     print(lines[-1])  # the measured figures
     result = json.loads(lines[-1])
     return result, json.dumps(result), proc.returncode
+
+
+def assert_gnss_outage_targets(r: dict, text: str) -> None:
+    """docs/sitl.md's targets for 60 s without GNSS near the landmark and its return, either autopilot:
+    the EKF follows PBVS and keeps its absolute position, no failsafe, no jump at either switch, and
+    PBVS released within the release dwell (5 s) of a new GNSS fix."""
+    assert r["outage_samples"] > 500, text
+    assert r["outage_mean_err_m"] <= 1.0, text
+    assert r["outage_max_err_m"] <= 2.0, text
+    assert r["abs_fraction"] >= 0.95, text
+    assert r["failsafe_texts"] == [], text
+    assert r["engage_step_m"] <= 0.5, text
+    assert r["release_after_fix_s"] <= 5.0 + 1.5, text
+    assert r["release_step_m"] <= 0.5, text

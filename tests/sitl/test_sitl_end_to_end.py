@@ -10,7 +10,7 @@ GUIDED, arm on the ground with the arming checks at their defaults, take off, GN
 from __future__ import annotations
 
 import pytest
-from sitl_support import BINARY, REPO, run_in_netns, skip_without_sitl
+from sitl_support import BINARY, REPO, assert_gnss_outage_targets, run_in_netns, skip_without_sitl
 
 pytestmark = pytest.mark.sitl
 
@@ -28,17 +28,10 @@ def test_arm_on_the_ground_lose_gnss_in_flight_and_get_it_back(mode):
     assert r["arming_check"] == 1.0, text
     assert r["armed_after_s"] < 10.0, text
     assert not r["prearm_texts"], text
-    # 60 s without GNSS near the landmark: the EKF follows PBVS and keeps its absolute position
-    assert r["outage_samples"] > 500, text
-    assert r["outage_mean_err_m"] <= 1.0, text
-    assert r["outage_max_err_m"] <= 2.0, text
-    assert r["abs_fraction"] >= 0.95, text
+    # 60 s without GNSS near the landmark, then GNSS back: still GUIDED and armed, and the daemon
+    # switched the FC back to GNSS
+    assert_gnss_outage_targets(r, text)
     assert r["stayed_guided_armed"], text
-    assert r["failsafe_texts"] == [], text
-    assert r["engage_step_m"] <= 0.5, text
-    # GNSS back: released within the release dwell, back on GNSS without a jump
-    assert r["release_after_fix_s"] <= 5.0 + 1.5, text
     assert r["switch_back_after_release_s"] is not None, text
-    assert r["release_step_m"] <= 0.5, text
     assert r["ok"], text
     assert returncode == 0, text

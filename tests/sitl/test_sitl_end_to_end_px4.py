@@ -11,7 +11,7 @@ HIL_STATE_QUATERNION), arm on the ground with the arming checks at their default
 from __future__ import annotations
 
 import pytest
-from sitl_support import PX4_BINARY, REPO, run_in_netns, skip_without_sitl
+from sitl_support import PX4_BINARY, REPO, assert_gnss_outage_targets, run_in_netns, skip_without_sitl
 
 pytestmark = pytest.mark.sitl
 
@@ -31,16 +31,8 @@ def test_px4_arm_on_the_ground_lose_gnss_in_flight_and_get_it_back(mode):
     # arming on the ground, GNSS good, at the first attempt once EKF2 is on GNSS, checks at defaults
     assert r["armed_after_s"] < 10.0, text
     assert not r["prearm_texts"], text
-    # 60 s without GNSS near the landmark: EKF2 follows PBVS and keeps its absolute position
-    assert r["outage_samples"] > 500, text
-    assert r["outage_mean_err_m"] <= 1.0, text
-    assert r["outage_max_err_m"] <= 2.0, text
-    assert r["abs_fraction"] >= 0.95, text
+    # 60 s without GNSS near the landmark, then GNSS back (EKF2 takes it by itself): the mode kept, armed
+    assert_gnss_outage_targets(r, text)
     assert r["mode_kept_armed"], text
-    assert r["failsafe_texts"] == [], text
-    assert r["engage_step_m"] <= 0.5, text
-    # GNSS back: released within the release dwell, EKF2 back on GNSS without a jump
-    assert r["release_after_fix_s"] <= 5.0 + 1.5, text
-    assert r["release_step_m"] <= 0.5, text
     assert r["ok"], text
     assert returncode == 0, text
