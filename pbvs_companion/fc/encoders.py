@@ -118,6 +118,11 @@ def _finite_or(value: float, fallback: float) -> float:
     return value if math.isfinite(value) else fallback
 
 
+def _accuracies_m(est: PositionEstimate) -> tuple[float, float]:
+    """Horizontal and vertical one-sigma as sent: never NaN (UNKNOWN_ACCURACY_M instead)."""
+    return _finite_or(horizontal_accuracy_m(est), UNKNOWN_ACCURACY_M), _finite_or(est.sigma_down_m, UNKNOWN_ACCURACY_M)
+
+
 def fix_is_usable(est: PositionEstimate) -> bool:
     """Healthy, with a finite position and horizontal accuracy."""
     return (
@@ -148,8 +153,7 @@ def gps_input(
     count are sent instead of the PBVS mapping.
     """
     usable = fix_is_usable(est)
-    h_acc = _finite_or(horizontal_accuracy_m(est), UNKNOWN_ACCURACY_M)
-    v_acc = _finite_or(est.sigma_down_m, UNKNOWN_ACCURACY_M)
+    h_acc, v_acc = _accuracies_m(est)
     flags = 0
     vn, ve, vd = est.vel_ned_m_s
     if not (math.isfinite(vn) and math.isfinite(ve)):
@@ -286,6 +290,7 @@ def global_position_sensor(
     eph/epv are one-sigma metres.
     """
     flags = 0 if fix_is_usable(est) else mavlink2.GLOBAL_POSITION_UNHEALTHY
+    eph, epv = _accuracies_m(est)
     if primary:
         flags |= mavlink2.GLOBAL_POSITION_PRIMARY
     return mavlink2.MAVLink_global_position_sensor_message(
@@ -300,8 +305,8 @@ def global_position_sensor(
         lon=deg_e7(est.lon_deg),
         alt_ellipsoid=math.nan,
         alt=est.alt_m,
-        eph=_finite_or(horizontal_accuracy_m(est), UNKNOWN_ACCURACY_M),
-        epv=_finite_or(est.sigma_down_m, UNKNOWN_ACCURACY_M),
+        eph=eph,
+        epv=epv,
     )
 
 
@@ -326,7 +331,7 @@ def external_position_estimate(
         autocontinue=0,
         param1=transmit_time_s,
         param2=processing_time_s,
-        param3=_finite_or(horizontal_accuracy_m(est), UNKNOWN_ACCURACY_M),
+        param3=_accuracies_m(est)[0],
         param4=math.nan,
         x=deg_e7(est.lat_deg),
         y=deg_e7(est.lon_deg),
