@@ -40,13 +40,18 @@ def _peer_with(autopilot: str, mode: str, **changes: float | None) -> AutopilotP
     return peer
 
 
-async def test_fc_matching_the_shipped_file_passes():
-    peer = _peer_with("ardupilot", "gps_input", SERIAL2_BAUD=115.0)
+async def _fc_check_peer(peer: AutopilotPeer, mode: str) -> tuple[int, str, str]:
+    """``fc-check --mode MODE`` against ``peer``, started for the check and stopped after it."""
     await peer.start()
     try:
-        code, out, err = await _fc_check("--endpoint", f"udpout:127.0.0.1:{peer.port}", "--mode", "gps_input")
+        return await _fc_check("--endpoint", f"udpout:127.0.0.1:{peer.port}", "--mode", mode)
     finally:
         await peer.stop()
+
+
+async def test_fc_matching_the_shipped_file_passes():
+    peer = _peer_with("ardupilot", "gps_input", SERIAL2_BAUD=115.0)
+    code, out, err = await _fc_check_peer(peer, "gps_input")
     assert code == 0, out + err
     assert "ardupilot (system 1)" in out
     assert "ok       GPS2_TYPE = 14" in out
@@ -57,11 +62,7 @@ async def test_fc_matching_the_shipped_file_passes():
 async def test_the_issues_fc_is_named_parameter_by_parameter():
     """The issue's set-up: the vision lines loaded in gps_input mode, and a parameter this firmware lacks."""
     peer = _peer_with("ardupilot", "gps_input", VISO_TYPE=1.0, EK3_SRC2_POSXY=6.0, GPS_AUTO_SWITCH=None)
-    await peer.start()
-    try:
-        code, out, _ = await _fc_check("--endpoint", f"udpout:127.0.0.1:{peer.port}", "--mode", "gps_input")
-    finally:
-        await peer.stop()
+    code, out, _ = await _fc_check_peer(peer, "gps_input")
     assert code == 1
     assert "differs  VISO_TYPE = 1, expected 0 for gps_input" in out
     assert "differs  EK3_SRC2_POSXY = 6, expected 0 for gps_input" in out
@@ -72,11 +73,7 @@ async def test_the_issues_fc_is_named_parameter_by_parameter():
 
 async def test_px4_bytewise_integers_are_decoded():
     peer = _peer_with("px4", "vision_position", EKF2_EV_CTRL=15.0)
-    await peer.start()
-    try:
-        code, out, _ = await _fc_check("--endpoint", f"udpout:127.0.0.1:{peer.port}", "--mode", "vision_position")
-    finally:
-        await peer.stop()
+    code, out, _ = await _fc_check_peer(peer, "vision_position")
     assert code == 1
     assert "px4 (system 1)" in out
     assert "ok       MAV_1_CONFIG = 102" in out  # an INT32 sent bytewise reads as 102, not 1.4e-43
