@@ -6,6 +6,10 @@ import asyncio
 import contextlib
 import json
 import math
+import subprocess
+import sys
+import textwrap
+from collections.abc import Awaitable, Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -14,6 +18,7 @@ from pbvs_companion import clock
 from pbvs_companion.daemon.recorder import read_records
 from pbvs_companion.fc.gpstime import GPS_EPOCH_UNIX_S, GPS_LEAP_SECONDS, WEEK_MS
 from pbvs_companion.model.geodesy import local_ne_m
+from pbvs_companion.sim.runner import SimOptions, SimResult, run_simulation
 from pbvs_companion.sim.scenario import Scenario, load_scenario, parse_scenario
 
 NS = 1_000_000_000
@@ -98,6 +103,50 @@ class Watcher:
         return next((s for s in self.samples if s.t_s >= after_s and predicate(s)), None)
 
 
+@dataclass(slots=True)
+class FaultRun:
+    """What a fault script acts on: the simulator's daemon and peers, and the watcher on them."""
+
+    daemon: Any
+    emulator: Any
+    peer: Any
+    camera: Any
+    world: Any
+    t0_ns: int
+    w: Watcher
+
+
+def run_fault_script(
+    tmp_path: Path,
+    script: Callable[[FaultRun], Awaitable[None]],
+    scenario: Scenario,
+    record: Path | None = None,
+    hooks: dict[str, Callable[..., Any]] | None = None,
+) -> tuple[SimResult, Watcher]:
+    """Fly ``scenario`` and run ``script`` once the simulator has started, a :class:`Watcher`
+    polling the status meanwhile; the run ends with the script, which must end inside the world.
+    ``hooks``: the simulator's other hooks (``endpoints``)."""
+    runs: list[FaultRun] = []
+
+    async def started(*, daemon, emulator, peer, camera, t0_ns, world):
+        w = Watcher(daemon, t0_ns, tmp_path / "status.json")
+        runs.append(FaultRun(daemon, emulator, peer, camera, world, t0_ns, w))
+        w.start()
+        try:
+            await script(runs[0])
+        finally:
+            await w.stop()
+        return True  # the run ends with the script
+
+    options = SimOptions(
+        scenario=scenario, work_dir=tmp_path, record=record, hooks={**(hooks or {}), "started": started}
+    )
+    result = run_simulation(options)
+    w = runs[0].w
+    assert script_in_world(w, scenario)
+    return result, w
+
+
 def script_in_world(watcher: Watcher, scenario: Scenario) -> bool:
     """Whether the fault script ended while the simulated world was still defined."""
     return bool(watcher.samples) and watcher.samples[-1].t_s < scenario.duration_s
@@ -162,3 +211,38 @@ def daemon_alive(daemon: Any) -> list[str]:
     for task in daemon.fc._tasks:
         tasks[task.get_name()] = task
     return [name for name, task in tasks.items() if task is None or task.done()]
+
+
+def spawn_cli(*args: str) -> subprocess.Popen[str]:
+    """``pbvs-companion ARGS`` as a user starts it, its output piped."""
+    return subprocess.Popen(
+        [sys.executable, "-m", "pbvs_companion", *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+    )
+
+
+def stop_process(proc: subprocess.Popen[str]) -> None:
+    """Terminate ``proc`` if it still runs; kill it after 5 s."""
+    if proc.poll() is None:
+        proc.terminate()
+        try:
+            proc.wait(5)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait(5)
+
+
+# Landmark 0 of the fault scenarios' site, as a config file surveys it.
+_CONFIG_HEAD = """version = 1
+[[site.landmarks]]
+marker_id = 0
+lat_deg = 26.054807
+lon_deg = 119.198058
+alt_m = 10.0
+"""
+
+
+def write_config(path: Path, sections: str) -> Path:
+    """A config file at ``path``: landmark 0 of the fault scenarios' site, then ``sections``
+    (dedented; its first lines may go on with the landmark's own keys)."""
+    path.write_text(_CONFIG_HEAD + textwrap.dedent(sections).lstrip("\n"), encoding="utf-8")
+    return path

@@ -7,11 +7,18 @@ import os
 
 import numpy as np
 import pytest
-from faults_support import NS, Watcher, daemon_alive, fast_scenario, fix_times_ns, script_in_world, unbacked_gps_inputs
+from faults_support import (
+    NS,
+    FaultRun,
+    daemon_alive,
+    fast_scenario,
+    fix_times_ns,
+    run_fault_script,
+    unbacked_gps_inputs,
+)
 
 from pbvs_companion.daemon.frames import VideoCaptureSource
 from pbvs_companion.reconnect import LinkState
-from pbvs_companion.sim.runner import SimOptions, run_simulation
 
 pytestmark = pytest.mark.integration
 
@@ -24,34 +31,24 @@ RESUME_DEADLINE_S = 2.0
 def test_camera_stall_then_errors(tmp_path):
     events: dict = {"faults": []}
 
-    async def started(*, daemon, emulator, peer, camera, t0_ns, world):
-        del emulator, world
-        events["peer"] = peer
-        w = Watcher(daemon, t0_ns, tmp_path / "status.json")
-        events["w"] = w
-        w.start()
-        try:
-            await w.wait_for_tracking()
-            for flag in ("paused", "failing"):
-                before = daemon.counters.fixes
-                start = w.now_s()
-                setattr(camera, flag, True)
-                await w.sleep_until(start + OUTAGE_S)
-                setattr(camera, flag, False)
-                end = w.now_s()
-                events["faults"].append((flag, start, end, before))
-                await w.sleep_until(end + AFTER_S)
-            events["camera_errors"] = camera.errors
-            events["dead_tasks"] = daemon_alive(daemon)
-        finally:
-            await w.stop()
-        return True  # the run ends with the script
+    async def script(run: FaultRun) -> None:
+        daemon, camera, w = run.daemon, run.camera, run.w
+        events["peer"] = run.peer
+        await w.wait_for_tracking()
+        for flag in ("paused", "failing"):
+            before = daemon.counters.fixes
+            start = w.now_s()
+            setattr(camera, flag, True)
+            await w.sleep_until(start + OUTAGE_S)
+            setattr(camera, flag, False)
+            end = w.now_s()
+            events["faults"].append((flag, start, end, before))
+            await w.sleep_until(end + AFTER_S)
+        events["camera_errors"] = camera.errors
+        events["dead_tasks"] = daemon_alive(daemon)
 
     record = tmp_path / "run.pbvsrec"
-    scenario = fast_scenario(jitter=False)
-    result = run_simulation(SimOptions(scenario=scenario, work_dir=tmp_path, record=record, hooks={"started": started}))
-    w: Watcher = events["w"]
-    assert script_in_world(w, scenario)
+    result, w = run_fault_script(tmp_path, script, fast_scenario(jitter=False), record)
     fix_s = np.array([(t - w.t0_ns) / NS for t in fix_times_ns(record)])
     assert not unbacked_gps_inputs(events["peer"], fix_times_ns(record), MAX_AGE_MS)
     for flag, start, end, before in events["faults"]:

@@ -20,11 +20,10 @@ import os
 
 import pytest
 from corrupting_relay import PtyRelay, UdpRelay
-from faults_support import Watcher, daemon_alive, fast_scenario, gps_input_errors_m, script_in_world
+from faults_support import FaultRun, daemon_alive, fast_scenario, gps_input_errors_m, run_fault_script
 
 from pbvs_companion import clock
 from pbvs_companion.model.geodesy import local_ne_m
-from pbvs_companion.sim.runner import SimOptions, run_simulation
 
 pytestmark = pytest.mark.integration
 
@@ -49,6 +48,18 @@ def _estimate_errors_m(estimates, world, from_s: float) -> list[float]:
     return out
 
 
+def _assert_corrupted_at_rate(relays, burst_bytes: float) -> None:
+    """Each direction of both relays carried traffic and corrupted RATE of it."""
+    gimbal, fc = relays
+    for counters in (gimbal.counters.to_host, gimbal.counters.to_device, fc.counters.to_host, fc.counters.to_device):
+        print(f"relay: {counters.bytes_in} bytes, {counters.corrupted} corrupted")
+        assert counters.bytes_in > 300
+        # 4 sigma of the realised fraction; bursts of mean b make it (2b - 1)x as variable.
+        n = counters.bytes_in
+        tolerance = 4.0 * math.sqrt(RATE * (1.0 - RATE) * (2.0 * burst_bytes - 1.0) / n) + 0.005
+        assert abs(counters.corrupted / n - RATE) < tolerance, (counters, tolerance)
+
+
 @pytest.mark.parametrize("burst_bytes", [32.0, 1.0], ids=["bursts", "independent"])
 def test_corrupted_bytes_on_gimbal_and_fc_links(tmp_path, burst_bytes):
     events: dict = {}
@@ -62,12 +73,9 @@ def test_corrupted_bytes_on_gimbal_and_fc_links(tmp_path, burst_bytes):
         events["relays"] = (gimbal, fc)
         return await gimbal.start(), f"udpout:127.0.0.1:{await fc.start()}"
 
-    async def started(*, daemon, emulator, peer, camera, t0_ns, world):
-        del emulator, camera
-        events.update(peer=peer, world=world, wall_minus_monotonic_ns=clock.wall_ns() - clock.monotonic_ns())
-        w = Watcher(daemon, t0_ns, tmp_path / "status.json")
-        events["w"] = w
-        w.start()
+    async def script(run: FaultRun) -> None:
+        daemon, w = run.daemon, run.w
+        events.update(peer=run.peer, world=run.world, wall_minus_monotonic_ns=clock.wall_ns() - clock.monotonic_ns())
         fc_frames = []  # arrival of each valid frame from the locked autopilot
         daemon.fc.on_message(lambda msg, t_ns: fc_frames.append(t_ns))
         events["fc_frames"] = fc_frames
@@ -82,23 +90,11 @@ def test_corrupted_bytes_on_gimbal_and_fc_links(tmp_path, burst_bytes):
             events["imu_rate_hz"] = daemon.gimbal.health().imu_rate_hz
             events["estimates"] = list(daemon._observers[0].estimates)  # the simulator's collector
         finally:
-            await w.stop()
             for relay in events["relays"]:
                 await relay.stop()
-        return True
 
-    scenario = fast_scenario(jitter=False)
-    run_simulation(SimOptions(scenario=scenario, work_dir=tmp_path, hooks={"endpoints": endpoints, "started": started}))
-    w: Watcher = events["w"]
-    assert script_in_world(w, scenario)
-    gimbal, fc = events["relays"]
-    for counters in (gimbal.counters.to_host, gimbal.counters.to_device, fc.counters.to_host, fc.counters.to_device):
-        print(f"relay: {counters.bytes_in} bytes, {counters.corrupted} corrupted")
-        assert counters.bytes_in > 300
-        # 4 sigma of the realised fraction; bursts of mean b make it (2b - 1)x as variable.
-        n = counters.bytes_in
-        tolerance = 4.0 * math.sqrt(RATE * (1.0 - RATE) * (2.0 * burst_bytes - 1.0) / n) + 0.005
-        assert abs(counters.corrupted / n - RATE) < tolerance, (counters, tolerance)
+    _, w = run_fault_script(tmp_path, script, fast_scenario(jitter=False), hooks={"endpoints": endpoints})
+    _assert_corrupted_at_rate(events["relays"], burst_bytes)
     status = events["status"]
     errors = status["errors"]
     # Counted: the decoders saw the garbage.

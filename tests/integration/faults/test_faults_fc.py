@@ -3,11 +3,10 @@
 from __future__ import annotations
 
 import pytest
-from faults_support import NS, Watcher, daemon_alive, fast_scenario, script_in_world
+from faults_support import NS, FaultRun, daemon_alive, fast_scenario, run_fault_script
 
 from pbvs_companion.fc.codec import mavlink2
 from pbvs_companion.sim.fc_peer import GnssPoint, GnssProfile
-from pbvs_companion.sim.runner import SimOptions, run_simulation
 
 pytestmark = pytest.mark.integration
 
@@ -17,35 +16,25 @@ OUTAGE_S = 4.5  # past fc.link_timeout_s (3 s)
 def test_fc_link_drops_and_returns(tmp_path):
     events: dict = {}
 
-    async def started(*, daemon, emulator, peer, camera, t0_ns, world):
-        del emulator, camera, world
+    async def script(run: FaultRun) -> None:
+        daemon, peer, w = run.daemon, run.peer, run.w
         events["peer"] = peer
-        w = Watcher(daemon, t0_ns, tmp_path / "status.json")
-        events["w"] = w
-        w.start()
-        try:
-            await w.wait_for_tracking(fixes=5)
-            events["engaged_before"] = daemon.fc.engaged
-            events["drop"] = w.now_s()
-            peer.pause()
-            # While the FC is away its GNSS degrades (HDOP 15): only fresh GPS_RAW_INT may tell.
-            peer.set_profile(GnssProfile((GnssPoint(0.0, 3, 15.0, 12.0, 5),)))
-            await w.sleep_until(events["drop"] + OUTAGE_S)
-            events["engaged_during"] = daemon.fc.engaged
-            peer.clear()
-            peer.pause(False)
-            events["return"] = w.now_s()
-            await w.sleep_until(events["return"] + 3.0)
-            events["dead_tasks"] = daemon_alive(daemon)
-            events["connects"] = daemon.fc.health().connects
-        finally:
-            await w.stop()
-        return True  # the run ends with the script
+        await w.wait_for_tracking(fixes=5)
+        events["engaged_before"] = daemon.fc.engaged
+        events["drop"] = w.now_s()
+        peer.pause()
+        # While the FC is away its GNSS degrades (HDOP 15): only fresh GPS_RAW_INT may tell.
+        peer.set_profile(GnssProfile((GnssPoint(0.0, 3, 15.0, 12.0, 5),)))
+        await w.sleep_until(events["drop"] + OUTAGE_S)
+        events["engaged_during"] = daemon.fc.engaged
+        peer.clear()
+        peer.pause(False)
+        events["return"] = w.now_s()
+        await w.sleep_until(events["return"] + 3.0)
+        events["dead_tasks"] = daemon_alive(daemon)
+        events["connects"] = daemon.fc.health().connects
 
-    scenario = fast_scenario(jitter=False)
-    result = run_simulation(SimOptions(scenario=scenario, work_dir=tmp_path, hooks={"started": started}))
-    w: Watcher = events["w"]
-    assert script_in_world(w, scenario)
+    result, w = run_fault_script(tmp_path, script, fast_scenario(jitter=False))
     peer = events["peer"]
     drop, ret = events["drop"], events["return"]
     assert events["engaged_before"] is False

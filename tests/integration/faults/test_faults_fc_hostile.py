@@ -13,13 +13,12 @@ import itertools
 import math
 
 import pytest
-from faults_support import NS, Watcher, daemon_alive, fast_scenario, script_in_world
+from faults_support import NS, FaultRun, daemon_alive, fast_scenario, run_fault_script
 
 from pbvs_companion import clock
 from pbvs_companion.fc.codec import mavlink2
 from pbvs_companion.fc.gpstime import WEEK_MS
 from pbvs_companion.model.geodesy import local_ne_m
-from pbvs_companion.sim.runner import SimOptions, run_simulation
 
 pytestmark = pytest.mark.integration
 
@@ -73,30 +72,20 @@ def _gps_time_ms(msg) -> int:
 def test_hostile_fc_fields(tmp_path, attack):
     events: dict = {}
 
-    async def started(*, daemon, emulator, peer, camera, t0_ns, world):
-        del emulator, camera
-        events.update(peer=peer, world=world)
-        w = Watcher(daemon, t0_ns, tmp_path / "status.json")
-        events["w"] = w
-        w.start()
-        try:
-            await w.wait_for_tracking(fixes=10)
-            events["tracking"] = daemon.counters.fixes >= 10
-            events["start"] = w.now_s()
-            end_s = events["start"] + ATTACK_S
-            await ATTACKS[attack](peer, w, end_s)
-            await w.sleep_until(end_s + AFTER_S)
-            events["dead_tasks"] = daemon_alive(daemon)
-            events["status"] = daemon.status()
-            events["fc"] = daemon.fc.health()
-        finally:
-            await w.stop()
-        return True
+    async def script(run: FaultRun) -> None:
+        daemon, w = run.daemon, run.w
+        events.update(peer=run.peer, world=run.world)
+        await w.wait_for_tracking(fixes=10)
+        events["tracking"] = daemon.counters.fixes >= 10
+        events["start"] = w.now_s()
+        end_s = events["start"] + ATTACK_S
+        await ATTACKS[attack](run.peer, w, end_s)
+        await w.sleep_until(end_s + AFTER_S)
+        events["dead_tasks"] = daemon_alive(daemon)
+        events["status"] = daemon.status()
+        events["fc"] = daemon.fc.health()
 
-    scenario = fast_scenario(jitter=False)
-    run_simulation(SimOptions(scenario=scenario, work_dir=tmp_path, hooks={"started": started}))
-    w: Watcher = events["w"]
-    assert script_in_world(w, scenario)
+    _, w = run_fault_script(tmp_path, script, fast_scenario(jitter=False))
     assert events["tracking"], "no tracking before the attack: the test proves nothing"
     status, peer, world = events["status"], events["peer"], events["world"]
     assert events["dead_tasks"] == []

@@ -4,9 +4,15 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from faults_support import NS, Watcher, daemon_alive, fast_scenario, fix_times_ns, script_in_world, unbacked_gps_inputs
-
-from pbvs_companion.sim.runner import SimOptions, run_simulation
+from faults_support import (
+    NS,
+    FaultRun,
+    daemon_alive,
+    fast_scenario,
+    fix_times_ns,
+    run_fault_script,
+    unbacked_gps_inputs,
+)
 
 pytestmark = pytest.mark.integration
 
@@ -42,44 +48,33 @@ class _Shifted:
 
 def test_gimbal_killed_and_restarted(tmp_path):
     events: dict[str, float] = {}
-    watch: list[Watcher] = []
 
-    async def started(*, daemon, emulator, peer, camera, t0_ns, world):
-        del camera
-        events["peer"] = peer
-        w = Watcher(daemon, t0_ns, tmp_path / "status.json")
-        watch.append(w)
+    async def script(run: FaultRun) -> None:
+        daemon, emulator, w = run.daemon, run.emulator, run.w
+        events["peer"] = run.peer
         # The aircraft's udev symlink (/dev/gimbal): the daemon opens the name, not /dev/pts/N.
         link = tmp_path / "gimbal"
         link.symlink_to(emulator.endpoint)
         daemon.gimbal.config = daemon.gimbal.config.model_copy(update={"serial_url": str(link)})
-        w.start()
-        try:
-            await w.wait_for_tracking()
-            events["fixes_before"] = daemon.counters.fixes
-            events["kill"] = w.now_s()
-            await emulator.stop()  # the device vanishes: the host's port hangs up
-            link.unlink()
-            await w.sleep_until(events["kill"] + OUTAGE_S)
-            events["fixes_during"] = daemon.counters.fixes
-            await emulator.start()
-            core = emulator.core
-            # The rebooted MCU's clock starts again; the simulated world's does not.
-            shifted = _Shifted(world, (core.host_ns_of_mcu(core.config.mcu_clock_start_us) - t0_ns) / NS)
-            core.truth, core.disturbance = shifted, shifted
-            link.symlink_to(emulator.endpoint)
-            events["return"] = w.now_s()
-            await w.sleep_until(events["return"] + AFTER_S)
-            events["dead_tasks"] = daemon_alive(daemon)
-        finally:
-            await w.stop()
-        return True  # the run ends with the script
+        await w.wait_for_tracking()
+        events["fixes_before"] = daemon.counters.fixes
+        events["kill"] = w.now_s()
+        await emulator.stop()  # the device vanishes: the host's port hangs up
+        link.unlink()
+        await w.sleep_until(events["kill"] + OUTAGE_S)
+        events["fixes_during"] = daemon.counters.fixes
+        await emulator.start()
+        core = emulator.core
+        # The rebooted MCU's clock starts again; the simulated world's does not.
+        shifted = _Shifted(run.world, (core.host_ns_of_mcu(core.config.mcu_clock_start_us) - run.t0_ns) / NS)
+        core.truth, core.disturbance = shifted, shifted
+        link.symlink_to(emulator.endpoint)
+        events["return"] = w.now_s()
+        await w.sleep_until(events["return"] + AFTER_S)
+        events["dead_tasks"] = daemon_alive(daemon)
 
     record = tmp_path / "run.pbvsrec"
-    scenario = fast_scenario(jitter=False)
-    result = run_simulation(SimOptions(scenario=scenario, work_dir=tmp_path, record=record, hooks={"started": started}))
-    w = watch[0]
-    assert script_in_world(w, scenario)
+    result, w = run_fault_script(tmp_path, script, fast_scenario(jitter=False), record)
     assert events["fixes_before"] > 5, "no tracking before the fault: the test proves nothing"
     kill, ret = events["kill"], events["return"]
 

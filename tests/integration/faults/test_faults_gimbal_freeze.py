@@ -14,10 +14,9 @@ from __future__ import annotations
 import asyncio
 
 import pytest
-from faults_support import NS, Watcher, daemon_alive, fast_scenario, gps_input_errors_m, script_in_world
+from faults_support import NS, FaultRun, daemon_alive, fast_scenario, gps_input_errors_m, run_fault_script
 
 from pbvs_companion import clock
-from pbvs_companion.sim.runner import SimOptions, run_simulation
 
 pytestmark = pytest.mark.integration
 
@@ -31,26 +30,18 @@ MAX_SIGMA_RATIO = 3.0
 def _run(tmp_path, script) -> dict:
     events: dict = {}
 
-    async def started(*, daemon, emulator, peer, camera, t0_ns, world):
-        del camera
-        w = Watcher(daemon, t0_ns, tmp_path / "status.json")
-        events.update(w=w, peer=peer, world=world, t0_ns=t0_ns)
+    async def steady_then_script(run: FaultRun) -> None:
+        daemon, w = run.daemon, run.w
+        events.update(w=w, peer=run.peer, world=run.world, t0_ns=run.t0_ns)
         events["wall_minus_monotonic_ns"] = clock.wall_ns() - clock.monotonic_ns()
-        w.start()
-        try:
-            await w.wait_for_tracking(fixes=15)
-            events["tracking"] = daemon.counters.fixes >= 15
-            await asyncio.sleep(3.0)  # steady tracking: the AHRS past its first acquisition
-            await script(daemon, emulator, w, events)
-            events["dead_tasks"] = daemon_alive(daemon)
-            events["status"] = daemon.status()
-        finally:
-            await w.stop()
-        return True
+        await w.wait_for_tracking(fixes=15)
+        events["tracking"] = daemon.counters.fixes >= 15
+        await asyncio.sleep(3.0)  # steady tracking: the AHRS past its first acquisition
+        await script(daemon, run.emulator, w, events)
+        events["dead_tasks"] = daemon_alive(daemon)
+        events["status"] = daemon.status()
 
-    scenario = fast_scenario(world_s=50.0, jitter=False)
-    run_simulation(SimOptions(scenario=scenario, work_dir=tmp_path, hooks={"started": started}))
-    assert script_in_world(events["w"], scenario)
+    run_fault_script(tmp_path, steady_then_script, fast_scenario(world_s=50.0, jitter=False))
     assert events["tracking"], "no tracking before the fault: the test proves nothing"
     assert events["dead_tasks"] == []
     assert events["status"]["counters"]["task_restarts"] == 0

@@ -8,19 +8,24 @@ import json
 import logging
 import os
 import signal
-import subprocess
-import sys
-import textwrap
 import time
 from pathlib import Path
 
 import pytest
-from faults_support import NS, Watcher, daemon_alive, fast_scenario, script_in_world
+from faults_support import (
+    NS,
+    FaultRun,
+    daemon_alive,
+    fast_scenario,
+    run_fault_script,
+    spawn_cli,
+    stop_process,
+    write_config,
+)
 
 from pbvs_companion.daemon import recorder as recorder_module
 from pbvs_companion.daemon.recorder import ReadState, iter_entries
 from pbvs_companion.replay import replay_file
-from pbvs_companion.sim.runner import SimOptions, run_simulation
 
 pytestmark = pytest.mark.integration
 
@@ -67,36 +72,27 @@ def test_unwritable_then_full_disk_keeps_fixes_flowing_and_recording_resumes(tmp
     record = blocker / "records" / "flight.pbvsrec"
     events: dict = {}
 
-    async def started(*, daemon, emulator, peer, camera, t0_ns, world):
-        del emulator, camera, world
-        w = Watcher(daemon, t0_ns, tmp_path / "status.json")
-        events.update(peer=peer, w=w, t0_ns=t0_ns)
-        w.start()
-        try:
-            await w.wait_for_tracking()
-            unwritable = w.now_s()
-            await w.sleep_until(unwritable + CLEAN_S)
-            events["dropped_unwritable"] = daemon.status()["errors"]["recorder_dropped"]
-            blocker.unlink()  # the operator makes the directory
-            writable = w.now_s()
-            await w.sleep_until(writable + REOPEN_S + FLUSH_S + CLEAN_S)
-            FillingDisk.full = True
-            full = w.now_s()
-            await w.sleep_until(full + FULL_S)
-            FillingDisk.full = False
-            freed = w.now_s()
-            await w.sleep_until(freed + CLEAN_S)
-            events["phases"] = (unwritable, writable, full, freed, w.now_s())
-            events["dropped"] = daemon.status()["errors"]["recorder_dropped"]
-            events["dead_tasks"] = daemon_alive(daemon)
-        finally:
-            await w.stop()
-        return True
+    async def script(run: FaultRun) -> None:
+        daemon, w = run.daemon, run.w
+        events.update(peer=run.peer, t0_ns=run.t0_ns)
+        await w.wait_for_tracking()
+        unwritable = w.now_s()
+        await w.sleep_until(unwritable + CLEAN_S)
+        events["dropped_unwritable"] = daemon.status()["errors"]["recorder_dropped"]
+        blocker.unlink()  # the operator makes the directory
+        writable = w.now_s()
+        await w.sleep_until(writable + REOPEN_S + FLUSH_S + CLEAN_S)
+        FillingDisk.full = True
+        full = w.now_s()
+        await w.sleep_until(full + FULL_S)
+        FillingDisk.full = False
+        freed = w.now_s()
+        await w.sleep_until(freed + CLEAN_S)
+        events["phases"] = (unwritable, writable, full, freed, w.now_s())
+        events["dropped"] = daemon.status()["errors"]["recorder_dropped"]
+        events["dead_tasks"] = daemon_alive(daemon)
 
-    scenario = fast_scenario(60.0, jitter=False)
-    result = run_simulation(SimOptions(scenario=scenario, work_dir=tmp_path, record=record, hooks={"started": started}))
-    w: Watcher = events["w"]
-    assert script_in_world(w, scenario)
+    result, _ = run_fault_script(tmp_path, script, fast_scenario(60.0, jitter=False), record)
     unwritable, writable, full, freed, end = events["phases"]
     times = _fix3_times_s(events["peer"], events["t0_ns"])
     clean_start = writable + REOPEN_S + FLUSH_S
@@ -134,46 +130,31 @@ def test_unwritable_then_full_disk_keeps_fixes_flowing_and_recording_resumes(tmp
     assert replay.report["fixes"] > 0
 
 
-def _spawn(*args: str) -> subprocess.Popen[str]:
-    return subprocess.Popen(
-        [sys.executable, "-m", "pbvs_companion", *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
-    )
-
-
 def test_run_with_an_unwritable_record_dir_and_status_file_keeps_flying(tmp_path):
     blocker = tmp_path / "not-a-dir"
     blocker.write_text("a regular file where the directories should be")
     heard = tmp_path / "peer.jsonl"
-    peer = _spawn("fc-peer", "--listen", "udp:127.0.0.1:0", "--record", str(heard))
+    peer = spawn_cli("fc-peer", "--listen", "udp:127.0.0.1:0", "--record", str(heard))
     daemon = None
     try:
         assert peer.stdout is not None
         port = int(peer.stdout.readline().strip().rsplit(":", 1)[1])
-        config = tmp_path / "pbvs.toml"
-        config.write_text(
-            textwrap.dedent(
-                f"""
-                version = 1
-                [[site.landmarks]]
-                marker_id = 0
-                lat_deg = 26.054807
-                lon_deg = 119.198058
-                alt_m = 10.0
-                [camera]
-                source = "{tmp_path / "no-camera"}"
-                [gimbal]
-                serial_url = "{tmp_path / "no-gimbal"}"
-                [fc]
-                endpoint = "udpout:127.0.0.1:{port}"
-                [daemon]
-                status_file = "{blocker}/status.json"
-                status_interval_s = 0.2
-                record_dir = "{blocker}/records"
-                """
-            ),
-            encoding="utf-8",
+        config = write_config(
+            tmp_path / "pbvs.toml",
+            f"""
+            [camera]
+            source = "{tmp_path / "no-camera"}"
+            [gimbal]
+            serial_url = "{tmp_path / "no-gimbal"}"
+            [fc]
+            endpoint = "udpout:127.0.0.1:{port}"
+            [daemon]
+            status_file = "{blocker}/status.json"
+            status_interval_s = 0.2
+            record_dir = "{blocker}/records"
+            """,
         )
-        daemon = _spawn("run", "--config", str(config))
+        daemon = spawn_cli("run", "--config", str(config))
         deadline = time.monotonic() + 30.0
         heartbeats = 0
         while time.monotonic() < deadline and daemon.poll() is None:
@@ -196,6 +177,5 @@ def test_run_with_an_unwritable_record_dir_and_status_file_keeps_flying(tmp_path
         assert sum("recorder: cannot write" in line for line in lines) == 1, err
     finally:
         for proc in (daemon, peer):
-            if proc is not None and proc.poll() is None:
-                proc.terminate()
-                proc.wait(5)
+            if proc is not None:
+                stop_process(proc)

@@ -6,13 +6,12 @@ import json
 import os
 import signal
 import subprocess
-import sys
-import textwrap
 import time
 from pathlib import Path
 
 import numpy as np
 import pytest
+from faults_support import spawn_cli, stop_process, write_config
 
 from pbvs_companion.daemon.recorder import read_records
 
@@ -34,15 +33,6 @@ def _write_video(path: Path) -> None:
     writer.release()
 
 
-def _spawn(*args: str) -> subprocess.Popen[str]:
-    return subprocess.Popen(
-        [sys.executable, "-m", "pbvs_companion", *args],
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-    )
-
-
 def _wait_for_status(path: Path, deadline_s: float, *, camera: bool) -> dict:
     status: dict = {}
     while time.monotonic() < deadline_s:
@@ -57,24 +47,14 @@ def _wait_for_status(path: Path, deadline_s: float, *, camera: bool) -> dict:
     return status
 
 
-def _stop(proc: subprocess.Popen[str]) -> None:
-    if proc.poll() is None:
-        proc.terminate()
-        try:
-            proc.wait(5)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait(5)
-
-
 @pytest.mark.parametrize("camera", ["video", "missing"])
 def test_sigterm_exits_cleanly_within_2_s_with_the_recorder_flushed(tmp_path, camera):
     video = tmp_path / "camera.avi"
     if camera == "video":
         _write_video(video)
     link = tmp_path / "gimbal-tty"
-    emulator = _spawn("gimbal-emulator", "--pty", "--link", str(link))
-    peer = _spawn("fc-peer", "--listen", "udp:127.0.0.1:0", "--position", "26.05475,119.19800,16.0")
+    emulator = spawn_cli("gimbal-emulator", "--pty", "--link", str(link))
+    peer = spawn_cli("fc-peer", "--listen", "udp:127.0.0.1:0", "--position", "26.05475,119.19800,16.0")
     daemon: subprocess.Popen[str] | None = None
     try:
         assert emulator.stdout is not None
@@ -85,41 +65,32 @@ def test_sigterm_exits_cleanly_within_2_s_with_the_recorder_flushed(tmp_path, ca
         port = int(listening.rsplit(":", 1)[1])
         status_path = tmp_path / "status.json"
         record = tmp_path / "flight.pbvsrec"
-        config = tmp_path / "pbvs.toml"
-        config.write_text(
-            textwrap.dedent(
-                f"""
-                version = 1
-                [[site.landmarks]]
-                marker_id = 0
-                lat_deg = 26.054807
-                lon_deg = 119.198058
-                alt_m = 10.0
-                kind = "aruco"
-                size_m = 1.0
-                [camera]
-                source = "{video}"
-                width_px = 320
-                height_px = 240
-                fx_px = 343.0
-                fy_px = 343.0
-                cx_px = 159.5
-                cy_px = 119.5
-                [gimbal]
-                serial_url = "{link}"
-                [vision]
-                detector = "aruco"
-                [fc]
-                endpoint = "udpout:127.0.0.1:{port}"
-                [daemon]
-                status_file = "{status_path}"
-                status_interval_s = 0.2
-                log_level = "INFO"
-                """
-            ),
-            encoding="utf-8",
+        config = write_config(
+            tmp_path / "pbvs.toml",
+            f"""
+            kind = "aruco"
+            size_m = 1.0
+            [camera]
+            source = "{video}"
+            width_px = 320
+            height_px = 240
+            fx_px = 343.0
+            fy_px = 343.0
+            cx_px = 159.5
+            cy_px = 119.5
+            [gimbal]
+            serial_url = "{link}"
+            [vision]
+            detector = "aruco"
+            [fc]
+            endpoint = "udpout:127.0.0.1:{port}"
+            [daemon]
+            status_file = "{status_path}"
+            status_interval_s = 0.2
+            log_level = "INFO"
+            """,
         )
-        daemon = _spawn("run", "--config", str(config), "--record", str(record))
+        daemon = spawn_cli("run", "--config", str(config), "--record", str(record))
         status = _wait_for_status(status_path, time.monotonic() + _START_TIMEOUT_S, camera=camera == "video")
         assert daemon.poll() is None, daemon.communicate()[1]
         assert status.get("gimbal_link") == "up", status
@@ -154,6 +125,6 @@ def test_sigterm_exits_cleanly_within_2_s_with_the_recorder_flushed(tmp_path, ca
         assert not [p for p in os.listdir(tmp_path) if p.startswith(".status.json.")]
     finally:
         if daemon is not None:
-            _stop(daemon)
-        _stop(peer)
-        _stop(emulator)
+            stop_process(daemon)
+        stop_process(peer)
+        stop_process(emulator)
