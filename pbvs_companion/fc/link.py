@@ -326,22 +326,6 @@ class FcLink:
         msg = mavlink2.MAVLink_command_long_message(self.target_system, self.target_component, command, 0, *p)
         self.retries.send(retry_key if retry_key is not None else ("cmd", command), msg)
 
-    def send_external_position_estimate(self) -> bool:
-        """One-shot MAV_CMD_EXTERNAL_POSITION_ESTIMATE from the newest fresh, usable estimate."""
-        est, now = self.output.estimate, self._clock()
-        if est is None or not self.output.is_fresh(est, now) or not enc.fix_is_usable(est):
-            return False
-        msg = enc.external_position_estimate(
-            est,
-            target_system=self.target_system,
-            target_component=self.target_component,
-            # Wrapped at 1000 s so that the float32 param keeps sub-ms resolution.
-            transmit_time_s=(now // 1000 % 1_000_000_000) / 1e6,
-            processing_time_s=(now - est.t_ns) / NS_PER_S,
-        )
-        self.retries.send(("cmd", mavlink2.MAV_CMD_EXTERNAL_POSITION_ESTIMATE), msg)
-        return True
-
     # ----------------------------------------------------------------- internals
     def _retry_pending(self, now: int) -> None:
         self.retries.tick(now)
