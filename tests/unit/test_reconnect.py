@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import asyncio
 import logging
+from typing import Any
 
 import pytest
 from hypothesis import given
@@ -92,8 +93,8 @@ class _Peer:
         self.closed += 1
 
 
-def _logic(peer: _Peer, holder: list[ReconnectLogic], backoff: Backoff) -> ReconnectLogic:
-    logic = ReconnectLogic("test-link", _LOG, backoff, open=peer.open, serve=peer.serve, close=peer.close)
+def _logic(peer: _Peer, holder: list[ReconnectLogic], backoff: Backoff, **options: Any) -> ReconnectLogic:
+    logic = ReconnectLogic("test-link", _LOG, backoff, open=peer.open, serve=peer.serve, close=peer.close, **options)
     holder.append(logic)
     return logic
 
@@ -288,16 +289,7 @@ async def test_a_device_that_reappears_ends_the_backoff_wait_at_once() -> None:
     holder: list[ReconnectLogic] = []
     peer = _Peer(holder, fail_opens={1})
     present = [False]
-    logic = ReconnectLogic(
-        "test-link",
-        _LOG,
-        Backoff(10.0, 10.0, jitter=0.0),
-        open=peer.open,
-        serve=peer.serve,
-        close=peer.close,
-        reappeared=lambda: present[0],
-    )
-    holder.append(logic)
+    logic = _logic(peer, holder, Backoff(10.0, 10.0, jitter=0.0), reappeared=lambda: present[0])
     loop = asyncio.get_running_loop()
     await logic.start()
     try:
@@ -316,16 +308,7 @@ async def test_a_device_present_all_along_waits_the_whole_backoff() -> None:
     # Present but refusing to open (permissions, a busy port): no retry faster than the backoff.
     holder: list[ReconnectLogic] = []
     peer = _Peer(holder, fail_opens={1, 2, 3})
-    logic = ReconnectLogic(
-        "test-link",
-        _LOG,
-        Backoff(0.5, 0.5, jitter=0.0),
-        open=peer.open,
-        serve=peer.serve,
-        close=peer.close,
-        reappeared=lambda: True,
-    )
-    holder.append(logic)
+    logic = _logic(peer, holder, Backoff(0.5, 0.5, jitter=0.0), reappeared=lambda: True)
     await logic.start()
     try:
         await asyncio.sleep(0.3)

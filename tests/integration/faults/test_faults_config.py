@@ -5,10 +5,22 @@ from __future__ import annotations
 import subprocess
 import sys
 import textwrap
+from pathlib import Path
 
 import pytest
 
 pytestmark = pytest.mark.integration
+
+
+def _run_with(config: Path) -> subprocess.CompletedProcess[str]:
+    """``pbvs-companion run --config CONFIG`` as a user starts it."""
+    return subprocess.run(
+        [sys.executable, "-m", "pbvs_companion", "run", "--config", str(config)],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        check=False,
+    )
 
 
 def test_run_with_invalid_config_exits_2_with_every_key_path_and_starts_nothing(tmp_path):
@@ -41,13 +53,7 @@ def test_run_with_invalid_config_exits_2_with_every_key_path_and_starts_nothing(
         ),
         encoding="utf-8",
     )
-    proc = subprocess.run(
-        [sys.executable, "-m", "pbvs_companion", "run", "--config", str(bad)],
-        capture_output=True,
-        text=True,
-        timeout=60,
-        check=False,
-    )
+    proc = _run_with(bad)
     assert proc.returncode == 2, proc.stderr
     assert "Traceback" not in proc.stderr
     lines = [line for line in proc.stderr.splitlines() if line.strip()]
@@ -71,13 +77,7 @@ def test_run_with_missing_or_unparsable_config_exits_2(tmp_path):
     broken = tmp_path / "broken.toml"
     broken.write_text("version = 1\n[camera\n", encoding="utf-8")
     for path in (tmp_path / "absent.toml", broken):
-        proc = subprocess.run(
-            [sys.executable, "-m", "pbvs_companion", "run", "--config", str(path)],
-            capture_output=True,
-            text=True,
-            timeout=60,
-            check=False,
-        )
+        proc = _run_with(path)
         assert proc.returncode == 2, proc.stderr
         assert proc.stderr.startswith(f"{path}: "), proc.stderr
         assert "Traceback" not in proc.stderr
