@@ -9,7 +9,7 @@ from typing import Annotated, Any, Literal
 
 from pydantic import Field, ValidationInfo, field_validator, model_validator
 
-from pbvs_companion.config._base import Section, non_negative, positive
+from pbvs_companion.config._base import ReconnectingSection, Section, non_negative, positive
 from pbvs_companion.config.site import wmm_date
 
 JointDeg = Annotated[float, Field(ge=-360.0, le=360.0)]
@@ -48,7 +48,7 @@ class GimbalEmulatorConfig(Section):
     _wmm_date = field_validator("date")(wmm_date)
 
 
-class Stm32Config(Section):
+class Stm32Config(ReconnectingSection):
     """``[gimbal.stm32]``: the paper's STM32 board on a UART, over our protocol (docs/gimbal-protocol.md).
 
     Its emulator (``[gimbal.stm32.emulator]``) sits here because it emulates this board: its IMU,
@@ -67,14 +67,8 @@ class Stm32Config(Section):
     queue_size: int = Field(default=2048, ge=16, le=1_000_000, description="messages buffered for a slow reader")
     emulator: GimbalEmulatorConfig = GimbalEmulatorConfig()
 
-    @model_validator(mode="after")
-    def _backoff(self) -> Stm32Config:
-        if self.reconnect_backoff_min_s > self.reconnect_backoff_max_s:
-            raise ValueError("reconnect_backoff_min_s must not exceed reconnect_backoff_max_s")
-        return self
 
-
-class SiyiConfig(Section):
+class SiyiConfig(ReconnectingSection):
     """A SIYI gimbal (A8 mini, ZR10, ZT30, ZT6) over the SIYI SDK protocol (docs/gimbals.md)."""
 
     url: str = Field(
@@ -92,14 +86,8 @@ class SiyiConfig(Section):
     reconnect_backoff_min_s: float = positive(0.2, le=60.0)
     reconnect_backoff_max_s: float = positive(5.0, le=60.0)
 
-    @model_validator(mode="after")
-    def _backoff(self) -> SiyiConfig:
-        if self.reconnect_backoff_min_s > self.reconnect_backoff_max_s:
-            raise ValueError("reconnect_backoff_min_s must not exceed reconnect_backoff_max_s")
-        return self
 
-
-class MavlinkGimbalConfig(Section):
+class MavlinkGimbalConfig(ReconnectingSection):
     """A gimbal behind the flight controller's gimbal manager (MAVLink Gimbal Protocol v2)."""
 
     gimbal_device_id: int = Field(default=0, ge=0, le=255, description="0: the first gimbal the manager reports")
@@ -108,12 +96,6 @@ class MavlinkGimbalConfig(Section):
     link_timeout_s: float = positive(1.0, le=60.0, description="no attitude status this long: the link is stale")
     reconnect_backoff_min_s: float = positive(0.5, le=60.0)
     reconnect_backoff_max_s: float = positive(5.0, le=60.0)
-
-    @model_validator(mode="after")
-    def _backoff(self) -> MavlinkGimbalConfig:
-        if self.reconnect_backoff_min_s > self.reconnect_backoff_max_s:
-            raise ValueError("reconnect_backoff_min_s must not exceed reconnect_backoff_max_s")
-        return self
 
 
 GimbalBackendName = Literal["stm32", "siyi", "mavlink"]

@@ -19,6 +19,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from pbvs_companion import clock
+from pbvs_companion.clock import NS_PER_S
 from pbvs_companion.config.fc import FcConfig
 from pbvs_companion.fc import encoders as enc
 from pbvs_companion.fc.codec import MavCodec, load_signing_key, mavlink2, signing_timestamp
@@ -33,7 +34,6 @@ from pbvs_companion.reconnect import Backoff, LinkHealth, LinkState, ReconnectLo
 
 log = logging.getLogger("pbvs_companion.fc")
 
-NS_PER_S = 1_000_000_000
 HEARTBEAT_PERIOD_NS = NS_PER_S
 _GNSS_TIMEOUT_NEEDS_FC_HEARD_WITHIN_NS = 1_500_000_000
 TICK_S = 0.05
@@ -201,7 +201,6 @@ class FcLink:
         self._last_rx_by_type: dict[str, int] = {}
         self.retries = CommandRetries(self.send, clock_ns)
         self._origin_sent = False
-        self._connects = 0
         self._rx_ignored = 0
         self._tx_messages = 0
         self._tx_errors = 0
@@ -346,22 +345,6 @@ class FcLink:
         p = [*params, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0][:7]
         msg = mavlink2.MAVLink_command_long_message(self.target_system, self.target_component, command, 0, *p)
         self.retries.send(retry_key if retry_key is not None else ("cmd", command), msg)
-
-    def send_external_position_estimate(self) -> bool:
-        """One-shot MAV_CMD_EXTERNAL_POSITION_ESTIMATE from the newest fresh, usable estimate."""
-        est, now = self.output.estimate, self._clock()
-        if est is None or not self.output.is_fresh(est, now) or not enc.fix_is_usable(est):
-            return False
-        msg = enc.external_position_estimate(
-            est,
-            target_system=self.target_system,
-            target_component=self.target_component,
-            # Wrapped at 1000 s so that the float32 param keeps sub-ms resolution.
-            transmit_time_s=(now // 1000 % 1_000_000_000) / 1e6,
-            processing_time_s=(now - est.t_ns) / NS_PER_S,
-        )
-        self.retries.send(("cmd", mavlink2.MAV_CMD_EXTERNAL_POSITION_ESTIMATE), msg)
-        return True
 
     # ----------------------------------------------------------------- internals
     def _retry_pending(self, now: int) -> None:
@@ -653,14 +636,13 @@ class FcLink:
         if self._last_hb_rx_ns is None:
             return
         if self.state != LinkState.UP:
-            self.state = LinkState.UP
-            self._connects += 1
-            if self._connects > 1:
+            self.state = LinkState.UP  # counts the connect: the FC link never goes STALE
+            if self._link.connects > 1:
                 # The FC may have rebooted: its origin is gone and stream requests are forgotten.
                 self.origin = None
                 self._origin_sent = False
                 self.output.resend_switch()
-            log.info("FC link up (connect #%d); requesting streams", self._connects)
+            log.info("FC link up (connect #%d); requesting streams", self._link.connects)
             self._request_streams()
 
     def _repeated_fix(self, msg: mavlink2.MAVLink_gps_raw_int_message) -> bool:
@@ -736,25 +718,16 @@ class FcLink:
 
     # ----------------------------------------------------------------- output
     async def _output_loop(self) -> None:
-        period_s = 1.0 / self.config.output.rate_hz
-        loop = asyncio.get_running_loop()
-        next_t = loop.time()
-        while True:
-            next_t += period_s
-            delay = next_t - loop.time()
-            if delay < -period_s:
-                next_t = loop.time()  # fell behind (loaded machine): do not burst to catch up
-                delay = 0.0
-            await asyncio.sleep(max(0.0, delay))
-            try:
-                self._output_tick()
-            except Exception as exc:
-                self._handler_errors += 1
-                self._error_log.exception("FC output tick", exc, self._clock())
+        await clock.run_every(1.0 / self.config.output.rate_hz, self._output_tick)
 
     def _output_tick(self) -> None:
-        if self.state == LinkState.UP:
+        if self.state != LinkState.UP:
+            return
+        try:
             self.output.tick(self._clock())
+        except Exception as exc:
+            self._handler_errors += 1
+            self._error_log.exception("FC output tick", exc, self._clock())
 
     def ensure_origin(self, est: PositionEstimate) -> enc.GeoOrigin | None:
         """The EKF origin; if the FC has none, set it (home, else GNSS, else this fix) once."""
