@@ -46,7 +46,9 @@ PAPER_SIM_ERROR_RADIUS_M = {
     "min": 0.0011,
     "rmse": 0.1211,
 }
-_SERVO_REFERENCE_WINDOW_S = 0.3  # the step's size is the largest error this soon after the kick
+_SERVO_REFERENCE_WINDOW_S = 0.3  # the step must show this soon after the kick; settled this long before it
+# A gap in the detections longer than this within the step's window is a lost lock (30 fps: 6 frames).
+SERVO_MAX_GAP_S = 0.2
 
 
 def _empty() -> FloatArray:
@@ -64,7 +66,8 @@ class RunTrace:
     * ``latency_ms`` (k,): exposure to FC message sent, one per message;
     * ``engaged_t_s``/``engaged`` (j,): samples of the daemon's engaged flag;
     * ``truth_*``: dense truth for the plot; ``gnss_*``: the GNSS positions the FC saw;
-    * ``servo_t_s``/``servo_error_px`` (p,)/(p, 2): the tracker's pixel error, for servo-step.
+    * ``servo_t_s``/``servo_error_px`` (p,)/(p, 2): the tracker's pixel error at each detection's
+      exposure, for servo-step, with the step's time, (du, dv), tolerance and window.
     """
 
     scenario: str
@@ -94,15 +97,29 @@ class RunTrace:
     servo_step_t_s: float | None = None
     first_track_t_s: float | None = None
     servo_tolerance_px: float = 5.0
+    servo_step_px: tuple[float, float] | None = None
+    servo_window_s: float | None = None
 
 
 @dataclass(frozen=True, slots=True)
 class ServoStepResult:
-    """Step response of the visual servo: seconds to settle (None if it never did) and overshoot."""
+    """The visual servo's step response (docs/simulator.md, "The report").
 
+    ``measured`` False means no step response could be read from the trace (``reason`` says why):
+    then ``settle_s`` and ``overshoot`` are None. Measured, ``settle_s`` is None if the error never
+    came back within the tolerance for good.
+    """
+
+    measured: bool
+    reason: str
     settle_s: float | None
-    overshoot: float
+    overshoot: float | None
     step_px: float
+    seen_px: float
+
+    @classmethod
+    def not_measured(cls, reason: str, step_px: float = 0.0, seen_px: float = 0.0) -> ServoStepResult:
+        return cls(False, reason, None, None, step_px, seen_px)
 
 
 def estimates_ne_m(
@@ -156,41 +173,72 @@ def engaged_intervals(t_s: ArrayLike, engaged: ArrayLike, end_s: float) -> list[
 
 
 def servo_step_metrics(
-    t_s: ArrayLike, error_px: ArrayLike, step_t_s: float | None = None, tolerance_px: float = 5.0
+    t_s: ArrayLike,
+    error_px: ArrayLike,
+    step_t_s: float | None = None,
+    tolerance_px: float = 5.0,
+    *,
+    step_px: tuple[float, float] | None = None,
+    window_s: float | None = None,
+    max_gap_s: float = SERVO_MAX_GAP_S,
 ) -> ServoStepResult:
-    """Settle time (within ``tolerance_px`` for good) and overshoot fraction of a pixel-error step.
+    """Settle time and overshoot of the pixel error's response to a step at ``step_t_s``.
 
-    ``error_px`` is (n,) signed or (n, 2) image vectors (detected minus aim point). The step's size
-    and direction are those of the largest error in the first 0.3 s after ``step_t_s`` (default:
-    the first sample). Overshoot is how far the error goes past zero, against the step's
-    direction, as a fraction of the step (0 for a monotonic approach).
+    ``error_px``: (n,) signed or (n, 2) image vectors (detected minus aim point), at ``t_s``.
+    ``step_px``: the step's (du, dv) when known (the simulator's kick); otherwise the largest
+    error in the first 0.3 s after the step. The response is judged from ``step_t_s`` (default:
+    the first sample) for ``window_s`` (default: to the last sample). Not measured when the error
+    was not within the tolerance just before the step, when no step of at least half its size
+    (and twice the tolerance) shows within 0.3 s, or when the detections stop for more than
+    ``max_gap_s`` in the window (lock lost). Settle: from the step until the error is within
+    ``tolerance_px`` for the rest of the window (its last 0.3 s at least). Overshoot: the
+    farthest the error goes past zero against the step, as a fraction of the step.
     """
-    t = np.asarray(t_s, dtype=float)
+    t = np.asarray(t_s, dtype=float).reshape(-1)
     e = np.asarray(error_px, dtype=float)
     if e.ndim == 1:
         e = np.column_stack([e, np.zeros_like(e)])
-    t0 = float(t[0]) if step_t_s is None else float(step_t_s)
-    after = t >= t0
-    t, e = t[after], e[after]
     if t.size == 0:
-        return ServoStepResult(None, 0.0, 0.0)
+        return ServoStepResult.not_measured("no detections")
+    t0 = float(t[0]) if step_t_s is None else float(step_t_s)
     mag = np.hypot(e[:, 0], e[:, 1])
-    early = t <= t[0] + _SERVO_REFERENCE_WINDOW_S
-    ref = int(np.argmax(np.where(early, mag, -1.0)))
-    step = float(mag[ref])
-    if step == 0.0:
-        return ServoStepResult(0.0, 0.0, 0.0)
-    direction = e[ref] / step
-    along = (e @ direction) / step
-    overshoot = max(0.0, -float(np.min(along[ref:])))
-    outside = np.nonzero(mag > tolerance_px)[0]
-    if outside.size == 0:
-        settle: float | None = 0.0
-    elif outside[-1] == mag.size - 1:
-        settle = None
+    before = (t < t0) & (t >= t0 - _SERVO_REFERENCE_WINDOW_S)
+    if before.any() and float(np.max(mag[before])) > tolerance_px:
+        return ServoStepResult.not_measured(
+            f"not settled before the step ({float(np.max(mag[before])):.0f} px off in the {_SERVO_REFERENCE_WINDOW_S} s before)"
+        )
+    t_end = float(t[-1]) if window_s is None else t0 + window_s
+    inside = (t >= t0) & (t <= t_end)
+    t, e, mag = t[inside], e[inside], mag[inside]
+    if t.size == 0:
+        return ServoStepResult.not_measured("no detections after the step")
+    gaps = np.diff(np.concatenate([[t0], t, [t_end]]))
+    if float(np.max(gaps)) > max_gap_s:
+        at = float(np.concatenate([[t0], t])[int(np.argmax(gaps))])
+        return ServoStepResult.not_measured(f"lock lost: no detection for {float(np.max(gaps)):.2f} s from {at:.2f} s")
+    early = t <= t0 + _SERVO_REFERENCE_WINDOW_S
+    if step_px is None:
+        ref = int(np.argmax(np.where(early, mag, -1.0)))
+        step = float(mag[ref])
+        direction = e[ref] / step if step > 0.0 else np.array([1.0, 0.0])
     else:
-        settle = float(t[outside[-1] + 1] - t0)
-    return ServoStepResult(settle, overshoot, step)
+        step = math.hypot(*step_px)
+        direction = np.asarray(step_px, dtype=float) / step
+    along = e @ direction
+    ref = int(np.argmax(np.where(early, along, -np.inf)))
+    seen = float(along[ref])
+    if seen < max(0.5 * step, 2.0 * tolerance_px):
+        return ServoStepResult.not_measured(
+            f"no step seen: largest error along it {seen:.1f} px in the {_SERVO_REFERENCE_WINDOW_S} s after "
+            f"{t0:.2f} s (step {step:.0f} px)",
+            step,
+            seen,
+        )
+    overshoot = max(0.0, -float(np.min(along[ref:]))) / step
+    outside = np.nonzero(mag > tolerance_px)[0]
+    settle_t = t0 if outside.size == 0 else float(t[outside[-1] + 1]) if outside[-1] + 1 < t.size else math.inf
+    settle = settle_t - t0 if t_end - settle_t >= _SERVO_REFERENCE_WINDOW_S else None
+    return ServoStepResult(True, "", settle, overshoot, step, seen)
 
 
 def build_report(trace: RunTrace) -> dict[str, Any]:
@@ -243,9 +291,22 @@ def build_report(trace: RunTrace) -> dict[str, Any]:
     }
     if trace.servo_step_t_s is not None:
         result = servo_step_metrics(
-            trace.servo_t_s, trace.servo_error_px, trace.servo_step_t_s, trace.servo_tolerance_px
+            trace.servo_t_s,
+            trace.servo_error_px,
+            trace.servo_step_t_s,
+            trace.servo_tolerance_px,
+            step_px=trace.servo_step_px,
+            window_s=trace.servo_window_s,
         )
-        report["servo"] = {"settle_s": result.settle_s, "overshoot": _num(result.overshoot)}
+        report["servo"] = {
+            "measured": result.measured,
+            "reason": result.reason,
+            "settle_s": result.settle_s,
+            "overshoot": None if result.overshoot is None else _num(result.overshoot),
+            "step_px": _num(result.step_px),
+            "seen_px": _num(result.seen_px),
+            "tolerance_px": _num(trace.servo_tolerance_px),
+        }
     return report
 
 
@@ -295,14 +356,22 @@ def format_report(report: dict[str, Any], *, command: str = "sim") -> str:
     ]
     if "servo" in report:
         servo = report["servo"]
-        settle = "never" if servo["settle_s"] is None else f"{servo['settle_s']:.3f} s"
-        lines.append(f"servo step      settles in {settle}, overshoot {servo['overshoot']:.1%}   (paper: 0.5 s)")
+        if not servo.get("measured", True):
+            lines.append(f"servo step      no step measured: {servo['reason']}")
+        else:
+            settle = "never" if servo["settle_s"] is None else f"{servo['settle_s']:.3f} s"
+            lines.append(
+                f"servo step      settles in {settle} (to {servo['tolerance_px']:g} px), overshoot "
+                f"{servo['overshoot']:.1%} of {servo['step_px']:.0f} px (seen {servo['seen_px']:.0f} px)   "
+                "(paper: 0.5 s)"
+            )
     return "\n".join(lines)
 
 
 __all__ = [
     "PAPER_FIELD_ERROR_RADIUS_M",
     "PAPER_SIM_ERROR_RADIUS_M",
+    "SERVO_MAX_GAP_S",
     "STAT_KEYS",
     "RunTrace",
     "ServoStepResult",

@@ -7,6 +7,8 @@ import math
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from pbvs_companion.report import (
     STAT_KEYS,
@@ -170,9 +172,105 @@ def test_servo_step_in_two_dimensions_and_edge_cases():
 def test_servo_object_in_report():
     t, e = _second_order_step(0.7, 8.0)
     report = build_report(_trace(servo_t_s=t + 1.0, servo_error_px=e, servo_step_t_s=1.0))
-    assert set(report["servo"]) == {"settle_s", "overshoot"}
+    assert set(report["servo"]) == {"measured", "reason", "settle_s", "overshoot", "step_px", "seen_px", "tolerance_px"}
+    assert report["servo"]["measured"] is True
     assert report["servo"]["settle_s"] > 0.0
-    assert "servo step" in format_report(report)
+    assert "servo step      settles in" in format_report(report)
+
+
+def _kicked(zeta: float, wn: float, *, kick_at_s: float = 8.0, step=(100.0, 0.0), noise_px: float = 0.0, seed: int = 0):
+    """30 fps detections of a hover: settled at zero, kicked by ``step`` at ``kick_at_s``, a second-order recovery."""
+    t = np.arange(kick_at_s - 2.0, kick_at_s + 3.0, 1.0 / 30.0) + 0.01  # exposures not on the kick's instant
+    s = np.clip(t - kick_at_s, 0.0, None)
+    wd = wn * math.sqrt(1.0 - zeta**2)
+    shape = np.exp(-zeta * wn * s) * (np.cos(wd * s) + zeta / math.sqrt(1.0 - zeta**2) * np.sin(wd * s))
+    shape[t < kick_at_s] = 0.0
+    e = shape[:, None] * np.asarray(step, dtype=float)[None, :]
+    e += np.random.default_rng(seed).normal(0.0, noise_px, e.shape)
+    return t, e
+
+
+def test_servo_step_of_a_kicked_hover_measures_the_kick():
+    zeta, wn = 0.6, 20.0
+    t, e = _kicked(zeta, wn, step=(60.0, 80.0))
+    result = servo_step_metrics(t, e, 8.0, 5.0, step_px=(60.0, 80.0), window_s=2.0)
+    assert result.measured, result.reason
+    assert result.step_px == pytest.approx(100.0)
+    # The first frame after the kick (10 ms in) shows nearly all of it.
+    assert result.seen_px == pytest.approx(100.0, rel=0.05)
+    assert result.overshoot == pytest.approx(math.exp(-math.pi * zeta / math.sqrt(1.0 - zeta**2)), rel=0.05)
+    mag = np.hypot(e[:, 0], e[:, 1])
+    last_outside = np.nonzero(mag > 5.0)[0][-1]
+    assert result.settle_s == pytest.approx(t[last_outside + 1] - 8.0)
+    assert 0.2 < result.settle_s < 0.5
+
+
+def test_a_hover_without_a_step_is_no_measurement():
+    # What servo-step produced when the kick never reached the gimbal: the hover's few pixels of
+    # noise, read as a "step" that settled at once with 100 % overshoot.
+    t, e = _kicked(0.6, 20.0, step=(0.0, 0.0), noise_px=1.5, seed=1)
+    for kwargs in ({}, {"step_px": (100.0, 0.0), "window_s": 2.0}):
+        result = servo_step_metrics(t, e, 8.0, 5.0, **kwargs)
+        assert result.settle_s is None
+        assert result.overshoot is None
+        assert not result.measured
+        assert "no step seen" in result.reason
+    report = build_report(
+        _trace(servo_t_s=t, servo_error_px=e, servo_step_t_s=8.0, servo_step_px=(100.0, 0.0), servo_window_s=2.0)
+    )
+    assert report["servo"]["measured"] is False
+    assert report["servo"]["settle_s"] is None
+    assert "no step measured: no step seen" in format_report(report)
+
+
+def test_a_step_the_other_way_or_a_lost_lock_or_an_unsettled_start_is_no_measurement():
+    t, e = _kicked(0.6, 20.0, step=(-100.0, 0.0))
+    assert "no step seen" in servo_step_metrics(t, e, 8.0, step_px=(100.0, 0.0)).reason
+    keep = (t < 8.3) | (t > 8.6)  # 0.3 s without a detection just after the kick
+    lost = servo_step_metrics(t[keep], e[keep], 8.0, step_px=(100.0, 0.0), window_s=2.0)
+    assert not lost.measured
+    assert lost.settle_s is None
+    assert "lock lost" in lost.reason
+    ends = servo_step_metrics(t[t < 9.0], e[t < 9.0], 8.0, step_px=(100.0, 0.0), window_s=2.0)
+    assert "lock lost" in ends.reason  # the detections stop before the window does
+    wandering = e.copy()
+    wandering[(t > 7.8) & (t < 8.0)] += 30.0
+    assert "not settled before the step" in servo_step_metrics(t, wandering, 8.0, step_px=(100.0, 0.0)).reason
+
+
+def test_settle_is_judged_in_the_window_and_must_hold():
+    t, e = _kicked(0.6, 20.0)
+    late = e.copy()
+    late[(t > 9.5) & (t < 9.6), 0] = 40.0  # a swing 1.5 s after the kick
+    inside = servo_step_metrics(t, late, 8.0, step_px=(100.0, 0.0), window_s=2.0)
+    assert inside.settle_s == pytest.approx(9.6 - 8.0, abs=0.04)
+    beyond = servo_step_metrics(t, late, 8.0, step_px=(100.0, 0.0), window_s=1.2)
+    assert beyond.settle_s == servo_step_metrics(t, e, 8.0, step_px=(100.0, 0.0), window_s=1.2).settle_s < 0.5
+    slow = servo_step_metrics(t, np.where(t[:, None] > 8.0, 50.0, 0.0) * [1.0, 0.0], 8.0, step_px=(100.0, 0.0))
+    assert slow.measured
+    assert slow.settle_s is None  # never back within the tolerance
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    direction_deg=st.floats(-180.0, 180.0),
+    step_px=st.floats(30.0, 300.0),
+    tau_s=st.floats(0.02, 0.3),
+    kick_at_s=st.floats(3.0, 9.0),
+)
+def test_first_order_recovery_settles_when_the_exponential_says(direction_deg, step_px, tau_s, kick_at_s):
+    a = math.radians(direction_deg)
+    step = (step_px * math.cos(a), step_px * math.sin(a))
+    t = np.arange(kick_at_s - 1.0, kick_at_s + 3.0, 1.0 / 30.0) + 0.005
+    s = t - kick_at_s
+    e = np.where(s[:, None] >= 0.0, np.exp(-np.clip(s, 0.0, None) / tau_s)[:, None] * step, 0.0)
+    result = servo_step_metrics(t, e, kick_at_s, 5.0, step_px=step, window_s=2.5)
+    assert result.measured, result.reason
+    assert result.overshoot == pytest.approx(0.0, abs=1e-12)
+    # Within 5 px once step exp(-s / tau) < 5: the first frame after that instant.
+    crossing_s = tau_s * math.log(step_px / 5.0)
+    frame_s = 1.0 / 30.0
+    assert crossing_s <= result.settle_s <= crossing_s + frame_s + 1e-9
 
 
 def test_text_is_laid_out_like_table_2_with_the_papers_figures():
