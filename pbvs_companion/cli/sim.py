@@ -110,4 +110,9 @@ def run(args: argparse.Namespace) -> int:
         from pbvs_companion.sim.plot import plot_run
 
         plot_run(result.trace, args.plot, title=f"{scenario.name} (seed {scenario.seed})")
+    servo = result.report.get("servo")
+    if servo is not None and not servo["measured"]:
+        # A servo-step run that could not see its step measured nothing: it must not pass as a figure.
+        print(f"pbvs-companion sim: no servo step measured: {servo['reason']}", file=sys.stderr)
+        return 1
     return 0

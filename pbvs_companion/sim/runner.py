@@ -144,6 +144,19 @@ class _World:
             scenario.duration_s + 5.0,
         )
         self.gnss = GnssModel.from_scenario(scenario, self.vehicle, seed)
+        self._kick_rad = self._servo_kick_rad()
+
+    def _servo_kick_rad(self) -> NDArray[np.float64]:
+        """servo-step: the (yaw, pitch, roll) joint turn that moves the landmark, on the axis at ``at_s``, by the step."""
+        step = self.scenario.servo_step
+        if step is None:
+            return np.zeros(3)
+        v = self.vehicle.state(step.at_s, geodetic=False)
+        to_landmark_b = v.R_nb.T @ -(np.asarray(v.position_ned_m) + v.R_nb @ self.lever_arm_b)
+        joint_pitch_rad = -math.atan2(float(to_landmark_b[2]), math.hypot(*to_landmark_b[:2].tolist()))
+        cam = self.scenario.camera
+        d_yaw, d_pitch = step.joint_kick_rad(cam.fx_px, cam.fy_px, joint_pitch_rad)
+        return np.array([d_yaw, d_pitch, 0.0])
 
     # --- gimbal emulator hooks ------------------------------------------------------------------
     def body_state(self, t_s: float) -> BodyState:
@@ -161,12 +174,18 @@ class _World:
             alt_m=self.origin.alt_m - camera_down,
         )
 
+    # The joint disturbances the gimbal's encoders and gyro see: stabilisation jitter, and
+    # servo-step's knock (which the servo must turn back: the plant does not).
     def jitter(self, t_s: float) -> tuple[float, float, float]:
         j = self._jitter(t_s)
+        if self.scenario.servo_step is not None:
+            j = j + self._kick_rad * self.scenario.servo_step.kick_fraction(t_s)[0]
         return float(j[0]), float(j[1]), float(j[2])
 
     def jitter_rate(self, t_s: float) -> tuple[float, float, float]:
         w = self._jitter.derivative(t_s)
+        if self.scenario.servo_step is not None:
+            w = w + self._kick_rad * self.scenario.servo_step.kick_fraction(t_s)[1]
         return float(w[0]), float(w[1]), float(w[2])
 
     def accel_m_s2(self, t_s: float) -> NDArray[np.float64]:
@@ -613,9 +632,22 @@ def _trace(
         gnss_east_m=gnss[:, 2],
         servo_t_s=servo_t,
         servo_error_px=servo_err,
-        servo_step_t_s=scenario.servo_step.at_s if scenario.servo_step is not None else None,
         first_track_t_s=collector.first_track_t_s,
+        **_servo_step_fields(scenario),
     )
+
+
+def _servo_step_fields(scenario: Scenario) -> dict[str, Any]:
+    """What the report needs to judge servo-step: the kick's time, (du, dv), tolerance and window."""
+    step = scenario.servo_step
+    if step is None:
+        return {}
+    return {
+        "servo_step_t_s": step.at_s,
+        "servo_step_px": step.step_uv_px,
+        "servo_tolerance_px": step.settle_tolerance_px,
+        "servo_window_s": step.window_s,
+    }
 
 
 def run_simulation(options: SimOptions) -> SimResult:

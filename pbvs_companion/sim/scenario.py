@@ -304,7 +304,12 @@ class GnssScenario(Section):
 
 
 class ServoStepScenario(Section):
-    """A pointing step for the visual servo: at ``at_s`` the gimbal is kicked so the landmark jumps ``step_px``."""
+    """A pointing step for the visual servo: at ``at_s`` the gimbal is knocked so the landmark jumps ``step_px``.
+
+    The knock turns the joints by :meth:`joint_kick_rad` over ``kick_s`` (a raised cosine): the
+    camera, its encoders and its gyro all see it, as they would a bump on a real gimbal; the servo
+    has to turn it back (docs/simulator.md, "servo-step").
+    """
 
     at_s: float = non_negative(5.0, le=86400.0)
     step_px: float = positive(100.0, le=2000.0)
@@ -312,6 +317,8 @@ class ServoStepScenario(Section):
         default=0.0, ge=-180.0, le=180.0, description="in the image: 0 = +u (right), 90 = +v (down)"
     )
     settle_tolerance_px: float = positive(5.0, le=200.0)
+    kick_s: float = positive(0.02, le=1.0, description="how long the knock takes to turn the joints")
+    window_s: float = positive(2.0, le=60.0, description="the response is judged this long after at_s")
 
     @property
     def step_uv_px(self) -> tuple[float, float]:
@@ -329,6 +336,15 @@ class ServoStepScenario(Section):
         du, dv = self.step_uv_px
         cos_pitch = max(math.cos(joint_pitch_rad), 0.05)
         return -math.atan(du / fx_px) / cos_pitch, math.atan(dv / fy_px)
+
+    def kick_fraction(self, t_s: float) -> tuple[float, float]:
+        """How much of the kick has happened at ``t_s`` (0 before ``at_s``, 1 after the knock) and its rate (1/s)."""
+        s = (t_s - self.at_s) / self.kick_s
+        if s <= 0.0:
+            return 0.0, 0.0
+        if s >= 1.0:
+            return 1.0, 0.0
+        return 0.5 * (1.0 - math.cos(math.pi * s)), 0.5 * math.pi / self.kick_s * math.sin(math.pi * s)
 
 
 class Scenario(Section):
@@ -405,6 +421,11 @@ def _cross_checks(scenario: Scenario) -> list[tuple[str, str]]:
     problems = []
     if scenario.servo_step is not None and scenario.servo_step.at_s >= scenario.duration_s:
         problems.append(("servo_step.at_s", "must be before duration_s"))
+    elif (
+        scenario.servo_step is not None
+        and scenario.servo_step.at_s + scenario.servo_step.window_s > scenario.duration_s
+    ):
+        problems.append(("servo_step.window_s", "at_s + window_s must be within duration_s"))
     return problems
 
 

@@ -18,6 +18,7 @@ from pbvs_companion.gimbal.dynamics import GimbalDynamics
 from pbvs_companion.messages import JointAngles
 from pbvs_companion.model.camera import Intrinsics, project_point
 from pbvs_companion.model.rotation import camera_in_body
+from pbvs_companion.report import servo_step_metrics
 
 PositionFn = Callable[[float], NDArray[np.float64]]
 DEFAULT_INTRINSICS = Intrinsics(2058.9, 2058.9, 959.5, 539.5)
@@ -107,15 +108,18 @@ def simulate_servo(
 
 @dataclass(slots=True)
 class StepMetrics:
-    settle_s: float  # time after the step until |e| stays within the band
-    overshoot_px: float  # largest excursion past zero, along the step's direction
+    settle_s: float  # time after the step until |e| stays within the band (inf: never)
+    overshoot_px: float  # largest excursion past zero, against the step's direction
     overshoot_fraction: float
 
 
 def step_response(
     step_px: float = 100.0, band_px: float = 5.0, axis: int = 0, **kwargs: object
 ) -> tuple[ServoRun, StepMetrics]:
-    """A hovering UAV (3.5 m up, 10 m south of the landmark), the gimbal turned so the landmark sits ``step_px`` off."""
+    """A hovering UAV (3.5 m up, 10 m south of the landmark), the gimbal turned so the landmark sits ``step_px`` off.
+
+    Judged by :func:`pbvs_companion.report.servo_step_metrics`, as the simulator's servo-step is.
+    """
     p0 = np.array([-10.0, 0.0, -3.5])
     intr: Intrinsics = kwargs.get("intrinsics", DEFAULT_INTRINSICS)  # type: ignore[assignment]
     joints = np.array(pointing_joints(p0))
@@ -130,12 +134,12 @@ def step_response(
     joints[axis] -= offset
     yaw, pitch, roll = (float(a) for a in joints)
     run = simulate_servo(lambda _t: p0, 1.0, initial_joints_rad=(yaw, pitch, roll), **kwargs)  # type: ignore[arg-type]
-    e = run.error_px[:, axis]
-    sign = math.copysign(1.0, e[0])
-    outside = np.nonzero(np.hypot(run.error_px[:, 0], run.error_px[:, 1]) > band_px)[0]
-    settle = float(run.t_s[outside[-1] + 1]) if outside.size else 0.0
-    overshoot = max(0.0, float(np.max(-sign * e)))
-    return run, StepMetrics(settle, overshoot, overshoot / abs(e[0]))
+    step_uv = (step_px, 0.0) if axis == 0 else (0.0, step_px)
+    m = servo_step_metrics(run.t_s, run.error_px, 0.0, band_px, step_px=step_uv)
+    if not m.measured or m.overshoot is None:
+        raise RuntimeError(f"servo step not measured: {m.reason}")
+    settle = math.inf if m.settle_s is None else m.settle_s
+    return run, StepMetrics(settle, m.overshoot * abs(step_px), m.overshoot)
 
 
 def flyby(

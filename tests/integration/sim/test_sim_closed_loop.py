@@ -5,11 +5,12 @@ from __future__ import annotations
 import json
 import math
 
+import numpy as np
 import pytest
 
 from pbvs_companion.cli import main
 from pbvs_companion.sim.runner import SimOptions, run_simulation
-from pbvs_companion.sim.scenario import load_scenario, with_overrides
+from pbvs_companion.sim.scenario import load_scenario, parse_scenario, with_overrides
 
 STAT_KEYS = {"mean", "median", "p75", "p25", "max", "min", "rmse"}
 
@@ -96,3 +97,23 @@ def test_sim_command_rejects_bad_input(tmp_path, capsys):
     with pytest.raises(SystemExit) as exc:
         main(["sim", "--duration", "-3"])
     assert exc.value.code == 2
+
+
+def test_servo_step_kick_reaches_the_image_and_is_measured(tmp_path):
+    # A short servo-step: lock, the knock at 5 s, one second to judge it (the built-in file: 8 s, 2 s).
+    data = load_scenario("servo-step").model_dump()
+    data["servo_step"].update(at_s=5.0, window_s=1.0)
+    data["duration_s"] = 6.0
+    scenario = parse_scenario(data)
+    result = run_simulation(SimOptions(scenario=scenario, work_dir=tmp_path))
+    servo = result.report["servo"]
+    assert servo["measured"], servo["reason"]
+    assert servo["step_px"] == pytest.approx(100.0)
+    # The tracker saw the landmark jump by most of the kick before the servo turned it back.
+    assert servo["seen_px"] > 60.0
+    trace = result.trace
+    before = (trace.servo_t_s > 4.5) & (trace.servo_t_s < 5.0)
+    assert before.any()
+    assert np.max(np.abs(trace.servo_error_px[before, 0])) < 10.0
+    assert servo["settle_s"] is not None
+    assert servo["overshoot"] is not None

@@ -16,6 +16,7 @@ from pbvs_companion.sim.scenario import (
     ServoStepScenario,
     builtin_scenarios,
     load_scenario,
+    parse_scenario,
     with_overrides,
 )
 
@@ -272,3 +273,33 @@ def test_daemon_sections_make_a_valid_daemon_config(name):
     assert config.site.landmarks[0].size_m == pytest.approx(scenario.origin.size_m)
     assert config.vision.detector == scenario.origin.kind
     assert config.site.declination.date == scenario.site.date
+
+
+@pytest.mark.parametrize("direction_deg", [0.0, 90.0, -150.0])
+def test_servo_step_world_knocks_the_joints_so_the_landmark_jumps_by_the_step(direction_deg):
+    from pbvs_companion.sim.gimbal_sensors import BodyState, camera_kinematics
+    from pbvs_companion.sim.runner import _World
+
+    data = load_scenario("servo-step").model_dump()
+    data["servo_step"]["direction_deg"] = direction_deg
+    scenario = parse_scenario(data)
+    step = scenario.servo_step
+    world = _World(scenario)
+    assert world.jitter(step.at_s - 0.01) == pytest.approx((0.0, 0.0, 0.0))
+    # The gyro sees the knock: its rate integrates to the turn.
+    t = np.linspace(step.at_s, step.at_s + step.kick_s, 201)
+    rates = np.array([world.jitter_rate(x) for x in t])
+    turn = np.array(world.jitter(step.at_s + step.kick_s))
+    assert np.trapezoid(rates, t, axis=0) == pytest.approx(turn, abs=1e-5)
+    # Joints aimed at the landmark before the knock: after it the landmark sits step_px off.
+    v = world.vehicle.state(step.at_s, geodetic=False)
+    camera_n = np.asarray(v.position_ned_m) + v.R_nb @ world.lever_arm_b
+    to_b = v.R_nb.T @ -camera_n
+    aim = np.array([math.atan2(to_b[1], to_b[0]), -math.atan2(to_b[2], math.hypot(to_b[0], to_b[1])), 0.0])
+    cam = scenario.camera
+    body = BodyState(v.R_nb, np.zeros(3), np.zeros(3), 0.0, 0.0, 0.0)
+    for joints, expected in ((aim, (0.0, 0.0)), (aim + turn, step.step_uv_px)):
+        R_nc, _ = camera_kinematics(body, joints, np.zeros(3))
+        seen = R_nc.T @ -camera_n
+        du, dv = cam.fx_px * seen[0] / seen[2], cam.fy_px * seen[1] / seen[2]
+        assert (du, dv) == pytest.approx(expected, abs=3.0)
