@@ -1,28 +1,35 @@
-"""Measure the servo targets of issue 5 on the shared gimbal plant (tau 40 ms, 180 deg/s).
+"""Measure the servo targets: the servo law alone on the shared plant (issue 5), and with
+``--daemon`` the built-in ``servo-step`` scenario through the whole daemon (issue 22).
 
-Usage: python tools/control_targets.py [--seeds N]
+Usage: python tools/control_targets.py [--seeds N] [--daemon [--first-seed S]]
+
+``--daemon`` runs one simulation at a time (seeds S..S+N-1) and prints each seed's settle time
+and overshoot, the worst of them, and exits 1 if any seed measured no step or missed the target.
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import platform
+import sys
 
 import numpy as np
 
 from pbvs_companion.sim.servo_runs import flyby, step_response
 
+# Issue 22's servo-step row: settle within the tolerance and overshoot, worst seed.
+DAEMON_SETTLE_TARGET_S = 0.35
+DAEMON_OVERSHOOT_TARGET = 0.10
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__)
-    parser.add_argument("--seeds", type=int, default=5)
-    args = parser.parse_args()
+
+def servo_law(seeds: int) -> None:
     print(f"machine: {platform.machine()} python {platform.python_version()}; 30 fps, 60 ms latency, 100 Hz control")
     settle = []
     over = []
     for axis in (0, 1):
         for step in (100.0, -100.0):
-            for seed in range(args.seeds):
+            for seed in range(seeds):
                 _, m = step_response(step_px=step, axis=axis, seed=seed)
                 settle.append(m.settle_s)
                 over.append(m.overshoot_fraction)
@@ -32,11 +39,63 @@ def main() -> None:
     )
     for feed in (True, False):
         errs = []
-        for seed in range(args.seeds):
+        for seed in range(seeds):
             run = flyby(speed_m_s=2.0, closest_m=10.0, height_m=3.5, feed_motion=feed, seed=seed)
             errs.append(float(np.hypot(run.error_px[:, 0], run.error_px[:, 1]).max()))
         print(f"fly-by 2 m/s at 10 m (3.5 m up), motion compensation {feed}: max error {max(errs):.1f} px")
 
 
+def through_the_daemon(first_seed: int, seeds: int) -> int:
+    from pbvs_companion.sim.runner import SimOptions, run_simulation
+    from pbvs_companion.sim.scenario import load_scenario, with_overrides
+
+    print(
+        f"servo-step through the daemon; machine: {platform.machine()}, {os.cpu_count()} cores, load {os.getloadavg()}"
+    )
+    settles: list[float] = []
+    overshoots: list[float] = []
+    failed = False
+    for seed in range(first_seed, first_seed + seeds):
+        result = run_simulation(SimOptions(scenario=with_overrides(load_scenario("servo-step"), seed=seed)))
+        servo, report = result.report["servo"], result.report
+        sim = report["simulator"]
+        context = (
+            f"lock {report['lock_fraction']:.3f}, latency p50 {report['latency_ms']['p50'] or float('nan'):.0f} ms, "
+            f"exposures lost {sim['exposures_lost']}, wall {result.wall_s:.0f} s"
+        )
+        if not servo["measured"]:
+            print(f"seed {seed}: no step measured: {servo['reason']} ({context})")
+            failed = True
+            continue
+        settle = servo["settle_s"]
+        settles.append(np.inf if settle is None else settle)
+        overshoots.append(servo["overshoot"])
+        settle_text = "never" if settle is None else f"{settle:.3f} s"
+        print(
+            f"seed {seed}: settle {settle_text}, overshoot {100 * servo['overshoot']:.1f}% "
+            f"(seen {servo['seen_px']:.0f} of {servo['step_px']:.0f} px; {context})"
+        )
+    if settles:
+        worst_settle, worst_over = max(settles), max(overshoots)
+        print(
+            f"worst: settle {worst_settle:.3f} s (target <= {DAEMON_SETTLE_TARGET_S} s), overshoot "
+            f"{100 * worst_over:.1f}% (target <= {100 * DAEMON_OVERSHOOT_TARGET:.0f}%)"
+        )
+        failed |= worst_settle > DAEMON_SETTLE_TARGET_S or worst_over > DAEMON_OVERSHOOT_TARGET
+    return 1 if failed else 0
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--seeds", type=int, default=5)
+    parser.add_argument("--daemon", action="store_true", help="servo-step through the whole daemon (simulator)")
+    parser.add_argument("--first-seed", type=int, default=1)
+    args = parser.parse_args()
+    if args.daemon:
+        return through_the_daemon(args.first_seed, args.seeds)
+    servo_law(args.seeds)
+    return 0
+
+
 if __name__ == "__main__":
-    main()
+    sys.exit(main())
