@@ -186,13 +186,13 @@ def servo_step_metrics(
 
     ``error_px``: (n,) signed or (n, 2) image vectors (detected minus aim point), at ``t_s``.
     ``step_px``: the step's (du, dv) when known (the simulator's kick); otherwise the largest
-    error in the first 0.3 s after the step. The response is judged from ``step_t_s`` (default:
-    the first sample) for ``window_s`` (default: to the last sample). Not measured when the error
-    was not within the tolerance just before the step, when no step of at least half its size
-    (and twice the tolerance) shows within 0.3 s, or when the detections stop for more than
-    ``max_gap_s`` in the window (lock lost). Settle: from the step until the error is within
-    ``tolerance_px`` for the rest of the window (its last 0.3 s at least). Overshoot: the
-    farthest the error goes past zero against the step, as a fraction of the step.
+    error in the first 0.3 s after the step. Judged from ``step_t_s`` (default: the first sample)
+    for ``window_s`` (default: to the last sample). Not measured when the detections stop for more
+    than ``max_gap_s`` from 0.3 s before the step to the window's end (lock lost), when the error
+    was already a quarter of the step off in those 0.3 s, or when no step of half its size (and
+    twice the tolerance) shows within 0.3 s. Settle: from the step until the error is within
+    ``tolerance_px`` for the rest of the window (0.3 s at least). Overshoot: the farthest the
+    error goes past zero against the step, after its peak, as a fraction of the step.
     """
     t = np.asarray(t_s, dtype=float).reshape(-1)
     e = np.asarray(error_px, dtype=float)
@@ -201,22 +201,18 @@ def servo_step_metrics(
     if t.size == 0:
         return ServoStepResult.not_measured("no detections")
     t0 = float(t[0]) if step_t_s is None else float(step_t_s)
-    mag = np.hypot(e[:, 0], e[:, 1])
-    before = (t < t0) & (t >= t0 - _SERVO_REFERENCE_WINDOW_S)
-    if before.any() and float(np.max(mag[before])) > tolerance_px:
-        return ServoStepResult.not_measured(
-            f"not settled before the step ({float(np.max(mag[before])):.0f} px off in the {_SERVO_REFERENCE_WINDOW_S} s before)"
-        )
     t_end = float(t[-1]) if window_s is None else t0 + window_s
-    inside = (t >= t0) & (t <= t_end)
-    t, e, mag = t[inside], e[inside], mag[inside]
-    if t.size == 0:
-        return ServoStepResult.not_measured("no detections after the step")
-    gaps = np.diff(np.concatenate([[t0], t, [t_end]]))
-    if float(np.max(gaps)) > max_gap_s:
-        at = float(np.concatenate([[t0], t])[int(np.argmax(gaps))])
+    # The lock is judged from 0.3 s before the step when the trace goes back that far.
+    t_lock = t0 - _SERVO_REFERENCE_WINDOW_S if t[0] < t0 else t0
+    judged = (t >= t_lock) & (t <= t_end)
+    t, e = t[judged], e[judged]
+    gaps = np.diff(np.concatenate([[t_lock], t, [t_end]]))
+    if gaps.size and float(np.max(gaps)) > max_gap_s:
+        at = float(np.concatenate([[t_lock], t])[int(np.argmax(gaps))])
         return ServoStepResult.not_measured(f"lock lost: no detection for {float(np.max(gaps)):.2f} s from {at:.2f} s")
-    early = t <= t0 + _SERVO_REFERENCE_WINDOW_S
+    mag = np.hypot(e[:, 0], e[:, 1])
+    after = t >= t0
+    early = after & (t <= t0 + _SERVO_REFERENCE_WINDOW_S)
     if step_px is None:
         ref = int(np.argmax(np.where(early, mag, -1.0)))
         step = float(mag[ref])
@@ -234,9 +230,14 @@ def servo_step_metrics(
             step,
             seen,
         )
+    off_before = float(np.max(mag[~after], initial=0.0))
+    if step > 0.0 and off_before > 0.25 * step:
+        return ServoStepResult.not_measured(
+            f"not on the landmark before the step: {off_before:.0f} px off in the {_SERVO_REFERENCE_WINDOW_S} s before"
+        )
     overshoot = max(0.0, -float(np.min(along[ref:]))) / step
-    outside = np.nonzero(mag > tolerance_px)[0]
-    settle_t = t0 if outside.size == 0 else float(t[outside[-1] + 1]) if outside[-1] + 1 < t.size else math.inf
+    outside = np.nonzero(after & (mag > tolerance_px))[0]  # not empty: the step itself is outside
+    settle_t = float(t[outside[-1] + 1]) if outside[-1] + 1 < t.size else math.inf
     settle = settle_t - t0 if t_end - settle_t >= _SERVO_REFERENCE_WINDOW_S else None
     return ServoStepResult(True, "", settle, overshoot, step, seen)
 

@@ -163,9 +163,13 @@ def test_servo_step_in_two_dimensions_and_edge_cases():
     assert result.settle_s == pytest.approx(1.0)  # 100 exp(-3 t) < 5 first after t = 0.9986
     never = servo_step_metrics(t, np.full(t.size, 50.0))
     assert never.settle_s is None
+    # The lock must show in the 0.3 s before the step (on the landmark there), not just long before.
     samples_before_the_step_are_ignored = servo_step_metrics(
-        np.concatenate([[0.0], t + 1.0]), np.concatenate([[500.0], 100.0 * decay]), step_t_s=1.0
+        np.concatenate([[0.0, 0.75, 0.85, 0.95], t + 1.0]),
+        np.concatenate([[500.0, 1.0, -1.0, 0.0], 100.0 * decay]),
+        step_t_s=1.0,
     )
+    assert samples_before_the_step_are_ignored.measured
     assert samples_before_the_step_are_ignored.step_px == pytest.approx(100.0)
 
 
@@ -226,6 +230,7 @@ def test_a_hover_without_a_step_is_no_measurement():
 def test_a_step_the_other_way_or_a_lost_lock_or_an_unsettled_start_is_no_measurement():
     t, e = _kicked(0.6, 20.0, step=(-100.0, 0.0))
     assert "no step seen" in servo_step_metrics(t, e, 8.0, step_px=(100.0, 0.0)).reason
+    t, e = _kicked(0.6, 20.0, step=(100.0, 0.0))
     keep = (t < 8.3) | (t > 8.6)  # 0.3 s without a detection just after the kick
     lost = servo_step_metrics(t[keep], e[keep], 8.0, step_px=(100.0, 0.0), window_s=2.0)
     assert not lost.measured
@@ -235,7 +240,9 @@ def test_a_step_the_other_way_or_a_lost_lock_or_an_unsettled_start_is_no_measure
     assert "lock lost" in ends.reason  # the detections stop before the window does
     wandering = e.copy()
     wandering[(t > 7.8) & (t < 8.0)] += 30.0
-    assert "not settled before the step" in servo_step_metrics(t, wandering, 8.0, step_px=(100.0, 0.0)).reason
+    assert "not on the landmark before the step" in servo_step_metrics(t, wandering, 8.0, step_px=(100.0, 0.0)).reason
+    searching = (t < 7.8) | (t >= 8.0)  # the lock came just before the step
+    assert "lock lost" in servo_step_metrics(t[searching], e[searching], 8.0, step_px=(100.0, 0.0)).reason
 
 
 def test_settle_is_judged_in_the_window_and_must_hold():
