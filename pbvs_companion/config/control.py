@@ -59,6 +59,9 @@ class ServoConfig(Section):
     integral_limit_px_s: float = non_negative(200.0, le=100000.0)
     jacobian_damping_px: float = non_negative(20.0, le=10000.0, description="damped inverse near nadir")
     max_prediction_s: float = positive(0.5, le=5.0, description="oldest detection still predicted")
+    max_joint_extrapolation_s: float = non_negative(
+        0.1, le=1.0, description="the newest joint sample is moved on to the command's instant this far at most"
+    )
     motion_compensation: bool = True
     latency_compensation: bool = True
     search: SearchConfig = SearchConfig()

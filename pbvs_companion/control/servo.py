@@ -16,7 +16,11 @@ from numpy.typing import NDArray
 from pbvs_companion.config.control import ServoConfig
 from pbvs_companion.messages import JointAngles, RateCommand
 from pbvs_companion.model.camera import Intrinsics, normalize_pixel
-from pbvs_companion.model.rotation import camera_in_body, rot_y, rot_z
+from pbvs_companion.model.rotation import camera_in_body, rot_y, rot_z, wrap_pi
+
+# The joint rate is the difference of two samples this far apart at least, and at most.
+_JOINT_RATE_MIN_GAP_S = 1e-3
+_JOINT_RATE_MAX_GAP_S = 0.1
 
 
 def paper_j_wc(e_u_px: float, e_v_px: float, fx_px: float, fy_px: float) -> NDArray[np.float64]:
@@ -119,6 +123,8 @@ class VisualServo:
         self._derivative = np.zeros(2)
         self._last_t_ns: int | None = None
         self._last_rate = np.zeros(2)
+        self._joint_sample: JointAngles | None = None
+        self._joint_rate_rad_s = np.zeros(3)
 
     def reset(self) -> None:
         """Forget the target and the PID state (mode change)."""
@@ -131,6 +137,29 @@ class VisualServo:
         """Store a landmark detection (raw distorted pixel) and the joint angles at its exposure."""
         x, y = normalize_pixel(center_px[0], center_px[1], self.intrinsics)
         self._meas = _Measurement(t_exposure_ns, np.array([x, y, 1.0]), joints_at_exposure)
+
+    def extrapolated_joints(self, t_ns: int, joints: JointAngles) -> JointAngles:
+        """The joint angles at ``t_ns`` from the newest sample ``joints``: moved on at the rate between
+        the last two samples, for at most ``max_joint_extrapolation_s`` (a sample is 10-40 ms old
+        when the servo runs, and the gimbal turns up to its rate limit meanwhile)."""
+        prev = self._joint_sample
+        gap_s = 0.0 if prev is None else (joints.t_ns - prev.t_ns) * 1e-9
+        if prev is None or gap_s < 0.0 or gap_s > _JOINT_RATE_MAX_GAP_S:
+            self._joint_sample, self._joint_rate_rad_s = joints, np.zeros(3)
+        elif gap_s >= _JOINT_RATE_MIN_GAP_S:
+            d = np.array(
+                [
+                    wrap_pi(joints.yaw_rad - prev.yaw_rad),
+                    joints.pitch_rad - prev.pitch_rad,
+                    joints.roll_rad - prev.roll_rad,
+                ]
+            )
+            self._joint_sample, self._joint_rate_rad_s = joints, d / gap_s
+        age_s = min(max((t_ns - joints.t_ns) * 1e-9, 0.0), self.config.max_joint_extrapolation_s)
+        if age_s == 0.0:
+            return joints
+        yaw, pitch, roll = (float(x) for x in self._joint_rate_rad_s * age_s)
+        return JointAngles(t_ns, joints.yaw_rad + yaw, joints.pitch_rad + pitch, joints.roll_rad + roll)
 
     def _predicted_error(self, t_ns: int, joints: JointAngles, motion: Motion) -> tuple[NDArray[np.float64], bool]:
         assert self._meas is not None
@@ -157,11 +186,12 @@ class VisualServo:
         return np.array([fx * ray[0] / ray[2], fy * ray[1] / ray[2]]), predicted
 
     def command(self, t_ns: int, joints: JointAngles, motion: Motion | None = None) -> ServoOutput | None:
-        """The rate command at ``t_ns`` from the newest detection; None without a usable one."""
+        """The rate command at ``t_ns`` from the newest detection and joint sample; None without a usable detection."""
         cfg = self.config
         motion = motion or Motion()
         dt_s = 0.0 if self._last_t_ns is None else max(0.0, (t_ns - self._last_t_ns) * 1e-9)
         self._last_t_ns = t_ns
+        joints = self.extrapolated_joints(t_ns, joints)
         if self._meas is None or (t_ns - self._meas.t_ns) * 1e-9 > cfg.max_prediction_s:
             return None
         e, predicted = self._predicted_error(t_ns, joints, motion)

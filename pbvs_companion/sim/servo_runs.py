@@ -21,6 +21,8 @@ from pbvs_companion.model.rotation import camera_in_body
 from pbvs_companion.report import servo_step_metrics
 
 PositionFn = Callable[[float], NDArray[np.float64]]
+DisturbanceFn = Callable[[float], NDArray[np.float64]]
+_JOINT_RATE_HZ = 100.0  # the gimbal's joint-angle stream (gimbal emulator default)
 DEFAULT_INTRINSICS = Intrinsics(2058.9, 2058.9, 959.5, 539.5)
 
 
@@ -53,16 +55,22 @@ def simulate_servo(
     initial_joints_rad: tuple[float, float, float] | None = None,
     feed_motion: bool = True,
     seed: int = 0,
+    joint_delay_s: float | None = None,
+    disturbance_rad: DisturbanceFn | None = None,
+    config: ServoConfig | None = None,
 ) -> ServoRun:
     """Run the controller in closed loop with the shared plant; returns the true error trace.
 
     Frames at 30 Hz reach the controller 60 ms later with 0.3 px of noise; the controller runs at
     100 Hz, fed (if ``feed_motion``) the velocity with 0.1 m/s of noise and the height 0.1 m off.
+    Joint angles: the plant's of that instant, or with ``joint_delay_s`` samples at 100 Hz that
+    reach the controller that late (as the daemon gets them). ``disturbance_rad(t)``: a joint
+    offset the camera and encoders see and the plant does not (servo-step's knock).
     """
     fps, latency_s, control_hz, sim_hz = 30.0, 0.060, 100.0, 1000.0
     pixel_noise_px, velocity_noise_m_s, height_error_m = 0.3, 0.1, 0.1
     rng = np.random.default_rng(seed)
-    cfg = ServoConfig()
+    cfg = config or ServoConfig()
     servo = VisualServo(cfg, intrinsics)
     plant = GimbalDynamics(max_rate_rad_s=math.radians(cfg.max_rate_deg_s))
     plant.set_angles(initial_joints_rad or pointing_joints(position(0.0)))
@@ -72,6 +80,8 @@ def simulate_servo(
     control_every = round(sim_hz / control_hz)
     latency_steps = round(latency_s * sim_hz)
     pending: list[tuple[int, int, tuple[float, float], JointAngles]] = []  # (deliver_step, t_ns, px, joints)
+    samples: list[tuple[int, JointAngles]] = []  # joint samples in flight: (deliver_step, sample)
+    delivered: JointAngles | None = None
     command = np.zeros(3)
     ts = np.zeros(n)
     errs = np.zeros((n, 2))
@@ -80,8 +90,14 @@ def simulate_servo(
         t = k * dt
         t_ns = round(t * 1e9)
         p = position(t)
-        joints = JointAngles(t_ns, float(plant.angles_rad[0]), float(plant.angles_rad[1]), float(plant.angles_rad[2]))
-        u, v = true_pixel(p, plant.angles_rad, intrinsics)
+        actual = plant.angles_rad if disturbance_rad is None else plant.angles_rad + disturbance_rad(t)
+        joints = JointAngles(t_ns, float(actual[0]), float(actual[1]), float(actual[2]))
+        u, v = true_pixel(p, actual, intrinsics)
+        if joint_delay_s is not None:
+            if k % round(sim_hz / _JOINT_RATE_HZ) == 0:
+                samples.append((k + round(joint_delay_s * sim_hz), joints))
+            while samples and samples[0][0] <= k:
+                delivered = samples.pop(0)[1]
         if k % frame_every == 0:
             noisy = (u + rng.normal(0.0, pixel_noise_px), v + rng.normal(0.0, pixel_noise_px))
             pending.append((k + latency_steps, t_ns, noisy, joints))
@@ -93,7 +109,7 @@ def simulate_servo(
             if feed_motion:
                 vel = (position(t + 1e-3) - position(t - 1e-3)) / 2e-3 + rng.normal(0.0, velocity_noise_m_s, 3)
                 motion = Motion(velocity_ned_m_s=tuple(vel), height_above_landmark_m=float(-p[2] + height_error_m))
-            out = servo.command(t_ns, joints, motion)
+            out = servo.command(t_ns, joints if joint_delay_s is None else delivered or joints, motion)
             command = (
                 np.zeros(3)
                 if out is None
@@ -140,6 +156,29 @@ def step_response(
         raise RuntimeError(f"servo step not measured: {m.reason}")
     settle = math.inf if m.settle_s is None else m.settle_s
     return run, StepMetrics(settle, m.overshoot * abs(step_px), m.overshoot)
+
+
+def kicked_hover(
+    step_px: float = 100.0, band_px: float = 5.0, kick_s: float = 0.02, **kwargs: object
+) -> tuple[ServoRun, StepMetrics]:
+    """servo-step on the servo law alone: a hover locked on the landmark, the yaw joint knocked at
+    1 s (over ``kick_s``) so the landmark jumps ``step_px`` right; judged over 1.5 s."""
+    p0 = np.array([-10.0, 0.0, -3.5])
+    intr: Intrinsics = kwargs.get("intrinsics", DEFAULT_INTRINSICS)  # type: ignore[assignment]
+    joints = pointing_joints(p0)
+    d_yaw = -math.atan(step_px / intr.fx_px) / math.cos(joints[1])
+
+    def knock(t_s: float) -> NDArray[np.float64]:
+        s = min(max((t_s - 1.0) / kick_s, 0.0), 1.0)
+        return np.array([d_yaw * 0.5 * (1.0 - math.cos(math.pi * s)), 0.0, 0.0])
+
+    run = simulate_servo(lambda _t: p0, 2.5, initial_joints_rad=joints, disturbance_rad=knock, **kwargs)  # type: ignore[arg-type]
+    # Judged as the daemon's detections are: at the frames' exposures.
+    frames = slice(0, None, round(1000.0 / 30.0))
+    m = servo_step_metrics(run.t_s[frames], run.error_px[frames], 1.0, band_px, step_px=(step_px, 0.0), window_s=1.5)
+    if not m.measured or m.overshoot is None:
+        raise RuntimeError(f"servo step not measured: {m.reason}")
+    return run, StepMetrics(math.inf if m.settle_s is None else m.settle_s, m.overshoot * step_px, m.overshoot)
 
 
 def flyby(

@@ -15,7 +15,14 @@ from pbvs_companion.control.servo import (
 )
 from pbvs_companion.messages import JointAngles
 from pbvs_companion.model.rotation import camera_in_body
-from pbvs_companion.sim.servo_runs import DEFAULT_INTRINSICS, flyby, pointing_joints, step_response, true_pixel
+from pbvs_companion.sim.servo_runs import (
+    DEFAULT_INTRINSICS,
+    flyby,
+    kicked_hover,
+    pointing_joints,
+    step_response,
+    true_pixel,
+)
 
 K = DEFAULT_INTRINSICS
 
@@ -110,3 +117,35 @@ def test_flyby_at_2m_s_keeps_error_under_30px() -> None:
     # Without motion compensation the same pass is several times worse: f_v1 is doing the work.
     baseline = flyby(speed_m_s=2.0, closest_m=10.0, height_m=3.5, feed_motion=False)
     assert np.hypot(baseline.error_px[:, 0], baseline.error_px[:, 1]).max() > 2.0 * err.max()
+
+
+def test_the_newest_joint_sample_is_moved_on_to_the_commands_instant() -> None:
+    servo = VisualServo(ServoConfig(max_joint_extrapolation_s=0.05), K)
+    ms = 1_000_000
+    first = JointAngles(0, 3.13, -0.5, 0.0)
+    held = servo.extrapolated_joints(5 * ms, first)  # one sample: no rate yet
+    assert (held.t_ns, held.yaw_rad, held.pitch_rad) == (5 * ms, first.yaw_rad, first.pitch_rad)
+    # 10 ms later yaw has crossed +pi (0.02 rad on), pitch 0.01 rad down: 2 and -1 rad/s.
+    second = JointAngles(10 * ms, 3.15 - 2 * np.pi, -0.51, 0.0)
+    now = servo.extrapolated_joints(30 * ms, second)
+    assert now.t_ns == 30 * ms
+    assert now.yaw_rad == pytest.approx(second.yaw_rad + 0.04)
+    assert now.pitch_rad == pytest.approx(-0.53)
+    capped = servo.extrapolated_joints(200 * ms, second)  # at most 50 ms on
+    assert capped.yaw_rad == pytest.approx(second.yaw_rad + 0.1)
+    stale = JointAngles(500 * ms, 0.0, -0.5, 0.0)  # after a 0.5 s gap the old rate means nothing
+    assert servo.extrapolated_joints(520 * ms, stale).yaw_rad == pytest.approx(0.0)
+    off = VisualServo(ServoConfig(max_joint_extrapolation_s=0.0), K)
+    off.extrapolated_joints(0, first)
+    assert off.extrapolated_joints(30 * ms, second) == second
+
+
+@pytest.mark.parametrize("joint_delay_s", [0.01, 0.03])
+def test_a_knocked_gimbal_settles_with_joint_samples_as_late_as_the_daemons(joint_delay_s: float) -> None:
+    """servo-step on the law alone: joints at 100 Hz reaching the servo 10-30 ms late (the daemon's median
+    and p90 under load). The latency compensation turned the image by stale joints: 13-50 % overshoot."""
+    _, metrics = kicked_hover(joint_delay_s=joint_delay_s)
+    assert metrics.settle_s <= 0.3
+    assert metrics.overshoot_fraction <= 0.05
+    _, stale = kicked_hover(joint_delay_s=joint_delay_s, config=ServoConfig(max_joint_extrapolation_s=0.0))
+    assert stale.overshoot_fraction > 0.10
