@@ -198,8 +198,9 @@ def servo_step_metrics(
     e = np.asarray(error_px, dtype=float)
     if e.ndim == 1:
         e = np.column_stack([e, np.zeros_like(e)])
+    known_px = 0.0 if step_px is None else math.hypot(*step_px)
     if t.size == 0:
-        return ServoStepResult.not_measured("no detections")
+        return ServoStepResult.not_measured("no detections", known_px)
     t0 = float(t[0]) if step_t_s is None else float(step_t_s)
     t_end = float(t[-1]) if window_s is None else t0 + window_s
     # The lock is judged from 0.3 s before the step when the trace goes back that far.
@@ -209,7 +210,9 @@ def servo_step_metrics(
     gaps = np.diff(np.concatenate([[t_lock], t, [t_end]]))
     if gaps.size and float(np.max(gaps)) > max_gap_s:
         at = float(np.concatenate([[t_lock], t])[int(np.argmax(gaps))])
-        return ServoStepResult.not_measured(f"lock lost: no detection for {float(np.max(gaps)):.2f} s from {at:.2f} s")
+        return ServoStepResult.not_measured(
+            f"lock lost: no detection for {float(np.max(gaps)):.2f} s from {at:.2f} s", known_px
+        )
     mag = np.hypot(e[:, 0], e[:, 1])
     after = t >= t0
     early = after & (t <= t0 + _SERVO_REFERENCE_WINDOW_S)
@@ -233,7 +236,9 @@ def servo_step_metrics(
     off_before = float(np.max(mag[~after], initial=0.0))
     if step > 0.0 and off_before > 0.25 * step:
         return ServoStepResult.not_measured(
-            f"not on the landmark before the step: {off_before:.0f} px off in the {_SERVO_REFERENCE_WINDOW_S} s before"
+            f"not on the landmark before the step: {off_before:.0f} px off in the {_SERVO_REFERENCE_WINDOW_S} s before",
+            step,
+            seen,
         )
     overshoot = max(0.0, -float(np.min(along[ref:]))) / step
     outside = np.nonzero(after & (mag > tolerance_px))[0]  # not empty: the step itself is outside
