@@ -16,7 +16,8 @@ import sys
 
 import numpy as np
 
-from pbvs_companion.sim.servo_runs import flyby, step_response
+from pbvs_companion.config.control import ServoConfig
+from pbvs_companion.sim.servo_runs import flyby, kicked_hover, step_response
 
 # Issue 22's servo-step row: settle within the tolerance and overshoot, worst seed.
 DAEMON_SETTLE_TARGET_S = 0.35
@@ -43,6 +44,18 @@ def servo_law(seeds: int) -> None:
             run = flyby(speed_m_s=2.0, closest_m=10.0, height_m=3.5, feed_motion=feed, seed=seed)
             errs.append(float(np.hypot(run.error_px[:, 0], run.error_px[:, 1]).max()))
         print(f"fly-by 2 m/s at 10 m (3.5 m up), motion compensation {feed}: max error {max(errs):.1f} px")
+    # The daemon's joint samples are 10-40 ms old when its servo runs: moved on to the command's instant or not.
+    for delay_s in (0.015, 0.035):
+        for extrapolation_s in (0.1, 0.0):
+            cfg = ServoConfig(max_joint_extrapolation_s=extrapolation_s)
+            knocks = [kicked_hover(joint_delay_s=delay_s, config=cfg, seed=seed)[1] for seed in range(seeds)]
+            flybys = [flyby(joint_delay_s=delay_s, config=cfg, seed=seed) for seed in range(seeds)]
+            worst_flyby = max(float(np.hypot(r.error_px[:, 0], r.error_px[:, 1]).max()) for r in flybys)
+            print(
+                f"joints {1000 * delay_s:.0f} ms late, extrapolated up to {extrapolation_s} s: knocked hover settle max "
+                f"{max(m.settle_s for m in knocks):.3f} s, overshoot max {100 * max(m.overshoot_fraction for m in knocks):.1f}%; "
+                f"fly-by max error {worst_flyby:.1f} px"
+            )
 
 
 def through_the_daemon(first_seed: int, seeds: int) -> int:
