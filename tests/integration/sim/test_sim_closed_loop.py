@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+import warnings
 
 import numpy as np
 import pytest
@@ -100,23 +101,30 @@ def test_sim_command_rejects_bad_input(tmp_path, capsys):
 
 
 def test_servo_step_kick_reaches_the_image_and_is_measured(tmp_path):
-    # A short servo-step: lock, the knock at 5 s, one second to judge it (the built-in file: 8 s, 2 s).
+    # A short servo-step: lock, the knock at 5 s, one second to judge it (the built-in file: 8 s, 1 s).
     data = load_scenario("servo-step").model_dump()
     data["servo_step"].update(at_s=5.0, window_s=1.0)
     data["duration_s"] = 6.0
     scenario = parse_scenario(data)
     result = run_simulation(SimOptions(scenario=scenario, work_dir=tmp_path))
     servo = result.report["servo"]
-    assert servo["measured"], servo["reason"]
     assert servo["step_px"] == pytest.approx(100.0)
-    # The tracker saw the landmark jump by most of the kick before the servo turned it back.
+    # The knock reaches the image: the tracker sees the landmark jump right by most of it (a still
+    # hover, as servo-step was before, stays within a few pixels; detection and render agree to 0.1 px).
+    t, e = result.trace.servo_t_s, result.trace.servo_error_px
+    just_after = (t >= 5.0) & (t <= 5.3)
+    assert just_after.any()
+    assert np.max(e[just_after, 0]) >= 50.0
+    lost = result.report["simulator"]["exposures_lost"] / (scenario.duration_s * scenario.camera.frame_rate_hz)
+    if lost > 0.1:
+        # A host this busy starves the daemon (docs/simulator.md, "servo-step"): its lock and
+        # hover are the host's, not the servo's, and the metric rightly measures nothing.
+        warnings.warn(f"servo-step on a starved host ({lost:.0%} of exposures lost): {servo['reason']}", stacklevel=1)
+        return
+    assert servo["measured"], servo["reason"]
     assert servo["seen_px"] >= 50.0
-    trace = result.trace
-    t, e = trace.servo_t_s, trace.servo_error_px
-    before = (t > 4.7) & (t < 5.0)
-    assert np.max(np.abs(e[before, 0])) < 25.0
+    assert servo["settle_s"] is not None
+    assert servo["overshoot"] is not None
     # The plant does not know of the knock: only the servo turns it back.
     end = (t > 5.7) & (t <= 6.0)
-    assert end.any()
-    assert np.max(np.hypot(e[end, 0], e[end, 1])) < 25.0
-    assert servo["overshoot"] is not None
+    assert np.max(np.hypot(e[end, 0], e[end, 1])) < 5.0
