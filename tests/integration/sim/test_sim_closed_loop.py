@@ -128,3 +128,20 @@ def test_servo_step_kick_reaches_the_image_and_is_measured(tmp_path):
     # The plant does not know of the knock: only the servo turns it back.
     end = (t > 5.7) & (t <= 6.0)
     assert np.max(np.hypot(e[end, 0], e[end, 1])) < 5.0
+
+
+def test_sim_exits_1_when_servo_step_measures_nothing(tmp_path, capsys):
+    # A knock smaller than twice the tolerance is no step: the run must not pass as a figure.
+    scenario_file = tmp_path / "tiny-step.toml"
+    scenario_file.write_text(
+        'version = 1\nname = "tiny-step"\nduration_s = 2.0\n[route]\nstart_hover_s = 2.0\nwaypoints = []\n'
+        "[servo_step]\nat_s = 1.5\nstep_px = 3.0\nwindow_s = 0.5\n"
+    )
+    report_path = tmp_path / "r.json"
+    assert main(["sim", "--config", str(scenario_file), "--report", str(report_path), "--quiet"]) == 1
+    captured = capsys.readouterr()
+    assert "no step measured" in captured.out
+    assert "no servo step measured" in captured.err
+    servo = json.loads(report_path.read_text())["servo"]
+    assert servo["measured"] is False
+    assert servo["settle_s"] is None
