@@ -18,8 +18,11 @@ from pbvs_companion.gimbal.dynamics import GimbalDynamics
 from pbvs_companion.messages import JointAngles
 from pbvs_companion.model.camera import Intrinsics, project_point
 from pbvs_companion.model.rotation import camera_in_body
+from pbvs_companion.report import servo_step_metrics
 
 PositionFn = Callable[[float], NDArray[np.float64]]
+DisturbanceFn = Callable[[float], NDArray[np.float64]]
+_JOINT_RATE_HZ = 100.0  # the gimbal's joint-angle stream (gimbal emulator default)
 DEFAULT_INTRINSICS = Intrinsics(2058.9, 2058.9, 959.5, 539.5)
 
 
@@ -52,16 +55,22 @@ def simulate_servo(
     initial_joints_rad: tuple[float, float, float] | None = None,
     feed_motion: bool = True,
     seed: int = 0,
+    joint_delay_s: float | None = None,
+    disturbance_rad: DisturbanceFn | None = None,
+    config: ServoConfig | None = None,
 ) -> ServoRun:
     """Run the controller in closed loop with the shared plant; returns the true error trace.
 
     Frames at 30 Hz reach the controller 60 ms later with 0.3 px of noise; the controller runs at
     100 Hz, fed (if ``feed_motion``) the velocity with 0.1 m/s of noise and the height 0.1 m off.
+    Joint angles: the plant's of that instant, or with ``joint_delay_s`` samples at 100 Hz that
+    reach the controller that late (as the daemon gets them). ``disturbance_rad(t)``: a joint
+    offset the camera and encoders see and the plant does not (servo-step's knock).
     """
     fps, latency_s, control_hz, sim_hz = 30.0, 0.060, 100.0, 1000.0
     pixel_noise_px, velocity_noise_m_s, height_error_m = 0.3, 0.1, 0.1
     rng = np.random.default_rng(seed)
-    cfg = ServoConfig()
+    cfg = config or ServoConfig()
     servo = VisualServo(cfg, intrinsics)
     plant = GimbalDynamics(max_rate_rad_s=math.radians(cfg.max_rate_deg_s))
     plant.set_angles(initial_joints_rad or pointing_joints(position(0.0)))
@@ -71,6 +80,8 @@ def simulate_servo(
     control_every = round(sim_hz / control_hz)
     latency_steps = round(latency_s * sim_hz)
     pending: list[tuple[int, int, tuple[float, float], JointAngles]] = []  # (deliver_step, t_ns, px, joints)
+    samples: list[tuple[int, JointAngles]] = []  # joint samples in flight: (deliver_step, sample)
+    delivered: JointAngles | None = None
     command = np.zeros(3)
     ts = np.zeros(n)
     errs = np.zeros((n, 2))
@@ -79,8 +90,14 @@ def simulate_servo(
         t = k * dt
         t_ns = round(t * 1e9)
         p = position(t)
-        joints = JointAngles(t_ns, float(plant.angles_rad[0]), float(plant.angles_rad[1]), float(plant.angles_rad[2]))
-        u, v = true_pixel(p, plant.angles_rad, intrinsics)
+        actual = plant.angles_rad if disturbance_rad is None else plant.angles_rad + disturbance_rad(t)
+        joints = JointAngles(t_ns, float(actual[0]), float(actual[1]), float(actual[2]))
+        u, v = true_pixel(p, actual, intrinsics)
+        if joint_delay_s is not None:
+            if k % round(sim_hz / _JOINT_RATE_HZ) == 0:
+                samples.append((k + round(joint_delay_s * sim_hz), joints))
+            while samples and samples[0][0] <= k:
+                delivered = samples.pop(0)[1]
         if k % frame_every == 0:
             noisy = (u + rng.normal(0.0, pixel_noise_px), v + rng.normal(0.0, pixel_noise_px))
             pending.append((k + latency_steps, t_ns, noisy, joints))
@@ -92,7 +109,7 @@ def simulate_servo(
             if feed_motion:
                 vel = (position(t + 1e-3) - position(t - 1e-3)) / 2e-3 + rng.normal(0.0, velocity_noise_m_s, 3)
                 motion = Motion(velocity_ned_m_s=tuple(vel), height_above_landmark_m=float(-p[2] + height_error_m))
-            out = servo.command(t_ns, joints, motion)
+            out = servo.command(t_ns, joints if joint_delay_s is None else delivered or joints, motion)
             command = (
                 np.zeros(3)
                 if out is None
@@ -107,15 +124,18 @@ def simulate_servo(
 
 @dataclass(slots=True)
 class StepMetrics:
-    settle_s: float  # time after the step until |e| stays within the band
-    overshoot_px: float  # largest excursion past zero, along the step's direction
+    settle_s: float  # time after the step until |e| stays within the band (inf: never)
+    overshoot_px: float  # largest excursion past zero, against the step's direction
     overshoot_fraction: float
 
 
 def step_response(
     step_px: float = 100.0, band_px: float = 5.0, axis: int = 0, **kwargs: object
 ) -> tuple[ServoRun, StepMetrics]:
-    """A hovering UAV (3.5 m up, 10 m south of the landmark), the gimbal turned so the landmark sits ``step_px`` off."""
+    """A hovering UAV (3.5 m up, 10 m south of the landmark), the gimbal turned so the landmark sits ``step_px`` off.
+
+    Judged by :func:`pbvs_companion.report.servo_step_metrics`, as the simulator's servo-step is.
+    """
     p0 = np.array([-10.0, 0.0, -3.5])
     intr: Intrinsics = kwargs.get("intrinsics", DEFAULT_INTRINSICS)  # type: ignore[assignment]
     joints = np.array(pointing_joints(p0))
@@ -130,12 +150,35 @@ def step_response(
     joints[axis] -= offset
     yaw, pitch, roll = (float(a) for a in joints)
     run = simulate_servo(lambda _t: p0, 1.0, initial_joints_rad=(yaw, pitch, roll), **kwargs)  # type: ignore[arg-type]
-    e = run.error_px[:, axis]
-    sign = math.copysign(1.0, e[0])
-    outside = np.nonzero(np.hypot(run.error_px[:, 0], run.error_px[:, 1]) > band_px)[0]
-    settle = float(run.t_s[outside[-1] + 1]) if outside.size else 0.0
-    overshoot = max(0.0, float(np.max(-sign * e)))
-    return run, StepMetrics(settle, overshoot, overshoot / abs(e[0]))
+    step_uv = (step_px, 0.0) if axis == 0 else (0.0, step_px)
+    m = servo_step_metrics(run.t_s, run.error_px, 0.0, band_px, step_px=step_uv)
+    if not m.measured or m.overshoot is None:
+        raise RuntimeError(f"servo step not measured: {m.reason}")
+    settle = math.inf if m.settle_s is None else m.settle_s
+    return run, StepMetrics(settle, m.overshoot * abs(step_px), m.overshoot)
+
+
+def kicked_hover(
+    step_px: float = 100.0, band_px: float = 5.0, kick_s: float = 0.02, **kwargs: object
+) -> tuple[ServoRun, StepMetrics]:
+    """servo-step on the servo law alone: a hover locked on the landmark, the yaw joint knocked at
+    1 s (over ``kick_s``) so the landmark jumps ``step_px`` right; judged over 1.5 s."""
+    p0 = np.array([-10.0, 0.0, -3.5])
+    intr: Intrinsics = kwargs.get("intrinsics", DEFAULT_INTRINSICS)  # type: ignore[assignment]
+    joints = pointing_joints(p0)
+    d_yaw = -math.atan(step_px / intr.fx_px) / math.cos(joints[1])
+
+    def knock(t_s: float) -> NDArray[np.float64]:
+        s = min(max((t_s - 1.0) / kick_s, 0.0), 1.0)
+        return np.array([d_yaw * 0.5 * (1.0 - math.cos(math.pi * s)), 0.0, 0.0])
+
+    run = simulate_servo(lambda _t: p0, 2.5, initial_joints_rad=joints, disturbance_rad=knock, **kwargs)  # type: ignore[arg-type]
+    # Judged as the daemon's detections are: at the frames' exposures.
+    frames = slice(0, None, round(1000.0 / 30.0))
+    m = servo_step_metrics(run.t_s[frames], run.error_px[frames], 1.0, band_px, step_px=(step_px, 0.0), window_s=1.5)
+    if not m.measured or m.overshoot is None:
+        raise RuntimeError(f"servo step not measured: {m.reason}")
+    return run, StepMetrics(math.inf if m.settle_s is None else m.settle_s, m.overshoot * step_px, m.overshoot)
 
 
 def flyby(

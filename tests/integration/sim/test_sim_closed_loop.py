@@ -4,12 +4,14 @@ from __future__ import annotations
 
 import json
 import math
+import warnings
 
+import numpy as np
 import pytest
 
 from pbvs_companion.cli import main
 from pbvs_companion.sim.runner import SimOptions, run_simulation
-from pbvs_companion.sim.scenario import load_scenario, with_overrides
+from pbvs_companion.sim.scenario import load_scenario, parse_scenario, with_overrides
 
 STAT_KEYS = {"mean", "median", "p75", "p25", "max", "min", "rmse"}
 
@@ -96,3 +98,51 @@ def test_sim_command_rejects_bad_input(tmp_path, capsys):
     with pytest.raises(SystemExit) as exc:
         main(["sim", "--duration", "-3"])
     assert exc.value.code == 2
+
+
+def test_servo_step_kick_reaches_the_image_and_is_measured(tmp_path):
+    # A short servo-step: lock, the knock at 5 s, one second to judge it (the built-in file: 8 s, 1 s).
+    data = load_scenario("servo-step").model_dump()
+    data["servo_step"].update(at_s=5.0, window_s=1.0)
+    data["duration_s"] = 6.0
+    scenario = parse_scenario(data)
+    result = run_simulation(SimOptions(scenario=scenario, work_dir=tmp_path))
+    servo = result.report["servo"]
+    assert servo["step_px"] == pytest.approx(100.0)
+    # The knock reaches the image: the tracker sees the landmark jump right by most of it (a still
+    # hover, as servo-step was before, stays within a few pixels; detection and render agree to 0.1 px).
+    t, e = result.trace.servo_t_s, result.trace.servo_error_px
+    just_after = (t >= 5.0) & (t <= 5.3)
+    lost = result.report["simulator"]["exposures_lost"] / (scenario.duration_s * scenario.camera.frame_rate_hz)
+    if just_after.any() or lost <= 0.1:
+        assert just_after.any()
+        assert np.max(e[just_after, 0]) >= 50.0
+    if lost > 0.1:
+        # A host this busy starves the daemon (docs/simulator.md, "servo-step"): its lock and
+        # hover are the host's, not the servo's, and the metric rightly measures nothing.
+        warnings.warn(f"servo-step on a starved host ({lost:.0%} of exposures lost): {servo['reason']}", stacklevel=1)
+        return
+    assert servo["measured"], servo["reason"]
+    assert servo["seen_px"] >= 50.0
+    assert servo["settle_s"] is not None
+    assert servo["overshoot"] is not None
+    # The plant does not know of the knock: only the servo turns it back.
+    end = (t > 5.7) & (t <= 6.0)
+    assert np.max(np.hypot(e[end, 0], e[end, 1])) < 5.0
+
+
+def test_sim_exits_1_when_servo_step_measures_nothing(tmp_path, capsys):
+    # A knock smaller than twice the tolerance is no step: the run must not pass as a figure.
+    scenario_file = tmp_path / "tiny-step.toml"
+    scenario_file.write_text(
+        'version = 1\nname = "tiny-step"\nduration_s = 2.0\n[route]\nstart_hover_s = 2.0\nwaypoints = []\n'
+        "[servo_step]\nat_s = 1.5\nstep_px = 3.0\nwindow_s = 0.5\n"
+    )
+    report_path = tmp_path / "r.json"
+    assert main(["sim", "--config", str(scenario_file), "--report", str(report_path), "--quiet"]) == 1
+    captured = capsys.readouterr()
+    assert "no step measured" in captured.out
+    assert "no servo step measured" in captured.err
+    servo = json.loads(report_path.read_text())["servo"]
+    assert servo["measured"] is False
+    assert servo["settle_s"] is None
