@@ -5,10 +5,16 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from pbvs_companion.messages import Detection
+    from pbvs_companion.vision.detector import Detector, Gray
 
 # Photos (e.g. 5664x4248) are detected at reduced scale, then refined at full resolution.
 _PHOTO_WORK_PX = 4_000_000
-# Not a real-time path: look for markers down to 0.5 % of the working image's side (~12 px).
+# Not a real-time path: look for markers down to 0.5 % of the image's larger side (28 px in a
+# 5664 px photo), below OpenCV's default 0.75 %, at full resolution (ArucoDetector.search).
 _PHOTO_MIN_MARKER_FRAC = 0.005
 
 
@@ -21,6 +27,18 @@ def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
     parser.add_argument("--json", action="store_true", help="one JSON line per image")
     parser.set_defaults(func=run)
     return parser
+
+
+def _detect_all(detector: Detector, gray: Gray) -> list[Detection]:
+    """The detector over the whole image; an ArUco detector also searches it at full resolution,
+    where the reduced pass (ArUco3 on at most 4 Mpx) loses markers under ~100 px of a 24 MP photo."""
+    dets = detector.detect(gray, None, 0)
+    search = getattr(detector, "search", None)
+    if search is None:
+        return dets
+    from pbvs_companion.vision.aruco import merge_detections
+
+    return merge_detections(search(gray, None, 0, _PHOTO_MIN_MARKER_FRAC * max(gray.shape)), dets)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -49,7 +67,7 @@ def run(args: argparse.Namespace) -> int:
             status = 2
             continue
         h, w = gray.shape
-        dets = detector.detect(gray, None, 0)
+        dets = _detect_all(detector, gray)
         if args.json:
             doc = {
                 "image": path,

@@ -14,6 +14,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from pbvs_companion.messages import Detection
+from pbvs_companion.vision.aruco import DEFAULT_MIN_SIDE_FRAC
 from pbvs_companion.vision.camera import PinholeCamera
 from pbvs_companion.vision.detector import Detector, Gray, Roi
 from pbvs_companion.vision.template import FrameMotion, TemplateMatcher
@@ -93,6 +94,7 @@ class Tracker:
         template_max_blur_px: float = 5.0,
         refine_max_blur_px: float = 0.0,
         refined_size_sigma_rel: float = 0.005,
+        search_min_side_frac: float = DEFAULT_MIN_SIDE_FRAC,
     ) -> None:
         self.detector = detector
         self.width_px = int(width_px)
@@ -108,6 +110,7 @@ class Tracker:
         self.template_max_blur_px = float(template_max_blur_px)
         self.refine_max_blur_px = float(refine_max_blur_px)
         self.refined_size_sigma_rel = float(refined_size_sigma_rel)
+        self.search_min_side_frac = float(search_min_side_frac)
         self.refined = 0  # matches whose corners were then measured (counter)
         self._chained_renewals = 0
         self.reset()
@@ -122,6 +125,7 @@ class Tracker:
         self._last_t_ns = 0
         self._velocity_px_ns = (0.0, 0.0)
         self._tile = 0
+        self._search_tile = 0
         self._searches = 0
 
     @property
@@ -161,6 +165,32 @@ class Tracker:
                 return Roi.around((cx, cy), tw, th).clip(self.width_px, self.height_px)
         return None
 
+    def _search_turn(self, expecting: bool) -> bool:
+        """Whether this search frame is a full-resolution search tile's (every other one; every
+        fourth while half of them look where the landmark is expected)."""
+        if getattr(self.detector, "search", None) is None:
+            return False
+        return (self._searches // (2 if expecting else 1)) % 2 == 1
+
+    def _search_region(self) -> Roi | None:
+        """The next tile of a full-resolution scan (``detector.search``) whose cost fits the budget.
+
+        The reduced whole frame loses small markers (ArUco3 keeps those above ~51 px at 1080p);
+        OpenCV's default detector finds them down to 0.75 % of the frame's larger side. Tiles
+        overlap by a quarter of their size, so a marker smaller than that lies whole in one.
+        """
+        cost = self.detector.search_cost_ms  # type: ignore[attr-defined]
+        for n in range(1, 9):
+            grow = 1.0 if n == 1 else 1.25
+            tw, th = self.width_px / n * grow, self.height_px / n * grow
+            if cost(math.ceil(tw), math.ceil(th)) <= self.budget_ms:
+                k = self._search_tile % (n * n)
+                self._search_tile += 1
+                cx = (k % n + 0.5) * self.width_px / n
+                cy = (k // n + 0.5) * self.height_px / n
+                return Roi.around((cx, cy), tw, th).clip(self.width_px, self.height_px)
+        return None
+
     def _track_region(self, t_ns: int, shift_px: tuple[float, float] | None) -> Roi:
         assert self._last_center is not None
         if shift_px is None:
@@ -191,6 +221,7 @@ class Tracker:
         acquiring = self._state is TrackState.SEARCHING
         blur_px = motion.blur_length_px if motion is not None else 0.0
         region: Roi | None = None
+        searching: Roi | None = None
         cost = 0.0
         whole = False
         skipped = True
@@ -201,15 +232,22 @@ class Tracker:
                 # Where the caller's position estimate puts the landmark: a full-resolution ROI
                 # finds a steep, foreshortened board that the reduced whole frame does not.
                 region = self._fit(Roi.around(expected_px, _EXPECTED_ROI_PX[0], _EXPECTED_ROI_PX[1]))
+            elif self._search_turn(expected_px is not None):
+                region = searching = self._search_region()
             else:
                 region = self._acquire_region()
             if acquiring:
                 self._searches += 1
         if region is not None:
             skipped = False
-            cost = self.detector.cost_ms(region.w, region.h)
             whole = region.w == self.width_px and region.h == self.height_px
-            dets = self.detector.detect(gray, None if whole else region, t_ns)
+            if searching is not None:
+                cost = self.detector.search_cost_ms(region.w, region.h)  # type: ignore[attr-defined]
+                min_side_px = self.search_min_side_frac * max(self.width_px, self.height_px)
+                dets = self.detector.search(gray, None if whole else region, t_ns, min_side_px)  # type: ignore[attr-defined]
+            else:
+                cost = self.detector.cost_ms(region.w, region.h)
+                dets = self.detector.detect(gray, None if whole else region, t_ns)
             if dets:
                 dets = self._order(dets)
                 self._hit(dets, t_ns)
