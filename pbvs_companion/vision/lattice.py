@@ -65,10 +65,11 @@ def find_squares(
     c: float = 25.0,
     min_side_px: float = 3.0,
     erode_px: int = 3,
+    equalize: bool = True,
 ) -> tuple[Array, Array]:
     """Dark quadrilateral blobs: their centroids, shape (n, 2), and side lengths, shape (n,)."""
     h, w = gray.shape
-    img = cv2.equalizeHist(gray)
+    img = cv2.equalizeHist(gray) if equalize else gray
     block = _odd(block_px if block_px is not None else min(h, w) / 8.0)
     binary = cv2.adaptiveThreshold(img, 255, cv2.ADAPTIVE_THRESH_MEAN_C, cv2.THRESH_BINARY_INV, min(block, 255), c)
     # Dilating the bright part = eroding the dark squares: they then no longer touch at corners.
@@ -307,11 +308,19 @@ def fit_board(centers: Array, sides: Array, cols: int, rows: int, max_missing: i
     return None
 
 
+# The passes of locate_board: (erosion px, threshold offset in grey levels, equalise first).
+# The last one is for real photographs (tests/data/real): equalising a crop depends on what else
+# is in it (a tracking ROI of a board on a dark screen lost 3 of 31 frames the whole frame found),
+# and a dim board's squares lie only 5-20 levels below the local mean, where 25 lost 8 of 31
+# frames that findChessboardCornersSB finds. Unequalised at 5 levels, all 31 are found.
+_PASSES = ((3, 25.0, True), (5, 25.0, True), (5, 5.0, False))
+
+
 def locate_board(gray: NDArray[np.uint8], cols: int, rows: int) -> BoardFit | None:
     """find_squares + fit_board; if that fails, once more with a wider dilation of the bright part
-    (motion blur smears the dark squares into each other at their corners)."""
-    for erode_px in (3, 5):
-        centers, sides = find_squares(gray, erode_px=erode_px)
+    (motion blur smears the dark squares into each other at their corners) and a lower threshold."""
+    for erode_px, offset, equalize in _PASSES:
+        centers, sides = find_squares(gray, erode_px=erode_px, c=offset, equalize=equalize)
         fit = fit_board(centers, sides, cols, rows)
         if fit is not None:
             return fit
