@@ -150,15 +150,14 @@ class ArucoDetector:
         if roi is not None and work.scale == 1.0:
             # The ROI-sized window (about one module) finds a blurred marker at the ROI's centre.
             # Alone it lost real 19-29 px markers (tests/data/real) that the smallest of OpenCV's
-            # default windows, 3 px, finds: that pass too where the modules are under 13 px (the
-            # default's next window), i.e. markers under ~80 px. Larger ones do not need it, and
-            # it cost a third more time per frame on the bench's 100-300 px markers.
+            # default windows, 3 px, finds: that pass runs where the first found nothing and the
+            # modules are under 13 px (the default's next window: markers under ~80 px), so a
+            # small marker that is found costs one pass, as before.
             win = _roi_window(min(img.shape))
             found = self._detections(gray, work, self._window_detector(win).detectMarkers(img), t_ns)
-            if win >= _WIN_MIN + _WIN_STEP:
+            if found or win >= _WIN_MIN + _WIN_STEP:
                 return found
-            small = self._window_detector(_WIN_MIN).detectMarkers(img)
-            return merge_detections(found, self._detections(gray, work, small, t_ns))
+            return self._detections(gray, work, self._window_detector(_WIN_MIN).detectMarkers(img), t_ns)
         detector = self._det_aruco3 if img.size > _ARUCO3_ABOVE_PX else self._det_roi
         return self._detections(gray, work, detector.detectMarkers(img), t_ns)
 
