@@ -27,11 +27,17 @@ _WITHIN_S = 0.002
 
 def _scenario_file(scenario: str, error_ms: float, work: Path) -> Path:
     text = (REPO / "pbvs_companion" / "sim" / "scenarios" / f"{scenario}.toml").read_text(encoding="utf-8")
-    if "latency_error_ms = 0.0" not in text:
-        raise SystemExit(f"{scenario}.toml has no 'latency_error_ms = 0.0' line to change")
+    key = f"latency_error_ms = {error_ms!r}"
+    if "latency_error_ms = 0.0" in text:
+        text = text.replace("latency_error_ms = 0.0", key)
+    elif "\n[camera]\n" in text:
+        text = text.replace("\n[camera]\n", f"\n[camera]\n{key}\n", 1)
+    else:
+        text += f"\n[camera]\n{key}\n"
     path = work / f"{scenario}-{error_ms:g}ms.toml"
-    path.write_text(text.replace("latency_error_ms = 0.0", f"latency_error_ms = {error_ms!r}"), encoding="utf-8")
-    tomllib.loads(path.read_text(encoding="utf-8"))
+    path.write_text(text, encoding="utf-8")
+    if tomllib.loads(text)["camera"]["latency_error_ms"] != error_ms:
+        raise SystemExit(f"could not set camera.latency_error_ms in {scenario}.toml")
     return path
 
 
