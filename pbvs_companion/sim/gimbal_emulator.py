@@ -13,6 +13,7 @@ import logging
 import math
 import os
 import tty
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -77,6 +78,9 @@ class SensorDisturbance(Protocol):
 REALTIME_MAX_CATCH_UP_S = 0.25
 # The plant is integrated in steps no longer than this (ANGLE mode is a feedback loop).
 _MAX_PLANT_STEP_NS = 5_000_000
+# The plant's past states are kept this long, for a camera that samples its pose after the plant
+# has run past the exposure (a late event loop): joints_rad(..., at_ns=...).
+_PLANT_HISTORY_NS = 1_000_000_000
 _JITTER_DIFF_S = 1e-3
 
 
@@ -140,6 +144,8 @@ class EmulatorCore:
         self._encoder = Encoder()
         self._out = bytearray()
         self._t_dyn_ns = start_ns
+        self._plant_log: deque[tuple[int, NDArray[np.float64], NDArray[np.float64]]] = deque()
+        self._log_plant()
         self._at_limit = False
         self._periods_ns = {
             "imu": round(1e9 / config.imu_rate_hz),
@@ -229,6 +235,7 @@ class EmulatorCore:
             else:
                 self.dynamics.step(self._rate_target(t_next), (t_next - self._t_dyn_ns) * 1e-9)
             self._t_dyn_ns = t_next
+            self._log_plant()
         dyn = self.dynamics
         at_limit = any(
             a <= lo or a >= hi
@@ -241,10 +248,32 @@ class EmulatorCore:
             else:
                 self.error_flags &= ~ErrorFlag.AXIS_LIMIT
 
-    def joints_rad(self, t_s: float) -> tuple[np.ndarray, np.ndarray]:
-        """Actual joint angles and rates at the current plant state (jitter included)."""
-        angles = self.dynamics.angles_rad.copy()
-        rates = self.dynamics.rates_rad_s.copy()
+    def _log_plant(self) -> None:
+        log = self._plant_log
+        log.append((self._t_dyn_ns, self.dynamics.angles_rad.copy(), self.dynamics.rates_rad_s.copy()))
+        while len(log) > 2 and self._t_dyn_ns - log[1][0] >= _PLANT_HISTORY_NS:
+            log.popleft()
+
+    def _plant_at(self, t_ns: int) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """The plant's joint angles and rates at ``t_ns`` (interpolated in its log; at most the current)."""
+        log = self._plant_log
+        if t_ns >= self._t_dyn_ns or not log:
+            return self.dynamics.angles_rad.copy(), self.dynamics.rates_rad_s.copy()
+        if t_ns <= log[0][0]:
+            return log[0][1].copy(), log[0][2].copy()
+        i = next(k for k in range(len(log) - 1, 0, -1) if log[k - 1][0] <= t_ns)
+        (t0, a0, r0), (t1, a1, r1) = log[i - 1], log[i]
+        w = (t_ns - t0) / (t1 - t0) if t1 > t0 else 1.0
+        return a0 + w * (a1 - a0), r0 + w * (r1 - r0)
+
+    def joints_rad(self, t_s: float, *, at_ns: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """Actual joint angles and rates (jitter included) at the current plant state, or at host
+        time ``at_ns`` if the plant has already run past it (a camera sampling its pose late)."""
+        if at_ns is None:
+            angles = self.dynamics.angles_rad.copy()
+            rates = self.dynamics.rates_rad_s.copy()
+        else:
+            angles, rates = self._plant_at(at_ns)
         if self.jitter is not None:
             angles = angles + np.asarray(self.jitter(t_s))
             if self.jitter_rate is not None:

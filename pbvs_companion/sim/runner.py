@@ -421,9 +421,11 @@ def _sim_camera(
         t_s = (t_ns - t0_ns) / _NS
         core = emulator.core
         assert core is not None
-        core.advance(t_ns)  # the plant exactly at this instant
+        # The plant at this instant: advanced to it, or (the loop late, the plant already past it)
+        # from the plant's log. A camera exposes when it exposes, however late its host reads it.
+        core.advance(t_ns)
         v = world.vehicle.state(t_s, geodetic=False)
-        angles, rates = core.joints_rad(t_s)
+        angles, rates = core.joints_rad(t_s, at_ns=t_ns)
         body = BodyState(v.R_nb, np.asarray(v.body_rate_rad_s), np.asarray(v.accel_ned_m_s2), 0.0, 0.0, 0.0)
         R_nc, _ = camera_kinematics(body, angles, rates)
         return R_nc, np.asarray(v.position_ned_m) + v.R_nb @ world.lever_arm_b

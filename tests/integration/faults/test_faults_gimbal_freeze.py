@@ -4,8 +4,11 @@ real daemon (docs/faults.md, "MAVLink and gimbal faults").
 A freeze: no fix may go out while the gimbal's samples are stale, and after the stream returns no
 fix-3 GPS_INPUT may be off by more than MAX_SIGMA_RATIO times the accuracy it claims (scored
 against the truth at the instant its GPS time names). Before the attitude re-acquired after a
-gap, a 5 s freeze gave fixes 3.4-3.8 m off that claimed 0.09-0.39 m (ratio 39); without any
-fault this scenario's fix-3 GPS_INPUTs reach 2.6 (tools/gimbal_freeze.py --freeze 0.01).
+gap, a 5 s freeze gave fixes 3.4-3.8 m off that claimed 0.09-0.39 m (ratio 39). A 1 s freeze
+(its samples arrive late in one burst) left the event loop 40 ms late once, and the simulated
+camera then rendered the gimbal's pose 40 ms past the exposure (ratio 17) until the emulator kept
+the plant's past states. Without any fault this scenario's fix-3 GPS_INPUTs reach 2.6
+(tools/gimbal_freeze.py --freeze 0.01).
 Backwards timestamps: the link is not up, and no fix goes out.
 """
 
@@ -57,17 +60,7 @@ def _run(tmp_path, script) -> dict:
     return events
 
 
-_LATE_BURST = pytest.mark.xfail(
-    reason=(
-        "known weakness: a freeze shorter than the 3 s reopen whose samples all arrive late in one burst "
-        "(no gap in the MCU stamps, so no re-acquisition) gave single fixes right after the return "
-        "0.3-1.2 m off claiming 0.09 m (ratio 3.5-13); cause not found (docs/faults.md)"
-    ),
-    strict=False,
-)
-
-
-@pytest.mark.parametrize("freeze_s", [pytest.param(1.0, marks=_LATE_BURST), 5.0, 10.0])
+@pytest.mark.parametrize("freeze_s", [1.0, 5.0, 10.0])
 def test_gimbal_freeze_and_return(tmp_path, freeze_s):
     async def script(daemon, emulator, w, events):
         events["freeze"] = w.now_s()

@@ -131,6 +131,27 @@ def test_rate_command_integrates_then_times_out_to_hold() -> None:
     assert statuses[-1].command_age_ms == pytest.approx(2020.0, abs=1.0)
 
 
+def test_a_pose_sampled_late_is_the_plant_at_its_instant_not_now() -> None:
+    """The simulated camera asks for its pose at the exposure; a late event loop may already have
+    run the plant 40 ms past it. A 1 s gimbal freeze left the loop that late once, and at the
+    servo's 160 deg/s the frame showed the camera 5.7 deg from its exposure's attitude: a fix
+    1.3 m off that claimed 0.08 m (docs/faults.md)."""
+    slewing, late = _core(), _core()
+    t0 = 1_000_000_000
+    for core in (slewing, late):
+        core.receive(p.encode(RateCommand(math.radians(150.0), math.radians(-40.0))), t0)
+    exposure_ns = t0 + 100_000_000
+    slewing.advance(exposure_ns)
+    late.advance(exposure_ns + 40_000_000)  # the loop ran the device first
+    t_s = (exposure_ns - t0) * 1e-9
+    on_time, _ = slewing.joints_rad(t_s)
+    then, rates = late.joints_rad(t_s, at_ns=exposure_ns)
+    now, _ = late.joints_rad(t_s)
+    np.testing.assert_allclose(then, on_time, atol=math.radians(0.01))
+    np.testing.assert_allclose(rates, slewing.dynamics.rates_rad_s, atol=math.radians(0.1))
+    assert math.degrees(abs(now[0] - on_time[0])) > 5.0  # what the camera was given before
+
+
 def test_angle_command_and_off_mode() -> None:
     core = _core()
     t0 = 1_000_000_000
