@@ -13,6 +13,10 @@ from dataclasses import dataclass
 from pbvs_companion.gimbal.protocol import MCU_CLOCK_WRAP_US
 
 _HALF_WRAP_US = MCU_CLOCK_WRAP_US // 2
+# A bin whose fastest frame still arrived this much later than the fit predicts held only late
+# frames (a stalled stream delivered in one burst): it says nothing of the clocks. Even at the
+# largest drift the fit allows the true envelope moves 0.25 ms per bin.
+_LATE_BIN_NS = 10_000_000
 
 
 class ClockUnwrapper:
@@ -74,6 +78,7 @@ class ClockSync:
         self._min_bins_for_drift = min_bins_for_drift
         self._unwrap = ClockUnwrapper()
         self._resets = 0
+        self.late_bins = 0  # bins left out of the fit because all their frames came late
         self._clear()
 
     def _clear(self) -> None:
@@ -82,6 +87,7 @@ class ClockSync:
         self._bins: deque[tuple[int, int]] = deque(maxlen=self._window)
         self._cur_bin: int | None = None
         self._cur_min: tuple[int, int] | None = None
+        self._late_run = 0  # bins in a row left out as late
         self._last_mcu_us: int | None = None
         self._last_host_ns: int | None = None
         self._ref_us = 0
@@ -121,8 +127,7 @@ class ClockSync:
         b = mcu_us // self._bin_us
         if self._cur_bin is None or b > self._cur_bin:
             if self._cur_min is not None:
-                self._bins.append(self._cur_min)
-                self._refit()
+                self._close_bin(self._cur_min)
             self._cur_bin = b
             self._cur_min = (mcu_us, resid)
         elif self._cur_min is None or resid < self._cur_min[1]:
@@ -149,6 +154,23 @@ class ClockSync:
             if cur_r < line_at_cur:
                 predicted += cur_r - line_at_cur
         return mcu_us * 1000 + round(predicted)
+
+    def _close_bin(self, point: tuple[int, int]) -> None:
+        """Fit a finished bin's fastest frame, unless every frame of it came late.
+
+        A 1 s freeze delivered as one burst put four such bins in the fit: the drift swung to
+        the 1000 ppm limit and the mapping was 5.7 ms off for the next 6 s. Late bins are left
+        out for at most a window; a latency that stays up that long is the link's new normal.
+        """
+        if self._have_fit and self._late_run < self._window:
+            x, r = point
+            if r - (self._c_ns + self._d * (x - self._ref_us) * 1000.0) > _LATE_BIN_NS:
+                self._late_run += 1
+                self.late_bins += 1
+                return
+        self._late_run = 0
+        self._bins.append(point)
+        self._refit()
 
     def _refit(self) -> None:
         pts = self._bins

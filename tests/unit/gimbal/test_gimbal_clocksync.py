@@ -102,3 +102,25 @@ def test_unwrapper_matches_true_counter(start: int, steps: list[int]) -> None:
         true = newest + step
         newest = max(newest, true)
         assert unwrap.unwrap(true % WRAP) == true
+
+
+def test_a_late_burst_does_not_bend_the_fit() -> None:
+    """A 1 s stall delivered in one burst (every frame of four bins late) must not move the drift
+    or the mapping: it swung the drift to the 1000 ppm limit and put the mapping 5.7 ms off for
+    the next 6 s (tools/gimbal_freeze.py, docs/faults.md)."""
+    rng = random.Random(5)
+    cs = ClockSync()
+    host0 = 1_000_000_000_000
+    stall = range(int(8.1 * 200), int(9.1 * 200))
+    errors_ms = []
+    for i in range(int(20.0 * 200)):
+        true_ns = host0 + i * PERIOD_NS
+        arrival = true_ns + int(rng.uniform(0.0, 1e6))
+        if i in stall:
+            arrival = host0 + stall[-1] * PERIOD_NS + 1_000_000 + (i - stall[0]) * 10_000  # all at the end
+        mapped = cs.observe(int(i * 5000 * (1.0 + 50e-6)), arrival)
+        if i / 200.0 >= 5.0:
+            errors_ms.append(abs(mapped - true_ns) / 1e6)
+    assert max(errors_ms) < 0.5, max(errors_ms)
+    assert cs.estimate.drift_ppm == pytest.approx(-50.0, abs=30.0)
+    assert cs.late_bins >= 3
