@@ -239,6 +239,8 @@ def build_report(trace: RunTrace) -> dict[str, Any]:
         "error_radius_m": summary_stats(radius),
         "predicted_sigma_m": _num(np.mean(sigma)) if sigma.size else None,
         "nees_mean": _num(np.mean(nees)) if nees.size else None,
+        # The covariance's honesty fix by fix: the worst error over the 1-sigma radius it claimed.
+        "worst_error_over_sigma": _num(np.max(radius[ok] / sigma[ok])) if (ok := sigma > 0.0).any() else None,
         "engaged_intervals_s": engaged_intervals(trace.engaged_t_s, trace.engaged, trace.duration_s),
     }
     if trace.servo_step_t_s is not None:

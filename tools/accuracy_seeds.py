@@ -6,7 +6,7 @@ Usage: python tools/accuracy_seeds.py [--seeds 1 2 3 4 5] [--scenarios paper-fie
 Each run is ``python -m pbvs_companion sim --scenario S --seed N --report FILE --quiet`` in its own
 process, one after another (never in parallel: the wall-time target is measured). Per run it prints
 the error radius mean and RMSE, the lock fraction, the filter's predicted 1-sigma radius over the
-RMSE, the wall time and the process's peak RSS (``wait4`` rusage: the simulator and the daemon in
+RMSE, the worst error over the 1-sigma radius claimed (fix by fix), the wall time and the process's peak RSS (``wait4`` rusage: the simulator and the daemon in
 one process, so an upper bound on the daemon's). Then, per scenario, the worst seed against the
 issue's targets table (PASS/FAIL each) and the machine. Exit status 0 only if every target passed.
 With ``--duration`` shorter than the scenario's the figures prove the tool, not the targets.
@@ -54,6 +54,7 @@ class RunFigures:
     lock_fraction: float
     predicted_sigma_m: float
     sigma_ratio: float
+    worst_error_over_sigma: float
     wall_s: float
     wall_over_sim: float
     peak_rss_mb: float
@@ -97,6 +98,7 @@ def run_one(scenario: str, seed: int, duration_s: float | None, work_dir: Path) 
         lock_fraction=_num(report.get("lock_fraction")),
         predicted_sigma_m=sigma,
         sigma_ratio=sigma / rmse if rmse > 0.0 else math.nan,
+        worst_error_over_sigma=_num(report.get("worst_error_over_sigma")),
         wall_s=wall_s,
         wall_over_sim=wall_s / duration if duration > 0.0 else math.nan,
         peak_rss_mb=usage.ru_maxrss / 1024.0,  # kB on Linux
@@ -149,7 +151,7 @@ def main(argv: list[str] | None = None) -> int:
     runs: list[RunFigures] = []
     header = (
         f"{'scenario':<13}{'seed':>5}{'fixes':>7}{'mean m':>9}{'RMSE m':>9}{'lock':>7}"
-        f"{'sigma/RMSE':>11}{'wall s':>8}{'wall/sim':>9}{'peak RSS MB':>12}"
+        f"{'sigma/RMSE':>11}{'err/sig max':>12}{'wall s':>8}{'wall/sim':>9}{'peak RSS MB':>12}"
     )
     print(header)
     with tempfile.TemporaryDirectory(prefix="pbvs-accuracy-") as tmp:
@@ -160,7 +162,7 @@ def main(argv: list[str] | None = None) -> int:
                 note = "" if r.returncode == 0 else f"  (exit status {r.returncode})"
                 print(
                     f"{r.scenario:<13}{r.seed:>5}{r.fixes:>7}{r.mean_m:>9.3f}{r.rmse_m:>9.3f}{r.lock_fraction:>7.3f}"
-                    f"{r.sigma_ratio:>11.2f}{r.wall_s:>8.1f}{r.wall_over_sim:>9.2f}{r.peak_rss_mb:>12.0f}{note}",
+                    f"{r.sigma_ratio:>11.2f}{r.worst_error_over_sigma:>12.2f}{r.wall_s:>8.1f}{r.wall_over_sim:>9.2f}{r.peak_rss_mb:>12.0f}{note}",
                     flush=True,
                 )
 
