@@ -162,8 +162,9 @@ class Fix:
 
     ``north_m``/``east_m`` are the UAV's offset from the landmark; ``cov_ne_m2`` is the 2x2
     north/east covariance, row-major. ``sigma_alt_m`` is the 1-sigma of ``alt_m`` (NaN = unknown).
-    ``slow_ne_m`` (row-major 2x2, or None) is the part of that error which wanders over seconds:
-    the north/east displacement per 1-sigma of the azimuth (column 0) and of the height (column 1).
+    ``slow_ne_m`` (row-major 2 x k, or None) is the part of that error which wanders over seconds:
+    the north/east displacement per 1-sigma of the azimuth (column 0), of the height (column 1)
+    and of the tilt's slow part (column 2, when k is 3).
     """
 
     t_ns: int
@@ -175,7 +176,7 @@ class Fix:
     east_m: float
     cov_ne_m2: tuple[float, float, float, float]
     sigma_alt_m: float = math.nan
-    slow_ne_m: tuple[float, float, float, float] | None = None
+    slow_ne_m: tuple[float, ...] | None = None
 
 
 @dataclass(frozen=True, slots=True)

@@ -12,6 +12,14 @@ from pbvs_companion.messages import Detection, Fix, HeightEstimate
 from pbvs_companion.model.camera import Intrinsics
 from pbvs_companion.model.locate import Sigmas, locate
 
+# The share of the attitude's tilt 1-sigma that wanders over seconds: all of it. The AHRS is a
+# complementary filter, so its tilt error is its accelerometer reference's (vibration, the FC
+# velocity's error, the gyro bias's residual) low-passed with the time constant 1/gain (3.3 s at
+# the default 0.3). Measured offline (simulator, tools/ahrs_closed_loop.py's world, paper-field
+# seeds 1-2, gnss-dropout seed 3), its autocorrelation is 0.91-0.94 after the position filter's
+# 0.25 s and 0.64-0.77 after 1 s: nothing the filter's averaging can remove (docs/estimation.md).
+TILT_SLOW_SHARE = 1.0
+
 
 def compute_fix(
     detection: Detection,
@@ -44,6 +52,7 @@ def compute_fix(
         height_m=height.sigma_independent_m if split else height.sigma_m,  # type: ignore[arg-type]
         pixel_px=sigma_pixel_px,
         height_per_tilt_m_rad=height.tilt_coupling_m_per_rad if split else 0.0,
+        tilt_slow_rad=TILT_SLOW_SHARE * att.sigma_tilt_rad,
     )
     result = locate(
         landmark[0],

@@ -2,7 +2,7 @@
 
 Each fix is gated by the chi-square test on its NIS before a Joseph-form update, optionally with
 the FC's EKF velocity; the reported covariance is a consider analysis that counts the fix's slow
-(azimuth, height) errors. The model, the gates and the resets: docs/estimation.md, "Position filter".
+(azimuth, height, tilt) errors. The model, the gates and the resets: docs/estimation.md, "Position filter".
 """
 
 from __future__ import annotations
@@ -21,6 +21,7 @@ from pbvs_companion.messages import Fix, PositionEstimate
 from pbvs_companion.model.geodesy import local_ne_m, offset_ne_to_geodetic
 
 _NO_ALT_SIGMA_M = 10.0  # reported when the fixes carry no altitude uncertainty
+_SLOW_ERRORS = 3  # Fix.slow_ne_m's columns: azimuth, height, tilt (a fix with fewer: the rest zero)
 
 
 def _inflation(correlation_s: float, dt_s: float) -> float:
@@ -75,10 +76,10 @@ class PositionFilter:
         self._alt_m = ref_alt_m
         self._sigma_alt_m = _NO_ALT_SIGMA_M
         # The consider analysis: the filter error's covariance (reported), its cross-covariance
-        # with the two slow errors (in their sigmas) and theirs.
+        # with the slow errors (in their sigmas) and theirs.
         self._P_err = np.zeros((self.dim, self.dim))
-        self._P_err_slow = np.zeros((self.dim, 2))
-        self._P_slow = np.eye(2)
+        self._P_err_slow = np.zeros((self.dim, _SLOW_ERRORS))
+        self._P_slow = np.eye(_SLOW_ERRORS)
 
     @property
     def state(self) -> NDArray[np.float64]:
@@ -111,14 +112,17 @@ class PositionFilter:
         return F, Q
 
     def _slow(self, fix: Fix) -> NDArray[np.float64]:
-        """The fix's displacement per sigma of its slow errors, shape (axes, 2); zero when off or unknown."""
-        G = np.zeros((self.axes, 2))
+        """The fix's displacement per sigma of its slow errors, shape (axes, 3); zero when off or unknown."""
+        G = np.zeros((self.axes, _SLOW_ERRORS))
         if fix.slow_ne_m is not None and self.config.slow_error_correlation_s > 0.0:
-            slow = np.asarray(fix.slow_ne_m, dtype=float).reshape(2, 2)
+            flat = np.asarray(fix.slow_ne_m, dtype=float)
+            if flat.size not in (4, 2 * _SLOW_ERRORS):
+                return G  # not a 2 x k of ours: not believed
+            slow = flat.reshape(2, -1)
             R_ne = np.asarray(fix.cov_ne_m2, dtype=float).reshape(2, 2)
             # A slow part larger than the whole covariance is garbage: not believed.
             if np.all(np.isfinite(slow)) and np.linalg.eigvalsh(R_ne - slow @ slow.T)[0] >= -1e-9 * np.trace(R_ne):
-                G[:2] = slow
+                G[:2, : slow.shape[1]] = slow
         return G
 
     def _consider_predict(self, F: NDArray[np.float64], Q: NDArray[np.float64], dt_s: float) -> None:
@@ -127,7 +131,7 @@ class PositionFilter:
         )
         self._P_err = F @ self._P_err @ F.T + Q
         self._P_err_slow = keep * (F @ self._P_err_slow)
-        self._P_slow = keep * keep * self._P_slow + (1.0 - keep * keep) * np.eye(2)
+        self._P_slow = keep * keep * self._P_slow + (1.0 - keep * keep) * np.eye(_SLOW_ERRORS)
 
     def _consider_update(
         self, K: NDArray[np.float64], H: NDArray[np.float64], R_fast: NDArray[np.float64], G: NDArray[np.float64]
@@ -164,7 +168,7 @@ class PositionFilter:
         # The first estimate is the fix: its error is the fix's, slow part included.
         G = self._slow(fix)
         self._P_err = P.copy()
-        self._P_err_slow = np.zeros((self.dim, 2))
+        self._P_err_slow = np.zeros((self.dim, _SLOW_ERRORS))
         self._P_err_slow[:n] = G @ self._P_slow
         self.t_ns = fix.t_ns
         self._last_accept_t_ns = fix.t_ns
@@ -269,7 +273,7 @@ class PositionFilter:
         elif self._last_velocity_t_ns is not None:
             return
         self.kf.update(velocity_m_s.reshape(-1, 1), R=R, H=H)
-        self._consider_update(self.kf.K, H, R, np.zeros((n, 2)))
+        self._consider_update(self.kf.K, H, R, np.zeros((n, _SLOW_ERRORS)))
         self._last_velocity_t_ns = t_ns
         self.counters.velocity_accepted += 1
 

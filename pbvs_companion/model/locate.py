@@ -26,6 +26,9 @@ class Sigmas:
     pixel_px: float = 0.0
     # d(height error)/d(tilt error): a height from landmark ranges shares the tilt's error.
     height_per_tilt_m_rad: float = 0.0
+    # The share of ``tilt_rad`` that wanders over seconds (at most ``tilt_rad``): an AHRS's tilt
+    # error is its accelerometer reference's, low-passed by its gain (docs/estimation.md).
+    tilt_slow_rad: float = 0.0
 
 
 @dataclass(frozen=True, slots=True)
@@ -41,9 +44,10 @@ class LocateResult:
     bearing_from_landmark_rad: float
     cov_ne_m2: NDArray[np.float64] | None
     model: GeodesyModel
-    # The fix's north/east displacement (m) per 1-sigma error of the azimuth (column 0) and of the
-    # height's own part (column 1), shape (2, 2): the inputs whose errors wander over seconds and
-    # which averaging fixes cannot remove. Their share of ``cov_ne_m2`` is ``slow @ slow.T``.
+    # The fix's north/east displacement (m) per 1-sigma error of the azimuth (column 0), of the
+    # height's own part (column 1) and of the tilt's slow part (column 2, with the height's share
+    # of it), shape (2, 3): the inputs whose errors wander over seconds and which averaging fixes
+    # cannot remove. Their share of ``cov_ne_m2`` is ``slow @ slow.T``.
     slow_ne_m: NDArray[np.float64] | None = None
 
 
@@ -106,7 +110,10 @@ def locate(
         c, s = math.cos(gamma), math.sin(gamma)
         rot = np.array([[c, -s], [s, c]])
         cov = rot @ cov_local @ rot.T
-        slow = rot @ (np.asarray(los.jacobian_ne)[:, 2:4] * np.array([sigmas.azimuth_rad, sigmas.height_m]))
+        J = np.asarray(los.jacobian_ne)
+        tilt_slow_rad = min(sigmas.tilt_slow_rad, sigmas.tilt_rad)
+        tilt_column = (J[:, 1] + J[:, 3] * sigmas.height_per_tilt_m_rad) * tilt_slow_rad
+        slow = rot @ np.column_stack([J[:, 2] * sigmas.azimuth_rad, J[:, 3] * sigmas.height_m, tilt_column])
     return LocateResult(
         lat_deg=lat,
         lon_deg=lon,

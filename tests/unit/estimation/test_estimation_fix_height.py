@@ -155,3 +155,27 @@ def test_the_fix_counts_a_ranged_heights_tilt_error_once() -> None:
     assert coupled is not None
     assert coupled.sigma_alt_m == plain.sigma_alt_m == 0.05
     assert np.trace(np.reshape(coupled.cov_ne_m2, (2, 2))) < 0.5 * np.trace(np.reshape(plain.cov_ne_m2, (2, 2)))
+
+
+def test_the_fix_carries_the_attitudes_tilt_error_as_slow() -> None:
+    # The AHRS's tilt error wanders over seconds: the fix's slow part must carry it (column 2), so
+    # that the position filter does not average it away. With no pixel, azimuth or height error
+    # and no roll sigma, the slow part is then the whole covariance.
+    p_uav = np.array([-9.0, 6.0, -3.5])
+    joints = pointing_joints(p_uav)
+    history = AttitudeHistory(2.0)
+    for k in range(10):
+        history.push(k * 5_000_000, camera_in_body(joints[0], joints[1], 0.0), (2e-3, 0.0, 0.0))
+    det = Detection(20_000_000, true_pixel(p_uav, np.array(joints), DEFAULT_INTRINSICS), (), 3, 1.0, "aruco")
+    fix = compute_fix(
+        det, history, HeightEstimate(20_000_000, 3.5, 0.0), DEFAULT_INTRINSICS, LANDMARK, sigma_pixel_px=0.0
+    )
+    assert fix is not None
+    assert fix.slow_ne_m is not None
+    assert len(fix.slow_ne_m) == 6
+    slow = np.reshape(fix.slow_ne_m, (2, 3))
+    np.testing.assert_allclose(slow[:, :2], 0.0, atol=1e-12)
+    np.testing.assert_allclose(slow @ slow.T, np.reshape(fix.cov_ne_m2, (2, 2)), rtol=1e-6, atol=1e-12)
+    # Along the line of sight: d(range)/d(tilt) = h / cos^2(tilt), 3.5 m * (1 + tan^2) per rad.
+    tan_tilt = math.hypot(9.0, 6.0) / 3.5
+    assert float(np.linalg.norm(slow[:, 2])) == pytest.approx(3.5 * (1.0 + tan_tilt**2) * 2e-3, rel=0.02)

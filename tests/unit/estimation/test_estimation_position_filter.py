@@ -224,6 +224,38 @@ def test_slow_fix_errors_are_carried_by_the_reported_covariance() -> None:
     assert float(np.mean(own)) > 15.0, np.mean(own)
 
 
+def test_three_slow_errors_azimuth_height_and_tilt_are_all_carried() -> None:
+    # As above with the tilt's slow part as a third column (Fix.slow_ne_m 2 x 3): the AHRS's tilt
+    # error wanders over seconds too, and the fixes' errors here are mostly it.
+    config = FilterConfig(
+        accel_psd_m2_s3=0.01, error_correlation_s=0.0, slow_error_correlation_s=5.0, fast_error_correlation_s=0.0
+    )
+    rng = np.random.default_rng(11)
+    slow = np.array([[0.05, 0.02, 0.3], [-0.02, 0.05, 0.2]])
+    R = slow @ slow.T + 0.05**2 * np.eye(2)
+    rate_hz, runs, steps = 30.0, 40, 300
+    keep = math.exp(-1.0 / (rate_hz * 5.0))
+    reported, two_columns = [], []
+    for _ in range(runs):
+        filt = PositionFilter(config, *REF)
+        old = PositionFilter(config, *REF)  # told of the azimuth and height only
+        pos0, vel = rng.uniform(-10.0, 10.0, 2), rng.normal(0.0, 1.0, 2)
+        bias = rng.normal(size=3)
+        for k in range(steps):
+            t = k / rate_hz
+            bias = keep * bias + math.sqrt(1.0 - keep * keep) * rng.normal(size=3)
+            truth = np.concatenate([pos0 + vel * t, vel])
+            z = truth[:2] + slow @ bias + rng.normal(0.0, 0.05, 2)
+            assert filt.update(_slow_fix(t, z, R, slow)) in (Outcome.INITIALISED, Outcome.ACCEPTED)
+            old.update(_slow_fix(t, z, R, slow[:, :2]))
+            if k >= steps // 2:
+                reported.append(filt.nees(truth))
+                two_columns.append(old.nees(truth))
+    # Ideal 4; 40 runs of a 5-s bias over 10 s leave the mean a wide spread (seed 11: 2.7).
+    assert 2.0 < float(np.mean(reported)) < 6.0, np.mean(reported)
+    assert float(np.mean(two_columns)) > 4.0 * float(np.mean(reported)), (np.mean(two_columns), np.mean(reported))
+
+
 @settings(max_examples=25, deadline=None)
 @given(seed=st.integers(0, 10_000), slow_share=st.floats(0.0, 1.0))
 def test_the_slow_errors_change_the_reported_covariance_not_the_estimate(seed: int, slow_share: float) -> None:

@@ -116,3 +116,22 @@ def test_the_slow_part_of_a_fix_is_its_azimuth_and_height_share(tilt_deg, azimut
     assert full.slow_ne_m is not None
     assert full.cov_ne_m2 is not None
     assert np.linalg.eigvalsh(full.cov_ne_m2 - full.slow_ne_m @ full.slow_ne_m.T)[0] > 0.0
+
+
+def test_the_tilts_slow_part_is_its_column_with_the_heights_share_and_never_more_than_the_tilt():
+    tilt, az = math.radians(65.0), math.radians(30.0)
+    coupling = -12.0  # m of height error per rad of tilt error (a height from landmark ranges)
+    sigmas = Sigmas(tilt_rad=math.radians(0.2), tilt_slow_rad=math.radians(0.2), height_per_tilt_m_rad=coupling)
+    fix = locate(26.05, 119.2, 10.0, 5.0, tilt, az, sigmas=sigmas)
+    assert fix.slow_ne_m is not None
+    assert fix.slow_ne_m.shape == (2, 3)
+    assert fix.cov_ne_m2 is not None
+    np.testing.assert_allclose(fix.slow_ne_m @ fix.slow_ne_m.T, fix.cov_ne_m2, rtol=1e-9, atol=1e-15)
+    J = solve_line_of_sight(0.0, tilt, az, 5.0).jacobian_ne
+    expected = (J[:, 1] + J[:, 3] * coupling) * math.radians(0.2)
+    np.testing.assert_allclose(np.abs(fix.slow_ne_m[:, 2]), np.abs(expected), rtol=1e-3)
+    # A slow share claimed above the tilt's whole sigma is capped at it.
+    more = locate(26.05, 119.2, 10.0, 5.0, tilt, az, sigmas=Sigmas(tilt_rad=math.radians(0.2), tilt_slow_rad=1.0))
+    assert more.slow_ne_m is not None
+    assert more.cov_ne_m2 is not None
+    np.testing.assert_allclose(more.slow_ne_m @ more.slow_ne_m.T, more.cov_ne_m2, rtol=1e-9, atol=1e-15)
