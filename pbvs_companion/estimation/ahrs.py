@@ -23,9 +23,11 @@ from pbvs_companion.model.atmosphere import GRAVITY_M_S2
 from pbvs_companion.model.rotation import rot_z
 
 _MAX_DT_S = 0.1  # a longer gap in the IMU stream restarts the attitude (AhrsEstimator._reacquire)
-# After a re-acquisition imufusion's start-up leaves the attitude within about a degree, which its
+# After a (re-)acquisition imufusion's start-up leaves the attitude within about a degree, which its
 # steady gain then takes seconds to remove: the sigmas carry that much more, decaying with this
-# time constant (measured: 0.2-0.3 m off at 10 m for 2-5 s after a 5-10 s gimbal freeze).
+# time constant (measured: 0.2-0.3 m off at 10 m for 2-5 s after a 5-10 s gimbal freeze; at the
+# first start the tilt was 0.5-0.76 deg off at 3-9 s against its 0.13 deg, simulator, gnss-dropout
+# seed 4). At the first start the azimuth's own term (the magnetometer's innovation) covers it.
 _REACQUIRED_SIGMA_RAD = math.radians(3.0)
 _REACQUIRED_TAU_S = 5.0
 # The specific-force integral reaches this far back: a velocity span (0.2 s at 10 Hz) that ended
@@ -105,6 +107,7 @@ class AhrsEstimator:
         self._horizontal_field_ut = 0.0
         self.reacquisitions = 0  # IMU gaps after which the attitude was re-acquired from scratch
         self._reacquired_t_ns: int | None = None
+        self._started_t_ns: int | None = None
 
     @property
     def latest(self) -> CameraAttitude | None:
@@ -194,6 +197,7 @@ class AhrsEstimator:
         """Absorb one IMU sample; return the attitude at ``sample.t_ns`` once initialised."""
         cfg = self.config
         if self._last_t_ns is None:
+            self._started_t_ns = sample.t_ns
             dt_s = 1.0 / self._nominal_rate_hz
         else:
             dt_s = (sample.t_ns - self._last_t_ns) * 1e-9
@@ -349,12 +353,15 @@ class AhrsEstimator:
             base_az = math.radians(cfg.sigma_azimuth_deg)
         s_az = math.hypot(base_az, growth * min(self._since_mag_s, 3600.0), self._azimuth_innovation_rad)
         s_roll = math.hypot(math.radians(cfg.sigma_roll_deg), growth * min(self._since_accel_s, 3600.0))
-        if self._reacquired_t_ns is not None and self._last_t_ns is not None:
+        if self._last_t_ns is None:
+            return s_tilt, s_az, s_roll
+        if self._reacquired_t_ns is not None:
             since_s = (self._last_t_ns - self._reacquired_t_ns) * 1e-9
             settling = _REACQUIRED_SIGMA_RAD * math.exp(-since_s / _REACQUIRED_TAU_S)
-            s_tilt, s_az, s_roll = (
-                math.hypot(s_tilt, settling),
-                math.hypot(s_az, settling),
-                math.hypot(s_roll, settling),
-            )
-        return s_tilt, s_az, s_roll
+            s_az = math.hypot(s_az, settling)
+        elif self._started_t_ns is not None:
+            since_s = (self._last_t_ns - self._started_t_ns) * 1e-9
+            settling = _REACQUIRED_SIGMA_RAD * math.exp(-since_s / _REACQUIRED_TAU_S)
+        else:
+            return s_tilt, s_az, s_roll
+        return math.hypot(s_tilt, settling), s_az, math.hypot(s_roll, settling)

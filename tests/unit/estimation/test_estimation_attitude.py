@@ -204,3 +204,23 @@ def test_ahrs_reacquires_after_a_gap_instead_of_coasting() -> None:
     assert math.degrees(errors.azimuth_max_rad) < 3.0 * math.degrees(first_sigma)
     # The settling term: the first sigma after the gap is larger than the steady one at the end.
     assert first_sigma > reported_after[-1][2] + math.radians(1.0)
+
+
+def test_the_tilt_sigma_covers_the_first_acquisitions_settling() -> None:
+    """imufusion's start-up leaves the first attitude about a degree off, which its steady gain
+    takes seconds to remove; the tilt's sigma must say so as after a re-acquisition (in the
+    simulator the tilt was 0.5-0.76 deg off 3-9 s after the start, claiming 0.13 deg), and be
+    back to the constant once settled."""
+    R_true = camera_to_ned(0.0, math.radians(60.0), math.radians(30.0))
+    sim = ImuSimulator(ImuSimConfig(mag_field_ned_ut=magnetic_field_ned_ut(LAT, LON, DATE)), lambda _t: R_true)
+    config = AttitudeConfig()
+    est = AhrsEstimator(config, _declination())
+    sigmas = {}
+    for i in range(round(40.0 * 200.0)):
+        att = est.update(sim.sample(i / 200.0))
+        if att is not None:
+            sigmas[i // 200] = att.sigma_tilt_rad
+    base = math.radians(max(config.sigma_tilt_deg, config.sigma_tilt_aligned_deg))
+    assert sigmas[5] > math.radians(0.8) > 3.0 * base
+    assert sigmas[5] > sigmas[10] > sigmas[15]
+    assert sigmas[39] < 1.05 * base
