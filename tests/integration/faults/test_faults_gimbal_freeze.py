@@ -7,8 +7,9 @@ against the truth at the instant its GPS time names). Before the attitude re-acq
 gap, a 5 s freeze gave fixes 3.4-3.8 m off that claimed 0.09-0.39 m (ratio 39). A 1 s freeze
 (its samples arrive late in one burst) left the event loop 40 ms late once, and the simulated
 camera then rendered the gimbal's pose 40 ms past the exposure (ratio 17) until the emulator kept
-the plant's past states. Without any fault this scenario's fix-3 GPS_INPUTs reach 2.6
-(tools/gimbal_freeze.py --freeze 0.01).
+the plant's past states. Without any fault this scenario's fix-3 GPS_INPUTs reach 1.6-2.4 over
+seeds 1-5 (2.6-4.7 before the AHRS's tilt sigma carried its start-up; tools/gimbal_freeze.py
+--freeze 0.01).
 Backwards timestamps: the link is not up, and no fix goes out.
 """
 
