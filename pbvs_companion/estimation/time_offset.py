@@ -31,7 +31,7 @@ class TimeOffsetSettings:
     step_s: float = 0.00025
     max_pair_gap_s: float = 0.2
     window_s: float = 1.0
-    min_pairs: int = 100
+    min_pairs: int = 40
     bootstrap_draws: int = 300
     max_sigma_s: float = 0.010
     seed: int = 0
