@@ -81,7 +81,7 @@ def test_an_offset_beyond_the_search_is_refused() -> None:
 
 
 def test_too_few_detections_and_unordered_imu_are_refused() -> None:
-    det_t, centers, imu_t, gyro = _record(0.0, seed=6, duration_s=3.0)
+    det_t, centers, imu_t, gyro = _record(0.0, seed=6, duration_s=1.5)
     with pytest.raises(InputError, match="pairs of consecutive detections"):
         estimate_time_offset(det_t, centers, imu_t, gyro, INTRINSICS)
     with pytest.raises(InputError, match="not in time order"):
