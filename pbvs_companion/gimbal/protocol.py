@@ -13,7 +13,9 @@ import math
 import struct
 from binascii import crc_hqx
 from dataclasses import dataclass
+from typing import ClassVar
 
+from pbvs_companion.gimbal.framing import SEQ_LOST, FramedDecoder, FrameFormat, FramingCounters, framed_feed
 from pbvs_companion.messages import AngleCommand, RateCommand, Vec3
 
 PROTOCOL_VERSION = 1
@@ -135,34 +137,13 @@ Event = Message | BadFrame
 
 
 @dataclass(frozen=True, slots=True)
-class DecoderCounters:
+class DecoderCounters(FramingCounters):
     """Cumulative decoder counters (a snapshot)."""
 
-    frames_ok: int = 0
-    bytes_in: int = 0
-    garbage_bytes: int = 0
-    resyncs: int = 0
-    crc_errors: int = 0
-    oversize: int = 0
+    _BAD_FIELDS: ClassVar[tuple[str, ...]] = (*FramingCounters._BAD_FIELDS, "version_errors")
+
     version_errors: int = 0
-    unknown_ids: int = 0
-    length_errors: int = 0
-    value_errors: int = 0
     seq_lost: int = 0
-
-    @property
-    def bad_frames(self) -> int:
-        return (
-            self.crc_errors
-            + self.oversize
-            + self.version_errors
-            + self.unknown_ids
-            + self.length_errors
-            + self.value_errors
-        )
-
-    def __add__(self, other: DecoderCounters) -> DecoderCounters:
-        return DecoderCounters(*(getattr(self, f) + getattr(other, f) for f in DecoderCounters.__dataclass_fields__))
 
 
 _HEADER = struct.Struct("<2sBBBB")
@@ -224,138 +205,45 @@ def _parse(msg_id: int, buf: bytes, off: int) -> Message | BadFrameReason:
     return SetMode(buf[off])
 
 
-class Decoder:
-    """Incremental frame decoder: ``feed(bytes) -> list[event]``; never raises on input."""
+class Decoder(FramedDecoder[DecoderCounters, Event]):
+    """Incremental frame decoder: ``feed(bytes) -> list[event]``; never raises on input and keeps
+    fewer than :data:`MAX_FRAME_LEN` bytes between calls."""
 
-    __slots__ = (
-        "_buf",
-        "_crc_errors",
-        "_frames_ok",
-        "_garbage",
-        "_in_garbage",
-        "_length_errors",
-        "_next_seq",
-        "_oversize",
-        "_resyncs",
-        "_seq_lost",
-        "_total_in",
-        "_unknown_ids",
-        "_value_errors",
-        "_version_errors",
-    )
+    __slots__ = ("_next_seq",)
+    COUNTERS = DecoderCounters
 
     def __init__(self) -> None:
-        self._buf = b""
+        super().__init__()
         self._next_seq: int | None = None
-        self._in_garbage = False
-        self._frames_ok = self._total_in = self._garbage = self._resyncs = 0
-        self._crc_errors = self._oversize = self._version_errors = self._unknown_ids = 0
-        self._length_errors = self._value_errors = self._seq_lost = 0
-
-    @property
-    def buffered(self) -> int:
-        """Bytes held back for the next call (always < MAX_FRAME_LEN)."""
-        return len(self._buf)
-
-    @property
-    def counters(self) -> DecoderCounters:
-        return DecoderCounters(
-            frames_ok=self._frames_ok,
-            bytes_in=self._total_in,
-            garbage_bytes=self._garbage,
-            resyncs=self._resyncs,
-            crc_errors=self._crc_errors,
-            oversize=self._oversize,
-            version_errors=self._version_errors,
-            unknown_ids=self._unknown_ids,
-            length_errors=self._length_errors,
-            value_errors=self._value_errors,
-            seq_lost=self._seq_lost,
-        )
 
     def reset(self) -> None:
         """Forget buffered bytes and the sequence (after a reconnect); counters are kept."""
-        self._buf = b""
+        super().reset()
         self._next_seq = None
-        self._in_garbage = False
 
-    def _skip(self, n: int) -> None:
-        self._garbage += n
-        if not self._in_garbage:
-            self._in_garbage = True
-            self._resyncs += 1
+    def _frame_event(self, buf: bytes, pos: int, end: int) -> Message | BadFrameReason:
+        """The message (or why it is bad) of the CRC-valid frame at ``buf[pos:end]``."""
+        msg_id = buf[pos + 4]
+        seq = buf[pos + 5]
+        # A CRC-valid frame proves the byte stream is aligned, so the sequence counts here.
+        if self._next_seq is not None and seq != self._next_seq:
+            self._counts[SEQ_LOST] += (seq - self._next_seq) & 0xFF
+        self._next_seq = (seq + 1) & 0xFF
+        if buf[pos + 3] != PROTOCOL_VERSION:
+            return BadFrameReason.VERSION
+        expected = PAYLOAD_LEN.get(msg_id)
+        if expected is None:
+            return BadFrameReason.UNKNOWN_ID
+        if expected != end - pos - HEADER_LEN:
+            return BadFrameReason.LENGTH
+        return _parse(msg_id, buf, pos + HEADER_LEN)
 
-    def feed(self, data: bytes | bytearray | memoryview) -> list[Event]:
-        """Consume ``data``; return the complete frames (and bad frames) it finished, in order."""
-        self._total_in += len(data)
-        buf = self._buf + bytes(data) if self._buf else bytes(data)
-        events: list[Event] = []
-        n = len(buf)
-        pos = 0
-        find = buf.find
-        while True:
-            start = find(SYNC, pos)
-            if start < 0:
-                # Keep a trailing first sync byte: its partner may come in the next call.
-                keep = n - 1 if n > pos and buf[n - 1] == 0xA5 else n
-                if keep > pos:
-                    self._skip(keep - pos)
-                pos = keep
-                break
-            if start > pos:
-                self._skip(start - pos)
-                pos = start
-            if n - pos < HEADER_LEN:
-                break
-            length = buf[pos + 2]
-            if length > MAX_PAYLOAD_LEN:
-                self._oversize += 1
-                events.append(BadFrame(BadFrameReason.OVERSIZE))
-                self._skip(2)
-                pos += 2
-                continue
-            end = pos + HEADER_LEN + length
-            if n < end + CRC_LEN:
-                break
-            if crc_hqx(buf[pos + 2 : end], 0xFFFF) != (buf[end] | (buf[end + 1] << 8)):
-                # Drop only the sync: the "frame" may be a truncated one swallowing a real frame.
-                self._crc_errors += 1
-                events.append(BadFrame(BadFrameReason.CRC))
-                self._skip(2)
-                pos += 2
-                continue
-            self._in_garbage = False
-            version = buf[pos + 3]
-            msg_id = buf[pos + 4]
-            seq = buf[pos + 5]
-            payload_at = pos + HEADER_LEN
-            pos = end + CRC_LEN
-            # A CRC-valid frame proves the byte stream is aligned, so the sequence counts here.
-            if self._next_seq is not None and seq != self._next_seq:
-                self._seq_lost += (seq - self._next_seq) & 0xFF
-            self._next_seq = (seq + 1) & 0xFF
-            if version != PROTOCOL_VERSION:
-                self._version_errors += 1
-                events.append(BadFrame(BadFrameReason.VERSION, msg_id))
-                continue
-            expected = PAYLOAD_LEN.get(msg_id)
-            if expected is None:
-                self._unknown_ids += 1
-                events.append(BadFrame(BadFrameReason.UNKNOWN_ID, msg_id))
-                continue
-            if expected != length:
-                self._length_errors += 1
-                events.append(BadFrame(BadFrameReason.LENGTH, msg_id))
-                continue
-            result = _parse(msg_id, buf, payload_at)
-            if isinstance(result, BadFrameReason):
-                self._value_errors += 1
-                events.append(BadFrame(result, msg_id))
-                continue
-            self._frames_ok += 1
-            events.append(result)
-        self._buf = buf[pos:]
-        return events
+    feed = framed_feed(
+        FrameFormat(SYNC, HEADER_LEN, 2, 0xFF, 4, MAX_PAYLOAD_LEN, 2, 0xFFFF),
+        _frame_event,
+        BadFrame,
+        BadFrameReason,
+    )
 
 
 def _clamp_u16(value: float) -> int:

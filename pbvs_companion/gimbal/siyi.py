@@ -16,6 +16,8 @@ import struct
 from binascii import crc_hqx
 from dataclasses import dataclass
 
+from pbvs_companion.gimbal.framing import FramedDecoder, FrameFormat, FramingCounters, framed_feed
+
 STX = b"\x55\x66"
 HEADER_LEN = 8  # stx(2) ctrl len(2) seq(2) cmd
 CRC_LEN = 2
@@ -239,24 +241,8 @@ def rate_to_scalar(rate_deg_s: float, max_rate_deg_s: float) -> int:
 
 
 # --- decoding ---------------------------------------------------------------------------------
-@dataclass(frozen=True, slots=True)
-class SiyiCounters:
-    frames_ok: int = 0
-    bytes_in: int = 0
-    garbage_bytes: int = 0
-    resyncs: int = 0
-    crc_errors: int = 0
-    oversize: int = 0
-    unknown_ids: int = 0
-    length_errors: int = 0
-    value_errors: int = 0
-
-    @property
-    def bad_frames(self) -> int:
-        return self.crc_errors + self.oversize + self.unknown_ids + self.length_errors + self.value_errors
-
-    def __add__(self, other: SiyiCounters) -> SiyiCounters:
-        return SiyiCounters(*(getattr(self, f) + getattr(other, f) for f in SiyiCounters.__dataclass_fields__))
+class SiyiCounters(FramingCounters):
+    """Cumulative SIYI decoder counters (a snapshot)."""
 
 
 _ATTITUDE = struct.Struct("<6h")
@@ -341,6 +327,10 @@ def _parse_vehicle(data: bytes) -> Message | BadFrameReason:
     return VehicleAttitude(t, *rest)
 
 
+def _parse_unknown(data: bytes) -> BadFrameReason:
+    return BadFrameReason.UNKNOWN_ID
+
+
 # By command id; a request and its reply share the id and differ in data length.
 _PARSERS = {
     CmdId.ATTITUDE: _parse_attitude,
@@ -351,106 +341,26 @@ _PARSERS = {
     CmdId.PHOTO: _parse_photo,
     CmdId.VEHICLE_ATTITUDE: _parse_vehicle,
 }
-_PARSE_BY_ID = [_PARSERS.get(i) for i in range(256)]  # type: ignore[call-overload]
-_BAD_COUNTER = {BadFrameReason.UNKNOWN_ID: 6, BadFrameReason.LENGTH: 7, BadFrameReason.VALUE: 8}
+_PARSE_BY_ID = [_PARSERS.get(i, _parse_unknown) for i in range(256)]  # type: ignore[call-overload]
 
 
-class Decoder:
+class Decoder(FramedDecoder[SiyiCounters, Event]):
     """Incremental frame decoder: ``feed(bytes) -> list[event]``; never raises on input and keeps
     fewer than :data:`MAX_FRAME_LEN` bytes between calls."""
 
-    __slots__ = ("_buf", "_counts", "_in_garbage")
+    __slots__ = ()
+    COUNTERS = SiyiCounters
 
-    def __init__(self) -> None:
-        self._buf = b""
-        self._in_garbage = False
-        # bytes_in, frames_ok, garbage, resyncs, crc, oversize, unknown, length, value
-        self._counts = [0] * 9
+    def _frame_event(self, buf: bytes, pos: int, end: int) -> Message | BadFrameReason:
+        """The message (or why it is bad) of the CRC-valid frame at ``buf[pos:end]``."""
+        return _PARSE_BY_ID[buf[pos + 7]](buf[pos + HEADER_LEN : end])
 
-    @property
-    def buffered(self) -> int:
-        return len(self._buf)
-
-    @property
-    def counters(self) -> SiyiCounters:
-        c = self._counts
-        return SiyiCounters(
-            frames_ok=c[1],
-            bytes_in=c[0],
-            garbage_bytes=c[2],
-            resyncs=c[3],
-            crc_errors=c[4],
-            oversize=c[5],
-            unknown_ids=c[6],
-            length_errors=c[7],
-            value_errors=c[8],
-        )
-
-    def reset(self) -> None:
-        """Forget buffered bytes (after a reconnect); counters are kept."""
-        self._buf = b""
-        self._in_garbage = False
-
-    def _skip(self, n: int) -> None:
-        self._counts[2] += n
-        if not self._in_garbage:
-            self._in_garbage = True
-            self._counts[3] += 1
-
-    def feed(self, data: bytes | bytearray | memoryview) -> list[Event]:
-        """Consume ``data``; return the frames (and bad frames) it completed, in order."""
-        counts = self._counts
-        counts[0] += len(data)
-        buf = data if type(data) is bytes else bytes(data)
-        if self._buf:
-            buf = self._buf + buf
-        events: list[Event] = []
-        n = len(buf)
-        pos = 0
-        find = buf.find
-        while True:
-            start = find(STX, pos)
-            if start < 0:
-                keep = n - 1 if n > pos and buf[n - 1] == 0x55 else n
-                if keep > pos:
-                    self._skip(keep - pos)
-                pos = keep
-                break
-            if start > pos:
-                self._skip(start - pos)
-                pos = start
-            if n - pos < HEADER_LEN:
-                break
-            length = buf[pos + 3] | (buf[pos + 4] << 8)
-            if length > MAX_DATA_LEN:
-                counts[5] += 1
-                events.append(BadFrame(BadFrameReason.OVERSIZE))
-                self._skip(2)
-                pos += 2
-                continue
-            end = pos + HEADER_LEN + length
-            if n < end + CRC_LEN:
-                break
-            if crc_hqx(buf[pos:end], 0) != (buf[end] | (buf[end + 1] << 8)):
-                # Drop only the sync: the "frame" may be a truncated one swallowing a real frame.
-                counts[4] += 1
-                events.append(BadFrame(BadFrameReason.CRC))
-                self._skip(2)
-                pos += 2
-                continue
-            self._in_garbage = False
-            cmd = buf[pos + 7]
-            parse = _PARSE_BY_ID[cmd]
-            result = BadFrameReason.UNKNOWN_ID if parse is None else parse(buf[pos + HEADER_LEN : end])
-            pos = end + CRC_LEN
-            if result.__class__ is BadFrameReason:
-                counts[_BAD_COUNTER[result]] += 1  # type: ignore[index]
-                events.append(BadFrame(result, cmd))  # type: ignore[arg-type]
-                continue
-            counts[1] += 1
-            events.append(result)
-        self._buf = buf[pos:]
-        return events
+    feed = framed_feed(
+        FrameFormat(STX, HEADER_LEN, 3, 0xFFFF, 7, MAX_DATA_LEN, 0, 0),
+        _frame_event,
+        BadFrame,
+        BadFrameReason,
+    )
 
 
 # --- encoding ---------------------------------------------------------------------------------
