@@ -1,19 +1,14 @@
 """Benchmark the gimbal decoder: IMU frames per second on one core (median and p99 over runs).
 
 Usage: python tools/bench_gimbal_codec.py [--frames N] [--runs R] [--chunk BYTES]
+(--chunk default 1024: a serial read)
 """
 
 from __future__ import annotations
 
-import argparse
-import os
-import platform
-import statistics
-import time
+from codec_bench import run
 
 from pbvs_companion.gimbal.protocol import Decoder, Encoder, WireImu
-
-TARGET_FRAMES_S = 50_000
 
 
 def _stream(n: int) -> bytes:
@@ -23,38 +18,5 @@ def _stream(n: int) -> bytes:
     )
 
 
-def main() -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--frames", type=int, default=20_000)
-    parser.add_argument("--runs", type=int, default=30)
-    parser.add_argument("--chunk", type=int, default=1024, help="bytes per feed() call (a serial read)")
-    args = parser.parse_args()
-    stream = _stream(args.frames)
-    chunks = [stream[i : i + args.chunk] for i in range(0, len(stream), args.chunk)]
-    rates = []
-    for _ in range(args.runs):
-        dec = Decoder()
-        t0 = time.perf_counter()
-        n = 0
-        for chunk in chunks:
-            n += len(dec.feed(chunk))
-        elapsed = time.perf_counter() - t0
-        assert n == args.frames, (n, args.frames)
-        rates.append(n / elapsed)
-    rates.sort()
-    median = statistics.median(rates)
-    # p99 of the per-run rate taken from the slow end: 99% of runs were at least this fast.
-    p99 = rates[int(0.01 * len(rates))]
-    print(
-        f"machine: {platform.machine()} {platform.processor() or ''} {os.cpu_count()} cpus, Python {platform.python_version()}"
-    )
-    print(
-        f"frame: {len(stream) // args.frames} bytes, chunk {args.chunk} bytes, {args.frames} frames x {args.runs} runs"
-    )
-    print(f"decode IMU frames/s: median {median:,.0f}, p99 (slowest 1%) {p99:,.0f}; target >= {TARGET_FRAMES_S:,}")
-    print("PASS" if p99 >= TARGET_FRAMES_S else "FAIL")
-    return 0 if p99 >= TARGET_FRAMES_S else 1
-
-
 if __name__ == "__main__":
-    raise SystemExit(main())
+    raise SystemExit(run(__doc__, "IMU", _stream, Decoder, chunk=1024))
