@@ -11,6 +11,7 @@ import contextlib
 import enum
 import logging
 import random
+from collections import deque
 from collections.abc import Awaitable, Callable, Iterable
 from dataclasses import dataclass
 from typing import Any
@@ -298,3 +299,80 @@ class ReconnectLogic:
         else:
             with contextlib.suppress(RuntimeError):  # the loop closed during shutdown
                 loop.call_soon_threadsafe(self._changed.set)
+
+
+class SupervisedLink:
+    """The lifecycle of a link whose session :class:`ReconnectLogic` drives: ``start``, ``stop``,
+    ``state``, ``wait_for_state``. The link calls :meth:`_supervise` in ``__init__`` and defines
+    ``_open_session``, ``_serve_session`` and ``_close_session`` (the supervisor's three steps)."""
+
+    _link: ReconnectLogic
+
+    def _supervise(
+        self,
+        name: str,
+        logger: logging.Logger,
+        backoff: Backoff,
+        clock_ns: Callable[[], int],
+        reappeared: Callable[[], bool] | None = None,
+    ) -> None:
+        self._link = ReconnectLogic(
+            name,
+            logger,
+            backoff,
+            open=self._open_session,
+            serve=self._serve_session,
+            close=self._close_session,
+            clock_ns=clock_ns,
+            reappeared=reappeared,
+        )
+
+    async def _open_session(self) -> None:
+        raise NotImplementedError
+
+    async def _serve_session(self) -> None:
+        raise NotImplementedError
+
+    async def _close_session(self) -> None:
+        raise NotImplementedError
+
+    async def start(self) -> None:
+        """Start the supervisor task; returns at once (the link opens in the background).
+        RuntimeError if already started."""
+        await self._link.start()
+
+    async def stop(self) -> None:
+        """Close the session and stop the supervisor; idempotent."""
+        await self._link.stop()
+
+    @property
+    def state(self) -> LinkState:
+        return self._link.state
+
+    async def wait_for_state(self, *states: LinkState, timeout_s: float) -> bool:
+        """Wait until the link is in one of ``states``; False on timeout."""
+        return await self._link.wait_for_state(*states, timeout_s=timeout_s)
+
+
+class RateWindow:
+    """Events per second over a sliding window (1 s by default) of their arrival times (ns)."""
+
+    __slots__ = ("_times", "_window_ns")
+
+    def __init__(self, window_ns: int = clock.NS_PER_S) -> None:
+        self._times: deque[int] = deque()
+        self._window_ns = window_ns
+
+    def note(self, now_ns: int) -> None:
+        """Count one event at ``now_ns`` (non-decreasing); older ones leave the window."""
+        self._times.append(now_ns)
+        self._trim(now_ns)
+
+    def rate_hz(self, now_ns: int) -> float:
+        self._trim(now_ns)
+        return len(self._times) * clock.NS_PER_S / self._window_ns
+
+    def _trim(self, now_ns: int) -> None:
+        times = self._times
+        while times and now_ns - times[0] > self._window_ns:
+            times.popleft()

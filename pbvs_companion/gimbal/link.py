@@ -37,7 +37,7 @@ from pbvs_companion.gimbal.protocol import (
 )
 from pbvs_companion.messages import BaroSample, GimbalStatus, ImuSample, JointAngles
 from pbvs_companion.ratelog import ExceptionLog, ReasonLog
-from pbvs_companion.reconnect import Backoff, LinkState, ReconnectLogic
+from pbvs_companion.reconnect import Backoff, LinkState, RateWindow, SupervisedLink
 
 _LOG = logging.getLogger(__name__)
 
@@ -49,7 +49,6 @@ _MONITOR_PERIOD_S = 0.05
 # clock really stepped, and the clock sync starts over.
 _RESYNC_SAMPLES = 20
 _HALF_WRAP_US = 1 << 31
-_RATE_WINDOW_NS = 1_000_000_000
 _OPEN_TIMEOUT_S = 5.0
 _CLOSE_TIMEOUT_S = 2.0
 
@@ -102,7 +101,7 @@ def _device_present(url: str) -> Callable[[], bool] | None:
     return lambda: os.path.exists(url)
 
 
-class GimbalLink:
+class GimbalLink(SupervisedLink):
     """The STM32 gimbal backend (a :class:`~pbvs_companion.gimbal.backend.GimbalBackend`), supervised: ``start()``, ``async for msg in link.messages()``, ``send(cmd)``, ``stop()``.
 
     ``on_message`` (optional) is called synchronously for every host-time message, in the event
@@ -121,14 +120,11 @@ class GimbalLink:
         self.config = config
         self._on_message = on_message
         self._clock_ns = clock_ns
-        self._link = ReconnectLogic(
+        self._supervise(
             "gimbal-link",
             _LOG,
             Backoff(config.reconnect_backoff_min_s, config.reconnect_backoff_max_s),
-            open=self._open_session,
-            serve=self._serve_session,
-            close=self._close_session,
-            clock_ns=clock_ns,
+            clock_ns,
             reappeared=_device_present(config.serial_url),
         )
         self._protocol: _Protocol | None = None
@@ -141,8 +137,8 @@ class GimbalLink:
         self._error_log = ExceptionLog(_LOG)
         self._queue: deque[GimbalMessage] = deque(maxlen=config.queue_size)
         self._queue_event = asyncio.Event()
-        self._rx_times: deque[int] = deque()
-        self._imu_times: deque[int] = deque()
+        self._rx_rate = RateWindow()
+        self._imu_rate = RateWindow()
         self._last_rx_ns: int | None = None
         self._last_sample_ns: int | None = None
         self._last_t_ns: dict[type, int] = {}
@@ -152,29 +148,15 @@ class GimbalLink:
         self._refused: Counter[str] = Counter()
         self._last_status: WireStatus | None = None
 
-    # --- lifecycle -------------------------------------------------------------------------
-    async def start(self) -> None:
-        """Start the supervisor task; returns at once (the port opens in the background).
-
-        RuntimeError if already started, as for every link (reconnect.py)."""
-        await self._link.start()
-
+    # --- lifecycle (start, state, wait_for_state: SupervisedLink) ---------------------------
     async def stop(self) -> None:
         """Close the port and stop the supervisor; idempotent."""
         await self._link.stop()
         self._queue_event.set()
 
     @property
-    def state(self) -> LinkState:
-        return self._link.state
-
-    @property
     def _task(self) -> asyncio.Task[None] | None:
         return self._link.task
-
-    async def wait_for_state(self, *states: LinkState, timeout_s: float) -> bool:
-        """Wait until the link is in one of ``states``; False on timeout."""
-        return await self._link.wait_for_state(*states, timeout_s=timeout_s)
 
     # --- the session ReconnectLogic drives -------------------------------------------------
     async def _open_session(self) -> None:
@@ -270,15 +252,9 @@ class GimbalLink:
             if msg is None:
                 continue
             self._last_rx_ns = now
-            rx = self._rx_times
-            rx.append(now)
-            if now - rx[0] > _RATE_WINDOW_NS:
-                rx.popleft()
+            self._rx_rate.note(now)
             if isinstance(msg, ImuSample):
-                imu = self._imu_times
-                imu.append(now)
-                if now - imu[0] > _RATE_WINDOW_NS:
-                    imu.popleft()
+                self._imu_rate.note(now)
                 self._last_sample_ns = now
             self._deliver(msg)
         if self._link.state in (LinkState.WAITING, LinkState.STALE) and self._last_rx_ns == now:
@@ -405,8 +381,8 @@ class GimbalLink:
     # --- health ----------------------------------------------------------------------------
     def health(self) -> GimbalHealth:
         now = self._clock_ns()
-        rate = self._rate(self._rx_times, now)
-        imu_rate = self._rate(self._imu_times, now)
+        rate = self._rx_rate.rate_hz(now)
+        imu_rate = self._imu_rate.rate_hz(now)
         status = self._last_status
         counters = self._stats.closed_counters + self._decoder.counters
         return GimbalHealth(
@@ -427,9 +403,3 @@ class GimbalLink:
             gimbal_error_flags=None if status is None else status.error_flags,
             gimbal_rx_bad_frames=None if status is None else status.rx_bad_frames,
         )
-
-    @staticmethod
-    def _rate(times: deque[int], now: int) -> float:
-        while times and now - times[0] > _RATE_WINDOW_NS:
-            times.popleft()
-        return len(times) / (_RATE_WINDOW_NS * 1e-9)

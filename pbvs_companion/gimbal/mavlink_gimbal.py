@@ -22,12 +22,12 @@ from typing import Any
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
+from pbvs_companion.clock import NS_PER_S
 from pbvs_companion.config.gimbal import MavlinkGimbalConfig
 from pbvs_companion.gimbal.clocksync import ClockSync
 from pbvs_companion.messages import GimbalAttitude
-from pbvs_companion.reconnect import Backoff
+from pbvs_companion.reconnect import Backoff, RateWindow
 
-NS_PER_S = 1_000_000_000
 MSG_INFORMATION = mavlink2.MAVLINK_MSG_ID_GIMBAL_MANAGER_INFORMATION  # 280
 MSG_STATUS = mavlink2.MAVLINK_MSG_ID_GIMBAL_MANAGER_STATUS  # 281
 MSG_ATTITUDE = mavlink2.MAVLINK_MSG_ID_GIMBAL_DEVICE_ATTITUDE_STATUS  # 285
@@ -53,7 +53,6 @@ RELEASE_RETRY_S = 0.3
 RELEASE_ATTEMPTS = 3
 # A quaternion off unit norm by more than this is no attitude (float32 rounding is ~1e-7).
 UNIT_NORM_TOLERANCE = 0.05
-_RATE_WINDOW_NS = NS_PER_S
 _RESULT_NAMES = {k: v.name.removeprefix("MAV_RESULT_") for k, v in mavlink2.enums["MAV_RESULT"].items()}
 
 
@@ -205,7 +204,7 @@ class GimbalManagerClient:
         self._last_attitude_ns: int | None = None
         self._watch_from_ns = 0
         self._last_t_ns: int | None = None
-        self._attitude_times: deque[int] = deque()
+        self._attitude_rate = RateWindow()
         self._last_rate_ns: int | None = None  # a non-zero rate is running since then
         self._refusals: Counter[str] = Counter()
         self._refused: Counter[str] = Counter()
@@ -436,8 +435,7 @@ class GimbalManagerClient:
             sample_ns = self._last_t_ns + 1
         self._last_t_ns = sample_ns
         self._last_attitude_ns = t_ns
-        self._attitude_times.append(t_ns)
-        _trim(self._attitude_times, t_ns)
+        self._attitude_rate.note(t_ns)
         self._attitudes += 1
         self._try(ManagerEvent.ATTITUDE, t_ns)
         pitch_rate, yaw_rate = msg.angular_velocity_y, msg.angular_velocity_z
@@ -484,8 +482,7 @@ class GimbalManagerClient:
         return not self._silent(now_ns)
 
     def attitude_rate_hz(self, now_ns: int) -> float:
-        _trim(self._attitude_times, now_ns)
-        return len(self._attitude_times) / (_RATE_WINDOW_NS / NS_PER_S)
+        return self._attitude_rate.rate_hz(now_ns)
 
     def last_attitude_age_s(self, now_ns: int) -> float:
         last = self._last_attitude_ns
@@ -509,8 +506,3 @@ class GimbalManagerClient:
 
 def _result_name(result: int) -> str:
     return _RESULT_NAMES.get(result, f"result {result}")
-
-
-def _trim(times: deque[int], now_ns: int) -> None:
-    while times and now_ns - times[0] > _RATE_WINDOW_NS:
-        times.popleft()

@@ -28,7 +28,7 @@ from pbvs_companion.gimbal.mavlink_gimbal import (
 )
 from pbvs_companion.messages import AngleCommand, GimbalAttitude, RateCommand
 from pbvs_companion.ratelog import ExceptionLog
-from pbvs_companion.reconnect import Backoff, LinkHealth, LinkState, ReconnectLogic
+from pbvs_companion.reconnect import Backoff, LinkHealth, LinkState, SupervisedLink
 
 _LOG = logging.getLogger(__name__)
 
@@ -74,7 +74,7 @@ class MavlinkGimbalHealth(LinkHealth):
     tx_dropped: int
 
 
-class MavlinkGimbal:
+class MavlinkGimbal(SupervisedLink):
     """A MAVLink Gimbal Protocol v2 gimbal as a :class:`~pbvs_companion.gimbal.backend.GimbalBackend`."""
 
     def __init__(
@@ -91,15 +91,7 @@ class MavlinkGimbal:
         self._clock_ns = clock_ns
         own = (fc_link.config.source_system, fc_link.config.source_component)
         self.client = GimbalManagerClient(config, own)
-        self._link = ReconnectLogic(
-            "mavlink-gimbal",
-            _LOG,
-            Backoff(*_SESSION_BACKOFF_S),
-            open=self._open_session,
-            serve=self._serve_session,
-            close=self._close_session,
-            clock_ns=clock_ns,
-        )
+        self._supervise("mavlink-gimbal", _LOG, Backoff(*_SESSION_BACKOFF_S), clock_ns)
         self._remove_handler: Callable[[], None] | None = None
         self._error_log = ExceptionLog(_LOG)
         self._reported: str | None = None
@@ -107,10 +99,10 @@ class MavlinkGimbal:
         self._tx = 0
         self._tx_dropped = 0
 
-    # --- lifecycle -------------------------------------------------------------------------
+    # --- lifecycle (state, wait_for_state: SupervisedLink) ---------------------------------
     async def start(self) -> None:
         """Start the supervisor; returns at once. RuntimeError if already started."""
-        await self._link.start()
+        await super().start()
         self._stopping = False
 
     async def stop(self) -> None:
@@ -126,15 +118,8 @@ class MavlinkGimbal:
         await self._link.stop()
 
     @property
-    def state(self) -> LinkState:
-        return self._link.state
-
-    @property
     def manager_state(self) -> ManagerState:
         return self.client.state
-
-    async def wait_for_state(self, *states: LinkState, timeout_s: float) -> bool:
-        return await self._link.wait_for_state(*states, timeout_s=timeout_s)
 
     # --- the session ReconnectLogic drives -------------------------------------------------
     async def _open_session(self) -> None:

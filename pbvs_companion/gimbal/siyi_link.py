@@ -14,7 +14,6 @@ import contextlib
 import logging
 import math
 import urllib.parse
-from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
@@ -27,7 +26,7 @@ from pbvs_companion.errors import InputError, LinkError
 from pbvs_companion.gimbal import siyi
 from pbvs_companion.messages import AngleCommand, GimbalAttitude, RateCommand
 from pbvs_companion.ratelog import ExceptionLog, ReasonLog
-from pbvs_companion.reconnect import Backoff, LinkHealth, LinkState, ReconnectLogic
+from pbvs_companion.reconnect import Backoff, LinkHealth, LinkState, RateWindow, SupervisedLink
 
 _LOG = logging.getLogger(__name__)
 
@@ -49,7 +48,6 @@ _STREAM_ATTEMPTS = 3
 # command for this long the link sends a stop.
 COMMAND_TIMEOUT_S = 0.5
 _MIN_REOPEN_S = 3.0
-_RATE_WINDOW_NS = 1_000_000_000
 _OPEN_TIMEOUT_S = 5.0
 _CLOSE_TIMEOUT_S = 2.0
 _ATTITUDE_FRAME_LEN = siyi.HEADER_LEN + 12 + siyi.CRC_LEN
@@ -166,7 +164,7 @@ class _Stats:
     closed_counters: siyi.SiyiCounters = field(default_factory=siyi.SiyiCounters)
 
 
-class SiyiGimbal:
+class SiyiGimbal(SupervisedLink):
     """A SIYI gimbal as a :class:`~pbvs_companion.gimbal.backend.GimbalBackend`."""
 
     def __init__(
@@ -180,14 +178,8 @@ class SiyiGimbal:
         self.endpoint = parse_url(config.url)
         self._on_message = on_message
         self._clock_ns = clock_ns
-        self._link = ReconnectLogic(
-            "siyi-gimbal",
-            _LOG,
-            Backoff(config.reconnect_backoff_min_s, config.reconnect_backoff_max_s),
-            open=self._open_session,
-            serve=self._serve_session,
-            close=self._close_session,
-            clock_ns=clock_ns,
+        self._supervise(
+            "siyi-gimbal", _LOG, Backoff(config.reconnect_backoff_min_s, config.reconnect_backoff_max_s), clock_ns
         )
         self._protocol: _Protocol | None = None
         self._transport: asyncio.BaseTransport | None = None
@@ -197,8 +189,8 @@ class SiyiGimbal:
         self._stats = _Stats()
         self._bad_log = ReasonLog(_LOG, "siyi gimbal: bad frame(s)")
         self._error_log = ExceptionLog(_LOG)
-        self._rx_times: deque[int] = deque()
-        self._attitude_times: deque[int] = deque()
+        self._rx_rate = RateWindow()
+        self._attitude_rate = RateWindow()
         self._last_rx_ns: int | None = None
         self._last_attitude_ns: int | None = None
         self._last_t_ns: int | None = None
@@ -210,19 +202,7 @@ class SiyiGimbal:
         wire_ns = 0 if self.endpoint.kind == "udp" else _ATTITUDE_FRAME_LEN * 10 * 1_000_000_000 // self.endpoint.baud
         self._latency_ns = GIMBAL_DELAY_NS + wire_ns
 
-    # --- lifecycle -------------------------------------------------------------------------
-    async def start(self) -> None:
-        """Start the supervisor; returns at once. RuntimeError if already started."""
-        await self._link.start()
-
-    async def stop(self) -> None:
-        """Stop the gimbal turning, close the transport and stop the supervisor; idempotent."""
-        await self._link.stop()
-
-    @property
-    def state(self) -> LinkState:
-        return self._link.state
-
+    # --- lifecycle (start, stop, state, wait_for_state: SupervisedLink) ---------------------
     @property
     def model(self) -> siyi.SiyiModel | None:
         return self._model
@@ -232,9 +212,6 @@ class SiyiGimbal:
         if self.config.max_rate_deg_s is not None:
             return self.config.max_rate_deg_s
         return (self._model or siyi.UNKNOWN_MODEL).max_rate_deg_s
-
-    async def wait_for_state(self, *states: LinkState, timeout_s: float) -> bool:
-        return await self._link.wait_for_state(*states, timeout_s=timeout_s)
 
     # --- the session ReconnectLogic drives -------------------------------------------------
     async def _open_session(self) -> None:
@@ -382,7 +359,7 @@ class SiyiGimbal:
                 self._bad_log.add(event.reason.value, now)
                 continue
             self._last_rx_ns = now
-            self._rx_times.append(now)
+            self._rx_rate.note(now)
             if isinstance(event, siyi.Attitude):
                 self._on_attitude(event, now)
             elif isinstance(event, siyi.HardwareId):
@@ -397,7 +374,6 @@ class SiyiGimbal:
                 # A request coming back (a looped-back port, another host) is no telemetry.
                 self._stats.unexpected += 1
                 self._bad_log.add("unexpected_request", now)
-        _trim(self._rx_times, now)
 
     def _on_hardware_id(self, event: siyi.HardwareId) -> None:
         session = self._session
@@ -426,8 +402,7 @@ class SiyiGimbal:
             t_ns = self._last_t_ns + 1
         self._last_t_ns = t_ns
         self._last_attitude_ns = now
-        self._attitude_times.append(now)
-        _trim(self._attitude_times, now)
+        self._attitude_rate.note(now)
         session = self._session
         self._attitude_source = "stream" if session is not None and session.stream == "on" else "poll"
         if self._link.state in (LinkState.WAITING, LinkState.STALE):
@@ -526,8 +501,8 @@ class SiyiGimbal:
             firmware=firmware,
             attitude_source=self._attitude_source,
             max_rate_deg_s=self.max_rate_deg_s,
-            rx_rate_hz=_rate(self._rx_times, now),
-            attitude_rate_hz=_rate(self._attitude_times, now),
+            rx_rate_hz=self._rx_rate.rate_hz(now),
+            attitude_rate_hz=self._attitude_rate.rate_hz(now),
             last_attitude_age_s=math.inf if last is None else (now - last) * 1e-9,
             counters=self._stats.closed_counters + self._decoder.counters,
             tx_frames=self._stats.tx_frames,
@@ -536,13 +511,3 @@ class SiyiGimbal:
             command_timeouts=self._stats.command_timeouts,
             unexpected_frames=self._stats.unexpected,
         )
-
-
-def _trim(times: deque[int], now: int) -> None:
-    while times and now - times[0] > _RATE_WINDOW_NS:
-        times.popleft()
-
-
-def _rate(times: deque[int], now: int) -> float:
-    _trim(times, now)
-    return len(times) / (_RATE_WINDOW_NS * 1e-9)

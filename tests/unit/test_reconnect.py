@@ -11,7 +11,7 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from pbvs_companion.ratelog import LogLimiter
-from pbvs_companion.reconnect import Backoff, LinkHealth, LinkState, ReconnectLogic, cancel_and_await
+from pbvs_companion.reconnect import Backoff, LinkHealth, LinkState, RateWindow, ReconnectLogic, cancel_and_await
 
 _LOG = logging.getLogger("test.reconnect")
 
@@ -315,3 +315,13 @@ async def test_a_device_present_all_along_waits_the_whole_backoff() -> None:
         assert peer.attempts == 1
     finally:
         await logic.stop()
+
+
+@given(st.lists(st.integers(min_value=0, max_value=3_000_000_000), max_size=60), st.integers(0, 4_000_000_000))
+def test_rate_window_counts_the_events_of_the_last_second(offsets_ns: list[int], later_ns: int) -> None:
+    times = sorted(offsets_ns)
+    window = RateWindow()
+    for t in times:
+        window.note(t)
+    now = (times[-1] if times else 0) + later_ns
+    assert window.rate_hz(now) == sum(1 for t in times if now - t <= 1_000_000_000)
