@@ -12,7 +12,6 @@ import datetime as dt
 import logging
 import math
 import os
-import tty
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -49,6 +48,7 @@ from pbvs_companion.sim.gimbal_sensors import (
     camera_kinematics,
     gyro_bias_rad_s,
 )
+from pbvs_companion.sim.pty import DevicePty
 
 _LOG = logging.getLogger(__name__)
 
@@ -392,8 +392,7 @@ class GimbalEmulator:
         self.core: EmulatorCore | None = None
         self.endpoint: str | None = None
         self._task: asyncio.Task[None] | None = None
-        self._master_fd: int | None = None
-        self._slave_fd: int | None = None
+        self._device = DevicePty(self._read_pty)
         self._pending = bytearray()
         self._server: asyncio.Server | None = None
         self._clients: dict[asyncio.StreamWriter, asyncio.Task[None] | None] = {}
@@ -416,7 +415,6 @@ class GimbalEmulator:
             max_catch_up_s=REALTIME_MAX_CATCH_UP_S,
             disturbance=self._disturbance,
         )
-        loop = asyncio.get_running_loop()
         if self._tcp_port is not None:
             try:
                 self._server = await asyncio.start_server(self._serve_client, "127.0.0.1", self._tcp_port)
@@ -425,20 +423,13 @@ class GimbalEmulator:
             port = self._server.sockets[0].getsockname()[1]
             self.endpoint = f"socket://127.0.0.1:{port}"
         else:
-            master, slave = os.openpty()
-            # Raw: no echo (the host's commands would come back as telemetry) and no CR/LF mangling.
-            tty.setraw(slave)
-            os.set_blocking(master, False)
-            self._master_fd, self._slave_fd = master, slave
-            # The slave stays open here so writes never hit EIO before the host opens it.
-            path = os.ttyname(slave)
+            path = self._device.open()
             if self._pty_link is not None:
                 with contextlib.suppress(FileNotFoundError):
                     self._pty_link.unlink()
                 self._pty_link.symlink_to(path)
                 path = str(self._pty_link)
             self.endpoint = path
-            loop.add_reader(master, self._read_pty)
         self._task = asyncio.create_task(self._run(), name="gimbal-emulator")
         _LOG.info("gimbal emulator serving on %s", self.endpoint)
         return self.endpoint
@@ -452,13 +443,7 @@ class GimbalEmulator:
         self._stalled.clear()
         task, self._task = self._task, None
         await cancel_and_await(task)
-        if self._master_fd is not None:
-            asyncio.get_running_loop().remove_reader(self._master_fd)
-            os.close(self._master_fd)
-            self._master_fd = None
-        if self._slave_fd is not None:
-            os.close(self._slave_fd)
-            self._slave_fd = None
+        self._device.close()
         if self._pty_link is not None:
             with contextlib.suppress(FileNotFoundError):
                 if self._pty_link.is_symlink():
@@ -484,8 +469,8 @@ class GimbalEmulator:
         if self._resume is not None:
             self._resume.cancel()
         self._freeze = mode
-        if mode == "stop" and self._master_fd is not None:
-            loop.remove_reader(self._master_fd)
+        if mode == "stop":
+            self._device.pause()
         self._resume = loop.call_later(duration_s, self._unfreeze)
 
     @property
@@ -494,8 +479,8 @@ class GimbalEmulator:
 
     def _unfreeze(self) -> None:
         mode, self._freeze, self._resume = self._freeze, None, None
-        if mode == "stop" and self._master_fd is not None:
-            asyncio.get_running_loop().add_reader(self._master_fd, self._read_pty)
+        if mode == "stop":
+            self._device.resume()
         if mode == "stall" and self._stalled:
             held, self._stalled = bytes(self._stalled), bytearray()
             self._send(held)
@@ -516,10 +501,10 @@ class GimbalEmulator:
             await asyncio.sleep(max(0.0, delay_ns * 1e-9))
 
     def _read_pty(self) -> None:
-        assert self._master_fd is not None
+        assert self._device.master_fd is not None
         assert self.core is not None
         try:
-            data = os.read(self._master_fd, 4096)
+            data = os.read(self._device.master_fd, 4096)
         except (BlockingIOError, InterruptedError):
             return
         except OSError:
@@ -540,14 +525,14 @@ class GimbalEmulator:
             self._stalled += data[: max(0, room)]
             self.core.tx_dropped_bytes += max(0, len(data) - room)
             return
-        if self._master_fd is not None:
+        if self._device.master_fd is not None:
             if len(self._pending) + len(data) > _MAX_PENDING_TX:
                 # Nobody is reading: drop the backlog rather than feed stale samples later.
                 self.core.tx_dropped_bytes += len(self._pending)
                 self._pending.clear()
             self._pending += data
             try:
-                written = os.write(self._master_fd, self._pending)
+                written = os.write(self._device.master_fd, self._pending)
                 clock.note_pty_write()
             except (BlockingIOError, InterruptedError):
                 written = 0

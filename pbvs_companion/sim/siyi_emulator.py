@@ -16,7 +16,6 @@ import logging
 import math
 import os
 import random
-import tty
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, Literal
@@ -25,6 +24,7 @@ from pbvs_companion import clock
 from pbvs_companion.gimbal import siyi
 from pbvs_companion.gimbal.dynamics import GimbalDynamics
 from pbvs_companion.reconnect import cancel_and_await
+from pbvs_companion.sim.pty import DevicePty
 
 _LOG = logging.getLogger(__name__)
 
@@ -219,8 +219,7 @@ class SiyiEmulator:
         self.url: str | None = None
         self._transport: asyncio.DatagramTransport | None = None
         self._peer: Any = None
-        self._master_fd: int | None = None
-        self._slave_fd: int | None = None
+        self._device = DevicePty(self._read_pty)
         self._task: asyncio.Task[None] | None = None
         self._wake = asyncio.Event()
 
@@ -233,12 +232,7 @@ class SiyiEmulator:
         )
         loop = asyncio.get_running_loop()
         if self._pty:
-            master, slave = os.openpty()
-            tty.setraw(slave)
-            os.set_blocking(master, False)
-            self._master_fd, self._slave_fd = master, slave
-            loop.add_reader(master, self._read_pty)
-            self.url = f"serial://{os.ttyname(slave)}?baud=115200"
+            self.url = f"serial://{self._device.open()}?baud=115200"
         else:
             transport, _ = await loop.create_datagram_endpoint(
                 lambda: _Udp(self._on_datagram), local_addr=("127.0.0.1", self._port)
@@ -261,13 +255,7 @@ class SiyiEmulator:
         if self._transport is not None:
             self._transport.close()
             self._transport = None
-        if self._master_fd is not None:
-            asyncio.get_running_loop().remove_reader(self._master_fd)
-            os.close(self._master_fd)
-            self._master_fd = None
-        if self._slave_fd is not None:
-            os.close(self._slave_fd)
-            self._slave_fd = None
+        self._device.close()
 
     def set_fault(self, fault: Fault | None) -> None:
         assert self.core is not None
@@ -279,9 +267,9 @@ class SiyiEmulator:
         self._handle(data)
 
     def _read_pty(self) -> None:
-        assert self._master_fd is not None
+        assert self._device.master_fd is not None
         with contextlib.suppress(BlockingIOError, InterruptedError, OSError):
-            data = os.read(self._master_fd, 4096)
+            data = os.read(self._device.master_fd, 4096)
             if data:
                 self._handle(data)
 
@@ -295,9 +283,9 @@ class SiyiEmulator:
             return
         if self._transport is not None and self._peer is not None:
             self._transport.sendto(data, self._peer)
-        elif self._master_fd is not None:
+        elif self._device.master_fd is not None:
             with contextlib.suppress(BlockingIOError, InterruptedError, OSError):
-                os.write(self._master_fd, data)
+                os.write(self._device.master_fd, data)
                 clock.note_pty_write()
 
     async def _run(self) -> None:
