@@ -14,13 +14,10 @@ import argparse
 import asyncio
 import json
 import math
-import shutil
 import statistics
 import subprocess
 import sys
-import tempfile
 import time
-from pathlib import Path
 
 import pytest
 from sitl_support import BINARY, REPO, skip_without_sitl
@@ -187,35 +184,31 @@ async def _drive(result: dict) -> None:
 def _driver() -> int:
     sys.path.insert(0, str(REPO))
     sys.path.insert(0, str(REPO / "tools/sitl"))
-    from sitl_check import ardupilot_defaults, bring_up_loopback, start_sitl, stop_sitl
+    from sitl_check import ardupilot_workdir, print_result, with_sitl
 
     parser = argparse.ArgumentParser()
     parser.add_argument("--binary", required=True)
     parser.add_argument("--keep", action="store_true")
     args = parser.parse_args()
-    base = ardupilot_defaults(args.binary)
-    if base is None:
-        print(json.dumps({"ok": False, "error": "ArduPilot's copter.parm not found: set ARDUPILOT_SITL_DEFAULTS"}))
+    prepared = ardupilot_workdir(args.binary, "pbvs-sitl-gimbal-")
+    if prepared is None:
         return 2
-    bring_up_loopback()
-    workdir = Path(tempfile.mkdtemp(prefix="pbvs-sitl-gimbal-"))
+    base, workdir = prepared
     overrides = workdir / "mount-overrides.parm"
     overrides.write_text(OVERRIDES)
-    proc = start_sitl(args.binary, workdir, [base, overrides], extra_args=("--serial0", "tcp:0"))
-    result: dict = {"ok": False}
-    try:
-        asyncio.run(_drive(result))
-    except TimeoutError as exc:
-        result["error"] = f"timed out waiting for {exc}"
-    except Exception as exc:  # report, never a bare traceback in place of the JSON line
-        result["error"] = f"{type(exc).__name__}: {exc}"
-    finally:
-        stop_sitl(proc)
-    result["workdir"] = str(workdir)
-    if not args.keep and result.get("ok"):
-        shutil.rmtree(workdir, ignore_errors=True)
-    print(json.dumps(result))
-    return 0 if result.get("ok") else 1
+
+    def drive() -> dict:
+        result: dict = {"ok": False}
+        try:
+            asyncio.run(_drive(result))
+        except TimeoutError as exc:
+            result["error"] = f"timed out waiting for {exc}"
+        except Exception as exc:  # report, never a bare traceback in place of the JSON line
+            result["error"] = f"{type(exc).__name__}: {exc}"
+        return result
+
+    result = with_sitl(args.binary, workdir, [base, overrides], drive, extra_args=("--serial0", "tcp:0"))
+    return print_result(result, workdir, args.keep)
 
 
 if __name__ == "__main__":

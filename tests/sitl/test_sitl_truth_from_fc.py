@@ -14,9 +14,7 @@ import asyncio
 import contextlib
 import json
 import math
-import shutil
 import sys
-import tempfile
 import time
 from pathlib import Path
 
@@ -186,35 +184,32 @@ def _driver() -> int:
     sys.path.insert(0, str(REPO))
     sys.path.insert(0, str(REPO / "tools/sitl"))
     from fly_e2e import _home  # the same start point as the end-to-end flight
-    from sitl_check import ardupilot_defaults, bring_up_loopback, start_sitl, stop_sitl
+    from sitl_check import ardupilot_workdir, print_result, with_sitl
 
     parser = argparse.ArgumentParser()
     parser.add_argument("--binary", required=True)
     parser.add_argument("--duration", type=float, default=SIM_DURATION_S)
     parser.add_argument("--keep", action="store_true")
     args = parser.parse_args()
-    base = ardupilot_defaults(args.binary)
-    if base is None:
-        print(json.dumps({"ok": False, "error": "ArduPilot's copter.parm not found: set ARDUPILOT_SITL_DEFAULTS"}))
+    prepared = ardupilot_workdir(args.binary, "pbvs-sitl-truth-")
+    if prepared is None:
         return 2
-    bring_up_loopback()
-    workdir = Path(tempfile.mkdtemp(prefix="pbvs-sitl-truth-"))
+    base, workdir = prepared
     overrides = workdir / "truth-overrides.parm"
     overrides.write_text(OVERRIDES)
     home = _home()
     # SERIAL0 without ":wait": SITL boots at once, the sim connects to 5760 once the copter hovers.
     home_text = tuple(f"{v:.7f}" for v in home)
-    proc = start_sitl(args.binary, workdir, [base, overrides], home=home_text, extra_args=("--serial0", "tcp:0"))
-    try:
-        result = asyncio.run(_fly_and_simulate(args.duration, workdir))
-    finally:
-        stop_sitl(proc)
+    result = with_sitl(
+        args.binary,
+        workdir,
+        [base, overrides],
+        lambda: asyncio.run(_fly_and_simulate(args.duration, workdir)),
+        home=home_text,
+        extra_args=("--serial0", "tcp:0"),
+    )
     result["home"] = home
-    result["workdir"] = str(workdir)
-    if not args.keep and result.get("ok"):
-        shutil.rmtree(workdir, ignore_errors=True)
-    print(json.dumps(result))
-    return 0 if result.get("ok") else 1
+    return print_result(result, workdir, args.keep)
 
 
 if __name__ == "__main__":

@@ -26,11 +26,9 @@ from __future__ import annotations
 import argparse
 import asyncio
 import itertools
-import json
 import math
 import statistics
 import sys
-import tempfile
 import time
 from pathlib import Path
 
@@ -39,7 +37,7 @@ sys.path.insert(0, str(REPO))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from harness import SitlStation, ekf_errors, finish_sim, report, start_sim  # noqa: E402
-from sitl_check import OVERRIDES, ardupilot_defaults, bring_up_loopback, start_sitl, stop_sitl, wait_until  # noqa: E402
+from sitl_check import OVERRIDES, ardupilot_workdir, wait_until, with_sitl  # noqa: E402
 
 from pbvs_companion.clock import NS_PER_S  # noqa: E402
 from pbvs_companion.fc.codec import mavlink2  # noqa: E402
@@ -280,19 +278,20 @@ def main() -> int:
     parser.add_argument("--duration", type=float, default=240.0, help="the sim's --duration")
     parser.add_argument("--keep", action="store_true")
     args = parser.parse_args()
-    base = ardupilot_defaults(args.binary)
-    if base is None:
-        print(json.dumps({"ok": False, "error": "ArduPilot's copter.parm not found: set ARDUPILOT_SITL_DEFAULTS"}))
+    prepared = ardupilot_workdir(args.binary, f"pbvs-e2e-{args.mode}-")
+    if prepared is None:
         return 2
-    bring_up_loopback()
-    workdir = Path(tempfile.mkdtemp(prefix=f"pbvs-e2e-{args.mode}-"))
+    base, workdir = prepared
     defaults = [base, shipped_param_path("ardupilot", args.mode), OVERRIDES]
     home = tuple(f"{v:.7f}" for v in _home())
-    proc = start_sitl(args.binary, workdir, defaults, home=home, extra_args=("--serial0", "tcp:0"))
-    try:
-        result = asyncio.run(_fly(args, workdir))
-    finally:
-        stop_sitl(proc)
+    result = with_sitl(
+        args.binary,
+        workdir,
+        defaults,
+        lambda: asyncio.run(_fly(args, workdir)),
+        home=home,
+        extra_args=("--serial0", "tcp:0"),
+    )
     result["params_ok"] = not result.get("params_missing") and not result.get("params_differ")
     return report(result, workdir, args.keep)
 

@@ -13,7 +13,6 @@ import asyncio
 import contextlib
 import json
 import math
-import shutil
 import sys
 import time
 from pathlib import Path
@@ -21,6 +20,8 @@ from typing import Any
 
 REPO = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(REPO))
+
+from sitl_check import print_result  # noqa: E402
 
 from pbvs_companion.fc.codec import MavCodec, mavlink2  # noqa: E402
 from pbvs_companion.fc.encoders import GeoOrigin, ned_from_origin  # noqa: E402
@@ -148,8 +149,4 @@ def report(result: dict, workdir: Path, keep: bool) -> int:
     """Print the run's JSON line; ``ok`` only with the parameters as shipped and no error. The
     working directory is removed after a good run unless ``keep``. The exit status."""
     result["ok"] = bool(result.get("ok") and result["params_ok"] and "error" not in result)
-    result["workdir"] = str(workdir)
-    if not keep and result["ok"]:
-        shutil.rmtree(workdir, ignore_errors=True)
-    print(json.dumps(result))
-    return 0 if result["ok"] else 1
+    return print_result(result, workdir, keep)

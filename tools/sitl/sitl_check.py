@@ -259,6 +259,36 @@ def stop_sitl(proc: subprocess.Popen, timeout_s: float = 10.0) -> None:
         proc.wait(5)
 
 
+def ardupilot_workdir(binary: str, prefix: str) -> tuple[Path, Path] | None:
+    """ArduPilot's copter.parm and a new working directory, with the loopback up; None after
+    printing the JSON error line when copter.parm is not found."""
+    base = ardupilot_defaults(binary)
+    if base is None:
+        print(json.dumps({"ok": False, "error": "ArduPilot's copter.parm not found: set ARDUPILOT_SITL_DEFAULTS"}))
+        return None
+    bring_up_loopback()
+    return base, Path(tempfile.mkdtemp(prefix=prefix))
+
+
+def with_sitl(binary: str, workdir: Path, defaults: list[Path], drive, **start_args) -> dict:
+    """``drive()``'s result dict, run while SITL (:func:`start_sitl` with ``start_args``) is up."""
+    proc = start_sitl(binary, workdir, defaults, **start_args)
+    try:
+        return drive()
+    finally:
+        stop_sitl(proc)
+
+
+def print_result(result: dict, workdir: Path, keep: bool) -> int:
+    """Print the run's JSON line (with its working directory, removed after a good run unless
+    ``keep``); the exit status."""
+    result["workdir"] = str(workdir)
+    if not keep and result.get("ok"):
+        shutil.rmtree(workdir, ignore_errors=True)
+    print(json.dumps(result))
+    return 0 if result.get("ok") else 1
+
+
 def _window(samples: list, t0: int, t1: int) -> list:
     return [s for s in samples if t0 <= s[0] <= t1]
 
@@ -421,24 +451,12 @@ def main() -> int:
     parser.add_argument("--keep", action="store_true", help="keep the working directory (logs, eeprom.bin)")
     parser.add_argument("--control", action="store_true", help="negative control: never switch GPS_PRIMARY")
     args = parser.parse_args()
-    base = ardupilot_defaults(args.binary)
-    if base is None:
-        print(
-            json.dumps({"ok": False, "error": "ArduPilot's copter.parm not found: set ARDUPILOT_SITL_DEFAULTS"}),
-        )
+    prepared = ardupilot_workdir(args.binary, "pbvs-sitl-")  # eeprom.bin and logs/ land here
+    if prepared is None:
         return 2
-    bring_up_loopback()
-    workdir = Path(tempfile.mkdtemp(prefix="pbvs-sitl-"))  # eeprom.bin and logs/ land here
-    proc = start_sitl(args.binary, workdir, [base, *PARM_FILES])
-    try:
-        result = asyncio.run(run(args.control))
-    finally:
-        stop_sitl(proc)
-    result["workdir"] = str(workdir)
-    if not args.keep and result.get("ok"):
-        shutil.rmtree(workdir, ignore_errors=True)
-    print(json.dumps(result))
-    return 0 if result.get("ok") else 1
+    base, workdir = prepared
+    result = with_sitl(args.binary, workdir, [base, *PARM_FILES], lambda: asyncio.run(run(args.control)))
+    return print_result(result, workdir, args.keep)
 
 
 if __name__ == "__main__":
