@@ -44,56 +44,44 @@ def camera_check(url: str, seconds: float, transport: str) -> dict:
     return json.loads(out.getvalue().strip().splitlines()[-1])
 
 
-async def _gaps(gaps: list[float]) -> None:
-    loop = asyncio.get_running_loop()
-    last = loop.time()
-    while True:
-        await asyncio.sleep(0.005)
-        now = loop.time()
-        gaps.append(now - last)
-        last = now
-
-
 async def outages(server: rtsp_server.ServerProcess, count: int) -> list[dict]:
     from pbvs_companion import clock
     from pbvs_companion.config.camera import CameraConfig
     from pbvs_companion.daemon.sources import frame_source_from_config
+    from pbvs_companion.sim.loop_gaps import loop_gaps
 
     source = frame_source_from_config(CameraConfig(source=server.url))
-    gaps: list[float] = []
-    monitor = asyncio.create_task(_gaps(gaps))
     results = []
-    await source.start()
-    try:
-        for _ in range(count):
-            await asyncio.wait_for(source.next_frame(), 15.0)
-            del gaps[:]
-            for _ in range(60):  # 2 s of steady streaming: the host's own loop gaps, for comparison
+    async with loop_gaps() as gaps:
+        await source.start()
+        try:
+            for _ in range(count):
                 await asyncio.wait_for(source.next_frame(), 15.0)
-            steady_gap_s = max(gaps)
-            del gaps[:]
-            # The server is started and killed off the loop: only the camera's work is measured.
-            await asyncio.to_thread(server.kill)
-            await asyncio.sleep(OUTAGE_S)
-            frames = source.health().frames
-            await asyncio.to_thread(server.start)
-            restarted_ns = clock.monotonic_ns()
-            while source.health().frames == frames and clock.monotonic_ns() - restarted_ns < 20e9:  # noqa: ASYNC110
-                await asyncio.sleep(0.005)
-            health = source.health()
-            results.append(
-                {
-                    "resumed_after_restart_s": round((clock.monotonic_ns() - restarted_ns) / 1e9, 3),
-                    "stalls": health.stalls,
-                    "reopens": health.reopens,
-                    "max_loop_gap_ms": round(max(gaps) * 1e3, 1),
-                    "max_loop_gap_steady_ms": round(steady_gap_s * 1e3, 1),
-                }
-            )
-    finally:
-        await source.stop()
-        monitor.cancel()
-        await asyncio.gather(monitor, return_exceptions=True)
+                del gaps[:]
+                for _ in range(60):  # 2 s of steady streaming: the host's own loop gaps, for comparison
+                    await asyncio.wait_for(source.next_frame(), 15.0)
+                steady_gap_s = max(gaps)
+                del gaps[:]
+                # The server is started and killed off the loop: only the camera's work is measured.
+                await asyncio.to_thread(server.kill)
+                await asyncio.sleep(OUTAGE_S)
+                frames = source.health().frames
+                await asyncio.to_thread(server.start)
+                restarted_ns = clock.monotonic_ns()
+                while source.health().frames == frames and clock.monotonic_ns() - restarted_ns < 20e9:  # noqa: ASYNC110
+                    await asyncio.sleep(0.005)
+                health = source.health()
+                results.append(
+                    {
+                        "resumed_after_restart_s": round((clock.monotonic_ns() - restarted_ns) / 1e9, 3),
+                        "stalls": health.stalls,
+                        "reopens": health.reopens,
+                        "max_loop_gap_ms": round(max(gaps) * 1e3, 1),
+                        "max_loop_gap_steady_ms": round(steady_gap_s * 1e3, 1),
+                    }
+                )
+        finally:
+            await source.stop()
     return results
 
 

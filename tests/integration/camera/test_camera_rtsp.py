@@ -15,6 +15,7 @@ from pbvs_companion.cli import main
 from pbvs_companion.config.camera import CameraConfig
 from pbvs_companion.daemon.sources import frame_source_from_config
 from pbvs_companion.reconnect import LinkState
+from pbvs_companion.sim.loop_gaps import loop_gaps
 
 pytestmark = pytest.mark.integration
 
@@ -61,44 +62,31 @@ def test_camera_check_refuses_a_url_nobody_serves(capsys):
     assert err[0].startswith("pbvs-companion camera-check: error: rtsp://127.0.0.1:9/main.264 did not open")
 
 
-async def _loop_gaps(gaps: list[float]) -> None:
-    loop = asyncio.get_running_loop()
-    last = loop.time()
-    while True:
-        await asyncio.sleep(0.005)
-        now = loop.time()
-        gaps.append(now - last)
-        last = now
-
-
 async def test_server_killed_and_restarted_stalls_reopens_and_resumes():
     srv = server(clip())
     srv.start()
     camera = CameraConfig(source=srv.url, stall_timeout_s=1.0)
     source = frame_source_from_config(camera)
-    gaps: list[float] = []
-    monitor = asyncio.create_task(_loop_gaps(gaps))
-    await source.start()
-    try:
-        for _ in range(15):
-            await asyncio.wait_for(source.next_frame(), 10.0)
-        assert source.health().state is LinkState.UP
-        frames_before = source.health().frames
-        del gaps[:]
-        await asyncio.to_thread(srv.kill)  # off the loop: the gaps measured are the camera's
-        await asyncio.sleep(OUTAGE_S)
-        during = source.health()
-        await asyncio.to_thread(srv.start)
-        restarted_ns = clock.monotonic_ns()
-        while source.health().frames == during.frames and clock.monotonic_ns() - restarted_ns < 10e9:  # noqa: ASYNC110
-            await asyncio.sleep(0.02)
-        resumed_s = (clock.monotonic_ns() - restarted_ns) / 1e9
-        after = source.health()
-    finally:
-        await source.stop()
-        monitor.cancel()
-        await asyncio.gather(monitor, return_exceptions=True)
-        srv.kill()
+    async with loop_gaps() as gaps:
+        await source.start()
+        try:
+            for _ in range(15):
+                await asyncio.wait_for(source.next_frame(), 10.0)
+            assert source.health().state is LinkState.UP
+            frames_before = source.health().frames
+            del gaps[:]
+            await asyncio.to_thread(srv.kill)  # off the loop: the gaps measured are the camera's
+            await asyncio.sleep(OUTAGE_S)
+            during = source.health()
+            await asyncio.to_thread(srv.start)
+            restarted_ns = clock.monotonic_ns()
+            while source.health().frames == during.frames and clock.monotonic_ns() - restarted_ns < 10e9:  # noqa: ASYNC110
+                await asyncio.sleep(0.02)
+            resumed_s = (clock.monotonic_ns() - restarted_ns) / 1e9
+            after = source.health()
+        finally:
+            await source.stop()
+            srv.kill()
     assert during.frames - frames_before <= 30  # what was in flight at the kill, then nothing
     assert during.state is not LinkState.UP
     assert during.stalls >= 1
@@ -119,17 +107,14 @@ async def test_a_server_that_accepts_but_never_answers_does_not_block_the_loop()
     listener.listen(4)  # accepts the TCP connection, never speaks RTSP
     url = f"rtsp://127.0.0.1:{listener.getsockname()[1]}/main.264"
     source = frame_source_from_config(CameraConfig(source=url, stall_timeout_s=1.0))
-    gaps: list[float] = []
-    monitor = asyncio.create_task(_loop_gaps(gaps))
-    await source.start()
-    try:
-        await asyncio.sleep(1.5)
-        health = source.health()
-    finally:
-        await source.stop()
-        monitor.cancel()
-        await asyncio.gather(monitor, return_exceptions=True)
-        listener.close()
+    async with loop_gaps() as gaps:
+        await source.start()
+        try:
+            await asyncio.sleep(1.5)
+            health = source.health()
+        finally:
+            await source.stop()
+            listener.close()
     assert health.frames == 0
     assert health.state is LinkState.CONNECTING  # still inside the 5 s open timeout, in its thread
     assert max(gaps) < LOOP_GAP_BOUND_S, max(gaps)

@@ -6,6 +6,7 @@ import asyncio
 
 import cv2
 import numpy as np
+from async_support import first_frames, health_after
 
 from pbvs_companion.daemon.frames import VideoCaptureSource
 from pbvs_companion.reconnect import LinkState
@@ -37,12 +38,7 @@ async def test_frames_flow_in_order_stamped_at_exposure(tmp_path):
 
 async def test_missing_device_is_retried_with_backoff_and_never_raises(tmp_path):
     source = VideoCaptureSource(str(tmp_path / "no-such-camera.avi"), latency_ms=0.0, backoff_max_s=0.2)
-    await source.start()
-    try:
-        await asyncio.sleep(1.0)
-        health = source.health()
-    finally:
-        await source.stop()
+    health = await health_after(source, 1.0)
     assert health.frames == 0
     assert health.reopens >= 2
     assert health.state in (LinkState.DOWN, LinkState.CONNECTING)
@@ -62,12 +58,7 @@ async def test_a_file_is_played_at_its_frame_rate_stamped_by_its_presentation_ti
     path = tmp_path / "clip.avi"
     _write_video(path, frames=20)  # 30 fps
     source = frame_source_from_config(_camera(path, latency_ms=0.0))
-    await source.start()
-    try:
-        frames = [await asyncio.wait_for(source.next_frame(), 5.0) for _ in range(12)]
-        health = source.health()
-    finally:
-        await source.stop()
+    frames, health = await first_frames(source, 12)
     stamps_ms = np.diff([f.t_exposure_ns for f in frames]) / 1e6
     arrivals_ms = np.diff([f.t_arrival_ns for f in frames]) / 1e6
     # The stamps are the file's own times (1/30 s apart exactly); the hand-over keeps to them.
@@ -107,11 +98,6 @@ async def test_a_file_of_another_size_than_the_config_is_refused(tmp_path):
     path = tmp_path / "clip.avi"
     _write_video(path, frames=5)
     source = frame_source_from_config(CameraConfig(source=str(path)))  # 1920x1080
-    await source.start()
-    try:
-        await asyncio.sleep(0.5)
-        health = source.health()
-    finally:
-        await source.stop()
+    health = await health_after(source, 0.5)
     assert health.frames == 0
     assert health.last_error == "delivers 320x240 frames, camera.width_px x height_px is 1920x1080"

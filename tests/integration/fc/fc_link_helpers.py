@@ -8,7 +8,7 @@ import time
 from collections.abc import AsyncIterator, Callable
 from dataclasses import replace
 
-import pytest
+from async_support import wait_for  # noqa: F401  (the FC tests import it from here)
 
 from pbvs_companion.config.fc import FcConfig
 from pbvs_companion.fc import FcLink
@@ -39,15 +39,6 @@ def estimate(t_ns: int, d_north_m: float = 0.0, d_east_m: float = 0.0, **kw) -> 
     lat, lon = offset_position(TRUTH[0], TRUTH[1], d_north_m, d_east_m)
     base = PositionEstimate(t_ns, lat, lon, TRUTH[2] + 2.0, (0.0, 0.0, 0.0), (0.49, 0.0, 0.0, 0.36), 0.8, 0.2, 1, True)
     return replace(base, **kw)
-
-
-async def wait_for(cond: Callable[[], bool], timeout_s: float = 5.0, what: str = "condition") -> None:
-    """Poll ``cond`` until true; fail with ``what`` after ``timeout_s`` (generous: loaded 2-core CI)."""
-    deadline = time.monotonic() + timeout_s
-    while not cond():
-        if time.monotonic() > deadline:
-            pytest.fail(f"timed out after {timeout_s} s waiting for {what}")
-        await asyncio.sleep(0.02)
 
 
 @contextlib.asynccontextmanager

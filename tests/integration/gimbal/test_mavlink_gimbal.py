@@ -7,9 +7,10 @@ import asyncio
 import contextlib
 import math
 import time
-from collections.abc import AsyncIterator, Callable
+from collections.abc import AsyncIterator
 
 import pytest
+from async_support import wait_for
 
 from pbvs_companion.config.fc import FcConfig
 from pbvs_companion.config.gimbal import MavlinkGimbalConfig
@@ -27,14 +28,6 @@ OWN = (1, 191)  # FcConfig's default source_system / source_component
 CONFIG = MavlinkGimbalConfig(
     attitude_rate_hz=50.0, link_timeout_s=0.5, reconnect_backoff_min_s=0.2, reconnect_backoff_max_s=1.0
 )
-
-
-async def wait_for(cond: Callable[[], bool], timeout_s: float = 5.0, what: str = "condition") -> None:
-    deadline = time.monotonic() + timeout_s
-    while not cond():
-        if time.monotonic() > deadline:
-            pytest.fail(f"timed out after {timeout_s} s waiting for {what}")
-        await asyncio.sleep(0.02)
 
 
 class Rig:

@@ -3,13 +3,13 @@ is the frame, SensorTimestamp (the end of the exposure) and the frame's Exposure
 
 from __future__ import annotations
 
-import asyncio
 import sys
 import types
 from typing import ClassVar
 
 import numpy as np
 import pytest
+from async_support import first_frames
 
 from pbvs_companion import clock
 from pbvs_companion.config.camera import CameraConfig
@@ -92,12 +92,7 @@ async def test_frames_are_the_y_plane_timed_at_the_middle_of_their_exposure(pica
     camera = _camera(latency_ms=0.0, frame_rate_hz=30.0, exposure_ms=2.0)
     assert source_problem(camera) is None
     source = frame_source_from_config(camera)
-    await source.start()
-    try:
-        frames = [await asyncio.wait_for(source.next_frame(), 5.0) for _ in range(3)]
-        health = source.health()
-    finally:
-        await source.stop()
+    frames, health = await first_frames(source, 3)
     cam = picamera2.opened[0]
     assert cam.index == 1
     assert cam.config["main"] == {"size": (W, H), "format": "YUV420"}
