@@ -9,6 +9,7 @@ Sans-I/O.
 
 from __future__ import annotations
 
+import enum
 from binascii import crc_hqx
 from collections.abc import Callable
 from dataclasses import dataclass, fields
@@ -16,14 +17,32 @@ from typing import Any, ClassVar, Generic, NamedTuple, TypeVar
 
 # Indices into FramedDecoder._counts: the field order of FramingCounters (then DecoderCounters).
 FRAMES_OK, BYTES_IN, GARBAGE, RESYNCS, CRC, OVERSIZE, UNKNOWN_ID, LENGTH, VALUE, VERSION, SEQ_LOST = range(11)
-# Bad-frame reason (each protocol's StrEnum value) -> counter index.
-BAD_COUNTER: dict[str, int] = {
-    "crc": CRC,
-    "oversize": OVERSIZE,
-    "unknown_id": UNKNOWN_ID,
-    "length": LENGTH,
-    "value": VALUE,
-    "version": VERSION,
+
+
+class BadFrameReason(enum.StrEnum):
+    CRC = "crc"
+    OVERSIZE = "oversize"
+    VERSION = "version"  # the STM32 protocol's version byte; SIYI frames have none
+    UNKNOWN_ID = "unknown_id"
+    LENGTH = "length"
+    VALUE = "value"
+
+
+@dataclass(frozen=True, slots=True)
+class BadFrame:
+    """A frame that was dropped; ``msg_id`` (SIYI: the command id) is None when the header itself was bad."""
+
+    reason: BadFrameReason
+    msg_id: int | None = None
+
+
+_BAD_COUNTER = {
+    BadFrameReason.CRC: CRC,
+    BadFrameReason.OVERSIZE: OVERSIZE,
+    BadFrameReason.VERSION: VERSION,
+    BadFrameReason.UNKNOWN_ID: UNKNOWN_ID,
+    BadFrameReason.LENGTH: LENGTH,
+    BadFrameReason.VALUE: VALUE,
 }
 
 
@@ -110,17 +129,16 @@ FrameEvent = Callable[[Any, bytes, int, int], Any]
 
 
 def framed_feed(
-    fmt: FrameFormat, frame_event: FrameEvent, bad_frame: Any, reasons: Any
+    fmt: FrameFormat, frame_event: FrameEvent
 ) -> Callable[[Any, bytes | bytearray | memoryview], list[Any]]:
     """The ``feed`` method of a :class:`FramedDecoder` subclass for the frames of ``fmt``.
 
     ``frame_event(self, buf, pos, end)`` turns the CRC-valid frame at ``buf[pos:end]`` (CRC excluded)
-    into a message or a member of ``reasons`` (the protocol's bad-frame reason enum, with ``OVERSIZE``
-    and ``CRC``), which the scan turns into ``bad_frame(reason, buf[pos + fmt.id_at])``. Built as a closure so that the hot loop reads the
+    into a message or a :class:`BadFrameReason`, which the scan turns into
+    ``BadFrame(reason, buf[pos + fmt.id_at])``. Built as a closure so that the hot loop reads the
     format from cells, not attributes: one frame is a few microseconds and the decoders are benched.
     """
     sync, header_len, length_at, length_mask, id_at, max_data_len, crc_from, crc_init = fmt
-    oversize_reason, crc_reason = reasons.OVERSIZE, reasons.CRC
     sync_first = sync[0]
 
     def feed(self: Any, data: bytes | bytearray | memoryview) -> list[Any]:
@@ -151,7 +169,7 @@ def framed_feed(
             length = (buf[pos + length_at] | (buf[pos + length_at + 1] << 8)) & length_mask
             if length > max_data_len:
                 counts[OVERSIZE] += 1
-                events.append(bad_frame(oversize_reason))
+                events.append(BadFrame(BadFrameReason.OVERSIZE))
                 self._skip(2)
                 pos += 2
                 continue
@@ -161,15 +179,15 @@ def framed_feed(
             if crc_hqx(buf[pos + crc_from : end], crc_init) != (buf[end] | (buf[end + 1] << 8)):
                 # Drop only the sync: the "frame" may be a truncated one swallowing a real frame.
                 counts[CRC] += 1
-                events.append(bad_frame(crc_reason))
+                events.append(BadFrame(BadFrameReason.CRC))
                 self._skip(2)
                 pos += 2
                 continue
             self._in_garbage = False
             result = frame_event(self, buf, pos, end)
-            if result.__class__ is reasons:
-                counts[BAD_COUNTER[result]] += 1
-                result = bad_frame(result, buf[pos + id_at])
+            if result.__class__ is BadFrameReason:
+                counts[_BAD_COUNTER[result]] += 1
+                result = BadFrame(result, buf[pos + id_at])
             else:
                 counts[FRAMES_OK] += 1
             pos = end + CRC_LEN

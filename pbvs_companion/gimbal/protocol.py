@@ -15,7 +15,15 @@ from binascii import crc_hqx
 from dataclasses import dataclass
 from typing import ClassVar
 
-from pbvs_companion.gimbal.framing import SEQ_LOST, FramedDecoder, FrameFormat, FramingCounters, framed_feed
+from pbvs_companion.gimbal.framing import (
+    SEQ_LOST,
+    BadFrame,
+    BadFrameReason,
+    FramedDecoder,
+    FrameFormat,
+    FramingCounters,
+    framed_feed,
+)
 from pbvs_companion.messages import AngleCommand, RateCommand, Vec3
 
 PROTOCOL_VERSION = 1
@@ -111,23 +119,6 @@ class SetMode:
     """Switch the gimbal controller to ``mode`` (a :class:`GimbalMode` value)."""
 
     mode: int
-
-
-class BadFrameReason(enum.StrEnum):
-    CRC = "crc"
-    OVERSIZE = "oversize"
-    VERSION = "version"
-    UNKNOWN_ID = "unknown_id"
-    LENGTH = "length"
-    VALUE = "value"
-
-
-@dataclass(frozen=True, slots=True)
-class BadFrame:
-    """A frame that was dropped; ``msg_id`` is None when the header itself was bad."""
-
-    reason: BadFrameReason
-    msg_id: int | None = None
 
 
 WireTelemetry = WireImu | WireBaro | WireJoints | WireStatus
@@ -241,8 +232,6 @@ class Decoder(FramedDecoder[DecoderCounters, Event]):
     feed = framed_feed(
         FrameFormat(SYNC, HEADER_LEN, 2, 0xFF, 4, MAX_PAYLOAD_LEN, 2, 0xFFFF),
         _frame_event,
-        BadFrame,
-        BadFrameReason,
     )
 
 

@@ -16,7 +16,14 @@ import struct
 from binascii import crc_hqx
 from dataclasses import dataclass
 
-from pbvs_companion.gimbal.framing import FramedDecoder, FrameFormat, FramingCounters, framed_feed
+from pbvs_companion.gimbal.framing import (
+    BadFrame,
+    BadFrameReason,
+    FramedDecoder,
+    FrameFormat,
+    FramingCounters,
+    framed_feed,
+)
 
 STX = b"\x55\x66"
 HEADER_LEN = 8  # stx(2) ctrl len(2) seq(2) cmd
@@ -164,20 +171,6 @@ class RotateAck:
 @dataclass(frozen=True, slots=True)
 class StreamAck:
     data_type: int
-
-
-class BadFrameReason(enum.StrEnum):
-    CRC = "crc"
-    OVERSIZE = "oversize"
-    UNKNOWN_ID = "unknown_id"
-    LENGTH = "length"
-    VALUE = "value"
-
-
-@dataclass(frozen=True, slots=True)
-class BadFrame:
-    reason: BadFrameReason
-    cmd_id: int | None = None
 
 
 Request = RequestFirmwareVersion | RequestHardwareId | RequestAttitude | Rotate | SetPhotoFunction | RequestStream
@@ -358,8 +351,6 @@ class Decoder(FramedDecoder[SiyiCounters, Event]):
     feed = framed_feed(
         FrameFormat(STX, HEADER_LEN, 3, 0xFFFF, 7, MAX_DATA_LEN, 0, 0),
         _frame_event,
-        BadFrame,
-        BadFrameReason,
     )
 
 
