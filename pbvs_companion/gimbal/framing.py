@@ -3,7 +3,7 @@
 A frame is a two-byte sync, a header holding the data length, the data and a CRC16-CCITT (LE) after
 it. :class:`FramedDecoder` holds the buffer and the counters, :func:`framed_feed` builds its scan
 (resync on garbage, oversize and CRC errors, hold back an incomplete frame); a protocol supplies its
-:class:`FrameFormat` and the function that turns one CRC-valid frame into a message or a bad frame.
+:class:`FrameFormat` and the function that turns one CRC-valid frame into a message or a bad-frame reason.
 Sans-I/O.
 """
 
@@ -15,6 +15,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, fields
 from typing import Any, ClassVar, Generic, NamedTuple, TypeVar
 
+CRC_LEN = 2  # a CRC16-CCITT, little-endian, after the data
 # Indices into FramedDecoder._counts: the field order of FramingCounters (then DecoderCounters).
 FRAMES_OK, BYTES_IN, GARBAGE, RESYNCS, CRC, OVERSIZE, UNKNOWN_ID, LENGTH, VALUE, VERSION, SEQ_LOST = range(11)
 
@@ -83,9 +84,6 @@ class FrameFormat(NamedTuple):
     max_data_len: int
     crc_from: int  # the CRC covers buf[pos + crc_from : end of data]
     crc_init: int
-
-
-CRC_LEN = 2
 
 
 CountersT = TypeVar("CountersT", bound=FramingCounters)

@@ -16,6 +16,7 @@ from dataclasses import dataclass
 from typing import ClassVar
 
 from pbvs_companion.gimbal.framing import (
+    CRC_LEN,
     SEQ_LOST,
     BadFrame,
     BadFrameReason,
@@ -29,7 +30,6 @@ from pbvs_companion.messages import AngleCommand, RateCommand, Vec3
 PROTOCOL_VERSION = 1
 SYNC = b"\xa5\x5a"
 HEADER_LEN = 6  # sync(2) len version id seq
-CRC_LEN = 2
 # Large enough for every message with room for growth, small enough that a corrupted length byte
 # costs at most one short stall before the decoder resyncs.
 MAX_PAYLOAD_LEN = 64
@@ -197,8 +197,8 @@ def _parse(msg_id: int, buf: bytes, off: int) -> Message | BadFrameReason:
 
 
 class Decoder(FramedDecoder[DecoderCounters, Event]):
-    """Incremental frame decoder: ``feed(bytes) -> list[event]``; never raises on input and keeps
-    fewer than :data:`MAX_FRAME_LEN` bytes between calls."""
+    """The STM32 decoder (a :class:`FramedDecoder`): counts the sequence numbers lost between
+    CRC-valid frames and drops frames of another protocol version."""
 
     __slots__ = ("_next_seq",)
     COUNTERS = DecoderCounters
@@ -213,7 +213,6 @@ class Decoder(FramedDecoder[DecoderCounters, Event]):
         self._next_seq = None
 
     def _frame_event(self, buf: bytes, pos: int, end: int) -> Message | BadFrameReason:
-        """The message (or why it is bad) of the CRC-valid frame at ``buf[pos:end]``."""
         msg_id = buf[pos + 4]
         seq = buf[pos + 5]
         # A CRC-valid frame proves the byte stream is aligned, so the sequence counts here.

@@ -17,6 +17,7 @@ from binascii import crc_hqx
 from dataclasses import dataclass
 
 from pbvs_companion.gimbal.framing import (
+    CRC_LEN,
     BadFrame,
     BadFrameReason,
     FramedDecoder,
@@ -27,7 +28,6 @@ from pbvs_companion.gimbal.framing import (
 
 STX = b"\x55\x66"
 HEADER_LEN = 8  # stx(2) ctrl len(2) seq(2) cmd
-CRC_LEN = 2
 # The longest message we know is 0x3E (32 bytes); a few camera replies are longer. A length past
 # this is a corrupted header: the decoder drops the sync and resyncs instead of waiting for it.
 MAX_DATA_LEN = 64
@@ -338,14 +338,13 @@ _PARSE_BY_ID = [_PARSERS.get(i, _parse_unknown) for i in range(256)]  # type: ig
 
 
 class Decoder(FramedDecoder[SiyiCounters, Event]):
-    """Incremental frame decoder: ``feed(bytes) -> list[event]``; never raises on input and keeps
-    fewer than :data:`MAX_FRAME_LEN` bytes between calls."""
+    """The SIYI decoder (a :class:`FramedDecoder`): a frame's command id picks its parser, which
+    tells a request from its reply by the data length."""
 
     __slots__ = ()
     COUNTERS = SiyiCounters
 
     def _frame_event(self, buf: bytes, pos: int, end: int) -> Message | BadFrameReason:
-        """The message (or why it is bad) of the CRC-valid frame at ``buf[pos:end]``."""
         return _PARSE_BY_ID[buf[pos + 7]](buf[pos + HEADER_LEN : end])
 
     feed = framed_feed(
