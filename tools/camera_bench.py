@@ -91,19 +91,19 @@ async def daemon_outage(server: rtsp_server.ServerProcess, work: Path) -> dict:
     import tomllib
 
     from pbvs_companion.config import parse_config
-    from pbvs_companion.config.gimbal import GimbalConfig
+    from pbvs_companion.config.gimbal import Stm32Config
     from pbvs_companion.daemon.app import Daemon
     from pbvs_companion.sim.fc_peer import AutopilotPeer
     from pbvs_companion.sim.gimbal_emulator import GimbalEmulator
 
     gimbal_path = work / "gimbal0"
-    emulator = GimbalEmulator(GimbalConfig(serial_url=str(gimbal_path)), pty_link=gimbal_path)
+    emulator = GimbalEmulator(Stm32Config(serial_url=str(gimbal_path)), pty_link=gimbal_path)
     peer = AutopilotPeer("udp:127.0.0.1:0")
     await emulator.start()
     await peer.start()
     data = tomllib.loads(SIM_TOML.read_text())  # once, before the measurement
     data["camera"]["source"] = server.url
-    data["gimbal"]["serial_url"] = str(gimbal_path)
+    data["gimbal"]["stm32"]["serial_url"] = str(gimbal_path)
     data["fc"]["endpoint"] = f"udpout:127.0.0.1:{peer.port}"
     data["daemon"]["status_file"] = str(work / "status.json")
     daemon = Daemon(parse_config(data))

@@ -15,7 +15,7 @@ import pytest
 from rtsp_support import clip, server
 
 from pbvs_companion.config import parse_config
-from pbvs_companion.config.gimbal import GimbalConfig
+from pbvs_companion.config.gimbal import Stm32Config
 from pbvs_companion.daemon.app import Daemon
 from pbvs_companion.reconnect import LinkState
 from pbvs_companion.sim.fc_peer import AutopilotPeer
@@ -34,7 +34,7 @@ IMU_GAP_BOUND_S = 0.25
 def _config(tmp_path: Path, camera_url: str, gimbal_path: Path, fc_port: int):
     data = tomllib.loads((REPO / "config" / "sim.toml").read_text())
     data["camera"]["source"] = camera_url
-    data["gimbal"]["serial_url"] = str(gimbal_path)
+    data["gimbal"]["stm32"]["serial_url"] = str(gimbal_path)
     data["fc"]["endpoint"] = f"udpout:127.0.0.1:{fc_port}"
     data["daemon"]["status_file"] = str(tmp_path / "status.json")
     return parse_config(data)
@@ -53,7 +53,7 @@ async def test_the_camera_reopens_while_the_imu_and_fc_carry_on(tmp_path):
     srv = server(clip())
     srv.start()
     gimbal_path = tmp_path / "gimbal0"
-    emulator = GimbalEmulator(GimbalConfig(serial_url=str(gimbal_path)), pty_link=gimbal_path)
+    emulator = GimbalEmulator(Stm32Config(serial_url=str(gimbal_path)), pty_link=gimbal_path)
     peer = AutopilotPeer("udp:127.0.0.1:0")
     await emulator.start()
     await peer.start()
