@@ -35,6 +35,7 @@ TOP_KEYS = {
     "error_radius_m",
     "predicted_sigma_m",
     "nees_mean",
+    "worst_error_over_sigma",
     "engaged_intervals_s",
 }
 
@@ -111,6 +112,8 @@ def test_report_against_hand_values():
     assert report["predicted_sigma_m"] == pytest.approx((2.0 * math.sqrt(5.0) + math.sqrt(2.0)) / 3.0)
     # NEES: 9/1 + 16/4 = 13; 0 + 1/1 = 1; 1/1 + 0 = 1.
     assert report["nees_mean"] == pytest.approx(5.0)
+    # Errors 5, 1, 1 m against 1-sigma radii sqrt(5), sqrt(5), sqrt(2) m.
+    assert report["worst_error_over_sigma"] == pytest.approx(5.0 / np.sqrt(5.0))
     assert report["engaged_intervals_s"] == [[0.5, 1.5]]
     assert "servo" not in report
     json.dumps(report, allow_nan=False)

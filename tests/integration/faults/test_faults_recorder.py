@@ -143,7 +143,7 @@ def test_run_with_an_unwritable_record_dir_and_status_file_keeps_flying(tmp_path
             tmp_path / "pbvs.toml",
             f"""
             [camera]
-            source = "{tmp_path / "no-camera"}"
+            source = "/dev/video63"
             [gimbal.stm32]
             serial_url = "{tmp_path / "no-gimbal"}"
             [fc]

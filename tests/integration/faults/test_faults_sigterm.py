@@ -49,7 +49,9 @@ def _wait_for_status(path: Path, deadline_s: float, *, camera: bool) -> dict:
 
 @pytest.mark.parametrize("camera", ["video", "missing"])
 def test_sigterm_exits_cleanly_within_2_s_with_the_recorder_flushed(tmp_path, camera):
-    video = tmp_path / "camera.avi"
+    # A missing camera is a device that is not plugged in (retried); a missing video file is a
+    # config error that check-config and run refuse.
+    video = tmp_path / "camera.avi" if camera == "video" else Path("/dev/video63")
     if camera == "video":
         _write_video(video)
     link = tmp_path / "gimbal-tty"
