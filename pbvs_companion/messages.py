@@ -31,7 +31,7 @@ class ImuSample:
 
 @dataclass(frozen=True, slots=True)
 class BaroSample:
-    """One barometer sample from the gimbal (rigid with the camera)."""
+    """One barometer sample: the gimbal's (rigid with the camera) or the FC's (SCALED_PRESSURE)."""
 
     t_ns: int
     pressure_pa: float
@@ -221,6 +221,20 @@ class VehicleAttitude:
     roll_rad: float
     pitch_rad: float
     yaw_rad: float
+
+
+@dataclass(frozen=True, slots=True)
+class VehicleQuaternion:
+    """The FC's body attitude (ATTITUDE_QUATERNION), ``q_nb = (w, x, y, z)`` body to NED, yaw true.
+
+    ``t_ns`` is the FC's ``time_boot_ms`` mapped onto the host clock; ``compass_variance`` is the
+    newest EKF_STATUS_REPORT's (a normalised innovation, 1 at the EKF's gate; 0 if none came).
+    """
+
+    t_ns: int
+    q_nb: tuple[float, float, float, float]
+    rate_rad_s: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    compass_variance: float = 0.0
 
 
 @dataclass(frozen=True, slots=True)

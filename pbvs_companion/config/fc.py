@@ -139,6 +139,12 @@ class StreamConfig(Section):
     home_position_hz: float = positive(0.5, le=10.0)
     gps_global_origin_hz: float = positive(0.5, le=10.0)
     ekf_status_report_hz: float = positive(1.0, le=10.0)
+    attitude_quaternion_hz: float = Field(
+        default=50.0, ge=50.0, le=200.0, description='the vehicle attitude of attitude.mode "joints_fc"'
+    )
+    scaled_pressure_hz: float = Field(
+        default=10.0, ge=10.0, le=50.0, description='the FC barometer: the height of attitude.mode "joints_fc"'
+    )
 
 
 class FcConfig(Section):

@@ -34,6 +34,15 @@ _GPS_FIX_TYPE_2D = 2
 # until this many consecutive frames advance from the new stamp: then it is a new epoch.
 RESYNC_FRAMES = 3
 _UINT32 = 1 << 32
+# A float32 unit quaternion is unit to 1e-6; more than this off is a corrupt or unnormalised one.
+QUATERNION_NORM_TOLERANCE = 1e-2
+# SCALED_PRESSURE's press_abs (hPa): 30-120 kPa, from 9 km up to a pressure no weather reaches.
+MIN_PRESSURE_HPA, MAX_PRESSURE_HPA = 300.0, 1200.0
+_RATES = (
+    ("rollspeed", -MAX_BODY_RATE_RAD_S, MAX_BODY_RATE_RAD_S),
+    ("pitchspeed", -MAX_BODY_RATE_RAD_S, MAX_BODY_RATE_RAD_S),
+    ("yawspeed", -MAX_BODY_RATE_RAD_S, MAX_BODY_RATE_RAD_S),
+)
 
 Range = tuple[str, float, float]
 
@@ -48,10 +57,18 @@ RANGES: dict[str, tuple[Range, ...]] = {
         ("roll", -PI, PI),
         ("pitch", -HALF_PI, HALF_PI),
         ("yaw", -2 * math.pi, 2 * math.pi),
-        ("rollspeed", -MAX_BODY_RATE_RAD_S, MAX_BODY_RATE_RAD_S),
-        ("pitchspeed", -MAX_BODY_RATE_RAD_S, MAX_BODY_RATE_RAD_S),
-        ("yawspeed", -MAX_BODY_RATE_RAD_S, MAX_BODY_RATE_RAD_S),
+        *_RATES,
     ),
+    "ATTITUDE_QUATERNION": (
+        ("q1", -1.0 - QUATERNION_NORM_TOLERANCE, 1.0 + QUATERNION_NORM_TOLERANCE),
+        ("q2", -1.0 - QUATERNION_NORM_TOLERANCE, 1.0 + QUATERNION_NORM_TOLERANCE),
+        ("q3", -1.0 - QUATERNION_NORM_TOLERANCE, 1.0 + QUATERNION_NORM_TOLERANCE),
+        ("q4", -1.0 - QUATERNION_NORM_TOLERANCE, 1.0 + QUATERNION_NORM_TOLERANCE),
+        *_RATES,
+    ),
+    "SCALED_PRESSURE": (("press_abs", MIN_PRESSURE_HPA, MAX_PRESSURE_HPA), ("temperature", -8000, 8500)),
+    # ArduPilot's compass_variance is a normalised innovation (1 = at the EKF's gate).
+    "EKF_STATUS_REPORT": (("compass_variance", 0.0, 1000.0),),
     "GPS_RAW_INT": (
         ("fix_type", 0, GPS_FIX_TYPE_MAX),
         *_LAT_LON,
@@ -70,6 +87,8 @@ RANGES: dict[str, tuple[Range, ...]] = {
 # The stamp that orders each timestamped stream, and whether it is a wrapping uint32.
 STAMPS: dict[str, tuple[str, bool]] = {
     "ATTITUDE": ("time_boot_ms", True),
+    "ATTITUDE_QUATERNION": ("time_boot_ms", True),
+    "SCALED_PRESSURE": ("time_boot_ms", True),
     "GLOBAL_POSITION_INT": ("time_boot_ms", True),
     "SYSTEM_TIME": ("time_boot_ms", True),
     "GPS_RAW_INT": ("time_usec", False),
@@ -90,7 +109,18 @@ def _gps_raw_int(msg: Any) -> str | None:
     return None
 
 
-_EXTRA: dict[str, Callable[[Any], str | None]] = {"SYSTEM_TIME": _system_time, "GPS_RAW_INT": _gps_raw_int}
+def _attitude_quaternion(msg: Any) -> str | None:
+    norm = math.sqrt(msg.q1 * msg.q1 + msg.q2 * msg.q2 + msg.q3 * msg.q3 + msg.q4 * msg.q4)
+    if abs(norm - 1.0) > QUATERNION_NORM_TOLERANCE:
+        return "ATTITUDE_QUATERNION.q: not a unit quaternion"
+    return None
+
+
+_EXTRA: dict[str, Callable[[Any], str | None]] = {
+    "SYSTEM_TIME": _system_time,
+    "GPS_RAW_INT": _gps_raw_int,
+    "ATTITUDE_QUATERNION": _attitude_quaternion,
+}
 
 
 def field_reason(msg: Any) -> str | None:

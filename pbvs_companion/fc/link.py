@@ -19,6 +19,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from pbvs_companion import clock
+from pbvs_companion.clocksync import ClockSync
 from pbvs_companion.config.fc import FcConfig
 from pbvs_companion.fc import encoders as enc
 from pbvs_companion.fc.codec import MavCodec, load_signing_key, mavlink2, signing_timestamp
@@ -27,7 +28,7 @@ from pbvs_companion.fc.inbound import InboundValidator
 from pbvs_companion.fc.monitor import GnssMonitor, GnssTransition, ShadowStats
 from pbvs_companion.fc.output import Budget, CommandRetries, FcOutput
 from pbvs_companion.fc.transport import ByteTransport, parse_endpoint
-from pbvs_companion.messages import GnssReport, PositionEstimate, VehicleAttitude
+from pbvs_companion.messages import BaroSample, GnssReport, PositionEstimate, VehicleAttitude, VehicleQuaternion
 from pbvs_companion.ratelog import ExceptionLog, ReasonLog
 from pbvs_companion.reconnect import Backoff, LinkHealth, LinkState, ReconnectLogic, cancel_and_await
 
@@ -152,12 +153,18 @@ class FcLink:
         on_attitude: Callable[[VehicleAttitude], None] | None = None,
         on_transition: Callable[[GnssTransition], None] | None = None,
         on_output: Callable[[PositionEstimate, int], None] | None = None,
+        on_vehicle_sample: Callable[[VehicleQuaternion | BaroSample], None] | None = None,
         signing_key: bytes | None = None,
         max_fix_age_s: float | None = None,
         clock_ns: Callable[[], int] = clock.monotonic_ns,
         wall_clock_ns: Callable[[], int] = clock.wall_ns,
     ) -> None:
-        """``max_fix_age_s`` (``estimation.filter.max_fix_age_s``): no PBVS fix older than it is sent."""
+        """``max_fix_age_s`` (``estimation.filter.max_fix_age_s``): no PBVS fix older than it is sent.
+
+        With ``on_vehicle_sample`` the link also asks for ATTITUDE_QUATERNION and SCALED_PRESSURE
+        (the ``joints_fc`` attitude and the FC's barometer) and hands them on, stamped on the host
+        clock through :attr:`boot_clock`.
+        """
         self.config = config
         self.endpoint = parse_endpoint(config.endpoint)
         self._on_gnss = on_gnss
@@ -170,6 +177,11 @@ class FcLink:
         self.monitor = GnssMonitor(config.gnss)
         self.shadow = ShadowStats()
         self.fc_clock = FcClock()
+        # time_boot_ms -> host ns: one least-delay fit for every stream the FC stamps so (the
+        # MAVLink gimbal backend's attitude status too).
+        self.boot_clock = ClockSync()
+        self._on_vehicle_sample = on_vehicle_sample
+        self.compass_variance = 0.0
         self._link = ReconnectLogic(
             "fc-link",
             log,
@@ -369,7 +381,7 @@ class FcLink:
 
     def _stream_table(self) -> list[tuple[str, int, float]]:
         s = self.config.streams
-        return [
+        table = [
             ("GPS_RAW_INT", mavlink2.MAVLINK_MSG_ID_GPS_RAW_INT, s.gps_raw_int_hz),
             ("SYSTEM_TIME", mavlink2.MAVLINK_MSG_ID_SYSTEM_TIME, s.system_time_hz),
             ("ATTITUDE", mavlink2.MAVLINK_MSG_ID_ATTITUDE, s.attitude_hz),
@@ -378,6 +390,12 @@ class FcLink:
             ("GPS_GLOBAL_ORIGIN", mavlink2.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN, s.gps_global_origin_hz),
             ("EKF_STATUS_REPORT", mavlink2.MAVLINK_MSG_ID_EKF_STATUS_REPORT, s.ekf_status_report_hz),
         ]
+        if self._on_vehicle_sample is not None:
+            table += [
+                ("ATTITUDE_QUATERNION", mavlink2.MAVLINK_MSG_ID_ATTITUDE_QUATERNION, s.attitude_quaternion_hz),
+                ("SCALED_PRESSURE", mavlink2.MAVLINK_MSG_ID_SCALED_PRESSURE, s.scaled_pressure_hz),
+            ]
+        return table
 
     def _request_stream(self, msg_id: int, rate_hz: float) -> None:
         msg = mavlink2.MAVLink_command_long_message(
@@ -545,6 +563,8 @@ class FcLink:
         return {
             "GPS_RAW_INT": self._rx_gps_raw_int,
             "ATTITUDE": self._rx_attitude,
+            "ATTITUDE_QUATERNION": self._rx_attitude_quaternion,
+            "SCALED_PRESSURE": self._rx_scaled_pressure,
             "SYSTEM_TIME": lambda msg, t_ns: self.fc_clock.observe(msg.time_unix_usec, t_ns),
             "GLOBAL_POSITION_INT": self._rx_global_position_int,
             "HOME_POSITION": self._rx_home_position,
@@ -567,6 +587,29 @@ class FcLink:
         if self._on_attitude is not None:
             self._on_attitude(self.attitude)
 
+    def _boot_time_ns(self, msg: Any, t_ns: int) -> int:
+        return self.boot_clock.observe((int(msg.time_boot_ms) * 1000) % (1 << 32), t_ns)
+
+    def _rx_attitude_quaternion(self, msg: Any, t_ns: int) -> None:
+        if self._on_vehicle_sample is None:
+            return
+        q = (float(msg.q1), float(msg.q2), float(msg.q3), float(msg.q4))
+        norm = math.sqrt(sum(v * v for v in q))
+        self._on_vehicle_sample(
+            VehicleQuaternion(
+                self._boot_time_ns(msg, t_ns),
+                (q[0] / norm, q[1] / norm, q[2] / norm, q[3] / norm),
+                (float(msg.rollspeed), float(msg.pitchspeed), float(msg.yawspeed)),
+                self.compass_variance,
+            )
+        )
+
+    def _rx_scaled_pressure(self, msg: Any, t_ns: int) -> None:
+        if self._on_vehicle_sample is not None:
+            self._on_vehicle_sample(
+                BaroSample(self._boot_time_ns(msg, t_ns), float(msg.press_abs) * 100.0, msg.temperature / 100.0)
+            )
+
     def _rx_global_position_int(self, msg: Any, t_ns: int) -> None:
         if msg.lat != 0 or msg.lon != 0:
             self._ekf_pos = _EkfPosition(t_ns, msg.lat * 1e-7, msg.lon * 1e-7)
@@ -576,6 +619,7 @@ class FcLink:
 
     def _rx_ekf_status_report(self, msg: Any, _t_ns: int) -> None:
         self.ekf_flags = msg.flags
+        self.compass_variance = float(msg.compass_variance)
 
     def _rx_gps_global_origin(self, msg: Any, _t_ns: int) -> None:
         origin = _geo_origin(msg)

@@ -19,11 +19,11 @@ import serial
 import serial_asyncio_fast
 
 from pbvs_companion import clock
+from pbvs_companion.clocksync import ClockEstimate, ClockSync
 from pbvs_companion.config.gimbal import Stm32Config
 from pbvs_companion.errors import InputError, LinkError
 from pbvs_companion.gimbal import inbound
 from pbvs_companion.gimbal.backend import GimbalBackendHealth
-from pbvs_companion.gimbal.clocksync import ClockEstimate, ClockSync
 from pbvs_companion.gimbal.protocol import (
     BadFrame,
     Command,

@@ -22,8 +22,8 @@ from typing import Any
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
+from pbvs_companion.clocksync import ClockSync
 from pbvs_companion.config.gimbal import MavlinkGimbalConfig
-from pbvs_companion.gimbal.clocksync import ClockSync
 from pbvs_companion.messages import GimbalAttitude
 from pbvs_companion.reconnect import Backoff
 
@@ -185,7 +185,9 @@ class GimbalManagerClient:
         own_ids: tuple[int, int],
         *,
         random_unit: Callable[[], float] | None = None,
+        boot_clock: ClockSync | None = None,
     ) -> None:
+        """``boot_clock``: the FC link's time_boot_ms mapping, shared (one fit for the FC's clock)."""
         self.config = config
         self.own_ids = own_ids
         kwargs = {} if random_unit is None else {"random_unit": random_unit}
@@ -198,7 +200,7 @@ class GimbalManagerClient:
         self.primary: tuple[int, int] | None = None  # the newest status's primary controller
         self.last_reason: str | None = None  # why the client is not streaming (a refusal, a takeover)
         self.yaw_frame: str | None = None
-        self.clock = ClockSync()
+        self.clock = boot_clock if boot_clock is not None else ClockSync()
         self._next_attempt_ns = 0
         self._control_since_ns: int | None = None
         self._release_attempts = 0

@@ -90,7 +90,7 @@ class MavlinkGimbal:
         self._on_message = on_message
         self._clock_ns = clock_ns
         own = (fc_link.config.source_system, fc_link.config.source_component)
-        self.client = GimbalManagerClient(config, own)
+        self.client = GimbalManagerClient(config, own, boot_clock=getattr(fc_link, "boot_clock", None))
         self._link = ReconnectLogic(
             "mavlink-gimbal",
             _LOG,

@@ -9,7 +9,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from pbvs_companion.gimbal.clocksync import ClockSync, ClockUnwrapper
+from pbvs_companion.clocksync import ClockSync, ClockUnwrapper
 
 WRAP = 1 << 32
 PERIOD_NS = 5_000_000  # 200 Hz

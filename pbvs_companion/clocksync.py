@@ -1,4 +1,4 @@
-"""Map the gimbal MCU's 32-bit microsecond clock onto the host monotonic nanosecond clock.
+"""Map a peer's 32-bit microsecond clock (the gimbal MCU's, the FC's ``time_boot_ms``) onto the host clock.
 
 Pure: the caller passes every arrival time in. ``host_ns = c + (1 + d) * mcu_ns`` is fitted to
 the lower envelope of ``arrival - mcu``, so a late frame never moves it and a sample is never
@@ -10,8 +10,8 @@ from __future__ import annotations
 from collections import deque
 from dataclasses import dataclass
 
-from pbvs_companion.gimbal.protocol import MCU_CLOCK_WRAP_US
-
+# A peer's microsecond counter wraps at 2^32 (the STM32's, and time_boot_ms * 1000 mod 2^32).
+MCU_CLOCK_WRAP_US = 1 << 32
 _HALF_WRAP_US = MCU_CLOCK_WRAP_US // 2
 
 
