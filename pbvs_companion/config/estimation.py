@@ -20,10 +20,8 @@ _SOFT_IRON_MAX_CONDITION = 10.0
 
 
 class AttitudeConfig(Section):
-    """Camera attitude: ``paper`` (Eq. 8-10, at rest only) or ``ahrs`` (imufusion).
-
-    ``joints_fc`` is reserved for the gimbal-joints attitude and refused at start-up until it is
-    built (:func:`pbvs_companion.daemon.startup.check_attitude_mode`).
+    """Camera attitude: ``paper`` (Eq. 8-10, at rest only), ``ahrs`` (imufusion) or ``joints_fc``
+    (the FC's attitude composed with the gimbal's angles, estimation/fc_attitude.py).
 
     The magnetometer is calibrated as ``m = mag_soft_iron @ (m_raw - mag_hard_iron_ut)``.
     """
@@ -107,6 +105,24 @@ class AttitudeConfig(Section):
     )
     external_accel_timeout_s: float = positive(
         0.5, le=10.0, description="hold a set_external_acceleration value at most this long"
+    )
+    fc_heading_sigma_deg: float = positive(
+        1.0,
+        le=30.0,
+        description="joints_fc: the FC's heading 1-sigma (a calibrated compass); raised by EKF_STATUS_REPORT's "
+        "compass_variance above 0.5 in proportion",
+    )
+    fc_tilt_sigma_deg: float = positive(
+        0.2, le=30.0, description="joints_fc: the FC's roll/pitch 1-sigma (used where the gimbal reports joints)"
+    )
+    gimbal_angle_sigma_deg: float = positive(
+        0.1,
+        le=30.0,
+        description="joints_fc: the gimbal's reported angles' 1-sigma (SIYI reports 0.1 deg steps; a MAVLink "
+        "gimbal's stabilisation reference)",
+    )
+    time_alignment_sigma_ms: float = non_negative(
+        5.0, le=500.0, description="joints_fc: the gimbal's and the FC's stamps' 1-sigma against the frame's"
     )
     joints_fc_max_disagreement_deg: float = positive(
         3.0, le=90.0, description="joints_fc only: refused at start-up until that mode is built"

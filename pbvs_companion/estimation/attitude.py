@@ -12,6 +12,7 @@ import numpy as np
 from pbvs_companion.config.estimation import AttitudeConfig
 from pbvs_companion.estimation.ahrs import AhrsEstimator
 from pbvs_companion.estimation.attitude_history import AttitudeHistory, attitude_message
+from pbvs_companion.estimation.fc_attitude import FcAttitudeEstimator
 from pbvs_companion.estimation.hardiron import calibrate_mag
 from pbvs_companion.messages import CameraAttitude, ImuSample
 from pbvs_companion.model.attitude_paper import paper_attitude
@@ -47,8 +48,12 @@ class PaperEstimator:
         return self._latest
 
 
-def make_attitude_estimator(config: AttitudeConfig, declination_rad: float) -> AhrsEstimator | PaperEstimator:
-    """The IMU-driven estimator for ``config.mode`` (``joints_fc`` still runs the AHRS as its check)."""
+def make_attitude_estimator(
+    config: AttitudeConfig, declination_rad: float
+) -> AhrsEstimator | PaperEstimator | FcAttitudeEstimator:
+    """The estimator for ``config.mode``."""
     if config.mode == "paper":
         return PaperEstimator(config, declination_rad)
+    if config.mode == "joints_fc":
+        return FcAttitudeEstimator(config, declination_rad)
     return AhrsEstimator(config, declination_rad)

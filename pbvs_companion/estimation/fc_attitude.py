@@ -1,0 +1,172 @@
+"""The ``joints_fc`` camera attitude: the FC's vehicle attitude composed with the gimbal's angles.
+
+Pure. Each gimbal sample (``GimbalAttitude``, in the frames it states) is composed with the FC's
+attitude slerped to the sample's time, once the FC stream has a sample at or after it (no
+extrapolation of the vehicle); the results go into an :class:`AttitudeHistory`, which slerps them
+to a frame's exposure time as the AHRS's do. Equations and the error budget: docs/estimation.md
+("Attitude from the flight controller").
+"""
+
+from __future__ import annotations
+
+import bisect
+import math
+from collections import deque
+
+import numpy as np
+from numpy.typing import NDArray
+
+from pbvs_companion.config.estimation import AttitudeConfig
+from pbvs_companion.estimation import quaternion as quat
+from pbvs_companion.estimation.attitude_history import AttitudeHistory, attitude_message
+from pbvs_companion.messages import CameraAttitude, GimbalAttitude, ImuSample, VehicleQuaternion
+from pbvs_companion.model.rotation import camera_angles, camera_in_body, rot_z, wrap_pi
+
+_NS = 1_000_000_000
+# ArduPilot's EKF compass innovation test ratio below this is a healthy compass; above it the
+# heading 1-sigma grows in proportion (at the EKF's gate, 1.0, it is doubled).
+COMPASS_VARIANCE_NOMINAL = 0.5
+# A gimbal sample the FC stream has not caught up with within this is dropped (counted).
+_MAX_WAIT_NS = 500_000_000
+_VEHICLE_HISTORY_NS = 2 * _NS
+
+
+def heading_sigma_rad(config: AttitudeConfig, compass_variance: float) -> float:
+    """The FC heading's 1-sigma: ``fc_heading_sigma_deg`` x max(1, compass_variance / 0.5)."""
+    scale = max(1.0, compass_variance / COMPASS_VARIANCE_NOMINAL) if math.isfinite(compass_variance) else 1.0
+    return math.radians(config.fc_heading_sigma_deg) * scale
+
+
+def vehicle_heading_rad(q_nb: NDArray[np.float64]) -> float:
+    """The ZYX yaw of ``q_nb`` (the FC's true heading: ArduPilot's EKF yaw is from true north)."""
+    w, x, y, z = (float(v) for v in q_nb)
+    return math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+
+
+def compose(gimbal: GimbalAttitude, q_nb: NDArray[np.float64]) -> NDArray[np.float64] | None:
+    """``R_nc`` of a gimbal sample with the vehicle at ``q_nb``; None for a frame pair not defined.
+
+    - tilt ``horizon``, yaw ``vehicle``: ``R_z(psi_b + yaw) R_y(pitch) R_x(roll) R_fwd``
+    - tilt ``horizon``, yaw ``earth``: ``R_z(yaw) R_y(pitch) R_x(roll) R_fwd`` (the FC does not enter)
+    - tilt ``vehicle``, yaw ``vehicle`` (joints): ``R_nb R_bc(yaw, pitch, roll)``
+    """
+    if gimbal.tilt_frame == "horizon":
+        if gimbal.yaw_frame == "vehicle":
+            return rot_z(vehicle_heading_rad(q_nb)) @ camera_in_body(gimbal.yaw_rad, gimbal.pitch_rad, gimbal.roll_rad)
+        if gimbal.yaw_frame == "earth":
+            return camera_in_body(gimbal.yaw_rad, gimbal.pitch_rad, gimbal.roll_rad)
+        return None
+    if gimbal.tilt_frame == "vehicle" and gimbal.yaw_frame == "vehicle":
+        return quat.to_matrix(q_nb) @ camera_in_body(gimbal.yaw_rad, gimbal.pitch_rad, gimbal.roll_rad)
+    return None
+
+
+class FcAttitudeEstimator:
+    """Camera attitude of mode ``joints_fc``: ``history`` as the AHRS's, fed by FC and gimbal samples."""
+
+    def __init__(self, config: AttitudeConfig, declination_rad: float = 0.0) -> None:
+        # The FC's EKF yaw is already true: the site's declination is not added (kept for the interface).
+        del declination_rad
+        self.config = config
+        self.history = AttitudeHistory(config.history_s)
+        self._vehicle_t: deque[int] = deque()
+        self._vehicle_q: deque[NDArray[np.float64]] = deque()
+        self._vehicle_var: deque[float] = deque()
+        self._pending: deque[GimbalAttitude] = deque()
+        self._previous: tuple[int, NDArray[np.float64]] | None = None
+        self._latest: CameraAttitude | None = None
+        self.composed = 0
+        self.dropped = 0  # gimbal samples the FC's attitude never bracketed
+        self.unsupported = 0  # frame pairs compose() does not define
+
+    @property
+    def latest(self) -> CameraAttitude | None:
+        return self._latest
+
+    def update(self, sample: ImuSample) -> CameraAttitude | None:
+        """No IMU enters this mode (an STM32 board's samples are ignored): None."""
+        del sample
+        return None
+
+    def on_vehicle(self, vehicle: VehicleQuaternion) -> list[CameraAttitude]:
+        """The FC's attitude; returns the gimbal samples it lets be composed."""
+        if self._vehicle_t and vehicle.t_ns <= self._vehicle_t[-1]:
+            return []
+        q = quat.normalize(np.asarray(vehicle.q_nb, dtype=float))
+        if self._vehicle_q and float(np.dot(q, self._vehicle_q[-1])) < 0.0:
+            q = -q  # the same rotation, on the side slerp takes the short way from
+        self._vehicle_t.append(vehicle.t_ns)
+        self._vehicle_q.append(q)
+        self._vehicle_var.append(vehicle.compass_variance)
+        while len(self._vehicle_t) > 2 and vehicle.t_ns - self._vehicle_t[0] > _VEHICLE_HISTORY_NS:
+            self._vehicle_t.popleft(), self._vehicle_q.popleft(), self._vehicle_var.popleft()
+        return self._drain()
+
+    def on_gimbal(self, gimbal: GimbalAttitude) -> list[CameraAttitude]:
+        """A gimbal sample: composed now if the FC's attitude brackets it, else when it does."""
+        if self._pending and gimbal.t_ns <= self._pending[-1].t_ns:
+            return []
+        self._pending.append(gimbal)
+        while self._pending and gimbal.t_ns - self._pending[0].t_ns > _MAX_WAIT_NS:
+            self._pending.popleft()
+            self.dropped += 1
+        return self._drain()
+
+    def vehicle_at(self, t_ns: int) -> tuple[NDArray[np.float64], float] | None:
+        """``(q_nb, compass_variance)`` slerped to ``t_ns``; None outside the FC samples (never extrapolated)."""
+        ts = self._vehicle_t
+        if not ts or t_ns < ts[0] or t_ns > ts[-1]:
+            return None
+        k = bisect.bisect_left(ts, t_ns)
+        if ts[k] == t_ns:
+            return self._vehicle_q[k], self._vehicle_var[k]
+        f = (t_ns - ts[k - 1]) / (ts[k] - ts[k - 1])
+        return quat.slerp(self._vehicle_q[k - 1], self._vehicle_q[k], f), self._vehicle_var[k]
+
+    def _drain(self) -> list[CameraAttitude]:
+        out = []
+        while self._pending and self._vehicle_t and self._pending[0].t_ns <= self._vehicle_t[-1]:
+            gimbal = self._pending.popleft()
+            vehicle = self.vehicle_at(gimbal.t_ns)
+            if vehicle is None:  # older than the FC's history
+                self.dropped += 1
+                continue
+            attitude = self._push(gimbal, *vehicle)
+            if attitude is not None:
+                out.append(attitude)
+        return out
+
+    def _push(
+        self, gimbal: GimbalAttitude, q_nb: NDArray[np.float64], compass_variance: float
+    ) -> CameraAttitude | None:
+        R_nc = compose(gimbal, q_nb)
+        if R_nc is None:
+            self.unsupported += 1
+            return None
+        sigmas = self._sigmas(gimbal, R_nc, compass_variance)
+        self.history.push(gimbal.t_ns, R_nc, sigmas)
+        self._previous = (gimbal.t_ns, R_nc)
+        self.composed += 1
+        self._latest = attitude_message(gimbal.t_ns, R_nc, sigmas)
+        return self._latest
+
+    def _sigmas(
+        self, gimbal: GimbalAttitude, R_nc: NDArray[np.float64], compass_variance: float
+    ) -> tuple[float, float, float]:
+        """``(tilt, azimuth, roll)`` 1-sigmas: FC heading, gimbal angle, rate x timing, in quadrature."""
+        cfg = self.config
+        sigma_gimbal = math.radians(cfg.gimbal_angle_sigma_deg)
+        sigma_fc_tilt = math.radians(cfg.fc_tilt_sigma_deg) if gimbal.tilt_frame == "vehicle" else 0.0
+        sigma_heading = heading_sigma_rad(cfg, compass_variance)
+        rate_tilt = rate_azimuth = 0.0
+        if self._previous is not None and gimbal.t_ns > self._previous[0]:
+            dt_s = (gimbal.t_ns - self._previous[0]) / _NS
+            _, tilt0, az0 = camera_angles(self._previous[1])
+            _, tilt1, az1 = camera_angles(R_nc)
+            rate_tilt = abs(tilt1 - tilt0) / dt_s
+            rate_azimuth = abs(wrap_pi(az1 - az0)) / dt_s
+        sigma_t = cfg.time_alignment_sigma_ms * 1e-3
+        tilt = math.hypot(sigma_gimbal, sigma_fc_tilt, rate_tilt * sigma_t)
+        azimuth = math.hypot(sigma_heading, sigma_gimbal, rate_azimuth * sigma_t)
+        roll = math.hypot(sigma_gimbal, sigma_fc_tilt)
+        return tilt, azimuth, roll
