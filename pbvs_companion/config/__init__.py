@@ -12,7 +12,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any, Literal, TypeVar
 
-from pydantic import ValidationError
+from pydantic import ValidationError, model_validator
 
 from pbvs_companion.config._base import Section
 from pbvs_companion.config.camera import CameraConfig
@@ -27,6 +27,8 @@ from pbvs_companion.errors import ConfigError
 from pbvs_companion.files import MAX_CONFIG_BYTES, FileError, read_text_bounded
 
 CONFIG_VERSION = 1
+# Gimbals without an IMU of their own: their camera attitude is the FC's composed with their angles.
+GIMBALS_WITHOUT_IMU = ("siyi", "mavlink")
 _Doc = TypeVar("_Doc", bound=Section)
 
 
@@ -42,6 +44,20 @@ class PbvsConfig(Section):
     servo: ServoConfig = ServoConfig()
     fc: FcConfig = FcConfig()
     daemon: DaemonConfig = DaemonConfig()
+
+    @model_validator(mode="before")
+    @classmethod
+    def _joints_fc_by_default_without_a_gimbal_imu(cls, data: Any) -> Any:
+        """``estimation.attitude.mode`` left out with a SIYI or MAVLink gimbal: ``"joints_fc"``."""
+        if not isinstance(data, dict):
+            return data
+        gimbal = data.get("gimbal")
+        backend = gimbal.get("backend") if isinstance(gimbal, dict) else getattr(gimbal, "backend", None)
+        estimation = data.get("estimation", {})
+        attitude = estimation.get("attitude", {}) if isinstance(estimation, dict) else None
+        if backend not in GIMBALS_WITHOUT_IMU or not isinstance(attitude, dict) or "mode" in attitude:
+            return data
+        return {**data, "estimation": {**estimation, "attitude": {**attitude, "mode": "joints_fc"}}}
 
 
 def validation_problems(exc: ValidationError) -> list[tuple[str, str]]:

@@ -53,9 +53,10 @@ from pbvs_companion.messages import (
     PositionEstimate,
     RateCommand,
     VehicleAttitude,
+    VehicleQuaternion,
     VehicleVelocity,
 )
-from pbvs_companion.model.rotation import body_to_ned
+from pbvs_companion.model.rotation import body_to_ned, wrap_pi
 from pbvs_companion.ratelog import ExceptionLog, LogLimiter
 from pbvs_companion.reconnect import Backoff, cancel_and_await
 from pbvs_companion.vision.template import FrameMotion, apply_homography, rotation_homography
@@ -129,6 +130,7 @@ class Daemon:
             on_attitude=self._on_vehicle_attitude,
             on_transition=self._on_transition,
             on_output=self._on_output,
+            on_vehicle_sample=self._on_fc_vehicle_sample if config.estimation.attitude.mode == "joints_fc" else None,
             signing_key=startup.signing_key,
             max_fix_age_s=config.estimation.filter.max_fix_age_s,
         )
@@ -149,6 +151,8 @@ class Daemon:
         self._joints: collections.deque[JointAngles] = collections.deque()
         self._gimbal_attitudes: collections.deque[GimbalAttitude] = collections.deque()
         self._vehicle: VehicleAttitude | None = None
+        # The FC's barometer gives the height where the gimbal has none (SIYI, MAVLink).
+        self._fc_baro = config.gimbal.backend != "stm32"
         self._last_fix: Fix | None = None
         self._last_detection: Detection | None = None
         self._last_estimate: PositionEstimate | None = None
@@ -248,9 +252,7 @@ class Daemon:
         elif isinstance(message, BaroSample):
             self.pipeline.on_baro(message)
         elif isinstance(message, JointAngles):
-            self._joints.append(message)
-            while self._joints and message.t_ns - self._joints[0].t_ns > _JOINT_HISTORY_S * _NS:
-                self._joints.popleft()
+            self._keep_joints(message)
         elif isinstance(message, GimbalAttitude):
             self._on_gimbal_attitude(message)
         elif not isinstance(message, GimbalStatus):
@@ -258,15 +260,37 @@ class Daemon:
         self._recorder.record(message)
 
     def _on_gimbal_attitude(self, attitude: GimbalAttitude) -> None:
-        """The angles an off-the-shelf gimbal reports (SIYI, MAVLink): kept for their exposure time.
+        """The angles an off-the-shelf gimbal reports (SIYI, MAVLink).
 
-        The one place the attitude mode ``joints_fc`` plugs in (not built: check-config refuses
-        it): compose them with the FC's attitude into the camera attitude at each exposure, and
-        give the servo and the pointing their joints. Until then nothing estimates from them.
+        The attitude mode ``joints_fc`` composes them with the FC's attitude (the pipeline); the
+        servo and the pointing get them as joint-like angles about the vehicle (yaw from its nose).
         """
         self._gimbal_attitudes.append(attitude)
         while self._gimbal_attitudes and attitude.t_ns - self._gimbal_attitudes[0].t_ns > _JOINT_HISTORY_S * _NS:
             self._gimbal_attitudes.popleft()
+        self.pipeline.on_gimbal_attitude(attitude)
+        yaw_rad = attitude.yaw_rad
+        if attitude.yaw_frame == "earth":
+            if self._vehicle is None:
+                return  # no heading yet to take the gimbal's yaw from
+            yaw_rad = wrap_pi(yaw_rad - self._vehicle.yaw_rad)
+        # Derived, not measured: not recorded (the GimbalAttitude is).
+        self._keep_joints(JointAngles(attitude.t_ns, yaw_rad, attitude.pitch_rad, attitude.roll_rad))
+
+    def _keep_joints(self, joints: JointAngles) -> None:
+        self._joints.append(joints)
+        while self._joints and joints.t_ns - self._joints[0].t_ns > _JOINT_HISTORY_S * _NS:
+            self._joints.popleft()
+
+    def _on_fc_vehicle_sample(self, sample: VehicleQuaternion | BaroSample) -> None:
+        """joints_fc's inputs from the FC: its attitude and (without a gimbal barometer) its pressure."""
+        if isinstance(sample, VehicleQuaternion):
+            self.pipeline.on_vehicle_quaternion(sample)
+        elif self._fc_baro:
+            self.pipeline.on_baro(sample)
+        else:
+            return
+        self._recorder.record(sample)
 
     def _on_gnss(self, report: GnssReport) -> None:
         self.pipeline.on_gnss(report, engaged=self.fc.engaged)

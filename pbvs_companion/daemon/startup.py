@@ -142,20 +142,26 @@ def make_tracker(config: PbvsConfig) -> Any:
 
 
 def check_attitude_mode(config: PbvsConfig) -> None:
-    """Refuse an attitude mode the daemon has not built, rather than run another one in its place."""
-    # The gimbal-joints attitude needs the joint angles of a gimbal backend that reports them
-    # (the gimbals issue); until then the daemon would silently run the AHRS, and its key act on nothing.
+    """Refuse an attitude mode the configured gimbal cannot feed, rather than run on nothing."""
+    from pbvs_companion.config import GIMBALS_WITHOUT_IMU
+
     attitude = config.estimation.attitude
+    backend = config.gimbal.backend
     problems = []
-    if attitude.mode == "joints_fc":
+    if attitude.mode != "joints_fc" and backend in GIMBALS_WITHOUT_IMU:
         problems.append(
-            ("estimation.attitude.mode", '"joints_fc" is not built yet: use "ahrs" (the default) or "paper"')
+            (
+                "estimation.attitude.mode",
+                f'"{attitude.mode}" needs an IMU on the gimbal, and gimbal.backend = "{backend}" has none: '
+                'write mode = "joints_fc" (the default for this backend) or leave the key out',
+            )
         )
     if "joints_fc_max_disagreement_deg" in attitude.model_fields_set:
+        # The AHRS cross-check of joints_fc (estimation/attitude_check.py) is not wired in.
         problems.append(
             (
                 "estimation.attitude.joints_fc_max_disagreement_deg",
-                'only the attitude mode "joints_fc" reads it, and that is not built yet',
+                "nothing reads it in this build (the AHRS cross-check of joints_fc is not wired in)",
             )
         )
     if problems:

@@ -20,6 +20,7 @@ from pbvs_companion.config import PbvsConfig
 from pbvs_companion.config.site import LandmarkConfig
 from pbvs_companion.errors import InputError
 from pbvs_companion.estimation.attitude import make_attitude_estimator
+from pbvs_companion.estimation.fc_attitude import FcAttitudeEstimator
 from pbvs_companion.estimation.fix import compute_fix
 from pbvs_companion.estimation.height import HeightEstimator
 from pbvs_companion.estimation.kinematic import VelocityDifferentiator
@@ -28,10 +29,12 @@ from pbvs_companion.messages import (
     BaroSample,
     Detection,
     Fix,
+    GimbalAttitude,
     GnssReport,
     ImuSample,
     PositionEstimate,
     VehicleAttitude,
+    VehicleQuaternion,
     VehicleVelocity,
 )
 from pbvs_companion.model.camera import Intrinsics
@@ -104,7 +107,8 @@ class EstimationPipeline:
     # --- sensor inputs --------------------------------------------------------------------------
 
     def on_imu(self, sample: ImuSample) -> None:
-        if self.attitude.update(sample) is not None:
+        # joints_fc's attitude takes no IMU, but an STM32 board's accelerometer still carries the height.
+        if self.attitude.update(sample) is not None or isinstance(self.attitude, FcAttitudeEstimator):
             # The vertical specific force carries the height between barometer samples.
             R_nc = self.attitude.history.rotation_at(sample.t_ns)
             if R_nc is not None:
@@ -124,6 +128,16 @@ class EstimationPipeline:
 
     def on_vehicle_attitude(self, attitude: VehicleAttitude) -> None:
         self.vehicle = attitude
+
+    def on_vehicle_quaternion(self, vehicle: VehicleQuaternion) -> None:
+        """The FC's ATTITUDE_QUATERNION: the vehicle half of the ``joints_fc`` attitude."""
+        if isinstance(self.attitude, FcAttitudeEstimator):
+            self.attitude.on_vehicle(vehicle)
+
+    def on_gimbal_attitude(self, gimbal: GimbalAttitude) -> None:
+        """A gimbal's reported angles: the gimbal half of the ``joints_fc`` attitude."""
+        if isinstance(self.attitude, FcAttitudeEstimator):
+            self.attitude.on_gimbal(gimbal)
 
     def on_vehicle_velocity(self, velocity: VehicleVelocity) -> None:
         """The FC's velocity: fused with the fixes, and its derivative is the acceleration the

@@ -27,8 +27,21 @@ def _stm32(config: GimbalConfig, on_message: OnMessage, clock_ns: Callable[[], i
     return GimbalLink(config.stm32, on_message=on_message, clock_ns=clock_ns)
 
 
-# "siyi" (gimbal/siyi/, config.siyi) and "mavlink" (config.mavlink, with ``fc``) go here when they land.
-_BUILDERS: dict[str, Builder] = {"stm32": _stm32}
+def _siyi(config: GimbalConfig, on_message: OnMessage, clock_ns: Callable[[], int], fc: Any) -> GimbalBackend:
+    from pbvs_companion.gimbal.siyi_link import SiyiGimbal
+
+    return SiyiGimbal(config.siyi, on_message=on_message, clock_ns=clock_ns)
+
+
+def _mavlink(config: GimbalConfig, on_message: OnMessage, clock_ns: Callable[[], int], fc: Any) -> GimbalBackend:
+    from pbvs_companion.gimbal.mavlink_link import MavlinkGimbal
+
+    if fc is None:
+        raise ConfigError([("gimbal.backend", '"mavlink" goes through the FC link, and none was given')])
+    return MavlinkGimbal(config.mavlink, fc, on_message=on_message, clock_ns=clock_ns)
+
+
+_BUILDERS: dict[str, Builder] = {"stm32": _stm32, "siyi": _siyi, "mavlink": _mavlink}
 
 
 def backend_problems(config: GimbalConfig) -> list[tuple[str, str]]:

@@ -88,20 +88,38 @@ def test_console_script_prints_no_traceback(tmp_path):
 JOINTS_FC = MINIMAL + '\n[site.declination]\ndate = 2026-06-01\n[estimation.attitude]\nmode = "joints_fc"\n'
 
 
-def test_an_attitude_mode_not_built_is_refused(tmp_path, capsys):
-    # The daemon would run the AHRS in its place: a config asking for it must not pass.
+SIYI_AHRS = (
+    MINIMAL
+    + '\n[site.declination]\ndate = 2026-06-01\n[gimbal]\nbackend = "siyi"\n[estimation.attitude]\nmode = "ahrs"\n'
+)
+SIYI_AHRS_REFUSED = (
+    'estimation.attitude.mode: "ahrs" needs an IMU on the gimbal, and gimbal.backend = "siyi" has none: '
+    'write mode = "joints_fc" (the default for this backend) or leave the key out'
+)
+
+
+def test_joints_fc_is_accepted_and_the_default_of_a_gimbal_without_an_imu(tmp_path, capsys):
     path = tmp_path / "joints.toml"
-    path.write_text(JOINTS_FC)
-    assert main(["check-config", str(path)]) == 2
-    err = capsys.readouterr().err.splitlines()
-    assert err == ['estimation.attitude.mode: "joints_fc" is not built yet: use "ahrs" (the default) or "paper"']
-    path.write_text(JOINTS_FC.replace('"joints_fc"', '"ahrs"'))
+    path.write_text(JOINTS_FC)  # the STM32 board's joints with the FC's attitude: allowed
     assert main(["check-config", str(path)]) == 0
+    for backend in ("siyi", "mavlink"):
+        path.write_text(SIYI_AHRS.replace('"siyi"', f'"{backend}"').replace('mode = "ahrs"\n', ""))
+        assert main(["check-config", str(path)]) == 0, capsys.readouterr().err
+        config = load_config(path)
+        assert config.estimation.attitude.mode == "joints_fc"
 
 
-def test_run_refuses_an_attitude_mode_not_built_before_it_starts(tmp_path):
-    path = tmp_path / "joints.toml"
-    path.write_text(JOINTS_FC)
+def test_an_attitude_mode_the_gimbal_cannot_feed_is_refused(tmp_path, capsys):
+    # A SIYI gimbal has no IMU: the AHRS would run on nothing.
+    path = tmp_path / "siyi.toml"
+    path.write_text(SIYI_AHRS)
+    assert main(["check-config", str(path)]) == 2
+    assert capsys.readouterr().err.splitlines() == [SIYI_AHRS_REFUSED]
+
+
+def test_run_refuses_an_attitude_mode_the_gimbal_cannot_feed_before_it_starts(tmp_path):
+    path = tmp_path / "siyi.toml"
+    path.write_text(SIYI_AHRS)
     proc = subprocess.run(
         [sys.executable, "-m", "pbvs_companion", "run", "--config", str(path)],
         capture_output=True,
@@ -110,19 +128,16 @@ def test_run_refuses_an_attitude_mode_not_built_before_it_starts(tmp_path):
         timeout=60,
     )
     assert proc.returncode == 2
-    assert proc.stderr.splitlines() == [
-        'estimation.attitude.mode: "joints_fc" is not built yet: use "ahrs" (the default) or "paper"'
-    ]
+    assert proc.stderr.splitlines() == [SIYI_AHRS_REFUSED]
 
 
-def test_the_key_of_an_attitude_mode_not_built_is_refused(tmp_path, capsys):
-    # Only joints_fc reads it: set with any other mode it would act on nothing.
+def test_the_key_nothing_reads_is_refused(tmp_path, capsys):
     path = tmp_path / "joints.toml"
     path.write_text(JOINTS_FC.replace('mode = "joints_fc"', "joints_fc_max_disagreement_deg = 2.0"))
     assert main(["check-config", str(path)]) == 2
     assert capsys.readouterr().err.splitlines() == [
-        'estimation.attitude.joints_fc_max_disagreement_deg: only the attitude mode "joints_fc" reads it, '
-        "and that is not built yet"
+        "estimation.attitude.joints_fc_max_disagreement_deg: nothing reads it in this build (the AHRS cross-check "
+        "of joints_fc is not wired in)"
     ]
 
 

@@ -99,8 +99,10 @@ def test_gimbal_attitude_samples_are_kept_for_their_exposure_time_and_recorded(d
     # 2 s of history at 10 Hz, the newest last; every sample in the recording.
     assert list(daemon._gimbal_attitudes) == samples[-21:]
     assert daemon._recorder.records == samples
-    # Not joints: nothing estimates or servos from them until the joints_fc mode is built.
-    assert not daemon._joints
+    # The servo and the pointing get them as joint-like angles about the vehicle (yaw in its frame).
+    assert [(j.t_ns, j.yaw_rad, j.pitch_rad, j.roll_rad) for j in daemon._joints] == [
+        (s.t_ns, s.yaw_rad, s.pitch_rad, s.roll_rad) for s in samples[-21:]
+    ]
     assert daemon.counters.frames == 0
 
 

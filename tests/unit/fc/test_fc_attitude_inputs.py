@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import pytest
@@ -46,7 +47,9 @@ class _Clock:
 def _link() -> tuple[FcLink, list, _Clock]:
     clock = _Clock()
     got: list = []
-    link = FcLink(FcConfig.model_validate({"endpoint": "udpout:127.0.0.1:9"}), on_vehicle_sample=got.append, clock_ns=clock)
+    link = FcLink(
+        FcConfig.model_validate({"endpoint": "udpout:127.0.0.1:9"}), on_vehicle_sample=got.append, clock_ns=clock
+    )
     link._on_bytes(_heartbeat())
     return link, got, clock
 
@@ -74,7 +77,7 @@ def test_quaternion_and_pressure_are_decoded_and_stamped_on_the_host_clock_by_bo
     assert quats[0].q_nb == pytest.approx((half, 0.0, 0.0, half), abs=1e-6)
     assert quats[0].rate_rad_s == pytest.approx((0.1, -0.2, 0.3), abs=1e-6)
     # The least-delay fit: the samples are 20 ms apart on the FC's clock whatever their arrival jitter.
-    steps = [b.t_ns - a.t_ns for a, b in zip(quats[5:], quats[6:], strict=False)]
+    steps = [b.t_ns - a.t_ns for a, b in itertools.pairwise(quats[5:])]
     assert all(abs(s - 20_000_000) <= 10_000 for s in steps)
     baro = [m for m in got if isinstance(m, BaroSample)]
     assert len(baro) == 1

@@ -75,17 +75,31 @@ def test_the_factory_builds_the_stm32_link_from_its_own_section(tmp_path):
     assert backend.health().url == url
 
 
-@pytest.mark.parametrize("name", ["siyi", "mavlink"])
-def test_a_backend_this_build_lacks_is_refused_in_one_line_naming_the_key(name):
-    config = GimbalConfig(backend=name)
-    problems = backends.backend_problems(config)
-    assert len(problems) == 1
-    path, reason = problems[0]
-    assert path == "gimbal.backend"
-    assert reason.startswith(f'"{name}": not available in this build yet'), reason
-    with pytest.raises(ConfigError) as info:
+def test_the_factory_builds_siyi_and_mavlink_from_their_sections():
+    from pbvs_companion.config.fc import FcConfig
+    from pbvs_companion.config.gimbal import MavlinkGimbalConfig, SiyiConfig
+    from pbvs_companion.fc.link import FcLink
+    from pbvs_companion.gimbal.mavlink_link import MavlinkGimbal
+    from pbvs_companion.gimbal.siyi_link import SiyiGimbal
+
+    siyi = backends.make_gimbal_backend(
+        GimbalConfig(backend="siyi", siyi=SiyiConfig(url="udp://127.0.0.1:37261")), on_message=lambda _: None
+    )
+    assert isinstance(siyi, SiyiGimbal)
+    assert siyi.config.url == "udp://127.0.0.1:37261"
+    fc = FcLink(FcConfig.model_validate({"endpoint": "udpout:127.0.0.1:9"}))
+    config = GimbalConfig(backend="mavlink", mavlink=MavlinkGimbalConfig(attitude_rate_hz=40.0))
+    mav = backends.make_gimbal_backend(config, on_message=lambda _: None, fc=fc)
+    assert isinstance(mav, MavlinkGimbal)
+    assert mav.fc is fc
+    assert mav.client.clock is fc.boot_clock  # one time_boot_ms fit for the FC's clock
+    with pytest.raises(ConfigError, match="FC link"):
         backends.make_gimbal_backend(config, on_message=lambda _: None)
-    assert info.value.problems == problems
+
+
+@pytest.mark.parametrize("name", ["stm32", "siyi", "mavlink"])
+def test_every_backend_name_is_built(name):
+    assert backends.backend_problems(GimbalConfig(backend=name)) == []
 
 
 def test_the_stm32_backend_is_available():
