@@ -287,7 +287,7 @@ class Daemon:
         if isinstance(sample, VehicleQuaternion):
             self.pipeline.on_vehicle_quaternion(sample)
         elif self._fc_baro:
-            self.pipeline.on_baro(sample)
+            self.pipeline.on_fc_baro(sample)
         else:
             return
         self._recorder.record(sample)

@@ -37,6 +37,7 @@ from pbvs_companion.messages import (
     VehicleQuaternion,
     VehicleVelocity,
 )
+from pbvs_companion.model.atmosphere import altitude_pressure_pa, pressure_altitude_m
 from pbvs_companion.model.camera import Intrinsics
 from pbvs_companion.model.rotation import body_to_ned
 
@@ -120,6 +121,15 @@ class EstimationPipeline:
             # The take-off reference is taken at the first pressure reading: the daemon starts
             # with the aircraft on the ground.
             self._takeoff_pending = not self.height.update_takeoff(sample.t_ns)
+
+    def on_fc_baro(self, sample: BaroSample) -> None:
+        """The FC's barometer (SCALED_PRESSURE) moved down the lever arm: the height is the camera's."""
+        lever_down_m = 0.0
+        if self.vehicle is not None:
+            R_nb = body_to_ned(self.vehicle.roll_rad, self.vehicle.pitch_rad, self.vehicle.yaw_rad)
+            lever_down_m = float((R_nb @ np.asarray(self.config.camera.lever_arm_body_m, dtype=float))[2])
+        height_m = pressure_altitude_m(sample.pressure_pa)
+        self.on_baro(dataclasses.replace(sample, pressure_pa=altitude_pressure_pa(height_m - lever_down_m)))
 
     def on_gnss(self, report: GnssReport, *, engaged: bool) -> None:
         """The FC's GNSS state; ``engaged`` is whether PBVS has replaced GNSS (then not trusted)."""

@@ -18,6 +18,7 @@ from typing import Any, Protocol
 
 from pbvs_companion import clock
 from pbvs_companion.config.gimbal import MavlinkGimbalConfig
+from pbvs_companion.gimbal.backend import GimbalBackendHealth
 from pbvs_companion.gimbal.mavlink_gimbal import (
     ACKED_COMMANDS,
     MESSAGE_TYPES,
@@ -28,7 +29,7 @@ from pbvs_companion.gimbal.mavlink_gimbal import (
 )
 from pbvs_companion.messages import AngleCommand, GimbalAttitude, RateCommand
 from pbvs_companion.ratelog import ExceptionLog
-from pbvs_companion.reconnect import Backoff, LinkHealth, LinkState, ReconnectLogic
+from pbvs_companion.reconnect import Backoff, LinkState, ReconnectLogic
 
 _LOG = logging.getLogger(__name__)
 
@@ -58,8 +59,12 @@ class FcConnection(Protocol):
 
 
 @dataclass(frozen=True, slots=True)
-class MavlinkGimbalHealth(LinkHealth):
-    """A snapshot of the MAVLink gimbal; ``last_attitude_age_s`` is inf before the first attitude."""
+class MavlinkGimbalHealth(GimbalBackendHealth):
+    """A snapshot of the MAVLink gimbal; ``last_attitude_age_s`` is inf before the first attitude.
+
+    ``url`` names the FC link it goes through; the FC link counts that link's garbage, so
+    ``crc_errors`` and ``bad_frames`` stay 0 and ``refused`` is the attitudes refused, by reason.
+    """
 
     manager_state: str
     gimbal_device_id: int | None
@@ -216,8 +221,13 @@ class MavlinkGimbal:
         now = self._clock_ns()
         client = self.client
         info = client.information
+        counters = client.counters()
         return MavlinkGimbalHealth(
             **self._link.link_fields(),
+            url="mavlink (the FC link)",
+            crc_errors=0,
+            bad_frames=0,
+            refused=counters.attitudes_refused,
             manager_state=client.state.value,
             gimbal_device_id=client.device_id,
             manager=None if info is None else (info.get_srcSystem(), info.get_srcComponent()),
@@ -226,7 +236,7 @@ class MavlinkGimbal:
             yaw_frame=client.yaw_frame,
             attitude_rate_hz=client.attitude_rate_hz(now),
             last_attitude_age_s=client.last_attitude_age_s(now),
-            counters=client.counters(),
+            counters=counters,
             tx_messages=self._tx,
             tx_dropped=self._tx_dropped,
         )

@@ -25,9 +25,10 @@ from pbvs_companion import clock
 from pbvs_companion.config.gimbal import SiyiConfig
 from pbvs_companion.errors import InputError, LinkError
 from pbvs_companion.gimbal import siyi
+from pbvs_companion.gimbal.backend import GimbalBackendHealth
 from pbvs_companion.messages import AngleCommand, GimbalAttitude, RateCommand
 from pbvs_companion.ratelog import ExceptionLog, ReasonLog
-from pbvs_companion.reconnect import Backoff, LinkHealth, LinkState, ReconnectLogic
+from pbvs_companion.reconnect import Backoff, LinkState, ReconnectLogic
 
 _LOG = logging.getLogger(__name__)
 
@@ -95,10 +96,9 @@ def parse_url(url: str) -> SiyiEndpoint:
 
 
 @dataclass(frozen=True, slots=True)
-class SiyiHealth(LinkHealth):
+class SiyiHealth(GimbalBackendHealth):
     """A snapshot of the SIYI link; ``last_attitude_age_s`` is inf before the first attitude."""
 
-    url: str
     model: str | None  # None until identified; "unknown" for a hardware id not in the table
     hardware_id: str | None
     firmware: str | None  # "camera 0.3.1, gimbal 0.2.8"
@@ -518,9 +518,13 @@ class SiyiGimbal:
             if fw.zoom is not None:
                 firmware += f", zoom {'.'.join(map(str, fw.zoom))}"
         last = self._last_attitude_ns
+        counters = self._stats.closed_counters + self._decoder.counters
         return SiyiHealth(
             **self._link.link_fields(),
             url=self.config.url,
+            crc_errors=counters.crc_errors,
+            bad_frames=counters.bad_frames,
+            refused=(),
             model=None if self._model is None else self._model.name,
             hardware_id=self._hardware_id,
             firmware=firmware,
@@ -529,7 +533,7 @@ class SiyiGimbal:
             rx_rate_hz=_rate(self._rx_times, now),
             attitude_rate_hz=_rate(self._attitude_times, now),
             last_attitude_age_s=math.inf if last is None else (now - last) * 1e-9,
-            counters=self._stats.closed_counters + self._decoder.counters,
+            counters=counters,
             tx_frames=self._stats.tx_frames,
             tx_dropped=self._stats.tx_dropped,
             rate_commands_saturated=self._stats.saturated,

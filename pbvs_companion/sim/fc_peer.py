@@ -22,6 +22,7 @@ from pbvs_companion import clock
 from pbvs_companion.errors import InputError, LinkError
 from pbvs_companion.fc.codec import MavCodec, mavlink2, signing_timestamp
 from pbvs_companion.fc.encoders import GeoOrigin, deg_e7, offset_position
+from pbvs_companion.model.atmosphere import altitude_pressure_pa
 from pbvs_companion.reconnect import cancel_and_await
 
 log = logging.getLogger(__name__)
@@ -198,6 +199,10 @@ class AutopilotPeer:
         # (the peer then sends no ACK of its own); extra streams are built by id, at the asked rate.
         self.responders: list[Callable[[Any], bool]] = []
         self.extra_streams: dict[int, Callable[[int], Any]] = {}
+        # What ATTITUDE_QUATERNION and SCALED_PRESSURE report at the send time (host ns): the
+        # simulator's EKF attitude (truth and a heading error) and barometer. None: the held truth.
+        self.attitude_source: Callable[[int], tuple[float, float, float]] | None = None
+        self.pressure_source: Callable[[int], float] | None = None
 
     # ----------------------------------------------------------------- lifecycle
     @property
@@ -465,6 +470,17 @@ class AutopilotPeer:
     def _attitude(self, t: _Truth, now: int) -> mavlink2.MAVLink_message:
         return mavlink2.MAVLink_attitude_message(self._boot_ms(now), t.roll_rad, t.pitch_rad, t.yaw_rad, 0.0, 0.0, 0.0)
 
+    def _attitude_quaternion(self, t: _Truth, now: int) -> mavlink2.MAVLink_message:
+        source = self.attitude_source
+        roll, pitch, yaw = source(now) if source is not None else (t.roll_rad, t.pitch_rad, t.yaw_rad)
+        return mavlink2.MAVLink_attitude_quaternion_message(
+            self._boot_ms(now), *_quaternion(roll, pitch, yaw), *t.body_rate_rad_s, [0.0, 0.0, 0.0, 0.0]
+        )
+
+    def _scaled_pressure(self, t: _Truth, now: int) -> mavlink2.MAVLink_message:
+        pressure_pa = self.pressure_source(now) if self.pressure_source is not None else altitude_pressure_pa(t.alt_m)
+        return mavlink2.MAVLink_scaled_pressure_message(self._boot_ms(now), pressure_pa / 100.0, 0.0, 2500, 0)
+
     def _global_position_int(self, t: _Truth, now: int) -> mavlink2.MAVLink_message:
         lat, lon = offset_position(t.lat_deg, t.lon_deg, *self._ekf_offset_ne_m)
         vn, ve, vd = t.ekf_vel_ned_m_s if t.ekf_vel_ned_m_s is not None else t.vel_ned_m_s
@@ -506,6 +522,8 @@ _STREAM_BUILDERS: dict[int, Callable[[AutopilotPeer, _Truth, int], mavlink2.MAVL
     mavlink2.MAVLINK_MSG_ID_GPS_RAW_INT: AutopilotPeer._gps_raw_int,
     mavlink2.MAVLINK_MSG_ID_SYSTEM_TIME: AutopilotPeer._system_time,
     mavlink2.MAVLINK_MSG_ID_ATTITUDE: AutopilotPeer._attitude,
+    mavlink2.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: AutopilotPeer._attitude_quaternion,
+    mavlink2.MAVLINK_MSG_ID_SCALED_PRESSURE: AutopilotPeer._scaled_pressure,
     mavlink2.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: AutopilotPeer._global_position_int,
     mavlink2.MAVLINK_MSG_ID_HOME_POSITION: AutopilotPeer._home_position,
     mavlink2.MAVLINK_MSG_ID_EKF_STATUS_REPORT: AutopilotPeer._ekf_status_report,

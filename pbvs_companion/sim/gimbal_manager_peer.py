@@ -81,6 +81,11 @@ class GimbalManagerPeer:
             self.dynamics.step((yaw_rate, pitch_rate, 0.0), (t_next - self._t_ns) * 1e-9)
             self._t_ns = t_next
 
+    def plant_at(self, t_ns: int) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
+        """The plant's ``(yaw, pitch, roll)`` angles (rad) and rates at ``t_ns`` (not before the last step)."""
+        self._step_to(t_ns)
+        return tuple(self.dynamics.angles_rad.tolist()), tuple(self.dynamics.rates_rad_s.tolist())  # type: ignore[return-value]
+
     def angles_deg(self) -> tuple[float, float, float]:
         """(yaw, pitch, roll) now, degrees."""
         self._step_to(self.peer._clock())

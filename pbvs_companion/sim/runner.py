@@ -52,6 +52,7 @@ from pbvs_companion.sim.fc_truth import FcTruthFeed, FcTruthSource
 from pbvs_companion.sim.gimbal_emulator import GimbalEmulator
 from pbvs_companion.sim.gimbal_sensors import BodyState, camera_kinematics
 from pbvs_companion.sim.gnss import GnssModel
+from pbvs_companion.sim.offtheshelf import OffTheShelfGimbal, install_fc_model
 from pbvs_companion.sim.render import ArucoLandmark, ChessboardLandmark, Scene
 from pbvs_companion.sim.render_process import WORKER_NICE, RenderProcess
 from pbvs_companion.sim.scenario import Scenario, daemon_sections
@@ -254,13 +255,20 @@ class _Collector:
 
 
 def build_daemon_config(
-    scenario: Scenario, base: dict[str, Any] | None, *, gimbal_url: str, fc_endpoint: str, status_file: Path
+    scenario: Scenario,
+    base: dict[str, Any] | None,
+    *,
+    gimbal_url: str,
+    fc_endpoint: str,
+    status_file: Path,
+    gimbal: dict[str, Any] | None = None,
 ) -> PbvsConfig:
+    """``gimbal``: the ``[gimbal]`` table of a SIYI or MAVLink run (else the STM32 board at ``gimbal_url``)."""
     data = _merge(base if base is not None else base_sim_config(), daemon_sections(scenario))
     data = _merge(
         data,
         {
-            "gimbal": {"stm32": {"serial_url": gimbal_url}},
+            "gimbal": gimbal if gimbal is not None else {"stm32": {"serial_url": gimbal_url}},
             "fc": {"endpoint": fc_endpoint},
             "daemon": {"status_file": str(status_file)},
         },
@@ -314,21 +322,33 @@ async def _simulate(
     wall0: float,
 ) -> SimResult:
     scenario = options.scenario
-    emulator = GimbalEmulator(
-        Stm32Config(emulator=_emulator_config(scenario, world)),
-        truth=world,
-        jitter=world.jitter,
-        jitter_rate=world.jitter_rate,
-        disturbance=world,
-        work_guard=work_guard,
-    )
-    gimbal_url = await emulator.start()
-    assert emulator.core is not None
-    t0_ns = emulator.core.host_ns_of_mcu(emulator.core.config.mcu_clock_start_us)
+    emulator: GimbalEmulator | OffTheShelfGimbal
+    gimbal_table = None
+    if scenario.gimbal.backend == "stm32":
+        emulator = GimbalEmulator(
+            Stm32Config(emulator=_emulator_config(scenario, world)),
+            truth=world,
+            jitter=world.jitter,
+            jitter_rate=world.jitter_rate,
+            disturbance=world,
+            work_guard=work_guard,
+        )
+        gimbal_url = await emulator.start()
+        assert emulator.core is not None
+        t0_ns = emulator.core.host_ns_of_mcu(emulator.core.config.mcu_clock_start_us)
+    else:
+        if options.fc_endpoint is not None:
+            raise InputError(f"--gimbal {scenario.gimbal.backend} runs against the simulator's own FC peer only")
+        emulator, gimbal_url, t0_ns = OffTheShelfGimbal(scenario), "", clock.monotonic_ns()
     if fc_truth is not None:
         fc_truth.t0_ns = t0_ns
     peer = await _start_peer(scenario, world) if options.fc_endpoint is None else None
     fc_endpoint = options.fc_endpoint if peer is None else f"udpout:127.0.0.1:{peer.port}"
+    if isinstance(emulator, OffTheShelfGimbal):
+        assert peer is not None
+        gimbal_table = await emulator.start(peer)
+        gimbal_url = gimbal_table.get("siyi", {}).get("url", "")
+        install_fc_model(peer, scenario, lambda t_s: world.vehicle.state(t_s, geodetic=False), t0_ns)
     if "endpoints" in options.hooks:
         # Something between the devices and the daemon (a fault test's corrupting relay).
         gimbal_url, fc_endpoint = await options.hooks["endpoints"](gimbal_url=gimbal_url, fc_endpoint=fc_endpoint)
@@ -338,6 +358,7 @@ async def _simulate(
         gimbal_url=gimbal_url,
         fc_endpoint=fc_endpoint,
         status_file=work_dir / "status.json",
+        gimbal=_with_url(gimbal_table, gimbal_url),
     )
     sim_camera = _sim_camera(scenario, world, emulator, camera, renderer, work_guard, t0_ns)
     collector = _Collector(t0_ns)
@@ -387,6 +408,13 @@ async def _simulate(
     return SimResult(report=report, trace=trace, wall_s=report["wall_s"], status=status)
 
 
+def _with_url(gimbal_table: dict[str, Any] | None, url: str) -> dict[str, Any] | None:
+    """A SIYI run's ``[gimbal]`` table at ``url`` (a fault test's relay may stand between)."""
+    if gimbal_table is None or "siyi" not in gimbal_table:
+        return gimbal_table
+    return {**gimbal_table, "siyi": {**gimbal_table["siyi"], "url": url}}
+
+
 async def _cancel(task: asyncio.Task[None]) -> None:
     task.cancel()
     with contextlib.suppress(asyncio.CancelledError):
@@ -409,7 +437,7 @@ async def _start_peer(scenario: Scenario, world: _World) -> AutopilotPeer:
 def _sim_camera(
     scenario: Scenario,
     world: _World,
-    emulator: GimbalEmulator,
+    emulator: GimbalEmulator | OffTheShelfGimbal,
     camera: PinholeCamera,
     renderer: RenderProcess,
     work_guard: Callable[[], contextlib.AbstractContextManager[None]],
@@ -419,6 +447,9 @@ def _sim_camera(
 
     def camera_pose(t_ns: int) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         t_s = (t_ns - t0_ns) / _NS
+        if isinstance(emulator, OffTheShelfGimbal):
+            v = world.vehicle.state(t_s, geodetic=False)
+            return emulator.camera_rotation(t_ns, v), np.asarray(v.position_ned_m) + v.R_nb @ world.lever_arm_b
         core = emulator.core
         assert core is not None
         core.advance(t_ns)  # the plant exactly at this instant
@@ -520,7 +551,7 @@ async def _run_daemon(
     options: SimOptions,
     daemon: Daemon,
     truth_feed: FcTruthFeed | None,
-    emulator: GimbalEmulator,
+    emulator: GimbalEmulator | OffTheShelfGimbal,
     peer: AutopilotPeer | None,
     sim_camera: SimCamera,
     world: _World,

@@ -169,8 +169,14 @@ class DisturbanceScenario(_WithBands):
 
 
 class GimbalScenario(_WithBands):
-    """The emulated gimbal plant (pbvs_companion.gimbal.dynamics) and its stabilisation jitter."""
+    """The emulated gimbal plant (pbvs_companion.gimbal.dynamics) and its stabilisation jitter.
 
+    ``backend``: which gimbal the simulator emulates, over the protocol the daemon's backend speaks
+    (``sim --gimbal`` overrides it). The jitter is the STM32 board's (its joints against its IMU):
+    the SIYI and MAVLink emulators hold an ideally stabilised plant and report it.
+    """
+
+    backend: Literal["stm32", "siyi", "mavlink"] = "stm32"
     rate_limit_deg_s: float = positive(180.0, le=2000.0)
     tau_s: float = non_negative(0.040, le=2.0)
     jitter_pitch_rms_deg: float = non_negative(2.1, le=30.0)
@@ -336,6 +342,15 @@ class ServoStepScenario(Section):
         return -math.atan(du / fx_px) / cos_pitch, math.atan(dv / fy_px)
 
 
+class FcAttitudeScenario(Section):
+    """The simulated FC's EKF attitude (ATTITUDE_QUATERNION): the truth with a heading error."""
+
+    heading_bias_sigma_deg: float = non_negative(
+        1.0, le=30.0, description="per-run constant heading error, 1 sigma (a calibrated compass)"
+    )
+    heading_noise_deg: float = non_negative(0.3, le=30.0, description="white heading error per sample, 1 sigma")
+
+
 class Scenario(Section):
     """A whole scenario file."""
 
@@ -354,6 +369,7 @@ class Scenario(Section):
     baro: BaroScenario = BaroScenario()
     mcu_clock: McuClockScenario = McuClockScenario()
     gnss: GnssScenario = GnssScenario()
+    fc_attitude: FcAttitudeScenario = FcAttitudeScenario()
     servo_step: ServoStepScenario | None = None
 
     @property
@@ -418,13 +434,17 @@ def parse_scenario(data: dict[str, Any]) -> Scenario:
     return validate_document(Scenario, data, _cross_checks)
 
 
-def with_overrides(scenario: Scenario, *, duration_s: float | None = None, seed: int | None = None) -> Scenario:
-    """The scenario with the CLI's ``--duration``/``--seed`` applied, validated again."""
+def with_overrides(
+    scenario: Scenario, *, duration_s: float | None = None, seed: int | None = None, gimbal: str | None = None
+) -> Scenario:
+    """The scenario with the CLI's ``--duration``/``--seed``/``--gimbal`` applied, validated again."""
     data = scenario.model_dump()
     if duration_s is not None:
         data["duration_s"] = duration_s
     if seed is not None:
         data["seed"] = seed
+    if gimbal is not None:
+        data["gimbal"]["backend"] = gimbal
     return parse_scenario(data)
 
 

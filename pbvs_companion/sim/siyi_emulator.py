@@ -96,6 +96,11 @@ class SiyiEmulatorCore:
             self.dynamics.step(command, (t_next - self._t_ns) * 1e-9)
             self._t_ns = t_next
 
+    def plant_at(self, t_ns: int) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
+        """The plant's ``(yaw, pitch, roll)`` angles (rad) and rates at ``t_ns`` (not before the last step)."""
+        self._step_to(t_ns)
+        return tuple(self.dynamics.angles_rad.tolist()), tuple(self.dynamics.rates_rad_s.tolist())  # type: ignore[return-value]
+
     def attitude(self) -> siyi.Attitude:
         """The 0x0D reply now, in SIYI's conventions (yaw positive left). The plant holds what an
         ideally stabilised gimbal holds (yaw from the nose, pitch and roll from the horizon), so
