@@ -15,6 +15,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from pbvs_companion.gimbal.dynamics import GimbalDynamics
 from pbvs_companion.model.atmosphere import altitude_pressure_pa
 from pbvs_companion.model.rotation import camera_in_body, rot_z, wrap_pi
 from pbvs_companion.sim import noise
@@ -53,6 +54,15 @@ class OffTheShelfGimbal:
     async def stop(self) -> None:
         if self.siyi is not None:
             await self.siyi.stop()
+
+    @property
+    def dynamics(self) -> GimbalDynamics:
+        """The plant itself (a servo-step kick moves it, as the STM32 emulator's core)."""
+        if self.siyi is not None:
+            assert self.siyi.core is not None
+            return self.siyi.core.dynamics
+        assert self.manager is not None
+        return self.manager.dynamics
 
     def plant_at(self, t_ns: int) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
         """The plant's ``(yaw, pitch, roll)`` (rad) and rates at ``t_ns``."""

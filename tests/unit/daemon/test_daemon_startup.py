@@ -78,9 +78,15 @@ def _refusals(d: Path) -> dict[str, tuple[str, str]]:
         "unknown ArUco dictionary": ("[vision]\naruco_dictionary = 'NOPE'\n", "vision.aruco_dictionary"),
         "marker id beyond the dictionary": ("@marker_id = 60", "site.landmarks.0.marker_id"),
         "date outside the WMM": ("@2019-01-01", "site.declination.date"),
-        # Until their backends land (gimbal/backends.py): one line, before anything starts.
-        "gimbal backend siyi": ("[gimbal]\nbackend = 'siyi'\n", "gimbal.backend"),
-        "gimbal backend mavlink": ("[gimbal]\nbackend = 'mavlink'\n", "gimbal.backend"),
+        # A gimbal without an IMU of its own cannot feed the AHRS: one line, before anything starts.
+        "gimbal siyi with the AHRS": (
+            "[gimbal]\nbackend = 'siyi'\n[estimation.attitude]\nmode = 'ahrs'\n",
+            "estimation.attitude.mode",
+        ),
+        "gimbal mavlink with the AHRS": (
+            "[gimbal]\nbackend = 'mavlink'\n[estimation.attitude]\nmode = 'ahrs'\n",
+            "estimation.attitude.mode",
+        ),
     }
 
 
@@ -150,8 +156,8 @@ NAMES = [
     "unknown ArUco dictionary",
     "marker id beyond the dictionary",
     "date outside the WMM",
-    "gimbal backend siyi",
-    "gimbal backend mavlink",
+    "gimbal siyi with the AHRS",
+    "gimbal mavlink with the AHRS",
 ]
 
 
