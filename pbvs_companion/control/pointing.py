@@ -20,11 +20,12 @@ from pbvs_companion.messages import (
     HeightEstimate,
     JointAngles,
     PositionEstimate,
+    RateCommand,
     VehicleAttitude,
 )
 from pbvs_companion.model.camera import Intrinsics, normalize_pixel, project_point
 from pbvs_companion.model.geodesy import local_ne_m
-from pbvs_companion.model.rotation import body_to_ned
+from pbvs_companion.model.rotation import body_to_ned, wrap_pi
 
 _NS = 1_000_000_000
 # A PBVS estimate older than this is no longer trusted to point the gimbal at the landmark.
@@ -169,9 +170,25 @@ def joints_at(joints: Sequence[JointAngles], t_ns: int) -> JointAngles | None:
     )
 
 
+# A gimbal that takes rates only (SIYI, MAVLink) is steered to an angle command at this gain: the
+# error closes with a 0.25 s time constant, slower than the plants' 40 ms, so it does not ring.
+ANGLE_TO_RATE_GAIN_PER_S = 4.0
+
+
+def angle_to_rate(command: AngleCommand, joints: JointAngles, max_rate_rad_s: float) -> RateCommand:
+    """The rate command that turns ``joints`` towards ``command`` (proportional, saturated; yaw the short way)."""
+
+    def rate(error_rad: float) -> float:
+        return max(-max_rate_rad_s, min(max_rate_rad_s, ANGLE_TO_RATE_GAIN_PER_S * error_rad))
+
+    return RateCommand(rate(wrap_pi(command.yaw_rad - joints.yaw_rad)), rate(command.pitch_rad - joints.pitch_rad))
+
+
 __all__ = [
+    "ANGLE_TO_RATE_GAIN_PER_S",
     "POINTING_ESTIMATE_MAX_AGE_S",
     "POINTING_MAX_GNSS_HACC_M",
+    "angle_to_rate",
     "camera_displacement_ned_m",
     "coasting_position",
     "expected_landmark_px",

@@ -153,6 +153,8 @@ class Daemon:
         self._vehicle: VehicleAttitude | None = None
         # The FC's barometer gives the height where the gimbal has none (SIYI, MAVLink).
         self._fc_baro = config.gimbal.backend != "stm32"
+        # SIYI's 0x07 and GIMBAL_MANAGER_SET_PITCHYAW as sent here take rates, not angles.
+        self._rates_only = config.gimbal.backend != "stm32"
         self._last_fix: Fix | None = None
         self._last_detection: Detection | None = None
         self._last_estimate: PositionEstimate | None = None
@@ -467,13 +469,22 @@ class Daemon:
         the FC reports its attitude, the landmark's direction is known to a few degrees, which the
         field of view covers.
         """
-        if self._vehicle is None:
+        vehicle = self._gimbal_frame()
+        if vehicle is None:
             return None
         coasting = self._coasting_position(now_ns)
         position = pointing.pointing_position(now_ns, coasting, self._last_estimate, self.fc.gnss)
         if position is None:
             return None
-        return pointing.pointing_command(position, self._landmark_0, self._vehicle, self.height.estimate(now_ns))
+        return pointing.pointing_command(position, self._landmark_0, vehicle, self.height.estimate(now_ns))
+
+    def _gimbal_frame(self) -> VehicleAttitude | None:
+        """The frame the gimbal's joint(-like) angles are about: the body, or for a gimbal that
+        reports its tilt from the horizon (SIYI, MAVLink) the body's heading alone."""
+        vehicle = self._vehicle
+        if vehicle is None or not self._gimbal_attitudes or self._gimbal_attitudes[-1].tilt_frame != "horizon":
+            return vehicle
+        return VehicleAttitude(vehicle.t_ns, 0.0, 0.0, vehicle.yaw_rad)
 
     def _coasting_position(self, now_ns: int) -> pointing.LatLonAlt | None:
         predicted = self.filter.estimate(now_ns, beyond_coast_limit=True)
@@ -483,8 +494,9 @@ class Daemon:
         est = self._last_estimate
         height = self.height.estimate(clock.monotonic_ns())
         R_nb = None
-        if self._vehicle is not None:
-            R_nb = body_to_ned(self._vehicle.roll_rad, self._vehicle.pitch_rad, self._vehicle.yaw_rad)
+        vehicle = self._gimbal_frame()
+        if vehicle is not None:
+            R_nb = body_to_ned(vehicle.roll_rad, vehicle.pitch_rad, vehicle.yaw_rad)
         return Motion(
             velocity_ned_m_s=est.vel_ned_m_s if est is not None else None,
             height_above_landmark_m=height.height_above_landmark_m if height is not None else None,
@@ -513,16 +525,22 @@ class Daemon:
         if joints is None:
             return
         if self.modes.mode is Mode.SEARCH:
-            self.gimbal.send(self._pointing_command(now) or self.modes.search_command(now))
+            self._send_gimbal(self._pointing_command(now) or self.modes.search_command(now), joints)
             return
         output = self.servo.command(now, joints, self._motion())
         if output is None:
             # No detection fresh enough to servo on: turn towards where the landmark should be
             # rather than hold still while the aircraft carries it out of view.
             pointing = self._pointing_command(now)
-            self.gimbal.send(pointing if pointing is not None else RateCommand(0.0, 0.0))
+            self._send_gimbal(pointing if pointing is not None else RateCommand(0.0, 0.0), joints)
             return
-        self.gimbal.send(output.command)
+        self._send_gimbal(output.command, joints)
+
+    def _send_gimbal(self, command: RateCommand | AngleCommand, joints: JointAngles) -> None:
+        """To the gimbal; an angle as a rate towards it for a backend that takes rates only."""
+        if isinstance(command, AngleCommand) and self._rates_only:
+            command = pointing.angle_to_rate(command, joints, math.radians(self.config.servo.max_rate_deg_s))
+        self.gimbal.send(command)
 
     # --- status ---------------------------------------------------------------------------------
 

@@ -6,10 +6,13 @@ import math
 
 import numpy as np
 import pytest
+from hypothesis import given
+from hypothesis import strategies as st
 
 from pbvs_companion.control import pointing
 from pbvs_companion.estimation.attitude_history import AttitudeHistory
 from pbvs_companion.messages import (
+    AngleCommand,
     Detection,
     GnssReport,
     HeightEstimate,
@@ -131,3 +134,17 @@ def test_the_camera_displacement_is_the_filters_velocity_over_the_interval() -> 
     assert pointing.camera_displacement_ned_m(estimate, height, 2 * _NS, 3 * _NS) is None  # estimate too old
     assert pointing.camera_displacement_ned_m(estimate, None, _NS // 2, _NS) is None
     assert pointing.camera_displacement_ned_m(estimate, HeightEstimate(_NS, 0.4, 0.1), _NS // 2, _NS) is None
+
+
+@given(st.floats(-math.pi, math.pi), st.floats(-1.5, 0.5), st.floats(-math.pi, math.pi), st.floats(-1.5, 0.5))
+def test_an_angle_becomes_a_saturated_rate_towards_it_the_short_way(yaw, pitch, joint_yaw, joint_pitch):
+    max_rate = math.radians(90.0)
+    cmd = pointing.angle_to_rate(AngleCommand(yaw, pitch), JointAngles(0, joint_yaw, joint_pitch, 0.0), max_rate)
+    yaw_error = math.remainder(yaw - joint_yaw, 2 * math.pi)
+    assert abs(cmd.yaw_rate_rad_s) <= max_rate
+    assert abs(cmd.pitch_rate_rad_s) <= max_rate
+    if abs(yaw_error) < math.pi - 1e-9:  # exactly half a turn either way is as short
+        assert cmd.yaw_rate_rad_s * yaw_error >= 0.0  # never the long way round
+    assert cmd.pitch_rate_rad_s * (pitch - joint_pitch) >= 0.0
+    if abs(yaw_error) * pointing.ANGLE_TO_RATE_GAIN_PER_S < max_rate:
+        assert cmd.yaw_rate_rad_s == pytest.approx(pointing.ANGLE_TO_RATE_GAIN_PER_S * yaw_error, abs=1e-9)
