@@ -125,7 +125,10 @@ class AttitudeConfig(Section):
         5.0, le=500.0, description="joints_fc: the gimbal's and the FC's stamps' 1-sigma against the frame's"
     )
     joints_fc_max_disagreement_deg: float = positive(
-        3.0, le=90.0, description="joints_fc only: refused at start-up until that mode is built"
+        3.0,
+        le=90.0,
+        description="the AHRS cross-check of joints_fc (estimation/attitude_check.py): refused at start-up, "
+        "not wired in",
     )
 
     @model_validator(mode="after")
