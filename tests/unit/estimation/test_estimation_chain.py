@@ -311,3 +311,26 @@ def test_a_centre_found_through_a_smear_is_less_sure_than_a_detected_one() -> No
     assert pipeline.center_sigma_px(detected) == 0.3
     assert pipeline.center_sigma_px(matched) == 1.2
     assert pipeline.center_sigma_px(refined) == 1.2
+
+
+def test_joints_fc_composes_the_fc_attitude_with_the_gimbal_and_moves_the_fc_barometer_to_the_camera():
+    from pbvs_companion.estimation.fc_attitude import FcAttitudeEstimator
+    from pbvs_companion.messages import BaroSample, GimbalAttitude, VehicleAttitude, VehicleQuaternion
+    from pbvs_companion.model.atmosphere import altitude_pressure_pa, pressure_altitude_m
+
+    data = _config(attitude={"mode": "joints_fc"})
+    data["camera"] = {"lever_arm_body_m": [0.1, 0.0, 0.5]}  # the camera half a metre below the FC
+    pipeline = _pipeline(data)
+    assert isinstance(pipeline.attitude, FcAttitudeEstimator)
+    half = math.sqrt(0.5)
+    pipeline.on_vehicle_quaternion(VehicleQuaternion(0, (half, 0.0, 0.0, half)))  # heading east
+    pipeline.on_gimbal_attitude(GimbalAttitude(10_000_000, 0.0, -0.5, 0.25))
+    pipeline.on_vehicle_quaternion(VehicleQuaternion(20_000_000, (half, 0.0, 0.0, half)))
+    att = pipeline.attitude.history.attitude_at(10_000_000)
+    assert att is not None
+    assert att.azimuth_rad == pytest.approx(math.pi / 2 + 0.25, abs=1e-9)
+    seen = []
+    pipeline.height.update_baro = seen.append  # type: ignore[method-assign]
+    pipeline.on_vehicle_attitude(VehicleAttitude(0, 0.0, 0.0, math.pi / 2))
+    pipeline.on_fc_baro(BaroSample(0, altitude_pressure_pa(20.0), 20.0))
+    assert pressure_altitude_m(seen[0].pressure_pa) == pytest.approx(19.5, abs=1e-6)
