@@ -54,9 +54,10 @@ from pbvs_companion.messages import (
     PositionEstimate,
     RateCommand,
     VehicleAttitude,
+    VehicleQuaternion,
     VehicleVelocity,
 )
-from pbvs_companion.model.rotation import body_to_ned
+from pbvs_companion.model.rotation import body_to_ned, wrap_pi
 from pbvs_companion.ratelog import ExceptionLog, LogLimiter
 from pbvs_companion.reconnect import Backoff, cancel_and_await
 from pbvs_companion.vision.template import FrameMotion, apply_homography, rotation_homography
@@ -130,6 +131,7 @@ class Daemon:
             on_attitude=self._on_vehicle_attitude,
             on_transition=self._on_transition,
             on_output=self._on_output,
+            on_vehicle_sample=self._on_fc_vehicle_sample if config.estimation.attitude.mode == "joints_fc" else None,
             signing_key=startup.signing_key,
             max_fix_age_s=config.estimation.filter.max_fix_age_s,
         )
@@ -144,6 +146,10 @@ class Daemon:
         self._joints: collections.deque[JointAngles] = collections.deque()
         self._gimbal_attitudes: collections.deque[GimbalAttitude] = collections.deque()
         self._vehicle: VehicleAttitude | None = None
+        # The FC's barometer gives the height where the gimbal has none (SIYI, MAVLink).
+        self._fc_baro = config.gimbal.backend != "stm32"
+        # SIYI's 0x07 and GIMBAL_MANAGER_SET_PITCHYAW as sent here take rates, not angles.
+        self._rates_only = config.gimbal.backend != "stm32"
         self._last_fix: Fix | None = None
         self._last_detection: Detection | None = None
         self._last_estimate: PositionEstimate | None = None
@@ -243,9 +249,7 @@ class Daemon:
         elif isinstance(message, BaroSample):
             self.pipeline.on_baro(message)
         elif isinstance(message, JointAngles):
-            self._joints.append(message)
-            while self._joints and message.t_ns - self._joints[0].t_ns > _JOINT_HISTORY_S * _NS:
-                self._joints.popleft()
+            self._keep_joints(message)
         elif isinstance(message, GimbalAttitude):
             self._on_gimbal_attitude(message)
         elif not isinstance(message, GimbalStatus):
@@ -253,15 +257,37 @@ class Daemon:
         self._recorder.record(message)
 
     def _on_gimbal_attitude(self, attitude: GimbalAttitude) -> None:
-        """The angles an off-the-shelf gimbal reports (SIYI, MAVLink): kept for their exposure time.
+        """The angles an off-the-shelf gimbal reports (SIYI, MAVLink).
 
-        The one place the attitude mode ``joints_fc`` plugs in (not built: check-config refuses
-        it): compose them with the FC's attitude into the camera attitude at each exposure, and
-        give the servo and the pointing their joints. Until then nothing estimates from them.
+        The attitude mode ``joints_fc`` composes them with the FC's attitude (the pipeline); the
+        servo and the pointing get them as joint-like angles about the vehicle (yaw from its nose).
         """
         self._gimbal_attitudes.append(attitude)
         while self._gimbal_attitudes and attitude.t_ns - self._gimbal_attitudes[0].t_ns > _JOINT_HISTORY_S * _NS:
             self._gimbal_attitudes.popleft()
+        self.pipeline.on_gimbal_attitude(attitude)
+        yaw_rad = attitude.yaw_rad
+        if attitude.yaw_frame == "earth":
+            if self._vehicle is None:
+                return  # no heading yet to take the gimbal's yaw from
+            yaw_rad = wrap_pi(yaw_rad - self._vehicle.yaw_rad)
+        # Derived, not measured: not recorded (the GimbalAttitude is).
+        self._keep_joints(JointAngles(attitude.t_ns, yaw_rad, attitude.pitch_rad, attitude.roll_rad))
+
+    def _keep_joints(self, joints: JointAngles) -> None:
+        self._joints.append(joints)
+        while self._joints and joints.t_ns - self._joints[0].t_ns > _JOINT_HISTORY_S * _NS:
+            self._joints.popleft()
+
+    def _on_fc_vehicle_sample(self, sample: VehicleQuaternion | BaroSample) -> None:
+        """joints_fc's inputs from the FC: its attitude and (without a gimbal barometer) its pressure."""
+        if isinstance(sample, VehicleQuaternion):
+            self.pipeline.on_vehicle_quaternion(sample)
+        elif self._fc_baro:
+            self.pipeline.on_fc_baro(sample)
+        else:
+            return
+        self._recorder.record(sample)
 
     def _on_gnss(self, report: GnssReport) -> None:
         self.pipeline.on_gnss(report, engaged=self.fc.engaged)
@@ -438,13 +464,22 @@ class Daemon:
         the FC reports its attitude, the landmark's direction is known to a few degrees, which the
         field of view covers.
         """
-        if self._vehicle is None:
+        vehicle = self._gimbal_frame()
+        if vehicle is None:
             return None
         coasting = self._coasting_position(now_ns)
         position = pointing.pointing_position(now_ns, coasting, self._last_estimate, self.fc.gnss)
         if position is None:
             return None
-        return pointing.pointing_command(position, self._landmark_0, self._vehicle, self.height.estimate(now_ns))
+        return pointing.pointing_command(position, self._landmark_0, vehicle, self.height.estimate(now_ns))
+
+    def _gimbal_frame(self) -> VehicleAttitude | None:
+        """The frame the gimbal's joint(-like) angles are about: the body, or for a gimbal that
+        reports its tilt from the horizon (SIYI, MAVLink) the body's heading alone."""
+        vehicle = self._vehicle
+        if vehicle is None or not self._gimbal_attitudes or self._gimbal_attitudes[-1].tilt_frame != "horizon":
+            return vehicle
+        return VehicleAttitude(vehicle.t_ns, 0.0, 0.0, vehicle.yaw_rad)
 
     def _coasting_position(self, now_ns: int) -> pointing.LatLonAlt | None:
         predicted = self.filter.estimate(now_ns, beyond_coast_limit=True)
@@ -454,8 +489,9 @@ class Daemon:
         est = self._last_estimate
         height = self.height.estimate(clock.monotonic_ns())
         R_nb = None
-        if self._vehicle is not None:
-            R_nb = body_to_ned(self._vehicle.roll_rad, self._vehicle.pitch_rad, self._vehicle.yaw_rad)
+        vehicle = self._gimbal_frame()
+        if vehicle is not None:
+            R_nb = body_to_ned(vehicle.roll_rad, vehicle.pitch_rad, vehicle.yaw_rad)
         return Motion(
             velocity_ned_m_s=est.vel_ned_m_s if est is not None else None,
             height_above_landmark_m=height.height_above_landmark_m if height is not None else None,
@@ -478,16 +514,22 @@ class Daemon:
         if joints is None:
             return
         if self.modes.mode is Mode.SEARCH:
-            self.gimbal.send(self._pointing_command(now) or self.modes.search_command(now))
+            self._send_gimbal(self._pointing_command(now) or self.modes.search_command(now), joints)
             return
         output = self.servo.command(now, joints, self._motion())
         if output is None:
             # No detection fresh enough to servo on: turn towards where the landmark should be
             # rather than hold still while the aircraft carries it out of view.
             pointing = self._pointing_command(now)
-            self.gimbal.send(pointing if pointing is not None else RateCommand(0.0, 0.0))
+            self._send_gimbal(pointing if pointing is not None else RateCommand(0.0, 0.0), joints)
             return
-        self.gimbal.send(output.command)
+        self._send_gimbal(output.command, joints)
+
+    def _send_gimbal(self, command: RateCommand | AngleCommand, joints: JointAngles) -> None:
+        """To the gimbal; an angle as a rate towards it for a backend that takes rates only."""
+        if isinstance(command, AngleCommand) and self._rates_only:
+            command = pointing.angle_to_rate(command, joints, math.radians(self.config.servo.max_rate_deg_s))
+        self.gimbal.send(command)
 
     # --- status ---------------------------------------------------------------------------------
 

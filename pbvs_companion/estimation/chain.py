@@ -20,6 +20,7 @@ from pbvs_companion.config import PbvsConfig
 from pbvs_companion.config.site import LandmarkConfig
 from pbvs_companion.errors import InputError
 from pbvs_companion.estimation.attitude import make_attitude_estimator
+from pbvs_companion.estimation.fc_attitude import FcAttitudeEstimator
 from pbvs_companion.estimation.fix import compute_fix
 from pbvs_companion.estimation.height import HeightEstimator
 from pbvs_companion.estimation.kinematic import VelocityDifferentiator
@@ -28,12 +29,15 @@ from pbvs_companion.messages import (
     BaroSample,
     Detection,
     Fix,
+    GimbalAttitude,
     GnssReport,
     ImuSample,
     PositionEstimate,
     VehicleAttitude,
+    VehicleQuaternion,
     VehicleVelocity,
 )
+from pbvs_companion.model.atmosphere import altitude_pressure_pa, pressure_altitude_m
 from pbvs_companion.model.camera import Intrinsics
 from pbvs_companion.model.rotation import body_to_ned
 
@@ -104,7 +108,8 @@ class EstimationPipeline:
     # --- sensor inputs --------------------------------------------------------------------------
 
     def on_imu(self, sample: ImuSample) -> None:
-        if self.attitude.update(sample) is not None:
+        # joints_fc's attitude takes no IMU, but an STM32 board's accelerometer still carries the height.
+        if self.attitude.update(sample) is not None or isinstance(self.attitude, FcAttitudeEstimator):
             # The vertical specific force carries the height between barometer samples.
             R_nc = self.attitude.history.rotation_at(sample.t_ns)
             if R_nc is not None:
@@ -117,6 +122,15 @@ class EstimationPipeline:
             # with the aircraft on the ground.
             self._takeoff_pending = not self.height.update_takeoff(sample.t_ns)
 
+    def on_fc_baro(self, sample: BaroSample) -> None:
+        """The FC's barometer (SCALED_PRESSURE) moved down the lever arm: the height is the camera's."""
+        lever_down_m = 0.0
+        if self.vehicle is not None:
+            R_nb = body_to_ned(self.vehicle.roll_rad, self.vehicle.pitch_rad, self.vehicle.yaw_rad)
+            lever_down_m = float((R_nb @ np.asarray(self.config.camera.lever_arm_body_m, dtype=float))[2])
+        height_m = pressure_altitude_m(sample.pressure_pa)
+        self.on_baro(dataclasses.replace(sample, pressure_pa=altitude_pressure_pa(height_m - lever_down_m)))
+
     def on_gnss(self, report: GnssReport, *, engaged: bool) -> None:
         """The FC's GNSS state; ``engaged`` is whether PBVS has replaced GNSS (then not trusted)."""
         if self.config.estimation.height.reference == "gnss" and not engaged:
@@ -124,6 +138,16 @@ class EstimationPipeline:
 
     def on_vehicle_attitude(self, attitude: VehicleAttitude) -> None:
         self.vehicle = attitude
+
+    def on_vehicle_quaternion(self, vehicle: VehicleQuaternion) -> None:
+        """The FC's ATTITUDE_QUATERNION: the vehicle half of the ``joints_fc`` attitude."""
+        if isinstance(self.attitude, FcAttitudeEstimator):
+            self.attitude.on_vehicle(vehicle)
+
+    def on_gimbal_attitude(self, gimbal: GimbalAttitude) -> None:
+        """A gimbal's reported angles: the gimbal half of the ``joints_fc`` attitude."""
+        if isinstance(self.attitude, FcAttitudeEstimator):
+            self.attitude.on_gimbal(gimbal)
 
     def on_vehicle_velocity(self, velocity: VehicleVelocity) -> None:
         """The FC's velocity: fused with the fixes, and its derivative is the acceleration the

@@ -24,9 +24,10 @@ from pbvs_companion import clock
 from pbvs_companion.config.gimbal import SiyiConfig
 from pbvs_companion.errors import InputError, LinkError
 from pbvs_companion.gimbal import siyi
+from pbvs_companion.gimbal.backend import GimbalBackendHealth
 from pbvs_companion.messages import AngleCommand, GimbalAttitude, RateCommand
 from pbvs_companion.ratelog import ExceptionLog, ReasonLog
-from pbvs_companion.reconnect import Backoff, LinkHealth, LinkState, RateWindow, SupervisedLink
+from pbvs_companion.reconnect import Backoff, LinkState, RateWindow, SupervisedLink
 
 _LOG = logging.getLogger(__name__)
 
@@ -93,10 +94,9 @@ def parse_url(url: str) -> SiyiEndpoint:
 
 
 @dataclass(frozen=True, slots=True)
-class SiyiHealth(LinkHealth):
+class SiyiHealth(GimbalBackendHealth):
     """A snapshot of the SIYI link; ``last_attitude_age_s`` is inf before the first attitude."""
 
-    url: str
     model: str | None  # None until identified; "unknown" for a hardware id not in the table
     hardware_id: str | None
     firmware: str | None  # "camera 0.3.1, gimbal 0.2.8"
@@ -493,9 +493,13 @@ class SiyiGimbal(SupervisedLink):
             if fw.zoom is not None:
                 firmware += f", zoom {'.'.join(map(str, fw.zoom))}"
         last = self._last_attitude_ns
+        counters = self._stats.closed_counters + self._decoder.counters
         return SiyiHealth(
             **self._link.link_fields(),
             url=self.config.url,
+            crc_errors=counters.crc_errors,
+            bad_frames=counters.bad_frames,
+            refused=(),
             model=None if self._model is None else self._model.name,
             hardware_id=self._hardware_id,
             firmware=firmware,
@@ -504,7 +508,7 @@ class SiyiGimbal(SupervisedLink):
             rx_rate_hz=self._rx_rate.rate_hz(now),
             attitude_rate_hz=self._attitude_rate.rate_hz(now),
             last_attitude_age_s=math.inf if last is None else (now - last) * 1e-9,
-            counters=self._stats.closed_counters + self._decoder.counters,
+            counters=counters,
             tx_frames=self._stats.tx_frames,
             tx_dropped=self._stats.tx_dropped,
             rate_commands_saturated=self._stats.saturated,
