@@ -9,12 +9,19 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
 from collections.abc import Sequence
 from typing import NoReturn
 
 from pbvs_companion import __version__
 from pbvs_companion.errors import ConfigError, InputError
+
+# FFmpeg (inside OpenCV's capture) prints its own lines straight to stderr ("[tcp @ 0x...]
+# Connection refused" on every reopen). OpenCV reads this once, at the first capture of the
+# process, so it is set before any command runs; our own one line says what failed. A user who
+# wants FFmpeg's lines sets OPENCV_FFMPEG_LOGLEVEL themselves.
+os.environ.setdefault("OPENCV_FFMPEG_LOGLEVEL", "-8")
 
 EXIT_OK = 0
 EXIT_FAILURE = 1

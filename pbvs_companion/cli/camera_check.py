@@ -60,10 +60,9 @@ def _camera_config(args: argparse.Namespace) -> tuple[Any, Any]:
 
 def run(args: argparse.Namespace) -> int:
     import logging
-    import os
 
-    # The one-line error below says what failed; FFmpeg's and the link's own lines would repeat it.
-    os.environ.setdefault("OPENCV_FFMPEG_LOGLEVEL", "-8")
+    # The one-line error below says what failed; the link's own lines would repeat it (FFmpeg's
+    # are silenced for every command in pbvs_companion/cli/__init__.py).
     logger = logging.getLogger("pbvs_companion")
     level = logger.level
     logger.setLevel(logging.ERROR)

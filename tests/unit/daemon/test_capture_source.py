@@ -103,7 +103,9 @@ async def test_a_lossless_source_waits_for_the_reader_of_each_frame():
 async def test_a_reader_hung_in_read_is_a_stall_counted_once_and_is_replaced():
     hung = ScriptedReader(count=5, hang=True)
     fresh = ScriptedReader()
-    source, opened = _source([hung, fresh], stall_timeout_s=0.2)
+    # The stall timeout is five times the quiet check below, so a busy host's scheduling cannot
+    # count a stall before the reader has really hung that long.
+    source, opened = _source([hung, fresh], stall_timeout_s=0.5)
     await source.start()
     try:
         for _ in range(5):
@@ -111,7 +113,7 @@ async def test_a_reader_hung_in_read_is_a_stall_counted_once_and_is_replaced():
         await asyncio.sleep(0.1)
         assert source.health().stalls == 0
         # The new reader delivers within the stall timeout plus a watchdog period or two.
-        frame = await asyncio.wait_for(source.next_frame(), 2.0)
+        frame = await asyncio.wait_for(source.next_frame(), 3.0)
         assert frame.seq >= 5
         assert opened == [hung, fresh]
         await asyncio.sleep(0.5)  # frames flow: no further stall is counted
