@@ -49,6 +49,7 @@ UINT32_MAX = 0xFFFFFFFF
 STATUSTEXT_PER_S = 10.0
 # Engage/release STATUSTEXT no closer than this (a jammer switched on and off must not flood the GCS).
 TRANSITION_TEXT_GAP_NS = 2 * NS_PER_S
+NO_PBVS_FIX_SUFFIX = "; no PBVS fix yet"
 TIMESYNC_REPLIES_PER_S = 20.0
 
 MessageObserver = Callable[[Any, int], None]
@@ -798,6 +799,10 @@ class FcLink:
     def _transition(self, transition: GnssTransition) -> None:
         self.transitions.append(transition)
         text = transition.text()
+        if transition.engaged and not self.output.pbvs_fix_offered(self._clock()):
+            # Engaged on GNSS gone bad (at boot: never good) with no PBVS fix to give yet: the FC
+            # stays on its own GNSS until one comes; "engaged" alone reads as PBVS navigating.
+            text = f"{text[: 50 - len(NO_PBVS_FIX_SUFFIX)]}{NO_PBVS_FIX_SUFFIX}"
         if transition.engaged:
             if self.gnss_trusted_for_learning:  # engaged on DOP: what was held back is honest
                 self._shadow_held.commit()

@@ -122,6 +122,13 @@ class FcOutput:
         self._last_sent_t_ns: int | None = None
         self._pbvs_usable_ns: int | None = None  # last tick with a fresh, usable PBVS fix
 
+    def pbvs_fix_offered(self, now: int) -> bool:
+        """A fresh, usable PBVS fix went out (or could have) within the passthrough's resume window."""
+        est = self.estimate
+        if est is not None and self.is_fresh(est, now) and enc.fix_is_usable(est):
+            return True
+        return self._pbvs_usable_ns is not None and now - self._pbvs_usable_ns < PASSTHROUGH_RESUME_NS
+
     def is_fresh(self, est: PositionEstimate, now: int) -> bool:
         """Young enough to send. The output never extrapolates: ``est.t_ns`` is its newest fix's time."""
         return enc.is_fresh(est, now, self.max_fix_age_ms)

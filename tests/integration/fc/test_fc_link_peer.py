@@ -94,6 +94,27 @@ async def test_engage_release_hysteresis_without_flapping():
         assert release.t_ns - link.transitions[0].t_ns >= link.config.gnss.min_dwell_s * 1e9
 
 
+@pytest.mark.parametrize("pbvs_has_fix", [False, True])
+async def test_engage_text_says_when_pbvs_has_no_fix_to_give(pbvs_has_fix):
+    # At boot GNSS is often without a fix: the monitor engages at once, and "PBVS engaged" alone
+    # would read as PBVS navigating while the FC is still on its own (bad) GNSS.
+    peer = AutopilotPeer("udp:127.0.0.1:0", "ardupilot", GnssProfile((GnssPoint(0.0, fix_type=0),)))
+    async with link_and_peer(peer, mode="gps_input") as link:
+        await wait_for(lambda: link.fc_clock.valid, what="SYSTEM_TIME")
+        if pbvs_has_fix:
+            async with feeding(link, lambda t: estimate(t - 30_000_000)):
+                await wait_for(lambda: link.transitions, timeout_s=10.0, what="engage")
+        else:
+            await wait_for(lambda: link.transitions, timeout_s=10.0, what="engage")
+        await wait_for(
+            lambda: any(r.msg.text.startswith("PBVS engaged") for r in peer.messages("STATUSTEXT")), what="text"
+        )
+        text = next(r.msg.text for r in peer.messages("STATUSTEXT") if r.msg.text.startswith("PBVS engaged"))
+        assert text.startswith("PBVS engaged: fix type 0")
+        assert text.endswith("; no PBVS fix yet") is not pbvs_has_fix
+        assert len(text) <= 50
+
+
 async def test_gps_input_fields_units_and_gps_time():
     peer = AutopilotPeer("udp:127.0.0.1:0", "ardupilot", GOOD)
     async with link_and_peer(peer, mode="gps_input") as link:
