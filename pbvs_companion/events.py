@@ -49,6 +49,17 @@ class Transition(RecordedEvent):
 
 
 @dataclass(frozen=True, slots=True)
+class LearningTrust(RecordedEvent):
+    """What the estimation may take from the FC changed: its GNSS to learn from (integrity), its
+    EKF velocity to fuse (docs/integrity.md); replay does the same from here on."""
+
+    KIND: ClassVar[str] = "trust"
+    t_ns: int
+    gnss_trusted: bool
+    fc_velocity_trusted: bool
+
+
+@dataclass(frozen=True, slots=True)
 class ModeSwitch(RecordedEvent):
     """The gimbal mode changed from ``previous`` to ``mode`` (names of control.modes.Mode)."""
 
@@ -133,8 +144,8 @@ class TruthSample(RecordedEvent):
 
 
 Event: TypeAlias = (
-    "DaemonState | Transition | ModeSwitch | StatusChange | FrameProcessed | FixFiltered | FcSent"
-    " | GnssReport | Detection | PositionEstimate | LandmarkRange"
+    "DaemonState | Transition | LearningTrust | ModeSwitch | StatusChange | FrameProcessed | FixFiltered"
+    " | FcSent | GnssReport | Detection | PositionEstimate | LandmarkRange"
 )
 Observer: TypeAlias = Callable[["Event"], None]
 
@@ -145,6 +156,7 @@ __all__ = [
     "FcSent",
     "FixFiltered",
     "FrameProcessed",
+    "LearningTrust",
     "ModeSwitch",
     "Observer",
     "RecordedEvent",

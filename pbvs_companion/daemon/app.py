@@ -123,6 +123,7 @@ class Daemon:
         self._seen_ids: set[int | None] = set()  # the surveyed landmarks in the newest frame with any
         self._fc_velocity: VehicleVelocity | None = None
         self._fc_velocity_trusted = True
+        self._recorded_trust = (True, True)  # (GNSS to learn from, FC velocity): replay starts so
         # The estimation chain, shared with ``pbvs-companion replay``.
         self.pipeline = EstimationPipeline(
             config,
@@ -313,8 +314,16 @@ class Daemon:
             return
         self._recorder.record(sample)
 
+    def _note_trust(self, t_ns: int) -> None:
+        """Record a change of what the estimation may take from the FC, so replay does the same."""
+        trust = (self.fc.gnss_trusted_for_learning, self.fc.fc_velocity_trusted)
+        if trust != self._recorded_trust:
+            self._recorded_trust = trust
+            self._event(events.LearningTrust(t_ns, *trust))
+
     def _on_gnss(self, report: GnssReport) -> None:
         learning = self.pipeline.calibration_learning
+        self._note_trust(report.t_ns)
         # Nothing learns from a GNSS that PBVS disagrees with (docs/integrity.md).
         self.pipeline.on_gnss(report, engaged=self.fc.engaged or not self.fc.gnss_trusted_for_learning)
         if learning and not self.pipeline.calibration_learning:
@@ -327,6 +336,7 @@ class Daemon:
         if msg.get_type() != "GLOBAL_POSITION_INT":
             return
         velocity = VehicleVelocity(t_ns, (msg.vx / 100.0, msg.vy / 100.0, msg.vz / 100.0))
+        self._note_trust(t_ns)
         self._recorder.record(velocity)
         trusted = self.fc.fc_velocity_trusted
         if trusted != self._fc_velocity_trusted:
@@ -564,6 +574,12 @@ class Daemon:
         coasting = self._coasting_position(now_ns)
         gnss = self.fc.gnss if self.fc.gnss_trusted_for_learning else None
         position = pointing.pointing_position(now_ns, coasting, self._last_estimate, gnss)
+        if position is None and self._last_estimate is not None:
+            # Engaged on a spoofed or lost GNSS, the board out of view past the coast limit: the FC
+            # navigates on PBVS dead-reckoned by its IMU, which still says where the landmark is.
+            ekf = self.fc.output.ekf_position_on_pbvs(now_ns)
+            if ekf is not None:
+                position = (ekf[0], ekf[1], self._last_estimate.alt_m)
         if position is None and len(self.chooser.landmarks) > 1:
             position = dead_reckoned_position(now_ns, self._last_estimate, self._fc_velocity)
         return position

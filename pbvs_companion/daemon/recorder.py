@@ -378,6 +378,7 @@ _RANGES = {"lat_deg": (-90.0, 90.0), "lon_deg": (-180.0, 180.0)}
 # The events replay reads, and the types of their fields (replay asks for the ones it needs).
 _EVENT_FIELDS: dict[str, dict[str, Any]] = {
     events.Transition.KIND: {"engaged": bool},
+    events.LearningTrust.KIND: {"gnss_trusted": bool, "fc_velocity_trusted": bool},
     events.TruthSample.KIND: {
         "north_m": float,
         "east_m": float,

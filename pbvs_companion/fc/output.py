@@ -270,6 +270,21 @@ class FcOutput:
         self.blend.clear()
         return self._send_switch(engaged=False), ""
 
+    def ekf_position_on_pbvs(self, now: int) -> tuple[float, float] | None:
+        """The FC's EKF position (lat, lon) with the handover blend taken off, while the FC navigates
+        on PBVS and that position is fresh; else None.
+
+        Between fixes (the landmark lost) this is PBVS dead-reckoned by the FC's IMU: good enough to
+        point the camera back at the landmark. On its own GNSS the EKF says what that GNSS says.
+        """
+        ekf = self._link._ekf_pos
+        if ekf is None or now - ekf.t_ns > EKF_POSITION_MAX_AGE_NS:
+            return None
+        if self._link.switch_method() == "none" or self.handover.state is not HandoverState.ENGAGED:
+            return None
+        offset = self.blend.offset(now)
+        return enc.offset_position(ekf.lat_deg, ekf.lon_deg, -offset.north_m, -offset.east_m)
+
     def _engage_offset(self, est: PositionEstimate, now: int, default: tuple[float, float]) -> tuple[float, float]:
         """Where the FC believes it is, relative to PBVS: its EKF position, else its GNSS."""
         ekf, g = self._link._ekf_pos, self._link.gnss

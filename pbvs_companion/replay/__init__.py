@@ -327,6 +327,8 @@ class _Collector:
     pipeline: EstimationPipeline
     monitor_cfg: Any
     engaged: bool = False
+    gnss_trusted: bool = True  # the daemon's LearningTrust records: what it learned from and fused
+    fc_velocity_trusted: bool = True
     fixes: list[FixResult] = dataclasses.field(default_factory=list)
     replayed: list[tuple[int, PositionEstimate]] = dataclasses.field(default_factory=list)
     recorded: list[tuple[int, PositionEstimate]] = dataclasses.field(default_factory=list)
@@ -354,6 +356,9 @@ class _Collector:
         elif kind == events.Transition.KIND:
             self.engaged = record["engaged"]
             self.transitions.append((t_ns, self.engaged))
+        elif kind == events.LearningTrust.KIND:
+            self.gnss_trusted = record["gnss_trusted"]
+            self.fc_velocity_trusted = record["fc_velocity_trusted"]
         elif kind == events.TruthSample.KIND:
             vn, ve = record.get("vel_north_m_s"), record.get("vel_east_m_s")
             vel = (float(vn), float(ve)) if vn is not None and ve is not None else (math.nan, math.nan)
@@ -372,13 +377,14 @@ class _Collector:
         elif isinstance(message, BaroSample):
             pipeline.on_baro(message)
         elif isinstance(message, GnssReport):
-            pipeline.on_gnss(message, engaged=self.engaged)
+            pipeline.on_gnss(message, engaged=self.engaged or not self.gnss_trusted)
             if message.fix_type >= 3 and math.isfinite(message.lat_deg) and math.isfinite(message.lon_deg):
                 self.gnss.append((t_ns, message.lat_deg, message.lon_deg, is_good(message, self.monitor_cfg)))
         elif isinstance(message, VehicleAttitude):
             pipeline.on_vehicle_attitude(message)
         elif isinstance(message, VehicleVelocity):
-            pipeline.on_vehicle_velocity(message)
+            if self.fc_velocity_trusted:  # held by the daemon while the FC's EKF followed a suspect GNSS
+                pipeline.on_vehicle_velocity(message)
         elif isinstance(message, Detection):
             landmark = pipeline.landmark_for(message)
             result = pipeline.on_detection(message, landmark) if landmark is not None else None

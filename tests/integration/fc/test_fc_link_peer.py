@@ -322,6 +322,24 @@ async def test_gps_input_handover_without_jump():
         assert "PBVS handover: GPS_PRIMARY=1" in texts
 
 
+async def test_ekf_position_for_pointing_only_while_the_fc_navigates_on_pbvs():
+    """The FC's EKF position, less the handover blend's offset, is given for pointing only while engaged."""
+    profile = GnssProfile((GnssPoint(0.0, hdop=0.8), GnssPoint(0.6, hdop=15.0, h_acc_m=8.0)))
+    peer = AutopilotPeer("udp:127.0.0.1:0", "ardupilot", GOOD)
+    async with link_and_peer(peer, mode="gps_input") as link:
+        await wait_for(lambda: link.state == LinkState.UP and link._ekf_pos is not None, what="EKF position")
+        assert link.output.ekf_position_on_pbvs(time.monotonic_ns()) is None  # on its own GNSS
+        async with feeding(link, lambda t: estimate(t, d_north_m=5.0), 0.02):
+            peer.set_profile(profile)
+            await wait_for(lambda: peer.params.get("GPS_PRIMARY") == 1.0, timeout_s=5.0, what="GPS_PRIMARY=1")
+            position = link.output.ekf_position_on_pbvs(time.monotonic_ns())
+        assert position is not None
+        # At the switch the EKF (the peer's: the truth) is 5 m south of PBVS and the blend's offset
+        # is that 5 m: taken off, the position is PBVS's frame, where the landmark was seen from.
+        n, e = _dist_to_truth_m(round(position[0] * 1e7), round(position[1] * 1e7))
+        assert (n, e) == pytest.approx((5.0, 0.0), abs=0.6)
+
+
 async def test_vision_handover_uses_ekf_source_set():
     profile = GnssProfile((GnssPoint(0.0), GnssPoint(0.5, fix_type=1)))
     peer = AutopilotPeer("udp:127.0.0.1:0", "ardupilot", GOOD, origin=GeoOrigin(*TRUTH))

@@ -39,8 +39,8 @@ def _rewrite(src: Path, dst: Path, keep) -> Path:
     with gzip.open(dst, "wt", encoding="utf-8") as out:
         for record in read_records(src):
             kept = keep(record)
-            if kept is not None:
-                out.write(json.dumps(kept) + "\n")
+            for line in kept if isinstance(kept, list) else [] if kept is None else [kept]:
+                out.write(json.dumps(line) + "\n")
     return dst
 
 
@@ -167,3 +167,30 @@ def test_bad_input_is_one_line_and_exit_2(flight, tmp_path: Path, capsys, make, 
     assert len(err.splitlines()) == 1, err
     assert expected in err
     assert "Traceback" not in err
+
+
+def test_replay_holds_what_the_daemon_held_by_its_trust_records(flight, tmp_path: Path) -> None:
+    """A `trust` record (the integrity test's) holds the FC velocity and the GNSS learning in replay too."""
+    _, path = flight
+    held = {"kind": "trust", "gnss_trusted": False, "fc_velocity_trusted": False}
+
+    def trust_after_header(record: dict) -> dict | list[dict]:
+        return [record, {**held, "t_ns": 0}] if record["kind"] == "header" else record
+
+    def without_velocity(record: dict) -> dict | None:
+        return None if record["kind"] == "VehicleVelocity" else record
+
+    def engaged_after_header(record: dict) -> dict | list[dict]:
+        engaged = {"kind": "transition", "t_ns": 0, "engaged": True, "reason": "test"}
+        return [record, engaged] if record["kind"] == "header" else record
+
+    full = replay_file(path)
+    trusted_none = replay_file(_rewrite(path, tmp_path / "held.pbvsrec", trust_after_header))
+    reference = replay_file(
+        _rewrite(
+            _rewrite(path, tmp_path / "nov.pbvsrec", without_velocity), tmp_path / "ref.pbvsrec", engaged_after_header
+        )
+    )
+    held_n = [e.lat_deg for _, e in trusted_none.replayed]
+    assert held_n == [e.lat_deg for _, e in reference.replayed]
+    assert held_n != [e.lat_deg for _, e in full.replayed]  # the FC velocity counts: holding it shows
