@@ -4,7 +4,8 @@ Skipped unless ARDUPILOT_SITL names a binary (docs/sitl.md). tools/sitl/fly_e2e.
 inside ``unshare -rn``: the user's chain as in test_sitl_end_to_end.py (the shipped parameter
 file whole, the daemon through ``pbvs-companion sim --realtime --fc-endpoint tcp:127.0.0.1:5762
 --truth-from-fc``, GUIDED, arm, take off), then, with PBVS locked and GNSS good, GPS1's fix walked
-away at 0.5 m/s for 40 s by SIM_GPS1_GLTCH_X/Y and put back. About 5 min.
+away at 0.5 m/s for 40 s by SIM_GPS1_GLTCH_X/Y and put back, in either output mode. About 5 min
+each.
 """
 
 from __future__ import annotations
@@ -16,8 +17,10 @@ pytestmark = pytest.mark.sitl
 
 
 @skip_without_sitl()
-def test_gnss_spoofed_near_the_landmark_the_ekf_follows_pbvs():
-    args = ("--binary", BINARY, "--mode", "gps_input", "--spoof", "--duration", "300")
+@pytest.mark.parametrize("mode", ["gps_input", "vision_position"])
+def test_gnss_spoofed_near_the_landmark_the_ekf_follows_pbvs(mode):
+    # gps_input switches GPS_PRIMARY onto the PBVS instance, vision_position the EKF source set.
+    args = ("--binary", BINARY, "--mode", mode, "--spoof", "--duration", "300")
     r, text, returncode = run_in_netns(REPO / "tools/sitl/fly_e2e.py", *args)
     assert "error" not in r, text
     assert r["params_missing"] == [], text
