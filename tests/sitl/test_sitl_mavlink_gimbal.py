@@ -311,7 +311,7 @@ async def _drive_daemon(result: dict, workdir: Path) -> None:
 def _driver() -> int:
     sys.path.insert(0, str(REPO))
     sys.path.insert(0, str(REPO / "tools/sitl"))
-    from sitl_check import ardupilot_workdir, print_result, with_sitl
+    from sitl_check import ardupilot_workdir, print_result, reported, with_sitl
 
     parser = argparse.ArgumentParser()
     parser.add_argument("--binary", required=True)
@@ -326,14 +326,7 @@ def _driver() -> int:
     overrides.write_text(OVERRIDES)
 
     def drive() -> dict:
-        result: dict = {"ok": False}
-        try:
-            asyncio.run(_drive_daemon(result, workdir) if args.daemon else _drive(result))
-        except TimeoutError as exc:
-            result["error"] = f"timed out waiting for {exc}"
-        except Exception as exc:  # report, never a bare traceback in place of the JSON line
-            result["error"] = f"{type(exc).__name__}: {exc}"
-        return result
+        return reported(lambda result: asyncio.run(_drive_daemon(result, workdir) if args.daemon else _drive(result)))
 
     result = with_sitl(args.binary, workdir, [base, overrides], drive, extra_args=("--serial0", "tcp:0"))
     return print_result(result, workdir, args.keep)

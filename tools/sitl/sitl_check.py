@@ -279,6 +279,19 @@ def with_sitl(binary: str, workdir: Path, defaults: list[Path], drive, **start_a
         stop_sitl(proc)
 
 
+def reported(step) -> dict:
+    """``step(result)`` on a new result dict, what goes wrong in it turned into the dict's
+    ``error``: the caller prints the JSON line whatever happens, never a bare traceback."""
+    result: dict = {"ok": False}
+    try:
+        step(result)
+    except TimeoutError as exc:
+        result["error"] = f"timed out waiting for {exc}"
+    except Exception as exc:
+        result["error"] = f"{type(exc).__name__}: {exc}"
+    return result
+
+
 def print_result(result: dict, workdir: Path, keep: bool) -> int:
     """Print the run's JSON line (with its working directory, removed after a good run unless
     ``keep``); the exit status."""
