@@ -313,6 +313,7 @@ def summarise(raw: dict[str, Any], mode: str, nominal_fps: float = FRAME_RATE_HZ
         if t0 <= t < t1:
             periodic[what] = periodic.get(what, 0.0) + cpu / 1e6
     n_frames = max(1, len(frames))
+    seconds = (t1 - t0) / 1e9
     ticks0, ticks1 = raw["ticks"]
     names = {int(k): v for k, v in profile["threads"].items()}
     threads: dict[str, float] = {}
@@ -331,7 +332,6 @@ def summarise(raw: dict[str, Any], mode: str, nominal_fps: float = FRAME_RATE_HZ
     own = {seq: sum(stage_ms[s].get(seq, 0.0) for s in STAGES if s != "decode") for seq in in_mode}
     excl = [own[seq] + share for seq in sorted(in_mode)]
     incl = [own[seq] + share + stage_ms["decode"].get(seq, 0.0) + decode_share for seq in sorted(in_mode)]
-    seconds = (t1 - t0) / 1e9
     # The per-second work (IMU path and the rest) as it would be shared at the camera's rate.
     nominal_share = share * len(frames) / seconds / nominal_fps
     excl_nominal = [own[seq] + nominal_share for seq in sorted(in_mode)]
@@ -359,6 +359,7 @@ def summarise(raw: dict[str, Any], mode: str, nominal_fps: float = FRAME_RATE_HZ
         "process_cpu_percent": round(100.0 * process_ms / 1e3 / seconds, 1),
         "threads_ms_per_frame": {k: round(v / n_frames, 3) for k, v in sorted(threads.items())},
         "periodic_ms_per_frame": {k: round(v / n_frames, 3) for k, v in sorted(periodic.items())},
+        "loop_callbacks_per_s": loop_callbacks(profile.get("callbacks", {}), t0, t1),
         "imu": {
             "n": len(imu),
             "rate_hz": round(len(imu) / seconds, 1),
@@ -367,6 +368,29 @@ def summarise(raw: dict[str, Any], mode: str, nominal_fps: float = FRAME_RATE_HZ
         },
         "camera_source": raw["status"].get("camera_source"),
         "load_average": [round(x, 2) for x in raw["load"][0] + raw["load"][1]],
+    }
+
+
+def loop_callbacks(callbacks: dict[str, list[int]], t0_ns: int, t1_ns: int, top: int = 12) -> dict[str, Any]:
+    """The event loop's callbacks in the whole seconds of the window: calls and CPU ms per second,
+    the costliest first (daemon/stages.py, ``profile_event_loop``)."""
+    first_s, last_s = -(-t0_ns // 1_000_000_000), t1_ns // 1_000_000_000  # whole seconds inside
+    totals: dict[str, list[int]] = {}
+    for key, (calls, cpu_ns) in callbacks.items():
+        second, _, name = key.partition(" ")
+        if first_s <= int(second) < last_s:
+            entry = totals.setdefault(name, [0, 0])
+            entry[0] += calls
+            entry[1] += cpu_ns
+    span_s = max(1, last_s - first_s)
+    ranked = sorted(totals.items(), key=lambda kv: -kv[1][1])
+    return {
+        "seconds": span_s,
+        "cpu_ms": round(sum(v[1] for v in totals.values()) / 1e6 / span_s, 2),
+        "top": {
+            name: {"calls": round(c / span_s, 1), "cpu_ms": round(ns / 1e6 / span_s, 2)}
+            for name, (c, ns) in ranked[:top]
+        },
     }
 
 
@@ -457,6 +481,12 @@ def main(argv: list[str] | None = None) -> int:
             }
             rows.append(row)
             print(_table([row]).splitlines()[-1], file=sys.stderr)
+            loop = row["loop_callbacks_per_s"]
+            print(
+                f"#   the event loop: {loop['cpu_ms']} ms of CPU per second; the costliest callbacks:", file=sys.stderr
+            )
+            for name, cost in loop["top"].items():
+                print(f"#     {cost['cpu_ms']:8.2f} ms/s {cost['calls']:7.1f} calls/s  {name}", file=sys.stderr)
     document = {
         "machine": machine(),
         "config": str(args.config),

@@ -7,6 +7,7 @@ samples are written to that file as JSON at exit. Off, each hook is one ``PROFIL
 
 from __future__ import annotations
 
+import asyncio
 import atexit
 import json
 import os
@@ -36,6 +37,9 @@ class StageProfile:
         self.periodic: list[tuple[str, int, int]] = []
         # (frame seq, monotonic ns, mode name) of each frame the daemon processed
         self.modes: list[tuple[int, int, str]] = []
+        # The event loop's callbacks by name: {"second name": [calls, thread CPU ns]}, one key per
+        # monotonic second so that a window can be cut from them (profile_event_loop).
+        self.callbacks: dict[str, list[int]] = {}
         self._threads: dict[int, str] = {}
 
     def frame(self, stage: str, seq: int, cpu_ns: int) -> None:
@@ -57,10 +61,49 @@ class StageProfile:
             "imu": self.imu,
             "periodic": self.periodic,
             "modes": self.modes,
+            "callbacks": self.callbacks,
         }
         tmp = self.path.with_name(self.path.name + ".tmp")
         tmp.write_text(json.dumps(document), encoding="utf-8")
         os.replace(tmp, self.path)
+
+
+def callback_name(callback: Any) -> str:
+    """What an event-loop callback is: a task's coroutine, or the method's class and name."""
+    task = getattr(callback, "__self__", None)
+    if isinstance(task, asyncio.Task):
+        return f"task {task.get_name()}: {task.get_coro().__qualname__}"
+    return getattr(callback, "__qualname__", None) or type(callback).__name__
+
+
+_HANDLE_RUN = asyncio.events.Handle._run
+
+
+def profile_event_loop(profile: StageProfile | None) -> None:
+    """Every ``asyncio`` callback of this process timed in its thread's CPU, by name and second
+    (None: untimed again)."""
+    run = _HANDLE_RUN
+    if profile is None:
+        asyncio.events.Handle._run = run  # type: ignore[method-assign]
+        return
+    tally = profile.callbacks
+
+    def timed_run(handle: asyncio.Handle) -> None:
+        name = callback_name(handle._callback)
+        t0 = time.thread_time_ns()
+        try:
+            run(handle)
+        finally:
+            cpu_ns = time.thread_time_ns() - t0
+            key = f"{time.monotonic_ns() // 1_000_000_000} {name}"
+            entry = tally.get(key)
+            if entry is None:
+                tally[key] = [1, cpu_ns]
+            else:
+                entry[0] += 1
+                entry[1] += cpu_ns
+
+    asyncio.events.Handle._run = timed_run  # type: ignore[method-assign]
 
 
 def _from_env() -> StageProfile | None:
@@ -69,6 +112,7 @@ def _from_env() -> StageProfile | None:
         return None
     profile = StageProfile(Path(target))
     profile.note_thread()
+    profile_event_loop(profile)
     atexit.register(profile.dump)
     return profile
 

@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import asyncio
 import importlib.util
 import json
 import sys
@@ -109,3 +110,38 @@ def test_profiling_off_the_hook_is_the_function_itself(monkeypatch):
     monkeypatch.setattr(stages, "PROFILE", None)
     assert stages.timed_in_thread("detect", 1, len) is len
     assert stages.thread_cpu_ns() == 0
+
+
+def test_the_loop_callbacks_are_cut_to_the_whole_seconds_of_the_window():
+    s = 1_000_000_000
+    callbacks = {
+        "9 task servo: Daemon._supervise": [100, 9 * 10**6],  # before the window
+        "10 task servo: Daemon._supervise": [100, 4 * 10**6],
+        "11 task servo: Daemon._supervise": [100, 6 * 10**6],
+        "11 SerialTransport._read_ready": [60, 2 * 10**6],
+        "12 SerialTransport._read_ready": [60, 50 * 10**6],  # the window ends inside second 12
+    }
+    out = cpu_budget.loop_callbacks(callbacks, 10 * s, 12 * s + s // 2)
+    assert out["seconds"] == 2
+    assert out["cpu_ms"] == pytest.approx(6.0)
+    assert list(out["top"]) == ["task servo: Daemon._supervise", "SerialTransport._read_ready"]
+    assert out["top"]["task servo: Daemon._supervise"] == {"calls": 100.0, "cpu_ms": 5.0}
+
+
+async def test_the_event_loop_profile_names_tasks_and_callbacks(tmp_path):
+    profile = stages.StageProfile(tmp_path / "p.json")
+    stages.profile_event_loop(profile)
+    try:
+
+        async def worker() -> None:
+            await asyncio.sleep(0)
+
+        await asyncio.create_task(worker(), name="w")
+        asyncio.get_running_loop().call_soon(sorted, [3, 1])
+        await asyncio.sleep(0)
+    finally:
+        stages.profile_event_loop(None)
+    names = {key.partition(" ")[2] for key in profile.callbacks}
+    assert "task w: test_the_event_loop_profile_names_tasks_and_callbacks.<locals>.worker" in names
+    assert "sorted" in names
+    assert all(calls >= 1 and cpu_ns >= 0 for calls, cpu_ns in profile.callbacks.values())
