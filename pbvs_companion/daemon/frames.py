@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import asyncio
 import collections
+import sys
 from dataclasses import dataclass
 from typing import Protocol
 
@@ -26,6 +27,38 @@ class Frame:
     t_arrival_ns: int
     gray: NDArray[np.uint8]
     decode_ns: int = 0
+
+
+class BufferPool:
+    """Frame-sized arrays handed out again once nothing but the pool holds them.
+
+    A fresh 1080p frame from glibc under the daemon's fixed mmap threshold is a new mapping, paid
+    in page faults on its first touch (about 1.6 ms a gray 1080p frame, docs/performance.md);
+    reused, it is not. An array is free when its reference count says that only the pool and the
+    caller's argument hold it: a frame still in the queue, in the detector, in a record or
+    behind any numpy view of it (a view holds its base) is never handed out. One thread only.
+    """
+
+    _FREE_REFS = 3  # the pool's list, the loop variable, getrefcount's argument
+
+    def __init__(self, size: int = 4) -> None:
+        self._arrays: list[NDArray[np.uint8]] = []
+        self._size = size
+
+    def take(self, shape: tuple[int, ...]) -> NDArray[np.uint8] | None:
+        """A free array of ``shape`` (its contents stale), or None: the caller makes one, then :meth:`keep`."""
+        for array in self._arrays:
+            if array.shape == shape and sys.getrefcount(array) <= self._FREE_REFS:
+                return array
+        return None
+
+    def keep(self, array: NDArray[np.uint8]) -> None:
+        """Pool ``array`` (one the caller made) if there is room, else forget the oldest pooled one."""
+        if any(a is array for a in self._arrays):
+            return
+        if len(self._arrays) >= self._size:
+            self._arrays.pop(0)
+        self._arrays.append(array)
 
 
 @dataclass(frozen=True, slots=True)

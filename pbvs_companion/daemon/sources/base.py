@@ -21,7 +21,7 @@ from numpy.typing import NDArray
 
 from pbvs_companion import clock
 from pbvs_companion.daemon import stages
-from pbvs_companion.daemon.frames import Frame, FrameQueue, FrameSourceHealth
+from pbvs_companion.daemon.frames import BufferPool, Frame, FrameQueue, FrameSourceHealth
 from pbvs_companion.reconnect import Backoff, LinkState, ReconnectLogic
 
 _LOGGER = logging.getLogger("pbvs_companion.daemon.frames")
@@ -164,6 +164,7 @@ class CaptureSource:
         self._queue_length = queue_length
         self._lossless = lossless
         self._expected_size = expected_size
+        self._small_buffers = BufferPool()  # the 960x540 rung's averaged frames (camera thread)
         self._join_timeout_s = join_timeout_s
         self._link = ReconnectLogic(
             f"camera {name!r}", _LOGGER, Backoff(min(BACKOFF_MIN_S, backoff_max_s), backoff_max_s)
@@ -386,7 +387,10 @@ class CaptureSource:
             return image
         import cv2
 
-        return cv2.resize(image, (width, height), interpolation=cv2.INTER_AREA)
+        out = self._small_buffers.take((height, width))
+        out = cv2.resize(image, (width, height), dst=out, interpolation=cv2.INTER_AREA)
+        self._small_buffers.keep(out)
+        return out
 
     def _hand_over(self, raw: RawFrame, image: NDArray[np.uint8]) -> None:
         self._link.set_state(LinkState.UP)

@@ -12,6 +12,7 @@ from typing import Any, Literal
 
 from pbvs_companion import clock
 from pbvs_companion.daemon import stages
+from pbvs_companion.daemon.frames import BufferPool
 from pbvs_companion.daemon.sources.base import (
     CaptureSource,
     RawFrame,
@@ -83,6 +84,8 @@ class CvReader:
         # Set by the shell: whether a grabbed frame is worth its retrieve (base.CaptureSource.wanted).
         self.wanted: Callable[[int], bool] | None = None
         self._first = True
+        self._buffers = BufferPool()
+        self._shape: tuple[int, ...] | None = None
 
     def read(self, stop: threading.Event) -> RawFrame | None:
         import cv2
@@ -128,7 +131,14 @@ class CvReader:
 
     def _retrieve(self, cv2: Any) -> tuple[bool, Any]:
         if not self._first:
-            return self._capture.retrieve()
+            # Into a pooled array of the last frame's shape where one is free (OpenCV writes into
+            # an output of the right size and type, else it makes a new one, which is kept).
+            buffer = self._buffers.take(self._shape) if self._shape is not None else None
+            ok, image = self._capture.retrieve() if buffer is None else self._capture.retrieve(buffer)
+            if ok and image is not None:
+                self._shape = image.shape
+                self._buffers.keep(image)
+            return ok, image
         # The first luma-plane frame warns once per process that its format "will be treated as 8UC1".
         self._first = False
         level = cv2.utils.logging.getLogLevel()
