@@ -10,6 +10,7 @@ from __future__ import annotations
 import base64
 import contextlib
 import dataclasses
+import functools
 import gzip
 import json
 import logging
@@ -150,7 +151,7 @@ class Recorder:
             self.event(message.KIND, **message.record_fields())
             return
         try:
-            fields = {f.name: getattr(message, f.name) for f in dataclasses.fields(message)}
+            fields = {name: getattr(message, name) for name in _field_names(type(message))}
         except TypeError:
             self._lost("record() takes a message dataclass", exc_info=True)
             return
@@ -355,13 +356,27 @@ class NullRecorder:
 
 
 def _line(record: dict[str, Any]) -> str:
-    return json.dumps(json_safe(record), separators=(",", ":"), default=_default) + "\n"
+    # Straight to JSON when every float is finite (nearly every record, 200 times a second for the
+    # IMU alone); json_safe's walk, which writes a NaN as null, only for the rest.
+    try:
+        return _FINITE_ENCODER.encode(record) + "\n"
+    except (ValueError, TypeError):
+        return json.dumps(json_safe(record), separators=(",", ":"), default=_default) + "\n"
 
 
 def _default(value: Any) -> Any:
     if hasattr(value, "tolist"):
         return value.tolist()
     return str(value)
+
+
+@functools.cache
+def _field_names(kind: type) -> tuple[str, ...]:
+    """A message dataclass's field names (TypeError for anything else), looked up once per type."""
+    return tuple(f.name for f in dataclasses.fields(kind))
+
+
+_FINITE_ENCODER = json.JSONEncoder(separators=(",", ":"), default=_default, allow_nan=False)
 
 
 # --- reading ------------------------------------------------------------------------------------
