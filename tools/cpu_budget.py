@@ -201,6 +201,18 @@ def thread_cpu_ticks(pid: int) -> dict[int, tuple[str, int]]:
     return ticks
 
 
+def thread_runqueue_ns(pid: int) -> dict[int, int]:
+    """Each of ``pid``'s threads: how long it has waited runnable for a CPU (/proc/PID/task/TID/schedstat's
+    second field): time the host gave to others, never the GIL's (a thread waiting for it sleeps)."""
+    waits = {}
+    for task in Path(f"/proc/{pid}/task").iterdir():
+        try:
+            waits[int(task.name)] = int((task / "schedstat").read_text().split()[1])
+        except (OSError, IndexError, ValueError):
+            continue
+    return waits
+
+
 def _wait_status(path: Path, want_mode: str | None, deadline: float) -> dict[str, Any]:
     status: dict[str, Any] = {}
     while time.monotonic() < deadline:
@@ -251,10 +263,9 @@ def run_daemon(clip: Path, work: Path, args: argparse.Namespace, *, scene: str) 
             raise SystemExit(f"the daemon did not come up: {status or (work / 'daemon.log').read_text()[-2000:]}")
         time.sleep(args.warmup)
         load_before = os.getloadavg()
-        t0_ns, ticks0, cpu0 = time.monotonic_ns(), thread_cpu_ticks(daemon.pid), time.process_time()
+        t0_ns, ticks0, waits0 = time.monotonic_ns(), thread_cpu_ticks(daemon.pid), thread_runqueue_ns(daemon.pid)
         time.sleep(args.seconds)
-        t1_ns, ticks1 = time.monotonic_ns(), thread_cpu_ticks(daemon.pid)
-        del cpu0
+        t1_ns, ticks1, waits1 = time.monotonic_ns(), thread_cpu_ticks(daemon.pid), thread_runqueue_ns(daemon.pid)
         final_status = json.loads(status_path.read_text(encoding="utf-8"))
         load_after = os.getloadavg()
         _stop(daemon)
@@ -266,6 +277,7 @@ def run_daemon(clip: Path, work: Path, args: argparse.Namespace, *, scene: str) 
     return {
         "window_ns": (t0_ns, t1_ns),
         "ticks": (ticks0, ticks1),
+        "runqueue": (waits0, waits1),
         "profile": profile,
         "status": final_status,
         "load": (load_before, load_after),
@@ -321,6 +333,11 @@ def summarise(raw: dict[str, Any], mode: str, nominal_fps: float = FRAME_RATE_HZ
         name = _thread_group(names.get(tid), comm)
         start = ticks0.get(tid, (comm, 0))[1]
         threads[name] = threads.get(name, 0.0) + (end - start) * 1e3 / CLK_TCK
+    waits0, waits1 = raw.get("runqueue", ({}, {}))
+    runqueue: dict[str, float] = {}
+    for tid, end in waits1.items():
+        name = _thread_group(names.get(tid), ticks1.get(tid, ("", 0))[0])
+        runqueue[name] = runqueue.get(name, 0.0) + (end - waits0.get(tid, 0)) / 1e6 / seconds
     process_ms = sum(threads.values())
     decoder_ms = sum(v for k, v in threads.items() if k.startswith("av:"))
     imu_cpu_ms = sum(cpu for _, cpu in imu) / 1e6
@@ -358,8 +375,11 @@ def summarise(raw: dict[str, Any], mode: str, nominal_fps: float = FRAME_RATE_HZ
         "process_ms_per_frame": round(process_ms / n_frames, 3),
         "process_cpu_percent": round(100.0 * process_ms / 1e3 / seconds, 1),
         "threads_ms_per_frame": {k: round(v / n_frames, 3) for k, v in sorted(threads.items())},
+        # Per second: each thread's wait for a CPU while runnable (the host's load, not the daemon's).
+        "threads_runqueue_wait_ms_per_s": {k: round(v, 1) for k, v in sorted(runqueue.items())},
         "periodic_ms_per_frame": {k: round(v / n_frames, 3) for k, v in sorted(periodic.items())},
         "loop_callbacks_per_s": loop_callbacks(profile.get("callbacks", {}), t0, t1),
+        "loop_stalls": loop_stalls(profile.get("loop_stalls", []), t0, t1),
         "imu": {
             "n": len(imu),
             "rate_hz": round(len(imu) / seconds, 1),
@@ -391,6 +411,21 @@ def loop_callbacks(callbacks: dict[str, list[int]], t0_ns: int, t1_ns: int, top:
             name: {"calls": round(c / span_s, 1), "cpu_ms": round(ns / 1e6 / span_s, 2)}
             for name, (c, ns) in ranked[:top]
         },
+    }
+
+
+def loop_stalls(stalls: list[list[Any]], t0_ns: int, t1_ns: int, worst: int = 5) -> dict[str, Any]:
+    """The callbacks that held the event loop for 5 ms or more (wall) in the window, and the worst:
+    their wall against their own CPU says whether the daemon's work or the host (its other
+    threads, other processes) held the IMU samples up."""
+    inside = sorted((s for s in stalls if t0_ns <= s[0] < t1_ns), key=lambda s: -s[1])
+    return {
+        "n": len(inside),
+        "wall_ms": round(sum(s[1] for s in inside) / 1e6, 1),
+        "worst": [
+            {"wall_ms": round(wall / 1e6, 2), "cpu_ms": round(cpu / 1e6, 2), "name": name}
+            for _, wall, cpu, name in inside[:worst]
+        ],
     }
 
 
@@ -487,6 +522,18 @@ def main(argv: list[str] | None = None) -> int:
             )
             for name, cost in loop["top"].items():
                 print(f"#     {cost['cpu_ms']:8.2f} ms/s {cost['calls']:7.1f} calls/s  {name}", file=sys.stderr)
+            waits = row["threads_runqueue_wait_ms_per_s"]
+            print(f"#   waiting for a CPU while runnable, ms/s (the host's load): {waits}", file=sys.stderr)
+            stalls = row["loop_stalls"]
+            print(
+                f"#   the loop held >= 5 ms: {stalls['n']} times, {stalls['wall_ms']} ms in all; the worst:",
+                file=sys.stderr,
+            )
+            for stall in stalls["worst"]:
+                print(
+                    f"#     {stall['wall_ms']:8.2f} ms wall {stall['cpu_ms']:7.2f} ms CPU  {stall['name']}",
+                    file=sys.stderr,
+                )
     document = {
         "machine": machine(),
         "config": str(args.config),

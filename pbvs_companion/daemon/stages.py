@@ -18,6 +18,7 @@ from pathlib import Path
 from typing import Any, TypeVar
 
 ENV = "PBVS_STAGE_PROFILE"
+LOOP_STALL_NS = 5_000_000  # the IMU handling latency's target (docs/performance.md)
 _T = TypeVar("_T")
 
 # The stages of one frame, in the order a frame passes them (docs/performance.md).
@@ -40,6 +41,9 @@ class StageProfile:
         # The event loop's callbacks by name: {"second name": [calls, thread CPU ns]}, one key per
         # monotonic second so that a window can be cut from them (profile_event_loop).
         self.callbacks: dict[str, list[int]] = {}
+        # (monotonic ns at its end, wall ns, thread CPU ns, name) of each callback that held the
+        # event loop for LOOP_STALL_NS or longer: what the IMU samples behind it waited for.
+        self.loop_stalls: list[tuple[int, int, int, str]] = []
         self._threads: dict[int, str] = {}
 
     def frame(self, stage: str, seq: int, cpu_ns: int) -> None:
@@ -62,6 +66,7 @@ class StageProfile:
             "periodic": self.periodic,
             "modes": self.modes,
             "callbacks": self.callbacks,
+            "loop_stalls": self.loop_stalls,
         }
         tmp = self.path.with_name(self.path.name + ".tmp")
         tmp.write_text(json.dumps(document), encoding="utf-8")
@@ -90,12 +95,16 @@ def profile_event_loop(profile: StageProfile | None) -> None:
 
     def timed_run(handle: asyncio.Handle) -> None:
         name = callback_name(handle._callback)
+        wall0 = time.monotonic_ns()
         t0 = time.thread_time_ns()
         try:
             run(handle)
         finally:
             cpu_ns = time.thread_time_ns() - t0
-            key = f"{time.monotonic_ns() // 1_000_000_000} {name}"
+            now = time.monotonic_ns()
+            if now - wall0 >= LOOP_STALL_NS:
+                profile.loop_stalls.append((now, now - wall0, cpu_ns, name))
+            key = f"{now // 1_000_000_000} {name}"
             entry = tally.get(key)
             if entry is None:
                 tally[key] = [1, cpu_ns]

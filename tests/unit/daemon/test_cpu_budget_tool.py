@@ -66,12 +66,15 @@ def test_each_frame_is_its_own_stages_plus_its_share_of_the_rest():
     raw = {
         "window_ns": (t0, t1),
         "ticks": (ticks0, ticks1),
+        "runqueue": ({11: 100 * ms, 12: 0}, {11: 350 * ms, 12: 10 * ms}),
         "profile": profile,
         "status": {},
         "load": ((1.0,) * 3,) * 2,
     }
     row = cpu_budget.summarise(raw, "TRACK")
     assert row["frames"] == 2
+    # The 1 s window: the loop thread waited 250 ms for a CPU, the vision thread 10 ms.
+    assert row["threads_runqueue_wait_ms_per_s"] == {"MainThread": 250.0, "vision": 10.0}
     assert row["skipped"] == 1
     assert row["stages_ms"]["detect"]["p50"] == pytest.approx(5.0)
     # 60 - 10 (decoder) - 24 (stage samples) - 2 (IMU) = 24 ms of the rest over 2 frames, + IMU 1 ms a frame.
@@ -145,3 +148,18 @@ async def test_the_event_loop_profile_names_tasks_and_callbacks(tmp_path):
     assert "task w: test_the_event_loop_profile_names_tasks_and_callbacks.<locals>.worker" in names
     assert "sorted" in names
     assert all(calls >= 1 and cpu_ns >= 0 for calls, cpu_ns in profile.callbacks.values())
+
+
+def test_loop_stalls_in_the_window_worst_first():
+    ms = 1_000_000
+    stalls = [
+        (500 * ms, 9 * ms, ms, "before"),
+        (1_100 * ms, 6 * ms, 5 * ms, "task camera: Daemon._supervise"),
+        (1_200 * ms, 40 * ms, 2 * ms, "SerialTransport._read_ready"),
+        (2_500 * ms, 90 * ms, ms, "after"),
+    ]
+    out = cpu_budget.loop_stalls(stalls, 1_000 * ms, 2_000 * ms)
+    assert out["n"] == 2
+    assert out["wall_ms"] == pytest.approx(46.0)
+    assert [s["name"] for s in out["worst"]] == ["SerialTransport._read_ready", "task camera: Daemon._supervise"]
+    assert out["worst"][0] == {"wall_ms": 40.0, "cpu_ms": 2.0, "name": "SerialTransport._read_ready"}
