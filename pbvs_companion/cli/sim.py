@@ -66,6 +66,15 @@ def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
         metavar="HOST:PORT",
         help="serve the operator's web page while it flies, e.g. 127.0.0.1:8080 (implies --realtime)",
     )
+    parser.add_argument(
+        "--set",
+        type=_daemon_key,
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="a daemon config key over the scenario's, e.g. camera.process_every_n=2 (the degrade ladder, "
+        "docs/performance.md); repeatable",
+    )
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
     parser.set_defaults(func=run)
     return parser
@@ -98,6 +107,30 @@ class _Progress:
         if done_s >= total_s:
             sys.stderr.write("\n")
         sys.stderr.flush()
+
+
+def _daemon_key(text: str) -> tuple[list[str], object]:
+    """KEY=VALUE: a dotted daemon config key and a TOML value (a bare word is a string)."""
+    import tomllib
+
+    key, sep, raw = text.partition("=")
+    if not sep or not key.strip():
+        raise argparse.ArgumentTypeError(f"{text!r}: KEY=VALUE expected, e.g. camera.process_every_n=2")
+    try:
+        value = tomllib.loads(f"v = {raw}")["v"]
+    except tomllib.TOMLDecodeError:
+        value = raw
+    return key.strip().split("."), value
+
+
+def _overrides(sets: list[tuple[list[str], object]]) -> dict[str, object] | None:
+    out: dict[str, object] = {}
+    for dotted, value in sets:
+        table = out
+        for part in dotted[:-1]:
+            table = table.setdefault(part, {})  # type: ignore[assignment]
+        table[dotted[-1]] = value
+    return out or None
 
 
 def _base_config(args: argparse.Namespace) -> dict[str, object] | None:
@@ -138,6 +171,7 @@ def run(args: argparse.Namespace) -> int:
             truth_from_fc=args.truth_from_fc,
             realtime=args.realtime or args.ui is not None,
             base_config=_base_config(args),
+            overrides=_overrides(args.set),
             progress=_Progress(not args.quiet),
         )
     )

@@ -19,6 +19,7 @@ from numpy.typing import NDArray
 
 from pbvs_companion import clock
 from pbvs_companion.daemon.frames import Frame, FrameQueue, FrameSourceHealth
+from pbvs_companion.daemon.sources.base import average_down
 from pbvs_companion.reconnect import LinkState
 from pbvs_companion.sim.render import RowBands, Scene, project_ned
 from pbvs_companion.sim.render_process import RenderProcess
@@ -73,12 +74,18 @@ class SimCamera:
         work_guard: Callable[[], contextlib.AbstractContextManager[None]] = contextlib.nullcontext,
         renderer: RenderProcess | None = None,
         rolling_shutter_s: float = 0.0,
+        every_n: int = 1,
+        working_size: tuple[int, int] | None = None,
     ) -> None:
         """``renderer``: a worker already started for ``scene`` and ``camera`` (the simulator starts
         it before its devices, see :meth:`start`); this camera closes it when it stops.
         ``stamp_error_s``: each frame's time is this much early, as a daemon whose configured
         latency is too long by as much would stamp it (the scenario's ``latency_error_ms``).
-        ``rolling_shutter_s``: the readout, first row to last; the middle row is exposed at the stamp."""
+        ``rolling_shutter_s``: the readout, first row to last; the middle row is exposed at the stamp.
+        ``every_n``, ``working_size``: the daemon's camera.process_every_n and camera.width_px x
+        height_px, applied as a camera source applies them (docs/performance.md, the degrade
+        ladder): only every n-th exposure is rendered, and a frame a whole multiple of the working
+        size is averaged down to it (its truth in the working size's pixels)."""
         # Rendering is the world's cost, not the daemon's: the simulator freezes its clock for it.
         self._work_guard = work_guard
         self.scene = scene
@@ -95,6 +102,9 @@ class SimCamera:
         self._stamp_jitter_ns = round(stamp_jitter_s * 1e9)
         self._stamp_error_ns = round(stamp_error_s * 1e9)
         self._queue_length = queue_length
+        self._every_n = every_n
+        self._working_size = working_size
+        self.skipped = 0  # exposures never rendered (every_n)
         self._queue: FrameQueue | None = None
         self._task: asyncio.Task[None] | None = None
         self._renderer = renderer
@@ -110,6 +120,11 @@ class SimCamera:
         self.missed = 0
         self.late_renders = 0
         self.render_error: BaseException | None = None
+
+    def set_daemon_camera(self, every_n: int, working_size: tuple[int, int]) -> None:
+        """The daemon's camera.process_every_n and width_px x height_px (see ``__init__``); before :meth:`start`."""
+        self._every_n = every_n
+        self._working_size = None if working_size == (self.camera.width_px, self.camera.height_px) else working_size
 
     async def start(self) -> None:
         if self._task is not None:
@@ -153,8 +168,8 @@ class SimCamera:
             errors=self.errors,
             reopens=0,
             last_frame_age_s=age,
-            width_px=self.camera.width_px,
-            height_px=self.camera.height_px,
+            width_px=self._working_size[0] if self._working_size is not None else self.camera.width_px,
+            height_px=self._working_size[1] if self._working_size is not None else self.camera.height_px,
             timestamp_kind="driver",  # stamped like a V4L2 buffer: the exposure's middle plus jitter
         )
 
@@ -178,6 +193,7 @@ class SimCamera:
 
     async def _run(self) -> None:
         seq = 0
+        exposures = 0
         half_ns = self._exposure_ns // 2
         next_exposure_ns = clock.monotonic_ns() + self._period_ns
         while True:
@@ -190,6 +206,10 @@ class SimCamera:
                 next_exposure_ns += int(missed) * self._period_ns
             t_exposure_ns = next_exposure_ns
             next_exposure_ns += self._period_ns
+            exposures += 1
+            if exposures % self._every_n:
+                self.skipped += 1  # the daemon takes every n-th frame: the others are never rendered
+                continue
             # The pose is sampled as it happens: at the start, middle and end of the exposure. The
             # middle is what is rendered; start to end gives the motion blur. Each is taken at its
             # own instant, not at the (possibly later) wake-up: the jitter is fast enough that a
@@ -272,8 +292,15 @@ class SimCamera:
             self.late_renders += 1
         await asyncio.sleep(max(0.0, (arrival_ns - clock.monotonic_ns()) * 1e-9))
         now = clock.monotonic_ns()
-        self.truth_log.append(SimCameraTruth(seq, t_exposure_ns, now, frame.center_px, frame.visible, blur_px))
+        gray, center_px = frame.gray, frame.center_px
+        if self._working_size is not None and gray.shape[1] != self._working_size[0]:
+            gray = average_down(gray, self._working_size)
+            factor = frame.gray.shape[1] / gray.shape[1]
+            if center_px is not None and factor != 1.0:
+                # Pixel centres on whole coordinates: block j's centre is at j * f + (f - 1) / 2.
+                center_px = tuple((c - (factor - 1.0) / 2.0) / factor for c in center_px)
+        self.truth_log.append(SimCameraTruth(seq, t_exposure_ns, now, center_px, frame.visible, blur_px))
         self._frames += 1
         self._last_frame_ns = now
         assert self._queue is not None
-        self._queue.put(Frame(seq, stamp_ns, now, frame.gray))
+        self._queue.put(Frame(seq, stamp_ns, now, gray))

@@ -90,6 +90,8 @@ class SimOptions:
     realtime: bool = False
     work_dir: Path | None = None
     base_config: dict[str, Any] | None = None
+    # Daemon config keys set over the scenario's own (sim --set, e.g. the degrade ladder's camera keys).
+    overrides: dict[str, Any] | None = None
     progress: Callable[[float, float], None] | None = None
     hooks: dict[str, Callable[..., Any]] = field(default_factory=dict)
 
@@ -324,9 +326,12 @@ def build_daemon_config(
     fc_endpoint: str,
     status_file: Path,
     gimbal: dict[str, Any] | None = None,
+    overrides: dict[str, Any] | None = None,
 ) -> PbvsConfig:
-    """``gimbal``: the ``[gimbal]`` table of a SIYI or MAVLink run (else the STM32 board at ``gimbal_url``)."""
+    """``gimbal``: the ``[gimbal]`` table of a SIYI or MAVLink run (else the STM32 board at ``gimbal_url``);
+    ``overrides``: keys set over the scenario's (``sim --set``)."""
     data = _merge(base if base is not None else base_sim_config(), daemon_sections(scenario))
+    data = _merge(data, overrides or {})
     data = _merge(
         data,
         {
@@ -429,8 +434,11 @@ async def _simulate(
         fc_endpoint=fc_endpoint,
         status_file=work_dir / "status.json",
         gimbal=_with_url(gimbal_table, gimbal_url),
+        overrides=options.overrides,
     )
     sim_camera = _sim_camera(scenario, world, emulator, camera, renderer, work_guard, t0_ns)
+    # The daemon's own camera keys, as a camera source applies them (the degrade ladder).
+    sim_camera.set_daemon_camera(config.camera.process_every_n, (config.camera.width_px, config.camera.height_px))
     collector = _Collector(t0_ns)
     truth = _TruthRecorder(options, config, world, work_guard, t0_ns) if options.record is not None else None
     observers: tuple[Observer, ...] = (collector,) if truth is None else (collector, truth.at_detection)

@@ -125,6 +125,24 @@ def gray(image: NDArray[np.uint8]) -> NDArray[np.uint8]:
     return cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
 
 
+def average_down(
+    image: NDArray[np.uint8], size: tuple[int, int], buffers: BufferPool | None = None
+) -> NDArray[np.uint8]:
+    """``image`` at ``size`` (width, height) where it is a whole multiple of it (the degrade
+    ladder's 960x540 from a 1920x1080 camera), averaged over each block; else as it is."""
+    width, height = size
+    factor = image.shape[1] // width
+    if factor < 2 or image.shape[1] != width * factor or image.shape[0] != height * factor:
+        return image
+    import cv2
+
+    out = buffers.take((height, width)) if buffers is not None else None
+    out = cv2.resize(image, (width, height), dst=out, interpolation=cv2.INTER_AREA)
+    if buffers is not None:
+        buffers.keep(out)
+    return out
+
+
 def _most_common(kinds: list[TimestampKind]) -> str:
     return collections.Counter(kinds).most_common(1)[0][0] if kinds else ""
 
@@ -377,20 +395,9 @@ class CaptureSource:
         return "stopped"
 
     def _working_image(self, image: NDArray[np.uint8]) -> NDArray[np.uint8]:
-        """``image`` at camera.width_px x height_px where it is a whole multiple of that size (the
-        degrade ladder's 960x540 from a 1920x1080 camera), averaged over each block; else as it is."""
         if self._expected_size is None:
             return image
-        width, height = self._expected_size
-        factor = image.shape[1] // width
-        if factor < 2 or image.shape[1] != width * factor or image.shape[0] != height * factor:
-            return image
-        import cv2
-
-        out = self._small_buffers.take((height, width))
-        out = cv2.resize(image, (width, height), dst=out, interpolation=cv2.INTER_AREA)
-        self._small_buffers.keep(out)
-        return out
+        return average_down(image, self._expected_size, self._small_buffers)
 
     def _hand_over(self, raw: RawFrame, image: NDArray[np.uint8]) -> None:
         self._link.set_state(LinkState.UP)
