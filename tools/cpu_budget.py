@@ -41,6 +41,7 @@ SHIPPED_CONFIG = ROOT / "config" / "pbvs.toml"
 FRAME_RATE_HZ = 30.0
 HEIGHT_M = 10.0  # the camera above the landmark
 CLK_TCK = os.sysconf("SC_CLK_TCK")
+H264_BITRATE = "6M"  # a 1080p30 camera stream's, 4-8 Mbit/s
 STAGES = ("decode", "colour", "predict", "detect", "estimation")
 
 
@@ -66,6 +67,9 @@ def render_clip(path: Path, *, codec: str, landmark: bool, seconds: float) -> Pa
             [
                 *("ffmpeg", "-loglevel", "error", "-y", "-f", "rawvideo", "-pix_fmt", "gray", "-s", f"{w}x{h}"),
                 *("-r", str(FRAME_RATE_HZ), "-i", "-", "-c:v", "libx264", "-preset", "veryfast", "-g", "30"),
+                # At a gimbal camera's bitrate: left to its quality target, x264 drops the noise
+                # and makes a 0.7 Mbit/s clip that decodes in a tenth of the time.
+                *("-b:v", H264_BITRATE, "-maxrate", H264_BITRATE, "-bufsize", "12M"),
                 *("-pix_fmt", "yuv420p", "-f", "mp4", str(tmp)),
             ],
             stdin=subprocess.PIPE,
@@ -504,7 +508,8 @@ def main(argv: list[str] | None = None) -> int:
     for codec in codecs:
         for scene in scenes:
             suffix = ".mp4" if codec == "h264" else ".avi"
-            name = f"{scene}-{codec}-{args.clip_seconds:g}s{suffix}"
+            rate = f"-{H264_BITRATE}" if codec == "h264" else ""
+            name = f"{scene}-{codec}{rate}-{args.clip_seconds:g}s{suffix}"
             print(f"# rendering {name}" if not (args.clips / name).exists() else f"# {name}", file=sys.stderr)
             clip = render_clip(args.clips / name, codec=codec, landmark=scene == "track", seconds=args.clip_seconds)
             with tempfile.TemporaryDirectory(prefix="pbvs-cpu-budget-") as work:
