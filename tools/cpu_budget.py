@@ -461,14 +461,15 @@ def machine() -> dict[str, Any]:
 
 def _table(rows: list[dict[str, Any]]) -> str:
     head = f"{'video':<14}{'mode':<8}{'fps':>6}{'decode ms/f':>12}{'excl p50':>10}{'excl p99':>10}{'incl p50':>10}"
-    head += f"{'@cam p50':>9}{'@cam p99':>9}{'proc ms/f':>10}{'IMU p99 ms':>11}{'load':>6}"
+    head += f"{'@cam p50':>9}{'@cam p99':>9}{'@cam incl':>10}{'proc ms/f':>10}{'IMU p99 ms':>11}{'load':>6}"
     lines = [head]
     for r in rows:
         lines.append(
             f"{r['video']:<14}{r['mode']:<8}{r['fps']:>6}{_f(r['decode_ms_per_frame']):>12}"
             f"{_f(r['frame_excl_decode_ms']['p50']):>10}{_f(r['frame_excl_decode_ms']['p99']):>10}"
             f"{_f(r['frame_incl_decode_ms']['p50']):>10}{_f(r['at_nominal_fps']['frame_excl_decode_ms']['p50']):>9}"
-            f"{_f(r['at_nominal_fps']['frame_excl_decode_ms']['p99']):>9}{r['process_ms_per_frame']:>10}"
+            f"{_f(r['at_nominal_fps']['frame_excl_decode_ms']['p99']):>9}"
+            f"{_f(r['at_nominal_fps']['frame_incl_decode_ms']['p50']):>10}{r['process_ms_per_frame']:>10}"
             f"{_f(r['imu']['latency_ms']['p99']):>11}{r['load_average'][3]:>6}"
         )
     return "\n".join(lines)
