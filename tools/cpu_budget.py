@@ -41,6 +41,7 @@ SHIPPED_CONFIG = ROOT / "config" / "pbvs.toml"
 FRAME_RATE_HZ = 30.0
 HEIGHT_M = 10.0  # the camera above the landmark
 CLK_TCK = os.sysconf("SC_CLK_TCK")
+H264_BITRATE = "6M"  # a 1080p30 camera stream's, 4-8 Mbit/s
 STAGES = ("decode", "colour", "predict", "detect", "estimation")
 
 
@@ -66,6 +67,9 @@ def render_clip(path: Path, *, codec: str, landmark: bool, seconds: float) -> Pa
             [
                 *("ffmpeg", "-loglevel", "error", "-y", "-f", "rawvideo", "-pix_fmt", "gray", "-s", f"{w}x{h}"),
                 *("-r", str(FRAME_RATE_HZ), "-i", "-", "-c:v", "libx264", "-preset", "veryfast", "-g", "30"),
+                # At a gimbal camera's bitrate: left to its quality target, x264 drops the noise
+                # and makes a 0.7 Mbit/s clip that decodes in a tenth of the time.
+                *("-b:v", H264_BITRATE, "-maxrate", H264_BITRATE, "-bufsize", "12M"),
                 *("-pix_fmt", "yuv420p", "-f", "mp4", str(tmp)),
             ],
             stdin=subprocess.PIPE,
@@ -201,6 +205,18 @@ def thread_cpu_ticks(pid: int) -> dict[int, tuple[str, int]]:
     return ticks
 
 
+def thread_runqueue_ns(pid: int) -> dict[int, int]:
+    """Each of ``pid``'s threads: how long it has waited runnable for a CPU (/proc/PID/task/TID/schedstat's
+    second field): time the host gave to others, never the GIL's (a thread waiting for it sleeps)."""
+    waits = {}
+    for task in Path(f"/proc/{pid}/task").iterdir():
+        try:
+            waits[int(task.name)] = int((task / "schedstat").read_text().split()[1])
+        except (OSError, IndexError, ValueError):
+            continue
+    return waits
+
+
 def _wait_status(path: Path, want_mode: str | None, deadline: float) -> dict[str, Any]:
     status: dict[str, Any] = {}
     while time.monotonic() < deadline:
@@ -251,10 +267,9 @@ def run_daemon(clip: Path, work: Path, args: argparse.Namespace, *, scene: str) 
             raise SystemExit(f"the daemon did not come up: {status or (work / 'daemon.log').read_text()[-2000:]}")
         time.sleep(args.warmup)
         load_before = os.getloadavg()
-        t0_ns, ticks0, cpu0 = time.monotonic_ns(), thread_cpu_ticks(daemon.pid), time.process_time()
+        t0_ns, ticks0, waits0 = time.monotonic_ns(), thread_cpu_ticks(daemon.pid), thread_runqueue_ns(daemon.pid)
         time.sleep(args.seconds)
-        t1_ns, ticks1 = time.monotonic_ns(), thread_cpu_ticks(daemon.pid)
-        del cpu0
+        t1_ns, ticks1, waits1 = time.monotonic_ns(), thread_cpu_ticks(daemon.pid), thread_runqueue_ns(daemon.pid)
         final_status = json.loads(status_path.read_text(encoding="utf-8"))
         load_after = os.getloadavg()
         _stop(daemon)
@@ -266,6 +281,7 @@ def run_daemon(clip: Path, work: Path, args: argparse.Namespace, *, scene: str) 
     return {
         "window_ns": (t0_ns, t1_ns),
         "ticks": (ticks0, ticks1),
+        "runqueue": (waits0, waits1),
         "profile": profile,
         "status": final_status,
         "load": (load_before, load_after),
@@ -313,6 +329,7 @@ def summarise(raw: dict[str, Any], mode: str, nominal_fps: float = FRAME_RATE_HZ
         if t0 <= t < t1:
             periodic[what] = periodic.get(what, 0.0) + cpu / 1e6
     n_frames = max(1, len(frames))
+    seconds = (t1 - t0) / 1e9
     ticks0, ticks1 = raw["ticks"]
     names = {int(k): v for k, v in profile["threads"].items()}
     threads: dict[str, float] = {}
@@ -320,6 +337,11 @@ def summarise(raw: dict[str, Any], mode: str, nominal_fps: float = FRAME_RATE_HZ
         name = _thread_group(names.get(tid), comm)
         start = ticks0.get(tid, (comm, 0))[1]
         threads[name] = threads.get(name, 0.0) + (end - start) * 1e3 / CLK_TCK
+    waits0, waits1 = raw.get("runqueue", ({}, {}))
+    runqueue: dict[str, float] = {}
+    for tid, end in waits1.items():
+        name = _thread_group(names.get(tid), ticks1.get(tid, ("", 0))[0])
+        runqueue[name] = runqueue.get(name, 0.0) + (end - waits0.get(tid, 0)) / 1e6 / seconds
     process_ms = sum(threads.values())
     decoder_ms = sum(v for k, v in threads.items() if k.startswith("av:"))
     imu_cpu_ms = sum(cpu for _, cpu in imu) / 1e6
@@ -331,7 +353,6 @@ def summarise(raw: dict[str, Any], mode: str, nominal_fps: float = FRAME_RATE_HZ
     own = {seq: sum(stage_ms[s].get(seq, 0.0) for s in STAGES if s != "decode") for seq in in_mode}
     excl = [own[seq] + share for seq in sorted(in_mode)]
     incl = [own[seq] + share + stage_ms["decode"].get(seq, 0.0) + decode_share for seq in sorted(in_mode)]
-    seconds = (t1 - t0) / 1e9
     # The per-second work (IMU path and the rest) as it would be shared at the camera's rate.
     nominal_share = share * len(frames) / seconds / nominal_fps
     excl_nominal = [own[seq] + nominal_share for seq in sorted(in_mode)]
@@ -358,7 +379,11 @@ def summarise(raw: dict[str, Any], mode: str, nominal_fps: float = FRAME_RATE_HZ
         "process_ms_per_frame": round(process_ms / n_frames, 3),
         "process_cpu_percent": round(100.0 * process_ms / 1e3 / seconds, 1),
         "threads_ms_per_frame": {k: round(v / n_frames, 3) for k, v in sorted(threads.items())},
+        # Per second: each thread's wait for a CPU while runnable (the host's load, not the daemon's).
+        "threads_runqueue_wait_ms_per_s": {k: round(v, 1) for k, v in sorted(runqueue.items())},
         "periodic_ms_per_frame": {k: round(v / n_frames, 3) for k, v in sorted(periodic.items())},
+        "loop_callbacks_per_s": loop_callbacks(profile.get("callbacks", {}), t0, t1),
+        "loop_stalls": loop_stalls(profile.get("loop_stalls", []), t0, t1),
         "imu": {
             "n": len(imu),
             "rate_hz": round(len(imu) / seconds, 1),
@@ -367,6 +392,44 @@ def summarise(raw: dict[str, Any], mode: str, nominal_fps: float = FRAME_RATE_HZ
         },
         "camera_source": raw["status"].get("camera_source"),
         "load_average": [round(x, 2) for x in raw["load"][0] + raw["load"][1]],
+    }
+
+
+def loop_callbacks(callbacks: dict[str, list[int]], t0_ns: int, t1_ns: int, top: int = 12) -> dict[str, Any]:
+    """The event loop's callbacks in the whole seconds of the window: calls and CPU ms per second,
+    the costliest first (daemon/stages.py, ``profile_event_loop``)."""
+    first_s, last_s = -(-t0_ns // 1_000_000_000), t1_ns // 1_000_000_000  # whole seconds inside
+    totals: dict[str, list[int]] = {}
+    for key, (calls, cpu_ns) in callbacks.items():
+        second, _, name = key.partition(" ")
+        if first_s <= int(second) < last_s:
+            entry = totals.setdefault(name, [0, 0])
+            entry[0] += calls
+            entry[1] += cpu_ns
+    span_s = max(1, last_s - first_s)
+    ranked = sorted(totals.items(), key=lambda kv: -kv[1][1])
+    return {
+        "seconds": span_s,
+        "cpu_ms": round(sum(v[1] for v in totals.values()) / 1e6 / span_s, 2),
+        "top": {
+            name: {"calls": round(c / span_s, 1), "cpu_ms": round(ns / 1e6 / span_s, 2)}
+            for name, (c, ns) in ranked[:top]
+        },
+    }
+
+
+def loop_stalls(stalls: list[list[Any]], t0_ns: int, t1_ns: int, worst: int = 5) -> dict[str, Any]:
+    """The callbacks that held the event loop for 5 ms or more (wall) in the window, and the worst:
+    their wall against their own CPU says whether the daemon's work or the host (its other
+    threads, other processes) held the IMU samples up."""
+    inside = sorted((s for s in stalls if t0_ns <= s[0] < t1_ns), key=lambda s: -s[1])
+    return {
+        "n": len(inside),
+        "wall_ms": round(sum(s[1] for s in inside) / 1e6, 1),
+        "worst": [
+            {"wall_ms": round(wall / 1e6, 2), "cpu_ms": round(cpu / 1e6, 2), "name": name}
+            for _, wall, cpu, name in inside[:worst]
+        ],
     }
 
 
@@ -398,14 +461,15 @@ def machine() -> dict[str, Any]:
 
 def _table(rows: list[dict[str, Any]]) -> str:
     head = f"{'video':<14}{'mode':<8}{'fps':>6}{'decode ms/f':>12}{'excl p50':>10}{'excl p99':>10}{'incl p50':>10}"
-    head += f"{'@cam p50':>9}{'@cam p99':>9}{'proc ms/f':>10}{'IMU p99 ms':>11}{'load':>6}"
+    head += f"{'@cam p50':>9}{'@cam p99':>9}{'@cam incl':>10}{'proc ms/f':>10}{'IMU p99 ms':>11}{'load':>6}"
     lines = [head]
     for r in rows:
         lines.append(
             f"{r['video']:<14}{r['mode']:<8}{r['fps']:>6}{_f(r['decode_ms_per_frame']):>12}"
             f"{_f(r['frame_excl_decode_ms']['p50']):>10}{_f(r['frame_excl_decode_ms']['p99']):>10}"
             f"{_f(r['frame_incl_decode_ms']['p50']):>10}{_f(r['at_nominal_fps']['frame_excl_decode_ms']['p50']):>9}"
-            f"{_f(r['at_nominal_fps']['frame_excl_decode_ms']['p99']):>9}{r['process_ms_per_frame']:>10}"
+            f"{_f(r['at_nominal_fps']['frame_excl_decode_ms']['p99']):>9}"
+            f"{_f(r['at_nominal_fps']['frame_incl_decode_ms']['p50']):>10}{r['process_ms_per_frame']:>10}"
             f"{_f(r['imu']['latency_ms']['p99']):>11}{r['load_average'][3]:>6}"
         )
     return "\n".join(lines)
@@ -445,7 +509,8 @@ def main(argv: list[str] | None = None) -> int:
     for codec in codecs:
         for scene in scenes:
             suffix = ".mp4" if codec == "h264" else ".avi"
-            name = f"{scene}-{codec}-{args.clip_seconds:g}s{suffix}"
+            rate = f"-{H264_BITRATE}" if codec == "h264" else ""
+            name = f"{scene}-{codec}{rate}-{args.clip_seconds:g}s{suffix}"
             print(f"# rendering {name}" if not (args.clips / name).exists() else f"# {name}", file=sys.stderr)
             clip = render_clip(args.clips / name, codec=codec, landmark=scene == "track", seconds=args.clip_seconds)
             with tempfile.TemporaryDirectory(prefix="pbvs-cpu-budget-") as work:
@@ -457,6 +522,24 @@ def main(argv: list[str] | None = None) -> int:
             }
             rows.append(row)
             print(_table([row]).splitlines()[-1], file=sys.stderr)
+            loop = row["loop_callbacks_per_s"]
+            print(
+                f"#   the event loop: {loop['cpu_ms']} ms of CPU per second; the costliest callbacks:", file=sys.stderr
+            )
+            for name, cost in loop["top"].items():
+                print(f"#     {cost['cpu_ms']:8.2f} ms/s {cost['calls']:7.1f} calls/s  {name}", file=sys.stderr)
+            waits = row["threads_runqueue_wait_ms_per_s"]
+            print(f"#   waiting for a CPU while runnable, ms/s (the host's load): {waits}", file=sys.stderr)
+            stalls = row["loop_stalls"]
+            print(
+                f"#   the loop held >= 5 ms: {stalls['n']} times, {stalls['wall_ms']} ms in all; the worst:",
+                file=sys.stderr,
+            )
+            for stall in stalls["worst"]:
+                print(
+                    f"#     {stall['wall_ms']:8.2f} ms wall {stall['cpu_ms']:7.2f} ms CPU  {stall['name']}",
+                    file=sys.stderr,
+                )
     document = {
         "machine": machine(),
         "config": str(args.config),

@@ -21,7 +21,7 @@ from numpy.typing import NDArray
 
 from pbvs_companion import clock
 from pbvs_companion.daemon import stages
-from pbvs_companion.daemon.frames import Frame, FrameQueue, FrameSourceHealth
+from pbvs_companion.daemon.frames import BufferPool, Frame, FrameQueue, FrameSourceHealth
 from pbvs_companion.reconnect import Backoff, LinkState, ReconnectLogic
 
 _LOGGER = logging.getLogger("pbvs_companion.daemon.frames")
@@ -125,6 +125,24 @@ def gray(image: NDArray[np.uint8]) -> NDArray[np.uint8]:
     return cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
 
 
+def average_down(
+    image: NDArray[np.uint8], size: tuple[int, int], buffers: BufferPool | None = None
+) -> NDArray[np.uint8]:
+    """``image`` at ``size`` (width, height) where it is a whole multiple of it (the degrade
+    ladder's 960x540 from a 1920x1080 camera), averaged over each block; else as it is."""
+    width, height = size
+    factor = image.shape[1] // width
+    if factor < 2 or image.shape[1] != width * factor or image.shape[0] != height * factor:
+        return image
+    import cv2
+
+    out = buffers.take((height, width)) if buffers is not None else None
+    out = cv2.resize(image, (width, height), dst=out, interpolation=cv2.INTER_AREA)
+    if buffers is not None:
+        buffers.keep(out)
+    return out
+
+
 def _most_common(kinds: list[TimestampKind]) -> str:
     return collections.Counter(kinds).most_common(1)[0][0] if kinds else ""
 
@@ -164,6 +182,7 @@ class CaptureSource:
         self._queue_length = queue_length
         self._lossless = lossless
         self._expected_size = expected_size
+        self._small_buffers = BufferPool()  # the 960x540 rung's averaged frames (camera thread)
         self._join_timeout_s = join_timeout_s
         self._link = ReconnectLogic(
             f"camera {name!r}", _LOGGER, Backoff(min(BACKOFF_MIN_S, backoff_max_s), backoff_max_s)
@@ -376,17 +395,9 @@ class CaptureSource:
         return "stopped"
 
     def _working_image(self, image: NDArray[np.uint8]) -> NDArray[np.uint8]:
-        """``image`` at camera.width_px x height_px where it is a whole multiple of that size (the
-        degrade ladder's 960x540 from a 1920x1080 camera), averaged over each block; else as it is."""
         if self._expected_size is None:
             return image
-        width, height = self._expected_size
-        factor = image.shape[1] // width
-        if factor < 2 or image.shape[1] != width * factor or image.shape[0] != height * factor:
-            return image
-        import cv2
-
-        return cv2.resize(image, (width, height), interpolation=cv2.INTER_AREA)
+        return average_down(image, self._expected_size, self._small_buffers)
 
     def _hand_over(self, raw: RawFrame, image: NDArray[np.uint8]) -> None:
         self._link.set_state(LinkState.UP)

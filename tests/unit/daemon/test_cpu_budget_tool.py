@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import asyncio
 import importlib.util
 import json
 import sys
@@ -65,12 +66,15 @@ def test_each_frame_is_its_own_stages_plus_its_share_of_the_rest():
     raw = {
         "window_ns": (t0, t1),
         "ticks": (ticks0, ticks1),
+        "runqueue": ({11: 100 * ms, 12: 0}, {11: 350 * ms, 12: 10 * ms}),
         "profile": profile,
         "status": {},
         "load": ((1.0,) * 3,) * 2,
     }
     row = cpu_budget.summarise(raw, "TRACK")
     assert row["frames"] == 2
+    # The 1 s window: the loop thread waited 250 ms for a CPU, the vision thread 10 ms.
+    assert row["threads_runqueue_wait_ms_per_s"] == {"MainThread": 250.0, "vision": 10.0}
     assert row["skipped"] == 1
     assert row["stages_ms"]["detect"]["p50"] == pytest.approx(5.0)
     # 60 - 10 (decoder) - 24 (stage samples) - 2 (IMU) = 24 ms of the rest over 2 frames, + IMU 1 ms a frame.
@@ -109,3 +113,53 @@ def test_profiling_off_the_hook_is_the_function_itself(monkeypatch):
     monkeypatch.setattr(stages, "PROFILE", None)
     assert stages.timed_in_thread("detect", 1, len) is len
     assert stages.thread_cpu_ns() == 0
+
+
+def test_the_loop_callbacks_are_cut_to_the_whole_seconds_of_the_window():
+    s = 1_000_000_000
+    callbacks = {
+        "9 task servo: Daemon._supervise": [100, 9 * 10**6],  # before the window
+        "10 task servo: Daemon._supervise": [100, 4 * 10**6],
+        "11 task servo: Daemon._supervise": [100, 6 * 10**6],
+        "11 SerialTransport._read_ready": [60, 2 * 10**6],
+        "12 SerialTransport._read_ready": [60, 50 * 10**6],  # the window ends inside second 12
+    }
+    out = cpu_budget.loop_callbacks(callbacks, 10 * s, 12 * s + s // 2)
+    assert out["seconds"] == 2
+    assert out["cpu_ms"] == pytest.approx(6.0)
+    assert list(out["top"]) == ["task servo: Daemon._supervise", "SerialTransport._read_ready"]
+    assert out["top"]["task servo: Daemon._supervise"] == {"calls": 100.0, "cpu_ms": 5.0}
+
+
+async def test_the_event_loop_profile_names_tasks_and_callbacks(tmp_path):
+    profile = stages.StageProfile(tmp_path / "p.json")
+    stages.profile_event_loop(profile)
+    try:
+
+        async def worker() -> None:
+            await asyncio.sleep(0)
+
+        await asyncio.create_task(worker(), name="w")
+        asyncio.get_running_loop().call_soon(sorted, [3, 1])
+        await asyncio.sleep(0)
+    finally:
+        stages.profile_event_loop(None)
+    names = {key.partition(" ")[2] for key in profile.callbacks}
+    assert "task w: test_the_event_loop_profile_names_tasks_and_callbacks.<locals>.worker" in names
+    assert "sorted" in names
+    assert all(calls >= 1 and cpu_ns >= 0 for calls, cpu_ns in profile.callbacks.values())
+
+
+def test_loop_stalls_in_the_window_worst_first():
+    ms = 1_000_000
+    stalls = [
+        (500 * ms, 9 * ms, ms, "before"),
+        (1_100 * ms, 6 * ms, 5 * ms, "task camera: Daemon._supervise"),
+        (1_200 * ms, 40 * ms, 2 * ms, "SerialTransport._read_ready"),
+        (2_500 * ms, 90 * ms, ms, "after"),
+    ]
+    out = cpu_budget.loop_stalls(stalls, 1_000 * ms, 2_000 * ms)
+    assert out["n"] == 2
+    assert out["wall_ms"] == pytest.approx(46.0)
+    assert [s["name"] for s in out["worst"]] == ["SerialTransport._read_ready", "task camera: Daemon._supervise"]
+    assert out["worst"][0] == {"wall_ms": 40.0, "cpu_ms": 2.0, "name": "SerialTransport._read_ready"}
