@@ -40,6 +40,9 @@ class BufferPool:
     """
 
     _FREE_REFS = 3  # the pool's list, the loop variable, getrefcount's argument
+    # The count is CPython's up to 3.13; from 3.14 the interpreter may borrow references without
+    # counting them, and a held frame could read as free: there the pool hands nothing out.
+    _COUNTS_RELIABLE = sys.implementation.name == "cpython" and sys.version_info < (3, 14)
 
     def __init__(self, size: int = 4) -> None:
         self._arrays: list[NDArray[np.uint8]] = []
@@ -47,6 +50,8 @@ class BufferPool:
 
     def take(self, shape: tuple[int, ...]) -> NDArray[np.uint8] | None:
         """A free array of ``shape`` (its contents stale), or None: the caller makes one, then :meth:`keep`."""
+        if not self._COUNTS_RELIABLE:
+            return None
         for array in self._arrays:
             if array.shape == shape and sys.getrefcount(array) <= self._FREE_REFS:
                 return array
