@@ -88,6 +88,9 @@ def cross_section_problems(config: PbvsConfig) -> list[tuple[str, str]]:
             problems.append((f"{key}.marker_id", "an aruco landmark needs the id printed on its marker"))
         elif lm.kind != "aruco" and lm.marker_id is not None:
             problems.append((f"{key}.marker_id", f"a {lm.kind} has no marker id"))
+    pad = config.fc.landing_target.landmark_id
+    if pad is not None and pad not in {lm.marker_id for lm in landmarks}:
+        problems.append(("fc.landing_target.landmark_id", f"no landmark of site has marker_id {pad}"))
     if detector != "aruco" and len(landmarks) > 1:
         # A board carries no id: every detection would be taken for landmark 0.
         problems.append(("site.landmarks", f"the {detector} detector tells no landmark from another: survey one"))

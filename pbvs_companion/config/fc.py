@@ -214,6 +214,20 @@ class OperatorConfig(Section):
         return value
 
 
+class LandingTargetConfig(Section):
+    """LANDING_TARGET for ArduPilot's precision landing (PLND_TYPE = 1) from the landing pad's fixes."""
+
+    enabled: bool = Field(default=False, description="send LANDING_TARGET while the pad is in view")
+    landmark_id: int | None = Field(
+        default=None, ge=0, le=4095, description="the pad's ArUco id; left out: the first landmark of site"
+    )
+    rate_hz: float = positive(10.0, le=50.0, description="at most this often (ArduPilot times out after 2 s)")
+    # AC_PrecLand aligns a target with its attitude PLND_LAG (0.02-0.25 s) back, whatever its stamp.
+    max_age_ms: float = positive(
+        250.0, le=250.0, description="a target older than this at the send (exposure to now) is not sent"
+    )
+
+
 class FcConfig(Section):
     endpoint: str = Field(default="serial:/dev/ttyAMA0:921600", min_length=1)
     signing_key_file: Path | None = None
@@ -228,5 +242,6 @@ class FcConfig(Section):
     output: OutputConfig = OutputConfig()
     streams: StreamConfig = StreamConfig()
     operator: OperatorConfig = OperatorConfig()
+    landing_target: LandingTargetConfig = LandingTargetConfig()
 
     _endpoint = field_validator("endpoint")(check_endpoint)

@@ -41,6 +41,7 @@ from pbvs_companion.daemon.status import write_status_atomically
 from pbvs_companion.estimation.chain import EstimationPipeline, PipelineCounters
 from pbvs_companion.events import Event, Observer
 from pbvs_companion.fc.integrity import integrity_summary
+from pbvs_companion.fc.landing_target import LandingTargetSender, target_from_fix
 from pbvs_companion.fc.link import FcLink
 from pbvs_companion.fc.monitor import GnssTransition
 from pbvs_companion.gimbal.backend import GimbalBackend
@@ -148,6 +149,10 @@ class Daemon:
             max_fix_age_s=config.estimation.filter.max_fix_age_s,
         )
         self.fc.on_message(self._on_fc_message)
+        # Precision landing (fc/landing_target.py): the pad is a marker id, or landmark 0.
+        landing = config.fc.landing_target
+        self._landing_pad_id = landing.landmark_id if landing.landmark_id is not None else ref.marker_id
+        self._landing = LandingTargetSender(landing.rate_hz, landing.max_age_ms / 1000.0) if landing.enabled else None
         # Only the interface: the backend is whichever gimbal.backend names (gimbal/backends.py).
         self.gimbal: GimbalBackend = make_gimbal_backend(config.gimbal, on_message=self._on_gimbal_message, fc=self.fc)
         self.frames: FrameSource = frame_source or frame_source_from_config(config.camera)
@@ -521,11 +526,23 @@ class Daemon:
             # To the FC first: nothing the recorder or an observer does stands in its way.
             self._last_estimate = estimate
             self.fc.submit(estimate)
+        if self._landing is not None and estimate is not None and landmark.marker_id == self._landing_pad_id:
+            self._send_landing_target(fix, landmark)
         self._recorder.record(fix)
         self._event(events.FixFiltered(fix, result.outcome))
         if estimate is not None:
             self._notify(estimate)
             self._recorder.record(estimate)
+
+    def _send_landing_target(self, fix: Fix, landmark: LandmarkConfig) -> None:
+        """The pad as the fix just accepted sees it, in the body frame of the FC's attitude."""
+        vehicle = self.pipeline.vehicle
+        if self._landing is None or vehicle is None:
+            return  # no body frame to put it in
+        R_nb = body_to_ned(vehicle.roll_rad, vehicle.pitch_rad, vehicle.yaw_rad)
+        msg = self._landing.message(target_from_fix(fix, landmark.alt_m, R_nb), clock.monotonic_ns())
+        if msg is not None:
+            self.fc.send(msg)
 
     def _record_frame(self, frame: Frame) -> None:
         import cv2
@@ -710,6 +727,8 @@ class Daemon:
                 "handovers": self.chooser.handovers,
                 **self.pipeline.gate.status(),
             },
+            # LANDING_TARGET (fc.landing_target): sent, held as too old, held by the rate.
+            "landing_target": self._landing.counters() if self._landing is not None else None,
         }
 
     def _write_status(self) -> dict[str, Any] | None:

@@ -5,7 +5,8 @@ ArduPilot's documentation (ardupilot.org/dev/docs/mavlink-precision-landing.html
 ``position_valid = 1``; with only its angles, ``angle_x``, ``angle_y`` and ``position_valid = 0``,
 which ``AC_PrecLand_MAVLink`` turns into the direction ``(-tan(angle_y), tan(angle_x), 1)``
 (forward, right, down). The gimbal camera's view and the height give the position, so both are
-filled, consistently. Not sent by the daemon yet (docs/flight-controller.md, "LANDING_TARGET").
+filled, consistently. The daemon sends it for the landing pad's accepted fixes, paced and never
+stale (``[fc.landing_target]``, docs/flight-controller.md, "LANDING_TARGET").
 """
 
 from __future__ import annotations
@@ -17,6 +18,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from pbvs_companion.fc.codec import mavlink2
+from pbvs_companion.messages import Fix
 
 MAV_FRAME_BODY_FRD = mavlink2.MAV_FRAME_BODY_FRD
 
@@ -54,6 +56,47 @@ def target_in_body(
     return BodyTarget(t_ns, f, r, d)
 
 
+def target_from_fix(fix: Fix, landmark_alt_m: float, R_nb: NDArray[np.float64]) -> BodyTarget:
+    """The landmark of ``fix`` from the body origin in body FRD: the fix is the camera ray met with
+    the landmark's plane at the height, lever arm removed (estimation/fix.py), so this is that ray."""
+    to_landmark_ned = np.array([-fix.north_m, -fix.east_m, fix.alt_m - landmark_alt_m])
+    f, r, d = (float(v) for v in np.asarray(R_nb, dtype=float).T @ to_landmark_ned)
+    return BodyTarget(fix.t_ns, f, r, d)
+
+
+class LandingTargetSender:
+    """Paces LANDING_TARGET: at most ``rate_hz``, and never a target older than ``max_age_s`` at
+    the send (AC_PrecLand would steer to where the pad was); the counters say what was held."""
+
+    def __init__(self, rate_hz: float, max_age_s: float) -> None:
+        # A tenth of the period's slack: frames at 30 Hz then give 10 Hz, not every fourth frame.
+        self._period_ns = round(0.9e9 / rate_hz)
+        self._max_age_ns = round(max_age_s * 1e9)
+        self._last_sent_ns: int | None = None
+        self.sent = 0
+        self.stale = 0
+        self.paced = 0
+
+    def message(self, target: BodyTarget, now_ns: int) -> mavlink2.MAVLink_landing_target_message | None:
+        """The message to send now for ``target``, or None (too old, too soon after the last, not below)."""
+        if now_ns - target.t_ns > self._max_age_ns:
+            self.stale += 1
+            return None
+        if self._last_sent_ns is not None and now_ns - self._last_sent_ns < self._period_ns:
+            self.paced += 1
+            return None
+        # Stamped at the exposure, on the clock VISION_POSITION_ESTIMATE's usec uses: ArduPilot
+        # maps it onto its own clock (jitter correction), so the lag is the measured one.
+        msg = landing_target(target, target.t_ns // 1000)
+        if msg is not None:
+            self._last_sent_ns = now_ns
+            self.sent += 1
+        return msg
+
+    def counters(self) -> dict[str, int]:
+        return {"sent": self.sent, "stale": self.stale, "paced": self.paced}
+
+
 def landing_target(target: BodyTarget, time_usec: int) -> mavlink2.MAVLink_landing_target_message | None:
     """The message for ``target`` (None if it is not below the vehicle: the angles form needs z > 0)."""
     if target.down_m <= 0.0 or not math.isfinite(target.distance_m):
@@ -76,4 +119,11 @@ def landing_target(target: BodyTarget, time_usec: int) -> mavlink2.MAVLink_landi
     )
 
 
-__all__ = ["MAV_FRAME_BODY_FRD", "BodyTarget", "landing_target", "target_in_body"]
+__all__ = [
+    "MAV_FRAME_BODY_FRD",
+    "BodyTarget",
+    "LandingTargetSender",
+    "landing_target",
+    "target_from_fix",
+    "target_in_body",
+]

@@ -58,6 +58,7 @@ from pbvs_companion.sim.gnss import GnssModel, effective_profile, spoof_offset
 from pbvs_companion.sim.integrity_report import integrity_report
 from pbvs_companion.sim.landmark_report import landmark_report
 from pbvs_companion.sim.offtheshelf import OffTheShelfGimbal, install_fc_model
+from pbvs_companion.sim.precland import landing_report, steer_landing
 from pbvs_companion.sim.render import ArucoLandmark, ChessboardLandmark, Scene
 from pbvs_companion.sim.render_process import WORKER_NICE, RenderProcess
 from pbvs_companion.sim.scenario import Scenario, daemon_sections
@@ -411,6 +412,7 @@ async def _simulate(
     peer = await _start_peer(scenario, world) if options.fc_endpoint is None else None
     if peer is not None:
         peer.align_profile_clock(t0_ns)  # its GPS_RAW_INT quality changes when the world's error does
+        world.vehicle = steer_landing(world.vehicle, peer, scenario, t0_ns)  # land-on-landmark: AC_PrecLand
     fc_endpoint = options.fc_endpoint if peer is None else f"udpout:127.0.0.1:{peer.port}"
     if isinstance(emulator, OffTheShelfGimbal):
         assert peer is not None
@@ -484,6 +486,9 @@ async def _simulate(
     report["landmarks"] = landmark_report(trace, collector.fixes, collector.handovers, status, t0_ns)
     if fc_truth is not None:
         report["fc_truth"] = fc_truth.report()
+    if landing := landing_report(scenario, world.vehicle):
+        report["landing"] = landing
+        report["landing_error_m"] = landing["landing_error_m"]
     return SimResult(report=report, trace=trace, wall_s=report["wall_s"], status=status)
 
 
@@ -627,6 +632,8 @@ async def _feed_peer(
     sigma_ekf = scenario.gnss.ekf_velocity_sigma_m_s
     while True:
         t_s = (clock.monotonic_ns() - t0_ns) / _NS
+        if (advance := getattr(world.vehicle, "advance", None)) is not None:
+            advance(t_s)  # the precision landing's correction, up to now
         v = world.vehicle.state(t_s, geodetic=False)
         peer.set_attitude(v.roll_rad, v.pitch_rad, v.yaw_rad)
         ekf_err = keep * ekf_err + sigma_ekf * math.sqrt(1.0 - keep * keep) * ekf_rng.standard_normal(3)

@@ -477,6 +477,19 @@ class FcAttitudeScenario(Section):
     heading_noise_deg: float = non_negative(0.3, le=30.0, description="white heading error per sample, 1 sigma")
 
 
+class LandingScenario(Section):
+    """land-on-landmark: LAND from ``land_at_s``, the FC's precision landing (the peer's model of
+    AC_PrecLand, sim/precland.py) steering the descent by the LANDING_TARGET the daemon sends."""
+
+    pad_marker_id: int | None = Field(default=None, ge=0, le=4095, description="the pad; left out: landmark 0")
+    land_at_s: float = non_negative(15.0, le=3600.0, description="LAND from here: precision landing steers")
+    touchdown_height_m: float = positive(0.3, le=5.0, description="the body origin's height on its skids")
+    position_gain_per_s: float = positive(1.0, le=10.0, description="PSC_POSXY_P: m/s per metre off the target")
+    max_speed_m_s: float = positive(1.0, le=10.0, description="horizontal correction speed at most")
+    max_accel_m_s2: float = positive(1.0, le=10.0, description="horizontal correction acceleration at most")
+    lag_s: float = Field(default=0.1, ge=0.02, le=0.25, description="PLND_LAG: a target is this old on arrival")
+
+
 class Scenario(Section):
     """A whole scenario file."""
 
@@ -497,6 +510,7 @@ class Scenario(Section):
     gnss: GnssScenario = GnssScenario()
     fc_attitude: FcAttitudeScenario = FcAttitudeScenario()
     servo_step: ServoStepScenario | None = None
+    landing: LandingScenario | None = None
 
     @property
     def origin(self) -> LandmarkScenario:
@@ -555,6 +569,9 @@ def daemon_sections(scenario: Scenario) -> dict[str, Any]:
             "chessboard_pattern": list(origin.inner_corners),
         },
     }
+    if scenario.landing is not None:
+        # The daemon as the field set-up would configure it for a precision landing on the pad.
+        sections["fc"] = {"landing_target": {"enabled": True, "landmark_id": scenario.landing.pad_marker_id}}
     return surveyed_sections(scenario, sections)
 
 
@@ -578,6 +595,10 @@ def _cross_checks(scenario: Scenario) -> list[tuple[str, str]]:
         and scenario.servo_step.at_s + scenario.servo_step.window_s > scenario.duration_s
     ):
         problems.append(("servo_step.window_s", "at_s + window_s must be within duration_s"))
+    landing = scenario.landing
+    pad_id = landing.pad_marker_id if landing is not None else None
+    if pad_id is not None and pad_id not in {lm.marker_id for lm in scenario.site.landmarks}:
+        problems.append(("landing.pad_marker_id", "no landmark has this marker_id"))
     return problems
 
 
@@ -656,6 +677,7 @@ __all__ = [
     "GnssSegment",
     "GnssSpoofScenario",
     "ImuScenario",
+    "LandingScenario",
     "LandmarkScenario",
     "McuClockScenario",
     "OrbitScenario",

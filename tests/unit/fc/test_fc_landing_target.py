@@ -8,7 +8,14 @@ import numpy as np
 import pytest
 
 from pbvs_companion.fc.codec import MavCodec
-from pbvs_companion.fc.landing_target import MAV_FRAME_BODY_FRD, BodyTarget, landing_target, target_in_body
+from pbvs_companion.fc.landing_target import (
+    MAV_FRAME_BODY_FRD,
+    BodyTarget,
+    LandingTargetSender,
+    landing_target,
+    target_from_fix,
+    target_in_body,
+)
 from pbvs_companion.model.rotation import body_to_ned, camera_to_ned
 
 
@@ -52,3 +59,40 @@ def test_nothing_for_a_target_not_below() -> None:
     assert landing_target(BodyTarget(0, 3.0, 0.0, -1.0), 0) is None
     R = camera_to_ned(0.0, math.radians(120.0), 0.0)
     assert target_in_body(0, np.array([0.0, 0.0, 1.0]), R, np.eye(3), 10.0) is None
+
+
+def test_a_fix_gives_the_same_body_vector_as_the_camera_ray() -> None:
+    """The daemon sends the accepted fix's geometry: the camera ray met with the plane, lever arm removed."""
+    from pbvs_companion.messages import Fix
+
+    lever = (0.10, 0.0, 0.08)
+    R_nb = body_to_ned(0.04, -0.02, math.radians(-30.0))
+    vehicle_from_pad = np.array([1.2, -0.9, -9.5])  # north, east, down of the body origin from the pad
+    camera_ned = vehicle_from_pad + R_nb @ np.array(lever)
+    R_nc = camera_to_ned(0.0, 0.12, math.radians(140.0))
+    by_ray = target_in_body(7, R_nc.T @ -camera_ned, R_nc, R_nb, float(-camera_ned[2]), lever)
+    pad_alt_m = 10.0
+    fix = Fix(7, 0, 0.0, 0.0, pad_alt_m + 9.5, 1.2, -0.9, (0.01, 0.0, 0.0, 0.01))
+    by_fix = target_from_fix(fix, pad_alt_m, R_nb)
+    assert by_ray is not None
+    assert (by_fix.forward_m, by_fix.right_m, by_fix.down_m) == pytest.approx(
+        (by_ray.forward_m, by_ray.right_m, by_ray.down_m), abs=1e-9
+    )
+
+
+def test_the_sender_keeps_its_rate_and_never_sends_a_stale_target() -> None:
+    sender = LandingTargetSender(rate_hz=10.0, max_age_s=0.25)
+    target = BodyTarget(1_000_000_000, 0.3, -0.2, 8.0)
+    sent = []
+    for k in range(30):  # fixes at 30 Hz, each 50 ms old at the send
+        now = 1_050_000_000 + k * 33_333_333
+        msg = sender.message(BodyTarget(now - 50_000_000, 0.3, -0.2, 8.0), now)
+        if msg is not None:
+            sent.append((now, msg))
+    gaps = np.diff([t for t, _ in sent])
+    assert len(sent) == 10
+    assert gaps.min() >= 90_000_000
+    assert all(msg.time_usec == (t - 50_000_000) // 1000 for t, msg in sent)  # stamped at the exposure
+    assert sender.message(target, target.t_ns + 260_000_000) is None  # older than its cap
+    assert sender.counters()["stale"] == 1
+    assert sender.counters()["sent"] == len(sent)
