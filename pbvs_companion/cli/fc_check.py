@@ -72,11 +72,12 @@ def _fc_config(args: argparse.Namespace):  # -> FcConfig
     return fc
 
 
-def _expected(args: argparse.Namespace, autopilot: str, fc) -> tuple[list, str]:
-    """The lines to check; PX4's AGP slot ID must be the daemon's ``fc.output.sensor_id``."""
+def _expected(args: argparse.Namespace, autopilot: str, fc, *, add_ons: bool = True) -> tuple[list, str]:
+    """The lines to check; PX4's AGP slot ID must be the daemon's ``fc.output.sensor_id``; with
+    ``[fc.landing_target]`` on an ArduPilot, the precision-landing add-on's lines too."""
     import dataclasses
 
-    from pbvs_companion.fc.paramfile import load_param_file, shipped_param_path
+    from pbvs_companion.fc.paramfile import load_param_file, precland_param_path, shipped_param_path
 
     mode = fc.output.mode
     path = args.params if args.params is not None else shipped_param_path(autopilot, mode)
@@ -85,6 +86,8 @@ def _expected(args: argparse.Namespace, autopilot: str, fc) -> tuple[list, str]:
         specs = [
             dataclasses.replace(s, value=float(fc.output.sensor_id)) if s.name == "EKF2_AGP0_ID" else s for s in specs
         ]
+    if add_ons and autopilot == "ardupilot" and fc.landing_target.enabled and args.params is None:
+        return [*specs, *load_param_file(precland_param_path())], f"{path} + {precland_param_path().name}"
     return specs, str(path)
 
 
@@ -114,7 +117,7 @@ def run(args: argparse.Namespace) -> int:
     if args.print_params:
         if args.autopilot is None:
             raise InputError("--print-params needs --autopilot")
-        _, path = _expected(args, args.autopilot, fc)
+        _, path = _expected(args, args.autopilot, fc, add_ons=False)
         sys.stdout.write(Path(path).read_text(encoding="utf-8"))
         return 0
     if args.saved is not None:

@@ -41,7 +41,7 @@ from pbvs_companion.daemon.status import write_status_atomically
 from pbvs_companion.estimation.chain import EstimationPipeline, PipelineCounters
 from pbvs_companion.events import Event, Observer
 from pbvs_companion.fc.integrity import integrity_summary
-from pbvs_companion.fc.landing_target import LandingTargetSender, target_from_fix
+from pbvs_companion.fc.landing_target import LandingTargetSender, attitude_at, target_from_fix
 from pbvs_companion.fc.link import FcLink
 from pbvs_companion.fc.monitor import GnssTransition
 from pbvs_companion.gimbal.backend import GimbalBackend
@@ -153,6 +153,7 @@ class Daemon:
         landing = config.fc.landing_target
         self._landing_pad_id = landing.landmark_id if landing.landmark_id is not None else ref.marker_id
         self._landing = LandingTargetSender(landing.rate_hz, landing.max_age_ms / 1000.0) if landing.enabled else None
+        self._vehicle_attitudes: collections.deque[VehicleAttitude] = collections.deque(maxlen=64)  # ~6 s at 10 Hz
         # Only the interface: the backend is whichever gimbal.backend names (gimbal/backends.py).
         self.gimbal: GimbalBackend = make_gimbal_backend(config.gimbal, on_message=self._on_gimbal_message, fc=self.fc)
         self.frames: FrameSource = frame_source or frame_source_from_config(config.camera)
@@ -344,6 +345,7 @@ class Daemon:
 
     def _on_vehicle_attitude(self, attitude: VehicleAttitude) -> None:
         self._vehicle = attitude
+        self._vehicle_attitudes.append(attitude)
         self.pipeline.on_vehicle_attitude(attitude)
         self._recorder.record(attitude)
 
@@ -535,10 +537,13 @@ class Daemon:
             self._recorder.record(estimate)
 
     def _send_landing_target(self, fix: Fix, landmark: LandmarkConfig) -> None:
-        """The pad as the fix just accepted sees it, in the body frame of the FC's attitude."""
-        vehicle = self.pipeline.vehicle
-        if self._landing is None or vehicle is None:
-            return  # no body frame to put it in
+        """The pad as the fix just accepted sees it, in the body frame at the fix's exposure."""
+        vehicle = attitude_at(self._vehicle_attitudes, fix.t_ns)
+        if self._landing is None:
+            return
+        if vehicle is None:
+            self._landing.no_attitude += 1  # no body frame to put it in (no FC attitude after the exposure yet)
+            return
         R_nb = body_to_ned(vehicle.roll_rad, vehicle.pitch_rad, vehicle.yaw_rad)
         msg = self._landing.message(target_from_fix(fix, landmark.alt_m, R_nb), clock.monotonic_ns())
         if msg is not None:
@@ -727,7 +732,7 @@ class Daemon:
                 "handovers": self.chooser.handovers,
                 **self.pipeline.gate.status(),
             },
-            # LANDING_TARGET (fc.landing_target): sent, held as too old, held by the rate.
+            # LANDING_TARGET (fc.landing_target): sent, held as too old, by the rate, for want of an attitude.
             "landing_target": self._landing.counters() if self._landing is not None else None,
         }
 

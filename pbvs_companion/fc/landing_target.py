@@ -11,14 +11,16 @@ stale (``[fc.landing_target]``, docs/flight-controller.md, "LANDING_TARGET").
 
 from __future__ import annotations
 
+import bisect
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
 
 from pbvs_companion.fc.codec import mavlink2
-from pbvs_companion.messages import Fix
+from pbvs_companion.messages import Fix, VehicleAttitude
 
 MAV_FRAME_BODY_FRD = mavlink2.MAV_FRAME_BODY_FRD
 
@@ -64,6 +66,24 @@ def target_from_fix(fix: Fix, landmark_alt_m: float, R_nb: NDArray[np.float64]) 
     return BodyTarget(fix.t_ns, f, r, d)
 
 
+def attitude_at(history: Sequence[VehicleAttitude], t_ns: int) -> VehicleAttitude | None:
+    """The FC's attitude at ``t_ns``, interpolated in time-ordered ``history`` (yaw the short way
+    round); None outside it. AC_PrecLand turns the vector with its attitude ``PLND_LAG`` before
+    the arrival, i.e. at the exposure: the body frame must be that one, not the newest."""
+    i = bisect.bisect_left(history, t_ns, key=lambda a: a.t_ns)
+    if i == len(history) or (i == 0 and history[0].t_ns != t_ns):
+        return None
+    b = history[i]
+    if b.t_ns == t_ns:
+        return b
+    a = history[i - 1]
+    w = (t_ns - a.t_ns) / (b.t_ns - a.t_ns)
+    yaw = a.yaw_rad + w * math.remainder(b.yaw_rad - a.yaw_rad, 2.0 * math.pi)
+    return VehicleAttitude(
+        t_ns, a.roll_rad + w * (b.roll_rad - a.roll_rad), a.pitch_rad + w * (b.pitch_rad - a.pitch_rad), yaw
+    )
+
+
 class LandingTargetSender:
     """Paces LANDING_TARGET: at most ``rate_hz``, and never a target older than ``max_age_s`` at
     the send (AC_PrecLand would steer to where the pad was); the counters say what was held."""
@@ -76,6 +96,7 @@ class LandingTargetSender:
         self.sent = 0
         self.stale = 0
         self.paced = 0
+        self.no_attitude = 0  # the sender's caller had no FC attitude around the exposure
 
     def message(self, target: BodyTarget, now_ns: int) -> mavlink2.MAVLink_landing_target_message | None:
         """The message to send now for ``target``, or None (too old, too soon after the last, not below)."""
@@ -94,7 +115,7 @@ class LandingTargetSender:
         return msg
 
     def counters(self) -> dict[str, int]:
-        return {"sent": self.sent, "stale": self.stale, "paced": self.paced}
+        return {"sent": self.sent, "stale": self.stale, "paced": self.paced, "no_attitude": self.no_attitude}
 
 
 def landing_target(target: BodyTarget, time_usec: int) -> mavlink2.MAVLink_landing_target_message | None:
@@ -123,6 +144,7 @@ __all__ = [
     "MAV_FRAME_BODY_FRD",
     "BodyTarget",
     "LandingTargetSender",
+    "attitude_at",
     "landing_target",
     "target_from_fix",
     "target_in_body",

@@ -173,13 +173,23 @@ def _package_file(file_name: str) -> Path:
     return Path(str(resources.files("pbvs_companion.fc") / "params" / file_name))
 
 
+# ArduCopter's precision landing ([fc.landing_target]): an add-on to the mode's file, not part of it.
+PRECLAND_FILE = "ardupilot-precland.parm"
+
+
+def precland_param_path() -> Path:
+    """The add-on for ArduCopter's precision landing on a landmark (PLND_TYPE = 1)."""
+    return _package_file(PRECLAND_FILE)
+
+
 def shipped_params(autopilot: str, mode: str) -> list[ParamSpec]:
     return load_param_file(shipped_param_path(autopilot, mode))
 
 
 def shipped_names() -> list[str]:
     """Every parameter name any shipped file sets (what to read before the autopilot is known)."""
-    return sorted({s.name for f in SHIPPED_FILES.values() for s in load_param_file(_package_file(f))})
+    files = (*SHIPPED_FILES.values(), PRECLAND_FILE)
+    return sorted({s.name for f in files for s in load_param_file(_package_file(f))})
 
 
 def check_params(specs: Iterable[ParamSpec], actual: Mapping[str, float]) -> list[ParamCheck]:
@@ -203,6 +213,7 @@ def format_check(check: ParamCheck, mode: str) -> str:
 
 
 __all__ = [
+    "PRECLAND_FILE",
     "SHIPPED_FILES",
     "ParamCheck",
     "ParamSpec",
@@ -211,6 +222,7 @@ __all__ = [
     "load_param_file",
     "parse_parm",
     "parse_qgc_params",
+    "precland_param_path",
     "shipped_names",
     "shipped_param_path",
     "shipped_params",

@@ -161,8 +161,8 @@ async def _check_params(monitor: Station, mode: str, result: dict) -> None:
     result["arming_check"] = read.get("ARMING_CHECK")
 
 
-async def _arm_and_take_off(pilot: Station, result: dict, t0: int) -> None:
-    """GUIDED, arm on the ground (the arming checks at their defaults), take off to TAKEOFF_M."""
+async def _arm_and_take_off(pilot: Station, result: dict, t0: int, takeoff_m: float = TAKEOFF_M) -> None:
+    """GUIDED, arm on the ground (the arming checks at their defaults), take off to ``takeoff_m``."""
     await wait_until(lambda: pilot.first_text("EKF3 IMU0 is using GPS") is not None, 180, "EKF3 using GPS")
     await wait_until(lambda: pilot.first_text("PBVS: GNSS passthrough on") is not None, 60, "passthrough")
     result["passthrough_on_s"] = (pilot.first_text("PBVS: GNSS passthrough on") - t0) / NS_PER_S
@@ -175,8 +175,8 @@ async def _arm_and_take_off(pilot: Station, result: dict, t0: int) -> None:
     await wait_until(lambda: pilot.armed and pilot.mode == GUIDED, 90, "armed in GUIDED", arm, every_s=3.0)
     result["armed_after_s"] = (time.monotonic_ns() - t_arm_try) / NS_PER_S
     result["prearm_texts"] = sorted({t for t in pilot.texts_since(t0) if "PreArm" in t or "Arm:" in t})
-    takeoff = lambda: pilot.command(mavlink2.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, TAKEOFF_M)  # noqa: E731
-    await wait_until(lambda: pilot.relative_alt_m > TAKEOFF_M - 0.3, 60, "take-off", takeoff, every_s=5.0)
+    takeoff = lambda: pilot.command(mavlink2.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, takeoff_m)  # noqa: E731
+    await wait_until(lambda: pilot.relative_alt_m > takeoff_m - 0.3, 60, "take-off", takeoff, every_s=5.0)
 
 
 async def _lose_gnss_and_get_it_back(args: argparse.Namespace, pilot: Station, monitor: Station) -> tuple[int, ...]:

@@ -112,3 +112,27 @@ async def test_px4_agp_slot_id_must_be_the_daemons_sensor_id(tmp_path):
     code, out, _ = await _fc_check("--config", str(config), *args)
     assert code == 1, out
     assert "differs  EKF2_AGP0_ID = 1, expected 2 for global_position_sensor" in out
+
+
+async def test_with_precision_landing_on_the_add_on_is_checked_too(tmp_path):
+    """[fc.landing_target] enabled: an ArduPilot without ardupilot-precland.parm's lines fails."""
+    saved = tmp_path / "saved.parm"
+    saved.write_text("\n".join(f"{s.name},{s.value:g}" for s in shipped_params("ardupilot", "gps_input")) + "\n")
+    args = ("--saved", str(saved), "--autopilot", "ardupilot")
+    config = tmp_path / "pbvs.toml"
+    shipped = (REPO / "config/pbvs.toml").read_text()
+    config.write_text(shipped.replace("[fc.landing_target]\n", "[fc.landing_target]\nenabled = true\n", 1).replace(
+        "\nenabled = false\n# The pad", "\n# The pad", 1))  # fmt: skip
+    code, out, _ = await _fc_check("--config", str(config), *args)
+    assert code == 1, out
+    assert "missing  PLND_TYPE" in out
+    assert "ardupilot-precland.parm" in out
+    from pbvs_companion.fc.paramfile import load_param_file, precland_param_path
+
+    with saved.open("a") as f:
+        f.writelines(f"{s.name},{s.value:g}\n" for s in load_param_file(precland_param_path()))
+    code, out, _ = await _fc_check("--config", str(config), *args)
+    assert code == 0, out
+    code, out, _ = await _fc_check(*args)  # the shipped config: precision landing off, no add-on expected
+    assert code == 0, out
+    assert "PLND_" not in out

@@ -12,6 +12,7 @@ from pbvs_companion.fc.landing_target import (
     MAV_FRAME_BODY_FRD,
     BodyTarget,
     LandingTargetSender,
+    attitude_at,
     landing_target,
     target_from_fix,
     target_in_body,
@@ -96,3 +97,17 @@ def test_the_sender_keeps_its_rate_and_never_sends_a_stale_target() -> None:
     assert sender.message(target, target.t_ns + 260_000_000) is None  # older than its cap
     assert sender.counters()["stale"] == 1
     assert sender.counters()["sent"] == len(sent)
+
+
+def test_the_body_frame_is_the_one_at_the_exposure() -> None:
+    from pbvs_companion.messages import VehicleAttitude
+
+    history = [VehicleAttitude(0, 0.0, 0.1, math.radians(179.0)), VehicleAttitude(100, 0.2, 0.1, math.radians(-179.0))]
+    mid = attitude_at(history, 25)
+    assert mid is not None
+    assert (mid.roll_rad, mid.pitch_rad) == pytest.approx((0.05, 0.1))
+    assert math.degrees(mid.yaw_rad) == pytest.approx(179.5)  # the short way round, not through 0
+    assert attitude_at(history, 100) == history[1]
+    assert attitude_at(history, 101) is None  # not yet known: never the newest in its place
+    assert attitude_at(history, -1) is None
+    assert attitude_at([], 5) is None
