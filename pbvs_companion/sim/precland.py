@@ -4,9 +4,13 @@ A model of ArduCopter's ``AC_PrecLand`` with ``PLND_TYPE = 1`` (MAVLink) in LAND
 reads the message (``AC_PrecLand_MAVLink::handle_msg``, ``construct_pos_meas_using_rangefinder``):
 frame ``BODY_FRD`` or ``LOCAL_FRD``; with ``position_valid = 1`` the direction ``(x, y, z) / distance``,
 else ``(-tan(angle_y), tan(angle_x), 1)`` normalised; the range ``distance``; the body vector turned
-to NED with the attitude ``PLND_LAG`` before its arrival, from where the vehicle was then. From the
-first target after LAND, the position target is the newest target's place: a velocity of
-``gain * error`` (``PSC_POSXY_P``), bounded in speed and acceleration. A target lost (too close
+to NED with the attitude ``PLND_LAG`` before its arrival, from where the vehicle was then; the
+target's place filtered as ``PLND_EST_TYPE = 1`` (the default) does, a position-velocity Kalman
+filter per axis (``PosVelEKF``: ``PLND_ACC_P_NSE`` 2.5, the measurement's variance from the range
+and the body rate, innovations past NIS 3 refused up to 3 in a row), used once it has had targets
+for 2 s none more than 0.5 s apart (``EKF_INIT_TIME_MS``; a longer gap, ``Init Failed``, starts it
+again). From the first target after LAND with the filter in use, the position target is that place: a velocity of ``gain * error`` (``PSC_POSXY_P``),
+bounded in speed and acceleration. A target lost (too close
 to see it whole) leaves that place the position target, as ArduCopter's LAND keeps its position
 controller's target; the FC's own navigation is taken as exact over those last seconds. Left out:
 the descent paused beyond ``PLND_XY_DIST_MAX`` and slowed near the ground.
@@ -36,6 +40,45 @@ from pbvs_companion.sim.vehicle import VehicleSamples, VehicleState, VehicleTrut
 _NS = 1_000_000_000
 _STEP_S = 0.01
 _VELOCITY_TAU_S = 0.25  # the velocity loop's time constant
+# AC_PrecLand's Kalman filter (PLND_EST_TYPE 1): PLND_ACC_P_NSE, its 400 Hz prediction, NIS gate.
+_ACCEL_NOISE_M_S2 = 2.5
+_PREDICT_DT_S = 1.0 / 400.0
+_NIS_MAX = 3.0
+_OUTLIERS_MAX = 3
+# LANDING_TARGET_TIMEOUT_MS: this long without a target fused, it is lost and its place held.
+_TIMEOUT_S = 2.0
+# EKF_INIT_TIME_MS, EKF_INIT_SENSOR_MIN_UPDATE_MS: the filter is used once it has had targets for
+# 2 s, none more than 0.5 s apart ("PrecLand: Init Complete"); a longer gap: "Init Failed".
+_INIT_S = 2.0
+_INIT_GAP_S = 0.5
+
+
+class _PosVel:
+    """One axis of AC_PrecLand's PosVelEKF, in the local frame: the target's place and velocity."""
+
+    def __init__(self, pos_m: float, pos_var_m2: float) -> None:
+        self.pos, self.vel = pos_m, 0.0
+        self.p00, self.p01, self.p11 = pos_var_m2, 0.0, 4.0  # ArduCopter: velocity var 2^2
+
+    def predict(self, dt: float) -> None:
+        self.pos += self.vel * dt
+        self.p00 += dt * (2.0 * self.p01 + dt * self.p11)
+        self.p01 += dt * self.p11
+        # The noise of ArduCopter's 400 Hz steps ((noise * dt)^2 each), over this dt.
+        self.p11 += _ACCEL_NOISE_M_S2**2 * _PREDICT_DT_S * dt
+
+    def nis(self, pos_m: float, var_m2: float) -> float:
+        return (pos_m - self.pos) ** 2 / (self.p00 + var_m2)
+
+    def fuse(self, pos_m: float, var_m2: float) -> None:
+        s = self.p00 + var_m2
+        k0, k1 = self.p00 / s, self.p01 / s
+        innovation = pos_m - self.pos
+        self.pos += k0 * innovation
+        self.vel += k1 * innovation
+        self.p00, self.p01, self.p11 = (1.0 - k0) * self.p00, (1.0 - k0) * self.p01, self.p11 - k1 * self.p01
+
+
 _FRAMES = (mavlink2.MAV_FRAME_BODY_FRD, mavlink2.MAV_FRAME_LOCAL_FRD)
 
 
@@ -68,7 +111,11 @@ class SteeredTruth:
         # The correction's history: time (s), north/east offset (m), velocity (m/s), acceleration (m/s^2).
         self._t: list[float] = [0.0]
         self._rows: list[tuple[float, float, float, float, float, float]] = [(0.0,) * 6]
-        self._target_ne: NDArray[np.float64] | None = None
+        self._filters: tuple[_PosVel, _PosVel] | None = None
+        self._outliers = 0
+        self._fused_s = -math.inf
+        self._init_s: float | None = None  # the filter's start while it initialises; None once in use
+        self.init_failures = 0
         self.targets = 0  # LANDING_TARGET taken
         self.refused = 0  # LANDING_TARGET dropped (frame, range)
         self.acquired_s: float | None = None  # the first target taken after LAND
@@ -87,10 +134,38 @@ class SteeredTruth:
             self.refused += 1
             return False
         self.targets += 1
-        self._target_ne = np.asarray(then.position_ned_m[:2]) + rel[:2]
-        if self.acquired_s is None and t_s >= self.landing.land_at_s:
+        if self._fuse(np.asarray(then.position_ned_m[:2]) + rel[:2], float(rel[2]), then.body_rate_rad_s):
+            self._fused_s = t_s
+        if self._init_s is not None and t_s - self._init_s >= _INIT_S:
+            self._init_s = None  # Init Complete: the target is acquired
+        if self.acquired_s is None and self._init_s is None and t_s >= self.landing.land_at_s:
             self.acquired_s = t_s
         return False
+
+    def _fuse(self, place_ne: NDArray[np.float64], down_m: float, rate_rad_s: tuple[float, float, float]) -> bool:
+        """A measured place of the target into the filter, as AC_PrecLand's Kalman filter takes it;
+        False for an outlier refused. Lost (``_TIMEOUT_S``), the filter starts again from it."""
+        var = (down_m * (0.01 + 0.01 * math.hypot(*rate_rad_s)) + 0.02) ** 2
+        t_s = self._t[-1]
+        gap_s = t_s - self._fused_s
+        if self._init_s is not None and gap_s > _INIT_GAP_S:
+            self.init_failures += 1  # "PrecLand: Init Failed": it starts again from this target
+        if self._filters is None or gap_s > _TIMEOUT_S or (self._init_s is not None and gap_s > _INIT_GAP_S):
+            self._filters = (_PosVel(float(place_ne[0]), var), _PosVel(float(place_ne[1]), var))
+            self._init_s = t_s
+            return True
+        nis = max(f.nis(float(v), var) for f, v in zip(self._filters, place_ne, strict=True))
+        if nis < _NIS_MAX or self._outliers >= _OUTLIERS_MAX:
+            self._outliers = 0
+            for f, v in zip(self._filters, place_ne, strict=True):
+                f.fuse(float(v), var)
+            return True
+        self._outliers += 1
+        return False
+
+    def target_ne(self) -> NDArray[np.float64] | None:
+        """The filtered place of the target (north, east m), or None before the first."""
+        return None if self._filters is None else np.array([f.pos for f in self._filters])
 
     def advance(self, t_s: float) -> None:
         """Integrate the correction up to ``t_s`` (the FC's position loop, ``_STEP_S`` steps)."""
@@ -107,10 +182,13 @@ class SteeredTruth:
             ):
                 self.touchdown_s = landed = t0
             v_cmd = np.zeros(2)
-            if not landed and self.acquired_s is not None and t0 >= self.acquired_s:
-                assert self._target_ne is not None
+            if self._filters is not None and t0 - self._fused_s <= _TIMEOUT_S:  # lost: its place held
+                for f in self._filters:
+                    f.predict(dt)
+            target = self.target_ne()
+            if not landed and self.acquired_s is not None and t0 >= self.acquired_s and target is not None:
                 here = np.asarray(self.base.state(t0, geodetic=False).position_ned_m[:2]) + np.array([n, e])
-                v_cmd = land.position_gain_per_s * (self._target_ne - here)
+                v_cmd = land.position_gain_per_s * (target - here)
                 speed = float(np.linalg.norm(v_cmd))
                 if speed > land.max_speed_m_s:
                     v_cmd *= land.max_speed_m_s / speed
@@ -178,6 +256,7 @@ class SteeredTruth:
             "target_acquired_s": self.acquired_s,
             "landing_targets": self.targets,
             "landing_targets_refused": self.refused,
+            "init_failures": self.init_failures,
         }
 
 

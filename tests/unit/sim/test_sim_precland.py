@@ -81,3 +81,28 @@ def test_a_target_in_a_frame_arducopter_refuses_is_counted_not_used() -> None:
     msg.frame = mavlink2.MAV_FRAME_GLOBAL
     assert steered.on_message(msg) is False
     assert (steered.targets, steered.refused, steered.acquired_s) == (0, 1, None)
+
+
+def test_a_wild_target_is_refused_by_the_filter_as_arducopters_is() -> None:
+    """PLND_EST_TYPE 1: an innovation past NIS 3 is refused (up to 3 in a row), the place held."""
+    scenario = load_scenario("land-on-landmark")
+    assert scenario.landing is not None
+    clock = _Clock()
+    steered = SteeredTruth(VehicleTruth(scenario), scenario.landing, clock, 0)
+    pad = pad_ne_m(scenario)
+    for k in range(30):  # 3 s of honest targets at 10 Hz during the hover
+        t_s = 5.0 + k / 10
+        clock.t_ns = round(t_s * _NS)
+        steered.advance(t_s)
+        msg = landing_target(_truth_seen(steered, pad, t_s - scenario.landing.lag_s), 0)
+        assert msg is not None
+        steered.on_message(msg)
+    before = steered.target_ne()
+    assert before is not None
+    assert np.hypot(*(before - pad)) < 0.05
+    wild = landing_target(BodyTarget(0, 5.0, 0.0, 10.0), 0)  # 5 m off where the pad is
+    assert wild is not None
+    steered.on_message(wild)
+    after = steered.target_ne()
+    assert after is not None
+    assert np.hypot(*(after - before)) < 0.01
