@@ -93,9 +93,9 @@ def target_ned_m(msg: Any, R_nb: NDArray[np.float64]) -> NDArray[np.float64] | N
         unit = los / np.linalg.norm(los)
     if msg.frame == mavlink2.MAV_FRAME_BODY_FRD:
         unit_ned = np.asarray(R_nb, dtype=float) @ unit
-    else:  # LOCAL_FRD: turned by the heading alone
+    else:  # LOCAL_FRD: as ArduCopter's source turns it, rotate_xy(-yaw) (the daemon sends BODY_FRD)
         yaw = math.atan2(float(R_nb[1, 0]), float(R_nb[0, 0]))
-        c, s = math.cos(yaw), math.sin(yaw)
+        c, s = math.cos(-yaw), math.sin(-yaw)
         unit_ned = np.array([c * unit[0] - s * unit[1], s * unit[0] + c * unit[1], unit[2]])
     return unit_ned * float(msg.distance)
 

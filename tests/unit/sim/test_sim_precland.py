@@ -23,8 +23,8 @@ def test_both_forms_and_both_frames_give_the_target() -> None:
     assert target_ned_m(msg, R_nb) == pytest.approx([-0.5, 1.0, 8.0])
     msg.position_valid = 0  # the angles alone, with the range
     assert target_ned_m(msg, R_nb) == pytest.approx([-0.5, 1.0, 8.0])
-    msg.frame = mavlink2.MAV_FRAME_LOCAL_FRD
-    assert target_ned_m(msg, R_nb) == pytest.approx([-0.5, 1.0, 8.0])
+    msg.frame = mavlink2.MAV_FRAME_LOCAL_FRD  # AC_PrecLand: target_vec_unit_ned.rotate_xy(-yaw_rad)
+    assert target_ned_m(msg, R_nb) == pytest.approx([0.5, -1.0, 8.0])
     msg.frame = mavlink2.MAV_FRAME_LOCAL_NED  # ArduPilot: "Plnd: Frame not supported"
     assert target_ned_m(msg, R_nb) is None
 
