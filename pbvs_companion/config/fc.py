@@ -222,9 +222,13 @@ class LandingTargetConfig(Section):
         default=None, ge=0, le=4095, description="the pad's ArUco id; left out: the first landmark of site"
     )
     rate_hz: float = positive(10.0, le=50.0, description="at most this often (ArduPilot times out after 2 s)")
-    # AC_PrecLand aligns a target with its attitude PLND_LAG (0.02-0.25 s) back, whatever its stamp.
+    # AC_PrecLand turns the body vector into NED with its attitude PLND_LAG before the arrival,
+    # whatever the stamp: the daemon gives it in the body frame of then, carried on from the exposure.
+    plnd_lag_ms: float = Field(
+        default=100.0, ge=20.0, le=250.0, description="ArduCopter's PLND_LAG, the same value (ms)"
+    )
     max_age_ms: float = positive(
-        250.0, le=250.0, description="a target older than this at the send (exposure to now) is not sent"
+        400.0, le=1000.0, description="a target whose sight (exposure to now) is older than this is not sent"
     )
 
 

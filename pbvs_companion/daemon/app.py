@@ -537,15 +537,22 @@ class Daemon:
             self._recorder.record(estimate)
 
     def _send_landing_target(self, fix: Fix, landmark: LandmarkConfig) -> None:
-        """The pad as the fix just accepted sees it, in the body frame at the fix's exposure."""
-        vehicle = attitude_at(self._vehicle_attitudes, fix.t_ns)
+        """The pad as the fix just accepted sees it, given PLND_LAG before now (where ArduCopter
+        turns it back): in the body frame then, the vehicle's motion since the exposure taken off."""
         if self._landing is None:
             return
+        now = clock.monotonic_ns()
+        then = max(fix.t_ns, now - round(self.config.fc.landing_target.plnd_lag_ms * 1e6))
+        vehicle = attitude_at(self._vehicle_attitudes, then)
         if vehicle is None:
-            self._landing.no_attitude += 1  # no body frame to put it in (no FC attitude after the exposure yet)
+            self._landing.no_attitude += 1  # no body frame to put it in (no FC attitude after then yet)
             return
         R_nb = body_to_ned(vehicle.roll_rad, vehicle.pitch_rad, vehicle.yaw_rad)
-        msg = self._landing.message(target_from_fix(fix, landmark.alt_m, R_nb), clock.monotonic_ns())
+        v = self._fc_velocity.vel_ned_m_s if self._fc_velocity is not None else (0.0, 0.0, 0.0)
+        dt_s = (then - fix.t_ns) / 1e9
+        moved = (v[0] * dt_s, v[1] * dt_s, v[2] * dt_s)
+        target = target_from_fix(fix, landmark.alt_m, R_nb, t_ns=then, moved_ned_m=moved)
+        msg = self._landing.message(target, now, exposure_ns=fix.t_ns)
         if msg is not None:
             self.fc.send(msg)
 

@@ -58,12 +58,21 @@ def target_in_body(
     return BodyTarget(t_ns, f, r, d)
 
 
-def target_from_fix(fix: Fix, landmark_alt_m: float, R_nb: NDArray[np.float64]) -> BodyTarget:
+def target_from_fix(
+    fix: Fix,
+    landmark_alt_m: float,
+    R_nb: NDArray[np.float64],
+    *,
+    t_ns: int | None = None,
+    moved_ned_m: tuple[float, float, float] = (0.0, 0.0, 0.0),
+) -> BodyTarget:
     """The landmark of ``fix`` from the body origin in body FRD: the fix is the camera ray met with
-    the landmark's plane at the height, lever arm removed (estimation/fix.py), so this is that ray."""
-    to_landmark_ned = np.array([-fix.north_m, -fix.east_m, fix.alt_m - landmark_alt_m])
+    the landmark's plane at the height, lever arm removed (estimation/fix.py), so this is that ray.
+    ``t_ns`` (default the exposure): the time it is given for, the vehicle ``moved_ned_m`` since the
+    exposure, ``R_nb`` the body's attitude then."""
+    to_landmark_ned = np.array([-fix.north_m, -fix.east_m, fix.alt_m - landmark_alt_m]) - np.asarray(moved_ned_m)
     f, r, d = (float(v) for v in np.asarray(R_nb, dtype=float).T @ to_landmark_ned)
-    return BodyTarget(fix.t_ns, f, r, d)
+    return BodyTarget(fix.t_ns if t_ns is None else t_ns, f, r, d)
 
 
 def attitude_at(history: Sequence[VehicleAttitude], t_ns: int) -> VehicleAttitude | None:
@@ -98,16 +107,19 @@ class LandingTargetSender:
         self.paced = 0
         self.no_attitude = 0  # the sender's caller had no FC attitude around the exposure
 
-    def message(self, target: BodyTarget, now_ns: int) -> mavlink2.MAVLink_landing_target_message | None:
-        """The message to send now for ``target``, or None (too old, too soon after the last, not below)."""
-        if now_ns - target.t_ns > self._max_age_ns:
+    def message(
+        self, target: BodyTarget, now_ns: int, exposure_ns: int | None = None
+    ) -> mavlink2.MAVLink_landing_target_message | None:
+        """The message to send now for ``target`` (seen at ``exposure_ns``, default its own time),
+        or None (its sight too old, too soon after the last, not below)."""
+        if now_ns - (target.t_ns if exposure_ns is None else exposure_ns) > self._max_age_ns:
             self.stale += 1
             return None
         if self._last_sent_ns is not None and now_ns - self._last_sent_ns < self._period_ns:
             self.paced += 1
             return None
-        # Stamped at the exposure, on the clock VISION_POSITION_ESTIMATE's usec uses: ArduPilot
-        # maps it onto its own clock (jitter correction), so the lag is the measured one.
+        # Stamped at the time the vector is given for, on the clock VISION_POSITION_ESTIMATE's
+        # usec uses (ArduCopter keeps it; it aligns by PLND_LAG).
         msg = landing_target(target, target.t_ns // 1000)
         if msg is not None:
             self._last_sent_ns = now_ns

@@ -571,7 +571,14 @@ def daemon_sections(scenario: Scenario) -> dict[str, Any]:
     }
     if scenario.landing is not None:
         # The daemon as the field set-up would configure it for a precision landing on the pad.
-        sections["fc"] = {"landing_target": {"enabled": True, "landmark_id": scenario.landing.pad_marker_id}}
+        landing = scenario.landing
+        sections["fc"] = {
+            "landing_target": {
+                "enabled": True,
+                "landmark_id": landing.pad_marker_id,
+                "plnd_lag_ms": landing.lag_s * 1000.0,  # set as the FC's PLND_LAG
+            }
+        }
     return surveyed_sections(scenario, sections)
 
 

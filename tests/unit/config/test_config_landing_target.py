@@ -27,7 +27,7 @@ def test_off_by_default_and_the_shipped_file_says_the_defaults():
 
 @pytest.mark.parametrize(
     ("key", "value"),
-    [("rate_hz", 0.0), ("rate_hz", 80.0), ("max_age_ms", 0.0), ("max_age_ms", 400.0), ("landmark_id", -1),
+    [("rate_hz", 0.0), ("rate_hz", 80.0), ("max_age_ms", 0.0), ("max_age_ms", 2000.0), ("plnd_lag_ms", 10.0), ("plnd_lag_ms", 300.0), ("landmark_id", -1),
      ("enabled", "maybe")],
 )  # fmt: skip
 def test_a_bad_value_is_refused_naming_its_key(key, value):

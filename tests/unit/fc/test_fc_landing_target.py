@@ -79,6 +79,10 @@ def test_a_fix_gives_the_same_body_vector_as_the_camera_ray() -> None:
     assert (by_fix.forward_m, by_fix.right_m, by_fix.down_m) == pytest.approx(
         (by_ray.forward_m, by_ray.right_m, by_ray.down_m), abs=1e-9
     )
+    # Given 80 ms later, the vehicle 0.1 m further north and yawed to north: the pad 0.1 m nearer behind.
+    later = target_from_fix(fix, pad_alt_m, np.eye(3), t_ns=87, moved_ned_m=(0.1, 0.0, 0.0))
+    assert later.t_ns == 87
+    assert (later.forward_m, later.right_m, later.down_m) == pytest.approx((-1.3, 0.9, 9.5))
 
 
 def test_the_sender_keeps_its_rate_and_never_sends_a_stale_target() -> None:
