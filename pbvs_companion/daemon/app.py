@@ -543,7 +543,9 @@ class Daemon:
             return
         now = clock.monotonic_ns()
         then = max(fix.t_ns, now - round(self.config.fc.landing_target.plnd_lag_ms * 1e6))
-        vehicle = attitude_at(self._vehicle_attitudes, then)
+        # The newest ATTITUDE stands for one stream period past it (fc.streams.attitude_hz).
+        hold_ns = round(1e9 / self.config.fc.streams.attitude_hz)
+        vehicle = attitude_at(self._vehicle_attitudes, then, hold_ns)
         if vehicle is None:
             self._landing.no_attitude += 1  # no body frame to put it in (no FC attitude after then yet)
             return

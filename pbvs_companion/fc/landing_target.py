@@ -75,11 +75,14 @@ def target_from_fix(
     return BodyTarget(fix.t_ns if t_ns is None else t_ns, f, r, d)
 
 
-def attitude_at(history: Sequence[VehicleAttitude], t_ns: int) -> VehicleAttitude | None:
+def attitude_at(history: Sequence[VehicleAttitude], t_ns: int, hold_ns: int = 0) -> VehicleAttitude | None:
     """The FC's attitude at ``t_ns``, interpolated in time-ordered ``history`` (yaw the short way
-    round); None outside it. AC_PrecLand turns the vector with its attitude ``PLND_LAG`` before
-    the arrival, i.e. at the exposure: the body frame must be that one, not the newest."""
+    round); the newest held up to ``hold_ns`` past it (one stream period); None outside that.
+    AC_PrecLand turns the vector with its attitude ``PLND_LAG`` before the arrival: the body frame
+    must be that one, not whichever is newest."""
     i = bisect.bisect_left(history, t_ns, key=lambda a: a.t_ns)
+    if i == len(history) and history and t_ns - history[-1].t_ns <= hold_ns:
+        return history[-1]
     if i == len(history) or (i == 0 and history[0].t_ns != t_ns):
         return None
     b = history[i]

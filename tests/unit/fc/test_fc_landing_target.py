@@ -113,5 +113,7 @@ def test_the_body_frame_is_the_one_at_the_exposure() -> None:
     assert math.degrees(mid.yaw_rad) == pytest.approx(179.5)  # the short way round, not through 0
     assert attitude_at(history, 100) == history[1]
     assert attitude_at(history, 101) is None  # not yet known: never the newest in its place
+    assert attitude_at(history, 150, hold_ns=50) == history[1]  # but for one stream period
+    assert attitude_at(history, 151, hold_ns=50) is None
     assert attitude_at(history, -1) is None
     assert attitude_at([], 5) is None
