@@ -41,6 +41,7 @@ from pbvs_companion.daemon.status import write_status_atomically
 from pbvs_companion.estimation.chain import EstimationPipeline, PipelineCounters
 from pbvs_companion.events import Event, Observer
 from pbvs_companion.fc.integrity import integrity_summary
+from pbvs_companion.fc.landing_target import LandingTargetSender, attitude_at, target_from_fix
 from pbvs_companion.fc.link import FcLink
 from pbvs_companion.fc.monitor import GnssTransition
 from pbvs_companion.gimbal.backend import GimbalBackend
@@ -149,6 +150,11 @@ class Daemon:
             max_fix_age_s=config.estimation.filter.max_fix_age_s,
         )
         self.fc.on_message(self._on_fc_message)
+        # Precision landing (fc/landing_target.py): the pad is a marker id, or landmark 0.
+        landing = config.fc.landing_target
+        self._landing_pad_id = landing.landmark_id if landing.landmark_id is not None else ref.marker_id
+        self._landing = LandingTargetSender(landing.rate_hz, landing.max_age_ms / 1000.0) if landing.enabled else None
+        self._vehicle_attitudes: collections.deque[VehicleAttitude] = collections.deque(maxlen=64)  # ~6 s at 10 Hz
         # Only the interface: the backend is whichever gimbal.backend names (gimbal/backends.py).
         self.gimbal: GimbalBackend = make_gimbal_backend(config.gimbal, on_message=self._on_gimbal_message, fc=self.fc)
         self.frames: FrameSource = frame_source or frame_source_from_config(config.camera)
@@ -349,6 +355,7 @@ class Daemon:
 
     def _on_vehicle_attitude(self, attitude: VehicleAttitude) -> None:
         self._vehicle = attitude
+        self._vehicle_attitudes.append(attitude)
         self.pipeline.on_vehicle_attitude(attitude)
         self._recorder.record(attitude)
 
@@ -531,11 +538,35 @@ class Daemon:
             # To the FC first: nothing the recorder or an observer does stands in its way.
             self._last_estimate = estimate
             self.fc.submit(estimate)
+        if self._landing is not None and estimate is not None and landmark.marker_id == self._landing_pad_id:
+            self._send_landing_target(fix, landmark)
         self._recorder.record(fix)
         self._event(events.FixFiltered(fix, result.outcome))
         if estimate is not None:
             self._notify(estimate)
             self._recorder.record(estimate)
+
+    def _send_landing_target(self, fix: Fix, landmark: LandmarkConfig) -> None:
+        """The pad as the fix just accepted sees it, given PLND_LAG before now (where ArduCopter
+        turns it back): in the body frame then, the vehicle's motion since the exposure taken off."""
+        if self._landing is None:
+            return
+        now = clock.monotonic_ns()
+        then = max(fix.t_ns, now - round(self.config.fc.landing_target.plnd_lag_ms * 1e6))
+        # The newest ATTITUDE stands for one stream period past it (fc.streams.attitude_hz).
+        hold_ns = round(1e9 / self.config.fc.streams.attitude_hz)
+        vehicle = attitude_at(self._vehicle_attitudes, then, hold_ns)
+        if vehicle is None:
+            self._landing.no_attitude += 1  # no body frame to put it in (no FC attitude after then yet)
+            return
+        R_nb = body_to_ned(vehicle.roll_rad, vehicle.pitch_rad, vehicle.yaw_rad)
+        v = self._fc_velocity.vel_ned_m_s if self._fc_velocity is not None else (0.0, 0.0, 0.0)
+        dt_s = (then - fix.t_ns) / 1e9
+        moved = (v[0] * dt_s, v[1] * dt_s, v[2] * dt_s)
+        target = target_from_fix(fix, landmark.alt_m, R_nb, t_ns=then, moved_ned_m=moved)
+        msg = self._landing.message(target, now, exposure_ns=fix.t_ns)
+        if msg is not None:
+            self.fc.send(msg)
 
     def _record_frame(self, frame: Frame) -> None:
         import cv2
@@ -726,6 +757,8 @@ class Daemon:
                 "handovers": self.chooser.handovers,
                 **self.pipeline.gate.status(),
             },
+            # LANDING_TARGET (fc.landing_target): sent, held as too old, by the rate, for want of an attitude.
+            "landing_target": self._landing.counters() if self._landing is not None else None,
         }
 
     def _write_status(self) -> dict[str, Any] | None:
