@@ -225,7 +225,11 @@ class LandmarkAttitudeConfig(Section):
 
     enabled: bool = False
     fuse_tilt: bool = Field(default=True, description="also the pose's tilt, not only its turn about the vertical")
-    corner_sigma_px: float = positive(0.3, le=50.0, description="1-sigma of a detected corner, per axis")
+    corner_sigma_px: float = positive(0.2, le=50.0, description="1-sigma of a sharp detected corner, per axis")
+    corner_sigma_smear_frac: float = non_negative(0.06, le=1.0, description="... plus this share of the smear (px/px)")
+    corner_sigma_readout_frac: float = non_negative(
+        0.008, le=1.0, description="... and of the image motion over the rolling shutter's readout (px/px)"
+    )
     board_level_sigma_deg: float = non_negative(0.2, le=10.0, description="how level the boards are laid")
     tilt_tau_s: float = positive(3.0, le=600.0, description="the AHRS's tilt error's correlation time")
     azimuth_tau_s: float = positive(60.0, le=3600.0, description="its azimuth error's (magnetometer bias)")

@@ -28,6 +28,7 @@ from pbvs_companion.estimation.kinematic import VelocityDifferentiator
 from pbvs_companion.estimation.landmark_azimuth import (
     make_landmark_attitude_filter,
     measure_landmark_attitude,
+    moving_corner_sigma_px,
     rotation_vector,
 )
 from pbvs_companion.estimation.landmark_gate import DeadReckoning, LandmarkGate, Refusal, with_survey_error
@@ -411,7 +412,7 @@ class EstimationPipeline:
             distortion=self._distortion,
             R_prior=R_prior,
             prior_azimuth_sigma_rad=f.sigmas(R_prior, sigmas)[1],
-            corner_sigma_px=self._corner_sigma_px(detection),
+            corner_sigma_px=self._corner_sigma_px(detection, None if rate_ned is None else R_raw.T @ rate_ned),
             max_normal_deg=cfg.max_normal_deg,
             rolling_shutter=self._rolling_shutter(R_raw, rate_ned),
         )
@@ -434,9 +435,10 @@ class EstimationPipeline:
             return None
         return R_raw.T @ rate_ned, readout_ms * 1e-3, float(self.config.camera.height_px)
 
-    def _corner_sigma_px(self, detection: Detection) -> float:
+    def _corner_sigma_px(self, detection: Detection, rate_cam_rad_s: NDArray[np.float64] | None) -> float:
         """A refined board's corners come from one homography through a smear: as sure as its size."""
-        sigma = self.config.estimation.landmark_attitude.corner_sigma_px
+        cfg, camera = self.config.estimation.landmark_attitude, self.config.camera
+        sigma = moving_corner_sigma_px(cfg, rate_cam_rad_s, self.intrinsics.fx_px, camera.exposure_ms * 1e-3)
         if detection.size_sigma_rel is None:
             return sigma
         corners = np.asarray(detection.corners_px, dtype=float)

@@ -55,6 +55,38 @@ def exp_rotation(rv: Array) -> Array:
     return quat.to_matrix(quat.from_rotation_vector(np.asarray(rv, dtype=float)))
 
 
+def corner_sigma_px(
+    floor_px: float, smear_px: float, smear_frac: float, readout_px: float, readout_frac: float
+) -> float:
+    """1-sigma (px, per axis) of a detected outer corner (tools/corner_error.py measures the parts).
+
+    ``floor_px`` for a sharp board, plus ``smear_frac`` of the frame's smear and ``readout_frac`` of
+    the image motion over the rolling shutter's readout (``f |w| readout``, px), in quadrature: a
+    board sheared by the readout is not one homography, so its fitted outer corners miss.
+    """
+    return math.sqrt(floor_px**2 + (smear_frac * smear_px) ** 2 + (readout_frac * readout_px) ** 2)
+
+
+def moving_corner_sigma_px(
+    config: LandmarkAttitudeConfig, rate_cam_rad_s: Array | None, focal_px: float, exposure_s: float
+) -> float:
+    """:func:`corner_sigma_px` of a frame taken while the camera turned at ``rate_cam_rad_s``.
+
+    The smear is the image motion over the exposure, the readout's the motion over the rolling
+    shutter's readout (both ``f |w| t``; the whole rate, the turn about the optical axis included,
+    is an upper bound for a board near the centre). Without a rate only the floor is known.
+    """
+    w = 0.0 if rate_cam_rad_s is None else float(np.linalg.norm(rate_cam_rad_s))
+    readout_s = config.rolling_shutter_ms * 1e-3
+    return corner_sigma_px(
+        config.corner_sigma_px,
+        focal_px * w * exposure_s,
+        config.corner_sigma_smear_frac,
+        focal_px * w * readout_s,
+        config.corner_sigma_readout_frac,
+    )
+
+
 def pose_rotation_covariance(R_cb: Array, t_cb: Array, obj: Array, sigma_normalized: float) -> Array:
     """Covariance (3x3, rad^2) of ``w`` in ``R_cb_est = Exp(w) R_cb`` from white corner noise.
 

@@ -308,3 +308,39 @@ def test_a_rolling_shutters_shear_is_taken_out_with_the_cameras_rate():
 
     assert error_deg(None) > 0.3
     assert error_deg((rate_c, readout_s, 1080.0)) < 0.02
+
+
+def test_the_corner_sigma_covers_the_detectors_error_on_a_rolling_shutter_frame():
+    """The renderer's true corners against the live detector's on a frame read out while the camera
+    turns: the corners miss by more than a sharp board's floor, and the moving model covers it."""
+    import cv2
+
+    from pbvs_companion.config.estimation import LandmarkAttitudeConfig
+    from pbvs_companion.estimation.landmark_azimuth import moving_corner_sigma_px
+    from pbvs_companion.sim.render import PAPER_CAMERA, Scene, render_frame
+    from pbvs_companion.vision.chessboard import ChessboardDetector
+
+    board = ChessboardLandmark(cols=9, rows=7, square_m=0.1, yaw_rad=0.3)
+    scene = Scene(landmarks=(board,), ground_seed=3)
+    R_mid, cam = _looking_at_board(5.0, 7.0, 0.9, 0.05)
+    rate_c = np.array([1.5, -2.0, 0.0])  # rad/s: the gimbal's jitter, about the camera's x and y
+    readout_s = 0.02
+    h = PAPER_CAMERA.height_px
+    bands = tuple(
+        (first, R_mid @ cv2.Rodrigues(rate_c * readout_s * ((first + 15.0) / (h - 1) - 0.5))[0], cam)
+        for first in range(0, h, 30)
+    )
+    errors = []
+    for seed in range(3):
+        frame = render_frame(
+            scene, PAPER_CAMERA, R_mid, cam, np.random.default_rng(seed), noise_sigma=3.0, row_bands=bands
+        )
+        (found,) = ChessboardDetector((8, 6)).detect(frame.gray, None, 0)
+        truth = np.asarray(frame.truths[0].corners_px)
+        for u, v in found.corners_px:
+            errors.append(np.min(np.linalg.norm(truth - (u, v), axis=1)) / math.sqrt(2.0))  # per axis
+    rms_px = float(np.sqrt(np.mean(np.square(errors))))
+    config = LandmarkAttitudeConfig(rolling_shutter_ms=readout_s * 1e3)
+    sigma_px = moving_corner_sigma_px(config, rate_c, PAPER_CAMERA.fx_px, 0.0)
+    assert rms_px > 1.5 * config.corner_sigma_px  # the sharp floor alone would claim too much
+    assert rms_px < 1.5 * sigma_px
