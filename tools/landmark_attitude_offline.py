@@ -3,10 +3,11 @@
 The world of tools/ahrs_closed_loop.py (the gimbal emulator stepped sample by sample with the
 scenario's truth, jitter, vibration and field errors, the AHRS fed at each sample, the gimbal held
 on landmark 0) plus, at 30 Hz, landmark 0's four corners projected from the *true* camera pose
-(the boresight applied, the corners jittered by ``--corner-sigma-px``), stamped as the daemon would
-(the latency error subtracted) and fused as the pipeline does. No renderer and no asyncio, so the
-figures do not depend on the machine's load; they leave out the detector's own errors (smear,
-rolling shutter, intrinsics). The error is the angle between the attitude read for the frame's
+(the boresight applied; with a rolling shutter each corner from the pose at its own row's time;
+jittered by ``--corner-sigma-px``), stamped as the daemon would (the latency error subtracted)
+and fused as the pipeline does, through the daemon's (wrong) intrinsics. No renderer and no
+asyncio, so the figures do not depend on the machine's load; they leave out the detector's own
+errors (tools/corner_error.py measures those). The error is the angle between the attitude read for the frame's
 timestamp and the true camera attitude at its exposure, after a warm-up.
 
     python tools/landmark_attitude_offline.py --scenario field-realistic --seeds 1-5
@@ -15,6 +16,7 @@ timestamp and the true camera attitude at its exposure, after a warm-up.
 from __future__ import annotations
 
 import argparse
+import bisect
 import math
 import sys
 from collections.abc import Sequence
@@ -25,8 +27,10 @@ from pbvs_companion.clock import NS_PER_S
 from pbvs_companion.config.estimation import AttitudeConfig, LandmarkAttitudeConfig
 from pbvs_companion.estimation.ahrs import AhrsEstimator
 from pbvs_companion.estimation.landmark_azimuth import (
+    exp_rotation,
     make_landmark_attitude_filter,
     measure_landmark_attitude,
+    moving_corner_sigma_px,
     rotation_vector,
 )
 from pbvs_companion.gimbal.protocol import Decoder, Encoder, WireImu
@@ -41,6 +45,34 @@ sys.path.insert(0, __file__.rsplit("/", 1)[0])
 from ahrs_closed_loop import _FcVelocityFeed, _parse_seeds, _pointing_joints
 
 _FRAME_HZ = 30.0
+_OPTIONS = {"sensitivity": True}  # --no-readout-sensitivity: the rolling shutter's time coupling left out
+
+
+def _truth_at(truth: list, t_ns: int) -> tuple[np.ndarray, np.ndarray]:
+    """The logged true (R_nc, camera position) nearest ``t_ns``."""
+    i = bisect.bisect_left(truth, t_ns, key=lambda x: x[0])
+    best = min(truth[max(i - 1, 0) : i + 1], key=lambda x: abs(x[0] - t_ns))
+    # Between samples the camera turns on at its rate (the loop steps at the IMU's 5 ms).
+    return best[1] @ exp_rotation(best[3] * (t_ns - best[0]) * 1e-9), best[2]
+
+
+def _rolling_projection(truth, t_exp, readout_ns, corners_ned, K, dist, height_px):
+    """The corners' pixels, each from the pose at its own row's time (middle row at ``t_exp``)."""
+    import cv2
+
+    px = None
+    rows = np.full(4, 0.5 * height_px)
+    for _ in range(2 if readout_ns else 1):
+        out = []
+        for k in range(4):
+            R, C = _truth_at(truth, t_exp + round(readout_ns * (rows[k] / height_px - 0.5)))
+            pc = (corners_ned[k] - C) @ R
+            if pc[2] <= 0.1:
+                return None
+            out.append(cv2.projectPoints(pc[None, :], np.zeros(3), np.zeros(3), K, dist)[0].reshape(2))
+        px = np.array(out)
+        rows = px[:, 1]
+    return px
 
 
 def _angles_deg(R_est: np.ndarray, R_true: np.ndarray) -> tuple[float, float]:
@@ -60,12 +92,18 @@ def run(name: str, seed: int, *, enabled: bool, warmup_s: float, corner_sigma_px
     core = emulator_core(scenario, world, start_ns)
     origin = world.origin
     est = AhrsEstimator(AttitudeConfig(), declination_rad(origin.lat_deg, origin.lon_deg, scenario.site.date, 0.0))
-    la_config = LandmarkAttitudeConfig()
+    la_config = LandmarkAttitudeConfig(enabled=True)
     f = make_landmark_attitude_filter(la_config) if enabled else None
     est.history.correction = f
     cam = scenario.camera
     K = np.array([[cam.fx_px, 0.0, cam.cx_px], [0.0, cam.fy_px, cam.cy_px], [0.0, 0.0, 1.0]])
     dist = np.asarray(cam.distortion, dtype=float)
+    # The daemon's intrinsics: the scenario's calibration error (focal length and k1).
+    K_daemon = K.copy()
+    K_daemon[0, 0] *= 1.0 + errors.focal_error_fraction
+    K_daemon[1, 1] *= 1.0 + errors.focal_error_fraction
+    dist_daemon = np.zeros(5) if dist.size < 5 else dist.copy()
+    dist_daemon[0] += errors.k1_error
     lm = _scene(scenario).landmarks[0]
     corners_ned = landmark_points_ned(lm)[1:]
     sc_lm = scenario.site.landmarks[0]
@@ -79,6 +117,9 @@ def run(name: str, seed: int, *, enabled: bool, warmup_s: float, corner_sigma_px
     frame_ns = round(NS_PER_S / _FRAME_HZ)
     next_cmd_ns = next_frame_ns = start_ns
     pending: list[tuple[int, np.ndarray, np.ndarray]] = []  # (stamp, R_true, pixels) until processed
+    truth: list[tuple[int, np.ndarray, np.ndarray]] = []  # (t_ns, R_nc, camera NED), the last second
+    readout_ns = round(errors.rolling_shutter_ms * 1e6)
+    la_config = la_config.model_copy(update={"rolling_shutter_ms": errors.rolling_shutter_ms})
     az_err, tilt_err, sig_az = [], [], []
     while True:
         t_ns = core.next_due_ns()
@@ -93,25 +134,40 @@ def run(name: str, seed: int, *, enabled: bool, warmup_s: float, corner_sigma_px
         for event in decoder.feed(core.take_output()):
             if isinstance(event, WireImu):
                 est.update(ImuSample(t_ns, event.accel_m_s2, event.gyro_rad_s, event.mag_ut, event.temperature_c))
-        if t_ns >= next_frame_ns:
+        angles, rates = core.joints_rad(t_s)
+        R_imu, omega_imu = camera_kinematics(world.body_state(t_s), angles, rates)
+        v = world.vehicle.state(t_s, geodetic=False)
+        cam_ned = np.asarray(v.position_ned_m) + v.R_nb @ world.lever_arm_b
+        truth.append((t_ns, R_imu @ errors.R_boresight, cam_ned, errors.R_boresight.T @ omega_imu))
+        if len(truth) > 4000:
+            del truth[:2000]
+        if t_ns >= next_frame_ns + readout_ns // 2:
+            # The frame exposed at next_frame_ns, read out row by row around it.
+            t_exp = next_frame_ns
             next_frame_ns += frame_ns
-            angles, rates = core.joints_rad(t_s)
-            R_imu, _ = camera_kinematics(world.body_state(t_s), angles, rates)
-            R_true = R_imu @ errors.R_boresight
-            v = world.vehicle.state(t_s, geodetic=False)
-            cam_ned = np.asarray(v.position_ned_m) + v.R_nb @ world.lever_arm_b
-            pc = (corners_ned - cam_ned) @ R_true
-            if np.all(pc[:, 2] > 0.1):
-                import cv2
-
-                px, _ = cv2.projectPoints(pc, np.zeros(3), np.zeros(3), K, dist)
-                px = px.reshape(4, 2) + rng.normal(0.0, corner_sigma_px, (4, 2))
-                stamp = t_ns - round(errors.latency_error_ms * 1e6)
-                pending.append((stamp, R_true, px))
+            px = _rolling_projection(truth, t_exp, readout_ns, corners_ned, K, dist, cam.height_px)
+            if px is not None:
+                px = px + rng.normal(0.0, corner_sigma_px, (4, 2))
+                stamp = t_exp - round(errors.latency_error_ms * 1e6)
+                pending.append((stamp, _truth_at(truth, t_exp)[0], px))
         # A frame is processed 80 ms after its exposure, as the daemon's pipeline would.
         while pending and pending[0][0] + 80_000_000 <= t_ns:
             stamp, R_true, px = pending.pop(0)
-            _process(f, est, stamp, R_true, px, K, dist, width_m, height_m, surveyed_yaw, yaw_sigma, la_config, sc_lm)
+            _process(
+                f,
+                est,
+                stamp,
+                R_true,
+                px,
+                K_daemon,
+                dist_daemon,
+                width_m,
+                height_m,
+                surveyed_yaw,
+                yaw_sigma,
+                la_config,
+                sc_lm,
+            )
             att = est.history.attitude_at(stamp)
             R_read = est.history.rotation_at(stamp)
             if att is None or R_read is None or (stamp - start_ns) / NS_PER_S < warmup_s:
@@ -140,16 +196,25 @@ def run(name: str, seed: int, *, enabled: bool, warmup_s: float, corner_sigma_px
 
 
 def _process(f, est, stamp, R_true, px, K, dist, width_m, height_m, yaw, yaw_sigma, cfg, sc_lm) -> None:
+    """As the daemon's pipeline fuses a view (estimation/chain.py, ``_fuse_landmark_attitude``)."""
     del R_true
     if f is None:
         return
     t = stamp + f.time_shift_ns
     raw = est.history.raw_attitude_at(t)
-    before, after = est.history.raw_rotation_at(t - 5_000_000), est.history.raw_rotation_at(t + 5_000_000)
+    half_ns = 5_000_000
+    before, after = est.history.raw_rotation_at(t - half_ns), est.history.raw_rotation_at(t + half_ns)
     if raw is None:
         return
     R_raw, sigmas = raw
-    rate = None if before is None or after is None else rotation_vector(after @ before.T) / 0.01
+    rate = accel_cam = rolling = None
+    if before is not None and after is not None:
+        rate = rotation_vector(after @ before.T) / (2 * half_ns * 1e-9)
+        accel_cam = (
+            R_raw.T @ (rotation_vector(after @ R_raw.T) - rotation_vector(R_raw @ before.T)) / (half_ns * 1e-9) ** 2
+        )
+        if cfg.rolling_shutter_ms > 0.0:
+            rolling = (R_raw.T @ rate, cfg.rolling_shutter_ms * 1e-3, float(2 * K[1, 2] + 1))
     R_prior = f.corrected(R_raw)
     m = measure_landmark_attitude(
         px,
@@ -162,8 +227,10 @@ def _process(f, est, stamp, R_true, px, K, dist, width_m, height_m, yaw, yaw_sig
         distortion=dist,
         R_prior=R_prior,
         prior_azimuth_sigma_rad=f.sigmas(R_prior, sigmas)[1],
-        corner_sigma_px=cfg.corner_sigma_px,
+        corner_sigma_px=moving_corner_sigma_px(cfg, None if rate is None else R_raw.T @ rate, K[0, 0], 0.005),
         max_normal_deg=cfg.max_normal_deg,
+        rolling_shutter=rolling,
+        rate_change_cam_rad_s2=accel_cam if _OPTIONS["sensitivity"] else None,
     )
     if m is not None:
         level = math.radians(cfg.board_level_sigma_deg)
@@ -176,7 +243,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--seeds", default="1-5")
     p.add_argument("--warmup", type=float, default=10.0)
     p.add_argument("--corner-sigma-px", type=float, default=0.3)
+    p.add_argument("--no-readout-sensitivity", action="store_true", help="leave the readout's time coupling out")
     args = p.parse_args(argv)
+    _OPTIONS["sensitivity"] = not args.no_readout_sensitivity
     for seed in _parse_seeds(args.seeds):
         for enabled in (False, True):
             r = run(args.scenario, seed, enabled=enabled, warmup_s=args.warmup, corner_sigma_px=args.corner_sigma_px)

@@ -395,9 +395,12 @@ class EstimationPipeline:
         if raw is None:
             return
         R_raw, sigmas = raw
-        rate_ned = None
+        rate_ned = accel_cam = None
         if before is not None and after is not None:
-            rate_ned = rotation_vector(after @ before.T) / (2.0 * _RATE_HALF_SPAN_NS * 1e-9)
+            span_s = _RATE_HALF_SPAN_NS * 1e-9
+            rate_ned = rotation_vector(after @ before.T) / (2.0 * span_s)
+            # Its change, for the rolling shutter's correction of a stamp that is off.
+            accel_cam = R_raw.T @ (rotation_vector(after @ R_raw.T) - rotation_vector(R_raw @ before.T)) / span_s**2
         R_prior = f.corrected(R_raw)
         width_m, height_m = self._landmark_size_m(landmark)
         cfg = self.config.estimation.landmark_attitude
@@ -415,6 +418,7 @@ class EstimationPipeline:
             corner_sigma_px=self._corner_sigma_px(detection, None if rate_ned is None else R_raw.T @ rate_ned),
             max_normal_deg=cfg.max_normal_deg,
             rolling_shutter=self._rolling_shutter(R_raw, rate_ned),
+            rate_change_cam_rad_s2=accel_cam,
         )
         if measured is None:
             self.counters.landmark_attitude_unusable += 1

@@ -18,7 +18,7 @@ detection's corners are TL, TR, BR, BL of the board (ArUco: of the marker as pri
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import NDArray
@@ -31,6 +31,8 @@ Array = NDArray[np.float64]
 
 # Corners that miss their fit by more than this (pixels, RMS) are not the board.
 _MAX_REPROJECTION_PX = 3.0
+# The stamp's error the readout's time sensitivity is differenced over (s).
+_SENSITIVITY_STEP_S = 0.001
 
 
 def board_corners(width_m: float, height_m: float) -> Array:
@@ -120,22 +122,34 @@ class LandmarkAttitude:
     R_nc: Array
     covariance_ned: Array
     reprojection_px: float
+    # d rotvec(R_nc) / d(the stamp's error), rad/s in NED: a rolling shutter's correction uses the
+    # rate at the stamp, so a wrong stamp also shears the board (zero without a readout).
+    readout_time_sensitivity_ned: Array = field(default_factory=lambda: np.zeros(3))
 
 
 def _rows_to_mid_exposure(
-    norm: Array, rows_px: Array, rate_cam_rad_s: Array, readout_s: float, height_px: float
+    norm: Array,
+    rows_px: Array,
+    rate_cam_rad_s: Array,
+    readout_s: float,
+    height_px: float,
+    rate_change_cam_rad_s2: Array | None = None,
 ) -> Array:
     """Normalized corners as the camera saw them at the stamp (the middle row's time).
 
     A rolling shutter exposes row ``v`` at ``(v / height - 1/2) * readout`` from the stamp; over
     that the camera turns by ``w dt`` (its rate in its own axes), so the ray seen then is turned
     back by ``Exp(w dt)``: at 2.5 rad/s of stabilisation jitter and 20 ms readout, a board 70 rows
-    tall is sheared by several pixels, which the PnP would read as a turn of the board.
+    tall is sheared by several pixels, which the PnP would read as a turn of the board. With
+    ``rate_change_cam_rad_s2`` the rate changes over the readout (the jitter's 10 Hz changes it by
+    a fifth over 5 ms: a board far from the middle row is sheared by the rate at its own rows).
     """
     out = np.empty_like(norm)
+    rate = np.asarray(rate_cam_rad_s, dtype=float)
+    change = np.zeros(3) if rate_change_cam_rad_s2 is None else np.asarray(rate_change_cam_rad_s2, dtype=float)
     for k in range(len(norm)):
         dt_s = (float(rows_px[k]) / height_px - 0.5) * readout_s
-        ray = exp_rotation(np.asarray(rate_cam_rad_s, dtype=float) * dt_s) @ np.array([norm[k, 0], norm[k, 1], 1.0])
+        ray = exp_rotation(rate * dt_s + 0.5 * change * dt_s**2) @ np.array([norm[k, 0], norm[k, 1], 1.0])
         out[k] = ray[:2] / ray[2]
     return out
 
@@ -174,6 +188,7 @@ def measure_landmark_attitude(
     corner_sigma_px: float,
     max_normal_deg: float,
     rolling_shutter: tuple[Array, float, float] | None = None,
+    rate_change_cam_rad_s2: Array | None = None,
 ) -> LandmarkAttitude | None:
     """The attitude from a board's four raw-image corners, or None where it cannot be trusted.
 
@@ -182,15 +197,18 @@ def measure_landmark_attitude(
     board turned by 180 degrees; 4: a square one). Among them the one nearest the prior ``R_prior`` is taken, and only if the prior's
     azimuth is sure enough (3 sigma within half the symmetry's angle); the planar PnP's twin whose
     board normal is not within ``max_normal_deg`` of the prior's vertical is discarded.
+    ``rate_change_cam_rad_s2`` (the camera's angular acceleration, camera axes) gives the
+    measurement's :attr:`LandmarkAttitude.readout_time_sensitivity_ned` through a rolling shutter.
     """
     import cv2
 
     if symmetry > 1 and 3.0 * prior_azimuth_sigma_rad >= math.pi / symmetry:
         return None  # the magnetometer's prior cannot tell the board's twins apart
     image = np.asarray(corners_px, dtype=np.float64).reshape(4, 1, 2)
-    norm = cv2.undistortPoints(image, camera_matrix, distortion).reshape(4, 2)
+    undistorted = cv2.undistortPoints(image, camera_matrix, distortion).reshape(4, 2)
+    norm = undistorted
     if rolling_shutter is not None:
-        norm = _rows_to_mid_exposure(norm, image.reshape(4, 2)[:, 1], *rolling_shutter)
+        norm = _rows_to_mid_exposure(undistorted, image.reshape(4, 2)[:, 1], *rolling_shutter, rate_change_cam_rad_s2)
     focal_px = 0.5 * (camera_matrix[0, 0] + camera_matrix[1, 1])
     base = board_corners(width_m, height_m)
     R_nb = board_to_ned(yaw_rad)
@@ -210,14 +228,26 @@ def measure_landmark_attitude(
             R_nc = R_nb @ R_cb.T
             distance = float(np.linalg.norm(rotation_vector(R_nc @ R_prior.T)))
             if best is None or distance < best[0]:
-                best = (distance, R_nc, R_cb, t_cb, err_px)
+                best = (distance, R_nc, R_cb, t_cb, err_px, obj)
     if best is None:
         return None
-    _, R_nc, R_cb, t_cb, err_px = best
+    _, R_nc, R_cb, t_cb, err_px, obj = best
     sigma_norm = max(corner_sigma_px, err_px) / focal_px
     cov_c = pose_rotation_covariance(R_cb, t_cb, base, sigma_norm)
     cov_n = R_nc @ cov_c @ R_nc.T
-    return LandmarkAttitude(t_ns, R_nc, cov_n, err_px)
+    sensitivity = np.zeros(3)
+    if rolling_shutter is not None and rate_change_cam_rad_s2 is not None:
+        rate, readout_s, height_px = rolling_shutter
+        step_s = _SENSITIVITY_STEP_S
+        shifted = np.asarray(rate) + np.asarray(rate_change_cam_rad_s2, dtype=float) * step_s
+        norm2 = _rows_to_mid_exposure(
+            undistorted, image.reshape(4, 2)[:, 1], shifted, readout_s, height_px, rate_change_cam_rad_s2
+        )
+        twins = _ippe_candidates(obj, norm2)
+        if twins:
+            R_cb2 = min(twins, key=lambda c: float(np.linalg.norm(rotation_vector(c[0] @ R_cb.T))))[0]
+            sensitivity = rotation_vector(R_nb @ R_cb2.T @ R_nc.T) / step_s
+    return LandmarkAttitude(t_ns, R_nc, cov_n, err_px, sensitivity)
 
 
 @dataclass(slots=True)
@@ -331,10 +361,13 @@ class LandmarkAttitudeFilter:
         # The whole rotation, or only its turn about the vertical.
         sel = np.eye(3) if self.fuse_tilt else np.array([[0.0, 0.0, 1.0]])
         rate = np.zeros(3) if rate_ned_rad_s is None else np.asarray(rate_ned_rad_s, dtype=float)
-        H = sel @ np.hstack([np.eye(3), self.C @ R_ahrs, (self.C @ rate).reshape(3, 1)])
+        # A stamp late by dt: the attitude read is the one dt before, and a rolling shutter's
+        # correction used the rate dt before (its shear turns the board: the sensitivity).
+        h_time = self.C @ rate - measurement.readout_time_sensitivity_ned
+        H = sel @ np.hstack([np.eye(3), self.C @ R_ahrs, h_time.reshape(3, 1)])
         R = sel @ measurement.covariance_ned @ sel.T
         # What the estimated offset predicts beyond the shift the attitude was read at.
-        z = sel @ (y - self.C @ rate * (self.time_offset_s - applied_s))
+        z = sel @ (y - h_time * (self.time_offset_s - applied_s))
         S = H @ self.P @ H.T + R
         nis = float(z @ np.linalg.solve(S, z))
         if not math.isfinite(nis) or nis > (self.gate if self.fuse_tilt else self.gate_1dof):

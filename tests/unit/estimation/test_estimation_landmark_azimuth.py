@@ -344,3 +344,36 @@ def test_the_corner_sigma_covers_the_detectors_error_on_a_rolling_shutter_frame(
     sigma_px = moving_corner_sigma_px(config, rate_c, PAPER_CAMERA.fx_px, 0.0)
     assert rms_px > 1.5 * config.corner_sigma_px  # the sharp floor alone would claim too much
     assert rms_px < 1.5 * sigma_px
+
+
+def test_a_wrong_stamp_through_a_rolling_shutter_moves_the_pose_as_its_sensitivity_says():
+    """The correction used the rate at a stamp ``dt`` early: the pose is off by ``-g dt``."""
+    marker = ArucoLandmark(0, 0.9, yaw_rad=0.4)
+    R_mid, cam = _looking_at_board(8.0, 5.0, 0.7, 0.1)
+    accel_c = np.array([30.0, -40.0, 5.0])  # rad/s^2: the jitter's 3-10 Hz
+    true_rate_c = np.array([0.5, -1.5, 0.3])
+    readout_s, dt_s = 0.02, 0.008
+    pts = landmark_points_ned(marker)[1:]
+    corners = _project(R_mid, cam, pts)
+    for _ in range(3):
+        turns = [
+            exp_rotation(true_rate_c * u + 0.5 * accel_c * u**2) for u in (corners[:, 1] / 1080.0 - 0.5) * readout_s
+        ]
+        corners = np.array([_project(R_mid @ T, cam, p[None, :])[0] for T, p in zip(turns, pts, strict=True)])
+
+    def measured(rate_c):
+        m = measure_landmark_attitude(
+            corners, 0, width_m=0.9, height_m=0.9, yaw_rad=0.4, symmetry=1, camera_matrix=K, distortion=DIST,
+            R_prior=R_mid, prior_azimuth_sigma_rad=0.02, corner_sigma_px=0.3, max_normal_deg=10.0,
+            rolling_shutter=(rate_c, readout_s, 1080.0), rate_change_cam_rad_s2=accel_c,
+        )  # fmt: skip
+        assert m is not None
+        return m
+
+    right = measured(true_rate_c)
+    early = measured(true_rate_c - accel_c * dt_s)  # the rate read dt before the exposure
+    error = rotation_vector(early.R_nc @ R_mid.T)
+    assert np.degrees(np.linalg.norm(rotation_vector(right.R_nc @ R_mid.T))) < 0.01
+    assert np.degrees(np.linalg.norm(error)) > 0.2  # a wrong stamp matters
+    predicted = -early.readout_time_sensitivity_ned * dt_s
+    assert np.linalg.norm(error - predicted) < 0.1 * np.linalg.norm(error)
