@@ -220,10 +220,10 @@ class FilterConfig(Section):
 
 class LandmarkAttitudeConfig(Section):
     """The camera attitude from a surveyed landmark's pose, fused with the AHRS (docs/estimation.md,
-    "Landmark attitude"). Off (the default until the live figures match the offline ones): the
-    magnetometer alone gives the azimuth (the paper's way)."""
+    "Landmark attitude"). On by default; it acts only on a landmark with a surveyed ``yaw_deg``.
+    Off: the magnetometer alone gives the azimuth (the paper's way)."""
 
-    enabled: bool = False
+    enabled: bool = True
     fuse_tilt: bool = Field(default=True, description="also the pose's tilt, not only its turn about the vertical")
     corner_sigma_px: float = positive(0.2, le=50.0, description="1-sigma of a sharp detected corner, per axis")
     corner_sigma_smear_frac: float = non_negative(0.06, le=1.0, description="... plus this share of the smear (px/px)")
