@@ -28,6 +28,7 @@ from pbvs_companion.estimation.kinematic import VelocityDifferentiator
 from pbvs_companion.estimation.landmark_azimuth import (
     make_landmark_attitude_filter,
     measure_landmark_attitude,
+    moving_corner_sigma_px,
     rotation_vector,
 )
 from pbvs_companion.estimation.landmark_gate import DeadReckoning, LandmarkGate, Refusal, with_survey_error
@@ -394,9 +395,12 @@ class EstimationPipeline:
         if raw is None:
             return
         R_raw, sigmas = raw
-        rate_ned = None
+        rate_ned = accel_cam = None
         if before is not None and after is not None:
-            rate_ned = rotation_vector(after @ before.T) / (2.0 * _RATE_HALF_SPAN_NS * 1e-9)
+            span_s = _RATE_HALF_SPAN_NS * 1e-9
+            rate_ned = rotation_vector(after @ before.T) / (2.0 * span_s)
+            # Its change, for the rolling shutter's correction of a stamp that is off.
+            accel_cam = R_raw.T @ (rotation_vector(after @ R_raw.T) - rotation_vector(R_raw @ before.T)) / span_s**2
         R_prior = f.corrected(R_raw)
         width_m, height_m = self._landmark_size_m(landmark)
         cfg = self.config.estimation.landmark_attitude
@@ -411,9 +415,10 @@ class EstimationPipeline:
             distortion=self._distortion,
             R_prior=R_prior,
             prior_azimuth_sigma_rad=f.sigmas(R_prior, sigmas)[1],
-            corner_sigma_px=self._corner_sigma_px(detection),
+            corner_sigma_px=self._corner_sigma_px(detection, None if rate_ned is None else R_raw.T @ rate_ned),
             max_normal_deg=cfg.max_normal_deg,
             rolling_shutter=self._rolling_shutter(R_raw, rate_ned),
+            rate_change_cam_rad_s2=accel_cam,
         )
         if measured is None:
             self.counters.landmark_attitude_unusable += 1
@@ -434,9 +439,10 @@ class EstimationPipeline:
             return None
         return R_raw.T @ rate_ned, readout_ms * 1e-3, float(self.config.camera.height_px)
 
-    def _corner_sigma_px(self, detection: Detection) -> float:
+    def _corner_sigma_px(self, detection: Detection, rate_cam_rad_s: NDArray[np.float64] | None) -> float:
         """A refined board's corners come from one homography through a smear: as sure as its size."""
-        sigma = self.config.estimation.landmark_attitude.corner_sigma_px
+        cfg, camera = self.config.estimation.landmark_attitude, self.config.camera
+        sigma = moving_corner_sigma_px(cfg, rate_cam_rad_s, self.intrinsics.fx_px, camera.exposure_ms * 1e-3)
         if detection.size_sigma_rel is None:
             return sigma
         corners = np.asarray(detection.corners_px, dtype=float)
