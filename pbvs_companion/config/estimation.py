@@ -64,6 +64,11 @@ class AttitudeConfig(Section):
         "fit's noise model (its covariance, and the bias its own noise would cause, taken out)",
     )
     mag_soft_iron: tuple[SoftIronRow, SoftIronRow, SoftIronRow] = _IDENTITY3
+    magnetometer: bool = Field(
+        default=True,
+        description="use the gimbal's magnetometer (ahrs mode); false: its field is ignored and the azimuth "
+        "has no reference, so no single landmark's fix is fused: the position comes from resections only",
+    )
     history_s: float = Field(
         default=5.0, ge=1.0, le=30.0, description="attitude kept this long: a vision template's rotation since then"
     )
@@ -262,6 +267,19 @@ class LandmarkGateConfig(Section):
     dead_reckoning_min_offset_m: float = non_negative(2.0, le=1000.0, description="and refuses only this far off")
 
 
+class ResectionConfig(Section):
+    """Two or more landmarks in one frame fix the horizontal position without the azimuth
+    (estimation/resection.py), fused into the position filter (docs/estimation.md, "Resection")."""
+
+    enabled: bool = True
+    max_residual_m: float = positive(
+        1.0, le=100.0, description="a landmark whose offset misses the fit by more (and by 5 sigma) is refused"
+    )
+    min_baseline_m: float = positive(
+        2.0, le=1000.0, description="landmarks closer together than this, as seen, make no resection"
+    )
+
+
 class CalibrationConfig(Section):
     """In-flight calibration in shadow mode: learned while GNSS is trusted, reported, not applied
     (docs/estimation.md, "In-flight calibration")."""
@@ -285,3 +303,4 @@ class EstimationConfig(Section):
     landmark_attitude: LandmarkAttitudeConfig = LandmarkAttitudeConfig()
     calibration: CalibrationConfig = CalibrationConfig()
     landmark_gate: LandmarkGateConfig = LandmarkGateConfig()
+    resection: ResectionConfig = ResectionConfig()

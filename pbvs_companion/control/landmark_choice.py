@@ -20,7 +20,9 @@ from numpy.typing import NDArray
 
 from pbvs_companion.config.control import LandmarkChoiceConfig
 from pbvs_companion.config.site import LandmarkConfig
+from pbvs_companion.control.pointing import expected_landmark_px
 from pbvs_companion.messages import PositionEstimate, VehicleVelocity
+from pbvs_companion.model.camera import Intrinsics, normalize_pixel
 from pbvs_companion.model.geodesy import local_ne_m, offset_ne_to_geodetic
 
 _NS = 1_000_000_000
@@ -155,6 +157,54 @@ def choose_from(
     return chooser.choose(t_ns, ne, height_m, velocity, sigma or 0.0, excluded)
 
 
+def companions_in_view(
+    chooser: LandmarkChooser,
+    position: tuple[float, float, float],
+    height_m: float,
+    R_nc: NDArray[np.float64],
+    intrinsics: Intrinsics,
+    image_size_px: tuple[int, int],
+    excluded: Iterable[int | None] = (),
+) -> list[tuple[float, float, float]]:
+    """Every landmark but the one looked at that should be in this frame and big enough to detect,
+    as ``(u_px, v_px, side_px)``: the tracker looks for them too (a resection, a handover)."""
+    ref = chooser.landmarks[0]
+    ne = np.array(local_ne_m(ref.lat_deg, ref.lon_deg, position[0], position[1]))
+    visible = np.isfinite(chooser.sigmas_m(ne, height_m))
+    out = []
+    skip = set(excluded)
+    for k in np.flatnonzero(visible):
+        lm = chooser.landmarks[int(k)]
+        if int(k) == chooser.current or lm.marker_id in skip:
+            continue
+        px = expected_landmark_px(position, R_nc, (lm.lat_deg, lm.lon_deg, lm.alt_m), intrinsics, image_size_px)
+        if px is None:
+            continue
+        d = float(np.hypot(*(chooser.ne_m[k] - ne)))
+        h = height_m - float(chooser.up_m[k])
+        r = math.hypot(d, h)
+        out.append((px[0], px[1], chooser.fx_px * float(chooser.size_m[k]) / r * math.sqrt(max(h, 0.0) / r)))
+    return out
+
+
+def seen_azimuth_correction_rad(
+    position: tuple[float, float, float],
+    landmark: tuple[float, float, float],
+    R_nc: NDArray[np.float64],
+    center_px: tuple[float, float],
+    intrinsics: Intrinsics,
+) -> float | None:
+    """The turn about the vertical that puts the landmark where it was seen (``center_px`` through
+    ``R_nc``) in the direction ``position`` says it is: for predicting where the others are, when the
+    attitude's azimuth has no reference. None if the landmark is almost straight below."""
+    x, y = normalize_pixel(center_px[0], center_px[1], intrinsics)
+    ray = R_nc @ np.array([x, y, 1.0])
+    north, east = local_ne_m(position[0], position[1], landmark[0], landmark[1])
+    if math.hypot(ray[0], ray[1]) < 0.05 * float(np.linalg.norm(ray)) or math.hypot(north, east) < 1.0:
+        return None
+    return math.remainder(math.atan2(east, north) - math.atan2(ray[1], ray[0]), math.tau)
+
+
 # Lost along a map, the last estimate carried on with the FC's velocity still says where to look
 # for this long (at 0.1 m/s of velocity error, 2 m: within the field of view at 10-20 m).
 DEAD_RECKONING_MAX_S = 20.0
@@ -177,4 +227,12 @@ def dead_reckoned_position(
     return lat, lon, estimate.alt_m
 
 
-__all__ = ["DEAD_RECKONING_MAX_S", "Choice", "LandmarkChooser", "choose_from", "dead_reckoned_position"]
+__all__ = [
+    "DEAD_RECKONING_MAX_S",
+    "Choice",
+    "LandmarkChooser",
+    "choose_from",
+    "companions_in_view",
+    "dead_reckoned_position",
+    "seen_azimuth_correction_rad",
+]

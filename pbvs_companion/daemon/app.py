@@ -24,9 +24,14 @@ import numpy as np
 
 from pbvs_companion import clock, events
 from pbvs_companion.config import PbvsConfig
-from pbvs_companion.config.site import LandmarkConfig
 from pbvs_companion.control import pointing
-from pbvs_companion.control.landmark_choice import LandmarkChooser, choose_from, dead_reckoned_position
+from pbvs_companion.control.landmark_choice import (
+    LandmarkChooser,
+    choose_from,
+    companions_in_view,
+    dead_reckoned_position,
+    seen_azimuth_correction_rad,
+)
 from pbvs_companion.control.modes import Mode, ModeMachine
 from pbvs_companion.control.servo import Motion, VisualServo
 from pbvs_companion.daemon import stages
@@ -38,7 +43,7 @@ from pbvs_companion.daemon.sdnotify import SystemdNotifier
 from pbvs_companion.daemon.sources import frame_source_from_config
 from pbvs_companion.daemon.startup import Startup, intrinsics_from_config, prepare, site_declination_rad
 from pbvs_companion.daemon.status import write_status_atomically
-from pbvs_companion.estimation.chain import EstimationPipeline, PipelineCounters
+from pbvs_companion.estimation.chain import EstimationPipeline, FixResult, PipelineCounters
 from pbvs_companion.events import Event, Observer
 from pbvs_companion.fc.integrity import integrity_summary
 from pbvs_companion.fc.link import FcLink
@@ -61,7 +66,7 @@ from pbvs_companion.messages import (
     VehicleQuaternion,
     VehicleVelocity,
 )
-from pbvs_companion.model.rotation import body_to_ned, wrap_pi
+from pbvs_companion.model.rotation import body_to_ned, rot_z, wrap_pi
 from pbvs_companion.ratelog import ExceptionLog, LogLimiter
 from pbvs_companion.reconnect import Backoff, cancel_and_await
 from pbvs_companion.vision.template import FrameMotion, apply_homography, rotation_homography
@@ -366,6 +371,7 @@ class Daemon:
                 shift_px = self._predicted_shift_px(frame.t_exposure_ns)
                 motion = self._frame_motion(frame.t_exposure_ns)
                 expected_px = self._expected_landmark_px(frame.t_exposure_ns)
+                companions = self._companions(frame.t_exposure_ns)
                 if stages.PROFILE is not None:
                     stages.PROFILE.frame("predict", frame.seq, stages.thread_cpu_ns() - t0_cpu)
                 result = await loop.run_in_executor(
@@ -376,6 +382,7 @@ class Daemon:
                     shift_px,
                     motion,
                     expected_px,
+                    companions,
                 )
             except Exception as exc:
                 # A detector bug on one frame must not stop the camera: count it and go on.
@@ -417,8 +424,8 @@ class Daemon:
             self._after_mode_change(self.modes.on_frame(now, None))
         else:
             self._servo_on(now, detection)
-        for det, lm in usable:
-            self._fix_from(det, lm)
+        for result in self.pipeline.on_frame(usable):  # each landmark's fix, or their resection
+            self._on_fix_result(result)
 
     def _servo_on(self, now: int, detection: Detection) -> None:
         self._last_detection = detection
@@ -473,11 +480,33 @@ class Daemon:
         position = self._coasting_position(t_exposure_ns)
         if position is None and len(self.chooser.landmarks) > 1:
             position = dead_reckoned_position(t_exposure_ns, self._last_estimate, self._fc_velocity)
-        R_nc = self.attitude.history.rotation_at(t_exposure_ns)
+        R_nc = self.pipeline.prediction_rotation_at(t_exposure_ns)
         if position is None or R_nc is None:
             return None
         size = (self.config.camera.width_px, self.config.camera.height_px)
         return pointing.expected_landmark_px(position, R_nc, self._target, self.intrinsics, size)
+
+    def _companions(self, t_exposure_ns: int) -> list[tuple[float, float, float]]:
+        """The map's other landmarks expected in this frame, for a resection or a handover."""
+        if len(self.chooser.landmarks) < 2 or not self.config.estimation.resection.enabled:
+            return []
+        position = self._pointing_position(t_exposure_ns)
+        height = self.height.estimate(t_exposure_ns)
+        R_nc = self.pipeline.prediction_rotation_at(t_exposure_ns)
+        if position is None or height is None or R_nc is None:
+            return []
+        last = self._last_detection
+        R_then = self.attitude.history.rotation_at(last.t_ns) if last is not None else None
+        R_now = self.attitude.history.rotation_at(t_exposure_ns)
+        if R_then is not None and last.marker_id == self._target_id and t_exposure_ns - last.t_ns < _NS // 5:
+            # Where the one looked at was seen says where the others are, whatever the azimuth's error.
+            turn = seen_azimuth_correction_rad(position, self._target, R_then, last.center_px, self.intrinsics)
+            if turn is not None:
+                R_nc = rot_z(turn) @ R_now
+        size = (self.config.camera.width_px, self.config.camera.height_px)
+        excluded = self.pipeline.gate.convicted
+        args = (position, height.height_above_landmark_m, R_nc, self.intrinsics, size, excluded)
+        return companions_in_view(self.chooser, *args)
 
     def _frame_motion(self, t_exposure_ns: int) -> FrameMotion | None:
         """The camera's rotation since the tracker's template and over this exposure, in pixels."""
@@ -510,10 +539,7 @@ class Daemon:
             blur = (float(p1[0] - p0[0]), float(p1[1] - p0[1]))
         return FrameMotion(H, blur)
 
-    def _fix_from(self, detection: Detection, landmark: LandmarkConfig) -> None:
-        result = self.pipeline.on_detection(detection, landmark)
-        if result is None:
-            return
+    def _on_fix_result(self, result: FixResult) -> None:
         fix = result.fix
         self._last_fix = fix
         estimate = result.estimate
@@ -708,6 +734,7 @@ class Daemon:
             "landmarks": {
                 "target": self._target_id,
                 "handovers": self.chooser.handovers,
+                "resections": self.pipeline.counters.resections,
                 **self.pipeline.gate.status(),
             },
         }

@@ -33,6 +33,7 @@ _REACQUIRED_TAU_S = 5.0
 # The specific-force integral reaches this far back: a velocity span (0.2 s at 10 Hz) that ended
 # up to external_accel_timeout_s ago, and the FC's delay.
 _SPAN_HISTORY_S = 1.5
+_NO_FIELD = np.zeros(3)
 
 
 @dataclass(slots=True)
@@ -226,12 +227,15 @@ class AhrsEstimator:
         self._aligned = aligned is not None
         if aligned is not None:
             accel = aligned
-        mag = calibrate_mag(sample.mag_ut, self._mag_hard_iron_ut, self._mag_soft_iron)
+        if cfg.magnetometer:
+            mag = calibrate_mag(sample.mag_ut, self._mag_hard_iron_ut, self._mag_soft_iron)
+        else:
+            mag = _NO_FIELD  # imufusion skips a zero field: gyro and accelerometer only
         # One sum: a NaN or an infinity in any of them carries through (this runs at 200 Hz).
         if not math.isfinite(float(gyro.sum() + accel.sum() + mag.sum())):
             self._dropped += 1
             return None
-        if self.hard_iron is not None:
+        if self.hard_iron is not None and cfg.magnetometer:
             self.hard_iron.add(mag)
             mag = self.hard_iron.correct(mag)
         self._ahrs.set_sample_period(dt_s)

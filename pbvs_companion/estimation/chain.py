@@ -10,7 +10,7 @@ import bisect
 import dataclasses
 import math
 from collections import deque
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import numpy as np
@@ -32,6 +32,7 @@ from pbvs_companion.estimation.landmark_azimuth import (
 )
 from pbvs_companion.estimation.landmark_gate import DeadReckoning, LandmarkGate, Refusal, with_survey_error
 from pbvs_companion.estimation.position_filter import Outcome, PositionFilter
+from pbvs_companion.estimation.resection import Resection, resect
 from pbvs_companion.messages import (
     BaroSample,
     Detection,
@@ -46,8 +47,8 @@ from pbvs_companion.messages import (
 )
 from pbvs_companion.model.atmosphere import altitude_pressure_pa, pressure_altitude_m
 from pbvs_companion.model.camera import Intrinsics
-from pbvs_companion.model.geodesy import local_ne_m
-from pbvs_companion.model.rotation import body_to_ned
+from pbvs_companion.model.geodesy import local_ne_m, offset_ne_to_geodetic
+from pbvs_companion.model.rotation import body_to_ned, rot_z
 
 _ACCEPTED = (Outcome.INITIALISED, Outcome.ACCEPTED, Outcome.RESET)
 _NS = 1_000_000_000
@@ -80,6 +81,7 @@ class PipelineCounters:
     landmark_attitude_rejected: int = 0  # ... refused by its gate
     landmark_attitude_unusable: int = 0  # ... with no trustworthy pose (twins unresolved, bad fit)
     landmarks_refused: int = 0  # detections that cannot be of their surveyed landmark (landmark_gate.py)
+    resections: int = 0  # frames whose landmarks' resection was fused (estimation/resection.py)
 
 
 @dataclasses.dataclass(frozen=True, slots=True)
@@ -93,6 +95,22 @@ class FixResult:
     @property
     def accepted(self) -> bool:
         return self.outcome in _ACCEPTED
+
+
+def _sigma_m(fix: Fix) -> float:
+    """A fix's horizontal 1-sigma radius."""
+    return math.sqrt(max(fix.cov_ne_m2[0] + fix.cov_ne_m2[3], 0.0))
+
+
+def _slow_columns(fix: Fix) -> NDArray[np.float64]:
+    """The fix's slow errors (2 x 3: azimuth, height, tilt), zero where it states none."""
+    G = np.zeros((2, 3))
+    if fix.slow_ne_m is not None:
+        flat = np.asarray(fix.slow_ne_m, dtype=float)
+        if flat.size in (4, 6):
+            slow = flat.reshape(2, -1)
+            G[:, : slow.shape[1]] = slow
+    return G
 
 
 class EstimationPipeline:
@@ -130,6 +148,8 @@ class EstimationPipeline:
         self.landmark_attitude = make_landmark_attitude_filter(config.estimation.landmark_attitude)
         self.attitude.history.correction = self.landmark_attitude
         self._landmark_predict_t_ns = 0
+        # The resections' azimuth correction (t_ns, rad, variance rad^2), for where to look only.
+        self._resection_azimuth: tuple[int, float, float] | None = None
         cal = config.estimation.calibration
         self.calibration = InflightCalibration(cal) if cal.enabled else None
         # HOOK for GNSS integrity (estimation/integrity.py): whether a report may be learned from.
@@ -290,6 +310,56 @@ class EstimationPipeline:
 
     def on_detection(self, detection: Detection, landmark: LandmarkConfig) -> FixResult | None:
         """Range-aid the height, compute the fix and filter it; None when no fix could be made."""
+        results = self.on_frame([(detection, landmark)])
+        return results[0] if results else None
+
+    def on_frame(self, seen: Sequence[tuple[Detection, LandmarkConfig]]) -> list[FixResult]:
+        """Every surveyed landmark seen in one frame, each through the wrong-landmark gate: their
+        resection where two or more pass and it is surer than their own fixes (or the azimuth has no
+        reference), else each one's fix (docs/estimation.md, "Resection")."""
+        referenced = self.azimuth_referenced
+        passed: list[tuple[Fix, LandmarkConfig]] = []
+        for detection, landmark in seen:
+            fix = self._single_fix(detection, landmark)
+            if fix is not None and (not referenced or not self._position_refused(fix)):
+                passed.append((fix, landmark))
+        resection = None
+        if self.config.estimation.resection.enabled and len(passed) >= 2:
+            resection = self._resection(passed)
+        if resection is not None and (not referenced or _sigma_m(resection) < min(_sigma_m(f) for f, _ in passed)):
+            self.counters.resections += 1
+            return [self._filter_fix(resection, None)]
+        return [self._filter_fix(fix, landmark) for fix, landmark in passed] if referenced else []
+
+    def prediction_rotation_at(self, t_ns: int) -> NDArray[np.float64] | None:
+        """The camera's attitude at ``t_ns`` for predicting where landmarks are in the image: without
+        an azimuth reference, turned by the resections' azimuth correction (never used for a fix)."""
+        R_nc = self.attitude.history.rotation_at(t_ns)
+        if R_nc is None or self.azimuth_referenced or self._resection_azimuth is None:
+            return R_nc
+        return rot_z(self._resection_azimuth[1]) @ R_nc
+
+    def _learn_resection_azimuth(self, t_ns: int, correction_rad: float, variance_rad2: float) -> None:
+        """A scalar Kalman filter of the resections' azimuth correction; it wanders at the AHRS's
+        unaided rate."""
+        if self._resection_azimuth is None:
+            self._resection_azimuth = (t_ns, correction_rad, variance_rad2)
+            return
+        t0, x, P = self._resection_azimuth
+        growth = math.radians(self.config.estimation.attitude.unaided_growth_deg_s)
+        P += growth * growth * max(t_ns - t0, 0) / _NS
+        k = P / (P + variance_rad2)
+        x += k * math.remainder(correction_rad - x, math.tau)
+        self._resection_azimuth = (t_ns, x, (1.0 - k) * P)
+
+    @property
+    def azimuth_referenced(self) -> bool:
+        """Whether one landmark's fix can be trusted: the attitude's azimuth has a reference."""
+        att = self.config.estimation.attitude
+        return att.mode != "ahrs" or att.magnetometer or self.landmark_attitude is not None
+
+    def _single_fix(self, detection: Detection, landmark: LandmarkConfig) -> Fix | None:
+        """The gate's size check, the range aiding and one landmark's fix; None if refused or none."""
         att_history = self.attitude.history
         refusal = self.gate.check_convicted(landmark.marker_id)
         measured = None
@@ -340,15 +410,78 @@ class EstimationPipeline:
         if fix is None:
             self.counters.no_attitude += 1
             return None
-        fix = with_survey_error(fix, landmark.horizontal_sigma_m, landmark.vertical_sigma_m)
+        return with_survey_error(fix, landmark.horizontal_sigma_m, landmark.vertical_sigma_m)
+
+    def _resection(self, passed: list[tuple[Fix, LandmarkConfig]]) -> Fix | None:
+        """The landmarks' resection as a fix of no one landmark (its azimuth error solved for, not
+        carried); a landmark whose offset misses the fit is refused and the rest fitted again."""
+        cfg = self.config.estimation.resection
+        ref_lat, ref_lon = self.filter.ref_lat_deg, self.filter.ref_lon_deg
+        while len(passed) >= 2:
+            L = np.array([local_ne_m(ref_lat, ref_lon, lm.lat_deg, lm.lon_deg) for _, lm in passed])
+            if float(np.max(np.linalg.norm(L - L.mean(axis=0), axis=1))) < cfg.min_baseline_m / 2.0:
+                return None
+            # Each fix is its landmark minus the camera's offset to it, turned by the azimuth's error.
+            offsets = L - np.array([local_ne_m(ref_lat, ref_lon, f.lat_deg, f.lon_deg) for f, _ in passed])
+            slows = [_slow_columns(f) for f, _ in passed]
+            for G in slows:
+                G[:, 0] = 0.0  # the fit solves for the azimuth: its error is not the resection's
+            sigmas = np.array([_sigma_without_azimuth(f) for f, _ in passed])
+            fit = resect(offsets, L, sigmas)
+            if fit is None:
+                return None
+            worst, miss_m = _worst_residual(fit, offsets, L)
+            if miss_m > max(cfg.max_residual_m, 5.0 * sigmas[worst]):
+                self.gate.refuse_off_resection(passed.pop(worst)[1].marker_id, miss_m)
+                self.counters.landmarks_refused += 1
+                continue
+            self._learn_resection_azimuth(passed[0][0].t_ns, fit.azimuth_correction_rad, float(fit.cov[2, 2]))
+            return self._resection_fix(fit, passed, sigmas, slows)
+        return None
+
+    def _resection_fix(
+        self,
+        fit: Resection,
+        passed: list[tuple[Fix, LandmarkConfig]],
+        sigmas: NDArray[np.float64],
+        slows: list[NDArray[np.float64]],
+    ) -> Fix:
+        """The fit as a Fix: its covariance plus the fixes' shared slow errors (tilt and height move
+        every ray alike, which the fit took for independent), those carried as its slow part."""
+        w = 1.0 / np.square(sigmas)
+        w /= w.sum()
+        S = sum(wk * G for wk, G in zip(w, slows, strict=True))
+        cov = np.asarray(fit.cov[:2, :2]) + S @ S.T
+        lat, lon = offset_ne_to_geodetic(self.filter.ref_lat_deg, self.filter.ref_lon_deg, fit.north_m, fit.east_m)
+        first = passed[0][0]
+        return Fix(
+            t_ns=first.t_ns,
+            landmark_id=None,
+            lat_deg=lat,
+            lon_deg=lon,
+            alt_m=float(w @ np.array([f.alt_m for f, _ in passed])),
+            north_m=fit.north_m,
+            east_m=fit.east_m,
+            cov_ne_m2=(float(cov[0, 0]), float(cov[0, 1]), float(cov[1, 0]), float(cov[1, 1])),
+            sigma_alt_m=first.sigma_alt_m,
+            slow_ne_m=tuple(float(v) for v in S.ravel()),
+        )
+
+    def _position_refused(self, fix: Fix) -> bool:
+        """The wrong-landmark gate's position check (counted when it refuses)."""
         fix_ne = np.array(local_ne_m(self.filter.ref_lat_deg, self.filter.ref_lon_deg, fix.lat_deg, fix.lon_deg))
         prior = self.dead_reckoning.prior(fix.t_ns)
-        refusal = self.gate.check_position(fix, fix_ne, self.filter.predicted(fix.t_ns), prior)
-        if refusal is not None:
-            self.counters.landmarks_refused += 1
-            return None
+        if self.gate.check_position(fix, fix_ne, self.filter.predicted(fix.t_ns), prior) is None:
+            return False
+        self.counters.landmarks_refused += 1
+        return True
+
+    def _filter_fix(self, fix: Fix, landmark: LandmarkConfig | None) -> FixResult:
+        """A fix (one landmark's, or a resection's without one) into the position filter."""
+        fix_ne = np.array(local_ne_m(self.filter.ref_lat_deg, self.filter.ref_lon_deg, fix.lat_deg, fix.lon_deg))
         self.counters.fixes += 1
-        self._learn_landmark_yaw(fix, landmark)
+        if landmark is not None:
+            self._learn_landmark_yaw(fix, landmark)
         velocity = None
         if self.config.estimation.filter.velocity_aiding == "fc_velocity":
             velocity = self.velocity_at(fix.t_ns)
@@ -360,7 +493,8 @@ class EstimationPipeline:
         self.counters.velocity_rejected += self.filter.counters.velocity_rejected - rejected
         estimate = None
         if outcome in _ACCEPTED:
-            self.gate.accepted(landmark.marker_id)
+            if landmark is not None:  # a resection rests on no one landmark
+                self.gate.accepted(landmark.marker_id)
             self.counters.fixes_accepted += 1
             estimate = self.filter.estimate(fix.t_ns)
             if estimate is not None:
@@ -518,6 +652,22 @@ class EstimationPipeline:
             self.counters.range_fused += 1
         if self._on_range is not None:
             self._on_range(measured)
+
+
+def _sigma_without_azimuth(fix: Fix) -> float:
+    """The fix's largest 1-sigma once its azimuth part (slow column 0) is taken out."""
+    R = np.asarray(fix.cov_ne_m2, dtype=float).reshape(2, 2)
+    g = _slow_columns(fix)[:, 0]
+    return math.sqrt(max(float(np.linalg.eigvalsh(R - np.outer(g, g))[-1]), 1e-6))
+
+
+def _worst_residual(fit: Resection, offsets: NDArray[np.float64], landmarks: NDArray[np.float64]) -> tuple[int, float]:
+    """Which landmark misses the fit most, and by how far (m)."""
+    c, s = math.cos(fit.azimuth_correction_rad), math.sin(fit.azimuth_correction_rad)
+    predicted = np.array([fit.north_m, fit.east_m]) + offsets @ np.array([[c, -s], [s, c]]).T
+    miss = np.linalg.norm(landmarks - predicted, axis=1)
+    worst = int(np.argmax(miss))
+    return worst, float(miss[worst])
 
 
 __all__ = ["EstimationPipeline", "FixResult", "PipelineCounters"]

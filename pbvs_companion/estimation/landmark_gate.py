@@ -140,6 +140,10 @@ class LandmarkGate:
         detail = f"{offset_m:.1f} m from where the last estimate, carried on with the FC's velocity, puts it"
         return self._refuse(fix.landmark_id, "dead_reckoned", detail)
 
+    def refuse_off_resection(self, landmark_id: int | None, miss_m: float) -> Refusal:
+        """A landmark whose offset misses the resection of the others seen with it."""
+        return self._refuse(landmark_id, "resection", f"{miss_m:.1f} m off the fit of the landmarks seen with it")
+
     def _refuse(self, landmark_id: int | None, reason: str, detail: str) -> Refusal:
         refusal = Refusal(landmark_id, reason, detail)
         self.refused[landmark_id] += 1

@@ -10,7 +10,7 @@ from typing import Any
 import numpy as np
 
 from pbvs_companion.estimation.position_filter import Outcome
-from pbvs_companion.messages import Fix
+from pbvs_companion.messages import Detection, Fix
 from pbvs_companion.report import RunTrace
 
 _NS = 1_000_000_000
@@ -26,9 +26,15 @@ def landmark_report(
     handovers: Sequence[tuple[int, int | None, int | None]],
     status: dict[str, Any],
     t0_ns: int,
+    detections: Sequence[Detection] = (),
 ) -> dict[str, Any]:
-    """``handovers`` are (t_ns, from id, to id); ``status`` the daemon's last status (its gate's counts)."""
+    """``handovers`` are (t_ns, from id, to id); ``status`` the daemon's last status (its gate's counts);
+    ``detections`` the servo's (the landmark looked at, found), which date a handover whose new
+    landmark is fused only in resections (their fixes are of no one landmark)."""
     accepted = [(f.t_ns, f.landmark_id) for f, outcome in fixes if outcome in _ACCEPTED]
+    resected = any(lid is None for _, lid in accepted)
+    if resected:
+        accepted = sorted(accepted + [(d.t_ns, d.marker_id) for d in detections])
     t = np.asarray(trace.fix_t_s, dtype=float)
     err = np.column_stack(
         [
@@ -51,15 +57,18 @@ def landmark_report(
     gaps = np.diff(after) if after.size >= 2 else np.zeros(0)
     gate = status.get("landmarks", {})
     return {
-        "used": sorted({lid for _, lid in accepted}, key=lambda v: (v is None, v)),
+        "used": sorted({lid for _, lid in accepted if lid is not None or not resected}, key=lambda v: (v is None, v)),
         "handovers": len(handovers),
         "handover_jump_max_m": round(max(jumps), 4) if jumps else None,
         "refused": gate.get("refused", 0),
         "refused_by_id": gate.get("refused_by_id", {}),
         "refused_by_reason": gate.get("refused_by_reason", {}),
         "convicted": gate.get("convicted", []),
-        "resections": 0,  # not built yet: two landmarks in one frame give two fixes, each fused
+        "resections": gate.get("resections", 0),  # frames whose landmarks' resection was fused
         "longest_estimate_gap_s": round(float(np.max(gaps)), 3) if gaps.size else None,
+        # The estimate lost (no estimate) for more than 1 s after the first lock: how often, how long in all.
+        "gaps_over_1s": int(np.count_nonzero(gaps > 1.0)),
+        "gaps_over_1s_total_s": round(float(np.sum(gaps[gaps > 1.0])), 3),
     }
 
 

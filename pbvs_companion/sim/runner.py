@@ -481,7 +481,9 @@ async def _simulate(
     if fc_heading_bias_rad is not None:  # the azimuth reference of a gimbal without a magnetometer
         report["error_sources"]["fc_heading_bias_deg"] = round(math.degrees(fc_heading_bias_rad), 4)
     report.update(calibration_report(daemon.pipeline, report.get("error_sources")))
-    report["landmarks"] = landmark_report(trace, collector.fixes, collector.handovers, status, t0_ns)
+    report["landmarks"] = landmark_report(
+        trace, collector.fixes, collector.handovers, status, t0_ns, collector.detections
+    )
     if fc_truth is not None:
         report["fc_truth"] = fc_truth.report()
     return SimResult(report=report, trace=trace, wall_s=report["wall_s"], status=status)

@@ -305,6 +305,9 @@ class ImuScenario(_WithBands):
         0.0, le=100.0, description="motor field at hover thrust, % of the Earth's; body frame, with thrust"
     )
     mag_soft_iron_pct: float = non_negative(0.0, le=50.0, description="soft-iron matrix minus identity, 1 sigma")
+    magnetometer: bool = Field(
+        default=True, description="false: the daemon is set up without it (estimation.attitude.magnetometer)"
+    )
 
     _band_fields = ("accel_vibration_band_hz",)
 
@@ -548,7 +551,10 @@ def daemon_sections(scenario: Scenario) -> dict[str, Any]:
             "latency_ms": cam.latency_mean_ms + cam.latency_error_ms,
         },
         # The camera's readout, as its datasheet states it (the landmark's pose is read row by row).
-        "estimation": {"landmark_attitude": {"rolling_shutter_ms": cam.rolling_shutter_ms}},
+        "estimation": {
+            "landmark_attitude": {"rolling_shutter_ms": cam.rolling_shutter_ms},
+            "attitude": {"magnetometer": scenario.imu.magnetometer},
+        },
         "vision": {
             "detector": origin.kind,
             "aruco_dictionary": origin.aruco_dictionary,

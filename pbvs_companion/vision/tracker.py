@@ -9,12 +9,13 @@ from __future__ import annotations
 
 import enum
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, replace
 
 import numpy as np
 
 from pbvs_companion.messages import Detection
-from pbvs_companion.vision.aruco import DEFAULT_MIN_SIDE_FRAC
+from pbvs_companion.vision.aruco import DEFAULT_MIN_SIDE_FRAC, merge_detections
 from pbvs_companion.vision.camera import PinholeCamera
 from pbvs_companion.vision.detector import Detector, Gray, Roi
 from pbvs_companion.vision.template import FrameMotion, TemplateMatcher
@@ -27,6 +28,11 @@ _CARRY_MIN_SCORE = 0.85
 # The search region around an expected position: about a third of a 1080p frame each way.
 _EXPECTED_ROI_PX = (900, 640)
 _MAX_CHAINED_RENEWALS = 30
+# A companion's region (another surveyed landmark expected in the frame): its expected side this
+# many times over, and never smaller: its prediction rests on the position estimate, and a metre
+# of that is a few degrees (a hundred pixels and more) at 10-15 m.
+_COMPANION_ROI_SIDES = 8.0
+_COMPANION_MIN_ROI_PX = 480
 
 
 class TrackState(enum.Enum):
@@ -205,6 +211,40 @@ class Tracker:
         return Roi.around((cx, cy), w, h)
 
     def update(
+        self,
+        gray: Gray,
+        t_ns: int,
+        shift_px: tuple[float, float] | None = None,
+        motion: FrameMotion | None = None,
+        expected_px: tuple[float, float] | None = None,
+        companions: Sequence[tuple[float, float, float]] = (),
+    ) -> TrackResult:
+        """:meth:`track`, then each of ``companions`` (other surveyed landmarks expected in this frame:
+        ``(u_px, v_px, side_px)``) that it did not find, in a region of its own while the budget lasts.
+        Their detections follow the tracked one's and leave the track as it was."""
+        result = self.track(gray, t_ns, shift_px, motion, expected_px)
+        if not companions or result.skipped:  # too smeared to detect anything in
+            return result
+        extra: list[Detection] = []
+        spent = result.est_cost_ms
+        for u, v, side_px in companions:
+            if any(math.dist(d.center_px, (u, v)) < max(side_px, 1.0) for d in result.detections):
+                continue
+            half = max(_COMPANION_MIN_ROI_PX, _COMPANION_ROI_SIDES * side_px)
+            region = Roi.around((u, v), half, half).clip(self.width_px, self.height_px)
+            if region is None:
+                continue
+            cost = self.detector.cost_ms(region.w, region.h)
+            if spent + cost > self.budget_ms:
+                break
+            spent += cost
+            extra = merge_detections(extra, self.detector.detect(gray, region, t_ns))
+        if not extra:
+            return result
+        found = merge_detections(list(result.detections), extra)
+        return replace(result, detections=tuple(found), est_cost_ms=spent)
+
+    def track(
         self,
         gray: Gray,
         t_ns: int,

@@ -39,6 +39,35 @@ def test_corridor_pairs_lays_pairs_4_m_apart_every_40_m() -> None:
     assert scenario.route.waypoints[-1].north_m - scenario.route.start_north_m == 200.0
 
 
+def test_corridor_pairs_flies_without_a_magnetometer_and_shows_each_pair_in_one_frame() -> None:
+    import math
+
+    from pbvs_companion.config import parse_config
+    from pbvs_companion.daemon.startup import intrinsics_from_config
+    from pbvs_companion.model.camera import project_point
+    from pbvs_companion.model.rotation import camera_to_ned
+
+    scenario = load_scenario("corridor-pairs")
+    sections = daemon_sections(scenario)
+    assert sections["estimation"]["attitude"]["magnetometer"] is False
+    assert parse_config({"version": 1, **sections}).estimation.resection.enabled
+    intrinsics = intrinsics_from_config(parse_config({"version": 1, **sections}))
+    origin = scenario.origin
+    ne = np.array(
+        [local_ne_m(origin.lat_deg, origin.lon_deg, lm.lat_deg, lm.lon_deg) for lm in scenario.site.landmarks]
+    )
+    for pair in ne.reshape(-1, 2, 2):
+        # From the track 10 m before the pair's middle, at 8 m, aimed at that middle: both in the frame.
+        middle = pair.mean(axis=0)
+        camera = np.array([middle[0] - 10.0, scenario.route.start_east_m, -8.0])
+        aim = np.array([middle[0], middle[1], 0.0]) - camera
+        R_nc = camera_to_ned(0.0, math.atan2(math.hypot(aim[0], aim[1]), aim[2]), math.atan2(aim[1], aim[0]))
+        for marker in pair:
+            u, v = project_point(R_nc.T @ (np.array([marker[0], marker[1], 0.0]) - camera), intrinsics)
+            assert 0.0 <= u < scenario.camera.width_px
+            assert 0.0 <= v < scenario.camera.height_px
+
+
 def test_corridor_moved_tells_the_daemon_marker_3_is_5_m_from_where_it_lies() -> None:
     scenario = load_scenario("corridor-moved")
     origin = scenario.origin

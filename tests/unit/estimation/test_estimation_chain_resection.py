@@ -1,0 +1,148 @@
+"""Two landmarks in one frame through the chain: their resection fixes the position without the
+magnetometer, and a landmark that misses the others' fit is refused (docs/estimation.md, "Resection")."""
+
+from __future__ import annotations
+
+import datetime as dt
+import math
+
+import numpy as np
+
+from pbvs_companion.config import parse_config
+from pbvs_companion.daemon.startup import intrinsics_from_config, site_declination_rad
+from pbvs_companion.estimation.chain import EstimationPipeline
+from pbvs_companion.messages import Detection, VehicleVelocity
+from pbvs_companion.model.camera import project_point
+from pbvs_companion.model.declination import magnetic_field_ned_ut
+from pbvs_companion.model.geodesy import local_ne_m, offset_ne_to_geodetic
+from pbvs_companion.model.rotation import camera_to_ned, rot_z
+from pbvs_companion.sim.fixtures import BaroSimConfig, BaroSimulator, ImuSimConfig, ImuSimulator
+
+LAT, LON, ALT = 26.054807, 119.198058, 10.0
+DATE = dt.date(2026, 1, 1)
+CAM_NED = np.array([-6.0, 3.0, -8.0])  # the camera, from landmark A
+A_NED = np.array([0.0, 0.0, 0.0])
+B_NED = np.array([4.0, 0.0, 0.0])  # a pair 4 m apart, as in corridor-pairs
+RATE_HZ = 100
+_EVERY = RATE_HZ // 10  # frames and FC velocities at 10 Hz
+
+
+def _pipeline(*, magnetometer: bool, resection: bool = True) -> EstimationPipeline:
+    b_lat, b_lon = offset_ne_to_geodetic(LAT, LON, float(B_NED[0]), float(B_NED[1]))
+    config = parse_config(
+        {
+            "version": 1,
+            "site": {
+                "landmarks": [
+                    {"lat_deg": LAT, "lon_deg": LON, "alt_m": ALT, "marker_id": 3, "size_m": 0.5},
+                    {"lat_deg": b_lat, "lon_deg": b_lon, "alt_m": ALT, "marker_id": 4, "size_m": 0.5},
+                ],
+                "declination": {"source": "wmm", "date": DATE.isoformat()},
+            },
+            "estimation": {"attitude": {"magnetometer": magnetometer}, "resection": {"enabled": resection}},
+        }
+    )
+    return EstimationPipeline(config, intrinsics_from_config(config), site_declination_rad(config))
+
+
+def _detection(pipeline, t_ns: int, R_nc, landmark_ned, marker_id: int) -> Detection:
+    def px(point_ned):
+        return project_point(R_nc.T @ (np.asarray(point_ned) - CAM_NED), pipeline.intrinsics)
+
+    h = 0.25
+    corners = [landmark_ned + np.array(d) for d in ((h, -h, 0.0), (h, h, 0.0), (-h, h, 0.0), (-h, -h, 0.0))]
+    return Detection(t_ns, px(landmark_ned), tuple(px(c) for c in corners), marker_id, 1.0, "aruco")
+
+
+def _hover(pipeline, *, field_turn_deg: float = 0.0, b_truth_ned=B_NED, seen: str = "AB", seconds: float = 12.0):
+    """Hover looking between A and B; from 6 s, frames at 10 Hz of the markers in ``seen``. The
+    magnetometer's field is turned by ``field_turn_deg`` (a bias the resection must not see)."""
+    aim = 0.5 * (A_NED + b_truth_ned) - CAM_NED
+    R_nc = camera_to_ned(0.0, math.atan2(math.hypot(aim[0], aim[1]), aim[2]), math.atan2(aim[1], aim[0]))
+    field = rot_z(math.radians(field_turn_deg)) @ np.asarray(magnetic_field_ned_ut(LAT, LON, DATE))
+    imu = ImuSimulator(ImuSimConfig(mag_field_ned_ut=tuple(field)), lambda _t: R_nc)
+    baro = BaroSimulator(BaroSimConfig(qnh_pa=101_325.0, drift_m_per_s=0.0, noise_m=0.05))
+    cam_alt = ALT - float(CAM_NED[2])
+    results = []
+    for i in range(round(seconds * RATE_HZ)):
+        t_s = i / RATE_HZ
+        t_ns = round(t_s * 1e9)
+        pipeline.on_imu(imu.sample(t_s))
+        if i % 2 == 0:
+            pipeline.on_baro(baro.sample(t_s, cam_alt))
+        if i % _EVERY == 0:
+            pipeline.on_vehicle_velocity(VehicleVelocity(t_ns, (0.0, 0.0, 0.0)))
+        if i % _EVERY or t_s < 6.0:
+            continue
+        frame = []
+        for name in seen:
+            det = _detection(pipeline, t_ns, R_nc, A_NED if name == "A" else b_truth_ned, 3 if name == "A" else 4)
+            frame.append((det, pipeline.landmark_for(det)))
+        results.extend(pipeline.on_frame(frame))
+    return results
+
+
+def _errors_m(results) -> list[float]:
+    out = []
+    for r in results:
+        if r.estimate is not None:
+            n, e = local_ne_m(LAT, LON, r.estimate.lat_deg, r.estimate.lon_deg)
+            out.append(math.hypot(n - CAM_NED[0], e - CAM_NED[1]))
+    return out
+
+
+def test_without_a_magnetometer_a_pair_in_view_fixes_the_position_by_resection() -> None:
+    pipeline = _pipeline(magnetometer=False)
+    results = _hover(pipeline, field_turn_deg=40.0)  # a field the AHRS must not read
+    assert len(results) == 60  # one per frame: the resection, not the two fixes
+    assert all(r.fix.landmark_id is None and r.accepted for r in results)
+    assert pipeline.counters.resections == 60
+    errors = _errors_m(results)
+    assert len(errors) == 60
+    assert max(errors) < 0.3
+
+
+def test_without_a_magnetometer_one_landmark_alone_is_not_fused() -> None:
+    pipeline = _pipeline(magnetometer=False)
+    assert _hover(pipeline, seen="A") == []
+    assert pipeline.counters.resections == 0
+
+
+def test_without_resections_nor_a_magnetometer_nothing_is_fused() -> None:
+    pipeline = _pipeline(magnetometer=False, resection=False)
+    assert _hover(pipeline) == []
+
+
+def test_with_a_magnetometer_the_surer_landmark_fixes_are_fused_and_gated_as_before() -> None:
+    pipeline = _pipeline(magnetometer=True)
+    results = _hover(pipeline)
+    # From 10 m a 4 m pair resects to decimetres; a calibrated azimuth fixes each to centimetres.
+    assert {r.fix.landmark_id for r in results} == {3, 4}
+    assert pipeline.counters.resections == 0
+    assert max(_errors_m(results)) < 0.3
+
+
+def test_a_landmark_that_misses_the_pair_s_fit_is_refused_not_fused() -> None:
+    pipeline = _pipeline(magnetometer=False)
+    results = _hover(pipeline, b_truth_ned=B_NED + np.array([3.0, 0.0, 0.0]))  # B moved 3 m since its survey
+    assert results == []
+    assert pipeline.gate.reasons["resection"] == 60
+
+
+def test_an_ahrs_without_its_magnetometer_never_reads_the_field() -> None:
+    from pbvs_companion.config.estimation import AttitudeConfig
+    from pbvs_companion.estimation.ahrs import AhrsEstimator
+
+    R_nc = camera_to_ned(0.0, math.radians(40.0), math.radians(-30.0))
+    azimuths = []
+    for magnetometer, turn_deg in ((False, 0.0), (False, 60.0), (True, 0.0), (True, 60.0)):
+        field = rot_z(math.radians(turn_deg)) @ np.asarray(magnetic_field_ned_ut(LAT, LON, DATE))
+        imu = ImuSimulator(ImuSimConfig(mag_field_ned_ut=tuple(field)), lambda _t: R_nc)
+        ahrs = AhrsEstimator(AttitudeConfig(magnetometer=magnetometer), 0.0)
+        for i in range(1400):  # past the 3 s start-up
+            latest = ahrs.update(imu.sample(i / 200.0))
+        assert latest is not None
+        azimuths.append(latest.azimuth_rad)
+    assert azimuths[0] == azimuths[1]  # the field is never read
+    assert abs(math.remainder(azimuths[3] - azimuths[2], math.tau)) > math.radians(20.0)  # ... where it is
+    assert latest.sigma_azimuth_rad > 0.0
