@@ -278,6 +278,12 @@ class ResectionConfig(Section):
     min_baseline_m: float = positive(
         2.0, le=1000.0, description="landmarks closer together than this, as seen, make no resection"
     )
+    max_azimuth_sigma_deg: float = positive(
+        2.0,
+        le=30.0,
+        description="without a magnetometer, one landmark's fix is turned by the resections' azimuth while "
+        "its 1-sigma is under this (it grows 0.5 deg/s after the last), else not fused",
+    )
 
 
 class CalibrationConfig(Section):

@@ -57,6 +57,9 @@ _VELOCITY_HOLD_NS = 20_000_000  # a sample this fresh stands for the velocity no
 _LANDMARK_PREDICT_NS = 100_000_000  # the landmark correction's covariance moves on this often
 _RATE_HALF_SPAN_NS = 5_000_000  # the camera's rate for the timestamp error: over +-5 ms
 _LEARNING_GNSS_MAX_GAP_NS = 500_000_000  # no GNSS position is interpolated across a longer gap
+# Without a magnetometer nothing observes the gyro's bias about the vertical: a MEMS gyro's
+# residual (the simulator's is up to 0.5 deg/s) turns the azimuth that fast.
+_UNREFERENCED_DRIFT_DEG_S = 0.5
 
 
 def gnss_good_for_learning(report: GnssReport) -> bool:
@@ -318,18 +321,19 @@ class EstimationPipeline:
         resection where two or more pass and it is surer than their own fixes (or the azimuth has no
         reference), else each one's fix (docs/estimation.md, "Resection")."""
         referenced = self.azimuth_referenced
-        passed: list[tuple[Fix, LandmarkConfig]] = []
-        for detection, landmark in seen:
-            fix = self._single_fix(detection, landmark)
-            if fix is not None and (not referenced or not self._position_refused(fix)):
-                passed.append((fix, landmark))
+        fixes = [(f, lm) for d, lm in seen if (f := self._single_fix(d, lm)) is not None]
+        passed = [(f, lm) for f, lm in fixes if not referenced or not self._position_refused(f)]
         resection = None
         if self.config.estimation.resection.enabled and len(passed) >= 2:
             resection = self._resection(passed)
         if resection is not None and (not referenced or _sigma_m(resection) < min(_sigma_m(f) for f, _ in passed)):
             self.counters.resections += 1
             return [self._filter_fix(resection, None)]
-        return [self._filter_fix(fix, landmark) for fix, landmark in passed] if referenced else []
+        if not referenced:
+            # Between resections, their azimuth (while it is still sure) turns one landmark's fix.
+            turned = [(t, lm) for f, lm in passed if (t := self._turned_by_resections(f, lm)) is not None]
+            passed = [(t, lm) for t, lm in turned if not self._position_refused(t)]
+        return [self._filter_fix(fix, landmark) for fix, landmark in passed]
 
     def prediction_rotation_at(self, t_ns: int) -> NDArray[np.float64] | None:
         """The camera's attitude at ``t_ns`` for predicting where landmarks are in the image: without
@@ -339,15 +343,48 @@ class EstimationPipeline:
             return R_nc
         return rot_z(self._resection_azimuth[1]) @ R_nc
 
+    def _turned_by_resections(self, fix: Fix, landmark: LandmarkConfig) -> Fix | None:
+        """``fix`` turned about its landmark by the resections' azimuth correction, its azimuth error
+        now the correction's; None while there is none or it is less sure than ``max_azimuth_sigma_deg``."""
+        state = self._resection_azimuth
+        att = self.attitude.history.attitude_at(fix.t_ns)
+        if state is None or att is None or fix.slow_ne_m is None or att.sigma_azimuth_rad <= 0.0:
+            return None
+        t0, correction, P = state
+        growth = math.radians(max(self.config.estimation.attitude.unaided_growth_deg_s, _UNREFERENCED_DRIFT_DEG_S))
+        sigma = math.hypot(math.sqrt(P), growth * max(fix.t_ns - t0, 0) / _NS)
+        if sigma > math.radians(self.config.estimation.resection.max_azimuth_sigma_deg):
+            return None
+        ref_lat, ref_lon = self.filter.ref_lat_deg, self.filter.ref_lon_deg
+        L = np.array(local_ne_m(ref_lat, ref_lon, landmark.lat_deg, landmark.lon_deg))
+        c, s = math.cos(correction), math.sin(correction)
+        R = np.array([[c, -s], [s, c]])
+        p = L - R @ (L - np.array(local_ne_m(ref_lat, ref_lon, fix.lat_deg, fix.lon_deg)))
+        G = R @ _slow_columns(fix)
+        G_az = G[:, 0].copy()
+        G[:, 0] *= sigma / att.sigma_azimuth_rad
+        cov = R @ np.asarray(fix.cov_ne_m2, dtype=float).reshape(2, 2) @ R.T - np.outer(G_az, G_az)
+        cov = cov + np.outer(G[:, 0], G[:, 0])
+        lat, lon = offset_ne_to_geodetic(ref_lat, ref_lon, float(p[0]), float(p[1]))
+        return dataclasses.replace(
+            fix,
+            lat_deg=lat,
+            lon_deg=lon,
+            north_m=float(p[0] - L[0]),
+            east_m=float(p[1] - L[1]),
+            cov_ne_m2=(float(cov[0, 0]), float(cov[0, 1]), float(cov[1, 0]), float(cov[1, 1])),
+            slow_ne_m=tuple(float(v) for v in G.ravel()),
+        )
+
     def _learn_resection_azimuth(self, t_ns: int, correction_rad: float, variance_rad2: float) -> None:
-        """A scalar Kalman filter of the resections' azimuth correction; it wanders at the AHRS's
-        unaided rate."""
+        """A scalar Kalman filter of the resections' azimuth correction; its 1-sigma grows as fast as
+        an unreferenced AHRS's azimuth drifts."""
         if self._resection_azimuth is None:
             self._resection_azimuth = (t_ns, correction_rad, variance_rad2)
             return
         t0, x, P = self._resection_azimuth
-        growth = math.radians(self.config.estimation.attitude.unaided_growth_deg_s)
-        P += growth * growth * max(t_ns - t0, 0) / _NS
+        growth = math.radians(max(self.config.estimation.attitude.unaided_growth_deg_s, _UNREFERENCED_DRIFT_DEG_S))
+        P = math.hypot(math.sqrt(P), growth * max(t_ns - t0, 0) / _NS) ** 2  # a bias: it grows with time
         k = P / (P + variance_rad2)
         x += k * math.remainder(correction_rad - x, math.tau)
         self._resection_azimuth = (t_ns, x, (1.0 - k) * P)

@@ -54,9 +54,12 @@ def _detection(pipeline, t_ns: int, R_nc, landmark_ned, marker_id: int) -> Detec
     return Detection(t_ns, px(landmark_ned), tuple(px(c) for c in corners), marker_id, 1.0, "aruco")
 
 
-def _hover(pipeline, *, field_turn_deg: float = 0.0, b_truth_ned=B_NED, seen: str = "AB", seconds: float = 12.0):
-    """Hover looking between A and B; from 6 s, frames at 10 Hz of the markers in ``seen``. The
-    magnetometer's field is turned by ``field_turn_deg`` (a bias the resection must not see)."""
+def _hover(
+    pipeline, *, field_turn_deg: float = 0.0, b_truth_ned=B_NED, seen: str = "AB", seconds: float = 12.0, alone_s=None
+):
+    """Hover looking between A and B; from 6 s, frames at 10 Hz of the markers in ``seen`` (from
+    ``alone_s``, of A alone). The magnetometer's field is turned by ``field_turn_deg`` (a bias the
+    resection must not see)."""
     aim = 0.5 * (A_NED + b_truth_ned) - CAM_NED
     R_nc = camera_to_ned(0.0, math.atan2(math.hypot(aim[0], aim[1]), aim[2]), math.atan2(aim[1], aim[0]))
     field = rot_z(math.radians(field_turn_deg)) @ np.asarray(magnetic_field_ned_ut(LAT, LON, DATE))
@@ -75,7 +78,7 @@ def _hover(pipeline, *, field_turn_deg: float = 0.0, b_truth_ned=B_NED, seen: st
         if i % _EVERY or t_s < 6.0:
             continue
         frame = []
-        for name in seen:
+        for name in seen if alone_s is None or t_s < alone_s else "A":
             det = _detection(pipeline, t_ns, R_nc, A_NED if name == "A" else b_truth_ned, 3 if name == "A" else 4)
             frame.append((det, pipeline.landmark_for(det)))
         results.extend(pipeline.on_frame(frame))
@@ -106,6 +109,19 @@ def test_without_a_magnetometer_one_landmark_alone_is_not_fused() -> None:
     pipeline = _pipeline(magnetometer=False)
     assert _hover(pipeline, seen="A") == []
     assert pipeline.counters.resections == 0
+
+
+def test_between_resections_one_landmark_s_fix_is_turned_by_their_azimuth_while_it_is_sure() -> None:
+    pipeline = _pipeline(magnetometer=False)
+    results = _hover(pipeline, field_turn_deg=40.0, seconds=20.0, alone_s=12.0)
+    alone = [r for r in results if r.fix.landmark_id == 3]
+    assert pipeline.counters.resections == 60
+    # The correction's 1-sigma grows 0.5 deg/s from well under a degree: 2 deg within a few seconds.
+    assert 10 <= len(alone) <= 45
+    assert max(r.fix.t_ns for r in alone) < 17e9
+    errors = _errors_m(alone)
+    assert errors
+    assert max(errors) < 0.3
 
 
 def test_without_resections_nor_a_magnetometer_nothing_is_fused() -> None:
