@@ -107,3 +107,36 @@ def test_the_config_sets_how_far_from_the_nadir_a_landmark_is_seen() -> None:
     sigmas = narrow.sigmas_m(overhead_of_0, 8.0)
     assert np.isfinite(sigmas[0])
     assert sigmas[1] == np.inf
+
+
+def test_companions_in_view_are_the_other_visible_landmarks_where_the_seen_one_puts_them() -> None:
+    import math
+
+    from pbvs_companion.control.landmark_choice import companions_in_view, seen_azimuth_correction_rad
+    from pbvs_companion.model.camera import Intrinsics, project_point
+    from pbvs_companion.model.rotation import camera_to_ned, rot_z
+
+    intrinsics = Intrinsics(FX_PX, FX_PX, 959.5, 539.5)
+    landmarks = []
+    for k, (n, e) in enumerate(((0.0, 0.0), (4.0, 0.0), (40.0, 10.0))):  # a pair, and one far off
+        lat, lon = offset_ne_to_geodetic(LAT, LON, n, e)
+        landmarks.append(LandmarkConfig(marker_id=k, lat_deg=lat, lon_deg=lon, alt_m=ALT, size_m=0.5))
+    chooser = LandmarkChooser(landmarks, FX_PX, initial=0)
+    cam_ned = np.array([-8.0, 5.0, -8.0])
+    lat, lon = offset_ne_to_geodetic(LAT, LON, float(cam_ned[0]), float(cam_ned[1]))
+    position = (lat, lon, ALT + 8.0)
+    aim = np.array([2.0, 0.0, 0.0]) - cam_ned
+    R_true = camera_to_ned(0.0, math.atan2(math.hypot(aim[0], aim[1]), aim[2]), math.atan2(aim[1], aim[0]))
+    R_att = rot_z(math.radians(-35.0)) @ R_true  # the attitude's azimuth 35 deg off (no magnetometer)
+
+    def seen_px(ned):
+        return project_point(R_true.T @ (np.asarray(ned) - cam_ned), intrinsics)
+
+    turn = seen_azimuth_correction_rad(position, (LAT, LON, ALT), R_att, seen_px([0.0, 0.0, 0.0]), intrinsics)
+    assert turn == pytest.approx(math.radians(35.0), abs=1e-6)
+    assert companions_in_view(chooser, position, 8.0, R_att, intrinsics, (1920, 1080)) == []  # off the frame
+    found = companions_in_view(chooser, position, 8.0, rot_z(turn) @ R_att, intrinsics, (1920, 1080))
+    assert len(found) == 1  # landmark 1; landmark 0 is the one looked at, landmark 2 too far
+    assert found[0][:2] == pytest.approx(seen_px([4.0, 0.0, 0.0]), abs=0.5)  # the geodesy: millimetres
+    assert 40.0 < found[0][2] < 80.0  # its side, foreshortened, at 13 m
+    assert companions_in_view(chooser, position, 8.0, rot_z(turn) @ R_att, intrinsics, (1920, 1080), [1]) == []

@@ -162,3 +162,51 @@ def test_aruco_tracking_roi_works_close_up_and_far(distance_m):
         assert r.primary is not None
         assert r.acquiring == (k == 0)
         assert abs(r.primary.center_px[0] - frame.center_px[0]) < 0.5
+
+
+class TwoMarkerDetector(FakeDetector):
+    """Two ArUco ids: 7 at ``where`` (the one tracked), 8 at ``other``."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.other = (1400.0, 300.0)
+
+    def detect(self, gray, roi, t_ns):
+        self.calls.append(roi)
+        r = roi or Roi(0, 0, W, H)
+        out = []
+        for marker_id, (u, v) in ((7, self.where), (8, self.other)):
+            if r.x <= u < r.x + r.w and r.y <= v < r.y + r.h:
+                corners = ((u - 20, v - 20), (u + 20, v - 20), (u + 20, v + 20), (u - 20, v + 20))
+                out.append(Detection(t_ns, (u, v), corners, marker_id, 1.0, self.name))
+        return out
+
+
+def test_a_companion_expected_in_the_frame_is_found_beside_the_tracked_marker_and_leaves_the_track_alone():
+    det = TwoMarkerDetector()
+    tr = Tracker(det, W, H, target_id=7)
+    tr.update(None, 0)  # the whole frame: both
+    r = tr.update(None, 33_000_000)
+    assert [d.marker_id for d in r.detections] == [7]  # the ROI follows 7 alone
+    companion = (1400.0 + 150.0, 300.0 - 100.0, 40.0)  # predicted 180 px off
+    r = tr.update(None, 66_000_000, companions=[companion])
+    assert [d.marker_id for d in r.detections] == [7, 8]
+    assert r.primary.marker_id == 7
+    roi = tr.update(None, 99_000_000).roi
+    assert roi.w < 400  # the track is still 7's
+    det.where = (-1000.0, -1000.0)  # 7 gone: the companion is still reported, the track misses
+    r = tr.update(None, 132_000_000, companions=[companion])
+    assert [d.marker_id for d in r.detections] == [8]
+    assert r.state is TrackState.LOST
+
+
+def test_companions_are_not_searched_past_the_budget():
+    det = TwoMarkerDetector()
+    tr = Tracker(det, W, H, target_id=7, budget_ms=12.0)
+    tr.update(None, 0)  # the whole frame fits: 10.4 ms
+    det.ms_per_mpx = 60.0  # now the tracking ROI costs 0.6 ms, a 480 px companion region 13.8 ms
+    r = tr.update(None, 33_000_000, companions=[(1400.0, 300.0, 40.0)])
+    assert [d.marker_id for d in r.detections] == [7]
+    det.ms_per_mpx = 5.0
+    r = tr.update(None, 66_000_000, companions=[(1400.0, 300.0, 40.0)])
+    assert [d.marker_id for d in r.detections] == [7, 8]
