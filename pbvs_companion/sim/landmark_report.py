@@ -34,7 +34,7 @@ def landmark_report(
     accepted = [(f.t_ns, f.landmark_id) for f, outcome in fixes if outcome in _ACCEPTED]
     resected = any(lid is None for _, lid in accepted)
     if resected:
-        accepted = sorted(accepted + [(d.t_ns, d.marker_id) for d in detections])
+        accepted = sorted(accepted + [(d.t_ns, d.marker_id) for d in detections], key=lambda a: a[0])
     t = np.asarray(trace.fix_t_s, dtype=float)
     err = np.column_stack(
         [
