@@ -265,6 +265,7 @@ class Tracker:
         cost = 0.0
         whole = False
         skipped = True
+        others: tuple[Detection, ...] = ()
         if blur_px <= self.detect_max_blur_px:
             if not acquiring:
                 region = self._fit(self._track_region(t_ns, shift_px))
@@ -290,16 +291,22 @@ class Tracker:
                 dets = self.detector.detect(gray, None if whole else region, t_ns)
             if dets:
                 dets = self._order(dets)
-                self._hit(dets, t_ns)
-                self._maybe_remember(gray, dets[0], t_ns, motion)
-                return TrackResult(t_ns, self._state, tuple(dets), None if whole else region, acquiring, False, cost, 0)
+                if self.target_id is None or dets[0].marker_id == self.target_id:
+                    self._hit(dets, t_ns)
+                    self._maybe_remember(gray, dets[0], t_ns, motion)
+                    roi = None if whole else region
+                    return TrackResult(t_ns, self._state, tuple(dets), roi, acquiring, False, cost, 0)
+                # Only other markers: reported (their fixes count), but the track and the template
+                # stay the target's, so that it is still looked for, not one of them followed.
+                others = tuple(dets)
         matched, match_cost = self._match_template(gray, t_ns, motion, cost)
         if matched is not None:
             found = self._refine(gray, matched, blur_px) or matched
             self._hit([found], t_ns)
             self._maybe_remember(gray, found, t_ns, motion)
-            return TrackResult(t_ns, self._state, (found,), None, acquiring, False, cost + match_cost, 0)
-        return self._miss(t_ns, None if whole else region, acquiring, skipped=skipped, cost=cost)
+            return TrackResult(t_ns, self._state, (found, *others), None, acquiring, False, cost + match_cost, 0)
+        missed = self._miss(t_ns, None if whole else region, acquiring, skipped=skipped, cost=cost)
+        return replace(missed, detections=others) if others else missed
 
     def _refine(self, gray: Gray, matched: Detection, blur_px: float) -> Detection | None:
         """The match's board measured in this frame (its corners, hence its range), or None.

@@ -210,3 +210,18 @@ def test_companions_are_not_searched_past_the_budget():
     det.ms_per_mpx = 5.0
     r = tr.update(None, 66_000_000, companions=[(1400.0, 300.0, 40.0)])
     assert [d.marker_id for d in r.detections] == [7, 8]
+
+
+def test_only_other_markers_in_view_are_reported_but_the_track_stays_the_target_s():
+    det = TwoMarkerDetector()
+    det.where = (-1000.0, -1000.0)  # the target, 7, is not in view; 8 is
+    tr = Tracker(det, W, H, target_id=7)
+    for k in range(3):
+        r = tr.update(None, k * 33_000_000)
+        assert [d.marker_id for d in r.detections] == [8]  # its fixes still count
+        assert r.state is TrackState.SEARCHING  # 8 is not followed: 7 is still searched for
+        assert r.roi is None  # the whole frame, every time
+    det.where = (500.0, 400.0)
+    r = tr.update(None, 99_000_000)
+    assert r.state is TrackState.TRACKING
+    assert r.primary.marker_id == 7
