@@ -530,7 +530,9 @@ class EstimationPipeline:
         self.counters.velocity_rejected += self.filter.counters.velocity_rejected - rejected
         estimate = None
         if outcome in _ACCEPTED:
-            if landmark is not None:  # a resection rests on no one landmark
+            if landmark is None:  # a resection rests on no one landmark: each is judged against it
+                self.gate.accepted_resection()
+            else:
                 self.gate.accepted(landmark.marker_id)
             self.counters.fixes_accepted += 1
             estimate = self.filter.estimate(fix.t_ns)

@@ -40,6 +40,10 @@ class Refusal:
     detail: str
 
 
+# The estimate rests on a resection (several landmarks at once): no ArUco id is this.
+RESECTION_SUPPORT = -1
+
+
 class LandmarkGate:
     """Judges each detection of a surveyed landmark; counts every refusal by id and reason."""
 
@@ -58,6 +62,10 @@ class LandmarkGate:
     @property
     def total(self) -> int:
         return sum(self.refused.values())
+
+    def accepted_resection(self) -> None:
+        """The filter took a resection: the estimate rests on no one landmark, so every one is judged."""
+        self._supported_by = RESECTION_SUPPORT
 
     def accepted(self, landmark_id: int | None) -> None:
         """The position filter took a fix of ``landmark_id``: the estimate now rests on it."""
@@ -210,4 +218,4 @@ def with_survey_error(fix: Fix, sigma_h_m: float, sigma_v_m: float = 0.0) -> Fix
     return dataclasses.replace(fix, cov_ne_m2=(c[0] + var, c[1], c[2], c[3] + var), sigma_alt_m=sigma_alt)
 
 
-__all__ = ["DeadReckoning", "LandmarkGate", "Refusal", "with_survey_error"]
+__all__ = ["RESECTION_SUPPORT", "DeadReckoning", "LandmarkGate", "Refusal", "with_survey_error"]
