@@ -55,7 +55,14 @@ def _detection(pipeline, t_ns: int, R_nc, landmark_ned, marker_id: int) -> Detec
 
 
 def _hover(
-    pipeline, *, field_turn_deg: float = 0.0, b_truth_ned=B_NED, seen: str = "AB", seconds: float = 12.0, alone_s=None
+    pipeline,
+    *,
+    field_turn_deg: float = 0.0,
+    b_truth_ned=B_NED,
+    seen: str = "AB",
+    seconds: float = 12.0,
+    alone_s=None,
+    alone: str = "A",
 ):
     """Hover looking between A and B; from 6 s, frames at 10 Hz of the markers in ``seen`` (from
     ``alone_s``, of A alone). The magnetometer's field is turned by ``field_turn_deg`` (a bias the
@@ -78,8 +85,9 @@ def _hover(
         if i % _EVERY or t_s < 6.0:
             continue
         frame = []
-        for name in seen if alone_s is None or t_s < alone_s else "A":
-            det = _detection(pipeline, t_ns, R_nc, A_NED if name == "A" else b_truth_ned, 3 if name == "A" else 4)
+        for name in seen if alone_s is None or t_s < alone_s else alone:
+            where = A_NED if name == "A" else b_truth_ned  # "X": a match of A's template on B
+            det = _detection(pipeline, t_ns, R_nc, where, 4 if name == "B" else 3)
             frame.append((det, pipeline.landmark_for(det)))
         results.extend(pipeline.on_frame(frame))
     return results
@@ -122,6 +130,17 @@ def test_between_resections_one_landmark_s_fix_is_turned_by_their_azimuth_while_
     errors = _errors_m(alone)
     assert errors
     assert max(errors) < 0.3
+
+
+def test_after_resections_a_landmark_seen_where_the_other_lies_is_refused_by_the_gate() -> None:
+    pipeline = _pipeline(magnetometer=False)
+    results = _hover(pipeline, seconds=14.0, alone_s=12.0, alone="X")
+    assert pipeline.counters.resections == 60
+    assert all(r.fix.landmark_id is None for r in results)  # none of A's "fixes" 4 m off was fused
+    # Three refusals in a row convict it (estimation.landmark_gate.convict_after): refused for good.
+    assert pipeline.gate.reasons["position"] == 3
+    assert pipeline.gate.reasons["convicted"] == 17
+    assert pipeline.gate.convicted == {3}
 
 
 def test_without_resections_nor_a_magnetometer_nothing_is_fused() -> None:
