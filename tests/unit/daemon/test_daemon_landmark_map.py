@@ -65,7 +65,8 @@ def test_a_landmark_seen_that_is_not_the_one_chosen_is_fused_but_not_servoed_on(
     _flying_at(daemon, 20.0)
     daemon._choose_landmark(T_NS)
     fused: list[int | None] = []
-    monkeypatch.setattr(daemon, "_fix_from", lambda det, lm: fused.append(lm.marker_id))
+    # Every landmark seen in the frame goes to the chain together (its fixes, or their resection).
+    monkeypatch.setattr(daemon.pipeline, "on_frame", lambda seen: fused.extend(lm.marker_id for _, lm in seen) or [])
     old = Detection(T_NS, (100.0, 900.0), (), 0, 1.0, "aruco")
     daemon._fixes_from_frame(type("F", (), {"t_exposure_ns": T_NS, "seq": 1})(), T_NS, (old,))
     assert fused == [0]
