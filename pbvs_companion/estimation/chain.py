@@ -10,7 +10,7 @@ import bisect
 import dataclasses
 import math
 from collections import deque
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import numpy as np
@@ -33,6 +33,7 @@ from pbvs_companion.estimation.landmark_azimuth import (
 )
 from pbvs_companion.estimation.landmark_gate import DeadReckoning, LandmarkGate, Refusal, with_survey_error
 from pbvs_companion.estimation.position_filter import Outcome, PositionFilter
+from pbvs_companion.estimation.resection import Resection, resect
 from pbvs_companion.messages import (
     BaroSample,
     Detection,
@@ -47,8 +48,8 @@ from pbvs_companion.messages import (
 )
 from pbvs_companion.model.atmosphere import altitude_pressure_pa, pressure_altitude_m
 from pbvs_companion.model.camera import Intrinsics
-from pbvs_companion.model.geodesy import local_ne_m
-from pbvs_companion.model.rotation import body_to_ned
+from pbvs_companion.model.geodesy import local_ne_m, offset_ne_to_geodetic
+from pbvs_companion.model.rotation import body_to_ned, rot_z
 
 _ACCEPTED = (Outcome.INITIALISED, Outcome.ACCEPTED, Outcome.RESET)
 _NS = 1_000_000_000
@@ -57,6 +58,9 @@ _VELOCITY_HOLD_NS = 20_000_000  # a sample this fresh stands for the velocity no
 _LANDMARK_PREDICT_NS = 100_000_000  # the landmark correction's covariance moves on this often
 _RATE_HALF_SPAN_NS = 5_000_000  # the camera's rate for the timestamp error: over +-5 ms
 _LEARNING_GNSS_MAX_GAP_NS = 500_000_000  # no GNSS position is interpolated across a longer gap
+# Without a magnetometer nothing observes the gyro's bias about the vertical: a MEMS gyro's
+# residual (the simulator's is up to 0.5 deg/s) turns the azimuth that fast.
+_UNREFERENCED_DRIFT_DEG_S = 0.5
 
 
 def gnss_good_for_learning(report: GnssReport) -> bool:
@@ -81,6 +85,7 @@ class PipelineCounters:
     landmark_attitude_rejected: int = 0  # ... refused by its gate
     landmark_attitude_unusable: int = 0  # ... with no trustworthy pose (twins unresolved, bad fit)
     landmarks_refused: int = 0  # detections that cannot be of their surveyed landmark (landmark_gate.py)
+    resections: int = 0  # frames whose landmarks' resection was fused (estimation/resection.py)
 
 
 @dataclasses.dataclass(frozen=True, slots=True)
@@ -94,6 +99,22 @@ class FixResult:
     @property
     def accepted(self) -> bool:
         return self.outcome in _ACCEPTED
+
+
+def _sigma_m(fix: Fix) -> float:
+    """A fix's horizontal 1-sigma radius."""
+    return math.sqrt(max(fix.cov_ne_m2[0] + fix.cov_ne_m2[3], 0.0))
+
+
+def _slow_columns(fix: Fix) -> NDArray[np.float64]:
+    """The fix's slow errors (2 x 3: azimuth, height, tilt), zero where it states none."""
+    G = np.zeros((2, 3))
+    if fix.slow_ne_m is not None:
+        flat = np.asarray(fix.slow_ne_m, dtype=float)
+        if flat.size in (4, 6):
+            slow = flat.reshape(2, -1)
+            G[:, : slow.shape[1]] = slow
+    return G
 
 
 class EstimationPipeline:
@@ -131,6 +152,8 @@ class EstimationPipeline:
         self.landmark_attitude = make_landmark_attitude_filter(config.estimation.landmark_attitude)
         self.attitude.history.correction = self.landmark_attitude
         self._landmark_predict_t_ns = 0
+        # The resections' azimuth correction (t_ns, rad, variance rad^2), for where to look only.
+        self._resection_azimuth: tuple[int, float, float] | None = None
         cal = config.estimation.calibration
         self.calibration = InflightCalibration(cal) if cal.enabled else None
         # HOOK for GNSS integrity (estimation/integrity.py): whether a report may be learned from.
@@ -291,6 +314,90 @@ class EstimationPipeline:
 
     def on_detection(self, detection: Detection, landmark: LandmarkConfig) -> FixResult | None:
         """Range-aid the height, compute the fix and filter it; None when no fix could be made."""
+        results = self.on_frame([(detection, landmark)])
+        return results[0] if results else None
+
+    def on_frame(self, seen: Sequence[tuple[Detection, LandmarkConfig]]) -> list[FixResult]:
+        """Every surveyed landmark seen in one frame, each through the wrong-landmark gate: their
+        resection where two or more pass and it is surer than their own fixes (or the azimuth has no
+        reference), else each one's fix (docs/estimation.md, "Resection")."""
+        referenced = self.azimuth_referenced
+        fixes = [(f, lm) for d, lm in seen if (f := self._single_fix(d, lm)) is not None]
+        passed = [(f, lm) for f, lm in fixes if not referenced or not self._position_refused(f)]
+        resection = None
+        if self.config.estimation.resection.enabled and len(passed) >= 2:
+            resection = self._resection(passed)
+        if resection is not None and (not referenced or _sigma_m(resection) < min(_sigma_m(f) for f, _ in passed)):
+            self.counters.resections += 1
+            return [self._filter_fix(resection, None)]
+        if not referenced:
+            # Between resections, their azimuth (while it is still sure) turns one landmark's fix.
+            turned = [(t, lm) for f, lm in passed if (t := self._turned_by_resections(f, lm)) is not None]
+            passed = [(t, lm) for t, lm in turned if not self._position_refused(t)]
+        return [self._filter_fix(fix, landmark) for fix, landmark in passed]
+
+    def prediction_rotation_at(self, t_ns: int) -> NDArray[np.float64] | None:
+        """The camera's attitude at ``t_ns`` for predicting where landmarks are in the image: without
+        an azimuth reference, turned by the resections' azimuth correction (never used for a fix)."""
+        R_nc = self.attitude.history.rotation_at(t_ns)
+        if R_nc is None or self.azimuth_referenced or self._resection_azimuth is None:
+            return R_nc
+        return rot_z(self._resection_azimuth[1]) @ R_nc
+
+    def _turned_by_resections(self, fix: Fix, landmark: LandmarkConfig) -> Fix | None:
+        """``fix`` turned about its landmark by the resections' azimuth correction, its azimuth error
+        now the correction's; None while there is none or it is less sure than ``max_azimuth_sigma_deg``."""
+        state = self._resection_azimuth
+        att = self.attitude.history.attitude_at(fix.t_ns)
+        if state is None or att is None or fix.slow_ne_m is None or att.sigma_azimuth_rad <= 0.0:
+            return None
+        t0, correction, P = state
+        growth = math.radians(max(self.config.estimation.attitude.unaided_growth_deg_s, _UNREFERENCED_DRIFT_DEG_S))
+        sigma = math.hypot(math.sqrt(P), growth * max(fix.t_ns - t0, 0) / _NS)
+        if sigma > math.radians(self.config.estimation.resection.max_azimuth_sigma_deg):
+            return None
+        ref_lat, ref_lon = self.filter.ref_lat_deg, self.filter.ref_lon_deg
+        L = np.array(local_ne_m(ref_lat, ref_lon, landmark.lat_deg, landmark.lon_deg))
+        c, s = math.cos(correction), math.sin(correction)
+        R = np.array([[c, -s], [s, c]])
+        p = L - R @ (L - np.array(local_ne_m(ref_lat, ref_lon, fix.lat_deg, fix.lon_deg)))
+        G = R @ _slow_columns(fix)
+        G_az = G[:, 0].copy()
+        G[:, 0] *= sigma / att.sigma_azimuth_rad
+        cov = R @ np.asarray(fix.cov_ne_m2, dtype=float).reshape(2, 2) @ R.T - np.outer(G_az, G_az)
+        cov = cov + np.outer(G[:, 0], G[:, 0])
+        lat, lon = offset_ne_to_geodetic(ref_lat, ref_lon, float(p[0]), float(p[1]))
+        return dataclasses.replace(
+            fix,
+            lat_deg=lat,
+            lon_deg=lon,
+            north_m=float(p[0] - L[0]),
+            east_m=float(p[1] - L[1]),
+            cov_ne_m2=(float(cov[0, 0]), float(cov[0, 1]), float(cov[1, 0]), float(cov[1, 1])),
+            slow_ne_m=tuple(float(v) for v in G.ravel()),
+        )
+
+    def _learn_resection_azimuth(self, t_ns: int, correction_rad: float, variance_rad2: float) -> None:
+        """A scalar Kalman filter of the resections' azimuth correction; its 1-sigma grows as fast as
+        an unreferenced AHRS's azimuth drifts."""
+        if self._resection_azimuth is None:
+            self._resection_azimuth = (t_ns, correction_rad, variance_rad2)
+            return
+        t0, x, P = self._resection_azimuth
+        growth = math.radians(max(self.config.estimation.attitude.unaided_growth_deg_s, _UNREFERENCED_DRIFT_DEG_S))
+        P = math.hypot(math.sqrt(P), growth * max(t_ns - t0, 0) / _NS) ** 2  # a bias: it grows with time
+        k = P / (P + variance_rad2)
+        x += k * math.remainder(correction_rad - x, math.tau)
+        self._resection_azimuth = (t_ns, x, (1.0 - k) * P)
+
+    @property
+    def azimuth_referenced(self) -> bool:
+        """Whether one landmark's fix can be trusted: the attitude's azimuth has a reference."""
+        att = self.config.estimation.attitude
+        return att.mode != "ahrs" or att.magnetometer or self.landmark_attitude is not None
+
+    def _single_fix(self, detection: Detection, landmark: LandmarkConfig) -> Fix | None:
+        """The gate's size check, the range aiding and one landmark's fix; None if refused or none."""
         att_history = self.attitude.history
         refusal = self.gate.check_convicted(landmark.marker_id)
         measured = None
@@ -341,15 +448,78 @@ class EstimationPipeline:
         if fix is None:
             self.counters.no_attitude += 1
             return None
-        fix = with_survey_error(fix, landmark.horizontal_sigma_m, landmark.vertical_sigma_m)
+        return with_survey_error(fix, landmark.horizontal_sigma_m, landmark.vertical_sigma_m)
+
+    def _resection(self, passed: list[tuple[Fix, LandmarkConfig]]) -> Fix | None:
+        """The landmarks' resection as a fix of no one landmark (its azimuth error solved for, not
+        carried); a landmark whose offset misses the fit is refused and the rest fitted again."""
+        cfg = self.config.estimation.resection
+        ref_lat, ref_lon = self.filter.ref_lat_deg, self.filter.ref_lon_deg
+        while len(passed) >= 2:
+            L = np.array([local_ne_m(ref_lat, ref_lon, lm.lat_deg, lm.lon_deg) for _, lm in passed])
+            if float(np.max(np.linalg.norm(L - L.mean(axis=0), axis=1))) < cfg.min_baseline_m / 2.0:
+                return None
+            # Each fix is its landmark minus the camera's offset to it, turned by the azimuth's error.
+            offsets = L - np.array([local_ne_m(ref_lat, ref_lon, f.lat_deg, f.lon_deg) for f, _ in passed])
+            slows = [_slow_columns(f) for f, _ in passed]
+            for G in slows:
+                G[:, 0] = 0.0  # the fit solves for the azimuth: its error is not the resection's
+            sigmas = np.array([_sigma_without_azimuth(f) for f, _ in passed])
+            fit = resect(offsets, L, sigmas)
+            if fit is None:
+                return None
+            worst, miss_m = _worst_residual(fit, offsets, L)
+            if miss_m > max(cfg.max_residual_m, 5.0 * sigmas[worst]):
+                self.gate.refuse_off_resection(passed.pop(worst)[1].marker_id, miss_m)
+                self.counters.landmarks_refused += 1
+                continue
+            self._learn_resection_azimuth(passed[0][0].t_ns, fit.azimuth_correction_rad, float(fit.cov[2, 2]))
+            return self._resection_fix(fit, passed, sigmas, slows)
+        return None
+
+    def _resection_fix(
+        self,
+        fit: Resection,
+        passed: list[tuple[Fix, LandmarkConfig]],
+        sigmas: NDArray[np.float64],
+        slows: list[NDArray[np.float64]],
+    ) -> Fix:
+        """The fit as a Fix: its covariance plus the fixes' shared slow errors (tilt and height move
+        every ray alike, which the fit took for independent), those carried as its slow part."""
+        w = 1.0 / np.square(sigmas)
+        w /= w.sum()
+        S = sum(wk * G for wk, G in zip(w, slows, strict=True))
+        cov = np.asarray(fit.cov[:2, :2]) + S @ S.T
+        lat, lon = offset_ne_to_geodetic(self.filter.ref_lat_deg, self.filter.ref_lon_deg, fit.north_m, fit.east_m)
+        first = passed[0][0]
+        return Fix(
+            t_ns=first.t_ns,
+            landmark_id=None,
+            lat_deg=lat,
+            lon_deg=lon,
+            alt_m=float(w @ np.array([f.alt_m for f, _ in passed])),
+            north_m=fit.north_m,
+            east_m=fit.east_m,
+            cov_ne_m2=(float(cov[0, 0]), float(cov[0, 1]), float(cov[1, 0]), float(cov[1, 1])),
+            sigma_alt_m=first.sigma_alt_m,
+            slow_ne_m=tuple(float(v) for v in S.ravel()),
+        )
+
+    def _position_refused(self, fix: Fix) -> bool:
+        """The wrong-landmark gate's position check (counted when it refuses)."""
         fix_ne = np.array(local_ne_m(self.filter.ref_lat_deg, self.filter.ref_lon_deg, fix.lat_deg, fix.lon_deg))
         prior = self.dead_reckoning.prior(fix.t_ns)
-        refusal = self.gate.check_position(fix, fix_ne, self.filter.predicted(fix.t_ns), prior)
-        if refusal is not None:
-            self.counters.landmarks_refused += 1
-            return None
+        if self.gate.check_position(fix, fix_ne, self.filter.predicted(fix.t_ns), prior) is None:
+            return False
+        self.counters.landmarks_refused += 1
+        return True
+
+    def _filter_fix(self, fix: Fix, landmark: LandmarkConfig | None) -> FixResult:
+        """A fix (one landmark's, or a resection's without one) into the position filter."""
+        fix_ne = np.array(local_ne_m(self.filter.ref_lat_deg, self.filter.ref_lon_deg, fix.lat_deg, fix.lon_deg))
         self.counters.fixes += 1
-        self._learn_landmark_yaw(fix, landmark)
+        if landmark is not None:
+            self._learn_landmark_yaw(fix, landmark)
         velocity = None
         if self.config.estimation.filter.velocity_aiding == "fc_velocity":
             velocity = self.velocity_at(fix.t_ns)
@@ -361,7 +531,10 @@ class EstimationPipeline:
         self.counters.velocity_rejected += self.filter.counters.velocity_rejected - rejected
         estimate = None
         if outcome in _ACCEPTED:
-            self.gate.accepted(landmark.marker_id)
+            if landmark is None:  # a resection rests on no one landmark: each is judged against it
+                self.gate.accepted_resection()
+            else:
+                self.gate.accepted(landmark.marker_id)
             self.counters.fixes_accepted += 1
             estimate = self.filter.estimate(fix.t_ns)
             if estimate is not None:
@@ -524,6 +697,22 @@ class EstimationPipeline:
             self.counters.range_fused += 1
         if self._on_range is not None:
             self._on_range(measured)
+
+
+def _sigma_without_azimuth(fix: Fix) -> float:
+    """The fix's largest 1-sigma once its azimuth part (slow column 0) is taken out."""
+    R = np.asarray(fix.cov_ne_m2, dtype=float).reshape(2, 2)
+    g = _slow_columns(fix)[:, 0]
+    return math.sqrt(max(float(np.linalg.eigvalsh(R - np.outer(g, g))[-1]), 1e-6))
+
+
+def _worst_residual(fit: Resection, offsets: NDArray[np.float64], landmarks: NDArray[np.float64]) -> tuple[int, float]:
+    """Which landmark misses the fit most, and by how far (m)."""
+    c, s = math.cos(fit.azimuth_correction_rad), math.sin(fit.azimuth_correction_rad)
+    predicted = np.array([fit.north_m, fit.east_m]) + offsets @ np.array([[c, -s], [s, c]]).T
+    miss = np.linalg.norm(landmarks - predicted, axis=1)
+    worst = int(np.argmax(miss))
+    return worst, float(miss[worst])
 
 
 __all__ = ["EstimationPipeline", "FixResult", "PipelineCounters"]

@@ -9,12 +9,13 @@ from __future__ import annotations
 
 import enum
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, replace
 
 import numpy as np
 
 from pbvs_companion.messages import Detection
-from pbvs_companion.vision.aruco import DEFAULT_MIN_SIDE_FRAC
+from pbvs_companion.vision.aruco import DEFAULT_MIN_SIDE_FRAC, merge_detections
 from pbvs_companion.vision.camera import PinholeCamera
 from pbvs_companion.vision.detector import Detector, Gray, Roi
 from pbvs_companion.vision.template import FrameMotion, TemplateMatcher
@@ -27,6 +28,11 @@ _CARRY_MIN_SCORE = 0.85
 # The search region around an expected position: about a third of a 1080p frame each way.
 _EXPECTED_ROI_PX = (900, 640)
 _MAX_CHAINED_RENEWALS = 30
+# A companion's region (another surveyed landmark expected in the frame): its expected side this
+# many times over, and never smaller: its prediction rests on the position estimate, and a metre
+# of that is a few degrees (a hundred pixels and more) at 10-15 m.
+_COMPANION_ROI_SIDES = 8.0
+_COMPANION_MIN_ROI_PX = 480
 
 
 class TrackState(enum.Enum):
@@ -211,6 +217,40 @@ class Tracker:
         shift_px: tuple[float, float] | None = None,
         motion: FrameMotion | None = None,
         expected_px: tuple[float, float] | None = None,
+        companions: Sequence[tuple[float, float, float]] = (),
+    ) -> TrackResult:
+        """:meth:`track`, then each of ``companions`` (other surveyed landmarks expected in this frame:
+        ``(u_px, v_px, side_px)``) that it did not find, in a region of its own while the budget lasts.
+        Their detections follow the tracked one's and leave the track as it was."""
+        result = self.track(gray, t_ns, shift_px, motion, expected_px)
+        if not companions or result.skipped:  # too smeared to detect anything in
+            return result
+        extra: list[Detection] = []
+        spent = result.est_cost_ms
+        for u, v, side_px in companions:
+            if any(math.dist(d.center_px, (u, v)) < max(side_px, 1.0) for d in result.detections):
+                continue
+            half = max(_COMPANION_MIN_ROI_PX, _COMPANION_ROI_SIDES * side_px)
+            region = Roi.around((u, v), half, half).clip(self.width_px, self.height_px)
+            if region is None:
+                continue
+            cost = self.detector.cost_ms(region.w, region.h)
+            if spent + cost > self.budget_ms:
+                break
+            spent += cost
+            extra = merge_detections(extra, self.detector.detect(gray, region, t_ns))
+        if not extra:
+            return result
+        found = merge_detections(list(result.detections), extra)
+        return replace(result, detections=tuple(found), est_cost_ms=spent)
+
+    def track(
+        self,
+        gray: Gray,
+        t_ns: int,
+        shift_px: tuple[float, float] | None = None,
+        motion: FrameMotion | None = None,
+        expected_px: tuple[float, float] | None = None,
     ) -> TrackResult:
         """Process one frame. ``shift_px`` is the landmark's predicted image motion since the last
         detection (from the camera's attitude history, or :func:`rotation_pixel_shift`); without it
@@ -225,6 +265,7 @@ class Tracker:
         cost = 0.0
         whole = False
         skipped = True
+        others: tuple[Detection, ...] = ()
         if blur_px <= self.detect_max_blur_px:
             if not acquiring:
                 region = self._fit(self._track_region(t_ns, shift_px))
@@ -250,16 +291,22 @@ class Tracker:
                 dets = self.detector.detect(gray, None if whole else region, t_ns)
             if dets:
                 dets = self._order(dets)
-                self._hit(dets, t_ns)
-                self._maybe_remember(gray, dets[0], t_ns, motion)
-                return TrackResult(t_ns, self._state, tuple(dets), None if whole else region, acquiring, False, cost, 0)
+                if self.target_id is None or dets[0].marker_id == self.target_id:
+                    self._hit(dets, t_ns)
+                    self._maybe_remember(gray, dets[0], t_ns, motion)
+                    roi = None if whole else region
+                    return TrackResult(t_ns, self._state, tuple(dets), roi, acquiring, False, cost, 0)
+                # Only other markers: reported (their fixes count), but the track and the template
+                # stay the target's, so that it is still looked for, not one of them followed.
+                others = tuple(dets)
         matched, match_cost = self._match_template(gray, t_ns, motion, cost)
         if matched is not None:
             found = self._refine(gray, matched, blur_px) or matched
             self._hit([found], t_ns)
             self._maybe_remember(gray, found, t_ns, motion)
-            return TrackResult(t_ns, self._state, (found,), None, acquiring, False, cost + match_cost, 0)
-        return self._miss(t_ns, None if whole else region, acquiring, skipped=skipped, cost=cost)
+            return TrackResult(t_ns, self._state, (found, *others), None, acquiring, False, cost + match_cost, 0)
+        missed = self._miss(t_ns, None if whole else region, acquiring, skipped=skipped, cost=cost)
+        return replace(missed, detections=others) if others else missed
 
     def _refine(self, gray: Gray, matched: Detection, blur_px: float) -> Detection | None:
         """The match's board measured in this frame (its corners, hence its range), or None.
