@@ -24,6 +24,7 @@ import numpy as np
 
 from pbvs_companion import clock, events
 from pbvs_companion.config import PbvsConfig
+from pbvs_companion.config.site import LandmarkConfig
 from pbvs_companion.control import pointing
 from pbvs_companion.control.landmark_choice import (
     LandmarkChooser,
@@ -158,6 +159,7 @@ class Daemon:
         # Precision landing (fc/landing_target.py): the pad is a marker id, or landmark 0.
         landing = config.fc.landing_target
         self._landing_pad_id = landing.landmark_id if landing.landmark_id is not None else ref.marker_id
+        self._landing_pad = next((lm for lm in config.site.all_landmarks if lm.marker_id == self._landing_pad_id), None)
         self._landing = LandingTargetSender(landing.rate_hz, landing.max_age_ms / 1000.0) if landing.enabled else None
         self._vehicle_attitudes: collections.deque[VehicleAttitude] = collections.deque(maxlen=64)  # ~6 s at 10 Hz
         # Only the interface: the backend is whichever gimbal.backend names (gimbal/backends.py).
@@ -564,8 +566,9 @@ class Daemon:
             # To the FC first: nothing the recorder or an observer does stands in its way.
             self._last_estimate = estimate
             self.fc.submit(estimate)
-        if self._landing is not None and estimate is not None and landmark.marker_id == self._landing_pad_id:
-            self._send_landing_target(fix, landmark)
+        pad = self._landing_pad
+        if self._landing is not None and pad is not None and estimate is not None and fix.landmark_id == pad.marker_id:
+            self._send_landing_target(fix, pad)  # the pad's own fix (a resection is of no landmark)
         self._recorder.record(fix)
         self._event(events.FixFiltered(fix, result.outcome))
         if estimate is not None:
