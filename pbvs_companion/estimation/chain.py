@@ -152,6 +152,9 @@ class EstimationPipeline:
         self.landmark_attitude = make_landmark_attitude_filter(config.estimation.landmark_attitude)
         self.attitude.history.correction = self.landmark_attitude
         self._landmark_predict_t_ns = 0
+        self._some_yaw_surveyed = any(
+            lm.yaw_deg is not None and lm.kind != "contour" for lm in config.site.all_landmarks
+        )
         # The resections' azimuth correction (t_ns, rad, variance rad^2), for where to look only.
         self._resection_azimuth: tuple[int, float, float] | None = None
         cal = config.estimation.calibration
@@ -394,7 +397,10 @@ class EstimationPipeline:
     def azimuth_referenced(self) -> bool:
         """Whether one landmark's fix can be trusted: the attitude's azimuth has a reference."""
         att = self.config.estimation.attitude
-        return att.mode != "ahrs" or att.magnetometer or self.landmark_attitude is not None
+        if att.mode != "ahrs" or att.magnetometer:
+            return True
+        # The landmark attitude is a reference only through a landmark whose yaw was surveyed.
+        return self.landmark_attitude is not None and self._some_yaw_surveyed
 
     def _single_fix(self, detection: Detection, landmark: LandmarkConfig) -> Fix | None:
         """The gate's size check, the range aiding and one landmark's fix; None if refused or none."""

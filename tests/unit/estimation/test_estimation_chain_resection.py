@@ -27,19 +27,24 @@ RATE_HZ = 100
 _EVERY = RATE_HZ // 10  # frames and FC velocities at 10 Hz
 
 
-def _pipeline(*, magnetometer: bool, resection: bool = True) -> EstimationPipeline:
+def _pipeline(*, magnetometer: bool, resection: bool = True, landmark_attitude: bool = True, yaw_deg=None):
     b_lat, b_lon = offset_ne_to_geodetic(LAT, LON, float(B_NED[0]), float(B_NED[1]))
+    a_yaw = {} if yaw_deg is None else {"yaw_deg": yaw_deg}
     config = parse_config(
         {
             "version": 1,
             "site": {
                 "landmarks": [
-                    {"lat_deg": LAT, "lon_deg": LON, "alt_m": ALT, "marker_id": 3, "size_m": 0.5},
+                    {"lat_deg": LAT, "lon_deg": LON, "alt_m": ALT, "marker_id": 3, "size_m": 0.5, **a_yaw},
                     {"lat_deg": b_lat, "lon_deg": b_lon, "alt_m": ALT, "marker_id": 4, "size_m": 0.5},
                 ],
                 "declination": {"source": "wmm", "date": DATE.isoformat()},
             },
-            "estimation": {"attitude": {"magnetometer": magnetometer}, "resection": {"enabled": resection}},
+            "estimation": {
+                "attitude": {"magnetometer": magnetometer},
+                "resection": {"enabled": resection},
+                "landmark_attitude": {"enabled": landmark_attitude},
+            },
         }
     )
     return EstimationPipeline(config, intrinsics_from_config(config), site_declination_rad(config))
@@ -117,6 +122,14 @@ def test_without_a_magnetometer_one_landmark_alone_is_not_fused() -> None:
     pipeline = _pipeline(magnetometer=False)
     assert _hover(pipeline, seen="A") == []
     assert pipeline.counters.resections == 0
+
+
+def test_the_landmark_attitude_references_the_azimuth_only_through_a_surveyed_yaw() -> None:
+    # On (the default) but with no landmark's yaw surveyed it has nothing to turn the azimuth by.
+    assert not _pipeline(magnetometer=False).azimuth_referenced
+    assert not _pipeline(magnetometer=False, landmark_attitude=False, yaw_deg=0.0).azimuth_referenced
+    assert _pipeline(magnetometer=False, yaw_deg=0.0).azimuth_referenced
+    assert _pipeline(magnetometer=True, landmark_attitude=False).azimuth_referenced
 
 
 def test_between_resections_one_landmark_s_fix_is_turned_by_their_azimuth_while_it_is_sure() -> None:
