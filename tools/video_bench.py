@@ -97,6 +97,8 @@ def daemon_main(seconds: float) -> int:
     import cv2
     import numpy as np
 
+    from pbvs_companion.sim.user_config import replace_in_section
+
     repo = Path(__file__).resolve().parents[1]
     workdir = Path(tempfile.mkdtemp(prefix="pbvs-video-bench-"))
     video = workdir / "camera.avi"
@@ -116,7 +118,7 @@ def daemon_main(seconds: float) -> int:
     ):
         text = text.replace(old, new, 1)
     off = _daemon_run(text, workdir, seconds)
-    on = _daemon_run(text.replace("enabled = false", "enabled = true", 1), workdir, seconds)
+    on = _daemon_run(replace_in_section(text, "ui.video", "enabled = false", "enabled = true"), workdir, seconds)
     result = {
         "video_off": off,
         "video_on": on,

@@ -11,6 +11,7 @@ import pytest
 from pbvs_companion.fc.codec import mavlink2
 from pbvs_companion.fc.paramfile import shipped_params
 from pbvs_companion.sim.fc_peer import AutopilotPeer
+from pbvs_companion.sim.user_config import replace_in_section
 
 pytestmark = pytest.mark.integration
 REPO = Path(__file__).resolve().parents[3]
@@ -121,8 +122,7 @@ async def test_with_precision_landing_on_the_add_on_is_checked_too(tmp_path):
     args = ("--saved", str(saved), "--autopilot", "ardupilot")
     config = tmp_path / "pbvs.toml"
     shipped = (REPO / "config/pbvs.toml").read_text()
-    config.write_text(shipped.replace("[fc.landing_target]\n", "[fc.landing_target]\nenabled = true\n", 1).replace(
-        "\nenabled = false\n# The pad", "\n# The pad", 1))  # fmt: skip
+    config.write_text(replace_in_section(shipped, "fc.landing_target", "enabled = false", "enabled = true"))
     code, out, _ = await _fc_check("--config", str(config), *args)
     assert code == 1, out
     assert "missing  PLND_TYPE" in out

@@ -69,10 +69,20 @@ def test_replay_with_the_recorded_config_reproduces_the_live_fixes(flight) -> No
 def test_replay_with_a_changed_config_changes_the_report(flight) -> None:
     _, path = flight
     baseline = replay_file(path).report
-    # A 3 degree declination error turns the fix about the landmark: ~0.8 m at paper-sim's range.
-    skewed = replay_file(path, override={"site": {"declination": {"source": "fixed", "fixed_deg": -3.0}}}).report
-    assert skewed["error_radius_m"]["mean"] > baseline["error_radius_m"]["mean"] + 0.2
+    # A 3 degree declination error turns the fix about the landmark: ~0.8 m at paper-sim's range,
+    # with the magnetometer alone giving the azimuth.
+    declination = {"declination": {"source": "fixed", "fixed_deg": -3.0}}
+    mag_only = {"estimation": {"landmark_attitude": {"enabled": False}}}
+    mag_baseline = replay_file(path, override=mag_only).report
+    skewed = replay_file(path, override={**mag_only, "site": declination}).report
+    assert skewed["error_radius_m"]["mean"] > mag_baseline["error_radius_m"]["mean"] + 0.2
     assert skewed["replay"]["vs_recorded_m"]["median"] > 0.2
+    # The landmark attitude (the default) takes the azimuth from the board's surveyed yaw instead:
+    # the same declination error then costs a small part of that.
+    corrected = replay_file(path, override={"site": declination}).report
+    assert corrected["error_radius_m"]["mean"] - baseline["error_radius_m"]["mean"] < 0.1 * (
+        skewed["error_radius_m"]["mean"] - mag_baseline["error_radius_m"]["mean"]
+    )
     # Ten times the position filter's process noise: a wider predicted sigma, the same fixes (by
     # 4 % only: most of the sigma is the fixes' slow errors, which the filter cannot average).
     psd = FilterConfig().accel_psd_m2_s3 * 10.0
@@ -80,10 +90,12 @@ def test_replay_with_a_changed_config_changes_the_report(flight) -> None:
     assert loose["predicted_sigma_m"] > baseline["predicted_sigma_m"]
     assert loose["replay"]["fixes"] == baseline["replay"]["fixes"]
     # Without the slow errors' consider term the filter claims more than it knows: a narrower
-    # predicted sigma from the same fixes (measured 0.47x).
-    naive = replay_file(path, override={"estimation": {"filter": {"slow_error_correlation_s": 0.0}}}).report
-    assert naive["predicted_sigma_m"] < baseline["predicted_sigma_m"] * 0.9
-    assert naive["replay"]["fixes"] == baseline["replay"]["fixes"]
+    # predicted sigma from the same fixes (measured 0.47x; the magnetometer's azimuth is the
+    # largest slow error, which the landmark attitude takes out).
+    naive_filter = {"landmark_attitude": {"enabled": False}, "filter": {"slow_error_correlation_s": 0.0}}
+    naive = replay_file(path, override={"estimation": naive_filter}).report
+    assert naive["predicted_sigma_m"] < mag_baseline["predicted_sigma_m"] * 0.9
+    assert naive["replay"]["fixes"] == mag_baseline["replay"]["fixes"]
 
 
 def test_a_recording_without_truth_is_scored_against_gnss(flight, tmp_path: Path) -> None:

@@ -17,6 +17,7 @@ from pbvs_companion.config.ui import VideoConfig
 from pbvs_companion.daemon.frames import Frame
 from pbvs_companion.daemon.operator import Overlay
 from pbvs_companion.messages import Detection
+from pbvs_companion.sim.user_config import replace_in_section
 from pbvs_companion.ui.video import GcsVideo, encoder_problem
 
 REPO = Path(__file__).resolve().parents[3]
@@ -114,11 +115,11 @@ def _user_config(tmp_path: Path, port: int) -> Path:
         ('status_file = "/run/pbvs-companion/status.json"', f'status_file = "{tmp_path / "status.json"}"'),
         ('record_dir = "/var/lib/pbvs-companion/records"', f'record_dir = "{tmp_path / "records"}"'),
         ('listen = "127.0.0.1:8080"', 'listen = ""'),
-        ("enabled = false", "enabled = true"),
         ("port = 5600", f"port = {port}"),
     ):
         assert old in text, f"config/pbvs.toml no longer has {old!r}"
         text = text.replace(old, new, 1)
+    text = replace_in_section(text, "ui.video", "enabled = false", "enabled = true")
     config = tmp_path / "pbvs.toml"
     config.write_text(text)
     return config
@@ -153,7 +154,7 @@ def test_check_config_says_in_one_line_when_ffmpeg_is_missing(tmp_path):
     text = (REPO / "config/pbvs.toml").read_text()
     assert "[ui.video]\n" in text
     config = tmp_path / "pbvs.toml"
-    config.write_text(text.replace("enabled = false", "enabled = true", 1))
+    config.write_text(replace_in_section(text, "ui.video", "enabled = false", "enabled = true"))
     bin_dir = tmp_path / "bin"  # a PATH without ffmpeg
     bin_dir.mkdir()
     env = {**os.environ, "PATH": str(bin_dir)}
