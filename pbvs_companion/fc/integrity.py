@@ -34,6 +34,11 @@ EXTERNAL_HOLD_NS = 5 * NS_PER_S
 _UINT16_MAX = 0xFFFF
 # Agreement with PBVS must be seen with no gap longer than this (a few frames lost is no gap).
 AGREE_GAP_NS = 2 * NS_PER_S
+# PBVS back after a blind spell this long (the landmark lost, the camera stalled) is not tested
+# against the GNSS until its track has held this long: its first fixes, without a filter history,
+# can be metres off with a small covariance, and an honest GNSS must not be convicted by them.
+REACQUIRED_GAP_NS = 5 * NS_PER_S
+REACQUIRED_SETTLE_NS = 2 * NS_PER_S
 
 
 @dataclass(frozen=True, slots=True)
@@ -75,6 +80,7 @@ class IntegrityGuard:
         self._last_pair_ns: int | None = None
         self._last_pair_ns_before: int | None = None
         self._armed_agree_ns = 0
+        self._reacquired_ns: int | None = None  # PBVS's first estimate after its last blind spell
         self._history: collections.deque[PositionEstimate] = collections.deque(maxlen=64)
         self._pending: collections.deque[tuple[GnssReport, object]] = collections.deque(maxlen=32)
 
@@ -82,6 +88,8 @@ class IntegrityGuard:
     def remember(self, est: PositionEstimate) -> IntegrityStatus | None:
         """A new PBVS estimate: kept for pairing; GNSS fixes waiting for a PBVS estimate past their time are tested."""
         if enc.fix_is_usable(est):
+            if self._history and est.t_ns - self._history[-1].t_ns > REACQUIRED_GAP_NS:
+                self._reacquired_ns = est.t_ns
             self._history.append(est)
         return self._drain()
 
@@ -119,7 +127,8 @@ class IntegrityGuard:
             self._pending.popleft()
             est = min(self._history, key=lambda e: abs(e.t_ns - target_ns))
             dt_ns = target_ns - est.t_ns
-            if abs(dt_ns) > window_ns:
+            settling = self._reacquired_ns is not None and est.t_ns - self._reacquired_ns < REACQUIRED_SETTLE_NS
+            if abs(dt_ns) > window_ns or settling:
                 self._unpaired(report.t_ns)
                 continue
             status = self.test.update(self._pair(report, raw, est, dt_ns / NS_PER_S))

@@ -235,3 +235,36 @@ def test_an_intermittent_lock_still_arms_on_its_agreement_added_up():
         t_ns = round(t_s * S)
         guard.check(report(t_ns + LAG_NS, 0.3, 0.0), None, estimate(t_ns))
     assert guard.armed
+
+
+def test_pbvs_back_from_a_blind_spell_is_not_tested_until_its_track_has_held():
+    """An honest GNSS; PBVS lost for 30 s, then back 4 m off for its first 1.5 s (its first fixes
+    without a filter history), then right: no alarm, and the test runs again once it has held."""
+    from pbvs_companion.fc.integrity import REACQUIRED_SETTLE_NS
+
+    guard = IntegrityGuard(CFG)
+    rng = np.random.default_rng(3)
+
+    def pbvs(t_ns: int, off_north_m: float) -> PositionEstimate:
+        lat, lon = offset_position(LAT, LON, off_north_m, 0.0)
+        return PositionEstimate(t_ns, lat, lon, 15.0, (0.0, 0.0, 0.0), (0.04, 0.0, 0.0, 0.04), 0.3, 0.1, 0, True)
+
+    def step(t_s: float, pbvs_off_m: float | None) -> None:
+        t_ns = round(t_s * S)
+        n, e = rng.normal(0.0, 0.5, 2)
+        guard.check(
+            report(t_ns + LAG_NS, float(n), float(e)), None, None if pbvs_off_m is None else pbvs(t_ns, pbvs_off_m)
+        )
+
+    for i in range(100):  # 20 s of agreement: armed
+        step(0.2 * i, 0.0)
+    assert guard.armed
+    for i in range(100, 250):  # 30 s blind
+        step(0.2 * i, None)
+    back_s = 50.0
+    for i in range(250, 400):
+        t_s = 0.2 * i
+        step(t_s, 4.0 if t_s < back_s + 1.5 else 0.0)
+    assert guard.alarms == 0
+    assert guard.status.level is IntegrityLevel.OK
+    assert REACQUIRED_SETTLE_NS >= 1.5 * S  # the off fixes are all inside the settling time
