@@ -36,7 +36,8 @@ def test_the_pad_in_view_is_sent_where_it_is_and_nothing_else(tmp_path):
     received = peer.messages("LANDING_TARGET")
     # A loaded machine holds most as stale (status landing_target.stale): a few are enough here.
     assert len(received) >= 3, result.status["landing_target"]
-    assert result.status["landing_target"]["sent"] == len(received)
+    # Every one sent arrives, but the last may still be on the loopback when the peer stops.
+    assert len(received) <= result.status["landing_target"]["sent"] <= len(received) + 1
     arrivals = np.array([r.t_ns for r in received])
     # At most rate_hz (10): sent at least 90 ms apart; arrivals jitter on a loaded loopback.
     assert np.diff(arrivals).min() >= 0.03 * _NS
