@@ -42,7 +42,12 @@ def pytest_runtest_setup(item: pytest.Item) -> None:
 
 def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
     for item in items:
-        if "integration" in item.path.parts or "sitl" in item.path.parts:
+        if item.get_closest_marker("virtual_clock") is not None:
+            # A whole simulation on the virtual clock (sim/clock.py): its time skips the idle waits
+            # and its judgements are in simulated time, so it may run beside the real-time group;
+            # never two at once, for each is a daemon, an emulator and a render worker.
+            item.add_marker(pytest.mark.xdist_group("virtual_clock"))
+        elif "integration" in item.path.parts or "sitl" in item.path.parts:
             # Real time (ptys, sockets, emulators, a renderer process): never two at once.
             item.add_marker(pytest.mark.xdist_group("realtime"))
         if item.get_closest_marker("sitl") is not None and item.get_closest_marker("timeout") is None:

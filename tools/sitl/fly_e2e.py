@@ -39,8 +39,8 @@ REPO = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(REPO))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from harness import SitlStation, ekf_errors, finish_sim, report, start_sim  # noqa: E402
-from sitl_check import OVERRIDES, ardupilot_workdir, wait_until, with_sitl  # noqa: E402
+from harness import SitlStation, ekf_errors, finish_sim, fly_ardupilot, start_sim  # noqa: E402
+from sitl_check import wait_until  # noqa: E402
 
 from pbvs_companion.clock import NS_PER_S  # noqa: E402
 from pbvs_companion.fc.codec import mavlink2  # noqa: E402
@@ -420,22 +420,11 @@ def main() -> int:
     parser.add_argument("--spoof-s", type=float, default=40.0, help="seconds of the walk (40)")
     parser.add_argument("--keep", action="store_true")
     args = parser.parse_args()
-    prepared = ardupilot_workdir(args.binary, f"pbvs-e2e-{args.mode}{'-spoof' if args.spoof else ''}-")
-    if prepared is None:
-        return 2
-    base, workdir = prepared
-    defaults = [base, shipped_param_path("ardupilot", args.mode), OVERRIDES]
-    home = tuple(f"{v:.7f}" for v in _home())
-    result = with_sitl(
-        args.binary,
-        workdir,
-        defaults,
-        lambda: asyncio.run(_fly(args, workdir)),
-        home=home,
-        extra_args=("--serial0", "tcp:0"),
+    prefix = f"pbvs-e2e-{args.mode}{'-spoof' if args.spoof else ''}-"
+    files = [shipped_param_path("ardupilot", args.mode)]
+    return fly_ardupilot(
+        args.binary, prefix, files, _home(), lambda workdir: asyncio.run(_fly(args, workdir)), args.keep
     )
-    result["params_ok"] = not result.get("params_missing") and not result.get("params_differ")
-    return report(result, workdir, args.keep)
 
 
 if __name__ == "__main__":

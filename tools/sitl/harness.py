@@ -21,7 +21,7 @@ from typing import Any
 REPO = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(REPO))
 
-from sitl_check import print_result  # noqa: E402
+from sitl_check import OVERRIDES, ardupilot_workdir, print_result, with_sitl  # noqa: E402
 
 from pbvs_companion.fc.codec import MavCodec, mavlink2  # noqa: E402
 from pbvs_companion.fc.encoders import GeoOrigin, ned_from_origin  # noqa: E402
@@ -150,3 +150,23 @@ def report(result: dict, workdir: Path, keep: bool) -> int:
     working directory is removed after a good run unless ``keep``. The exit status."""
     result["ok"] = bool(result.get("ok") and result["params_ok"] and "error" not in result)
     return print_result(result, workdir, keep)
+
+
+def fly_ardupilot(binary: str, prefix: str, param_files: list[Path], home: tuple, drive, keep: bool) -> int:
+    """One ArduCopter SITL flight: copter.parm, ``param_files`` (the shipped ones) and the test
+    overrides, SITL at ``home`` (lat, lon, alt, yaw) with serial0 on TCP, ``drive(workdir)``'s
+    result dict judged and printed by :func:`report`. The exit status (2: no copter.parm)."""
+    prepared = ardupilot_workdir(binary, prefix)
+    if prepared is None:
+        return 2
+    base, workdir = prepared
+    result = with_sitl(
+        binary,
+        workdir,
+        [base, *param_files, OVERRIDES],
+        lambda: drive(workdir),
+        home=tuple(f"{v:.7f}" for v in home),
+        extra_args=("--serial0", "tcp:0"),
+    )
+    result["params_ok"] = not result.get("params_missing") and not result.get("params_differ")
+    return report(result, workdir, keep)

@@ -89,7 +89,10 @@ def ardupilot_defaults(binary: str) -> Path | None:
     if env:
         return Path(env)
     # <tree>/build/sitl/bin/arducopter -> <tree>/Tools/autotest/default_params/copter.parm
-    candidate = Path(binary).resolve().parents[3] / "Tools/autotest/default_params/copter.parm"
+    parents = Path(binary).resolve().parents
+    if len(parents) < 4:
+        return None
+    candidate = parents[3] / "Tools/autotest/default_params/copter.parm"
     return candidate if candidate.is_file() else None
 
 
@@ -262,6 +265,9 @@ def stop_sitl(proc: subprocess.Popen, timeout_s: float = 10.0) -> None:
 def ardupilot_workdir(binary: str, prefix: str) -> tuple[Path, Path] | None:
     """ArduPilot's copter.parm and a new working directory, with the loopback up; None after
     printing the JSON error line when copter.parm is not found."""
+    if not os.access(binary, os.X_OK):
+        print(json.dumps({"ok": False, "error": f"{binary}: not an executable ArduCopter SITL binary"}))
+        return None
     base = ardupilot_defaults(binary)
     if base is None:
         print(json.dumps({"ok": False, "error": "ArduPilot's copter.parm not found: set ARDUPILOT_SITL_DEFAULTS"}))

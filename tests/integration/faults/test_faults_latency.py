@@ -12,6 +12,8 @@ from pbvs_companion.cli import main
 from pbvs_companion.sim.runner import SimOptions, run_simulation
 from pbvs_companion.sim.scenario import parse_scenario
 
+pytestmark = pytest.mark.virtual_clock
+
 # The target: the error recovered within 2 ms. Measured here (seed 3, 30 s, 15 ms):
 # 14.9 ms, 1-sigma 0.5 ms, from 225 detection pairs.
 WITHIN_S = 0.002

@@ -13,6 +13,8 @@ from pbvs_companion.cli import main
 from pbvs_companion.sim.runner import SimOptions, run_simulation
 from pbvs_companion.sim.scenario import load_scenario, parse_scenario, with_overrides
 
+pytestmark = pytest.mark.virtual_clock
+
 STAT_KEYS = {"mean", "median", "p75", "p25", "max", "min", "rmse"}
 
 

@@ -9,7 +9,7 @@ from pbvs_companion.cli import main
 from pbvs_companion.sim.runner import SimOptions, run_simulation
 from pbvs_companion.sim.scenario import load_scenario, parse_scenario
 
-pytestmark = pytest.mark.integration
+pytestmark = [pytest.mark.integration, pytest.mark.virtual_clock]
 
 
 def test_the_rung_keys_reach_the_camera_and_the_daemon_still_locks(tmp_path):

@@ -7,7 +7,7 @@ import pytest
 from pbvs_companion.sim.runner import SimOptions, run_simulation
 from pbvs_companion.sim.scenario import load_scenario, parse_scenario
 
-pytestmark = pytest.mark.integration
+pytestmark = [pytest.mark.integration, pytest.mark.virtual_clock]
 
 
 def test_every_field_error_reaches_its_sensor_and_the_report(tmp_path):

@@ -12,7 +12,7 @@ from pbvs_companion.fc.codec import mavlink2
 from pbvs_companion.sim.runner import SimOptions, run_simulation
 from pbvs_companion.sim.scenario import load_scenario, with_overrides
 
-pytestmark = pytest.mark.integration
+pytestmark = [pytest.mark.integration, pytest.mark.virtual_clock]
 _NS = 1_000_000_000
 
 

@@ -11,7 +11,7 @@ from pbvs_companion.fc.codec import mavlink2
 from pbvs_companion.sim.runner import SimOptions, run_simulation
 from pbvs_companion.sim.scenario import load_scenario, parse_scenario
 
-pytestmark = pytest.mark.integration
+pytestmark = [pytest.mark.integration, pytest.mark.virtual_clock]
 
 
 def _cheap(backend: str, duration_s: float = 8.0):

@@ -17,6 +17,8 @@ from pbvs_companion.replay import replay_file
 from pbvs_companion.sim.runner import SimOptions, SimResult, run_simulation
 from pbvs_companion.sim.scenario import load_scenario, with_overrides
 
+pytestmark = pytest.mark.virtual_clock
+
 # paper-sim's GNSS is good for its first 10 s: a 10 s run has the truth and good GNSS throughout.
 _DURATION_S = 10.0
 # Measured (seeds 4-6): the replayed estimates equal the live ones bit for bit, and so do the
@@ -63,7 +65,13 @@ def test_replay_with_the_recorded_config_reproduces_the_live_fixes(flight) -> No
     assert replay.report["fixes"] == live.report["fixes"]
     assert replay.report["predicted_sigma_m"] == pytest.approx(live.report["predicted_sigma_m"], rel=1e-9)
     assert replay.report["nees_mean"] == pytest.approx(live.report["nees_mean"], rel=1e-9)
-    assert replay.report["lock_fraction"] == pytest.approx(live.report["lock_fraction"], abs=0.02)
+    # Live lock counts a frame the busy daemon dropped as not locked; the recording has only the
+    # frames it processed. The same figure when it dropped none, never a lower one.
+    if replay.trace.frame_t_s.size == trace.frame_t_s.size:
+        assert replay.report["lock_fraction"] == pytest.approx(live.report["lock_fraction"], abs=0.02)
+    else:
+        assert replay.trace.frame_t_s.size < trace.frame_t_s.size
+        assert replay.report["lock_fraction"] >= live.report["lock_fraction"] - 0.02
 
 
 def test_replay_with_a_changed_config_changes_the_report(flight) -> None:

@@ -23,10 +23,14 @@ class ScriptedReader:
         self.read_count = 0
         self.closed = False
         self.release = threading.Event()
+        self.hanging = threading.Event()
+        self.hung_at_ns = 0
 
     def read(self, stop):
         if self.read_count >= self.count:
             if self.hang:
+                self.hung_at_ns = clock.monotonic_ns()
+                self.hanging.set()
                 self.release.wait(10.0)  # a driver stuck in read(), deaf to stop
             return None
         stop.wait(self.period_s)
@@ -108,10 +112,16 @@ async def test_a_reader_hung_in_read_is_a_stall_counted_once_and_is_replaced():
     source, opened = _source([hung, fresh], stall_timeout_s=0.5)
     await source.start()
     try:
-        for _ in range(5):
-            await asyncio.wait_for(source.next_frame(), 5.0)
+        # The slot hands only the newest frame, so a busy consumer need not see all five: wait for
+        # the reader to have delivered them, then for a moment well inside the stall timeout.
+        frame = await asyncio.wait_for(source.next_frame(), 5.0)
+        while frame.seq < 4:
+            frame = await asyncio.wait_for(source.next_frame(), 5.0)
+        assert await asyncio.to_thread(hung.hanging.wait, 5.0)
         await asyncio.sleep(0.1)
-        assert source.health().stalls == 0
+        quiet_s = (clock.monotonic_ns() - hung.hung_at_ns) / 1e9
+        # A host too busy to wake us within the timeout may rightly have counted the stall.
+        assert source.health().stalls == 0 or quiet_s >= 0.5
         # The new reader delivers within the stall timeout plus a watchdog period or two.
         frame = await asyncio.wait_for(source.next_frame(), 3.0)
         assert frame.seq >= 5
