@@ -16,7 +16,8 @@ from numpy.typing import NDArray
 from pbvs_companion.config.estimation import AttitudeConfig
 from pbvs_companion.estimation import quaternion as quat
 from pbvs_companion.estimation.attitude_history import AttitudeHistory, attitude_message
-from pbvs_companion.estimation.hardiron import InflightHardIron, calibrate_mag
+from pbvs_companion.estimation.hardiron import InflightHardIron
+from pbvs_companion.estimation.quaternion import Mat3T, Vec3T
 from pbvs_companion.estimation.specific_force import SpecificForceIntegral
 from pbvs_companion.messages import CameraAttitude, ImuSample
 from pbvs_companion.model.atmosphere import GRAVITY_M_S2
@@ -33,7 +34,17 @@ _REACQUIRED_TAU_S = 5.0
 # The specific-force integral reaches this far back: a velocity span (0.2 s at 10 Hz) that ended
 # up to external_accel_timeout_s ago, and the FC's delay.
 _SPAN_HISTORY_S = 1.5
-_NO_FIELD = np.zeros(3)
+_NO_FIELD_T = (0.0, 0.0, 0.0)
+
+
+def _vec3(v: Sequence[float]) -> Vec3T:
+    x, y, z = v
+    return (float(x), float(y), float(z))
+
+
+def _mat3(R: NDArray[np.float64]) -> Mat3T:
+    (a, b, c), (d, e, f), (g, h, i) = np.asarray(R, dtype=float).tolist()
+    return ((a, b, c), (d, e, f), (g, h, i))
 
 
 @dataclass(slots=True)
@@ -57,9 +68,13 @@ class AhrsEstimator:
         # As arrays once: the config holds tuples, and this runs at 200 Hz.
         self._mag_hard_iron_ut = np.asarray(config.mag_hard_iron_ut, dtype=float)
         self._mag_soft_iron = np.asarray(config.mag_soft_iron, dtype=float)
+        # ... and as Python floats, which the per-sample arithmetic below works in.
+        self._hard_iron_t = _vec3(self._mag_hard_iron_ut)
+        self._soft_iron_t = _mat3(self._mag_soft_iron)
         self.declination_rad = declination_rad
         self.history = AttitudeHistory(config.history_s)
         self._R_true_mag = rot_z(declination_rad)
+        self._R_true_mag_t = _mat3(self._R_true_mag)
         self._nominal_rate_hz = nominal_rate_hz
         self._ahrs = imufusion.Ahrs()
         settings = imufusion.AhrsSettings()
@@ -74,14 +89,17 @@ class AhrsEstimator:
         self._settings = settings
         self._acquiring = config.bias_acquire_s > 0.0
         self._last_t_ns: int | None = None
-        self._lp1: NDArray[np.float64] | None = None
-        self._lp2: NDArray[np.float64] | None = None
-        self._bias = np.zeros(3)
+        self._lp1: Vec3T | None = None
+        self._lp2: Vec3T | None = None
+        self._bias: Vec3T = (0.0, 0.0, 0.0)
         self._since_accel_s = math.inf
         self._since_mag_s = math.inf
         self._dropped = 0
         self._aided_s = 0.0
         self._latest: CameraAttitude | None = None
+        # The newest (t_ns, R_nc, sigmas): its CameraAttitude is built when asked for (per frame,
+        # not per sample).
+        self._latest_raw: tuple[int, Mat3T, tuple[float, float, float]] | None = None
         self.hard_iron = (
             InflightHardIron(
                 min_spread=config.mag_inflight_min_spread,
@@ -91,20 +109,20 @@ class AhrsEstimator:
             if config.mag_inflight_hard_iron
             else None
         )
-        self._prev_gyro: NDArray[np.float64] | None = None
-        self._ext_accel_ned: NDArray[np.float64] | None = None
+        self._prev_gyro: Vec3T | None = None
+        self._ext_accel_ned: Vec3T | None = None
         self._ext_accel_t_ns: int | None = None
         self._ext_span: tuple[int, int, NDArray[np.float64]] | None = None
         self._specific_force = SpecificForceIntegral(_SPAN_HISTORY_S)
         self._aligned = False  # the last update's accelerometer reference was span-aligned
-        self._R_nc: NDArray[np.float64] | None = None
+        self._R_nc: Mat3T | None = None
         # The magnetometer's disagreement with the output, smoothed (rad): the AHRS's own azimuth
         # error while a gyro bias is still being learned (it lags the reference by bias / gain),
         # which no constant sigma knows of. (The accelerometer's is not used for the tilt: its
         # reference errs with every manoeuvre the FC's velocity does not resolve, and the
         # smoothed disagreement was 0.2-0.5 deg where the tilt's error was 0.07-0.2 deg.)
         self._azimuth_innovation_rad = 0.0
-        self._east_mag_c = np.array([0.0, 1.0, 0.0])
+        self._east_mag_c: Vec3T = (0.0, 1.0, 0.0)
         self._horizontal_field_ut = 0.0
         self.reacquisitions = 0  # IMU gaps after which the attitude was re-acquired from scratch
         self._reacquired_t_ns: int | None = None
@@ -112,6 +130,9 @@ class AhrsEstimator:
 
     @property
     def latest(self) -> CameraAttitude | None:
+        if self._latest is None and self._latest_raw is not None:
+            t_ns, R_nc, sigmas = self._latest_raw
+            self._latest = attitude_message(t_ns, np.array(R_nc), sigmas)
         return self._latest
 
     def set_external_acceleration(self, t_ns: int, accel_ned_m_s2: Sequence[float]) -> None:
@@ -126,7 +147,7 @@ class AhrsEstimator:
             return
         if self._ext_accel_t_ns is not None and t_ns < self._ext_accel_t_ns:
             return
-        self._ext_accel_ned = a
+        self._ext_accel_ned = _vec3(a)
         self._ext_accel_t_ns = t_ns
 
     def set_external_acceleration_span(self, t0_ns: int, t1_ns: int, mean_accel_ned_m_s2: Sequence[float]) -> None:
@@ -146,7 +167,7 @@ class AhrsEstimator:
             return
         self._ext_span = (t0_ns, t1_ns, a)
 
-    def _aligned_reference_c(self, t_ns: int) -> NDArray[np.float64] | None:
+    def _aligned_reference_c(self, t_ns: int) -> Vec3T | None:
         """Gravity over the newest velocity span, in the camera frame of the previous estimate
         (which is what imufusion compares its accelerometer input with); None if unavailable."""
         span = self._ext_span
@@ -158,21 +179,21 @@ class AhrsEstimator:
         f_mean_n = self._specific_force.mean(t0_ns, t1_ns)
         if f_mean_n is None:
             return None
-        return self._R_nc.T @ (f_mean_n - a_mean)
+        return quat.mat_t_vec(self._R_nc, (f_mean_n[0] - a_mean[0], f_mean_n[1] - a_mean[1], f_mean_n[2] - a_mean[2]))
 
-    def _external_accel_c(self, t_ns: int) -> NDArray[np.float64] | None:
+    def _external_accel_c(self, t_ns: int) -> Vec3T | None:
         if self._ext_accel_ned is None or self._ext_accel_t_ns is None or self._R_nc is None:
             return None
         if abs(t_ns - self._ext_accel_t_ns) > self.config.external_accel_timeout_s * 1e9:
             return None
-        return self._R_nc.T @ self._ext_accel_ned
+        return quat.mat_t_vec(self._R_nc, self._ext_accel_ned)
 
     @property
     def state(self) -> AhrsState:
         st = self._ahrs.get_internal_states()
         return AhrsState(
             initialised=not self._ahrs.get_flags().startup,
-            gyro_bias_rad_s=(float(self._bias[0]), float(self._bias[1]), float(self._bias[2])),
+            gyro_bias_rad_s=self._bias,
             accelerometer_ignored=bool(st.accelerometer_ignored),
             magnetometer_ignored=bool(st.magnetometer_ignored),
             acceleration_error_rad=math.radians(float(st.acceleration_error)),
@@ -180,79 +201,104 @@ class AhrsEstimator:
             dropped_samples=self._dropped,
         )
 
-    def _lowpass(self, accel: NDArray[np.float64], gyro: NDArray[np.float64], dt_s: float) -> NDArray[np.float64]:
+    def _lowpass(self, accel: Vec3T, gyro: Vec3T, dt_s: float) -> Vec3T:
         if self._lp1 is None or self._lp2 is None:
-            self._lp1 = accel.copy()
-            self._lp2 = accel.copy()
+            self._lp1 = self._lp2 = accel
             return accel
         # A world-fixed vector seen from the camera turns by -omega*dt each step.
-        dR_T = quat.to_matrix(quat.from_rotation_vector(-gyro * dt_s))
+        dR_T = quat.matrix_rows(quat.rotation_vector_tuple(-gyro[0] * dt_s, -gyro[1] * dt_s, -gyro[2] * dt_s))
         alpha = 1.0 - math.exp(-2.0 * math.pi * self.config.accel_lowpass_hz * dt_s)
-        self._lp1 = dR_T @ self._lp1
-        self._lp2 = dR_T @ self._lp2
-        self._lp1 += alpha * (accel - self._lp1)
-        self._lp2 += alpha * (self._lp1 - self._lp2)
-        return self._lp2
+        l1 = quat.mat_vec(dR_T, self._lp1)
+        l2 = quat.mat_vec(dR_T, self._lp2)
+        l1 = (
+            l1[0] + alpha * (accel[0] - l1[0]),
+            l1[1] + alpha * (accel[1] - l1[1]),
+            l1[2] + alpha * (accel[2] - l1[2]),
+        )
+        l2 = (l2[0] + alpha * (l1[0] - l2[0]), l2[1] + alpha * (l1[1] - l2[1]), l2[2] + alpha * (l1[2] - l2[2]))
+        self._lp1, self._lp2 = l1, l2
+        return l2
 
     def update(self, sample: ImuSample) -> CameraAttitude | None:
         """Absorb one IMU sample; return the attitude at ``sample.t_ns`` once initialised."""
+        return self.latest if self.absorb(sample) else None
+
+    def absorb(self, sample: ImuSample) -> bool:
+        """:meth:`update` without building its CameraAttitude: whether the sample gave an attitude."""
         cfg = self.config
+        t_ns = sample.t_ns
         if self._last_t_ns is None:
-            self._started_t_ns = sample.t_ns
+            self._started_t_ns = t_ns
             dt_s = 1.0 / self._nominal_rate_hz
         else:
-            dt_s = (sample.t_ns - self._last_t_ns) * 1e-9
+            dt_s = (t_ns - self._last_t_ns) * 1e-9
             if dt_s <= 0.0:
                 self._dropped += 1
-                return None
+                return False
             if dt_s > _MAX_DT_S:
                 # The integral knows nothing of the gap: no span across it may be compared.
                 self._specific_force.clear()
-                self._reacquire(sample.t_ns)
+                self._reacquire(t_ns)
             dt_s = min(dt_s, _MAX_DT_S)
-        self._last_t_ns = sample.t_ns
-        gyro_now = np.asarray(sample.gyro_rad_s, dtype=float)
+        self._last_t_ns = t_ns
+        gyro_now = _vec3(sample.gyro_rad_s)
+        bx, by, bz = self._bias
         # Trapezoid: the mean of the two samples bounding the step integrates the step to second
         # order; the sample alone would put the attitude dt/2 ahead of the camera, which the
         # stabilisation jitter's ~2.5 rad/s turns into tenths of a degree.
-        if cfg.gyro_trapezoid and self._prev_gyro is not None and dt_s < _MAX_DT_S:
-            gyro = 0.5 * (gyro_now + self._prev_gyro) - self._bias
+        prev = self._prev_gyro
+        if cfg.gyro_trapezoid and prev is not None and dt_s < _MAX_DT_S:
+            gyro = (
+                0.5 * (gyro_now[0] + prev[0]) - bx,
+                0.5 * (gyro_now[1] + prev[1]) - by,
+                0.5 * (gyro_now[2] + prev[2]) - bz,
+            )
         else:
-            gyro = gyro_now - self._bias
+            gyro = (gyro_now[0] - bx, gyro_now[1] - by, gyro_now[2] - bz)
         self._prev_gyro = gyro_now
-        specific_force = np.asarray(sample.accel_m_s2, dtype=float)
-        ext = self._external_accel_c(sample.t_ns)
-        accel = self._lowpass(specific_force if ext is None else specific_force - ext, gyro, dt_s)
-        aligned = self._aligned_reference_c(sample.t_ns)
+        specific_force = _vec3(sample.accel_m_s2)
+        ext = self._external_accel_c(t_ns)
+        if ext is not None:
+            f = specific_force
+            accel = self._lowpass((f[0] - ext[0], f[1] - ext[1], f[2] - ext[2]), gyro, dt_s)
+        else:
+            accel = self._lowpass(specific_force, gyro, dt_s)
+        aligned = self._aligned_reference_c(t_ns)
         self._aligned = aligned is not None
         if aligned is not None:
             accel = aligned
         if cfg.magnetometer:
-            mag = calibrate_mag(sample.mag_ut, self._mag_hard_iron_ut, self._mag_soft_iron)
+            m = _vec3(sample.mag_ut)
+            h = self._hard_iron_t
+            mag = quat.mat_vec(self._soft_iron_t, (m[0] - h[0], m[1] - h[1], m[2] - h[2]))
         else:
-            mag = _NO_FIELD  # imufusion skips a zero field: gyro and accelerometer only
+            mag = _NO_FIELD_T  # imufusion skips a zero field: gyro and accelerometer only
         # One sum: a NaN or an infinity in any of them carries through (this runs at 200 Hz).
-        if not math.isfinite(float(gyro.sum() + accel.sum() + mag.sum())):
+        if not math.isfinite(sum(gyro) + sum(accel) + sum(mag)):
             self._dropped += 1
-            return None
+            return False
         if self.hard_iron is not None and cfg.magnetometer:
             self.hard_iron.add(mag)
-            mag = self.hard_iron.correct(mag)
-        self._ahrs.set_sample_period(dt_s)
-        self._ahrs.update(np.degrees(gyro), accel / GRAVITY_M_S2, mag)
-        R_mag = quat.to_matrix(quat.normalize(np.asarray(self._ahrs.get_quaternion(), dtype=float)))
-        states = self._ahrs.get_internal_states()
-        starting = bool(self._ahrs.get_flags().startup)
-        flags = self._ahrs.get_flags()
+            mag = self.hard_iron.correct_tuple(mag)
+        ahrs = self._ahrs
+        ahrs.set_sample_period(dt_s)
+        ahrs.update(
+            (math.degrees(gyro[0]), math.degrees(gyro[1]), math.degrees(gyro[2])),
+            (accel[0] / GRAVITY_M_S2, accel[1] / GRAVITY_M_S2, accel[2] / GRAVITY_M_S2),
+            mag,
+        )
+        R_mag = quat.matrix_rows(quat.normalized_tuple(*ahrs.get_quaternion().tolist()))
+        states = ahrs.get_internal_states()
+        flags = ahrs.get_flags()
         starting = bool(flags.startup)
         accel_used = not starting and not states.accelerometer_ignored
         mag_used = not starting and not states.magnetometer_ignored
         self._since_accel_s = 0.0 if accel_used else self._since_accel_s + dt_s
         self._since_mag_s = 0.0 if mag_used else self._since_mag_s + dt_s
         if starting:
-            return None
+            return False
         # The measured field in the output's frame: its heading is the magnetometer's innovation.
-        horizontal = R_mag @ mag if mag_used else None
+        horizontal = quat.mat_vec(R_mag, mag) if mag_used else None
         if horizontal is not None:
             self._track_azimuth_innovation(R_mag, horizontal, dt_s)
         # A recovery forces a reference imufusion itself found wrong: never learn bias from it.
@@ -269,14 +315,15 @@ class AhrsEstimator:
             # set_settings keeps the quaternion (it only re-arms the recovery timers).
             self._acquiring = False
             self._settings.gain = cfg.gain
-            self._ahrs.set_settings(self._settings)
-        R_nc = self._R_true_mag @ R_mag
+            ahrs.set_settings(self._settings)
+        R_nc = quat.mat_mat(self._R_true_mag_t, R_mag)
         self._R_nc = R_nc
-        self._specific_force.push(sample.t_ns, R_nc @ specific_force, dt_s)
+        self._specific_force.push(t_ns, quat.mat_vec(R_nc, specific_force), dt_s)
         sigmas = self._sigmas()
-        self.history.push(sample.t_ns, R_nc, sigmas)
-        self._latest = attitude_message(sample.t_ns, R_nc, sigmas)
-        return self._latest
+        self.history.push_rows(t_ns, R_nc, sigmas)
+        self._latest = None
+        self._latest_raw = (t_ns, R_nc, sigmas)
+        return True
 
     def _reacquire(self, t_ns: int) -> None:
         """After a gap in the IMU stream the camera turned by an unknown amount: start over.
@@ -293,6 +340,7 @@ class AhrsEstimator:
         self._reacquired_t_ns = t_ns
         self.history.clear()
         self._latest = None
+        self._latest_raw = None
         self._R_nc = None
         self._lp1 = self._lp2 = None
         self._prev_gyro = None
@@ -301,9 +349,9 @@ class AhrsEstimator:
 
     def _update_bias(
         self,
-        R_mag: NDArray[np.float64],
-        accel: NDArray[np.float64],
-        horizontal: NDArray[np.float64] | None,
+        R_mag: Mat3T,
+        accel: Vec3T,
+        horizontal: Vec3T | None,
         accel_used: bool,
         dt_s: float,
     ) -> None:
@@ -313,31 +361,35 @@ class AhrsEstimator:
             ki *= self.config.bias_acquire_factor
         if ki == 0.0:
             return
-        error_n = np.zeros(3)
+        e0 = e1 = e2 = 0.0
         if accel_used:
-            up_meas_n = R_mag @ (accel / np.linalg.norm(accel))
-            # up x (0, 0, -1), written out: np.cross costs more than the rest of this update.
-            error_n[0] -= up_meas_n[1]
-            error_n[1] += up_meas_n[0]
+            norm = math.sqrt(accel[0] * accel[0] + accel[1] * accel[1] + accel[2] * accel[2])
+            up_meas_n = quat.mat_vec(R_mag, (accel[0] / norm, accel[1] / norm, accel[2] / norm))
+            # up x (0, 0, -1), written out.
+            e0 = -up_meas_n[1]
+            e1 = up_meas_n[0]
         if horizontal is not None:
             norm = math.hypot(horizontal[0], horizontal[1])
             if norm > 0.0:
-                error_n += np.array([0.0, 0.0, -horizontal[1] / norm])
-        if not error_n.any():
+                e2 = -horizontal[1] / norm
+        if e0 == 0.0 and e1 == 0.0 and e2 == 0.0:
             return
         # Mahony PI: the integral of the (camera-frame) error is the bias estimate.
-        self._bias -= ki * (R_mag.T @ error_n) * dt_s
+        c0, c1, c2 = quat.mat_t_vec(R_mag, (e0, e1, e2))
         limit = math.radians(self.config.max_gyro_bias_deg_s)
-        np.clip(self._bias, -limit, limit, out=self._bias)
+        b0, b1, b2 = self._bias
+        self._bias = (
+            min(max(b0 - ki * c0 * dt_s, -limit), limit),
+            min(max(b1 - ki * c1 * dt_s, -limit), limit),
+            min(max(b2 - ki * c2 * dt_s, -limit), limit),
+        )
 
-    def _track_azimuth_innovation(
-        self, R_mag: NDArray[np.float64], horizontal: NDArray[np.float64], dt_s: float
-    ) -> None:
+    def _track_azimuth_innovation(self, R_mag: Mat3T, horizontal: Vec3T, dt_s: float) -> None:
         norm = math.hypot(horizontal[0], horizontal[1])
         if norm <= 0.0:
             return
         self._horizontal_field_ut = norm
-        self._east_mag_c = R_mag.T @ np.array([0.0, 1.0, 0.0])
+        self._east_mag_c = R_mag[1]  # R_mag.T @ (0, 1, 0)
         tau_s = self.config.innovation_tau_s
         if tau_s > 0.0:
             heading = math.atan2(horizontal[1], horizontal[0])

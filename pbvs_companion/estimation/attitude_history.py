@@ -49,7 +49,7 @@ class AttitudeHistory:
         self.span_ns = int(span_s * 1e9)
         self.max_extrapolation_ns = max_extrapolation_ns
         self._t: list[int] = []
-        self._q: list[NDArray[np.float64]] = []
+        self._q: list[quat.QuatT] = []  # tuples: one is pushed per IMU sample, few are read per frame
         self._sigma: list[tuple[float, float, float]] = []
         self._start = 0  # entries before this index are expired
         # The landmark's correction of the estimator's attitude (estimation/landmark_azimuth.py),
@@ -76,10 +76,15 @@ class AttitudeHistory:
 
     def push(self, t_ns: int, R_nc: NDArray[np.float64], sigmas_rad: Sequence[float]) -> None:
         """Append a sample; one not newer than the newest is ignored (out of order)."""
+        (a, b, c), (d, e, f), (g, h, i) = np.asarray(R_nc, dtype=float).tolist()
+        self.push_rows(t_ns, ((a, b, c), (d, e, f), (g, h, i)), sigmas_rad)
+
+    def push_rows(self, t_ns: int, R_nc: quat.Mat3T, sigmas_rad: Sequence[float]) -> None:
+        """:meth:`push` of ``R_nc`` as three row tuples of floats."""
         if self._t and t_ns <= self._t[-1]:
             return
         self._t.append(t_ns)
-        self._q.append(quat.from_matrix(R_nc))
+        self._q.append(quat.from_rows(R_nc))
         self._sigma.append((float(sigmas_rad[0]), float(sigmas_rad[1]), float(sigmas_rad[2])))
         horizon = t_ns - self.span_ns
         while self._start < len(self._t) - 1 and self._t[self._start + 1] <= horizon:
@@ -108,7 +113,16 @@ class AttitudeHistory:
         if b is None:
             return None
         i, j, f = b
-        return self._q[i] if i == j else quat.slerp(self._q[i], self._q[j], f)
+        return np.array(self._q[i]) if i == j else quat.slerp(np.array(self._q[i]), np.array(self._q[j]), f)
+
+    def raw_down_at(self, t_ns: int, v: Sequence[float]) -> float | None:
+        """``(raw_rotation_at(t_ns) @ v)[2]`` at the newest sample's time, else through
+        :meth:`raw_rotation_at`; None outside the history (the IMU path's vertical specific force)."""
+        if len(self) and self._t[-1] == t_ns:
+            row = quat.matrix_rows(self._q[-1])[2]
+            return row[0] * v[0] + row[1] * v[1] + row[2] * v[2]
+        R = self.raw_rotation_at(t_ns)
+        return None if R is None else float((R @ np.asarray(v, dtype=float))[2])
 
     def raw_rotation_at(self, t_ns: int) -> NDArray[np.float64] | None:
         """The estimator's own ``R_nc`` at ``t_ns``, without the landmark's correction."""
@@ -128,7 +142,7 @@ class AttitudeHistory:
         if b is None:
             return None
         i, j, f = b
-        q = self._q[i] if i == j else quat.slerp(self._q[i], self._q[j], f)
+        q = np.array(self._q[i]) if i == j else quat.slerp(np.array(self._q[i]), np.array(self._q[j]), f)
         s = tuple(max(a, c) for a, c in zip(self._sigma[i], self._sigma[j], strict=True))
         return quat.to_matrix(q), (s[0], s[1], s[2])
 

@@ -143,6 +143,11 @@ class EstimationPipeline:
         self.gate = LandmarkGate(multiple_landmarks=len(self.landmarks) > 1, config=gate)
         self.dead_reckoning = DeadReckoning(gate)
         self.attitude = make_attitude_estimator(config.estimation.attitude, declination_rad)
+        # The ahrs estimator's absorb: its CameraAttitude is built per frame, not per IMU sample.
+        attitude = self.attitude
+        self._absorb_imu: Callable[[ImuSample], bool] = getattr(
+            attitude, "absorb", lambda sample: attitude.update(sample) is not None
+        )
         self.height = HeightEstimator(config.estimation.height, ref.alt_m)
         self.filter = PositionFilter(config.estimation.filter, ref.lat_deg, ref.lon_deg, ref.alt_m)
         self.vehicle: VehicleAttitude | None = None
@@ -170,12 +175,12 @@ class EstimationPipeline:
         # joints_fc's attitude takes no IMU, but an STM32 board's accelerometer still carries the height.
         if self.landmark_attitude is not None and sample.t_ns - self._landmark_predict_t_ns > _LANDMARK_PREDICT_NS:
             self._predict_landmark_attitude(sample.t_ns)
-        if self.attitude.update(sample) is not None or isinstance(self.attitude, FcAttitudeEstimator):
+        if self._absorb_imu(sample) or isinstance(self.attitude, FcAttitudeEstimator):
             # The vertical specific force carries the height between barometer samples.
             # The IMU's own attitude at its own sample (the landmark's correction is the camera's).
-            R_nc = self.attitude.history.raw_rotation_at(sample.t_ns)
-            if R_nc is not None:
-                self.height.update_vertical_accel(sample.t_ns, float((R_nc @ np.asarray(sample.accel_m_s2))[2]))
+            down = self.attitude.history.raw_down_at(sample.t_ns, sample.accel_m_s2)
+            if down is not None:
+                self.height.update_vertical_accel(sample.t_ns, down)
 
     def on_baro(self, sample: BaroSample) -> None:
         self.height.update_baro(sample)

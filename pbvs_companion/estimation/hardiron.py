@@ -63,30 +63,46 @@ class InflightHardIron:
         self._sum_u = np.zeros(3)
         self._sum_uu = np.zeros((3, 3))
         self._field_sq = 0.0
+        # Samples not yet in the sums: added a hundred at a time, as one matrix product, before
+        # each solve (the sums are read nowhere else), instead of two outer products per sample.
+        self._pending: list[tuple[float, float, float]] = []
         self.offset_ut = np.zeros(3)
+        self._offset_t = (0.0, 0.0, 0.0)
         # The fit's own covariance (uT^2): from the rows' noise, so it knows how well this flight's
         # turns have pinned the centre down, not how well flights do on average.
         self.offset_cov_ut2 = np.zeros((3, 3))
+        self._offset_cov_t: tuple[tuple[float, ...], ...] | None = None
         self.ready = False
 
-    def add(self, mag_ut: NDArray[np.float64]) -> None:
+    def add(self, mag_ut: Sequence[float]) -> None:
         """One calibrated sample (before this correction)."""
-        norm_sq = float(mag_ut @ mag_ut)
-        if not norm_sq > 0.0:
+        x, y, z = mag_ut
+        if not x * x + y * y + z * z > 0.0:
             return
-        a = np.array([2.0 * mag_ut[0], 2.0 * mag_ut[1], 2.0 * mag_ut[2], 1.0])
-        self._N += np.outer(a, a)
-        self._r += a * norm_sq
-        self._sum_m += mag_ut
-        u = mag_ut / math.sqrt(norm_sq)
-        self._sum_u += u
-        self._sum_uu += np.outer(u, u)
-        self._field_sq += norm_sq
+        self._pending.append((float(x), float(y), float(z)))
         self.count += 1
         if self.count % 100 == 0:
+            self._accumulate()
             self._solve()
 
+    def _accumulate(self) -> None:
+        """The pending samples into the normal equations and the direction scatter."""
+        if not self._pending:
+            return
+        m = np.array(self._pending)
+        self._pending.clear()
+        norm_sq = np.einsum("ij,ij->i", m, m)
+        a = np.column_stack([2.0 * m, np.ones(len(m))])
+        self._N += a.T @ a
+        self._r += a.T @ norm_sq
+        self._sum_m += m.sum(axis=0)
+        u = m / np.sqrt(norm_sq)[:, None]
+        self._sum_u += u.sum(axis=0)
+        self._sum_uu += u.T @ u
+        self._field_sq += float(norm_sq.sum())
+
     def _solve(self) -> None:
+        self._offset_cov_t = None  # the covariance may change below
         n = self.count
         field_sq = self._field_sq / n
         if not self.ready:
@@ -134,13 +150,17 @@ class InflightHardIron:
         if not float(np.linalg.eigvalsh(offset_cov)[0]) > 0.0:
             return
         self.offset_ut = offset
+        self._offset_t = (float(offset[0]), float(offset[1]), float(offset[2]))
         self.offset_cov_ut2 = offset_cov
+        self._offset_cov_t = None
         self.ready = True
 
     @property
     def sigma_known(self) -> bool:
         """The fit's covariance is known (the prior's once the field's strength is): from 100 samples."""
-        return bool(self.offset_cov_ut2.any())
+        if self._offset_cov_t is None:
+            self._offset_cov_t = tuple(tuple(row) for row in self.offset_cov_ut2.tolist())
+        return any(any(row) for row in self._offset_cov_t)
 
     def azimuth_sigma_rad(self, east_mag_c: NDArray[np.float64], horizontal_field_ut: float) -> float:
         """The azimuth 1-sigma the fit's uncertainty causes at this attitude: an offset error moves
@@ -148,8 +168,22 @@ class InflightHardIron:
         horizontal field."""
         if not self.sigma_known or horizontal_field_ut <= 0.0:
             return 0.0
-        variance = float(east_mag_c @ self.offset_cov_ut2 @ east_mag_c)
+        cov = self._offset_cov_t
+        assert cov is not None  # sigma_known made it
+        e0, e1, e2 = east_mag_c
+        variance = (
+            e0 * (cov[0][0] * e0 + cov[0][1] * e1 + cov[0][2] * e2)
+            + e1 * (cov[1][0] * e0 + cov[1][1] * e1 + cov[1][2] * e2)
+            + e2 * (cov[2][0] * e0 + cov[2][1] * e1 + cov[2][2] * e2)
+        )
         return math.sqrt(max(0.0, variance)) / horizontal_field_ut
 
     def correct(self, mag_ut: NDArray[np.float64]) -> NDArray[np.float64]:
         return mag_ut - self.offset_ut if self.ready else mag_ut
+
+    def correct_tuple(self, mag_ut: tuple[float, float, float]) -> tuple[float, float, float]:
+        """:meth:`correct` of a tuple of floats."""
+        if not self.ready:
+            return mag_ut
+        o = self._offset_t
+        return (mag_ut[0] - o[0], mag_ut[1] - o[1], mag_ut[2] - o[2])

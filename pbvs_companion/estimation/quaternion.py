@@ -110,3 +110,86 @@ def slerp(p: Quaternion, q: Quaternion, fraction: float) -> Quaternion:
     if s < 1e-12:
         return normalize(p + fraction * (q - p))
     return normalize((math.sin((1.0 - fraction) * theta) * p + math.sin(fraction * theta) * q) / s)
+
+
+# --- scalar forms for the per-IMU-sample path ------------------------------------------------------
+# At 200 Hz every numpy call on a 4-vector or a 3x3 matrix costs more than its arithmetic: these take
+# and give tuples of Python floats (a matrix as three row tuples). tests/unit/estimation pins them to
+# the numpy forms above.
+
+Vec3T = tuple[float, float, float]
+Mat3T = tuple[Vec3T, Vec3T, Vec3T]
+QuatT = tuple[float, float, float, float]
+
+
+def normalized_tuple(w: float, x: float, y: float, z: float) -> QuatT:
+    """:func:`normalize` of ``(w, x, y, z)`` as a tuple."""
+    n = math.sqrt(w * w + x * x + y * y + z * z)
+    if n == 0.0 or not math.isfinite(n):
+        raise ValueError("quaternion has no direction")
+    if w < 0.0:
+        n = -n
+    return (w / n, x / n, y / n, z / n)
+
+
+def matrix_rows(q: QuatT) -> Mat3T:
+    """:func:`to_matrix` of the tuple ``q`` as three row tuples."""
+    w, x, y, z = q
+    return (
+        (1.0 - 2.0 * (y * y + z * z), 2.0 * (x * y - w * z), 2.0 * (x * z + w * y)),
+        (2.0 * (x * y + w * z), 1.0 - 2.0 * (x * x + z * z), 2.0 * (y * z - w * x)),
+        (2.0 * (x * z - w * y), 2.0 * (y * z + w * x), 1.0 - 2.0 * (x * x + y * y)),
+    )
+
+
+def from_rows(R: Mat3T) -> QuatT:
+    """:func:`from_matrix` of three row tuples, as a tuple."""
+    (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = R
+    trace = r00 + r11 + r22
+    if trace > 0.0:
+        s = 2.0 * math.sqrt(1.0 + trace)
+        return normalized_tuple(0.25 * s, (r21 - r12) / s, (r02 - r20) / s, (r10 - r01) / s)
+    if r00 > r11 and r00 > r22:
+        s = 2.0 * math.sqrt(1.0 + r00 - r11 - r22)
+        return normalized_tuple((r21 - r12) / s, 0.25 * s, (r01 + r10) / s, (r02 + r20) / s)
+    if r11 > r22:
+        s = 2.0 * math.sqrt(1.0 + r11 - r00 - r22)
+        return normalized_tuple((r02 - r20) / s, (r01 + r10) / s, 0.25 * s, (r12 + r21) / s)
+    s = 2.0 * math.sqrt(1.0 + r22 - r00 - r11)
+    return normalized_tuple((r10 - r01) / s, (r02 + r20) / s, (r12 + r21) / s, 0.25 * s)
+
+
+def rotation_vector_tuple(x: float, y: float, z: float) -> QuatT:
+    """:func:`from_rotation_vector` of ``(x, y, z)`` as a tuple."""
+    angle = math.sqrt(x * x + y * y + z * z)
+    if angle < 1e-12:
+        return normalized_tuple(1.0, 0.5 * x, 0.5 * y, 0.5 * z)
+    k = math.sin(0.5 * angle) / angle
+    return (math.cos(0.5 * angle), k * x, k * y, k * z)
+
+
+def mat_vec(R: Mat3T, v: Vec3T) -> Vec3T:
+    """``R @ v``."""
+    a, b, c = R
+    x, y, z = v
+    return (a[0] * x + a[1] * y + a[2] * z, b[0] * x + b[1] * y + b[2] * z, c[0] * x + c[1] * y + c[2] * z)
+
+
+def mat_t_vec(R: Mat3T, v: Vec3T) -> Vec3T:
+    """``R.T @ v``."""
+    a, b, c = R
+    x, y, z = v
+    return (a[0] * x + b[0] * y + c[0] * z, a[1] * x + b[1] * y + c[1] * z, a[2] * x + b[2] * y + c[2] * z)
+
+
+def mat_mat(A: Mat3T, B: Mat3T) -> Mat3T:
+    """``A @ B``."""
+    b0, b1, b2 = B
+    return tuple(  # type: ignore[return-value]
+        (
+            r[0] * b0[0] + r[1] * b1[0] + r[2] * b2[0],
+            r[0] * b0[1] + r[1] * b1[1] + r[2] * b2[1],
+            r[0] * b0[2] + r[1] * b1[2] + r[2] * b2[2],
+        )
+        for r in A
+    )
