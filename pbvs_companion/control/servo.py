@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import collections
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -90,6 +91,109 @@ def damped_inverse(J: NDArray[np.float64], damping: float) -> NDArray[np.float64
     return J.T @ np.linalg.inv(J @ J.T + damping**2 * np.eye(J.shape[0]))
 
 
+# --- scalar forms for the servo tick ---------------------------------------------------------------
+# The tick runs at the control rate (100 Hz) on the event loop, where numpy's per-call cost on
+# 2- and 3-vectors was most of its millisecond. tests/unit/control pins these to the numpy forms
+# above to round-off.
+
+_Vec3 = tuple[float, float, float]
+_Mat3 = tuple[_Vec3, _Vec3, _Vec3]
+
+
+_IDENTITY: _Mat3 = ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0))
+
+
+def _vec3(v: Sequence[float]) -> _Vec3:
+    x, y, z = v
+    return (float(x), float(y), float(z))
+
+
+def _rows(R: NDArray[np.float64] | _Mat3) -> _Mat3:
+    if isinstance(R, tuple):
+        return R
+    (a, b, c), (d, e, f), (g, h, i) = R.tolist()
+    return ((a, b, c), (d, e, f), (g, h, i))
+
+
+def _mat_vec(R: _Mat3, v: _Vec3) -> _Vec3:
+    a, b, c = R
+    x, y, z = v
+    return (a[0] * x + a[1] * y + a[2] * z, b[0] * x + b[1] * y + b[2] * z, c[0] * x + c[1] * y + c[2] * z)
+
+
+def _mat_t_vec(R: _Mat3, v: _Vec3) -> _Vec3:
+    a, b, c = R
+    x, y, z = v
+    return (a[0] * x + b[0] * y + c[0] * z, a[1] * x + b[1] * y + c[1] * z, a[2] * x + b[2] * y + c[2] * z)
+
+
+def _mat_mat(A: _Mat3, B: _Mat3) -> _Mat3:
+    b0, b1, b2 = B
+    return tuple(  # type: ignore[return-value]
+        (
+            r[0] * b0[0] + r[1] * b1[0] + r[2] * b2[0],
+            r[0] * b0[1] + r[1] * b1[1] + r[2] * b2[1],
+            r[0] * b0[2] + r[1] * b1[2] + r[2] * b2[2],
+        )
+        for r in A
+    )
+
+
+def _camera_in_body_rows(yaw_rad: float, pitch_rad: float, roll_rad: float) -> _Mat3:
+    """:func:`~pbvs_companion.model.rotation.camera_in_body` as row tuples."""
+    cy, sy = math.cos(yaw_rad), math.sin(yaw_rad)
+    cp, sp = math.cos(pitch_rad), math.sin(pitch_rad)
+    cr, sr = math.cos(roll_rad), math.sin(roll_rad)
+    M = _mat_mat(
+        _mat_mat(((cy, -sy, 0.0), (sy, cy, 0.0), (0.0, 0.0, 1.0)), ((cp, 0.0, sp), (0.0, 1.0, 0.0), (-sp, 0.0, cp))),
+        ((1.0, 0.0, 0.0), (0.0, cr, -sr), (0.0, sr, cr)),
+    )
+    # Times R_FORWARD: a permutation of the columns.
+    return ((M[0][1], M[0][2], M[0][0]), (M[1][1], M[1][2], M[1][0]), (M[2][1], M[2][2], M[2][0]))
+
+
+def _image_jacobian_2x2(
+    e_u_px: float, e_v_px: float, fx_px: float, fy_px: float, joints: JointAngles, R_bc: _Mat3
+) -> tuple[float, float, float, float]:
+    """:func:`image_jacobian` ``(J00, J01, J10, J11)``, with ``R_bc`` the camera_in_body of ``joints``."""
+    cy, sy = math.cos(joints.yaw_rad), math.sin(joints.yaw_rad)
+    g0 = (R_bc[2][0], R_bc[2][1], R_bc[2][2])  # R_bc.T @ (0, 0, 1)
+    g1 = _mat_t_vec(R_bc, (-sy, cy, 0.0))  # R_bc.T @ rot_z(yaw)[:, 1]
+    n00, n01, n02 = e_u_px * e_v_px / fy_px, -(fx_px**2 + e_u_px**2) / fx_px, fx_px * e_v_px / fy_px
+    n10, n11, n12 = (fy_px**2 + e_v_px**2) / fy_px, -e_u_px * e_v_px / fx_px, -fy_px * e_u_px / fx_px
+    return (
+        n00 * g0[0] + n01 * g0[1] + n02 * g0[2],
+        n00 * g1[0] + n01 * g1[1] + n02 * g1[2],
+        n10 * g0[0] + n11 * g0[1] + n12 * g0[2],
+        n10 * g1[0] + n11 * g1[1] + n12 * g1[2],
+    )
+
+
+def _damped_inverse_2x2(J: tuple[float, float, float, float], damping: float) -> tuple[float, float, float, float]:
+    """:func:`damped_inverse` of a 2x2 ``(J00, J01, J10, J11)``."""
+    a, b, c, d = J
+    d2 = damping**2
+    # J J^T + d^2 I, symmetric: [[p, q], [q, r]], and its inverse.
+    p, q, r = a * a + b * b + d2, a * c + b * d, c * c + d * d + d2
+    det = p * r - q * q
+    i00, i01, i11 = r / det, -q / det, p / det
+    # J^T @ inverse
+    return (a * i00 + c * i01, a * i01 + c * i11, b * i00 + d * i01, b * i01 + d * i11)
+
+
+def _translational_image_motion(
+    e_u_px: float, e_v_px: float, fx_px: float, fy_px: float, R_nc: _Mat3, velocity_ned_m_s: _Vec3, height_m: float
+) -> tuple[float, float]:
+    """:func:`translational_image_motion` with ``R_nc`` as row tuples."""
+    r = R_nc[2]
+    down = r[0] * (e_u_px / fx_px) + r[1] * (e_v_px / fy_px) + r[2] * 1.0
+    if down <= 1e-3 or height_m <= 0.0:
+        return (0.0, 0.0)
+    depth_m = height_m / down
+    v = _mat_t_vec(R_nc, velocity_ned_m_s)
+    return ((-fx_px * v[0] + e_u_px * v[2]) / depth_m, (-fy_px * v[1] + e_v_px * v[2]) / depth_m)
+
+
 def _lagged(
     rate0: float, command: float, start_ns: int, end_ns: int, t0_ns: int, t1_ns: int, tau_s: float
 ) -> tuple[float, float]:
@@ -119,8 +223,9 @@ class Motion:
 @dataclass(slots=True)
 class _Measurement:
     t_ns: int
-    ray_c: NDArray[np.float64]
+    ray_c: _Vec3
     joints: JointAngles
+    R_bc: _Mat3  # camera_in_body of ``joints``
 
 
 @dataclass(frozen=True, slots=True)
@@ -140,27 +245,30 @@ class VisualServo:
         self.config = config
         self.intrinsics = intrinsics
         self._meas: _Measurement | None = None
-        self._integral = np.zeros(2)
-        self._e_filtered: NDArray[np.float64] | None = None
-        self._derivative = np.zeros(2)
+        self._integral = (0.0, 0.0)
+        self._e_filtered: tuple[float, float] | None = None
+        self._derivative = (0.0, 0.0)
         self._last_t_ns: int | None = None
-        self._last_rate = np.zeros(2)
+        self._last_rate = (0.0, 0.0)
         self._joint_sample: JointAngles | None = None
-        self._joint_rate_rad_s = np.zeros(3)
+        self._joint_rate_rad_s: _Vec3 = (0.0, 0.0, 0.0)
         # (t_ns, yaw rate, pitch rate) of each rate command sent to the gimbal (note_sent), oldest first.
         self._commands: collections.deque[tuple[int, float, float]] = collections.deque()
 
     def reset(self) -> None:
         """Forget the target and the PID state (mode change)."""
         self._meas = None
-        self._integral[:] = 0.0
+        self._integral = (0.0, 0.0)
         self._e_filtered = None
-        self._derivative[:] = 0.0
+        self._derivative = (0.0, 0.0)
 
     def on_detection(self, t_exposure_ns: int, center_px: tuple[float, float], joints_at_exposure: JointAngles) -> None:
         """Store a landmark detection (raw distorted pixel) and the joint angles at its exposure."""
         x, y = normalize_pixel(center_px[0], center_px[1], self.intrinsics)
-        self._meas = _Measurement(t_exposure_ns, np.array([x, y, 1.0]), joints_at_exposure)
+        j = joints_at_exposure
+        self._meas = _Measurement(
+            t_exposure_ns, (x, y, 1.0), j, _camera_in_body_rows(j.yaw_rad, j.pitch_rad, j.roll_rad)
+        )
 
     def extrapolated_joints(self, t_ns: int, joints: JointAngles) -> JointAngles:
         """The joint angles at ``t_ns`` from the newest sample ``joints``: moved on at the rate between
@@ -169,23 +277,21 @@ class VisualServo:
         prev = self._joint_sample
         gap_s = 0.0 if prev is None else (joints.t_ns - prev.t_ns) * 1e-9
         if prev is None or gap_s < 0.0 or gap_s > _JOINT_RATE_MAX_GAP_S:
-            self._joint_sample, self._joint_rate_rad_s = joints, np.zeros(3)
+            self._joint_sample, self._joint_rate_rad_s = joints, (0.0, 0.0, 0.0)
         elif gap_s >= _JOINT_RATE_MIN_GAP_S:
-            d = np.array(
-                [
-                    wrap_pi(joints.yaw_rad - prev.yaw_rad),
-                    joints.pitch_rad - prev.pitch_rad,
-                    joints.roll_rad - prev.roll_rad,
-                ]
+            self._joint_sample = joints
+            self._joint_rate_rad_s = (
+                wrap_pi(joints.yaw_rad - prev.yaw_rad) / gap_s,
+                (joints.pitch_rad - prev.pitch_rad) / gap_s,
+                (joints.roll_rad - prev.roll_rad) / gap_s,
             )
-            self._joint_sample, self._joint_rate_rad_s = joints, d / gap_s
         age_s = min(max((t_ns - joints.t_ns) * 1e-9, 0.0), self.config.max_joint_extrapolation_s)
         if age_s == 0.0:
             return joints
         turned = self._commanded_turn(joints.t_ns, joints.t_ns + round(age_s * 1e9))
         if turned is not None:
             return JointAngles(t_ns, joints.yaw_rad + turned[0], joints.pitch_rad + turned[1], joints.roll_rad)
-        yaw, pitch, roll = (float(x) for x in self._joint_rate_rad_s * age_s)
+        yaw, pitch, roll = (x * age_s for x in self._joint_rate_rad_s)
         return JointAngles(t_ns, joints.yaw_rad + yaw, joints.pitch_rad + pitch, joints.roll_rad + roll)
 
     def _commanded_turn(self, t0_ns: int, t1_ns: int) -> tuple[float, float] | None:
@@ -229,29 +335,30 @@ class VisualServo:
         while len(commands) > 2 and (t_ns - commands[1][0]) * 1e-9 > _COMMAND_HISTORY_S:
             commands.popleft()
 
-    def _predicted_error(self, t_ns: int, joints: JointAngles, motion: Motion) -> tuple[NDArray[np.float64], bool]:
+    def _predicted_error(
+        self, t_ns: int, joints: JointAngles, R_b_now: _Mat3, motion: Motion
+    ) -> tuple[tuple[float, float], bool]:
         assert self._meas is not None
         m = self._meas
         ray = m.ray_c
         predicted = False
         if self.config.latency_compensation:
-            R_b_exp = camera_in_body(m.joints.yaw_rad, m.joints.pitch_rad, m.joints.roll_rad)
-            R_b_now = camera_in_body(joints.yaw_rad, joints.pitch_rad, joints.roll_rad)
-            p_b = R_b_exp @ ray
+            p_b = _mat_vec(m.R_bc, ray)
             dt_s = (t_ns - m.t_ns) * 1e-9
             if motion.velocity_ned_m_s is not None and motion.height_above_landmark_m is not None and dt_s > 0.0:
-                R_nb = np.eye(3) if motion.R_nb is None else motion.R_nb
-                down = float((R_nb @ p_b)[2])
+                R_nb = _IDENTITY if motion.R_nb is None else _rows(motion.R_nb)
+                down = _mat_vec(R_nb, p_b)[2]
                 if down > 1e-3:
                     # Scale the ray to the landmark's true position, then move the camera.
-                    p_b = p_b * (motion.height_above_landmark_m / down)
-                    p_b = p_b - R_nb.T @ np.asarray(motion.velocity_ned_m_s, dtype=float) * dt_s
-            ray = R_b_now.T @ p_b
+                    k = motion.height_above_landmark_m / down
+                    v_b = _mat_t_vec(R_nb, _vec3(motion.velocity_ned_m_s))
+                    p_b = (p_b[0] * k - v_b[0] * dt_s, p_b[1] * k - v_b[1] * dt_s, p_b[2] * k - v_b[2] * dt_s)
+            ray = _mat_t_vec(R_b_now, p_b)
             predicted = True
         if ray[2] <= 1e-6:
-            return np.zeros(2), predicted
+            return (0.0, 0.0), predicted
         fx, fy = self.intrinsics.fx_px, self.intrinsics.fy_px
-        return np.array([fx * ray[0] / ray[2], fy * ray[1] / ray[2]]), predicted
+        return (fx * ray[0] / ray[2], fy * ray[1] / ray[2]), predicted
 
     def command(self, t_ns: int, joints: JointAngles, motion: Motion | None = None) -> ServoOutput | None:
         """The rate command at ``t_ns`` from the newest detection and joint sample; None without a usable detection."""
@@ -262,45 +369,50 @@ class VisualServo:
         joints = self.extrapolated_joints(t_ns, joints)
         if self._meas is None or (t_ns - self._meas.t_ns) * 1e-9 > cfg.max_prediction_s:
             return None
-        e, predicted = self._predicted_error(t_ns, joints, motion)
+        R_bc = _camera_in_body_rows(joints.yaw_rad, joints.pitch_rad, joints.roll_rad)
+        (e0, e1), predicted = self._predicted_error(t_ns, joints, R_bc, motion)
         # Derivative on the low-passed measurement, never on the (constant) set point.
         if self._e_filtered is None:
-            self._e_filtered = e.copy()
+            self._e_filtered = (e0, e1)
         elif dt_s > 0.0:
             alpha = 1.0 - math.exp(-2.0 * math.pi * cfg.derivative_lowpass_hz * dt_s)
-            previous = self._e_filtered.copy()
-            self._e_filtered += alpha * (e - self._e_filtered)
-            self._derivative = (self._e_filtered - previous) / dt_s
-        e_dot_ref = -(cfg.kp_per_s * e + cfg.ki_per_s2 * self._integral + cfg.kp_per_s * cfg.kd * self._derivative)
-        J = image_jacobian(float(e[0]), float(e[1]), self.intrinsics, joints)
-        J_inv = damped_inverse(J, cfg.jacobian_damping_px)
-        f_v1 = np.zeros(2)
+            p0, p1 = self._e_filtered
+            f0, f1 = p0 + alpha * (e0 - p0), p1 + alpha * (e1 - p1)
+            self._e_filtered = (f0, f1)
+            self._derivative = ((f0 - p0) / dt_s, (f1 - p1) / dt_s)
+        kp, ki, kd = cfg.kp_per_s, cfg.ki_per_s2, cfg.kp_per_s * cfg.kd
+        (i0, i1), (d0, d1) = self._integral, self._derivative
+        ref0 = -(kp * e0 + ki * i0 + kd * d0)
+        ref1 = -(kp * e1 + ki * i1 + kd * d1)
+        fx, fy = self.intrinsics.fx_px, self.intrinsics.fy_px
+        J_inv = _damped_inverse_2x2(_image_jacobian_2x2(e0, e1, fx, fy, joints, R_bc), cfg.jacobian_damping_px)
+        f_v1 = (0.0, 0.0)
         if cfg.motion_compensation and motion.velocity_ned_m_s is not None and motion.height_above_landmark_m:
-            R_nb = np.eye(3) if motion.R_nb is None else motion.R_nb
-            R_nc = R_nb @ camera_in_body(joints.yaw_rad, joints.pitch_rad, joints.roll_rad)
-            f_v1 = translational_image_motion(
-                float(e[0]),
-                float(e[1]),
-                self.intrinsics,
-                R_nc,
-                np.asarray(motion.velocity_ned_m_s),
-                motion.height_above_landmark_m,
+            R_nb = _IDENTITY if motion.R_nb is None else _rows(motion.R_nb)
+            f_v1 = _translational_image_motion(
+                e0, e1, fx, fy, _mat_mat(R_nb, R_bc), _vec3(motion.velocity_ned_m_s), motion.height_above_landmark_m
             )
-        w = J_inv @ (e_dot_ref - f_v1)  # Eq. 22 with the PID of Eq. 23 inside e_dot_ref
+        # Eq. 22 with the PID of Eq. 23 inside e_dot_ref
+        u0, u1 = ref0 - f_v1[0], ref1 - f_v1[1]
+        w = (J_inv[0] * u0 + J_inv[1] * u1, J_inv[2] * u0 + J_inv[3] * u1)
         max_rate = math.radians(cfg.max_rate_deg_s)
         max_step = math.radians(cfg.max_accel_deg_s2) * dt_s if dt_s > 0.0 else math.inf
-        w_limited = np.clip(w, self._last_rate - max_step, self._last_rate + max_step)
-        w_limited = np.clip(w_limited, -max_rate, max_rate)
-        saturated = bool(np.any(np.abs(w_limited - w) > 1e-12))
+        limited = tuple(
+            min(max(min(max(wk, last - max_step), last + max_step), -max_rate), max_rate)
+            for wk, last in zip(w, self._last_rate, strict=True)
+        )
+        saturated = abs(limited[0] - w[0]) > 1e-12 or abs(limited[1] - w[1]) > 1e-12
         # Anti-windup: integrate only while the actuator follows the request (conditional integration).
         if dt_s > 0.0 and not saturated:
-            self._integral += e * dt_s
             limit = cfg.integral_limit_px_s
-            np.clip(self._integral, -limit, limit, out=self._integral)
-        self._last_rate = w_limited
+            self._integral = (
+                min(max(i0 + e0 * dt_s, -limit), limit),
+                min(max(i1 + e1 * dt_s, -limit), limit),
+            )
+        self._last_rate = (limited[0], limited[1])
         return ServoOutput(
-            command=RateCommand(yaw_rate_rad_s=float(w_limited[0]), pitch_rate_rad_s=float(w_limited[1])),
-            error_px=(float(e[0]), float(e[1])),
+            command=RateCommand(yaw_rate_rad_s=float(limited[0]), pitch_rate_rad_s=float(limited[1])),
+            error_px=(float(e0), float(e1)),
             predicted=predicted,
             saturated=saturated,
         )

@@ -1,0 +1,93 @@
+"""The IMU-sample path's scalar arithmetic equals the numpy formulas it replaced (to round-off)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from pbvs_companion.estimation import quaternion as quat
+from pbvs_companion.estimation.hardiron import InflightHardIron
+from pbvs_companion.estimation.specific_force import SpecificForceIntegral
+from pbvs_companion.model.rotation import camera_to_ned
+
+angles = st.floats(-math.pi, math.pi)
+vec3 = st.lists(st.floats(-50.0, 50.0), min_size=3, max_size=3)
+
+
+def _rows(R: np.ndarray) -> quat.Mat3T:
+    return tuple(tuple(r) for r in R.tolist())  # type: ignore[return-value]
+
+
+@settings(max_examples=80, deadline=None)
+@given(angles, st.floats(0.0, math.pi), angles, vec3, angles, st.floats(0.0, math.pi), angles)
+def test_matrix_and_quaternion_tuples_equal_the_numpy_forms(
+    roll: float, tilt: float, azimuth: float, v: list[float], r2: float, t2: float, a2: float
+) -> None:
+    R = camera_to_ned(roll, tilt, azimuth)
+    B = camera_to_ned(r2, t2, a2)
+    rows = _rows(R)
+    np.testing.assert_allclose(quat.mat_vec(rows, tuple(v)), R @ v, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(quat.mat_t_vec(rows, tuple(v)), R.T @ v, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(quat.mat_mat(rows, _rows(B)), R @ B, rtol=0, atol=1e-12)
+    q = quat.from_matrix(R)
+    np.testing.assert_allclose(quat.from_rows(rows), q, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(quat.matrix_rows(tuple(q)), quat.to_matrix(q), rtol=0, atol=1e-12)
+    rv = np.array(v) * 0.05
+    np.testing.assert_allclose(
+        quat.rotation_vector_tuple(*rv.tolist()), quat.from_rotation_vector(rv), rtol=0, atol=1e-12
+    )
+    raw = np.concatenate([q * 3.0, [0.0]])[:4]
+    np.testing.assert_allclose(quat.normalized_tuple(*raw.tolist()), quat.normalize(raw), rtol=0, atol=1e-12)
+
+
+def _numpy_sums(samples: np.ndarray) -> tuple[np.ndarray, ...]:
+    """The hard-iron fit's sums as the per-sample numpy code added them (np.outer per sample)."""
+    N, r, sum_m, sum_u, sum_uu = np.zeros((4, 4)), np.zeros(4), np.zeros(3), np.zeros(3), np.zeros((3, 3))
+    for m in samples:
+        norm_sq = float(m @ m)
+        a = np.array([2.0 * m[0], 2.0 * m[1], 2.0 * m[2], 1.0])
+        N += np.outer(a, a)
+        r += a * norm_sq
+        sum_m += m
+        u = m / math.sqrt(norm_sq)
+        sum_u += u
+        sum_uu += np.outer(u, u)
+    return N, r, sum_m, sum_u, sum_uu
+
+
+@settings(max_examples=30, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.integers(1, 350))
+def test_the_hard_iron_sums_added_in_batches_equal_the_per_sample_sums(seed: int, n: int) -> None:
+    samples = np.random.default_rng(seed).normal(0.0, 30.0, (n, 3))
+    fit = InflightHardIron(min_samples=10**9)  # no solve: the sums alone
+    for m in samples:
+        fit.add(tuple(m))
+    fit._accumulate()
+    for got, expected in zip((fit._N, fit._r, fit._sum_m, fit._sum_u, fit._sum_uu), _numpy_sums(samples), strict=True):
+        np.testing.assert_allclose(got, expected, rtol=1e-12, atol=1e-12 * float(np.abs(expected).max()))
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.floats(0.05, 0.6), st.floats(0.0, 0.5))
+def test_the_specific_force_mean_equals_the_numpy_integral(seed: int, span_s: float, t0_s: float) -> None:
+    rng = np.random.default_rng(seed)
+    forces = rng.normal(0.0, 10.0, (240, 3))
+    integral = SpecificForceIntegral(span_s=1.5)
+    c = np.zeros(3)
+    history = []
+    for k, f in enumerate(forces):
+        t_ns = (k + 1) * 5_000_000
+        integral.push(t_ns, tuple(f), 0.005)
+        c = c + f * 0.005
+        history.append((t_ns, c))
+    t0_ns, t1_ns = round((0.2 + t0_s) * 1e9), round((0.2 + t0_s + span_s) * 1e9)
+    ts = np.array([t for t, _ in history], dtype=float)
+    cs = np.array([v for _, v in history])
+    c0 = np.array([np.interp(t0_ns, ts, cs[:, i]) for i in range(3)])
+    c1 = np.array([np.interp(t1_ns, ts, cs[:, i]) for i in range(3)])
+    expected = (c1 - c0) / ((t1_ns - t0_ns) * 1e-9)
+    for _ in range(2):  # computed, then from its cache
+        np.testing.assert_allclose(integral.mean(t0_ns, t1_ns), expected, rtol=1e-12, atol=1e-10)
