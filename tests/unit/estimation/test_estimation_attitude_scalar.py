@@ -74,7 +74,7 @@ def test_the_hard_iron_sums_added_in_batches_equal_the_per_sample_sums(seed: int
 @given(st.integers(0, 2**32 - 1), st.floats(0.05, 0.6), st.floats(0.0, 0.5))
 def test_the_specific_force_mean_equals_the_numpy_integral(seed: int, span_s: float, t0_s: float) -> None:
     rng = np.random.default_rng(seed)
-    forces = rng.normal(0.0, 10.0, (240, 3))
+    forces = rng.normal(0.0, 10.0, (280, 3))  # 1.4 s, past the longest span read
     integral = SpecificForceIntegral(span_s=1.5)
     c = np.zeros(3)
     history = []
