@@ -90,11 +90,15 @@ def feed_chain(chain: EstimationPipeline, samples: list[ImuSample]) -> Callable[
 
 
 def _timed(fn: Callable[[], None], repeats: int) -> list[float]:
+    """Wall µs of each call; the last entry is the thread CPU µs per call over them all (a shared
+    host preempts the wall figures, not the CPU one)."""
     times = []
+    cpu0 = time.thread_time_ns()
     for _ in range(repeats):
         t0 = time.perf_counter_ns()
         fn()
         times.append((time.perf_counter_ns() - t0) / 1e3)
+    times.append((time.thread_time_ns() - cpu0) / 1e3 / repeats)
     return times
 
 
@@ -173,8 +177,11 @@ def main() -> None:
         ("EstimationPipeline.on_imu (ahrs, history, height)", bench_on_imu(args.seconds, args.profile)),
         ("VisualServo.command (a servo tick)", bench_servo(4000, args.profile)),
     ):
-        a = np.asarray(times)
-        print(f"{name}: median {np.median(a):.1f} µs, p99 {np.percentile(a, 99):.1f} µs, n {a.size}")
+        a = np.asarray(times[:-1])
+        print(
+            f"{name}: wall median {np.median(a):.1f} µs, p99 {np.percentile(a, 99):.1f} µs;"
+            f" CPU mean {times[-1]:.1f} µs; n {a.size}"
+        )
         if prof:
             print(prof)
     print(f"# load average {os.getloadavg()}")
