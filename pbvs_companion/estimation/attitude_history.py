@@ -113,7 +113,7 @@ class AttitudeHistory:
         if b is None:
             return None
         i, j, f = b
-        return np.array(self._q[i]) if i == j else quat.slerp(np.array(self._q[i]), np.array(self._q[j]), f)
+        return np.array(self._q[i] if i == j else quat.slerp_tuple(self._q[i], self._q[j], f))
 
     def raw_down_at(self, t_ns: int, v: Sequence[float]) -> float | None:
         """``(raw_rotation_at(t_ns) @ v)[2]`` at the newest sample's time, else through
@@ -142,7 +142,7 @@ class AttitudeHistory:
         if b is None:
             return None
         i, j, f = b
-        q = np.array(self._q[i]) if i == j else quat.slerp(np.array(self._q[i]), np.array(self._q[j]), f)
+        q = np.array(self._q[i] if i == j else quat.slerp_tuple(self._q[i], self._q[j], f))
         s = tuple(max(a, c) for a, c in zip(self._sigma[i], self._sigma[j], strict=True))
         return quat.to_matrix(q), (s[0], s[1], s[2])
 

@@ -193,3 +193,21 @@ def mat_mat(A: Mat3T, B: Mat3T) -> Mat3T:
         )
         for r in A
     )
+
+
+def slerp_tuple(p: QuatT, q: QuatT, fraction: float) -> QuatT:
+    """:func:`slerp` of two tuples, as a tuple."""
+    pw, px, py, pz = p
+    qw, qx, qy, qz = q
+    if pw * qw + px * qx + py * qy + pz * qz < 0.0:
+        qw, qx, qy, qz = -qw, -qx, -qy, -qz
+    dw, dx, dy, dz = qw - pw, qx - px, qy - py, qz - pz
+    sw, sx, sy, sz = qw + pw, qx + px, qy + py, qz + pz
+    theta = 2.0 * math.atan2(
+        math.sqrt(dw * dw + dx * dx + dy * dy + dz * dz), math.sqrt(sw * sw + sx * sx + sy * sy + sz * sz)
+    )
+    s = math.sin(theta)
+    if s < 1e-12:
+        return normalized_tuple(pw + fraction * dw, px + fraction * dx, py + fraction * dy, pz + fraction * dz)
+    a, b = math.sin((1.0 - fraction) * theta), math.sin(fraction * theta)
+    return normalized_tuple((a * pw + b * qw) / s, (a * px + b * qx) / s, (a * py + b * qy) / s, (a * pz + b * qz) / s)

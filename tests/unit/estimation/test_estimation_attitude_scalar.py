@@ -91,3 +91,15 @@ def test_the_specific_force_mean_equals_the_numpy_integral(seed: int, span_s: fl
     expected = (c1 - c0) / ((t1_ns - t0_ns) * 1e-9)
     for _ in range(2):  # computed, then from its cache
         np.testing.assert_allclose(integral.mean(t0_ns, t1_ns), expected, rtol=1e-12, atol=1e-10)
+
+
+@settings(max_examples=80, deadline=None)
+@given(angles, st.floats(0.0, math.pi), angles, vec3, st.floats(0.0, 1.0))
+def test_the_tuple_slerp_equals_the_numpy_slerp(
+    roll: float, tilt: float, azimuth: float, v: list[float], f: float
+) -> None:
+    p = quat.from_matrix(camera_to_ned(roll, tilt, azimuth))
+    # A small turn (the history's neighbours, 5 ms apart) and an arbitrary one.
+    for scale in (1e-4, 0.05):
+        q = quat.multiply(p, quat.from_rotation_vector(np.array(v) * scale))
+        np.testing.assert_allclose(quat.slerp_tuple(tuple(p), tuple(q), f), quat.slerp(p, q, f), rtol=0, atol=1e-12)
