@@ -9,6 +9,7 @@ tilt error a range brings in. The model and its measurements: docs/estimation.md
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 
 import numpy as np
 from filterpy.kalman import KalmanFilter
@@ -264,18 +265,38 @@ class HeightEstimator:
         integral.advance(t_ns, self._accel_up_m_s2, self._held_until_ns())
         if t_ns == self.t_ns:
             return self._estimate_at(t_ns, float(x[0]), float(P[0, 0]), np.eye(_DIM)[0], 0.0)
-        F, B, Q = self._transition(t_ns, integral)
-        h = float(F[0] @ x + B[0, 0])
-        var = float(F[0] @ P @ F[0] + Q[0, 0])
-        return self._estimate_at(t_ns, h, var, F[0], float(Q[0, 0]))
+        # Row 0 of _transition's (F, B, Q) in floats: the servo reads this at its control rate and
+        # the camera task several times a frame, and building the 5x5 matrices was most of its cost.
+        cfg = self.config
+        dt = (t_ns - self.t_ns) / _NS
+        aided = min(integral.aided_s, dt)
+        q_hv = cfg.accel_noise_psd_m2_s3 * aided + cfg.vertical_accel_psd_m2_s3 * (dt - aided)
+        q00 = q_hv * (dt**2 / 3.0)
+        row = (1.0, dt, 0.0, 0.0, -integral.p1_s2)
+        xs = x.tolist()
+        h = _dot5(row, xs) + integral.p_m
+        var = _quadratic5(row, P.tolist()) + q00
+        return self._estimate_at(t_ns, h, var, row, q00)
 
-    def _estimate_at(self, t_ns: int, h: float, var: float, row: np.ndarray, q_var: float) -> HeightEstimate:
+    def _estimate_at(
+        self, t_ns: int, h: float, var: float, row: np.ndarray | tuple[float, ...], q_var: float
+    ) -> HeightEstimate:
         """The estimate with its consider split: ``row`` maps the state to the height at ``t_ns``."""
-        independent_var = float(row @ self._P_ind @ row) + q_var
+        row_list = row.tolist() if isinstance(row, np.ndarray) else row
+        independent_var = _quadratic5(row_list, self._P_ind.tolist()) + q_var
         return HeightEstimate(
             t_ns=t_ns,
             height_above_landmark_m=h,
             sigma_m=math.sqrt(max(0.0, var)),
             sigma_independent_m=math.sqrt(max(0.0, independent_var)),
-            tilt_coupling_m_per_rad=float(row @ self._tilt_s),
+            tilt_coupling_m_per_rad=_dot5(row_list, self._tilt_s.tolist()),
         )
+
+
+def _dot5(a: Sequence[float], b: Sequence[float]) -> float:
+    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2] + a[3] * b[3] + a[4] * b[4]
+
+
+def _quadratic5(row: Sequence[float], M: Sequence[Sequence[float]]) -> float:
+    """``row @ M @ row`` for a 5x5 ``M`` given as nested lists."""
+    return sum(row[i] * _dot5(M[i], row) for i in range(_DIM))

@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -103,3 +104,37 @@ def test_the_tuple_slerp_equals_the_numpy_slerp(
     for scale in (1e-4, 0.05):
         q = quat.multiply(p, quat.from_rotation_vector(np.array(v) * scale))
         np.testing.assert_allclose(quat.slerp_tuple(tuple(p), tuple(q), f), quat.slerp(p, q, f), rtol=0, atol=1e-12)
+
+
+@settings(max_examples=20, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.integers(1, 400), st.booleans())
+def test_the_height_estimate_in_floats_equals_the_transition_matrices(seed: int, ahead_ms: int, aided: bool) -> None:
+    from pbvs_companion.config.estimation import HeightConfig
+    from pbvs_companion.estimation.height import HeightEstimator
+    from pbvs_companion.messages import BaroSample
+
+    rng = np.random.default_rng(seed)
+    height = HeightEstimator(HeightConfig(), 0.0)
+    t_ns = 1_000_000_000
+    for k in range(40):
+        t_ns += 5_000_000
+        if aided:
+            height.update_vertical_accel(t_ns, -9.80665 + float(rng.normal(0.0, 0.3)))
+        if k % 4 == 0:
+            height.update_baro(BaroSample(t_ns, 101000.0 + float(rng.normal(0.0, 5.0)), 25.0))
+    height.referenced = True  # the test's own reference: the filter's state as it stands
+    assert height.t_ns is not None
+    assert height._integral is not None
+    t_at = height.t_ns + ahead_ms * 1_000_000
+    integral = height._integral.copy()
+    integral.advance(t_at, height._accel_up_m_s2, height._held_until_ns())
+    F, B, Q = height._transition(t_at, integral)  # the numpy formula the estimate used to evaluate
+    x, P = height.kf.x.ravel(), height.kf.P
+    got = height.estimate(t_at)
+    assert got is not None
+    var = float(F[0] @ P @ F[0] + Q[0, 0])
+    independent = float(F[0] @ height._P_ind @ F[0]) + float(Q[0, 0])
+    assert got.height_above_landmark_m == pytest.approx(float(F[0] @ x + B[0, 0]), rel=1e-12, abs=1e-12)
+    assert got.sigma_m == pytest.approx(math.sqrt(max(0.0, var)), rel=1e-12)
+    assert got.sigma_independent_m == pytest.approx(math.sqrt(max(0.0, independent)), rel=1e-12)
+    assert got.tilt_coupling_m_per_rad == pytest.approx(float(F[0] @ height._tilt_s), rel=1e-12, abs=1e-15)
