@@ -9,9 +9,12 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from pbvs_companion.config.estimation import HeightConfig
 from pbvs_companion.estimation import quaternion as quat
 from pbvs_companion.estimation.hardiron import InflightHardIron
+from pbvs_companion.estimation.height import HeightEstimator
 from pbvs_companion.estimation.specific_force import SpecificForceIntegral
+from pbvs_companion.messages import BaroSample
 from pbvs_companion.model.rotation import camera_to_ned
 
 angles = st.floats(-math.pi, math.pi)
@@ -109,10 +112,6 @@ def test_the_tuple_slerp_equals_the_numpy_slerp(
 @settings(max_examples=20, deadline=None)
 @given(st.integers(0, 2**32 - 1), st.integers(1, 400), st.booleans())
 def test_the_height_estimate_in_floats_equals_the_transition_matrices(seed: int, ahead_ms: int, aided: bool) -> None:
-    from pbvs_companion.config.estimation import HeightConfig
-    from pbvs_companion.estimation.height import HeightEstimator
-    from pbvs_companion.messages import BaroSample
-
     rng = np.random.default_rng(seed)
     height = HeightEstimator(HeightConfig(), 0.0)
     t_ns = 1_000_000_000
