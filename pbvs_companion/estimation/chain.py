@@ -168,8 +168,7 @@ class EstimationPipeline:
 
     def on_imu(self, sample: ImuSample) -> None:
         # joints_fc's attitude takes no IMU, but an STM32 board's accelerometer still carries the height.
-        if self.landmark_attitude is not None and sample.t_ns - self._landmark_predict_t_ns > _LANDMARK_PREDICT_NS:
-            self._predict_landmark_attitude(sample.t_ns)
+        self._predict_landmark_attitude_every(sample.t_ns)
         if self.attitude.update(sample) is not None or isinstance(self.attitude, FcAttitudeEstimator):
             # The vertical specific force carries the height between barometer samples.
             # The IMU's own attitude at its own sample (the landmark's correction is the camera's).
@@ -253,6 +252,8 @@ class EstimationPipeline:
         """A gimbal's reported angles: the gimbal half of the ``joints_fc`` attitude."""
         if isinstance(self.attitude, FcAttitudeEstimator):
             self.attitude.on_gimbal(gimbal)
+            # A SIYI or MAVLink gimbal has no IMU: its samples move the landmark correction on.
+            self._predict_landmark_attitude_every(gimbal.t_ns)
 
     def on_vehicle_velocity(self, velocity: VehicleVelocity) -> None:
         """The FC's velocity: fused with the fixes, and its derivative is the acceleration the
@@ -549,6 +550,10 @@ class EstimationPipeline:
         else:
             self.counters.fixes_rejected += 1
         return FixResult(fix, outcome, estimate)
+
+    def _predict_landmark_attitude_every(self, t_ns: int) -> None:
+        if self.landmark_attitude is not None and t_ns - self._landmark_predict_t_ns > _LANDMARK_PREDICT_NS:
+            self._predict_landmark_attitude(t_ns)
 
     def _predict_landmark_attitude(self, t_ns: int) -> None:
         """Out of view the correction's covariance grows back towards the estimator's own sigmas."""

@@ -159,13 +159,16 @@ class FcAttitudeEstimator:
         sigma_fc_tilt = math.radians(cfg.fc_tilt_sigma_deg) if gimbal.tilt_frame == "vehicle" else 0.0
         sigma_heading = heading_sigma_rad(cfg, compass_variance)
         rate_tilt = rate_azimuth = 0.0
+        sigma_t = cfg.time_alignment_sigma_ms * 1e-3
         if self._previous is not None and gimbal.t_ns > self._previous[0]:
-            dt_s = (gimbal.t_ns - self._previous[0]) / _NS
+            # Over no less than the timing's sigma: samples a datagram burst stamped 1 ns apart
+            # (siyi_link keeps stamps increasing) would turn one 0.1 deg step into 10^5 deg/s, a
+            # sigma of thousands of degrees that the landmark attitude then held for good.
+            dt_s = max((gimbal.t_ns - self._previous[0]) / _NS, sigma_t)
             _, tilt0, az0 = camera_angles(self._previous[1])
             _, tilt1, az1 = camera_angles(R_nc)
             rate_tilt = abs(tilt1 - tilt0) / dt_s
             rate_azimuth = abs(wrap_pi(az1 - az0)) / dt_s
-        sigma_t = cfg.time_alignment_sigma_ms * 1e-3
         tilt = math.hypot(sigma_gimbal, sigma_fc_tilt, rate_tilt * sigma_t)
         azimuth = math.hypot(sigma_heading, sigma_gimbal, rate_azimuth * sigma_t)
         roll = math.hypot(sigma_gimbal, sigma_fc_tilt)

@@ -334,3 +334,32 @@ def test_joints_fc_composes_the_fc_attitude_with_the_gimbal_and_moves_the_fc_bar
     pipeline.on_vehicle_attitude(VehicleAttitude(0, 0.0, 0.0, math.pi / 2))
     pipeline.on_fc_baro(BaroSample(0, altitude_pressure_pa(20.0), 20.0))
     assert pressure_altitude_m(seen[0].pressure_pa) == pytest.approx(19.5, abs=1e-6)
+
+
+def test_without_an_imu_the_joints_fc_samples_move_the_landmark_correction_on():
+    # A SIYI or MAVLink gimbal sends no IMU samples: out of view, the landmark's azimuth correction
+    # must still give way to the FC's heading sigma (it stayed at its last view's for good).
+    from pbvs_companion.estimation.landmark_azimuth import LandmarkAttitude
+    from pbvs_companion.messages import GimbalAttitude, VehicleQuaternion
+
+    pipeline = _pipeline(_config(attitude={"mode": "joints_fc"}))
+    f = pipeline.landmark_attitude
+    assert f is not None
+    ms = 1_000_000
+    for i in range(6):
+        pipeline.on_vehicle_quaternion(VehicleQuaternion(i * 20 * ms, (1.0, 0.0, 0.0, 0.0)))
+        pipeline.on_gimbal_attitude(GimbalAttitude(i * 20 * ms + 10 * ms, 0.0, -0.6, 0.0))
+    history = pipeline.attitude.history
+    R, sigmas = history.raw_attitude_at(50 * ms)
+    view = LandmarkAttitude(50 * ms, R, np.eye(3) * math.radians(0.05) ** 2, 0.2)
+    assert f.update(view, R, sigmas[0], sigmas[1], np.zeros(3))
+    just_after = history.attitude_at(50 * ms).sigma_azimuth_rad
+    assert just_after < 0.2 * sigmas[1]
+    t_s = 0.1
+    while t_s < 180.0:  # three minutes out of view, FC and gimbal at 5 Hz
+        t_ns = round(t_s * 1e9)
+        pipeline.on_vehicle_quaternion(VehicleQuaternion(t_ns, (1.0, 0.0, 0.0, 0.0)))
+        pipeline.on_gimbal_attitude(GimbalAttitude(t_ns - 10 * ms, 0.0, -0.6, 0.0))
+        t_s += 0.2
+    later = history.attitude_at(round((t_s - 0.2) * 1e9) - 10 * ms).sigma_azimuth_rad
+    assert later > 0.8 * sigmas[1]

@@ -140,3 +140,15 @@ def test_sigma_grows_with_rate_and_compass_variance(a, b):
     assert _sigmas(0.0, compass_variance=1.0).sigma_azimuth_rad == pytest.approx(
         math.hypot(math.radians(2.0), math.radians(0.1))
     )
+
+
+def test_samples_stamped_a_nanosecond_apart_do_not_make_a_rate_of_their_quantisation():
+    # A burst of datagrams is stamped 1 ns apart: one 0.1 deg step between them is no 10^5 deg/s
+    # turn, and the azimuth sigma stays near the FC's heading (it once reached 341 835 deg).
+    est = FcAttitudeEstimator(_CONFIG)
+    for i in range(3):
+        est.on_vehicle(VehicleQuaternion(i * 20 * _MS, (1.0, 0.0, 0.0, 0.0)))
+    est.on_gimbal(GimbalAttitude(10 * _MS, 0.0, -0.6, 0.0))
+    (att,) = est.on_gimbal(GimbalAttitude(10 * _MS + 1, 0.0, -0.6, math.radians(0.1)))
+    assert att.sigma_azimuth_rad < math.radians(1.2)
+    assert att.sigma_tilt_rad < math.radians(0.2)
