@@ -112,7 +112,7 @@ def test_sim_command_rejects_bad_input(tmp_path, capsys):
 # detections for 0.2 s after the knock (issue 22's open target, docs/simulator.md); the MAVLink
 # one lost its step in a clean-clone CI run with the landmark attitude on (measured None), and
 # under a helper's load, while passing alone. A pass/fail here would be the host's.
-@pytest.mark.parametrize("backend", ["stm32"])
+@pytest.mark.parametrize("backend", ["stm32", "siyi", "mavlink"])
 def test_servo_step_kick_reaches_the_image_and_is_measured(tmp_path, backend):
     # A short servo-step: lock, the knock at 5 s, one second to judge it (the built-in file: 8 s, 1 s).
     # Every backend: the knock is the gimbal's (its reported angles and the camera see it), never

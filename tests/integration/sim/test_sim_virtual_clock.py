@@ -62,15 +62,36 @@ def test_200hz_over_a_real_pty_runs_faster_than_real_time_without_loss():
     assert skipped_ns[int(len(skipped_ns) * 0.98)] < 1_000_000
 
 
+def _compute_for(seconds: float) -> None:
+    """Work (this thread's CPU time) for ``seconds``, however long the host takes to give it."""
+    end = time.thread_time() + seconds
+    while time.thread_time() < end:
+        pass
+
+
 def test_executor_work_is_not_skipped():
     async def main():
         loop = asyncio.get_running_loop()
         t0 = loop.time()
-        await loop.run_in_executor(None, time.sleep, 0.05)
+        await loop.run_in_executor(None, _compute_for, 0.05)
         return loop.time() - t0
 
     elapsed = run(main())
     assert 0.04 <= elapsed < 0.5
+
+
+def test_time_the_host_takes_from_the_process_is_not_simulated_time():
+    # A process the host does not run (here: asleep, as one preempted by other jobs) does not age;
+    # its own computing does, at the wall's rate at most (a busy host must not slow the daemon).
+    vclock = VirtualClock()
+    t0 = vclock.monotonic_ns()
+    time.sleep(0.1)
+    t1 = vclock.monotonic_ns()
+    wall0 = time.monotonic_ns()
+    _compute_for(0.05)
+    t2, wall = vclock.monotonic_ns(), time.monotonic_ns() - wall0
+    assert t1 - t0 < 10_000_000
+    assert 45_000_000 <= t2 - t1 <= wall + 1_000_000
 
 
 def test_realtime_mode_never_skips():
