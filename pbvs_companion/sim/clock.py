@@ -21,7 +21,6 @@ from typing import Any
 from pbvs_companion import clock
 
 DEFAULT_GRACE_S = 0.003
-_BLOCKED_WAIT_NS = 20_000_000
 
 
 class _SkippingSelector(selectors.DefaultSelector):
@@ -69,13 +68,13 @@ class _SkippingSelector(selectors.DefaultSelector):
 
     def _real_select(self, timeout: float | None) -> list[tuple[selectors.SelectorKey, int]]:
         """A real wait: at the work clock's rate while only this process's threads work for the
-        loop, else (another process's job, or nothing scheduled) at the wall's, as is a thread
-        blocked rather than computing (under 1 % of the wait on a CPU), lest time stall."""
+        loop (a thread starved by the host must not age the run), else (another process's job,
+        or nothing scheduled) at the wall's. A thread job that blocks rather than computes (none
+        does in the simulator: the detector computes) costs no simulated time."""
         wall0_ns, work0_ns = time.monotonic_ns(), self._clock.work_ns()
         events = super().select(timeout)
-        wall_ns, work_ns = time.monotonic_ns() - wall0_ns, self._clock.work_ns() - work0_ns
-        blocked = wall_ns > _BLOCKED_WAIT_NS and work_ns < 0.01 * wall_ns
-        if self._clock.executor_jobs > self._clock.thread_jobs or timeout is None or blocked:
+        if self._clock.executor_jobs > self._clock.thread_jobs or timeout is None:
+            wall_ns, work_ns = time.monotonic_ns() - wall0_ns, self._clock.work_ns() - work0_ns
             self._clock.advance_s((wall_ns - work_ns) * 1e-9)
         return events
 

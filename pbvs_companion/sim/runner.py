@@ -60,7 +60,7 @@ from pbvs_companion.sim.landmark_report import landmark_report
 from pbvs_companion.sim.offtheshelf import OffTheShelfGimbal, install_fc_model
 from pbvs_companion.sim.precland import landing_report, steer_landing
 from pbvs_companion.sim.render import ArucoLandmark, ChessboardLandmark, Scene
-from pbvs_companion.sim.render_process import WORKER_NICE, RenderProcess
+from pbvs_companion.sim.render_process import RenderProcess
 from pbvs_companion.sim.scenario import Scenario, daemon_sections
 from pbvs_companion.sim.vehicle import VehicleTruth
 from pbvs_companion.vision.camera import PinholeCamera
@@ -369,10 +369,11 @@ async def simulate(options: SimOptions) -> SimResult:
     )
     # The render worker before any device: its start blocks the loop for a second or more, which
     # in real time (an external FC) would stall the gimbal link and the FC link already running.
-    # In virtual time the world renders in what the daemon leaves (niced: the clock waits for
-    # it); in real time nothing waits, and a starved renderer would lose the camera's frames.
-    realtime = vclock is None or vclock.realtime
-    renderer = RenderProcess(_scene(scenario), camera, nice=0 if realtime else WORKER_NICE)
+    # At the daemon's priority: in real time nothing waits for it, and a starved renderer would
+    # lose the camera's frames; in virtual time the work clock counts the daemon's CPU, not the
+    # wall, so the renderer beside it costs the daemon nothing, and a busy host slows both alike
+    # (at nice 10 it was starved behind the daemon, and its late frames were the host's latency).
+    renderer = RenderProcess(_scene(scenario), camera, nice=0)
     with work_guard():
         renderer.start()
     try:

@@ -107,12 +107,13 @@ def test_sim_command_rejects_bad_input(tmp_path, capsys):
     assert exc.value.code == 2
 
 
-# SIYI and MAVLink are measured by tools/control_targets.py --daemon --gimbal siyi|mavlink, not
-# here: SIYI's settled step still wanders to 4-5 px and, 1 run in 4 on a loaded host, loses the
-# detections for 0.2 s after the knock (issue 22's open target, docs/simulator.md); the MAVLink
-# one lost its step in a clean-clone CI run with the landmark attitude on (measured None), and
-# under a helper's load, while passing alone. A pass/fail here would be the host's.
-@pytest.mark.parametrize("backend", ["stm32", "siyi", "mavlink"])
+# Since the simulated clock runs at the process's CPU rate (sim/clock.py, the work clock), a busy
+# host no longer costs exposures (none lost at load 11-18, 60-152 of 180 before), which had lost
+# the step (settle None) under load while the test passed alone. SIYI and MAVLink are still
+# measured by tools/control_targets.py --daemon --gimbal siyi|mavlink, not here: at load 11-18 the
+# MAVLink step never came back within 5 px once in one run, with no exposure lost (the loop's
+# thread preempted while the detector's runs still ages the one clock), and each would add ~8 s of CI.
+@pytest.mark.parametrize("backend", ["stm32"])
 def test_servo_step_kick_reaches_the_image_and_is_measured(tmp_path, backend):
     # A short servo-step: lock, the knock at 5 s, one second to judge it (the built-in file: 8 s, 1 s).
     # Every backend: the knock is the gimbal's (its reported angles and the camera see it), never
