@@ -73,7 +73,8 @@ class _SkippingSelector(selectors.DefaultSelector):
         does in the simulator: the detector computes) costs no simulated time."""
         wall0_ns, work0_ns = time.monotonic_ns(), self._clock.work_ns()
         events = super().select(timeout)
-        if self._clock.executor_jobs > self._clock.thread_jobs or timeout is None:
+        jobs, thread_jobs = self._clock.executor_jobs, self._clock.thread_jobs
+        if jobs > thread_jobs or (jobs == 0 and timeout is None):
             wall_ns, work_ns = time.monotonic_ns() - wall0_ns, self._clock.work_ns() - work0_ns
             self._clock.advance_s((wall_ns - work_ns) * 1e-9)
         return events
