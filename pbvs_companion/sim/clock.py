@@ -87,7 +87,7 @@ class _SkippingSelector(selectors.DefaultSelector):
 
 
 class VirtualClock:
-    """Wall-clock monotonic time plus an offset that grows whenever the loop would idle.
+    """The work clock (:meth:`work_ns`) plus an offset that grows whenever the loop would idle.
 
     :meth:`frozen` stops it while the *simulated world* computes (rendering a frame, generating
     sensor samples): the world's cost is the simulator's, not the daemon's, and must not show up
