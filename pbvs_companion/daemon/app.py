@@ -496,7 +496,7 @@ class Daemon:
             self.tracker.reset()
         if self.tracker.state is not TrackState.SEARCHING:
             return None
-        position = self._coasting_position(t_exposure_ns)
+        position = self._coasting_position(t_exposure_ns) or self._dead_reckoned_position(t_exposure_ns)
         if position is None and len(self.chooser.landmarks) > 1:
             position = dead_reckoned_position(t_exposure_ns, self._last_estimate, self._fc_velocity)
         R_nc = self.pipeline.prediction_rotation_at(t_exposure_ns)
@@ -634,6 +634,10 @@ class Daemon:
         coasting = self._coasting_position(now_ns)
         gnss = self.fc.gnss if self.fc.gnss_trusted_for_learning else None
         position = pointing.pointing_position(now_ns, coasting, self._last_estimate, gnss)
+        if position is None:
+            # The last estimate carried on with the FC's velocity, integrated since: before the FC's
+            # EKF position, which on a simulated (or any) FC may follow its own degraded GNSS.
+            position = self._dead_reckoned_position(now_ns)
         if position is None and self._last_estimate is not None:
             # Engaged on a spoofed or lost GNSS, the board out of view past the coast limit: the FC
             # navigates on PBVS dead-reckoned by its IMU, which still says where the landmark is.
@@ -651,6 +655,12 @@ class Daemon:
         if vehicle is None or not self._gimbal_attitudes or self._gimbal_attitudes[-1].tilt_frame != "horizon":
             return vehicle
         return VehicleAttitude(vehicle.t_ns, 0.0, 0.0, vehicle.yaw_rad)
+
+    def _dead_reckoned_position(self, now_ns: int) -> pointing.LatLonAlt | None:
+        lat_lon = self.pipeline.dead_reckoned_lat_lon(now_ns)
+        if lat_lon is None or self._last_estimate is None:
+            return None
+        return lat_lon[0], lat_lon[1], self._last_estimate.alt_m
 
     def _coasting_position(self, now_ns: int) -> pointing.LatLonAlt | None:
         predicted = self.filter.estimate(now_ns, beyond_coast_limit=True)

@@ -294,6 +294,14 @@ class EstimationPipeline:
         w = (t_ns - before.t_ns) / (after.t_ns - before.t_ns)
         return (1.0 - w) * np.asarray(before.vel_ned_m_s) + w * np.asarray(after.vel_ned_m_s)
 
+    def dead_reckoned_lat_lon(self, t_ns: int) -> tuple[float, float] | None:
+        """The newest accepted estimate carried on with the FC's velocity, integrated since (up to
+        ``dead_reckoning_max_s``); for pointing only. None without a fresh velocity."""
+        ne = self.dead_reckoning.position_at(t_ns)
+        if ne is None:
+            return None
+        return offset_ne_to_geodetic(self.filter.ref_lat_deg, self.filter.ref_lon_deg, float(ne[0]), float(ne[1]))
+
     # --- detections -----------------------------------------------------------------------------
 
     def landmark_for(self, detection: Detection) -> LandmarkConfig | None:

@@ -183,6 +183,7 @@ class DeadReckoning:
         self._sigma0_m = 0.0
         self._t0_ns = 0
         self._t_ns = 0
+        self._v = np.zeros(2)
 
     def reset(self, t_ns: int, ne_m: NDArray[np.float64], cov_ne_m2: NDArray[np.float64]) -> None:
         self._ne = np.asarray(ne_m, dtype=float)[:2].copy()
@@ -196,6 +197,7 @@ class DeadReckoning:
         v = np.asarray(velocity_ned_m_s[:2], dtype=float)
         if np.all(np.isfinite(v)):
             self._ne += v * ((t_ns - self._t_ns) / _NS)
+            self._v = v
         self._t_ns = t_ns
 
     def prior(self, t_ns: int) -> tuple[NDArray[np.float64], NDArray[np.float64]] | None:
@@ -205,6 +207,13 @@ class DeadReckoning:
             return None
         sigma = self._sigma0_m + self.config.dead_reckoning_sigma_m_s * age_s
         return self._ne.copy(), sigma * sigma * np.eye(2)
+
+    def position_at(self, t_ns: int) -> NDArray[np.float64] | None:
+        """The prior's position carried on to ``t_ns`` at the newest velocity (for pointing), or None."""
+        prior = self.prior(t_ns)
+        if prior is None:
+            return None
+        return prior[0] + self._v * (max(0, t_ns - self._t_ns) / _NS)
 
 
 def with_survey_error(fix: Fix, sigma_h_m: float, sigma_v_m: float = 0.0) -> Fix:

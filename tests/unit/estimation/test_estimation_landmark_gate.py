@@ -12,7 +12,7 @@ from pbvs_companion.config import parse_config
 from pbvs_companion.config.estimation import LandmarkGateConfig
 from pbvs_companion.daemon.startup import intrinsics_from_config, site_declination_rad
 from pbvs_companion.estimation.chain import EstimationPipeline, FixResult
-from pbvs_companion.estimation.landmark_gate import LandmarkGate
+from pbvs_companion.estimation.landmark_gate import DeadReckoning, LandmarkGate
 from pbvs_companion.messages import Detection, GnssReport, VehicleVelocity
 from pbvs_companion.model.camera import project_point
 from pbvs_companion.model.declination import magnetic_field_ned_ut
@@ -183,3 +183,16 @@ def test_after_a_long_loss_a_twin_far_from_the_dead_reckoned_estimate_is_refused
     assert all(r is None for r in b)
     assert pipeline.gate.reasons["dead_reckoned"] == len(b)
     assert pipeline.filter.estimate(round(18.9e9)) is None  # never re-initialised on the twin
+
+
+def test_dead_reckoning_for_pointing_integrates_the_velocity_through_a_turn() -> None:
+    # A leg north at 2 m/s, then east at 2 m/s: the last velocity times the age would put the
+    # aircraft 20 m east; the integral puts it where it is, and carries on past the last sample.
+    dr = DeadReckoning()
+    dr.reset(0, np.array([1.0, -1.0]), 0.01 * np.eye(2))
+    for k in range(1, 101):  # 10 Hz for 10 s
+        dr.advance(k * 100_000_000, (2.0, 0.0, 0.0) if k <= 50 else (0.0, 2.0, 0.0))
+    position = dr.position_at(10_500_000_000)
+    assert position is not None
+    assert position == pytest.approx([1.0 + 10.0, -1.0 + 10.0 + 1.0], abs=1e-9)
+    assert dr.position_at(12_000_000_000) is None  # the velocity is more than a second old
