@@ -486,7 +486,11 @@ class Daemon:
         last = self._last_detection
         if last is None:
             return None
-        return pointing.predicted_shift_px(self.attitude.history, last, t_exposure_ns, self.intrinsics)
+        # Both at the landmark's row (a rolling shutter exposes it off the stamp by up to half the readout).
+        row = last.center_px[1]
+        then = dataclasses.replace(last, t_ns=self.pipeline.row_exposure_ns(last.t_ns, row))
+        now = self.pipeline.row_exposure_ns(t_exposure_ns, row)
+        return pointing.predicted_shift_px(self.attitude.history, then, now, self.intrinsics)
 
     def _expected_landmark_px(self, t_exposure_ns: int) -> tuple[float, float] | None:
         """Where the landmark looked at should be in this frame, from the filter's prediction and the attitude."""
@@ -530,11 +534,18 @@ class Daemon:
     def _frame_motion(self, t_exposure_ns: int) -> FrameMotion | None:
         """The camera's rotation since the tracker's template and over this exposure, in pixels."""
         history = self.attitude.history
+        last = self._last_detection
+        center = last.center_px if last is not None else (self.intrinsics.cx_px, self.intrinsics.cy_px)
+        # Under a rolling shutter the landmark's rows are exposed at their own instant, not the stamp's.
+        t_exposure_ns = self.pipeline.row_exposure_ns(t_exposure_ns, center[1])
         R_now = history.rotation_at(t_exposure_ns)
         if R_now is None:
             return None
         K = self.pipeline.camera_matrix
         template_t_ns = self.tracker.template_t_ns
+        template_center = self.tracker.template_center_px
+        if template_t_ns is not None and template_center is not None:
+            template_t_ns = self.pipeline.row_exposure_ns(template_t_ns, template_center[1])
         R_then = history.rotation_at(template_t_ns) if template_t_ns is not None else None
         # Without the template's attitude (none yet, or older than the history) only the blur is known.
         H = None
@@ -545,8 +556,6 @@ class Daemon:
             )
             H = rotation_homography(K, R_then, R_now, displacement)
         half_ns = round(self.config.camera.exposure_ms * 5e5)
-        last = self._last_detection
-        center = last.center_px if last is not None else (self.intrinsics.cx_px, self.intrinsics.cy_px)
         blur = (0.0, 0.0)
         if half_ns > 0:
             R_start = history.rotation_at(t_exposure_ns - half_ns)

@@ -22,7 +22,7 @@ from pbvs_companion.errors import InputError
 from pbvs_companion.estimation.attitude import make_attitude_estimator
 from pbvs_companion.estimation.calibration import InflightCalibration
 from pbvs_companion.estimation.fc_attitude import FcAttitudeEstimator
-from pbvs_companion.estimation.fix import compute_fix
+from pbvs_companion.estimation.fix import compute_fix, row_exposure_ns
 from pbvs_companion.estimation.height import HeightEstimator
 from pbvs_companion.estimation.kinematic import VelocityDifferentiator
 from pbvs_companion.estimation.landmark_azimuth import (
@@ -453,6 +453,7 @@ class EstimationPipeline:
                 lever_arm_body_m=tuple(self.config.camera.lever_arm_body_m),  # type: ignore[arg-type]
                 R_nb=R_nb,
                 model=self.config.site.geodesy_model,
+                rolling_shutter=self._readout(),
             )
         except InputError:
             # GeometryError, or locate()'s domain check (a line of sight at or above the horizon,
@@ -619,12 +620,22 @@ class EstimationPipeline:
         if learning and self.calibration is not None:
             self.calibration.on_landmark_attitude(f)
 
+    def row_exposure_ns(self, t_ns: int, row_px: float) -> int:
+        """When row ``row_px`` of the frame stamped ``t_ns`` was exposed (the stamp without a rolling shutter)."""
+        readout = self._readout()
+        return t_ns if readout is None else row_exposure_ns(t_ns, row_px, *readout)
+
+    def _readout(self) -> tuple[float, float] | None:
+        """(readout s, image height px) of a rolling shutter, or None for a global one."""
+        readout_ms = self.config.estimation.landmark_attitude.rolling_shutter_ms
+        return (readout_ms * 1e-3, float(self.config.camera.height_px)) if readout_ms > 0.0 else None
+
     def _rolling_shutter(self, R_raw: NDArray[np.float64], rate_ned: NDArray[np.float64] | None) -> Any:
         """(camera-axes rate, readout s, image height px) for the PnP's rows, or None without a readout."""
-        readout_ms = self.config.estimation.landmark_attitude.rolling_shutter_ms
-        if readout_ms <= 0.0 or rate_ned is None:
+        readout = self._readout()
+        if readout is None or rate_ned is None:
             return None
-        return R_raw.T @ rate_ned, readout_ms * 1e-3, float(self.config.camera.height_px)
+        return R_raw.T @ rate_ned, *readout
 
     def _corner_sigma_px(self, detection: Detection, rate_cam_rad_s: NDArray[np.float64] | None) -> float:
         """A refined board's corners come from one homography through a smear: as sure as its size."""

@@ -21,6 +21,16 @@ from pbvs_companion.model.locate import Sigmas, locate
 TILT_SLOW_SHARE = 1.0
 
 
+def row_exposure_ns(t_ns: int, row_px: float, readout_s: float, image_height_px: float) -> int:
+    """When row ``row_px`` of a rolling-shutter frame stamped ``t_ns`` (its middle row's exposure)
+    was exposed: the stabilisation jitter turns the camera at 1-2.5 rad/s, so a board 300 rows
+    from the middle (5.6 ms at a 20-ms readout) is seen 8-14 mrad turned from the stamp's attitude,
+    0.1-0.2 m at 14 m."""
+    if readout_s <= 0.0 or image_height_px <= 0.0:
+        return t_ns
+    return t_ns + round((float(row_px) / image_height_px - 0.5) * readout_s * 1e9)
+
+
 def compute_fix(
     detection: Detection,
     history: AttitudeHistory,
@@ -33,13 +43,19 @@ def compute_fix(
     lever_arm_body_m: tuple[float, float, float] = (0.0, 0.0, 0.0),
     R_nb: NDArray[np.float64] | None = None,
     model: str = "wgs84",
+    rolling_shutter: tuple[float, float] | None = None,
 ) -> Fix | None:
     """The fix for one detection, using the attitude at its exposure time; None if none is in the history.
 
     ``landmark`` is ``(lat_deg, lon_deg, alt_m)``. Sigmas come from the attitude estimator, the
     height filter and the detector; GeometryError propagates for a ray that misses the plane.
+    ``rolling_shutter`` = ``(readout_s, image_height_px)``: the landmark's centre row was exposed
+    at its own instant (:func:`row_exposure_ns`), and the camera's attitude is taken there.
     """
-    att = history.attitude_at(detection.t_ns)
+    t_att_ns = detection.t_ns
+    if rolling_shutter is not None:
+        t_att_ns = row_exposure_ns(detection.t_ns, detection.center_px[1], *rolling_shutter)
+    att = history.attitude_at(t_att_ns)
     if att is None:
         return None
     # A height from landmark ranges shares the tilt's error: the rays it was measured along came

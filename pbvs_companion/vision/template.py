@@ -144,6 +144,10 @@ class TemplateMatcher:
     def template_t_ns(self) -> int | None:
         return None if self._template is None else self._template.t_ns
 
+    @property
+    def template_center_px(self) -> tuple[float, float] | None:
+        return None if self._template is None else self._template.center_px
+
     def forget(self) -> None:
         self._template = None
         self._offset_px = (0.0, 0.0)

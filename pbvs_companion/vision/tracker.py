@@ -143,6 +143,11 @@ class Tracker:
         """The exposure time of the template's frame: ``FrameMotion`` is the rotation since then."""
         return None if self.matcher is None else self.matcher.template_t_ns
 
+    @property
+    def template_center_px(self) -> tuple[float, float] | None:
+        """Where the landmark is in the template's frame (its row's exposure time, under a rolling shutter)."""
+        return None if self.matcher is None else self.matcher.template_center_px
+
     def _fit(self, roi: Roi) -> Roi | None:
         """Shrink ``roi`` about its centre until the detector's cost estimate fits the budget."""
         r = roi.clip(self.width_px, self.height_px)

@@ -179,3 +179,33 @@ def test_the_fix_carries_the_attitudes_tilt_error_as_slow() -> None:
     # Along the line of sight: d(range)/d(tilt) = h / cos^2(tilt), 3.5 m * (1 + tan^2) per rad.
     tan_tilt = math.hypot(9.0, 6.0) / 3.5
     assert float(np.linalg.norm(slow[:, 2])) == pytest.approx(3.5 * (1.0 + tan_tilt**2) * 2e-3, rel=0.02)
+
+
+def test_a_rolling_shutter_fix_takes_the_attitude_at_the_landmark_row() -> None:
+    # The camera yaws at 0.5 rad/s; the board's centre sits 400 rows below the middle of a frame
+    # read out over 20 ms, so it was exposed 7.4 ms after the stamp (3.7 mrad, 0.04 m at 11 m).
+    p_uav = np.array([-9.0, 6.0, -3.5])
+    joints = np.array(pointing_joints(p_uav)) + np.array([0.0, 0.2, 0.0])
+    rate_rad_s, readout_s, rows = 0.5, 0.02, 2 * DEFAULT_INTRINSICS.cy_px + 1
+    history = AttitudeHistory(2.0)
+    for k in range(100):
+        t_ns = k * 5_000_000
+        history.push(
+            t_ns, camera_in_body(joints[0] + rate_rad_s * (t_ns - 250_000_000) / 1e9, joints[1], 0.0), (1e-3,) * 3
+        )
+    t_stamp = 250_000_000
+    row_t = t_stamp
+    for _ in range(4):  # the row's instant and the pixel it puts the board at
+        turned = joints + np.array([rate_rad_s * (row_t - t_stamp) / 1e9, 0.0, 0.0])
+        px = true_pixel(p_uav, turned, DEFAULT_INTRINSICS)
+        row_t = t_stamp + round((px[1] / rows - 0.5) * readout_s * 1e9)
+    assert px[1] - DEFAULT_INTRINSICS.cy_px > 300.0
+    det = Detection(t_stamp, px, (), 3, 1.0, "aruco")
+    height = HeightEstimate(t_stamp, 3.5, 0.1)
+    errors = {}
+    for name, shutter in (("global", None), ("rolling", (readout_s, rows))):
+        fix = compute_fix(det, history, height, DEFAULT_INTRINSICS, LANDMARK, rolling_shutter=shutter)
+        assert fix is not None
+        errors[name] = math.dist(local_ne_m(LANDMARK[0], LANDMARK[1], fix.lat_deg, fix.lon_deg), (-9.0, 6.0))
+    assert errors["rolling"] < 0.005
+    assert errors["global"] > 0.03
