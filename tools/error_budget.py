@@ -169,10 +169,13 @@ class _BudgetHooks:
     def _on_fix(self, fix: Any) -> None:
         capture, daemon, origin = self.capture, self.daemon, self.world.origin
         det = self._detections.get(fix.t_ns)
-        t_exp = _nearest(capture.pose_times, fix.t_ns)
+        # The daemon stamps a frame by its configured latency: a scenario's latency error puts its
+        # stamp that much before the true exposure (docs/simulator.md, "Field errors").
+        t_true = fix.t_ns + round(self.world.scenario.camera.latency_error_ms * 1e6)
+        t_exp = _nearest(capture.pose_times, t_true)
         att = daemon.attitude.history.attitude_at(fix.t_ns)
         height = daemon.height.estimate(fix.t_ns)
-        if det is None or t_exp is None or att is None or height is None or abs(t_exp - fix.t_ns) > 5_000_000:
+        if det is None or t_exp is None or att is None or height is None or abs(t_exp - t_true) > 5_000_000:
             capture.skipped += 1
             return
         pixel_true = self._truth_pixel(t_exp)

@@ -155,6 +155,11 @@ class HeightConfig(Section):
     baro_bias_psd_m2_s: float = non_negative(
         8.4e-4, le=1.0, description="random-walk PSD of the bias: 0.7 m 1-sigma per 10 min"
     )
+    baro_wash_sigma_m_per_m_s: float = non_negative(
+        0.0,
+        le=5.0,
+        description="prior 1-sigma of the propellers' wash: baro height error per m/s of horizontal speed (0: none)",
+    )
     vertical_accel_psd_m2_s3: float = positive(
         0.5, le=100.0, description="white vertical acceleration PSD without the accelerometer"
     )

@@ -178,7 +178,9 @@ class EstimationPipeline:
                 self.height.update_vertical_accel(sample.t_ns, float((R_nc @ np.asarray(sample.accel_m_s2))[2]))
 
     def on_baro(self, sample: BaroSample) -> None:
-        self.height.update_baro(sample)
+        velocity = self.velocity_at(sample.t_ns)
+        speed = 0.0 if velocity is None else math.hypot(float(velocity[0]), float(velocity[1]))
+        self.height.update_baro(sample, speed)
         if self._takeoff_pending:
             # The take-off reference is taken at the first pressure reading: the daemon starts
             # with the aircraft on the ground.

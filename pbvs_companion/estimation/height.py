@@ -1,8 +1,9 @@
 """Height of the camera above the landmark: ISA barometer + GNSS/take-off reference + PnP range,
 optionally driven by the gimbal IMU's vertical specific force.
 
-A Kalman filter on ``[h, v_up, b, b_dot, b_a]`` (height, its rate, the baro bias and its drift,
-the vertical acceleration input's bias); each estimate also reports the height's coupling to the
+A Kalman filter on ``[h, v_up, b, b_dot, b_a, k_w]`` (height, its rate, the baro bias and its drift,
+the vertical acceleration input's bias, the propellers' wash: baro error per m/s of horizontal
+speed, constant, prior ``baro_wash_sigma_m_per_m_s``); each estimate also reports the height's coupling to the
 tilt error a range brings in. The model and its measurements: docs/estimation.md, "Height".
 """
 
@@ -18,7 +19,7 @@ from pbvs_companion.messages import BaroSample, GnssReport, HeightEstimate
 from pbvs_companion.model.atmosphere import GRAVITY_M_S2, pressure_altitude_m
 
 _NS = 1_000_000_000
-_DIM = 5
+_DIM = 6
 # Furthest an estimate is extrapolated back in time (a frame's exposure precedes its arrival).
 _MAX_BACKWARD_NS = 1_000_000_000
 
@@ -89,9 +90,16 @@ class HeightEstimator:
 
     def _start(self, t_ns: int, baro_height_m: float) -> None:
         cfg = self.config
-        self.kf.x = np.array([[baro_height_m], [0.0], [0.0], [0.0], [0.0]])
+        self.kf.x = np.array([[baro_height_m], [0.0], [0.0], [0.0], [0.0], [0.0]])
         self.kf.P = np.diag(
-            [cfg.baro_bias_prior_m**2, 1.0, cfg.baro_bias_prior_m**2, (1.0 / 600.0) ** 2, cfg.accel_bias_prior_m_s2**2]
+            [
+                cfg.baro_bias_prior_m**2,
+                1.0,
+                cfg.baro_bias_prior_m**2,
+                (1.0 / 600.0) ** 2,
+                cfg.accel_bias_prior_m_s2**2,
+                cfg.baro_wash_sigma_m_per_m_s**2,
+            ]
         )
         # h and b start fully correlated: only their sum is known from the first pressure.
         self.kf.P[0, 2] = self.kf.P[2, 0] = -(cfg.baro_bias_prior_m**2) + cfg.baro_noise_m**2
@@ -113,7 +121,7 @@ class HeightEstimator:
         F[2, 3] = dt
         F[0, 4] = -integral.p1_s2
         F[1, 4] = -integral.v1_s
-        B = np.array([[integral.p_m], [integral.v_m_s], [0.0], [0.0], [0.0]])
+        B = np.array([[integral.p_m], [integral.v_m_s], [0.0], [0.0], [0.0], [0.0]])
         aided = min(integral.aided_s, dt)
         # Velocity random walk: the accelerometer's noise while aided, the manoeuvres otherwise.
         q_hv = cfg.accel_noise_psd_m2_s3 * aided + cfg.vertical_accel_psd_m2_s3 * (dt - aided)
@@ -166,14 +174,16 @@ class HeightEstimator:
         self._accel_up_m_s2 = -(accel_down_m_s2 + GRAVITY_M_S2)
         self._accel_t_ns = t_ns if self._integral is None else max(t_ns, self._integral.cursor_ns)
 
-    def update_baro(self, sample: BaroSample) -> None:
-        """Absorb one barometer sample (ISA, standard sea-level reference: the bias absorbs QNH)."""
+    def update_baro(self, sample: BaroSample, horizontal_speed_m_s: float = 0.0) -> None:
+        """Absorb one barometer sample (ISA, standard sea-level reference: the bias absorbs QNH),
+        taken at ``horizontal_speed_m_s`` (the propellers' wash biases it in proportion)."""
         baro_height = pressure_altitude_m(sample.pressure_pa) - self.landmark_alt_m
         if self.t_ns is None:
             self._start(sample.t_ns, baro_height)
             return
         self._predict(sample.t_ns)
-        self._update(baro_height, np.array([1.0, 0.0, 1.0, 0.0, 0.0]), self.config.baro_noise_m**2)
+        speed = horizontal_speed_m_s if math.isfinite(horizontal_speed_m_s) else 0.0
+        self._update(baro_height, np.array([1.0, 0.0, 1.0, 0.0, 0.0, speed]), self.config.baro_noise_m**2)
 
     def update_gnss(self, report: GnssReport) -> bool:
         """Reference to the FC's GNSS altitude if the fix is good; True when used."""
@@ -190,7 +200,7 @@ class HeightEstimator:
         sigma = max(cfg.gnss_vertical_sigma_m, 1.5 * report.h_acc_m if math.isfinite(report.h_acc_m) else 0.0)
         self._last_gnss_t_ns = report.t_ns
         self._predict(report.t_ns)
-        self._update(report.alt_m - self.landmark_alt_m, np.array([1.0, 0.0, 0.0, 0.0, 0.0]), sigma**2)
+        self._update(report.alt_m - self.landmark_alt_m, np.array([1.0, 0.0, 0.0, 0.0, 0.0, 0.0]), sigma**2)
         self.referenced = True
         return True
 
@@ -201,7 +211,7 @@ class HeightEstimator:
             return False
         self._predict(t_ns)
         h = cfg.takeoff_elevation_m + camera_above_ground_m - self.landmark_alt_m
-        self._update(h, np.array([1.0, 0.0, 0.0, 0.0, 0.0]), cfg.takeoff_sigma_m**2)
+        self._update(h, np.array([1.0, 0.0, 0.0, 0.0, 0.0, 0.0]), cfg.takeoff_sigma_m**2)
         self.referenced = True
         return True
 
@@ -224,7 +234,7 @@ class HeightEstimator:
         if not (math.isfinite(sigma_tilt_rad) and sigma_tilt_rad >= 0.0):
             return False
         self._predict(t_ns)
-        H = np.array([1.0 / ray_down_cosine, 0.0, 0.0, 0.0, 0.0])
+        H = np.array([1.0 / ray_down_cosine, 0.0, 0.0, 0.0, 0.0, 0.0])
         tan_phi = math.sqrt(max(0.0, 1.0 - ray_down_cosine**2)) / ray_down_cosine
         tilt_g = -range_m * tan_phi
         var = sigma_range_m**2 + (tilt_g * sigma_tilt_rad) ** 2

@@ -303,6 +303,8 @@ class LandmarkAttitudeFilter:
         self._t_ns: int | None = None
         self._consecutive_rejections = 0
         self._survey_sigma_rad = np.zeros(3)  # the last landmark's level (N, E) and yaw 1-sigmas
+        # The AHRS's azimuth error as the last accepted view measured it (|C| about the vertical).
+        self._azimuth_error_seen_rad = 0.0
         self.counters = LandmarkAttitudeCounters()
 
     @property
@@ -334,7 +336,12 @@ class LandmarkAttitudeFilter:
         self._t_ns = t_ns
         phi3 = np.exp(-dt_s / np.array([self.tilt_tau_s, self.tilt_tau_s, self.azimuth_tau_s]))
         phi = np.concatenate([phi3, np.ones(4)])
-        stationary = np.array([ahrs_sigma_tilt_rad, ahrs_sigma_tilt_rad, ahrs_sigma_azimuth_rad]) ** 2
+        # The AHRS's azimuth error is what its magnetometer makes it, which its own sigma does not
+        # know (the motors' field, soft iron: 2-4 deg where it claims 0.15-0.45 deg). The views
+        # measure it: out of view the correction gives way to an AHRS that is as wrong as the last
+        # view found it, at least.
+        azimuth = max(ahrs_sigma_azimuth_rad, self._azimuth_error_seen_rad)
+        stationary = np.array([ahrs_sigma_tilt_rad, ahrs_sigma_tilt_rad, azimuth]) ** 2
         self.C = exp_rotation(phi3 * rotation_vector(self.C))
         self.P = phi[:, None] * self.P * phi[None, :]
         self.P[:3, :3] += np.diag((1.0 - phi3**2) * stationary)
@@ -391,6 +398,7 @@ class LandmarkAttitudeFilter:
         self.P = I_KH @ self.P @ I_KH.T + K @ R @ K.T  # Joseph form
         self._consecutive_rejections = 0
         self._survey_sigma_rad = np.asarray(survey_sigma_rad, dtype=float)
+        self._azimuth_error_seen_rad = abs(float(rotation_vector(self.C)[2]))
         self.counters.used += 1
         return True
 

@@ -324,6 +324,9 @@ class BaroScenario(Section):
         0.0, le=100.0, description="the sensor's warm-up drift, 1 sigma of its final value"
     )
     thermal_tau_s: float = positive(300.0, le=86400.0, description="time constant of the warm-up")
+    wash_prior_sigma_m_per_m_s: float = non_negative(
+        0.0, le=5.0, description="what the daemon is told of the wash: its height filter's prior 1-sigma"
+    )
 
 
 class McuClockScenario(Section):
@@ -568,6 +571,7 @@ def daemon_sections(scenario: Scenario) -> dict[str, Any]:
         "estimation": {
             "landmark_attitude": {"rolling_shutter_ms": cam.rolling_shutter_ms},
             "attitude": {"magnetometer": scenario.imu.magnetometer},
+            "height": {"baro_wash_sigma_m_per_m_s": scenario.baro.wash_prior_sigma_m_per_m_s},
         },
         "vision": {
             "detector": origin.kind,

@@ -209,3 +209,36 @@ def test_a_rolling_shutter_fix_takes_the_attitude_at_the_landmark_row() -> None:
         errors[name] = math.dist(local_ne_m(LANDMARK[0], LANDMARK[1], fix.lat_deg, fix.lon_deg), (-9.0, 6.0))
     assert errors["rolling"] < 0.005
     assert errors["global"] > 0.03
+
+
+def _washed_flight(wash_sigma: float) -> tuple[float, float, float]:
+    """Hover and 2-m/s legs in turn with the barometer 0.2 m high per m/s, board ranges for the
+    first 40 s: (height error, its 1-sigma) at the end of the fast leg after them, wash found."""
+    from pbvs_companion.messages import BaroSample
+    from pbvs_companion.model.atmosphere import altitude_pressure_pa
+
+    rng = np.random.default_rng(5)
+    est = HeightEstimator(HeightConfig(baro_wash_sigma_m_per_m_s=wash_sigma), landmark_alt_m=10.0)
+    true_h = 6.0
+    for k in range(48 * 50):  # 50 Hz
+        t_ns = k * 20_000_000
+        t_s = t_ns / 1e9
+        speed = 2.0 if int(t_s // 8) % 2 else 0.0
+        baro_h = true_h + 0.2 * speed + rng.normal(0.0, 0.15)
+        est.update_baro(BaroSample(t_ns, altitude_pressure_pa(10.0 + baro_h), 20.0), speed)
+        if t_s < 40.0 and k % 5 == 0:
+            est.update_pnp_range(t_ns, true_h + rng.normal(0.0, 0.03), 0.03, 1.0)
+    estimate = est.estimate(48 * 10**9)
+    assert estimate is not None
+    return estimate.height_above_landmark_m - true_h, estimate.sigma_m, float(est.kf.x[5, 0])
+
+
+def test_the_propellers_wash_is_estimated_and_carried_through_a_leg_without_ranges() -> None:
+    error, sigma, wash = _washed_flight(0.3)
+    assert wash == pytest.approx(0.2, abs=0.02)
+    assert abs(error) < 1.5 * sigma
+    # Without the wash in the model the bias comes back with the leg, at more than twice the sigma.
+    error_without, sigma_without, wash = _washed_flight(0.0)
+    assert wash == 0.0
+    assert abs(error_without) > 0.2
+    assert abs(error_without) > 2.0 * sigma_without

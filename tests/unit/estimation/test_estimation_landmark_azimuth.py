@@ -165,6 +165,25 @@ def test_out_of_view_the_sigma_grows_back_to_the_ahrs_and_a_wild_pose_is_refused
     assert ahrs[1] <= f.sigmas(R_true, ahrs)[1] <= math.hypot(ahrs[1], math.radians(1.0))
 
 
+def test_out_of_view_the_sigma_covers_the_ahrs_error_the_views_measured(make_landmark_filter):
+    # An AHRS 3 deg off in azimuth (the motors' field) that claims 0.5 deg: out of view the
+    # correction gives way to it, and the sigma must cover what it then gives back.
+    rng = np.random.default_rng(3)
+    f = make_landmark_filter()
+    cov = np.diag(np.radians([0.5, 0.5, 0.05]) ** 2)
+    bias = exp_rotation(np.radians([0.0, 0.0, 3.0]))
+    R_true = camera_to_ned(0.0, 1.0, 0.5)
+    R_ahrs = bias.T @ R_true
+    ahrs = (math.radians(0.2), math.radians(0.5), math.radians(0.3))
+    for k in range(60):
+        f.update(_noisy(R_true, cov, rng, k * 33_000_000), R_ahrs, ahrs[0], ahrs[1], np.zeros(3))
+    for gap_s in (10.0, 30.0, 120.0):
+        f.predict(2 * 10**9 + round(gap_s * 1e9), ahrs[0], ahrs[1])
+        R = f.corrected(R_ahrs)
+        error = abs(rotation_vector(R @ R_true.T)[2])
+        assert error < 2.0 * f.sigmas(R, ahrs)[1], gap_s
+
+
 def test_the_surveys_yaw_error_is_carried_not_averaged(make_landmark_filter):
     rng = np.random.default_rng(4)
     f = make_landmark_filter()
