@@ -330,7 +330,7 @@ def test_joints_fc_composes_the_fc_attitude_with_the_gimbal_and_moves_the_fc_bar
     assert att is not None
     assert att.azimuth_rad == pytest.approx(math.pi / 2 + 0.25, abs=1e-9)
     seen = []
-    pipeline.height.update_baro = seen.append  # type: ignore[method-assign]
+    pipeline.height.update_baro = lambda sample, *_: seen.append(sample)  # type: ignore[method-assign]
     pipeline.on_vehicle_attitude(VehicleAttitude(0, 0.0, 0.0, math.pi / 2))
     pipeline.on_fc_baro(BaroSample(0, altitude_pressure_pa(20.0), 20.0))
     assert pressure_altitude_m(seen[0].pressure_pa) == pytest.approx(19.5, abs=1e-6)
