@@ -213,22 +213,22 @@ def test_a_rolling_shutter_fix_takes_the_attitude_at_the_landmark_row() -> None:
 
 def _washed_flight(wash_sigma: float) -> tuple[float, float, float]:
     """Hover and 2-m/s legs in turn with the barometer 0.2 m high per m/s, board ranges for the
-    first 40 s: (height error, its 1-sigma) at the end of the fast leg after them, wash found."""
+    first 24 s: (height error, its 1-sigma) at the end of the fast leg after them, wash found."""
     from pbvs_companion.messages import BaroSample
     from pbvs_companion.model.atmosphere import altitude_pressure_pa
 
     rng = np.random.default_rng(5)
     est = HeightEstimator(HeightConfig(baro_wash_sigma_m_per_m_s=wash_sigma), landmark_alt_m=10.0)
     true_h = 6.0
-    for k in range(48 * 25):  # 25 Hz
+    for k in range(32 * 25):  # 25 Hz
         t_ns = k * 40_000_000
         t_s = t_ns / 1e9
         speed = 2.0 if int(t_s // 8) % 2 else 0.0
         baro_h = true_h + 0.2 * speed + rng.normal(0.0, 0.15)
         est.update_baro(BaroSample(t_ns, altitude_pressure_pa(10.0 + baro_h), 20.0), speed)
-        if t_s < 40.0 and k % 3 == 0:
+        if t_s < 24.0 and k % 3 == 0:
             est.update_pnp_range(t_ns, true_h + rng.normal(0.0, 0.03), 0.03, 1.0)
-    estimate = est.estimate(48 * 10**9)
+    estimate = est.estimate(32 * 10**9)
     assert estimate is not None
     return estimate.height_above_landmark_m - true_h, estimate.sigma_m, float(est.kf.x[5, 0])
 
