@@ -282,10 +282,10 @@ class HeightEstimator:
         aided = min(integral.aided_s, dt)
         q_hv = cfg.accel_noise_psd_m2_s3 * aided + cfg.vertical_accel_psd_m2_s3 * (dt - aided)
         q00 = q_hv * (dt**2 / 3.0)
-        row = (1.0, dt, 0.0, 0.0, -integral.p1_s2)
-        xs = x.tolist()
-        h = _dot5(row, xs) + integral.p_m
-        var = _quadratic5(row, P.tolist()) + q00
+        row = (1.0, dt, 0.0, 0.0, -integral.p1_s2, 0.0)
+        xs = x.ravel().tolist()
+        h = _dot(row, xs) + integral.p_m
+        var = _quadratic(row, P.tolist()) + q00
         return self._estimate_at(t_ns, h, var, row, q00)
 
     def _estimate_at(
@@ -293,20 +293,20 @@ class HeightEstimator:
     ) -> HeightEstimate:
         """The estimate with its consider split: ``row`` maps the state to the height at ``t_ns``."""
         row_list = row.tolist() if isinstance(row, np.ndarray) else row
-        independent_var = _quadratic5(row_list, self._P_ind.tolist()) + q_var
+        independent_var = _quadratic(row_list, self._P_ind.tolist()) + q_var
         return HeightEstimate(
             t_ns=t_ns,
             height_above_landmark_m=h,
             sigma_m=math.sqrt(max(0.0, var)),
             sigma_independent_m=math.sqrt(max(0.0, independent_var)),
-            tilt_coupling_m_per_rad=_dot5(row_list, self._tilt_s.tolist()),
+            tilt_coupling_m_per_rad=_dot(row_list, self._tilt_s.ravel().tolist()),
         )
 
 
-def _dot5(a: Sequence[float], b: Sequence[float]) -> float:
-    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2] + a[3] * b[3] + a[4] * b[4]
+def _dot(a: Sequence[float], b: Sequence[float]) -> float:
+    return sum([x * y for x, y in zip(a, b, strict=True)])
 
 
-def _quadratic5(row: Sequence[float], M: Sequence[Sequence[float]]) -> float:
-    """``row @ M @ row`` for a 5x5 ``M`` given as nested lists."""
-    return sum(row[i] * _dot5(M[i], row) for i in range(_DIM))
+def _quadratic(row: Sequence[float], M: Sequence[Sequence[float]]) -> float:
+    """``row @ M @ row`` for a square ``M`` given as nested lists."""
+    return sum([r * _dot(m, row) for r, m in zip(row, M, strict=True) if r != 0.0])
