@@ -51,7 +51,8 @@ def test_the_jacobian_and_its_damped_inverse_equal_the_numpy_forms(
     st.floats(0.0, math.pi / 2),
     angles,
     st.lists(st.floats(-20.0, 20.0), min_size=3, max_size=3),
-    st.floats(-5.0, 100.0),
+    # A height of 1e-300 m overflows both forms alike: no camera flies a micrometre off its plane.
+    st.floats(-5.0, 100.0).filter(lambda h: h <= 0.0 or h >= 1e-6),
 )
 def test_translational_image_motion_equals_the_numpy_form(
     e_u: float, e_v: float, roll: float, tilt: float, azimuth: float, velocity: list[float], height_m: float
