@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import collections
 import math
-from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -19,6 +18,7 @@ from pbvs_companion.config.control import ServoConfig
 from pbvs_companion.messages import JointAngles, RateCommand
 from pbvs_companion.model.camera import Intrinsics, normalize_pixel
 from pbvs_companion.model.rotation import camera_in_body, rot_y, rot_z, wrap_pi
+from pbvs_companion.model.vec3 import IDENTITY, Mat3T, Vec3T, mat_mat, mat_t_vec, mat_vec, rows, vec3
 
 # The joint rate is the difference of two samples this far apart at least, and at most.
 _JOINT_RATE_MIN_GAP_S = 1e-3
@@ -96,56 +96,14 @@ def damped_inverse(J: NDArray[np.float64], damping: float) -> NDArray[np.float64
 # 2- and 3-vectors was most of its millisecond. tests/unit/control pins these to the numpy forms
 # above to round-off.
 
-_Vec3 = tuple[float, float, float]
-_Mat3 = tuple[_Vec3, _Vec3, _Vec3]
 
-
-_IDENTITY: _Mat3 = ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0))
-
-
-def _vec3(v: Sequence[float]) -> _Vec3:
-    x, y, z = v
-    return (float(x), float(y), float(z))
-
-
-def _rows(R: NDArray[np.float64] | _Mat3) -> _Mat3:
-    if isinstance(R, tuple):
-        return R
-    (a, b, c), (d, e, f), (g, h, i) = R.tolist()
-    return ((a, b, c), (d, e, f), (g, h, i))
-
-
-def _mat_vec(R: _Mat3, v: _Vec3) -> _Vec3:
-    a, b, c = R
-    x, y, z = v
-    return (a[0] * x + a[1] * y + a[2] * z, b[0] * x + b[1] * y + b[2] * z, c[0] * x + c[1] * y + c[2] * z)
-
-
-def _mat_t_vec(R: _Mat3, v: _Vec3) -> _Vec3:
-    a, b, c = R
-    x, y, z = v
-    return (a[0] * x + b[0] * y + c[0] * z, a[1] * x + b[1] * y + c[1] * z, a[2] * x + b[2] * y + c[2] * z)
-
-
-def _mat_mat(A: _Mat3, B: _Mat3) -> _Mat3:
-    b0, b1, b2 = B
-    return tuple(  # type: ignore[return-value]
-        (
-            r[0] * b0[0] + r[1] * b1[0] + r[2] * b2[0],
-            r[0] * b0[1] + r[1] * b1[1] + r[2] * b2[1],
-            r[0] * b0[2] + r[1] * b1[2] + r[2] * b2[2],
-        )
-        for r in A
-    )
-
-
-def _camera_in_body_rows(yaw_rad: float, pitch_rad: float, roll_rad: float) -> _Mat3:
+def _camera_in_body_rows(yaw_rad: float, pitch_rad: float, roll_rad: float) -> Mat3T:
     """:func:`~pbvs_companion.model.rotation.camera_in_body` as row tuples."""
     cy, sy = math.cos(yaw_rad), math.sin(yaw_rad)
     cp, sp = math.cos(pitch_rad), math.sin(pitch_rad)
     cr, sr = math.cos(roll_rad), math.sin(roll_rad)
-    M = _mat_mat(
-        _mat_mat(((cy, -sy, 0.0), (sy, cy, 0.0), (0.0, 0.0, 1.0)), ((cp, 0.0, sp), (0.0, 1.0, 0.0), (-sp, 0.0, cp))),
+    M = mat_mat(
+        mat_mat(((cy, -sy, 0.0), (sy, cy, 0.0), (0.0, 0.0, 1.0)), ((cp, 0.0, sp), (0.0, 1.0, 0.0), (-sp, 0.0, cp))),
         ((1.0, 0.0, 0.0), (0.0, cr, -sr), (0.0, sr, cr)),
     )
     # Times R_FORWARD: a permutation of the columns.
@@ -153,12 +111,12 @@ def _camera_in_body_rows(yaw_rad: float, pitch_rad: float, roll_rad: float) -> _
 
 
 def _image_jacobian_2x2(
-    e_u_px: float, e_v_px: float, fx_px: float, fy_px: float, joints: JointAngles, R_bc: _Mat3
+    e_u_px: float, e_v_px: float, fx_px: float, fy_px: float, joints: JointAngles, R_bc: Mat3T
 ) -> tuple[float, float, float, float]:
     """:func:`image_jacobian` ``(J00, J01, J10, J11)``, with ``R_bc`` the camera_in_body of ``joints``."""
     cy, sy = math.cos(joints.yaw_rad), math.sin(joints.yaw_rad)
     g0 = (R_bc[2][0], R_bc[2][1], R_bc[2][2])  # R_bc.T @ (0, 0, 1)
-    g1 = _mat_t_vec(R_bc, (-sy, cy, 0.0))  # R_bc.T @ rot_z(yaw)[:, 1]
+    g1 = mat_t_vec(R_bc, (-sy, cy, 0.0))  # R_bc.T @ rot_z(yaw)[:, 1]
     n00, n01, n02 = e_u_px * e_v_px / fy_px, -(fx_px**2 + e_u_px**2) / fx_px, fx_px * e_v_px / fy_px
     n10, n11, n12 = (fy_px**2 + e_v_px**2) / fy_px, -e_u_px * e_v_px / fx_px, -fy_px * e_u_px / fx_px
     return (
@@ -182,7 +140,7 @@ def _damped_inverse_2x2(J: tuple[float, float, float, float], damping: float) ->
 
 
 def _translational_image_motion(
-    e_u_px: float, e_v_px: float, fx_px: float, fy_px: float, R_nc: _Mat3, velocity_ned_m_s: _Vec3, height_m: float
+    e_u_px: float, e_v_px: float, fx_px: float, fy_px: float, R_nc: Mat3T, velocity_ned_m_s: Vec3T, height_m: float
 ) -> tuple[float, float]:
     """:func:`translational_image_motion` with ``R_nc`` as row tuples."""
     r = R_nc[2]
@@ -190,7 +148,7 @@ def _translational_image_motion(
     if down <= 1e-3 or height_m <= 0.0:
         return (0.0, 0.0)
     depth_m = height_m / down
-    v = _mat_t_vec(R_nc, velocity_ned_m_s)
+    v = mat_t_vec(R_nc, velocity_ned_m_s)
     return ((-fx_px * v[0] + e_u_px * v[2]) / depth_m, (-fy_px * v[1] + e_v_px * v[2]) / depth_m)
 
 
@@ -223,9 +181,9 @@ class Motion:
 @dataclass(slots=True)
 class _Measurement:
     t_ns: int
-    ray_c: _Vec3
+    ray_c: Vec3T
     joints: JointAngles
-    R_bc: _Mat3  # camera_in_body of ``joints``
+    R_bc: Mat3T  # camera_in_body of ``joints``
 
 
 @dataclass(frozen=True, slots=True)
@@ -251,7 +209,7 @@ class VisualServo:
         self._last_t_ns: int | None = None
         self._last_rate = (0.0, 0.0)
         self._joint_sample: JointAngles | None = None
-        self._joint_rate_rad_s: _Vec3 = (0.0, 0.0, 0.0)
+        self._joint_rate_rad_s: Vec3T = (0.0, 0.0, 0.0)
         # (t_ns, yaw rate, pitch rate) of each rate command sent to the gimbal (note_sent), oldest first.
         self._commands: collections.deque[tuple[int, float, float]] = collections.deque()
 
@@ -336,24 +294,24 @@ class VisualServo:
             commands.popleft()
 
     def _predicted_error(
-        self, t_ns: int, joints: JointAngles, R_b_now: _Mat3, motion: Motion
+        self, t_ns: int, joints: JointAngles, R_b_now: Mat3T, motion: Motion
     ) -> tuple[tuple[float, float], bool]:
         assert self._meas is not None
         m = self._meas
         ray = m.ray_c
         predicted = False
         if self.config.latency_compensation:
-            p_b = _mat_vec(m.R_bc, ray)
+            p_b = mat_vec(m.R_bc, ray)
             dt_s = (t_ns - m.t_ns) * 1e-9
             if motion.velocity_ned_m_s is not None and motion.height_above_landmark_m is not None and dt_s > 0.0:
-                R_nb = _IDENTITY if motion.R_nb is None else _rows(motion.R_nb)
-                down = _mat_vec(R_nb, p_b)[2]
+                R_nb = IDENTITY if motion.R_nb is None else rows(motion.R_nb)
+                down = mat_vec(R_nb, p_b)[2]
                 if down > 1e-3:
                     # Scale the ray to the landmark's true position, then move the camera.
                     k = motion.height_above_landmark_m / down
-                    v_b = _mat_t_vec(R_nb, _vec3(motion.velocity_ned_m_s))
+                    v_b = mat_t_vec(R_nb, vec3(motion.velocity_ned_m_s))
                     p_b = (p_b[0] * k - v_b[0] * dt_s, p_b[1] * k - v_b[1] * dt_s, p_b[2] * k - v_b[2] * dt_s)
-            ray = _mat_t_vec(R_b_now, p_b)
+            ray = mat_t_vec(R_b_now, p_b)
             predicted = True
         if ray[2] <= 1e-6:
             return (0.0, 0.0), predicted
@@ -388,9 +346,9 @@ class VisualServo:
         J_inv = _damped_inverse_2x2(_image_jacobian_2x2(e0, e1, fx, fy, joints, R_bc), cfg.jacobian_damping_px)
         f_v1 = (0.0, 0.0)
         if cfg.motion_compensation and motion.velocity_ned_m_s is not None and motion.height_above_landmark_m:
-            R_nb = _IDENTITY if motion.R_nb is None else _rows(motion.R_nb)
+            R_nb = IDENTITY if motion.R_nb is None else rows(motion.R_nb)
             f_v1 = _translational_image_motion(
-                e0, e1, fx, fy, _mat_mat(R_nb, R_bc), _vec3(motion.velocity_ned_m_s), motion.height_above_landmark_m
+                e0, e1, fx, fy, mat_mat(R_nb, R_bc), vec3(motion.velocity_ned_m_s), motion.height_above_landmark_m
             )
         # Eq. 22 with the PID of Eq. 23 inside e_dot_ref
         u0, u1 = ref0 - f_v1[0], ref1 - f_v1[1]

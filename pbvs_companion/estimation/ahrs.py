@@ -17,11 +17,11 @@ from pbvs_companion.config.estimation import AttitudeConfig
 from pbvs_companion.estimation import quaternion as quat
 from pbvs_companion.estimation.attitude_history import AttitudeHistory, attitude_message
 from pbvs_companion.estimation.hardiron import InflightHardIron
-from pbvs_companion.estimation.quaternion import Mat3T, Vec3T
 from pbvs_companion.estimation.specific_force import SpecificForceIntegral
 from pbvs_companion.messages import CameraAttitude, ImuSample
 from pbvs_companion.model.atmosphere import GRAVITY_M_S2
 from pbvs_companion.model.rotation import rot_z
+from pbvs_companion.model.vec3 import Mat3T, Vec3T, mat_mat, mat_t_vec, mat_vec, rows, vec3
 
 _MAX_DT_S = 0.1  # a longer gap in the IMU stream restarts the attitude (AhrsEstimator._reacquire)
 # After a (re-)acquisition imufusion's start-up leaves the attitude within about a degree, which its
@@ -35,16 +35,6 @@ _REACQUIRED_TAU_S = 5.0
 # up to external_accel_timeout_s ago, and the FC's delay.
 _SPAN_HISTORY_S = 1.5
 _NO_FIELD_T = (0.0, 0.0, 0.0)
-
-
-def _vec3(v: Sequence[float]) -> Vec3T:
-    x, y, z = v
-    return (float(x), float(y), float(z))
-
-
-def _mat3(R: NDArray[np.float64]) -> Mat3T:
-    (a, b, c), (d, e, f), (g, h, i) = np.asarray(R, dtype=float).tolist()
-    return ((a, b, c), (d, e, f), (g, h, i))
 
 
 @dataclass(slots=True)
@@ -69,12 +59,12 @@ class AhrsEstimator:
         self._mag_hard_iron_ut = np.asarray(config.mag_hard_iron_ut, dtype=float)
         self._mag_soft_iron = np.asarray(config.mag_soft_iron, dtype=float)
         # ... and as Python floats, which the per-sample arithmetic below works in.
-        self._hard_iron_t = _vec3(self._mag_hard_iron_ut)
-        self._soft_iron_t = _mat3(self._mag_soft_iron)
+        self._hard_iron_t = vec3(self._mag_hard_iron_ut)
+        self._soft_iron_t = rows(self._mag_soft_iron)
         self.declination_rad = declination_rad
         self.history = AttitudeHistory(config.history_s)
         self._R_true_mag = rot_z(declination_rad)
-        self._R_true_mag_t = _mat3(self._R_true_mag)
+        self._R_true_mag_t = rows(self._R_true_mag)
         self._nominal_rate_hz = nominal_rate_hz
         self._ahrs = imufusion.Ahrs()
         settings = imufusion.AhrsSettings()
@@ -147,7 +137,7 @@ class AhrsEstimator:
             return
         if self._ext_accel_t_ns is not None and t_ns < self._ext_accel_t_ns:
             return
-        self._ext_accel_ned = _vec3(a)
+        self._ext_accel_ned = vec3(a)
         self._ext_accel_t_ns = t_ns
 
     def set_external_acceleration_span(self, t0_ns: int, t1_ns: int, mean_accel_ned_m_s2: Sequence[float]) -> None:
@@ -179,14 +169,14 @@ class AhrsEstimator:
         f_mean_n = self._specific_force.mean(t0_ns, t1_ns)
         if f_mean_n is None:
             return None
-        return quat.mat_t_vec(self._R_nc, (f_mean_n[0] - a_mean[0], f_mean_n[1] - a_mean[1], f_mean_n[2] - a_mean[2]))
+        return mat_t_vec(self._R_nc, (f_mean_n[0] - a_mean[0], f_mean_n[1] - a_mean[1], f_mean_n[2] - a_mean[2]))
 
     def _external_accel_c(self, t_ns: int) -> Vec3T | None:
         if self._ext_accel_ned is None or self._ext_accel_t_ns is None or self._R_nc is None:
             return None
         if abs(t_ns - self._ext_accel_t_ns) > self.config.external_accel_timeout_s * 1e9:
             return None
-        return quat.mat_t_vec(self._R_nc, self._ext_accel_ned)
+        return mat_t_vec(self._R_nc, self._ext_accel_ned)
 
     @property
     def state(self) -> AhrsState:
@@ -208,8 +198,8 @@ class AhrsEstimator:
         # A world-fixed vector seen from the camera turns by -omega*dt each step.
         dR_T = quat.matrix_rows(quat.rotation_vector_tuple(-gyro[0] * dt_s, -gyro[1] * dt_s, -gyro[2] * dt_s))
         alpha = 1.0 - math.exp(-2.0 * math.pi * self.config.accel_lowpass_hz * dt_s)
-        l1 = quat.mat_vec(dR_T, self._lp1)
-        l2 = quat.mat_vec(dR_T, self._lp2)
+        l1 = mat_vec(dR_T, self._lp1)
+        l2 = mat_vec(dR_T, self._lp2)
         l1 = (
             l1[0] + alpha * (accel[0] - l1[0]),
             l1[1] + alpha * (accel[1] - l1[1]),
@@ -241,7 +231,7 @@ class AhrsEstimator:
                 self._reacquire(t_ns)
             dt_s = min(dt_s, _MAX_DT_S)
         self._last_t_ns = t_ns
-        gyro_now = _vec3(sample.gyro_rad_s)
+        gyro_now = vec3(sample.gyro_rad_s)
         bx, by, bz = self._bias
         # Trapezoid: the mean of the two samples bounding the step integrates the step to second
         # order; the sample alone would put the attitude dt/2 ahead of the camera, which the
@@ -256,7 +246,7 @@ class AhrsEstimator:
         else:
             gyro = (gyro_now[0] - bx, gyro_now[1] - by, gyro_now[2] - bz)
         self._prev_gyro = gyro_now
-        specific_force = _vec3(sample.accel_m_s2)
+        specific_force = vec3(sample.accel_m_s2)
         ext = self._external_accel_c(t_ns)
         if ext is not None:
             f = specific_force
@@ -268,9 +258,9 @@ class AhrsEstimator:
         if aligned is not None:
             accel = aligned
         if cfg.magnetometer:
-            m = _vec3(sample.mag_ut)
+            m = vec3(sample.mag_ut)
             h = self._hard_iron_t
-            mag = quat.mat_vec(self._soft_iron_t, (m[0] - h[0], m[1] - h[1], m[2] - h[2]))
+            mag = mat_vec(self._soft_iron_t, (m[0] - h[0], m[1] - h[1], m[2] - h[2]))
         else:
             mag = _NO_FIELD_T  # imufusion skips a zero field: gyro and accelerometer only
         # One sum: a NaN or an infinity in any of them carries through (this runs at 200 Hz).
@@ -298,7 +288,7 @@ class AhrsEstimator:
         if starting:
             return False
         # The measured field in the output's frame: its heading is the magnetometer's innovation.
-        horizontal = quat.mat_vec(R_mag, mag) if mag_used else None
+        horizontal = mat_vec(R_mag, mag) if mag_used else None
         if horizontal is not None:
             self._track_azimuth_innovation(R_mag, horizontal, dt_s)
         # A recovery forces a reference imufusion itself found wrong: never learn bias from it.
@@ -316,9 +306,9 @@ class AhrsEstimator:
             self._acquiring = False
             self._settings.gain = cfg.gain
             ahrs.set_settings(self._settings)
-        R_nc = quat.mat_mat(self._R_true_mag_t, R_mag)
+        R_nc = mat_mat(self._R_true_mag_t, R_mag)
         self._R_nc = R_nc
-        self._specific_force.push(t_ns, quat.mat_vec(R_nc, specific_force), dt_s)
+        self._specific_force.push(t_ns, mat_vec(R_nc, specific_force), dt_s)
         sigmas = self._sigmas()
         self.history.push_rows(t_ns, R_nc, sigmas)
         self._latest = None
@@ -364,7 +354,7 @@ class AhrsEstimator:
         e0 = e1 = e2 = 0.0
         if accel_used:
             norm = math.sqrt(accel[0] * accel[0] + accel[1] * accel[1] + accel[2] * accel[2])
-            up_meas_n = quat.mat_vec(R_mag, (accel[0] / norm, accel[1] / norm, accel[2] / norm))
+            up_meas_n = mat_vec(R_mag, (accel[0] / norm, accel[1] / norm, accel[2] / norm))
             # up x (0, 0, -1), written out.
             e0 = -up_meas_n[1]
             e1 = up_meas_n[0]
@@ -375,7 +365,7 @@ class AhrsEstimator:
         if e0 == 0.0 and e1 == 0.0 and e2 == 0.0:
             return
         # Mahony PI: the integral of the (camera-frame) error is the bias estimate.
-        c0, c1, c2 = quat.mat_t_vec(R_mag, (e0, e1, e2))
+        c0, c1, c2 = mat_t_vec(R_mag, (e0, e1, e2))
         limit = math.radians(self.config.max_gyro_bias_deg_s)
         b0, b1, b2 = self._bias
         self._bias = (

@@ -10,6 +10,8 @@ import math
 import numpy as np
 from numpy.typing import NDArray
 
+from pbvs_companion.model.vec3 import Mat3T
+
 Quaternion = NDArray[np.float64]
 
 
@@ -117,8 +119,6 @@ def slerp(p: Quaternion, q: Quaternion, fraction: float) -> Quaternion:
 # and give tuples of Python floats (a matrix as three row tuples). tests/unit/estimation pins them to
 # the numpy forms above.
 
-Vec3T = tuple[float, float, float]
-Mat3T = tuple[Vec3T, Vec3T, Vec3T]
 QuatT = tuple[float, float, float, float]
 
 
@@ -166,33 +166,6 @@ def rotation_vector_tuple(x: float, y: float, z: float) -> QuatT:
         return normalized_tuple(1.0, 0.5 * x, 0.5 * y, 0.5 * z)
     k = math.sin(0.5 * angle) / angle
     return (math.cos(0.5 * angle), k * x, k * y, k * z)
-
-
-def mat_vec(R: Mat3T, v: Vec3T) -> Vec3T:
-    """``R @ v``."""
-    a, b, c = R
-    x, y, z = v
-    return (a[0] * x + a[1] * y + a[2] * z, b[0] * x + b[1] * y + b[2] * z, c[0] * x + c[1] * y + c[2] * z)
-
-
-def mat_t_vec(R: Mat3T, v: Vec3T) -> Vec3T:
-    """``R.T @ v``."""
-    a, b, c = R
-    x, y, z = v
-    return (a[0] * x + b[0] * y + c[0] * z, a[1] * x + b[1] * y + c[1] * z, a[2] * x + b[2] * y + c[2] * z)
-
-
-def mat_mat(A: Mat3T, B: Mat3T) -> Mat3T:
-    """``A @ B``."""
-    b0, b1, b2 = B
-    return tuple(  # type: ignore[return-value]
-        (
-            r[0] * b0[0] + r[1] * b1[0] + r[2] * b2[0],
-            r[0] * b0[1] + r[1] * b1[1] + r[2] * b2[1],
-            r[0] * b0[2] + r[1] * b1[2] + r[2] * b2[2],
-        )
-        for r in A
-    )
 
 
 def slerp_tuple(p: QuatT, q: QuatT, fraction: float) -> QuatT:

@@ -11,6 +11,7 @@ from hypothesis import strategies as st
 from pbvs_companion.control import servo
 from pbvs_companion.messages import JointAngles
 from pbvs_companion.model.rotation import camera_in_body, camera_to_ned
+from pbvs_companion.model.vec3 import rows as vec3_rows
 from pbvs_companion.sim.servo_runs import DEFAULT_INTRINSICS
 
 K = DEFAULT_INTRINSICS
@@ -59,6 +60,6 @@ def test_translational_image_motion_equals_the_numpy_form(
 ) -> None:
     R_nc = camera_to_ned(roll, tilt, azimuth)
     expected = servo.translational_image_motion(e_u, e_v, K, R_nc, np.array(velocity), height_m)
-    rows = servo._rows(R_nc)
+    rows = vec3_rows(R_nc)
     got = servo._translational_image_motion(e_u, e_v, K.fx_px, K.fy_px, rows, tuple(velocity), height_m)
     np.testing.assert_allclose(got, expected, rtol=1e-12, atol=1e-9)

@@ -15,6 +15,7 @@ from pbvs_companion.estimation.hardiron import InflightHardIron
 from pbvs_companion.estimation.height import HeightEstimator
 from pbvs_companion.estimation.specific_force import SpecificForceIntegral
 from pbvs_companion.messages import BaroSample
+from pbvs_companion.model import vec3 as tuples
 from pbvs_companion.model.rotation import camera_to_ned
 
 angles = st.floats(-math.pi, math.pi)
@@ -33,9 +34,9 @@ def test_matrix_and_quaternion_tuples_equal_the_numpy_forms(
     R = camera_to_ned(roll, tilt, azimuth)
     B = camera_to_ned(r2, t2, a2)
     rows = _rows(R)
-    np.testing.assert_allclose(quat.mat_vec(rows, tuple(v)), R @ v, rtol=0, atol=1e-12)
-    np.testing.assert_allclose(quat.mat_t_vec(rows, tuple(v)), R.T @ v, rtol=0, atol=1e-12)
-    np.testing.assert_allclose(quat.mat_mat(rows, _rows(B)), R @ B, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(tuples.mat_vec(rows, tuple(v)), R @ v, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(tuples.mat_t_vec(rows, tuple(v)), R.T @ v, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(tuples.mat_mat(rows, _rows(B)), R @ B, rtol=0, atol=1e-12)
     q = quat.from_matrix(R)
     np.testing.assert_allclose(quat.from_rows(rows), q, rtol=0, atol=1e-12)
     np.testing.assert_allclose(quat.matrix_rows(tuple(q)), quat.to_matrix(q), rtol=0, atol=1e-12)
