@@ -12,6 +12,7 @@ from numpy.typing import NDArray
 from pbvs_companion.estimation import quaternion as quat
 from pbvs_companion.messages import CameraAttitude
 from pbvs_companion.model.rotation import camera_angles
+from pbvs_companion.model.vec3 import rows
 
 if TYPE_CHECKING:
     from pbvs_companion.estimation.landmark_azimuth import LandmarkAttitudeFilter
@@ -76,8 +77,7 @@ class AttitudeHistory:
 
     def push(self, t_ns: int, R_nc: NDArray[np.float64], sigmas_rad: Sequence[float]) -> None:
         """Append a sample; one not newer than the newest is ignored (out of order)."""
-        (a, b, c), (d, e, f), (g, h, i) = np.asarray(R_nc, dtype=float).tolist()
-        self.push_rows(t_ns, ((a, b, c), (d, e, f), (g, h, i)), sigmas_rad)
+        self.push_rows(t_ns, rows(R_nc), sigmas_rad)
 
     def push_rows(self, t_ns: int, R_nc: quat.Mat3T, sigmas_rad: Sequence[float]) -> None:
         """:meth:`push` of ``R_nc`` as three row tuples of floats."""

@@ -12,7 +12,7 @@ from collections.abc import Sequence
 import numpy as np
 from numpy.typing import NDArray
 
-Vec3T = tuple[float, float, float]
+from pbvs_companion.model.vec3 import Vec3T
 
 
 class SpecificForceIntegral:
