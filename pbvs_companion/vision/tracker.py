@@ -224,10 +224,17 @@ class Tracker:
         expected_px: tuple[float, float] | None = None,
         companions: Sequence[tuple[float, float, float]] = (),
     ) -> TrackResult:
-        """:meth:`track`, then each of ``companions`` (other surveyed landmarks expected in this frame:
+        """Process one frame. ``shift_px`` is the landmark's predicted image motion since the last
+        detection (from the camera's attitude history, or :func:`rotation_pixel_shift`); without it
+        the tracker extrapolates the landmark's own image velocity. ``motion`` is the rotation since
+        the template's frame and this frame's blur; without it there is no template matching.
+        ``expected_px`` is where the landmark should be (from a position estimate): while
+        searching, every other frame looks there at full resolution instead of the whole frame.
+
+        Then each of ``companions`` (other surveyed landmarks expected in this frame:
         ``(u_px, v_px, side_px)``) that it did not find, in a region of its own while the budget lasts.
         Their detections follow the tracked one's and leave the track as it was."""
-        result = self.track(gray, t_ns, shift_px, motion, expected_px)
+        result = self._track(gray, t_ns, shift_px, motion, expected_px)
         if not companions or result.skipped:  # too smeared to detect anything in
             return result
         extra: list[Detection] = []
@@ -249,20 +256,15 @@ class Tracker:
         found = merge_detections(list(result.detections), extra)
         return replace(result, detections=tuple(found), est_cost_ms=spent)
 
-    def track(
+    def _track(
         self,
         gray: Gray,
         t_ns: int,
-        shift_px: tuple[float, float] | None = None,
-        motion: FrameMotion | None = None,
-        expected_px: tuple[float, float] | None = None,
+        shift_px: tuple[float, float] | None,
+        motion: FrameMotion | None,
+        expected_px: tuple[float, float] | None,
     ) -> TrackResult:
-        """Process one frame. ``shift_px`` is the landmark's predicted image motion since the last
-        detection (from the camera's attitude history, or :func:`rotation_pixel_shift`); without it
-        the tracker extrapolates the landmark's own image velocity. ``motion`` is the rotation since
-        the template's frame and this frame's blur; without it there is no template matching.
-        ``expected_px`` is where the landmark should be (from a position estimate): while
-        searching, every other frame looks there at full resolution instead of the whole frame."""
+        """:meth:`update` for the tracked landmark alone."""
         acquiring = self._state is TrackState.SEARCHING
         blur_px = motion.blur_length_px if motion is not None else 0.0
         region: Roi | None = None
