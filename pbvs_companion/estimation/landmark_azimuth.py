@@ -272,29 +272,16 @@ class LandmarkAttitudeFilter:
     jitter itself tells it. The attitude of a frame is read at its time plus :attr:`time_offset_s`.
     """
 
-    def __init__(
-        self,
-        *,
-        tilt_tau_s: float,
-        azimuth_tau_s: float,
-        initial_azimuth_sigma_rad: float,
-        alignment_sigma_rad: float,
-        time_offset_sigma_s: float,
-        gate_probability: float,
-        apply_time_offset_sigma_s: float = 0.002,
-        reset_after_rejections: int,
-        fuse_tilt: bool,
-    ) -> None:
-        self.tilt_tau_s = tilt_tau_s
-        self.azimuth_tau_s = azimuth_tau_s
-        self.initial_azimuth_sigma_rad = initial_azimuth_sigma_rad
-        self.alignment_sigma_rad = alignment_sigma_rad
-        self.time_offset_sigma_s = time_offset_sigma_s
+    def __init__(self, config: LandmarkAttitudeConfig, *, apply_time_offset_sigma_s: float = 0.002) -> None:
+        """``apply_time_offset_sigma_s``: the time offset is applied once its 1-sigma is below this."""
+        self.config = config
         self.apply_time_offset_sigma_s = apply_time_offset_sigma_s
-        self.gate = chi2_ppf(gate_probability, 3)
-        self.gate_1dof = chi2_ppf(gate_probability, 1)
-        self.reset_after_rejections = reset_after_rejections
-        self.fuse_tilt = fuse_tilt
+        # The prior's 1-sigmas in the units the filter works in.
+        self.initial_azimuth_sigma_rad = math.radians(config.initial_azimuth_sigma_deg)
+        self.alignment_sigma_rad = math.radians(config.alignment_sigma_deg)
+        self.time_offset_sigma_s = config.time_offset_sigma_ms * 1e-3
+        self.gate = chi2_ppf(config.gate_probability, 3)
+        self.gate_1dof = chi2_ppf(config.gate_probability, 1)
         self.C = np.eye(3)
         self.b = np.zeros(3)
         self.time_offset_s = 0.0  # the camera's timestamps are this much before the IMU's
@@ -334,7 +321,7 @@ class LandmarkAttitudeFilter:
             return
         dt_s = (t_ns - self._t_ns) * 1e-9
         self._t_ns = t_ns
-        phi3 = np.exp(-dt_s / np.array([self.tilt_tau_s, self.tilt_tau_s, self.azimuth_tau_s]))
+        phi3 = np.exp(-dt_s / np.array([self.config.tilt_tau_s, self.config.tilt_tau_s, self.config.azimuth_tau_s]))
         phi = np.concatenate([phi3, np.ones(4)])
         # The AHRS's azimuth error is what its magnetometer makes it, which its own sigma does not
         # know (the motors' field, soft iron: 2-4 deg where it claims 0.15-0.45 deg). The views
@@ -366,7 +353,7 @@ class LandmarkAttitudeFilter:
         self.predict(measurement.t_ns, ahrs_sigma_tilt_rad, ahrs_sigma_azimuth_rad)
         y = rotation_vector(measurement.R_nc @ self.corrected(R_ahrs).T)
         # The whole rotation, or only its turn about the vertical.
-        sel = np.eye(3) if self.fuse_tilt else np.array([[0.0, 0.0, 1.0]])
+        sel = np.eye(3) if self.config.fuse_tilt else np.array([[0.0, 0.0, 1.0]])
         rate = np.zeros(3) if rate_ned_rad_s is None else np.asarray(rate_ned_rad_s, dtype=float)
         # A stamp late by dt: the attitude read is the one dt before, and a rolling shutter's
         # correction used the rate dt before (its shear turns the board: the sensitivity).
@@ -377,10 +364,10 @@ class LandmarkAttitudeFilter:
         z = sel @ (y - h_time * (self.time_offset_s - applied_s))
         S = H @ self.P @ H.T + R
         nis = float(z @ np.linalg.solve(S, z))
-        if not math.isfinite(nis) or nis > (self.gate if self.fuse_tilt else self.gate_1dof):
+        if not math.isfinite(nis) or nis > (self.gate if self.config.fuse_tilt else self.gate_1dof):
             self.counters.rejected += 1
             self._consecutive_rejections += 1
-            if self._consecutive_rejections >= self.reset_after_rejections:
+            if self._consecutive_rejections >= self.config.reset_after_rejections:
                 # The estimate itself is wrong (a magnetometer far off, a correction gone astray):
                 # start over from the AHRS.
                 self.counters.resets += 1
@@ -434,15 +421,4 @@ class LandmarkAttitudeFilter:
 
 def make_landmark_attitude_filter(config: LandmarkAttitudeConfig) -> LandmarkAttitudeFilter | None:
     """The filter ``config`` asks for, or None when the landmark attitude is off."""
-    if not config.enabled:
-        return None
-    return LandmarkAttitudeFilter(
-        tilt_tau_s=config.tilt_tau_s,
-        azimuth_tau_s=config.azimuth_tau_s,
-        initial_azimuth_sigma_rad=math.radians(config.initial_azimuth_sigma_deg),
-        alignment_sigma_rad=math.radians(config.alignment_sigma_deg),
-        time_offset_sigma_s=config.time_offset_sigma_ms * 1e-3,
-        gate_probability=config.gate_probability,
-        reset_after_rejections=config.reset_after_rejections,
-        fuse_tilt=config.fuse_tilt,
-    )
+    return LandmarkAttitudeFilter(config) if config.enabled else None

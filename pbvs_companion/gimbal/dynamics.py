@@ -34,6 +34,13 @@ class GimbalDynamics:
     angles_rad: NDArray[np.float64] = field(default_factory=lambda: np.zeros(3))
     rates_rad_s: NDArray[np.float64] = field(default_factory=lambda: np.zeros(3))
 
+    @classmethod
+    def at_rest_deg(cls, *, tau_s: float, max_rate_deg_s: float, angles_deg: Angles3) -> GimbalDynamics:
+        """A plant with the rate limit and ``(yaw, pitch, roll)`` in degrees, at rest there (the emulators')."""
+        plant = cls(tau_s=tau_s, max_rate_rad_s=math.radians(max_rate_deg_s))
+        plant.set_angles((math.radians(angles_deg[0]), math.radians(angles_deg[1]), math.radians(angles_deg[2])))
+        return plant
+
     def step(self, commanded_rate_rad_s: NDArray[np.float64] | tuple[float, float, float], dt_s: float) -> None:
         """Advance by ``dt_s`` seconds holding ``commanded_rate_rad_s`` (shape (3,))."""
         if dt_s <= 0.0:

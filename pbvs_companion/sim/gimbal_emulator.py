@@ -123,8 +123,9 @@ class EmulatorCore:
         self._command_timeout_ns = int(command_timeout_ms * 1e6)
         self._start_ns = start_ns
         self._drift = config.mcu_clock_drift_ppm * 1e-6
-        self.dynamics = GimbalDynamics(tau_s=config.tau_s, max_rate_rad_s=math.radians(config.max_rate_deg_s))
-        self.dynamics.set_angles(tuple(math.radians(a) for a in config.initial_joints_deg))  # type: ignore[arg-type]
+        self.dynamics = GimbalDynamics.at_rest_deg(
+            tau_s=config.tau_s, max_rate_deg_s=config.max_rate_deg_s, angles_deg=config.initial_joints_deg
+        )
         rng = np.random.default_rng(config.seed)
         errors = SensorErrors(
             accel_noise_m_s2=config.accel_noise_m_s2,

@@ -58,8 +58,7 @@ class GimbalManagerPeer:
         self.joint_offset = joint_offset
         self.device_id = device_id
         self.flags = flags
-        self.dynamics = GimbalDynamics(tau_s=tau_s, max_rate_rad_s=math.radians(max_rate_deg_s))
-        self.dynamics.set_angles(tuple(math.radians(a) for a in initial_deg))  # type: ignore[arg-type]
+        self.dynamics = GimbalDynamics.at_rest_deg(tau_s=tau_s, max_rate_deg_s=max_rate_deg_s, angles_deg=initial_deg)
         self.primary = (0, 0)
         self.rate_rad_s = (0.0, 0.0)  # (yaw, pitch) being integrated, as ArduPilot holds the last one
         self.pitchyaw: list[PitchYaw] = []

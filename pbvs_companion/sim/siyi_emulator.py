@@ -71,8 +71,9 @@ class SiyiEmulatorCore:
         self.firmware = firmware
         self.max_rate_deg_s = max_rate_deg_s
         self.accepts_stream = accepts_stream
-        self.dynamics = GimbalDynamics(tau_s=tau_s, max_rate_rad_s=math.radians(max_rate_deg_s))
-        self.dynamics.set_angles(tuple(math.radians(a) for a in initial_joints_deg))  # type: ignore[arg-type]
+        self.dynamics = GimbalDynamics.at_rest_deg(
+            tau_s=tau_s, max_rate_deg_s=max_rate_deg_s, angles_deg=initial_joints_deg
+        )
         self.fault: Fault | None = None
         self.motion_mode: int | None = None
         self.last_vehicle_attitude: siyi.VehicleAttitude | None = None

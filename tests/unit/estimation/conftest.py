@@ -2,11 +2,11 @@
 
 from __future__ import annotations
 
-import math
 from collections.abc import Callable
 
 import pytest
 
+from pbvs_companion.config.estimation import LandmarkAttitudeConfig
 from pbvs_companion.estimation.landmark_azimuth import LandmarkAttitudeFilter
 
 
@@ -18,15 +18,7 @@ def make_landmark_filter() -> Callable[..., LandmarkAttitudeFilter]:
     """
 
     def make(*, fuse_tilt: bool = True) -> LandmarkAttitudeFilter:
-        return LandmarkAttitudeFilter(
-            tilt_tau_s=3.0,
-            azimuth_tau_s=60.0,
-            initial_azimuth_sigma_rad=math.radians(10.0),
-            alignment_sigma_rad=math.radians(1.0),
-            time_offset_sigma_s=0.02,
-            gate_probability=0.999,
-            reset_after_rejections=15,
-            fuse_tilt=fuse_tilt,
-        )
+        # The shipped defaults: tau 3 s / 60 s, azimuth prior 10 deg, alignment 1 deg, 20 ms, 0.999, 15.
+        return LandmarkAttitudeFilter(LandmarkAttitudeConfig(fuse_tilt=fuse_tilt))
 
     return make
