@@ -36,7 +36,6 @@ class Outcome(enum.Enum):
     ACCEPTED = "accepted"
     REJECTED = "rejected"
     RESET = "reset"
-    STALE = "stale"
     OUT_OF_ORDER = "out_of_order"
     INVALID = "invalid"
 
@@ -46,7 +45,6 @@ class FilterCounters:
     accepted: int = 0
     rejected: int = 0
     resets: int = 0
-    stale: int = 0
     out_of_order: int = 0
     invalid: int = 0
     velocity_accepted: int = 0
@@ -66,7 +64,6 @@ class PositionFilter:
         self.kf = KalmanFilter(dim_x=self.dim, dim_z=self.axes)
         self.kf.H = np.hstack([np.eye(self.axes), np.zeros((self.axes, self.axes))])
         self.counters = FilterCounters()
-        self.reset_counter = 0
         self.last_nis = math.nan
         self.gate_nis: dict[int, float] = {d: chi2_ppf(config.gate_probability, d) for d in (2, 3)}
         self.t_ns: int | None = None
@@ -178,7 +175,6 @@ class PositionFilter:
     def reset(self) -> None:
         """Forget the state (e.g. on a landmark change); the next fix re-initialises and counts a reset."""
         if self.t_ns is not None:
-            self.reset_counter += 1
             self.counters.resets += 1
         self.t_ns = None
         self._last_accept_t_ns = None
@@ -207,7 +203,6 @@ class PositionFilter:
         assert self._last_accept_t_ns is not None
         if (fix.t_ns - self._last_accept_t_ns) * 1e-9 > self.config.coast_limit_s:
             # Coasted out: the old state is no longer worth gating against.
-            self.reset_counter += 1
             self.counters.resets += 1
             self._initialise(fix, z, R)
             self.counters.accepted += 1
@@ -227,7 +222,6 @@ class PositionFilter:
             self._consecutive_rejections += 1
             if self._consecutive_rejections >= self.config.reset_after_rejections:
                 # The filter, not the fixes, is wrong (a jump, or a bad initialisation).
-                self.reset_counter += 1
                 self.counters.resets += 1
                 self._initialise(fix, z, R)
                 return Outcome.RESET
@@ -319,6 +313,6 @@ class PositionFilter:
             cov_ne_m2=(float(P[0, 0]), float(P[0, 1]), float(P[1, 0]), float(P[1, 1])),
             sigma_down_m=sigma_down,
             sigma_vel_m_s=math.sqrt(max(P[n, n], P[n + 1, n + 1])),
-            reset_counter=self.reset_counter,
+            reset_counter=self.counters.resets,
             healthy=age_s <= self.config.coast_limit_s,
         )
