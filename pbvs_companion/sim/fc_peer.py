@@ -25,6 +25,7 @@ from pbvs_companion.fc.codec import MavCodec, mavlink2, signing_timestamp
 from pbvs_companion.fc.encoders import GeoOrigin, deg_e7
 from pbvs_companion.model.atmosphere import altitude_pressure_pa
 from pbvs_companion.reconnect import cancel_and_await
+from pbvs_companion.sim.loopback import ReplyUdp
 
 log = logging.getLogger(__name__)
 
@@ -128,18 +129,6 @@ class _Truth:
     specific_force_b_m_s2: tuple[float, float, float] = (0.0, 0.0, -_GRAVITY_M_S2)
 
 
-class _UdpProto(asyncio.DatagramProtocol):
-    def __init__(self, peer: AutopilotPeer) -> None:
-        self.peer = peer
-
-    def datagram_received(self, data: bytes, addr: tuple[str, int]) -> None:
-        self.peer._client_addr = addr
-        self.peer._on_bytes(data)
-
-    def error_received(self, exc: Exception) -> None:
-        self.peer.tx_errors += 1
-
-
 class AutopilotPeer:
     """The fake autopilot. ``listen`` is ``udp:HOST:PORT`` or ``tcp:HOST:PORT`` (port 0 = any)."""
 
@@ -186,11 +175,10 @@ class AutopilotPeer:
         self.gps_raw_sent: list[tuple[int, GnssPoint]] = []
         self._rates_hz = dict(DEFAULT_RATES_HZ)
         self._next_due: dict[int, int] = {}
-        self._udp: asyncio.DatagramTransport | None = None
+        self._udp = ReplyUdp(self._on_bytes, self._count_tx_error)
         self._server: asyncio.Server | None = None
         self._writers: list[asyncio.StreamWriter] = []
         self._client_tasks: set[asyncio.Task[None]] = set()
-        self._client_addr: tuple[str, int] | None = None
         self._task: asyncio.Task[None] | None = None
         self._t0_ns = 0  # the GNSS profile's clock (restarted by set_profile)
         self._boot_ns = 0  # time_boot_ms counts from here: it never steps back, as an FC's does not
@@ -214,15 +202,11 @@ class AutopilotPeer:
         return f"{self.kind}:{self.host}:{self._port}"
 
     async def start(self) -> None:
-        loop = asyncio.get_running_loop()
         if self._signing_key is not None:
             self.codec.enable_signing(self._signing_key, 0, signing_timestamp(self._wall_clock()))
         try:
             if self.kind == "udp":
-                self._udp, _ = await loop.create_datagram_endpoint(
-                    lambda: _UdpProto(self), local_addr=(self.host, self._port)
-                )
-                self._port = self._udp.get_extra_info("sockname")[1]
+                self._port = await self._udp.open(self.host, self._port)
             else:
                 self._server = await asyncio.start_server(self._serve_client, self.host, self._port)
                 self._port = self._server.sockets[0].getsockname()[1]
@@ -234,9 +218,7 @@ class AutopilotPeer:
     async def stop(self) -> None:
         task, self._task = self._task, None
         await cancel_and_await(task)
-        if self._udp is not None:
-            self._udp.close()
-            self._udp = None
+        self._udp.close()
         for writer in self._writers:
             writer.close()
         self._writers.clear()
@@ -303,7 +285,7 @@ class AutopilotPeer:
     def connect_to(self, host: str, port: int) -> None:
         """Send to ``host:port`` before anything arrives from there (an FC whose MAVLink port is
         set to send to a companion's ``udpin`` address)."""
-        self._client_addr = (host, port)
+        self._udp.peer = (host, port)
 
     def freeze_gnss(self, frozen: bool = True) -> None:
         """Keep re-sending the last GPS_RAW_INT sample (same time_usec), as ArduPilot does for 4 s
@@ -339,10 +321,12 @@ class AutopilotPeer:
         """Send bytes as they are (for malformed-input tests); nothing while paused."""
         if self._paused:
             return
-        if self._udp is not None and self._client_addr is not None:
-            self._udp.sendto(data, self._client_addr)
+        self._udp.send(data)
         for writer in self._writers:
             writer.write(data)
+
+    def _count_tx_error(self, _exc: Exception) -> None:
+        self.tx_errors += 1
 
     def _on_bytes(self, data: bytes) -> None:
         t_ns = self._clock()

@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import asyncio
 import bisect
-import contextlib
 import logging
 import math
 from collections.abc import Callable
@@ -29,7 +28,7 @@ from pbvs_companion.fc.codec import mavlink2
 from pbvs_companion.model.atmosphere import GRAVITY_M_S2
 from pbvs_companion.model.geodesy import local_ne_m
 from pbvs_companion.model.rotation import body_to_ned
-from pbvs_companion.reconnect import LinkState
+from pbvs_companion.reconnect import LinkState, cancel_and_await
 from pbvs_companion.sim.scenario import Scenario
 from pbvs_companion.sim.vehicle import VehicleSamples, VehicleState, lat_lon_arrays, lat_lon_at
 
@@ -459,10 +458,7 @@ class FcTruthFeed:
             self._remove = None
             self._tapped = False
         task, self._task = self._task, None
-        if task is not None:
-            task.cancel()
-            with contextlib.suppress(asyncio.CancelledError):
-                await task
+        await cancel_and_await(task)
 
     async def wait_first_sample(self, endpoint: str, timeout_s: float) -> None:
         """Until the first pose sample; InputError (a usage problem: not a simulator) on timeout."""

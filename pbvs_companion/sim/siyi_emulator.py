@@ -24,6 +24,7 @@ from pbvs_companion import clock
 from pbvs_companion.gimbal import siyi
 from pbvs_companion.gimbal.dynamics import GimbalDynamics, JointOffset
 from pbvs_companion.reconnect import cancel_and_await
+from pbvs_companion.sim.loopback import ReplyUdp
 from pbvs_companion.sim.pty import DevicePty
 
 _LOG = logging.getLogger(__name__)
@@ -196,14 +197,6 @@ class SiyiEmulatorCore:
         )
 
 
-class _Udp(asyncio.DatagramProtocol):
-    def __init__(self, on_datagram: Callable[[bytes, Any], None]) -> None:
-        self._on_datagram = on_datagram
-
-    def datagram_received(self, data: bytes, addr: Any) -> None:
-        self._on_datagram(data, addr)
-
-
 class SiyiEmulator:
     """Serve a :class:`SiyiEmulatorCore` in real time on ``udp://127.0.0.1:PORT`` (port 0: any
     free one) or, with ``pty=True``, on a pty (``serial:///dev/pts/N?baud=115200``)."""
@@ -222,8 +215,7 @@ class SiyiEmulator:
         self._core_args = core
         self.core: SiyiEmulatorCore | None = None
         self.url: str | None = None
-        self._transport: asyncio.DatagramTransport | None = None
-        self._peer: Any = None
+        self._udp = ReplyUdp(self._handle)
         self._device = DevicePty(self._read_pty)
         self._task: asyncio.Task[None] | None = None
         self._wake = asyncio.Event()
@@ -235,15 +227,10 @@ class SiyiEmulator:
         self.core = SiyiEmulatorCore(
             start_ns=self._clock_ns(), max_catch_up_s=REALTIME_MAX_CATCH_UP_S, **self._core_args
         )
-        loop = asyncio.get_running_loop()
         if self._pty:
             self.url = f"serial://{self._device.open()}?baud=115200"
         else:
-            transport, _ = await loop.create_datagram_endpoint(
-                lambda: _Udp(self._on_datagram), local_addr=("127.0.0.1", self._port)
-            )
-            self._transport = transport
-            self.url = f"udp://127.0.0.1:{transport.get_extra_info('sockname')[1]}"
+            self.url = f"udp://127.0.0.1:{await self._udp.open('127.0.0.1', self._port)}"
         self._task = asyncio.create_task(self._run(), name="siyi-emulator")
         _LOG.info("SIYI emulator serving on %s", self.url)
         return self.url
@@ -257,9 +244,7 @@ class SiyiEmulator:
     async def stop(self) -> None:
         task, self._task = self._task, None
         await cancel_and_await(task)
-        if self._transport is not None:
-            self._transport.close()
-            self._transport = None
+        self._udp.close()
         self._device.close()
 
     def set_fault(self, fault: Fault | None) -> None:
@@ -267,10 +252,6 @@ class SiyiEmulator:
         self.core.fault = fault
 
     # --- I/O -------------------------------------------------------------------------------
-    def _on_datagram(self, data: bytes, addr: Any) -> None:
-        self._peer = addr
-        self._handle(data)
-
     def _read_pty(self) -> None:
         assert self._device.master_fd is not None
         with contextlib.suppress(BlockingIOError, InterruptedError, OSError):
@@ -286,9 +267,7 @@ class SiyiEmulator:
     def _send(self, data: bytes) -> None:
         if not data:
             return
-        if self._transport is not None and self._peer is not None:
-            self._transport.sendto(data, self._peer)
-        elif self._device.master_fd is not None:
+        if not self._udp.send(data) and self._device.master_fd is not None:
             with contextlib.suppress(BlockingIOError, InterruptedError, OSError):
                 os.write(self._device.master_fd, data)
                 clock.note_pty_write()
