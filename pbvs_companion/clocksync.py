@@ -17,6 +17,13 @@ _HALF_WRAP_US = MCU_CLOCK_WRAP_US // 2
 # frames (a stalled stream delivered in one burst): it says nothing of the clocks. Even at the
 # largest drift the fit allows the true envelope moves 0.25 ms per bin.
 _LATE_BIN_NS = 10_000_000
+# The fit: the fastest frame of each 0.25 s bin of MCU time, the last 24 bins (6 s), a drift
+# within +-1000 ppm fitted from 4 bins on; an MCU clock 5 s off the host's elapsed time restarted.
+_BIN_US = 250_000
+_WINDOW_BINS = 24
+_MAX_DRIFT = 1000.0 * 1e-6
+_MAX_GAP_US = 5_000_000
+_MIN_BINS_FOR_DRIFT = 4
 
 
 class ClockUnwrapper:
@@ -62,20 +69,7 @@ class ClockEstimate:
 class ClockSync:
     """Offset-and-drift estimator from (MCU µs, host arrival ns) pairs, robust to arrival jitter."""
 
-    def __init__(
-        self,
-        *,
-        bin_us: int = 250_000,
-        window_bins: int = 24,
-        max_drift_ppm: float = 1000.0,
-        max_gap_s: float = 5.0,
-        min_bins_for_drift: int = 4,
-    ) -> None:
-        self._bin_us = bin_us
-        self._window = window_bins
-        self._max_drift = max_drift_ppm * 1e-6
-        self._max_gap_us = int(max_gap_s * 1e6)
-        self._min_bins_for_drift = min_bins_for_drift
+    def __init__(self) -> None:
         self._unwrap = ClockUnwrapper()
         self._resets = 0
         self.late_bins = 0  # bins left out of the fit because all their frames came late
@@ -84,7 +78,7 @@ class ClockSync:
     def _clear(self) -> None:
         self._unwrap.reset()
         # Each bin: (mcu_us, host_ns - mcu_us*1000) at its minimum-latency point.
-        self._bins: deque[tuple[int, int]] = deque(maxlen=self._window)
+        self._bins: deque[tuple[int, int]] = deque(maxlen=_WINDOW_BINS)
         self._cur_bin: int | None = None
         self._cur_min: tuple[int, int] | None = None
         self._late_run = 0  # bins in a row left out as late
@@ -118,13 +112,13 @@ class ClockSync:
             host_gap_us = (arrival_ns - self._last_host_ns) // 1000
             mcu_gap_us = mcu_us - self._last_mcu_us
             # An MCU clock that leaps far from the host's elapsed time (or far backwards) restarted.
-            if mcu_gap_us < -self._max_gap_us or abs(mcu_gap_us - host_gap_us) > self._max_gap_us:
+            if mcu_gap_us < -_MAX_GAP_US or abs(mcu_gap_us - host_gap_us) > _MAX_GAP_US:
                 self.reset()
                 mcu_us = self._unwrap.unwrap(mcu_raw_us)
         self._last_mcu_us = mcu_us if self._last_mcu_us is None else max(mcu_us, self._last_mcu_us)
         self._last_host_ns = arrival_ns
         resid = arrival_ns - mcu_us * 1000
-        b = mcu_us // self._bin_us
+        b = mcu_us // _BIN_US
         if self._cur_bin is None or b > self._cur_bin:
             if self._cur_min is not None:
                 self._close_bin(self._cur_min)
@@ -162,7 +156,7 @@ class ClockSync:
         the 1000 ppm limit and the mapping was 5.7 ms off for the next 6 s. Late bins are left
         out for at most a window; a latency that stays up that long is the link's new normal.
         """
-        if self._have_fit and self._late_run < self._window:
+        if self._have_fit and self._late_run < _WINDOW_BINS:
             x, r = point
             if r - (self._c_ns + self._d * (x - self._ref_us) * 1000.0) > _LATE_BIN_NS:
                 self._late_run += 1
@@ -176,7 +170,7 @@ class ClockSync:
         pts = self._bins
         n = len(pts)
         ref = pts[-1][0]
-        if n < self._min_bins_for_drift:
+        if n < _MIN_BINS_FOR_DRIFT:
             self._ref_us = ref
             self._c_ns = float(min(r for _, r in pts))
             self._d = 0.0
@@ -188,7 +182,7 @@ class ClockSync:
         my = sum(ys) / n
         sxx = sum((x - mx) ** 2 for x in xs)
         d = sum((x - mx) * (y - my) for x, y in zip(xs, ys, strict=True)) / sxx if sxx > 0 else 0.0
-        d = max(-self._max_drift, min(self._max_drift, d))
+        d = max(-_MAX_DRIFT, min(_MAX_DRIFT, d))
         # A line through bin minima can still sit above a few of them; lower it onto the envelope.
         c = my - d * mx
         c += min(y - (c + d * x) for x, y in zip(xs, ys, strict=True))

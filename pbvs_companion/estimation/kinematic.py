@@ -13,28 +13,19 @@ from collections.abc import Sequence
 import numpy as np
 from numpy.typing import NDArray
 
+# The difference spans at least 0.15 s (a centimetre-per-second quantum over 0.15 s is 0.07 m/s^2
+# of noise); a gap longer than 1 s restarts it. An acceleration beyond 8 m/s^2 is not a
+# multirotor's: it is dropped (a velocity reset in the EKF, a glitch) and counted.
+_MIN_INTERVAL_NS = 150_000_000
+_MAX_INTERVAL_NS = 1_000_000_000
+_MAX_ACCEL_M_S2 = 8.0
+
 
 class VelocityDifferentiator:
-    """Acceleration (NED, m/s^2) from velocity samples: a finite difference, low-passed.
+    """Acceleration (NED, m/s^2) from velocity samples: a finite difference, low-passed at ``lowpass_hz``."""
 
-    ``min_interval_s``: the difference spans at least this much (a centimetre-per-second quantum
-    over 0.15 s is 0.07 m/s^2 of noise). A gap longer than ``max_interval_s`` restarts it. An
-    acceleration beyond ``max_accel_m_s2`` is not a multirotor's: it is dropped (a velocity
-    reset in the EKF, a glitch) and counted.
-    """
-
-    def __init__(
-        self,
-        *,
-        min_interval_s: float = 0.15,
-        max_interval_s: float = 1.0,
-        lowpass_hz: float = 2.0,
-        max_accel_m_s2: float = 8.0,
-    ) -> None:
-        self.min_interval_ns = round(min_interval_s * 1e9)
-        self.max_interval_ns = round(max_interval_s * 1e9)
+    def __init__(self, *, lowpass_hz: float = 2.0) -> None:
         self.lowpass_hz = float(lowpass_hz)
-        self.max_accel_m_s2 = float(max_accel_m_s2)
         self._samples: list[tuple[int, NDArray[np.float64]]] = []
         self._accel: NDArray[np.float64] | None = None
         self._accel_t_ns: int | None = None
@@ -57,21 +48,21 @@ class VelocityDifferentiator:
         if v.shape != (3,) or not np.all(np.isfinite(v)):
             self.rejected += 1
             return None
-        if self._samples and (t_ns <= self._samples[-1][0] or t_ns - self._samples[-1][0] > self.max_interval_ns):
+        if self._samples and (t_ns <= self._samples[-1][0] or t_ns - self._samples[-1][0] > _MAX_INTERVAL_NS):
             if t_ns <= self._samples[-1][0]:
                 self.rejected += 1
                 return None
             self.reset()
         self._samples.append((t_ns, v))
         # Keep the newest sample that is at least min_interval_s older than this one, and nothing older.
-        while len(self._samples) > 2 and t_ns - self._samples[1][0] >= self.min_interval_ns:
+        while len(self._samples) > 2 and t_ns - self._samples[1][0] >= _MIN_INTERVAL_NS:
             self._samples.pop(0)
         t0, v0 = self._samples[0]
         span_ns = t_ns - t0
-        if span_ns < self.min_interval_ns:
+        if span_ns < _MIN_INTERVAL_NS:
             return None
         raw = (v - v0) / (span_ns * 1e-9)
-        if not np.linalg.norm(raw) <= self.max_accel_m_s2:
+        if not np.linalg.norm(raw) <= _MAX_ACCEL_M_S2:
             # A step in the velocity (an EKF reset): differences across it mean nothing. Start
             # again from this sample.
             self.rejected += 1
