@@ -114,24 +114,19 @@ class _Template:
     detector: str
 
 
+# Matching runs at half resolution; a view keeps its board's box grown by 30 % (and 8 px) a side;
+# a match counts only where its peak beats the next one by 0.1 in score (0.03 from a score of 0.9).
+_SCALE = 0.5
+_MARGIN = 0.3
+_MIN_PEAK_GAP = 0.1
+
+
 class TemplateMatcher:
     """Keeps the last sharp view of the landmark and finds it again in blurred frames."""
 
-    def __init__(
-        self,
-        *,
-        scale: float = 0.5,
-        search_px: float = 40.0,
-        margin: float = 0.3,
-        min_score: float = 0.5,
-        min_peak_gap: float = 0.1,
-        max_age_ns: int = 4_000_000_000,
-    ) -> None:
-        self.scale = float(scale)
+    def __init__(self, *, search_px: float = 40.0, min_score: float = 0.5, max_age_ns: int = 4_000_000_000) -> None:
         self.search_px = float(search_px)
-        self.margin = float(margin)
         self.min_score = float(min_score)
-        self.min_peak_gap = float(min_peak_gap)
         self.max_age_ns = int(max_age_ns)
         self._template: _Template | None = None
         self._offset_px = (0.0, 0.0)  # match offset at the last hit (what the prediction misses)
@@ -159,7 +154,7 @@ class TemplateMatcher:
         """Take a sharp detection's surroundings as the new template."""
         corners = np.asarray(detection.corners_px, dtype=np.float64).reshape(-1, 2)
         box = Roi.bounding(corners)
-        pad_x, pad_y = self.margin * box.w + 8, self.margin * box.h + 8
+        pad_x, pad_y = _MARGIN * box.w + 8, _MARGIN * box.h + 8
         roi = Roi(round(box.x - pad_x), round(box.y - pad_y), round(box.w + 2 * pad_x), round(box.h + 2 * pad_y))
         h, w = gray.shape[:2]
         clipped = roi.clip(w, h)
@@ -214,7 +209,7 @@ class TemplateMatcher:
         if self._template is None:
             return 0.0
         ph, pw = self._template.patch.shape[:2]
-        s2 = self.scale * self.scale
+        s2 = _SCALE * _SCALE
         search = self._search_px(self._misses)
         window = (pw + 2 * search) * (ph + 2 * search) * s2
         return 0.5 + 6.0 * window / 1e5
@@ -239,7 +234,7 @@ class TemplateMatcher:
         # plus part of the margin, minus the smear.
         box_now = apply_homography(H_ref, tpl.corners_px) + hint
         lo, hi = box_now.min(0), box_now.max(0)
-        grow = 0.6 * self.margin
+        grow = 0.6 * _MARGIN
         blur_half = 0.5 * np.abs(np.asarray(motion.blur_px, dtype=np.float64))
         tlo = lo - grow * (hi - lo) - 4
         thi = hi + grow * (hi - lo) + 4
@@ -266,7 +261,7 @@ class TemplateMatcher:
         thi = np.minimum(thi, np.array([w - 2.0 - reach, h - 2.0 - reach]))
         if np.any(thi - tlo < 16) or float(np.prod(thi - tlo)) < _MIN_SEARCHABLE * full_area:
             return None
-        s = self.scale
+        s = _SCALE
         tw, th = int(thi[0] - tlo[0]), int(thi[1] - tlo[1])
         self._misses += 1  # until it is found
         if self._misses >= 3:
@@ -330,9 +325,9 @@ class TemplateMatcher:
         """
         corners = self._template.corners_px if self._template is not None else np.zeros((1, 2))
         side_px = max(float(np.ptp(corners[:, 0])), float(np.ptp(corners[:, 1])), 1.0)
-        exclude = max(2, round((0.5 * side_px / 10.0 + 0.5 * blur_px) * self.scale))
+        exclude = max(2, round((0.5 * side_px / 10.0 + 0.5 * blur_px) * _SCALE))
         masked = res.copy()
         masked[max(0, by - exclude) : by + exclude + 1, max(0, bx - exclude) : bx + exclude + 1] = -1.0
         gap = best - float(masked.max())
         # A near-perfect peak only needs to stand clear of the rest; a middling one by a margin.
-        return gap >= (0.03 if best >= 0.9 else self.min_peak_gap)
+        return gap >= (0.03 if best >= 0.9 else _MIN_PEAK_GAP)

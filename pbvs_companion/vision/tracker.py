@@ -33,6 +33,8 @@ _MAX_CHAINED_RENEWALS = 30
 # of that is a few degrees (a hundred pixels and more) at 10-15 m.
 _COMPANION_ROI_SIDES = 8.0
 _COMPANION_MIN_ROI_PX = 480
+# A tracking ROI is never smaller than this a side, however small the landmark.
+_MIN_ROI_PX = 96
 
 
 class TrackState(enum.Enum):
@@ -93,14 +95,12 @@ class Tracker:
         max_misses: int = 5,
         roi_margin: float = 0.45,
         roi_growth: float = 0.6,
-        min_roi_px: int = 96,
         target_id: int | None = None,
         matcher: TemplateMatcher | None = None,
         detect_max_blur_px: float = 10.0,
         template_max_blur_px: float = 5.0,
         refine_max_blur_px: float = 0.0,
         refined_size_sigma_rel: float = 0.005,
-        search_min_side_frac: float = DEFAULT_MIN_SIDE_FRAC,
     ) -> None:
         self.detector = detector
         self.width_px = int(width_px)
@@ -109,14 +109,12 @@ class Tracker:
         self.max_misses = int(max_misses)
         self.roi_margin = float(roi_margin)
         self.roi_growth = float(roi_growth)
-        self.min_roi_px = int(min_roi_px)
         self.target_id = target_id
         self.matcher = matcher
         self.detect_max_blur_px = float(detect_max_blur_px)
         self.template_max_blur_px = float(template_max_blur_px)
         self.refine_max_blur_px = float(refine_max_blur_px)
         self.refined_size_sigma_rel = float(refined_size_sigma_rel)
-        self.search_min_side_frac = float(search_min_side_frac)
         self.refined = 0  # matches whose corners were then measured (counter)
         self._chained_renewals = 0
         self.reset()
@@ -211,8 +209,8 @@ class Tracker:
         cx = self._last_center[0] + shift_px[0]
         cy = self._last_center[1] + shift_px[1]
         grow = (1.0 + 2.0 * self.roi_margin) * (1.0 + self.roi_growth * self._misses)
-        w = max(self.min_roi_px, self._last_size[0] * grow)
-        h = max(self.min_roi_px, self._last_size[1] * grow)
+        w = max(_MIN_ROI_PX, self._last_size[0] * grow)
+        h = max(_MIN_ROI_PX, self._last_size[1] * grow)
         return Roi.around((cx, cy), w, h)
 
     def update(
@@ -291,7 +289,7 @@ class Tracker:
             whole = region.w == self.width_px and region.h == self.height_px
             if searching is not None:
                 cost = self.detector.search_cost_ms(region.w, region.h)  # type: ignore[attr-defined]
-                min_side_px = self.search_min_side_frac * max(self.width_px, self.height_px)
+                min_side_px = DEFAULT_MIN_SIDE_FRAC * max(self.width_px, self.height_px)
                 dets = self.detector.search(gray, None if whole else region, t_ns, min_side_px)  # type: ignore[attr-defined]
             else:
                 cost = self.detector.cost_ms(region.w, region.h)
