@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import enum
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -164,15 +164,29 @@ class Tracker:
         full = Roi(0, 0, self.width_px, self.height_px)
         if self.detector.cost_ms(full.w, full.h) <= self.budget_ms:
             return full
-        for n in range(2, 9):
-            tw, th = self.width_px / n * 1.25, self.height_px / n * 1.25
-            if self.detector.cost_ms(math.ceil(tw), math.ceil(th)) <= self.budget_ms:
-                k = self._tile % (n * n)
-                self._tile += 1
-                cx = (k % n + 0.5) * self.width_px / n
-                cy = (k // n + 0.5) * self.height_px / n
-                return Roi.around((cx, cy), tw, th).clip(self.width_px, self.height_px)
+        grid = self._tile_grid(self.detector.cost_ms, 2)
+        if grid is None:
+            return None
+        self._tile += 1
+        return self._tile_at(grid, self._tile - 1)
+
+    def _tile_grid(self, cost_ms: Callable[[int, int], float], n_from: int) -> tuple[int, float, float] | None:
+        """The coarsest ``n`` x ``n`` scan (``n`` from ``n_from`` to 8) whose tile, ``(w, h)``, fits
+        the budget by ``cost_ms``: ``(n, w, h)``, or None. Tiles overlap by a quarter of their size."""
+        for n in range(n_from, 9):
+            grow = 1.0 if n == 1 else 1.25
+            tw, th = self.width_px / n * grow, self.height_px / n * grow
+            if cost_ms(math.ceil(tw), math.ceil(th)) <= self.budget_ms:
+                return n, tw, th
         return None
+
+    def _tile_at(self, grid: tuple[int, float, float], index: int) -> Roi | None:
+        """Tile ``index`` (modulo their count, row by row) of ``grid``."""
+        n, tw, th = grid
+        k = index % (n * n)
+        cx = (k % n + 0.5) * self.width_px / n
+        cy = (k // n + 0.5) * self.height_px / n
+        return Roi.around((cx, cy), tw, th).clip(self.width_px, self.height_px)
 
     def _search_turn(self, expecting: bool) -> bool:
         """Whether this search frame is a full-resolution search tile's (every other one; every
@@ -188,17 +202,11 @@ class Tracker:
         OpenCV's default detector finds them down to 0.75 % of the frame's larger side. Tiles
         overlap by a quarter of their size, so a marker smaller than that lies whole in one.
         """
-        cost = self.detector.search_cost_ms  # type: ignore[attr-defined]
-        for n in range(1, 9):
-            grow = 1.0 if n == 1 else 1.25
-            tw, th = self.width_px / n * grow, self.height_px / n * grow
-            if cost(math.ceil(tw), math.ceil(th)) <= self.budget_ms:
-                k = self._search_tile % (n * n)
-                self._search_tile += 1
-                cx = (k % n + 0.5) * self.width_px / n
-                cy = (k // n + 0.5) * self.height_px / n
-                return Roi.around((cx, cy), tw, th).clip(self.width_px, self.height_px)
-        return None
+        grid = self._tile_grid(self.detector.search_cost_ms, 1)  # type: ignore[attr-defined]
+        if grid is None:
+            return None
+        self._search_tile += 1
+        return self._tile_at(grid, self._search_tile - 1)
 
     def _track_region(self, t_ns: int, shift_px: tuple[float, float] | None) -> Roi:
         assert self._last_center is not None
