@@ -301,6 +301,37 @@ class ReconnectLogic:
                 loop.call_soon_threadsafe(self._changed.set)
 
 
+class LinkProtocol(asyncio.Protocol, asyncio.DatagramProtocol):
+    """Bytes or datagrams to ``on_data``; ``lost`` resolves when the transport closes (a link's
+    session waits on it). ``send_errors`` counts what a connected UDP socket reports (a peer's
+    ICMP "port unreachable": no loss of the socket, the link's silence watch decides)."""
+
+    def __init__(self, on_data: Callable[[bytes], None]) -> None:
+        self._on_data = on_data
+        self.lost: asyncio.Future[Exception | None] = asyncio.get_running_loop().create_future()
+        self.send_errors = 0
+
+    def data_received(self, data: bytes) -> None:
+        self._on_data(data)
+
+    def datagram_received(self, data: bytes, addr: Any) -> None:
+        self._on_data(data)
+
+    def error_received(self, exc: Exception) -> None:
+        self.send_errors += 1
+
+    def connection_lost(self, exc: Exception | None) -> None:
+        if not self.lost.done():
+            self.lost.set_result(exc)
+
+    async def wait_lost(self, timeout_s: float = 2.0) -> None:
+        """Until the transport has called :meth:`connection_lost` (a closing serial port's task has
+        finished), ``timeout_s`` at most."""
+        with contextlib.suppress(TimeoutError):
+            async with asyncio.timeout(timeout_s):
+                await asyncio.shield(self.lost)
+
+
 class SupervisedLink:
     """The lifecycle of a link whose session :class:`ReconnectLogic` drives: ``start``, ``stop``,
     ``state``, ``wait_for_state``. The link calls :meth:`_supervise` in ``__init__`` and defines

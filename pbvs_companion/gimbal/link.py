@@ -37,7 +37,7 @@ from pbvs_companion.gimbal.protocol import (
 )
 from pbvs_companion.messages import BaroSample, GimbalStatus, ImuSample, JointAngles
 from pbvs_companion.ratelog import ExceptionLog, ReasonLog
-from pbvs_companion.reconnect import Backoff, LinkState, RateWindow, SupervisedLink
+from pbvs_companion.reconnect import Backoff, LinkProtocol, LinkState, RateWindow, SupervisedLink
 
 _LOG = logging.getLogger(__name__)
 
@@ -50,7 +50,6 @@ _MONITOR_PERIOD_S = 0.05
 _RESYNC_SAMPLES = 20
 _HALF_WRAP_US = 1 << 31
 _OPEN_TIMEOUT_S = 5.0
-_CLOSE_TIMEOUT_S = 2.0
 
 
 @dataclass(frozen=True, slots=True)
@@ -68,21 +67,6 @@ class GimbalHealth(GimbalBackendHealth):
     gimbal_mode: int | None
     gimbal_error_flags: int | None
     gimbal_rx_bad_frames: int | None
-
-
-class _Protocol(asyncio.Protocol):
-    """asyncio protocol that hands bytes to the link and reports the end of the connection."""
-
-    def __init__(self, on_data: Callable[[bytes], None]) -> None:
-        self._on_data = on_data
-        self.lost: asyncio.Future[Exception | None] = asyncio.get_running_loop().create_future()
-
-    def data_received(self, data: bytes) -> None:
-        self._on_data(data)
-
-    def connection_lost(self, exc: Exception | None) -> None:
-        if not self.lost.done():
-            self.lost.set_result(exc)
 
 
 @dataclass(slots=True)
@@ -127,7 +111,7 @@ class GimbalLink(SupervisedLink):
             clock_ns,
             reappeared=_device_present(config.serial_url),
         )
-        self._protocol: _Protocol | None = None
+        self._protocol: LinkProtocol | None = None
         self._transport: asyncio.BaseTransport | None = None
         self._decoder = Decoder()
         self._encoder = Encoder()
@@ -174,13 +158,13 @@ class GimbalLink(SupervisedLink):
         if protocol is not None:
             await self._close(protocol)
 
-    async def _open(self) -> _Protocol:
+    async def _open(self) -> LinkProtocol:
         loop = asyncio.get_running_loop()
         url = self.config.serial_url
-        holder: list[_Protocol] = []
+        holder: list[LinkProtocol] = []
 
-        def factory() -> _Protocol:
-            holder.append(_Protocol(self._on_data))
+        def factory() -> LinkProtocol:
+            holder.append(LinkProtocol(self._on_data))
             return holder[0]
 
         self._decoder.reset()
@@ -202,7 +186,7 @@ class GimbalLink(SupervisedLink):
         self._link.set_state(LinkState.WAITING)
         return holder[0]
 
-    async def _monitor(self, protocol: _Protocol) -> None:
+    async def _monitor(self, protocol: LinkProtocol) -> None:
         """Watch one connection until it is lost or too silent."""
         timeout_ns = int(self.config.link_timeout_ms * 1e6)
         reopen_ns = int(self.config.reopen_after_silence_s * 1e9)
@@ -225,7 +209,7 @@ class GimbalLink(SupervisedLink):
                 self._link.note_error(f"no valid frame for {self.config.reopen_after_silence_s:g} s; reopening")
                 return
 
-    async def _close(self, protocol: _Protocol) -> None:
+    async def _close(self, protocol: LinkProtocol) -> None:
         transport, self._transport = self._transport, None
         self._stats.closed_counters = self._stats.closed_counters + self._decoder.counters
         self._decoder = Decoder()
@@ -235,10 +219,7 @@ class GimbalLink(SupervisedLink):
         # pyserial-asyncio's connection_lost a second time (and fail inside the library).
         if not transport.is_closing():
             transport.abort()
-        # Wait for connection_lost so pyserial-asyncio's closing task has finished.
-        with contextlib.suppress(TimeoutError):
-            async with asyncio.timeout(_CLOSE_TIMEOUT_S):
-                await asyncio.shield(protocol.lost)
+        await protocol.wait_lost()
 
     # --- receive ---------------------------------------------------------------------------
     def _on_data(self, data: bytes) -> None:

@@ -16,7 +16,6 @@ import math
 import urllib.parse
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any
 
 import serial_asyncio_fast
 
@@ -27,7 +26,7 @@ from pbvs_companion.gimbal import siyi
 from pbvs_companion.gimbal.backend import GimbalBackendHealth
 from pbvs_companion.messages import AngleCommand, GimbalAttitude, RateCommand
 from pbvs_companion.ratelog import ExceptionLog, ReasonLog
-from pbvs_companion.reconnect import Backoff, LinkState, RateWindow, SupervisedLink
+from pbvs_companion.reconnect import Backoff, LinkProtocol, LinkState, RateWindow, SupervisedLink
 
 _LOG = logging.getLogger(__name__)
 
@@ -50,7 +49,6 @@ _STREAM_ATTEMPTS = 3
 COMMAND_TIMEOUT_S = 0.5
 _MIN_REOPEN_S = 3.0
 _OPEN_TIMEOUT_S = 5.0
-_CLOSE_TIMEOUT_S = 2.0
 _ATTITUDE_FRAME_LEN = siyi.HEADER_LEN + 12 + siyi.CRC_LEN
 # The attitude's angles come in 0.1-deg steps; refined within them by the rates for at most this
 # long between frames (a longer gap: the reported angle again).
@@ -127,30 +125,6 @@ class SiyiHealth(GimbalBackendHealth):
     unexpected_frames: int
 
 
-class _Protocol(asyncio.Protocol, asyncio.DatagramProtocol):
-    """Bytes or datagrams to the link; ``lost`` resolves when the transport closes."""
-
-    def __init__(self, on_data: Callable[[bytes], None]) -> None:
-        self._on_data = on_data
-        self.lost: asyncio.Future[Exception | None] = asyncio.get_running_loop().create_future()
-        self.send_errors = 0
-
-    def data_received(self, data: bytes) -> None:
-        self._on_data(data)
-
-    def datagram_received(self, data: bytes, addr: Any) -> None:
-        self._on_data(data)
-
-    def error_received(self, exc: Exception) -> None:
-        # A connected UDP socket reports the peer's ICMP "port unreachable" here: no loss of
-        # the socket, the silence watch decides.
-        self.send_errors += 1
-
-    def connection_lost(self, exc: Exception | None) -> None:
-        if not self.lost.done():
-            self.lost.set_result(exc)
-
-
 @dataclass(slots=True)
 class _Session:
     """What one connection has learnt of the gimbal; reset when it goes silent."""
@@ -195,7 +169,7 @@ class SiyiGimbal(SupervisedLink):
         self._supervise(
             "siyi-gimbal", _LOG, Backoff(config.reconnect_backoff_min_s, config.reconnect_backoff_max_s), clock_ns
         )
-        self._protocol: _Protocol | None = None
+        self._protocol: LinkProtocol | None = None
         self._transport: asyncio.BaseTransport | None = None
         self._decoder = siyi.Decoder()
         self._encoder = siyi.Encoder()
@@ -234,7 +208,7 @@ class SiyiGimbal(SupervisedLink):
     async def _open_session(self) -> None:
         loop = asyncio.get_running_loop()
         ep = self.endpoint
-        protocol = _Protocol(self._on_data)
+        protocol = LinkProtocol(self._on_data)
         self._decoder.reset()
         try:
             async with asyncio.timeout(_OPEN_TIMEOUT_S):
@@ -364,9 +338,7 @@ class SiyiGimbal(SupervisedLink):
                 self._send_on(transport, self._encoder.encode(siyi.Rotate(0, 0)))
             transport.abort()  # type: ignore[attr-defined]
         self._last_command_ns = None
-        with contextlib.suppress(TimeoutError):
-            async with asyncio.timeout(_CLOSE_TIMEOUT_S):
-                await asyncio.shield(protocol.lost)
+        await protocol.wait_lost()
 
     # --- receive ---------------------------------------------------------------------------
     def _on_data(self, data: bytes) -> None:
