@@ -93,12 +93,13 @@ def page_alone(loads: int) -> dict:
     from test_ui_browser import _browser, _until
     from test_ui_server import Source
 
+    from pbvs_companion.config.ui import UiConfig
     from pbvs_companion.ui.server import WebUi
 
     times: list[float] = []
 
     async def serve() -> None:
-        ui = WebUi(Source(None), "127.0.0.1", 0)
+        ui = WebUi(Source(None), UiConfig(listen="127.0.0.1:0"))
         await ui.start()
         try:
             await asyncio.to_thread(navigate, ui.port)

@@ -337,19 +337,9 @@ class OperatorSide:
         ui_config = self._daemon.config.ui
         if not ui_config.listen or self.ui is not None:
             return
-        from pbvs_companion.config.ui import split_listen
         from pbvs_companion.ui.server import WebUi
 
-        host, port = split_listen(ui_config.listen)
-        ui = WebUi(
-            self,
-            host,
-            port,
-            token=self._token,
-            state_rate_hz=ui_config.state_rate_hz,
-            image_rate_hz=ui_config.image_rate_hz,
-            max_clients=ui_config.max_clients,
-        )
+        ui = WebUi(self, ui_config, token=self._token)
         try:
             await ui.start()
         except OSError as exc:

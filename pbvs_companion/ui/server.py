@@ -24,6 +24,7 @@ from typing import Any, Protocol
 
 from aiohttp import WSMsgType, web
 
+from pbvs_companion.config.ui import UiConfig, split_listen
 from pbvs_companion.daemon.status import json_safe
 from pbvs_companion.ratelog import ReasonLog
 
@@ -61,25 +62,17 @@ def _now_ns() -> int:
 
 
 class WebUi:
-    """``start()`` binds ``host:port`` (0: any free port, see :attr:`port`); ``stop()`` closes it."""
+    """The page ``config`` asks for: ``start()`` binds its ``listen`` address (port 0: any free
+    port, see :attr:`port`); ``stop()`` closes it. ``token``: what a page must present (the
+    contents of ``config.token_file``)."""
 
-    def __init__(
-        self,
-        source: PageSource,
-        host: str,
-        port: int,
-        *,
-        token: str | None = None,
-        state_rate_hz: float = 4.0,
-        image_rate_hz: float = 1.0,
-        max_clients: int = 8,
-    ) -> None:
+    def __init__(self, source: PageSource, config: UiConfig, *, token: str | None = None) -> None:
         self.source = source
-        self.host, self.port = host, port
+        self.host, self.port = split_listen(config.listen)
         self._token = token
-        self._state_period_s = 1.0 / state_rate_hz
-        self._image_period_s = 1.0 / image_rate_hz if image_rate_hz > 0 else 0.0
-        self._max_clients = max_clients
+        self._state_period_s = 1.0 / config.state_rate_hz
+        self._image_period_s = 1.0 / config.image_rate_hz if config.image_rate_hz > 0 else 0.0
+        self._max_clients = config.max_clients
         self._clients: set[web.WebSocketResponse] = set()
         self._runner: web.AppRunner | None = None
         self._tasks: list[asyncio.Task[None]] = []

@@ -14,6 +14,7 @@ from typing import Any
 import aiohttp
 import pytest
 
+from pbvs_companion.config.ui import UiConfig
 from pbvs_companion.ui.server import MAX_REQUEST_BYTES, WebUi
 
 pytestmark = pytest.mark.integration
@@ -46,8 +47,8 @@ class Source:
 
 
 @contextlib.asynccontextmanager
-async def served(source: Source, **kw) -> AsyncIterator[tuple[WebUi, str]]:
-    ui = WebUi(source, "127.0.0.1", 0, state_rate_hz=10.0, image_rate_hz=5.0, **kw)
+async def served(source: Source, token: str | None = None, **config: Any) -> AsyncIterator[tuple[WebUi, str]]:
+    ui = WebUi(source, UiConfig(listen="127.0.0.1:0", state_rate_hz=10.0, image_rate_hz=5.0, **config), token=token)
     await ui.start()
     try:
         # unsafe: keep cookies from an IP address, as a browser does.
@@ -188,7 +189,7 @@ async def test_token_beyond_loopback_and_client_limit(tmp_path):
 
 async def test_stop_does_not_wait_on_a_silent_browser():
     """The daemon has 2 s from SIGTERM to exit: a page that never answers the close must not hold it."""
-    ui = WebUi(Source(None), "127.0.0.1", 0)
+    ui = WebUi(Source(None), UiConfig(listen="127.0.0.1:0"))
     await ui.start()
     reader, writer = await asyncio.open_connection("127.0.0.1", ui.port)
     writer.write(
