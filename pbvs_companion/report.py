@@ -247,6 +247,23 @@ def servo_step_metrics(
     return ServoStepResult(True, "", settle, overshoot, step, seen)
 
 
+def lock_gaps(frame_t_s: NDArray[np.float64], locked: NDArray[np.bool_], most: int = 5) -> list[list[float]]:
+    """The longest runs of frames without the target, ``[start_s, length_s]``, longest first: where
+    a run's lock fraction went (a run that ends untracked ends its last gap at its last frame)."""
+    gaps: list[list[float]] = []
+    start: float | None = None
+    for t, ok in zip(frame_t_s.tolist(), locked.tolist(), strict=True):
+        if not ok and start is None:
+            start = t
+        elif ok and start is not None:
+            gaps.append([start, t - start])
+            start = None
+    if start is not None:
+        gaps.append([start, float(frame_t_s[-1]) - start])
+    gaps.sort(key=lambda gap: -gap[1])
+    return [[round(a, 3), round(b, 3)] for a, b in gaps[:most]]
+
+
 def build_report(trace: RunTrace) -> dict[str, Any]:
     """The ``--report`` JSON object of issue 7 (JSON-safe: missing figures are None)."""
     frame_t = np.asarray(trace.frame_t_s, dtype=float)
@@ -296,6 +313,7 @@ def build_report(trace: RunTrace) -> dict[str, Any]:
         # The covariance's honesty fix by fix: the worst error over the 1-sigma radius it claimed.
         "worst_error_over_sigma": _num(np.max(radius[ok] / sigma[ok])) if (ok := sigma > 0.0).any() else None,
         "engaged_intervals_s": engaged_intervals(trace.engaged_t_s, trace.engaged, trace.duration_s),
+        "lock_gaps_s": lock_gaps(frame_t[after_lock], locked[after_lock]),
     }
     if trace.servo_step_t_s is not None:
         result = servo_step_metrics(

@@ -16,6 +16,7 @@ from pbvs_companion.report import (
     build_report,
     engaged_intervals,
     format_report,
+    lock_gaps,
     servo_step_metrics,
     summary_stats,
 )
@@ -26,6 +27,7 @@ TOP_KEYS = {
     "duration_s",
     "fixes",
     "lock_fraction",
+    "lock_gaps_s",
     "first_detection_s",
     "first_lock_s",
     "frame_rate_hz",
@@ -61,6 +63,15 @@ def test_engaged_intervals():
     assert engaged_intervals(t, on, end_s=9.0) == [[1.0, 3.0], [5.0, 9.0]]
     assert engaged_intervals(t, [False] * 7, end_s=9.0) == []
     assert engaged_intervals([], [], end_s=9.0) == []
+
+
+def test_lock_gaps_longest_first_and_an_untracked_end():
+    t = np.arange(10) / 10.0
+    locked = np.array([True, False, True, True, False, False, False, True, False, False])
+    assert lock_gaps(t, locked) == [[0.4, 0.3], [0.1, 0.1], [0.8, 0.1]]
+    assert lock_gaps(t, locked, most=1) == [[0.4, 0.3]]
+    assert lock_gaps(t, np.ones(10, dtype=bool)) == []
+    assert lock_gaps(t[:0], locked[:0]) == []
 
 
 def _trace(**kw) -> RunTrace:
