@@ -297,6 +297,7 @@ class _Collector:
         self.detections: list[Detection] = []
         self.engaged: list[tuple[float, bool]] = []
         self.frames_detected: dict[int, bool] = {}
+        self.frames_refused: set[int] = set()  # seen by the detector, none of it usable
         self.first_track_t_s: float | None = None
         self.handovers: list[tuple[int, int | None, int | None]] = []
 
@@ -309,6 +310,8 @@ class _Collector:
             self.latencies_ms.append((event.t_ns - event.estimate.t_ns) / 1e6)
         elif isinstance(event, FrameProcessed):
             self.frames_detected[event.seq] = event.usable > 0
+            if event.detections > 0 and event.usable == 0:
+                self.frames_refused.add(event.seq)
         elif isinstance(event, Detection):
             self.detections.append(event)
         elif isinstance(event, Transition):
@@ -486,6 +489,7 @@ async def _simulate(
     # The simulator's own shortfalls: exposures lost while the host was busy, and frames whose
     # render finished after their arrival time (either would make the daemon look worse).
     report["simulator"] = {"exposures_lost": sim_camera.missed, "renders_late": sim_camera.late_renders}
+    report["simulator"]["untracked_frames"] = _untracked_frames(sim_camera, collector, t0_ns, report)
     if isinstance(emulator, GimbalEmulator) and emulator.core is not None:  # what time-offset also finds
         report["simulator"]["imu_stamp_lag_ms"] = emulator.core.stamp_lag_ms(daemon.gimbal.health().clock)
     report["error_sources"] = world.field_errors.report()
@@ -695,6 +699,25 @@ async def _run_daemon(
     if options.progress is not None:
         options.progress(scenario.duration_s, scenario.duration_s)
     return daemon.status()
+
+
+def _untracked_frames(sim_camera: SimCamera, collector: _Collector, t0_ns: int, report: dict) -> dict[str, int]:
+    """The frames after the first lock without the target, by why: never processed (dropped while
+    the daemon was busy), detected but refused, or not found with the landmark in view or out of it."""
+    first_lock_s = report.get("first_lock_s")
+    counts = {"unprocessed": 0, "refused": 0, "missed_in_view": 0, "out_of_view": 0}
+    if first_lock_s is None:
+        return counts
+    for frame in sim_camera.truth_log:
+        if (frame.t_exposure_ns - t0_ns) / _NS < first_lock_s or collector.frames_detected.get(frame.seq, False):
+            continue
+        if frame.seq not in collector.frames_detected:
+            counts["unprocessed"] += 1
+        elif frame.seq in collector.frames_refused:
+            counts["refused"] += 1
+        else:
+            counts["missed_in_view" if frame.visible else "out_of_view"] += 1
+    return counts
 
 
 def _trace(
