@@ -71,7 +71,12 @@ from pbvs_companion.messages import (
 from pbvs_companion.model.rotation import body_to_ned, rot_z, wrap_pi
 from pbvs_companion.ratelog import ExceptionLog, LogLimiter
 from pbvs_companion.reconnect import Backoff, cancel_and_await
-from pbvs_companion.vision.template import FrameMotion, apply_homography, rotation_homography
+from pbvs_companion.vision.template import (
+    FrameMotion,
+    apply_homography,
+    rolling_shutter_shear,
+    rotation_homography,
+)
 from pbvs_companion.vision.tracker import TrackState
 
 _LOGGER = logging.getLogger(__name__)
@@ -85,6 +90,8 @@ _STATUS_WARNING_PERIOD_S = 60.0
 # Joint angles (and a gimbal's reported attitude) are kept this long to interpolate them at a frame's exposure time.
 _JOINT_HISTORY_S = 2.0
 _LATENCY_WINDOW = 2048
+# Without an exposure time, the image's rate under a rolling shutter is taken over this much either side.
+_RATE_PROBE_NS = 1_000_000
 
 
 @dataclasses.dataclass(slots=True)
@@ -558,14 +565,42 @@ class Daemon:
         half_ns = round(self.config.camera.exposure_ms * 5e5)
         blur = (0.0, 0.0)
         if half_ns > 0:
-            R_start = history.rotation_at(t_exposure_ns - half_ns)
-            R_end = history.rotation_at(t_exposure_ns + half_ns)
-            if R_start is None or R_end is None:
+            blur_or_none = self._image_motion_px(R_now, t_exposure_ns, half_ns, center)
+            if blur_or_none is None:
                 return None  # the smear is unknown: let the detector try
-            p0 = apply_homography(rotation_homography(K, R_now, R_start), np.array([center]))[0]
-            p1 = apply_homography(rotation_homography(K, R_now, R_end), np.array([center]))[0]
-            blur = (float(p1[0] - p0[0]), float(p1[1] - p0[1]))
+            blur = blur_or_none
+        row_time_s = self.pipeline.row_time_s
+        if (
+            row_time_s > 0.0
+            and H is not None
+            and R_then is not None
+            and template_t_ns is not None
+            and template_center is not None
+        ):
+            # Each frame sheared by its own rate (the template's view, and this one): compare them
+            # as the rolling shutter drew them, not as a global shutter would have.
+            probe_ns = half_ns or _RATE_PROBE_NS
+            then = self._image_motion_px(R_then, template_t_ns, probe_ns, template_center)
+            now = blur if half_ns else self._image_motion_px(R_now, t_exposure_ns, probe_ns, center)
+            if then is not None and now is not None:
+                to_rate = 1e9 / (2 * probe_ns)
+                S_then = rolling_shutter_shear((then[0] * to_rate, then[1] * to_rate), template_center[1], row_time_s)
+                S_now = rolling_shutter_shear((now[0] * to_rate, now[1] * to_rate), center[1], row_time_s)
+                H = S_now @ H @ np.linalg.inv(S_then)
         return FrameMotion(H, blur)
+
+    def _image_motion_px(
+        self, R_mid: np.ndarray, t_ns: int, half_ns: int, center: tuple[float, float]
+    ) -> tuple[float, float] | None:
+        """How far the camera's turn moves the image at ``center`` from ``t_ns - half_ns`` to ``t_ns + half_ns``."""
+        history, K = self.attitude.history, self.pipeline.camera_matrix
+        R_start = history.rotation_at(t_ns - half_ns)
+        R_end = history.rotation_at(t_ns + half_ns)
+        if R_start is None or R_end is None:
+            return None
+        p0 = apply_homography(rotation_homography(K, R_mid, R_start), np.array([center]))[0]
+        p1 = apply_homography(rotation_homography(K, R_mid, R_end), np.array([center]))[0]
+        return (float(p1[0] - p0[0]), float(p1[1] - p0[1]))
 
     def _on_fix_result(self, result: FixResult) -> None:
         fix = result.fix

@@ -637,6 +637,12 @@ class EstimationPipeline:
         readout = self._readout()
         return t_ns if readout is None else row_exposure_ns(t_ns, row_px, *readout)
 
+    @property
+    def row_time_s(self) -> float:
+        """How much later each row of a frame is exposed than the one above it (0: a global shutter)."""
+        readout = self._readout()
+        return 0.0 if readout is None else readout[0] / readout[1]
+
     def _readout(self) -> tuple[float, float] | None:
         """(readout s, image height px) of a rolling shutter, or None for a global one."""
         readout_ms = self.config.estimation.landmark_attitude.rolling_shutter_ms

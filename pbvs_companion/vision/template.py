@@ -75,6 +75,20 @@ def rotation_homography(
     return K @ R_now_nc.T @ M @ R_then_nc @ np.linalg.inv(K)
 
 
+def rolling_shutter_shear(velocity_px_s: tuple[float, float], reference_row_px: float, row_time_s: float) -> Array:
+    """Pixel of a global-shutter image at ``reference_row_px``'s instant -> pixel of the rolling
+    shutter's image, for an image moving at ``velocity_px_s`` (rows ``row_time_s`` apart).
+
+    To first order a point that row ``r`` sees is where it was ``(r - r_ref) row_time_s`` after the
+    reference row's instant: ``p = q + v (q_v - r_ref) row_time_s``, a shear and a stretch of rows.
+    At the stabilisation jitter's rates (about 5000 px/s) a 20-ms readout shears a board 200 rows
+    tall by about 18 px, which no template of an unsheared (or differently sheared) view matches.
+    """
+    vx, vy = (float(velocity_px_s[0]) * row_time_s, float(velocity_px_s[1]) * row_time_s)
+    r = float(reference_row_px)
+    return np.array([[1.0, vx, -vx * r], [0.0, 1.0 + vy, -vy * r], [0.0, 0.0, 1.0]])
+
+
 def apply_homography(H: Array, pts: Array) -> Array:
     """Pixels ``pts`` (shape (n, 2)) through the homography ``H``."""
     p = np.asarray(pts, dtype=np.float64).reshape(-1, 2)
