@@ -57,6 +57,11 @@ class FrameMotion:
         return math.hypot(*self.blur_px)
 
 
+# An image moving down nearly as fast as the rows are read would be drawn stretched without bound;
+# no camera turns that fast (0.5: half the readout's own speed).
+_MIN_ROW_SCAN_RATIO = 0.5
+
+
 def rotation_homography(
     K: Array, R_then_nc: Array, R_now_nc: Array, displacement: tuple[Array, float] | None = None
 ) -> Array:
@@ -79,14 +84,16 @@ def rolling_shutter_shear(velocity_px_s: tuple[float, float], reference_row_px: 
     """Pixel of a global-shutter image at ``reference_row_px``'s instant -> pixel of the rolling
     shutter's image, for an image moving at ``velocity_px_s`` (rows ``row_time_s`` apart).
 
-    To first order a point that row ``r`` sees is where it was ``(r - r_ref) row_time_s`` after the
-    reference row's instant: ``p = q + v (q_v - r_ref) row_time_s``, a shear and a stretch of rows.
-    At the stabilisation jitter's rates (about 5000 px/s) a 20-ms readout shears a board 200 rows
-    tall by about 18 px, which no template of an unsheared (or differently sheared) view matches.
+    A point at ``q`` then is at ``q + v t`` later; row ``r`` is exposed ``(r - r_ref) row_time_s``
+    later, so it is seen in the row where ``q_v + v_v (r - r_ref) row_time_s = r``: a shear and a
+    stretch of rows, exact for a constant image velocity. At the stabilisation jitter's rates
+    (about 5000 px/s) a 20-ms readout shears a board 200 rows tall by about 18 px, which no
+    template of an unsheared (or differently sheared) view matches.
     """
-    vx, vy = (float(velocity_px_s[0]) * row_time_s, float(velocity_px_s[1]) * row_time_s)
+    shear = float(velocity_px_s[0]) * row_time_s
+    stretch = 1.0 / max(1.0 - float(velocity_px_s[1]) * row_time_s, _MIN_ROW_SCAN_RATIO)
     r = float(reference_row_px)
-    return np.array([[1.0, vx, -vx * r], [0.0, 1.0 + vy, -vy * r], [0.0, 0.0, 1.0]])
+    return np.array([[1.0, shear * stretch, -shear * stretch * r], [0.0, stretch, r * (1.0 - stretch)], [0.0, 0.0, 1.0]])
 
 
 def apply_homography(H: Array, pts: Array) -> Array:

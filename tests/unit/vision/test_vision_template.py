@@ -13,7 +13,14 @@ from vision_helpers import CAMERA
 from pbvs_companion.model.rotation import camera_to_ned
 from pbvs_companion.sim.render import ChessboardLandmark, Scene, render_frame
 from pbvs_companion.vision.chessboard import ChessboardDetector
-from pbvs_companion.vision.template import TEMPLATE_SUFFIX, FrameMotion, TemplateMatcher, rotation_homography
+from pbvs_companion.vision.template import (
+    TEMPLATE_SUFFIX,
+    FrameMotion,
+    TemplateMatcher,
+    apply_homography,
+    rolling_shutter_shear,
+    rotation_homography,
+)
 from pbvs_companion.vision.tracker import Tracker, TrackState
 
 SCENE = Scene(landmarks=(ChessboardLandmark(9, 7, 0.1, yaw_rad=0.3),), ground_seed=3)
@@ -227,3 +234,45 @@ def test_a_landmark_at_the_frame_edge_is_found_past_a_prediction_short_of_it(d_t
     found = matcher.match(f1.gray, 33_000_000, FrameMotion(short_px @ rotation_homography(K, R0, R1), (0.0, 0.0)))
     assert found is not None, matcher.last_score
     assert math.dist(found.center_px, f1.center_px) < 2.5
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    v_px_s=st.tuples(st.floats(-8000.0, 8000.0), st.floats(-8000.0, 8000.0)),
+    reference_row_px=st.floats(0.0, 1080.0),
+    q_px=st.tuples(st.floats(0.0, 1920.0), st.floats(0.0, 1080.0)),
+)
+def test_rolling_shutter_shear_puts_a_moving_point_in_the_row_that_sees_it(v_px_s, reference_row_px, q_px):
+    row_time_s = 0.020 / 1080
+    p = apply_homography(rolling_shutter_shear(v_px_s, reference_row_px, row_time_s), np.array([q_px]))[0]
+    # Where the point is at the instant its row is exposed: that row must be the one it is drawn in.
+    dt_s = (p[1] - reference_row_px) * row_time_s
+    assert p[0] == pytest.approx(q_px[0] + v_px_s[0] * dt_s, abs=1e-6)
+    assert p[1] == pytest.approx(q_px[1] + v_px_s[1] * dt_s, abs=1e-6)
+
+
+def test_a_template_matches_a_rolling_shutter_frame_once_both_are_sheared_alike():
+    # The jitter's pan rate at its worst, the board low in the frame: the shutter shears it by ~20 px.
+    readout_s, rate_rad_s, d_tilt = 0.020, 4.0, 0.15
+    h = CAMERA.height_px
+
+    def pose(t_s: float) -> np.ndarray:
+        return camera_to_ned(0.0, TILT0 + d_tilt, AZ0 + rate_rad_s * t_s)
+
+    bands = tuple((first, pose((first + 15.0 - h / 2) / h * readout_s), POS) for first in range(0, h, 30))
+    frame = render_frame(SCENE, CAMERA, pose(0.0), POS, np.random.default_rng(5), noise_sigma=3, row_bands=bands)
+    matcher, R0 = _matcher_with_template()
+    # As the daemon reads it: the attitude at the instant the board's row was exposed.
+    row_px = frame.center_px[1]
+    t_row_s = (row_px / h - 0.5) * readout_s
+    H = rotation_homography(K, R0, pose(t_row_s))
+    plain = matcher.match(frame.gray, 33_000_000, FrameMotion(H, (0.0, 0.0)))
+    plain_score = matcher.last_score
+    at = apply_homography(rotation_homography(K, pose(t_row_s), pose(t_row_s + 0.001)), np.array([frame.center_px]))
+    v_px_s = tuple((at[0] - np.asarray(frame.center_px)) * 1e3)
+    S = rolling_shutter_shear(v_px_s, row_px, readout_s / h)
+    sheared = matcher.match(frame.gray, 33_000_000, FrameMotion(S @ H, (0.0, 0.0)))
+    assert sheared is not None, f"score {matcher.last_score:.2f}"
+    assert math.dist(sheared.center_px, frame.center_px) < 1.5
+    # Unsheared, the match is at the edge of its threshold (or below it): the miss in flight.
+    assert matcher.last_score > plain_score + 0.05, f"{plain}"
