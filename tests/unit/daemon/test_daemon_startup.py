@@ -140,7 +140,9 @@ def run_refusals(refusals) -> dict[str, tuple[int, str]]:
     out = {}
     for name, proc in procs.items():
         try:
-            _, err = proc.communicate(timeout=60)
+            # Eighteen interpreters importing OpenCV at once take a minute on a busy 2-core host;
+            # only a run that has started (no refusal) waits this out.
+            _, err = proc.communicate(timeout=180)
         except subprocess.TimeoutExpired:  # it started: not a refusal
             proc.kill()
             _, err = proc.communicate()
