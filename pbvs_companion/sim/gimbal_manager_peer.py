@@ -18,6 +18,7 @@ from typing import Any
 from pbvs_companion.fc.codec import mavlink2
 from pbvs_companion.gimbal.dynamics import GimbalDynamics, JointOffset
 from pbvs_companion.sim.fc_peer import AutopilotPeer, _quaternion
+from pbvs_companion.sim.plant_track import PlantTrack
 
 # ArduPilot's AP_Mount_Backend::get_gimbal_device_flags() in MAVLink targeting at a body-frame rate.
 ARDUPILOT_DEVICE_FLAGS = (
@@ -25,7 +26,6 @@ ARDUPILOT_DEVICE_FLAGS = (
     | mavlink2.GIMBAL_DEVICE_FLAGS_PITCH_LOCK
     | mavlink2.GIMBAL_DEVICE_FLAGS_YAW_IN_VEHICLE_FRAME
 )
-_MAX_PLANT_STEP_NS = 5_000_000
 
 
 @dataclass(frozen=True, slots=True)
@@ -70,7 +70,7 @@ class GimbalManagerPeer:
         self.information_result = mavlink2.MAV_RESULT_ACCEPTED
         self.silent = False
         self.attitudes_sent = 0
-        self._t_ns = peer._clock()
+        self._plant = PlantTrack(self.dynamics, peer._clock())
         peer.responders.append(self.handle)
         peer.extra_streams[mavlink2.MAVLINK_MSG_ID_GIMBAL_DEVICE_ATTITUDE_STATUS] = self.attitude_status
         peer.extra_streams[mavlink2.MAVLINK_MSG_ID_GIMBAL_MANAGER_STATUS] = self.status
@@ -78,15 +78,13 @@ class GimbalManagerPeer:
     # --- the plant -------------------------------------------------------------------------
     def _step_to(self, t_ns: int) -> None:
         yaw_rate, pitch_rate = self.rate_rad_s
-        while self._t_ns < t_ns:
-            t_next = min(t_ns, self._t_ns + _MAX_PLANT_STEP_NS)
-            self.dynamics.step((yaw_rate, pitch_rate, 0.0), (t_next - self._t_ns) * 1e-9)
-            self._t_ns = t_next
+        self._plant.step_to(t_ns, (yaw_rate, pitch_rate, 0.0))
 
     def plant_at(self, t_ns: int) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
-        """The plant's ``(yaw, pitch, roll)`` angles (rad) and rates at ``t_ns`` (not before the last step)."""
+        """The plant's ``(yaw, pitch, roll)`` angles (rad) and rates at ``t_ns``, also one the plant
+        has already passed (a camera read after its exposure)."""
         self._step_to(t_ns)
-        return self.dynamics.disturbed(self.joint_offset, t_ns)
+        return self._plant.at(t_ns, self.joint_offset)
 
     def angles_deg(self) -> tuple[float, float, float]:
         """(yaw, pitch, roll) now, degrees."""

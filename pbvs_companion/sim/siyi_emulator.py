@@ -24,12 +24,12 @@ from pbvs_companion import clock
 from pbvs_companion.gimbal import siyi
 from pbvs_companion.gimbal.dynamics import GimbalDynamics, JointOffset
 from pbvs_companion.reconnect import cancel_and_await
+from pbvs_companion.sim.plant_track import PlantTrack
 from pbvs_companion.sim.pty import DevicePty
 
 _LOG = logging.getLogger(__name__)
 
 Fault = Literal["silent", "garbage", "bad_crc"]
-_MAX_PLANT_STEP_NS = 5_000_000
 _IDLE_S = 0.05
 REALTIME_MAX_CATCH_UP_S = 0.25
 DEFAULT_FIRMWARE = siyi.FirmwareVersion((0, 3, 1), (0, 2, 8), None)
@@ -80,7 +80,7 @@ class SiyiEmulatorCore:
         self._rng = random.Random(seed)
         self._decoder = siyi.Decoder()
         self._encoder = siyi.Encoder()
-        self._t_ns = start_ns
+        self._plant = PlantTrack(self.dynamics, start_ns)
         self._stream_period_ns: int | None = None
         self._next_stream_ns = start_ns
         self._counts = {"requests": 0, "rotations": 0, "attitude": 0, "stream": 0, "vehicle": 0}
@@ -92,22 +92,21 @@ class SiyiEmulatorCore:
     # --- plant -----------------------------------------------------------------------------
     def _step_to(self, t_ns: int) -> None:
         scale = math.radians(self.max_rate_deg_s) / siyi.ROTATION_LIMIT
-        command = (self.rotation[0] * scale, self.rotation[1] * scale, 0.0)
-        while self._t_ns < t_ns:
-            t_next = min(t_ns, self._t_ns + _MAX_PLANT_STEP_NS)
-            self.dynamics.step(command, (t_next - self._t_ns) * 1e-9)
-            self._t_ns = t_next
+        self._plant.step_to(t_ns, (self.rotation[0] * scale, self.rotation[1] * scale, 0.0))
 
     def plant_at(self, t_ns: int) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
-        """The plant's ``(yaw, pitch, roll)`` angles (rad) and rates at ``t_ns`` (not before the last step)."""
+        """The plant's ``(yaw, pitch, roll)`` angles (rad) and rates at ``t_ns``, also one the plant
+        has already passed (a camera read after its exposure)."""
         self._step_to(t_ns)
-        return self.dynamics.disturbed(self.joint_offset, t_ns)
+        return self._plant.at(t_ns, self.joint_offset)
 
     def attitude(self) -> siyi.Attitude:
         """The 0x0D reply now, in SIYI's conventions (yaw positive left). The plant holds what an
         ideally stabilised gimbal holds (yaw from the nose, pitch and roll from the horizon), so
         this holds for any vehicle attitude."""
-        (yaw, pitch, roll), (yaw_rate, pitch_rate, roll_rate) = self.dynamics.disturbed(self.joint_offset, self._t_ns)
+        (yaw, pitch, roll), (yaw_rate, pitch_rate, roll_rate) = self.dynamics.disturbed(
+            self.joint_offset, self._plant.t_ns
+        )
         deg = math.degrees
         return siyi.Attitude(-deg(yaw), deg(pitch), deg(roll), -deg(yaw_rate), deg(pitch_rate), deg(roll_rate))
 

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import pytest
 
 from pbvs_companion.gimbal import siyi
@@ -81,3 +83,16 @@ def test_real_time_catch_up_is_bounded() -> None:
     _replies(core, siyi.RequestStream(siyi.StreamType.ATTITUDE, 5))
     frames = siyi.Decoder().feed(core.advance(10 * S))  # a 10 s host stall
     assert 5 <= len(frames) <= 7
+
+
+def test_the_plant_read_back_at_an_instant_it_has_passed_is_the_plant_then() -> None:
+    # The simulator's camera asks for its pose at the exposure, after a stream or a command may
+    # have stepped the plant on: it once got the later pose, the gimbal 1-11 ms ahead of the stamp.
+    core = SiyiEmulatorCore(start_ns=0, tau_s=0.0)
+    _replies(core, siyi.Rotate(50, 0))  # 45 deg/s right
+    core.advance(S)
+    (yaw_then, _, _), (rate_then, _, _) = core.plant_at(S // 2)
+    assert yaw_then == pytest.approx(math.radians(22.5), abs=1e-6)
+    assert rate_then == pytest.approx(math.radians(45.0), abs=1e-6)
+    (yaw_now, _, _), _ = core.plant_at(S)
+    assert yaw_now == pytest.approx(math.radians(45.0), abs=1e-6)
