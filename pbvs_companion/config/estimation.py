@@ -129,6 +129,12 @@ class AttitudeConfig(Section):
     time_alignment_sigma_ms: float = non_negative(
         5.0, le=500.0, description="joints_fc: the gimbal's and the FC's stamps' 1-sigma against the frame's"
     )
+    fc_heading_smoothing_s: float = non_negative(
+        1.0,
+        le=30.0,
+        description="joints_fc: the FC's heading is carried on by its reported yaw rate and pulled to its "
+        "reported heading with this time constant (0: taken as reported)",
+    )
 
     @model_validator(mode="after")
     def _soft_iron_invertible(self) -> AttitudeConfig:

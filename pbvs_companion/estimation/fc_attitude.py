@@ -61,6 +61,61 @@ def compose(gimbal: GimbalAttitude, q_nb: NDArray[np.float64]) -> NDArray[np.flo
     return None
 
 
+class HeadingSmoother:
+    """The FC's heading carried on by its yaw rate and pulled towards the reported heading with the
+    time constant ``tau_s`` (a complementary filter): what the FC's EKF says sample to sample is
+    not how its heading error moves. Its white part (0.3 deg per sample in the simulator) is
+    camera motion to the tracker's frame-to-frame rotation and the servo: at 50 Hz it rotated the
+    image 5-10 px between frames and kept the MAVLink and SIYI servo-step hover wandering 4-6 px.
+    The rate is the FC's own (ATTITUDE_QUATERNION's body rates, gyro-true: an FC that sends zeros
+    there while it yaws needs ``tau_s`` 0); a non-finite rate, a gap over ``max_gap_s`` or ``tau_s``
+    0 takes the heading as reported."""
+
+    __slots__ = ("_t_ns", "_yaw_rad", "_yaw_rate_rad_s", "max_gap_s", "tau_s")
+
+    def __init__(self, tau_s: float, max_gap_s: float = 0.5) -> None:
+        self.tau_s = tau_s
+        self.max_gap_s = max_gap_s
+        self._t_ns: int | None = None
+        self._yaw_rad = 0.0
+        self._yaw_rate_rad_s = 0.0
+
+    def update(self, t_ns: int, q_nb: NDArray[np.float64], rate_rad_s: tuple[float, float, float]) -> float:
+        """The smoothed heading at ``t_ns`` (rad) for the reported ``q_nb`` and body rates."""
+        measured = vehicle_heading_rad(q_nb)
+        yaw_rate = _heading_rate_rad_s(q_nb, rate_rad_s)
+        previous, self._t_ns = self._t_ns, t_ns
+        dt_s = 0.0 if previous is None else (t_ns - previous) / _NS
+        if self.tau_s <= 0.0 or yaw_rate is None or previous is None or not 0.0 <= dt_s <= self.max_gap_s:
+            self._yaw_rad = measured
+        else:
+            predicted = self._yaw_rad + 0.5 * (self._yaw_rate_rad_s + yaw_rate) * dt_s
+            gain = dt_s / (self.tau_s + dt_s)
+            self._yaw_rad = wrap_pi(predicted + gain * wrap_pi(measured - predicted))
+        self._yaw_rate_rad_s = 0.0 if yaw_rate is None else yaw_rate
+        return self._yaw_rad
+
+
+def _heading_rate_rad_s(q_nb: NDArray[np.float64], rate_rad_s: tuple[float, float, float]) -> float | None:
+    """The ZYX yaw's rate from body rates ``(p, q, r)``: ``(q sin(roll) + r cos(roll)) / cos(pitch)``;
+    None for a non-finite rate or a pitch within 5 deg of vertical."""
+    _, q, r = rate_rad_s
+    if not all(math.isfinite(v) for v in rate_rad_s):
+        return None
+    w, x, y, z = (float(v) for v in q_nb)
+    roll = math.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
+    pitch = math.asin(max(-1.0, min(1.0, 2.0 * (w * y - z * x))))
+    if math.cos(pitch) < math.sin(math.radians(5.0)):
+        return None
+    return (q * math.sin(roll) + r * math.cos(roll)) / math.cos(pitch)
+
+
+def with_heading(q_nb: NDArray[np.float64], yaw_rad: float) -> NDArray[np.float64]:
+    """``q_nb`` turned about the vertical so that its ZYX yaw is ``yaw_rad`` (roll and pitch kept)."""
+    turn = 0.5 * wrap_pi(yaw_rad - vehicle_heading_rad(q_nb))
+    return quat.normalize(quat.multiply(np.array([math.cos(turn), 0.0, 0.0, math.sin(turn)]), q_nb))
+
+
 class FcAttitudeEstimator:
     """Camera attitude of mode ``joints_fc``: ``history`` as the AHRS's, fed by FC and gimbal samples."""
 
@@ -72,6 +127,7 @@ class FcAttitudeEstimator:
         self._vehicle_t: deque[int] = deque()
         self._vehicle_q: deque[NDArray[np.float64]] = deque()
         self._vehicle_var: deque[float] = deque()
+        self._heading = HeadingSmoother(config.fc_heading_smoothing_s)
         self._pending: deque[GimbalAttitude] = deque()
         self._previous: tuple[int, NDArray[np.float64]] | None = None
         self._latest: CameraAttitude | None = None
@@ -93,6 +149,7 @@ class FcAttitudeEstimator:
         if self._vehicle_t and vehicle.t_ns <= self._vehicle_t[-1]:
             return []
         q = quat.normalize(np.asarray(vehicle.q_nb, dtype=float))
+        q = with_heading(q, self._heading.update(vehicle.t_ns, q, vehicle.rate_rad_s))
         if self._vehicle_q and float(np.dot(q, self._vehicle_q[-1])) < 0.0:
             q = -q  # the same rotation, on the side slerp takes the short way from
         self._vehicle_t.append(vehicle.t_ns)

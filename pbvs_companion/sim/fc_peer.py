@@ -202,6 +202,8 @@ class AutopilotPeer:
         # What ATTITUDE_QUATERNION and SCALED_PRESSURE report at the send time (host ns): the
         # simulator's EKF attitude (truth and a heading error) and barometer. None: the held truth.
         self.attitude_source: Callable[[int], tuple[float, float, float]] | None = None
+        # ATTITUDE_QUATERNION's body rates at the send time (None: set_body_motion's).
+        self.body_rate_source: Callable[[int], tuple[float, float, float]] | None = None
         self.pressure_source: Callable[[int], float] | None = None
 
     # ----------------------------------------------------------------- lifecycle
@@ -482,8 +484,9 @@ class AutopilotPeer:
     def _attitude_quaternion(self, t: _Truth, now: int) -> mavlink2.MAVLink_message:
         source = self.attitude_source
         roll, pitch, yaw = source(now) if source is not None else (t.roll_rad, t.pitch_rad, t.yaw_rad)
+        rates = t.body_rate_rad_s if self.body_rate_source is None else self.body_rate_source(now)
         return mavlink2.MAVLink_attitude_quaternion_message(
-            self._boot_ms(now), *_quaternion(roll, pitch, yaw), *t.body_rate_rad_s, [0.0, 0.0, 0.0, 0.0]
+            self._boot_ms(now), *_quaternion(roll, pitch, yaw), *rates, [0.0, 0.0, 0.0, 0.0]
         )
 
     def _scaled_pressure(self, t: _Truth, now: int) -> mavlink2.MAVLink_message:

@@ -94,7 +94,7 @@ def install_fc_model(
     t0_ns: int,
     baro_error_m: Callable[[float], float] | None = None,
 ) -> float:
-    """The FC's ATTITUDE_QUATERNION (truth + a per-run heading bias + white noise) and SCALED_PRESSURE
+    """The FC's ATTITUDE_QUATERNION (truth + a per-run heading bias + white noise; the true body rates) and SCALED_PRESSURE
     (the vehicle's height, the baro scenario's white noise and drift, plus ``baro_error_m(t_s)``:
     the field errors) at each send time; returns the run's heading bias (rad)."""
     fc = scenario.fc_attitude
@@ -123,7 +123,13 @@ def install_fc_model(
             height_m += baro_error_m(t_s)
         return altitude_pressure_pa(height_m + baro.white_m * float(baro_rng.standard_normal()))
 
+    def body_rate(now_ns: int) -> tuple[float, float, float]:
+        # The FC's gyro: ATTITUDE_QUATERNION carries the body rates, which its heading error does not move.
+        p, q, r = (float(x) for x in state_at((now_ns - t0_ns) / _NS).body_rate_rad_s)
+        return p, q, r
+
     peer.attitude_source = attitude
+    peer.body_rate_source = body_rate
     peer.pressure_source = pressure
     return bias_rad
 

@@ -82,8 +82,9 @@ def test_an_undefined_frame_pair_is_counted_not_guessed():
 def test_the_fc_attitude_is_slerped_to_the_gimbal_sample(yaw0, fraction):
     """The FC turns 0.2 rad between two samples 20 ms apart: a gimbal sample between gets the slerp."""
     est = FcAttitudeEstimator(_CONFIG)
-    est.on_vehicle(VehicleQuaternion(0, tuple(_q_nb(0.0, 0.0, yaw0))))
-    est.on_vehicle(VehicleQuaternion(20 * _MS, tuple(_q_nb(0.0, 0.0, yaw0 + 0.2))))
+    # The FC's own yaw rate with it (ATTITUDE_QUATERNION's yawspeed), as an EKF reports it.
+    est.on_vehicle(VehicleQuaternion(0, tuple(_q_nb(0.0, 0.0, yaw0)), (0.0, 0.0, 10.0)))
+    est.on_vehicle(VehicleQuaternion(20 * _MS, tuple(_q_nb(0.0, 0.0, yaw0 + 0.2)), (0.0, 0.0, 10.0)))
     t_ns = round(fraction * 20 * _MS)
     (att,) = est.on_gimbal(GimbalAttitude(t_ns, 0.0, -0.6, 0.3))
     expected = yaw0 + 0.2 * t_ns / (20 * _MS) + 0.3
@@ -152,3 +153,39 @@ def test_samples_stamped_a_nanosecond_apart_do_not_make_a_rate_of_their_quantisa
     (att,) = est.on_gimbal(GimbalAttitude(10 * _MS + 1, 0.0, -0.6, math.radians(0.1)))
     assert att.sigma_azimuth_rad < math.radians(1.2)
     assert att.sigma_tilt_rad < math.radians(0.2)
+
+
+def _camera_azimuths(est: FcAttitudeEstimator, vehicle: list[tuple[int, float, float]]) -> np.ndarray:
+    """The composed camera azimuth at each FC sample ``(t_ns, reported yaw, yaw rate)``: a level FC,
+    the gimbal looking along the nose, 30 deg down."""
+    out = []
+    for t_ns, yaw, rate in vehicle:
+        est.on_vehicle(VehicleQuaternion(t_ns, tuple(_q_nb(0.0, 0.0, yaw)), (0.0, 0.0, rate)))
+        for att in est.on_gimbal(GimbalAttitude(t_ns - 5 * _MS, 0.0, math.radians(-30.0), 0.0)):
+            out.append(att.azimuth_rad)
+    return np.unwrap(np.array(out))
+
+
+def test_the_fc_headings_white_noise_is_not_taken_for_camera_motion():
+    # 0.3 deg of white noise per 50 Hz sample on a still vehicle's heading was, composed as
+    # reported, 0.3 deg (10 px at 2059 px focal length) of camera turn between samples: the
+    # tracker's frame-to-frame rotation and the servo's hover wandered 4-6 px with it.
+    rng = np.random.default_rng(3)
+    still = [(i * 20 * _MS, 0.7 + math.radians(0.3) * rng.standard_normal(), 0.0) for i in range(1, 251)]
+    azimuth = _camera_azimuths(FcAttitudeEstimator(_CONFIG), still)[50:]  # after the first second
+    assert np.degrees(np.std(np.diff(azimuth))) < 0.05
+    # The heading itself still follows the FC's (its bias is the FC's, counted in the sigma).
+    assert abs(np.degrees(np.mean(azimuth) - 0.7)) < 0.1
+    as_reported = _camera_azimuths(
+        FcAttitudeEstimator(AttitudeConfig(mode="joints_fc", fc_heading_smoothing_s=0.0)), still
+    )
+    assert np.degrees(np.std(np.diff(as_reported[50:]))) > 0.2
+
+
+def test_the_smoothed_heading_follows_a_turn_by_the_fcs_yaw_rate():
+    # A 30 deg/s turn reported with its yawspeed: no lag behind the FC's heading.
+    rate = math.radians(30.0)
+    turn = [(i * 20 * _MS, 0.2 + rate * i * 0.02, rate) for i in range(1, 101)]
+    azimuth = _camera_azimuths(FcAttitudeEstimator(_CONFIG), turn)
+    expected = np.array([0.2 + rate * (i * 0.02 - 0.005) for i in range(1, 101)])
+    np.testing.assert_allclose(azimuth, expected[-len(azimuth) :], atol=math.radians(0.05))
