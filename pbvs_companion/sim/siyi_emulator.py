@@ -100,13 +100,13 @@ class SiyiEmulatorCore:
         self._step_to(t_ns)
         return self._plant.at(t_ns, self.joint_offset)
 
-    def attitude(self) -> siyi.Attitude:
-        """The 0x0D reply now, in SIYI's conventions (yaw positive left). The plant holds what an
+    def attitude(self, at_ns: int | None = None) -> siyi.Attitude:
+        """The 0x0D reply now (or the plant at ``at_ns``: a stream frame's own instant, which the
+        plant may have passed), in SIYI's conventions (yaw positive left). The plant holds what an
         ideally stabilised gimbal holds (yaw from the nose, pitch and roll from the horizon), so
         this holds for any vehicle attitude."""
-        (yaw, pitch, roll), (yaw_rate, pitch_rate, roll_rate) = self.dynamics.disturbed(
-            self.joint_offset, self._plant.t_ns
-        )
+        t_ns = self._plant.t_ns if at_ns is None else at_ns
+        (yaw, pitch, roll), (yaw_rate, pitch_rate, roll_rate) = self._plant.at(t_ns, self.joint_offset)
         deg = math.degrees
         return siyi.Attitude(-deg(yaw), deg(pitch), deg(roll), -deg(yaw_rate), deg(pitch_rate), deg(roll_rate))
 
@@ -163,7 +163,7 @@ class SiyiEmulatorCore:
             self._next_stream_ns += (now_ns - limit - self._next_stream_ns) // period * period
         while period is not None and self._next_stream_ns <= now_ns:
             self._step_to(self._next_stream_ns)
-            out += self._encoder.encode(self.attitude())
+            out += self._encoder.encode(self.attitude(self._next_stream_ns))
             self._counts["stream"] += 1
             self._next_stream_ns += period
         self._step_to(now_ns)

@@ -96,3 +96,16 @@ def test_the_plant_read_back_at_an_instant_it_has_passed_is_the_plant_then() -> 
     assert rate_then == pytest.approx(math.radians(45.0), abs=1e-6)
     (yaw_now, _, _), _ = core.plant_at(S)
     assert yaw_now == pytest.approx(math.radians(45.0), abs=1e-6)
+
+
+def test_a_late_stream_frame_carries_the_plant_at_its_own_instant() -> None:
+    # A stream read late, after a request stepped the plant on, once reported the newer plant in
+    # every frame of the burst, each stamped by the host a period after the last.
+    core = SiyiEmulatorCore(start_ns=0, tau_s=0.0)
+    _replies(core, siyi.Rotate(50, 0), siyi.RequestStream(siyi.StreamType.ATTITUDE, 5))  # 45 deg/s, 20 Hz
+    _replies(core, siyi.RequestAttitude(), now_ns=S // 2)  # the plant is at 0.5 s now
+    frames = siyi.Decoder().feed(core.advance(S // 2))
+    yaws = [-f.yaw_deg for f in frames if isinstance(f, siyi.Attitude)]
+    assert len(yaws) >= 10
+    assert yaws[0] < 1.0
+    assert all(b > a for a, b in zip(yaws[:-1], yaws[1:], strict=True))
