@@ -112,9 +112,10 @@ def test_sim_command_rejects_bad_input(tmp_path, capsys):
 # Since the simulated clock runs at the process's CPU rate (sim/clock.py, the work clock), a busy
 # host no longer costs exposures (none lost at load 11-18, 60-152 of 180 before), which had lost
 # the step (settle None) under load while the test passed alone. SIYI and MAVLink are still
-# measured by tools/control_targets.py --daemon --gimbal siyi|mavlink, not here: at load 11-18 the
-# MAVLink step never came back within 5 px once in one run, with no exposure lost (the loop's
-# thread preempted while the detector's runs still ages the one clock), and each would add ~8 s of CI.
+# measured by tools/control_targets.py --daemon --gimbal siyi|mavlink, not here: each would add a
+# 6-s simulation (10-30 s of wall on this VM) to CI. (Their steps that never came back within 5 px
+# were the FC heading's white noise taken for camera motion: docs/estimation.md, "Attitude from
+# the flight controller".)
 @pytest.mark.parametrize("backend", ["stm32"])
 def test_servo_step_kick_reaches_the_image_and_is_measured(tmp_path, backend):
     # A short servo-step: lock, the knock at 5 s, one second to judge it (the built-in file: 8 s, 1 s).
