@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import pytest
@@ -108,4 +109,4 @@ def test_a_late_stream_frame_carries_the_plant_at_its_own_instant() -> None:
     yaws = [-f.yaw_deg for f in frames if isinstance(f, siyi.Attitude)]
     assert len(yaws) >= 10
     assert yaws[0] < 1.0
-    assert all(b > a for a, b in zip(yaws[:-1], yaws[1:], strict=True))
+    assert all(b > a for a, b in itertools.pairwise(yaws))
