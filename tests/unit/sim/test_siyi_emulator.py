@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import itertools
+import math
+
 import pytest
 
 from pbvs_companion.gimbal import siyi
@@ -81,3 +84,29 @@ def test_real_time_catch_up_is_bounded() -> None:
     _replies(core, siyi.RequestStream(siyi.StreamType.ATTITUDE, 5))
     frames = siyi.Decoder().feed(core.advance(10 * S))  # a 10 s host stall
     assert 5 <= len(frames) <= 7
+
+
+def test_the_plant_read_back_at_an_instant_it_has_passed_is_the_plant_then() -> None:
+    # The simulator's camera asks for its pose at the exposure, after a stream or a command may
+    # have stepped the plant on: it once got the later pose, the gimbal 1-11 ms ahead of the stamp.
+    core = SiyiEmulatorCore(start_ns=0, tau_s=0.0)
+    _replies(core, siyi.Rotate(50, 0))  # 45 deg/s right
+    core.advance(S)
+    (yaw_then, _, _), (rate_then, _, _) = core.plant_at(S // 2)
+    assert yaw_then == pytest.approx(math.radians(22.5), abs=1e-6)
+    assert rate_then == pytest.approx(math.radians(45.0), abs=1e-6)
+    (yaw_now, _, _), _ = core.plant_at(S)
+    assert yaw_now == pytest.approx(math.radians(45.0), abs=1e-6)
+
+
+def test_a_late_stream_frame_carries_the_plant_at_its_own_instant() -> None:
+    # A stream read late, after a request stepped the plant on, once reported the newer plant in
+    # every frame of the burst, each stamped by the host a period after the last.
+    core = SiyiEmulatorCore(start_ns=0, tau_s=0.0)
+    _replies(core, siyi.Rotate(50, 0), siyi.RequestStream(siyi.StreamType.ATTITUDE, 5))  # 45 deg/s, 20 Hz
+    _replies(core, siyi.RequestAttitude(), now_ns=S // 2)  # the plant is at 0.5 s now
+    frames = siyi.Decoder().feed(core.advance(S // 2))
+    yaws = [-f.yaw_deg for f in frames if isinstance(f, siyi.Attitude)]
+    assert len(yaws) >= 10
+    assert yaws[0] < 1.0
+    assert all(b > a for a, b in itertools.pairwise(yaws))
