@@ -6,6 +6,7 @@ Eq. 1-3 with its azimuth corrected. Both, and what they leave out: docs/model.md
 
 from __future__ import annotations
 
+import functools
 import math
 from typing import Literal
 
@@ -95,6 +96,9 @@ def _spherical_direct(lat_deg: float, lon_deg: float, distance_m: float, bearing
     return 90.0 - math.degrees(phi), _wrap_deg(lon_deg + math.degrees(delta_lon))  # Eq. 1
 
 
+# A fix's offset is asked for three times (the landmark gate, the chain, the filter's update) and
+# the inverse geodesic is ~50 us of Python each time: the newest few are kept.
+@functools.lru_cache(maxsize=8)
 def local_ne_m(ref_lat_deg: float, ref_lon_deg: float, lat_deg: float, lon_deg: float) -> tuple[float, float]:
     """North/east offset (m) of a point from a reference, along the geodesic (mm-exact within km)."""
     out = _GEODESIC.Inverse(ref_lat_deg, ref_lon_deg, lat_deg, lon_deg, _INVERSE_MASK)
