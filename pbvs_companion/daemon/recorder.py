@@ -52,6 +52,23 @@ _MESSAGE_TYPES = {
     if isinstance(cls, type) and dataclasses.is_dataclass(cls) and cls.__module__ == messages.__name__
 }
 
+# The sensor messages recorded at their full rate (some 360 a second from a gimbal): frozen, of
+# numbers and tuples of numbers, so a background recorder serialises them in its flush thread, not
+# on the caller's event loop (the JSON encode is most of a record's cost).
+_DEFERRED_TYPES = frozenset(
+    {
+        messages.ImuSample,
+        messages.BaroSample,
+        messages.JointAngles,
+        messages.GimbalAttitude,
+        messages.GimbalStatus,
+        messages.VehicleAttitude,
+        messages.VehicleQuaternion,
+        messages.VehicleVelocity,
+    }
+)
+_DEFERRED_LINE_BYTES = 200  # a deferred record's line until one of its type has been serialised
+
 Opener = Callable[[Path, str], BinaryIO]
 
 
@@ -129,8 +146,9 @@ class Recorder:
         self._end = 0  # bytes of complete members in the file
         self._started = False  # the file was created (and truncated) once
         self._closed = False
-        self._pending: list[str] = []
+        self._pending: list[Any] = []  # lines, and (background) the deferred messages themselves
         self._pending_bytes = 0
+        self._line_bytes: dict[type, int] = {}  # each deferred type's newest line, for when to flush
         self._gap = 0  # records dropped since the last member that reached the disk
         self._failing = False
         self._next_open_ns = 0
@@ -150,8 +168,13 @@ class Recorder:
         if isinstance(message, events.RecordedEvent):
             self.event(message.KIND, **message.record_fields())
             return
+        if self._worker is not None and type(message) in _DEFERRED_TYPES:
+            if not self._open_for_records():
+                return
+            self._append(message, self._line_bytes.get(type(message), _DEFERRED_LINE_BYTES))
+            return
         try:
-            fields = {name: getattr(message, name) for name in _field_names(type(message))}
+            fields = _message_fields(message)
         except TypeError:
             self._lost("record() takes a message dataclass", exc_info=True)
             return
@@ -167,11 +190,20 @@ class Recorder:
         except Exception:  # a record that cannot be serialised is lost, never the caller's task
             self._lost(f"cannot serialise a {kind} record", exc_info=True)
             return
+        if self._open_for_records():
+            self._append(line, len(line))
+
+    def _open_for_records(self) -> bool:
+        if self.truncated or self._closed:
+            return False
         if self._end >= self.max_bytes:
             self._stop_at_cap()
-            return
-        self._pending.append(line)
-        self._pending_bytes += len(line)
+            return False
+        return True
+
+    def _append(self, item: Any, n_bytes: int) -> None:
+        self._pending.append(item)
+        self._pending_bytes += n_bytes
         now = clock.monotonic_ns()
         if now - self._last_flush_ns >= _FLUSH_INTERVAL_NS or self._pending_bytes >= FLUSH_EVERY_BYTES:
             if self._worker is None:
@@ -197,16 +229,32 @@ class Recorder:
             return
         self._flush_lines(lines)
 
-    def _flush_lines(self, lines: list[str]) -> None:
+    def _flush_lines(self, lines: list[Any]) -> None:
         if self._closed or (not lines and self._end > 0 and self._gap == 0):
             return
         t0_cpu = stages.thread_cpu_ns()
         try:
-            self._flush(lines)
+            self._flush(self._serialised(lines))
         except Exception:  # a bug here must not become the caller's: lose the records, say so once
             self._lost("flush failed", len(lines), exc_info=True)
         if stages.PROFILE is not None:
             stages.PROFILE.periodic.append(("recorder", clock.monotonic_ns(), stages.thread_cpu_ns() - t0_cpu))
+
+    def _serialised(self, items: list[Any]) -> list[str]:
+        """The pending items as lines: a deferred message serialised now, in its place."""
+        lines = []
+        for item in items:
+            if item.__class__ is str:
+                lines.append(item)
+                continue
+            try:
+                line = _line({"kind": type(item).__name__, **_message_fields(item)})
+            except Exception:  # as on the caller's side: the record is lost, the flush goes on
+                self._lost(f"cannot serialise a {type(item).__name__} record", exc_info=True)
+                continue
+            self._line_bytes[type(item)] = len(line)
+            lines.append(line)
+        return lines
 
     def _flush(self, lines: list[str]) -> None:
         if not self._ready():
@@ -374,6 +422,10 @@ def _default(value: Any) -> Any:
 def _field_names(kind: type) -> tuple[str, ...]:
     """A message dataclass's field names (TypeError for anything else), looked up once per type."""
     return tuple(f.name for f in dataclasses.fields(kind))
+
+
+def _message_fields(message: Any) -> dict[str, Any]:
+    return {name: getattr(message, name) for name in _field_names(type(message))}
 
 
 _FINITE_ENCODER = json.JSONEncoder(separators=(",", ":"), default=_default, allow_nan=False)

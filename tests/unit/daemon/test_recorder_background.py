@@ -80,3 +80,43 @@ def test_a_disk_that_stops_taking_writes_costs_records_not_memory(tmp_path):
     rec.close()
     kept = [r for r in read_records(tmp_path / "r.pbvsrec") if r["kind"] == "ImuSample"]
     assert len(kept) + rec.dropped == len(samples)
+
+
+def test_sensor_messages_are_serialised_in_the_flush_thread_in_their_place(tmp_path, monkeypatch):
+    """A background recorder keeps a sensor message as it is and serialises it when it flushes: the
+    file is the one a recorder serialising every record at once writes, record for record."""
+    from pbvs_companion.daemon import recorder as recorder_module
+    from pbvs_companion.messages import BaroSample, JointAngles
+
+    t0_ns = clock.monotonic_ns()
+    items = [
+        ImuSample(t0_ns, (0.1, 0.2, -9.8), (0.0, 0.01, 0.0), (30.0, 1.0, 20.0), 25.0),
+        ("marker", {"t_ns": t0_ns + 1, "note": "between"}),
+        BaroSample(t0_ns + 2, float("nan"), 20.0),  # a NaN goes out as null, as on the caller's side
+        JointAngles(t0_ns + 3, 0.1, -0.5, 0.0),
+    ]
+    serialised_on = []
+    real_line = recorder_module._line
+
+    def line(record):
+        serialised_on.append((record["kind"], threading.current_thread().name))
+        return real_line(record)
+
+    monkeypatch.setattr(recorder_module, "_line", line)
+    files = []
+    for background in (False, True):
+        path = tmp_path / f"r{background}.pbvsrec"
+        rec = Recorder(path, max_bytes=100_000_000, background=background)
+        for item in items:
+            if isinstance(item, tuple):
+                rec.event(item[0], **item[1])
+            else:
+                rec.record(item)
+        rec.close()
+        files.append([r for r in read_records(path) if r["kind"] != "header"])
+    assert files[0] == files[1]
+    assert [r["kind"] for r in files[1]] == ["ImuSample", "marker", "BaroSample", "JointAngles"]
+    assert files[1][2]["pressure_pa"] is None
+    background_kinds = dict(serialised_on[len(serialised_on) // 2 :])
+    assert background_kinds["ImuSample"] == background_kinds["JointAngles"] == "recorder"
+    assert background_kinds["marker"] != "recorder"  # an event is serialised where it is recorded
