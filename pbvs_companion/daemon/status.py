@@ -26,8 +26,10 @@ def write_status_atomically(path: Path, status: dict[str, Any]) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
     try:
+        # dumps, not dump: json.dump streams through the pure-Python encoder, dumps runs the C one.
+        text = json.dumps(json_safe(status), separators=(",", ":"), allow_nan=False, default=str)
         with os.fdopen(fd, "w", encoding="utf-8") as handle:
-            json.dump(json_safe(status), handle, separators=(",", ":"), allow_nan=False, default=str)
+            handle.write(text)
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
