@@ -85,6 +85,12 @@ _STATUS_WARNING_PERIOD_S = 60.0
 # Joint angles (and a gimbal's reported attitude) are kept this long to interpolate them at a frame's exposure time.
 _JOINT_HISTORY_S = 2.0
 _LATENCY_WINDOW = 2048
+# A frame's estimation stage (a few ms on the event loop) starts just after an IMU sample's
+# handling, so that the next sample, 5 ms later at 200 Hz, does not wait behind it (the IMU's
+# latency, docs/performance.md): at once if one was handled this recently, else after the next
+# one, waiting at most the longer time; at once too while no IMU sample comes (SIYI, MAVLink).
+_IMU_JUST_HANDLED_NS = 1_500_000
+_IMU_SLOT_WAIT_NS = 6_000_000
 
 
 @dataclasses.dataclass(slots=True)
@@ -181,6 +187,8 @@ class Daemon:
         self._last_estimate: PositionEstimate | None = None
         self._frame_times: collections.deque[int] = collections.deque(maxlen=64)
         self._latencies_ns: collections.deque[int] = collections.deque(maxlen=_LATENCY_WINDOW)
+        self._imu_handled_ns: int | None = None  # when the newest IMU sample's handling ended
+        self._imu_waiter: asyncio.Future[None] | None = None  # the camera task's, for the next one
         self._started = False
         self._errors: collections.Counter[str] = collections.Counter()
         # A cause's traceback once in the journal, not once per sample (ratelog.py).
@@ -280,8 +288,11 @@ class Daemon:
             t0_cpu = stages.thread_cpu_ns()
             self.pipeline.on_imu(message)
             self._recorder.record(message)
+            now = self._imu_handled_ns = clock.monotonic_ns()
+            waiter, self._imu_waiter = self._imu_waiter, None
+            if waiter is not None and not waiter.done():
+                waiter.set_result(None)
             if stages.PROFILE is not None:
-                now = clock.monotonic_ns()
                 stages.PROFILE.imu.append((now, now - message.t_ns, stages.thread_cpu_ns() - t0_cpu))
             return
         if isinstance(message, BaroSample):
@@ -409,6 +420,7 @@ class Daemon:
                 self._errors["vision"] += 1
                 self._error_log.exception("detector", exc, clock.monotonic_ns())
                 continue
+            await self._between_imu_samples()
             t0_cpu = stages.thread_cpu_ns()
             self._isolated(
                 "frame_errors", lambda frame=frame, result=result: self._on_frame_result(frame, result.detections)
@@ -416,6 +428,25 @@ class Daemon:
             if stages.PROFILE is not None:
                 stages.PROFILE.frame("estimation", frame.seq, stages.thread_cpu_ns() - t0_cpu)
                 stages.PROFILE.modes.append((frame.seq, clock.monotonic_ns(), self.modes.mode.name))
+
+    async def _between_imu_samples(self) -> None:
+        """Return just after an IMU sample's handling (at most _IMU_SLOT_WAIT_NS from now), or at
+        once when one was just handled or none comes."""
+        handled = self._imu_handled_ns
+        if handled is None:
+            return
+        since_ns = clock.monotonic_ns() - handled
+        if since_ns < _IMU_JUST_HANDLED_NS or since_ns > _IMU_SLOT_WAIT_NS:
+            return
+        loop = asyncio.get_running_loop()
+        waiter = self._imu_waiter = loop.create_future()
+        timer = loop.call_later(_IMU_SLOT_WAIT_NS / _NS, lambda: waiter.done() or waiter.set_result(None))
+        try:
+            await waiter
+        finally:
+            timer.cancel()
+            if self._imu_waiter is waiter:
+                self._imu_waiter = None
 
     def _on_frame_result(self, frame: Frame, detections: tuple[Detection, ...]) -> None:
         now = clock.monotonic_ns()
