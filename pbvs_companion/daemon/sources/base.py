@@ -144,7 +144,11 @@ def average_down(
 
 
 def _most_common(kinds: list[TimestampKind]) -> str:
-    return collections.Counter(kinds).most_common(1)[0][0] if kinds else ""
+    if not kinds:
+        return ""
+    if kinds.count(kinds[0]) == len(kinds):
+        return kinds[0]  # a source's one kind, without a Counter at every servo tick's health()
+    return collections.Counter(kinds).most_common(1)[0][0]
 
 
 class CaptureSource:
