@@ -52,11 +52,15 @@ _MESSAGE_TYPES = {
     if isinstance(cls, type) and dataclasses.is_dataclass(cls) and cls.__module__ == messages.__name__
 }
 
-# The sensor messages recorded at their full rate (some 360 a second from a gimbal): frozen, of
-# numbers and tuples of numbers, so a background recorder serialises them in its flush thread, not
-# on the caller's event loop (the JSON encode is most of a record's cost).
+# The messages recorded at the sensors' and the frames' rates (some 360 a second from a gimbal, a
+# few per frame): frozen, of numbers and tuples of numbers, so a background recorder serialises
+# them in its flush thread, not on the caller's event loop (the JSON encode is most of a record's cost).
 _DEFERRED_TYPES = frozenset(
     {
+        messages.Detection,
+        messages.Fix,
+        messages.GnssReport,
+        messages.PositionEstimate,
         messages.ImuSample,
         messages.BaroSample,
         messages.JointAngles,
