@@ -178,6 +178,7 @@ class Daemon:
         self._joints: collections.deque[JointAngles] = collections.deque()
         self._gimbal_attitudes: collections.deque[GimbalAttitude] = collections.deque()
         self._vehicle: VehicleAttitude | None = None
+        self._motion_frame: tuple[VehicleAttitude | None, Any] = (None, None)  # the servo's R_nb, kept
         # The FC's barometer gives the height where the gimbal has none (SIYI, MAVLink).
         self._fc_baro = config.gimbal.backend != "stm32"
         # SIYI's 0x07 and GIMBAL_MANAGER_SET_PITCHYAW as sent here take rates, not angles.
@@ -712,7 +713,10 @@ class Daemon:
         R_nb = None
         vehicle = self._gimbal_frame()
         if vehicle is not None:
-            R_nb = body_to_ned(vehicle.roll_rad, vehicle.pitch_rad, vehicle.yaw_rad)
+            # The FC's attitude comes at 10 Hz, the servo ticks at 100: its rotation once per attitude.
+            if vehicle != self._motion_frame[0]:
+                self._motion_frame = (vehicle, body_to_ned(vehicle.roll_rad, vehicle.pitch_rad, vehicle.yaw_rad))
+            R_nb = self._motion_frame[1]
         return Motion(
             velocity_ned_m_s=est.vel_ned_m_s if est is not None else None,
             height_above_landmark_m=height.height_above_landmark_m if height is not None else None,
