@@ -92,6 +92,12 @@ _JOINT_HISTORY_S = 2.0
 _LATENCY_WINDOW = 2048
 # Without an exposure time, the image's rate under a rolling shutter is taken over this much either side.
 _RATE_PROBE_NS = 1_000_000
+# A frame's estimation stage (a few ms on the event loop) starts just after an IMU sample's
+# handling, so that the next sample, 5 ms later at 200 Hz, does not wait behind it (the IMU's
+# latency, docs/performance.md): at once if one was handled this recently, else after the next
+# one, waiting at most the longer time; at once too while no IMU sample comes (SIYI, MAVLink).
+_IMU_JUST_HANDLED_NS = 1_500_000
+_IMU_SLOT_WAIT_NS = 6_000_000
 
 
 @dataclasses.dataclass(slots=True)
@@ -179,6 +185,7 @@ class Daemon:
         self._joints: collections.deque[JointAngles] = collections.deque()
         self._gimbal_attitudes: collections.deque[GimbalAttitude] = collections.deque()
         self._vehicle: VehicleAttitude | None = None
+        self._motion_frame: tuple[VehicleAttitude | None, Any] = (None, None)  # the servo's R_nb, kept
         # The FC's barometer gives the height where the gimbal has none (SIYI, MAVLink).
         self._fc_baro = config.gimbal.backend != "stm32"
         # SIYI's 0x07 and GIMBAL_MANAGER_SET_PITCHYAW as sent here take rates, not angles.
@@ -188,6 +195,8 @@ class Daemon:
         self._last_estimate: PositionEstimate | None = None
         self._frame_times: collections.deque[int] = collections.deque(maxlen=64)
         self._latencies_ns: collections.deque[int] = collections.deque(maxlen=_LATENCY_WINDOW)
+        self._imu_handled_ns: int | None = None  # when the newest IMU sample's handling ended
+        self._imu_waiter: asyncio.Future[None] | None = None  # the camera task's, for the next one
         self._started = False
         self._errors: collections.Counter[str] = collections.Counter()
         # A cause's traceback once in the journal, not once per sample (ratelog.py).
@@ -287,8 +296,11 @@ class Daemon:
             t0_cpu = stages.thread_cpu_ns()
             self.pipeline.on_imu(message)
             self._recorder.record(message)
+            now = self._imu_handled_ns = clock.monotonic_ns()
+            waiter, self._imu_waiter = self._imu_waiter, None
+            if waiter is not None and not waiter.done():
+                waiter.set_result(None)
             if stages.PROFILE is not None:
-                now = clock.monotonic_ns()
                 stages.PROFILE.imu.append((now, now - message.t_ns, stages.thread_cpu_ns() - t0_cpu))
             return
         if isinstance(message, BaroSample):
@@ -416,6 +428,7 @@ class Daemon:
                 self._errors["vision"] += 1
                 self._error_log.exception("detector", exc, clock.monotonic_ns())
                 continue
+            await self._between_imu_samples()
             t0_cpu = stages.thread_cpu_ns()
             self._isolated(
                 "frame_errors", lambda frame=frame, result=result: self._on_frame_result(frame, result.detections)
@@ -423,6 +436,25 @@ class Daemon:
             if stages.PROFILE is not None:
                 stages.PROFILE.frame("estimation", frame.seq, stages.thread_cpu_ns() - t0_cpu)
                 stages.PROFILE.modes.append((frame.seq, clock.monotonic_ns(), self.modes.mode.name))
+
+    async def _between_imu_samples(self) -> None:
+        """Return just after an IMU sample's handling (at most _IMU_SLOT_WAIT_NS from now), or at
+        once when one was just handled or none comes."""
+        handled = self._imu_handled_ns
+        if handled is None:
+            return
+        since_ns = clock.monotonic_ns() - handled
+        if since_ns < _IMU_JUST_HANDLED_NS or since_ns > _IMU_SLOT_WAIT_NS:
+            return
+        loop = asyncio.get_running_loop()
+        waiter = self._imu_waiter = loop.create_future()
+        timer = loop.call_later(_IMU_SLOT_WAIT_NS / _NS, lambda: waiter.done() or waiter.set_result(None))
+        try:
+            await waiter
+        finally:
+            timer.cancel()
+            if self._imu_waiter is waiter:
+                self._imu_waiter = None
 
     def _on_frame_result(self, frame: Frame, detections: tuple[Detection, ...]) -> None:
         now = clock.monotonic_ns()
@@ -716,7 +748,10 @@ class Daemon:
         R_nb = None
         vehicle = self._gimbal_frame()
         if vehicle is not None:
-            R_nb = body_to_ned(vehicle.roll_rad, vehicle.pitch_rad, vehicle.yaw_rad)
+            # The FC's attitude comes at 10 Hz, the servo ticks at 100: its rotation once per attitude.
+            if vehicle != self._motion_frame[0]:
+                self._motion_frame = (vehicle, body_to_ned(vehicle.roll_rad, vehicle.pitch_rad, vehicle.yaw_rad))
+            R_nb = self._motion_frame[1]
         return Motion(
             velocity_ned_m_s=est.vel_ned_m_s if est is not None else None,
             height_above_landmark_m=height.height_above_landmark_m if height is not None else None,
