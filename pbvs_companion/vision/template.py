@@ -93,7 +93,9 @@ def rolling_shutter_shear(velocity_px_s: tuple[float, float], reference_row_px: 
     shear = float(velocity_px_s[0]) * row_time_s
     stretch = 1.0 / max(1.0 - float(velocity_px_s[1]) * row_time_s, _MIN_ROW_SCAN_RATIO)
     r = float(reference_row_px)
-    return np.array([[1.0, shear * stretch, -shear * stretch * r], [0.0, stretch, r * (1.0 - stretch)], [0.0, 0.0, 1.0]])
+    return np.array(
+        [[1.0, shear * stretch, -shear * stretch * r], [0.0, stretch, r * (1.0 - stretch)], [0.0, 0.0, 1.0]]
+    )
 
 
 def apply_homography(H: Array, pts: Array) -> Array:
