@@ -4,6 +4,8 @@ Between two detections the landmark's image moves by the camera's rotation (the 
 over the interval) plus the slow drift the vehicle's motion adds to the line of sight. Shifting
 the frame times by the right offset makes the first explain the image motion best, the way Kalibr
 finds a camera-IMU time shift; the drift is removed as a constant image velocity per window.
+Pairs with a false detection (a template match found where a wrong prediction looked) fit no
+offset and are dropped first, by least median of squares, before the least squares.
 """
 
 from __future__ import annotations
@@ -40,6 +42,9 @@ class TimeOffsetSettings:
     # of the MCU's, late by the link's least delay and by how that map wanders (docs/time-offset.md).
     imu_stamp_sigma_s: float = 0.00015
     max_sigma_s: float = 0.010
+    # A pair is a false detection where its residual is beyond this many robust 1-sigmas of a
+    # 2-D Gaussian: sqrt(chi2_2(0.999)), so a good pair is dropped once in a thousand.
+    outlier_sigmas: float = 3.717
     seed: int = 0
 
 
@@ -50,7 +55,8 @@ class TimeOffset:
     ``sigma_s`` is the larger of the curvature's and the window bootstrap's 1-sigma, with the IMU
     time base's (``TimeOffsetSettings.imu_stamp_sigma_s``) added in quadrature;
     ``residual_px`` the RMS image-motion residual at the offset, ``rate_rms_rad_s`` how much the
-    camera turned (what makes the offset observable).
+    camera turned (what makes the offset observable); ``pairs`` are those used, ``outliers`` the
+    pairs dropped as false detections.
     """
 
     offset_s: float
@@ -61,6 +67,7 @@ class TimeOffset:
     windows: int
     residual_px: float
     rate_rms_rad_s: float
+    outliers: int = 0
 
 
 def _exp_so3(rotation_vectors: FloatArray) -> FloatArray:
@@ -121,8 +128,19 @@ def _pairs(det_t_s: FloatArray, center_px: FloatArray, intrinsics: Intrinsics, s
     return _Pairs(t_s[i0], t_s[i0 + 1], bearing0, (norm[i0 + 1] - norm[i0]) * focal_px, focal_px, window)
 
 
-def _window_costs(pairs: _Pairs, attitude: _GyroAttitude, offset_s: float) -> FloatArray:
-    """Per window: the squared residual after its constant image velocity is removed.
+def _subset(pairs: _Pairs, keep: NDArray[np.bool_]) -> _Pairs:
+    return _Pairs(
+        pairs.t0_s[keep],
+        pairs.t1_s[keep],
+        pairs.bearing0[keep],
+        pairs.moved_px[keep],
+        pairs.focal_px,
+        pairs.window[keep],
+    )
+
+
+def _residuals_px(pairs: _Pairs, attitude: _GyroAttitude, offset_s: float) -> FloatArray:
+    """Per pair: the measured image motion less the gyro's, before the window's drift is removed.
 
     A fixed point's ray turns by the inverse of the camera's rotation between the two frames:
     b1 = (R0^T R1)^T b0, exact for any rotation (the vehicle's own motion is the window's drift).
@@ -131,7 +149,12 @@ def _window_costs(pairs: _Pairs, attitude: _GyroAttitude, offset_s: float) -> Fl
     relative = np.einsum("nji,njk->nik", R1, R0)  # R1^T R0
     b1 = np.einsum("nij,nj->ni", relative, pairs.bearing0)
     predicted = (b1[:, :2] / b1[:, 2:3] - pairs.bearing0[:, :2]) * pairs.focal_px
-    residual = pairs.moved_px - predicted
+    return pairs.moved_px - predicted
+
+
+def _window_costs(pairs: _Pairs, attitude: _GyroAttitude, offset_s: float) -> FloatArray:
+    """Per window: the squared residual after its constant image velocity is removed."""
+    residual = _residuals_px(pairs, attitude, offset_s)
     dt = pairs.t1_s - pairs.t0_s
     n_windows = int(pairs.window.max()) + 1
     sum_r = np.zeros((n_windows, 2))
@@ -140,6 +163,79 @@ def _window_costs(pairs: _Pairs, attitude: _GyroAttitude, offset_s: float) -> Fl
     velocity = sum_r / np.maximum(sum_dt, 1e-12)[:, None]
     detrended = residual - velocity[pairs.window] * dt[:, None]
     return np.bincount(pairs.window, weights=np.sum(detrended**2, axis=1), minlength=n_windows)
+
+
+def _grouped_median(values: FloatArray, groups: NDArray[np.int64]) -> FloatArray:
+    """The median of ``values`` in each group 0..max(groups), NaN where a group is empty."""
+    order = np.lexsort((values, groups))
+    counts = np.bincount(groups)
+    starts = np.cumsum(counts) - counts
+    ranked = values[order]
+    low, high = starts + (counts - 1) // 2, starts + counts // 2
+    return np.where(
+        counts > 0, 0.5 * (ranked[np.minimum(low, values.size - 1)] + ranked[np.minimum(high, values.size - 1)]), np.nan
+    )
+
+
+def _robust_residuals_px(pairs: _Pairs, attitude: _GyroAttitude, offset_s: float) -> tuple[FloatArray, FloatArray]:
+    """Per pair: the residual's length after its window's median drift, and the median of those
+    lengths over the pairs that share a window (a lone pair fits its drift exactly). A false
+    detection moves neither: the least squares' mean drift and sum of squares it would."""
+    residual = _residuals_px(pairs, attitude, offset_s)
+    dt = (pairs.t1_s - pairs.t0_s)[:, None]
+    velocity = np.column_stack([_grouped_median(residual[:, i] / dt[:, 0], pairs.window) for i in range(2)])
+    length = np.linalg.norm(residual - velocity[pairs.window] * dt, axis=1)
+    shared = np.bincount(pairs.window)[pairs.window] >= 2
+    return length, float(np.median(length[shared])) if np.any(shared) else 0.0
+
+
+def _consistent(
+    pairs: _Pairs,
+    attitude: _GyroAttitude,
+    offset_s: float,
+    inlier: NDArray[np.bool_] | None,
+    settings: TimeOffsetSettings,
+) -> NDArray[np.bool_]:
+    """The pairs whose residual at ``offset_s`` is within ``settings.outlier_sigmas`` of its 1-sigma.
+
+    A pair's residual is the detections' pixel noise plus the frames' time jitter times the
+    image's speed, so its per-axis variance is taken as ``a + b speed^2``, fitted to the pairs
+    held consistent, again until they stop changing. ``inlier=None``: the drift is each window's
+    median and the pairs first held consistent those within the median residual's 1-sigmas (a 2-D
+    Gaussian's median length is sqrt(2 ln 2) of its 1-sigma); otherwise the drift is the least
+    squares' over ``inlier``, and those are held consistent first.
+    """
+    residual = _residuals_px(pairs, attitude, offset_s)
+    dt = pairs.t1_s - pairs.t0_s
+    speed2 = np.sum(((pairs.moved_px - residual) / dt[:, None]) ** 2, axis=1)  # the gyro's image motion
+    if inlier is None:
+        length, median = _robust_residuals_px(pairs, attitude, offset_s)
+        keep = length <= settings.outlier_sigmas * median / np.sqrt(2.0 * np.log(2.0))
+    else:
+        n_windows = int(pairs.window.max()) + 1
+        sum_r = np.zeros((n_windows, 2))
+        np.add.at(sum_r, pairs.window[inlier], residual[inlier])
+        sum_dt = np.bincount(pairs.window[inlier], weights=dt[inlier], minlength=n_windows)
+        length = np.linalg.norm(
+            residual - (sum_r / np.maximum(sum_dt, 1e-12)[:, None])[pairs.window] * dt[:, None], axis=1
+        )
+        keep = inlier
+    # A lone pair in its window fits its drift exactly: it says nothing of the noise.
+    shared = np.bincount(pairs.window)[pairs.window] >= 2
+    for _ in range(10):
+        fit = keep & shared
+        if np.count_nonzero(fit) < 3:
+            return keep
+        design = np.column_stack([np.ones(np.count_nonzero(fit)), speed2[fit]])
+        a, b = np.linalg.lstsq(design, 0.5 * length[fit] ** 2, rcond=None)[0]
+        if b < 0.0:
+            a, b = float(np.mean(0.5 * length[fit] ** 2)), 0.0
+        variance = np.maximum(a, 1e-12) + b * speed2
+        again = length**2 <= settings.outlier_sigmas**2 * variance
+        if np.array_equal(again, keep):
+            break
+        keep = again
+    return keep
 
 
 def _parabola_minimum(offsets_s: FloatArray, costs: FloatArray) -> tuple[float, float]:
@@ -182,8 +278,33 @@ def estimate_time_offset(
         )
     gyro = np.asarray(gyro_rad_s, dtype=float).reshape(-1, 3)
     attitude = _GyroAttitude(imu_t_s, gyro)
-    # A coarse grid over the whole search, then a fine one around its minimum.
     coarse_s = np.arange(-settings.search_s, settings.search_s + settings.coarse_step_s / 2, settings.coarse_step_s)
+    # Least median of squares first (Rousseeuw): a false detection's pair, hundreds of pixels off at
+    # the true offset, would pull the least squares to a wrong offset it calls certain. Then least
+    # squares over the pairs consistent with it, their set taken again at each new offset.
+    least_median_s = coarse_s[int(np.argmin([_robust_residuals_px(pairs, attitude, float(d))[1] for d in coarse_s]))]
+    inlier = _consistent(pairs, attitude, float(least_median_s), None, settings)
+    for _ in range(4):
+        used = _subset(pairs, inlier)
+        if used.t0_s.size < settings.min_pairs:
+            raise InputError(
+                f"{used.t0_s.size} pairs of consecutive detections agree with the gyro at one offset "
+                f"({pairs.t0_s.size - used.t0_s.size} of {pairs.t0_s.size} do not: false detections), "
+                f"need {settings.min_pairs}"
+            )
+        offsets_s, window_costs, coarse = _least_squares(used, attitude, coarse_s, settings)
+        offset_s = _parabola_minimum(offsets_s, window_costs.sum(axis=1))[0]
+        again = _consistent(pairs, attitude, offset_s, inlier, settings)
+        if np.array_equal(again, inlier):
+            break
+        inlier = again
+    return _result(used, offsets_s, window_costs, coarse, imu_t_s, gyro, settings, pairs.t0_s.size - used.t0_s.size)
+
+
+def _least_squares(
+    pairs: _Pairs, attitude: _GyroAttitude, coarse_s: FloatArray, settings: TimeOffsetSettings
+) -> tuple[FloatArray, FloatArray, tuple[FloatArray, FloatArray]]:
+    """The fine grid's offsets and window costs around the coarse grid's least squares, and the coarse grid's."""
     coarse = np.stack([_window_costs(pairs, attitude, float(d)) for d in coarse_s])  # (grid, windows)
     best = int(np.argmin(coarse.sum(axis=1)))
     if best in (0, coarse_s.size - 1):
@@ -194,7 +315,7 @@ def estimate_time_offset(
     half_width_s = 2.0 * settings.coarse_step_s
     offsets_s = coarse_s[best] + np.arange(-half_width_s, half_width_s + settings.step_s / 2, settings.step_s)
     window_costs = np.stack([_window_costs(pairs, attitude, float(d)) for d in offsets_s])  # (grid, windows)
-    return _result(pairs, offsets_s, window_costs, (coarse_s, coarse), imu_t_s, gyro, settings)
+    return offsets_s, window_costs, (coarse_s, coarse)
 
 
 def _result(
@@ -205,6 +326,7 @@ def _result(
     imu_t_s: FloatArray,
     gyro: FloatArray,
     settings: TimeOffsetSettings,
+    outliers: int,
 ) -> TimeOffset:
     costs = window_costs.sum(axis=1)
     offset_s, curvature = _parabola_minimum(offsets_s, costs)
@@ -241,6 +363,7 @@ def _result(
         windows=windows,
         residual_px=float(np.sqrt(costs.min() / pairs.t0_s.size)),
         rate_rms_rad_s=float(np.sqrt(np.mean(np.sum(gyro[span] ** 2, axis=1)))) if np.any(span) else 0.0,
+        outliers=outliers,
     )
 
 

@@ -126,3 +126,25 @@ def test_the_sigma_carries_the_imu_time_base_the_record_cannot_reveal() -> None:
     assert statistical.sigma_s == max(statistical.sigma_curvature_s, statistical.sigma_bootstrap_s)
     assert result.offset_s == statistical.offset_s
     assert result.sigma_s == pytest.approx(np.hypot(statistical.sigma_s, TimeOffsetSettings().imu_stamp_sigma_s))
+
+
+def test_false_detections_are_dropped_not_averaged_in() -> None:
+    # A template match found where a wrong prediction looked: hundreds of pixels from the
+    # landmark. Least squares let three of them move a 30 ms offset by several ms and called it
+    # uncertain by 5-8 ms (a simulated record: 10.8 +- 5.4 ms); they must be dropped instead.
+    record = _record(0.030, seed=7, duration_s=20.0, amplitude_rad=0.3, jitter_s=0.0005)
+    det_t, centers, imu_t, gyro = _bursts(record, 4, 1.0)
+    centers = centers.copy()
+    false = [9, 30, 51]
+    centers[false] += np.array([500.0, -150.0])
+    result = estimate_time_offset(det_t, centers, imu_t, gyro, INTRINSICS)
+    assert abs(result.offset_s - 0.030) <= max(3.0 * result.sigma_s, 0.0005), result
+    assert result.sigma_s < 0.002
+    assert result.outliers >= 2 * len(false)
+
+
+def test_detections_that_follow_no_gyro_motion_are_refused() -> None:
+    det_t, centers, imu_t, gyro = _bursts(_record(0.030, seed=8, duration_s=20.0, amplitude_rad=0.3), 4, 1.0)
+    centers = np.random.default_rng(8).uniform((0.0, 0.0), (1919.0, 1079.0), centers.shape)
+    with pytest.raises(InputError, match=r"agree with the gyro|uncertain by|edge of the|windows"):
+        estimate_time_offset(det_t, centers, imu_t, gyro, INTRINSICS)
