@@ -10,7 +10,7 @@ offset and are dropped first, by least median of squares, before the least squar
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -42,9 +42,11 @@ class TimeOffsetSettings:
     # of the MCU's, late by the link's least delay and by how that map wanders (docs/time-offset.md).
     imu_stamp_sigma_s: float = 0.00015
     max_sigma_s: float = 0.010
-    # A pair is a false detection where its residual is beyond this many robust 1-sigmas of a
-    # 2-D Gaussian: sqrt(chi2_2(0.999)), so a good pair is dropped once in a thousand.
-    outlier_sigmas: float = 3.717
+    # A pair is a false detection where its residual is beyond this many 1-sigmas of a 2-D
+    # Gaussian, sqrt(chi2_2(1 - 1e-6)): the noise would give it once in a million pairs. At
+    # sqrt(chi2_2(0.999)) the frames' jitter's heavy tail was dropped too, and the 1-sigma became
+    # too confident (docs/time-offset.md).
+    outlier_sigmas: float = 5.257
     seed: int = 0
 
 
@@ -105,6 +107,9 @@ class _GyroAttitude:
         tau = (t_s - self.t_s[i])[:, None]
         return self.R[i] @ _exp_so3(self.gyro[i] * tau + 0.5 * self.rate_slope[i] * tau * tau)
 
+    def rate(self, t_s: FloatArray) -> FloatArray:
+        return np.column_stack([np.interp(t_s, self.t_s, self.gyro[:, i]) for i in range(3)])
+
 
 @dataclass(frozen=True, slots=True)
 class _Pairs:
@@ -139,22 +144,42 @@ def _subset(pairs: _Pairs, keep: NDArray[np.bool_]) -> _Pairs:
     )
 
 
-def _residuals_px(pairs: _Pairs, attitude: _GyroAttitude, offset_s: float) -> FloatArray:
-    """Per pair: the measured image motion less the gyro's, before the window's drift is removed.
+class _Residuals:
+    """Per pair: the measured image motion less the gyro's at an offset, before the window's
+    drift is removed; kept per offset, as the grids are searched again over subsets of the pairs.
 
     A fixed point's ray turns by the inverse of the camera's rotation between the two frames:
     b1 = (R0^T R1)^T b0, exact for any rotation (the vehicle's own motion is the window's drift).
     """
-    R0, R1 = attitude.at(pairs.t0_s + offset_s), attitude.at(pairs.t1_s + offset_s)
-    relative = np.einsum("nji,njk->nik", R1, R0)  # R1^T R0
-    b1 = np.einsum("nij,nj->ni", relative, pairs.bearing0)
-    predicted = (b1[:, :2] / b1[:, 2:3] - pairs.bearing0[:, :2]) * pairs.focal_px
-    return pairs.moved_px - predicted
+
+    def __init__(self, pairs: _Pairs, attitude: _GyroAttitude) -> None:
+        self.pairs, self.attitude = pairs, attitude
+        self._cache: dict[int, FloatArray] = {}
+
+    def __call__(self, offset_s: float) -> FloatArray:
+        key = round(offset_s * _NS)
+        if key not in self._cache:
+            pairs = self.pairs
+            R0, R1 = self.attitude.at(pairs.t0_s + offset_s), self.attitude.at(pairs.t1_s + offset_s)
+            relative = np.einsum("nji,njk->nik", R1, R0)  # R1^T R0
+            b1 = np.einsum("nij,nj->ni", relative, pairs.bearing0)
+            predicted = (b1[:, :2] / b1[:, 2:3] - pairs.bearing0[:, :2]) * pairs.focal_px
+            self._cache[key] = pairs.moved_px - predicted
+        return self._cache[key]
+
+    def jitter_speed2(self, offset_s: float) -> FloatArray:
+        """Per pair: the sum of the squared image speeds (px/s) the gyro gives its two frames, what
+        turns their time jitter into residual (a ray b in the camera frame turns at -omega x b)."""
+        pairs, total = self.pairs, np.zeros(self.pairs.t0_s.size)
+        x1 = pairs.bearing0[:, :2] + pairs.moved_px / pairs.focal_px
+        for t_s, ray in ((pairs.t0_s, pairs.bearing0), (pairs.t1_s, np.column_stack([x1, np.ones(x1.shape[0])]))):
+            turn = -np.cross(self.attitude.rate(t_s + offset_s), ray)
+            total += np.sum(((turn[:, :2] - ray[:, :2] * turn[:, 2:3]) * pairs.focal_px) ** 2, axis=1)
+        return total
 
 
-def _window_costs(pairs: _Pairs, attitude: _GyroAttitude, offset_s: float) -> FloatArray:
+def _window_costs(pairs: _Pairs, residual: FloatArray) -> FloatArray:
     """Per window: the squared residual after its constant image velocity is removed."""
-    residual = _residuals_px(pairs, attitude, offset_s)
     dt = pairs.t1_s - pairs.t0_s
     n_windows = int(pairs.window.max()) + 1
     sum_r = np.zeros((n_windows, 2))
@@ -177,11 +202,10 @@ def _grouped_median(values: FloatArray, groups: NDArray[np.int64]) -> FloatArray
     )
 
 
-def _robust_residuals_px(pairs: _Pairs, attitude: _GyroAttitude, offset_s: float) -> tuple[FloatArray, FloatArray]:
+def _robust_residuals_px(pairs: _Pairs, residual: FloatArray) -> tuple[FloatArray, float]:
     """Per pair: the residual's length after its window's median drift, and the median of those
     lengths over the pairs that share a window (a lone pair fits its drift exactly). A false
     detection moves neither: the least squares' mean drift and sum of squares it would."""
-    residual = _residuals_px(pairs, attitude, offset_s)
     dt = (pairs.t1_s - pairs.t0_s)[:, None]
     velocity = np.column_stack([_grouped_median(residual[:, i] / dt[:, 0], pairs.window) for i in range(2)])
     length = np.linalg.norm(residual - velocity[pairs.window] * dt, axis=1)
@@ -191,25 +215,23 @@ def _robust_residuals_px(pairs: _Pairs, attitude: _GyroAttitude, offset_s: float
 
 def _consistent(
     pairs: _Pairs,
-    attitude: _GyroAttitude,
-    offset_s: float,
+    residual: FloatArray,
+    speed2: FloatArray,
     inlier: NDArray[np.bool_] | None,
     settings: TimeOffsetSettings,
 ) -> NDArray[np.bool_]:
-    """The pairs whose residual at ``offset_s`` is within ``settings.outlier_sigmas`` of its 1-sigma.
+    """The pairs whose ``residual`` at an offset is within ``settings.outlier_sigmas`` of its 1-sigma.
 
     A pair's residual is the detections' pixel noise plus the frames' time jitter times the
-    image's speed, so its per-axis variance is taken as ``a + b speed^2``, fitted to the pairs
+    image's speed at its two frames, so its per-axis variance is taken as ``a + b speed^2``, fitted to the pairs
     held consistent, again until they stop changing. ``inlier=None``: the drift is each window's
     median and the pairs first held consistent those within the median residual's 1-sigmas (a 2-D
     Gaussian's median length is sqrt(2 ln 2) of its 1-sigma); otherwise the drift is the least
     squares' over ``inlier``, and those are held consistent first.
     """
-    residual = _residuals_px(pairs, attitude, offset_s)
     dt = pairs.t1_s - pairs.t0_s
-    speed2 = np.sum(((pairs.moved_px - residual) / dt[:, None]) ** 2, axis=1)  # the gyro's image motion
     if inlier is None:
-        length, median = _robust_residuals_px(pairs, attitude, offset_s)
+        length, median = _robust_residuals_px(pairs, residual)
         keep = length <= settings.outlier_sigmas * median / np.sqrt(2.0 * np.log(2.0))
     else:
         n_windows = int(pairs.window.max()) + 1
@@ -282,8 +304,11 @@ def estimate_time_offset(
     # Least median of squares first (Rousseeuw): a false detection's pair, hundreds of pixels off at
     # the true offset, would pull the least squares to a wrong offset it calls certain. Then least
     # squares over the pairs consistent with it, their set taken again at each new offset.
-    least_median_s = coarse_s[int(np.argmin([_robust_residuals_px(pairs, attitude, float(d))[1] for d in coarse_s]))]
-    inlier = _consistent(pairs, attitude, float(least_median_s), None, settings)
+    residuals = _Residuals(pairs, attitude)
+    least_median_s = coarse_s[int(np.argmin([_robust_residuals_px(pairs, residuals(float(d)))[1] for d in coarse_s]))]
+    inlier = _consistent(
+        pairs, residuals(float(least_median_s)), residuals.jitter_speed2(float(least_median_s)), None, settings
+    )
     for _ in range(4):
         used = _subset(pairs, inlier)
         if used.t0_s.size < settings.min_pairs:
@@ -292,9 +317,11 @@ def estimate_time_offset(
                 f"({pairs.t0_s.size - used.t0_s.size} of {pairs.t0_s.size} do not: false detections), "
                 f"need {settings.min_pairs}"
             )
-        offsets_s, window_costs, coarse = _least_squares(used, attitude, coarse_s, settings)
+        offsets_s, window_costs, coarse = _least_squares(
+            used, lambda d, keep=inlier: residuals(d)[keep], coarse_s, settings
+        )
         offset_s = _parabola_minimum(offsets_s, window_costs.sum(axis=1))[0]
-        again = _consistent(pairs, attitude, offset_s, inlier, settings)
+        again = _consistent(pairs, residuals(offset_s), residuals.jitter_speed2(offset_s), inlier, settings)
         if np.array_equal(again, inlier):
             break
         inlier = again
@@ -302,10 +329,10 @@ def estimate_time_offset(
 
 
 def _least_squares(
-    pairs: _Pairs, attitude: _GyroAttitude, coarse_s: FloatArray, settings: TimeOffsetSettings
+    pairs: _Pairs, residuals: Callable[[float], FloatArray], coarse_s: FloatArray, settings: TimeOffsetSettings
 ) -> tuple[FloatArray, FloatArray, tuple[FloatArray, FloatArray]]:
     """The fine grid's offsets and window costs around the coarse grid's least squares, and the coarse grid's."""
-    coarse = np.stack([_window_costs(pairs, attitude, float(d)) for d in coarse_s])  # (grid, windows)
+    coarse = np.stack([_window_costs(pairs, residuals(float(d))) for d in coarse_s])  # (grid, windows)
     best = int(np.argmin(coarse.sum(axis=1)))
     if best in (0, coarse_s.size - 1):
         raise InputError(
@@ -314,7 +341,7 @@ def _least_squares(
         )
     half_width_s = 2.0 * settings.coarse_step_s
     offsets_s = coarse_s[best] + np.arange(-half_width_s, half_width_s + settings.step_s / 2, settings.step_s)
-    window_costs = np.stack([_window_costs(pairs, attitude, float(d)) for d in offsets_s])  # (grid, windows)
+    window_costs = np.stack([_window_costs(pairs, residuals(float(d))) for d in offsets_s])  # (grid, windows)
     return offsets_s, window_costs, (coarse_s, coarse)
 
 

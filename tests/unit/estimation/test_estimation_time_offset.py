@@ -133,14 +133,16 @@ def test_false_detections_are_dropped_not_averaged_in() -> None:
     # landmark. Least squares let three of them move a 30 ms offset by several ms and called it
     # uncertain by 5-8 ms (a simulated record: 10.8 +- 5.4 ms); they must be dropped instead.
     record = _record(0.030, seed=7, duration_s=20.0, amplitude_rad=0.3, jitter_s=0.0005)
-    det_t, centers, imu_t, gyro = _bursts(record, 4, 1.0)
-    centers = centers.copy()
+    det_t, clean, imu_t, gyro = _bursts(record, 4, 1.0)
+    centers = clean.copy()
     false = [9, 30, 51]
     centers[false] += np.array([500.0, -150.0])
     result = estimate_time_offset(det_t, centers, imu_t, gyro, INTRINSICS)
+    without = estimate_time_offset(det_t, clean, imu_t, gyro, INTRINSICS)
     assert abs(result.offset_s - 0.030) <= max(3.0 * result.sigma_s, 0.0005), result
+    assert abs(result.offset_s - without.offset_s) <= 0.25 * without.sigma_s, (result, without)
     assert result.sigma_s < 0.002
-    assert result.outliers >= 2 * len(false)
+    assert result.outliers >= len(false)
 
 
 def test_detections_that_follow_no_gyro_motion_are_refused() -> None:
