@@ -91,6 +91,7 @@ def _json(result: TimeOffset, configured_ms: float, latency_ms: float) -> dict[s
         "sigma_curvature_ms": round(result.sigma_curvature_s * 1e3, 3),
         "sigma_bootstrap_ms": round(result.sigma_bootstrap_s * 1e3, 3),
         "pairs": result.pairs,
+        "outliers": result.outliers,
         "windows": result.windows,
         "residual_px": round(result.residual_px, 3),
         "rate_rms_deg_s": round(result.rate_rms_rad_s * 57.29577951308232, 2),
@@ -100,7 +101,8 @@ def _json(result: TimeOffset, configured_ms: float, latency_ms: float) -> dict[s
 def _snippet(result: TimeOffset, configured_ms: float, latency_ms: float) -> str:
     return (
         f"# time-offset: the frames' times were {result.offset_s * 1e3:+.1f} ms off "
-        f"(1-sigma {result.sigma_s * 1e3:.1f} ms, {result.pairs} detection pairs, "
+        f"(1-sigma {result.sigma_s * 1e3:.1f} ms, {result.pairs} detection pairs"
+        f"{f' and {result.outliers} dropped as false detections' if result.outliers else ''}, "
         f"residual {result.residual_px:.1f} px); configured {configured_ms:g} ms\n"
         f"[camera]\nlatency_ms = {latency_ms:.1f}"
     )
