@@ -178,16 +178,22 @@ class _Residuals:
         return total
 
 
-def _window_costs(pairs: _Pairs, residual: FloatArray) -> FloatArray:
-    """Per window: the squared residual after its constant image velocity is removed."""
+def _detrended(pairs: _Pairs, residual: FloatArray, keep: NDArray[np.bool_] | None = None) -> FloatArray:
+    """The residuals less their window's constant image velocity, fitted by least squares to ``keep``."""
     dt = pairs.t1_s - pairs.t0_s
     n_windows = int(pairs.window.max()) + 1
-    sum_r = np.zeros((n_windows, 2))
-    np.add.at(sum_r, pairs.window, residual)
-    sum_dt = np.bincount(pairs.window, weights=dt, minlength=n_windows)
-    velocity = sum_r / np.maximum(sum_dt, 1e-12)[:, None]
-    detrended = residual - velocity[pairs.window] * dt[:, None]
-    return np.bincount(pairs.window, weights=np.sum(detrended**2, axis=1), minlength=n_windows)
+    window = pairs.window if keep is None else pairs.window[keep]
+    fit_r, fit_dt = (residual, dt) if keep is None else (residual[keep], dt[keep])
+    sum_dt = np.bincount(window, weights=fit_dt, minlength=n_windows)
+    velocity = np.column_stack([np.bincount(window, weights=fit_r[:, i], minlength=n_windows) for i in range(2)])
+    velocity /= np.maximum(sum_dt, 1e-12)[:, None]
+    return residual - velocity[pairs.window] * dt[:, None]
+
+
+def _window_costs(pairs: _Pairs, residual: FloatArray) -> FloatArray:
+    """Per window: the squared residual after its constant image velocity is removed."""
+    detrended = _detrended(pairs, residual)
+    return np.bincount(pairs.window, weights=np.sum(detrended**2, axis=1), minlength=int(pairs.window.max()) + 1)
 
 
 def _grouped_median(values: FloatArray, groups: NDArray[np.int64]) -> FloatArray:
@@ -223,24 +229,18 @@ def _consistent(
     """The pairs whose ``residual`` at an offset is within ``settings.outlier_sigmas`` of its 1-sigma.
 
     A pair's residual is the detections' pixel noise plus the frames' time jitter times the
-    image's speed at its two frames, so its per-axis variance is taken as ``a + b speed^2``, fitted to the pairs
-    held consistent, again until they stop changing. ``inlier=None``: the drift is each window's
+    image's speed at its two frames (``speed2``, the sum of their squares), so its per-axis
+    variance is taken as ``a + b speed2``, fitted to the pairs held consistent, again until they
+    stop changing. ``inlier=None``: the drift is each window's
     median and the pairs first held consistent those within the median residual's 1-sigmas (a 2-D
     Gaussian's median length is sqrt(2 ln 2) of its 1-sigma); otherwise the drift is the least
     squares' over ``inlier``, and those are held consistent first.
     """
-    dt = pairs.t1_s - pairs.t0_s
     if inlier is None:
         length, median = _robust_residuals_px(pairs, residual)
         keep = length <= settings.outlier_sigmas * median / np.sqrt(2.0 * np.log(2.0))
     else:
-        n_windows = int(pairs.window.max()) + 1
-        sum_r = np.zeros((n_windows, 2))
-        np.add.at(sum_r, pairs.window[inlier], residual[inlier])
-        sum_dt = np.bincount(pairs.window[inlier], weights=dt[inlier], minlength=n_windows)
-        length = np.linalg.norm(
-            residual - (sum_r / np.maximum(sum_dt, 1e-12)[:, None])[pairs.window] * dt[:, None], axis=1
-        )
+        length = np.linalg.norm(_detrended(pairs, residual, inlier), axis=1)
         keep = inlier
     # A lone pair in its window fits its drift exactly: it says nothing of the noise.
     shared = np.bincount(pairs.window)[pairs.window] >= 2
