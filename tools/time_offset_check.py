@@ -8,8 +8,8 @@ For each latency error and seed: ``pbvs-companion sim --record`` with the scenar
 ``pbvs-companion time-offset --json`` on the recording, both as a user runs them, one at a time.
 Prints the recovered error, its 1-sigma, how far off it is, the IMU stamps' lag behind the truth
 (the gimbal link's least delay, which the daemon's clock sync cannot see and the tool rightly
-finds: the frames are matched to those stamps), and whether it is within 2 ms of the error and
-within its 1-sigma of the error plus that lag. Exit status 0 only if every run is within 2 ms.
+finds: the frames are matched to those stamps), the pairs dropped as false detections, and
+whether it is within 2 ms of the error and within its 1-sigma of the error plus that lag. Exit status 0 only if every run is within 2 ms.
 """
 
 from __future__ import annotations
@@ -73,7 +73,7 @@ def main() -> int:
     args = parser.parse_args()
     print(f"machine: {platform.machine()}, {platform.python_implementation()} {platform.python_version()}")
     print(
-        f"{'error ms':>9} {'seed':>4} {'found ms':>9} {'sigma ms':>9} {'off ms':>7} {'lag ms':>7} {'pairs':>6}  within"
+        f"{'error ms':>9} {'seed':>4} {'found ms':>9} {'sigma ms':>9} {'off ms':>7} {'lag ms':>7} {'pairs':>6} {'drop':>4}  within"
     )
     ok = True
     with tempfile.TemporaryDirectory() as tmp:
@@ -96,7 +96,7 @@ def main() -> int:
                 ok &= within
                 print(
                     f"{error_ms:9.1f} {seed:4d} {result['offset_ms']:9.2f} {result['sigma_ms']:9.2f} "
-                    f"{off_ms:7.2f} {lag_ms:7.2f} {result['pairs']:6d}  {'2 ms' if within else 'NO'}"
+                    f"{off_ms:7.2f} {lag_ms:7.2f} {result['pairs']:6d} {result['outliers']:4d}  {'2 ms' if within else 'NO'}"
                     f"{', 1-sigma of error + lag' if covered else ''}"
                 )
     return 0 if ok else 1
