@@ -284,8 +284,8 @@ def estimate_time_offset(
     """The offset to add to the frame times so the gyro explains the landmark's image motion.
 
     Raises InputError where the data cannot tell it: too few detection pairs inside the IMU's
-    time span, a minimum at the edge of the search, or a 1-sigma over ``settings.max_sigma_s``
-    (the gimbal did not turn enough).
+    time span or consistent with the gyro at one offset, a minimum at the edge of the search, or
+    a 1-sigma over ``settings.max_sigma_s`` (the gimbal did not turn enough).
     """
     imu_t_s = (np.asarray(imu_t_ns, dtype=np.int64) - int(imu_t_ns[0])) / _NS if len(imu_t_ns) else np.zeros(0)
     if imu_t_s.size < 2 or np.any(np.diff(imu_t_s) <= 0.0):

@@ -7,7 +7,7 @@ from hypothesis import strategies as st
 
 from pbvs_companion.errors import InputError
 from pbvs_companion.estimation.quaternion import from_rotation_vector, to_matrix
-from pbvs_companion.estimation.time_offset import TimeOffsetSettings, estimate_time_offset
+from pbvs_companion.estimation.time_offset import TimeOffsetSettings, _grouped_median, estimate_time_offset
 from pbvs_companion.model.camera import Intrinsics, project_point
 
 INTRINSICS = Intrinsics(2058.7, 2058.7, 959.5, 539.5, (-0.05, 0.01, 0.0, 0.0, 0.0))
@@ -150,3 +150,14 @@ def test_detections_that_follow_no_gyro_motion_are_refused() -> None:
     centers = np.random.default_rng(8).uniform((0.0, 0.0), (1919.0, 1079.0), centers.shape)
     with pytest.raises(InputError, match=r"agree with the gyro|uncertain by|edge of the|windows"):
         estimate_time_offset(det_t, centers, imu_t, gyro, INTRINSICS)
+
+
+@settings(max_examples=30, deadline=None)
+@given(groups=st.lists(st.integers(0, 5), min_size=1, max_size=40), seed=st.integers(0, 2**16))
+def test_the_grouped_median_is_each_groups_median(groups: list[int], seed: int) -> None:
+    values = np.random.default_rng(seed).normal(size=len(groups))
+    group = np.array(groups, dtype=np.int64)
+    medians = _grouped_median(values, group)
+    for g in range(group.max() + 1):
+        expected = np.median(values[group == g]) if np.any(group == g) else np.nan
+        np.testing.assert_equal(medians[g], expected)
