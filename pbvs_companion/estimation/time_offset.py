@@ -4,11 +4,13 @@ Between two detections the landmark's image moves by the camera's rotation (the 
 over the interval) plus the slow drift the vehicle's motion adds to the line of sight. Shifting
 the frame times by the right offset makes the first explain the image motion best, the way Kalibr
 finds a camera-IMU time shift; the drift is removed as a constant image velocity per window.
+Pairs with a false detection (a template match found where a wrong prediction looked) fit no
+offset and are dropped first, by least median of squares, before the least squares.
 """
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -40,6 +42,11 @@ class TimeOffsetSettings:
     # of the MCU's, late by the link's least delay and by how that map wanders (docs/time-offset.md).
     imu_stamp_sigma_s: float = 0.00015
     max_sigma_s: float = 0.010
+    # A pair is a false detection where its residual is beyond this many 1-sigmas of a 2-D
+    # Gaussian, sqrt(chi2_2(1 - 1e-6)): the noise would give it once in a million pairs. At
+    # sqrt(chi2_2(0.999)) the frames' jitter's heavy tail was dropped too, and the 1-sigma became
+    # too confident (docs/time-offset.md).
+    outlier_sigmas: float = 5.257
     seed: int = 0
 
 
@@ -50,7 +57,8 @@ class TimeOffset:
     ``sigma_s`` is the larger of the curvature's and the window bootstrap's 1-sigma, with the IMU
     time base's (``TimeOffsetSettings.imu_stamp_sigma_s``) added in quadrature;
     ``residual_px`` the RMS image-motion residual at the offset, ``rate_rms_rad_s`` how much the
-    camera turned (what makes the offset observable).
+    camera turned (what makes the offset observable); ``pairs`` are those used, ``outliers`` the
+    pairs dropped as false detections.
     """
 
     offset_s: float
@@ -61,6 +69,7 @@ class TimeOffset:
     windows: int
     residual_px: float
     rate_rms_rad_s: float
+    outliers: int = 0
 
 
 def _exp_so3(rotation_vectors: FloatArray) -> FloatArray:
@@ -98,6 +107,9 @@ class _GyroAttitude:
         tau = (t_s - self.t_s[i])[:, None]
         return self.R[i] @ _exp_so3(self.gyro[i] * tau + 0.5 * self.rate_slope[i] * tau * tau)
 
+    def rate(self, t_s: FloatArray) -> FloatArray:
+        return np.column_stack([np.interp(t_s, self.t_s, self.gyro[:, i]) for i in range(3)])
+
 
 @dataclass(frozen=True, slots=True)
 class _Pairs:
@@ -121,25 +133,131 @@ def _pairs(det_t_s: FloatArray, center_px: FloatArray, intrinsics: Intrinsics, s
     return _Pairs(t_s[i0], t_s[i0 + 1], bearing0, (norm[i0 + 1] - norm[i0]) * focal_px, focal_px, window)
 
 
-def _window_costs(pairs: _Pairs, attitude: _GyroAttitude, offset_s: float) -> FloatArray:
-    """Per window: the squared residual after its constant image velocity is removed.
+def _subset(pairs: _Pairs, keep: NDArray[np.bool_]) -> _Pairs:
+    return _Pairs(
+        pairs.t0_s[keep],
+        pairs.t1_s[keep],
+        pairs.bearing0[keep],
+        pairs.moved_px[keep],
+        pairs.focal_px,
+        pairs.window[keep],
+    )
+
+
+class _Residuals:
+    """Per pair: the measured image motion less the gyro's at an offset, before the window's
+    drift is removed; kept per offset, as the grids are searched again over subsets of the pairs.
 
     A fixed point's ray turns by the inverse of the camera's rotation between the two frames:
     b1 = (R0^T R1)^T b0, exact for any rotation (the vehicle's own motion is the window's drift).
     """
-    R0, R1 = attitude.at(pairs.t0_s + offset_s), attitude.at(pairs.t1_s + offset_s)
-    relative = np.einsum("nji,njk->nik", R1, R0)  # R1^T R0
-    b1 = np.einsum("nij,nj->ni", relative, pairs.bearing0)
-    predicted = (b1[:, :2] / b1[:, 2:3] - pairs.bearing0[:, :2]) * pairs.focal_px
-    residual = pairs.moved_px - predicted
+
+    def __init__(self, pairs: _Pairs, attitude: _GyroAttitude) -> None:
+        self.pairs, self.attitude = pairs, attitude
+        self._cache: dict[int, FloatArray] = {}
+
+    def __call__(self, offset_s: float) -> FloatArray:
+        key = round(offset_s * _NS)
+        if key not in self._cache:
+            pairs = self.pairs
+            R0, R1 = self.attitude.at(pairs.t0_s + offset_s), self.attitude.at(pairs.t1_s + offset_s)
+            relative = np.einsum("nji,njk->nik", R1, R0)  # R1^T R0
+            b1 = np.einsum("nij,nj->ni", relative, pairs.bearing0)
+            predicted = (b1[:, :2] / b1[:, 2:3] - pairs.bearing0[:, :2]) * pairs.focal_px
+            self._cache[key] = pairs.moved_px - predicted
+        return self._cache[key]
+
+    def jitter_speed2(self, offset_s: float) -> FloatArray:
+        """Per pair: the sum of the squared image speeds (px/s) the gyro gives its two frames, what
+        turns their time jitter into residual (a ray b in the camera frame turns at -omega x b)."""
+        pairs, total = self.pairs, np.zeros(self.pairs.t0_s.size)
+        x1 = pairs.bearing0[:, :2] + pairs.moved_px / pairs.focal_px
+        for t_s, ray in ((pairs.t0_s, pairs.bearing0), (pairs.t1_s, np.column_stack([x1, np.ones(x1.shape[0])]))):
+            turn = -np.cross(self.attitude.rate(t_s + offset_s), ray)
+            total += np.sum(((turn[:, :2] - ray[:, :2] * turn[:, 2:3]) * pairs.focal_px) ** 2, axis=1)
+        return total
+
+
+def _detrended(pairs: _Pairs, residual: FloatArray, keep: NDArray[np.bool_] | None = None) -> FloatArray:
+    """The residuals less their window's constant image velocity, fitted by least squares to ``keep``."""
     dt = pairs.t1_s - pairs.t0_s
     n_windows = int(pairs.window.max()) + 1
-    sum_r = np.zeros((n_windows, 2))
-    np.add.at(sum_r, pairs.window, residual)
-    sum_dt = np.bincount(pairs.window, weights=dt, minlength=n_windows)
-    velocity = sum_r / np.maximum(sum_dt, 1e-12)[:, None]
-    detrended = residual - velocity[pairs.window] * dt[:, None]
-    return np.bincount(pairs.window, weights=np.sum(detrended**2, axis=1), minlength=n_windows)
+    window = pairs.window if keep is None else pairs.window[keep]
+    fit_r, fit_dt = (residual, dt) if keep is None else (residual[keep], dt[keep])
+    sum_dt = np.bincount(window, weights=fit_dt, minlength=n_windows)
+    velocity = np.column_stack([np.bincount(window, weights=fit_r[:, i], minlength=n_windows) for i in range(2)])
+    velocity /= np.maximum(sum_dt, 1e-12)[:, None]
+    return residual - velocity[pairs.window] * dt[:, None]
+
+
+def _window_costs(pairs: _Pairs, residual: FloatArray) -> FloatArray:
+    """Per window: the squared residual after its constant image velocity is removed."""
+    detrended = _detrended(pairs, residual)
+    return np.bincount(pairs.window, weights=np.sum(detrended**2, axis=1), minlength=int(pairs.window.max()) + 1)
+
+
+def _grouped_median(values: FloatArray, groups: NDArray[np.int64]) -> FloatArray:
+    """The median of ``values`` in each group 0..max(groups), NaN where a group is empty."""
+    order = np.lexsort((values, groups))
+    counts = np.bincount(groups)
+    starts = np.cumsum(counts) - counts
+    ranked = values[order]
+    low, high = starts + (counts - 1) // 2, starts + counts // 2
+    return np.where(
+        counts > 0, 0.5 * (ranked[np.minimum(low, values.size - 1)] + ranked[np.minimum(high, values.size - 1)]), np.nan
+    )
+
+
+def _robust_residuals_px(pairs: _Pairs, residual: FloatArray) -> tuple[FloatArray, float]:
+    """Per pair: the residual's length after its window's median drift, and the median of those
+    lengths over the pairs that share a window (a lone pair fits its drift exactly). A false
+    detection moves neither: the least squares' mean drift and sum of squares it would."""
+    dt = (pairs.t1_s - pairs.t0_s)[:, None]
+    velocity = np.column_stack([_grouped_median(residual[:, i] / dt[:, 0], pairs.window) for i in range(2)])
+    length = np.linalg.norm(residual - velocity[pairs.window] * dt, axis=1)
+    shared = np.bincount(pairs.window)[pairs.window] >= 2
+    return length, float(np.median(length[shared])) if np.any(shared) else 0.0
+
+
+def _consistent(
+    pairs: _Pairs,
+    residual: FloatArray,
+    speed2: FloatArray,
+    inlier: NDArray[np.bool_] | None,
+    settings: TimeOffsetSettings,
+) -> NDArray[np.bool_]:
+    """The pairs whose ``residual`` at an offset is within ``settings.outlier_sigmas`` of its 1-sigma.
+
+    A pair's residual is the detections' pixel noise plus the frames' time jitter times the
+    image's speed at its two frames (``speed2``, the sum of their squares), so its per-axis
+    variance is taken as ``a + b speed2``, fitted to the pairs held consistent, again until they
+    stop changing. ``inlier=None``: the drift is each window's
+    median and the pairs first held consistent those within the median residual's 1-sigmas (a 2-D
+    Gaussian's median length is sqrt(2 ln 2) of its 1-sigma); otherwise the drift is the least
+    squares' over ``inlier``, and those are held consistent first.
+    """
+    if inlier is None:
+        length, median = _robust_residuals_px(pairs, residual)
+        keep = length <= settings.outlier_sigmas * median / np.sqrt(2.0 * np.log(2.0))
+    else:
+        length = np.linalg.norm(_detrended(pairs, residual, inlier), axis=1)
+        keep = inlier
+    # A lone pair in its window fits its drift exactly: it says nothing of the noise.
+    shared = np.bincount(pairs.window)[pairs.window] >= 2
+    for _ in range(10):
+        fit = keep & shared
+        if np.count_nonzero(fit) < 3:
+            return keep
+        design = np.column_stack([np.ones(np.count_nonzero(fit)), speed2[fit]])
+        a, b = np.linalg.lstsq(design, 0.5 * length[fit] ** 2, rcond=None)[0]
+        if b < 0.0:
+            a, b = float(np.mean(0.5 * length[fit] ** 2)), 0.0
+        variance = np.maximum(a, 1e-12) + b * speed2
+        again = length**2 <= settings.outlier_sigmas**2 * variance
+        if np.array_equal(again, keep):
+            break
+        keep = again
+    return keep
 
 
 def _parabola_minimum(offsets_s: FloatArray, costs: FloatArray) -> tuple[float, float]:
@@ -166,8 +284,8 @@ def estimate_time_offset(
     """The offset to add to the frame times so the gyro explains the landmark's image motion.
 
     Raises InputError where the data cannot tell it: too few detection pairs inside the IMU's
-    time span, a minimum at the edge of the search, or a 1-sigma over ``settings.max_sigma_s``
-    (the gimbal did not turn enough).
+    time span or consistent with the gyro at one offset, a minimum at the edge of the search, or
+    a 1-sigma over ``settings.max_sigma_s`` (the gimbal did not turn enough).
     """
     imu_t_s = (np.asarray(imu_t_ns, dtype=np.int64) - int(imu_t_ns[0])) / _NS if len(imu_t_ns) else np.zeros(0)
     if imu_t_s.size < 2 or np.any(np.diff(imu_t_s) <= 0.0):
@@ -182,9 +300,39 @@ def estimate_time_offset(
         )
     gyro = np.asarray(gyro_rad_s, dtype=float).reshape(-1, 3)
     attitude = _GyroAttitude(imu_t_s, gyro)
-    # A coarse grid over the whole search, then a fine one around its minimum.
     coarse_s = np.arange(-settings.search_s, settings.search_s + settings.coarse_step_s / 2, settings.coarse_step_s)
-    coarse = np.stack([_window_costs(pairs, attitude, float(d)) for d in coarse_s])  # (grid, windows)
+    # Least median of squares first (Rousseeuw): a false detection's pair, hundreds of pixels off at
+    # the true offset, would pull the least squares to a wrong offset it calls certain. Then least
+    # squares over the pairs consistent with it, their set taken again at each new offset.
+    residuals = _Residuals(pairs, attitude)
+    least_median_s = coarse_s[int(np.argmin([_robust_residuals_px(pairs, residuals(float(d)))[1] for d in coarse_s]))]
+    inlier = _consistent(
+        pairs, residuals(float(least_median_s)), residuals.jitter_speed2(float(least_median_s)), None, settings
+    )
+    for _ in range(4):
+        used = _subset(pairs, inlier)
+        if used.t0_s.size < settings.min_pairs:
+            raise InputError(
+                f"{used.t0_s.size} pairs of consecutive detections agree with the gyro at one offset "
+                f"({pairs.t0_s.size - used.t0_s.size} of {pairs.t0_s.size} do not: false detections), "
+                f"need {settings.min_pairs}"
+            )
+        offsets_s, window_costs, coarse = _least_squares(
+            used, lambda d, keep=inlier: residuals(d)[keep], coarse_s, settings
+        )
+        offset_s = _parabola_minimum(offsets_s, window_costs.sum(axis=1))[0]
+        again = _consistent(pairs, residuals(offset_s), residuals.jitter_speed2(offset_s), inlier, settings)
+        if np.array_equal(again, inlier):
+            break
+        inlier = again
+    return _result(used, offsets_s, window_costs, coarse, imu_t_s, gyro, settings, pairs.t0_s.size - used.t0_s.size)
+
+
+def _least_squares(
+    pairs: _Pairs, residuals: Callable[[float], FloatArray], coarse_s: FloatArray, settings: TimeOffsetSettings
+) -> tuple[FloatArray, FloatArray, tuple[FloatArray, FloatArray]]:
+    """The fine grid's offsets and window costs around the coarse grid's least squares, and the coarse grid's."""
+    coarse = np.stack([_window_costs(pairs, residuals(float(d))) for d in coarse_s])  # (grid, windows)
     best = int(np.argmin(coarse.sum(axis=1)))
     if best in (0, coarse_s.size - 1):
         raise InputError(
@@ -193,8 +341,8 @@ def estimate_time_offset(
         )
     half_width_s = 2.0 * settings.coarse_step_s
     offsets_s = coarse_s[best] + np.arange(-half_width_s, half_width_s + settings.step_s / 2, settings.step_s)
-    window_costs = np.stack([_window_costs(pairs, attitude, float(d)) for d in offsets_s])  # (grid, windows)
-    return _result(pairs, offsets_s, window_costs, (coarse_s, coarse), imu_t_s, gyro, settings)
+    window_costs = np.stack([_window_costs(pairs, residuals(float(d))) for d in offsets_s])  # (grid, windows)
+    return offsets_s, window_costs, (coarse_s, coarse)
 
 
 def _result(
@@ -205,6 +353,7 @@ def _result(
     imu_t_s: FloatArray,
     gyro: FloatArray,
     settings: TimeOffsetSettings,
+    outliers: int,
 ) -> TimeOffset:
     costs = window_costs.sum(axis=1)
     offset_s, curvature = _parabola_minimum(offsets_s, costs)
@@ -241,6 +390,7 @@ def _result(
         windows=windows,
         residual_px=float(np.sqrt(costs.min() / pairs.t0_s.size)),
         rate_rms_rad_s=float(np.sqrt(np.mean(np.sum(gyro[span] ** 2, axis=1)))) if np.any(span) else 0.0,
+        outliers=outliers,
     )
 
 

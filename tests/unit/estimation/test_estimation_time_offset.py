@@ -7,7 +7,7 @@ from hypothesis import strategies as st
 
 from pbvs_companion.errors import InputError
 from pbvs_companion.estimation.quaternion import from_rotation_vector, to_matrix
-from pbvs_companion.estimation.time_offset import TimeOffsetSettings, estimate_time_offset
+from pbvs_companion.estimation.time_offset import TimeOffsetSettings, _grouped_median, estimate_time_offset
 from pbvs_companion.model.camera import Intrinsics, project_point
 
 INTRINSICS = Intrinsics(2058.7, 2058.7, 959.5, 539.5, (-0.05, 0.01, 0.0, 0.0, 0.0))
@@ -126,3 +126,38 @@ def test_the_sigma_carries_the_imu_time_base_the_record_cannot_reveal() -> None:
     assert statistical.sigma_s == max(statistical.sigma_curvature_s, statistical.sigma_bootstrap_s)
     assert result.offset_s == statistical.offset_s
     assert result.sigma_s == pytest.approx(np.hypot(statistical.sigma_s, TimeOffsetSettings().imu_stamp_sigma_s))
+
+
+def test_false_detections_are_dropped_not_averaged_in() -> None:
+    # A template match found where a wrong prediction looked: hundreds of pixels from the
+    # landmark. Least squares let three of them move a 30 ms offset by several ms and called it
+    # uncertain by 5-8 ms (a simulated record: 10.8 +- 5.4 ms); they must be dropped instead.
+    record = _record(0.030, seed=7, duration_s=20.0, amplitude_rad=0.3, jitter_s=0.0005)
+    det_t, clean, imu_t, gyro = _bursts(record, 4, 1.0)
+    centers = clean.copy()
+    false = [9, 30, 51]
+    centers[false] += np.array([500.0, -150.0])
+    result = estimate_time_offset(det_t, centers, imu_t, gyro, INTRINSICS)
+    without = estimate_time_offset(det_t, clean, imu_t, gyro, INTRINSICS)
+    assert abs(result.offset_s - 0.030) <= max(3.0 * result.sigma_s, 0.0005), result
+    assert abs(result.offset_s - without.offset_s) <= 0.25 * without.sigma_s, (result, without)
+    assert result.sigma_s < 0.002
+    assert result.outliers >= len(false)
+
+
+def test_detections_that_follow_no_gyro_motion_are_refused() -> None:
+    det_t, centers, imu_t, gyro = _bursts(_record(0.030, seed=8, duration_s=20.0, amplitude_rad=0.3), 4, 1.0)
+    centers = np.random.default_rng(8).uniform((0.0, 0.0), (1919.0, 1079.0), centers.shape)
+    with pytest.raises(InputError, match=r"agree with the gyro|uncertain by|edge of the|windows"):
+        estimate_time_offset(det_t, centers, imu_t, gyro, INTRINSICS)
+
+
+@settings(max_examples=30, deadline=None)
+@given(groups=st.lists(st.integers(0, 5), min_size=1, max_size=40), seed=st.integers(0, 2**16))
+def test_the_grouped_median_is_each_groups_median(groups: list[int], seed: int) -> None:
+    values = np.random.default_rng(seed).normal(size=len(groups))
+    group = np.array(groups, dtype=np.int64)
+    medians = _grouped_median(values, group)
+    for g in range(group.max() + 1):
+        expected = np.median(values[group == g]) if np.any(group == g) else np.nan
+        np.testing.assert_equal(medians[g], expected)
