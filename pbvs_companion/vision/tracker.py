@@ -37,6 +37,8 @@ _COMPANION_MIN_ROI_PX = 480
 # the paper's gimbal jitter: blur of 0.2 side 9-10 of 10 rendered trials, 0.25 side 1-2): while the
 # landmark is not tracked, a larger one than ``detect_max_blur_px`` allows is worth the try.
 _BLUR_PER_SIDE = 0.2
+# ... up to the largest smear tried so (on markers of 40-90 px): no bigger one is known to work.
+_MAX_BLUR_BY_SIDE_PX = 20.0
 
 
 class TrackState(enum.Enum):
@@ -202,7 +204,7 @@ class Tracker:
             side = min(self._last_size) if aruco else 0.0
         else:
             side = self.expected_side_px or 0.0
-        return max(self.detect_max_blur_px, _BLUR_PER_SIDE * side)
+        return max(self.detect_max_blur_px, min(_BLUR_PER_SIDE * side, _MAX_BLUR_BY_SIDE_PX))
 
     def _detect_smeared(
         self, gray: Gray, t_ns: int, shift_px: tuple[float, float] | None, blur_px: float, spent_ms: float

@@ -288,3 +288,6 @@ def test_a_large_marker_is_tried_through_more_smear_while_not_tracked():
     tr.reset()
     tr.expected_side_px = 40.0
     assert tr.update(None, 99_000_000, motion=smeared, expected_px=(500.0, 400.0)).skipped
+    # Nor is a smear past 20 px, however large the marker (none bigger was tried).
+    tr.expected_side_px = 300.0
+    assert tr.update(None, 132_000_000, motion=FrameMotion(None, (24.0, 0.0)), expected_px=(500.0, 400.0)).skipped
