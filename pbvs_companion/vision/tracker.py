@@ -192,32 +192,18 @@ class Tracker:
             return False
         return (self._searches // (4 if expecting else 1)) % 2 == 1
 
-    def _detect_max_blur_px(self, tracking: bool = False) -> float:
+    def _detect_max_blur_px(self) -> float:
         """The smear the detector is tried through: ``detect_max_blur_px``, or while the landmark is
-        not tracked a fifth of its side (the last one seen while lost, the expected one while
-        searching). ``tracking``: the side seen last, for a frame the template did not match."""
-        if self._state is TrackState.TRACKING and not tracking:
+        not tracked a fifth of its side (the last one seen while lost, the expected one while searching)."""
+        if self._state is TrackState.TRACKING:
             return self.detect_max_blur_px
-        if self._state is not TrackState.SEARCHING:
+        if self._state is TrackState.LOST:
             # ArUco markers only (a chessboard's bounding box is many of its squares).
             aruco = bool(self._last) and all(d.marker_id is not None for d in self._last)
             side = min(self._last_size) if aruco else 0.0
         else:
             side = self.expected_side_px or 0.0
         return max(self.detect_max_blur_px, min(_BLUR_PER_SIDE * side, _MAX_BLUR_BY_SIDE_PX))
-
-    def _detect_smeared(
-        self, gray: Gray, t_ns: int, shift_px: tuple[float, float] | None, blur_px: float, spent_ms: float
-    ) -> list[Detection]:
-        """Tracking, a frame too smeared for ``detect_max_blur_px`` that the template did not match:
-        the tracked marker is still looked for in its ROI if it is large enough for the smear."""
-        if self._state is not TrackState.TRACKING or blur_px > self._detect_max_blur_px(tracking=True):
-            return []
-        region = self._fit(self._track_region(t_ns, shift_px))
-        if region is None or spent_ms + self.detector.cost_ms(region.w, region.h) > self.budget_ms:
-            return []
-        dets = self._order(self.detector.detect(gray, region, t_ns))
-        return dets if dets and (self.target_id is None or dets[0].marker_id == self.target_id) else []
 
     def _search_region(self) -> Roi | None:
         """The next tile of a full-resolution scan (``detector.search``) whose cost fits the budget.
@@ -347,10 +333,6 @@ class Tracker:
             self._hit([found], t_ns)
             self._maybe_remember(gray, found, t_ns, motion)
             return TrackResult(t_ns, self._state, (found, *others), None, acquiring, False, cost + match_cost, 0)
-        if region is None and (smeared := self._detect_smeared(gray, t_ns, shift_px, blur_px, cost + match_cost)):
-            self._hit(smeared, t_ns)
-            self._maybe_remember(gray, smeared[0], t_ns, motion)
-            return TrackResult(t_ns, self._state, tuple(smeared), None, acquiring, False, cost + match_cost, 0)
         missed = self._miss(t_ns, None if whole else region, acquiring, skipped=skipped, cost=cost)
         return replace(missed, detections=others) if others else missed
 

@@ -271,14 +271,8 @@ def test_a_large_marker_is_tried_through_more_smear_while_not_tracked():
     r = tr.update(None, 0, motion=smeared, expected_px=(500.0, 400.0))
     assert not r.skipped
     assert r.state is TrackState.TRACKING
-    # Tracking, a smeared frame is the template matcher's; where it does not match (none here),
-    # the detector is tried through a smear under a fifth of the side last seen.
-    det.where = (505.0, 400.0)
-    r = tr.update(None, 33_000_000, motion=smeared)
-    assert r.state is TrackState.TRACKING
-    assert not r.skipped
-    det.where = None
-    assert tr.update(None, 50_000_000, motion=smeared).state is TrackState.LOST
+    # Tracking, a smeared frame is the template matcher's (none here): a miss, the fixes' quality kept.
+    assert tr.update(None, 33_000_000, motion=smeared).state is TrackState.LOST
     # Lost: the last one seen was 100 px, so the smeared frames are tried.
     det.where = (510.0, 400.0)
     r = tr.update(None, 66_000_000, motion=smeared)
