@@ -180,30 +180,11 @@ def companions_in_view(
         px = expected_landmark_px(position, R_nc, (lm.lat_deg, lm.lon_deg, lm.alt_m), intrinsics, image_size_px)
         if px is None:
             continue
-        out.append((px[0], px[1], _side_px(chooser, int(k), ne, height_m)))
+        d = float(np.hypot(*(chooser.ne_m[k] - ne)))
+        h = height_m - float(chooser.up_m[k])
+        r = math.hypot(d, h)
+        out.append((px[0], px[1], chooser.fx_px * float(chooser.size_m[k]) / r * math.sqrt(max(h, 0.0) / r)))
     return out
-
-
-def _side_px(chooser: LandmarkChooser, index: int, ne_m: NDArray[np.float64], height_m: float) -> float:
-    """Landmark ``index``'s expected side in pixels from ``ne_m`` at ``height_m`` (lying flat: foreshortened)."""
-    d = float(np.hypot(*(chooser.ne_m[index] - ne_m)))
-    h = height_m - float(chooser.up_m[index])
-    r = math.hypot(d, h)
-    if r <= 0.0:
-        return 0.0
-    return chooser.fx_px * float(chooser.size_m[index]) / r * math.sqrt(max(h, 0.0) / r)
-
-
-def expected_side_px(
-    chooser: LandmarkChooser, position: tuple[float, float, float], height_m: float, marker_id: int | None
-) -> float | None:
-    """The side in pixels the landmark ``marker_id`` of the map should have seen from ``position``
-    (lat, lon, alt) at ``height_m`` above landmark 0's plane; None if it is no ArUco marker of the map."""
-    if marker_id is None or marker_id not in chooser.ids:
-        return None
-    ref = chooser.landmarks[0]
-    ne = np.array(local_ne_m(ref.lat_deg, ref.lon_deg, position[0], position[1]))
-    return _side_px(chooser, chooser.ids.index(marker_id), ne, height_m)
 
 
 def seen_azimuth_correction_rad(
@@ -253,6 +234,5 @@ __all__ = [
     "choose_from",
     "companions_in_view",
     "dead_reckoned_position",
-    "expected_side_px",
     "seen_azimuth_correction_rad",
 ]

@@ -31,7 +31,6 @@ from pbvs_companion.control.landmark_choice import (
     choose_from,
     companions_in_view,
     dead_reckoned_position,
-    expected_side_px,
     seen_azimuth_correction_rad,
 )
 from pbvs_companion.control.modes import Mode, ModeMachine
@@ -495,7 +494,6 @@ class Daemon:
 
     def _expected_landmark_px(self, t_exposure_ns: int) -> tuple[float, float] | None:
         """Where the landmark looked at should be in this frame, from the filter's prediction and the attitude."""
-        self.tracker.expected_side_px = None
         if self._seen_ids and self._target_id not in self._seen_ids and self.tracker.state is not TrackState.SEARCHING:
             # The tracker follows a landmark handed over from: search for the chosen one, where it
             # should be (the search's whole frames still find the old one, whose fixes still count).
@@ -508,10 +506,6 @@ class Daemon:
         R_nc = self.pipeline.prediction_rotation_at(t_exposure_ns)
         if position is None or R_nc is None:
             return None
-        height = self.height.estimate(t_exposure_ns)  # its size: a large marker is tried through more smear
-        if height is not None:
-            side = expected_side_px(self.chooser, position, height.height_above_landmark_m, self._target_id)
-            self.tracker.expected_side_px = side
         size = (self.config.camera.width_px, self.config.camera.height_px)
         return pointing.expected_landmark_px(position, R_nc, self._target, self.intrinsics, size)
 

@@ -33,12 +33,6 @@ _MAX_CHAINED_RENEWALS = 30
 # of that is a few degrees (a hundred pixels and more) at 10-15 m.
 _COMPANION_ROI_SIDES = 8.0
 _COMPANION_MIN_ROI_PX = 480
-# An ArUco marker is still found under a smear of a fifth of its side (0.5 m seen from 5-15 m, with
-# the paper's gimbal jitter: blur of 0.2 side 9-10 of 10 rendered trials, 0.25 side 1-2): while the
-# landmark is not tracked, a larger one than ``detect_max_blur_px`` allows is worth the try.
-_BLUR_PER_SIDE = 0.2
-# ... up to the largest smear tried so (on markers of 40-90 px): no bigger one is known to work.
-_MAX_BLUR_BY_SIDE_PX = 20.0
 
 
 class TrackState(enum.Enum):
@@ -123,9 +117,6 @@ class Tracker:
         self.refine_max_blur_px = float(refine_max_blur_px)
         self.refined_size_sigma_rel = float(refined_size_sigma_rel)
         self.search_min_side_frac = float(search_min_side_frac)
-        # The ArUco marker's expected side in the next frame while searching (px; the caller's
-        # prediction, None: unknown or not a marker): a large one is tried through more smear.
-        self.expected_side_px: float | None = None
         self.refined = 0  # matches whose corners were then measured (counter)
         self._chained_renewals = 0
         self.reset()
@@ -191,19 +182,6 @@ class Tracker:
         if getattr(self.detector, "search", None) is None:
             return False
         return (self._searches // (4 if expecting else 1)) % 2 == 1
-
-    def _detect_max_blur_px(self) -> float:
-        """The smear the detector is tried through: ``detect_max_blur_px``, or while the landmark is
-        not tracked a fifth of its side (the last one seen while lost, the expected one while searching)."""
-        if self._state is TrackState.TRACKING:
-            return self.detect_max_blur_px
-        if self._state is TrackState.LOST:
-            # ArUco markers only (a chessboard's bounding box is many of its squares).
-            aruco = bool(self._last) and all(d.marker_id is not None for d in self._last)
-            side = min(self._last_size) if aruco else 0.0
-        else:
-            side = self.expected_side_px or 0.0
-        return max(self.detect_max_blur_px, min(_BLUR_PER_SIDE * side, _MAX_BLUR_BY_SIDE_PX))
 
     def _search_region(self) -> Roi | None:
         """The next tile of a full-resolution scan (``detector.search``) whose cost fits the budget.
@@ -293,7 +271,7 @@ class Tracker:
         whole = False
         skipped = True
         others: tuple[Detection, ...] = ()
-        if blur_px <= self._detect_max_blur_px():
+        if blur_px <= self.detect_max_blur_px:
             if not acquiring:
                 region = self._fit(self._track_region(t_ns, shift_px))
             elif expected_px is not None and self._searches % 4 != 3:

@@ -140,15 +140,3 @@ def test_companions_in_view_are_the_other_visible_landmarks_where_the_seen_one_p
     assert found[0][:2] == pytest.approx(seen_px([4.0, 0.0, 0.0]), abs=0.5)  # the geodesy: millimetres
     assert 40.0 < found[0][2] < 80.0  # its side, foreshortened, at 13 m
     assert companions_in_view(chooser, position, 8.0, rot_z(turn) @ R_att, intrinsics, (1920, 1080), [1]) == []
-
-
-def test_the_expected_side_of_a_marker_shrinks_with_range_and_foreshortening() -> None:
-    from pbvs_companion.control.landmark_choice import expected_side_px
-
-    chooser = LandmarkChooser(_corridor(), FX_PX)
-    above = offset_ne_to_geodetic(LAT, LON, 0.0, -5.0)  # straight above marker 0
-    assert expected_side_px(chooser, (*above, ALT + 8.0), 8.0, 0) == pytest.approx(FX_PX * 0.5 / 8.0)
-    far = offset_ne_to_geodetic(LAT, LON, -15.0, -5.0)  # 15 m short of it: 17 m away, seen at 62 deg off nadir
-    r = np.hypot(15.0, 8.0)
-    assert expected_side_px(chooser, (*far, ALT + 8.0), 8.0, 0) == pytest.approx(FX_PX * 0.5 / r * np.sqrt(8.0 / r))
-    assert expected_side_px(chooser, (*far, ALT + 8.0), 8.0, 99) is None  # not in the map

@@ -228,17 +228,15 @@ def test_only_other_markers_in_view_are_reported_but_the_track_stays_the_target_
 
 
 class SmallMarkerDetector(FakeDetector):
-    """A marker too small for the reduced whole frame (None): found only in a region, and only
-    through a smear under a fifth of its side (``blur_px``, set per frame)."""
+    """A marker too small for the reduced whole frame (None): found only in a region."""
 
     def __init__(self, side_px: float = 40.0) -> None:
         super().__init__()
         self.side_px = side_px
-        self.blur_px = 0.0
 
     def detect(self, gray, roi, t_ns):
         self.calls.append(roi)
-        if roi is None or self.where is None or self.blur_px > 0.2 * self.side_px:
+        if roi is None or self.where is None:
             return []
         u, v = self.where
         if not (roi.x <= u < roi.x + roi.w and roi.y <= v < roi.y + roi.h):
@@ -258,30 +256,3 @@ def test_sharp_search_frames_look_where_the_landmark_is_expected_three_times_in_
     r = tr.update(None, 33_000_000, expected_px=(520.0, 410.0))
     assert r.state is TrackState.TRACKING
     assert r.primary.marker_id == 3
-
-
-def test_a_large_marker_is_tried_through_more_smear_while_not_tracked():
-    from pbvs_companion.vision.template import FrameMotion
-
-    det = SmallMarkerDetector(side_px=100.0)
-    tr = Tracker(det, W, H, target_id=3)
-    smeared = FrameMotion(None, (16.0, 0.0))  # over detect_max_blur_px (10), under 100 px / 5
-    det.blur_px = 16.0
-    tr.expected_side_px = 100.0
-    r = tr.update(None, 0, motion=smeared, expected_px=(500.0, 400.0))
-    assert not r.skipped
-    assert r.state is TrackState.TRACKING
-    # Tracking, a smeared frame is the template matcher's (none here): a miss, the fixes' quality kept.
-    assert tr.update(None, 33_000_000, motion=smeared).state is TrackState.LOST
-    # Lost: the last one seen was 100 px, so the smeared frames are tried.
-    det.where = (510.0, 400.0)
-    r = tr.update(None, 66_000_000, motion=smeared)
-    assert not r.skipped
-    assert r.state is TrackState.TRACKING
-    # A small marker expected (40 px): 16 px of smear is too much to try.
-    tr.reset()
-    tr.expected_side_px = 40.0
-    assert tr.update(None, 99_000_000, motion=smeared, expected_px=(500.0, 400.0)).skipped
-    # Nor is a smear past 20 px, however large the marker (none bigger was tried).
-    tr.expected_side_px = 300.0
-    assert tr.update(None, 132_000_000, motion=FrameMotion(None, (24.0, 0.0)), expected_px=(500.0, 400.0)).skipped
