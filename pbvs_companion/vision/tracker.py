@@ -190,10 +190,10 @@ class Tracker:
 
     def _search_turn(self, expecting: bool) -> bool:
         """Whether this search frame is a full-resolution search tile's (every other one; every
-        fourth while half of them look where the landmark is expected)."""
+        eighth while three in four look where the landmark is expected)."""
         if getattr(self.detector, "search", None) is None:
             return False
-        return (self._searches // (2 if expecting else 1)) % 2 == 1
+        return (self._searches // (4 if expecting else 1)) % 2 == 1
 
     def _search_region(self) -> Roi | None:
         """The next tile of a full-resolution scan (``detector.search``) whose cost fits the budget.
@@ -235,7 +235,7 @@ class Tracker:
         the tracker extrapolates the landmark's own image velocity. ``motion`` is the rotation since
         the template's frame and this frame's blur; without it there is no template matching.
         ``expected_px`` is where the landmark should be (from a position estimate): while
-        searching, every other frame looks there at full resolution instead of the whole frame.
+        searching, three frames in four look there at full resolution instead of the whole frame.
 
         Then each of ``companions`` (other surveyed landmarks expected in this frame:
         ``(u_px, v_px, side_px)``) that it did not find, in a region of its own while the budget lasts.
@@ -282,9 +282,10 @@ class Tracker:
         if blur_px <= self.detect_max_blur_px:
             if not acquiring:
                 region = self._fit(self._track_region(t_ns, shift_px))
-            elif expected_px is not None and self._searches % 2 == 0:
+            elif expected_px is not None and self._searches % 4 != 3:
                 # Where the caller's position estimate puts the landmark: a full-resolution ROI
-                # finds a steep, foreshortened board that the reduced whole frame does not.
+                # finds a steep, foreshortened board that the reduced whole frame does not. Sharp
+                # frames are few under the gimbal's jitter: three in four look there.
                 region = self._fit(Roi.around(expected_px, _EXPECTED_ROI_PX[0], _EXPECTED_ROI_PX[1]))
             elif self._search_turn(expected_px is not None):
                 region = searching = self._search_region()

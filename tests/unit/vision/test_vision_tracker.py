@@ -225,3 +225,34 @@ def test_only_other_markers_in_view_are_reported_but_the_track_stays_the_target_
     r = tr.update(None, 99_000_000)
     assert r.state is TrackState.TRACKING
     assert r.primary.marker_id == 7
+
+
+class SmallMarkerDetector(FakeDetector):
+    """A marker too small for the reduced whole frame (None): found only in a region."""
+
+    def __init__(self, side_px: float = 40.0) -> None:
+        super().__init__()
+        self.side_px = side_px
+
+    def detect(self, gray, roi, t_ns):
+        self.calls.append(roi)
+        if roi is None or self.where is None:
+            return []
+        u, v = self.where
+        if not (roi.x <= u < roi.x + roi.w and roi.y <= v < roi.y + roi.h):
+            return []
+        s = self.side_px / 2
+        corners = ((u - s, v - s), (u + s, v - s), (u + s, v + s), (u - s, v + s))
+        return [Detection(t_ns, (u, v), corners, 3, 1.0, self.name)]
+
+
+def test_sharp_search_frames_look_where_the_landmark_is_expected_three_times_in_four():
+    det = SmallMarkerDetector()
+    det.where = None  # not yet in view (the gimbal still turning to it)
+    tr = Tracker(det, W, H, target_id=3)
+    assert tr.update(None, 0, expected_px=(520.0, 410.0)).state is TrackState.SEARCHING
+    det.where = (500.0, 400.0)
+    # The next sharp frame looks there again, not at the reduced whole frame that cannot see it.
+    r = tr.update(None, 33_000_000, expected_px=(520.0, 410.0))
+    assert r.state is TrackState.TRACKING
+    assert r.primary.marker_id == 3
