@@ -12,7 +12,6 @@ import datetime as dt
 import logging
 import math
 import os
-from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -50,6 +49,7 @@ from pbvs_companion.sim.gimbal_sensors import (
     camera_kinematics,
     gyro_bias_rad_s,
 )
+from pbvs_companion.sim.plant_track import PlantLog
 from pbvs_companion.sim.pty import DevicePty
 
 _LOG = logging.getLogger(__name__)
@@ -79,9 +79,6 @@ class SensorDisturbance(Protocol):
 REALTIME_MAX_CATCH_UP_S = 0.25
 # The plant is integrated in steps no longer than this (ANGLE mode is a feedback loop).
 _MAX_PLANT_STEP_NS = 5_000_000
-# The plant's past states are kept this long, for a camera that samples its pose after the plant
-# has run past the exposure (a late event loop): joints_rad(..., at_ns=...).
-_PLANT_HISTORY_NS = 1_000_000_000
 _JITTER_DIFF_S = 1e-3
 
 
@@ -146,7 +143,7 @@ class EmulatorCore:
         self._encoder = Encoder()
         self._out = bytearray()
         self._t_dyn_ns = start_ns
-        self._plant_log: deque[tuple[int, NDArray[np.float64], NDArray[np.float64]]] = deque()
+        self._plant_log = PlantLog()
         self._log_plant()
         self._at_limit = False
         self._periods_ns = {
@@ -258,22 +255,14 @@ class EmulatorCore:
                 self.error_flags &= ~ErrorFlag.AXIS_LIMIT
 
     def _log_plant(self) -> None:
-        log = self._plant_log
-        log.append((self._t_dyn_ns, self.dynamics.angles_rad.copy(), self.dynamics.rates_rad_s.copy()))
-        while len(log) > 2 and self._t_dyn_ns - log[1][0] >= _PLANT_HISTORY_NS:
-            log.popleft()
+        self._plant_log.note(self._t_dyn_ns, self.dynamics.angles_rad.tolist(), self.dynamics.rates_rad_s.tolist())
 
     def _plant_at(self, t_ns: int) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """The plant's joint angles and rates at ``t_ns`` (interpolated in its log; at most the current)."""
-        log = self._plant_log
-        if t_ns >= self._t_dyn_ns or not log:
+        if t_ns >= self._t_dyn_ns:
             return self.dynamics.angles_rad.copy(), self.dynamics.rates_rad_s.copy()
-        if t_ns <= log[0][0]:
-            return log[0][1].copy(), log[0][2].copy()
-        i = next(k for k in range(len(log) - 1, 0, -1) if log[k - 1][0] <= t_ns)
-        (t0, a0, r0), (t1, a1, r1) = log[i - 1], log[i]
-        w = (t_ns - t0) / (t1 - t0) if t1 > t0 else 1.0
-        return a0 + w * (a1 - a0), r0 + w * (r1 - r0)
+        angles, rates = self._plant_log.at(t_ns)
+        return np.array(angles), np.array(rates)
 
     def joints_rad(self, t_s: float, *, at_ns: int | None = None) -> tuple[np.ndarray, np.ndarray]:
         """Actual joint angles and rates (jitter included) at the current plant state, or at host
