@@ -15,8 +15,8 @@ from numpy.typing import NDArray
 
 from pbvs_companion.config.estimation import AttitudeConfig
 from pbvs_companion.estimation import quaternion as quat
-from pbvs_companion.estimation.attitude_history import AttitudeHistory, attitude_message
-from pbvs_companion.estimation.hardiron import InflightHardIron
+from pbvs_companion.estimation.attitude_history import AttitudeHistory, DeferredSigmas, attitude_message
+from pbvs_companion.estimation.hardiron import CovRows, InflightHardIron, azimuth_sigma_from_cov
 from pbvs_companion.estimation.specific_force import SpecificForceIntegral
 from pbvs_companion.messages import CameraAttitude, ImuSample
 from pbvs_companion.model.atmosphere import GRAVITY_M_S2
@@ -35,6 +35,9 @@ _REACQUIRED_TAU_S = 5.0
 # up to external_accel_timeout_s ago, and the FC's delay.
 _SPAN_HISTORY_S = 1.5
 _NO_FIELD_T = (0.0, 0.0, 0.0)
+# (aligned, since_accel_s, since_mag_s, azimuth_innovation_rad, hard-iron covariance, east_mag_c,
+# horizontal_field_ut, settling_since_s, reacquired): AhrsEstimator._sigma_inputs.
+_SigmaInputs = tuple[bool, float, float, float, CovRows | None, Vec3T, float, float | None, bool]
 
 
 @dataclass(slots=True)
@@ -89,7 +92,8 @@ class AhrsEstimator:
         self._latest: CameraAttitude | None = None
         # The newest (t_ns, R_nc, sigmas): its CameraAttitude is built when asked for (per frame,
         # not per sample).
-        self._latest_raw: tuple[int, Mat3T, tuple[float, float, float]] | None = None
+        self._latest_raw: tuple[int, Mat3T, DeferredSigmas] | None = None
+        self._resolve_sigmas = self._sigmas_from
         self.hard_iron = (
             InflightHardIron(
                 min_spread=config.mag_inflight_min_spread,
@@ -121,8 +125,8 @@ class AhrsEstimator:
     @property
     def latest(self) -> CameraAttitude | None:
         if self._latest is None and self._latest_raw is not None:
-            t_ns, R_nc, sigmas = self._latest_raw
-            self._latest = attitude_message(t_ns, np.array(R_nc), sigmas)
+            t_ns, R_nc, deferred = self._latest_raw
+            self._latest = attitude_message(t_ns, np.array(R_nc), deferred.resolve(deferred.inputs))
         return self._latest
 
     def set_external_acceleration(self, t_ns: int, accel_ned_m_s2: Sequence[float]) -> None:
@@ -309,7 +313,8 @@ class AhrsEstimator:
         R_nc = mat_mat(self._R_true_mag_t, R_mag)
         self._R_nc = R_nc
         self._specific_force.push(t_ns, mat_vec(R_nc, specific_force), dt_s)
-        sigmas = self._sigmas()
+        # The sigmas are made only for the samples a frame reads (the history's, the latest).
+        sigmas = DeferredSigmas(self._resolve_sigmas, self._sigma_inputs())
         self.history.push_rows(t_ns, R_nc, sigmas)
         self._latest = None
         self._latest_raw = (t_ns, R_nc, sigmas)
@@ -386,28 +391,53 @@ class AhrsEstimator:
             self._azimuth_innovation_rad += min(1.0, dt_s / tau_s) * (heading - self._azimuth_innovation_rad)
 
     def _sigmas(self) -> tuple[float, float, float]:
+        """The newest sample's sigmas (tilt, azimuth, roll) in rad."""
+        return self._sigmas_from(self._sigma_inputs())
+
+    def _sigma_inputs(self) -> _SigmaInputs:
+        """What the newest sample's sigmas are made of, as they stand now: the history keeps these
+        (a tuple per IMU sample) and :meth:`_sigmas_from` makes the sigmas of the few a frame reads."""
+        fit_cov = None
+        if self.hard_iron is not None:
+            fit_cov = self.hard_iron.offset_cov_rows()
+        if self._last_t_ns is None:
+            settling_since_s = None
+        elif self._reacquired_t_ns is not None:
+            settling_since_s = (self._last_t_ns - self._reacquired_t_ns) * 1e-9
+        elif self._started_t_ns is not None:
+            settling_since_s = (self._last_t_ns - self._started_t_ns) * 1e-9
+        else:
+            settling_since_s = None
+        return (
+            self._aligned,
+            self._since_accel_s,
+            self._since_mag_s,
+            self._azimuth_innovation_rad,
+            fit_cov,
+            self._east_mag_c,
+            self._horizontal_field_ut,
+            settling_since_s,
+            self._reacquired_t_ns is not None,
+        )
+
+    def _sigmas_from(self, inputs: _SigmaInputs) -> tuple[float, float, float]:
         cfg = self.config
+        aligned, since_accel_s, since_mag_s, innovation_rad, fit_cov, east_mag_c, horizontal_ut, since_s, reacq = inputs
         growth = math.radians(cfg.unaided_growth_deg_s)
-        base_tilt_deg = cfg.sigma_tilt_aligned_deg if self._aligned else cfg.sigma_tilt_deg
-        s_tilt = math.hypot(math.radians(base_tilt_deg), growth * min(self._since_accel_s, 3600.0))
-        if self.hard_iron is not None and self.hard_iron.sigma_known:
+        base_tilt_deg = cfg.sigma_tilt_aligned_deg if aligned else cfg.sigma_tilt_deg
+        s_tilt = math.hypot(math.radians(base_tilt_deg), growth * min(since_accel_s, 3600.0))
+        if fit_cov is not None:
             # The fit's uncertainty at this heading (the prior's before the gimbal turns) beside
             # what remains with the reference exact.
-            fit = self.hard_iron.azimuth_sigma_rad(self._east_mag_c, self._horizontal_field_ut)
+            fit = azimuth_sigma_from_cov(fit_cov, east_mag_c, horizontal_ut)
             base_az = math.hypot(math.radians(cfg.sigma_azimuth_fitted_deg), fit)
         else:
             base_az = math.radians(cfg.sigma_azimuth_deg)
-        s_az = math.hypot(base_az, growth * min(self._since_mag_s, 3600.0), self._azimuth_innovation_rad)
-        s_roll = math.hypot(math.radians(cfg.sigma_roll_deg), growth * min(self._since_accel_s, 3600.0))
-        if self._last_t_ns is None:
+        s_az = math.hypot(base_az, growth * min(since_mag_s, 3600.0), innovation_rad)
+        s_roll = math.hypot(math.radians(cfg.sigma_roll_deg), growth * min(since_accel_s, 3600.0))
+        if since_s is None:
             return s_tilt, s_az, s_roll
-        if self._reacquired_t_ns is not None:
-            since_s = (self._last_t_ns - self._reacquired_t_ns) * 1e-9
-            settling = _REACQUIRED_SIGMA_RAD * math.exp(-since_s / _REACQUIRED_TAU_S)
+        settling = _REACQUIRED_SIGMA_RAD * math.exp(-since_s / _REACQUIRED_TAU_S)
+        if reacq:
             s_az = math.hypot(s_az, settling)
-        elif self._started_t_ns is not None:
-            since_s = (self._last_t_ns - self._started_t_ns) * 1e-9
-            settling = _REACQUIRED_SIGMA_RAD * math.exp(-since_s / _REACQUIRED_TAU_S)
-        else:
-            return s_tilt, s_az, s_roll
         return math.hypot(s_tilt, settling), s_az, math.hypot(s_roll, settling)

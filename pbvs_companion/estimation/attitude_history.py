@@ -3,8 +3,8 @@
 from __future__ import annotations
 
 import bisect
-from collections.abc import Sequence
-from typing import TYPE_CHECKING
+from collections.abc import Callable, Sequence
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -32,6 +32,20 @@ def attitude_message(t_ns: int, R_nc: NDArray[np.float64], sigmas_rad: Sequence[
     )
 
 
+Sigmas = tuple[float, float, float]
+
+
+class DeferredSigmas:
+    """A sample's sigmas as the inputs they are computed from: ``resolve(inputs)`` runs only if a
+    frame reads that sample (a few per frame, against one push per IMU sample)."""
+
+    __slots__ = ("inputs", "resolve")
+
+    def __init__(self, resolve: Callable[[Any], Sigmas], inputs: Any) -> None:
+        self.resolve = resolve
+        self.inputs = inputs
+
+
 def rotation_disagreement_rad(R_a: NDArray[np.float64], R_b: NDArray[np.float64]) -> float:
     """The angle (rad) of the rotation between two attitudes."""
     return quat.angle_between(quat.from_matrix(R_a), quat.from_matrix(R_b))
@@ -51,7 +65,7 @@ class AttitudeHistory:
         self.max_extrapolation_ns = max_extrapolation_ns
         self._t: list[int] = []
         self._q: list[quat.QuatT] = []  # tuples: one is pushed per IMU sample, few are read per frame
-        self._sigma: list[tuple[float, float, float]] = []
+        self._sigma: list[Sigmas | DeferredSigmas] = []
         self._start = 0  # entries before this index are expired
         # The landmark's correction of the estimator's attitude (estimation/landmark_azimuth.py),
         # applied as it is read (at the frame's time plus the camera's timestamp error), so that a
@@ -79,19 +93,29 @@ class AttitudeHistory:
         """Append a sample; one not newer than the newest is ignored (out of order)."""
         self.push_rows(t_ns, rows(R_nc), sigmas_rad)
 
-    def push_rows(self, t_ns: int, R_nc: quat.Mat3T, sigmas_rad: Sequence[float]) -> None:
-        """:meth:`push` of ``R_nc`` as three row tuples of floats."""
+    def push_rows(self, t_ns: int, R_nc: quat.Mat3T, sigmas_rad: Sequence[float] | DeferredSigmas) -> None:
+        """:meth:`push` of ``R_nc`` as three row tuples of floats (``sigmas_rad`` may be deferred)."""
         if self._t and t_ns <= self._t[-1]:
             return
         self._t.append(t_ns)
         self._q.append(quat.from_rows(R_nc))
-        self._sigma.append((float(sigmas_rad[0]), float(sigmas_rad[1]), float(sigmas_rad[2])))
+        if isinstance(sigmas_rad, DeferredSigmas):
+            self._sigma.append(sigmas_rad)
+        else:
+            self._sigma.append((float(sigmas_rad[0]), float(sigmas_rad[1]), float(sigmas_rad[2])))
         horizon = t_ns - self.span_ns
         while self._start < len(self._t) - 1 and self._t[self._start + 1] <= horizon:
             self._start += 1
         if self._start > 1024 and self._start * 2 > len(self._t):
             del self._t[: self._start], self._q[: self._start], self._sigma[: self._start]
             self._start = 0
+
+    def _sigmas(self, i: int) -> Sigmas:
+        s = self._sigma[i]
+        if isinstance(s, DeferredSigmas):
+            r = s.resolve(s.inputs)
+            s = self._sigma[i] = (float(r[0]), float(r[1]), float(r[2]))
+        return s
 
     def _bracket(self, t_ns: int) -> tuple[int, int, float] | None:
         if not len(self):
@@ -143,8 +167,8 @@ class AttitudeHistory:
             return None
         i, j, f = b
         q = np.array(self._q[i] if i == j else quat.slerp_tuple(self._q[i], self._q[j], f))
-        s = tuple(max(a, c) for a, c in zip(self._sigma[i], self._sigma[j], strict=True))
-        return quat.to_matrix(q), (s[0], s[1], s[2])
+        a, c = self._sigmas(i), self._sigmas(j)
+        return quat.to_matrix(q), (max(a[0], c[0]), max(a[1], c[1]), max(a[2], c[2]))
 
     def attitude_at(self, t_ns: int) -> CameraAttitude | None:
         """The CameraAttitude at ``t_ns`` (sigmas: the larger of the two bracketing samples)."""

@@ -19,6 +19,23 @@ def calibrate_mag(
     return np.asarray(soft_iron, dtype=float) @ (np.asarray(mag_raw_ut, dtype=float) - np.asarray(hard_iron_ut))
 
 
+CovRows = tuple[tuple[float, ...], ...]
+
+
+def azimuth_sigma_from_cov(cov: CovRows, east_mag_c: Sequence[float], horizontal_field_ut: float) -> float:
+    """The azimuth 1-sigma (rad) a hard-iron covariance ``cov`` (uT^2) causes where magnetic east
+    is ``east_mag_c`` (camera frame) and the horizontal field ``horizontal_field_ut``."""
+    if horizontal_field_ut <= 0.0:
+        return 0.0
+    e0, e1, e2 = east_mag_c
+    variance = (
+        e0 * (cov[0][0] * e0 + cov[0][1] * e1 + cov[0][2] * e2)
+        + e1 * (cov[1][0] * e0 + cov[1][1] * e1 + cov[1][2] * e2)
+        + e2 * (cov[2][0] * e0 + cov[2][1] * e1 + cov[2][2] * e2)
+    )
+    return math.sqrt(max(0.0, variance)) / horizontal_field_ut
+
+
 class InflightHardIron:
     """The magnetometer's residual hard iron, fitted in flight as the centre of the field's sphere.
 
@@ -71,7 +88,8 @@ class InflightHardIron:
         # The fit's own covariance (uT^2): from the rows' noise, so it knows how well this flight's
         # turns have pinned the centre down, not how well flights do on average.
         self.offset_cov_ut2 = np.zeros((3, 3))
-        self._offset_cov_t: tuple[tuple[float, ...], ...] | None = None
+        self._offset_cov_t: CovRows | None = None
+        self._offset_cov_known = False
         self.ready = False
 
     def add(self, mag_ut: Sequence[float]) -> None:
@@ -158,25 +176,23 @@ class InflightHardIron:
     @property
     def sigma_known(self) -> bool:
         """The fit's covariance is known (the prior's once the field's strength is): from 100 samples."""
+        return self.offset_cov_rows() is not None
+
+    def offset_cov_rows(self) -> CovRows | None:
+        """The fit's covariance (uT^2) as row tuples, or None while it is not known; the same
+        object until the next solve (per IMU sample this is a read of the cached value)."""
         if self._offset_cov_t is None:
-            self._offset_cov_t = tuple(tuple(row) for row in self.offset_cov_ut2.tolist())
-        return any(any(row) for row in self._offset_cov_t)
+            cov = tuple(tuple(row) for row in self.offset_cov_ut2.tolist())
+            self._offset_cov_t = cov
+            self._offset_cov_known = any(any(row) for row in cov)
+        return self._offset_cov_t if self._offset_cov_known else None
 
     def azimuth_sigma_rad(self, east_mag_c: NDArray[np.float64], horizontal_field_ut: float) -> float:
         """The azimuth 1-sigma the fit's uncertainty causes at this attitude: an offset error moves
         the heading by its component along magnetic east (``east_mag_c``, camera frame) over the
         horizontal field."""
-        if not self.sigma_known or horizontal_field_ut <= 0.0:
-            return 0.0
-        cov = self._offset_cov_t
-        assert cov is not None  # sigma_known made it
-        e0, e1, e2 = east_mag_c
-        variance = (
-            e0 * (cov[0][0] * e0 + cov[0][1] * e1 + cov[0][2] * e2)
-            + e1 * (cov[1][0] * e0 + cov[1][1] * e1 + cov[1][2] * e2)
-            + e2 * (cov[2][0] * e0 + cov[2][1] * e1 + cov[2][2] * e2)
-        )
-        return math.sqrt(max(0.0, variance)) / horizontal_field_ut
+        cov = self.offset_cov_rows()
+        return 0.0 if cov is None else azimuth_sigma_from_cov(cov, east_mag_c, horizontal_field_ut)
 
     def correct(self, mag_ut: NDArray[np.float64]) -> NDArray[np.float64]:
         return mag_ut - self.offset_ut if self.ready else mag_ut
