@@ -46,8 +46,36 @@ RANGES: dict[type, tuple[Range, ...]] = {
 }
 
 
+def _flat(ranges: tuple[Range, ...]) -> tuple[tuple[str, float, float], ...]:
+    return tuple(
+        (f, lo, hi) for _label, fields, lo, hi in ranges for f in (fields if isinstance(fields, tuple) else (fields,))
+    )
+
+
+# Each kind's fields with their limits, one row a field: the per-message common case (every value
+# physical) is one pass over these, and only a sample that fails it is taken through RANGES for
+# its reason. Some 360 messages a second pass here.
+_FLAT = {kind: _flat(ranges) for kind, ranges in RANGES.items()}
+_isfinite = math.isfinite
+
+
 def check(event: object) -> str | None:
     """Why this decoded sample cannot be (a short reason), or None if every value is physical."""
+    flat = _FLAT.get(type(event))
+    if flat is None:
+        return None
+    for field, lo, hi in flat:
+        value = getattr(event, field)
+        if type(value) is tuple:
+            for v in value:
+                if not (lo <= v <= hi and _isfinite(v)):
+                    return _reason(event)
+        elif type(value) is not float or not (lo <= value <= hi and _isfinite(value)):
+            return _reason(event)  # (any other kind of value: the general check says)
+    return None
+
+
+def _reason(event: object) -> str | None:
     for label, fields, lo, hi in RANGES.get(type(event), ()):
         value = tuple(getattr(event, f) for f in fields) if isinstance(fields, tuple) else getattr(event, fields)
         reason = range_reason(label, value, lo, hi)

@@ -92,3 +92,31 @@ def test_impossible_samples_are_refused_with_their_reason(sample: object, reason
 @given(pressure_pa=st.floats(inbound.MIN_PRESSURE_PA, inbound.MAX_PRESSURE_PA), temperature_c=st.floats(-60, 125))
 def test_any_pressure_of_flight_passes(pressure_pa: float, temperature_c: float) -> None:
     assert inbound.check(WireBaro(0, pressure_pa, temperature_c)) is None
+
+
+_ANY_FLOAT = st.one_of(st.floats(allow_nan=True, allow_infinity=True), st.floats(-200.0, 200.0), st.integers(-5, 5))
+_ANY_VEC = st.one_of(st.tuples(_ANY_FLOAT, _ANY_FLOAT, _ANY_FLOAT), st.lists(_ANY_FLOAT, min_size=3, max_size=3))
+
+
+@given(accel=_ANY_VEC, gyro=_ANY_VEC, mag=_ANY_VEC, temperature=_ANY_FLOAT, pressure=_ANY_FLOAT, angles=_ANY_VEC)
+def test_the_one_pass_check_says_what_the_range_table_says(
+    accel: tuple[float, ...],
+    gyro: tuple[float, ...],
+    mag: tuple[float, ...],
+    temperature: float,
+    pressure: float,
+    angles: tuple[float, ...],
+) -> None:
+    """The per-message fast path against the table's reasons, range by range (pbvs_companion.inbound)."""
+    events = (
+        WireImu(0, accel, gyro, mag, temperature),  # type: ignore[arg-type]
+        WireBaro(0, pressure, temperature),
+        WireJoints(0, *angles),
+    )
+    for event in events:
+        expected = None
+        for label, fields, lo, hi in inbound.RANGES[type(event)]:
+            value = tuple(getattr(event, f) for f in fields) if isinstance(fields, tuple) else getattr(event, fields)
+            if (expected := inbound.range_reason(label, value, lo, hi)) is not None:
+                break
+        assert inbound.check(event) == expected
