@@ -46,12 +46,11 @@ def mat_t_vec(R: Mat3T, v: Vec3T) -> Vec3T:
 
 def mat_mat(A: Mat3T, B: Mat3T) -> Mat3T:
     """``A @ B``."""
-    b0, b1, b2 = B
-    return tuple(  # type: ignore[return-value]
-        (
-            r[0] * b0[0] + r[1] * b1[0] + r[2] * b2[0],
-            r[0] * b0[1] + r[1] * b1[1] + r[2] * b2[1],
-            r[0] * b0[2] + r[1] * b1[2] + r[2] * b2[2],
-        )
-        for r in A
+    # Written out (no generator over A's rows: a third of the call's cost at 300-400 calls a second).
+    (b00, b01, b02), (b10, b11, b12), (b20, b21, b22) = B
+    (a00, a01, a02), (a10, a11, a12), (a20, a21, a22) = A
+    return (
+        (a00 * b00 + a01 * b10 + a02 * b20, a00 * b01 + a01 * b11 + a02 * b21, a00 * b02 + a01 * b12 + a02 * b22),
+        (a10 * b00 + a11 * b10 + a12 * b20, a10 * b01 + a11 * b11 + a12 * b21, a10 * b02 + a11 * b12 + a12 * b22),
+        (a20 * b00 + a21 * b10 + a22 * b20, a20 * b01 + a21 * b11 + a22 * b21, a20 * b02 + a21 * b12 + a22 * b22),
     )
