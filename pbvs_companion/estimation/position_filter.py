@@ -29,6 +29,23 @@ def _inflation(correlation_s: float, dt_s: float) -> float:
     return max(1.0, correlation_s / dt_s) if dt_s > 0.0 else 1.0
 
 
+def _transition(n: int, dt_s: float, q: float) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """The constant-velocity model's ``F`` and ``Q`` over ``dt_s`` for ``n`` axes (white
+    acceleration noise of PSD ``q``), built from nested lists of floats: a few times a frame and
+    in the servo's pointing, where a block-by-block numpy build was 5 ``np.eye`` and 8 slices."""
+    c3, c2, c1 = q * dt_s**3 / 3.0, q * dt_s**2 / 2.0, q * dt_s
+    dim = 2 * n
+    F = [[0.0] * dim for _ in range(dim)]
+    Q = [[0.0] * dim for _ in range(dim)]
+    for i in range(n):
+        F[i][i] = F[n + i][n + i] = 1.0
+        F[i][n + i] = dt_s
+        Q[i][i] = c3
+        Q[i][n + i] = Q[n + i][i] = c2
+        Q[n + i][n + i] = c1
+    return np.array(F), np.array(Q)
+
+
 class Outcome(enum.Enum):
     """What :meth:`PositionFilter.update` did with a fix."""
 
@@ -98,15 +115,7 @@ class PositionFilter:
         return float(err @ np.linalg.solve(self._P_err, err))
 
     def _transition(self, dt_s: float) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-        n = self.axes
-        F = np.eye(self.dim)
-        F[:n, n:] = dt_s * np.eye(n)
-        q = self.config.accel_psd_m2_s3
-        Q = np.zeros((self.dim, self.dim))
-        Q[:n, :n] = q * dt_s**3 / 3.0 * np.eye(n)
-        Q[:n, n:] = Q[n:, :n] = q * dt_s**2 / 2.0 * np.eye(n)
-        Q[n:, n:] = q * dt_s * np.eye(n)
-        return F, Q
+        return _transition(self.axes, dt_s, self.config.accel_psd_m2_s3)
 
     def _slow(self, fix: Fix) -> NDArray[np.float64]:
         """The fix's displacement per sigma of its slow errors, shape (axes, 3); zero when off or unknown."""
