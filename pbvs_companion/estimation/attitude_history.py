@@ -143,8 +143,10 @@ class AttitudeHistory:
         """``(raw_rotation_at(t_ns) @ v)[2]`` at the newest sample's time, else through
         :meth:`raw_rotation_at`; None outside the history (the IMU path's vertical specific force)."""
         if len(self) and self._t[-1] == t_ns:
-            row = quat.matrix_rows(self._q[-1])[2]
-            return row[0] * v[0] + row[1] * v[1] + row[2] * v[2]
+            # matrix_rows(q)[2] alone (once per IMU sample).
+            w, x, y, z = self._q[-1]
+            r0, r1, r2 = 2.0 * (x * z - w * y), 2.0 * (y * z + w * x), 1.0 - 2.0 * (x * x + y * y)
+            return r0 * v[0] + r1 * v[1] + r2 * v[2]
         R = self.raw_rotation_at(t_ns)
         return None if R is None else float((R @ np.asarray(v, dtype=float))[2])
 

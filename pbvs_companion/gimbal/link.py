@@ -49,6 +49,8 @@ _MONITOR_PERIOD_S = 0.05
 # clock really stepped, and the clock sync starts over.
 _RESYNC_SAMPLES = 20
 _HALF_WRAP_US = 1 << 31
+# The messages that carry an MCU stamp (a set: every gimbal message is looked up here).
+_TIMED_TELEMETRY = frozenset((WireImu, WireJoints, WireBaro, WireStatus))
 _OPEN_TIMEOUT_S = 5.0
 
 
@@ -278,9 +280,8 @@ class GimbalLink(SupervisedLink):
             self._refused[reason] += 1
             self._bad_log.add(reason, now)
             return None
-        if isinstance(event, WireImu | WireJoints | WireBaro | WireStatus) and not self._advances(
-            type(event), event.t_mcu_us
-        ):
+        kind = type(event)
+        if kind in _TIMED_TELEMETRY and not self._advances(kind, event.t_mcu_us):  # type: ignore[attr-defined]
             self._bad_log.add("time_backwards", now)
             return None
         if isinstance(event, WireImu):
