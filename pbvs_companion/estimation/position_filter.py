@@ -46,6 +46,26 @@ def _transition(n: int, dt_s: float, q: float) -> tuple[NDArray[np.float64], NDA
     return np.array(F), np.array(Q)
 
 
+def _kf_predict(kf: KalmanFilter, F: NDArray[np.float64], Q: NDArray[np.float64]) -> None:
+    """filterpy's ``predict(F=F, Q=Q)``, the same products, without the prior's copies nobody reads."""
+    kf.x = np.dot(F, kf.x)
+    kf.P = kf._alpha_sq * np.dot(np.dot(F, kf.P), F.T) + Q
+
+
+def _kf_update(kf: KalmanFilter, z: NDArray[np.float64], R: NDArray[np.float64], H: NDArray[np.float64]) -> None:
+    """filterpy's Joseph-form ``update(z, R=R, H=H)`` of a column ``z``, the same products in the same
+    order, without the ``deepcopy`` of ``z`` and the posterior's copies it makes (twice a fix)."""
+    y = z - np.dot(H, kf.x)
+    PHT = np.dot(kf.P, H.T)
+    S = np.dot(H, PHT) + R
+    SI = kf.inv(S)
+    K = np.dot(PHT, SI)
+    kf.x = kf.x + np.dot(K, y)
+    I_KH = kf._I - np.dot(K, H)
+    kf.P = np.dot(np.dot(I_KH, kf.P), I_KH.T) + np.dot(np.dot(K, R), K.T)
+    kf.y, kf.S, kf.SI, kf.K = y, S, SI, K
+
+
 class Outcome(enum.Enum):
     """What :meth:`PositionFilter.update` did with a fix."""
 
@@ -218,7 +238,7 @@ class PositionFilter:
             return Outcome.RESET
         step_s = (fix.t_ns - self.t_ns) * 1e-9
         F, Q = self._transition(step_s)
-        self.kf.predict(F=F, Q=Q)
+        _kf_predict(self.kf, F, Q)
         self._consider_predict(F, Q, step_s)
         self.t_ns = fix.t_ns
         H = self.kf.H
@@ -240,7 +260,7 @@ class PositionFilter:
         # too sure of itself. Spread one fix's information over the correlation time instead;
         # the gate above still judges each fix by its own covariance.
         dt_s = (fix.t_ns - self._last_accept_t_ns) * 1e-9
-        self.kf.update(z.reshape(-1, 1), R=R * _inflation(self.config.error_correlation_s, dt_s))  # Joseph form
+        _kf_update(self.kf, z.reshape(-1, 1), R * _inflation(self.config.error_correlation_s, dt_s), H)  # Joseph
         G = self._slow(fix)
         # The filter smooths over error_correlation_s; the fix's error without its slow part
         # decorrelates faster, and that is what the reported covariance counts. (A fix that does
@@ -275,7 +295,7 @@ class PositionFilter:
             R = R * _inflation(self.config.velocity_correlation_s, dt_s)
         elif self._last_velocity_t_ns is not None:
             return
-        self.kf.update(velocity_m_s.reshape(-1, 1), R=R, H=H)
+        _kf_update(self.kf, velocity_m_s.reshape(-1, 1), R, H)
         self._consider_update(self.kf.K, H, R, np.zeros((n, _SLOW_ERRORS)))
         self._last_velocity_t_ns = t_ns
         self.counters.velocity_accepted += 1
