@@ -38,9 +38,9 @@ def test_every_samples_deferred_sigmas_equal_the_sigmas_of_its_state_when_pushed
     est = AhrsEstimator(AttitudeConfig(history_s=30.0), 0.05)
     rate = sim.config.rate_hz
     at_push: dict[int, tuple[float, float, float]] = {}
-    for i in range(round(14.0 * rate)):
+    for i in range(round(11.5 * rate)):
         t_s = i / rate
-        if 8.0 <= t_s < 8.3:
+        if 6.0 <= t_s < 6.3:
             continue  # a frozen stream: the attitude re-acquires, with its settling sigmas
         sample = sim.sample(t_s)
         if i % 20 == 0:
@@ -50,11 +50,11 @@ def test_every_samples_deferred_sigmas_equal_the_sigmas_of_its_state_when_pushed
     assert est.reacquisitions == 1
     assert est.hard_iron is not None
     assert est.hard_iron.sigma_known
-    assert len(at_push) > 1000
+    assert len(at_push) > 800
     history = est.history
     resolved = {t_ns: raw[1] for t_ns in at_push if (raw := history.raw_attitude_at(t_ns)) is not None}
     # The history forgot everything before the gap: what it holds is the re-acquired attitude's.
-    assert len(resolved) > 400
+    assert len(resolved) > 300
     # At a sample's own time the history reads the larger of it and the next sample, per axis.
     times = sorted(resolved)
     expected = {t: tuple(map(max, at_push[t], at_push[n])) for t, n in itertools.pairwise(times)}

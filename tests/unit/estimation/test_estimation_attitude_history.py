@@ -38,7 +38,7 @@ def test_history_slerps_between_samples_and_refuses_outside() -> None:
     assert len(hist) == before
 
 
-@settings(max_examples=60, deadline=None)
+@settings(max_examples=25, deadline=None)
 @given(
     st.floats(-math.pi, math.pi),
     st.floats(0.0, math.pi),

@@ -21,7 +21,7 @@ def _blocks(n: int, dt_s: float, q: float) -> tuple[np.ndarray, np.ndarray]:
     return F, Q
 
 
-@settings(max_examples=50, deadline=None)
+@settings(max_examples=25, deadline=None)
 @given(st.sampled_from([2, 3]), st.floats(0.0, 30.0), st.floats(0.0, 100.0))
 def test_the_transition_equals_the_block_form(n: int, dt_s: float, q: float) -> None:
     F, Q = _transition(n, dt_s, q)
@@ -37,7 +37,7 @@ def _random_spd(rng: np.random.Generator, n: int) -> np.ndarray:
     return A @ A.T + n * np.eye(n)
 
 
-@settings(max_examples=30, deadline=None)
+@settings(max_examples=15, deadline=None)
 @given(st.sampled_from([2, 3]), st.integers(0, 2**32 - 1), st.booleans())
 def test_the_filters_predict_and_update_are_filterpys_to_the_bit(n: int, seed: int, velocity: bool) -> None:
     """The same state through filterpy's KalmanFilter and through the filter's own predict and

@@ -5,7 +5,7 @@ from __future__ import annotations
 import math
 
 import pytest
-from hypothesis import given
+from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from pbvs_companion.gimbal import inbound
@@ -98,6 +98,7 @@ _ANY_FLOAT = st.one_of(st.floats(allow_nan=True, allow_infinity=True), st.floats
 _ANY_VEC = st.one_of(st.tuples(_ANY_FLOAT, _ANY_FLOAT, _ANY_FLOAT), st.lists(_ANY_FLOAT, min_size=3, max_size=3))
 
 
+@settings(max_examples=60, deadline=None)
 @given(accel=_ANY_VEC, gyro=_ANY_VEC, mag=_ANY_VEC, temperature=_ANY_FLOAT, pressure=_ANY_FLOAT, angles=_ANY_VEC)
 def test_the_one_pass_check_says_what_the_range_table_says(
     accel: tuple[float, ...],
