@@ -90,6 +90,15 @@ class ServoConfig(Section):
         description="the gimbal's rate response (first-order lag): the joint sample is moved on by the rates "
         "commanded since, through this lag",
     )
+    anchor_joint_tolerance_px: float = non_negative(
+        5.0,
+        le=1000.0,
+        description="a detection whose joints at exposure may be off by more than this (the gimbal moved between "
+        "the samples around it other than steadily, e.g. knocked) does not replace a surer one",
+    )
+    anchor_hold_max_s: float = non_negative(
+        0.1, le=1.0, description="the surer detection is kept this long at most (0: every detection is taken)"
+    )
     search: SearchConfig = SearchConfig()
     modes: ModesConfig = ModesConfig()
     landmark_choice: LandmarkChoiceConfig = LandmarkChoiceConfig()

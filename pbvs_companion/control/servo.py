@@ -7,8 +7,10 @@ from its exposure to now first (docs/estimation.md, "Servo").
 
 from __future__ import annotations
 
+import bisect
 import collections
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -184,6 +186,7 @@ class _Measurement:
     ray_c: Vec3T
     joints: JointAngles
     R_bc: Mat3T  # camera_in_body of ``joints``
+    joint_uncertainty_px: float = 0.0  # how far off ``joints`` may put the ray (joints_at_exposure)
 
 
 @dataclass(frozen=True, slots=True)
@@ -212,6 +215,7 @@ class VisualServo:
         self._joint_rate_rad_s: Vec3T = (0.0, 0.0, 0.0)
         # (t_ns, yaw rate, pitch rate) of each rate command sent to the gimbal (note_sent), oldest first.
         self._commands: collections.deque[tuple[int, float, float]] = collections.deque()
+        self.detections_passed_over = 0  # not taken for a surer older one (on_detection)
 
     def reset(self) -> None:
         """Forget the target and the PID state (mode change)."""
@@ -220,13 +224,87 @@ class VisualServo:
         self._e_filtered = None
         self._derivative = (0.0, 0.0)
 
-    def on_detection(self, t_exposure_ns: int, center_px: tuple[float, float], joints_at_exposure: JointAngles) -> None:
-        """Store a landmark detection (raw distorted pixel) and the joint angles at its exposure."""
+    def on_detection(
+        self,
+        t_exposure_ns: int,
+        center_px: tuple[float, float],
+        joints_at_exposure: JointAngles,
+        joint_uncertainty_rad: float = 0.0,
+    ) -> None:
+        """Store a landmark detection (raw distorted pixel) and the joint angles at its exposure.
+
+        The servo steers by the landmark's direction in the body frame, which a detection gives only
+        as well as its joints are known. One whose joints may be off by more than
+        ``anchor_joint_tolerance_px`` is passed over while the one held is surer and at most
+        ``anchor_hold_max_s`` older (the joints now, turned from that one's, still show a knock)."""
+        cfg = self.config
+        uncertainty_px = max(self.intrinsics.fx_px, self.intrinsics.fy_px) * joint_uncertainty_rad
+        held = self._meas
+        if (
+            held is not None
+            and uncertainty_px > cfg.anchor_joint_tolerance_px
+            and uncertainty_px > held.joint_uncertainty_px
+            and 0 <= t_exposure_ns - held.t_ns <= cfg.anchor_hold_max_s * 1e9
+        ):
+            self.detections_passed_over += 1
+            return
         x, y = normalize_pixel(center_px[0], center_px[1], self.intrinsics)
         j = joints_at_exposure
         self._meas = _Measurement(
-            t_exposure_ns, (x, y, 1.0), j, _camera_in_body_rows(j.yaw_rad, j.pitch_rad, j.roll_rad)
+            t_exposure_ns, (x, y, 1.0), j, _camera_in_body_rows(j.yaw_rad, j.pitch_rad, j.roll_rad), uncertainty_px
         )
+
+    def joints_at_exposure(self, samples: Sequence[JointAngles], t_ns: int) -> tuple[JointAngles, float] | None:
+        """The joint angles at ``t_ns`` from the time-ordered ``samples`` around it, and how far off
+        they may be (rad); None without samples, the nearest sample past either end.
+
+        Between the two samples around it the gimbal turned by the rates commanded (through its lag,
+        :meth:`_commanded_turn`) plus a rest the commands do not explain (a knock, the airframe's
+        shake), spread evenly in time. That rest is known only as far as it is steady: what it departs
+        from the rate of the neighbouring interval before, after, or their mean (the nearest of the
+        three), times the larger share of the interval, is the bound (a knock between two samples
+        20 ms apart can fall anywhere in them)."""
+        if not samples:
+            return None
+        i = bisect.bisect_left(samples, t_ns, key=lambda j: j.t_ns)
+        if i == 0 or i == len(samples):
+            return samples[0 if i == 0 else -1], 0.0
+        a, b = samples[i - 1], samples[i]
+        span_ns = max(1, b.t_ns - a.t_ns)
+        w = (t_ns - a.t_ns) / span_ns
+        neighbours = [(samples[i - 2], a)] if i >= 2 else []
+        if i + 1 < len(samples):
+            neighbours.append((b, samples[i + 1]))
+        turns = [self._commanded_turn(x.t_ns, y.t_ns) for x, y in [(a, b), *neighbours]]
+        turns.append(self._commanded_turn(a.t_ns, t_ns))
+        if any(turn is None for turn in turns):
+            turns = [(0.0, 0.0)] * len(turns)  # the commands unknown: the samples' own motion throughout
+
+        def rest(x: JointAngles, y: JointAngles, turn: tuple[float, float] | None) -> tuple[float, float]:
+            assert turn is not None
+            return wrap_pi(y.yaw_rad - x.yaw_rad) - turn[0], (y.pitch_rad - x.pitch_rad) - turn[1]
+
+        rest_ab = rest(a, b, turns[0])
+        deviation = 0.0
+        if neighbours:
+            # The rest over [a, b] at each neighbour's rate, and at their mean (an even acceleration).
+            steady = []
+            for (x, y), turn in zip(neighbours, turns[1:-1], strict=True):
+                r, scale = rest(x, y, turn), span_ns / max(1, y.t_ns - x.t_ns)
+                steady.append((r[0] * scale, r[1] * scale))
+            if len(steady) == 2:
+                steady.append(((steady[0][0] + steady[1][0]) / 2.0, (steady[0][1] + steady[1][1]) / 2.0))
+            off = min(math.hypot(rest_ab[0] - s0, rest_ab[1] - s1) for s0, s1 in steady)
+            deviation = off * max(w, 1.0 - w)
+        turn_to_t = turns[-1]
+        assert turn_to_t is not None
+        joints = JointAngles(
+            t_ns,
+            a.yaw_rad + turn_to_t[0] + w * rest_ab[0],
+            a.pitch_rad + turn_to_t[1] + w * rest_ab[1],
+            a.roll_rad + w * (b.roll_rad - a.roll_rad),
+        )
+        return joints, deviation
 
     def extrapolated_joints(self, t_ns: int, joints: JointAngles) -> JointAngles:
         """The joint angles at ``t_ns`` from the newest sample ``joints``: moved on at the rate between

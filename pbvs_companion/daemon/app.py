@@ -489,9 +489,9 @@ class Daemon:
         self._last_detection = detection
         self.counters.detections += 1
         self._notify(detection)
-        joints = pointing.joints_at(self._joints, detection.t_ns)
-        if joints is not None:
-            self.servo.on_detection(detection.t_ns, detection.center_px, joints)
+        at_exposure = self.servo.joints_at_exposure(self._joints, detection.t_ns)
+        if at_exposure is not None:
+            self.servo.on_detection(detection.t_ns, detection.center_px, *at_exposure)
         error_px = (detection.center_px[0] - self.intrinsics.cx_px, detection.center_px[1] - self.intrinsics.cy_px)
         self._after_mode_change(self.modes.on_frame(now, error_px))
 
