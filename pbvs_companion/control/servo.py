@@ -260,9 +260,9 @@ class VisualServo:
 
         Between the two samples around it the gimbal turned by the rates commanded (through its lag,
         :meth:`_commanded_turn`) plus a rest the commands do not explain (a knock, the airframe's
-        shake), spread evenly in time. That rest is known only as far as it is steady: what it departs
-        from the rate of the neighbouring interval before, after, or their mean (the nearest of the
-        three), times the larger share of the interval, is the bound (a knock between two samples
+        shake), spread evenly in time. That rest is known only as far as it changes evenly: what it
+        departs from the mean rate of the intervals before and after (the whole rest while either is
+        missing), times the larger share of the interval, is the bound (a knock between two samples
         20 ms apart can fall anywhere in them)."""
         if not samples:
             return None
@@ -285,17 +285,14 @@ class VisualServo:
             return wrap_pi(y.yaw_rad - x.yaw_rad) - turn[0], (y.pitch_rad - x.pitch_rad) - turn[1]
 
         rest_ab = rest(a, b, turns[0])
-        deviation = 0.0
-        if neighbours:
-            # The rest over [a, b] at each neighbour's rate, and at their mean (an even acceleration).
-            steady = []
+        # The rest over [a, b] at the mean of the neighbours' rates (exact for an even acceleration);
+        # with one side unknown (the next sample not yet in) the rest may have changed anywhere: none.
+        steady = [0.0, 0.0]
+        if len(neighbours) == 2:
             for (x, y), turn in zip(neighbours, turns[1:-1], strict=True):
-                r, scale = rest(x, y, turn), span_ns / max(1, y.t_ns - x.t_ns)
-                steady.append((r[0] * scale, r[1] * scale))
-            if len(steady) == 2:
-                steady.append(((steady[0][0] + steady[1][0]) / 2.0, (steady[0][1] + steady[1][1]) / 2.0))
-            off = min(math.hypot(rest_ab[0] - s0, rest_ab[1] - s1) for s0, s1 in steady)
-            deviation = off * max(w, 1.0 - w)
+                r, scale = rest(x, y, turn), span_ns / max(1, y.t_ns - x.t_ns) / 2.0
+                steady = [steady[0] + r[0] * scale, steady[1] + r[1] * scale]
+        deviation = math.hypot(rest_ab[0] - steady[0], rest_ab[1] - steady[1]) * max(w, 1.0 - w)
         turn_to_t = turns[-1]
         assert turn_to_t is not None
         joints = JointAngles(

@@ -60,6 +60,7 @@ def simulate_servo(
     config: ServoConfig | None = None,
     joint_rate_hz: float = _JOINT_RATE_HZ,
     joint_resolution_rad: float = 0.0,
+    exposure_joints_from_samples: bool = False,
 ) -> ServoRun:
     """Run the controller in closed loop with the shared plant; returns the true error trace.
 
@@ -68,7 +69,9 @@ def simulate_servo(
     Joint angles: the plant's of that instant, or with ``joint_delay_s`` samples at ``joint_rate_hz``
     that reach the controller that late (as the daemon gets them), rounded to ``joint_resolution_rad``
     (SIYI reports 0.1 deg). ``disturbance_rad(t)``: a joint
-    offset the camera and encoders see and the plant does not (servo-step's knock).
+    offset the camera and encoders see and the plant does not (servo-step's knock). A detection's
+    joints at exposure are the plant's then, or with ``exposure_joints_from_samples`` (and
+    ``joint_delay_s``) the servo's own from the samples delivered, as the daemon's are.
     """
     fps, latency_s, control_hz, sim_hz = 30.0, 0.060, 100.0, 1000.0
     pixel_noise_px, velocity_noise_m_s, height_error_m = 0.3, 0.1, 0.1
@@ -85,6 +88,7 @@ def simulate_servo(
     pending: list[tuple[int, int, tuple[float, float], JointAngles]] = []  # (deliver_step, t_ns, px, joints)
     samples: list[tuple[int, JointAngles]] = []  # joint samples in flight: (deliver_step, sample)
     delivered: JointAngles | None = None
+    history: list[JointAngles] = []  # the samples delivered, in time order
     command = np.zeros(3)
     ts = np.zeros(n)
     errs = np.zeros((n, 2))
@@ -101,12 +105,15 @@ def simulate_servo(
                 samples.append((k + round(joint_delay_s * sim_hz), _rounded(joints, joint_resolution_rad)))
             while samples and samples[0][0] <= k:
                 delivered = samples.pop(0)[1]
+                history.append(delivered)
         if k % frame_every == 0:
             noisy = (u + rng.normal(0.0, pixel_noise_px), v + rng.normal(0.0, pixel_noise_px))
             pending.append((k + latency_steps, t_ns, noisy, joints))
         while pending and pending[0][0] <= k:
             _, t_exp, px, j_exp = pending.pop(0)
-            servo.on_detection(t_exp, px, j_exp)
+            at_exposure = servo.joints_at_exposure(history, t_exp) if exposure_joints_from_samples else (j_exp, 0.0)
+            if at_exposure is not None:
+                servo.on_detection(t_exp, px, *at_exposure)
         if k % control_every == 0:
             motion = Motion()
             if feed_motion:
@@ -172,23 +179,34 @@ def step_response(
 
 
 def kicked_hover(
-    step_px: float = 100.0, band_px: float = 5.0, kick_s: float = 0.02, **kwargs: object
+    step_px: float = 100.0, band_px: float = 5.0, kick_s: float = 0.02, kick_at_s: float = 1.0, **kwargs: object
 ) -> tuple[ServoRun, StepMetrics]:
     """servo-step on the servo law alone: a hover locked on the landmark, the yaw joint knocked at
-    1 s (over ``kick_s``) so the landmark jumps ``step_px`` right; judged over 1.5 s."""
+    ``kick_at_s`` (over ``kick_s``) so the landmark jumps ``step_px`` right; judged over 1 s (as the
+    servo-step scenario's ``window_s``). The
+    frames expose every 33 ms from 0 s: the knock's phase against them is ``kick_at_s``'s."""
     p0 = np.array([-10.0, 0.0, -3.5])
     intr: Intrinsics = kwargs.get("intrinsics", DEFAULT_INTRINSICS)  # type: ignore[assignment]
     joints = pointing_joints(p0)
     d_yaw = -math.atan(step_px / intr.fx_px) / math.cos(joints[1])
 
     def knock(t_s: float) -> NDArray[np.float64]:
-        s = min(max((t_s - 1.0) / kick_s, 0.0), 1.0)
+        s = min(max((t_s - kick_at_s) / kick_s, 0.0), 1.0)
         return np.array([d_yaw * 0.5 * (1.0 - math.cos(math.pi * s)), 0.0, 0.0])
 
-    run = simulate_servo(lambda _t: p0, 2.5, initial_joints_rad=joints, disturbance_rad=knock, **kwargs)  # type: ignore[arg-type]
+    window_s = 1.0
+    run = simulate_servo(
+        lambda _t: p0,
+        kick_at_s + window_s,
+        initial_joints_rad=joints,
+        disturbance_rad=knock,
+        **kwargs,  # type: ignore[arg-type]
+    )
     # Judged as the daemon's detections are: at the frames' exposures.
     frames = slice(0, None, round(1000.0 / 30.0))
-    m = servo_step_metrics(run.t_s[frames], run.error_px[frames], 1.0, band_px, step_px=(step_px, 0.0), window_s=1.5)
+    m = servo_step_metrics(
+        run.t_s[frames], run.error_px[frames], kick_at_s, band_px, step_px=(step_px, 0.0), window_s=window_s
+    )
     if not m.measured or m.overshoot is None:
         raise RuntimeError(f"servo step not measured: {m.reason}")
     return run, StepMetrics(math.inf if m.settle_s is None else m.settle_s, m.overshoot * step_px, m.overshoot)

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from pbvs_companion.config.control import ServoConfig
+from pbvs_companion.control import pointing
 from pbvs_companion.control.servo import (
     Motion,
     VisualServo,
@@ -16,7 +17,7 @@ from pbvs_companion.control.servo import (
     translational_image_motion,
 )
 from pbvs_companion.gimbal.dynamics import GimbalDynamics
-from pbvs_companion.messages import JointAngles
+from pbvs_companion.messages import JointAngles, RateCommand
 from pbvs_companion.model.rotation import camera_in_body
 from pbvs_companion.sim.servo_runs import (
     DEFAULT_INTRINSICS,
@@ -180,9 +181,86 @@ def test_the_joint_sample_is_moved_on_by_the_rates_commanded_through_the_gimbals
     assert servo.extrapolated_joints(150 * ms, samples[13]).yaw_rad != pytest.approx(plant.angles_rad[0], abs=1e-4)
 
 
-def test_a_knocked_gimbal_settles_with_a_50_hz_stream_of_coarse_late_angles() -> None:
-    """SIYI and MAVLink gimbals: angles at 50 Hz, 0.1 deg steps (SIYI), 30 ms late. Moved on by the
-    two newest samples' rate the joints overshot while the servo braked: 19 % overshoot, no settling."""
-    _, metrics = kicked_hover(joint_delay_s=0.03, joint_rate_hz=50.0, joint_resolution_rad=math.radians(0.1))
-    assert metrics.settle_s <= 0.3
-    assert metrics.overshoot_fraction <= 0.10
+_MS = 1_000_000
+
+
+def test_the_joints_at_exposure_follow_the_commanded_turn_and_bound_what_the_commands_do_not_explain() -> None:
+    servo = VisualServo(ServoConfig(), K)
+    plant = GimbalDynamics(tau_s=ServoConfig().gimbal_tau_s)
+    plant.set_angles((0.0, -0.5, 0.0))
+    samples, truth = [], {}
+    for k in range(300):  # 1 ms steps; the servo asks for 1 rad/s from 200 ms, a 50 Hz stream
+        t_ns = k * _MS
+        if k % 10 == 0:
+            command = 1.0 if k >= 200 else 0.0
+            servo.note_sent(t_ns, RateCommand(command, 0.0))
+        if k % 20 == 0:
+            samples.append(JointAngles(t_ns, *(float(a) for a in plant.angles_rad)))
+        truth[t_ns] = float(plant.angles_rad[0])
+        plant.step((command, 0.0, 0.0), 1e-3)
+    # While the gimbal spins up, linear interpolation misses by its curvature; the commanded turn does not.
+    t_exp = 233 * _MS
+    joints, bound = servo.joints_at_exposure(samples, t_exp)
+    assert joints.t_ns == t_exp
+    assert joints.yaw_rad == pytest.approx(truth[t_exp], abs=1e-6)
+    assert abs(pointing.joints_at(samples, t_exp).yaw_rad - truth[t_exp]) > 4e-4  # a pixel
+    assert bound < 1e-6
+    # A knock of 0.05 rad the commands do not explain, within 220-240 ms: anywhere in there.
+    knocked = [
+        JointAngles(j.t_ns, j.yaw_rad + (0.05 if j.t_ns >= 240 * _MS else 0.0), j.pitch_rad, 0.0) for j in samples
+    ]
+    _, bound = servo.joints_at_exposure(knocked, t_exp)
+    assert bound == pytest.approx(0.05 * 0.65, rel=1e-3)  # 13 ms of the 20: the larger share is 0.65
+    # Each neighbour interval alone is steady, but its other neighbour took the knock: half of it.
+    _, before = servo.joints_at_exposure(knocked, 210 * _MS)
+    assert before == pytest.approx(0.05 * 0.5 * 0.5, rel=1e-3)
+    # The last interval, whose next sample is not in yet: the whole unexplained rest (here none).
+    assert servo.joints_at_exposure(samples, 290 * _MS)[1] < 1e-6
+    assert servo.joints_at_exposure(knocked[:14], 270 * _MS)[1] < 1e-6
+    assert servo.joints_at_exposure(knocked[:13], 230 * _MS)[1] == pytest.approx(0.05 * 0.5, rel=1e-3)
+    assert servo.joints_at_exposure([], t_exp) is None
+    assert servo.joints_at_exposure(samples, 400 * _MS) == (samples[-1], 0.0)
+
+
+def test_an_unsure_detection_does_not_replace_a_surer_one_for_long() -> None:
+    servo = VisualServo(ServoConfig(anchor_joint_tolerance_px=5.0, anchor_hold_max_s=0.1), K)
+    joints = JointAngles(0, 0.0, -0.5, 0.0)
+    centre = (K.cx_px, K.cy_px)
+    servo.on_detection(0, centre, joints)
+    unsure = 10.0 / K.fx_px  # joints that may be 10 px off
+    servo.on_detection(33 * _MS, (K.cx_px + 40.0, K.cy_px), joints, unsure)
+    assert servo.detections_passed_over == 1
+    held = servo.command(40 * _MS, JointAngles(40 * _MS, 0.0, -0.5, 0.0))
+    assert held is not None
+    assert abs(held.error_px[0]) < 1e-6  # still steered by the sure one
+    servo.on_detection(66 * _MS, (K.cx_px + 40.0, K.cy_px), joints, 4.0 / K.fx_px)  # within the tolerance
+    assert servo.detections_passed_over == 1
+    servo.on_detection(99 * _MS, centre, joints, unsure)
+    servo.on_detection(200 * _MS, (K.cx_px + 40.0, K.cy_px), joints, unsure)  # the sure one is 134 ms older
+    taken = servo.command(201 * _MS, JointAngles(201 * _MS, 0.0, -0.5, 0.0))
+    assert servo.detections_passed_over == 2
+    assert taken is not None
+    assert taken.error_px[0] == pytest.approx(40.0, abs=0.5)
+    always = VisualServo(ServoConfig(anchor_hold_max_s=0.0), K)
+    always.on_detection(0, centre, joints)
+    always.on_detection(1, centre, joints, unsure)
+    assert always.detections_passed_over == 0
+
+
+def test_a_knock_between_joint_samples_does_not_overshoot_whichever_frame_it_falls_in() -> None:
+    """servo-step's frames expose at 30 Hz against a 50 Hz joint stream (SIYI, MAVLink); a frame
+    exposed during the 20-ms knock had its joints interpolated across it, up to 38 px off in the
+    daemon, and the servo steered by that frame: 13-33 % overshoot on one seed in five. Angles in
+    0.1 deg steps (SIYI's), 30 ms late, at exposure from the samples as the daemon takes them, over
+    knock phases a third of a frame period apart.
+
+    Moved on by the two newest samples' rate (before the commanded turn) the joints overshot while
+    the servo braked: 19 % overshoot, no settling."""
+    coarse = {"joint_delay_s": 0.03, "joint_rate_hz": 50.0, "joint_resolution_rad": math.radians(0.1)}
+    for at in (1.0, 1.0099, 1.0297):
+        _, metrics = kicked_hover(kick_at_s=at, exposure_joints_from_samples=True, **coarse)
+        assert metrics.settle_s <= 0.3
+        assert metrics.overshoot_fraction <= 0.08
+    config = ServoConfig(anchor_hold_max_s=0.0)  # every detection taken, as before
+    _, every = kicked_hover(kick_at_s=1.0099, exposure_joints_from_samples=True, config=config, **coarse)
+    assert every.overshoot_fraction > 0.10
