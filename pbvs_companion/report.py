@@ -116,6 +116,9 @@ class ServoStepResult:
     overshoot: float | None
     step_px: float
     seen_px: float
+    # The largest error in the 0.3 s before the step: the hover's own wander, which the overshoot
+    # (a fraction of the step) and the settle (against the tolerance) include.
+    hover_px: float | None = None
 
     @classmethod
     def not_measured(cls, reason: str, step_px: float = 0.0, seen_px: float = 0.0) -> ServoStepResult:
@@ -244,7 +247,7 @@ def servo_step_metrics(
     outside = np.nonzero(after & (mag > tolerance_px))[0]  # not empty: the step itself is outside
     settle_t = float(t[outside[-1] + 1]) if outside[-1] + 1 < t.size else math.inf
     settle = settle_t - t0 if t_end - settle_t >= _SERVO_REFERENCE_WINDOW_S else None
-    return ServoStepResult(True, "", settle, overshoot, step, seen)
+    return ServoStepResult(True, "", settle, overshoot, step, seen, off_before)
 
 
 def lock_gaps(frame_t_s: NDArray[np.float64], locked: NDArray[np.bool_], most: int = 5) -> list[list[float]]:
@@ -331,6 +334,7 @@ def build_report(trace: RunTrace) -> dict[str, Any]:
             "overshoot": None if result.overshoot is None else _num(result.overshoot),
             "step_px": _num(result.step_px),
             "seen_px": _num(result.seen_px),
+            "hover_px": None if result.hover_px is None else _num(result.hover_px),
             "tolerance_px": _num(trace.servo_tolerance_px),
         }
     return report

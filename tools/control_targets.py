@@ -89,7 +89,7 @@ def through_the_daemon(first_seed: int, seeds: int, gimbal: str = "stm32") -> in
         settle_text = "never" if settle is None else f"{settle:.3f} s"
         print(
             f"seed {seed}: settle {settle_text}, overshoot {100 * servo['overshoot']:.1f}% "
-            f"(seen {servo['seen_px']:.0f} of {servo['step_px']:.0f} px; {context})"
+            f"(seen {servo['seen_px']:.0f} of {servo['step_px']:.0f} px, hover within {servo['hover_px']:.1f} px; {context})"
         )
     if settles:
         worst_settle, worst_over = max(settles), max(overshoots)

@@ -190,7 +190,16 @@ def test_servo_step_in_two_dimensions_and_edge_cases():
 def test_servo_object_in_report():
     t, e = _second_order_step(0.7, 8.0)
     report = build_report(_trace(servo_t_s=t + 1.0, servo_error_px=e, servo_step_t_s=1.0))
-    assert set(report["servo"]) == {"measured", "reason", "settle_s", "overshoot", "step_px", "seen_px", "tolerance_px"}
+    assert set(report["servo"]) == {
+        "measured",
+        "reason",
+        "settle_s",
+        "overshoot",
+        "step_px",
+        "seen_px",
+        "hover_px",
+        "tolerance_px",
+    }
     assert report["servo"]["measured"] is True
     assert report["servo"]["settle_s"] > 0.0
     assert "servo step      settles in" in format_report(report)
@@ -327,3 +336,16 @@ def test_lock_counts_from_the_servos_first_track_not_a_first_glimpse():
     assert tracked["first_lock_s"] == pytest.approx(0.55)
     assert tracked["lock_fraction"] == pytest.approx(1.0)  # frames 0.6..1.9 all locked
     assert tracked["fixes"] == 2  # the fix at 0.5 is before the lock
+
+
+def test_servo_step_reports_the_hovers_own_wander_beside_the_overshoot():
+    # A well-damped return (0.2 % overshoot) in a hover that wanders 1 px (1-sigma) either side.
+    t, e = _kicked(0.9, 20.0, step=(100.0, 0.0), noise_px=1.0)
+    result = servo_step_metrics(t, e, 8.0, 5.0, step_px=(100.0, 0.0), window_s=1.0)
+    assert result.measured, result.reason
+    before = (t >= 7.7) & (t < 8.0)
+    assert result.hover_px == pytest.approx(float(np.max(np.hypot(e[before, 0], e[before, 1]))))
+    assert 1.0 < result.hover_px < 5.0
+    # The wander reaches the overshoot (past zero against the step), by about the hover's size at most.
+    assert result.overshoot < 1.5 * result.hover_px / 100.0
+    assert servo_step_metrics(t, e, 8.0, 5.0, step_px=(400.0, 0.0)).hover_px is None  # no step seen
