@@ -11,6 +11,7 @@ overshoot, the worst of them, and exits 1 if any seed measured no step or missed
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import platform
 import sys
@@ -57,6 +58,23 @@ def servo_law(seeds: int) -> None:
                 f"{max(m.settle_s for m in knocks):.3f} s, overshoot max {100 * max(m.overshoot_fraction for m in knocks):.1f}%; "
                 f"fly-by max error {worst_flyby:.1f} px"
             )
+    knock_phases()
+
+
+def knock_phases() -> None:
+    """A knock falling at phases a third of a frame period apart, 50 Hz 0.1-deg samples 30 ms late, the
+    joints at exposure from the samples as the daemon takes them: unsure detections passed over or all taken."""
+    coarse = {"joint_delay_s": 0.03, "joint_rate_hz": 50.0, "joint_resolution_rad": math.radians(0.1)}
+    for hold_s in (ServoConfig().anchor_hold_max_s, 0.0):
+        cfg = ServoConfig(anchor_hold_max_s=hold_s)
+        runs = [
+            kicked_hover(kick_at_s=1.0 + k * 0.0099, exposure_joints_from_samples=True, config=cfg, **coarse)[1]
+            for k in range(4)
+        ]
+        print(
+            f"knock phases 0-30 ms after a frame, anchor_hold_max_s {hold_s}: overshoot "
+            f"{', '.join(f'{100 * m.overshoot_fraction:.1f}' for m in runs)} %, settle max {max(m.settle_s for m in runs):.3f} s"
+        )
 
 
 def through_the_daemon(first_seed: int, seeds: int, gimbal: str = "stm32") -> int:
