@@ -182,9 +182,8 @@ class EstimationPipeline:
                 self.height.update_vertical_accel(sample.t_ns, down)
 
     def on_baro(self, sample: BaroSample) -> None:
-        velocity = self.velocity_at(sample.t_ns)
-        speed = 0.0 if velocity is None else math.hypot(float(velocity[0]), float(velocity[1]))
-        self.height.update_baro(sample, speed)
+        speed = self.horizontal_speed_for_baro(sample.t_ns)
+        self.height.update_baro(sample, 0.0 if speed is None else speed)
         if self._takeoff_pending:
             # The take-off reference is taken at the first pressure reading: the daemon starts
             # with the aircraft on the ground.
@@ -301,6 +300,28 @@ class EstimationPipeline:
             return None
         w = (t_ns - before.t_ns) / (after.t_ns - before.t_ns)
         return (1.0 - w) * np.asarray(before.vel_ned_m_s) + w * np.asarray(after.vel_ned_m_s)
+
+    def horizontal_speed_for_baro(self, t_ns: int) -> float | None:
+        """The FC's horizontal speed at a barometer sample, for the propellers' wash.
+
+        Interpolated where two samples bracket it, else carried on linearly from the newest two
+        (at most ``velocity_max_gap_s``): the barometer comes at 50 Hz and live, the FC's velocity
+        at 5 Hz, so nearly every sample is newer than the newest velocity. A speed of 0 there
+        told the filter that the wash it saw at speed was a bias, and the wash's state learnt 0.
+        """
+        samples = self._velocities
+        velocity = None
+        if len(samples) >= 2 and t_ns >= samples[-1].t_ns:
+            before, last = samples[-2], samples[-1]
+            max_gap_ns = self.config.estimation.filter.velocity_max_gap_s * _NS
+            if t_ns - last.t_ns <= max_gap_ns and last.t_ns - before.t_ns <= max_gap_ns:
+                w = (t_ns - last.t_ns) / (last.t_ns - before.t_ns)
+                velocity = np.asarray(last.vel_ned_m_s) + w * (
+                    np.asarray(last.vel_ned_m_s) - np.asarray(before.vel_ned_m_s)
+                )
+        if velocity is None:
+            velocity = self.velocity_at(t_ns)
+        return None if velocity is None else math.hypot(float(velocity[0]), float(velocity[1]))
 
     def dead_reckoned_lat_lon(self, t_ns: int) -> tuple[float, float] | None:
         """The newest accepted estimate carried on with the FC's velocity, integrated since (up to

@@ -223,6 +223,26 @@ def test_no_velocity_past_the_last_sample_before_it_or_across_a_gap() -> None:
     assert pipeline.velocity_at(650 * _MS) is not None
 
 
+def test_every_live_barometer_sample_gets_the_fcs_speed_for_the_wash() -> None:
+    """The FC's velocity comes at 5 Hz and the barometer at 50, each sample newer than the newest
+    velocity: the wash needs the speed at every one (a 0 there made its state learn 0)."""
+    pipeline = _pipeline(_config())
+    speeds: list[tuple[int, float]] = []
+    pipeline.height.update_baro = lambda sample, speed=0.0: speeds.append((sample.t_ns, speed))  # type: ignore[method-assign]
+    baro = BaroSimulator(BaroSimConfig(qnh_pa=101_325.0, drift_m_per_s=0.0, noise_m=0.05))
+    for t_ms in range(0, 2000, 20):  # accelerating north at 0.5 m/s^2 from 1 m/s, east at 1 m/s
+        if t_ms % 200 == 0:
+            pipeline.on_vehicle_velocity(VehicleVelocity(t_ms * _MS, (1.0 + 0.5e-3 * t_ms, 1.0, 0.3)))
+        pipeline.on_baro(dataclasses.replace(baro.sample(t_ms / 1000.0, 15.0), t_ns=t_ms * _MS + 5 * _MS))
+    late = [(t, s) for t, s in speeds if t > 200 * _MS]
+    assert len(late) == 90
+    for t_ns, speed in late:
+        assert speed == pytest.approx(math.hypot(1.0 + 0.5e-3 * t_ns / _MS, 1.0), abs=1e-9)
+    # No speed: one velocity, 25 ms old, is not carried on; nor the newest beyond velocity_max_gap_s.
+    assert speeds[1] == (25 * _MS, 0.0)
+    assert pipeline.horizontal_speed_for_baro(1800 * _MS + 260 * _MS) is None
+
+
 def test_garbage_and_out_of_order_velocities_are_ignored() -> None:
     pipeline = _pipeline(_config())
     pipeline.on_vehicle_velocity(VehicleVelocity(100 * _MS, (1.0, 0.0, 0.0)))
