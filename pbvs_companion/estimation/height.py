@@ -13,7 +13,6 @@ import math
 from collections.abc import Sequence
 
 import numpy as np
-from filterpy.kalman import KalmanFilter
 
 from pbvs_companion.config.estimation import HeightConfig
 from pbvs_companion.messages import BaroSample, GnssReport, HeightEstimate
@@ -25,9 +24,42 @@ _DIM = 6
 _MAX_BACKWARD_NS = 1_000_000_000
 
 
-def _joseph_update(kf: KalmanFilter, z: float, H: np.ndarray, var: float) -> None:
-    """filterpy's KalmanFilter.update (Joseph form) for one scalar measurement."""
-    kf.update(np.array([[z]]), R=np.array([[var]]), H=H.reshape(1, _DIM))
+class _KalmanState:
+    """The filter's state ``x`` (6x1), covariance ``P`` and the last update's gain ``K`` (6x1).
+
+    The linear Kalman filter in filterpy's symbols and steps (``KalmanFilter.predict`` and its
+    Joseph-form ``update``), for this filter's one scalar measurement at a time: filterpy's
+    general code cost most of the barometer's path on the daemon's serial-read loop, in copies
+    and 1x1 inverses.
+    """
+
+    __slots__ = ("K", "P", "x")
+
+    def __init__(self) -> None:
+        self.x = np.zeros((_DIM, 1))
+        self.P = np.eye(_DIM)
+        self.K = np.zeros((_DIM, 1))
+
+    def predict(self, F: np.ndarray, B: np.ndarray, Q: np.ndarray) -> None:
+        """(1) x = F x + B u, u = 1;  (2) P = F P F' + Q."""
+        self.x = F @ self.x + B
+        self.P = F @ self.P @ F.T + Q
+
+    def update(self, z: float, H: np.ndarray, R: float) -> np.ndarray:
+        """One scalar measurement ``z = H x + v``, ``var(v) = R``; returns ``A = I - K H``.
+
+        (3) y = z - H x;  (4) S = H P H' + R;  (5) K = P H' / S;  (6) x = x + K y;
+        (7) P = (I - K H) P (I - K H)' + K R K' (Joseph: symmetric and positive in rounding).
+        """
+        PHt = self.P @ H
+        S = float(H @ PHt) + R
+        K = PHt / S
+        y = z - float(H @ self.x[:, 0])
+        self.x = self.x + (K * y)[:, None]
+        A = np.eye(_DIM) - np.outer(K, H)
+        self.P = A @ self.P @ A.T + np.outer(K, K) * R
+        self.K = K[:, None]
+        return A
 
 
 class _AccelIntegral:
@@ -74,7 +106,7 @@ class HeightEstimator:
     def __init__(self, config: HeightConfig, landmark_alt_m: float) -> None:
         self.config = config
         self.landmark_alt_m = landmark_alt_m
-        self.kf = KalmanFilter(dim_x=_DIM, dim_z=1)
+        self.kf = _KalmanState()
         self.t_ns: int | None = None
         self._last_gnss_t_ns: int | None = None
         self.referenced = False
@@ -142,7 +174,7 @@ class HeightEstimator:
             return
         self._integral.advance(t_ns, self._accel_up_m_s2, self._held_until_ns())
         F, B, Q = self._transition(t_ns, self._integral)
-        self.kf.predict(u=np.array([[1.0]]), B=B, F=F, Q=Q)
+        self.kf.predict(F, B, Q)
         self._P_ind = F @ self._P_ind @ F.T + Q
         self._tilt_s = F @ self._tilt_s
         self.t_ns = t_ns
@@ -152,9 +184,8 @@ class HeightEstimator:
         self, z: float, H: np.ndarray, var: float, tilt_g: float = 0.0, independent_var: float | None = None
     ) -> None:
         """One scalar update; ``tilt_g`` and ``independent_var`` split ``var`` for the consider analysis."""
-        _joseph_update(self.kf, z, H, var)
-        K = np.asarray(self.kf.K, dtype=np.float64).reshape(_DIM)
-        A = np.eye(_DIM) - np.outer(K, H)
+        A = self.kf.update(z, H, var)
+        K = self.kf.K[:, 0]
         r_ind = var if independent_var is None else independent_var
         self._P_ind = A @ self._P_ind @ A.T + np.outer(K, K) * r_ind
         self._tilt_s = A @ self._tilt_s + K * tilt_g
