@@ -242,3 +242,31 @@ def test_the_propellers_wash_is_estimated_and_carried_through_a_leg_without_rang
     assert wash == 0.0
     assert abs(error_without) > 0.2
     assert abs(error_without) > 2.0 * sigma_without
+
+
+@settings(max_examples=20, deadline=None)
+@given(st.integers(0, 2**31 - 1))
+def test_the_filters_predict_and_update_are_filterpys(seed: int) -> None:
+    """The height filter's own predict and Joseph update against filterpy's (still the position
+    filter's): the same state and covariance for a random prior, transition and measurement."""
+    from filterpy.kalman import KalmanFilter
+
+    from pbvs_companion.estimation.height import _KalmanState
+
+    rng = np.random.default_rng(seed)
+    L = rng.normal(size=(6, 6))
+    P, Q = L @ L.T + 0.1 * np.eye(6), np.diag(rng.uniform(0.0, 0.1, 6))
+    x, F, B = rng.normal(size=(6, 1)), np.eye(6) + 0.3 * rng.normal(size=(6, 6)), rng.normal(size=(6, 1))
+    H, z, R = rng.normal(size=6), float(rng.normal()), float(rng.uniform(0.01, 2.0))
+    ours = _KalmanState()
+    ours.x, ours.P = x.copy(), P.copy()
+    theirs = KalmanFilter(dim_x=6, dim_z=1)
+    theirs.x, theirs.P = x.copy(), P.copy()
+    ours.predict(F, B, Q)
+    theirs.predict(u=np.array([[1.0]]), B=B, F=F, Q=Q)
+    A = ours.update(z, H, R)
+    theirs.update(np.array([[z]]), R=np.array([[R]]), H=H.reshape(1, 6))
+    np.testing.assert_allclose(ours.x, theirs.x, rtol=1e-9, atol=1e-9)
+    np.testing.assert_allclose(ours.P, theirs.P, rtol=1e-9, atol=1e-9)
+    np.testing.assert_allclose(ours.K, theirs.K, rtol=1e-9, atol=1e-9)
+    np.testing.assert_allclose(A, np.eye(6) - theirs.K @ H.reshape(1, 6), rtol=1e-9, atol=1e-12)
