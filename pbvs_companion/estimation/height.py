@@ -154,14 +154,18 @@ class HeightEstimator:
         F[2, 3] = dt
         F[0, 4] = -integral.p1_s2
         F[1, 4] = -integral.v1_s
-        B = np.array([[integral.p_m], [integral.v_m_s], [0.0], [0.0], [0.0], [0.0]])
+        B = np.zeros((_DIM, 1))
+        B[0, 0], B[1, 0] = integral.p_m, integral.v_m_s
         aided = min(integral.aided_s, dt)
         # Velocity random walk: the accelerometer's noise while aided, the manoeuvres otherwise.
         q_hv = cfg.accel_noise_psd_m2_s3 * aided + cfg.vertical_accel_psd_m2_s3 * (dt - aided)
         qd, qb = cfg.baro_drift_psd_m2_s3, cfg.baro_bias_psd_m2_s
+        # Element by element: this runs at every barometer sample, and temporaries cost more here.
         Q = np.zeros((_DIM, _DIM))
-        Q[:2, :2] = q_hv * np.array([[dt**2 / 3.0, dt / 2.0], [dt / 2.0, 1.0]])
-        Q[2:4, 2:4] = qd * np.array([[dt**3 / 3.0, dt**2 / 2.0], [dt**2 / 2.0, dt]]) + np.diag([qb * dt, 0.0])
+        Q[0, 0], Q[1, 1] = q_hv * dt**2 / 3.0, q_hv
+        Q[0, 1] = Q[1, 0] = q_hv * dt / 2.0
+        Q[2, 2], Q[3, 3] = qd * dt**3 / 3.0 + qb * dt, qd * dt
+        Q[2, 3] = Q[3, 2] = qd * dt**2 / 2.0
         # The input bias wanders (temperature; the camera-frame bias projects differently as the
         # gimbal turns), but never beyond its prior.
         Q[4, 4] = min(cfg.accel_bias_psd_m2_s5 * dt, max(0.0, cfg.accel_bias_prior_m_s2**2 - self.kf.P[4, 4]))
