@@ -183,7 +183,7 @@ class EstimationPipeline:
 
     def on_baro(self, sample: BaroSample) -> None:
         speed = self.horizontal_speed_for_baro(sample.t_ns)
-        self.height.update_baro(sample, 0.0 if speed is None else speed)
+        self.height.update_baro(sample, speed)
         if self._takeoff_pending:
             # The take-off reference is taken at the first pressure reading: the daemon starts
             # with the aircraft on the ground.

@@ -210,15 +210,23 @@ class HeightEstimator:
         self._accel_up_m_s2 = -(accel_down_m_s2 + GRAVITY_M_S2)
         self._accel_t_ns = t_ns if self._integral is None else max(t_ns, self._integral.cursor_ns)
 
-    def update_baro(self, sample: BaroSample, horizontal_speed_m_s: float = 0.0) -> None:
+    def update_baro(self, sample: BaroSample, horizontal_speed_m_s: float | None = 0.0) -> None:
         """Absorb one barometer sample (ISA, standard sea-level reference: the bias absorbs QNH),
-        taken at ``horizontal_speed_m_s`` (the propellers' wash biases it in proportion)."""
+        taken at ``horizontal_speed_m_s`` (the propellers' wash biases it in proportion).
+
+        With the wash modelled, a sample at an unknown speed (None: no FC velocity) only moves the
+        filter on: its wash is unknown, and a speed of 0 would teach the bias the wash.
+        """
         baro_height = pressure_altitude_m(sample.pressure_pa) - self.landmark_alt_m
         if self.t_ns is None:
             self._start(sample.t_ns, baro_height)
             return
         self._predict(sample.t_ns)
-        speed = horizontal_speed_m_s if math.isfinite(horizontal_speed_m_s) else 0.0
+        speed = horizontal_speed_m_s
+        if speed is None or not math.isfinite(speed):
+            if self.config.baro_wash_sigma_m_per_m_s > 0.0:
+                return
+            speed = 0.0
         self._update(baro_height, np.array([1.0, 0.0, 1.0, 0.0, 0.0, speed]), self.config.baro_noise_m**2)
 
     def update_gnss(self, report: GnssReport) -> bool:

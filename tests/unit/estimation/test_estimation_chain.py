@@ -239,7 +239,7 @@ def test_every_live_barometer_sample_gets_the_fcs_speed_for_the_wash() -> None:
     for t_ns, speed in late:
         assert speed == pytest.approx(math.hypot(1.0 + 0.5e-3 * t_ns / _MS, 1.0), abs=1e-9)
     # No speed: one velocity, 25 ms old, is not carried on; nor the newest beyond velocity_max_gap_s.
-    assert speeds[1] == (25 * _MS, 0.0)
+    assert speeds[1] == (25 * _MS, None)
     assert pipeline.horizontal_speed_for_baro(1800 * _MS + 260 * _MS) is None
 
 

@@ -270,3 +270,25 @@ def test_the_filters_predict_and_update_are_filterpys(seed: int) -> None:
     np.testing.assert_allclose(ours.P, theirs.P, rtol=1e-9, atol=1e-9)
     np.testing.assert_allclose(ours.K, theirs.K, rtol=1e-9, atol=1e-9)
     np.testing.assert_allclose(A, np.eye(6) - theirs.K @ H.reshape(1, 6), rtol=1e-9, atol=1e-12)
+
+
+def test_with_the_wash_modelled_a_sample_at_an_unknown_speed_teaches_nothing() -> None:
+    """No FC velocity (it is held while its GNSS is suspect): the sample's wash is unknown, and
+    taken at speed 0 it would move the bias by it. Without the wash in the model it is taken."""
+    from pbvs_companion.messages import BaroSample
+    from pbvs_companion.model.atmosphere import altitude_pressure_pa
+
+    def flown(wash_sigma: float) -> HeightEstimator:
+        est = HeightEstimator(HeightConfig(baro_wash_sigma_m_per_m_s=wash_sigma), landmark_alt_m=10.0)
+        for k in range(200):
+            est.update_baro(BaroSample(k * 20_000_000, altitude_pressure_pa(15.0), 20.0), 0.0)
+        est.update_pnp_range(200 * 20_000_000, 5.0, 0.02, 1.0)
+        return est
+
+    for wash_sigma, moved in ((0.3, False), (0.0, True)):
+        est = flown(wash_sigma)
+        before = est.kf.x.copy()
+        for k in range(201, 251):  # 2 m/s, reading 0.4 m high: unknown speed
+            est.update_baro(BaroSample(k * 20_000_000, altitude_pressure_pa(15.4), 20.0), None)
+        assert (abs(float(est.kf.x[2, 0] - before[2, 0])) > 0.05) is moved
+    assert est.kf.P[0, 0] > 0.0
