@@ -14,6 +14,8 @@ navigation: a value is marked converged once its 1-sigma is below its key's thre
   heading); each GNSS error is taken as correlated over ``gnss_error_correlation_s``.
 - ``baro_bias_m``: the height filter's barometer bias (estimation/height.py), which it learns
   from GNSS itself.
+- ``baro_wash_m_per_m_s``: the height filter's propeller wash (where it models one), learnt from
+  the ranges and the GNSS as the speed changes; converged once known twice as well as its prior.
 """
 
 from __future__ import annotations
@@ -68,6 +70,8 @@ class InflightCalibration:
     _alignment: tuple[Array, float, Array, int] | None = None
     _yaw_prior_rad: dict[int | None, float] = field(init=False, default_factory=dict)
     baro_bias: tuple[float, float] | None = None
+    # (value, 1-sigma, prior 1-sigma) of the height filter's wash state.
+    baro_wash: tuple[float, float, float] | None = None
     rejected: int = 0
 
     def on_landmark_attitude(self, landmark_filter: LandmarkAttitudeFilter) -> None:
@@ -149,6 +153,9 @@ class InflightCalibration:
         if self.baro_bias is not None:
             value, sigma = self.baro_bias
             out["baro_bias_m"] = CalibrationEntry(value, sigma, sigma <= cfg.baro_converged_sigma_m, 1)
+        if self.baro_wash is not None:
+            value, sigma, prior = self.baro_wash
+            out["baro_wash_m_per_m_s"] = CalibrationEntry(value, sigma, sigma <= 0.5 * prior, 1)
         return out
 
     def report(self, truth: dict[str, float] | None = None) -> dict[str, dict[str, float | bool | int | None]]:

@@ -215,6 +215,10 @@ class EstimationPipeline:
         if self.height.t_ns is not None and self.height.referenced:
             P = self.height.kf.P
             self.calibration.baro_bias = (float(self.height.kf.x[2, 0]), math.sqrt(max(float(P[2, 2]), 0.0)))
+            wash_prior = self.config.estimation.height.baro_wash_sigma_m_per_m_s
+            if wash_prior > 0.0:
+                wash_sigma = math.sqrt(max(float(P[5, 5]), 0.0))
+                self.calibration.baro_wash = (float(self.height.kf.x[5, 0]), wash_sigma, wash_prior)
 
     @property
     def calibration_learning(self) -> bool:

@@ -24,6 +24,8 @@ def calibration_truth(error_sources: dict[str, Any] | None, marker_ids: list[int
             truth[f"boresight_{axis}_deg"] = float(value)
     for marker_id, value in zip(marker_ids, error_sources.get("survey_yaw_error_deg") or [], strict=False):
         truth[f"landmark_{marker_id if marker_id is not None else 0}_yaw_deg"] = float(value)
+    if isinstance(error_sources.get("baro_wash_m_per_m_s"), (int, float)):
+        truth["baro_wash_m_per_m_s"] = float(error_sources["baro_wash_m_per_m_s"])
     return truth
 
 

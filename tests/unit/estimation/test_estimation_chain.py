@@ -383,3 +383,21 @@ def test_without_an_imu_the_joints_fc_samples_move_the_landmark_correction_on():
         t_s += 0.2
     later = history.attitude_at(round((t_s - 0.2) * 1e9) - 10 * ms).sigma_azimuth_rad
     assert later > 0.8 * sigmas[1]
+
+
+def test_the_calibration_reports_the_wash_where_the_height_models_it() -> None:
+    from pbvs_companion.sim.calibration_report import calibration_truth
+
+    washed = _pipeline(_config(calibration={"enabled": True}, height={"baro_wash_sigma_m_per_m_s": 0.3}))
+    _fly(washed, t_end_s=3.0, fc_velocity_m_s=(1.0, 0.0, 0.0))
+    assert washed.calibration is not None
+    entry = washed.calibration.entries()["baro_wash_m_per_m_s"]
+    # As it stood at the last GNSS report (the height filter has moved on a few samples since).
+    assert entry.value == pytest.approx(float(washed.height.kf.x[5, 0]), abs=1e-3)
+    assert entry.sigma == pytest.approx(math.sqrt(float(washed.height.kf.P[5, 5])), rel=0.05)
+    assert entry.converged is (entry.sigma <= 0.15)
+    plain = _pipeline(_config(calibration={"enabled": True}))
+    _fly(plain, t_end_s=3.0, fc_velocity_m_s=(1.0, 0.0, 0.0))
+    assert plain.calibration is not None
+    assert "baro_wash_m_per_m_s" not in plain.calibration.entries()
+    assert calibration_truth({"baro_wash_m_per_m_s": 0.2}, [None]) == {"baro_wash_m_per_m_s": 0.2}
