@@ -13,7 +13,6 @@ import math
 from collections.abc import Sequence
 
 import numpy as np
-from filterpy.kalman import KalmanFilter
 
 from pbvs_companion.config.estimation import HeightConfig
 from pbvs_companion.messages import BaroSample, GnssReport, HeightEstimate
@@ -25,9 +24,42 @@ _DIM = 6
 _MAX_BACKWARD_NS = 1_000_000_000
 
 
-def _joseph_update(kf: KalmanFilter, z: float, H: np.ndarray, var: float) -> None:
-    """filterpy's KalmanFilter.update (Joseph form) for one scalar measurement."""
-    kf.update(np.array([[z]]), R=np.array([[var]]), H=H.reshape(1, _DIM))
+class _KalmanState:
+    """The filter's state ``x`` (6x1), covariance ``P`` and the last update's gain ``K`` (6x1).
+
+    The linear Kalman filter in filterpy's symbols and steps (``KalmanFilter.predict`` and its
+    Joseph-form ``update``), for this filter's one scalar measurement at a time: filterpy's
+    general code cost most of the barometer's path on the daemon's serial-read loop, in copies
+    and 1x1 inverses.
+    """
+
+    __slots__ = ("K", "P", "x")
+
+    def __init__(self) -> None:
+        self.x = np.zeros((_DIM, 1))
+        self.P = np.eye(_DIM)
+        self.K = np.zeros((_DIM, 1))
+
+    def predict(self, F: np.ndarray, B: np.ndarray, Q: np.ndarray) -> None:
+        """(1) x = F x + B u, u = 1;  (2) P = F P F' + Q."""
+        self.x = F @ self.x + B
+        self.P = F @ self.P @ F.T + Q
+
+    def update(self, z: float, H: np.ndarray, R: float) -> np.ndarray:
+        """One scalar measurement ``z = H x + v``, ``var(v) = R``; returns ``A = I - K H``.
+
+        (3) y = z - H x;  (4) S = H P H' + R;  (5) K = P H' / S;  (6) x = x + K y;
+        (7) P = (I - K H) P (I - K H)' + K R K' (Joseph: symmetric and positive in rounding).
+        """
+        PHt = self.P @ H
+        S = float(H @ PHt) + R
+        K = PHt / S
+        y = z - float(H @ self.x[:, 0])
+        self.x = self.x + (K * y)[:, None]
+        A = np.eye(_DIM) - np.outer(K, H)
+        self.P = A @ self.P @ A.T + np.outer(K, K) * R
+        self.K = K[:, None]
+        return A
 
 
 class _AccelIntegral:
@@ -74,7 +106,7 @@ class HeightEstimator:
     def __init__(self, config: HeightConfig, landmark_alt_m: float) -> None:
         self.config = config
         self.landmark_alt_m = landmark_alt_m
-        self.kf = KalmanFilter(dim_x=_DIM, dim_z=1)
+        self.kf = _KalmanState()
         self.t_ns: int | None = None
         self._last_gnss_t_ns: int | None = None
         self.referenced = False
@@ -122,14 +154,18 @@ class HeightEstimator:
         F[2, 3] = dt
         F[0, 4] = -integral.p1_s2
         F[1, 4] = -integral.v1_s
-        B = np.array([[integral.p_m], [integral.v_m_s], [0.0], [0.0], [0.0], [0.0]])
+        B = np.zeros((_DIM, 1))
+        B[0, 0], B[1, 0] = integral.p_m, integral.v_m_s
         aided = min(integral.aided_s, dt)
         # Velocity random walk: the accelerometer's noise while aided, the manoeuvres otherwise.
         q_hv = cfg.accel_noise_psd_m2_s3 * aided + cfg.vertical_accel_psd_m2_s3 * (dt - aided)
         qd, qb = cfg.baro_drift_psd_m2_s3, cfg.baro_bias_psd_m2_s
+        # Element by element: this runs at every barometer sample, and temporaries cost more here.
         Q = np.zeros((_DIM, _DIM))
-        Q[:2, :2] = q_hv * np.array([[dt**2 / 3.0, dt / 2.0], [dt / 2.0, 1.0]])
-        Q[2:4, 2:4] = qd * np.array([[dt**3 / 3.0, dt**2 / 2.0], [dt**2 / 2.0, dt]]) + np.diag([qb * dt, 0.0])
+        Q[0, 0], Q[1, 1] = q_hv * dt**2 / 3.0, q_hv
+        Q[0, 1] = Q[1, 0] = q_hv * dt / 2.0
+        Q[2, 2], Q[3, 3] = qd * dt**3 / 3.0 + qb * dt, qd * dt
+        Q[2, 3] = Q[3, 2] = qd * dt**2 / 2.0
         # The input bias wanders (temperature; the camera-frame bias projects differently as the
         # gimbal turns), but never beyond its prior.
         Q[4, 4] = min(cfg.accel_bias_psd_m2_s5 * dt, max(0.0, cfg.accel_bias_prior_m_s2**2 - self.kf.P[4, 4]))
@@ -142,7 +178,7 @@ class HeightEstimator:
             return
         self._integral.advance(t_ns, self._accel_up_m_s2, self._held_until_ns())
         F, B, Q = self._transition(t_ns, self._integral)
-        self.kf.predict(u=np.array([[1.0]]), B=B, F=F, Q=Q)
+        self.kf.predict(F, B, Q)
         self._P_ind = F @ self._P_ind @ F.T + Q
         self._tilt_s = F @ self._tilt_s
         self.t_ns = t_ns
@@ -152,9 +188,8 @@ class HeightEstimator:
         self, z: float, H: np.ndarray, var: float, tilt_g: float = 0.0, independent_var: float | None = None
     ) -> None:
         """One scalar update; ``tilt_g`` and ``independent_var`` split ``var`` for the consider analysis."""
-        _joseph_update(self.kf, z, H, var)
-        K = np.asarray(self.kf.K, dtype=np.float64).reshape(_DIM)
-        A = np.eye(_DIM) - np.outer(K, H)
+        A = self.kf.update(z, H, var)
+        K = self.kf.K[:, 0]
         r_ind = var if independent_var is None else independent_var
         self._P_ind = A @ self._P_ind @ A.T + np.outer(K, K) * r_ind
         self._tilt_s = A @ self._tilt_s + K * tilt_g
@@ -175,15 +210,23 @@ class HeightEstimator:
         self._accel_up_m_s2 = -(accel_down_m_s2 + GRAVITY_M_S2)
         self._accel_t_ns = t_ns if self._integral is None else max(t_ns, self._integral.cursor_ns)
 
-    def update_baro(self, sample: BaroSample, horizontal_speed_m_s: float = 0.0) -> None:
+    def update_baro(self, sample: BaroSample, horizontal_speed_m_s: float | None = 0.0) -> None:
         """Absorb one barometer sample (ISA, standard sea-level reference: the bias absorbs QNH),
-        taken at ``horizontal_speed_m_s`` (the propellers' wash biases it in proportion)."""
+        taken at ``horizontal_speed_m_s`` (the propellers' wash biases it in proportion).
+
+        With the wash modelled, a sample at an unknown speed (None: no FC velocity) only moves the
+        filter on: its wash is unknown, and a speed of 0 would teach the bias the wash.
+        """
         baro_height = pressure_altitude_m(sample.pressure_pa) - self.landmark_alt_m
         if self.t_ns is None:
             self._start(sample.t_ns, baro_height)
             return
         self._predict(sample.t_ns)
-        speed = horizontal_speed_m_s if math.isfinite(horizontal_speed_m_s) else 0.0
+        speed = horizontal_speed_m_s
+        if speed is None or not math.isfinite(speed):
+            if self.config.baro_wash_sigma_m_per_m_s > 0.0:
+                return
+            speed = 0.0
         self._update(baro_height, np.array([1.0, 0.0, 1.0, 0.0, 0.0, speed]), self.config.baro_noise_m**2)
 
     def update_gnss(self, report: GnssReport) -> bool:

@@ -223,6 +223,26 @@ def test_no_velocity_past_the_last_sample_before_it_or_across_a_gap() -> None:
     assert pipeline.velocity_at(650 * _MS) is not None
 
 
+def test_every_live_barometer_sample_gets_the_fcs_speed_for_the_wash() -> None:
+    """The FC's velocity comes at 5 Hz and the barometer at 50, each sample newer than the newest
+    velocity: the wash needs the speed at every one (a 0 there made its state learn 0)."""
+    pipeline = _pipeline(_config())
+    speeds: list[tuple[int, float]] = []
+    pipeline.height.update_baro = lambda sample, speed=0.0: speeds.append((sample.t_ns, speed))  # type: ignore[method-assign]
+    baro = BaroSimulator(BaroSimConfig(qnh_pa=101_325.0, drift_m_per_s=0.0, noise_m=0.05))
+    for t_ms in range(0, 2000, 20):  # accelerating north at 0.5 m/s^2 from 1 m/s, east at 1 m/s
+        if t_ms % 200 == 0:
+            pipeline.on_vehicle_velocity(VehicleVelocity(t_ms * _MS, (1.0 + 0.5e-3 * t_ms, 1.0, 0.3)))
+        pipeline.on_baro(dataclasses.replace(baro.sample(t_ms / 1000.0, 15.0), t_ns=t_ms * _MS + 5 * _MS))
+    late = [(t, s) for t, s in speeds if t > 200 * _MS]
+    assert len(late) == 90
+    for t_ns, speed in late:
+        assert speed == pytest.approx(math.hypot(1.0 + 0.5e-3 * t_ns / _MS, 1.0), abs=1e-9)
+    # No speed: one velocity, 25 ms old, is not carried on; nor the newest beyond velocity_max_gap_s.
+    assert speeds[1] == (25 * _MS, None)
+    assert pipeline.horizontal_speed_for_baro(1800 * _MS + 260 * _MS) is None
+
+
 def test_garbage_and_out_of_order_velocities_are_ignored() -> None:
     pipeline = _pipeline(_config())
     pipeline.on_vehicle_velocity(VehicleVelocity(100 * _MS, (1.0, 0.0, 0.0)))
@@ -363,3 +383,21 @@ def test_without_an_imu_the_joints_fc_samples_move_the_landmark_correction_on():
         t_s += 0.2
     later = history.attitude_at(round((t_s - 0.2) * 1e9) - 10 * ms).sigma_azimuth_rad
     assert later > 0.8 * sigmas[1]
+
+
+def test_the_calibration_reports_the_wash_where_the_height_models_it() -> None:
+    from pbvs_companion.sim.calibration_report import calibration_truth
+
+    washed = _pipeline(_config(calibration={"enabled": True}, height={"baro_wash_sigma_m_per_m_s": 0.3}))
+    _fly(washed, t_end_s=3.0, fc_velocity_m_s=(1.0, 0.0, 0.0))
+    assert washed.calibration is not None
+    entry = washed.calibration.entries()["baro_wash_m_per_m_s"]
+    # As it stood at the last GNSS report (the height filter has moved on a few samples since).
+    assert entry.value == pytest.approx(float(washed.height.kf.x[5, 0]), abs=1e-3)
+    assert entry.sigma == pytest.approx(math.sqrt(float(washed.height.kf.P[5, 5])), rel=0.05)
+    assert entry.converged is (entry.sigma <= 0.15)
+    plain = _pipeline(_config(calibration={"enabled": True}))
+    _fly(plain, t_end_s=3.0, fc_velocity_m_s=(1.0, 0.0, 0.0))
+    assert plain.calibration is not None
+    assert "baro_wash_m_per_m_s" not in plain.calibration.entries()
+    assert calibration_truth({"baro_wash_m_per_m_s": 0.2}, [None]) == {"baro_wash_m_per_m_s": 0.2}

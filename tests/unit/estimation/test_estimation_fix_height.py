@@ -242,3 +242,53 @@ def test_the_propellers_wash_is_estimated_and_carried_through_a_leg_without_rang
     assert wash == 0.0
     assert abs(error_without) > 0.2
     assert abs(error_without) > 2.0 * sigma_without
+
+
+@settings(max_examples=20, deadline=None)
+@given(st.integers(0, 2**31 - 1))
+def test_the_filters_predict_and_update_are_filterpys(seed: int) -> None:
+    """The height filter's own predict and Joseph update against filterpy's (still the position
+    filter's): the same state and covariance for a random prior, transition and measurement."""
+    from filterpy.kalman import KalmanFilter
+
+    from pbvs_companion.estimation.height import _KalmanState
+
+    rng = np.random.default_rng(seed)
+    L = rng.normal(size=(6, 6))
+    P, Q = L @ L.T + 0.1 * np.eye(6), np.diag(rng.uniform(0.0, 0.1, 6))
+    x, F, B = rng.normal(size=(6, 1)), np.eye(6) + 0.3 * rng.normal(size=(6, 6)), rng.normal(size=(6, 1))
+    H, z, R = rng.normal(size=6), float(rng.normal()), float(rng.uniform(0.01, 2.0))
+    ours = _KalmanState()
+    ours.x, ours.P = x.copy(), P.copy()
+    theirs = KalmanFilter(dim_x=6, dim_z=1)
+    theirs.x, theirs.P = x.copy(), P.copy()
+    ours.predict(F, B, Q)
+    theirs.predict(u=np.array([[1.0]]), B=B, F=F, Q=Q)
+    A = ours.update(z, H, R)
+    theirs.update(np.array([[z]]), R=np.array([[R]]), H=H.reshape(1, 6))
+    np.testing.assert_allclose(ours.x, theirs.x, rtol=1e-9, atol=1e-9)
+    np.testing.assert_allclose(ours.P, theirs.P, rtol=1e-9, atol=1e-9)
+    np.testing.assert_allclose(ours.K, theirs.K, rtol=1e-9, atol=1e-9)
+    np.testing.assert_allclose(A, np.eye(6) - theirs.K @ H.reshape(1, 6), rtol=1e-9, atol=1e-12)
+
+
+def test_with_the_wash_modelled_a_sample_at_an_unknown_speed_teaches_nothing() -> None:
+    """No FC velocity (it is held while its GNSS is suspect): the sample's wash is unknown, and
+    taken at speed 0 it would move the bias by it. Without the wash in the model it is taken."""
+    from pbvs_companion.messages import BaroSample
+    from pbvs_companion.model.atmosphere import altitude_pressure_pa
+
+    def flown(wash_sigma: float) -> HeightEstimator:
+        est = HeightEstimator(HeightConfig(baro_wash_sigma_m_per_m_s=wash_sigma), landmark_alt_m=10.0)
+        for k in range(200):
+            est.update_baro(BaroSample(k * 20_000_000, altitude_pressure_pa(15.0), 20.0), 0.0)
+        est.update_pnp_range(200 * 20_000_000, 5.0, 0.02, 1.0)
+        return est
+
+    for wash_sigma, moved in ((0.3, False), (0.0, True)):
+        est = flown(wash_sigma)
+        before = est.kf.x.copy()
+        for k in range(201, 251):  # 2 m/s, reading 0.4 m high: unknown speed
+            est.update_baro(BaroSample(k * 20_000_000, altitude_pressure_pa(15.4), 20.0), None)
+        assert (abs(float(est.kf.x[2, 0] - before[2, 0])) > 0.05) is moved
+    assert est.kf.P[0, 0] > 0.0
