@@ -42,7 +42,8 @@ PoseFn = Callable[[int], tuple[NDArray[np.float64], NDArray[np.float64]]]
 
 @dataclass(frozen=True, slots=True)
 class SimCameraTruth:
-    """What was rendered: for the report's vision statistics."""
+    """What was rendered: for the report's vision statistics. ``center_px``: landmark 0's;
+    ``visible``: any landmark whole in the image; ``blur_px``: the frame's smear."""
 
     seq: int
     t_exposure_ns: int
@@ -50,6 +51,27 @@ class SimCameraTruth:
     center_px: tuple[float, float] | None
     visible: bool
     blur_px: float = 0.0
+
+
+def smeared_point_ned(
+    camera: PinholeCamera, pose: tuple[NDArray[np.float64], NDArray[np.float64]], landmarks_ned: NDArray[np.float64]
+) -> NDArray[np.float64]:
+    """The NED point whose image motion smears a frame taken from ``pose`` (R_nc, position): of
+    ``landmarks_ned`` (shape (n, 3)) the one in the image nearest its centre, else the origin.
+
+    Along a map, landmark 0 (the origin) is long out of view, and its projection runs off at a
+    grazing angle as the camera turns: frames were smeared by hundreds of pixels, or not at all
+    while it was behind, whatever the landmark in view did.
+    """
+    if len(landmarks_ned):
+        uv, front = project_ned(camera, pose[0], pose[1], landmarks_ned)
+        inside = (
+            front & (uv[:, 0] >= 0) & (uv[:, 0] < camera.width_px) & (uv[:, 1] >= 0) & (uv[:, 1] < camera.height_px)
+        )
+        if inside.any():
+            off = np.hypot(uv[:, 0] - camera.cx_px, uv[:, 1] - camera.cy_px)
+            return np.asarray(landmarks_ned[int(np.argmin(np.where(inside, off, np.inf)))], dtype=np.float64)
+    return np.zeros(3)
 
 
 class SimCamera:
@@ -90,6 +112,9 @@ class SimCamera:
         self._work_guard = work_guard
         self.scene = scene
         self.camera = camera
+        # Flat landmarks on the ground plane (NED, metres from landmark 0): what smears a frame.
+        ned = [(lm.north_m, lm.east_m, 0.0) for lm in scene.landmarks]
+        self._landmarks_ned = np.array(ned, dtype=np.float64).reshape(-1, 3)
         self._pose_at = pose_at
         self._row_pose_at = pose_at  # the rolling shutter's: not the mid-exposure pose a tool may log
         self._rng = rng
@@ -173,8 +198,10 @@ class SimCamera:
             timestamp_kind="driver",  # stamped like a V4L2 buffer: the exposure's middle plus jitter
         )
 
-    def _landmark_px(self, pose: tuple[NDArray[np.float64], NDArray[np.float64]]) -> NDArray[np.float64] | None:
-        uv, ok = project_ned(self.camera, pose[0], pose[1], np.zeros((1, 3)))
+    def _landmark_px(
+        self, pose: tuple[NDArray[np.float64], NDArray[np.float64]], point_ned: NDArray[np.float64]
+    ) -> NDArray[np.float64] | None:
+        uv, ok = project_ned(self.camera, pose[0], pose[1], point_ned[None, :])
         return uv[0] if bool(np.all(ok)) else None
 
     def _row_bands(self, t_middle_ns: int) -> RowBands:
@@ -216,7 +243,11 @@ class SimCamera:
             # few ms late would change the smear.
             await self._sleep_until(t_exposure_ns - half_ns)
             with self._work_guard():
-                start_px = self._landmark_px(self._pose_at(t_exposure_ns - half_ns)) if half_ns else None
+                start_px = smeared = None
+                if half_ns:
+                    start_pose = self._pose_at(t_exposure_ns - half_ns)
+                    smeared = smeared_point_ned(self.camera, start_pose, self._landmarks_ned)
+                    start_px = self._landmark_px(start_pose, smeared)
             await self._sleep_until(t_exposure_ns)
             with self._work_guard():
                 pose = self._pose_at(t_exposure_ns)
@@ -227,7 +258,9 @@ class SimCamera:
                 self.errors += 1
                 continue
             with self._work_guard():
-                end_px = self._landmark_px(self._pose_at(t_exposure_ns + half_ns)) if half_ns else None
+                end_px = None
+                if smeared is not None:
+                    end_px = self._landmark_px(self._pose_at(t_exposure_ns + half_ns), smeared)
                 blur = (0.0, 0.0)
                 if start_px is not None and end_px is not None:
                     blur = (float(end_px[0] - start_px[0]), float(end_px[1] - start_px[1]))
@@ -299,7 +332,9 @@ class SimCamera:
             if center_px is not None and factor != 1.0:
                 # Pixel centres on whole coordinates: block j's centre is at j * f + (f - 1) / 2.
                 center_px = tuple((c - (factor - 1.0) / 2.0) / factor for c in center_px)
-        self.truth_log.append(SimCameraTruth(seq, t_exposure_ns, now, center_px, frame.visible, blur_px))
+        # In view: any landmark of the map whole in the image (the report's untracked frames by cause).
+        visible = any(truth.visible for truth in frame.truths)
+        self.truth_log.append(SimCameraTruth(seq, t_exposure_ns, now, center_px, visible, blur_px))
         self._frames += 1
         self._last_frame_ns = now
         assert self._queue is not None
