@@ -93,33 +93,20 @@ def pointing_command(
 
 
 def predicted_shift_px(
-    history: AttitudeHistory,
-    last: Detection,
-    t_exposure_ns: int,
-    intrinsics: Intrinsics,
-    displacement: tuple[NDArray[np.float64], float] | None = None,
+    history: AttitudeHistory, last: Detection, t_exposure_ns: int, intrinsics: Intrinsics
 ) -> tuple[float, float] | None:
-    """Where the camera's own motion since ``last`` moved the landmark in the image, in pixels:
-    its rotation, and with ``displacement`` (:func:`camera_displacement_ned_m`: the camera's move
-    and its height above the landmark then) its translation too.
+    """Where the camera's own rotation since ``last`` moved the landmark in the image, in pixels.
 
     Gimbal stabilisation jitter moves the landmark by a hundred pixels between frames (3.3 deg of
     yaw is 120 px at 50 deg HFOV); the attitude history knows that motion, so the tracker's
-    search region follows it instead of the landmark's past image velocity. The translation
-    matters abeam: 3 m/s at 9 m is 650 px/s at 1080p, the servo turning the camera with it, so
-    the rotation alone puts the region 20 px a frame the wrong way.
+    search region follows it instead of the landmark's past image velocity.
     """
     R_then = history.rotation_at(last.t_ns)
     R_now = history.rotation_at(t_exposure_ns)
     if R_then is None or R_now is None:
         return None
     x, y = normalize_pixel(last.center_px[0], last.center_px[1], intrinsics)
-    ray_ned = R_then @ np.array([x, y, 1.0])
-    if displacement is not None and ray_ned[2] > 1e-3:
-        # The ray to the landmark's plane from where the camera was, seen from where it is now.
-        moved_ned_m, height_then_m = displacement
-        ray_ned = ray_ned * (height_then_m / ray_ned[2]) - np.asarray(moved_ned_m, dtype=np.float64)
-    ray_now = R_now.T @ ray_ned
+    ray_now = R_now.T @ (R_then @ np.array([x, y, 1.0]))
     if ray_now[2] <= 1e-3:
         return None
     u, v = project_point(ray_now, intrinsics)

@@ -529,9 +529,7 @@ class Daemon:
         row = last.center_px[1]
         then = dataclasses.replace(last, t_ns=self.pipeline.row_exposure_ns(last.t_ns, row))
         now = self.pipeline.row_exposure_ns(t_exposure_ns, row)
-        # The camera's translation too: abeam of a landmark it moves the image as much as the servo's turn.
-        moved = pointing.camera_displacement_ned_m(self._last_estimate, self.height.estimate(now), then.t_ns, now)
-        return pointing.predicted_shift_px(self.attitude.history, then, now, self.intrinsics, moved)
+        return pointing.predicted_shift_px(self.attitude.history, then, now, self.intrinsics)
 
     def _expected_landmark_px(self, t_exposure_ns: int) -> tuple[float, float] | None:
         """Where the landmark looked at should be in this frame, from the filter's prediction and the attitude."""

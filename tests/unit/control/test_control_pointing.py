@@ -110,28 +110,6 @@ def test_the_predicted_shift_is_the_cameras_own_rotation_in_pixels() -> None:
     assert pointing.predicted_shift_px(history, last, 2 * _NS, INTRINSICS) is None  # beyond the history
 
 
-def test_the_predicted_shift_follows_the_cameras_translation_too() -> None:
-    # Abeam of a landmark: the aircraft flies at 3 m/s, the servo turns the camera with it, and
-    # the landmark stays put in the image. The rotation alone would move it 20 px a frame.
-    history = AttitudeHistory(2.0)
-    height_m, moved_m = 8.0, 0.1  # 1/30 s at 3 m/s
-    ray_then = np.array([0.0, 5.0, height_m])  # the landmark 5 m east and 8 m below
-    ray_now = ray_then - np.array([moved_m, 0.0, 0.0])
-
-    def facing(ray: np.ndarray) -> np.ndarray:
-        return camera_to_ned(0.0, math.atan2(math.hypot(ray[0], ray[1]), ray[2]), math.atan2(ray[1], ray[0]))
-
-    history.push(0, facing(ray_then), (0.0, 0.0, 0.0))
-    history.push(_NS // 30, facing(ray_now), (0.0, 0.0, 0.0))
-    last = Detection(0, (640.0, 360.0), (), 3, 1.0, "aruco")
-    displacement = (np.array([moved_m, 0.0, 0.0]), height_m)
-    shift = pointing.predicted_shift_px(history, last, _NS // 30, INTRINSICS, displacement)
-    assert shift == pytest.approx((0.0, 0.0), abs=1e-6)
-    rotation_only = pointing.predicted_shift_px(history, last, _NS // 30, INTRINSICS)
-    assert rotation_only is not None
-    assert math.hypot(*rotation_only) > 5.0
-
-
 def test_the_landmark_is_expected_where_it_projects_and_nowhere_outside_the_image() -> None:
     nadir = camera_to_ned(0.0, 0.0, 0.0)
     size = (1280, 720)
