@@ -77,7 +77,7 @@ class InflightCalibration:
         self._alignment = (
             landmark_filter.b.copy(),
             landmark_filter.time_offset_s,
-            landmark_filter.P[3:, 3:].copy(),
+            landmark_filter.P[3:7, 3:7].copy(),
             landmark_filter.counters.used,
         )
 

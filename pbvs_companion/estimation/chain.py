@@ -625,7 +625,8 @@ class EstimationPipeline:
             return
         level = math.radians(cfg.board_level_sigma_deg)
         survey = np.array([level, level, math.radians(landmark.yaw_sigma_deg)])
-        if f.update(measured, R_raw, sigmas[0], sigmas[1], survey, rate_ned):
+        board = self.landmarks.index(landmark) if landmark in self.landmarks else landmark.marker_id
+        if f.update(measured, R_raw, sigmas[0], sigmas[1], survey, rate_ned, board=board):
             self.counters.landmark_attitude_used += 1
         else:
             self.counters.landmark_attitude_rejected += 1

@@ -18,6 +18,7 @@ detection's corners are TL, TR, BR, BL of the board (ArUco: of the marker as pri
 from __future__ import annotations
 
 import math
+from collections.abc import Hashable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -261,13 +262,15 @@ class LandmarkAttitudeFilter:
     """The AHRS's attitude error from landmark attitudes: ``R_true = C R_ahrs Exp(b)``, with covariance.
 
     ``C`` is the AHRS's own error, a rotation in NED; ``b`` the camera's constant misalignment from
-    the AHRS's frame (its IMU's), in camera axes. The error state is ``(dC, db)``, 6 x 6. Between
+    the AHRS's frame (its IMU's), in camera axes. The error state is ``(dC, db, dt)`` and, for each
+    board seen, its level error ``e`` (north and east tilt of the board as laid against the level
+    board the survey states, prior ``board_level_sigma_deg``): 7 + 2 per board. Between
     measurements each axis of ``dC`` is a first-order Gauss-Markov process whose stationary 1-sigma
     is the AHRS's own (tilt axes with ``tilt_tau_s``, azimuth with ``azimuth_tau_s``), so out of view
     the correction is held for a while and then gives way to the AHRS; ``b`` is a constant with the
     prior ``alignment_sigma_rad``, told from ``C`` as the camera turns. A measurement is
-    ``rotvec(R_meas R_est^T) = dC + C R_ahrs db + C w dt`` with the PnP covariance, chi-square
-    gated, where ``dt`` is the camera's timestamp error (``w`` the AHRS's NED rate): with the
+    ``rotvec(R_meas R_est^T) = dC + C R_ahrs db + C w dt - e`` with the PnP covariance, chi-square
+    gated (a board laid tilted by ``e`` reads the camera tilted by ``-e``), where ``dt`` is the camera's timestamp error (``w`` the AHRS's NED rate): with the
     gimbal's stabilisation jitter (rad/s) a few milliseconds are a fraction of a degree, so the
     jitter itself tells it. The attitude of a frame is read at its time plus :attr:`time_offset_s`.
     """
@@ -289,7 +292,10 @@ class LandmarkAttitudeFilter:
         self.P: Array | None = None  # None: no measurement yet, the AHRS alone
         self._t_ns: int | None = None
         self._consecutive_rejections = 0
-        self._survey_sigma_rad = np.zeros(3)  # the last landmark's level (N, E) and yaw 1-sigmas
+        self._yaw_survey_sigma_rad = 0.0  # the last landmark's surveyed yaw's 1-sigma
+        # Each board's level error (N, E rotation, rad) and where it sits in the state.
+        self.board_level_rad: dict[Hashable, Array] = {}
+        self._board_index: dict[Hashable, int] = {}
         # The AHRS's azimuth error as the last accepted view measured it (|C| about the vertical).
         self._azimuth_error_seen_rad = 0.0
         self.counters = LandmarkAttitudeCounters()
@@ -322,7 +328,7 @@ class LandmarkAttitudeFilter:
         dt_s = (t_ns - self._t_ns) * 1e-9
         self._t_ns = t_ns
         phi3 = np.exp(-dt_s / np.array([self.config.tilt_tau_s, self.config.tilt_tau_s, self.config.azimuth_tau_s]))
-        phi = np.concatenate([phi3, np.ones(4)])
+        phi = np.concatenate([phi3, np.ones(len(self.P) - 3)])  # b, dt and the boards' level are constants
         # The AHRS's azimuth error is what its magnetometer makes it, which its own sigma does not
         # know (the motors' field, soft iron: 2-4 deg where it claims 0.15-0.45 deg). The views
         # measure it: out of view the correction gives way to an AHRS that is as wrong as the last
@@ -342,23 +348,32 @@ class LandmarkAttitudeFilter:
         survey_sigma_rad: Array,
         rate_ned_rad_s: Array | None = None,
         applied_shift_ns: int | None = None,
+        board: Hashable = None,
     ) -> bool:
         """Fuse one landmark attitude; True if accepted. ``R_ahrs`` is the AHRS's own at the
         measurement's time plus ``applied_shift_ns`` (:attr:`time_shift_ns` when None), ``rate_ned_rad_s``
-        its angular rate there."""
+        its angular rate there. ``survey_sigma_rad``: the board's level (N, E; the prior of its level
+        state, taken at its first view) and yaw 1-sigmas; ``board`` names the board (its level is its own)."""
         applied_s = (self.time_shift_ns if applied_shift_ns is None else applied_shift_ns) * 1e-9
         if self.P is None:
             self.P = self._initial_covariance(ahrs_sigma_tilt_rad, ahrs_sigma_azimuth_rad)
             self._t_ns = measurement.t_ns
         self.predict(measurement.t_ns, ahrs_sigma_tilt_rad, ahrs_sigma_azimuth_rad)
+        level = self._board_level_column(board, survey_sigma_rad)
         y = rotation_vector(measurement.R_nc @ self.corrected(R_ahrs).T)
+        if level is not None:
+            y = y + self._level_ned(board)  # what the board's estimated level makes the view read
         # The whole rotation, or only its turn about the vertical.
         sel = np.eye(3) if self.config.fuse_tilt else np.array([[0.0, 0.0, 1.0]])
         rate = np.zeros(3) if rate_ned_rad_s is None else np.asarray(rate_ned_rad_s, dtype=float)
         # A stamp late by dt: the attitude read is the one dt before, and a rolling shutter's
         # correction used the rate dt before (its shear turns the board: the sensitivity).
         h_time = self.C @ rate - measurement.readout_time_sensitivity_ned
-        H = sel @ np.hstack([np.eye(3), self.C @ R_ahrs, h_time.reshape(3, 1)])
+        H_full = np.zeros((3, len(self.P)))
+        H_full[:, :3], H_full[:, 3:6], H_full[:, 6] = np.eye(3), self.C @ R_ahrs, h_time
+        if level is not None:
+            H_full[:2, level : level + 2] = -np.eye(2)
+        H = sel @ H_full
         R = sel @ measurement.covariance_ned @ sel.T
         # What the estimated offset predicts beyond the shift the attitude was read at.
         z = sel @ (y - h_time * (self.time_offset_s - applied_s))
@@ -374,6 +389,7 @@ class LandmarkAttitudeFilter:
                 self._consecutive_rejections = 0
                 self.C, self.b, self._B, self.time_offset_s = np.eye(3), np.zeros(3), np.eye(3), 0.0
                 self.P = self._initial_covariance(ahrs_sigma_tilt_rad, ahrs_sigma_azimuth_rad)
+                self.board_level_rad, self._board_index = {}, {}
             return False
         K = self.P @ H.T @ np.linalg.inv(S)
         dx = K @ z
@@ -381,13 +397,40 @@ class LandmarkAttitudeFilter:
         self.b = self.b + dx[3:6]
         self._B = exp_rotation(self.b)
         self.time_offset_s += float(dx[6])
-        I_KH = np.eye(7) - K @ H
+        for key, index in self._board_index.items():
+            self.board_level_rad[key] = self.board_level_rad[key] + dx[index : index + 2]
+        I_KH = np.eye(len(self.P)) - K @ H
         self.P = I_KH @ self.P @ I_KH.T + K @ R @ K.T  # Joseph form
         self._consecutive_rejections = 0
-        self._survey_sigma_rad = np.asarray(survey_sigma_rad, dtype=float)
+        self._yaw_survey_sigma_rad = float(survey_sigma_rad[2])
         self._azimuth_error_seen_rad = abs(float(rotation_vector(self.C)[2]))
         self.counters.used += 1
         return True
+
+    def _board_level_column(self, board: Hashable, survey_sigma_rad: Array) -> int | None:
+        """Where ``board``'s level error sits in the state (added at its first view), or None if level."""
+        index = self._board_index.get(board)
+        sigma_n, sigma_e = float(survey_sigma_rad[0]), float(survey_sigma_rad[1])
+        if index is None and self.P is not None and (sigma_n > 0.0 or sigma_e > 0.0):
+            index = len(self.P)
+            P = np.zeros((index + 2, index + 2))
+            P[:index, :index] = self.P
+            P[index, index], P[index + 1, index + 1] = sigma_n**2, sigma_e**2
+            self.P = P
+            self._board_index[board] = index
+            self.board_level_rad[board] = np.zeros(2)
+        return index
+
+    def _level_ned(self, board: Hashable) -> Array:
+        """``board``'s estimated level error as a rotation vector in NED (no turn about the vertical)."""
+        return np.array([*self.board_level_rad[board], 0.0])
+
+    def board_level_sigma_rad(self, board: Hashable) -> Array | None:
+        """1-sigmas (N, E) of ``board``'s level error, or None before its first view."""
+        index = self._board_index.get(board)
+        if index is None or self.P is None:
+            return None
+        return np.sqrt(np.maximum(np.diag(self.P)[index : index + 2], 0.0))
 
     def corrected(self, R_ahrs: Array) -> Array:
         """``C R_ahrs Exp(b)``: the AHRS's attitude with the landmark's correction (itself before any)."""
@@ -398,13 +441,15 @@ class LandmarkAttitudeFilter:
         if self.P is None:
             raise ValueError("no landmark attitude yet")
         G = np.hstack([np.eye(3), R_nc @ self._B.T])  # db turns the camera in its own axes
-        # (The time offset's share depends on the rate at the instant; it is left out here.)
-        return G @ self.P[:6, :6] @ G.T + np.diag(self._survey_sigma_rad**2)
+        # (The time offset's share depends on the rate at the instant; it is left out here.) The
+        # boards' level is in P: its share reaches dC through their correlation, no more.
+        return G @ self.P[:6, :6] @ G.T + np.diag([0.0, 0.0, self._yaw_survey_sigma_rad**2])
 
     def sigmas(self, R_nc: Array, ahrs_sigmas: tuple[float, float, float]) -> tuple[float, float, float]:
         """``(tilt, azimuth, roll)`` 1-sigmas of the corrected attitude ``R_nc`` (the AHRS's before any
-        measurement). The survey's yaw and level errors are constant over the flight, so they are
-        beside the filter's, not in it (the measurements cannot average them away)."""
+        measurement). The survey's yaw error is constant over the flight and nothing else the filter
+        sees tells it, so it is beside the filter's; the boards' level is a state (the AHRS's horizon
+        tells it as the views accumulate)."""
         if self.P is None:
             return ahrs_sigmas
         P = self.attitude_covariance(R_nc)

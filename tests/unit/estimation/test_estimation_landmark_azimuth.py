@@ -396,3 +396,56 @@ def test_a_wrong_stamp_through_a_rolling_shutter_moves_the_pose_as_its_sensitivi
     assert np.degrees(np.linalg.norm(error)) > 0.2  # a wrong stamp matters
     predicted = -early.readout_time_sensitivity_ned * dt_s
     assert np.linalg.norm(error - predicted) < 0.1 * np.linalg.norm(error)
+
+
+def _board_tilted_flight(f, rng, ahrs_tilt_sigma_deg, board_level_deg, *, seconds=10.0):
+    """Views at 30 Hz of a board laid ``board_level_deg`` (N, E) off level by an AHRS whose tilt
+    error is the Gauss-Markov process the filter assumes (tilt_tau_s); the corrected attitude's
+    horizontal error (rad) and its 2x2 covariance after the first 3 s."""
+    dt_s, tau_s = 1.0 / 30.0, f.config.tilt_tau_s
+    sigma = math.radians(ahrs_tilt_sigma_deg)
+    phi = math.exp(-dt_s / tau_s)
+    ahrs_error = rng.normal(0.0, sigma, 2)
+    board = np.array([*np.radians(board_level_deg), 0.0])
+    cov = np.diag(np.radians([0.2, 0.2, 0.02]) ** 2)
+    level = math.radians(0.2)
+    out = []
+    for k in range(round(seconds * 30)):
+        ahrs_error = phi * ahrs_error + rng.normal(0.0, sigma * math.sqrt(1.0 - phi**2), 2)
+        R_true = camera_to_ned(0.05 * math.sin(k / 25), 1.0 + 0.2 * math.sin(k / 40), 0.5 + 0.01 * k)
+        R_ahrs = exp_rotation(-np.array([*ahrs_error, 0.0])) @ R_true
+        # The board laid tilted by ``board``: the pose reads the camera tilted the other way.
+        seen = _noisy(exp_rotation(-board) @ R_true, cov, rng, round(k * dt_s * 1e9))
+        f.update(seen, R_ahrs, sigma, math.radians(0.5), np.array([level, level, 0.0]), board="b")
+        if k * dt_s >= 3.0:
+            R = f.corrected(R_ahrs)
+            out.append((rotation_vector(R @ R_true.T)[:2], f.attitude_covariance(R)[:2, :2]))
+    return out
+
+
+@pytest.mark.parametrize("ahrs_tilt_sigma_deg", [0.05, 1.0])
+def test_a_boards_level_is_a_state_so_a_surer_horizon_keeps_what_it_knows(make_landmark_filter, ahrs_tilt_sigma_deg):
+    # Boards laid 0.2 deg (1-sigma) off level. A horizon surer than that (a gimbal's, 0.05 deg) must
+    # keep its tilt and say so; one worse (1 deg) takes the board's and says the board's sigma.
+    rng = np.random.default_rng(11)
+    errors, nees = [], []
+    for _ in range(4):
+        f = make_landmark_filter()
+        for error, P in _board_tilted_flight(f, rng, ahrs_tilt_sigma_deg, rng.normal(0.0, 0.2, 2)):
+            errors.append(error)
+            nees.append(float(error @ np.linalg.solve(P, error)))
+    rms_deg = math.degrees(math.sqrt(np.mean(np.square(errors))))
+    assert rms_deg < (0.1 if ahrs_tilt_sigma_deg < 0.2 else 0.3)  # before: the board's 0.15-0.2 deg either way
+    assert 0.5 < np.mean(nees) < 4.0  # 2 dof
+
+
+def test_a_level_board_seen_by_a_sure_horizon_is_not_read_as_the_surveys_sigma(make_landmark_filter):
+    # The simulator's boards lay level: the tilt's 1-sigma must come down to the horizon's, not
+    # stay at the survey's 0.2 deg beside the filter (it was 0.2 deg over a 0.02-deg error).
+    f = make_landmark_filter()
+    flight = _board_tilted_flight(f, np.random.default_rng(12), 0.05, (0.0, 0.0))
+    sigma_deg = math.degrees(math.sqrt(np.mean([np.trace(P) / 2.0 for _, P in flight[-60:]])))
+    assert sigma_deg < 0.08
+    level = f.board_level_sigma_rad("b")
+    assert level is not None
+    assert np.all(np.degrees(level) < 0.12)  # the views taught it the board's level
