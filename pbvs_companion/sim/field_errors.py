@@ -41,7 +41,8 @@ class FieldErrors:
     joints and the gimbal's sensors report). ``motor_field_b_ut``: the body-frame field at hover
     thrust. ``soft_iron``: the raw field is ``soft_iron @ m`` before hard iron. ``survey_ned_m``
     and ``survey_yaw_deg``: surveyed minus true, per landmark. ``focal_error_fraction`` and
-    ``k1_error``: the daemon's minus the lens's.
+    ``k1_error``: the daemon's minus the lens's. ``survey_level_deg``: each landmark's tilt as laid
+    (a turn about north, east) against the level the daemon is told.
     """
 
     boresight_rad: Array
@@ -50,6 +51,7 @@ class FieldErrors:
     soft_iron: Array
     survey_ned_m: Array
     survey_yaw_deg: Array
+    survey_level_deg: Array
     focal_error_fraction: float
     k1_error: float
     latency_error_ms: float
@@ -89,6 +91,7 @@ class FieldErrors:
             "soft_iron": [[round(float(x), 5) for x in row] for row in self.soft_iron],
             "survey_error_ned_m": [[round(float(x), 4) for x in row] for row in self.survey_ned_m],
             "survey_yaw_error_deg": [round(float(x), 4) for x in self.survey_yaw_deg],
+            "survey_level_error_deg": [[round(float(x), 4) for x in row] for row in self.survey_level_deg],
             "focal_error_pct": round(100.0 * self.focal_error_fraction, 4),
             "k1_error": round(self.k1_error, 5),
             "latency_error_ms": self.latency_error_ms,
@@ -126,6 +129,8 @@ def draw_field_errors(scenario: Scenario) -> FieldErrors:
         [site.survey_horizontal_sigma_m, site.survey_horizontal_sigma_m, site.survey_vertical_sigma_m]
     )
     survey_yaw = site.survey_yaw_sigma_deg * survey_rng.normal(size=n_lm)
+    # Its own stream: the place and yaw drawn before this key existed stay what they were.
+    survey_level = site.survey_level_sigma_deg * noise.stream(seed, "field.survey-level").normal(size=(n_lm, 2))
     lens = noise.stream(seed, "field.intrinsics").normal(size=2)
     thermal = baro.thermal_drift_sigma_m * float(noise.stream(seed, "field.baro-thermal").normal())
     return FieldErrors(
@@ -135,6 +140,7 @@ def draw_field_errors(scenario: Scenario) -> FieldErrors:
         soft_iron=soft,
         survey_ned_m=survey,
         survey_yaw_deg=survey_yaw,
+        survey_level_deg=survey_level,
         focal_error_fraction=cam.focal_error_sigma_pct / 100.0 * float(lens[0]),
         k1_error=cam.k1_error_sigma * float(lens[1]),
         latency_error_ms=cam.latency_error_ms,

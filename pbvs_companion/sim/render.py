@@ -39,6 +39,7 @@ class ArucoLandmark:
     east_m: float = 0.0
     yaw_rad: float = 0.0
     margin_modules: float = 1.0  # white quiet zone around the black border, in marker modules
+    level_rad: tuple[float, float] = (0.0, 0.0)  # laid off level: a turn about north, east (rad)
 
 
 @dataclass(frozen=True, slots=True)
@@ -52,6 +53,7 @@ class ChessboardLandmark:
     east_m: float = 0.0
     yaw_rad: float = 0.0
     margin_squares: float = 1.0
+    level_rad: tuple[float, float] = (0.0, 0.0)  # laid off level: a turn about north, east (rad)
 
     @property
     def inner_corners(self) -> tuple[int, int]:
@@ -125,6 +127,32 @@ def plane_to_image_homography(camera: PinholeCamera, R_nc: Array, camera_pos_ned
     return camera.K @ M
 
 
+def _level_rotation(lm: Landmark) -> Array | None:
+    """The turn (about the landmark's centre) of a landmark laid off level, or None for a level one."""
+    n, e = lm.level_rad
+    angle = math.hypot(n, e)
+    if angle == 0.0:
+        return None
+    k = np.array([n / angle, e / angle, 0.0])
+    K = np.array([[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]])
+    return np.eye(3) + math.sin(angle) * K + (1.0 - math.cos(angle)) * (K @ K)
+
+
+def landmark_to_image_homography(camera: PinholeCamera, R_nc: Array, camera_pos_ned_m: Array, lm: Landmark) -> Array:
+    """:func:`plane_to_image_homography` for the points of ``lm`` as if it lay level, wherever it is laid.
+
+    A landmark laid off level by ``R_l`` about its centre ``c`` puts its level point ``p`` at
+    ``R_l (p - c) + c``: ``H = K R_cn [R_l e1, R_l e2, c - R_l c - C]``.
+    """
+    R_l = _level_rotation(lm)
+    if R_l is None:
+        return plane_to_image_homography(camera, R_nc, camera_pos_ned_m)
+    R_cn = np.asarray(R_nc, dtype=np.float64).T
+    C = np.asarray(camera_pos_ned_m, dtype=np.float64).reshape(3)
+    c = np.array([lm.north_m, lm.east_m, 0.0])
+    return camera.K @ R_cn @ np.column_stack([R_l[:, 0], R_l[:, 1], c - R_l @ c - C])
+
+
 def _texture_to_plane(
     width_px: int, height_px: int, px_per_m: float, *, north_m: float, east_m: float, yaw_rad: float
 ) -> Array:
@@ -159,6 +187,9 @@ def landmark_points_ned(lm: Landmark) -> Array:
     out = np.zeros((5, 3))
     for k, (x, y) in enumerate(local):
         out[k, :2] = np.array([lm.north_m, lm.east_m]) + x * right + y * up
+    R_l = _level_rotation(lm)
+    if R_l is not None:  # laid off level: turned about its centre
+        out = out[0] + (out - out[0]) @ R_l.T
     return out
 
 
@@ -436,7 +467,8 @@ def _draw_bands(scene: Scene, camera: PinholeCamera, bands: RowBands) -> NDArray
         view = gray[first:end]
         view[...] = _ground_and_sky(scene, camera, R_nc, C, H_pi, rows=(first, end))
         for lm in scene.landmarks:
-            _warp_landmark(view, lm, scene, H_pi, width_px=w, height_px=end - first)
+            H_lm = shift @ landmark_to_image_homography(camera, R_nc, C, lm)
+            _warp_landmark(view, lm, scene, H_lm, width_px=w, height_px=end - first)
     return gray
 
 
@@ -488,7 +520,7 @@ def render_frame(
         H_pi = plane_to_image_homography(camera, R_nc, C)
         gray = _ground_and_sky(scene, camera, R_nc, C, H_pi)
         for lm in scene.landmarks:
-            _warp_landmark(gray, lm, scene, H_pi, width_px=w, height_px=h)
+            _warp_landmark(gray, lm, scene, landmark_to_image_homography(camera, R_nc, C, lm), width_px=w, height_px=h)
 
     if camera.has_distortion:
         m1, m2 = _distortion_maps(camera)

@@ -275,14 +275,18 @@ def emulator_core(scenario: Scenario, world: _World, start_ns: int) -> EmulatorC
 
 def _scene(scenario: Scenario) -> Scene:
     origin = scenario.origin
-    landmarks = []
-    for lm in scenario.site.landmarks:
+    landmarks: list[ArucoLandmark | ChessboardLandmark] = []
+    levels = draw_field_errors(scenario).survey_level_deg  # as laid, against the level the daemon is told
+    for lm, level_deg in zip(scenario.site.landmarks, levels, strict=True):
         north, east = local_ne_m(origin.lat_deg, origin.lon_deg, lm.lat_deg, lm.lon_deg)
         yaw = math.radians(lm.yaw_deg)
+        level = (math.radians(float(level_deg[0])), math.radians(float(level_deg[1])))
         if lm.kind == "aruco":
-            landmarks.append(ArucoLandmark(lm.marker_id or 0, lm.aruco_side_m, lm.aruco_dictionary, north, east, yaw))
+            aruco = (lm.marker_id or 0, lm.aruco_side_m, lm.aruco_dictionary, north, east, yaw)
+            landmarks.append(ArucoLandmark(*aruco, level_rad=level))
         else:
-            landmarks.append(ChessboardLandmark(lm.chessboard_cols, lm.chessboard_rows, lm.square_m, north, east, yaw))
+            board = (lm.chessboard_cols, lm.chessboard_rows, lm.square_m, north, east, yaw)
+            landmarks.append(ChessboardLandmark(*board, level_rad=level))
     return Scene(landmarks=tuple(landmarks), ground_seed=scenario.seed)
 
 

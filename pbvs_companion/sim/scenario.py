@@ -100,6 +100,9 @@ class SiteScenario(Section):
     survey_horizontal_sigma_m: float = non_negative(0.0, le=100.0, description="1 sigma per axis (N, E)")
     survey_vertical_sigma_m: float = non_negative(0.0, le=100.0, description="1 sigma of alt_m")
     survey_yaw_sigma_deg: float = non_negative(0.0, le=30.0, description="1 sigma of the board's surveyed yaw")
+    # The daemon is told every board lies level (its board_level_sigma_deg, 0.2); the renderer lays
+    # each this far off, per axis (N, E), drawn per run.
+    survey_level_sigma_deg: float = non_negative(0.0, le=10.0, description="1 sigma of a board's level, per axis")
 
     _wmm_date = field_validator("date")(wmm_date)
 

@@ -173,3 +173,52 @@ def test_field_nomag_flies_a_gimbal_without_a_magnetometer():
     assert scenario.gimbal.backend == "siyi"
     assert not draw_field_errors(scenario).magnetometer_disturbed
     assert draw_field_errors(load_scenario("field-realistic")).magnetometer_disturbed
+
+
+def test_field_scenarios_lay_their_boards_off_level_and_say_by_how_much():
+    base = load_scenario("field-realistic")
+    draws = [draw_field_errors(with_overrides(base, seed=s)) for s in range(1, 121)]
+    assert np.std([d.survey_level_deg[0] for d in draws]) == pytest.approx(0.2, rel=0.2)
+    assert draws[0].report()["survey_level_error_deg"] == [[round(float(x), 4) for x in draws[0].survey_level_deg[0]]]
+    data = base.model_dump()
+    data["site"]["survey_level_sigma_deg"] = 0.0
+    level = draw_field_errors(parse_scenario(data))
+    assert not np.any(level.survey_level_deg)
+    assert np.array_equal(level.survey_ned_m, draws[0].survey_ned_m)  # the others drawn as before
+    assert np.array_equal(level.survey_yaw_deg, draws[0].survey_yaw_deg)
+    assert not np.any(draw_field_errors(load_scenario("paper-field")).survey_level_deg)
+
+
+def test_a_board_laid_off_level_is_drawn_tilted_and_its_pose_reads_the_tilt():
+    from pbvs_companion.estimation.landmark_azimuth import measure_landmark_attitude, rotation_vector
+    from pbvs_companion.sim.render import landmark_points_ned, landmark_to_image_homography
+
+    level_rad = (math.radians(0.3), math.radians(-0.2))
+    board = ChessboardLandmark(9, 7, 0.1, north_m=1.0, east_m=-0.5, yaw_rad=0.4, level_rad=level_rad)
+    flat = ChessboardLandmark(9, 7, 0.1, north_m=1.0, east_m=-0.5, yaw_rad=0.4)
+    R_nc, cam = camera_to_ned(0.02, math.atan2(8.0, 5.0), 0.3), np.array([-6.0, -4.0, -5.0])
+    corners_px, _ = project_ned(PAPER_CAMERA, R_nc, cam, landmark_points_ned(board)[1:])
+    # The renderer's warp puts each point of the level board where the tilted truth says it is.
+    H = landmark_to_image_homography(PAPER_CAMERA, R_nc, cam, board)
+    flat_ne = np.column_stack([landmark_points_ned(flat)[1:, :2], np.ones(4)]) @ H.T
+    assert np.allclose(flat_ne[:, :2] / flat_ne[:, 2:], corners_px, atol=1e-6)
+    assert np.max(np.abs(project_ned(PAPER_CAMERA, R_nc, cam, landmark_points_ned(flat)[1:])[0] - corners_px)) > 0.05
+    frame = render_frame(Scene(landmarks=(board,)), PAPER_CAMERA, R_nc, cam, np.random.default_rng(0))
+    assert np.allclose(frame.truths[0].corners_px, corners_px)
+    # The daemon, told the board lies level, reads the camera turned by minus the board's level.
+    measured = measure_landmark_attitude(
+        corners_px,
+        0,
+        width_m=0.9,
+        height_m=0.7,
+        yaw_rad=0.4,
+        symmetry=1,
+        camera_matrix=PAPER_CAMERA.K,
+        distortion=np.zeros(5),
+        R_prior=R_nc,
+        prior_azimuth_sigma_rad=0.01,
+        corner_sigma_px=0.2,
+        max_normal_deg=10.0,
+    )
+    assert measured is not None
+    assert np.allclose(rotation_vector(measured.R_nc @ R_nc.T)[:2], -np.array(level_rad), atol=math.radians(0.005))
