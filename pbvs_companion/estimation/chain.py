@@ -656,15 +656,6 @@ class EstimationPipeline:
             return None
         return R_raw.T @ rate_ned, *readout
 
-    def _camera_rate_cam(self, t_ns: int) -> NDArray[np.float64] | None:
-        """The camera's angular rate (camera axes, rad/s) at ``t_ns`` from the estimator's own attitude."""
-        history = self.attitude.history
-        before = history.raw_rotation_at(t_ns - _RATE_HALF_SPAN_NS)
-        after = history.raw_rotation_at(t_ns + _RATE_HALF_SPAN_NS)
-        if before is None or after is None:
-            return None
-        return after.T @ rotation_vector(after @ before.T) / (2.0 * _RATE_HALF_SPAN_NS * 1e-9)
-
     def _corner_sigma_px(self, detection: Detection, rate_cam_rad_s: NDArray[np.float64] | None) -> float:
         """A refined board's corners come from one homography through a smear: as sure as its size."""
         cfg, camera = self.config.estimation.landmark_attitude, self.config.camera
@@ -712,13 +703,7 @@ class EstimationPipeline:
             return None
         width_m, height_m = self._landmark_size_m(landmark)
         down_cam = R_nc.T @ np.array([0.0, 0.0, 1.0])
-        # The corners' noise as the detector makes it (measured: tools/corner_error.py), the same
-        # model the landmark attitude weighs them with; the flat 0.3 px made a sharp board's range
-        # 1.5-15x noisier than its corners are, and the height's 1-sigma twice its error.
-        corners_sigma_px = self._corner_sigma_px(detection, self._camera_rate_cam(detection.t_ns))
-        measured = landmark_range(
-            detection, width_m, height_m, self.camera_matrix, self._distortion, down_cam, corners_sigma_px
-        )
+        measured = landmark_range(detection, width_m, height_m, self.camera_matrix, self._distortion, down_cam)
         if measured is None:
             return None
         down_cosine = float((R_nc @ measured.position_cam_m)[2] / measured.range_m)

@@ -38,12 +38,8 @@ def landmark_range(
     camera_matrix: NDArray[np.float64],
     distortion: NDArray[np.float64],
     down_cam: NDArray[np.float64] | None = None,
-    corner_sigma_px: float = _MIN_CORNER_SIGMA_PX,
 ) -> LandmarkRange | None:
     """Range to a flat ``width_m`` x ``height_m`` landmark from its four image corners, or None.
-
-    ``corner_sigma_px``: the corners' 1-sigma (per axis) the range's is made of, where the fit's own
-    residual is smaller.
 
     ``down_cam`` (unit vector, camera frame) is the vertical from the attitude estimate. A nearly
     square board seen obliquely fits its turned-by-90-degrees twin almost as well as itself; the
@@ -82,5 +78,5 @@ def landmark_range(
     size_px = float(np.mean(sides_px))
     # Range ~ f * size / size_px: its relative error is the corners' relative error over the
     # landmark's apparent size, averaged over the four corners.
-    sigma = range_m * max(err, corner_sigma_px) / (size_px * math.sqrt(2.0))
+    sigma = range_m * max(err, _MIN_CORNER_SIGMA_PX) / (size_px * math.sqrt(2.0))
     return LandmarkRange(detection.t_ns, t_cam, range_m, sigma, err)

@@ -449,23 +449,3 @@ def test_a_level_board_seen_by_a_sure_horizon_is_not_read_as_the_surveys_sigma(m
     level = f.board_level_sigma_rad("b")
     assert level is not None
     assert np.all(np.degrees(level) < 0.12)  # the views taught it the board's level
-
-
-def test_a_sharp_boards_range_is_weighed_by_the_detectors_corner_noise_not_a_flat_floor():
-    # The range's corners are the landmark attitude's: the same measured noise model (0.2 px on a
-    # still, sharp board), not 0.3 px, which made the height's 1-sigma twice its error.
-    from pbvs_companion.messages import Detection
-    from pbvs_companion.model.camera import project_point
-
-    _, pipeline = _pipeline_fixes(30.0)  # a still camera, hovering, its IMU history filled
-    landmark = pipeline.landmarks[0]
-    cam = np.array([-8.0, -6.0, -5.0])
-    R_nc = camera_to_ned(0.01, math.atan2(10.0, 5.0) + 0.02, math.atan2(6.0, 8.0) - 0.03)
-    pts = landmark_points_ned(ArucoLandmark(3, 0.8, yaw_rad=math.radians(30.0)))
-    pixels = [project_point(R_nc.T @ (p - cam), pipeline.intrinsics) for p in pts]
-    t_ns = pipeline.attitude.history.newest_t_ns - 50_000_000
-    measured, _ = pipeline._measured_range(Detection(t_ns, pixels[0], tuple(pixels[1:]), 3, 1.0, "aruco"), landmark)
-    corners = np.array(pixels[1:])
-    size_px = float(np.mean(np.linalg.norm(corners - np.roll(corners, 1, axis=0), axis=1)))
-    floor_px = pipeline.config.estimation.landmark_attitude.corner_sigma_px
-    assert measured.sigma_range_m == pytest.approx(measured.range_m * floor_px / (size_px * math.sqrt(2.0)), rel=0.05)
