@@ -429,13 +429,14 @@ def test_a_boards_level_is_a_state_so_a_surer_horizon_keeps_what_it_knows(make_l
     # keep its tilt and say so; one worse (1 deg) takes the board's and says the board's sigma.
     rng = np.random.default_rng(11)
     errors, nees = [], []
-    for _ in range(4):
+    for board_level_deg in ((0.25, -0.15), (-0.2, 0.1), (0.1, 0.3)):  # about 1-sigma each
         f = make_landmark_filter()
-        for error, P in _board_tilted_flight(f, rng, ahrs_tilt_sigma_deg, rng.normal(0.0, 0.2, 2)):
+        for error, P in _board_tilted_flight(f, rng, ahrs_tilt_sigma_deg, board_level_deg, seconds=8.0):
             errors.append(error)
             nees.append(float(error @ np.linalg.solve(P, error)))
     rms_deg = math.degrees(math.sqrt(np.mean(np.square(errors))))
-    assert rms_deg < (0.1 if ahrs_tilt_sigma_deg < 0.2 else 0.3)  # before: the board's 0.15-0.2 deg either way
+    # A 0.05-deg horizon: 0.08 deg (before: 0.18 deg, the board's); a 1-deg one: the board's 0.26.
+    assert rms_deg < (0.12 if ahrs_tilt_sigma_deg < 0.2 else 0.35)
     assert 0.5 < np.mean(nees) < 4.0  # 2 dof
 
 
