@@ -33,9 +33,16 @@ def test_defaults_draw_no_error_and_tell_the_daemon_the_truth():
     assert sections["camera"]["distortion"] == [0.0] * 5
 
 
-def test_errors_are_drawn_per_seed_with_their_sigma():
+@pytest.fixture(scope="module")
+def field_realistic_draws():
+    """field-realistic's errors for seeds 1-200 (drawn once for the tests of their sigmas)."""
     base = load_scenario("field-realistic")
-    draws = [draw_field_errors(with_overrides(base, seed=s)) for s in range(1, 201)]
+    return [draw_field_errors(with_overrides(base, seed=s)) for s in range(1, 201)]
+
+
+def test_errors_are_drawn_per_seed_with_their_sigma(field_realistic_draws):
+    base = load_scenario("field-realistic")
+    draws = field_realistic_draws
     again = draw_field_errors(with_overrides(base, seed=1))
     assert np.array_equal(again.boresight_rad, draws[0].boresight_rad)
     assert not np.array_equal(draws[0].boresight_rad, draws[1].boresight_rad)
@@ -175,10 +182,10 @@ def test_field_nomag_flies_a_gimbal_without_a_magnetometer():
     assert draw_field_errors(load_scenario("field-realistic")).magnetometer_disturbed
 
 
-def test_field_scenarios_lay_their_boards_off_level_and_say_by_how_much():
+def test_field_scenarios_lay_their_boards_off_level_and_say_by_how_much(field_realistic_draws):
     base = load_scenario("field-realistic")
-    draws = [draw_field_errors(with_overrides(base, seed=s)) for s in range(1, 121)]
-    assert np.std([d.survey_level_deg[0] for d in draws]) == pytest.approx(0.2, rel=0.2)
+    draws = field_realistic_draws
+    assert np.std([d.survey_level_deg[0] for d in draws]) == pytest.approx(0.2, rel=0.15)
     assert draws[0].report()["survey_level_error_deg"] == [[round(float(x), 4) for x in draws[0].survey_level_deg[0]]]
     data = base.model_dump()
     data["site"]["survey_level_sigma_deg"] = 0.0
