@@ -35,9 +35,16 @@ def test_defaults_draw_no_error_and_tell_the_daemon_the_truth():
 
 @pytest.fixture(scope="module")
 def field_realistic_draws():
-    """field-realistic's errors for seeds 1-200 (drawn once for the tests of their sigmas)."""
-    base = load_scenario("field-realistic")
+    """field-realistic's errors for seeds 1-200, its boards laid off level at 0.2 deg (drawn once
+    for the tests of their sigmas)."""
+    base = _laid_off_level(load_scenario("field-realistic"), 0.2)
     return [draw_field_errors(with_overrides(base, seed=s)) for s in range(1, 201)]
+
+
+def _laid_off_level(scenario, sigma_deg):
+    data = scenario.model_dump()
+    data["site"]["survey_level_sigma_deg"] = sigma_deg
+    return parse_scenario(data)
 
 
 def test_errors_are_drawn_per_seed_with_their_sigma(field_realistic_draws):
@@ -182,15 +189,14 @@ def test_field_nomag_flies_a_gimbal_without_a_magnetometer():
     assert draw_field_errors(load_scenario("field-realistic")).magnetometer_disturbed
 
 
-def test_field_scenarios_lay_their_boards_off_level_and_say_by_how_much(field_realistic_draws):
-    base = load_scenario("field-realistic")
+def test_boards_laid_off_level_by_key_and_the_report_says_by_how_much(field_realistic_draws):
     draws = field_realistic_draws
     assert np.std([d.survey_level_deg[0] for d in draws]) == pytest.approx(0.2, rel=0.15)
     assert draws[0].report()["survey_level_error_deg"] == [[round(float(x), 4) for x in draws[0].survey_level_deg[0]]]
-    data = base.model_dump()
-    data["site"]["survey_level_sigma_deg"] = 0.0
-    level = draw_field_errors(parse_scenario(data))
-    assert not np.any(level.survey_level_deg)
+    # The shipped field scenarios survey position and yaw only: their boards lie level.
+    for name in ("field-realistic", "field-realistic-rtk", "field-nomag"):
+        assert not np.any(draw_field_errors(load_scenario(name)).survey_level_deg), name
+    level = draw_field_errors(_laid_off_level(load_scenario("field-realistic"), 0.0))
     assert np.array_equal(level.survey_ned_m, draws[0].survey_ned_m)  # the others drawn as before
     assert np.array_equal(level.survey_yaw_deg, draws[0].survey_yaw_deg)
     assert not np.any(draw_field_errors(load_scenario("paper-field")).survey_level_deg)
