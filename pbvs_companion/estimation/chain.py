@@ -117,6 +117,12 @@ def _slow_columns(fix: Fix) -> NDArray[np.float64]:
     return G
 
 
+def _velocity_on_line(before: VehicleVelocity, after: VehicleVelocity, t_ns: int) -> NDArray[np.float64]:
+    """The velocity at ``t_ns`` on the line through two samples: between them interpolated, past them carried on."""
+    w = (t_ns - before.t_ns) / (after.t_ns - before.t_ns)
+    return (1.0 - w) * np.asarray(before.vel_ned_m_s) + w * np.asarray(after.vel_ned_m_s)
+
+
 class EstimationPipeline:
     """Attitude -> height -> per-frame fix -> position filter, fed message by message."""
 
@@ -302,8 +308,7 @@ class EstimationPipeline:
         before, after = samples[k - 1], samples[k]
         if after.t_ns - before.t_ns > self.config.estimation.filter.velocity_max_gap_s * _NS:
             return None
-        w = (t_ns - before.t_ns) / (after.t_ns - before.t_ns)
-        return (1.0 - w) * np.asarray(before.vel_ned_m_s) + w * np.asarray(after.vel_ned_m_s)
+        return _velocity_on_line(before, after, t_ns)
 
     def horizontal_speed_for_baro(self, t_ns: int) -> float | None:
         """The FC's horizontal speed at a barometer sample, for the propellers' wash.
@@ -319,10 +324,7 @@ class EstimationPipeline:
             before, last = samples[-2], samples[-1]
             max_gap_ns = self.config.estimation.filter.velocity_max_gap_s * _NS
             if t_ns - last.t_ns <= max_gap_ns and last.t_ns - before.t_ns <= max_gap_ns:
-                w = (t_ns - last.t_ns) / (last.t_ns - before.t_ns)
-                velocity = np.asarray(last.vel_ned_m_s) + w * (
-                    np.asarray(last.vel_ned_m_s) - np.asarray(before.vel_ned_m_s)
-                )
+                velocity = _velocity_on_line(before, last, t_ns)
         if velocity is None:
             velocity = self.velocity_at(t_ns)
         return None if velocity is None else math.hypot(float(velocity[0]), float(velocity[1]))
