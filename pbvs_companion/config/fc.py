@@ -41,6 +41,12 @@ class IntegrityConfig(Section):
     enabled: bool = True
     hacc_floor_m: float = positive(1.0, le=100.0, description="GNSS 1-sigma per axis is max(h_acc, this)")
     vel_acc_floor_m_s: float = positive(0.3, le=20.0, description="GNSS velocity 1-sigma per axis at least this")
+    velocity_window_s: float = positive(
+        1.0, le=10.0, description="the GNSS velocity is tested against the slope of PBVS's positions over this long"
+    )
+    velocity_sigma_m_s: float = positive(
+        0.1, le=10.0, description="honest disagreement of the two velocities beyond their own noise (1 sigma per axis)"
+    )
     latency_s: float = non_negative(
         0.1, le=2.0, description="GPS_RAW_INT arrives this long after its fix; |v| * this is added to the sigma"
     )

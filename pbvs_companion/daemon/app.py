@@ -167,6 +167,7 @@ class Daemon:
             on_vehicle_sample=self._on_fc_vehicle_sample if config.estimation.attitude.mode == "joints_fc" else None,
             signing_key=startup.signing_key,
             max_fix_age_s=config.estimation.filter.max_fix_age_s,
+            pbvs_error_correlation_s=config.estimation.filter.error_correlation_s,
         )
         self.fc.on_message(self._on_fc_message)
         # Precision landing (fc/landing_target.py): the pad is a marker id, or landmark 0.

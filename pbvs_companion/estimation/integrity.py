@@ -15,8 +15,23 @@ outlier can reach the decision level:
 
 ``S >= h_watch`` is the watch level (stop learning from GNSS), ``S >= h`` the alarm (take over).
 The last time ``S`` was 0 is the CUSUM's estimate of when the drift began (the change point). The
-thresholds and their false-alarm arithmetic: docs/integrity.md. Velocity is tested the same way
-with its own :class:`CusumConfig`.
+thresholds and their false-alarm arithmetic: docs/integrity.md.
+
+Velocity is tested with its own :class:`CusumConfig`, but not against the PBVS filter's velocity:
+the filter fuses the FC's EKF velocity, and while the FC navigates on a spoofed GNSS that velocity
+carries the spoofer's drift. The reference is the least-squares slope of PBVS's own positions over
+``window_s`` (a biased velocity input shifts the filter's positions by a constant, not their
+slope), against the GNSS's Doppler velocity over the same window, read off its own line at the
+positions' mean time (:class:`VelocityWindow`). Per axis
+
+    z_v^2 = |dv|^2 / (mean sigma_g^2 / n_g + 12 s^2 / (n_eff T^2) + sigma_v^2 + (|a| tau)^2),
+
+``s^2`` the positions' residual variance about their line, ``n_eff = min(n, T / tau_f)`` their
+independent count over their span ``T`` (the filter's positions hold one fix's information per
+``tau_f``; its covariance is no measure here, being mostly errors that wander over seconds and
+move a one-second slope little), ``sigma_v`` the honest disagreement of the two kinds of velocity, and
+``|a| tau`` what the GNSS latency's uncertainty makes of an acceleration ``a`` (from the GNSS
+velocities: a spoofer's steady drift does not change it).
 
 The drift rate of the difference is a third CUSUM. An honest receiver's error wanders slowly
 (correlated over a minute or more); a spoofer that walks the fix away moves it steadily, and its
@@ -73,9 +88,9 @@ class CusumConfig:
 POSITION_TEST = CusumConfig()
 WINDOW_S = 1.0  # the position difference is averaged over this long: the GNSS's white noise out
 WINDOW_MIN_SAMPLES = 3
-# Velocity: a spoofer's drift is a velocity offset from its first second, but PBVS's velocity lags
-# its fixes in a manoeuvre; a higher reference value keeps the honest lag out of the sum.
-VELOCITY_TEST = CusumConfig(k=6.0, h_watch=1.0, h=4.0, z2_max=20.0)
+# Velocity: a spoofer's drift is a velocity offset from its first second. k 6 is the 95 % point of
+# chi-square 2 dof; h 1 needs a second of z^2 = 7 (a 0.5 m/s offset gives about 8-9).
+VELOCITY_TEST = CusumConfig(k=6.0, h_watch=0.5, h=1.0, z2_max=20.0)
 # Drift rate (chi-square 2 dof when honest): k 8 is the 98 % point, so an honest window that
 # happens to fit a steep slope adds little and for a moment only.
 RATE_TEST = CusumConfig(k=8.0, h_watch=1.0, h=2.0, z2_max=30.0)
@@ -95,6 +110,107 @@ class RateTestConfig:
     # A slope counts only while the difference itself is this far out (z^2 of the position test):
     # a drift that matters has moved the fix; a steep fit to white noise around zero has not.
     position_z2_min: float = 1.0
+
+
+@dataclass(frozen=True, slots=True)
+class VelocityWindowConfig:
+    """The velocity test's window and the honest allowances of its variance (module docstring)."""
+
+    window_s: float = 1.0
+    sigma_m_s: float = 0.1  # honest Doppler-vs-slope disagreement per axis (1 sigma)
+    latency_s: float = 0.1  # the GNSS latency's uncertainty: |a| * this is a velocity error
+    # PBVS's filtered positions hold one fix's information per this interval (the position filter's
+    # estimation.filter.error_correlation_s): what the slope's independent count is.
+    error_correlation_s: float = 0.25
+    max_gap_s: float = 0.5  # a slope across a longer gap of either side would join two spells
+    min_gnss_samples: int = 3
+    min_pbvs_samples: int = 4
+    min_span_share: float = 0.6  # of window_s, spanned by each side's samples
+
+    def __post_init__(self) -> None:
+        if not (self.window_s > 0.0 and self.max_gap_s > 0.0 and 0.0 < self.min_span_share <= 1.0):
+            raise ValueError("need window_s > 0, max_gap_s > 0 and 0 < min_span_share <= 1")
+        if self.min_gnss_samples < 2 or self.min_pbvs_samples < 3:
+            raise ValueError("need min_gnss_samples >= 2 and min_pbvs_samples >= 3")
+
+
+class VelocityWindow:
+    """The GNSS's Doppler velocity against the slope of PBVS's positions over the same window (pure).
+
+    PBVS positions are N/E metres in any local frame that holds still over the window; the owner
+    calls :meth:`clear_pbvs` when it changes frame or the filter jumps (a reset).
+    """
+
+    def __init__(self, config: VelocityWindowConfig = VelocityWindowConfig()) -> None:
+        self.config = config
+        self._gnss: collections.deque[tuple[float, ...]] = collections.deque()  # (t_s, north, east, sigma^2)
+        self._pbvs: collections.deque[tuple[float, ...]] = collections.deque()  # (t_s, north, east)
+
+    def clear_pbvs(self) -> None:
+        self._pbvs.clear()
+
+    def clear(self) -> None:
+        self._gnss.clear()
+        self._pbvs.clear()
+
+    def _push(self, window: collections.deque[tuple[float, ...]], row: tuple[float, ...]) -> None:
+        if window and row[0] <= window[-1][0]:
+            return  # out of order or repeated: the newest sample stands
+        if window and row[0] - window[-1][0] > self.config.max_gap_s:
+            window.clear()
+        window.append(row)
+        while window and window[0][0] <= row[0] - self.config.window_s:
+            window.popleft()
+
+    def add_gnss(self, t_s: float, v_ne_m_s: tuple[float, float], sigma_m_s: float) -> None:
+        if math.isfinite(t_s) and all(map(math.isfinite, v_ne_m_s)) and math.isfinite(sigma_m_s):
+            self._push(self._gnss, (t_s, float(v_ne_m_s[0]), float(v_ne_m_s[1]), sigma_m_s**2))
+
+    def add_pbvs(self, t_s: float, ne_m: tuple[float, float]) -> None:
+        if math.isfinite(t_s) and all(map(math.isfinite, ne_m)):
+            self._push(self._pbvs, (t_s, float(ne_m[0]), float(ne_m[1])))
+
+    def difference(self, t_s: float) -> tuple[tuple[float, float], float]:
+        """GNSS minus PBVS velocity (m/s N, E) over the window ending at ``t_s``, and its variance per axis.
+
+        NaNs where either side has too few samples, too short a span, or nothing recent.
+        """
+        cfg = self.config
+        unknown = ((math.nan, math.nan), math.nan)
+        start = t_s - cfg.window_s
+        gnss = [row for row in self._gnss if start < row[0] <= t_s]
+        pbvs = [row for row in self._pbvs if start < row[0] <= t_s + 1e-9]
+        if len(gnss) < cfg.min_gnss_samples or len(pbvs) < cfg.min_pbvs_samples:
+            return unknown
+        g = np.array(gnss)
+        p = np.array(pbvs)
+        span_p = float(p[-1, 0] - p[0, 0])
+        span_g = float(g[-1, 0] - g[0, 0])
+        min_span = cfg.min_span_share * cfg.window_s
+        if span_p < min_span or span_g < min_span or t_s - p[-1, 0] > cfg.max_gap_s:
+            return unknown
+        tc_p = p[:, 0] - p[:, 0].mean()
+        sxx = float(tc_p @ tc_p)
+        centred = p[:, 1:3] - p[:, 1:3].mean(axis=0)
+        slope = tc_p @ centred / sxx
+        resid = centred - np.outer(tc_p, slope)
+        s2 = float(np.sum(resid * resid)) / (2.0 * (len(p) - 2))  # per axis, both axes pooled
+        tc_g = g[:, 0] - g[:, 0].mean()
+        v_mean = g[:, 1:3].mean(axis=0)
+        accel = tc_g @ (g[:, 1:3] - v_mean) / float(tc_g @ tc_g)
+        # The slope is the velocity at the positions' mean time: the GNSS's, read off its own line there.
+        v_gnss = v_mean + accel * float(p[:, 0].mean() - g[:, 0].mean())
+        dv = v_gnss - slope
+        n_eff = min(float(len(p)), span_p / cfg.error_correlation_s) if cfg.error_correlation_s > 0.0 else len(p)
+        var = (
+            float(g[:, 3].mean()) / len(g)
+            + 12.0 * s2 / (max(n_eff, 2.0) * span_p**2)
+            + cfg.sigma_m_s**2
+            + (float(np.hypot(*accel)) * cfg.latency_s) ** 2
+        )
+        if not (math.isfinite(var) and var > 0.0 and np.all(np.isfinite(dv))):
+            return unknown
+        return (float(dv[0]), float(dv[1])), var
 
 
 def slope_z2(t_s: np.ndarray, d_ne_m: np.ndarray, sigma_rate_m_s: float, lag_spread_m: float = 0.0) -> float:
@@ -170,8 +286,8 @@ class Cusum:
 class IntegrityInput:
     """One GNSS sample against PBVS at the same time: N/E difference GNSS - PBVS (m) and both covariances.
 
-    ``dv_ne_m_s`` and ``vel_var_m2_s2`` (the summed velocity variance per axis) are NaN where one
-    side has no velocity.
+    ``dv_ne_m_s`` (GNSS minus PBVS velocity over a window, :class:`VelocityWindow`) and
+    ``vel_var_m2_s2`` (its variance per axis) are NaN where one side has no velocity.
     """
 
     t_s: float
@@ -195,6 +311,7 @@ class IntegrityStatus:
     cause: str  # "position", "velocity" or "drift rate" (highest relative to its h), "" while OK
     s_rate: float = 0.0
     z2_rate: float = math.nan
+    velocity_offset_m_s: float = math.nan  # |GNSS - PBVS| velocity of this sample's window
 
 
 class IntegrityTest:
@@ -279,10 +396,16 @@ class IntegrityTest:
             if np.all(np.isfinite(dv)):
                 z2v = float(dv @ dv) / sample.vel_var_m2_s2
                 self.velocity.update(sample.t_s, z2v)
-        return self.status(float(math.hypot(*sample.d_ne_m)), z2p, z2v, self._z2_rate)
+        offset_v = float(math.hypot(*sample.dv_ne_m_s)) if math.isfinite(z2v) else math.nan
+        return self.status(float(math.hypot(*sample.d_ne_m)), z2p, z2v, self._z2_rate, offset_v)
 
     def status(
-        self, offset_m: float = math.nan, z2p: float = math.nan, z2v: float = math.nan, z2r: float = math.nan
+        self,
+        offset_m: float = math.nan,
+        z2p: float = math.nan,
+        z2v: float = math.nan,
+        z2r: float = math.nan,
+        velocity_offset_m_s: float = math.nan,
     ) -> IntegrityStatus:
         tests = (("position", self.position), ("velocity", self.velocity), ("drift rate", self.rate))
         order = [IntegrityLevel.OK, IntegrityLevel.WATCH, IntegrityLevel.ALARM]
@@ -301,6 +424,7 @@ class IntegrityTest:
             cause=cause if suspect and worst.s > 0.0 else "",
             s_rate=self.rate.s,
             z2_rate=z2r,
+            velocity_offset_m_s=velocity_offset_m_s,
         )
 
 
@@ -315,6 +439,8 @@ __all__ = [
     "IntegrityStatus",
     "IntegrityTest",
     "RateTestConfig",
+    "VelocityWindow",
+    "VelocityWindowConfig",
     "normalised_distance_sq",
     "slope_z2",
 ]

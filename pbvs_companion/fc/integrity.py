@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import collections
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 from pbvs_companion.clock import NS_PER_S
 from pbvs_companion.config.fc import GnssMonitorConfig
@@ -22,6 +22,8 @@ from pbvs_companion.estimation.integrity import (
     IntegrityStatus,
     IntegrityTest,
     RateTestConfig,
+    VelocityWindow,
+    VelocityWindowConfig,
 )
 from pbvs_companion.fc import encoders as enc
 from pbvs_companion.fc.monitor import bad_reason
@@ -39,6 +41,8 @@ AGREE_GAP_NS = 2 * NS_PER_S
 # can be metres off with a small covariance, and an honest GNSS must not be convicted by them.
 REACQUIRED_GAP_NS = 5 * NS_PER_S
 REACQUIRED_SETTLE_NS = 2 * NS_PER_S
+# The velocity window's N/E reference moves once PBVS is this far from it (a flat frame stays exact).
+VELOCITY_ORIGIN_RADIUS_M = 1000.0
 
 
 @dataclass(frozen=True, slots=True)
@@ -54,7 +58,9 @@ class IntegrityEvent:
 class IntegrityGuard:
     """Disagreement test, alarm latch (released after ``release_dwell_s`` of agreement) and trust signal."""
 
-    def __init__(self, cfg: GnssMonitorConfig) -> None:
+    def __init__(self, cfg: GnssMonitorConfig, pbvs_error_correlation_s: float | None = None) -> None:
+        """``pbvs_error_correlation_s`` (``estimation.filter.error_correlation_s``): PBVS's positions
+        carry one fix's information per that interval, which is what the slope of them can count."""
         self.cfg = cfg
         icfg = cfg.integrity
         position = CusumConfig(k=icfg.k, h_watch=icfg.h_watch, h=icfg.h_alarm, z2_max=icfg.z2_max)
@@ -66,6 +72,15 @@ class IntegrityGuard:
             position_z2_min=icfg.rate_position_z2_min,
         )
         self.test = IntegrityTest(position, VELOCITY_TEST, icfg.window_s, rate)
+        window = VelocityWindowConfig(
+            window_s=icfg.velocity_window_s, sigma_m_s=icfg.velocity_sigma_m_s, latency_s=icfg.latency_s
+        )
+        if pbvs_error_correlation_s is not None:
+            window = replace(window, error_correlation_s=pbvs_error_correlation_s)
+        self.velocity = VelocityWindow(window)
+        # PBVS positions for the velocity window, N/E from a reference that stays put for a while.
+        self._velocity_origin: enc.GeoOrigin | None = None
+        self._velocity_reset_counter: int | None = None
         self.status: IntegrityStatus = self.test.status()
         self.alarm_reason: str | None = None  # latched: the STATUSTEXT reason while PBVS holds for integrity
         self.drift_start_ns: int | None = None  # where learning rolls back to (None: nothing suspect)
@@ -91,7 +106,23 @@ class IntegrityGuard:
             if self._history and est.t_ns - self._history[-1].t_ns > REACQUIRED_GAP_NS:
                 self._reacquired_ns = est.t_ns
             self._history.append(est)
+            self._remember_position(est)
         return self._drain()
+
+    def _remember_position(self, est: PositionEstimate) -> None:
+        """PBVS's position into the velocity window (N/E from a local reference; cleared on a filter jump)."""
+        origin = self._velocity_origin
+        n, e, _ = enc.ned_from_origin(est.lat_deg, est.lon_deg, 0.0, origin) if origin is not None else (0.0, 0.0, 0.0)
+        if (
+            origin is None
+            or math.hypot(n, e) > VELOCITY_ORIGIN_RADIUS_M
+            or est.reset_counter != self._velocity_reset_counter
+        ):
+            self._velocity_origin = enc.GeoOrigin(est.lat_deg, est.lon_deg, 0.0)
+            self._velocity_reset_counter = est.reset_counter
+            self.velocity.clear_pbvs()
+            n, e = 0.0, 0.0
+        self.velocity.add_pbvs(est.t_ns / NS_PER_S, (n, e))
 
     def check(self, report: GnssReport, gps_raw: object, est: PositionEstimate | None = None) -> IntegrityStatus | None:
         """Queue ``report`` for the test; test what can be paired now. Returns the newest status, None if none.
@@ -150,13 +181,12 @@ class IntegrityGuard:
         # PBVS's velocity error over the time it was carried.
         sigma_vel = est.sigma_vel_m_s if math.isfinite(est.sigma_vel_m_s) else 0.0
         gnss_var = sigma_g**2 + (speed * icfg.latency_s) ** 2 + (sigma_vel * dt_s) ** 2
-        dv, vel_var = (math.nan, math.nan), math.nan
+        t_gnss_s = (report.t_ns - round(icfg.latency_s * NS_PER_S)) / NS_PER_S
         gnss_vel = _gps_raw_velocity(gps_raw)
-        if gnss_vel is not None and math.isfinite(vn) and math.isfinite(ve) and math.isfinite(est.sigma_vel_m_s):
-            vel_sigma, (gvn, gve) = gnss_vel
-            vel_sigma = max(vel_sigma, icfg.vel_acc_floor_m_s)
-            dv = (gvn - vn, gve - ve)
-            vel_var = vel_sigma**2 + est.sigma_vel_m_s**2
+        if gnss_vel is not None:
+            vel_sigma, gnss_v_ne = gnss_vel
+            self.velocity.add_gnss(t_gnss_s, gnss_v_ne, max(vel_sigma, icfg.vel_acc_floor_m_s))
+        dv, vel_var = self.velocity.difference(t_gnss_s) if gnss_vel is not None else ((math.nan, math.nan), math.nan)
         lag_m = speed * icfg.latency_s
         return IntegrityInput(report.t_ns / NS_PER_S, (n, e), est.cov_ne_m2, gnss_var, dv, vel_var, lag_m)
 
@@ -179,7 +209,7 @@ class IntegrityGuard:
             # The CUSUM leaves zero once a drift shows above k, some time after it began.
             self.drift_start_ns = round((status.drift_start_t_s - self.cfg.integrity.rollback_s) * NS_PER_S)
         if level is IntegrityLevel.ALARM and self.alarm_reason is None and self.armed:
-            self._raise_alarm(t_ns, f"GNSS off by {status.offset_m:.0f} m")
+            self._raise_alarm(t_ns, alarm_text(status))
         agrees = level is IntegrityLevel.OK and status.z2_position <= self.cfg.integrity.agree_z2
         if not agrees:
             self._agree_since_ns = None
@@ -249,6 +279,14 @@ def integrity_summary(guard: IntegrityGuard) -> dict[str, object]:
         "cusum_rate": round(st.s_rate, 3),
         "alarms": guard.alarms,
     }
+
+
+def alarm_text(status: IntegrityStatus) -> str:
+    """The STATUSTEXT reason: how far the GNSS is off, and how fast where its velocity gave it away."""
+    text = f"GNSS off by {status.offset_m:.0f} m"
+    if status.cause == "velocity" and math.isfinite(status.velocity_offset_m_s):
+        text += f", {status.velocity_offset_m_s:.1f} m/s"
+    return text
 
 
 def _gps_raw_velocity(gps_raw: object) -> tuple[float, tuple[float, float]] | None:

@@ -163,10 +163,13 @@ class FcLink:
         on_vehicle_sample: Callable[[VehicleQuaternion | BaroSample], None] | None = None,
         signing_key: bytes | None = None,
         max_fix_age_s: float | None = None,
+        pbvs_error_correlation_s: float | None = None,
         clock_ns: Callable[[], int] = clock.monotonic_ns,
         wall_clock_ns: Callable[[], int] = clock.wall_ns,
     ) -> None:
-        """``max_fix_age_s`` (``estimation.filter.max_fix_age_s``): no PBVS fix older than it is sent.
+        """``max_fix_age_s`` (``estimation.filter.max_fix_age_s``): no PBVS fix older than it is sent;
+        ``pbvs_error_correlation_s`` (``estimation.filter.error_correlation_s``): the integrity test's
+        count of independent PBVS positions (fc/integrity.py).
 
         With ``on_vehicle_sample`` the link also asks for ATTITUDE_QUATERNION and SCALED_PRESSURE
         (the ``joints_fc`` attitude and the FC's barometer) and hands them on, stamped on the host
@@ -184,8 +187,8 @@ class FcLink:
         self.monitor = GnssMonitor(config.gnss)
         self.shadow = ShadowStats()
         # GNSS integrity (docs/integrity.md): GPS1 (GPS_RAW_INT) and, where the FC sends it, GPS2 (GPS2_RAW).
-        self.integrity = IntegrityGuard(config.gnss)
-        self.integrity2 = IntegrityGuard(config.gnss)
+        self.integrity = IntegrityGuard(config.gnss, pbvs_error_correlation_s)
+        self.integrity2 = IntegrityGuard(config.gnss, pbvs_error_correlation_s)
         self._shadow_held = HeldShadow(self.shadow)  # the integrity test can take comparisons back
         self._event_texts = PacedTexts(TRANSITION_TEXT_GAP_NS)
         self.fc_clock = FcClock()

@@ -11,12 +11,15 @@ from hypothesis import strategies as st
 
 from pbvs_companion.estimation.integrity import (
     POSITION_TEST,
+    VELOCITY_TEST,
     Cusum,
     CusumConfig,
     IntegrityInput,
     IntegrityLevel,
     IntegrityTest,
     RateTestConfig,
+    VelocityWindow,
+    VelocityWindowConfig,
     normalised_distance_sq,
     slope_z2,
 )
@@ -146,6 +149,77 @@ def test_velocity_offset_alarms_on_its_own():
     assert status is not None
     assert status.level is IntegrityLevel.ALARM
     assert status.cause == "velocity"
+
+
+def _fly_window(window: VelocityWindow, t_end_s: float, position, velocity, gnss_offset=(0.0, 0.0), rng=None):
+    """PBVS positions at 30 Hz and GNSS velocities at 5 Hz of one motion; the difference at ``t_end_s``."""
+    for i in range(round(t_end_s * 30) + 1):
+        t = i / 30.0
+        noise = (0.0, 0.0) if rng is None else tuple(rng.normal(0.0, 0.02, 2))
+        window.add_pbvs(t, tuple(np.add(position(t), noise)))
+    for i in range(round(t_end_s * 5) + 1):
+        t = i / 5.0
+        noise = (0.0, 0.0) if rng is None else tuple(rng.normal(0.0, 0.05, 2))
+        window.add_gnss(t, tuple(np.add(np.add(velocity(t), gnss_offset), noise)), 0.3)
+    return window.difference(t_end_s)
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.floats(-10, 10), st.floats(-10, 10), st.floats(-3, 3), st.floats(-3, 3), st.floats(-2, 2), st.floats(-2, 2))
+def test_velocity_window_sees_no_difference_in_one_accelerating_motion(vn, ve, an, ae, on, oe):
+    # p = v t + a t^2 / 2 seen by both sides: the slope of the positions is the velocity at their
+    # mean time, and the GNSS's read off its own line there; only the GNSS's offset is left.
+    window = VelocityWindow()
+
+    def position(t):
+        return (vn * t + 0.5 * an * t * t, ve * t + 0.5 * ae * t * t)
+
+    def velocity(t):
+        return (vn + an * t, ve + ae * t)
+
+    dv, var = _fly_window(window, 3.0, position, velocity, (on, oe))
+    assert dv[0] == pytest.approx(on, abs=1e-6)
+    assert dv[1] == pytest.approx(oe, abs=1e-6)
+    # GNSS floor over its samples, the honest allowance, and the latency's share of the acceleration;
+    # above them only the positions' scatter about their line: a t^2 / 2 leaves T^4 / 180 of it.
+    floor = 0.09 / 5 + 0.1**2 + (math.hypot(an, ae) * 0.1) ** 2
+    curvature = 12.0 * (math.hypot(an, ae) / 2.0) ** 2 / 180.0 / 3.0
+    assert floor * (1.0 - 1e-9) <= var <= floor + curvature + 1e-12
+
+
+def test_velocity_window_half_a_metre_per_second_stands_out_of_honest_noise():
+    rng = np.random.default_rng(3)
+
+    def position(t):
+        return (1.5 * t, 0.3 * math.sin(t))
+
+    def velocity(t):
+        return (1.5, 0.3 * math.cos(t))
+
+    honest = [_fly_window(VelocityWindow(), t, position, velocity, rng=rng) for t in np.arange(2.0, 12.0, 0.5)]
+    spoofed = [
+        _fly_window(VelocityWindow(), t, position, velocity, (0.35, 0.35), rng) for t in np.arange(2.0, 12.0, 0.5)
+    ]
+    z2_honest = [(dv[0] ** 2 + dv[1] ** 2) / var for dv, var in honest]
+    z2_spoofed = [(dv[0] ** 2 + dv[1] ** 2) / var for dv, var in spoofed]
+    assert max(z2_honest) < 2.0
+    assert min(z2_spoofed) > VELOCITY_TEST.k
+
+
+def test_velocity_window_needs_both_sides_recent_and_spanning_the_window():
+    window = VelocityWindow(VelocityWindowConfig(window_s=1.0))
+    for i in range(31):
+        window.add_pbvs(i / 30.0, (0.0, 0.0))
+    assert math.isnan(window.difference(1.0)[1])  # no GNSS yet
+    for i in range(6):
+        window.add_gnss(i / 5.0, (0.0, 0.0), 0.3)
+    assert math.isfinite(window.difference(1.0)[1])
+    assert math.isnan(window.difference(2.5)[1])  # nothing in the window ending there
+    window.add_pbvs(2.0, (5.0, 0.0))  # after a gap the window starts again: one sample is no slope
+    window.add_gnss(2.0, (0.0, 0.0), 0.3)
+    assert math.isnan(window.difference(2.0)[1])
+    window.clear_pbvs()
+    assert math.isnan(window.difference(1.0)[1])
 
 
 def test_config_refuses_inverted_levels():

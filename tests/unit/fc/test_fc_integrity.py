@@ -148,6 +148,47 @@ def test_gps_raw_velocity_offset_alarms():
     assert monitor.update(report(round(6 * S), 0.0, 0.0)) is not None
 
 
+def _fly_moving(guard: IntegrityGuard, filter_velocity_n_m_s: float, spoof_n_m_s: float, until_s: float = 60.0):
+    """PBVS at 30 Hz on the truth (north at 1 m/s), its filter velocity ``filter_velocity_n_m_s``; GNSS
+    at 5 Hz on the truth, from 30 s dragged north at ``spoof_n_m_s``, its Doppler velocity too."""
+    rng = np.random.default_rng(5)
+    alarm_s = None
+    for i in range(round(until_s * 30)):
+        t_s = i / 30.0
+        t_ns = round(t_s * S)
+        lat, lon = offset_position(LAT, LON, 1.0 * t_s + float(rng.normal(0.0, 0.02)), float(rng.normal(0.0, 0.02)))
+        est = PositionEstimate(
+            t_ns, lat, lon, 15.0, (filter_velocity_n_m_s, 0.0, 0.0), (0.04, 0.0, 0.0, 0.04), 0.3, 0.1, 0, True
+        )
+        guard.remember(est)
+        if i % 6 == 0:
+            drift_s = max(0.0, t_s - 30.0)
+            n, e = rng.normal(0.0, 0.5, 2) + np.array([1.0 * t_s + spoof_n_m_s * drift_s, 0.0])
+            speed_m_s = 1.0 + (spoof_n_m_s if drift_s > 0.0 else 0.0) + float(rng.normal(0.0, 0.05))
+            raw = SimpleNamespace(vel=round(speed_m_s * 100), cog=0, vel_acc=0)
+            guard.check(report(t_ns + LAG_NS, float(n), float(e)), raw)
+            if alarm_s is None and guard.alarm_reason is not None:
+                alarm_s = t_s
+    return alarm_s
+
+
+def test_a_spoofed_velocity_is_seen_against_pbvs_positions_not_its_filter_velocity():
+    # The filter fuses the FC's EKF velocity, which follows the spoofed GNSS: it says 1.5 m/s, as the
+    # GNSS does. The slope of the PBVS positions says 1.0, and the velocity test believes that.
+    guard = IntegrityGuard(CFG)
+    alarm_s = _fly_moving(guard, filter_velocity_n_m_s=1.5, spoof_n_m_s=0.5)
+    assert alarm_s is not None
+    assert 30.0 < alarm_s < 32.5  # the position tests alone need about 3 s here (0.5 m/s, 0.5 m noise)
+    assert guard.events[0].reason == "velocity"  # the watch level: learning stopped on the velocity
+    assert guard.alarm_reason is not None and guard.alarm_reason.endswith(", 0.5 m/s")
+
+
+def test_an_honest_gnss_is_not_convicted_by_a_filter_velocity_that_is_off():
+    guard = IntegrityGuard(CFG)
+    assert _fly_moving(guard, filter_velocity_n_m_s=1.5, spoof_n_m_s=0.0) is None
+    assert guard.status.s_velocity == 0.0
+
+
 def test_fix_loss_engages_at_once_after_a_release_and_repeats_lengthen_the_release_dwell():
     cfg = GnssMonitorConfig(engage_dwell_s=0.5, min_dwell_s=3.0, release_dwell_s=5.0)
     mon = GnssMonitor(cfg)
