@@ -56,8 +56,12 @@ async def test_drifting_gnss_with_good_dop_engages_then_releases_after_agreement
             assert link.fc_velocity_trusted == (link.output.handover.state is HandoverState.ENGAGED)
             engage = link.transitions[-1]
             assert engage.reason.startswith("GNSS off by ")
-            offset_m = int(engage.reason.split()[3])
-            assert 2 <= offset_m <= 4, engage.reason  # the 2.3 m threshold, plus the window and h
+            # A drift's Doppler velocity is off from its first second: the velocity test raises the
+            # alarm before the position's 2.3 m threshold is reached, and the text says how fast.
+            offset_m = int(engage.reason.split()[3].rstrip(","))
+            assert offset_m <= 2, engage.reason
+            speed_m_s = float(engage.reason.split()[-2])
+            assert 0.5 <= speed_m_s <= 1.5 * DRIFT_M_S, engage.reason
             assert engaged_after_s < 5.0
             texts = [r.msg for r in peer.messages("STATUSTEXT") if r.msg.text.startswith("PBVS engaged: GNSS off by")]
             assert texts
