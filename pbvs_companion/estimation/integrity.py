@@ -123,6 +123,7 @@ class VelocityWindowConfig:
     # estimation.filter.error_correlation_s): what the slope's independent count is.
     error_correlation_s: float = 0.25
     max_gap_s: float = 0.5  # a slope across a longer gap of either side would join two spells
+    pbvs_gap_frames: float = 3.0  # PBVS positions further apart than this many of their usual interval: a gap
     min_gnss_samples: int = 3
     min_pbvs_samples: int = 4
     min_span_share: float = 0.6  # of window_s, spanned by each side's samples
@@ -130,6 +131,8 @@ class VelocityWindowConfig:
     def __post_init__(self) -> None:
         if not (self.window_s > 0.0 and self.max_gap_s > 0.0 and 0.0 < self.min_span_share <= 1.0):
             raise ValueError("need window_s > 0, max_gap_s > 0 and 0 < min_span_share <= 1")
+        if self.pbvs_gap_frames <= 1.0:
+            raise ValueError("need pbvs_gap_frames > 1")
         if self.min_gnss_samples < 2 or self.min_pbvs_samples < 3:
             raise ValueError("need min_gnss_samples >= 2 and min_pbvs_samples >= 3")
 
@@ -184,6 +187,15 @@ class VelocityWindow:
             return unknown
         g = np.array(gnss)
         p = np.array(pbvs)
+        # Across a few lost frames the filter coasts on its velocity (the FC's, a spoofer's too) and
+        # its first fixes after them pull it back: the slope starts again after such a gap.
+        step_s = np.diff(p[:, 0])
+        if step_s.size:
+            breaks = np.nonzero(step_s > cfg.pbvs_gap_frames * float(np.median(step_s)))[0]
+            if breaks.size:
+                p = p[breaks[-1] + 1 :]
+                if len(p) < cfg.min_pbvs_samples:
+                    return unknown
         span_p = float(p[-1, 0] - p[0, 0])
         span_g = float(g[-1, 0] - g[0, 0])
         min_span = cfg.min_span_share * cfg.window_s

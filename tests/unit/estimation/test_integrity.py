@@ -222,6 +222,23 @@ def test_velocity_window_needs_both_sides_recent_and_spanning_the_window():
     assert math.isnan(window.difference(1.0)[1])
 
 
+def test_velocity_window_starts_the_slope_again_after_a_few_lost_frames():
+    # The filter coasts through lost frames on its velocity (the FC's) and jumps back at the next
+    # fix: a slope across the jump would read 0.3 m in 0.2 s as a velocity.
+    window = VelocityWindow()
+    for i in range(60):
+        t = i / 30.0
+        if 1.0 < t < 1.2:
+            continue  # six frames lost
+        window.add_pbvs(t, (0.3 if t >= 1.2 else 0.0, 0.0))
+    for i in range(11):
+        window.add_gnss(i / 5.0, (0.0, 0.0), 0.3)
+    dv, var = window.difference(1.9)
+    assert math.isfinite(var)
+    assert abs(dv[0]) < 1e-9  # only the positions after the gap: at rest
+    assert math.isnan(window.difference(1.25)[1])  # too few since the gap
+
+
 def test_config_refuses_inverted_levels():
     with pytest.raises(ValueError, match="h_watch"):
         CusumConfig(h_watch=3.0, h=2.0)

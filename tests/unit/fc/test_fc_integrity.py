@@ -180,7 +180,8 @@ def test_a_spoofed_velocity_is_seen_against_pbvs_positions_not_its_filter_veloci
     assert alarm_s is not None
     assert 30.0 < alarm_s < 32.5  # the position tests alone need about 3 s here (0.5 m/s, 0.5 m noise)
     assert guard.events[0].reason == "velocity"  # the watch level: learning stopped on the velocity
-    assert guard.alarm_reason is not None and guard.alarm_reason.endswith(", 0.5 m/s")
+    assert guard.alarm_reason is not None
+    assert guard.alarm_reason.endswith(", 0.5 m/s")
 
 
 def test_an_honest_gnss_is_not_convicted_by_a_filter_velocity_that_is_off():
