@@ -186,6 +186,7 @@ class SiyiGimbal(SupervisedLink):
         self._rounding = [0.0, 0.0]  # (yaw, pitch) 0x07 scalar rounding carried to the next command
         self._refined_deg: tuple[float, float, float] | None = None
         self._refined_t_ns: int | None = None
+        self._refined_rates_deg_s: tuple[float, float, float] = (0.0, 0.0, 0.0)
         self._model: siyi.SiyiModel | None = None
         self._hardware_id: str | None = None
         self._firmware: siyi.FirmwareVersion | None = None
@@ -422,19 +423,25 @@ class SiyiGimbal(SupervisedLink):
         """(yaw, pitch, roll) in SIYI's degrees, within the 0.1-deg step each was rounded to: the last
         ones moved on by the reported rates, kept inside the step. Rounded, a still gimbal's angle
         jumps a whole step (3 px at the simulator's focal length) when it drifts across a step's
-        edge, and the servo's derivative turned each jump into a 2-4 deg/s kick."""
+        edge, and the servo's derivative turned each jump into a 2-4 deg/s kick.
+
+        The turn between two frames is the mean of their two rates times the time between them
+        (exact for a rate that changes evenly): the newer rate alone overstates the turn by half
+        the rate's change while the gimbal speeds up or brakes, as it does when the servo brings
+        the landmark back, and then the clamp to the step holds the angle at a step's edge."""
         reported = (event.yaw_deg, event.pitch_deg, event.roll_deg)
         rates = (event.yaw_rate_deg_s, event.pitch_rate_deg_s, event.roll_rate_deg_s)
-        last, last_t_ns = self._refined_deg, self._refined_t_ns
+        last, last_t_ns, last_rates = self._refined_deg, self._refined_t_ns, self._refined_rates_deg_s
         self._refined_t_ns = t_ns
+        self._refined_rates_deg_s = rates
         dt_s = 0.0 if last_t_ns is None else (t_ns - last_t_ns) * 1e-9
         if last is None or not 0.0 < dt_s <= _REFINE_MAX_GAP_S:
             self._refined_deg = reported
             return reported
         half = ANGLE_STEP_DEG / 2
         refined = tuple(
-            min(max(prev + rate * dt_s, angle - half), angle + half)
-            for prev, rate, angle in zip(last, rates, reported, strict=True)
+            min(max(prev + 0.5 * (rate_before + rate) * dt_s, angle - half), angle + half)
+            for prev, rate_before, rate, angle in zip(last, last_rates, rates, reported, strict=True)
         )
         self._refined_deg = (refined[0], refined[1], refined[2])
         return self._refined_deg

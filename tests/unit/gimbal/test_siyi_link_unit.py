@@ -123,11 +123,31 @@ def test_angles_are_refined_within_their_tenth_of_a_degree_by_the_reported_rates
         return math.degrees(got[-1].pitch_rad)
 
     assert frame(100, -30.0, 0.0) == pytest.approx(-30.0)
-    # Turning up at 1 deg/s: 0.02 deg a frame, inside each 0.1-deg step the gimbal rounds to.
-    assert frame(120, -30.0, 1.0) == pytest.approx(-29.98)
-    assert frame(140, -30.0, 1.0) == pytest.approx(-29.96)
-    assert frame(160, -29.9, 1.0) == pytest.approx(-29.94)
+    # Starting to turn up, 0 then 1 deg/s: the mean rate, 0.01 deg in 20 ms; then at 1 deg/s 0.02 deg
+    # a frame, inside each 0.1-deg step the gimbal rounds to.
+    assert frame(120, -30.0, 1.0) == pytest.approx(-29.99)
+    assert frame(140, -30.0, 1.0) == pytest.approx(-29.97)
+    assert frame(160, -29.9, 1.0) == pytest.approx(-29.95)
     # Still, drifting across a step's edge: to the edge, not a whole step on.
     assert frame(180, -29.8, 0.0) == pytest.approx(-29.85)
     # After a gap the reported angle again.
     assert frame(900, -29.8, 0.0) == pytest.approx(-29.8)
+
+
+def test_a_braking_gimbals_turn_between_frames_is_its_mean_rate_not_its_newest() -> None:
+    now = [0]
+    got: list[GimbalAttitude] = []
+    gimbal = SiyiGimbal(SiyiConfig(url="udp://127.0.0.1:1"), on_message=got.append, clock_ns=lambda: now[0])
+    encoder = siyi.Encoder()
+    # A plant braking evenly from 40 to 0 deg/s over 100 ms, sampled every 20 ms (the stream at
+    # 50 Hz) and rounded to SIYI's 0.1 deg: the turn by the mean rates is the true one.
+    true_deg = []
+    for k in range(6):
+        t_s = 0.02 * k
+        rate = 40.0 - 400.0 * t_s
+        angle = 10.0 + 40.0 * t_s - 200.0 * t_s**2
+        true_deg.append(angle)
+        now[0] = 100_000_000 + round(t_s * 1e9)
+        gimbal._on_data(encoder.encode(siyi.Attitude(0.0, round(angle, 1), 0.0, 0.0, rate, 0.0)))
+    refined = [math.degrees(a.pitch_rad) for a in got]
+    assert max(abs(r - t) for r, t in zip(refined, true_deg, strict=True)) < 0.01
