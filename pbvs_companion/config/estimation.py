@@ -175,6 +175,16 @@ class HeightConfig(Section):
     accel_bias_prior_m_s2: float = positive(0.3, le=10.0, description="vertical accel input bias")
     accel_bias_psd_m2_s5: float = non_negative(4e-5, le=1.0, description="random-walk PSD of the accel input bias")
     accel_timeout_s: float = positive(0.1, le=10.0, description="hold an accel sample at most this long")
+    fc_velocity_input: bool = Field(
+        default=True,
+        description="without accelerometer samples, the FC's vertical velocity carries the height between its measurements",
+    )
+    fc_velocity_sigma_m_s: float = positive(
+        0.1, le=10.0, description="1-sigma of the FC's vertical velocity (its EKF's), as the height's input"
+    )
+    fc_velocity_correlation_s: float = positive(
+        1.0, le=600.0, description="the FC vertical velocity's error wanders over this time"
+    )
     gnss_vertical_sigma_m: float = positive(1.5, le=100.0, description="floor for GNSS altitude")
     gnss_min_interval_s: float = non_negative(
         10.0, le=600.0, description="GNSS altitude errors' correlation time: one update per interval"

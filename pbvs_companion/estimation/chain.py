@@ -279,6 +279,9 @@ class EstimationPipeline:
         if self._velocities and velocity.t_ns <= self._velocities[-1].t_ns:
             return  # out of order (a reconnect): the history stays monotonic
         self._velocities.append(velocity)
+        # The body's climb rate stands for the camera's: the lever arm's turn adds a few cm/s at
+        # most, inside the velocity's sigma.
+        self.height.update_vertical_velocity(velocity.t_ns, -float(velocity.vel_ned_m_s[2]))
         self.dead_reckoning.advance(velocity.t_ns, velocity.vel_ned_m_s)
         while velocity.t_ns - self._velocities[0].t_ns > _VELOCITY_HISTORY_S * _NS:
             self._velocities.popleft()

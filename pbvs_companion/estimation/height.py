@@ -4,12 +4,18 @@ optionally driven by the gimbal IMU's vertical specific force.
 A Kalman filter on ``[h, v_up, b, b_dot, b_a, k_w]`` (height, its rate, the baro bias and its drift,
 the vertical acceleration input's bias, the propellers' wash: baro error per m/s of horizontal
 speed, constant, prior ``baro_wash_sigma_m_per_m_s``); each estimate also reports the height's coupling to the
-tilt error a range brings in. The model and its measurements: docs/estimation.md, "Height".
+tilt error a range brings in. Without accelerometer samples the FC's vertical velocity, where it
+comes, is the height's input instead: ``v_up`` is then the part of the rate the FC's velocity
+misses (its error, a first-order Gauss-Markov process of ``fc_velocity_sigma_m_s`` over
+``fc_velocity_correlation_s``), not the rate itself. The model and its measurements:
+docs/estimation.md, "Height".
 """
 
 from __future__ import annotations
 
+import bisect
 import math
+from collections import deque
 from collections.abc import Sequence
 
 import numpy as np
@@ -22,6 +28,68 @@ _NS = 1_000_000_000
 _DIM = 6
 # Furthest an estimate is extrapolated back in time (a frame's exposure precedes its arrival).
 _MAX_BACKWARD_NS = 1_000_000_000
+# The FC's velocity comes at 10 Hz: a line through two samples is carried on at most this far past
+# the newest (a manoeuvre's 1 m/s^2 changing within it leaves the line a few cm/s off), and two
+# samples further apart are not joined.
+_VELOCITY_MAX_GAP_NS = 500_000_000
+_VELOCITY_HISTORY_NS = 2_000_000_000  # longer than an estimate's step back, with margin
+# Once the FC's velocity error has been taken as known to its sigma, it is not taken so again for
+# this many correlation times (a gap in the FC's stream would otherwise count one error twice).
+_VELOCITY_PRIOR_AGAIN_TAU = 3.0
+
+
+class _VelocityLine:
+    """The FC's vertical velocity (up positive) as a line through its samples: between two
+    interpolated, past the newest carried on along the newest two (``_VELOCITY_MAX_GAP_NS``)."""
+
+    __slots__ = ("samples",)
+
+    def __init__(self) -> None:
+        self.samples: deque[tuple[int, float]] = deque()
+
+    def add(self, t_ns: int, v_up_m_s: float) -> bool:
+        """Keep one sample; False (ignored) when not newer than the newest."""
+        if self.samples and t_ns <= self.samples[-1][0]:
+            return False
+        self.samples.append((t_ns, v_up_m_s))
+        while t_ns - self.samples[0][0] > _VELOCITY_HISTORY_NS and len(self.samples) > 2:
+            self.samples.popleft()
+        return True
+
+    def reach_ns(self) -> int:
+        """The line's end: the newest sample carried on for ``_VELOCITY_MAX_GAP_NS``."""
+        return self.samples[-1][0] + _VELOCITY_MAX_GAP_NS
+
+    def covers(self, t_ns: int) -> bool:
+        """Whether the line is known at ``t_ns``: two samples around it, or the newest two just before it."""
+        s = self.samples
+        if len(s) < 2 or t_ns < s[0][0] or t_ns - s[-1][0] > _VELOCITY_MAX_GAP_NS:
+            return False
+        if t_ns >= s[-1][0]:
+            return s[-1][0] - s[-2][0] <= _VELOCITY_MAX_GAP_NS
+        k = bisect.bisect_right(s, t_ns, key=lambda x: x[0])
+        return s[k][0] - s[k - 1][0] <= _VELOCITY_MAX_GAP_NS
+
+    def at(self, t_ns: int) -> float:
+        """The line's value at ``t_ns`` (held at the first sample before it; check :meth:`covers`)."""
+        s = self.samples
+        if t_ns <= s[0][0]:
+            return s[0][1]
+        k = min(max(bisect.bisect_right(s, t_ns, key=lambda x: x[0]), 1), len(s) - 1)
+        (ta, va), (tb, vb) = s[k - 1], s[k]
+        return va + (vb - va) * (t_ns - ta) / (tb - ta)
+
+    def integral_m(self, a_ns: int, b_ns: int) -> float:
+        """``integral of v dt`` from ``a_ns`` to ``b_ns`` (m; negative for ``b_ns < a_ns``): exact
+        for the piecewise-linear line, so a trapezoid over each piece."""
+        if b_ns < a_ns:
+            return -self.integral_m(b_ns, a_ns)
+        if b_ns == a_ns:
+            return 0.0
+        inner = [t for t, _ in self.samples if a_ns < t < b_ns]
+        knots = [a_ns, *inner, b_ns]
+        values = [self.at(t) for t in knots]
+        return sum(0.5 * (values[i] + values[i + 1]) * (knots[i + 1] - knots[i]) / _NS for i in range(len(knots) - 1))
 
 
 class _KalmanState:
@@ -118,6 +186,12 @@ class HeightEstimator:
         # covariance of the error independent of it.
         self._tilt_s = np.zeros(_DIM)
         self._P_ind = np.zeros((_DIM, _DIM))
+        self._velocity = _VelocityLine()
+        # True while the FC's velocity is the input: v_up is then its error (module docstring).
+        self._velocity_input = False
+        self._input_v_m_s = 0.0  # the input's value at t_ns, while it is the input
+        self._velocity_prior_t_ns: int | None = None
+        self._velocity_left_ns: int | None = None
 
     # --- process model --------------------------------------------------------------------------
 
@@ -140,6 +214,7 @@ class HeightEstimator:
         self._tilt_s = np.zeros(_DIM)
         self.t_ns = t_ns
         self._integral = _AccelIntegral(t_ns)
+        self._velocity_input = False
 
     def _held_until_ns(self) -> int:
         return self._accel_t_ns + round(self.config.accel_timeout_s * _NS)
@@ -157,8 +232,17 @@ class HeightEstimator:
         B = np.zeros((_DIM, 1))
         B[0, 0], B[1, 0] = integral.p_m, integral.v_m_s
         aided = min(integral.aided_s, dt)
-        # Velocity random walk: the accelerometer's noise while aided, the manoeuvres otherwise.
-        q_hv = cfg.accel_noise_psd_m2_s3 * aided + cfg.vertical_accel_psd_m2_s3 * (dt - aided)
+        # Velocity random walk: the accelerometer's noise while aided, the manoeuvres otherwise;
+        # with the FC's velocity as the input, its error's (mean-reverting to the FC's velocity).
+        q_hv = cfg.accel_noise_psd_m2_s3 * aided + self._rate_psd_m2_s3() * (dt - aided)
+        if self._velocity_input:
+            # The first accelerometer sample ends the input at the next step; until then its
+            # integral would count the same motion twice.
+            tau = cfg.fc_velocity_correlation_s
+            keep = math.exp(-dt / tau)
+            F[0, 1], F[1, 1], F[0, 4], F[1, 4] = tau * (1.0 - keep), keep, 0.0, 0.0
+            B[0, 0], B[1, 0] = self._velocity.integral_m(self.t_ns, t_ns), 0.0
+            q_hv = self._rate_psd_m2_s3() * dt
         qd, qb = cfg.baro_drift_psd_m2_s3, cfg.baro_bias_psd_m2_s
         # Element by element: this runs at every barometer sample, and temporaries cost more here.
         Q = np.zeros((_DIM, _DIM))
@@ -171,11 +255,63 @@ class HeightEstimator:
         Q[4, 4] = min(cfg.accel_bias_psd_m2_s5 * dt, max(0.0, cfg.accel_bias_prior_m_s2**2 - self.kf.P[4, 4]))
         return F, B, Q
 
+    def _rate_psd_m2_s3(self) -> float:
+        """PSD of ``v_up``'s random walk without accelerometer samples."""
+        cfg = self.config
+        if self._velocity_input:
+            # A first-order Gauss-Markov error of sigma s over tau: increments of PSD 2 s^2 / tau.
+            return 2.0 * cfg.fc_velocity_sigma_m_s**2 / cfg.fc_velocity_correlation_s
+        return cfg.vertical_accel_psd_m2_s3
+
+    def _choose_input(self) -> None:
+        """At ``t_ns``, before a step: the FC's velocity becomes the input, or stops being it."""
+        assert self.t_ns is not None
+        cfg = self.config
+        # Only on a gimbal without an accelerometer: a board that has one keeps its own model
+        # through a gap in its samples, as before.
+        wanted = cfg.fc_velocity_input and self._accel_up_m_s2 is None and self._velocity.covers(self.t_ns)
+        if wanted == self._velocity_input:
+            return
+        if not wanted:
+            self._leave_velocity_input()
+            return
+        v_m_s = self._velocity.at(self.t_ns)
+        self.kf.x[1, 0] -= v_m_s
+        self._input_v_m_s = v_m_s
+        self._velocity_input = True
+        again_ns = _VELOCITY_PRIOR_AGAIN_TAU * cfg.fc_velocity_correlation_s * _NS
+        if (
+            self._velocity_prior_t_ns is None
+            or self._velocity_left_ns is None
+            or self.t_ns - self._velocity_left_ns > again_ns
+        ):
+            # The FC's velocity is good to its sigma: that is a measurement of its error, zero.
+            self._update(0.0, np.array([0.0, 1.0, 0.0, 0.0, 0.0, 0.0]), cfg.fc_velocity_sigma_m_s**2)
+            self._velocity_prior_t_ns = self.t_ns
+
+    def _leave_velocity_input(self) -> None:
+        # v_up is the rate again: the input's value plus its error.
+        self.kf.x[1, 0] += self._input_v_m_s
+        self._velocity_input = False
+        self._velocity_left_ns = self.t_ns
+
     def _predict(self, t_ns: int) -> None:
         assert self.t_ns is not None
-        assert self._integral is not None
         if t_ns <= self.t_ns:
             return
+        self._choose_input()
+        if self._velocity_input:
+            # The line is not carried on past its reach: a longer step leaves the input there.
+            reach_ns = self._velocity.reach_ns()
+            if t_ns > reach_ns:
+                if reach_ns > self.t_ns:
+                    self._step(reach_ns)
+                self._leave_velocity_input()
+        self._step(t_ns)
+
+    def _step(self, t_ns: int) -> None:
+        assert self.t_ns is not None
+        assert self._integral is not None
         self._integral.advance(t_ns, self._accel_up_m_s2, self._held_until_ns())
         F, B, Q = self._transition(t_ns, self._integral)
         self.kf.predict(F, B, Q)
@@ -183,6 +319,8 @@ class HeightEstimator:
         self._tilt_s = F @ self._tilt_s
         self.t_ns = t_ns
         self._integral = _AccelIntegral(t_ns)
+        if self._velocity_input:
+            self._input_v_m_s = self._velocity.at(t_ns)
 
     def _update(
         self, z: float, H: np.ndarray, var: float, tilt_g: float = 0.0, independent_var: float | None = None
@@ -209,6 +347,25 @@ class HeightEstimator:
             self._integral.advance(t_ns, self._accel_up_m_s2, self._held_until_ns())
         self._accel_up_m_s2 = -(accel_down_m_s2 + GRAVITY_M_S2)
         self._accel_t_ns = t_ns if self._integral is None else max(t_ns, self._integral.cursor_ns)
+
+    def update_vertical_velocity(self, t_ns: int, v_up_m_s: float) -> None:
+        """One FC velocity sample's vertical component (up positive), stamped on the host clock.
+
+        The input while no accelerometer samples come. A sample that replaces the line the filter
+        has already carried on past the previous newest moves the height by the difference of the
+        two lines' integrals over that stretch: the input changed, the error did not.
+        """
+        if not math.isfinite(v_up_m_s):
+            return
+        line, t_f = self._velocity, self.t_ns
+        newest_ns = line.samples[-1][0] if line.samples else None
+        if not (self._velocity_input and t_f is not None and newest_ns is not None and t_f > newest_ns):
+            line.add(t_ns, v_up_m_s)
+            return
+        before_m = line.integral_m(newest_ns, t_f)
+        if line.add(t_ns, v_up_m_s):
+            self.kf.x[0, 0] += line.integral_m(newest_ns, t_f) - before_m
+            self._input_v_m_s = line.at(t_f)
 
     def update_baro(self, sample: BaroSample, horizontal_speed_m_s: float | None = 0.0) -> None:
         """Absorb one barometer sample (ISA, standard sea-level reference: the bias absorbs QNH),
@@ -307,13 +464,16 @@ class HeightEstimator:
         if t_ns < self.t_ns:
             # Before the last step (an exposure time): step back along the velocity.
             back_s = min(self.t_ns - t_ns, _MAX_BACKWARD_NS) / _NS
+            back_t_ns = self.t_ns - round(back_s * _NS)
             h = float(x[0] - x[1] * back_s)
+            if self._velocity_input:
+                h -= self._velocity.integral_m(back_t_ns, self.t_ns)
             var = float(P[0, 0] - 2.0 * back_s * P[0, 1] + back_s**2 * P[1, 1])
-            q = self.config.accel_noise_psd_m2_s3 if self.accel_aided else self.config.vertical_accel_psd_m2_s3
+            q = self.config.accel_noise_psd_m2_s3 if self.accel_aided else self._rate_psd_m2_s3()
             var += q * back_s**3 / 3.0
             row = np.zeros(_DIM)
             row[0], row[1] = 1.0, -back_s
-            return self._estimate_at(self.t_ns - round(back_s * _NS), h, var, row, q * back_s**3 / 3.0)
+            return self._estimate_at(back_t_ns, h, var, row, q * back_s**3 / 3.0)
         integral = self._integral.copy()
         integral.advance(t_ns, self._accel_up_m_s2, self._held_until_ns())
         if t_ns == self.t_ns:
@@ -323,11 +483,13 @@ class HeightEstimator:
         cfg = self.config
         dt = (t_ns - self.t_ns) / _NS
         aided = min(integral.aided_s, dt)
-        q_hv = cfg.accel_noise_psd_m2_s3 * aided + cfg.vertical_accel_psd_m2_s3 * (dt - aided)
+        q_hv = cfg.accel_noise_psd_m2_s3 * aided + self._rate_psd_m2_s3() * (dt - aided)
         q00 = q_hv * (dt**2 / 3.0)
         row = (1.0, dt, 0.0, 0.0, -integral.p1_s2, 0.0)
         xs = x.ravel().tolist()
         h = _dot(row, xs) + integral.p_m
+        if self._velocity_input:
+            h += self._velocity.integral_m(self.t_ns, min(t_ns, max(self.t_ns, self._velocity.reach_ns())))
         var = _quadratic(row, P.tolist()) + q00
         return self._estimate_at(t_ns, h, var, row, q00)
 
