@@ -13,7 +13,7 @@ import itertools
 import math
 import os
 from pathlib import Path
-from typing import Annotated, Any, ClassVar, Literal, Self
+from typing import TYPE_CHECKING, Annotated, Any, ClassVar, Literal, Self
 
 from pydantic import Field, field_validator, model_validator
 
@@ -365,40 +365,50 @@ def _default_gnss() -> list[GnssSegment]:
     ]
 
 
-class GnssSpoofScenario(Section):
+class _GnssWindow(Section):
+    """An attack on the GNSS that acts from ``start_s`` to ``end_s``; ``end_s`` must come after
+    ``start_s``. Each section declares the two keys, with its own defaults; ``_key`` names it in errors."""
+
+    _key: ClassVar[str]
+    if TYPE_CHECKING:
+        start_s: float
+        end_s: float
+
+    @model_validator(mode="after")
+    def _window_ordered(self) -> Self:
+        if self.end_s <= self.start_s:
+            raise ValueError(f"{self._key}: end_s must be after start_s")
+        return self
+
+
+class GnssSpoofScenario(_GnssWindow):
     """A spoofer: from ``start_s`` to ``end_s`` the fix drifts from the truth at ``rate_m_s`` toward ``direction_deg``.
 
     The receiver's quality stays whatever the profile says (a spoofer looks good); its velocity
     carries the drift too. At ``end_s`` the spoofer stops and the fix is the truth's again.
     """
 
+    _key: ClassVar[str] = "gnss.spoof"
     start_s: float = non_negative(30.0, le=86400.0)
     end_s: float = non_negative(80.0, le=86400.0)
     rate_m_s: float = non_negative(0.5, le=100.0)
     direction_deg: float = Field(default=45.0, ge=-360.0, le=360.0, description="0 = north, 90 = east")
 
-    @model_validator(mode="after")
-    def _order(self) -> GnssSpoofScenario:
-        if self.end_s <= self.start_s:
-            raise ValueError("gnss.spoof: end_s must be after start_s")
-        return self
 
-
-class GnssJamScenario(Section):
+class GnssJamScenario(_GnssWindow):
     """Intermittent jamming: from ``start_s`` to ``end_s``, losses of fix lasting ``loss_s`` every ``every_s``.
 
     Both drawn uniformly per loss from the seed; during a loss the receiver reports no fix.
     """
 
+    _key: ClassVar[str] = "gnss.jam"
     start_s: float = non_negative(20.0, le=86400.0)
     end_s: float = non_negative(80.0, le=86400.0)
     loss_s: Band = (2.0, 6.0)
     every_s: Band = (5.0, 15.0)
 
     @model_validator(mode="after")
-    def _order(self) -> GnssJamScenario:
-        if self.end_s <= self.start_s:
-            raise ValueError("gnss.jam: end_s must be after start_s")
+    def _bands_ordered(self) -> GnssJamScenario:
         for band, name in ((self.loss_s, "loss_s"), (self.every_s, "every_s")):
             if not 0.0 < band[0] <= band[1]:
                 raise ValueError(f"gnss.jam.{name} must be [low, high] with 0 < low <= high")

@@ -217,6 +217,20 @@ def test_every_problem_is_listed(tmp_path):
     assert {p for p, _ in info.value.problems} == {"duration_s", "imu.rate_hz"}
 
 
+@pytest.mark.parametrize(
+    ("text", "path", "reason"),
+    [
+        ("[gnss.spoof]\nstart_s = 40\nend_s = 40\n", "gnss.spoof", "gnss.spoof: end_s must be after start_s"),
+        ("[gnss.jam]\nstart_s = 50\nend_s = 10\n", "gnss.jam", "gnss.jam: end_s must be after start_s"),
+        ("[gnss.jam]\nloss_s = [6.0, 2.0]\n", "gnss.jam", "gnss.jam.loss_s must be [low, high]"),
+    ],
+)
+def test_gnss_attack_windows_must_end_after_they_start(tmp_path, text, path, reason):
+    with pytest.raises(ConfigError) as info:
+        load_scenario(_write(tmp_path, text))
+    assert reason in dict(info.value.problems)[path]
+
+
 def test_orbit_too_tight_for_the_acceleration_limit(tmp_path):
     text = "[route]\nmax_speed_m_s = 10\nmax_accel_m_s2 = 1\n[route.orbit]\nradius_m = 5\nspeed_m_s = 10\n"
     with pytest.raises(ConfigError) as info:
