@@ -14,7 +14,7 @@ import numpy as np
 
 from pbvs_companion.messages import Detection
 from pbvs_companion.vision.detector import Gray, Roi, WorkImage, cut
-from pbvs_companion.vision.lattice import BoardLocator, board_points, inner_corners, order_image_corners, outer_corners
+from pbvs_companion.vision.lattice import BoardLocator, inner_corners, order_image_corners, outer_corners
 
 # Beside the lattice search's cost (tools/vision_bench.py, 2-core x86, one thread, p99 with margin).
 _COST_FIXED_MS = 0.8
@@ -60,12 +60,11 @@ class ChessboardDetector(BoardLocator):
         self.refine_cost_ms = _COST_SB_MS if refine == "sb" else 0.0
 
     def detect(self, gray: Gray, roi: Roi | None, t_ns: int) -> list[Detection]:
-        located = self.locate(gray, roi)
-        if located is None:
+        board = self.locate(gray, roi)
+        if board is None:
             return []
-        fit, work = located
-        guess = work.to_full(board_points(fit, inner_corners(self.cols, self.rows)))
-        square_px = fit.square_px / work.scale
+        guess = board.to_full(inner_corners(self.cols, self.rows))
+        square_px = board.square_px
         corners = self._sb(gray, guess, square_px) if self.refine == "sb" else self._subpix(gray, guess, square_px)
         if corners is None:
             return []

@@ -6,7 +6,7 @@ import numpy as np
 
 from pbvs_companion.messages import Detection
 from pbvs_companion.vision.detector import Gray, Roi
-from pbvs_companion.vision.lattice import BoardLocator, board_points, outer_corners
+from pbvs_companion.vision.lattice import BoardLocator, outer_corners
 
 
 class ContourDetector(BoardLocator):
@@ -20,12 +20,12 @@ class ContourDetector(BoardLocator):
     fixed_cost_ms = 0.3  # beside the lattice search's (tools/vision_bench.py, p99 with margin)
 
     def detect(self, gray: Gray, roi: Roi | None, t_ns: int) -> list[Detection]:
-        located = self.locate(gray, roi)
-        if located is None:
+        board = self.locate(gray, roi)
+        if board is None:
             return []
-        fit, work = located
-        corners = work.to_full(board_points(fit, outer_corners(self.cols, self.rows)))
-        center = work.to_full(board_points(fit, np.array([[self.cols / 2.0, self.rows / 2.0]])))[0]
+        corners = board.to_full(outer_corners(self.cols, self.rows))
+        center = board.to_full(np.array([[self.cols / 2.0, self.rows / 2.0]]))[0]
+        fit = board.fit  # its misfit against its square size, both in the work image's pixels
         quality = float(np.clip(1.0 - fit.rms_px / (0.2 * fit.square_px + 0.5), 0.0, 1.0))
         return [self.board_detection(t_ns, center, corners, quality)]
 

@@ -340,6 +340,23 @@ def locate_board_in(work: WorkImage, cols: int, rows: int, *, enlarge: bool) -> 
     return fit, work
 
 
+@dataclass(frozen=True, slots=True)
+class LocatedBoard:
+    """A board the lattice search found: its fit, in the pixels of the work image it was found in."""
+
+    fit: BoardFit
+    work: WorkImage
+
+    def to_full(self, pts_board: Array) -> Array:
+        """Board coordinates (squares), shape (n, 2), to full-frame pixels, shape (n, 2)."""
+        return self.work.to_full(board_points(self.fit, pts_board))
+
+    @property
+    def square_px(self) -> float:
+        """A square's side in full-frame pixels."""
+        return self.fit.square_px / self.work.scale
+
+
 class BoardLocator:
     """What the chessboard and contour detectors share: the lattice search, its work sizes and cost.
 
@@ -388,14 +405,14 @@ class BoardLocator:
             resize += _COST_MS_PER_MPX * 4 * work / 1e6  # the enlarged retry on a miss
         return _COST_MS_PER_MPX * work / 1e6, resize
 
-    def locate(self, gray: Gray, roi: Roi | None) -> tuple[BoardFit, WorkImage] | None:
-        """The board in ``roi`` (the whole frame if None) and the work image its fit is in, or None."""
+    def locate(self, gray: Gray, roi: Roi | None) -> LocatedBoard | None:
+        """The board in ``roi`` (the whole frame if None), or None."""
         work = cut(gray, roi, self._cap(roi is None))
         if work is None:
             return None
         enlarge = may_enlarge(roi is None, work.image.size, self.max_upscale_work_px)
         fit, work = locate_board_in(work, self.cols, self.rows, enlarge=enlarge)
-        return None if fit is None else (fit, work)
+        return None if fit is None else LocatedBoard(fit, work)
 
     def board_detection(self, t_ns: int, center_px: Array, corners_px: Array, quality: float) -> Detection:
         """The board found: its centre and its four outer corners (put in image order), in pixels."""

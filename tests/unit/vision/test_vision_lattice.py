@@ -7,7 +7,7 @@ from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from pbvs_companion.vision.detector import Roi, diagonal_center
-from pbvs_companion.vision.lattice import board_points, fit_board, order_image_corners
+from pbvs_companion.vision.lattice import BoardLocator, board_points, fit_board, order_image_corners
 
 COLS, ROWS = 9, 7
 
@@ -85,3 +85,23 @@ def test_roi_clip_and_bounding():
     assert Roi(40, 40, 5, 5).clip(30, 30) is None
     assert Roi.bounding(np.array([[1.2, 2.7], [5.5, 3.1]])) == Roi(1, 2, 6, 3)
     assert Roi.around((10.0, 10.0), 5, 5) == Roi(8, 8, 5, 5)
+
+
+def test_a_board_located_at_reduced_scale_reports_full_frame_pixels():
+    # A fronto-parallel 9x7 board of 40 px squares in a 1920x1080 frame, searched reduced to
+    # about a third of its side: its centre and square size come back in the frame's pixels.
+    square_px, x0, y0 = 40, 700, 300
+    gray = np.full((1080, 1920), 255, np.uint8)
+    for y in range(ROWS):
+        for x in range(COLS):
+            if (x + y) % 2 == 0:
+                u, v = x0 + x * square_px, y0 + y * square_px
+                gray[v : v + square_px, u : u + square_px] = 0
+    locator = BoardLocator((COLS - 1, ROWS - 1), max_work_px=250_000)
+    board = locator.locate(gray, None)
+    assert board is not None
+    assert board.work.scale < 0.5  # the search really ran reduced
+    centre = board.to_full(np.array([[COLS / 2, ROWS / 2]]))[0]
+    truth = np.array([x0 + COLS * square_px / 2 - 0.5, y0 + ROWS * square_px / 2 - 0.5])
+    assert np.linalg.norm(centre - truth) < 1.5
+    assert board.square_px == pytest.approx(square_px, rel=0.05)
