@@ -154,21 +154,39 @@ def _translational_image_motion(
     return ((-fx_px * v[0] + e_u_px * v[2]) / depth_m, (-fy_px * v[1] + e_v_px * v[2]) / depth_m)
 
 
-def _lagged(
-    rate0: float, command: float, start_ns: int, end_ns: int, t0_ns: int, t1_ns: int, tau_s: float
-) -> tuple[float, float]:
-    """A first-order lag at ``rate0`` from ``start_ns`` holding ``command`` to ``end_ns``: its rate
-    at ``end_ns`` and the angle it turns within [t0_ns, t1_ns]."""
+def _command_t_ns(command: tuple[int, float, float]) -> int:
+    return command[0]
 
-    def rate_and_angle(dt_s: float) -> tuple[float, float]:
-        if tau_s <= 0.0:
-            return command, command * dt_s
-        decay = math.exp(-dt_s / tau_s)
-        return command + (rate0 - command) * decay, command * dt_s + (rate0 - command) * tau_s * (1.0 - decay)
 
+def _lagged_pair(
+    rates0: tuple[float, float],
+    commands: tuple[float, float],
+    start_ns: int,
+    end_ns: int,
+    t0_ns: int,
+    t1_ns: int,
+    tau_s: float,
+) -> tuple[float, float, float, float]:
+    """A first-order lag on both axes (yaw, pitch) at ``rates0`` from ``start_ns`` holding
+    ``commands`` to ``end_ns``: their rates at ``end_ns`` and the angles they turn within
+    [t0_ns, t1_ns]. Each decay is one ``exp`` for both axes (it depends on the time alone)."""
+    r0, r1 = rates0
+    c0, c1 = commands
+    full_s = (end_ns - start_ns) * 1e-9
     lo_s, hi_s = (max(start_ns, t0_ns) - start_ns) * 1e-9, (min(end_ns, t1_ns) - start_ns) * 1e-9
-    angle = rate_and_angle(hi_s)[1] - rate_and_angle(lo_s)[1] if hi_s > lo_s else 0.0
-    return rate_and_angle((end_ns - start_ns) * 1e-9)[0], angle
+    if tau_s <= 0.0:
+        if hi_s > lo_s:
+            return c0, c1, c0 * hi_s - c0 * lo_s, c1 * hi_s - c1 * lo_s
+        return c0, c1, 0.0, 0.0
+    decay = math.exp(-full_s / tau_s)
+    rate0, rate1 = c0 + (r0 - c0) * decay, c1 + (r1 - c1) * decay
+    if hi_s <= lo_s:
+        return rate0, rate1, 0.0, 0.0
+    # The angle turned by t: c t + (r0 - c) tau (1 - exp(-t / tau)), at hi_s less at lo_s.
+    keep_hi, keep_lo = 1.0 - math.exp(-hi_s / tau_s), 1.0 - math.exp(-lo_s / tau_s)
+    angle0 = (c0 * hi_s + (r0 - c0) * tau_s * keep_hi) - (c0 * lo_s + (r0 - c0) * tau_s * keep_lo)
+    angle1 = (c1 * hi_s + (r1 - c1) * tau_s * keep_hi) - (c1 * lo_s + (r1 - c1) * tau_s * keep_lo)
+    return rate0, rate1, angle0, angle1
 
 
 @dataclass(frozen=True, slots=True)
@@ -334,27 +352,31 @@ class VisualServo:
 
         A sample's own rate is no substitute: from two samples 20 ms apart (SIYI, MAVLink at 50 Hz)
         it is 10-30 ms stale while the servo brakes, and moved on by it the joints overshoot."""
-        commands = list(self._commands)
+        commands = self._commands
         tau_s = self.config.gimbal_tau_s
         settled_ns = t0_ns - round(_MODEL_SETTLED_TAUS * tau_s * 1e9)
         if not commands or commands[0][0] > settled_ns:
             return None
         # From the last command held since the rate settled: the rate there is that command's.
-        first = next(i for i in range(len(commands) - 1, -1, -1) if commands[i][0] <= settled_ns)
-        rate = [commands[first][1], commands[first][2]]
-        turned = [0.0, 0.0]
-        for i in range(first, len(commands)):
-            start_ns, *command = commands[i]
-            end_ns = commands[i + 1][0] if i + 1 < len(commands) else t1_ns
+        # (note_sent keeps the commands in time order: the last at or before settled_ns.)
+        first = bisect.bisect_right(commands, settled_ns, key=_command_t_ns) - 1
+        n = len(commands)
+        _, rate_yaw, rate_pitch = commands[first]
+        turned_yaw = turned_pitch = 0.0
+        for i in range(first, n):
+            start_ns, command_yaw, command_pitch = commands[i]
+            end_ns = commands[i + 1][0] if i + 1 < n else t1_ns
             if end_ns <= start_ns:
                 continue
             # Exact over the held command: the turn in [max(start, t0), min(end, t1)], then the rate at end.
-            for axis in (0, 1):
-                rate[axis], part = _lagged(rate[axis], command[axis], start_ns, end_ns, t0_ns, t1_ns, tau_s)
-                turned[axis] += part
+            rate_yaw, rate_pitch, part_yaw, part_pitch = _lagged_pair(
+                (rate_yaw, rate_pitch), (command_yaw, command_pitch), start_ns, end_ns, t0_ns, t1_ns, tau_s
+            )
+            turned_yaw += part_yaw
+            turned_pitch += part_pitch
             if end_ns >= t1_ns:
                 break
-        return turned[0], turned[1]
+        return turned_yaw, turned_pitch
 
     def note_sent(self, t_ns: int, command: RateCommand | None) -> None:
         """What the gimbal was told at ``t_ns``: a rate command (this servo's or any other), or None
