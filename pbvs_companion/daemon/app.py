@@ -73,8 +73,8 @@ from pbvs_companion.ratelog import ExceptionLog, LogLimiter
 from pbvs_companion.reconnect import Backoff, cancel_and_await
 from pbvs_companion.vision.template import (
     FrameMotion,
-    apply_homography,
     rolling_shutter_shear,
+    rotated_pixel_motion_px,
     rotation_homography,
 )
 from pbvs_companion.vision.tracker import TrackState
@@ -133,6 +133,8 @@ class Daemon:
         self._notifier = notifier or SystemdNotifier()
         self._status_path = status_path if status_path is not None else config.daemon.status_file
         self.intrinsics = startup.intrinsics
+        i = startup.intrinsics
+        self._intrinsics_px = (i.fx_px, i.fy_px, i.cx_px, i.cy_px)  # the camera matrix's, as floats
         ref = config.site.all_landmarks[0]
         # The landmark the gimbal looks at: landmark 0, or the map's best (control/landmark_choice.py).
         self._target = (ref.lat_deg, ref.lon_deg, ref.alt_m)
@@ -626,14 +628,12 @@ class Daemon:
         self, R_mid: np.ndarray, t_ns: int, half_ns: int, center: tuple[float, float]
     ) -> tuple[float, float] | None:
         """How far the camera's turn moves the image at ``center`` from ``t_ns - half_ns`` to ``t_ns + half_ns``."""
-        history, K = self.attitude.history, self.pipeline.camera_matrix
+        history = self.attitude.history
         R_start = history.rotation_at(t_ns - half_ns)
         R_end = history.rotation_at(t_ns + half_ns)
         if R_start is None or R_end is None:
             return None
-        p0 = apply_homography(rotation_homography(K, R_mid, R_start), np.array([center]))[0]
-        p1 = apply_homography(rotation_homography(K, R_mid, R_end), np.array([center]))[0]
-        return (float(p1[0] - p0[0]), float(p1[1] - p0[1]))
+        return rotated_pixel_motion_px(self._intrinsics_px, R_mid, R_start, R_end, center)
 
     def _on_fix_result(self, result: FixResult) -> None:
         fix = result.fix

@@ -33,7 +33,14 @@ from pbvs_companion.vision.blur import motion_blur_kernel
 from pbvs_companion.vision.detector import Gray, Roi
 
 Array = NDArray[np.float64]
-__all__ = ["TEMPLATE_SUFFIX", "FrameMotion", "TemplateMatcher", "apply_homography", "rotation_homography"]
+__all__ = [
+    "TEMPLATE_SUFFIX",
+    "FrameMotion",
+    "TemplateMatcher",
+    "apply_homography",
+    "rotated_pixel_motion_px",
+    "rotation_homography",
+]
 # At least this much of the template must be inside the frame.
 _MIN_IN_VIEW = 0.6
 # ... and at least this much where every shift the search tries keeps it in the frame.
@@ -78,6 +85,40 @@ def rotation_homography(
         d_ned_m, height_then_m = displacement
         M = M - np.outer(np.asarray(d_ned_m, dtype=np.float64), [0.0, 0.0, 1.0]) / float(height_then_m)
     return K @ R_now_nc.T @ M @ R_then_nc @ np.linalg.inv(K)
+
+
+def rotated_pixel_motion_px(
+    intrinsics_px: tuple[float, float, float, float],
+    R_mid_nc: Array,
+    R_start_nc: Array,
+    R_end_nc: Array,
+    pixel_px: tuple[float, float],
+) -> tuple[float, float]:
+    """How far a camera's turn from ``R_start_nc`` to ``R_end_nc`` moves the image of the far point
+    seen at ``pixel_px`` under ``R_mid_nc``: :func:`rotation_homography`'s pixel at the end less the
+    one at the start, for ``intrinsics_px = (fx, fy, cx, cy)`` (no skew), in floats.
+
+    Twice a frame or more on the event loop (the exposure's smear), where two homographies and
+    their products on 3x3 arrays cost ten times the arithmetic. NaN for a point 90 deg off either
+    optical axis (it has no image there).
+    """
+    fx, fy, cx, cy = intrinsics_px
+    # The point's direction in NED: R_mid K^-1 (u, v, 1).
+    x, y = (pixel_px[0] - cx) / fx, (pixel_px[1] - cy) / fy
+    (a, b, c), (d, e, f), (g, h, i) = R_mid_nc.tolist()
+    n0, n1, n2 = a * x + b * y + c, d * x + e * y + f, g * x + h * y + i
+
+    def pixel(R_nc: Array) -> tuple[float, float]:
+        # K R^T n, then its division by depth.
+        (a, b, c), (d, e, f), (g, h, i) = R_nc.tolist()
+        c0, c1, c2 = a * n0 + d * n1 + g * n2, b * n0 + e * n1 + h * n2, c * n0 + f * n1 + i * n2
+        if c2 == 0.0:
+            return math.nan, math.nan
+        return fx * c0 / c2 + cx, fy * c1 / c2 + cy
+
+    u0, v0 = pixel(R_start_nc)
+    u1, v1 = pixel(R_end_nc)
+    return u1 - u0, v1 - v0
 
 
 def rolling_shutter_shear(velocity_px_s: tuple[float, float], reference_row_px: float, row_time_s: float) -> Array:
