@@ -16,6 +16,7 @@ import concurrent.futures
 import dataclasses
 import logging
 import math
+import sys
 from collections.abc import Awaitable, Callable
 from pathlib import Path
 from typing import Any
@@ -98,6 +99,12 @@ _RATE_PROBE_NS = 1_000_000
 # one, waiting at most the longer time; at once too while no IMU sample comes (SIYI, MAVLink).
 _IMU_JUST_HANDLED_NS = 1_500_000
 _IMU_SLOT_WAIT_NS = 6_000_000
+# The event loop shares the GIL with the vision, camera and recorder threads, each of which runs
+# stretches of Python (the tracker's bookkeeping, a flush's serialisation of a second of records).
+# Woken for an IMU sample, the loop waits for the GIL until the holder reaches the interpreter's
+# switch interval, 5 ms by default: the IMU latency's whole target (docs/performance.md). Forced
+# switches happen only while a thread waits, a few microseconds each.
+_GIL_SWITCH_INTERVAL_S = 0.001
 
 
 @dataclasses.dataclass(slots=True)
@@ -201,6 +208,7 @@ class Daemon:
         self._imu_handled_ns: int | None = None  # when the newest IMU sample's handling ended
         self._imu_waiter: asyncio.Future[None] | None = None  # the camera task's, for the next one
         self._started = False
+        self._switch_interval_s: float | None = None  # the interpreter's, if lowered: stop() restores it
         self._errors: collections.Counter[str] = collections.Counter()
         # A cause's traceback once in the journal, not once per sample (ratelog.py).
         self._error_log = ExceptionLog(_LOGGER)
@@ -217,6 +225,9 @@ class Daemon:
         self._started = True
         # Before the gimbal, FC and camera threads exist: their arenas are created on first use.
         tune_allocator(self.config.daemon.malloc_mmap_threshold_bytes, self.config.daemon.malloc_arena_max)
+        if sys.getswitchinterval() > _GIL_SWITCH_INTERVAL_S:  # an embedding program's lower one is kept
+            self._switch_interval_s = sys.getswitchinterval()
+            sys.setswitchinterval(_GIL_SWITCH_INTERVAL_S)
         self._event(events.DaemonState(clock.monotonic_ns(), "starting"))
         await self.gimbal.start()
         if not self.fc.started:  # the simulator's truth feed starts it first
@@ -253,6 +264,9 @@ class Daemon:
         self._write_status()
         self._event(events.DaemonState(clock.monotonic_ns(), "stopped"))
         self._recorder.flush()
+        if self._switch_interval_s is not None:
+            sys.setswitchinterval(self._switch_interval_s)
+            self._switch_interval_s = None
 
     async def run(self, stop_event: asyncio.Event) -> None:
         await self.start()
