@@ -21,3 +21,9 @@ class DaemonConfig(Section):
         default=131072, ge=0, le=32 * 1024 * 1024, description="fixed glibc mmap threshold; 0: glibc's sliding default"
     )
     malloc_arena_max: int = Field(default=2, ge=0, le=64, description="glibc arenas; 0: glibc's default (8 per core)")
+    worker_nice: int = Field(
+        default=0,
+        ge=0,
+        le=19,
+        description="niceness the camera and vision threads (and the decoder's) add to the event loop's",
+    )

@@ -36,7 +36,7 @@ from pbvs_companion.control.landmark_choice import (
 )
 from pbvs_companion.control.modes import Mode, ModeMachine
 from pbvs_companion.control.servo import Motion, VisualServo
-from pbvs_companion.daemon import stages
+from pbvs_companion.daemon import priority, stages
 from pbvs_companion.daemon.allocator import freeze_startup_heap, tune_allocator
 from pbvs_companion.daemon.frames import Frame, FrameSource
 from pbvs_companion.daemon.operator import OperatorSide
@@ -190,7 +190,9 @@ class Daemon:
         self.frames: FrameSource = frame_source or frame_source_from_config(config.camera)
         # One worker for the detector: frames are processed in order, one at a time, and the event
         # loop (IMU at 200 Hz, MAVLink) never waits for OpenCV.
-        self._vision_pool = concurrent.futures.ThreadPoolExecutor(max_workers=1, thread_name_prefix="vision")
+        self._vision_pool = concurrent.futures.ThreadPoolExecutor(
+            max_workers=1, thread_name_prefix="vision", initializer=priority.lower_this_thread
+        )
         self._tasks: dict[str, asyncio.Task[None]] = {}
         self._joints: collections.deque[JointAngles] = collections.deque()
         self._gimbal_attitudes: collections.deque[GimbalAttitude] = collections.deque()
@@ -225,6 +227,7 @@ class Daemon:
         self._started = True
         # Before the gimbal, FC and camera threads exist: their arenas are created on first use.
         tune_allocator(self.config.daemon.malloc_mmap_threshold_bytes, self.config.daemon.malloc_arena_max)
+        priority.set_worker_nice(self.config.daemon.worker_nice)  # before the camera and vision threads exist
         if sys.getswitchinterval() > _GIL_SWITCH_INTERVAL_S:  # an embedding program's lower one is kept
             self._switch_interval_s = sys.getswitchinterval()
             sys.setswitchinterval(_GIL_SWITCH_INTERVAL_S)

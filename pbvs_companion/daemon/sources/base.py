@@ -20,7 +20,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from pbvs_companion import clock
-from pbvs_companion.daemon import stages
+from pbvs_companion.daemon import priority, stages
 from pbvs_companion.daemon.frames import BufferPool, Frame, FrameQueue, FrameSourceHealth
 from pbvs_companion.reconnect import Backoff, LinkState, ReconnectLogic
 
@@ -336,6 +336,7 @@ class CaptureSource:
         return generation == self._generation and not self._stop.is_set()
 
     def _run(self, generation: int) -> None:
+        priority.lower_this_thread()  # before the reader opens: FFmpeg's decoder threads inherit it
         if stages.PROFILE is not None:
             stages.PROFILE.note_thread()
         first = True

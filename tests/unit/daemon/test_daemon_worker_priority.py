@@ -1,0 +1,121 @@
+"""The camera and vision threads make themselves nicer than the event loop by daemon.worker_nice,
+and the threads they start (FFmpeg's decoders, OpenCV's pool) inherit it (daemon/priority.py)."""
+
+from __future__ import annotations
+
+import asyncio
+import os
+import threading
+from pathlib import Path
+
+import pytest
+
+from pbvs_companion.config import load_config
+from pbvs_companion.daemon import app, priority
+from pbvs_companion.daemon.app import Daemon
+
+SHIPPED = Path(__file__).resolve().parents[3] / "config" / "pbvs.toml"
+
+
+def _nice() -> int:
+    return os.getpriority(os.PRIO_PROCESS, threading.get_native_id())
+
+
+def _in_thread(body) -> object:
+    out: list[object] = []
+    thread = threading.Thread(target=lambda: out.append(body()))
+    thread.start()
+    thread.join()
+    return out[0]
+
+
+@pytest.fixture(autouse=True)
+def _increment_reset():
+    yield
+    priority.set_worker_nice(0)
+
+
+def test_a_worker_is_nicer_by_the_increment_and_its_own_threads_inherit_it() -> None:
+    base = _nice()
+    if base + 3 > 19:
+        pytest.skip("already at the lowest priority")
+    priority.set_worker_nice(3)
+
+    def worker() -> tuple[int, int]:
+        mine = priority.lower_this_thread()
+        return mine, _in_thread(_nice)  # a thread it starts, as FFmpeg starts its decoders
+
+    mine, child = _in_thread(worker)
+    assert mine == base + 3
+    assert child == base + 3
+    assert _nice() == base  # the event loop's thread keeps its own
+
+
+def test_no_increment_leaves_a_worker_as_it_started() -> None:
+    base = _nice()
+    priority.set_worker_nice(0)
+    assert _in_thread(priority.lower_this_thread) == base
+
+
+def _daemon(tmp_path: Path, monkeypatch: pytest.MonkeyPatch, worker_nice: int) -> Daemon:
+    config = load_config(SHIPPED)
+    config = config.model_copy(update={"daemon": config.daemon.model_copy(update={"worker_nice": worker_nice})})
+    daemon = Daemon(config, status_path=tmp_path / "status.json")
+
+    async def nothing() -> None:
+        return None
+
+    for device in (daemon.gimbal, daemon.fc, daemon.frames):
+        monkeypatch.setattr(device, "start", nothing)
+        monkeypatch.setattr(device, "stop", nothing)
+    monkeypatch.setattr(daemon, "_spawn", lambda name, body: None)
+    monkeypatch.setattr(app, "freeze_startup_heap", lambda: None)
+    return daemon
+
+
+@pytest.mark.parametrize("worker_nice", [0, 2])
+def test_the_daemon_s_vision_thread_takes_the_configured_niceness(tmp_path, monkeypatch, worker_nice) -> None:
+    base = _nice()
+    if base + worker_nice > 19:
+        pytest.skip("already at the lowest priority")
+    daemon = _daemon(tmp_path, monkeypatch, worker_nice)
+
+    async def main() -> int:
+        await daemon.start()
+        try:
+            return await asyncio.get_running_loop().run_in_executor(daemon._vision_pool, _nice)
+        finally:
+            await daemon.stop()
+
+    assert asyncio.run(main()) == base + worker_nice
+    assert _nice() == base
+
+
+def test_the_camera_thread_opens_its_reader_at_the_configured_niceness() -> None:
+    """The reader is opened in the camera thread after it lowered itself: FFmpeg's threads inherit."""
+    from pbvs_companion.daemon.sources.base import CaptureSource, SourceError
+
+    base = _nice()
+    if base + 2 > 19:
+        pytest.skip("already at the lowest priority")
+    priority.set_worker_nice(2)
+    seen: list[int] = []
+    opened = threading.Event()
+
+    def opener():
+        seen.append(_nice())
+        opened.set()
+        raise SourceError("no camera here")
+
+    source = CaptureSource("scripted", opener, backoff_max_s=0.05, latency_ms=0.0)
+
+    async def main() -> None:
+        await source.start()
+        try:
+            await asyncio.get_running_loop().run_in_executor(None, opened.wait, 5.0)
+        finally:
+            await source.stop()
+
+    asyncio.run(main())
+    assert seen
+    assert seen[0] == base + 2
