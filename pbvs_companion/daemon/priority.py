@@ -32,13 +32,14 @@ def lower_this_thread() -> int:
     system cannot set it (not Linux, or a sandbox) the thread stays as it is.
     """
     tid = threading.get_native_id()
+    increment = _WORKER_NICE[0]
     try:
         nice = os.getpriority(os.PRIO_PROCESS, tid)
-        increment = _WORKER_NICE[0]
         if increment > 0:
             os.setpriority(os.PRIO_PROCESS, tid, min(19, nice + increment))
             nice = os.getpriority(os.PRIO_PROCESS, tid)
     except (AttributeError, OSError) as exc:
-        _LOGGER.debug("worker thread priority unchanged: %s", exc)
+        # The shipped systemd unit denies @resources (setpriority): asked for, say why it did nothing.
+        _LOGGER.log(logging.WARNING if increment > 0 else logging.DEBUG, "worker thread priority unchanged: %s", exc)
         return 0
     return nice

@@ -119,3 +119,14 @@ def test_the_camera_thread_opens_its_reader_at_the_configured_niceness() -> None
     asyncio.run(main())
     assert seen
     assert seen[0] == base + 2
+
+
+def test_a_system_that_refuses_the_priority_is_warned_of_and_the_thread_goes_on(monkeypatch, caplog) -> None:
+    def refuse(*args) -> None:
+        raise PermissionError(1, "Operation not permitted")  # systemd's SystemCallFilter=~@resources
+
+    monkeypatch.setattr(os, "setpriority", refuse)
+    priority.set_worker_nice(5)
+    with caplog.at_level("WARNING", logger="pbvs_companion.daemon.priority"):
+        assert priority.lower_this_thread() == 0
+    assert "priority unchanged" in caplog.text
