@@ -16,6 +16,7 @@ import concurrent.futures
 import dataclasses
 import logging
 import math
+import sys
 from collections.abc import Awaitable, Callable
 from pathlib import Path
 from typing import Any
@@ -35,7 +36,7 @@ from pbvs_companion.control.landmark_choice import (
 )
 from pbvs_companion.control.modes import Mode, ModeMachine
 from pbvs_companion.control.servo import Motion, VisualServo
-from pbvs_companion.daemon import stages
+from pbvs_companion.daemon import priority, stages
 from pbvs_companion.daemon.allocator import freeze_startup_heap, tune_allocator
 from pbvs_companion.daemon.frames import Frame, FrameSource
 from pbvs_companion.daemon.operator import OperatorSide
@@ -73,8 +74,8 @@ from pbvs_companion.ratelog import ExceptionLog, LogLimiter
 from pbvs_companion.reconnect import Backoff, cancel_and_await
 from pbvs_companion.vision.template import (
     FrameMotion,
-    apply_homography,
     rolling_shutter_shear,
+    rotated_pixel_motion_px,
     rotation_homography,
 )
 from pbvs_companion.vision.tracker import TrackState
@@ -98,6 +99,12 @@ _RATE_PROBE_NS = 1_000_000
 # one, waiting at most the longer time; at once too while no IMU sample comes (SIYI, MAVLink).
 _IMU_JUST_HANDLED_NS = 1_500_000
 _IMU_SLOT_WAIT_NS = 6_000_000
+# The event loop shares the GIL with the vision, camera and recorder threads, each of which runs
+# stretches of Python (the tracker's bookkeeping, a flush's serialisation of a second of records).
+# Woken for an IMU sample, the loop waits for the GIL until the holder reaches the interpreter's
+# switch interval, 5 ms by default: the IMU latency's whole target (docs/performance.md). Forced
+# switches happen only while a thread waits, a few microseconds each.
+_GIL_SWITCH_INTERVAL_S = 0.001
 
 
 @dataclasses.dataclass(slots=True)
@@ -133,6 +140,8 @@ class Daemon:
         self._notifier = notifier or SystemdNotifier()
         self._status_path = status_path if status_path is not None else config.daemon.status_file
         self.intrinsics = startup.intrinsics
+        i = startup.intrinsics
+        self._intrinsics_px = (i.fx_px, i.fy_px, i.cx_px, i.cy_px)  # the camera matrix's, as floats
         ref = config.site.all_landmarks[0]
         # The landmark the gimbal looks at: landmark 0, or the map's best (control/landmark_choice.py).
         self._target = (ref.lat_deg, ref.lon_deg, ref.alt_m)
@@ -181,7 +190,9 @@ class Daemon:
         self.frames: FrameSource = frame_source or frame_source_from_config(config.camera)
         # One worker for the detector: frames are processed in order, one at a time, and the event
         # loop (IMU at 200 Hz, MAVLink) never waits for OpenCV.
-        self._vision_pool = concurrent.futures.ThreadPoolExecutor(max_workers=1, thread_name_prefix="vision")
+        self._vision_pool = concurrent.futures.ThreadPoolExecutor(
+            max_workers=1, thread_name_prefix="vision", initializer=priority.lower_this_thread
+        )
         self._tasks: dict[str, asyncio.Task[None]] = {}
         self._joints: collections.deque[JointAngles] = collections.deque()
         self._gimbal_attitudes: collections.deque[GimbalAttitude] = collections.deque()
@@ -199,6 +210,7 @@ class Daemon:
         self._imu_handled_ns: int | None = None  # when the newest IMU sample's handling ended
         self._imu_waiter: asyncio.Future[None] | None = None  # the camera task's, for the next one
         self._started = False
+        self._switch_interval_s: float | None = None  # the interpreter's, if lowered: stop() restores it
         self._errors: collections.Counter[str] = collections.Counter()
         # A cause's traceback once in the journal, not once per sample (ratelog.py).
         self._error_log = ExceptionLog(_LOGGER)
@@ -215,6 +227,10 @@ class Daemon:
         self._started = True
         # Before the gimbal, FC and camera threads exist: their arenas are created on first use.
         tune_allocator(self.config.daemon.malloc_mmap_threshold_bytes, self.config.daemon.malloc_arena_max)
+        priority.set_worker_nice(self.config.daemon.worker_nice)  # before the camera and vision threads exist
+        if sys.getswitchinterval() > _GIL_SWITCH_INTERVAL_S:  # an embedding program's lower one is kept
+            self._switch_interval_s = sys.getswitchinterval()
+            sys.setswitchinterval(_GIL_SWITCH_INTERVAL_S)
         self._event(events.DaemonState(clock.monotonic_ns(), "starting"))
         await self.gimbal.start()
         if not self.fc.started:  # the simulator's truth feed starts it first
@@ -251,6 +267,9 @@ class Daemon:
         self._write_status()
         self._event(events.DaemonState(clock.monotonic_ns(), "stopped"))
         self._recorder.flush()
+        if self._switch_interval_s is not None:
+            sys.setswitchinterval(self._switch_interval_s)
+            self._switch_interval_s = None
 
     async def run(self, stop_event: asyncio.Event) -> None:
         await self.start()
@@ -626,14 +645,12 @@ class Daemon:
         self, R_mid: np.ndarray, t_ns: int, half_ns: int, center: tuple[float, float]
     ) -> tuple[float, float] | None:
         """How far the camera's turn moves the image at ``center`` from ``t_ns - half_ns`` to ``t_ns + half_ns``."""
-        history, K = self.attitude.history, self.pipeline.camera_matrix
+        history = self.attitude.history
         R_start = history.rotation_at(t_ns - half_ns)
         R_end = history.rotation_at(t_ns + half_ns)
         if R_start is None or R_end is None:
             return None
-        p0 = apply_homography(rotation_homography(K, R_mid, R_start), np.array([center]))[0]
-        p1 = apply_homography(rotation_homography(K, R_mid, R_end), np.array([center]))[0]
-        return (float(p1[0] - p0[0]), float(p1[1] - p0[1]))
+        return rotated_pixel_motion_px(self._intrinsics_px, R_mid, R_start, R_end, center)
 
     def _on_fix_result(self, result: FixResult) -> None:
         fix = result.fix
