@@ -94,6 +94,7 @@ class _FcVelocityFeed:
         self.keep = math.exp(-1.0 / rate_hz / scenario.gnss.ekf_velocity_tau_s)
         self.error_m_s = np.zeros(3)
         self.differentiator = VelocityDifferentiator()
+        self.sent: list[tuple[int, np.ndarray]] = []  # (t_ns, NED m/s) as the daemon got them, the newest few
 
     def step(self, t_ns: int, t_s: float, est: AhrsEstimator) -> None:
         """Hand the AHRS the acceleration once a velocity is due (estimated for its span's middle)."""
@@ -107,7 +108,9 @@ class _FcVelocityFeed:
         self.error_m_s = keep * self.error_m_s + self.sigma_m_s * math.sqrt(
             1.0 - keep * keep
         ) * self.rng.standard_normal(3)
-        estimate = self.differentiator.update(t_ns, np.round((v_true + self.error_m_s) * 100.0) / 100.0)
+        sent = np.round((v_true + self.error_m_s) * 100.0) / 100.0
+        self.sent = [*self.sent[-9:], (t_ns, sent)]
+        estimate = self.differentiator.update(t_ns, sent)
         if estimate is not None:
             est.set_external_acceleration(*estimate)
             if self.differentiator.last_span is not None:

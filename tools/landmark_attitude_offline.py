@@ -24,7 +24,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from pbvs_companion.clock import NS_PER_S
-from pbvs_companion.config.estimation import AttitudeConfig, LandmarkAttitudeConfig
+from pbvs_companion.config.estimation import AttitudeConfig, FilterConfig, LandmarkAttitudeConfig
 from pbvs_companion.estimation.ahrs import AhrsEstimator
 from pbvs_companion.estimation.landmark_azimuth import (
     exp_rotation,
@@ -45,7 +45,9 @@ sys.path.insert(0, __file__.rsplit("/", 1)[0])
 from ahrs_closed_loop import _FcVelocityFeed, _parse_seeds, _pointing_joints
 
 _FRAME_HZ = 30.0
-_OPTIONS = {"sensitivity": True}  # --no-readout-sensitivity: the rolling shutter's time coupling left out
+# --no-readout-sensitivity: the rolling shutter's time coupling left out; --no-readout-velocity:
+# the camera's travel over the readout left in (the correction turns the rows back, no more).
+_OPTIONS = {"sensitivity": True, "velocity": True}
 
 
 def _truth_at(truth: list, t_ns: int) -> tuple[np.ndarray, np.ndarray]:
@@ -56,16 +58,21 @@ def _truth_at(truth: list, t_ns: int) -> tuple[np.ndarray, np.ndarray]:
     return best[1] @ exp_rotation(best[3] * (t_ns - best[0]) * 1e-9), best[2]
 
 
-def _rolling_projection(truth, t_exp, readout_ns, corners_ned, K, dist, height_px):
-    """The corners' pixels, each from the pose at its own row's time (middle row at ``t_exp``)."""
+def _rolling_projection(pose_at, t_exp, readout_ns, corners_ned, K, dist, height_px):
+    """The corners' pixels, each from the pose at its own row's time (middle row at ``t_exp``).
+
+    ``pose_at(t_ns) -> (R_nc, camera NED)`` is the exact pose, as the renderer takes each band's:
+    the truth log's 5-ms samples held at their rate are off by ``a dt^2 / 2`` (0.3 mrad at the
+    jitter's 100 rad/s^2), which would read as a readout leftover the sensor does not have.
+    """
     import cv2
 
     px = None
     rows = np.full(4, 0.5 * height_px)
-    for _ in range(2 if readout_ns else 1):
+    for _ in range(3 if readout_ns else 1):
         out = []
         for k in range(4):
-            R, C = _truth_at(truth, t_exp + round(readout_ns * (rows[k] / height_px - 0.5)))
+            R, C = pose_at(t_exp + round(readout_ns * (rows[k] / height_px - 0.5)))
             pc = (corners_ned[k] - C) @ R
             if pc[2] <= 0.1:
                 return None
@@ -119,6 +126,15 @@ def run(name: str, seed: int, *, enabled: bool, warmup_s: float, corner_sigma_px
     pending: list[tuple[int, np.ndarray, np.ndarray]] = []  # (stamp, R_true, pixels) until processed
     truth: list[tuple[int, np.ndarray, np.ndarray]] = []  # (t_ns, R_nc, camera NED), the last second
     readout_ns = round(errors.rolling_shutter_ms * 1e6)
+
+    def pose_at(t_ns: int) -> tuple[np.ndarray, np.ndarray]:
+        """The true camera (boresight applied) at ``t_ns``, from the plant's log (the runner's ``_reported_pose``)."""
+        t_s = (t_ns - start_ns) / NS_PER_S
+        angles, rates = core.joints_rad(t_s, at_ns=t_ns)
+        R_imu, _ = camera_kinematics(world.body_state(t_s), angles, rates)
+        v = world.vehicle.state(t_s, geodetic=False)
+        return R_imu @ errors.R_boresight, np.asarray(v.position_ned_m) + v.R_nb @ world.lever_arm_b
+
     la_config = la_config.model_copy(update={"rolling_shutter_ms": errors.rolling_shutter_ms})
     az_err, tilt_err, sig_az = [], [], []
     while True:
@@ -145,16 +161,17 @@ def run(name: str, seed: int, *, enabled: bool, warmup_s: float, corner_sigma_px
             # The frame exposed at next_frame_ns, read out row by row around it.
             t_exp = next_frame_ns
             next_frame_ns += frame_ns
-            px = _rolling_projection(truth, t_exp, readout_ns, corners_ned, K, dist, cam.height_px)
+            px = _rolling_projection(pose_at, t_exp, readout_ns, corners_ned, K, dist, cam.height_px)
             if px is not None:
                 px = px + rng.normal(0.0, corner_sigma_px, (4, 2))
                 stamp = t_exp - round(errors.latency_error_ms * 1e6)
-                pending.append((stamp, _truth_at(truth, t_exp)[0], px))
+                pending.append((stamp, pose_at(t_exp)[0], px))
         # A frame is processed 80 ms after its exposure, as the daemon's pipeline would.
         while pending and pending[0][0] + 80_000_000 <= t_ns:
             stamp, R_true, px = pending.pop(0)
             _process(
                 f,
+                velocity,
                 est,
                 stamp,
                 R_true,
@@ -183,19 +200,37 @@ def run(name: str, seed: int, *, enabled: bool, warmup_s: float, corner_sigma_px
         "tilt_rms_deg": float(np.sqrt(np.mean(t**2))),
         "azimuth_sigma_deg": float(np.sqrt(np.mean(np.square(sig_az)))),
     }
-    if f is not None:
+    if f is not None and f.P is not None:
         out.update(
             used=f.counters.used,
             rejected=f.counters.rejected,
             time_offset_ms=1e3 * f.time_offset_s,
             boresight_deg=[round(math.degrees(x), 3) for x in f.b],
+            boresight_sigma_deg=[round(math.degrees(math.sqrt(max(f.P[k, k], 0.0))), 3) for k in (3, 4, 5)],
+            boresight_error_over_sigma=[
+                round(float((f.b[k] - errors.boresight_rad[k]) / math.sqrt(max(f.P[k + 3, k + 3], 1e-30))), 2)
+                for k in range(3)
+            ],
         )
     out["truth_boresight_deg"] = [round(math.degrees(x), 3) for x in errors.boresight_rad]
     out["truth_latency_error_ms"] = errors.latency_error_ms
     return out
 
 
-def _process(f, est, stamp, R_true, px, K, dist, width_m, height_m, yaw, yaw_sigma, cfg, sc_lm) -> None:
+def _carried_velocity(
+    sent: list[tuple[int, np.ndarray]], t_ns: int, max_gap_ns: int = 250_000_000
+) -> np.ndarray | None:
+    """The FC's velocity at ``t_ns`` as the pipeline reads it (``velocity_carried_at``): between two
+    samples interpolated, past the newest carried on from the newest two."""
+    for k in range(1, len(sent)):
+        (t0, v0), (t1, v1) = sent[k - 1], sent[k]
+        newest = k == len(sent) - 1
+        if t0 <= t_ns <= t1 or (newest and t1 < t_ns <= t1 + max_gap_ns):
+            return None if t1 - t0 > max_gap_ns else v0 + (t_ns - t0) / (t1 - t0) * (v1 - v0)
+    return None
+
+
+def _process(f, velocity, est, stamp, R_true, px, K, dist, width_m, height_m, yaw, yaw_sigma, cfg, sc_lm) -> None:
     """As the daemon's pipeline fuses a view (estimation/chain.py, ``_fuse_landmark_attitude``)."""
     del R_true
     if f is None:
@@ -231,10 +266,21 @@ def _process(f, est, stamp, R_true, px, K, dist, width_m, height_m, yaw, yaw_sig
         max_normal_deg=cfg.max_normal_deg,
         rolling_shutter=rolling,
         rate_change_cam_rad_s2=accel_cam if _OPTIONS["sensitivity"] else None,
+        readout_velocity=_readout_velocity(velocity, t, R_raw, cfg),
     )
     if m is not None:
         level = math.radians(cfg.board_level_sigma_deg)
         f.update(m, R_raw, sigmas[0], sigmas[1], np.array([level, level, yaw_sigma]), rate)
+
+
+def _readout_velocity(velocity, t_ns, R_raw, cfg):
+    """As the pipeline's ``_readout_velocity`` (the FC velocity's 1-sigma its default 0.1 m/s)."""
+    if cfg.rolling_shutter_ms <= 0.0 or not _OPTIONS["velocity"]:
+        return None
+    v = _carried_velocity(velocity.sent, t_ns)
+    if v is None:
+        return np.zeros(3), cfg.readout_speed_sigma_m_s
+    return R_raw.T @ v, FilterConfig().velocity_sigma_m_s
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -244,8 +290,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--warmup", type=float, default=10.0)
     p.add_argument("--corner-sigma-px", type=float, default=0.3)
     p.add_argument("--no-readout-sensitivity", action="store_true", help="leave the readout's time coupling out")
+    p.add_argument("--no-readout-velocity", action="store_true", help="leave the camera's travel over the readout in")
     args = p.parse_args(argv)
     _OPTIONS["sensitivity"] = not args.no_readout_sensitivity
+    _OPTIONS["velocity"] = not args.no_readout_velocity
     for seed in _parse_seeds(args.seeds):
         for enabled in (False, True):
             r = run(args.scenario, seed, enabled=enabled, warmup_s=args.warmup, corner_sigma_px=args.corner_sigma_px)

@@ -263,6 +263,9 @@ class LandmarkAttitudeConfig(Section):
     alignment_sigma_deg: float = positive(1.0, le=30.0, description="prior of the camera vs its IMU, per axis")
     time_offset_sigma_ms: float = positive(20.0, le=500.0, description="prior of the camera's timestamp error")
     rolling_shutter_ms: float = non_negative(0.0, le=100.0, description="the sensor's readout, first row to last")
+    readout_speed_sigma_m_s: float = non_negative(
+        3.0, le=50.0, description="the camera's velocity over the readout when the FC gives none (1-sigma per axis)"
+    )
     max_normal_deg: float = positive(10.0, le=60.0, description="board normal vs the AHRS's vertical")
     gate_probability: float = Field(default=0.999, gt=0.5, lt=1.0)
     reset_after_rejections: int = Field(default=15, ge=2, le=10000, description="consecutive gate rejections")

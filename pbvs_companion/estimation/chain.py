@@ -321,16 +321,19 @@ class EstimationPipeline:
         at 5 Hz, so nearly every sample is newer than the newest velocity. A speed of 0 there
         told the filter that the wash it saw at speed was a bias, and the wash's state learnt 0.
         """
+        velocity = self.velocity_carried_at(t_ns)
+        return None if velocity is None else math.hypot(float(velocity[0]), float(velocity[1]))
+
+    def velocity_carried_at(self, t_ns: int) -> NDArray[np.float64] | None:
+        """The FC's velocity (NED) at ``t_ns``: :meth:`velocity_at`, or past the newest sample carried
+        on linearly from the newest two (at most ``velocity_max_gap_s``)."""
         samples = self._velocities
-        velocity = None
         if len(samples) >= 2 and t_ns >= samples[-1].t_ns:
             before, last = samples[-2], samples[-1]
             max_gap_ns = self.config.estimation.filter.velocity_max_gap_s * _NS
             if t_ns - last.t_ns <= max_gap_ns and last.t_ns - before.t_ns <= max_gap_ns:
-                velocity = _velocity_on_line(before, last, t_ns)
-        if velocity is None:
-            velocity = self.velocity_at(t_ns)
-        return None if velocity is None else math.hypot(float(velocity[0]), float(velocity[1]))
+                return _velocity_on_line(before, last, t_ns)
+        return self.velocity_at(t_ns)
 
     def dead_reckoned_lat_lon(self, t_ns: int) -> tuple[float, float] | None:
         """The newest accepted estimate carried on with the FC's velocity, integrated since (up to
@@ -649,6 +652,7 @@ class EstimationPipeline:
             max_normal_deg=cfg.max_normal_deg,
             rolling_shutter=self._rolling_shutter(R_raw, rate_ned),
             rate_change_cam_rad_s2=accel_cam,
+            readout_velocity=self._readout_velocity(R_raw, t_ns),
         )
         if measured is None:
             self.counters.landmark_attitude_unusable += 1
@@ -685,6 +689,19 @@ class EstimationPipeline:
         if readout is None or rate_ned is None:
             return None
         return R_raw.T @ rate_ned, *readout
+
+    def _readout_velocity(self, R_raw: NDArray[np.float64], t_ns: int) -> tuple[NDArray[np.float64], float] | None:
+        """The camera's velocity over a rolling shutter's readout (camera axes) and its 1-sigma.
+
+        The FC's velocity, carried on past its newest sample as a frame is processed 60-100 ms after
+        its exposure and the FC's velocity comes at 5-10 Hz (the lever arm's turn left out:
+        centimetres per second); without one, none and the aircraft's speed as its sigma."""
+        if self._readout() is None:
+            return None
+        velocity_ned = self.velocity_carried_at(t_ns)
+        if velocity_ned is None:
+            return np.zeros(3), self.config.estimation.landmark_attitude.readout_speed_sigma_m_s
+        return R_raw.T @ velocity_ned, self.config.estimation.filter.velocity_sigma_m_s
 
     def _corner_sigma_px(self, detection: Detection, rate_cam_rad_s: NDArray[np.float64] | None) -> float:
         """A refined board's corners come from one homography through a smear: as sure as its size."""

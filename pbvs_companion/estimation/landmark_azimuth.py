@@ -34,6 +34,8 @@ Array = NDArray[np.float64]
 _MAX_REPROJECTION_PX = 3.0
 # The stamp's error the readout's time sensitivity is differenced over (s).
 _SENSITIVITY_STEP_S = 0.001
+# The camera velocity's error the readout's velocity Jacobian is differenced over (m/s).
+_VELOCITY_STEP_M_S = 0.1
 
 
 def board_corners(width_m: float, height_m: float) -> Array:
@@ -128,6 +130,31 @@ class LandmarkAttitude:
     readout_time_sensitivity_ned: Array = field(default_factory=lambda: np.zeros(3))
 
 
+def _row_offsets_s(rows_px: Array, readout_s: float, height_px: float) -> Array:
+    """When each row was exposed, from the stamp (the middle row's time), seconds."""
+    return (np.asarray(rows_px, dtype=float) / height_px - 0.5) * readout_s
+
+
+def _translation_to_mid_exposure(norm: Array, row_offsets_s: Array, depth_m: Array, velocity_cam_m_s: Array) -> Array:
+    """Normalized corners as seen from where the camera was at the stamp, not at each row's time.
+
+    Rays already turned to the stamp's attitude (:func:`_rows_to_mid_exposure`) still come from
+    the camera's position at their row's time, ``v dt`` away: the point ``X`` (stamp's camera
+    axes) was seen along ``X - v dt``, whose depth is ``Z - v_z dt``. Rows of one board are
+    exposed milliseconds apart, so an aircraft at 2 m/s shears a board 10 m away by a few tenths
+    of a pixel, the same way for as long as it flies the same way: the PnP's weak tilt takes it
+    as a turn that a constant (the boresight) then absorbs.
+    """
+    u = np.asarray(velocity_cam_m_s, dtype=float)
+    out = np.empty_like(norm)
+    for k in range(len(norm)):
+        dt_s = float(row_offsets_s[k])
+        seen_depth = float(depth_m[k]) - u[2] * dt_s
+        X = seen_depth * np.array([norm[k, 0], norm[k, 1], 1.0]) + u * dt_s
+        out[k] = X[:2] / X[2]
+    return out
+
+
 def _rows_to_mid_exposure(
     norm: Array,
     rows_px: Array,
@@ -148,8 +175,9 @@ def _rows_to_mid_exposure(
     out = np.empty_like(norm)
     rate = np.asarray(rate_cam_rad_s, dtype=float)
     change = np.zeros(3) if rate_change_cam_rad_s2 is None else np.asarray(rate_change_cam_rad_s2, dtype=float)
+    offsets = _row_offsets_s(rows_px, readout_s, height_px)
     for k in range(len(norm)):
-        dt_s = (float(rows_px[k]) / height_px - 0.5) * readout_s
+        dt_s = float(offsets[k])
         ray = exp_rotation(rate * dt_s + 0.5 * change * dt_s**2) @ np.array([norm[k, 0], norm[k, 1], 1.0])
         out[k] = ray[:2] / ray[2]
     return out
@@ -190,6 +218,7 @@ def measure_landmark_attitude(
     max_normal_deg: float,
     rolling_shutter: tuple[Array, float, float] | None = None,
     rate_change_cam_rad_s2: Array | None = None,
+    readout_velocity: tuple[Array, float] | None = None,
 ) -> LandmarkAttitude | None:
     """The attitude from a board's four raw-image corners, or None where it cannot be trusted.
 
@@ -200,6 +229,9 @@ def measure_landmark_attitude(
     board normal is not within ``max_normal_deg`` of the prior's vertical is discarded.
     ``rate_change_cam_rad_s2`` (the camera's angular acceleration, camera axes) gives the
     measurement's :attr:`LandmarkAttitude.readout_time_sensitivity_ned` through a rolling shutter.
+    ``readout_velocity``: ``(v, sigma)``, the camera's velocity (camera axes, m/s) over the rolling
+    shutter's readout and its 1-sigma per axis; the camera's travel over the readout is taken out
+    with ``v`` and what ``sigma`` leaves is added to the covariance.
     """
     import cv2
 
@@ -207,9 +239,10 @@ def measure_landmark_attitude(
         return None  # the magnetometer's prior cannot tell the board's twins apart
     image = np.asarray(corners_px, dtype=np.float64).reshape(4, 1, 2)
     undistorted = cv2.undistortPoints(image, camera_matrix, distortion).reshape(4, 2)
+    rows_px = image.reshape(4, 2)[:, 1]
     norm = undistorted
     if rolling_shutter is not None:
-        norm = _rows_to_mid_exposure(undistorted, image.reshape(4, 2)[:, 1], *rolling_shutter, rate_change_cam_rad_s2)
+        norm = _rows_to_mid_exposure(undistorted, rows_px, *rolling_shutter, rate_change_cam_rad_s2)
     focal_px = 0.5 * (camera_matrix[0, 0] + camera_matrix[1, 1])
     base = board_corners(width_m, height_m)
     R_nb = board_to_ned(yaw_rad)
@@ -233,22 +266,57 @@ def measure_landmark_attitude(
     if best is None:
         return None
     _, R_nc, R_cb, t_cb, err_px, obj = best
+    offsets = depth_m = None
+    if rolling_shutter is not None and readout_velocity is not None:
+        # The camera's travel over the readout: each corner's depth from this first pose.
+        offsets = _row_offsets_s(rows_px, rolling_shutter[1], rolling_shutter[2])
+        depth_m = (obj @ R_cb.T + t_cb)[:, 2]
+        refit = _refit(obj, _translation_to_mid_exposure(norm, offsets, depth_m, readout_velocity[0]), R_cb)
+        if refit is None:
+            return None
+        R_cb, t_cb, err = refit
+        R_nc, err_px = R_nb @ R_cb.T, err * focal_px
+
+    def turned(corrected: Array) -> Array | None:
+        """The pose's turn (NED rotation vector) when the corners are ``corrected`` instead."""
+        twin = _refit(obj, corrected, R_cb)
+        return None if twin is None else rotation_vector(R_nb @ twin[0].T @ R_nc.T)
+
     sigma_norm = max(corner_sigma_px, err_px) / focal_px
     cov_c = pose_rotation_covariance(R_cb, t_cb, base, sigma_norm)
     cov_n = R_nc @ cov_c @ R_nc.T
+    if offsets is not None and depth_m is not None and readout_velocity is not None:
+        velocity, sigma_v = np.asarray(readout_velocity[0], dtype=float), float(readout_velocity[1])
+        if sigma_v > 0.0:
+            # What the velocity's error leaves of the travel: its Jacobian, differenced per axis.
+            J = np.zeros((3, 3))
+            for axis in range(3):
+                step = np.zeros(3)
+                step[axis] = _VELOCITY_STEP_M_S
+                turn = turned(_translation_to_mid_exposure(norm, offsets, depth_m, velocity + step))
+                if turn is not None:
+                    J[:, axis] = turn / _VELOCITY_STEP_M_S
+            cov_n = cov_n + sigma_v**2 * (J @ J.T)
     sensitivity = np.zeros(3)
     if rolling_shutter is not None and rate_change_cam_rad_s2 is not None:
         rate, readout_s, height_px = rolling_shutter
         step_s = _SENSITIVITY_STEP_S
         shifted = np.asarray(rate) + np.asarray(rate_change_cam_rad_s2, dtype=float) * step_s
-        norm2 = _rows_to_mid_exposure(
-            undistorted, image.reshape(4, 2)[:, 1], shifted, readout_s, height_px, rate_change_cam_rad_s2
-        )
-        twins = _ippe_candidates(obj, norm2)
-        if twins:
-            R_cb2 = min(twins, key=lambda c: float(np.linalg.norm(rotation_vector(c[0] @ R_cb.T))))[0]
-            sensitivity = rotation_vector(R_nb @ R_cb2.T @ R_nc.T) / step_s
+        norm2 = _rows_to_mid_exposure(undistorted, rows_px, shifted, readout_s, height_px, rate_change_cam_rad_s2)
+        if offsets is not None and depth_m is not None and readout_velocity is not None:
+            norm2 = _translation_to_mid_exposure(norm2, offsets, depth_m, readout_velocity[0])
+        turn = turned(norm2)
+        if turn is not None:
+            sensitivity = turn / step_s
     return LandmarkAttitude(t_ns, R_nc, cov_n, err_px, sensitivity)
+
+
+def _refit(obj: Array, image_norm: Array, R_near: Array) -> tuple[Array, Array, float] | None:
+    """The planar PnP's solution for these corners nearest the rotation ``R_near`` (None if none)."""
+    twins = _ippe_candidates(obj, image_norm)
+    if not twins:
+        return None
+    return min(twins, key=lambda c: float(np.linalg.norm(rotation_vector(c[0] @ R_near.T))))
 
 
 @dataclass(slots=True)

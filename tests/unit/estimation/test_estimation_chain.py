@@ -243,6 +243,21 @@ def test_every_live_barometer_sample_gets_the_fcs_speed_for_the_wash() -> None:
     assert pipeline.horizontal_speed_for_baro(1800 * _MS + 260 * _MS) is None
 
 
+def test_a_rolling_shutter_reads_the_fcs_velocity_for_the_cameras_travel() -> None:
+    """A frame is processed after the newest FC velocity: it is carried on to the frame's time and
+    turned into the camera's axes; without one the aircraft's speed is its sigma."""
+    pipeline = _pipeline(_config(landmark_attitude={"rolling_shutter_ms": 20.0, "readout_speed_sigma_m_s": 2.5}))
+    R_nc = camera_to_ned(0.1, 1.0, 0.7)
+    assert pipeline._readout_velocity(R_nc, 150 * _MS) == (pytest.approx(np.zeros(3)), 2.5)  # no velocity yet
+    for t_ms in (0, 100):
+        pipeline.on_vehicle_velocity(VehicleVelocity(t_ms * _MS, (1.0 + 0.01 * t_ms, -1.0, 0.2)))
+    velocity, sigma = pipeline._readout_velocity(R_nc, 180 * _MS)
+    np.testing.assert_allclose(R_nc @ velocity, [2.8, -1.0, 0.2], atol=1e-9)  # accelerating at 10 m/s^2
+    assert sigma == pipeline.config.estimation.filter.velocity_sigma_m_s
+    global_shutter = _pipeline(_config())
+    assert global_shutter._readout_velocity(R_nc, 50 * _MS) is None
+
+
 def test_garbage_and_out_of_order_velocities_are_ignored() -> None:
     pipeline = _pipeline(_config())
     pipeline.on_vehicle_velocity(VehicleVelocity(100 * _MS, (1.0, 0.0, 0.0)))

@@ -329,6 +329,73 @@ def test_a_rolling_shutters_shear_is_taken_out_with_the_cameras_rate():
     assert error_deg((rate_c, readout_s, 1080.0)) < 0.02
 
 
+def _read_out_moving(landmark, R_mid, cam, rate_c, velocity_ned, readout_s=0.02):
+    """``landmark``'s corners, each from the pose at its own row's time: the camera turning at
+    ``rate_c`` (camera axes) and travelling at ``velocity_ned`` over the readout."""
+    pts = landmark_points_ned(landmark)[1:]
+    corners = _project(R_mid, cam, pts)
+    for _ in range(3):  # the row a corner lands on depends on the pose there (fixed point)
+        dts = (corners[:, 1] / 1080.0 - 0.5) * readout_s
+        corners = np.array(
+            [
+                _project(R_mid @ exp_rotation(rate_c * dt), cam + velocity_ned * dt, p[None, :])[0]
+                for dt, p in zip(dts, pts, strict=True)
+            ]
+        )
+    return corners
+
+
+def _measure_read_out(corners, R_mid, rate_c, readout_velocity, *, sigma_px=0.3, width=0.9, height=0.7):
+    m = measure_landmark_attitude(
+        corners, 0, width_m=width, height_m=height, yaw_rad=0.4, symmetry=2, camera_matrix=K, distortion=DIST,
+        R_prior=R_mid, prior_azimuth_sigma_rad=0.02, corner_sigma_px=sigma_px, max_normal_deg=10.0,
+        rolling_shutter=(rate_c, 0.02, 1080.0), readout_velocity=readout_velocity,
+    )  # fmt: skip
+    assert m is not None
+    return m
+
+
+def test_the_cameras_travel_over_the_readout_is_taken_out_with_its_velocity():
+    """An aircraft flying through the readout shears the board as a turn does; turning the rows back
+    leaves that shear in, which the PnP reads as a tilt."""
+    board = ChessboardLandmark(cols=9, rows=7, square_m=0.1, yaw_rad=0.4)
+    R_mid, cam = _looking_at_board(5.0, 7.0, 0.7, 0.1)
+    rate_c, velocity = np.array([0.5, -1.5, 0.3]), np.array([1.5, -1.0, 0.2])
+    corners = _read_out_moving(board, R_mid, cam, rate_c, velocity)
+
+    def error_deg(readout_velocity):
+        m = _measure_read_out(corners, R_mid, rate_c, readout_velocity)
+        return float(np.degrees(np.linalg.norm(rotation_vector(m.R_nc @ R_mid.T))))
+
+    assert error_deg(None) > 0.2
+    assert error_deg((R_mid.T @ velocity, 0.1)) < 0.005
+
+
+def test_the_velocitys_sigma_covers_the_travel_it_leaves():
+    """A velocity wrong by its sigma leaves a shear the covariance accounts for; without a velocity
+    the aircraft's speed as its sigma covers the travel left in."""
+    board = ChessboardLandmark(cols=9, rows=7, square_m=0.1, yaw_rad=0.4)
+    R_mid, cam = _looking_at_board(5.0, 7.0, 0.7, 0.1)
+    rate_c, velocity = np.array([0.5, -1.5, 0.3]), np.array([1.5, -1.0, 0.2])
+    corners = _read_out_moving(board, R_mid, cam, rate_c, velocity)
+    rng = np.random.default_rng(5)
+    sigma_v = 0.5
+    errors, sigmas = [], []
+    for _ in range(150):
+        wrong = velocity + rng.normal(0.0, sigma_v, 3)
+        m = _measure_read_out(corners, R_mid, rate_c, (R_mid.T @ wrong, sigma_v), sigma_px=1e-3)
+        errors.append(rotation_vector(m.R_nc @ R_mid.T))
+        sigmas.append(np.sqrt(np.diag(m.covariance_ned)))
+    scatter, predicted = np.std(errors, axis=0), np.mean(sigmas, axis=0)
+    np.testing.assert_allclose(scatter, predicted, rtol=0.25)
+    # Told no velocity: the sharp floor alone would not cover the travel left in; 2 m/s does.
+    floor = _measure_read_out(corners, R_mid, rate_c, (np.zeros(3), 0.0), sigma_px=0.05)
+    told = _measure_read_out(corners, R_mid, rate_c, (np.zeros(3), 2.0), sigma_px=0.05)
+    error = rotation_vector(told.R_nc @ R_mid.T)
+    assert float(error @ np.linalg.solve(floor.covariance_ned, error)) > 16.0
+    assert float(error @ np.linalg.solve(told.covariance_ned, error)) < 9.0
+
+
 def test_the_corner_sigma_covers_the_detectors_error_on_a_rolling_shutter_frame():
     """The renderer's true corners against the live detector's on a frame read out while the camera
     turns: the corners miss by more than a sharp board's floor, and the moving model covers it."""
