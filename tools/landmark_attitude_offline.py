@@ -16,7 +16,6 @@ timestamp and the true camera attitude at its exposure, after a warm-up.
 from __future__ import annotations
 
 import argparse
-import bisect
 import math
 import sys
 from collections.abc import Sequence
@@ -27,7 +26,6 @@ from pbvs_companion.clock import NS_PER_S
 from pbvs_companion.config.estimation import AttitudeConfig, FilterConfig, LandmarkAttitudeConfig
 from pbvs_companion.estimation.ahrs import AhrsEstimator
 from pbvs_companion.estimation.landmark_azimuth import (
-    exp_rotation,
     make_landmark_attitude_filter,
     measure_landmark_attitude,
     moving_corner_sigma_px,
@@ -48,14 +46,6 @@ _FRAME_HZ = 30.0
 # --no-readout-sensitivity: the rolling shutter's time coupling left out; --no-readout-velocity:
 # the camera's travel over the readout left in (the correction turns the rows back, no more).
 _OPTIONS = {"sensitivity": True, "velocity": True}
-
-
-def _truth_at(truth: list, t_ns: int) -> tuple[np.ndarray, np.ndarray]:
-    """The logged true (R_nc, camera position) nearest ``t_ns``."""
-    i = bisect.bisect_left(truth, t_ns, key=lambda x: x[0])
-    best = min(truth[max(i - 1, 0) : i + 1], key=lambda x: abs(x[0] - t_ns))
-    # Between samples the camera turns on at its rate (the loop steps at the IMU's 5 ms).
-    return best[1] @ exp_rotation(best[3] * (t_ns - best[0]) * 1e-9), best[2]
 
 
 def _rolling_projection(pose_at, t_exp, readout_ns, corners_ned, K, dist, height_px):
@@ -124,7 +114,6 @@ def run(name: str, seed: int, *, enabled: bool, warmup_s: float, corner_sigma_px
     frame_ns = round(NS_PER_S / _FRAME_HZ)
     next_cmd_ns = next_frame_ns = start_ns
     pending: list[tuple[int, np.ndarray, np.ndarray]] = []  # (stamp, R_true, pixels) until processed
-    truth: list[tuple[int, np.ndarray, np.ndarray]] = []  # (t_ns, R_nc, camera NED), the last second
     readout_ns = round(errors.rolling_shutter_ms * 1e6)
 
     def pose_at(t_ns: int) -> tuple[np.ndarray, np.ndarray]:
@@ -150,13 +139,6 @@ def run(name: str, seed: int, *, enabled: bool, warmup_s: float, corner_sigma_px
         for event in decoder.feed(core.take_output()):
             if isinstance(event, WireImu):
                 est.update(ImuSample(t_ns, event.accel_m_s2, event.gyro_rad_s, event.mag_ut, event.temperature_c))
-        angles, rates = core.joints_rad(t_s)
-        R_imu, omega_imu = camera_kinematics(world.body_state(t_s), angles, rates)
-        v = world.vehicle.state(t_s, geodetic=False)
-        cam_ned = np.asarray(v.position_ned_m) + v.R_nb @ world.lever_arm_b
-        truth.append((t_ns, R_imu @ errors.R_boresight, cam_ned, errors.R_boresight.T @ omega_imu))
-        if len(truth) > 4000:
-            del truth[:2000]
         if t_ns >= next_frame_ns + readout_ns // 2:
             # The frame exposed at next_frame_ns, read out row by row around it.
             t_exp = next_frame_ns
