@@ -5,34 +5,15 @@ from __future__ import annotations
 
 import asyncio
 import sys
-from pathlib import Path
 
 import pytest
 
-from pbvs_companion.config import load_config
 from pbvs_companion.daemon import app
-from pbvs_companion.daemon.app import Daemon
-
-SHIPPED = Path(__file__).resolve().parents[3] / "config" / "pbvs.toml"
-
-
-async def _nothing() -> None:
-    return None
-
-
-def _daemon_without_devices(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Daemon:
-    daemon = Daemon(load_config(SHIPPED), status_path=tmp_path / "status.json")
-    for device in (daemon.gimbal, daemon.fc, daemon.frames):
-        monkeypatch.setattr(device, "start", _nothing)
-        monkeypatch.setattr(device, "stop", _nothing)
-    monkeypatch.setattr(daemon, "_spawn", lambda name, body: None)
-    monkeypatch.setattr(app, "freeze_startup_heap", lambda: None)
-    return daemon
 
 
 @pytest.mark.parametrize("before_s", [0.005, 0.0002])
-def test_the_switch_interval_is_lowered_while_running_and_restored(tmp_path, monkeypatch, before_s):
-    daemon = _daemon_without_devices(tmp_path, monkeypatch)
+def test_the_switch_interval_is_lowered_while_running_and_restored(daemon_without_devices, before_s):
+    daemon = daemon_without_devices()
     saved = sys.getswitchinterval()
     sys.setswitchinterval(before_s)
     try:

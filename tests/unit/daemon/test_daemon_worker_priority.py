@@ -11,8 +11,7 @@ from pathlib import Path
 import pytest
 
 from pbvs_companion.config import load_config
-from pbvs_companion.daemon import app, priority
-from pbvs_companion.daemon.app import Daemon
+from pbvs_companion.daemon import priority
 
 SHIPPED = Path(__file__).resolve().parents[3] / "config" / "pbvs.toml"
 
@@ -57,28 +56,14 @@ def test_no_increment_leaves_a_worker_as_it_started() -> None:
     assert _in_thread(priority.lower_this_thread) == base
 
 
-def _daemon(tmp_path: Path, monkeypatch: pytest.MonkeyPatch, worker_nice: int) -> Daemon:
-    config = load_config(SHIPPED)
-    config = config.model_copy(update={"daemon": config.daemon.model_copy(update={"worker_nice": worker_nice})})
-    daemon = Daemon(config, status_path=tmp_path / "status.json")
-
-    async def nothing() -> None:
-        return None
-
-    for device in (daemon.gimbal, daemon.fc, daemon.frames):
-        monkeypatch.setattr(device, "start", nothing)
-        monkeypatch.setattr(device, "stop", nothing)
-    monkeypatch.setattr(daemon, "_spawn", lambda name, body: None)
-    monkeypatch.setattr(app, "freeze_startup_heap", lambda: None)
-    return daemon
-
-
 @pytest.mark.parametrize("worker_nice", [0, 2])
-def test_the_daemon_s_vision_thread_takes_the_configured_niceness(tmp_path, monkeypatch, worker_nice) -> None:
+def test_the_daemon_s_vision_thread_takes_the_configured_niceness(daemon_without_devices, worker_nice) -> None:
     base = _nice()
     if base + worker_nice > 19:
         pytest.skip("already at the lowest priority")
-    daemon = _daemon(tmp_path, monkeypatch, worker_nice)
+    config = load_config(SHIPPED)
+    config = config.model_copy(update={"daemon": config.daemon.model_copy(update={"worker_nice": worker_nice})})
+    daemon = daemon_without_devices(config)
 
     async def main() -> int:
         await daemon.start()
